@@ -1,0 +1,162 @@
+"""Bernstein polynomial algebra (thesis section 2, eq. 2.1 and 2.9-2.16).
+
+A degree-n Bernstein polynomial (BP) on the normalised interval s in [0, 1] is
+``C(s) = sum_i P_i * b_{i,n}(s)`` with ``b_{i,n}(s) = comb(n, i) s^i (1 - s)^(n - i)``.
+Control points are ``(n + 1, dim)``; a scalar BP uses ``dim == 1`` or a 1-D array
+where stated. Physical time ``t = s * t_f`` only enters through derivatives, which
+scale by ``1 / t_f`` per order.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import comb
+
+__all__ = [
+    "basis_matrix",
+    "evaluate",
+    "de_casteljau",
+    "split",
+    "derivative",
+    "derivative_matrix",
+    "elevate",
+    "elevation_matrix",
+    "product",
+    "product_matrices",
+    "bounds",
+]
+
+
+def _as_cpts(cpts: np.ndarray) -> np.ndarray:
+    arr = np.asarray(cpts, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape[0] < 1:
+        raise ValueError(f"control points must be (n + 1, dim), got shape {arr.shape}")
+    return arr
+
+
+@lru_cache(maxsize=256)
+def _binomials(n: int) -> np.ndarray:
+    return comb(n, np.arange(n + 1), exact=False)
+
+
+def basis_matrix(n: int, s: np.ndarray) -> np.ndarray:
+    """Bernstein basis ``b_{i,n}(s_k)`` as an ``(m, n + 1)`` matrix (eq. 2.1).
+
+    ``evaluate(cpts, s) == basis_matrix(n, s) @ cpts``. Computed with powers,
+    which is accurate for the degrees used here (n <= 60); use
+    :func:`de_casteljau` for a single very high-degree evaluation.
+    """
+    s = np.atleast_1d(np.asarray(s, dtype=float))
+    i = np.arange(n + 1)
+    with np.errstate(invalid="ignore"):
+        # 0 ** 0 == 1 in numpy, which is what the end points need.
+        return _binomials(n) * s[:, None] ** i * (1.0 - s[:, None]) ** (n - i)
+
+
+def evaluate(cpts: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Curve points ``(m, dim)`` at normalised times ``s`` ``(m,)``."""
+    pts = _as_cpts(cpts)
+    return basis_matrix(pts.shape[0] - 1, s) @ pts
+
+
+def de_casteljau(cpts: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """De Casteljau's algorithm at one ``s`` (eq. 2.16).
+
+    Returns the point ``(dim,)`` and the control points ``(n + 1, dim)`` of the
+    left piece on ``[0, s]`` and of the right piece on ``[s, 1]``.
+    """
+    pts = _as_cpts(cpts).copy()
+    n_pts = pts.shape[0]
+    left = np.empty_like(pts)
+    right = np.empty_like(pts)
+    left[0] = pts[0]
+    right[-1] = pts[-1]
+    for level in range(1, n_pts):  # loop over the degree, not over samples
+        pts = (1.0 - s) * pts[:-1] + s * pts[1:]
+        left[level] = pts[0]
+        right[n_pts - 1 - level] = pts[-1]
+    return pts[0], left, right
+
+
+def split(cpts: np.ndarray, s: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Control points of the two pieces of the curve cut at ``s``."""
+    _, left, right = de_casteljau(cpts, s)
+    return left, right
+
+
+@lru_cache(maxsize=256)
+def derivative_matrix(n: int) -> np.ndarray:
+    """``(n, n + 1)`` matrix D with ``derivative(P) == D @ P`` (per unit s, eq. 2.9)."""
+    d = np.zeros((n, n + 1))
+    idx = np.arange(n)
+    d[idx, idx] = -n
+    d[idx, idx + 1] = n
+    return d
+
+
+def derivative(cpts: np.ndarray, *, duration_s: float = 1.0) -> np.ndarray:
+    """Control points ``(n, dim)`` of dC/dt for ``t = s * duration_s`` (eq. 2.9)."""
+    pts = _as_cpts(cpts)
+    n = pts.shape[0] - 1
+    if n == 0:
+        return np.zeros((1, pts.shape[1]))
+    return derivative_matrix(n) @ pts / duration_s
+
+
+@lru_cache(maxsize=512)
+def elevation_matrix(n: int, m: int) -> np.ndarray:
+    """``(m + 1, n + 1)`` matrix E with ``elevate(P, m) == E @ P`` (eq. 2.13).
+
+    ``E[k, i] = comb(n, i) comb(m - n, k - i) / comb(m, k)``.
+    """
+    if m < n:
+        raise ValueError(f"cannot elevate a degree {n} BP to lower degree {m}")
+    k = np.arange(m + 1)[:, None]
+    i = np.arange(n + 1)[None, :]
+    e = comb(n, i) * comb(m - n, k - i) / comb(m, k)
+    e[(k - i < 0) | (k - i > m - n)] = 0.0
+    e.setflags(write=False)
+    return e
+
+
+def elevate(cpts: np.ndarray, degree: int) -> np.ndarray:
+    """Control points ``(degree + 1, dim)`` of the same curve at a higher degree."""
+    pts = _as_cpts(cpts)
+    return elevation_matrix(pts.shape[0] - 1, degree) @ pts
+
+
+@lru_cache(maxsize=256)
+def product_matrices(n: int, m: int) -> np.ndarray:
+    """Tensor T ``(n + m + 1, n + 1, m + 1)`` with ``(P Q)_k = sum_ij T[k,i,j] P_i Q_j`` (eq. 2.14)."""
+    t = np.zeros((n + m + 1, n + 1, m + 1))
+    i = np.arange(n + 1)[:, None]
+    j = np.arange(m + 1)[None, :]
+    coef = comb(n, i) * comb(m, j) / comb(n + m, i + j)
+    ii, jj = np.broadcast_arrays(i, j)
+    t[(ii + jj).ravel(), ii.ravel(), jj.ravel()] = coef.ravel()
+    t.setflags(write=False)
+    return t
+
+
+def product(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Control points of the product of two scalar BPs, or of the component-wise products.
+
+    ``p`` is ``(n + 1, dim)`` and ``q`` is ``(m + 1, dim)``; the result is
+    ``(n + m + 1, dim)`` (eq. 2.14).
+    """
+    a = _as_cpts(p)
+    b = _as_cpts(q)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"product needs equal dimensions, got {a.shape[1]} and {b.shape[1]}")
+    t = product_matrices(a.shape[0] - 1, b.shape[0] - 1)
+    return np.einsum("kij,id,jd->kd", t, a, b)
+
+
+def bounds(cpts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Convex-hull bounds ``(lower, upper)`` per dimension, valid for every s in [0, 1]."""
+    pts = _as_cpts(cpts)
+    return pts.min(axis=0), pts.max(axis=0)

@@ -1,0 +1,77 @@
+"""A planar BP trajectory in physical time: position, velocity, acceleration, heading."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner import bernstein
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Degree-n planar BP on ``[0, duration_s]``; ``cpts`` is ``(n + 1, 2)`` metres (x east, y north)."""
+
+    cpts: np.ndarray
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        pts = np.array(self.cpts, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+            raise ValueError(f"trajectory needs (n + 1, 2) control points with n >= 1, got {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise ValueError("trajectory control points must be finite")
+        if not (np.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"trajectory duration must be > 0 s, got {self.duration_s}")
+        pts.setflags(write=False)
+        object.__setattr__(self, "cpts", pts)
+
+    @property
+    def degree(self) -> int:
+        return self.cpts.shape[0] - 1
+
+    def _s(self, t_s: np.ndarray) -> np.ndarray:
+        return np.clip(np.atleast_1d(np.asarray(t_s, dtype=float)) / self.duration_s, 0.0, 1.0)
+
+    def position(self, t_s: np.ndarray) -> np.ndarray:
+        """Positions ``(m, 2)`` in metres at times ``t_s`` ``(m,)`` (clamped to the interval)."""
+        return bernstein.evaluate(self.cpts, self._s(t_s))
+
+    def velocity(self, t_s: np.ndarray) -> np.ndarray:
+        """Velocities ``(m, 2)`` in m/s."""
+        d1 = bernstein.derivative(self.cpts, duration_s=self.duration_s)
+        return bernstein.evaluate(d1, self._s(t_s))
+
+    def acceleration(self, t_s: np.ndarray) -> np.ndarray:
+        """Accelerations ``(m, 2)`` in m/s^2 (zero for a degree-1 curve)."""
+        d1 = bernstein.derivative(self.cpts, duration_s=self.duration_s)
+        d2 = bernstein.derivative(d1, duration_s=self.duration_s)
+        return bernstein.evaluate(d2, self._s(t_s))
+
+    def heading_psi(self, t_s: np.ndarray) -> np.ndarray:
+        """Heading psi ``(m,)`` in radians, counter-clockwise from +x (thesis eq. 3.1)."""
+        vel = self.velocity(t_s)
+        return np.arctan2(vel[:, 1], vel[:, 0])
+
+    def turn_rate(self, t_s: np.ndarray) -> np.ndarray:
+        """Turn rate omega ``(m,)`` in rad/s (eq. 3.6); 0 where the speed is 0."""
+        vel = self.velocity(t_s)
+        acc = self.acceleration(t_s)
+        v2 = np.einsum("md,md->m", vel, vel)
+        cross = vel[:, 0] * acc[:, 1] - acc[:, 0] * vel[:, 1]
+        return np.divide(cross, v2, out=np.zeros_like(cross), where=v2 > 1e-12)
+
+    def speed(self, t_s: np.ndarray) -> np.ndarray:
+        """Speed ``(m,)`` in m/s."""
+        return np.linalg.norm(self.velocity(t_s), axis=1)
+
+
+def compass_heading_deg(psi_rad: np.ndarray) -> np.ndarray:
+    """Compass heading in degrees clockwise from north, in [0, 360), from psi (DESIGN.md frames)."""
+    return np.mod(90.0 - np.degrees(psi_rad), 360.0)
+
+
+def psi_from_compass(heading_deg: float) -> float:
+    """psi in radians from a compass heading in degrees: ``psi = radians(90 - heading_deg)``."""
+    return float(np.radians(90.0 - heading_deg))
