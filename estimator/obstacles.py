@@ -1,0 +1,203 @@
+"""Circle and convex-polygon obstacles: containment, free mask, line-of-sight blocking.
+
+DESIGN.md "Grid" (obstacle nodes are blocked) and "Sensor" (obstacles block
+sight). Loops run over obstacles and polygon edges only, never over points or
+cells: every test is broadcast over the point arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.errors import ObstacleError
+from estimator.grid import Grid
+
+# Relative slack for boundary tests: a point on an obstacle boundary counts as inside.
+_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Obstacles in the mission frame, metres.
+
+    ``circles`` is ``(k, 3)`` rows ``[cx, cy, r]`` with ``r > 0``; ``polygons`` a
+    tuple of ``(v, 2)`` convex vertex arrays (``v >= 3``). The constructor
+    copies its inputs, normalises every polygon to counter-clockwise order and
+    rejects non-convex, self-intersecting or degenerate (zero-area, repeated
+    vertex) polygons with an ObstacleError naming the polygon and the reason.
+    """
+
+    circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    polygons: tuple[np.ndarray, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "circles", _check_circles(self.circles))
+        object.__setattr__(self, "polygons", _check_polygons(self.polygons))
+
+    @classmethod
+    def none(cls) -> Obstacles:
+        """An empty obstacle set."""
+        return cls()
+
+    @property
+    def empty(self) -> bool:
+        """True when there is no obstacle at all."""
+        return self.circles.shape[0] == 0 and not self.polygons
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """True ``(...)`` where points ``xy (..., 2)`` are inside any obstacle (boundary inside)."""
+        pts = _as_points(xy, "xy")
+        inside = np.zeros(pts.shape[:-1], dtype=bool)
+        for cx, cy, r in self.circles:
+            d2 = (pts[..., 0] - cx) ** 2 + (pts[..., 1] - cy) ** 2
+            inside |= d2 <= r * r * (1.0 + _EPS)
+        for poly in self.polygons:
+            inside |= _in_convex(pts, poly)
+        return inside
+
+    def free_mask(self, grid: Grid) -> np.ndarray:
+        """Bool ``(n, n)``: True where a grid node is not inside any obstacle."""
+        return ~self.contains(grid.cells_xy).reshape(grid.shape)
+
+    def blocks(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Bool ``(m, c)``: True where the segment from ``a[i]`` to ``b[j]`` meets any obstacle.
+
+        ``a`` is ``(m, 2)`` (vehicle positions), ``b`` is ``(c, 2)`` (cells).
+        Touching an obstacle boundary counts as blocked, so a cell inside or on
+        an obstacle is always blocked (DESIGN.md "Sensor": obstacles block
+        sight). Circles: closest point of the segment to the centre; polygons:
+        Cyrus-Beck clipping of the segment against the edge half-planes.
+        """
+        pa = _as_points(a, "a").reshape(-1, 2)
+        pb = _as_points(b, "b").reshape(-1, 2)
+        out = np.zeros((pa.shape[0], pb.shape[0]), dtype=bool)
+        if self.empty:
+            return out
+        d = pb[None, :, :] - pa[:, None, :]  # (m, c, 2) segment directions
+        dd = np.einsum("mck,mck->mc", d, d)
+        for cx, cy, r in self.circles:
+            out |= _segment_hits_disc(pa, d, dd, cx, cy, r)
+        for poly in self.polygons:
+            out |= _segment_hits_convex(pa, d, poly)
+        return out
+
+
+def _segment_hits_disc(
+    pa: np.ndarray, d: np.ndarray, dd: np.ndarray, cx: float, cy: float, r: float
+) -> np.ndarray:
+    """Segments ``pa[i] + t d[i, j]``, t in [0, 1], within ``r`` of ``(cx, cy)``: ``(m, c)``."""
+    ac = np.array([cx, cy]) - pa  # (m, 2)
+    proj = np.einsum("mk,mck->mc", ac, d)
+    t = np.divide(proj, dd, out=np.zeros_like(proj), where=dd > 0.0)
+    np.clip(t, 0.0, 1.0, out=t)
+    ex = pa[:, None, 0] + t * d[..., 0] - cx
+    ey = pa[:, None, 1] + t * d[..., 1] - cy
+    return ex * ex + ey * ey <= r * r * (1.0 + _EPS)
+
+
+def _segment_hits_convex(pa: np.ndarray, d: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Segments ``pa[i] + t d[i, j]``, t in [0, 1], meeting the CCW convex ``poly``: ``(m, c)``.
+
+    Inside the polygon means ``n_k . (p - v_k) >= 0`` for every edge k with the
+    inward normal ``n_k``; each edge narrows the admissible t interval.
+    """
+    m, c = d.shape[:2]
+    t_lo = np.zeros((m, c))
+    t_hi = np.ones((m, c))
+    feasible = np.ones((m, c), dtype=bool)
+    scale = _poly_scale(poly)
+    for v0, v1 in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        edge = v1 - v0
+        normal = np.array([-edge[1], edge[0]])  # inward for CCW order
+        num = (pa - v0) @ normal + _EPS * scale * np.hypot(*edge)  # (m,), >= 0 when a is inside
+        den = d @ normal  # (m, c)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_edge = -num[:, None] / den
+        pos = den > 0.0
+        neg = den < 0.0
+        np.maximum(t_lo, np.where(pos, t_edge, -np.inf), out=t_lo)
+        np.minimum(t_hi, np.where(neg, t_edge, np.inf), out=t_hi)
+        feasible &= ~((den == 0.0) & (num[:, None] < 0.0))
+    return feasible & (t_lo <= t_hi)
+
+
+def _in_convex(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """True ``(...)`` for points inside or on the CCW convex ``poly``."""
+    inside = np.ones(pts.shape[:-1], dtype=bool)
+    scale = _poly_scale(poly)
+    for v0, v1 in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        ex, ey = v1 - v0
+        cross = ex * (pts[..., 1] - v0[1]) - ey * (pts[..., 0] - v0[0])
+        inside &= cross >= -_EPS * scale * np.hypot(ex, ey)
+    return inside
+
+
+def _poly_scale(poly: np.ndarray) -> float:
+    return float(np.max(np.abs(poly))) + 1.0
+
+
+def _as_points(xy: np.ndarray, name: str) -> np.ndarray:
+    pts = np.asarray(xy, dtype=float)
+    if pts.ndim == 0 or pts.shape[-1] != 2:
+        raise ObstacleError(f"{name} must have shape (..., 2), got {pts.shape}")
+    return pts
+
+
+def _check_circles(circles: np.ndarray) -> np.ndarray:
+    try:
+        arr = np.array(circles, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ObstacleError(f"circles must be numbers in rows [cx, cy, r]: {exc}") from None
+    if arr.size == 0:
+        arr = np.zeros((0, 3))
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ObstacleError(f"circles must have shape (k, 3) rows [cx, cy, r], got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ObstacleError("circle centres and radii must be finite numbers")
+    bad = np.flatnonzero(arr[:, 2] <= 0.0)
+    if bad.size:
+        raise ObstacleError(f"circle {bad[0]} radius must be > 0 m, got {arr[bad[0], 2]}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _check_polygons(polygons: Iterable[np.ndarray]) -> tuple[np.ndarray, ...]:
+    if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
+        raise ObstacleError("polygons must be a sequence of (v, 2) arrays, got one 2-D array")
+    return tuple(_check_polygon(p, k) for k, p in enumerate(polygons))
+
+
+def _check_polygon(poly: np.ndarray, k: int) -> np.ndarray:
+    try:
+        pts = np.array(poly, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ObstacleError(f"polygon {k} vertices must be numbers: {exc}") from None
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
+        raise ObstacleError(f"polygon {k} must have shape (v, 2) with v >= 3, got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ObstacleError(f"polygon {k} vertices must be finite numbers")
+    edges = np.roll(pts, -1, axis=0) - pts
+    lengths = np.hypot(edges[:, 0], edges[:, 1])
+    scale = _poly_scale(pts)
+    if np.any(lengths <= _EPS * scale):
+        raise ObstacleError(f"polygon {k} is degenerate: vertex {int(np.argmin(lengths))} is repeated")
+    area2 = float(np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]))
+    if abs(area2) <= _EPS * scale * scale:
+        raise ObstacleError(f"polygon {k} is degenerate: zero area")
+    if area2 < 0.0:
+        pts = pts[::-1].copy()
+        edges = np.roll(pts, -1, axis=0) - pts
+    nxt = np.roll(edges, -1, axis=0)
+    cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
+    dot = np.einsum("vk,vk->v", edges, nxt)
+    turning = np.arctan2(cross, dot)
+    tol = 1e-9
+    if np.any(cross < -tol * scale * scale) or abs(float(np.sum(turning)) - 2.0 * np.pi) > 1e-6:
+        raise ObstacleError(
+            f"polygon {k} must be convex and simple (vertices in order around the boundary)"
+        )
+    pts.setflags(write=False)
+    return pts
