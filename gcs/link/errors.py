@@ -1,0 +1,99 @@
+"""The one exception hierarchy of ``gcs.link`` (DESIGN.md "The link to a vehicle").
+
+::
+
+    LinkError                   anything the link layer refuses or cannot do
+    ├── ConnectionLost          the transport failed, or no heartbeat within the timeout
+    ├── CommandDenied           a COMMAND_ACK with a negative MAV_RESULT
+    ├── CommandTimeout          no (final) COMMAND_ACK after every retry
+    ├── ModeChangeRejected      the vehicle refused or ignored a mode change
+    ├── UnexpectedMode          the vehicle is in another mode than the one required
+    ├── MissionUploadError      the mission protocol ended in a negative MISSION_ACK or timed out
+    └── PreflightError          the vehicle is not in a state to start a flight
+
+Bad arguments (a malformed connection string, a rate <= 0) raise ``ValueError``
+with the expected and the actual value, because they are caller bugs, not link events.
+"""
+
+from __future__ import annotations
+
+
+class LinkError(Exception):
+    """Base class of every error raised by ``gcs.link``."""
+
+
+class ConnectionLost(LinkError):
+    """The transport failed, or the vehicle's heartbeat was not heard in time."""
+
+
+class CommandDenied(LinkError):
+    """The vehicle answered a COMMAND_LONG with a negative result.
+
+    ``command`` is the MAV_CMD number, ``result`` the MAV_RESULT number.
+    """
+
+    def __init__(self, command: int, result: int, *, name: str | None = None) -> None:
+        self.command = command
+        self.result = result
+        label = name or f"command {command}"
+        super().__init__(f"{label} denied by the vehicle: {mav_result_name(result)} ({result})")
+
+
+class CommandTimeout(LinkError):
+    """No COMMAND_ACK (or no final one after IN_PROGRESS) arrived after every retry."""
+
+    def __init__(self, command: int, *, attempts: int, timeout_s: float, name: str | None = None) -> None:
+        self.command = command
+        self.attempts = attempts
+        label = name or f"command {command}"
+        super().__init__(
+            f"{label}: no COMMAND_ACK after {attempts} attempt(s) of {timeout_s:.2f} s each"
+        )
+
+
+class ModeChangeRejected(LinkError):
+    """The vehicle refused the mode change, or its heartbeat never showed the new mode."""
+
+    def __init__(self, mode: str, reason: str) -> None:
+        self.mode = mode
+        self.reason = reason
+        super().__init__(f"mode change to {mode} rejected: {reason}")
+
+
+class UnexpectedMode(LinkError):
+    """The vehicle is not in the mode an operation requires."""
+
+    def __init__(self, expected: str, actual: str) -> None:
+        self.expected = expected
+        self.actual = actual
+        super().__init__(f"vehicle in mode {actual}, expected {expected}")
+
+
+class MissionUploadError(LinkError):
+    """The mission upload failed; ``result`` is the MAV_MISSION_RESULT, or None on a timeout."""
+
+    def __init__(self, message: str, *, result: int | None = None) -> None:
+        self.result = result
+        super().__init__(message)
+
+
+class PreflightError(LinkError):
+    """The vehicle is not ready to fly (no position estimate, already flying in another mode...)."""
+
+
+_MAV_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+    7: "COMMAND_LONG_ONLY",
+    8: "COMMAND_INT_ONLY",
+}
+
+
+def mav_result_name(result: int) -> str:
+    """The MAV_RESULT enum name of ``result`` ("UNKNOWN" for values outside the enum)."""
+    return _MAV_RESULT_NAMES.get(result, "UNKNOWN")
