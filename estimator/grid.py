@@ -91,10 +91,8 @@ class Grid:
         pts = _points(xy)
         inside = self.contains(pts)
         safe = np.where(inside[..., None], pts, [self.x_min_m, self.y_min_m])
-        ix = np.rint((safe[..., 0] - self.x_min_m) / self.dx_m).astype(np.int64)
-        iy = np.rint((safe[..., 1] - self.y_min_m) / self.dy_m).astype(np.int64)
-        np.clip(ix, 0, self.n - 1, out=ix)
-        np.clip(iy, 0, self.n - 1, out=iy)
+        ix = np.clip(np.rint((safe[..., 0] - self.x_min_m) / self.dx_m), 0, self.n - 1).astype(np.int64)
+        iy = np.clip(np.rint((safe[..., 1] - self.y_min_m) / self.dy_m), 0, self.n - 1).astype(np.int64)
         return np.where(inside, iy * self.n + ix, -1)
 
     def check_values(self, values: np.ndarray, *, name: str = "values") -> np.ndarray:
