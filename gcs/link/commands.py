@@ -1,0 +1,139 @@
+"""COMMAND_LONG with retries and COMMAND_ACK matching; arming and mode changes on top of it.
+
+Every call either returns the accepting COMMAND_ACK or raises: a negative
+result is :class:`CommandDenied`, silence after every retry is
+:class:`CommandTimeout` (STYLE.md: nothing returns None for "timed out").
+Retries resend the same command with ``confirmation`` incremented, as the
+MAVLink command protocol asks; an IN_PROGRESS ack extends the wait.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from gcs.link.connection import VehicleLink
+from gcs.link.errors import CommandDenied, CommandTimeout, ModeChangeRejected
+from gcs.link.flavors import Flavor
+
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_MISSION_START = 300
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+
+_COMMAND_NAMES = {
+    MAV_CMD_NAV_TAKEOFF: "MAV_CMD_NAV_TAKEOFF",
+    MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE",
+    MAV_CMD_MISSION_START: "MAV_CMD_MISSION_START",
+    MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
+    MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL",
+}
+
+
+def command_name(command: int) -> str:
+    return _COMMAND_NAMES.get(command, f"MAV_CMD {command}")
+
+
+def send_command_long(
+    link: VehicleLink,
+    command: int,
+    params: tuple[float, ...] = (),
+    *,
+    timeout_s: float = 1.0,
+    retries: int = 3,
+    in_progress_timeout_s: float = 10.0,
+) -> Any:
+    """Send COMMAND_LONG ``command`` with up to 7 ``params``; return the ACCEPTED COMMAND_ACK.
+
+    Waits ``timeout_s`` per attempt, ``retries`` attempts in all. Raises
+    :class:`CommandDenied` (any result but ACCEPTED/IN_PROGRESS) or :class:`CommandTimeout`.
+    """
+    if len(params) > 7:
+        raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+    if retries < 1:
+        raise ValueError(f"retries must be >= 1, got {retries}")
+    full = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
+    target_sys, target_comp = link.target_system, link.target_component
+    name = command_name(command)
+
+    def is_ack(msg: Any) -> bool:
+        return (
+            msg.get_type() == "COMMAND_ACK"
+            and msg.command == command
+            and msg.get_srcSystem() == target_sys
+            and getattr(msg, "target_system", 0) in (0, link.mav.srcSystem)
+        )
+
+    with link.expect(is_ack) as acks:
+        for attempt in range(retries):
+            link.send(link.mav.command_long_encode(target_sys, target_comp, command, attempt, *full))
+            deadline = time.monotonic() + timeout_s
+            while True:
+                ack = acks.get(deadline - time.monotonic())
+                if ack is None:
+                    break
+                if ack.result == MAV_RESULT_ACCEPTED:
+                    return ack
+                if ack.result == MAV_RESULT_IN_PROGRESS:
+                    deadline = time.monotonic() + in_progress_timeout_s
+                    continue
+                raise CommandDenied(command, ack.result, name=name)
+    raise CommandTimeout(command, attempts=retries, timeout_s=timeout_s, name=name)
+
+
+def arm(link: VehicleLink, *, timeout_s: float = 1.0, retries: int = 3) -> Any:
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1; waits for the heartbeat to show armed."""
+    ack = send_command_long(link, MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout_s=timeout_s, retries=retries)
+    if link.telemetry.wait_for(lambda s: s.armed, timeout_s=3.0) is None:
+        raise CommandTimeout(MAV_CMD_COMPONENT_ARM_DISARM, attempts=1, timeout_s=3.0, name="arm (heartbeat still disarmed)")
+    return ack
+
+
+def disarm(link: VehicleLink, *, timeout_s: float = 1.0, retries: int = 3) -> Any:
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 0."""
+    return send_command_long(link, MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), timeout_s=timeout_s, retries=retries)
+
+
+def set_mode(
+    link: VehicleLink,
+    mode: str,
+    *,
+    flavor: Flavor | None = None,
+    timeout_s: float = 1.0,
+    retries: int = 3,
+    confirm_timeout_s: float = 3.0,
+) -> None:
+    """MAV_CMD_DO_SET_MODE to ``mode`` (a flavour mode name), then wait for a heartbeat in it.
+
+    Raises :class:`ModeChangeRejected` on a negative ack, no ack, or a heartbeat
+    that never shows the mode within ``confirm_timeout_s``.
+    """
+    flavor = flavor or link.flavor
+    base, custom, sub = flavor.encode_mode(mode)
+    try:
+        send_command_long(link, MAV_CMD_DO_SET_MODE, (base, custom, sub), timeout_s=timeout_s, retries=retries)
+    except (CommandDenied, CommandTimeout) as exc:
+        raise ModeChangeRejected(mode, str(exc)) from exc
+    wanted = mode.upper()
+    if link.telemetry.wait_for(lambda s: s.mode == wanted, timeout_s=confirm_timeout_s) is None:
+        raise ModeChangeRejected(
+            mode, f"acknowledged, but the heartbeat still shows {link.state.mode} after {confirm_timeout_s:.1f} s"
+        )
+
+
+def takeoff(link: VehicleLink, *, altitude_m: float, timeout_s: float = 1.0, retries: int = 3) -> Any:
+    """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home (param7), ArduPilot GUIDED style."""
+    return send_command_long(
+        link, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, altitude_m),
+        timeout_s=timeout_s, retries=retries,
+    )
+
+
+def set_message_interval(link: VehicleLink, message_id: int, *, rate_hz: float) -> Any:
+    """MAV_CMD_SET_MESSAGE_INTERVAL: ask for ``message_id`` at ``rate_hz``."""
+    if rate_hz <= 0:
+        raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+    return send_command_long(link, MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, 1e6 / rate_hz))
