@@ -73,11 +73,23 @@ class Obstacles:
         """
         pa = _as_points(a, "a").reshape(-1, 2)
         pb = _as_points(b, "b").reshape(-1, 2)
-        out = np.zeros((pa.shape[0], pb.shape[0]), dtype=bool)
+        return self._segments_blocked(pa[:, None, :], pb[None, :, :])
+
+    def blocks_pairs(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Bool ``(p,)``: :meth:`blocks` for matched segments ``a[k] -> b[k]``, each ``(p, 2)``."""
+        pa = _as_points(a, "a")
+        pb = _as_points(b, "b")
+        if pa.ndim != 2 or pa.shape != pb.shape:
+            raise ObstacleError(f"a and b must both be (p, 2) arrays, got {pa.shape} and {pb.shape}")
+        return self._segments_blocked(pa, pb)
+
+    def _segments_blocked(self, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+        """Segments from ``pa`` to ``pb`` (broadcastable ``(..., 2)``) meeting any obstacle."""
+        d = pb - pa
+        out = np.zeros(d.shape[:-1], dtype=bool)
         if self.empty:
             return out
-        d = pb[None, :, :] - pa[:, None, :]  # (m, c, 2) segment directions
-        dd = np.einsum("mck,mck->mc", d, d)
+        dd = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
         for cx, cy, r in self.circles:
             out |= _segment_hits_disc(pa, d, dd, cx, cy, r)
         for poly in self.polygons:
@@ -88,39 +100,39 @@ class Obstacles:
 def _segment_hits_disc(
     pa: np.ndarray, d: np.ndarray, dd: np.ndarray, cx: float, cy: float, r: float
 ) -> np.ndarray:
-    """Segments ``pa[i] + t d[i, j]``, t in [0, 1], within ``r`` of ``(cx, cy)``: ``(m, c)``."""
-    ac = np.array([cx, cy]) - pa  # (m, 2)
-    proj = np.einsum("mk,mck->mc", ac, d)
-    t = np.divide(proj, dd, out=np.zeros_like(proj), where=dd > 0.0)
+    """Segments ``pa + t d``, t in [0, 1], passing within ``r`` of ``(cx, cy)``."""
+    acx = cx - pa[..., 0]
+    acy = cy - pa[..., 1]
+    proj = acx * d[..., 0] + acy * d[..., 1]
+    t = np.divide(proj, dd, out=np.zeros(np.broadcast(proj, dd).shape), where=dd > 0.0)
     np.clip(t, 0.0, 1.0, out=t)
-    ex = pa[:, None, 0] + t * d[..., 0] - cx
-    ey = pa[:, None, 1] + t * d[..., 1] - cy
+    ex = t * d[..., 0] - acx
+    ey = t * d[..., 1] - acy
     return ex * ex + ey * ey <= r * r * (1.0 + _EPS)
 
 
 def _segment_hits_convex(pa: np.ndarray, d: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Segments ``pa[i] + t d[i, j]``, t in [0, 1], meeting the CCW convex ``poly``: ``(m, c)``.
+    """Segments ``pa + t d``, t in [0, 1], meeting the CCW convex ``poly``.
 
     Inside the polygon means ``n_k . (p - v_k) >= 0`` for every edge k with the
     inward normal ``n_k``; each edge narrows the admissible t interval.
     """
-    m, c = d.shape[:2]
-    t_lo = np.zeros((m, c))
-    t_hi = np.ones((m, c))
-    feasible = np.ones((m, c), dtype=bool)
+    shape = d.shape[:-1]
+    t_lo = np.zeros(shape)
+    t_hi = np.ones(shape)
+    feasible = np.ones(shape, dtype=bool)
     scale = _poly_scale(poly)
     for v0, v1 in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-        edge = v1 - v0
-        normal = np.array([-edge[1], edge[0]])  # inward for CCW order
-        num = (pa - v0) @ normal + _EPS * scale * np.hypot(*edge)  # (m,), >= 0 when a is inside
-        den = d @ normal  # (m, c)
+        ex, ey = v1 - v0
+        nx, ny = -ey, ex  # inward normal for CCW order
+        # >= 0 when the segment start is inside this edge's half-plane (with boundary slack)
+        num = (pa[..., 0] - v0[0]) * nx + (pa[..., 1] - v0[1]) * ny + _EPS * scale * np.hypot(ex, ey)
+        den = d[..., 0] * nx + d[..., 1] * ny
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_edge = -num[:, None] / den
-        pos = den > 0.0
-        neg = den < 0.0
-        np.maximum(t_lo, np.where(pos, t_edge, -np.inf), out=t_lo)
-        np.minimum(t_hi, np.where(neg, t_edge, np.inf), out=t_hi)
-        feasible &= ~((den == 0.0) & (num[:, None] < 0.0))
+            t_edge = -num / den
+        np.maximum(t_lo, np.where(den > 0.0, t_edge, -np.inf), out=t_lo)
+        np.minimum(t_hi, np.where(den < 0.0, t_edge, np.inf), out=t_hi)
+        feasible &= ~((den == 0.0) & (num < 0.0))
     return feasible & (t_lo <= t_hi)
 
 
