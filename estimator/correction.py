@@ -22,11 +22,37 @@ from estimator.sensor import SensorModel
 
 @dataclass(frozen=True)
 class Footprint:
-    """Cells in view of one pose: flat indices ``cells (v,)`` with their ``p_d (v,)``, ``p_f (v,)``."""
+    """Cells in view of one pose: flat indices ``cells (v,)``, sensor rate ``rate (v,)`` (> 0)
+    and the model's ``p_d (v,)``, ``p_f (v,)``."""
 
     cells: np.ndarray
+    rate: np.ndarray
     p_d: np.ndarray
     p_f: np.ndarray
+
+    def with_model(
+        self, *, false_alarm_ratio: float, p_detect: float | None = None, p_false: float | None = None
+    ) -> Footprint:
+        """The same cells under another detection model (see :func:`detection_model`)."""
+        p_d, p_f = detection_model(
+            self.rate, false_alarm_ratio=false_alarm_ratio, p_detect=p_detect, p_false=p_false
+        )
+        return Footprint(cells=self.cells, rate=self.rate, p_d=p_d, p_f=p_f)
+
+
+def detection_model(
+    rate: np.ndarray, *, false_alarm_ratio: float, p_detect: float | None = None, p_false: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(p_d, p_f)`` ``(v,)`` for cells in view with sensor rate ``rate (v,)``.
+
+    ``p_D = r`` unless the constant ``p_detect`` is given; ``p_F`` is the
+    constant ``p_false`` if given, else ``false_alarm_ratio * p_D`` (thesis 4.1.1).
+    """
+    p_detect = check_probability(p_detect, "p_detect")
+    p_false = check_probability(p_false, "p_false")
+    p_d = np.full(rate.shape, p_detect) if p_detect is not None else rate
+    p_f = np.full(rate.shape, p_false) if p_false is not None else false_alarm_ratio * p_d
+    return p_d, p_f
 
 
 def check_probability(value: float | None, name: str) -> float | None:
@@ -69,13 +95,12 @@ def footprints(
     if not obstacles.empty and np.any(keep):
         keep[keep] = ~obstacles.blocks_pairs(u[i[keep]], np.asarray(cells_xy)[j[keep]])
     i, j, r = i[keep], j[keep], r[keep]
-    p_d = np.full(r.shape, p_detect) if p_detect is not None else r
-    p_f = np.full(r.shape, p_false) if p_false is not None else sensor.false_alarm_ratio * p_d
+    p_d, p_f = detection_model(
+        r, false_alarm_ratio=sensor.false_alarm_ratio, p_detect=p_detect, p_false=p_false
+    )
     bounds = np.searchsorted(i, np.arange(1, u.shape[0]))  # i is sorted (row-major nonzero)
-    return [
-        Footprint(cells=c, p_d=d, p_f=f)
-        for c, d, f in zip(np.split(j, bounds), np.split(p_d, bounds), np.split(p_f, bounds), strict=True)
-    ]
+    parts = (np.split(a, bounds) for a in (j, r, p_d, p_f))
+    return [Footprint(cells=c, rate=q, p_d=d, p_f=f) for c, q, d, f in zip(*parts, strict=True)]
 
 
 def bayes_update(prior: np.ndarray, y: np.ndarray, p_d: np.ndarray, p_f: np.ndarray) -> np.ndarray:
