@@ -9,7 +9,8 @@
     ├── ModeChangeRejected      the vehicle refused or ignored a mode change
     ├── UnexpectedMode          the vehicle is in another mode than the one required
     ├── MissionUploadError      the mission protocol ended in a negative MISSION_ACK or timed out
-    └── PreflightError          the vehicle is not in a state to start a flight
+    ├── PreflightError          the vehicle is not in a state to start a flight
+    └── PhaseTimeout            a flight phase (climb, go to start) did not complete in time
 
 Bad arguments (a malformed connection string, a rate <= 0) raise ``ValueError``
 with the expected and the actual value, because they are caller bugs, not link events.
@@ -97,3 +98,12 @@ _MAV_RESULT_NAMES = {
 def mav_result_name(result: int) -> str:
     """The MAV_RESULT enum name of ``result`` ("UNKNOWN" for values outside the enum)."""
     return _MAV_RESULT_NAMES.get(result, "UNKNOWN")
+
+
+class PhaseTimeout(LinkError):
+    """A flight phase did not reach its goal in time (``phase``, ``timeout_s``)."""
+
+    def __init__(self, phase: str, timeout_s: float, detail: str) -> None:
+        self.phase = phase
+        self.timeout_s = timeout_s
+        super().__init__(f"{phase} not done after {timeout_s:.1f} s: {detail}")

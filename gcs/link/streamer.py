@@ -96,6 +96,7 @@ class SetpointStreamer:
         rate_hz: float = 20.0,
         on_tick: TickCallback | None = None,
         record_send_times: bool = False,
+        heartbeat_timeout_s: float | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and 2.0 < rate_hz <= 200.0):
             raise ValueError(f"rate_hz must be in (2, 200] (PX4 leaves OFFBOARD below 2 Hz), got {rate_hz}")
@@ -103,6 +104,7 @@ class SetpointStreamer:
         self._encoder = encoder
         self.rate_hz = float(rate_hz)
         self._on_tick = on_tick
+        self.heartbeat_timeout_s = link.heartbeat_timeout_s if heartbeat_timeout_s is None else heartbeat_timeout_s
         self._lock = threading.Lock()
         self._source: SetpointSource | None = None
         self._source_t0 = 0.0
@@ -198,8 +200,8 @@ class SetpointStreamer:
         with self._lock:
             source, t_src0, expected = self._source, self._source_t0, self._expected
         state = self._link.state
-        if self._link.heartbeat_lost:
-            self._finish("heartbeat_lost", f"no vehicle heartbeat for more than {self._link.heartbeat_timeout_s:.1f} s")
+        if self._link.heartbeat_lost or state.heartbeat_age_s() > self.heartbeat_timeout_s:
+            self._finish("heartbeat_lost", f"no vehicle heartbeat for more than {self.heartbeat_timeout_s:.1f} s")
             return False
         if expected is not None and state.mode not in expected:
             self._finish("mode_changed", f"vehicle switched to {state.mode} (expected {'/'.join(sorted(expected))})")

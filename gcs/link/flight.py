@@ -1,0 +1,505 @@
+"""Fly a BP on a vehicle: ``Flight`` and ``fly_plan`` (DESIGN.md "The link to a vehicle").
+
+Sequence: wait for the vehicle's heartbeat and detect the flavour; preflight
+(a position estimate, not already armed); take off to the mission altitude
+(the flavour's way, see :mod:`gcs.link.flavors`); go to the plan's start point
+facing its start heading (within ``start_tolerance_m`` and
+``start_yaw_tolerance_deg``, nearly stopped); stream the plan (or, with
+``mission_upload``, fly it as an AUTO mission of sampled waypoints); end in
+the flavour's hold mode at the last point. Faults are handled as
+:class:`FailurePolicy` states, in one place (:meth:`Flight._handle_interrupt`).
+
+``Flight.abort()`` and ``Flight.hold()`` may be called from any thread (the web
+service does): the running flight stops streaming within one poll (20 ms) and
+commands the policy's abort mode or hold.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.link import commands
+from gcs.link.connection import VehicleLink
+from gcs.link.errors import (
+    CommandDenied,
+    CommandTimeout,
+    ConnectionLost,
+    LinkError,
+    MissionUploadError,
+    ModeChangeRejected,
+    PhaseTimeout,
+    PreflightError,
+)
+from gcs.link.flavors import Flavor
+from gcs.link.mission_upload import (
+    mission_items,
+    sample_waypoints,
+    upload_mission,
+    wait_mission_progress,
+)
+from gcs.link.report import (
+    FailurePolicy,
+    FlightEvent,
+    FlightReport,
+    Outcome,
+    tracking_stats,
+    write_summary,
+)
+from gcs.link.setpoints import (
+    LocalTangentPlane,
+    SetpointEncoder,
+    hold_setpoint,
+    plan_setpoints,
+)
+from gcs.link.streamer import ConstantSource, PlanSource, SetpointStreamer
+from gcs.link.telemetry import VehicleState
+
+_POLL_S = 0.02
+
+
+@dataclass(frozen=True)
+class FlightProgress:
+    """``phase`` is one of connect, preflight, takeoff, goto_start, plan, mission, hold, done."""
+
+    phase: str
+    plan_time_s: float
+    duration_s: float
+
+
+ProgressCallback = Callable[[FlightProgress], None]
+
+
+class _Interrupted(Exception):
+    """Internal: a wait was cut short by a fault or the operator (never leaves this module)."""
+
+    def __init__(self, kind: str, detail: str) -> None:
+        self.kind = kind
+        self.detail = detail
+        super().__init__(f"{kind}: {detail}")
+
+
+class Flight:
+    """One flight of ``trajectory`` (a ``planner.trajectory.Trajectory``) at ``altitude_m``.
+
+    ``origin`` (an object with ``lat_deg``, ``lon_deg``, ``alt_m``, e.g. the mission's
+    ``frame.origin``) switches setpoints to SET_POSITION_TARGET_GLOBAL_INT and tracking
+    to GLOBAL_POSITION_INT projected into the mission frame. ``time_scale`` is plan
+    seconds per wall second (match the fake autopilot's).
+    """
+
+    def __init__(
+        self,
+        link: VehicleLink,
+        trajectory: Any,
+        *,
+        altitude_m: float,
+        origin: Any | None = None,
+        rate_hz: float = 20.0,
+        time_scale: float = 1.0,
+        policy: FailurePolicy | None = None,
+        progress: ProgressCallback | None = None,
+        summary_path: str | Path | None = None,
+        mission_upload: bool = False,
+        start_tolerance_m: float = 1.0,
+        start_yaw_tolerance_deg: float = 10.0,
+        altitude_tolerance_m: float = 0.5,
+        connect_timeout_s: float = 10.0,
+        phase_timeout_s: float = 120.0,
+    ) -> None:
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise ValueError(f"altitude_m must be > 0, got {altitude_m}")
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise ValueError(f"time_scale must be > 0, got {time_scale}")
+        self.link = link
+        self.trajectory = trajectory
+        self.altitude_m = float(altitude_m)
+        self.time_scale = float(time_scale)
+        self.policy = policy or FailurePolicy()
+        self._progress = progress
+        self.summary_path = Path(summary_path) if summary_path is not None else None
+        self.mission_upload = mission_upload
+        self.plane = (
+            LocalTangentPlane(lat_deg=origin.lat_deg, lon_deg=origin.lon_deg, alt_m=getattr(origin, "alt_m", 0.0))
+            if origin is not None else None
+        )
+        self.start_tolerance_m = start_tolerance_m
+        self.start_yaw_tolerance_rad = math.radians(start_yaw_tolerance_deg)
+        self.altitude_tolerance_m = altitude_tolerance_m
+        self.connect_timeout_s = connect_timeout_s
+        self.phase_timeout_s = phase_timeout_s
+        self.streamer = SetpointStreamer(
+            link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=rate_hz,
+            on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
+        )
+        self._events: list[FlightEvent] = []
+        self._lock = threading.Lock()
+        self._operator: str | None = None
+        self._t0 = time.monotonic()
+        self._phase = "connect"
+        self._expected_modes: frozenset[str] | None = None
+        self._plan_t0: float | None = None
+        self._plan_source: PlanSource | None = None
+        self._samples: list[tuple[float, float, float, float]] = []
+        self._last_mode: str | None = None
+        self._flavor: Flavor | None = None
+        self._stream_stopped_by_us = False
+
+    # operator controls (any thread) ----------------------------------------------
+    def abort(self) -> None:
+        """Stop the flight; the vehicle is commanded to the policy's ``on_abort`` mode."""
+        self._operator = self._operator or "aborted"
+
+    def hold(self) -> None:
+        """Stop the flight; the vehicle is commanded to hold where it is."""
+        self._operator = self._operator or "held"
+
+    @property
+    def events(self) -> tuple[FlightEvent, ...]:
+        with self._lock:
+            return tuple(self._events)
+
+    # the flight -------------------------------------------------------------------
+    def run(self) -> FlightReport:
+        """Fly; always returns a :class:`FlightReport` (never raises for a flight outcome)."""
+        self._t0 = time.monotonic()
+        unsub_link = self.link.on_event(lambda kind, detail: self._event(kind, detail))
+        unsub_tel = self.link.telemetry.subscribe(self._on_state)
+        outcome: Outcome = "completed"
+        message = "plan flown; vehicle holding at the last point"
+        try:
+            self._connect()
+            self._preflight()
+            self._takeoff()
+            self._goto_start()
+            if self.mission_upload:
+                self._fly_mission()
+            else:
+                self._fly_stream()
+            self._end_in_hold()
+        except _Interrupted as intr:
+            outcome, message = self._handle_interrupt(intr)
+        except (CommandDenied, CommandTimeout, ModeChangeRejected, MissionUploadError) as exc:
+            self._event("command_failed", str(exc))
+            outcome, message = "command_failed", f"{type(exc).__name__}: {exc}"
+            self._stop_stream()
+            self._command_mode_best_effort("hold")
+        except PhaseTimeout as exc:
+            self._event("timeout", str(exc))
+            outcome, message = "timeout", str(exc)
+            self._stop_stream()
+            self._command_mode_best_effort("hold")
+        except PreflightError as exc:
+            self._event("preflight_failed", str(exc))
+            outcome, message = "preflight_failed", str(exc)
+            self._stop_stream()
+        except (ConnectionLost, LinkError) as exc:
+            self._event("link_failed", str(exc))
+            outcome, message = "link_failed", f"{type(exc).__name__}: {exc}"
+            self._stop_stream()
+        finally:
+            self._stop_stream()
+            unsub_link()
+            unsub_tel()
+        self._set_phase("done")
+        report = self._report(outcome, message)
+        if self.summary_path is not None:
+            write_summary(report, self.summary_path)
+        return report
+
+    def _connect(self) -> None:
+        self._set_phase("connect")
+        state = self.link.wait_heartbeat(timeout_s=self.connect_timeout_s)
+        self._flavor = self.link.flavor
+        self._event("vehicle", f"{self._flavor.name} system {state.system_id} component {state.component_id}, mode {state.mode}")
+
+    def _preflight(self) -> None:
+        self._set_phase("preflight")
+        need_global = self.plane is not None
+
+        def ready(s: VehicleState) -> bool:
+            return s.position_ned_m is not None and (not need_global or s.lat_deg is not None)
+
+        if self.link.telemetry.wait_for(ready, timeout_s=self.connect_timeout_s) is None:
+            what = "LOCAL_POSITION_NED" + (" and GLOBAL_POSITION_INT" if need_global else "")
+            raise PreflightError(f"no position estimate: no {what} within {self.connect_timeout_s:.1f} s")
+        if self.link.state.armed:
+            raise PreflightError(f"vehicle already armed (mode {self.link.state.mode}): refusing to take over a flying vehicle")
+
+    def _takeoff(self) -> None:
+        flavor = self._require_flavor()
+        self._set_phase("takeoff")
+        state = self.link.state
+        pos = np.array(state.position_ned_m, dtype=float)
+        climb = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
+        if flavor.takeoff == "offboard_climb":
+            # PX4 accepts OFFBOARD only with a setpoint stream already flowing (> 2 Hz).
+            self.streamer.start(ConstantSource(climb), expected_modes=None)
+            self._wait(lambda s: self.streamer.sent >= 10, timeout_s=5.0, what="setpoint stream warm-up")
+            commands.set_mode(self.link, flavor.offboard_mode, flavor=flavor)
+            self._expect({flavor.offboard_mode})
+            commands.arm(self.link)
+            self._event("armed", f"in {flavor.offboard_mode}")
+        else:
+            commands.set_mode(self.link, flavor.offboard_mode, flavor=flavor)
+            self._expect({flavor.offboard_mode})
+            commands.arm(self.link)
+            self._event("armed", f"in {flavor.offboard_mode}")
+            commands.takeoff(self.link, altitude_m=self.altitude_m)
+            self._event("takeoff", f"MAV_CMD_NAV_TAKEOFF to {self.altitude_m:.1f} m")
+        self._wait(
+            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= self.altitude_tolerance_m,
+            timeout_s=self.phase_timeout_s / self.time_scale, what=f"climb to {self.altitude_m:.1f} m",
+        )
+        if not self.streamer.running:
+            self.streamer.start(ConstantSource(climb), expected_modes=self._expected_modes)
+        self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
+
+    def _goto_start(self) -> None:
+        self._set_phase("goto_start")
+        first = plan_setpoints(self.trajectory, np.array([0.0]), altitude_m=self.altitude_m)
+        target = first.position_ned_m[0]
+        yaw = float(first.yaw_rad[0])
+        self.streamer.switch(ConstantSource(hold_setpoint(target, yaw_rad=yaw)), expected_modes=self._expected_modes)
+
+        def at_start(s: VehicleState) -> bool:
+            if s.position_ned_m is None or s.velocity_ned_m_s is None or s.yaw_rad is None:
+                return False
+            err = np.asarray(s.position_ned_m) - target
+            yaw_err = abs(math.remainder(s.yaw_rad - yaw, 2 * math.pi))
+            return (
+                float(np.hypot(err[0], err[1])) <= self.start_tolerance_m
+                and abs(float(err[2])) <= self.altitude_tolerance_m
+                and yaw_err <= self.start_yaw_tolerance_rad
+                and float(np.linalg.norm(s.velocity_ned_m_s)) <= 0.5
+            )
+
+        self._wait(at_start, timeout_s=self.phase_timeout_s / self.time_scale, what="go to the start point")
+        self._event("at_start", f"within {self.start_tolerance_m} m and {math.degrees(self.start_yaw_tolerance_rad):.0f} deg")
+
+    def _fly_stream(self) -> None:
+        self._set_phase("plan")
+        source = PlanSource(self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale)
+        self._plan_source = source
+        self.streamer.switch(source, expected_modes=self._expected_modes)
+        self._plan_t0 = self.streamer.source_t0
+        self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}")
+        wall_s = source.duration_s / self.time_scale
+        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan")
+        self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
+
+    def _fly_mission(self) -> None:
+        flavor = self._require_flavor()
+        self._set_phase("mission")
+        _, waypoints = sample_waypoints(self.trajectory, tolerance_m=0.5)
+        items = mission_items(waypoints, altitude_m=self.altitude_m, plane=self.plane, home_item=flavor.mission_home_item)
+        upload_mission(self.link, items)
+        self._event("mission_uploaded", f"{len(items)} items")
+        # keep streaming until AUTO is confirmed: PX4 would fail-safe out of OFFBOARD otherwise
+        self._expect({flavor.offboard_mode, flavor.mission_mode})
+        self._plan_t0 = time.monotonic()
+        commands.set_mode(self.link, flavor.mission_mode, flavor=flavor)
+        self._stop_stream()
+        self._expect({flavor.mission_mode})
+        done = threading.Event()
+        waiter = threading.Thread(
+            target=lambda: done.set() if wait_mission_progress(self.link, last_seq=len(items) - 1, timeout_s=self.phase_timeout_s) else None,
+            daemon=True,
+        )
+        waiter.start()
+        self._wait(lambda s: done.is_set(), timeout_s=self.phase_timeout_s, what="fly the AUTO mission")
+        self._event("mission_finished", f"reached item {len(items) - 1}")
+
+    def _end_in_hold(self) -> None:
+        flavor = self._require_flavor()
+        self._set_phase("hold")
+        if self.streamer.running and self._plan_source is not None:
+            self.streamer.switch(ConstantSource(self._plan_source.final), expected_modes={flavor.offboard_mode, flavor.hold_mode})
+        self._expect(None)
+        commands.set_mode(self.link, flavor.hold_mode, flavor=flavor)
+        self._stop_stream()
+        self._event("holding", flavor.hold_mode)
+
+    # faults ----------------------------------------------------------------------------
+    def _handle_interrupt(self, intr: _Interrupted) -> tuple[Outcome, str]:
+        """The failure policy, applied (see :class:`FailurePolicy`)."""
+        self._stop_stream()
+        if intr.kind == "mode_changed":
+            self._event("mode_changed", intr.detail)
+            return "mode_changed", f"vehicle left the expected mode: {intr.detail}; streaming stopped, pilot in control"
+        if intr.kind == "heartbeat_lost":
+            self._event("heartbeat_lost", intr.detail)
+            mode = self.policy.on_heartbeat_loss
+            back = self._wait_link_return()
+            if back is None:
+                return "heartbeat_lost", f"{intr.detail}; link did not return within {self.policy.link_return_timeout_s:.0f} s"
+            self._event("link_regained", f"vehicle in {back.mode}")
+            commanded = self._command_mode_best_effort(mode)
+            return "heartbeat_lost", f"{intr.detail}; link returned, {commanded}"
+        if intr.kind in ("aborted", "held"):
+            self._event(intr.kind, "by the operator")
+            commanded = self._command_mode_best_effort(self.policy.on_abort if intr.kind == "aborted" else "hold")
+            return intr.kind, f"{intr.kind} by the operator; {commanded}"  # type: ignore[return-value]
+        self._event("stream_error", intr.detail)
+        commanded = self._command_mode_best_effort("hold")
+        return "link_failed", f"setpoint stream failed: {intr.detail}; {commanded}"
+
+    def _wait_link_return(self) -> VehicleState | None:
+        deadline = time.monotonic() + self.policy.link_return_timeout_s
+        while time.monotonic() < deadline and self._operator is None:
+            back = self.link.telemetry.wait_for(lambda s: s.heartbeat_age_s() < 1.5, timeout_s=0.1)
+            if back is not None:
+                return back
+        return None
+
+    def _command_mode_best_effort(self, which: str) -> str:
+        flavor = self._flavor
+        if flavor is None:
+            return "no vehicle to command"
+        mode = flavor.rtl_mode if which == "rtl" else flavor.hold_mode
+        try:
+            commands.set_mode(self.link, mode, flavor=flavor)
+        except LinkError as exc:
+            self._event("command_failed", f"{mode}: {exc}")
+            return f"commanding {mode} failed: {exc}"
+        self._event("commanded", mode)
+        return f"vehicle commanded to {mode}"
+
+    # waiting ---------------------------------------------------------------------------
+    def _wait(self, predicate: Callable[[VehicleState], bool], *, timeout_s: float, what: str) -> VehicleState:
+        """Poll ``predicate`` every 20 ms while checking for faults and the operator."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._operator is not None:
+                raise _Interrupted(self._operator, "operator request")
+            result = self.streamer.result
+            if result is not None and not self._stream_stopped_by_us:
+                raise _Interrupted(result.reason, result.detail)
+            state = self.link.state
+            if state.heartbeat_age_s() > self.policy.heartbeat_timeout_s:
+                raise _Interrupted("heartbeat_lost", f"no vehicle heartbeat for {state.heartbeat_age_s():.1f} s during {what}")
+            expected = self._expected_modes
+            if expected is not None and state.mode not in expected:
+                raise _Interrupted("mode_changed", f"vehicle switched to {state.mode} during {what} (expected {'/'.join(sorted(expected))})")
+            if predicate(state):
+                return state
+            if time.monotonic() >= deadline:
+                raise PhaseTimeout(what, timeout_s, self._describe(state))
+            time.sleep(_POLL_S)
+
+    def _stop_stream(self) -> None:
+        self._stream_stopped_by_us = True
+        self.streamer.stop()
+
+    def _expect(self, modes: set[str] | None) -> None:
+        self._expected_modes = None if modes is None else frozenset(m.upper() for m in modes)
+        self.streamer.expect_modes(self._expected_modes)
+
+    def _require_flavor(self) -> Flavor:
+        if self._flavor is None:
+            raise PreflightError("flavour unknown: no vehicle heartbeat")
+        return self._flavor
+
+    @staticmethod
+    def _describe(s: VehicleState) -> str:
+        pos = "unknown" if s.position_ned_m is None else np.array2string(np.asarray(s.position_ned_m), precision=2)
+        return f"vehicle at NED {pos}, mode {s.mode}, armed {s.armed}"
+
+    # bookkeeping (reader / streamer threads) ---------------------------------------------
+    def _event(self, kind: str, detail: str) -> None:
+        with self._lock:
+            self._events.append(FlightEvent(round(time.monotonic() - self._t0, 3), kind, detail))
+
+    def _set_phase(self, phase: str) -> None:
+        self._phase = phase
+        self._emit_progress(0.0 if phase != "done" else self.trajectory.duration_s)
+
+    def _emit_progress(self, plan_time_s: float) -> None:
+        if self._progress is not None:
+            self._progress(FlightProgress(self._phase, plan_time_s, float(self.trajectory.duration_s)))
+
+    def _on_tick(self, elapsed_s: float, setpoint: Any) -> None:
+        if self._phase == "plan" and self._plan_source is not None:
+            self._emit_progress(min(elapsed_s * self.time_scale, self._plan_source.duration_s))
+
+    def _on_state(self, state: VehicleState) -> None:
+        if state.mode != self._last_mode and state.heartbeat_time_s is not None:
+            if self._last_mode is not None:
+                self._event("mode", f"{self._last_mode} -> {state.mode}")
+            self._last_mode = state.mode
+        t0 = self._plan_t0
+        if t0 is None or self._phase not in ("plan", "mission"):
+            return
+        if self.plane is None:
+            if state.position_time_s is None or (self._samples and self._samples[-1][0] == state.position_time_s):
+                return
+            n, e, d = (float(v) for v in state.position_ned_m)  # type: ignore[union-attr]
+            self._samples.append((state.position_time_s, e, n, -d))
+        else:
+            if state.global_time_s is None or (self._samples and self._samples[-1][0] == state.global_time_s):
+                return
+            self._samples.append((state.global_time_s, state.lon_deg, state.lat_deg, state.alt_rel_m))  # type: ignore[arg-type]
+
+    def _report(self, outcome: Outcome, message: str) -> FlightReport:
+        tracking = None
+        if self._samples and self._plan_t0 is not None:
+            arr = np.array(self._samples, dtype=float)
+            plan_t = (arr[:, 0] - self._plan_t0) * self.time_scale
+            if self.plane is None:
+                xy = arr[:, 1:3]
+            else:
+                xy = self.plane.to_mission(arr[:, 2], arr[:, 1])
+            if self.mission_upload:
+                plan_t = np.clip(plan_t, 0.0, self.trajectory.duration_s)  # AUTO flies at its own pace
+            tracking = tracking_stats(
+                self.trajectory, plan_time_s=plan_t, position_m=xy, altitude_m=arr[:, 3],
+                target_altitude_m=self.altitude_m,
+            )
+        return FlightReport(
+            outcome=outcome,
+            message=message,
+            flavor=self._flavor.name if self._flavor else None,
+            tracking=tracking,
+            events=self.events,
+            setpoints_sent=self.streamer.sent,
+            stream_overruns=self.streamer.overruns,
+            duration_wall_s=round(time.monotonic() - self._t0, 3),
+            tlog_path=str(self.link.tlog.path) if self.link.tlog is not None else None,
+            summary_path=str(self.summary_path) if self.summary_path is not None else None,
+            options={
+                "altitude_m": self.altitude_m, "rate_hz": self.streamer.rate_hz, "time_scale": self.time_scale,
+                "policy": self.policy.__dict__, "mission_upload": self.mission_upload,
+                "frame": "global_int" if self.plane is not None else "local_ned",
+            },
+        )
+
+
+def fly_plan(
+    link: VehicleLink,
+    trajectory: Any,
+    *,
+    altitude_m: float,
+    origin: Any | None = None,
+    rate_hz: float = 20.0,
+    time_scale: float = 1.0,
+    policy: FailurePolicy | None = None,
+    progress: ProgressCallback | None = None,
+    summary_path: str | Path | None = None,
+    mission_upload: bool = False,
+) -> FlightReport:
+    """Fly ``trajectory`` on ``link``'s vehicle and return the :class:`FlightReport`.
+
+    For a flight that another thread can stop, build a :class:`Flight` and call ``run()``.
+    """
+    return Flight(
+        link, trajectory, altitude_m=altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
+        policy=policy, progress=progress, summary_path=summary_path, mission_upload=mission_upload,
+    ).run()
+
