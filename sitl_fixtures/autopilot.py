@@ -1,0 +1,331 @@
+"""`FakeAutopilot`: a scripted PX4 / ArduCopter that speaks MAVLink 2 on 127.0.0.1.
+
+One background thread runs everything (DESIGN.md "The fake autopilot"): it
+polls the socket, pushes messages through the fault gates, dispatches them to
+the vehicle, integrates the physics at `SIM_DT_S` of simulated time
+(`time_scale` simulated seconds per wall second) and sends telemetry on a
+wall-clock schedule (HEARTBEAT at 1 Hz wall time whatever the time_scale, so
+link-loss timing stays meaningful). Nothing is sent until a peer has been
+heard (udpin) or has connected (tcpin), as a real telemetry port behaves.
+
+The MAVLink seam is pymavlink's generated `MAVLink(file, srcSystem,
+srcComponent)`: outgoing messages are packed into a capture file that feeds
+the outbound fault gate; incoming bytes go to `parse_buffer`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_fixtures import modes, telemetry
+from sitl_fixtures.commands import Command, execute
+from sitl_fixtures.dynamics import Limits
+from sitl_fixtures.errors import ConfigError, NotRunningError
+from sitl_fixtures.faults import Faults, LinkGate
+from sitl_fixtures.geo import FlatEarth
+from sitl_fixtures.link_handlers import Dispatcher
+from sitl_fixtures.mission import MissionItem, MissionServer
+from sitl_fixtures.params import Params
+from sitl_fixtures.transport import Transport, open_transport, parse_listen
+from sitl_fixtures.vehicle import Vehicle
+
+SIM_DT_S = 0.02  # 50 Hz of simulated time
+LOOP_PERIOD_S = 0.005  # wall time between loop iterations at most
+MAX_STEPS_PER_LOOP = 200
+MISSION_CAPACITY = {modes.PX4: 500, modes.ARDUPILOT: 700}
+_SIGNING_EPOCH_S = 1420070400.0  # 2015-01-01, the MAVLink signing timestamp origin
+
+
+@dataclass(frozen=True)
+class VehicleTruth:
+    """A snapshot of the simulated truth (simulated time; NED metres about home)."""
+
+    time_s: float
+    position_ned_m: NDArray[np.float64]
+    velocity_ned_m_s: NDArray[np.float64]
+    yaw_rad: float
+    armed: bool
+    mode: str
+    landed: bool
+    mission_items: list[MissionItem]
+    last_setpoint_time_s: float | None
+    mission_current: int = 0
+    flavor: str = modes.PX4
+    rejected_signatures: int = 0
+    gcs_connections: int = 0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class _Capture:
+    """The file pymavlink writes packed messages to; hands each one to the outbound gate."""
+
+    def __init__(self, sink: Callable[[bytes], None]) -> None:
+        self._sink = sink
+
+    def write(self, data: bytes) -> None:
+        self._sink(bytes(data))
+
+
+class FakeAutopilot:
+    """A fake quadcopter autopilot on a loopback socket; see the module docstring."""
+
+    def __init__(
+        self,
+        *,
+        flavor: str = modes.PX4,
+        listen: str = "udpin:127.0.0.1:0",
+        home_lat_deg: float = 45.0,
+        home_lon_deg: float = 7.0,
+        home_alt_m: float = 0.0,
+        time_scale: float = 1.0,
+        max_speed_m_s: float = 17.0,
+        max_accel_m_s2: float = 6.0,
+        seed: int = 0,
+        system_id: int = 1,
+        component_id: int = 1,
+        signing_key: bytes | None = None,
+        peer: tuple[str, int] | None = None,
+    ) -> None:
+        if flavor not in modes.FLAVORS:
+            raise ConfigError(f"flavor must be one of {modes.FLAVORS}, got {flavor!r}")
+        parse_listen(listen)
+        _check_positive("time_scale", time_scale)
+        _check_positive("max_speed_m_s", max_speed_m_s)
+        _check_positive("max_accel_m_s2", max_accel_m_s2)
+        if not (-90.0 <= home_lat_deg <= 90.0 and -180.0 <= home_lon_deg <= 180.0):
+            raise ConfigError(
+                f"home must be lat in [-90, 90], lon in [-180, 180], got ({home_lat_deg}, {home_lon_deg})"
+            )
+        if not math.isfinite(home_alt_m):
+            raise ConfigError(f"home_alt_m must be finite, got {home_alt_m!r}")
+        for name, value in (("system_id", system_id), ("component_id", component_id)):
+            if not 1 <= int(value) <= 255:
+                raise ConfigError(f"{name} must be in 1..255, got {value!r}")
+        if signing_key is not None and len(signing_key) != 32:
+            raise ConfigError(f"signing_key must be 32 bytes, got {len(signing_key)}")
+        self.flavor = flavor
+        self.listen = listen
+        self.time_scale = float(time_scale)
+        self.system_id = int(system_id)
+        self.component_id = int(component_id)
+        self.signing_key = signing_key
+        self.faults = Faults()
+        self._peer = peer
+        self._rng = np.random.default_rng(seed)
+        self._origin = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
+        self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2)
+        self.params = Params(flavor)
+        self._vehicle = Vehicle(flavor=flavor, origin=self._origin, limits=self._limits,
+                                params=self.params, faults=self.faults)
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._transport: Transport | None = None
+        self._link_down_until = 0.0
+        self._inbound = LinkGate(self.faults, self._rng)
+        self._outbound = LinkGate(self.faults, self._rng)
+        self._tx = self._new_mavlink(_Capture(self._queue_out))
+        self._rx = self._new_mavlink(None)
+        self._connections = 0
+        self.rejected_signatures = 0
+        self._schedule = telemetry.StreamSchedule()
+        self._builders = telemetry.builders(self._vehicle, system_id=self.system_id,
+                                            drop_rate=self._drop_rate)
+        self._mission = MissionServer(capacity=MISSION_CAPACITY[flavor], send=self._send,
+                                      on_new_mission=self._vehicle.set_mission)
+        self._dispatch = Dispatcher(self)
+
+    # ------------------------------------------------------------ public API
+    def start(self) -> FakeAutopilot:
+        """Bind the socket and start the vehicle thread; returns once bound."""
+        if self._thread is not None:
+            return self
+        self._transport = open_transport(self.listen, peer=self._peer)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"fake-{self.flavor}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread and close the socket (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    def __enter__(self) -> FakeAutopilot:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (host, port); useful with port 0."""
+        if self._transport is None:
+            raise NotRunningError("the fake autopilot is not started; call start() first")
+        return self._transport.address
+
+    @property
+    def state(self) -> VehicleTruth:
+        """A consistent snapshot of the simulated truth."""
+        with self._lock:
+            v = self._vehicle
+            return VehicleTruth(
+                time_s=v.time_s,
+                position_ned_m=v.body.position_ned_m.copy(),
+                velocity_ned_m_s=v.body.velocity_ned_m_s.copy(),
+                yaw_rad=v.body.yaw_rad,
+                armed=v.armed,
+                mode=v.mode,
+                landed=v.landed,
+                mission_items=list(v.mission),
+                last_setpoint_time_s=v.last_setpoint_time_s,
+                mission_current=v.mission_current,
+                flavor=self.flavor,
+                rejected_signatures=self.rejected_signatures,
+                gcs_connections=self._connections,
+            )
+
+    def drop_link(self, duration_s: float) -> None:
+        """Silence the link both ways for `duration_s` wall seconds, then come back."""
+        _check_positive("duration_s", duration_s)
+        with self._lock:
+            self._link_down_until = time.monotonic() + float(duration_s)
+
+    def leave_offboard(self) -> None:
+        """Scripted fault: PX4 drops to HOLD, ArduPilot to LOITER, announced in STATUSTEXT."""
+        with self._lock:
+            self._vehicle.leave_setpoint_mode()
+            self._flush_events()
+
+    def wait_for(self, predicate: Callable[[VehicleTruth], bool], timeout_s: float) -> bool:
+        """Poll `predicate(state)` every 10 ms until true (True) or `timeout_s` wall seconds (False)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if predicate(self.state):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+
+    # ------------------------------------------------------- used by handlers
+    @property
+    def vehicle(self) -> Vehicle:
+        """The simulated vehicle (the loop thread holds the lock while handlers run)."""
+        return self._vehicle
+
+    @property
+    def origin(self) -> FlatEarth:
+        """The home tangent plane."""
+        return self._origin
+
+    @property
+    def mission_server(self) -> MissionServer:
+        return self._mission
+
+    def run_command(self, cmd: Command) -> tuple[int, list[mavlink.MAVLink_message]]:
+        """Execute one command against the vehicle."""
+        return execute(self._vehicle, cmd, schedule=self._schedule, builders=self._builders)
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Queue `msg` for the peer (through the outbound fault gate)."""
+        self._send(msg)
+
+    # --------------------------------------------------------------- the loop
+    def _new_mavlink(self, file: object) -> mavlink.MAVLink:
+        mav = mavlink.MAVLink(file, self.system_id, self.component_id)
+        mav.robust_parsing = True
+        if self.signing_key is not None:
+            mav.signing.secret_key = self.signing_key
+            mav.signing.sign_outgoing = file is not None
+            mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+        return mav
+
+    def _link_ok(self, now_s: float) -> bool:
+        return bool(self.faults.link_up) and now_s >= self._link_down_until
+
+    def _queue_out(self, data: bytes) -> None:
+        now = time.monotonic()
+        self._outbound.admit(data, now_s=now, link_ok=self._link_ok(now))
+
+    def _send(self, msg: mavlink.MAVLink_message) -> None:
+        if self._transport is None or not self._transport.has_peer:
+            return
+        self._tx.send(msg)
+
+    def _drop_rate(self) -> float:
+        total = self._inbound.dropped + self._inbound.passed
+        return 0.0 if total == 0 else 100.0 * self._inbound.dropped / total
+
+    def _run(self) -> None:
+        wall_last = time.monotonic()
+        sim_debt_s = 0.0
+        had_peer = False
+        while not self._stop.is_set():
+            transport = self._transport
+            if transport is None:
+                return
+            chunks = transport.poll(LOOP_PERIOD_S)
+            now = time.monotonic()
+            with self._lock:
+                self._receive(transport, chunks, now)
+                sim_debt_s += (now - wall_last) * self.time_scale
+                wall_last = now
+                steps = min(int(sim_debt_s / SIM_DT_S), MAX_STEPS_PER_LOOP)
+                for _ in range(steps):
+                    self._vehicle.advance(SIM_DT_S)
+                    self._flush_events()
+                sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, SIM_DT_S * MAX_STEPS_PER_LOOP)
+                self._mission.tick(now_s=now)
+                if transport.has_peer:
+                    if not had_peer:
+                        self._send(telemetry.home_position(self._vehicle))
+                    for msg_id in self._schedule.due(now):
+                        self._send(self._builders[msg_id]())
+                had_peer = transport.has_peer
+                for data in self._outbound.due(now_s=now, link_ok=self._link_ok(now)):
+                    transport.send(data)
+
+    def _receive(self, transport: Transport, chunks: list[bytes], now: float) -> None:
+        if transport.connection_count != self._connections:
+            self._connections = transport.connection_count
+            if self.listen.startswith("tcpin"):
+                self._rx = self._new_mavlink(None)  # a new client: a fresh byte stream
+        for chunk in chunks:
+            for msg in self._rx.parse_buffer(chunk) or []:
+                if msg.get_type() == "BAD_DATA":
+                    if "signature" in str(getattr(msg, "reason", "")).lower():
+                        self.rejected_signatures += 1
+                    continue
+                self._inbound.admit(msg, now_s=now, link_ok=self._link_ok(now))
+        for msg in self._inbound.due(now_s=now, link_ok=self._link_ok(now)):
+            self._dispatch.handle(msg, now_s=now)
+            self._flush_events()
+
+    def _flush_events(self) -> None:
+        vehicle = self._vehicle
+        events, vehicle.outbox = vehicle.outbox, []
+        for event in events:
+            if event.kind == "text":
+                self._send(mavlink.MAVLink_statustext_message(event.severity, event.text.encode()))
+            elif event.kind == "reached":
+                self._send(mavlink.MAVLink_mission_item_reached_message(event.seq))
+            elif event.kind == "current":
+                self._send(telemetry.mission_current(vehicle))
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")

@@ -1,0 +1,110 @@
+"""COMMAND_LONG / COMMAND_INT handling: every command gets one COMMAND_ACK.
+
+`execute` maps a command onto the vehicle and returns the MAV_RESULT plus any
+messages to send after the ACK (e.g. the HOME_POSITION a REQUEST_MESSAGE asked
+for). Supported: COMPONENT_ARM_DISARM (400; force 21196), DO_SET_MODE (176),
+NAV_TAKEOFF (22), NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20),
+SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE (512),
+REQUEST_AUTOPILOT_CAPABILITIES (520), MISSION_START (300), DO_REPOSITION (192).
+Anything else: MAV_RESULT_UNSUPPORTED.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_fixtures import modes
+from sitl_fixtures.setpoints import GLOBAL_RELATIVE_FRAMES
+from sitl_fixtures.telemetry import StreamSchedule
+from sitl_fixtures.vehicle import ACCEPTED, DENIED, FORCE_MAGIC, UNSUPPORTED, Vehicle
+
+Msg = mavlink.MAVLink_message
+
+
+@dataclass(frozen=True)
+class Command:
+    """A decoded command: id, param1..param7, and the COMMAND_INT frame (None for COMMAND_LONG).
+
+    For COMMAND_INT, param5/param6 hold x/y as sent (degE7 for global frames).
+    """
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    frame: int | None = None
+
+    @classmethod
+    def from_message(cls, msg: Msg) -> Command:
+        """From a COMMAND_LONG or COMMAND_INT message."""
+        if msg.get_type() == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            return cls(int(msg.command), tuple(float(p) for p in params), int(msg.frame))
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        return cls(int(msg.command), tuple(float(p) for p in params))
+
+    def lat_lon_deg(self) -> tuple[float, float]:
+        """param5/param6 as degrees (COMMAND_INT carries degE7)."""
+        scale = 1e-7 if self.frame is not None else 1.0
+        return self.params[4] * scale, self.params[5] * scale
+
+
+def execute(
+    vehicle: Vehicle, cmd: Command, *, schedule: StreamSchedule,
+    builders: dict[int, Callable[[], Msg]],
+) -> tuple[int, list[Msg]]:
+    """Run `cmd`; returns (MAV_RESULT, messages to send after the ACK)."""
+    p = cmd.params
+    c = cmd.command
+    if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+        return vehicle.request_arm(arm=p[0] >= 0.5, force=round(p[1]) == FORCE_MAGIC), []
+    if c == mavlink.MAV_CMD_DO_SET_MODE:
+        if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return UNSUPPORTED, []
+        return vehicle.request_mode(modes.decode_do_set_mode(vehicle.flavor, p[1], p[2])), []
+    if c == mavlink.MAV_CMD_NAV_TAKEOFF:
+        alt = p[6]
+        if vehicle.is_px4 and cmd.frame in GLOBAL_RELATIVE_FRAMES:
+            alt = alt + vehicle.origin.alt0_m  # PX4 takes AMSL
+        return vehicle.takeoff(alt_param_m=alt), []
+    if c == mavlink.MAV_CMD_NAV_LAND:
+        return vehicle.command_mode("LAND"), []
+    if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        return vehicle.command_mode("RTL"), []
+    if c == mavlink.MAV_CMD_MISSION_START:
+        return vehicle.start_mission(first_seq=int(p[0])), []
+    if c == mavlink.MAV_CMD_DO_REPOSITION:
+        return _reposition(vehicle, cmd), []
+    if c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+        msg_id = int(p[0])
+        if msg_id not in builders:
+            return UNSUPPORTED, []
+        return (ACCEPTED if schedule.set_interval(msg_id, p[1]) else DENIED), []
+    if c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+        msg_id = int(p[0])
+        reply = mavlink.MAVLink_message_interval_message(msg_id, schedule.interval_us(msg_id))
+        return ACCEPTED, [reply]
+    if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
+        build = builders.get(int(p[0]))
+        return (UNSUPPORTED, []) if build is None else (ACCEPTED, [build()])
+    if c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+        return ACCEPTED, [builders[mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION]()]
+    return UNSUPPORTED, []
+
+
+def _reposition(vehicle: Vehicle, cmd: Command) -> int:
+    lat, lon = cmd.lat_lon_deg()
+    alt = cmd.params[6]
+    here = vehicle.body.position_ned_m
+    if cmd.frame in GLOBAL_RELATIVE_FRAMES and math.isfinite(alt):
+        alt = alt + vehicle.origin.alt0_m
+    target = np.array(here, dtype=float)
+    if math.isfinite(lat) and math.isfinite(lon) and (lat, lon) != (0.0, 0.0):
+        target[:2] = vehicle.origin.to_ned(lat, lon, 0.0)[:2]
+    if math.isfinite(alt):
+        target[2] = vehicle.origin.alt0_m - alt
+    change_mode = bool(int(cmd.params[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+    return vehicle.reposition(target_ned_m=target, change_mode=change_mode)

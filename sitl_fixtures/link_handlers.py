@@ -1,0 +1,145 @@
+"""Dispatch of incoming MAVLink messages to the vehicle, parameters and mission.
+
+Messages addressed to another system (target_system not 0 and not ours) are
+ignored, as a real autopilot on a shared link ignores them. Replies are
+addressed to the sender's system and component.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_fixtures import modes
+from sitl_fixtures.commands import Command
+from sitl_fixtures.params import decode_value
+from sitl_fixtures.setpoints import from_global_int, from_local_ned
+
+if TYPE_CHECKING:
+    from sitl_fixtures.autopilot import FakeAutopilot
+
+Msg = mavlink.MAVLink_message
+_MISSION_TYPES = frozenset(
+    {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+     "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK"}
+)
+
+
+class Dispatcher:
+    """Routes each message type to its handler; owned by one FakeAutopilot."""
+
+    def __init__(self, autopilot: FakeAutopilot) -> None:
+        self._ap = autopilot
+        self.ignored_setpoints = 0
+        self._handlers = {
+            "COMMAND_LONG": self._on_command,
+            "COMMAND_INT": self._on_command,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint,
+            "PARAM_REQUEST_LIST": self._on_param_list,
+            "PARAM_REQUEST_READ": self._on_param_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_SET_CURRENT": self._on_mission_set_current,
+        }
+
+    def handle(self, msg: Msg, *, now_s: float) -> None:
+        """Handle one message (already through the inbound fault gate)."""
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self._ap.system_id):
+            return
+        kind = msg.get_type()
+        if kind in _MISSION_TYPES:
+            self._ap.mission_server.handle(msg, now_s=now_s)
+            return
+        handler = self._handlers.get(kind)
+        if handler is not None:
+            handler(msg)
+
+    def _reply_to(self, msg: Msg) -> tuple[int, int]:
+        return msg.get_srcSystem(), msg.get_srcComponent()
+
+    def _on_command(self, msg: Msg) -> None:
+        cmd = Command.from_message(msg)
+        result, extra = self._ap.run_command(cmd)
+        self._ap.send(mavlink.MAVLink_command_ack_message(
+            cmd.command, result, 0, 0, *self._reply_to(msg)))
+        for reply in extra:
+            self._ap.send(reply)
+
+    def _on_set_mode(self, msg: Msg) -> None:
+        vehicle = self._ap.vehicle
+        if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            result = vehicle.request_mode(modes.decode_custom_mode(vehicle.flavor, msg.custom_mode))
+        else:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        # ArduPilot ACKs SET_MODE with command = the message id (11); PX4 turns it
+        # into MAV_CMD_DO_SET_MODE and ACKs that.
+        command = mavlink.MAV_CMD_DO_SET_MODE if vehicle.is_px4 else mavlink.MAVLINK_MSG_ID_SET_MODE
+        self._ap.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, *self._reply_to(msg)))
+
+    def _on_setpoint(self, msg: Msg) -> None:
+        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            sp = from_local_ned(msg)
+        else:
+            sp = from_global_int(msg, self._ap.origin)
+        if sp is None:
+            self.ignored_setpoints += 1
+            return
+        self._ap.vehicle.on_setpoint(sp)
+
+    def _on_param_list(self, msg: Msg) -> None:
+        params = self._ap.params
+        for index in range(len(params)):
+            self._ap.send(params.value_message(index))
+
+    def _param_index(self, msg: Msg) -> int | None:
+        index = int(getattr(msg, "param_index", -1))
+        params = self._ap.params
+        if index >= 0:
+            return index if index < len(params) else None
+        name = _param_name(msg.param_id)
+        found = params.index_of(name)
+        if found is None:
+            self._ap.vehicle.say(f"Parameter {name} not found", mavlink.MAV_SEVERITY_WARNING)
+        return found
+
+    def _on_param_read(self, msg: Msg) -> None:
+        index = self._param_index(msg)
+        if index is not None:
+            self._ap.send(self._ap.params.value_message(index))
+
+    def _on_param_set(self, msg: Msg) -> None:
+        params = self._ap.params
+        name = _param_name(msg.param_id)
+        index = params.index_of(name)
+        if index is None:
+            self._ap.vehicle.say(f"Parameter {name} not found", mavlink.MAV_SEVERITY_WARNING)
+            return
+        spec = params.specs[index]
+        value = decode_value(params.flavor, spec.kind, float(msg.param_value))
+        if not math.isfinite(value) or not params.set(index, value):
+            self._ap.vehicle.say(
+                f"{name}: {value:g} outside [{spec.minimum:g}, {spec.maximum:g}]",
+                mavlink.MAV_SEVERITY_WARNING,
+            )
+        # The protocol answers every PARAM_SET with the (possibly unchanged) value.
+        self._ap.send(params.value_message(index))
+
+    def _on_mission_set_current(self, msg: Msg) -> None:
+        vehicle = self._ap.vehicle
+        seq = int(msg.seq)
+        if 0 <= seq < len(vehicle.mission):
+            vehicle.mission_current = seq
+            if vehicle.mode == "AUTO":
+                vehicle.plan.phase = "mission"
+        self._ap.send(mavlink.MAVLink_mission_current_message(vehicle.mission_current,
+                                                              len(vehicle.mission)))
+
+
+def _param_name(raw: object) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0]
