@@ -1,0 +1,144 @@
+"""``gcs fly``: fly a plan file on a vehicle over MAVLink (DESIGN.md "The link to a vehicle").
+
+Exit codes: 0 the plan was flown and the vehicle holds at its end; 1 the flight
+did not complete (the message says why and what the vehicle was told to do);
+2 bad input (unreadable plan or mission, malformed connection string).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import click
+
+from gcs.link.connection import VehicleLink
+from gcs.link.errors import LinkError
+from gcs.link.flight import Flight, FlightProgress
+from gcs.link.report import FailurePolicy, FlightReport
+from gcs.link.transport import open_transport, parse_connection_string
+
+
+def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajectory, Mission)
+    from pydantic import ValidationError
+
+    from planner.mission import MissionError, load_mission
+    from planner.planfile import load_plan
+
+    try:
+        plan = load_plan(plan_path)
+    except (OSError, ValueError) as exc:
+        detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
+        raise click.BadParameter(f"cannot load plan {plan_path}: {detail}", param_hint="PLAN") from None
+    try:
+        mission = load_mission(mission_path)
+    except MissionError as exc:
+        raise click.BadParameter(f"{mission_path}: {exc}", param_hint="--mission") from None
+    return plan, mission
+
+
+@click.command("fly")
+@click.argument("plan_path", metavar="PLAN.json", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--mission", "mission_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Mission file v1 (flight altitude, optional geodetic origin).")
+@click.option("--connect", "url", required=True,
+              help="pymavlink connection string: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, /dev/tty...,BAUD")
+@click.option("--rate", "rate_hz", default=20.0, show_default=True, type=float, help="Setpoint rate, Hz.")
+@click.option("--time-scale", default=1.0, show_default=True, type=float,
+              help="Plan seconds per wall second (match a simulator's time scale; 1 on a real vehicle).")
+@click.option("--log-dir", default=Path("flight-logs"), show_default=True,
+              type=click.Path(file_okay=False, path_type=Path), help="Where the .tlog and the JSON summary go.")
+@click.option("--policy", type=click.Choice(["hold", "rtl"]), default="hold", show_default=True,
+              help="What to command when the link returns after a heartbeat loss.")
+@click.option("--heartbeat-timeout", "heartbeat_timeout_s", default=3.0, show_default=True, type=float,
+              help="Seconds without a vehicle heartbeat before the link is declared lost.")
+@click.option("--mission-upload", is_flag=True, help="Fly the plan as an uploaded AUTO mission of waypoints.")
+@click.option("--allow-uncertified", is_flag=True, help="Fly a plan whose certificate says infeasible.")
+def fly(
+    plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
+    policy: str, heartbeat_timeout_s: float, mission_upload: bool, allow_uncertified: bool,
+) -> None:
+    """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight."""
+    plan, mission = _load_inputs(plan_path, mission_path)
+    if not plan.feasible and not allow_uncertified:
+        raise click.BadParameter(
+            f"plan {plan_path} is not certified feasible ({'; '.join(plan.certificate.violations) or 'feasible: false'}); "
+            "pass --allow-uncertified to fly it anyway", param_hint="PLAN")
+    if plan.mission != mission.name:
+        click.echo(f"warning: plan is for mission {plan.mission!r}, mission file is {mission.name!r}", err=True)
+    try:
+        parse_connection_string(url)
+        failure_policy = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=heartbeat_timeout_s)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+    if not (2.0 < rate_hz <= 200.0):
+        raise click.BadParameter(f"--rate must be in (2, 200] Hz, got {rate_hz}", param_hint="--rate")
+    if not time_scale > 0:
+        raise click.BadParameter(f"--time-scale must be > 0, got {time_scale}", param_hint="--time-scale")
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    tlog_path = log_dir / f"flight-{stamp}.tlog"
+    summary_path = log_dir / f"flight-{stamp}.summary.json"
+    try:
+        link = VehicleLink(open_transport(url), tlog_path=tlog_path, heartbeat_timeout_s=heartbeat_timeout_s)
+    except LinkError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(1)
+    origin = mission.frame.origin if mission.frame is not None else None
+    report = _fly_with_progress(
+        link, plan.trajectory(), altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz,
+        time_scale=time_scale, policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
+    )
+    _print_report(report)
+    sys.exit(0 if report.ok else 1)
+
+
+def _fly_with_progress(link: VehicleLink, trajectory: object, **options: object) -> FlightReport:
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(float(trajectory.duration_s), 1), unit="plan s", desc="connect",  # type: ignore[attr-defined]
+               bar_format="{desc:<12} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} plan s [{elapsed}]")
+    lock = threading.Lock()
+
+    def progress(p: FlightProgress) -> None:
+        with lock:
+            if bar.desc != p.phase:
+                bar.set_description_str(p.phase, refresh=False)
+            bar.n = round(p.plan_time_s, 1)
+            bar.refresh()
+
+    link.start()
+    flight = Flight(link, trajectory, progress=progress, **options)  # type: ignore[arg-type]
+    reports: list[FlightReport] = []
+    worker = threading.Thread(target=lambda: reports.append(flight.run()), name="flight", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.2)
+    except KeyboardInterrupt:  # Ctrl-C: the operator wants the vehicle to hold, not to keep flying
+        click.echo("\ninterrupted: commanding hold", err=True)
+        flight.hold()
+        worker.join(30.0)
+    finally:
+        bar.close()
+        link.close()
+    if not reports:
+        raise click.ClickException("the flight thread did not finish within 30 s of the interrupt")
+    return reports[0]
+
+
+def _print_report(report: FlightReport) -> None:
+    click.echo(f"outcome: {report.outcome} ({report.flavor or 'no vehicle'}): {report.message}")
+    if report.tracking is not None:
+        tr = report.tracking
+        click.echo(
+            f"tracking error over {tr.samples} samples: median {tr.median_m:.2f} m, "
+            f"p95 {tr.p95_m:.2f} m, max {tr.max_m:.2f} m (path p95 {tr.path_p95_m:.2f} m)"
+        )
+    click.echo(f"setpoints sent: {report.setpoints_sent}; wall time {report.duration_wall_s:.1f} s")
+    if report.tlog_path:
+        click.echo(f"tlog: {report.tlog_path}")
+    if report.summary_path:
+        click.echo(f"summary: {report.summary_path}")
