@@ -55,14 +55,16 @@ def detection_model(
     return p_d, p_f
 
 
-def check_probability(value: float | None, name: str) -> float | None:
-    """Validate an optional constant probability override in ``[0, 1]``."""
+def check_probability(
+    value: float | None, name: str, *, error: type[EstimatorError] = MapError
+) -> float | None:
+    """Validate an optional constant probability override in ``[0, 1]``; raise ``error`` if not."""
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise MapError(f"{name} must be a number in [0, 1] or None, got {value!r}")
+        raise error(f"{name} must be a number in [0, 1] or None, got {value!r}")
     if not 0.0 <= float(value) <= 1.0:
-        raise MapError(f"{name} must be in [0, 1], got {value}")
+        raise error(f"{name} must be in [0, 1], got {value}")
     return float(value)
 
 

@@ -102,8 +102,10 @@ def run_monte_carlo(
     maps0 = _check_prior(grid, free, prior)
     poses, headings, times = _check_trajectory(poses_xy_m, psi_rad, times_s)
     runs = _check_runs(runs)
-    sim_pd, sim_pf = check_probability(sim_p_detect, "sim_p_detect"), check_probability(sim_p_false, "sim_p_false")
-    cor_pd, cor_pf = check_probability(p_detect, "p_detect"), check_probability(p_false, "p_false")
+    sim_pd = check_probability(sim_p_detect, "sim_p_detect", error=SimulationError)
+    sim_pf = check_probability(sim_p_false, "sim_p_false", error=SimulationError)
+    cor_pd = check_probability(p_detect, "p_detect", error=SimulationError)
+    cor_pf = check_probability(p_false, "p_false", error=SimulationError)
     if (predict or target_moves) and target_speed_max_m_s is None:
         raise SimulationError("predict and target_moves need target_speed_max_m_s")
     snaps = np.asarray(snapshot_times_s, dtype=float).reshape(-1)

@@ -128,8 +128,8 @@ def _segment_hits_convex(pa: np.ndarray, d: np.ndarray, poly: np.ndarray) -> np.
         # >= 0 when the segment start is inside this edge's half-plane (with boundary slack)
         num = (pa[..., 0] - v0[0]) * nx + (pa[..., 1] - v0[1]) * ny + _EPS * scale * np.hypot(ex, ey)
         den = d[..., 0] * nx + d[..., 1] * ny
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_edge = -num / den
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            t_edge = -num / den  # +-inf for near-parallel edges is the right limit
         np.maximum(t_lo, np.where(den > 0.0, t_edge, -np.inf), out=t_lo)
         np.minimum(t_hi, np.where(den < 0.0, t_edge, np.inf), out=t_hi)
         feasible &= ~((den == 0.0) & (num < 0.0))
