@@ -1,0 +1,97 @@
+"""Dependencies, declared once as ``Annotated`` aliases (FastAPI's documentation style).
+
+Every long-lived resource lives in :class:`Services`, built by the app's lifespan
+and stored on ``app.state``; tests replace any of them with
+``app.dependency_overrides[get_services] = ...`` or per-dependency overrides.
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.requests import HTTPConnection
+
+from gcs.api.errors import Unauthorized, Unavailable
+from gcs.api.fleet import Fleet
+from gcs.api.jobs import JobRunner
+from gcs.api.maps import MapStore
+from gcs.settings import Settings
+
+
+@dataclass
+class Services:
+    """What the lifespan owns: settings, database, job runner, vehicle fleet, live maps."""
+
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    runner: JobRunner
+    fleet: Fleet
+    maps: MapStore
+
+
+def get_services(conn: HTTPConnection) -> Services:
+    return conn.app.state.services
+
+
+ServicesDep = Annotated[Services, Depends(get_services)]
+
+
+def get_settings(services: ServicesDep) -> Settings:
+    return services.settings
+
+
+def get_session(services: ServicesDep) -> Iterator[Session]:
+    with services.sessions() as session:
+        yield session
+
+
+def get_runner(services: ServicesDep) -> JobRunner:
+    return services.runner
+
+
+def get_fleet(services: ServicesDep) -> Fleet:
+    return services.fleet
+
+
+def get_maps(services: ServicesDep) -> MapStore:
+    return services.maps
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+RunnerDep = Annotated[JobRunner, Depends(get_runner)]
+FleetDep = Annotated[Fleet, Depends(get_fleet)]
+MapsDep = Annotated[MapStore, Depends(get_maps)]
+
+bearer_scheme = HTTPBearer(auto_error=False, description="GCS_API_TOKEN; required to command a vehicle")
+CredentialsDep = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]
+
+
+def require_token(
+    settings: SettingsDep,
+    credentials: CredentialsDep,
+) -> None:
+    """Refuse unless the request carries ``Authorization: Bearer <GCS_API_TOKEN>``.
+
+    With no token configured, vehicle commands are disabled (503), never open.
+    """
+    expected = settings.token
+    if expected is None:
+        raise Unavailable(
+            "vehicle commands are disabled: no API token is configured (set GCS_API_TOKEN)"
+        )
+    if credentials is None:
+        raise Unauthorized("this endpoint commands a vehicle: send 'Authorization: Bearer <token>'")
+    if not secrets.compare_digest(credentials.credentials.encode(), expected.encode()):
+        raise Unauthorized("wrong API token")
+
+
+TokenDep = Annotated[None, Depends(require_token)]

@@ -1,0 +1,321 @@
+"""The vehicles the service talks to and the flights it runs, owned by the lifespan.
+
+One :class:`~gcs.link.connection.VehicleLink` per registered vehicle, opened at
+registration (and again at startup for vehicles registered before a restart).
+One flight per vehicle at a time: :meth:`Fleet.fly` refuses a busy vehicle (409).
+Each flight runs ``gcs.link`` 's flight procedure in its own thread
+(:mod:`gcs.api.flying`); its status, progress and report go to the ``flights`` row.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from gcs.api import flying
+from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
+from gcs.api.maps import MapStore
+from gcs.api.schemas import VehicleOut, VehicleStateOut
+from gcs.db.models import Flight, Job, Plan, Vehicle, utcnow
+from gcs.link.connection import VehicleLink
+from gcs.link.transport import parse_connection_string
+from gcs.settings import Settings, check_signing_key_hex
+
+log = logging.getLogger(__name__)
+
+_PROGRESS_PERIOD_S = 0.5
+
+
+@dataclass
+class ActiveFlight:
+    flight_id: int
+    mission_id: int
+    vehicle_id: int
+    plan_duration_s: float
+    handle: flying.FlightHandle
+
+
+class Fleet:
+    """Registered vehicles (their links) and their active flights; thread-safe."""
+
+    def __init__(self, sessions: sessionmaker[Session], *, settings: Settings, maps: MapStore) -> None:
+        self._sessions = sessions
+        self._settings = settings
+        self._maps = maps
+        self._links: dict[int, VehicleLink] = {}
+        self._flights: dict[int, ActiveFlight] = {}  # vehicle id -> its flight
+        self._lock = threading.RLock()
+        self._runner: Any = None
+        self._closing = False
+
+    def attach_runner(self, runner: Any) -> None:
+        """The job runner, for replan jobs (set once by the lifespan)."""
+        self._runner = runner
+
+    def start(self) -> None:
+        """Reopen the links of vehicles registered before a restart (failures are logged)."""
+        with self._sessions() as session:
+            rows = session.scalars(select(Vehicle).order_by(Vehicle.id)).all()
+        for row in rows:
+            try:
+                self._open(row.id, row.url, row.signing_key_hex)
+            except (OSError, ValueError) as exc:
+                log.warning("vehicle %s (%s): cannot reopen the link: %s", row.id, row.url, exc)
+
+    def shutdown(self) -> None:
+        """Stop streaming (each flight's policy commands a hold) and close every link."""
+        with self._lock:
+            self._closing = True
+            flights = list(self._flights.values())
+            links = list(self._links.values())
+        for active in flights:
+            active.handle.abort()
+        for active in flights:
+            active.handle.join(timeout_s=5.0)
+        for link in links:
+            link.close()
+
+    # vehicles ---------------------------------------------------------------------
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._links)
+
+    def vehicle_ids(self) -> list[int]:
+        with self._lock:
+            return sorted(self._links)
+
+    def check_url(self, url: str) -> None:
+        """Validate a connection string and the host policy; InvalidInput naming the problem."""
+        try:
+            endpoint = parse_connection_string(url)
+        except ValueError as exc:
+            raise InvalidInput(f"body.url: {exc}") from None
+        if endpoint.kind == "serial":
+            if not self._settings.allow_serial:
+                raise InvalidInput("body.url: serial devices are disabled (set GCS_ALLOW_SERIAL=true)")
+            return
+        if endpoint.host not in self._settings.vehicle_hosts:
+            raise InvalidInput(
+                f"body.url: host {endpoint.host!r} is not allowed; allowed hosts are "
+                f"{self._settings.vehicle_hosts} (GCS_VEHICLE_HOSTS)"
+            )
+
+    def register(self, *, url: str, name: str | None, signing_key_hex: str | None) -> Vehicle:
+        """Open a link to ``url`` and store the vehicle (committed) once the link is open."""
+        self.check_url(url)
+        key_hex = signing_key_hex
+        if key_hex is None and self._settings.signing_key_hex is not None:
+            key_hex = self._settings.signing_key_hex.get_secret_value()
+        with self._sessions.begin() as session:
+            row = Vehicle(name=name or url, url=url, signing_key_hex=key_hex)
+            session.add(row)
+            session.flush()
+            try:
+                self._open(row.id, url, key_hex)
+            except OSError as exc:  # rolls the row back: nothing half-stored
+                raise InvalidInput(f"body.url: cannot open {url!r}: {exc.strerror or exc}") from None
+            session.expunge(row)
+        return row
+
+    def _open(self, vehicle_id: int, url: str, key_hex: str | None) -> None:
+        key = check_signing_key_hex(key_hex) if key_hex else None
+        logs = Path(self._settings.data_dir)
+        logs.mkdir(parents=True, exist_ok=True)
+        link = VehicleLink.connect(
+            url, signing_key=key, tlog_path=logs / f"vehicle-{vehicle_id}.tlog",
+            heartbeat_timeout_s=self._settings.heartbeat_timeout_s,
+        )
+        with self._lock:
+            old = self._links.pop(vehicle_id, None)
+            self._links[vehicle_id] = link
+        if old is not None:
+            old.close()
+
+    def link(self, vehicle_id: int) -> VehicleLink:
+        with self._lock:
+            link = self._links.get(vehicle_id)
+        if link is None:
+            with self._sessions() as session:
+                known = session.get(Vehicle, vehicle_id) is not None
+            if known:
+                raise Unavailable(f"vehicle {vehicle_id}: its link could not be opened")
+            raise NotFound(f"no vehicle with id {vehicle_id}")
+        return link
+
+    def vehicle_out(self, row: Vehicle) -> VehicleOut:
+        with self._lock:
+            link = self._links.get(row.id)
+            active = self._flights.get(row.id)
+        state = link.state if link is not None else None
+        connected = bool(link is not None and state is not None and state.heartbeat_time_s is not None
+                         and not link.heartbeat_lost)
+        return VehicleOut(id=row.id, name=row.name, url=row.url, signing=row.signing_key_hex is not None,
+                          connected=connected, flavor=state.flavor if state else None,
+                          flight_id=active.flight_id if active else None)
+
+    def state(self, vehicle_id: int) -> VehicleStateOut:
+        """Telemetry in the mission frame: x = east, y = north (the vehicle's local NED origin)."""
+        link = self.link(vehicle_id)
+        s = link.state
+        pos = vel = None
+        if s.position_ned_m is not None:
+            pos = (float(s.position_ned_m[1]), float(s.position_ned_m[0]))
+        if s.velocity_ned_m_s is not None:
+            vel = (float(s.velocity_ned_m_s[1]), float(s.velocity_ned_m_s[0]))
+        heading = None if s.yaw_rad is None else math.degrees(s.yaw_rad) % 360.0
+        age = s.heartbeat_age_s()
+        return VehicleStateOut(
+            vehicle_id=vehicle_id, connected=s.heartbeat_time_s is not None and not link.heartbeat_lost,
+            flavor=s.flavor, mode=s.mode, armed=s.armed, position_m=pos, altitude_m=s.altitude_m,
+            velocity_m_s=vel, heading_deg=heading, lat_deg=s.lat_deg, lon_deg=s.lon_deg,
+            heartbeat_age_s=None if math.isinf(age) else age,
+        )
+
+    def pose(self, vehicle_id: int) -> tuple[tuple[float, float], float]:
+        """``(position_m, heading_deg)`` from telemetry; Conflict when not known yet."""
+        st = self.state(vehicle_id)
+        if st.position_m is None or st.heading_deg is None:
+            raise Conflict(f"vehicle {vehicle_id} has not reported its position and attitude yet")
+        return st.position_m, st.heading_deg
+
+    # flights ------------------------------------------------------------------------
+
+    def active_flight_for_mission(self, mission_id: int) -> int | None:
+        with self._lock:
+            return next((a.flight_id for a in self._flights.values() if a.mission_id == mission_id), None)
+
+    def vehicle_flying_mission(self, mission_id: int) -> int | None:
+        with self._lock:
+            return next((a.vehicle_id for a in self._flights.values() if a.mission_id == mission_id), None)
+
+    def active(self, vehicle_id: int) -> ActiveFlight | None:
+        with self._lock:
+            return self._flights.get(vehicle_id)
+
+    def snapshot(self) -> list[dict[str, Any]]:
+        """Active flights with live progress (for the stream)."""
+        with self._lock:
+            flights = list(self._flights.values())
+        return [{"flight_id": a.flight_id, "mission_id": a.mission_id, "vehicle_id": a.vehicle_id,
+                 **a.handle.progress()} for a in flights]
+
+    def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
+            policy: str) -> Flight:
+        """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy or the plan infeasible."""
+        if not plan.feasible:
+            raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")
+        link = self.link(vehicle_id)
+        scale = time_scale if time_scale is not None else self._settings.flight_time_scale
+        with self._lock:
+            if self._closing:
+                raise Unavailable("the service is shutting down")
+            busy = self._flights.get(vehicle_id)
+            if busy is not None:
+                raise Conflict(
+                    f"vehicle {vehicle_id} is flying mission {busy.mission_id} (flight {busy.flight_id}): "
+                    "one flight per vehicle; hold or abort it first"
+                )
+            with self._sessions.begin() as session:
+                row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
+                             status="starting", message="starting", time_scale=scale)
+                session.add(row)
+                session.flush()
+                session.expunge(row)
+            handle = flying.FlightHandle(
+                link, plan=plan.body, mission=plan.planned_mission, time_scale=scale, policy=policy,
+                heartbeat_timeout_s=self._settings.heartbeat_timeout_s,
+                log_dir=Path(self._settings.data_dir) / f"flight-{row.id}",
+                on_progress=lambda p, fid=row.id: self._progress(fid, p),
+                on_done=lambda result, fid=row.id, vid=vehicle_id: self._done(fid, vid, result),
+            )
+            self._flights[vehicle_id] = ActiveFlight(row.id, mission_id, vehicle_id,
+                                                     float(plan.body["duration_s"]), handle)
+        handle.start()
+        return row
+
+    def command(self, flight_id: int, action: str) -> Flight:
+        """``hold`` or ``abort`` flight ``flight_id``; 409 when it is not active."""
+        with self._sessions() as session:
+            row = session.get(Flight, flight_id)
+            if row is None:
+                raise NotFound(f"no flight with id {flight_id}")
+        with self._lock:
+            active = self._flights.get(row.vehicle_id)
+        if active is None or active.flight_id != flight_id:
+            raise Conflict(f"flight {flight_id} is not active (status {row.status}): nothing to {action}")
+        if action == "hold":
+            active.handle.hold()
+        else:
+            active.handle.abort()
+        with self._sessions.begin() as session:
+            live = session.get(Flight, flight_id)
+            if live is not None and live.status in ("starting", "running", "holding"):
+                live.status = "holding" if action == "hold" else live.status
+                live.message = f"{action} requested by the operator"
+                live.updated_at = utcnow()
+            session.flush()
+            if live is not None:
+                session.expunge(live)
+        return live if live is not None else row
+
+    def _progress(self, flight_id: int, progress: dict[str, Any]) -> None:
+        with self._sessions.begin() as session:
+            row = session.get(Flight, flight_id)
+            if row is None or row.status not in ("starting", "running", "holding"):
+                return
+            if row.status != "holding":
+                row.status = "running" if progress.get("streaming") else row.status
+            row.progress = float(progress.get("fraction", row.progress))
+            row.message = str(progress.get("phase", row.message))
+            row.updated_at = utcnow()
+
+    def _done(self, flight_id: int, vehicle_id: int, result: flying.FlightResult) -> None:
+        try:
+            with self._sessions.begin() as session:
+                row = session.get(Flight, flight_id)
+                if row is not None:
+                    row.status = result.status
+                    row.message = result.message
+                    row.report = result.report
+                    row.progress = result.fraction
+                    row.updated_at = utcnow()
+        finally:
+            with self._lock:
+                active = self._flights.get(vehicle_id)
+                if active is not None and active.flight_id == flight_id:
+                    del self._flights[vehicle_id]
+
+    # replanning ----------------------------------------------------------------------
+
+    def on_job_finished(self, job_id: int) -> None:
+        """Job-runner hook: a replan job with ``fly_vehicle_id`` flies its plan when it succeeded."""
+        with self._sessions() as session:
+            job = session.get(Job, job_id)
+            if job is None or job.fly_vehicle_id is None or job.status != "succeeded" or job.plan_id is None:
+                return
+            plan = session.get(Plan, job.plan_id)
+            if plan is None:
+                return
+            session.expunge(plan)
+            mission_id, vehicle_id = job.mission_id, job.fly_vehicle_id
+            time_scale = (job.options or {}).get("time_scale")
+        active = self.active(vehicle_id)
+        if active is not None:
+            active.handle.hold()
+            active.handle.join(timeout_s=10.0)
+        try:
+            self.fly(mission_id=mission_id, vehicle_id=vehicle_id, plan=plan, time_scale=time_scale,
+                     policy="hold")
+        except (Conflict, Unavailable, NotFound) as exc:
+            with self._sessions.begin() as session:
+                row = session.get(Job, job_id)
+                if row is not None:
+                    row.message = f"planned, but not flown: {exc}"

@@ -1,0 +1,146 @@
+"""The seam between the service and ``gcs.link.flight``: one flight in its own thread.
+
+:class:`FlightHandle` builds a :class:`gcs.link.flight.Flight` from the stored plan
+file v1 and mission file v1, runs it on a daemon thread, forwards throttled
+progress, and hands a :class:`FlightResult` (status for the ``flights`` row, the
+report as JSON data) to ``on_done``. ``hold()``/``abort()`` are the link's own,
+safe from any thread.
+
+Outcome -> status: completed -> succeeded, held -> held, aborted -> aborted,
+anything else (mode changed under us, heartbeat lost, a refused command,
+preflight, timeout) -> failed, with the link's message.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.link.flight import Flight, FlightProgress
+from gcs.link.report import FailurePolicy, FlightReport
+from planner.mission import parse_mission
+from planner.planfile import PlanFile
+
+log = logging.getLogger(__name__)
+
+_STATUS = {"completed": "succeeded", "held": "held", "aborted": "aborted"}
+_PROGRESS_PERIOD_S = 0.5
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    status: str
+    message: str
+    fraction: float
+    report: dict[str, Any] | None
+
+
+def report_json(report: FlightReport) -> dict[str, Any]:
+    """The report as plain JSON data (numpy values converted, non-finite numbers as null)."""
+    return json.loads(json.dumps(_portable(report.to_dict())))
+
+
+def _portable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _portable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_portable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _portable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+class FlightHandle:
+    """A flight of ``plan`` (plan file v1 dict) for ``mission`` (mission file v1 dict) on ``link``."""
+
+    def __init__(
+        self,
+        link: Any,
+        *,
+        plan: dict[str, Any],
+        mission: dict[str, Any],
+        time_scale: float,
+        policy: str,
+        heartbeat_timeout_s: float,
+        log_dir: Path,
+        on_progress: Callable[[dict[str, Any]], None],
+        on_done: Callable[[FlightResult], None],
+    ) -> None:
+        parsed = parse_mission(mission)
+        trajectory = PlanFile.model_validate(plan).trajectory()
+        origin = parsed.frame.origin if parsed.frame is not None else None
+        self._duration_s = trajectory.duration_s
+        self._on_progress = on_progress
+        self._on_done = on_done
+        self._latest: dict[str, Any] = {"phase": "starting", "plan_time_s": 0.0, "fraction": 0.0,
+                                        "streaming": False}
+        self._last_sent = 0.0
+        self._last_phase = ""
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.flight = Flight(
+            link, trajectory, altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
+            policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,  # type: ignore[arg-type]
+                                 heartbeat_timeout_s=heartbeat_timeout_s),
+            progress=self._progress, summary_path=log_dir / "flight-summary.json",
+        )
+        self._thread = threading.Thread(target=self._run, name="flight", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def hold(self) -> None:
+        self.flight.hold()
+
+    def abort(self) -> None:
+        self.flight.abort()
+
+    def join(self, *, timeout_s: float) -> bool:
+        self._thread.join(timeout=timeout_s)
+        return not self._thread.is_alive()
+
+    def progress(self) -> dict[str, Any]:
+        """The latest ``{"phase", "plan_time_s", "fraction", "streaming"}``."""
+        return dict(self._latest)
+
+    def elapsed_plan_s(self) -> float:
+        return float(self._latest["plan_time_s"])
+
+    def _progress(self, p: FlightProgress) -> None:
+        fraction = min(max(p.plan_time_s / p.duration_s, 0.0), 1.0) if p.duration_s > 0 else 0.0
+        self._latest = {"phase": p.phase, "plan_time_s": float(p.plan_time_s), "fraction": fraction,
+                        "streaming": p.phase == "plan"}
+        now = time.monotonic()
+        if p.phase != self._last_phase or now - self._last_sent >= _PROGRESS_PERIOD_S:
+            self._last_phase, self._last_sent = p.phase, now
+            try:
+                self._on_progress(dict(self._latest))
+            except Exception:  # progress must never break the flight thread
+                log.exception("flight progress callback failed")
+
+    def _run(self) -> None:
+        try:
+            report = self.flight.run()
+            result = FlightResult(
+                status=_STATUS.get(report.outcome, "failed"),
+                message=f"{report.outcome}: {report.message}",
+                fraction=float(self._latest["fraction"]),
+                report=report_json(report),
+            )
+        except Exception as exc:  # Flight.run never raises for an outcome; anything else is a bug
+            log.exception("flight thread crashed")
+            result = FlightResult(status="failed", message=f"internal error: {exc!r}",
+                                  fraction=float(self._latest["fraction"]), report=None)
+        self._on_done(result)

@@ -1,0 +1,85 @@
+"""The planning seam: what runs inside a worker (process or thread) for a plan job.
+
+The worker validates the mission dict again (it crosses a process boundary as
+plain JSON), calls ``planner.api.plan_mission`` with a progress callback and a
+stop flag, and returns plain JSON data: the parent process owns the database.
+
+Progress goes through a queue installed by :func:`init_worker` (a
+``multiprocessing`` queue for the process pool, a ``queue.Queue`` for the
+thread pool) as ``(job_id, fraction, message)`` tuples.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol
+
+
+class _Queue(Protocol):
+    def put_nowait(self, item: tuple[int, float, str], /) -> None: ...
+
+
+class _Event(Protocol):
+    def is_set(self) -> bool: ...
+
+
+_progress_queue: _Queue | None = None
+_stop_event: _Event | None = None
+
+
+def init_worker(progress_queue: _Queue, stop_event: _Event) -> None:
+    """Executor initializer: remember where progress goes and which flag stops planning."""
+    global _progress_queue, _stop_event
+    _progress_queue = progress_queue
+    _stop_event = stop_event
+
+
+def _report(job_id: int, fraction: float, message: str) -> None:
+    if _progress_queue is not None:
+        _progress_queue.put_nowait((job_id, fraction, message))
+
+
+def _fraction(args: tuple[Any, ...], kwargs: dict[str, Any]) -> tuple[float, str]:
+    """Read ``(fraction, message)`` from whatever the planner passes its progress callback:
+    a number in [0, 1], optionally a message, or an object with ``fraction``/``message``."""
+    value: Any = args[0] if args else kwargs.get("fraction", kwargs.get("progress", 0.0))
+    message = str(args[1]) if len(args) > 1 else str(kwargs.get("message", ""))
+    if hasattr(value, "fraction"):
+        message = str(getattr(value, "message", message))
+        value = value.fraction
+    try:
+        fraction = float(value)
+    except (TypeError, ValueError):
+        return 0.0, message
+    if not math.isfinite(fraction):
+        return 0.0, message
+    return min(max(fraction, 0.0), 1.0), message
+
+
+def plan_job(job_id: int, mission_dict: dict[str, Any]) -> dict[str, Any]:
+    """Plan ``mission_dict`` (mission file v1); returns ``{"success", "message", "plan",
+    "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None)."""
+    from planner.api import plan_mission
+    from planner.mission import parse_mission
+    from planner.planfile import plan_to_dict
+
+    _report(job_id, 0.0, "planning")
+    mission = parse_mission(mission_dict)
+
+    def progress(*args: Any, **kwargs: Any) -> None:
+        fraction, message = _fraction(args, kwargs)
+        _report(job_id, fraction, message or "planning")
+
+    def should_stop() -> bool:
+        return _stop_event is not None and _stop_event.is_set()
+
+    result = plan_mission(mission, progress=progress, should_stop=should_stop)
+    plan = getattr(result, "plan", None)
+    objective = getattr(result, "objective", None)
+    return {
+        "success": bool(result.success) and plan is not None,
+        "message": str(getattr(result, "message", "")),
+        "plan": plan_to_dict(plan) if plan is not None else None,
+        "objective": None if objective is None else float(objective),
+        "stopped": should_stop(),
+    }

@@ -1,0 +1,78 @@
+"""Lookups shared by the routers: fetch-or-404 and row -> schema conversions."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from gcs.api.errors import Conflict, NotFound
+from gcs.api.schemas import FlightOut, JobOut, MissionOut
+from gcs.db.models import Flight, Job, Mission, Plan
+
+API = "/api/v1"
+
+
+def utc(moment: datetime) -> datetime:
+    """SQLite returns naive datetimes; every stored time is UTC."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
+
+
+def mission_or_404(session: Session, mission_id: int) -> Mission:
+    mission = session.get(Mission, mission_id)
+    if mission is None:
+        raise NotFound(f"no mission with id {mission_id}")
+    return mission
+
+
+def latest_plan(session: Session, mission_id: int) -> Plan | None:
+    return session.scalars(
+        select(Plan).where(Plan.mission_id == mission_id).order_by(Plan.id.desc()).limit(1)
+    ).first()
+
+
+def plan_or_409(session: Session, mission_id: int) -> Plan:
+    """The mission's latest plan; 409 naming what to do when it has none."""
+    plan = latest_plan(session, mission_id)
+    if plan is None:
+        raise Conflict(
+            f"mission {mission_id} has no plan yet: POST {API}/missions/{mission_id}/plan "
+            "and wait for the job to succeed"
+        )
+    return plan
+
+
+def plan_or_404(session: Session, plan_id: int) -> Plan:
+    plan = session.get(Plan, plan_id)
+    if plan is None:
+        raise NotFound(f"no plan with id {plan_id}")
+    return plan
+
+
+def mission_out(session: Session, mission: Mission) -> MissionOut:
+    plan = latest_plan(session, mission.id)
+    base = f"{API}/missions/{mission.id}"
+    return MissionOut(
+        id=mission.id, name=mission.name, created_at=utc(mission.created_at), mission=mission.body,
+        plan_id=plan.id if plan else None,
+        links={"self": base, "plan": f"{base}/plan", "map": f"{base}/map", "scans": f"{base}/scans"},
+    )
+
+
+def job_out(job: Job) -> JobOut:
+    return JobOut(
+        id=job.id, mission_id=job.mission_id, kind=job.kind, status=job.status,  # type: ignore[arg-type]
+        progress=job.progress, message=job.message, plan_id=job.plan_id,
+        result=f"{API}/plans/{job.plan_id}" if job.plan_id is not None else None,
+        fly_vehicle_id=job.fly_vehicle_id, created_at=utc(job.created_at), updated_at=utc(job.updated_at),
+    )
+
+
+def flight_out(flight: Flight) -> FlightOut:
+    return FlightOut(
+        id=flight.id, mission_id=flight.mission_id, plan_id=flight.plan_id, vehicle_id=flight.vehicle_id,
+        status=flight.status, message=flight.message, progress=flight.progress,  # type: ignore[arg-type]
+        time_scale=flight.time_scale, report=flight.report,
+        created_at=utc(flight.created_at), updated_at=utc(flight.updated_at),
+    )

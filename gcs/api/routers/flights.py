@@ -1,0 +1,123 @@
+"""Flights: fly a planned mission on a vehicle, hold, abort; replan from the current state.
+
+Every endpoint here that commands a vehicle needs the API token.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from fastapi import APIRouter, Response, status
+from sqlalchemy import select
+
+from gcs.api.deps import (
+    CredentialsDep,
+    FleetDep,
+    MapsDep,
+    RunnerDep,
+    SessionDep,
+    SettingsDep,
+    TokenDep,
+    require_token,
+)
+from gcs.api.errors import Conflict, NotFound
+from gcs.api.records import API, flight_out, job_out, mission_or_404, plan_or_409
+from gcs.api.replan import replan_mission
+from gcs.api.routers.missions import validate_mission
+from gcs.api.schemas import ErrorOut, FlightIn, FlightOut, JobOut, ReplanIn
+from gcs.db.models import Flight, Job, Vehicle
+
+router = APIRouter(tags=["flights"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut}, 404: {"model": ErrorOut}, 409: {"model": ErrorOut},
+    422: {"model": ErrorOut}, 503: {"model": ErrorOut},
+}
+
+
+@router.post("/flights", status_code=status.HTTP_201_CREATED, response_model=FlightOut, responses=_ERRORS)
+def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, response: Response) -> FlightOut:
+    """Fly the mission's latest plan on the vehicle (409: unplanned mission or busy vehicle)."""
+    mission_or_404(session, body.mission_id)
+    if session.get(Vehicle, body.vehicle_id) is None:
+        raise NotFound(f"no vehicle with id {body.vehicle_id}")
+    plan = plan_or_409(session, body.mission_id)
+    row = fleet.fly(mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan=plan,
+                    time_scale=body.time_scale, policy=body.policy)
+    response.headers["Location"] = f"{API}/flights/{row.id}"
+    return flight_out(row)
+
+
+@router.get("/flights", response_model=list[FlightOut])
+def list_flights(session: SessionDep) -> list[FlightOut]:
+    return [flight_out(f) for f in session.scalars(select(Flight).order_by(Flight.id)).all()]
+
+
+@router.get("/flights/{flight_id}", response_model=FlightOut, responses=_ERRORS)
+def read_flight(flight_id: int, session: SessionDep) -> FlightOut:
+    row = session.get(Flight, flight_id)
+    if row is None:
+        raise NotFound(f"no flight with id {flight_id}")
+    return flight_out(row)
+
+
+@router.post("/flights/{flight_id}/hold", response_model=FlightOut, responses=_ERRORS)
+def hold(flight_id: int, _token: TokenDep, fleet: FleetDep) -> FlightOut:
+    """Stop streaming and command the vehicle to hold where it is."""
+    return flight_out(fleet.command(flight_id, "hold"))
+
+
+@router.post("/flights/{flight_id}/abort", response_model=FlightOut, responses=_ERRORS)
+def abort(flight_id: int, _token: TokenDep, fleet: FleetDep) -> FlightOut:
+    """Stop streaming and command the flight's policy mode (hold or RTL)."""
+    return flight_out(fleet.command(flight_id, "abort"))
+
+
+@router.post("/missions/{mission_id}/replan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
+             responses=_ERRORS)
+def replan(
+    mission_id: int,
+    body: ReplanIn,
+    session: SessionDep,
+    fleet: FleetDep,
+    maps: MapsDep,
+    runner: RunnerDep,
+    settings: SettingsDep,
+    response: Response,
+    credentials: CredentialsDep,
+) -> JobOut:
+    """Plan again from the vehicle's current state and the current map (a background job).
+
+    The new mission: start = the vehicle's position and heading, target = the map
+    (``kind: grid``), duration = ``duration_s`` or what remains of the vehicle's flight.
+    With ``fly: true`` (token required) the new plan is flown on the vehicle when ready.
+    """
+    if body.fly:
+        require_token(settings, credentials)
+    mission = mission_or_404(session, mission_id)
+    if session.get(Vehicle, body.vehicle_id) is None:
+        raise NotFound(f"no vehicle with id {body.vehicle_id}")
+    position, heading = fleet.pose(body.vehicle_id)
+    duration = body.duration_s
+    if duration is None:
+        active = fleet.active(body.vehicle_id)
+        if active is None or active.mission_id != mission_id:
+            raise Conflict(
+                f"vehicle {body.vehicle_id} is not flying mission {mission_id}: give duration_s"
+            )
+        duration = active.plan_duration_s - active.handle.elapsed_plan_s()
+        if not math.isfinite(duration) or duration < 1.0:
+            raise Conflict(f"only {duration:.1f} s of the flight remain: give duration_s to plan more")
+    live = maps.get(mission_id)
+    new_mission = replan_mission(mission.body, position_m=position, heading_deg=heading,
+                                 duration_s=duration, values=live.pmap.flat.tolist())
+    validate_mission(new_mission)
+    options = {"time_scale": body.time_scale} if body.time_scale is not None else {}
+    job = Job(mission_id=mission_id, kind="replan", status="queued", request=new_mission,
+              message="queued", fly_vehicle_id=body.vehicle_id if body.fly else None, options=options)
+    session.add(job)
+    session.commit()
+    runner.submit(job.id, new_mission)
+    response.headers["Location"] = f"{API}/jobs/{job.id}"
+    return job_out(job)

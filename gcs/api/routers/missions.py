@@ -1,0 +1,92 @@
+"""Missions: create (mission file v1), list, read, delete; start a plan job."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Body, Response, status
+from sqlalchemy import select
+
+from gcs.api.deps import FleetDep, MapsDep, RunnerDep, SessionDep
+from gcs.api.errors import Conflict, InvalidInput
+from gcs.api.records import API, job_out, mission_or_404, mission_out
+from gcs.api.schemas import ErrorOut, JobOut, MissionList, MissionOut
+from gcs.db.models import Job, Mission
+from planner.mission import MissionError, parse_mission
+
+router = APIRouter(prefix="/missions", tags=["missions"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorOut}, 409: {"model": ErrorOut}, 422: {"model": ErrorOut},
+}
+
+_EXAMPLE = {
+    "name": "detection-2",
+    "area": {"x_min_m": 0, "x_max_m": 200, "y_min_m": 0, "y_max_m": 200},
+    "start": {"position_m": [5, 100], "heading_deg": 90},
+    "goal": {"position_m": [195, 100]},
+    "duration_s": 30,
+    "target": {"kind": "beta", "center_m": [165, 165], "extent_m": [70, 70], "alpha": 3},
+}
+
+
+def validate_mission(body: Any) -> Any:
+    """``parse_mission`` with its ``(field, reason)`` list turned into a 422."""
+    try:
+        return parse_mission(body)
+    except MissionError as exc:
+        errors = [{"field": f"body.{field}", "reason": reason} for field, reason in exc.errors]
+        raise InvalidInput(f"invalid mission: {exc}", errors=errors) from None
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=MissionOut, responses=_ERRORS)
+def create_mission(
+    session: SessionDep,
+    response: Response,
+    body: dict[str, Any] = Body(description="a mission file v1 (DESIGN.md)", examples=[_EXAMPLE]),  # noqa: B008
+) -> MissionOut:
+    """Store a mission after validating it as mission file v1 (422 naming the field otherwise)."""
+    mission = validate_mission(body)
+    row = Mission(name=mission.name, body=body)
+    session.add(row)
+    session.commit()
+    response.headers["Location"] = f"{API}/missions/{row.id}"
+    return mission_out(session, row)
+
+
+@router.get("", response_model=MissionList)
+def list_missions(session: SessionDep) -> MissionList:
+    rows = session.scalars(select(Mission).order_by(Mission.id)).all()
+    return MissionList(missions=[mission_out(session, m) for m in rows])
+
+
+@router.get("/{mission_id}", response_model=MissionOut, responses=_ERRORS)
+def read_mission(mission_id: int, session: SessionDep) -> MissionOut:
+    return mission_out(session, mission_or_404(session, mission_id))
+
+
+@router.delete("/{mission_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
+def delete_mission(mission_id: int, session: SessionDep, fleet: FleetDep, maps: MapsDep) -> Response:
+    """Delete a mission with its plans, jobs, scans and maps; 409 while it is being flown."""
+    mission = mission_or_404(session, mission_id)
+    busy = fleet.active_flight_for_mission(mission_id)
+    if busy is not None:
+        raise Conflict(f"mission {mission_id} is being flown (flight {busy}): abort it first")
+    session.delete(mission)
+    session.commit()
+    maps.forget(mission_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/{mission_id}/plan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
+             responses=_ERRORS)
+def plan_mission(mission_id: int, session: SessionDep, runner: RunnerDep, response: Response) -> JobOut:
+    """Start planning the mission in the background; poll the returned job."""
+    mission = mission_or_404(session, mission_id)
+    job = Job(mission_id=mission.id, kind="plan", status="queued", request=mission.body,
+              message="queued")
+    session.add(job)
+    session.commit()
+    runner.submit(job.id, mission.body)
+    response.headers["Location"] = f"{API}/jobs/{job.id}"
+    return job_out(job)

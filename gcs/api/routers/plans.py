@@ -1,0 +1,71 @@
+"""Plans (plan file v1), their picture (PNG) and their GeoJSON export (WGS-84).
+
+Each is reachable by plan id (``/plans/{id}``, the job's ``result`` link) and as the
+mission's latest plan (``/missions/{id}/plan``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse, Response
+
+from gcs.api import geo, pictures
+from gcs.api.deps import SessionDep
+from gcs.api.records import mission_or_404, plan_or_404, plan_or_409
+from gcs.api.schemas import ErrorOut
+from gcs.db.models import Plan
+
+router = APIRouter(tags=["plans"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorOut}, 409: {"model": ErrorOut}, 422: {"model": ErrorOut},
+}
+_PNG: dict[int | str, dict[str, Any]] = {200: {"content": {"image/png": {}}}, **_ERRORS}
+_GEOJSON: dict[int | str, dict[str, Any]] = {200: {"content": {"application/geo+json": {}}}, **_ERRORS}
+
+
+def _png(plan: Plan) -> Response:
+    return Response(pictures.plan_png(plan.planned_mission, plan.body), media_type="image/png")
+
+
+def _geojson(plan: Plan) -> JSONResponse:
+    return JSONResponse(geo.plan_geojson(plan.planned_mission, plan.body, plan_id=plan.id),
+                        media_type="application/geo+json")
+
+
+@router.get("/plans/{plan_id}", responses=_ERRORS)
+def read_plan(plan_id: int, session: SessionDep) -> dict[str, Any]:
+    """The plan file v1 of plan ``plan_id``."""
+    return plan_or_404(session, plan_id).body
+
+
+@router.get("/plans/{plan_id}/picture.png", response_class=Response, responses=_PNG)
+def plan_picture(plan_id: int, session: SessionDep) -> Response:
+    return _png(plan_or_404(session, plan_id))
+
+
+@router.get("/plans/{plan_id}/geojson", response_class=JSONResponse, responses=_GEOJSON)
+def plan_geojson(plan_id: int, session: SessionDep) -> JSONResponse:
+    """The trajectory in WGS-84 (lon, lat, alt); 409 when the mission has no ``frame.origin``."""
+    return _geojson(plan_or_404(session, plan_id))
+
+
+@router.get("/missions/{mission_id}/plan", responses=_ERRORS)
+def read_mission_plan(mission_id: int, session: SessionDep) -> dict[str, Any]:
+    """The mission's latest plan file v1; 409 when it has not been planned."""
+    mission_or_404(session, mission_id)
+    return plan_or_409(session, mission_id).body
+
+
+@router.get("/missions/{mission_id}/plan/picture.png", response_class=Response, responses=_PNG)
+def mission_plan_picture(mission_id: int, session: SessionDep) -> Response:
+    mission_or_404(session, mission_id)
+    return _png(plan_or_409(session, mission_id))
+
+
+@router.get("/missions/{mission_id}/plan/geojson", response_class=JSONResponse, responses=_GEOJSON)
+def mission_plan_geojson(mission_id: int, session: SessionDep) -> JSONResponse:
+    mission_or_404(session, mission_id)
+    return _geojson(plan_or_409(session, mission_id))

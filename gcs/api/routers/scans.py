@@ -1,0 +1,91 @@
+"""Scans (detections of a camera frame) and the mission's probability map."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, Response, status
+from sqlalchemy import select
+
+from gcs.api import pictures
+from gcs.api.deps import FleetDep, MapsDep, SessionDep
+from gcs.api.errors import Conflict
+from gcs.api.records import mission_or_404
+from gcs.api.schemas import ErrorOut, GridOut, MapOut, Peak, ScanIn, ScanOut
+from gcs.db.models import Scan
+
+router = APIRouter(prefix="/missions/{mission_id}", tags=["scans and map"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorOut}, 409: {"model": ErrorOut}, 422: {"model": ErrorOut},
+}
+
+
+def _peak(p: Any) -> Peak:
+    return Peak(position_m=p.position_m, cell=p.cell_index, probability=p.probability)
+
+
+@router.post("/scans", status_code=status.HTTP_201_CREATED, response_model=ScanOut, responses=_ERRORS)
+def ingest_scan(mission_id: int, body: ScanIn, maps: MapsDep, fleet: FleetDep) -> ScanOut:
+    """Update the mission's map with one frame's detections (prediction first for a moving target).
+
+    The pose is given (``vehicle``) or read from telemetry (``use_telemetry``: the vehicle
+    ``vehicle_id``, or the one flying this mission).
+    """
+    maps.get(mission_id)  # 404 before anything else
+    if body.vehicle is not None:
+        position, heading = body.vehicle.position_m, body.vehicle.heading_deg
+    else:
+        vehicle_id = body.vehicle_id
+        if vehicle_id is None:
+            vehicle_id = fleet.vehicle_flying_mission(mission_id)
+            if vehicle_id is None:
+                raise Conflict(
+                    f"use_telemetry: no vehicle is flying mission {mission_id}; give vehicle_id"
+                )
+        position, heading = fleet.pose(vehicle_id)
+    done = maps.ingest(mission_id, time_s=body.time_s, position_m=position, heading_deg=heading,
+                       detections_m=list(body.detections))
+    return ScanOut(id=done.scan_id, mission_id=mission_id, time_s=body.time_s, position_m=position,
+                   heading_deg=heading, detections=len(body.detections), peak=_peak(done.peak))
+
+
+@router.get("/scans", response_model=list[ScanOut], responses=_ERRORS)
+def list_scans(mission_id: int, session: SessionDep, maps: MapsDep) -> list[ScanOut]:
+    """The mission's scans in order (``peak`` is the map's current peak)."""
+    mission_or_404(session, mission_id)
+    peak = _peak(maps.get(mission_id).pmap.peak())
+    rows = session.scalars(select(Scan).where(Scan.mission_id == mission_id).order_by(Scan.id)).all()
+    return [ScanOut(id=r.id, mission_id=mission_id, time_s=r.time_s, position_m=tuple(r.position_m),
+                    heading_deg=r.heading_deg, detections=len(r.detections_m), peak=peak) for r in rows]
+
+
+@router.get("/map", response_model=MapOut, responses=_ERRORS)
+def read_map(mission_id: int, maps: MapsDep) -> MapOut:
+    """The current map: grid, row-major values (y rows from y_min) and peak."""
+    live = maps.get(mission_id)
+    g = live.pmap.grid
+    return MapOut(
+        mission_id=mission_id, time_s=live.last_scan_time_s, scans=live.scans,
+        grid=GridOut(x_min_m=g.x_min_m, x_max_m=g.x_max_m, y_min_m=g.y_min_m, y_max_m=g.y_max_m, n=g.n),
+        values=live.pmap.flat.tolist(), peak=_peak(live.pmap.peak()),
+    )
+
+
+@router.get("/map/picture.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}}}, **_ERRORS})
+def map_picture(mission_id: int, session: SessionDep, maps: MapsDep) -> Response:
+    live = maps.get(mission_id)
+    g = live.pmap.grid
+    rows = session.scalars(select(Scan.position_m).where(Scan.mission_id == mission_id)
+                           .order_by(Scan.id)).all()
+    path = np.asarray(rows, dtype=float).reshape(-1, 2)
+    peak = live.pmap.peak()
+    png = pictures.map_png(
+        live.pmap.values, extent_m=(g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m),
+        peak_m=peak.position_m, path_m=path, circles=live.mission.circles(),
+        polygons=live.mission.polygons(),
+        title=f"{live.mission.name}: {live.scans} scans, peak p = {peak.probability:.3f}",
+    )
+    return Response(png, media_type="image/png")

@@ -1,0 +1,49 @@
+"""Vehicles: register by connection URL (token required), list, read, telemetry state."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response, status
+from sqlalchemy import select
+
+from gcs.api.deps import FleetDep, SessionDep, TokenDep
+from gcs.api.errors import NotFound
+from gcs.api.records import API
+from gcs.api.schemas import ErrorOut, VehicleIn, VehicleList, VehicleOut, VehicleStateOut
+from gcs.db.models import Vehicle
+
+router = APIRouter(prefix="/vehicles", tags=["vehicles"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut}, 404: {"model": ErrorOut}, 409: {"model": ErrorOut},
+    422: {"model": ErrorOut}, 503: {"model": ErrorOut},
+}
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=VehicleOut, responses=_ERRORS)
+def register_vehicle(body: VehicleIn, _token: TokenDep, fleet: FleetDep, response: Response) -> VehicleOut:
+    """Open a MAVLink link to ``url`` (loopback hosts unless configured) and register the vehicle."""
+    row = fleet.register(url=body.url, name=body.name, signing_key_hex=body.signing_key_hex)
+    response.headers["Location"] = f"{API}/vehicles/{row.id}"
+    return fleet.vehicle_out(row)
+
+
+@router.get("", response_model=VehicleList)
+def list_vehicles(session: SessionDep, fleet: FleetDep) -> VehicleList:
+    rows = session.scalars(select(Vehicle).order_by(Vehicle.id)).all()
+    return VehicleList(vehicles=[fleet.vehicle_out(r) for r in rows])
+
+
+@router.get("/{vehicle_id}", response_model=VehicleOut, responses=_ERRORS)
+def read_vehicle(vehicle_id: int, session: SessionDep, fleet: FleetDep) -> VehicleOut:
+    row = session.get(Vehicle, vehicle_id)
+    if row is None:
+        raise NotFound(f"no vehicle with id {vehicle_id}")
+    return fleet.vehicle_out(row)
+
+
+@router.get("/{vehicle_id}/state", response_model=VehicleStateOut, responses=_ERRORS)
+def vehicle_state(vehicle_id: int, fleet: FleetDep) -> VehicleStateOut:
+    """Latest telemetry, mission frame (x east, y north, metres; compass heading)."""
+    return fleet.state(vehicle_id)

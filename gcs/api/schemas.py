@@ -1,0 +1,205 @@
+"""Every request and response body of the API, in one place.
+
+Mission frame: metres, ``x`` east, ``y`` north; headings are compass degrees
+(clockwise from north), DESIGN.md "Frames and units". Request bodies reject
+unknown keys and non-finite numbers.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from gcs.settings import check_signing_key_hex
+
+Point = tuple[float, float]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# Missions and plans -------------------------------------------------------------------
+
+
+class MissionOut(BaseModel):
+    id: int
+    name: str
+    created_at: datetime
+    mission: dict[str, Any] = Field(description="the mission file v1 as submitted")
+    plan_id: int | None = Field(description="the latest plan, or null when not planned yet")
+    links: dict[str, str]
+
+
+class MissionList(BaseModel):
+    missions: list[MissionOut]
+
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted"]
+
+
+class JobOut(BaseModel):
+    id: int
+    mission_id: int
+    kind: Literal["plan", "replan"]
+    status: JobStatus
+    progress: float = Field(ge=0, le=1)
+    message: str
+    plan_id: int | None
+    result: str | None = Field(description="URL of the plan once the job succeeded")
+    fly_vehicle_id: int | None = None
+    created_at: datetime
+    updated_at: datetime
+
+
+# Vehicles and flights -----------------------------------------------------------------
+
+
+class VehicleIn(_Request):
+    url: str = Field(
+        min_length=1,
+        max_length=500,
+        description="pymavlink-style connection string, e.g. udpout:127.0.0.1:14550 or tcp:127.0.0.1:5760",
+        examples=["udpout:127.0.0.1:14550"],
+    )
+    name: str | None = Field(default=None, min_length=1, max_length=200)
+    signing_key_hex: str | None = Field(
+        default=None, description="MAVLink 2 signing key, 64 hex digits (32 bytes); write-only"
+    )
+
+    @field_validator("signing_key_hex")
+    @classmethod
+    def _hex32(cls, value: str | None) -> str | None:
+        if value is not None:
+            check_signing_key_hex(value)
+        return value
+
+
+class VehicleOut(BaseModel):
+    id: int
+    name: str
+    url: str
+    signing: bool
+    connected: bool
+    flavor: str | None
+    flight_id: int | None = Field(description="the flight flying this vehicle now, if any")
+
+
+class VehicleList(BaseModel):
+    vehicles: list[VehicleOut]
+
+
+class VehicleStateOut(BaseModel):
+    vehicle_id: int
+    connected: bool
+    flavor: str | None
+    mode: str
+    armed: bool
+    position_m: Point | None = Field(description="mission frame [x east, y north], metres")
+    altitude_m: float | None
+    velocity_m_s: Point | None = Field(description="[east, north] m/s")
+    heading_deg: float | None = Field(description="compass degrees, clockwise from north")
+    lat_deg: float | None
+    lon_deg: float | None
+    heartbeat_age_s: float | None
+
+
+class FlightIn(_Request):
+    mission_id: int
+    vehicle_id: int
+    time_scale: float | None = Field(
+        default=None, gt=0, le=100, description="plan seconds per wall second (the fake's time_scale)"
+    )
+    policy: Literal["hold", "rtl"] = "hold"
+
+
+FlightStatus = Literal[
+    "starting", "running", "holding", "succeeded", "held", "failed", "aborted", "interrupted"
+]
+
+
+class FlightOut(BaseModel):
+    id: int
+    mission_id: int
+    plan_id: int
+    vehicle_id: int
+    status: FlightStatus
+    message: str
+    progress: float
+    time_scale: float
+    report: dict[str, Any] | None
+    created_at: datetime
+    updated_at: datetime
+
+
+class ReplanIn(_Request):
+    vehicle_id: int
+    duration_s: float | None = Field(
+        default=None, gt=0, le=3600,
+        description="duration of the new plan; default: what remains of the vehicle's current flight",
+    )
+    fly: bool = Field(default=False, description="fly the new plan on the vehicle when it is ready")
+    time_scale: float | None = Field(default=None, gt=0, le=100)
+
+
+# Scans and maps -----------------------------------------------------------------------
+
+
+class Pose(_Request):
+    position_m: Point
+    heading_deg: float = Field(ge=-360, le=720)
+
+
+class ScanIn(_Request):
+    time_s: float = Field(ge=0, description="mission time of the frame, seconds")
+    vehicle: Pose | None = None
+    use_telemetry: bool = Field(default=False, description="take the pose from the flying vehicle")
+    vehicle_id: int | None = Field(default=None, description="with use_telemetry, which vehicle")
+    detections: list[Point] = Field(default_factory=list, max_length=10_000)
+
+    @model_validator(mode="after")
+    def _one_pose(self) -> ScanIn:
+        if self.use_telemetry == (self.vehicle is not None):
+            raise ValueError("give exactly one of 'vehicle' (a pose) or 'use_telemetry': true")
+        return self
+
+
+class Peak(BaseModel):
+    position_m: Point
+    cell: int
+    probability: float
+
+
+class ScanOut(BaseModel):
+    id: int
+    mission_id: int
+    time_s: float
+    position_m: Point
+    heading_deg: float
+    detections: int
+    peak: Peak
+
+
+class GridOut(BaseModel):
+    x_min_m: float
+    x_max_m: float
+    y_min_m: float
+    y_max_m: float
+    n: int
+
+
+class MapOut(BaseModel):
+    mission_id: int
+    time_s: float | None
+    scans: int
+    grid: GridOut
+    values: list[float] = Field(description="row-major, y rows from y_min, x columns from x_min")
+    peak: Peak
+
+
+class ErrorOut(BaseModel):
+    detail: str
+    code: str
+    errors: list[dict[str, Any]] | None = None

@@ -1,0 +1,42 @@
+"""``gcs serve``: run the ground-station service with uvicorn (127.0.0.1 by default)."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("serve")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
+@click.option("--port", default=8000, show_default=True, type=click.IntRange(0, 65535),
+              help="TCP port (0 picks a free one).")
+@click.option("--db", "db_url", default=None, help="SQLAlchemy URL [default: GCS_DB_URL or sqlite:///gcs.db].")
+@click.option("--data-dir", default=None, type=click.Path(file_okay=False),
+              help="Where flight logs (.tlog, summaries) go [default: GCS_DATA_DIR or ./gcs-data].")
+@click.option("--plan-executor", type=click.Choice(["process", "thread"]), default=None,
+              help="Run plan jobs in a process pool (default) or a thread pool.")
+@click.option("--log-level", default="info", show_default=True,
+              type=click.Choice(["critical", "error", "warning", "info", "debug"]))
+def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_executor: str | None,
+          log_level: str) -> None:
+    """Serve the REST API (/api/v1, OpenAPI at /docs) until Ctrl-C.
+
+    Vehicle commands need GCS_API_TOKEN set (clients send 'Authorization: Bearer <token>').
+    """
+    import uvicorn
+    from pydantic import ValidationError
+
+    from gcs.api.main import create_app
+    from gcs.settings import load_settings
+
+    overrides: dict[str, object] = {"host": host, "port": port}
+    if db_url is not None:
+        overrides["db_url"] = db_url
+    if data_dir is not None:
+        overrides["data_dir"] = data_dir
+    if plan_executor is not None:
+        overrides["plan_executor"] = plan_executor
+    try:
+        settings = load_settings(**overrides)
+    except ValidationError as exc:
+        raise click.ClickException(f"invalid settings: {exc}") from None
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level)

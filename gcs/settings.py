@@ -1,0 +1,71 @@
+"""Typed settings of the ground-station service (pydantic-settings, environment prefix ``GCS_``).
+
+Nothing is read at import time: :func:`load_settings` (or ``Settings()``) reads the
+environment when the service starts, and tests build ``Settings(...)`` directly.
+
+- ``GCS_DB_URL``: SQLAlchemy URL, ``sqlite:///gcs.db`` by default (a PostgreSQL URL works too).
+- ``GCS_API_TOKEN``: bearer token required by every endpoint that commands a vehicle;
+  unset means those endpoints refuse (503), never open by default.
+- ``GCS_VEHICLE_HOSTS``: JSON list of hosts a vehicle URL may name (loopback only by
+  default, so nothing on the API can make the service talk to another machine);
+  ``GCS_ALLOW_SERIAL`` allows serial devices.
+- ``GCS_SIGNING_KEY_HEX``: default MAVLink 2 signing key (64 hex digits = 32 bytes) for
+  vehicles registered without their own key; unset means unsigned links.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Service configuration; every field can be set as ``GCS_<NAME>`` in the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="GCS_", extra="forbid")
+
+    db_url: str = "sqlite:///gcs.db"
+    api_token: SecretStr | None = None
+    signing_key_hex: SecretStr | None = None
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    plan_workers: int = Field(default=1, ge=1, le=32)
+    plan_executor: Literal["process", "thread"] = "process"
+    data_dir: Path = Path("gcs-data")
+    flight_time_scale: float = Field(default=1.0, gt=0, le=100)
+    stream_interval_s: float = Field(default=0.5, gt=0, le=10)
+    heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=120)
+    vehicle_hosts: list[str] = Field(default_factory=lambda: ["127.0.0.1", "localhost", "::1"])
+    allow_serial: bool = False
+
+    @field_validator("signing_key_hex")
+    @classmethod
+    def _key_is_hex32(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None:
+            check_signing_key_hex(value.get_secret_value())
+        return value
+
+    @property
+    def token(self) -> str | None:
+        """The configured API token, or None when vehicle commands are disabled."""
+        if self.api_token is None or not self.api_token.get_secret_value():
+            return None
+        return self.api_token.get_secret_value()
+
+
+def check_signing_key_hex(text: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key from 64 hex digits; ValueError naming the problem."""
+    if len(text) != 64:
+        raise ValueError(f"signing key must be 64 hex digits (32 bytes), got {len(text)} characters")
+    try:
+        return bytes.fromhex(text)
+    except ValueError:
+        raise ValueError("signing key must contain only hex digits 0-9a-f") from None
+
+
+def load_settings(**overrides: object) -> Settings:
+    """Read the environment (``GCS_*``) now, with explicit ``overrides`` taking precedence."""
+    return Settings(**overrides)
