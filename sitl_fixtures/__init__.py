@@ -14,11 +14,15 @@ retries). Errors derive from `sitl_fixtures.errors.SitlError`.
 """
 
 from sitl_fixtures.autopilot import FakeAutopilot, VehicleTruth
+from sitl_fixtures.camera import CameraSpec, Frame, SimulatedCamera
 from sitl_fixtures.errors import ConfigError, NotRunningError, SitlError, TransportError
 from sitl_fixtures.faults import Faults
 from sitl_fixtures.mission import MissionItem
 
 __all__ = [
+    "CameraSpec",
+    "Frame",
+    "SimulatedCamera",
     "ConfigError",
     "FakeAutopilot",
     "Faults",

@@ -1,0 +1,32 @@
+"""`gcs fake-autopilot`: run the scripted fake autopilot until Ctrl-C.
+
+A thin wrapper over `sitl_fixtures` (which never imports `gcs`).
+"""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("fake-autopilot")
+@click.option("--flavor", type=click.Choice(["px4", "ardupilot"]), default="px4", show_default=True)
+@click.option("--listen", default="udpin:127.0.0.1:14550", show_default=True,
+              help="udpin:127.0.0.1:PORT or tcpin:127.0.0.1:PORT (port 0 picks a free one).")
+@click.option("--time-scale", type=float, default=1.0, show_default=True,
+              help="Simulated seconds per wall second.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--home-lat", type=float, default=45.0, show_default=True, help="Home latitude, degrees.")
+@click.option("--home-lon", type=float, default=7.0, show_default=True, help="Home longitude, degrees.")
+def fake_autopilot(flavor: str, listen: str, time_scale: float, seed: int,
+                   home_lat: float, home_lon: float) -> None:
+    """Run a fake PX4 or ArduCopter autopilot on 127.0.0.1 until Ctrl-C."""
+    from sitl_fixtures.__main__ import run
+    from sitl_fixtures.autopilot import FakeAutopilot
+    from sitl_fixtures.errors import SitlError
+
+    try:
+        fake = FakeAutopilot(flavor=flavor, listen=listen, time_scale=time_scale, seed=seed,
+                             home_lat_deg=home_lat, home_lon_deg=home_lon)
+        run(fake)
+    except SitlError as exc:
+        raise click.UsageError(str(exc)) from exc

@@ -1,0 +1,68 @@
+"""`python -m sitl_fixtures`: run a fake autopilot until SIGINT / SIGTERM.
+
+Prints one line when the socket is bound:
+``fake px4 autopilot listening on udpin:127.0.0.1:14550 (time_scale 1)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from sitl_fixtures import modes
+from sitl_fixtures.autopilot import FakeAutopilot
+from sitl_fixtures.errors import SitlError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line options."""
+    parser = argparse.ArgumentParser(prog="python -m sitl_fixtures", description=__doc__)
+    parser.add_argument("--flavor", choices=modes.FLAVORS, default=modes.PX4)
+    parser.add_argument("--listen", default="udpin:127.0.0.1:14550")
+    parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--home-lat", type=float, default=45.0)
+    parser.add_argument("--home-lon", type=float, default=7.0)
+    parser.add_argument("--home-alt", type=float, default=0.0)
+    return parser
+
+
+def run(fake: FakeAutopilot, *, announce: bool = True) -> None:
+    """Start `fake`, print the ready line, block until SIGINT or SIGTERM, then stop it."""
+    done = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: done.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        fake.start()
+        host, port = fake.address
+        kind = fake.listen.split(":", 1)[0]
+        if announce:
+            print(f"fake {fake.flavor} autopilot listening on {kind}:{host}:{port} "
+                  f"(time_scale {fake.time_scale:g})", flush=True)
+        done.wait()
+    finally:
+        fake.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit code (2 for bad arguments)."""
+    args = build_parser().parse_args(argv)
+    try:
+        fake = FakeAutopilot(
+            flavor=args.flavor, listen=args.listen, time_scale=args.time_scale,
+            seed=args.seed, home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
+            home_alt_m=args.home_alt,
+        )
+        run(fake)
+    except SitlError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
