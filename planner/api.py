@@ -1,0 +1,298 @@
+"""Plan a mission: choose degrees and initial guesses, solve, certify, keep the best certified plan."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner import bernstein, guesses
+from planner.certify import Bounds, certify
+from planner.constraints import Clearance, Dynamics
+from planner.layout import Layout
+from planner.mission import Mission
+from planner.objective import DetectionObjective, LengthObjective, NoObjective
+from planner.planfile import Certificate, PlanFile, SolverReport
+from planner.problem import Context, build_context
+from planner.solver import Outcome, Program, solve
+
+Progress = Callable[[float, str], None]
+
+AUTO_DEGREES = (4, 6, 8, 10, 12)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One solved and certified trajectory."""
+
+    degree: int
+    guess: str
+    cpts: np.ndarray
+    duration_s: float
+    objective: float
+    cost: float
+    bounds: Bounds
+    violations: list[str]
+    outcome: Outcome
+
+    @property
+    def feasible(self) -> bool:
+        return not self.violations
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Result of :func:`plan_mission` (python-control ``optimal`` style).
+
+    ``success`` is True only for a certified feasible plan; ``message`` says
+    which limit fails otherwise. ``plan`` is the plan file v1 either way.
+    """
+
+    success: bool
+    message: str
+    plan: PlanFile
+    objective: float | None
+    tried: list[dict] = field(default_factory=list)
+
+
+def plan_mission(
+    mission: Mission,
+    *,
+    progress: Progress | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> PlanResult:
+    """Plan ``mission``: the certified plan with the lowest objective among all tries."""
+    t_start = time.perf_counter()
+    opts = mission.planner
+    deadline = t_start + opts.time_budget_s
+    ctx = build_context(mission)
+    degrees = _degrees(mission)
+    report = progress or (lambda fraction, message: None)
+    best: Candidate | None = None
+    tried: list[dict] = []
+    evaluations = 0
+    for step, n in enumerate(degrees):
+        if should_stop is not None and should_stop():
+            break
+        if time.perf_counter() > deadline and best is not None:
+            break
+        report(step / len(degrees), f"degree {n}")
+        warm = _elevate(best, n) if best is not None else None
+        for cand in _solve_degree(ctx, n, warm=warm, deadline=deadline, should_stop=should_stop):
+            evaluations += cand.outcome.evaluations
+            tried.append({
+                "degree": cand.degree, "guess": cand.guess, "objective": cand.objective,
+                "feasible": cand.feasible, "status": cand.outcome.status,
+            })
+            if _better(cand, best):
+                best = cand
+    report(1.0, "certified" if best is not None and best.feasible else "done")
+    if best is None:
+        raise RuntimeError("planner produced no candidate")  # only when cancelled before the first solve
+    plan = _plan_file(mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start)
+    message = "certified feasible" if best.feasible else "infeasible: " + "; ".join(best.violations)
+    return PlanResult(best.feasible, message, plan, best.objective, tried)
+
+
+def _degrees(mission: Mission) -> list[int]:
+    deg = mission.planner.degree
+    if deg != "auto":
+        return [int(deg)]
+    if mission.planner.objective == "detection":
+        return list(AUTO_DEGREES)
+    return [4, 6, 8]
+
+
+def hull_degree(mission: Mission, n: int) -> int:
+    e = mission.planner.elevation_degree
+    return max(e, 2 * n - 2) if e else 2 * n - 2
+
+
+def _better(a: Candidate, b: Candidate | None) -> bool:
+    if b is None:
+        return True
+    if a.feasible != b.feasible:
+        return a.feasible
+    if a.feasible:
+        return a.cost < b.cost - 1e-12
+    return a.outcome.max_violation < b.outcome.max_violation
+
+
+def _elevate(best: Candidate, n: int) -> np.ndarray | None:
+    if best.degree > n:
+        return None
+    return bernstein.elevate(best.cpts, n)
+
+
+def _layout(ctx: Context, n: int) -> Layout:
+    m = ctx.mission
+    return Layout(
+        degree=n, start_m=ctx.start, psi0_rad=m.start_psi_rad, goal_m=ctx.goal,
+        free_duration=m.free_duration is not None,
+    )
+
+
+def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
+    m = ctx.mission
+    lim = m.limits
+    dyn = Dynamics(
+        degree=n, hull_degree=hull_degree(m, n), v_min_m_s=lim.v_min_m_s, v_max_m_s=lim.v_max_m_s,
+        omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s),
+    )
+    clearance = None
+    if stage in ("final", "odo-near") and m.obstacles:
+        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
+    kind = m.planner.objective
+    if kind == "detection":
+        cells, weights = ctx.weighted_cells()
+        radius = None
+        if stage == "odo":
+            radius = 0.5 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
+        elif stage == "odo-near":
+            radius = 2.0 * m.sensor.range_max_m
+        objective = DetectionObjective(
+            degree=n, time_samples=m.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
+            cells_xy=cells, weights=weights, start_psi_rad=m.start_psi_rad, virtual_radius_m=radius,
+        )
+    elif kind == "length":
+        objective = LengthObjective(degree=n)
+    else:
+        objective = NoObjective(degree=n)
+    free = m.free_duration
+    tf_range = (free.min_s, free.max_s) if free is not None else None
+    area = ctx.area if m.planner.keep_in_area else None
+    return Program(
+        layout=layout, objective=objective, dynamics=dyn, clearance=clearance,
+        fixed_duration_s=m.nominal_duration_s,
+        duration_weight=free.weight if free is not None else 0.0,
+        bounds=layout.bounds(area, tf_range=tf_range),
+        objective_scale=_objective_scale(ctx),
+    )
+
+
+def _objective_scale(ctx: Context) -> float:
+    if ctx.mission.planner.objective != "length":
+        return 1.0
+    end = ctx.goal if ctx.goal is not None else ctx.start + 1.0
+    return 1.0 / max(float(np.linalg.norm(end - ctx.start)), 1.0)
+
+
+def _initial_guesses(ctx: Context, n: int, layout: Layout) -> list[tuple[str, np.ndarray]]:
+    m = ctx.mission
+    reach = 0.5 * m.limits.v_max_m_s * m.nominal_duration_s
+    end = ctx.goal if ctx.goal is not None else guesses.default_end(ctx.start, m.start_psi_rad, reach_m=reach, area=ctx.area)
+    out = [("straight", guesses.straight(ctx.start, end, n))]
+    offset = _bow_offset(ctx, end)
+    if offset > 0:
+        out += [("bow-left", guesses.bowed(ctx.start, end, n, offset)), ("bow-right", guesses.bowed(ctx.start, end, n, -offset))]
+    if m.planner.initial_guess == "graph" and ctx.prior is not None:
+        path = guesses.graph_path(ctx.grid.cells_xy, ctx.free, ctx.prior, ctx.start, ctx.goal, reach_m=m.limits.v_max_m_s * m.nominal_duration_s)
+        out.insert(0, ("graph", guesses.fit_polyline(path, n, start=ctx.start, end=ctx.goal)))
+    return out
+
+
+def _bow_offset(ctx: Context, end: np.ndarray) -> float:
+    """Sideways offset that clears the obstacles the straight line crosses (0 if it crosses none)."""
+    m = ctx.mission
+    line = guesses.straight(ctx.start, end, 1)
+    samples = bernstein.evaluate(line, np.linspace(0, 1, 200))
+    hit = ctx.obstacles.contains(samples)
+    if not hit.any():
+        return 0.0
+    sizes = [r for *_, r in m.circles()] + [0.5 * float(np.ptp(p, axis=0).max()) for p in m.polygons()]
+    return 1.2 * (max(sizes) + m.safety_distance_m)
+
+
+def _solve_degree(
+    ctx: Context, n: int, *, warm: np.ndarray | None, deadline: float, should_stop: Callable[[], bool] | None
+) -> list[Candidate]:
+    m = ctx.mission
+    layout = _layout(ctx, n)
+    final = _program(ctx, n, layout, stage="final")
+    tf0 = m.nominal_duration_s
+    max_eval = m.planner.max_evaluations
+    starts: list[tuple[str, np.ndarray]] = []
+    if warm is not None:
+        starts.append(("elevated", warm))
+    guess_list = _initial_guesses(ctx, n, layout)
+    if m.planner.initial_guess == "detection_first" and m.planner.objective == "detection":
+        stages = [_program(ctx, n, layout, stage="odo"), _program(ctx, n, layout, stage="odo-near")]
+        for label, cpts in guess_list if warm is None else []:
+            z = layout.pack(cpts, tf0)
+            options = []
+            for odo in stages:  # continuation: wide virtual footprint, then a near one
+                z = solve(odo, z, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
+                options.append((final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min())), z))
+            # the continuation is not monotone in the true J: start from the stage with the best
+            # merit (true J plus a penalty on the final constraints the stage may violate)
+            z_best = min(options, key=lambda item: item[0])[1]
+            starts.append((f"detection_first({label})", layout.control_points(z_best)))
+    starts += guess_list
+    results: list[Candidate] = []
+    for label, cpts in starts:
+        if should_stop is not None and should_stop():
+            break
+        if results and time.perf_counter() > deadline:
+            break
+        out = solve(final, layout.pack(cpts, tf0), max_evaluations=max_eval, deadline=deadline, should_stop=should_stop)
+        cand = _candidate(ctx, n, label, final, out)
+        results.append(cand)
+    return results
+
+
+def _candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome) -> Candidate:
+    m = ctx.mission
+    cpts, tf = program.split(out.z)
+    bounds = certify(
+        cpts, tf, hull_degree=hull_degree(m, n), circles=m.circles(), polygons=m.polygons(),
+        area=ctx.area,
+    )
+    objective = float(program.objective.value(cpts, tf))
+    cost = objective + program.duration_weight * tf * program.layout.free_duration
+    return Candidate(n, label, cpts, tf, objective, cost, bounds, violations(m, bounds), out)
+
+
+def violations(m: Mission, b: Bounds) -> list[str]:
+    """Which limits the certified bounds fail, as readable sentences (empty when feasible)."""
+    lim = m.limits
+    rel = 1e-9
+    out = []
+    if b.speed_max_m_s > lim.v_max_m_s * (1 + rel):
+        out.append(f"speed up to {b.speed_max_m_s:.3f} m/s exceeds v_max {lim.v_max_m_s} m/s")
+    if b.speed_min_m_s < lim.v_min_m_s * (1 - rel):
+        out.append(f"speed down to {b.speed_min_m_s:.3f} m/s is below v_min {lim.v_min_m_s} m/s")
+    omega_max = math.radians(lim.turn_rate_max_deg_s)
+    if b.turn_rate_max_rad_s is not None and b.turn_rate_max_rad_s > omega_max * (1 + rel):
+        shown = "unbounded" if not math.isfinite(b.turn_rate_max_rad_s) else f"up to {math.degrees(b.turn_rate_max_rad_s):.2f} deg/s"
+        out.append(f"turn rate {shown} exceeds {lim.turn_rate_max_deg_s} deg/s")
+    if b.clearance_min_m is not None and b.clearance_min_m < m.safety_distance_m * (1 - rel) - 1e-9:
+        out.append(f"obstacle clearance {b.clearance_min_m:.3f} m is below safety_distance_m {m.safety_distance_m} m")
+    if m.planner.keep_in_area and b.in_area is False:
+        out.append("control points leave the area (keep_in_area)")
+    return out
+
+
+def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float) -> PlanFile:
+    b = c.bounds
+    turn = None
+    if b.turn_rate_max_rad_s is not None:
+        turn = math.degrees(b.turn_rate_max_rad_s) if math.isfinite(b.turn_rate_max_rad_s) else 1e9
+    cert = Certificate(
+        method=f"convex-hull, hull degree {hull_degree(m, c.degree)}, de Casteljau subdivision",
+        speed_max_m_s=b.speed_max_m_s, speed_min_m_s=b.speed_min_m_s, turn_rate_max_deg_s=turn,
+        clearance_min_m=b.clearance_min_m, in_area=b.in_area, violations=c.violations,
+    )
+    solver = SolverReport(
+        status=c.outcome.status, iterations=c.outcome.iterations, evaluations=evaluations,
+        time_s=round(time_s, 6), method="SLSQP", initial_guess=c.guess, message=c.outcome.message,
+    )
+    return PlanFile(
+        mission=m.name, degree=c.degree, duration_s=c.duration_s,
+        control_points_m=[tuple(map(float, p)) for p in c.cpts],
+        objective=c.objective, objective_kind=m.planner.objective, feasible=c.feasible,
+        certificate=cert, solver=solver,
+        message="certified feasible" if c.feasible else "infeasible: " + "; ".join(c.violations),
+    )

@@ -1,0 +1,242 @@
+"""Constraint functions of the control points, with analytic Jacobians.
+
+Dynamics (thesis eq. 3.4-3.13, DESIGN.md "The maths"): with ``D1 = x'`` and
+``D2 = x''`` as BPs, ``V^2 = |x'|^2`` is a BP of degree ``2n - 2`` and the cross
+product ``x' y'' - x'' y'`` one of degree ``2n - 3``. Both are quadratic forms in
+the control points, so we precompute, for ``t_f = 1`` and after elevation to
+degree ``M``, tensors ``Q`` and ``S`` ``(M + 1, n + 1, n + 1)`` with
+
+    V2_k    = (Px^T Q_k Px + Py^T Q_k Py) / t_f^2
+    cross_k = (Px^T S_k Py) / t_f^3.
+
+Speed is certified by ``v_min^2 <= V2_k <= v_max^2`` and the turn rate by the
+weight-free form ``omega_max V2_k -/+ cross_k >= 0`` (DESIGN.md), both for every
+control point ``k``, hence (convex hull) for every instant.
+
+Obstacles: ``dist(curve, centre) - radius >= safety`` (eq. 3.20 with its sign
+slip corrected), the exact minimum over t found by sampling and Newton
+refinement, its gradient from the envelope theorem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from planner import bernstein, geometry
+
+
+@lru_cache(maxsize=64)
+def dynamics_tensors(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, S)`` for a degree-n curve, elevated to degree ``m >= 2n - 2`` (``t_f = 1``)."""
+    if n < 1:
+        raise ValueError(f"degree must be >= 1, got {n}")
+    m = max(m, 2 * n - 2)
+    l1 = bernstein.derivative_matrix(n)  # (n, n + 1)
+    t11 = bernstein.product_matrices(n - 1, n - 1)  # (2n - 1, n, n)
+    e_v = bernstein.elevation_matrix(2 * n - 2, m)
+    q = np.einsum("kp,pij,ia,jb->kab", e_v, t11, l1, l1, optimize=True)
+    q = 0.5 * (q + q.transpose(0, 2, 1))
+    if n >= 2:
+        l2 = bernstein.derivative_matrix(n - 1) @ l1  # (n - 1, n + 1)
+        t12 = bernstein.product_matrices(n - 1, n - 2)  # (2n - 2, n, n - 1)
+        e_c = bernstein.elevation_matrix(2 * n - 3, m)
+        w = np.einsum("kp,pij,ia,jb->kab", e_c, t12, l1, l2, optimize=True)
+        s = w - w.transpose(0, 2, 1)
+    else:
+        s = np.zeros_like(q)
+    q.setflags(write=False)
+    s.setflags(write=False)
+    return q, s
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Speed and turn-rate constraint rows for degree ``n`` at hull degree ``m``."""
+
+    degree: int
+    hull_degree: int
+    v_min_m_s: float
+    v_max_m_s: float
+    omega_max_rad_s: float | None
+    margin: float = 1e-4  # relative; the solver aims inside the limits so the certificate holds
+    q: np.ndarray = field(init=False, repr=False)
+    s: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        q, s = dynamics_tensors(self.degree, self.hull_degree)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "s", s)
+
+    def v2_and_cross(self, cpts: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Control points of V^2 (m^2/s^2) and of the cross product (m^2/s^3), ``(M + 1,)``."""
+        px, py = cpts[:, 0], cpts[:, 1]
+        v2 = (np.einsum("kab,a,b->k", self.q, px, px) + np.einsum("kab,a,b->k", self.q, py, py)) / duration_s**2
+        cross = np.einsum("kab,a,b->k", self.s, px, py) / duration_s**3
+        return v2, cross
+
+    def rows(self, cpts: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Constraint values ``g >= 0`` (scaled to order 1), ``dg/dP`` ``(r, n + 1, 2)``, ``dg/dt_f`` ``(r,)``."""
+        px, py = cpts[:, 0], cpts[:, 1]
+        tf = duration_s
+        qx = np.einsum("kab,b->ka", self.q, px)
+        qy = np.einsum("kab,b->ka", self.q, py)
+        v2 = (qx @ px + qy @ py) / tf**2
+        dv2 = np.stack([2 * qx, 2 * qy], axis=-1) / tf**2  # (k, n+1, 2)
+        dv2_dt = -2.0 * v2 / tf
+        scale = 1.0 / self.v_max_m_s**2
+        vmax2 = (self.v_max_m_s * (1 - self.margin)) ** 2
+        values = [(vmax2 - v2) * scale]
+        grads = [-dv2 * scale]
+        dts = [-dv2_dt * scale]
+        if self.v_min_m_s > 0:
+            vmin2 = (self.v_min_m_s * (1 + self.margin)) ** 2
+            values.append((v2 - vmin2) * scale)
+            grads.append(dv2 * scale)
+            dts.append(dv2_dt * scale)
+        if self.omega_max_rad_s is not None and self.degree >= 2:
+            sy = np.einsum("kab,b->ka", self.s, py)
+            sx = np.einsum("kab,a->kb", self.s, px)
+            cross = np.einsum("ka,a->k", sy, px) / tf**3
+            dcross = np.stack([sy, sx], axis=-1) / tf**3
+            dcross_dt = -3.0 * cross / tf
+            w = self.omega_max_rad_s * (1 - self.margin)
+            cscale = scale / max(self.omega_max_rad_s, 1e-9)
+            for sign in (1.0, -1.0):
+                values.append((w * v2 - sign * cross) * cscale)
+                grads.append((w * dv2 - sign * dcross) * cscale)
+                dts.append((w * dv2_dt - sign * dcross_dt) * cscale)
+        return np.concatenate(values), np.concatenate(grads), np.concatenate(dts)
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """Obstacle clearance rows: one per obstacle, ``min_t dist - safety >= 0`` (scaled by 1/10 m)."""
+
+    degree: int
+    circles: np.ndarray  # (k, 3)
+    polygons: tuple[np.ndarray, ...]
+    safety_m: float
+    samples: int = 129
+    margin_m: float = 5e-3  # the solver aims this far outside so the certificate holds
+    basis: np.ndarray = field(init=False, repr=False)
+    s_grid: np.ndarray = field(init=False, repr=False)
+
+    SCALE = 0.1
+
+    def __post_init__(self) -> None:
+        s = np.linspace(0.0, 1.0, self.samples)
+        object.__setattr__(self, "s_grid", s)
+        object.__setattr__(self, "basis", bernstein.basis_matrix(self.degree, s))
+
+    @property
+    def count(self) -> int:
+        return len(self.circles) + len(self.polygons)
+
+    def rows(self, cpts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values ``(k,)`` and gradients ``(k, n + 1, 2)`` w.r.t. the control points."""
+        values = []
+        grads = []
+        if len(self.circles):
+            d, g = circle_min_distance(cpts, self.circles, basis=self.basis, s_grid=self.s_grid)
+            values.append(d - self.circles[:, 2] - self.safety_m - self.margin_m)
+            grads.append(g)
+        for poly in self.polygons:
+            d, g = polygon_min_distance(cpts, poly, basis=self.basis, s_grid=self.s_grid)
+            values.append(np.array([d - self.safety_m - self.margin_m]))
+            grads.append(g[None])
+        if not values:
+            return np.zeros(0), np.zeros((0, *cpts.shape))
+        return np.concatenate(values) * self.SCALE, np.concatenate(grads) * self.SCALE
+
+
+def circle_min_distance(
+    cpts: np.ndarray, circles: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ``min_s |C(s) - c|`` per circle centre ``(k,)`` and its gradient ``(k, n + 1, 2)``.
+
+    The minimiser is bracketed on ``s_grid`` and polished by Newton steps on
+    ``f(s) = |C(s) - c|^2``; by the envelope theorem the gradient is
+    ``u(s*) b_i(s*)`` with ``u`` the unit vector from the centre to the curve.
+    """
+    n = cpts.shape[0] - 1
+    centres = circles[:, :2]
+    pts = basis @ cpts  # (S, 2)
+    diff = pts[None, :, :] - centres[:, None, :]  # (k, S, 2)
+    d2 = np.einsum("ksd,ksd->ks", diff, diff)
+    idx = d2.argmin(axis=1)
+    h = s_grid[1] - s_grid[0]
+    s = s_grid[idx]
+    d1 = bernstein.derivative(cpts)
+    d2c = bernstein.derivative(d1)
+    for _ in range(2):  # Newton on f'(s) = 2 (C - c) . C'
+        c = bernstein.evaluate(cpts, s) - centres
+        c1 = bernstein.evaluate(d1, s)
+        c2 = bernstein.evaluate(d2c, s) if n >= 2 else np.zeros_like(c1)
+        fp = np.einsum("kd,kd->k", c, c1)
+        fpp = np.einsum("kd,kd->k", c1, c1) + np.einsum("kd,kd->k", c, c2)
+        step = np.where(fpp > 1e-12, fp / np.where(fpp > 1e-12, fpp, 1.0), 0.0)
+        s_new = np.clip(s - step, np.maximum(s_grid[idx] - h, 0.0), np.minimum(s_grid[idx] + h, 1.0))
+        s = s_new
+    c = bernstein.evaluate(cpts, s) - centres
+    dist_new = np.linalg.norm(c, axis=1)
+    dist_grid = np.sqrt(d2[np.arange(len(idx)), idx])
+    use_grid = dist_grid < dist_new
+    s = np.where(use_grid, s_grid[idx], s)
+    c = bernstein.evaluate(cpts, s) - centres
+    dist = np.linalg.norm(c, axis=1)
+    unit = c / np.maximum(dist, 1e-12)[:, None]
+    b = bernstein.basis_matrix(n, s)  # (k, n + 1)
+    grad = b[:, :, None] * unit[:, None, :]
+    return dist, grad
+
+
+def polygon_min_distance(
+    cpts: np.ndarray, polygon: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """Minimum signed distance from the curve to a convex polygon and its gradient ``(n + 1, 2)``.
+
+    Negative when the curve enters the polygon (then it is minus the deepest
+    penetration, which still gives the solver a direction out). The minimiser
+    is found on ``s_grid`` and refined by golden-section search on the
+    neighbouring interval; the gradient is the envelope-theorem one.
+    """
+    n = cpts.shape[0] - 1
+    pts = basis @ cpts
+    sd = geometry.polygon_signed_distance(pts, polygon)
+    i = int(sd.argmin())
+    lo = s_grid[max(i - 1, 0)]
+    hi = s_grid[min(i + 1, len(s_grid) - 1)]
+    phi = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    for _ in range(30):
+        c1 = b - phi * (b - a)
+        c2 = a + phi * (b - a)
+        f = geometry.polygon_signed_distance(bernstein.evaluate(cpts, np.array([c1, c2])), polygon)
+        if f[0] < f[1]:
+            b = c2
+        else:
+            a = c1
+    s_star = 0.5 * (a + b)
+    p = bernstein.evaluate(cpts, np.array([s_star]))
+    d = float(geometry.polygon_signed_distance(p, polygon)[0])
+    if d > sd[i]:
+        s_star, d = float(s_grid[i]), float(sd[i])
+        p = pts[i : i + 1]
+    grad_pt = _polygon_distance_gradient(p[0], polygon)
+    bvec = bernstein.basis_matrix(n, np.array([s_star]))[0]
+    return d, bvec[:, None] * grad_pt[None, :]
+
+
+def _polygon_distance_gradient(point: np.ndarray, polygon: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """Gradient of the signed distance to a convex polygon at one point (central differences).
+
+    The signed distance is 1-Lipschitz and piecewise smooth; central
+    differences of this cheap closed form are exact to O(eps^2) away from the
+    medial axis.
+    """
+    offsets = np.array([[eps, 0.0], [-eps, 0.0], [0.0, eps], [0.0, -eps]])
+    f = geometry.polygon_signed_distance(point[None] + offsets, polygon)
+    return np.array([f[0] - f[1], f[2] - f[3]]) / (2 * eps)

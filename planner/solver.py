@@ -1,0 +1,132 @@
+"""One nonlinear program per (degree, initial guess), solved with SciPy's SLSQP.
+
+SLSQP is the same family as the seed's fmincon SQP; with analytic gradients
+of the objective and of every constraint row it needs few evaluations on these
+small problems (2(n + 1) variables at most). ``benchmarks`` compares it with
+``trust-constr``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from planner.constraints import Clearance, Dynamics
+from planner.layout import Layout
+
+
+class _Stop(Exception):
+    """Raised inside a callback to end SLSQP early (budget spent or cancelled)."""
+
+
+@dataclass
+class Program:
+    """The pieces of one nonlinear program: variables, objective, constraint rows."""
+
+    layout: Layout
+    objective: object  # DetectionObjective | LengthObjective | NoObjective
+    dynamics: Dynamics
+    clearance: Clearance | None
+    fixed_duration_s: float
+    duration_weight: float = 0.0
+    objective_scale: float = 1.0  # the solver sees cost * scale, of order 1 like the constraint rows
+    bounds: list[tuple[float | None, float | None]] | None = None
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, float]:
+        return self.layout.control_points(z), self.layout.duration(z, self.fixed_duration_s)
+
+    def fun(self, z: np.ndarray) -> tuple[float, np.ndarray]:
+        cpts, tf = self.split(z)
+        ov = self.objective.evaluate(cpts, tf)
+        grad = self.layout.grad_to_z(ov.grad_cpts)
+        if self.layout.free_duration:
+            grad = np.append(grad, ov.grad_duration + self.duration_weight)
+        value = ov.value + self.duration_weight * tf * self.layout.free_duration
+        return value * self.objective_scale, grad * self.objective_scale
+
+    def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cpts, tf = self.split(z)
+        g, dg, dg_dt = self.dynamics.rows(cpts, tf)
+        jac = self.layout.grad_to_z(dg)
+        if self.layout.free_duration:
+            jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
+        if self.clearance is not None and self.clearance.count:
+            gc, dgc = self.clearance.rows(cpts)
+            jc = self.layout.grad_to_z(dgc)
+            if self.layout.free_duration:
+                jc = np.concatenate([jc, np.zeros((len(gc), 1))], axis=1)
+            g = np.concatenate([g, gc])
+            jac = np.concatenate([jac, jc], axis=0)
+        return g, jac
+
+
+@dataclass(frozen=True)
+class Outcome:
+    z: np.ndarray
+    status: str
+    message: str
+    iterations: int
+    evaluations: int
+    time_s: float
+    max_violation: float
+
+
+def solve(
+    program: Program,
+    z0: np.ndarray,
+    *,
+    max_evaluations: int,
+    deadline: float | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    ftol: float = 1e-9,
+) -> Outcome:
+    """Run SLSQP from ``z0``; stops at ``max_evaluations``, the ``deadline`` (perf_counter) or on cancel."""
+    t0 = time.perf_counter()
+    counter = {"f": 0, "it": 0}
+    cache: dict[str, tuple[bytes, tuple[np.ndarray, np.ndarray]]] = {}
+    last = {"z": np.array(z0, dtype=float)}
+
+    def cons_cached(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = z.tobytes()
+        hit = cache.get("c")
+        if hit is None or hit[0] != key:
+            cache["c"] = (key, program.cons(z))
+        return cache["c"][1]
+
+    def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
+        counter["f"] += 1
+        if counter["f"] > max_evaluations:
+            raise _Stop("max_evaluations reached")
+        if deadline is not None and time.perf_counter() > deadline:
+            raise _Stop("time budget reached")
+        if should_stop is not None and should_stop():
+            raise _Stop("cancelled")
+        return program.fun(z)
+
+    def callback(z: np.ndarray) -> None:
+        counter["it"] += 1
+        last["z"] = np.array(z, dtype=float)
+
+    constraints = [{"type": "ineq", "fun": lambda z: cons_cached(z)[0], "jac": lambda z: cons_cached(z)[1]}]
+    try:
+        res = minimize(
+            fun, np.asarray(z0, dtype=float), jac=True, method="SLSQP", bounds=program.bounds,
+            constraints=constraints, callback=callback,
+            options={"maxiter": max(10, max_evaluations), "ftol": ftol},
+        )
+        z = res.x
+        status = "converged" if res.success else "stopped"
+        message = str(res.message)
+        iterations = int(res.nit)
+    except _Stop as stop:
+        z = last["z"]
+        status = "stopped"
+        message = str(stop)
+        iterations = counter["it"]
+    g, _ = program.cons(z)
+    violation = float(max(0.0, -g.min())) if g.size else 0.0
+    return Outcome(z, status, message, iterations, counter["f"], time.perf_counter() - t0, violation)
