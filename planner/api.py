@@ -22,6 +22,7 @@ from planner.solver import Outcome, Program, solve
 Progress = Callable[[float, str], None]
 
 AUTO_DEGREES = (4, 6, 8, 10, 12)
+FALLBACK_HULL_DEGREE = 40
 
 
 @dataclass(frozen=True)
@@ -89,12 +90,38 @@ def plan_mission(
             })
             if _better(cand, best):
                 best = cand
+    notes = []
+    if (best is None or not best.feasible) and opts.elevation_degree < FALLBACK_HULL_DEGREE and not _stopped(should_stop):
+        # Elevation only tightens the hull (never loosens the certificate): when the requested
+        # hull degree is too conservative to certify any plan, retry once with a finer hull.
+        notes.append(f"elevation_degree raised from {opts.elevation_degree} to {FALLBACK_HULL_DEGREE} to certify")
+        report(0.9, notes[-1])
+        finer = mission.model_copy(update={"planner": opts.model_copy(update={"elevation_degree": FALLBACK_HULL_DEGREE})})
+        ctx_f = build_context(finer)
+        for n in degrees:
+            for cand in _solve_degree(ctx_f, n, warm=_elevate(best, n) if best else None, deadline=deadline + opts.time_budget_s, should_stop=should_stop):
+                evaluations += cand.outcome.evaluations
+                tried.append({"degree": cand.degree, "guess": cand.guess + " (hull 40)", "objective": cand.objective,
+                              "feasible": cand.feasible, "status": cand.outcome.status})
+                if _better(cand, best):
+                    best = cand
+                    mission_used = finer
+        if best is not None and best.feasible:
+            mission = mission_used
     report(1.0, "certified" if best is not None and best.feasible else "done")
     if best is None:
-        raise RuntimeError("planner produced no candidate")  # only when cancelled before the first solve
-    plan = _plan_file(mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start)
+        raise PlanCancelled("planning was cancelled before the first solve finished")
+    plan = _plan_file(mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start, notes=notes)
     message = "certified feasible" if best.feasible else "infeasible: " + "; ".join(best.violations)
     return PlanResult(best.feasible, message, plan, best.objective, tried)
+
+
+class PlanCancelled(Exception):
+    """Raised when ``should_stop`` ends planning before any candidate exists."""
+
+
+def _stopped(should_stop: Callable[[], bool] | None) -> bool:
+    return should_stop is not None and should_stop()
 
 
 def _degrees(mission: Mission) -> list[int]:
@@ -275,7 +302,7 @@ def violations(m: Mission, b: Bounds) -> list[str]:
     return out
 
 
-def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float) -> PlanFile:
+def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, notes: list[str]) -> PlanFile:
     b = c.bounds
     turn = None
     if b.turn_rate_max_rad_s is not None:
@@ -288,6 +315,7 @@ def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float) -> 
     solver = SolverReport(
         status=c.outcome.status, iterations=c.outcome.iterations, evaluations=evaluations,
         time_s=round(time_s, 6), method="SLSQP", initial_guess=c.guess, message=c.outcome.message,
+        notes=notes,
     )
     return PlanFile(
         mission=m.name, degree=c.degree, duration_s=c.duration_s,

@@ -1,0 +1,57 @@
+"""`gcs plan MISSION.json -o PLAN.json [--png PLAN.png]`."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_REJECTED = 0, 1, 2
+
+
+@click.command()
+@click.argument("mission_path", metavar="MISSION.json", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", "output", type=click.Path(dir_okay=False, path_type=Path), help="plan file to write (default: print to stdout)")
+@click.option("--png", "png", type=click.Path(dir_okay=False, path_type=Path), help="also draw the plan to this PNG")
+@click.option("--quiet", is_flag=True, help="no progress lines on stderr")
+def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool) -> None:
+    """Plan a certified search trajectory for a mission file.
+
+    Exit status: 0 for a certified feasible plan, 1 for an honest infeasible one
+    (the plan file says which limit fails), 2 for a rejected mission.
+    """
+    import json
+
+    from planner.api import plan_mission
+    from planner.mission import MissionError, load_mission
+    from planner.planfile import plan_to_dict, save_plan
+
+    try:
+        mission = load_mission(mission_path)
+    except MissionError as exc:
+        click.echo(f"gcs plan: rejected {mission_path}:", err=True)
+        for field, reason in exc.errors:
+            click.echo(f"  {field}: {reason}", err=True)
+        sys.exit(EXIT_REJECTED)
+
+    def progress(fraction: float, message: str) -> None:
+        if not quiet:
+            click.echo(f"[{fraction * 100:5.1f}%] {message}", err=True)
+
+    result = plan_mission(mission, progress=progress)
+    if output is None:
+        click.echo(json.dumps(plan_to_dict(result.plan), indent=2))
+    else:
+        save_plan(result.plan, output)
+    if png is not None:
+        from planner.render import render_plan_png
+
+        render_plan_png(mission, result.plan, png)
+    p = result.plan
+    c = p.certificate
+    summary = (f"{p.mission}: {result.message}; degree {p.degree}, duration {p.duration_s:.2f} s, "
+               f"{p.objective_kind} objective {p.objective:.4f}, speed <= {c.speed_max_m_s:.2f} m/s, "
+               f"planned in {p.solver.time_s:.3f} s")
+    click.echo(summary, err=True)
+    sys.exit(EXIT_FEASIBLE if result.success else EXIT_INFEASIBLE)

@@ -1,0 +1,76 @@
+"""Pictures of a plan: area, obstacles, prior map, trajectory, control points, camera footprints."""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from planner.mission import Mission
+from planner.planfile import PlanFile
+from planner.problem import build_context
+
+
+def render_plan_png(mission: Mission, plan: PlanFile, path: str | Path | None = None, *, map_values: np.ndarray | None = None) -> bytes:
+    """Draw the plan over its mission; write PNG to ``path`` if given and return the bytes.
+
+    ``map_values`` ``(n, n)`` replaces the prior as the background (e.g. a
+    posterior map). Uses matplotlib's object API (no pyplot global state).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Polygon, Wedge
+
+    ctx = build_context(mission)
+    traj = plan.trajectory()
+    fig = Figure(figsize=(7.5, 7.0), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    x0, x1, y0, y1 = ctx.area
+    background = map_values if map_values is not None else ctx.prior
+    if background is not None:
+        img = ax.imshow(np.asarray(background), origin="lower", extent=(x0, x1, y0, y1), cmap="viridis", interpolation="nearest")
+        fig.colorbar(img, ax=ax, fraction=0.046, pad=0.04, label="target probability per cell")
+    for o in mission.obstacles:
+        if o.kind == "circle":
+            ax.add_patch(Circle(o.center_m, o.radius_m, color="0.35", zorder=3))
+            ax.add_patch(Circle(o.center_m, o.radius_m + mission.safety_distance_m, fill=False, ls="--", color="0.35", zorder=3))
+        else:
+            ax.add_patch(Polygon(o.vertices_m, closed=True, color="0.35", zorder=3))
+    t = np.linspace(0.0, plan.duration_s, mission.planner.time_samples)
+    pos = traj.position(t)
+    psi = traj.heading_psi(t)
+    s = mission.sensor
+    for k in range(0, len(t), max(1, len(t) // 20)):
+        centre_deg = math.degrees(psi[k])
+        ax.add_patch(Wedge(pos[k], s.range_max_m, centre_deg - s.fov_deg / 2, centre_deg + s.fov_deg / 2,
+                           width=s.range_max_m - s.range_min_m, color="tab:orange", alpha=0.18, zorder=4))
+    dense = traj.position(np.linspace(0.0, plan.duration_s, 600))
+    ax.plot(dense[:, 0], dense[:, 1], color="tab:red", lw=2.2, zorder=5, label="trajectory")
+    cp = np.asarray(plan.control_points_m)
+    ax.plot(cp[:, 0], cp[:, 1], "o--", color="white", mec="black", ms=5, lw=0.8, zorder=6, label="control points")
+    ax.plot(*mission.start.position_m, "^", color="tab:green", ms=11, mec="black", zorder=7, label="start")
+    if mission.goal is not None:
+        ax.plot(*mission.goal.position_m, "s", color="tab:blue", ms=10, mec="black", zorder=7, label="goal")
+    ax.set_xlim(min(x0, cp[:, 0].min()) - 5, max(x1, cp[:, 0].max()) + 5)
+    ax.set_ylim(min(y0, cp[:, 1].min()) - 5, max(y1, cp[:, 1].max()) + 5)
+    ax.add_patch(Polygon([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], fill=False, color="black", lw=1))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    c = plan.certificate
+    status = "certified feasible" if plan.feasible else "NOT feasible"
+    j = f"J = {plan.objective:.4f}" if plan.objective is not None else ""
+    turn = f", |omega| <= {c.turn_rate_max_deg_s:.1f} deg/s" if c.turn_rate_max_deg_s is not None else ""
+    clear = f", clearance >= {c.clearance_min_m:.2f} m" if c.clearance_min_m is not None else ""
+    ax.set_title(f"{plan.mission}: degree {plan.degree}, {plan.duration_s:.1f} s, {j}\n"
+                 f"{status}: v in [{c.speed_min_m_s:.1f}, {c.speed_max_m_s:.1f}] m/s{turn}{clear}", fontsize=9)
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    data = buf.getvalue()
+    if path is not None:
+        Path(path).write_bytes(data)
+    return data
