@@ -50,6 +50,7 @@ from gcs.link.report import (
     FlightEvent,
     FlightReport,
     Outcome,
+    TrackingStats,
     tracking_stats,
     write_summary,
 )
@@ -147,7 +148,7 @@ class Flight:
         self._expected_modes: frozenset[str] | None = None
         self._plan_t0: float | None = None
         self._plan_source: PlanSource | None = None
-        self._samples: list[tuple[float, float, float, float]] = []
+        self._samples: list[tuple[float, float, float, float, float]] = []
         self._last_mode: str | None = None
         self._flavor: Flavor | None = None
         self._stream_stopped_by_us = False
@@ -291,7 +292,7 @@ class Flight:
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_t0 = self.streamer.source_t0
         self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}")
-        wall_s = source.duration_s / self.time_scale
+        wall_s = source.flight_duration_s / self.time_scale
         self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan")
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
 
@@ -427,7 +428,7 @@ class Flight:
 
     def _on_tick(self, elapsed_s: float, setpoint: Any) -> None:
         if self._phase == "plan" and self._plan_source is not None:
-            self._emit_progress(min(elapsed_s * self.time_scale, self._plan_source.duration_s))
+            self._emit_progress(self._plan_source.plan_time_s(elapsed_s))
 
     def _on_state(self, state: VehicleState) -> None:
         if state.mode != self._last_mode and state.heartbeat_time_s is not None:
@@ -441,27 +442,58 @@ class Flight:
             if state.position_time_s is None or (self._samples and self._samples[-1][0] == state.position_time_s):
                 return
             n, e, d = (float(v) for v in state.position_ned_m)  # type: ignore[union-attr]
-            self._samples.append((state.position_time_s, e, n, -d))
+            boot_s = math.nan if state.position_boot_ms is None else state.position_boot_ms / 1000.0
+            self._samples.append((state.position_time_s, boot_s, e, n, -d))
         else:
             if state.global_time_s is None or (self._samples and self._samples[-1][0] == state.global_time_s):
                 return
-            self._samples.append((state.global_time_s, state.lon_deg, state.lat_deg, state.alt_rel_m))  # type: ignore[arg-type]
+            boot_s = math.nan if state.global_boot_ms is None else state.global_boot_ms / 1000.0
+            self._samples.append((state.global_time_s, boot_s, state.lon_deg, state.lat_deg, state.alt_rel_m))  # type: ignore[arg-type]
+
+    def _sample_flight_times(self, arr: np.ndarray) -> np.ndarray:
+        """Flight-clock time tau of each position report.
+
+        The receive time bounds it from above: ``tau_recv = (recv - plan_start) *
+        time_scale`` is at least the true tau of the report. With the vehicle's own
+        ``time_boot_ms`` (``boot``), ``boot - tau`` is a constant B0 and
+        ``max(boot - tau_recv)`` (the least-delayed report) estimates it, so
+        ``tau = boot - B0`` removes the telemetry's downlink latency and jitter from the
+        tracking error. Without boot stamps, the receive time is used.
+        """
+        tau_recv = (arr[:, 0] - float(self._plan_t0)) * self.time_scale  # type: ignore[arg-type]
+        boot = arr[:, 1]
+        usable = np.isfinite(boot) & (tau_recv >= 0)
+        if usable.sum() < 2:
+            return tau_recv
+        b0 = float(np.max(boot[usable] - tau_recv[usable]))
+        tau = boot - b0
+        if np.any(np.abs(tau[usable] - tau_recv[usable]) > 5.0 * self.time_scale):
+            return tau_recv  # vehicle clock reset or not in step with time_scale: do not trust it
+        return np.where(np.isfinite(tau), tau, tau_recv)
+
+    def _tracking(self) -> TrackingStats | None:
+        if not self._samples or self._plan_t0 is None:
+            return None
+        arr = np.array(self._samples, dtype=float)
+        tau = self._sample_flight_times(arr)
+        xy = arr[:, 2:4] if self.plane is None else self.plane.to_mission(arr[:, 3], arr[:, 2])
+        if self.mission_upload or self._plan_source is None:
+            # AUTO flies at its own pace: only the path statistics are meaningful
+            plan_t = np.clip(tau, 0.0, self.trajectory.duration_s)
+            keep = tau >= 0
+        else:
+            warp = self._plan_source.warp
+            keep = (tau >= 0) & (tau <= warp.total_s)
+            plan_t = warp.evaluate(tau)[0]
+        if not keep.any():
+            return None
+        return tracking_stats(
+            self.trajectory, plan_time_s=plan_t[keep], position_m=xy[keep], altitude_m=arr[keep, 4],
+            target_altitude_m=self.altitude_m,
+        )
 
     def _report(self, outcome: Outcome, message: str) -> FlightReport:
-        tracking = None
-        if self._samples and self._plan_t0 is not None:
-            arr = np.array(self._samples, dtype=float)
-            plan_t = (arr[:, 0] - self._plan_t0) * self.time_scale
-            if self.plane is None:
-                xy = arr[:, 1:3]
-            else:
-                xy = self.plane.to_mission(arr[:, 2], arr[:, 1])
-            if self.mission_upload:
-                plan_t = np.clip(plan_t, 0.0, self.trajectory.duration_s)  # AUTO flies at its own pace
-            tracking = tracking_stats(
-                self.trajectory, plan_time_s=plan_t, position_m=xy, altitude_m=arr[:, 3],
-                target_altitude_m=self.altitude_m,
-            )
+        tracking = self._tracking()
         return FlightReport(
             outcome=outcome,
             message=message,

@@ -81,19 +81,35 @@ def ned_to_mission(ned_m: np.ndarray) -> np.ndarray:
     return np.column_stack([ned[:, 1], ned[:, 0]])
 
 
-def plan_setpoints(trajectory: Any, t_s: np.ndarray, *, altitude_m: float) -> Setpoints:
+def plan_setpoints(
+    trajectory: Any,
+    t_s: np.ndarray,
+    *,
+    altitude_m: float,
+    rate: np.ndarray | None = None,
+    rate_dot_per_s: np.ndarray | None = None,
+) -> Setpoints:
     """Setpoints of the BP at plan times ``t_s`` ``(m,)`` s (clamped to the plan), vectorised.
+
+    ``rate`` = dt/dtau and ``rate_dot_per_s`` = d2t/dtau2 play the plan on a warped
+    clock tau (see :mod:`gcs.link.playback`): the path is the same, the velocity
+    feed-forward is ``C'(t) rate`` and the acceleration ``C''(t) rate^2 + C'(t) rate_dot``
+    (chain rule); the yaw rate scales with ``rate``. Default: rate 1 (the plan's own clock).
 
     Where the speed is below 5 cm/s the heading is undefined; the yaw there is
     carried over from the nearest sample that has one (or 0 = north if none has).
     """
     t = np.atleast_1d(np.asarray(t_s, dtype=float))
+    r = np.ones_like(t) if rate is None else np.broadcast_to(np.asarray(rate, dtype=float), t.shape)
+    r_dot = np.zeros_like(t) if rate_dot_per_s is None else np.broadcast_to(np.asarray(rate_dot_per_s, dtype=float), t.shape)
     pos = trajectory.position(t)
-    vel = trajectory.velocity(t)
-    acc = trajectory.acceleration(t)
-    speed = np.linalg.norm(vel, axis=1)
-    yaw = _fill_undefined(yaw_from_psi(np.arctan2(vel[:, 1], vel[:, 0])), speed >= _MIN_SPEED_FOR_YAW_M_S)
-    yaw_rate = np.where(speed >= _MIN_SPEED_FOR_YAW_M_S, -trajectory.turn_rate(t), 0.0)
+    d1 = trajectory.velocity(t)
+    vel = d1 * r[:, None]
+    acc = trajectory.acceleration(t) * (r**2)[:, None] + d1 * r_dot[:, None]
+    plan_speed = np.linalg.norm(d1, axis=1)
+    heading_ok = plan_speed >= _MIN_SPEED_FOR_YAW_M_S
+    yaw = _fill_undefined(yaw_from_psi(np.arctan2(d1[:, 1], d1[:, 0])), heading_ok)
+    yaw_rate = np.where(heading_ok, -trajectory.turn_rate(t) * r, 0.0)
     zeros = np.zeros(t.shape[0])
     return Setpoints(
         position_ned_m=mission_to_ned(pos, altitude_m=altitude_m),

@@ -28,6 +28,7 @@ import numpy as np
 
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import LinkError
+from gcs.link.playback import TimeWarp
 from gcs.link.setpoints import SetpointEncoder, Setpoints, hold_setpoint, plan_setpoints
 
 _log = logging.getLogger(__name__)
@@ -40,26 +41,43 @@ class SetpointSource(Protocol):
 
 
 class PlanSource:
-    """The BP at plan time ``elapsed_s * time_scale``; after the end, a hold at its last point."""
+    """The BP on the flight clock ``tau = elapsed_s * time_scale``, warped by a
+    :class:`~gcs.link.playback.TimeWarp` (ramps from and to a standstill, on the path);
+    after the end, a hold at its last point."""
 
-    def __init__(self, trajectory: Any, *, altitude_m: float, time_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        trajectory: Any,
+        *,
+        altitude_m: float,
+        time_scale: float = 1.0,
+        ramp_accel_m_s2: float | None = 2.0,
+    ) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be a finite number > 0, got {time_scale}")
         self.trajectory = trajectory
         self.altitude_m = float(altitude_m)
         self.time_scale = float(time_scale)
         self.duration_s = float(trajectory.duration_s)
+        self.warp = TimeWarp.for_plan(trajectory, accel_m_s2=ramp_accel_m_s2)
         end = plan_setpoints(trajectory, np.array([self.duration_s]), altitude_m=altitude_m)
         self.final = hold_setpoint(end.position_ned_m[0], yaw_rad=float(end.yaw_rad[0]))
 
+    @property
+    def flight_duration_s(self) -> float:
+        """Flight-clock seconds to play the plan (plan duration plus half the ramps)."""
+        return self.warp.total_s
+
     def plan_time_s(self, elapsed_s: float) -> float:
-        return elapsed_s * self.time_scale
+        """Plan time t being flown ``elapsed_s`` wall seconds after the start."""
+        return float(self.warp.evaluate(np.array([elapsed_s * self.time_scale]))[0][0])
 
     def __call__(self, elapsed_s: float) -> tuple[Setpoints, bool]:
-        t_plan = self.plan_time_s(elapsed_s)
-        if t_plan >= self.duration_s:
+        tau = elapsed_s * self.time_scale
+        if tau >= self.warp.total_s:
             return self.final, True
-        return plan_setpoints(self.trajectory, np.array([t_plan]), altitude_m=self.altitude_m), False
+        t, rate, rate_dot = self.warp.evaluate(np.array([tau]))
+        return plan_setpoints(self.trajectory, t, altitude_m=self.altitude_m, rate=rate, rate_dot_per_s=rate_dot), False
 
 
 class ConstantSource:

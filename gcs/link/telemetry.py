@@ -11,6 +11,7 @@ callback runs on the link's reader thread, so a web service hands it on with
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import threading
 import time
@@ -21,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from gcs.link.flavors import Flavor, flavor_from_autopilot, is_armed
+
+_log = logging.getLogger(__name__)
 
 
 def _vec3(values: Any) -> np.ndarray:
@@ -35,7 +38,8 @@ class VehicleState:
 
     ``position_ned_m`` / ``velocity_ned_m_s`` are ``(3,)`` read-only arrays (None
     before the first LOCAL_POSITION_NED); ``lat_deg``/``lon_deg``/``alt_amsl_m``/
-    ``alt_rel_m`` come from GLOBAL_POSITION_INT. ``mode`` is the flavour's mode name
+    ``alt_rel_m`` come from GLOBAL_POSITION_INT; ``*_boot_ms`` are the vehicle's own
+    ``time_boot_ms`` stamps of those reports. ``mode`` is the flavour's mode name
     ("OFFBOARD", "GUIDED", ...), ``flavor`` "px4" or "ardupilot". ``*_time_s`` are
     ``time.monotonic()`` stamps of receipt.
     """
@@ -50,11 +54,13 @@ class VehicleState:
     position_ned_m: np.ndarray | None = None
     velocity_ned_m_s: np.ndarray | None = None
     position_time_s: float | None = None
+    position_boot_ms: int | None = None
     lat_deg: float | None = None
     lon_deg: float | None = None
     alt_amsl_m: float | None = None
     alt_rel_m: float | None = None
     global_time_s: float | None = None
+    global_boot_ms: int | None = None
     yaw_rad: float | None = None
     battery_voltage_v: float | None = None
     battery_remaining_pct: int | None = None
@@ -156,6 +162,7 @@ class Telemetry:
                 position_ned_m=_vec3((msg.x, msg.y, msg.z)),
                 velocity_ned_m_s=_vec3((msg.vx, msg.vy, msg.vz)),
                 position_time_s=now,
+                position_boot_ms=int(msg.time_boot_ms),
             )
         elif kind == "GLOBAL_POSITION_INT":
             new = dataclasses.replace(
@@ -165,6 +172,7 @@ class Telemetry:
                 alt_amsl_m=msg.alt * 1e-3,
                 alt_rel_m=msg.relative_alt * 1e-3,
                 global_time_s=now,
+                global_boot_ms=int(msg.time_boot_ms),
             )
         elif kind == "ATTITUDE":
             new = dataclasses.replace(st, yaw_rad=float(msg.yaw))
@@ -187,4 +195,7 @@ class Telemetry:
             self._cond.notify_all()
             subscribers = list(self._subscribers)
         for callback in subscribers:
-            callback(new)
+            try:
+                callback(new)
+            except Exception:  # noqa: BLE001 - a subscriber's bug must not kill the reader thread
+                _log.exception("telemetry subscriber %r failed", callback)
