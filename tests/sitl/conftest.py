@@ -1,0 +1,130 @@
+"""Fixtures for the fake-autopilot tests: a real pymavlink GCS on 127.0.0.1."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+from pymavlink import mavutil
+
+from sitl_fixtures import FakeAutopilot
+
+mavlink = mavutil.mavlink
+GCS_SYSID = 255
+GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+
+
+class Gcs:
+    """A minimal test-side ground station: pymavlink's mavutil over a loopback socket."""
+
+    def __init__(self, fake: FakeAutopilot, *, tcp: bool = False,
+                 signing_key: bytes | None = None, sign: bool = True) -> None:
+        _, port = fake.address
+        url = f"tcp:127.0.0.1:{port}" if tcp else f"udpout:127.0.0.1:{port}"
+        self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID,
+                                               source_component=GCS_COMPID, autoreconnect=False)
+        if signing_key is not None and sign:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        elif signing_key is not None:
+            # Verify what we receive, but send unsigned.
+            self.conn.setup_signing(signing_key, sign_outgoing=False)
+        self.mav = self.conn.mav
+        self.fake = fake
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def heartbeat(self) -> None:
+        self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def hello(self, timeout_s: float = 3.0):
+        """Announce ourselves until the fake's HEARTBEAT arrives; returns it."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.heartbeat()
+            hb = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
+            if hb is not None:
+                return hb
+        raise AssertionError("no HEARTBEAT from the fake autopilot")
+
+    def recv(self, msg_type: str | list[str], *, timeout_s: float = 2.0,
+             where: Callable[[object], bool] | None = None):
+        """The next message of `msg_type` satisfying `where`, or None after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            msg = self.conn.recv_match(type=msg_type, blocking=True, timeout=left)
+            if msg is not None and (where is None or where(msg)):
+                return msg
+
+    def drain(self) -> None:
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
+
+    def command(self, command: int, *params: float, timeout_s: float = 2.0) -> int | None:
+        """COMMAND_LONG; returns the ACK's MAV_RESULT (None: no ACK)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, 1, command, 0, *p)
+        ack = self.recv("COMMAND_ACK", timeout_s=timeout_s, where=lambda m: m.command == command)
+        return None if ack is None else ack.result
+
+    def set_mode(self, flavor: str, mode: str) -> int | None:
+        from sitl_fixtures import modes
+
+        if flavor == "px4":
+            main, sub = modes.PX4_MODES[mode]
+        else:
+            main, sub = modes.ARDUPILOT_MODES[mode], 0
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def send_setpoint(self, n: float, e: float, d: float, *, vel=(0.0, 0.0, 0.0),
+                      acc=(0.0, 0.0, 0.0), yaw: float = 0.0, type_mask: int = 0b100000000000) -> None:
+        # Default mask: use position, velocity, acceleration and yaw; ignore yaw rate.
+        self.mav.set_position_target_local_ned_send(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, type_mask, n, e, d, *vel, *acc, yaw, 0.0)
+
+    def stream_setpoints(self, position: tuple[float, float, float], duration_s: float,
+                         rate_hz: float = 20.0) -> None:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.send_setpoint(*position, type_mask=0b110111111000)
+            time.sleep(1.0 / rate_hz)
+
+
+POSITION_ONLY = 0b110111111000
+
+
+@pytest.fixture
+def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
+    """Factory of started fakes on a free loopback port, all stopped at teardown."""
+    fakes: list[FakeAutopilot] = []
+
+    def make(**kwargs: object) -> FakeAutopilot:
+        kwargs.setdefault("listen", "udpin:127.0.0.1:0")
+        kwargs.setdefault("time_scale", 5.0)
+        fake = FakeAutopilot(**kwargs).start()
+        fakes.append(fake)
+        return fake
+
+    yield make
+    for fake in fakes:
+        fake.stop()
+
+
+@pytest.fixture
+def make_gcs() -> Iterator[Callable[..., Gcs]]:
+    """Factory of test GCS connections, closed at teardown."""
+    made: list[Gcs] = []
+
+    def make(fake: FakeAutopilot, **kwargs: object) -> Gcs:
+        gcs = Gcs(fake, **kwargs)
+        made.append(gcs)
+        return gcs
+
+    yield make
+    for gcs in made:
+        gcs.close()
