@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.errors import EstimatorError, MapError
+from estimator.grid import Grid
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
 
@@ -71,14 +72,14 @@ def check_probability(
 def footprints(
     sensor: SensorModel,
     obstacles: Obstacles,
-    cells_xy: np.ndarray,
+    grid: Grid,
     vehicle_xy: np.ndarray,
     psi: np.ndarray,
     *,
     p_detect: float | None = None,
     p_false: float | None = None,
 ) -> list[Footprint]:
-    """Footprints of the poses ``vehicle_xy (m, 2)``, ``psi (m,)`` over ``cells_xy (N, 2)``.
+    """Footprints of the poses ``vehicle_xy (m, 2)``, ``psi (m,)`` over the nodes of ``grid``.
 
     A cell is in view when the sensor rate is positive and the segment to it
     is not blocked. ``p_detect`` / ``p_false`` (constants, optional) replace
@@ -89,13 +90,13 @@ def footprints(
     p_detect = check_probability(p_detect, "p_detect")
     p_false = check_probability(p_false, "p_false")
     try:
-        i, j, r = sensor.rate_entries(vehicle_xy, psi, cells_xy)
+        i, j, r = sensor.rate_entries_on_grid(grid, vehicle_xy, psi)
     except EstimatorError as exc:
         raise MapError(str(exc)) from None
     u = np.asarray(vehicle_xy, dtype=float).reshape(-1, 2)
     keep = r > 0.0
     if not obstacles.empty and np.any(keep):
-        keep[keep] = ~obstacles.blocks_pairs(u[i[keep]], np.asarray(cells_xy)[j[keep]])
+        keep[keep] = ~obstacles.blocks_pairs(u[i[keep]], grid.cells_xy[j[keep]])
     i, j, r = i[keep], j[keep], r[keep]
     p_d, p_f = detection_model(
         r, false_alarm_ratio=sensor.false_alarm_ratio, p_detect=p_detect, p_false=p_false

@@ -226,7 +226,7 @@ class ProbabilityMap:
         fp = footprints(
             self.sensor,
             self.obstacles,
-            self.grid.cells_xy,
+            self.grid,
             scan.vehicle_xy_m[None, :],
             np.array([scan.psi_rad]),
             p_detect=self.p_detect,

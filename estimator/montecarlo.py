@@ -124,7 +124,7 @@ def run_monte_carlo(
     operator = motion.transition_matrix(free) if predict else None
     walk = RandomWalk(free) if target_moves else None
 
-    prints = footprints(sensor, obstacles, grid.cells_xy, poses, headings)
+    prints = footprints(sensor, obstacles, grid, poses, headings)
     ratio = sensor.false_alarm_ratio
     maps = np.repeat(maps0.reshape(1, -1), runs, axis=0)  # (R, N)
     detected = np.zeros(runs, dtype=bool)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.errors import SensorError
+from estimator.grid import Grid
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,68 @@ class SensorModel:
         u, h, c, _ = self._check(vehicle_xy, psi, cells_xy, None)
         i, j = self._pairs(u, c)
         return (i, j, *self._entries(u[i], h[i], c[j], with_grad=with_grad))
+
+    # grid-accelerated forms -------------------------------------------------
+
+    def grid_pairs(self, grid: Grid, vehicle_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`pairs_in_range` for ``grid.cells_xy``, using the grid's regularity.
+
+        Only the window of nodes within ``range_max_m`` of each pose is tested
+        (about ``(2 dmax / dx)^2`` candidates per pose instead of ``n^2``);
+        the result is identical to ``pairs_in_range(vehicle_xy, grid.cells_xy)``.
+        """
+        u = _check_poses(vehicle_xy, None)
+        wx = math.ceil(self.range_max_m / grid.dx_m + 0.5)
+        wy = math.ceil(self.range_max_m / grid.dy_m + 0.5)
+        ox, oy = np.meshgrid(np.arange(-wx, wx + 1), np.arange(-wy, wy + 1))
+        ox, oy = ox.ravel(), oy.ravel()  # (W,) row-major: flat indices increase within a pose
+        # clip far-away poses: their window then lies wholly outside the grid, as it should
+        cx = np.clip(np.rint((u[:, 0] - grid.x_min_m) / grid.dx_m), -wx - 1, grid.n + wx).astype(np.int64)
+        cy = np.clip(np.rint((u[:, 1] - grid.y_min_m) / grid.dy_m), -wy - 1, grid.n + wy).astype(np.int64)
+        ix = cx[:, None] + ox[None, :]  # (m, W)
+        iy = cy[:, None] + oy[None, :]
+        valid = (ix >= 0) & (ix < grid.n) & (iy >= 0) & (iy < grid.n)
+        i = np.broadcast_to(np.arange(u.shape[0])[:, None], ix.shape)[valid]
+        j = (iy * grid.n + ix)[valid]
+        c = grid.cells_xy[j]
+        dx = c[:, 0] - u[i, 0]
+        dy = c[:, 1] - u[i, 1]
+        d2 = dx * dx + dy * dy
+        keep = d2 <= self.range_max_m * self.range_max_m
+        if self.range_min_m > 0.0:
+            keep &= d2 >= self.range_min_m * self.range_min_m
+        return i[keep], j[keep]
+
+    def rate_entries_on_grid(
+        self, grid: Grid, vehicle_xy: np.ndarray, psi: np.ndarray, *, with_grad: bool = False
+    ) -> tuple[np.ndarray, ...]:
+        """:meth:`rate_entries` over ``grid.cells_xy``, with the windowed prefilter of :meth:`grid_pairs`."""
+        u, h, c, _ = self._check(vehicle_xy, psi, grid.cells_xy, None)
+        i, j = self.grid_pairs(grid, u)
+        return (i, j, *self._entries(u[i], h[i], c[j], with_grad=with_grad))
+
+    def rate_on_grid(
+        self, grid: Grid, vehicle_xy: np.ndarray, psi: np.ndarray, *, visible: np.ndarray | None = None
+    ) -> np.ndarray:
+        """:meth:`rate` over ``grid.cells_xy`` ``(m, n * n)``, computed on the windowed pairs only."""
+        u, h, c, vis = self._check(vehicle_xy, psi, grid.cells_xy, visible)
+        i, j = self.grid_pairs(grid, u)
+        out = np.zeros((u.shape[0], c.shape[0]))
+        out[i, j] = self._entries(u[i], h[i], c[j], with_grad=False)[0]
+        return out * vis if vis is not None else out
+
+    def rate_and_grad_on_grid(
+        self, grid: Grid, vehicle_xy: np.ndarray, psi: np.ndarray, *, visible: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`rate_and_grad` over ``grid.cells_xy``: four ``(m, n * n)`` arrays."""
+        u, h, c, vis = self._check(vehicle_xy, psi, grid.cells_xy, visible)
+        i, j = self.grid_pairs(grid, u)
+        outs = tuple(np.zeros((u.shape[0], c.shape[0])) for _ in range(4))
+        for out, val in zip(outs, self._entries(u[i], h[i], c[j], with_grad=True), strict=True):
+            out[i, j] = val
+            if vis is not None:
+                out *= vis
+        return outs
 
     # kernels ---------------------------------------------------------------
 

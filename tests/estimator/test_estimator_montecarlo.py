@@ -99,7 +99,7 @@ def test_single_run_matches_probability_map_loop_oracle():
     m = ProbabilityMap.from_prior(GRID, prior, sensor=SENSOR, obstacles=OBST, target_speed_max_m_s=speed, p_false=0.02)
     walk = RandomWalk(FREE)
     target = np.array([GRID.cell_index(np.array([150.0, 160.0]))])
-    prints = footprints(SENSOR, OBST, GRID.cells_xy, POSES, PSI)
+    prints = footprints(SENSOR, OBST, GRID, POSES, PSI)
     for k, fp in enumerate(prints):
         steps = m.advance_to(TIMES[k])
         if steps:

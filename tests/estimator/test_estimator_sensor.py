@@ -128,3 +128,22 @@ def test_bad_shapes():
         SENSOR.rate(np.zeros((2, 2)), np.zeros(2), np.zeros((4, 2)), visible=np.ones((2, 3), bool))
     with pytest.raises(SensorError, match="cells_xy"):
         SENSOR.rate(np.zeros((2, 2)), np.zeros(2), np.zeros((4, 3)))
+
+
+@pytest.mark.parametrize("n, dmin", [(7, 0.0), (41, 3.0), (81, 0.0)])
+def test_grid_path_equals_dense_path(n, dmin):
+    from estimator.grid import Grid
+
+    s = SensorModel(fov_rad=2.1, range_min_m=dmin, range_max_m=20.0, shape_alpha=3.0, false_alarm_ratio=0.1)
+    g = Grid(0.0, 200.0, -50.0, 150.0, n)
+    rng = np.random.default_rng(n)
+    u = rng.uniform(-30.0, 230.0, (25, 2))
+    u[0] = [1e9, -1e9]  # far outside: no cell in range
+    psi = rng.uniform(-4.0, 4.0, 25)
+    i1, j1 = s.pairs_in_range(u, g.cells_xy)
+    i2, j2 = s.grid_pairs(g, u)
+    np.testing.assert_array_equal(i1, i2)
+    np.testing.assert_array_equal(j1, j2)
+    assert_allclose(s.rate_on_grid(g, u, psi), s.rate(u, psi, g.cells_xy), atol=0)
+    for a, b in zip(s.rate_and_grad_on_grid(g, u, psi), s.rate_and_grad(u, psi, g.cells_xy), strict=True):
+        assert_allclose(a, b, atol=0)
