@@ -28,19 +28,28 @@ from estimator.errors import (
     SimulationError,
 )
 from estimator.grid import Grid
+from estimator.map import CorrectionReport, Peak, ProbabilityMap, Scan, fuse
+from estimator.montecarlo import MonteCarloResult, run_monte_carlo
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
 
 __all__ = [
+    "CorrectionReport",
     "EstimatorError",
     "Grid",
     "GridError",
     "MapError",
+    "MonteCarloResult",
     "ObstacleError",
     "Obstacles",
+    "Peak",
     "PriorError",
+    "ProbabilityMap",
+    "Scan",
     "ScanError",
     "SensorError",
     "SensorModel",
     "SimulationError",
+    "fuse",
+    "run_monte_carlo",
 ]

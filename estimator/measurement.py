@@ -93,3 +93,36 @@ def sample_cells(prior: np.ndarray, rng: np.random.Generator, *, runs: int) -> n
     cdf = np.cumsum(p)
     cells = np.searchsorted(cdf, rng.random(int(runs)) * cdf[-1], side="right")
     return np.minimum(cells, p.size - 1)
+
+
+class HiddenTarget:
+    """The true target(s) of a simulation: one flat cell per run, fixed or random-walking.
+
+    ``cells`` ``(R,)`` start cells (free); ``moving`` True makes :meth:`advance`
+    move them by :class:`RandomWalk` (the prediction operator's law), False
+    keeps them fixed. The object holds its own state; inputs are copied.
+    """
+
+    def __init__(self, free: np.ndarray, cells: np.ndarray, *, moving: bool) -> None:
+        self._walk = RandomWalk(free)
+        self.moving = bool(moving)
+        start = np.atleast_1d(np.asarray(cells, dtype=np.int64)).copy()
+        self._cells = self._walk.step(start, np.random.default_rng(0), steps=0)  # validates
+
+    @property
+    def cells(self) -> np.ndarray:
+        """Current cells ``(R,)`` (a copy)."""
+        return self._cells.copy()
+
+    def advance(self, rng: np.random.Generator, *, steps: int) -> None:
+        """Apply ``steps`` prediction steps' worth of motion (nothing for a fixed target)."""
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0:
+            raise SimulationError(f"steps must be an integer >= 0, got {steps!r}")
+        if self.moving and steps:
+            self._cells = self._walk.step(self._cells, rng, steps=int(steps))
+
+    def measure(
+        self, view_cells: np.ndarray, p_d: np.ndarray, p_f: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Measurements ``y`` ``(R, v)`` for the cells in view (see :func:`simulate_measurements`)."""
+        return simulate_measurements(self._cells, view_cells, p_d, p_f, rng)

@@ -19,7 +19,7 @@ from estimator.grid import Grid
 _EPS = 1e-12
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Obstacles:
     """Obstacles in the mission frame, metres.
 
@@ -36,6 +36,18 @@ class Obstacles:
     def __post_init__(self) -> None:
         object.__setattr__(self, "circles", _check_circles(self.circles))
         object.__setattr__(self, "polygons", _check_polygons(self.polygons))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Obstacles):
+            return NotImplemented
+        return (
+            np.array_equal(self.circles, other.circles)
+            and len(self.polygons) == len(other.polygons)
+            and all(np.array_equal(a, b) for a, b in zip(self.polygons, other.polygons, strict=True))
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.circles.tobytes(), tuple(p.tobytes() for p in self.polygons)))
 
     @classmethod
     def none(cls) -> Obstacles:

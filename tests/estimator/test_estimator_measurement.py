@@ -56,3 +56,23 @@ def test_detections_xy():
     g = Grid(0.0, 2.0, 0.0, 2.0, 3)
     xy = detections_xy(g, np.array([0, 4, 8]), np.array([True, False, True]))
     np.testing.assert_allclose(xy, [[0, 0], [2, 2]])
+
+
+def test_hidden_target_fixed_and_moving():
+    from estimator.measurement import HiddenTarget
+
+    free = np.ones((5, 5), bool)
+    free[0, 0] = False
+    fixed = HiddenTarget(free, [12, 12], moving=False)
+    fixed.advance(np.random.default_rng(0), steps=5)
+    assert fixed.cells.tolist() == [12, 12]
+    moving = HiddenTarget(free, np.full(2000, 12), moving=True)
+    moving.advance(np.random.default_rng(0), steps=1)
+    cells = moving.cells
+    assert set(np.unique(cells)) == {6, 7, 8, 11, 12, 13, 16, 17, 18}
+    y = moving.measure(np.array([12]), np.array([1.0]), np.array([0.0]), np.random.default_rng(1))
+    np.testing.assert_array_equal(y[:, 0], cells == 12)
+    with pytest.raises(SimulationError, match="free cell"):
+        HiddenTarget(free, [0], moving=True)
+    with pytest.raises(SimulationError, match="steps"):
+        moving.advance(np.random.default_rng(0), steps=-1)

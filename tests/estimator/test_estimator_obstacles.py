@@ -135,3 +135,20 @@ def test_blocks_no_obstacles_all_false():
     ob = Obstacles.none()
     assert ob.empty
     assert not ob.blocks(np.zeros((3, 2)), np.ones((4, 2))).any()
+
+
+def test_blocks_pairs_is_the_diagonal_of_blocks():
+    rng = np.random.default_rng(12)
+    ob = Obstacles(circles=np.array([[10.0, 10.0, 4.0]]), polygons=(np.array([[20.0, 20.0], [30.0, 20.0], [25.0, 28.0]]),))
+    a = rng.uniform(0.0, 35.0, (300, 2))
+    b = rng.uniform(0.0, 35.0, (300, 2))
+    np.testing.assert_array_equal(ob.blocks_pairs(a, b), np.diag(ob.blocks(a, b)))
+    with pytest.raises(ObstacleError, match="both be"):
+        ob.blocks_pairs(a, b[:10])
+
+
+def test_equality_and_hash():
+    a = Obstacles(circles=np.array([[1.0, 2.0, 3.0]]), polygons=(TRIANGLE_CW,))
+    b = Obstacles(circles=np.array([[1.0, 2.0, 3.0]]), polygons=(TRIANGLE_CW[::-1].copy(),))
+    assert a == b and hash(a) == hash(b)  # the CW triangle is stored reversed, i.e. exactly as b
+    assert a != Obstacles.none()
