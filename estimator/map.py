@@ -26,6 +26,9 @@ from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
 
 SNAPSHOT_FORMAT = "estimator.probability-map/v1"
+# A clock jump needing more steps than this is refused (MapError) rather than run for minutes:
+# it almost always means a map created at time_s = 0 fed with absolute (epoch) scan times.
+MAX_PREDICTION_STEPS = 100_000
 _SUM_TOL = 1e-9
 
 
@@ -257,7 +260,8 @@ class ProbabilityMap:
 
         Moving target: one step (eq. 4.11) per ``min(dx, dy) / speed`` seconds,
         counted on absolute step instants so the remainder carries over to the
-        next call. Fixed target: no step, the clock still advances.
+        next call. Fixed target: no step, the clock still advances. More than
+        ``MAX_PREDICTION_STEPS`` steps in one call raise MapError (map unchanged).
         """
         if not _is_number(dt_s) or not math.isfinite(dt_s) or dt_s < 0.0:
             raise MapError(f"predict needs a finite dt_s >= 0 s, got {dt_s!r}")
@@ -270,6 +274,11 @@ class ProbabilityMap:
                 dx_m=min(self.grid.dx_m, self.grid.dy_m),
                 speed_max_m_s=self.target_speed_max_m_s,
             )
+            if steps > MAX_PREDICTION_STEPS:
+                raise MapError(
+                    f"advancing {dt_s} s from t = {self.time_s} s needs {steps} prediction steps, "
+                    f"more than {MAX_PREDICTION_STEPS}; are scan times relative to the map's start?"
+                )
             if steps:
                 stepped = motion.apply(self.operator, self._flat, steps=steps)
                 self._flat = stepped / np.sum(stepped)  # conserve to rounding, then exactly

@@ -25,6 +25,7 @@ from estimator import motion
 from estimator.correction import bayes_update, check_probability, footprints, normalise_rows
 from estimator.errors import EstimatorError, SimulationError
 from estimator.grid import Grid
+from estimator.map import MAX_PREDICTION_STEPS
 from estimator.measurement import RandomWalk, sample_cells, simulate_measurements
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
@@ -121,6 +122,10 @@ def run_monte_carlo(
         steps = motion.steps_at(times, dx_m=min(grid.dx_m, grid.dy_m), speed_max_m_s=target_speed_max_m_s)
     else:
         steps = np.zeros(times.size, dtype=np.int64)
+    if (predict or target_moves) and int(np.sum(steps)) > MAX_PREDICTION_STEPS:
+        raise SimulationError(
+            f"the trajectory needs {int(np.sum(steps))} prediction steps, more than {MAX_PREDICTION_STEPS}"
+        )
     operator = motion.transition_matrix(free) if predict else None
     walk = RandomWalk(free) if target_moves else None
 

@@ -267,3 +267,15 @@ def test_invariants_under_random_scans(steps, ratio, alpha, constants, moving):
         _assert_invariants(m)
         m.correct(Scan(m.time_s, list(pos), psi, np.array(dets, dtype=float).reshape(-1, 2)))
         _assert_invariants(m)
+
+
+def test_huge_clock_jump_refused():
+    g = Grid(0.0, 40.0, 0.0, 40.0, 9)
+    free = np.ones(g.shape, bool)
+    m = ProbabilityMap.from_prior(g, priors.uniform(g, free), sensor=FLAT_SENSOR, target_speed_max_m_s=2.0)
+    with pytest.raises(MapError, match="prediction steps"):
+        m.predict(1.7e9)
+    assert m.time_s == 0.0
+    with pytest.raises(MapError, match="prediction steps"):
+        m.assimilate(Scan(1.7e9, [1.0, 1.0], 0.0))
+    assert m.time_s == 0.0
