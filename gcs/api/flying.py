@@ -120,6 +120,7 @@ class FlightHandle:
 
     def _progress(self, p: FlightProgress) -> None:
         fraction = min(max(p.plan_time_s / p.duration_s, 0.0), 1.0) if p.duration_s > 0 else 0.0
+        fraction = max(fraction, float(self._latest["fraction"]))  # the hold phase reports t = 0
         self._latest = {"phase": p.phase, "plan_time_s": float(p.plan_time_s), "fraction": fraction,
                         "streaming": p.phase == "plan"}
         now = time.monotonic()
