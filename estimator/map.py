@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,76 +22,16 @@ from estimator.correction import bayes_update, check_probability, footprints, no
 from estimator.errors import EstimatorError, MapError, ScanError
 from estimator.grid import Grid
 from estimator.obstacles import Obstacles
+from estimator.scan import CorrectionReport, Peak, Scan, float_array, is_number
 from estimator.sensor import SensorModel
+
+__all__ = ["MAX_PREDICTION_STEPS", "CorrectionReport", "Peak", "ProbabilityMap", "Scan", "fuse"]
 
 SNAPSHOT_FORMAT = "estimator.probability-map/v1"
 # A clock jump needing more steps than this is refused (MapError) rather than run for minutes:
 # it almost always means a map created at time_s = 0 fed with absolute (epoch) scan times.
 MAX_PREDICTION_STEPS = 100_000
 _SUM_TOL = 1e-9
-
-
-@dataclass(frozen=True)
-class Scan:
-    """One camera frame: pose at ``time_s`` and the reported detections ``(k, 2)`` metres.
-
-    An empty ``detections_xy_m`` is a valid no-detection scan. The vehicle may
-    be anywhere, inside the area or not.
-    """
-
-    time_s: float
-    vehicle_xy_m: np.ndarray
-    psi_rad: float
-    detections_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-
-    def __post_init__(self) -> None:
-        if not _is_number(self.time_s) or not math.isfinite(self.time_s):
-            raise ScanError(f"scan time_s must be a finite number, got {self.time_s!r}")
-        if not _is_number(self.psi_rad) or not math.isfinite(self.psi_rad):
-            raise ScanError(f"scan psi_rad must be a finite number, got {self.psi_rad!r}")
-        pos = _float_array(self.vehicle_xy_m, "scan vehicle_xy_m")
-        if pos.shape != (2,) or not np.isfinite(pos).all():
-            raise ScanError(f"scan vehicle_xy_m must be two finite numbers [x, y], got {pos.tolist()}")
-        det = _float_array(self.detections_xy_m, "scan detections_xy_m")
-        if det.size == 0:
-            det = np.zeros((0, 2))
-        if det.ndim != 2 or det.shape[1] != 2:
-            raise ScanError(f"scan detections_xy_m must have shape (k, 2), got {det.shape}")
-        if not np.isfinite(det).all():
-            raise ScanError("scan detections_xy_m must be finite")
-        for arr in (pos, det):
-            arr.setflags(write=False)
-        object.__setattr__(self, "vehicle_xy_m", pos)
-        object.__setattr__(self, "detections_xy_m", det)
-        object.__setattr__(self, "time_s", float(self.time_s))
-        object.__setattr__(self, "psi_rad", float(self.psi_rad))
-
-
-@dataclass(frozen=True)
-class CorrectionReport:
-    """What one correction did.
-
-    ``cells_in_view``: cells updated by eq. 4.6. ``detections_used``: detection
-    cells in view (y = 1). ``detections_ignored``: detections whose nearest
-    node is out of view (p_D = 0 there, eq. 4.6 is undefined; the camera model
-    says it cannot have seen them), ignored. ``degenerate``: the measurement
-    would have removed all mass; the map was left as it was.
-    """
-
-    cells_in_view: int
-    detections_used: int
-    detections_ignored: int
-    degenerate: bool
-    message: str
-
-
-@dataclass(frozen=True)
-class Peak:
-    """Most probable cell: position ``[x, y]`` metres, flat index, probability."""
-
-    position_m: tuple[float, float]
-    cell_index: int
-    probability: float
 
 
 class ProbabilityMap:
@@ -126,7 +65,7 @@ class ProbabilityMap:
             raise MapError(f"obstacles must be Obstacles or None, got {type(obstacles).__name__}")
         if target_speed_max_m_s is not None:
             motion.step_period_s(dx_m=min(grid.dx_m, grid.dy_m), speed_max_m_s=target_speed_max_m_s)
-        if not _is_number(time_s) or not math.isfinite(time_s):
+        if not is_number(time_s) or not math.isfinite(time_s):
             raise MapError(f"time_s must be a finite number, got {time_s!r}")
         self.grid = grid
         self.sensor = sensor
@@ -263,7 +202,7 @@ class ProbabilityMap:
         next call. Fixed target: no step, the clock still advances. More than
         ``MAX_PREDICTION_STEPS`` steps in one call raise MapError (map unchanged).
         """
-        if not _is_number(dt_s) or not math.isfinite(dt_s) or dt_s < 0.0:
+        if not is_number(dt_s) or not math.isfinite(dt_s) or dt_s < 0.0:
             raise MapError(f"predict needs a finite dt_s >= 0 s, got {dt_s!r}")
         t1 = self.time_s + float(dt_s)
         steps = 0
@@ -287,7 +226,7 @@ class ProbabilityMap:
 
     def advance_to(self, time_s: float) -> int:
         """Predict up to the absolute ``time_s`` (not earlier than the map's clock)."""
-        if not _is_number(time_s) or not math.isfinite(time_s) or time_s < self.time_s:
+        if not is_number(time_s) or not math.isfinite(time_s) or time_s < self.time_s:
             raise MapError(f"cannot advance a map at t = {self.time_s} s back to {time_s!r} s")
         return self.predict(float(time_s) - self.time_s)
 
@@ -403,7 +342,7 @@ def fuse(maps: Sequence[ProbabilityMap | np.ndarray]) -> np.ndarray:
 
 
 def _check_prior(grid: Grid, free: np.ndarray, prior: np.ndarray) -> np.ndarray:
-    arr = _float_array(prior, "prior", error=MapError)
+    arr = float_array(prior, "prior", error=MapError)
     if arr.shape not in (grid.shape, (grid.size,)):
         raise MapError(f"prior must have shape {grid.shape} or ({grid.size},), got {arr.shape}")
     flat = arr.reshape(-1).copy()
@@ -418,14 +357,3 @@ def _check_prior(grid: Grid, free: np.ndarray, prior: np.ndarray) -> np.ndarray:
     if abs(total - 1.0) > _SUM_TOL:
         raise MapError(f"prior must sum to 1 (within {_SUM_TOL}), got {total}")
     return flat / total
-
-
-def _float_array(value: Any, name: str, *, error: type[EstimatorError] = ScanError) -> np.ndarray:
-    try:
-        return np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise error(f"{name} must be numbers, got {value!r}") from None
-
-
-def _is_number(value: Any) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
