@@ -215,10 +215,24 @@ def _initial_guesses(ctx: Context, n: int, layout: Layout) -> list[tuple[str, np
     offset = _bow_offset(ctx, end)
     if offset > 0:
         out += [("bow-left", guesses.bowed(ctx.start, end, n, offset)), ("bow-right", guesses.bowed(ctx.start, end, n, -offset))]
+    if m.planner.objective == "detection" and n >= 6 and _wide_prior(ctx):
+        length = 0.85 * m.limits.v_max_m_s * m.nominal_duration_s
+        for lobes in range(2, n // 3 + 1):
+            out.append((f"sweep-{lobes}", guesses.sweep(ctx.start, end, n, lobes=lobes, length_m=length, area=ctx.area)))
     if m.planner.initial_guess == "graph" and ctx.prior is not None:
         path = guesses.graph_path(ctx.grid.cells_xy, ctx.free, ctx.prior, ctx.start, ctx.goal, reach_m=m.limits.v_max_m_s * m.nominal_duration_s)
         out.insert(0, ("graph", guesses.fit_polyline(path, n, start=ctx.start, end=ctx.goal)))
     return out
+
+
+def _wide_prior(ctx: Context) -> bool:
+    """True when the prior spreads over more cells than the camera sees at once (sweeping pays)."""
+    if ctx.prior is None:
+        return False
+    p = ctx.prior.ravel()
+    effective_cells = 1.0 / max(float(p @ p), 1e-300)  # inverse participation ratio
+    footprint_cells = 0.5 * ctx.sensor.fov_rad * ctx.sensor.range_max_m**2 / (ctx.grid.dx_m * ctx.grid.dy_m)
+    return effective_cells > 4.0 * footprint_cells
 
 
 def _bow_offset(ctx: Context, end: np.ndarray) -> float:

@@ -123,3 +123,32 @@ def _path(graph: object, a: int, b: int) -> list[int]:
     while out[-1] != a and pred[out[-1]] >= 0:
         out.append(int(pred[out[-1]]))
     return out[::-1]
+
+
+def sweep(start: np.ndarray, end: np.ndarray, degree: int, *, lobes: int, length_m: float,
+          area: tuple[float, float, float, float]) -> np.ndarray:
+    """A serpentine from start to end with ``lobes`` half-waves, about ``length_m`` long.
+
+    ``line(s) + A sin(lobes pi s) n`` fitted by least squares to a degree-n BP,
+    with the amplitude A chosen (bisection) for the requested length and the
+    curve clipped to the area. Seeds the solver for wide priors, where a
+    near-straight path is a poor local optimum.
+    """
+    d = end - start
+    dist = max(float(np.linalg.norm(d)), 1e-9)
+    normal = np.array([-d[1], d[0]]) / dist
+    s = np.linspace(0.0, 1.0, 200)
+    line = start + s[:, None] * d
+
+    def path(a: float) -> np.ndarray:
+        pts = line + a * np.sin(lobes * np.pi * s)[:, None] * normal
+        return np.clip(pts, [area[0], area[2]], [area[1], area[3]])
+
+    lo, hi = 0.0, 0.5 * max(area[1] - area[0], area[3] - area[2])
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if np.linalg.norm(np.diff(path(mid), axis=0), axis=1).sum() < length_m:
+            lo = mid
+        else:
+            hi = mid
+    return fit_polyline(path(lo), degree, start=start, end=end)

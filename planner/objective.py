@@ -83,6 +83,15 @@ class DetectionObjective:
         exposure = dt * np.bincount(j, weights=r, minlength=len(self.weights))
         return float(self.weights @ np.exp(-exposure))
 
+    def value_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray, duration_s: float) -> float:
+        """J for any sampled path: poses ``(K, 2)`` and headings ``(K,)`` at the K time samples."""
+        i, j, r = self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
+        if not self.obstacles.empty and i.size:
+            r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
+        dt = duration_s / (len(poses_xy) - 1)
+        exposure = dt * np.bincount(j, weights=r, minlength=len(self.weights))
+        return float(self.weights @ np.exp(-exposure))
+
     def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
         """J, dJ/dP ``(n + 1, 2)`` and dJ/dt_f."""
         i, j, r, rx, ry, rpsi, vel, speed2 = self.rates(cpts)
