@@ -110,10 +110,11 @@ class Vehicle:
         yaw = self.body.yaw_rad
         self.plan = FlightPlan(Setpoint(position_ned_m=target, yaw_rad=yaw))
 
-    def _set_mode(self, name: str, *, reason: str = "") -> None:
+    def _set_mode(self, name: str, *, reason: str = "",
+                  severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         if name != self.mode:
             self.mode = name
-            self.say(f"{reason}{name}" if reason else f"Mode changed to {name}")
+            self.say(f"{reason}{name}" if reason else f"Mode changed to {name}", severity)
         self._plan_for_mode()
 
     def _plan_for_mode(self) -> None:
@@ -298,9 +299,8 @@ class Vehicle:
     def leave_setpoint_mode(self) -> None:
         """Scripted fault: the vehicle drops to HOLD / LOITER by itself and says so."""
         target = modes.HOLD_MODE[self.flavor]
-        self._set_mode(target, reason="Failsafe: leaving offboard control, switching to ")
-        self.outbox.append(Event("text", mavlink.MAV_SEVERITY_WARNING,
-                                 f"Mode {target} entered by vehicle"))
+        self._set_mode(target, reason="Failsafe: leaving offboard control, switching to ",
+                       severity=mavlink.MAV_SEVERITY_WARNING)
 
     # --------------------------------------------------------------- setpoints
     def on_setpoint(self, sp: Setpoint) -> bool:
@@ -367,7 +367,8 @@ class Vehicle:
         if self.is_px4 and self.mode == "OFFBOARD" and self.armed:
             last = self.last_setpoint_time_s
             if last is None or self.time_s - last > self.params.get("COM_OF_LOSS_T"):
-                self._set_mode("HOLD", reason="Failsafe: offboard signal lost, switching to ")
+                self._set_mode("HOLD", reason="Failsafe: offboard signal lost, switching to ",
+                               severity=mavlink.MAV_SEVERITY_WARNING)
                 return
         if self.mode == "TAKEOFF" and self.armed:
             self._px4_takeoff()

@@ -1,0 +1,238 @@
+"""OFFBOARD / GUIDED rules, takeoff, setpoint tracking, RTL and LAND on the wire."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from conftest import POSITION_ONLY, mavlink
+
+
+def _offboard_airborne(fake, gcs, alt_m=5.0):
+    gcs.hello()
+    gcs.stream_setpoints((0.0, 0.0, -alt_m), 0.4)
+    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and -fake.state.position_ned_m[2] < alt_m - 0.2:
+        gcs.send_setpoint(0.0, 0.0, -alt_m, type_mask=POSITION_ONLY)
+        time.sleep(0.05)
+    assert -fake.state.position_ned_m[2] >= alt_m - 0.2
+
+
+def test_px4_refuses_offboard_without_a_setpoint_stream(make_fake, make_gcs):
+    fake = make_fake(flavor="px4")
+    gcs = make_gcs(fake)
+    gcs.hello()
+    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert gcs.recv("STATUSTEXT", where=lambda m: "OFFBOARD" in m.text) is not None
+    # Two setpoints are not a stream yet.
+    for _ in range(2):
+        gcs.send_setpoint(0, 0, -5, type_mask=POSITION_ONLY)
+    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    gcs.stream_setpoints((0.0, 0.0, -5.0), 0.4)
+    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
+    assert fake.state.mode == "OFFBOARD"
+
+
+def test_px4_offboard_takeoff_and_loss_of_stream_falls_back_to_hold(make_fake, make_gcs):
+    fake = make_fake(flavor="px4")
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs)
+    gcs.drain()
+    assert fake.wait_for(lambda s: s.mode == "HOLD", 2.0)
+    state = fake.state
+    # COM_OF_LOSS_T = 0.5 s of simulated time; the check runs at 50 Hz of sim time,
+    # and the snapshot may be taken a loop (<= 0.1 s sim at this scale) later.
+    assert 0.5 < state.time_s - state.last_setpoint_time_s < 0.5 + 0.15
+    text = gcs.recv("STATUSTEXT", where=lambda m: "offboard" in m.text.lower())
+    assert text is not None and text.severity <= mavlink.MAV_SEVERITY_WARNING
+    hold = (4 << 16) | (3 << 24)
+    assert gcs.recv("HEARTBEAT", where=lambda m: m.custom_mode == hold) is not None
+    # HOLD keeps the vehicle where it was (it brakes, it does not fall).
+    time.sleep(0.5)
+    assert abs(fake.state.position_ned_m[2] + 5.0) < 0.3
+
+
+def test_px4_tracks_a_moving_setpoint_with_feed_forward(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", time_scale=2.0)
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs)
+    # A 20 m circle at 0.25 rad/s (5 m/s) in simulated time, sent at 20 Hz wall.
+    radius, omega, alt = 20.0, 0.25, 5.0
+    errors = []
+    t_start = fake.state.time_s
+    end = time.monotonic() + 6.0
+    while time.monotonic() < end:
+        t = fake.state.time_s - t_start
+        pos = (radius * math.cos(omega * t) - radius, radius * math.sin(omega * t), -alt)
+        vel = (-radius * omega * math.sin(omega * t), radius * omega * math.cos(omega * t), 0.0)
+        acc = (-radius * omega**2 * math.cos(omega * t), -radius * omega**2 * math.sin(omega * t), 0.0)
+        gcs.send_setpoint(*pos, vel=vel, acc=acc, yaw=math.atan2(vel[1], vel[0]))
+        if t > 4.0:  # after the entry transient
+            errors.append(float(np.linalg.norm(fake.state.position_ned_m - np.array(pos))))
+        time.sleep(0.05)
+    assert fake.state.mode == "OFFBOARD"
+    assert len(errors) > 20
+    # Stated bound: with position, velocity and acceleration feed-forward the
+    # error stays below 1.5 m (the setpoint itself is up to 0.05 s * 5 m/s stale).
+    assert max(errors) < 1.5
+    speed = float(np.linalg.norm(fake.state.velocity_ned_m_s[:2]))
+    assert abs(speed - radius * omega) < 1.0
+
+
+def test_speed_and_acceleration_limits_are_respected(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", time_scale=5.0, max_speed_m_s=8.0, max_accel_m_s2=3.0)
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs, alt_m=3.0)
+    speeds = []
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        gcs.send_setpoint(500.0, 0.0, -3.0, type_mask=POSITION_ONLY)
+        speeds.append(float(np.linalg.norm(fake.state.velocity_ned_m_s[:2])))
+        time.sleep(0.05)
+    assert max(speeds) <= 8.0 + 1e-9
+    assert max(speeds) > 7.9  # it did reach the cap (3 m/s^2 -> 8 m/s in 2.7 s sim)
+
+
+def test_global_int_setpoint_is_flown_in_the_flat_earth_frame(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", time_scale=5.0, home_alt_m=100.0)
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs)
+    # 10 m north, 20 m east, 8 m above home (relative-alt frame).
+    lat = 45.0 + math.degrees(10.0 / 6367381.8)
+    lon = 7.0 + math.degrees(20.0 / (6388838.3 * math.cos(math.radians(45.0))))
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        gcs.mav.set_position_target_global_int_send(
+            0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY,
+            round(lat * 1e7), round(lon * 1e7), 8.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.05)
+    np.testing.assert_allclose(fake.state.position_ned_m, [10.0, 20.0, -8.0], atol=0.3)
+    gcs.drain()
+    pos = gcs.recv("GLOBAL_POSITION_INT")
+    assert abs(pos.alt - 108_000) < 500  # mm AMSL
+    assert abs(pos.lat - round(lat * 1e7)) < 30  # 30 degE7 ~ 0.3 m
+
+
+def test_unsupported_frame_setpoints_are_ignored(make_fake, make_gcs):
+    fake = make_fake(flavor="px4")
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs, alt_m=3.0)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        gcs.send_setpoint(0, 0, -3, type_mask=POSITION_ONLY)
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, mavlink.MAV_FRAME_BODY_FRD, POSITION_ONLY, 50, 0, -3, 0, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.05)
+    assert np.linalg.norm(fake.state.position_ned_m[:2]) < 0.2
+
+
+def test_px4_takeoff_command_then_land_disarms(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", time_scale=10.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    nan = float("nan")
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, 4.0) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert fake.state.mode == "TAKEOFF"
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert fake.wait_for(lambda s: s.mode == "HOLD", 4.0)
+    assert abs(fake.state.position_ned_m[2] + 4.0) < 0.35
+    state = gcs.recv("EXTENDED_SYS_STATE",
+                     where=lambda m: m.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR)
+    assert state is not None
+    assert gcs.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    assert fake.wait_for(lambda s: s.landed, 10.0)
+    assert fake.wait_for(lambda s: not s.armed, 2.0)
+
+
+def test_ardupilot_guided_takeoff_rules(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    takeoff = mavlink.MAV_CMD_NAV_TAKEOFF
+    assert gcs.command(takeoff, 0, 0, 0, 0, 0, 0, 6.0) == mavlink.MAV_RESULT_FAILED  # not GUIDED
+    assert gcs.set_mode("ardupilot", "GUIDED") == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.command(takeoff, 0, 0, 0, 0, 0, 0, 6.0) == mavlink.MAV_RESULT_FAILED  # disarmed
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    # Setpoints while landed in GUIDED do not lift the vehicle.
+    for _ in range(5):
+        gcs.send_setpoint(0, 0, -10, type_mask=POSITION_ONLY)
+        time.sleep(0.05)
+    assert fake.state.landed
+    assert gcs.command(takeoff, 0, 0, 0, 0, 0, 0, 6.0) == mavlink.MAV_RESULT_ACCEPTED
+    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 5.7, 5.0)
+    assert fake.state.mode == "GUIDED"
+    hb = gcs.recv("HEARTBEAT", where=lambda m: m.system_status == mavlink.MAV_STATE_ACTIVE)
+    assert hb.custom_mode == 4
+    # A single setpoint is held: ArduPilot does not leave GUIDED when they stop.
+    gcs.send_setpoint(10, -5, -6, type_mask=POSITION_ONLY)
+    assert fake.wait_for(lambda s: np.linalg.norm(s.position_ned_m - [10, -5, -6]) < 0.2, 5.0)
+    time.sleep(0.5)
+    assert fake.state.mode == "GUIDED"
+
+
+def test_ardupilot_ignores_setpoints_unless_armed_in_guided(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    gcs.set_mode("ardupilot", "LOITER")
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    for _ in range(10):
+        gcs.send_setpoint(0, 0, -5, type_mask=POSITION_ONLY)
+        time.sleep(0.02)
+    time.sleep(0.3)
+    assert fake.state.landed and fake.state.mode == "LOITER"
+
+
+def test_leave_offboard_fault(make_fake, make_gcs):
+    fake = make_fake(flavor="px4")
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs, alt_m=3.0)
+    assert fake.state.mode == "OFFBOARD"
+    fake.leave_offboard()
+    assert fake.state.mode == "HOLD"
+    text = gcs.recv("STATUSTEXT", where=lambda m: "leaving offboard" in m.text)
+    assert text is not None and "HOLD" in text.text
+    hold = (4 << 16) | (3 << 24)
+    assert gcs.recv("HEARTBEAT", where=lambda m: m.custom_mode == hold) is not None
+
+
+def test_ardupilot_leave_guided_fault(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    gcs.set_mode("ardupilot", "GUIDED")
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0)
+    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 2.7, 4.0)
+    fake.leave_offboard()
+    assert gcs.recv("HEARTBEAT", where=lambda m: m.custom_mode == 5) is not None
+    assert fake.state.mode == "LOITER"
+
+
+def test_rtl_climbs_returns_and_lands(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    gcs.mav.param_set_send(1, 1, b"RTL_ALT", 800.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("PARAM_VALUE", where=lambda m: m.param_id == "RTL_ALT").param_value == 800.0
+    gcs.set_mode("ardupilot", "GUIDED")
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0)
+    gcs.send_setpoint(0, 0, -4, type_mask=POSITION_ONLY)
+    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 3.7, 4.0)
+    gcs.send_setpoint(20, 10, -4, type_mask=POSITION_ONLY)
+    assert fake.wait_for(lambda s: np.linalg.norm(s.position_ned_m[:2] - [20, 10]) < 0.5, 4.0)
+    assert gcs.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
+    max_alt = 0.0
+    deadline = time.monotonic() + 8.0
+    while time.monotonic() < deadline and not fake.state.landed:
+        max_alt = max(max_alt, -fake.state.position_ned_m[2])
+        time.sleep(0.02)
+    state = fake.state
+    assert state.landed
+    assert np.linalg.norm(state.position_ned_m[:2]) < 1.0
+    assert 7.5 < max_alt < 8.5
