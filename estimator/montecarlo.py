@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator import motion
-from estimator.correction import bayes_update, check_probability, footprints, normalise_rows
+from estimator.correction import bayes_update, check_probability, footprints
 from estimator.errors import EstimatorError, SimulationError
 from estimator.grid import Grid
 from estimator.map import MAX_PREDICTION_STEPS
@@ -131,7 +131,8 @@ def run_monte_carlo(
 
     prints = footprints(sensor, obstacles, grid, poses, headings)
     ratio = sensor.false_alarm_ratio
-    maps = np.repeat(maps0.reshape(1, -1), runs, axis=0)  # (R, N)
+    # internal layout (N, R), cells by runs: a frame gathers whole rows, prediction is A @ maps
+    maps = np.repeat(maps0[:, None], runs, axis=1)
     detected = np.zeros(runs, dtype=bool)
     curve = np.zeros(times.size)
     snap_frame = np.searchsorted(times, snaps, side="right") - 1  # frame index per snapshot, -1: prior
@@ -141,8 +142,8 @@ def run_monte_carlo(
     for k, fp in enumerate(prints):  # sequential filter over the frames; vectorised over runs and cells
         if steps[k]:
             if operator is not None:
-                maps = motion.apply(operator, maps, steps=int(steps[k]))
-                maps /= np.sum(maps, axis=1, keepdims=True)
+                maps = motion.apply_columns(operator, maps, steps=int(steps[k]))
+                maps /= np.sum(maps, axis=0)
             if walk is not None:
                 targets = walk.step(targets, rng, steps=int(steps[k]))
         if fp.cells.size:
@@ -150,19 +151,16 @@ def run_monte_carlo(
             cor = fp.with_model(false_alarm_ratio=ratio, p_detect=cor_pd, p_false=cor_pf)
             y = simulate_measurements(targets, fp.cells, sim.p_d, sim.p_f, rng)  # (R, v)
             detected |= np.any(y & (fp.cells[None, :] == targets[:, None]), axis=1)
-            updated = maps.copy()
-            updated[:, fp.cells] = bayes_update(maps[:, fp.cells], y, cor.p_d, cor.p_f)
-            maps, degenerate = normalise_rows(updated, maps)
-            degenerate_total += int(np.count_nonzero(degenerate))
+            degenerate_total += correct_columns(maps, fp.cells, y.T, cor.p_d, cor.p_f)
         curve[k] = np.count_nonzero(detected) / runs
         hits = snap_frame == k
         if np.any(hits):
-            mean_maps[hits] = np.mean(maps, axis=0).reshape(grid.shape)
+            mean_maps[hits] = np.mean(maps, axis=1).reshape(grid.shape)
         if progress is not None:
             progress(k + 1, len(prints))
 
-    peak_cells = np.argmax(maps, axis=1)
-    peak_prob = maps[np.arange(runs), peak_cells]
+    peak_cells = np.argmax(maps, axis=0)
+    peak_prob = maps[peak_cells, np.arange(runs)]
     n = grid.n
     dist = np.maximum(np.abs(peak_cells // n - targets // n), np.abs(peak_cells % n - targets % n))
     return MonteCarloResult(
@@ -181,6 +179,29 @@ def run_monte_carlo(
         degenerate_corrections=degenerate_total,
         elapsed_s=time.perf_counter() - started,
     )
+
+
+def correct_columns(
+    maps: np.ndarray, cells: np.ndarray, y: np.ndarray, p_d: np.ndarray, p_f: np.ndarray
+) -> int:
+    """Eq. 4.6 and normalisation, in place, on a batch ``maps`` ``(N, R)`` (one map per column).
+
+    ``cells (v,)`` in view, ``y (v, R)`` bool, ``p_d, p_f (v,)``. A column the
+    correction would empty keeps its previous values (see
+    ``correction.normalise_rows``). Returns the number of such columns. The
+    sum is recomputed over all cells after the update, so tiny remaining mass
+    is normalised without cancellation error.
+    """
+    old = maps[cells]  # (v, R) copy
+    maps[cells] = bayes_update(old, y, p_d[:, None], p_f[:, None])
+    total = np.sum(maps, axis=0)
+    degenerate = ~(total > 0.0) | ~np.isfinite(total)
+    if np.any(degenerate):
+        cols = np.flatnonzero(degenerate)
+        maps[np.ix_(cells, cols)] = old[:, cols]
+        total[cols] = np.sum(maps[:, cols], axis=0)
+    maps /= total
+    return int(np.count_nonzero(degenerate))
 
 
 def _check_types(grid: Grid, sensor: SensorModel, obstacles: Obstacles) -> None:

@@ -102,6 +102,14 @@ def apply(operator: sp.csr_matrix, maps: np.ndarray, *, steps: int = 1) -> np.nd
     return np.ascontiguousarray(cols.T) if batch else np.asarray(cols)
 
 
+def apply_columns(operator: sp.csr_matrix, maps: np.ndarray, *, steps: int = 1) -> np.ndarray:
+    """``steps`` prediction steps on a batch stored by columns, ``(N, runs)``; returns a new array."""
+    out = np.asarray(maps, dtype=float)
+    for _ in range(steps):  # loop over steps, each one sparse product over all cells and runs
+        out = operator @ out
+    return out
+
+
 def _step_count(ratio: float) -> int:
     # the small slack keeps t = k * period from landing one step short through rounding
     return math.floor(ratio + 1e-9)

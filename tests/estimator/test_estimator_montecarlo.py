@@ -144,3 +144,30 @@ def test_rejects_bad_input(kw, words):
 def test_rejects_bad_prior():
     with pytest.raises(SimulationError, match="sum to 1"):
         run_monte_carlo(GRID, PRIOR * 2, SENSOR, poses_xy_m=POSES, psi_rad=PSI, times_s=TIMES)
+
+
+def test_correct_columns_matches_row_kernel_oracle():
+    from estimator.correction import bayes_update, normalise_rows
+    from estimator.montecarlo import correct_columns
+
+    rng = np.random.default_rng(17)
+    n_cells, runs = 30, 12
+    maps = rng.random((n_cells, runs))
+    maps /= maps.sum(axis=0)
+    cells = np.array([2, 5, 6, 11, 29])
+    # column 0: all mass in view with p_D = 1 and no detection -> degenerate, kept
+    maps[:, 0] = 0.0
+    maps[[5, 6], 0] = 0.5
+    y = rng.random((5, runs)) < 0.4
+    y[:, 0] = False
+    p_d = np.array([1.0, 1.0, 1.0, 0.3, 0.8])
+    p_f = np.array([0.0, 0.0, 0.2, 0.1, 0.05])
+    expected = maps.T.copy()
+    upd = expected.copy()
+    upd[:, cells] = bayes_update(expected[:, cells], y.T, p_d, p_f)
+    expected, degenerate = normalise_rows(upd, expected)
+    work = maps.copy()
+    count = correct_columns(work, cells, y, p_d, p_f)
+    assert count == int(degenerate.sum()) >= 1
+    assert_allclose(work, expected.T, rtol=1e-13, atol=1e-16)
+    assert_allclose(work.sum(axis=0), 1.0, atol=1e-12)
