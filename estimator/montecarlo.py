@@ -58,6 +58,23 @@ class MonteCarloResult:
     degenerate_corrections: int  # corrections that would have removed all mass (row kept)
     elapsed_s: float
 
+    def __post_init__(self) -> None:
+        for value in self.__dict__.values():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
+    def summary(self) -> dict[str, float | int]:
+        """The scalar figures, JSON-ready (for a CLI table or a report)."""
+        return {
+            "runs": self.runs,
+            "peak_on_target_share": self.peak_on_target_share,
+            "peak_within_one_cell_share": self.peak_within_one_cell_share,
+            "peak_probability_median": self.peak_probability_median,
+            "detected_by_end_share": float(self.detection_curve[-1]),
+            "degenerate_corrections": self.degenerate_corrections,
+            "elapsed_s": self.elapsed_s,
+        }
+
 
 def run_monte_carlo(
     grid: Grid,

@@ -53,6 +53,10 @@ def test_ideal_sensor_every_peak_on_target():
     assert_allclose(res.peak_positions_m, np.tile([165.0, 165.0], (500, 1)))
     assert res.detection_curve[-1] == 1.0
     assert res.peak_probability_median > PRIOR.max()
+    summary = res.summary()
+    assert summary["runs"] == 500 and summary["detected_by_end_share"] == 1.0
+    with pytest.raises(ValueError):
+        res.peak_cells[0] = 1  # result arrays are read-only
 
 
 def test_share_falls_with_worse_sensor():
