@@ -299,7 +299,7 @@ class Vehicle:
     def leave_setpoint_mode(self) -> None:
         """Scripted fault: the vehicle drops to HOLD / LOITER by itself and says so."""
         target = modes.HOLD_MODE[self.flavor]
-        self._set_mode(target, reason="Failsafe: leaving offboard control, switching to ",
+        self._set_mode(target, reason="Failsafe: left offboard, switching to ",
                        severity=mavlink.MAV_SEVERITY_WARNING)
 
     # --------------------------------------------------------------- setpoints
@@ -367,7 +367,7 @@ class Vehicle:
         if self.is_px4 and self.mode == "OFFBOARD" and self.armed:
             last = self.last_setpoint_time_s
             if last is None or self.time_s - last > self.params.get("COM_OF_LOSS_T"):
-                self._set_mode("HOLD", reason="Failsafe: offboard signal lost, switching to ",
+                self._set_mode("HOLD", reason="Failsafe: offboard lost, switching to ",
                                severity=mavlink.MAV_SEVERITY_WARNING)
                 return
         if self.mode == "TAKEOFF" and self.armed:

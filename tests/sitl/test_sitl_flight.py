@@ -194,7 +194,7 @@ def test_leave_offboard_fault(make_fake, make_gcs):
     assert fake.state.mode == "OFFBOARD"
     fake.leave_offboard()
     assert fake.state.mode == "HOLD"
-    text = gcs.recv("STATUSTEXT", where=lambda m: "leaving offboard" in m.text)
+    text = gcs.recv("STATUSTEXT", where=lambda m: "left offboard" in m.text)
     assert text is not None and "HOLD" in text.text
     hold = (4 << 16) | (3 << 24)
     assert gcs.recv("HEARTBEAT", where=lambda m: m.custom_mode == hold) is not None
