@@ -174,8 +174,12 @@ class ProbabilityMap:
             p_detect=self.p_detect,
             p_false=self.p_false,
         )[0]
-        y = np.isin(fp.cells, det_cells)
-        used = np.isin(det_cells, fp.cells)
+        detected = np.zeros(self.grid.size, dtype=bool)
+        detected[det_cells] = True
+        in_view = np.zeros(self.grid.size, dtype=bool)
+        in_view[fp.cells] = True
+        y = detected[fp.cells]
+        used = in_view[det_cells]
         updated = self._flat.copy()
         updated[fp.cells] = bayes_update(self._flat[fp.cells], y, fp.p_d, fp.p_f)
         new, degenerate = normalise_rows(updated, self._flat)

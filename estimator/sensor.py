@@ -17,6 +17,7 @@ angles and powers on those pairs only; no Python loop over poses or cells.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -174,24 +175,24 @@ class SensorModel:
         u = _check_poses(vehicle_xy, None)
         wx = math.ceil(self.range_max_m / grid.dx_m + 0.5)
         wy = math.ceil(self.range_max_m / grid.dy_m + 0.5)
-        ox, oy = np.meshgrid(np.arange(-wx, wx + 1), np.arange(-wy, wy + 1))
-        ox, oy = ox.ravel(), oy.ravel()  # (W,) row-major: flat indices increase within a pose
+        ox, oy = _window(wx, wy)  # (W,) row-major: flat indices increase within a pose
         # clip far-away poses: their window then lies wholly outside the grid, as it should
-        cx = np.clip(np.rint((u[:, 0] - grid.x_min_m) / grid.dx_m), -wx - 1, grid.n + wx).astype(np.int64)
-        cy = np.clip(np.rint((u[:, 1] - grid.y_min_m) / grid.dy_m), -wy - 1, grid.n + wy).astype(np.int64)
+        cx = np.rint((u[:, 0] - grid.x_min_m) / grid.dx_m)
+        cy = np.rint((u[:, 1] - grid.y_min_m) / grid.dy_m)
+        cx = np.minimum(np.maximum(cx, -wx - 1), grid.n + wx).astype(np.int64)
+        cy = np.minimum(np.maximum(cy, -wy - 1), grid.n + wy).astype(np.int64)
         ix = cx[:, None] + ox[None, :]  # (m, W)
         iy = cy[:, None] + oy[None, :]
         valid = (ix >= 0) & (ix < grid.n) & (iy >= 0) & (iy < grid.n)
-        i = np.broadcast_to(np.arange(u.shape[0])[:, None], ix.shape)[valid]
-        j = (iy * grid.n + ix)[valid]
-        c = grid.cells_xy[j]
-        dx = c[:, 0] - u[i, 0]
-        dy = c[:, 1] - u[i, 1]
+        i = np.nonzero(valid)[0]
+        ix, iy = ix[valid], iy[valid]
+        dx = grid.xs[ix] - u[i, 0]  # the same node coordinates as grid.cells_xy
+        dy = grid.ys[iy] - u[i, 1]
         d2 = dx * dx + dy * dy
         keep = d2 <= self.range_max_m * self.range_max_m
         if self.range_min_m > 0.0:
             keep &= d2 >= self.range_min_m * self.range_min_m
-        return i[keep], j[keep]
+        return i[keep], iy[keep] * grid.n + ix[keep]
 
     def rate_entries_on_grid(
         self, grid: Grid, vehicle_xy: np.ndarray, psi: np.ndarray, *, with_grad: bool = False
@@ -294,6 +295,16 @@ class SensorModel:
                 f"got {vis.dtype} {vis.shape}"
             )
         return u, h, c, vis
+
+
+@functools.lru_cache(maxsize=32)
+def _window(wx: int, wy: int) -> tuple[np.ndarray, np.ndarray]:
+    """Node offsets ``(ox, oy)``, each ``((2 wx + 1) (2 wy + 1),)``, row-major; read-only."""
+    ox, oy = np.meshgrid(np.arange(-wx, wx + 1), np.arange(-wy, wy + 1))
+    ox, oy = ox.ravel(), oy.ravel()
+    ox.setflags(write=False)
+    oy.setflags(write=False)
+    return ox, oy
 
 
 def _power(base: np.ndarray, k: float) -> np.ndarray:
