@@ -104,3 +104,19 @@ def test_random_walk_matches_operator_column():
     freq2 = np.bincount(cells2, minlength=25) / draws
     exp2 = (a @ a)[:, start]
     assert np.all(np.abs(freq2 - exp2) <= 5 * np.sqrt(exp2 * (1 - exp2) / draws) + 1e-12)
+
+
+def test_hand_worked_4x4_two_steps():
+    free = np.ones((4, 4), bool)
+    a = motion.transition_matrix(free)
+    p = np.zeros(16)
+    p[0] = 1.0
+    one = motion.apply(a, p)
+    assert_allclose(one[[0, 1, 4, 5]], 0.25)
+    two = motion.apply(a, p, steps=2)
+    # cell 0 gets 1/4 of cell 0, 1/6 of cells 1 and 4 (edge cells: 6 moves), 1/9 of cell 5
+    assert_allclose(two[0], 0.25 / 4 + 0.25 / 6 + 0.25 / 6 + 0.25 / 9, rtol=1e-14)
+    assert_allclose(two[0], 25 / 144, rtol=1e-14)
+    # cell 10 (iy 2, ix 2) is reached only from cell 5: 1/4 * 1/9
+    assert_allclose(two[10], 1 / 36, rtol=1e-14)
+    assert_allclose(two.sum(), 1.0, atol=1e-15)
