@@ -47,6 +47,11 @@ def beta(
     ``center_m``; per axis ``f(x) = (x - x0)^(alpha-1) (D - (x - x0))^(alpha-1)``
     with ``x0 = center - D / 2``, zero outside the rectangle. ``alpha >= 1``
     (1 gives a uniform rectangle). Normalised by the sum over the nodes.
+
+    Note: on the seed's 41 x 41 grid (alpha 3, 70 m sides at (165, 165)) this
+    gives a peak of 1.794e-2. The seed quotes 3.0899e-2 for its figure 3.6b,
+    which is what the exponent 2 (alpha - 1) = 4 would give; eq. 3.19 as
+    printed (exponent alpha - 1) is what is implemented here.
     """
     mask = _mask(grid, free)
     center = _pair(center_m, "center_m")
