@@ -126,6 +126,8 @@ def run_monte_carlo(
     cor_pf = check_probability(p_false, "p_false", error=SimulationError)
     if (predict or target_moves) and target_speed_max_m_s is None:
         raise SimulationError("predict and target_moves need target_speed_max_m_s")
+    if progress is not None and not callable(progress):
+        raise SimulationError(f"progress must be a callable(done, total) or None, got {type(progress).__name__}")
     snaps = np.asarray(snapshot_times_s, dtype=float).reshape(-1)
     if not np.isfinite(snaps).all():
         raise SimulationError("snapshot_times_s must be finite")

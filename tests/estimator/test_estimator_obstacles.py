@@ -152,3 +152,18 @@ def test_equality_and_hash():
     b = Obstacles(circles=np.array([[1.0, 2.0, 3.0]]), polygons=(TRIANGLE_CW[::-1].copy(),))
     assert a == b and hash(a) == hash(b)  # the CW triangle is stored reversed, i.e. exactly as b
     assert a != Obstacles.none()
+
+
+def test_collinear_vertex_accepted_and_contains_matches_hull_oracle():
+    from scipy.spatial import ConvexHull, Delaunay
+
+    rect = Obstacles(polygons=(np.array([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]),))
+    assert rect.contains(np.array([[3.0, 1.0], [5.0, 1.0]])).tolist() == [True, False]
+    rng = np.random.default_rng(6)
+    for _ in range(5):
+        cloud = rng.uniform(0.0, 10.0, (12, 2))
+        hull = cloud[ConvexHull(cloud).vertices]
+        ob = Obstacles(polygons=(hull[::-1].copy(),))  # clockwise input, normalised
+        pts = rng.uniform(-1.0, 11.0, (500, 2))
+        want = Delaunay(hull).find_simplex(pts) >= 0
+        np.testing.assert_array_equal(ob.contains(pts), want)
