@@ -1,0 +1,130 @@
+"""Scripted faults (loss, latency, outages) and MAVLink 2 signing, on real sockets."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from conftest import mavlink
+
+from sitl_fixtures import ConfigError
+from sitl_fixtures.faults import Faults, LinkGate
+
+KEY = bytes(range(32))
+
+
+def _count(gcs, msg_type, duration_s):
+    n = 0
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        if gcs.recv(msg_type, timeout_s=0.05) is not None:
+            n += 1
+    return n
+
+
+def test_link_gate_drops_with_the_seeded_probability():
+    def run(seed):
+        faults = Faults(packet_loss=0.25)
+        gate = LinkGate(faults, np.random.default_rng(seed))
+        for i in range(4000):
+            gate.admit(i, now_s=0.0, link_ok=True)
+        return gate.due(now_s=0.0, link_ok=True)
+
+    first, again, other = run(7), run(7), run(8)
+    assert first == again  # same seed, same losses
+    assert first != other
+    assert abs(len(first) / 4000 - 0.75) < 0.03  # 3 sigma ~ 0.02
+
+
+def test_link_gate_latency_keeps_order_and_outage_loses_in_flight():
+    faults = Faults(latency_s=0.5)
+    gate = LinkGate(faults, np.random.default_rng(0))
+    for i in range(3):
+        gate.admit(i, now_s=float(i) * 0.1, link_ok=True)
+    assert gate.due(now_s=0.55, link_ok=True) == [0]
+    assert gate.due(now_s=0.61, link_ok=True) == [1]
+    assert gate.due(now_s=1.0, link_ok=False) == []  # the link went down with item 2 in flight
+    assert gate.dropped == 1
+    with pytest.raises(ConfigError, match="packet_loss"):
+        Faults(packet_loss=1.5).checked()
+
+
+def test_packet_loss_both_directions(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", seed=3)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    fake.faults.packet_loss = 0.3
+    gcs.drain()
+    sent = 200
+    for _ in range(sent):
+        gcs.mav.param_request_read_send(1, 1, b"NAV_ACC_RAD", -1)
+        time.sleep(0.002)
+    replies = _count(gcs, "PARAM_VALUE", 0.5)
+    # Each request and each reply survive with 0.7: expect 0.49 * 200 = 98 (sd 7).
+    assert 70 <= replies <= 126
+
+
+def test_latency_delays_each_direction(make_fake, make_gcs):
+    fake = make_fake(flavor="px4")
+    gcs = make_gcs(fake)
+    gcs.hello()
+    fake.faults.latency_s = 0.2
+    gcs.drain()
+    start = time.monotonic()
+    assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    rtt = time.monotonic() - start
+    assert 0.4 <= rtt < 0.7
+
+
+def test_drop_link_silences_then_recovers(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot")
+    gcs = make_gcs(fake)
+    gcs.hello()
+    fake.drop_link(1.5)
+    gcs.drain()
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=1.0) is None
+    assert not fake.state.armed
+    hb = gcs.recv("HEARTBEAT", timeout_s=2.0)
+    assert hb is not None  # back after the outage
+    assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 242) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_link_up_flag(make_fake, make_gcs):
+    fake = make_fake(flavor="px4")
+    gcs = make_gcs(fake)
+    gcs.hello()
+    fake.faults.link_up = False
+    time.sleep(0.05)
+    gcs.drain()
+    assert gcs.recv("HEARTBEAT", timeout_s=1.3) is None
+    fake.faults.link_up = True
+    assert gcs.recv("HEARTBEAT", timeout_s=1.3) is not None
+
+
+def test_signed_link_accepts_signed_and_ignores_unsigned(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", signing_key=KEY)
+    signed = make_gcs(fake, signing_key=KEY)
+    hb = signed.hello()  # our side rejects unsigned input, so this HEARTBEAT was signed
+    assert hb.get_signed()
+    assert signed.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert fake.state.armed
+    assert signed.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
+
+    unsigned = make_gcs(fake)
+    unsigned.heartbeat()
+    unsigned.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    time.sleep(0.3)
+    assert not fake.state.armed
+    assert fake.state.rejected_signatures >= 2
+
+
+def test_wrong_key_is_rejected(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", signing_key=KEY)
+    wrong = make_gcs(fake, signing_key=bytes(32))
+    wrong.heartbeat()
+    wrong.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert wrong.recv("COMMAND_ACK", timeout_s=0.5) is None
+    assert fake.state.rejected_signatures >= 2
+    assert not fake.state.armed
