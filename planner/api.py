@@ -219,10 +219,27 @@ def _initial_guesses(ctx: Context, n: int, layout: Layout) -> list[tuple[str, np
         length = 0.85 * m.limits.v_max_m_s * m.nominal_duration_s
         for lobes in range(2, n // 3 + 1):
             out.append((f"sweep-{lobes}", guesses.sweep(ctx.start, end, n, lobes=lobes, length_m=length, area=ctx.area)))
+    if offset > 0 and m.planner.objective != "detection":
+        path = guesses.graph_path(ctx.grid.cells_xy, _inflated_free(ctx), None, ctx.start, end, reach_m=np.inf)
+        out.insert(0, ("shortest", guesses.fit_polyline(path, n, start=ctx.start, end=ctx.goal)))
     if m.planner.initial_guess == "graph" and ctx.prior is not None:
         path = guesses.graph_path(ctx.grid.cells_xy, ctx.free, ctx.prior, ctx.start, ctx.goal, reach_m=m.limits.v_max_m_s * m.nominal_duration_s)
         out.insert(0, ("graph", guesses.fit_polyline(path, n, start=ctx.start, end=ctx.goal)))
     return out
+
+
+def _inflated_free(ctx: Context) -> np.ndarray:
+    """Free grid nodes at least the safety distance plus one cell away from every obstacle."""
+    from planner.geometry import polygon_signed_distance
+
+    margin = ctx.mission.safety_distance_m + max(ctx.grid.dx_m, ctx.grid.dy_m)
+    cells = ctx.grid.cells_xy
+    clear = np.full(len(cells), np.inf)
+    for cx, cy, r in ctx.mission.circles():
+        clear = np.minimum(clear, np.hypot(cells[:, 0] - cx, cells[:, 1] - cy) - r)
+    for poly in ctx.mission.polygons():
+        clear = np.minimum(clear, polygon_signed_distance(cells, poly))
+    return (clear > margin).reshape(ctx.grid.shape)
 
 
 def _wide_prior(ctx: Context) -> bool:
@@ -250,37 +267,68 @@ def _bow_offset(ctx: Context, end: np.ndarray) -> float:
 def _solve_degree(
     ctx: Context, n: int, *, warm: np.ndarray | None, deadline: float, should_stop: Callable[[], bool] | None
 ) -> list[Candidate]:
+    """Solve degree ``n`` from a primary set of starts, falling back to the rest if none certifies.
+
+    Primary starts: the lower-degree optimum elevated (when there is one), then
+    by ``initial_guess``: ``detection_first`` runs the detection-only
+    continuation from every basic guess and keeps the two best by merit;
+    ``graph`` the graph seed; ``straight`` the straight line and, when it
+    crosses an obstacle, the bowed lines on both sides (and serpentines for a
+    wide prior). Length and feasibility objectives start from the shortest
+    grid path when the straight line is blocked: it picks the side of every
+    obstacle at once.
+    """
     m = ctx.mission
     layout = _layout(ctx, n)
     final = _program(ctx, n, layout, stage="final")
     tf0 = m.nominal_duration_s
     max_eval = m.planner.max_evaluations
-    starts: list[tuple[str, np.ndarray]] = []
-    if warm is not None:
-        starts.append(("elevated", warm))
     guess_list = _initial_guesses(ctx, n, layout)
-    if m.planner.initial_guess == "detection_first" and m.planner.objective == "detection":
+    named = dict(guess_list)
+    primary: list[tuple[str, np.ndarray]] = [("elevated", warm)] if warm is not None else []
+    kind, seed = m.planner.objective, m.planner.initial_guess
+    if kind == "detection" and seed == "detection_first" and warm is None:
         stages = [_program(ctx, n, layout, stage="odo"), _program(ctx, n, layout, stage="odo-near")]
-        for label, cpts in guess_list if warm is None else []:
+        scored = []
+        for label, cpts in guess_list:
+            if label.startswith("sweep"):
+                continue
             z = layout.pack(cpts, tf0)
-            options = []
             for odo in stages:  # continuation: wide virtual footprint, then a near one
                 z = solve(odo, z, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
-                options.append((final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min())), z))
-            # the continuation is not monotone in the true J: start from the stage with the best
-            # merit (true J plus a penalty on the final constraints the stage may violate)
-            z_best = min(options, key=lambda item: item[0])[1]
-            starts.append((f"detection_first({label})", layout.control_points(z_best)))
-    starts += guess_list
+                # the continuation is not monotone in the true J: rank every stage by its merit,
+                # the true J plus a penalty on the final constraints the stage may still violate
+                merit = final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min()))
+                scored.append((merit, f"detection_first({label})", layout.control_points(z)))
+        scored.sort(key=lambda item: item[0])
+        seen: set[str] = set()
+        for _, label, cpts in scored:
+            if label not in seen and len(seen) < 2:
+                seen.add(label)
+                primary.append((label, cpts))
+    elif kind == "detection" and seed == "graph" and "graph" in named:
+        primary.append(("graph", named["graph"]))
+    elif kind != "detection" and "shortest" in named:
+        primary += [("shortest", named["shortest"]), ("straight", named["straight"])]
+    elif kind == "detection":
+        primary += [(label, c) for label, c in guess_list if label not in ("graph", "shortest")]
+    else:
+        primary.append(("straight", named["straight"]))
+    if warm is not None and kind == "detection" and seed != "detection_first":
+        primary += [(label, c) for label, c in guess_list if label.startswith(("sweep", "bow"))]
+    fallback = [(label, c) for label, c in guess_list if label not in {p[0] for p in primary}]
     results: list[Candidate] = []
-    for label, cpts in starts:
-        if should_stop is not None and should_stop():
-            break
-        if results and time.perf_counter() > deadline:
-            break
-        out = solve(final, layout.pack(cpts, tf0), max_evaluations=max_eval, deadline=deadline, should_stop=should_stop)
-        cand = _candidate(ctx, n, label, final, out)
-        results.append(cand)
+    for group in (primary, fallback):
+        if any(c.feasible for c in results):
+            break  # the fallback starts only run when no primary start certified
+        for label, cpts in group:
+            if _stopped(should_stop) or (results and time.perf_counter() > deadline):
+                return results
+            # later starts get a budget relative to the first solve: a start that needs many times
+            # more work than the first is rarely the better one, and it must not dominate the time
+            cap = max_eval if not results else min(max_eval, max(200, 5 * results[0].outcome.evaluations))
+            out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline, should_stop=should_stop)
+            results.append(_candidate(ctx, n, label, final, out))
     return results
 
 

@@ -69,7 +69,7 @@ def fit_polyline(points: np.ndarray, degree: int, *, start: np.ndarray, end: np.
 def graph_path(
     cells_xy: np.ndarray,
     free: np.ndarray,
-    prior: np.ndarray,
+    prior: np.ndarray | None,
     start: np.ndarray,
     end: np.ndarray | None,
     *,
@@ -83,7 +83,10 @@ def graph_path(
     """
     n = free.shape[0]
     idx = np.arange(n * n).reshape(n, n)
-    weight = 1.0 / (1.0 + 4.0 * prior / max(float(prior.max()), 1e-300))
+    if prior is None:  # plain shortest path
+        weight = np.ones((n, n))
+    else:
+        weight = 1.0 / (1.0 + 4.0 * prior / max(float(prior.max()), 1e-300))
     rows, cols, costs = [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):  # loop over the 4 neighbour directions
         a = idx[max(0, -dy): n - max(0, dy), max(0, -dx): n - max(0, dx)]
@@ -105,10 +108,15 @@ def graph_path(
         return int(d.argmin())
 
     s_node = nearest_free(start)
-    peak = int(np.argmax(np.where(free.ravel(), prior.ravel(), -1.0)))
-    nodes = _path(graph, s_node, peak)
-    if end is not None:
-        nodes = nodes + _path(graph, peak, nearest_free(end))[1:]
+    if prior is None:
+        if end is None:
+            raise ValueError("a plain shortest path needs an end point")
+        nodes = _path(graph, s_node, nearest_free(end))
+    else:
+        peak = int(np.argmax(np.where(free.ravel(), prior.ravel(), -1.0)))
+        nodes = _path(graph, s_node, peak)
+        if end is not None:
+            nodes = nodes + _path(graph, peak, nearest_free(end))[1:]
     pts = np.concatenate([start[None], cells_xy[nodes]] + ([end[None]] if end is not None else []))
     if end is None:
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
