@@ -326,7 +326,9 @@ def _solve_degree(
                 return results
             # later starts get a budget relative to the first solve: a start that needs many times
             # more work than the first is rarely the better one, and it must not dominate the time
-            cap = max_eval if not results else min(max_eval, max(200, 5 * results[0].outcome.evaluations))
+            first = results[0] if results else None
+            converged = first is not None and first.feasible and first.outcome.status == "converged"
+            cap = min(max_eval, max(200, 5 * first.outcome.evaluations)) if converged else max_eval
             out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline, should_stop=should_stop)
             results.append(_candidate(ctx, n, label, final, out))
     return results
