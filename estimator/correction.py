@@ -21,7 +21,7 @@ from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Footprint:
     """Cells in view of one pose: flat indices ``cells (v,)``, sensor rate ``rate (v,)`` (> 0)
     and the model's ``p_d (v,)``, ``p_f (v,)``."""
