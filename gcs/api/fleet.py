@@ -54,6 +54,8 @@ class Fleet:
         self._lock = threading.RLock()
         self._runner: Any = None
         self._closing = False
+        self._stop = threading.Event()
+        self._persister = threading.Thread(target=self._persist_progress, name="flight-progress", daemon=True)
 
     def attach_runner(self, runner: Any) -> None:
         """The job runner, for replan jobs (set once by the lifespan)."""
@@ -68,6 +70,7 @@ class Fleet:
                 self._open(row.id, row.url, row.signing_key_hex)
             except (OSError, ValueError) as exc:
                 log.warning("vehicle %s (%s): cannot reopen the link: %s", row.id, row.url, exc)
+        self._persister.start()
 
     def shutdown(self) -> None:
         """Stop streaming (each flight's policy commands a hold) and close every link."""
@@ -79,6 +82,9 @@ class Fleet:
             active.handle.abort()
         for active in flights:
             active.handle.join(timeout_s=5.0)
+        self._stop.set()
+        if self._persister.is_alive():
+            self._persister.join(timeout=5.0)
         for link in links:
             link.close()
 
@@ -233,7 +239,6 @@ class Fleet:
                 link, plan=plan.body, mission=plan.planned_mission, time_scale=scale, policy=policy,
                 heartbeat_timeout_s=self._settings.heartbeat_timeout_s,
                 log_dir=Path(self._settings.data_dir) / f"flight-{row.id}",
-                on_progress=lambda p, fid=row.id: self._progress(fid, p),
                 on_done=lambda result, fid=row.id, vid=vehicle_id: self._done(fid, vid, result),
             )
             self._flights[vehicle_id] = ActiveFlight(row.id, mission_id, vehicle_id,
@@ -266,13 +271,30 @@ class Fleet:
                 session.expunge(live)
         return live if live is not None else row
 
+    def _persist_progress(self) -> None:
+        """Every ``_PROGRESS_PERIOD_S``, write each active flight's phase and progress
+        (here, never on the link's streamer thread, so a slow disk cannot delay a setpoint)."""
+        written: dict[int, dict[str, Any]] = {}
+        while not self._stop.wait(_PROGRESS_PERIOD_S):
+            with self._lock:
+                flights = list(self._flights.values())
+            for active in flights:
+                progress = active.handle.progress()
+                if written.get(active.flight_id) == progress:
+                    continue
+                try:
+                    self._progress(active.flight_id, progress)
+                    written[active.flight_id] = progress
+                except Exception:  # keep persisting the other flights; retry next period
+                    log.exception("storing progress of flight %s failed", active.flight_id)
+
     def _progress(self, flight_id: int, progress: dict[str, Any]) -> None:
         with self._sessions.begin() as session:
             row = session.get(Flight, flight_id)
             if row is None or row.status not in ("starting", "running", "holding"):
                 return
-            if row.status != "holding":
-                row.status = "running" if progress.get("streaming") else row.status
+            if row.status != "holding" and progress.get("streaming"):
+                row.status = "running"
             row.progress = float(progress.get("fraction", row.progress))
             row.message = str(progress.get("phase", row.message))
             row.updated_at = utcnow()

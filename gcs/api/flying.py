@@ -2,8 +2,8 @@
 
 :class:`FlightHandle` builds a :class:`gcs.link.flight.Flight` from the stored plan
 file v1 and mission file v1, runs it on a daemon thread, forwards throttled
-progress, and hands a :class:`FlightResult` (status for the ``flights`` row, the
-report as JSON data) to ``on_done``. ``hold()``/``abort()`` are the link's own,
+progress in memory, and hands a :class:`FlightResult` (status for the
+``flights`` row, the report as JSON data) to ``on_done``. ``hold()``/``abort()`` are the link's own,
 safe from any thread.
 
 Outcome -> status: completed -> succeeded, held -> held, aborted -> aborted,
@@ -17,7 +17,6 @@ import json
 import logging
 import math
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +32,6 @@ from planner.planfile import PlanFile
 log = logging.getLogger(__name__)
 
 _STATUS = {"completed": "succeeded", "held": "held", "aborted": "aborted"}
-_PROGRESS_PERIOD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -76,19 +74,15 @@ class FlightHandle:
         policy: str,
         heartbeat_timeout_s: float,
         log_dir: Path,
-        on_progress: Callable[[dict[str, Any]], None],
         on_done: Callable[[FlightResult], None],
     ) -> None:
         parsed = parse_mission(mission)
         trajectory = PlanFile.model_validate(plan).trajectory()
         origin = parsed.frame.origin if parsed.frame is not None else None
         self._duration_s = trajectory.duration_s
-        self._on_progress = on_progress
         self._on_done = on_done
         self._latest: dict[str, Any] = {"phase": "starting", "plan_time_s": 0.0, "fraction": 0.0,
                                         "streaming": False}
-        self._last_sent = 0.0
-        self._last_phase = ""
         log_dir.mkdir(parents=True, exist_ok=True)
         self.flight = Flight(
             link, trajectory, altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
@@ -119,17 +113,13 @@ class FlightHandle:
         return float(self._latest["plan_time_s"])
 
     def _progress(self, p: FlightProgress) -> None:
+        # Runs on the link's streamer thread: only a dict swap here, never I/O (the
+        # fleet's persister thread writes progress to the database).
         fraction = min(max(p.plan_time_s / p.duration_s, 0.0), 1.0) if p.duration_s > 0 else 0.0
         fraction = max(fraction, float(self._latest["fraction"]))  # the hold phase reports t = 0
-        self._latest = {"phase": p.phase, "plan_time_s": float(p.plan_time_s), "fraction": fraction,
+        plan_time = max(float(p.plan_time_s), float(self._latest["plan_time_s"]))
+        self._latest = {"phase": p.phase, "plan_time_s": plan_time, "fraction": fraction,
                         "streaming": p.phase == "plan"}
-        now = time.monotonic()
-        if p.phase != self._last_phase or now - self._last_sent >= _PROGRESS_PERIOD_S:
-            self._last_phase, self._last_sent = p.phase, now
-            try:
-                self._on_progress(dict(self._latest))
-            except Exception:  # progress must never break the flight thread
-                log.exception("flight progress callback failed")
 
     def _run(self) -> None:
         try:

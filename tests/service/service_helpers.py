@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import copy
+import re
+import signal
+import subprocess
+import sys
 import time
 from typing import Any
 
@@ -35,3 +39,36 @@ def planned_mission(client: Any, mission: dict[str, Any]) -> int:
     job = wait_job(client, client.post(f"/api/v1/missions/{mid}/plan").json()["id"])
     assert job["status"] == "succeeded", job
     return mid
+
+
+class FakeProcess:
+    """``python -m sitl_fixtures`` as a child process (its physics off this process's GIL)."""
+
+    def __init__(self, *, flavor: str, time_scale: float, seed: int = 0) -> None:
+        self.args = [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen",
+                     "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed)]
+        self.proc: subprocess.Popen[str] | None = None
+        self.port = 0
+
+    def __enter__(self) -> FakeProcess:
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        match = re.search(r"127\.0\.0\.1:(\d+)", line)
+        if match is None:
+            self.proc.kill()
+            raise RuntimeError(f"fake autopilot did not start: {line!r}")
+        self.port = int(match.group(1))
+        return self
+
+    @property
+    def url(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)

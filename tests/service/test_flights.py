@@ -1,0 +1,129 @@
+"""Flights on the fake autopilot (real MAVLink over UDP on 127.0.0.1) through the API:
+one flight per vehicle, unplanned missions refused, telemetry, scans from telemetry,
+replanning from the current state, hold and abort, the live stream.
+
+The fake runs as a child process: in this process its 50 Hz physics (times the time
+scale) would compete for the GIL with the setpoint streamer, and PX4's offboard-loss
+failsafe (0.5 s simulated) is only 250 ms of wall time at time scale 2, on a machine other jobs share."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from service_helpers import AUTH, FakeProcess, planned_mission, small_mission, wait_job
+
+from planner.mission import parse_mission
+
+API = "/api/v1"
+TIME_SCALE = 2.0
+
+
+def _wait_flight(client, fid, statuses, timeout_s=40.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        flight = client.get(f"{API}/flights/{fid}").json()
+        if flight["status"] in statuses:
+            return flight
+        time.sleep(0.05)
+    raise AssertionError(f"flight {fid} never reached {statuses}: {flight}")
+
+
+def _register(client, fake):
+    vehicle = client.post(f"{API}/vehicles", json={"url": fake.url}, headers=AUTH)
+    assert vehicle.status_code == 201, vehicle.text
+    vid = vehicle.json()["id"]
+    deadline = time.monotonic() + 10
+    while not client.get(f"{API}/vehicles/{vid}").json()["connected"]:
+        assert time.monotonic() < deadline, "no heartbeat from the fake"
+        time.sleep(0.05)
+    return vid
+
+
+def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
+    mid = planned_mission(client, small_mission())
+    unplanned = client.post(f"{API}/missions", json=small_mission()).json()["id"]
+    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1) as fake:
+        vid = _register(client, fake)
+        state = client.get(f"{API}/vehicles/{vid}/state").json()
+        assert state["flavor"] == "px4" and state["armed"] is False
+
+        refused = client.post(f"{API}/flights", json={"mission_id": unplanned, "vehicle_id": vid}, headers=AUTH)
+        assert refused.status_code == 409 and "no plan yet" in refused.json()["detail"]
+        assert client.get(f"{API}/flights").json() == []
+
+        started = client.post(f"{API}/flights", headers=AUTH,
+                              json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
+        assert started.status_code == 201, started.text
+        fid = started.json()["id"]
+        busy = client.post(f"{API}/flights", headers=AUTH,
+                           json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
+        assert busy.status_code == 409 and "one flight per vehicle" in busy.json()["detail"]
+        assert [f["id"] for f in client.get(f"{API}/flights").json()] == [fid]
+        assert client.delete(f"{API}/missions/{mid}").status_code == 409
+
+        _wait_flight(client, fid, {"running"})
+        time.sleep(1.0)
+        state = client.get(f"{API}/vehicles/{vid}/state").json()
+        assert state["mode"] == "OFFBOARD" and state["armed"] is True
+        assert state["altitude_m"] == pytest.approx(20.0, abs=1.0)
+        assert 0 <= state["position_m"][0] <= 200 and 0 <= state["position_m"][1] <= 200
+
+        scan = client.post(f"{API}/missions/{mid}/scans", json={"time_s": 1.0, "use_telemetry": True})
+        assert scan.status_code == 201, scan.text
+        assert math.dist(scan.json()["position_m"], state["position_m"]) < 15.0
+
+        with client.websocket_connect(f"{API}/stream?mission_id={mid}") as ws:
+            message = ws.receive_json()
+        assert message["type"] == "snapshot"
+        assert message["flights"][0]["flight_id"] == fid and message["flights"][0]["phase"] == "plan"
+        assert message["vehicles"][0]["vehicle_id"] == vid and message["vehicles"][0]["mode"] == "OFFBOARD"
+        assert message["maps"][0]["mission_id"] == mid
+
+        job = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vid})
+        assert job.status_code == 202, job.text
+        replanned = wait_job(client, job.json()["id"])
+        assert replanned["kind"] == "replan" and replanned["status"] in ("succeeded", "failed"), replanned
+        request = next(j for j in client.get(f"{API}/jobs", params={"mission_id": mid}).json()
+                       if j["id"] == replanned["id"])
+        assert request["plan_id"] is not None
+        plan = client.get(request["result"]).json()
+        new_mission = parse_mission(_job_request(client, replanned["id"]))
+        assert new_mission.target.kind == "grid"
+        assert 0 < plan["duration_s"] < 30.0
+        assert plan["control_points_m"][0] == list(new_mission.start.position_m)
+
+        held = client.post(f"{API}/flights/{fid}/hold", headers=AUTH)
+        assert held.status_code == 200, held.text
+        done = _wait_flight(client, fid, {"held", "failed", "succeeded", "aborted"})
+        assert done["status"] == "held", done
+        assert client.get(f"{API}/vehicles/{vid}/state").json()["mode"] == "AUTO.LOITER"
+        again = client.post(f"{API}/flights/{fid}/hold", headers=AUTH)
+        assert again.status_code == 409 and "not active" in again.json()["detail"]
+        assert client.get(f"{API}/vehicles/{vid}").json()["flight_id"] is None
+
+
+def _job_request(client, job_id):
+    """The mission dict a job planned (stored with the plan)."""
+    from sqlalchemy import select
+
+    from gcs.db.models import Plan
+
+    services = client.app.state.services
+    with services.sessions() as session:
+        return session.scalars(select(Plan.planned_mission).where(Plan.job_id == job_id)).one()
+
+
+def test_ardupilot_flight_abort(client):
+    mid = planned_mission(client, small_mission())
+    with FakeProcess(flavor="ardupilot", time_scale=TIME_SCALE, seed=2) as fake:
+        vid = _register(client, fake)
+        fid = client.post(f"{API}/flights", headers=AUTH,
+                          json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE}).json()["id"]
+        _wait_flight(client, fid, {"running"})
+        assert client.post(f"{API}/flights/{fid}/abort", headers=AUTH).status_code == 200
+        done = _wait_flight(client, fid, {"held", "failed", "succeeded", "aborted"})
+        assert done["status"] == "aborted", done
+        assert done["report"]["outcome"] == "aborted"
+        assert client.get(f"{API}/vehicles/{vid}/state").json()["mode"] in ("LOITER", "BRAKE")
