@@ -44,7 +44,7 @@ SEED_TIME_S = {
 
 def default_scenarios() -> Path:
     here = Path(__file__).resolve().parent.parent
-    for candidate in (here.parent / "shared" / "scenarios", here / "gcs" / "scenarios"):
+    for candidate in (here / "gcs" / "scenarios", here.parent / "shared" / "scenarios"):
         if candidate.is_dir():
             return candidate
     raise SystemExit("no scenarios folder found; pass --scenarios DIR")

@@ -1,0 +1,69 @@
+"""Bad mission files are rejected with the field and the reason, never a traceback."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+from planner.mission import MissionError, load_mission, parse_mission
+
+BASE = json.loads((Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "detection-2-beta.json").read_text())
+
+
+def mutate(change) -> dict:
+    data = copy.deepcopy(BASE)
+    change(data)
+    return data
+
+
+CASES = [
+    ("start inside obstacle", lambda d: d["start"].update(position_m=[100, 110]), "start.position_m", "inside an obstacle"),
+    ("start too close", lambda d: d["start"].update(position_m=[100, 79.5]), "start.position_m", "closer than safety_distance_m"),
+    ("goal outside area", lambda d: d["goal"].update(position_m=[250, 100]), "goal.position_m", "outside the area"),
+    ("v_max <= v_min", lambda d: d.update(vehicle={"v_min_m_s": 5, "v_max_m_s": 5, "turn_rate_max_deg_s": 90}), "vehicle", "must exceed v_min_m_s"),
+    ("negative radius", lambda d: d["obstacles"][0].update(radius_m=-1), "obstacles.0.radius_m", "greater than 0"),
+    ("NaN", lambda d: d["obstacles"][0].update(center_m=[float("nan"), 3]), "obstacles.0.center_m.0", "finite"),
+    ("unknown key", lambda d: d.update(colour="red"), "colour", "unknown key"),
+    ("unknown nested key", lambda d: d["planner"].update(degre=5), "planner.degre", "unknown key"),
+    ("wrong grid size", lambda d: d.update(target={"kind": "grid", "values": [1.0] * 100}), "target.values", "needs 1681 values"),
+    ("degree too low", lambda d: d["planner"].update(degree=2), "planner.degree", "needs degree >= 3"),
+    ("elevation below 2n-2", lambda d: d["planner"].update(degree=8, elevation_degree=10), "planner.elevation_degree", "at least"),
+    ("bad target kind", lambda d: d.update(target={"kind": "maybe"}), "target", "does not match"),
+    ("concave polygon", lambda d: d["obstacles"].append({"kind": "polygon", "vertices_m": [[0, 0], [40, 0], [20, 5], [40, 40], [0, 40]]}), "obstacles.1.vertices_m", "convex"),
+    ("free duration reversed", lambda d: d.update(duration_s={"free": True, "min_s": 30, "max_s": 10}), "duration_s", "must exceed min_s"),
+    ("missing target", lambda d: d.pop("target"), "target", "required"),
+    ("string for number", lambda d: d.update(flight_altitude_m="high"), "flight_altitude_m", "valid number"),
+]
+
+
+@pytest.mark.parametrize("label, change, field, reason", CASES, ids=[c[0] for c in CASES])
+def test_bad_mission_rejected_with_field_and_reason(label: str, change, field: str, reason: str) -> None:
+    with pytest.raises(MissionError) as err:
+        parse_mission(mutate(change))
+    fields = [f for f, _ in err.value.errors]
+    assert field in fields, err.value.errors
+    assert any(reason in r for f, r in err.value.errors if f == field), err.value.errors
+
+
+def test_all_scenarios_parse(scenario_dir: Path) -> None:
+    names = [load_mission(p).name for p in sorted(scenario_dir.glob("*.json"))]
+    assert len(names) == 21
+
+
+def test_file_errors(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(MissionError, match="not valid JSON"):
+        load_mission(bad)
+    with pytest.raises(MissionError, match="cannot read"):
+        load_mission(tmp_path / "missing.json")
+
+
+def test_heading_conversion() -> None:
+    m = parse_mission(BASE)
+    assert m.start_psi_rad == pytest.approx(0.0)  # compass 90 deg = east = +x
+    north = parse_mission(mutate(lambda d: d["start"].update(heading_deg=0)))
+    assert north.start_psi_rad == pytest.approx(1.5707963267948966)
