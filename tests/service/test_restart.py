@@ -1,0 +1,92 @@
+"""Kill ``gcs serve`` (SIGKILL) mid-flight and restart it on the same SQLite file.
+
+Everything acknowledged is still there (missions, plans, scans, the map, bit for bit);
+the flight and the plan job that were running are marked ``interrupted``; and the
+vehicle is left holding, not drifting. We rely on PX4's offboard-loss failsafe
+(COM_OF_LOSS_T: no setpoint for 0.5 s -> HOLD), shown here from the fake's own state.
+"""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import numpy as np
+from service_helpers import AUTH, TOKEN, small_mission
+
+from gcs.api.server import ServiceProcess, wait_until
+from sitl_fixtures import FakeAutopilot
+
+API = "/api/v1"
+TIME_SCALE = 2.0
+
+
+def _ok(response: httpx.Response, code: int = 200) -> dict:
+    assert response.status_code == code, response.text
+    return response.json()
+
+
+def test_sigkill_mid_flight_then_restart(tmp_path):
+    db = f"sqlite:///{tmp_path / 'gcs.db'}"
+
+    def service() -> ServiceProcess:
+        return ServiceProcess(db_url=db, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log")
+
+    with FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, seed=3) as fake:
+        first = service()
+        first.start()
+        c = httpx.Client(base_url=first.url, headers=AUTH, timeout=30)
+        mid = _ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+        job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)
+        assert wait_until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] == "succeeded",
+                          timeout_s=60)
+        plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
+        vid = _ok(c.post(f"{API}/vehicles", json={"url": f"udpout:127.0.0.1:{fake.address[1]}"}), 201)["id"]
+        assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=10)
+        fid = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid,
+                                                 "time_scale": TIME_SCALE}), 201)["id"]
+        assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] == "running", timeout_s=40)
+        for k in range(3):
+            _ok(c.post(f"{API}/missions/{mid}/scans", json={"time_s": float(k), "use_telemetry": True,
+                                                            "detections": [[60.0, 110.0]]}), 201)
+        map_before = _ok(c.get(f"{API}/missions/{mid}/map"))
+        scans_before = _ok(c.get(f"{API}/missions/{mid}/scans"))
+        # A second, slower mission is being planned when the service dies.
+        slow = small_mission(grid_points=61, time_samples=61, degree="auto")
+        slow_id = _ok(c.post(f"{API}/missions", json=slow), 201)["id"]
+        slow_job = _ok(c.post(f"{API}/missions/{slow_id}/plan"), 202)["id"]
+        assert fake.state.mode == "OFFBOARD"
+        assert c.get(f"{API}/jobs/{slow_job}").json()["status"] in ("queued", "running")
+        c.close()
+
+        first.kill()
+        killed_at = fake.state.time_s
+        # PX4 failsafe: HOLD within COM_OF_LOSS_T (0.5 s simulated) plus one physics step.
+        assert fake.wait_for(lambda s: s.mode == "HOLD", 5.0), fake.state.mode
+        assert fake.state.time_s - killed_at < 1.5
+        time.sleep(3.0 / TIME_SCALE)  # braking (simulated seconds), then it must stay put
+        settled = fake.state
+        time.sleep(2.0)
+        later = fake.state
+        assert later.mode == "HOLD" and later.armed and not later.landed
+        assert np.linalg.norm(later.velocity_ned_m_s) < 0.05
+        assert np.linalg.norm(later.position_ned_m - settled.position_ned_m) < 0.05
+        assert later.position_ned_m[2] < -15.0  # still at altitude, not falling
+
+        second = service()
+        with second:
+            c = httpx.Client(base_url=second.url, headers=AUTH, timeout=30)
+            missions = _ok(c.get(f"{API}/missions"))["missions"]
+            assert [m["id"] for m in missions] == [mid, slow_id]
+            assert _ok(c.get(f"{API}/missions/{mid}/plan")) == plan
+            assert _ok(c.get(f"{API}/missions/{mid}/scans")) == scans_before
+            assert _ok(c.get(f"{API}/missions/{mid}/map")) == map_before
+            flight = _ok(c.get(f"{API}/flights/{fid}"))
+            assert flight["status"] == "interrupted" and "stopped" in flight["message"]
+            assert _ok(c.get(f"{API}/jobs/{job['id']}"))["status"] == "succeeded"
+            assert _ok(c.get(f"{API}/jobs/{slow_job}"))["status"] == "interrupted"
+            # The vehicle's link is reopened from the database and sees it holding.
+            assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}/state").json()["mode"] == "AUTO.LOITER",
+                              timeout_s=10)
+            assert _ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
+            c.close()
