@@ -1,0 +1,151 @@
+"""`gcs simulate MISSION.json PLAN.json`: Monte Carlo of the seed's detection experiments."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+
+def _pair(value: str | None) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    try:
+        x, y = (float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected X,Y in metres, got {value!r}") from None
+    return x, y
+
+
+@click.command()
+@click.argument("mission_path", metavar="MISSION.json", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("plan_path", metavar="PLAN.json", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--runs", type=click.IntRange(1, 100_000), default=500, show_default=True)
+@click.option("--target", "target", metavar="X,Y|prior", help="hidden target start in metres, or 'prior' to draw it from the prior in every run (default: the prior's centre or mode; drawn from the prior for unknown and grid targets)")
+@click.option("--p-detect", type=click.FloatRange(0, 1), help="p_D of the correction (default: the sensor model r)")
+@click.option("--p-false", type=click.FloatRange(0, 1), help="p_F of the correction (default: false_alarm_ratio * p_D)")
+@click.option("--sim-p-detect", type=click.FloatRange(0, 1), help="p_D of the simulated camera when it differs from the model (mismatch, seed fig. 5.10)")
+@click.option("--sim-p-false", type=click.FloatRange(0, 1), help="p_F of the simulated camera when it differs from the model")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="RESULT.json")
+@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), help="picture of maps, peaks and detection over time")
+def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None, p_detect: float | None,
+             p_false: float | None, sim_p_detect: float | None, sim_p_false: float | None, seed: int,
+             output: Path | None, png: Path | None) -> None:
+    """Fly PLAN.json many times over a hidden target and report where the map's peak ends.
+
+    Vectorised across runs; reproducible from --seed. For a moving (unknown)
+    target the true target random-walks and the filter predicts.
+    """
+    from pydantic import ValidationError
+    from tqdm import tqdm
+
+    from estimator.errors import EstimatorError
+    from estimator.montecarlo import run_monte_carlo
+    from planner.mission import (
+        BetaAreaTarget,
+        BetaTarget,
+        KnownTarget,
+        MissionError,
+        UnknownTarget,
+        load_mission,
+    )
+    from planner.planfile import load_plan
+    from planner.problem import build_context
+
+    try:
+        mission = load_mission(mission_path)
+        plan = load_plan(plan_path)
+    except MissionError as exc:
+        click.echo(f"gcs simulate: rejected {mission_path}: {exc}", err=True)
+        sys.exit(2)
+    except (OSError, json.JSONDecodeError, ValidationError) as exc:
+        click.echo(f"gcs simulate: cannot read plan {plan_path}: {exc}", err=True)
+        sys.exit(2)
+    if mission.target is None:
+        click.echo("gcs simulate: the mission has no target to search for", err=True)
+        sys.exit(2)
+    ctx = build_context(mission)
+    t = mission.target
+    target_xy = None if target == "prior" else _pair(target)
+    if target_xy is None and target != "prior":
+        if isinstance(t, KnownTarget):
+            target_xy = t.position_m
+        elif isinstance(t, BetaTarget):
+            target_xy = t.center_m
+        elif isinstance(t, BetaAreaTarget):
+            target_xy = t.mode_m
+    moving = isinstance(t, UnknownTarget)
+    k_t = mission.planner.time_samples
+    times = np.linspace(0.0, plan.duration_s, k_t)
+    traj = plan.trajectory()
+    psi = traj.heading_psi(times)
+    if mission.start_psi_rad is not None:
+        psi[0] = mission.start_psi_rad
+    bar = tqdm(total=k_t, desc="frames", unit="frame", disable=not sys.stderr.isatty(), file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.n = done
+        bar.refresh()
+
+    try:
+        res = run_monte_carlo(
+            ctx.grid, ctx.prior, ctx.sensor, poses_xy_m=traj.position(times), psi_rad=psi, times_s=times,
+            obstacles=ctx.obstacles, target_xy_m=target_xy, runs=runs, seed=seed,
+            sim_p_detect=sim_p_detect if sim_p_detect is not None else p_detect,
+            sim_p_false=sim_p_false if sim_p_false is not None else p_false,
+            p_detect=p_detect, p_false=p_false,
+            target_speed_max_m_s=t.speed_max_m_s if moving else None, predict=moving, target_moves=moving,
+            snapshot_times_s=[0.0, plan.duration_s / 2, plan.duration_s], progress=progress,
+        )
+    except EstimatorError as exc:
+        bar.close()
+        click.echo(f"gcs simulate: {exc}", err=True)
+        sys.exit(2)
+    bar.close()
+    miss_curve = _miss_curve(ctx, traj, times, psi)
+    summary = res.summary()
+    result = {
+        **summary,
+        "mission": mission.name,
+        "seed": seed,
+        "target_m": list(target_xy) if target_xy is not None else None,
+        "moving_target": moving,
+        "correction_model": {"p_detect": p_detect, "p_false": p_false},
+        "simulation_model": {"p_detect": sim_p_detect if sim_p_detect is not None else p_detect,
+                             "p_false": sim_p_false if sim_p_false is not None else p_false},
+        "times_s": times.tolist(),
+        "detection_share_by_time": res.detection_curve.tolist(),
+        "plan_detection_probability_by_time": (1.0 - miss_curve).tolist(),
+        "plan_objective": plan.objective,
+        "peak_positions_m": res.peak_positions_m.tolist(),
+        "peak_probabilities": res.peak_probabilities.tolist(),
+    }
+    if output is not None:
+        tmp = output.with_suffix(output.suffix + ".tmp")
+        tmp.write_text(json.dumps(result, indent=1) + "\n")
+        tmp.replace(output)
+    if png is not None:
+        from gcs.simulate_plot import render_simulation_png
+
+        render_simulation_png(mission, plan, res, miss_curve, target_xy, png)
+    click.echo(
+        f"{mission.name}: {runs} runs in {res.elapsed_s:.2f} s; peak on target {summary['peak_on_target_share']:.1%}, "
+        f"within one cell {summary['peak_within_one_cell_share']:.1%}, median peak probability "
+        f"{summary['peak_probability_median']:.3f}; detected by t_f {summary['detected_by_end_share']:.1%} "
+        f"(plan's 1 - J = {1 - (plan.objective or 1.0):.3f})"
+    )
+
+
+def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """J(t_k): the plan's expected miss probability using only the frames up to t_k (DESIGN.md J)."""
+    cells = ctx.grid.cells_xy
+    u = traj.position(times)
+    r = ctx.sensor.rate(u, psi, cells, visible=~ctx.obstacles.blocks(u, cells))
+    dt = times[1] - times[0]
+    # exposure up to sample k uses samples 0..k, as J at t_f uses all of them
+    exposure = dt * np.cumsum(r, axis=0)
+    return np.exp(-exposure) @ ctx.prior.ravel()
