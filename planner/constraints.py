@@ -199,35 +199,40 @@ def polygon_min_distance(
     """Minimum signed distance from the curve to a convex polygon and its gradient ``(n + 1, 2)``.
 
     Negative when the curve enters the polygon (then it is minus the deepest
-    penetration, which still gives the solver a direction out). The minimiser
-    is found on ``s_grid`` and refined by golden-section search on the
-    neighbouring interval; the gradient is the envelope-theorem one.
+    penetration, which still gives the solver a direction out). The distance
+    has kinks where the nearest feature switches between an edge and a vertex,
+    so every sampled local minimum within one sample step of the best is
+    refined by golden-section search on its neighbouring interval; the
+    gradient is the envelope-theorem one at the best.
     """
     n = cpts.shape[0] - 1
     pts = basis @ cpts
     sd = geometry.polygon_signed_distance(pts, polygon)
-    i = int(sd.argmin())
-    lo = s_grid[max(i - 1, 0)]
-    hi = s_grid[min(i + 1, len(s_grid) - 1)]
+    step = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).max())
+    left = np.concatenate([[np.inf], sd[:-1]])
+    right = np.concatenate([sd[1:], [np.inf]])
+    local = np.nonzero((sd <= left) & (sd <= right) & (sd <= sd.min() + step))[0]
+    best_s, best_d = float(s_grid[int(sd.argmin())]), float(sd.min())
     phi = (np.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    for _ in range(30):
-        c1 = b - phi * (b - a)
-        c2 = a + phi * (b - a)
-        f = geometry.polygon_signed_distance(bernstein.evaluate(cpts, np.array([c1, c2])), polygon)
-        if f[0] < f[1]:
-            b = c2
-        else:
-            a = c1
-    s_star = 0.5 * (a + b)
-    p = bernstein.evaluate(cpts, np.array([s_star]))
-    d = float(geometry.polygon_signed_distance(p, polygon)[0])
-    if d > sd[i]:
-        s_star, d = float(s_grid[i]), float(sd[i])
-        p = pts[i : i + 1]
+    last = len(s_grid) - 1
+    for i in local[:8]:  # a handful of candidate minima, not a loop over samples
+        a, b = s_grid[max(i - 1, 0)], s_grid[min(i + 1, last)]
+        for _ in range(30):
+            c1 = b - phi * (b - a)
+            c2 = a + phi * (b - a)
+            f = geometry.polygon_signed_distance(bernstein.evaluate(cpts, np.array([c1, c2])), polygon)
+            if f[0] < f[1]:
+                b = c2
+            else:
+                a = c1
+        s_mid = 0.5 * (a + b)
+        d = float(geometry.polygon_signed_distance(bernstein.evaluate(cpts, np.array([s_mid])), polygon)[0])
+        if d < best_d:
+            best_s, best_d = s_mid, d
+    p = bernstein.evaluate(cpts, np.array([best_s]))
     grad_pt = _polygon_distance_gradient(p[0], polygon)
-    bvec = bernstein.basis_matrix(n, np.array([s_star]))[0]
-    return d, bvec[:, None] * grad_pt[None, :]
+    bvec = bernstein.basis_matrix(n, np.array([best_s]))[0]
+    return best_d, bvec[:, None] * grad_pt[None, :]
 
 
 def _polygon_distance_gradient(point: np.ndarray, polygon: np.ndarray, eps: float = 1e-6) -> np.ndarray:

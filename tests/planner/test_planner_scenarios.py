@@ -90,3 +90,38 @@ def test_no_regression_against_golden_objective(plans: dict, name: str) -> None:
     golden = GOLDEN[name]
     tolerance = 0.005 if result.plan.objective_kind == "detection" else 0.5  # J, or metres of path
     assert result.plan.objective <= golden + tolerance, f"{name}: {result.plan.objective} vs golden {golden}"
+
+
+def test_polygon_obstacle_plan_is_certified_against_dense_sampling() -> None:
+    from planner.geometry import polygon_signed_distance
+    from planner.mission import parse_mission
+
+    data = json.loads((SCENARIOS[0].parent / "detection-2-beta.json").read_text())
+    data["name"] = "polygon-and-circle"
+    data["obstacles"] = [
+        {"kind": "polygon", "vertices_m": [[70, 80], [130, 80], [140, 130], [80, 140]]},
+        {"kind": "circle", "center_m": [160, 60], "radius_m": 15},
+    ]
+    mission = parse_mission(data)
+    result = plan_mission(mission)
+    assert result.success, result.message
+    pos = result.plan.trajectory().position(np.linspace(0, result.plan.duration_s, 20001))
+    dense = polygon_signed_distance(pos, mission.polygons()[0]).min()
+    assert dense >= result.plan.certificate.clearance_min_m - 1e-9
+    assert result.plan.certificate.clearance_min_m >= mission.safety_distance_m * (1 - 1e-9)
+
+
+def test_polygon_clearance_certificate_is_a_lower_bound() -> None:
+    from planner import bernstein
+    from planner.certify import polygon_clearance
+    from planner.geometry import polygon_signed_distance
+
+    rng = np.random.default_rng(11)
+    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    for _ in range(30):
+        cpts = rng.uniform(-30, 40, size=(6, 2))
+        dense = polygon_signed_distance(bernstein.evaluate(cpts, np.linspace(0, 1, 20001)), square).min()
+        bound = polygon_clearance(cpts, square)
+        assert bound <= max(dense, 0.0) + 1e-9
+        if dense > 0.5:
+            assert dense - bound < 0.05  # and tight when the curve stays clear
