@@ -84,11 +84,18 @@ def send_command_long(
     raise CommandTimeout(command, attempts=retries, timeout_s=timeout_s, name=name)
 
 
-def arm(link: VehicleLink, *, timeout_s: float = 1.0, retries: int = 3) -> Any:
-    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1; waits for the heartbeat to show armed."""
+def arm(link: VehicleLink, *, timeout_s: float = 1.0, retries: int = 3, confirm_timeout_s: float | None = None) -> Any:
+    """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1; the accepting COMMAND_ACK.
+
+    With ``confirm_timeout_s`` also waits for a heartbeat with the armed flag (up to
+    1 s more at 1 Hz heartbeats); the flight does not, because its climb check
+    (altitude reached) proves the arming anyway.
+    """
     ack = send_command_long(link, MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout_s=timeout_s, retries=retries)
-    if link.telemetry.wait_for(lambda s: s.armed, timeout_s=3.0) is None:
-        raise CommandTimeout(MAV_CMD_COMPONENT_ARM_DISARM, attempts=1, timeout_s=3.0, name="arm (heartbeat still disarmed)")
+    if confirm_timeout_s is not None and link.telemetry.wait_for(lambda s: s.armed, timeout_s=confirm_timeout_s) is None:
+        raise CommandTimeout(
+            MAV_CMD_COMPONENT_ARM_DISARM, attempts=1, timeout_s=confirm_timeout_s, name="arm (heartbeat still disarmed)"
+        )
     return ack
 
 

@@ -51,6 +51,7 @@ from gcs.link.report import (
     FlightReport,
     Outcome,
     TrackingStats,
+    flight_clock_times,
     tracking_stats,
     write_summary,
 )
@@ -64,6 +65,8 @@ from gcs.link.streamer import ConstantSource, PlanSource, SetpointStreamer
 from gcs.link.telemetry import VehicleState
 
 _POLL_S = 0.02
+MSG_ID_LOCAL_POSITION_NED = 32
+MSG_ID_GLOBAL_POSITION_INT = 33
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,8 @@ class Flight:
         altitude_tolerance_m: float = 0.5,
         connect_timeout_s: float = 10.0,
         phase_timeout_s: float = 120.0,
+        command_retries: int = 5,
+        telemetry_rate_hz: float | None = 20.0,
     ) -> None:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"altitude_m must be > 0, got {altitude_m}")
@@ -136,6 +141,8 @@ class Flight:
         self.altitude_tolerance_m = altitude_tolerance_m
         self.connect_timeout_s = connect_timeout_s
         self.phase_timeout_s = phase_timeout_s
+        self.command_retries = command_retries
+        self.telemetry_rate_hz = telemetry_rate_hz
         self.streamer = SetpointStreamer(
             link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
@@ -161,6 +168,11 @@ class Flight:
     def hold(self) -> None:
         """Stop the flight; the vehicle is commanded to hold where it is."""
         self._operator = self._operator or "held"
+
+    @property
+    def start_time_s(self) -> float:
+        """``time.monotonic()`` when :meth:`run` started; event times count from here."""
+        return self._t0
 
     @property
     def events(self) -> tuple[FlightEvent, ...]:
@@ -220,6 +232,13 @@ class Flight:
         state = self.link.wait_heartbeat(timeout_s=self.connect_timeout_s)
         self._flavor = self.link.flavor
         self._event("vehicle", f"{self._flavor.name} system {state.system_id} component {state.component_id}, mode {state.mode}")
+        if self.telemetry_rate_hz is not None:
+            # more position reports, better tracking statistics; a vehicle may refuse (not fatal)
+            for msg_id in (MSG_ID_LOCAL_POSITION_NED, MSG_ID_GLOBAL_POSITION_INT):
+                try:
+                    commands.set_message_interval(self.link, msg_id, rate_hz=self.telemetry_rate_hz)
+                except (CommandDenied, CommandTimeout) as exc:
+                    self._event("telemetry_rate", f"message {msg_id} at {self.telemetry_rate_hz} Hz refused: {exc}")
 
     def _preflight(self) -> None:
         self._set_phase("preflight")
@@ -244,16 +263,16 @@ class Flight:
             # PX4 accepts OFFBOARD only with a setpoint stream already flowing (> 2 Hz).
             self.streamer.start(ConstantSource(climb), expected_modes=None)
             self._wait(lambda s: self.streamer.sent >= 10, timeout_s=5.0, what="setpoint stream warm-up")
-            commands.set_mode(self.link, flavor.offboard_mode, flavor=flavor)
+            self._set_mode(flavor.offboard_mode)
             self._expect({flavor.offboard_mode})
-            commands.arm(self.link)
+            commands.arm(self.link, retries=self.command_retries)
             self._event("armed", f"in {flavor.offboard_mode}")
         else:
-            commands.set_mode(self.link, flavor.offboard_mode, flavor=flavor)
+            self._set_mode(flavor.offboard_mode)
             self._expect({flavor.offboard_mode})
-            commands.arm(self.link)
+            commands.arm(self.link, retries=self.command_retries)
             self._event("armed", f"in {flavor.offboard_mode}")
-            commands.takeoff(self.link, altitude_m=self.altitude_m)
+            commands.takeoff(self.link, altitude_m=self.altitude_m, retries=self.command_retries)
             self._event("takeoff", f"MAV_CMD_NAV_TAKEOFF to {self.altitude_m:.1f} m")
         self._wait(
             lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= self.altitude_tolerance_m,
@@ -306,7 +325,7 @@ class Flight:
         # keep streaming until AUTO is confirmed: PX4 would fail-safe out of OFFBOARD otherwise
         self._expect({flavor.offboard_mode, flavor.mission_mode})
         self._plan_t0 = time.monotonic()
-        commands.set_mode(self.link, flavor.mission_mode, flavor=flavor)
+        self._set_mode(flavor.mission_mode)
         self._stop_stream()
         self._expect({flavor.mission_mode})
         done = threading.Event()
@@ -324,7 +343,7 @@ class Flight:
         if self.streamer.running and self._plan_source is not None:
             self.streamer.switch(ConstantSource(self._plan_source.final), expected_modes={flavor.offboard_mode, flavor.hold_mode})
         self._expect(None)
-        commands.set_mode(self.link, flavor.hold_mode, flavor=flavor)
+        self._set_mode(flavor.hold_mode)
         self._stop_stream()
         self._event("holding", flavor.hold_mode)
 
@@ -366,7 +385,7 @@ class Flight:
             return "no vehicle to command"
         mode = flavor.rtl_mode if which == "rtl" else flavor.hold_mode
         try:
-            commands.set_mode(self.link, mode, flavor=flavor)
+            self._set_mode(mode)
         except LinkError as exc:
             self._event("command_failed", f"{mode}: {exc}")
             return f"commanding {mode} failed: {exc}"
@@ -398,6 +417,11 @@ class Flight:
     def _stop_stream(self) -> None:
         self._stream_stopped_by_us = True
         self.streamer.stop()
+
+    def _set_mode(self, mode: str) -> None:
+        # 5 tries of 1 s and 4 s for the heartbeat: a lossy radio (10 % each way) still
+        # gets a command through with probability 1 - 0.19^5
+        commands.set_mode(self.link, mode, flavor=self._require_flavor(), retries=self.command_retries, confirm_timeout_s=4.0)
 
     def _expect(self, modes: set[str] | None) -> None:
         self._expected_modes = None if modes is None else frozenset(m.upper() for m in modes)
@@ -450,32 +474,13 @@ class Flight:
             boot_s = math.nan if state.global_boot_ms is None else state.global_boot_ms / 1000.0
             self._samples.append((state.global_time_s, boot_s, state.lon_deg, state.lat_deg, state.alt_rel_m))  # type: ignore[arg-type]
 
-    def _sample_flight_times(self, arr: np.ndarray) -> np.ndarray:
-        """Flight-clock time tau of each position report.
-
-        The receive time bounds it from above: ``tau_recv = (recv - plan_start) *
-        time_scale`` is at least the true tau of the report. With the vehicle's own
-        ``time_boot_ms`` (``boot``), ``boot - tau`` is a constant B0 and
-        ``max(boot - tau_recv)`` (the least-delayed report) estimates it, so
-        ``tau = boot - B0`` removes the telemetry's downlink latency and jitter from the
-        tracking error. Without boot stamps, the receive time is used.
-        """
-        tau_recv = (arr[:, 0] - float(self._plan_t0)) * self.time_scale  # type: ignore[arg-type]
-        boot = arr[:, 1]
-        usable = np.isfinite(boot) & (tau_recv >= 0)
-        if usable.sum() < 2:
-            return tau_recv
-        b0 = float(np.max(boot[usable] - tau_recv[usable]))
-        tau = boot - b0
-        if np.any(np.abs(tau[usable] - tau_recv[usable]) > 5.0 * self.time_scale):
-            return tau_recv  # vehicle clock reset or not in step with time_scale: do not trust it
-        return np.where(np.isfinite(tau), tau, tau_recv)
-
     def _tracking(self) -> TrackingStats | None:
         if not self._samples or self._plan_t0 is None:
             return None
         arr = np.array(self._samples, dtype=float)
-        tau = self._sample_flight_times(arr)
+        tau = flight_clock_times(
+            arr[:, 0], arr[:, 1], plan_start_s=float(self._plan_t0), time_scale=self.time_scale
+        )
         xy = arr[:, 2:4] if self.plane is None else self.plane.to_mission(arr[:, 3], arr[:, 2])
         if self.mission_upload or self._plan_source is None:
             # AUTO flies at its own pace: only the path statistics are meaningful

@@ -135,6 +135,31 @@ def tracking_stats(
     )
 
 
+def flight_clock_times(
+    receive_time_s: np.ndarray, boot_time_s: np.ndarray, *, plan_start_s: float, time_scale: float
+) -> np.ndarray:
+    """Flight-clock time tau ``(m,)`` of each position report.
+
+    ``receive_time_s`` ``(m,)`` are ``time.monotonic()`` receipt stamps, ``boot_time_s``
+    ``(m,)`` the vehicle's ``time_boot_ms / 1000`` (NaN when unknown). The receive time
+    bounds tau from above: ``tau_recv = (recv - plan_start) * time_scale``. On the
+    vehicle's clock ``boot - tau`` is a constant B0, and ``max(boot - tau_recv)`` (the
+    least-delayed report) estimates it, so ``tau = boot - B0`` takes the downlink
+    latency and jitter out of the tracking error. Without usable boot stamps (fewer
+    than two, or a clock that jumps by more than 5 s of flight time), ``tau_recv``.
+    """
+    tau_recv = (np.asarray(receive_time_s, dtype=float) - plan_start_s) * time_scale
+    boot = np.asarray(boot_time_s, dtype=float)
+    usable = np.isfinite(boot) & (tau_recv >= 0)
+    if usable.sum() < 2:
+        return tau_recv
+    b0 = float(np.max(boot[usable] - tau_recv[usable]))
+    tau = boot - b0
+    if np.any(np.abs(tau[usable] - tau_recv[usable]) > 5.0 * time_scale):
+        return tau_recv
+    return np.where(np.isfinite(tau), tau, tau_recv)
+
+
 def distance_to_curve(trajectory: Any, points_m: np.ndarray, *, n_dense: int = 1001) -> np.ndarray:
     """Distance ``(m,)`` from each point ``(m, 2)`` to the curve, via a dense polyline
     (point-to-segment distances, vectorised over points and segments, in blocks of

@@ -1,0 +1,57 @@
+"""Fixtures: a FakeAutopilot on 127.0.0.1 (ephemeral port) and a VehicleLink to it.
+
+Flights run the fake and the ground station at the same ``TIME_SCALE`` (plan
+seconds per wall second) so a 30 s plan flies in a few wall seconds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+from link_support import TIME_SCALE, test_plan
+
+from gcs.link.connection import VehicleLink
+from gcs.link.transport import open_transport
+from planner.trajectory import Trajectory
+from sitl_fixtures import FakeAutopilot
+
+
+@pytest.fixture
+def trajectory() -> Trajectory:
+    return test_plan().trajectory()
+
+
+@pytest.fixture
+def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
+    fakes: list[FakeAutopilot] = []
+
+    def make(flavor: str = "px4", **options: object) -> FakeAutopilot:
+        options.setdefault("time_scale", TIME_SCALE)
+        options.setdefault("listen", "udpin:127.0.0.1:0")
+        fake = FakeAutopilot(flavor=flavor, seed=0, **options)  # type: ignore[arg-type]
+        fake.start()
+        fakes.append(fake)
+        return fake
+
+    yield make
+    for fake in fakes:
+        fake.stop()
+
+
+@pytest.fixture
+def make_link(tmp_path: Path) -> Iterator[Callable[..., VehicleLink]]:
+    links: list[VehicleLink] = []
+
+    def make(fake_or_url: FakeAutopilot | str, **options: object) -> VehicleLink:
+        url = fake_or_url if isinstance(fake_or_url, str) else f"udpout:127.0.0.1:{fake_or_url.address[1]}"
+        options.setdefault("tlog_path", tmp_path / f"link{len(links)}.tlog")
+        link = VehicleLink(open_transport(url), **options)  # type: ignore[arg-type]
+        link.start()
+        links.append(link)
+        return link
+
+    yield make
+    for link in links:
+        link.close()

@@ -1,0 +1,36 @@
+"""Shared constants and helpers of the link tests (imported as ``link_support``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from planner.planfile import PlanFile, load_plan
+
+TIME_SCALE = 12.0
+RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12
+ALTITUDE_M = 20.0
+SCENARIO_PLAN = Path(__file__).resolve().parents[1] / "data" / "detection-2-beta.plan.json"
+# the hand-made degree-4 bend from (5, 100) to (195, 100) around the obstacle at (100, 110)
+BEND_CPTS = [[5, 100], [60, 100], [100, 170], [150, 100], [195, 100]]
+
+
+def bend_plan() -> PlanFile:
+    return PlanFile.model_validate({
+        "mission": "detection-2", "degree": 4, "duration_s": 30.0, "control_points_m": BEND_CPTS,
+        "feasible": True,
+        "certificate": {"method": "hand-made test curve", "speed_max_m_s": 17.0, "speed_min_m_s": 0.0},
+        "solver": {"status": "hand-made"},
+    })
+
+
+def test_plan() -> PlanFile:
+    """The lead's planned scenario-2 plan when it is in the repo, else the hand-made bend."""
+    return load_plan(SCENARIO_PLAN) if SCENARIO_PLAN.exists() else bend_plan()
+
+
+test_plan.__test__ = False  # a helper, not a test
+
+
+def read_json(path: str | Path) -> dict:
+    return json.loads(Path(path).read_text())

@@ -1,0 +1,177 @@
+"""Every fault: the ground station notices, reacts as its policy says, and never streams
+setpoints to a vehicle that is not in the expected mode."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
+
+from gcs.link.codec import read_tlog
+from gcs.link.flavors import FLAVORS
+from gcs.link.flight import Flight
+from gcs.link.report import FailurePolicy
+
+SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
+HOLD = {"px4": "HOLD", "ardupilot": "LOITER"}
+RTL = {"px4": "RTL", "ardupilot": "RTL"}
+# The streamer reads the mode just before packing; a heartbeat decoded in between can be
+# stamped in the .tlog a little before that last send. 20 ms is far below one 1/RATE_HZ period.
+RACE_MARGIN_US = 20_000
+
+
+def _start(flight: Flight) -> tuple[threading.Thread, list]:
+    reports: list = []
+    worker = threading.Thread(target=lambda: reports.append(flight.run()), daemon=True)
+    worker.start()
+    return worker, reports
+
+
+def _in_plan(fake, flavor):
+    # truth: NED, y east = mission x; the plan starts at x = 5 m
+    return lambda s: s.mode == SETPOINT_MODE[flavor] and s.position_ned_m[1] > 40.0
+
+
+def _tlog(path):
+    ours, theirs = [], []
+    for stamp, msg in read_tlog(path):
+        (ours if msg.get_srcSystem() == 255 else theirs).append((stamp, msg))
+    return ours, theirs
+
+
+def _assert_no_setpoint_after_mode_left(tlog_path, flavor):
+    """After the first heartbeat that shows the vehicle out of the setpoint mode, nothing was streamed."""
+    fl = FLAVORS[flavor]
+    ours, theirs = _tlog(tlog_path)
+    wanted = fl.heartbeat_custom_mode(fl.offboard_mode)
+    seen_in_mode = False
+    left_at = None
+    for stamp, msg in theirs:
+        if msg.get_type() != "HEARTBEAT":
+            continue
+        if msg.custom_mode == wanted:
+            seen_in_mode = True
+        elif seen_in_mode:
+            left_at = stamp
+            break
+    assert left_at is not None, "the vehicle never left the setpoint mode"
+    late = [s for s, m in ours if m.get_type() in SETPOINT_MSGS and s > left_at + RACE_MARGIN_US]
+    assert late == [], f"{len(late)} setpoints sent after the mode change was heard"
+
+
+def _assert_stream_frozen(fake):
+    last = fake.state.last_setpoint_time_s
+    assert not fake.wait_for(lambda s: s.last_setpoint_time_s != last, timeout_s=0.5)
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_vehicle_leaving_the_setpoint_mode_stops_the_stream_and_is_not_fought(flavor, make_fake, make_link, trajectory):
+    fake = make_fake(flavor)
+    link = make_link(fake)
+    flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    worker, reports = _start(flight)
+    assert fake.wait_for(_in_plan(fake, flavor), timeout_s=20.0)
+    fake.leave_offboard()
+    worker.join(10.0)
+    (report,) = reports
+    assert report.outcome == "mode_changed", report.message
+    assert HOLD[flavor] in report.message or FLAVORS[flavor].hold_mode in report.message
+    assert "commanded" not in [e.kind for e in report.events]  # do not fight the pilot
+    _assert_stream_frozen(fake)
+    assert fake.state.mode == HOLD[flavor]
+    link.close()
+    _assert_no_setpoint_after_mode_left(report.tlog_path, flavor)
+
+
+@pytest.mark.parametrize(("flavor", "policy"), [("px4", "hold"), ("ardupilot", "rtl")])
+def test_heartbeat_loss_is_detected_in_time_and_the_policy_mode_commanded_on_return(
+    flavor, policy, make_fake, make_link, trajectory
+):
+    fake = make_fake(flavor)
+    link = make_link(fake)
+    pol = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=1.5, link_return_timeout_s=10.0)
+    flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, policy=pol)
+    worker, reports = _start(flight)
+    assert fake.wait_for(_in_plan(fake, flavor), timeout_s=20.0)
+    dropped_at = time.monotonic()
+    fake.drop_link(2.2)  # longer than the timeout after the last heartbeat (<= 1 s before the drop)
+    worker.join(20.0)
+    (report,) = reports
+    assert report.outcome == "heartbeat_lost", report.message
+    lost = next(e for e in report.events if e.kind == "heartbeat_lost")
+    delay = flight.start_time_s + lost.time_s - dropped_at
+    # the last heartbeat came at most 1 s (its period) before the drop
+    assert pol.heartbeat_timeout_s - 1.05 <= delay <= pol.heartbeat_timeout_s + 0.3
+    kinds = [e.kind for e in report.events]
+    assert kinds.index("heartbeat_lost") < kinds.index("link_regained") < kinds.index("commanded")
+    target = RTL[flavor] if policy == "rtl" else HOLD[flavor]
+    assert fake.wait_for(lambda s: s.mode == target, timeout_s=3.0), fake.state.mode
+    _assert_stream_frozen(fake)
+    link.close()
+    ours, theirs = _tlog(report.tlog_path)
+    hb = [s for s, m in theirs if m.get_type() == "HEARTBEAT"]
+    gap_start = next(a for a, b in zip(hb, hb[1:], strict=False) if b - a > 1_900_000)
+    deadline = gap_start + int(pol.heartbeat_timeout_s * 1e6) + RACE_MARGIN_US
+    late = [s for s, m in ours if m.get_type() in SETPOINT_MSGS and s > deadline]
+    assert late == []
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_rejected_arm_aborts_with_a_typed_error_and_commands_hold(flavor, make_fake, make_link, trajectory):
+    fake = make_fake(flavor)
+    fake.faults.reject_arm = "test: arming switch off"
+    link = make_link(fake)
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE).run()
+    assert report.outcome == "command_failed"
+    assert "CommandDenied" in report.message and "MAV_CMD_COMPONENT_ARM_DISARM" in report.message
+    assert not fake.state.armed
+    assert fake.wait_for(lambda s: s.mode == HOLD[flavor], timeout_s=3.0), fake.state.mode
+    _assert_stream_frozen(fake)
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajectory):
+    fake = make_fake(flavor)
+    fake.faults.reject_mode = {SETPOINT_MODE[flavor]}
+    link = make_link(fake)
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE).run()
+    assert report.outcome == "command_failed"
+    assert "ModeChangeRejected" in report.message and FLAVORS[flavor].offboard_mode in report.message
+    assert not fake.state.armed and fake.state.landed
+    _assert_stream_frozen(fake)
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_fake, make_link, trajectory):
+    time_scale = 8.0
+    fake = make_fake(flavor, time_scale=time_scale)
+    fake.faults.packet_loss = 0.10  # each way
+    fake.faults.latency_s = 0.05 / time_scale  # 50 ms each way in plan time
+    link = make_link(fake)
+    # PX4's COM_OF_LOSS_T (0.5 s) is simulated time: at time scale 8 it lasts 62 ms of wall
+    # time, so the stream runs at 80 Hz here to keep 5 setpoints per window (10 Hz in plan
+    # time; a real vehicle at 20 Hz has 10), or 3 lost packets in a row would trip it.
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=80.0, time_scale=time_scale).run()
+    assert report.outcome == "completed", report.message
+    # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
+    # latency each way (measured: p95 about 1.2 m, max about 1.5 m)
+    assert report.tracking.p95_m < 3.0, (report.tracking, report.events)
+    assert report.tracking.max_m < 6.0, (report.tracking, report.events)
+
+
+def test_no_vehicle_is_a_link_failure_not_a_hang(make_link, trajectory):
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))  # a port nobody answers on
+    try:
+        link = make_link(f"udpout:127.0.0.1:{sock.getsockname()[1]}")
+        flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, connect_timeout_s=1.0)
+        report = flight.run()
+    finally:
+        sock.close()
+    assert report.outcome == "link_failed"
+    assert "no PX4/ArduPilot heartbeat" in report.message

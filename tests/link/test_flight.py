@@ -1,0 +1,90 @@
+"""Fly the plan on the fake autopilot, both flavours, and check from telemetry that it followed the BP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, read_json
+
+from gcs.link.codec import read_tlog
+from gcs.link.flight import Flight, fly_plan
+from gcs.link.setpoints import LocalTangentPlane
+
+# Stated bound (report): horizontal tracking error p95 under 2 m, max under 4 m on the fake
+# (measured: p95 about 0.7 m, max under 1 m; the margin absorbs CPU contention on a shared
+# 2-core machine, where a stalled fake at time scale 12 really falls behind the plan).
+P95_BOUND_M = 2.0
+MAX_BOUND_M = 4.0
+HOLD = {"px4": "HOLD", "ardupilot": "LOITER"}
+
+
+def _assert_followed(report, fake, trajectory):
+    assert report.outcome == "completed", report.message
+    tr = report.tracking
+    assert tr is not None and tr.samples >= 30
+    assert tr.p95_m < P95_BOUND_M, tr
+    assert tr.max_m < MAX_BOUND_M, tr
+    assert tr.altitude_error_max_m < 1.0
+    end = trajectory.position(np.array([trajectory.duration_s]))[0]
+    truth = fake.state
+    assert truth.mode == HOLD[fake.flavor]
+    assert truth.armed and not truth.landed
+    # ends holding at the last point (fake truth: NED, x north = mission y)
+    assert math.hypot(truth.position_ned_m[0] - end[1], truth.position_ned_m[1] - end[0]) < 1.5
+    assert abs(-truth.position_ned_m[2] - ALTITUDE_M) < 0.5
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, tmp_path):
+    fake = make_fake(flavor)
+    link = make_link(fake)
+    summary = tmp_path / "summary.json"
+    report = fly_plan(
+        link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, summary_path=summary,
+    )
+    _assert_followed(report, fake, trajectory)
+    assert report.flavor == flavor
+    kinds = [e.kind for e in report.events]
+    for kind in ("vehicle", "armed", "altitude_reached", "at_start", "plan_started", "plan_finished", "holding"):
+        assert kind in kinds
+    # the JSON summary and the .tlog are on disk and say the same
+    data = read_json(summary)
+    assert data["outcome"] == "completed" and data["tracking"]["p95_m"] == report.tracking.p95_m
+    link.close()
+    msgs = [m.get_type() for _, m in read_tlog(report.tlog_path)]
+    assert msgs.count("SET_POSITION_TARGET_LOCAL_NED") == report.setpoints_sent
+    assert {"HEARTBEAT", "COMMAND_LONG", "COMMAND_ACK", "LOCAL_POSITION_NED"} <= set(msgs)
+
+
+def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_link, trajectory):
+    fake = make_fake("ardupilot", listen="tcpin:127.0.0.1:0", home_lat_deg=45.0, home_lon_deg=7.0)
+    link = make_link(f"tcp:127.0.0.1:{fake.address[1]}")
+    origin = LocalTangentPlane(lat_deg=45.0, lon_deg=7.0)
+    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, origin=origin, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    _assert_followed(report, fake, trajectory)
+    assert report.options["frame"] == "global_int"
+    link.close()
+    msgs = [m.get_type() for _, m in read_tlog(report.tlog_path)]
+    assert "SET_POSITION_TARGET_LOCAL_NED" not in msgs
+    assert msgs.count("SET_POSITION_TARGET_GLOBAL_INT") == report.setpoints_sent
+
+
+def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link, trajectory):
+    import threading
+
+    fake = make_fake("px4")
+    link = make_link(fake)
+    flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    reports = []
+    worker = threading.Thread(target=lambda: reports.append(flight.run()))
+    worker.start()
+    assert fake.wait_for(lambda s: s.mode == "OFFBOARD" and s.position_ned_m[1] > 40.0, timeout_s=20.0)
+    flight.hold()
+    worker.join(10.0)
+    (report,) = reports
+    assert report.outcome == "held"
+    assert fake.wait_for(lambda s: s.mode == "HOLD", timeout_s=3.0)
+    last = fake.state.last_setpoint_time_s
+    assert not fake.wait_for(lambda s: s.last_setpoint_time_s != last, timeout_s=0.5)
