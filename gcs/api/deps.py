@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends
+from fastapi import Depends, Path
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -22,6 +22,7 @@ from gcs.api.errors import Unauthorized, Unavailable
 from gcs.api.fleet import Fleet
 from gcs.api.jobs import JobRunner
 from gcs.api.maps import MapStore
+from gcs.api.schemas import MAX_ID
 from gcs.settings import Settings
 
 
@@ -95,3 +96,11 @@ def require_token(
 
 
 TokenDep = Annotated[None, Depends(require_token)]
+
+
+# Path identifiers: positive and within a portable INTEGER (a 422 otherwise, never a 500).
+MissionId = Annotated[int, Path(ge=1, le=MAX_ID, description="mission id")]
+JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
+PlanId = Annotated[int, Path(ge=1, le=MAX_ID, description="plan id")]
+VehicleId = Annotated[int, Path(ge=1, le=MAX_ID, description="vehicle id")]
+FlightId = Annotated[int, Path(ge=1, le=MAX_ID, description="flight id")]

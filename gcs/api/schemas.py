@@ -8,13 +8,16 @@ unknown keys and non-finite numbers.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from gcs.settings import check_signing_key_hex
 
 Point = tuple[float, float]
+
+MAX_ID = 2**31 - 1  # portable INTEGER primary keys (SQLite and PostgreSQL)
+Id = Annotated[int, Field(ge=1, le=MAX_ID)]
 
 
 class _Request(BaseModel):
@@ -107,8 +110,8 @@ class VehicleStateOut(BaseModel):
 
 
 class FlightIn(_Request):
-    mission_id: int
-    vehicle_id: int
+    mission_id: Id
+    vehicle_id: Id
     time_scale: float | None = Field(
         default=None, gt=0, le=100, description="plan seconds per wall second (the fake's time_scale)"
     )
@@ -135,7 +138,7 @@ class FlightOut(BaseModel):
 
 
 class ReplanIn(_Request):
-    vehicle_id: int
+    vehicle_id: Id
     duration_s: float | None = Field(
         default=None, gt=0, le=3600,
         description="duration of the new plan; default: what remains of the vehicle's current flight",
@@ -156,7 +159,7 @@ class ScanIn(_Request):
     time_s: float = Field(ge=0, description="mission time of the frame, seconds")
     vehicle: Pose | None = None
     use_telemetry: bool = Field(default=False, description="take the pose from the flying vehicle")
-    vehicle_id: int | None = Field(default=None, description="with use_telemetry, which vehicle")
+    vehicle_id: Id | None = Field(default=None, description="with use_telemetry, which vehicle")
     detections: list[Point] = Field(default_factory=list, max_length=10_000)
 
     @model_validator(mode="after")

@@ -14,7 +14,9 @@ from sqlalchemy import select
 from gcs.api.deps import (
     CredentialsDep,
     FleetDep,
+    FlightId,
     MapsDep,
+    MissionId,
     RunnerDep,
     SessionDep,
     SettingsDep,
@@ -55,7 +57,7 @@ def list_flights(session: SessionDep) -> list[FlightOut]:
 
 
 @router.get("/flights/{flight_id}", response_model=FlightOut, responses=_ERRORS)
-def read_flight(flight_id: int, session: SessionDep) -> FlightOut:
+def read_flight(flight_id: FlightId, session: SessionDep) -> FlightOut:
     row = session.get(Flight, flight_id)
     if row is None:
         raise NotFound(f"no flight with id {flight_id}")
@@ -63,13 +65,13 @@ def read_flight(flight_id: int, session: SessionDep) -> FlightOut:
 
 
 @router.post("/flights/{flight_id}/hold", response_model=FlightOut, responses=_ERRORS)
-def hold(flight_id: int, _token: TokenDep, fleet: FleetDep) -> FlightOut:
+def hold(flight_id: FlightId, _token: TokenDep, fleet: FleetDep) -> FlightOut:
     """Stop streaming and command the vehicle to hold where it is."""
     return flight_out(fleet.command(flight_id, "hold"))
 
 
 @router.post("/flights/{flight_id}/abort", response_model=FlightOut, responses=_ERRORS)
-def abort(flight_id: int, _token: TokenDep, fleet: FleetDep) -> FlightOut:
+def abort(flight_id: FlightId, _token: TokenDep, fleet: FleetDep) -> FlightOut:
     """Stop streaming and command the flight's policy mode (hold or RTL)."""
     return flight_out(fleet.command(flight_id, "abort"))
 
@@ -77,7 +79,7 @@ def abort(flight_id: int, _token: TokenDep, fleet: FleetDep) -> FlightOut:
 @router.post("/missions/{mission_id}/replan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
              responses=_ERRORS)
 def replan(
-    mission_id: int,
+    mission_id: MissionId,
     body: ReplanIn,
     session: SessionDep,
     fleet: FleetDep,

@@ -7,7 +7,13 @@ from typing import Any
 from fastapi import APIRouter, Body, Response, status
 from sqlalchemy import select
 
-from gcs.api.deps import FleetDep, MapsDep, RunnerDep, SessionDep
+from gcs.api.deps import (
+    FleetDep,
+    MapsDep,
+    MissionId,
+    RunnerDep,
+    SessionDep,
+)
 from gcs.api.errors import Conflict, InvalidInput
 from gcs.api.records import API, job_out, mission_or_404, mission_out
 from gcs.api.schemas import ErrorOut, JobOut, MissionList, MissionOut
@@ -61,12 +67,12 @@ def list_missions(session: SessionDep) -> MissionList:
 
 
 @router.get("/{mission_id}", response_model=MissionOut, responses=_ERRORS)
-def read_mission(mission_id: int, session: SessionDep) -> MissionOut:
+def read_mission(mission_id: MissionId, session: SessionDep) -> MissionOut:
     return mission_out(session, mission_or_404(session, mission_id))
 
 
 @router.delete("/{mission_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
-def delete_mission(mission_id: int, session: SessionDep, fleet: FleetDep, maps: MapsDep) -> Response:
+def delete_mission(mission_id: MissionId, session: SessionDep, fleet: FleetDep, maps: MapsDep) -> Response:
     """Delete a mission with its plans, jobs, scans and maps; 409 while it is being flown."""
     mission = mission_or_404(session, mission_id)
     busy = fleet.active_flight_for_mission(mission_id)
@@ -80,7 +86,7 @@ def delete_mission(mission_id: int, session: SessionDep, fleet: FleetDep, maps: 
 
 @router.post("/{mission_id}/plan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
              responses=_ERRORS)
-def plan_mission(mission_id: int, session: SessionDep, runner: RunnerDep, response: Response) -> JobOut:
+def plan_mission(mission_id: MissionId, session: SessionDep, runner: RunnerDep, response: Response) -> JobOut:
     """Start planning the mission in the background; poll the returned job."""
     mission = mission_or_404(session, mission_id)
     job = Job(mission_id=mission.id, kind="plan", status="queued", request=mission.body,

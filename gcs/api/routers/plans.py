@@ -12,7 +12,11 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 
 from gcs.api import geo, pictures
-from gcs.api.deps import SessionDep
+from gcs.api.deps import (
+    MissionId,
+    PlanId,
+    SessionDep,
+)
 from gcs.api.records import mission_or_404, plan_or_404, plan_or_409
 from gcs.api.schemas import ErrorOut
 from gcs.db.models import Plan
@@ -36,36 +40,36 @@ def _geojson(plan: Plan) -> JSONResponse:
 
 
 @router.get("/plans/{plan_id}", responses=_ERRORS)
-def read_plan(plan_id: int, session: SessionDep) -> dict[str, Any]:
+def read_plan(plan_id: PlanId, session: SessionDep) -> dict[str, Any]:
     """The plan file v1 of plan ``plan_id``."""
     return plan_or_404(session, plan_id).body
 
 
 @router.get("/plans/{plan_id}/picture.png", response_class=Response, responses=_PNG)
-def plan_picture(plan_id: int, session: SessionDep) -> Response:
+def plan_picture(plan_id: PlanId, session: SessionDep) -> Response:
     return _png(plan_or_404(session, plan_id))
 
 
 @router.get("/plans/{plan_id}/geojson", response_class=JSONResponse, responses=_GEOJSON)
-def plan_geojson(plan_id: int, session: SessionDep) -> JSONResponse:
+def plan_geojson(plan_id: PlanId, session: SessionDep) -> JSONResponse:
     """The trajectory in WGS-84 (lon, lat, alt); 409 when the mission has no ``frame.origin``."""
     return _geojson(plan_or_404(session, plan_id))
 
 
 @router.get("/missions/{mission_id}/plan", responses=_ERRORS)
-def read_mission_plan(mission_id: int, session: SessionDep) -> dict[str, Any]:
+def read_mission_plan(mission_id: MissionId, session: SessionDep) -> dict[str, Any]:
     """The mission's latest plan file v1; 409 when it has not been planned."""
     mission_or_404(session, mission_id)
     return plan_or_409(session, mission_id).body
 
 
 @router.get("/missions/{mission_id}/plan/picture.png", response_class=Response, responses=_PNG)
-def mission_plan_picture(mission_id: int, session: SessionDep) -> Response:
+def mission_plan_picture(mission_id: MissionId, session: SessionDep) -> Response:
     mission_or_404(session, mission_id)
     return _png(plan_or_409(session, mission_id))
 
 
 @router.get("/missions/{mission_id}/plan/geojson", response_class=JSONResponse, responses=_GEOJSON)
-def mission_plan_geojson(mission_id: int, session: SessionDep) -> JSONResponse:
+def mission_plan_geojson(mission_id: MissionId, session: SessionDep) -> JSONResponse:
     mission_or_404(session, mission_id)
     return _geojson(plan_or_409(session, mission_id))

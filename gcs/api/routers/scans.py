@@ -9,7 +9,12 @@ from fastapi import APIRouter, Response, status
 from sqlalchemy import select
 
 from gcs.api import pictures
-from gcs.api.deps import FleetDep, MapsDep, SessionDep
+from gcs.api.deps import (
+    FleetDep,
+    MapsDep,
+    MissionId,
+    SessionDep,
+)
 from gcs.api.errors import Conflict
 from gcs.api.records import mission_or_404
 from gcs.api.schemas import ErrorOut, GridOut, MapOut, Peak, ScanIn, ScanOut
@@ -27,7 +32,7 @@ def _peak(p: Any) -> Peak:
 
 
 @router.post("/scans", status_code=status.HTTP_201_CREATED, response_model=ScanOut, responses=_ERRORS)
-def ingest_scan(mission_id: int, body: ScanIn, maps: MapsDep, fleet: FleetDep) -> ScanOut:
+def ingest_scan(mission_id: MissionId, body: ScanIn, maps: MapsDep, fleet: FleetDep) -> ScanOut:
     """Update the mission's map with one frame's detections (prediction first for a moving target).
 
     The pose is given (``vehicle``) or read from telemetry (``use_telemetry``: the vehicle
@@ -52,7 +57,7 @@ def ingest_scan(mission_id: int, body: ScanIn, maps: MapsDep, fleet: FleetDep) -
 
 
 @router.get("/scans", response_model=list[ScanOut], responses=_ERRORS)
-def list_scans(mission_id: int, session: SessionDep, maps: MapsDep) -> list[ScanOut]:
+def list_scans(mission_id: MissionId, session: SessionDep, maps: MapsDep) -> list[ScanOut]:
     """The mission's scans in order (``peak`` is the map's current peak)."""
     mission_or_404(session, mission_id)
     peak = _peak(maps.get(mission_id).pmap.peak())
@@ -62,7 +67,7 @@ def list_scans(mission_id: int, session: SessionDep, maps: MapsDep) -> list[Scan
 
 
 @router.get("/map", response_model=MapOut, responses=_ERRORS)
-def read_map(mission_id: int, maps: MapsDep) -> MapOut:
+def read_map(mission_id: MissionId, maps: MapsDep) -> MapOut:
     """The current map: grid, row-major values (y rows from y_min) and peak."""
     live = maps.get(mission_id)
     g = live.pmap.grid
@@ -75,7 +80,7 @@ def read_map(mission_id: int, maps: MapsDep) -> MapOut:
 
 @router.get("/map/picture.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}, **_ERRORS})
-def map_picture(mission_id: int, session: SessionDep, maps: MapsDep) -> Response:
+def map_picture(mission_id: MissionId, session: SessionDep, maps: MapsDep) -> Response:
     live = maps.get(mission_id)
     g = live.pmap.grid
     rows = session.scalars(select(Scan.position_m).where(Scan.mission_id == mission_id)

@@ -21,6 +21,7 @@ from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
 from gcs.api.deps import ServicesDep
 from gcs.api.errors import ServiceError
+from gcs.api.schemas import MAX_ID
 
 router = APIRouter(tags=["stream"])
 
@@ -48,7 +49,7 @@ def snapshot(services: Any, mission_id: int | None) -> dict[str, Any]:
 async def stream(
     websocket: WebSocket,
     services: ServicesDep,
-    mission_id: int | None = Query(default=None),  # noqa: B008
+    mission_id: int | None = Query(default=None, ge=1, le=MAX_ID),  # noqa: B008
 ) -> None:
     await websocket.accept()
     interval = services.settings.stream_interval_s

@@ -7,7 +7,12 @@ from typing import Any
 from fastapi import APIRouter, Response, status
 from sqlalchemy import select
 
-from gcs.api.deps import FleetDep, SessionDep, TokenDep
+from gcs.api.deps import (
+    FleetDep,
+    SessionDep,
+    TokenDep,
+    VehicleId,
+)
 from gcs.api.errors import NotFound
 from gcs.api.records import API
 from gcs.api.schemas import ErrorOut, VehicleIn, VehicleList, VehicleOut, VehicleStateOut
@@ -36,7 +41,7 @@ def list_vehicles(session: SessionDep, fleet: FleetDep) -> VehicleList:
 
 
 @router.get("/{vehicle_id}", response_model=VehicleOut, responses=_ERRORS)
-def read_vehicle(vehicle_id: int, session: SessionDep, fleet: FleetDep) -> VehicleOut:
+def read_vehicle(vehicle_id: VehicleId, session: SessionDep, fleet: FleetDep) -> VehicleOut:
     row = session.get(Vehicle, vehicle_id)
     if row is None:
         raise NotFound(f"no vehicle with id {vehicle_id}")
@@ -44,6 +49,6 @@ def read_vehicle(vehicle_id: int, session: SessionDep, fleet: FleetDep) -> Vehic
 
 
 @router.get("/{vehicle_id}/state", response_model=VehicleStateOut, responses=_ERRORS)
-def vehicle_state(vehicle_id: int, fleet: FleetDep) -> VehicleStateOut:
+def vehicle_state(vehicle_id: VehicleId, fleet: FleetDep) -> VehicleStateOut:
     """Latest telemetry, mission frame (x east, y north, metres; compass heading)."""
     return fleet.state(vehicle_id)
