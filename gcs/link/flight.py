@@ -405,11 +405,11 @@ class Flight:
             state = self.link.state
             if state.heartbeat_age_s() > self.policy.heartbeat_timeout_s:
                 raise _Interrupted("heartbeat_lost", f"no vehicle heartbeat for {state.heartbeat_age_s():.1f} s during {what}")
+            if predicate(state):  # before the mode check: an AUTO mission ends in hold by itself
+                return state
             expected = self._expected_modes
             if expected is not None and state.mode not in expected:
                 raise _Interrupted("mode_changed", f"vehicle switched to {state.mode} during {what} (expected {'/'.join(sorted(expected))})")
-            if predicate(state):
-                return state
             if time.monotonic() >= deadline:
                 raise PhaseTimeout(what, timeout_s, self._describe(state))
             time.sleep(_POLL_S)

@@ -37,7 +37,8 @@ MAV_MISSION_TYPE_MISSION = 0
 
 @dataclass(frozen=True)
 class MissionItem:
-    """One MISSION_ITEM_INT: ``x``/``y`` are degE7 (global) or metres * 1e4 (local NED), ``z`` metres."""
+    """One MISSION_ITEM_INT: ``x``/``y`` are degE7 (global) or metres * 1e4 (local NED: x north,
+    y east); ``z`` is metres, altitude in global frames and down (-altitude) in local NED."""
 
     seq: int
     frame: int
@@ -87,8 +88,10 @@ def mission_items(
     else:  # local NED: x north, y east, both metres * 1e4 in MISSION_ITEM_INT
         xs, ys, frame = np.round(pos[:, 1] * 1e4), np.round(pos[:, 0] * 1e4), MAV_FRAME_LOCAL_NED
     params = (0.0, float(acceptance_radius_m), 0.0, float("nan"))
+    # global frames carry the altitude in z; MAV_FRAME_LOCAL_NED carries "down"
+    z = float(altitude_m) if plane is not None else -float(altitude_m)
     items = [
-        MissionItem(seq=i, frame=frame, command=MAV_CMD_NAV_WAYPOINT, x=int(x), y=int(y), z=float(altitude_m), params=params)
+        MissionItem(seq=i, frame=frame, command=MAV_CMD_NAV_WAYPOINT, x=int(x), y=int(y), z=z, params=params)
         for i, (x, y) in enumerate(zip(xs, ys, strict=True))
     ]
     if home_item:
