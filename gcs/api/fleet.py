@@ -25,6 +25,7 @@ from gcs.api.maps import MapStore
 from gcs.api.schemas import VehicleOut, VehicleStateOut
 from gcs.db.models import Flight, Job, Plan, Vehicle, utcnow
 from gcs.link.connection import VehicleLink
+from gcs.link.errors import LinkError
 from gcs.link.transport import parse_connection_string
 from gcs.settings import Settings, check_signing_key_hex
 
@@ -68,7 +69,7 @@ class Fleet:
         for row in rows:
             try:
                 self._open(row.id, row.url, row.signing_key_hex)
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, LinkError) as exc:
                 log.warning("vehicle %s (%s): cannot reopen the link: %s", row.id, row.url, exc)
         self._persister.start()
 
@@ -117,6 +118,10 @@ class Fleet:
     def register(self, *, url: str, name: str | None, signing_key_hex: str | None) -> Vehicle:
         """Open a link to ``url`` and store the vehicle (committed) once the link is open."""
         self.check_url(url)
+        with self._sessions() as session:
+            taken = session.scalars(select(Vehicle.id).where(Vehicle.url == url)).first()
+        if taken is not None:
+            raise Conflict(f"vehicle {taken} is already registered with url {url!r}")
         key_hex = signing_key_hex
         if key_hex is None and self._settings.signing_key_hex is not None:
             key_hex = self._settings.signing_key_hex.get_secret_value()
@@ -128,6 +133,8 @@ class Fleet:
                 self._open(row.id, url, key_hex)
             except OSError as exc:  # rolls the row back: nothing half-stored
                 raise InvalidInput(f"body.url: cannot open {url!r}: {exc.strerror or exc}") from None
+            except LinkError as exc:
+                raise InvalidInput(f"body.url: cannot open {url!r}: {exc}") from None
             session.expunge(row)
         return row
 
@@ -330,9 +337,17 @@ class Fleet:
             mission_id, vehicle_id = job.mission_id, job.fly_vehicle_id
             time_scale = (job.options or {}).get("time_scale")
         active = self.active(vehicle_id)
-        if active is not None:
-            active.handle.hold()
-            active.handle.join(timeout_s=10.0)
+        airborne = active is not None or self.link(vehicle_id).state.armed
+        if airborne:
+            # gcs.link's Flight refuses to take over an armed vehicle (it always takes off
+            # first), so switching plans in the air is not possible yet: keep the current
+            # flight rather than hold the vehicle for a flight that would be refused.
+            with self._sessions.begin() as session:
+                row = session.get(Job, job_id)
+                if row is not None:
+                    row.message = (f"planned, not flown: vehicle {vehicle_id} is airborne and the link "
+                                   "cannot switch plans in flight yet; fly it with POST /flights once landed")
+            return
         try:
             self.fly(mission_id=mission_id, vehicle_id=vehicle_id, plan=plan, time_scale=time_scale,
                      policy="hold")
