@@ -54,11 +54,14 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="What to command when the link returns after a heartbeat loss.")
 @click.option("--heartbeat-timeout", "heartbeat_timeout_s", default=3.0, show_default=True, type=float,
               help="Seconds without a vehicle heartbeat before the link is declared lost.")
+@click.option("--connect-timeout", "connect_timeout_s", default=10.0, show_default=True, type=float,
+              help="Seconds to wait for the vehicle's first heartbeat.")
 @click.option("--mission-upload", is_flag=True, help="Fly the plan as an uploaded AUTO mission of waypoints.")
 @click.option("--allow-uncertified", is_flag=True, help="Fly a plan whose certificate says infeasible.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
-    policy: str, heartbeat_timeout_s: float, mission_upload: bool, allow_uncertified: bool,
+    policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, mission_upload: bool,
+    allow_uncertified: bool,
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight."""
     plan, mission = _load_inputs(plan_path, mission_path)
@@ -90,6 +93,7 @@ def fly(
     report = _fly_with_progress(
         link, plan.trajectory(), altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz,
         time_scale=time_scale, policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
+        connect_timeout_s=connect_timeout_s,
     )
     _print_report(report)
     sys.exit(0 if report.ok else 1)

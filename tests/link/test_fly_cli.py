@@ -1,0 +1,90 @@
+"""``gcs fly`` end to end on the fake autopilot: exit codes, progress, .tlog and JSON summary."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+from click.testing import CliRunner
+from link_support import RATE_HZ, TIME_SCALE, test_plan
+
+from gcs.cli import main
+from gcs.link.codec import read_tlog
+from planner.planfile import save_plan
+
+MISSION = {
+    "name": "detection-2",
+    "area": {"x_min_m": 0, "x_max_m": 200, "y_min_m": 0, "y_max_m": 200},
+    "flight_altitude_m": 15,
+    "obstacles": [{"kind": "circle", "center_m": [100, 110], "radius_m": 30}],
+    "vehicle": {"preset": "dji-matrice-100"},
+    "sensor": {"fov_deg": 120, "range_min_m": 0, "range_max_m": 20, "shape_alpha": 3, "false_alarm_ratio": 0.1},
+    "target": {"kind": "beta", "center_m": [165, 165], "extent_m": [70, 70], "alpha": 3},
+    "start": {"position_m": [5, 100], "heading_deg": 90},
+    "goal": {"position_m": [195, 100]},
+    "duration_s": 30,
+}
+
+
+def _files(tmp_path, *, mission=None, feasible=True):
+    plan = test_plan()
+    if not feasible:
+        plan = plan.model_copy(update={"feasible": False})
+    plan_path = tmp_path / "plan.json"
+    save_plan(plan, plan_path)
+    mission_path = tmp_path / "mission.json"
+    mission_path.write_text(json.dumps(mission or {**MISSION, "name": plan.mission}))
+    return plan_path, mission_path
+
+
+def test_gcs_fly_completes_and_writes_tlog_and_summary(make_fake, tmp_path):
+    fake = make_fake("ardupilot")
+    plan_path, mission_path = _files(tmp_path)
+    log_dir = tmp_path / "logs"
+    result = CliRunner().invoke(main, [
+        "fly", str(plan_path), "--mission", str(mission_path), "--connect", f"udpout:127.0.0.1:{fake.address[1]}",
+        "--rate", str(RATE_HZ), "--time-scale", str(TIME_SCALE), "--log-dir", str(log_dir),
+    ])
+    assert result.exit_code == 0, result.output
+    assert "outcome: completed (ardupilot)" in result.output
+    assert "tracking error over" in result.output
+    (summary,) = log_dir.glob("*.summary.json")
+    (tlog,) = log_dir.glob("*.tlog")
+    data = json.loads(summary.read_text())
+    assert data["outcome"] == "completed" and data["options"]["altitude_m"] == 15
+    assert data["tracking"]["p95_m"] < 2.0
+    assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for _, m in read_tlog(tlog))
+    assert abs(-fake.state.position_ned_m[2] - 15.0) < 0.5  # flown at the mission's altitude
+
+
+def test_gcs_fly_without_a_vehicle_exits_1_with_a_message(tmp_path):
+    plan_path, mission_path = _files(tmp_path)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    try:
+        result = CliRunner().invoke(main, [
+            "fly", str(plan_path), "--mission", str(mission_path), "--connect", f"udpout:127.0.0.1:{sock.getsockname()[1]}",
+            "--log-dir", str(tmp_path / "logs"), "--connect-timeout", "0.5",
+        ])
+    finally:
+        sock.close()
+    assert result.exit_code == 1
+    assert "outcome: link_failed" in result.output and "no PX4/ArduPilot heartbeat" in result.output
+
+
+def test_gcs_fly_bad_inputs_exit_2_naming_the_problem(tmp_path):
+    plan_path, mission_path = _files(tmp_path)
+    runner = CliRunner()
+    missing = runner.invoke(main, ["fly", str(tmp_path / "nope.json"), "--mission", str(mission_path), "--connect", "udpout:127.0.0.1:1"])
+    assert missing.exit_code == 2 and "cannot load plan" in missing.output
+    bad_url = runner.invoke(main, ["fly", str(plan_path), "--mission", str(mission_path), "--connect", "carrier-pigeon:1"])
+    assert bad_url.exit_code == 2 and "unknown scheme 'carrier-pigeon'" in bad_url.output
+    bad_mission = tmp_path / "bad.json"
+    bad_mission.write_text(json.dumps({**MISSION, "flight_altitude_m": -5}))
+    res = runner.invoke(main, ["fly", str(plan_path), "--mission", str(bad_mission), "--connect", "udpout:127.0.0.1:1"])
+    assert res.exit_code == 2 and "flight_altitude_m" in res.output
+    other = tmp_path / "infeasible"
+    other.mkdir()
+    infeasible_plan, _ = _files(other, feasible=False)
+    res = runner.invoke(main, ["fly", str(infeasible_plan), "--mission", str(mission_path), "--connect", "udpout:127.0.0.1:1"])
+    assert res.exit_code == 2 and "not certified feasible" in res.output
