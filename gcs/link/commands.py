@@ -65,6 +65,8 @@ def send_command_long(
             and msg.command == command
             and msg.get_srcSystem() == target_sys
             and getattr(msg, "target_system", 0) in (0, link.mav.srcSystem)
+            # behind a router (MAVProxy) another GCS may send the same command: not our ack
+            and getattr(msg, "target_component", 0) in (0, link.mav.srcComponent)
         )
 
     with link.expect(is_ack) as acks:
