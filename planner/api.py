@@ -232,7 +232,7 @@ def _inflated_free(ctx: Context) -> np.ndarray:
     """Free grid nodes at least the safety distance plus one cell away from every obstacle."""
     from planner.geometry import polygon_signed_distance
 
-    margin = ctx.mission.safety_distance_m + max(ctx.grid.dx_m, ctx.grid.dy_m)
+    margin = ctx.mission.safety_distance_m + 0.5 * max(ctx.grid.dx_m, ctx.grid.dy_m)
     cells = ctx.grid.cells_xy
     clear = np.full(len(cells), np.inf)
     for cx, cy, r in ctx.mission.circles():
@@ -291,10 +291,10 @@ def _solve_degree(
         stages = [_program(ctx, n, layout, stage="odo"), _program(ctx, n, layout, stage="odo-near")]
         scored = []
         for label, cpts in guess_list:
-            if label.startswith("sweep"):
+            if label != "straight" and not label.startswith("bow"):
                 continue
             z = layout.pack(cpts, tf0)
-            for odo in stages:  # continuation: wide virtual footprint, then a near one
+            for odo in stages:  # continuation: wide virtual footprint, then a near one with obstacles
                 z = solve(odo, z, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
                 # the continuation is not monotone in the true J: rank every stage by its merit,
                 # the true J plus a penalty on the final constraints the stage may still violate
@@ -309,7 +309,7 @@ def _solve_degree(
     elif kind == "detection" and seed == "graph" and "graph" in named:
         primary.append(("graph", named["graph"]))
     elif kind != "detection" and "shortest" in named:
-        primary += [("shortest", named["shortest"]), ("straight", named["straight"])]
+        primary.append(("shortest", named["shortest"]))
     elif kind == "detection":
         primary += [(label, c) for label, c in guess_list if label not in ("graph", "shortest")]
     else:
@@ -318,9 +318,10 @@ def _solve_degree(
         primary += [(label, c) for label, c in guess_list if label.startswith(("sweep", "bow"))]
     fallback = [(label, c) for label, c in guess_list if label not in {p[0] for p in primary}]
     results: list[Candidate] = []
+    reference = _reference_length(ctx) if kind == "length" else None
     for group in (primary, fallback):
-        if any(c.feasible for c in results):
-            break  # the fallback starts only run when no primary start certified
+        if _settled(results, reference):
+            break  # the fallback starts only run when no primary start certified well
         for label, cpts in group:
             if _stopped(should_stop) or (results and time.perf_counter() > deadline):
                 return results
@@ -332,6 +333,26 @@ def _solve_degree(
             out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline, should_stop=should_stop)
             results.append(_candidate(ctx, n, label, final, out))
     return results
+
+
+def _settled(results: list[Candidate], reference_m: float | None) -> bool:
+    """A certified result exists (and, for path length, is not far above the grid path's length)."""
+    ok = [c for c in results if c.feasible]
+    if not ok:
+        return False
+    if reference_m is None:
+        return True
+    # the 8-connected grid path around inflated obstacles is a few percent longer than the
+    # best smooth path; a result well above it sits in a poor local optimum
+    return min(c.objective for c in ok) <= 1.02 * reference_m
+
+
+def _reference_length(ctx: Context) -> float | None:
+    end = ctx.goal
+    if end is None or not ctx.mission.obstacles:
+        return None
+    path = guesses.graph_path(ctx.grid.cells_xy, _inflated_free(ctx), None, ctx.start, end, reach_m=np.inf)
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
 
 
 def _candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome) -> Candidate:

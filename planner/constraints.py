@@ -24,8 +24,11 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from scipy.special import comb
 
 from planner import bernstein, geometry
+
+SPEED_FLOOR_M_S = 0.2  # lower speed bound whenever the turn rate is bounded
 
 
 @lru_cache(maxsize=64)
@@ -91,8 +94,11 @@ class Dynamics:
         values = [(vmax2 - v2) * scale]
         grads = [-dv2 * scale]
         dts = [-dv2_dt * scale]
-        if self.v_min_m_s > 0:
-            vmin2 = (self.v_min_m_s * (1 + self.margin)) ** 2
+        # With a turn-rate limit, V^2 stays above a small floor (DESIGN.md): the rational hull of
+        # omega needs positive weights, and a vehicle that stops has no heading for its camera.
+        v_floor = max(self.v_min_m_s, SPEED_FLOOR_M_S if self.omega_max_rad_s is not None else 0.0)
+        if v_floor > 0:
+            vmin2 = (v_floor * (1 + self.margin)) ** 2
             values.append((v2 - vmin2) * scale)
             grads.append(dv2 * scale)
             dts.append(dv2_dt * scale)
@@ -152,14 +158,25 @@ class Clearance:
         return np.concatenate(values) * self.SCALE, np.concatenate(grads) * self.SCALE
 
 
+@lru_cache(maxsize=64)
+def bernstein_to_power(n: int) -> np.ndarray:
+    """``(n + 1, n + 1)`` matrix M with power coefficients ``a = M @ P`` (``C(s) = sum_k a_k s^k``)."""
+    k = np.arange(n + 1)[:, None]
+    i = np.arange(n + 1)[None, :]
+    m = np.where(k >= i, (-1.0) ** (k - i) * comb(n, k) * comb(k, i), 0.0)
+    m.setflags(write=False)
+    return m
+
+
 def circle_min_distance(
     cpts: np.ndarray, circles: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact ``min_s |C(s) - c|`` per circle centre ``(k,)`` and its gradient ``(k, n + 1, 2)``.
 
     The minimiser is bracketed on ``s_grid`` and polished by Newton steps on
-    ``f(s) = |C(s) - c|^2``; by the envelope theorem the gradient is
-    ``u(s*) b_i(s*)`` with ``u`` the unit vector from the centre to the curve.
+    ``f(s) = |C(s) - c|^2`` (the curve in power form, cheap to evaluate at a
+    few points); by the envelope theorem the gradient is ``u(s*) b_i(s*)``
+    with ``u`` the unit vector from the centre to the curve.
     """
     n = cpts.shape[0] - 1
     centres = circles[:, :2]
@@ -168,25 +185,28 @@ def circle_min_distance(
     d2 = np.einsum("ksd,ksd->ks", diff, diff)
     idx = d2.argmin(axis=1)
     h = s_grid[1] - s_grid[0]
-    s = s_grid[idx]
-    d1 = bernstein.derivative(cpts)
-    d2c = bernstein.derivative(d1)
-    for _ in range(2):  # Newton on f'(s) = 2 (C - c) . C'
-        c = bernstein.evaluate(cpts, s) - centres
-        c1 = bernstein.evaluate(d1, s)
-        c2 = bernstein.evaluate(d2c, s) if n >= 2 else np.zeros_like(c1)
+    s0 = s_grid[idx]
+    a = bernstein_to_power(n) @ cpts  # (n + 1, 2)
+    powers = np.arange(n + 1)
+    a1 = (powers[1:, None] * a[1:])  # coefficients of C'
+    a2 = (powers[2:, None] * (powers[2:, None] - 1) * a[2:])  # of C''
+    s = s0
+    for _ in range(3):  # Newton on f'(s) = 2 (C - c) . C'
+        v = s[:, None] ** powers
+        c = v @ a - centres
+        c1 = v[:, :-1] @ a1
+        c2 = v[:, :-2] @ a2 if n >= 2 else np.zeros_like(c1)
         fp = np.einsum("kd,kd->k", c, c1)
         fpp = np.einsum("kd,kd->k", c1, c1) + np.einsum("kd,kd->k", c, c2)
         step = np.where(fpp > 1e-12, fp / np.where(fpp > 1e-12, fpp, 1.0), 0.0)
-        s_new = np.clip(s - step, np.maximum(s_grid[idx] - h, 0.0), np.minimum(s_grid[idx] + h, 1.0))
-        s = s_new
-    c = bernstein.evaluate(cpts, s) - centres
-    dist_new = np.linalg.norm(c, axis=1)
-    dist_grid = np.sqrt(d2[np.arange(len(idx)), idx])
-    use_grid = dist_grid < dist_new
-    s = np.where(use_grid, s_grid[idx], s)
-    c = bernstein.evaluate(cpts, s) - centres
+        s = np.clip(s - step, np.maximum(s0 - h, 0.0), np.minimum(s0 + h, 1.0))
+    c = (s[:, None] ** powers) @ a - centres
     dist = np.linalg.norm(c, axis=1)
+    dist_grid = np.sqrt(d2[np.arange(len(idx)), idx])
+    use_grid = dist_grid < dist
+    s = np.where(use_grid, s0, s)
+    dist = np.where(use_grid, dist_grid, dist)
+    c = np.where(use_grid[:, None], pts[idx] - centres, c)
     unit = c / np.maximum(dist, 1e-12)[:, None]
     b = bernstein.basis_matrix(n, s)  # (k, n + 1)
     grad = b[:, :, None] * unit[:, None, :]
