@@ -13,7 +13,7 @@ import threading
 
 from sitl_fixtures import modes
 from sitl_fixtures.autopilot import FakeAutopilot
-from sitl_fixtures.errors import SitlError
+from sitl_fixtures.errors import ConfigError, SitlError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +26,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--home-lat", type=float, default=45.0)
     parser.add_argument("--home-lon", type=float, default=7.0)
     parser.add_argument("--home-alt", type=float, default=0.0)
+    parser.add_argument("--peer", default=None, metavar="127.0.0.1:PORT",
+                        help="udpin only: send to this address before any GCS is heard")
     return parser
+
+
+def parse_peer(text: str | None) -> tuple[str, int] | None:
+    """"127.0.0.1:14551" -> ("127.0.0.1", 14551); None stays None."""
+    if text is None:
+        return None
+    host, _, port = text.rpartition(":")
+    try:
+        return host, int(port)
+    except ValueError:
+        raise ConfigError(f"--peer must look like 127.0.0.1:PORT, got {text!r}") from None
 
 
 def run(fake: FakeAutopilot, *, announce: bool = True) -> None:
@@ -55,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         fake = FakeAutopilot(
             flavor=args.flavor, listen=args.listen, time_scale=args.time_scale,
             seed=args.seed, home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
-            home_alt_m=args.home_alt,
+            home_alt_m=args.home_alt, peer=parse_peer(args.peer),
         )
         run(fake)
     except SitlError as exc:

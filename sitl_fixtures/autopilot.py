@@ -19,7 +19,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl_fixtures import modes, telemetry
 from sitl_fixtures.commands import Command, execute
 from sitl_fixtures.dynamics import Limits
-from sitl_fixtures.errors import ConfigError, NotRunningError
+from sitl_fixtures.errors import ConfigError, NotRunningError, SitlError
 from sitl_fixtures.faults import Faults, LinkGate
 from sitl_fixtures.geo import FlatEarth
 from sitl_fixtures.link_handlers import Dispatcher
@@ -61,7 +61,6 @@ class VehicleTruth:
     flavor: str = modes.PX4
     rejected_signatures: int = 0
     gcs_connections: int = 0
-    extra: dict[str, float] = field(default_factory=dict)
 
 
 class _Capture:
@@ -135,6 +134,7 @@ class FakeAutopilot:
         self._tx = self._new_mavlink(_Capture(self._queue_out))
         self._rx = self._new_mavlink(None)
         self._connections = 0
+        self._crash: BaseException | None = None
         self.rejected_signatures = 0
         self._schedule = telemetry.StreamSchedule()
         self._builders = telemetry.builders(self._vehicle, system_id=self.system_id,
@@ -163,6 +163,11 @@ class FakeAutopilot:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        self._raise_crash()
+
+    def _raise_crash(self) -> None:
+        if self._crash is not None:
+            raise SitlError(f"the fake autopilot loop crashed: {self._crash!r}") from self._crash
 
     def __enter__(self) -> FakeAutopilot:
         return self.start()
@@ -179,7 +184,8 @@ class FakeAutopilot:
 
     @property
     def state(self) -> VehicleTruth:
-        """A consistent snapshot of the simulated truth."""
+        """A consistent snapshot of the simulated truth (SitlError if the loop crashed)."""
+        self._raise_crash()
         with self._lock:
             v = self._vehicle
             return VehicleTruth(
@@ -270,6 +276,12 @@ class FakeAutopilot:
         return 0.0 if total == 0 else 100.0 * self._inbound.dropped / total
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # a fake bug: keep it for stop() / state to raise
+            self._crash = exc
+
+    def _loop(self) -> None:
         wall_last = time.monotonic()
         sim_debt_s = 0.0
         had_peer = False
@@ -298,18 +310,24 @@ class FakeAutopilot:
                 for data in self._outbound.due(now_s=now, link_ok=self._link_ok(now)):
                     transport.send(data)
 
-    def _receive(self, transport: Transport, chunks: list[bytes], now: float) -> None:
+    def _receive(self, transport: Transport,
+                 chunks: list[tuple[bytes, tuple[str, int] | None]], now: float) -> None:
         if transport.connection_count != self._connections:
             self._connections = transport.connection_count
             if self.listen.startswith("tcpin"):
                 self._rx = self._new_mavlink(None)  # a new client: a fresh byte stream
-        for chunk in chunks:
+        for chunk, sender in chunks:
+            good = False
             for msg in self._rx.parse_buffer(chunk) or []:
                 if msg.get_type() == "BAD_DATA":
                     if "signature" in str(getattr(msg, "reason", "")).lower():
                         self.rejected_signatures += 1
                     continue
+                good = True
                 self._inbound.admit(msg, now_s=now, link_ok=self._link_ok(now))
+            if good and self._link_ok(now):
+                transport.adopt_peer(sender)
+                self._connections = transport.connection_count
         for msg in self._inbound.due(now_s=now, link_ok=self._link_ok(now)):
             self._dispatch.handle(msg, now_s=now)
             self._flush_events()

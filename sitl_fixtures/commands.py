@@ -6,7 +6,9 @@ for). Supported: COMPONENT_ARM_DISARM (400; force 21196), DO_SET_MODE (176),
 NAV_TAKEOFF (22), NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20),
 SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510), REQUEST_MESSAGE (512),
 REQUEST_AUTOPILOT_CAPABILITIES (520), MISSION_START (300), DO_REPOSITION (192).
-Anything else: MAV_RESULT_UNSUPPORTED.
+Anything else: MAV_RESULT_UNSUPPORTED. A parameter that must be an integer
+but is NaN, infinite or out of range is answered MAV_RESULT_DENIED (the
+MAVLink rule for invalid parameters), never an exception in the vehicle loop.
 """
 
 from __future__ import annotations
@@ -24,6 +26,18 @@ from sitl_fixtures.telemetry import StreamSchedule
 from sitl_fixtures.vehicle import ACCEPTED, DENIED, FORCE_MAGIC, UNSUPPORTED, Vehicle
 
 Msg = mavlink.MAVLink_message
+_INT_LIMIT = 2**31
+
+
+class InvalidParam(ValueError):
+    """A command parameter that cannot be used (internal: turned into MAV_RESULT_DENIED)."""
+
+
+def param_int(value: float) -> int:
+    """`value` as an integer, or InvalidParam when it is not a finite 32-bit number."""
+    if not math.isfinite(value) or abs(value) >= _INT_LIMIT:
+        raise InvalidParam(f"expected a finite integer parameter, got {value!r}")
+    return int(round(value))
 
 
 @dataclass(frozen=True)
@@ -57,14 +71,26 @@ def execute(
     builders: dict[int, Callable[[], Msg]],
 ) -> tuple[int, list[Msg]]:
     """Run `cmd`; returns (MAV_RESULT, messages to send after the ACK)."""
+    try:
+        return _execute(vehicle, cmd, schedule=schedule, builders=builders)
+    except InvalidParam as exc:
+        vehicle.say(f"Command {cmd.command} denied: {exc}"[:50], mavlink.MAV_SEVERITY_WARNING)
+        return DENIED, []
+
+
+def _execute(
+    vehicle: Vehicle, cmd: Command, *, schedule: StreamSchedule,
+    builders: dict[int, Callable[[], Msg]],
+) -> tuple[int, list[Msg]]:
     p = cmd.params
     c = cmd.command
     if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-        return vehicle.request_arm(arm=p[0] >= 0.5, force=round(p[1]) == FORCE_MAGIC), []
+        return vehicle.request_arm(arm=p[0] >= 0.5, force=param_int(p[1]) == FORCE_MAGIC), []
     if c == mavlink.MAV_CMD_DO_SET_MODE:
-        if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not param_int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return UNSUPPORTED, []
-        return vehicle.request_mode(modes.decode_do_set_mode(vehicle.flavor, p[1], p[2])), []
+        name = modes.decode_do_set_mode(vehicle.flavor, param_int(p[1]), param_int(p[2]))
+        return vehicle.request_mode(name), []
     if c == mavlink.MAV_CMD_NAV_TAKEOFF:
         alt = p[6]
         if vehicle.is_px4 and cmd.frame in GLOBAL_RELATIVE_FRAMES:
@@ -75,20 +101,20 @@ def execute(
     if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
         return vehicle.command_mode("RTL"), []
     if c == mavlink.MAV_CMD_MISSION_START:
-        return vehicle.start_mission(first_seq=int(p[0])), []
+        return vehicle.start_mission(first_seq=param_int(p[0])), []
     if c == mavlink.MAV_CMD_DO_REPOSITION:
         return _reposition(vehicle, cmd), []
     if c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-        msg_id = int(p[0])
+        msg_id = param_int(p[0])
         if msg_id not in builders:
             return UNSUPPORTED, []
         return (ACCEPTED if schedule.set_interval(msg_id, p[1]) else DENIED), []
     if c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-        msg_id = int(p[0])
+        msg_id = param_int(p[0])
         reply = mavlink.MAVLink_message_interval_message(msg_id, schedule.interval_us(msg_id))
         return ACCEPTED, [reply]
     if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-        build = builders.get(int(p[0]))
+        build = builders.get(param_int(p[0]))
         return (UNSUPPORTED, []) if build is None else (ACCEPTED, [build()])
     if c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
         return ACCEPTED, [builders[mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION]()]
@@ -106,5 +132,5 @@ def _reposition(vehicle: Vehicle, cmd: Command) -> int:
         target[:2] = vehicle.origin.to_ned(lat, lon, 0.0)[:2]
     if math.isfinite(alt):
         target[2] = vehicle.origin.alt0_m - alt
-    change_mode = bool(int(cmd.params[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+    change_mode = bool(param_int(cmd.params[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
     return vehicle.reposition(target_ned_m=target, change_mode=change_mode)

@@ -85,11 +85,11 @@ def decode_custom_mode(flavor: str, custom_mode: int) -> str | None:
     return None
 
 
-def decode_do_set_mode(flavor: str, param2: float, param3: float) -> str | None:
+def decode_do_set_mode(flavor: str, param2: int, param3: int) -> str | None:
     """The mode name requested by MAV_CMD_DO_SET_MODE (param2 custom mode, param3 PX4 sub mode)."""
     if flavor == PX4:
-        return _decode_px4(int(param2), int(param3))
-    return decode_custom_mode(flavor, int(param2))
+        return _decode_px4(param2, param3)
+    return decode_custom_mode(flavor, param2)
 
 
 def _decode_px4(main: int, sub: int) -> str | None:

@@ -39,7 +39,8 @@ def _masked(values: tuple[float, float, float], type_mask: int, first_bit: int
     if all(ignored):
         return None
     vec = np.array(values, dtype=float)
-    vec[np.array(ignored)] = math.nan
+    # Ignored axes and non-finite values (PX4 reads NaN as "not set") drop out.
+    vec[np.array(ignored) | ~np.isfinite(vec)] = math.nan
     return vec
 
 
@@ -71,12 +72,16 @@ def from_local_ned(msg: mavlink.MAVLink_message) -> Setpoint | None:
 
 
 def from_global_int(msg: mavlink.MAVLink_message, origin: FlatEarth) -> Setpoint | None:
-    """The setpoint of a SET_POSITION_TARGET_GLOBAL_INT, or None for an unsupported frame."""
+    """The setpoint of a SET_POSITION_TARGET_GLOBAL_INT; None for an unsupported frame or a
+    latitude / longitude outside [-90, 90] / [-180, 180]."""
     frame = msg.coordinate_frame
     if frame not in GLOBAL_AMSL_FRAMES | GLOBAL_RELATIVE_FRAMES:
         return None
+    lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+    if abs(lat) > 90.0 or abs(lon) > 180.0:
+        return None
     alt_amsl = msg.alt + origin.alt0_m if frame in GLOBAL_RELATIVE_FRAMES else msg.alt
-    ned = origin.to_ned(msg.lat_int / 1e7, msg.lon_int / 1e7, alt_amsl)
+    ned = origin.to_ned(lat, lon, alt_amsl)
     yaw, rate = _yaws(msg)
     return Setpoint(
         position_ned_m=_masked((ned[0], ned[1], ned[2]), msg.type_mask, 1),

@@ -7,7 +7,10 @@ listens and serves one client at a time, accepting the next one after a
 disconnect. Port 0 picks a free port; `address` is the bound one.
 
 Both are non-blocking and driven by the fake's single loop thread through
-`poll(timeout_s)` (returns the byte chunks that arrived) and `send(data)`.
+`poll(timeout_s)` (returns the (bytes, sender) chunks that arrived; sender is
+None for TCP), `adopt_peer(sender)` and `send(data)`. The UDP server adopts a
+sender as its peer only when the caller says so (after a valid, accepted
+MAVLink message), so stray or unsigned datagrams cannot steer telemetry.
 Only loopback hosts are accepted (team rule: nothing leaves 127.0.0.1).
 """
 
@@ -35,7 +38,9 @@ class Transport(Protocol):
     @property
     def connection_count(self) -> int: ...
 
-    def poll(self, timeout_s: float) -> list[bytes]: ...
+    def poll(self, timeout_s: float) -> list[tuple[bytes, tuple[str, int] | None]]: ...
+
+    def adopt_peer(self, sender: tuple[str, int] | None) -> None: ...
 
     def send(self, data: bytes) -> None: ...
 
@@ -66,6 +71,8 @@ def open_transport(listen: str, *, peer: tuple[str, int] | None = None) -> Trans
     kind, host, port = parse_listen(listen)
     if peer is not None and peer[0] not in LOOPBACK_HOSTS:
         raise ConfigError(f"peer host must be 127.0.0.1 (loopback only), got {peer[0]!r}")
+    if peer is not None and not 0 < int(peer[1]) <= 65535:
+        raise ConfigError(f"peer port must be in 1..65535, got {peer[1]!r}")
     if kind == "udpin":
         return UdpServer(host, port, peer=peer)
     if peer is not None:
@@ -102,8 +109,8 @@ class UdpServer:
     def connection_count(self) -> int:
         return len(self._peers_seen)
 
-    def poll(self, timeout_s: float) -> list[bytes]:
-        chunks: list[bytes] = []
+    def poll(self, timeout_s: float) -> list[tuple[bytes, tuple[str, int] | None]]:
+        chunks: list[tuple[bytes, tuple[str, int] | None]] = []
         if not self._selector.select(timeout_s):
             return chunks
         while True:
@@ -114,9 +121,13 @@ class UdpServer:
             except ConnectionRefusedError:
                 # ICMP port unreachable from an earlier send: the GCS went away.
                 continue
-            self._peer = (str(sender[0]), int(sender[1]))
-            self._peers_seen.add(self._peer)
-            chunks.append(data)
+            chunks.append((data, (str(sender[0]), int(sender[1]))))
+
+    def adopt_peer(self, sender: tuple[str, int] | None) -> None:
+        """Answer `sender` from now on (the last address a valid message came from)."""
+        if sender is not None:
+            self._peer = sender
+            self._peers_seen.add(sender)
 
     def send(self, data: bytes) -> None:
         if self._peer is None:
@@ -163,14 +174,17 @@ class TcpServer:
         """How many clients have been accepted so far (a new one means a fresh parser)."""
         return self._accepted
 
-    def poll(self, timeout_s: float) -> list[bytes]:
-        chunks: list[bytes] = []
+    def poll(self, timeout_s: float) -> list[tuple[bytes, tuple[str, int] | None]]:
+        chunks: list[tuple[bytes, tuple[str, int] | None]] = []
         for key, _ in self._selector.select(timeout_s):
             if key.fileobj is self._listener:
                 self._accept()
             else:
-                chunks.extend(self._read())
+                chunks.extend((data, None) for data in self._read())
         return chunks
+
+    def adopt_peer(self, sender: tuple[str, int] | None) -> None:
+        """Nothing to do: a TCP client is the peer while it is connected."""
 
     def _accept(self) -> None:
         if self._client is not None:

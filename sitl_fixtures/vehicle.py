@@ -370,6 +370,8 @@ class Vehicle:
                 self._set_mode("HOLD", reason="Failsafe: offboard lost, switching to ",
                                severity=mavlink.MAV_SEVERITY_WARNING)
                 return
+        if not self.is_px4 and self.mode == "GUIDED" and self._velocity_guidance_stale():
+            self._enter_hold()  # ArduCopter stops when velocity targets stop (GUID_TIMEOUT)
         if self.mode == "TAKEOFF" and self.armed:
             self._px4_takeoff()
         elif self.mode == "RTL" and self.armed:
@@ -379,6 +381,13 @@ class Vehicle:
         elif self.plan.phase == "takeoff" and self.mode == "GUIDED":
             if -self.body.position_ned_m[2] >= self.plan.takeoff_alt_m - ALT_TOLERANCE_M:
                 self.plan.phase = ""
+
+    def _velocity_guidance_stale(self) -> bool:
+        sp = self.plan.setpoint
+        if sp.position_ned_m is not None or sp.velocity_ned_m_s is None:
+            return False
+        last = self.last_setpoint_time_s
+        return last is not None and self.time_s - last > self.params.get("GUID_TIMEOUT")
 
     def _px4_takeoff(self) -> None:
         p = self.plan.setpoint.position_ned_m

@@ -88,7 +88,7 @@ class Gcs:
             0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, type_mask, n, e, d, *vel, *acc, yaw, 0.0)
 
     def stream_setpoints(self, position: tuple[float, float, float], duration_s: float,
-                         rate_hz: float = 20.0) -> None:
+                         rate_hz: float = 50.0) -> None:
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self.send_setpoint(*position, type_mask=0b110111111000)

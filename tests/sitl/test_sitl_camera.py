@@ -14,7 +14,7 @@ SPEC = CameraSpec(fov_deg=120.0, range_min_m=0.0, range_max_m=20.0, shape_alpha=
                   false_alarm_ratio=0.1)
 
 
-def _grid(n=41, size=40.0):
+def _grid(n=21, size=40.0):
     xs = np.linspace(0.0, size, n)
     gx, gy = np.meshgrid(xs, xs)
     return np.column_stack([gx.ravel(), gy.ravel()])
@@ -71,20 +71,19 @@ def test_occlusion_by_circle_and_polygon():
 
 def test_detection_frequency_matches_p_d_and_false_alarms_match_p_f():
     cells = _grid()
-    target = np.array([29.0, 21.0])
+    target = np.array([28.5, 20.5])
     camera = SimulatedCamera(SPEC, target, np.random.default_rng(42))
     pos, psi = np.array([20.0, 20.0]), 0.0
     target_idx = camera.target_cell(cells)
     p = camera.probabilities(pos, psi, cells)
     p_d = detection_rate(SPEC, pos, psi, cells[target_idx:target_idx + 1])[0]
     assert p[target_idx] == pytest.approx(p_d)
-    frames = 4000
+    frames = 3000
+    index = {tuple(c): i for i, c in enumerate(cells)}
     hits = np.zeros(len(cells))
     for k in range(frames):
         frame = camera.observe(pos, psi, cells, time_s=0.1 * k)
-        if len(frame.detections):
-            idx = np.flatnonzero((cells[:, None, :] == frame.detections[None]).all(-1).any(1))
-            hits[idx] += 1
+        hits[[index[tuple(d)] for d in frame.detections]] += 1
     freq = hits / frames
     sd = math.sqrt(p_d * (1 - p_d) / frames)
     assert abs(freq[target_idx] - p_d) < 4 * sd

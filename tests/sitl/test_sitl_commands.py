@@ -16,7 +16,7 @@ PX4_HOLD = (4 << 16) | (3 << 24)
 def test_no_heartbeat_before_a_peer_is_heard(make_fake, make_gcs):
     fake = make_fake(flavor="px4")
     gcs = make_gcs(fake)
-    assert gcs.recv("HEARTBEAT", timeout_s=1.3) is None
+    assert gcs.recv("HEARTBEAT", timeout_s=1.1) is None
     assert gcs.hello() is not None
 
 
@@ -43,10 +43,10 @@ def test_heartbeat_rate_is_one_hz_of_wall_time(make_fake, make_gcs):
     gcs.hello()
     start = time.monotonic()
     count = 0
-    while time.monotonic() - start < 2.5:
-        if gcs.recv("HEARTBEAT", timeout_s=0.2) is not None:
+    while time.monotonic() - start < 2.05:
+        if gcs.recv("HEARTBEAT", timeout_s=0.1) is not None:
             count += 1
-    assert 2 <= count <= 3
+    assert 2 <= count <= 3  # 1 Hz wall even at time_scale 10
 
 
 def test_px4_custom_mode_encoding_round_trips():

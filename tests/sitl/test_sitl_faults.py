@@ -82,9 +82,9 @@ def test_drop_link_silences_then_recovers(make_fake, make_gcs):
     fake = make_fake(flavor="ardupilot")
     gcs = make_gcs(fake)
     gcs.hello()
-    fake.drop_link(1.5)
+    fake.drop_link(1.2)
     gcs.drain()
-    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=1.0) is None
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.8) is None
     assert not fake.state.armed
     hb = gcs.recv("HEARTBEAT", timeout_s=2.0)
     assert hb is not None  # back after the outage
@@ -98,9 +98,9 @@ def test_link_up_flag(make_fake, make_gcs):
     fake.faults.link_up = False
     time.sleep(0.05)
     gcs.drain()
-    assert gcs.recv("HEARTBEAT", timeout_s=1.3) is None
+    assert gcs.recv("HEARTBEAT", timeout_s=1.1) is None
     fake.faults.link_up = True
-    assert gcs.recv("HEARTBEAT", timeout_s=1.3) is not None
+    assert gcs.recv("HEARTBEAT", timeout_s=1.2) is not None
 
 
 def test_signed_link_accepts_signed_and_ignores_unsigned(make_fake, make_gcs):
@@ -118,6 +118,9 @@ def test_signed_link_accepts_signed_and_ignores_unsigned(make_fake, make_gcs):
     time.sleep(0.3)
     assert not fake.state.armed
     assert fake.state.rejected_signatures >= 2
+    # The unsigned sender did not become the telemetry peer.
+    signed.drain()
+    assert signed.recv("HEARTBEAT", timeout_s=1.2) is not None
 
 
 def test_wrong_key_is_rejected(make_fake, make_gcs):

@@ -17,7 +17,7 @@ def _offboard_airborne(fake, gcs, alt_m=5.0):
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline and -fake.state.position_ned_m[2] < alt_m - 0.2:
         gcs.send_setpoint(0.0, 0.0, -alt_m, type_mask=POSITION_ONLY)
-        time.sleep(0.05)
+        time.sleep(0.02)
     assert -fake.state.position_ned_m[2] >= alt_m - 0.2
 
 
@@ -56,14 +56,14 @@ def test_px4_offboard_takeoff_and_loss_of_stream_falls_back_to_hold(make_fake, m
 
 
 def test_px4_tracks_a_moving_setpoint_with_feed_forward(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=2.0)
+    fake = make_fake(flavor="px4", time_scale=4.0)
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs)
-    # A 20 m circle at 0.25 rad/s (5 m/s) in simulated time, sent at 20 Hz wall.
+    # A 20 m circle at 0.25 rad/s (5 m/s) in simulated time, sent at ~50 Hz wall.
     radius, omega, alt = 20.0, 0.25, 5.0
     errors = []
     t_start = fake.state.time_s
-    end = time.monotonic() + 6.0
+    end = time.monotonic() + 2.5
     while time.monotonic() < end:
         t = fake.state.time_s - t_start
         pos = (radius * math.cos(omega * t) - radius, radius * math.sin(omega * t), -alt)
@@ -72,12 +72,12 @@ def test_px4_tracks_a_moving_setpoint_with_feed_forward(make_fake, make_gcs):
         gcs.send_setpoint(*pos, vel=vel, acc=acc, yaw=math.atan2(vel[1], vel[0]))
         if t > 4.0:  # after the entry transient
             errors.append(float(np.linalg.norm(fake.state.position_ned_m - np.array(pos))))
-        time.sleep(0.05)
+        time.sleep(0.02)
     assert fake.state.mode == "OFFBOARD"
     assert len(errors) > 20
     # Stated bound: with position, velocity and acceleration feed-forward the
-    # error stays below 1.5 m (the setpoint itself is up to 0.05 s * 5 m/s stale).
-    assert max(errors) < 1.5
+    # error stays below 1.0 m (each setpoint is ~0.08 s sim * 5 m/s stale when replaced).
+    assert max(errors) < 1.0
     speed = float(np.linalg.norm(fake.state.velocity_ned_m_s[:2]))
     assert abs(speed - radius * omega) < 1.0
 
@@ -87,11 +87,11 @@ def test_speed_and_acceleration_limits_are_respected(make_fake, make_gcs):
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs, alt_m=3.0)
     speeds = []
-    end = time.monotonic() + 3.0
+    end = time.monotonic() + 1.5
     while time.monotonic() < end:
         gcs.send_setpoint(500.0, 0.0, -3.0, type_mask=POSITION_ONLY)
         speeds.append(float(np.linalg.norm(fake.state.velocity_ned_m_s[:2])))
-        time.sleep(0.05)
+        time.sleep(0.02)
     assert max(speeds) <= 8.0 + 1e-9
     assert max(speeds) > 7.9  # it did reach the cap (3 m/s^2 -> 8 m/s in 2.7 s sim)
 
@@ -103,12 +103,12 @@ def test_global_int_setpoint_is_flown_in_the_flat_earth_frame(make_fake, make_gc
     # 10 m north, 20 m east, 8 m above home (relative-alt frame).
     lat = 45.0 + math.degrees(10.0 / 6367381.8)
     lon = 7.0 + math.degrees(20.0 / (6388838.3 * math.cos(math.radians(45.0))))
-    end = time.monotonic() + 3.0
+    end = time.monotonic() + 1.5
     while time.monotonic() < end:
         gcs.mav.set_position_target_global_int_send(
             0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY,
             round(lat * 1e7), round(lon * 1e7), 8.0, 0, 0, 0, 0, 0, 0, 0, 0)
-        time.sleep(0.05)
+        time.sleep(0.02)
     np.testing.assert_allclose(fake.state.position_ned_m, [10.0, 20.0, -8.0], atol=0.3)
     gcs.drain()
     pos = gcs.recv("GLOBAL_POSITION_INT")
@@ -120,7 +120,7 @@ def test_unsupported_frame_setpoints_are_ignored(make_fake, make_gcs):
     fake = make_fake(flavor="px4")
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs, alt_m=3.0)
-    end = time.monotonic() + 1.0
+    end = time.monotonic() + 0.6
     while time.monotonic() < end:
         gcs.send_setpoint(0, 0, -3, type_mask=POSITION_ONLY)
         gcs.mav.set_position_target_local_ned_send(

@@ -1,0 +1,113 @@
+"""Hostile or odd input on the wire never kills the fake; the process entry point works."""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+from conftest import POSITION_ONLY, mavlink
+
+from sitl_fixtures import FakeAutopilot
+
+
+def test_garbage_bytes_and_non_finite_params_are_survived(make_fake, make_gcs):
+    fake = make_fake(flavor="px4", seed=1)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    rng = np.random.default_rng(0)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(50):
+            raw.sendto(rng.integers(0, 256, size=int(rng.integers(1, 300)), dtype=np.uint8).tobytes(),
+                       fake.address)
+    finally:
+        raw.close()
+    # Stray datagrams do not steer telemetry away from the GCS.
+    gcs.drain()
+    assert gcs.recv("HEARTBEAT", timeout_s=1.2) is not None
+    nan, inf = math.nan, math.inf
+    for command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                    mavlink.MAV_CMD_MISSION_START):
+        assert gcs.command(command, nan, inf, -inf, nan, nan, nan, nan) == mavlink.MAV_RESULT_DENIED
+    # Non-finite setpoint fields are "not set"; absurd latitudes are ignored.
+    gcs.send_setpoint(inf, nan, -inf, type_mask=POSITION_ONLY)
+    gcs.mav.set_position_target_global_int_send(
+        0, 1, 1, mavlink.MAV_FRAME_GLOBAL_INT, POSITION_ONLY, 2_000_000_000, 0, 10.0,
+        0, 0, 0, 0, 0, 0, 0, 0)
+    gcs.mav.param_set_send(1, 1, b"MPC_XY_CRUISE", nan, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("PARAM_VALUE").param_value == 5.0
+    # Still alive and answering.
+    assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 242) == mavlink.MAV_RESULT_ACCEPTED
+    assert np.all(np.isfinite(fake.state.position_ned_m))
+
+
+def test_ardupilot_stops_when_velocity_targets_stop(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    gcs.set_mode("ardupilot", "GUIDED")
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0)
+    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 2.7, 4.0)
+    velocity_only = 0b110111000111
+    gcs.send_setpoint(0, 0, 0, vel=(3.0, 0.0, 0.0), type_mask=velocity_only)
+    assert fake.wait_for(lambda s: s.velocity_ned_m_s[0] > 2.9, 2.0)
+    # GUID_TIMEOUT is 3 s of simulated time: then the vehicle brakes and holds.
+    assert fake.wait_for(lambda s: abs(s.velocity_ned_m_s[0]) < 0.05
+                         and s.time_s - s.last_setpoint_time_s > 3.0, 3.0)
+    assert fake.state.mode == "GUIDED"
+
+
+def test_fixed_peer_gets_heartbeats_before_it_speaks(make_fake):
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(2.0)
+    try:
+        make_fake(flavor="ardupilot", peer=listener.getsockname())
+        data, _ = listener.recvfrom(65535)
+        parser = mavlink.MAVLink(None)
+        msgs = parser.parse_buffer(data)
+        assert msgs and msgs[0].get_type() in ("HEARTBEAT", "HOME_POSITION", "LOCAL_POSITION_NED",
+                                               "GLOBAL_POSITION_INT", "ATTITUDE", "SYS_STATUS",
+                                               "EXTENDED_SYS_STATE", "MISSION_CURRENT")
+    finally:
+        listener.close()
+
+
+def test_process_entry_prints_ready_and_stops_on_sigterm():
+    probe = FakeAutopilot(listen="udpin:127.0.0.1:0").start()
+    port = probe.address[1]  # a free port (released below)
+    probe.stop()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl_fixtures", "--flavor", "ardupilot",
+         "--listen", f"tcpin:127.0.0.1:{port}", "--time-scale", "5", "--seed", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("fake ardupilot autopilot listening on tcpin:127.0.0.1:")
+        assert line.split()[-3].endswith(f":{port}")
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_process_entry_rejects_bad_arguments():
+    result = subprocess.run([sys.executable, "-m", "sitl_fixtures", "--listen", "udpin:8.8.8.8:1"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    assert "loopback" in result.stderr
+    assert "Traceback" not in result.stderr
+    start = time.monotonic()
+    result = subprocess.run([sys.executable, "-m", "sitl_fixtures", "--peer", "127.0.0.1:x"],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2 and "--peer" in result.stderr
+    assert time.monotonic() - start < 30
