@@ -319,10 +319,13 @@ class FakeAutopilot:
         for chunk, sender in chunks:
             good = False
             for msg in self._rx.parse_buffer(chunk) or []:
-                if msg.get_type() == "BAD_DATA":
+                kind = msg.get_type()
+                if kind == "BAD_DATA":
                     if "signature" in str(getattr(msg, "reason", "")).lower():
                         self.rejected_signatures += 1
                     continue
+                if kind.startswith("UNKNOWN_"):
+                    continue  # pymavlink skips the CRC check of unknown ids: no evidence of a GCS
                 good = True
                 self._inbound.admit(msg, now_s=now, link_ok=self._link_ok(now))
             if good and self._link_ok(now):
