@@ -59,7 +59,7 @@ class JobRunner:
             self._queue, self._stop = ctx.Queue(), ctx.Event()
             self._executor = ProcessPoolExecutor(
                 max_workers=self._workers, mp_context=ctx,
-                initializer=planning.init_worker, initargs=(self._queue, self._stop),
+                initializer=planning.init_worker, initargs=(self._queue, self._stop, True),
             )
         else:
             self._queue, self._stop = queue.Queue(), threading.Event()

@@ -12,6 +12,9 @@ thread pool) as ``(job_id, fraction, message)`` tuples.
 from __future__ import annotations
 
 import math
+import os
+import threading
+import time
 from typing import Any, Protocol
 
 
@@ -27,11 +30,24 @@ _progress_queue: _Queue | None = None
 _stop_event: _Event | None = None
 
 
-def init_worker(progress_queue: _Queue, stop_event: _Event) -> None:
-    """Executor initializer: remember where progress goes and which flag stops planning."""
+def init_worker(progress_queue: _Queue, stop_event: _Event, watch_parent: bool = False) -> None:
+    """Executor initializer: remember where progress goes and which flag stops planning.
+
+    ``watch_parent`` (process pool): exit as soon as the service process is gone, so a
+    crashed (SIGKILLed) service does not leave a planner computing for nobody.
+    """
     global _progress_queue, _stop_event
     _progress_queue = progress_queue
     _stop_event = stop_event
+    if watch_parent:
+        parent = os.getppid()
+        threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watch", daemon=True).start()
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os._exit(1)  # orphaned: the service died; nothing here to clean up
 
 
 def _report(job_id: int, fraction: float, message: str) -> None:

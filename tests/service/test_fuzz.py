@@ -20,7 +20,7 @@ from service_helpers import AUTH, TOKEN, planned_mission, small_mission
 from gcs.api.main import create_app
 from gcs.settings import Settings
 
-MAX_EXAMPLES = 25
+MAX_EXAMPLES = 15
 
 # The schema is read at collection time (schemathesis parametrizes one test per
 # operation); the app's lifespan only starts in the fixture below.

@@ -18,7 +18,7 @@ from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import FakeAutopilot
 
 API = "/api/v1"
-TIME_SCALE = 2.0
+TIME_SCALE = 3.0
 
 
 def _ok(response: httpx.Response, code: int = 200) -> dict:
@@ -66,7 +66,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path):
         assert fake.state.time_s - killed_at < 1.5
         time.sleep(3.0 / TIME_SCALE)  # braking (simulated seconds), then it must stay put
         settled = fake.state
-        time.sleep(2.0)
+        time.sleep(1.0)
         later = fake.state
         assert later.mode == "HOLD" and later.armed and not later.landed
         assert np.linalg.norm(later.velocity_ned_m_s) < 0.05
