@@ -85,9 +85,12 @@ class MapStore:
                 report = updated.assimilate(scan)
             except EstimatorError as exc:
                 raise InvalidInput(f"scan rejected, map unchanged: {exc}") from None
+            peak = updated.peak()
             with self._sessions.begin() as session:
                 row = Scan(mission_id=mission_id, time_s=time_s, position_m=list(position_m),
-                           heading_deg=heading_deg, detections_m=[list(d) for d in detections_m])
+                           heading_deg=heading_deg, detections_m=[list(d) for d in detections_m],
+                           peak={"position_m": list(peak.position_m), "cell": peak.cell_index,
+                                 "probability": peak.probability})
                 session.add(row)
                 session.flush()
                 session.add(MapSnapshot(mission_id=mission_id, scan_id=row.id, time_s=time_s,
@@ -96,7 +99,7 @@ class MapStore:
             live.pmap = updated
             live.scans += 1
             live.last_scan_time_s = time_s
-            return Ingested(scan_id=scan_id, peak=updated.peak(), cells_in_view=report.cells_in_view,
+            return Ingested(scan_id=scan_id, peak=peak, cells_in_view=report.cells_in_view,
                             detections_used=report.detections_used)
 
     def _load(self, mission_id: int) -> LiveMap:

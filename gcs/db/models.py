@@ -109,6 +109,7 @@ class Scan(Base):
     position_m: Mapped[list[Any]] = mapped_column(JSON)
     heading_deg: Mapped[float] = mapped_column(Float)
     detections_m: Mapped[list[Any]] = mapped_column(JSON)
+    peak: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 

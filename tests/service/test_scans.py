@@ -27,9 +27,11 @@ def test_scans_match_the_estimator_applied_directly(client):
 
     scans = [_scan(1.0, det=[(160, 170)]), _scan(2.0, pos=(155, 165)), _scan(3.0, det=[(160, 170), (170, 170)])]
     reference = new_map(parse_mission(mission))
+    peaks = []
     for body in scans:
         response = client.post(f"{API}/missions/{mid}/scans", json=body)
         assert response.status_code == 201, response.text
+        peaks.append(response.json()["peak"])
         v = body["vehicle"]
         reference.assimilate(Scan(time_s=body["time_s"], vehicle_xy_m=np.array(v["position_m"]),
                                   psi_rad=np.radians(90.0 - v["heading_deg"]),
@@ -43,6 +45,7 @@ def test_scans_match_the_estimator_applied_directly(client):
     assert got["peak"]["position_m"] == [160.0, 170.0]  # detected twice, in view every time
     listed = client.get(f"{API}/missions/{mid}/scans").json()
     assert [s["time_s"] for s in listed] == [1.0, 2.0, 3.0] and listed[2]["detections"] == 2
+    assert [s["peak"] for s in listed] == peaks  # the peak right after each scan
 
 
 def test_bad_scans_are_rejected_and_change_nothing(client):

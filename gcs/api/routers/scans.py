@@ -57,24 +57,25 @@ def ingest_scan(mission_id: MissionId, body: ScanIn, maps: MapsDep, fleet: Fleet
 
 
 @router.get("/scans", response_model=list[ScanOut], responses=_ERRORS)
-def list_scans(mission_id: MissionId, session: SessionDep, maps: MapsDep) -> list[ScanOut]:
-    """The mission's scans in order (``peak`` is the map's current peak)."""
+def list_scans(mission_id: MissionId, session: SessionDep) -> list[ScanOut]:
+    """The mission's scans in order, each with the map's peak right after it."""
     mission_or_404(session, mission_id)
-    peak = _peak(maps.get(mission_id).pmap.peak())
     rows = session.scalars(select(Scan).where(Scan.mission_id == mission_id).order_by(Scan.id)).all()
     return [ScanOut(id=r.id, mission_id=mission_id, time_s=r.time_s, position_m=tuple(r.position_m),
-                    heading_deg=r.heading_deg, detections=len(r.detections_m), peak=peak) for r in rows]
+                    heading_deg=r.heading_deg, detections=len(r.detections_m), peak=Peak(**r.peak))
+            for r in rows]
 
 
 @router.get("/map", response_model=MapOut, responses=_ERRORS)
 def read_map(mission_id: MissionId, maps: MapsDep) -> MapOut:
     """The current map: grid, row-major values (y rows from y_min) and peak."""
     live = maps.get(mission_id)
-    g = live.pmap.grid
+    pmap, time_s, scans = live.pmap, live.last_scan_time_s, live.scans  # one consistent version
+    g = pmap.grid
     return MapOut(
-        mission_id=mission_id, time_s=live.last_scan_time_s, scans=live.scans,
+        mission_id=mission_id, time_s=time_s, scans=scans,
         grid=GridOut(x_min_m=g.x_min_m, x_max_m=g.x_max_m, y_min_m=g.y_min_m, y_max_m=g.y_max_m, n=g.n),
-        values=live.pmap.flat.tolist(), peak=_peak(live.pmap.peak()),
+        values=pmap.flat.tolist(), peak=_peak(pmap.peak()),
     )
 
 
@@ -82,15 +83,16 @@ def read_map(mission_id: MissionId, maps: MapsDep) -> MapOut:
             responses={200: {"content": {"image/png": {}}}, **_ERRORS})
 def map_picture(mission_id: MissionId, session: SessionDep, maps: MapsDep) -> Response:
     live = maps.get(mission_id)
-    g = live.pmap.grid
+    pmap, scans = live.pmap, live.scans
+    g = pmap.grid
     rows = session.scalars(select(Scan.position_m).where(Scan.mission_id == mission_id)
                            .order_by(Scan.id)).all()
     path = np.asarray(rows, dtype=float).reshape(-1, 2)
-    peak = live.pmap.peak()
+    peak = pmap.peak()
     png = pictures.map_png(
-        live.pmap.values, extent_m=(g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m),
+        pmap.values, extent_m=(g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m),
         peak_m=peak.position_m, path_m=path, circles=live.mission.circles(),
         polygons=live.mission.polygons(),
-        title=f"{live.mission.name}: {live.scans} scans, peak p = {peak.probability:.3f}",
+        title=f"{live.mission.name}: {scans} scans, peak p = {peak.probability:.3f}",
     )
     return Response(png, media_type="image/png")
