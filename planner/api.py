@@ -23,6 +23,7 @@ Progress = Callable[[float, str], None]
 
 AUTO_DEGREES = (4, 6, 8, 10, 12)
 FALLBACK_HULL_DEGREE = 40
+PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
 
 
 @dataclass(frozen=True)
@@ -174,7 +175,9 @@ def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
         clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
     kind = m.planner.objective
     if kind == "detection":
-        cells, weights = ctx.weighted_cells()
+        cells, weights = ctx.weighted_cells(prune=PRUNE if stage != "report" else 0.0)
+        if stage == "odo":  # the wide virtual footprint is smooth: coarse cells carry the same pull
+            cells, weights = _coarsen(cells, weights, block_m=0.1 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2]))
         radius = None
         if stage == "odo":
             radius = 0.5 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
@@ -198,6 +201,19 @@ def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
         bounds=layout.bounds(area, tf_range=tf_range),
         objective_scale=_objective_scale(ctx),
     )
+
+
+def _coarsen(cells: np.ndarray, weights: np.ndarray, *, block_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Merge cells into square blocks: mass-weighted centroids ``(b, 2)`` and summed masses ``(b,)``."""
+    if len(cells) == 0:
+        return cells, weights
+    keys = np.floor((cells - cells.min(axis=0)) / block_m).astype(np.int64)
+    _, block = np.unique(keys, axis=0, return_inverse=True)
+    block = block.ravel()
+    mass = np.bincount(block, weights=weights)
+    cx = np.bincount(block, weights=weights * cells[:, 0]) / mass
+    cy = np.bincount(block, weights=weights * cells[:, 1]) / mass
+    return np.stack([cx, cy], axis=1), mass
 
 
 def _objective_scale(ctx: Context) -> float:
@@ -363,6 +379,8 @@ def _candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome)
         area=ctx.area,
     )
     objective = float(program.objective.value(cpts, tf))
+    if m.planner.objective == "detection":  # report J on every cell, not the pruned set
+        objective = float(_program(ctx, n, program.layout, stage="report").objective.value(cpts, tf))
     cost = objective + program.duration_weight * tf * program.layout.free_duration
     return Candidate(n, label, cpts, tf, objective, cost, bounds, violations(m, bounds), out)
 

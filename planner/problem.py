@@ -41,12 +41,17 @@ class Context:
         g = self.mission.goal
         return None if g is None else np.asarray(g.position_m, dtype=float)
 
-    def weighted_cells(self) -> tuple[np.ndarray, np.ndarray]:
-        """Cells with prior mass ``(c, 2)`` and their masses ``(c,)``."""
+    def weighted_cells(self, *, prune: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Cells with prior mass ``(c, 2)`` and their masses ``(c,)``.
+
+        ``prune`` drops the cells lighter than ``prune * max``: the solver's
+        objective then differs from J by at most their total mass (the
+        planner reports J on every cell).
+        """
         if self.prior is None:
             return np.zeros((0, 2)), np.zeros(0)
         flat = self.prior.ravel()
-        keep = flat > 0
+        keep = flat > max(prune * float(flat.max()), 0.0)
         return self.grid.cells_xy[keep], flat[keep]
 
 
