@@ -302,7 +302,8 @@ class FakeAutopilot:
                 sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, SIM_DT_S * MAX_STEPS_PER_LOOP)
                 self._mission.tick(now_s=now)
                 if transport.has_peer:
-                    if not had_peer:
+                    if not had_peer:  # a (new) GCS: start every stream now, HOME first
+                        self._schedule.restart()
                         self._send(telemetry.home_position(self._vehicle))
                     for msg_id in self._schedule.due(now):
                         self._send(self._builders[msg_id]())

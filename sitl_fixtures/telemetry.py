@@ -197,6 +197,10 @@ class StreamSchedule:
         self._next_s.pop(msg_id, None)
         return True
 
+    def restart(self) -> None:
+        """Make every stream due now (a new peer gets HEARTBEAT at once)."""
+        self._next_s.clear()
+
     def interval_us(self, msg_id: int) -> int:
         """The current interval in microseconds (-1: off; 0: not a stream)."""
         if msg_id not in self.intervals_s:

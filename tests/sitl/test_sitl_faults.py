@@ -82,9 +82,9 @@ def test_drop_link_silences_then_recovers(make_fake, make_gcs):
     fake = make_fake(flavor="ardupilot")
     gcs = make_gcs(fake)
     gcs.hello()
-    fake.drop_link(1.2)
+    fake.drop_link(0.7)
     gcs.drain()
-    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.8) is None
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.5) is None
     assert not fake.state.armed
     hb = gcs.recv("HEARTBEAT", timeout_s=2.0)
     assert hb is not None  # back after the outage

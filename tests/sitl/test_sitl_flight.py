@@ -63,7 +63,7 @@ def test_px4_tracks_a_moving_setpoint_with_feed_forward(make_fake, make_gcs):
     radius, omega, alt = 20.0, 0.25, 5.0
     errors = []
     t_start = fake.state.time_s
-    end = time.monotonic() + 2.5
+    end = time.monotonic() + 2.0
     while time.monotonic() < end:
         t = fake.state.time_s - t_start
         pos = (radius * math.cos(omega * t) - radius, radius * math.sin(omega * t), -alt)
@@ -83,11 +83,11 @@ def test_px4_tracks_a_moving_setpoint_with_feed_forward(make_fake, make_gcs):
 
 
 def test_speed_and_acceleration_limits_are_respected(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=5.0, max_speed_m_s=8.0, max_accel_m_s2=3.0)
+    fake = make_fake(flavor="px4", time_scale=10.0, max_speed_m_s=8.0, max_accel_m_s2=3.0)
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs, alt_m=3.0)
     speeds = []
-    end = time.monotonic() + 1.5
+    end = time.monotonic() + 0.8
     while time.monotonic() < end:
         gcs.send_setpoint(500.0, 0.0, -3.0, type_mask=POSITION_ONLY)
         speeds.append(float(np.linalg.norm(fake.state.velocity_ned_m_s[:2])))
@@ -97,13 +97,13 @@ def test_speed_and_acceleration_limits_are_respected(make_fake, make_gcs):
 
 
 def test_global_int_setpoint_is_flown_in_the_flat_earth_frame(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=5.0, home_alt_m=100.0)
+    fake = make_fake(flavor="px4", time_scale=10.0, home_alt_m=100.0)
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs)
     # 10 m north, 20 m east, 8 m above home (relative-alt frame).
     lat = 45.0 + math.degrees(10.0 / 6367381.8)
     lon = 7.0 + math.degrees(20.0 / (6388838.3 * math.cos(math.radians(45.0))))
-    end = time.monotonic() + 1.5
+    end = time.monotonic() + 0.8
     while time.monotonic() < end:
         gcs.mav.set_position_target_global_int_send(
             0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY,
@@ -117,7 +117,7 @@ def test_global_int_setpoint_is_flown_in_the_flat_earth_frame(make_fake, make_gc
 
 
 def test_unsupported_frame_setpoints_are_ignored(make_fake, make_gcs):
-    fake = make_fake(flavor="px4")
+    fake = make_fake(flavor="px4", time_scale=10.0)
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs, alt_m=3.0)
     end = time.monotonic() + 0.6
@@ -130,7 +130,7 @@ def test_unsupported_frame_setpoints_are_ignored(make_fake, make_gcs):
 
 
 def test_px4_takeoff_command_then_land_disarms(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=10.0)
+    fake = make_fake(flavor="px4", time_scale=20.0)
     gcs = make_gcs(fake)
     gcs.hello()
     nan = float("nan")
@@ -149,7 +149,7 @@ def test_px4_takeoff_command_then_land_disarms(make_fake, make_gcs):
 
 
 def test_ardupilot_guided_takeoff_rules(make_fake, make_gcs):
-    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    fake = make_fake(flavor="ardupilot", time_scale=20.0)
     gcs = make_gcs(fake)
     gcs.hello()
     takeoff = mavlink.MAV_CMD_NAV_TAKEOFF
@@ -201,7 +201,7 @@ def test_leave_offboard_fault(make_fake, make_gcs):
 
 
 def test_ardupilot_leave_guided_fault(make_fake, make_gcs):
-    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    fake = make_fake(flavor="ardupilot", time_scale=20.0)
     gcs = make_gcs(fake)
     gcs.hello()
     gcs.set_mode("ardupilot", "GUIDED")
@@ -214,7 +214,7 @@ def test_ardupilot_leave_guided_fault(make_fake, make_gcs):
 
 
 def test_rtl_climbs_returns_and_lands(make_fake, make_gcs):
-    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    fake = make_fake(flavor="ardupilot", time_scale=20.0)
     gcs = make_gcs(fake)
     gcs.hello()
     gcs.mav.param_set_send(1, 1, b"RTL_ALT", 800.0, mavlink.MAV_PARAM_TYPE_REAL32)

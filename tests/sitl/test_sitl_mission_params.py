@@ -135,7 +135,7 @@ def test_lost_final_ack_is_resent_and_clear_all(make_fake, make_gcs):
 
 
 def test_px4_flies_the_mission_in_auto(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=10.0)
+    fake = make_fake(flavor="px4", time_scale=20.0)
     gcs = make_gcs(fake)
     gcs.hello()
     assert upload(gcs, _local_mission()) == mavlink.MAV_MISSION_ACCEPTED
@@ -163,7 +163,7 @@ def test_px4_refuses_auto_without_a_mission(make_fake, make_gcs):
 
 
 def test_ardupilot_mission_starts_after_home_slot_and_needs_takeoff(make_fake, make_gcs):
-    fake = make_fake(flavor="ardupilot", time_scale=10.0)
+    fake = make_fake(flavor="ardupilot", time_scale=20.0)
     gcs = make_gcs(fake)
     gcs.hello()
     home = _item(0, mavlink.MAV_CMD_NAV_WAYPOINT, 450000000, 70000000, 0,
