@@ -23,6 +23,7 @@ Progress = Callable[[float, str], None]
 
 AUTO_DEGREES = (4, 6, 8, 10, 12)
 FALLBACK_HULL_DEGREE = 40
+GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
 PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
 
 
@@ -183,9 +184,15 @@ def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
             radius = 0.5 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
         elif stage == "odo-near":
             radius = 2.0 * m.sensor.range_max_m
+        grid = None
+        if radius is None and len(weights) > GRID_PATH_CELLS:
+            # many weighted cells: search pose/cell pairs on the whole grid by window instead
+            grid, cells = ctx.grid, ctx.grid.cells_xy
+            flat = ctx.prior.ravel()
+            weights = np.where(flat > (PRUNE * float(flat.max()) if stage != "report" else 0.0), flat, 0.0)
         objective = DetectionObjective(
             degree=n, time_samples=m.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
-            cells_xy=cells, weights=weights, start_psi_rad=m.start_psi_rad, virtual_radius_m=radius,
+            cells_xy=cells, weights=weights, start_psi_rad=m.start_psi_rad, virtual_radius_m=radius, grid=grid,
         )
     elif kind == "length":
         objective = LengthObjective(degree=n)

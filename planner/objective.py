@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from estimator.grid import Grid
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
 from planner import bernstein
@@ -43,6 +44,7 @@ class DetectionObjective:
     weights: np.ndarray
     start_psi_rad: float | None = None
     virtual_radius_m: float | None = None  # ODO: heading-free footprint of this radius instead of the camera
+    grid: Grid | None = None  # when cells_xy are all of grid's nodes: use the windowed pair search
     basis: np.ndarray = field(init=False, repr=False)
     dbasis: np.ndarray = field(init=False, repr=False)
 
@@ -71,7 +73,10 @@ class DetectionObjective:
             r, rx, ry = r * gain, rx * gain, ry * gain
             rpsi = look * (-rx * ahead[i, 1] + ry * ahead[i, 0])
         else:
-            i, j, r, rx, ry, rpsi = self.sensor.rate_entries(u, psi, self.cells_xy, with_grad=True)
+            if self.grid is not None:
+                i, j, r, rx, ry, rpsi = self.sensor.rate_entries_on_grid(self.grid, u, psi, with_grad=True)
+            else:
+                i, j, r, rx, ry, rpsi = self.sensor.rate_entries(u, psi, self.cells_xy, with_grad=True)
             if not self.obstacles.empty and i.size:
                 seen = ~self.obstacles.blocks_pairs(u[i], self.cells_xy[j])
                 r, rx, ry, rpsi = r * seen, rx * seen, ry * seen, rpsi * seen
@@ -85,7 +90,10 @@ class DetectionObjective:
 
     def value_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray, duration_s: float) -> float:
         """J for any sampled path: poses ``(K, 2)`` and headings ``(K,)`` at the K time samples."""
-        i, j, r = self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
+        if self.grid is not None:
+            i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi)
+        else:
+            i, j, r = self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
         if not self.obstacles.empty and i.size:
             r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
         dt = duration_s / (len(poses_xy) - 1)
