@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install demo test lint bench
+.PHONY: install demo test lint
 
 $(BIN)/gcs: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -23,6 +23,3 @@ lint: install
 test: install
 	$(BIN)/ruff check .
 	$(BIN)/pytest
-
-bench: install
-	$(BIN)/python -m benchmarks
