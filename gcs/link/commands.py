@@ -21,6 +21,8 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_ID_HEARTBEAT = 0
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
 
@@ -82,7 +84,7 @@ def send_command_long(
                 if ack.result == MAV_RESULT_IN_PROGRESS:
                     deadline = time.monotonic() + in_progress_timeout_s
                     continue
-                raise CommandDenied(command, ack.result, name=name)
+                raise CommandDenied(command, ack.result, name=name, attempt=attempt)
     raise CommandTimeout(command, attempts=retries, timeout_s=timeout_s, name=name)
 
 
@@ -127,10 +129,25 @@ def set_mode(
     except (CommandDenied, CommandTimeout) as exc:
         raise ModeChangeRejected(mode, str(exc)) from exc
     wanted = mode.upper()
+    if link.state.mode != wanted:
+        request_heartbeat(link)
     if link.telemetry.wait_for(lambda s: s.mode == wanted, timeout_s=confirm_timeout_s) is None:
         raise ModeChangeRejected(
             mode, f"acknowledged, but the heartbeat still shows {link.state.mode} after {confirm_timeout_s:.1f} s"
         )
+
+
+def request_heartbeat(link: VehicleLink) -> None:
+    """Ask for one HEARTBEAT now (MAV_CMD_REQUEST_MESSAGE), without waiting for the ack.
+
+    Heartbeats come at 1 Hz; after a mode change this shows the new mode about
+    0.5 s sooner on average. A vehicle that does not support it answers
+    UNSUPPORTED, which nobody waits for, and the next periodic heartbeat serves.
+    """
+    link.send(link.mav.command_long_encode(
+        link.target_system, link.target_component, MAV_CMD_REQUEST_MESSAGE, 0,
+        MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0,
+    ))
 
 
 def takeoff(link: VehicleLink, *, altitude_m: float, timeout_s: float = 1.0, retries: int = 3) -> Any:

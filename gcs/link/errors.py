@@ -30,12 +30,15 @@ class ConnectionLost(LinkError):
 class CommandDenied(LinkError):
     """The vehicle answered a COMMAND_LONG with a negative result.
 
-    ``command`` is the MAV_CMD number, ``result`` the MAV_RESULT number.
+    ``command`` is the MAV_CMD number, ``result`` the MAV_RESULT number, ``attempt``
+    which send was answered (a refused retry of a non-idempotent command such as a
+    takeoff often means the first one was executed and only its ack was lost).
     """
 
-    def __init__(self, command: int, result: int, *, name: str | None = None) -> None:
+    def __init__(self, command: int, result: int, *, name: str | None = None, attempt: int = 0) -> None:
         self.command = command
         self.result = result
+        self.attempt = attempt  # 0: the first send; > 0: a retry (the first may have been executed)
         label = name or f"command {command}"
         super().__init__(f"{label} denied by the vehicle: {mav_result_name(result)} ({result})")
 

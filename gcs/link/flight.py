@@ -272,7 +272,16 @@ class Flight:
             self._expect({flavor.offboard_mode})
             commands.arm(self.link, retries=self.command_retries)
             self._event("armed", f"in {flavor.offboard_mode}")
-            commands.takeoff(self.link, altitude_m=self.altitude_m, retries=self.command_retries)
+            try:
+                commands.takeoff(self.link, altitude_m=self.altitude_m, retries=self.command_retries)
+            except CommandDenied as exc:
+                # a refused *retry*: the first takeoff was likely executed and its ack lost
+                # ("already flying"); believe it only if the vehicle is seen climbing
+                if exc.attempt == 0 or self.link.telemetry.wait_for(
+                    lambda s: s.altitude_m is not None and s.altitude_m > 0.5, timeout_s=5.0
+                ) is None:
+                    raise
+                self._event("takeoff_ack_lost", f"retry answered {exc}, but the vehicle is climbing")
             self._event("takeoff", f"MAV_CMD_NAV_TAKEOFF to {self.altitude_m:.1f} m")
         self._wait(
             lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= self.altitude_tolerance_m,

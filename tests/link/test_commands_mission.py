@@ -97,9 +97,9 @@ def test_mission_upload_gives_up_with_a_typed_error(make_fake, make_link):
     assert fake.state.mission_items == []  # nothing half-stored
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
-def test_fly_plan_as_an_auto_mission(flavor, make_fake, make_link, trajectory):
-    fake = make_fake(flavor)
+def test_fly_plan_as_an_auto_mission(make_fake, make_link, trajectory):
+    # ArduPilot: home in slot 0, AUTO from item 1 (the PX4 side of the protocol is covered above)
+    fake = make_fake("ardupilot")
     link = make_link(fake)
     report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, mission_upload=True)
     assert report.outcome == "completed", (report.message, report.events)

@@ -30,9 +30,12 @@ def _start(flight: Flight) -> tuple[threading.Thread, list]:
     return worker, reports
 
 
-def _in_plan(fake, flavor):
+def _wait_in_plan(fake, flavor, worker, reports):
     # truth: NED, y east = mission x; the plan starts at x = 5 m
-    return lambda s: s.mode == SETPOINT_MODE[flavor] and s.position_ned_m[1] > 40.0
+    if not fake.wait_for(lambda s: s.mode == SETPOINT_MODE[flavor] and s.position_ned_m[1] > 40.0, timeout_s=20.0):
+        worker.join(5.0)
+        pytest.fail(f"flight never reached the plan: {reports[0].message if reports else 'still running'}; "
+                    f"events {reports[0].events if reports else ''}")
 
 
 def _tlog(path):
@@ -73,7 +76,7 @@ def test_vehicle_leaving_the_setpoint_mode_stops_the_stream_and_is_not_fought(fl
     link = make_link(fake)
     flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
     worker, reports = _start(flight)
-    assert fake.wait_for(_in_plan(fake, flavor), timeout_s=20.0)
+    _wait_in_plan(fake, flavor, worker, reports)
     fake.leave_offboard()
     worker.join(10.0)
     (report,) = reports
@@ -95,7 +98,7 @@ def test_heartbeat_loss_is_detected_in_time_and_the_policy_mode_commanded_on_ret
     pol = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=1.5, link_return_timeout_s=10.0)
     flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, policy=pol)
     worker, reports = _start(flight)
-    assert fake.wait_for(_in_plan(fake, flavor), timeout_s=20.0)
+    _wait_in_plan(fake, flavor, worker, reports)
     dropped_at = time.monotonic()
     fake.drop_link(2.2)  # longer than the timeout after the last heartbeat (<= 1 s before the drop)
     worker.join(20.0)
@@ -146,15 +149,14 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_fake, make_link, trajectory):
-    time_scale = 8.0
-    fake = make_fake(flavor, time_scale=time_scale)
+    fake = make_fake(flavor)
     fake.faults.packet_loss = 0.10  # each way
-    fake.faults.latency_s = 0.05 / time_scale  # 50 ms each way in plan time
+    fake.faults.latency_s = 0.05 / TIME_SCALE  # 50 ms each way in plan time
     link = make_link(fake)
-    # PX4's COM_OF_LOSS_T (0.5 s) is simulated time: at time scale 8 it lasts 62 ms of wall
-    # time, so the stream runs at 80 Hz here to keep 5 setpoints per window (10 Hz in plan
-    # time; a real vehicle at 20 Hz has 10), or 3 lost packets in a row would trip it.
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=80.0, time_scale=time_scale).run()
+    # PX4's COM_OF_LOSS_T (0.5 s) is simulated time: at time scale 12 it lasts 42 ms of wall
+    # time, so the stream runs at 10 Hz of plan time (120 Hz wall) to keep 5 setpoints per
+    # window (a real vehicle at 20 Hz has 10), or 3 lost packets in a row would trip it.
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=10.0 * TIME_SCALE, time_scale=TIME_SCALE).run()
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
     # latency each way (measured: p95 about 1.2 m, max about 1.5 m)
