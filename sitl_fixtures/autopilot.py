@@ -308,7 +308,8 @@ class FakeAutopilot:
                     for msg_id in self._schedule.due(now):
                         self._send(self._builders[msg_id]())
                 had_peer = transport.has_peer
-                for data in self._outbound.due(now_s=now, link_ok=self._link_ok(now)):
+                flush_s = time.monotonic()  # replies queued during this iteration go out now
+                for data in self._outbound.due(now_s=flush_s, link_ok=self._link_ok(flush_s)):
                     transport.send(data)
 
     def _receive(self, transport: Transport,
