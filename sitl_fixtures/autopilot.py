@@ -116,21 +116,21 @@ class FakeAutopilot:
         self.system_id = int(system_id)
         self.component_id = int(component_id)
         self.signing_key = signing_key
-        self.faults = Faults()
+        self._faults = Faults()
         self._peer = peer
         self._rng = np.random.default_rng(seed)
         self._origin = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
         self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2)
         self.params = Params(flavor)
         self._vehicle = Vehicle(flavor=flavor, origin=self._origin, limits=self._limits,
-                                params=self.params, faults=self.faults)
+                                params=self.params, faults=self._faults)
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._transport: Transport | None = None
         self._link_down_until = 0.0
-        self._inbound = LinkGate(self.faults, self._rng)
-        self._outbound = LinkGate(self.faults, self._rng)
+        self._inbound = LinkGate(self._faults, self._rng)
+        self._outbound = LinkGate(self._faults, self._rng)
         self._tx = self._new_mavlink(_Capture(self._queue_out))
         self._rx = self._new_mavlink(None)
         self._connections = 0
@@ -174,6 +174,21 @@ class FakeAutopilot:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    @property
+    def faults(self) -> Faults:
+        """The scripted faults; edit its fields, or assign a whole new `Faults`."""
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults: Faults) -> None:
+        if not isinstance(faults, Faults):
+            raise ConfigError(f"faults must be a Faults instance, got {type(faults).__name__}")
+        with self._lock:
+            self._faults = faults
+            self._vehicle.faults = faults
+            self._inbound = LinkGate(faults, self._rng)
+            self._outbound = LinkGate(faults, self._rng)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -260,7 +275,7 @@ class FakeAutopilot:
         return mav
 
     def _link_ok(self, now_s: float) -> bool:
-        return bool(self.faults.link_up) and now_s >= self._link_down_until
+        return bool(self._faults.link_up) and now_s >= self._link_down_until
 
     def _queue_out(self, data: bytes) -> None:
         now = time.monotonic()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,13 +36,18 @@ class Faults:
     reject_arm: bool | str = False
     reject_mode: set[str] = field(default_factory=set)
 
-    def checked(self) -> Faults:
-        """Self, after validating the fields (raises ConfigError naming the bad one)."""
-        if not 0.0 <= float(self.packet_loss) <= 1.0:
-            raise ConfigError(f"faults.packet_loss must be in [0, 1], got {self.packet_loss!r}")
-        if not float(self.latency_s) >= 0.0:
-            raise ConfigError(f"faults.latency_s must be >= 0 s, got {self.latency_s!r}")
-        return self
+    def __setattr__(self, name: str, value: object) -> None:
+        # Validate on assignment, in the caller's thread: a bad value never
+        # reaches the vehicle loop.
+        if name == "packet_loss" and not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+            raise ConfigError(f"faults.packet_loss must be a number in [0, 1], got {value!r}")
+        if name == "latency_s" and not (
+            isinstance(value, int | float) and math.isfinite(value) and value >= 0.0
+        ):
+            raise ConfigError(f"faults.latency_s must be a finite number >= 0, got {value!r}")
+        if name == "reject_mode" and not isinstance(value, set | frozenset):
+            raise ConfigError(f"faults.reject_mode must be a set of mode names, got {value!r}")
+        super().__setattr__(name, value)
 
 
 class LinkGate:
@@ -61,7 +67,7 @@ class LinkGate:
 
     def admit(self, item: object, *, now_s: float, link_ok: bool) -> None:
         """Drop `item` (link down or a lost packet) or queue it for delivery."""
-        faults = self._faults.checked()
+        faults = self._faults
         if not link_ok or (faults.packet_loss > 0.0 and self._rng.random() < faults.packet_loss):
             self.dropped += 1
             return

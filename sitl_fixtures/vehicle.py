@@ -22,7 +22,8 @@ from sitl_fixtures import modes
 from sitl_fixtures.dynamics import Body, Limits, Setpoint, step
 from sitl_fixtures.faults import Faults
 from sitl_fixtures.geo import FlatEarth
-from sitl_fixtures.mission import GLOBAL_FRAMES, MissionItem
+from sitl_fixtures.mission import MissionItem
+from sitl_fixtures.mission_flight import acceptance_radius_m, course_rad, item_target_ned, reached
 from sitl_fixtures.params import Params
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -428,8 +429,8 @@ class Vehicle:
             self._advance_mission(seq)
             self._set_mode("RTL")
             return
-        target = self._item_target_ned(item)
         p = self.body.position_ned_m
+        target = item_target_ned(item, origin=self.origin, here_ned_m=p)
         if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
             target[:2] = p[:2]  # a vertical climb where the vehicle stands
         if cmd == mavlink.MAV_CMD_NAV_LAND:
@@ -440,18 +441,15 @@ class Vehicle:
                 self._advance_mission(seq)
             return
         cruise = self.plan.cruise_m_s
-        self.plan.setpoint = Setpoint(position_ned_m=target, yaw_rad=_course(p, target))
+        self.plan.setpoint = Setpoint(position_ned_m=target, yaw_rad=course_rad(p, target))
         self.plan.cruise_m_s = cruise
         self.plan.phase = "mission-item"
         if cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
             return
-        if _reached(p, target, radius_m=self._acceptance_radius_m(item)):
+        default_m = self.params.get("NAV_ACC_RAD") if self.is_px4 \
+            else self.params.get("WPNAV_RADIUS") / 100.0
+        if reached(p, target, radius_m=acceptance_radius_m(item, default_m=default_m)):
             self._advance_mission(seq)
-
-    def _acceptance_radius_m(self, item: MissionItem) -> float:
-        if item.command == mavlink.MAV_CMD_NAV_WAYPOINT and item.param2 > 0:
-            return item.param2
-        return self.params.get("NAV_ACC_RAD") if self.is_px4 else self.params.get("WPNAV_RADIUS") / 100.0
 
     def _advance_mission(self, seq: int) -> None:
         self.outbox.append(Event("reached", seq=seq))
@@ -467,21 +465,6 @@ class Vehicle:
             return
         self.outbox.append(Event("current", seq=self.mission_current))
 
-    def _item_target_ned(self, item: MissionItem) -> NDArray[np.float64]:
-        if item.frame in GLOBAL_FRAMES:
-            lat, lon = item.x / 1e7, item.y / 1e7
-            relative = item.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                      mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-            alt = item.z + self.origin.alt0_m if relative else item.z
-            if lat == 0.0 and lon == 0.0:  # "current position" in MAVLink missions
-                p = self.body.position_ned_m
-                return np.array([p[0], p[1], self.origin.alt0_m - alt])
-            return self.origin.to_ned(lat, lon, alt)
-        if item.frame == mavlink.MAV_FRAME_LOCAL_NED:
-            return np.array([item.x / 1e4, item.y / 1e4, item.z])
-        p = self.body.position_ned_m
-        return np.array(p, dtype=float)
-
     def set_mission(self, items: tuple[MissionItem, ...]) -> None:
         """A new mission was stored: restart it from its first item."""
         self.mission = items
@@ -489,14 +472,3 @@ class Vehicle:
         if self.mode == "AUTO":
             self._plan_for_mode()
 
-
-def _reached(p: NDArray[np.float64], target: NDArray[np.float64], *, radius_m: float) -> bool:
-    horizontal = float(np.linalg.norm(target[:2] - p[:2]))
-    return horizontal <= radius_m and abs(float(target[2] - p[2])) <= 1.0
-
-
-def _course(p: NDArray[np.float64], target: NDArray[np.float64]) -> float | None:
-    d = target[:2] - p[:2]
-    if float(np.linalg.norm(d)) < 1.0:
-        return None
-    return math.atan2(float(d[1]), float(d[0]))

@@ -47,7 +47,11 @@ def test_link_gate_latency_keeps_order_and_outage_loses_in_flight():
     assert gate.due(now_s=1.0, link_ok=False) == []  # the link went down with item 2 in flight
     assert gate.dropped == 1
     with pytest.raises(ConfigError, match="packet_loss"):
-        Faults(packet_loss=1.5).checked()
+        Faults(packet_loss=1.5)
+    with pytest.raises(ConfigError, match="latency_s"):
+        faults.latency_s = -0.1
+    with pytest.raises(ConfigError, match="reject_mode"):
+        faults.reject_mode = "OFFBOARD"
 
 
 def test_packet_loss_both_directions(make_fake, make_gcs):
@@ -101,6 +105,12 @@ def test_link_up_flag(make_fake, make_gcs):
     assert gcs.recv("HEARTBEAT", timeout_s=1.1) is None
     fake.faults.link_up = True
     assert gcs.recv("HEARTBEAT", timeout_s=1.2) is not None
+    # A whole new Faults object takes effect too.
+    fake.faults = Faults(reject_arm=True)
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == \
+        mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    with pytest.raises(ConfigError, match="Faults instance"):
+        fake.faults = {"packet_loss": 0.1}
 
 
 def test_signed_link_accepts_signed_and_ignores_unsigned(make_fake, make_gcs):
