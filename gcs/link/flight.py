@@ -45,14 +45,12 @@ from gcs.link.mission_upload import (
     upload_mission,
     wait_mission_progress,
 )
+from gcs.link.recorder import FlightRecorder
 from gcs.link.report import (
     FailurePolicy,
     FlightEvent,
     FlightReport,
     Outcome,
-    TrackingStats,
-    flight_clock_times,
-    tracking_stats,
     write_summary,
 )
 from gcs.link.setpoints import (
@@ -147,16 +145,13 @@ class Flight:
             link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
         )
-        self._events: list[FlightEvent] = []
-        self._lock = threading.Lock()
+        self.recorder = FlightRecorder(plane=self.plane)
         self._operator: str | None = None
         self._t0 = time.monotonic()
         self._phase = "connect"
         self._expected_modes: frozenset[str] | None = None
         self._plan_t0: float | None = None
         self._plan_source: PlanSource | None = None
-        self._samples: list[tuple[float, float, float, float, float]] = []
-        self._last_mode: str | None = None
         self._flavor: Flavor | None = None
         self._stream_stopped_by_us = False
 
@@ -176,15 +171,20 @@ class Flight:
 
     @property
     def events(self) -> tuple[FlightEvent, ...]:
-        with self._lock:
-            return tuple(self._events)
+        return self.recorder.events
+
+    @property
+    def phase(self) -> str:
+        """connect, preflight, takeoff, goto_start, plan, mission, hold or done."""
+        return self._phase
 
     # the flight -------------------------------------------------------------------
     def run(self) -> FlightReport:
         """Fly; always returns a :class:`FlightReport` (never raises for a flight outcome)."""
         self._t0 = time.monotonic()
+        self.recorder.restart()
         unsub_link = self.link.on_event(lambda kind, detail: self._event(kind, detail))
-        unsub_tel = self.link.telemetry.subscribe(self._on_state)
+        unsub_tel = self.link.telemetry.subscribe(self.recorder.on_state)
         outcome: Outcome = "completed"
         message = "plan flown; vehicle holding at the last point"
         try:
@@ -448,11 +448,11 @@ class Flight:
 
     # bookkeeping (reader / streamer threads) ---------------------------------------------
     def _event(self, kind: str, detail: str) -> None:
-        with self._lock:
-            self._events.append(FlightEvent(round(time.monotonic() - self._t0, 3), kind, detail))
+        self.recorder.event(kind, detail)
 
     def _set_phase(self, phase: str) -> None:
         self._phase = phase
+        self.recorder.recording = phase in ("plan", "mission")
         self._emit_progress(0.0 if phase != "done" else self.trajectory.duration_s)
 
     def _emit_progress(self, plan_time_s: float) -> None:
@@ -463,51 +463,12 @@ class Flight:
         if self._phase == "plan" and self._plan_source is not None:
             self._emit_progress(self._plan_source.plan_time_s(elapsed_s))
 
-    def _on_state(self, state: VehicleState) -> None:
-        if state.mode != self._last_mode and state.heartbeat_time_s is not None:
-            if self._last_mode is not None:
-                self._event("mode", f"{self._last_mode} -> {state.mode}")
-            self._last_mode = state.mode
-        t0 = self._plan_t0
-        if t0 is None or self._phase not in ("plan", "mission"):
-            return
-        if self.plane is None:
-            if state.position_time_s is None or (self._samples and self._samples[-1][0] == state.position_time_s):
-                return
-            n, e, d = (float(v) for v in state.position_ned_m)  # type: ignore[union-attr]
-            boot_s = math.nan if state.position_boot_ms is None else state.position_boot_ms / 1000.0
-            self._samples.append((state.position_time_s, boot_s, e, n, -d))
-        else:
-            if state.global_time_s is None or (self._samples and self._samples[-1][0] == state.global_time_s):
-                return
-            boot_s = math.nan if state.global_boot_ms is None else state.global_boot_ms / 1000.0
-            self._samples.append((state.global_time_s, boot_s, state.lon_deg, state.lat_deg, state.alt_rel_m))  # type: ignore[arg-type]
-
-    def _tracking(self) -> TrackingStats | None:
-        if not self._samples or self._plan_t0 is None:
-            return None
-        arr = np.array(self._samples, dtype=float)
-        tau = flight_clock_times(
-            arr[:, 0], arr[:, 1], plan_start_s=float(self._plan_t0), time_scale=self.time_scale
-        )
-        xy = arr[:, 2:4] if self.plane is None else self.plane.to_mission(arr[:, 3], arr[:, 2])
-        if self.mission_upload or self._plan_source is None:
-            # AUTO flies at its own pace: only the path statistics are meaningful
-            plan_t = np.clip(tau, 0.0, self.trajectory.duration_s)
-            keep = tau >= 0
-        else:
-            warp = self._plan_source.warp
-            keep = (tau >= 0) & (tau <= warp.total_s)
-            plan_t = warp.evaluate(tau)[0]
-        if not keep.any():
-            return None
-        return tracking_stats(
-            self.trajectory, plan_time_s=plan_t[keep], position_m=xy[keep], altitude_m=arr[keep, 4],
-            target_altitude_m=self.altitude_m,
-        )
-
     def _report(self, outcome: Outcome, message: str) -> FlightReport:
-        tracking = self._tracking()
+        streamed = self._plan_source is not None and not self.mission_upload
+        tracking = self.recorder.tracking(
+            self.trajectory, plan_start_s=self._plan_t0, time_scale=self.time_scale,
+            warp=self._plan_source.warp if streamed and self._plan_source else None, altitude_m=self.altitude_m,
+        )
         return FlightReport(
             outcome=outcome,
             message=message,

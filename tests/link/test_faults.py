@@ -30,12 +30,21 @@ def _start(flight: Flight) -> tuple[threading.Thread, list]:
     return worker, reports
 
 
-def _wait_in_plan(fake, flavor, worker, reports):
-    # truth: NED, y east = mission x; the plan starts at x = 5 m
-    if not fake.wait_for(lambda s: s.mode == SETPOINT_MODE[flavor] and s.position_ned_m[1] > 40.0, timeout_s=20.0):
+def _wait_in_plan(flight, fake, flavor, worker, reports):
+    """Until the plan has been streamed for about 1/4 of its flight time."""
+    deadline = time.monotonic() + 20.0
+    while flight.phase != "plan" and time.monotonic() < deadline and worker.is_alive():
+        time.sleep(0.01)
+    if flight.phase == "plan":
+        time.sleep(trajectory_wall_s(flight) / 4)
+    if not (flight.phase == "plan" and fake.state.mode == SETPOINT_MODE[flavor]):
         worker.join(5.0)
         pytest.fail(f"flight never reached the plan: {reports[0].message if reports else 'still running'}; "
                     f"events {reports[0].events if reports else ''}")
+
+
+def trajectory_wall_s(flight):
+    return flight.trajectory.duration_s / flight.time_scale
 
 
 def _tlog(path):
@@ -76,7 +85,7 @@ def test_vehicle_leaving_the_setpoint_mode_stops_the_stream_and_is_not_fought(fl
     link = make_link(fake)
     flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
     worker, reports = _start(flight)
-    _wait_in_plan(fake, flavor, worker, reports)
+    _wait_in_plan(flight, fake, flavor, worker, reports)
     fake.leave_offboard()
     worker.join(10.0)
     (report,) = reports
@@ -98,7 +107,7 @@ def test_heartbeat_loss_is_detected_in_time_and_the_policy_mode_commanded_on_ret
     pol = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=1.5, link_return_timeout_s=10.0)
     flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, policy=pol)
     worker, reports = _start(flight)
-    _wait_in_plan(fake, flavor, worker, reports)
+    _wait_in_plan(flight, fake, flavor, worker, reports)
     dropped_at = time.monotonic()
     fake.drop_link(2.2)  # longer than the timeout after the last heartbeat (<= 1 s before the drop)
     worker.join(20.0)

@@ -81,6 +81,7 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
     worker = threading.Thread(target=lambda: reports.append(flight.run()))
     worker.start()
     assert fake.wait_for(lambda s: s.mode == "OFFBOARD" and s.position_ned_m[1] > 40.0, timeout_s=20.0)
+    assert flight.phase == "plan"
     flight.hold()
     worker.join(10.0)
     (report,) = reports
