@@ -22,6 +22,7 @@ from planner.solver import Outcome, Program, solve
 Progress = Callable[[float, str], None]
 
 AUTO_DEGREES = (4, 6, 8, 10, 12)
+AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20)
 FALLBACK_HULL_DEGREE = 40
 GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
 PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
@@ -72,7 +73,7 @@ def plan_mission(
     opts = mission.planner
     deadline = t_start + opts.time_budget_s
     ctx = build_context(mission)
-    degrees = _degrees(mission)
+    degrees = _degrees(mission, ctx)
     report = progress or (lambda fraction, message: None)
     best: Candidate | None = None
     tried: list[dict] = []
@@ -126,12 +127,17 @@ def _stopped(should_stop: Callable[[], bool] | None) -> bool:
     return should_stop is not None and should_stop()
 
 
-def _degrees(mission: Mission) -> list[int]:
+def _degrees(mission: Mission, ctx: Context) -> list[int]:
+    """The degrees to try: the mission's, or for ``"auto"`` a ladder chosen by the prior's spread.
+
+    A wide prior (much larger than the camera footprint) rewards long sweeping
+    paths, which need high degrees; a concentrated one is served by low ones.
+    """
     deg = mission.planner.degree
     if deg != "auto":
         return [int(deg)]
     if mission.planner.objective == "detection":
-        return list(AUTO_DEGREES)
+        return list(AUTO_DEGREES_WIDE if _wide_prior(ctx) else AUTO_DEGREES)
     return [4, 6, 8]
 
 
