@@ -9,7 +9,7 @@ perception pipeline tags its frames.
 The hidden target is drawn (seeded) from the mission's prior. By default the
 draw is restricted to cells the plan searches well (the plan's own probability
 of detecting a target there, ``1 - exp(-dt sum_k r)``, DESIGN.md "Objective", at
-least ``min_detection``): the demonstration shows the map converging on a target
+least ``min_detection``, 0.8 by default): the demonstration shows the map converging on a target
 the plan can see. ``min_detection=0`` draws from the whole prior.
 """
 
@@ -113,7 +113,7 @@ def run_demo(
     time_scale: float,
     out_dir: Path,
     frame_period_s: float = 0.5,
-    min_detection: float = 0.5,
+    min_detection: float = 0.8,
     echo: Echo = print,
 ) -> DemoResult:
     """Plan, fly and search ``mission`` through the API at ``base_url``.
@@ -221,12 +221,12 @@ def _fly_and_scan(api: _Api, fid: int, fake: Any, camera: Any, cells: np.ndarray
                     "detections": frame.detections.tolist()})
                 scans += 1
                 detections += len(frame.detections)
-                next_frame = t + frame_period_s
+                next_frame = scans * frame_period_s  # a fixed schedule: frame k at k * period
             if t - last_echo >= 5.0:
                 last_echo = t
                 echo(f"[flight] t = {t:4.1f} s, {100 * flight['progress']:3.0f}% of the plan, "
                      f"{scans} scans, {detections} detections")
-        time.sleep(min(0.05, frame_period_s / time_scale / 2))
+        time.sleep(min(0.05, frame_period_s / time_scale / 4))
         flight = api.call("GET", f"/flights/{fid}").json()
     return scans, detections, flight
 

@@ -34,7 +34,8 @@ def scenario_mission(name: str = "detection-2-beta") -> dict[str, Any]:
               help="Simulated seconds per wall second, for the fake and the setpoint stream.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seeds the target, camera and fake.")
 @click.option("--target-anywhere", is_flag=True,
-              help="Draw the hidden target from the whole prior, not only where the plan searches.")
+              help="Draw the hidden target from the whole prior, not only from the cells the plan "
+         "detects a target in with probability >= 0.8.")
 def demo(out_dir: Path, db_url: str | None, flavor: str, time_scale: float, seed: int,
          target_anywhere: bool) -> None:
     """Plan, fly and search detection scenario 2 on a fake autopilot, through the REST API."""
@@ -72,7 +73,7 @@ def demo(out_dir: Path, db_url: str | None, flavor: str, time_scale: float, seed
                 result = run_demo(
                     server.url, token=token, mission=mission, vehicle_url=f"udpout:{host}:{port}",
                     fake=fake, camera_factory=camera, seed=seed, time_scale=time_scale,
-                    out_dir=out_dir, min_detection=0.0 if target_anywhere else 0.5, echo=click.echo,
+                    out_dir=out_dir, min_detection=0.0 if target_anywhere else 0.8, echo=click.echo,
                 )
         except DemoError as exc:
             click.echo(f"[demo] failed: {exc}", err=True)
