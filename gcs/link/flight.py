@@ -16,6 +16,7 @@ commands the policy's abort mode or hold.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -62,6 +63,7 @@ from gcs.link.setpoints import (
 from gcs.link.streamer import ConstantSource, PlanSource, SetpointStreamer
 from gcs.link.telemetry import VehicleState
 
+_log = logging.getLogger(__name__)
 _POLL_S = 0.02
 MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_GLOBAL_POSITION_INT = 33
@@ -154,6 +156,7 @@ class Flight:
         self._plan_source: PlanSource | None = None
         self._flavor: Flavor | None = None
         self._stream_stopped_by_us = False
+        self._ran = False
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -180,7 +183,13 @@ class Flight:
 
     # the flight -------------------------------------------------------------------
     def run(self) -> FlightReport:
-        """Fly; always returns a :class:`FlightReport` (never raises for a flight outcome)."""
+        """Fly; always returns a :class:`FlightReport` (never raises for a flight outcome).
+
+        A Flight runs once: a second call raises ``RuntimeError`` (build a new one).
+        """
+        if self._ran:
+            raise RuntimeError("this Flight has already run; build a new Flight to fly again")
+        self._ran = True
         self._t0 = time.monotonic()
         self.recorder.restart()
         unsub_link = self.link.on_event(lambda kind, detail: self._event(kind, detail))
@@ -217,6 +226,12 @@ class Flight:
             self._event("link_failed", str(exc))
             outcome, message = "link_failed", f"{type(exc).__name__}: {exc}"
             self._stop_stream()
+        except Exception as exc:  # noqa: BLE001 - a bug here must still leave the vehicle holding
+            _log.exception("flight failed unexpectedly")
+            self._event("error", f"{type(exc).__name__}: {exc}")
+            outcome, message = "error", f"internal error {type(exc).__name__}: {exc}"
+            self._stop_stream()
+            self._command_mode_best_effort("hold")
         finally:
             self._stop_stream()
             unsub_link()

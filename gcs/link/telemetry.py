@@ -141,6 +141,8 @@ class Telemetry:
             flavor = flavor_from_autopilot(msg.autopilot)
             if flavor is None:
                 return  # a GCS or a companion component: not the vehicle
+            if st.system_id is not None and (msg.get_srcSystem(), msg.get_srcComponent()) != (st.system_id, st.component_id):
+                return  # locked onto the first autopilot heard (a router may carry several)
             self._flavor = flavor
             new = dataclasses.replace(
                 st,

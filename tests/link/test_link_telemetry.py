@@ -101,3 +101,58 @@ def test_serial_transport_missing_device_is_connection_lost():
 
 def test_heartbeat_age_is_infinite_before_the_first():
     assert math.isinf(VehicleState().heartbeat_age_s())
+
+
+def _decoded(build):
+    from gcs.link.codec import make_codec
+
+    class Capture:
+        description = "capture"
+        packets: list[bytes] = []
+
+        def send_bytes(self, data):
+            self.packets.append(data)
+
+        def recv_bytes(self, timeout_s):
+            return b""
+
+        def close(self):
+            pass
+
+    cap = Capture()
+    cap.packets = []
+    sysid, compid, make = build
+    mav = make_codec(cap, system_id=sysid, component_id=compid)
+    mav.send(make(mav))
+    (msg,) = make_codec(Capture(), system_id=255, component_id=190).parse_buffer(cap.packets[0])
+    return msg
+
+
+def test_telemetry_locks_onto_the_first_autopilot_and_ignores_gcs_heartbeats():
+    from gcs.link.telemetry import Telemetry
+
+    tel = Telemetry()
+    px4_offboard = 6 << 16
+    first = _decoded((1, 1, lambda m: m.heartbeat_encode(2, 12, 0, px4_offboard, 4)))
+    other = _decoded((2, 1, lambda m: m.heartbeat_encode(2, 3, 128, 4, 4)))
+    gcs = _decoded((255, 230, lambda m: m.heartbeat_encode(6, 8, 0, 0, 4)))
+    pos_other = _decoded((2, 1, lambda m: m.local_position_ned_encode(0, 9, 9, 9, 0, 0, 0)))
+    for msg in (gcs, first, other, pos_other):
+        tel.handle(msg, vehicle_system_id=tel.state.system_id)
+    st = tel.state
+    assert (st.system_id, st.flavor, st.mode, st.armed) == (1, "px4", "OFFBOARD", False)
+    assert st.heartbeat_count == 1 and st.position_ned_m is None
+
+
+def test_a_flight_runs_once(make_link, trajectory):
+    import socket
+
+    from gcs.link.flight import Flight
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        link = make_link(f"udpout:127.0.0.1:{sock.getsockname()[1]}")
+        flight = Flight(link, trajectory, altitude_m=10.0, connect_timeout_s=0.2)
+        assert flight.run().outcome == "link_failed"
+        with pytest.raises(RuntimeError, match="already run"):
+            flight.run()
