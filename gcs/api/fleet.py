@@ -16,13 +16,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api import flying
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
 from gcs.api.maps import MapStore
 from gcs.api.schemas import VehicleOut, VehicleStateOut
+from gcs.db.engine import ACTIVE_FLIGHT_STATES
 from gcs.db.models import Flight, Job, Plan, Vehicle, utcnow
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import LinkError
@@ -267,16 +268,14 @@ class Fleet:
             active.handle.hold()
         else:
             active.handle.abort()
+        values: dict[str, Any] = {"message": f"{action} requested by the operator", "updated_at": utcnow()}
+        if action == "hold":
+            values["status"] = "holding"
         with self._sessions.begin() as session:
-            live = session.get(Flight, flight_id)
-            if live is not None and live.status in ("starting", "running", "holding"):
-                live.status = "holding" if action == "hold" else live.status
-                live.message = f"{action} requested by the operator"
-                live.updated_at = utcnow()
-            session.flush()
-            if live is not None:
-                session.expunge(live)
-        return live if live is not None else row
+            session.execute(update(Flight).where(Flight.id == flight_id,
+                                                 Flight.status.in_(ACTIVE_FLIGHT_STATES)).values(**values))
+        with self._sessions() as session:
+            return session.get(Flight, flight_id) or row
 
     def _persist_progress(self) -> None:
         """Every ``_PROGRESS_PERIOD_S``, write each active flight's phase and progress
@@ -296,15 +295,19 @@ class Fleet:
                     log.exception("storing progress of flight %s failed", active.flight_id)
 
     def _progress(self, flight_id: int, progress: dict[str, Any]) -> None:
+        # Conditional UPDATEs: a flight that finished meanwhile keeps its final status and message.
+        live = Flight.status.in_(ACTIVE_FLIGHT_STATES)
         with self._sessions.begin() as session:
-            row = session.get(Flight, flight_id)
-            if row is None or row.status not in ("starting", "running", "holding"):
-                return
-            if row.status != "holding" and progress.get("streaming"):
-                row.status = "running"
-            row.progress = float(progress.get("fraction", row.progress))
-            row.message = str(progress.get("phase", row.message))
-            row.updated_at = utcnow()
+            session.execute(
+                update(Flight).where(Flight.id == flight_id, live)
+                .values(progress=float(progress["fraction"]), message=str(progress["phase"]),
+                        updated_at=utcnow())
+            )
+            if progress.get("streaming"):
+                session.execute(
+                    update(Flight).where(Flight.id == flight_id, Flight.status.in_(("starting", "running")))
+                    .values(status="running")
+                )
 
     def _done(self, flight_id: int, vehicle_id: int, result: flying.FlightResult) -> None:
         try:
