@@ -36,6 +36,7 @@ def test_demo_flow_finds_the_hidden_target(tmp_path):
         )
     assert result.plan["feasible"] and result.plan["objective"] < 0.7
     assert result.flight["status"] == "succeeded", result.flight["message"]
+    assert result.flight["message"].startswith("completed: "), result.flight["message"]
     tracking = result.flight["report"]["tracking"]
     assert tracking is not None and tracking["p95_m"] < 3.0, result.flight["report"]
     assert result.scans >= 40 and result.detections > 0
