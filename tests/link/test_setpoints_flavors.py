@@ -183,3 +183,36 @@ def test_tracking_statistics_against_hand_computed_offsets():
     assert stats.altitude_error_max_m == pytest.approx(0.5)
     assert_allclose(distance_to_curve(BEND, BEND.position(t)), 0.0, atol=0.02)
     assert tracking_stats(BEND, plan_time_s=np.array([-1.0]), position_m=np.zeros((1, 2)), altitude_m=np.zeros(1), target_altitude_m=1.0) is None
+
+
+def test_time_warp_starts_and_ends_at_rest_on_the_path_never_faster():
+    from gcs.link.playback import TimeWarp
+
+    warp = TimeWarp.for_plan(BEND, accel_m_s2=2.0)
+    v0, v1 = BEND.speed(np.array([0.0, 30.0]))
+    assert warp.ramp_in_s == pytest.approx(v0 / 2.0) and warp.ramp_out_s == pytest.approx(v1 / 2.0)
+    assert warp.total_s == pytest.approx(30.0 + (warp.ramp_in_s + warp.ramp_out_s) / 2)
+    tau = np.linspace(0.0, warp.total_s, 4001)
+    t, rate, rate_dot = warp.evaluate(tau)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(30.0) and np.all(np.diff(t) >= 0)
+    assert rate[0] == 0.0 and rate[-1] == pytest.approx(0.0, abs=1e-12) and rate.max() <= 1.0
+    assert_allclose(np.gradient(t, tau), rate, atol=2e-3)  # rate is dt/dtau
+    sp = plan_setpoints(BEND, t, altitude_m=20.0, rate=rate, rate_dot_per_s=rate_dot)
+    speed = np.linalg.norm(sp.velocity_ned_m_s, axis=1)
+    assert np.all(speed <= BEND.speed(t) + 1e-9)  # never faster than planned: certificates hold
+    assert_allclose(sp.position_ned_m[:, :2][:, ::-1], BEND.position(t))  # on the path
+    # acceleration feed-forward is the derivative of the velocity feed-forward (chain rule)
+    fd = np.gradient(sp.velocity_ned_m_s, tau, axis=0)
+    inner = (tau > warp.ramp_in_s + 0.05) & (tau < warp.total_s - warp.ramp_out_s - 0.05)
+    ramp = (tau > 0.05) & (tau < warp.ramp_in_s - 0.05)
+    for mask in (inner, ramp):
+        assert_allclose(fd[mask], sp.accel_ned_m_s2[mask], atol=0.02)
+
+
+def test_time_warp_rejects_ramps_longer_than_the_plan():
+    from gcs.link.playback import TimeWarp
+
+    with pytest.raises(ValueError, match="exceed the plan"):
+        TimeWarp(4.0, ramp_in_s=6.0, ramp_out_s=6.0)
+    short = TimeWarp.for_plan(Trajectory([[0, 0], [100, 0]], 2.0), accel_m_s2=1.0)  # 50 m/s, 50 s ramps
+    assert (short.ramp_in_s + short.ramp_out_s) / 2 <= 0.5 * 2.0 + 1e-12
