@@ -23,6 +23,7 @@ from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api import planning
+from gcs.api.errors import Unavailable
 from gcs.db.models import Job, Plan, utcnow
 
 log = logging.getLogger(__name__)
@@ -73,7 +74,8 @@ class JobRunner:
     def submit(self, job_id: int, mission_dict: dict[str, Any]) -> None:
         """Queue job ``job_id`` (already committed as ``queued``) to plan ``mission_dict``."""
         if self._executor is None or self._closing.is_set():
-            raise RuntimeError("the job runner is not running")
+            self._set_status(job_id, "failed", "not started: the service is shutting down")
+            raise Unavailable("the service is shutting down: no new plan jobs")
         future = self._executor.submit(planning.plan_job, job_id, mission_dict)
         with self._lock:
             self._futures[job_id] = future
