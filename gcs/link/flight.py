@@ -157,6 +157,7 @@ class Flight:
         self._flavor: Flavor | None = None
         self._stream_stopped_by_us = False
         self._ran = False
+        self._plan_time_s = 0.0
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -468,11 +469,18 @@ class Flight:
     def _set_phase(self, phase: str) -> None:
         self._phase = phase
         self.recorder.recording = phase in ("plan", "mission")
-        self._emit_progress(0.0 if phase != "done" else self.trajectory.duration_s)
+        if phase == "hold" and self.mission_upload:
+            self._plan_time_s = float(self.trajectory.duration_s)  # AUTO reached the last waypoint
+        self._emit_progress(self._plan_time_s)
 
     def _emit_progress(self, plan_time_s: float) -> None:
+        """Progress with the plan time flown so far (it never goes back, whatever the phase)."""
+        self._plan_time_s = max(self._plan_time_s, plan_time_s)
         if self._progress is not None:
-            self._progress(FlightProgress(self._phase, plan_time_s, float(self.trajectory.duration_s)))
+            try:
+                self._progress(FlightProgress(self._phase, self._plan_time_s, float(self.trajectory.duration_s)))
+            except Exception:  # noqa: BLE001 - a display bug must not stop a flight
+                _log.exception("progress callback failed")
 
     def _on_tick(self, elapsed_s: float, setpoint: Any) -> None:
         if self._phase == "plan" and self._plan_source is not None:

@@ -41,10 +41,16 @@ def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, t
     fake = make_fake(flavor)
     link = make_link(fake)
     summary = tmp_path / "summary.json"
+    progress = []
     report = fly_plan(
         link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, summary_path=summary,
+        progress=progress.append,
     )
     _assert_followed(report, fake, trajectory)
+    phases = list(dict.fromkeys(p.phase for p in progress))
+    assert phases == ["connect", "preflight", "takeoff", "goto_start", "plan", "hold", "done"]
+    times = [p.plan_time_s for p in progress]
+    assert times == sorted(times) and times[-1] == pytest.approx(trajectory.duration_s)
     assert report.flavor == flavor
     kinds = [e.kind for e in report.events]
     for kind in ("vehicle", "armed", "altitude_reached", "at_start", "plan_started", "plan_finished", "holding"):
