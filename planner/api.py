@@ -249,8 +249,7 @@ def _initial_guesses(ctx: Context, n: int, layout: Layout) -> list[tuple[str, np
         for lobes in range(2, n // 3 + 1):
             out.append((f"sweep-{lobes}", guesses.sweep(ctx.start, end, n, lobes=lobes, length_m=length, area=ctx.area)))
     if offset > 0 and m.planner.objective != "detection":
-        path = guesses.graph_path(ctx.grid.cells_xy, _inflated_free(ctx), None, ctx.start, end, reach_m=np.inf)
-        out.insert(0, ("shortest", guesses.fit_polyline(path, n, start=ctx.start, end=ctx.goal)))
+        out.insert(0, ("shortest", guesses.fit_polyline(_shortest_polyline(ctx, end), n, start=ctx.start, end=ctx.goal)))
     if m.planner.initial_guess == "graph" and ctx.prior is not None:
         path = guesses.graph_path(ctx.grid.cells_xy, ctx.free, ctx.prior, ctx.start, ctx.goal, reach_m=m.limits.v_max_m_s * m.nominal_duration_s)
         out.insert(0, ("graph", guesses.fit_polyline(path, n, start=ctx.start, end=ctx.goal)))
@@ -380,8 +379,24 @@ def _reference_length(ctx: Context) -> float | None:
     end = ctx.goal
     if end is None or not ctx.mission.obstacles:
         return None
-    path = guesses.graph_path(ctx.grid.cells_xy, _inflated_free(ctx), None, ctx.start, end, reach_m=np.inf)
+    path = _shortest_polyline(ctx, end)
     return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+# memo of shortest grid paths; each entry keeps its context alive, so an id is never reused
+_SHORTEST: dict[tuple[int, bytes], tuple[Context, np.ndarray]] = {}
+
+
+def _shortest_polyline(ctx: Context, end: np.ndarray) -> np.ndarray:
+    """Shortest grid path from the start to ``end`` around the inflated obstacles (memoised per context)."""
+    key = (id(ctx), end.tobytes())
+    hit = _SHORTEST.get(key)
+    if hit is None or hit[0] is not ctx:
+        if len(_SHORTEST) > 16:
+            _SHORTEST.clear()
+        path = guesses.graph_path(ctx.grid.cells_xy, _inflated_free(ctx), None, ctx.start, end, reach_m=np.inf)
+        hit = _SHORTEST[key] = (ctx, path)
+    return hit[1]
 
 
 def _candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome) -> Candidate:
