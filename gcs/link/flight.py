@@ -9,6 +9,11 @@ facing its start heading (within ``start_tolerance_m`` and
 the flavour's hold mode at the last point. Faults are handled as
 :class:`FailurePolicy` states, in one place (:meth:`Flight._handle_interrupt`).
 
+With ``airborne_handover=True`` a vehicle already flying (armed, above 2 m, in
+the setpoint or the hold mode, e.g. at the end of a previous flight) is taken
+over where it is instead of refused: no arming, no takeoff, straight to the
+mission altitude and the new plan's start.
+
 ``Flight.abort()`` and ``Flight.hold()`` may be called from any thread (the web
 service does): the running flight stops streaming within one poll (20 ms) and
 commands the policy's abort mode or hold.
@@ -65,6 +70,7 @@ from gcs.link.telemetry import VehicleState
 
 _log = logging.getLogger(__name__)
 _POLL_S = 0.02
+MIN_HANDOVER_ALTITUDE_M = 2.0
 MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_GLOBAL_POSITION_INT = 33
 
@@ -119,6 +125,7 @@ class Flight:
         phase_timeout_s: float = 120.0,
         command_retries: int = 5,
         telemetry_rate_hz: float | None = 20.0,
+        airborne_handover: bool = False,
     ) -> None:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"altitude_m must be > 0, got {altitude_m}")
@@ -143,6 +150,7 @@ class Flight:
         self.phase_timeout_s = phase_timeout_s
         self.command_retries = command_retries
         self.telemetry_rate_hz = telemetry_rate_hz
+        self.airborne_handover = airborne_handover
         self.streamer = SetpointStreamer(
             link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
@@ -200,7 +208,10 @@ class Flight:
         try:
             self._connect()
             self._preflight()
-            self._takeoff()
+            if self.link.state.armed and self.airborne_handover:
+                self._take_over()
+            else:
+                self._takeoff()
             self._goto_start()
             if self.mission_upload:
                 self._fly_mission()
@@ -266,8 +277,43 @@ class Flight:
         if self.link.telemetry.wait_for(ready, timeout_s=self.connect_timeout_s) is None:
             what = "LOCAL_POSITION_NED" + (" and GLOBAL_POSITION_INT" if need_global else "")
             raise PreflightError(f"no position estimate: no {what} within {self.connect_timeout_s:.1f} s")
-        if self.link.state.armed:
-            raise PreflightError(f"vehicle already armed (mode {self.link.state.mode}): refusing to take over a flying vehicle")
+        state = self.link.state
+        if state.armed and not self.airborne_handover:
+            raise PreflightError(
+                f"vehicle already armed (mode {state.mode}): refusing to take over a flying vehicle "
+                "(airborne_handover=True takes over one that is in the air)"
+            )
+        if state.armed:
+            flavor = self._require_flavor()
+            allowed = {flavor.offboard_mode, flavor.hold_mode}
+            if state.mode not in allowed or (state.altitude_m or 0.0) < MIN_HANDOVER_ALTITUDE_M:
+                raise PreflightError(
+                    f"airborne handover needs the vehicle in {'/'.join(sorted(allowed))} above "
+                    f"{MIN_HANDOVER_ALTITUDE_M:.0f} m, it is in {state.mode} at {state.altitude_m or 0.0:.1f} m"
+                )
+        elif self.airborne_handover:
+            self._event("handover", "vehicle on the ground: normal takeoff")
+
+    def _take_over(self) -> None:
+        """Airborne handover: hold where the vehicle is, at the mission altitude, in the setpoint mode."""
+        flavor = self._require_flavor()
+        self._set_phase("takeoff")
+        state = self.link.state
+        pos = np.array(state.position_ned_m, dtype=float)
+        here = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
+        self._event("handover", f"taking over in {state.mode} at {state.altitude_m:.1f} m")
+        self.streamer.start(ConstantSource(here), expected_modes={flavor.offboard_mode, flavor.hold_mode})
+        self._expect({flavor.offboard_mode, flavor.hold_mode})
+        if state.mode != flavor.offboard_mode:
+            # PX4 wants the stream flowing before OFFBOARD; ArduPilot ignores setpoints until GUIDED
+            self._wait(lambda s: self.streamer.sent >= 10, timeout_s=5.0, what="setpoint stream warm-up")
+            self._set_mode(flavor.offboard_mode)
+        self._expect({flavor.offboard_mode})
+        self._wait(
+            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= self.altitude_tolerance_m,
+            timeout_s=self.phase_timeout_s / self.time_scale, what=f"change altitude to {self.altitude_m:.1f} m",
+        )
+        self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
 
     def _takeoff(self) -> None:
         flavor = self._require_flavor()
@@ -506,6 +552,7 @@ class Flight:
             options={
                 "altitude_m": self.altitude_m, "rate_hz": self.streamer.rate_hz, "time_scale": self.time_scale,
                 "policy": self.policy.__dict__, "mission_upload": self.mission_upload,
+                "airborne_handover": self.airborne_handover,
                 "frame": "global_int" if self.plane is not None else "local_ned",
             },
         )
@@ -523,6 +570,7 @@ def fly_plan(
     progress: ProgressCallback | None = None,
     summary_path: str | Path | None = None,
     mission_upload: bool = False,
+    airborne_handover: bool = False,
 ) -> FlightReport:
     """Fly ``trajectory`` on ``link``'s vehicle and return the :class:`FlightReport`.
 
@@ -531,5 +579,6 @@ def fly_plan(
     return Flight(
         link, trajectory, altitude_m=altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
         policy=policy, progress=progress, summary_path=summary_path, mission_upload=mission_upload,
+        airborne_handover=airborne_handover,
     ).run()
 

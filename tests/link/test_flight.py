@@ -95,3 +95,27 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
     assert fake.wait_for(lambda s: s.mode == "HOLD", timeout_s=3.0)
     last = fake.state.last_setpoint_time_s
     assert not fake.wait_for(lambda s: s.last_setpoint_time_s != last, timeout_s=0.5)
+
+
+def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link, trajectory):
+    from planner.trajectory import Trajectory
+
+    fake = make_fake("px4")
+    link = make_link(fake)
+    first = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    assert first.outcome == "completed" and fake.state.mode == "HOLD"
+    end = trajectory.position(np.array([trajectory.duration_s]))[0]
+    back = Trajectory([end, [100.0, 60.0], [5.0, 100.0]], 20.0)  # a replanned leg from where it holds
+    refused = fly_plan(link, back, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    assert refused.outcome == "preflight_failed" and "already armed" in refused.message
+    second = fly_plan(
+        link, back, altitude_m=ALTITUDE_M + 5.0, rate_hz=RATE_HZ, time_scale=TIME_SCALE, airborne_handover=True,
+    )
+    assert second.outcome == "completed", (second.message, second.events)
+    kinds = [e.kind for e in second.events]
+    assert "handover" in kinds and "armed" not in kinds and "takeoff" not in kinds
+    assert second.tracking.p95_m < P95_BOUND_M, second.tracking
+    truth = fake.state
+    assert truth.mode == "HOLD" and truth.armed and not truth.landed
+    assert math.hypot(truth.position_ned_m[0] - 100.0, truth.position_ned_m[1] - 5.0) < 1.5
+    assert abs(-truth.position_ned_m[2] - (ALTITUDE_M + 5.0)) < 0.5
