@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sitl_fixtures import CameraSpec, ConfigError, SimulatedCamera
 from sitl_fixtures.camera import blocked_by_circles, blocked_by_polygon, detection_rate
@@ -138,3 +140,16 @@ def test_bad_camera_input_is_a_clear_error():
     camera = SimulatedCamera(SPEC, [1.0, 1.0], np.random.default_rng(0))
     with pytest.raises(ConfigError, match=r"shape \(n, 2\)"):
         camera.observe([0, 0], 0.0, np.zeros((3, 3)), time_s=0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(fov=st.floats(10.0, 360.0), dmin=st.floats(0.0, 10.0), span=st.floats(0.5, 50.0),
+       alpha=st.floats(1.0, 6.0), psi=st.floats(-10.0, 10.0), seed=st.integers(0, 2**16))
+def test_detection_rate_is_a_probability_and_zero_outside_the_footprint(fov, dmin, span, alpha,
+                                                                        psi, seed):
+    spec = CameraSpec(fov_deg=fov, range_min_m=dmin, range_max_m=dmin + span, shape_alpha=alpha)
+    cells = np.random.default_rng(seed).uniform(-80, 80, size=(200, 2))
+    r = detection_rate(spec, [0.0, 0.0], psi, cells)
+    assert np.all((r >= 0.0) & (r <= 1.0 + 1e-12))
+    d = np.hypot(cells[:, 0], cells[:, 1])
+    assert np.all(r[(d < dmin) | (d > dmin + span)] == 0.0)

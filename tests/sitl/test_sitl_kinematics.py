@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pyproj import Geod
 
@@ -115,3 +117,24 @@ def test_setpoint_type_mask_and_frames():
     np.testing.assert_allclose(from_global_int(glob, origin).position_ned_m, [0, 0, -60.0])
     glob.coordinate_frame = mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
     assert from_global_int(glob, origin) is None
+
+
+finite = st.floats(min_value=-500.0, max_value=500.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(target=st.tuples(finite, finite, st.floats(-100.0, 0.0)),
+       vel=st.tuples(finite, finite, finite), acc=st.tuples(finite, finite, finite),
+       speed=st.floats(1.0, 25.0), accel=st.floats(0.5, 12.0))
+def test_limits_hold_for_any_setpoint(target, vel, acc, speed, accel):
+    limits = Limits(max_speed_m_s=speed, max_accel_m_s2=accel)
+    body = Body(position_ned_m=np.array([0.0, 0.0, -10.0]))
+    sp = Setpoint(position_ned_m=np.array(target), velocity_ned_m_s=np.array(vel),
+                  accel_ned_m_s2=np.array(acc))
+    for _ in range(100):
+        body = step(body, sp, limits, dt_s=0.02, airborne=True)
+        assert np.linalg.norm(body.velocity_ned_m_s[:2]) <= speed + 1e-9
+        assert -limits.max_climb_m_s - 1e-9 <= body.velocity_ned_m_s[2] <= limits.max_descent_m_s + 1e-9
+        assert np.linalg.norm(body.accel_ned_m_s2) <= accel + 1e-9
+        assert body.position_ned_m[2] <= 0.0
+        assert -math.pi < body.yaw_rad <= math.pi
