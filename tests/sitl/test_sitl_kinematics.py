@@ -76,6 +76,14 @@ def test_yaw_tracks_and_wraps():
     assert end.yaw_rad == pytest.approx(-3.0, abs=1e-3)  # the short way, through pi
 
 
+def test_yaw_rate_setpoint_is_integrated_and_limited():
+    body = Body(position_ned_m=np.array([0.0, 0.0, -5.0]))
+    end, _ = _fly(body, Setpoint(yaw_rate_rad_s=0.5), 2.0)
+    assert end.yaw_rad == pytest.approx(1.0, abs=1e-9)
+    fast, _ = _fly(body, Setpoint(yaw_rate_rad_s=10.0), 0.5)
+    assert fast.yaw_rad == pytest.approx(LIMITS.max_yaw_rate_rad_s * 0.5, abs=1e-9)
+
+
 def test_attitude_tilts_along_acceleration():
     body = Body(accel_ned_m_s2=np.array([9.80665, 0.0, 0.0]), yaw_rad=0.0)
     roll, pitch = attitude_rad(body)
