@@ -316,18 +316,26 @@ def _solve_degree(
     primary: list[tuple[str, np.ndarray]] = [("elevated", warm)] if warm is not None else []
     kind, seed = m.planner.objective, m.planner.initial_guess
     if kind == "detection" and seed == "detection_first" and warm is None:
-        stages = [_program(ctx, n, layout, stage="odo"), _program(ctx, n, layout, stage="odo-near")]
-        scored = []
+        wide, near = _program(ctx, n, layout, stage="odo"), _program(ctx, n, layout, stage="odo-near")
+
+        def merit(z: np.ndarray) -> float:
+            # the continuation is not monotone in the true J: rank every stage by its merit,
+            # the true J plus a penalty on the final constraints the stage may still violate
+            return final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min()))
+
+        # Stage 1 (wide virtual footprint) ignores obstacles, so its optimum hardly depends on the
+        # start: solve it once. Stage 2 (near footprint, obstacles) starts from that optimum bowed
+        # to each side of the straight line, which is where the side of each obstacle is chosen.
+        z1 = solve(wide, layout.pack(named["straight"], tf0), max_evaluations=max_eval, deadline=deadline,
+                   should_stop=should_stop).z
+        c1 = layout.control_points(z1)
+        scored = [(merit(z1), "detection_first(straight)", c1)]
         for label, cpts in guess_list:
             if label != "straight" and not label.startswith("bow"):
                 continue
-            z = layout.pack(cpts, tf0)
-            for odo in stages:  # continuation: wide virtual footprint, then a near one with obstacles
-                z = solve(odo, z, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
-                # the continuation is not monotone in the true J: rank every stage by its merit,
-                # the true J plus a penalty on the final constraints the stage may still violate
-                merit = final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min()))
-                scored.append((merit, f"detection_first({label})", layout.control_points(z)))
+            z = solve(near, layout.pack(c1 + (cpts - named["straight"]), tf0), max_evaluations=max_eval,
+                      deadline=deadline, should_stop=should_stop).z
+            scored.append((merit(z), f"detection_first({label})", layout.control_points(z)))
         scored.sort(key=lambda item: item[0])
         seen: set[str] = set()
         for _, label, cpts in scored:
