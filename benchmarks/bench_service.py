@@ -11,7 +11,7 @@ back through the API while a client measures other requests every ``--period-ms`
 Once with plan jobs in the process pool (the default) and once in a thread pool, for
 comparison. Target: every latency under 50 ms while planning.
 
-    .venv/bin/python -m benchmarks.bench_service [--jobs 4] [--executor process|thread|both]
+    .venv/bin/python -m benchmarks.bench_service [--jobs 10] [--executor process|thread|both]
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def measure(executor: str, mission: dict, *, jobs: int, period_s: float) -> tupl
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mission", type=Path, default=DEFAULT_MISSION)
-    parser.add_argument("--jobs", type=int, default=4, help="plan jobs queued back to back")
+    parser.add_argument("--jobs", type=int, default=10, help="plan jobs queued back to back")
     parser.add_argument("--period-ms", type=float, default=20.0, help="pause between request rounds")
     parser.add_argument("--executor", choices=["process", "thread", "both"], default="both")
     args = parser.parse_args()
