@@ -24,6 +24,13 @@ class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+class Health(BaseModel):
+    status: str
+    plan_jobs_active: int
+    vehicles: int
+    commands_enabled: bool
+
+
 # Missions and plans -------------------------------------------------------------------
 
 

@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-from pydantic import BaseModel
 
 from gcs.api.deps import FleetDep, RunnerDep, SettingsDep
+from gcs.api.schemas import Health
 
 router = APIRouter(tags=["system"])
-
-
-class Health(BaseModel):
-    status: str
-    plan_jobs_active: int
-    vehicles: int
-    commands_enabled: bool
 
 
 @router.get("/health", response_model=Health)
