@@ -21,7 +21,6 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api import flying
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
-from gcs.api.maps import MapStore
 from gcs.api.schemas import VehicleOut, VehicleStateOut
 from gcs.db.engine import ACTIVE_FLIGHT_STATES
 from gcs.db.models import Flight, Job, Plan, Vehicle, utcnow
@@ -47,21 +46,15 @@ class ActiveFlight:
 class Fleet:
     """Registered vehicles (their links) and their active flights; thread-safe."""
 
-    def __init__(self, sessions: sessionmaker[Session], *, settings: Settings, maps: MapStore) -> None:
+    def __init__(self, sessions: sessionmaker[Session], *, settings: Settings) -> None:
         self._sessions = sessions
         self._settings = settings
-        self._maps = maps
         self._links: dict[int, VehicleLink] = {}
         self._flights: dict[int, ActiveFlight] = {}  # vehicle id -> its flight
         self._lock = threading.RLock()
-        self._runner: Any = None
         self._closing = False
         self._stop = threading.Event()
         self._persister = threading.Thread(target=self._persist_progress, name="flight-progress", daemon=True)
-
-    def attach_runner(self, runner: Any) -> None:
-        """The job runner, for replan jobs (set once by the lifespan)."""
-        self._runner = runner
 
     def start(self) -> None:
         """Reopen the links of vehicles registered before a restart (failures are logged)."""

@@ -34,10 +34,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         sessions = make_session_factory(engine)
         recover_after_restart(sessions)
         maps = MapStore(sessions)
-        fleet = Fleet(sessions, settings=cfg, maps=maps)
+        fleet = Fleet(sessions, settings=cfg)
         runner = JobRunner(sessions, workers=cfg.plan_workers, kind=cfg.plan_executor,
                            on_finished=fleet.on_job_finished)
-        fleet.attach_runner(runner)
         runner.start()
         fleet.start()
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,
