@@ -120,7 +120,8 @@ def test_auto_disarm_when_armed_but_never_taking_off(make_fake, make_gcs):
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     armed_at = fake.state.time_s
     assert fake.wait_for(lambda s: not s.armed, 2.0)
-    assert 10.0 <= fake.state.time_s - armed_at < 10.5  # COM_DISARM_PRFLT = 10 s (sim)
+    # COM_DISARM_PRFLT = 10 s (sim); armed_at is read just after the ACK, a step or two late.
+    assert 9.9 <= fake.state.time_s - armed_at < 10.5
     assert gcs.recv("STATUSTEXT", where=lambda m: "auto preflight disarming" in m.text)
     # Disabled by the parameter (<= 0), as on PX4.
     gcs.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", -1.0, mavlink.MAV_PARAM_TYPE_REAL32)
