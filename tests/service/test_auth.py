@@ -76,3 +76,16 @@ def test_registration_with_token_stores_the_vehicle_without_its_key(client):
     body = response.json()
     assert body["signing"] is True and body["connected"] is False and "signing_key_hex" not in body
     assert client.get(f"{API}/vehicles/{body['id']}").json() == body
+
+
+def test_settings_dependency_can_be_overridden(client, settings):
+    """Resources come from dependencies, so a test (or an embedding app) can swap them."""
+    from gcs.api.deps import get_settings
+
+    client.app.dependency_overrides[get_settings] = lambda: settings.model_copy(update={"api_token": None})
+    try:
+        response = client.post(f"{API}/vehicles", json={"url": "udpout:127.0.0.1:9"}, headers=AUTH)
+        assert response.status_code == 503
+    finally:
+        client.app.dependency_overrides.clear()
+    assert client.post(f"{API}/vehicles", json={"url": "udpout:127.0.0.1:9"}, headers=AUTH).status_code == 201
