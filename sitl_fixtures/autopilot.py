@@ -46,7 +46,11 @@ _SIGNING_EPOCH_S = 1420070400.0  # 2015-01-01, the MAVLink signing timestamp ori
 
 @dataclass(frozen=True)
 class VehicleTruth:
-    """A snapshot of the simulated truth (simulated time; NED metres about home)."""
+    """A snapshot of the simulated truth (simulated time; NED metres about home).
+
+    `mode_since_s` is the simulated time of the last mode change;
+    `last_setpoint_time_s` that of the last SET_POSITION_TARGET_* (None: none yet).
+    """
 
     time_s: float
     position_ned_m: NDArray[np.float64]
@@ -58,6 +62,7 @@ class VehicleTruth:
     mission_items: list[MissionItem]
     last_setpoint_time_s: float | None
     mission_current: int = 0
+    mode_since_s: float = 0.0
     flavor: str = modes.PX4
     rejected_signatures: int = 0
     gcs_connections: int = 0
@@ -214,6 +219,7 @@ class FakeAutopilot:
                 mission_items=list(v.mission),
                 last_setpoint_time_s=v.last_setpoint_time_s,
                 mission_current=v.mission_current,
+                mode_since_s=v.mode_since_s,
                 flavor=self.flavor,
                 rejected_signatures=self.rejected_signatures,
                 gcs_connections=self._connections,

@@ -77,6 +77,7 @@ class Vehicle:
         self.armed = False
         self.landed = True
         self.mode = modes.BOOT_MODE[flavor]
+        self.mode_since_s = 0.0
         self.plan = FlightPlan()
         self.mission: tuple[MissionItem, ...] = ()
         self.mission_current = 0
@@ -115,6 +116,7 @@ class Vehicle:
                   severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         if name != self.mode:
             self.mode = name
+            self.mode_since_s = self.time_s
             self.say(f"{reason}{name}" if reason else f"Mode changed to {name}", severity)
         self._plan_for_mode()
 

@@ -250,4 +250,4 @@ def test_px4_offboard_timeout_follows_com_of_loss_t(make_fake, make_gcs):
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     assert fake.wait_for(lambda s: s.mode == "HOLD", 2.0)
     state = fake.state
-    assert 3.0 < state.time_s - state.last_setpoint_time_s < 3.2
+    assert 3.0 < state.mode_since_s - state.last_setpoint_time_s <= 3.0 + 0.02 + 1e-9
