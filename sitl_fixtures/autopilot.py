@@ -113,6 +113,8 @@ class FakeAutopilot:
         for name, value in (("system_id", system_id), ("component_id", component_id)):
             if not 1 <= int(value) <= 255:
                 raise ConfigError(f"{name} must be in 1..255, got {value!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
         if signing_key is not None and len(signing_key) != 32:
             raise ConfigError(f"signing_key must be 32 bytes, got {len(signing_key)}")
         self.flavor = flavor

@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from sitl_fixtures.errors import ConfigError
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CameraSpec:
     """Camera model: field of view (deg), ground range [m], Beta shape, false-alarm ratio."""
 

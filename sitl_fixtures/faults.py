@@ -26,7 +26,7 @@ import numpy as np
 from sitl_fixtures.errors import ConfigError
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Faults:
     """The fake's scripted faults; edit the attributes at any time."""
 

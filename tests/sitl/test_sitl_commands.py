@@ -223,6 +223,8 @@ def test_bad_construction_is_a_clear_error():
         FakeAutopilot(listen="serial:/dev/ttyUSB0")
     with pytest.raises(ConfigError, match="time_scale"):
         FakeAutopilot(time_scale=0)
+    with pytest.raises(ConfigError, match="seed"):
+        FakeAutopilot(seed=-1)
     with pytest.raises(ConfigError, match="32 bytes"):
         FakeAutopilot(signing_key=b"short")
     with pytest.raises(NotRunningError):
