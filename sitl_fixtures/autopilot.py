@@ -142,6 +142,8 @@ class FakeAutopilot:
         self._rx = self._new_mavlink(None)
         self._connections = 0
         self._crash: BaseException | None = None
+        self._gcs_heard_s: float | None = None
+        self._gcs_lost = False
         self.rejected_signatures = 0
         self._schedule = telemetry.StreamSchedule()
         self._builders = telemetry.builders(self._vehicle, system_id=self.system_id,
@@ -272,6 +274,21 @@ class FakeAutopilot:
         """Queue `msg` for the peer (through the outbound fault gate)."""
         self._send(msg)
 
+    def gcs_heard(self) -> None:
+        """A GCS HEARTBEAT arrived (after the fault gates): the data link is alive."""
+        self._gcs_heard_s = time.monotonic()
+        self._gcs_lost = False
+
+    def _check_gcs_link(self, now_s: float) -> None:
+        # Data-link failsafe on wall time, like the heartbeats it watches.
+        timeout = self._vehicle.gcs_loss_timeout_s()
+        heard = self._gcs_heard_s
+        if timeout is None or heard is None or self._gcs_lost or now_s - heard <= timeout:
+            return
+        self._gcs_lost = True
+        self._vehicle.gcs_lost()
+        self._flush_events()
+
     # --------------------------------------------------------------- the loop
     def _new_mavlink(self, file: object) -> mavlink.MAVLink:
         mav = mavlink.MAVLink(file, self.system_id, self.component_id)
@@ -324,6 +341,7 @@ class FakeAutopilot:
                     self._flush_events()
                 sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, SIM_DT_S * MAX_STEPS_PER_LOOP)
                 self._mission.tick(now_s=now)
+                self._check_gcs_link(now)
                 if transport.has_peer:
                     if not had_peer:  # a (new) GCS: start every stream now, HOME first
                         self._schedule.restart()

@@ -34,6 +34,7 @@ class Dispatcher:
         self._ap = autopilot
         self.ignored_setpoints = 0
         self._handlers = {
+            "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command,
             "COMMAND_INT": self._on_command,
             "SET_MODE": self._on_set_mode,
@@ -57,6 +58,10 @@ class Dispatcher:
         handler = self._handlers.get(kind)
         if handler is not None:
             handler(msg)
+
+    def _on_heartbeat(self, msg: Msg) -> None:
+        if msg.type == mavlink.MAV_TYPE_GCS:
+            self._ap.gcs_heard()
 
     def _reply_to(self, msg: Msg) -> tuple[int, int]:
         return msg.get_srcSystem(), msg.get_srcComponent()

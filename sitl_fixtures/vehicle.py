@@ -305,6 +305,28 @@ class Vehicle:
         self._set_mode(target, reason="Failsafe: left offboard, switching to ",
                        severity=mavlink.MAV_SEVERITY_WARNING)
 
+    def gcs_loss_timeout_s(self) -> float | None:
+        """Wall seconds without a GCS HEARTBEAT before the data-link failsafe; None: disabled."""
+        if self.is_px4:
+            return self.params.get("COM_DL_LOSS_T") if self.params.get("NAV_DLL_ACT") else None
+        return self.params.get("FS_GCS_TIMEOUT") if self.params.get("FS_GCS_ENABLE") else None
+
+    def gcs_lost(self) -> None:
+        """Data-link failsafe (PX4 NAV_DLL_ACT, ArduCopter FS_GCS_ENABLE), in flight only."""
+        if not self.armed or self.landed:
+            return
+        if self.is_px4:
+            action = {1: "HOLD", 2: "RTL", 3: "LAND"}.get(int(self.params.get("NAV_DLL_ACT")))
+        else:
+            choice = int(self.params.get("FS_GCS_ENABLE"))
+            action = "LAND" if choice in (4, 5) else "RTL"
+            if choice == 2 and self.mode == "AUTO":
+                action = None  # "continue the mission in AUTO"
+        self.say("Failsafe: GCS connection lost", mavlink.MAV_SEVERITY_CRITICAL)
+        if action is not None:
+            self._set_mode(action, reason="Failsafe: data link lost, ",
+                           severity=mavlink.MAV_SEVERITY_WARNING)
+
     # --------------------------------------------------------------- setpoints
     def on_setpoint(self, sp: Setpoint) -> bool:
         """A SET_POSITION_TARGET_* arrived; True when the vehicle will follow it."""

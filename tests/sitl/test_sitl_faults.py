@@ -141,3 +141,46 @@ def test_wrong_key_is_rejected(make_fake, make_gcs):
     assert wrong.recv("COMMAND_ACK", timeout_s=0.5) is None
     assert fake.state.rejected_signatures >= 2
     assert not fake.state.armed
+
+
+def test_ardupilot_gcs_failsafe_returns_home_when_heartbeats_stop(make_fake, make_gcs):
+    fake = make_fake(flavor="ardupilot", time_scale=20.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    for name, value in ((b"FS_GCS_ENABLE", 1.0), (b"FS_GCS_TIMEOUT", 2.0)):
+        gcs.mav.param_set_send(1, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert gcs.recv("PARAM_VALUE").param_value == value
+    gcs.set_mode("ardupilot", "GUIDED")
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+    gcs.heartbeat()
+    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 4.5, 3.0)
+    start = time.monotonic()
+    assert fake.wait_for(lambda s: s.mode == "RTL", 3.0)  # no GCS heartbeat for 2 s (wall)
+    assert time.monotonic() - start >= 1.5
+    assert gcs.recv("STATUSTEXT", where=lambda m: "GCS connection lost" in m.text) is not None
+
+
+def test_px4_data_link_failsafe_follows_nav_dll_act():
+    # The vehicle logic directly: COM_DL_LOSS_T is at least 5 s, too slow for the wire here.
+    from sitl_fixtures.dynamics import Limits
+    from sitl_fixtures.geo import FlatEarth
+    from sitl_fixtures.params import Params
+    from sitl_fixtures.vehicle import Vehicle
+
+    params = Params("px4")
+    vehicle = Vehicle(flavor="px4", origin=FlatEarth(45.0, 7.0, 0.0), limits=Limits(),
+                      params=params, faults=Faults())
+    assert vehicle.gcs_loss_timeout_s() is None  # NAV_DLL_ACT = 0: disabled (PX4 default)
+    params.set(params.index_of("NAV_DLL_ACT"), 3)
+    assert vehicle.gcs_loss_timeout_s() == 10.0
+    vehicle.gcs_lost()
+    assert vehicle.mode == "HOLD"  # on the ground nothing happens
+    assert vehicle.takeoff(alt_param_m=4.0) == mavlink.MAV_RESULT_ACCEPTED
+    assert vehicle.request_arm(arm=True, force=False) == mavlink.MAV_RESULT_ACCEPTED
+    for _ in range(300):
+        vehicle.advance(0.02)
+    assert vehicle.mode == "HOLD" and not vehicle.landed
+    vehicle.gcs_lost()
+    assert vehicle.mode == "LAND"
+    assert any("data link lost" in e.text for e in vehicle.outbox)
