@@ -31,6 +31,12 @@ def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
         options.setdefault("time_scale", TIME_SCALE)
         options.setdefault("listen", "udpin:127.0.0.1:0")
         fake = FakeAutopilot(flavor=flavor, seed=0, **options)  # type: ignore[arg-type]
+        if flavor == "px4":
+            # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 0.5 s of
+            # *wall* time, as on a real PX4 at time scale 1. Unscaled, 42 ms of wall time at
+            # time scale 12 is shorter than a scheduling hiccup of a loaded 2-core machine.
+            params = fake.params
+            params.set(params.index_of("COM_OF_LOSS_T"), 0.5 * float(options["time_scale"]))  # type: ignore[arg-type]
         fake.start()
         fakes.append(fake)
         return fake

@@ -162,10 +162,7 @@ def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_f
     fake.faults.packet_loss = 0.10  # each way
     fake.faults.latency_s = 0.05 / TIME_SCALE  # 50 ms each way in plan time
     link = make_link(fake)
-    # PX4's COM_OF_LOSS_T (0.5 s) is simulated time: at time scale 12 it lasts 42 ms of wall
-    # time, so the stream runs at 10 Hz of plan time (120 Hz wall) to keep 5 setpoints per
-    # window (a real vehicle at 20 Hz has 10), or 3 lost packets in a row would trip it.
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=10.0 * TIME_SCALE, time_scale=TIME_SCALE).run()
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE).run()
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
     # latency each way (measured: p95 about 1.2 m, max about 1.5 m)
