@@ -256,6 +256,7 @@ class Flight:
 
     def _connect(self) -> None:
         self._set_phase("connect")
+        self.link.start()  # idempotent: a link built but not started is started here
         state = self.link.wait_heartbeat(timeout_s=self.connect_timeout_s)
         self._flavor = self.link.flavor
         self._event("vehicle", f"{self._flavor.name} system {state.system_id} component {state.component_id}, mode {state.mode}")
