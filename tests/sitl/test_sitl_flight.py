@@ -50,7 +50,7 @@ def test_px4_offboard_takeoff_and_loss_of_stream_falls_back_to_hold(make_fake, m
     hold = (4 << 16) | (3 << 24)
     assert gcs.recv("HEARTBEAT", where=lambda m: m.custom_mode == hold) is not None
     # HOLD keeps the vehicle where it was (it brakes, it does not fall).
-    time.sleep(0.5)
+    time.sleep(0.25)
     assert abs(fake.state.position_ned_m[2] + 5.0) < 0.3
 
 

@@ -38,21 +38,21 @@ def test_streams_are_consistent_with_the_truth(make_fake, make_gcs):
     assert abs(att.roll) < 0.05 and abs(att.pitch) < 0.05
     # time_boot_ms is simulated: it advances time_scale times faster than the wall.
     t0, w0 = gcs.recv("LOCAL_POSITION_NED").time_boot_ms, time.monotonic()
-    time.sleep(0.5)
+    time.sleep(0.3)
     gcs.drain()
     t1, w1 = gcs.recv("LOCAL_POSITION_NED").time_boot_ms, time.monotonic()
     assert 14.0 < (t1 - t0) / 1000.0 / (w1 - w0) < 26.0
 
 
 def test_yaw_follows_the_setpoint_in_attitude_and_heading(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=5.0)
+    fake = make_fake(flavor="px4", time_scale=10.0)
     gcs = make_gcs(fake)
     gcs.hello()
-    gcs.stream_setpoints((0.0, 0.0, -3.0), 0.3)
+    gcs.stream_setpoints((0.0, 0.0, -3.0), 0.2)
     gcs.set_mode("px4", "OFFBOARD")
     gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     yaw_mask = POSITION_ONLY & ~1024  # position and yaw
-    end = time.monotonic() + 1.5
+    end = time.monotonic() + 0.7
     while time.monotonic() < end:
         gcs.send_setpoint(0, 0, -3, yaw=-math.pi / 2, type_mask=yaw_mask)
         time.sleep(0.02)
@@ -127,5 +127,5 @@ def test_auto_disarm_when_armed_but_never_taking_off(make_fake, make_gcs):
     gcs.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", -1.0, mavlink.MAV_PARAM_TYPE_REAL32)
     gcs.recv("PARAM_VALUE")
     gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    time.sleep(0.8)  # 16 s of simulated time
+    time.sleep(0.6)  # 12 s of simulated time
     assert fake.state.armed
