@@ -72,6 +72,30 @@ class Dynamics:
         q, s = dynamics_tensors(self.degree, self.hull_degree)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "s", s)
+        k, n1, _ = q.shape
+        object.__setattr__(self, "_q2", q.reshape(k * n1, n1))
+        object.__setattr__(self, "_s2", s.reshape(k * n1, n1))
+        object.__setattr__(self, "_st2", s.transpose(0, 2, 1).reshape(k * n1, n1))
+        # per-row coefficients of g = c0 + cv V2 + cc cross, in the order documented in rows()
+        scale = 1.0 / self.v_max_m_s**2
+        c0 = [np.full(k, (self.v_max_m_s * (1 - self.margin)) ** 2 * scale)]
+        cv = [np.full(k, -scale)]
+        cc = [np.zeros(k)]
+        # With a turn-rate limit, V^2 stays above a small floor (DESIGN.md): the rational hull of
+        # omega needs positive weights, and a vehicle that stops has no heading for its camera.
+        v_floor = max(self.v_min_m_s, SPEED_FLOOR_M_S if self.omega_max_rad_s is not None else 0.0)
+        if v_floor > 0:
+            c0.append(np.full(k, -((v_floor * (1 + self.margin)) ** 2) * scale))
+            cv.append(np.full(k, scale))
+            cc.append(np.zeros(k))
+        if self._has_turn:
+            w = self.omega_max_rad_s * (1 - self.margin)
+            cscale = scale / max(self.omega_max_rad_s, 1e-9)
+            for sign in (1.0, -1.0):
+                c0.append(np.zeros(k))
+                cv.append(np.full(k, w * cscale))
+                cc.append(np.full(k, -sign * cscale))
+        object.__setattr__(self, "_blocks", (np.concatenate(c0), np.concatenate(cv), np.concatenate(cc)))
 
     def v2_and_cross(self, cpts: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Control points of V^2 (m^2/s^2) and of the cross product (m^2/s^3), ``(M + 1,)``."""
@@ -81,40 +105,44 @@ class Dynamics:
         return v2, cross
 
     def rows(self, cpts: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Constraint values ``g >= 0`` (scaled to order 1), ``dg/dP`` ``(r, n + 1, 2)``, ``dg/dt_f`` ``(r,)``."""
+        """Constraint values ``g >= 0`` (scaled to order 1), ``dg/dP`` ``(r, n + 1, 2)``, ``dg/dt_f`` ``(r,)``.
+
+        Row blocks of ``M + 1`` rows each: ``v_max^2 - V2_k``; ``V2_k - v_floor^2`` (when
+        there is a floor); ``w V2_k - cross_k`` and ``w V2_k + cross_k`` (turn rate).
+        Every block is ``c0 + cv V2_k + cc cross_k``, so all rows come from one
+        evaluation of V2 and cross (the hot path: few array operations).
+        """
+        c0, cv, cc = self._blocks
+        k, n1 = self.q.shape[0], self.q.shape[1]
         px, py = cpts[:, 0], cpts[:, 1]
         tf = duration_s
-        qx = np.einsum("kab,b->ka", self.q, px)
-        qy = np.einsum("kab,b->ka", self.q, py)
+        qx = (self._q2 @ px).reshape(k, n1)
+        qy = (self._q2 @ py).reshape(k, n1)
         v2 = (qx @ px + qy @ py) / tf**2
-        dv2 = np.stack([2 * qx, 2 * qy], axis=-1) / tf**2  # (k, n+1, 2)
-        dv2_dt = -2.0 * v2 / tf
-        scale = 1.0 / self.v_max_m_s**2
-        vmax2 = (self.v_max_m_s * (1 - self.margin)) ** 2
-        values = [(vmax2 - v2) * scale]
-        grads = [-dv2 * scale]
-        dts = [-dv2_dt * scale]
-        # With a turn-rate limit, V^2 stays above a small floor (DESIGN.md): the rational hull of
-        # omega needs positive weights, and a vehicle that stops has no heading for its camera.
-        v_floor = max(self.v_min_m_s, SPEED_FLOOR_M_S if self.omega_max_rad_s is not None else 0.0)
-        if v_floor > 0:
-            vmin2 = (v_floor * (1 + self.margin)) ** 2
-            values.append((v2 - vmin2) * scale)
-            grads.append(dv2 * scale)
-            dts.append(dv2_dt * scale)
-        if self.omega_max_rad_s is not None and self.degree >= 2:
-            sy = np.einsum("kab,b->ka", self.s, py)
-            sx = np.einsum("kab,a->kb", self.s, px)
-            cross = np.einsum("ka,a->k", sy, px) / tf**3
-            dcross = np.stack([sy, sx], axis=-1) / tf**3
-            dcross_dt = -3.0 * cross / tf
-            w = self.omega_max_rad_s * (1 - self.margin)
-            cscale = scale / max(self.omega_max_rad_s, 1e-9)
-            for sign in (1.0, -1.0):
-                values.append((w * v2 - sign * cross) * cscale)
-                grads.append((w * dv2 - sign * dcross) * cscale)
-                dts.append((w * dv2_dt - sign * dcross_dt) * cscale)
-        return np.concatenate(values), np.concatenate(grads), np.concatenate(dts)
+        dv2 = np.empty((k, n1, 2))
+        dv2[:, :, 0] = qx
+        dv2[:, :, 1] = qy
+        dv2 *= 2.0 / tf**2
+        blocks = len(c0) // k
+        values = c0 + cv * np.tile(v2, blocks)
+        grads = cv[:, None, None] * np.tile(dv2, (blocks, 1, 1))
+        dts = cv * np.tile(-2.0 * v2 / tf, blocks)
+        if self._has_turn:
+            sy = (self._s2 @ py).reshape(k, n1)
+            sx = (self._st2 @ px).reshape(k, n1)
+            cross = (sy @ px) / tf**3
+            dcross = np.empty((k, n1, 2))
+            dcross[:, :, 0] = sy
+            dcross[:, :, 1] = sx
+            dcross /= tf**3
+            values += cc * np.tile(cross, blocks)
+            grads += cc[:, None, None] * np.tile(dcross, (blocks, 1, 1))
+            dts += cc * np.tile(-3.0 * cross / tf, blocks)
+        return values, grads, dts
+
+    @property
+    def _has_turn(self) -> bool:
+        return self.omega_max_rad_s is not None and self.degree >= 2
 
 
 @dataclass(frozen=True)
