@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from planner.planfile import PlanFile, load_plan
@@ -25,7 +26,11 @@ def bend_plan() -> PlanFile:
 
 
 def test_plan() -> PlanFile:
-    """The lead's planned scenario-2 plan when it is in the repo, else the hand-made bend."""
+    """The plan the link tests fly: ``$LINK_TEST_PLAN`` if set, else the lead's planned
+    scenario-2 plan when it is in the repo, else the hand-made bend."""
+    override = os.environ.get("LINK_TEST_PLAN")
+    if override:
+        return load_plan(override)
     return load_plan(SCENARIO_PLAN) if SCENARIO_PLAN.exists() else bend_plan()
 
 

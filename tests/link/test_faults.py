@@ -162,10 +162,13 @@ def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_f
     fake.faults.packet_loss = 0.10  # each way
     fake.faults.latency_s = 0.05 / TIME_SCALE  # 50 ms each way in plan time
     link = make_link(fake)
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE).run()
+    # 10 Hz of plan time (120 Hz wall): at 5 plan-Hz one lost setpoint leaves 0.4 s of plan time
+    # without a fresh target, which a real 20 Hz stream never sees
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=10.0 * TIME_SCALE, time_scale=TIME_SCALE).run()
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
-    # latency each way (measured: p95 about 1.2 m, max about 1.5 m)
+    # latency each way (measured: p95 1.4-1.8 m, max 1.5-2.8 m on the bend and the planned
+    # scenario-2 curve)
     assert report.tracking.p95_m < 3.0, (report.tracking, report.events)
     assert report.tracking.max_m < 6.0, (report.tracking, report.events)
 
