@@ -216,3 +216,10 @@ def test_time_warp_rejects_ramps_longer_than_the_plan():
         TimeWarp(4.0, ramp_in_s=6.0, ramp_out_s=6.0)
     short = TimeWarp.for_plan(Trajectory([[0, 0], [100, 0]], 2.0), accel_m_s2=1.0)  # 50 m/s, 50 s ramps
     assert (short.ramp_in_s + short.ramp_out_s) / 2 <= 0.5 * 2.0 + 1e-12
+
+
+def test_the_hand_made_test_curve_is_within_the_matrice_100_limits():
+    # DESIGN.md vehicle preset dji-matrice-100: 17 m/s, 150 deg/s (thesis table 5.1)
+    t = np.linspace(0.0, 30.0, 3001)
+    assert BEND.speed(t).max() < 17.0  # 7.33 m/s at the start
+    assert np.degrees(np.abs(BEND.turn_rate(t))).max() < 150.0
