@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -46,10 +45,10 @@ from gcs.link.errors import (
 )
 from gcs.link.flavors import Flavor
 from gcs.link.mission_upload import (
+    mission_complete,
     mission_items,
     sample_waypoints,
     upload_mission,
-    wait_mission_progress,
 )
 from gcs.link.recorder import FlightRecorder
 from gcs.link.report import (
@@ -397,16 +396,11 @@ class Flight:
         # keep streaming until AUTO is confirmed: PX4 would fail-safe out of OFFBOARD otherwise
         self._expect({flavor.offboard_mode, flavor.mission_mode})
         self._plan_t0 = time.monotonic()
-        self._set_mode(flavor.mission_mode)
-        self._stop_stream()
-        self._expect({flavor.mission_mode})
-        done = threading.Event()
-        waiter = threading.Thread(
-            target=lambda: done.set() if wait_mission_progress(self.link, last_seq=len(items) - 1, timeout_s=self.phase_timeout_s) else None,
-            daemon=True,
-        )
-        waiter.start()
-        self._wait(lambda s: done.is_set(), timeout_s=self.phase_timeout_s, what="fly the AUTO mission")
+        with self.link.expect(mission_complete(last_seq=len(items) - 1)) as done:
+            self._set_mode(flavor.mission_mode)
+            self._stop_stream()
+            self._expect({flavor.mission_mode})
+            self._wait(lambda s: done.get(0.0) is not None, timeout_s=self.phase_timeout_s, what="fly the AUTO mission")
         self._event("mission_finished", f"reached item {len(items) - 1}")
 
     def _end_in_hold(self) -> None:

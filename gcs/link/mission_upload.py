@@ -16,7 +16,7 @@ exhausted retries raise :class:`MissionUploadError`.
 from __future__ import annotations
 
 import math
-import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -153,9 +153,9 @@ def upload_mission(
             last_sent = ("item", msg.seq)
 
 
-def wait_mission_progress(link: VehicleLink, *, last_seq: int, timeout_s: float) -> bool:
-    """Block until MISSION_ITEM_REACHED ``last_seq`` (or MISSION_CURRENT past it); False on timeout."""
-    deadline = time.monotonic() + timeout_s
+def mission_complete(*, last_seq: int) -> Callable[[Any], bool]:
+    """Predicate for :meth:`VehicleLink.expect`: MISSION_ITEM_REACHED ``last_seq`` (or later),
+    or MISSION_CURRENT reporting MISSION_STATE_COMPLETE."""
 
     def done(msg: Any) -> bool:
         kind = msg.get_type()
@@ -163,5 +163,10 @@ def wait_mission_progress(link: VehicleLink, *, last_seq: int, timeout_s: float)
             kind == "MISSION_CURRENT" and getattr(msg, "mission_state", 0) == 5  # MISSION_STATE_COMPLETE
         )
 
-    with link.expect(done) as waiter:
-        return waiter.get(deadline - time.monotonic()) is not None
+    return done
+
+
+def wait_mission_progress(link: VehicleLink, *, last_seq: int, timeout_s: float) -> bool:
+    """Block until the mission is complete (see :func:`mission_complete`); False on timeout."""
+    with link.expect(mission_complete(last_seq=last_seq)) as waiter:
+        return waiter.get(timeout_s) is not None
