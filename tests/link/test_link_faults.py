@@ -158,13 +158,16 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_fake, make_link, trajectory):
-    fake = make_fake(flavor)
+    # half the usual time scale: with loss and latency the test must not also depend on how
+    # fast a loaded CI machine can run a 120 Hz stream and the fake side by side
+    scale = TIME_SCALE / 2
+    fake = make_fake(flavor, time_scale=scale)
     fake.faults.packet_loss = 0.10  # each way
-    fake.faults.latency_s = 0.05 / TIME_SCALE  # 50 ms each way in plan time
+    fake.faults.latency_s = 0.05 / scale  # 50 ms each way in plan time
     link = make_link(fake)
-    # 10 Hz of plan time (120 Hz wall): at 5 plan-Hz one lost setpoint leaves 0.4 s of plan time
+    # 10 Hz of plan time: at 5 plan-Hz one lost setpoint leaves 0.4 s of plan time
     # without a fresh target, which a real 20 Hz stream never sees
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=10.0 * TIME_SCALE, time_scale=TIME_SCALE).run()
+    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=10.0 * scale, time_scale=scale).run()
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
     # latency each way (measured: p95 1.4-1.8 m, max 1.5-2.8 m on the bend and the planned
