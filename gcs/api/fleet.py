@@ -43,6 +43,9 @@ class ActiveFlight:
     handle: flying.FlightHandle
 
 
+HANDOVER_JOIN_TIMEOUT_S = 15.0  # how long a replan-and-fly waits for the current flight to end
+
+
 class Fleet:
     """Registered vehicles (their links) and their active flights; thread-safe."""
 
@@ -215,8 +218,12 @@ class Fleet:
                  **a.handle.progress()} for a in flights]
 
     def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
-            policy: str) -> Flight:
-        """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy or the plan infeasible."""
+            policy: str, airborne_handover: bool = False) -> Flight:
+        """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy or the plan infeasible.
+
+        ``airborne_handover`` lets the flight take over a vehicle already in the air (holding
+        after a previous flight) instead of refusing an armed vehicle.
+        """
         if not plan.feasible:
             raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")
         link = self.link(vehicle_id)
@@ -241,6 +248,7 @@ class Fleet:
                 heartbeat_timeout_s=self._settings.heartbeat_timeout_s,
                 log_dir=Path(self._settings.data_dir) / f"flight-{row.id}",
                 on_done=lambda result, fid=row.id, vid=vehicle_id: self._done(fid, vid, result),
+                airborne_handover=airborne_handover,
             )
             self._flights[vehicle_id] = ActiveFlight(row.id, mission_id, vehicle_id,
                                                      float(plan.body["duration_s"]), handle)
@@ -332,23 +340,35 @@ class Fleet:
             session.expunge(plan)
             mission_id, vehicle_id = job.mission_id, job.fly_vehicle_id
             time_scale = (job.options or {}).get("time_scale")
+        # Not on this thread: it is the executor's callback thread, and a handover waits for
+        # the current flight to end.
+        threading.Thread(target=self._fly_replanned, name=f"replan-fly-{job_id}", daemon=True,
+                         args=(job_id, mission_id, vehicle_id, plan, time_scale)).start()
+
+    def _fly_replanned(self, job_id: int, mission_id: int, vehicle_id: int, plan: Plan,
+                       time_scale: float | None) -> None:
         active = self.active(vehicle_id)
         airborne = active is not None or self.link(vehicle_id).state.armed
-        if airborne:
-            # gcs.link's Flight refuses to take over an armed vehicle (it always takes off
-            # first), so switching plans in the air is not possible yet: keep the current
-            # flight rather than hold the vehicle for a flight that would be refused.
-            with self._sessions.begin() as session:
-                row = session.get(Job, job_id)
-                if row is not None:
-                    row.message = (f"planned, not flown: vehicle {vehicle_id} is airborne and the link "
-                                   "cannot switch plans in flight yet; fly it with POST /flights once landed")
-            return
+        note = "planned and flown"
+        if active is not None:
+            # Switch plans in the air: the current flight holds and ends (streaming stops, the
+            # vehicle brakes in the hold mode), then the new flight takes the vehicle over there.
+            active.handle.hold()
+            if not active.handle.join(timeout_s=HANDOVER_JOIN_TIMEOUT_S):
+                self._job_message(job_id, f"planned, not flown: flight {active.flight_id} did not end "
+                                          f"within {HANDOVER_JOIN_TIMEOUT_S:.0f} s after hold")
+                return
+            note = f"planned and flown: flight {active.flight_id} held, the new flight took over in the air"
         try:
-            self.fly(mission_id=mission_id, vehicle_id=vehicle_id, plan=plan, time_scale=time_scale,
-                     policy="hold")
+            row = self.fly(mission_id=mission_id, vehicle_id=vehicle_id, plan=plan, time_scale=time_scale,
+                           policy="hold", airborne_handover=airborne)
         except (Conflict, Unavailable, NotFound) as exc:
-            with self._sessions.begin() as session:
-                row = session.get(Job, job_id)
-                if row is not None:
-                    row.message = f"planned, but not flown: {exc}"
+            self._job_message(job_id, f"planned, but not flown: {exc}")
+            return
+        self._job_message(job_id, f"{note} (flight {row.id})")
+
+    def _job_message(self, job_id: int, message: str) -> None:
+        with self._sessions.begin() as session:
+            row = session.get(Job, job_id)
+            if row is not None:
+                row.message = message

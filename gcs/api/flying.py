@@ -75,6 +75,7 @@ class FlightHandle:
         heartbeat_timeout_s: float,
         log_dir: Path,
         on_done: Callable[[FlightResult], None],
+        airborne_handover: bool = False,
     ) -> None:
         parsed = parse_mission(mission)
         trajectory = PlanFile.model_validate(plan).trajectory()
@@ -89,6 +90,7 @@ class FlightHandle:
             policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,  # type: ignore[arg-type]
                                  heartbeat_timeout_s=heartbeat_timeout_s),
             progress=self._progress, summary_path=log_dir / "flight-summary.json",
+            airborne_handover=airborne_handover,
         )
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)
 

@@ -94,20 +94,26 @@ def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
         assert 0 < plan["duration_s"] < 30.0
         assert plan["control_points_m"][0] == list(new_mission.start.position_m)
 
-        # Replan-and-fly while airborne: planned, but the current flight is kept (the link
-        # cannot take over an armed vehicle yet), and the job says so.
+        # Replan-and-fly while airborne: the current flight holds and ends, and a new flight
+        # of the replanned mission takes the vehicle over in the air (no landing, no re-arming).
         no_token = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vid, "fly": True})
         assert no_token.status_code == 401
         fly_job = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vid, "fly": True}, headers=AUTH)
         assert fly_job.status_code == 202 and fly_job.json()["fly_vehicle_id"] == vid
         finished = wait_job(client, fly_job.json()["id"])
-        deadline = time.monotonic() + 5
-        while "not flown" not in finished["message"] and time.monotonic() < deadline:
+        deadline = time.monotonic() + 20
+        while "flown" not in finished["message"] and time.monotonic() < deadline:
             time.sleep(0.05)
             finished = client.get(f"{API}/jobs/{finished['id']}").json()
-        assert "not flown" in finished["message"], finished
-        assert client.get(f"{API}/flights/{fid}").json()["status"] == "running"
-        assert [f["id"] for f in client.get(f"{API}/flights").json()] == [fid]
+        assert "planned and flown" in finished["message"], finished
+        assert _wait_flight(client, fid, {"held", "failed", "succeeded", "aborted"})["status"] == "held"
+        flights = client.get(f"{API}/flights").json()
+        new_fid = max(f["id"] for f in flights)
+        assert new_fid != fid and f"flight {new_fid}" in finished["message"]
+        _wait_flight(client, new_fid, {"running"})
+        state = client.get(f"{API}/vehicles/{vid}/state").json()
+        assert state["armed"] is True and state["altitude_m"] > 5.0  # taken over in the air
+        fid = new_fid
 
         held = client.post(f"{API}/flights/{fid}/hold", headers=AUTH)
         assert held.status_code == 200, held.text
