@@ -94,6 +94,21 @@ class Gcs:
             self.send_setpoint(*position, type_mask=0b110111111000)
             time.sleep(1.0 / rate_hz)
 
+    def enter_offboard(self, position: tuple[float, float, float], *, tries: int = 5) -> int | None:
+        """Stream setpoints, then ask for OFFBOARD, streaming again before each retry.
+
+        What a ground station does: at high time scales the fake's 0.5 s (simulated)
+        stream timeout is tens of wall milliseconds, which a loaded CI machine can
+        miss between the last setpoint and the mode command.
+        """
+        result = None
+        for _ in range(tries):
+            self.stream_setpoints(position, 0.25)
+            result = self.set_mode("px4", "OFFBOARD")
+            if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
+                return result
+        return result
+
 
 POSITION_ONLY = 0b110111111000
 

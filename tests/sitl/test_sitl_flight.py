@@ -11,8 +11,7 @@ from conftest import POSITION_ONLY, mavlink
 
 def _offboard_airborne(fake, gcs, alt_m=5.0):
     gcs.hello()
-    gcs.stream_setpoints((0.0, 0.0, -alt_m), 0.4)
-    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.enter_offboard((0.0, 0.0, -alt_m)) == mavlink.MAV_RESULT_ACCEPTED
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline and -fake.state.position_ned_m[2] < alt_m - 0.2:

@@ -245,8 +245,7 @@ def test_px4_offboard_timeout_follows_com_of_loss_t(make_fake, make_gcs):
     gcs.hello()
     gcs.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
     assert abs(gcs.recv("PARAM_VALUE").param_value - 3.0) < 1e-6
-    gcs.stream_setpoints((0.0, 0.0, -3.0), 0.4)
-    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.enter_offboard((0.0, 0.0, -3.0)) == mavlink.MAV_RESULT_ACCEPTED
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     assert fake.wait_for(lambda s: s.mode == "HOLD", 2.0)
     state = fake.state

@@ -48,8 +48,7 @@ def test_yaw_follows_the_setpoint_in_attitude_and_heading(make_fake, make_gcs):
     fake = make_fake(flavor="px4", time_scale=10.0)
     gcs = make_gcs(fake)
     gcs.hello()
-    gcs.stream_setpoints((0.0, 0.0, -3.0), 0.2)
-    gcs.set_mode("px4", "OFFBOARD")
+    assert gcs.enter_offboard((0.0, 0.0, -3.0)) == mavlink.MAV_RESULT_ACCEPTED
     gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     yaw_mask = POSITION_ONLY & ~1024  # position and yaw
     end = time.monotonic() + 0.7
