@@ -30,8 +30,7 @@ def test_px4_refuses_offboard_without_a_setpoint_stream(make_fake, make_gcs):
     for _ in range(2):
         gcs.send_setpoint(0, 0, -5, type_mask=POSITION_ONLY)
     assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    gcs.stream_setpoints((0.0, 0.0, -5.0), 0.4)
-    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.enter_offboard((0.0, 0.0, -5.0)) == mavlink.MAV_RESULT_ACCEPTED
     assert fake.state.mode == "OFFBOARD"
 
 
