@@ -22,7 +22,7 @@ from planner.solver import Outcome, Program, solve
 Progress = Callable[[float, str], None]
 
 AUTO_DEGREES = (4, 6, 8, 10, 12)
-AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20)
+AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20, 24, 28)
 FALLBACK_HULL_DEGREE = 40
 GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
 PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
@@ -352,6 +352,7 @@ def _solve_degree(
         primary.append(("straight", named["straight"]))
     if warm is not None and kind == "detection" and seed != "detection_first":
         primary += [(label, c) for label, c in guess_list if label.startswith(("sweep", "bow"))]
+    primary = list({label: (label, c) for label, c in primary}.values())  # each start once
     fallback = [(label, c) for label, c in guess_list if label not in {p[0] for p in primary}]
     results: list[Candidate] = []
     reference = _reference_length(ctx) if kind == "length" else None
