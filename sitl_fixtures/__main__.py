@@ -28,7 +28,34 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--home-alt", type=float, default=0.0)
     parser.add_argument("--peer", default=None, metavar="127.0.0.1:PORT",
                         help="udpin only: send to this address before any GCS is heard")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="set a parameter before the first heartbeat (repeatable), "
+                             "e.g. COM_OF_LOSS_T=1.0")
     return parser
+
+
+def parse_params(items: list[str]) -> list[tuple[str, float]]:
+    """["COM_OF_LOSS_T=1.0"] -> [("COM_OF_LOSS_T", 1.0)]."""
+    out = []
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name:
+                raise ValueError
+            out.append((name.strip(), float(value)))
+        except ValueError:
+            raise ConfigError(f"--param must look like NAME=VALUE, got {item!r}") from None
+    return out
+
+
+def apply_params(fake: FakeAutopilot, params: list[tuple[str, float]]) -> None:
+    """Set each parameter, or raise ConfigError naming the unknown name or out-of-range value."""
+    for name, value in params:
+        index = fake.params.index_of(name)
+        if index is None:
+            raise ConfigError(f"--param {name}: the {fake.flavor} fake has no such parameter")
+        if not fake.params.set(index, value):
+            raise ConfigError(f"--param {name}={value:g} is out of the parameter's range")
 
 
 def parse_peer(text: str | None) -> tuple[str, int] | None:
@@ -70,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed, home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
             home_alt_m=args.home_alt, peer=parse_peer(args.peer),
         )
+        apply_params(fake, parse_params(args.param))
         run(fake)
     except SitlError as exc:
         print(f"error: {exc}", file=sys.stderr)

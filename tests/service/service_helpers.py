@@ -47,6 +47,11 @@ class FakeProcess:
     def __init__(self, *, flavor: str, time_scale: float, seed: int = 0) -> None:
         self.args = [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen",
                      "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed)]
+        if flavor == "px4":
+            # PX4 leaves OFFBOARD after COM_OF_LOSS_T seconds of simulated time without a
+            # setpoint; keep that at 1 s of wall time, as on a real vehicle at scale 1, so a
+            # loaded CI machine's scheduling pause is not mistaken for a lost stream.
+            self.args += ["--param", f"COM_OF_LOSS_T={1.0 * time_scale:g}"]
         self.proc: subprocess.Popen[str] | None = None
         self.port = 0
 
