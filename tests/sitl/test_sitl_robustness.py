@@ -111,3 +111,17 @@ def test_process_entry_rejects_bad_arguments():
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and "--peer" in result.stderr
     assert time.monotonic() - start < 30
+
+
+def test_process_entry_sets_parameters_and_rejects_bad_ones():
+    from sitl_fixtures.__main__ import apply_params, parse_params
+
+    fake = FakeAutopilot(listen="udpin:127.0.0.1:0")
+    apply_params(fake, parse_params(["COM_OF_LOSS_T=2.5"]))
+    assert fake.params.get("COM_OF_LOSS_T") == 2.5
+    for bad, needle in (("NOPE=1", "no such parameter"), ("COM_OF_LOSS_T=1e9", "out of the parameter's range"),
+                        ("COM_OF_LOSS_T", "NAME=VALUE")):
+        result = subprocess.run([sys.executable, "-m", "sitl_fixtures", "--listen", "udpin:127.0.0.1:0",
+                                 "--param", bad], capture_output=True, text=True, timeout=30)
+        assert result.returncode == 2 and needle in result.stderr, result.stderr
+        assert "Traceback" not in result.stderr
