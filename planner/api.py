@@ -24,6 +24,7 @@ Progress = Callable[[float, str], None]
 AUTO_DEGREES = (4, 6, 8, 10, 12)
 AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20, 24, 28)
 FALLBACK_HULL_DEGREE = 40
+ODO_SIDES = 2  # detection-first: second-stage solves, from the best-ranked bowed starts
 GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
 PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
 
@@ -330,11 +331,13 @@ def _solve_degree(
                    should_stop=should_stop).z
         c1 = layout.control_points(z1)
         scored = [(merit(z1), "detection_first(straight)", c1)]
-        for label, cpts in guess_list:
-            if label != "straight" and not label.startswith("bow"):
-                continue
-            z = solve(near, layout.pack(c1 + (cpts - named["straight"]), tf0), max_evaluations=max_eval,
-                      deadline=deadline, should_stop=should_stop).z
+        sided = [(label, layout.pack(c1 + (cpts - named["straight"]), tf0)) for label, cpts in guess_list
+                 if label == "straight" or label.startswith("bow")]
+        # only the two most promising sides get the (costly) second stage; one is not enough
+        # (the free-goal case needs the runner-up)
+        sided.sort(key=lambda item: merit(item[1]))
+        for label, z0 in sided[:ODO_SIDES]:
+            z = solve(near, z0, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
             scored.append((merit(z), f"detection_first({label})", layout.control_points(z)))
         scored.sort(key=lambda item: item[0])
         seen: set[str] = set()
