@@ -39,3 +39,21 @@ test_plan.__test__ = False  # a helper, not a test
 
 def read_json(path: str | Path) -> dict:
     return json.loads(Path(path).read_text())
+
+
+class CaptureTransport:
+    """A transport that keeps what is sent (for codec-only tests)."""
+
+    description = "capture"
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def send_bytes(self, data: bytes) -> None:
+        self.packets.append(data)
+
+    def recv_bytes(self, timeout_s: float) -> bytes:
+        return b""
+
+    def close(self) -> None:
+        pass

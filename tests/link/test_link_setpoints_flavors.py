@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from link_support import CaptureTransport
 from numpy.testing import assert_allclose
 
 from gcs.link.codec import make_codec
@@ -73,33 +74,17 @@ def test_hold_setpoint_ignores_velocity_acceleration_and_yaw_rate():
     assert_allclose(sp.position_ned_m, [[1, 2, -3]])
 
 
-class _Capture:
-    description = "capture"
-
-    def __init__(self) -> None:
-        self.packets: list[bytes] = []
-
-    def send_bytes(self, data: bytes) -> None:
-        self.packets.append(data)
-
-    def recv_bytes(self, timeout_s: float) -> bytes:
-        return b""
-
-    def close(self) -> None:
-        pass
-
-
 def _round_trip(msg):
-    cap = _Capture()
+    cap = CaptureTransport()
     mav = make_codec(cap, system_id=255, component_id=190)
     mav.send(msg)
-    parser = make_codec(_Capture(), system_id=1, component_id=1)
+    parser = make_codec(CaptureTransport(), system_id=1, component_id=1)
     (decoded,) = parser.parse_buffer(cap.packets[0])
     return decoded
 
 
 def test_local_ned_message_on_the_wire():
-    mav = make_codec(_Capture(), system_id=255, component_id=190)
+    mav = make_codec(CaptureTransport(), system_id=255, component_id=190)
     sp = plan_setpoints(BEND, np.array([15.0]), altitude_m=20.0)
     msg = SetpointEncoder(mav).encode(sp, time_boot_ms=1234, target_system=1, target_component=1)
     got = _round_trip(msg)
@@ -120,7 +105,7 @@ def test_global_int_message_and_tangent_plane():
     assert_allclose(lon[2] - 7.0, 1000.0 / (111_412.8 * math.cos(math.radians(45.0))), rtol=2e-3)
     back = plane.to_mission(lat, lon)
     assert_allclose(back, [[0, 0], [0, 1000], [1000, 0]], atol=1e-6)
-    mav = make_codec(_Capture(), system_id=255, component_id=190)
+    mav = make_codec(CaptureTransport(), system_id=255, component_id=190)
     sp = plan_setpoints(BEND, np.array([0.0]), altitude_m=20.0)
     got = _round_trip(SetpointEncoder(mav, plane=plane).encode(sp, time_boot_ms=0, target_system=1, target_component=1))
     assert got.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"

@@ -6,6 +6,7 @@ import socket
 import threading
 
 import pytest
+from link_support import CaptureTransport
 from pymavlink import mavutil
 
 from gcs.link.codec import TlogWriter, make_codec, read_tlog
@@ -98,28 +99,10 @@ def test_tcp_connect_refused_is_connection_lost():
         TcpTransport("127.0.0.1", port, connect_timeout_s=0.5)
 
 
-class _Capture:
-    """A transport that keeps what is sent (for codec-only tests)."""
-
-    description = "capture"
-
-    def __init__(self) -> None:
-        self.packets: list[bytes] = []
-
-    def send_bytes(self, data: bytes) -> None:
-        self.packets.append(data)
-
-    def recv_bytes(self, timeout_s: float) -> bytes:
-        return b""
-
-    def close(self) -> None:
-        pass
-
-
 def test_tlog_is_replayable_by_pymavlink(tmp_path):
     path = tmp_path / "flight.tlog"
     tlog = TlogWriter(path)
-    cap = _Capture()
+    cap = CaptureTransport()
     mav = make_codec(cap, system_id=255, component_id=190, tlog=tlog)
     mav.send(mav.heartbeat_encode(6, 8, 0, 0, 4))
     mav.send(mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
@@ -137,25 +120,25 @@ def test_tlog_is_replayable_by_pymavlink(tmp_path):
 
 def test_signing_accepts_same_key_and_drops_wrong_or_unsigned():
     key = bytes(range(32))
-    cap = _Capture()
+    cap = CaptureTransport()
     sender = make_codec(cap, system_id=1, component_id=1, signing_key=key)
     sender.send(sender.heartbeat_encode(2, 12, 0, 0, 4))
     signed = cap.packets[-1]
     assert signed[2] & 0x01  # MAVLINK_IFLAG_SIGNED
-    good = make_codec(_Capture(), system_id=255, component_id=190, signing_key=key)
+    good = make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=key)
     assert [m.get_type() for m in good.parse_buffer(signed) or []] == ["HEARTBEAT"]
-    wrong = make_codec(_Capture(), system_id=255, component_id=190, signing_key=bytes(32))
+    wrong = make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=bytes(32))
     assert not [m for m in wrong.parse_buffer(signed) or [] if m.get_type() != "BAD_DATA"]
-    unsigned_cap = _Capture()
+    unsigned_cap = CaptureTransport()
     plain = make_codec(unsigned_cap, system_id=1, component_id=1)
     plain.send(plain.heartbeat_encode(2, 12, 0, 0, 4))
-    strict = make_codec(_Capture(), system_id=255, component_id=190, signing_key=key)
+    strict = make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=key)
     assert not [m for m in strict.parse_buffer(unsigned_cap.packets[-1]) or [] if m.get_type() != "BAD_DATA"]
-    lenient = make_codec(_Capture(), system_id=255, component_id=190, signing_key=key, accept_unsigned=True)
+    lenient = make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=key, accept_unsigned=True)
     assert [m.get_type() for m in lenient.parse_buffer(unsigned_cap.packets[-1]) or []] == ["HEARTBEAT"]
 
 
 @pytest.mark.parametrize("key", [b"short", bytes(33), "x" * 32])
 def test_signing_key_must_be_32_bytes(key):
     with pytest.raises(ValueError, match="signing_key must be 32 bytes"):
-        make_codec(_Capture(), system_id=255, component_id=190, signing_key=key)
+        make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=key)

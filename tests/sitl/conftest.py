@@ -94,6 +94,14 @@ class Gcs:
             self.send_setpoint(*position, type_mask=0b110111111000)
             time.sleep(1.0 / rate_hz)
 
+    def guided_takeoff(self, fake: FakeAutopilot, *, alt_m: float = 3.0) -> bool:
+        """ArduPilot: GUIDED, arm, NAV_TAKEOFF; True once the fake is within 0.3 m of ``alt_m``."""
+        self.hello()
+        self.set_mode("ardupilot", "GUIDED")
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+        return fake.wait_for(lambda s: -s.position_ned_m[2] > alt_m - 0.3, 4.0)
+
     def enter_offboard(self, position: tuple[float, float, float], *, tries: int = 5) -> int | None:
         """Stream setpoints, then ask for OFFBOARD, streaming again before each retry.
 

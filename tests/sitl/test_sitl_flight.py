@@ -204,11 +204,7 @@ def test_leave_offboard_fault(make_fake, make_gcs):
 def test_ardupilot_leave_guided_fault(make_fake, make_gcs):
     fake = make_fake(flavor="ardupilot", time_scale=20.0)
     gcs = make_gcs(fake)
-    gcs.hello()
-    gcs.set_mode("ardupilot", "GUIDED")
-    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0)
-    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 2.7, 4.0)
+    assert gcs.guided_takeoff(fake, alt_m=3.0)
     fake.leave_offboard()
     assert gcs.recv("HEARTBEAT", where=lambda m: m.custom_mode == 5) is not None
     assert fake.state.mode == "LOITER"

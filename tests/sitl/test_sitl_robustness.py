@@ -50,11 +50,7 @@ def test_garbage_bytes_and_non_finite_params_are_survived(make_fake, make_gcs):
 def test_ardupilot_stops_when_velocity_targets_stop(make_fake, make_gcs):
     fake = make_fake(flavor="ardupilot", time_scale=10.0)
     gcs = make_gcs(fake)
-    gcs.hello()
-    gcs.set_mode("ardupilot", "GUIDED")
-    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0)
-    assert fake.wait_for(lambda s: -s.position_ned_m[2] > 2.7, 4.0)
+    assert gcs.guided_takeoff(fake, alt_m=3.0)
     velocity_only = 0b110111000111
     gcs.send_setpoint(0, 0, 0, vel=(3.0, 0.0, 0.0), type_mask=velocity_only)
     assert fake.wait_for(lambda s: s.velocity_ned_m_s[0] > 2.9, 2.0)
