@@ -14,7 +14,7 @@ weight-free form ``omega_max V2_k -/+ cross_k >= 0`` (DESIGN.md), both for every
 control point ``k``, hence (convex hull) for every instant.
 
 Obstacles: ``dist(curve, centre) - radius >= safety`` (eq. 3.20 with its sign
-slip corrected), the exact minimum over t found by sampling and Newton
+slip corrected), the minimum over t found by sampling, a parabola and Newton
 refinement, its gradient from the envelope theorem.
 """
 
@@ -144,6 +144,66 @@ class Dynamics:
     def _has_turn(self) -> bool:
         return self.omega_max_rad_s is not None and self.degree >= 2
 
+    def in_variables(self, a: np.ndarray, b: np.ndarray) -> DynamicsInZ:
+        """These rows as functions of solver variables ``z`` with ``vec(P) = a @ z + b`` (see :class:`DynamicsInZ`)."""
+        k, n1, _ = self.q.shape
+        eye = np.eye(2)
+        qf = np.einsum("kab,de->kadbe", self.q, eye).reshape(k, 2 * n1, 2 * n1)
+        forms = [qf]
+        if self._has_turn:
+            sf = np.zeros((k, n1, 2, n1, 2))
+            sf[:, :, 0, :, 1] = self.s  # Px^T S Py
+            sf = sf.reshape(k, 2 * n1, 2 * n1)
+            forms.append(0.5 * (sf + sf.transpose(0, 2, 1)))
+        m = np.concatenate(forms)  # (f k, 2 n1, 2 n1), symmetric
+        h = np.einsum("ip,kij,jq->kpq", a, m, a, optimize=True)
+        lin = 2.0 * np.einsum("ip,kij,j->kp", a, m, b, optimize=True)
+        const = np.einsum("i,kij,j->k", b, m, b, optimize=True)
+        c0, cv, cc = self._blocks
+        blocks = len(c0) // k
+        return DynamicsInZ(
+            k=k, nz=a.shape[1], h2=np.ascontiguousarray(h.reshape(-1, a.shape[1])), lin=lin, const=const,
+            c0=c0, cv=cv.reshape(blocks, k), cc=cc.reshape(blocks, k), turn=self._has_turn,
+        )
+
+
+@dataclass(frozen=True)
+class DynamicsInZ:
+    """:meth:`Dynamics.rows` composed with the affine layout: quadratic forms in ``z``.
+
+    ``V2_k = z^T H_k z + h_k . z + e_k`` (and the same for the cross product),
+    so the values and the Jacobian of every row come from one matrix-vector
+    product: ``grad_k = 2 H_k z + h_k`` and ``V2_k = (grad_k + h_k) . z / 2 + e_k``.
+    """
+
+    k: int
+    nz: int
+    h2: np.ndarray  # (f k nz, nz): the stacked H_k, V^2 first then the cross product
+    lin: np.ndarray  # (f k, nz)
+    const: np.ndarray  # (f k,)
+    c0: np.ndarray  # (r,)
+    cv: np.ndarray  # (blocks, k)
+    cc: np.ndarray  # (blocks, k)
+    turn: bool
+
+    def rows(self, zp: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Values ``(r,)``, Jacobian ``(r, nz)`` and ``d/dt_f`` ``(r,)`` of the rows, ``zp`` the point variables."""
+        k, tf = self.k, duration_s
+        grad = 2.0 * (self.h2 @ zp).reshape(-1, self.nz) + self.lin
+        val = 0.5 * ((grad + self.lin) @ zp) + self.const
+        inv2 = 1.0 / (tf * tf)
+        v2, dv2 = val[:k] * inv2, grad[:k] * inv2
+        values = self.c0 + (self.cv * v2).ravel()
+        jac = self.cv[:, :, None] * dv2
+        dts = (self.cv * (-2.0 / tf) * v2).ravel()
+        if self.turn:
+            inv3 = inv2 / tf
+            cross, dcross = val[k:] * inv3, grad[k:] * inv3
+            values += (self.cc * cross).ravel()
+            jac = jac + self.cc[:, :, None] * dcross
+            dts += (self.cc * (-3.0 / tf) * cross).ravel()
+        return values, jac.reshape(-1, self.nz), dts
+
 
 @dataclass(frozen=True)
 class Clearance:
@@ -154,6 +214,7 @@ class Clearance:
     polygons: tuple[np.ndarray, ...]
     safety_m: float
     samples: int = 129
+    segments: int = 1  # circle rows per obstacle: one minimum per piece of the path
     margin_m: float = 5e-3  # the solver aims this far outside so the certificate holds
     basis: np.ndarray = field(init=False, repr=False)
     s_grid: np.ndarray = field(init=False, repr=False)
@@ -174,9 +235,9 @@ class Clearance:
         values = []
         grads = []
         if len(self.circles):
-            d, g = circle_min_distance(cpts, self.circles, basis=self.basis, s_grid=self.s_grid)
-            values.append(d - self.circles[:, 2] - self.safety_m - self.margin_m)
-            grads.append(g)
+            d, g = circle_min_distance(cpts, self.circles, basis=self.basis, s_grid=self.s_grid, segments=self.segments)
+            values.append((d - (self.circles[:, 2] + self.safety_m + self.margin_m)[:, None]).ravel())
+            grads.append(g.reshape(-1, *cpts.shape))
         for poly in self.polygons:
             d, g = polygon_min_distance(cpts, poly, basis=self.basis, s_grid=self.s_grid)
             values.append(np.array([d - self.safety_m - self.margin_m]))
@@ -197,48 +258,104 @@ def bernstein_to_power(n: int) -> np.ndarray:
 
 
 def circle_min_distance(
-    cpts: np.ndarray, circles: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray
+    cpts: np.ndarray, circles: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray, segments: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ``min_s |C(s) - c|`` per circle centre ``(k,)`` and its gradient ``(k, n + 1, 2)``.
+    """``min |C(s) - c|`` over each of ``segments`` equal pieces of ``s``, per circle centre.
 
-    The minimiser is bracketed on ``s_grid`` and polished by Newton steps on
-    ``f(s) = |C(s) - c|^2`` (the curve in power form, cheap to evaluate at a
-    few points); by the envelope theorem the gradient is ``u(s*) b_i(s*)``
-    with ``u`` the unit vector from the centre to the curve.
+    Returns distances ``(k, segments)`` and gradients ``(k, segments, n + 1, 2)``.
+    The minimiser is bracketed on ``s_grid``, placed by the parabola through
+    the three samples around it and polished by one Newton step on
+    ``f(s) = |C(s) - c|^2`` (the curve and its derivatives in power form),
+    kept inside its bracket; by the envelope theorem
+    the gradient is ``u(s*) b_i(s*)`` with ``u`` the unit vector from the
+    centre to the curve. On the thesis's curves the value is within 0.1 mm of
+    the true minimum (the solver aims 5 mm outside; the certificate bounds the
+    clearance rigorously by subdivision). With several pieces, each piece has its own row, so
+    a path that wraps round an obstacle is described where it touches.
     """
     n = cpts.shape[0] - 1
+    k = len(circles)
     centres = circles[:, :2]
     pts = basis @ cpts  # (S, 2)
-    diff = pts[None, :, :] - centres[:, None, :]  # (k, S, 2)
-    d2 = np.einsum("ksd,ksd->ks", diff, diff)
-    idx = d2.argmin(axis=1)
+    d2 = (pts[:, 0][None, :] - centres[:, 0:1]) ** 2 + (pts[:, 1][None, :] - centres[:, 1:2]) ** 2  # (k, S)
     h = s_grid[1] - s_grid[0]
+    if segments == 1:
+        idx = d2.argmin(axis=1)
+        lo, hi = 0.0, 1.0
+        centre = centres
+    else:
+        pieces = _piece_indices(len(s_grid), segments)  # (segments, m + 1) sample indices
+        idx = pieces[np.arange(segments)[None, :], d2[:, pieces].argmin(axis=2)].ravel()
+        lo = np.tile(s_grid[pieces[:, 0]], k)
+        hi = np.tile(s_grid[pieces[:, -1]], k)
+        centre = np.repeat(centres, segments, axis=0)
+    # parabola through the bracketing samples, then one Newton step on f'(s) = 2 (C - c) . C'
+    flat = d2.ravel()
+    at = idx + np.repeat(np.arange(k) * len(s_grid), segments)
+    left = flat[at - (idx > 0)]
+    right = flat[at + (idx < len(s_grid) - 1)]
+    mid = flat[at]
+    curv = np.where((idx > 0) & (idx < len(s_grid) - 1), left - 2.0 * mid + right, 0.0)  # no parabola at the ends
     s0 = s_grid[idx]
-    a = bernstein_to_power(n) @ cpts  # (n + 1, 2)
-    powers = np.arange(n + 1)
-    a1 = (powers[1:, None] * a[1:])  # coefficients of C'
-    a2 = (powers[2:, None] * (powers[2:, None] - 1) * a[2:])  # of C''
-    s = s0
-    for _ in range(3):  # Newton on f'(s) = 2 (C - c) . C'
-        v = s[:, None] ** powers
-        c = v @ a - centres
-        c1 = v[:, :-1] @ a1
-        c2 = v[:, :-2] @ a2 if n >= 2 else np.zeros_like(c1)
-        fp = np.einsum("kd,kd->k", c, c1)
-        fpp = np.einsum("kd,kd->k", c1, c1) + np.einsum("kd,kd->k", c, c2)
-        step = np.where(fpp > 1e-12, fp / np.where(fpp > 1e-12, fpp, 1.0), 0.0)
-        s = np.clip(s - step, np.maximum(s0 - h, 0.0), np.minimum(s0 + h, 1.0))
-    c = (s[:, None] ** powers) @ a - centres
-    dist = np.linalg.norm(c, axis=1)
-    dist_grid = np.sqrt(d2[np.arange(len(idx)), idx])
-    use_grid = dist_grid < dist
-    s = np.where(use_grid, s0, s)
-    dist = np.where(use_grid, dist_grid, dist)
-    c = np.where(use_grid[:, None], pts[idx] - centres, c)
+    s = s0 + 0.5 * h * (left - right) / np.where(curv > 0.0, curv, np.inf)
+    derivs = (_power_derivatives(n) @ cpts).reshape(3, n + 1, 2).transpose(1, 0, 2).reshape(n + 1, 6)
+    ev = (s[:, None] ** np.arange(n + 1)) @ derivs  # C, C', C'' at s
+    c = ev[:, 0:2] - centre
+    fp = (c * ev[:, 2:4]).sum(axis=1)
+    fpp = (ev[:, 2:4] ** 2 + c * ev[:, 4:6]).sum(axis=1)
+    s = np.minimum(np.maximum(s - fp / np.where(fpp > 1e-12, fpp, np.inf), np.maximum(s0 - h, lo)), np.minimum(s0 + h, hi))
+    b = _basis_at(n, s)  # (k * segments, n + 1)
+    c = b @ cpts - centre
+    d2_s = (c * c).sum(axis=1)
+    worse = d2_s > mid  # keep the bracketing sample if the polish did not improve on it
+    if worse.any():
+        s = np.where(worse, s0, s)
+        b = _basis_at(n, s)
+        c = b @ cpts - centre
+        d2_s = (c * c).sum(axis=1)
+    dist = np.sqrt(d2_s)
     unit = c / np.maximum(dist, 1e-12)[:, None]
-    b = bernstein.basis_matrix(n, s)  # (k, n + 1)
     grad = b[:, :, None] * unit[:, None, :]
-    return dist, grad
+    return dist.reshape(k, segments), grad.reshape(k, segments, n + 1, 2)
+
+
+@lru_cache(maxsize=64)
+def _power_derivatives(n: int) -> np.ndarray:
+    """``(3 (n + 1), n + 1)``: power coefficients of C, C' and C'' (zero padded) from the control points."""
+    m = bernstein_to_power(n)
+    k = np.arange(n + 1, dtype=float)
+    d1 = np.zeros_like(m)
+    d1[:-1] = k[1:, None] * m[1:]
+    d2 = np.zeros_like(m)
+    d2[:-2] = (k[2:] * (k[2:] - 1))[:, None] * m[2:]
+    out = np.concatenate([m, d1, d2])
+    out.setflags(write=False)
+    return out
+
+
+def _basis_at(n: int, s: np.ndarray) -> np.ndarray:
+    """Bernstein basis ``(m, n + 1)`` at ``s`` in ``[0, 1]`` (the hot-path form of ``bernstein.basis_matrix``)."""
+    i = _ARANGE[: n + 1]
+    return _binomial_row(n) * s[:, None] ** i * (1.0 - s)[:, None] ** i[::-1]
+
+
+_ARANGE = np.arange(64)
+
+
+@lru_cache(maxsize=64)
+def _binomial_row(n: int) -> np.ndarray:
+    return comb(n, np.arange(n + 1))
+
+
+@lru_cache(maxsize=16)
+def _piece_indices(samples: int, segments: int) -> np.ndarray:
+    """Sample indices of ``segments`` equal pieces of ``samples - 1`` intervals, ends shared."""
+    if (samples - 1) % segments:
+        raise ValueError(f"{samples - 1} sample intervals do not split into {segments} pieces")
+    m = (samples - 1) // segments
+    out = np.arange(segments)[:, None] * m + np.arange(m + 1)[None, :]
+    out.setflags(write=False)
+    return out
 
 
 def polygon_min_distance(

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.constraints import Clearance, Dynamics
+from planner.constraints import Clearance, Dynamics, DynamicsInZ
 from planner.layout import Layout
 
 
@@ -35,6 +35,7 @@ class Program:
     duration_weight: float = 0.0
     objective_scale: float = 1.0  # the solver sees cost * scale, of order 1 like the constraint rows
     bounds: list[tuple[float | None, float | None]] | None = None
+    _dynamics_z: DynamicsInZ | None = field(default=None, init=False, repr=False)  # built on first use
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, float]:
         return self.layout.control_points(z), self.layout.duration(z, self.fixed_duration_s)
@@ -49,13 +50,15 @@ class Program:
         return value * self.objective_scale, grad * self.objective_scale
 
     def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cpts, tf = self.split(z)
-        g, dg, dg_dt = self.dynamics.rows(cpts, tf)
-        jac = self.layout.grad_to_z(dg)
+        """Every constraint row ``g >= 0`` and its Jacobian in ``z``."""
+        tf = self.layout.duration(z, self.fixed_duration_s)
+        if self._dynamics_z is None:
+            self._dynamics_z = self.dynamics.in_variables(self.layout.A, self.layout.b)
+        g, jac, dg_dt = self._dynamics_z.rows(z[: self.layout.n_points_vars], tf)
         if self.layout.free_duration:
             jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
         if self.clearance is not None and self.clearance.count:
-            gc, dgc = self.clearance.rows(cpts)
+            gc, dgc = self.clearance.rows(self.layout.control_points(z))
             jc = self.layout.grad_to_z(dgc)
             if self.layout.free_duration:
                 jc = np.concatenate([jc, np.zeros((len(gc), 1))], axis=1)
