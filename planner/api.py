@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -14,7 +15,7 @@ from planner.certify import Bounds, certify
 from planner.constraints import Clearance, Dynamics
 from planner.layout import Layout
 from planner.mission import Mission
-from planner.objective import DetectionObjective, LengthObjective, NoObjective
+from planner.objective import DetectionObjective, LengthObjective, NoObjective, ProximityObjective
 from planner.planfile import Certificate, PlanFile, SolverReport
 from planner.problem import Context, build_context
 from planner.solver import Outcome, Program, solve
@@ -24,7 +25,6 @@ Progress = Callable[[float, str], None]
 AUTO_DEGREES = (4, 6, 8, 10, 12)
 AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20, 24, 28)
 FALLBACK_HULL_DEGREE = 40
-ODO_SIDES = 2  # detection-first: second-stage solves, from the best-ranked bowed starts
 GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
 PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
 
@@ -179,7 +179,7 @@ def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
         omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s),
     )
     clearance = None
-    if stage in ("final", "odo-near") and m.obstacles:
+    if stage == "final" and m.obstacles:
         clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
     kind = m.planner.objective
     if kind == "detection":
@@ -189,8 +189,6 @@ def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
         radius = None
         if stage == "odo":
             radius = 0.5 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
-        elif stage == "odo-near":
-            radius = 2.0 * m.sensor.range_max_m
         grid = None
         if radius is None and len(weights) > GRID_PATH_CELLS:
             # many weighted cells: search pose/cell pairs on the whole grid by window instead
@@ -316,35 +314,9 @@ def _solve_degree(
     named = dict(guess_list)
     primary: list[tuple[str, np.ndarray]] = [("elevated", warm)] if warm is not None else []
     kind, seed = m.planner.objective, m.planner.initial_guess
+    results: list[Candidate] = []
     if kind == "detection" and seed == "detection_first" and warm is None:
-        wide, near = _program(ctx, n, layout, stage="odo"), _program(ctx, n, layout, stage="odo-near")
-
-        def merit(z: np.ndarray) -> float:
-            # the continuation is not monotone in the true J: rank every stage by its merit,
-            # the true J plus a penalty on the final constraints the stage may still violate
-            return final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min()))
-
-        # Stage 1 (wide virtual footprint) ignores obstacles, so its optimum hardly depends on the
-        # start: solve it once. Stage 2 (near footprint, obstacles) starts from that optimum bowed
-        # to each side of the straight line, which is where the side of each obstacle is chosen.
-        z1 = solve(wide, layout.pack(named["straight"], tf0), max_evaluations=max_eval, deadline=deadline,
-                   should_stop=should_stop).z
-        c1 = layout.control_points(z1)
-        scored = [(merit(z1), "detection_first(straight)", c1)]
-        sided = [(label, layout.pack(c1 + (cpts - named["straight"]), tf0)) for label, cpts in guess_list
-                 if label == "straight" or label.startswith("bow")]
-        # only the two most promising sides get the (costly) second stage; one is not enough
-        # (the free-goal case needs the runner-up)
-        sided.sort(key=lambda item: merit(item[1]))
-        for label, z0 in sided[:ODO_SIDES]:
-            z = solve(near, z0, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
-            scored.append((merit(z), f"detection_first({label})", layout.control_points(z)))
-        scored.sort(key=lambda item: item[0])
-        seen: set[str] = set()
-        for _, label, cpts in scored:
-            if label not in seen and len(seen) < 2:
-                seen.add(label)
-                primary.append((label, cpts))
+        results = _detection_first(ctx, n, layout, final, guess_list, deadline=deadline, should_stop=should_stop)
     elif kind == "detection" and seed == "graph" and "graph" in named:
         primary.append(("graph", named["graph"]))
     elif kind != "detection" and "shortest" in named:
@@ -357,7 +329,8 @@ def _solve_degree(
         primary += [(label, c) for label, c in guess_list if label.startswith(("sweep", "bow"))]
     primary = list({label: (label, c) for label, c in primary}.values())  # each start once
     fallback = [(label, c) for label, c in guess_list if label not in {p[0] for p in primary}]
-    results: list[Candidate] = []
+    if results:
+        primary = []  # detection-first has solved its starts already
     reference = _reference_length(ctx) if kind == "length" else None
     for group in (primary, fallback):
         if _settled(results, reference):
@@ -372,6 +345,55 @@ def _solve_degree(
             cap = min(max_eval, max(200, 5 * first.outcome.evaluations)) if converged else max_eval
             out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline, should_stop=should_stop)
             results.append(_candidate(ctx, n, label, final, out))
+    return results
+
+
+def _detection_first(
+    ctx: Context, n: int, layout: Layout, final: Program, guess_list: list[tuple[str, np.ndarray]],
+    *, deadline: float, should_stop: Callable[[], bool] | None,
+) -> list[Candidate]:
+    """The thesis's detection-first continuation (ODO), made safe for obstacles.
+
+    Stage 1 maximises detection with the wide heading-free footprint and no
+    obstacles: it has a pull towards the prior mass from anywhere, so its
+    optimum hardly depends on the start (solved once, from the straight line).
+    Stage 2 projects that optimum onto the constraints: the nearest curve, in
+    control points, that clears every obstacle and meets the dynamics. The
+    final solve of the true J starts there. A projection keeps the camera on
+    the mass where a short-footprint stage could lose it, and costs a
+    fraction of a detection solve. The straight projection picks the nearer
+    side of each obstacle; the bowed ones (the other sides) are only tried
+    when the final solve fails from it: it ends infeasible, worse than its
+    start, or blind (its camera sees no prior mass, where J is flat).
+    """
+    m = ctx.mission
+    tf0, max_eval = m.nominal_duration_s, m.planner.max_evaluations
+    named = dict(guess_list)
+    wide = _program(ctx, n, layout, stage="odo")
+    z1 = solve(wide, layout.pack(named["straight"], tf0), max_evaluations=max_eval, deadline=deadline,
+               should_stop=should_stop).z
+    c1 = layout.control_points(z1)
+
+    def merit(z: np.ndarray) -> float:  # the true J plus a penalty on the constraints still violated
+        return final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min()))
+
+    sided = [(label, layout.pack(c1 + (cpts - named["straight"]), tf0)) for label, cpts in guess_list
+             if label.startswith("bow")]
+    sided.sort(key=lambda item: merit(item[1]))
+    blind_j = float(ctx.prior.sum())  # J of a path whose camera sees no cell: a flat start for the final J
+    results: list[Candidate] = []
+    for label, z0 in [("straight", z1), *sided]:
+        if _stopped(should_stop) or (results and time.perf_counter() > deadline):
+            break
+        target = ProximityObjective(layout.control_points(z0))
+        projection = dataclasses.replace(final, objective=target, objective_scale=1.0)
+        zp = solve(projection, z0, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
+        start_j = final.fun(zp)[0]
+        out = solve(final, zp, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop)
+        cand = _candidate(ctx, n, f"detection_first({label})", final, out)
+        results.append(cand)
+        if cand.feasible and cand.cost <= start_j + 1e-9 and cand.objective < blind_j * (1.0 - 1e-6):
+            break  # a certified plan that sees the prior, at least as good as its start: done
     return results
 
 

@@ -186,6 +186,25 @@ class DynamicsInZ:
     cc: np.ndarray  # (blocks, k)
     turn: bool
 
+    def at_duration(self, duration_s: float) -> FixedDurationRows:
+        """The rows for one fixed ``t_f``: each row is then a single quadratic form in ``z``."""
+        tf = duration_s
+        k = self.k
+        h = self.h2.reshape(-1, self.nz, self.nz)
+        scale_v = self.cv / tf**2  # (blocks, k)
+        h_rows = scale_v[:, :, None, None] * h[None, :k]
+        lin = scale_v[:, :, None] * self.lin[None, :k]
+        const = self.c0.reshape(scale_v.shape) + scale_v * self.const[None, :k]
+        if self.turn:
+            scale_c = self.cc / tf**3
+            h_rows = h_rows + scale_c[:, :, None, None] * h[None, k:]
+            lin = lin + scale_c[:, :, None] * self.lin[None, k:]
+            const = const + scale_c * self.const[None, k:]
+        return FixedDurationRows(
+            nz=self.nz, h2=np.ascontiguousarray(h_rows.reshape(-1, self.nz)), lin=lin.reshape(-1, self.nz),
+            const=const.ravel(),
+        )
+
     def rows(self, zp: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Values ``(r,)``, Jacobian ``(r, nz)`` and ``d/dt_f`` ``(r,)`` of the rows, ``zp`` the point variables."""
         k, tf = self.k, duration_s
@@ -203,6 +222,21 @@ class DynamicsInZ:
             jac = jac + self.cc[:, :, None] * dcross
             dts += (self.cc * (-3.0 / tf) * cross).ravel()
         return values, jac.reshape(-1, self.nz), dts
+
+
+@dataclass(frozen=True)
+class FixedDurationRows:
+    """Every dynamics row at a fixed ``t_f`` as ``g_r = z^T H_r z + h_r . z + e_r`` (three array operations)."""
+
+    nz: int
+    h2: np.ndarray  # (r nz, nz)
+    lin: np.ndarray  # (r, nz)
+    const: np.ndarray  # (r,)
+
+    def rows(self, zp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values ``(r,)`` and Jacobian ``(r, nz)``."""
+        jac = 2.0 * (self.h2 @ zp).reshape(-1, self.nz) + self.lin
+        return 0.5 * ((jac + self.lin) @ zp) + self.const, jac
 
 
 @dataclass(frozen=True)
@@ -275,39 +309,38 @@ def circle_min_distance(
     """
     n = cpts.shape[0] - 1
     k = len(circles)
+    samples = len(s_grid)
     centres = circles[:, :2]
     pts = basis @ cpts  # (S, 2)
-    d2 = (pts[:, 0][None, :] - centres[:, 0:1]) ** 2 + (pts[:, 1][None, :] - centres[:, 1:2]) ** 2  # (k, S)
+    d2 = (pts[:, 0] - centres[:, 0:1]) ** 2 + (pts[:, 1] - centres[:, 1:2]) ** 2  # (k, S)
     h = s_grid[1] - s_grid[0]
     if segments == 1:
         idx = d2.argmin(axis=1)
-        lo, hi = 0.0, 1.0
-        centre = centres
+        at = idx + _ARANGE[:k] * samples
+        lo, hi, centre = 0.0, 1.0, centres
     else:
-        pieces = _piece_indices(len(s_grid), segments)  # (segments, m + 1) sample indices
-        idx = pieces[np.arange(segments)[None, :], d2[:, pieces].argmin(axis=2)].ravel()
+        pieces = _piece_indices(samples, segments)  # (segments, m + 1) sample indices
+        idx = pieces[_ARANGE[:segments][None, :], d2[:, pieces].argmin(axis=2)].ravel()
+        at = idx + np.repeat(_ARANGE[:k] * samples, segments)
         lo = np.tile(s_grid[pieces[:, 0]], k)
         hi = np.tile(s_grid[pieces[:, -1]], k)
         centre = np.repeat(centres, segments, axis=0)
-    # parabola through the bracketing samples, then one Newton step on f'(s) = 2 (C - c) . C'
-    flat = d2.ravel()
-    at = idx + np.repeat(np.arange(k) * len(s_grid), segments)
-    left = flat[at - (idx > 0)]
-    right = flat[at + (idx < len(s_grid) - 1)]
-    mid = flat[at]
-    curv = np.where((idx > 0) & (idx < len(s_grid) - 1), left - 2.0 * mid + right, 0.0)  # no parabola at the ends
+    # parabola through three samples around the best one, then one Newton step on
+    # f'(s) = 2 (C - c) . C'; both kept within one sample of the best sample
+    inner = np.minimum(np.maximum(idx, 1), samples - 2)
+    three = d2.ravel()[(at + (inner - idx))[:, None] + _NEIGHBOURS]  # (k s, 3)
+    curv = three[:, 0] - 2.0 * three[:, 1] + three[:, 2]
     s0 = s_grid[idx]
-    s = s0 + 0.5 * h * (left - right) / np.where(curv > 0.0, curv, np.inf)
-    derivs = (_power_derivatives(n) @ cpts).reshape(3, n + 1, 2).transpose(1, 0, 2).reshape(n + 1, 6)
-    ev = (s[:, None] ** np.arange(n + 1)) @ derivs  # C, C', C'' at s
-    c = ev[:, 0:2] - centre
-    fp = (c * ev[:, 2:4]).sum(axis=1)
-    fpp = (ev[:, 2:4] ** 2 + c * ev[:, 4:6]).sum(axis=1)
+    s = s_grid[inner] + 0.5 * h * (three[:, 0] - three[:, 2]) / np.where(curv > 0.0, curv, np.inf)
+    ev = (s[:, None] ** _ARANGE[: n + 1]) @ (_power_derivatives(n) @ cpts).reshape(3, n + 1, 2)  # C, C', C''
+    c = ev[0] - centre
+    fp = (c * ev[1]).sum(axis=1)
+    fpp = (ev[1] * ev[1] + c * ev[2]).sum(axis=1)
     s = np.minimum(np.maximum(s - fp / np.where(fpp > 1e-12, fpp, np.inf), np.maximum(s0 - h, lo)), np.minimum(s0 + h, hi))
     b = _basis_at(n, s)  # (k * segments, n + 1)
     c = b @ cpts - centre
     d2_s = (c * c).sum(axis=1)
-    worse = d2_s > mid  # keep the bracketing sample if the polish did not improve on it
+    worse = d2_s > d2.ravel()[at]  # keep the best sample if the polish did not improve on it
     if worse.any():
         s = np.where(worse, s0, s)
         b = _basis_at(n, s)
@@ -339,7 +372,8 @@ def _basis_at(n: int, s: np.ndarray) -> np.ndarray:
     return _binomial_row(n) * s[:, None] ** i * (1.0 - s)[:, None] ** i[::-1]
 
 
-_ARANGE = np.arange(64)
+_ARANGE = np.arange(256)
+_NEIGHBOURS = np.array([-1, 0, 1])
 
 
 @lru_cache(maxsize=64)

@@ -54,33 +54,91 @@ class DetectionObjective:
         object.__setattr__(self, "basis", bernstein.basis_matrix(n, s))
         # velocity per unit s: basis of degree n - 1 times the derivative matrix
         object.__setattr__(self, "dbasis", bernstein.basis_matrix(n - 1, s) @ bernstein.derivative_matrix(n))
+        object.__setattr__(self, "_bases_t", np.concatenate([self.basis, self.dbasis]).T.copy())
+        object.__setattr__(self, "_cx", np.ascontiguousarray(self.cells_xy[:, 0]))
+        object.__setattr__(self, "_cy", np.ascontiguousarray(self.cells_xy[:, 1]))
 
     def rates(self, cpts: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Pose/cell pairs in view: ``(i, j, r, dr_dux, dr_duy, dr_dpsi)`` plus poses and headings."""
+        """Pose/cell pairs in view: ``(i, j, r, dr_dux, dr_duy, dr_dpsi)`` plus velocities and speeds squared."""
         u = self.basis @ cpts
         vel = self.dbasis @ cpts
-        speed2 = np.einsum("kd,kd->k", vel, vel)
-        psi = np.arctan2(vel[:, 1], vel[:, 0])
-        if self.start_psi_rad is not None and speed2[0] < 1e-18:
-            psi[0] = self.start_psi_rad
+        speed2 = vel[:, 0] * vel[:, 0] + vel[:, 1] * vel[:, 1]
+        # unit heading along the velocity; the start heading where the vehicle has not moved yet
+        moving = speed2 > 1e-18
+        inv = 1.0 / np.sqrt(np.where(moving, speed2, 1.0))
+        hx, hy = np.where(moving, vel[:, 0] * inv, 1.0), np.where(moving, vel[:, 1] * inv, 0.0)
+        if self.start_psi_rad is not None and not moving[0]:
+            hx[0], hy[0] = np.cos(self.start_psi_rad), np.sin(self.start_psi_rad)
         if self.virtual_radius_m is not None:
             # centred on the middle of the camera's range ring, ahead of the vehicle
             look = 0.5 * (self.sensor.range_min_m + self.sensor.range_max_m)
-            ahead = np.stack([np.cos(psi), np.sin(psi)], axis=1)
+            ahead = np.empty((len(hx), 2))
+            ahead[:, 0], ahead[:, 1] = hx, hy
             i, j, r, rx, ry = _virtual_rate(u + look * ahead, self.cells_xy, self.virtual_radius_m)
             # weak rate: total exposure stays O(1), so J is not saturated and pulls towards mass
             gain = 1.0 / self.time_samples
             r, rx, ry = r * gain, rx * gain, ry * gain
-            rpsi = look * (-rx * ahead[i, 1] + ry * ahead[i, 0])
+            rpsi = look * (-rx * hy[i] + ry * hx[i])
         else:
-            if self.grid is not None:
-                i, j, r, rx, ry, rpsi = self.sensor.rate_entries_on_grid(self.grid, u, psi, with_grad=True)
-            else:
-                i, j, r, rx, ry, rpsi = self.sensor.rate_entries(u, psi, self.cells_xy, with_grad=True)
-            if not self.obstacles.empty and i.size:
-                seen = ~self.obstacles.blocks_pairs(u[i], self.cells_xy[j])
-                r, rx, ry, rpsi = r * seen, rx * seen, ry * seen, rpsi * seen
+            i, j, r, rx, ry, rpsi = self._camera_entries(u, hx, hy)
         return i, j, r, rx, ry, rpsi, vel, speed2
+
+    def _camera_entries(self, u: np.ndarray, hx: np.ndarray, hy: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The camera's rate and partials on the pairs it sees, occlusion applied (the hot path).
+
+        The same numbers as ``SensorModel.rate_entries`` followed by
+        ``Obstacles.blocks_pairs`` (a test holds them equal), in fewer array
+        operations: the bearing comes from the heading vector directly, and
+        only pairs with ``r > 0`` are kept.
+        """
+        sen = self.sensor
+        if self.grid is not None:  # every grid node: the sensor's windowed pair search
+            i, j = sen.grid_pairs(self.grid, u)
+            dx = self._cx[j] - u[i, 0]
+            dy = self._cy[j] - u[i, 1]
+            d2 = dx * dx + dy * dy
+        else:
+            dx = self._cx[None, :] - u[:, 0:1]
+            dy = self._cy[None, :] - u[:, 1:2]
+            d2 = dx * dx + dy * dy
+            near = d2 <= sen.range_max_m * sen.range_max_m
+            if sen.range_min_m > 0.0:
+                near &= d2 >= sen.range_min_m * sen.range_min_m
+            i, j = np.nonzero(near)
+            dx, dy, d2 = dx[near], dy[near], d2[near]
+        hxi, hyi = hx[i], hy[i]
+        eta = np.arctan2(hxi * dy - hyi * dx, hxi * dx + hyi * dy)  # 0 at d == 0, as the sensor model
+        d = np.sqrt(d2)
+        half_fov, span = 0.5 * sen.fov_rad, sen.range_max_m - sen.range_min_m
+        a = eta * (1.0 / half_fov)
+        b = (2.0 * d - (sen.range_min_m + sen.range_max_m)) * (1.0 / span)
+        base_a = np.maximum(1.0 - a * a, 0.0)
+        base_b = np.maximum(1.0 - b * b, 0.0)
+        k = sen.shape_alpha - 1.0
+        fa, dfa = _power_and_slope(base_a, k)
+        fb, dfb = _power_and_slope(base_b, k)
+        r = fa * fb
+        keep = r > 0.0
+        if not keep.all():
+            i, j, r, dx, dy, d2, d, a, b, fa, fb, dfa, dfb = (
+                x[keep] for x in (i, j, r, dx, dy, d2, d, a, b, fa, fb, dfa, dfb)
+            )
+        dfa_deta = dfa * (-2.0 / half_fov) * a
+        dfb_dd = dfb * (-4.0 / span) * b
+        inv_d2 = 1.0 / np.where(d2 > 0.0, d2, 1.0)
+        inv_d = np.sqrt(inv_d2)
+        ga = fb * dfa_deta * inv_d2  # (d eta / du) = (dy, -dx) / d^2
+        gb = fa * dfb_dd * inv_d  # (d d / du) = -(dx, dy) / d
+        rx = ga * dy - gb * dx
+        ry = -ga * dx - gb * dy
+        rpsi = -fb * dfa_deta
+        if not self.obstacles.empty and i.size:
+            if self.obstacles.polygons:
+                seen = ~self.obstacles.blocks_pairs(u[i], self.cells_xy[j])
+            else:
+                seen = ~_sight_blocked_by_circles(u[i], dx, dy, d2, self.obstacles.circles)
+            r, rx, ry, rpsi = r * seen, rx * seen, ry * seen, rpsi * seen
+        return i, j, r, rx, ry, rpsi
 
     def value(self, cpts: np.ndarray, duration_s: float) -> float:
         i, j, r, *_ = self.rates(cpts)
@@ -109,13 +167,50 @@ class DetectionObjective:
         miss = self.weights * np.exp(-exposure)  # f_j e^{-S_j}
         value = float(miss.sum())
         w = -miss[j] * dt  # dJ/dr for every pair
-        g_u = np.stack([np.bincount(i, weights=w * rx, minlength=k), np.bincount(i, weights=w * ry, minlength=k)], axis=1)
-        g_psi = np.bincount(i, weights=w * rpsi, minlength=k)
-        safe = np.where(speed2 > 1e-18, speed2, np.inf)
-        g_vel = g_psi[:, None] * np.stack([-vel[:, 1], vel[:, 0]], axis=1) / safe[:, None]
-        grad = self.basis.T @ g_u + self.dbasis.T @ g_vel
+        # dJ/d(pose) in rows [0, k) and dJ/d(velocity) in rows [k, 2k), then one product with the bases
+        g = np.empty((2 * k, 2))
+        g[:k, 0] = np.bincount(i, weights=w * rx, minlength=k)
+        g[:k, 1] = np.bincount(i, weights=w * ry, minlength=k)
+        g_psi = np.bincount(i, weights=w * rpsi, minlength=k) / np.where(speed2 > 1e-18, speed2, np.inf)
+        g[k:, 0] = -g_psi * vel[:, 1]
+        g[k:, 1] = g_psi * vel[:, 0]
+        grad = self._bases_t @ g
         grad_tf = float(-(miss * exposure).sum() / duration_s)
         return ObjectiveValue(value, grad, grad_tf)
+
+
+def _power_and_slope(base: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """``base ** k`` and its derivative ``k base ** (k - 1)`` for ``base >= 0`` (slope 0 where it is infinite)."""
+    if k == 0.0:
+        return (base > 0.0).astype(float), np.zeros_like(base)
+    if k == 1.0:
+        return base, np.ones_like(base)
+    if k == 2.0:
+        return base * base, 2.0 * base
+    if k == int(k) and k <= 8:
+        low = base.copy()
+        for _ in range(int(k) - 2):  # loop over the exponent, not the samples
+            low *= base
+        return low * base, k * low
+    pos = base > 0.0
+    low = np.where(pos, np.power(np.where(pos, base, 1.0), k - 1.0), 0.0)
+    return low * base, k * low
+
+
+def _sight_blocked_by_circles(
+    u: np.ndarray, dx: np.ndarray, dy: np.ndarray, d2: np.ndarray, circles: np.ndarray
+) -> np.ndarray:
+    """True where the sight line ``u -> u + (dx, dy)`` passes within a circle (``Obstacles.blocks_pairs``)."""
+    out = np.zeros(len(dx), dtype=bool)
+    safe = np.where(d2 > 0.0, d2, 1.0)
+    for cx, cy, rad in circles:
+        acx = cx - u[:, 0]
+        acy = cy - u[:, 1]
+        t = np.minimum(np.maximum((acx * dx + acy * dy) / safe, 0.0), 1.0)  # 0 when d2 == 0
+        ex = t * dx - acx
+        ey = t * dy - acy
+        out |= ex * ex + ey * ey <= rad * rad * (1.0 + 1e-12)
+    return out
 
 
 def _virtual_rate(u: np.ndarray, cells: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
@@ -154,6 +249,25 @@ class LengthObjective:
         g_pts[1:] += unit
         g_pts[:-1] -= unit
         return ObjectiveValue(float(length.sum()), self.basis.T @ g_pts, 0.0)
+
+
+@dataclass(frozen=True)
+class ProximityObjective:
+    """``sum_i |P_i - T_i|^2 / scale^2``: the nearest curve to ``target`` that meets the constraints (a projection)."""
+
+    target: np.ndarray  # (n + 1, 2)
+    scale_m: float = 10.0
+
+    @property
+    def degree(self) -> int:
+        return len(self.target) - 1
+
+    def value(self, cpts: np.ndarray, duration_s: float) -> float:
+        return float(((cpts - self.target) ** 2).sum()) / self.scale_m**2
+
+    def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
+        diff = cpts - self.target
+        return ObjectiveValue(float((diff * diff).sum()) / self.scale_m**2, 2.0 * diff / self.scale_m**2, 0.0)
 
 
 @dataclass(frozen=True)

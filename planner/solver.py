@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.constraints import Clearance, Dynamics, DynamicsInZ
+from planner.constraints import Clearance, Dynamics, DynamicsInZ, FixedDurationRows
 from planner.layout import Layout
 
 
@@ -35,7 +35,7 @@ class Program:
     duration_weight: float = 0.0
     objective_scale: float = 1.0  # the solver sees cost * scale, of order 1 like the constraint rows
     bounds: list[tuple[float | None, float | None]] | None = None
-    _dynamics_z: DynamicsInZ | None = field(default=None, init=False, repr=False)  # built on first use
+    _dynamics_z: DynamicsInZ | FixedDurationRows | None = field(default=None, init=False, repr=False)  # built on first use
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, float]:
         return self.layout.control_points(z), self.layout.duration(z, self.fixed_duration_s)
@@ -51,12 +51,16 @@ class Program:
 
     def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every constraint row ``g >= 0`` and its Jacobian in ``z``."""
-        tf = self.layout.duration(z, self.fixed_duration_s)
+        zp = z[: self.layout.n_points_vars]
         if self._dynamics_z is None:
             self._dynamics_z = self.dynamics.in_variables(self.layout.A, self.layout.b)
-        g, jac, dg_dt = self._dynamics_z.rows(z[: self.layout.n_points_vars], tf)
+            if not self.layout.free_duration:
+                self._dynamics_z = self._dynamics_z.at_duration(self.fixed_duration_s)
         if self.layout.free_duration:
+            g, jac, dg_dt = self._dynamics_z.rows(zp, float(z[-1]))
             jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
+        else:
+            g, jac = self._dynamics_z.rows(zp)
         if self.clearance is not None and self.clearance.count:
             gc, dgc = self.clearance.rows(self.layout.control_points(z))
             jc = self.layout.grad_to_z(dgc)
