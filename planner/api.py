@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from planner import bernstein, guesses
 from planner.certify import Bounds, certify
@@ -69,7 +70,24 @@ def plan_mission(
     progress: Progress | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> PlanResult:
-    """Plan ``mission``: the certified plan with the lowest objective among all tries."""
+    """Plan ``mission``: the certified plan with the lowest objective among all tries.
+
+    BLAS runs single-threaded meanwhile: the planner's matrices are small, and
+    BLAS threads only add scheduling noise (measured: up to 2x on the median
+    time on 2 cores) and compete with the service's other work.
+    """
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return _plan_mission(mission, progress=progress, should_stop=should_stop)
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def _plan_mission(
+    mission: Mission, *, progress: Progress | None, should_stop: Callable[[], bool] | None
+) -> PlanResult:
     t_start = time.perf_counter()
     opts = mission.planner
     deadline = t_start + opts.time_budget_s
@@ -343,7 +361,8 @@ def _solve_degree(
             first = results[0] if results else None
             converged = first is not None and first.feasible and first.outcome.status == "converged"
             cap = min(max_eval, max(200, 5 * first.outcome.evaluations)) if converged else max_eval
-            out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline, should_stop=should_stop)
+            z0 = layout.pack(cpts, tf0)
+            out = solve(final, z0, max_evaluations=cap, deadline=deadline, should_stop=should_stop)
             results.append(_candidate(ctx, n, label, final, out))
     return results
 
@@ -369,7 +388,7 @@ def _detection_first(
     m = ctx.mission
     tf0, max_eval = m.nominal_duration_s, m.planner.max_evaluations
     named = dict(guess_list)
-    wide = _program(ctx, n, layout, stage="odo")
+    wide = final.with_objective(_program(ctx, n, layout, stage="odo").objective, clearance=False)
     z1 = solve(wide, layout.pack(named["straight"], tf0), max_evaluations=max_eval, deadline=deadline,
                should_stop=should_stop).z
     c1 = layout.control_points(z1)
@@ -386,7 +405,7 @@ def _detection_first(
         if _stopped(should_stop) or (results and time.perf_counter() > deadline):
             break
         target = ProximityObjective(layout.control_points(z0))
-        projection = dataclasses.replace(final, objective=target, objective_scale=1.0)
+        projection = final.with_objective(target)
         zp = solve(projection, z0, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
         start_j = final.fun(zp)[0]
         out = solve(final, zp, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop)

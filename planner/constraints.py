@@ -248,7 +248,7 @@ class Clearance:
     polygons: tuple[np.ndarray, ...]
     safety_m: float
     samples: int = 129
-    segments: int = 1  # circle rows per obstacle: one minimum per piece of the path
+    minima: int = 2  # circle rows per obstacle: its lowest local minima of the distance
     margin_m: float = 5e-3  # the solver aims this far outside so the certificate holds
     basis: np.ndarray = field(init=False, repr=False)
     s_grid: np.ndarray = field(init=False, repr=False)
@@ -269,16 +269,20 @@ class Clearance:
         values = []
         grads = []
         if len(self.circles):
-            d, g = circle_min_distance(cpts, self.circles, basis=self.basis, s_grid=self.s_grid, segments=self.segments)
-            values.append((d - (self.circles[:, 2] + self.safety_m + self.margin_m)[:, None]).ravel())
-            grads.append(g.reshape(-1, *cpts.shape))
+            d, g = circle_min_distance(cpts, self.circles, basis=self.basis, s_grid=self.s_grid, minima=self.minima)
+            value = (d - (self.circles[:, 2] + self.safety_m + self.margin_m)[:, None]).ravel() * self.SCALE
+            grad = g.reshape(-1, *cpts.shape) * self.SCALE
+            if not self.polygons:
+                return value, grad
+            values.append(value)
+            grads.append(grad)
         for poly in self.polygons:
             d, g = polygon_min_distance(cpts, poly, basis=self.basis, s_grid=self.s_grid)
-            values.append(np.array([d - self.safety_m - self.margin_m]))
-            grads.append(g[None])
+            values.append(np.array([d - self.safety_m - self.margin_m]) * self.SCALE)
+            grads.append(g[None] * self.SCALE)
         if not values:
             return np.zeros(0), np.zeros((0, *cpts.shape))
-        return np.concatenate(values) * self.SCALE, np.concatenate(grads) * self.SCALE
+        return np.concatenate(values), np.concatenate(grads)
 
 
 @lru_cache(maxsize=64)
@@ -292,20 +296,25 @@ def bernstein_to_power(n: int) -> np.ndarray:
 
 
 def circle_min_distance(
-    cpts: np.ndarray, circles: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray, segments: int = 1
+    cpts: np.ndarray, circles: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray, minima: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``min |C(s) - c|`` over each of ``segments`` equal pieces of ``s``, per circle centre.
+    """The ``minima`` lowest local minima over ``s`` of ``|C(s) - c|`` per circle centre, lowest first.
 
-    Returns distances ``(k, segments)`` and gradients ``(k, segments, n + 1, 2)``.
-    The minimiser is bracketed on ``s_grid``, placed by the parabola through
+    Returns distances ``(k, minima)`` and gradients ``(k, minima, n + 1, 2)``.
+    Each minimum is bracketed on ``s_grid``, placed by the parabola through
     the three samples around it and polished by one Newton step on
     ``f(s) = |C(s) - c|^2`` (the curve and its derivatives in power form),
-    kept inside its bracket; by the envelope theorem
-    the gradient is ``u(s*) b_i(s*)`` with ``u`` the unit vector from the
+    kept within one sample of the bracket; by the envelope theorem the
+    gradient is ``u(s*) b_i(s*)`` with ``u`` the unit vector from the
     centre to the curve. On the thesis's curves the value is within 0.1 mm of
     the true minimum (the solver aims 5 mm outside; the certificate bounds the
-    clearance rigorously by subdivision). With several pieces, each piece has its own row, so
-    a path that wraps round an obstacle is described where it touches.
+    clearance rigorously by subdivision).
+
+    A path that wraps round an obstacle touches it at several places; one
+    row per local minimum keeps every touch a smooth constraint, where a
+    single global-minimum row would jump between them. With fewer local
+    minima than ``minima`` the spare rows hold the distance at the farthest
+    samples: true constraints too, and far from active.
     """
     n = cpts.shape[0] - 1
     k = len(circles)
@@ -314,17 +323,20 @@ def circle_min_distance(
     pts = basis @ cpts  # (S, 2)
     d2 = (pts[:, 0] - centres[:, 0:1]) ** 2 + (pts[:, 1] - centres[:, 1:2]) ** 2  # (k, S)
     h = s_grid[1] - s_grid[0]
-    if segments == 1:
+    lo, hi = 0.0, 1.0
+    if minima == 1:
         idx = d2.argmin(axis=1)
         at = idx + _ARANGE[:k] * samples
-        lo, hi, centre = 0.0, 1.0, centres
+        centre = centres
     else:
-        pieces = _piece_indices(samples, segments)  # (segments, m + 1) sample indices
-        idx = pieces[_ARANGE[:segments][None, :], d2[:, pieces].argmin(axis=2)].ravel()
-        at = idx + np.repeat(_ARANGE[:k] * samples, segments)
-        lo = np.tile(s_grid[pieces[:, 0]], k)
-        hi = np.tile(s_grid[pieces[:, -1]], k)
-        centre = np.repeat(centres, segments, axis=0)
+        rise = np.diff(d2, axis=1) > 0.0  # (k, S - 1): d2 grows from sample i to i + 1
+        is_min = np.ones(d2.shape, dtype=bool)
+        is_min[:, 1:] &= ~rise  # not above the sample before
+        is_min[:, :-1] &= rise  # below the sample after
+        top = 2.0 * float(d2.max()) + 1.0  # spare rows: the farthest samples, which stay inactive
+        idx = np.argsort(np.where(is_min, d2, top - d2), axis=1)[:, :minima].ravel()
+        at = idx + np.repeat(_ARANGE[:k] * samples, minima)
+        centre = np.repeat(centres, minima, axis=0)
     # parabola through three samples around the best one, then one Newton step on
     # f'(s) = 2 (C - c) . C'; both kept within one sample of the best sample
     inner = np.minimum(np.maximum(idx, 1), samples - 2)
@@ -337,7 +349,7 @@ def circle_min_distance(
     fp = (c * ev[1]).sum(axis=1)
     fpp = (ev[1] * ev[1] + c * ev[2]).sum(axis=1)
     s = np.minimum(np.maximum(s - fp / np.where(fpp > 1e-12, fpp, np.inf), np.maximum(s0 - h, lo)), np.minimum(s0 + h, hi))
-    b = _basis_at(n, s)  # (k * segments, n + 1)
+    b = _basis_at(n, s)  # (k * minima, n + 1)
     c = b @ cpts - centre
     d2_s = (c * c).sum(axis=1)
     worse = d2_s > d2.ravel()[at]  # keep the best sample if the polish did not improve on it
@@ -349,7 +361,7 @@ def circle_min_distance(
     dist = np.sqrt(d2_s)
     unit = c / np.maximum(dist, 1e-12)[:, None]
     grad = b[:, :, None] * unit[:, None, :]
-    return dist.reshape(k, segments), grad.reshape(k, segments, n + 1, 2)
+    return dist.reshape(k, minima), grad.reshape(k, minima, n + 1, 2)
 
 
 @lru_cache(maxsize=64)
@@ -379,17 +391,6 @@ _NEIGHBOURS = np.array([-1, 0, 1])
 @lru_cache(maxsize=64)
 def _binomial_row(n: int) -> np.ndarray:
     return comb(n, np.arange(n + 1))
-
-
-@lru_cache(maxsize=16)
-def _piece_indices(samples: int, segments: int) -> np.ndarray:
-    """Sample indices of ``segments`` equal pieces of ``samples - 1`` intervals, ends shared."""
-    if (samples - 1) % segments:
-        raise ValueError(f"{samples - 1} sample intervals do not split into {segments} pieces")
-    m = (samples - 1) // segments
-    out = np.arange(segments)[:, None] * m + np.arange(m + 1)[None, :]
-    out.setflags(write=False)
-    return out
 
 
 def polygon_min_distance(

@@ -231,24 +231,21 @@ class LengthObjective:
 
     degree: int
     samples: int = 101
-    basis: np.ndarray = field(init=False, repr=False)
+    basis: np.ndarray = field(init=False, repr=False)  # (samples - 1, n + 1): chords between the samples
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "basis", bernstein.basis_matrix(self.degree, np.linspace(0.0, 1.0, self.samples)))
+        chords = np.diff(bernstein.basis_matrix(self.degree, np.linspace(0.0, 1.0, self.samples)), axis=0)
+        object.__setattr__(self, "basis", chords)
 
     def value(self, cpts: np.ndarray, duration_s: float) -> float:
-        pts = self.basis @ cpts
-        return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        seg = self.basis @ cpts
+        return float(np.sqrt((seg * seg).sum(axis=1)).sum())
 
     def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
-        pts = self.basis @ cpts
-        seg = np.diff(pts, axis=0)
-        length = np.linalg.norm(seg, axis=1)
+        seg = self.basis @ cpts
+        length = np.sqrt((seg * seg).sum(axis=1))
         unit = seg / np.maximum(length, 1e-12)[:, None]
-        g_pts = np.zeros_like(pts)
-        g_pts[1:] += unit
-        g_pts[:-1] -= unit
-        return ObjectiveValue(float(length.sum()), self.basis.T @ g_pts, 0.0)
+        return ObjectiveValue(float(length.sum()), self.basis.T @ unit, 0.0)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ small problems (2(n + 1) variables at most). ``benchmarks`` compares it with
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,6 +18,10 @@ from scipy.optimize import minimize
 
 from planner.constraints import Clearance, Dynamics, DynamicsInZ, FixedDurationRows
 from planner.layout import Layout
+
+STALL_ITERATIONS = 10
+STALL_RTOL = 1e-6
+STALL_VIOLATION = 1e-6  # scaled rows: 1e-6 of v_max^2, 10 um of clearance
 
 
 class _Stop(Exception):
@@ -37,6 +42,23 @@ class Program:
     bounds: list[tuple[float | None, float | None]] | None = None
     _dynamics_z: DynamicsInZ | FixedDurationRows | None = field(default=None, init=False, repr=False)  # built on first use
 
+    def with_objective(self, objective: object, *, objective_scale: float = 1.0, clearance: bool = True) -> Program:
+        """The same variables and constraints (sharing their precomputed forms) with another objective.
+
+        ``clearance=False`` drops the obstacle rows (the detection-first stage that ignores obstacles).
+        """
+        out = dataclasses.replace(
+            self, objective=objective, objective_scale=objective_scale, clearance=self.clearance if clearance else None,
+        )
+        out._dynamics_z = self._dynamics_rows()
+        return out
+
+    def _dynamics_rows(self) -> DynamicsInZ | FixedDurationRows:
+        if self._dynamics_z is None:
+            rows = self.dynamics.in_variables(self.layout.A, self.layout.b)
+            self._dynamics_z = rows if self.layout.free_duration else rows.at_duration(self.fixed_duration_s)
+        return self._dynamics_z
+
     def split(self, z: np.ndarray) -> tuple[np.ndarray, float]:
         return self.layout.control_points(z), self.layout.duration(z, self.fixed_duration_s)
 
@@ -52,15 +74,12 @@ class Program:
     def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every constraint row ``g >= 0`` and its Jacobian in ``z``."""
         zp = z[: self.layout.n_points_vars]
-        if self._dynamics_z is None:
-            self._dynamics_z = self.dynamics.in_variables(self.layout.A, self.layout.b)
-            if not self.layout.free_duration:
-                self._dynamics_z = self._dynamics_z.at_duration(self.fixed_duration_s)
+        rows = self._dynamics_rows()
         if self.layout.free_duration:
-            g, jac, dg_dt = self._dynamics_z.rows(zp, float(z[-1]))
+            g, jac, dg_dt = rows.rows(zp, float(z[-1]))
             jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
         else:
-            g, jac = self._dynamics_z.rows(zp)
+            g, jac = rows.rows(zp)
         if self.clearance is not None and self.clearance.count:
             gc, dgc = self.clearance.rows(self.layout.control_points(z))
             jc = self.layout.grad_to_z(dgc)
@@ -90,12 +109,23 @@ def solve(
     deadline: float | None = None,
     should_stop: Callable[[], bool] | None = None,
     ftol: float = 1e-9,
+    stall_iterations: int = STALL_ITERATIONS,
+    stall_rtol: float = STALL_RTOL,
+    restarts: int = 1,
 ) -> Outcome:
-    """Run SLSQP from ``z0``; stops at ``max_evaluations``, the ``deadline`` (perf_counter) or on cancel."""
+    """Run SLSQP from ``z0``; stops at ``max_evaluations``, the ``deadline`` (perf_counter) or on cancel.
+
+    Besides SLSQP's own test it stops when the objective has not changed by ``stall_rtol`` (relative) over ``stall_iterations`` iterations
+    and the iterate meets the constraints (to ``STALL_VIOLATION``, well inside
+    the margins the rows keep from the limits):
+    on a flat valley (path length is blind to how the curve is parametrised)
+    SLSQP otherwise spends most of its iterations on the last 0.01 %.
+    """
     t0 = time.perf_counter()
     counter = {"f": 0, "it": 0}
-    cache: dict[str, tuple[bytes, tuple[np.ndarray, np.ndarray]]] = {}
+    cache: dict[str, tuple[bytes, tuple]] = {}
     last = {"z": np.array(z0, dtype=float)}
+    history: list[float] = []
 
     def cons_cached(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         key = z.tobytes()
@@ -112,28 +142,45 @@ def solve(
             raise _Stop("time budget reached")
         if should_stop is not None and should_stop():
             raise _Stop("cancelled")
-        return program.fun(z)
+        out = program.fun(z)
+        cache["f"] = (z.tobytes(), out)
+        return out
 
     def callback(z: np.ndarray) -> None:
         counter["it"] += 1
         last["z"] = np.array(z, dtype=float)
+        hit = cache.get("f")
+        f = hit[1][0] if hit is not None and hit[0] == z.tobytes() else program.fun(z)[0]
+        g = cons_cached(z)[0]
+        history.append(f)
+        if len(history) > stall_iterations and (not g.size or float(g.min()) >= -STALL_VIOLATION):
+            if abs(history[-1 - stall_iterations] - f) <= stall_rtol * max(abs(f), 1e-12):
+                raise _Stop("converged: no progress over the last iterations")
 
     constraints = [{"type": "ineq", "fun": lambda z: cons_cached(z)[0], "jac": lambda z: cons_cached(z)[1]}]
-    try:
-        res = minimize(
-            fun, np.asarray(z0, dtype=float), jac=True, method="SLSQP", bounds=program.bounds,
-            constraints=constraints, callback=callback,
-            options={"maxiter": max(10, max_evaluations), "ftol": ftol},
-        )
-        z = res.x
-        status = "converged" if res.success else "stopped"
-        message = str(res.message)
-        iterations = int(res.nit)
-    except _Stop as stop:
-        z = last["z"]
-        status = "stopped"
-        message = str(stop)
-        iterations = counter["it"]
+    start = np.asarray(z0, dtype=float)
+    for _ in range(1 + restarts):
+        try:
+            res = minimize(
+                fun, start, jac=True, method="SLSQP", bounds=program.bounds,
+                constraints=constraints, callback=callback,
+                options={"maxiter": max(10, max_evaluations), "ftol": ftol},
+            )
+            z = res.x
+            status = "converged" if res.success else "stopped"
+            message = str(res.message)
+            iterations = int(res.nit)
+            break
+        except _Stop as stop:
+            message = str(stop)
+            z = last["z"]
+            status = "converged" if message.startswith("converged") else "stopped"
+            iterations = counter["it"]
+            if status != "converged":
+                break
+            # a stall is often a plateau of SLSQP's quasi-Newton model: restart it once from here
+            start = z
+            history.clear()
     g, _ = program.cons(z)
     violation = float(max(0.0, -g.min())) if g.size else 0.0
     return Outcome(z, status, message, iterations, counter["f"], time.perf_counter() - t0, violation)
