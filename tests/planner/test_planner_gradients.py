@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
-from planner import bernstein
+from planner import bernstein, guesses
 from planner.constraints import Clearance, Dynamics
 from planner.objective import DetectionObjective, LengthObjective
 
@@ -69,10 +69,33 @@ def test_clearance_gradient_circles_and_polygon() -> None:
     clr = Clearance(degree=n, circles=circles, polygons=(square,), safety_m=1.0)
     values, grads = clr.rows(cpts)
     assert_allclose(grads, fd_grad(lambda p: clr.rows(p)[0], cpts), atol=1e-6)
-    # values are the exact minimum distances (dense sampling agrees to the sampling error)
+    # per circle, the lowest row is the minimum distance (dense sampling agrees to the sampling error)
     pts = bernstein.evaluate(cpts, np.linspace(0, 1, 20001))
     dense = np.linalg.norm(pts[:, None, :] - circles[None, :, :2], axis=2).min(axis=0) - circles[:, 2] - 1.0
-    assert_allclose(values[:2] / clr.SCALE + clr.margin_m, dense, atol=1e-4)
+    per_circle = values[: 2 * clr.minima].reshape(2, clr.minima) / clr.SCALE + clr.margin_m
+    assert_allclose(per_circle.min(axis=1), dense, atol=1e-4)
+    assert_allclose(per_circle[:, 0], dense, atol=1e-4)  # lowest first
+
+
+def test_clearance_has_a_row_for_each_place_a_path_touches_a_circle() -> None:
+    """A path bent round a circle touches it twice: both local minima are rows, each with its own gradient."""
+    n = 6
+    s = np.linspace(0.0, 1.0, 400)
+    # an arc round the centre, pushed in at two places (distance minima near s = 0.3 and s = 0.7)
+    theta = np.pi * (1.0 - s)
+    radius = 40.0 - 6.0 * np.exp(-(((s - 0.3) / 0.08) ** 2)) - 5.0 * np.exp(-(((s - 0.7) / 0.08) ** 2))
+    path = np.stack([100.0 + radius * np.cos(theta), 100.0 + radius * np.sin(theta)], axis=1)
+    cpts = guesses.fit_polyline(path, n, start=path[0], end=path[-1])
+    circle = np.array([[100.0, 100.0, 30.0]])
+    clr = Clearance(degree=n, circles=circle, polygons=(), safety_m=0.0, minima=2)
+    values, grads = clr.rows(cpts)
+    dense_s = np.linspace(0, 1, 20001)
+    d = np.linalg.norm(bernstein.evaluate(cpts, dense_s) - circle[0, :2], axis=1) - 30.0
+    interior = np.nonzero((d[1:-1] < d[:-2]) & (d[1:-1] < d[2:]))[0] + 1
+    assert len(interior) == 2
+    assert_allclose(np.sort(values / clr.SCALE + clr.margin_m), np.sort(d[interior]), atol=1e-4)
+    assert not np.allclose(grads[0], grads[1])  # two touches, two directions
+    assert_allclose(grads, fd_grad(lambda p: clr.rows(p)[0], cpts), atol=1e-6)
 
 
 @pytest.mark.parametrize("occluded", [False, True])
