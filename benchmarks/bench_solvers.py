@@ -6,12 +6,13 @@ Run from the repository root::
         [--time-cap 60] [--no-cobyqa] [--blas-threads 1] [--verbose]
 
 For every scenario it builds the planner's final-stage program exactly as
-``planner.api`` does (``build_context``, ``_layout``, ``_program(stage="final")``)
+``planner.api`` does (``build_context``, ``_layout``, ``_program``)
 at the mission's degree, packs ONE start and solves that same program from
 that same start with every method. The start is the "straight" guess of
 ``_initial_guesses``; with ``--start planner`` (the default) a
-``detection_first`` mission carries it through the planner's two
-detection-only continuation stages first, as ``_solve_degree`` does (from the
+``detection_first`` mission carries it through the planner's detection-first
+stages first (the wide-footprint optimum projected clear of the obstacles,
+as ``_solve_degree`` does; from the
 raw straight line the camera sees no cell in the detection scenarios, J = 1
 is flat there and every method stops at once). The methods:
 
@@ -80,7 +81,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import Bounds, NonlinearConstraint, minimize
 
-from planner.api import _candidate, _initial_guesses, _layout, _program
+from planner.api import _candidate, _initial_guesses, _layout, _program, project_clear, wide_optimum
 from planner.mission import load_mission
 from planner.problem import Context, build_context
 from planner.solver import Outcome, Program, solve
@@ -138,9 +139,9 @@ def build_setup(path: Path, *, start: str) -> Setup:
     ``start="straight"``: the straight guess (the first guess when there is
     none). ``start="planner"``: what ``plan_mission`` feeds the final program
     from that guess: for a detection mission with ``initial_guess:
-    "detection_first"``, the straight guess carried through the two
-    detection-only continuation stages (SLSQP, as in ``_solve_degree``; not
-    timed); otherwise the straight guess itself.
+    "detection_first"``, the straight guess carried through the
+    detection-first stages (``wide_optimum`` then ``project_clear``, as in
+    ``_solve_degree``; not timed); otherwise the straight guess itself.
     """
     mission = load_mission(path)
     degree = mission.planner.degree
@@ -149,14 +150,13 @@ def build_setup(path: Path, *, start: str) -> Setup:
     n = int(degree)
     ctx = build_context(mission)
     layout = _layout(ctx, n)
-    program = _program(ctx, n, layout, stage="final")
+    program = _program(ctx, n, layout)
     starts = dict(_initial_guesses(ctx, n, layout))
     guess = "straight" if "straight" in starts else next(iter(starts))
     z0 = layout.pack(starts[guess], mission.nominal_duration_s)
     kind, seed = mission.planner.objective, mission.planner.initial_guess
     if start == "planner" and kind == "detection" and seed == "detection_first":
-        for stage in ("odo", "odo-near"):
-            z0 = solve(_program(ctx, n, layout, stage=stage), z0, max_evaluations=mission.planner.max_evaluations).z
+        z0 = project_clear(program, wide_optimum(ctx, n, program, starts[guess]))
         guess = f"detection_first({guess})"
     return Setup(mission.name, ctx, n, guess, program, z0, mission.planner.max_evaluations)
 

@@ -27,6 +27,9 @@ AUTO_DEGREES = (4, 6, 8, 10, 12)
 AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20, 24, 28)
 FALLBACK_HULL_DEGREE = 40
 GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
+SEED_FTOL = 1e-7  # the detection-first stage seeds the final solve: J to 1e-7 is plenty
+PROJECTION_FTOL = 1e-4  # the projection's objective is a squared distance in (10 m)^2: 1e-4 is 10 cm^2
+PROJECTION_EVALUATIONS = 500
 PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
 
 
@@ -189,7 +192,8 @@ def _layout(ctx: Context, n: int) -> Layout:
     )
 
 
-def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
+def _program(ctx: Context, n: int, layout: Layout) -> Program:
+    """The final program of degree ``n``: the mission's objective, dynamics, obstacles and bounds."""
     m = ctx.mission
     lim = m.limits
     dyn = Dynamics(
@@ -197,39 +201,43 @@ def _program(ctx: Context, n: int, layout: Layout, *, stage: str) -> Program:
         omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s),
     )
     clearance = None
-    if stage == "final" and m.obstacles:
+    if m.obstacles:
         clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
-    kind = m.planner.objective
-    if kind == "detection":
-        cells, weights = ctx.weighted_cells(prune=PRUNE if stage != "report" else 0.0)
-        if stage == "odo":  # the wide virtual footprint is smooth: coarse cells carry the same pull
-            cells, weights = _coarsen(cells, weights, block_m=0.1 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2]))
-        radius = None
-        if stage == "odo":
-            radius = 0.5 * math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
-        grid = None
-        if radius is None and len(weights) > GRID_PATH_CELLS:
-            # many weighted cells: search pose/cell pairs on the whole grid by window instead
-            grid, cells = ctx.grid, ctx.grid.cells_xy
-            flat = ctx.prior.ravel()
-            weights = np.where(flat > (PRUNE * float(flat.max()) if stage != "report" else 0.0), flat, 0.0)
-        objective = DetectionObjective(
-            degree=n, time_samples=m.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
-            cells_xy=cells, weights=weights, start_psi_rad=m.start_psi_rad, virtual_radius_m=radius, grid=grid,
-        )
-    elif kind == "length":
-        objective = LengthObjective(degree=n)
-    else:
-        objective = NoObjective(degree=n)
     free = m.free_duration
     tf_range = (free.min_s, free.max_s) if free is not None else None
     area = ctx.area if m.planner.keep_in_area else None
     return Program(
-        layout=layout, objective=objective, dynamics=dyn, clearance=clearance,
+        layout=layout, objective=_objective(ctx, n, stage="final"), dynamics=dyn, clearance=clearance,
         fixed_duration_s=m.nominal_duration_s,
         duration_weight=free.weight if free is not None else 0.0,
         bounds=layout.bounds(area, tf_range=tf_range),
         objective_scale=_objective_scale(ctx),
+    )
+
+
+def _objective(ctx: Context, n: int, *, stage: str) -> object:
+    """The objective for ``stage``: ``final`` (the solver's), ``report`` (J on every cell) or ``odo`` (wide footprint)."""
+    m = ctx.mission
+    kind = m.planner.objective
+    if kind == "length":
+        return LengthObjective(degree=n)
+    if kind != "detection":
+        return NoObjective(degree=n)
+    cells, weights = ctx.weighted_cells(prune=PRUNE if stage != "report" else 0.0)
+    radius = None
+    if stage == "odo":  # the wide virtual footprint is smooth: coarse cells carry the same pull
+        diagonal = math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
+        cells, weights = _coarsen(cells, weights, block_m=0.1 * diagonal)
+        radius = 0.5 * diagonal
+    grid = None
+    if radius is None and len(weights) > GRID_PATH_CELLS:
+        # many weighted cells: search pose/cell pairs on the whole grid by window instead
+        grid, cells = ctx.grid, ctx.grid.cells_xy
+        flat = ctx.prior.ravel()
+        weights = np.where(flat > (PRUNE * float(flat.max()) if stage != "report" else 0.0), flat, 0.0)
+    return DetectionObjective(
+        degree=n, time_samples=m.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
+        cells_xy=cells, weights=weights, start_psi_rad=m.start_psi_rad, virtual_radius_m=radius, grid=grid,
     )
 
 
@@ -325,7 +333,7 @@ def _solve_degree(
     """
     m = ctx.mission
     layout = _layout(ctx, n)
-    final = _program(ctx, n, layout, stage="final")
+    final = _program(ctx, n, layout)
     tf0 = m.nominal_duration_s
     max_eval = m.planner.max_evaluations
     guess_list = _initial_guesses(ctx, n, layout)
@@ -376,11 +384,11 @@ def _detection_first(
     Stage 1 maximises detection with the wide heading-free footprint and no
     obstacles: it has a pull towards the prior mass from anywhere, so its
     optimum hardly depends on the start (solved once, from the straight line).
-    Stage 2 projects that optimum onto the constraints: the nearest curve, in
-    control points, that clears every obstacle and meets the dynamics. The
-    final solve of the true J starts there. A projection keeps the camera on
-    the mass where a short-footprint stage could lose it, and costs a
-    fraction of a detection solve. The straight projection picks the nearer
+    Stage 2 projects that optimum onto the obstacles' clearance: the nearest
+    curve, in control points, that clears every obstacle. The final solve of
+    the true J starts there. A projection keeps the camera on the mass where
+    a short-footprint stage could lose it (this replaced one, which did on
+    the free-goal scenario), and costs a fraction of a detection solve. The straight projection picks the nearer
     side of each obstacle; the bowed ones (the other sides) are only tried
     when the final solve fails from it: it ends infeasible, worse than its
     start, or blind (its camera sees no prior mass, where J is flat).
@@ -388,32 +396,62 @@ def _detection_first(
     m = ctx.mission
     tf0, max_eval = m.nominal_duration_s, m.planner.max_evaluations
     named = dict(guess_list)
-    wide = final.with_objective(_program(ctx, n, layout, stage="odo").objective, clearance=False)
-    z1 = solve(wide, layout.pack(named["straight"], tf0), max_evaluations=max_eval, deadline=deadline,
-               should_stop=should_stop).z
+    z1 = wide_optimum(ctx, n, final, named["straight"], deadline=deadline, should_stop=should_stop)
     c1 = layout.control_points(z1)
 
     def merit(z: np.ndarray) -> float:  # the true J plus a penalty on the constraints still violated
         return final.fun(z)[0] + 10.0 * max(0.0, -float(final.cons(z)[0].min()))
 
-    sided = [(label, layout.pack(c1 + (cpts - named["straight"]), tf0)) for label, cpts in guess_list
-             if label.startswith("bow")]
-    sided.sort(key=lambda item: merit(item[1]))
+    def projected(z0: np.ndarray) -> np.ndarray:
+        return project_clear(final, z0, deadline=deadline, should_stop=should_stop)
+
     blind_j = float(ctx.prior.sum())  # J of a path whose camera sees no cell: a flat start for the final J
     results: list[Candidate] = []
-    for label, z0 in [("straight", z1), *sided]:
-        if _stopped(should_stop) or (results and time.perf_counter() > deadline):
-            break
-        target = ProximityObjective(layout.control_points(z0))
-        projection = final.with_objective(target)
-        zp = solve(projection, z0, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop).z
+
+    def final_from(label: str, zp: np.ndarray) -> bool:
         start_j = final.fun(zp)[0]
         out = solve(final, zp, max_evaluations=max_eval, deadline=deadline, should_stop=should_stop)
         cand = _candidate(ctx, n, f"detection_first({label})", final, out)
         results.append(cand)
-        if cand.feasible and cand.cost <= start_j + 1e-9 and cand.objective < blind_j * (1.0 - 1e-6):
-            break  # a certified plan that sees the prior, at least as good as its start: done
+        # done: a certified plan that sees the prior, at least as good as its start
+        return cand.feasible and cand.cost <= start_j + 1e-9 and cand.objective < blind_j * (1.0 - 1e-6)
+
+    if final_from("straight", projected(z1)) or final.clearance is None:
+        return results
+    # the nearer side failed: the other sides, best first by the merit of their projected starts
+    sides = [(label, projected(layout.pack(c1 + (cpts - named["straight"]), tf0))) for label, cpts in guess_list
+             if label.startswith("bow")]
+    sides.sort(key=lambda item: merit(item[1]))
+    for label, zp in sides:
+        if _stopped(should_stop) or time.perf_counter() > deadline or final_from(label, zp):
+            break
     return results
+
+
+def wide_optimum(
+    ctx: Context, n: int, final: Program, start_cpts: np.ndarray, *,
+    deadline: float | None = None, should_stop: Callable[[], bool] | None = None,
+) -> np.ndarray:
+    """Detection-first stage 1: maximise detection with the wide heading-free footprint, obstacles ignored."""
+    m = ctx.mission
+    wide = final.with_objective(_objective(ctx, n, stage="odo"), clearance=False)
+    return solve(wide, final.layout.pack(start_cpts, m.nominal_duration_s), max_evaluations=m.planner.max_evaluations,
+                 deadline=deadline, should_stop=should_stop, ftol=SEED_FTOL).z
+
+
+def project_clear(
+    final: Program, z0: np.ndarray, *, deadline: float | None = None, should_stop: Callable[[], bool] | None = None,
+) -> np.ndarray:
+    """Detection-first stage 2: the nearest curve (in control points) to ``z0`` that clears the obstacles.
+
+    The dynamics rows are left to the final solve: stage 1 met them already,
+    and without them a projection costs a few milliseconds.
+    """
+    if final.clearance is None:
+        return z0
+    target = ProximityObjective(final.layout.control_points(z0))
+    return solve(final.with_objective(target, dynamics=False), z0, max_evaluations=PROJECTION_EVALUATIONS,
+                 deadline=deadline, should_stop=should_stop, ftol=PROJECTION_FTOL).z
 
 
 def _settled(results: list[Candidate], reference_m: float | None) -> bool:
@@ -461,7 +499,7 @@ def _candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome)
     )
     objective = float(program.objective.value(cpts, tf))
     if m.planner.objective == "detection":  # report J on every cell, not the pruned set
-        objective = float(_program(ctx, n, program.layout, stage="report").objective.value(cpts, tf))
+        objective = float(_objective(ctx, n, stage="report").value(cpts, tf))
     cost = objective + program.duration_weight * tf * program.layout.free_duration
     return Candidate(n, label, cpts, tf, objective, cost, bounds, violations(m, bounds), out)
 

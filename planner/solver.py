@@ -34,7 +34,7 @@ class Program:
 
     layout: Layout
     objective: object  # DetectionObjective | LengthObjective | NoObjective
-    dynamics: Dynamics
+    dynamics: Dynamics | None  # None: no speed or turn-rate rows (a stage that only clears obstacles)
     clearance: Clearance | None
     fixed_duration_s: float
     duration_weight: float = 0.0
@@ -42,15 +42,19 @@ class Program:
     bounds: list[tuple[float | None, float | None]] | None = None
     _dynamics_z: DynamicsInZ | FixedDurationRows | None = field(default=None, init=False, repr=False)  # built on first use
 
-    def with_objective(self, objective: object, *, objective_scale: float = 1.0, clearance: bool = True) -> Program:
+    def with_objective(
+        self, objective: object, *, objective_scale: float = 1.0, clearance: bool = True, dynamics: bool = True,
+    ) -> Program:
         """The same variables and constraints (sharing their precomputed forms) with another objective.
 
-        ``clearance=False`` drops the obstacle rows (the detection-first stage that ignores obstacles).
+        ``clearance=False`` drops the obstacle rows, ``dynamics=False`` the speed and turn-rate rows.
         """
         out = dataclasses.replace(
-            self, objective=objective, objective_scale=objective_scale, clearance=self.clearance if clearance else None,
+            self, objective=objective, objective_scale=objective_scale,
+            clearance=self.clearance if clearance else None, dynamics=self.dynamics if dynamics else None,
         )
-        out._dynamics_z = self._dynamics_rows()
+        if dynamics and self.dynamics is not None:
+            out._dynamics_z = self._dynamics_rows()
         return out
 
     def _dynamics_rows(self) -> DynamicsInZ | FixedDurationRows:
@@ -74,12 +78,13 @@ class Program:
     def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every constraint row ``g >= 0`` and its Jacobian in ``z``."""
         zp = z[: self.layout.n_points_vars]
-        rows = self._dynamics_rows()
-        if self.layout.free_duration:
-            g, jac, dg_dt = rows.rows(zp, float(z[-1]))
+        if self.dynamics is None:
+            g, jac = np.zeros(0), np.zeros((0, self.layout.size))
+        elif self.layout.free_duration:
+            g, jac, dg_dt = self._dynamics_rows().rows(zp, float(z[-1]))
             jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
         else:
-            g, jac = rows.rows(zp)
+            g, jac = self._dynamics_rows().rows(zp)
         if self.clearance is not None and self.clearance.count:
             gc, dgc = self.clearance.rows(self.layout.control_points(z))
             jc = self.layout.grad_to_z(dgc)
@@ -158,6 +163,8 @@ def solve(
                 raise _Stop("converged: no progress over the last iterations")
 
     constraints = [{"type": "ineq", "fun": lambda z: cons_cached(z)[0], "jac": lambda z: cons_cached(z)[1]}]
+    if not cons_cached(np.asarray(z0, dtype=float))[0].size:
+        constraints = []  # e.g. a projection with no obstacle rows
     start = np.asarray(z0, dtype=float)
     for _ in range(1 + restarts):
         try:
@@ -184,3 +191,4 @@ def solve(
     g, _ = program.cons(z)
     violation = float(max(0.0, -g.min())) if g.size else 0.0
     return Outcome(z, status, message, iterations, counter["f"], time.perf_counter() - t0, violation)
+
