@@ -12,23 +12,39 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from scipy.special import comb
 
 from planner import bernstein
 from planner.constraints import dynamics_tensors
 
 
 def split_halves(pieces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Halve every piece ``(p, d + 1)`` at s = 1/2: left and right ``(p, d + 1)`` (eq. 2.16)."""
-    cur = pieces
-    left = [cur[:, 0]]
-    right = [cur[:, -1]]
-    for _ in range(pieces.shape[1] - 1):  # loop over the degree
-        cur = 0.5 * (cur[:, :-1] + cur[:, 1:])
-        left.append(cur[:, 0])
-        right.append(cur[:, -1])
-    return np.stack(left, axis=1), np.stack(right[::-1], axis=1)
+    """Halve every piece ``(p, d + 1)`` at s = 1/2: left and right ``(p, d + 1)`` (eq. 2.16).
+
+    De Casteljau at 1/2 is linear in the control points: one product with a
+    cached ``(d + 1, d + 1)`` matrix per half instead of a loop over the degree.
+    """
+    left, right = _halving_matrices(pieces.shape[1] - 1)
+    return pieces @ left, pieces @ right
+
+
+@lru_cache(maxsize=128)
+def _halving_matrices(d: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, R)`` with ``left = P @ L`` and ``right = P @ R`` for pieces ``P (p, d + 1)``.
+
+    Left control point i is ``sum_j C(i, j) P_j / 2^i``; the right half mirrors it.
+    """
+    i = np.arange(d + 1)[:, None]
+    j = np.arange(d + 1)[None, :]
+    left = np.where(j <= i, comb(i, j) / 2.0**i, 0.0)  # (i, j): left_i from P_j
+    right = left[::-1, ::-1]
+    out = (np.ascontiguousarray(left.T), np.ascontiguousarray(right.T))
+    for m in out:
+        m.setflags(write=False)
+    return out
 
 
 def upper_bound(
