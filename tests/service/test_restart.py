@@ -3,7 +3,7 @@
 Everything acknowledged is still there (missions, plans, scans, the map, bit for bit);
 the flight and the plan job that were running are marked ``interrupted``; and the
 vehicle is left holding, not drifting. We rely on PX4's offboard-loss failsafe
-(COM_OF_LOSS_T: no setpoint for 0.5 s -> HOLD), shown here from the fake's own state.
+(COM_OF_LOSS_T: no setpoint for that long -> HOLD), shown here from the fake's own state.
 """
 
 from __future__ import annotations
@@ -19,6 +19,9 @@ from sitl_fixtures import FakeAutopilot
 
 API = "/api/v1"
 TIME_SCALE = 3.0
+# COM_OF_LOSS_T counts simulated seconds: 1 s of wall time, as on a real PX4 at time scale 1
+# (unscaled, its 0.5 s are 0.17 s of wall time, which a loaded 2-core CI machine can miss)
+OFFBOARD_LOSS_S = 1.0 * TIME_SCALE
 
 
 def _ok(response: httpx.Response, code: int = 200) -> dict:
@@ -32,7 +35,9 @@ def test_sigkill_mid_flight_then_restart(tmp_path):
     def service() -> ServiceProcess:
         return ServiceProcess(db_url=db, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log")
 
-    with FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, seed=3) as fake:
+    fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, seed=3)
+    fake.params.set(fake.params.index_of("COM_OF_LOSS_T"), OFFBOARD_LOSS_S)
+    with fake:
         first = service()
         first.start()
         c = httpx.Client(base_url=first.url, headers=AUTH, timeout=30)
@@ -61,9 +66,9 @@ def test_sigkill_mid_flight_then_restart(tmp_path):
 
         first.kill()
         killed_at = fake.state.time_s
-        # PX4 failsafe: HOLD within COM_OF_LOSS_T (0.5 s simulated) plus one physics step.
+        # PX4 failsafe: HOLD within COM_OF_LOSS_T (simulated seconds) plus one physics step.
         assert fake.wait_for(lambda s: s.mode == "HOLD", 5.0), fake.state.mode
-        assert fake.state.time_s - killed_at < 1.5
+        assert fake.state.time_s - killed_at < OFFBOARD_LOSS_S + 1.0
         time.sleep(3.0 / TIME_SCALE)  # braking (simulated seconds), then it must stay put
         settled = fake.state
         time.sleep(1.0)
