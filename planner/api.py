@@ -19,7 +19,7 @@ from planner.mission import Mission
 from planner.objective import DetectionObjective, LengthObjective, NoObjective, ProximityObjective
 from planner.planfile import Certificate, PlanFile, SolverReport
 from planner.problem import Context, build_context
-from planner.solver import Outcome, Program, solve
+from planner.solver import STALL_RTOL, Outcome, Program, solve
 
 Progress = Callable[[float, str], None]
 
@@ -370,7 +370,8 @@ def _solve_degree(
             converged = first is not None and first.feasible and first.outcome.status == "converged"
             cap = min(max_eval, max(200, 5 * first.outcome.evaluations)) if converged else max_eval
             z0 = layout.pack(cpts, tf0)
-            out = solve(final, z0, max_evaluations=cap, deadline=deadline, should_stop=should_stop)
+            out = solve(final, z0, max_evaluations=cap, deadline=deadline, should_stop=should_stop,
+                        stall_rtol=STALL_RTOL if kind == "length" else None)
             results.append(_candidate(ctx, n, label, final, out))
     return results
 

@@ -115,16 +115,20 @@ def solve(
     should_stop: Callable[[], bool] | None = None,
     ftol: float = 1e-9,
     stall_iterations: int = STALL_ITERATIONS,
-    stall_rtol: float = STALL_RTOL,
+    stall_rtol: float | None = None,
     restarts: int = 1,
 ) -> Outcome:
     """Run SLSQP from ``z0``; stops at ``max_evaluations``, the ``deadline`` (perf_counter) or on cancel.
 
-    Besides SLSQP's own test it stops when the objective has not changed by ``stall_rtol`` (relative) over ``stall_iterations`` iterations
-    and the iterate meets the constraints (to ``STALL_VIOLATION``, well inside
-    the margins the rows keep from the limits):
-    on a flat valley (path length is blind to how the curve is parametrised)
-    SLSQP otherwise spends most of its iterations on the last 0.01 %.
+    With ``stall_rtol`` (``STALL_RTOL`` is the planner's choice for path
+    length) it also stops when the objective has not changed by that much
+    (relative) over ``stall_iterations`` iterations and the
+    iterate meets the constraints (to ``STALL_VIOLATION``, well inside the
+    margins the rows keep from the limits): on a flat valley (path length is
+    blind to how the curve is parametrised) SLSQP otherwise spends most of its
+    iterations on the last 0.01 %. A stall is often a plateau of SLSQP's
+    quasi-Newton model, so the first ``restarts`` stalls restart it from there.
+    ``iterations`` and ``evaluations`` count every restart.
     """
     t0 = time.perf_counter()
     counter = {"f": 0, "it": 0}
@@ -154,6 +158,8 @@ def solve(
     def callback(z: np.ndarray) -> None:
         counter["it"] += 1
         last["z"] = np.array(z, dtype=float)
+        if stall_rtol is None:
+            return
         hit = cache.get("f")
         f = hit[1][0] if hit is not None and hit[0] == z.tobytes() else program.fun(z)[0]
         g = cons_cached(z)[0]
@@ -176,19 +182,16 @@ def solve(
             z = res.x
             status = "converged" if res.success else "stopped"
             message = str(res.message)
-            iterations = int(res.nit)
             break
         except _Stop as stop:
             message = str(stop)
             z = last["z"]
             status = "converged" if message.startswith("converged") else "stopped"
-            iterations = counter["it"]
             if status != "converged":
                 break
-            # a stall is often a plateau of SLSQP's quasi-Newton model: restart it once from here
             start = z
             history.clear()
     g, _ = program.cons(z)
     violation = float(max(0.0, -g.min())) if g.size else 0.0
-    return Outcome(z, status, message, iterations, counter["f"], time.perf_counter() - t0, violation)
+    return Outcome(z, status, message, counter["it"], counter["f"], time.perf_counter() - t0, violation)
 
