@@ -1,0 +1,77 @@
+"""The solver's stall stop, and the detection-first stages (wide optimum, projection clear of obstacles)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import api, guesses
+from planner.mission import load_mission, parse_mission
+from planner.problem import build_context
+from planner.solver import STALL_RTOL, solve
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
+
+
+def load(name: str):
+    return load_mission(SCENARIOS / f"{name}.json")
+
+
+def setup(name: str) -> tuple:
+    mission = load(name)
+    ctx = build_context(mission)
+    n = int(mission.planner.degree)
+    layout = api._layout(ctx, n)
+    return mission, ctx, n, layout, api._program(ctx, n, layout)
+
+
+def test_stall_stop_ends_the_flat_valley_of_path_length_early_and_keeps_the_length() -> None:
+    mission, ctx, n, layout, final = setup("obstacle-1-n12")
+    start = guesses.fit_polyline(api._shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
+    z0 = layout.pack(start, mission.nominal_duration_s)
+    full = solve(final, z0, max_evaluations=4000)
+    early = solve(final, z0, max_evaluations=4000, stall_rtol=STALL_RTOL)
+    assert early.status == "converged" and full.status == "converged"
+    assert early.max_violation <= 1e-6
+    assert early.evaluations < 0.5 * full.evaluations
+    length = final.objective.value
+    full_m = length(layout.control_points(full.z), mission.nominal_duration_s)
+    early_m = length(layout.control_points(early.z), mission.nominal_duration_s)
+    assert early_m <= full_m * (1 + 1e-4)  # within 2 cm on 200 m
+
+
+def test_stall_stop_is_off_unless_asked() -> None:
+    mission, ctx, n, layout, final = setup("obstacle-1-n4")
+    start = guesses.fit_polyline(api._shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
+    out = solve(final, layout.pack(start, mission.nominal_duration_s), max_evaluations=4000)
+    assert out.message == "Optimization terminated successfully"
+
+
+@pytest.mark.parametrize("name", ["detection-1-known", "detection-1-free-goal", "detection-2-beta"])
+def test_projection_clears_the_obstacles_near_the_wide_optimum(name: str) -> None:
+    mission, ctx, n, layout, final = setup(name)
+    straight = dict(api._initial_guesses(ctx, n, layout))["straight"]
+    z1 = api.wide_optimum(ctx, n, final, straight)
+    clearance_rows = lambda z: final.clearance.rows(layout.control_points(z))[0]  # noqa: E731
+    assert clearance_rows(z1).min() < 0.0  # the wide optimum flies through the obstacle
+    zp = api.project_clear(final, z1)
+    assert clearance_rows(zp).min() >= -1e-6
+    # it stays with the wide optimum (the camera keeps its pull), far nearer to it than the straight start
+    near = np.linalg.norm(layout.control_points(zp) - layout.control_points(z1))
+    assert near < 0.5 * np.linalg.norm(straight - layout.control_points(z1))
+
+
+def test_projection_is_the_identity_without_obstacles() -> None:
+    data = json.loads((SCENARIOS / "detection-2-beta.json").read_text())
+    data["obstacles"] = []
+    mission = parse_mission(data)
+    ctx = build_context(mission)
+    n = int(mission.planner.degree)
+    layout = api._layout(ctx, n)
+    final = api._program(ctx, n, layout)
+    assert final.clearance is None
+    z = layout.pack(dict(api._initial_guesses(ctx, n, layout))["straight"], mission.nominal_duration_s)
+    assert api.project_clear(final, z) is z
