@@ -323,8 +323,8 @@ def _solve_degree(
     """Solve degree ``n`` from a primary set of starts, falling back to the rest if none certifies.
 
     Primary starts: the lower-degree optimum elevated (when there is one), then
-    by ``initial_guess``: ``detection_first`` runs the detection-only
-    continuation from every basic guess and keeps the two best by merit;
+    by ``initial_guess``: ``detection_first`` runs the detection-first stages
+    (:func:`_detection_first`, which solves its own final programs);
     ``graph`` the graph seed; ``straight`` the straight line and, when it
     crosses an obstacle, the bowed lines on both sides (and serpentines for a
     wide prior). Length and feasibility objectives start from the shortest
