@@ -22,6 +22,7 @@ from planner.layout import Layout
 STALL_ITERATIONS = 10
 STALL_RTOL = 1e-6
 STALL_VIOLATION = 1e-6  # scaled rows: 1e-6 of v_max^2, 10 um of clearance
+GRADIENT_FLOOR = 1e-3  # objective gradient (per unit of z) SLSQP sees at the start, at least
 
 
 class _Stop(Exception):
@@ -143,7 +144,20 @@ def solve(
             cache["c"] = (key, program.cons(z))
         return cache["c"][1]
 
+    # SLSQP's first step is the negative gradient and its ftol is absolute: with J in [0, 1] and
+    # metres as variables the gradient of a warm start is ~1e-5, the first step changes J by less
+    # than ftol and SLSQP stops at once. Scale the objective so its gradient at the start is at least
+    # GRADIENT_FLOOR (never down, at most 1e4 up).
+    f0, g0 = program.fun(np.asarray(z0, dtype=float))
+    counter["f"] += 1
+    g_inf = float(np.abs(g0).max()) if g0.size else 0.0
+    scale = min(max(1.0, GRADIENT_FLOOR / g_inf), 1e4) if g_inf > 0.0 else 1.0
+    cache["f"] = (np.asarray(z0, dtype=float).tobytes(), (f0 * scale, g0 * scale))
+
     def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
+        hit = cache.get("f")
+        if hit is not None and hit[0] == z.tobytes():
+            return hit[1]
         counter["f"] += 1
         if counter["f"] > max_evaluations:
             raise _Stop("max_evaluations reached")
@@ -151,7 +165,8 @@ def solve(
             raise _Stop("time budget reached")
         if should_stop is not None and should_stop():
             raise _Stop("cancelled")
-        out = program.fun(z)
+        f, g = program.fun(z)
+        out = (f * scale, g * scale)
         cache["f"] = (z.tobytes(), out)
         return out
 
@@ -160,8 +175,7 @@ def solve(
         last["z"] = np.array(z, dtype=float)
         if stall_rtol is None:
             return
-        hit = cache.get("f")
-        f = hit[1][0] if hit is not None and hit[0] == z.tobytes() else program.fun(z)[0]
+        f = fun(z)[0]  # cached: SLSQP has just evaluated this iterate
         g = cons_cached(z)[0]
         history.append(f)
         if len(history) > stall_iterations and (not g.size or float(g.min()) >= -STALL_VIOLATION):

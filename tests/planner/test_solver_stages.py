@@ -75,3 +75,29 @@ def test_projection_is_the_identity_without_obstacles() -> None:
     assert final.clearance is None
     z = layout.pack(dict(api._initial_guesses(ctx, n, layout))["straight"], mission.nominal_duration_s)
     assert api.project_clear(final, z) is z
+
+
+def test_a_warm_start_with_a_tiny_gradient_still_moves(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The degree-16 solve from the elevated degree-12 optimum (as ``degree: "auto"`` does).
+
+    Its gradient is ~1e-5 per metre: unscaled, SLSQP's first step changes J by
+    less than its absolute ftol and it stops after one iteration, so a higher
+    degree could never improve on a lower one. The gradient floor fixes that.
+    """
+    from planner import bernstein, solver
+
+    data = json.loads((SCENARIOS / "detection-3-unknown-tf30-ks41.json").read_text())
+    data["planner"]["degree"] = 12
+    low = api.plan_mission(parse_mission(data))
+    data["planner"]["degree"] = 16
+    mission = parse_mission(data)
+    ctx = build_context(mission)
+    layout = api._layout(ctx, 16)
+    final = api._program(ctx, 16, layout)
+    z0 = layout.pack(bernstein.elevate(np.array(low.plan.control_points_m), 16), mission.nominal_duration_s)
+    j0 = final.fun(z0)[0]
+    moved = solve(final, z0, max_evaluations=4000)
+    assert moved.iterations > 10 and final.fun(moved.z)[0] < j0 - 1e-4
+    monkeypatch.setattr(solver, "GRADIENT_FLOOR", 0.0)
+    stuck = solve(final, z0, max_evaluations=4000)
+    assert stuck.iterations <= 2 and final.fun(stuck.z)[0] > j0 - 1e-6  # the failure the floor prevents
