@@ -92,7 +92,7 @@ def main() -> None:
                 auto_rows.append((name, data, lm.objective))
         turn = f"{c.turn_rate_max_deg_s:7.1f}" if c.turn_rate_max_deg_s is not None else f"{'-':>7s}"
         clear = f"{c.clearance_min_m:7.2f}" if c.clearance_min_m is not None else f"{'-':>7s}"
-        print(f"{name:34s} {seed if seed else '-':>7} {med:8.3f} {speedup} {plan.objective:8.4f} "
+        print(f"{name:34s} {f'{seed:.4g}' if seed else '-':>7} {med:8.3f} {speedup} {plan.objective:8.4f} "
               f"{str(plan.feasible):>5s} {c.speed_max_m_s:6.2f} {turn} {clear} {plan.duration_s:6.2f} {lawn:>7s} {ratio:>6s}")
     if auto_rows:
         print()
