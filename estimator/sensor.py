@@ -307,6 +307,17 @@ def _window(wx: int, wy: int) -> tuple[np.ndarray, np.ndarray]:
     return ox, oy
 
 
+def power_and_slope(base: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """``base ** k`` and ``k * base ** (k - 1)`` for ``base >= 0``, as the footprint factors use them.
+
+    For kernels that do not mask the field of view afterwards: ``base == 0``
+    is outside the footprint, so with ``k == 0`` the power is 0 there (the
+    indicator of ``base > 0``), and the slope is 0 wherever it is infinite.
+    """
+    power = _power(base, k) if k != 0.0 else (base > 0.0).astype(float)
+    return power, _dpower(base, k)
+
+
 def _power(base: np.ndarray, k: float) -> np.ndarray:
     """``base ** k`` for ``base >= 0``; integer k uses repeated products (much faster)."""
     if k == 0.0:

@@ -355,8 +355,6 @@ def _solve_degree(
         primary += [(label, c) for label, c in guess_list if label.startswith(("sweep", "bow"))]
     primary = list({label: (label, c) for label, c in primary}.values())  # each start once
     fallback = [(label, c) for label, c in guess_list if label not in {p[0] for p in primary}]
-    if results:
-        primary = []  # detection-first has solved its starts already
     reference = _reference_length(ctx) if kind == "length" else None
     for group in (primary, fallback):
         if _settled(results, reference):
@@ -369,9 +367,8 @@ def _solve_degree(
             first = results[0] if results else None
             converged = first is not None and first.feasible and first.outcome.status == "converged"
             cap = min(max_eval, max(200, 5 * first.outcome.evaluations)) if converged else max_eval
-            z0 = layout.pack(cpts, tf0)
-            out = solve(final, z0, max_evaluations=cap, deadline=deadline, should_stop=should_stop,
-                        stall_rtol=STALL_RTOL if kind == "length" else None)
+            out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline,
+                        should_stop=should_stop, stall_rtol=STALL_RTOL if kind == "length" else None)
             results.append(_candidate(ctx, n, label, final, out))
     return results
 
@@ -389,10 +386,12 @@ def _detection_first(
     curve, in control points, that clears every obstacle. The final solve of
     the true J starts there. A projection keeps the camera on the mass where
     a short-footprint stage could lose it (this replaced one, which did on
-    the free-goal scenario), and costs a fraction of a detection solve. The straight projection picks the nearer
-    side of each obstacle; the bowed ones (the other sides) are only tried
-    when the final solve fails from it: it ends infeasible, worse than its
-    start, or blind (its camera sees no prior mass, where J is flat).
+    the free-goal scenario), and costs a fraction of a detection solve.
+
+    The straight projection picks the nearer side of each obstacle; the bowed
+    ones (the other sides) are only tried when the final solve fails from it:
+    it ends infeasible, worse than its start, or blind (its camera sees no
+    prior mass, where J is flat).
     """
     m = ctx.mission
     tf0, max_eval = m.nominal_duration_s, m.planner.max_evaluations

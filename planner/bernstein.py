@@ -19,6 +19,7 @@ __all__ = [
     "evaluate",
     "de_casteljau",
     "split",
+    "halving_matrices",
     "derivative",
     "derivative_matrix",
     "elevate",
@@ -39,8 +40,13 @@ def _as_cpts(cpts: np.ndarray) -> np.ndarray:
 
 
 @lru_cache(maxsize=256)
-def _binomials(n: int) -> np.ndarray:
-    return comb(n, np.arange(n + 1), exact=False)
+def _binomials(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``comb(n, i)``, ``i`` and ``n - i`` for ``i = 0..n`` (read-only)."""
+    i = np.arange(n + 1)
+    out = (comb(n, i, exact=False), i, n - i)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def basis_matrix(n: int, s: np.ndarray) -> np.ndarray:
@@ -48,13 +54,13 @@ def basis_matrix(n: int, s: np.ndarray) -> np.ndarray:
 
     ``evaluate(cpts, s) == basis_matrix(n, s) @ cpts``. Computed with powers,
     which is accurate for the degrees used here (n <= 60); use
-    :func:`de_casteljau` for a single very high-degree evaluation.
+    :func:`de_casteljau` for a single very high-degree evaluation. It is on
+    the solver's hot path (a few small arrays per call), so it does no more
+    than the formula: ``0 ** 0 == 1`` in numpy, which is what the end points need.
     """
-    s = np.atleast_1d(np.asarray(s, dtype=float))
-    i = np.arange(n + 1)
-    with np.errstate(invalid="ignore"):
-        # 0 ** 0 == 1 in numpy, which is what the end points need.
-        return _binomials(n) * s[:, None] ** i * (1.0 - s[:, None]) ** (n - i)
+    s = np.asarray(s, dtype=float).reshape(-1, 1)
+    binom, i, rest = _binomials(n)
+    return binom * s**i * (1.0 - s) ** rest
 
 
 def evaluate(cpts: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -89,6 +95,23 @@ def split(cpts: np.ndarray, s: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=256)
+@lru_cache(maxsize=128)
+def halving_matrices(d: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, R)``, each ``(d + 1, d + 1)``: the halves at s = 1/2 of degree-d BPs are ``P @ L`` and ``P @ R``.
+
+    De Casteljau at 1/2 is linear in the control points (``P`` is ``(p, d + 1)``,
+    one BP per row): left control point i is ``sum_j C(i, j) P_j / 2^i``, and
+    the right half mirrors it. Read-only, cached per degree.
+    """
+    i = np.arange(d + 1)[:, None]
+    j = np.arange(d + 1)[None, :]
+    left = np.where(j <= i, comb(i, j) / 2.0**i, 0.0)  # (i, j): left_i from P_j
+    out = (np.ascontiguousarray(left.T), np.ascontiguousarray(left[::-1, ::-1].T))
+    for m in out:
+        m.setflags(write=False)
+    return out
+
+
 def derivative_matrix(n: int) -> np.ndarray:
     """``(n, n + 1)`` matrix D with ``derivative(P) == D @ P`` (per unit s, eq. 2.9)."""
     d = np.zeros((n, n + 1))

@@ -12,10 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-from scipy.special import comb
 
 from planner import bernstein
 from planner.constraints import dynamics_tensors
@@ -24,27 +22,11 @@ from planner.constraints import dynamics_tensors
 def split_halves(pieces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Halve every piece ``(p, d + 1)`` at s = 1/2: left and right ``(p, d + 1)`` (eq. 2.16).
 
-    De Casteljau at 1/2 is linear in the control points: one product with a
-    cached ``(d + 1, d + 1)`` matrix per half instead of a loop over the degree.
+    One product per half with :func:`bernstein.halving_matrices` instead of a
+    loop over the degree.
     """
-    left, right = _halving_matrices(pieces.shape[1] - 1)
+    left, right = bernstein.halving_matrices(pieces.shape[1] - 1)
     return pieces @ left, pieces @ right
-
-
-@lru_cache(maxsize=128)
-def _halving_matrices(d: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(L, R)`` with ``left = P @ L`` and ``right = P @ R`` for pieces ``P (p, d + 1)``.
-
-    Left control point i is ``sum_j C(i, j) P_j / 2^i``; the right half mirrors it.
-    """
-    i = np.arange(d + 1)[:, None]
-    j = np.arange(d + 1)[None, :]
-    left = np.where(j <= i, comb(i, j) / 2.0**i, 0.0)  # (i, j): left_i from P_j
-    right = left[::-1, ::-1]
-    out = (np.ascontiguousarray(left.T), np.ascontiguousarray(right.T))
-    for m in out:
-        m.setflags(write=False)
-    return out
 
 
 def upper_bound(

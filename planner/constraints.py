@@ -110,7 +110,9 @@ class Dynamics:
         Row blocks of ``M + 1`` rows each: ``v_max^2 - V2_k``; ``V2_k - v_floor^2`` (when
         there is a floor); ``w V2_k - cross_k`` and ``w V2_k + cross_k`` (turn rate).
         Every block is ``c0 + cv V2_k + cc cross_k``, so all rows come from one
-        evaluation of V2 and cross (the hot path: few array operations).
+        evaluation of V2 and cross. This is the readable form; the solver
+        evaluates the same rows as quadratic forms in its variables
+        (:meth:`in_variables`), and a test holds the two equal.
         """
         c0, cv, cc = self._blocks
         k, n1 = self.q.shape[0], self.q.shape[1]
@@ -326,7 +328,7 @@ def circle_min_distance(
     lo, hi = 0.0, 1.0
     if minima == 1:
         idx = d2.argmin(axis=1)
-        at = idx + _ARANGE[:k] * samples
+        at = idx + np.arange(k) * samples
         centre = centres
     else:
         rise = np.diff(d2, axis=1) > 0.0  # (k, S - 1): d2 grows from sample i to i + 1
@@ -335,27 +337,27 @@ def circle_min_distance(
         is_min[:, :-1] &= rise  # below the sample after
         top = 2.0 * float(d2.max()) + 1.0  # spare rows: the farthest samples, which stay inactive
         idx = np.argsort(np.where(is_min, d2, top - d2), axis=1)[:, :minima].ravel()
-        at = idx + np.repeat(_ARANGE[:k] * samples, minima)
+        at = idx + np.repeat(np.arange(k) * samples, minima)
         centre = np.repeat(centres, minima, axis=0)
     # parabola through three samples around the best one, then one Newton step on
     # f'(s) = 2 (C - c) . C'; both kept within one sample of the best sample
     inner = np.minimum(np.maximum(idx, 1), samples - 2)
-    three = d2.ravel()[(at + (inner - idx))[:, None] + _NEIGHBOURS]  # (k s, 3)
+    three = d2.ravel()[(at + (inner - idx))[:, None] + np.arange(-1, 2)]  # (k s, 3)
     curv = three[:, 0] - 2.0 * three[:, 1] + three[:, 2]
     s0 = s_grid[idx]
     s = s_grid[inner] + 0.5 * h * (three[:, 0] - three[:, 2]) / np.where(curv > 0.0, curv, np.inf)
-    ev = (s[:, None] ** _ARANGE[: n + 1]) @ (_power_derivatives(n) @ cpts).reshape(3, n + 1, 2)  # C, C', C''
+    ev = (s[:, None] ** np.arange(n + 1)) @ (_power_derivatives(n) @ cpts).reshape(3, n + 1, 2)  # C, C', C''
     c = ev[0] - centre
     fp = (c * ev[1]).sum(axis=1)
     fpp = (ev[1] * ev[1] + c * ev[2]).sum(axis=1)
     s = np.minimum(np.maximum(s - fp / np.where(fpp > 1e-12, fpp, np.inf), np.maximum(s0 - h, lo)), np.minimum(s0 + h, hi))
-    b = _basis_at(n, s)  # (k * minima, n + 1)
+    b = bernstein.basis_matrix(n, s)  # (k * minima, n + 1)
     c = b @ cpts - centre
     d2_s = (c * c).sum(axis=1)
     worse = d2_s > d2.ravel()[at]  # keep the best sample if the polish did not improve on it
     if worse.any():
         s = np.where(worse, s0, s)
-        b = _basis_at(n, s)
+        b = bernstein.basis_matrix(n, s)
         c = b @ cpts - centre
         d2_s = (c * c).sum(axis=1)
     dist = np.sqrt(d2_s)
@@ -376,21 +378,6 @@ def _power_derivatives(n: int) -> np.ndarray:
     out = np.concatenate([m, d1, d2])
     out.setflags(write=False)
     return out
-
-
-def _basis_at(n: int, s: np.ndarray) -> np.ndarray:
-    """Bernstein basis ``(m, n + 1)`` at ``s`` in ``[0, 1]`` (the hot-path form of ``bernstein.basis_matrix``)."""
-    i = _ARANGE[: n + 1]
-    return _binomial_row(n) * s[:, None] ** i * (1.0 - s)[:, None] ** i[::-1]
-
-
-_ARANGE = np.arange(256)
-_NEIGHBOURS = np.array([-1, 0, 1])
-
-
-@lru_cache(maxsize=64)
-def _binomial_row(n: int) -> np.ndarray:
-    return comb(n, np.arange(n + 1))
 
 
 def polygon_min_distance(

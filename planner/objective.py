@@ -21,7 +21,7 @@ import numpy as np
 
 from estimator.grid import Grid
 from estimator.obstacles import Obstacles
-from estimator.sensor import SensorModel
+from estimator.sensor import SensorModel, power_and_slope
 from planner import bernstein
 
 
@@ -89,7 +89,7 @@ class DetectionObjective:
         The same numbers as ``SensorModel.rate_entries`` followed by
         ``Obstacles.blocks_pairs`` (a test holds them equal), in fewer array
         operations: the bearing comes from the heading vector directly, and
-        only pairs with ``r > 0`` are kept.
+        only pairs with ``r > 0`` are kept (and tested for occlusion).
         """
         sen = self.sensor
         if self.grid is not None:  # every grid node: the sensor's windowed pair search
@@ -115,8 +115,8 @@ class DetectionObjective:
         base_a = np.maximum(1.0 - a * a, 0.0)
         base_b = np.maximum(1.0 - b * b, 0.0)
         k = sen.shape_alpha - 1.0
-        fa, dfa = _power_and_slope(base_a, k)
-        fb, dfb = _power_and_slope(base_b, k)
+        fa, dfa = power_and_slope(base_a, k)
+        fb, dfb = power_and_slope(base_b, k)
         r = fa * fb
         keep = r > 0.0
         if not keep.all():
@@ -133,10 +133,7 @@ class DetectionObjective:
         ry = -ga * dx - gb * dy
         rpsi = -fb * dfa_deta
         if not self.obstacles.empty and i.size:
-            if self.obstacles.polygons:
-                seen = ~self.obstacles.blocks_pairs(u[i], self.cells_xy[j])
-            else:
-                seen = ~_sight_blocked_by_circles(u[i], dx, dy, d2, self.obstacles.circles)
+            seen = ~self.obstacles.blocks_pairs(u[i], self.cells_xy[j])
             r, rx, ry, rpsi = r * seen, rx * seen, ry * seen, rpsi * seen
         return i, j, r, rx, ry, rpsi
 
@@ -177,40 +174,6 @@ class DetectionObjective:
         grad = self._bases_t @ g
         grad_tf = float(-(miss * exposure).sum() / duration_s)
         return ObjectiveValue(value, grad, grad_tf)
-
-
-def _power_and_slope(base: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """``base ** k`` and its derivative ``k base ** (k - 1)`` for ``base >= 0`` (slope 0 where it is infinite)."""
-    if k == 0.0:
-        return (base > 0.0).astype(float), np.zeros_like(base)
-    if k == 1.0:
-        return base, np.ones_like(base)
-    if k == 2.0:
-        return base * base, 2.0 * base
-    if k == int(k) and k <= 8:
-        low = base.copy()
-        for _ in range(int(k) - 2):  # loop over the exponent, not the samples
-            low *= base
-        return low * base, k * low
-    pos = base > 0.0
-    low = np.where(pos, np.power(np.where(pos, base, 1.0), k - 1.0), 0.0)
-    return low * base, k * low
-
-
-def _sight_blocked_by_circles(
-    u: np.ndarray, dx: np.ndarray, dy: np.ndarray, d2: np.ndarray, circles: np.ndarray
-) -> np.ndarray:
-    """True where the sight line ``u -> u + (dx, dy)`` passes within a circle (``Obstacles.blocks_pairs``)."""
-    out = np.zeros(len(dx), dtype=bool)
-    safe = np.where(d2 > 0.0, d2, 1.0)
-    for cx, cy, rad in circles:
-        acx = cx - u[:, 0]
-        acy = cy - u[:, 1]
-        t = np.minimum(np.maximum((acx * dx + acy * dy) / safe, 0.0), 1.0)  # 0 when d2 == 0
-        ex = t * dx - acx
-        ey = t * dy - acy
-        out |= ex * ex + ey * ey <= rad * rad * (1.0 + 1e-12)
-    return out
 
 
 def _virtual_rate(u: np.ndarray, cells: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:

@@ -123,8 +123,8 @@ def solve(
 
     With ``stall_rtol`` (``STALL_RTOL`` is the planner's choice for path
     length) it also stops when the objective has not changed by that much
-    (relative) over ``stall_iterations`` iterations and the
-    iterate meets the constraints (to ``STALL_VIOLATION``, well inside the
+    (relative) over ``stall_iterations`` iterations and the iterate meets the
+    constraints (to ``STALL_VIOLATION``, well inside the
     margins the rows keep from the limits): on a flat valley (path length is
     blind to how the curve is parametrised) SLSQP otherwise spends most of its
     iterations on the last 0.01 %. A stall is often a plateau of SLSQP's
@@ -132,9 +132,10 @@ def solve(
     ``iterations`` and ``evaluations`` count every restart.
     """
     t0 = time.perf_counter()
+    start = np.array(z0, dtype=float)
     counter = {"f": 0, "it": 0}
     cache: dict[str, tuple[bytes, tuple]] = {}
-    last = {"z": np.array(z0, dtype=float)}
+    last = {"z": start}
     history: list[float] = []
 
     def cons_cached(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,11 +149,11 @@ def solve(
     # metres as variables the gradient of a warm start is ~1e-5, the first step changes J by less
     # than ftol and SLSQP stops at once. Scale the objective so its gradient at the start is at least
     # GRADIENT_FLOOR (never down, at most 1e4 up).
-    f0, g0 = program.fun(np.asarray(z0, dtype=float))
+    f0, g0 = program.fun(start)
     counter["f"] += 1
     g_inf = float(np.abs(g0).max()) if g0.size else 0.0
     scale = min(max(1.0, GRADIENT_FLOOR / g_inf), 1e4) if g_inf > 0.0 else 1.0
-    cache["f"] = (np.asarray(z0, dtype=float).tobytes(), (f0 * scale, g0 * scale))
+    cache["f"] = (start.tobytes(), (f0 * scale, g0 * scale))
 
     def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
         hit = cache.get("f")
@@ -183,9 +184,6 @@ def solve(
                 raise _Stop("converged: no progress over the last iterations")
 
     constraints = [{"type": "ineq", "fun": lambda z: cons_cached(z)[0], "jac": lambda z: cons_cached(z)[1]}]
-    if not cons_cached(np.asarray(z0, dtype=float))[0].size:
-        constraints = []  # e.g. a projection with no obstacle rows
-    start = np.asarray(z0, dtype=float)
     for _ in range(1 + restarts):
         try:
             res = minimize(

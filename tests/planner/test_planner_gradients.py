@@ -12,6 +12,7 @@ from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
 from planner import bernstein, guesses
 from planner.constraints import Clearance, Dynamics
+from planner.layout import Layout
 from planner.objective import DetectionObjective, LengthObjective
 
 RNG = np.random.default_rng(20261213)
@@ -46,6 +47,24 @@ def test_dynamics_rows_gradient(n: int, hull: int) -> None:
     assert_allclose(dg, fd_grad(lambda p: dyn.rows(p, 30.0)[0], cpts), atol=1e-7)
     num_t = (dyn.rows(cpts, 30.0 + 1e-5)[0] - dyn.rows(cpts, 30.0 - 1e-5)[0]) / 2e-5
     assert_allclose(dg_dt, num_t, atol=1e-7)
+
+
+@pytest.mark.parametrize("n, hull, free_goal", [(3, 0, False), (4, 40, False), (7, 20, True)])
+def test_dynamics_rows_in_solver_variables_equal_the_rows_of_the_control_points(n: int, hull: int, free_goal: bool) -> None:
+    """What the solver evaluates (quadratic forms in z) is ``Dynamics.rows`` composed with the layout."""
+    dyn = Dynamics(degree=n, hull_degree=hull, v_min_m_s=1.0, v_max_m_s=17.0, omega_max_rad_s=math.radians(150))
+    layout = Layout(degree=n, start_m=np.array([5.0, 100.0]), psi0_rad=0.4,
+                    goal_m=None if free_goal else np.array([195.0, 100.0]), free_duration=True)
+    z = layout.pack(curve(n), 30.0)
+    g, dg, dg_dt = dyn.rows(layout.control_points(z), 27.0)
+    in_z = dyn.in_variables(layout.A, layout.b)
+    gz, jz, dtz = in_z.rows(z[: layout.n_points_vars], 27.0)
+    assert_allclose(gz, g, atol=1e-12)
+    assert_allclose(jz, layout.grad_to_z(dg), atol=1e-12)
+    assert_allclose(dtz, dg_dt, atol=1e-12)
+    fixed_g, fixed_j = in_z.at_duration(27.0).rows(z[: layout.n_points_vars])
+    assert_allclose(fixed_g, g, atol=1e-12)
+    assert_allclose(fixed_j, jz, atol=1e-12)
 
 
 def test_dynamics_control_points_are_those_of_v2_and_cross() -> None:
