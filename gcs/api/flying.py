@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.link.flight import Flight, FlightProgress
+from gcs.link.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.report import FailurePolicy, FlightReport
 from planner.mission import parse_mission
 from planner.planfile import PlanFile
@@ -83,15 +83,15 @@ class FlightHandle:
         self._duration_s = trajectory.duration_s
         self._on_done = on_done
         self._latest: dict[str, Any] = {"phase": "starting", "plan_time_s": 0.0, "fraction": 0.0,
-                                        "streaming": False}
+                                        "streaming": False, "detail": ""}
         log_dir.mkdir(parents=True, exist_ok=True)
-        self.flight = Flight(
-            link, trajectory, altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
+        options = FlightOptions(
+            altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
             policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,  # type: ignore[arg-type]
                                  heartbeat_timeout_s=heartbeat_timeout_s),
-            progress=self._progress, summary_path=log_dir / "flight-summary.json",
-            airborne_handover=airborne_handover,
+            summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover,
         )
+        self.flight = Flight(link, trajectory, options, progress=self._progress)
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)
 
     def start(self) -> None:
@@ -121,7 +121,7 @@ class FlightHandle:
         fraction = max(fraction, float(self._latest["fraction"]))  # the hold phase reports t = 0
         plan_time = max(float(p.plan_time_s), float(self._latest["plan_time_s"]))
         self._latest = {"phase": p.phase, "plan_time_s": plan_time, "fraction": fraction,
-                        "streaming": p.phase == "plan"}
+                        "streaming": p.phase == "plan", "detail": p.detail}
 
     def _run(self) -> None:
         try:

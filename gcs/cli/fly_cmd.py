@@ -16,7 +16,7 @@ import click
 
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import LinkError
-from gcs.link.flight import Flight, FlightProgress
+from gcs.link.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.report import FailurePolicy, FlightReport
 from gcs.link.transport import open_transport, parse_connection_string
 
@@ -56,12 +56,16 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="Seconds without a vehicle heartbeat before the link is declared lost.")
 @click.option("--connect-timeout", "connect_timeout_s", default=10.0, show_default=True, type=float,
               help="Seconds to wait for the vehicle's first heartbeat.")
+@click.option("--ready-timeout", "ready_timeout_s", default=120.0, show_default=True, type=float,
+              help="Seconds to wait for the vehicle's pre-arm checks to pass (PX4 and ArduCopter need 20-40 s after boot).")
+@click.option("--lead", "lead_s", default=0.0, show_default=True, type=float,
+              help="Send setpoints this many seconds ahead of the plan clock, to cancel the autopilot's tracking lag.")
 @click.option("--mission-upload", is_flag=True, help="Fly the plan as an uploaded AUTO mission of waypoints.")
 @click.option("--allow-uncertified", is_flag=True, help="Fly a plan whose certificate says infeasible.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
-    policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, mission_upload: bool,
-    allow_uncertified: bool,
+    policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
+    mission_upload: bool, allow_uncertified: bool,
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight."""
     plan, mission = _load_inputs(plan_path, mission_path)
@@ -90,31 +94,42 @@ def fly(
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)
     origin = mission.frame.origin if mission.frame is not None else None
-    report = _fly_with_progress(
-        link, plan.trajectory(), altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz,
-        time_scale=time_scale, policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
-        connect_timeout_s=connect_timeout_s,
-    )
+    try:
+        options = FlightOptions(
+            altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
+            policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
+            connect_timeout_s=connect_timeout_s, ready_timeout_s=ready_timeout_s, lead_s=lead_s,
+        )
+    except ValueError as exc:
+        link.close()
+        raise click.BadParameter(str(exc)) from None
+    report = _fly_with_progress(link, plan.trajectory(), options)
     _print_report(report)
     sys.exit(0 if report.ok else 1)
 
 
-def _fly_with_progress(link: VehicleLink, trajectory: object, **options: object) -> FlightReport:
+def _fly_with_progress(link: VehicleLink, trajectory: object, options: FlightOptions) -> FlightReport:
     from tqdm import tqdm
 
     bar = tqdm(total=round(float(trajectory.duration_s), 1), unit="plan s", desc="connect",  # type: ignore[attr-defined]
-               bar_format="{desc:<12} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} plan s [{elapsed}]")
+               bar_format="{desc:<12} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} plan s [{elapsed}] {postfix}",
+               mininterval=0.5)
     lock = threading.Lock()
+    shown: list[str] = []
 
     def progress(p: FlightProgress) -> None:
         with lock:
-            if bar.desc != p.phase:
-                bar.set_description_str(p.phase, refresh=False)
-            bar.n = round(p.plan_time_s, 1)
-            bar.refresh()
+            changed = bar.desc != p.phase or (p.detail and p.detail not in shown[-1:])
+            if p.detail and p.detail not in shown[-1:]:
+                shown.append(p.detail)
+                bar.write(f"{p.phase}: {p.detail}")  # every wait reason and vehicle message, on its own line
+            bar.set_description_str(p.phase, refresh=False)
+            bar.update(round(p.plan_time_s, 1) - bar.n)  # tqdm rate-limits this to mininterval
+            if changed:
+                bar.refresh()
 
     link.start()
-    flight = Flight(link, trajectory, progress=progress, **options)  # type: ignore[arg-type]
+    flight = Flight(link, trajectory, options, progress=progress)
     reports: list[FlightReport] = []
     worker = threading.Thread(target=lambda: reports.append(flight.run()), name="flight", daemon=True)
     worker.start()

@@ -10,6 +10,7 @@ MAVLink command protocol asks; an IN_PROGRESS ack extends the wait.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from gcs.link.connection import VehicleLink
@@ -24,6 +25,8 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MSG_ID_HEARTBEAT = 0
 MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_FAILED = 4
 MAV_RESULT_IN_PROGRESS = 5
 
 _COMMAND_NAMES = {
@@ -66,11 +69,13 @@ def send_command_long(
             msg.get_type() == "COMMAND_ACK"
             and msg.command == command
             and msg.get_srcSystem() == target_sys
+            and msg.get_srcComponent() == target_comp
             and getattr(msg, "target_system", 0) in (0, link.mav.srcSystem)
             # behind a router (MAVProxy) another GCS may send the same command: not our ack
             and getattr(msg, "target_component", 0) in (0, link.mav.srcComponent)
         )
 
+    sent_at = time.monotonic()
     with link.expect(is_ack) as acks:
         for attempt in range(retries):
             link.send(link.mav.command_long_encode(target_sys, target_comp, command, attempt, *full))
@@ -84,8 +89,41 @@ def send_command_long(
                 if ack.result == MAV_RESULT_IN_PROGRESS:
                     deadline = time.monotonic() + in_progress_timeout_s
                     continue
-                raise CommandDenied(command, ack.result, name=name, attempt=attempt)
+                raise CommandDenied(command, ack.result, name=name, attempt=attempt, reasons=_reasons(link, sent_at))
     raise CommandTimeout(command, attempts=retries, timeout_s=timeout_s, name=name)
+
+
+def _reasons(link: VehicleLink, since_s: float, *, grace_s: float = 0.3) -> tuple[str, ...]:
+    """The vehicle's STATUSTEXTs since ``since_s``; waits ``grace_s`` for one (they often trail the ack)."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        texts = link.texts_since(since_s - 0.5)
+        if texts or time.monotonic() >= deadline:
+            return tuple(dict.fromkeys(texts))  # each line once, in order
+        time.sleep(0.02)
+
+
+def arm_when_ready(
+    link: VehicleLink, *, timeout_s: float = 60.0, retry_every_s: float = 1.0,
+    on_refusal: Callable[[CommandDenied], None] | None = None,
+) -> Any:
+    """Arm, retrying a TEMPORARILY_REJECTED (PX4 still settling) or FAILED (ArduPilot
+    "PreArm: ...") refusal every ``retry_every_s`` until ``timeout_s``; the accepting ack.
+
+    ``on_refusal`` sees every refusal (for progress). The last refusal is raised,
+    with the vehicle's STATUSTEXTs, when the time is up; DENIED or UNSUPPORTED at once.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return arm(link, retries=3)
+        except CommandDenied as exc:
+            retryable = exc.result in (MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_FAILED)
+            if not retryable or time.monotonic() + retry_every_s > deadline:
+                raise
+            if on_refusal is not None:
+                on_refusal(exc)
+            time.sleep(retry_every_s)
 
 
 def arm(link: VehicleLink, *, timeout_s: float = 1.0, retries: int = 3, confirm_timeout_s: float | None = None) -> Any:

@@ -7,11 +7,16 @@ at 1 Hz (a GCS should, and a ``udpout:`` peer only learns our address from it)
 and watches the vehicle's heartbeat: no HEARTBEAT for ``heartbeat_timeout_s``
 (wall clock, default 3 s) declares the link lost; the next one regains it.
 Link events go to :meth:`VehicleLink.on_event` callbacks as ``"heartbeat_lost"``,
-``"heartbeat_regained"`` and ``"transport_error"``.
+``"heartbeat_regained"``, ``"transport_error"`` and ``"statustext"`` (every
+STATUSTEXT of the vehicle, "PreArm: ..." or "Arming denied: ...", reassembled
+from its chunks; the latest are kept in :attr:`VehicleLink.status_texts`).
+:meth:`VehicleLink.last_received_s` says when a message type last came from the
+vehicle, so a caller can check that what it asked for arrives.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import queue
@@ -34,6 +39,7 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 MAV_COMP_ID_MISSIONPLANNER = 190
 
+STATUS_TEXT_KEEP = 20
 EventCallback = Callable[[str, str], None]
 MessageCallback = Callable[[Any], None]
 
@@ -97,6 +103,9 @@ class VehicleLink:
         self._transport_error: str | None = None
         self.packets_received = 0
         self.packets_sent = 0
+        self._last_rx: dict[str, float] = {}
+        self._texts: collections.deque[tuple[float, int, str]] = collections.deque(maxlen=STATUS_TEXT_KEEP)
+        self._text_chunks: dict[int, list[str]] = {}
 
     @classmethod
     def connect(cls, url: str, **options: Any) -> VehicleLink:
@@ -164,6 +173,21 @@ class VehicleLink:
     def heartbeat_lost(self) -> bool:
         """True from ``heartbeat_timeout_s`` without a vehicle heartbeat until the next one."""
         return self._lost
+
+    @property
+    def status_texts(self) -> list[tuple[float, int, str]]:
+        """The latest vehicle STATUSTEXTs as ``(monotonic time, MAV_SEVERITY, text)``, oldest first."""
+        with self._lock:
+            return list(self._texts)
+
+    def texts_since(self, since_s: float) -> list[str]:
+        """The vehicle's STATUSTEXT lines received after ``since_s`` (``time.monotonic()``)."""
+        return [text for t, _, text in self.status_texts if t >= since_s]
+
+    def last_received_s(self, msg_type: str) -> float | None:
+        """``time.monotonic()`` when ``msg_type`` (e.g. "ATTITUDE") last came from the vehicle."""
+        with self._lock:
+            return self._last_rx.get(msg_type)
 
     def wait_heartbeat(self, *, timeout_s: float = 10.0) -> VehicleState:
         """Block until a PX4 or ArduPilot heartbeat is heard; raises :class:`ConnectionLost`."""
@@ -253,8 +277,10 @@ class VehicleLink:
             self.packets_received += 1
             if self.tlog is not None:
                 self.tlog.write(bytes(msg.get_msgbuf()), time_s=stamp)
-            sysid = self.telemetry.state.system_id
-            self.telemetry.handle(msg, vehicle_system_id=sysid)
+            self.telemetry.handle(msg)
+            state = self.telemetry.state
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == (state.system_id, state.component_id):
+                self._note_vehicle_message(msg)
             if msg.get_type() == "HEARTBEAT" and self._lost and self.telemetry.state.system_id == msg.get_srcSystem():
                 if self.telemetry.state.heartbeat_age_s() < self.heartbeat_timeout_s:
                     self._lost = False
@@ -266,6 +292,20 @@ class VehicleLink:
                 waiter.put(msg)
             for callback in subscribers:
                 _call_safely(callback, msg)
+
+    def _note_vehicle_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        now = time.monotonic()
+        with self._lock:
+            self._last_rx[kind] = now
+        if kind != "STATUSTEXT":
+            return
+        text = _statustext(msg, self._text_chunks)
+        if text is None:
+            return
+        with self._lock:
+            self._texts.append((now, int(msg.severity), text))
+        self._emit("statustext", text)
 
     def _check_heartbeat(self) -> None:
         state = self.telemetry.state
@@ -281,6 +321,27 @@ class VehicleLink:
             callbacks = list(self._event_callbacks)
         for callback in callbacks:
             _call_safely(callback, event, detail)
+
+
+def _statustext(msg: Any, chunks: dict[int, list[str]]) -> str | None:
+    """The whole text of a STATUSTEXT, or None while a chunked one (``id`` > 0) is incomplete.
+
+    MAVLink 2 splits texts over 50 characters into chunks sharing ``id`` with
+    ``chunk_seq`` 0, 1, ...; the last chunk is the one shorter than 50 characters.
+    """
+    text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+    text = text.rstrip("\x00")
+    text_id = int(getattr(msg, "id", 0) or 0)
+    if text_id == 0:
+        return text
+    parts = chunks.setdefault(text_id, [])
+    parts.append(text)
+    if len(text) < 50:
+        del chunks[text_id]
+        return "".join(parts)
+    if len(chunks) > 16:  # never grow without bound on a lost last chunk
+        chunks.pop(next(iter(chunks)))
+    return None
 
 
 def _call_safely(callback: Callable[..., None], *args: Any) -> None:

@@ -10,6 +10,8 @@
     ├── UnexpectedMode          the vehicle is in another mode than the one required
     ├── MissionUploadError      the mission protocol ended in a negative MISSION_ACK or timed out
     ├── PreflightError          the vehicle is not in a state to start a flight
+    │   ├── NotReadyToArm       pre-arm checks still failing when the readiness wait ran out
+    │   └── MissingTelemetry    a message the link asked for never arrived
     └── PhaseTimeout            a flight phase (climb, go to start) did not complete in time
 
 Bad arguments (a malformed connection string, a rate <= 0) raise ``ValueError``
@@ -35,12 +37,17 @@ class CommandDenied(LinkError):
     takeoff often means the first one was executed and only its ack was lost).
     """
 
-    def __init__(self, command: int, result: int, *, name: str | None = None, attempt: int = 0) -> None:
+    def __init__(
+        self, command: int, result: int, *, name: str | None = None, attempt: int = 0,
+        reasons: tuple[str, ...] = (),
+    ) -> None:
         self.command = command
         self.result = result
         self.attempt = attempt  # 0: the first send; > 0: a retry (the first may have been executed)
+        self.reasons = reasons  # the vehicle's STATUSTEXT lines around the refusal
         label = name or f"command {command}"
-        super().__init__(f"{label} denied by the vehicle: {mav_result_name(result)} ({result})")
+        said = "; vehicle says: " + " | ".join(reasons) if reasons else ""
+        super().__init__(f"{label} denied by the vehicle: {mav_result_name(result)} ({result}){said}")
 
 
 class CommandTimeout(LinkError):
@@ -83,6 +90,26 @@ class MissionUploadError(LinkError):
 
 class PreflightError(LinkError):
     """The vehicle is not ready to fly (no position estimate, already flying in another mode...)."""
+
+
+class NotReadyToArm(PreflightError):
+    """The vehicle's pre-arm checks did not pass within the wait; ``reasons`` are its STATUSTEXTs."""
+
+    def __init__(self, message: str, *, reasons: tuple[str, ...] = ()) -> None:
+        self.reasons = reasons
+        said = "; vehicle says: " + " | ".join(reasons) if reasons else ""
+        super().__init__(message + said)
+
+
+class MissingTelemetry(PreflightError):
+    """Messages the link asked for (and relies on) did not arrive; ``missing`` names them."""
+
+    def __init__(self, missing: tuple[str, ...], *, timeout_s: float) -> None:
+        self.missing = missing
+        super().__init__(
+            f"the vehicle did not send {', '.join(missing)} within {timeout_s:.1f} s of being asked "
+            "(SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM); check its stream-rate parameters and the link"
+        )
 
 
 _MAV_RESULT_NAMES = {

@@ -21,11 +21,13 @@ commands the policy's abort mode or hold.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +52,7 @@ from gcs.link.mission_upload import (
     sample_waypoints,
     upload_mission,
 )
+from gcs.link.readiness import Stream, check_streams, request_streams, streams_for, wait_ready
 from gcs.link.recorder import FlightRecorder
 from gcs.link.report import (
     FailurePolicy,
@@ -61,6 +64,7 @@ from gcs.link.report import (
 from gcs.link.setpoints import (
     LocalTangentPlane,
     SetpointEncoder,
+    Setpoints,
     hold_setpoint,
     plan_setpoints,
 )
@@ -70,20 +74,76 @@ from gcs.link.telemetry import VehicleState
 _log = logging.getLogger(__name__)
 _POLL_S = 0.02
 MIN_HANDOVER_ALTITUDE_M = 2.0
-MSG_ID_LOCAL_POSITION_NED = 32
-MSG_ID_GLOBAL_POSITION_INT = 33
+
+
+class Phase(StrEnum):
+    """The phases of a flight, in order (a StrEnum: ``Phase.PLAN == "plan"``)."""
+
+    CONNECT = "connect"
+    PREFLIGHT = "preflight"
+    TAKEOFF = "takeoff"
+    GOTO_START = "goto_start"
+    PLAN = "plan"
+    MISSION = "mission"
+    HOLD = "hold"
+    DONE = "done"
 
 
 @dataclass(frozen=True)
 class FlightProgress:
-    """``phase`` is one of connect, preflight, takeoff, goto_start, plan, mission, hold, done."""
+    """Where a flight is: its ``phase``, the plan time flown, and a line of ``detail``
+    (what it waits for, the vehicle's latest STATUSTEXT)."""
 
     phase: str
     plan_time_s: float
     duration_s: float
+    detail: str = ""
 
 
 ProgressCallback = Callable[[FlightProgress], None]
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How to fly a plan. Times are wall seconds unless named ``plan``; see :class:`Flight`.
+
+    ``origin`` (an object with ``lat_deg``, ``lon_deg``, ``alt_m``, e.g. the mission's
+    ``frame.origin``) switches setpoints to SET_POSITION_TARGET_GLOBAL_INT and tracking
+    to GLOBAL_POSITION_INT projected into the mission frame. ``time_scale`` is plan
+    seconds per wall second (match a simulator's speed-up). ``ready_timeout_s`` bounds
+    the wait for the vehicle's pre-arm checks (PX4 needs 20-40 s after boot).
+    ``telemetry_rate_hz`` is the rate asked for position and attitude (None: ask for
+    nothing and check nothing, for a vehicle that streams on its own). ``lead_s``
+    sends each setpoint that many wall seconds ahead of the plan clock, to cancel
+    the autopilot's systematic tracking lag (see ``benchmarks/bench_sitl.py``).
+    """
+
+    altitude_m: float
+    origin: Any | None = None
+    rate_hz: float = 20.0
+    time_scale: float = 1.0
+    policy: FailurePolicy = field(default_factory=FailurePolicy)
+    summary_path: str | Path | None = None
+    mission_upload: bool = False
+    airborne_handover: bool = False
+    start_tolerance_m: float = 1.0
+    start_yaw_tolerance_deg: float = 10.0
+    altitude_tolerance_m: float = 0.5
+    connect_timeout_s: float = 10.0
+    ready_timeout_s: float = 120.0
+    streams_timeout_s: float = 5.0
+    phase_timeout_s: float = 120.0
+    command_retries: int = 5
+    telemetry_rate_hz: float | None = 20.0
+    lead_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.lead_s) and 0.0 <= self.lead_s <= 2.0):
+            raise ValueError(f"lead_s must be within [0, 2] s, got {self.lead_s!r}")
 
 
 class _Interrupted(Exception):
@@ -96,68 +156,40 @@ class _Interrupted(Exception):
 
 
 class Flight:
-    """One flight of ``trajectory`` (a ``planner.trajectory.Trajectory``) at ``altitude_m``.
-
-    ``origin`` (an object with ``lat_deg``, ``lon_deg``, ``alt_m``, e.g. the mission's
-    ``frame.origin``) switches setpoints to SET_POSITION_TARGET_GLOBAL_INT and tracking
-    to GLOBAL_POSITION_INT projected into the mission frame. ``time_scale`` is plan
-    seconds per wall second (match the fake autopilot's).
-    """
+    """One flight of ``trajectory`` (a ``planner.trajectory.Trajectory``) with ``options``."""
 
     def __init__(
         self,
         link: VehicleLink,
         trajectory: Any,
+        options: FlightOptions,
         *,
-        altitude_m: float,
-        origin: Any | None = None,
-        rate_hz: float = 20.0,
-        time_scale: float = 1.0,
-        policy: FailurePolicy | None = None,
         progress: ProgressCallback | None = None,
-        summary_path: str | Path | None = None,
-        mission_upload: bool = False,
-        start_tolerance_m: float = 1.0,
-        start_yaw_tolerance_deg: float = 10.0,
-        altitude_tolerance_m: float = 0.5,
-        connect_timeout_s: float = 10.0,
-        phase_timeout_s: float = 120.0,
-        command_retries: int = 5,
-        telemetry_rate_hz: float | None = 20.0,
-        airborne_handover: bool = False,
     ) -> None:
-        if not (math.isfinite(altitude_m) and altitude_m > 0):
-            raise ValueError(f"altitude_m must be > 0, got {altitude_m}")
-        if not (math.isfinite(time_scale) and time_scale > 0):
-            raise ValueError(f"time_scale must be > 0, got {time_scale}")
         self.link = link
         self.trajectory = trajectory
-        self.altitude_m = float(altitude_m)
-        self.time_scale = float(time_scale)
-        self.policy = policy or FailurePolicy()
+        self.options = options
+        self.altitude_m = float(options.altitude_m)
+        self.time_scale = float(options.time_scale)
+        self.policy = options.policy
         self._progress = progress
-        self.summary_path = Path(summary_path) if summary_path is not None else None
-        self.mission_upload = mission_upload
+        self.summary_path = Path(options.summary_path) if options.summary_path is not None else None
+        self.mission_upload = options.mission_upload
+        origin = options.origin
         self.plane = (
             LocalTangentPlane(lat_deg=origin.lat_deg, lon_deg=origin.lon_deg, alt_m=getattr(origin, "alt_m", 0.0))
             if origin is not None else None
         )
-        self.start_tolerance_m = start_tolerance_m
-        self.start_yaw_tolerance_rad = math.radians(start_yaw_tolerance_deg)
-        self.altitude_tolerance_m = altitude_tolerance_m
-        self.connect_timeout_s = connect_timeout_s
-        self.phase_timeout_s = phase_timeout_s
-        self.command_retries = command_retries
-        self.telemetry_rate_hz = telemetry_rate_hz
-        self.airborne_handover = airborne_handover
+        self.start_yaw_tolerance_rad = math.radians(options.start_yaw_tolerance_deg)
         self.streamer = SetpointStreamer(
-            link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=rate_hz,
+            link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=options.rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
         )
         self.recorder = FlightRecorder(plane=self.plane)
         self._operator: str | None = None
         self._t0 = time.monotonic()
-        self._phase = "connect"
+        self._phase = Phase.CONNECT
+        self._detail = ""
         self._expected_modes: frozenset[str] | None = None
         self._plan_t0: float | None = None
         self._plan_source: PlanSource | None = None
@@ -165,6 +197,9 @@ class Flight:
         self._stream_stopped_by_us = False
         self._ran = False
         self._plan_time_s = 0.0
+        self.ready_wait_s: float | None = None
+        self._streams: tuple[Stream, ...] = ()
+        self._streams_asked_s = 0.0
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -185,8 +220,8 @@ class Flight:
         return self.recorder.events
 
     @property
-    def phase(self) -> str:
-        """connect, preflight, takeoff, goto_start, plan, mission, hold or done."""
+    def phase(self) -> Phase:
+        """The current :class:`Phase` (compares equal to its name, e.g. ``"plan"``)."""
         return self._phase
 
     # the flight -------------------------------------------------------------------
@@ -200,14 +235,14 @@ class Flight:
         self._ran = True
         self._t0 = time.monotonic()
         self.recorder.restart()
-        unsub_link = self.link.on_event(lambda kind, detail: self._event(kind, detail))
+        unsub_link = self.link.on_event(self._on_link_event)
         unsub_tel = self.link.telemetry.subscribe(self.recorder.on_state)
         outcome: Outcome = "completed"
         message = "plan flown; vehicle holding at the last point"
         try:
             self._connect()
             self._preflight()
-            if self.link.state.armed and self.airborne_handover:
+            if self.link.state.armed and self.options.airborne_handover:
                 self._take_over()
             else:
                 self._takeoff()
@@ -247,57 +282,82 @@ class Flight:
             self._stop_stream()
             unsub_link()
             unsub_tel()
-        self._set_phase("done")
+        self._set_phase(Phase.DONE)
         report = self._report(outcome, message)
         if self.summary_path is not None:
             write_summary(report, self.summary_path)
         return report
 
     def _connect(self) -> None:
-        self._set_phase("connect")
+        opts = self.options
+        self._set_phase(Phase.CONNECT)
         self.link.start()  # idempotent: a link built but not started is started here
-        state = self.link.wait_heartbeat(timeout_s=self.connect_timeout_s)
+        state = self.link.wait_heartbeat(timeout_s=opts.connect_timeout_s)
         self._flavor = self.link.flavor
         self._event("vehicle", f"{self._flavor.name} system {state.system_id} component {state.component_id}, mode {state.mode}")
-        if self.telemetry_rate_hz is not None:
-            # more position reports, better tracking statistics; a vehicle may refuse (not fatal)
-            for msg_id in (MSG_ID_LOCAL_POSITION_NED, MSG_ID_GLOBAL_POSITION_INT):
-                try:
-                    commands.set_message_interval(self.link, msg_id, rate_hz=self.telemetry_rate_hz)
-                except (CommandDenied, CommandTimeout) as exc:
-                    self._event("telemetry_rate", f"message {msg_id} at {self.telemetry_rate_hz} Hz refused: {exc}")
+        if opts.telemetry_rate_hz is None:
+            return
+        self._streams = streams_for(self._flavor, rate_hz=opts.telemetry_rate_hz, need_global=self.plane is not None)
+        self._streams_asked_s = time.monotonic()
+        for note in request_streams(self.link, self._streams, flavor=self._flavor):
+            self._event("telemetry_rate", f"refused: {note}")
+        # SYS_STATUS now (the readiness wait reads it); the rest once the vehicle is ready,
+        # since PX4 sends no ATTITUDE or GLOBAL_POSITION_INT until its estimator has converged
+        early = tuple(s for s in self._streams if s.name == "SYS_STATUS")
+        check_streams(self.link, early, since_s=self._streams_asked_s, timeout_s=opts.streams_timeout_s)
 
     def _preflight(self) -> None:
-        self._set_phase("preflight")
+        opts = self.options
+        self._set_phase(Phase.PREFLIGHT)
         need_global = self.plane is not None
 
-        def ready(s: VehicleState) -> bool:
+        def has_position(s: VehicleState) -> bool:
             return s.position_ned_m is not None and (not need_global or s.lat_deg is not None)
 
-        if self.link.telemetry.wait_for(ready, timeout_s=self.connect_timeout_s) is None:
-            what = "LOCAL_POSITION_NED" + (" and GLOBAL_POSITION_INT" if need_global else "")
-            raise PreflightError(f"no position estimate: no {what} within {self.connect_timeout_s:.1f} s")
+        def require_position() -> None:
+            if self.link.telemetry.wait_for(has_position, timeout_s=opts.connect_timeout_s) is None:
+                what = "LOCAL_POSITION_NED" + (" and GLOBAL_POSITION_INT" if need_global else "")
+                raise PreflightError(f"no position estimate: no {what} within {opts.connect_timeout_s:.1f} s")
+
         state = self.link.state
-        if state.armed and not self.airborne_handover:
+        flavor = self._require_flavor()
+        if state.armed and not opts.airborne_handover:
             raise PreflightError(
                 f"vehicle already armed (mode {state.mode}): refusing to take over a flying vehicle "
                 "(airborne_handover=True takes over one that is in the air)"
             )
         if state.armed:
-            flavor = self._require_flavor()
+            require_position()
             allowed = {flavor.offboard_mode, flavor.hold_mode}
             if state.mode not in allowed or (state.altitude_m or 0.0) < MIN_HANDOVER_ALTITUDE_M:
                 raise PreflightError(
                     f"airborne handover needs the vehicle in {'/'.join(sorted(allowed))} above "
                     f"{MIN_HANDOVER_ALTITUDE_M:.0f} m, it is in {state.mode} at {state.altitude_m or 0.0:.1f} m"
                 )
-        elif self.airborne_handover:
+            self._check_all_streams()
+            return
+        if opts.airborne_handover:
             self._event("handover", "vehicle on the ground: normal takeoff")
+        if opts.telemetry_rate_hz is None:
+            require_position()
+            return
+        # a settling vehicle sends no position yet (ArduCopter until its EKF has an origin):
+        # the readiness wait covers it, with the vehicle's own reasons
+        self.ready_wait_s = wait_ready(self.link, flavor, timeout_s=opts.ready_timeout_s, on_wait=self._set_detail)
+        self._event("ready", f"pre-arm checks pass after {self.ready_wait_s:.1f} s of waiting")
+        self._check_all_streams()
+        require_position()
+
+    def _check_all_streams(self) -> None:
+        if self.options.telemetry_rate_hz is None:
+            return
+        self._set_detail("checking that every message asked for arrives")
+        check_streams(self.link, self._streams, since_s=self._streams_asked_s, timeout_s=self.options.streams_timeout_s)
 
     def _take_over(self) -> None:
         """Airborne handover: hold where the vehicle is, at the mission altitude, in the setpoint mode."""
         flavor = self._require_flavor()
-        self._set_phase("takeoff")
+        self._set_phase(Phase.TAKEOFF)
         state = self.link.state
         pos = np.array(state.position_ned_m, dtype=float)
         here = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
@@ -306,55 +366,44 @@ class Flight:
         self._expect({flavor.offboard_mode, flavor.hold_mode})
         if state.mode != flavor.offboard_mode:
             # PX4 wants the stream flowing before OFFBOARD; ArduPilot ignores setpoints until GUIDED
-            self._wait(lambda s: self.streamer.sent >= 10, timeout_s=5.0, what="setpoint stream warm-up")
+            self._warm_up_stream()
             self._set_mode(flavor.offboard_mode)
         self._expect({flavor.offboard_mode})
-        self._wait(
-            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= self.altitude_tolerance_m,
-            timeout_s=self.phase_timeout_s / self.time_scale, what=f"change altitude to {self.altitude_m:.1f} m",
-        )
-        self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
+        self._wait_altitude(f"change altitude to {self.altitude_m:.1f} m")
 
     def _takeoff(self) -> None:
         flavor = self._require_flavor()
-        self._set_phase("takeoff")
+        self._set_phase(Phase.TAKEOFF)
         state = self.link.state
         pos = np.array(state.position_ned_m, dtype=float)
         climb = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
-        if flavor.takeoff == "offboard_climb":
-            # PX4 accepts OFFBOARD only with a setpoint stream already flowing (> 2 Hz).
-            self.streamer.start(ConstantSource(climb), expected_modes=None)
-            self._wait(lambda s: self.streamer.sent >= 10, timeout_s=5.0, what="setpoint stream warm-up")
-            self._set_mode(flavor.offboard_mode)
-            self._expect({flavor.offboard_mode})
-            commands.arm(self.link, retries=self.command_retries)
-            self._event("armed", f"in {flavor.offboard_mode}")
-        else:
-            self._set_mode(flavor.offboard_mode)
-            self._expect({flavor.offboard_mode})
-            commands.arm(self.link, retries=self.command_retries)
-            self._event("armed", f"in {flavor.offboard_mode}")
-            try:
-                commands.takeoff(self.link, altitude_m=self.altitude_m, retries=self.command_retries)
-            except CommandDenied as exc:
-                # a refused *retry*: the first takeoff was likely executed and its ack lost
-                # ("already flying"); believe it only if the vehicle is seen climbing
-                if exc.attempt == 0 or self.link.telemetry.wait_for(
-                    lambda s: s.altitude_m is not None and s.altitude_m > 0.5, timeout_s=5.0
-                ) is None:
-                    raise
-                self._event("takeoff_ack_lost", f"retry answered {exc}, but the vehicle is climbing")
-            self._event("takeoff", f"MAV_CMD_NAV_TAKEOFF to {self.altitude_m:.1f} m")
-        self._wait(
-            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= self.altitude_tolerance_m,
-            timeout_s=self.phase_timeout_s / self.time_scale, what=f"climb to {self.altitude_m:.1f} m",
-        )
+        TAKEOFF_STRATEGIES[flavor.takeoff](self, climb)
+        self._wait_altitude(f"climb to {self.altitude_m:.1f} m")
         if not self.streamer.running:
             self.streamer.start(ConstantSource(climb), expected_modes=self._expected_modes)
+
+    # pieces the take-off strategies share -------------------------------------------------
+    def _warm_up_stream(self) -> None:
+        self._wait(lambda s: self.streamer.sent >= 10, timeout_s=5.0, what="setpoint stream warm-up")
+
+    def _arm(self) -> None:
+        def refused(exc: CommandDenied) -> None:
+            self._set_detail(f"arming refused, retrying: {exc}")
+
+        commands.arm_when_ready(self.link, timeout_s=self.options.ready_timeout_s, on_refusal=refused)
+        self._event("armed", f"in {self.link.state.mode}")
+
+    def _wait_altitude(self, what: str) -> None:
+        tol = self.options.altitude_tolerance_m
+        self._wait(
+            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= tol,
+            timeout_s=self.options.phase_timeout_s / self.time_scale, what=what,
+        )
         self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
 
     def _goto_start(self) -> None:
-        self._set_phase("goto_start")
+        opts = self.options
+        self._set_phase(Phase.GOTO_START)
         first = plan_setpoints(self.trajectory, np.array([0.0]), altitude_m=self.altitude_m)
         target = first.position_ned_m[0]
         yaw = float(first.yaw_rad[0])
@@ -366,18 +415,20 @@ class Flight:
             err = np.asarray(s.position_ned_m) - target
             yaw_err = abs(math.remainder(s.yaw_rad - yaw, 2 * math.pi))
             return (
-                float(np.hypot(err[0], err[1])) <= self.start_tolerance_m
-                and abs(float(err[2])) <= self.altitude_tolerance_m
+                float(np.hypot(err[0], err[1])) <= opts.start_tolerance_m
+                and abs(float(err[2])) <= opts.altitude_tolerance_m
                 and yaw_err <= self.start_yaw_tolerance_rad
                 and float(np.linalg.norm(s.velocity_ned_m_s)) <= 0.5
             )
 
-        self._wait(at_start, timeout_s=self.phase_timeout_s / self.time_scale, what="go to the start point")
-        self._event("at_start", f"within {self.start_tolerance_m} m and {math.degrees(self.start_yaw_tolerance_rad):.0f} deg")
+        self._wait(at_start, timeout_s=opts.phase_timeout_s / self.time_scale, what="go to the start point")
+        self._event("at_start", f"within {opts.start_tolerance_m} m and {opts.start_yaw_tolerance_deg:.0f} deg")
 
     def _fly_stream(self) -> None:
-        self._set_phase("plan")
-        source = PlanSource(self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale)
+        self._set_phase(Phase.PLAN)
+        source = PlanSource(
+            self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale, lead_s=self.options.lead_s
+        )
         self._plan_source = source
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_t0 = self.streamer.source_t0
@@ -388,7 +439,7 @@ class Flight:
 
     def _fly_mission(self) -> None:
         flavor = self._require_flavor()
-        self._set_phase("mission")
+        self._set_phase(Phase.MISSION)
         _, waypoints = sample_waypoints(self.trajectory, tolerance_m=0.5)
         items = mission_items(waypoints, altitude_m=self.altitude_m, plane=self.plane, home_item=flavor.mission_home_item)
         upload_mission(self.link, items)
@@ -400,12 +451,12 @@ class Flight:
             self._set_mode(flavor.mission_mode)
             self._stop_stream()
             self._expect({flavor.mission_mode})
-            self._wait(lambda s: done.get(0.0) is not None, timeout_s=self.phase_timeout_s, what="fly the AUTO mission")
+            self._wait(lambda s: done.get(0.0) is not None, timeout_s=self.options.phase_timeout_s, what="fly the AUTO mission")
         self._event("mission_finished", f"reached item {len(items) - 1}")
 
     def _end_in_hold(self) -> None:
         flavor = self._require_flavor()
-        self._set_phase("hold")
+        self._set_phase(Phase.HOLD)
         if self.streamer.running and self._plan_source is not None:
             self.streamer.switch(ConstantSource(self._plan_source.final), expected_modes={flavor.offboard_mode, flavor.hold_mode})
         self._expect(None)
@@ -487,7 +538,7 @@ class Flight:
     def _set_mode(self, mode: str) -> None:
         # 5 tries of 1 s and 4 s for the heartbeat: a lossy radio (10 % each way) still
         # gets a command through with probability 1 - 0.19^5
-        commands.set_mode(self.link, mode, flavor=self._require_flavor(), retries=self.command_retries, confirm_timeout_s=4.0)
+        commands.set_mode(self.link, mode, flavor=self._require_flavor(), retries=self.options.command_retries, confirm_timeout_s=4.0)
 
     def _expect(self, modes: set[str] | None) -> None:
         self._expected_modes = None if modes is None else frozenset(m.upper() for m in modes)
@@ -507,24 +558,40 @@ class Flight:
     def _event(self, kind: str, detail: str) -> None:
         self.recorder.event(kind, detail)
 
-    def _set_phase(self, phase: str) -> None:
+    def _set_phase(self, phase: Phase) -> None:
         self._phase = phase
-        self.recorder.recording = phase in ("plan", "mission")
-        if phase == "hold" and self.mission_upload:
+        self._detail = ""
+        self.recorder.recording = phase in (Phase.PLAN, Phase.MISSION)
+        if phase == Phase.HOLD and self.mission_upload:
             self._plan_time_s = float(self.trajectory.duration_s)  # AUTO reached the last waypoint
         self._emit_progress(self._plan_time_s)
+
+    def _on_link_event(self, kind: str, detail: str) -> None:
+        self._event(kind, detail)
+        if kind == "statustext" and self._phase in (Phase.CONNECT, Phase.PREFLIGHT, Phase.TAKEOFF):
+            self._detail = f"vehicle says: {detail}"
+            self._emit_progress(self._plan_time_s)
+
+    def _set_detail(self, detail: str) -> None:
+        """A line for the progress display (what the flight waits for, what the vehicle said)."""
+        if detail != self._detail:
+            self._detail = detail
+            self._event("waiting", detail)
+            self._emit_progress(self._plan_time_s)
 
     def _emit_progress(self, plan_time_s: float) -> None:
         """Progress with the plan time flown so far (it never goes back, whatever the phase)."""
         self._plan_time_s = max(self._plan_time_s, plan_time_s)
         if self._progress is not None:
             try:
-                self._progress(FlightProgress(self._phase, self._plan_time_s, float(self.trajectory.duration_s)))
+                self._progress(FlightProgress(
+                    str(self._phase), self._plan_time_s, float(self.trajectory.duration_s), self._detail
+                ))
             except Exception:  # noqa: BLE001 - a display bug must not stop a flight
                 _log.exception("progress callback failed")
 
     def _on_tick(self, elapsed_s: float, setpoint: Any) -> None:
-        if self._phase == "plan" and self._plan_source is not None:
+        if self._phase == Phase.PLAN and self._plan_source is not None:
             self._emit_progress(self._plan_source.plan_time_s(elapsed_s))
 
     def _report(self, outcome: Outcome, message: str) -> FlightReport:
@@ -547,33 +614,73 @@ class Flight:
             options={
                 "altitude_m": self.altitude_m, "rate_hz": self.streamer.rate_hz, "time_scale": self.time_scale,
                 "policy": self.policy.__dict__, "mission_upload": self.mission_upload,
-                "airborne_handover": self.airborne_handover,
+                "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s,
+                "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
                 "frame": "global_int" if self.plane is not None else "local_ned",
             },
         )
 
 
+def _offboard_climb(flight: Flight, climb: Setpoints) -> None:
+    """PX4: stream the climb setpoint, switch to OFFBOARD, arm; the setpoint itself lifts off.
+
+    PX4 accepts OFFBOARD only with a setpoint fresher than COM_OF_LOSS_T, and after a
+    landing it stays in the last mode chosen: arming again from OFFBOARD can be refused
+    until another mode is selected, so a vehicle found in OFFBOARD on the ground is
+    first put in its hold mode.
+    """
+    flavor = flight._require_flavor()
+    if flight.link.state.mode == flavor.offboard_mode:
+        flight._set_mode(flavor.hold_mode)
+    flight.streamer.start(ConstantSource(climb), expected_modes=None)
+    flight._warm_up_stream()
+    flight._set_mode(flavor.offboard_mode)
+    flight._expect({flavor.offboard_mode})
+    flight._arm()
+
+
+def _guided_takeoff(flight: Flight, climb: Setpoints) -> None:
+    """ArduCopter: GUIDED, arm, MAV_CMD_NAV_TAKEOFF (relative altitude); setpoints after that."""
+    flavor = flight._require_flavor()
+    opts = flight.options
+    flight._set_mode(flavor.offboard_mode)
+    flight._expect({flavor.offboard_mode})
+    flight._arm()
+    try:
+        commands.takeoff(flight.link, altitude_m=flight.altitude_m, retries=opts.command_retries)
+    except CommandDenied as exc:
+        # a refused *retry*: the first takeoff was likely executed and its ack lost
+        # ("already flying"); believe it only if the vehicle is seen climbing
+        if exc.attempt == 0 or flight.link.telemetry.wait_for(
+            lambda s: s.altitude_m is not None and s.altitude_m > 0.5, timeout_s=5.0
+        ) is None:
+            raise
+        flight._event("takeoff_ack_lost", f"retry answered {exc}, but the vehicle is climbing")
+    flight._event("takeoff", f"MAV_CMD_NAV_TAKEOFF to {flight.altitude_m:.1f} m")
+
+
+TakeoffStrategy = Callable[[Flight, Setpoints], None]
+TAKEOFF_STRATEGIES: dict[str, TakeoffStrategy] = {
+    "offboard_climb": _offboard_climb,
+    "guided_takeoff": _guided_takeoff,
+}
+
+
 def fly_plan(
     link: VehicleLink,
     trajectory: Any,
+    options: FlightOptions | None = None,
     *,
-    altitude_m: float,
-    origin: Any | None = None,
-    rate_hz: float = 20.0,
-    time_scale: float = 1.0,
-    policy: FailurePolicy | None = None,
     progress: ProgressCallback | None = None,
-    summary_path: str | Path | None = None,
-    mission_upload: bool = False,
-    airborne_handover: bool = False,
+    **option_fields: Any,
 ) -> FlightReport:
     """Fly ``trajectory`` on ``link``'s vehicle and return the :class:`FlightReport`.
 
+    Give ``options``, or its fields as keywords (``altitude_m=20, time_scale=5``).
     For a flight that another thread can stop, build a :class:`Flight` and call ``run()``.
     """
-    return Flight(
-        link, trajectory, altitude_m=altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
-        policy=policy, progress=progress, summary_path=summary_path, mission_upload=mission_upload,
-        airborne_handover=airborne_handover,
-    ).run()
-
+    if options is None:
+        options = FlightOptions(**option_fields)
+    elif option_fields:
+        options = dataclasses.replace(options, **option_fields)
+    return Flight(link, trajectory, options, progress=progress).run()

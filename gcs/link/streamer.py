@@ -41,7 +41,7 @@ class SetpointSource(Protocol):
 
 
 class PlanSource:
-    """The BP on the flight clock ``tau = elapsed_s * time_scale``, warped by a
+    """The BP on the flight clock ``tau = elapsed_s * time_scale + lead_s``, warped by a
     :class:`~gcs.link.playback.TimeWarp` (ramps from and to a standstill, on the path);
     after the end, a hold at its last point."""
 
@@ -52,9 +52,13 @@ class PlanSource:
         altitude_m: float,
         time_scale: float = 1.0,
         ramp_accel_m_s2: float | None = 2.0,
+        lead_s: float = 0.0,
     ) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be a finite number > 0, got {time_scale}")
+        if not (math.isfinite(lead_s) and lead_s >= 0):
+            raise ValueError(f"lead_s must be a finite number >= 0, got {lead_s}")
+        self.lead_s = float(lead_s)
         self.trajectory = trajectory
         self.altitude_m = float(altitude_m)
         self.time_scale = float(time_scale)
@@ -73,7 +77,9 @@ class PlanSource:
         return float(self.warp.evaluate(np.array([elapsed_s * self.time_scale]))[0][0])
 
     def __call__(self, elapsed_s: float) -> tuple[Setpoints, bool]:
-        tau = elapsed_s * self.time_scale
+        # lead_s (flight-clock seconds) commands the plan that far ahead of the clock the
+        # tracking is judged on, cancelling the autopilot's systematic lag
+        tau = elapsed_s * self.time_scale + self.lead_s
         if tau >= self.warp.total_s:
             return self.final, True
         t, rate, rate_dot = self.warp.evaluate(np.array([tau]))

@@ -41,7 +41,10 @@ class VehicleState:
     ``alt_rel_m`` come from GLOBAL_POSITION_INT; ``*_boot_ms`` are the vehicle's own
     ``time_boot_ms`` stamps of those reports. ``mode`` is the flavour's mode name
     ("OFFBOARD", "GUIDED", ...), ``flavor`` "px4" or "ardupilot". ``*_time_s`` are
-    ``time.monotonic()`` stamps of receipt.
+    ``time.monotonic()`` stamps of receipt. ``sensors_present``/``sensors_health`` are
+    SYS_STATUS's bit fields (MAV_SYS_STATUS_SENSOR), ``gps_fix_type`` GPS_RAW_INT's
+    (GPS_FIX_TYPE, 3 = 3D), ``ekf_flags`` EKF_STATUS_REPORT's (ArduPilot's EKF_STATUS_FLAGS),
+    ``landed_state`` EXTENDED_SYS_STATE's (MAV_LANDED_STATE: 1 on ground, 2 in air).
     """
 
     flavor: str | None = None
@@ -70,6 +73,12 @@ class VehicleState:
     home_position_ned_m: np.ndarray | None = None
     heartbeat_time_s: float | None = None
     heartbeat_count: int = 0
+    sensors_present: int | None = None
+    sensors_health: int | None = None
+    gps_fix_type: int | None = None
+    gps_satellites: int | None = None
+    ekf_flags: int | None = None
+    landed_state: int | None = None
 
     def heartbeat_age_s(self, now_s: float | None = None) -> float:
         """Seconds since the last vehicle heartbeat (``inf`` before the first)."""
@@ -132,7 +141,7 @@ class Telemetry:
                 self._cond.wait(remaining)
             return self._state
 
-    def handle(self, msg: Any, *, vehicle_system_id: int | None) -> None:
+    def handle(self, msg: Any) -> None:
         """Fold one decoded MAVLink message into the state (reader thread)."""
         kind = msg.get_type()
         now = self._clock()
@@ -156,8 +165,8 @@ class Telemetry:
                 heartbeat_time_s=now,
                 heartbeat_count=st.heartbeat_count + 1,
             )
-        elif vehicle_system_id is not None and msg.get_srcSystem() != vehicle_system_id:
-            return
+        elif (msg.get_srcSystem(), msg.get_srcComponent()) != (st.system_id, st.component_id):
+            return  # only the autopilot we locked onto: not a camera or another vehicle on the port
         elif kind == "LOCAL_POSITION_NED":
             new = dataclasses.replace(
                 st,
@@ -181,7 +190,17 @@ class Telemetry:
         elif kind == "SYS_STATUS":
             volt = None if msg.voltage_battery == 65535 else msg.voltage_battery * 1e-3
             pct = None if msg.battery_remaining < 0 else int(msg.battery_remaining)
-            new = dataclasses.replace(st, battery_voltage_v=volt, battery_remaining_pct=pct)
+            new = dataclasses.replace(
+                st, battery_voltage_v=volt, battery_remaining_pct=pct,
+                sensors_present=int(msg.onboard_control_sensors_present),
+                sensors_health=int(msg.onboard_control_sensors_health),
+            )
+        elif kind == "GPS_RAW_INT":
+            new = dataclasses.replace(st, gps_fix_type=int(msg.fix_type), gps_satellites=int(msg.satellites_visible))
+        elif kind == "EKF_STATUS_REPORT":
+            new = dataclasses.replace(st, ekf_flags=int(msg.flags))
+        elif kind == "EXTENDED_SYS_STATE":
+            new = dataclasses.replace(st, landed_state=int(msg.landed_state))
         elif kind == "HOME_POSITION":
             new = dataclasses.replace(
                 st,
