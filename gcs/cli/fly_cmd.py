@@ -60,11 +60,13 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="Seconds to wait for the vehicle's pre-arm checks to pass (PX4 and ArduCopter need 20-40 s after boot).")
 @click.option("--lead", "lead_s", default=0.0, show_default=True, type=float,
               help="Send setpoints this many seconds ahead of the plan clock, to cancel the autopilot's tracking lag.")
+@click.option("--drag-ff", "drag_per_s", default=0.0, show_default=True, type=float,
+              help="Airframe linear drag k (1/s), fed forward as k*v in the acceleration setpoint (PX4 SIH: 1.0).")
 @click.option("--mission-upload", is_flag=True, help="Fly the plan as an uploaded AUTO mission of waypoints.")
 @click.option("--allow-uncertified", is_flag=True, help="Fly a plan whose certificate says infeasible.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
-    policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
+    policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float, drag_per_s: float,
     mission_upload: bool, allow_uncertified: bool,
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight."""
@@ -98,7 +100,7 @@ def fly(
         options = FlightOptions(
             altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
             policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
-            connect_timeout_s=connect_timeout_s, ready_timeout_s=ready_timeout_s, lead_s=lead_s,
+            connect_timeout_s=connect_timeout_s, ready_timeout_s=ready_timeout_s, lead_s=lead_s, drag_per_s=drag_per_s,
         )
     except ValueError as exc:
         link.close()

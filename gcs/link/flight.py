@@ -115,7 +115,10 @@ class FlightOptions:
     ``telemetry_rate_hz`` is the rate asked for position and attitude (None: ask for
     nothing and check nothing, for a vehicle that streams on its own). ``lead_s``
     sends each setpoint that many wall seconds ahead of the plan clock, to cancel
-    the autopilot's systematic tracking lag (see ``benchmarks/bench_sitl.py``).
+    the autopilot's systematic tracking lag, and ``drag_per_s`` adds ``k v`` to the
+    acceleration feed-forward for an airframe with linear drag ``k`` (1/s; PX4's SIH
+    quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
+    to its velocity integrator (see ``benchmarks/bench_sitl.py``).
     """
 
     altitude_m: float
@@ -136,6 +139,7 @@ class FlightOptions:
     command_retries: int = 5
     telemetry_rate_hz: float | None = 20.0
     lead_s: float = 0.0
+    drag_per_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
@@ -144,6 +148,8 @@ class FlightOptions:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.lead_s) and 0.0 <= self.lead_s <= 2.0):
             raise ValueError(f"lead_s must be within [0, 2] s, got {self.lead_s!r}")
+        if not (math.isfinite(self.drag_per_s) and 0.0 <= self.drag_per_s <= 5.0):
+            raise ValueError(f"drag_per_s must be within [0, 5] 1/s, got {self.drag_per_s!r}")
 
 
 class _Interrupted(Exception):
@@ -427,7 +433,8 @@ class Flight:
     def _fly_stream(self) -> None:
         self._set_phase(Phase.PLAN)
         source = PlanSource(
-            self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale, lead_s=self.options.lead_s
+            self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale, lead_s=self.options.lead_s,
+            drag_per_s=self.options.drag_per_s,
         )
         self._plan_source = source
         self.streamer.switch(source, expected_modes=self._expected_modes)
@@ -614,7 +621,7 @@ class Flight:
             options={
                 "altitude_m": self.altitude_m, "rate_hz": self.streamer.rate_hz, "time_scale": self.time_scale,
                 "policy": self.policy.__dict__, "mission_upload": self.mission_upload,
-                "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s,
+                "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s, "drag_per_s": self.options.drag_per_s,
                 "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
                 "frame": "global_int" if self.plane is not None else "local_ned",
             },

@@ -142,19 +142,26 @@ def flight_clock_times(
 
     ``receive_time_s`` ``(m,)`` are ``time.monotonic()`` receipt stamps, ``boot_time_s``
     ``(m,)`` the vehicle's ``time_boot_ms / 1000`` (NaN when unknown). The receive time
-    bounds tau from above: ``tau_recv = (recv - plan_start) * time_scale``. On the
-    vehicle's clock ``boot - tau`` is a constant B0, and ``max(boot - tau_recv)`` (the
-    least-delayed report) estimates it, so ``tau = boot - B0`` takes the downlink
-    latency and jitter out of the tracking error. Without usable boot stamps (fewer
-    than two, or a clock that jumps by more than 5 s of flight time), ``tau_recv``.
+    bounds tau from above: ``tau_recv = (recv - plan_start) * time_scale``. The vehicle's
+    clock is mapped onto ours by a line ``recv ~ rate * boot + c`` whose slope is fitted
+    (a simulator that runs 2 % slower than its nominal speed-up, as PX4 SIH does on a
+    loaded machine, has a clock that drifts by a second over a minute) and whose offset
+    comes from the least-delayed report, so ``tau`` keeps the time each position was
+    *measured* on our clock, with the downlink latency and jitter taken out. Without
+    usable boot stamps (fewer than ten, a slope off by more than 20 %, or a clock that
+    jumps by more than 5 s of flight time), ``tau_recv``.
     """
-    tau_recv = (np.asarray(receive_time_s, dtype=float) - plan_start_s) * time_scale
+    recv = np.asarray(receive_time_s, dtype=float)
+    tau_recv = (recv - plan_start_s) * time_scale
     boot = np.asarray(boot_time_s, dtype=float)
     usable = np.isfinite(boot) & (tau_recv >= 0)
-    if usable.sum() < 2:
+    if usable.sum() < 10 or np.ptp(boot[usable]) <= 0:
         return tau_recv
-    b0 = float(np.max(boot[usable] - tau_recv[usable]))
-    tau = boot - b0
+    slope = float(np.polyfit(boot[usable], recv[usable], 1)[0])
+    if not 0.8 < slope * time_scale < 1.25:
+        return tau_recv
+    offset = float(np.min(recv[usable] - slope * boot[usable]))
+    tau = (slope * boot + offset - plan_start_s) * time_scale
     if np.any(np.abs(tau[usable] - tau_recv[usable]) > 5.0 * time_scale):
         return tau_recv
     return np.where(np.isfinite(tau), tau, tau_recv)

@@ -16,6 +16,7 @@ A *source* maps elapsed wall seconds since it was installed to a one-row
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -53,12 +54,16 @@ class PlanSource:
         time_scale: float = 1.0,
         ramp_accel_m_s2: float | None = 2.0,
         lead_s: float = 0.0,
+        drag_per_s: float = 0.0,
     ) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be a finite number > 0, got {time_scale}")
         if not (math.isfinite(lead_s) and lead_s >= 0):
             raise ValueError(f"lead_s must be a finite number >= 0, got {lead_s}")
         self.lead_s = float(lead_s)
+        if not (math.isfinite(drag_per_s) and drag_per_s >= 0):
+            raise ValueError(f"drag_per_s must be a finite number >= 0, got {drag_per_s}")
+        self.drag_per_s = float(drag_per_s)
         self.trajectory = trajectory
         self.altitude_m = float(altitude_m)
         self.time_scale = float(time_scale)
@@ -83,7 +88,12 @@ class PlanSource:
         if tau >= self.warp.total_s:
             return self.final, True
         t, rate, rate_dot = self.warp.evaluate(np.array([tau]))
-        return plan_setpoints(self.trajectory, t, altitude_m=self.altitude_m, rate=rate, rate_dot_per_s=rate_dot), False
+        sp = plan_setpoints(self.trajectory, t, altitude_m=self.altitude_m, rate=rate, rate_dot_per_s=rate_dot)
+        if self.drag_per_s:
+            # the airframe's linear drag (a = -k v) as acceleration feed-forward: the autopilot's
+            # velocity integrator would otherwise carry it, and lag whenever the velocity turns
+            sp = dataclasses.replace(sp, accel_ned_m_s2=sp.accel_ned_m_s2 + self.drag_per_s * sp.velocity_ned_m_s)
+        return sp, False
 
 
 class ConstantSource:

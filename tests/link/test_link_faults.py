@@ -11,7 +11,7 @@ from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
 
 from gcs.link.codec import read_tlog
 from gcs.link.flavors import FLAVORS
-from gcs.link.flight import Flight
+from gcs.link.flight import Flight, FlightOptions
 from gcs.link.report import FailurePolicy
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
@@ -83,7 +83,7 @@ def _assert_stream_frozen(fake):
 def test_vehicle_leaving_the_setpoint_mode_stops_the_stream_and_is_not_fought(flavor, make_fake, make_link, trajectory):
     fake = make_fake(flavor)
     link = make_link(fake)
-    flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    flight = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE))
     worker, reports = _start(flight)
     _wait_in_plan(flight, fake, flavor, worker, reports)
     fake.leave_offboard()
@@ -105,7 +105,7 @@ def test_heartbeat_loss_is_detected_in_time_and_the_policy_mode_commanded_on_ret
     fake = make_fake(flavor)
     link = make_link(fake)
     pol = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=1.5, link_return_timeout_s=10.0)
-    flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, policy=pol)
+    flight = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, policy=pol))
     worker, reports = _start(flight)
     _wait_in_plan(flight, fake, flavor, worker, reports)
     dropped_at = time.monotonic()
@@ -136,7 +136,7 @@ def test_rejected_arm_aborts_with_a_typed_error_and_commands_hold(flavor, make_f
     fake = make_fake(flavor)
     fake.faults.reject_arm = "test: arming switch off"
     link = make_link(fake)
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE).run()
+    report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)).run()
     assert report.outcome == "command_failed"
     assert "CommandDenied" in report.message and "MAV_CMD_COMPONENT_ARM_DISARM" in report.message
     assert not fake.state.armed
@@ -149,7 +149,7 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
     fake = make_fake(flavor)
     fake.faults.reject_mode = {SETPOINT_MODE[flavor]}
     link = make_link(fake)
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE).run()
+    report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)).run()
     assert report.outcome == "command_failed"
     assert "ModeChangeRejected" in report.message and FLAVORS[flavor].offboard_mode in report.message
     assert not fake.state.armed and fake.state.landed
@@ -167,7 +167,7 @@ def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_f
     link = make_link(fake)
     # 10 Hz of plan time: at 5 plan-Hz one lost setpoint leaves 0.4 s of plan time
     # without a fresh target, which a real 20 Hz stream never sees
-    report = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=10.0 * scale, time_scale=scale).run()
+    report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=10.0 * scale, time_scale=scale)).run()
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
     # latency each way (measured: p95 1.4-1.8 m, max 1.5-2.8 m on the bend and the planned
@@ -183,7 +183,7 @@ def test_no_vehicle_is_a_link_failure_not_a_hang(make_link, trajectory):
     sock.bind(("127.0.0.1", 0))  # a port nobody answers on
     try:
         link = make_link(f"udpout:127.0.0.1:{sock.getsockname()[1]}")
-        flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, connect_timeout_s=1.0)
+        flight = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, connect_timeout_s=1.0))
         report = flight.run()
     finally:
         sock.close()

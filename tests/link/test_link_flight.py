@@ -9,7 +9,7 @@ import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, read_json
 
 from gcs.link.codec import read_tlog
-from gcs.link.flight import Flight, fly_plan
+from gcs.link.flight import Flight, FlightOptions, fly_plan
 from gcs.link.setpoints import LocalTangentPlane
 
 # Stated bound (report): horizontal tracking error p95 under 2 m, max under 4 m on the fake
@@ -82,7 +82,7 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
 
     fake = make_fake("px4")
     link = make_link(fake)
-    flight = Flight(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    flight = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE))
     reports = []
     worker = threading.Thread(target=lambda: reports.append(flight.run()))
     worker.start()

@@ -138,7 +138,7 @@ def test_telemetry_locks_onto_the_first_autopilot_and_ignores_gcs_heartbeats():
     gcs = _decoded((255, 230, lambda m: m.heartbeat_encode(6, 8, 0, 0, 4)))
     pos_other = _decoded((2, 1, lambda m: m.local_position_ned_encode(0, 9, 9, 9, 0, 0, 0)))
     for msg in (gcs, first, other, pos_other):
-        tel.handle(msg, vehicle_system_id=tel.state.system_id)
+        tel.handle(msg)
     st = tel.state
     assert (st.system_id, st.flavor, st.mode, st.armed) == (1, "px4", "OFFBOARD", False)
     assert st.heartbeat_count == 1 and st.position_ned_m is None
@@ -147,12 +147,12 @@ def test_telemetry_locks_onto_the_first_autopilot_and_ignores_gcs_heartbeats():
 def test_a_flight_runs_once(make_link, trajectory):
     import socket
 
-    from gcs.link.flight import Flight
+    from gcs.link.flight import Flight, FlightOptions
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         link = make_link(f"udpout:127.0.0.1:{sock.getsockname()[1]}")
-        flight = Flight(link, trajectory, altitude_m=10.0, connect_timeout_s=0.2)
+        flight = Flight(link, trajectory, FlightOptions(altitude_m=10.0, connect_timeout_s=0.2))
         assert flight.run().outcome == "link_failed"
         with pytest.raises(RuntimeError, match="already run"):
             flight.run()

@@ -1,0 +1,123 @@
+"""One parametrised ``vehicle`` fixture: the fake autopilot in both flavours and the real
+PX4 (SIH) and ArduCopter SITL from ``../shared/sitl``, all behind a cuttable UDP relay.
+
+The SITL processes are started once per test session and flavour (PX4 SIH runs in real
+time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``) and stopped by process id at the end;
+the tests of a flavour run in file order on the same vehicle, so each one leaves it in
+a stated state (holding in the air, or landed and disarmed). Where ``../shared/sitl`` is
+absent (a user's clone) the SITL variants skip and say so; ``.ci/run`` fails when they
+skip although the binaries are there.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from relay import UdpRelay
+
+from gcs.link.connection import VehicleLink
+from gcs.link.flavors import FLAVORS, Flavor
+from gcs.link.transport import open_transport
+from sitl_fixtures import FakeAutopilot, real_sitl
+
+ROOT = Path(__file__).resolve().parents[2]
+SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
+SITL_ARDUPILOT_SPEEDUP = 4.0
+FAKE_TIME_SCALE = 4.0
+BACKENDS = ["fake-px4", "fake-ardupilot", "sitl-px4", "sitl-ardupilot"]
+
+
+@dataclass
+class Vehicle:
+    """What a flight test needs of a vehicle, whatever is behind it."""
+
+    name: str
+    flavor_name: str
+    time_scale: float
+    relay: UdpRelay
+    fake: FakeAutopilot | None = None
+    sitl: real_sitl.SitlProcess | None = None
+    links: list[VehicleLink] = field(default_factory=list)
+
+    @property
+    def flavor(self) -> Flavor:
+        return FLAVORS[self.flavor_name]
+
+    @property
+    def is_sitl(self) -> bool:
+        return self.sitl is not None
+
+    def link(self, tmp_path: Path, **options: object) -> VehicleLink:
+        options.setdefault("tlog_path", tmp_path / f"{self.name}-{len(self.links)}.tlog")
+        link = VehicleLink(open_transport(self.relay.gcs_url), **options)  # type: ignore[arg-type]
+        link.start()
+        self.links.append(link)
+        return link
+
+    def close_links(self) -> None:
+        for link in self.links:
+            link.close()
+        self.links.clear()
+
+    def pilot_set_mode(self, mode: str) -> None:
+        """A second ground station (system 254) switches the mode, as a pilot's RC or GCS would."""
+        base, custom, sub = self.flavor.encode_mode(mode)
+        pilot = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
+        state_sys = self.links[-1].state.system_id if self.links else 1
+        state_comp = self.links[-1].state.component_id if self.links else 1
+        msg = pilot.command_long_encode(state_sys, state_comp, 176, 0, base, custom, sub, 0, 0, 0, 0)
+        for _ in range(3):  # no ack comes back to this sender: send a few times
+            self.relay.inject(msg.pack(pilot))
+            time.sleep(0.1)
+
+
+def _start_backend(name: str, tmp_root: Path) -> Vehicle:
+    kind, flavor = name.split("-", 1)
+    if kind == "fake":
+        fake = FakeAutopilot(flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=FAKE_TIME_SCALE, seed=0)  # type: ignore[arg-type]
+        fake.start()
+        relay = UdpRelay(vehicle_addr=("127.0.0.1", fake.address[1]))
+        return Vehicle(name, flavor, FAKE_TIME_SCALE, relay, fake=fake)
+    if not real_sitl.binaries_present(SITL_DIR, flavor):  # type: ignore[arg-type]
+        pytest.skip(f"real {flavor} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)")
+    speedup = SITL_ARDUPILOT_SPEEDUP if flavor == "ardupilot" else 1.0
+    sitl = real_sitl.start(flavor, SITL_DIR, tmp_root / name, speedup=speedup)  # type: ignore[arg-type]
+    relay = UdpRelay(vehicle_port=sitl.gcs_port)
+    return Vehicle(name, flavor, speedup, relay, sitl=sitl)
+
+
+_BACKENDS: dict[str, Vehicle] = {}
+
+
+@pytest.fixture(scope="session")
+def _backend_pool(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Vehicle]]:
+    yield _BACKENDS
+    for vehicle in _BACKENDS.values():
+        vehicle.close_links()
+        vehicle.relay.close()
+        if vehicle.fake is not None:
+            vehicle.fake.stop()
+        if vehicle.sitl is not None:
+            vehicle.sitl.stop()
+    _BACKENDS.clear()
+
+
+@pytest.fixture(params=BACKENDS)
+def vehicle(request: pytest.FixtureRequest, _backend_pool: dict[str, Vehicle],
+            tmp_path_factory: pytest.TempPathFactory) -> Iterator[Vehicle]:
+    name = request.param
+    if name not in _backend_pool:
+        _backend_pool[name] = _start_backend(name, tmp_path_factory.mktemp("sitl"))
+    veh = _backend_pool[name]
+    if veh.sitl is not None and not veh.sitl.alive():
+        pytest.fail(f"{name} SITL died earlier in the session; log:\n{veh.sitl.log_tail()}")
+    veh.relay.restore()
+    yield veh
+    veh.relay.restore()
+    veh.close_links()

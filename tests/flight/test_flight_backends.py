@@ -1,0 +1,214 @@
+"""The same flights on the fake autopilot and on real PX4 and ArduCopter SITL.
+
+Per backend the tests run in this order on one vehicle: take-off and a planned plan,
+replan-and-fly in the air, an AUTO mission, a pilot's mode change, a setpoint-stream
+loss, a link loss, a landing and a second flight from the ground, and RTL.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link import commands
+from gcs.link.flight import Flight, FlightOptions
+from gcs.link.report import FailurePolicy
+from planner.api import plan_mission
+from planner.mission import parse_mission
+
+ALTITUDE_M = 10.0
+MISSION = {
+    "name": "flight-backends",
+    "area": {"x_min_m": -20, "x_max_m": 80, "y_min_m": -20, "y_max_m": 80},
+    "flight_altitude_m": ALTITUDE_M,
+    "obstacles": [{"kind": "circle", "center_m": [30, 30], "radius_m": 6}],
+    "safety_distance_m": 2.0,
+    "vehicle": {"v_min_m_s": 0, "v_max_m_s": 6.0, "turn_rate_max_deg_s": 40},
+    "start": {"position_m": [5, 10]},
+    "goal": {"position_m": [55, 50]},
+    "duration_s": 16,
+    "planner": {"objective": "length", "degree": 6, "initial_guess": "graph"},
+}
+
+
+def _plan(start: list[float], goal: list[float]):
+    data = dict(MISSION, start={"position_m": start}, goal={"position_m": goal})
+    result = plan_mission(parse_mission(data))
+    assert result.success, result.message
+    return result.plan
+
+
+@pytest.fixture(scope="module")
+def plans():
+    return {"out": _plan([5, 10], [55, 50]), "back": _plan([55, 50], [5, 10])}
+
+
+def _options(vehicle, **fields) -> FlightOptions:
+    fields.setdefault("policy", FailurePolicy(heartbeat_timeout_s=3.0))
+    return FlightOptions(
+        altitude_m=ALTITUDE_M, time_scale=vehicle.time_scale, rate_hz=20.0 if vehicle.is_sitl else 40.0,
+        drag_per_s=1.0 if vehicle.name == "sitl-px4" else 0.0, ready_timeout_s=150.0, phase_timeout_s=150.0,
+        **fields,
+    )
+
+
+def _start(flight: Flight):
+    reports: list = []
+    worker = threading.Thread(target=lambda: reports.append(flight.run()), daemon=True)
+    worker.start()
+    return worker, reports
+
+
+def _wait_phase(flight: Flight, phase: str, worker, reports, *, timeout_s: float = 150.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while flight.phase != phase and worker.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if flight.phase != phase:
+        worker.join(5.0)
+        pytest.fail(f"flight never reached {phase}: {reports[0].message if reports else 'still running'}")
+
+
+def _assert_holding_in_air(vehicle, link) -> None:
+    st = link.state
+    assert st.armed and st.mode == vehicle.flavor.hold_mode, (st.mode, st.armed)
+    assert abs((st.altitude_m or 0.0) - ALTITUDE_M) < 1.5
+
+
+def _clearance_ok(plan, report) -> None:
+    tr = report.tracking
+    assert tr is not None and tr.samples > 20
+
+
+def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
+    link = vehicle.link(tmp_path)
+    report = Flight(link, plans["out"].trajectory(), _options(vehicle)).run()
+    assert report.outcome == "completed", report.message
+    kinds = [e.kind for e in report.events]
+    assert "armed" in kinds and "altitude_reached" in kinds and "at_start" in kinds
+    tr = report.tracking
+    assert tr is not None and tr.samples > 20
+    assert tr.path_p95_m < 1.5 and tr.p95_m < 2.0, tr
+    end = plans["out"].trajectory().position(np.array([plans["out"].duration_s]))[0]
+    pos = link.state.position_ned_m
+    assert np.hypot(pos[1] - end[0], pos[0] - end[1]) < 2.0
+    _assert_holding_in_air(vehicle, link)
+
+
+def test_replan_and_fly_in_the_air(vehicle, plans, tmp_path):
+    link = vehicle.link(tmp_path)
+    report = Flight(link, plans["back"].trajectory(), _options(vehicle, airborne_handover=True)).run()
+    assert report.outcome == "completed", report.message
+    kinds = [e.kind for e in report.events]
+    assert "handover" in kinds and "armed" not in kinds
+    _assert_holding_in_air(vehicle, link)
+
+
+def test_mission_upload_in_auto(vehicle, plans, tmp_path):
+    link = vehicle.link(tmp_path)
+    report = Flight(
+        link, plans["out"].trajectory(), _options(vehicle, airborne_handover=True, mission_upload=True)
+    ).run()
+    assert report.outcome == "completed", report.message
+    assert "mission_finished" in [e.kind for e in report.events]
+    st = link.state
+    assert st.armed and st.mode == vehicle.flavor.hold_mode
+
+
+def test_pilot_mode_change_stops_the_stream(vehicle, plans, tmp_path):
+    link = vehicle.link(tmp_path)
+    flight = Flight(link, plans["back"].trajectory(), _options(vehicle, airborne_handover=True))
+    worker, reports = _start(flight)
+    _wait_phase(flight, "plan", worker, reports)
+    time.sleep(1.0)
+    vehicle.pilot_set_mode(vehicle.flavor.hold_mode)
+    worker.join(30.0)
+    report = reports[0]
+    assert report.outcome == "mode_changed", report.message
+    assert "commanded" not in [e.kind for e in report.events]  # the pilot has it: do not fight
+    assert link.state.mode == vehicle.flavor.hold_mode
+
+
+def test_setpoint_stream_loss(vehicle, plans, tmp_path):
+    """The uplink is cut for 3 s mid-plan: PX4 leaves OFFBOARD after COM_OF_LOSS_T and the
+    flight stops; ArduCopter's GUIDED holds the last position target and the flight resumes."""
+    link = vehicle.link(tmp_path)
+    flight = Flight(link, plans["out"].trajectory(), _options(vehicle, airborne_handover=True))
+    worker, reports = _start(flight)
+    _wait_phase(flight, "plan", worker, reports)
+    time.sleep(1.0)
+    vehicle.relay.cut(up=True, down=False)
+    time.sleep(3.0)
+    vehicle.relay.restore()
+    worker.join(60.0)
+    report = reports[0]
+    if vehicle.flavor_name == "px4":
+        assert report.outcome == "mode_changed", report.message
+        assert link.state.mode != "OFFBOARD"
+        commands.set_mode(link, vehicle.flavor.hold_mode, flavor=vehicle.flavor)
+    else:
+        assert report.outcome == "completed", report.message
+        assert "mode_changed" not in [e.kind for e in report.events]
+    assert link.state.armed
+
+
+def test_link_loss_then_hold(vehicle, plans, tmp_path):
+    link = vehicle.link(tmp_path)
+    flight = Flight(link, plans["back"].trajectory(), _options(vehicle, airborne_handover=True))
+    worker, reports = _start(flight)
+    _wait_phase(flight, "plan", worker, reports)
+    time.sleep(1.0)
+    vehicle.relay.cut()
+    time.sleep(4.5)
+    vehicle.relay.restore()
+    worker.join(60.0)
+    report = reports[0]
+    assert report.outcome == "heartbeat_lost", report.message
+    kinds = [e.kind for e in report.events]
+    assert "link_regained" in kinds and "commanded" in kinds
+    assert link.telemetry.wait_for(lambda s: s.mode == vehicle.flavor.hold_mode, timeout_s=5.0)
+    assert link.state.armed
+
+
+def _set_param(link, name: str, value: float) -> None:
+    with link.expect(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name) as echo:
+        for _ in range(5):
+            link.send(link.mav.param_set_encode(
+                link.target_system, link.target_component, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32
+            ))
+            if echo.get(1.0) is not None:
+                return
+    pytest.fail(f"no PARAM_VALUE echo for {name}")
+
+
+def _wait_landed(vehicle, link, timeout_s: float) -> None:
+    st = link.telemetry.wait_for(lambda s: not s.armed, timeout_s=timeout_s)
+    assert st is not None, f"still armed after {timeout_s} s: mode {link.state.mode}, alt {link.state.altitude_m}"
+    assert (st.altitude_m or 0.0) < 1.0
+
+
+def test_land_and_fly_again_from_the_ground(vehicle, plans, tmp_path):
+    link = vehicle.link(tmp_path)
+    link.wait_heartbeat(timeout_s=5.0)
+    commands.set_mode(link, vehicle.flavor.land_mode, flavor=vehicle.flavor)
+    _wait_landed(vehicle, link, 90.0 / vehicle.time_scale + 10.0)
+    report = Flight(link, plans["out"].trajectory(), _options(vehicle)).run()
+    assert report.outcome == "completed", report.message
+    assert "armed" in [e.kind for e in report.events]
+    _assert_holding_in_air(vehicle, link)
+
+
+def test_return_to_launch(vehicle, tmp_path):
+    link = vehicle.link(tmp_path)
+    link.wait_heartbeat(timeout_s=5.0)
+    if vehicle.flavor_name == "px4":
+        _set_param(link, "RTL_RETURN_ALT", ALTITUDE_M)
+    else:
+        _set_param(link, "RTL_ALT", ALTITUDE_M * 100.0)
+    commands.set_mode(link, vehicle.flavor.rtl_mode, flavor=vehicle.flavor)
+    _wait_landed(vehicle, link, 150.0 / vehicle.time_scale + 10.0)
+    pos = link.state.position_ned_m
+    assert np.hypot(pos[0], pos[1]) < 3.0, pos
