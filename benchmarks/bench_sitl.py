@@ -7,9 +7,9 @@ Run from the repository root (needs the SITL builds; see ``sitl_fixtures.real_si
 
 For each autopilot it plans detection scenario 2 with a vehicle block inside
 that vehicle's default limits, boots a fresh SITL (PX4 v1.15 SIH in real time,
-ArduCopter at ``--speedup``), starts ``Flight`` as ``gcs fly`` does right after
-the first heartbeat (so the flight waits out the pre-arm checks itself), flies
-the plan to the end, holds, and prints one row per run:
+ArduCopter at ``--speedup``), runs ``gcs fly`` right after the autopilot's first
+heartbeat (so the flight waits out the pre-arm checks itself), which flies the
+plan to the end and holds, and prints one row per run from its summary and .tlog:
 
 - cross-track error (distance from each LOCAL_POSITION_NED to the planned path)
   and on-time error (distance to the plan at the time of the report), p50 / p95
@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -45,16 +46,15 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from gcs.link.connection import VehicleLink
-from gcs.link.flight import Flight, FlightOptions
-from gcs.link.transport import open_transport
 from planner.api import plan_mission
 from planner.mission import parse_mission
+from planner.planfile import save_plan
 from sitl_fixtures import real_sitl
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SITL = ROOT.parent / "shared" / "sitl"
 SCENARIO = ROOT / "gcs" / "scenarios" / "detection-2-beta.json"
+GCS = Path(sys.executable).with_name("gcs")
 TRACKING_MARGIN_M = 1.0
 PROFILES = {
     # v_max (m/s), turn rate (deg/s, under MPC_YAWRAUTO_MAX 45 / ArduCopter's 60 deg/s yaw slew),
@@ -128,49 +128,54 @@ def _polygon_distance(poly: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 
 def run_one(flavor: str, sitl_dir: Path, speedup: float, workdir: Path) -> dict:
-    mission = parse_mission(mission_for(flavor))
+    mission_data = mission_for(flavor)
+    mission = parse_mission(mission_data)
     result = plan_mission(mission)
     if not result.success:
         raise SystemExit(f"{flavor}: planning failed: {result.message}")
     plan = result.plan
+    mission_path, plan_path = workdir / "mission.json", workdir / "plan.json"
+    mission_path.write_text(json.dumps(mission_data))
+    save_plan(plan, plan_path)
     prof = PROFILES[flavor]
     started = time.monotonic()
-    sitl = real_sitl.start(flavor, sitl_dir, workdir, speedup=speedup if flavor == "ardupilot" else 1.0)
-    tlog = workdir / "flight.tlog"
+    sitl = real_sitl.start(flavor, sitl_dir, workdir / "sitl", speedup=speedup if flavor == "ardupilot" else 1.0)
+    logs = workdir / "logs"
     try:
-        link = VehicleLink(open_transport(sitl.gcs_url), tlog_path=tlog)
-        options = FlightOptions(
-            altitude_m=mission.flight_altitude_m, time_scale=sitl.speedup, drag_per_s=prof["drag_per_s"],
-            ready_timeout_s=180.0, phase_timeout_s=180.0,
+        # the operator's command, started right after the autopilot's first heartbeat
+        fly_started = time.monotonic()
+        proc = subprocess.run(
+            [str(GCS), "fly", str(plan_path), "--mission", str(mission_path), "--connect", sitl.gcs_url,
+             "--time-scale", f"{sitl.speedup:g}", "--drag-ff", f"{prof['drag_per_s']:g}",
+             "--ready-timeout", "180", "--log-dir", str(logs)],
+            capture_output=True, text=True, timeout=600,
         )
-        with link:
-            flight = Flight(link, plan.trajectory(), options)
-            report = flight.run()
-            final = link.state.position_ned_m
     finally:
         sitl.stop()
-    armed = [e.time_s for e in report.events if e.kind == "armed"]
-    boot_to_takeoff = (flight.start_time_s + armed[0] - started) if armed else float("nan")
-    series = tlog_series(tlog)
-    lag, jit99, jitmax = lag_and_jitter(series, options.rate_hz)
+    summaries = sorted(logs.glob("*.summary.json"))
+    if not summaries:
+        raise SystemExit(f"{flavor}: gcs fly wrote no summary (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
+    summary = json.loads(summaries[-1].read_text())
+    armed = [e["time_s"] for e in summary["events"] if e["kind"] == "armed"]
+    boot_to_takeoff = (fly_started + armed[0] - started) if armed else float("nan")
+    series = tlog_series(Path(summary["tlog_path"]))
+    lag, jit99, jitmax = lag_and_jitter(series, 20.0)
     traj = plan.trajectory()
     end = traj.position(np.array([traj.duration_s]))[0]
-    goal_m = float(np.hypot(final[1] - end[0], final[0] - end[1])) if final is not None else float("nan")
     pos = series["pos"]
+    final = pos[-1]
+    goal_m = float(np.hypot(final[2] - end[0], final[1] - end[1]))
     flown_xy = np.column_stack([pos[:, 2], pos[:, 1]])  # NED north/east -> mission x east, y north
-    tr = report.tracking
+    tr = summary["tracking"] or {}
     return {
-        "autopilot": flavor, "outcome": report.outcome, "message": report.message,
+        "autopilot": flavor, "outcome": summary["outcome"], "exit": proc.returncode, "message": summary["message"],
         "plan_v_max_m_s": plan.certificate.speed_max_m_s, "plan_duration_s": plan.duration_s,
-        "cross_p50_m": tr.path_median_m if tr else None, "cross_p95_m": tr.path_p95_m if tr else None,
-        "cross_max_m": tr.path_max_m if tr else None,
-        "ontime_p50_m": tr.median_m if tr else None, "ontime_p95_m": tr.p95_m if tr else None,
-        "ontime_max_m": tr.max_m if tr else None,
-        "lag_s": lag, "jitter_p99_ms": jit99, "jitter_max_ms": jitmax, "overruns": report.stream_overruns,
+        "cross_p50_m": tr.get("path_median_m"), "cross_p95_m": tr.get("path_p95_m"), "cross_max_m": tr.get("path_max_m"),
+        "ontime_p50_m": tr.get("median_m"), "ontime_p95_m": tr.get("p95_m"), "ontime_max_m": tr.get("max_m"),
+        "lag_s": lag, "jitter_p99_ms": jit99, "jitter_max_ms": jitmax, "overruns": summary["stream_overruns"],
         "boot_to_takeoff_s": boot_to_takeoff, "boot_s": sitl.boot_wall_s, "goal_m": goal_m,
         "clearance_min_m": clearance_m(mission, flown_xy),
-        "safety_m": mission.safety_distance_m - TRACKING_MARGIN_M,
-        "speedup": sitl.speedup,
+        "safety_m": mission.safety_distance_m - TRACKING_MARGIN_M, "speedup": sitl.speedup,
     }
 
 

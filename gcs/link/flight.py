@@ -448,7 +448,13 @@ class Flight:
         flavor = self._require_flavor()
         self._set_phase(Phase.MISSION)
         _, waypoints = sample_waypoints(self.trajectory, tolerance_m=0.5)
-        items = mission_items(waypoints, altitude_m=self.altitude_m, plane=self.plane, home_item=flavor.mission_home_item)
+        plane, altitude_m = self.plane, self.altitude_m
+        if plane is None:
+            # PX4 and ArduCopter take mission waypoints in global frames only (PX4 answers
+            # MAV_MISSION_UNSUPPORTED_FRAME to LOCAL_NED): tie the local frame to the globe at
+            # home, whose HOME_POSITION gives both its WGS-84 and its local NED position
+            waypoints, plane, altitude_m = self._waypoints_about_home(waypoints)
+        items = mission_items(waypoints, altitude_m=altitude_m, plane=plane, home_item=flavor.mission_home_item)
         upload_mission(self.link, items)
         self._event("mission_uploaded", f"{len(items)} items")
         # keep streaming until AUTO is confirmed: PX4 would fail-safe out of OFFBOARD otherwise
@@ -460,6 +466,20 @@ class Flight:
             self._expect({flavor.mission_mode})
             self._wait(lambda s: done.get(0.0) is not None, timeout_s=self.options.phase_timeout_s, what="fly the AUTO mission")
         self._event("mission_finished", f"reached item {len(items) - 1}")
+
+    def _waypoints_about_home(self, waypoints: np.ndarray) -> tuple[np.ndarray, LocalTangentPlane, float]:
+        st = self.link.telemetry.wait_for(
+            lambda s: s.home_lat_deg is not None and s.home_position_ned_m is not None, timeout_s=5.0
+        )
+        if st is None:
+            raise PreflightError(
+                "an AUTO mission needs global waypoints: give the mission a frame.origin, or let the vehicle "
+                "send HOME_POSITION (none arrived within 5 s)"
+            )
+        home = np.asarray(st.home_position_ned_m, dtype=float)
+        plane = LocalTangentPlane(lat_deg=st.home_lat_deg, lon_deg=st.home_lon_deg, alt_m=st.home_alt_amsl_m or 0.0)
+        shifted = np.asarray(waypoints, dtype=float) - np.array([home[1], home[0]])  # mission x east, y north
+        return shifted, plane, self.altitude_m + float(home[2])  # relative to home, which is -home[2] up
 
     def _end_in_hold(self) -> None:
         flavor = self._require_flavor()

@@ -5,8 +5,9 @@ The SITL processes are started once per test session and flavour (PX4 SIH runs i
 time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``) and stopped by process id at the end;
 the tests of a flavour run in file order on the same vehicle, so each one leaves it in
 a stated state (holding in the air, or landed and disarmed). Where ``../shared/sitl`` is
-absent (a user's clone) the SITL variants skip and say so; ``.ci/run`` fails when they
-skip although the binaries are there.
+absent (a user's clone) the SITL variants skip and say so; with ``GCS_REQUIRE_SITL=1``
+(set by ``.ci/run`` whenever the binaries are there) they fail instead of skipping.
+``GCS_SITL_DIR`` points at another SITL directory.
 """
 
 from __future__ import annotations
@@ -85,7 +86,10 @@ def _start_backend(name: str, tmp_root: Path) -> Vehicle:
         relay = UdpRelay(vehicle_addr=("127.0.0.1", fake.address[1]))
         return Vehicle(name, flavor, FAKE_TIME_SCALE, relay, fake=fake)
     if not real_sitl.binaries_present(SITL_DIR, flavor):  # type: ignore[arg-type]
-        pytest.skip(f"real {flavor} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)")
+        why = f"real {flavor} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
+        if os.environ.get("GCS_REQUIRE_SITL") == "1":
+            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
+        pytest.skip(why)
     speedup = SITL_ARDUPILOT_SPEEDUP if flavor == "ardupilot" else 1.0
     sitl = real_sitl.start(flavor, SITL_DIR, tmp_root / name, speedup=speedup)  # type: ignore[arg-type]
     relay = UdpRelay(vehicle_port=sitl.gcs_port)

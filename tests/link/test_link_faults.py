@@ -16,7 +16,7 @@ from gcs.link.report import FailurePolicy
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
 SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
-HOLD = {"px4": "HOLD", "ardupilot": "LOITER"}
+HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}
 RTL = {"px4": "RTL", "ardupilot": "RTL"}
 # The streamer reads the mode just before packing; a heartbeat decoded in between can be
 # stamped in the .tlog a little before that last send. 20 ms is far below one 1/RATE_HZ period.

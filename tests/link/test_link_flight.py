@@ -17,7 +17,7 @@ from gcs.link.setpoints import LocalTangentPlane
 # 2-core machine, where a stalled fake at time scale 12 really falls behind the plan).
 P95_BOUND_M = 2.0
 MAX_BOUND_M = 4.0
-HOLD = {"px4": "HOLD", "ardupilot": "LOITER"}
+HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}
 
 
 def _assert_followed(report, fake, trajectory):
