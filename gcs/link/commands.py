@@ -154,18 +154,29 @@ def set_mode(
     timeout_s: float = 1.0,
     retries: int = 3,
     confirm_timeout_s: float = 3.0,
+    busy_timeout_s: float = 3.0,
 ) -> None:
     """MAV_CMD_DO_SET_MODE to ``mode`` (a flavour mode name), then wait for a heartbeat in it.
 
+    A TEMPORARILY_REJECTED answer is asked again every 0.25 s for ``busy_timeout_s``.
     Raises :class:`ModeChangeRejected` on a negative ack, no ack, or a heartbeat
     that never shows the mode within ``confirm_timeout_s``.
     """
     flavor = flavor or link.flavor
     base, custom, sub = flavor.encode_mode(mode)
-    try:
-        send_command_long(link, MAV_CMD_DO_SET_MODE, (base, custom, sub), timeout_s=timeout_s, retries=retries)
-    except (CommandDenied, CommandTimeout) as exc:
-        raise ModeChangeRejected(mode, str(exc)) from exc
+    busy_until = time.monotonic() + busy_timeout_s
+    while True:
+        try:
+            send_command_long(link, MAV_CMD_DO_SET_MODE, (base, custom, sub), timeout_s=timeout_s, retries=retries)
+            break
+        except CommandDenied as exc:
+            # PX4 answers TEMPORARILY_REJECTED while it checks a mission just uploaded
+            # ("Switching to Mission is currently not available"): ask again for a while
+            if exc.result != MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() + 0.25 > busy_until:
+                raise ModeChangeRejected(mode, str(exc)) from exc
+            time.sleep(0.25)
+        except CommandTimeout as exc:
+            raise ModeChangeRejected(mode, str(exc)) from exc
     wanted = mode.upper()
     if link.state.mode != wanted:
         request_heartbeat(link)

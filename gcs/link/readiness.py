@@ -27,7 +27,13 @@ from dataclasses import dataclass
 
 from gcs.link import commands
 from gcs.link.connection import VehicleLink
-from gcs.link.errors import CommandDenied, CommandTimeout, MissingTelemetry, NotReadyToArm
+from gcs.link.errors import (
+    CommandDenied,
+    CommandTimeout,
+    LinkError,
+    MissingTelemetry,
+    NotReadyToArm,
+)
 from gcs.link.flavors import Flavor
 from gcs.link.telemetry import VehicleState
 
@@ -143,6 +149,12 @@ def not_ready_reason(state: VehicleState, flavor: Flavor) -> str | None:
     return None
 
 
+# PX4 clears its pre-arm bit in modes it cannot arm in: a vehicle that landed in AUTO.LAND
+# (or was left in RTL) on the ground never looks ready until another mode is selected
+_PX4_UNARMABLE = frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.TAKEOFF", "AUTO.MISSION", "AUTO.PRECLAND"})
+_MODE_RETRY_S = 5.0
+
+
 def wait_ready(
     link: VehicleLink,
     flavor: Flavor,
@@ -152,13 +164,26 @@ def wait_ready(
 ) -> float:
     """Block until :func:`not_ready_reason` is None; the seconds waited.
 
-    ``on_wait(detail)`` is called when the reason or the vehicle's latest STATUSTEXT
-    changes. Raises :class:`NotReadyToArm` after ``timeout_s`` with the reason and the
-    vehicle's recent STATUSTEXTs.
+    A PX4 on the ground in a mode it cannot arm in is put in its hold mode (every 5 s
+    until it takes it: early after boot it refuses any mode). ``on_wait(detail)`` is
+    called when the reason or the vehicle's latest STATUSTEXT changes. Raises
+    :class:`NotReadyToArm` after ``timeout_s`` with the reason and the vehicle's recent
+    STATUSTEXTs.
     """
     t0 = time.monotonic()
     last_detail = None
+    last_switch = -_MODE_RETRY_S
     while True:
+        state = link.state
+        if flavor.name == "px4" and state.mode in _PX4_UNARMABLE and not state.armed:
+            if time.monotonic() - last_switch >= _MODE_RETRY_S:
+                last_switch = time.monotonic()
+                if on_wait is not None:
+                    on_wait(f"vehicle on the ground in {state.mode}, where PX4 cannot arm: selecting {flavor.hold_mode}")
+                try:
+                    commands.set_mode(link, flavor.hold_mode, flavor=flavor, busy_timeout_s=0.0)
+                except LinkError:
+                    pass  # refused while the estimator settles: the next round asks again
         reason = not_ready_reason(link.state, flavor)
         if reason is None:
             return time.monotonic() - t0

@@ -1,8 +1,9 @@
 """One parametrised ``vehicle`` fixture: the fake autopilot in both flavours and the real
 PX4 (SIH) and ArduCopter SITL from ``../shared/sitl``, all behind a cuttable UDP relay.
 
-The SITL processes are started once per test session and flavour (PX4 SIH runs in real
-time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``) and stopped by process id at the end;
+The SITL processes are started once per test module and flavour (PX4 SIH runs in real
+time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``) and stopped by process id when the module ends (so they do not load the machine
+while other tests run);
 the tests of a flavour run in file order on the same vehicle, so each one leaves it in
 a stated state (holding in the air, or landed and disarmed). Where ``../shared/sitl`` is
 absent (a user's clone) the SITL variants skip and say so; with ``GCS_REQUIRE_SITL=1``
@@ -99,7 +100,7 @@ def _start_backend(name: str, tmp_root: Path) -> Vehicle:
 _BACKENDS: dict[str, Vehicle] = {}
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def _backend_pool(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Vehicle]]:
     yield _BACKENDS
     for vehicle in _BACKENDS.values():

@@ -208,7 +208,11 @@ def test_return_to_launch(vehicle, tmp_path):
         _set_param(link, "RTL_RETURN_ALT", ALTITUDE_M)
     else:
         _set_param(link, "RTL_ALT", ALTITUDE_M * 100.0)
+    # home is where the vehicle last armed (the previous test's take-off), as HOME_POSITION says
+    st = link.telemetry.wait_for(lambda s: s.home_position_ned_m is not None, timeout_s=5.0)
+    assert st is not None, "no HOME_POSITION"
+    home = np.asarray(st.home_position_ned_m)
     commands.set_mode(link, vehicle.flavor.rtl_mode, flavor=vehicle.flavor)
     _wait_landed(vehicle, link, 150.0 / vehicle.time_scale + 10.0)
     pos = link.state.position_ned_m
-    assert np.hypot(pos[0], pos[1]) < 3.0, pos
+    assert np.hypot(pos[0] - home[0], pos[1] - home[1]) < 3.0, (pos, home)
