@@ -532,7 +532,8 @@ def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, not
     cert = Certificate(
         method=f"convex-hull, hull degree {hull_degree(m, c.degree)}, de Casteljau subdivision",
         speed_max_m_s=b.speed_max_m_s, speed_min_m_s=b.speed_min_m_s, turn_rate_max_deg_s=turn,
-        clearance_min_m=b.clearance_min_m, in_area=b.in_area, violations=c.violations,
+        clearance_min_m=b.clearance_min_m, in_area=b.in_area, accel_max_m_s2=b.accel_max_m_s2,
+        violations=c.violations,
     )
     solver = SolverReport(
         status=c.outcome.status, iterations=c.outcome.iterations, evaluations=evaluations,

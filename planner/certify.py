@@ -105,6 +105,32 @@ def ratio_abs_max(num: np.ndarray, den: np.ndarray, *, tol: float) -> float:
     return upper_bound((num, den), piece, exact, tol=tol)
 
 
+def accel_max(cpts: np.ndarray, duration_s: float, *, tol: float = 1e-6) -> float:
+    """Upper bound of the acceleration magnitude ``|C''(t)|`` over every t in [0, t_f], m/s^2.
+
+    ``C''`` is a degree ``n - 2`` BP whose control points ``(n - 1, 2)`` are the second
+    differences of ``cpts`` scaled by ``1 / t_f^2`` (eq. 2.9 twice). The norm is
+    convex, so on every piece it is bounded by its largest control-point norm
+    (convex hull); de Casteljau halving tightens that to within ``tol`` (relative)
+    of the true maximum, as for the speed bound. 0 for a degree-1 curve.
+    """
+    pts = np.asarray(cpts, dtype=float)
+    n_pts, _dim = pts.shape
+    if n_pts < 3:
+        return 0.0
+    d2 = bernstein.derivative(bernstein.derivative(pts, duration_s=duration_s), duration_s=duration_s)
+    norms = np.hypot(d2[:, 0], d2[:, 1])
+    if norms.max() == 0.0:
+        return 0.0
+    if n_pts == 3:
+        return float(norms[0])  # a parabola has one constant acceleration
+
+    def piece(ax: np.ndarray, ay: np.ndarray) -> np.ndarray:
+        return np.hypot(ax, ay).max(axis=1)
+
+    return upper_bound((d2[:, 0], d2[:, 1]), piece, np.hypot, tol=tol * float(norms.max()))
+
+
 @dataclass(frozen=True)
 class Bounds:
     """Certified bounds of one trajectory over its whole duration."""
@@ -114,6 +140,7 @@ class Bounds:
     turn_rate_max_rad_s: float | None
     clearance_min_m: float | None
     in_area: bool | None
+    accel_max_m_s2: float = 0.0
 
 
 def certify(
@@ -126,7 +153,7 @@ def certify(
     area: tuple[float, float, float, float] | None,
     with_turn_rate: bool = True,
 ) -> Bounds:
-    """Bounds of speed, turn rate and obstacle clearance valid for every t in [0, t_f]."""
+    """Bounds of speed, turn rate, acceleration and obstacle clearance valid for every t in [0, t_f]."""
     n = cpts.shape[0] - 1
     q, s = dynamics_tensors(n, max(hull_degree, 2 * n - 2))
     px, py = cpts[:, 0], cpts[:, 1]
@@ -150,6 +177,7 @@ def certify(
         turn_rate_max_rad_s=turn,
         clearance_min_m=clearance,
         in_area=in_area,
+        accel_max_m_s2=accel_max(cpts, duration_s),
     )
 
 

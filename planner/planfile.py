@@ -7,8 +7,10 @@ import math
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from planner.certify import accel_max
 from planner.trajectory import Trajectory
 
 
@@ -23,6 +25,11 @@ class Certificate(BaseModel):
     turn_rate_max_deg_s: float | None = None
     clearance_min_m: float | None = None
     in_area: bool | None = None
+    accel_max_m_s2: float | None = Field(
+        default=None, ge=0,
+        description="bound of the horizontal acceleration |C''(t)|, m/s^2; filled from the control "
+                    "points when a plan file written before it was added is read",
+    )
     violations: list[str] = Field(default_factory=list)
 
 
@@ -67,6 +74,10 @@ class PlanFile(BaseModel):
                 f"degree {self.degree} plan needs {self.degree + 1} control points, "
                 f"got {len(self.control_points_m)}"
             )
+        if self.certificate.accel_max_m_s2 is None:
+            # plan files from before the acceleration bound: the same rigorous bound, from the curve
+            bound = accel_max(np.asarray(self.control_points_m, dtype=float), self.duration_s)
+            self.certificate = self.certificate.model_copy(update={"accel_max_m_s2": bound})
         return self
 
     def trajectory(self) -> Trajectory:

@@ -26,7 +26,8 @@ def test_feasible_plan_writes_plan_and_picture(tmp_path: Path) -> None:
     plan = json.loads(out.read_text())
     assert plan["feasible"] is True and plan["mission"] == "detection-2-beta"
     assert len(plan["control_points_m"]) == plan["degree"] + 1
-    assert set(plan["certificate"]) >= {"method", "speed_max_m_s", "speed_min_m_s", "turn_rate_max_deg_s", "clearance_min_m"}
+    assert set(plan["certificate"]) >= {"method", "speed_max_m_s", "speed_min_m_s", "turn_rate_max_deg_s", "clearance_min_m",
+                                       "accel_max_m_s2"}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "certified feasible" in proc.stderr
 

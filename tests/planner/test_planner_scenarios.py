@@ -44,6 +44,9 @@ def test_scenario_plans_certified_and_dense_sampling_agrees(plans: dict, name: s
     omega_deg = np.degrees(np.abs(traj.turn_rate(t)))
     assert omega_deg.max() <= cert.turn_rate_max_deg_s * (1 + 1e-9) + 1e-9
     assert cert.turn_rate_max_deg_s <= lim.turn_rate_max_deg_s * (1 + 1e-9)
+    accel = np.linalg.norm(traj.acceleration(t), axis=1)
+    assert accel.max() <= cert.accel_max_m_s2 * (1 + 1e-9) + 1e-9
+    assert cert.accel_max_m_s2 <= accel.max() * (1 + 1e-4) + 1e-6  # and tight
     pos = traj.position(t)
     if mission.obstacles:
         c = mission.circles()
