@@ -1,12 +1,20 @@
 """``gcs fly``: fly a plan file on a vehicle over MAVLink (DESIGN.md "The link to a vehicle").
 
+Before take-off the vehicle's own speed, acceleration and yaw-rate parameters
+are read and held against the plan's certificate (:mod:`gcs.link.limits`): a
+plan the vehicle cannot follow on time is refused with exit 2, unless
+``--set-vehicle-limits`` raises those parameters for the flight (restored after
+it, also when it fails).
+
 Exit codes: 0 the plan was flown and the vehicle holds at its end; 1 the flight
 did not complete (the message says why and what the vehicle was told to do);
-2 bad input (unreadable plan or mission, malformed connection string).
+2 bad input (unreadable plan or mission, malformed connection string) or a plan
+beyond the vehicle's limits.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
 import time
@@ -15,8 +23,9 @@ from pathlib import Path
 import click
 
 from gcs.link.connection import VehicleLink
-from gcs.link.errors import LinkError
+from gcs.link.errors import ConnectionLost, LinkError
 from gcs.link.flight import Flight, FlightProgress
+from gcs.link.limits import check_vehicle_for_plan, raised_limits
 from gcs.link.report import FailurePolicy, FlightReport
 from gcs.link.transport import open_transport, parse_connection_string
 
@@ -58,12 +67,24 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="Seconds to wait for the vehicle's first heartbeat.")
 @click.option("--mission-upload", is_flag=True, help="Fly the plan as an uploaded AUTO mission of waypoints.")
 @click.option("--allow-uncertified", is_flag=True, help="Fly a plan whose certificate says infeasible.")
+@click.option("--set-vehicle-limits", "set_vehicle_limits", is_flag=True,
+              help="When the plan needs more speed, acceleration or yaw rate than the vehicle's parameters allow, "
+                   "raise those parameters for this flight (read back, restored after it) instead of refusing.")
+@click.option("--airborne", is_flag=True,
+              help="Take over a vehicle already flying (armed, above 2 m, in the setpoint or hold mode) "
+                   "instead of refusing it: no arming, no take-off.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, mission_upload: bool,
-    allow_uncertified: bool,
+    allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
 ) -> None:
-    """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight."""
+    """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight.
+
+    Before take-off the plan's certificate is checked against the vehicle's own limits
+    (PX4 MPC_XY_VEL_MAX, MPC_TILTMAX_AIR, MC_YAWRATE_MAX...; ArduCopter WPNAV_SPEED,
+    WPNAV_ACCEL, ANGLE_MAX, ATC_SLEW_YAW...): a plan beyond them exits 2 naming the
+    parameter, unless --set-vehicle-limits.
+    """
     plan, mission = _load_inputs(plan_path, mission_path)
     if not plan.feasible and not allow_uncertified:
         raise click.BadParameter(
@@ -90,11 +111,42 @@ def fly(
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)
     origin = mission.frame.origin if mission.frame is not None else None
-    report = _fly_with_progress(
-        link, plan.trajectory(), altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz,
-        time_scale=time_scale, policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
-        connect_timeout_s=connect_timeout_s,
-    )
+    try:
+        try:
+            check = check_vehicle_for_plan(link, plan.certificate, mission_upload=mission_upload,
+                                           timeout_s=connect_timeout_s)
+        except ConnectionLost as exc:
+            click.echo(f"outcome: link_failed (no vehicle): ConnectionLost: {exc}")
+            sys.exit(1)
+        except LinkError as exc:
+            click.echo(f"error: reading the vehicle's limits failed: {exc}", err=True)
+            sys.exit(1)
+        if check.unchecked:
+            click.echo(f"note: no parameter of this vehicle bounds {', '.join(check.unchecked)}: not checked",
+                       err=True)
+        if not check.ok and not set_vehicle_limits:
+            click.echo(f"error: {check.refusal(connect=url)}", err=True)
+            sys.exit(2)
+        guard = raised_limits(link, check) if not check.ok else contextlib.nullcontext({})
+        report: FlightReport | None = None
+        try:
+            with guard as changed:
+                for name, (old, new) in changed.items():
+                    click.echo(f"vehicle limit {name} raised from {old:g} to {new:g} for this flight", err=True)
+                report = _fly_with_progress(
+                    link, plan.trajectory(), altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz,
+                    time_scale=time_scale, policy=failure_policy, summary_path=summary_path,
+                    mission_upload=mission_upload, connect_timeout_s=connect_timeout_s, airborne_handover=airborne,
+                )
+        except LinkError as exc:  # a limit not raised, or not restored: say which
+            if report is not None:
+                _print_report(report)
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(1)
+        for name, (old, _new) in changed.items():
+            click.echo(f"vehicle limit {name} restored to {old:g}", err=True)
+    finally:
+        link.close()
     _print_report(report)
     sys.exit(0 if report.ok else 1)
 
@@ -127,7 +179,6 @@ def _fly_with_progress(link: VehicleLink, trajectory: object, **options: object)
         worker.join(30.0)
     finally:
         bar.close()
-        link.close()
     if not reports:
         raise click.ClickException("the flight thread did not finish within 30 s of the interrupt")
     return reports[0]

@@ -10,7 +10,12 @@
     ├── UnexpectedMode          the vehicle is in another mode than the one required
     ├── MissionUploadError      the mission protocol ended in a negative MISSION_ACK or timed out
     ├── PreflightError          the vehicle is not in a state to start a flight
-    └── PhaseTimeout            a flight phase (climb, go to start) did not complete in time
+    │   └── PlanExceedsLimits   the plan needs more than the vehicle's own limits allow
+    ├── PhaseTimeout            a flight phase (climb, go to start) did not complete in time
+    ├── ParameterError          the parameter protocol failed
+    │   ├── ParameterNotFound   no PARAM_VALUE for a name after every retry (or PARAM_ERROR)
+    │   └── ParameterSetFailed  PARAM_SET not echoed, or echoed with another value
+    └── OperatorCommandFailed   an operator command was accepted but its effect not seen in time
 
 Bad arguments (a malformed connection string, a rate <= 0) raise ``ValueError``
 with the expected and the actual value, because they are caller bugs, not link events.
@@ -110,3 +115,46 @@ class PhaseTimeout(LinkError):
         self.phase = phase
         self.timeout_s = timeout_s
         super().__init__(f"{phase} not done after {timeout_s:.1f} s: {detail}")
+
+
+class PlanExceedsLimits(PreflightError):
+    """The plan's certificate exceeds what the vehicle's parameters allow (``violations``, one line each)."""
+
+    def __init__(self, message: str, *, violations: tuple[str, ...] = ()) -> None:
+        self.violations = violations
+        super().__init__(message)
+
+
+class ParameterError(LinkError):
+    """Base class of the parameter protocol's errors; ``name`` is the parameter."""
+
+    def __init__(self, name: str, message: str) -> None:
+        self.name = name
+        super().__init__(message)
+
+
+class ParameterNotFound(ParameterError):
+    """The vehicle did not report parameter ``name`` (no PARAM_VALUE after every retry, or a PARAM_ERROR)."""
+
+    def __init__(self, name: str, *, attempts: int, timeout_s: float, detail: str = "") -> None:
+        self.attempts = attempts
+        why = detail or f"no PARAM_VALUE after {attempts} PARAM_REQUEST_READ of {timeout_s:.2f} s each"
+        super().__init__(name, f"parameter {name} not found on the vehicle: {why}")
+
+
+class ParameterSetFailed(ParameterError):
+    """PARAM_SET of ``name`` to ``requested`` was not echoed, or the echo read back ``actual``."""
+
+    def __init__(self, name: str, *, requested: float, actual: float | None, detail: str = "") -> None:
+        self.requested = requested
+        self.actual = actual
+        got = "no PARAM_VALUE echo" if actual is None else f"the vehicle reads back {actual:g}"
+        super().__init__(name, f"setting {name} to {requested:g} failed: {got}" + (f" ({detail})" if detail else ""))
+
+
+class OperatorCommandFailed(LinkError):
+    """An operator command (take-off, land, ...) was accepted but its effect was not seen in time."""
+
+    def __init__(self, action: str, detail: str) -> None:
+        self.action = action
+        super().__init__(f"{action}: {detail}")

@@ -1,0 +1,252 @@
+"""Operator commands outside a flight: arm, disarm, take-off, land, return to launch, hold.
+
+Each command is built on :mod:`gcs.link.commands` and the flavour tables of
+:mod:`gcs.link.flavors`, waits until its effect is seen in the telemetry (the
+mode in the heartbeat, the armed flag, the altitude within
+``altitude_tolerance_m``) or raises a typed error, and returns the
+:class:`VehicleStatus` the vehicle is left in, so the next command starts
+from a stated state.
+
+Take-off, per flavour:
+
+- PX4: arm (in AUTO.LOITER when the vehicle sits in a mode PX4 will not arm
+  in without a setpoint stream, e.g. OFFBOARD after a flight), then
+  MAV_CMD_NAV_TAKEOFF with param7 the AMSL altitude (home + ``altitude_m``) and
+  NaN latitude/longitude/yaw (here, as it is); PX4 climbs in AUTO.TAKEOFF and
+  holds in AUTO.LOITER at the top. This is MAVSDK's ``arm(); takeoff()`` order.
+- ArduCopter: GUIDED, arm, MAV_CMD_NAV_TAKEOFF with param7 the altitude above
+  home; it holds in GUIDED at the top. Armed on the ground in GUIDED it disarms
+  itself after DISARM_DELAY, so the take-off follows the arming at once.
+
+Land: PX4 AUTO.LAND / ArduCopter LAND, then wait until landed and disarmed
+(both disarm themselves after touch-down). Return to launch: AUTO.RTL / RTL,
+confirmed by the mode (``wait_landed`` also waits for the landing at home).
+Hold: AUTO.LOITER / LOITER, confirmed by the mode.
+
+Timeouts are in vehicle seconds and divided by ``time_scale`` (a simulator
+running faster than real time), as the flight's phases are.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from gcs.link import commands
+from gcs.link.connection import VehicleLink
+from gcs.link.errors import CommandDenied, OperatorCommandFailed, PreflightError
+from gcs.link.flavors import Flavor
+from gcs.link.telemetry import VehicleState
+
+Action = Literal["arm", "disarm", "takeoff", "land", "rtl", "hold"]
+ACTIONS: tuple[str, ...] = ("arm", "disarm", "takeoff", "land", "rtl", "hold")
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+AIRBORNE_ALTITUDE_M = 1.0  # above this the vehicle counts as flying (no take-off, no arming)
+LANDED_ALTITUDE_M = 0.5
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """The state a command leaves the vehicle in: flavour mode name, armed flag, altitude (m above home)."""
+
+    flavor: str
+    mode: str
+    armed: bool
+    altitude_m: float | None
+
+    @classmethod
+    def of(cls, state: VehicleState) -> VehicleStatus:
+        return cls(flavor=state.flavor or "unknown", mode=state.mode, armed=state.armed,
+                   altitude_m=None if state.altitude_m is None else round(state.altitude_m, 2))
+
+    def describe(self) -> str:
+        alt = "unknown" if self.altitude_m is None else f"{self.altitude_m:.1f} m"
+        return f"{self.flavor}: mode {self.mode}, {'armed' if self.armed else 'disarmed'}, altitude {alt}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"flavor": self.flavor, "mode": self.mode, "armed": self.armed, "altitude_m": self.altitude_m}
+
+
+class Operator:
+    """Operator commands on ``link``'s vehicle (the link is started here if it is not)."""
+
+    def __init__(
+        self,
+        link: VehicleLink,
+        *,
+        time_scale: float = 1.0,
+        connect_timeout_s: float = 10.0,
+        command_retries: int = 5,
+        altitude_tolerance_m: float = 0.5,
+        climb_timeout_s: float = 120.0,
+        land_timeout_s: float = 180.0,
+        arm_timeout_s: float = 30.0,
+    ) -> None:
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise ValueError(f"time_scale must be > 0, got {time_scale}")
+        if altitude_tolerance_m <= 0:
+            raise ValueError(f"altitude_tolerance_m must be > 0, got {altitude_tolerance_m}")
+        self.link = link
+        self.time_scale = time_scale
+        self.connect_timeout_s = connect_timeout_s
+        self.command_retries = command_retries
+        self.altitude_tolerance_m = altitude_tolerance_m
+        self.climb_timeout_s = climb_timeout_s
+        self.land_timeout_s = land_timeout_s
+        self.arm_timeout_s = arm_timeout_s
+
+    # helpers ------------------------------------------------------------------------
+    def _flavor(self) -> Flavor:
+        self.link.start()
+        self.link.wait_heartbeat(timeout_s=self.connect_timeout_s)
+        return self.link.flavor
+
+    def status(self) -> VehicleStatus:
+        """The vehicle's current mode, armed flag and altitude (after its first heartbeat)."""
+        self._flavor()
+        self.link.telemetry.wait_for(lambda s: s.position_ned_m is not None, timeout_s=self.connect_timeout_s)
+        return VehicleStatus.of(self.link.state)
+
+    def _wait(self, action: str, predicate: Callable[[VehicleState], bool], *, timeout_s: float, what: str) -> None:
+        wall = timeout_s / self.time_scale
+        if self.link.telemetry.wait_for(predicate, timeout_s=wall) is None:
+            raise OperatorCommandFailed(
+                action, f"{what} not seen within {timeout_s:.0f} s; vehicle is {VehicleStatus.of(self.link.state).describe()}"
+            )
+
+    def _set_mode(self, mode: str, flavor: Flavor) -> None:
+        commands.set_mode(self.link, mode, flavor=flavor, retries=self.command_retries, confirm_timeout_s=4.0)
+
+    def _airborne(self) -> bool:
+        alt = self.link.state.altitude_m
+        return self.link.state.armed and alt is not None and alt > AIRBORNE_ALTITUDE_M
+
+    # commands -----------------------------------------------------------------------
+    def run(self, action: str, *, altitude_m: float | None = None, wait_landed: bool = False) -> VehicleStatus:
+        """Dispatch ``action`` (one of :data:`ACTIONS`); ``altitude_m`` is for take-off only."""
+        if action not in ACTIONS:
+            raise ValueError(f"action must be one of {list(ACTIONS)}, got {action!r}")
+        if action == "takeoff":
+            if altitude_m is None:
+                raise ValueError("takeoff needs altitude_m")
+            return self.takeoff(altitude_m=altitude_m)
+        if altitude_m is not None:
+            raise ValueError(f"altitude_m is only for takeoff, not for {action}")
+        if action == "rtl":
+            return self.rtl(wait_landed=wait_landed)
+        return getattr(self, action)()
+
+    def arm(self) -> VehicleStatus:
+        """Arm on the ground, in a mode the flavour arms in; confirmed by the heartbeat's armed flag.
+
+        A TEMPORARILY_REJECTED arm (PX4 while its estimator settles) is retried for up to
+        ``arm_timeout_s``.
+        """
+        flavor = self._flavor()
+        state = self.link.state
+        if state.armed:
+            return VehicleStatus.of(state)
+        if flavor.name == "px4" and state.mode in ("OFFBOARD", "AUTO.LAND", "AUTO.RTL"):
+            self._set_mode(flavor.hold_mode, flavor)  # PX4 refuses OFFBOARD without a stream, and LAND/RTL
+        elif flavor.name == "ardupilot" and state.mode in ("AUTO", "RTL", "LAND", "BRAKE"):
+            self._set_mode(flavor.offboard_mode, flavor)  # ArduCopter does not arm in these
+        deadline = time.monotonic() + self.arm_timeout_s / self.time_scale
+        while True:
+            try:
+                commands.arm(self.link, retries=self.command_retries, confirm_timeout_s=3.0)
+                break
+            except CommandDenied as exc:
+                if exc.result != MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() >= deadline:
+                    raise
+                time.sleep(1.0)
+        return VehicleStatus.of(self.link.state)
+
+    def disarm(self) -> VehicleStatus:
+        """Disarm (the vehicle refuses in the air); confirmed by the heartbeat."""
+        self._flavor()
+        if not self.link.state.armed:
+            return VehicleStatus.of(self.link.state)
+        commands.disarm(self.link, retries=self.command_retries)
+        self._wait("disarm", lambda s: not s.armed, timeout_s=3.0 * self.time_scale, what="disarmed heartbeat")
+        return VehicleStatus.of(self.link.state)
+
+    def takeoff(self, *, altitude_m: float) -> VehicleStatus:
+        """Arm and climb to ``altitude_m`` above home; returns once within ``altitude_tolerance_m``."""
+        if not (math.isfinite(altitude_m) and 1.0 <= altitude_m <= 500.0):
+            raise ValueError(f"altitude_m must be between 1 and 500 m, got {altitude_m}")
+        flavor = self._flavor()
+        self.status()
+        if self._airborne():
+            raise PreflightError(
+                f"takeoff refused: the vehicle is already flying ({VehicleStatus.of(self.link.state).describe()}); "
+                "hold, land or fly a plan with the airborne option instead")
+        if flavor.name == "px4":
+            self.arm()
+            home_amsl = self._home_amsl_m()
+            nan = math.nan
+            self._takeoff_command(flavor, (nan, 0.0, 0.0, nan, nan, nan, home_amsl + altitude_m))
+        else:
+            if self.link.state.mode != flavor.offboard_mode:
+                self._set_mode(flavor.offboard_mode, flavor)
+            self.arm()
+            self._takeoff_command(flavor, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m))
+        tol = self.altitude_tolerance_m
+        self._wait("takeoff", lambda s: s.altitude_m is not None and abs(s.altitude_m - altitude_m) <= tol,
+                   timeout_s=self.climb_timeout_s, what=f"altitude {altitude_m:.1f} +/- {tol:.1f} m")
+        if flavor.name == "px4":  # PX4 ends its take-off in AUTO.LOITER
+            self._wait("takeoff", lambda s: s.mode == flavor.hold_mode, timeout_s=5.0 * self.time_scale,
+                       what=f"mode {flavor.hold_mode} after the climb")
+        return VehicleStatus.of(self.link.state)
+
+    def _takeoff_command(self, flavor: Flavor, params: tuple[float, ...]) -> None:
+        try:
+            commands.send_command_long(self.link, commands.MAV_CMD_NAV_TAKEOFF, params, retries=self.command_retries)
+        except CommandDenied as exc:
+            # a refused *retry*: the first was likely executed and its ack lost; believe it if climbing
+            if exc.attempt == 0 or self.link.telemetry.wait_for(
+                lambda s: s.altitude_m is not None and s.altitude_m > 0.3, timeout_s=5.0 / self.time_scale
+            ) is None:
+                raise
+
+    def _home_amsl_m(self) -> float:
+        """Home altitude AMSL: HOME_POSITION, else GLOBAL_POSITION_INT's alt - relative_alt."""
+        state = self.link.telemetry.wait_for(
+            lambda s: s.home_alt_amsl_m is not None or (s.alt_amsl_m is not None and s.alt_rel_m is not None),
+            timeout_s=self.connect_timeout_s,
+        )
+        if state is None:
+            raise PreflightError("takeoff: home altitude unknown (no HOME_POSITION or GLOBAL_POSITION_INT); "
+                                 "PX4's MAV_CMD_NAV_TAKEOFF needs an AMSL altitude")
+        if state.home_alt_amsl_m is not None:
+            return float(state.home_alt_amsl_m)
+        return float(state.alt_amsl_m - state.alt_rel_m)  # type: ignore[operator]
+
+    def land(self) -> VehicleStatus:
+        """Land where the vehicle is; returns once landed and disarmed."""
+        flavor = self._flavor()
+        self.status()
+        if not self.link.state.armed:
+            return VehicleStatus.of(self.link.state)
+        self._set_mode(flavor.land_mode, flavor)
+        self._wait("land", lambda s: not s.armed and (s.altitude_m is None or s.altitude_m < LANDED_ALTITUDE_M),
+                   timeout_s=self.land_timeout_s, what="landed and disarmed")
+        return VehicleStatus.of(self.link.state)
+
+    def rtl(self, *, wait_landed: bool = False) -> VehicleStatus:
+        """Return to launch; confirmed by the mode, with ``wait_landed`` also by the landing."""
+        flavor = self._flavor()
+        self.status()
+        self._set_mode(flavor.rtl_mode, flavor)
+        if wait_landed:
+            self._wait("rtl", lambda s: not s.armed, timeout_s=self.land_timeout_s, what="landed at home and disarmed")
+        return VehicleStatus.of(self.link.state)
+
+    def hold(self) -> VehicleStatus:
+        """Hold position and altitude (AUTO.LOITER / LOITER); confirmed by the mode."""
+        flavor = self._flavor()
+        self.status()
+        self._set_mode(flavor.hold_mode, flavor)
+        return VehicleStatus.of(self.link.state)
