@@ -83,6 +83,21 @@ class PlanFile(BaseModel):
     def trajectory(self) -> Trajectory:
         return Trajectory(self.control_points_m, self.duration_s)
 
+    def remainder(self, t_s: float) -> PlanFile:
+        """The plan from plan time ``t_s`` to its end (to resume a held flight).
+
+        Its certificate is this plan's: the bounds of a curve hold on every sub-interval
+        (speed, turn rate and acceleration no larger, speed and clearance no smaller).
+        """
+        tail = self.trajectory().tail(t_s)
+        cert = self.certificate.model_copy(
+            update={"method": f"{self.certificate.method}; restricted to plan time {t_s:.3f} s onwards"})
+        return self.model_copy(update={
+            "duration_s": tail.duration_s, "control_points_m": [tuple(map(float, p)) for p in tail.cpts],
+            "certificate": cert, "objective": None,
+            "message": f"the rest of plan '{self.mission}' from {t_s:.3f} s of {self.duration_s:.3f} s",
+        })
+
 
 def load_plan(path: str | Path) -> PlanFile:
     """Read and validate a plan file; raises ``pydantic.ValidationError`` or ``OSError``."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,16 @@ class Trajectory:
     def speed(self, t_s: np.ndarray) -> np.ndarray:
         """Speed ``(m,)`` in m/s."""
         return np.linalg.norm(self.velocity(t_s), axis=1)
+
+    def tail(self, t_s: float) -> Trajectory:
+        """The rest of the curve from plan time ``t_s``: the right piece of de Casteljau's split at
+        ``s = t_s / duration_s`` (eq. 2.16), on ``[0, duration_s - t_s]``; ``tail(t)(u) == self(t + u)``."""
+        if not (math.isfinite(t_s) and 0.0 <= t_s < self.duration_s):
+            raise ValueError(f"tail needs 0 <= t_s < duration_s = {self.duration_s} s, got {t_s}")
+        if t_s == 0.0:
+            return self
+        _, right = bernstein.split(self.cpts, t_s / self.duration_s)
+        return Trajectory(right, self.duration_s - t_s)
 
 
 def compass_heading_deg(psi_rad: np.ndarray) -> np.ndarray:

@@ -17,6 +17,8 @@ SUBCOMMANDS: dict[str, str] = {
     "plan": "gcs.cli.plan_cmd:plan",
     "simulate": "gcs.cli.simulate_cmd:simulate",
     "fly": "gcs.cli.fly_cmd:fly",
+    "vehicle-limits": "gcs.cli.vehicle_cmd:vehicle_limits",
+    "vehicle": "gcs.cli.vehicle_cmd:vehicle",
     "fake-autopilot": "gcs.cli.fake_cmd:fake_autopilot",
     "serve": "gcs.cli.serve_cmd:serve",
     "demo": "gcs.cli.demo_cmd:demo",

@@ -108,6 +108,14 @@ class Operator:
         """The vehicle's current mode, armed flag and altitude (after its first heartbeat)."""
         self._flavor()
         self.link.telemetry.wait_for(lambda s: s.position_ned_m is not None, timeout_s=self.connect_timeout_s)
+        return self._fresh_status()
+
+    def _fresh_status(self) -> VehicleStatus:
+        """The state from a heartbeat received after this call (asked for now): the mode and
+        armed flag as they are, not as they were up to a heartbeat period ago."""
+        count = self.link.state.heartbeat_count
+        commands.request_heartbeat(self.link)
+        self.link.telemetry.wait_for(lambda s: s.heartbeat_count > count, timeout_s=2.0)
         return VehicleStatus.of(self.link.state)
 
     def _wait(self, action: str, predicate: Callable[[VehicleState], bool], *, timeout_s: float, what: str) -> None:
@@ -116,6 +124,18 @@ class Operator:
             raise OperatorCommandFailed(
                 action, f"{what} not seen within {timeout_s:.0f} s; vehicle is {VehicleStatus.of(self.link.state).describe()}"
             )
+
+    def _wait_mode(self, action: str, mode: str, *, timeout_s: float) -> None:
+        """Wait (``timeout_s`` vehicle seconds) until a heartbeat received from now on shows ``mode``."""
+        deadline = time.monotonic() + timeout_s / self.time_scale
+        while True:
+            status = self._fresh_status()
+            if status.mode == mode:
+                return
+            if time.monotonic() >= deadline:
+                raise OperatorCommandFailed(action, f"mode {mode} not seen within {timeout_s:.0f} s; "
+                                                    f"vehicle is {status.describe()}")
+            time.sleep(0.05)
 
     def _set_mode(self, mode: str, flavor: Flavor) -> None:
         commands.set_mode(self.link, mode, flavor=flavor, retries=self.command_retries, confirm_timeout_s=4.0)
@@ -143,12 +163,16 @@ class Operator:
         """Arm on the ground, in a mode the flavour arms in; confirmed by the heartbeat's armed flag.
 
         A TEMPORARILY_REJECTED arm (PX4 while its estimator settles) is retried for up to
-        ``arm_timeout_s``.
+        ``arm_timeout_s``. Both autopilots disarm by themselves a few seconds later without a
+        take-off (PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY).
         """
+        return self._arm(confirm=True)
+
+    def _arm(self, *, confirm: bool) -> VehicleStatus:
         flavor = self._flavor()
         state = self.link.state
         if state.armed:
-            return VehicleStatus.of(state)
+            return self._fresh_status()
         if flavor.name == "px4" and state.mode in ("OFFBOARD", "AUTO.LAND", "AUTO.RTL"):
             self._set_mode(flavor.hold_mode, flavor)  # PX4 refuses OFFBOARD without a stream, and LAND/RTL
         elif flavor.name == "ardupilot" and state.mode in ("AUTO", "RTL", "LAND", "BRAKE"):
@@ -156,22 +180,26 @@ class Operator:
         deadline = time.monotonic() + self.arm_timeout_s / self.time_scale
         while True:
             try:
-                commands.arm(self.link, retries=self.command_retries, confirm_timeout_s=3.0)
+                commands.arm(self.link, retries=self.command_retries)
                 break
             except CommandDenied as exc:
                 if exc.result != MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() >= deadline:
                     raise
                 time.sleep(1.0)
-        return VehicleStatus.of(self.link.state)
+        if confirm:
+            commands.request_heartbeat(self.link)  # the armed flag now, not up to 1 s later
+            self._wait("arm", lambda s: s.armed, timeout_s=3.0 * self.time_scale, what="armed heartbeat")
+        return self._fresh_status()
 
     def disarm(self) -> VehicleStatus:
         """Disarm (the vehicle refuses in the air); confirmed by the heartbeat."""
         self._flavor()
         if not self.link.state.armed:
-            return VehicleStatus.of(self.link.state)
+            return self._fresh_status()
         commands.disarm(self.link, retries=self.command_retries)
+        commands.request_heartbeat(self.link)
         self._wait("disarm", lambda s: not s.armed, timeout_s=3.0 * self.time_scale, what="disarmed heartbeat")
-        return VehicleStatus.of(self.link.state)
+        return self._fresh_status()
 
     def takeoff(self, *, altitude_m: float) -> VehicleStatus:
         """Arm and climb to ``altitude_m`` above home; returns once within ``altitude_tolerance_m``."""
@@ -183,23 +211,24 @@ class Operator:
             raise PreflightError(
                 f"takeoff refused: the vehicle is already flying ({VehicleStatus.of(self.link.state).describe()}); "
                 "hold, land or fly a plan with the airborne option instead")
+        # no wait for the armed heartbeat: the take-off must follow the arming before the
+        # vehicle's preflight auto-disarm, and the climb proves the arming anyway
         if flavor.name == "px4":
-            self.arm()
+            self._arm(confirm=False)
             home_amsl = self._home_amsl_m()
             nan = math.nan
             self._takeoff_command(flavor, (nan, 0.0, 0.0, nan, nan, nan, home_amsl + altitude_m))
         else:
             if self.link.state.mode != flavor.offboard_mode:
                 self._set_mode(flavor.offboard_mode, flavor)
-            self.arm()
+            self._arm(confirm=False)
             self._takeoff_command(flavor, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m))
         tol = self.altitude_tolerance_m
         self._wait("takeoff", lambda s: s.altitude_m is not None and abs(s.altitude_m - altitude_m) <= tol,
                    timeout_s=self.climb_timeout_s, what=f"altitude {altitude_m:.1f} +/- {tol:.1f} m")
         if flavor.name == "px4":  # PX4 ends its take-off in AUTO.LOITER
-            self._wait("takeoff", lambda s: s.mode == flavor.hold_mode, timeout_s=5.0 * self.time_scale,
-                       what=f"mode {flavor.hold_mode} after the climb")
-        return VehicleStatus.of(self.link.state)
+            self._wait_mode("takeoff", flavor.hold_mode, timeout_s=10.0)
+        return self._fresh_status()
 
     def _takeoff_command(self, flavor: Flavor, params: tuple[float, ...]) -> None:
         try:
@@ -229,11 +258,11 @@ class Operator:
         flavor = self._flavor()
         self.status()
         if not self.link.state.armed:
-            return VehicleStatus.of(self.link.state)
+            return self._fresh_status()
         self._set_mode(flavor.land_mode, flavor)
         self._wait("land", lambda s: not s.armed and (s.altitude_m is None or s.altitude_m < LANDED_ALTITUDE_M),
                    timeout_s=self.land_timeout_s, what="landed and disarmed")
-        return VehicleStatus.of(self.link.state)
+        return self._fresh_status()
 
     def rtl(self, *, wait_landed: bool = False) -> VehicleStatus:
         """Return to launch; confirmed by the mode, with ``wait_landed`` also by the landing."""
@@ -242,11 +271,11 @@ class Operator:
         self._set_mode(flavor.rtl_mode, flavor)
         if wait_landed:
             self._wait("rtl", lambda s: not s.armed, timeout_s=self.land_timeout_s, what="landed at home and disarmed")
-        return VehicleStatus.of(self.link.state)
+        return self._fresh_status()
 
     def hold(self) -> VehicleStatus:
         """Hold position and altitude (AUTO.LOITER / LOITER); confirmed by the mode."""
         flavor = self._flavor()
         self.status()
         self._set_mode(flavor.hold_mode, flavor)
-        return VehicleStatus.of(self.link.state)
+        return self._fresh_status()

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
@@ -63,3 +64,19 @@ def test_old_plan_file_without_the_bound_is_read_and_gets_it_from_the_control_po
     # a stored bound is kept as written, not recomputed
     data["certificate"]["accel_max_m_s2"] = 7.5
     assert PlanFile.model_validate(data).certificate.accel_max_m_s2 == 7.5
+
+
+def test_remainder_is_the_same_curve_from_the_cut_and_keeps_a_valid_certificate() -> None:
+    plan = load_plan(OLD_PLAN)
+    rest = plan.remainder(12.5)
+    assert rest.duration_s == 17.5 and rest.degree == plan.degree
+    u = np.linspace(0.0, 17.5, 301)
+    whole, tail = plan.trajectory(), rest.trajectory()
+    assert_allclose(tail.position(u), whole.position(u + 12.5), atol=1e-9)
+    assert_allclose(tail.velocity(u), whole.velocity(u + 12.5), atol=1e-9)
+    assert tail.speed(u).max() <= rest.certificate.speed_max_m_s + 1e-9
+    assert np.linalg.norm(tail.acceleration(u), axis=1).max() <= rest.certificate.accel_max_m_s2 + 1e-9
+    assert plan.remainder(0.0).control_points_m == plan.control_points_m
+    for bad in (-1.0, 30.0, float("nan")):
+        with pytest.raises(ValueError, match=r"0 <= t_s < duration_s = 30.0 s"):
+            plan.remainder(bad)
