@@ -37,8 +37,15 @@ def _files(tmp_path, *, mission=None, feasible=True):
     return plan_path, mission_path
 
 
+def _allow_speed(fake, speed_m_s: float) -> None:
+    """Configure the fake's own speed limit for the plan (as an operator would set the vehicle up)."""
+    name, scale = ("MPC_XY_VEL_MAX", 1.0) if fake.params.flavor == "px4" else ("WPNAV_SPEED", 100.0)
+    assert fake.params.set(fake.params.index_of(name), speed_m_s * scale)
+
+
 def test_gcs_fly_completes_and_writes_tlog_and_summary(make_fake, tmp_path):
     fake = make_fake("ardupilot")
+    _allow_speed(fake, 17.0)
     plan_path, mission_path = _files(tmp_path)
     log_dir = tmp_path / "logs"
     result = CliRunner().invoke(main, [
