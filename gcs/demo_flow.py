@@ -151,10 +151,15 @@ def run_demo(
         state = api.call("GET", f"/vehicles/{vid}/state").json()
         echo(f"[vehicle] {vid}: {state['flavor']} in {state['mode']} at {vehicle_url}")
 
+        limits = api.call("GET", f"/vehicles/{vid}/limits").json()
+        echo(f"[vehicle] limits: {limits['vehicle']} (mission vehicle block)")
+        # The M100 mission plans up to 17 m/s, faster than a stock PX4 / ArduCopter allows: the
+        # service raises the vehicle's limits for the flight and restores them afterwards.
         flight = api.call("POST", "/flights", json={"mission_id": mid, "vehicle_id": vid,
-                                                     "time_scale": time_scale}, expect=201).json()
+                                                     "time_scale": time_scale, "set_vehicle_limits": True},
+                          expect=201).json()
         fid = flight["id"]
-        echo(f"[flight] {fid} started at time scale {time_scale:g}")
+        echo(f"[flight] {fid} started at time scale {time_scale:g}: {flight['message']}")
         scans, detections, flight = _fly_and_scan(api, fid, fake, camera, cells, frame_period_s,
                                                   time_scale, echo)
         tracking = (flight.get("report") or {}).get("tracking") or {}

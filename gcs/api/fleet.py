@@ -9,9 +9,11 @@ Each flight runs ``gcs.link`` 's flight procedure in its own thread
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,13 +23,25 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api import flying
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
-from gcs.api.schemas import VehicleOut, VehicleStateOut
+from gcs.api.schemas import (
+    LimitOut,
+    ParamLimitOut,
+    VehicleCommandOut,
+    VehicleLimitsOut,
+    VehicleOut,
+    VehicleStateOut,
+    VehicleStatusOut,
+)
 from gcs.db.engine import ACTIVE_FLIGHT_STATES
 from gcs.db.models import Flight, Job, Plan, Vehicle, utcnow
 from gcs.link.connection import VehicleLink
-from gcs.link.errors import LinkError
+from gcs.link.errors import ConnectionLost, LinkError, ParameterError
+from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
+from gcs.link.operator import Operator
+from gcs.link.params import ParamClient
 from gcs.link.transport import parse_connection_string
 from gcs.settings import Settings, check_signing_key_hex
+from planner.planfile import PlanFile
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +58,8 @@ class ActiveFlight:
 
 
 HANDOVER_JOIN_TIMEOUT_S = 15.0  # how long a replan-and-fly waits for the current flight to end
+LIMITS_MAX_AGE_S = 10.0  # GET .../limits reuses a read this recent; a flight always reads afresh
+RESUME_MIN_REMAINING_S = 0.5
 
 
 class Fleet:
@@ -54,6 +70,8 @@ class Fleet:
         self._settings = settings
         self._links: dict[int, VehicleLink] = {}
         self._flights: dict[int, ActiveFlight] = {}  # vehicle id -> its flight
+        self._limits: dict[int, tuple[float, VehicleLimits]] = {}  # vehicle id -> (monotonic, limits)
+        self._commanding: set[int] = set()  # vehicles running an operator command
         self._lock = threading.RLock()
         self._closing = False
         self._stop = threading.Event()
@@ -196,6 +214,82 @@ class Fleet:
             raise Conflict(f"vehicle {vehicle_id} has not reported its position and attitude yet")
         return st.position_m, st.heading_deg
 
+    # the vehicle's own limits and operator commands --------------------------------------
+
+    def _read_limits(self, vehicle_id: int, link: VehicleLink) -> VehicleLimits:
+        try:
+            limits = read_vehicle_limits(link, client=ParamClient(link, timeout_s=0.3, retries=3),
+                                         timeout_s=self._settings.heartbeat_timeout_s)
+        except ConnectionLost as exc:
+            raise Unavailable(f"vehicle {vehicle_id}: {exc}") from None
+        except ParameterError as exc:
+            raise Conflict(f"vehicle {vehicle_id}: reading its limits failed: {exc}") from None
+        with self._lock:
+            self._limits[vehicle_id] = (time.monotonic(), limits)
+        return limits
+
+    def limits(self, vehicle_id: int) -> VehicleLimitsOut:
+        """The vehicle's limits, read over the link (a read under ``LIMITS_MAX_AGE_S`` old is reused)."""
+        link = self.link(vehicle_id)
+        with self._lock:
+            cached = self._limits.get(vehicle_id)
+        if cached is None or time.monotonic() - cached[0] > LIMITS_MAX_AGE_S:
+            self._read_limits(vehicle_id, link)
+            with self._lock:
+                cached = self._limits[vehicle_id]
+        stamp, limits = cached
+        data = limits.to_dict()
+        return VehicleLimitsOut(
+            vehicle_id=vehicle_id, flavor=limits.flavor, vehicle=limits.vehicle_block(),
+            setpoints={k: None if v is None else LimitOut(**v) for k, v in data["setpoints"].items()},
+            mission={k: None if v is None else LimitOut(**v) for k, v in data["mission"].items()},
+            params=[ParamLimitOut(**p) for p in data["params"]], missing=data["missing"],
+            age_s=round(time.monotonic() - stamp, 3),
+        )
+
+    def command_vehicle(self, vehicle_id: int, action: str, *, altitude_m: float | None,
+                        wait_landed: bool, time_scale: float | None) -> VehicleCommandOut:
+        """Run one operator command and wait for its effect (:mod:`gcs.link.operator`).
+
+        With a flight active on the vehicle only ``hold`` is taken, as that flight's own
+        hold (``POST /flights/{id}/hold``); anything else is a 409.
+        """
+        link = self.link(vehicle_id)
+        with self._lock:
+            active = self._flights.get(vehicle_id)
+            if active is None:
+                if vehicle_id in self._commanding:
+                    raise Conflict(f"vehicle {vehicle_id} is running another operator command; wait for it")
+                self._commanding.add(vehicle_id)
+        if active is not None:
+            if action != "hold":
+                raise Conflict(f"vehicle {vehicle_id} is flying flight {active.flight_id}: "
+                               f"hold or abort that flight before {action!r}")
+            self.command(active.flight_id, "hold")
+            active.handle.join(timeout_s=HANDOVER_JOIN_TIMEOUT_S)
+            status = VehicleStatusOut(**_status_dict(link))
+            return VehicleCommandOut(vehicle_id=vehicle_id, action=action, status=status,  # type: ignore[arg-type]
+                                     message=f"flight {active.flight_id} held; vehicle in {status.mode}")
+        try:
+            scale = time_scale if time_scale is not None else self._settings.flight_time_scale
+            operator = Operator(link, time_scale=scale, connect_timeout_s=self._settings.heartbeat_timeout_s)
+            result = operator.run(action, altitude_m=altitude_m, wait_landed=wait_landed)
+        except ValueError as exc:
+            raise InvalidInput(f"body: {exc}") from None
+        except ConnectionLost as exc:
+            raise Unavailable(f"vehicle {vehicle_id}: {exc}") from None
+        except LinkError as exc:
+            state = _status_dict(link)
+            raise Conflict(f"vehicle {vehicle_id}: {action} failed: {type(exc).__name__}: {exc}; "
+                           f"vehicle in mode {state['mode']}, {'armed' if state['armed'] else 'disarmed'}, "
+                           f"altitude {state['altitude_m']} m") from None
+        finally:
+            with self._lock:
+                self._commanding.discard(vehicle_id)
+        return VehicleCommandOut(vehicle_id=vehicle_id, action=action,  # type: ignore[arg-type]
+                                 status=VehicleStatusOut(**result.to_dict()),
+                                 message=f"{action} done; vehicle {result.describe()}")
+
     # flights ------------------------------------------------------------------------
 
     def active_flight_for_mission(self, mission_id: int) -> int | None:
@@ -217,43 +311,116 @@ class Fleet:
         return [{"flight_id": a.flight_id, "mission_id": a.mission_id, "vehicle_id": a.vehicle_id,
                  **a.handle.progress()} for a in flights]
 
+    def _check_free(self, vehicle_id: int) -> None:
+        if self._closing:
+            raise Unavailable("the service is shutting down")
+        busy = self._flights.get(vehicle_id)
+        if busy is not None:
+            raise Conflict(
+                f"vehicle {vehicle_id} is flying mission {busy.mission_id} (flight {busy.flight_id}): "
+                "one flight per vehicle; hold or abort it first"
+            )
+        if vehicle_id in self._commanding:
+            raise Conflict(f"vehicle {vehicle_id} is running an operator command; wait for it")
+
     def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
-            policy: str, airborne_handover: bool = False) -> Flight:
-        """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy or the plan infeasible.
+            policy: str, airborne_handover: bool = False, set_vehicle_limits: bool = False,
+            plan_body: dict[str, Any] | None = None, plan_offset_s: float = 0.0,
+            message: str = "starting") -> Flight:
+        """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy, the plan infeasible,
+        or beyond the vehicle's own limits (then the message names the parameter, both values and
+        the remedies) unless ``set_vehicle_limits`` raises them for the flight.
 
         ``airborne_handover`` lets the flight take over a vehicle already in the air (holding
-        after a previous flight) instead of refusing an armed vehicle.
+        after a previous flight) instead of refusing an armed vehicle. ``plan_body`` (default
+        the plan's own) and ``plan_offset_s`` fly a part of the plan: a resumed flight.
         """
         if not plan.feasible:
             raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")
+        body = plan_body if plan_body is not None else plan.body
         link = self.link(vehicle_id)
         scale = time_scale if time_scale is not None else self._settings.flight_time_scale
         with self._lock:
-            if self._closing:
-                raise Unavailable("the service is shutting down")
-            busy = self._flights.get(vehicle_id)
-            if busy is not None:
-                raise Conflict(
-                    f"vehicle {vehicle_id} is flying mission {busy.mission_id} (flight {busy.flight_id}): "
-                    "one flight per vehicle; hold or abort it first"
+            self._check_free(vehicle_id)
+        check = check_plan(self._read_limits(vehicle_id, link), PlanFile.model_validate(body).certificate)
+        if not check.ok and not set_vehicle_limits:
+            with self._sessions() as session:
+                url = session.get(Vehicle, vehicle_id).url  # type: ignore[union-attr]
+            raise Conflict(check.refusal(connect=url))
+        restore = contextlib.ExitStack()
+        with self._lock:
+            self._check_free(vehicle_id)
+            if not check.ok:
+                try:
+                    changed = restore.enter_context(raised_limits(link, check))
+                except LinkError as exc:
+                    raise Conflict(f"vehicle {vehicle_id}: raising its limits failed: {exc}") from None
+                finally:
+                    self._limits.pop(vehicle_id, None)
+                message = f"{message}; vehicle limits raised for the flight: " + ", ".join(
+                    f"{name} {old:g} -> {new:g}" for name, (old, new) in changed.items())
+            try:
+                with self._sessions.begin() as session:
+                    row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
+                                 status="starting", message=message, time_scale=scale)
+                    session.add(row)
+                    session.flush()
+                    session.expunge(row)
+                handle = flying.FlightHandle(
+                    link, plan=body, mission=plan.planned_mission, time_scale=scale, policy=policy,
+                    heartbeat_timeout_s=self._settings.heartbeat_timeout_s,
+                    log_dir=Path(self._settings.data_dir) / f"flight-{row.id}",
+                    on_done=lambda result, fid=row.id, vid=vehicle_id: self._done(fid, vid, result),
+                    airborne_handover=airborne_handover, plan_offset_s=plan_offset_s,
+                    cleanup=self._restorer(vehicle_id, restore),
                 )
-            with self._sessions.begin() as session:
-                row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
-                             status="starting", message="starting", time_scale=scale)
-                session.add(row)
-                session.flush()
-                session.expunge(row)
-            handle = flying.FlightHandle(
-                link, plan=plan.body, mission=plan.planned_mission, time_scale=scale, policy=policy,
-                heartbeat_timeout_s=self._settings.heartbeat_timeout_s,
-                log_dir=Path(self._settings.data_dir) / f"flight-{row.id}",
-                on_done=lambda result, fid=row.id, vid=vehicle_id: self._done(fid, vid, result),
-                airborne_handover=airborne_handover,
-            )
+            except BaseException:
+                restore.close()
+                raise
             self._flights[vehicle_id] = ActiveFlight(row.id, mission_id, vehicle_id,
-                                                     float(plan.body["duration_s"]), handle)
+                                                     float(body["duration_s"]), handle)
         handle.start()
         return row
+
+    def _restorer(self, vehicle_id: int, stack: contextlib.ExitStack):  # noqa: ANN202 - () -> None
+        def restore() -> None:
+            try:
+                stack.close()  # raised_limits' exit: write back and read back every raised parameter
+            finally:
+                with self._lock:
+                    self._limits.pop(vehicle_id, None)
+
+        return restore
+
+    def resume(self, flight_id: int, *, time_scale: float | None, set_vehicle_limits: bool) -> Flight:
+        """Fly the rest of held flight ``flight_id`` from where it stopped: a new flight that takes
+        the vehicle over in the air and flies the plan split at the held plan time."""
+        with self._sessions() as session:
+            row = session.get(Flight, flight_id)
+            if row is None:
+                raise NotFound(f"no flight with id {flight_id}")
+            plan = session.get(Plan, row.plan_id)
+            if plan is None:
+                raise Conflict(f"flight {flight_id}: its plan {row.plan_id} no longer exists")
+            session.expunge(plan)
+            session.expunge(row)
+        if row.status != "held":
+            raise Conflict(f"flight {flight_id} is {row.status}, not held: only a held flight can be resumed")
+        full = PlanFile.model_validate(plan.body)
+        offset = float((row.report or {}).get("plan_offset_s") or 0.0)
+        flown = float(row.progress) * (full.duration_s - offset)
+        resume_at = offset + flown
+        if full.duration_s - resume_at < RESUME_MIN_REMAINING_S:
+            raise Conflict(f"flight {flight_id} was held at plan time {resume_at:.2f} s of {full.duration_s:.2f} s: "
+                           "nothing left to resume")
+        rest = full.remainder(resume_at)
+        return self.fly(
+            mission_id=row.mission_id, vehicle_id=row.vehicle_id, plan=plan,
+            time_scale=time_scale if time_scale is not None else row.time_scale, policy="hold",
+            airborne_handover=True, set_vehicle_limits=set_vehicle_limits,
+            plan_body=rest.model_dump(mode="json", exclude_none=True), plan_offset_s=resume_at,
+            message=f"starting: resumes flight {flight_id} from plan time {resume_at:.2f} s",
+        )
 
     def command(self, flight_id: int, action: str) -> Flight:
         """``hold`` or ``abort`` flight ``flight_id``; 409 when it is not active."""
@@ -372,3 +539,9 @@ class Fleet:
             row = session.get(Job, job_id)
             if row is not None:
                 row.message = message
+
+
+def _status_dict(link: VehicleLink) -> dict[str, Any]:
+    s = link.state
+    return {"flavor": s.flavor or "unknown", "mode": s.mode, "armed": s.armed,
+            "altitude_m": None if s.altitude_m is None else round(s.altitude_m, 2)}

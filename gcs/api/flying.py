@@ -76,12 +76,16 @@ class FlightHandle:
         log_dir: Path,
         on_done: Callable[[FlightResult], None],
         airborne_handover: bool = False,
+        plan_offset_s: float = 0.0,
+        cleanup: Callable[[], None] | None = None,
     ) -> None:
         parsed = parse_mission(mission)
         trajectory = PlanFile.model_validate(plan).trajectory()
         origin = parsed.frame.origin if parsed.frame is not None else None
         self._duration_s = trajectory.duration_s
         self._on_done = on_done
+        self._plan_offset_s = plan_offset_s  # a resumed flight flies the plan from this plan time
+        self._cleanup = cleanup  # after the flight, on its thread: e.g. restore the vehicle's limits
         self._latest: dict[str, Any] = {"phase": "starting", "plan_time_s": 0.0, "fraction": 0.0,
                                         "streaming": False}
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -126,14 +130,23 @@ class FlightHandle:
     def _run(self) -> None:
         try:
             report = self.flight.run()
+            data = report_json(report)
+            data["plan_offset_s"] = self._plan_offset_s
             result = FlightResult(
                 status=_STATUS.get(report.outcome, "failed"),
                 message=f"{report.outcome}: {report.message}",
                 fraction=float(self._latest["fraction"]),
-                report=report_json(report),
+                report=data,
             )
         except Exception as exc:  # Flight.run never raises for an outcome; anything else is a bug
             log.exception("flight thread crashed")
             result = FlightResult(status="failed", message=f"internal error: {exc!r}",
                                   fraction=float(self._latest["fraction"]), report=None)
+        if self._cleanup is not None:
+            try:
+                self._cleanup()
+            except Exception as exc:  # noqa: BLE001 - a failed restore is reported, never swallowed
+                log.exception("flight cleanup failed")
+                result = FlightResult(status="failed", message=f"{result.message}; after the flight: {exc}",
+                                      fraction=result.fraction, report=result.report)
         self._on_done(result)

@@ -123,6 +123,84 @@ class FlightIn(_Request):
         default=None, gt=0, le=100, description="plan seconds per wall second (the fake's time_scale)"
     )
     policy: Literal["hold", "rtl"] = "hold"
+    set_vehicle_limits: bool = Field(
+        default=False,
+        description="when the plan needs more than the vehicle's speed/acceleration/yaw-rate parameters allow, "
+                    "raise them for this flight (read back, restored after it) instead of answering 409",
+    )
+    airborne: bool = Field(
+        default=False,
+        description="take over a vehicle already flying (armed, above 2 m, in its setpoint or hold mode) "
+                    "instead of refusing it: no arming, no take-off",
+    )
+
+
+class ResumeIn(_Request):
+    time_scale: float | None = Field(default=None, gt=0, le=100,
+                                     description="default: the held flight's time scale")
+    set_vehicle_limits: bool = False
+
+
+VehicleAction = Literal["takeoff", "land", "rtl", "hold", "arm", "disarm"]
+
+
+class VehicleCommandIn(_Request):
+    action: VehicleAction
+    altitude_m: float | None = Field(default=None, ge=1, le=500,
+                                     description="take-off altitude above home, metres (takeoff only)")
+    wait_landed: bool = Field(default=False, description="rtl: also wait until landed at home and disarmed")
+    time_scale: float | None = Field(default=None, gt=0, le=100,
+                                     description="simulated seconds per wall second (default: the service's)")
+
+    @model_validator(mode="after")
+    def _altitude_for_takeoff(self) -> VehicleCommandIn:
+        if self.action == "takeoff" and self.altitude_m is None:
+            raise ValueError("altitude_m is required for action 'takeoff'")
+        if self.action != "takeoff" and self.altitude_m is not None:
+            raise ValueError(f"altitude_m is only for action 'takeoff', not {self.action!r}")
+        if self.wait_landed and self.action != "rtl":
+            raise ValueError(f"wait_landed is only for action 'rtl', not {self.action!r}")
+        return self
+
+
+class VehicleStatusOut(BaseModel):
+    flavor: str
+    mode: str
+    armed: bool
+    altitude_m: float | None = Field(description="above home, metres")
+
+
+class VehicleCommandOut(BaseModel):
+    vehicle_id: int
+    action: VehicleAction
+    message: str
+    status: VehicleStatusOut = Field(description="the state the command left the vehicle in")
+
+
+class LimitOut(BaseModel):
+    value: float | None = Field(description="SI units; null: this parameter sets no limit")
+    unit: str
+    param: str
+
+
+class ParamLimitOut(BaseModel):
+    param: str
+    raw: float
+    raw_unit: str
+    value: float | None
+    unit: str
+    applies_to: list[str]
+
+
+class VehicleLimitsOut(BaseModel):
+    vehicle_id: int
+    flavor: str
+    vehicle: dict[str, float] = Field(description="the mission file v1 `vehicle` block matching these limits")
+    setpoints: dict[str, LimitOut | None] = Field(description="binding limit per quantity, streamed plans")
+    mission: dict[str, LimitOut | None] = Field(description="binding limit per quantity, AUTO missions")
+    params: list[ParamLimitOut]
+    missing: list[str] = Field(description="limit parameters this vehicle does not have")
+    age_s: float = Field(description="seconds since the parameters were read")
 
 
 FlightStatus = Literal[

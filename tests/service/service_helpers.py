@@ -41,12 +41,19 @@ def planned_mission(client: Any, mission: dict[str, Any]) -> int:
     return mid
 
 
+# The DJI Matrice 100 missions plan up to 17 m/s: a vehicle set up to fly them at that speed
+M100_SPEED = {"px4": {"MPC_XY_VEL_MAX": 17.0}, "ardupilot": {"WPNAV_SPEED": 1700.0}}
+
+
 class FakeProcess:
     """``python -m sitl_fixtures`` as a child process (its physics off this process's GIL)."""
 
-    def __init__(self, *, flavor: str, time_scale: float, seed: int = 0) -> None:
+    def __init__(self, *, flavor: str, time_scale: float, seed: int = 0,
+                 params: dict[str, float] | None = None) -> None:
         self.args = [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen",
                      "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed)]
+        for name, value in (params or {}).items():
+            self.args += ["--param", f"{name}={value:g}"]
         if flavor == "px4":
             # PX4 leaves OFFBOARD after COM_OF_LOSS_T seconds of simulated time without a
             # setpoint; keep that at 1 s of wall time, as on a real vehicle at scale 1, so a

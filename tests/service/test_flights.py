@@ -12,7 +12,7 @@ import math
 import time
 
 import pytest
-from service_helpers import AUTH, FakeProcess, planned_mission, small_mission, wait_job
+from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, small_mission, wait_job
 
 from planner.mission import parse_mission
 
@@ -44,7 +44,7 @@ def _register(client, fake):
 def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
     mid = planned_mission(client, small_mission())
     unplanned = client.post(f"{API}/missions", json=small_mission()).json()["id"]
-    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1) as fake:
+    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1, params=M100_SPEED["px4"]) as fake:
         vid = _register(client, fake)
         state = client.get(f"{API}/vehicles/{vid}/state").json()
         assert state["flavor"] == "px4" and state["armed"] is False
@@ -136,15 +136,29 @@ def _job_request(client, job_id):
         return session.scalars(select(Plan.planned_mission).where(Plan.job_id == job_id)).one()
 
 
-def test_ardupilot_flight_abort(client):
+def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(client):
     mid = planned_mission(client, small_mission())
-    with FakeProcess(flavor="ardupilot", time_scale=TIME_SCALE, seed=2) as fake:
+    with FakeProcess(flavor="ardupilot", time_scale=TIME_SCALE, seed=2) as fake:  # WPNAV_SPEED 1000 cm/s
         vid = _register(client, fake)
-        fid = client.post(f"{API}/flights", headers=AUTH,
-                          json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE}).json()["id"]
+        before = client.get(f"{API}/vehicles/{vid}/limits").json()
+        assert before["setpoints"]["speed_xy"] == {"value": 10.0, "unit": "m/s", "param": "WPNAV_SPEED"}
+        need = client.get(f"{API}/missions/{mid}/plan").json()["certificate"]["speed_max_m_s"]
+        refused = client.post(f"{API}/flights", headers=AUTH,
+                              json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
+        assert refused.status_code == 409, refused.text
+        detail = refused.json()["detail"]
+        assert "WPNAV_SPEED" in detail and f"{need:.2f} m/s" in detail and "10.00 m/s" in detail
+        assert "set_vehicle_limits" in detail and client.get(f"{API}/flights").json() == []
+        started = client.post(f"{API}/flights", headers=AUTH, json={
+            "mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE, "set_vehicle_limits": True})
+        assert started.status_code == 201, started.text
+        assert "WPNAV_SPEED 1000 ->" in started.json()["message"]
+        fid = started.json()["id"]
         _wait_flight(client, fid, {"running"})
         assert client.post(f"{API}/flights/{fid}/abort", headers=AUTH).status_code == 200
         done = _wait_flight(client, fid, {"held", "failed", "succeeded", "aborted"})
         assert done["status"] == "aborted", done
         assert done["report"]["outcome"] == "aborted"
         assert client.get(f"{API}/vehicles/{vid}/state").json()["mode"] in ("LOITER", "BRAKE")
+        after = client.get(f"{API}/vehicles/{vid}/limits").json()  # read afresh from the vehicle
+        assert after["setpoints"]["speed_xy"]["value"] == 10.0 and after["age_s"] < 5

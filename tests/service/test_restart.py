@@ -37,6 +37,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path):
 
     fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, seed=3)
     fake.params.set(fake.params.index_of("COM_OF_LOSS_T"), OFFBOARD_LOSS_S)
+    fake.params.set(fake.params.index_of("MPC_XY_VEL_MAX"), 17.0)  # set up for the 17 m/s M100 mission
     with fake:
         first = service()
         first.start()

@@ -27,7 +27,7 @@ from gcs.api.errors import Conflict, NotFound
 from gcs.api.records import API, flight_out, job_out, mission_or_404, plan_or_409
 from gcs.api.replan import replan_mission
 from gcs.api.routers.missions import validate_mission
-from gcs.api.schemas import ErrorOut, FlightIn, FlightOut, JobOut, ReplanIn
+from gcs.api.schemas import ErrorOut, FlightIn, FlightOut, JobOut, ReplanIn, ResumeIn
 from gcs.db.models import Flight, Job, Vehicle
 
 router = APIRouter(tags=["flights"])
@@ -40,13 +40,18 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 @router.post("/flights", status_code=status.HTTP_201_CREATED, response_model=FlightOut, responses=_ERRORS)
 def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, response: Response) -> FlightOut:
-    """Fly the mission's latest plan on the vehicle (409: unplanned mission or busy vehicle)."""
+    """Fly the mission's latest plan on the vehicle.
+
+    409: unplanned mission, busy vehicle, or a plan beyond the vehicle's own limits (the message
+    names the parameter and both values) unless ``set_vehicle_limits`` raises them for the flight.
+    """
     mission_or_404(session, body.mission_id)
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     plan = plan_or_409(session, body.mission_id)
     row = fleet.fly(mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan=plan,
-                    time_scale=body.time_scale, policy=body.policy)
+                    time_scale=body.time_scale, policy=body.policy, airborne_handover=body.airborne,
+                    set_vehicle_limits=body.set_vehicle_limits)
     response.headers["Location"] = f"{API}/flights/{row.id}"
     return flight_out(row)
 
@@ -68,6 +73,18 @@ def read_flight(flight_id: FlightId, session: SessionDep) -> FlightOut:
 def hold(flight_id: FlightId, _token: TokenDep, fleet: FleetDep) -> FlightOut:
     """Stop streaming and command the vehicle to hold where it is."""
     return flight_out(fleet.command(flight_id, "hold"))
+
+
+@router.post("/flights/{flight_id}/resume", status_code=status.HTTP_201_CREATED, response_model=FlightOut,
+             responses=_ERRORS)
+def resume(flight_id: FlightId, _token: TokenDep, fleet: FleetDep, response: Response,
+           body: ResumeIn | None = None) -> FlightOut:
+    """Continue a held flight from where it stopped: a new flight that takes the vehicle over in
+    the air and flies the rest of the plan (409 unless the flight is ``held``)."""
+    body = body or ResumeIn()
+    row = fleet.resume(flight_id, time_scale=body.time_scale, set_vehicle_limits=body.set_vehicle_limits)
+    response.headers["Location"] = f"{API}/flights/{row.id}"
+    return flight_out(row)
 
 
 @router.post("/flights/{flight_id}/abort", response_model=FlightOut, responses=_ERRORS)

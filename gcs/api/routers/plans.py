@@ -20,12 +20,19 @@ from gcs.api.deps import (
 from gcs.api.records import mission_or_404, plan_or_404, plan_or_409
 from gcs.api.schemas import ErrorOut
 from gcs.db.models import Plan
+from planner.planfile import PlanFile, plan_to_dict
 
 router = APIRouter(tags=["plans"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorOut}, 409: {"model": ErrorOut}, 422: {"model": ErrorOut},
 }
+_PLAN: dict[int | str, dict[str, Any]] = {200: {"model": PlanFile}, **_ERRORS}
+
+
+def _plan_file(plan: Plan) -> dict[str, Any]:
+    # through the model: a plan stored before the certificate had accel_max_m_s2 gets it here
+    return plan_to_dict(PlanFile.model_validate(plan.body))
 _PNG: dict[int | str, dict[str, Any]] = {200: {"content": {"image/png": {}}}, **_ERRORS}
 _GEOJSON: dict[int | str, dict[str, Any]] = {200: {"content": {"application/geo+json": {}}}, **_ERRORS}
 
@@ -39,10 +46,10 @@ def _geojson(plan: Plan) -> JSONResponse:
                         media_type="application/geo+json")
 
 
-@router.get("/plans/{plan_id}", responses=_ERRORS)
+@router.get("/plans/{plan_id}", responses=_PLAN)
 def read_plan(plan_id: PlanId, session: SessionDep) -> dict[str, Any]:
     """The plan file v1 of plan ``plan_id``."""
-    return plan_or_404(session, plan_id).body
+    return _plan_file(plan_or_404(session, plan_id))
 
 
 @router.get("/plans/{plan_id}/picture.png", response_class=Response, responses=_PNG)
@@ -56,11 +63,11 @@ def plan_geojson(plan_id: PlanId, session: SessionDep) -> JSONResponse:
     return _geojson(plan_or_404(session, plan_id))
 
 
-@router.get("/missions/{mission_id}/plan", responses=_ERRORS)
+@router.get("/missions/{mission_id}/plan", responses=_PLAN)
 def read_mission_plan(mission_id: MissionId, session: SessionDep) -> dict[str, Any]:
     """The mission's latest plan file v1; 409 when it has not been planned."""
     mission_or_404(session, mission_id)
-    return plan_or_409(session, mission_id).body
+    return _plan_file(plan_or_409(session, mission_id))
 
 
 @router.get("/missions/{mission_id}/plan/picture.png", response_class=Response, responses=_PNG)

@@ -1,4 +1,5 @@
-"""Vehicles: register by connection URL (token required), list, read, telemetry state."""
+"""Vehicles: register by connection URL (token required), list, read, telemetry state, the
+vehicle's own limits, and operator commands (token required)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,16 @@ from gcs.api.deps import (
 )
 from gcs.api.errors import NotFound
 from gcs.api.records import API
-from gcs.api.schemas import ErrorOut, VehicleIn, VehicleList, VehicleOut, VehicleStateOut
+from gcs.api.schemas import (
+    ErrorOut,
+    VehicleCommandIn,
+    VehicleCommandOut,
+    VehicleIn,
+    VehicleLimitsOut,
+    VehicleList,
+    VehicleOut,
+    VehicleStateOut,
+)
 from gcs.db.models import Vehicle
 
 router = APIRouter(prefix="/vehicles", tags=["vehicles"])
@@ -52,3 +62,20 @@ def read_vehicle(vehicle_id: VehicleId, session: SessionDep, fleet: FleetDep) ->
 def vehicle_state(vehicle_id: VehicleId, fleet: FleetDep) -> VehicleStateOut:
     """Latest telemetry, mission frame (x east, y north, metres; compass heading)."""
     return fleet.state(vehicle_id)
+
+
+@router.get("/{vehicle_id}/limits", response_model=VehicleLimitsOut, responses=_ERRORS)
+def vehicle_limits(vehicle_id: VehicleId, fleet: FleetDep) -> VehicleLimitsOut:
+    """The vehicle's own speed, acceleration and yaw-rate limits, read over the parameter protocol
+    (cached 10 s), each with the parameter behind it, and the mission ``vehicle`` block that matches."""
+    return fleet.limits(vehicle_id)
+
+
+@router.post("/{vehicle_id}/commands", response_model=VehicleCommandOut, responses=_ERRORS)
+def vehicle_command(vehicle_id: VehicleId, body: VehicleCommandIn, _token: TokenDep,
+                    fleet: FleetDep) -> VehicleCommandOut:
+    """Take off (``altitude_m``), land, return to launch, hold, arm or disarm; answers once the
+    effect is seen (mode, armed flag, altitude) with the state the vehicle is left in.
+    409 when the vehicle refuses, or is flying a flight (only ``hold`` is taken then: the flight's)."""
+    return fleet.command_vehicle(vehicle_id, body.action, altitude_m=body.altitude_m,
+                                 wait_landed=body.wait_landed, time_scale=body.time_scale)
