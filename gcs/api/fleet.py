@@ -216,12 +216,19 @@ class Fleet:
 
     # the vehicle's own limits and operator commands --------------------------------------
 
+    @staticmethod
+    def _require_connected(vehicle_id: int, link: VehicleLink) -> None:
+        """409 at once for a vehicle not heard now (no waiting on a request thread)."""
+        if link.state.heartbeat_time_s is None or link.heartbeat_lost:
+            raise Conflict(f"vehicle {vehicle_id} is not connected: no heartbeat from {link.transport.description}")
+
     def _read_limits(self, vehicle_id: int, link: VehicleLink) -> VehicleLimits:
+        self._require_connected(vehicle_id, link)
         try:
             limits = read_vehicle_limits(link, client=ParamClient(link, timeout_s=0.3, retries=3),
                                          timeout_s=self._settings.heartbeat_timeout_s)
         except ConnectionLost as exc:
-            raise Unavailable(f"vehicle {vehicle_id}: {exc}") from None
+            raise Conflict(f"vehicle {vehicle_id}: {exc}") from None
         except ParameterError as exc:
             raise Conflict(f"vehicle {vehicle_id}: reading its limits failed: {exc}") from None
         with self._lock:
@@ -271,13 +278,14 @@ class Fleet:
             return VehicleCommandOut(vehicle_id=vehicle_id, action=action, status=status,  # type: ignore[arg-type]
                                      message=f"flight {active.flight_id} held; vehicle in {status.mode}")
         try:
+            self._require_connected(vehicle_id, link)
             scale = time_scale if time_scale is not None else self._settings.flight_time_scale
             operator = Operator(link, time_scale=scale, connect_timeout_s=self._settings.heartbeat_timeout_s)
             result = operator.run(action, altitude_m=altitude_m, wait_landed=wait_landed)
         except ValueError as exc:
             raise InvalidInput(f"body: {exc}") from None
         except ConnectionLost as exc:
-            raise Unavailable(f"vehicle {vehicle_id}: {exc}") from None
+            raise Conflict(f"vehicle {vehicle_id}: {exc}") from None
         except LinkError as exc:
             state = _status_dict(link)
             raise Conflict(f"vehicle {vehicle_id}: {action} failed: {type(exc).__name__}: {exc}; "
