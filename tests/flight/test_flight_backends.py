@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,11 +17,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import commands
 from gcs.link.flight import Flight, FlightOptions
+from gcs.link.limits import check_vehicle_for_plan
 from gcs.link.report import FailurePolicy
 from planner.api import plan_mission
 from planner.mission import parse_mission
+from planner.planfile import load_plan
 
 ALTITUDE_M = 10.0
+SCENARIO_PLAN = Path(__file__).resolve().parents[1] / "data" / "detection-2-beta.plan.json"
 MISSION = {
     "name": "flight-backends",
     "area": {"x_min_m": -20, "x_max_m": 80, "y_min_m": -20, "y_max_m": 80},
@@ -81,6 +85,18 @@ def _assert_holding_in_air(vehicle, link) -> None:
 def _clearance_ok(plan, report) -> None:
     tr = report.tracking
     assert tr is not None and tr.samples > 20
+
+
+def test_a_plan_beyond_the_vehicle_limits_is_refused(vehicle, tmp_path):
+    """Scenario 2's 14.8 m/s plan against PX4's MPC_XY_VEL_MAX 12 / ArduCopter's WPNAV_SPEED 10 m/s."""
+    fast = load_plan(SCENARIO_PLAN)
+    link = vehicle.link(tmp_path)
+    link.wait_heartbeat(timeout_s=10.0)
+    check = check_vehicle_for_plan(link, fast.certificate, timeout_s=10.0)
+    assert not check.ok
+    text = check.refusal(connect="URL")
+    param = "MPC_XY_VEL_MAX" if vehicle.flavor_name == "px4" else "WPNAV_SPEED"
+    assert param in text and "14.80 m/s" in text and "--set-vehicle-limits" in text and "gcs vehicle-limits" in text
 
 
 def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):

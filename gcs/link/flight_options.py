@@ -1,0 +1,92 @@
+"""What a flight is told and what it reports as it goes: options, phases, progress.
+
+Kept apart from :mod:`gcs.link.flight` so the CLI, the API and tests can build and
+check options without the flight machinery; ``gcs.link.flight`` re-exports them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from gcs.link.report import FailurePolicy
+
+
+class Phase(StrEnum):
+    """The phases of a flight, in order (a StrEnum: ``Phase.PLAN == "plan"``)."""
+
+    CONNECT = "connect"
+    PREFLIGHT = "preflight"
+    TAKEOFF = "takeoff"
+    GOTO_START = "goto_start"
+    PLAN = "plan"
+    MISSION = "mission"
+    HOLD = "hold"
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class FlightProgress:
+    """Where a flight is: its ``phase``, the plan time flown, and a line of ``detail``
+    (what it waits for, the vehicle's latest STATUSTEXT)."""
+
+    phase: str
+    plan_time_s: float
+    duration_s: float
+    detail: str = ""
+
+
+ProgressCallback = Callable[[FlightProgress], None]
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How to fly a plan. Times are wall seconds unless named ``plan``; see :class:`Flight`.
+
+    ``origin`` (an object with ``lat_deg``, ``lon_deg``, ``alt_m``, e.g. the mission's
+    ``frame.origin``) switches setpoints to SET_POSITION_TARGET_GLOBAL_INT and tracking
+    to GLOBAL_POSITION_INT projected into the mission frame. ``time_scale`` is plan
+    seconds per wall second (match a simulator's speed-up). ``ready_timeout_s`` bounds
+    the wait for the vehicle's pre-arm checks (PX4 needs 20-40 s after boot).
+    ``telemetry_rate_hz`` is the rate asked for position and attitude (None: ask for
+    nothing and check nothing, for a vehicle that streams on its own). ``lead_s``
+    sends each setpoint that many wall seconds ahead of the plan clock, to cancel
+    the autopilot's systematic tracking lag, and ``drag_per_s`` adds ``k v`` to the
+    acceleration feed-forward for an airframe with linear drag ``k`` (1/s; PX4's SIH
+    quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
+    to its velocity integrator (see ``benchmarks/bench_sitl.py``).
+    """
+
+    altitude_m: float
+    origin: Any | None = None
+    rate_hz: float = 20.0
+    time_scale: float = 1.0
+    policy: FailurePolicy = field(default_factory=FailurePolicy)
+    summary_path: str | Path | None = None
+    mission_upload: bool = False
+    airborne_handover: bool = False
+    start_tolerance_m: float = 1.0
+    start_yaw_tolerance_deg: float = 10.0
+    altitude_tolerance_m: float = 0.5
+    connect_timeout_s: float = 10.0
+    ready_timeout_s: float = 120.0
+    streams_timeout_s: float = 5.0
+    phase_timeout_s: float = 120.0
+    command_retries: int = 5
+    telemetry_rate_hz: float | None = 20.0
+    lead_s: float = 0.0
+    drag_per_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.lead_s) and 0.0 <= self.lead_s <= 2.0):
+            raise ValueError(f"lead_s must be within [0, 2] s, got {self.lead_s!r}")
+        if not (math.isfinite(self.drag_per_s) and 0.0 <= self.drag_per_s <= 5.0):
+            raise ValueError(f"drag_per_s must be within [0, 5] 1/s, got {self.drag_per_s!r}")
