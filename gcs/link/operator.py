@@ -21,7 +21,7 @@ Take-off, per flavour:
 Land: PX4 AUTO.LAND / ArduCopter LAND, then wait until landed and disarmed
 (both disarm themselves after touch-down). Return to launch: AUTO.RTL / RTL,
 confirmed by the mode (``wait_landed`` also waits for the landing at home).
-Hold: AUTO.LOITER / LOITER, confirmed by the mode.
+Hold: the flavour's hold mode (AUTO.LOITER / BRAKE), confirmed by the mode.
 
 Timeouts are in vehicle seconds and divided by ``time_scale`` (a simulator
 running faster than real time), as the flight's phases are.
@@ -274,7 +274,7 @@ class Operator:
         return self._fresh_status()
 
     def hold(self) -> VehicleStatus:
-        """Hold position and altitude (AUTO.LOITER / LOITER); confirmed by the mode."""
+        """Hold position and altitude (AUTO.LOITER / BRAKE); confirmed by the mode."""
         flavor = self._flavor()
         self.status()
         self._set_mode(flavor.hold_mode, flavor)
