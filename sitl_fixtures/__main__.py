@@ -1,5 +1,9 @@
 """`python -m sitl_fixtures`: run a fake autopilot until SIGINT / SIGTERM.
 
+Options: --flavor, --listen, --time-scale, --seed, --home-lat/--home-lon/--home-alt,
+--peer, --param NAME=VALUE (repeatable) and --ready-after SECONDS (simulated seconds
+before the estimator has settled and arming is possible; default the measured value).
+
 Prints one line when the socket is bound:
 ``fake px4 autopilot listening on udpin:127.0.0.1:14550 (time_scale 1)``.
 """
@@ -7,6 +11,7 @@ Prints one line when the socket is bound:
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -31,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="set a parameter before the first heartbeat (repeatable), "
                              "e.g. COM_OF_LOSS_T=1.0")
+    parser.add_argument("--ready-after", type=float, default=None, metavar="SECONDS",
+                        help="simulated seconds after boot before arming is possible "
+                             "(default: the measured value, PX4 35, ArduCopter 44)")
     return parser
 
 
@@ -49,13 +57,14 @@ def parse_params(items: list[str]) -> list[tuple[str, float]]:
 
 
 def apply_params(fake: FakeAutopilot, params: list[tuple[str, float]]) -> None:
-    """Set each parameter, or raise ConfigError naming the unknown name or out-of-range value."""
+    """Set each parameter (no range check, as on the firmware), or raise ConfigError naming
+    an unknown name or a value that is not a finite number."""
     for name, value in params:
-        index = fake.params.index_of(name)
-        if index is None:
+        if fake.params.index_of(name) is None:
             raise ConfigError(f"--param {name}: the {fake.flavor} fake has no such parameter")
-        if not fake.params.set(index, value):
-            raise ConfigError(f"--param {name}={value:g} is out of the parameter's range")
+        if not math.isfinite(value):
+            raise ConfigError(f"--param {name}={value!r}: the value must be a finite number")
+        fake.params.set_by_name(name, value)
 
 
 def parse_peer(text: str | None) -> tuple[str, int] | None:
@@ -95,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         fake = FakeAutopilot(
             flavor=args.flavor, listen=args.listen, time_scale=args.time_scale,
             seed=args.seed, home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
-            home_alt_m=args.home_alt, peer=parse_peer(args.peer),
+            home_alt_m=args.home_alt, peer=parse_peer(args.peer), ready_after_s=args.ready_after,
         )
         apply_params(fake, parse_params(args.param))
         run(fake)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,13 +34,15 @@ from sitl_fixtures.geo import FlatEarth
 from sitl_fixtures.link_handlers import Dispatcher
 from sitl_fixtures.mission import MissionItem, MissionServer
 from sitl_fixtures.params import Params
+from sitl_fixtures.profiles import profile_for
+from sitl_fixtures.streams import StreamSchedule, group_param
 from sitl_fixtures.transport import Transport, open_transport, parse_listen
 from sitl_fixtures.vehicle import Vehicle
 
 SIM_DT_S = 0.02  # 50 Hz of simulated time
 LOOP_PERIOD_S = 0.005  # wall time between loop iterations at most
 MAX_STEPS_PER_LOOP = 200
-MISSION_CAPACITY = {modes.PX4: 500, modes.ARDUPILOT: 700}
+STATUSTEXT_CHARS = 50
 _SIGNING_EPOCH_S = 1420070400.0  # 2015-01-01, the MAVLink signing timestamp origin
 
 
@@ -66,6 +68,8 @@ class VehicleTruth:
     flavor: str = modes.PX4
     rejected_signatures: int = 0
     gcs_connections: int = 0
+    ready: bool = True
+    prearm_ok: bool = True
 
 
 class _Capture:
@@ -79,7 +83,16 @@ class _Capture:
 
 
 class FakeAutopilot:
-    """A fake quadcopter autopilot on a loopback socket; see the module docstring."""
+    """A fake quadcopter autopilot on a loopback socket; see the module docstring.
+
+    `ready_after_s` (simulated seconds; None: the flavour's measured value, PX4
+    35 s, ArduCopter 44 s) is how long after boot the estimator settles: until
+    then arming is refused (and ArduCopter refuses GUIDED), as on the real
+    autopilots. Tests pass a short value. `params` sets parameters before the
+    vehicle starts, e.g. ``{"COM_OF_LOSS_T": 2.0}``; `max_speed_m_s` and
+    `max_accel_m_s2` are the airframe's caps, the flavour's speed parameters
+    bound it further.
+    """
 
     def __init__(
         self,
@@ -97,6 +110,8 @@ class FakeAutopilot:
         component_id: int = 1,
         signing_key: bytes | None = None,
         peer: tuple[str, int] | None = None,
+        ready_after_s: float | None = None,
+        params: Mapping[str, float] | None = None,
     ) -> None:
         if flavor not in modes.FLAVORS:
             raise ConfigError(f"flavor must be one of {modes.FLAVORS}, got {flavor!r}")
@@ -117,6 +132,12 @@ class FakeAutopilot:
             raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
         if signing_key is not None and len(signing_key) != 32:
             raise ConfigError(f"signing_key must be 32 bytes, got {len(signing_key)}")
+        profile = profile_for(flavor)
+        if ready_after_s is None:
+            ready_after_s = profile.default_ready_after_s
+        if not (isinstance(ready_after_s, int | float) and math.isfinite(ready_after_s)
+                and ready_after_s >= 0):
+            raise ConfigError(f"ready_after_s must be a finite number >= 0, got {ready_after_s!r}")
         self.flavor = flavor
         self.listen = listen
         self.time_scale = float(time_scale)
@@ -128,9 +149,13 @@ class FakeAutopilot:
         self._rng = np.random.default_rng(seed)
         self._origin = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
         self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2)
-        self.params = Params(flavor)
-        self._vehicle = Vehicle(flavor=flavor, origin=self._origin, limits=self._limits,
-                                params=self.params, faults=self._faults)
+        self.profile = profile
+        self.params = Params(flavor, system_id=self.system_id)
+        for name, value in (params or {}).items():
+            self.params.set_by_name(name, value)
+        self._vehicle = Vehicle(profile=profile, origin=self._origin, limits=self._limits,
+                                params=self.params, faults=self._faults,
+                                ready_after_s=float(ready_after_s))
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -145,11 +170,19 @@ class FakeAutopilot:
         self._gcs_heard_s: float | None = None
         self._gcs_lost = False
         self.rejected_signatures = 0
-        self._schedule = telemetry.StreamSchedule()
         self._builders = telemetry.builders(self._vehicle, system_id=self.system_id,
                                             drop_rate=self._drop_rate)
-        self._mission = MissionServer(capacity=MISSION_CAPACITY[flavor], send=self._send,
-                                      on_new_mission=self._vehicle.set_mission)
+        self._schedule = StreamSchedule(
+            defaults_s=profile.default_streams_s,
+            streamable=set(self._builders) - telemetry.ON_REQUEST_ONLY,
+            group_rate_hz=self._group_rate_hz if profile.stream_groups else None,
+        )
+        self._statustext_id = 0
+        self._mission = MissionServer(
+            capacity=profile.mission_capacity, send=self._send,
+            on_new_mission=self._vehicle.set_mission,
+            home_item=self._home_item if profile.first_mission_seq > 0 else None,
+        )
         self._dispatch = Dispatcher(self)
 
     # ------------------------------------------------------------ public API
@@ -227,6 +260,8 @@ class FakeAutopilot:
                 flavor=self.flavor,
                 rejected_signatures=self.rejected_signatures,
                 gcs_connections=self._connections,
+                ready=v.ready,
+                prearm_ok=v.prearm_ok,
             )
 
     def drop_link(self, duration_s: float) -> None:
@@ -273,6 +308,17 @@ class FakeAutopilot:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Queue `msg` for the peer (through the outbound fault gate)."""
         self._send(msg)
+
+    def _group_rate_hz(self, msg_id: int) -> float:
+        name = group_param(msg_id)
+        return 0.0 if name is None else self.params.get(name)
+
+    def _home_item(self) -> MissionItem:
+        """ArduPilot's mission slot 0 reads back as the vehicle's home (AP_Mission)."""
+        o = self._origin
+        return MissionItem(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1,
+                           0.0, 0.0, 0.0, 0.0, int(round(o.lat0_deg * 1e7)),
+                           int(round(o.lon0_deg * 1e7)), float(o.alt0_m))
 
     def gcs_heard(self) -> None:
         """A GCS HEARTBEAT arrived (after the fault gates): the data link is alive."""
@@ -343,9 +389,8 @@ class FakeAutopilot:
                 self._mission.tick(now_s=now)
                 self._check_gcs_link(now)
                 if transport.has_peer:
-                    if not had_peer:  # a (new) GCS: start every stream now, HOME first
+                    if not had_peer:  # a (new) GCS: start every stream now
                         self._schedule.restart()
-                        self._send(telemetry.home_position(self._vehicle))
                     for msg_id in self._schedule.due(now):
                         self._send(self._builders[msg_id]())
                 had_peer = transport.has_peer
@@ -383,11 +428,27 @@ class FakeAutopilot:
         events, vehicle.outbox = vehicle.outbox, []
         for event in events:
             if event.kind == "text":
-                self._send(mavlink.MAVLink_statustext_message(event.severity, event.text.encode()))
+                self._send_text(event.severity, event.text)
+            elif event.kind == "home":
+                self._send(telemetry.home_position(vehicle))
             elif event.kind == "reached":
                 self._send(mavlink.MAVLink_mission_item_reached_message(event.seq))
             elif event.kind == "current":
                 self._send(telemetry.mission_current(vehicle))
+
+
+    def _send_text(self, severity: int, text: str) -> None:
+        """STATUSTEXT: PX4 splits a long text into 50-character chunks sharing an id
+        (measured: "Arming denied: Resolve system health failures firs" + "t");
+        ArduPilot cuts it at 50."""
+        data = text.encode("utf-8", errors="replace")
+        if len(data) <= STATUSTEXT_CHARS or not self.profile.statustext_chunks:
+            self._send(mavlink.MAVLink_statustext_message(severity, data[:STATUSTEXT_CHARS]))
+            return
+        self._statustext_id = self._statustext_id % 65535 + 1
+        for seq, start in enumerate(range(0, len(data), STATUSTEXT_CHARS)):
+            self._send(mavlink.MAVLink_statustext_message(
+                severity, data[start:start + STATUSTEXT_CHARS], self._statustext_id, seq))
 
 
 def _check_positive(name: str, value: float) -> None:

@@ -3,22 +3,51 @@
 Messages addressed to another system (target_system not 0 and not ours) are
 ignored, as a real autopilot on a shared link ignores them. Replies are
 addressed to the sender's system and component.
+
+The dispatcher sees its autopilot only through `AutopilotPort` (what a
+handler may touch), so this module does not import `autopilot`.
 """
 
 from __future__ import annotations
 
-import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_fixtures import modes
 from sitl_fixtures.commands import Command
-from sitl_fixtures.params import decode_value
+from sitl_fixtures.geo import FlatEarth
+from sitl_fixtures.mission import MissionServer
+from sitl_fixtures.params import Params, decode_value
 from sitl_fixtures.setpoints import from_global_int, from_local_ned
+from sitl_fixtures.streams import ARDUPILOT_STREAM_GROUPS
+from sitl_fixtures.vehicle import Vehicle
 
-if TYPE_CHECKING:
-    from sitl_fixtures.autopilot import FakeAutopilot
+
+class AutopilotPort(Protocol):
+    """What the message handlers need from the autopilot that owns them."""
+
+    @property
+    def system_id(self) -> int: ...
+
+    @property
+    def vehicle(self) -> Vehicle: ...
+
+    @property
+    def origin(self) -> FlatEarth: ...
+
+    @property
+    def params(self) -> Params: ...
+
+    @property
+    def mission_server(self) -> MissionServer: ...
+
+    def run_command(self, cmd: Command) -> tuple[int, list[mavlink.MAVLink_message]]: ...
+
+    def send(self, msg: mavlink.MAVLink_message) -> None: ...
+
+    def gcs_heard(self) -> None: ...
+
 
 Msg = mavlink.MAVLink_message
 _MISSION_TYPES = frozenset(
@@ -30,7 +59,7 @@ _MISSION_TYPES = frozenset(
 class Dispatcher:
     """Routes each message type to its handler; owned by one FakeAutopilot."""
 
-    def __init__(self, autopilot: FakeAutopilot) -> None:
+    def __init__(self, autopilot: AutopilotPort) -> None:
         self._ap = autopilot
         self.ignored_setpoints = 0
         self._handlers = {
@@ -44,6 +73,9 @@ class Dispatcher:
             "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set,
             "MISSION_SET_CURRENT": self._on_mission_set_current,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
         }
 
     def handle(self, msg: Msg, *, now_s: float) -> None:
@@ -82,7 +114,7 @@ class Dispatcher:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         # ArduPilot ACKs SET_MODE with command = the message id (11); PX4 turns it
         # into MAV_CMD_DO_SET_MODE and ACKs that.
-        command = mavlink.MAV_CMD_DO_SET_MODE if vehicle.is_px4 else mavlink.MAVLINK_MSG_ID_SET_MODE
+        command = vehicle.profile.set_mode_ack_command
         self._ap.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, *self._reply_to(msg)))
 
     def _on_setpoint(self, msg: Msg) -> None:
@@ -117,31 +149,52 @@ class Dispatcher:
             self._ap.send(self._ap.params.value_message(index))
 
     def _on_param_set(self, msg: Msg) -> None:
+        """PARAM_SET as the firmware does it: no range check; the new value is echoed.
+
+        Unknown names get no answer (measured on both); a value the flavour
+        refuses (ArduPilot: NaN or inf) gets none either.
+        """
         params = self._ap.params
-        name = _param_name(msg.param_id)
-        index = params.index_of(name)
+        index = params.index_of(_param_name(msg.param_id))
         if index is None:
-            self._ap.vehicle.say(f"Parameter {name} not found", mavlink.MAV_SEVERITY_WARNING)
             return
         spec = params.specs[index]
         value = decode_value(params.flavor, spec.kind, float(msg.param_value))
-        if not math.isfinite(value) or not params.set(index, value):
-            self._ap.vehicle.say(
-                f"{name}: {value:g} outside [{spec.minimum:g}, {spec.maximum:g}]",
-                mavlink.MAV_SEVERITY_WARNING,
-            )
-        # The protocol answers every PARAM_SET with the (possibly unchanged) value.
-        self._ap.send(params.value_message(index))
+        if params.set(index, value):
+            self._ap.send(params.value_message(index))
 
     def _on_mission_set_current(self, msg: Msg) -> None:
         vehicle = self._ap.vehicle
-        seq = int(msg.seq)
-        if 0 <= seq < len(vehicle.mission):
-            vehicle.mission_current = seq
-            if vehicle.mode == "AUTO":
-                vehicle.plan.phase = "mission"
+        vehicle.set_mission_current(int(msg.seq))
         self._ap.send(mavlink.MAVLink_mission_current_message(vehicle.mission_current,
                                                               len(vehicle.mission)))
+
+    def _on_request_data_stream(self, msg: Msg) -> None:
+        """ArduPilot: set the stream group's rate parameter (MAV_DATA_STREAM_ALL: every group).
+
+        PX4 does not take REQUEST_DATA_STREAM; the PX4 fake ignores it.
+        """
+        if not self._ap.vehicle.profile.stream_groups:
+            return
+        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        stream = int(msg.req_stream_id)
+        groups = ARDUPILOT_STREAM_GROUPS if stream == mavlink.MAV_DATA_STREAM_ALL \
+            else {stream: ARDUPILOT_STREAM_GROUPS[stream]} if stream in ARDUPILOT_STREAM_GROUPS else {}
+        params = self._ap.params
+        for param, _ in groups.values():
+            params.set(params.index_of(param), rate)
+
+    def _on_timesync(self, msg: Msg) -> None:
+        """A TIMESYNC request (tc1 = 0) is answered with our clock in tc1 and theirs in ts1."""
+        if msg.tc1 == 0:
+            now_ns = int(self._ap.vehicle.time_s * 1e9)
+            self._ap.send(mavlink.MAVLink_timesync_message(now_ns, int(msg.ts1)))
+
+    def _on_ping(self, msg: Msg) -> None:
+        """A PING to all (target 0/0) is answered to its sender; a PING to us is an answer."""
+        if msg.target_system == 0 and msg.target_component == 0:
+            self._ap.send(mavlink.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
+                                                       *self._reply_to(msg)))
 
 
 def _param_name(raw: object) -> str:

@@ -12,7 +12,8 @@ mission_type), MAV_MISSION_DENIED (upload while flying that mission in AUTO is
 allowed; nothing is denied today).
 
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then each MISSION_REQUEST_INT
-(or legacy MISSION_REQUEST) is answered with MISSION_ITEM_INT.
+(or legacy MISSION_REQUEST) is answered with MISSION_ITEM_INT. With `home_item`
+(ArduPilot) slot 0 reads back as the current home, as AP_Mission stores it.
 
 MISSION_ITEM_INT coordinates: global frames carry degrees * 1e7 in x, y and
 metres in z; local frames carry metres * 1e4 in x, y (MAVLink spec).
@@ -107,8 +108,10 @@ class MissionServer:
         on_new_mission: Callable[[tuple[MissionItem, ...]], None],
         retry_s: float = 0.4,
         max_retries: int = 5,
+        home_item: Callable[[], MissionItem] | None = None,
     ) -> None:
         self.capacity = capacity
+        self._home_item = home_item
         self.items: tuple[MissionItem, ...] = ()
         self._send = send
         self._on_new_mission = on_new_mission
@@ -220,7 +223,10 @@ class MissionServer:
         if mission_type != MISSION or not 0 <= seq < len(self.items):
             self._ack(partner, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)
             return
-        self._send(self.items[seq].to_message(*partner))
+        item = self.items[seq]
+        if seq == 0 and self._home_item is not None:
+            item = self._home_item()  # ArduPilot: slot 0 is home, whatever was uploaded there
+        self._send(item.to_message(*partner))
 
     def _request(self, now_s: float) -> None:
         self._last_request_s = now_s

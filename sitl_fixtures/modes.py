@@ -47,16 +47,7 @@ ARDUPILOT_MODES: Final[dict[str, int]] = {
     "BRAKE": 17,
 }
 
-# Modes in which the vehicle follows SET_POSITION_TARGET_* setpoints.
-SETPOINT_MODE: Final[dict[str, str]] = {PX4: "OFFBOARD", ARDUPILOT: "GUIDED"}
-# Where the vehicle goes when it leaves the setpoint mode by itself.
-HOLD_MODE: Final[dict[str, str]] = {PX4: "HOLD", ARDUPILOT: "LOITER"}
-# The mode a freshly booted vehicle reports.
-BOOT_MODE: Final[dict[str, str]] = {PX4: "HOLD", ARDUPILOT: "STABILIZE"}
-# ArduCopter refuses to arm in these modes (Mode::allows_arming is false).
-ARDUPILOT_NO_ARM_MODES: Final = frozenset({"AUTO", "RTL", "LAND", "BRAKE"})
-# PX4 refuses to arm in these modes.
-PX4_NO_ARM_MODES: Final = frozenset({"RTL", "LAND"})
+# What each flavour does with its modes (boot mode, hold mode, no-arm modes) is in `profiles`.
 
 
 def mode_names(flavor: str) -> tuple[str, ...]:

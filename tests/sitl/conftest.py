@@ -129,6 +129,8 @@ def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
     def make(**kwargs: object) -> FakeAutopilot:
         kwargs.setdefault("listen", "udpin:127.0.0.1:0")
         kwargs.setdefault("time_scale", 5.0)
+        # Protocol tests arm at once; the boot delay itself has its own tests.
+        kwargs.setdefault("ready_after_s", 0.0)
         fake = FakeAutopilot(**kwargs).start()
         fakes.append(fake)
         return fake
