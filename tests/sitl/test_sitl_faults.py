@@ -166,10 +166,11 @@ def test_px4_data_link_failsafe_follows_nav_dll_act():
     from sitl_fixtures.dynamics import Limits
     from sitl_fixtures.geo import FlatEarth
     from sitl_fixtures.params import Params
+    from sitl_fixtures.profiles import PX4_PROFILE
     from sitl_fixtures.vehicle import Vehicle
 
     params = Params("px4")
-    vehicle = Vehicle(flavor="px4", origin=FlatEarth(45.0, 7.0, 0.0), limits=Limits(),
+    vehicle = Vehicle(profile=PX4_PROFILE, origin=FlatEarth(45.0, 7.0, 0.0), limits=Limits(),
                       params=params, faults=Faults())
     assert vehicle.gcs_loss_timeout_s() is None  # NAV_DLL_ACT = 0: disabled (PX4 default)
     params.set(params.index_of("NAV_DLL_ACT"), 3)

@@ -20,29 +20,47 @@ def _offboard_airborne(fake, gcs, alt_m=5.0):
     assert -fake.state.position_ned_m[2] >= alt_m - 0.2
 
 
-def test_px4_refuses_offboard_without_a_setpoint_stream(make_fake, make_gcs):
-    fake = make_fake(flavor="px4")
+def test_px4_offboard_needs_only_a_fresh_setpoint(make_fake, make_gcs):
+    # PX4 1.15 checks that the last setpoint is younger than COM_OF_LOSS_T (measured: one
+    # setpoint, then the switch, is accepted, as MAVSDK's offboard example does).
+    fake = make_fake(flavor="px4", time_scale=2.0)
     gcs = make_gcs(fake)
     gcs.hello()
     assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert gcs.recv("STATUSTEXT", where=lambda m: "OFFBOARD" in m.text) is not None
-    # Two setpoints are not a stream yet.
-    for _ in range(2):
-        gcs.send_setpoint(0, 0, -5, type_mask=POSITION_ONLY)
-    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    assert gcs.enter_offboard((0.0, 0.0, -5.0)) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.send_setpoint(0, 0, -5, type_mask=POSITION_ONLY)
+    assert fake.wait_for(lambda s: s.last_setpoint_time_s is not None, 1.0)
+    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
     assert fake.state.mode == "OFFBOARD"
+    assert gcs.set_mode("px4", "HOLD") == mavlink.MAV_RESULT_ACCEPTED
+    # COM_OF_LOSS_T = 1 s of simulated time = 0.5 s of wall time here: now the setpoint is stale.
+    time.sleep(0.7)
+    assert gcs.set_mode("px4", "OFFBOARD") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_px4_offboard_loss_follows_com_obl_rc_act_position_descends_without_rc(make_fake, make_gcs):
+    # Default COM_OBL_RC_ACT 0 (Position): measured on PX4 SIH, the heartbeat shows POSCTL and,
+    # with no RC to fly it, the vehicle descends at about MPC_LAND_SPEED.
+    fake = make_fake(flavor="px4", time_scale=4.0)
+    gcs = make_gcs(fake)
+    _offboard_airborne(fake, gcs)
+    assert fake.wait_for(lambda s: s.mode == "POSCTL", 2.0)
+    state = fake.state
+    assert 1.0 < state.mode_since_s - state.last_setpoint_time_s <= 1.0 + 0.02 + 1e-9
+    assert gcs.recv("STATUSTEXT", where=lambda m: m.text == "Failsafe activated") is not None
+    assert fake.wait_for(lambda s: s.velocity_ned_m_s[2] > 0.6, 2.0)
+    assert fake.state.velocity_ned_m_s[2] <= 0.7 + 1e-6
 
 
 def test_px4_offboard_takeoff_and_loss_of_stream_falls_back_to_hold(make_fake, make_gcs):
-    fake = make_fake(flavor="px4")
+    fake = make_fake(flavor="px4", params={"COM_OBL_RC_ACT": 5})
     gcs = make_gcs(fake)
     _offboard_airborne(fake, gcs)
     gcs.drain()
     assert fake.wait_for(lambda s: s.mode == "HOLD", 2.0)
     state = fake.state
-    # COM_OF_LOSS_T = 0.5 s of simulated time; the check runs every 0.02 s of sim time.
-    assert 0.5 < state.mode_since_s - state.last_setpoint_time_s <= 0.5 + 0.02 + 1e-9
+    # COM_OF_LOSS_T = 1 s of simulated time; the check runs every 0.02 s of sim time.
+    assert 1.0 < state.mode_since_s - state.last_setpoint_time_s <= 1.0 + 0.02 + 1e-9
     text = gcs.recv("STATUSTEXT", where=lambda m: "offboard" in m.text.lower())
     assert text is not None and text.severity <= mavlink.MAV_SEVERITY_WARNING
     hold = (4 << 16) | (3 << 24)

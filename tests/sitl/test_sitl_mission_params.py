@@ -217,10 +217,17 @@ def test_param_list_read_and_set(make_fake, make_gcs):
     assert gcs.recv("PARAM_VALUE").param_id == "LAND_SPEED"
     gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", 500.0, mavlink.MAV_PARAM_TYPE_REAL32)
     assert gcs.recv("PARAM_VALUE").param_value == 500.0
-    # Out of range: refused, and the reply carries the unchanged value.
-    gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", 1e6, mavlink.MAV_PARAM_TYPE_REAL32)
-    assert gcs.recv("PARAM_VALUE").param_value == 500.0
-    assert gcs.recv("STATUSTEXT", where=lambda m: "WPNAV_SPEED" in m.text) is not None
+    # No range check, as on ArduCopter (measured: WPNAV_SPEED 50000 accepted) ...
+    gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", 5e4, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("PARAM_VALUE").param_value == 5e4
+    # ... but integers saturate to their type (measured: INT8 DISARM_DELAY 500 reads 127),
+    gcs.mav.param_set_send(1, 1, b"DISARM_DELAY", 500.0, mavlink.MAV_PARAM_TYPE_INT8)
+    assert gcs.recv("PARAM_VALUE").param_value == 127.0
+    # and NaN or an unknown name gets no answer at all.
+    gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", float("nan"), mavlink.MAV_PARAM_TYPE_REAL32)
+    gcs.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("PARAM_VALUE", timeout_s=0.5) is None
+    assert fake.params.get("WPNAV_SPEED") == 5e4
     gcs.mav.param_request_read_send(1, 1, b"NO_SUCH_PARAM", -1)
     assert gcs.recv("STATUSTEXT", where=lambda m: "NO_SUCH_PARAM" in m.text) is not None
 
@@ -232,7 +239,7 @@ def test_px4_integer_params_are_byte_wise(make_fake, make_gcs):
     gcs.mav.param_request_read_send(1, 1, b"SYS_AUTOSTART", -1)
     msg = gcs.recv("PARAM_VALUE")
     assert msg.param_type == mavlink.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", msg.param_value))[0] == 4001
+    assert struct.unpack("<i", struct.pack("<f", msg.param_value))[0] == 10040
     wire = struct.unpack("<f", struct.pack("<i", 4002))[0]
     gcs.mav.param_set_send(1, 1, b"SYS_AUTOSTART", wire, mavlink.MAV_PARAM_TYPE_INT32)
     reply = gcs.recv("PARAM_VALUE")
@@ -245,6 +252,9 @@ def test_px4_offboard_timeout_follows_com_of_loss_t(make_fake, make_gcs):
     gcs.hello()
     gcs.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
     assert abs(gcs.recv("PARAM_VALUE").param_value - 3.0) < 1e-6
+    hold = struct.unpack("<f", struct.pack("<i", 5))[0]  # COM_OBL_RC_ACT 5: Hold
+    gcs.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", hold, mavlink.MAV_PARAM_TYPE_INT32)
+    assert gcs.recv("PARAM_VALUE", where=lambda m: m.param_id == "COM_OBL_RC_ACT") is not None
     assert gcs.enter_offboard((0.0, 0.0, -3.0)) == mavlink.MAV_RESULT_ACCEPTED
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     assert fake.wait_for(lambda s: s.mode == "HOLD", 2.0)

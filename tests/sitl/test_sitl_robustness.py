@@ -31,17 +31,22 @@ def test_garbage_bytes_and_non_finite_params_are_survived(make_fake, make_gcs):
     gcs.drain()
     assert gcs.recv("HEARTBEAT", timeout_s=1.2) is not None
     nan, inf = math.nan, math.inf
+    # NaN or inf where the command needs a number (the arm flag, the mode, the message id).
     for command in (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
-                    mavlink.MAV_CMD_MISSION_START):
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE):
         assert gcs.command(command, nan, inf, -inf, nan, nan, nan, nan) == mavlink.MAV_RESULT_DENIED
+    assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                       nan) == mavlink.MAV_RESULT_DENIED
     # Non-finite setpoint fields are "not set"; absurd latitudes are ignored.
     gcs.send_setpoint(inf, nan, -inf, type_mask=POSITION_ONLY)
     gcs.mav.set_position_target_global_int_send(
         0, 1, 1, mavlink.MAV_FRAME_GLOBAL_INT, POSITION_ONLY, 2_000_000_000, 0, 10.0,
         0, 0, 0, 0, 0, 0, 0, 0)
-    gcs.mav.param_set_send(1, 1, b"MPC_XY_CRUISE", nan, mavlink.MAV_PARAM_TYPE_REAL32)
-    assert gcs.recv("PARAM_VALUE").param_value == 5.0
+    # PX4 stores a NaN parameter and echoes it (measured); the fake's physics then use the
+    # parameter's default instead of NaN.
+    gcs.mav.param_set_send(1, 1, b"MPC_XY_VEL_MAX", nan, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert math.isnan(gcs.recv("PARAM_VALUE").param_value)
+    assert fake.wait_for(lambda s: s.time_s > 1.0, 2.0)
     # Still alive and answering.
     assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 242) == mavlink.MAV_RESULT_ACCEPTED
     assert np.all(np.isfinite(fake.state.position_ned_m))
@@ -115,7 +120,10 @@ def test_process_entry_sets_parameters_and_rejects_bad_ones():
     fake = FakeAutopilot(listen="udpin:127.0.0.1:0")
     apply_params(fake, parse_params(["COM_OF_LOSS_T=2.5"]))
     assert fake.params.get("COM_OF_LOSS_T") == 2.5
-    for bad, needle in (("NOPE=1", "no such parameter"), ("COM_OF_LOSS_T=1e9", "out of the parameter's range"),
+    # No range check (the firmware has none on PARAM_SET), but the value must be a number.
+    apply_params(fake, parse_params(["COM_OF_LOSS_T=1e9"]))
+    assert fake.params.get("COM_OF_LOSS_T") == 1e9
+    for bad, needle in (("NOPE=1", "no such parameter"), ("COM_OF_LOSS_T=nan", "finite number"),
                         ("COM_OF_LOSS_T", "NAME=VALUE")):
         result = subprocess.run([sys.executable, "-m", "sitl_fixtures", "--listen", "udpin:127.0.0.1:0",
                                  "--param", bad], capture_output=True, text=True, timeout=30)
