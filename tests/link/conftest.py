@@ -30,13 +30,16 @@ def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
     def make(flavor: str = "px4", **options: object) -> FakeAutopilot:
         options.setdefault("time_scale", TIME_SCALE)
         options.setdefault("listen", "udpin:127.0.0.1:0")
+        # The real autopilots settle for 35-44 s before they arm; a short settle keeps the
+        # link's pre-arm wait in play without the wait.
+        options.setdefault("ready_after_s", 2.0)
         fake = FakeAutopilot(flavor=flavor, seed=0, **options)  # type: ignore[arg-type]
         if flavor == "px4":
-            # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 0.5 s of
+            # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 1 s of
             # *wall* time, as on a real PX4 at time scale 1. Unscaled, 42 ms of wall time at
             # time scale 12 is shorter than a scheduling hiccup of a loaded 2-core machine.
             params = fake.params
-            params.set(params.index_of("COM_OF_LOSS_T"), 0.5 * float(options["time_scale"]))  # type: ignore[arg-type]
+            params.set_by_name("COM_OF_LOSS_T", 1.0 * float(options["time_scale"]))  # type: ignore[arg-type]
         fake.start()
         fakes.append(fake)
         return fake

@@ -1,0 +1,157 @@
+"""MAVSDK (a ground-station library written elsewhere) flies the fake in both flavours.
+
+MAVSDK 4 (`mavsdk` on PyPI) is the native C++ library behind ctypes: no
+mavsdk_server process and no gRPC port, only the MAVLink connection
+``udpout://127.0.0.1:PORT`` to the fake. The script is MAVSDK's ordinary one:
+connect, wait for health (is_armable, is_global_position_ok), arm, take off,
+offboard as in MAVSDK's own example (one setpoint, then ``offboard.start()``),
+upload and run a mission, return to launch, land over home.
+
+ArduPilot differences, as on the real ArduCopter:
+
+- ArduCopter sends nothing it is not asked for, and MAVSDK 4 does not ask for
+  SYS_STATUS or the positions on its own: the test sets the stream-rate
+  parameters (MAV1_EXT_STAT, MAV1_POSITION, ...) through MAVSDK's Param
+  plugin, as an ArduPilot user sets SRn_/MAVn_ rates, before health can
+  become true.
+- MAVSDK's offboard plugin drives ArduCopter in GUIDED (its "offboard" there);
+  position setpoints work, which is what is tested.
+- MAVSDK sends 0, not NaN, in unused COMMAND_LONG params to ArduPilot (NaN
+  aborts ArduCopter SITL; see sitl_fixtures/README.md).
+- ``set_return_to_launch_altitude`` writes RTL_ALT_M, which ArduCopter
+  4.7.0-dev does not have (its RTL_ALT is in centimetres): the test sets
+  RTL_ALT with the Param plugin instead.
+- ``offboard.stop()`` and ``action.hold()`` put ArduCopter in BRAKE, where it
+  cannot arm (a second take-off would need GUIDED, which MAVSDK's offboard
+  plugin does not hold there while disarmed): the test flies once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import pytest
+
+from sitl_fixtures import FakeAutopilot
+
+mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
+from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
+from mavsdk.plugins.action import Action, ActionError  # noqa: E402
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.offboard import Offboard, PositionNedYaw  # noqa: E402
+from mavsdk.plugins.param import Param  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+TIME_SCALE = 8.0
+READY_AFTER_S = 16.0  # simulated seconds: 2 s of wall time before the vehicle can arm
+ALT_M = 5.0
+HOME = (45.0, 7.0)
+M_PER_DEG_LAT = 111_132.0
+# ArduCopter stream groups MAVSDK needs: SYS_STATUS + GPS_RAW_INT, positions, attitude,
+# VFR_HUD, battery + EKF (Hz).
+ARDUPILOT_RATES = {"MAV1_EXT_STAT": 2, "MAV1_POSITION": 10, "MAV1_EXTRA1": 10,
+                   "MAV1_EXTRA2": 4, "MAV1_EXTRA3": 2}
+
+
+def _until(what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout_s} s")
+        time.sleep(0.05)
+
+
+@pytest.fixture
+def fake_and_system(request: pytest.FixtureRequest):
+    flavor = request.param
+    # COM_OF_LOSS_T is simulated time: keep it 1 s of wall time, as on a real PX4, so the
+    # 20 Hz setpoint resend of MAVSDK's offboard plugin is comfortably inside it.
+    params = {"COM_OF_LOSS_T": TIME_SCALE} if flavor == "px4" else {}
+    fake = FakeAutopilot(flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE,
+                         ready_after_s=READY_AFTER_S, seed=0, params=params).start()
+    drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        assert drone.add_any_connection(f"udpout://127.0.0.1:{fake.address[1]}") == \
+            ConnectionResult.SUCCESS
+        system = drone.first_autopilot(5.0)
+        assert system is not None, "MAVSDK found no autopilot on the fake"
+        yield fake, system
+    finally:
+        drone.destroy()
+        fake.stop()
+
+
+@pytest.mark.parametrize("fake_and_system", ["px4", "ardupilot"], indirect=True)
+def test_mavsdk_connects_arms_flies_offboard_mission_land_and_rtl(fake_and_system):
+    fake, system = fake_and_system
+    telemetry, action = Telemetry(system), Action(system)
+    offboard, mission, param = Offboard(system), Mission(system), Param(system)
+
+    # Health: not armable while the estimator settles, armable once it has.
+    samples: list[tuple[float, bool]] = []
+
+    def healthy() -> bool:
+        health = telemetry.health()
+        samples.append((fake.state.time_s, health.is_armable))
+        return health.is_armable and health.is_global_position_ok
+
+    if fake.flavor == "ardupilot":
+        for name, rate in ARDUPILOT_RATES.items():
+            param.set_param_int(name, rate)
+    else:
+        assert fake.state.time_s < READY_AFTER_S
+        with pytest.raises(ActionError):  # TEMPORARILY_REJECTED: "Resolve system health failures"
+            action.arm()
+        _until("a health report", lambda: healthy() or telemetry.health().is_home_position_ok, 3.0)
+    _until("health armable and global position ok", healthy, 10.0)
+    assert fake.state.ready
+    assert all(t >= READY_AFTER_S * fake.profile.prearm_at for t, ok in samples if ok)
+    if fake.flavor == "px4":
+        assert any(not ok for t, ok in samples if t < READY_AFTER_S)
+
+    # Arm and take off (PX4: TAKEOFF mode to MIS_TAKEOFF_ALT; ArduCopter: GUIDED + NAV_TAKEOFF).
+    action.set_takeoff_altitude(ALT_M)
+    action.arm()
+    _until("armed in telemetry", telemetry.armed, 3.0)
+    action.takeoff()
+    _until("take-off", lambda: -fake.state.position_ned_m[2] > ALT_M - 0.5, 10.0)
+
+    # Offboard as in MAVSDK's example: one setpoint, then start.
+    offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -ALT_M, 0.0))
+    offboard.start()
+    assert fake.state.mode == fake.profile.setpoint_mode
+    offboard.set_position_ned(PositionNedYaw(10.0, 0.0, -ALT_M, 0.0))
+    _until("offboard to (10, 0)",
+           lambda: math.dist(fake.state.position_ned_m[:2], (10.0, 0.0)) < 0.5, 10.0)
+    offboard.stop()
+
+    # Mission: two waypoints 20 m north and back over home, flown in AUTO.
+    north = HOME[0] + 20.0 / M_PER_DEG_LAT
+    items = [MissionItem(latitude_deg=lat, longitude_deg=HOME[1], relative_altitude_m=ALT_M,
+                         speed_m_s=5.0, is_fly_through=True, acceptance_radius_m=1.0)
+             for lat in (north, HOME[0] + 5.0 / M_PER_DEG_LAT)]
+    mission.upload_mission(MissionPlan(items))
+    mission.start_mission()
+    _until("mission finished", mission.is_mission_finished, 15.0)
+    assert math.dist(fake.state.position_ned_m[:2], (5.0, 0.0)) < 1.5
+
+    # Return to launch: climb to the RTL altitude, fly home; over home, land.
+    if fake.flavor == "px4":
+        action.set_return_to_launch_altitude(ALT_M + 3.0)
+    else:
+        # MAVSDK 4.1 writes RTL_ALT_M, a name this ArduCopter 4.7.0-dev lacks (it has RTL_ALT,
+        # centimetres): set that one directly.
+        param.set_param_int("RTL_ALT", round((ALT_M + 3.0) * 100))
+    action.return_to_launch()
+    assert fake.wait_for(lambda s: s.mode == "RTL", 2.0)
+    _until("RTL home", lambda: math.dist(fake.state.position_ned_m[:2], (0.0, 0.0)) < 1.0, 20.0)
+    assert -fake.state.position_ned_m[2] > ALT_M + 1.0  # it climbed to the RTL altitude
+    action.land()
+    assert fake.wait_for(lambda s: s.mode == "LAND", 2.0)
+    _until("landed and disarmed", lambda: fake.state.landed and not fake.state.armed, 20.0)
+    assert math.dist(fake.state.position_ned_m[:2], (0.0, 0.0)) < 1.0
+    # Landed in LAND, both refuse to arm until another mode is chosen.
+    with pytest.raises(ActionError):
+        action.arm()
