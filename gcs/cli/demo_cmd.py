@@ -65,7 +65,8 @@ def demo(out_dir: Path, db_url: str | None, flavor: str, time_scale: float, seed
         click.echo(f"[demo] service starting (database {db}, log {service.log_path})")
         try:
             with service as server, FakeAutopilot(
-                flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=time_scale, seed=seed
+                flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=time_scale, seed=seed,
+                ready_after_s=2.0,  # a short settle: the real autopilots take 35-44 s
             ) as fake:
                 host, port = fake.address
                 click.echo(f"[demo] service at {server.url} (OpenAPI at {server.url}/docs); "

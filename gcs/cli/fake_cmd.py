@@ -17,16 +17,22 @@ import click
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--home-lat", type=float, default=45.0, show_default=True, help="Home latitude, degrees.")
 @click.option("--home-lon", type=float, default=7.0, show_default=True, help="Home longitude, degrees.")
+@click.option("--param", "params", multiple=True, metavar="NAME=VALUE",
+              help="Set a parameter before the first heartbeat (repeatable), e.g. MPC_XY_VEL_MAX=8.")
+@click.option("--ready-after", type=float, default=None, metavar="SECONDS",
+              help="Simulated seconds before the vehicle can arm (default: measured, PX4 35, ArduCopter 44).")
 def fake_autopilot(flavor: str, listen: str, time_scale: float, seed: int,
-                   home_lat: float, home_lon: float) -> None:
+                   home_lat: float, home_lon: float, params: tuple[str, ...],
+                   ready_after: float | None) -> None:
     """Run a fake PX4 or ArduCopter autopilot on 127.0.0.1 until Ctrl-C."""
-    from sitl_fixtures.__main__ import run
+    from sitl_fixtures.__main__ import apply_params, parse_params, run
     from sitl_fixtures.autopilot import FakeAutopilot
     from sitl_fixtures.errors import SitlError
 
     try:
         fake = FakeAutopilot(flavor=flavor, listen=listen, time_scale=time_scale, seed=seed,
-                             home_lat_deg=home_lat, home_lon_deg=home_lon)
+                             home_lat_deg=home_lat, home_lon_deg=home_lon, ready_after_s=ready_after)
+        apply_params(fake, parse_params(list(params)))
         run(fake)
     except SitlError as exc:
         raise click.UsageError(str(exc)) from exc

@@ -33,6 +33,11 @@ def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
         # The real autopilots settle for 35-44 s before they arm; a short settle keeps the
         # link's pre-arm wait in play without the wait.
         options.setdefault("ready_after_s", 2.0)
+        # The test plan peaks at 14.8 m/s: configure the vehicle for it, as an operator (or
+        # `--set-vehicle-limits`) would; the defaults, PX4 MPC_XY_VEL_MAX 12 m/s and
+        # ArduCopter WPNAV_SPEED 10 m/s, make the vehicle fall behind the plan.
+        limits = {"MPC_XY_VEL_MAX": 15.0} if flavor == "px4" else {"WPNAV_SPEED": 1500.0}
+        options["params"] = {**limits, **dict(options.get("params") or {})}  # type: ignore[arg-type]
         fake = FakeAutopilot(flavor=flavor, seed=0, **options)  # type: ignore[arg-type]
         if flavor == "px4":
             # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 1 s of

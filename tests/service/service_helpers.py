@@ -44,9 +44,12 @@ def planned_mission(client: Any, mission: dict[str, Any]) -> int:
 class FakeProcess:
     """``python -m sitl_fixtures`` as a child process (its physics off this process's GIL)."""
 
-    def __init__(self, *, flavor: str, time_scale: float, seed: int = 0) -> None:
+    def __init__(self, *, flavor: str, time_scale: float, seed: int = 0,
+                 ready_after_s: float = 2.0) -> None:
+        # A short settle (the real autopilots take 35-44 s before they arm).
         self.args = [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen",
-                     "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed)]
+                     "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed),
+                     "--ready-after", f"{ready_after_s:g}"]
         if flavor == "px4":
             # PX4 leaves OFFBOARD after COM_OF_LOSS_T seconds of simulated time without a
             # setpoint; keep that at 1 s of wall time, as on a real vehicle at scale 1, so a

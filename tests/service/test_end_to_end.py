@@ -25,7 +25,7 @@ def test_demo_flow_finds_the_hidden_target(tmp_path):
     lines: list[str] = []
     service = ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
                              log_path=tmp_path / "service.log")
-    with service, FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE,
+    with service, FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, ready_after_s=2.0,
                                 seed=SEED) as fake:
         host, port = fake.address
         result = run_demo(

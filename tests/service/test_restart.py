@@ -35,7 +35,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path):
     def service() -> ServiceProcess:
         return ServiceProcess(db_url=db, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log")
 
-    fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, seed=3)
+    fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, ready_after_s=2.0, seed=3)
     fake.params.set(fake.params.index_of("COM_OF_LOSS_T"), OFFBOARD_LOSS_S)
     with fake:
         first = service()

@@ -28,8 +28,8 @@ def _connected_within(client, vid, seconds):
 
 
 def test_signing_key_in_the_body(client):
-    with FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", signing_key=KEY) as good, \
-            FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", signing_key=KEY) as wrong:
+    with FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as good, \
+            FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as wrong:
         ok = client.post(f"{API}/vehicles", headers=AUTH,
                          json={"url": f"udpout:127.0.0.1:{good.address[1]}", "signing_key_hex": KEY.hex()})
         bad = client.post(f"{API}/vehicles", headers=AUTH,
@@ -46,7 +46,7 @@ def test_signing_key_from_the_settings(tmp_path):
     settings = Settings(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", data_dir=tmp_path / "data", api_token=TOKEN,
                         plan_executor="thread", signing_key_hex=KEY.hex())
     with TestClient(create_app(settings)) as client, \
-            FakeAutopilot(flavor="ardupilot", listen="udpin:127.0.0.1:0", signing_key=KEY) as fake:
+            FakeAutopilot(flavor="ardupilot", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as fake:
         vid = client.post(f"{API}/vehicles", headers=AUTH,
                           json={"url": f"udpout:127.0.0.1:{fake.address[1]}"}).json()["id"]
         assert client.get(f"{API}/vehicles/{vid}").json()["signing"] is True
