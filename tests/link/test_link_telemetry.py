@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from gcs.link import commands
+from gcs.link import commands, readiness
 from gcs.link.errors import ConnectionLost
 from gcs.link.telemetry import VehicleState
 from gcs.link.transport import SerialTransport, open_transport
@@ -21,6 +21,10 @@ def test_state_is_filled_from_every_telemetry_message(make_fake, make_link):
     link = make_link(fake)
     seen: list[VehicleState] = []
     unsubscribe = link.telemetry.subscribe(seen.append)
+    # ArduCopter (and so the fake) streams only what a GCS asks for.
+    link.wait_heartbeat(timeout_s=5.0)
+    readiness.request_streams(link, readiness.streams_for(link.flavor, rate_hz=10.0, need_global=True),
+                              flavor=link.flavor)
     state = link.telemetry.wait_for(
         lambda s: s.home_lat_deg is not None and s.battery_voltage_v is not None and s.yaw_rad is not None
         and s.position_ned_m is not None and s.lat_deg is not None,
