@@ -34,15 +34,15 @@ from collections.abc import Callable
 
 import pytest
 
-from sitl_fixtures import FakeAutopilot
+# A dev dependency (pyproject.toml): imported, not skipped, so a missing MAVSDK fails loudly.
+from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
+from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+from mavsdk.plugins.param import Param
+from mavsdk.plugins.telemetry import Telemetry
 
-mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
-from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action, ActionError  # noqa: E402
-from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
-from mavsdk.plugins.offboard import Offboard, PositionNedYaw  # noqa: E402
-from mavsdk.plugins.param import Param  # noqa: E402
-from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+from sitl_fixtures import FakeAutopilot
 
 TIME_SCALE = 8.0
 READY_AFTER_S = 16.0  # simulated seconds: 2 s of wall time before the vehicle can arm
