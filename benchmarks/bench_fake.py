@@ -81,7 +81,9 @@ def run_one(flavor: str, scale: float, seconds: float) -> dict[str, float]:
     port = _free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen",
-         f"udpin:127.0.0.1:{port}", "--time-scale", str(scale)],
+         f"udpin:127.0.0.1:{port}", "--time-scale", str(scale), "--ready-after", "0",
+         # ArduCopter streams only what is asked for: configure its position stream at 10 Hz.
+         *(["--param", "MAV1_POSITION=10"] if flavor == "ardupilot" else [])],
         stdout=subprocess.PIPE, text=True)
     try:
         proc.stdout.readline()

@@ -86,11 +86,13 @@ class TimestampingRelay:
 def fake_autopilot(flavor: str, mode: str) -> Iterator[int]:
     """A fake autopilot on 127.0.0.1; yields its UDP port."""
     if mode == "thread":
-        with FakeAutopilot(flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=1.0, seed=0) as fake:
+        with FakeAutopilot(flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=1.0, seed=0,
+                           ready_after_s=2.0) as fake:
             yield fake.address[1]
         return
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen", "udpin:127.0.0.1:0"],
+        [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen", "udpin:127.0.0.1:0",
+         "--ready-after", "2"],
         stdout=subprocess.PIPE, text=True,
     )
     try:

@@ -105,7 +105,7 @@ class Gcs:
     def enter_offboard(self, position: tuple[float, float, float], *, tries: int = 5) -> int | None:
         """Stream setpoints, then ask for OFFBOARD, streaming again before each retry.
 
-        What a ground station does: at high time scales the fake's 0.5 s (simulated)
+        What a ground station does: at high time scales the fake's 1 s (simulated)
         stream timeout is tens of wall milliseconds, which a loaded CI machine can
         miss between the last setpoint and the mode command.
         """
