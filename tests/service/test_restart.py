@@ -3,7 +3,7 @@
 Everything acknowledged is still there (missions, plans, scans, the map, bit for bit);
 the flight and the plan job that were running are marked ``interrupted``; and the
 vehicle is left holding, not drifting. We rely on PX4's offboard-loss failsafe
-(COM_OF_LOSS_T: no setpoint for that long -> HOLD), shown here from the fake's own state.
+(COM_OF_LOSS_T: no setpoint for that long -> HOLD, with COM_OBL_RC_ACT 5), shown here from the fake's own state.
 """
 
 from __future__ import annotations
@@ -36,7 +36,10 @@ def test_sigkill_mid_flight_then_restart(tmp_path):
         return ServiceProcess(db_url=db, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log")
 
     fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, ready_after_s=2.0, seed=3)
-    fake.params.set(fake.params.index_of("COM_OF_LOSS_T"), OFFBOARD_LOSS_S)
+    fake.params.set_by_name("COM_OF_LOSS_T", OFFBOARD_LOSS_S)
+    # Offboard loss -> Hold (COM_OBL_RC_ACT 5), as an operator sets it for offboard flight;
+    # PX4's default 0 (Position) descends when there is no RC.
+    fake.params.set_by_name("COM_OBL_RC_ACT", 5)
     with fake:
         first = service()
         first.start()
