@@ -86,6 +86,7 @@ class Profile:
     hold_mode: str
     setpoint_mode: str
     no_arm_modes: frozenset[str]
+    after_landing_mode: str | None  # PX4 switches to HOLD once LAND/RTL has landed and disarmed
     position_modes: frozenset[str]  # modes that need a position estimate
     refused: int  # MAV_RESULT of a refused arm or mode change
     unknown_mode: int  # MAV_RESULT for a mode the flavour does not have
@@ -175,7 +176,9 @@ PX4_PROFILE = Profile(
     boot_mode="HOLD",
     hold_mode="HOLD",
     setpoint_mode="OFFBOARD",
-    no_arm_modes=frozenset({"RTL", "LAND"}),
+    # Measured: PX4 arms after an auto-land (it is in HOLD then) and in RTL on the ground.
+    no_arm_modes=frozenset(),
+    after_landing_mode="HOLD",
     position_modes=frozenset({"HOLD", "AUTO", "RTL", "TAKEOFF", "POSCTL", "OFFBOARD"}),
     refused=mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
     unknown_mode=mavlink.MAV_RESULT_UNSUPPORTED,
@@ -276,6 +279,7 @@ ARDUCOPTER_PROFILE = Profile(
     hold_mode="LOITER",
     setpoint_mode="GUIDED",
     no_arm_modes=frozenset({"AUTO", "RTL", "LAND", "BRAKE"}),
+    after_landing_mode=None,  # ArduCopter stays in LAND (where it cannot arm)
     position_modes=frozenset({"GUIDED", "LOITER", "AUTO", "RTL", "POSHOLD", "BRAKE"}),
     refused=mavlink.MAV_RESULT_FAILED,
     unknown_mode=mavlink.MAV_RESULT_FAILED,

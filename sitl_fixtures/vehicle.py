@@ -465,6 +465,8 @@ class Vehicle:
             else profile.landed_disarm.read(self.params)
         if self._has_flown and landed_s > 0 and on_ground_s >= landed_s:
             self._disarm(profile.texts.landed_disarm)
+            if profile.after_landing_mode is not None and self.mode in ("LAND", "RTL"):
+                self._set_mode(profile.after_landing_mode)
             return
         delay = profile.preflight_disarm.read(self.params)
         if delay > 0 and on_ground_s >= delay:

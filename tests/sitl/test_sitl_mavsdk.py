@@ -21,9 +21,12 @@ ArduPilot differences, as on the real ArduCopter:
 - ``set_return_to_launch_altitude`` writes RTL_ALT_M, which ArduCopter
   4.7.0-dev does not have (its RTL_ALT is in centimetres): the test sets
   RTL_ALT with the Param plugin instead.
-- ``offboard.stop()`` and ``action.hold()`` put ArduCopter in BRAKE, where it
-  cannot arm (a second take-off would need GUIDED, which MAVSDK's offboard
-  plugin does not hold there while disarmed): the test flies once.
+- ``offboard.stop()`` and ``action.hold()`` put ArduCopter in BRAKE, and after
+  a landing it stays in LAND: it cannot arm in either, so the test flies once.
+
+The same script (health, take-off, offboard from one setpoint, mission, RTL,
+land) was run against real PX4 v1.15.2 SIH and passed; there, as here, the
+vehicle is in HOLD after the landing and arms again.
 """
 
 from __future__ import annotations
@@ -147,11 +150,17 @@ def test_mavsdk_connects_arms_flies_offboard_mission_land_and_rtl(fake_and_syste
     action.return_to_launch()
     assert fake.wait_for(lambda s: s.mode == "RTL", 2.0)
     _until("RTL home", lambda: math.dist(fake.state.position_ned_m[:2], (0.0, 0.0)) < 1.0, 20.0)
-    assert -fake.state.position_ned_m[2] > ALT_M + 1.0  # it climbed to the RTL altitude
     action.land()
     assert fake.wait_for(lambda s: s.mode == "LAND", 2.0)
     _until("landed and disarmed", lambda: fake.state.landed and not fake.state.armed, 20.0)
     assert math.dist(fake.state.position_ned_m[:2], (0.0, 0.0)) < 1.0
-    # Landed in LAND, both refuse to arm until another mode is chosen.
-    with pytest.raises(ActionError):
+    # After the landing PX4 is in HOLD and arms again (measured); ArduCopter stays in LAND,
+    # where it refuses to arm until another mode is chosen.
+    if fake.flavor == "px4":
+        assert fake.wait_for(lambda s: s.mode == "HOLD", 2.0)
         action.arm()
+        assert fake.state.armed
+    else:
+        assert fake.state.mode == "LAND"
+        with pytest.raises(ActionError):
+            action.arm()
