@@ -33,7 +33,7 @@ from sitl_fixtures.faults import Faults, LinkGate
 from sitl_fixtures.geo import FlatEarth
 from sitl_fixtures.link_handlers import Dispatcher
 from sitl_fixtures.mission import MissionItem, MissionServer
-from sitl_fixtures.params import Params
+from sitl_fixtures.params import STREAM_RATE_PARAMS, Params
 from sitl_fixtures.profiles import profile_for
 from sitl_fixtures.streams import StreamSchedule, group_param
 from sitl_fixtures.transport import Transport, open_transport, parse_listen
@@ -178,6 +178,9 @@ class FakeAutopilot:
             group_rate_hz=self._group_rate_hz if profile.stream_groups else None,
         )
         self._statustext_id = 0
+        # ArduCopter reads its MAVn_* stream rates at boot; a PARAM_SET later does not start a
+        # stream (measured), a REQUEST_DATA_STREAM does (and writes the parameter).
+        self._stream_rates_hz: dict[str, float] = {}
         self._mission = MissionServer(
             capacity=profile.mission_capacity, send=self._send,
             on_new_mission=self._vehicle.set_mission,
@@ -191,6 +194,8 @@ class FakeAutopilot:
         if self._thread is not None:
             return self
         self._transport = open_transport(self.listen, peer=self._peer)
+        self._stream_rates_hz = {name: self.params.get(name) for name in STREAM_RATE_PARAMS
+                                 if self.params.has(name)}
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"fake-{self.flavor}", daemon=True)
         self._thread.start()
@@ -311,7 +316,12 @@ class FakeAutopilot:
 
     def _group_rate_hz(self, msg_id: int) -> float:
         name = group_param(msg_id)
-        return 0.0 if name is None else self.params.get(name)
+        return 0.0 if name is None else self._stream_rates_hz.get(name, 0.0)
+
+    def set_stream_rate(self, param: str, rate_hz: float) -> None:
+        """REQUEST_DATA_STREAM: the group's rate now, and its rate parameter."""
+        self._stream_rates_hz[param] = float(rate_hz)
+        self.params.set_by_name(param, rate_hz)
 
     def _home_item(self) -> MissionItem:
         """ArduPilot's mission slot 0 reads back as the vehicle's home (AP_Mission)."""

@@ -48,6 +48,8 @@ class AutopilotPort(Protocol):
 
     def gcs_heard(self) -> None: ...
 
+    def set_stream_rate(self, param: str, rate_hz: float) -> None: ...
+
 
 Msg = mavlink.MAVLink_message
 _MISSION_TYPES = frozenset(
@@ -180,9 +182,8 @@ class Dispatcher:
         stream = int(msg.req_stream_id)
         groups = ARDUPILOT_STREAM_GROUPS if stream == mavlink.MAV_DATA_STREAM_ALL \
             else {stream: ARDUPILOT_STREAM_GROUPS[stream]} if stream in ARDUPILOT_STREAM_GROUPS else {}
-        params = self._ap.params
         for param, _ in groups.values():
-            params.set(params.index_of(param), rate)
+            self._ap.set_stream_rate(param, rate)
 
     def _on_timesync(self, msg: Msg) -> None:
         """A TIMESYNC request (tc1 = 0) is answered with our clock in tc1 and theirs in ts1."""

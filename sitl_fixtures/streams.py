@@ -6,9 +6,11 @@ Three sources decide a message's interval, first match wins:
    microseconds; -1 stops it, 0 restores the default.
 2. The flavour's default streams (`Profile.default_streams_s`): PX4 streams a
    dozen messages unasked, ArduCopter only HEARTBEAT and a TIMESYNC request.
-3. ArduCopter's stream groups: REQUEST_DATA_STREAM sets the group's rate
-   parameter (MAV1_POSITION, MAV1_EXTRA1, ...; 0 by default), and every
-   message of the group goes out at that rate. The groups as measured on
+3. ArduCopter's stream groups: the rate parameters (MAV1_POSITION,
+   MAV1_EXTRA1, ...; 0 by default) as they were at boot, or as a
+   REQUEST_DATA_STREAM set them since (it writes the parameter too); every
+   message of the group goes out at that rate. A PARAM_SET of a rate parameter
+   changes nothing until the next boot (measured). The groups as measured on
    ArduCopter 4.7 SITL, restricted to the messages the fake builds, are
    `ARDUPILOT_STREAM_GROUPS`.
 

@@ -115,6 +115,20 @@ def test_ardupilot_streams_only_what_it_is_asked_for(make_fake, make_gcs):
     assert gcs.recv("HOME_POSITION").latitude == 450000000
 
 
+def test_ardupilot_stream_rate_params_act_at_boot_not_on_param_set(make_fake, make_gcs):
+    # Measured: PARAM_SET MAV2_POSITION 5 at run time starts nothing; set at boot it streams.
+    fake = make_fake(flavor="ardupilot")
+    gcs = make_gcs(fake)
+    gcs.hello()
+    gcs.mav.param_set_send(1, 1, b"MAV1_POSITION", 5.0, mavlink.MAV_PARAM_TYPE_INT16)
+    assert gcs.recv("PARAM_VALUE").param_value == 5.0
+    assert "GLOBAL_POSITION_INT" not in _ids(gcs, 1.0)
+    booted = make_fake(flavor="ardupilot", params={"MAV1_POSITION": 5})
+    g = make_gcs(booted)
+    g.hello()
+    assert 3 <= _ids(g, 1.0).get("GLOBAL_POSITION_INT", 0) <= 7
+
+
 def test_px4_streams_its_gcs_link_set_and_both_answer_timesync_and_ping(make_fake, make_gcs):
     fake = make_fake(flavor="px4")
     gcs = make_gcs(fake)

@@ -10,10 +10,11 @@ upload and run a mission, return to launch, land over home.
 ArduPilot differences, as on the real ArduCopter:
 
 - ArduCopter sends nothing it is not asked for, and MAVSDK 4 does not ask for
-  SYS_STATUS or the positions on its own: the test sets the stream-rate
-  parameters (MAV1_EXT_STAT, MAV1_POSITION, ...) through MAVSDK's Param
-  plugin, as an ArduPilot user sets SRn_/MAVn_ rates, before health can
-  become true.
+  SYS_STATUS or the positions on its own (measured on ArduCopter SITL: health
+  false and no position 50 s after boot): the test asks with MAVSDK's
+  ``telemetry.set_rate_*`` calls (SET_MESSAGE_INTERVAL) before health can
+  become true. Setting the MAVn_* stream-rate parameters at run time would not
+  do: ArduCopter reads them at boot.
 - MAVSDK's offboard plugin drives ArduCopter in GUIDED (its "offboard" there);
   position setpoints work, which is what is tested.
 - MAVSDK sends 0, not NaN, in unused COMMAND_LONG params to ArduPilot (NaN
@@ -52,10 +53,10 @@ READY_AFTER_S = 16.0  # simulated seconds: 2 s of wall time before the vehicle c
 ALT_M = 5.0
 HOME = (45.0, 7.0)
 M_PER_DEG_LAT = 111_132.0
-# ArduCopter stream groups MAVSDK needs: SYS_STATUS + GPS_RAW_INT, positions, attitude,
-# VFR_HUD, battery + EKF (Hz).
-ARDUPILOT_RATES = {"MAV1_EXT_STAT": 2, "MAV1_POSITION": 10, "MAV1_EXTRA1": 10,
-                   "MAV1_EXTRA2": 4, "MAV1_EXTRA3": 2}
+# What MAVSDK's telemetry needs from ArduCopter, asked for with its set_rate_* calls (Hz).
+ARDUPILOT_RATES = {"health": 2.0, "gps_info": 2.0, "position": 10.0,
+                   "position_velocity_ned": 10.0, "attitude_euler": 10.0, "home": 1.0,
+                   "in_air": 2.0, "landed_state": 2.0, "battery": 1.0}
 
 
 def _until(what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
@@ -101,8 +102,8 @@ def test_mavsdk_connects_arms_flies_offboard_mission_land_and_rtl(fake_and_syste
         return health.is_armable and health.is_global_position_ok
 
     if fake.flavor == "ardupilot":
-        for name, rate in ARDUPILOT_RATES.items():
-            param.set_param_int(name, rate)
+        for name, rate_hz in ARDUPILOT_RATES.items():
+            getattr(telemetry, f"set_rate_{name}")(rate_hz)
     else:
         assert fake.state.time_s < READY_AFTER_S
         with pytest.raises(ActionError):  # TEMPORARILY_REJECTED: "Resolve system health failures"
