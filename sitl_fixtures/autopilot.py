@@ -443,7 +443,7 @@ class FakeAutopilot:
                 self._send(telemetry.home_position(vehicle))
             elif event.kind == "reached":
                 self._send(mavlink.MAVLink_mission_item_reached_message(event.seq))
-            elif event.kind == "current":
+            elif event.kind == "current" and self.profile.pushes_mission_current:
                 self._send(telemetry.mission_current(vehicle))
 
 

@@ -134,6 +134,9 @@ class Profile:
     default_streams_s: dict[int, float]  # sent unasked: message id -> wall interval
     ekf_status_report: bool  # ArduPilot has EKF_STATUS_REPORT (PX4 reports ESTIMATOR_STATUS)
     stream_groups: bool  # ArduPilot honours REQUEST_DATA_STREAM and its MAVn_ rate params
+    # PX4 announces a new current mission item at once; ArduCopter only streams MISSION_CURRENT
+    # in its EXTENDED_STATUS group (measured: MAVSDK saw no mission progress on ArduCopter).
+    pushes_mission_current: bool
     # COMMAND_LONG params (1-based) in which a NaN aborts ArduCopter SITL (floating-point
     # exception, measured); the fake denies those instead. Empty for PX4, which reads NaN
     # as "unset" where a param is optional.
@@ -266,6 +269,7 @@ PX4_PROFILE = Profile(
     },
     ekf_status_report=False,
     stream_groups=False,
+    pushes_mission_current=True,
     nan_aborts={},
 )
 
@@ -357,6 +361,7 @@ ARDUCOPTER_PROFILE = Profile(
     },
     ekf_status_report=True,
     stream_groups=True,
+    pushes_mission_current=False,
     nan_aborts={
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM: frozenset({1, 2}),
         mavlink.MAV_CMD_NAV_TAKEOFF: frozenset({1, 2, 3, 4, 5, 6, 7}),

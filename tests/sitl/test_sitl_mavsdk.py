@@ -19,6 +19,10 @@ ArduPilot differences, as on the real ArduCopter:
   position setpoints work, which is what is tested.
 - MAVSDK sends 0, not NaN, in unused COMMAND_LONG params to ArduPilot (NaN
   aborts ArduCopter SITL; see sitl_fixtures/README.md).
+- MAVSDK's Mission plugin uploads the items from slot 0, which ArduCopter keeps as
+  home: the first item is not flown (measured); the test puts a placeholder first.
+  Its mission progress stays unknown on ArduCopter, which streams MISSION_CURRENT
+  only in the EXTENDED_STATUS group, so the test watches the vehicle there.
 - ``set_return_to_launch_altitude`` writes RTL_ALT_M, which ArduCopter
   4.7.0-dev does not have (its RTL_ALT is in centimetres): the test sets
   RTL_ALT with the Param plugin instead.
@@ -59,11 +63,13 @@ ARDUPILOT_RATES = {"health": 2.0, "gps_info": 2.0, "position": 10.0,
                    "in_air": 2.0, "landed_state": 2.0, "battery": 1.0}
 
 
-def _until(what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+def _until(what: str, predicate: Callable[[], bool], timeout_s: float,
+           describe: Callable[[], object] | None = None) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
+            detail = "" if describe is None else f" ({describe()})"
+            raise AssertionError(f"{what}: not within {timeout_s} s{detail}")
         time.sleep(0.05)
 
 
@@ -131,14 +137,31 @@ def test_mavsdk_connects_arms_flies_offboard_mission_land_and_rtl(fake_and_syste
            lambda: math.dist(fake.state.position_ned_m[:2], (10.0, 0.0)) < 0.5, 10.0)
     offboard.stop()
 
-    # Mission: two waypoints 20 m north and back over home, flown in AUTO.
+    # Mission: two waypoints, 20 m north and 5 m north of home, flown in AUTO. MAVSDK's Mission
+    # plugin does not add ArduPilot's home slot: ArduCopter takes item 0 as home and flies from
+    # item 1 (measured), so on ArduPilot a placeholder goes first.
     north = HOME[0] + 20.0 / M_PER_DEG_LAT
     items = [MissionItem(latitude_deg=lat, longitude_deg=HOME[1], relative_altitude_m=ALT_M,
                          speed_m_s=5.0, is_fly_through=True, acceptance_radius_m=1.0)
              for lat in (north, HOME[0] + 5.0 / M_PER_DEG_LAT)]
+    if fake.flavor == "ardupilot":
+        items.insert(0, items[-1])
     mission.upload_mission(MissionPlan(items))
     mission.start_mission()
-    _until("mission finished", mission.is_mission_finished, 15.0)
+    assert fake.wait_for(lambda s: s.mode == "AUTO", 2.0)
+    passed_north = []
+    _until("20 m north", lambda: passed_north.append(fake.state.position_ned_m[0]) or
+           max(passed_north) > 19.0, 15.0)
+    if fake.flavor == "px4":
+        _until("mission finished", mission.is_mission_finished, 15.0)
+    else:
+        # ArduCopter streams MISSION_CURRENT only when asked (EXTENDED_STATUS), which MAVSDK's
+        # Mission plugin does not do, so its progress stays unknown there (measured):
+        # watch the vehicle instead.
+        # (MAVSDK adds a DO_CHANGE_SPEED after each waypoint with a speed.)
+        _until("mission finished", lambda: fake.state.mission_current ==
+               len(fake.state.mission_items) - 1 and
+               math.dist(fake.state.position_ned_m[:2], (5.0, 0.0)) < 1.0, 15.0, lambda: fake.state)
     assert math.dist(fake.state.position_ned_m[:2], (5.0, 0.0)) < 1.5
 
     # Return to launch: climb to the RTL altitude, fly home; over home, land.
