@@ -49,9 +49,11 @@ class FakeProcess:
     """``python -m sitl_fixtures`` as a child process (its physics off this process's GIL)."""
 
     def __init__(self, *, flavor: str, time_scale: float, seed: int = 0,
-                 params: dict[str, float] | None = None) -> None:
+                 params: dict[str, float] | None = None, ready_after_s: float = 2.0) -> None:
+        # A short settle (the real autopilots take 35-44 s before they arm).
         self.args = [sys.executable, "-m", "sitl_fixtures", "--flavor", flavor, "--listen",
-                     "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed)]
+                     "udpin:127.0.0.1:0", "--time-scale", str(time_scale), "--seed", str(seed),
+                     "--ready-after", f"{ready_after_s:g}"]
         for name, value in (params or {}).items():
             self.args += ["--param", f"{name}={value:g}"]
         if flavor == "px4":

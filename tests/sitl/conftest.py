@@ -105,7 +105,7 @@ class Gcs:
     def enter_offboard(self, position: tuple[float, float, float], *, tries: int = 5) -> int | None:
         """Stream setpoints, then ask for OFFBOARD, streaming again before each retry.
 
-        What a ground station does: at high time scales the fake's 0.5 s (simulated)
+        What a ground station does: at high time scales the fake's 1 s (simulated)
         stream timeout is tens of wall milliseconds, which a loaded CI machine can
         miss between the last setpoint and the mode command.
         """
@@ -129,6 +129,8 @@ def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
     def make(**kwargs: object) -> FakeAutopilot:
         kwargs.setdefault("listen", "udpin:127.0.0.1:0")
         kwargs.setdefault("time_scale", 5.0)
+        # Protocol tests arm at once; the boot delay itself has its own tests.
+        kwargs.setdefault("ready_after_s", 0.0)
         fake = FakeAutopilot(**kwargs).start()
         fakes.append(fake)
         return fake
