@@ -263,22 +263,22 @@ def free_udp_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def _udp_port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+def _port_free(port: int, kind: int) -> bool:
+    """Nothing is bound to ``port`` on any interface (``kind``: SOCK_DGRAM or SOCK_STREAM)."""
+    with socket.socket(socket.AF_INET, kind) as sock:
         try:
             sock.bind(("0.0.0.0", port))
         except OSError:
             return False
         return True
+
+
+def _udp_port_free(port: int) -> bool:
+    return _port_free(port, socket.SOCK_DGRAM)
 
 
 def _tcp_port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        try:
-            sock.bind(("0.0.0.0", port))
-        except OSError:
-            return False
-        return True
+    return _port_free(port, socket.SOCK_STREAM)
 
 
 def _symlink(target: Path, link: Path) -> None:

@@ -67,6 +67,15 @@ def _start(flight: Flight):
     return worker, reports
 
 
+def _fly_into_the_plan(vehicle, link, plan):
+    """Start an airborne flight of ``plan`` in a thread and return once 1 s of it has streamed."""
+    flight = Flight(link, plan.trajectory(), _options(vehicle, airborne_handover=True))
+    worker, reports = _start(flight)
+    _wait_phase(flight, "plan", worker, reports)
+    time.sleep(1.0)
+    return worker, reports
+
+
 def _wait_phase(flight: Flight, phase: str, worker, reports, *, timeout_s: float = 150.0) -> None:
     deadline = time.monotonic() + timeout_s
     while flight.phase != phase and worker.is_alive() and time.monotonic() < deadline:
@@ -80,11 +89,6 @@ def _assert_holding_in_air(vehicle, link) -> None:
     st = link.state
     assert st.armed and st.mode == vehicle.flavor.hold_mode, (st.mode, st.armed)
     assert abs((st.altitude_m or 0.0) - ALTITUDE_M) < 1.5
-
-
-def _clearance_ok(plan, report) -> None:
-    tr = report.tracking
-    assert tr is not None and tr.samples > 20
 
 
 def test_a_plan_beyond_the_vehicle_limits_is_refused(vehicle, tmp_path):
@@ -136,10 +140,7 @@ def test_mission_upload_in_auto(vehicle, plans, tmp_path):
 
 def test_pilot_mode_change_stops_the_stream(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
-    flight = Flight(link, plans["back"].trajectory(), _options(vehicle, airborne_handover=True))
-    worker, reports = _start(flight)
-    _wait_phase(flight, "plan", worker, reports)
-    time.sleep(1.0)
+    worker, reports = _fly_into_the_plan(vehicle, link, plans["back"])
     vehicle.pilot_set_mode(vehicle.flavor.hold_mode)
     worker.join(30.0)
     report = reports[0]
@@ -152,10 +153,7 @@ def test_setpoint_stream_loss(vehicle, plans, tmp_path):
     """The uplink is cut for 3 s mid-plan: PX4 leaves OFFBOARD after COM_OF_LOSS_T and the
     flight stops; ArduCopter's GUIDED holds the last position target and the flight resumes."""
     link = vehicle.link(tmp_path)
-    flight = Flight(link, plans["out"].trajectory(), _options(vehicle, airborne_handover=True))
-    worker, reports = _start(flight)
-    _wait_phase(flight, "plan", worker, reports)
-    time.sleep(1.0)
+    worker, reports = _fly_into_the_plan(vehicle, link, plans["out"])
     vehicle.relay.cut(up=True, down=False)
     time.sleep(3.0)
     vehicle.relay.restore()
@@ -173,10 +171,7 @@ def test_setpoint_stream_loss(vehicle, plans, tmp_path):
 
 def test_link_loss_then_hold(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
-    flight = Flight(link, plans["back"].trajectory(), _options(vehicle, airborne_handover=True))
-    worker, reports = _start(flight)
-    _wait_phase(flight, "plan", worker, reports)
-    time.sleep(1.0)
+    worker, reports = _fly_into_the_plan(vehicle, link, plans["back"])
     vehicle.relay.cut()
     time.sleep(4.5)
     vehicle.relay.restore()
@@ -200,7 +195,7 @@ def _set_param(link, name: str, value: float) -> None:
     pytest.fail(f"no PARAM_VALUE echo for {name}")
 
 
-def _wait_landed(vehicle, link, timeout_s: float) -> None:
+def _wait_landed(link, timeout_s: float) -> None:
     st = link.telemetry.wait_for(lambda s: not s.armed, timeout_s=timeout_s)
     assert st is not None, f"still armed after {timeout_s} s: mode {link.state.mode}, alt {link.state.altitude_m}"
     assert (st.altitude_m or 0.0) < 1.0
@@ -210,7 +205,7 @@ def test_land_and_fly_again_from_the_ground(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
     link.wait_heartbeat(timeout_s=5.0)
     commands.set_mode(link, vehicle.flavor.land_mode, flavor=vehicle.flavor)
-    _wait_landed(vehicle, link, 90.0 / vehicle.time_scale + 10.0)
+    _wait_landed(link, 90.0 / vehicle.time_scale + 10.0)
     report = Flight(link, plans["out"].trajectory(), _options(vehicle)).run()
     assert report.outcome == "completed", report.message
     assert "armed" in [e.kind for e in report.events]
@@ -229,6 +224,6 @@ def test_return_to_launch(vehicle, tmp_path):
     assert st is not None, "no HOME_POSITION"
     home = np.asarray(st.home_position_ned_m)
     commands.set_mode(link, vehicle.flavor.rtl_mode, flavor=vehicle.flavor)
-    _wait_landed(vehicle, link, 150.0 / vehicle.time_scale + 10.0)
+    _wait_landed(link, 150.0 / vehicle.time_scale + 10.0)
     pos = link.state.position_ned_m
     assert np.hypot(pos[0] - home[0], pos[1] - home[1]) < 3.0, (pos, home)
