@@ -318,7 +318,9 @@ class Flight:
         def refused(exc: CommandDenied) -> None:
             self._set_detail(f"arming refused, retrying: {exc}")
 
-        commands.arm_when_ready(self.link, timeout_s=self.options.ready_timeout_s, on_refusal=refused)
+        # the readiness wait ran already (or was skipped): a refusal now is seldom a settling
+        # estimator, so it is asked again for arm_retry_s only
+        commands.arm_when_ready(self.link, timeout_s=self.options.arm_retry_s, on_refusal=refused)
         self._event("armed", f"in {self.link.state.mode}")
 
     def _wait_altitude(self, what: str) -> None:

@@ -51,7 +51,8 @@ class FlightOptions:
     ``frame.origin``) switches setpoints to SET_POSITION_TARGET_GLOBAL_INT and tracking
     to GLOBAL_POSITION_INT projected into the mission frame. ``time_scale`` is plan
     seconds per wall second (match a simulator's speed-up). ``ready_timeout_s`` bounds
-    the wait for the vehicle's pre-arm checks (PX4 needs 20-40 s after boot).
+    the wait for the vehicle's pre-arm checks (PX4 needs 20-40 s after boot);
+    ``arm_retry_s`` how long a refused arm is asked again once they pass.
     ``telemetry_rate_hz`` is the rate asked for position and attitude (None: ask for
     nothing and check nothing, for a vehicle that streams on its own). ``lead_s``
     sends each setpoint that many wall seconds ahead of the plan clock, to cancel
@@ -74,6 +75,7 @@ class FlightOptions:
     altitude_tolerance_m: float = 0.5
     connect_timeout_s: float = 10.0
     ready_timeout_s: float = 120.0
+    arm_retry_s: float = 10.0
     streams_timeout_s: float = 5.0
     phase_timeout_s: float = 120.0
     command_retries: int = 5

@@ -39,6 +39,7 @@ from gcs.link import commands
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import CommandDenied, OperatorCommandFailed, PreflightError
 from gcs.link.flavors import Flavor
+from gcs.link.readiness import request_streams, streams_for, wait_ready
 from gcs.link.telemetry import VehicleState
 
 Action = Literal["arm", "disarm", "takeoff", "land", "rtl", "hold"]
@@ -83,7 +84,7 @@ class Operator:
         altitude_tolerance_m: float = 0.5,
         climb_timeout_s: float = 120.0,
         land_timeout_s: float = 180.0,
-        arm_timeout_s: float = 30.0,
+        arm_timeout_s: float = 120.0,
     ) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be > 0, got {time_scale}")
@@ -97,12 +98,18 @@ class Operator:
         self.climb_timeout_s = climb_timeout_s
         self.land_timeout_s = land_timeout_s
         self.arm_timeout_s = arm_timeout_s
+        self._streams_asked = False
 
     # helpers ------------------------------------------------------------------------
     def _flavor(self) -> Flavor:
         self.link.start()
         self.link.wait_heartbeat(timeout_s=self.connect_timeout_s)
-        return self.link.flavor
+        flavor = self.link.flavor
+        if not self._streams_asked:
+            # ArduCopter sends no position, attitude or status unless asked
+            self._streams_asked = True
+            request_streams(self.link, streams_for(flavor, rate_hz=5.0, need_global=False), flavor=flavor)
+        return flavor
 
     def status(self) -> VehicleStatus:
         """The vehicle's current mode, armed flag and altitude (after its first heartbeat)."""
@@ -162,8 +169,8 @@ class Operator:
     def arm(self) -> VehicleStatus:
         """Arm on the ground, in a mode the flavour arms in; confirmed by the heartbeat's armed flag.
 
-        A TEMPORARILY_REJECTED arm (PX4 while its estimator settles) is retried for up to
-        ``arm_timeout_s``. Both autopilots disarm by themselves a few seconds later without a
+        It first waits for the vehicle's pre-arm checks (see :func:`gcs.link.readiness.wait_ready`),
+        then retries a TEMPORARILY_REJECTED arm, both within ``arm_timeout_s``. Both autopilots disarm by themselves a few seconds later without a
         take-off (PX4 COM_DISARM_PRFLT, ArduCopter DISARM_DELAY).
         """
         return self._arm(confirm=True)
@@ -178,6 +185,8 @@ class Operator:
         elif flavor.name == "ardupilot" and state.mode in ("AUTO", "RTL", "LAND", "BRAKE"):
             self._set_mode(flavor.offboard_mode, flavor)  # ArduCopter does not arm in these
         deadline = time.monotonic() + self.arm_timeout_s / self.time_scale
+        # a vehicle just booted is still settling (PX4 20-40 s, ArduCopter's EKF about 40 s)
+        wait_ready(self.link, flavor, timeout_s=self.arm_timeout_s / self.time_scale)
         while True:
             try:
                 commands.arm(self.link, retries=self.command_retries)
@@ -207,6 +216,9 @@ class Operator:
             raise ValueError(f"altitude_m must be between 1 and 500 m, got {altitude_m}")
         flavor = self._flavor()
         self.status()
+        if not self.link.state.armed:
+            # a vehicle just booted refuses GUIDED (ArduCopter) or arming (PX4) until it settles
+            wait_ready(self.link, flavor, timeout_s=self.arm_timeout_s / self.time_scale)
         if self._airborne():
             raise PreflightError(
                 f"takeoff refused: the vehicle is already flying ({VehicleStatus.of(self.link.state).describe()}); "

@@ -2,7 +2,7 @@
 
 Per backend the tests run in this order on one vehicle: take-off and a planned plan,
 replan-and-fly in the air, an AUTO mission, a pilot's mode change, a setpoint-stream
-loss, a link loss, a landing and a second flight from the ground, and RTL.
+loss, a link loss, a landing and a second flight from the ground, the operator commands, and RTL.
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import commands
 from gcs.link.flight import Flight, FlightOptions
 from gcs.link.limits import check_vehicle_for_plan
+from gcs.link.operator import Operator
+from gcs.link.params import ParamClient
 from gcs.link.report import FailurePolicy
 from planner.api import plan_mission
 from planner.mission import parse_mission
@@ -171,6 +172,11 @@ def test_setpoint_stream_loss(vehicle, plans, tmp_path):
 
 def test_link_loss_then_hold(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
+    if vehicle.flavor_name == "px4":
+        # offboard loss -> Hold, as an operator sets it for offboard flight: PX4's default
+        # (0, Position) descends when there is no RC, and the fake's 4x clock would land it
+        link.wait_heartbeat(timeout_s=5.0)
+        _set_param(link, "COM_OBL_RC_ACT", 5)
     worker, reports = _fly_into_the_plan(vehicle, link, plans["back"])
     vehicle.relay.cut()
     time.sleep(4.5)
@@ -185,31 +191,32 @@ def test_link_loss_then_hold(vehicle, plans, tmp_path):
 
 
 def _set_param(link, name: str, value: float) -> None:
-    with link.expect(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name) as echo:
-        for _ in range(5):
-            link.send(link.mav.param_set_encode(
-                link.target_system, link.target_component, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32
-            ))
-            if echo.get(1.0) is not None:
-                return
-    pytest.fail(f"no PARAM_VALUE echo for {name}")
-
-
-def _wait_landed(link, timeout_s: float) -> None:
-    st = link.telemetry.wait_for(lambda s: not s.armed, timeout_s=timeout_s)
-    assert st is not None, f"still armed after {timeout_s} s: mode {link.state.mode}, alt {link.state.altitude_m}"
-    assert (st.altitude_m or 0.0) < 1.0
+    """PARAM_SET with read-back, in the vehicle's own encoding (PX4 INT32 params byte-wise)."""
+    ParamClient(link).set(name, value)
 
 
 def test_land_and_fly_again_from_the_ground(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
-    link.wait_heartbeat(timeout_s=5.0)
-    commands.set_mode(link, vehicle.flavor.land_mode, flavor=vehicle.flavor)
-    _wait_landed(link, 90.0 / vehicle.time_scale + 10.0)
+    landed = Operator(link, time_scale=vehicle.time_scale).land()
+    assert not landed.armed and landed.altitude_m < 1.0, landed
     report = Flight(link, plans["out"].trajectory(), _options(vehicle)).run()
     assert report.outcome == "completed", report.message
     assert "armed" in [e.kind for e in report.events]
     _assert_holding_in_air(vehicle, link)
+
+
+def test_operator_hold_land_takeoff_arm_disarm(vehicle, tmp_path):
+    link = vehicle.link(tmp_path)
+    op = Operator(link, time_scale=vehicle.time_scale)
+    held = op.hold()
+    assert held.mode == vehicle.flavor.hold_mode and held.armed
+    assert not op.land().armed
+    up = op.takeoff(altitude_m=ALTITUDE_M)
+    assert up.armed and abs(up.altitude_m - ALTITUDE_M) < 1.0, up
+    assert not op.land().armed
+    assert op.arm().armed
+    assert not op.disarm().armed
+    assert op.takeoff(altitude_m=ALTITUDE_M).armed  # the next command works: RTL from the air
 
 
 def test_return_to_launch(vehicle, tmp_path):
@@ -223,7 +230,7 @@ def test_return_to_launch(vehicle, tmp_path):
     st = link.telemetry.wait_for(lambda s: s.home_position_ned_m is not None, timeout_s=5.0)
     assert st is not None, "no HOME_POSITION"
     home = np.asarray(st.home_position_ned_m)
-    commands.set_mode(link, vehicle.flavor.rtl_mode, flavor=vehicle.flavor)
-    _wait_landed(link, 150.0 / vehicle.time_scale + 10.0)
+    status = Operator(link, time_scale=vehicle.time_scale).rtl(wait_landed=True)
+    assert not status.armed
     pos = link.state.position_ned_m
     assert np.hypot(pos[0] - home[0], pos[1] - home[1]) < 3.0, (pos, home)

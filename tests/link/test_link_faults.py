@@ -16,7 +16,8 @@ from gcs.link.report import FailurePolicy
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
 SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
-HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}
+HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}  # what the ground station commands
+PILOT = {"px4": "HOLD", "ardupilot": "LOITER"}  # where the fake's leave_offboard() puts it
 RTL = {"px4": "RTL", "ardupilot": "RTL"}
 # The streamer reads the mode just before packing; a heartbeat decoded in between can be
 # stamped in the .tlog a little before that last send. 20 ms is far below one 1/RATE_HZ period.
@@ -90,10 +91,10 @@ def test_vehicle_leaving_the_setpoint_mode_stops_the_stream_and_is_not_fought(fl
     worker.join(10.0)
     (report,) = reports
     assert report.outcome == "mode_changed", report.message
-    assert HOLD[flavor] in report.message or FLAVORS[flavor].hold_mode in report.message
+    assert PILOT[flavor] in report.message or FLAVORS[flavor].hold_mode in report.message
     assert "commanded" not in [e.kind for e in report.events]  # do not fight the pilot
     _assert_stream_frozen(fake)
-    assert fake.state.mode == HOLD[flavor]
+    assert fake.state.mode == PILOT[flavor]
     link.close()
     _assert_no_setpoint_after_mode_left(report.tlog_path, flavor)
 

@@ -36,8 +36,12 @@ def _read_back(fake, name: str) -> float:
         return ParamClient(link).read(name).value
 
 
+# the stock speed limits (the fixture configures the fakes for the 14.8 m/s test plan)
+STOCK = {"px4": {"MPC_XY_VEL_MAX": 12.0}, "ardupilot": {"WPNAV_SPEED": 1000.0}}
+
+
 def test_a_plan_beyond_the_vehicles_speed_limit_is_refused_before_takeoff_with_exit_2(make_fake, tmp_path):
-    fake = make_fake("px4")  # MPC_XY_VEL_MAX 12 m/s; the plan needs 14.8
+    fake = make_fake("px4", params=STOCK["px4"])  # MPC_XY_VEL_MAX 12 m/s; the plan needs 14.8
     plan_path, mission_path = _files(tmp_path)
     result = _fly(fake, plan_path, mission_path, tmp_path)
     assert result.exit_code == 2, result.output
@@ -50,7 +54,7 @@ def test_a_plan_beyond_the_vehicles_speed_limit_is_refused_before_takeoff_with_e
 
 @pytest.mark.parametrize("flavor", ["ardupilot"])
 def test_set_vehicle_limits_flies_the_plan_and_restores_the_params(flavor, make_fake, tmp_path):
-    fake = make_fake(flavor)
+    fake = make_fake(flavor, params=STOCK[flavor])
     name, per_m_s = SPEED[flavor]
     original = _read_back(fake, name)
     plan_path, mission_path = _files(tmp_path)
@@ -63,7 +67,7 @@ def test_set_vehicle_limits_flies_the_plan_and_restores_the_params(flavor, make_
 
 
 def test_set_vehicle_limits_restores_the_params_when_the_flight_fails(make_fake, tmp_path):
-    fake = make_fake("px4")
+    fake = make_fake("px4", params=STOCK["px4"])
     fake.faults.reject_arm = "test: arming refused"
     original = _read_back(fake, "MPC_XY_VEL_MAX")
     plan_path, mission_path = _files(tmp_path)
