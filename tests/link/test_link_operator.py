@@ -9,7 +9,7 @@ from link_support import TIME_SCALE
 from gcs.link.errors import CommandDenied, PreflightError
 from gcs.link.operator import Operator
 
-HOLD = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}
+HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 AFTER_TAKEOFF = {"px4": "AUTO.LOITER", "ardupilot": "GUIDED"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
 

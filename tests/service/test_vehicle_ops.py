@@ -12,7 +12,7 @@ from gcs.api.server import ServiceProcess, wait_until
 
 API = "/api/v1"
 TIME_SCALE = 2.0
-HOLD = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}
+HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 
 
 def _ok(response: httpx.Response, code: int = 200) -> dict:
