@@ -71,6 +71,17 @@ class VehicleStatus:
         return {"flavor": self.flavor, "mode": self.mode, "armed": self.armed, "altitude_m": self.altitude_m}
 
 
+def height_above_home_m(state: VehicleState) -> float | None:
+    """Height above home, where take-off altitudes count from: the local origin (``altitude_m``)
+    is where the estimator started, and home is where the vehicle last armed; after a landing
+    elsewhere they differ (measured on PX4 SIH: 2.2 m)."""
+    if state.position_ned_m is None:
+        return None
+    if state.home_position_ned_m is not None:
+        return float(state.home_position_ned_m[2] - state.position_ned_m[2])
+    return state.altitude_m
+
+
 class Operator:
     """Operator commands on ``link``'s vehicle (the link is started here if it is not)."""
 
@@ -236,7 +247,7 @@ class Operator:
             self._arm(confirm=False)
             self._takeoff_command(flavor, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m))
         tol = self.altitude_tolerance_m
-        self._wait("takeoff", lambda s: s.altitude_m is not None and abs(s.altitude_m - altitude_m) <= tol,
+        self._wait("takeoff", lambda s: (h := height_above_home_m(s)) is not None and abs(h - altitude_m) <= tol,
                    timeout_s=self.climb_timeout_s, what=f"altitude {altitude_m:.1f} +/- {tol:.1f} m")
         if flavor.name == "px4":  # PX4 ends its take-off in AUTO.LOITER
             self._wait_mode("takeoff", flavor.hold_mode, timeout_s=10.0)

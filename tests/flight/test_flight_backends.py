@@ -17,7 +17,7 @@ import pytest
 from gcs.link import commands
 from gcs.link.flight import Flight, FlightOptions
 from gcs.link.limits import check_vehicle_for_plan
-from gcs.link.operator import Operator
+from gcs.link.operator import Operator, height_above_home_m
 from gcs.link.params import ParamClient
 from gcs.link.report import FailurePolicy
 from planner.api import plan_mission
@@ -112,7 +112,9 @@ def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
     assert "armed" in kinds and "altitude_reached" in kinds and "at_start" in kinds
     tr = report.tracking
     assert tr is not None and tr.samples > 20
-    assert tr.path_p95_m < 1.5 and tr.p95_m < 2.0, tr
+    # at a simulator speed-up every wall-clock hiccup is that many vehicle seconds late, so
+    # the on-time bound is looser here; benchmarks/bench_sitl.py measures it at real time
+    assert tr.path_p95_m < 1.5 and tr.p95_m < 2.0 * vehicle.time_scale ** 0.5, tr
     end = plans["out"].trajectory().position(np.array([plans["out"].duration_s]))[0]
     pos = link.state.position_ned_m
     assert np.hypot(pos[1] - end[0], pos[0] - end[1]) < 2.0
@@ -212,7 +214,7 @@ def test_operator_hold_land_takeoff_arm_disarm(vehicle, tmp_path):
     assert held.mode == vehicle.flavor.hold_mode and held.armed
     assert not op.land().armed
     up = op.takeoff(altitude_m=ALTITUDE_M)
-    assert up.armed and abs(up.altitude_m - ALTITUDE_M) < 1.0, up
+    assert up.armed and abs(height_above_home_m(link.state) - ALTITUDE_M) < 1.0, up
     assert not op.land().armed
     assert op.arm().armed
     assert not op.disarm().armed
