@@ -235,6 +235,7 @@ def run_one(autopilot: str, args: argparse.Namespace, tmp: Path) -> dict[str, An
         if response.status_code != 201:
             raise SystemExit(f"registering {vehicle.url}: {response.status_code} {response.text}")
         vid = response.json()["id"]
+        wait_for(lambda: get_json(client, f"{API}/vehicles/{vid}")["connected"], 60, "the vehicle's heartbeat")
         response = client.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid})
         if response.status_code != 201:
             raise SystemExit(f"starting the flight: {response.status_code} {response.text}")
