@@ -17,7 +17,7 @@ from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
 from gcs.api.jobs import JobRunner
 from gcs.api.maps import MapStore
-from gcs.api.routers import flights, jobs, missions, plans, scans, stream, system, vehicles
+from gcs.api.routers import console, flights, jobs, missions, plans, scans, stream, system, vehicles
 from gcs.db.engine import make_engine, make_session_factory, recover_after_restart
 from gcs.settings import Settings, load_settings
 
@@ -57,4 +57,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_handlers(app)
     for module in (system, missions, jobs, plans, vehicles, flights, scans, stream):
         app.include_router(module.router, prefix=API_PREFIX)
+    console.install(app, api_prefix=API_PREFIX)
     return app

@@ -1,0 +1,64 @@
+// The console's REST client: every call goes through api(); a refusal becomes an ApiError
+// whose message names the call, the HTTP status and the service's own explanation.
+
+const PREFIX = "/api/v1";
+const TOKEN_KEY = "gcs-api-token";
+
+export class ApiError extends Error {
+  constructor(status, message, body) {
+    super(message);
+    this.status = status;
+    this.body = body;
+  }
+}
+
+export function token() {
+  return sessionStorage.getItem(TOKEN_KEY);
+}
+
+export function setToken(value) {
+  if (value) sessionStorage.setItem(TOKEN_KEY, value);
+  else sessionStorage.removeItem(TOKEN_KEY);
+}
+
+function explain(data, text) {
+  // The service answers {"detail": "...", "code": "...", "errors": [...]}; detail names the fields.
+  if (data && typeof data.detail === "string") return data.detail;
+  if (data && Array.isArray(data.detail)) {
+    return data.detail.map((e) => `${(e.loc || []).join(".")}: ${e.msg}`).join("; ");
+  }
+  return (text || "no message").slice(0, 300);
+}
+
+export async function api(method, path, body) {
+  const headers = {};
+  const secret = token();
+  if (secret) headers.Authorization = `Bearer ${secret}`;
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  let response;
+  try {
+    response = await fetch(PREFIX + path, {
+      method, headers, body: body === undefined ? undefined : JSON.stringify(body),
+    });
+  } catch (exc) {
+    throw new ApiError(0, `${method} ${path}: the service did not answer (${exc.message})`, null);
+  }
+  const text = await response.text();
+  let data = null;
+  try {
+    data = text ? JSON.parse(text) : null;
+  } catch {
+    data = null;
+  }
+  if (!response.ok) {
+    const hint = response.status === 401 ? " (set the API token under Vehicle)" : "";
+    throw new ApiError(response.status,
+      `${method} ${path}: HTTP ${response.status}: ${explain(data, text)}${hint}`, data);
+  }
+  return data;
+}
+
+export function streamUrl() {
+  const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${scheme}//${location.host}${PREFIX}/stream`;
+}

@@ -1,0 +1,365 @@
+// The console's controller: the controls, the REST calls behind them, and the live stream.
+// All state lives in the service; this page only mirrors it, so several can be open at once.
+
+import { api, setToken, streamUrl, token } from "./api.js";
+import { MapView } from "./mapview.js";
+
+const $ = (id) => document.getElementById(id);
+const view = new MapView($("map"));
+const state = {
+  missionId: null, mission: null, planId: null, jobId: null, flightId: null,
+  peakKey: null, mapBusy: false, mapPending: false, mapTimer: null,
+};
+
+// Messages ---------------------------------------------------------------------------
+
+function log(text, isError = false) {
+  const item = document.createElement("li");
+  item.textContent = `${new Date().toLocaleTimeString()} ${text}`;
+  if (isError) item.className = "error";
+  $("log").prepend(item);
+}
+
+function showError(exc) {
+  const box = $("error");
+  box.textContent = exc.message || String(exc);
+  box.hidden = false;
+  log(box.textContent, true);
+}
+
+function clearError() {
+  $("error").hidden = true;
+  $("error").textContent = "";
+}
+
+// Run a control's action; any refusal is shown readably, never thrown away.
+function action(id, fn) {
+  $(id).addEventListener("click", async () => {
+    clearError();
+    try {
+      await fn();
+    } catch (exc) {
+      showError(exc);
+    }
+  });
+}
+
+function table(element, rows) {
+  element.replaceChildren(...rows.map(([key, value]) => {
+    const tr = document.createElement("tr");
+    const k = document.createElement("td");
+    const v = document.createElement("td");
+    k.textContent = key;
+    v.textContent = typeof value === "number" ? Number(value.toPrecision(5)).toString() : String(value);
+    tr.append(k, v);
+    return tr;
+  }));
+}
+
+const selectedVehicle = () => Number($("vehicle-select").value) || null;
+
+function timeScale() {
+  const value = $("time-scale").value.trim();
+  return value === "" ? undefined : Number(value);
+}
+
+// Missions, plans, jobs --------------------------------------------------------------
+
+async function refreshMissions() {
+  const { missions } = await api("GET", "/missions");
+  const select = $("mission-select");
+  const keep = state.missionId;
+  select.replaceChildren(new Option("(none)", ""),
+    ...missions.map((m) => new Option(`${m.id}: ${m.name}${m.plan_id ? "" : " (unplanned)"}`, m.id)));
+  select.value = keep ? String(keep) : "";
+  const current = missions.find((m) => m.id === keep);
+  if (current && current.plan_id !== state.planId) await showPlan(current.plan_id);
+}
+
+async function selectMission(id) {
+  state.missionId = id;
+  state.peakKey = null;
+  state.planId = undefined;
+  state.flightId = null;
+  if (!id) {
+    state.mission = null;
+    view.setMission(null);
+    return;
+  }
+  const row = await api("GET", `/missions/${id}`);
+  state.mission = row.mission;
+  view.setMission(row.mission);
+  $("mission-select").value = String(id);
+  await Promise.all([showPlan(row.plan_id), refreshMap(), followJobs()]);
+  const flights = (await api("GET", "/flights")).filter((f) => f.mission_id === id);
+  if (flights.length) showFlight(flights[flights.length - 1]);
+}
+
+async function createMission(body, origin) {
+  const row = await api("POST", "/missions", body);
+  log(`mission ${row.id} (${row.name}) stored from ${origin}`);
+  await refreshMissions();
+  await selectMission(row.id);
+}
+
+async function showPlan(planId) {
+  state.planId = planId;
+  if (!planId) {
+    view.setPlan(null);
+    table($("certificate"), [["plan", "none yet"]]);
+    return;
+  }
+  const plan = await api("GET", `/plans/${planId}`);
+  view.setPlan(plan);
+  const cert = plan.certificate || {};
+  table($("certificate"), [
+    ["plan", planId], ["feasible", plan.feasible], ["objective J", plan.objective],
+    ["degree", plan.degree], ["duration s", plan.duration_s],
+    ...Object.entries(cert), ["solver", (plan.solver || {}).status],
+  ]);
+}
+
+async function watchJob(job) {
+  state.jobId = job.id;
+  while (state.jobId === job.id) {
+    $("job-progress").value = job.progress;
+    $("job-status").textContent = `job ${job.id} (${job.kind}): ${job.status} ${Math.round(job.progress * 100)}% ${job.message}`;
+    if (!["queued", "running"].includes(job.status)) break;
+    await new Promise((resolve) => setTimeout(resolve, 300));
+    job = await api("GET", `/jobs/${job.id}`);
+  }
+  if (job.status === "succeeded") {
+    log(`job ${job.id} succeeded: plan ${job.plan_id}`);
+    if (job.mission_id === state.missionId) await showPlan(job.plan_id);
+  } else if (job.status !== "queued" && job.status !== "running") {
+    showError(new Error(`job ${job.id} ${job.status}: ${job.message}`));
+  }
+}
+
+// A job another browser started shows here too.
+async function followJobs() {
+  if (!state.missionId) return;
+  const jobs = await api("GET", `/jobs?mission_id=${state.missionId}`);
+  const last = jobs[jobs.length - 1];
+  if (!last) {
+    $("job-progress").value = 0;
+    $("job-status").textContent = "no job";
+  } else if (last.id !== state.jobId) {
+    watchJob(last).catch(showError);
+  }
+}
+
+// Map and scans ----------------------------------------------------------------------
+
+async function refreshMap() {
+  if (!state.missionId) return;
+  if (state.mapBusy) {
+    state.mapPending = true;
+    return;
+  }
+  state.mapBusy = true;
+  try {
+    const id = state.missionId;
+    const [out, scans] = await Promise.all([api("GET", `/missions/${id}/map`), api("GET", `/missions/${id}/scans`)]);
+    if (id !== state.missionId) return;
+    view.setProbability(out);
+    view.setScans(scans);
+    const hits = scans.reduce((total, s) => total + s.detections, 0);
+    $("map-status").textContent = `scans ${out.scans}, detections ${hits}\n` +
+      `peak p = ${out.peak.probability.toFixed(4)} at (${out.peak.position_m.map((v) => v.toFixed(0)).join(", ")}) m`;
+    $("map-status").dataset.scans = String(out.scans);
+  } finally {
+    state.mapBusy = false;
+  }
+  if (state.mapPending) {
+    state.mapPending = false;
+    await refreshMap();
+  }
+}
+
+// Scans arrive in bursts: one refresh per quarter second at most.
+function requestMap() {
+  if (state.mapTimer) return;
+  state.mapTimer = setTimeout(() => {
+    state.mapTimer = null;
+    refreshMap().catch(showError);
+  }, 250);
+}
+
+// Vehicles and flights ---------------------------------------------------------------
+
+async function refreshVehicles() {
+  const { vehicles } = await api("GET", "/vehicles");
+  const select = $("vehicle-select");
+  const keep = select.value;
+  select.replaceChildren(new Option("(none)", ""),
+    ...vehicles.map((v) => new Option(`${v.id}: ${v.name} ${v.connected ? "" : "(no link)"}`, v.id)));
+  select.value = vehicles.some((v) => String(v.id) === keep) ? keep : (vehicles.length ? String(vehicles[0].id) : "");
+}
+
+function showFlight(flight) {
+  state.flightId = flight.id;
+  $("flight-status").textContent = `flight ${flight.id} (vehicle ${flight.vehicle_id}): ${flight.status}\n${flight.message}`;
+  $("flight-status").dataset.status = flight.status;
+  const report = flight.report;
+  if (report && report.tracking) {
+    table($("tracking"), [["flight", flight.id], ["outcome", report.outcome], ...Object.entries(report.tracking),
+      ["setpoints sent", report.setpoints_sent]]);
+  } else if (report) {
+    table($("tracking"), [["flight", flight.id], ["outcome", report.outcome], ["tracking", "no samples"]]);
+  }
+}
+
+async function flightCommand(verb, body) {
+  if (!state.flightId) throw new Error(`${verb}: no flight selected (fly first)`);
+  const flight = await api("POST", `/flights/${state.flightId}/${verb}`, body);
+  log(`flight ${state.flightId}: ${verb} -> flight ${flight.id} ${flight.status}`);
+  showFlight(flight);
+}
+
+async function vehicleCommand(actionName) {
+  const vid = selectedVehicle();
+  if (!vid) throw new Error(`${actionName}: register or choose a vehicle first`);
+  const out = await api("POST", `/vehicles/${vid}/commands`, { action: actionName });
+  log(`vehicle ${vid}: ${out.message}`);
+}
+
+// The live stream ----------------------------------------------------------------------
+
+let activeFlights = new Set();
+
+function onSnapshot(snap) {
+  const lines = [];
+  for (const v of snap.vehicles) {
+    view.updateVehicle(v);
+    const pos = v.position_m ? v.position_m.map((c) => c.toFixed(1)).join(", ") : "?";
+    lines.push(`<div data-vehicle-id="${v.vehicle_id}" data-x="${v.position_m ? v.position_m[0] : ""}" ` +
+      `data-y="${v.position_m ? v.position_m[1] : ""}">vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} ` +
+      `(${pos}) m, alt ${v.altitude_m == null ? "?" : v.altitude_m.toFixed(1)} m, hdg ${v.heading_deg == null ? "?" : v.heading_deg.toFixed(0)}</div>`);
+  }
+  $("vehicles").innerHTML = lines.join("");
+  const now = new Set();
+  for (const f of snap.flights) {
+    now.add(f.flight_id);
+    if (f.mission_id === state.missionId && (state.flightId === null || f.flight_id >= state.flightId)) {
+      state.flightId = f.flight_id;
+      $("flight-status").textContent = `flight ${f.flight_id} (vehicle ${f.vehicle_id}): ${f.phase} ` +
+        `${Math.round(f.fraction * 100)}% t = ${f.plan_time_s.toFixed(1)} s`;
+      $("flight-status").dataset.status = "flying";
+    }
+  }
+  for (const id of activeFlights) {
+    if (!now.has(id) && id === state.flightId) api("GET", `/flights/${id}`).then(showFlight).catch(showError);
+  }
+  activeFlights = now;
+  const peak = snap.maps.find((m) => m.mission_id === state.missionId);
+  if (peak) {
+    const key = `${peak.peak.cell}:${peak.peak.probability}`;
+    if (key !== state.peakKey) {
+      state.peakKey = key;
+      requestMap();
+    }
+  }
+}
+
+function connect() {
+  const socket = new WebSocket(streamUrl());
+  socket.onmessage = (event) => onSnapshot(JSON.parse(event.data));
+  socket.onopen = () => log("live stream connected");
+  socket.onclose = () => {
+    log("live stream closed; reconnecting", true);
+    setTimeout(connect, 1000);
+  };
+}
+
+// Controls ---------------------------------------------------------------------------
+
+action("scenario-load", async () => {
+  const name = $("scenario-select").value;
+  if (!name) throw new Error("choose a scenario first");
+  await createMission(await api("GET", `/scenarios/${encodeURIComponent(name)}`), `scenario ${name}`);
+});
+
+$("mission-file").addEventListener("change", async (event) => {
+  clearError();
+  const file = event.target.files[0];
+  if (!file) return;
+  try {
+    let body;
+    try {
+      body = JSON.parse(await file.text());
+    } catch (exc) {
+      throw new Error(`${file.name} is not JSON: ${exc.message}`);
+    }
+    await createMission(body, `file ${file.name}`);
+  } catch (exc) {
+    showError(exc);
+  } finally {
+    event.target.value = "";
+  }
+});
+
+$("mission-select").addEventListener("change", () => {
+  clearError();
+  selectMission(Number($("mission-select").value) || null).catch(showError);
+});
+
+action("plan", async () => {
+  if (!state.missionId) throw new Error("plan: load or choose a mission first");
+  await watchJob(await api("POST", `/missions/${state.missionId}/plan`));
+});
+
+action("token-save", async () => {
+  setToken($("token").value.trim());
+  $("token").value = "";
+  $("token-state").textContent = token() ? "token set for this tab" : "no token";
+});
+
+action("vehicle-register", async () => {
+  const body = { url: $("vehicle-url").value.trim() };
+  if ($("vehicle-name").value.trim()) body.name = $("vehicle-name").value.trim();
+  const row = await api("POST", "/vehicles", body);
+  log(`vehicle ${row.id} (${row.name}) registered at ${row.url}`);
+  await refreshVehicles();
+  $("vehicle-select").value = String(row.id);
+});
+
+action("fly", async () => {
+  const vid = selectedVehicle();
+  if (!state.missionId || !vid) throw new Error("fly: choose a planned mission and a vehicle first");
+  const body = { mission_id: state.missionId, vehicle_id: vid, policy: $("policy").value };
+  if (timeScale() !== undefined) body.time_scale = timeScale();
+  if ($("adaptive").checked) body.adaptive = true;
+  const flight = await api("POST", "/flights", body);
+  log(`flight ${flight.id} started: mission ${flight.mission_id} on vehicle ${vid}`);
+  showFlight(flight);
+});
+
+action("hold", () => flightCommand("hold"));
+action("resume", () => flightCommand("resume", timeScale() === undefined ? undefined : { time_scale: timeScale() }));
+action("abort", () => flightCommand("abort"));
+action("land", () => vehicleCommand("land"));
+action("rtl", () => vehicleCommand("rtl"));
+
+action("replan", async () => {
+  const vid = selectedVehicle();
+  if (!state.missionId || !vid) throw new Error("replan: choose a mission and the vehicle flying it");
+  const body = { vehicle_id: vid, fly: $("replan-fly").checked };
+  if (timeScale() !== undefined) body.time_scale = timeScale();
+  await watchJob(await api("POST", `/missions/${state.missionId}/replan`, body));
+});
+
+// Start ------------------------------------------------------------------------------
+
+async function start() {
+  $("token-state").textContent = token() ? "token set for this tab" : "no token: commands will be refused";
+  const { scenarios } = await api("GET", "/scenarios");
+  $("scenario-select").replaceChildren(...scenarios.map((s) => new Option(s.name, s.name)));
+  await Promise.all([refreshMissions(), refreshVehicles()]);
+  connect();
+  setInterval(() => {
+    Promise.all([refreshMissions(), refreshVehicles(), followJobs()]).catch((exc) => log(exc.message, true));
+  }, 3000);
+}
+
+start().catch(showError);

@@ -1,0 +1,201 @@
+// The map: Leaflet in L.CRS.Simple, one map unit = one metre of the mission frame
+// (x east, y north; Leaflet's [lat, lng] is [y, x]). Layers: the probability map as a
+// heatmap image, the area, obstacles, the plan (curve, control points, camera footprints),
+// scans and detections, the map's peak, and each live vehicle with heading and trail.
+
+/* global L */
+
+const SENSOR_DEFAULTS = { fov_deg: 120, range_min_m: 0, range_max_m: 20 };
+const TRAIL_POINTS = 600;
+
+const ll = (p) => L.latLng(p[1], p[0]);
+
+// Bernstein polynomial on [0, T]: de Casteljau for the point, the hodograph for the velocity.
+function casteljau(points, s) {
+  let work = points.map((p) => [p[0], p[1]]);
+  for (let r = work.length - 1; r > 0; r -= 1) {
+    for (let i = 0; i < r; i += 1) {
+      work[i] = [(1 - s) * work[i][0] + s * work[i + 1][0], (1 - s) * work[i][1] + s * work[i + 1][1]];
+    }
+  }
+  return work[0];
+}
+
+export function planSample(plan, t) {
+  const cpts = plan.control_points_m;
+  const n = cpts.length - 1;
+  const s = Math.min(Math.max(t / plan.duration_s, 0), 1);
+  const hodo = [];
+  for (let i = 0; i < n; i += 1) {
+    hodo.push([(n * (cpts[i + 1][0] - cpts[i][0])) / plan.duration_s,
+      (n * (cpts[i + 1][1] - cpts[i][1])) / plan.duration_s]);
+  }
+  const v = n > 0 ? casteljau(hodo, s) : [0, 0];
+  return { position: casteljau(cpts, s), psi: Math.atan2(v[1], v[0]) };
+}
+
+// Camera footprint: the annular sector in front of the vehicle (psi counter-clockwise from +x).
+function footprint(position, psi, sensor) {
+  const half = (sensor.fov_deg * Math.PI) / 360;
+  const ring = [];
+  const steps = 12;
+  for (let i = 0; i <= steps; i += 1) {
+    const a = psi - half + (2 * half * i) / steps;
+    ring.push([position[0] + sensor.range_max_m * Math.cos(a), position[1] + sensor.range_max_m * Math.sin(a)]);
+  }
+  for (let i = steps; i >= 0; i -= 1) {
+    const a = psi - half + (2 * half * i) / steps;
+    ring.push([position[0] + sensor.range_min_m * Math.cos(a), position[1] + sensor.range_min_m * Math.sin(a)]);
+  }
+  return ring.map(ll);
+}
+
+// Colour ramp (dark blue -> green -> yellow) for a value in [0, 1].
+function ramp(u) {
+  const stops = [[0, [20, 30, 90]], [0.5, [30, 160, 120]], [1, [250, 230, 40]]];
+  for (let i = 1; i < stops.length; i += 1) {
+    if (u <= stops[i][0]) {
+      const [u0, c0] = stops[i - 1];
+      const [u1, c1] = stops[i];
+      const w = (u - u0) / (u1 - u0);
+      return c0.map((c, k) => Math.round(c + w * (c1[k] - c)));
+    }
+  }
+  return stops[stops.length - 1][1];
+}
+
+export class MapView {
+  constructor(element) {
+    this.map = L.map(element, { crs: L.CRS.Simple, minZoom: -5, maxZoom: 6, zoomSnap: 0.25 });
+    this.map.attributionControl.setPrefix('<a href="https://leafletjs.com">Leaflet</a>');
+    this.layers = {};
+    for (const name of ["area", "obstacles", "plan", "footprints", "scans", "peak", "vehicles"]) {
+      this.layers[name] = L.layerGroup().addTo(this.map);
+    }
+    this.heat = null;
+    this.vehicles = new Map();
+    this.mapVersion = 0;
+    L.control.layers(null, {
+      "camera footprints": this.layers.footprints, scans: this.layers.scans, plan: this.layers.plan,
+    }, { collapsed: true }).addTo(this.map);
+  }
+
+  setMission(mission) {
+    for (const name of ["area", "obstacles", "plan", "footprints", "scans", "peak"]) this.layers[name].clearLayers();
+    if (this.heat) this.heat.remove();
+    this.heat = null;
+    this.mission = mission;
+    if (!mission) return;
+    const a = mission.area;
+    const bounds = L.latLngBounds([a.y_min_m, a.x_min_m], [a.y_max_m, a.x_max_m]);
+    L.rectangle(bounds, { color: "#444", weight: 1, fill: false, interactive: false }).addTo(this.layers.area);
+    for (const ob of mission.obstacles || []) {
+      const style = { color: "#b22", weight: 2, fillColor: "#b22", fillOpacity: 0.35, className: "obstacle" };
+      if (ob.kind === "circle") L.circle(ll(ob.center_m), { radius: ob.radius_m, ...style }).addTo(this.layers.obstacles);
+      else L.polygon(ob.vertices_m.map(ll), style).addTo(this.layers.obstacles);
+    }
+    L.circleMarker(ll(mission.start.position_m), { radius: 5, color: "#070", fillOpacity: 1 })
+      .bindTooltip("start").addTo(this.layers.area);
+    if (mission.goal) {
+      L.circleMarker(ll(mission.goal.position_m), { radius: 5, color: "#007", fillOpacity: 1 })
+        .bindTooltip("goal").addTo(this.layers.area);
+    }
+    this.map.fitBounds(bounds.pad(0.05));
+  }
+
+  setPlan(plan) {
+    this.layers.plan.clearLayers();
+    this.layers.footprints.clearLayers();
+    if (!plan) return;
+    const curve = [];
+    for (let i = 0; i <= 200; i += 1) curve.push(ll(planSample(plan, (plan.duration_s * i) / 200).position));
+    L.polyline(curve, { color: "#f60", weight: 3, className: "plan-curve" }).addTo(this.layers.plan);
+    L.polyline(plan.control_points_m.map(ll), { color: "#f60", weight: 1, dashArray: "4 4" }).addTo(this.layers.plan);
+    plan.control_points_m.forEach((p, i) => {
+      L.circleMarker(ll(p), { radius: 4, color: "#f60", fillColor: "#fff", fillOpacity: 1, weight: 2 })
+        .bindTooltip(`control point ${i}: (${p[0].toFixed(1)}, ${p[1].toFixed(1)}) m`).addTo(this.layers.plan);
+    });
+    const sensor = { ...SENSOR_DEFAULTS, ...((this.mission && this.mission.sensor) || {}) };
+    for (let i = 0; i <= 10; i += 1) {
+      const { position, psi } = planSample(plan, (plan.duration_s * i) / 10);
+      L.polygon(footprint(position, psi, sensor), {
+        color: "#fa3", weight: 1, fillOpacity: 0.08, interactive: false, className: "footprint",
+      }).addTo(this.layers.footprints);
+    }
+  }
+
+  // The probability map (MapOut): a canvas image of n x n cells centred on the grid nodes.
+  setProbability(out) {
+    const { grid, values } = out;
+    const n = grid.n;
+    const canvas = document.createElement("canvas");
+    canvas.width = n;
+    canvas.height = n;
+    const ctx = canvas.getContext("2d");
+    const image = ctx.createImageData(n, n);
+    const top = Math.max(...values) || 1;
+    for (let row = 0; row < n; row += 1) {
+      for (let col = 0; col < n; col += 1) {
+        const v = values[row * n + col];
+        const k = ((n - 1 - row) * n + col) * 4; // y rows from y_min: the first row is the bottom
+        const [r, g, b] = ramp(Math.sqrt(v / top));
+        image.data.set([r, g, b, v > 0 ? 200 : 0], k);
+      }
+    }
+    ctx.putImageData(image, 0, 0);
+    const hx = (grid.x_max_m - grid.x_min_m) / (2 * (n - 1));
+    const hy = (grid.y_max_m - grid.y_min_m) / (2 * (n - 1));
+    const bounds = [[grid.y_min_m - hy, grid.x_min_m - hx], [grid.y_max_m + hy, grid.x_max_m + hx]];
+    const url = canvas.toDataURL("image/png");
+    if (this.heat) this.heat.setUrl(url).setBounds(L.latLngBounds(bounds));
+    else this.heat = L.imageOverlay(url, bounds, { className: "heatmap", opacity: 0.85 }).addTo(this.map);
+    this.heat.bringToBack();
+    this.mapVersion += 1;
+    this.heat.getElement().dataset.version = String(this.mapVersion);
+    this.setPeak(out.peak);
+  }
+
+  setPeak(peak) {
+    this.layers.peak.clearLayers();
+    if (!peak) return;
+    L.circleMarker(ll(peak.position_m), { radius: 9, color: "#fff", weight: 3, fill: false, className: "peak" })
+      .bindTooltip(`peak p = ${peak.probability.toFixed(4)}`).addTo(this.layers.peak);
+  }
+
+  setScans(scans) {
+    this.layers.scans.clearLayers();
+    for (const s of scans) {
+      const hit = s.detections > 0;
+      L.circleMarker(ll(s.position_m), {
+        radius: hit ? 6 : 4, color: hit ? "#f0f" : "#0ff", weight: 1, fillOpacity: 1,
+        className: hit ? "scan detection" : "scan",
+      }).bindTooltip(`scan ${s.id} at t = ${s.time_s} s: ${s.detections} detection(s)`).addTo(this.layers.scans);
+    }
+  }
+
+  // One vehicle of the stream snapshot: an arrow turned to its compass heading, and its trail.
+  updateVehicle(state) {
+    if (!state.position_m) return;
+    let v = this.vehicles.get(state.vehicle_id);
+    if (!v) {
+      const icon = L.divIcon({
+        className: "vehicle-icon",
+        html: `<div class="vehicle-arrow" data-vehicle="${state.vehicle_id}"></div>`,
+        iconSize: [22, 22], iconAnchor: [11, 11],
+      });
+      v = {
+        marker: L.marker(ll(state.position_m), { icon, zIndexOffset: 1000 }).addTo(this.layers.vehicles),
+        trail: L.polyline([], { color: "#c06", weight: 2, className: "trail" }).addTo(this.layers.vehicles),
+      };
+      v.marker.bindTooltip(`vehicle ${state.vehicle_id}`);
+      this.vehicles.set(state.vehicle_id, v);
+    }
+    v.marker.setLatLng(ll(state.position_m));
+    const arrow = v.marker.getElement() && v.marker.getElement().querySelector(".vehicle-arrow");
+    if (arrow) arrow.style.transform = `rotate(${state.heading_deg || 0}deg)`;
+    const points = v.trail.getLatLngs();
+    points.push(ll(state.position_m));
+    if (points.length > TRAIL_POINTS) points.shift();
+    v.trail.setLatLngs(points);
+  }
+}
