@@ -8,7 +8,7 @@ const $ = (id) => document.getElementById(id);
 const view = new MapView($("map"));
 const state = {
   missionId: null, mission: null, planId: null, jobId: null, flightId: null,
-  peakKey: null, mapBusy: false, mapPending: false, mapTimer: null,
+  peakKey: null, mapBusy: false, mapPending: false, mapTimer: null, lastMapAt: 0,
 };
 
 // Messages ---------------------------------------------------------------------------
@@ -162,6 +162,7 @@ async function refreshMap() {
     const id = state.missionId;
     const [out, scans] = await Promise.all([api("GET", `/missions/${id}/map`), api("GET", `/missions/${id}/scans`)]);
     if (id !== state.missionId) return;
+    state.lastMapAt = Date.now();
     view.setProbability(out);
     view.setScans(scans);
     const hits = scans.reduce((total, s) => total + s.detections, 0);
@@ -252,14 +253,13 @@ function onSnapshot(snap) {
     if (!now.has(id) && id === state.flightId) api("GET", `/flights/${id}`).then(showFlight).catch(showError);
   }
   activeFlights = now;
+  // A new peak means new scans: redraw now. Scans that see no probability mass leave the
+  // peak as it was, so while the mission is flown the map is also redrawn every second.
   const peak = snap.maps.find((m) => m.mission_id === state.missionId);
-  if (peak) {
-    const key = `${peak.peak.cell}:${peak.peak.probability}`;
-    if (key !== state.peakKey) {
-      state.peakKey = key;
-      requestMap();
-    }
-  }
+  const key = peak ? `${peak.peak.cell}:${peak.peak.probability}` : null;
+  const flown = snap.flights.some((f) => f.mission_id === state.missionId);
+  if ((peak && key !== state.peakKey) || (flown && Date.now() - state.lastMapAt > 1000)) requestMap();
+  if (peak) state.peakKey = key;
 }
 
 function connect() {
@@ -330,13 +330,18 @@ action("fly", async () => {
   const body = { mission_id: state.missionId, vehicle_id: vid, policy: $("policy").value };
   if (timeScale() !== undefined) body.time_scale = timeScale();
   if ($("adaptive").checked) body.adaptive = true;
+  if ($("set-limits").checked) body.set_vehicle_limits = true;
   const flight = await api("POST", "/flights", body);
   log(`flight ${flight.id} started: mission ${flight.mission_id} on vehicle ${vid}`);
   showFlight(flight);
 });
 
 action("hold", () => flightCommand("hold"));
-action("resume", () => flightCommand("resume", timeScale() === undefined ? undefined : { time_scale: timeScale() }));
+action("resume", () => {
+  const body = { set_vehicle_limits: $("set-limits").checked };
+  if (timeScale() !== undefined) body.time_scale = timeScale();
+  return flightCommand("resume", body);
+});
 action("abort", () => flightCommand("abort"));
 action("land", () => vehicleCommand("land"));
 action("rtl", () => vehicleCommand("rtl"));
@@ -358,7 +363,7 @@ async function start() {
   await Promise.all([refreshMissions(), refreshVehicles()]);
   connect();
   setInterval(() => {
-    Promise.all([refreshMissions(), refreshVehicles(), followJobs()]).catch((exc) => log(exc.message, true));
+    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap()]).catch((exc) => log(exc.message, true));
   }, 3000);
 }
 

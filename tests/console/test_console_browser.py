@@ -1,0 +1,183 @@
+"""The console in a real browser: headless Chromium against ``gcs serve`` (real uvicorn on
+127.0.0.1, a real SQLite file) and the fake PX4 autopilot. Through the page's own controls it
+loads a scenario, loads a mission file, plans and flies detection scenario 2; the DOM and
+screenshots show the vehicle marker moving and the map changing after scans; a bad token and
+a bad mission are shown as readable errors.
+
+``GCS_CONSOLE_SCREENSHOT=path.png`` also saves the mid-flight screenshot (docs/console.png).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+from browser import centroid, chromium, color_mask, require_browser, screenshot_rgb
+
+from gcs.api.server import ServiceProcess
+from gcs.cli.demo_cmd import scenario_mission
+from sitl_fixtures import FakeAutopilot
+
+TOKEN = "console-token-0123456789"
+TIME_SCALE = 4.0
+VEHICLE = (255, 0, 128)  # .vehicle-arrow in console.css
+SCAN = (0, 255, 255)  # scans without detections in mapview.js
+# A vehicle set up for the DJI Matrice 100 missions (17 m/s); OFFBOARD loss after 1 s of wall time
+PX4_PARAMS = {"MPC_XY_VEL_MAX": 17.0, "COM_OF_LOSS_T": 1.0 * TIME_SCALE}
+
+
+def small_mission() -> dict:
+    """Scenario 2 on a 21 x 21 grid with 21 time samples: plans in about a second."""
+    mission = copy.deepcopy(scenario_mission())
+    mission["name"] = "detection-2-small"
+    mission["planner"].update({"grid_points": 21, "time_samples": 21, "elevation_degree": 20})
+    return mission
+
+
+def wait_for(driver, predicate, what: str, *, timeout_s: float = 20.0, interval_s: float = 0.1):
+    """Poll ``predicate()``; the page re-renders its lists every few seconds, so an element
+    gone stale between finding and reading it is read again on the next poll."""
+    from selenium.common.exceptions import StaleElementReferenceException
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            value = predicate()
+        except StaleElementReferenceException:
+            value = None
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            page = {i: text(driver, i) for i in ("error", "job-status", "flight-status", "vehicles", "map-status", "log")}
+            page["console"] = driver.get_log("browser")
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; page: {page}")
+        time.sleep(interval_s)
+
+
+def text(driver, element_id: str) -> str:
+    return driver.find_element("id", element_id).text
+
+
+def error_text(driver) -> str:
+    box = driver.find_element("id", "error")
+    return box.text if box.is_displayed() else ""
+
+
+def click(driver, element_id: str) -> None:
+    driver.find_element("id", element_id).click()
+
+
+def type_into(driver, element_id: str, value: str) -> None:
+    field = driver.find_element("id", element_id)
+    field.clear()
+    field.send_keys(value)
+
+
+def marker_xy(driver) -> tuple[float, float] | None:
+    found = driver.find_elements("css selector", ".vehicle-arrow")
+    if not found:
+        return None
+    rect = found[0].rect
+    return rect["x"] + rect["width"] / 2, rect["y"] + rect["height"] / 2
+
+
+def post_scans(base_url: str, mission_id: int, *, count: int, start_s: float) -> None:
+    """Camera frames tagged with the flying vehicle's telemetry pose, one with a detection."""
+    with httpx.Client(base_url=base_url, timeout=10.0) as client:
+        for k in range(count):
+            detections = [[150.0, 150.0]] if k == count // 2 else []
+            r = client.post(f"/api/v1/missions/{mission_id}/scans",
+                            json={"time_s": start_s + 0.5 * k, "use_telemetry": True, "detections": detections})
+            assert r.status_code == 201, r.text
+
+
+def test_console_plans_and_flies_scenario_2(tmp_path):
+    require_browser()
+    good = tmp_path / "detection-2-small.json"
+    good.write_text(json.dumps(small_mission()))
+    bad_mission = small_mission()
+    bad_mission["goal"]["position_m"] = [500, 100]
+    bad = tmp_path / "bad-mission.json"
+    bad.write_text(json.dumps(bad_mission))
+
+    service = ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
+                             log_path=tmp_path / "service.log", plan_executor="thread",
+                             env={"GCS_STREAM_INTERVAL_S": "0.2"})
+    with service, FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE,
+                                ready_after_s=2.0, seed=0, params=PX4_PARAMS) as fake, chromium() as driver:
+        host, port = fake.address
+        driver.get(service.url + "/")
+        wait_for(driver, lambda: len(driver.find_elements("css selector", "#scenario-select option")) > 5, "scenarios")
+
+        # a shipped scenario, then a bad and a good mission file
+        driver.find_element("css selector", "#scenario-select option[value='detection-2-beta']").click()
+        click(driver, "scenario-load")
+        wait_for(driver, lambda: "detection-2-beta" in text(driver, "mission-select"), "the scenario stored")
+        driver.find_element("id", "mission-file").send_keys(str(bad))
+        message = wait_for(driver, lambda: error_text(driver), "the bad mission's error")
+        assert "HTTP 422" in message and "invalid mission" in message and "goal" in message, message
+        driver.find_element("id", "mission-file").send_keys(str(good))
+        wait_for(driver, lambda: not error_text(driver) and "detection-2-small" in
+                 driver.find_element("css selector", "#mission-select option:checked").text, "the good mission")
+        mission_id = int(driver.find_element("id", "mission-select").get_attribute("value"))
+        assert len(driver.find_elements("css selector", "path.obstacle")) == 1
+
+        click(driver, "plan")
+        wait_for(driver, lambda: "succeeded" in text(driver, "job-status"), "the plan job", timeout_s=40)
+        wait_for(driver, lambda: "feasible\ntrue" in text(driver, "certificate").replace(" ", "\n"), "the certificate")
+        assert driver.find_elements("css selector", "path.plan-curve")
+        assert len(driver.find_elements("css selector", "path.footprint")) == 11
+
+        # a wrong token is refused readably; then the right one registers the fake
+        type_into(driver, "token", "not-the-token")
+        click(driver, "token-save")
+        type_into(driver, "vehicle-url", f"udpout:{host}:{port}")
+        click(driver, "vehicle-register")
+        message = wait_for(driver, lambda: error_text(driver), "the wrong token's error")
+        assert "HTTP 401" in message and "wrong API token" in message, message
+        type_into(driver, "token", TOKEN)
+        click(driver, "token-save")
+        click(driver, "vehicle-register")
+        wait_for(driver, lambda: driver.find_element("id", "vehicle-select").get_attribute("value") == "1", "the vehicle")
+        wait_for(driver, lambda: marker_xy(driver), "the vehicle marker")
+
+        type_into(driver, "time-scale", str(TIME_SCALE))
+        click(driver, "fly")
+        wait_for(driver, lambda: " plan " in text(driver, "flight-status"), "the flight streaming its plan", timeout_s=40)
+        first_xy, first_shot = marker_xy(driver), screenshot_rgb(driver)
+        scans_before = int(driver.find_element("id", "map-status").get_attribute("data-scans"))
+        version_before = driver.find_element("css selector", "img.heatmap").get_attribute("data-version")
+        post_scans(service.url, mission_id, count=12, start_s=0.5)
+        wait_for(driver, lambda: driver.find_element("id", "map-status").get_attribute("data-scans") == "12", "the map")
+        time.sleep(1.0)
+        second_xy, second_shot = marker_xy(driver), screenshot_rgb(driver)
+        if os.environ.get("GCS_CONSOLE_SCREENSHOT"):
+            Path(os.environ["GCS_CONSOLE_SCREENSHOT"]).write_bytes(driver.get_screenshot_as_png())
+
+        # the DOM: the marker moved, the heatmap was redrawn, every scan is drawn
+        assert np.hypot(second_xy[0] - first_xy[0], second_xy[1] - first_xy[1]) > 5, (first_xy, second_xy)
+        assert scans_before == 0
+        assert driver.find_element("css selector", "img.heatmap").get_attribute("data-version") != version_before
+        assert len(driver.find_elements("css selector", "path.scan")) == 12
+        assert len(driver.find_elements("css selector", "path.detection")) == 1
+        assert "detections 1" in text(driver, "map-status")
+        # the screenshot: the vehicle's colour moved, scan markers appeared, the map's pixels changed
+        a, b = centroid(color_mask(first_shot, VEHICLE)), centroid(color_mask(second_shot, VEHICLE))
+        assert a is not None and b is not None and np.hypot(b[0] - a[0], b[1] - a[1]) > 5, (a, b)
+        assert color_mask(first_shot, SCAN).sum() == 0 < color_mask(second_shot, SCAN).sum()
+        panel = driver.find_element("id", "panel").rect["width"]
+        assert np.any(first_shot[:, int(panel) + 5:] != second_shot[:, int(panel) + 5:])
+
+        wait_for(driver, lambda: driver.find_element("id", "flight-status").get_attribute("data-status") == "succeeded",
+                 "the flight's end", timeout_s=40)
+        tracking = text(driver, "tracking")
+        assert "p95_m" in tracking and "completed" in tracking, tracking
+        # commands after the flight reach the vehicle; a refusal would show in #error
+        click(driver, "hold")
+        wait_for(driver, lambda: error_text(driver) or "hold" in text(driver, "log"), "the hold answer")
+        assert "HTTP 5" not in error_text(driver)
