@@ -1,0 +1,97 @@
+"""The docs/ that ship with the project: every endpoint and every CLI option is documented,
+the generated reference blocks are current, and no document points outside the project."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCS = ROOT / "docs"
+
+
+def _reference():
+    spec = importlib.util.spec_from_file_location("docs_reference", DOCS / "reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+reference = _reference()
+
+
+def _sections(text: str, level: str) -> dict[str, str]:
+    """``{heading: body}`` of the headings at ``level`` ("##", "###")."""
+    parts = re.split(rf"^{level} (.+)$", text, flags=re.M)
+    return {parts[i].strip(): parts[i + 1] for i in range(1, len(parts) - 1, 2)}
+
+
+def test_every_endpoint_is_in_the_table_and_has_a_section_in_the_guide():
+    text = (DOCS / "api.md").read_text()
+    table = reference.generated_block(text)
+    guide = _sections(text, "###")
+    endpoints = reference.api_endpoints()
+    assert len(endpoints) >= 30
+    missing_table = [f"{m} {p}" for m, p, _ in endpoints if f"| `{m}` | `{p}` |" not in table]
+    missing_guide = [f"{m} {p}" for m, p, _ in endpoints if f"{m} {p}" not in guide]
+    assert not missing_table, f"docs/api.md table lacks {missing_table}: run python docs/reference.py"
+    assert not missing_guide, f"docs/api.md has no '### METHOD path' section for {missing_guide}"
+    known = {f"{m} {p}" for m, p, _ in endpoints}
+    stale = [h for h in guide if re.match(r"^(GET|POST|PUT|PATCH|DELETE|WS) /", h) and h not in known]
+    assert not stale, f"docs/api.md documents endpoints the service does not have: {stale}"
+
+
+def test_the_api_table_is_current():
+    text = (DOCS / "api.md").read_text()
+    assert reference.generated_block(text) == reference.api_reference(), "run python docs/reference.py"
+
+
+def test_every_cli_command_and_option_is_in_cli_md():
+    text = (DOCS / "cli.md").read_text()
+    sections = _sections(text, "###")
+    missing = []
+    for name, command in reference.cli_commands():
+        body = sections.get(f"gcs {name}")
+        if body is None:
+            missing.append(f"gcs {name}")
+            continue
+        for param in command.params:
+            for opt in [*param.opts, *param.secondary_opts]:
+                if opt.startswith("-") and not re.search(rf"(?<![\w-]){re.escape(opt)}(?![\w-])", body):
+                    missing.append(f"gcs {name} {opt}")
+            if not param.opts[0].startswith("-"):  # an argument: its metavar or each of its choices
+                words = getattr(param.type, "choices", None) or [param.human_readable_name]
+                missing += [f"gcs {name} argument {w}" for w in words if str(w).upper() not in body.upper()]
+    assert not missing, f"docs/cli.md lacks {missing}: run python docs/reference.py"
+
+
+def test_the_cli_reference_is_current():
+    text = (DOCS / "cli.md").read_text()
+    assert reference.generated_block(text) == reference.cli_reference(), "run python docs/reference.py"
+
+
+@pytest.mark.parametrize("name", ["api.md", "cli.md", "formats.md", "maths.md", "operator.md"])
+def test_documents_exist_and_link_only_inside_the_project(name):
+    path = DOCS / name
+    text = path.read_text()
+    assert "../shared" not in text and "DESIGN.md" not in text and "thesis.txt" not in text
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text):
+        if re.match(r"^[a-z]+://", target):
+            continue
+        assert (path.parent / target).resolve().exists(), f"{name} links to missing {target}"
+
+
+def test_anchors_named_in_links_exist():
+    """``[x](file.md#anchor)``: the file has a heading that GitHub turns into ``anchor``."""
+    def anchors(md: str) -> set[str]:
+        heads = re.findall(r"^#+ (.+)$", md, flags=re.M)
+        return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in heads}
+
+    for path in [*DOCS.glob("*.md"), ROOT / "README.md"]:
+        for target, anchor in re.findall(r"\]\(([^)#\s]*)#([^)\s]+)\)", path.read_text()):
+            file = (path.parent / target) if target else path
+            if file.suffix == ".md" and file.exists():
+                assert anchor in anchors(file.read_text()), f"{path.name}: no #{anchor} in {file.name}"
