@@ -94,6 +94,7 @@ def post_scans(base_url: str, mission_id: int, *, count: int, start_s: float) ->
             r = client.post(f"/api/v1/missions/{mission_id}/scans",
                             json={"time_s": start_s + 0.5 * k, "use_telemetry": True, "detections": detections})
             assert r.status_code == 201, r.text
+            time.sleep(0.15)  # frames along the path, as a camera sends them
 
 
 def test_console_plans_and_flies_scenario_2(tmp_path):
@@ -152,9 +153,19 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         first_xy, first_shot = marker_xy(driver), screenshot_rgb(driver)
         scans_before = int(driver.find_element("id", "map-status").get_attribute("data-scans"))
         version_before = driver.find_element("css selector", "img.heatmap").get_attribute("data-version")
+        # a frame over the prior's mass, with a detection: the heatmap image itself changes
+        heat_before = driver.find_element("css selector", "img.heatmap").get_attribute("src")
+        r = httpx.post(f"{service.url}/api/v1/missions/{mission_id}/scans", timeout=10.0, json={
+            "time_s": 0.2, "vehicle": {"position_m": [140, 165], "heading_deg": 90},
+            "detections": [[155, 165]]})
+        assert r.status_code == 201, r.text
+        wait_for(driver, lambda: driver.find_element("id", "map-status").get_attribute("data-scans") == "1",
+                 "the map after the detection")
+        assert driver.find_element("css selector", "img.heatmap").get_attribute("src") != heat_before
         post_scans(service.url, mission_id, count=12, start_s=0.5)
-        wait_for(driver, lambda: driver.find_element("id", "map-status").get_attribute("data-scans") == "12", "the map")
-        time.sleep(1.0)
+        wait_for(driver, lambda: driver.find_element("id", "map-status").get_attribute("data-scans") == "13",
+                 "the map after the camera's frames")
+        time.sleep(0.5)
         second_xy, second_shot = marker_xy(driver), screenshot_rgb(driver)
         if os.environ.get("GCS_CONSOLE_SCREENSHOT"):
             Path(os.environ["GCS_CONSOLE_SCREENSHOT"]).write_bytes(driver.get_screenshot_as_png())
@@ -163,9 +174,9 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         assert np.hypot(second_xy[0] - first_xy[0], second_xy[1] - first_xy[1]) > 5, (first_xy, second_xy)
         assert scans_before == 0
         assert driver.find_element("css selector", "img.heatmap").get_attribute("data-version") != version_before
-        assert len(driver.find_elements("css selector", "path.scan")) == 12
-        assert len(driver.find_elements("css selector", "path.detection")) == 1
-        assert "detections 1" in text(driver, "map-status")
+        assert len(driver.find_elements("css selector", "path.scan")) == 13
+        assert len(driver.find_elements("css selector", "path.detection")) == 2
+        assert "detections 2" in text(driver, "map-status")
         # the screenshot: the vehicle's colour moved, scan markers appeared, the map's pixels changed
         a, b = centroid(color_mask(first_shot, VEHICLE)), centroid(color_mask(second_shot, VEHICLE))
         assert a is not None and b is not None and np.hypot(b[0] - a[0], b[1] - a[1]) > 5, (a, b)
