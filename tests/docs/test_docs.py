@@ -73,7 +73,7 @@ def test_the_cli_reference_is_current():
     assert reference.generated_block(text) == reference.cli_reference(), "run python docs/reference.py"
 
 
-@pytest.mark.parametrize("name", ["api.md", "cli.md", "formats.md", "maths.md", "operator.md"])
+@pytest.mark.parametrize("name", ["api.md", "cli.md", "formats.md", "maths.md", "operator.md", "architecture.md", "README.md"])
 def test_documents_exist_and_link_only_inside_the_project(name):
     path = DOCS / name
     text = path.read_text()
