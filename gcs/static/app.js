@@ -221,7 +221,9 @@ async function flightCommand(verb, body) {
 async function vehicleCommand(actionName) {
   const vid = selectedVehicle();
   if (!vid) throw new Error(`${actionName}: register or choose a vehicle first`);
-  const out = await api("POST", `/vehicles/${vid}/commands`, { action: actionName });
+  const body = { action: actionName };
+  if (timeScale() !== undefined) body.time_scale = timeScale();
+  const out = await api("POST", `/vehicles/${vid}/commands`, body);
   log(`vehicle ${vid}: ${out.message}`);
 }
 

@@ -170,6 +170,15 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         if os.environ.get("GCS_CONSOLE_SCREENSHOT"):
             Path(os.environ["GCS_CONSOLE_SCREENSHOT"]).write_bytes(driver.get_screenshot_as_png())
 
+        # a second browser shows the same mission, plan, vehicle and map
+        with chromium() as other:
+            other.get(service.url + "/")
+            wait_for(other, lambda: other.find_elements("css selector", f"#mission-select option[value='{mission_id}']"),
+                     "the mission list in the second browser")
+            other.find_element("css selector", f"#mission-select option[value='{mission_id}']").click()
+            wait_for(other, lambda: other.find_elements("css selector", "path.plan-curve") and marker_xy(other)
+                     and "scans 13" in text(other, "map-status"), "the second browser's view")
+
         # the DOM: the marker moved, the heatmap was redrawn, every scan is drawn
         assert np.hypot(second_xy[0] - first_xy[0], second_xy[1] - first_xy[1]) > 5, (first_xy, second_xy)
         assert scans_before == 0
@@ -188,7 +197,23 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
                  "the flight's end", timeout_s=40)
         tracking = text(driver, "tracking")
         assert "p95_m" in tracking and "completed" in tracking, tracking
-        # commands after the flight reach the vehicle; a refusal would show in #error
-        click(driver, "hold")
-        wait_for(driver, lambda: error_text(driver) or "hold" in text(driver, "log"), "the hold answer")
-        assert "HTTP 5" not in error_text(driver)
+        # adaptive flight: flown when the service has it, else its refusal is shown naming the field
+        adaptive = "adaptive" in httpx.get(f"{service.url}/openapi.json").json()["components"]["schemas"]["FlightIn"]["properties"]
+        click(driver, "adaptive")
+        click(driver, "fly")
+        if adaptive:
+            wait_for(driver, lambda: "flight 2 started" in text(driver, "log"), "the adaptive flight")
+            click(driver, "abort")
+        else:
+            message = wait_for(driver, lambda: error_text(driver), "the adaptive refusal")
+            assert "HTTP 422" in message and "adaptive" in message, message
+        click(driver, "adaptive")
+        # an operator command after the flight: land, answered once the vehicle is down
+        wait_for(driver, lambda: not driver.find_elements("css selector", "#flight-status[data-status='flying']"),
+                 "no flight running")
+        click(driver, "land")
+        wait_for(driver, lambda: error_text(driver) or "vehicle 1: " in text(driver, "log"), "the land answer",
+                 timeout_s=40)
+        assert not error_text(driver), error_text(driver)
+        state = httpx.get(f"{service.url}/api/v1/vehicles/1/state").json()
+        assert state["altitude_m"] < 1.0, state
