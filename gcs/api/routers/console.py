@@ -54,7 +54,7 @@ def _scenario_path(name: str) -> Path:
 def list_scenarios() -> ScenarioList:
     """The mission files shipped with the package (``gcs/scenarios/*.json``), by name."""
     items = []
-    for path in sorted(SCENARIO_DIR.glob("*.json")):
+    for path in sorted(SCENARIO_DIR.glob("*.json"), key=lambda p: p.stem):
         body = json.loads(path.read_text())
         items.append(ScenarioOut(name=path.stem, title=str(body.get("name", path.stem)),
                                  link=f"/api/v1/scenarios/{path.stem}"))
