@@ -232,15 +232,19 @@ async function vehicleCommand(actionName) {
 let activeFlights = new Set();
 
 function onSnapshot(snap) {
-  const lines = [];
+  const rows = [];
   for (const v of snap.vehicles) {
     view.updateVehicle(v);
+    const fixed = (value, digits) => (value == null ? "?" : value.toFixed(digits));
+    const row = document.createElement("div");
+    row.dataset.vehicleId = String(v.vehicle_id);
+    if (v.position_m) [row.dataset.x, row.dataset.y] = v.position_m.map(String);
     const pos = v.position_m ? v.position_m.map((c) => c.toFixed(1)).join(", ") : "?";
-    lines.push(`<div data-vehicle-id="${v.vehicle_id}" data-x="${v.position_m ? v.position_m[0] : ""}" ` +
-      `data-y="${v.position_m ? v.position_m[1] : ""}">vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} ` +
-      `(${pos}) m, alt ${v.altitude_m == null ? "?" : v.altitude_m.toFixed(1)} m, hdg ${v.heading_deg == null ? "?" : v.heading_deg.toFixed(0)}</div>`);
+    row.textContent = `vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} (${pos}) m, ` +
+      `alt ${fixed(v.altitude_m, 1)} m, hdg ${fixed(v.heading_deg, 0)}`;
+    rows.push(row);
   }
-  $("vehicles").innerHTML = lines.join("");
+  $("vehicles").replaceChildren(...rows);
   const now = new Set();
   for (const f of snap.flights) {
     now.add(f.flight_id);
