@@ -95,3 +95,19 @@ def test_anchors_named_in_links_exist():
             file = (path.parent / target) if target else path
             if file.suffix == ".md" and file.exists():
                 assert anchor in anchors(file.read_text()), f"{path.name}: no #{anchor} in {file.name}"
+
+
+def test_every_option_shown_on_a_gcs_command_line_exists():
+    """A ``gcs CMD ... --opt`` in the README or docs/ names an option CMD really has."""
+    commands = dict(reference.cli_commands())
+    wrong = []
+    for path in [ROOT / "README.md", *DOCS.glob("*.md")]:
+        for line in path.read_text().splitlines():
+            for match in re.finditer(r"\bgcs ([a-z-]+)([^`|]*)", line):
+                command = commands.get(match.group(1))
+                if command is None:
+                    continue
+                known = {o for p in command.params for o in [*p.opts, *p.secondary_opts]} | {"--help"}
+                wrong += [f"{path.name}: gcs {match.group(1)} {opt}"
+                          for opt in re.findall(r"(?<![\w-])--?[a-zA-Z][\w-]*", match.group(2)) if opt not in known]
+    assert not wrong, f"options that --help does not list: {wrong}"
