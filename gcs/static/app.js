@@ -241,7 +241,8 @@ function onSnapshot(snap) {
     if (v.position_m) [row.dataset.x, row.dataset.y] = v.position_m.map(String);
     const pos = v.position_m ? v.position_m.map((c) => c.toFixed(1)).join(", ") : "?";
     row.textContent = `vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} (${pos}) m, ` +
-      `alt ${fixed(v.altitude_m, 1)} m, hdg ${fixed(v.heading_deg, 0)}`;
+      `alt ${fixed(v.altitude_m, 1)} m, hdg ${fixed(v.heading_deg, 0)}` +
+      (v.lat_deg == null ? "" : `, ${v.lat_deg.toFixed(6)}° ${v.lon_deg.toFixed(6)}°`);
     rows.push(row);
   }
   $("vehicles").replaceChildren(...rows);

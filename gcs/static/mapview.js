@@ -75,6 +75,17 @@ export class MapView {
     this.heat = null;
     this.vehicles = new Map();
     this.mapVersion = 0;
+    // The cursor's position in the mission frame (metres).
+    const where = L.control({ position: "bottomleft" });
+    where.onAdd = () => {
+      this.cursor = L.DomUtil.create("div", "cursor-position");
+      this.cursor.textContent = "x, y (m)";
+      return this.cursor;
+    };
+    where.addTo(this.map);
+    this.map.on("mousemove", (e) => {
+      this.cursor.textContent = `x ${e.latlng.lng.toFixed(1)} m, y ${e.latlng.lat.toFixed(1)} m`;
+    });
     L.control.layers(null, {
       "camera footprints": this.layers.footprints, scans: this.layers.scans, plan: this.layers.plan,
     }, { collapsed: true }).addTo(this.map);
