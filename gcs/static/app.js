@@ -357,6 +357,8 @@ action("replan", async () => {
   const vid = selectedVehicle();
   if (!state.missionId || !vid) throw new Error("replan: choose a mission and the vehicle flying it");
   const body = { vehicle_id: vid, fly: $("replan-fly").checked };
+  const duration = $("replan-duration").value.trim();
+  if (duration !== "") body.duration_s = Number(duration);
   if (timeScale() !== undefined) body.time_scale = timeScale();
   await watchJob(await api("POST", `/missions/${state.missionId}/replan`, body));
 });

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -217,3 +218,7 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         assert not error_text(driver), error_text(driver)
         state = httpx.get(f"{service.url}/api/v1/vehicles/1/state").json()
         assert state["altitude_m"] < 1.0, state
+        # no script error in the page: only the refusals the test provoked failed to load
+        errors = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        unexpected = [m for m in errors if not re.search(r"Failed to load resource: .* (401|422)", m)]
+        assert not unexpected, unexpected
