@@ -12,12 +12,22 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from planner import bernstein, guesses
-from planner.certify import Bounds, certify
+from planner.build import (
+    Candidate,
+    hull_degree,
+    objective_for,
+    objective_scale,
+    violations,
+    wide_prior,
+)
+from planner.certify import certify
+from planner.composite_plan import Pieces, auto_composite_count, plan_segments, segment_count
 from planner.constraints import Clearance, Dynamics
+from planner.errors import PlanCancelled, WarmStartError
 from planner.layout import Layout
 from planner.mission import Mission
-from planner.objective import DetectionObjective, LengthObjective, NoObjective, ProximityObjective
-from planner.planfile import Certificate, PlanFile, SolverReport
+from planner.objective import ProximityObjective
+from planner.planfile import Certificate, PlanFile, SolverReport, segment_of
 from planner.problem import Context, build_context
 from planner.solver import STALL_RTOL, Outcome, Program, solve
 
@@ -26,30 +36,10 @@ Progress = Callable[[float, str], None]
 AUTO_DEGREES = (4, 6, 8, 10, 12)
 AUTO_DEGREES_WIDE = (4, 8, 12, 16, 20, 24, 28)
 FALLBACK_HULL_DEGREE = 40
-GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
+COMPOSITE_SHARE_SINGLE = 0.4  # segments "auto": the single-curve ladder's share of the budget
 SEED_FTOL = 1e-7  # the detection-first stage seeds the final solve: J to 1e-7 is plenty
 PROJECTION_FTOL = 1e-4  # the projection's objective is a squared distance in (10 m)^2: 1e-4 is 10 cm^2
 PROJECTION_EVALUATIONS = 500
-PRUNE = 1e-4  # cells lighter than this fraction of the heaviest are left out of the solver's J
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """One solved and certified trajectory."""
-
-    degree: int
-    guess: str
-    cpts: np.ndarray
-    duration_s: float
-    objective: float
-    cost: float
-    bounds: Bounds
-    violations: list[str]
-    outcome: Outcome
-
-    @property
-    def feasible(self) -> bool:
-        return not self.violations
 
 
 @dataclass(frozen=True)
@@ -72,15 +62,28 @@ def plan_mission(
     *,
     progress: Progress | None = None,
     should_stop: Callable[[], bool] | None = None,
+    warm_start: Pieces | None = None,
 ) -> PlanResult:
     """Plan ``mission``: the certified plan with the lowest objective among all tries.
+
+    ``warm_start`` is an earlier plan to start from (a receding-horizon replan
+    passes what is left of the plan in flight): its ``(control points
+    (n + 1, 2), duration_s)`` pieces, one for a single curve or one per
+    segment (``PlanFile.pieces()`` gives them). It is tried first, refitted to
+    the mission's segments and degree when they differ; it needs to start
+    where the mission starts.
+
+    ``planner.segments`` above 1 plans a composite plan (plan file v2); with
+    ``"auto"`` the single-curve ladder runs on part of the budget and a
+    composite plan started from its best curve (and the other composite
+    starts) on the rest, and the better certified plan is kept.
 
     BLAS runs single-threaded meanwhile: the planner's matrices are small, and
     BLAS threads only add scheduling noise (measured: up to 2x on the median
     time on 2 cores) and compete with the service's other work.
     """
     with _blas_controller().limit(limits=1, user_api="blas"):
-        return _plan_mission(mission, progress=progress, should_stop=should_stop)
+        return _plan_mission(mission, progress=progress, should_stop=should_stop, warm=_checked_warm(mission, warm_start))
 
 
 @lru_cache(maxsize=1)
@@ -88,13 +91,36 @@ def _blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+def _checked_warm(mission: Mission, warm: Pieces | None) -> Pieces | None:
+    if warm is None:
+        return None
+    pieces = [(np.asarray(c, dtype=float), float(t)) for c, t in warm]
+    if not pieces:
+        raise WarmStartError("warm_start needs at least one (control points, duration_s) piece")
+    for k, (c, t) in enumerate(pieces):
+        if c.ndim != 2 or c.shape[1] != 2 or len(c) < 2 or not np.isfinite(c).all():
+            raise WarmStartError(f"warm_start piece {k}: control points must be finite (n + 1, 2) with n >= 1, got {c.shape}")
+        if not (math.isfinite(t) and t > 0):
+            raise WarmStartError(f"warm_start piece {k}: duration_s must be > 0, got {t}")
+    gap = float(np.linalg.norm(pieces[0][0][0] - np.asarray(mission.start.position_m, dtype=float)))
+    if gap > 1e-6 * max(1.0, float(np.abs(pieces[0][0][0]).max())):
+        raise WarmStartError(f"warm_start begins {gap:.3f} m from the mission's start position")
+    return pieces
+
+
 def _plan_mission(
-    mission: Mission, *, progress: Progress | None, should_stop: Callable[[], bool] | None
+    mission: Mission, *, progress: Progress | None, should_stop: Callable[[], bool] | None, warm: Pieces | None,
 ) -> PlanResult:
     t_start = time.perf_counter()
     opts = mission.planner
     deadline = t_start + opts.time_budget_s
     ctx = build_context(mission)
+    segments = segment_count(ctx)
+    if segments > 1:
+        return _plan_composite(ctx, segments, None, [], 0, warm=warm, t_start=t_start, deadline=deadline,
+                               progress=progress, should_stop=should_stop)
+    composite_later = opts.segments == "auto" and auto_composite_count(ctx) > 1
+    single_deadline = t_start + COMPOSITE_SHARE_SINGLE * opts.time_budget_s if composite_later else deadline
     degrees = _degrees(mission, ctx)
     report = progress or (lambda fraction, message: None)
     best: Candidate | None = None
@@ -103,11 +129,11 @@ def _plan_mission(
     for step, n in enumerate(degrees):
         if should_stop is not None and should_stop():
             break
-        if time.perf_counter() > deadline and best is not None:
+        if time.perf_counter() > single_deadline and best is not None:
             break
         report(step / len(degrees), f"degree {n}")
-        warm = _elevate(best, n) if best is not None else None
-        for cand in _solve_degree(ctx, n, warm=warm, deadline=deadline, should_stop=should_stop):
+        warm_n = _elevate(best, n) if best is not None else _warm_single(warm, n, mission)
+        for cand in _solve_degree(ctx, n, warm=warm_n, deadline=single_deadline, should_stop=should_stop):
             evaluations += cand.outcome.evaluations
             tried.append({
                 "degree": cand.degree, "guess": cand.guess, "objective": cand.objective,
@@ -133,6 +159,9 @@ def _plan_mission(
                     mission_used = finer
         if best is not None and best.feasible:
             mission = mission_used
+    if composite_later and not _stopped(should_stop):
+        return _plan_composite(ctx, auto_composite_count(ctx), best, tried, evaluations, warm=warm, t_start=t_start,
+                               deadline=deadline, progress=progress, should_stop=should_stop, notes=notes)
     report(1.0, "certified" if best is not None and best.feasible else "done")
     if best is None:
         raise PlanCancelled("planning was cancelled before the first solve finished")
@@ -141,8 +170,34 @@ def _plan_mission(
     return PlanResult(best.feasible, message, plan, best.objective, tried)
 
 
-class PlanCancelled(Exception):
-    """Raised when ``should_stop`` ends planning before any candidate exists."""
+def _plan_composite(
+    ctx: Context, segments: int, single: Candidate | None, tried: list[dict], evaluations: int, *,
+    warm: Pieces | None, t_start: float, deadline: float, progress: Progress | None,
+    should_stop: Callable[[], bool] | None, notes: list[str] | None = None,
+) -> PlanResult:
+    """Composite plans of ``segments`` segments; the best certified of them and ``single`` is kept."""
+    report = progress or (lambda fraction, message: None)
+    report(0.5 if single is not None else 0.0, f"{segments} segments")
+    best = single
+    for cand in plan_segments(ctx, segments, single=single, warm=warm, deadline=deadline, should_stop=should_stop):
+        evaluations += cand.outcome.evaluations
+        tried.append({"degree": cand.degree, "segments": cand.segments, "guess": cand.guess,
+                      "objective": cand.objective, "feasible": cand.feasible, "status": cand.outcome.status})
+        if _better(cand, best):
+            best = cand
+    report(1.0, "certified" if best is not None and best.feasible else "done")
+    if best is None:
+        raise PlanCancelled("planning was cancelled before the first solve finished")
+    plan = _plan_file(ctx.mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start, notes=notes or [])
+    message = "certified feasible" if best.feasible else "infeasible: " + "; ".join(best.violations)
+    return PlanResult(best.feasible, message, plan, best.objective, tried)
+
+
+def _warm_single(warm: Pieces | None, n: int, mission: Mission) -> np.ndarray | None:
+    """A one-piece warm start of degree <= n for the single-curve ladder (elevated), else None."""
+    if warm is None or len(warm) != 1 or len(warm[0][0]) - 1 > n:
+        return None
+    return bernstein.elevate(warm[0][0], n)
 
 
 def _stopped(should_stop: Callable[[], bool] | None) -> bool:
@@ -159,13 +214,8 @@ def _degrees(mission: Mission, ctx: Context) -> list[int]:
     if deg != "auto":
         return [int(deg)]
     if mission.planner.objective == "detection":
-        return list(AUTO_DEGREES_WIDE if _wide_prior(ctx) else AUTO_DEGREES)
+        return list(AUTO_DEGREES_WIDE if wide_prior(ctx) else AUTO_DEGREES)
     return [4, 6, 8]
-
-
-def hull_degree(mission: Mission, n: int) -> int:
-    e = mission.planner.elevation_degree
-    return max(e, 2 * n - 2) if e else 2 * n - 2
 
 
 def _better(a: Candidate, b: Candidate | None) -> bool:
@@ -207,58 +257,12 @@ def _program(ctx: Context, n: int, layout: Layout) -> Program:
     tf_range = (free.min_s, free.max_s) if free is not None else None
     area = ctx.area if m.planner.keep_in_area else None
     return Program(
-        layout=layout, objective=_objective(ctx, n, stage="final"), dynamics=dyn, clearance=clearance,
+        layout=layout, objective=objective_for(ctx, n, stage="final"), dynamics=dyn, clearance=clearance,
         fixed_duration_s=m.nominal_duration_s,
         duration_weight=free.weight if free is not None else 0.0,
         bounds=layout.bounds(area, tf_range=tf_range),
-        objective_scale=_objective_scale(ctx),
+        objective_scale=objective_scale(ctx),
     )
-
-
-def _objective(ctx: Context, n: int, *, stage: str) -> object:
-    """The objective for ``stage``: ``final`` (the solver's), ``report`` (J on every cell) or ``odo`` (wide footprint)."""
-    m = ctx.mission
-    kind = m.planner.objective
-    if kind == "length":
-        return LengthObjective(degree=n)
-    if kind != "detection":
-        return NoObjective(degree=n)
-    cells, weights = ctx.weighted_cells(prune=PRUNE if stage != "report" else 0.0)
-    radius = None
-    if stage == "odo":  # the wide virtual footprint is smooth: coarse cells carry the same pull
-        diagonal = math.hypot(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])
-        cells, weights = _coarsen(cells, weights, block_m=0.1 * diagonal)
-        radius = 0.5 * diagonal
-    grid = None
-    if radius is None and len(weights) > GRID_PATH_CELLS:
-        # many weighted cells: search pose/cell pairs on the whole grid by window instead
-        grid, cells = ctx.grid, ctx.grid.cells_xy
-        flat = ctx.prior.ravel()
-        weights = np.where(flat > (PRUNE * float(flat.max()) if stage != "report" else 0.0), flat, 0.0)
-    return DetectionObjective(
-        degree=n, time_samples=m.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
-        cells_xy=cells, weights=weights, start_psi_rad=m.start_psi_rad, virtual_radius_m=radius, grid=grid,
-    )
-
-
-def _coarsen(cells: np.ndarray, weights: np.ndarray, *, block_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Merge cells into square blocks: mass-weighted centroids ``(b, 2)`` and summed masses ``(b,)``."""
-    if len(cells) == 0:
-        return cells, weights
-    keys = np.floor((cells - cells.min(axis=0)) / block_m).astype(np.int64)
-    _, block = np.unique(keys, axis=0, return_inverse=True)
-    block = block.ravel()
-    mass = np.bincount(block, weights=weights)
-    cx = np.bincount(block, weights=weights * cells[:, 0]) / mass
-    cy = np.bincount(block, weights=weights * cells[:, 1]) / mass
-    return np.stack([cx, cy], axis=1), mass
-
-
-def _objective_scale(ctx: Context) -> float:
-    if ctx.mission.planner.objective != "length":
-        return 1.0
-    end = ctx.goal if ctx.goal is not None else ctx.start + 1.0
-    return 1.0 / max(float(np.linalg.norm(end - ctx.start)), 1.0)
 
 
 def _initial_guesses(ctx: Context, n: int, layout: Layout) -> list[tuple[str, np.ndarray]]:
@@ -269,7 +273,7 @@ def _initial_guesses(ctx: Context, n: int, layout: Layout) -> list[tuple[str, np
     offset = _bow_offset(ctx, end)
     if offset > 0:
         out += [("bow-left", guesses.bowed(ctx.start, end, n, offset)), ("bow-right", guesses.bowed(ctx.start, end, n, -offset))]
-    if m.planner.objective == "detection" and n >= 6 and _wide_prior(ctx):
+    if m.planner.objective == "detection" and n >= 6 and wide_prior(ctx):
         length = 0.85 * m.limits.v_max_m_s * m.nominal_duration_s
         for lobes in range(2, n // 3 + 1):
             out.append((f"sweep-{lobes}", guesses.sweep(ctx.start, end, n, lobes=lobes, length_m=length, area=ctx.area)))
@@ -293,16 +297,6 @@ def _inflated_free(ctx: Context) -> np.ndarray:
     for poly in ctx.mission.polygons():
         clear = np.minimum(clear, polygon_signed_distance(cells, poly))
     return (clear > margin).reshape(ctx.grid.shape)
-
-
-def _wide_prior(ctx: Context) -> bool:
-    """True when the prior spreads over more cells than the camera sees at once (sweeping pays)."""
-    if ctx.prior is None:
-        return False
-    p = ctx.prior.ravel()
-    effective_cells = 1.0 / max(float(p @ p), 1e-300)  # inverse participation ratio
-    footprint_cells = 0.5 * ctx.sensor.fov_rad * ctx.sensor.range_max_m**2 / (ctx.grid.dx_m * ctx.grid.dy_m)
-    return effective_cells > 4.0 * footprint_cells
 
 
 def _bow_offset(ctx: Context, end: np.ndarray) -> float:
@@ -434,7 +428,7 @@ def wide_optimum(
 ) -> np.ndarray:
     """Detection-first stage 1: maximise detection with the wide heading-free footprint, obstacles ignored."""
     m = ctx.mission
-    wide = final.with_objective(_objective(ctx, n, stage="odo"), clearance=False)
+    wide = final.withobjective_for(objective_for(ctx, n, stage="odo"), clearance=False)
     return solve(wide, final.layout.pack(start_cpts, m.nominal_duration_s), max_evaluations=m.planner.max_evaluations,
                  deadline=deadline, should_stop=should_stop, ftol=SEED_FTOL).z
 
@@ -450,7 +444,7 @@ def project_clear(
     if final.clearance is None:
         return z0
     target = ProximityObjective(final.layout.control_points(z0))
-    return solve(final.with_objective(target, dynamics=False), z0, max_evaluations=PROJECTION_EVALUATIONS,
+    return solve(final.withobjective_for(target, dynamics=False), z0, max_evaluations=PROJECTION_EVALUATIONS,
                  deadline=deadline, should_stop=should_stop, ftol=PROJECTION_FTOL).z
 
 
@@ -499,29 +493,9 @@ def _candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome)
     )
     objective = float(program.objective.value(cpts, tf))
     if m.planner.objective == "detection":  # report J on every cell, not the pruned set
-        objective = float(_objective(ctx, n, stage="report").value(cpts, tf))
+        objective = float(objective_for(ctx, n, stage="report").value(cpts, tf))
     cost = objective + program.duration_weight * tf * program.layout.free_duration
     return Candidate(n, label, cpts, tf, objective, cost, bounds, violations(m, bounds), out)
-
-
-def violations(m: Mission, b: Bounds) -> list[str]:
-    """Which limits the certified bounds fail, as readable sentences (empty when feasible)."""
-    lim = m.limits
-    rel = 1e-9
-    out = []
-    if b.speed_max_m_s > lim.v_max_m_s * (1 + rel):
-        out.append(f"speed up to {b.speed_max_m_s:.3f} m/s exceeds v_max {lim.v_max_m_s} m/s")
-    if b.speed_min_m_s < lim.v_min_m_s * (1 - rel):
-        out.append(f"speed down to {b.speed_min_m_s:.3f} m/s is below v_min {lim.v_min_m_s} m/s")
-    omega_max = math.radians(lim.turn_rate_max_deg_s)
-    if b.turn_rate_max_rad_s is not None and b.turn_rate_max_rad_s > omega_max * (1 + rel):
-        shown = "unbounded" if not math.isfinite(b.turn_rate_max_rad_s) else f"up to {math.degrees(b.turn_rate_max_rad_s):.2f} deg/s"
-        out.append(f"turn rate {shown} exceeds {lim.turn_rate_max_deg_s} deg/s")
-    if b.clearance_min_m is not None and b.clearance_min_m < m.safety_distance_m * (1 - rel) - 1e-9:
-        out.append(f"obstacle clearance {b.clearance_min_m:.3f} m is below safety_distance_m {m.safety_distance_m} m")
-    if m.planner.keep_in_area and b.in_area is False:
-        out.append("control points leave the area (keep_in_area)")
-    return out
 
 
 def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, notes: list[str]) -> PlanFile:
@@ -530,7 +504,8 @@ def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, not
     if b.turn_rate_max_rad_s is not None:
         turn = math.degrees(b.turn_rate_max_rad_s) if math.isfinite(b.turn_rate_max_rad_s) else 1e9
     cert = Certificate(
-        method=f"convex-hull, hull degree {hull_degree(m, c.degree)}, de Casteljau subdivision",
+        method=f"convex-hull, hull degree {hull_degree(m, c.degree)}, de Casteljau subdivision"
+               + (f", each of {c.segments} segments" if c.segments > 1 else ""),
         speed_max_m_s=b.speed_max_m_s, speed_min_m_s=b.speed_min_m_s, turn_rate_max_deg_s=turn,
         clearance_min_m=b.clearance_min_m, in_area=b.in_area, accel_max_m_s2=b.accel_max_m_s2,
         violations=c.violations,
@@ -540,9 +515,13 @@ def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, not
         time_s=round(time_s, 6), method="SLSQP", initial_guess=c.guess, message=c.outcome.message,
         notes=notes,
     )
+    if c.segments > 1:
+        pieces = np.asarray(c.cpts).reshape(c.segments, c.degree + 1, 2)
+        curve = {"version": 2, "segments": [segment_of(p, f * c.duration_s) for p, f in zip(pieces, c.fractions, strict=True)]}
+    else:
+        curve = {"degree": c.degree, "control_points_m": [tuple(map(float, p)) for p in c.cpts]}
     return PlanFile(
-        mission=m.name, degree=c.degree, duration_s=c.duration_s,
-        control_points_m=[tuple(map(float, p)) for p in c.cpts],
+        mission=m.name, duration_s=c.duration_s, **curve,
         objective=c.objective, objective_kind=m.planner.objective, feasible=c.feasible,
         certificate=cert, solver=solver,
         message="certified feasible" if c.feasible else "infeasible: " + "; ".join(c.violations),

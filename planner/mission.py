@@ -26,6 +26,7 @@ from pydantic import (
 )
 
 from planner import geometry
+from planner.errors import PlannerError
 
 VEHICLE_PRESETS: dict[str, dict[str, float]] = {
     # thesis table 5.1
@@ -34,7 +35,7 @@ VEHICLE_PRESETS: dict[str, dict[str, float]] = {
 }
 
 
-class MissionError(ValueError):
+class MissionError(PlannerError):
     """A mission file that cannot be accepted; ``errors`` lists ``(field, reason)`` pairs."""
 
     def __init__(self, errors: list[tuple[str, str]]) -> None:
@@ -196,6 +197,18 @@ class PlannerOptions(_Strict):
     keep_in_area: bool = True
     max_evaluations: int = Field(default=4000, ge=10)
     time_budget_s: float = Field(default=20.0, gt=0)
+    segments: int | Literal["auto"] = Field(
+        default=1,
+        description="Bernstein segments joined C2 (position, velocity, acceleration); 'auto' picks "
+                    "the count from the duration and the prior",
+    )
+
+    @field_validator("segments")
+    @classmethod
+    def _segments_range(cls, value: int | str) -> int | str:
+        if isinstance(value, int) and not 1 <= value <= 40:
+            raise ValueError(f"segments must be between 1 and 40 or 'auto', got {value}")
+        return value
 
     @field_validator("degree")
     @classmethod

@@ -45,15 +45,25 @@ class DetectionObjective:
     start_psi_rad: float | None = None
     virtual_radius_m: float | None = None  # ODO: heading-free footprint of this radius instead of the camera
     grid: Grid | None = None  # when cells_xy are all of grid's nodes: use the windowed pair search
+    # (positions, velocities) matrices (K, p) of any p control points at the K time samples, for
+    # curves other than one BP (a composite plan); by default one degree-n BP on uniform samples
+    sample_bases: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     basis: np.ndarray = field(init=False, repr=False)
     dbasis: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n, k = self.degree, self.time_samples
-        s = np.linspace(0.0, 1.0, k)
-        object.__setattr__(self, "basis", bernstein.basis_matrix(n, s))
-        # velocity per unit s: basis of degree n - 1 times the derivative matrix
-        object.__setattr__(self, "dbasis", bernstein.basis_matrix(n - 1, s) @ bernstein.derivative_matrix(n))
+        if self.sample_bases is not None:
+            pos, vel = self.sample_bases
+            if pos.shape != vel.shape or pos.shape[0] != k:
+                raise ValueError(f"sample_bases must be two ({k}, p) matrices, got {pos.shape} and {vel.shape}")
+            object.__setattr__(self, "basis", pos)
+            object.__setattr__(self, "dbasis", vel)
+        else:
+            s = np.linspace(0.0, 1.0, k)
+            object.__setattr__(self, "basis", bernstein.basis_matrix(n, s))
+            # velocity per unit s: basis of degree n - 1 times the derivative matrix
+            object.__setattr__(self, "dbasis", bernstein.basis_matrix(n - 1, s) @ bernstein.derivative_matrix(n))
         object.__setattr__(self, "_bases_t", np.concatenate([self.basis, self.dbasis]).T.copy())
         object.__setattr__(self, "_cx", np.ascontiguousarray(self.cells_xy[:, 0]))
         object.__setattr__(self, "_cy", np.ascontiguousarray(self.cells_xy[:, 1]))
@@ -156,7 +166,7 @@ class DetectionObjective:
         return float(self.weights @ np.exp(-exposure))
 
     def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
-        """J, dJ/dP ``(n + 1, 2)`` and dJ/dt_f."""
+        """J, dJ/dP ``(n + 1, 2)`` (or ``(p, 2)`` with ``sample_bases``) and dJ/dt_f."""
         i, j, r, rx, ry, rpsi, vel, speed2 = self.rates(cpts)
         k = self.time_samples
         dt = duration_s / (k - 1)
