@@ -49,7 +49,7 @@ def render_plan_png(mission: Mission, plan: PlanFile, path: str | Path | None = 
                            width=s.range_max_m - s.range_min_m, color="tab:orange", alpha=0.18, zorder=4))
     dense = traj.position(np.linspace(0.0, plan.duration_s, 600))
     ax.plot(dense[:, 0], dense[:, 1], color="tab:red", lw=2.2, zorder=5, label="trajectory")
-    cp = np.asarray(plan.control_points_m)
+    cp = plan.all_control_points()
     ax.plot(cp[:, 0], cp[:, 1], "o--", color="white", mec="black", ms=5, lw=0.8, zorder=6, label="control points")
     ax.plot(*mission.start.position_m, "^", color="tab:green", ms=11, mec="black", zorder=7, label="start")
     if mission.goal is not None:
@@ -65,7 +65,7 @@ def render_plan_png(mission: Mission, plan: PlanFile, path: str | Path | None = 
     j = f"J = {plan.objective:.4f}" if plan.objective is not None else ""
     turn = f", |omega| <= {c.turn_rate_max_deg_s:.1f} deg/s" if c.turn_rate_max_deg_s is not None else ""
     clear = f", clearance >= {c.clearance_min_m:.2f} m" if c.clearance_min_m is not None else ""
-    ax.set_title(f"{plan.mission}: degree {plan.degree}, {plan.duration_s:.1f} s, {j}\n"
+    ax.set_title(f"{plan.mission}: {_curve_text(plan)}, {plan.duration_s:.1f} s, {j}\n"
                  f"{status}: v in [{c.speed_min_m_s:.1f}, {c.speed_max_m_s:.1f}] m/s{turn}{clear}", fontsize=9)
     ax.legend(loc="lower right", fontsize=8, framealpha=0.8)
     buf = io.BytesIO()
@@ -74,3 +74,9 @@ def render_plan_png(mission: Mission, plan: PlanFile, path: str | Path | None = 
     if path is not None:
         Path(path).write_bytes(data)
     return data
+
+
+def _curve_text(plan: PlanFile) -> str:
+    if plan.segments is None:
+        return f"degree {plan.degree}"
+    return f"{len(plan.segments)} segments of degree {plan.max_degree}"

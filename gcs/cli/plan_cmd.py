@@ -50,8 +50,15 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
         render_plan_png(mission, result.plan, png)
     p = result.plan
     c = p.certificate
-    summary = (f"{p.mission}: {result.message}; degree {p.degree}, duration {p.duration_s:.2f} s, "
+    summary = (f"{p.mission}: {result.message}; {_curve_text(p)}, duration {p.duration_s:.2f} s, "
                f"{p.objective_kind} objective {p.objective:.4f}, speed <= {c.speed_max_m_s:.2f} m/s, "
                f"planned in {p.solver.time_s:.3f} s")
     click.echo(summary, err=True)
     sys.exit(EXIT_FEASIBLE if result.success else EXIT_INFEASIBLE)
+
+
+def _curve_text(plan: object) -> str:
+    segments = getattr(plan, "segments", None)
+    if segments is None:
+        return f"degree {plan.degree}"
+    return f"{len(segments)} segments of degree {plan.max_degree}"

@@ -56,8 +56,20 @@ def sample_waypoints(trajectory: Any, *, tolerance_m: float = 0.5) -> tuple[np.n
     within ``tolerance_m`` of the BP for every t (see the module docstring)."""
     if not (math.isfinite(tolerance_m) and tolerance_m > 0):
         raise ValueError(f"tolerance_m must be > 0, got {tolerance_m}")
-    duration = float(trajectory.duration_s)
-    cpts = np.asarray(trajectory.cpts, dtype=float)
+    pieces = getattr(trajectory, "segments", None) or (trajectory,)  # a composite plan: each segment
+    times = [np.zeros(1)]
+    begin = 0.0
+    for piece in pieces:
+        times.append(begin + _piece_times(piece, tolerance_m)[1:])
+        begin += float(piece.duration_s)
+    t_s = np.concatenate(times)
+    return t_s, trajectory.position(t_s)
+
+
+def _piece_times(piece: Any, tolerance_m: float) -> np.ndarray:
+    """Uniform times over one BP whose chords stay within ``tolerance_m`` (chord error <= a T^2 / 8)."""
+    duration = float(piece.duration_s)
+    cpts = np.asarray(piece.cpts, dtype=float)
     degree = cpts.shape[0] - 1
     if degree < 2:
         n_seg = 1
@@ -66,8 +78,7 @@ def sample_waypoints(trajectory: Any, *, tolerance_m: float = 0.5) -> tuple[np.n
         d2 = (degree - 1) * np.diff(d1, axis=0) / duration
         a_bound = float(np.linalg.norm(d2, axis=1).max())
         n_seg = 1 if a_bound == 0 else max(1, math.ceil(duration / math.sqrt(8.0 * tolerance_m / a_bound)))
-    t_s = np.linspace(0.0, duration, n_seg + 1)
-    return t_s, trajectory.position(t_s)
+    return np.linspace(0.0, duration, n_seg + 1)
 
 
 def mission_items(
