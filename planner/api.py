@@ -428,7 +428,7 @@ def wide_optimum(
 ) -> np.ndarray:
     """Detection-first stage 1: maximise detection with the wide heading-free footprint, obstacles ignored."""
     m = ctx.mission
-    wide = final.withobjective_for(objective_for(ctx, n, stage="odo"), clearance=False)
+    wide = final.with_objective(objective_for(ctx, n, stage="odo"), clearance=False)
     return solve(wide, final.layout.pack(start_cpts, m.nominal_duration_s), max_evaluations=m.planner.max_evaluations,
                  deadline=deadline, should_stop=should_stop, ftol=SEED_FTOL).z
 
@@ -444,7 +444,7 @@ def project_clear(
     if final.clearance is None:
         return z0
     target = ProximityObjective(final.layout.control_points(z0))
-    return solve(final.withobjective_for(target, dynamics=False), z0, max_evaluations=PROJECTION_EVALUATIONS,
+    return solve(final.with_objective(target, dynamics=False), z0, max_evaluations=PROJECTION_EVALUATIONS,
                  deadline=deadline, should_stop=should_stop, ftol=PROJECTION_FTOL).z
 
 
