@@ -103,6 +103,13 @@ class CompositeLayout:
         return len(self.fractions)
 
     @property
+    def joined_rows(self) -> np.ndarray:
+        """Rows of ``vec(P)`` of the points a join fixes (``Q_1``, ``Q_2`` after each join): no variable bounds them."""
+        n1 = self.degree + 1
+        points = [k * n1 + i for k in range(1, self.segments) for i in (1, 2)]
+        return np.array([2 * p + d for p in points for d in (0, 1)], dtype=int)
+
+    @property
     def n_points_vars(self) -> int:
         return self.A.shape[1]
 
@@ -207,7 +214,7 @@ class CompositeProgram:
     dynamics: Dynamics | None
     clearance: Clearance | None
     fixed_duration_s: float
-    area_rows: tuple[float, float, float, float] | None = None  # keep the join-fixed points inside
+    area_rows: tuple[float, float, float, float] | None = None  # keep the join-fixed points inside the area
     duration_weight: float = 0.0
     objective_scale: float = 1.0
     bounds: list[tuple[float | None, float | None]] | None = None
@@ -259,14 +266,15 @@ class CompositeProgram:
                 a_k, _ = lay.segment_rows(k)
                 gs.append(gc)
                 js.append(dgc.reshape(len(gc), -1) @ a_k)
-        if self.area_rows is not None:
+        if self.area_rows is not None and len(lay.joined_rows):
             x0, x1, y0, y1 = self.area_rows
             scale = 0.1
-            flat = cpts.ravel()
-            lo = np.tile([x0, y0], len(cpts))
-            hi = np.tile([x1, y1], len(cpts))
+            rows = lay.joined_rows
+            flat = cpts.ravel()[rows]
+            lo = np.where(rows % 2 == 0, x0, y0)
+            hi = np.where(rows % 2 == 0, x1, y1)
             gs += [(flat - lo) * scale, (hi - flat) * scale]
-            js += [lay.A * scale, -lay.A * scale]
+            js += [lay.A[rows] * scale, -lay.A[rows] * scale]
         if not gs:
             return np.zeros(0), np.zeros((0, nz))
         return np.concatenate(gs), np.concatenate(js, axis=0)

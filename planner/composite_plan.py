@@ -18,7 +18,7 @@ import numpy as np
 
 from planner import bernstein, guesses
 from planner.baseline import lawnmower, sample_polyline
-from planner.build import Candidate, hull_degree, objective_for, violations, wide_prior
+from planner.build import Candidate, hull_degree, objective_for, violations
 from planner.composite import CompositeLayout, CompositeProgram, certify_segments
 from planner.constraints import Clearance, Dynamics
 from planner.problem import Context
@@ -34,19 +34,17 @@ Pieces = list[tuple[np.ndarray, float]]  # (control points (n + 1, 2), duration_
 
 
 def segment_count(ctx: Context) -> int:
-    """The number of segments: the mission's, or for ``"auto"`` one per ~60 m of path on a wide prior.
+    """The number of segments the planner starts with: the mission's, or 1 for ``"auto"``.
 
-    ``"auto"`` on a concentrated prior (a camera footprint or a few) gives 1 here;
-    the planner then still tries a composite start from its single-curve plan
-    (:func:`auto_composite_count`).
+    With ``"auto"`` the single-curve ladder runs first and a composite plan of
+    :func:`auto_composite_count` segments then starts from its best curve.
     """
     seg = ctx.mission.planner.segments
-    if seg != "auto":
-        return int(seg)
-    return auto_composite_count(ctx) if wide_prior(ctx) else 1
+    return 1 if seg == "auto" else int(seg)
 
 
 def auto_composite_count(ctx: Context) -> int:
+    """Segments for ``"auto"``: about one per 60 m of path at v_max (a lane or a turn), 1 when not searching."""
     m = ctx.mission
     if m.free_duration is not None or m.planner.objective != "detection":
         return 1
@@ -184,10 +182,10 @@ def plan_segments(
     m = ctx.mission
     results: list[Candidate] = []
     named = starts(ctx, layout, single=single, warm=warm)
-    if m.planner.initial_guess == "detection_first" and m.planner.objective == "detection" and named:
-        label, z0 = named[0] if warm is not None or single is not None else named[-1]
-        named.insert(1 if (warm is not None or single is not None) else 0,
-                     (f"detection_first({label})", detection_first(ctx, program, z0, deadline=deadline, should_stop=should_stop)))
+    seeded = warm is not None or single is not None  # the single-curve ladder ran detection-first already
+    if m.planner.initial_guess == "detection_first" and m.planner.objective == "detection" and named and not seeded:
+        label, z0 = named[-1]
+        named.insert(0, (f"detection_first({label})", detection_first(ctx, program, z0, deadline=deadline, should_stop=should_stop)))
     for label, z0 in named:
         if (should_stop is not None and should_stop()) or (results and time.perf_counter() > deadline):
             break
