@@ -25,8 +25,10 @@ from typing import Any
 import httpx
 import numpy as np
 
-from estimator import SensorModel
+from planner.detection import exposure_by_time
+from planner.mission import parse_mission
 from planner.planfile import PlanFile
+from planner.problem import build_context
 
 API = "/api/v1"
 Echo = Callable[[str], None]
@@ -66,15 +68,14 @@ def grid_nodes(mission: dict[str, Any]) -> tuple[np.ndarray, float]:
 
 
 def plan_detection(mission: dict[str, Any], plan: dict[str, Any], cells: np.ndarray) -> np.ndarray:
-    """The plan's probability ``(c,)`` of detecting a target at each cell by t_f (eq. 4.17)."""
-    s = {"fov_deg": 120.0, "range_min_m": 0.0, "range_max_m": 20.0, "shape_alpha": 3.0,
-         "false_alarm_ratio": 0.1, **mission.get("sensor", {})}
-    sensor = SensorModel.from_degrees(**s)
+    """The plan's probability ``(c,)`` of detecting a target at each cell by t_f (eq. 4.17), line of sight included."""
+    m = parse_mission(mission)
+    ctx = build_context(m)
     traj = PlanFile.model_validate(plan).trajectory()
-    k = int(mission.get("planner", {}).get("time_samples", 41))
-    t = np.linspace(0.0, traj.duration_s, k)
-    rate = sensor.rate(traj.position(t), traj.heading_psi(t), cells)
-    return 1.0 - np.exp(-(traj.duration_s / (k - 1)) * rate.sum(axis=0))
+    t = np.linspace(0.0, traj.duration_s, m.planner.time_samples)
+    exposure = exposure_by_time(traj, t, sensor=ctx.sensor, obstacles=ctx.obstacles, cells_xy=cells,
+                                start_psi_rad=m.start_psi_rad)
+    return 1.0 - np.exp(-exposure[-1])
 
 
 def draw_target(prior: np.ndarray, cells: np.ndarray, *, rng: np.random.Generator,

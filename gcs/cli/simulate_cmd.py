@@ -142,10 +142,8 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
 
 def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """J(t_k): the plan's expected miss probability using only the frames up to t_k (DESIGN.md J)."""
-    cells = ctx.grid.cells_xy
-    u = traj.position(times)
-    r = ctx.sensor.rate(u, psi, cells, visible=~ctx.obstacles.blocks(u, cells))
-    dt = times[1] - times[0]
-    # exposure up to sample k uses samples 0..k, as J at t_f uses all of them
-    exposure = dt * np.cumsum(r, axis=0)
+    from planner.detection import exposure_by_time
+
+    exposure = exposure_by_time(traj, times, sensor=ctx.sensor, obstacles=ctx.obstacles, cells_xy=ctx.grid.cells_xy,
+                                start_psi_rad=float(psi[0]))
     return np.exp(-exposure) @ ctx.prior.ravel()
