@@ -81,9 +81,13 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import Bounds, NonlinearConstraint, minimize
 
-from planner.api import _candidate, _initial_guesses, _layout, _program, project_clear, wide_optimum
+from planner.detection_first import project_clear, wide_optimum
 from planner.mission import load_mission
 from planner.problem import Context, build_context
+from planner.single import candidate as _candidate
+from planner.single import initial_guesses as _initial_guesses
+from planner.single import layout_for as _layout
+from planner.single import program_for as _program
 from planner.solver import Outcome, Program, solve
 
 SCENARIOS = (

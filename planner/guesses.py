@@ -7,8 +7,6 @@ layout (which projects the second point onto the start-heading ray).
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from planner import bernstein
 
@@ -81,6 +79,9 @@ def graph_path(
     detection-weighted shortest path); with a free end the path stops at the
     peak, or at ``reach_m`` of path length, whichever comes first.
     """
+    # imported on use: scipy.sparse.csgraph costs ~50 ms at start-up
+    from scipy.sparse import coo_matrix
+
     n = free.shape[0]
     idx = np.arange(n * n).reshape(n, n)
     if prior is None:  # plain shortest path
@@ -126,6 +127,8 @@ def graph_path(
 
 
 def _path(graph: object, a: int, b: int) -> list[int]:
+    from scipy.sparse.csgraph import dijkstra
+
     _, pred = dijkstra(graph, indices=a, return_predecessors=True)
     out = [b]
     while out[-1] != a and pred[out[-1]] >= 0:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +31,7 @@ class Context:
     prior: np.ndarray | None
     sensor: SensorModel
     area: tuple[float, float, float, float]
+    cache: dict = field(default_factory=dict, compare=False, repr=False)  # derived once per context (grid paths)
 
     @property
     def start(self) -> np.ndarray:

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import api, guesses
+from planner import api, guesses, single
+from planner.detection_first import project_clear, wide_optimum
 from planner.mission import load_mission, parse_mission
 from planner.problem import build_context
 from planner.solver import STALL_RTOL, solve
@@ -24,13 +25,13 @@ def setup(name: str) -> tuple:
     mission = load(name)
     ctx = build_context(mission)
     n = int(mission.planner.degree)
-    layout = api._layout(ctx, n)
-    return mission, ctx, n, layout, api._program(ctx, n, layout)
+    layout = single.layout_for(ctx, n)
+    return mission, ctx, n, layout, single.program_for(ctx, n, layout)
 
 
 def test_stall_stop_ends_the_flat_valley_of_path_length_early_and_keeps_the_length() -> None:
     mission, ctx, n, layout, final = setup("obstacle-1-n12")
-    start = guesses.fit_polyline(api._shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
+    start = guesses.fit_polyline(single.shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
     z0 = layout.pack(start, mission.nominal_duration_s)
     full = solve(final, z0, max_evaluations=4000)
     early = solve(final, z0, max_evaluations=4000, stall_rtol=STALL_RTOL)
@@ -45,7 +46,7 @@ def test_stall_stop_ends_the_flat_valley_of_path_length_early_and_keeps_the_leng
 
 def test_stall_stop_is_off_unless_asked() -> None:
     mission, ctx, n, layout, final = setup("obstacle-1-n4")
-    start = guesses.fit_polyline(api._shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
+    start = guesses.fit_polyline(single.shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
     out = solve(final, layout.pack(start, mission.nominal_duration_s), max_evaluations=4000)
     assert out.message == "Optimization terminated successfully"
 
@@ -53,11 +54,11 @@ def test_stall_stop_is_off_unless_asked() -> None:
 @pytest.mark.parametrize("name", ["detection-1-known", "detection-1-free-goal", "detection-2-beta"])
 def test_projection_clears_the_obstacles_near_the_wide_optimum(name: str) -> None:
     mission, ctx, n, layout, final = setup(name)
-    straight = dict(api._initial_guesses(ctx, n, layout))["straight"]
-    z1 = api.wide_optimum(ctx, n, final, straight)
+    straight = dict(single.initial_guesses(ctx, n, layout))["straight"]
+    z1 = wide_optimum(ctx, n, final, straight)
     clearance_rows = lambda z: final.clearance.rows(layout.control_points(z))[0]  # noqa: E731
     assert clearance_rows(z1).min() < 0.0  # the wide optimum flies through the obstacle
-    zp = api.project_clear(final, z1)
+    zp = project_clear(final, z1)
     assert clearance_rows(zp).min() >= -1e-6
     # it stays with the wide optimum (the camera keeps its pull), far nearer to it than the straight start
     near = np.linalg.norm(layout.control_points(zp) - layout.control_points(z1))
@@ -70,11 +71,11 @@ def test_projection_is_the_identity_without_obstacles() -> None:
     mission = parse_mission(data)
     ctx = build_context(mission)
     n = int(mission.planner.degree)
-    layout = api._layout(ctx, n)
-    final = api._program(ctx, n, layout)
+    layout = single.layout_for(ctx, n)
+    final = single.program_for(ctx, n, layout)
     assert final.clearance is None
-    z = layout.pack(dict(api._initial_guesses(ctx, n, layout))["straight"], mission.nominal_duration_s)
-    assert api.project_clear(final, z) is z
+    z = layout.pack(dict(single.initial_guesses(ctx, n, layout))["straight"], mission.nominal_duration_s)
+    assert project_clear(final, z) is z
 
 
 def test_a_warm_start_with_a_tiny_gradient_still_moves(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -92,8 +93,8 @@ def test_a_warm_start_with_a_tiny_gradient_still_moves(monkeypatch: pytest.Monke
     data["planner"]["degree"] = 16
     mission = parse_mission(data)
     ctx = build_context(mission)
-    layout = api._layout(ctx, 16)
-    final = api._program(ctx, 16, layout)
+    layout = single.layout_for(ctx, 16)
+    final = single.program_for(ctx, 16, layout)
     z0 = layout.pack(bernstein.elevate(np.array(low.plan.control_points_m), 16), mission.nominal_duration_s)
     j0 = final.fun(z0)[0]
     moved = solve(final, z0, max_evaluations=4000)
