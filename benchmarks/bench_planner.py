@@ -2,7 +2,8 @@
 
 Run from the repository root::
 
-    .venv/bin/python -m benchmarks.bench_planner [--runs 3] [--auto] [--scenarios DIR] [--only SUBSTRING]
+    .venv/bin/python -m benchmarks.bench_planner [--runs 3] [--auto] [--cold] [--segments-auto]
+        [--scenarios DIR] [--only SUBSTRING]
 
 For each mission file it prints the median planning time over ``--runs`` runs
 (each run plans from scratch), the speed-up against the seed's MATLAB time
@@ -10,6 +11,13 @@ For each mission file it prints the median planning time over ``--runs`` runs
 lawnmower pattern flown by the same vehicle for the same duration
 (``planner.baseline``). With ``--auto`` each detection scenario is planned a
 second time with ``degree: "auto"`` and its J compared with the lawnmower.
+
+``--cold`` times every scenario as a fresh ``gcs plan`` process (start-up and
+imports count) and prints the wall time, the planning time inside that cold
+process, and both speed-ups against the seed. ``--segments-auto`` plans the
+detection scenarios with ``segments: "auto"``, ``degree: "auto"`` and a 5 s
+budget, and states J/lawnmower against the targets (at most 0.9 on the
+uniform prior, at most 0.8 on every informative one).
 """
 
 from __future__ import annotations
@@ -19,6 +27,9 @@ import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -56,8 +67,16 @@ def main() -> None:
     parser.add_argument("--auto", action="store_true", help="also plan detection scenarios with degree auto")
     parser.add_argument("--scenarios", type=Path, default=None)
     parser.add_argument("--only", default="", help="only scenarios whose name contains this")
+    parser.add_argument("--cold", action="store_true", help="time each scenario as a cold `gcs plan` process")
+    parser.add_argument("--segments-auto", action="store_true", help="J/lawnmower with segments auto, 5 s budget")
     args = parser.parse_args()
     folder = args.scenarios or default_scenarios()
+    if args.cold:
+        cold_table(folder, args.only, args.runs)
+        return
+    if args.segments_auto:
+        segments_table(folder, args.only)
+        return
     print(f"# planner benchmark on {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"median of {args.runs} runs; scenarios from {folder}")
     header = (f"{'scenario':34s} {'seed s':>7s} {'ours s':>8s} {'x faster':>8s} {'J':>8s} {'feas':>5s} "
@@ -108,6 +127,75 @@ def main() -> None:
             lm = lawnmower(mission, duration_s=result.plan.duration_s)
             print(f"{name:34s} {dt:8.2f} {result.plan.degree:6d} {result.objective:8.4f} {str(result.success):>5s} "
                   f"{lm.objective:7.4f} {result.objective / lm.objective:6.3f}")
+
+
+def cold_table(folder: Path, only: str, runs: int) -> None:
+    """Each seed row as ``gcs plan`` in a new process: wall time (imports included) and in-process plan time."""
+    gcs = Path(sys.executable).with_name("gcs")
+    if not gcs.exists():
+        raise SystemExit(f"no gcs entry point beside {sys.executable}; pip install -e . first")
+    probe = [sys.executable, "-c", "import numpy, scipy.optimize, pydantic"]
+    floor = statistics.median(_wall(probe) for _ in range(runs))
+    print(f"# cold `gcs plan` processes, median of {runs}; interpreter + numpy + scipy.optimize + pydantic "
+          f"alone: {floor:.3f} s")
+    header = f"{'scenario':34s} {'seed s':>7s} {'wall s':>7s} {'x wall':>7s} {'plan s':>7s} {'x plan':>7s} {'feas':>5s}"
+    print(header)
+    print("-" * len(header))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "plan.json"
+        for path in sorted(folder.glob("*.json")):
+            name = json.loads(path.read_text())["name"]
+            if name not in SEED_TIME_S or only not in name:
+                continue
+            walls, plans = [], []
+            for _ in range(runs):
+                walls.append(_wall([str(gcs), "plan", str(path), "-o", str(out), "--quiet"], ok=(0, 1)))
+                plan = json.loads(out.read_text())
+                plans.append(plan["solver"]["time_s"])
+            seed = SEED_TIME_S[name]
+            wall, inner = statistics.median(walls), statistics.median(plans)
+            print(f"{name:34s} {seed:7.4g} {wall:7.3f} {seed / wall:7.1f} {inner:7.3f} {seed / inner:7.1f} "
+                  f"{str(plan['feasible']):>5s}")
+
+
+def _wall(cmd: list[str], ok: tuple[int, ...] = (0,)) -> float:
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode not in ok:
+        raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}): {done.stderr[-500:]}")
+    return wall
+
+
+SEGMENT_ROWS = {  # scenario -> J/lawnmower target with segments "auto" and a 5 s budget
+    "detection-3-unknown-tf30-ks41": 0.9, "detection-3-unknown-tf40-ks41": 0.9,
+    "detection-1-known": 0.8, "detection-1-free-goal": 0.8, "detection-2-beta": 0.8,
+    "detection-2-beta-area": 0.8, "detection-4-grid-two-blobs": 0.8,
+}
+
+
+def segments_table(folder: Path, only: str) -> None:
+    print("# segments 'auto', degree 'auto', time_budget_s 5; one run each")
+    header = (f"{'scenario':34s} {'ours s':>7s} {'plan':>14s} {'J':>8s} {'lawn J':>7s} {'J/lawn':>6s} "
+              f"{'target':>6s} {'met':>4s} {'feas':>5s}")
+    print(header)
+    print("-" * len(header))
+    for name, target in SEGMENT_ROWS.items():
+        path = folder / f"{name}.json"
+        if only not in name or not path.exists():
+            continue
+        data = json.loads(path.read_text())
+        data["planner"].update(segments="auto", degree="auto", time_budget_s=5.0)
+        mission = parse_mission(data)
+        t0 = time.perf_counter()
+        result = plan_mission(mission)
+        dt = time.perf_counter() - t0
+        plan = result.plan
+        shape = f"{len(plan.segments)} x deg {plan.max_degree}" if plan.segments else f"1 x deg {plan.degree}"
+        lm = lawnmower(mission, duration_s=plan.duration_s)
+        ratio = result.objective / lm.objective
+        print(f"{name:34s} {dt:7.2f} {shape:>14s} {result.objective:8.4f} {lm.objective:7.4f} {ratio:6.3f} "
+              f"{target:6.2f} {'yes' if ratio <= target else 'NO':>4s} {str(result.success):>5s}")
 
 
 if __name__ == "__main__":
