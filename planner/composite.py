@@ -31,6 +31,7 @@ from planner import bernstein
 from planner.certify import Bounds, certify
 from planner.constraints import Clearance, Dynamics, FixedDurationRows
 from planner.layout import _ray_box_length
+from planner.objective import ObjectiveValue
 
 
 @dataclass(frozen=True)
@@ -299,3 +300,20 @@ def certify_segments(
         accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
     )
     return worst, each
+
+
+@dataclass(frozen=True)
+class PerSegment:
+    """An additive objective of one curve (path length) summed over the segments of a composite plan."""
+
+    single: object  # LengthObjective or NoObjective of one degree-n segment
+    layout: CompositeLayout
+
+    def value(self, cpts: np.ndarray, duration_s: float) -> float:
+        return float(sum(self.single.value(c, float(t)) for c, t in
+                         zip(self.layout.split_segments(cpts), self.layout.durations(duration_s), strict=True)))
+
+    def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
+        parts = [self.single.evaluate(c, float(t)) for c, t in
+                 zip(self.layout.split_segments(cpts), self.layout.durations(duration_s), strict=True)]
+        return ObjectiveValue(float(sum(p.value for p in parts)), np.concatenate([p.grad_cpts for p in parts]), 0.0)

@@ -18,10 +18,11 @@ import numpy as np
 
 from planner import bernstein, guesses
 from planner.baseline import lawnmower, sample_polyline
-from planner.build import Candidate, hull_degree, objective_for, violations
-from planner.composite import CompositeLayout, CompositeProgram, certify_segments
+from planner.build import Candidate, hull_degree, objective_for, objective_scale, violations
+from planner.composite import CompositeLayout, CompositeProgram, PerSegment, certify_segments
 from planner.constraints import Clearance, Dynamics
 from planner.problem import Context
+from planner.single import shortest_polyline
 from planner.solver import Outcome, solve
 from planner.trajectory import CompositeTrajectory, Trajectory
 
@@ -68,10 +69,13 @@ def composite_program(ctx: Context, layout: CompositeLayout) -> CompositeProgram
     if m.obstacles:
         clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
     area = ctx.area if m.planner.keep_in_area else None
+    objective = objective_for(ctx, n, stage="final", sample_bases=_bases(ctx, layout))
+    if m.planner.objective != "detection":  # path length (or none): the sum over the segments
+        objective = PerSegment(objective, layout)
     return CompositeProgram(
-        layout=layout, objective=objective_for(ctx, n, stage="final", sample_bases=_bases(ctx, layout)),
+        layout=layout, objective=objective,
         dynamics=dyn, clearance=clearance, fixed_duration_s=m.nominal_duration_s, area_rows=area,
-        bounds=layout.bounds(area),
+        bounds=layout.bounds(area), objective_scale=objective_scale(ctx),
     )
 
 
@@ -142,6 +146,13 @@ def starts(ctx: Context, layout: CompositeLayout, *, single: Candidate | None, w
             speed = max(float(seg.sum()) / tf, 1e-6)
             poses, _ = sample_polyline(path, speed, dense)
             out.insert(0, ("graph", layout.fit(dense, poses, tf)))
+    reach = 0.5 * m.limits.v_max_m_s * tf
+    end = ctx.goal if ctx.goal is not None else guesses.default_end(ctx.start, m.start_psi_rad, reach_m=reach, area=ctx.area)
+    blocked = m.obstacles and bool(ctx.obstacles.contains(np.linspace(ctx.start, end, 200)).any())
+    path = shortest_polyline(ctx, end) if blocked else np.stack([ctx.start, end])
+    length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    poses, _ = sample_polyline(path, max(length / tf, 1e-6), dense)
+    out.append(("shortest" if blocked else "straight", layout.fit(dense, poses, tf)))
     return out
 
 
@@ -184,7 +195,7 @@ def plan_segments(
     named = starts(ctx, layout, single=single, warm=warm)
     seeded = warm is not None or single is not None  # the single-curve ladder ran detection-first already
     if m.planner.initial_guess == "detection_first" and m.planner.objective == "detection" and named and not seeded:
-        label, z0 = named[-1]
+        label, z0 = next((item for item in named if item[0].startswith("lawnmower")), named[0])
         named.insert(0, (f"detection_first({label})", detection_first(ctx, program, z0, deadline=deadline, should_stop=should_stop)))
     for label, z0 in named:
         if (should_stop is not None and should_stop()) or (results and time.perf_counter() > deadline):

@@ -343,6 +343,14 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
         elif not any(v > 0 for v in target.values):
             errors.append(("target.values", "all values are zero: the prior has no mass"))
 
+    if isinstance(opts.segments, int) and opts.segments > 1:
+        if m.free_duration is not None:
+            errors.append(("planner.segments", f"a composite plan ({opts.segments} segments) needs a fixed "
+                           "duration_s, not a free duration"))
+        lowest = 4 if m.start.heading_deg is not None else 3
+        if isinstance(opts.degree, int) and opts.degree < lowest:
+            errors.append(("planner.degree", f"segments joined C2 need degree >= {lowest}"
+                           f"{' with a start heading' if lowest == 4 else ''}, got {opts.degree}"))
     degree = opts.degree
     if isinstance(degree, int):
         if m.start.heading_deg is not None and degree < 3:

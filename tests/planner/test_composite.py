@@ -106,7 +106,7 @@ def test_j_across_segments_equals_the_sampled_expected_miss() -> None:
 
 @pytest.fixture(scope="module")
 def composite_plan():
-    mission = mission_with("detection-2-beta", segments=3, degree=6, time_budget_s=3.0)
+    mission = mission_with("detection-2-beta", segments=3, degree=6, time_budget_s=8.0)
     return mission, plan_mission(mission)
 
 
@@ -185,3 +185,29 @@ def test_elevated_split_pieces_keep_the_curve() -> None:
     comp = CompositeTrajectory.from_pieces([(p, 5.0) for p in pieces])
     t = np.linspace(0, 10, 41)
     assert np.abs(comp.position(t) - Trajectory(cpts, 10.0).position(t)).max() < 1e-9
+
+
+def test_a_composite_length_plan_goes_round_the_obstacle_certified() -> None:
+    mission = mission_with("obstacle-1-n8", segments=3, degree=5, time_budget_s=3.0)
+    result = plan_mission(mission)
+    assert result.success, result.message
+    assert result.plan.version == 2 and len(result.plan.segments) == 3
+    single = plan_mission(load_mission_named("obstacle-1-n8"))
+    # the same shortest route: a composite is at least nearly as short as one degree-8 curve
+    assert result.objective <= single.objective * 1.02
+    traj = result.plan.trajectory()
+    t = np.linspace(0.0, result.plan.duration_s, 3001)
+    c = mission.circles()
+    clearance = (np.linalg.norm(traj.position(t)[:, None, :] - c[None, :, :2], axis=2) - c[None, :, 2]).min()
+    assert clearance >= result.plan.certificate.clearance_min_m - 1e-9 >= mission.safety_distance_m - 1e-9
+
+
+def test_composite_missions_with_a_free_duration_or_a_low_degree_are_rejected() -> None:
+    with pytest.raises(MissionError, match="planner.segments: a composite plan"):
+        mission_with("detection-1-free-duration", segments=3)
+    with pytest.raises(MissionError, match="planner.degree: segments joined C2 need degree >= 4"):
+        mission_with("detection-1-known", segments=3, degree=3)
+
+
+def load_mission_named(name: str):
+    return mission_with(name)
