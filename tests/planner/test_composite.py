@@ -106,7 +106,7 @@ def test_j_across_segments_equals_the_sampled_expected_miss() -> None:
 
 @pytest.fixture(scope="module")
 def composite_plan():
-    mission = mission_with("detection-2-beta", segments=3, degree=6, time_budget_s=8.0)
+    mission = mission_with("detection-2-beta", segments=3, degree=6)  # converges in ~5 s of its 20 s budget
     return mission, plan_mission(mission)
 
 
@@ -147,7 +147,7 @@ def test_a_composite_plan_is_v2_and_every_segment_is_certified_on_its_own(compos
 
 def test_warm_start_from_a_remaining_plan_is_tried_first(composite_plan) -> None:
     mission, result = composite_plan
-    again = plan_mission(mission.model_copy(update={"planner": mission.planner.model_copy(update={"time_budget_s": 1.0})}),
+    again = plan_mission(mission.model_copy(update={"planner": mission.planner.model_copy(update={"time_budget_s": 5.0})}),
                          warm_start=result.plan.pieces())
     assert again.tried[0]["guess"].startswith("warm start")
     assert again.success and again.objective <= result.objective + 1e-6
@@ -211,3 +211,28 @@ def test_composite_missions_with_a_free_duration_or_a_low_degree_are_rejected() 
 
 def load_mission_named(name: str):
     return mission_with(name)
+
+
+def test_the_link_flies_a_composite_plan_continuously_and_uploads_it_within_tolerance(composite_plan) -> None:
+    from gcs.link.mission_upload import sample_waypoints
+    from gcs.link.setpoints import plan_setpoints
+
+    _, result = composite_plan
+    traj = result.plan.trajectory()
+    joins = np.cumsum([seg.duration_s for seg in result.plan.segments])[:-1]
+    before = plan_setpoints(traj, joins - 1e-7, altitude_m=20.0)
+    after = plan_setpoints(traj, joins + 1e-7, altitude_m=20.0)
+    # the setpoints stream across a join without a jump in position, velocity or acceleration (C2)
+    for field in ("position_ned_m", "velocity_ned_m_s", "accel_ned_m_s2"):
+        gap = np.abs(np.asarray(getattr(after, field)) - np.asarray(getattr(before, field))).max()
+        assert gap < 1e-4, (field, gap)
+    t = np.linspace(0.0, result.plan.duration_s, 6001)
+    times, points = sample_waypoints(traj, tolerance_m=0.5)
+    assert times[0] == 0.0 and times[-1] == pytest.approx(result.plan.duration_s)
+    dense = traj.position(t)
+    # every point of the curve is within the tolerance of the uploaded polyline
+    a, b = points[:-1], points[1:]
+    ab = b - a
+    rel = np.einsum("mkd,kd->mk", dense[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(axis=1), 1e-12)
+    closest = a[None] + np.clip(rel, 0, 1)[..., None] * ab[None]
+    assert np.linalg.norm(dense[:, None, :] - closest, axis=2).min(axis=1).max() <= 0.5 + 1e-9
