@@ -30,6 +30,7 @@ from planner.mission import Mission
 from planner.planfile import Certificate, PlanFile, SolverReport, segment_of
 from planner.problem import Context, build_context
 from planner.single import solve_degree, stopped
+from planner.trajectory import CompositeTrajectory
 
 Progress = Callable[[float, str], None]
 
@@ -191,10 +192,18 @@ def _plan_composite(
 
 
 def _warm_single(warm: Pieces | None, n: int, mission: Mission) -> np.ndarray | None:
-    """A one-piece warm start of degree <= n for the single-curve ladder (elevated), else None."""
-    if warm is None or len(warm) != 1 or len(warm[0][0]) - 1 > n:
+    """A warm start for one degree-n curve: a single piece of degree <= n elevated exactly, anything
+    else (several segments, a higher degree) fitted by least squares to its samples."""
+    if warm is None:
         return None
-    return bernstein.elevate(warm[0][0], n)
+    if len(warm) == 1 and len(warm[0][0]) - 1 <= n:
+        return bernstein.elevate(warm[0][0], n)
+    traj = CompositeTrajectory.from_pieces(warm)
+    s = np.linspace(0.0, 1.0, 8 * (n + 1))
+    points = traj.position(s * traj.duration_s)
+    cpts, *_ = np.linalg.lstsq(bernstein.basis_matrix(n, s), points, rcond=None)
+    cpts[0] = points[0]
+    return cpts
 
 
 def _degrees(mission: Mission, ctx: Context) -> list[int]:

@@ -236,3 +236,11 @@ def test_the_link_flies_a_composite_plan_continuously_and_uploads_it_within_tole
     rel = np.einsum("mkd,kd->mk", dense[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(axis=1), 1e-12)
     closest = a[None] + np.clip(rel, 0, 1)[..., None] * ab[None]
     assert np.linalg.norm(dense[:, None, :] - closest, axis=2).min(axis=1).max() <= 0.5 + 1e-9
+
+
+def test_a_composite_warm_start_seeds_a_single_curve_plan(composite_plan) -> None:
+    mission, result = composite_plan
+    single = mission.model_copy(update={"planner": mission.planner.model_copy(update={"segments": 1, "degree": 10})})
+    out = plan_mission(single, warm_start=result.plan.pieces())
+    assert out.success and out.plan.version == 1
+    assert out.tried[0]["guess"] == "elevated"  # the warm start, fitted to degree 10, is the first start
