@@ -26,6 +26,7 @@ from pydantic import (
 )
 
 from planner import geometry
+from planner.errors import PlannerError
 
 VEHICLE_PRESETS: dict[str, dict[str, float]] = {
     # thesis table 5.1
@@ -34,7 +35,7 @@ VEHICLE_PRESETS: dict[str, dict[str, float]] = {
 }
 
 
-class MissionError(ValueError):
+class MissionError(PlannerError):
     """A mission file that cannot be accepted; ``errors`` lists ``(field, reason)`` pairs."""
 
     def __init__(self, errors: list[tuple[str, str]]) -> None:
@@ -196,6 +197,18 @@ class PlannerOptions(_Strict):
     keep_in_area: bool = True
     max_evaluations: int = Field(default=4000, ge=10)
     time_budget_s: float = Field(default=20.0, gt=0)
+    segments: int | Literal["auto"] = Field(
+        default=1,
+        description="Bernstein segments joined C2 (position, velocity, acceleration); 'auto' picks "
+                    "the count from the duration and the prior",
+    )
+
+    @field_validator("segments")
+    @classmethod
+    def _segments_range(cls, value: int | str) -> int | str:
+        if isinstance(value, int) and not 1 <= value <= 40:
+            raise ValueError(f"segments must be between 1 and 40 or 'auto', got {value}")
+        return value
 
     @field_validator("degree")
     @classmethod
@@ -330,6 +343,14 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
         elif not any(v > 0 for v in target.values):
             errors.append(("target.values", "all values are zero: the prior has no mass"))
 
+    if isinstance(opts.segments, int) and opts.segments > 1:
+        if m.free_duration is not None:
+            errors.append(("planner.segments", f"a composite plan ({opts.segments} segments) needs a fixed "
+                           "duration_s, not a free duration"))
+        lowest = 4 if m.start.heading_deg is not None else 3
+        if isinstance(opts.degree, int) and opts.degree < lowest:
+            errors.append(("planner.degree", f"segments joined C2 need degree >= {lowest}"
+                           f"{' with a start heading' if lowest == 4 else ''}, got {opts.degree}"))
     degree = opts.degree
     if isinstance(degree, int):
         if m.start.heading_deg is not None and degree < 3:
