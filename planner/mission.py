@@ -4,6 +4,10 @@ Every length is metres, headings are compass degrees (clockwise from north) in
 the file; :meth:`Mission.start_psi_rad` converts to the internal psi. Unknown
 keys, NaN and infinities are rejected; cross-field checks (start inside an
 obstacle, goal outside the area, ...) raise with the field path in the message.
+
+Numbers are strict: a boolean or a string is never read as a number (an int is
+accepted where a float is expected), and every number has a sane magnitude
+(``COORD_MAX_M``, ``DURATION_MAX_S``, the planner option bounds below).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    Strict,
     Tag,
     ValidationError,
     field_validator,
@@ -42,17 +47,31 @@ class MissionError(ValueError):
         super().__init__("; ".join(f"{field}: {reason}" for field, reason in errors))
 
 
+COORD_MAX_M = 100_000.0  # local frame: |x|, |y| within 100 km of the origin
+LENGTH_MAX_M = 2 * COORD_MAX_M
+DURATION_MAX_S = 3 * 3600.0  # longer than any multicopter battery
+SPEED_MAX_M_S = 200.0
+EVALUATIONS_MAX = 1_000_000  # SLSQP's iteration count is a Fortran int32: stay far below 2**31
+TIME_BUDGET_MAX_S = 3600.0
+GRID_VALUES_MAX = 401**2  # grid_points <= 401
+
+Num = Annotated[float, Strict()]  # a JSON number: int or float, never a boolean or a string
+Int = Annotated[int, Strict()]
+Coord = Annotated[float, Strict(), Field(ge=-COORD_MAX_M, le=COORD_MAX_M)]
+Length = Annotated[float, Strict(), Field(gt=0, le=LENGTH_MAX_M)]
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
-Point = tuple[float, float]
+Point = tuple[Coord, Coord]
 
 
 class Origin(_Strict):
-    lat_deg: float = Field(ge=-90, le=90)
-    lon_deg: float = Field(ge=-180, le=180)
-    alt_m: float = 0.0
+    lat_deg: Num = Field(ge=-90, le=90)
+    lon_deg: Num = Field(ge=-180, le=180)
+    alt_m: Num = Field(default=0.0, ge=-1000, le=10_000)
 
 
 class Frame(_Strict):
@@ -60,10 +79,10 @@ class Frame(_Strict):
 
 
 class Area(_Strict):
-    x_min_m: float
-    x_max_m: float
-    y_min_m: float
-    y_max_m: float
+    x_min_m: Coord
+    x_max_m: Coord
+    y_min_m: Coord
+    y_max_m: Coord
 
     @model_validator(mode="after")
     def _ordered(self) -> Area:
@@ -80,12 +99,12 @@ class Area(_Strict):
 class CircleObstacle(_Strict):
     kind: Literal["circle"]
     center_m: Point
-    radius_m: float = Field(gt=0)
+    radius_m: Length
 
 
 class PolygonObstacle(_Strict):
     kind: Literal["polygon"]
-    vertices_m: list[Point] = Field(min_length=3)
+    vertices_m: list[Point] = Field(min_length=3, max_length=1000)
 
     @field_validator("vertices_m")
     @classmethod
@@ -101,9 +120,9 @@ class VehiclePreset(_Strict):
 
 
 class VehicleLimits(_Strict):
-    v_min_m_s: float = Field(ge=0)
-    v_max_m_s: float = Field(gt=0)
-    turn_rate_max_deg_s: float = Field(gt=0)
+    v_min_m_s: Num = Field(ge=0, le=SPEED_MAX_M_S)
+    v_max_m_s: Num = Field(gt=0, le=SPEED_MAX_M_S)
+    turn_rate_max_deg_s: Num = Field(gt=0, le=3600)
 
     @model_validator(mode="after")
     def _ordered(self) -> VehicleLimits:
@@ -115,11 +134,11 @@ class VehicleLimits(_Strict):
 
 
 class Sensor(_Strict):
-    fov_deg: float = Field(default=120.0, gt=0, le=360)
-    range_min_m: float = Field(default=0.0, ge=0)
-    range_max_m: float = Field(default=20.0, gt=0)
-    shape_alpha: float = Field(default=3.0, ge=1)
-    false_alarm_ratio: float = Field(default=0.1, ge=0, le=1)
+    fov_deg: Num = Field(default=120.0, gt=0, le=360)
+    range_min_m: Num = Field(default=0.0, ge=0, le=LENGTH_MAX_M)
+    range_max_m: Num = Field(default=20.0, gt=0, le=LENGTH_MAX_M)
+    shape_alpha: Num = Field(default=3.0, ge=1, le=1000)
+    false_alarm_ratio: Num = Field(default=0.1, ge=0, le=1)
 
     @model_validator(mode="after")
     def _ordered(self) -> Sensor:
@@ -138,24 +157,42 @@ class KnownTarget(_Strict):
 class BetaTarget(_Strict):
     kind: Literal["beta"]
     center_m: Point
-    extent_m: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]]
-    alpha: float = Field(ge=1)
+    extent_m: tuple[Length, Length]
+    alpha: Num = Field(ge=1, le=1000)
 
 
 class BetaAreaTarget(_Strict):
     kind: Literal["beta_area"]
     mode_m: Point
-    alpha: tuple[Annotated[float, Field(gt=1)], Annotated[float, Field(gt=1)]]
+    alpha: tuple[Annotated[float, Strict(), Field(gt=1, le=1000)], Annotated[float, Strict(), Field(gt=1, le=1000)]]
 
 
 class UnknownTarget(_Strict):
     kind: Literal["unknown"]
-    speed_max_m_s: float = Field(gt=0)
+    speed_max_m_s: Num = Field(gt=0, le=SPEED_MAX_M_S)
 
 
 class GridTarget(_Strict):
+    """A prior on the planner's grid: ``grid_points ** 2`` weights, row-major as a flat
+    list, or as ``grid_points`` rows of ``grid_points`` numbers (flattened here)."""
+
     kind: Literal["grid"]
-    values: list[Annotated[float, Field(ge=0)]]
+    values: list[Annotated[float, Strict(), Field(ge=0, le=1e12)]] = Field(max_length=GRID_VALUES_MAX)
+
+    @field_validator("values", mode="before")
+    @classmethod
+    def _flatten_rows(cls, value: Any) -> Any:
+        if not isinstance(value, list) or not any(isinstance(row, list) for row in value):
+            return value
+        lengths = [len(row) if isinstance(row, list) else None for row in value]
+        if any(n != len(value) for n in lengths):
+            shown = ", ".join("a number" if n is None else str(n) for n in lengths[:8])
+            more = ", ..." if len(lengths) > 8 else ""
+            raise ValueError(
+                "must be a flat list of grid_points**2 numbers, or grid_points rows of grid_points "
+                f"numbers each; got {len(value)} rows of lengths {shown}{more}"
+            )
+        return [v for row in value for v in row]
 
 
 Target = Annotated[
@@ -166,7 +203,7 @@ Target = Annotated[
 
 class Start(_Strict):
     position_m: Point
-    heading_deg: float | None = None
+    heading_deg: Num | None = Field(default=None, ge=-360, le=360)
 
 
 class Goal(_Strict):
@@ -175,9 +212,9 @@ class Goal(_Strict):
 
 class FreeDuration(_Strict):
     free: Literal[True]
-    min_s: float = Field(gt=0)
-    max_s: float = Field(gt=0)
-    weight: float = Field(default=0.01, ge=0)
+    min_s: Num = Field(gt=0, le=DURATION_MAX_S)
+    max_s: Num = Field(gt=0, le=DURATION_MAX_S)
+    weight: Num = Field(default=0.01, ge=0, le=1000)
 
     @model_validator(mode="after")
     def _ordered(self) -> FreeDuration:
@@ -187,15 +224,15 @@ class FreeDuration(_Strict):
 
 
 class PlannerOptions(_Strict):
-    degree: int | Literal["auto"] = 4
-    elevation_degree: int = Field(default=40, ge=0, le=200)
-    grid_points: int = Field(default=41, ge=3, le=401)
-    time_samples: int = Field(default=41, ge=3, le=2001)
+    degree: Int | Literal["auto"] = 4
+    elevation_degree: Int = Field(default=40, ge=0, le=200)
+    grid_points: Int = Field(default=41, ge=3, le=401)
+    time_samples: Int = Field(default=41, ge=3, le=2001)
     initial_guess: Literal["straight", "detection_first", "graph"] = "detection_first"
     objective: Literal["detection", "length", "none"] = "detection"
-    keep_in_area: bool = True
-    max_evaluations: int = Field(default=4000, ge=10)
-    time_budget_s: float = Field(default=20.0, gt=0)
+    keep_in_area: Annotated[bool, Strict()] = True
+    max_evaluations: Int = Field(default=4000, ge=10, le=EVALUATIONS_MAX)
+    time_budget_s: Num = Field(default=20.0, gt=0, le=TIME_BUDGET_MAX_S)
 
     @field_validator("degree")
     @classmethod
@@ -220,7 +257,8 @@ Vehicle = Annotated[
     Discriminator(_vehicle_tag),
 ]
 Duration = Annotated[
-    Annotated[Annotated[float, Field(gt=0)], Tag("fixed")] | Annotated[FreeDuration, Tag("free")],
+    Annotated[Annotated[float, Strict(), Field(gt=0, le=DURATION_MAX_S)], Tag("fixed")]
+    | Annotated[FreeDuration, Tag("free")],
     Discriminator(_duration_tag),
 ]
 
@@ -231,9 +269,9 @@ class Mission(_Strict):
     name: str = Field(min_length=1, max_length=200)
     frame: Frame | None = None
     area: Area
-    flight_altitude_m: float = Field(default=20.0, gt=0)
-    obstacles: list[Obstacle] = Field(default_factory=list)
-    safety_distance_m: float = Field(default=1.0, ge=0)
+    flight_altitude_m: Num = Field(default=20.0, gt=0, le=10_000)
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
+    safety_distance_m: Num = Field(default=1.0, ge=0, le=10_000)
     vehicle: Vehicle = VehiclePreset(preset="dji-matrice-100")
     sensor: Sensor = Sensor()
     target: Target | None = None
@@ -384,10 +422,18 @@ def _flatten(exc: ValidationError) -> list[tuple[str, str]]:
             msg = "unknown key"
         elif err["type"] == "finite_number":
             msg = f"must be a finite number, got {err.get('input')!r}"
+        elif isinstance(err.get("input"), bool) and err["type"] in _NUMBER_TYPES:
+            msg = f"must be a number, not a boolean (got {str(err['input']).lower()})"
+        elif err["type"] == "int_type" and isinstance(err.get("input"), float):
+            msg = f"must be a whole number (an integer), got {err['input']!r}"
         elif msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
-        out.append((loc or "mission", msg))
+        if (loc or "mission", msg) not in out:  # a union reports once per member
+            out.append((loc or "mission", msg))
     return out
+
+
+_NUMBER_TYPES = {"float_type", "int_type", "literal_error"}
 
 
 def _is_union_tag(part: object) -> bool:
