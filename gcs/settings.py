@@ -9,6 +9,10 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
 - ``GCS_VEHICLE_HOSTS``: JSON list of hosts a vehicle URL may name (loopback only by
   default, so nothing on the API can make the service talk to another machine);
   ``GCS_ALLOW_SERIAL`` allows serial devices.
+- ``GCS_JOB_TIME_BUDGET_MAX_S`` (60) and ``GCS_JOB_EVALUATIONS_MAX`` (20000): the most a plan
+  job may ask for in ``planner.time_budget_s`` / ``planner.max_evaluations``; a job asking
+  for more is refused (422 naming the cap), never clamped. ``GCS_PLAN_WORKERS`` (1) plan
+  survey jobs; ``GCS_REPLAN_WORKERS`` (1) are kept for replans, which never queue behind them.
 - ``GCS_SIGNING_KEY_HEX``: default MAVLink 2 signing key (64 hex digits = 32 bytes) for
   vehicles registered without their own key; unset means unsigned links.
 """
@@ -34,6 +38,9 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=0, le=65535)
     plan_workers: int = Field(default=1, ge=1, le=32)
     plan_executor: Literal["process", "thread"] = "process"
+    replan_workers: int = Field(default=1, ge=1, le=8)
+    job_time_budget_max_s: float = Field(default=60.0, gt=0, le=3600)
+    job_evaluations_max: int = Field(default=20_000, ge=10, le=1_000_000)
     data_dir: Path = Path("gcs-data")
     flight_time_scale: float = Field(default=1.0, gt=0, le=100)
     stream_interval_s: float = Field(default=0.5, gt=0, le=10)

@@ -1,11 +1,22 @@
 """The plan-job executor, owned by the app's lifespan.
 
-Planning runs in a process pool by default (``Settings.plan_executor``): numpy
-releases the GIL only in parts of the planner, so a thread pool would still
-steal the event loop's interpreter time (``benchmarks/bench_service.py`` measures
-both). The parent keeps the database: a drain thread moves progress from the
-workers into the job rows (throttled), and each future's done-callback stores the
-plan and finishes the job, then calls ``on_finished(job_id)``.
+Jobs run in two lanes, each with workers of its own: ``survey`` (plan jobs,
+``Settings.plan_workers``) and ``replan`` (replan jobs, ``Settings.replan_workers``),
+so a replan asked for mid-flight never waits behind a long survey plan. Each worker
+is a process (``Settings.plan_executor``; numpy releases the GIL only in parts of the
+planner, so threads would steal the event loop's interpreter time) with its own
+cancel flag: :meth:`JobRunner.cancel` stops one job's worker within a second
+(terminating it if it does not answer, see :mod:`gcs.api.workers`).
+
+Caps (:class:`JobCaps`, from the settings ``GCS_JOB_TIME_BUDGET_MAX_S`` and
+``GCS_JOB_EVALUATIONS_MAX``): a job asking for more is refused with a 422 naming
+the cap, never clamped; and a process worker running past twice its time budget
+plus a margin is terminated.
+
+The parent keeps the database: a drain thread moves progress from the workers into
+the job rows (throttled); a job is marked ``running`` when a worker takes it (so a
+restart can tell what really ran), and its lane thread stores the plan and finishes
+the job, then calls ``on_finished(job_id)``.
 """
 
 from __future__ import annotations
@@ -16,82 +27,216 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any, Literal
 
-from sqlalchemy import update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api import planning
-from gcs.api.errors import Unavailable
+from gcs.api.errors import InvalidInput, Unavailable
+from gcs.api.workers import Outcome, PlanWorker
+from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED
 from gcs.db.models import Job, Plan, utcnow
+from gcs.settings import Settings
+from planner.mission import PlannerOptions
 
 log = logging.getLogger(__name__)
 
 _PROGRESS_PERIOD_S = 0.25
+LANES = ("survey", "replan")
+_DEFAULTS = PlannerOptions()
+WALL_MARGIN_S = 60.0  # building the problem and the certificate come on top of the solver's budget
+
+
+@dataclass(frozen=True)
+class JobCaps:
+    """Service-wide limits on what one plan job may ask for."""
+
+    time_budget_max_s: float = 60.0
+    evaluations_max: int = 20_000
+
+    def errors(self, mission: dict[str, Any]) -> list[dict[str, str]]:
+        """``(field, reason)`` dicts for each planner option above its cap (the mission is valid)."""
+        opts = mission.get("planner") or {}
+        out = []
+        budget = opts.get("time_budget_s", _DEFAULTS.time_budget_s)
+        if budget > self.time_budget_max_s:
+            out.append({"field": "mission.planner.time_budget_s",
+                        "reason": f"{budget:g} s is above the service cap GCS_JOB_TIME_BUDGET_MAX_S "
+                                  f"= {self.time_budget_max_s:g} s"})
+        evaluations = opts.get("max_evaluations", _DEFAULTS.max_evaluations)
+        if evaluations > self.evaluations_max:
+            out.append({"field": "mission.planner.max_evaluations",
+                        "reason": f"{evaluations} is above the service cap GCS_JOB_EVALUATIONS_MAX "
+                                  f"= {self.evaluations_max}"})
+        return out
+
+    def wall_limit_s(self, mission: dict[str, Any]) -> float:
+        """How long a worker may run the job before it is terminated (the planner's fallback
+        stage may take a second time budget)."""
+        budget = (mission.get("planner") or {}).get("time_budget_s", _DEFAULTS.time_budget_s)
+        return 2.0 * min(float(budget), self.time_budget_max_s) + WALL_MARGIN_S
+
+
+def job_caps(settings: Settings) -> JobCaps:
+    """The caps set by ``GCS_JOB_TIME_BUDGET_MAX_S`` and ``GCS_JOB_EVALUATIONS_MAX``."""
+    return JobCaps(time_budget_max_s=settings.job_time_budget_max_s, evaluations_max=settings.job_evaluations_max)
+
+
+@dataclass
+class _Entry:
+    job_id: int
+    mission_id: int
+    lane: str
+    mission: dict[str, Any]
+    limit_s: float
+    worker: PlanWorker | None = None
+    cancelled: bool = False
+
+
+@dataclass
+class _Lane:
+    name: str
+    workers: list[PlanWorker]
+    pending: queue.Queue[_Entry | None]
+    threads: list[threading.Thread]
 
 
 class JobRunner:
-    """Runs plan jobs in ``workers`` processes (or threads) and records them in the database."""
+    """Runs plan jobs in worker processes (or threads) and records them in the database."""
 
     def __init__(
         self,
         sessions: sessionmaker[Session],
         *,
         workers: int = 1,
+        replan_workers: int = 1,
         kind: Literal["process", "thread"] = "process",
+        caps: JobCaps | None = None,
         on_finished: Callable[[int], None] | None = None,
     ) -> None:
         self._sessions = sessions
-        self._workers = workers
+        self._sizes = {"survey": workers, "replan": replan_workers}
         self._kind = kind
+        self.caps = caps or JobCaps()
         self._on_finished = on_finished
-        self._executor: Executor | None = None
+        self._lanes: dict[str, _Lane] = {}
         self._queue: Any = None
         self._stop: Any = None
         self._drain: threading.Thread | None = None
         self._closing = threading.Event()
-        self._futures: dict[int, Future[dict[str, Any]]] = {}
+        self._jobs: dict[int, _Entry] = {}
         self._lock = threading.Lock()
 
     def start(self) -> None:
         if self._kind == "process":
-            ctx = multiprocessing.get_context("spawn")  # no fork of a threaded server
+            ctx: Any = multiprocessing.get_context("spawn")  # no fork of a threaded server
             self._queue, self._stop = ctx.Queue(), ctx.Event()
-            self._executor = ProcessPoolExecutor(
-                max_workers=self._workers, mp_context=ctx,
-                initializer=planning.init_worker, initargs=(self._queue, self._stop, True),
-            )
         else:
+            ctx = threading
             self._queue, self._stop = queue.Queue(), threading.Event()
-            self._executor = ThreadPoolExecutor(
-                max_workers=self._workers, thread_name_prefix="plan",
-                initializer=planning.init_worker, initargs=(self._queue, self._stop),
-            )
+            planning.init_worker(self._queue, self._stop)
+        for name in LANES:
+            workers = [PlanWorker(kind=self._kind, ctx=ctx, progress=self._queue, stop=self._stop,
+                                  name=f"plan-{name}-{k}") for k in range(self._sizes[name])]
+            lane = _Lane(name, workers, queue.Queue(), [])
+            for worker in workers:
+                worker.warm()
+                thread = threading.Thread(target=self._serve, args=(lane, worker), name=worker.name, daemon=True)
+                lane.threads.append(thread)
+                thread.start()
+            self._lanes[name] = lane
         self._drain = threading.Thread(target=self._drain_progress, name="job-progress", daemon=True)
         self._drain.start()
 
     def submit(self, job_id: int, mission_dict: dict[str, Any]) -> None:
-        """Queue job ``job_id`` (already committed as ``queued``) to plan ``mission_dict``."""
-        if self._executor is None or self._closing.is_set():
+        """Queue job ``job_id`` (already committed as ``queued``) to plan ``mission_dict``.
+
+        A mission above the caps is refused (422 naming the cap) and its job row removed:
+        a refused request leaves nothing behind. The job's ``kind`` picks the lane."""
+        if not self._lanes or self._closing.is_set():
             self._set_status(job_id, "failed", "not started: the service is shutting down")
             raise Unavailable("the service is shutting down: no new plan jobs")
-        future = self._executor.submit(planning.plan_job, job_id, mission_dict)
+        errors = self.caps.errors(mission_dict)
+        with self._sessions.begin() as session:
+            job = session.get(Job, job_id)
+            if job is None:
+                return  # its mission was deleted meanwhile
+            if errors:
+                session.delete(job)
+            lane, mission_id = ("replan" if job.kind == "replan" else "survey"), job.mission_id
+        if errors:
+            message = "; ".join(f"{e['field']}: {e['reason']}" for e in errors)
+            raise InvalidInput(f"plan job refused: {message}", errors=errors)
+        entry = _Entry(job_id, mission_id, lane, mission_dict, self.caps.wall_limit_s(mission_dict))
         with self._lock:
-            self._futures[job_id] = future
-        future.add_done_callback(lambda f: self._finish(job_id, f))
+            self._jobs[job_id] = entry
+        self._lanes[lane].pending.put(entry)
+
+    def cancel(self, job_id: int) -> bool:
+        """Cancel job ``job_id``: a queued job never starts, a running one's worker stops
+        within a second. The row becomes ``cancelled`` at once; False when it had already ended."""
+        with self._lock:
+            entry = self._jobs.get(job_id)
+            if entry is not None:
+                entry.cancelled = True
+                if entry.worker is not None:
+                    entry.worker.cancel()
+        return self._set_status(job_id, "cancelled", "cancelled on request", only_active=True)
+
+    def cancel_mission(self, mission_id: int) -> list[int]:
+        """Cancel every unfinished job of mission ``mission_id`` (call it before deleting the
+        mission); returns their ids."""
+        with self._sessions() as session:
+            ids = set(session.scalars(
+                select(Job.id).where(Job.mission_id == mission_id, Job.status.in_(ACTIVE_JOB_STATES))
+            ).all())
+        with self._lock:
+            ids |= {e.job_id for e in self._jobs.values() if e.mission_id == mission_id}
+        for job_id in sorted(ids):
+            self.cancel(job_id)
+        return sorted(ids)
 
     def active(self) -> int:
         with self._lock:
-            return sum(1 for f in self._futures.values() if not f.done())
+            return len(self._jobs)
+
+    def health(self) -> dict[str, Any]:
+        """``plan_workers`` for ``/health``: per lane, workers alive and jobs running/queued."""
+        with self._lock:
+            entries = list(self._jobs.values())
+        lanes = {}
+        for name, lane in self._lanes.items():
+            mine = [e for e in entries if e.lane == name]
+            running = sum(1 for e in mine if e.worker is not None)
+            lanes[name] = {
+                "workers": len(lane.workers),
+                "alive": sum(1 for w, t in zip(lane.workers, lane.threads, strict=True) if t.is_alive() and w.alive()),
+                "running": running, "queued": len(mine) - running,
+            }
+        ok = bool(lanes) and all(v["alive"] == v["workers"] for v in lanes.values())
+        return {"status": "ok" if ok else "degraded", "kind": self._kind, "lanes": lanes,
+                "running": sum(v["running"] for v in lanes.values()),
+                "queued": sum(v["queued"] for v in lanes.values())}
+
+    def worker_pids(self) -> dict[str, list[int]]:
+        """Process ids of the live planning processes, per lane (empty for thread workers)."""
+        return {name: [w.pid for w in lane.workers if w.pid is not None] for name, lane in self._lanes.items()}
 
     def shutdown(self) -> None:
-        """Ask running plans to stop, cancel queued ones, and wait for the workers."""
+        """Stop running plans (``interrupted``), mark queued ones as never started, end the workers."""
         self._closing.set()
         if self._stop is not None:
             self._stop.set()
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
+        for lane in self._lanes.values():
+            for _ in lane.threads:
+                lane.pending.put(None)
+        for lane in self._lanes.values():
+            for thread in lane.threads:
+                thread.join(timeout=30.0)
+            for worker in lane.workers:
+                worker.close()
         if self._drain is not None:
             self._drain.join(timeout=2.0)
         if self._kind == "process" and self._queue is not None:
@@ -99,6 +244,41 @@ class JobRunner:
             self._queue.join_thread()
 
     # internals ------------------------------------------------------------------
+
+    def _serve(self, lane: _Lane, worker: PlanWorker) -> None:
+        """A lane thread: hand this lane's jobs, one at a time, to ``worker``."""
+        while True:
+            entry = lane.pending.get()
+            if entry is None:
+                return
+            with self._lock:
+                skip = entry.cancelled or self._closing.is_set()
+                if not skip:
+                    entry.worker = worker
+                    worker.cancel_flag.clear()
+            if skip or not self._mark_running(entry.job_id):
+                if not entry.cancelled and self._closing.is_set():
+                    self._set_status(entry.job_id, "interrupted", NEVER_STARTED, only_active=True)
+                self._forget(entry)
+                continue
+            try:
+                outcome = worker.run(entry.job_id, entry.mission, limit_s=entry.limit_s)
+            except Exception as exc:  # the lane must survive whatever one job does
+                log.exception("plan job %s: worker error", entry.job_id)
+                outcome = Outcome("died", message=f"{type(exc).__name__}: {exc}")
+            self._forget(entry)
+            self._finish(entry, outcome)
+
+    def _forget(self, entry: _Entry) -> None:
+        with self._lock:
+            self._jobs.pop(entry.job_id, None)
+
+    def _mark_running(self, job_id: int) -> bool:
+        with self._sessions.begin() as session:
+            return bool(session.execute(
+                update(Job).where(Job.id == job_id, Job.status == "queued")
+                .values(status="running", message="planning", updated_at=utcnow())
+            ).rowcount)
 
     def _drain_progress(self) -> None:
         last_write: dict[int, float] = {}
@@ -109,7 +289,7 @@ class JobRunner:
                 pending[job_id] = (fraction, message)
             except queue.Empty:
                 pass
-            except (EOFError, OSError):
+            except (EOFError, OSError, ValueError):
                 return
             now = time.monotonic()
             due = [j for j in pending if now - last_write.get(j, 0.0) >= _PROGRESS_PERIOD_S]
@@ -123,46 +303,49 @@ class JobRunner:
         with self._sessions.begin() as session:
             session.execute(
                 update(Job)
-                .where(Job.id == job_id, Job.status.in_(("queued", "running")))
+                .where(Job.id == job_id, Job.status.in_(ACTIVE_JOB_STATES))
                 .values(status="running", progress=fraction, message=message, updated_at=utcnow())
             )
 
-    def _finish(self, job_id: int, future: Future[dict[str, Any]]) -> None:
-        with self._lock:
-            self._futures.pop(job_id, None)
+    def _finish(self, entry: _Entry, outcome: Outcome) -> None:
         try:
-            self._record(job_id, future)
-        except Exception:  # a callback must not die silently: log and mark the job failed
-            log.exception("recording plan job %s failed", job_id)
-            self._set_status(job_id, "failed", "internal error while storing the plan")
+            self._record(entry, outcome)
+        except Exception:  # a lane thread must not die silently: log and mark the job failed
+            log.exception("recording plan job %s failed", entry.job_id)
+            self._set_status(entry.job_id, "failed", "internal error while storing the plan", only_active=True)
             return
         if self._on_finished is not None:
             try:
-                self._on_finished(job_id)
+                self._on_finished(entry.job_id)
             except Exception:
-                log.exception("on_finished hook of job %s failed", job_id)
+                log.exception("on_finished hook of job %s failed", entry.job_id)
 
-    def _record(self, job_id: int, future: Future[dict[str, Any]]) -> None:
-        if future.cancelled():
-            self._set_status(job_id, "interrupted", "cancelled: the service stopped before planning")
+    def _record(self, entry: _Entry, outcome: Outcome) -> None:
+        job_id = entry.job_id
+        if entry.cancelled:  # already ``cancelled`` in the database; whatever came back is dropped
             return
-        exc = future.exception()
-        if exc is not None and self._stop is not None and self._stop.is_set():
-            self._set_status(job_id, "interrupted", "stopped: the service shut down during planning")
+        stopping = self._stop is not None and self._stop.is_set()
+        if outcome.kind == "stopped" or (outcome.kind == "error" and stopping):
+            self._set_status(job_id, "interrupted", "stopped: the service shut down during planning", only_active=True)
             return
-        if exc is not None:
-            self._set_status(job_id, "failed", f"planner error: {type(exc).__name__}: {exc}")
+        if outcome.kind == "overrun":
+            self._set_status(job_id, "failed", f"planner overran its time budget: {outcome.message}",
+                             only_active=True)
             return
-        out = future.result()
+        if outcome.kind != "done" or outcome.out is None:
+            self._set_status(job_id, "failed", f"planner error: {outcome.message}", only_active=True)
+            return
+        out = outcome.out
         if out["stopped"] and not out["success"]:
-            self._set_status(job_id, "interrupted", "stopped: the service shut down during planning")
+            self._set_status(job_id, "interrupted", "stopped: the service shut down during planning", only_active=True)
             return
         if out["plan"] is None:
-            self._set_status(job_id, "failed", out["message"] or "the planner returned no plan")
+            self._set_status(job_id, "failed", out["message"] or "the planner returned no plan",
+                             only_active=True)
             return
         with self._sessions.begin() as session:
             job = session.get(Job, job_id)
-            if job is None:  # the mission (and its jobs) were deleted meanwhile
+            if job is None or job.status == "cancelled":  # deleted with its mission, or cancelled meanwhile
                 return
             plan = Plan(
                 mission_id=job.mission_id, job_id=job_id, planned_mission=job.request,
@@ -176,9 +359,10 @@ class JobRunner:
             job.message = out["message"] or ("planned" if out["success"] else "no certified plan")
             job.updated_at = utcnow()
 
-    def _set_status(self, job_id: int, status: str, message: str) -> None:
+    def _set_status(self, job_id: int, status: str, message: str, *, only_active: bool = False) -> bool:
+        query = update(Job).where(Job.id == job_id)
+        if only_active:
+            query = query.where(Job.status.in_(ACTIVE_JOB_STATES))
         with self._sessions.begin() as session:
-            session.execute(
-                update(Job).where(Job.id == job_id)
-                .values(status=status, message=message, updated_at=utcnow())
-            )
+            changed = session.execute(query.values(status=status, message=message, updated_at=utcnow())).rowcount
+        return bool(changed)

@@ -15,7 +15,7 @@ from fastapi import FastAPI
 from gcs.api.deps import Services
 from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
-from gcs.api.jobs import JobRunner
+from gcs.api.jobs import JobRunner, job_caps
 from gcs.api.maps import MapStore
 from gcs.api.routers import flights, jobs, missions, plans, scans, stream, system, vehicles
 from gcs.db.engine import make_engine, make_session_factory, recover_after_restart
@@ -35,8 +35,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recover_after_restart(sessions)
         maps = MapStore(sessions)
         fleet = Fleet(sessions, settings=cfg)
-        runner = JobRunner(sessions, workers=cfg.plan_workers, kind=cfg.plan_executor,
-                           on_finished=fleet.on_job_finished)
+        runner = JobRunner(sessions, workers=cfg.plan_workers, replan_workers=cfg.replan_workers,
+                           kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished)
         runner.start()
         fleet.start()
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,

@@ -72,9 +72,38 @@ def _fraction(args: tuple[Any, ...], kwargs: dict[str, Any]) -> tuple[float, str
     return min(max(fraction, 0.0), 1.0), message
 
 
-def plan_job(job_id: int, mission_dict: dict[str, Any]) -> dict[str, Any]:
+def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_event: _Event) -> None:
+    """Body of one planning process: plan each ``(job_id, mission_dict)`` received on
+    ``conn`` and send back ``("done", result)`` or ``("error", text)``; ``None`` ends it.
+
+    ``cancel_event`` is this worker's own flag (set by the parent to cancel the job it
+    runs); ``stop_event`` is the service-wide one (shutdown).
+    """
+    init_worker(progress_queue, stop_event, watch_parent=True)
+    import planner.api  # noqa: F401  (import the planner now, not on the first job)
+
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        job_id, mission_dict = task
+        try:
+            reply: tuple[str, Any] = ("done", plan_job(job_id, mission_dict, cancel_event))
+        except Exception as exc:  # noqa: BLE001 - reported to the parent, which records it
+            reply = ("error", f"{type(exc).__name__}: {exc}")
+        try:
+            conn.send(reply)
+        except (EOFError, OSError):
+            return
+
+
+def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = None) -> dict[str, Any]:
     """Plan ``mission_dict`` (mission file v1); returns ``{"success", "message", "plan",
-    "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None)."""
+    "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None). Planning
+    stops early when ``cancel`` or the service-wide stop flag is set."""
     from planner.api import plan_mission
     from planner.mission import parse_mission
     from planner.planfile import plan_to_dict
@@ -87,7 +116,7 @@ def plan_job(job_id: int, mission_dict: dict[str, Any]) -> dict[str, Any]:
         _report(job_id, fraction, message or "planning")
 
     def should_stop() -> bool:
-        return _stop_event is not None and _stop_event.is_set()
+        return (_stop_event is not None and _stop_event.is_set()) or (cancel is not None and cancel.is_set())
 
     result = plan_mission(mission, progress=progress, should_stop=should_stop)
     plan = getattr(result, "plan", None)

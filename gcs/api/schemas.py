@@ -47,7 +47,7 @@ class MissionList(BaseModel):
     missions: list[MissionOut]
 
 
-JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted"]
+JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted", "cancelled"]
 
 
 class JobOut(BaseModel):

@@ -10,6 +10,7 @@ from gcs.db.models import Base, Flight, Job, utcnow
 # Flight states in which a vehicle may still be under our control.
 ACTIVE_FLIGHT_STATES = ("starting", "running", "holding")
 ACTIVE_JOB_STATES = ("queued", "running")
+NEVER_STARTED = "never started: the service stopped before a worker took this job; plan again"
 
 
 def make_engine(url: str) -> Engine:
@@ -40,20 +41,27 @@ def make_session_factory(engine: Engine) -> sessionmaker[Session]:
 
 
 def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
-    """Mark jobs and flights left queued/running by a previous process as ``interrupted``.
+    """Mark what a previous process left unfinished as ``interrupted``: jobs a worker had
+    taken (``running``) and active flights as interrupted while running, jobs still
+    ``queued`` (no worker took them) with a message saying they never started.
 
     Returns ``(jobs, flights)`` counts. Called once at startup, before any new work.
     """
     now = utcnow()
     with sessions.begin() as session:
-        jobs = session.execute(
+        ran = session.execute(
             update(Job)
-            .where(Job.status.in_(ACTIVE_JOB_STATES))
+            .where(Job.status == "running")
             .values(status="interrupted", message="the service stopped while this job ran", updated_at=now)
+        ).rowcount
+        queued = session.execute(
+            update(Job)
+            .where(Job.status == "queued")
+            .values(status="interrupted", message=NEVER_STARTED, updated_at=now)
         ).rowcount
         flights = session.execute(
             update(Flight)
             .where(Flight.status.in_(ACTIVE_FLIGHT_STATES))
             .values(status="interrupted", message="the service stopped during this flight", updated_at=now)
         ).rowcount
-    return int(jobs or 0), int(flights or 0)
+    return int(ran or 0) + int(queued or 0), int(flights or 0)

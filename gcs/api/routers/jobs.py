@@ -1,4 +1,4 @@
-"""Plan jobs: read one, list a mission's."""
+"""Plan jobs: read one, list a mission's, cancel one."""
 
 from __future__ import annotations
 
@@ -7,14 +7,18 @@ from sqlalchemy import select
 
 from gcs.api.deps import (
     JobId,
+    RunnerDep,
     SessionDep,
 )
-from gcs.api.errors import NotFound
+from gcs.api.errors import Conflict, NotFound
 from gcs.api.records import job_out
 from gcs.api.schemas import MAX_ID, ErrorOut, JobOut
+from gcs.db.engine import ACTIVE_JOB_STATES
 from gcs.db.models import Job
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+_CANCEL_ERRORS: dict[int | str, dict] = {404: {"model": ErrorOut}, 409: {"model": ErrorOut}}
 
 
 @router.get("", response_model=list[JobOut])
@@ -30,4 +34,28 @@ def read_job(job_id: JobId, session: SessionDep) -> JobOut:
     job = session.get(Job, job_id)
     if job is None:
         raise NotFound(f"no job with id {job_id}")
+    return job_out(job)
+
+
+@router.post("/{job_id}/cancel", response_model=JobOut, responses=_CANCEL_ERRORS)
+def cancel_job(job_id: JobId, session: SessionDep, runner: RunnerDep) -> JobOut:
+    """Cancel a queued or running job: it ends ``cancelled`` and its worker stops within a
+    second. Cancelling a cancelled job again is harmless; a finished one answers 409."""
+    return _cancel(job_id, session, runner)
+
+
+@router.delete("/{job_id}", response_model=JobOut, responses=_CANCEL_ERRORS)
+def delete_job(job_id: JobId, session: SessionDep, runner: RunnerDep) -> JobOut:
+    """Same as ``POST /jobs/{id}/cancel``: the job's row stays, as a record, ``cancelled``."""
+    return _cancel(job_id, session, runner)
+
+
+def _cancel(job_id: int, session: SessionDep, runner: RunnerDep) -> JobOut:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFound(f"no job with id {job_id}")
+    if job.status not in (*ACTIVE_JOB_STATES, "cancelled"):
+        raise Conflict(f"job {job_id} already ended ({job.status}): nothing to cancel")
+    runner.cancel(job_id)
+    session.refresh(job)
     return job_out(job)

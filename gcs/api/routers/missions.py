@@ -72,12 +72,15 @@ def read_mission(mission_id: MissionId, session: SessionDep) -> MissionOut:
 
 
 @router.delete("/{mission_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
-def delete_mission(mission_id: MissionId, session: SessionDep, fleet: FleetDep, maps: MapsDep) -> Response:
-    """Delete a mission with its plans, jobs, scans and maps; 409 while it is being flown."""
+def delete_mission(mission_id: MissionId, session: SessionDep, fleet: FleetDep, maps: MapsDep,
+                   runner: RunnerDep) -> Response:
+    """Delete a mission with its plans, jobs, scans and maps; 409 while it is being flown.
+    Its unfinished plan jobs are cancelled first (their workers stop)."""
     mission = mission_or_404(session, mission_id)
     busy = fleet.active_flight_for_mission(mission_id)
     if busy is not None:
         raise Conflict(f"mission {mission_id} is being flown (flight {busy}): abort it first")
+    runner.cancel_mission(mission_id)
     session.delete(mission)
     session.commit()
     maps.forget(mission_id)
