@@ -357,6 +357,8 @@ class JobRunner:
             job.status = "succeeded" if out["success"] else "failed"
             job.progress = 1.0
             job.message = out["message"] or ("planned" if out["success"] else "no certified plan")
+            if out["stopped"]:
+                job.message = f"the service shut down during planning: best plan so far ({job.message})"
             job.updated_at = utcnow()
 
     def _set_status(self, job_id: int, status: str, message: str, *, only_active: bool = False) -> bool:
