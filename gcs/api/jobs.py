@@ -55,6 +55,7 @@ class JobCaps:
 
     time_budget_max_s: float = 60.0
     evaluations_max: int = 20_000
+    wall_margin_s: float = WALL_MARGIN_S
 
     def errors(self, mission: dict[str, Any]) -> list[dict[str, str]]:
         """``(field, reason)`` dicts for each planner option above its cap (the mission is valid)."""
@@ -76,7 +77,7 @@ class JobCaps:
         """How long a worker may run the job before it is terminated (the planner's fallback
         stage may take a second time budget)."""
         budget = (mission.get("planner") or {}).get("time_budget_s", _DEFAULTS.time_budget_s)
-        return 2.0 * min(float(budget), self.time_budget_max_s) + WALL_MARGIN_S
+        return 2.0 * min(float(budget), self.time_budget_max_s) + self.wall_margin_s
 
 
 def job_caps(settings: Settings) -> JobCaps:
@@ -266,8 +267,8 @@ class JobRunner:
             except Exception as exc:  # the lane must survive whatever one job does
                 log.exception("plan job %s: worker error", entry.job_id)
                 outcome = Outcome("died", message=f"{type(exc).__name__}: {exc}")
-            self._forget(entry)
             self._finish(entry, outcome)
+            self._forget(entry)
 
     def _forget(self, entry: _Entry) -> None:
         with self._lock:

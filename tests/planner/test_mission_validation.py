@@ -129,3 +129,18 @@ def test_shared_scenarios_still_validate() -> None:
     assert files
     for path in files:
         load_mission(path)
+
+
+def test_the_largest_max_evaluations_still_iterates() -> None:
+    """SLSQP's iteration count is a Fortran int32: 2**31 stopped it after 0 iterations with a
+    poor J. The schema's largest value plans as well as the default."""
+    from planner.api import plan_mission
+
+    def small(**opts):
+        return parse_mission(mutate(lambda d: d["planner"].update(
+            grid_points=21, time_samples=21, elevation_degree=20, **opts)))
+
+    default = plan_mission(small())
+    largest = plan_mission(small(max_evaluations=1_000_000))
+    assert default.success and largest.success
+    assert largest.objective == pytest.approx(default.objective, abs=1e-6)

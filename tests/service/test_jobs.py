@@ -196,3 +196,36 @@ def test_bad_numbers_are_refused_naming_the_field(client: TestClient, where: str
     assert r.status_code == 422, r.text
     assert [e["field"] for e in r.json()["errors"]] == [field]
     assert client.get(f"{API}/missions").json()["missions"] == []
+
+
+def test_a_worker_past_its_wall_time_limit_is_terminated(tmp_path) -> None:
+    """The planner keeps its own budget; a worker that does not (here: frozen) is stopped
+    after twice the budget plus the margin, and the job fails saying so."""
+    from gcs.api.jobs import JobCaps, JobRunner
+    from gcs.db.engine import make_engine, make_session_factory
+    from gcs.db.models import Mission
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'gcs.db'}")
+    sessions = make_session_factory(engine)
+    jobs = JobRunner(sessions, kind="process", caps=JobCaps(wall_margin_s=1.0))
+    jobs.start()
+    try:
+        mission = small_mission(**{**HEAVY, "time_budget_s": 1})  # a 3 s wall-time limit
+        with sessions.begin() as session:
+            row = Mission(name="m", body=mission)
+            session.add(row)
+            session.flush()
+            job = Job(mission_id=row.id, kind="plan", status="queued", request=mission, message="queued")
+            session.add(job)
+        (pid,) = jobs.worker_pids()["survey"]
+        jobs.submit(job.id, mission)
+        until(lambda: jobs.health()["running"] == 1, 10, "the job taken")
+        os.kill(pid, signal.SIGSTOP)
+        took = until(lambda: jobs.health()["running"] == 0, 10, "the frozen worker terminated")
+        assert not alive(pid) and took < 5.0
+        with sessions() as session:
+            done = session.get(Job, job.id)
+            assert done.status == "failed" and "stopped after 3 s of wall time" in done.message
+    finally:
+        jobs.shutdown()
+        engine.dispose()
