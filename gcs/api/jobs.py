@@ -269,6 +269,8 @@ class JobRunner:
                 outcome = Outcome("died", message=f"{type(exc).__name__}: {exc}")
             self._finish(entry, outcome)
             self._forget(entry)
+            if not self._closing.is_set():
+                worker.warm()  # a terminated process is replaced now, not on the next job
 
     def _forget(self, entry: _Entry) -> None:
         with self._lock:

@@ -140,6 +140,7 @@ def test_a_worker_that_does_not_answer_is_terminated(proc_client: TestClient) ->
     mid = c.post(f"{API}/missions", json=small_mission()).json()["id"]
     assert wait_job(c, c.post(f"{API}/missions/{mid}/plan").json()["id"])["status"] == "succeeded"
     assert runner(c).worker_pids()["survey"] != [pid]  # a fresh process
+    assert runner(c).health()["status"] == "ok"
 
 
 def test_a_replan_finishes_while_a_survey_plan_runs(proc_client: TestClient) -> None:
