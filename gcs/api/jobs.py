@@ -6,7 +6,7 @@ so a replan asked for mid-flight never waits behind a long survey plan. Each wor
 is a process (``Settings.plan_executor``; numpy releases the GIL only in parts of the
 planner, so threads would steal the event loop's interpreter time) with its own
 cancel flag: :meth:`JobRunner.cancel` stops one job's worker within a second
-(terminating it if it does not answer, see :mod:`gcs.api.workers`).
+(terminating it if it does not answer within 0.3 s, see :mod:`gcs.api.workers`).
 
 Caps (:class:`JobCaps`, from the settings ``GCS_JOB_TIME_BUDGET_MAX_S`` and
 ``GCS_JOB_EVALUATIONS_MAX``): a job asking for more is refused with a 422 naming

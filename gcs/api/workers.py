@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 from gcs.api import planning
 
-CANCEL_GRACE_S = 0.5  # then SIGTERM, and SIGKILL 0.2 s later
+CANCEL_GRACE_S = 0.3  # then SIGTERM, and SIGKILL 0.1 s later
 _POLL_S = 0.05
 
 OutcomeKind = Literal["done", "error", "cancelled", "overrun", "died", "stopped"]
@@ -153,7 +153,7 @@ class PlanWorker:
 
 def _terminate(proc: multiprocessing.process.BaseProcess) -> None:
     proc.terminate()
-    proc.join(timeout=0.2)
+    proc.join(timeout=0.1)
     if proc.is_alive():
         proc.kill()
         proc.join(timeout=2.0)
