@@ -11,7 +11,8 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
   ``GCS_ALLOW_SERIAL`` allows serial devices.
 - ``GCS_JOB_TIME_BUDGET_MAX_S`` (60) and ``GCS_JOB_EVALUATIONS_MAX`` (20000): the most a plan
   job may ask for in ``planner.time_budget_s`` / ``planner.max_evaluations``; a job asking
-  for more is refused (422 naming the cap), never clamped. ``GCS_PLAN_WORKERS`` (1) plan
+  for more is refused (422 naming the cap), never clamped; a planning process above
+  ``GCS_JOB_MEMORY_MAX_MB`` (2048) of resident memory is terminated and its job fails. ``GCS_PLAN_WORKERS`` (1) plan
   survey jobs; ``GCS_REPLAN_WORKERS`` (1) are kept for replans, which never queue behind them.
 - ``GCS_SIGNING_KEY_HEX``: default MAVLink 2 signing key (64 hex digits = 32 bytes) for
   vehicles registered without their own key; unset means unsigned links.
@@ -41,6 +42,7 @@ class Settings(BaseSettings):
     replan_workers: int = Field(default=1, ge=1, le=8)
     job_time_budget_max_s: float = Field(default=60.0, gt=0, le=3600)
     job_evaluations_max: int = Field(default=20_000, ge=10, le=1_000_000)
+    job_memory_max_mb: float = Field(default=2048.0, ge=64, le=1_048_576)
     data_dir: Path = Path("gcs-data")
     flight_time_scale: float = Field(default=1.0, gt=0, le=100)
     stream_interval_s: float = Field(default=0.5, gt=0, le=10)

@@ -11,7 +11,7 @@ cancel flag: :meth:`JobRunner.cancel` stops one job's worker within a second
 Caps (:class:`JobCaps`, from the settings ``GCS_JOB_TIME_BUDGET_MAX_S`` and
 ``GCS_JOB_EVALUATIONS_MAX``): a job asking for more is refused with a 422 naming
 the cap, never clamped; and a process worker running past twice its time budget
-plus a margin is terminated.
+plus a margin, or above ``GCS_JOB_MEMORY_MAX_MB`` of resident memory, is terminated.
 
 The parent keeps the database: a drain thread moves progress from the workers into
 the job rows (throttled); a job is marked ``running`` when a worker takes it (so a
@@ -56,6 +56,7 @@ class JobCaps:
     time_budget_max_s: float = 60.0
     evaluations_max: int = 20_000
     wall_margin_s: float = WALL_MARGIN_S
+    memory_max_mb: float | None = 2048.0
 
     def errors(self, mission: dict[str, Any]) -> list[dict[str, str]]:
         """``(field, reason)`` dicts for each planner option above its cap (the mission is valid)."""
@@ -82,7 +83,8 @@ class JobCaps:
 
 def job_caps(settings: Settings) -> JobCaps:
     """The caps set by ``GCS_JOB_TIME_BUDGET_MAX_S`` and ``GCS_JOB_EVALUATIONS_MAX``."""
-    return JobCaps(time_budget_max_s=settings.job_time_budget_max_s, evaluations_max=settings.job_evaluations_max)
+    return JobCaps(time_budget_max_s=settings.job_time_budget_max_s, evaluations_max=settings.job_evaluations_max,
+                   memory_max_mb=settings.job_memory_max_mb)
 
 
 @dataclass
@@ -263,7 +265,8 @@ class JobRunner:
                 self._forget(entry)
                 continue
             try:
-                outcome = worker.run(entry.job_id, entry.mission, limit_s=entry.limit_s)
+                outcome = worker.run(entry.job_id, entry.mission, limit_s=entry.limit_s,
+                                     memory_max_mb=self.caps.memory_max_mb)
             except Exception as exc:  # the lane must survive whatever one job does
                 log.exception("plan job %s: worker error", entry.job_id)
                 outcome = Outcome("died", message=f"{type(exc).__name__}: {exc}")
@@ -333,6 +336,10 @@ class JobRunner:
             return
         if outcome.kind == "overrun":
             self._set_status(job_id, "failed", f"planner overran its time budget: {outcome.message}",
+                             only_active=True)
+            return
+        if outcome.kind == "memory":
+            self._set_status(job_id, "failed", f"planner used too much memory: {outcome.message}",
                              only_active=True)
             return
         if outcome.kind != "done" or outcome.out is None:

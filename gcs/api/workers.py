@@ -3,13 +3,15 @@
 A :class:`PlanWorker` runs one job at a time and owns its own cancel flag, so one
 job can be cancelled without touching the others. A process worker that does not
 stop within ``CANCEL_GRACE_S`` of being asked (the planner checks its flag between
-function evaluations, but not inside every numpy call), or that runs past its job's
-wall-time limit, is terminated; the next job starts a fresh process.
+function evaluations, but not while it builds a problem), that runs past its job's
+wall-time limit, or whose resident memory grows above its limit, is terminated; a
+fresh process replaces it.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -19,8 +21,10 @@ from gcs.api import planning
 
 CANCEL_GRACE_S = 0.3  # then SIGTERM, and SIGKILL 0.1 s later
 _POLL_S = 0.05
+_MEMORY_PERIOD_S = 0.2
+_PAGE_MB = os.sysconf("SC_PAGE_SIZE") / 2**20
 
-OutcomeKind = Literal["done", "error", "cancelled", "overrun", "died", "stopped"]
+OutcomeKind = Literal["done", "error", "cancelled", "overrun", "memory", "died", "stopped"]
 
 
 @dataclass(frozen=True)
@@ -62,8 +66,10 @@ class PlanWorker:
     def cancel(self) -> None:
         self.cancel_flag.set()
 
-    def run(self, job_id: int, mission: dict[str, Any], *, limit_s: float) -> Outcome:
-        """Plan ``mission`` for job ``job_id``; at most ``limit_s`` of wall time (process workers).
+    def run(self, job_id: int, mission: dict[str, Any], *, limit_s: float,
+            memory_max_mb: float | None = None) -> Outcome:
+        """Plan ``mission`` for job ``job_id``; process workers get at most ``limit_s`` of wall
+        time and ``memory_max_mb`` of resident memory.
 
         The caller clears ``cancel_flag`` when it hands the job over (under its own lock,
         so a cancel that comes meanwhile is not lost)."""
@@ -72,7 +78,7 @@ class PlanWorker:
                 return Outcome("done", planning.plan_job(job_id, mission, self.cancel_flag))
             except Exception as exc:  # noqa: BLE001 - recorded as the job's failure
                 return Outcome("error", message=f"{type(exc).__name__}: {exc}")
-        return self._run_in_process(job_id, mission, limit_s)
+        return self._run_in_process(job_id, mission, limit_s, memory_max_mb)
 
     def close(self) -> None:
         """End the process: ask it to exit, then terminate it."""
@@ -105,7 +111,8 @@ class PlanWorker:
         child_end.close()
         self._conn = parent_end
 
-    def _run_in_process(self, job_id: int, mission: dict[str, Any], limit_s: float) -> Outcome:
+    def _run_in_process(self, job_id: int, mission: dict[str, Any], limit_s: float,
+                        memory_max_mb: float | None) -> Outcome:
         self._ensure_process()
         try:
             self._conn.send((job_id, mission))
@@ -114,6 +121,7 @@ class PlanWorker:
             return Outcome("died", message=f"the planning process could not take the job: {exc}")
         started = time.monotonic()
         asked_at: float | None = None
+        memory_checked = 0.0
         while True:
             if self._conn.poll(_POLL_S):
                 try:
@@ -135,6 +143,13 @@ class PlanWorker:
             elif now - started > limit_s:
                 self._kill()
                 return Outcome("overrun", message=f"stopped after {limit_s:.0f} s of wall time")
+            elif memory_max_mb is not None and now - memory_checked > _MEMORY_PERIOD_S:
+                memory_checked = now
+                used = _resident_mb(self._proc.pid)
+                if used is not None and used > memory_max_mb:
+                    self._kill()
+                    return Outcome("memory", message=f"stopped at {used:.0f} MB of memory, above "
+                                                     f"GCS_JOB_MEMORY_MAX_MB = {memory_max_mb:g} MB")
 
     def _died(self) -> Outcome:
         code = self._proc.exitcode if self._proc is not None else None
@@ -149,6 +164,15 @@ class PlanWorker:
             _terminate(proc)
         if conn is not None:
             conn.close()
+
+
+def _resident_mb(pid: int) -> float | None:
+    """Resident memory of ``pid`` in MB (Linux /proc), None where it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * _PAGE_MB
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _terminate(proc: multiprocessing.process.BaseProcess) -> None:

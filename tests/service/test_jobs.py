@@ -230,3 +230,35 @@ def test_a_worker_past_its_wall_time_limit_is_terminated(tmp_path) -> None:
     finally:
         jobs.shutdown()
         engine.dispose()
+
+
+def test_a_worker_above_its_memory_limit_is_terminated(tmp_path) -> None:
+    """The heavy problem holds about 125 MB resident (an idle worker about 60 MB): with a
+    100 MB limit its worker is terminated and the job fails naming the setting."""
+    from gcs.api.jobs import JobCaps, JobRunner
+    from gcs.db.engine import make_engine, make_session_factory
+    from gcs.db.models import Mission
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'gcs.db'}")
+    sessions = make_session_factory(engine)
+    jobs = JobRunner(sessions, kind="process", caps=JobCaps(memory_max_mb=100.0))
+    jobs.start()
+    try:
+        mission = small_mission(**HEAVY)
+        with sessions.begin() as session:
+            row = Mission(name="m", body=mission)
+            session.add(row)
+            session.flush()
+            job = Job(mission_id=row.id, kind="plan", status="queued", request=mission, message="queued")
+            session.add(job)
+        (pid,) = jobs.worker_pids()["survey"]
+        jobs.submit(job.id, mission)
+        until(lambda: jobs.health()["running"] == 1, 10, "the job taken")
+        until(lambda: jobs.health()["running"] == 0, 60, "the worker terminated")
+        assert not alive(pid)
+        with sessions() as session:
+            done = session.get(Job, job.id)
+            assert done.status == "failed" and "above GCS_JOB_MEMORY_MAX_MB = 100 MB" in done.message
+    finally:
+        jobs.shutdown()
+        engine.dispose()
