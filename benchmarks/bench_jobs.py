@@ -23,7 +23,7 @@ from typing import Any
 from gcs.api.jobs import JobRunner
 from gcs.cli.demo_cmd import scenario_mission
 from gcs.db.engine import make_engine, make_session_factory
-from gcs.db.models import Job, Mission
+from gcs.db.models import Base, Job, Mission
 
 HEAVY = {"grid_points": 81, "time_samples": 201, "degree": "auto", "time_budget_s": 60, "max_evaluations": 20000}
 SMALL = {"grid_points": 21, "time_samples": 21, "elevation_degree": 20}
@@ -56,6 +56,7 @@ def _wait(predicate: Any, timeout_s: float = 120.0) -> float:
 class Bench:
     def __init__(self, db: Path) -> None:
         self.engine = make_engine(f"sqlite:///{db}")
+        Base.metadata.create_all(self.engine)  # the runner alone: no app startup to build the schema
         self.sessions = make_session_factory(self.engine)
         self.runner = JobRunner(self.sessions, kind="process")
         self.runner.start()

@@ -16,7 +16,7 @@ from fastapi.testclient import TestClient
 from service_helpers import small_mission, wait_job
 
 from gcs.api.main import create_app
-from gcs.db.models import Job
+from gcs.db.models import Base, Job
 from gcs.settings import Settings
 
 API = "/api/v1"
@@ -207,6 +207,7 @@ def test_a_worker_past_its_wall_time_limit_is_terminated(tmp_path) -> None:
     from gcs.db.models import Mission
 
     engine = make_engine(f"sqlite:///{tmp_path / 'gcs.db'}")
+    Base.metadata.create_all(engine)  # the runner alone: the schema without the app's startup
     sessions = make_session_factory(engine)
     jobs = JobRunner(sessions, kind="process", caps=JobCaps(wall_margin_s=1.0))
     jobs.start()
@@ -240,6 +241,7 @@ def test_a_worker_above_its_memory_limit_is_terminated(tmp_path) -> None:
     from gcs.db.models import Mission
 
     engine = make_engine(f"sqlite:///{tmp_path / 'gcs.db'}")
+    Base.metadata.create_all(engine)  # the runner alone: the schema without the app's startup
     sessions = make_session_factory(engine)
     jobs = JobRunner(sessions, kind="process", caps=JobCaps(memory_max_mb=100.0))
     jobs.start()
