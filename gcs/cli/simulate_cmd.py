@@ -32,9 +32,13 @@ def _pair(value: str | None) -> tuple[float, float] | None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="RESULT.json")
 @click.option("--png", type=click.Path(dir_okay=False, path_type=Path), help="picture of maps, peaks and detection over time")
+@click.option("--closed-loop", is_flag=True, help="also fly every run replanned from its live map (receding horizon) and the lawnmower: RESULT.json gets 'compare'")
+@click.option("--replan-settings", type=click.Path(dir_okay=False, path_type=Path), help="JSON object of replan settings for --closed-loop (default: planner.receding.ReplanSettings, no wall-clock budget)")
+@click.option("--workers", type=click.IntRange(1, 2), default=1, show_default=True, help="processes for --closed-loop")
 def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None, p_detect: float | None,
              p_false: float | None, sim_p_detect: float | None, sim_p_false: float | None, seed: int,
-             output: Path | None, png: Path | None) -> None:
+             output: Path | None, png: Path | None, closed_loop: bool, replan_settings: Path | None,
+             workers: int) -> None:
     """Fly PLAN.json many times over a hidden target and report where the map's peak ends.
 
     Vectorised across runs; reproducible from --seed. For a moving (unknown)
@@ -68,6 +72,10 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
     if mission.target is None:
         click.echo("gcs simulate: the mission has no target to search for", err=True)
         sys.exit(2)
+    if closed_loop:
+        from gcs.cli.closed_loop import load_replan_settings
+
+        settings = load_replan_settings(replan_settings)
     ctx = build_context(mission)
     t = mission.target
     target_xy = None if target == "prior" else _pair(target)
@@ -124,6 +132,14 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
         "peak_positions_m": res.peak_positions_m.tolist(),
         "peak_probabilities": res.peak_probabilities.tolist(),
     }
+    if closed_loop:
+        from gcs.cli.closed_loop import compare_block
+
+        result["compare"] = compare_block(
+            mission, plan, runs=runs, seed=seed, target_xy=target_xy, settings=settings, p_detect=p_detect,
+            p_false=p_false, sim_p_detect=sim_p_detect if sim_p_detect is not None else p_detect,
+            sim_p_false=sim_p_false if sim_p_false is not None else p_false, workers=workers,
+        )
     if output is not None:
         tmp = output.with_suffix(output.suffix + ".tmp")
         tmp.write_text(json.dumps(result, indent=1) + "\n")
@@ -138,6 +154,11 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
         f"{summary['peak_probability_median']:.3f}; detected by t_f {summary['detected_by_end_share']:.1%} "
         f"(plan's 1 - J = {1 - (plan.objective or 1.0):.3f})"
     )
+    if closed_loop:
+        c = result["compare"]
+        click.echo("detected by t_f: " + ", ".join(
+            f"{k} {c[k]['detected_share']:.1%} [{c[k]['detected_share_ci95'][0]:.1%}, {c[k]['detected_share_ci95'][1]:.1%}]"
+            for k in ("closed_loop", "open_loop", "lawnmower")))
 
 
 def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:

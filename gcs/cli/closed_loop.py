@@ -1,0 +1,71 @@
+"""`gcs simulate --closed-loop`: the `compare` object of RESULT.json (closed loop, open loop, lawnmower)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+
+def load_replan_settings(path: Path | None) -> Any:
+    """Replan settings from a JSON file (None: the defaults with no wall-clock budget, so runs repeat)."""
+    from planner.receding import ReplanError, ReplanSettings
+
+    if path is None:
+        return ReplanSettings(time_budget_s=0.0)
+    try:
+        data = json.loads(path.read_text())
+        if not isinstance(data, dict):
+            raise ReplanError(f"expected a JSON object of settings, got {type(data).__name__}")
+        return ReplanSettings.from_dict(data)
+    except (OSError, json.JSONDecodeError, ReplanError, TypeError) as exc:
+        click.echo(f"gcs simulate: rejected replan settings {path}: {exc}", err=True)
+        sys.exit(2)
+
+
+def compare_block(
+    mission: Any, plan: Any, *, runs: int, seed: int, target_xy: tuple[float, float] | None, settings: Any,
+    p_detect: float | None, p_false: float | None, sim_p_detect: float | None, sim_p_false: float | None,
+    workers: int,
+) -> dict:
+    """Fly the runs under the three policies (common random numbers) and summarise each."""
+    from tqdm import tqdm
+
+    from planner.closedloop import (
+        POLICIES,
+        CompareSetup,
+        compare_policies,
+        paired_margin,
+        summarise,
+    )
+
+    setup = CompareSetup(
+        mission=mission, plan_cpts=np.asarray(plan.control_points_m, dtype=float), plan_duration_s=plan.duration_s,
+        settings=settings, target_xy_m=target_xy, p_detect=p_detect, p_false=p_false,
+        sim_p_detect=sim_p_detect, sim_p_false=sim_p_false, seed=seed,
+    )
+    bar = tqdm(total=runs, desc="closed loop", unit="run", disable=not sys.stderr.isatty(), file=sys.stderr)
+
+    def progress(done: int) -> None:
+        bar.n = done
+        bar.refresh()
+
+    try:
+        outcomes = compare_policies(setup, runs=runs, workers=workers, progress=progress)
+    finally:
+        bar.close()
+    t_f = mission.nominal_duration_s
+    block: dict[str, Any] = {p: summarise(outcomes[p], duration_s=t_f) for p in POLICIES}
+    block["margins"] = {
+        "closed_minus_open": paired_margin(outcomes["closed_loop"], outcomes["open_loop"]),
+        "open_minus_lawnmower": paired_margin(outcomes["open_loop"], outcomes["lawnmower"]),
+    }
+    block["replan_settings"] = dict(settings.__dict__)
+    block["notes"] = ("same runs, targets and measurement draws for every policy; time_to_detection over the "
+                      "runs that detected the target; ci95: Wilson interval (shares), normal interval of the "
+                      "paired difference (margins)")
+    return block

@@ -1,0 +1,128 @@
+"""Receding-horizon replanning: joins, certificates, records, triggers (real planner, scenario 2)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from estimator.map import Scan
+from planner import bernstein
+from planner.adaptive import AdaptiveSearch
+from planner.api import plan_mission
+from planner.mission import load_mission
+from planner.problem import build_context
+from planner.receding import JoinLayout, ReplanError, ReplanSettings, fit_fixed, replan
+from planner.trajectory import Trajectory
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def scenario2():
+    mission = load_mission(SCENARIOS / "detection-2-beta.json")
+    result = plan_mission(mission)
+    assert result.success, result.message
+    return mission, build_context(mission), result.plan.trajectory()
+
+
+def dense_check(mission, traj: Trajectory) -> None:
+    """Direct evaluation on 4001 times: the limits the certificate claims hold everywhere."""
+    t = np.linspace(0.0, traj.duration_s, 4001)
+    lim = mission.limits
+    assert traj.speed(t).max() <= lim.v_max_m_s * (1 + 1e-9)
+    assert np.abs(traj.turn_rate(t)).max() <= math.radians(lim.turn_rate_max_deg_s) * (1 + 1e-6)
+    xy = traj.position(t)
+    a = mission.area
+    assert (xy[:, 0] >= a.x_min_m - 1e-9).all() and (xy[:, 0] <= a.x_max_m + 1e-9).all()
+    assert (xy[:, 1] >= a.y_min_m - 1e-9).all() and (xy[:, 1] <= a.y_max_m + 1e-9).all()
+    for cx, cy, r in mission.circles():
+        assert np.hypot(xy[:, 0] - cx, xy[:, 1] - cy).min() - r >= mission.safety_distance_m - 1e-6
+
+
+@pytest.mark.parametrize("switch_s", [2.5, 8.0, 16.0, 24.0])
+def test_join_is_continuous_and_the_new_plan_certified(scenario2, switch_s: float) -> None:
+    mission, ctx, old = scenario2
+    out = replan(ctx, ctx.prior.ravel(), old, plan_start_s=0.0, switch_s=switch_s, reason="period",
+                 settings=ReplanSettings(time_budget_s=0.0))
+    new = out.trajectory
+    at = np.array([switch_s])
+    assert_allclose(new.position(np.zeros(1)), old.position(at), atol=1e-9)
+    assert_allclose(new.velocity(np.zeros(1)), old.velocity(at), atol=1e-9)
+    assert out.record.join_position_error_m < 1e-9 and out.record.join_velocity_error_m_s < 1e-9
+    assert new.duration_s == pytest.approx(mission.nominal_duration_s - switch_s)
+    # the horizon reaches t_f: the mission's goal is kept
+    assert_allclose(new.position(np.array([new.duration_s]))[0], mission.goal.position_m, atol=1e-9)
+    assert out.record.certified and out.record.certificate["violations"] == []
+    dense_check(mission, new)
+    rec = out.record
+    assert out.accepted and rec.j_after < rec.j_before <= 1.0
+    assert rec.reason == "period" and rec.time_s == switch_s and rec.elapsed_s > 0.0
+    assert rec.degree == 6 and rec.evaluations >= 1
+    assert set(rec.to_dict()) >= {"reason", "j_before", "j_after", "elapsed_s", "accepted", "message"}
+
+
+def test_fixed_horizon_has_a_free_end(scenario2) -> None:
+    _, ctx, old = scenario2
+    out = replan(ctx, ctx.prior.ravel(), old, plan_start_s=0.0, switch_s=4.0, reason="period",
+                 settings=ReplanSettings(horizon_s=8.0, time_budget_s=0.0))
+    assert out.trajectory.duration_s == pytest.approx(8.0)
+    assert_allclose(out.trajectory.velocity(np.zeros(1)), old.velocity(np.array([4.0])), atol=1e-9)
+
+
+def test_warm_start_is_the_old_curve_when_the_degrees_agree() -> None:
+    rng = np.random.default_rng(4)
+    cpts = rng.uniform(0.0, 64.0, size=(7, 2))
+    old = Trajectory(cpts, 16.0)
+    tail = old.tail(4.0)
+    layout = JoinLayout(degree=6, start_m=tail.cpts[0], psi0_rad=None, goal_m=None, free_duration=False,
+                        second_m=tail.cpts[1])
+    samples = tail.position(np.linspace(0.0, tail.duration_s, 13))
+    assert_allclose(fit_fixed(samples, layout), tail.cpts, atol=1e-9)
+    # any iterate keeps P0 and P1 (the join) exactly
+    z = rng.normal(size=layout.size)
+    assert_allclose(layout.control_points(z)[:2], tail.cpts[:2], atol=0)
+    d1 = bernstein.derivative(layout.control_points(z), duration_s=tail.duration_s)
+    assert_allclose(d1[0], old.velocity(np.array([4.0]))[0], atol=1e-9)
+
+
+def test_bad_settings_and_inputs_are_named(scenario2) -> None:
+    _, ctx, old = scenario2
+    with pytest.raises(ReplanError, match="degree must be an integer from 3 to 30, got 2"):
+        ReplanSettings(degree=2)
+    with pytest.raises(ReplanError, match=r"unknown replan setting\(s\) \['perod_s'\]"):
+        ReplanSettings.from_dict({"perod_s": 2.0})
+    with pytest.raises(ReplanError, match="period_s must be > 0 s"):
+        ReplanSettings(period_s=0.0)
+    with pytest.raises(ReplanError, match="map must have 1681 cells"):
+        replan(ctx, np.ones(10) / 10, old, plan_start_s=0.0, switch_s=4.0, reason="x", settings=ReplanSettings())
+    with pytest.raises(ReplanError, match="switch time must be in"):
+        replan(ctx, ctx.prior.ravel(), old, plan_start_s=0.0, switch_s=30.0, reason="x", settings=ReplanSettings())
+
+
+def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None:
+    mission, ctx, old = scenario2
+    search = AdaptiveSearch(mission, old, settings=ReplanSettings(period_s=12.0, time_budget_s=0.0), context=ctx)
+    assert search.step(1.0) is None and search.records == []
+    first = search.step(12.0)
+    assert first is not None and first.record.reason == "period" and search.plan_start_s == 12.0
+    assert search.plan is first.trajectory
+    # a detection 10 m ahead, inside the prior's mass, lifts the peak: a replan before the period is up
+    xy = search.position(np.array([16.0]))[0]
+    v = search.velocity(np.array([16.0]))[0]
+    psi = math.atan2(v[1], v[0])
+    seen = xy + 10.0 * np.array([math.cos(psi), math.sin(psi)])
+    peak_before = search.map.peak().probability
+    scan = Scan(time_s=16.0, vehicle_xy_m=xy, psi_rad=psi, detections_xy_m=seen[None, :])
+    second = search.step(16.0, [scan])
+    assert search.map.peak().probability - peak_before >= 0.05
+    assert [r.reason for r in search.records] == ["period", "peak"]
+    assert second is not None
+    assert_allclose(second.trajectory.position(np.zeros(1))[0], first.trajectory.position(np.array([4.0]))[0],
+                    atol=1e-9)
+    assert_allclose(second.trajectory.velocity(np.zeros(1))[0], first.trajectory.velocity(np.array([4.0]))[0],
+                    atol=1e-9)
+    assert search.step(16.5) is None  # within min_interval_s of the last replan

@@ -1,0 +1,83 @@
+"""`gcs simulate --closed-loop`: the `compare` object of RESULT.json, reproducible, from a real plan."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from planner.closedloop import RunOutcome, paired_margin, summarise, wilson_interval
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
+FIGURES = {"detected_share", "detected_share_ci95", "time_to_detection_median_s", "time_to_detection_p90_s",
+           "false_detections_mean"}
+
+
+def gcs(*args: str) -> subprocess.CompletedProcess:
+    exe = shutil.which("gcs", path=str(Path(sys.executable).parent))
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cl") / "plan.json"
+    proc = gcs("plan", str(SCENARIOS / "detection-2-beta.json"), "-o", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def simulate(plan_path: Path, out: Path, *extra: str) -> dict:
+    proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", "4",
+               "--target", "prior", "--seed", "5", "--closed-loop", "-o", str(out), *extra)
+    assert proc.returncode == 0, proc.stderr
+    assert "closed_loop" in proc.stdout
+    return json.loads(out.read_text())
+
+
+def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path) -> None:
+    result = simulate(plan_path, tmp_path / "a.json")
+    compare = result["compare"]
+    for policy in ("closed_loop", "open_loop", "lawnmower"):
+        block = compare[policy]
+        assert FIGURES <= set(block)
+        assert block["runs"] == 4
+        lo, hi = block["detected_share_ci95"]
+        assert 0.0 <= lo <= block["detected_share"] <= hi <= 1.0
+        assert block["false_detections_mean"] >= 0.0
+        for key in ("time_to_detection_median_s", "time_to_detection_p90_s"):
+            assert block[key] is None or 0.0 <= block[key] <= 30.0
+    closed = compare["closed_loop"]
+    assert closed["replans_per_run_mean"] >= 1.0 and closed["replan_time_p95_s"] > 0.0
+    assert set(compare["margins"]) == {"closed_minus_open", "open_minus_lawnmower"}
+    # the same seed gives the same figures, also when the runs are split over two processes
+    again = simulate(plan_path, tmp_path / "b.json", "--workers", "2")["compare"]
+    for policy in ("closed_loop", "open_loop", "lawnmower"):
+        for key in FIGURES:
+            assert again[policy][key] == compare[policy][key]
+
+
+def test_bad_replan_settings_are_named(plan_path: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "settings.json"
+    bad.write_text(json.dumps({"period_s": 2.0, "horizn_s": 5}))
+    proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", "2",
+               "--closed-loop", "--replan-settings", str(bad))
+    assert proc.returncode == 2
+    assert "horizn_s" in proc.stderr and "unknown replan setting" in proc.stderr
+
+
+def test_summary_figures_by_hand() -> None:
+    runs = [RunOutcome(3.0, 1), RunOutcome(math.nan, 0), RunOutcome(1.0, 2), RunOutcome(2.0, 5)]
+    s = summarise(runs, duration_s=30.0)
+    assert s["detected_share"] == 0.75 and s["false_detections_mean"] == 2.0
+    assert s["time_to_detection_median_s"] == 2.0
+    assert s["time_to_detection_p90_s"] == pytest.approx(2.8)
+    lo, hi = wilson_interval(3, 4)
+    assert lo == pytest.approx(0.30064, abs=1e-4) and hi == pytest.approx(0.95441, abs=1e-4)
+    m = paired_margin(runs, [RunOutcome(math.nan, 0)] * 2 + [RunOutcome(1.0, 0)] * 2)
+    assert m["detected_share_difference"] == 0.25
+    assert m["runs_only_first"] == 1 and m["runs_only_second"] == 0
