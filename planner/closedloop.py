@@ -51,6 +51,7 @@ class RunOutcome:
     replans_accepted: int = 0
     replan_elapsed_s: tuple[float, ...] = ()
     peak_on_target: bool | None = None
+    replans_cut_by_budget: int = 0  # solves the wall-clock budget stopped (the plan is still certified)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -189,7 +190,8 @@ class _World:
             search.step(float(t), [scan])
         recs = search.records
         return RunOutcome(first, false, len(recs), sum(r.accepted for r in recs),
-                          tuple(r.elapsed_s for r in recs), search.map.peak().cell_index == int(targets[-1]))
+                          tuple(r.elapsed_s for r in recs), search.map.peak().cell_index == int(targets[-1]),
+                          sum("time budget" in r.message for r in recs))
 
 
 def _measure(fp: object, target: int, u: np.ndarray) -> tuple[bool, int]:
