@@ -81,6 +81,7 @@ class ReplanSettings:
     max_evaluations: int = 120
     time_budget_s: float = 0.08
     lead_s: float = 0.0
+    accel_max_m_s2: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("period_s", "min_interval_s", "entropy_change_nats", "peak_change", "min_horizon_s",
@@ -90,6 +91,10 @@ class ReplanSettings:
                 raise ReplanError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.period_s <= 0:
             raise ReplanError(f"period_s must be > 0 s, got {self.period_s}")
+        if self.accel_max_m_s2 is not None and not (
+                isinstance(self.accel_max_m_s2, int | float) and math.isfinite(self.accel_max_m_s2)
+                and self.accel_max_m_s2 > 0):
+            raise ReplanError(f"accel_max_m_s2 must be > 0 m/s^2 or None, got {self.accel_max_m_s2!r}")
         if self.horizon_s is not None and not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
             raise ReplanError(f"horizon_s must be > 0 s or None (to the mission's end), got {self.horizon_s!r}")
         if isinstance(self.degree, bool) or not isinstance(self.degree, int) or not 3 <= self.degree <= 30:
@@ -239,6 +244,9 @@ def replan(
     bounds = certify(cpts, horizon, hull_degree=_hull(settings), circles=mission.circles(),
                      polygons=mission.polygons(), area=ctx.area)
     failed = violations(mission, bounds)
+    cap = settings.accel_max_m_s2
+    if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
+        failed.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {cap} m/s^2")
     j_after = float(objective.value(cpts, horizon))
     new = Trajectory(cpts, horizon)
     pos_err = float(np.linalg.norm(new.position(np.zeros(1))[0] - p0))
@@ -305,6 +313,29 @@ def _hull(settings: ReplanSettings) -> int:
     return settings.hull_degree if settings.hull_degree is not None else max(20, 2 * n - 2)
 
 
+@dataclass
+class _AccelProgram(Program):
+    """A :class:`Program` with acceleration rows: ``|a_k| <= accel_max`` for every control point of C''.
+
+    ``a_k = n (n - 1) / T^2 (P_{k+2} - 2 P_{k+1} + P_k)``; the curve's acceleration lies in
+    their hull, so the rows imply the certificate's bound. Rows are
+    ``1 - |a_k|^2 / amax^2`` (order 1), aimed 1e-3 inside.
+    """
+
+    accel_max_m_s2: float = math.inf
+
+    def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g, jac = super().cons(z)
+        cpts = self.layout.control_points(z)
+        n = self.layout.degree
+        d2 = n * (n - 1) / self.fixed_duration_s**2 * np.diff(np.eye(n + 1), n=2, axis=0)  # (n - 1, n + 1)
+        acc = d2 @ cpts  # (n - 1, 2)
+        limit2 = (self.accel_max_m_s2 * (1 - 1e-3)) ** 2
+        rows = 1.0 - np.sum(acc**2, axis=1) / limit2
+        grad_p = -2.0 / limit2 * acc[:, None, :] * d2[:, :, None]  # (n - 1, n + 1, 2)
+        return np.concatenate([g, rows]), np.concatenate([jac, self.layout.grad_to_z(grad_p)], axis=0)
+
+
 def _program(ctx: Context, layout: JoinLayout, objective: DetectionObjective, horizon_s: float,
              settings: ReplanSettings) -> Program:
     m = ctx.mission
@@ -316,5 +347,9 @@ def _program(ctx: Context, layout: JoinLayout, objective: DetectionObjective, ho
     if m.obstacles:
         clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
     area = ctx.area if m.planner.keep_in_area else None
+    if settings.accel_max_m_s2 is not None:
+        return _AccelProgram(layout=layout, objective=objective, dynamics=dyn, clearance=clearance,
+                             fixed_duration_s=horizon_s, bounds=layout.bounds(area, tf_range=None),
+                             accel_max_m_s2=settings.accel_max_m_s2)
     return Program(layout=layout, objective=objective, dynamics=dyn, clearance=clearance,
                    fixed_duration_s=horizon_s, bounds=layout.bounds(area, tf_range=None))

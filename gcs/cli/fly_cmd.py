@@ -15,9 +15,11 @@ beyond the vehicle's limits.
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -79,10 +81,18 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
 @click.option("--airborne", is_flag=True,
               help="Take over a vehicle already flying (armed, above 2 m, in the setpoint or hold mode) "
                    "instead of refusing it: no arming, no take-off.")
+@click.option("--adaptive", is_flag=True,
+              help="Replan in flight from the live target map (receding horizon), fed by --scans.")
+@click.option("--scans", "scans_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="With --adaptive: JSON-lines file the camera appends scans to, one object per line: "
+                   '{"vehicle": {"position_m": [x, y], "heading_deg": h}, "detections": [[x, y], ...]}.')
+@click.option("--replan-settings", "replan_settings_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="With --adaptive: JSON object of planner.receding.ReplanSettings.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
     drag_per_s: float, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
+    adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None,
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight.
 
@@ -108,6 +118,8 @@ def fly(
     if not time_scale > 0:
         raise click.BadParameter(f"--time-scale must be > 0, got {time_scale}", param_hint="--time-scale")
 
+    controller = _adaptive_controller(plan, mission, scans_path, replan_settings_path, lead_s=lead_s,
+                                      mission_upload=mission_upload) if adaptive else None
     stamp = time.strftime("%Y%m%d-%H%M%S")
     tlog_path = log_dir / f"flight-{stamp}.tlog"
     summary_path = log_dir / f"flight-{stamp}.summary.json"
@@ -149,7 +161,15 @@ def fly(
             with guard as changed:
                 for name, (old, new) in changed.items():
                     click.echo(f"vehicle limit {name} raised from {old:g} to {new:g} for this flight", err=True)
-                report = _fly_with_progress(link, plan.trajectory(), options)
+                if controller is None:
+                    report = _fly_with_progress(link, plan.trajectory(), options)
+                else:
+                    controller.start()
+                    try:
+                        report = _fly_with_progress(link, controller.plan, options, on_progress=controller.on_progress)
+                    finally:
+                        controller.stop()
+                        _write_replans(controller, log_dir / f"flight-{stamp}.replans.json")
         except LinkError as exc:  # a limit not raised, or not restored: say which
             if report is not None:
                 _print_report(report)
@@ -163,7 +183,48 @@ def fly(
     sys.exit(0 if report.ok else 1)
 
 
-def _fly_with_progress(link: VehicleLink, trajectory: object, options: FlightOptions) -> FlightReport:
+def _adaptive_controller(plan: object, mission: object, scans_path: Path | None, settings_path: Path | None, *,
+                         lead_s: float, mission_upload: bool) -> object:
+    """The replanning thread of ``--adaptive`` (:mod:`gcs.link.adaptive`), or exit 2 on bad options."""
+    from gcs.link.adaptive import AdaptiveController, ScanFile, SplicedPlan
+    from planner.adaptive import AdaptiveSearch
+    from planner.receding import ReplanError, ReplanSettings
+
+    if scans_path is None:
+        raise click.BadParameter("--adaptive needs a scan source: --scans FILE.jsonl", param_hint="--scans")
+    if mission_upload:
+        raise click.BadParameter("--adaptive streams setpoints; it cannot fly an uploaded mission",
+                                 param_hint="--mission-upload")
+    try:
+        data = {} if settings_path is None else json.loads(settings_path.read_text())
+        if not isinstance(data, dict):
+            raise ReplanError(f"expected a JSON object of settings, got {type(data).__name__}")
+        # the switch must lie beyond the setpoints already sent: the streamer's lead plus one plan second
+        data.setdefault("lead_s", lead_s + 1.0)
+        # replans need no more acceleration than the first plan, which the vehicle was checked for
+        data.setdefault("accel_max_m_s2", plan.certificate.accel_max_m_s2)  # type: ignore[attr-defined]
+        settings = ReplanSettings.from_dict(data)
+        if settings.horizon_s is not None:
+            raise ReplanError("a flight replans to the plan's end: horizon_s must be null")
+        trajectory = plan.trajectory()  # type: ignore[attr-defined]
+        search = AdaptiveSearch(mission, trajectory, settings=settings)  # type: ignore[arg-type]
+    except (OSError, json.JSONDecodeError, ReplanError, TypeError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--replan-settings") from None
+    return AdaptiveController(search, SplicedPlan(trajectory), ScanFile(scans_path))
+
+
+def _write_replans(controller: object, path: Path) -> None:
+    summary = controller.summary()  # type: ignore[attr-defined]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=1) + "\n")
+    peak = summary["map_peak"]
+    click.echo(f"replans: {len(summary['replans'])} tried, {summary['replans_accepted']} accepted; "
+               f"{summary['scans_used']} scans; map peak at ({peak['position_m'][0]:.0f}, {peak['position_m'][1]:.0f}) m "
+               f"p = {peak['probability']:.3f}; log {path}")
+
+
+def _fly_with_progress(link: VehicleLink, trajectory: object, options: FlightOptions, *,
+                       on_progress: Callable[[FlightProgress], None] | None = None) -> FlightReport:
     from tqdm import tqdm
 
     bar = tqdm(total=round(float(trajectory.duration_s), 1), unit="plan s", desc="connect",  # type: ignore[attr-defined]
@@ -173,6 +234,8 @@ def _fly_with_progress(link: VehicleLink, trajectory: object, options: FlightOpt
     shown: list[str] = []
 
     def progress(p: FlightProgress) -> None:
+        if on_progress is not None:
+            on_progress(p)
         with lock:
             changed = bar.desc != p.phase or (p.detail and p.detail not in shown[-1:])
             if p.detail and p.detail not in shown[-1:]:
