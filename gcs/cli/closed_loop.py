@@ -11,16 +11,17 @@ import click
 import numpy as np
 
 
-def load_replan_settings(path: Path | None) -> Any:
-    """Replan settings from a JSON file (None: the defaults with no wall-clock budget, so runs repeat)."""
+def load_replan_settings(path: Path | None, *, plan_accel_m_s2: float | None) -> Any:
+    """Replan settings from a JSON file, over these defaults: no wall-clock budget (so runs repeat)
+    and, as ``gcs fly --adaptive``, no more acceleration than the plan's certified bound."""
     from planner.receding import ReplanError, ReplanSettings
 
-    if path is None:
-        return ReplanSettings(time_budget_s=0.0)
     try:
-        data = json.loads(path.read_text())
+        data = {} if path is None else json.loads(path.read_text())
         if not isinstance(data, dict):
             raise ReplanError(f"expected a JSON object of settings, got {type(data).__name__}")
+        data.setdefault("time_budget_s", 0.0)
+        data.setdefault("accel_max_m_s2", plan_accel_m_s2)
         return ReplanSettings.from_dict(data)
     except (OSError, json.JSONDecodeError, ReplanError, TypeError) as exc:
         click.echo(f"gcs simulate: rejected replan settings {path}: {exc}", err=True)

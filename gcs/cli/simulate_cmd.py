@@ -75,7 +75,7 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
     if closed_loop:
         from gcs.cli.closed_loop import load_replan_settings
 
-        settings = load_replan_settings(replan_settings)
+        settings = load_replan_settings(replan_settings, plan_accel_m_s2=plan.certificate.accel_max_m_s2)
     ctx = build_context(mission)
     t = mission.target
     target_xy = None if target == "prior" else _pair(target)

@@ -94,12 +94,16 @@ class SplicedPlan:
 
 
 class ScanFile:
-    """New complete lines of a JSON-lines file, from where the last read ended (the file may not exist yet)."""
+    """New complete lines of a JSON-lines file, from where the last read ended (the file may not exist yet).
+
+    A line that is not a JSON object is skipped and named in ``errors``.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._offset = 0
         self.lines_read = 0
+        self.errors: list[str] = []
 
     def read_new(self) -> list[dict]:
         try:
@@ -120,9 +124,11 @@ class ScanFile:
             try:
                 obj = json.loads(raw)
             except json.JSONDecodeError as exc:
-                raise ScanFormatError(f"{self.path} line {self.lines_read}: not JSON ({exc.msg})") from None
+                self.errors.append(f"{self.path} line {self.lines_read}: not JSON ({exc.msg})")
+                continue
             if not isinstance(obj, dict):
-                raise ScanFormatError(f"{self.path} line {self.lines_read}: expected an object")
+                self.errors.append(f"{self.path} line {self.lines_read}: expected an object")
+                continue
             out.append(obj)
         return out
 
@@ -185,7 +191,11 @@ class AdaptiveController:
     def _step(self, t: float) -> None:
         batch = []
         for obj in self.scans.read_new():
-            scan = scan_from_json(obj, time_s=t)
+            try:
+                scan = scan_from_json(obj, time_s=t)
+            except (ScanFormatError, ValueError) as exc:
+                self.errors.append(str(exc))
+                continue
             if scan.time_s < self.search.map.time_s:  # late line: it is counted at the map's clock
                 scan = Scan(time_s=self.search.map.time_s, vehicle_xy_m=scan.vehicle_xy_m, psi_rad=scan.psi_rad,
                             detections_xy_m=scan.detections_xy_m)
@@ -205,7 +215,7 @@ class AdaptiveController:
             "replans": [r.to_dict() for r in self.search.records],
             "replans_accepted": sum(r.accepted for r in self.search.records),
             "scans_used": self.scans_used,
-            "scan_errors": self.errors,
+            "scan_errors": [*self.scans.errors, *self.errors],
             "map_peak": {"position_m": list(peak.position_m), "probability": peak.probability},
             "map_entropy_nats": map_entropy(self.search.map.flat),
             "pieces": [{"start_s": s, "duration_s": float(c.duration_s)} for s, c in self.plan.pieces],

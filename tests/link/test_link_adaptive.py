@@ -14,6 +14,7 @@ import math
 import threading
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 from link_support import RATE_HZ, test_plan
 
@@ -102,3 +103,44 @@ def test_adaptive_flight_replans_and_finds_the_target(make_fake, tmp_path) -> No
     (summary,) = log_dir.glob("*.summary.json")
     tracking = json.loads(summary.read_text())["tracking"]
     assert tracking["p95_m"] < 3.0  # the vehicle followed the spliced plan across every switch
+
+
+def test_spliced_plan_serves_each_piece_and_refuses_bad_pieces() -> None:
+    from gcs.link.adaptive import SplicedPlan
+    from planner.trajectory import Trajectory
+
+    first = Trajectory([[0.0, 0.0], [8.0, 0.0], [16.0, 8.0]], 16.0)
+    tail = first.tail(4.0)
+    second = Trajectory(tail.cpts + np.array([0.0, 0.0]), tail.duration_s)
+    plan = SplicedPlan(first)
+    plan.splice(4.0, second)
+    t = np.array([0.0, 2.0, 4.0, 10.0, 16.0])
+    np.testing.assert_allclose(plan.position(t), first.position(t), atol=1e-12)
+    np.testing.assert_allclose(plan.velocity(t), first.velocity(t), atol=1e-12)
+    with pytest.raises(ValueError, match="must start in"):
+        plan.splice(2.0, first.tail(2.0))
+    with pytest.raises(ValueError, match="must end at the plan's end"):
+        plan.splice(6.0, Trajectory([[0.0, 0.0], [1.0, 1.0]], 3.0))
+
+
+def test_scan_file_reads_complete_lines_and_names_a_bad_one(tmp_path) -> None:
+    from gcs.link.adaptive import ScanFile, ScanFormatError, scan_from_json
+
+    path = tmp_path / "scans.jsonl"
+    source = ScanFile(path)
+    assert source.read_new() == []  # no file yet
+    line = {"vehicle": {"position_m": [10.0, 20.0], "heading_deg": 90.0}, "detections": [[12.0, 20.0]]}
+    path.write_text(json.dumps(line) + "\n" + '{"vehicle": ')  # the second line is still being written
+    (obj,) = source.read_new()
+    scan = scan_from_json(obj, time_s=3.0)
+    assert scan.time_s == 3.0 and scan.psi_rad == pytest.approx(0.0)
+    np.testing.assert_allclose(scan.detections_xy_m, [[12.0, 20.0]])
+    with path.open("a") as fh:  # the writer finishes line 2, then writes a broken line 3
+        fh.write('{"position_m": [1, 2], "heading_deg": 0}}\nnot json\n[1]\n')
+    (obj,) = source.read_new()
+    assert obj["vehicle"]["position_m"] == [1, 2]
+    assert len(source.errors) == 2
+    assert source.errors[0].endswith("line 3: not JSON (Expecting value)")
+    assert source.errors[1].endswith("line 4: expected an object")
+    with pytest.raises(ScanFormatError, match="vehicle.position_m"):
+        scan_from_json({"position_m": [1, 2]}, time_s=0.0)

@@ -126,3 +126,16 @@ def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None
     assert_allclose(second.trajectory.velocity(np.zeros(1))[0], first.trajectory.velocity(np.array([4.0]))[0],
                     atol=1e-9)
     assert search.step(16.5) is None  # within min_interval_s of the last replan
+
+
+def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
+    mission, ctx, old = scenario2
+    cap = 2.5
+    out = replan(ctx, ctx.prior.ravel(), old, plan_start_s=0.0, switch_s=6.0, reason="period",
+                 settings=ReplanSettings(time_budget_s=0.0, accel_max_m_s2=cap))
+    assert out.record.certified, out.record.message
+    assert out.record.certificate["accel_max_m_s2"] <= cap
+    t = np.linspace(0.0, out.trajectory.duration_s, 4001)
+    assert np.linalg.norm(out.trajectory.acceleration(t), axis=1).max() <= cap * (1 + 1e-9)
+    with pytest.raises(ReplanError, match="accel_max_m_s2 must be > 0"):
+        ReplanSettings(accel_max_m_s2=-1.0)
