@@ -5,7 +5,8 @@ Each closed-loop run of ``planner.closedloop`` flies the scenario's certified
 plan over its own hidden target with p_D = r, p_F = 0.1 r, and replans from
 its live map (every 4 s, or on an entropy or peak change) with the default
 :class:`planner.receding.ReplanSettings` (degree 6, to the mission's end,
-120 evaluations, 80 ms budget). Every replan is warm-started from the
+120 evaluations, 80 ms budget) and, as ``gcs fly --adaptive``, the plan's
+acceleration bound. Every replan is warm-started from the
 remaining plan; its time is measured inside :func:`planner.receding.replan`
 (map check, program, warm start, solve, certificate). The first replan of the
 process (caches of basis matrices being filled) is reported apart.
@@ -13,6 +14,7 @@ process (caches of basis matrices being filled) is reported apart.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import sys
@@ -34,6 +36,8 @@ def replan_times(name: str, runs: int, settings: ReplanSettings) -> tuple[np.nda
     """Replan times (s) in order, the accepted share, the share cut by the budget and the first replan's time."""
     mission = load_mission(SCENARIOS / f"{name}.json")
     plan = plan_mission(mission).plan
+    # as gcs fly --adaptive: no more acceleration than the first plan's certified bound
+    settings = dataclasses.replace(settings, accel_max_m_s2=plan.certificate.accel_max_m_s2)
     setup = CompareSetup(mission=mission, plan_cpts=np.asarray(plan.control_points_m), plan_duration_s=plan.duration_s,
                          settings=settings, target_xy_m=None, seed=11)
     out = compare_policies(setup, runs=runs)["closed_loop"]
@@ -57,7 +61,7 @@ def main() -> None:
         print(f"{label:<44} {warm.size:>7} {np.median(warm):>9.1f} {np.quantile(warm, 0.95):>7.1f} "
               f"{warm.max():>7.1f} {accepted:>8.1%} {cut:>6.1%} {first * 1e3:>8.1f}")
     print("cut: share of solves stopped by the 80 ms budget (the plan they return is certified all the same)")
-    print(f"settings: {settings}")
+    print(f"settings: {settings} (accel_max_m_s2: each scenario's plan bound)")
 
 
 if __name__ == "__main__":
