@@ -33,7 +33,7 @@ from typing import Protocol
 import numpy as np
 
 from planner import bernstein
-from planner.api import PRUNE, violations
+from planner.build import PRUNE, violations
 from planner.certify import certify
 from planner.constraints import Clearance, Dynamics
 from planner.layout import Layout
