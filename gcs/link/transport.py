@@ -8,6 +8,7 @@ socket, so tests can inject any transport (STYLE.md, "httpx's seams"). Connectio
 - ``udpin:HOST:PORT``  bind and answer whoever sends first (``udp:`` is a synonym);
 - ``udpout:HOST:PORT`` send to HOST:PORT (the GCS must speak first: it heartbeats at 1 Hz);
 - ``tcp:HOST:PORT``    connect to a TCP server;
+- an IPv6 HOST is bracketed: ``udpout:[::1]:14550`` (an unbracketed one is ambiguous and refused);
 - ``/dev/ttyXXX[,BAUD]`` or ``serial:/dev/ttyXXX[:BAUD]``  a serial port (needs pyserial).
 """
 
@@ -74,10 +75,21 @@ def parse_connection_string(url: str) -> Endpoint:
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
         raise ValueError(f"connection string {url!r}: expected {scheme}:HOST:PORT")
+    if host.startswith("[") and host.endswith("]") and len(host) > 2:
+        host = host[1:-1]  # a bracketed IPv6 literal: udpout:[::1]:14550
+    elif ":" in host or "[" in host or "]" in host:
+        raise ValueError(
+            f"connection string {url!r}: an IPv6 address must be bracketed, e.g. {scheme}:[::1]:{port_text}"
+        )
     port = _parse_int(port_text, "port", url)
     if not 0 <= port <= 65535 or (port == 0 and kinds[scheme] != "udpin"):
         raise ValueError(f"connection string {url!r}: port must be in 1..65535, got {port}")
     return Endpoint(kind=kinds[scheme], host=host, port=port)  # type: ignore[arg-type]
+
+
+def _host_text(host: str) -> str:
+    """A host as written in a connection string: IPv6 literals bracketed."""
+    return f"[{host}]" if ":" in host else host
 
 
 def _parse_int(text: str, what: str, url: str) -> int:
@@ -104,9 +116,13 @@ class UdpOutTransport:
 
     def __init__(self, host: str, port: int) -> None:
         self._peer = (host, port)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
-        self.description = f"udpout:{host}:{port}"
+        if ":" in host:  # IPv6
+            self._sock = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+            self._sock.bind(("::1" if host == "::1" else "::", 0))
+        else:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+        self.description = f"udpout:{_host_text(host)}:{port}"
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -130,11 +146,11 @@ class UdpInTransport:
     """UDP bound to HOST:PORT, answering the last address that sent to it (``udpin:``)."""
 
     def __init__(self, host: str, port: int) -> None:
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
         self._peer: tuple[str, int] | None = None
         bound = self._sock.getsockname()
-        self.description = f"udpin:{bound[0]}:{bound[1]}"
+        self.description = f"udpin:{_host_text(bound[0])}:{bound[1]}"
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -178,7 +194,7 @@ class TcpTransport:
         self._addr = (host, port)
         self._timeout = connect_timeout_s
         self._lock = threading.Lock()
-        self.description = f"tcp:{host}:{port}"
+        self.description = f"tcp:{_host_text(host)}:{port}"
         self._sock: socket.socket | None = None
         self.reconnect()
 

@@ -125,7 +125,7 @@ def replan(
             raise Conflict(
                 f"vehicle {body.vehicle_id} is not flying mission {mission_id}: give duration_s"
             )
-        duration = active.plan_duration_s - active.handle.elapsed_plan_s()
+        duration = active.plan_duration_s - active.elapsed_plan_s()
         if not math.isfinite(duration) or duration < 1.0:
             raise Conflict(f"only {duration:.1f} s of the flight remain: give duration_s to plan more")
     live = maps.get(mission_id)

@@ -1,0 +1,326 @@
+"""The vehicle process: one per registered vehicle, started by the supervisor (spawn context).
+
+It owns the vehicle's :class:`~gcs.link.connection.VehicleLink` and everything that talks
+over it: telemetry, parameter and limit reads, operator commands and the flight state
+machine (:mod:`gcs.api.flying`). Nothing here touches the database or waits on HTTP, so a
+busy service cannot delay a setpoint.
+
+Messages to the parent (``events`` queue), all dicts with a ``kind``:
+
+- ``opened`` / ``open_failed`` (with ``error``) once, after opening the link;
+- ``status`` every ``STATUS_PERIOD_S``: ``state`` (telemetry) and ``flight`` (the active
+  flight's id and progress, or None);
+- ``reply`` to each request (``id``, ``ok``, ``value`` or ``error`` + ``message``);
+- ``link_lost`` when the vehicle's heartbeat stops during a flight (``flight_id``, ``detail``);
+- ``done`` when a flight ends (``flight_id``, ``result``: a :class:`~gcs.api.flying.FlightResult` as a dict).
+
+Requests (``requests`` queue): ``{"id", "op", "args"}``, each served on its own thread so
+that a long operator command never delays a hold.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import math
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from gcs.api import flying
+from gcs.link.connection import VehicleLink
+from gcs.link.errors import ConnectionLost, LinkError, ParameterError
+from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
+from gcs.link.operator import Operator
+from gcs.link.params import ParamClient
+from gcs.settings import check_signing_key_hex
+from planner.planfile import PlanFile
+
+log = logging.getLogger(__name__)
+
+STATUS_PERIOD_S = 0.1
+LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
+
+
+class Refused(Exception):
+    """A request the vehicle's state refuses: the parent answers 409 with the message."""
+
+
+class Invalid(Exception):
+    """A request with bad arguments: the parent answers 422 with the message."""
+
+
+def main(config: dict[str, Any], requests: Any, events: Any) -> None:
+    """The process entry point (picklable for the spawn context)."""
+    logging.basicConfig(level=config.get("log_level", logging.WARNING),
+                        format=f"vehicle {config['vehicle_id']}: %(levelname)s %(name)s: %(message)s")
+    try:
+        key = check_signing_key_hex(config["signing_key_hex"]) if config.get("signing_key_hex") else None
+        link = VehicleLink.connect(config["url"], signing_key=key, tlog_path=config.get("tlog_path"),
+                                   heartbeat_timeout_s=config["heartbeat_timeout_s"])
+    except (OSError, ValueError, LinkError) as exc:
+        message = f"{exc.strerror or exc}" if isinstance(exc, OSError) else str(exc)
+        events.put({"kind": "open_failed", "error": message})
+        events.close()
+        events.join_thread()
+        return
+    worker = VehicleWorker(link, config, events)
+    events.put({"kind": "opened"})
+    worker.serve(requests)
+
+
+class VehicleWorker:
+    """The requests, status and flights of one vehicle, inside its process."""
+
+    def __init__(self, link: VehicleLink, config: dict[str, Any], events: Any) -> None:
+        self.link = link
+        self.config = config
+        self.events = events
+        self._lock = threading.Lock()
+        self._flight: tuple[int, flying.FlightHandle] | None = None
+        self._prepared: dict[str, contextlib.ExitStack] = {}
+        self._commanding = False
+        self._limits: tuple[float, VehicleLimits] | None = None
+        self._lost_reported: int | None = None
+        self._stop = threading.Event()
+        link.on_event(self._on_link_event)
+
+    def serve(self, requests: Any) -> None:
+        publisher = threading.Thread(target=self._publish, name="status", daemon=True)
+        publisher.start()
+        while not self._stop.is_set():
+            try:
+                request = requests.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            except (EOFError, OSError):  # the parent is gone
+                break
+            if request["op"] == "shutdown":
+                self._shutdown()
+                self._reply(request["id"], True, None)
+                break
+            threading.Thread(target=self._serve_one, args=(request,), name=f"req-{request['op']}",
+                             daemon=True).start()
+        self._stop.set()
+        publisher.join(timeout=1.0)
+        self.link.close()
+        self.events.close()
+        self.events.join_thread()
+
+    def _shutdown(self) -> None:
+        with self._lock:
+            active = self._flight
+        if active is not None:
+            active[1].abort()
+            active[1].join(timeout_s=5.0)
+
+    # requests -----------------------------------------------------------------------
+    def _serve_one(self, request: dict[str, Any]) -> None:
+        handler = getattr(self, f"op_{request['op']}", None)
+        try:
+            if handler is None:
+                raise Invalid(f"unknown vehicle request {request['op']!r}")
+            value = handler(**request.get("args", {}))
+        except Refused as exc:
+            self._reply(request["id"], False, None, "conflict", str(exc))
+        except Invalid as exc:
+            self._reply(request["id"], False, None, "invalid", str(exc))
+        except Exception as exc:  # noqa: BLE001 - answered, never a silent hang in the parent
+            log.exception("request %s failed", request["op"])
+            self._reply(request["id"], False, None, "internal", f"{type(exc).__name__}: {exc}")
+        else:
+            self._reply(request["id"], True, value)
+
+    def _reply(self, rid: int, ok: bool, value: Any, error: str | None = None, message: str = "") -> None:
+        self.events.put({"kind": "reply", "id": rid, "ok": ok, "value": value, "error": error,
+                         "message": message})
+
+    def _require_connected(self) -> None:
+        s = self.link.state
+        if s.heartbeat_time_s is None or self.link.heartbeat_lost:
+            raise Refused(f"vehicle {self.config['vehicle_id']} is not connected: no heartbeat from "
+                          f"{self.link.transport.description}")
+
+    def _read_limits(self) -> VehicleLimits:
+        self._require_connected()
+        timeout = self.config["heartbeat_timeout_s"]
+        try:
+            limits = read_vehicle_limits(self.link, client=ParamClient(self.link, timeout_s=0.3, retries=3),
+                                         timeout_s=timeout)
+        except ConnectionLost as exc:
+            raise Refused(f"vehicle {self.config['vehicle_id']}: {exc}") from None
+        except ParameterError as exc:
+            raise Refused(f"vehicle {self.config['vehicle_id']}: reading its limits failed: {exc}") from None
+        self._limits = (time.monotonic(), limits)
+        return limits
+
+    def op_limits(self) -> dict[str, Any]:
+        cached = self._limits
+        if cached is None or time.monotonic() - cached[0] > LIMITS_MAX_AGE_S:
+            self._read_limits()
+            cached = self._limits
+        assert cached is not None
+        stamp, limits = cached
+        return {"flavor": limits.flavor, "vehicle": limits.vehicle_block(), **limits.to_dict(),
+                "age_s": round(time.monotonic() - stamp, 3)}
+
+    def op_command(self, action: str, altitude_m: float | None, wait_landed: bool,
+                   time_scale: float) -> dict[str, Any]:
+        with self._lock:
+            if self._flight is not None:
+                raise Refused(f"vehicle {self.config['vehicle_id']} is flying flight {self._flight[0]}")
+            if self._commanding:
+                raise Refused(f"vehicle {self.config['vehicle_id']} is running another operator command; wait for it")
+            self._commanding = True
+        try:
+            self._require_connected()
+            operator = Operator(self.link, time_scale=time_scale,
+                                connect_timeout_s=self.config["heartbeat_timeout_s"])
+            result = operator.run(action, altitude_m=altitude_m, wait_landed=wait_landed)
+        except ValueError as exc:
+            raise Invalid(f"body: {exc}") from None
+        except ConnectionLost as exc:
+            raise Refused(f"vehicle {self.config['vehicle_id']}: {exc}") from None
+        except LinkError as exc:
+            s = status_dict(self.link)
+            raise Refused(f"vehicle {self.config['vehicle_id']}: {action} failed: {type(exc).__name__}: {exc}; "
+                          f"vehicle in mode {s['mode']}, {'armed' if s['armed'] else 'disarmed'}, "
+                          f"altitude {s['altitude_m']} m") from None
+        finally:
+            with self._lock:
+                self._commanding = False
+        return {"status": result.to_dict(), "describe": result.describe()}
+
+    def op_prepare(self, token: str, plan: dict[str, Any], url: str, set_vehicle_limits: bool) -> dict[str, Any]:
+        """Check ``plan`` against the vehicle's limits (read afresh); raise them when asked.
+        The raised limits are restored when the flight of ``token`` ends (or is cancelled)."""
+        self._check_free()
+        check = check_plan(self._read_limits(), PlanFile.model_validate(plan).certificate)
+        if not check.ok and not set_vehicle_limits:
+            raise Refused(check.refusal(connect=url))
+        stack = contextlib.ExitStack()
+        changed: dict[str, Any] = {}
+        if not check.ok:
+            try:
+                changed = stack.enter_context(raised_limits(self.link, check))
+            except LinkError as exc:
+                raise Refused(f"vehicle {self.config['vehicle_id']}: raising its limits failed: {exc}") from None
+            finally:
+                self._limits = None
+        with self._lock:
+            self._prepared[token] = stack
+        return {"changed": {name: [float(old), float(new)] for name, (old, new) in changed.items()}}
+
+    def op_cancel(self, token: str) -> None:
+        with self._lock:
+            stack = self._prepared.pop(token, None)
+        if stack is not None:
+            stack.close()
+            self._limits = None
+
+    def op_start(self, token: str, flight_id: int, plan: dict[str, Any], mission: dict[str, Any],
+                 time_scale: float, policy: str, airborne_handover: bool, plan_offset_s: float,
+                 log_dir: str) -> None:
+        with self._lock:
+            stack = self._prepared.pop(token, contextlib.ExitStack())
+        try:
+            self._check_free()
+            handle = flying.FlightHandle(
+                self.link, plan=plan, mission=mission, time_scale=time_scale, policy=policy,
+                heartbeat_timeout_s=self.config["heartbeat_timeout_s"], log_dir=Path(log_dir),
+                on_done=lambda result: self._done(flight_id, result), airborne_handover=airborne_handover,
+                plan_offset_s=plan_offset_s, cleanup=lambda: self._restore(stack),
+            )
+        except BaseException:
+            self._restore(stack)
+            raise
+        with self._lock:
+            self._flight = (flight_id, handle)
+        handle.start()
+
+    def op_hold(self, flight_id: int) -> None:
+        self._active(flight_id).hold()
+
+    def op_abort(self, flight_id: int) -> None:
+        self._active(flight_id).abort()
+
+    def _active(self, flight_id: int) -> flying.FlightHandle:
+        with self._lock:
+            active = self._flight
+        if active is None or active[0] != flight_id:
+            raise Refused(f"flight {flight_id} is not active on vehicle {self.config['vehicle_id']}")
+        return active[1]
+
+    def _check_free(self) -> None:
+        with self._lock:
+            if self._flight is not None:
+                raise Refused(f"vehicle {self.config['vehicle_id']} is flying flight {self._flight[0]}: "
+                              "one flight per vehicle; hold or abort it first")
+            if self._commanding:
+                raise Refused(f"vehicle {self.config['vehicle_id']} is running an operator command; wait for it")
+
+    def _restore(self, stack: contextlib.ExitStack) -> None:
+        try:
+            stack.close()  # raised_limits' exit: write back and read back every raised parameter
+        finally:
+            self._limits = None
+
+    def _done(self, flight_id: int, result: flying.FlightResult) -> None:
+        with self._lock:
+            if self._flight is not None and self._flight[0] == flight_id:
+                self._flight = None
+        self.events.put({"kind": "done", "flight_id": flight_id, "result": dataclasses.asdict(result)})
+
+    # link events and status ---------------------------------------------------------
+    def _on_link_event(self, kind: str, detail: str) -> None:
+        if kind != "heartbeat_lost":
+            return
+        with self._lock:
+            active = self._flight
+        if active is not None and self._lost_reported != active[0]:
+            self._lost_reported = active[0]
+            self.events.put({"kind": "link_lost", "flight_id": active[0],
+                             "detail": f"link lost: {detail} from {self.link.transport.description}"})
+
+    def _publish(self) -> None:
+        while not self._stop.wait(STATUS_PERIOD_S):
+            with self._lock:
+                active = self._flight
+            flight = None
+            if active is not None:
+                progress = active[1].progress()
+                if self.link.heartbeat_lost:
+                    progress = {**progress, "phase": "link_lost", "streaming": False}
+                flight = {"flight_id": active[0], **progress}
+            try:
+                self.events.put({"kind": "status", "state": state_dict(self.link), "flight": flight})
+            except (ValueError, OSError):  # the queue is closed: we are stopping
+                return
+
+
+def state_dict(link: VehicleLink) -> dict[str, Any]:
+    """Telemetry as plain data, in the mission frame: x = east, y = north."""
+    s = link.state
+    pos = vel = None
+    if s.position_ned_m is not None:
+        pos = [float(s.position_ned_m[1]), float(s.position_ned_m[0])]
+    if s.velocity_ned_m_s is not None:
+        vel = [float(s.velocity_ned_m_s[1]), float(s.velocity_ned_m_s[0])]
+    age = s.heartbeat_age_s()
+    return {
+        "connected": s.heartbeat_time_s is not None and not link.heartbeat_lost,
+        "flavor": s.flavor, "mode": s.mode, "armed": bool(s.armed), "position_m": pos,
+        "altitude_m": None if s.altitude_m is None else float(s.altitude_m), "velocity_m_s": vel,
+        "heading_deg": None if s.yaw_rad is None else math.degrees(s.yaw_rad) % 360.0,
+        "lat_deg": s.lat_deg, "lon_deg": s.lon_deg, "heartbeat_age_s": None if math.isinf(age) else float(age),
+        "transport": link.transport.description,
+    }
+
+
+def status_dict(link: VehicleLink) -> dict[str, Any]:
+    s = link.state
+    return {"flavor": s.flavor or "unknown", "mode": s.mode, "armed": s.armed,
+            "altitude_m": None if s.altitude_m is None else round(s.altitude_m, 2)}

@@ -1,0 +1,406 @@
+"""The vehicles the service talks to and the flights it runs, owned by the lifespan.
+
+Each registered vehicle has its own process (:mod:`gcs.api.fleet.child`, supervised by
+:class:`~gcs.api.fleet.supervisor.VehicleProcess`) that owns its link and runs its flight,
+so HTTP load, plan jobs and database writes cannot delay a setpoint. Here, in the service
+process: registration (canonical URLs, one vehicle per endpoint), the cached status that
+HTTP reads, the requests to the vehicle processes, and the flight rows, written by one
+thread (:class:`~gcs.api.fleet.writer.FlightWriter`). One flight per vehicle at a time:
+:meth:`Fleet.fly` refuses a busy vehicle (409).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
+from gcs.api.fleet import replan_fly, urls, views
+from gcs.api.fleet.supervisor import VehicleProcess
+from gcs.api.fleet.writer import FlightWriter
+from gcs.api.schemas import VehicleCommandOut, VehicleLimitsOut, VehicleOut, VehicleStateOut
+from gcs.db.engine import ACTIVE_FLIGHT_STATES
+from gcs.db.models import Flight, Plan, Vehicle, utcnow
+from gcs.settings import Settings
+
+log = logging.getLogger(__name__)
+
+HANDOVER_JOIN_TIMEOUT_S = 15.0  # how long a hold waits for the current flight to end
+PREPARE_TIMEOUT_S = 60.0  # read the limits (and raise them): a few parameter round trips
+REQUEST_TIMEOUT_S = 10.0
+COMMAND_TIMEOUT_S = 900.0  # an operator command waits for its effect (a take-off, a landing)
+
+
+@dataclass
+class ActiveFlight:
+    flight_id: int
+    mission_id: int
+    vehicle_id: int
+    plan_duration_s: float
+    progress: dict[str, Any] = field(default_factory=lambda: {
+        "phase": "starting", "plan_time_s": 0.0, "fraction": 0.0, "streaming": False, "detail": ""})
+    ended: threading.Event = field(default_factory=threading.Event)
+
+    def elapsed_plan_s(self) -> float:
+        return float(self.progress["plan_time_s"])
+
+
+class Fleet:
+    """Registered vehicles (their processes) and their active flights; thread-safe."""
+
+    def __init__(self, sessions: sessionmaker[Session], *, settings: Settings) -> None:
+        self._sessions = sessions
+        self._settings = settings
+        self._procs: dict[int, VehicleProcess] = {}
+        self._flights: dict[int, ActiveFlight] = {}  # vehicle id -> its flight
+        self._busy: set[int] = set()  # vehicles starting a flight or running an operator command
+        self._lock = threading.RLock()
+        self._register_lock = threading.Lock()
+        self._closing = False
+        self.writer = FlightWriter(sessions)
+
+    def start(self) -> None:
+        """Start the processes of vehicles registered before a restart (failures are logged)."""
+        self.writer.start()
+        with self._sessions() as session:
+            rows = session.scalars(select(Vehicle).order_by(Vehicle.id)).all()
+        opened: list[str] = []
+        for row in rows:
+            alias = next((u for u in opened if urls.same_url(u, row.url)), None)
+            if alias is not None:
+                log.warning("vehicle %s (%s): same endpoint as %s, registered earlier: not opened",
+                            row.id, row.url, alias)
+                continue
+            try:
+                self._open(row.id, row.url, row.signing_key_hex)
+                opened.append(row.url)
+            except ValueError as exc:
+                log.warning("vehicle %s (%s): cannot reopen the link: %s", row.id, row.url, exc)
+
+    def shutdown(self) -> None:
+        """Stop every vehicle process (each flight's policy commands a hold), then the writer."""
+        with self._lock:
+            self._closing = True
+            procs = list(self._procs.values())
+        threads = [threading.Thread(target=p.close, daemon=True) for p in procs]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=15.0)
+        self.writer.stop()
+
+    # vehicles ---------------------------------------------------------------------
+    def count(self) -> int:
+        with self._lock:
+            return len(self._procs)
+
+    def vehicle_ids(self) -> list[int]:
+        with self._lock:
+            return sorted(self._procs)
+
+    def check_url(self, url: str) -> str:
+        """The canonical form of ``url`` under the host policy; InvalidInput naming the problem."""
+        try:
+            return urls.check_url(url, allowed_hosts=self._settings.vehicle_hosts,
+                                  allow_serial=self._settings.allow_serial,
+                                  own_ports=urls.listening_ports({self._settings.port})).canonical
+        except ValueError as exc:
+            raise InvalidInput(f"body.url: {exc}") from None
+
+    def register(self, *, url: str, name: str | None, signing_key_hex: str | None) -> Vehicle:
+        """Start the vehicle's process on ``url`` and store the vehicle (committed, canonical URL)
+        once its link is open; 409 when that endpoint is registered under any spelling."""
+        canonical = self.check_url(url)
+        key_hex = signing_key_hex
+        if key_hex is None and self._settings.signing_key_hex is not None:
+            key_hex = self._settings.signing_key_hex.get_secret_value()
+        with self._register_lock:
+            with self._sessions() as session:
+                stored = session.execute(select(Vehicle.id, Vehicle.url)).all()
+            taken = next(((vid, u) for vid, u in stored if urls.same_url(u, canonical)), None)
+            if taken is not None:
+                raise Conflict(f"vehicle {taken[0]} is already registered with url {taken[1]!r} "
+                               f"(the same endpoint as {url!r})")
+            with self._sessions.begin() as session:
+                row = Vehicle(name=name or canonical, url=canonical, signing_key_hex=key_hex)
+                session.add(row)
+                session.flush()
+                try:
+                    self._open(row.id, canonical, key_hex)
+                except ValueError as exc:  # rolls the row back: nothing half-stored
+                    raise InvalidInput(f"body.url: cannot open {url!r}: {exc}") from None
+                session.expunge(row)
+        return row
+
+    def _open(self, vehicle_id: int, url: str, key_hex: str | None) -> None:
+        logs = Path(self._settings.data_dir)
+        logs.mkdir(parents=True, exist_ok=True)
+        config = {"vehicle_id": vehicle_id, "url": url, "signing_key_hex": key_hex,
+                  "tlog_path": str(logs / f"vehicle-{vehicle_id}.tlog"),
+                  "heartbeat_timeout_s": self._settings.heartbeat_timeout_s,
+                  "log_level": logging.getLogger("gcs").getEffectiveLevel()}
+        proc = VehicleProcess(config, on_message=self._on_message, on_exit=self._on_exit)
+        proc.start()
+        with self._lock:
+            old = self._procs.pop(vehicle_id, None)
+            self._procs[vehicle_id] = proc
+        if old is not None:
+            old.close()
+
+    def process(self, vehicle_id: int) -> VehicleProcess:
+        with self._lock:
+            proc = self._procs.get(vehicle_id)
+        if proc is None:
+            with self._sessions() as session:
+                known = session.get(Vehicle, vehicle_id) is not None
+            if known:
+                raise Unavailable(f"vehicle {vehicle_id}: its link could not be opened")
+            raise NotFound(f"no vehicle with id {vehicle_id}")
+        return proc
+
+    def _cached_state(self, vehicle_id: int) -> dict[str, Any] | None:
+        with self._lock:
+            proc = self._procs.get(vehicle_id)
+        return None if proc is None else proc.state()
+
+    def vehicle_out(self, row: Vehicle) -> VehicleOut:
+        with self._lock:
+            active = self._flights.get(row.id)
+        return views.vehicle_out(row, self._cached_state(row.id), active.flight_id if active else None)
+
+    def state(self, vehicle_id: int) -> VehicleStateOut:
+        """The cached telemetry (mission frame: x east, y north); never waits on the vehicle."""
+        self.process(vehicle_id)
+        return views.state_out(vehicle_id, self._cached_state(vehicle_id) or views.DISCONNECTED)
+
+    def pose(self, vehicle_id: int) -> tuple[tuple[float, float], float]:
+        """``(position_m, heading_deg)`` from telemetry; Conflict when not known yet."""
+        st = self.state(vehicle_id)
+        if st.position_m is None or st.heading_deg is None:
+            raise Conflict(f"vehicle {vehicle_id} has not reported its position and attitude yet")
+        return st.position_m, st.heading_deg
+
+    def health(self) -> list[dict[str, Any]]:
+        """Each vehicle's link and process, for ``/health``."""
+        out = []
+        for vid in self.vehicle_ids():
+            with self._lock:
+                proc = self._procs.get(vid)
+                active = self._flights.get(vid)
+            state = proc.state() if proc is not None else None
+            out.append({"vehicle_id": vid, "process_alive": bool(proc and proc.alive),
+                        "connected": bool(state and state["connected"]),
+                        "heartbeat_age_s": None if state is None else state["heartbeat_age_s"],
+                        "flight_id": active.flight_id if active else None,
+                        "restarts": proc.restarts if proc else 0,
+                        "last_exit": proc.last_exit if proc else None})
+        return out
+
+    # the vehicle's own limits and operator commands --------------------------------------
+    def limits(self, vehicle_id: int) -> VehicleLimitsOut:
+        """The vehicle's limits, read over the link (a read under 10 s old is reused)."""
+        data = self.process(vehicle_id).request("limits", timeout_s=PREPARE_TIMEOUT_S)
+        return views.limits_out(vehicle_id, data)
+
+    def command_vehicle(self, vehicle_id: int, action: str, *, altitude_m: float | None,
+                        wait_landed: bool, time_scale: float | None) -> VehicleCommandOut:
+        """Run one operator command in the vehicle's process and wait for its effect.
+
+        With a flight active on the vehicle only ``hold`` is taken, as that flight's own
+        hold (``POST /flights/{id}/hold``); anything else is a 409.
+        """
+        proc = self.process(vehicle_id)
+        with self._lock:
+            active = self._flights.get(vehicle_id)
+            if active is None:
+                if vehicle_id in self._busy:
+                    raise Conflict(f"vehicle {vehicle_id} is running another operator command; wait for it")
+                self._busy.add(vehicle_id)
+        if active is not None:
+            if action != "hold":
+                raise Conflict(f"vehicle {vehicle_id} is flying flight {active.flight_id}: "
+                               f"hold or abort that flight before {action!r}")
+            self.command(active.flight_id, "hold")
+            active.ended.wait(HANDOVER_JOIN_TIMEOUT_S)
+            status = views.status_of(proc.state())
+            return views.command_out(vehicle_id, action, status,
+                                     f"flight {active.flight_id} held; vehicle in {status['mode']}")
+        try:
+            scale = time_scale if time_scale is not None else self._settings.flight_time_scale
+            out = proc.request("command", timeout_s=COMMAND_TIMEOUT_S, action=action, altitude_m=altitude_m,
+                               wait_landed=wait_landed, time_scale=scale)
+        finally:
+            with self._lock:
+                self._busy.discard(vehicle_id)
+        return views.command_out(vehicle_id, action, out["status"], f"{action} done; vehicle {out['describe']}")
+
+    # flights ------------------------------------------------------------------------
+    def active_flight_for_mission(self, mission_id: int) -> int | None:
+        with self._lock:
+            return next((a.flight_id for a in self._flights.values() if a.mission_id == mission_id), None)
+
+    def vehicle_flying_mission(self, mission_id: int) -> int | None:
+        with self._lock:
+            return next((a.vehicle_id for a in self._flights.values() if a.mission_id == mission_id), None)
+
+    def active(self, vehicle_id: int) -> ActiveFlight | None:
+        with self._lock:
+            return self._flights.get(vehicle_id)
+
+    def snapshot(self) -> list[dict[str, Any]]:
+        """Active flights with live progress (for the stream)."""
+        with self._lock:
+            flights = list(self._flights.values())
+        return [{"flight_id": a.flight_id, "mission_id": a.mission_id, "vehicle_id": a.vehicle_id,
+                 **a.progress} for a in flights]
+
+    def _check_free(self, vehicle_id: int) -> None:
+        if self._closing:
+            raise Unavailable("the service is shutting down")
+        busy = self._flights.get(vehicle_id)
+        if busy is not None:
+            raise Conflict(
+                f"vehicle {vehicle_id} is flying mission {busy.mission_id} (flight {busy.flight_id}): "
+                "one flight per vehicle; hold or abort it first"
+            )
+        if vehicle_id in self._busy:
+            raise Conflict(f"vehicle {vehicle_id} is starting a flight or running an operator command "
+                           "(one flight per vehicle); wait for it")
+
+    def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
+            policy: str, airborne_handover: bool = False, set_vehicle_limits: bool = False,
+            plan_body: dict[str, Any] | None = None, plan_offset_s: float = 0.0,
+            message: str = "starting") -> Flight:
+        """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy, the plan infeasible,
+        or beyond the vehicle's own limits (then the message names the parameter, both values and
+        the remedies) unless ``set_vehicle_limits`` raises them for the flight.
+
+        ``airborne_handover`` lets the flight take over a vehicle already in the air (holding
+        after a previous flight) instead of refusing an armed vehicle. ``plan_body`` (default
+        the plan's own) and ``plan_offset_s`` fly a part of the plan: a resumed flight.
+        """
+        if not plan.feasible:
+            raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")
+        body = plan_body if plan_body is not None else plan.body
+        proc = self.process(vehicle_id)
+        scale = time_scale if time_scale is not None else self._settings.flight_time_scale
+        with self._lock:
+            self._check_free(vehicle_id)
+            self._busy.add(vehicle_id)
+        token = uuid.uuid4().hex
+        row: Flight | None = None
+        try:
+            prepared = proc.request("prepare", timeout_s=PREPARE_TIMEOUT_S, token=token, plan=body,
+                                    url=proc.url, set_vehicle_limits=set_vehicle_limits)
+            if prepared["changed"]:
+                message = f"{message}; vehicle limits raised for the flight: " + ", ".join(
+                    f"{name} {old:g} -> {new:g}" for name, (old, new) in prepared["changed"].items())
+            with self._sessions.begin() as session:
+                row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
+                             status="starting", message=message, time_scale=scale)
+                session.add(row)
+                session.flush()
+                session.expunge(row)
+            active = ActiveFlight(row.id, mission_id, vehicle_id, float(body["duration_s"]))
+            with self._lock:
+                self._flights[vehicle_id] = active
+            proc.request("start", timeout_s=REQUEST_TIMEOUT_S, token=token, flight_id=row.id, plan=body,
+                         mission=plan.planned_mission, time_scale=scale, policy=policy,
+                         airborne_handover=airborne_handover, plan_offset_s=plan_offset_s,
+                         log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"))
+        except BaseException as exc:
+            self._undo_start(proc, vehicle_id, token, row, exc)
+            raise
+        finally:
+            with self._lock:
+                self._busy.discard(vehicle_id)
+        return row
+
+    def _undo_start(self, proc: VehicleProcess, vehicle_id: int, token: str, row: Flight | None,
+                    exc: BaseException) -> None:
+        try:
+            proc.request("cancel", timeout_s=REQUEST_TIMEOUT_S, token=token)
+        except (Conflict, InvalidInput, Unavailable):
+            pass
+        if row is None:
+            return
+        with self._lock:
+            active = self._flights.get(vehicle_id)
+            if active is not None and active.flight_id == row.id:
+                del self._flights[vehicle_id]
+                active.ended.set()
+        self.writer.fail(row.id, f"failed to start: {exc}")
+
+    def resume(self, flight_id: int, *, time_scale: float | None, set_vehicle_limits: bool) -> Flight:
+        """Fly the rest of held flight ``flight_id`` from where it stopped (a new flight)."""
+        args = replan_fly.resume_args(self._sessions, flight_id)
+        if time_scale is not None:
+            args["time_scale"] = time_scale
+        return self.fly(**args, set_vehicle_limits=set_vehicle_limits)
+
+    def command(self, flight_id: int, action: str) -> Flight:
+        """``hold`` or ``abort`` flight ``flight_id``; 409 when it is not active."""
+        with self._sessions() as session:
+            row = session.get(Flight, flight_id)
+            if row is None:
+                raise NotFound(f"no flight with id {flight_id}")
+        with self._lock:
+            active = self._flights.get(row.vehicle_id)
+        if active is None or active.flight_id != flight_id:
+            raise Conflict(f"flight {flight_id} is not active (status {row.status}): nothing to {action}")
+        self.process(row.vehicle_id).request(action, timeout_s=REQUEST_TIMEOUT_S, flight_id=flight_id)
+        values: dict[str, Any] = {"message": f"{action} requested by the operator", "updated_at": utcnow()}
+        if action == "hold":
+            values["status"] = "holding"
+        with self._sessions.begin() as session:
+            session.execute(update(Flight).where(Flight.id == flight_id,
+                                                 Flight.status.in_(ACTIVE_FLIGHT_STATES)).values(**values))
+        with self._sessions() as session:
+            return session.get(Flight, flight_id) or row
+
+    # messages from the vehicle processes (their reader threads) ---------------------------
+    def _on_message(self, vehicle_id: int, msg: dict[str, Any]) -> None:
+        with self._lock:
+            active = self._flights.get(vehicle_id)
+        if active is None or msg.get("kind") not in ("status", "link_lost", "done"):
+            return
+        if msg["kind"] == "status":
+            flight = msg["flight"]
+            if flight is not None and flight["flight_id"] == active.flight_id:
+                active.progress = {k: v for k, v in flight.items() if k != "flight_id"}
+                self.writer.progress(active.flight_id, active.progress)
+        elif msg["flight_id"] != active.flight_id:
+            return
+        elif msg["kind"] == "link_lost":
+            active.progress = {**active.progress, "phase": "link_lost", "streaming": False}
+            self.writer.fail(active.flight_id, f"link_lost: {msg['detail']}")
+        else:
+            self.writer.finish(active.flight_id, msg["result"])
+            self._end(vehicle_id, active)
+
+    def _on_exit(self, vehicle_id: int, how: str) -> None:
+        with self._lock:
+            active = self._flights.get(vehicle_id)
+        if active is not None:
+            self.writer.fail(active.flight_id, f"failed: the vehicle process {how} during the flight; "
+                                               "setpoints stopped, the autopilot's own failsafe has the vehicle")
+            self._end(vehicle_id, active)
+
+    def _end(self, vehicle_id: int, active: ActiveFlight) -> None:
+        with self._lock:
+            if self._flights.get(vehicle_id) is active:
+                del self._flights[vehicle_id]
+        active.progress = {**active.progress, "streaming": False}
+        active.ended.set()
+
+    # replanning ----------------------------------------------------------------------
+    def on_job_finished(self, job_id: int) -> None:
+        """Job-runner hook: a replan job with ``fly_vehicle_id`` flies its plan when it succeeded."""
+        replan_fly.on_job_finished(self, self._sessions, job_id)
