@@ -135,6 +135,8 @@ class VehicleWorker:
             self._reply(request["id"], True, value)
 
     def _reply(self, rid: int, ok: bool, value: Any, error: str | None = None, message: str = "") -> None:
+        # A fresh snapshot first: what the parent shows after a reply includes the request's effect.
+        self._put_status()
         self.events.put({"kind": "reply", "id": rid, "ok": ok, "value": value, "error": error,
                          "message": message})
 
@@ -272,6 +274,9 @@ class VehicleWorker:
         with self._lock:
             if self._flight is not None and self._flight[0] == flight_id:
                 self._flight = None
+        # The state the flight left the vehicle in first, so the parent never shows a stale mode
+        # for a finished flight.
+        self._put_status()
         self.events.put({"kind": "done", "flight_id": flight_id, "result": dataclasses.asdict(result)})
 
     # link events and status ---------------------------------------------------------
@@ -287,18 +292,21 @@ class VehicleWorker:
 
     def _publish(self) -> None:
         while not self._stop.wait(STATUS_PERIOD_S):
-            with self._lock:
-                active = self._flight
-            flight = None
-            if active is not None:
-                progress = active[1].progress()
-                if self.link.heartbeat_lost:
-                    progress = {**progress, "phase": "link_lost", "streaming": False}
-                flight = {"flight_id": active[0], **progress}
             try:
-                self.events.put({"kind": "status", "state": state_dict(self.link), "flight": flight})
+                self._put_status()
             except (ValueError, OSError):  # the queue is closed: we are stopping
                 return
+
+    def _put_status(self) -> None:
+        with self._lock:
+            active = self._flight
+        flight = None
+        if active is not None:
+            progress = active[1].progress()
+            if self.link.heartbeat_lost:
+                progress = {**progress, "phase": "link_lost", "streaming": False}
+            flight = {"flight_id": active[0], **progress}
+        self.events.put({"kind": "status", "state": state_dict(self.link), "flight": flight})
 
 
 def state_dict(link: VehicleLink) -> dict[str, Any]:
