@@ -24,6 +24,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -42,6 +43,7 @@ from planner.planfile import PlanFile
 log = logging.getLogger(__name__)
 
 STATUS_PERIOD_S = 0.1
+PARENT_POLL_S = 0.05
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
 
 
@@ -67,9 +69,18 @@ def main(config: dict[str, Any], requests: Any, events: Any) -> None:
         events.close()
         events.join_thread()
         return
+    threading.Thread(target=_watch_parent, args=(config["parent_pid"],), name="parent-watch", daemon=True).start()
     worker = VehicleWorker(link, config, events)
     events.put({"kind": "opened"})
     worker.serve(requests)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Exit at once when the service process dies (even by SIGKILL): a vehicle process must
+    never stream setpoints for a service that is gone; the autopilot's failsafe then holds."""
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(3)
 
 
 class VehicleWorker:

@@ -12,6 +12,7 @@ thread (:class:`~gcs.api.fleet.writer.FlightWriter`). One flight per vehicle at 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import uuid
 from dataclasses import dataclass, field
@@ -144,7 +145,7 @@ class Fleet:
         logs.mkdir(parents=True, exist_ok=True)
         config = {"vehicle_id": vehicle_id, "url": url, "signing_key_hex": key_hex,
                   "tlog_path": str(logs / f"vehicle-{vehicle_id}.tlog"),
-                  "heartbeat_timeout_s": self._settings.heartbeat_timeout_s,
+                  "heartbeat_timeout_s": self._settings.heartbeat_timeout_s, "parent_pid": os.getpid(),
                   "log_level": logging.getLogger("gcs").getEffectiveLevel()}
         proc = VehicleProcess(config, on_message=self._on_message, on_exit=self._on_exit)
         proc.start()
