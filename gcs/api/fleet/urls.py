@@ -69,26 +69,36 @@ def same_url(a: str, b: str) -> bool:
 
 def check_url(url: str, *, allowed_hosts: Iterable[str], allow_serial: bool,
               own_ports: Iterable[int] = ()) -> CheckedUrl:
-    """``url`` canonical and allowed by the policy; ValueError naming the problem."""
+    """``url`` canonical and allowed by the policy; ValueError naming the problem.
+    A host name is resolved only once the policy allows it (no lookups of arbitrary names)."""
+    if isinstance(url, str) and not any(c.isspace() or not c.isprintable() for c in url):
+        endpoint = parse_connection_string(url)
+        if endpoint.kind == "serial" and not allow_serial:
+            raise ValueError("serial devices are disabled (set GCS_ALLOW_SERIAL=true)")
+        if endpoint.kind != "serial":
+            _check_host(endpoint.host, list(allowed_hosts))
     checked = canonical_url(url)
     endpoint = checked.endpoint
-    if endpoint.kind == "serial":
-        if not allow_serial:
-            raise ValueError("serial devices are disabled (set GCS_ALLOW_SERIAL=true)")
-        return checked
-    allowed = list(allowed_hosts)
-    given = parse_connection_string(url).host
-    permitted = set(allowed)
-    for name in allowed:
-        try:
-            permitted.add(canonical_host(name))
-        except ValueError:
-            continue
-    if given not in permitted and endpoint.host not in permitted:
-        raise ValueError(f"host {given!r} is not allowed; allowed hosts are {allowed} (GCS_VEHICLE_HOSTS)")
-    if endpoint.port in set(own_ports) and _is_local(endpoint.host):
+    if endpoint.kind != "serial" and endpoint.port in set(own_ports) and _is_local(endpoint.host):
         raise ValueError(f"{checked.canonical} is the service's own HTTP port, not a vehicle")
     return checked
+
+
+def _check_host(host: str, allowed: list[str]) -> None:
+    if host in allowed:
+        return
+    try:
+        literal = ipaddress.ip_address(host).compressed
+    except ValueError:
+        literal = None
+    permitted = set()
+    for name in allowed:
+        try:
+            permitted.add(ipaddress.ip_address(name).compressed)
+        except ValueError:
+            continue
+    if literal is None or literal not in permitted:
+        raise ValueError(f"host {host!r} is not allowed; allowed hosts are {allowed} (GCS_VEHICLE_HOSTS)")
 
 
 def _is_local(host: str) -> bool:
@@ -109,7 +119,10 @@ def listening_ports(extra: Iterable[int] = ()) -> set[int]:
     try:
         inodes = set()
         for fd in os.listdir("/proc/self/fd"):
-            target = os.readlink(f"/proc/self/fd/{fd}")
+            try:
+                target = os.readlink(f"/proc/self/fd/{fd}")
+            except OSError:  # closed meanwhile (the listing's own descriptor, for one)
+                continue
             if target.startswith("socket:["):
                 inodes.add(target[8:-1])
         for table in ("/proc/net/tcp", "/proc/net/tcp6"):
