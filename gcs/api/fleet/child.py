@@ -292,6 +292,9 @@ class VehicleWorker:
 
     # link events and status ---------------------------------------------------------
     def _on_link_event(self, kind: str, detail: str) -> None:
+        if kind not in ("heartbeat_lost", "heartbeat_regained"):
+            return
+        self._put_status()  # the parent shows the change before anything it causes
         if kind != "heartbeat_lost":
             return
         with self._lock:
