@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 
 STATUS_PERIOD_S = 0.1
 PARENT_POLL_S = 0.05
+VEHICLE_NICE = -5  # the setpoint stream's process runs ahead of the web and the planner
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
 
 
@@ -69,10 +70,20 @@ def main(config: dict[str, Any], requests: Any, events: Any) -> None:
         events.close()
         events.join_thread()
         return
+    _raise_priority()
     threading.Thread(target=_watch_parent, args=(config["parent_pid"],), name="parent-watch", daemon=True).start()
     worker = VehicleWorker(link, config, events)
     events.put({"kind": "opened"})
     worker.serve(requests)
+
+
+def _raise_priority() -> None:
+    """Ahead of the service's HTTP workers and plan jobs on a loaded machine (best effort:
+    a lower nice value needs CAP_SYS_NICE; without it the process keeps the service's)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, min(os.getpriority(os.PRIO_PROCESS, 0), VEHICLE_NICE))
+    except (OSError, AttributeError) as exc:
+        log.info("keeping the default priority: %s", exc)
 
 
 def _watch_parent(parent_pid: int) -> None:
