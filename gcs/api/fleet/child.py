@@ -26,6 +26,7 @@ import logging
 import math
 import os
 import queue
+import signal
 import threading
 import time
 from pathlib import Path
@@ -58,6 +59,9 @@ class Invalid(Exception):
 
 def main(config: dict[str, Any], requests: Any, events: Any) -> None:
     """The process entry point (picklable for the spawn context)."""
+    # Ctrl-C reaches the whole process group: the service's shutdown stops this process,
+    # after its flight has commanded a hold, instead of dying mid-flight on the signal.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=config.get("log_level", logging.WARNING),
                         format=f"vehicle {config['vehicle_id']}: %(levelname)s %(name)s: %(message)s")
     try:

@@ -18,6 +18,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from gcs.api.errors import Conflict, InvalidInput, Unavailable
@@ -79,7 +80,11 @@ class VehicleProcess:
 
     def _spawn(self) -> str | None:
         requests, events = _ctx.Queue(), _ctx.Queue()
-        proc = _ctx.Process(target=child.main, args=(self._config, requests, events),
+        config = dict(self._config)
+        if self.restarts and config.get("tlog_path"):  # keep the log of the process that died
+            path = Path(config["tlog_path"])
+            config["tlog_path"] = str(path.with_name(f"{path.stem}-restart-{self.restarts}{path.suffix}"))
+        proc = _ctx.Process(target=child.main, args=(config, requests, events),
                             name=f"gcs-vehicle-{self.vehicle_id}", daemon=True)
         proc.start()
         deadline = time.monotonic() + OPEN_TIMEOUT_S
@@ -230,9 +235,9 @@ class VehicleProcess:
             with self._lock:
                 if self._closing:
                     return
+            self.restarts += 1
             failed = self._spawn()
             if failed is None:
-                self.restarts += 1
                 return
             log.warning("vehicle %s: restarting its process failed: %s; retrying", self.vehicle_id, failed)
             time.sleep(2.0)

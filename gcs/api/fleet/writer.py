@@ -62,15 +62,6 @@ class FlightWriter:
     def job_message(self, job_id: int, message: str) -> None:
         self._queue.put(("job", job_id, message, 0))
 
-    def flush(self, *, timeout_s: float = 5.0) -> bool:
-        """Wait until everything queued so far is written (tests, shutdown)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self._queue.unfinished_tasks == 0:
-                return True
-            time.sleep(0.02)
-        return False
-
     def _run(self) -> None:
         last = 0.0
         while True:
@@ -150,8 +141,3 @@ class FlightWriter:
                     update(Flight).where(Flight.id == flight_id, Flight.status.in_(("starting", "running")))
                     .values(status="running")
                 )
-
-    def forget(self, flight_id: int) -> None:
-        with self._lock:
-            self._progress.pop(flight_id, None)
-            self._written.pop(flight_id, None)
