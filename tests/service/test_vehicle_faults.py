@@ -1,12 +1,14 @@
 """Truthful state when things die: an autopilot killed mid-flight ends the flight ``failed``
 with a link-loss reason within the heartbeat timeout, and a vehicle process killed mid-flight
 ends it ``failed`` naming the exit; the supervisor restarts the process and the vehicle is
-usable again without restarting the service."""
+usable again without restarting the service. A database locked by another writer delays
+the flight's rows, never its setpoints."""
 
 from __future__ import annotations
 
 import os
 import signal
+import sqlite3
 import time
 
 import pytest
@@ -87,3 +89,19 @@ def test_vehicle_process_killed_mid_flight_fails_the_flight_and_comes_back(clien
                            json={"action": "hold", "time_scale": TIME_SCALE})
         assert hold.status_code == 200, hold.text
         assert hold.json()["status"]["mode"] == "AUTO.LOITER"
+
+
+def test_a_locked_database_delays_the_rows_not_the_flight(client, tmp_path):
+    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=8, params=M100_SPEED["px4"]) as fake:
+        _mid, _vid, fid = _flying(client, fake)
+        blocker = sqlite3.connect(tmp_path / "gcs.db", timeout=30)
+        blocker.execute("BEGIN EXCLUSIVE")  # every writer of the service waits behind this
+        time.sleep(4.0)
+        assert client.get(f"{API}/flights/{fid}").json()["status"] == "running"  # reads still answer
+        blocker.rollback()
+        blocker.close()
+        flight = _until(lambda: (f := client.get(f"{API}/flights/{fid}").json())["status"]
+                        not in ("starting", "running", "holding") and f, 60, "flight finished")
+    assert flight["status"] == "succeeded", flight
+    assert flight["report"]["stream_overruns"] == 0
+    assert not [e for e in flight["report"]["events"] if e["kind"] == "mode_changed"]
