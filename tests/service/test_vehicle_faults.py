@@ -84,6 +84,9 @@ def test_vehicle_process_killed_mid_flight_fails_the_flight_and_comes_back(clien
         _until(lambda: client.get(f"{API}/vehicles/{vid}").json()["connected"], 20, "the link reopened")
         vehicle = client.get(f"{API}/vehicles/{vid}").json()
         assert vehicle["flight_id"] is None
+        (health,) = fleet.health()  # what /health reports of the vehicle
+        assert health["process_alive"] and health["connected"] and health["restarts"] >= 1
+        assert "SIGKILL" in health["last_exit"]
         assert client.get(f"{API}/vehicles/{vid}/limits").status_code == 200
         hold = client.post(f"{API}/vehicles/{vid}/commands", headers=AUTH,
                            json={"action": "hold", "time_scale": TIME_SCALE})
