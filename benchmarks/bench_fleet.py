@@ -102,10 +102,11 @@ def run(clients: int, time_scale: float) -> None:
     jitter = np.abs(intervals - 1e3 / RATE_HZ)
     report = flight["report"] or {}
     print(f"{clients} clients, time scale {time_scale:g}: {len(samples)} GETs during the flight")
-    print("| GET median ms | GET p99 ms | GET max ms | 5xx | errors |")
-    print("| --- | --- | --- | --- | --- |")
-    print(f"| {np.median(lat):.1f} | {np.percentile(lat, 99):.1f} | {lat.max():.1f} | "
-          f"{int(np.sum((codes >= 500) & (codes < 600)))} | {int(np.sum(codes < 0))} |")
+    if len(lat):
+        print("| GET median ms | GET p99 ms | GET max ms | 5xx | errors |")
+        print("| --- | --- | --- | --- | --- |")
+        print(f"| {np.median(lat):.1f} | {np.percentile(lat, 99):.1f} | {lat.max():.1f} | "
+              f"{int(np.sum((codes >= 500) & (codes < 600)))} | {int(np.sum(codes < 0))} |")
     modes = [e for e in report.get("events", []) if e["kind"] == "mode_changed"]
     print(f"flight {flight['status']}: {report.get('setpoints_sent')} setpoints, "
           f"{report.get('stream_overruns')} overruns, {len(modes)} mode changes")
