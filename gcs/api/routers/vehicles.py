@@ -38,7 +38,9 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=VehicleOut, responses=_ERRORS)
 def register_vehicle(body: VehicleIn, _token: TokenDep, fleet: FleetDep, response: Response) -> VehicleOut:
-    """Open a MAVLink link to ``url`` (loopback hosts unless configured) and register the vehicle."""
+    """Start the vehicle's process, which opens a MAVLink link to ``url`` (loopback hosts unless
+    configured), and register the vehicle under the canonical URL (409 for another spelling of a
+    registered endpoint; 422 for whitespace, an unbracketed IPv6 host or the service's own port)."""
     row = fleet.register(url=body.url, name=body.name, signing_key_hex=body.signing_key_hex)
     response.headers["Location"] = f"{API}/vehicles/{row.id}"
     return fleet.vehicle_out(row)
