@@ -3,7 +3,14 @@
 Nothing is read at import time: :func:`load_settings` (or ``Settings()``) reads the
 environment when the service starts, and tests build ``Settings(...)`` directly.
 
-- ``GCS_DB_URL``: SQLAlchemy URL, ``sqlite:///gcs.db`` by default (a PostgreSQL URL works too).
+- ``GCS_DB_URL``: SQLAlchemy URL, ``sqlite:///gcs.db`` by default; PostgreSQL as
+  ``postgresql+psycopg://user@host/db`` (``pip install 'search-gcs[postgres]'``).
+- ``GCS_DB_POOL_SIZE`` (20) + ``GCS_DB_MAX_OVERFLOW`` (30): database connections, 50 at most,
+  more than the 40 threads that serve the API's routes plus the service's own threads;
+  ``GCS_DB_POOL_TIMEOUT_S`` (5): how long a request waits for one before a 503 with
+  ``Retry-After``. ``GCS_DB_HEALTH_TIMEOUT_S`` (2): the ``/health`` database round-trip.
+- ``GCS_MAX_BODY_BYTES``: the largest request body, 4 MiB (4194304) by default; larger
+  bodies get 413 before they are read into memory.
 - ``GCS_API_TOKEN``: bearer token required by every endpoint that commands a vehicle;
   unset means those endpoints refuse (503), never open by default.
 - ``GCS_VEHICLE_HOSTS``: JSON list of hosts a vehicle URL may name (loopback only by
@@ -28,6 +35,11 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="GCS_", extra="forbid")
 
     db_url: str = "sqlite:///gcs.db"
+    db_pool_size: int = Field(default=20, ge=1, le=500)
+    db_max_overflow: int = Field(default=30, ge=0, le=500)
+    db_pool_timeout_s: float = Field(default=5.0, gt=0, le=300)
+    db_health_timeout_s: float = Field(default=2.0, gt=0, le=60)
+    max_body_bytes: int = Field(default=4 * 1024 * 1024, ge=1024, le=1024**3)
     api_token: SecretStr | None = None
     signing_key_hex: SecretStr | None = None
     host: str = "127.0.0.1"

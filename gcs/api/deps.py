@@ -20,6 +20,7 @@ from starlette.requests import HTTPConnection
 
 from gcs.api.errors import Unauthorized, Unavailable
 from gcs.api.fleet import Fleet
+from gcs.api.health import HealthRegistry
 from gcs.api.jobs import JobRunner
 from gcs.api.maps import MapStore
 from gcs.api.schemas import MAX_ID
@@ -28,7 +29,8 @@ from gcs.settings import Settings
 
 @dataclass
 class Services:
-    """What the lifespan owns: settings, database, job runner, vehicle fleet, live maps."""
+    """What the lifespan owns: settings, database, job runner, vehicle fleet, live maps, and the
+    health registry where each of them reports its part of ``/health``."""
 
     settings: Settings
     engine: Engine
@@ -36,6 +38,7 @@ class Services:
     runner: JobRunner
     fleet: Fleet
     maps: MapStore
+    health: HealthRegistry
 
 
 def get_services(conn: HTTPConnection) -> Services:
@@ -50,6 +53,9 @@ def get_settings(services: ServicesDep) -> Settings:
 
 
 def get_session(services: ServicesDep) -> Iterator[Session]:
+    """One session per request, closed as soon as the route returns (``scope="function"``,
+    before the response is sent): it holds a pooled connection only while the route runs.
+    A route that then does slow work (a vehicle command) closes it first."""
     with services.sessions() as session:
         yield session
 
@@ -67,7 +73,7 @@ def get_maps(services: ServicesDep) -> MapStore:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-SessionDep = Annotated[Session, Depends(get_session)]
+SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 RunnerDep = Annotated[JobRunner, Depends(get_runner)]
 FleetDep = Annotated[Fleet, Depends(get_fleet)]
 MapsDep = Annotated[MapStore, Depends(get_maps)]

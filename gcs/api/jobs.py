@@ -164,9 +164,12 @@ class JobRunner:
             job = session.get(Job, job_id)
             if job is None:  # the mission (and its jobs) were deleted meanwhile
                 return
+            # a replan is stored as one, for its vehicle: it never becomes the mission's plan
+            origin = "replan" if job.kind == "replan" else "plan"
             plan = Plan(
                 mission_id=job.mission_id, job_id=job_id, planned_mission=job.request,
                 body=out["plan"], objective=out["objective"], feasible=bool(out["plan"].get("feasible")),
+                origin=origin, vehicle_id=(job.vehicle_id or job.fly_vehicle_id) if origin == "replan" else None,
             )
             session.add(plan)
             session.flush()

@@ -1,8 +1,9 @@
 """The FastAPI application: wiring only (routers, error handlers, lifespan).
 
-:func:`create_app` builds the app; the lifespan opens the database (marking work a
-previous process left running as ``interrupted``), starts the plan-job runner and
-the vehicle fleet, and closes them on shutdown. Nothing happens at import time.
+:func:`create_app` builds the app; the lifespan opens the database (migrating its
+schema to the latest revision, then marking work a previous process left running as
+``interrupted``), starts the plan-job runner and the vehicle fleet, registers their
+health checks, and closes them on shutdown. Nothing happens at import time.
 """
 
 from __future__ import annotations
@@ -10,15 +11,19 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
 from gcs.api.deps import Services
 from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
+from gcs.api.health import DatabaseProbe, HealthRegistry
 from gcs.api.jobs import JobRunner
+from gcs.api.limits import BodyLimit
 from gcs.api.maps import MapStore
 from gcs.api.routers import flights, jobs, missions, plans, scans, stream, system, vehicles
-from gcs.db.engine import make_engine, make_session_factory, recover_after_restart
+from gcs.api.text import refuse_control_text
+from gcs.db import migrate
+from gcs.db.engine import DatabasePool, make_engine, make_session_factory, recover_after_restart
 from gcs.settings import Settings, load_settings
 
 API_PREFIX = "/api/v1"
@@ -30,7 +35,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cfg = settings if settings is not None else load_settings()
-        engine = make_engine(cfg.db_url)
+        engine = make_engine(cfg.db_url, pool=DatabasePool(
+            size=cfg.db_pool_size, overflow=cfg.db_max_overflow, timeout_s=cfg.db_pool_timeout_s))
+        migrate.upgrade(engine)
         sessions = make_session_factory(engine)
         recover_after_restart(sessions)
         maps = MapStore(sessions)
@@ -39,13 +46,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                            on_finished=fleet.on_job_finished)
         runner.start()
         fleet.start()
+        health = HealthRegistry()
+        probe = DatabaseProbe(cfg.db_url, timeout_s=cfg.db_health_timeout_s)
+        health.register("database", probe.check, critical=True, timeout_s=cfg.db_health_timeout_s)
+        app.state.health = health
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,
-                                      runner=runner, fleet=fleet, maps=maps)
+                                      runner=runner, fleet=fleet, maps=maps, health=health)
         try:
             yield
         finally:
             fleet.shutdown()
             runner.shutdown()
+            health.close()
+            probe.close()
             engine.dispose()
 
     app = FastAPI(
@@ -53,8 +66,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="1.0.0",
         summary="Plan certified search trajectories, fly them over MAVLink, keep the target map.",
         lifespan=lifespan,
+        dependencies=[Depends(refuse_control_text)],
     )
     install_handlers(app)
+    app.add_middleware(BodyLimit, max_bytes=lambda: app.state.services.settings.max_body_bytes)
     for module in (system, missions, jobs, plans, vehicles, flights, scans, stream):
         app.include_router(module.router, prefix=API_PREFIX)
     return app

@@ -7,8 +7,8 @@ from datetime import UTC, datetime
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from gcs.api.errors import Conflict, NotFound
-from gcs.api.schemas import FlightOut, JobOut, MissionOut
+from gcs.api.errors import Conflict, InvalidInput, NotFound
+from gcs.api.schemas import FlightOut, JobOut, MissionOut, PlanSummary
 from gcs.db.models import Flight, Job, Mission, Plan
 
 API = "/api/v1"
@@ -27,13 +27,16 @@ def mission_or_404(session: Session, mission_id: int) -> Mission:
 
 
 def latest_plan(session: Session, mission_id: int) -> Plan | None:
+    """The mission's current plan: its latest of origin ``plan`` (a replan, made from one
+    vehicle's state, never becomes the mission's plan)."""
     return session.scalars(
-        select(Plan).where(Plan.mission_id == mission_id).order_by(Plan.id.desc()).limit(1)
+        select(Plan).where(Plan.mission_id == mission_id, Plan.origin == "plan")
+        .order_by(Plan.id.desc()).limit(1)
     ).first()
 
 
 def plan_or_409(session: Session, mission_id: int) -> Plan:
-    """The mission's latest plan; 409 naming what to do when it has none."""
+    """The mission's current plan (:func:`latest_plan`); 409 naming what to do when it has none."""
     plan = latest_plan(session, mission_id)
     if plan is None:
         raise Conflict(
@@ -50,13 +53,44 @@ def plan_or_404(session: Session, plan_id: int) -> Plan:
     return plan
 
 
+def plan_to_fly(session: Session, *, mission_id: int, vehicle_id: int, plan_id: int | None) -> Plan:
+    """The plan a new flight of ``mission_id`` on ``vehicle_id`` flies.
+
+    Default: the mission's current plan (409 when it has none). A named ``plan_id`` must
+    belong to the mission (422 otherwise), and a replan only flies on the vehicle it was
+    planned for: it starts from that vehicle's position (409 otherwise).
+    """
+    if plan_id is None:
+        return plan_or_409(session, mission_id)
+    plan = plan_or_404(session, plan_id)
+    if plan.mission_id != mission_id:
+        raise InvalidInput(
+            f"plan {plan_id} belongs to mission {plan.mission_id}, not mission {mission_id}",
+            errors=[{"field": "body.plan_id", "reason": f"not a plan of mission {mission_id}"}])
+    if plan.origin == "replan" and plan.vehicle_id != vehicle_id:
+        raise Conflict(f"plan {plan_id} is a replan made from vehicle {plan.vehicle_id}'s state: "
+                       f"it cannot fly on vehicle {vehicle_id}")
+    return plan
+
+
+def plan_summary(plan: Plan) -> PlanSummary:
+    return PlanSummary(
+        id=plan.id, mission_id=plan.mission_id, origin=plan.origin,  # type: ignore[arg-type]
+        vehicle_id=plan.vehicle_id, job_id=plan.job_id, created_at=utc(plan.created_at),
+        objective=plan.objective, feasible=plan.feasible,
+        links={"self": f"{API}/plans/{plan.id}", "picture": f"{API}/plans/{plan.id}/picture.png",
+               "geojson": f"{API}/plans/{plan.id}/geojson"},
+    )
+
+
 def mission_out(session: Session, mission: Mission) -> MissionOut:
     plan = latest_plan(session, mission.id)
     base = f"{API}/missions/{mission.id}"
     return MissionOut(
         id=mission.id, name=mission.name, created_at=utc(mission.created_at), mission=mission.body,
         plan_id=plan.id if plan else None,
-        links={"self": base, "plan": f"{base}/plan", "map": f"{base}/map", "scans": f"{base}/scans"},
+        links={"self": base, "plan": f"{base}/plan", "plans": f"{base}/plans", "map": f"{base}/map",
+               "scans": f"{base}/scans"},
     )
 
 

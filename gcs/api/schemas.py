@@ -25,10 +25,15 @@ class _Request(BaseModel):
 
 
 class Health(BaseModel):
-    status: str
+    status: Literal["ok", "degraded", "unavailable"] = Field(
+        description="ok: every check ok; degraded: a non-critical check is not; "
+                    "unavailable (HTTP 503): the database (a critical check) is not")
     plan_jobs_active: int
     vehicles: int
     commands_enabled: bool
+    checks: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description='one entry per registered check, each with a "status" ("ok" or what is wrong)')
 
 
 # Missions and plans -------------------------------------------------------------------
@@ -45,6 +50,26 @@ class MissionOut(BaseModel):
 
 class MissionList(BaseModel):
     missions: list[MissionOut]
+
+
+class PlanSummary(BaseModel):
+    id: int
+    mission_id: int
+    origin: Literal["plan", "replan"] = Field(
+        description="plan: the mission's own plan job; replan: planned from vehicle_id's state mid-mission")
+    vehicle_id: int | None = Field(description="the vehicle a replan was made for (null for origin plan)")
+    job_id: int | None
+    created_at: datetime
+    objective: float | None
+    feasible: bool
+    links: dict[str, str]
+
+
+class PlanList(BaseModel):
+    mission_id: int
+    current_plan_id: int | None = Field(
+        description="the plan a flight flies by default: the latest of origin plan")
+    plans: list[PlanSummary] = Field(description="oldest first")
 
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted"]
@@ -119,6 +144,10 @@ class VehicleStateOut(BaseModel):
 class FlightIn(_Request):
     mission_id: Id
     vehicle_id: Id
+    plan_id: Id | None = Field(
+        default=None,
+        description="the plan to fly (GET /missions/{id}/plans); default: the mission's latest plan "
+                    "of origin plan, never a replan made for a vehicle")
     time_scale: float | None = Field(
         default=None, gt=0, le=100, description="plan seconds per wall second (the fake's time_scale)"
     )

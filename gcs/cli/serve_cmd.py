@@ -39,4 +39,38 @@ def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_e
         settings = load_settings(**overrides)
     except ValidationError as exc:
         raise click.ClickException(f"invalid settings: {exc}") from None
+    revision = _prepare_database(settings.db_url)
+    click.echo(f"database {_shown(settings.db_url)} at schema revision {revision}", err=True)
     uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level)
+
+
+def _shown(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # a malformed URL is reported by check_database_url; show it as given
+        return url
+
+
+def _prepare_database(url: str) -> str:
+    """Check the driver, reach the database and migrate it (the lifespan's upgrade is then a
+    no-op): a clear message instead of a traceback when any of that fails."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from gcs.db import migrate
+    from gcs.db.engine import DatabaseConfigError, make_engine
+
+    try:
+        engine = make_engine(url)
+    except DatabaseConfigError as exc:
+        raise click.ClickException(str(exc)) from None
+    try:
+        return migrate.upgrade(engine)
+    except SQLAlchemyError as exc:
+        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        raise click.ClickException(f"cannot open the database {_shown(url)}: {reason}") from None
+    except RuntimeError as exc:
+        raise click.ClickException(f"database {_shown(url)}: {exc}") from None
+    finally:
+        engine.dispose()

@@ -1,30 +1,87 @@
-"""Engine and sessions; the startup recovery that marks unfinished work ``interrupted``."""
+"""Engine and sessions; the startup recovery that marks unfinished work ``interrupted``.
+
+The pool is sized by :class:`DatabasePool` (``Settings.db_pool_size`` and friends). A
+request that cannot get a connection within ``pool_timeout_s`` gets
+``sqlalchemy.exc.TimeoutError``, which the API answers with 503 and ``Retry-After``.
+"""
 
 from __future__ import annotations
 
-from sqlalchemy import Engine, create_engine, event, update
-from sqlalchemy.orm import Session, sessionmaker
+from dataclasses import dataclass
 
-from gcs.db.models import Base, Flight, Job, utcnow
+from sqlalchemy import Engine, create_engine, event, update
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, NoSuchModuleError
+from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import StaticPool
+
+from gcs.db.models import Flight, Job, utcnow
 
 # Flight states in which a vehicle may still be under our control.
 ACTIVE_FLIGHT_STATES = ("starting", "running", "holding")
 ACTIVE_JOB_STATES = ("queued", "running")
 
+# Drivers the documented URLs need, and the extra that installs each.
+_DRIVER_HINTS = {
+    "psycopg": "pip install 'search-gcs[postgres]' (psycopg 3)",
+    "psycopg2": "use postgresql+psycopg://... with pip install 'search-gcs[postgres]' (psycopg 3)",
+}
 
-def make_engine(url: str) -> Engine:
-    """An engine for ``url`` with the schema created (``metadata.create_all``, no migrations in v1).
+
+class DatabaseConfigError(ValueError):
+    """The database URL cannot be used: malformed, unknown dialect or driver not installed."""
+
+
+@dataclass(frozen=True)
+class DatabasePool:
+    """Connection-pool sizing: ``size`` kept open, ``overflow`` more on demand, and how long
+    a caller waits for one (``timeout_s``) before ``sqlalchemy.exc.TimeoutError``."""
+
+    size: int = 20
+    overflow: int = 30
+    timeout_s: float = 5.0
+
+
+def check_database_url(url: str) -> None:
+    """Raise :class:`DatabaseConfigError` naming the fix when ``url``'s driver is not usable."""
+    try:
+        parsed = make_url(url)
+        dialect = parsed.get_dialect()
+    except (ArgumentError, NoSuchModuleError, ValueError) as exc:
+        raise DatabaseConfigError(f"invalid database URL {url!r}: {exc}") from None
+    try:
+        dialect.import_dbapi()
+    except ImportError as exc:
+        driver = parsed.get_driver_name()
+        hint = _DRIVER_HINTS.get(driver, f"install the {driver!r} driver")
+        raise DatabaseConfigError(
+            f"the database URL needs the {driver!r} driver, which is not installed ({exc}): {hint}"
+        ) from None
+
+
+def make_engine(url: str, *, pool: DatabasePool | None = None) -> Engine:
+    """An engine for ``url``; the schema comes from :func:`gcs.db.migrate.upgrade`, not from here.
 
     SQLite files get WAL journaling and a 30 s busy timeout so the API threads, the
-    job callbacks and the flight threads can write concurrently.
+    job callbacks and the flight threads can write concurrently; an in-memory SQLite
+    database is one shared connection. Other databases get a bounded pool (``pool``).
     """
-    is_sqlite = url.startswith("sqlite")
-    connect_args = {"check_same_thread": False, "timeout": 30.0} if is_sqlite else {}
-    engine = create_engine(url, connect_args=connect_args)
-    if is_sqlite:
+    check_database_url(url)
+    pool = pool or DatabasePool()
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        connect_args = {"check_same_thread": False, "timeout": 30.0}
+        if parsed.database in (None, "", ":memory:"):
+            engine = create_engine(url, connect_args=connect_args, poolclass=StaticPool)
+        else:
+            engine = create_engine(url, connect_args=connect_args, pool_size=pool.size,
+                                   max_overflow=pool.overflow, pool_timeout=pool.timeout_s)
         event.listen(engine, "connect", _sqlite_pragmas)
-    Base.metadata.create_all(engine)
-    return engine
+        return engine
+    connect_args = {"connect_timeout": max(1, round(pool.timeout_s))} if parsed.get_backend_name() == \
+        "postgresql" else {}
+    return create_engine(url, connect_args=connect_args, pool_size=pool.size, max_overflow=pool.overflow,
+                         pool_timeout=pool.timeout_s, pool_pre_ping=True)
 
 
 def _sqlite_pragmas(dbapi_connection: object, _record: object) -> None:

@@ -33,7 +33,12 @@ class Mission(Base):
 
 class Plan(Base):
     """A planned trajectory (plan file v1) for a mission; ``planned_mission`` is the
-    mission dict actually planned (the mission itself, or a replan built from it)."""
+    mission dict actually planned (the mission itself, or a replan built from it).
+
+    ``origin``: ``plan`` (the mission's own plan job) or ``replan`` (planned from
+    ``vehicle_id``'s state mid-mission). A mission keeps every plan; its current plan is
+    its latest of origin ``plan``, never a replan made for one vehicle.
+    """
 
     __tablename__ = "plans"
 
@@ -44,6 +49,8 @@ class Plan(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
     objective: Mapped[float | None] = mapped_column(Float, nullable=True)
     feasible: Mapped[bool] = mapped_column(Boolean)
+    origin: Mapped[str] = mapped_column(String(10), default="plan", server_default="plan")
+    vehicle_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
@@ -61,6 +68,8 @@ class Job(Base):
     request: Mapped[dict[str, Any]] = mapped_column(JSON)
     plan_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     fly_vehicle_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # the vehicle a replan job plans for (fly_vehicle_id is set only when it also flies it)
+    vehicle_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     options: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -1,21 +1,70 @@
-"""Fixtures of the service tests: settings on a temporary SQLite file, an in-process
-client (the lifespan runs: real database, real job runner, real links)."""
+"""Fixtures of the service tests: settings on a fresh database, an in-process client (the
+lifespan runs: real database, real job runner, real links).
+
+Every test that takes ``settings`` or ``client`` runs twice: on a temporary SQLite file
+and on a database of a real PostgreSQL server the suite starts itself (``initdb`` and
+``pg_ctl``, see ``postgres_server.py``). Without the binaries the PostgreSQL half skips,
+saying why; ``GCS_REQUIRE_POSTGRES=1`` (CI) turns that skip into a failure.
+"""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from postgres_server import PostgresServer, PostgresUnavailable
 from service_helpers import TOKEN
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
 
+BACKENDS = ("sqlite", "postgres")
+
+
+def _unavailable(reason: str) -> None:
+    if os.environ.get("GCS_REQUIRE_POSTGRES") == "1":
+        pytest.fail(f"GCS_REQUIRE_POSTGRES=1 but PostgreSQL cannot run: {reason}")
+    pytest.skip(f"PostgreSQL half skipped: {reason}")
+
+
+def start_postgres() -> PostgresServer:
+    """A started server, or a skip (a failure under GCS_REQUIRE_POSTGRES=1) naming what is missing."""
+    try:
+        import psycopg  # noqa: F401
+    except ImportError:
+        _unavailable("the psycopg driver is not installed (pip install -e '.[dev]')")
+    try:
+        server = PostgresServer()
+    except PostgresUnavailable as exc:
+        _unavailable(str(exc))
+    server.start()
+    return server
+
+
+@pytest.fixture(scope="session")
+def postgres_server() -> Iterator[PostgresServer]:
+    """One PostgreSQL server for the whole session; each test gets its own database."""
+    server = start_postgres()
+    try:
+        yield server
+    finally:
+        server.close()
+
+
+@pytest.fixture(params=BACKENDS)
+def db_url(request: pytest.FixtureRequest, tmp_path: Any) -> str:
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'gcs.db'}"
+    server: PostgresServer = request.getfixturevalue("postgres_server")
+    return server.new_database()
+
 
 @pytest.fixture
-def settings(tmp_path: Any) -> Settings:
-    return Settings(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", data_dir=tmp_path / "data",
+def settings(tmp_path: Any, db_url: str) -> Settings:
+    return Settings(db_url=db_url, data_dir=tmp_path / "data",
                     api_token=TOKEN, plan_executor="thread", stream_interval_s=0.1)
 
 

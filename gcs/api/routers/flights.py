@@ -24,7 +24,7 @@ from gcs.api.deps import (
     require_token,
 )
 from gcs.api.errors import Conflict, NotFound
-from gcs.api.records import API, flight_out, job_out, mission_or_404, plan_or_409
+from gcs.api.records import API, flight_out, job_out, mission_or_404, plan_to_fly
 from gcs.api.replan import replan_mission
 from gcs.api.routers.missions import validate_mission
 from gcs.api.schemas import ErrorOut, FlightIn, FlightOut, JobOut, ReplanIn, ResumeIn
@@ -40,7 +40,8 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 @router.post("/flights", status_code=status.HTTP_201_CREATED, response_model=FlightOut, responses=_ERRORS)
 def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, response: Response) -> FlightOut:
-    """Fly the mission's latest plan on the vehicle.
+    """Fly a plan of the mission on the vehicle: ``plan_id``, or by default the mission's current
+    plan (its latest of origin plan; a replan made for another vehicle never flies here).
 
     409: unplanned mission, busy vehicle, or a plan beyond the vehicle's own limits (the message
     names the parameter and both values) unless ``set_vehicle_limits`` raises them for the flight.
@@ -48,7 +49,8 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     mission_or_404(session, body.mission_id)
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
-    plan = plan_or_409(session, body.mission_id)
+    plan = plan_to_fly(session, mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan_id=body.plan_id)
+    session.close()  # the vehicle's checks take seconds: give the connection back first
     row = fleet.fly(mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan=plan,
                     time_scale=body.time_scale, policy=body.policy, airborne_handover=body.airborne,
                     set_vehicle_limits=body.set_vehicle_limits)
@@ -134,7 +136,8 @@ def replan(
     validate_mission(new_mission)
     options = {"time_scale": body.time_scale} if body.time_scale is not None else {}
     job = Job(mission_id=mission_id, kind="replan", status="queued", request=new_mission,
-              message="queued", fly_vehicle_id=body.vehicle_id if body.fly else None, options=options)
+              message="queued", vehicle_id=body.vehicle_id,
+              fly_vehicle_id=body.vehicle_id if body.fly else None, options=options)
     session.add(job)
     session.commit()
     runner.submit(job.id, new_mission)

@@ -1,7 +1,8 @@
 """Plans (plan file v1), their picture (PNG) and their GeoJSON export (WGS-84).
 
 Each is reachable by plan id (``/plans/{id}``, the job's ``result`` link) and as the
-mission's latest plan (``/missions/{id}/plan``).
+mission's current plan (``/missions/{id}/plan``: its latest of origin ``plan``).
+``/missions/{id}/plans`` lists every plan of the mission, replans included.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from typing import Any
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
+from sqlalchemy import select
 
 from gcs.api import geo, pictures
 from gcs.api.deps import (
@@ -17,8 +19,8 @@ from gcs.api.deps import (
     PlanId,
     SessionDep,
 )
-from gcs.api.records import mission_or_404, plan_or_404, plan_or_409
-from gcs.api.schemas import ErrorOut
+from gcs.api.records import latest_plan, mission_or_404, plan_or_404, plan_or_409, plan_summary
+from gcs.api.schemas import ErrorOut, PlanList
 from gcs.db.models import Plan
 from planner.planfile import PlanFile, plan_to_dict
 
@@ -63,9 +65,19 @@ def plan_geojson(plan_id: PlanId, session: SessionDep) -> JSONResponse:
     return _geojson(plan_or_404(session, plan_id))
 
 
+@router.get("/missions/{mission_id}/plans", response_model=PlanList, responses=_ERRORS)
+def list_mission_plans(mission_id: MissionId, session: SessionDep) -> PlanList:
+    """Every plan of the mission, oldest first, with its origin (plan or replan) and vehicle."""
+    mission_or_404(session, mission_id)
+    rows = session.scalars(select(Plan).where(Plan.mission_id == mission_id).order_by(Plan.id)).all()
+    current = latest_plan(session, mission_id)
+    return PlanList(mission_id=mission_id, current_plan_id=current.id if current else None,
+                    plans=[plan_summary(p) for p in rows])
+
+
 @router.get("/missions/{mission_id}/plan", responses=_PLAN)
 def read_mission_plan(mission_id: MissionId, session: SessionDep) -> dict[str, Any]:
-    """The mission's latest plan file v1; 409 when it has not been planned."""
+    """The mission's current plan file v1 (its latest of origin plan); 409 when it has not been planned."""
     mission_or_404(session, mission_id)
     return _plan_file(plan_or_409(session, mission_id))
 
