@@ -1,4 +1,5 @@
-"""Kill ``gcs serve`` (SIGKILL) mid-flight and restart it on the same SQLite file.
+"""Kill ``gcs serve`` (SIGKILL) mid-flight and restart it on the same database (a SQLite
+file, then a PostgreSQL database).
 
 Everything acknowledged is still there (missions, plans, scans, the map, bit for bit);
 the flight and the plan job that were running are marked ``interrupted``; and the
@@ -29,8 +30,8 @@ def _ok(response: httpx.Response, code: int = 200) -> dict:
     return response.json()
 
 
-def test_sigkill_mid_flight_then_restart(tmp_path):
-    db = f"sqlite:///{tmp_path / 'gcs.db'}"
+def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
+    db = db_url
 
     def service() -> ServiceProcess:
         return ServiceProcess(db_url=db, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log")
