@@ -8,10 +8,11 @@ and stored on ``app.state``; tests replace any of them with
 from __future__ import annotations
 
 import secrets
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
 from typing import Annotated
 
+import anyio
 from fastapi import Depends, Path
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import Engine
@@ -39,6 +40,7 @@ class Services:
     fleet: Fleet
     maps: MapStore
     health: HealthRegistry
+    session_closer: anyio.CapacityLimiter = field(default_factory=lambda: anyio.CapacityLimiter(8))
 
 
 def get_services(conn: HTTPConnection) -> Services:
@@ -52,12 +54,21 @@ def get_settings(services: ServicesDep) -> Settings:
     return services.settings
 
 
-def get_session(services: ServicesDep) -> Iterator[Session]:
+async def get_session(services: ServicesDep) -> AsyncIterator[Session]:
     """One session per request, closed as soon as the route returns (``scope="function"``,
-    before the response is sent): it holds a pooled connection only while the route runs.
-    A route that then does slow work (a vehicle command) closes it first."""
-    with services.sessions() as session:
+    before the response is sent). A route that then does slow work (a vehicle command)
+    closes it first.
+
+    Made on the event loop (no I/O: the session takes a connection at its first query)
+    and closed on threads of its own (``Services.session_closer``): a sync dependency's
+    exit would queue for the API's thread pool behind every waiting request, holding its
+    connection all that time, and a burst would drain the pool.
+    """
+    session = services.sessions()
+    try:
         yield session
+    finally:
+        await anyio.to_thread.run_sync(session.close, limiter=services.session_closer)
 
 
 def get_runner(services: ServicesDep) -> JobRunner:
@@ -73,7 +84,16 @@ def get_maps(services: ServicesDep) -> MapStore:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-SessionDep = Annotated[Session, Depends(get_session, scope="function")]
+# At most this many request sessions at once, all routes together: the API's thread pool
+# size (anyio's 40). FastAPI ends a sync route's session only after one more hop onto that
+# pool (response validation), so without this bound a burst of 200 GETs kept 50
+# connections checked out by finished routes waiting in line, and the rest of the burst got
+# 503 after the pool timeout. Requests beyond the bound wait on the event loop, holding
+# neither a thread nor a connection. The pool (Settings.db_pool_size + db_max_overflow,
+# 50 by default) leaves room above it for the service's own threads.
+MAX_REQUEST_SESSIONS = 40
+
+SessionDep = Annotated[Session, Depends(get_session, scope="function", max_concurrency=MAX_REQUEST_SESSIONS)]
 RunnerDep = Annotated[JobRunner, Depends(get_runner)]
 FleetDep = Annotated[Fleet, Depends(get_fleet)]
 MapsDep = Annotated[MapStore, Depends(get_maps)]

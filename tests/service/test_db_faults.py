@@ -66,3 +66,25 @@ def test_postgres_stopped_gives_health_503_and_json_503s_then_recovers(own_postg
         assert client.get(f"{API}/health").status_code == 200
         missions = client.get(f"{API}/missions")
         assert missions.status_code == 200 and [m["id"] for m in missions.json()["missions"]] == [mid]
+
+
+def test_a_burst_of_200_concurrent_gets_gets_no_5xx(db_url, tmp_path: Any):
+    """The issue's burst on a real uvicorn: every GET answered 200 with the default pool (the
+    request sessions are bounded below the pool size, so the pool is never drained)."""
+    import asyncio
+
+    import httpx
+
+    from gcs.api.server import ServiceProcess
+
+    async def burst(url: str, n: int) -> list[int]:
+        async with httpx.AsyncClient(base_url=url, timeout=120, limits=httpx.Limits(max_connections=n)) as c:
+            responses = await asyncio.gather(*(c.get(f"{API}/missions/1") for _ in range(n)))
+            health = await c.get(f"{API}/health")
+        return [r.status_code for r in responses] + [health.status_code]
+
+    with ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log",
+                        plan_executor="thread") as service:
+        assert httpx.post(f"{service.url}{API}/missions", json=small_mission(), timeout=30).status_code == 201
+        codes = asyncio.run(burst(service.url, 200))
+    assert codes == [200] * 201, sorted(set(codes))
