@@ -57,7 +57,8 @@ async def refuse_control_text(conn: HTTPConnection) -> None:
     """
     if not isinstance(conn, Request) or conn.method in ("GET", "HEAD", "OPTIONS", "DELETE"):
         return
-    if "json" not in conn.headers.get("content-type", ""):
+    content_type = conn.headers.get("content-type", "")
+    if content_type and "json" not in content_type:  # no content type: FastAPI reads JSON too
         return
     body = await conn.body()
     if not body:

@@ -4,6 +4,7 @@ over ``GCS_MAX_BODY_BYTES`` (413 before they are read: the server's memory stays
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from pathlib import Path
@@ -34,6 +35,10 @@ def test_nul_anywhere_in_a_body_and_in_vehicle_fields(client):
     mission["planner"]["initial_guess"] = "straight\x00"
     response = client.post(f"{API}/missions", json=mission)
     assert response.status_code == 422 and response.json()["errors"][0]["field"] == "body.planner.initial_guess"
+    bare = small_mission()
+    bare["name"] = "a\x00b"
+    untyped = client.post(f"{API}/missions", content=json.dumps(bare).encode())  # no content type
+    assert untyped.status_code == 422 and untyped.json()["errors"][0]["field"] == "body.name"
     lone = client.post(f"{API}/missions", content=b'{"name": "a\\ud800b"}',
                        headers={"content-type": "application/json"})
     assert lone.status_code == 422 and "unpaired surrogate" in lone.json()["detail"]
