@@ -2,7 +2,7 @@
 
 Run from the repository root: ``.venv/bin/python -m benchmarks.bench_estimator``
 (``benchmarks`` is used as a namespace package; this file needs no
-``__init__``). Scenario figures follow DESIGN.md's example mission and the
+``__init__``). Scenario figures follow the example mission of docs/formats.md#mission-file-v1 and the
 seed's table 5.2: 200 m square, circle obstacle (100, 110) r 30, camera 120 deg,
 0-20 m, alpha 3, p_F = 0.1 p_D; 41 poses over 30 s.
 """

@@ -1,4 +1,4 @@
-"""Planner benchmark: every scenario of the seed, timed, certified, against the seed and a lawnmower.
+"""Planner benchmark: every scenario of the thesis, timed, certified, against the thesis and a lawnmower.
 
 Run from the repository root::
 
@@ -6,15 +6,15 @@ Run from the repository root::
         [--scenarios DIR] [--only SUBSTRING]
 
 For each mission file it prints the median planning time over ``--runs`` runs
-(each run plans from scratch), the speed-up against the seed's MATLAB time
-(DESIGN.md "Reference numbers"), J, the certificate, and J of the best
+(each run plans from scratch), the speed-up against the thesis's MATLAB time
+(docs/architecture.md#reference-numbers-from-the-thesis), J, the certificate, and J of the best
 lawnmower pattern flown by the same vehicle for the same duration
 (``planner.baseline``). With ``--auto`` each detection scenario is planned a
 second time with ``degree: "auto"`` and its J compared with the lawnmower.
 
 ``--cold`` times every scenario as a fresh ``gcs plan`` process (start-up and
 imports count) and prints the wall time, the planning time inside that cold
-process, and both speed-ups against the seed. ``--segments-auto`` plans the
+process, and both speed-ups against the thesis. ``--segments-auto`` plans the
 detection scenarios with ``segments: "auto"``, ``degree: "auto"`` and a 5 s
 budget, and states J/lawnmower against the targets (at most 0.9 on the
 uniform prior, at most 0.8 on every informative one).
@@ -37,7 +37,7 @@ from planner.api import plan_mission
 from planner.baseline import lawnmower
 from planner.mission import parse_mission
 
-# DESIGN.md "Reference numbers from the seed" (seconds, MATLAB fmincon SQP, Xeon W-2123)
+# docs/architecture.md#reference-numbers-from-the-thesis (seconds, MATLAB fmincon SQP, Xeon W-2123)
 SEED_TIME_S = {
     "obstacle-1-n4": 0.365,
     "obstacle-1-n8": 0.796,

@@ -13,7 +13,7 @@ Array convention, kept everywhere in this package:
   counter-clockwise from +x;
 - free masks ``(n, n)`` bool, True where a node is not inside an obstacle.
 
-``estimator`` imports nothing else of ours (DESIGN.md "Packages"). Errors on
+``estimator`` imports nothing else of ours (docs/architecture.md#packages). Errors on
 bad input are :class:`estimator.errors.EstimatorError` subclasses.
 """
 

@@ -1,7 +1,7 @@
 """Bayes correction of a target map (thesis eq. 4.6) and the camera footprint it uses.
 
 The footprint of one pose is the list of cells in view: ``r > 0`` from the
-sensor model and a clear line of sight (DESIGN.md "Sensor", "Correction").
+sensor model and a clear line of sight (docs/maths.md#sensor-model, docs/maths.md#the-map-correction-prediction-fusion).
 Each cell in view gets ``p_D = r`` and ``p_F = false_alarm_ratio * p_D``,
 unless constant overrides replace them (the thesis's figure 5.10 runs a
 mismatched constant model). Eq. 4.6 then updates every cell in view from its

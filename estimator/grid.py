@@ -1,4 +1,4 @@
-"""The square search grid (DESIGN.md "Grid").
+"""The square search grid (docs/maths.md#grid-and-priors).
 
 ``n`` nodes per axis from min to max inclusive; cell ``j = iy * n + ix`` is the
 node at ``(xs[ix], ys[iy])``. Values on the grid are ``(n, n)`` arrays with y

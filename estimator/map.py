@@ -1,6 +1,6 @@
 """The target probability map: Bayes correction, prediction, fusion, snapshots.
 
-DESIGN.md "Correction", "Prediction"; thesis eq. 4.6, 4.8, 4.11. A map owns
+docs/maths.md#the-map-correction-prediction-fusion; thesis eq. 4.6, 4.8, 4.11. A map owns
 its state and changes it in place through ``correct`` / ``predict``; inputs
 are never mutated. After every operation the map sums to 1 (to 1e-12), is
 zero on obstacle cells, non-negative and finite. A failing call raises before
@@ -41,7 +41,7 @@ class ProbabilityMap:
     map one step every ``min(dx, dy) / speed`` seconds. ``None`` means a fixed
     target: ``predict`` only advances the clock. ``p_detect`` / ``p_false``
     optionally replace the sensor's p_D = r and p_F = ratio * p_D by constants
-    in the correction (a mismatched model, the seed's figure 5.10).
+    in the correction (a mismatched model, the thesis's figure 5.10).
     """
 
     def __init__(
@@ -143,7 +143,7 @@ class ProbabilityMap:
     # operations ---------------------------------------------------------------
 
     def correct(self, scan: Scan) -> CorrectionReport:
-        """Apply eq. 4.6 for one scan, then normalise (DESIGN.md "Correction").
+        """Apply eq. 4.6 for one scan, then normalise (docs/maths.md#the-map-correction-prediction-fusion).
 
         Cells in view (positive sensor rate, clear line of sight) get y = 1 if
         a detection's nearest node is that cell and y = 0 otherwise; other

@@ -2,7 +2,7 @@
 
 For every cell in view a uniform draw ``m`` decides the measurement: at the
 target's cell ``y = 1`` when ``m < p_D``, elsewhere ``y = 1`` when ``m < p_F``
-(DESIGN.md "Measurement simulation"). A moving target follows the same random
+(docs/maths.md#the-map-correction-prediction-fusion). A moving target follows the same random
 walk as the prediction operator (:mod:`estimator.motion`). All randomness
 comes from the ``numpy.random.Generator`` passed in. Arrays are vectorised
 across runs: ``R`` targets, ``v`` cells in view.

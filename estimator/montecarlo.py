@@ -1,4 +1,4 @@
-"""Monte Carlo of the seed's detection experiments (thesis section 5.3.2, figures 5.9-5.11).
+"""Monte Carlo of the thesis's detection experiments (thesis section 5.3.2, figures 5.9-5.11).
 
 Each run flies the same sampled trajectory over its own hidden target and
 measurement noise. All runs are one ``(runs, N)`` array: a pose's measurement
@@ -105,7 +105,7 @@ def run_monte_carlo(
     in the area); None draws each run's start from the prior. Simulation model:
     ``sim_p_detect`` / ``sim_p_false`` constants, or None for p_D = r,
     p_F = ratio * p_D. Correction model: ``p_detect`` / ``p_false`` likewise
-    (set both pairs differently for the seed's mismatched figure 5.10).
+    (set both pairs differently for the thesis's mismatched figure 5.10).
     ``predict``: the filter applies eq. 4.11 (one step per
     ``min(dx, dy) / target_speed_max_m_s``); ``target_moves``: the true target
     random-walks with the same law; both need ``target_speed_max_m_s``.

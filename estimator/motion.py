@@ -1,11 +1,11 @@
-"""Moving-target prediction (thesis eq. 4.9-4.11, appendix C; DESIGN.md "Prediction").
+"""Moving-target prediction (thesis eq. 4.9-4.11, appendix C; docs/maths.md#the-map-correction-prediction-fusion).
 
 A free cell sends its mass in equal parts to the free cells of its 3x3
 neighbourhood, itself included; nothing leaves the area and obstacle cells
 get and keep zero. The operator ``A`` ``(N, N)``, ``N = n * n``, is column
 stochastic on free columns (``A[l, j]`` is the probability of moving from cell
-j to cell l), so ``p_next = A @ p`` conserves mass. (The seed's appendix C
-builds the transpose, a row-stochastic matrix; DESIGN.md keeps it
+j to cell l), so ``p_next = A @ p`` conserves mass. (The thesis's appendix C
+builds the transpose, a row-stochastic matrix; this module keeps it
 mass-conserving.) One step every ``dx / speed_max`` seconds (thesis 4.1.2).
 
 Everything is built from index arrays: the only loop is over the 9 offsets.

@@ -1,7 +1,7 @@
 """Circle and convex-polygon obstacles: containment, free mask, line-of-sight blocking.
 
-DESIGN.md "Grid" (obstacle nodes are blocked) and "Sensor" (obstacles block
-sight). Loops run over obstacles and polygon edges only, never over points or
+docs/maths.md#grid-and-priors (obstacle nodes are blocked) and
+docs/maths.md#sensor-model (obstacles block sight). Loops run over obstacles and polygon edges only, never over points or
 cells: every test is broadcast over the point arrays.
 """
 
@@ -79,8 +79,8 @@ class Obstacles:
 
         ``a`` is ``(m, 2)`` (vehicle positions), ``b`` is ``(c, 2)`` (cells).
         Touching an obstacle boundary counts as blocked, so a cell inside or on
-        an obstacle is always blocked (DESIGN.md "Sensor": obstacles block
-        sight). Circles: closest point of the segment to the centre; polygons:
+        an obstacle is always blocked (docs/maths.md#sensor-model: obstacles
+        block sight). Circles: closest point of the segment to the centre; polygons:
         Cyrus-Beck clipping of the segment against the edge half-planes.
         """
         pa = _as_points(a, "a").reshape(-1, 2)

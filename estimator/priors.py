@@ -1,4 +1,4 @@
-"""Prior target maps (thesis section 3.2, appendix A; DESIGN.md "Mission file" ``target``).
+"""Prior target maps (thesis section 3.2, appendix A; docs/formats.md#mission-file-v1 ``target``).
 
 Every function returns a new ``(n, n)`` float map (y rows) that is zero on
 obstacle nodes (``free`` False), non-negative and sums to 1. Bad input raises
@@ -48,8 +48,8 @@ def beta(
     with ``x0 = center - D / 2``, zero outside the rectangle. ``alpha >= 1``
     (1 gives a uniform rectangle). Normalised by the sum over the nodes.
 
-    Note: on the seed's 41 x 41 grid (alpha 3, 70 m sides at (165, 165)) this
-    gives a peak of 1.794e-2. The seed quotes 3.0899e-2 for its figure 3.6b,
+    Note: on the thesis's 41 x 41 grid (alpha 3, 70 m sides at (165, 165)) this
+    gives a peak of 1.794e-2. The thesis quotes 3.0899e-2 for its figure 3.6b,
     which is what the exponent 2 (alpha - 1) = 4 would give; eq. 3.19 as
     printed (exponent alpha - 1) is what is implemented here.
     """
@@ -80,8 +80,8 @@ def beta_area(
     each > 1) is given and beta solves the Beta mode
     ``(alpha - 1) / (alpha + beta - 2) = u_mode``, i.e.
     ``beta = 1 + (alpha - 1) (1 - u_mode) / u_mode`` (eq. A.2 prints
-    ``alpha + beta - 1``, a slip: DESIGN.md). ``mode_m`` must be strictly inside
-    the area. Evaluated in log space so large alpha (the seed uses 45) is safe.
+    ``alpha + beta - 1``, a slip: docs/maths.md#corrections-to-the-thesis). ``mode_m`` must be strictly inside
+    the area. Evaluated in log space so large alpha (the thesis uses 45) is safe.
     """
     mask = _mask(grid, free)
     mode = _pair(mode_m, "mode_m")

@@ -1,6 +1,6 @@
 """Instantaneous detection rate of the forward-looking camera (thesis eq. 3.14-3.16).
 
-DESIGN.md "Sensor": with ``eta = wrap(atan2(cy - uy, cx - ux) - psi)`` in
+docs/maths.md#sensor-model: with ``eta = wrap(atan2(cy - uy, cx - ux) - psi)`` in
 ``(-pi, pi]`` and the ground distance ``d = |c - u|``::
 
     r = (1 - (2 eta / fov)^2)^(alpha - 1) * (1 - ((2 d - dmin - dmax) / (dmax - dmin))^2)^(alpha - 1)

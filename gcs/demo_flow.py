@@ -8,7 +8,7 @@ perception pipeline tags its frames.
 
 The hidden target is drawn (seeded) from the mission's prior. By default the
 draw is restricted to cells the plan searches well (the plan's own probability
-of detecting a target there, ``1 - exp(-dt sum_k r)``, DESIGN.md "Objective", at
+of detecting a target there, ``1 - exp(-dt sum_k r)``, docs/maths.md#objective, at
 least ``min_detection``, 0.8 by default): the demonstration shows the map converging on a target
 the plan can see. ``min_detection=0`` draws from the whole prior.
 """
@@ -58,7 +58,7 @@ class DemoResult:
 
 
 def grid_nodes(mission: dict[str, Any]) -> tuple[np.ndarray, float]:
-    """Grid node positions ``(n * n, 2)`` (flat order, DESIGN.md "Grid") and the spacing dx."""
+    """Grid node positions ``(n * n, 2)`` (flat order, docs/maths.md#grid-and-priors) and the spacing dx."""
     a = mission["area"]
     n = int(mission.get("planner", {}).get("grid_points", 41))
     xs = np.linspace(a["x_min_m"], a["x_max_m"], n)

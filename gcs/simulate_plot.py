@@ -1,4 +1,4 @@
-"""Picture of a Monte Carlo run (like the seed's figures 5.8-5.11 and 5.15)."""
+"""Picture of a Monte Carlo run (like the thesis's figures 5.8-5.11 and 5.15)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The lawnmower (boustrophedon) baseline: the pattern a crew would fly without a planner.
 
 Flown by the same vehicle (at its maximum speed) for the same duration, with the
-same camera and the same J (DESIGN.md "Objective"), so the comparison is fair.
+same camera and the same J (docs/maths.md#objective), so the comparison is fair.
 To keep the baseline strong we try both lane directions and several lane
 spacings and keep the best J; it is also allowed to fly over obstacles (only
 their occlusion of the camera counts), which can only flatter it.

@@ -89,7 +89,7 @@ def ratio_abs_max(num: np.ndarray, den: np.ndarray, *, tol: float) -> float:
     """
 
     # A control point with num_k == den_k == 0 adds nothing: |num(t)| <= w den(t)
-    # still follows from w den_k - |num_k| >= 0 at every k (DESIGN.md's weight-free form).
+    # still follows from w den_k - |num_k| >= 0 at every k (the weight-free form of docs/maths.md#flat-outputs-speed-and-turn-rate).
     eps = 1e-12 * max(float(np.abs(den).max()), 1e-300)
 
     def piece(n: np.ndarray, d: np.ndarray) -> np.ndarray:

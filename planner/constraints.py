@@ -1,6 +1,6 @@
 """Constraint functions of the control points, with analytic Jacobians.
 
-Dynamics (thesis eq. 3.4-3.13, DESIGN.md "The maths"): with ``D1 = x'`` and
+Dynamics (thesis eq. 3.4-3.13, docs/maths.md): with ``D1 = x'`` and
 ``D2 = x''`` as BPs, ``V^2 = |x'|^2`` is a BP of degree ``2n - 2`` and the cross
 product ``x' y'' - x'' y'`` one of degree ``2n - 3``. Both are quadratic forms in
 the control points, so we precompute, for ``t_f = 1`` and after elevation to
@@ -10,7 +10,7 @@ degree ``M``, tensors ``Q`` and ``S`` ``(M + 1, n + 1, n + 1)`` with
     cross_k = (Px^T S_k Py) / t_f^3.
 
 Speed is certified by ``v_min^2 <= V2_k <= v_max^2`` and the turn rate by the
-weight-free form ``omega_max V2_k -/+ cross_k >= 0`` (DESIGN.md), both for every
+weight-free form ``omega_max V2_k -/+ cross_k >= 0`` (docs/maths.md#flat-outputs-speed-and-turn-rate), both for every
 control point ``k``, hence (convex hull) for every instant.
 
 Obstacles: ``dist(curve, centre) - radius >= safety`` (eq. 3.20 with its sign
@@ -81,7 +81,7 @@ class Dynamics:
         c0 = [np.full(k, (self.v_max_m_s * (1 - self.margin)) ** 2 * scale)]
         cv = [np.full(k, -scale)]
         cc = [np.zeros(k)]
-        # With a turn-rate limit, V^2 stays above a small floor (DESIGN.md): the rational hull of
+        # With a turn-rate limit, V^2 stays above a small floor (docs/maths.md#flat-outputs-speed-and-turn-rate): the rational hull of
         # omega needs positive weights, and a vehicle that stops has no heading for its camera.
         v_floor = max(self.v_min_m_s, SPEED_FLOOR_M_S if self.omega_max_rad_s is not None else 0.0)
         if v_floor > 0:

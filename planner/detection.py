@@ -1,6 +1,6 @@
 """The plan's detection over time: one function for every consumer (the CLI, the demo, tests).
 
-With the K time samples ``t_k`` of J (DESIGN.md "Objective"), the exposure of
+With the K time samples ``t_k`` of J (docs/maths.md#objective), the exposure of
 cell ``j`` up to ``t_k`` is ``dt * sum_{i <= k} r(x(t_i), psi(t_i), cell_j)``,
 occlusion by obstacles included, and J at ``t_f`` uses every sample.
 """

@@ -1,4 +1,4 @@
-"""Mission file v1 (DESIGN.md "Mission file (v1)"): the validated input of the planner.
+"""Mission file v1 (docs/formats.md#mission-file-v1): the validated input of the planner.
 
 Every length is metres, headings are compass degrees (clockwise from north) in
 the file; :meth:`Mission.start_psi_rad` converts to the internal psi. Unknown

@@ -1,6 +1,6 @@
 """Objectives of the control points, with analytic vectorised gradients.
 
-Detection (DESIGN.md "Objective", thesis eq. 4.17 and 5.1 without the slip):
+Detection (docs/maths.md#objective, thesis eq. 4.17 and 5.1 without the slip):
 with time samples ``t_k = k t_f / (K - 1)``, ``dt = t_f / (K - 1)`` and the
 normalised prior ``f_j``::
 

@@ -74,7 +74,7 @@ def build_context(mission: Mission) -> Context:
 
 
 def build_prior(mission: Mission, grid: Grid, free: np.ndarray) -> np.ndarray | None:
-    """The normalised prior map ``(n, n)`` of the mission's target (DESIGN.md ``target.kind``)."""
+    """The normalised prior map ``(n, n)`` of the mission's target (docs/formats.md#targets)."""
     t = mission.target
     if t is None:
         return None

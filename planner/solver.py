@@ -1,6 +1,6 @@
 """One nonlinear program per (degree, initial guess), solved with SciPy's SLSQP.
 
-SLSQP is the same family as the seed's fmincon SQP; with analytic gradients
+SLSQP is the same family as the thesis's fmincon SQP; with analytic gradients
 of the objective and of every constraint row it needs few evaluations on these
 small problems (2(n + 1) variables at most). ``benchmarks`` compares it with
 ``trust-constr``.

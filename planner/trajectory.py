@@ -79,7 +79,7 @@ class Trajectory:
 
 
 def compass_heading_deg(psi_rad: np.ndarray) -> np.ndarray:
-    """Compass heading in degrees clockwise from north, in [0, 360), from psi (DESIGN.md frames)."""
+    """Compass heading in degrees clockwise from north, in [0, 360), from psi (docs/formats.md#frames-and-units)."""
     return np.mod(90.0 - np.degrees(psi_rad), 360.0)
 
 

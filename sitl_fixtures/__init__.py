@@ -1,6 +1,6 @@
 """A fake PX4 / ArduCopter autopilot on MAVLink 2 and a simulated camera.
 
-Independent of `gcs`, `planner` and `estimator` (DESIGN.md "Packages"): built
+Independent of `gcs`, `planner` and `estimator` (docs/architecture.md#packages): built
 only on pymavlink and numpy, so tests against it exercise the real protocol.
 
     from sitl_fixtures import FakeAutopilot

@@ -1,6 +1,6 @@
 """`FakeAutopilot`: a scripted PX4 / ArduCopter that speaks MAVLink 2 on 127.0.0.1.
 
-One background thread runs everything (DESIGN.md "The fake autopilot"): it
+One background thread runs everything (docs/architecture.md#the-fake-autopilot): it
 polls the socket, pushes messages through the fault gates, dispatches them to
 the vehicle, integrates the physics at `SIM_DT_S` of simulated time
 (`time_scale` simulated seconds per wall second) and sends telemetry on a

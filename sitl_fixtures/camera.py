@@ -1,10 +1,10 @@
 """A forward-looking camera that reports detections as a perception pipeline would.
 
 Frame: mission plane, metres, x east, y north; heading psi in radians
-counter-clockwise from +x (DESIGN.md "Frames and units"). Cells are given as
+counter-clockwise from +x (docs/formats.md#frames-and-units). Cells are given as
 centres, shape (n, 2).
 
-Detection rate (DESIGN.md "Sensor", thesis eq. 3.14-3.16), with eta the angle
+Detection rate (docs/maths.md#sensor-model, thesis eq. 3.14-3.16), with eta the angle
 between heading and line of sight and d the ground distance:
 
     r = (1 - (2 eta / fov)^2)^(alpha - 1) * (1 - ((2 d - dmin - dmax) / (dmax - dmin))^2)^(alpha - 1)

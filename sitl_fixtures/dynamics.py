@@ -1,4 +1,4 @@
-"""Kinematic point-mass quadcopter in NED (DESIGN.md "The fake autopilot").
+"""Kinematic point-mass quadcopter in NED (docs/architecture.md#the-fake-autopilot).
 
 Shapes: positions, velocities and accelerations are NED vectors of shape (3,),
 metres, m/s, m/s^2; down is positive, so altitude is -z and the ground is

@@ -1,8 +1,7 @@
 """Flight-mode tables and the custom_mode encodings of the two flavours.
 
 The fake names modes with one vocabulary (`VehicleTruth.mode`) and converts to
-the wire encoding of the flavour it imitates (DESIGN.md "The link to a
-vehicle"):
+the wire encoding of the flavour it imitates (docs/architecture.md#the-link-to-a-vehicle):
 
 - PX4: ``custom_mode = main_mode << 16 | sub_mode << 24`` (px4_custom_mode).
   Main modes: MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4, ACRO 5, OFFBOARD 6,

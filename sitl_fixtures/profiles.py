@@ -4,8 +4,8 @@ The vehicle, the telemetry and the command handlers are written once and read
 what differs from a `Profile`: parameter names and their scales, refusal
 texts, result codes, the boot mode, mission numbering, stream defaults and the
 failsafe choices. Each value is what the real firmware does, measured on PX4
-v1.15.2 SIH and ArduCopter 4.7.0-dev SITL (`../shared/sitl`, see
-`sitl_fixtures/README.md` for the numbers) or, where stated, read from their
+v1.15.2 SIH and ArduCopter 4.7.0-dev SITL (the SITL builds beside the checkout,
+`GCS_SITL_DIR`; `sitl_fixtures/README.md` has the numbers) or, where stated, read from their
 sources.
 
 `ParamRef(name, scale)` turns a parameter in its wire unit into SI:

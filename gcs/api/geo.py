@@ -1,7 +1,7 @@
 """GeoJSON export of a plan in WGS-84 (RFC 7946: ``[lon, lat, alt]``).
 
 The mission frame (x east, y north, metres) is tied to WGS-84 by ``frame.origin``
-(DESIGN.md "Frames and units"); the conversion is pyproj's azimuthal equidistant
+(docs/formats.md#frames-and-units); the conversion is pyproj's azimuthal equidistant
 projection about that origin, so distances from the origin are exact.
 """
 

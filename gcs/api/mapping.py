@@ -1,7 +1,7 @@
 """The seam between a mission (planner.mission) and its probability map (estimator).
 
 Builds the estimator's grid, obstacles, sensor and prior from the mission file v1
-(DESIGN.md "Mission file", "Grid"), and converts API scans (compass degrees) to the
+(docs/formats.md#mission-file-v1, docs/maths.md#grid-and-priors), and converts API scans (compass degrees) to the
 estimator's :class:`~estimator.map.Scan` (psi radians CCW from +x).
 """
 

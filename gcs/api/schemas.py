@@ -1,7 +1,7 @@
 """Every request and response body of the API, in one place.
 
 Mission frame: metres, ``x`` east, ``y`` north; headings are compass degrees
-(clockwise from north), DESIGN.md "Frames and units". Request bodies reject
+(clockwise from north), docs/formats.md#frames-and-units. Request bodies reject
 unknown keys and non-finite numbers.
 """
 

@@ -1,4 +1,4 @@
-"""``gcs fly``: fly a plan file on a vehicle over MAVLink (DESIGN.md "The link to a vehicle").
+"""``gcs fly``: fly a plan file on a vehicle over MAVLink (docs/architecture.md#the-link-to-a-vehicle).
 
 Before take-off the vehicle's own speed, acceleration and yaw-rate parameters
 are read and held against the plan's certificate (:mod:`gcs.link.limits`): a

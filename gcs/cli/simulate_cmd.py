@@ -1,4 +1,4 @@
-"""`gcs simulate MISSION.json PLAN.json`: Monte Carlo of the seed's detection experiments."""
+"""`gcs simulate MISSION.json PLAN.json`: Monte Carlo of the thesis's detection experiments."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def _pair(value: str | None) -> tuple[float, float] | None:
 @click.option("--target", "target", metavar="X,Y|prior", help="hidden target start in metres, or 'prior' to draw it from the prior in every run (default: the prior's centre or mode; drawn from the prior for unknown and grid targets)")
 @click.option("--p-detect", type=click.FloatRange(0, 1), help="p_D of the correction (default: the sensor model r)")
 @click.option("--p-false", type=click.FloatRange(0, 1), help="p_F of the correction (default: false_alarm_ratio * p_D)")
-@click.option("--sim-p-detect", type=click.FloatRange(0, 1), help="p_D of the simulated camera when it differs from the model (mismatch, seed fig. 5.10)")
+@click.option("--sim-p-detect", type=click.FloatRange(0, 1), help="p_D of the simulated camera when it differs from the model (mismatch, thesis fig. 5.10)")
 @click.option("--sim-p-false", type=click.FloatRange(0, 1), help="p_F of the simulated camera when it differs from the model")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="RESULT.json")
@@ -162,7 +162,7 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
 
 
 def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """J(t_k): the plan's expected miss probability using only the frames up to t_k (DESIGN.md J)."""
+    """J(t_k): the plan's expected miss probability using only the frames up to t_k (docs/maths.md#objective)."""
     from planner.detection import exposure_by_time
 
     exposure = exposure_by_time(traj, times, sensor=ctx.sensor, obstacles=ctx.obstacles, cells_xy=ctx.grid.cells_xy,

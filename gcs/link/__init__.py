@@ -1,6 +1,6 @@
-"""The ground station's side of MAVLink to a PX4 or ArduPilot quadcopter (DESIGN.md "The link to a vehicle").
+"""The ground station's side of MAVLink to a PX4 or ArduPilot quadcopter (docs/architecture.md#the-link-to-a-vehicle).
 
-One module per capability, in the spirit of MAVSDK-Python (STYLE.md):
+One module per capability, in the spirit of MAVSDK-Python:
 
 - ``transport``      byte pipes (UDP in/out, TCP, serial) and pymavlink connection strings;
 - ``codec``          pymavlink's generated MAVLink 2 codec on a transport, signing, the .tlog format;

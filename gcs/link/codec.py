@@ -3,7 +3,7 @@
 The codec is ``pymavlink.dialects.v20.ardupilotmega.MAVLink(file, srcSystem,
 srcComponent)``: ``send()`` packs and writes to ``file``, ``parse_buffer()``
 decodes bytes we hand it. ``file`` here is a small writer that forwards to the
-transport and to the .tlog, so no socket lives in the codec (STYLE.md).
+transport and to the .tlog, so no socket lives in the codec.
 
 .tlog: every raw packet, in and out, preceded by its receive/send time as an
 8-byte big-endian count of microseconds since the Unix epoch; this is what

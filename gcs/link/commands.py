@@ -2,7 +2,7 @@
 
 Every call either returns the accepting COMMAND_ACK or raises: a negative
 result is :class:`CommandDenied`, silence after every retry is
-:class:`CommandTimeout` (STYLE.md: nothing returns None for "timed out").
+:class:`CommandTimeout` (nothing returns None for "timed out").
 Retries resend the same command with ``confirmation`` incremented, as the
 MAVLink command protocol asks; an IN_PROGRESS ack extends the wait.
 """

@@ -1,4 +1,4 @@
-"""``VehicleLink``: one MAVLink connection to one vehicle (DESIGN.md "The link to a vehicle").
+"""``VehicleLink``: one MAVLink connection to one vehicle (docs/architecture.md#the-link-to-a-vehicle).
 
 A single reader thread receives bytes from the transport, decodes them with
 pymavlink's codec, writes every packet to the .tlog, feeds :class:`Telemetry`,

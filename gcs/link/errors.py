@@ -1,4 +1,4 @@
-"""The one exception hierarchy of ``gcs.link`` (DESIGN.md "The link to a vehicle").
+"""The one exception hierarchy of ``gcs.link`` (docs/architecture.md#the-link-to-a-vehicle).
 
 ::
 

@@ -1,4 +1,4 @@
-"""Autopilot flavours: PX4 and ArduPilot Copter (DESIGN.md "The link to a vehicle").
+"""Autopilot flavours: PX4 and ArduPilot Copter (docs/architecture.md#the-link-to-a-vehicle).
 
 What differs between the two on the wire is data, kept here:
 

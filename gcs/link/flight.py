@@ -1,4 +1,4 @@
-"""Fly a BP on a vehicle: ``Flight`` and ``fly_plan`` (DESIGN.md "The link to a vehicle").
+"""Fly a BP on a vehicle: ``Flight`` and ``fly_plan`` (docs/architecture.md#the-link-to-a-vehicle).
 
 Sequence: wait for the vehicle's heartbeat and detect the flavour; preflight
 (a position estimate, not already armed); take off to the mission altitude

@@ -1,4 +1,4 @@
-"""The BP as a MAVLink mission of waypoints, and the upload protocol (DESIGN.md "The link to a vehicle").
+"""The BP as a MAVLink mission of waypoints, and the upload protocol (docs/architecture.md#the-link-to-a-vehicle).
 
 Sampling: waypoints at equal plan-time steps ``h``. Between two samples the
 chord of a C2 curve strays from it by at most ``h^2 / 8 * max|C''|``

@@ -2,7 +2,7 @@
 
 Fed from the link's reader thread (``on_state``) and the flight thread
 (``event``); turned into :class:`~gcs.link.report.TrackingStats` at the end
-(DESIGN.md "The link to a vehicle", tracking error). Position reports are kept
+(docs/architecture.md#the-link-to-a-vehicle, tracking error). Position reports are kept
 raw, ``(receive_s, boot_s, x_east_m | lon_deg, y_north_m | lat_deg, alt_m)``,
 and projected in one vectorised call at the end.
 """

@@ -1,6 +1,6 @@
 """What a flight reports: failure policy, events, tracking error statistics, the JSON summary.
 
-Tracking error (DESIGN.md "The link to a vehicle"): each position report the
+Tracking error (docs/architecture.md#the-link-to-a-vehicle): each position report the
 vehicle sent while the plan was streamed is compared with the BP position at
 the matching plan time, ``(receive_time - plan_start) * time_scale``, in the
 horizontal mission plane. Latency on the link therefore shows up as error

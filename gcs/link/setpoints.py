@@ -1,4 +1,4 @@
-"""From the BP to MAVLink position targets (DESIGN.md "Frames and units").
+"""From the BP to MAVLink position targets (docs/formats.md#frames-and-units).
 
 Mission frame: x east, y north, metres; psi counter-clockwise from +x.
 MAVLink LOCAL_NED: north = y, east = x, down = -altitude; yaw = pi/2 - psi

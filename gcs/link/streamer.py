@@ -6,7 +6,7 @@ missed by more than a period are skipped (counted in ``overruns``), never
 sent in a burst. Before every send the streamer reads the latest heartbeat:
 if the link is lost, or the vehicle's mode is not one of ``expected_modes``
 (the pilot or a failsafe took over), it sends nothing more and stops with a
-:class:`StreamStop` saying why (DESIGN.md "The link to a vehicle"; PX4 also
+:class:`StreamStop` saying why (docs/architecture.md#the-link-to-a-vehicle; PX4 also
 needs this stream above 2 Hz to stay in OFFBOARD).
 
 A *source* maps elapsed wall seconds since it was installed to a one-row

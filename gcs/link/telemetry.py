@@ -1,4 +1,4 @@
-"""Typed, immutable vehicle state built from the vehicle's telemetry (DESIGN.md "Frames and units").
+"""Typed, immutable vehicle state built from the vehicle's telemetry (docs/formats.md#frames-and-units).
 
 :class:`Telemetry` folds LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE,
 SYS_STATUS, HEARTBEAT and HOME_POSITION into one :class:`VehicleState`

@@ -2,8 +2,8 @@
 
 A :class:`Transport` moves whole MAVLink packets as bytes; the codec
 (:mod:`gcs.link.codec`, pymavlink's generated ``MAVLink``) never touches a
-socket, so tests can inject any transport (STYLE.md, "httpx's seams"). Connection strings follow pymavlink's
-(DESIGN.md "The link to a vehicle"):
+socket, so tests can inject any transport (httpx's seams). Connection strings follow pymavlink's
+(docs/architecture.md#the-link-to-a-vehicle):
 
 - ``udpin:HOST:PORT``  bind and answer whoever sends first (``udp:`` is a synonym);
 - ``udpout:HOST:PORT`` send to HOST:PORT (the GCS must speak first: it heartbeats at 1 Hz);

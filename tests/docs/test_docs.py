@@ -111,3 +111,51 @@ def test_every_option_shown_on_a_gcs_command_line_exists():
                 wrong += [f"{path.name}: gcs {match.group(1)} {opt}"
                           for opt in re.findall(r"(?<![\w-])--?[a-zA-Z][\w-]*", match.group(2)) if opt not in known]
     assert not wrong, f"options that --help does not list: {wrong}"
+
+
+PRODUCT = ["gcs", "planner", "estimator", "sitl_fixtures", "docs", "README.md", "pyproject.toml"]
+OUTSIDE = re.compile(r"DESIGN\.md|STYLE\.md|thesis\.txt|\.\./shared")
+TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".json", ".html", ".js", ".css", ".ini", ".mako", ".cfg", ".yaml"}
+
+
+def _files(*names: str):
+    for name in names:
+        path = ROOT / name
+        if path.is_file():
+            yield path
+        else:
+            yield from (p for p in sorted(path.rglob("*")) if p.is_file() and p.suffix in TEXT_SUFFIXES
+                        and "__pycache__" not in p.parts)
+
+
+def test_no_product_file_refers_outside_the_project():
+    """gcs/, planner/, estimator/, sitl_fixtures/, docs/, README.md and pyproject.toml stand alone."""
+    hits = [f"{p.relative_to(ROOT)}:{n}: {line.strip()}"
+            for p in _files(*PRODUCT)
+            for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1) if OUTSIDE.search(line)]
+    assert not hits, "files citing something outside the project:\n" + "\n".join(hits)
+
+
+def test_tests_and_benchmarks_use_only_the_sitl_and_scenarios_beside_the_checkout():
+    """tests/ and benchmarks/ may name ../shared/sitl and ../shared/scenarios (skipping when absent), nothing else."""
+    allowed = re.compile(r"\.\./shared/(sitl|scenarios)\b")
+    hits = []
+    for path in _files("tests", "benchmarks"):
+        if path == Path(__file__).resolve():
+            continue
+        for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if OUTSIDE.search(allowed.sub("", line)):
+                hits.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not hits, "tests/benchmarks citing something outside the project:\n" + "\n".join(hits)
+
+
+def test_docs_anchors_cited_in_code_exist():
+    """A docstring's ``docs/<name>.md#<anchor>`` names a heading that exists in that document."""
+    heads = {p.name: {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+                      for h in re.findall(r"^#+ (.+)$", p.read_text(), flags=re.M)} for p in DOCS.glob("*.md")}
+    wrong = []
+    for path in _files("gcs", "planner", "estimator", "sitl_fixtures", "tests", "benchmarks"):
+        for doc, anchor in re.findall(r"docs/([\w-]+\.md)(?:#([\w-]+))?", path.read_text(errors="replace")):
+            if doc not in heads or (anchor and anchor not in heads[doc]):
+                wrong.append(f"{path.relative_to(ROOT)}: docs/{doc}{'#' + anchor if anchor else ''}")
+    assert not wrong, f"citations of missing documents or headings: {wrong}"

@@ -1,5 +1,6 @@
 """One parametrised ``vehicle`` fixture: the fake autopilot in both flavours and the real
-PX4 (SIH) and ArduCopter SITL from ``../shared/sitl``, all behind a cuttable UDP relay.
+PX4 (SIH) and ArduCopter SITL from the SITL builds beside the checkout (``GCS_SITL_DIR``,
+by default ``../shared/sitl``), all behind a cuttable UDP relay.
 
 The SITL processes are started once per test module and flavour (PX4 SIH runs in real
 time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``) and stopped by process id when the module ends (so they do not load the machine

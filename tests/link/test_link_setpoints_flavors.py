@@ -1,4 +1,4 @@
-"""Frames (DESIGN.md "Frames and units"), custom-mode encodings, waypoint sampling bound."""
+"""Frames (docs/formats.md#frames-and-units), custom-mode encodings, waypoint sampling bound."""
 
 from __future__ import annotations
 
@@ -204,7 +204,7 @@ def test_time_warp_rejects_ramps_longer_than_the_plan():
 
 
 def test_the_hand_made_test_curve_is_within_the_matrice_100_limits():
-    # DESIGN.md vehicle preset dji-matrice-100: 17 m/s, 150 deg/s (thesis table 5.1)
+    # docs/formats.md#mission-file-v1 vehicle preset dji-matrice-100: 17 m/s, 150 deg/s (thesis table 5.1)
     t = np.linspace(0.0, 30.0, 3001)
     assert BEND.speed(t).max() < 17.0  # 7.33 m/s at the start
     assert np.degrees(np.abs(BEND.turn_rate(t))).max() < 150.0

@@ -154,7 +154,7 @@ def test_length_objective_gradient_and_value() -> None:
 
 
 def test_detection_objective_matches_loop_oracle() -> None:
-    """J of DESIGN.md written as plain loops over samples and cells (independent of the kernels)."""
+    """J of docs/maths.md#objective written as plain loops over samples and cells (independent of the kernels)."""
     cpts = np.array([[5, 100], [50, 100], [80, 150], [140, 170], [195, 100.0]])
     tf, k_t = 30.0, 21
     cells = np.array([[60.0, 120.0], [100.0, 150.0], [150.0, 170.0], [170.0, 120.0], [20.0, 20.0]])

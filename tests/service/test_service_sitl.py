@@ -1,5 +1,6 @@
 """The real service on the real autopilots: ``gcs serve`` (uvicorn on 127.0.0.1) with a PX4 SIH
-and an ArduCopter SITL vehicle from ``../shared/sitl``, a flight on each, and each autopilot
+and an ArduCopter SITL vehicle from the SITL builds beside the checkout (``GCS_SITL_DIR``,
+by default ``../shared/sitl``), a flight on each, and each autopilot
 killed (SIGKILL) mid-flight: the flight ends ``failed`` with a link-loss reason within the
 heartbeat timeout plus a margin, and the vehicle shows disconnected.
 

@@ -49,7 +49,7 @@ def validate_mission(body: Any) -> Any:
 def create_mission(
     session: SessionDep,
     response: Response,
-    body: dict[str, Any] = Body(description="a mission file v1 (DESIGN.md)", examples=[_EXAMPLE]),  # noqa: B008
+    body: dict[str, Any] = Body(description="a mission file v1 (docs/formats.md#mission-file-v1)", examples=[_EXAMPLE]),  # noqa: B008
 ) -> MissionOut:
     """Store a mission after validating it as mission file v1 (422 naming the field otherwise)."""
     mission = validate_mission(body)
