@@ -38,7 +38,7 @@ def replan_times(name: str, runs: int, settings: ReplanSettings) -> tuple[np.nda
     plan = plan_mission(mission).plan
     # as gcs fly --adaptive: no more acceleration than the first plan's certified bound
     settings = dataclasses.replace(settings, accel_max_m_s2=plan.certificate.accel_max_m_s2)
-    setup = CompareSetup(mission=mission, plan_cpts=np.asarray(plan.control_points_m), plan_duration_s=plan.duration_s,
+    setup = CompareSetup(mission=mission, plan_pieces=tuple(plan.pieces()),
                          settings=settings, target_xy_m=None, seed=11)
     out = compare_policies(setup, runs=runs)["closed_loop"]
     times = np.array([t for o in out for t in o.replan_elapsed_s])

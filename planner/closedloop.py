@@ -36,7 +36,7 @@ from planner.baseline import lawnmower, sample_polyline
 from planner.mission import Mission, UnknownTarget
 from planner.problem import Context, build_context
 from planner.receding import ReplanSettings
-from planner.trajectory import Trajectory
+from planner.trajectory import CompositeTrajectory, Trajectory
 
 POLICIES = ("closed_loop", "open_loop", "lawnmower")
 
@@ -59,8 +59,7 @@ class CompareSetup:
     """Everything a worker needs (picklable): mission, plan, models, settings."""
 
     mission: Mission
-    plan_cpts: np.ndarray
-    plan_duration_s: float
+    plan_pieces: tuple[tuple[np.ndarray, float], ...]  # (control points, duration_s) per segment
     settings: ReplanSettings
     target_xy_m: tuple[float, float] | None
     p_detect: float | None = None
@@ -118,7 +117,9 @@ class _World:
     def __init__(self, setup: CompareSetup, ctx: Context) -> None:
         m = setup.mission
         self.setup, self.ctx = setup, ctx
-        self.plan = Trajectory(setup.plan_cpts, setup.plan_duration_s)
+        pieces = list(setup.plan_pieces)
+        self.plan: Trajectory | CompositeTrajectory = (
+            Trajectory(*pieces[0]) if len(pieces) == 1 else CompositeTrajectory.from_pieces(pieces))
         self.times = np.linspace(0.0, m.nominal_duration_s, m.planner.time_samples)
         t = m.target
         self.moving = isinstance(t, UnknownTarget)

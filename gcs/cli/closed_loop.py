@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 
 def load_replan_settings(path: Path | None, *, plan_accel_m_s2: float | None) -> Any:
@@ -45,7 +44,7 @@ def compare_block(
     )
 
     setup = CompareSetup(
-        mission=mission, plan_cpts=np.asarray(plan.control_points_m, dtype=float), plan_duration_s=plan.duration_s,
+        mission=mission, plan_pieces=tuple(plan.pieces()),
         settings=settings, target_xy_m=target_xy, p_detect=p_detect, p_false=p_false,
         sim_p_detect=sim_p_detect, sim_p_false=sim_p_false, seed=seed,
     )

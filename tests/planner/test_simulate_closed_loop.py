@@ -81,3 +81,21 @@ def test_summary_figures_by_hand() -> None:
     m = paired_margin(runs, [RunOutcome(math.nan, 0)] * 2 + [RunOutcome(1.0, 0)] * 2)
     assert m["detected_share_difference"] == 0.25
     assert m["runs_only_first"] == 1 and m["runs_only_second"] == 0
+
+
+def test_closed_loop_flies_a_composite_plan(tmp_path: Path) -> None:
+    """A plan file v2 (two C2-joined segments) is flown by all three policies, like a v1 plan."""
+    mission = json.loads((SCENARIOS / "detection-2-beta.json").read_text())
+    mission["planner"].update({"segments": 2, "grid_points": 21, "time_samples": 21, "elevation_degree": 20,
+                               "time_budget_s": 5.0})
+    mission_path = tmp_path / "mission.json"
+    mission_path.write_text(json.dumps(mission))
+    plan = tmp_path / "plan.json"
+    proc = gcs("plan", str(mission_path), "-o", str(plan), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert len(json.loads(plan.read_text())["segments"]) == 2
+    proc = gcs("simulate", str(mission_path), str(plan), "--runs", "3", "--target", "prior", "--seed", "5",
+               "--closed-loop", "-o", str(tmp_path / "r.json"))
+    assert proc.returncode == 0, proc.stderr
+    compare = json.loads((tmp_path / "r.json").read_text())["compare"]
+    assert compare["closed_loop"]["runs"] == 3 and compare["open_loop"]["runs"] == 3
