@@ -4,10 +4,9 @@ own HTTP port, and a database with aliases from before canonical URLs opens one 
 
 from __future__ import annotations
 
-import sqlite3
-
 import httpx
 import pytest
+import sqlalchemy
 from fastapi.testclient import TestClient
 from service_helpers import AUTH, TOKEN
 
@@ -88,9 +87,12 @@ def test_a_running_service_refuses_its_own_port(tmp_path):
 def test_aliases_stored_before_canonical_urls_open_one_link(settings, tmp_path):
     with TestClient(create_app(settings)):
         pass  # the schema, as the service makes it
-    with sqlite3.connect(tmp_path / "gcs.db") as db:  # two spellings stored by an older version
-        db.executemany("INSERT INTO vehicles (name, url, created_at) VALUES (?, ?, '2026-01-01 00:00:00')",
-                       [("a", "udpout:localhost:14661"), ("b", "udpout:127.0.0.1:14661")])
+    engine = sqlalchemy.create_engine(settings.db_url)  # two spellings stored by an older version
+    with engine.begin() as db:
+        db.execute(sqlalchemy.text("INSERT INTO vehicles (name, url, created_at) "
+                                   "VALUES (:name, :url, '2026-01-01 00:00:00')"),
+                   [{"name": "a", "url": "udpout:localhost:14661"}, {"name": "b", "url": "udpout:127.0.0.1:14661"}])
+    engine.dispose()
     with TestClient(create_app(settings)) as client:
         assert client.app.state.services.fleet.vehicle_ids() == [1]  # one link for the endpoint
         again = client.post(f"{API}/vehicles", headers=AUTH, json={"url": "udpout:127.0.0.1:14661"})
