@@ -11,6 +11,7 @@ thread pool) as ``(job_id, fraction, message)`` tuples.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
@@ -72,6 +73,11 @@ def _fraction(args: tuple[Any, ...], kwargs: dict[str, Any]) -> tuple[float, str
     return min(max(fraction, 0.0), 1.0), message
 
 
+# Plan workers run at this nice value above the service's: on a 2-core machine, 20 queued plan
+# jobs otherwise take a core from uvicorn and double the p99 of GETs (benchmarks/bench_load.py).
+WORKER_NICENESS = 10
+
+
 def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_event: _Event) -> None:
     """Body of one planning process: plan each ``(job_id, mission_dict)`` received on
     ``conn`` and send back ``("done", result)`` or ``("error", text)``; ``None`` ends it.
@@ -80,6 +86,8 @@ def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_ev
     runs); ``stop_event`` is the service-wide one (shutdown).
     """
     init_worker(progress_queue, stop_event, watch_parent=True)
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICENESS)  # planning is background work: the web and the flights come first
     import planner.api  # noqa: F401  (import the planner now, not on the first job)
 
     while True:

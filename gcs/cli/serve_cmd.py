@@ -41,7 +41,10 @@ def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_e
         raise click.ClickException(f"invalid settings: {exc}") from None
     revision = _prepare_database(settings.db_url)
     click.echo(f"database {_shown(settings.db_url)} at schema revision {revision}", err=True)
-    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level)
+    # Keep idle connections longer than clients do (httpx and browsers drop theirs after 5 s or
+    # more): with uvicorn's default of 5 s, a client reusing a connection as the server closes it
+    # gets a reset (seen in benchmarks/bench_load.py as ReadError).
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, timeout_keep_alive=75)
 
 
 def _shown(url: str) -> str:
