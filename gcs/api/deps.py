@@ -84,14 +84,15 @@ def get_maps(services: ServicesDep) -> MapStore:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-# At most this many request sessions at once, all routes together: the API's thread pool
-# size (anyio's 40). FastAPI ends a sync route's session only after one more hop onto that
-# pool (response validation), so without this bound a burst of 200 GETs kept 50
+# At most this many request sessions at once, all routes together (well under anyio's thread
+# pool of 40: fewer threads contending for the GIL; a 200-GET burst during a flight had p99
+# 1.81 s with 40 and 1.39 s with 8 in benchmarks/bench_load.py). FastAPI ends a sync route's
+# session only after one more hop onto that pool (response validation), so without this bound a burst of 200 GETs kept 50
 # connections checked out by finished routes waiting in line, and the rest of the burst got
 # 503 after the pool timeout. Requests beyond the bound wait on the event loop, holding
 # neither a thread nor a connection. The pool (Settings.db_pool_size + db_max_overflow,
 # 50 by default) leaves room above it for the service's own threads.
-MAX_REQUEST_SESSIONS = 40
+MAX_REQUEST_SESSIONS = 8
 
 SessionDep = Annotated[Session, Depends(get_session, scope="function", max_concurrency=MAX_REQUEST_SESSIONS)]
 RunnerDep = Annotated[JobRunner, Depends(get_runner)]
