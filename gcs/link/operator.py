@@ -247,8 +247,15 @@ class Operator:
             self._arm(confirm=False)
             self._takeoff_command(flavor, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m))
         tol = self.altitude_tolerance_m
-        self._wait("takeoff", lambda s: (h := height_above_home_m(s)) is not None and abs(h - altitude_m) <= tol,
-                   timeout_s=self.climb_timeout_s, what=f"altitude {altitude_m:.1f} +/- {tol:.1f} m")
+        def reached(s: VehicleState) -> bool:
+            # Our height above home, or the autopilot's own (GLOBAL_POSITION_INT.relative_alt, against
+            # the home it set when it armed): after a re-arm on PX4 SIH our HOME_POSITION copy can lag
+            # the new home (seen once: loitering at its 10 m while ours read 6.6 m).
+            h = height_above_home_m(s)
+            return any(v is not None and abs(v - altitude_m) <= tol for v in (h, s.alt_rel_m))
+
+        self._wait("takeoff", reached, timeout_s=self.climb_timeout_s,
+                   what=f"altitude {altitude_m:.1f} +/- {tol:.1f} m")
         if flavor.name == "px4":  # PX4 ends its take-off in AUTO.LOITER
             self._wait_mode("takeoff", flavor.hold_mode, timeout_s=10.0)
         return self._fresh_status()
