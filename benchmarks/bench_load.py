@@ -11,7 +11,9 @@ or PX4 v1.15 SIH from ``--sitl-dir``), plans detection scenario 2 stretched to
 ``--duration`` seconds within the vehicle's limits (7 m/s), and flies it. While the
 plan streams it keeps 50 websocket clients on ``/api/v1/stream`` and submits 20
 plan jobs (detection scenario 3 at K_s 41), and every ``--burst-period`` seconds it
-sends a burst of 200 concurrent GETs (missions, flights, vehicles, jobs, health).
+sends a burst of 200 concurrent GETs (missions, flights, vehicles, jobs, health),
+with aiohttp by default: ``--client httpx`` shows what the httpx pool itself costs
+the shared cores (about 2.5 s of CPU per burst here; benchmarks/bench_reads.py).
 
 Goals (issue #10): zero 5xx; p99 GET latency under 1 s; zero setpoint-stream
 overruns and p99 setpoint jitter under 5 ms (from the flight's .tlog, where each
@@ -116,8 +118,9 @@ class Load:
 
     def __init__(self, base_url: str, *, mission_id: int, flight_id: int, vehicle_id: int,
                  job_mission: dict[str, Any], burst_size: int, burst_period_s: float,
-                 jobs: int, ws_clients: int) -> None:
+                 jobs: int, ws_clients: int, client_kind: str = "aiohttp") -> None:
         self.base_url = base_url
+        self.client_kind = client_kind
         self.paths = [f"{API}/missions/{mission_id}", f"{API}/flights/{flight_id}", f"{API}/vehicles/{vehicle_id}",
                       f"{API}/flights", f"{API}/health", f"{API}/missions"]
         self.job_mission = job_mission
@@ -142,13 +145,23 @@ class Load:
     def _record(self, code: int | str) -> None:
         self.status[str(code)] += 1
 
-    async def _get(self, client: httpx.AsyncClient, path: str) -> None:
+    async def _get(self, client: Any, path: str) -> None:
         start = time.perf_counter()
-        try:
-            response = await client.get(path)
-            self._record(response.status_code)
-        except httpx.HTTPError as exc:
-            self._record(type(exc).__name__)
+        if self.client_kind == "aiohttp":
+            import aiohttp
+
+            try:
+                async with client.get(path) as response:
+                    await response.read()
+                    self._record(response.status)
+            except (aiohttp.ClientError, TimeoutError) as exc:
+                self._record(type(exc).__name__)
+        else:
+            try:
+                response = await client.get(path)
+                self._record(response.status_code)
+            except httpx.HTTPError as exc:
+                self._record(type(exc).__name__)
         self.latencies_ms.append(1e3 * (time.perf_counter() - start))
 
     async def _websocket(self, index: int) -> None:
@@ -175,10 +188,21 @@ class Load:
                 self.job_ids.append(response.json()["id"])
 
     async def _main(self) -> None:
-        limits = httpx.Limits(max_connections=self.burst_size, max_keepalive_connections=self.burst_size)
-        async with httpx.AsyncClient(base_url=self.base_url, timeout=60.0, limits=limits) as client:
+        limits = httpx.Limits(max_connections=20, max_keepalive_connections=20)
+        async with httpx.AsyncClient(base_url=self.base_url, timeout=60.0, limits=limits) as jobs_client, \
+                contextlib.AsyncExitStack() as stack:
+            if self.client_kind == "aiohttp":
+                import aiohttp
+
+                client: Any = await stack.enter_async_context(aiohttp.ClientSession(
+                    self.base_url, connector=aiohttp.TCPConnector(limit=self.burst_size),
+                    timeout=aiohttp.ClientTimeout(total=60.0)))
+            else:
+                client = await stack.enter_async_context(httpx.AsyncClient(
+                    base_url=self.base_url, timeout=60.0,
+                    limits=httpx.Limits(max_connections=self.burst_size, max_keepalive_connections=self.burst_size)))
             sockets = [asyncio.create_task(self._websocket(i)) for i in range(self.ws_clients)]
-            await self._submit_jobs(client)
+            await self._submit_jobs(jobs_client)
             while not self._stop.is_set():
                 started = time.monotonic()
                 paths = [self.paths[i % len(self.paths)] for i in range(self.burst_size)]
@@ -246,7 +270,7 @@ def run_one(autopilot: str, args: argparse.Namespace, tmp: Path) -> dict[str, An
                  or f["status"] not in ("starting", "running"), boot_s, "the plan to start streaming")
         load = Load(service.url, mission_id=mid, flight_id=fid, vehicle_id=vid, job_mission=job_mission,
                     burst_size=args.burst, burst_period_s=args.burst_period, jobs=args.jobs,
-                    ws_clients=args.websockets)
+                    ws_clients=args.websockets, client_kind=args.client)
         print(f"[{autopilot}] plan streaming: load on ({args.burst} GETs every {args.burst_period:g} s, "
               f"{args.jobs} plan jobs, {args.websockets} websocket clients)", flush=True)
         load.start()
@@ -290,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--burst-period", type=float, default=5.0, help="seconds between burst starts")
     parser.add_argument("--jobs", type=int, default=20, help="plan jobs submitted during the flight")
     parser.add_argument("--websockets", type=int, default=50, help="websocket clients during the flight")
+    parser.add_argument("--client", choices=["aiohttp", "httpx"], default="aiohttp",
+                        help="the bursts' HTTP client: httpx's pool costs ~2.5 s of CPU per burst of 200 "
+                             "on this machine, on the cores the service needs (benchmarks/bench_reads.py)")
     parser.add_argument("--sitl-dir", type=Path, default=DEFAULT_SITL)
     parser.add_argument("--json", type=Path, default=None, help="write the rows here too")
     args = parser.parse_args(argv)

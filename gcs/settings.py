@@ -58,6 +58,8 @@ class Settings(BaseSettings):
     data_dir: Path = Path("gcs-data")
     flight_time_scale: float = Field(default=1.0, gt=0, le=100)
     stream_interval_s: float = Field(default=0.5, gt=0, le=10)
+    read_cache_ttl_s: float = Field(default=5.0, ge=0, le=3600)
+    health_cache_s: float = Field(default=1.0, ge=0, le=60)
     heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=120)
     vehicle_hosts: list[str] = Field(default_factory=lambda: ["127.0.0.1", "localhost", "::1"])
     allow_serial: bool = False

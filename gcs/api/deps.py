@@ -25,13 +25,15 @@ from gcs.api.health import HealthRegistry
 from gcs.api.jobs import JobRunner
 from gcs.api.maps import MapStore
 from gcs.api.schemas import MAX_ID
+from gcs.db.changes import Generations
 from gcs.settings import Settings
 
 
 @dataclass
 class Services:
-    """What the lifespan owns: settings, database, job runner, vehicle fleet, live maps, and the
-    health registry where each of them reports its part of ``/health``."""
+    """What the lifespan owns: settings, database, job runner, vehicle fleet, live maps, the
+    health registry where each of them reports its part of ``/health``, and the tables' commit
+    generations (:mod:`gcs.db.changes`)."""
 
     settings: Settings
     engine: Engine
@@ -40,6 +42,8 @@ class Services:
     fleet: Fleet
     maps: MapStore
     health: HealthRegistry
+    generations: Generations = field(default_factory=Generations)  # per-table commit counters (the read cache)
+    stream_memo: dict[int | None, tuple[float, str]] = field(default_factory=dict)  # shared websocket snapshots
     session_closer: anyio.CapacityLimiter = field(default_factory=lambda: anyio.CapacityLimiter(8))
 
 

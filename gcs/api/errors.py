@@ -124,6 +124,10 @@ def _database_error(request: Request, exc: Exception) -> JSONResponse:
     if mapped is None:
         return _internal_error(request, exc)
     log.warning("%s %s: %s", request.method, request.url.path, mapped.message)
+    if isinstance(mapped, DatabaseDown):  # kept answers stop too: what the database held is in doubt
+        services = getattr(request.app.state, "services", None)
+        if services is not None:
+            services.generations.bump_all()
     return error_response(mapped)
 
 

@@ -43,6 +43,9 @@ class HealthRegistry:
         self._entries: dict[str, _Entry] = {}
         self._lock = threading.Lock()
         self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="health")
+        self._last: tuple[float, tuple[str, dict[str, dict[str, Any]]]] | None = None
+        self._running: asyncio.Future[tuple[str, dict[str, dict[str, Any]]]] | None = None
+        self._answer: tuple[object, Any] | None = None
 
     def register(self, name: str, check: HealthCheck, *, critical: bool = False,
                  timeout_s: float = 1.0) -> None:
@@ -54,8 +57,36 @@ class HealthRegistry:
         with self._lock:
             return list(self._entries)
 
-    async def report(self) -> tuple[str, dict[str, dict[str, Any]]]:
-        """``(status, {name: part})`` with ``status`` ok, degraded or unavailable."""
+    async def report(self, *, max_age_s: float = 0.0) -> tuple[str, dict[str, dict[str, Any]]]:
+        """``(status, {name: part})`` with ``status`` ok, degraded or unavailable.
+
+        A report made less than ``max_age_s`` ago is answered again, and callers that arrive
+        while the checks run share that run: a burst of ``/health`` runs them once.
+        """
+        last = self._last
+        if last is not None and time.monotonic() - last[0] <= max_age_s:
+            return last[1]
+        if self._running is None or self._running.done():
+            self._running = asyncio.ensure_future(self._report_now())
+        return await asyncio.shield(self._running)
+
+    async def answer(self, build: Callable[[str, dict[str, dict[str, Any]]], Any], *,
+                     max_age_s: float = 0.0) -> Any:
+        """``build(status, checks)`` of :meth:`report`, built once per report (an HTTP body, say)."""
+        report = await self.report(max_age_s=max_age_s)
+        memo = self._answer
+        if memo is None or memo[0] is not report:
+            memo = (report, build(*report))
+            self._answer = memo
+        return memo[1]
+
+    async def _report_now(self) -> tuple[str, dict[str, dict[str, Any]]]:
+        started = time.monotonic()
+        result = await self._checks()
+        self._last = (started, result)
+        return result
+
+    async def _checks(self) -> tuple[str, dict[str, dict[str, Any]]]:
         with self._lock:
             entries = dict(self._entries)
         loop = asyncio.get_running_loop()

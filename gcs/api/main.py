@@ -8,7 +8,7 @@ health checks, and closes them on shutdown. Nothing happens at import time.
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -21,9 +21,11 @@ from gcs.api.health import DatabaseProbe, HealthRegistry
 from gcs.api.jobs import JobRunner, job_caps
 from gcs.api.limits import BodyLimit
 from gcs.api.maps import MapStore
+from gcs.api.readcache import ReadCache, hot_routes
 from gcs.api.routers import console, flights, jobs, missions, plans, scans, stream, system, vehicles
 from gcs.api.text import refuse_control_text
 from gcs.db import migrate
+from gcs.db.changes import Generations, watch
 from gcs.db.engine import DatabasePool, make_engine, make_session_factory, recover_after_restart
 from gcs.settings import Settings, load_settings
 
@@ -40,6 +42,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             size=cfg.db_pool_size, overflow=cfg.db_max_overflow, timeout_s=cfg.db_pool_timeout_s))
         migrate.upgrade(engine)
         sessions = make_session_factory(engine)
+        generations = Generations()
+        watch(sessions, generations)
         recover_after_restart(sessions)
         maps = MapStore(sessions)
         fleet = Fleet(sessions, settings=cfg)
@@ -49,12 +53,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         fleet.start()
         health = HealthRegistry()
         probe = DatabaseProbe(cfg.db_url, timeout_s=cfg.db_health_timeout_s)
-        health.register("database", probe.check, critical=True, timeout_s=cfg.db_health_timeout_s)
+        health.register("database", _forgetting_when_down(probe.check, generations), critical=True,
+                        timeout_s=cfg.db_health_timeout_s)
         health.register("plan_workers", runner.health)
         health.register("vehicles", lambda: _vehicles_health(fleet.health()))
         app.state.health = health
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,
-                                      runner=runner, fleet=fleet, maps=maps, health=health)
+                                      runner=runner, fleet=fleet, maps=maps, health=health,
+                                      generations=generations)
         try:
             yield
         finally:
@@ -73,10 +79,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     install_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=lambda: app.state.services.settings.max_body_bytes)
+    app.add_middleware(ReadCache, routes=hot_routes(API_PREFIX),
+                       ttl_s=lambda services: services.settings.read_cache_ttl_s)
     for module in (system, missions, jobs, plans, vehicles, flights, scans, stream):
         app.include_router(module.router, prefix=API_PREFIX)
     console.install(app, api_prefix=API_PREFIX)
     return app
+
+
+def _forgetting_when_down(check: Callable[[], dict[str, Any]],
+                          generations: Generations) -> Callable[[], dict[str, Any]]:
+    """The database check, dropping the read cache's kept answers when the database is down
+    (reads then answer 503 as writes do, until it is back)."""
+    def checked() -> dict[str, Any]:
+        part = check()
+        if part.get("status") != "ok":
+            generations.bump_all()
+        return part
+    return checked
 
 
 def _vehicles_health(rows: list[dict[str, Any]]) -> dict[str, Any]:

@@ -4,6 +4,7 @@ tells the truth about the database in both cases (its own round-trip, outside th
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from fastapi.testclient import TestClient
@@ -47,9 +48,14 @@ def test_postgres_stopped_gives_health_503_and_json_503s_then_recovers(own_postg
     with TestClient(create_app(settings)) as client:
         mid = client.post(f"{API}/missions", json=small_mission()).json()["id"]
         assert client.get(f"{API}/health").json()["checks"]["database"]["status"] == "ok"
+        read_before = client.get(f"{API}/missions/{mid}")  # kept by the read cache
+        assert read_before.status_code == 200
         own_postgres.stop()
         try:
-            health = client.get(f"{API}/health")
+            # One /health report is reused for GCS_HEALTH_CACHE_S (1 s): the next shows the loss.
+            deadline = time.monotonic() + settings.health_cache_s + settings.db_health_timeout_s + 2.0
+            while (health := client.get(f"{API}/health")).status_code == 200 and time.monotonic() < deadline:
+                time.sleep(0.1)
             assert health.status_code == 503, health.text
             assert health.json()["status"] == "unavailable"
             database = health.json()["checks"]["database"]
@@ -63,7 +69,10 @@ def test_postgres_stopped_gives_health_503_and_json_503s_then_recovers(own_postg
                 assert response.json()["detail"].startswith("the database is unavailable:")
         finally:
             own_postgres.start()
-        assert client.get(f"{API}/health").status_code == 200
+        deadline = time.monotonic() + settings.health_cache_s + settings.db_health_timeout_s + 2.0
+        while (health := client.get(f"{API}/health")).status_code == 503 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert health.status_code == 200, health.text
         missions = client.get(f"{API}/missions")
         assert missions.status_code == 200 and [m["id"] for m in missions.json()["missions"]] == [mid]
 

@@ -176,6 +176,18 @@ class Fleet:
             active = self._flights.get(row.id)
         return views.vehicle_out(row, self._cached_state(row.id), active.flight_id if active else None)
 
+    def view_key(self) -> tuple[tuple[int, bool, str | None, int | None], ...]:
+        """What the vehicle views show of the live state, for every vehicle: equal while they would
+        not change (the read cache's version, gcs/api/readcache.py)."""
+        with self._lock:
+            procs = sorted(self._procs.items())
+            flights = {vid: active.flight_id for vid, active in self._flights.items()}
+        out = []
+        for vid, proc in procs:
+            state = proc.state() or views.DISCONNECTED
+            out.append((vid, bool(state["connected"]), state["flavor"], flights.get(vid)))
+        return tuple(out)
+
     def state(self, vehicle_id: int) -> VehicleStateOut:
         """The cached telemetry (mission frame: x east, y north); never waits on the vehicle."""
         self.process(vehicle_id)

@@ -8,12 +8,15 @@
      "flights": [{"flight_id", "mission_id", "vehicle_id", "phase", "plan_time_s", "fraction", "streaming"}],
      "maps": [{"mission_id", "peak": {"position_m", "cell", "probability"}}]}
 
-Only in-memory state is read (no database access on the event loop).
+Only in-memory state is read (no database access on the event loop). Clients that
+ask for the same ``mission_id`` within half an interval share one snapshot, built
+and encoded once (50 consoles cost what one does).
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from typing import Any
 
@@ -45,6 +48,18 @@ def snapshot(services: Any, mission_id: int | None) -> dict[str, Any]:
     return {"type": "snapshot", "time": time.time(), "vehicles": vehicles, "flights": flights, "maps": peaks}
 
 
+def shared_snapshot(services: Any, mission_id: int | None) -> str:
+    """The snapshot as JSON text, reused while younger than half the stream interval."""
+    memo: dict[int | None, tuple[float, str]] = services.stream_memo
+    now = time.monotonic()
+    cached = memo.get(mission_id)
+    if cached is not None and now - cached[0] < services.settings.stream_interval_s / 2:
+        return cached[1]
+    text = json.dumps(snapshot(services, mission_id), separators=(",", ":"))
+    memo[mission_id] = (now, text)
+    return text
+
+
 @router.websocket("/stream")
 async def stream(
     websocket: WebSocket,
@@ -55,7 +70,7 @@ async def stream(
     interval = services.settings.stream_interval_s
     try:
         while True:
-            await websocket.send_json(snapshot(services, mission_id))
+            await websocket.send_text(shared_snapshot(services, mission_id))
             await asyncio.sleep(interval)
     except (WebSocketDisconnect, RuntimeError):
         return
