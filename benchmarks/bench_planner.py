@@ -17,7 +17,9 @@ imports count) and prints the wall time, the planning time inside that cold
 process, and both speed-ups against the thesis. ``--segments-auto`` plans the
 detection scenarios with ``segments: "auto"``, ``degree: "auto"`` and a 5 s
 budget, and states J/lawnmower against the targets (at most 0.9 on the
-uniform prior, at most 0.8 on every informative one).
+uniform prior, at most 0.8 on every informative one), beside the lower bound
+on J of any path of the same length (``planner.bounds``, docs/maths.md#a-lower-bound-on-j)
+over the lawnmower's J: a target below that column is out of reach.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from pathlib import Path
 
 from planner.api import plan_mission
 from planner.baseline import lawnmower
+from planner.bounds import detection_bound
 from planner.mission import parse_mission
 
 # docs/architecture.md#reference-numbers-from-the-thesis (seconds, MATLAB fmincon SQP, Xeon W-2123)
@@ -177,7 +180,7 @@ SEGMENT_ROWS = {  # scenario -> J/lawnmower target with segments "auto" and a 5 
 def segments_table(folder: Path, only: str) -> None:
     print("# segments 'auto', degree 'auto', time_budget_s 5; one run each")
     header = (f"{'scenario':34s} {'ours s':>7s} {'plan':>14s} {'J':>8s} {'lawn J':>7s} {'J/lawn':>6s} "
-              f"{'target':>6s} {'met':>4s} {'feas':>5s}")
+              f"{'target':>6s} {'met':>4s} {'feas':>5s} {'J bound':>7s} {'bnd/lawn':>8s}")
     print(header)
     print("-" * len(header))
     for name, target in SEGMENT_ROWS.items():
@@ -194,8 +197,10 @@ def segments_table(folder: Path, only: str) -> None:
         shape = f"{len(plan.segments)} x deg {plan.max_degree}" if plan.segments else f"1 x deg {plan.degree}"
         lm = lawnmower(mission, duration_s=plan.duration_s)
         ratio = result.objective / lm.objective
+        low = detection_bound(mission, duration_s=plan.duration_s).j_lower
         print(f"{name:34s} {dt:7.2f} {shape:>14s} {result.objective:8.4f} {lm.objective:7.4f} {ratio:6.3f} "
-              f"{target:6.2f} {'yes' if ratio <= target else 'NO':>4s} {str(result.success):>5s}")
+              f"{target:6.2f} {'yes' if ratio <= target else 'NO':>4s} {str(result.success):>5s} "
+              f"{low:7.4f} {low / lm.objective:8.3f}")
 
 
 if __name__ == "__main__":

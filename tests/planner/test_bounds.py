@@ -78,8 +78,10 @@ def test_the_seen_cell_count_bounds_random_polylines() -> None:
             turns = rng.normal(0.0, 1.5, 12).cumsum()
             steps = (length / 12) * np.stack([np.cos(turns), np.sin(turns)], axis=1)
             path = np.vstack([rng.uniform(0, 5, (1, 2)), rng.uniform(0, 5, (1, 2)) + steps.cumsum(axis=0)])
-            dense = np.concatenate([np.linspace(a, b, 40) for a, b in zip(path[:-1], path[1:], strict=True)])
-            near = (np.linalg.norm(nodes[:, None, :] - dense[None, :, :], axis=2) <= 20.0).any(axis=1)
+            a, ab = path[:-1], np.diff(path, axis=0)  # exact distance from every node to every segment
+            rel = np.einsum("mkd,kd->mk", nodes[:, None, :] - a[None], ab) / (ab * ab).sum(axis=1)
+            closest = a[None] + np.clip(rel, 0.0, 1.0)[..., None] * ab[None]
+            near = (np.linalg.norm(nodes[:, None, :] - closest, axis=2) <= 20.0).any(axis=1)
             assert near.sum() <= cap
 
 
