@@ -3,7 +3,7 @@
 Run from the repository root::
 
     .venv/bin/python -m benchmarks.bench_planner [--runs 3] [--auto] [--cold] [--segments-auto]
-        [--scenarios DIR] [--only SUBSTRING]
+        [--join-times] [--budget S] [--scenarios DIR] [--only SUBSTRING]
 
 For each mission file it prints the median planning time over ``--runs`` runs
 (each run plans from scratch), the speed-up against the thesis's MATLAB time
@@ -20,6 +20,9 @@ budget, and states J/lawnmower against the targets (at most 0.9 on the
 uniform prior, at most 0.8 on every informative one), beside the lower bound
 on J of any path of the same length (``planner.bounds``, docs/maths.md#a-lower-bound-on-j)
 over the lawnmower's J: a target below that column is out of reach.
+``--join-times`` plans the same rows twice, with the segment durations held
+equal and with the join times free (``planner.composite_times``), and prints
+J before and after. ``--budget`` changes the 5 s budget of both tables.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from planner import composite_plan
 from planner.api import plan_mission
 from planner.baseline import lawnmower
 from planner.bounds import detection_bound
@@ -72,13 +76,18 @@ def main() -> None:
     parser.add_argument("--only", default="", help="only scenarios whose name contains this")
     parser.add_argument("--cold", action="store_true", help="time each scenario as a cold `gcs plan` process")
     parser.add_argument("--segments-auto", action="store_true", help="J/lawnmower with segments auto, 5 s budget")
+    parser.add_argument("--join-times", action="store_true", help="J with equal segment durations and free join times")
+    parser.add_argument("--budget", type=float, default=5.0, help="time budget (s) of --segments-auto and --join-times")
     args = parser.parse_args()
     folder = args.scenarios or default_scenarios()
     if args.cold:
         cold_table(folder, args.only, args.runs)
         return
     if args.segments_auto:
-        segments_table(folder, args.only)
+        segments_table(folder, args.only, args.budget)
+        return
+    if args.join_times:
+        join_times_table(folder, args.only, args.budget)
         return
     print(f"# planner benchmark on {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"median of {args.runs} runs; scenarios from {folder}")
@@ -177,8 +186,14 @@ SEGMENT_ROWS = {  # scenario -> J/lawnmower target with segments "auto" and a 5 
 }
 
 
-def segments_table(folder: Path, only: str) -> None:
-    print("# segments 'auto', degree 'auto', time_budget_s 5; one run each")
+def _segments_mission(folder: Path, name: str, budget_s: float):
+    data = json.loads((folder / f"{name}.json").read_text())
+    data["planner"].update(segments="auto", degree="auto", time_budget_s=budget_s)
+    return parse_mission(data)
+
+
+def segments_table(folder: Path, only: str, budget_s: float = 5.0) -> None:
+    print(f"# segments 'auto', degree 'auto', time_budget_s {budget_s:g}; one run each")
     header = (f"{'scenario':34s} {'ours s':>7s} {'plan':>14s} {'J':>8s} {'lawn J':>7s} {'J/lawn':>6s} "
               f"{'target':>6s} {'met':>4s} {'feas':>5s} {'J bound':>7s} {'bnd/lawn':>8s}")
     print(header)
@@ -187,9 +202,7 @@ def segments_table(folder: Path, only: str) -> None:
         path = folder / f"{name}.json"
         if only not in name or not path.exists():
             continue
-        data = json.loads(path.read_text())
-        data["planner"].update(segments="auto", degree="auto", time_budget_s=5.0)
-        mission = parse_mission(data)
+        mission = _segments_mission(folder, name, budget_s)
         t0 = time.perf_counter()
         result = plan_mission(mission)
         dt = time.perf_counter() - t0
@@ -201,6 +214,32 @@ def segments_table(folder: Path, only: str) -> None:
         print(f"{name:34s} {dt:7.2f} {shape:>14s} {result.objective:8.4f} {lm.objective:7.4f} {ratio:6.3f} "
               f"{target:6.2f} {'yes' if ratio <= target else 'NO':>4s} {str(result.success):>5s} "
               f"{low:7.4f} {low / lm.objective:8.3f}")
+
+
+def join_times_table(folder: Path, only: str, budget_s: float) -> None:
+    """J with the segment durations equal (before) and with the join times free (after), same budget."""
+    print(f"# segments 'auto', degree 'auto', time_budget_s {budget_s:g}; one run each")
+    header = (f"{'scenario':34s} {'plan':>14s} {'J equal':>8s} {'J free':>8s} {'change':>8s} "
+              f"{'lawn J':>7s} {'equal/l':>7s} {'free/l':>7s} {'durations s (free)':>s}")
+    print(header)
+    print("-" * len(header))
+    for name in SEGMENT_ROWS:
+        if only not in name or not (folder / f"{name}.json").exists():
+            continue
+        mission = _segments_mission(folder, name, budget_s)
+        try:
+            composite_plan.FREE_JOIN_TIMES = False
+            before = plan_mission(mission)
+        finally:
+            composite_plan.FREE_JOIN_TIMES = True
+        after = plan_mission(mission)
+        plan = after.plan
+        shape = f"{len(plan.segments)} x deg {plan.max_degree}" if plan.segments else f"1 x deg {plan.degree}"
+        durations = " ".join(f"{s.duration_s:.1f}" for s in plan.segments or [])
+        lm = lawnmower(mission, duration_s=plan.duration_s).objective
+        print(f"{name:34s} {shape:>14s} {before.objective:8.4f} {after.objective:8.4f} "
+              f"{after.objective - before.objective:+8.4f} {lm:7.4f} {before.objective / lm:7.3f} "
+              f"{after.objective / lm:7.3f} {durations}")
 
 
 if __name__ == "__main__":

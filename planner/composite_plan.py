@@ -5,9 +5,9 @@ Starts, each fitted to the C2 layout by least squares on the K time samples
 segments (exact: de Casteljau's split is C-infinity at the cuts), a warm start
 given by the caller, the lawnmower flown at 0.9 v_max, serpentines, the
 graph path, and the detection-first stage (wide heading-free footprint)
-solved across the segments. The best certified detection plan is then solved
-again with its join times free (:mod:`planner.composite_times`). Every result
-is certified segment by segment.
+solved across the segments. Detection plans are solved with their join times
+free (:mod:`planner.composite_times`), from equal durations. Every result is
+certified segment by segment.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ AUTO_SEGMENT_DEGREE = 6
 AUTO_SEGMENT_PATH_M = 60.0  # about one segment per this much path at v_max (a lane or a turn)
 MAX_AUTO_SEGMENTS = 16
 SEED_FTOL = 1e-7
-JOIN_SHARE = 0.4  # of the composite stage's time, kept for the solve with free join times
+FREE_JOIN_TIMES = True  # detection plans: solve every start with the join times free (False: equal durations)
 
 Pieces = list[tuple[np.ndarray, float]]  # (control points (n + 1, 2), duration_s) per segment
 
@@ -202,34 +202,29 @@ def plan_segments(
     if m.planner.initial_guess == "detection_first" and m.planner.objective == "detection" and named and not seeded:
         label, z0 = next((item for item in named if item[0].startswith("lawnmower")), named[0])
         named.insert(0, (f"detection_first({label})", detection_first(ctx, program, z0, deadline=deadline, should_stop=should_stop)))
-    free_joins = m.planner.objective == "detection" and segments > 1
-    now = time.perf_counter()
-    fixed_deadline = now + (1.0 - JOIN_SHARE) * (deadline - now) if free_joins else deadline
+    free_joins = FREE_JOIN_TIMES and m.planner.objective == "detection" and segments > 1
     for label, z0 in named:
-        if (should_stop is not None and should_stop()) or (results and time.perf_counter() > fixed_deadline):
+        if (should_stop is not None and should_stop()) or (results and time.perf_counter() > deadline):
             break
-        out = solve(program, z0, max_evaluations=m.planner.max_evaluations, deadline=fixed_deadline,
-                    should_stop=should_stop)
+        if free_joins:
+            results.append(free_join_candidate(ctx, program, z0, label=f"{label} ({segments} segments, free join times)",
+                                               deadline=deadline, should_stop=should_stop))
+            continue
+        out = solve(program, z0, max_evaluations=m.planner.max_evaluations, deadline=deadline, should_stop=should_stop)
         results.append(candidate(ctx, program, f"{label} ({segments} segments)", out))
-    feasible = [c for c in results if c.feasible]
-    if free_joins and feasible and not (should_stop is not None and should_stop()):
-        best = min(feasible, key=lambda c: c.cost)
-        results.append(free_join_candidate(ctx, program, best, deadline=deadline, should_stop=should_stop))
     return results
 
 
-def free_join_candidate(ctx: Context, program: CompositeProgram, start: Candidate, *, deadline: float,
+def free_join_candidate(ctx: Context, program: CompositeProgram, z0: np.ndarray, *, label: str, deadline: float,
                         should_stop: Callable[[], bool] | None) -> Candidate:
-    """``start`` solved again with its join times free, then certified at the durations found."""
+    """Solve from ``z0`` (at ``program``'s durations) with the join times free; certified at the durations found."""
     m = ctx.mission
     tf, k = m.nominal_duration_s, m.planner.time_samples
     eye, zero = np.eye(k), np.zeros((k, k))
     on_samples = objective_for(ctx, program.layout.degree, stage="final",
                                sample_bases=(np.hstack([eye, zero]), np.hstack([zero, eye])))
     free = free_join_program(program, on_samples, _times(ctx))
-    w0 = free.pack(start.outcome.z, np.asarray(start.fractions) * tf)
+    w0 = free.pack(z0, program.layout.durations(tf))
     out = solve(free, w0, max_evaluations=m.planner.max_evaluations, deadline=deadline, should_stop=should_stop)
-    durations = free.durations(out.z)
-    fixed = composite_program(ctx, free.layout_at(durations))
-    label = start.guess.replace(" segments)", " segments, free join times)")
+    fixed = composite_program(ctx, free.layout_at(free.durations(out.z)))
     return candidate(ctx, fixed, label, dataclasses.replace(out, z=out.z[: fixed.layout.n_points_vars]))
