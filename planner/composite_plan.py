@@ -35,6 +35,7 @@ AUTO_SEGMENT_PATH_M = 60.0  # about one segment per this much path at v_max (a l
 MAX_AUTO_SEGMENTS = 16
 SEED_FTOL = 1e-7
 FREE_JOIN_TIMES = True  # detection plans: solve every start with the join times free (False: equal durations)
+TIME_SCALE = 1.0  # the solver's unit of duration: 1 / (TIME_SCALE v_max) s, one metre of path at v_max
 
 Pieces = list[tuple[np.ndarray, float]]  # (control points (n + 1, 2), duration_s) per segment
 
@@ -223,7 +224,7 @@ def free_join_candidate(ctx: Context, program: CompositeProgram, z0: np.ndarray,
     eye, zero = np.eye(k), np.zeros((k, k))
     on_samples = objective_for(ctx, program.layout.degree, stage="final",
                                sample_bases=(np.hstack([eye, zero]), np.hstack([zero, eye])))
-    free = free_join_program(program, on_samples, _times(ctx))
+    free = free_join_program(program, on_samples, _times(ctx), time_scale=TIME_SCALE * m.limits.v_max_m_s)
     w0 = free.pack(z0, program.layout.durations(tf))
     out = solve(free, w0, max_evaluations=m.planner.max_evaluations, deadline=deadline, should_stop=should_stop)
     fixed = composite_program(ctx, free.layout_at(free.durations(out.z)))

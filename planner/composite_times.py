@@ -34,6 +34,7 @@ class FreeJoinProgram:
     objective: object  # DetectionObjective on identity bases: "control points" are (poses; velocities) at the samples
     times_s: np.ndarray  # (K,) the objective's sample times
     min_duration_s: float
+    time_scale: float = 1.0  # the solver's duration variables are T * time_scale (comparable to metres of z)
     bounds: list[tuple[float | None, float | None]] | None = None
     _cache: dict = field(default_factory=dict, init=False, repr=False)
 
@@ -47,7 +48,7 @@ class FreeJoinProgram:
 
     def durations(self, w: np.ndarray) -> np.ndarray:
         """``(S,)`` segment durations in seconds of the iterate ``w``."""
-        tau = w[len(w) - (self.segments - 1):]
+        tau = w[len(w) - (self.segments - 1):] / self.time_scale
         return np.append(tau, self.tf - tau.sum())
 
     def layout_at(self, durations: np.ndarray) -> CompositeLayout:
@@ -56,7 +57,7 @@ class FreeJoinProgram:
                                psi0_rad=lay.psi0_rad, goal_m=lay.goal_m)
 
     def pack(self, z: np.ndarray, durations: np.ndarray) -> np.ndarray:
-        return np.concatenate([z, np.asarray(durations, dtype=float)[:-1]])
+        return np.concatenate([z, np.asarray(durations, dtype=float)[:-1] * self.time_scale])
 
     def _state(self, w: np.ndarray) -> tuple:
         """``(layout, durations, P (p, 2), dP/dtau (S - 1, p, 2))`` at ``w``, cached for fun and cons."""
@@ -93,14 +94,14 @@ class FreeJoinProgram:
         g_tau = g_time[:-1] - g_time[-1]  # T_{S-1} = t_f - sum(tau)
         g_tau += np.einsum("jpd,pd->j", dp, grad_p)
         scale = self.base.objective_scale
-        return ov.value * scale, np.concatenate([grad_z, g_tau]) * scale
+        return ov.value * scale, np.concatenate([grad_z, g_tau / self.time_scale]) * scale
 
     def cons(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every row ``g >= 0`` and its Jacobian in ``w``: dynamics, clearance, area, the last duration."""
         layout, durations, cpts, dp = self._state(w)
         prog = self.base
         nz, n_tau, n1 = layout.n_points_vars, self.segments - 1, layout.degree + 1
-        dt_dtau = np.vstack([np.eye(n_tau), -np.ones((1, n_tau))])  # (S, S - 1)
+        dt_dtau = np.vstack([np.eye(n_tau), -np.ones((1, n_tau))]) / self.time_scale  # (S, S - 1)
         gs, js = [], []
         segs = layout.split_segments(cpts)
         for k, seg in enumerate(segs):
@@ -115,29 +116,37 @@ class FreeJoinProgram:
                 parts.append((g, dg.reshape(len(g), -1), np.zeros(len(g))))
             for g, dg, dg_dt in parts:
                 gs.append(g)
-                js.append(np.concatenate([dg @ a_k, dg @ dp_k + dg_dt[:, None] * dt_dtau[k][None, :]], axis=1))
+                js.append(np.concatenate([dg @ a_k, dg @ dp_k / self.time_scale + dg_dt[:, None] * dt_dtau[k][None, :]],
+                                         axis=1))
         if prog.area_rows is not None and len(layout.joined_rows):
             x0, x1, y0, y1 = prog.area_rows
             rows, scale = layout.joined_rows, 0.1
             flat = cpts.ravel()[rows]
             lo, hi = np.where(rows % 2 == 0, x0, y0), np.where(rows % 2 == 0, x1, y1)
-            jac = np.concatenate([layout.A[rows], dp.reshape(n_tau, -1).T[rows]], axis=1) * scale
+            jac = np.concatenate([layout.A[rows], dp.reshape(n_tau, -1).T[rows] / self.time_scale], axis=1) * scale
             gs += [(flat - lo) * scale, (hi - flat) * scale]
             js += [jac, -jac]
         gs.append(np.array([durations[-1] - self.min_duration_s]))
-        js.append(np.concatenate([np.zeros(nz), -np.ones(n_tau)])[None, :])
+        js.append(np.concatenate([np.zeros(nz), -np.ones(n_tau) / self.time_scale])[None, :])
         return np.concatenate(gs), np.concatenate(js, axis=0)
 
 
-def free_join_program(base: CompositeProgram, objective_on_samples: object, times_s: np.ndarray) -> FreeJoinProgram:
-    """The free-join-time form of ``base``; durations start from ``base``'s and stay >= MIN_SHARE t_f / S."""
+def free_join_program(base: CompositeProgram, objective_on_samples: object, times_s: np.ndarray, *,
+                      time_scale: float = 1.0) -> FreeJoinProgram:
+    """The free-join-time form of ``base``; durations start from ``base``'s and stay >= MIN_SHARE t_f / S.
+
+    ``time_scale`` (e.g. ``v_max``: metres of path per second) sets the solver's
+    unit of duration, so that SLSQP's first steps move joins and points alike.
+    """
     segs, tf = base.layout.segments, base.fixed_duration_s
     if segs < 2:
         raise ValueError(f"free join times need at least 2 segments, got {segs}")
+    if not time_scale > 0:
+        raise ValueError(f"time_scale must be > 0, got {time_scale}")
     t_min = MIN_SHARE * tf / segs
-    bounds = list(base.bounds) + [(t_min, tf - (segs - 1) * t_min)] * (segs - 1)
+    bounds = list(base.bounds) + [(t_min * time_scale, (tf - (segs - 1) * t_min) * time_scale)] * (segs - 1)
     return FreeJoinProgram(base=base, objective=objective_on_samples, times_s=np.asarray(times_s, dtype=float),
-                           min_duration_s=t_min, bounds=bounds)
+                           min_duration_s=t_min, time_scale=time_scale, bounds=bounds)
 
 
 def sample_motion(cpts: np.ndarray, degree: int, durations: np.ndarray, times_s: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -26,14 +26,14 @@ def mission_with(name: str, **planner: object):
     return parse_mission(data)
 
 
-def free_program(name: str, segments: int, degree: int):
+def free_program(name: str, segments: int, degree: int, time_scale: float = 1.0):
     mission = mission_with(name, segments=segments, degree=degree)
     ctx = build_context(mission)
     program = composite_program(ctx, make_layout(ctx, segments, degree))
     k, tf = mission.planner.time_samples, mission.nominal_duration_s
     eye, zero = np.eye(k), np.zeros((k, k))
     on_samples = objective_for(ctx, degree, stage="final", sample_bases=(np.hstack([eye, zero]), np.hstack([zero, eye])))
-    return mission, ctx, program, free_join_program(program, on_samples, np.linspace(0.0, tf, k))
+    return mission, ctx, program, free_join_program(program, on_samples, np.linspace(0.0, tf, k), time_scale=time_scale)
 
 
 def random_iterate(program, free, durations: np.ndarray, seed: int) -> np.ndarray:
@@ -66,9 +66,10 @@ def test_the_join_rule_derivative_matches_finite_differences_of_the_layout(degre
     assert not d[:, free_rows].any()
 
 
-@pytest.mark.parametrize(("name", "degree"), [("detection-2-beta", 6), ("detection-3-unknown-tf30-ks41", 4)])
-def test_j_and_every_row_have_the_derivatives_of_finite_differences(name: str, degree: int) -> None:
-    _, ctx, program, free = free_program(name, 4, degree)
+@pytest.mark.parametrize(("name", "degree", "time_scale"),
+                         [("detection-2-beta", 6, 17.0), ("detection-3-unknown-tf30-ks41", 4, 1.0)])
+def test_j_and_every_row_have_the_derivatives_of_finite_differences(name: str, degree: int, time_scale: float) -> None:
+    _, ctx, program, free = free_program(name, 4, degree, time_scale)
     durations = np.array([6.0, 9.0, 7.0, 8.0]) * free.tf / 30.0
     w = random_iterate(program, free, durations, 2)
     f0, grad = free.fun(w)
