@@ -63,8 +63,12 @@ class FreeJoinProgram:
         """``(layout, durations, P (p, 2), dP/dtau (S - 1, p, 2))`` at ``w``, cached for fun and cons."""
         key = w.tobytes()
         if self._cache.get("key") != key:
-            durations = self.durations(w)
-            layout = self.layout_at(np.maximum(durations, 1e-9))
+            raw = self.durations(w)
+            # a line search may push the last duration (a row, not a bound) below its floor: evaluate the
+            # curve at half the floor there, and let the row (on the raw value) pull it back
+            durations = np.append(raw[:-1], max(raw[-1], 0.5 * self.min_duration_s))
+            self._cache["last_s"] = float(raw[-1])
+            layout = self.layout_at(durations)
             z = w[: layout.n_points_vars]
             cpts = layout.control_points(z)
             d_ratio = join_derivatives(cpts, layout.degree, durations)  # (S - 1, p, 2) per r_k
@@ -126,7 +130,7 @@ class FreeJoinProgram:
             jac = np.concatenate([layout.A[rows], dp.reshape(n_tau, -1).T[rows] / self.time_scale], axis=1) * scale
             gs += [(flat - lo) * scale, (hi - flat) * scale]
             js += [jac, -jac]
-        gs.append(np.array([durations[-1] - self.min_duration_s]))
+        gs.append(np.array([self._cache["last_s"] - self.min_duration_s]))
         js.append(np.concatenate([np.zeros(nz), -np.ones(n_tau) / self.time_scale])[None, :])
         return np.concatenate(gs), np.concatenate(js, axis=0)
 
