@@ -3,14 +3,17 @@
 docs/maths.md#a-lower-bound-on-j: with ``K`` time samples ``dt`` apart, cell
 masses ``f_j`` and exposures ``S_j = dt sum_k r(p_k, psi_k, c_j)``::
 
-    J = sum_j f_j exp(-S_j) >= 1 - F (1 - exp(-K dt f_max R / F))
+    J = sum_j f_j exp(-S_j) >= 1 - F (1 - exp(-K dt f_max R / F))     (spread: Jensen)
+    J >= 1 - K f_max R_1                                             (per pose: subadditivity)
 
 where ``R`` bounds the camera's rate summed over the grid's lattice for any
-one pose (:func:`lattice_rate_sum_max`), and ``F`` is the heaviest mass the
-cells within ``range_max_m`` of a path of length ``L = v_max t_f`` can hold
-(:func:`seen_cells_max`). Occlusion and the area's edge only lower the rates,
-so the bound ignores them. It is sharp when the prior is uniform (every
-seen cell as heavy as ``f_max``) and holds for every path, flyable or not.
+one pose and ``R_1`` the detection ``1 - exp(-dt r)`` one pose alone gives,
+summed likewise (:func:`lattice_rate_sum_max`); ``F`` is the heaviest mass
+the cells within ``range_max_m`` of a path of length ``L = v_max t_f`` can
+hold (:func:`seen_cells_max`). ``j_lower`` is the larger of the two.
+Occlusion and the area's edge only lower the rates, so the bound ignores
+them. It is sharp when the prior is uniform (every seen cell as heavy as
+``f_max``) and holds for every path, flyable or not.
 
 Poses are relative to the lattice: an offset ``(ox, oy)`` in one cell and a
 heading ``psi``; reflections of a rectangular lattice about its lines map
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,17 +51,24 @@ class RateSumBound:
 class DetectionBound:
     """A lower bound ``j_lower`` on J for every path of ``path_m`` metres flown in ``duration_s``."""
 
-    j_lower: float
-    rate_sum: RateSumBound
-    exposure_max: float  # K dt f_max R: the most prior-weighted exposure any K poses collect
+    j_lower: float  # the larger of the two below
+    j_spread: float  # 1 - F (1 - exp(-E / F)): the exposure E spread evenly over the seen mass F
+    j_per_pose: float  # 1 - K f_max R_1: every pose's own detection, overlaps counted twice
+    rate_sum: RateSumBound  # R
+    detection_sum: RateSumBound  # R_1
+    exposure_max: float  # E = K dt f_max R: the most prior-weighted exposure any K poses collect
     seen_mass_max: float  # F: the most prior mass within range_max_m of the path
     path_m: float
     duration_s: float
 
 
-def lattice_rate_sum_max(sensor: SensorModel, dx_m: float, dy_m: float, *, rel_tol: float = 0.05,
-                         max_boxes: int = MAX_BOXES) -> RateSumBound:
+def lattice_rate_sum_max(sensor: SensorModel, dx_m: float, dy_m: float, *, exposure_s: float | None = None,
+                         rel_tol: float = 0.05, max_boxes: int = MAX_BOXES) -> RateSumBound:
     """Bound ``sup_{pose} sum_{i, j} r(pose, (i dx, j dy))`` over the infinite lattice, by branch and bound.
+
+    With ``exposure_s`` the summand is ``1 - exp(-exposure_s r)`` instead of
+    ``r``: the detection one pose alone gives each node in ``exposure_s``
+    seconds (increasing in r, so the same box bounds apply).
 
     Each box of poses gets an interval bound (the footprint's bearing and
     range factors each at their largest over the box, cell by cell) and its
@@ -69,6 +80,12 @@ def lattice_rate_sum_max(sensor: SensorModel, dx_m: float, dy_m: float, *, rel_t
     """
     if dx_m <= 0 or dy_m <= 0:
         raise ValueError(f"lattice spacings must be > 0 m, got dx {dx_m}, dy {dy_m}")
+    if exposure_s is not None and not exposure_s > 0:
+        raise ValueError(f"exposure_s must be > 0 s, got {exposure_s}")
+
+    def summand(r: np.ndarray) -> np.ndarray:
+        return r if exposure_s is None else -np.expm1(-exposure_s * r)
+
     reach = sensor.range_max_m
     ni, nj = math.ceil(reach / dx_m) + 2, math.ceil(reach / dy_m) + 2
     ii, jj = np.meshgrid(np.arange(-ni, ni + 1), np.arange(-nj, nj + 1))
@@ -86,10 +103,11 @@ def lattice_rate_sum_max(sensor: SensorModel, dx_m: float, dy_m: float, *, rel_t
     psi_scale = 0.5 * (sensor.range_min_m + sensor.range_max_m)
     best, kept_upper, made = 0.0, 0.0, len(boxes)
     while len(boxes):
-        upper = _box_upper(sensor, boxes, cells)
+        upper = _box_upper(sensor, boxes, cells, summand)
         top = boxes[np.argsort(upper)[-PROBES:]]  # the likeliest places of the largest sum
         centre = np.stack([top[:, 0] + top[:, 1], top[:, 2] + top[:, 3]], axis=1) * 0.5
-        best = max(best, float(sensor.rate(centre, 0.5 * (top[:, 4] + top[:, 5]), cells).sum(axis=1).max()))
+        rates = sensor.rate(centre, 0.5 * (top[:, 4] + top[:, 5]), cells)
+        best = max(best, float(summand(rates).sum(axis=1).max()))
         open_ = upper > best * (1.0 + rel_tol)
         kept_upper = max(kept_upper, float(upper[~open_].max(initial=0.0)))
         boxes, upper = boxes[open_], upper[open_]
@@ -114,8 +132,12 @@ def _halve(boxes: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return np.concatenate([left, right])
 
 
-def _box_upper(sensor: SensorModel, boxes: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Upper bound ``(b,)`` of the lattice rate sum over each pose box: per cell, max range factor x max bearing factor."""
+def _box_upper(sensor: SensorModel, boxes: np.ndarray, cells: np.ndarray,
+               summand: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+    """Upper bound ``(b,)`` of the lattice sum of ``summand(r)`` (increasing; r itself by default) over each pose box.
+
+    Per cell, r is at most its largest range factor times its largest bearing factor over the box.
+    """
     x0, x1, y0, y1, p0, p1 = (boxes[:, k: k + 1] for k in range(6))
     cx, cy = cells[None, :, 0], cells[None, :, 1]
     # ground distance from the box to the cell: nearest and farthest points of the box
@@ -145,7 +167,8 @@ def _box_upper(sensor: SensorModel, boxes: np.ndarray, cells: np.ndarray) -> np.
     gap = np.where(d_near == 0.0, 0.0, gap)  # the cell inside the box: any bearing, eta = 0 included
     a = gap / (0.5 * sensor.fov_rad)
     fa = np.where(gap <= 0.5 * sensor.fov_rad, _factor(1.0 - a * a, k), 0.0)
-    return (fa * fb).sum(axis=1)
+    top = fa * fb
+    return (top if summand is None else summand(top)).sum(axis=1)
 
 
 def _factor(base: np.ndarray, k: float) -> np.ndarray:
@@ -181,17 +204,22 @@ def detection_bound(mission: Mission, *, ctx: Context | None = None, duration_s:
     dt = tf / (k - 1)
     weights = np.sort(ctx.prior.ravel())[::-1]
     weights = weights[weights > 0.0] / float(weights.sum())
-    rate = _rate_sum_cached(ctx.sensor, ctx.grid.dx_m, ctx.grid.dy_m, rel_tol)
-    exposure = k * dt * float(weights[0]) * rate.upper
+    f_max = float(weights[0])
+    rate = _rate_sum_cached(ctx.sensor, ctx.grid.dx_m, ctx.grid.dy_m, None, rel_tol)
+    detection = _rate_sum_cached(ctx.sensor, ctx.grid.dx_m, ctx.grid.dy_m, dt, rel_tol)
+    exposure = k * dt * f_max * rate.upper
     path = mission.limits.v_max_m_s * tf
     seen = min(seen_cells_max(path, ctx.sensor.range_max_m, ctx.grid.dx_m, ctx.grid.dy_m), len(weights))
     mass = float(weights[:seen].sum())
-    j_lower = 1.0 - mass * (1.0 - math.exp(-exposure / mass)) if mass > 0 else 1.0
-    return DetectionBound(j_lower=j_lower, rate_sum=rate, exposure_max=exposure, seen_mass_max=mass,
+    j_spread = 1.0 - mass * (1.0 - math.exp(-exposure / mass)) if mass > 0 else 1.0
+    j_per_pose = max(1.0 - k * f_max * detection.upper, 0.0)
+    return DetectionBound(j_lower=max(j_spread, j_per_pose), j_spread=j_spread, j_per_pose=j_per_pose,
+                          rate_sum=rate, detection_sum=detection, exposure_max=exposure, seen_mass_max=mass,
                           path_m=path, duration_s=tf)
 
 
 @functools.lru_cache(maxsize=16)
-def _rate_sum_cached(sensor: SensorModel, dx_m: float, dy_m: float, rel_tol: float) -> RateSumBound:
-    """:func:`lattice_rate_sum_max` once per camera and grid spacing (missions often share them)."""
-    return lattice_rate_sum_max(sensor, dx_m, dy_m, rel_tol=rel_tol)
+def _rate_sum_cached(sensor: SensorModel, dx_m: float, dy_m: float, exposure_s: float | None,
+                     rel_tol: float) -> RateSumBound:
+    """:func:`lattice_rate_sum_max` once per camera, grid spacing and exposure (missions often share them)."""
+    return lattice_rate_sum_max(sensor, dx_m, dy_m, exposure_s=exposure_s, rel_tol=rel_tol)

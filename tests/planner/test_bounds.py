@@ -21,12 +21,14 @@ CAMERA = SensorModel.from_degrees(fov_deg=120, range_min_m=0, range_max_m=20, sh
 RING = SensorModel.from_degrees(fov_deg=70, range_min_m=4, range_max_m=12, shape_alpha=2.5, false_alarm_ratio=0.0)
 
 
-def lattice_sums(sensor: SensorModel, poses: np.ndarray, psi: np.ndarray, dx: float, dy: float) -> np.ndarray:
-    """Direct sum of the rate over every lattice node in reach, pose by pose (the oracle)."""
+def lattice_sums(sensor: SensorModel, poses: np.ndarray, psi: np.ndarray, dx: float, dy: float,
+                 exposure_s: float | None = None) -> np.ndarray:
+    """Direct sum of the rate (or of 1 - exp(-exposure_s r)) over every lattice node in reach, pose by pose."""
     ni, nj = math.ceil(sensor.range_max_m / dx) + 3, math.ceil(sensor.range_max_m / dy) + 3
     ii, jj = np.meshgrid(np.arange(-ni, ni + 1), np.arange(-nj, nj + 1))
     nodes = np.stack([ii.ravel() * dx, jj.ravel() * dy], axis=1)
-    return sensor.rate(poses, psi, nodes).sum(axis=1)
+    r = sensor.rate(poses, psi, nodes)
+    return (r if exposure_s is None else 1.0 - np.exp(-exposure_s * r)).sum(axis=1)
 
 
 @pytest.mark.parametrize(("sensor", "dx", "dy"), [(CAMERA, 5.0, 5.0), (RING, 2.0, 3.0)])
@@ -40,20 +42,23 @@ def test_each_box_bound_is_above_the_sum_at_every_pose_inside_it(sensor: SensorM
     ii, jj = np.meshgrid(np.arange(-ni, ni + 1), np.arange(-nj, nj + 1))
     nodes = np.stack([ii.ravel() * dx, jj.ravel() * dy], axis=1)
     upper = _box_upper(sensor, boxes, nodes)
+    upper_detection = _box_upper(sensor, boxes, nodes, lambda r: 1.0 - np.exp(-0.5 * r))
     for _ in range(20):  # 20 random poses in every box
         t = rng.uniform(0.0, 1.0, (200, 3))
         poses = np.stack([boxes[:, 0] + t[:, 0] * size[:, 0], boxes[:, 2] + t[:, 1] * size[:, 1]], axis=1)
         psi = boxes[:, 4] + t[:, 2] * size[:, 2]
         assert (lattice_sums(sensor, poses, psi, dx, dy) <= upper + 1e-12).all()
+        assert (lattice_sums(sensor, poses, psi, dx, dy, 0.5) <= upper_detection + 1e-12).all()
 
 
-@pytest.mark.parametrize(("sensor", "dx", "dy"), [(CAMERA, 5.0, 5.0), (RING, 2.0, 3.0)])
-def test_the_rate_sum_bound_holds_for_sampled_poses_and_is_within_its_tolerance(sensor, dx, dy) -> None:
-    bound = lattice_rate_sum_max(sensor, dx, dy, rel_tol=0.1)
+@pytest.mark.parametrize(("sensor", "dx", "dy", "exposure_s"),
+                         [(CAMERA, 5.0, 5.0, None), (RING, 2.0, 3.0, None), (CAMERA, 5.0, 5.0, 0.75)])
+def test_the_rate_sum_bound_holds_for_sampled_poses_and_is_within_its_tolerance(sensor, dx, dy, exposure_s) -> None:
+    bound = lattice_rate_sum_max(sensor, dx, dy, exposure_s=exposure_s, rel_tol=0.1)
     rng = np.random.default_rng(5)
     poses = rng.uniform(-50.0, 50.0, (20000, 2))  # any heading and offset, not only the reduced search box
     psi = rng.uniform(-math.pi, math.pi, 20000)
-    sampled = float(lattice_sums(sensor, poses, psi, dx, dy).max())
+    sampled = float(lattice_sums(sensor, poses, psi, dx, dy, exposure_s).max())
     assert bound.seen <= bound.upper
     assert sampled <= bound.upper
     assert bound.upper <= 1.1 * max(sampled, bound.seen) * (1 + 1e-12)  # not a loose bound
@@ -122,6 +127,7 @@ def test_no_path_of_the_small_case_beats_the_bound() -> None:
         exposure += dt * rates[int(np.argmax(gain.sum(axis=1)))]
     greedy = float(f @ np.exp(-exposure))
     lawn = lawnmower(mission, ctx=ctx).objective
+    assert bound.j_lower == max(bound.j_spread, bound.j_per_pose)
     assert bound.j_lower <= min(best, greedy, lawn)
     assert bound.j_lower >= min(best, greedy) - 0.1  # and not vacuous: within 0.1 of the best found
 
@@ -131,6 +137,6 @@ def test_the_uniform_prior_of_detection_3_cannot_reach_090_of_the_lawnmower() ->
     mission = parse_mission(data)
     bound = detection_bound(mission, rel_tol=0.1)
     lawn = lawnmower(mission).objective
-    assert bound.j_lower / lawn > 0.95
+    assert bound.j_lower / lawn > 0.98
     with pytest.raises(ValueError, match="needs a mission with a target prior"):
         detection_bound(parse_mission(json.loads((SCENARIOS / "obstacle-1-n4.json").read_text())))
