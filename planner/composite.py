@@ -13,7 +13,8 @@ for a single curve (:mod:`planner.layout`), the stacked control points are an
 affine function ``vec(P) = A z + b`` of the solver's variables and every
 iterate is C2: the free variables are ``P_3 .. P_n`` of every segment after
 the first (the join points ``P_n`` among them), and the first segment's as in
-the single-curve layout. The segment durations are fixed fractions of ``t_f``.
+the single-curve layout. The segment durations are fixed fractions of ``t_f``
+here; :mod:`planner.composite_times` makes them variables too.
 
 Each segment is certified on its own by :func:`planner.certify.certify`, exactly
 as a single curve is; the plan's bounds are the worst over its segments.
