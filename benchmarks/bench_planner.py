@@ -22,7 +22,10 @@ on J of any path of the same length (``planner.bounds``, docs/maths.md#a-lower-b
 over the lawnmower's J: a target below that column is out of reach.
 ``--join-times`` plans the same rows twice, with the segment durations held
 equal and with the join times free (``planner.composite_times``), and prints
-J before and after. ``--budget`` changes the 5 s budget of both tables.
+J before and after; with ``--same-start`` it solves the composite program
+from each of its first three starts instead (no single-curve stage), with
+equal durations and with free join times, ``--budget`` seconds each.
+``--budget`` changes the 5 s budget of these tables.
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ def main() -> None:
     parser.add_argument("--segments-auto", action="store_true", help="J/lawnmower with segments auto, 5 s budget")
     parser.add_argument("--join-times", action="store_true", help="J with equal segment durations and free join times")
     parser.add_argument("--budget", type=float, default=5.0, help="time budget (s) of --segments-auto and --join-times")
+    parser.add_argument("--same-start", action="store_true", help="--join-times from the same composite starts")
     args = parser.parse_args()
     folder = args.scenarios or default_scenarios()
     if args.cold:
@@ -87,7 +91,7 @@ def main() -> None:
         segments_table(folder, args.only, args.budget)
         return
     if args.join_times:
-        join_times_table(folder, args.only, args.budget)
+        (same_start_table if args.same_start else join_times_table)(folder, args.only, args.budget)
         return
     print(f"# planner benchmark on {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"median of {args.runs} runs; scenarios from {folder}")
@@ -240,6 +244,29 @@ def join_times_table(folder: Path, only: str, budget_s: float) -> None:
         print(f"{name:34s} {shape:>14s} {before.objective:8.4f} {after.objective:8.4f} "
               f"{after.objective - before.objective:+8.4f} {lm:7.4f} {before.objective / lm:7.3f} "
               f"{after.objective / lm:7.3f} {durations}")
+
+
+def same_start_table(folder: Path, only: str, budget_s: float) -> None:
+    """The composite program from the same starts, equal durations against free join times, ``budget_s`` each."""
+    from planner.problem import build_context
+    from planner.solver import solve
+
+    print(f"# composite starts (segments 'auto', degree 6), {budget_s:g} s each; J (feasible)")
+    print(f"{'scenario':34s} {'start':>22s} {'J equal':>14s} {'J free':>14s}")
+    for name in SEGMENT_ROWS:
+        if only not in name or not (folder / f"{name}.json").exists():
+            continue
+        mission = _segments_mission(folder, name, budget_s)
+        ctx = build_context(mission)
+        layout = composite_plan.make_layout(ctx, composite_plan.auto_composite_count(ctx), composite_plan.segment_degree(ctx))
+        program = composite_plan.composite_program(ctx, layout)
+        for label, z0 in composite_plan.starts(ctx, layout, single=None, warm=None)[:3]:
+            out = solve(program, z0, max_evaluations=100_000, deadline=time.perf_counter() + budget_s)
+            equal = composite_plan.candidate(ctx, program, label, out)
+            free = composite_plan.free_join_candidate(ctx, program, z0, label=label, should_stop=None,
+                                                      deadline=time.perf_counter() + budget_s)
+            print(f"{name:34s} {label:>22s} {equal.objective:8.4f} ({'y' if equal.feasible else 'n'}) "
+                  f"{free.objective:8.4f} ({'y' if free.feasible else 'n'})")
 
 
 if __name__ == "__main__":
