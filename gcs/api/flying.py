@@ -24,7 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from gcs.link.adaptive import SplicedPlan
 from gcs.link.flight import Flight, FlightOptions, FlightProgress
+from gcs.link.live_replan import LiveReplanner, live_replanner, measured_state
 from gcs.link.report import FailurePolicy, FlightReport
 from planner.mission import parse_mission
 from planner.planfile import PlanFile
@@ -45,6 +47,11 @@ class FlightResult:
 def report_json(report: FlightReport) -> dict[str, Any]:
     """The report as plain JSON data (numpy values converted, non-finite numbers as null)."""
     return json.loads(json.dumps(_portable(report.to_dict())))
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` as plain JSON data (numpy values converted, non-finite numbers as null)."""
+    return json.loads(json.dumps(_portable(value)))
 
 
 def _portable(value: Any) -> Any:
@@ -78,9 +85,20 @@ class FlightHandle:
         airborne_handover: bool = False,
         plan_offset_s: float = 0.0,
         cleanup: Callable[[], None] | None = None,
+        adaptive: dict[str, Any] | None = None,
+        on_replan: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         parsed = parse_mission(mission)
-        trajectory = PlanFile.model_validate(plan).trajectory()
+        plan_file = PlanFile.model_validate(plan)
+        trajectory: Any = plan_file.trajectory()
+        # an adaptive flight streams a spliced plan that its replanner rewrites ahead of the clock
+        self.replanner: LiveReplanner | None = None
+        if adaptive is not None:
+            trajectory = SplicedPlan(trajectory)
+            self.replanner = live_replanner(parsed, plan_file, trajectory, adaptive,
+                                            state=lambda: measured_state(link.state, self.flight.plane),
+                                            on_record=None if on_replan is None
+                                            else lambda record: on_replan(json_ready(record)))
         origin = parsed.frame.origin if parsed.frame is not None else None
         self._duration_s = trajectory.duration_s
         self._on_done = on_done
@@ -124,14 +142,26 @@ class FlightHandle:
         fraction = min(max(p.plan_time_s / p.duration_s, 0.0), 1.0) if p.duration_s > 0 else 0.0
         fraction = max(fraction, float(self._latest["fraction"]))  # the hold phase reports t = 0
         plan_time = max(float(p.plan_time_s), float(self._latest["plan_time_s"]))
-        self._latest = {"phase": p.phase, "plan_time_s": plan_time, "fraction": fraction,
-                        "streaming": p.phase == "plan", "detail": p.detail}
+        latest = {"phase": p.phase, "plan_time_s": plan_time, "fraction": fraction,
+                  "streaming": p.phase == "plan", "detail": p.detail}
+        if self.replanner is not None:
+            self.replanner.on_progress(p)
+            latest.update(replans=self.replanner.tried, replans_accepted=self.replanner.accepted)
+        self._latest = latest
 
     def _run(self) -> None:
+        if self.replanner is not None:
+            self.replanner.start()
         try:
-            report = self.flight.run()
+            try:
+                report = self.flight.run()
+            finally:
+                if self.replanner is not None:
+                    self.replanner.stop()
             data = report_json(report)
             data["plan_offset_s"] = self._plan_offset_s
+            if self.replanner is not None:
+                data["adaptive"] = json_ready(self.replanner.summary())
             result = FlightResult(
                 status=_STATUS.get(report.outcome, "failed"),
                 message=f"{report.outcome}: {report.message}",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -38,6 +39,7 @@ class Ingested:
     peak: Peak
     cells_in_view: int
     detections_used: int
+    values: np.ndarray  # the map after this scan, flat (n * n,): what an adaptive flight is sent
 
 
 class MapStore:
@@ -100,7 +102,7 @@ class MapStore:
             live.scans += 1
             live.last_scan_time_s = time_s
             return Ingested(scan_id=scan_id, peak=peak, cells_in_view=report.cells_in_view,
-                            detections_used=report.detections_used)
+                            detections_used=report.detections_used, values=updated.flat)
 
     def _load(self, mission_id: int) -> LiveMap:
         live = self._maps.get(mission_id)

@@ -8,8 +8,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound
-from gcs.api.schemas import FlightOut, JobOut, MissionOut, PlanSummary
-from gcs.db.models import Flight, Job, Mission, Plan
+from gcs.api.schemas import FlightAdaptiveOut, FlightOut, JobOut, MissionOut, PlanSummary, ReplanOut
+from gcs.db.models import Flight, Job, Mission, Plan, Replan
 
 API = "/api/v1"
 
@@ -103,10 +103,28 @@ def job_out(job: Job) -> JobOut:
     )
 
 
-def flight_out(flight: Flight) -> FlightOut:
+def flight_out(flight: Flight, replans: list[Replan] | None = None) -> FlightOut:
+    """The flight; an adaptive one with its settings, and its ``replans`` rows when given."""
+    adaptive = None
+    if flight.adaptive is not None:
+        adaptive = FlightAdaptiveOut(settings=flight.adaptive.get("settings") or {},
+                                     tolerance=flight.adaptive.get("tolerance") or {},
+                                     replans=None if replans is None else [replan_out(r) for r in replans])
     return FlightOut(
         id=flight.id, mission_id=flight.mission_id, plan_id=flight.plan_id, vehicle_id=flight.vehicle_id,
         status=flight.status, message=flight.message, progress=flight.progress,  # type: ignore[arg-type]
-        time_scale=flight.time_scale, report=flight.report,
+        time_scale=flight.time_scale, report=flight.report, adaptive=adaptive,
         created_at=utc(flight.created_at), updated_at=utc(flight.updated_at),
     )
+
+
+def flight_replans(session: Session, flight_id: int) -> list[Replan]:
+    return list(session.scalars(select(Replan).where(Replan.flight_id == flight_id).order_by(Replan.seq)).all())
+
+
+def replan_out(row: Replan) -> ReplanOut:
+    r = row.record
+    return ReplanOut(seq=row.seq, reason=row.reason, accepted=row.accepted, certified=bool(r.get("certified")),
+                     message=str(r.get("message", "")), j_before=r.get("j_before"), j_after=r.get("j_after"),
+                     elapsed_s=r.get("elapsed_s"), join_time_s=row.join_time_s, join_mode=r.get("join_mode"),
+                     record=r)

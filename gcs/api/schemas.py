@@ -141,6 +141,42 @@ class VehicleStateOut(BaseModel):
     heartbeat_age_s: float | None
 
 
+class ReplanSettingsIn(_Request):
+    """When and how an adaptive flight replans (plan seconds; entropy in nats, peak as a probability)."""
+
+    period_s: float = Field(default=4.0, ge=0.5, le=120, description="replan at least this often")
+    min_interval_s: float = Field(default=1.0, ge=0, le=60,
+                                  description="no map-triggered replan within this of the last one")
+    entropy_change_nats: float = Field(default=0.5, gt=0, le=20,
+                                       description="replan early when the map's entropy moved this much")
+    peak_change: float = Field(default=0.05, gt=0, le=1,
+                               description="replan early when the map's peak probability moved this much")
+    min_horizon_s: float = Field(default=3.0, ge=0.5, le=600, description="no replan this close to the plan's end")
+    lead_s: float = Field(default=1.0, ge=0.2, le=10,
+                          description="switch to the new plan this long after the replan starts: "
+                                      "its compute time times the time scale must fit")
+    degree: int = Field(default=6, ge=3, le=12, description="degree of each replanned curve")
+    max_evaluations: int = Field(default=120, ge=1, le=2000)
+    time_budget_s: float = Field(default=0.08, gt=0, le=2.0, description="wall seconds per replan")
+    join_tolerance_m: float = Field(
+        default=5.0, ge=0, le=100,
+        description="join on the plan when the measured position is within this of it, else from the measured state")
+    join_tolerance_m_s: float = Field(default=3.0, ge=0, le=50,
+                                      description="the same for the measured velocity")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ReplanSettingsIn:
+        if self.min_interval_s > self.period_s:
+            raise ValueError(f"min_interval_s ({self.min_interval_s}) must not exceed period_s ({self.period_s})")
+        return self
+
+    def request(self) -> dict[str, Any]:
+        """``{"settings", "tolerance"}`` as the vehicle's replanner takes them."""
+        data = self.model_dump()
+        tolerance = {"position_m": data.pop("join_tolerance_m"), "velocity_m_s": data.pop("join_tolerance_m_s")}
+        return {"settings": data, "tolerance": tolerance}
+
+
 class FlightIn(_Request):
     mission_id: Id
     vehicle_id: Id
@@ -162,6 +198,17 @@ class FlightIn(_Request):
         description="take over a vehicle already flying (armed, above 2 m, in its setpoint or hold mode) "
                     "instead of refusing it: no arming, no take-off",
     )
+    adaptive: bool = Field(
+        default=False,
+        description="replan in flight from the mission's live map (the scans posted during the flight): "
+                    "receding horizon from the vehicle's measured state, each plan certified before it flies")
+    replan: ReplanSettingsIn | None = Field(default=None, description="with adaptive: when and how to replan")
+
+    @model_validator(mode="after")
+    def _replan_needs_adaptive(self) -> FlightIn:
+        if self.replan is not None and not self.adaptive:
+            raise ValueError("'replan' settings are for an adaptive flight: add \"adaptive\": true")
+        return self
 
 
 class ResumeIn(_Request):
@@ -247,8 +294,32 @@ class FlightOut(BaseModel):
     progress: float
     time_scale: float
     report: dict[str, Any] | None
+    adaptive: FlightAdaptiveOut | None = Field(
+        default=None, description="an adaptive flight's settings and (in GET /flights/{id}) its replans")
     created_at: datetime
     updated_at: datetime
+
+
+class ReplanOut(BaseModel):
+    """One replan of an adaptive flight; ``record`` holds every measured fact of it."""
+
+    seq: int
+    reason: str = Field(description="period, entropy, peak (or error)")
+    accepted: bool
+    certified: bool
+    message: str = Field(description="why not, when not accepted")
+    j_before: float | None
+    j_after: float | None
+    elapsed_s: float | None = Field(description="wall seconds the replan took")
+    join_time_s: float | None = Field(description="plan time the new plan takes over at")
+    join_mode: Literal["plan", "measured"] | None
+    record: dict[str, Any]
+
+
+class FlightAdaptiveOut(BaseModel):
+    settings: dict[str, Any]
+    tolerance: dict[str, Any]
+    replans: list[ReplanOut] | None = Field(default=None, description="null in the flight list")
 
 
 class ReplanIn(_Request):

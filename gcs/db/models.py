@@ -1,4 +1,4 @@
-"""ORM models: missions, plans, jobs, vehicles, flights, scans and map snapshots.
+"""ORM models: missions, plans, jobs, vehicles, flights (and their replans), scans and map snapshots.
 
 Every row is committed before the API answers, so a restart loses nothing that was
 acknowledged. JSON columns hold the documents in their file formats (mission file
@@ -103,8 +103,26 @@ class Flight(Base):
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     time_scale: Mapped[float] = mapped_column(Float, default=1.0)
     report: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # an adaptive flight's request: {"settings", "tolerance"} (null: the plan is flown as planned)
+    adaptive: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Replan(Base):
+    """One replan of an adaptive flight, in the order tried (``seq``): why, J before and after,
+    how long it took, accepted or why not; ``record`` is the whole record."""
+
+    __tablename__ = "replans"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    flight_id: Mapped[int] = mapped_column(ForeignKey("flights.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int] = mapped_column(Integer)
+    reason: Mapped[str] = mapped_column(String(20))
+    accepted: Mapped[bool] = mapped_column(Boolean)
+    join_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    record: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
 class Scan(Base):

@@ -12,10 +12,13 @@ Messages to the parent (``events`` queue), all dicts with a ``kind``:
   flight's id and progress, or None);
 - ``reply`` to each request (``id``, ``ok``, ``value`` or ``error`` + ``message``);
 - ``link_lost`` when the vehicle's heartbeat stops during a flight (``flight_id``, ``detail``);
+- ``replan`` for each replan of an adaptive flight (``flight_id``, ``record``: a dict,
+  :mod:`gcs.link.live_replan`);
 - ``done`` when a flight ends (``flight_id``, ``result``: a :class:`~gcs.api.flying.FlightResult` as a dict).
 
 Requests (``requests`` queue): ``{"id", "op", "args"}``, each served on its own thread so
-that a long operator command never delays a hold.
+that a long operator command never delays a hold. ``map`` (a snapshot of the mission's map
+for an adaptive flight: ``flight_id``, ``version``, ``values``) is taken inline, unanswered.
 """
 
 from __future__ import annotations
@@ -36,10 +39,13 @@ from gcs.api import flying
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ConnectionLost, LinkError, ParameterError
 from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
+from gcs.link.live_replan import check_request
 from gcs.link.operator import Operator
 from gcs.link.params import ParamClient
 from gcs.settings import check_signing_key_hex
+from planner.mission import parse_mission
 from planner.planfile import PlanFile
+from planner.receding import ReplanError
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +130,9 @@ class VehicleWorker:
                 continue
             except (EOFError, OSError):  # the parent is gone
                 break
+            if request["op"] == "map":  # fire and forget, inline: a snapshot for the adaptive flight
+                self._on_map(**request["args"])
+                continue
             if request["op"] == "shutdown":
                 self._shutdown()
                 self._reply(request["id"], True, None)
@@ -222,10 +231,17 @@ class VehicleWorker:
                 self._commanding = False
         return {"status": result.to_dict(), "describe": result.describe()}
 
-    def op_prepare(self, token: str, plan: dict[str, Any], url: str, set_vehicle_limits: bool) -> dict[str, Any]:
+    def op_prepare(self, token: str, plan: dict[str, Any], url: str, set_vehicle_limits: bool,
+                   mission: dict[str, Any] | None = None, adaptive: dict[str, Any] | None = None) -> dict[str, Any]:
         """Check ``plan`` against the vehicle's limits (read afresh); raise them when asked.
-        The raised limits are restored when the flight of ``token`` ends (or is cancelled)."""
+        The raised limits are restored when the flight of ``token`` ends (or is cancelled).
+        An ``adaptive`` request is checked first (its settings, the map against the plan's mission)."""
         self._check_free()
+        if adaptive is not None:
+            try:
+                check_request(PlanFile.model_validate(plan), parse_mission(mission or {}), adaptive)
+            except ReplanError as exc:
+                raise Invalid(f"body.adaptive: {exc}") from None
         check = check_plan(self._read_limits(), PlanFile.model_validate(plan).certificate)
         if not check.ok and not set_vehicle_limits:
             raise Refused(check.refusal(connect=url))
@@ -251,7 +267,7 @@ class VehicleWorker:
 
     def op_start(self, token: str, flight_id: int, plan: dict[str, Any], mission: dict[str, Any],
                  time_scale: float, policy: str, airborne_handover: bool, plan_offset_s: float,
-                 log_dir: str) -> None:
+                 log_dir: str, adaptive: dict[str, Any] | None = None) -> None:
         with self._lock:
             stack = self._prepared.pop(token, contextlib.ExitStack())
         try:
@@ -260,14 +276,29 @@ class VehicleWorker:
                 self.link, plan=plan, mission=mission, time_scale=time_scale, policy=policy,
                 heartbeat_timeout_s=self.config["heartbeat_timeout_s"], log_dir=Path(log_dir),
                 on_done=lambda result: self._done(flight_id, result), airborne_handover=airborne_handover,
-                plan_offset_s=plan_offset_s, cleanup=lambda: self._restore(stack),
+                plan_offset_s=plan_offset_s, cleanup=lambda: self._restore(stack), adaptive=adaptive,
+                on_replan=lambda record: self.events.put({"kind": "replan", "flight_id": flight_id,
+                                                          "record": record}),
             )
+        except ReplanError as exc:
+            self._restore(stack)
+            raise Invalid(f"body.adaptive: {exc}") from None
         except BaseException:
             self._restore(stack)
             raise
         with self._lock:
             self._flight = (flight_id, handle)
         handle.start()
+
+    def _on_map(self, flight_id: int, version: int, values: Any) -> None:
+        with self._lock:
+            active = self._flight
+        if active is None or active[0] != flight_id or active[1].replanner is None:
+            return  # the flight ended meanwhile
+        try:
+            active[1].replanner.feed(version, values)
+        except ReplanError as exc:
+            log.warning("flight %s: map snapshot %s refused: %s", flight_id, version, exc)
 
     def op_hold(self, flight_id: int) -> None:
         self._active(flight_id).hold()

@@ -45,6 +45,7 @@ class ActiveFlight:
     mission_id: int
     vehicle_id: int
     plan_duration_s: float
+    adaptive: bool = False
     progress: dict[str, Any] = field(default_factory=lambda: {
         "phase": "starting", "plan_time_s": 0.0, "fraction": 0.0, "streaming": False, "detail": ""})
     ended: threading.Event = field(default_factory=threading.Event)
@@ -290,7 +291,7 @@ class Fleet:
     def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
             policy: str, airborne_handover: bool = False, set_vehicle_limits: bool = False,
             plan_body: dict[str, Any] | None = None, plan_offset_s: float = 0.0,
-            message: str = "starting") -> Flight:
+            message: str = "starting", adaptive: dict[str, Any] | None = None) -> Flight:
         """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy, the plan infeasible,
         or beyond the vehicle's own limits (then the message names the parameter, both values and
         the remedies) unless ``set_vehicle_limits`` raises them for the flight.
@@ -298,6 +299,8 @@ class Fleet:
         ``airborne_handover`` lets the flight take over a vehicle already in the air (holding
         after a previous flight) instead of refusing an armed vehicle. ``plan_body`` (default
         the plan's own) and ``plan_offset_s`` fly a part of the plan: a resumed flight.
+        ``adaptive`` (``{"settings", "tolerance", "map"}``) replans the flight from the live map
+        (:mod:`gcs.link.live_replan`); :meth:`feed_map` sends it the map after every scan.
         """
         if not plan.feasible:
             raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")
@@ -311,23 +314,27 @@ class Fleet:
         row: Flight | None = None
         try:
             prepared = proc.request("prepare", timeout_s=PREPARE_TIMEOUT_S, token=token, plan=body,
-                                    url=proc.url, set_vehicle_limits=set_vehicle_limits)
+                                    url=proc.url, set_vehicle_limits=set_vehicle_limits,
+                                    mission=plan.planned_mission, adaptive=adaptive)
             if prepared["changed"]:
                 message = f"{message}; vehicle limits raised for the flight: " + ", ".join(
                     f"{name} {old:g} -> {new:g}" for name, (old, new) in prepared["changed"].items())
             with self._sessions.begin() as session:
                 row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
-                             status="starting", message=message, time_scale=scale)
+                             status="starting", message=message, time_scale=scale,
+                             adaptive=None if adaptive is None else
+                             {k: v for k, v in adaptive.items() if k != "map"})
                 session.add(row)
                 session.flush()
                 session.expunge(row)
-            active = ActiveFlight(row.id, mission_id, vehicle_id, float(body["duration_s"]))
+            active = ActiveFlight(row.id, mission_id, vehicle_id, float(body["duration_s"]),
+                                  adaptive=adaptive is not None)
             with self._lock:
                 self._flights[vehicle_id] = active
             proc.request("start", timeout_s=REQUEST_TIMEOUT_S, token=token, flight_id=row.id, plan=body,
                          mission=plan.planned_mission, time_scale=scale, policy=policy,
                          airborne_handover=airborne_handover, plan_offset_s=plan_offset_s,
-                         log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"))
+                         log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"), adaptive=adaptive)
         except BaseException as exc:
             self._undo_start(proc, vehicle_id, token, row, exc)
             raise
@@ -378,11 +385,23 @@ class Fleet:
         with self._sessions() as session:
             return session.get(Flight, flight_id) or row
 
+    def feed_map(self, mission_id: int, *, version: int, values: Any) -> int:
+        """Send the mission's map (flat values after scan ``version``) to its adaptive flights,
+        without waiting; returns how many were sent it."""
+        with self._lock:
+            flights = [a for a in self._flights.values() if a.mission_id == mission_id and a.adaptive]
+            procs = [(a, self._procs.get(a.vehicle_id)) for a in flights]
+        sent = 0
+        for active, proc in procs:
+            if proc is not None and proc.notify("map", flight_id=active.flight_id, version=version, values=values):
+                sent += 1
+        return sent
+
     # messages from the vehicle processes (their reader threads) ---------------------------
     def _on_message(self, vehicle_id: int, msg: dict[str, Any]) -> None:
         with self._lock:
             active = self._flights.get(vehicle_id)
-        if active is None or msg.get("kind") not in ("status", "link_lost", "done"):
+        if active is None or msg.get("kind") not in ("status", "link_lost", "done", "replan"):
             return
         if msg["kind"] == "status":
             flight = msg["flight"]
@@ -391,6 +410,8 @@ class Fleet:
                 self.writer.progress(active.flight_id, active.progress)
         elif msg["flight_id"] != active.flight_id:
             return
+        elif msg["kind"] == "replan":
+            self.writer.replan(active.flight_id, msg["record"])
         elif msg["kind"] == "link_lost":
             active.progress = {**active.progress, "phase": "link_lost", "streaming": False}
             self.writer.fail(active.flight_id, f"link_lost: {msg['detail']}")

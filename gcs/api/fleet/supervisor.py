@@ -157,6 +157,18 @@ class VehicleProcess:
             state["heartbeat_age_s"] = state["heartbeat_age_s"] + snap["age_s"]
         return state
 
+    def notify(self, op: str, **args: Any) -> bool:
+        """Send ``op`` without waiting (no reply comes); False when the process is not running."""
+        with self._lock:
+            requests = self._requests
+            if requests is None or self._proc is None or not self._proc.is_alive():
+                return False
+        try:
+            requests.put({"id": None, "op": op, "args": args})
+        except (ValueError, OSError):  # closed meanwhile
+            return False
+        return True
+
     def request(self, op: str, *, timeout_s: float, **args: Any) -> Any:
         """Send ``op`` and wait for its reply: its value, or Conflict/InvalidInput/Unavailable."""
         pending = _Pending()

@@ -2,7 +2,8 @@
 
 The vehicle processes report progress several times a second; :class:`FlightWriter`
 keeps only the latest progress per flight and writes it at most every ``PROGRESS_PERIOD_S``.
-Final results and link-loss failures are written in the order they arrive. A failed write
+Final results, link-loss failures and the replans of adaptive flights are written in the
+order they arrive. A failed write
 is logged and retried (progress next period, results up to ``RETRIES`` times), so a slow or
 locked database delays only the rows, never a setpoint.
 """
@@ -19,7 +20,7 @@ from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.db.engine import ACTIVE_FLIGHT_STATES
-from gcs.db.models import Flight, Job, utcnow
+from gcs.db.models import Flight, Job, Replan, utcnow
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,10 @@ class FlightWriter:
         """Mark a still active flight ``failed`` now (its final report may follow)."""
         self._queue.put(("fail", flight_id, message, 0))
 
+    def replan(self, flight_id: int, record: dict[str, Any]) -> None:
+        """One replan of an adaptive flight (a row of ``replans``), in the order they come."""
+        self._queue.put(("replan", flight_id, record, 0))
+
     def job_message(self, job_id: int, message: str) -> None:
         self._queue.put(("job", job_id, message, 0))
 
@@ -86,6 +91,11 @@ class FlightWriter:
                 self._write_finish(key, value)
             elif kind == "fail":
                 self._write_fail(key, value)
+            elif kind == "replan":
+                with self._sessions.begin() as session:
+                    session.add(Replan(flight_id=key, seq=int(value["seq"]), reason=str(value["reason"]),
+                                       accepted=bool(value["accepted"]), join_time_s=value.get("join_time_s"),
+                                       record=value))
             else:
                 with self._sessions.begin() as session:
                     session.execute(update(Job).where(Job.id == key).values(message=value))

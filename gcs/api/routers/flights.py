@@ -24,10 +24,18 @@ from gcs.api.deps import (
     require_token,
 )
 from gcs.api.errors import Conflict, NotFound
-from gcs.api.records import API, flight_out, job_out, mission_or_404, plan_to_fly
+from gcs.api.records import API, flight_out, flight_replans, job_out, mission_or_404, plan_to_fly
 from gcs.api.replan import replan_mission
 from gcs.api.routers.missions import validate_mission
-from gcs.api.schemas import ErrorOut, FlightIn, FlightOut, JobOut, ReplanIn, ResumeIn
+from gcs.api.schemas import (
+    ErrorOut,
+    FlightIn,
+    FlightOut,
+    JobOut,
+    ReplanIn,
+    ReplanSettingsIn,
+    ResumeIn,
+)
 from gcs.db.models import Flight, Job, Vehicle
 
 router = APIRouter(tags=["flights"])
@@ -39,21 +47,27 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 
 @router.post("/flights", status_code=status.HTTP_201_CREATED, response_model=FlightOut, responses=_ERRORS)
-def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, response: Response) -> FlightOut:
+def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, maps: MapsDep,
+        response: Response) -> FlightOut:
     """Fly a plan of the mission on the vehicle: ``plan_id``, or by default the mission's current
     plan (its latest of origin plan; a replan made for another vehicle never flies here).
 
     409: unplanned mission, busy vehicle, or a plan beyond the vehicle's own limits (the message
     names the parameter and both values) unless ``set_vehicle_limits`` raises them for the flight.
+    ``adaptive``: the vehicle's process replans the flight from the mission's map, which it is
+    sent after every scan posted (422 when the mission has no target or ``replan`` is out of bounds).
     """
     mission_or_404(session, body.mission_id)
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     plan = plan_to_fly(session, mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan_id=body.plan_id)
     session.close()  # the vehicle's checks take seconds: give the connection back first
+    adaptive = None
+    if body.adaptive:
+        adaptive = {**(body.replan or ReplanSettingsIn()).request(), "map": maps.get(body.mission_id).pmap.flat}
     row = fleet.fly(mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan=plan,
                     time_scale=body.time_scale, policy=body.policy, airborne_handover=body.airborne,
-                    set_vehicle_limits=body.set_vehicle_limits)
+                    set_vehicle_limits=body.set_vehicle_limits, adaptive=adaptive)
     response.headers["Location"] = f"{API}/flights/{row.id}"
     return flight_out(row)
 
@@ -68,7 +82,7 @@ def read_flight(flight_id: FlightId, session: SessionDep) -> FlightOut:
     row = session.get(Flight, flight_id)
     if row is None:
         raise NotFound(f"no flight with id {flight_id}")
-    return flight_out(row)
+    return flight_out(row, flight_replans(session, flight_id) if row.adaptive is not None else None)
 
 
 @router.post("/flights/{flight_id}/hold", response_model=FlightOut, responses=_ERRORS)

@@ -36,7 +36,8 @@ def ingest_scan(mission_id: MissionId, body: ScanIn, maps: MapsDep, fleet: Fleet
     """Update the mission's map with one frame's detections (prediction first for a moving target).
 
     The pose is given (``vehicle``) or read from telemetry (``use_telemetry``: the vehicle
-    ``vehicle_id``, or the one flying this mission).
+    ``vehicle_id``, or the one flying this mission). An adaptive flight of the mission is sent
+    the new map at once (it replans on it).
     """
     maps.get(mission_id)  # 404 before anything else
     if body.vehicle is not None:
@@ -52,6 +53,7 @@ def ingest_scan(mission_id: MissionId, body: ScanIn, maps: MapsDep, fleet: Fleet
         position, heading = fleet.pose(vehicle_id)
     done = maps.ingest(mission_id, time_s=body.time_s, position_m=position, heading_deg=heading,
                        detections_m=list(body.detections))
+    fleet.feed_map(mission_id, version=done.scan_id, values=done.values)  # adaptive flights replan on it
     return ScanOut(id=done.scan_id, mission_id=mission_id, time_s=body.time_s, position_m=position,
                    heading_deg=heading, detections=len(body.detections), peak=_peak(done.peak))
 
