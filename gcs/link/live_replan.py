@@ -175,6 +175,7 @@ class LiveReplanner:
         self._map_lock = threading.Lock()
         self._plan_time_s: float | None = None
         self._ticks: list[float] = []  # monotonic time of every plan-phase tick: the stream's jitter
+        self._busy: list[tuple[float, float]] = []  # monotonic (start, end) of every replan
         self._last_s = 0.0
         self._last_entropy = map_entropy(flat)
         self._last_peak = float(flat.max())
@@ -249,9 +250,11 @@ class LiveReplanner:
             return None
         self._last_s, self._last_entropy, self._last_peak = now_s, map_entropy(flat), float(flat.max())
         switch = now_s + self.settings.lead_s
+        started = time.monotonic()
         current, join = self._join_curve(now_s, switch)
         result = replan(self.context, flat, current, plan_start_s=0.0, switch_s=switch, reason=reason,
                         settings=self.settings)
+        self._busy.append((started, time.monotonic()))
         record = {**result.record.to_dict(), "now_s": now_s, "join_time_s": switch, "map_version": version, **join}
         flown = self._plan_time_s if self._plan_time_s is not None else now_s
         if result.accepted and flown >= switch:
@@ -303,11 +306,7 @@ class LiveReplanner:
         """Counts, the final map's peak and entropy, the plan's pieces and the stream's tick intervals (JSON-ready)."""
         version, flat = self._map
         cell = int(np.argmax(flat))
-        ticks = np.diff(np.asarray(self._ticks, dtype=float))
-        stream = {"ticks": int(ticks.size + 1 if len(self._ticks) else 0)}
-        if ticks.size:
-            stream.update(interval_p50_s=float(np.percentile(ticks, 50)),
-                          interval_p99_s=float(np.percentile(ticks, 99)), interval_max_s=float(ticks.max()))
+        stream = stream_stats(np.asarray(self._ticks, dtype=float), self._busy)
         return {
             "replans": self.tried,
             "replans_accepted": self.accepted,
@@ -348,6 +347,25 @@ def live_replanner(
     return LiveReplanner(build_context(mission), plan, settings=ReplanSettings.from_dict(settings),
                          tolerance=tolerance, map_values=np.asarray(request["map"], dtype=float),
                          state=state, on_record=on_record)
+
+
+def stream_stats(ticks_s: np.ndarray, busy: list[tuple[float, float]], *, late_s: float = 0.075) -> dict[str, Any]:
+    """Intervals between the plan-phase ticks ``(m,)`` (monotonic s): percentiles, and how many
+    exceeded ``late_s``, in all and ending while a replan ran (``busy`` windows)."""
+    out: dict[str, Any] = {"ticks": int(ticks_s.size)}
+    if ticks_s.size < 2:
+        return out
+    gaps = np.diff(ticks_s)
+    late = gaps > late_s
+    ends = ticks_s[1:][late]
+    windows = np.asarray(busy, dtype=float).reshape(-1, 2)
+    # a late tick "during" a replan: its interval overlaps a replan's window
+    starts = ticks_s[:-1][late]
+    during = ((starts[:, None] < windows[None, :, 1]) & (ends[:, None] > windows[None, :, 0])).any(axis=1)
+    out.update(interval_p50_s=float(np.percentile(gaps, 50)), interval_p99_s=float(np.percentile(gaps, 99)),
+               interval_max_s=float(gaps.max()), late_threshold_s=late_s, late=int(late.sum()),
+               late_during_replan=int(during.sum()), replan_busy_s=float(np.sum(windows[:, 1] - windows[:, 0])))
+    return out
 
 
 def check_request(plan_file: PlanFile, mission: Mission, request: dict[str, Any]) -> None:
