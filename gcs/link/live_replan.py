@@ -10,7 +10,7 @@ earlier when the map's entropy or peak moved by the set amount (the semantics of
 the streamer's, and an accepted curve is spliced into the :class:`SplicedPlan` the
 streamer plays from the switch time ``now + lead_s`` on.
 
-The join (docs/operator.md, adaptive flights): the new curve starts with the position
+The join (docs/operator.md#adaptive-flights): the new curve starts with the position
 and velocity of the curve it replaces at the switch time, so the setpoint stream is
 continuous (C1). Which curve it replaces depends on how far the vehicle is from the
 plan *now* (measured minus planned, position and velocity):

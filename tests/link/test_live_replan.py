@@ -17,7 +17,13 @@ from numpy.testing import assert_allclose
 
 from gcs.link.adaptive import SplicedPlan
 from gcs.link.flight_options import FlightProgress
-from gcs.link.live_replan import JoinTolerance, LiveReplanner, MeasuredState, RebasedPlan, measured_state
+from gcs.link.live_replan import (
+    JoinTolerance,
+    LiveReplanner,
+    MeasuredState,
+    RebasedPlan,
+    measured_state,
+)
 from gcs.link.telemetry import VehicleState
 from planner.api import plan_mission
 from planner.mission import load_mission
