@@ -297,7 +297,7 @@ class VehicleWorker:
             return  # the flight ended meanwhile
         try:
             active[1].replanner.feed(version, values)
-        except ReplanError as exc:
+        except (ReplanError, TypeError, ValueError) as exc:  # logged: a bad snapshot never stops the requests
             log.warning("flight %s: map snapshot %s refused: %s", flight_id, version, exc)
 
     def op_hold(self, flight_id: int) -> None:

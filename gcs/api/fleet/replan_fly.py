@@ -80,6 +80,10 @@ def resume_args(sessions: sessionmaker[Session], flight_id: int) -> dict[str, An
         session.expunge(row)
     if row.status != "held":
         raise Conflict(f"flight {flight_id} is {row.status}, not held: only a held flight can be resumed")
+    if row.adaptive is not None:
+        raise Conflict(f"flight {flight_id} was adaptive: its plan was rewritten in flight, so the stored plan "
+                       "is not what it flew; start a new adaptive flight (airborne: true) or replan it "
+                       f"(POST /missions/{row.mission_id}/replan with fly: true)")
     full = PlanFile.model_validate(plan.body)
     offset = float((row.report or {}).get("plan_offset_s") or 0.0)
     resume_at = offset + float(row.progress) * (full.duration_s - offset)
