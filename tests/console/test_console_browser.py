@@ -204,7 +204,11 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         click(driver, "fly")
         if adaptive:
             wait_for(driver, lambda: "flight 2 started" in text(driver, "log"), "the adaptive flight")
-            click(driver, "abort")
+            assert httpx.get(f"{service.url}/api/v1/flights/2").json()["adaptive"] is not None
+            # the vehicle still hovers after flight 1 (the console has no airborne switch): flight 2
+            # ends in its preflight, refusing an armed vehicle; nothing to abort
+            wait_for(driver, lambda: httpx.get(f"{service.url}/api/v1/flights/2").json()["status"]
+                     not in ("starting", "running", "holding"), "the adaptive flight's end")
         else:
             message = wait_for(driver, lambda: error_text(driver), "the adaptive refusal")
             assert "HTTP 422" in message and "adaptive" in message, message
