@@ -74,7 +74,7 @@ def hot_routes(api: str) -> list[CachedRoute]:
     missions = tables("missions", "plans")
     table = [
         (r"/missions", missions), (r"/missions/\d+", missions),
-        (r"/flights", tables("flights")), (r"/flights/\d+", tables("flights")),
+        (r"/flights", tables("flights")), (r"/flights/\d+", tables("flights", "replans")),
         (r"/jobs/\d+", tables("jobs")), (r"/plans/\d+", tables("plans")),
         (r"/vehicles", tables_and_vehicles("vehicles")), (r"/vehicles/\d+", tables_and_vehicles("vehicles")),
     ]
