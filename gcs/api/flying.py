@@ -27,6 +27,7 @@ import numpy as np
 from gcs.link.adaptive import SplicedPlan
 from gcs.link.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.live_replan import LiveReplanner, live_replanner, measured_state
+from gcs.link.replan_worker import ReplanWorker
 from gcs.link.report import FailurePolicy, FlightReport
 from planner.mission import parse_mission
 from planner.planfile import PlanFile
@@ -93,12 +94,19 @@ class FlightHandle:
         trajectory: Any = plan_file.trajectory()
         # an adaptive flight streams a spliced plan that its replanner rewrites ahead of the clock
         self.replanner: LiveReplanner | None = None
+        self._worker: ReplanWorker | None = None
         if adaptive is not None:
             trajectory = SplicedPlan(trajectory)
-            self.replanner = live_replanner(parsed, plan_file, trajectory, adaptive,
-                                            state=lambda: measured_state(link.state, self.flight.plane),
-                                            on_record=None if on_replan is None
-                                            else lambda record: on_replan(json_ready(record)))
+            self._worker = ReplanWorker(mission)  # starts now: ready by the end of the take-off
+            try:
+                self.replanner = live_replanner(parsed, plan_file, trajectory, adaptive,
+                                                state=lambda: measured_state(link.state, self.flight.plane),
+                                                on_record=None if on_replan is None
+                                                else lambda record: on_replan(json_ready(record)),
+                                                solver=self._worker.replan)
+            except BaseException:
+                self._worker.close()
+                raise
         origin = parsed.frame.origin if parsed.frame is not None else None
         self._duration_s = trajectory.duration_s
         self._on_done = on_done
@@ -158,6 +166,8 @@ class FlightHandle:
             finally:
                 if self.replanner is not None:
                     self.replanner.stop()
+                if self._worker is not None:
+                    self._worker.close()
             data = report_json(report)
             data["plan_offset_s"] = self._plan_offset_s
             if self.replanner is not None:

@@ -5,10 +5,11 @@ The vehicle's process runs one :class:`LiveReplanner` beside the flight. It is f
 flat values ``(n * n,)`` with a version, the scan's id) and reads the vehicle's
 *measured* state from telemetry. A replan is due every ``period_s`` of plan time, or
 earlier when the map's entropy or peak moved by the set amount (the semantics of
-:meth:`planner.adaptive.AdaptiveSearch.due`); it runs :func:`planner.receding.replan`
-(warm-started from the remaining plan, certified before use) on this thread, never on
-the streamer's, and an accepted curve is spliced into the :class:`SplicedPlan` the
-streamer plays from the switch time ``now + lead_s`` on.
+:meth:`planner.adaptive.AdaptiveSearch.due`); its thread has :func:`planner.receding.replan`
+(warm-started from the remaining plan, certified before use) computed by a ``solver``,
+in flight a worker process (:mod:`gcs.link.replan_worker`) so that the setpoint
+streamer's thread never waits for the interpreter lock, and an accepted curve is spliced
+into the :class:`SplicedPlan` the streamer plays from the switch time ``now + lead_s`` on.
 
 The join (docs/operator.md#adaptive-flights): the new curve starts with the position
 and velocity of the curve it replaces at the switch time, so the setpoint stream is
@@ -32,7 +33,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -47,14 +47,13 @@ from planner.adaptive import map_entropy
 from planner.mission import Mission
 from planner.planfile import PlanFile
 from planner.problem import Context, build_context
-from planner.receding import ReplanError, ReplanSettings, replan
+from planner.receding import Replan, ReplanError, ReplanSettings, replan
 
 _log = logging.getLogger(__name__)
 
 JOIN_BLEND_S = 4.0  # plan seconds over which a rebased plan fades the measured gap out
 STATE_MAX_AGE_S = 1.0  # wall seconds: an older position report is no measurement
 DEFAULT_LEAD_S = 1.0  # plan seconds from "now" to the switch: the replan's time, times the time scale, must fit
-REPLAN_NICE = 10  # the worker thread yields the CPU to the setpoint streamer (best effort)
 
 
 @dataclass(frozen=True)
@@ -153,6 +152,7 @@ class LiveReplanner:
         map_values: np.ndarray,
         state: Callable[[], MeasuredState | None],
         on_record: Callable[[dict[str, Any]], None] | None = None,
+        solver: Callable[..., Replan] | None = None,
         poll_s: float = 0.05,
     ) -> None:
         if settings.horizon_s is not None:
@@ -170,6 +170,8 @@ class LiveReplanner:
         self.accepted = 0
         self._state = state
         self._on_record = on_record
+        # replan(**kwargs) without ctx: a worker process (gcs.link.replan_worker), or on this thread
+        self._solve = solver if solver is not None else (lambda **kw: replan(context, **kw))
         self._poll_s = float(poll_s)
         self._map: tuple[int, np.ndarray] = (0, flat)
         self._map_lock = threading.Lock()
@@ -211,10 +213,6 @@ class LiveReplanner:
             self._thread.join(timeout_s)
 
     def _run(self) -> None:
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), REPLAN_NICE)
-        except (OSError, AttributeError) as exc:
-            _log.info("replan thread keeps its priority: %s", exc)
         while not self._stop.wait(self._poll_s):
             now = self._plan_time_s
             if now is None:
@@ -252,10 +250,11 @@ class LiveReplanner:
         switch = now_s + self.settings.lead_s
         started = time.monotonic()
         current, join = self._join_curve(now_s, switch)
-        result = replan(self.context, flat, current, plan_start_s=0.0, switch_s=switch, reason=reason,
-                        settings=self.settings)
+        result = self._solve(map_flat=flat, current=current, plan_start_s=0.0, switch_s=switch, reason=reason,
+                             settings=self.settings)
         self._busy.append((started, time.monotonic()))
-        record = {**result.record.to_dict(), "now_s": now_s, "join_time_s": switch, "map_version": version, **join}
+        record = {**result.record.to_dict(), "wall_s": self._busy[-1][1] - started, "now_s": now_s,
+                  "join_time_s": switch, "map_version": version, **join}
         flown = self._plan_time_s if self._plan_time_s is not None else now_s
         if result.accepted and flown >= switch:
             record.update(accepted=False, message=f"too late: plan time {flown:.2f} s passed the switch at "
@@ -327,6 +326,7 @@ def live_replanner(
     *,
     state: Callable[[], MeasuredState | None],
     on_record: Callable[[dict[str, Any]], None] | None = None,
+    solver: Callable[..., Replan] | None = None,
 ) -> LiveReplanner:
     """The replanner of an adaptive flight from its request ``{"settings", "tolerance", "map"}``.
 
@@ -346,7 +346,7 @@ def live_replanner(
         raise ReplanError("an adaptive flight needs a mission with a target")
     return LiveReplanner(build_context(mission), plan, settings=ReplanSettings.from_dict(settings),
                          tolerance=tolerance, map_values=np.asarray(request["map"], dtype=float),
-                         state=state, on_record=on_record)
+                         state=state, on_record=on_record, solver=solver)
 
 
 def stream_stats(ticks_s: np.ndarray, busy: list[tuple[float, float]], *, late_s: float = 0.075) -> dict[str, Any]:

@@ -3,11 +3,13 @@
 Scenario 2 planned for real; a map made sharper around a point ahead of the plan makes
 the replans pay. Checked: the join on the plan is continuous (the stream has no step),
 a measured state beyond the tolerance rebases the join on it, a replan finished after
-its switch time is refused, and map snapshots are kept newest first.
+its switch time is refused, map snapshots are kept newest first, and the worker process
+replans exactly as this process does.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -24,11 +26,12 @@ from gcs.link.live_replan import (
     RebasedPlan,
     measured_state,
 )
+from gcs.link.replan_worker import ReplanWorker
 from gcs.link.telemetry import VehicleState
 from planner.api import plan_mission
 from planner.mission import load_mission
 from planner.problem import build_context
-from planner.receding import ReplanError, ReplanSettings
+from planner.receding import ReplanError, ReplanSettings, replan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 SETTINGS = ReplanSettings(period_s=4.0, lead_s=1.0, time_budget_s=0.0, max_evaluations=60)
@@ -147,3 +150,25 @@ def test_measured_state_from_local_telemetry_and_stale_reports() -> None:
     assert_allclose(m.velocity_m_s, [2.0, 1.0])
     assert m.psi_rad == pytest.approx(math.pi / 2)  # north
     assert measured_state(state, None, now_s=101.5) is None  # older than a second: not a measurement
+
+
+def test_the_worker_process_replans_as_this_process_does(scenario2) -> None:
+    ctx, first = scenario2
+    mission = json.loads((SCENARIOS / "detection-2-beta.json").read_text())
+    flat = _sharp_map(ctx, first.position(np.array([16.0]))[0])
+    args = {"map_flat": flat, "current": SplicedPlan(first), "plan_start_s": 0.0, "switch_s": 8.0,
+            "reason": "period", "settings": ReplanSettings(time_budget_s=0.0, max_evaluations=40)}
+    worker = ReplanWorker(mission)
+    try:
+        there = worker.replan(**args)
+        with pytest.raises(ReplanError, match="switch time must be in"):
+            worker.replan(**{**args, "switch_s": 40.0})  # the worker answers an error and goes on
+        again = worker.replan(**args)
+    finally:
+        worker.close()
+    here = replan(ctx, **args)
+    assert_allclose(there.trajectory.cpts, here.trajectory.cpts, atol=1e-12)  # same inputs, same solver
+    assert_allclose(again.trajectory.cpts, here.trajectory.cpts, atol=1e-12)
+    assert there.record.accepted == here.record.accepted and there.record.j_after == here.record.j_after
+    with pytest.raises(ReplanError, match="the replan worker is gone"):
+        worker.replan(**args)
