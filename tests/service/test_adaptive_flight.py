@@ -118,13 +118,13 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
         assert report["stream_overruns"] == 0
         stream = report["adaptive"]["stream"]
         assert stream["ticks"] > 0.5 * RATE_HZ * 30.0 / TIME_SCALE
-        print(f"\nstream {stream}; replans {len(replans)} ({len(accepted)} accepted), wall s "
-              f"{sorted(round(r['record']['wall_s'], 3) for r in replans)}")
         # jitter: the tick intervals (p99, max) and the ticks later than 1.5 periods, during a replan or not
         assert stream["interval_p99_s"] < 1.5 / RATE_HZ and stream["late_during_replan"] <= 1, stream
         replans = flight["adaptive"]["replans"]
         accepted = [r for r in replans if r["accepted"]]
         assert len(replans) >= 3 and len(accepted) >= 2, [(r["reason"], r["message"]) for r in replans]
+        print(f"\nstream {stream}; replans {len(replans)} ({len(accepted)} accepted), wall s "
+              f"{sorted(round(r['record']['wall_s'], 3) for r in replans)}")
         assert [r["seq"] for r in replans] == list(range(1, len(replans) + 1))
         for r in accepted:
             rec = r["record"]
