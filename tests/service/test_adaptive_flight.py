@@ -6,12 +6,13 @@ service, simulates its camera over a hidden target (seeded) and posts each frame
 detections as scans. The service sends the mission's map to the vehicle's process after
 every scan; there the flight replans. Checked: replans happen, each accepted one is
 certified and joins the stream with continuous position and velocity, the stream has
-no overrun, the map's peak ends on the hidden target, and the replans are in
-``GET /flights/{id}`` after a restart of the service. Bad adaptive requests get a 422.
+no overrun, the live stream counts the replans, the map's peak ends on the hidden target,
+and the replans are in ``GET /flights/{id}`` after a restart of the service. Bad adaptive requests get a 422.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -20,6 +21,7 @@ import httpx
 import numpy as np
 import pytest
 from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, small_mission, wait_job
+from websockets.sync.client import connect
 
 from gcs.api.mapping import new_map
 from gcs.api.server import ServiceProcess, wait_until
@@ -55,6 +57,18 @@ def _camera(base_url: str, mid: int, vid: int, fid: int, camera: SimulatedCamera
                 "time_s": time_s, "vehicle": {"position_m": pos, "heading_deg": heading},
                 "detections": frame.detections.tolist()})
             posted.append(scan.status_code)
+
+
+def _replans_on_the_stream(base_url: str, mid: int, fid: int, timeout_s: float = 60.0) -> dict:
+    """The flight's entry of the live stream's first snapshot that counts a replan."""
+    deadline = time.monotonic() + timeout_s
+    with connect(f"ws://{base_url.removeprefix('http://')}{API}/stream?mission_id={mid}") as ws:
+        while time.monotonic() < deadline:
+            snap = json.loads(ws.recv(timeout=timeout_s))
+            entry = next((f for f in snap["flights"] if f["flight_id"] == fid), None)
+            if entry is not None and entry.get("replans", 0) >= 1:
+                return entry
+    raise AssertionError(f"no replan of flight {fid} on the live stream within {timeout_s} s")
 
 
 def _hidden_target(mission: dict, plan_body: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -104,6 +118,7 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
                                    daemon=True)
             cam.start()
             try:
+                live = _replans_on_the_stream(svc.url, mid, fid)
                 assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] not in
                                   ("starting", "running", "holding"), timeout_s=90, interval_s=0.25)
             finally:
@@ -112,6 +127,7 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
             flight = c.get(f"{API}/flights/{fid}").json()
             peak = c.get(f"{API}/missions/{mid}/map").json()["peak"]
         assert flight["status"] == "succeeded", flight["message"]
+        assert live["phase"] == "plan" and live["replans"] >= 1 and live["replans_accepted"] >= 1, live
         assert len(posted) > 20 and set(posted) == {201}, sorted(set(posted))
 
         report = flight["report"]
