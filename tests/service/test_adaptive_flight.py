@@ -140,7 +140,8 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
         accepted = [r for r in replans if r["accepted"]]
         assert len(replans) >= 3 and len(accepted) >= 2, [(r["reason"], r["message"]) for r in replans]
         print(f"\nstream {stream}; replans {len(replans)} ({len(accepted)} accepted), wall s "
-              f"{sorted(round(r['record']['wall_s'], 3) for r in replans)}")
+              f"{sorted(round(r['record']['wall_s'], 3) for r in replans)}, state gaps m "
+              f"{[round(r['record']['state_gap_m'] or -1, 2) for r in replans]}")
         assert [r["seq"] for r in replans] == list(range(1, len(replans) + 1))
         for r in accepted:
             rec = r["record"]
