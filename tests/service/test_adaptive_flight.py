@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 import time
 
@@ -44,6 +45,7 @@ def _service(tmp_path, db_url: str) -> ServiceProcess:
 def _camera(base_url: str, mid: int, vid: int, fid: int, camera: SimulatedCamera, cells: np.ndarray,
             stop: threading.Event, posted: list[int]) -> None:
     """The camera pipeline: pose from the service, a simulated frame, the detections posted as a scan."""
+    os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)  # the service's work is under test, not ours
     with httpx.Client(base_url=base_url, timeout=30) as c:
         t0 = time.monotonic()
         while not stop.wait(FRAME_PERIOD_S / TIME_SCALE):
@@ -131,8 +133,8 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
         assert len(posted) > 20 and set(posted) == {201}, sorted(set(posted))
 
         report = flight["report"]
-        assert report["stream_overruns"] == 0
         stream = report["adaptive"]["stream"]
+        assert report["stream_overruns"] == 0, stream
         assert stream["ticks"] > 0.5 * RATE_HZ * 30.0 / TIME_SCALE
         # jitter: the tick intervals (p99, max) and the ticks later than 1.5 periods, during a replan or not
         assert stream["interval_p99_s"] < 1.5 / RATE_HZ and stream["late_during_replan"] <= 1, stream
