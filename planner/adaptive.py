@@ -21,6 +21,7 @@ from estimator.map import ProbabilityMap, Scan
 from planner.mission import Mission, UnknownTarget
 from planner.problem import Context, build_context
 from planner.receding import PlanCurve, Replan, ReplanError, ReplanRecord, ReplanSettings, replan
+from planner.searchmap import UndetectedMap
 
 
 @dataclass(frozen=True)
@@ -75,18 +76,28 @@ class AdaptiveSearch:
             search_map = ProbabilityMap(ctx.grid, ctx.prior, sensor=ctx.sensor, obstacles=ctx.obstacles,
                                         target_speed_max_m_s=speed, p_detect=p_detect, p_false=p_false)
         self.map = search_map
+        self.undetected = UndetectedMap(
+            search_map.grid, search_map.flat, sensor=search_map.sensor, obstacles=search_map.obstacles,
+            target_speed_max_m_s=search_map.target_speed_max_m_s, p_detect=search_map.p_detect,
+            p_false=search_map.p_false, time_s=search_map.time_s)
         self.plan: PlanCurve = plan
         self.plan_start_s = 0.0
         self.records: list[ReplanRecord] = []
         self._last_s: float | None = None
-        self._last_entropy = map_entropy(self.map.flat)
-        self._last_peak = self.map.peak().probability
+        self._last_entropy = map_entropy(self.planning_map)
+        self._last_peak = float(self.planning_map.max())
         self._state_gap_m: float | None = None
 
     def observe(self, scans: Iterable[Scan]) -> None:
         """Assimilate scans (in time order; predicts a moving target up to each)."""
         for scan in scans:
-            self.map.assimilate(scan)
+            self.map.assimilate(scan)  # first: a bad scan raises here, before either map changes
+            self.undetected.assimilate(scan)
+
+    @property
+    def planning_map(self) -> np.ndarray:
+        """The map ``(N,)`` replans are computed on and the triggers watch (``settings.plan_on``)."""
+        return self.undetected.flat if self.settings.plan_on == "undetected" else self.map.flat
 
     def due(self, time_s: float) -> str | None:
         """Why a replan is due at mission time ``time_s`` (``period``, ``entropy``, ``peak``), or None."""
@@ -100,7 +111,7 @@ class AdaptiveSearch:
             return "period"
         if since < s.min_interval_s:
             return None
-        flat = self.map.flat
+        flat = self.planning_map
         if abs(map_entropy(flat) - self._last_entropy) >= s.entropy_change_nats:
             return "entropy"
         if abs(float(flat.max()) - self._last_peak) >= s.peak_change:
@@ -118,6 +129,8 @@ class AdaptiveSearch:
         self.observe(scans)
         if time_s > self.map.time_s:
             self.map.advance_to(time_s)
+        if time_s > self.undetected.time_s:
+            self.undetected.advance_to(time_s)
         reason = self.due(time_s)
         if reason is None:
             return None
@@ -125,7 +138,7 @@ class AdaptiveSearch:
         if vehicle is not None:
             here = np.asarray(self.plan.position(np.array([time_s - self.plan_start_s])))[0]
             self._state_gap_m = float(np.linalg.norm(np.asarray(vehicle.position_m, dtype=float) - here))
-        flat = self.map.flat
+        flat = self.planning_map
         result = replan(self.context, flat, self.plan, plan_start_s=self.plan_start_s, switch_s=switch,
                         reason=reason, settings=self.settings)
         self.records.append(result.record)

@@ -32,16 +32,21 @@ from typing import Protocol
 
 import numpy as np
 
+from estimator import motion
 from planner import bernstein
 from planner.build import PRUNE, violations
 from planner.certify import certify
 from planner.constraints import Clearance, Dynamics
+from planner.frame_objective import FrameMissObjective
 from planner.layout import Layout
+from planner.mission import UnknownTarget
 from planner.objective import DetectionObjective
 from planner.problem import Context
 from planner.solver import Program, solve
 from planner.trajectory import Trajectory
 
+PLAN_MAPS = ("undetected", "posterior")  # ReplanSettings.plan_on
+OBJECTIVES = ("frames", "rate")  # ReplanSettings.objective
 GRID_PATH_CELLS = 256  # as planner.api: above this many weighted cells, the windowed pair search
 
 
@@ -68,6 +73,18 @@ class ReplanSettings:
     ``min_interval_s`` of the last one) when the map's entropy has changed by
     ``entropy_change_nats`` or its peak probability by ``peak_change`` since
     the last replan. None within ``min_horizon_s`` of the mission's end.
+
+    ``plan_on`` is the map a replan's J is computed on (and the triggers
+    watch): ``"undetected"`` (default), where the target is given that it has
+    not been detected yet (:mod:`planner.searchmap`), which maximises the
+    chance of a first detection and does not chase false detections; or
+    ``"posterior"``, the live map itself, which flies back over detections to
+    confirm them.
+
+    ``objective`` is the J a replan minimises over its horizon: ``"frames"``
+    (default), the map's own forecast of a miss over the remaining frames, a
+    moving target random-walking between them (:mod:`planner.frame_objective`);
+    or ``"rate"``, the planner's J (thesis eq. 4.17, a target held still).
     """
 
     period_s: float = 4.0
@@ -82,6 +99,8 @@ class ReplanSettings:
     time_budget_s: float = 0.08
     lead_s: float = 0.0
     accel_max_m_s2: float | None = None
+    plan_on: str = "undetected"
+    objective: str = "frames"
 
     def __post_init__(self) -> None:
         for name in ("period_s", "min_interval_s", "entropy_change_nats", "peak_change", "min_horizon_s",
@@ -104,6 +123,10 @@ class ReplanSettings:
                 or self.hull_degree < 2 * self.degree - 2):
             raise ReplanError(f"hull_degree must be None or an integer >= 2 * degree - 2 = {2 * self.degree - 2}, "
                               f"got {self.hull_degree!r}")
+        if self.objective not in OBJECTIVES:
+            raise ReplanError(f"objective must be one of {list(OBJECTIVES)}, got {self.objective!r}")
+        if self.plan_on not in PLAN_MAPS:
+            raise ReplanError(f"plan_on must be one of {list(PLAN_MAPS)}, got {self.plan_on!r}")
         if isinstance(self.max_evaluations, bool) or not isinstance(self.max_evaluations, int) or self.max_evaluations < 1:
             raise ReplanError(f"max_evaluations must be an integer >= 1, got {self.max_evaluations!r}")
 
@@ -229,7 +252,10 @@ def replan(
     layout = JoinLayout(degree=n, start_m=p0, psi0_rad=None, goal_m=goal, free_duration=False,
                         second_m=p0 + v0 * horizon / n)
     k = max(5, round((mission.planner.time_samples - 1) * horizon / t_f) + 1)
-    objective = _objective(ctx, weights, degree=n, time_samples=k)
+    if settings.objective == "frames":
+        objective = _frame_objective(ctx, weights, degree=n, frame_times_s=switch_s + np.linspace(0.0, horizon, k))
+    else:
+        objective = _objective(ctx, weights, degree=n, time_samples=k)
     program = _program(ctx, layout, objective, horizon, settings)
 
     # the old plan over the same horizon: its J (the bar to beat) and the warm start
@@ -305,6 +331,22 @@ def _objective(ctx: Context, flat: np.ndarray, *, degree: int, time_samples: int
     return DetectionObjective(
         degree=degree, time_samples=time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
         cells_xy=cells, weights=weights, grid=grid,
+    )
+
+
+def _frame_objective(ctx: Context, flat: np.ndarray, *, degree: int, frame_times_s: np.ndarray) -> FrameMissObjective:
+    """The map's forecast of a miss over the frames at mission times ``frame_times_s (K,)``."""
+    target = ctx.mission.target
+    operator, steps = None, np.zeros(frame_times_s.size, dtype=np.int64)
+    if isinstance(target, UnknownTarget):
+        if "prediction_operator" not in ctx.cache:
+            ctx.cache["prediction_operator"] = motion.transition_matrix(ctx.free)
+        operator = ctx.cache["prediction_operator"]
+        steps = motion.steps_at(frame_times_s, dx_m=min(ctx.grid.dx_m, ctx.grid.dy_m),
+                                speed_max_m_s=target.speed_max_m_s)
+    return FrameMissObjective(
+        degree=degree, time_samples=frame_times_s.size, sensor=ctx.sensor, obstacles=ctx.obstacles,
+        cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps, operator=operator,
     )
 
 
