@@ -105,7 +105,8 @@ def test_bad_settings_and_inputs_are_named(scenario2) -> None:
 
 def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None:
     mission, ctx, old = scenario2
-    search = AdaptiveSearch(mission, old, settings=ReplanSettings(period_s=12.0, time_budget_s=0.0), context=ctx)
+    settings = ReplanSettings(period_s=12.0, time_budget_s=0.0, plan_on="posterior")  # it flies back to confirm
+    search = AdaptiveSearch(mission, old, settings=settings, context=ctx)
     assert search.step(1.0) is None and search.records == []
     first = search.step(12.0)
     assert first is not None and first.record.reason == "period" and search.plan_start_s == 12.0
@@ -126,6 +127,27 @@ def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None
     assert_allclose(second.trajectory.velocity(np.zeros(1))[0], first.trajectory.velocity(np.array([4.0]))[0],
                     atol=1e-9)
     assert search.step(16.5) is None  # within min_interval_s of the last replan
+
+
+def test_searching_for_a_first_detection_does_not_chase_one(scenario2) -> None:
+    """The default plans on the map given no detection yet: a report lifts the live map, not the plan's map."""
+    mission, ctx, old = scenario2
+    search = AdaptiveSearch(mission, old, settings=ReplanSettings(period_s=12.0, time_budget_s=0.0), context=ctx)
+    assert search.step(12.0) is not None
+    xy = search.position(np.array([16.0]))[0]
+    v = search.velocity(np.array([16.0]))[0]
+    psi = math.atan2(v[1], v[0])
+    seen = xy + 10.0 * np.array([math.cos(psi), math.sin(psi)])
+    scan = Scan(time_s=16.0, vehicle_xy_m=xy, psi_rad=psi, detections_xy_m=seen[None, :])
+    assert search.step(16.0, [scan]) is None
+    assert [r.reason for r in search.records] == ["period"]
+    cell = int(ctx.grid.cell_index(seen))
+    assert search.map.peak().cell_index == cell  # the operator's estimate moves to the report
+    assert search.planning_map[cell] == 0.0 and search.undetected.time_s == 16.0
+    with pytest.raises(ReplanError, match="plan_on must be one of"):
+        ReplanSettings(plan_on="peak")
+    with pytest.raises(ReplanError, match="objective must be one of"):
+        ReplanSettings(objective="J")
 
 
 def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
