@@ -30,7 +30,7 @@ import numpy as np
 from estimator.correction import footprints
 from estimator.map import Scan
 from estimator.measurement import RandomWalk, sample_cells
-from estimator.motion import steps_at
+from estimator.motion import apply, steps_at, transition_matrix
 from planner.adaptive import AdaptiveSearch
 from planner.baseline import lawnmower, sample_polyline
 from planner.mission import Mission, UnknownTarget
@@ -87,6 +87,33 @@ def compare_policies(
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for part in pool.map(_run_chunk, [setup] * len(ranges), *zip(*ranges, strict=True)):
             done = _merge(out, part, done, progress)
+    return out
+
+
+def expected_shares(setup: CompareSetup) -> dict[str, float]:
+    """Exact detected share by t_f of the two fixed paths (``open_loop``, ``lawnmower``): no sampling noise.
+
+    The probability of a first true detection is ``1 - sum(u_K)`` with
+    ``u_0`` the prior and, frame by frame, ``u_k = (1 - p_D(k)) * A^{s_k} u_{k-1}``
+    (the simulated target's random walk ``A``, none for a fixed target); a
+    known start (``target_xy_m``) starts ``u_0`` on its cell.
+    """
+    ctx = build_context(setup.mission)
+    world = _World(setup, ctx)
+    if world.target_cell is None:
+        start = np.asarray(ctx.prior, dtype=float).reshape(-1)
+    else:
+        start = np.zeros(ctx.grid.size)
+        start[world.target_cell] = 1.0
+    operator = transition_matrix(ctx.free) if world.moving else None
+    out = {}
+    for name, prints in (("open_loop", world.open_prints), ("lawnmower", world.mower_prints)):
+        u = start.copy()
+        for k, fp in enumerate(prints):
+            if operator is not None and world.steps[k]:
+                u = apply(operator, u, steps=int(world.steps[k]))
+            u[fp.cells] *= 1.0 - fp.p_d
+        out[name] = float(1.0 - u.sum())
     return out
 
 

@@ -39,6 +39,7 @@ def compare_block(
         POLICIES,
         CompareSetup,
         compare_policies,
+        expected_shares,
         paired_margin,
         summarise,
     )
@@ -60,6 +61,8 @@ def compare_block(
         bar.close()
     t_f = mission.nominal_duration_s
     block: dict[str, Any] = {p: summarise(outcomes[p], duration_s=t_f) for p in POLICIES}
+    for policy, share in expected_shares(setup).items():
+        block[policy]["detected_share_expected"] = share
     block["margins"] = {
         "closed_minus_open": paired_margin(outcomes["closed_loop"], outcomes["open_loop"]),
         "open_minus_lawnmower": paired_margin(outcomes["open_loop"], outcomes["lawnmower"]),
@@ -67,5 +70,6 @@ def compare_block(
     block["replan_settings"] = dict(settings.__dict__)
     block["notes"] = ("same runs, targets and measurement draws for every policy; time_to_detection over the "
                       "runs that detected the target; ci95: Wilson interval (shares), normal interval of the "
-                      "paired difference (margins)")
+                      "paired difference (margins); detected_share_expected: the exact "
+                      "probability of a detection by t_f of a fixed path (no sampling noise)")
     return block
