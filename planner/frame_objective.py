@@ -13,7 +13,7 @@ is the map's own forecast over the frames ``k = 1 .. K - 1`` of the horizon
 
     u_0 = f,  u_k = (1 - p_D(k)) * A^{s_k} u_{k-1},  J = sum_j u_{K-1}(j)
 
-with ``A`` the map's prediction operator and ``s_k`` its steps due between
+with ``A`` the map's prediction operator (``estimator.motion``) and ``s_k`` its steps due between
 frames ``k - 1`` and ``k`` (none for a fixed target, when J is
 ``sum_j f_j prod_k (1 - p_D(k, j))``). The gradient is the adjoint recursion
 ``lambda_{k-1} = A^{s_k T} ((1 - p_D(k)) * lambda_k)`` from ``lambda_{K-1} = 1``;
@@ -29,77 +29,110 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
+from estimator.motion import neighbour_table
 from planner.objective import DetectionObjective, ObjectiveValue
+
+R_MAX = 1.0 - 1e-12  # p_D = r = 1 (the footprint's sweet spot) would make the fixed-target product's gradient 0 / 0
 
 
 @dataclass(frozen=True)
 class FrameMissObjective(DetectionObjective):
-    """Miss probability after the frames of a horizon on a map ``weights (N,)`` over all of ``grid``'s nodes.
+    """Miss probability after the frames of a horizon on a map ``weights (c,)`` over ``cells_xy (c, 2)``.
 
     ``steps (K,)``: prediction steps due just before each frame (``steps[0]``
-    unused); ``operator``: the map's ``A`` (None: a fixed target).
+    unused); ``free (n, n)`` bool: the free cells of ``grid`` the target
+    random-walks on (then ``weights`` is the whole map, ``(N,)``), or None for
+    a fixed target (any cells, e.g. only those with mass).
     """
 
     steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    operator: sp.csr_matrix | None = field(default=None, repr=False)
+    free: np.ndarray | None = field(default=None, repr=False)
+    _walk: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.grid is None or len(self.weights) != self.grid.size:
-            raise ValueError("a frame objective needs weights on every node of its grid")
         if self.steps.shape != (self.time_samples,):
             raise ValueError(f"steps must be ({self.time_samples},), got {self.steps.shape}")
-        if self.operator is None and np.any(self.steps[1:] > 0):
-            raise ValueError("prediction steps need the map's operator")
+        if self.free is None and np.any(self.steps[1:] > 0):
+            raise ValueError("prediction steps need the free cells the target walks on")
+        if self.free is not None:
+            if self.grid is None or len(self.weights) != self.grid.size:
+                raise ValueError("a moving target's frame objective needs weights on every node of its grid")
+            nbr, count = neighbour_table(self.free)
+            padded = np.ascontiguousarray(np.where(nbr >= 0, nbr, nbr.shape[0]).T)  # (9, N); -1 reads a trailing 0
+            object.__setattr__(self, "_walk", (padded, np.where(count > 0, 1.0 / np.maximum(count, 1), 0.0)))
 
     def value(self, cpts: np.ndarray, duration_s: float) -> float:
         i, j, r, *_ = self.rates(cpts)
-        return float(self._forward(i, j, r)[0].sum())
+        return self._value_and_dr(i, j, r, with_grad=False)[0]
 
     def value_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray, duration_s: float) -> float:
         """J for a sampled path: poses ``(K, 2)`` and headings ``(K,)`` at the K frames of the horizon."""
-        i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi)
+        if self.grid is not None:
+            i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi)
+        else:
+            i, j, r = self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
         if not self.obstacles.empty and i.size:
             r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
-        return float(self._forward(i, j, r)[0].sum())
+        return self._value_and_dr(i, j, r, with_grad=False)[0]
 
     def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
         """J, dJ/dP ``(n + 1, 2)`` and dJ/dt_f (0: a replan's horizon is fixed)."""
         i, j, r, rx, ry, rpsi, vel, speed2 = self.rates(cpts)
-        u, before, bounds = self._forward(i, j, r)
+        value, w = self._value_and_dr(i, j, r, with_grad=True)
         k_s = self.time_samples
-        lam = np.ones(len(self.weights))
-        w = np.zeros(i.size)  # dJ/dr per pair, in the sorted order of bounds
-        order = np.argsort(i, kind="stable")
-        for k in range(k_s - 1, 0, -1):  # adjoint recursion, one frame at a time (the map's own order)
-            sel = order[bounds[k]:bounds[k + 1]]
-            w[sel] = -lam[j[sel]] * before[k][j[sel]]
-            lam = lam.copy()
-            lam[j[sel]] *= 1.0 - r[sel]
-            for _ in range(int(self.steps[k])):
-                lam = self.operator.T @ lam
         g = np.empty((2 * k_s, 2))
         g[:k_s, 0] = np.bincount(i, weights=w * rx, minlength=k_s)
         g[:k_s, 1] = np.bincount(i, weights=w * ry, minlength=k_s)
         g_psi = np.bincount(i, weights=w * rpsi, minlength=k_s) / np.where(speed2 > 1e-18, speed2, np.inf)
         g[k_s:, 0] = -g_psi * vel[:, 1]
         g[k_s:, 1] = g_psi * vel[:, 0]
-        return ObjectiveValue(float(u.sum()), self._bases_t @ g, 0.0)
+        return ObjectiveValue(value, self._bases_t @ g, 0.0)
 
-    def _forward(self, i: np.ndarray, j: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, list, np.ndarray]:
-        """``u_{K-1}``, the predicted maps just before each frame's factors, and the pair bounds per frame."""
-        k_s = self.time_samples
-        order = np.argsort(i, kind="stable")
-        bounds = np.searchsorted(i[order], np.arange(k_s + 1))
-        u = np.asarray(self.weights, dtype=float).copy()
-        before: list = [None] * k_s
+    def _value_and_dr(self, i: np.ndarray, j: np.ndarray, r: np.ndarray, *, with_grad: bool) -> tuple[float, np.ndarray]:
+        """J and dJ/dr per pose/cell pair ``(p,)`` (zeros without ``with_grad``); frame 0 does not count."""
+        later = i > 0
+        if self.free is None:  # a fixed target: J = sum_j f_j prod_k (1 - r_kj), all pairs at once
+            q = np.where(later, np.minimum(r, R_MAX), 0.0)
+            log_miss = np.bincount(j, weights=np.log1p(-q), minlength=len(self.weights))
+            miss = self.weights * np.exp(log_miss)
+            w = -miss[j] / (1.0 - q) * later if with_grad else np.zeros(i.size)
+            return float(miss.sum()), w
+        return self._moving(i, j, r, with_grad=with_grad)
+
+    def _moving(self, i: np.ndarray, j: np.ndarray, r: np.ndarray, *, with_grad: bool) -> tuple[float, np.ndarray]:
+        k_s, size = self.time_samples, len(self.weights)
+        factors = np.ones((k_s, size))
+        factors[i, j] = 1.0 - r  # one pair per (frame, cell)
+        before = np.empty((k_s, size))  # the predicted map just before each frame's factors
+        u = np.asarray(self.weights, dtype=float)
         for k in range(1, k_s):  # frame by frame: the map's predict-then-correct order
             for _ in range(int(self.steps[k])):
-                u = self.operator @ u
+                u = self._step(u)
             before[k] = u
-            sel = order[bounds[k]:bounds[k + 1]]
-            u = u.copy()
-            u[j[sel]] *= 1.0 - r[sel]
-        return u, before, bounds
+            u = u * factors[k]
+        if not with_grad:
+            return float(u.sum()), np.zeros(i.size)
+        lam = np.empty((k_s, size))  # lambda_k = dJ / du_k
+        lam_k = np.ones(size)
+        for k in range(k_s - 1, 0, -1):  # the adjoint recursion, back from lambda_{K-1} = 1
+            lam[k] = lam_k
+            lam_k = lam_k * factors[k]
+            for _ in range(int(self.steps[k])):
+                lam_k = self._step_adjoint(lam_k)
+        w = np.where(i > 0, -lam[i, j] * before[i, j], 0.0)
+        return float(u.sum()), w
+
+    def _step(self, u: np.ndarray) -> np.ndarray:
+        """``A u``: every free cell shares its mass equally with its free 3x3 neighbours (eq. 4.11, ``estimator.motion``).
+
+        The neighbour relation is symmetric, so ``(A u)_l = sum_{j ~ l} u_j / count_j``: a gather, not a sparse product.
+        """
+        nbr, inv_count = self._walk
+        return np.append(u * inv_count, 0.0)[nbr].sum(axis=0)
+
+    def _step_adjoint(self, lam: np.ndarray) -> np.ndarray:
+        """``A^T lam``: ``(A^T lam)_j = sum_{l ~ j} lam_l / count_j``."""
+        nbr, inv_count = self._walk
+        return np.append(lam, 0.0)[nbr].sum(axis=0) * inv_count

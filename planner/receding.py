@@ -337,17 +337,17 @@ def _objective(ctx: Context, flat: np.ndarray, *, degree: int, time_samples: int
 def _frame_objective(ctx: Context, flat: np.ndarray, *, degree: int, frame_times_s: np.ndarray) -> FrameMissObjective:
     """The map's forecast of a miss over the frames at mission times ``frame_times_s (K,)``."""
     target = ctx.mission.target
-    operator, steps = None, np.zeros(frame_times_s.size, dtype=np.int64)
-    if isinstance(target, UnknownTarget):
-        if "prediction_operator" not in ctx.cache:
-            ctx.cache["prediction_operator"] = motion.transition_matrix(ctx.free)
-        operator = ctx.cache["prediction_operator"]
-        steps = motion.steps_at(frame_times_s, dx_m=min(ctx.grid.dx_m, ctx.grid.dy_m),
-                                speed_max_m_s=target.speed_max_m_s)
-    return FrameMissObjective(
-        degree=degree, time_samples=frame_times_s.size, sensor=ctx.sensor, obstacles=ctx.obstacles,
-        cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps, operator=operator,
-    )
+    common = {"degree": degree, "time_samples": frame_times_s.size, "sensor": ctx.sensor, "obstacles": ctx.obstacles}
+    if not isinstance(target, UnknownTarget):  # a fixed target: only the cells with mass, as J
+        keep = flat > PRUNE * float(flat.max())
+        cells, weights, grid = ctx.grid.cells_xy[keep], flat[keep], None
+        if np.count_nonzero(keep) > GRID_PATH_CELLS:
+            cells, weights, grid = ctx.grid.cells_xy, np.where(keep, flat, 0.0), ctx.grid
+        return FrameMissObjective(**common, cells_xy=cells, weights=weights, grid=grid,
+                                  steps=np.zeros(frame_times_s.size, dtype=np.int64))
+    steps = motion.steps_at(frame_times_s, dx_m=min(ctx.grid.dx_m, ctx.grid.dy_m), speed_max_m_s=target.speed_max_m_s)
+    return FrameMissObjective(**common, cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps,
+                              free=ctx.free)
 
 
 def _hull(settings: ReplanSettings) -> int:

@@ -101,7 +101,7 @@ def frames_case():
     steps = motion.steps_at(times, dx_m=ctx.grid.dx_m, speed_max_m_s=mission.target.speed_max_m_s)
     a = motion.transition_matrix(ctx.free)
     objective = FrameMissObjective(degree=6, time_samples=times.size, sensor=ctx.sensor, obstacles=ctx.obstacles,
-                                   cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps, operator=a)
+                                   cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps, free=ctx.free)
     cpts = np.array([[40.0, 60.0], [55.0, 62.0], [70.0, 50.0], [90.0, 45.0], [110.0, 60.0], [125.0, 80.0],
                      [140.0, 70.0]])
     return ctx, flat, times, steps, a, objective, cpts
