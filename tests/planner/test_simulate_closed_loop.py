@@ -99,3 +99,49 @@ def test_closed_loop_flies_a_composite_plan(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     compare = json.loads((tmp_path / "r.json").read_text())["compare"]
     assert compare["closed_loop"]["runs"] == 3 and compare["open_loop"]["runs"] == 3
+
+
+def test_expected_share_is_the_simulated_share_of_many_runs() -> None:
+    """``detected_share_expected`` (the undetected-mass recursion) against 100 000 simulated moving targets.
+
+    The targets start on the plan's path at 20 s, where a target held still
+    would be seen for sure: the share then depends on the walk.
+    """
+    import numpy as np
+
+    from estimator.correction import footprints
+    from estimator.measurement import RandomWalk
+    from estimator.motion import steps_at
+    from planner.api import plan_mission
+    from planner.closedloop import CompareSetup, expected_shares
+    from planner.mission import load_mission
+    from planner.problem import build_context
+    from planner.receding import ReplanSettings
+
+    mission = load_mission(SCENARIOS / "detection-3-unknown-tf30-ks41.json")
+    plan = plan_mission(mission).plan
+    ctx = build_context(mission)
+    start = ctx.grid.cells_xy[ctx.grid.cell_index(plan.trajectory().position(np.array([20.0]))[0])]
+    setup = CompareSetup(mission=mission, plan_pieces=tuple(plan.pieces()), settings=ReplanSettings(),
+                         target_xy_m=(float(start[0]), float(start[1])))
+    want = expected_shares(setup)["open_loop"]
+    # the simulator's law, written out apart: targets walk, a frame detects with p_D at the target's cell
+    times = np.linspace(0.0, 30.0, mission.planner.time_samples)
+    traj = plan.trajectory()
+    psi = traj.heading_psi(times)
+    psi[0] = mission.start_psi_rad
+    prints = footprints(ctx.sensor, ctx.obstacles, ctx.grid, traj.position(times), psi)
+    rng = np.random.default_rng(2024)
+    runs = 100_000
+    cells = np.full(runs, ctx.grid.cell_index(start))
+    walk = RandomWalk(ctx.free)
+    found = np.zeros(runs, dtype=bool)
+    for fp, steps in zip(prints, steps_at(times, dx_m=ctx.grid.dx_m, speed_max_m_s=5.0), strict=True):
+        cells = walk.step(cells, rng, steps=int(steps))
+        p_d = np.zeros(ctx.grid.size)
+        p_d[fp.cells] = fp.p_d
+        found |= rng.random(runs) < p_d[cells]
+    share = found.mean()
+    sigma = math.sqrt(want * (1 - want) / runs)
+    assert abs(share - want) < 4 * sigma, (share, want)
+    assert 0.2 < want < 0.8  # a still target there would be found for sure, one far away never
