@@ -43,11 +43,14 @@ class FrameMissObjective(DetectionObjective):
     ``steps (K,)``: prediction steps due just before each frame (``steps[0]``
     unused); ``free (n, n)`` bool: the free cells of ``grid`` the target
     random-walks on (then ``weights`` is the whole map, ``(N,)``), or None for
-    a fixed target (any cells, e.g. only those with mass).
+    a fixed target (any cells, e.g. only those with mass). ``terminal (c,)``:
+    J is ``terminal . u_{K-1}`` (the miss probability of a fixed plan flown
+    after the horizon, from :meth:`miss_weights_of_poses`; None: 1).
     """
 
     steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     free: np.ndarray | None = field(default=None, repr=False)
+    terminal: np.ndarray | None = field(default=None, repr=False)  # (c,) what a miss at the end is worth (None: 1)
     _walk: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -77,6 +80,22 @@ class FrameMissObjective(DetectionObjective):
             r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
         return self._value_and_dr(i, j, r, with_grad=False)[0]
 
+    def miss_weights_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray) -> np.ndarray:
+        """``dJ / d weights`` ``(c,)`` of a sampled path: J is linear in the map, ``J = c . weights``.
+
+        For a fixed path flown after a replan's horizon, ``c_j`` is the chance
+        that a target in cell j at the path's first frame is missed to its end.
+        """
+        i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi) if self.grid is not None else \
+            self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
+        if not self.obstacles.empty and i.size:
+            r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
+        end = np.ones(len(self.weights)) if self.terminal is None else self.terminal
+        if self.free is None:
+            q = np.where(i > 0, np.minimum(r, R_MAX), 0.0)
+            return end * np.exp(np.bincount(j, weights=np.log1p(-q), minlength=len(self.weights)))
+        return self._moving(i, j, r, with_grad=True)[2]
+
     def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue:
         """J, dJ/dP ``(n + 1, 2)`` and dJ/dt_f (0: a replan's horizon is fixed)."""
         i, j, r, rx, ry, rpsi, vel, speed2 = self.rates(cpts)
@@ -96,12 +115,14 @@ class FrameMissObjective(DetectionObjective):
         if self.free is None:  # a fixed target: J = sum_j f_j prod_k (1 - r_kj), all pairs at once
             q = np.where(later, np.minimum(r, R_MAX), 0.0)
             log_miss = np.bincount(j, weights=np.log1p(-q), minlength=len(self.weights))
-            miss = self.weights * np.exp(log_miss)
+            end = 1.0 if self.terminal is None else self.terminal
+            miss = self.weights * end * np.exp(log_miss)
             w = -miss[j] / (1.0 - q) * later if with_grad else np.zeros(i.size)
             return float(miss.sum()), w
-        return self._moving(i, j, r, with_grad=with_grad)
+        return self._moving(i, j, r, with_grad=with_grad)[:2]
 
-    def _moving(self, i: np.ndarray, j: np.ndarray, r: np.ndarray, *, with_grad: bool) -> tuple[float, np.ndarray]:
+    def _moving(self, i: np.ndarray, j: np.ndarray, r: np.ndarray, *, with_grad: bool) -> tuple[float, np.ndarray, np.ndarray]:
+        """J, dJ/dr per pair and dJ/d(weights) ``lambda_0`` (the last two zeros without ``with_grad``)."""
         k_s, size = self.time_samples, len(self.weights)
         factors = np.ones((k_s, size))
         factors[i, j] = 1.0 - r  # one pair per (frame, cell)
@@ -112,17 +133,18 @@ class FrameMissObjective(DetectionObjective):
                 u = self._step(u)
             before[k] = u
             u = u * factors[k]
+        end = np.ones(size) if self.terminal is None else self.terminal
         if not with_grad:
-            return float(u.sum()), np.zeros(i.size)
+            return float(end @ u), np.zeros(i.size), np.zeros(size)
         lam = np.empty((k_s, size))  # lambda_k = dJ / du_k
-        lam_k = np.ones(size)
+        lam_k = end.copy()
         for k in range(k_s - 1, 0, -1):  # the adjoint recursion, back from lambda_{K-1} = 1
             lam[k] = lam_k
             lam_k = lam_k * factors[k]
             for _ in range(int(self.steps[k])):
                 lam_k = self._step_adjoint(lam_k)
         w = np.where(i > 0, -lam[i, j] * before[i, j], 0.0)
-        return float(u.sum()), w
+        return float(end @ u), w, lam_k
 
     def _step(self, u: np.ndarray) -> np.ndarray:
         """``A u``: every free cell shares its mass equally with its free 3x3 neighbours (eq. 4.11, ``estimator.motion``).

@@ -25,6 +25,7 @@ velocity at plan times ``(m,)`` -> ``(m, 2)``): a single-segment
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -43,7 +44,7 @@ from planner.mission import UnknownTarget
 from planner.objective import DetectionObjective
 from planner.problem import Context
 from planner.solver import Program, solve
-from planner.trajectory import Trajectory
+from planner.trajectory import CompositeTrajectory, Trajectory
 
 PLAN_MAPS = ("undetected", "posterior")  # ReplanSettings.plan_on
 OBJECTIVES = ("frames", "rate")  # ReplanSettings.objective
@@ -85,6 +86,13 @@ class ReplanSettings:
     (default), the map's own forecast of a miss over the remaining frames, a
     moving target random-walking between them (:mod:`planner.frame_objective`);
     or ``"rate"``, the planner's J (thesis eq. 4.17, a target held still).
+
+    ``rejoin_s`` (frames objective only): each replan also tries a piece of
+    that length that rejoins the plan with its position and velocity and keeps
+    the plan's tail (so a composite plan's coverage is kept where one curve
+    cannot follow it); the better J over the remaining time is taken. None:
+    only the curve to the horizon's end. Not with a ``horizon_s`` short of the
+    mission's end (its J would not cover the same time).
     """
 
     period_s: float = 4.0
@@ -99,6 +107,7 @@ class ReplanSettings:
     time_budget_s: float = 0.08
     lead_s: float = 0.0
     accel_max_m_s2: float | None = None
+    rejoin_s: float | None = 4.0
     plan_on: str = "undetected"
     objective: str = "frames"
 
@@ -114,6 +123,9 @@ class ReplanSettings:
                 isinstance(self.accel_max_m_s2, int | float) and math.isfinite(self.accel_max_m_s2)
                 and self.accel_max_m_s2 > 0):
             raise ReplanError(f"accel_max_m_s2 must be > 0 m/s^2 or None, got {self.accel_max_m_s2!r}")
+        if self.rejoin_s is not None and not (isinstance(self.rejoin_s, int | float) and not isinstance(self.rejoin_s, bool)
+                                              and math.isfinite(self.rejoin_s) and self.rejoin_s > 0):
+            raise ReplanError(f"rejoin_s must be > 0 s or None, got {self.rejoin_s!r}")
         if self.horizon_s is not None and not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
             raise ReplanError(f"horizon_s must be > 0 s or None (to the mission's end), got {self.horizon_s!r}")
         if isinstance(self.degree, bool) or not isinstance(self.degree, int) or not 3 <= self.degree <= 30:
@@ -173,7 +185,7 @@ class ReplanRecord:
 class Replan:
     """Outcome of :func:`replan`: the new curve (plan time 0 is mission time ``start_s``) and its record."""
 
-    trajectory: Trajectory
+    trajectory: Trajectory | CompositeTrajectory  # a rejoining piece carries the old plan's tail
     start_s: float
     record: ReplanRecord
 
@@ -189,21 +201,28 @@ class JoinLayout(Layout):
     ``start_m`` is ``P_0``, ``second_m`` is ``P_1``, ``goal_m`` (or None) is
     ``P_n``; the free points are ``P_2 .. P_{n-1}`` (and ``P_n`` without a
     goal). ``psi0_rad`` must be None: the heading is fixed by ``P_1``.
+    ``penultimate_m`` (with a ``goal_m``) also fixes ``P_{n-1}``: a piece that
+    rejoins a plan with its position and velocity at its end.
     """
 
     second_m: np.ndarray
+    penultimate_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = self.degree
         if self.psi0_rad is not None or self.free_duration:
             raise ReplanError("a join layout has a fixed duration and no separate start heading")
+        if self.penultimate_m is not None and (self.goal_m is None or n < 4):
+            raise ReplanError(f"a rejoining piece needs its end point and degree >= 4, got degree {n}")
         rows = 2 * (n + 1)
         b = np.zeros(rows)
         b[0:2] = self.start_m
         b[2:4] = self.second_m
-        last = n - 1 if self.goal_m is not None else n
+        last = n if self.goal_m is None else n - 1 if self.penultimate_m is None else n - 2
         if self.goal_m is not None:
             b[2 * n: 2 * n + 2] = self.goal_m
+        if self.penultimate_m is not None:
+            b[2 * n - 2: 2 * n] = self.penultimate_m
         free = np.arange(4, 2 * last + 2)
         a = np.zeros((rows, free.size))
         a[free, np.arange(free.size)] = 1.0
@@ -265,16 +284,25 @@ def replan(
     j_before = float(objective.value_of_poses(old_xy, np.arctan2(old_v[:, 1], old_v[:, 0]), horizon))
     warm = fit_fixed(old_xy, layout)
     deadline = started + settings.time_budget_s if settings.time_budget_s > 0 else None
-    out = solve(program, layout.pack(warm), max_evaluations=settings.max_evaluations, deadline=deadline)
-    cpts = layout.control_points(out.z)
-    bounds = certify(cpts, horizon, hull_degree=_hull(settings), circles=mission.circles(),
-                     polygons=mission.polygons(), area=ctx.area)
-    failed = violations(mission, bounds)
-    cap = settings.accel_max_m_s2
-    if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
-        failed.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {cap} m/s^2")
-    j_after = float(objective.value(cpts, horizon))
-    new = Trajectory(cpts, horizon)
+    out, cpts, failed, bounds, j_after = _solve_and_certify(ctx, program, layout, warm, horizon, settings, deadline)
+    new: Trajectory | CompositeTrajectory = Trajectory(cpts, horizon)
+    rejoin_s = None
+    piece = None
+    if t_end >= t_f:  # the rejoining piece's J is over the rest of the mission: comparable only with J to t_f
+        piece = _rejoin_piece(ctx, weights, current, plan_start_s=plan_start_s, switch_s=switch_s,
+                              settings=settings, p0=p0, v0=v0)
+    if piece is not None and (deadline is None or time.perf_counter() < deadline):
+        r_layout, r_objective, r_horizon, tail, rejoin_at = piece
+        r_program = _program(ctx, r_layout, r_objective, r_horizon, settings)
+        r_warm = fit_fixed(np.asarray(current.position((switch_s - plan_start_s) + np.linspace(
+            0.0, r_horizon, r_objective.time_samples)), dtype=float), r_layout)
+        r = _solve_and_certify(ctx, r_program, r_layout, r_warm, r_horizon, settings, deadline)
+        evaluations = out.evaluations + r[0].evaluations
+        if not r[2] and (failed or r[4] < j_after):  # certified, and better over the same remaining time
+            out, cpts, failed, bounds, j_after = r
+            new = CompositeTrajectory((Trajectory(cpts, r_horizon), *tail))
+            rejoin_s = rejoin_at
+        out = dataclasses.replace(out, evaluations=evaluations)
     pos_err = float(np.linalg.norm(new.position(np.zeros(1))[0] - p0))
     vel_err = float(np.linalg.norm(new.velocity(np.zeros(1))[0] - v0))
     if failed:
@@ -283,10 +311,12 @@ def replan(
         accepted, message = False, f"no gain: J {j_after:.6f} is not below the old plan's {j_before:.6f}"
     else:
         accepted, message = True, f"certified; {out.status} ({out.message})"
+        if rejoin_s is not None:
+            message += f"; rejoins the plan at {rejoin_s:.2f} s"
     record = ReplanRecord(
         time_s=float(switch_s), reason=reason, j_before=j_before, j_after=j_after,
         elapsed_s=time.perf_counter() - started, accepted=accepted, certified=not failed, message=message,
-        degree=n, duration_s=float(horizon), evaluations=out.evaluations,
+        degree=n, duration_s=float(new.duration_s), evaluations=out.evaluations,
         join_position_error_m=pos_err, join_velocity_error_m_s=vel_err,
         certificate={"speed_max_m_s": bounds.speed_max_m_s, "speed_min_m_s": bounds.speed_min_m_s,
                      "turn_rate_max_deg_s": None if bounds.turn_rate_max_rad_s is None
@@ -295,6 +325,60 @@ def replan(
                      "accel_max_m_s2": bounds.accel_max_m_s2, "violations": failed},
     )
     return Replan(new, float(switch_s), record)
+
+
+def _solve_and_certify(
+    ctx: Context, program: Program, layout: JoinLayout, cpts0: np.ndarray, horizon_s: float,
+    settings: ReplanSettings, deadline: float | None,
+) -> tuple:
+    """One solve from control points ``cpts0``: (outcome, control points, violations, bounds, J)."""
+    mission = ctx.mission
+    out = solve(program, layout.pack(cpts0), max_evaluations=settings.max_evaluations, deadline=deadline)
+    cpts = layout.control_points(out.z)
+    bounds = certify(cpts, horizon_s, hull_degree=_hull(settings), circles=mission.circles(),
+                     polygons=mission.polygons(), area=ctx.area)
+    failed = violations(mission, bounds)
+    cap = settings.accel_max_m_s2
+    if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
+        failed.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {cap} m/s^2")
+    return out, cpts, failed, bounds, float(program.objective.value(cpts, horizon_s))
+
+
+def _rejoin_piece(
+    ctx: Context, flat: np.ndarray, current: PlanCurve, *, plan_start_s: float, switch_s: float,
+    settings: ReplanSettings, p0: np.ndarray, v0: np.ndarray,
+) -> tuple | None:
+    """A piece over ``[t_s, t_s + rejoin_s]`` that rejoins ``current`` (C1) and keeps its tail, or None.
+
+    Its J is over the whole remaining time: the tail's frames enter as the
+    terminal weights of the piece's frame objective (the chance each cell is
+    then missed by the tail), so it compares with the full replan's J and the
+    old plan's on the same map. None without ``rejoin_s``, for the ``rate``
+    objective, when the rest is too short, or for a plan without ``tail``.
+    """
+    mission = ctx.mission
+    t_f = mission.nominal_duration_s
+    if settings.rejoin_s is None or settings.objective != "frames" or not hasattr(current, "tail"):
+        return None
+    dt = t_f / (mission.planner.time_samples - 1)
+    frames = max(2, round(settings.rejoin_s / dt))  # frames at the mission's spacing, as the full replan's
+    r_horizon = frames * dt
+    rejoin_at = switch_s + r_horizon
+    if rejoin_at > t_f - 2 * dt:
+        return None
+    tail = current.tail(rejoin_at - plan_start_s)
+    tail_segments = tail.segments if isinstance(tail, CompositeTrajectory) else (tail,)
+    t_tail = np.linspace(0.0, t_f - rejoin_at, max(2, round((t_f - rejoin_at) / dt) + 1))
+    tail_objective = _frame_objective(ctx, flat, degree=settings.degree, frame_times_s=rejoin_at + t_tail)
+    terminal = tail_objective.miss_weights_of_poses(np.asarray(tail.position(t_tail)), np.asarray(tail.heading_psi(t_tail)))
+    end_xy = np.asarray(tail.position(np.zeros(1)), dtype=float)[0]
+    end_v = np.asarray(tail.velocity(np.zeros(1)), dtype=float)[0]
+    n = settings.degree
+    layout = JoinLayout(degree=n, start_m=p0, psi0_rad=None, goal_m=end_xy, free_duration=False,
+                        second_m=p0 + v0 * r_horizon / n, penultimate_m=end_xy - end_v * r_horizon / n)
+    objective = _frame_objective(ctx, flat, degree=n, frame_times_s=switch_s + np.linspace(0.0, r_horizon, frames + 1),
+                                 terminal=terminal)
+    return layout, objective, r_horizon, tail_segments, rejoin_at
 
 
 def fit_fixed(samples_xy: np.ndarray, layout: Layout) -> np.ndarray:
@@ -334,8 +418,13 @@ def _objective(ctx: Context, flat: np.ndarray, *, degree: int, time_samples: int
     )
 
 
-def _frame_objective(ctx: Context, flat: np.ndarray, *, degree: int, frame_times_s: np.ndarray) -> FrameMissObjective:
-    """The map's forecast of a miss over the frames at mission times ``frame_times_s (K,)``."""
+def _frame_objective(ctx: Context, flat: np.ndarray, *, degree: int, frame_times_s: np.ndarray,
+                     terminal: np.ndarray | None = None) -> FrameMissObjective:
+    """The map's forecast of a miss over the frames at mission times ``frame_times_s (K,)``.
+
+    ``terminal``: what a miss at the last frame is worth, per cell of the
+    objective (the pruning depends on ``flat`` only, so it matches another call's).
+    """
     target = ctx.mission.target
     common = {"degree": degree, "time_samples": frame_times_s.size, "sensor": ctx.sensor, "obstacles": ctx.obstacles}
     if not isinstance(target, UnknownTarget):  # a fixed target: only the cells with mass, as J
@@ -344,10 +433,10 @@ def _frame_objective(ctx: Context, flat: np.ndarray, *, degree: int, frame_times
         if np.count_nonzero(keep) > GRID_PATH_CELLS:
             cells, weights, grid = ctx.grid.cells_xy, np.where(keep, flat, 0.0), ctx.grid
         return FrameMissObjective(**common, cells_xy=cells, weights=weights, grid=grid,
-                                  steps=np.zeros(frame_times_s.size, dtype=np.int64))
+                                  steps=np.zeros(frame_times_s.size, dtype=np.int64), terminal=terminal)
     steps = motion.steps_at(frame_times_s, dx_m=min(ctx.grid.dx_m, ctx.grid.dy_m), speed_max_m_s=target.speed_max_m_s)
     return FrameMissObjective(**common, cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps,
-                              free=ctx.free)
+                              free=ctx.free, terminal=terminal)
 
 
 def _hull(settings: ReplanSettings) -> int:

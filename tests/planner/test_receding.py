@@ -161,3 +161,39 @@ def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
     assert np.linalg.norm(out.trajectory.acceleration(t), axis=1).max() <= cap * (1 + 1e-9)
     with pytest.raises(ReplanError, match="accel_max_m_s2 must be > 0"):
         ReplanSettings(accel_max_m_s2=-1.0)
+
+
+def test_a_rejoining_piece_keeps_the_tail_and_its_j_is_over_the_remaining_time(scenario2) -> None:
+    """The old plan's own piece, rejoining it at 10 s, has the old plan's J over the rest: the tail is counted."""
+    from planner.receding import _frame_objective, _rejoin_piece
+    from planner.trajectory import CompositeTrajectory
+
+    mission, ctx, old = scenario2
+    halves = CompositeTrajectory((Trajectory(bernstein.split(old.cpts, 0.5)[0], 15.0), old.tail(15.0)))
+    settings = ReplanSettings(time_budget_s=0.0, rejoin_s=4.0)
+    flat = ctx.prior.ravel()
+    p0, v0 = halves.position(np.array([6.0]))[0], halves.velocity(np.array([6.0]))[0]
+    layout, objective, horizon, tail, rejoin_at = _rejoin_piece(
+        ctx, flat, halves, plan_start_s=0.0, switch_s=6.0, settings=settings, p0=p0, v0=v0)
+    assert horizon == pytest.approx(3.75) and rejoin_at == pytest.approx(9.75)  # whole frames of 0.75 s
+    assert sum(s.duration_s for s in tail) == pytest.approx(30.0 - rejoin_at)
+    own = fit_fixed(halves.position(6.0 + np.linspace(0.0, horizon, objective.time_samples)), layout)
+    assert_allclose(Trajectory(own, horizon).position(np.linspace(0.0, horizon, 9)),
+                    halves.position(6.0 + np.linspace(0.0, horizon, 9)), atol=1e-9)  # degree 4 inside degree 6
+    t = np.linspace(0.0, 24.0, 33)
+    full = _frame_objective(ctx, flat, degree=6, frame_times_s=6.0 + t)
+    want = full.value_of_poses(halves.position(6.0 + t), halves.heading_psi(6.0 + t), 24.0)
+    assert objective.value(own, horizon) == pytest.approx(want, rel=1e-12)
+    out = replan(ctx, flat, halves, plan_start_s=0.0, switch_s=6.0, reason="period", settings=settings)
+    assert out.record.certified and out.record.accepted, out.record.message
+    new = out.trajectory
+    assert new.duration_s == pytest.approx(24.0)
+    assert_allclose(new.position(np.zeros(1))[0], p0, atol=1e-9)
+    assert_allclose(new.velocity(np.zeros(1))[0], v0, atol=1e-9)
+    if "rejoins the plan" in out.record.message:  # continuous where it rejoins, and the old tail after
+        at = np.array([rejoin_at - 6.0 - 1e-9, rejoin_at - 6.0 + 1e-9])
+        assert_allclose(new.position(at)[0], new.position(at)[1], atol=1e-6)
+        assert_allclose(new.velocity(at)[0], new.velocity(at)[1], atol=1e-5)
+        assert_allclose(new.position(np.array([20.0])), halves.position(np.array([26.0])), atol=1e-9)
+    with pytest.raises(ReplanError, match="rejoin_s must be"):
+        ReplanSettings(rejoin_s=0.0)
