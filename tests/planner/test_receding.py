@@ -165,7 +165,8 @@ def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
 
 def test_a_rejoining_piece_keeps_the_tail_and_its_j_is_over_the_remaining_time(scenario2) -> None:
     """The old plan's own piece, rejoining it at 10 s, has the old plan's J over the rest: the tail is counted."""
-    from planner.receding import _frame_objective, _rejoin_piece
+    from planner.replan_problem import frame_objective_on_map as _frame_objective
+    from planner.replan_problem import rejoin_piece as _rejoin_piece
     from planner.trajectory import CompositeTrajectory
 
     mission, ctx, old = scenario2
