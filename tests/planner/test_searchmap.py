@@ -133,3 +133,20 @@ def test_frame_objective_gradient_matches_finite_differences(frames_case) -> Non
         fd = (objective.value(up, 12.0) - objective.value(down, 12.0)) / (2 * h)
         assert grad[i, d] == pytest.approx(fd, rel=1e-4, abs=1e-9), (i, d)
     assert math.isfinite(objective.evaluate(cpts, 12.0).value)
+
+
+def test_a_moving_targets_tail_enters_as_terminal_weights(frames_case) -> None:
+    """J over 12 s equals J over the first 6 s with the last 6 s's miss chances as terminal weights."""
+    ctx, flat, times, steps, a, objective, cpts = frames_case
+    traj = Trajectory(cpts, 12.0)
+    t = times - times[0]
+    want = objective.value_of_poses(traj.position(t), traj.heading_psi(t), 12.0)
+    common = {"degree": 6, "sensor": ctx.sensor, "obstacles": ctx.obstacles, "cells_xy": ctx.grid.cells_xy,
+              "grid": ctx.grid, "free": ctx.free}
+    late = FrameMissObjective(time_samples=9, weights=flat, steps=steps[8:], **common)
+    terminal = late.miss_weights_of_poses(traj.position(t[8:]), traj.heading_psi(t[8:]))
+    early = FrameMissObjective(time_samples=9, weights=flat, steps=steps[:9], terminal=terminal, **common)
+    assert early.value_of_poses(traj.position(t[:9]), traj.heading_psi(t[:9]), 6.0) == pytest.approx(want, rel=1e-12)
+    # and J is linear in the map: the terminal weights are its gradient
+    assert terminal @ flat == pytest.approx(late.value_of_poses(traj.position(t[8:]), traj.heading_psi(t[8:]), 6.0),
+                                            rel=1e-12)
