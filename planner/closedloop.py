@@ -10,7 +10,9 @@ is:
 
 - ``open_loop``: the plan flown as planned;
 - ``closed_loop``: the same plan, replanned in flight by
-  :class:`planner.adaptive.AdaptiveSearch` from its live map;
+  :class:`planner.adaptive.AdaptiveSearch` from the run's own scans (by
+  default on the map given no detection yet, :mod:`planner.searchmap`: a
+  run is judged by its first true detection, so reports are not chased);
 - ``lawnmower``: the best boustrophedon of :mod:`planner.baseline`.
 
 Frames are the mission's time samples. A run's randomness comes from
