@@ -26,12 +26,29 @@ correction's constant ``p_detect`` override is not modelled here).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from estimator.motion import neighbour_table
 from planner.objective import DetectionObjective, ObjectiveValue
+
+
+@functools.lru_cache(maxsize=8)
+def _walk_tables(free_bytes: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gather tables of the random walk on a free mask ``(n, n)``: neighbours ``(9, N)`` and ``1 / count`` ``(N,)``.
+
+    Cached: every replan of a mission walks on the same mask.
+    """
+    free = np.frombuffer(free_bytes, dtype=bool).reshape(n, n)
+    nbr, count = neighbour_table(free)
+    padded = np.ascontiguousarray(np.where(nbr >= 0, nbr, nbr.shape[0]).T)  # -1 (no move) reads a trailing 0
+    inv_count = np.where(count > 0, 1.0 / np.maximum(count, 1), 0.0)
+    padded.setflags(write=False)
+    inv_count.setflags(write=False)
+    return padded, inv_count
+
 
 R_MAX = 1.0 - 1e-12  # p_D = r = 1 (the footprint's sweet spot) would make the fixed-target product's gradient 0 / 0
 
@@ -62,9 +79,8 @@ class FrameMissObjective(DetectionObjective):
         if self.free is not None:
             if self.grid is None or len(self.weights) != self.grid.size:
                 raise ValueError("a moving target's frame objective needs weights on every node of its grid")
-            nbr, count = neighbour_table(self.free)
-            padded = np.ascontiguousarray(np.where(nbr >= 0, nbr, nbr.shape[0]).T)  # (9, N); -1 reads a trailing 0
-            object.__setattr__(self, "_walk", (padded, np.where(count > 0, 1.0 / np.maximum(count, 1), 0.0)))
+            free = np.asarray(self.free, dtype=bool)
+            object.__setattr__(self, "_walk", _walk_tables(free.tobytes(), free.shape[0]))
 
     def value(self, cpts: np.ndarray, duration_s: float) -> float:
         i, j, r, *_ = self.rates(cpts)
