@@ -105,7 +105,8 @@ def test_bad_settings_and_inputs_are_named(scenario2) -> None:
 
 def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None:
     mission, ctx, old = scenario2
-    search = AdaptiveSearch(mission, old, settings=ReplanSettings(period_s=12.0, time_budget_s=0.0), context=ctx)
+    settings = ReplanSettings(period_s=12.0, time_budget_s=0.0, plan_on="posterior")  # it flies back to confirm
+    search = AdaptiveSearch(mission, old, settings=settings, context=ctx)
     assert search.step(1.0) is None and search.records == []
     first = search.step(12.0)
     assert first is not None and first.record.reason == "period" and search.plan_start_s == 12.0
@@ -128,6 +129,27 @@ def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None
     assert search.step(16.5) is None  # within min_interval_s of the last replan
 
 
+def test_searching_for_a_first_detection_does_not_chase_one(scenario2) -> None:
+    """The default plans on the map given no detection yet: a report lifts the live map, not the plan's map."""
+    mission, ctx, old = scenario2
+    search = AdaptiveSearch(mission, old, settings=ReplanSettings(period_s=12.0, time_budget_s=0.0), context=ctx)
+    assert search.step(12.0) is not None
+    xy = search.position(np.array([16.0]))[0]
+    v = search.velocity(np.array([16.0]))[0]
+    psi = math.atan2(v[1], v[0])
+    seen = xy + 10.0 * np.array([math.cos(psi), math.sin(psi)])
+    scan = Scan(time_s=16.0, vehicle_xy_m=xy, psi_rad=psi, detections_xy_m=seen[None, :])
+    assert search.step(16.0, [scan]) is None
+    assert [r.reason for r in search.records] == ["period"]
+    cell = int(ctx.grid.cell_index(seen))
+    assert search.map.peak().cell_index == cell  # the operator's estimate moves to the report
+    assert search.planning_map[cell] == 0.0 and search.undetected.time_s == 16.0
+    with pytest.raises(ReplanError, match="plan_on must be one of"):
+        ReplanSettings(plan_on="peak")
+    with pytest.raises(ReplanError, match="objective must be one of"):
+        ReplanSettings(objective="J")
+
+
 def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
     mission, ctx, old = scenario2
     cap = 2.5
@@ -139,3 +161,40 @@ def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
     assert np.linalg.norm(out.trajectory.acceleration(t), axis=1).max() <= cap * (1 + 1e-9)
     with pytest.raises(ReplanError, match="accel_max_m_s2 must be > 0"):
         ReplanSettings(accel_max_m_s2=-1.0)
+
+
+def test_a_rejoining_piece_keeps_the_tail_and_its_j_is_over_the_remaining_time(scenario2) -> None:
+    """The old plan's own piece, rejoining it at 10 s, has the old plan's J over the rest: the tail is counted."""
+    from planner.replan_problem import frame_objective_on_map as _frame_objective
+    from planner.replan_problem import rejoin_piece as _rejoin_piece
+    from planner.trajectory import CompositeTrajectory
+
+    mission, ctx, old = scenario2
+    halves = CompositeTrajectory((Trajectory(bernstein.split(old.cpts, 0.5)[0], 15.0), old.tail(15.0)))
+    settings = ReplanSettings(time_budget_s=0.0, rejoin_s=4.0)
+    flat = ctx.prior.ravel()
+    p0, v0 = halves.position(np.array([6.0]))[0], halves.velocity(np.array([6.0]))[0]
+    layout, objective, horizon, tail, rejoin_at = _rejoin_piece(
+        ctx, flat, halves, plan_start_s=0.0, switch_s=6.0, settings=settings, p0=p0, v0=v0)
+    assert horizon == pytest.approx(3.75) and rejoin_at == pytest.approx(9.75)  # whole frames of 0.75 s
+    assert sum(s.duration_s for s in tail) == pytest.approx(30.0 - rejoin_at)
+    own = fit_fixed(halves.position(6.0 + np.linspace(0.0, horizon, objective.time_samples)), layout)
+    assert_allclose(Trajectory(own, horizon).position(np.linspace(0.0, horizon, 9)),
+                    halves.position(6.0 + np.linspace(0.0, horizon, 9)), atol=1e-9)  # degree 4 inside degree 6
+    t = np.linspace(0.0, 24.0, 33)
+    full = _frame_objective(ctx, flat, degree=6, frame_times_s=6.0 + t)
+    want = full.value_of_poses(halves.position(6.0 + t), halves.heading_psi(6.0 + t), 24.0)
+    assert objective.value(own, horizon) == pytest.approx(want, rel=1e-12)
+    out = replan(ctx, flat, halves, plan_start_s=0.0, switch_s=6.0, reason="period", settings=settings)
+    assert out.record.certified and out.record.accepted, out.record.message
+    new = out.trajectory
+    assert new.duration_s == pytest.approx(24.0)
+    assert_allclose(new.position(np.zeros(1))[0], p0, atol=1e-9)
+    assert_allclose(new.velocity(np.zeros(1))[0], v0, atol=1e-9)
+    if "rejoins the plan" in out.record.message:  # continuous where it rejoins, and the old tail after
+        at = np.array([rejoin_at - 6.0 - 1e-9, rejoin_at - 6.0 + 1e-9])
+        assert_allclose(new.position(at)[0], new.position(at)[1], atol=1e-6)
+        assert_allclose(new.velocity(at)[0], new.velocity(at)[1], atol=1e-5)
+        assert_allclose(new.position(np.array([20.0])), halves.position(np.array([26.0])), atol=1e-9)
+    with pytest.raises(ReplanError, match="rejoin_s must be"):
+        ReplanSettings(rejoin_s=0.0)
