@@ -34,7 +34,9 @@ from planner.problem import build_context
 from planner.receding import ReplanError, ReplanSettings, replan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
-SETTINGS = ReplanSettings(period_s=4.0, lead_s=1.0, time_budget_s=0.0, max_evaluations=60)
+# No wall-clock budget (the outcome must not depend on the machine's load); 200 evaluations let
+# the frame-by-frame J's solves toward these sharp maps end inside the limits (60 did not)
+SETTINGS = ReplanSettings(period_s=4.0, lead_s=1.0, time_budget_s=0.0, max_evaluations=200)
 
 
 @pytest.fixture(scope="module")
