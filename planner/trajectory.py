@@ -10,8 +10,35 @@ import numpy as np
 from planner import bernstein
 
 
+class Kinematics:
+    """Heading, turn rate and speed from a curve's ``velocity`` and ``acceleration``."""
+
+    def velocity(self, t_s: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def acceleration(self, t_s: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def heading_psi(self, t_s: np.ndarray) -> np.ndarray:
+        """Heading psi ``(m,)`` in radians, counter-clockwise from +x (thesis eq. 3.1)."""
+        vel = self.velocity(t_s)
+        return np.arctan2(vel[:, 1], vel[:, 0])
+
+    def turn_rate(self, t_s: np.ndarray) -> np.ndarray:
+        """Turn rate omega ``(m,)`` in rad/s (eq. 3.6); 0 where the speed is 0."""
+        vel = self.velocity(t_s)
+        acc = self.acceleration(t_s)
+        v2 = np.einsum("md,md->m", vel, vel)
+        cross = vel[:, 0] * acc[:, 1] - acc[:, 0] * vel[:, 1]
+        return np.divide(cross, v2, out=np.zeros_like(cross), where=v2 > 1e-12)
+
+    def speed(self, t_s: np.ndarray) -> np.ndarray:
+        """Speed ``(m,)`` in m/s."""
+        return np.linalg.norm(self.velocity(t_s), axis=1)
+
+
 @dataclass(frozen=True)
-class Trajectory:
+class Trajectory(Kinematics):
     """Degree-n planar BP on ``[0, duration_s]``; ``cpts`` is ``(n + 1, 2)`` metres (x east, y north)."""
 
     cpts: np.ndarray
@@ -50,23 +77,6 @@ class Trajectory:
         d2 = bernstein.derivative(d1, duration_s=self.duration_s)
         return bernstein.evaluate(d2, self._s(t_s))
 
-    def heading_psi(self, t_s: np.ndarray) -> np.ndarray:
-        """Heading psi ``(m,)`` in radians, counter-clockwise from +x (thesis eq. 3.1)."""
-        vel = self.velocity(t_s)
-        return np.arctan2(vel[:, 1], vel[:, 0])
-
-    def turn_rate(self, t_s: np.ndarray) -> np.ndarray:
-        """Turn rate omega ``(m,)`` in rad/s (eq. 3.6); 0 where the speed is 0."""
-        vel = self.velocity(t_s)
-        acc = self.acceleration(t_s)
-        v2 = np.einsum("md,md->m", vel, vel)
-        cross = vel[:, 0] * acc[:, 1] - acc[:, 0] * vel[:, 1]
-        return np.divide(cross, v2, out=np.zeros_like(cross), where=v2 > 1e-12)
-
-    def speed(self, t_s: np.ndarray) -> np.ndarray:
-        """Speed ``(m,)`` in m/s."""
-        return np.linalg.norm(self.velocity(t_s), axis=1)
-
     def tail(self, t_s: float) -> Trajectory:
         """The rest of the curve from plan time ``t_s``: the right piece of de Casteljau's split at
         ``s = t_s / duration_s`` (eq. 2.16), on ``[0, duration_s - t_s]``; ``tail(t)(u) == self(t + u)``."""
@@ -89,7 +99,7 @@ def psi_from_compass(heading_deg: float) -> float:
 
 
 @dataclass(frozen=True)
-class CompositeTrajectory:
+class CompositeTrajectory(Kinematics):
     """Segments flown one after the other: the same interface as :class:`Trajectory` across joins.
 
     ``segments[k]`` runs on plan times ``[starts_s[k], starts_s[k] + segments[k].duration_s]``;
@@ -139,20 +149,6 @@ class CompositeTrajectory:
 
     def acceleration(self, t_s: np.ndarray) -> np.ndarray:
         return self._each(t_s, "acceleration")
-
-    def heading_psi(self, t_s: np.ndarray) -> np.ndarray:
-        vel = self.velocity(t_s)
-        return np.arctan2(vel[:, 1], vel[:, 0])
-
-    def turn_rate(self, t_s: np.ndarray) -> np.ndarray:
-        vel = self.velocity(t_s)
-        acc = self.acceleration(t_s)
-        v2 = np.einsum("md,md->m", vel, vel)
-        cross = vel[:, 0] * acc[:, 1] - acc[:, 0] * vel[:, 1]
-        return np.divide(cross, v2, out=np.zeros_like(cross), where=v2 > 1e-12)
-
-    def speed(self, t_s: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(self.velocity(t_s), axis=1)
 
     def tail(self, t_s: float) -> CompositeTrajectory:
         """The rest of the plan from plan time ``t_s``: the segment it falls in cut there, and the later ones."""
