@@ -1,0 +1,228 @@
+"""Kill -9 of ``gcs serve`` mid-flight on the real autopilots (PX4 SIH and ArduCopter SITL
+from ``GCS_SITL_DIR``, by default ``../shared/sitl``), on a SQLite file and on PostgreSQL.
+
+Each test flies both vehicles at once, SIGKILLs the service while they stream the plan and
+then checks, in this order:
+
+1. the service's vehicle processes die with it (their parent-watch polls every 50 ms), so
+   nothing streams setpoints for a dead service;
+2. each autopilot, watched through our own passive pymavlink connection on its GCS port,
+   ends in a holding mode and stays put (see ``SETTLE_SPEED_M_S`` and the drift limits);
+3. a service restarted on the same database shows the flight ``interrupted``, reconnects
+   the vehicle (which it finds holding) and returns every mission, plan, scan and map
+   exactly as before the kill.
+
+The SITLs boot once for the module. Both tests fly with ``airborne: true``: the first to
+run takes off from the ground, the second takes over the vehicle the first left holding in
+the air. PX4 SIH runs in real time, ArduCopter at ``--speedup 4``.
+
+Skipped, saying why, where ``../shared/sitl`` is absent (``GCS_REQUIRE_SITL=1`` makes that a
+failure) and, for the PostgreSQL test, where PostgreSQL cannot run (``GCS_REQUIRE_POSTGRES=1``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from hold_watch import HEADER, DeathClock, hold_figures, vehicle_pids, watch_autopilot
+from service_helpers import AUTH, TOKEN, small_mission
+
+from gcs.api.server import ServiceProcess, wait_until
+from sitl_fixtures import real_sitl
+
+pytestmark = pytest.mark.slow
+
+API = "/api/v1"
+ROOT = Path(__file__).resolve().parents[2]
+SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
+SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+# PX4's offboard-loss failsafe goes to Hold (the flight start sees to COM_OBL_RC_ACT);
+# ArduCopter's GUIDED holds its last position target (after GUID_TIMEOUT, 3 s, for the velocity).
+HOLD_MODES = {"px4": {"AUTO.LOITER"}, "ardupilot": {"GUIDED", "BRAKE"}}
+HEARTBEAT_TIMEOUT_S = 3.0
+VEHICLE_EXIT_S = 0.05  # the vehicle process polls its parent's pid every 50 ms
+VEHICLE_EXIT_SLACK_S = 0.05  # scheduling on a loaded 2-core machine
+KILL_AFTER_PLAN_S = 4.0  # plan seconds flown before the kill: at speed, mid-plan
+WATCH_S = 12.0  # wall seconds watched after the kill
+# Holding, not drifting: a position controller holding in still air (SIH, SITL) moves
+# centimetres; the drifts the failsafes can give are metres: PX4's Position fallback
+# without RC descends at ~0.7 m/s, a copter left on its last velocity keeps it.
+SETTLE_SPEED_M_S = 0.5  # horizontal speed under this to the end of the watch = settled
+SETTLE_WITHIN_S = 8.0  # kill -> settled: failsafe (PX4 1 s, ArduCopter 0.75 s wall) + braking
+MIN_WINDOW_S = 3.0  # settled for at least this long (wall; ArduCopter: 4x simulated)
+MAX_DRIFT_H_M = 1.5
+MAX_DRIFT_V_M = 1.0
+
+
+def _require_sitl() -> None:
+    missing = [f for f in SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
+    if missing:
+        why = f"real {', '.join(missing)} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
+        if os.environ.get("GCS_REQUIRE_SITL") == "1":
+            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
+        pytest.skip(why)
+
+
+@pytest.fixture(scope="module")
+def sitls(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    _require_sitl()
+    run = tmp_path_factory.mktemp("sitl")
+    with ThreadPoolExecutor(2) as pool:
+        boots = {f: pool.submit(real_sitl.start, f, SITL_DIR, run / f, speedup=s)  # type: ignore[arg-type]
+                 for f, s in SPEEDUP.items()}
+        started: dict[str, real_sitl.SitlProcess] = {}
+        try:
+            for f, b in boots.items():
+                started[f] = b.result()
+        except BaseException:
+            for s in started.values():
+                s.stop()
+            raise
+    try:
+        yield started
+    finally:
+        for s in started.values():
+            s.stop()
+
+
+def _ok(response: httpx.Response, code: int = 200) -> Any:
+    assert response.status_code == code, f"{response.request.method} {response.request.url}: {response.text}"
+    return response.json()
+
+
+def _service(db_url: str, tmp: Path) -> ServiceProcess:
+    return ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp / "data", log_path=tmp / "service.log",
+                          plan_executor="thread", env={"GCS_HEARTBEAT_TIMEOUT_S": str(HEARTBEAT_TIMEOUT_S)})
+
+
+def _stored(c: httpx.Client) -> dict[str, tuple[int, bytes]]:
+    """Every stored mission, its plan, plan list, scans and map as the API returns them
+    (status and body bytes): the data that must survive the kill bit for bit."""
+    listing = c.get(f"{API}/missions")
+    out = {"/missions": (listing.status_code, listing.content)}
+    for m in _ok(listing)["missions"]:
+        for what in ("", "/plan", "/plans", "/scans", "/map"):
+            r = c.get(f"{API}/missions/{m['id']}{what}")
+            assert r.status_code in (200, 404), r.text  # 404: the plan of a mission never planned
+            out[f"/missions/{m['id']}{what}"] = (r.status_code, r.content)
+    return out
+
+
+def _setup_missions(c: httpx.Client) -> int:
+    """A planned mission with three scans (so its map exists), and a second one unplanned."""
+    mid = _ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+    job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)["id"]
+    assert wait_until(lambda: c.get(f"{API}/jobs/{job}").json()["status"] == "succeeded", timeout_s=60)
+    for k, (pose, hits) in enumerate(((([40.0, 60.0], 0.0), []), (([80.0, 100.0], 45.0), [[60.0, 110.0]]),
+                                      (([120.0, 140.0], 90.0), [[61.0, 111.0]]))):
+        _ok(c.post(f"{API}/missions/{mid}/scans",
+                   json={"time_s": float(k), "vehicle": {"position_m": pose[0], "heading_deg": pose[1]},
+                         "detections": hits}), 201)
+    second = small_mission()
+    second["name"] = "second, never planned"
+    _ok(c.post(f"{API}/missions", json=second), 201)
+    return mid
+
+
+def _fly(c: httpx.Client, mid: int, sitl: real_sitl.SitlProcess) -> dict[str, int]:
+    """Register ``sitl``, fly the mission on it (taking it over in the air if it flies) and
+    return once it has flown ``KILL_AFTER_PLAN_S`` of the plan."""
+    flavor = sitl.flavor
+    vid = _ok(c.post(f"{API}/vehicles", json={"url": sitl.gcs_url, "name": flavor}), 201)["id"]
+    assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=20), flavor
+    fid = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": SPEEDUP[flavor],
+                                             "set_vehicle_limits": True, "airborne": True}), 201)["id"]
+    duration = float(_ok(c.get(f"{API}/missions/{mid}"))["mission"]["duration_s"])
+
+    def far_enough() -> bool:
+        flight = c.get(f"{API}/flights/{fid}").json()
+        assert flight["status"] in ("starting", "running"), (flavor, flight)
+        return flight["progress"] * duration >= KILL_AFTER_PLAN_S
+
+    assert wait_until(far_enough, timeout_s=150, interval_s=0.1), (flavor, c.get(f"{API}/flights/{fid}").json())
+    return {"vehicle_id": vid, "flight_id": fid}
+
+
+def _kill_and_watch(service: ServiceProcess, sitls: dict[str, real_sitl.SitlProcess]) -> dict[str, Any]:
+    pids = vehicle_pids(service.pid)
+    assert len(pids) == len(sitls), f"expected one vehicle process per vehicle, found {pids}"
+    clock = DeathClock(pids)
+    service.kill()
+    died = clock.join()
+    assert set(died) == set(pids), f"vehicle processes still alive after the kill: {set(pids) - set(died)}"
+    with ThreadPoolExecutor(len(sitls)) as pool:
+        watches = {f: pool.submit(watch_autopilot, s.gcs_port, t0=clock.t0, duration_s=WATCH_S)
+                   for f, s in sitls.items()}
+        figures = {f: hold_figures(w.result(), hold_modes=HOLD_MODES[f], settle_speed_m_s=SETTLE_SPEED_M_S)
+                   for f, w in watches.items()}
+    return {"vehicle_exit_s": max(died.values()), "figures": figures}
+
+
+def _check_holding(outcome: dict[str, Any], backend: str) -> None:
+    print(f"\nkill -9 on {backend}: vehicle processes gone {1000 * outcome['vehicle_exit_s']:.1f} ms after SIGKILL")
+    print(HEADER)
+    for flavor, fig in outcome["figures"].items():
+        print(fig.row(f"{flavor} / {backend}"))
+    assert outcome["vehicle_exit_s"] <= VEHICLE_EXIT_S + VEHICLE_EXIT_SLACK_S, outcome
+    for flavor, fig in outcome["figures"].items():
+        where = (flavor, backend, fig)
+        assert fig.final_mode in HOLD_MODES[flavor] and fig.armed, where
+        assert fig.hold_mode_after_s is not None, where
+        assert fig.settled_after_s is not None and fig.settled_after_s <= SETTLE_WITHIN_S, where
+        assert fig.window_s >= MIN_WINDOW_S, where
+        assert fig.drift_h_m <= MAX_DRIFT_H_M and fig.drift_v_m <= MAX_DRIFT_V_M, where
+        assert fig.altitude_m > 5.0, where  # still up there, not landing or falling
+
+
+def _check_restart(c: httpx.Client, before: dict[str, Any], flights: dict[str, dict[str, int]]) -> None:
+    after = _stored(c)
+    assert after.keys() == before.keys()
+    for path, (code, body) in before.items():
+        assert after[path] == (code, body), f"GET {path} differs after the restart"
+    for flavor, ids in flights.items():
+        flight = _ok(c.get(f"{API}/flights/{ids['flight_id']}"))
+        assert flight["status"] == "interrupted", (flavor, flight)
+        assert flight["message"] == "the service stopped during this flight", (flavor, flight)
+        vid = ids["vehicle_id"]
+        assert wait_until(lambda v=vid: c.get(f"{API}/vehicles/{v}").json()["connected"], timeout_s=20), flavor
+        assert wait_until(lambda v=vid, f=flavor: c.get(f"{API}/vehicles/{v}/state").json()["mode"] in HOLD_MODES[f],
+                          timeout_s=10), (flavor, c.get(f"{API}/vehicles/{vid}/state").json())
+        vehicle = _ok(c.get(f"{API}/vehicles/{vid}"))
+        assert vehicle["flight_id"] is None, vehicle
+
+
+def _kill_mid_flight_then_restart(db_url: str, tmp: Path, sitls: dict[str, real_sitl.SitlProcess],
+                                  backend: str) -> None:
+    first = _service(db_url, tmp)
+    first.start()
+    try:
+        with httpx.Client(base_url=first.url, headers=AUTH, timeout=60) as c:
+            mid = _setup_missions(c)
+            with ThreadPoolExecutor(len(sitls)) as pool:
+                runs = {f: pool.submit(_fly, c, mid, s) for f, s in sitls.items()}
+                flights = {f: r.result() for f, r in runs.items()}
+            before = _stored(c)
+            for flavor, ids in flights.items():
+                state = _ok(c.get(f"{API}/vehicles/{ids['vehicle_id']}/state"))
+                speed = math.hypot(*state["velocity_m_s"])
+                assert speed > 1.0, (flavor, "not moving when killed", state)
+        outcome = _kill_and_watch(first, sitls)
+    finally:
+        first.kill()
+    _check_holding(outcome, backend)
+    with _service(db_url, tmp) as second, httpx.Client(base_url=second.url, headers=AUTH, timeout=60) as c:
+        _check_restart(c, before, flights)
+
+
+def test_sigkill_mid_flight_on_sqlite(sitls, tmp_path):
+    _kill_mid_flight_then_restart(f"sqlite:///{tmp_path / 'gcs.db'}", tmp_path, sitls, "sqlite")
+
+
+def test_sigkill_mid_flight_on_postgres(sitls, postgres_server, tmp_path):
+    _kill_mid_flight_then_restart(postgres_server.new_database(), tmp_path, sitls, "postgres")
