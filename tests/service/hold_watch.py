@@ -40,6 +40,16 @@ class Watch:
     modes: list[tuple[float, str, bool]] = field(default_factory=list)  # (t, mode, armed)
     samples: list[Sample] = field(default_factory=list)
 
+    def mode_changes(self) -> str:
+        """``"OFFBOARD@0.00 -> AUTO.LOITER@1.12"``: each mode seen, from when (s after the kill)."""
+        seen: list[str] = []
+        last = None
+        for t, mode, armed in self.modes:
+            if (mode, armed) != last:
+                seen.append(f"{mode}{'' if armed else '(disarmed)'}@{t - self.t0:.2f}")
+                last = (mode, armed)
+        return " -> ".join(seen)
+
 
 def watch_autopilot(port: int, *, t0: float, duration_s: float) -> Watch:
     """Listen on ``udpin:127.0.0.1:port`` until ``t0 + duration_s``: HEARTBEAT and
@@ -79,6 +89,7 @@ class HoldFigures:
     final_mode: str | None
     armed: bool
     altitude_m: float
+    modes: str
 
     def row(self, label: str) -> str:
         def f(v: float | None) -> str:
@@ -115,7 +126,7 @@ def hold_figures(watch: Watch, *, hold_modes: set[str], settle_speed_m_s: float)
         settled_after_s=None if settled_at is None else settled_at - watch.t0,
         window_s=window[-1].t - window[0].t, max_speed_m_s=max(s.speed_h for s in window),
         drift_h_m=drift_h, drift_v_m=drift_v, final_mode=final_mode, armed=armed,
-        altitude_m=-window[-1].down,
+        altitude_m=-window[-1].down, modes=watch.mode_changes(),
     )
 
 

@@ -42,6 +42,7 @@ API = "/api/v1"
 ROOT = Path(__file__).resolve().parents[2]
 SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
 SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+FLY_ORDER = ("px4", "ardupilot")
 # PX4's offboard-loss failsafe goes to Hold (the flight start sees to COM_OBL_RC_ACT);
 # ArduCopter's GUIDED holds its last position target (after GUID_TIMEOUT, 3 s, for the velocity).
 HOLD_MODES = {"px4": {"AUTO.LOITER"}, "ardupilot": {"GUIDED", "BRAKE"}}
@@ -53,7 +54,7 @@ WATCH_S = 12.0  # wall seconds watched after the kill
 # Holding, not drifting: a position controller holding in still air (SIH, SITL) moves
 # centimetres; the drifts the failsafes can give are metres: PX4's Position fallback
 # without RC descends at ~0.7 m/s, a copter left on its last velocity keeps it.
-SETTLE_SPEED_M_S = 0.5  # horizontal speed under this to the end of the watch = settled
+SETTLE_SPEED_M_S = 0.3  # horizontal speed under this to the end of the watch = settled
 SETTLE_WITHIN_S = 8.0  # kill -> settled: failsafe (PX4 1 s, ArduCopter 0.75 s wall) + braking
 MIN_WINDOW_S = 3.0  # settled for at least this long (wall; ArduCopter: 4x simulated)
 MAX_DRIFT_H_M = 1.5
@@ -109,7 +110,7 @@ def _stored(c: httpx.Client) -> dict[str, tuple[int, bytes]]:
     for m in _ok(listing)["missions"]:
         for what in ("", "/plan", "/plans", "/scans", "/map"):
             r = c.get(f"{API}/missions/{m['id']}{what}")
-            assert r.status_code in (200, 404), r.text  # 404: the plan of a mission never planned
+            assert r.status_code in (200, 409), r.text  # 409: the plan of a mission never planned
             out[f"/missions/{m['id']}{what}"] = (r.status_code, r.content)
     return out
 
@@ -130,32 +131,46 @@ def _setup_missions(c: httpx.Client) -> int:
     return mid
 
 
-def _fly(c: httpx.Client, mid: int, sitl: real_sitl.SitlProcess) -> dict[str, int]:
-    """Register ``sitl``, fly the mission on it (taking it over in the air if it flies) and
-    return once it has flown ``KILL_AFTER_PLAN_S`` of the plan."""
-    flavor = sitl.flavor
-    vid = _ok(c.post(f"{API}/vehicles", json={"url": sitl.gcs_url, "name": flavor}), 201)["id"]
-    assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=20), flavor
-    fid = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": SPEEDUP[flavor],
-                                             "set_vehicle_limits": True, "airborne": True}), 201)["id"]
+def _register(c: httpx.Client, sitl: real_sitl.SitlProcess) -> int:
+    vid = _ok(c.post(f"{API}/vehicles", json={"url": sitl.gcs_url, "name": sitl.flavor}), 201)["id"]
+    assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=20), sitl.flavor
+    return int(vid)
+
+
+def _fly(c: httpx.Client, mid: int, vids: dict[str, int]) -> dict[str, dict[str, int]]:
+    """Fly the mission on both vehicles (taking them over in the air if they fly) and return
+    once both have flown ``KILL_AFTER_PLAN_S`` of the plan. PX4 (real time, the longer
+    take-off) starts first; ArduCopter (the plan in a quarter of the time) once PX4 streams
+    the plan, so that both are mid-plan at the kill."""
     duration = float(_ok(c.get(f"{API}/missions/{mid}"))["mission"]["duration_s"])
+    flights: dict[str, dict[str, int]] = {}
 
-    def far_enough() -> bool:
-        flight = c.get(f"{API}/flights/{fid}").json()
+    def plan_time(flavor: str) -> float:
+        flight = c.get(f"{API}/flights/{flights[flavor]['flight_id']}").json()
         assert flight["status"] in ("starting", "running"), (flavor, flight)
-        return flight["progress"] * duration >= KILL_AFTER_PLAN_S
+        return float(flight["progress"]) * duration
 
-    assert wait_until(far_enough, timeout_s=150, interval_s=0.1), (flavor, c.get(f"{API}/flights/{fid}").json())
-    return {"vehicle_id": vid, "flight_id": fid}
+    for flavor in FLY_ORDER:
+        body = {"mission_id": mid, "vehicle_id": vids[flavor], "time_scale": SPEEDUP[flavor],
+                "set_vehicle_limits": True, "airborne": True}
+        fid = _ok(c.post(f"{API}/flights", json=body), 201)["id"]
+        flights[flavor] = {"vehicle_id": vids[flavor], "flight_id": fid}
+        assert wait_until(lambda f=flavor: plan_time(f) > 0.0, timeout_s=150, interval_s=0.1), flavor
+    assert wait_until(lambda: all(plan_time(f) >= KILL_AFTER_PLAN_S for f in FLY_ORDER), timeout_s=30,
+                      interval_s=0.1), {f: plan_time(f) for f in FLY_ORDER}
+    return flights
 
 
 def _kill_and_watch(service: ServiceProcess, sitls: dict[str, real_sitl.SitlProcess]) -> dict[str, Any]:
     pids = vehicle_pids(service.pid)
     assert len(pids) == len(sitls), f"expected one vehicle process per vehicle, found {pids}"
-    clock = DeathClock(pids)
+    spid = service.pid
+    clock = DeathClock([spid, *pids])
     service.kill()
     died = clock.join()
-    assert set(died) == set(pids), f"vehicle processes still alive after the kill: {set(pids) - set(died)}"
+    assert set(died) == {spid, *pids}, f"processes still alive after the kill: {set(pids) - set(died)}"
+    print(f"\nservice gone after {1000 * died.pop(spid):.1f} ms; vehicle processes after "
+          + ", ".join(f"{1000 * t:.1f}" for t in died.values()) + " ms")
     with ThreadPoolExecutor(len(sitls)) as pool:
         watches = {f: pool.submit(watch_autopilot, s.gcs_port, t0=clock.t0, duration_s=WATCH_S)
                    for f, s in sitls.items()}
@@ -168,8 +183,7 @@ def _check_holding(outcome: dict[str, Any], backend: str) -> None:
     print(f"\nkill -9 on {backend}: vehicle processes gone {1000 * outcome['vehicle_exit_s']:.1f} ms after SIGKILL")
     print(HEADER)
     for flavor, fig in outcome["figures"].items():
-        print(fig.row(f"{flavor} / {backend}"))
-    assert outcome["vehicle_exit_s"] <= VEHICLE_EXIT_S + VEHICLE_EXIT_SLACK_S, outcome
+        print(fig.row(f"{flavor} / {backend}"), fig.modes)
     for flavor, fig in outcome["figures"].items():
         where = (flavor, backend, fig)
         assert fig.final_mode in HOLD_MODES[flavor] and fig.armed, where
@@ -178,6 +192,7 @@ def _check_holding(outcome: dict[str, Any], backend: str) -> None:
         assert fig.window_s >= MIN_WINDOW_S, where
         assert fig.drift_h_m <= MAX_DRIFT_H_M and fig.drift_v_m <= MAX_DRIFT_V_M, where
         assert fig.altitude_m > 5.0, where  # still up there, not landing or falling
+    assert outcome["vehicle_exit_s"] <= VEHICLE_EXIT_S + VEHICLE_EXIT_SLACK_S, outcome
 
 
 def _check_restart(c: httpx.Client, before: dict[str, Any], flights: dict[str, dict[str, int]]) -> None:
@@ -204,9 +219,7 @@ def _kill_mid_flight_then_restart(db_url: str, tmp: Path, sitls: dict[str, real_
     try:
         with httpx.Client(base_url=first.url, headers=AUTH, timeout=60) as c:
             mid = _setup_missions(c)
-            with ThreadPoolExecutor(len(sitls)) as pool:
-                runs = {f: pool.submit(_fly, c, mid, s) for f, s in sitls.items()}
-                flights = {f: r.result() for f, r in runs.items()}
+            flights = _fly(c, mid, {f: _register(c, s) for f, s in sitls.items()})
             before = _stored(c)
             for flavor, ids in flights.items():
                 state = _ok(c.get(f"{API}/vehicles/{ids['vehicle_id']}/state"))

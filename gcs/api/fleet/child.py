@@ -35,6 +35,7 @@ from typing import Any
 from gcs.api import flying
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ConnectionLost, LinkError, ParameterError
+from gcs.link.failsafe import offboard_loss_hold
 from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
 from gcs.link.operator import Operator
 from gcs.link.params import ParamClient
@@ -223,8 +224,9 @@ class VehicleWorker:
         return {"status": result.to_dict(), "describe": result.describe()}
 
     def op_prepare(self, token: str, plan: dict[str, Any], url: str, set_vehicle_limits: bool) -> dict[str, Any]:
-        """Check ``plan`` against the vehicle's limits (read afresh); raise them when asked.
-        The raised limits are restored when the flight of ``token`` ends (or is cancelled)."""
+        """Check ``plan`` against the vehicle's limits (read afresh); raise them when asked;
+        set PX4's offboard-loss failsafe to Hold (:func:`offboard_loss_hold`). What was changed
+        is restored when the flight of ``token`` ends (or is cancelled)."""
         self._check_free()
         check = check_plan(self._read_limits(), PlanFile.model_validate(plan).certificate)
         if not check.ok and not set_vehicle_limits:
@@ -238,9 +240,17 @@ class VehicleWorker:
                 raise Refused(f"vehicle {self.config['vehicle_id']}: raising its limits failed: {exc}") from None
             finally:
                 self._limits = None
+        try:  # a service that dies mid-flight leaves the vehicle holding (gcs.link.failsafe)
+            failsafe = stack.enter_context(offboard_loss_hold(self.link, client=ParamClient(
+                self.link, timeout_s=0.3, retries=3)))
+        except LinkError as exc:
+            stack.close()
+            raise Refused(f"vehicle {self.config['vehicle_id']}: setting its offboard-loss failsafe "
+                          f"to hold failed: {exc}") from None
         with self._lock:
             self._prepared[token] = stack
-        return {"changed": {name: [float(old), float(new)] for name, (old, new) in changed.items()}}
+        return {"changed": {name: [float(old), float(new)] for name, (old, new) in changed.items()},
+                "failsafe": failsafe}
 
     def op_cancel(self, token: str) -> None:
         with self._lock:

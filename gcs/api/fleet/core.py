@@ -315,6 +315,8 @@ class Fleet:
             if prepared["changed"]:
                 message = f"{message}; vehicle limits raised for the flight: " + ", ".join(
                     f"{name} {old:g} -> {new:g}" for name, (old, new) in prepared["changed"].items())
+            if prepared.get("failsafe"):
+                message = f"{message}; offboard-loss failsafe set to hold for the flight: {prepared['failsafe']}"
             with self._sessions.begin() as session:
                 row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
                              status="starting", message=message, time_scale=scale)
