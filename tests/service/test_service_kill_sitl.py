@@ -4,7 +4,7 @@ from ``GCS_SITL_DIR``, by default ``../shared/sitl``), on a SQLite file and on P
 Each test flies both vehicles at once, SIGKILLs the service while they stream the plan and
 then checks, in this order:
 
-1. the service's vehicle processes die with it (their parent-watch polls every 50 ms), so
+1. the service's vehicle processes die with it (their parent-watch polls every 10 ms), so
    nothing streams setpoints for a dead service;
 2. each autopilot, watched through our own passive pymavlink connection on its GCS port,
    ends in a holding mode and stays put (see ``SETTLE_SPEED_M_S`` and the drift limits);
@@ -22,6 +22,8 @@ failure) and, for the PostgreSQL test, where PostgreSQL cannot run (``GCS_REQUIR
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -47,18 +49,20 @@ FLY_ORDER = ("px4", "ardupilot")
 # ArduCopter's GUIDED holds its last position target (after GUID_TIMEOUT, 3 s, for the velocity).
 HOLD_MODES = {"px4": {"AUTO.LOITER"}, "ardupilot": {"GUIDED", "BRAKE"}}
 HEARTBEAT_TIMEOUT_S = 3.0
-VEHICLE_EXIT_S = 0.05  # the vehicle process polls its parent's pid every 50 ms
+VEHICLE_EXIT_S = 0.05  # the goal: its parent-watch polls every 10 ms, then it exits
 VEHICLE_EXIT_SLACK_S = 0.05  # scheduling on a loaded 2-core machine
 KILL_AFTER_PLAN_S = 4.0  # plan seconds flown before the kill: at speed, mid-plan
-WATCH_S = 12.0  # wall seconds watched after the kill
-# Holding, not drifting: a position controller holding in still air (SIH, SITL) moves
-# centimetres; the drifts the failsafes can give are metres: PX4's Position fallback
-# without RC descends at ~0.7 m/s, a copter left on its last velocity keeps it.
-SETTLE_SPEED_M_S = 0.3  # horizontal speed under this to the end of the watch = settled
-SETTLE_WITHIN_S = 8.0  # kill -> settled: failsafe (PX4 1 s, ArduCopter 0.75 s wall) + braking
-MIN_WINDOW_S = 3.0  # settled for at least this long (wall; ArduCopter: 4x simulated)
-MAX_DRIFT_H_M = 1.5
-MAX_DRIFT_V_M = 1.0
+WATCH_S = 14.0  # wall seconds watched after the kill
+# Holding, not drifting. Drifting, as the failsafes can give it, is metres: PX4's default
+# Position fallback without RC sank 6 m in 8.5 s (measured here before the flight start set
+# Hold), a copter left on its last velocity keeps flying it. Holding, measured: ArduCopter
+# GUIDED stays within 0.6 m; PX4 SIH in AUTO.LOITER brakes from ~10 m/s in about 5 s, then
+# creeps back ~1 m over the next 5 s (its reported velocity wanders 0.2-0.6 m/s).
+SETTLE_SPEED_M_S = 0.75  # horizontal speed under this to the end of the watch = settled
+SETTLE_WITHIN_S = 9.0  # kill -> settled: failsafe (PX4 1 s, ArduCopter 0.75 s wall) + braking
+MIN_WINDOW_S = 4.0  # settled for at least this long (wall; ArduCopter: 4x as long simulated)
+MAX_DRIFT_H_M = 3.0  # "within a few metres" of where it settled
+MAX_DRIFT_V_M = 1.0  # a sink at PX4's 0.7 m/s fails this within 1.5 s
 
 
 def _require_sitl() -> None:
@@ -161,7 +165,8 @@ def _fly(c: httpx.Client, mid: int, vids: dict[str, int]) -> dict[str, dict[str,
     return flights
 
 
-def _kill_and_watch(service: ServiceProcess, sitls: dict[str, real_sitl.SitlProcess]) -> dict[str, Any]:
+def _kill_and_watch(service: ServiceProcess, sitls: dict[str, real_sitl.SitlProcess],
+                    log_dir: Path) -> dict[str, Any]:
     pids = vehicle_pids(service.pid)
     assert len(pids) == len(sitls), f"expected one vehicle process per vehicle, found {pids}"
     spid = service.pid
@@ -174,8 +179,12 @@ def _kill_and_watch(service: ServiceProcess, sitls: dict[str, real_sitl.SitlProc
     with ThreadPoolExecutor(len(sitls)) as pool:
         watches = {f: pool.submit(watch_autopilot, s.gcs_port, t0=clock.t0, duration_s=WATCH_S)
                    for f, s in sitls.items()}
-        figures = {f: hold_figures(w.result(), hold_modes=HOLD_MODES[f], settle_speed_m_s=SETTLE_SPEED_M_S)
-                   for f, w in watches.items()}
+        seen = {f: w.result() for f, w in watches.items()}
+    for f, w in seen.items():  # the raw watch, to look at when a check fails
+        (log_dir / f"hold-{f}.json").write_text(json.dumps(
+            {"modes": w.modes, "samples": [dataclasses.astuple(s) for s in w.samples]}))
+    figures = {f: hold_figures(w, hold_modes=HOLD_MODES[f], settle_speed_m_s=SETTLE_SPEED_M_S)
+               for f, w in seen.items()}
     return {"vehicle_exit_s": max(died.values()), "figures": figures}
 
 
@@ -225,7 +234,7 @@ def _kill_mid_flight_then_restart(db_url: str, tmp: Path, sitls: dict[str, real_
                 state = _ok(c.get(f"{API}/vehicles/{ids['vehicle_id']}/state"))
                 speed = math.hypot(*state["velocity_m_s"])
                 assert speed > 1.0, (flavor, "not moving when killed", state)
-        outcome = _kill_and_watch(first, sitls)
+        outcome = _kill_and_watch(first, sitls, tmp)
     finally:
         first.kill()
     _check_holding(outcome, backend)

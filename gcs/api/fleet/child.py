@@ -45,7 +45,7 @@ from planner.planfile import PlanFile
 log = logging.getLogger(__name__)
 
 STATUS_PERIOD_S = 0.1
-PARENT_POLL_S = 0.05
+PARENT_POLL_S = 0.01  # a vehicle process outlives a killed service by at most this (plus its exit)
 VEHICLE_NICE = -5  # the setpoint stream's process runs ahead of the web and the planner
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
 
