@@ -4,7 +4,8 @@ file, then a PostgreSQL database).
 Everything acknowledged is still there (missions, plans, scans, the map, bit for bit);
 the flight and the plan job that were running are marked ``interrupted``; and the
 vehicle is left holding, not drifting. We rely on PX4's offboard-loss failsafe
-(COM_OF_LOSS_T: no setpoint for that long -> HOLD, with COM_OBL_RC_ACT 5), shown here from the fake's own state.
+(COM_OF_LOSS_T: no setpoint for that long -> HOLD, with COM_OBL_RC_ACT 5, which the flight
+start sets), shown here from the fake's own state.
 """
 
 from __future__ import annotations
@@ -39,9 +40,9 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
     fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, ready_after_s=2.0, seed=3)
     fake.params.set_by_name("COM_OF_LOSS_T", OFFBOARD_LOSS_S)
     fake.params.set_by_name("MPC_XY_VEL_MAX", 17.0)  # set up for the 17 m/s M100 mission
-    # Offboard loss -> Hold (COM_OBL_RC_ACT 5), as an operator sets it for offboard flight;
-    # PX4's default 0 (Position) descends when there is no RC.
-    fake.params.set_by_name("COM_OBL_RC_ACT", 5)
+    # COM_OBL_RC_ACT stays PX4's default 0 (Position, which descends without RC): the flight
+    # start sets 5 (Hold) for the flight, and a killed service never writes the 0 back.
+    assert fake.params.get("COM_OBL_RC_ACT") == 0
     with fake:
         first = service()
         first.start()
@@ -53,9 +54,12 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
         plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
         vid = _ok(c.post(f"{API}/vehicles", json={"url": f"udpout:127.0.0.1:{fake.address[1]}"}), 201)["id"]
         assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=10)
-        fid = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid,
-                                                 "time_scale": TIME_SCALE}), 201)["id"]
+        started = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid,
+                                                     "time_scale": TIME_SCALE}), 201)
+        fid = started["id"]
+        assert "offboard-loss failsafe set to hold for the flight: COM_OBL_RC_ACT 0 -> 5 (Hold)" in started["message"]
         assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] == "running", timeout_s=40)
+        assert fake.params.get("COM_OBL_RC_ACT") == 5
         for k in range(3):
             _ok(c.post(f"{API}/missions/{mid}/scans", json={"time_s": float(k), "use_telemetry": True,
                                                             "detections": [[60.0, 110.0]]}), 201)
@@ -82,6 +86,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
         assert np.linalg.norm(later.velocity_ned_m_s) < 0.05
         assert np.linalg.norm(later.position_ned_m - settled.position_ned_m) < 0.05
         assert later.position_ned_m[2] < -15.0  # still at altitude, not falling
+        assert fake.params.get("COM_OBL_RC_ACT") == 5
 
         second = service()
         with second:
