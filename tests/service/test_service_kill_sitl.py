@@ -155,6 +155,9 @@ def _fly(c: httpx.Client, mid: int, vids: dict[str, int]) -> dict[str, dict[str,
         return float(flight["progress"]) * duration
 
     for flavor in FLY_ORDER:
+        state = _ok(c.get(f"{API}/vehicles/{vids[flavor]}/state"))
+        print(f"\n{flavor}: " + (f"handover in the air, {state['mode']} at {state['altitude_m']:.1f} m"
+                                 if state["armed"] else "take-off from the ground"))
         body = {"mission_id": mid, "vehicle_id": vids[flavor], "time_scale": SPEEDUP[flavor],
                 "set_vehicle_limits": True, "airborne": True}
         fid = _ok(c.post(f"{API}/flights", json=body), 201)["id"]
