@@ -8,12 +8,13 @@ Also: the service's vehicle processes (its spawn-context children) and when they
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.flavors import flavor_from_autopilot, is_armed
 
@@ -52,25 +53,32 @@ class Watch:
 
 
 def watch_autopilot(port: int, *, t0: float, duration_s: float) -> Watch:
-    """Listen on ``udpin:127.0.0.1:port`` until ``t0 + duration_s``: HEARTBEAT and
-    LOCAL_POSITION_NED of the autopilot (component 1). Closes the port before returning."""
+    """Listen on 127.0.0.1:``port`` (the GCS port the autopilot sends to) until ``t0 +
+    duration_s``: HEARTBEAT and LOCAL_POSITION_NED of the autopilot (component 1), parsed with
+    pymavlink's MAVLink codec. Sends nothing; closes the port before returning."""
     out = Watch(t0=t0)
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
-    try:
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", port))
+        sock.settimeout(0.1)
         while time.monotonic() < t0 + duration_s:
-            msg = conn.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.1)
-            if msg is None or msg.get_srcComponent() != 1:
+            try:
+                data, _ = sock.recvfrom(65535)
+            except TimeoutError:
                 continue
             now = time.monotonic()
-            if msg.get_type() == "HEARTBEAT":
-                flavor = flavor_from_autopilot(int(msg.autopilot))
-                if flavor is not None:
-                    out.modes.append((now, flavor.decode_mode(int(msg.custom_mode)), is_armed(int(msg.base_mode))))
-            else:
-                out.samples.append(Sample(now, float(msg.x), float(msg.y), float(msg.z),
-                                          float(msg.vx), float(msg.vy)))
-    finally:
-        conn.close()
+            for msg in mav.parse_buffer(data) or []:
+                if msg.get_srcComponent() != 1:
+                    continue
+                if msg.get_type() == "HEARTBEAT":
+                    flavor = flavor_from_autopilot(int(msg.autopilot))
+                    if flavor is not None:
+                        out.modes.append((now, flavor.decode_mode(int(msg.custom_mode)),
+                                          is_armed(int(msg.base_mode))))
+                elif msg.get_type() == "LOCAL_POSITION_NED":
+                    out.samples.append(Sample(now, float(msg.x), float(msg.y), float(msg.z),
+                                              float(msg.vx), float(msg.vy)))
     return out
 
 
