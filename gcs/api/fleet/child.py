@@ -38,6 +38,7 @@ from typing import Any
 from gcs.api import flying
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ConnectionLost, LinkError, ParameterError
+from gcs.link.failsafe import offboard_loss_hold
 from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
 from gcs.link.live_replan import check_request
 from gcs.link.operator import Operator
@@ -50,7 +51,7 @@ from planner.receding import ReplanError
 log = logging.getLogger(__name__)
 
 STATUS_PERIOD_S = 0.1
-PARENT_POLL_S = 0.05
+PARENT_POLL_S = 0.01  # a vehicle process outlives a killed service by at most this (plus its exit)
 VEHICLE_NICE = -5  # the setpoint stream's process runs ahead of the web and the planner
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
 
@@ -233,8 +234,9 @@ class VehicleWorker:
 
     def op_prepare(self, token: str, plan: dict[str, Any], url: str, set_vehicle_limits: bool,
                    mission: dict[str, Any] | None = None, adaptive: dict[str, Any] | None = None) -> dict[str, Any]:
-        """Check ``plan`` against the vehicle's limits (read afresh); raise them when asked.
-        The raised limits are restored when the flight of ``token`` ends (or is cancelled).
+        """Check ``plan`` against the vehicle's limits (read afresh); raise them when asked;
+        set PX4's offboard-loss failsafe to Hold (:func:`offboard_loss_hold`). What was changed
+        is restored when the flight of ``token`` ends (or is cancelled).
         An ``adaptive`` request is checked first (its settings, the map against the plan's mission)."""
         self._check_free()
         if adaptive is not None:
@@ -254,9 +256,17 @@ class VehicleWorker:
                 raise Refused(f"vehicle {self.config['vehicle_id']}: raising its limits failed: {exc}") from None
             finally:
                 self._limits = None
+        try:  # a service that dies mid-flight leaves the vehicle holding (gcs.link.failsafe)
+            failsafe = stack.enter_context(offboard_loss_hold(self.link, client=ParamClient(
+                self.link, timeout_s=0.3, retries=3)))
+        except LinkError as exc:
+            stack.close()
+            raise Refused(f"vehicle {self.config['vehicle_id']}: setting its offboard-loss failsafe "
+                          f"to hold failed: {exc}") from None
         with self._lock:
             self._prepared[token] = stack
-        return {"changed": {name: [float(old), float(new)] for name, (old, new) in changed.items()}}
+        return {"changed": {name: [float(old), float(new)] for name, (old, new) in changed.items()},
+                "failsafe": failsafe}
 
     def op_cancel(self, token: str) -> None:
         with self._lock:
