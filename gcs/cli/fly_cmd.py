@@ -26,6 +26,7 @@ import click
 
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ConnectionLost, LinkError
+from gcs.link.failsafe import offboard_loss_hold
 from gcs.link.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.limits import check_vehicle_for_plan, raised_limits
 from gcs.link.report import FailurePolicy, FlightReport
@@ -156,11 +157,15 @@ def fly(
             click.echo(f"error: {check.refusal(connect=url)}", err=True)
             sys.exit(2)
         guard = raised_limits(link, check) if not check.ok else contextlib.nullcontext({})
+        # a streamed flight whose ground station dies leaves the vehicle holding (gcs.link.failsafe)
+        failsafe = offboard_loss_hold(link) if not mission_upload else contextlib.nullcontext(None)
         report: FlightReport | None = None
         try:
-            with guard as changed:
+            with guard as changed, failsafe as failsafe_note:
                 for name, (old, new) in changed.items():
                     click.echo(f"vehicle limit {name} raised from {old:g} to {new:g} for this flight", err=True)
+                if failsafe_note:
+                    click.echo(f"offboard-loss failsafe set to hold for this flight: {failsafe_note}", err=True)
                 if controller is None:
                     report = _fly_with_progress(link, plan.trajectory(), options)
                 else:
@@ -177,6 +182,8 @@ def fly(
             sys.exit(1)
         for name, (old, _new) in changed.items():
             click.echo(f"vehicle limit {name} restored to {old:g}", err=True)
+        if failsafe_note:
+            click.echo(f"offboard-loss failsafe restored ({failsafe_note.split(' -> ')[0]})", err=True)
     finally:
         link.close()
     _print_report(report)

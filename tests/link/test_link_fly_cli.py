@@ -95,3 +95,23 @@ def test_gcs_fly_bad_inputs_exit_2_naming_the_problem(tmp_path):
     infeasible_plan, _ = _files(other, feasible=False)
     res = runner.invoke(main, ["fly", str(infeasible_plan), "--mission", str(mission_path), "--connect", "udpout:127.0.0.1:1"])
     assert res.exit_code == 2 and "not certified feasible" in res.output
+
+
+def test_gcs_fly_on_px4_holds_on_offboard_loss_for_the_flight(make_fake, tmp_path):
+    """PX4's offboard-loss action is Hold while the plan streams, the operator's value after."""
+    fake = make_fake("px4")
+    _allow_speed(fake, 17.0)
+    assert fake.params.get("COM_OBL_RC_ACT") == 0
+    plan_path, mission_path = _files(tmp_path)
+    result = CliRunner().invoke(main, [
+        "fly", str(plan_path), "--mission", str(mission_path), "--connect", f"udpout:127.0.0.1:{fake.address[1]}",
+        "--rate", str(RATE_HZ), "--time-scale", str(TIME_SCALE), "--log-dir", str(tmp_path / "logs"),
+    ])
+    assert result.exit_code == 0, result.output
+    assert "offboard-loss failsafe set to hold for this flight: COM_OBL_RC_ACT 0 -> 5 (Hold)" in result.output
+    assert "offboard-loss failsafe restored (COM_OBL_RC_ACT 0)" in result.output
+    assert fake.params.get("COM_OBL_RC_ACT") == 0
+    (tlog,) = (tmp_path / "logs").glob("*.tlog")
+    sets = [m.param_value for _, m in read_tlog(tlog) if m.get_type() == "PARAM_SET"
+            and m.param_id.rstrip("\x00") == "COM_OBL_RC_ACT"]
+    assert len(sets) == 2  # set for the flight, then restored (int32 values, sent bytewise)
