@@ -2,12 +2,14 @@
 // All state lives in the service; this page only mirrors it, so several can be open at once.
 
 import { api, setToken, streamUrl, token } from "./api.js";
+import { airStateText, inAir, replanSummary } from "./flightview.js";
 import { MapView } from "./mapview.js";
 
 const $ = (id) => document.getElementById(id);
 const view = new MapView($("map"));
 const state = {
   missionId: null, mission: null, planId: null, jobId: null, flightId: null,
+  flightAdaptive: null, airKey: null,
   peakKey: null, mapBusy: false, mapPending: false, mapTimer: null, lastMapAt: 0,
 };
 
@@ -92,7 +94,8 @@ async function selectMission(id) {
   $("mission-select").value = String(id);
   await Promise.all([showPlan(row.plan_id), refreshMap(), followJobs()]);
   const flights = (await api("GET", "/flights")).filter((f) => f.mission_id === id);
-  if (flights.length) showFlight(flights[flights.length - 1]);
+  // the list leaves an adaptive flight's replans out: the flight itself has them
+  if (flights.length) showFlight(await api("GET", `/flights/${flights[flights.length - 1].id}`));
 }
 
 async function createMission(body, origin) {
@@ -198,10 +201,51 @@ async function refreshVehicles() {
   select.value = vehicles.some((v) => String(v.id) === keep) ? keep : (vehicles.length ? String(vehicles[0].id) : "");
 }
 
+// The "take over in the air" switch follows the chosen vehicle's live state: set when it is
+// in the air, cleared when it is down or another vehicle is chosen; in between the operator's
+// choice stands (the service refuses a combination that does not fit the vehicle).
+function showAirState(vid, s) {
+  const air = inAir(s);
+  const key = `${vid}:${air}`;
+  if (key !== state.airKey) {
+    state.airKey = key;
+    $("airborne").checked = air;
+  }
+  $("airborne-state").textContent = airStateText(vid, s);
+  $("airborne-state").dataset.inAir = String(air);
+}
+
+async function refreshAirState() {
+  const vid = selectedVehicle();
+  const s = vid ? await api("GET", `/vehicles/${vid}/state`) : null;
+  if (vid === selectedVehicle()) showAirState(vid, s);
+}
+
+function showReplans(flight) {
+  const box = $("flight-replans");
+  const summary = replanSummary(flight);
+  box.hidden = summary === null;
+  if (summary === null) return;
+  box.textContent = summary.text;
+  box.dataset.replans = String(summary.tried);
+  box.dataset.accepted = String(summary.accepted);
+}
+
+// While the shown flight is in the air, its replans are read every few seconds.
+async function refreshReplans() {
+  const id = state.flightId;
+  if (!id || state.flightAdaptive === false || !activeFlights.has(id)) return;
+  const flight = await api("GET", `/flights/${id}`);
+  state.flightAdaptive = Boolean(flight.adaptive);
+  if (id === state.flightId) showReplans(flight);
+}
+
 function showFlight(flight) {
   state.flightId = flight.id;
+  state.flightAdaptive = Boolean(flight.adaptive);
   $("flight-status").textContent = `flight ${flight.id} (vehicle ${flight.vehicle_id}): ${flight.status}\n${flight.message}`;
   $("flight-status").dataset.status = flight.status;
+  showReplans(flight);
   const report = flight.report;
   if (report && report.tracking) {
     table($("tracking"), [["flight", flight.id], ["outcome", report.outcome], ...Object.entries(report.tracking),
@@ -246,10 +290,16 @@ function onSnapshot(snap) {
     rows.push(row);
   }
   $("vehicles").replaceChildren(...rows);
+  const vid = selectedVehicle();
+  showAirState(vid, snap.vehicles.find((v) => v.vehicle_id === vid) || null);
   const now = new Set();
   for (const f of snap.flights) {
     now.add(f.flight_id);
     if (f.mission_id === state.missionId && (state.flightId === null || f.flight_id >= state.flightId)) {
+      if (f.flight_id !== state.flightId) {
+        state.flightAdaptive = null;  // started elsewhere: its first read says
+        $("flight-replans").hidden = true;
+      }
       state.flightId = f.flight_id;
       $("flight-status").textContent = `flight ${f.flight_id} (vehicle ${f.vehicle_id}): ${f.phase} ` +
         `${Math.round(f.fraction * 100)}% t = ${f.plan_time_s.toFixed(1)} s`;
@@ -329,6 +379,12 @@ action("vehicle-register", async () => {
   log(`vehicle ${row.id} (${row.name}) registered at ${row.url}`);
   await refreshVehicles();
   $("vehicle-select").value = String(row.id);
+  await refreshAirState();
+});
+
+$("vehicle-select").addEventListener("change", () => {
+  clearError();
+  refreshAirState().catch(showError);
 });
 
 action("fly", async () => {
@@ -338,8 +394,10 @@ action("fly", async () => {
   if (timeScale() !== undefined) body.time_scale = timeScale();
   if ($("adaptive").checked) body.adaptive = true;
   if ($("set-limits").checked) body.set_vehicle_limits = true;
+  if ($("airborne").checked) body.airborne = true;
   const flight = await api("POST", "/flights", body);
-  log(`flight ${flight.id} started: mission ${flight.mission_id} on vehicle ${vid}`);
+  log(`flight ${flight.id} started: mission ${flight.mission_id} on vehicle ${vid}` +
+    (body.airborne ? ", taken over in the air" : ""));
   showFlight(flight);
 });
 
@@ -372,7 +430,8 @@ async function start() {
   await Promise.all([refreshMissions(), refreshVehicles()]);
   connect();
   setInterval(() => {
-    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap()]).catch((exc) => log(exc.message, true));
+    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap(), refreshReplans()])
+      .catch((exc) => log(exc.message, true));
   }, 3000);
 }
 

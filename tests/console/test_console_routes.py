@@ -32,7 +32,7 @@ def test_the_page_and_every_file_it_loads_are_served(client):
         assert f'"{src}"' in page.text
         r = client.get(src)
         assert r.status_code == 200 and len(r.content) > 500, src
-    for module in ["api.js", "mapview.js"]:
+    for module in ["api.js", "mapview.js", "flightview.js"]:
         assert f'"./{module}"' in client.get("/static/app.js").text
         assert client.get(f"/static/{module}").headers["content-type"].startswith("text/javascript")
     assert client.get("/static/vendor/leaflet/LICENSE").text.startswith("BSD 2-Clause License")
