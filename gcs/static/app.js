@@ -231,13 +231,19 @@ function showReplans(flight) {
   box.dataset.accepted = String(summary.accepted);
 }
 
-// While the shown flight is in the air, its replans are read every few seconds.
-async function refreshReplans() {
+// The shown flight, read again while it flies (for its replans) and once more when it ended
+// unseen between two snapshots (a flight refused in its preflight may never be in the stream).
+async function refreshFlight() {
   const id = state.flightId;
-  if (!id || state.flightAdaptive === false || !activeFlights.has(id)) return;
+  if (!id) return;
+  const live = activeFlights.has(id);
+  const ended = !["starting", "running", "holding", "flying"].includes($("flight-status").dataset.status);
+  if (live ? state.flightAdaptive === false : ended) return;
   const flight = await api("GET", `/flights/${id}`);
+  if (id !== state.flightId) return;
   state.flightAdaptive = Boolean(flight.adaptive);
-  if (id === state.flightId) showReplans(flight);
+  if (live) showReplans(flight);
+  else showFlight(flight);
 }
 
 function showFlight(flight) {
@@ -430,7 +436,7 @@ async function start() {
   await Promise.all([refreshMissions(), refreshVehicles()]);
   connect();
   setInterval(() => {
-    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap(), refreshReplans()])
+    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap(), refreshFlight()])
       .catch((exc) => log(exc.message, true));
   }, 3000);
 }

@@ -27,7 +27,7 @@ export function replanSummary(flight) {
   let text = `adaptive: replans ${replans.length}, accepted ${accepted}`;
   const last = replans[replans.length - 1];
   if (last) {
-    const j = (v) => (v == null ? "?" : Number(v.toPrecision(4)).toString());
+    const j = (v) => (v == null ? "?" : Number(v.toPrecision(5)).toString());
     text += `\nlast #${last.seq} (${last.reason}): ` +
       (last.accepted ? `flown, J ${j(last.j_before)} -> ${j(last.j_after)}` : `not flown: ${last.message}`);
   }

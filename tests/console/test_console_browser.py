@@ -198,20 +198,38 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
                  "the flight's end", timeout_s=40)
         tracking = text(driver, "tracking")
         assert "p95_m" in tracking and "completed" in tracking, tracking
-        # adaptive flight: flown when the service has it, else its refusal is shown naming the field
-        adaptive = "adaptive" in httpx.get(f"{service.url}/openapi.json").json()["components"]["schemas"]["FlightIn"]["properties"]
+        # the vehicle hovers where flight 1 ended, armed: the switch is set from its live state
+        wait_for(driver, lambda: driver.find_element("id", "airborne").is_selected(), "the airborne switch set")
+        assert "in the air" in text(driver, "airborne-state"), text(driver, "airborne-state")
+        assert driver.find_element("id", "flight-replans").get_attribute("hidden"), "flight 1 was not adaptive"
+        # the operator clears it: the service will not take over an armed vehicle, and says so
+        click(driver, "airborne")
+        click(driver, "fly")
+        wait_for(driver, lambda: driver.find_element("id", "flight-status").get_attribute("data-status") == "failed",
+                 "flight 2 refused in its preflight")
+        assert "flight 2" in text(driver, "flight-status") and "already armed" in text(driver, "flight-status")
+        # set again, adaptive: flight 3 takes the vehicle over in the air and replans as scans come in
+        click(driver, "airborne")
         click(driver, "adaptive")
         click(driver, "fly")
-        if adaptive:
-            wait_for(driver, lambda: "flight 2 started" in text(driver, "log"), "the adaptive flight")
-            assert httpx.get(f"{service.url}/api/v1/flights/2").json()["adaptive"] is not None
-            # the vehicle still hovers after flight 1 (the console has no airborne switch): flight 2
-            # ends in its preflight, refusing an armed vehicle; nothing to abort
-            wait_for(driver, lambda: httpx.get(f"{service.url}/api/v1/flights/2").json()["status"]
-                     not in ("starting", "running", "holding"), "the adaptive flight's end")
-        else:
-            message = wait_for(driver, lambda: error_text(driver), "the adaptive refusal")
-            assert "HTTP 422" in message and "adaptive" in message, message
+        wait_for(driver, lambda: "flight 3 started" in text(driver, "log"), "the adaptive flight")
+        assert "taken over in the air" in text(driver, "log")
+        wait_for(driver, lambda: " plan " in text(driver, "flight-status"), "flight 3 streaming its plan", timeout_s=40)
+        post_scans(service.url, mission_id, count=8, start_s=6.5)  # after the first 13
+        wait_for(driver, lambda: driver.find_element("id", "flight-status").get_attribute("data-status")
+                 not in (None, "flying", "starting", "running"), "the adaptive flight's end", timeout_s=60)
+        flight = httpx.get(f"{service.url}/api/v1/flights/3").json()
+        assert flight["status"] == "succeeded", (flight["status"], flight["message"])
+        kinds = {e["kind"]: e["detail"] for e in flight["report"]["events"]}
+        assert kinds["handover"].startswith("taking over in"), kinds
+        assert "armed" not in kinds and "takeoff" not in kinds, kinds
+        replans = flight["adaptive"]["replans"]
+        accepted = sum(r["accepted"] for r in replans)
+        assert replans, "an adaptive flight replans at least every period_s"
+        panel = driver.find_element("id", "flight-replans")
+        assert panel.get_attribute("data-replans") == str(len(replans)), (panel.text, len(replans))
+        assert panel.get_attribute("data-accepted") == str(accepted), (panel.text, accepted)
+        assert f"replans {len(replans)}, accepted {accepted}" in panel.text, panel.text
         click(driver, "adaptive")
         # an operator command after the flight: land, answered once the vehicle is down
         wait_for(driver, lambda: not driver.find_elements("css selector", "#flight-status[data-status='flying']"),
