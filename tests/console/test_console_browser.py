@@ -2,7 +2,10 @@
 127.0.0.1, a real SQLite file) and the fake PX4 autopilot. Through the page's own controls it
 loads a scenario, loads a mission file, plans and flies detection scenario 2; the DOM and
 screenshots show the vehicle marker moving and the map changing after scans; a bad token and
-a bad mission are shown as readable errors.
+a bad mission are shown as readable errors. With the vehicle hovering after that flight, the
+"take over in the air" switch is set from its live state: cleared by hand, the service's
+refusal of an armed vehicle is shown; set, an adaptive flight takes the vehicle over in the air,
+replans and succeeds, and the Flight panel counts its replans.
 
 ``GCS_CONSOLE_SCREENSHOT=path.png`` also saves the mid-flight screenshot (docs/console.png).
 """
@@ -240,6 +243,8 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         assert not error_text(driver), error_text(driver)
         state = httpx.get(f"{service.url}/api/v1/vehicles/1/state").json()
         assert state["altitude_m"] < 1.0, state
+        wait_for(driver, lambda: not driver.find_element("id", "airborne").is_selected()
+                 and "on the ground" in text(driver, "airborne-state"), "the switch cleared on the ground")
         # no script error in the page: only the refusals the test provoked failed to load
         errors = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         unexpected = [m for m in errors if not re.search(r"Failed to load resource: .* (401|422)", m)]
