@@ -233,6 +233,14 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         assert panel.get_attribute("data-replans") == str(len(replans)), (panel.text, len(replans))
         assert panel.get_attribute("data-accepted") == str(accepted), (panel.text, accepted)
         assert f"replans {len(replans)}, accepted {accepted}" in panel.text, panel.text
+        # a browser opened afterwards shows the same count (the flight list leaves replans out)
+        with chromium() as other:
+            other.get(service.url + "/")
+            wait_for(other, lambda: other.find_elements("css selector", f"#mission-select option[value='{mission_id}']"),
+                     "the mission list in a later browser")
+            other.find_element("css selector", f"#mission-select option[value='{mission_id}']").click()
+            wait_for(other, lambda: other.find_element("id", "flight-replans").get_attribute("data-replans")
+                     == str(len(replans)) and "flight 3" in text(other, "flight-status"), "the later browser's replans")
         click(driver, "adaptive")
         # an operator command after the flight: land, answered once the vehicle is down
         wait_for(driver, lambda: not driver.find_elements("css selector", "#flight-status[data-status='flying']"),
