@@ -252,7 +252,8 @@ class Flight:
         if state.armed and not opts.airborne_handover:
             raise PreflightError(
                 f"vehicle already armed (mode {state.mode}): refusing to take over a flying vehicle "
-                "(airborne_handover=True takes over one that is in the air)"
+                "(to take over one in the air: \"airborne\": true on POST /flights, --airborne on gcs fly, "
+                "airborne_handover=True in Python)"
             )
         if state.armed:
             require_position()
