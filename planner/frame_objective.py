@@ -88,12 +88,7 @@ class FrameMissObjective(DetectionObjective):
 
     def value_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray, duration_s: float) -> float:
         """J for a sampled path: poses ``(K, 2)`` and headings ``(K,)`` at the K frames of the horizon."""
-        if self.grid is not None:
-            i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi)
-        else:
-            i, j, r = self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
-        if not self.obstacles.empty and i.size:
-            r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
+        i, j, r = self.pose_rates(poses_xy, psi)
         return self._value_and_dr(i, j, r, with_grad=False)[0]
 
     def miss_weights_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray) -> np.ndarray:
@@ -102,10 +97,7 @@ class FrameMissObjective(DetectionObjective):
         For a fixed path flown after a replan's horizon, ``c_j`` is the chance
         that a target in cell j at the path's first frame is missed to its end.
         """
-        i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi) if self.grid is not None else \
-            self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
-        if not self.obstacles.empty and i.size:
-            r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
+        i, j, r = self.pose_rates(poses_xy, psi)
         end = np.ones(len(self.weights)) if self.terminal is None else self.terminal
         if self.free is None:
             q = np.where(i > 0, np.minimum(r, R_MAX), 0.0)

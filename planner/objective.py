@@ -153,14 +153,20 @@ class DetectionObjective:
         exposure = dt * np.bincount(j, weights=r, minlength=len(self.weights))
         return float(self.weights @ np.exp(-exposure))
 
-    def value_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray, duration_s: float) -> float:
-        """J for any sampled path: poses ``(K, 2)`` and headings ``(K,)`` at the K time samples."""
+    def pose_rates(self, poses_xy: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Detection rates ``(pose i, cell j, rate r)`` of sampled poses ``(K, 2)`` with headings
+        ``(K,)``, zero where an obstacle blocks the line of sight."""
         if self.grid is not None:
             i, j, r = self.sensor.rate_entries_on_grid(self.grid, poses_xy, psi)
         else:
             i, j, r = self.sensor.rate_entries(poses_xy, psi, self.cells_xy)
         if not self.obstacles.empty and i.size:
             r = r * ~self.obstacles.blocks_pairs(poses_xy[i], self.cells_xy[j])
+        return i, j, r
+
+    def value_of_poses(self, poses_xy: np.ndarray, psi: np.ndarray, duration_s: float) -> float:
+        """J for any sampled path: poses ``(K, 2)`` and headings ``(K,)`` at the K time samples."""
+        _i, j, r = self.pose_rates(poses_xy, psi)
         dt = duration_s / (len(poses_xy) - 1)
         exposure = dt * np.bincount(j, weights=r, minlength=len(self.weights))
         return float(self.weights @ np.exp(-exposure))

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import copy
+import os
 import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from gcs.cli.demo_cmd import scenario_mission
@@ -86,3 +88,23 @@ class FakeProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=10)
+
+
+# The real autopilots beside the checkout (../shared/sitl, or GCS_SITL_DIR): PX4 SIH in real
+# time, ArduCopter at --speedup 4
+SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[2].parent / "shared" / "sitl"))
+SITL_SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+
+
+def require_sitl() -> None:
+    """Skip, saying why, without both SITL builds (a user's clone); a failure under GCS_REQUIRE_SITL=1."""
+    import pytest
+
+    from sitl_fixtures import real_sitl
+
+    missing = [f for f in SITL_SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
+    if missing:
+        why = f"real {', '.join(missing)} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
+        if os.environ.get("GCS_REQUIRE_SITL") == "1":
+            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
+        pytest.skip(why)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from typing import Any
 import httpx
 import pytest
 from hold_watch import HEADER, DeathClock, hold_figures, vehicle_pids, watch_autopilot
-from service_helpers import AUTH, TOKEN, small_mission
+from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import real_sitl
@@ -41,9 +40,7 @@ from sitl_fixtures import real_sitl
 pytestmark = pytest.mark.slow
 
 API = "/api/v1"
-ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
-SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+SPEEDUP = SITL_SPEEDUP
 FLY_ORDER = ("px4", "ardupilot")
 # PX4's offboard-loss failsafe goes to Hold (the flight start sees to COM_OBL_RC_ACT);
 # ArduCopter's GUIDED holds its last position target (after GUID_TIMEOUT, 3 s, for the velocity).
@@ -65,18 +62,9 @@ MAX_DRIFT_H_M = 3.0  # "within a few metres" of where it settled
 MAX_DRIFT_V_M = 1.0  # a sink at PX4's 0.7 m/s fails this within 1.5 s
 
 
-def _require_sitl() -> None:
-    missing = [f for f in SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
-    if missing:
-        why = f"real {', '.join(missing)} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
-
-
 @pytest.fixture(scope="module")
 def sitls(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    _require_sitl()
+    require_sitl()
     run = tmp_path_factory.mktemp("sitl")
     with ThreadPoolExecutor(2) as pool:
         boots = {f: pool.submit(real_sitl.start, f, SITL_DIR, run / f, speedup=s)  # type: ignore[arg-type]

@@ -11,33 +11,19 @@ at ``--speedup 4``; both boot and fly at once to keep the run short.
 
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import httpx
-import pytest
-from service_helpers import AUTH, TOKEN, small_mission
+from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import real_sitl
 
 API = "/api/v1"
-ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
-SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+SPEEDUP = SITL_SPEEDUP
 HEARTBEAT_TIMEOUT_S = 3.0
 MARGIN_S = 2.0
-
-
-def _require_sitl() -> None:
-    missing = [f for f in SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
-    if missing:
-        why = f"real {', '.join(missing)} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
 
 
 def _kill_mid_flight(c: httpx.Client, mid: int, sitl: real_sitl.SitlProcess, flavor: str) -> dict:
@@ -61,7 +47,7 @@ def _kill_mid_flight(c: httpx.Client, mid: int, sitl: real_sitl.SitlProcess, fla
 
 
 def test_autopilot_killed_mid_flight_on_px4_and_ardupilot(tmp_path):
-    _require_sitl()
+    require_sitl()
     with ThreadPoolExecutor(2) as pool:
         boots = {f: pool.submit(real_sitl.start, f, SITL_DIR, tmp_path / f, speedup=s)  # type: ignore[arg-type]
                  for f, s in SPEEDUP.items()}
