@@ -1,10 +1,11 @@
-# Two entry points: `make demo` (the full demonstration) and `make test`.
-# Both create .venv and install the project from its own files first.
+# Entry points: `make demo` (the full demonstration), `make test` (the default suite, a few
+# minutes on 2 cores), `make test-slow` (the slow remainder) and `make test-all` (both).
+# All create .venv and install the project from its own files first.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install demo test lint
+.PHONY: install demo test test-slow test-all lint
 
 $(BIN)/gcs: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,6 +21,17 @@ demo: install
 lint: install
 	$(BIN)/ruff check .
 
+# ruff, then every test not marked slow: one real-SITL flight per autopilot, the PostgreSQL
+# half of the service tests where the database matters.
 test: install
+	$(BIN)/ruff check .
+	$(BIN)/pytest -m "not slow"
+
+# the tests marked slow: the rest of the real-SITL matrix, the browser, the PostgreSQL half
+# of the other service tests.
+test-slow: install
+	$(BIN)/pytest -m slow
+
+test-all: install
 	$(BIN)/ruff check .
 	$(BIN)/pytest

@@ -3,10 +3,14 @@ PX4 (SIH) and ArduCopter SITL from the SITL builds beside the checkout (``GCS_SI
 by default ``../shared/sitl``), all behind a cuttable UDP relay.
 
 The SITL processes are started once per test module and flavour (PX4 SIH runs in real
-time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``) and stopped by process id when the module ends (so they do not load the machine
-while other tests run);
-the tests of a flavour run in file order on the same vehicle, so each one leaves it in
-a stated state (holding in the air, or landed and disarmed). Where ``../shared/sitl`` is
+time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``), all of those the module's selected tests
+need at once when the module begins (they settle, 20-40 s, while the fake's tests run), and
+stopped by process id when the module ends (so they do not load the machine while other
+tests run); the tests of a flavour run in file order on the same vehicle, so each one
+leaves it in a stated state (holding in the air, or landed and disarmed).
+
+The real-SITL variants are marked ``slow`` (``make test-slow``) unless the test is marked
+``sitl_default``: the default run keeps one real flight per autopilot. Where ``../shared/sitl`` is
 absent (a user's clone) the SITL variants skip and say so; with ``GCS_REQUIRE_SITL=1``
 (set by ``.ci/run`` whenever the binaries are there) they fail instead of skipping.
 ``GCS_SITL_DIR`` points at another SITL directory.
@@ -17,6 +21,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,13 +103,36 @@ def _start_backend(name: str, tmp_root: Path) -> Vehicle:
     return Vehicle(name, flavor, speedup, relay, sitl=sitl)
 
 
-_BACKENDS: dict[str, Vehicle] = {}
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark ``slow`` the real-SITL variants of the flight tests not marked ``sitl_default``."""
+    for item in items:
+        if not item.path.is_relative_to(HERE) or item.get_closest_marker("sitl_default"):
+            continue
+        callspec = getattr(item, "callspec", None)
+        if callspec is not None and str(callspec.params.get("vehicle", "")).startswith("sitl-"):
+            item.add_marker(pytest.mark.slow)
+
+
+_BACKENDS: dict[str, Future[Vehicle]] = {}
 
 
 @pytest.fixture(scope="module")
-def _backend_pool(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Vehicle]]:
+def _backend_pool(request: pytest.FixtureRequest,
+                  tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Future[Vehicle]]]:
+    """The module's vehicles, by backend name; the real SITL ones its selected tests use boot now."""
+    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sitl-boot")
+    for name in _sitl_backends_selected(request):
+        _BACKENDS[name] = pool.submit(_start_backend, name, tmp_path_factory.mktemp("sitl"))
     yield _BACKENDS
-    for vehicle in _BACKENDS.values():
+    pool.shutdown(wait=True)
+    for future in _BACKENDS.values():
+        if future.exception() is not None:
+            continue
+        vehicle = future.result()
         vehicle.close_links()
         vehicle.relay.close()
         if vehicle.fake is not None:
@@ -114,13 +142,29 @@ def _backend_pool(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str
     _BACKENDS.clear()
 
 
+def _sitl_backends_selected(request: pytest.FixtureRequest) -> list[str]:
+    """The real-SITL backends that the selected tests of the requesting module fly on."""
+    names = set()
+    for item in request.session.items:
+        callspec = getattr(item, "callspec", None)
+        if item.path == request.path and callspec is not None:
+            names.add(str(callspec.params.get("vehicle", "")))
+    return sorted(n for n in names if n.startswith("sitl-"))
+
+
 @pytest.fixture(params=BACKENDS)
-def vehicle(request: pytest.FixtureRequest, _backend_pool: dict[str, Vehicle],
+def vehicle(request: pytest.FixtureRequest, _backend_pool: dict[str, Future[Vehicle]],
             tmp_path_factory: pytest.TempPathFactory) -> Iterator[Vehicle]:
     name = request.param
     if name not in _backend_pool:
-        _backend_pool[name] = _start_backend(name, tmp_path_factory.mktemp("sitl"))
-    veh = _backend_pool[name]
+        done: Future[Vehicle] = Future()
+        try:
+            done.set_result(_start_backend(name, tmp_path_factory.mktemp("sitl")))
+        except (Exception, pytest.skip.Exception, pytest.fail.Exception) as exc:
+            # a skip or a failure: every later test on this backend says the same, at once
+            done.set_exception(exc)
+        _backend_pool[name] = done
+    veh = _backend_pool[name].result()
     if veh.sitl is not None and not veh.sitl.alive():
         pytest.fail(f"{name} SITL died earlier in the session; log:\n{veh.sitl.log_tail()}")
     veh.relay.restore()

@@ -3,6 +3,9 @@
 Per backend the tests run in this order on one vehicle: take-off and a planned plan,
 replan-and-fly in the air, an AUTO mission, a pilot's mode change, a setpoint-stream
 loss, a link loss, a landing and a second flight from the ground, the operator commands, and RTL.
+A test that starts in the air takes off first where the test before it did not run (``make
+test-slow`` flies the real-SITL remainder without the take-off of the default run, which keeps
+the two ``sitl_default`` tests: one real flight per autopilot).
 """
 
 from __future__ import annotations
@@ -86,12 +89,27 @@ def _wait_phase(flight: Flight, phase: str, worker, reports, *, timeout_s: float
         pytest.fail(f"flight never reached {phase}: {reports[0].message if reports else 'still running'}")
 
 
+def _holding_in_air(vehicle, link) -> None:
+    """Start holding at ``ALTITUDE_M``, as the test before leaves the vehicle; take off if it did not run."""
+    link.wait_heartbeat(timeout_s=10.0)
+    st = link.telemetry.wait_for(lambda s: s.altitude_m is not None, timeout_s=10.0)
+    assert st is not None, "no altitude from the vehicle"
+    op = Operator(link, time_scale=vehicle.time_scale)
+    if not (st.armed and abs(st.altitude_m - ALTITUDE_M) < 1.5):
+        if st.armed:
+            op.land()
+        op.takeoff(altitude_m=ALTITUDE_M)
+    if link.state.mode != vehicle.flavor.hold_mode:
+        op.hold()
+
+
 def _assert_holding_in_air(vehicle, link) -> None:
     st = link.state
     assert st.armed and st.mode == vehicle.flavor.hold_mode, (st.mode, st.armed)
     assert abs((st.altitude_m or 0.0) - ALTITUDE_M) < 1.5
 
 
+@pytest.mark.sitl_default
 def test_a_plan_beyond_the_vehicle_limits_is_refused(vehicle, tmp_path):
     """Scenario 2's 14.8 m/s plan against PX4's MPC_XY_VEL_MAX 12 / ArduCopter's WPNAV_SPEED 10 m/s."""
     fast = load_plan(SCENARIO_PLAN)
@@ -104,6 +122,7 @@ def test_a_plan_beyond_the_vehicle_limits_is_refused(vehicle, tmp_path):
     assert param in text and "14.80 m/s" in text and "--set-vehicle-limits" in text and "gcs vehicle-limits" in text
 
 
+@pytest.mark.sitl_default
 def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
     report = Flight(link, plans["out"].trajectory(), _options(vehicle)).run()
@@ -123,6 +142,7 @@ def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
 
 def test_replan_and_fly_in_the_air(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
+    _holding_in_air(vehicle, link)
     report = Flight(link, plans["back"].trajectory(), _options(vehicle, airborne_handover=True)).run()
     assert report.outcome == "completed", report.message
     kinds = [e.kind for e in report.events]
@@ -132,6 +152,7 @@ def test_replan_and_fly_in_the_air(vehicle, plans, tmp_path):
 
 def test_mission_upload_in_auto(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
+    _holding_in_air(vehicle, link)
     report = Flight(
         link, plans["out"].trajectory(), _options(vehicle, airborne_handover=True, mission_upload=True)
     ).run()
@@ -143,6 +164,7 @@ def test_mission_upload_in_auto(vehicle, plans, tmp_path):
 
 def test_pilot_mode_change_stops_the_stream(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
+    _holding_in_air(vehicle, link)
     worker, reports = _fly_into_the_plan(vehicle, link, plans["back"])
     vehicle.pilot_set_mode(vehicle.flavor.hold_mode)
     worker.join(30.0)
@@ -156,6 +178,7 @@ def test_setpoint_stream_loss(vehicle, plans, tmp_path):
     """The uplink is cut for 3 s mid-plan: PX4 leaves OFFBOARD after COM_OF_LOSS_T and the
     flight stops; ArduCopter's GUIDED holds the last position target and the flight resumes."""
     link = vehicle.link(tmp_path)
+    _holding_in_air(vehicle, link)
     worker, reports = _fly_into_the_plan(vehicle, link, plans["out"])
     vehicle.relay.cut(up=True, down=False)
     time.sleep(3.0)
@@ -174,6 +197,7 @@ def test_setpoint_stream_loss(vehicle, plans, tmp_path):
 
 def test_link_loss_then_hold(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
+    _holding_in_air(vehicle, link)
     if vehicle.flavor_name == "px4":
         # offboard loss -> Hold, as an operator sets it for offboard flight: PX4's default
         # (0, Position) descends when there is no RC, and the fake's 4x clock would land it
@@ -209,6 +233,7 @@ def test_land_and_fly_again_from_the_ground(vehicle, plans, tmp_path):
 
 def test_operator_hold_land_takeoff_arm_disarm(vehicle, tmp_path):
     link = vehicle.link(tmp_path)
+    _holding_in_air(vehicle, link)
     op = Operator(link, time_scale=vehicle.time_scale)
     held = op.hold()
     assert held.mode == vehicle.flavor.hold_mode and held.armed
@@ -224,6 +249,7 @@ def test_operator_hold_land_takeoff_arm_disarm(vehicle, tmp_path):
 def test_return_to_launch(vehicle, tmp_path):
     link = vehicle.link(tmp_path)
     link.wait_heartbeat(timeout_s=5.0)
+    _holding_in_air(vehicle, link)
     if vehicle.flavor_name == "px4":
         _set_param(link, "RTL_RETURN_ALT", ALTITUDE_M)
     else:

@@ -5,12 +5,17 @@ Every test that takes ``settings`` or ``client`` runs twice: on a temporary SQLi
 and on a database of a real PostgreSQL server the suite starts itself (``initdb`` and
 ``pg_ctl``, see ``postgres_server.py``). Without the binaries the PostgreSQL half skips,
 saying why; ``GCS_REQUIRE_POSTGRES=1`` (CI) turns that skip into a failure.
+
+The PostgreSQL half is marked ``slow`` (``make test-slow``, run by CI) unless the test is
+marked ``both_backends``: one whose behaviour depends on the database (persistence,
+migrations, faults, fuzzing, restarts, input limits) runs on both in the default run.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -22,6 +27,18 @@ from gcs.api.main import create_app
 from gcs.settings import Settings
 
 BACKENDS = ("sqlite", "postgres")
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark ``slow`` the PostgreSQL half of the service tests not marked ``both_backends``."""
+    for item in items:
+        if not item.path.is_relative_to(HERE) or item.get_closest_marker("both_backends"):
+            continue
+        callspec = getattr(item, "callspec", None)
+        if callspec is not None and callspec.params.get("db_url") == "postgres":
+            item.add_marker(pytest.mark.slow)
 
 
 def _unavailable(reason: str) -> None:

@@ -6,11 +6,14 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
 from fastapi.testclient import TestClient
 from service_helpers import TOKEN, small_mission
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
+
+pytestmark = pytest.mark.both_backends  # faults: the database matters
 
 API = "/api/v1"
 

@@ -18,6 +18,8 @@ from service_helpers import AUTH, TOKEN, planned_mission, small_mission
 from gcs.api.main import create_app
 from gcs.settings import Settings
 
+pytestmark = pytest.mark.both_backends  # fuzzing: the database matters
+
 MAX_EXAMPLES = 15
 
 

@@ -14,6 +14,8 @@ from service_helpers import AUTH, TOKEN, small_mission
 
 from gcs.api.server import ServiceProcess
 
+pytestmark = pytest.mark.both_backends  # input limits: the database matters
+
 API = "/api/v1"
 MB = 1024 * 1024
 

@@ -6,12 +6,15 @@ from __future__ import annotations
 import time
 
 import httpx
+import pytest
 from fastapi.testclient import TestClient
 from service_helpers import TOKEN, small_mission
 
 from gcs.api.main import create_app
 from gcs.api.server import ServiceProcess, wait_until
 from gcs.settings import Settings
+
+pytestmark = pytest.mark.both_backends  # restarts: the database matters
 
 API = "/api/v1"
 SLOW = {"grid_points": 81, "time_samples": 201, "degree": "auto", "time_budget_s": 60, "max_evaluations": 20000}

@@ -26,6 +26,8 @@ from gcs.db.engine import make_engine
 from gcs.db.models import Base
 from gcs.settings import Settings
 
+pytestmark = pytest.mark.both_backends  # migrations: the database matters
+
 API = "/api/v1"
 
 V1_SQLITE_DDL = """

@@ -13,10 +13,13 @@ import time
 
 import httpx
 import numpy as np
+import pytest
 from service_helpers import AUTH, TOKEN, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import FakeAutopilot
+
+pytestmark = pytest.mark.both_backends  # restarts: the database matters
 
 API = "/api/v1"
 TIME_SCALE = 3.0
