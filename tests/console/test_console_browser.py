@@ -18,11 +18,14 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 from browser import centroid, chromium, color_mask, require_browser, screenshot_rgb
 
 from gcs.api.server import ServiceProcess
 from gcs.cli.demo_cmd import scenario_mission
 from sitl_fixtures import FakeAutopilot
+
+pytestmark = pytest.mark.slow  # a headless Chromium: make test-slow (CI runs it)
 
 TOKEN = "console-token-0123456789"
 TIME_SCALE = 4.0

@@ -91,11 +91,9 @@ def _wait_phase(flight: Flight, phase: str, worker, reports, *, timeout_s: float
 
 def _holding_in_air(vehicle, link) -> None:
     """Start holding at ``ALTITUDE_M``, as the test before leaves the vehicle; take off if it did not run."""
-    link.wait_heartbeat(timeout_s=10.0)
-    st = link.telemetry.wait_for(lambda s: s.altitude_m is not None, timeout_s=10.0)
-    assert st is not None, "no altitude from the vehicle"
     op = Operator(link, time_scale=vehicle.time_scale)
-    if not (st.armed and abs(st.altitude_m - ALTITUDE_M) < 1.5):
+    st = op.status()  # asks for the streams (ArduCopter sends none unasked)
+    if not (st.armed and st.altitude_m is not None and abs(st.altitude_m - ALTITUDE_M) < 1.5):
         if st.armed:
             op.land()
         op.takeoff(altitude_m=ALTITUDE_M)

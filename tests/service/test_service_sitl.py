@@ -23,6 +23,10 @@ from service_helpers import AUTH, TOKEN, small_mission
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import real_sitl
 
+# Both autopilots boot again here (PX4 SIH in real time): make test-slow. The default run
+# flies each real autopilot in tests/flight.
+pytestmark = pytest.mark.slow
+
 API = "/api/v1"
 ROOT = Path(__file__).resolve().parents[2]
 SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
