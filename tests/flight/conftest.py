@@ -9,8 +9,10 @@ stopped by process id when the module ends (so they do not load the machine whil
 tests run); the tests of a flavour run in file order on the same vehicle, so each one
 leaves it in a stated state (holding in the air, or landed and disarmed).
 
-The real-SITL variants are marked ``slow`` (``make test-slow``) unless the test is marked
-``sitl_default``: the default run keeps one real flight per autopilot. Where ``../shared/sitl`` is
+Only the tests marked ``sitl_default`` (the plan refused for the limits, the take-off and a
+planned plan: one real flight per autopilot) are in the default run, on all four vehicles; the
+rest of the matrix is marked ``slow`` (``make test-slow``). The fake's flights are covered in
+tests/link and tests/sitl as well. Where ``../shared/sitl`` is
 absent (a user's clone) the SITL variants skip and say so; with ``GCS_REQUIRE_SITL=1``
 (set by ``.ci/run`` whenever the binaries are there) they fail instead of skipping.
 ``GCS_SITL_DIR`` points at another SITL directory.
@@ -108,12 +110,9 @@ HERE = Path(__file__).resolve().parent
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Mark ``slow`` the real-SITL variants of the flight tests not marked ``sitl_default``."""
+    """Mark ``slow`` the flight tests not marked ``sitl_default``."""
     for item in items:
-        if not item.path.is_relative_to(HERE) or item.get_closest_marker("sitl_default"):
-            continue
-        callspec = getattr(item, "callspec", None)
-        if callspec is not None and str(callspec.params.get("vehicle", "")).startswith("sitl-"):
+        if item.path.is_relative_to(HERE) and not item.get_closest_marker("sitl_default"):
             item.add_marker(pytest.mark.slow)
 
 

@@ -20,7 +20,9 @@ from gcs.settings import Settings
 
 pytestmark = pytest.mark.both_backends  # fuzzing: the database matters
 
-MAX_EXAMPLES = 15
+# per operation: a few in the default run (both backends), more in the slow remainder
+MAX_EXAMPLES = 5
+MAX_EXAMPLES_SLOW = 15
 
 
 # The schema is read at collection time (schemathesis parametrizes one test per operation)
@@ -42,9 +44,21 @@ def running_app(request, tmp_path_factory):
         yield app
 
 
+def _no_server_error(case, app) -> None:
+    response = case.call(app=app, headers=AUTH)
+    assert response.status_code < 500, (case.method, case.formatted_path, case.body, response.text)
+
+
 @schema.parametrize()
 @settings(max_examples=MAX_EXAMPLES, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 def test_no_server_errors(case, running_app):
-    response = case.call(app=running_app, headers=AUTH)
-    assert response.status_code < 500, (case.method, case.formatted_path, case.body, response.text)
+    _no_server_error(case, running_app)
+
+
+@pytest.mark.slow
+@schema.parametrize()
+@settings(max_examples=MAX_EXAMPLES_SLOW, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+def test_no_server_errors_with_more_examples(case, running_app):
+    _no_server_error(case, running_app)

@@ -38,7 +38,8 @@ def _command(c: httpx.Client, vid: int, **body) -> dict:
     return _ok(c.post(f"{API}/vehicles/{vid}/commands", json={"time_scale": TIME_SCALE, **body}))
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+# the API path is the same for both; tests/link/test_link_operator flies both flavours' commands
+@pytest.mark.parametrize("flavor", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
     c = server
     with FakeProcess(flavor=flavor, time_scale=TIME_SCALE, seed=4) as fake:
