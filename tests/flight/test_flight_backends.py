@@ -3,9 +3,9 @@
 Per backend the tests run in this order on one vehicle: take-off and a planned plan,
 replan-and-fly in the air, an AUTO mission, a pilot's mode change, a setpoint-stream
 loss, a link loss, a landing and a second flight from the ground, the operator commands, and RTL.
-A test that starts in the air takes off first where the test before it did not run (``make
-test-slow`` flies the real-SITL remainder without the take-off of the default run, which keeps
-the two ``sitl_default`` tests: one real flight per autopilot).
+A test that starts in the air takes off first where the test before it did not run: ``make
+test-slow`` flies the rest of the matrix without the default run's two ``sitl_default`` tests
+(the plan refused for the limits, and the take-off and planned plan: one real flight per autopilot).
 """
 
 from __future__ import annotations

@@ -10,6 +10,8 @@ from service_helpers import planned_mission, small_mission, wait_job
 
 from planner.planfile import PlanFile
 
+pytestmark = pytest.mark.both_backends  # persistence: the database matters
+
 API = "/api/v1"
 
 

@@ -4,11 +4,14 @@ rejected scans (none), and the pictures."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from service_helpers import small_mission
 
 from estimator.map import Scan
 from gcs.api.mapping import new_map
 from planner.mission import parse_mission
+
+pytestmark = pytest.mark.both_backends  # persistence of the map and the scans: the database matters
 
 API = "/api/v1"
 

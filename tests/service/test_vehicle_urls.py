@@ -84,6 +84,7 @@ def test_a_running_service_refuses_its_own_port(tmp_path):
             assert c.get(f"{API}/vehicles").json()["vehicles"] == []
 
 
+@pytest.mark.both_backends  # rows written before canonical URLs, on either database
 def test_aliases_stored_before_canonical_urls_open_one_link(settings, tmp_path):
     with TestClient(create_app(settings)):
         pass  # the schema, as the service makes it
