@@ -20,6 +20,10 @@ from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, s
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import real_sitl
 
+# Both autopilots boot again here (PX4 SIH in real time): make test-slow. The default run
+# flies each real autopilot in tests/flight.
+pytestmark = pytest.mark.slow
+
 API = "/api/v1"
 SPEEDUP = SITL_SPEEDUP
 HEARTBEAT_TIMEOUT_S = 3.0
