@@ -15,6 +15,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
+import pytest
 from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
