@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimator.motion import neighbour_table
-from planner.objective import DetectionObjective, ObjectiveValue
+from planner.objective import DetectionObjective, ObjectiveValue, chain_to_control_points
 
 
 @functools.lru_cache(maxsize=8)
@@ -108,14 +108,7 @@ class FrameMissObjective(DetectionObjective):
         """J, dJ/dP ``(n + 1, 2)`` and dJ/dt_f (0: a replan's horizon is fixed)."""
         i, j, r, rx, ry, rpsi, vel, speed2 = self.rates(cpts)
         value, w = self._value_and_dr(i, j, r, with_grad=True)
-        k_s = self.time_samples
-        g = np.empty((2 * k_s, 2))
-        g[:k_s, 0] = np.bincount(i, weights=w * rx, minlength=k_s)
-        g[:k_s, 1] = np.bincount(i, weights=w * ry, minlength=k_s)
-        g_psi = np.bincount(i, weights=w * rpsi, minlength=k_s) / np.where(speed2 > 1e-18, speed2, np.inf)
-        g[k_s:, 0] = -g_psi * vel[:, 1]
-        g[k_s:, 1] = g_psi * vel[:, 0]
-        return ObjectiveValue(value, self._bases_t @ g, 0.0)
+        return ObjectiveValue(value, chain_to_control_points(self._bases_t, i, w, rx, ry, rpsi, vel, speed2), 0.0)
 
     def _value_and_dr(self, i: np.ndarray, j: np.ndarray, r: np.ndarray, *, with_grad: bool) -> tuple[float, np.ndarray]:
         """J and dJ/dr per pose/cell pair ``(p,)`` (zeros without ``with_grad``); frame 0 does not count."""

@@ -25,6 +25,20 @@ from estimator.sensor import SensorModel, power_and_slope
 from planner import bernstein
 
 
+def chain_to_control_points(bases_t: np.ndarray, i: np.ndarray, w: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+                            rpsi: np.ndarray, vel: np.ndarray, speed2: np.ndarray) -> np.ndarray:
+    """dJ/dP ``(n + 1, 2)`` from ``w = dJ/dr`` per (pose i, cell) pair and the rate's derivatives
+    ``rx, ry`` (position) and ``rpsi`` (heading) at the K samples: dJ/d(pose) in rows ``[0, K)``
+    and dJ/d(velocity) (through psi) in rows ``[K, 2K)``, then one product with the bases."""
+    k = len(speed2)
+    g = np.empty((2 * k, 2))
+    g[:k, 0] = np.bincount(i, weights=w * rx, minlength=k)
+    g[:k, 1] = np.bincount(i, weights=w * ry, minlength=k)
+    g_psi = np.bincount(i, weights=w * rpsi, minlength=k) / np.where(speed2 > 1e-18, speed2, np.inf)
+    g[k:, 0] = -g_psi * vel[:, 1]
+    g[k:, 1] = g_psi * vel[:, 0]
+    return bases_t @ g
+
 @dataclass(frozen=True)
 class ObjectiveValue:
     value: float
@@ -180,14 +194,7 @@ class DetectionObjective:
         miss = self.weights * np.exp(-exposure)  # f_j e^{-S_j}
         value = float(miss.sum())
         w = -miss[j] * dt  # dJ/dr for every pair
-        # dJ/d(pose) in rows [0, k) and dJ/d(velocity) in rows [k, 2k), then one product with the bases
-        g = np.empty((2 * k, 2))
-        g[:k, 0] = np.bincount(i, weights=w * rx, minlength=k)
-        g[:k, 1] = np.bincount(i, weights=w * ry, minlength=k)
-        g_psi = np.bincount(i, weights=w * rpsi, minlength=k) / np.where(speed2 > 1e-18, speed2, np.inf)
-        g[k:, 0] = -g_psi * vel[:, 1]
-        g[k:, 1] = g_psi * vel[:, 0]
-        grad = self._bases_t @ g
+        grad = chain_to_control_points(self._bases_t, i, w, rx, ry, rpsi, vel, speed2)
         grad_tf = float(-(miss * exposure).sum() / duration_s)
         return ObjectiveValue(value, grad, grad_tf)
 
