@@ -12,7 +12,7 @@ the new one after, which is continuous in position and velocity there.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +50,9 @@ class AdaptiveSearch:
     ``search_map``: the map scans update; None builds one from the mission's
     prior (a moving target for ``target.kind == "unknown"``), with ``p_detect``
     / ``p_false`` as the correction model (None: the sensor's p_D = r,
-    p_F = ratio * p_D). ``records`` lists every replan tried.
+    p_F = ratio * p_D). ``solver`` computes a replan as :func:`planner.receding.replan` does,
+    without its context argument (``gcs fly --adaptive`` passes a worker process's); None
+    replans on the caller's thread. ``records`` lists every replan tried.
     """
 
     def __init__(
@@ -63,12 +65,15 @@ class AdaptiveSearch:
         p_detect: float | None = None,
         p_false: float | None = None,
         context: Context | None = None,
+        solver: Callable[..., Replan] | None = None,
     ) -> None:
         if mission.target is None:
             raise ReplanError("adaptive search needs a mission with a target")
         self.mission = mission
         self.context = context if context is not None else build_context(mission)
         self.settings = settings if settings is not None else ReplanSettings()
+        # replan(**kwargs) without the context: a worker process (gcs.link.replan_worker), or here
+        self._solve = solver if solver is not None else (lambda **kw: replan(self.context, **kw))
         if search_map is None:
             t = mission.target
             speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
@@ -139,8 +144,8 @@ class AdaptiveSearch:
             here = np.asarray(self.plan.position(np.array([time_s - self.plan_start_s])))[0]
             self._state_gap_m = float(np.linalg.norm(np.asarray(vehicle.position_m, dtype=float) - here))
         flat = self.planning_map
-        result = replan(self.context, flat, self.plan, plan_start_s=self.plan_start_s, switch_s=switch,
-                        reason=reason, settings=self.settings)
+        result = self._solve(map_flat=flat, current=self.plan, plan_start_s=self.plan_start_s, switch_s=switch,
+                             reason=reason, settings=self.settings)
         self.records.append(result.record)
         self._last_s = time_s
         self._last_entropy = map_entropy(flat)

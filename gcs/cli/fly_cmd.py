@@ -119,7 +119,7 @@ def fly(
     if not time_scale > 0:
         raise click.BadParameter(f"--time-scale must be > 0, got {time_scale}", param_hint="--time-scale")
 
-    controller = _adaptive_controller(plan, mission, scans_path, replan_settings_path, lead_s=lead_s,
+    controller = _adaptive_controller(plan, mission, mission_path, scans_path, replan_settings_path, lead_s=lead_s,
                                       mission_upload=mission_upload) if adaptive else None
     stamp = time.strftime("%Y%m%d-%H%M%S")
     tlog_path = log_dir / f"flight-{stamp}.tlog"
@@ -190,10 +190,13 @@ def fly(
     sys.exit(0 if report.ok else 1)
 
 
-def _adaptive_controller(plan: object, mission: object, scans_path: Path | None, settings_path: Path | None, *,
-                         lead_s: float, mission_upload: bool) -> object:
-    """The replanning thread of ``--adaptive`` (:mod:`gcs.link.adaptive`), or exit 2 on bad options."""
+def _adaptive_controller(plan: object, mission: object, mission_path: Path, scans_path: Path | None,
+                         settings_path: Path | None, *, lead_s: float, mission_upload: bool) -> object:
+    """The replanning thread of ``--adaptive`` (:mod:`gcs.link.adaptive`), or exit 2 on bad options.
+    The replans themselves run in a worker process (:mod:`gcs.link.replan_worker`), so they never
+    hold this process's interpreter lock while the setpoint stream needs it."""
     from gcs.link.adaptive import AdaptiveController, ScanFile, SplicedPlan
+    from gcs.link.replan_worker import ReplanWorker
     from planner.adaptive import AdaptiveSearch
     from planner.receding import ReplanError, ReplanSettings
 
@@ -214,10 +217,15 @@ def _adaptive_controller(plan: object, mission: object, scans_path: Path | None,
         if settings.horizon_s is not None:
             raise ReplanError("a flight replans to the plan's end: horizon_s must be null")
         trajectory = plan.trajectory()  # type: ignore[attr-defined]
-        search = AdaptiveSearch(mission, trajectory, settings=settings)  # type: ignore[arg-type]
     except (OSError, json.JSONDecodeError, ReplanError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--replan-settings") from None
-    return AdaptiveController(search, SplicedPlan(trajectory), ScanFile(scans_path))
+    worker = ReplanWorker(json.loads(mission_path.read_text()))
+    try:
+        search = AdaptiveSearch(mission, trajectory, settings=settings, solver=worker.replan)  # type: ignore[arg-type]
+    except (ReplanError, TypeError) as exc:
+        worker.close()
+        raise click.BadParameter(str(exc), param_hint="--replan-settings") from None
+    return AdaptiveController(search, SplicedPlan(trajectory), ScanFile(scans_path), worker=worker)
 
 
 def _write_replans(controller: object, path: Path) -> None:

@@ -154,8 +154,10 @@ class AdaptiveController:
     that were refused (the flight goes on with the plan it has).
     """
 
-    def __init__(self, search: Any, plan: SplicedPlan, scans: ScanFile, *, poll_s: float = 0.05) -> None:
+    def __init__(self, search: Any, plan: SplicedPlan, scans: ScanFile, *, poll_s: float = 0.05,
+                 worker: Any | None = None) -> None:
         self.search = search
+        self.worker = worker  # the replan worker process search's solver talks to: closed by stop()
         self.plan = plan
         self.scans = scans
         self.poll_s = float(poll_s)
@@ -175,6 +177,8 @@ class AdaptiveController:
     def stop(self, timeout_s: float = 5.0) -> None:
         self._stop.set()
         self._thread.join(timeout_s)
+        if self.worker is not None:
+            self.worker.close()
 
     def _run(self) -> None:
         while not self._stop.wait(self.poll_s):
@@ -215,6 +219,7 @@ class AdaptiveController:
             "replans": [r.to_dict() for r in self.search.records],
             "replans_accepted": sum(r.accepted for r in self.search.records),
             "scans_used": self.scans_used,
+            "replanned_in": "a worker process" if self.worker is not None else "the flight's process",
             "scan_errors": [*self.scans.errors, *self.errors],
             "map_peak": {"position_m": list(peak.position_m), "probability": peak.probability},
             "map_entropy_nats": map_entropy(self.search.map.flat),

@@ -99,6 +99,7 @@ def test_adaptive_flight_replans_and_finds_the_target(make_fake, tmp_path) -> No
     starts = [p["start_s"] for p in data["pieces"]]
     assert len(starts) == len(accepted) + 1 and starts == sorted(starts)
     assert data["scans_used"] > 20 and data["scan_errors"] == []
+    assert data["replanned_in"] == "a worker process"  # off the setpoint stream's interpreter lock
     assert data["map_peak"]["position_m"] == [float(target[0]), float(target[1])]
     (summary,) = log_dir.glob("*.summary.json")
     tracking = json.loads(summary.read_text())["tracking"]
