@@ -208,9 +208,13 @@ def plan_segments(
         if (should_stop is not None and should_stop()) or (results and time.perf_counter() > deadline):
             break
         if free_joins:
-            results.append(free_join_candidate(ctx, program, z0, label=f"{label} ({segments} segments, free join times)",
-                                               deadline=deadline, should_stop=should_stop))
-            continue
+            free = free_join_candidate(ctx, program, z0, label=f"{label} ({segments} segments, free join times)",
+                                       deadline=deadline, should_stop=should_stop)
+            results.append(free)
+            # a start far from feasible can end outside the limits with the durations free: the
+            # equal durations from the same start, while time remains
+            if free.feasible or time.perf_counter() > deadline or (should_stop is not None and should_stop()):
+                continue
         out = solve(program, z0, max_evaluations=m.planner.max_evaluations, deadline=deadline, should_stop=should_stop)
         results.append(candidate(ctx, program, f"{label} ({segments} segments)", out))
     return results

@@ -117,3 +117,37 @@ def test_a_plan_with_free_join_times_is_certified_segment_by_segment() -> None:
     report = objective_for(ctx, 1, stage="report")
     sampled = report.value_of_poses(traj.position(ts), traj.heading_psi(ts), plan.duration_s)
     assert plan.objective == pytest.approx(sampled, rel=1e-9)
+
+
+
+def test_an_infeasible_free_join_start_falls_back_to_equal_durations(monkeypatch) -> None:
+    """A start that ends outside the limits with the join times free is solved again from the same
+    start with equal durations (a real solve); after a feasible one, nothing more."""
+    import dataclasses
+    import time
+
+    from planner import composite_plan
+
+    ctx = build_context(mission_with("detection-2-beta", segments=2, degree=5, max_evaluations=40))
+    real_free, real_starts = composite_plan.free_join_candidate, composite_plan.starts
+    refused = {"value": True}
+
+    def free_join(*args, **kwargs):
+        out = real_free(*args, **kwargs)
+        return dataclasses.replace(out, violations=["refused by the test"] if refused["value"] else [])
+
+    monkeypatch.setattr(composite_plan, "free_join_candidate", free_join)
+    monkeypatch.setattr(composite_plan, "starts", lambda *a, **kw: real_starts(*a, **kw)[:1])
+    for refuse in (True, False):
+        refused["value"] = refuse
+        got = composite_plan.plan_segments(ctx, 2, single=None, warm=None, deadline=time.perf_counter() + 120,
+                                           should_stop=None)
+        free = [c for c in got if c.guess.endswith("(2 segments, free join times)")]
+        equal = [c for c in got if c.guess.endswith("(2 segments)")]
+        assert free, [c.guess for c in got]
+        if refuse:
+            assert [c.guess.replace(" (2 segments)", "") for c in equal] == \
+                   [c.guess.replace(" (2 segments, free join times)", "") for c in free]
+            assert all(c.fractions == (0.5, 0.5) for c in equal)
+        else:
+            assert equal == []
