@@ -13,6 +13,7 @@ from gcs.link.codec import read_tlog
 from gcs.link.flavors import FLAVORS
 from gcs.link.flight import Flight, FlightOptions
 from gcs.link.report import FailurePolicy
+from sitl_fixtures.stalls import StallMeter
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
 SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
@@ -157,6 +158,7 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
     _assert_stream_frozen(fake)
 
 
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_fake, make_link, trajectory):
     # half the usual time scale: with loss and latency the test must not also depend on how
@@ -168,13 +170,16 @@ def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_f
     link = make_link(fake)
     # 10 Hz of plan time: at 5 plan-Hz one lost setpoint leaves 0.4 s of plan time
     # without a fresh target, which a real 20 Hz stream never sees
-    report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=10.0 * scale, time_scale=scale)).run()
+    with StallMeter() as meter:
+        report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=10.0 * scale,
+                                                        time_scale=scale)).run()
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
     # latency each way (measured: p95 1.4-1.8 m, max 1.5-2.8 m on the bend and the planned
-    # scenario-2 curve)
-    assert report.tracking.p95_m < 3.0, (report.tracking, report.events)
-    assert report.tracking.max_m < 6.0, (report.tracking, report.events)
+    # scenario-2 curve); a miss while the machine stalled is flown again (test_link_flight)
+    with meter.blame():
+        assert report.tracking.p95_m < 3.0, (report.tracking, report.events)
+        assert report.tracking.max_m < 6.0, (report.tracking, report.events)
 
 
 def test_no_vehicle_is_a_link_failure_not_a_hang(make_link, trajectory):

@@ -11,22 +11,42 @@ from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, read_json
 from gcs.link.codec import read_tlog
 from gcs.link.flight import Flight, FlightOptions, fly_plan
 from gcs.link.setpoints import LocalTangentPlane
+from sitl_fixtures.stalls import StallMeter
 
 # Stated bound (report): horizontal tracking error p95 under 2 m, max under 4 m on the fake
-# (measured: p95 about 0.7 m, max under 1 m; the margin absorbs CPU contention on a shared
-# 2-core machine, where a stalled fake at time scale 12 really falls behind the plan).
+# (measured: p95 about 0.5 m, max under 1 m). At time scale 12 a stall of the machine of
+# 150 ms leaves the fake 1.8 s of plan time without a setpoint and p95 at 7-13 m (measured
+# with SIGSTOP): a flight the StallMeter saw stalled and that misses a bound is flown again.
 P95_BOUND_M = 2.0
 MAX_BOUND_M = 4.0
 HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}
+RERUN_IF_STALLED = pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 
 
-def _assert_followed(report, fake, trajectory):
+def _fly(link, trajectory, **options):
+    """``fly_plan`` at the link tests' time scale, with the StallMeter that watched it."""
+    with StallMeter() as meter:
+        report = fly_plan(link, trajectory, altitude_m=options.pop("altitude_m", ALTITUDE_M), rate_hz=RATE_HZ,
+                          time_scale=TIME_SCALE, **options)
+    return report, meter
+
+
+def _assert_followed(report, fake, trajectory, meter):
+    with meter.blame():
+        _assert_tracking(report)
+    _assert_holding_at_the_end(fake, trajectory)
+
+
+def _assert_tracking(report):
     assert report.outcome == "completed", report.message
     tr = report.tracking
     assert tr is not None and tr.samples >= 30
     assert tr.p95_m < P95_BOUND_M, tr
     assert tr.max_m < MAX_BOUND_M, tr
     assert tr.altitude_error_max_m < 1.0
+
+
+def _assert_holding_at_the_end(fake, trajectory):
     end = trajectory.position(np.array([trajectory.duration_s]))[0]
     truth = fake.state
     assert truth.mode == HOLD[fake.flavor]
@@ -36,17 +56,15 @@ def _assert_followed(report, fake, trajectory):
     assert abs(-truth.position_ned_m[2] - ALTITUDE_M) < 0.5
 
 
+@RERUN_IF_STALLED
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, tmp_path):
     fake = make_fake(flavor)
     link = make_link(fake)
     summary = tmp_path / "summary.json"
     progress = []
-    report = fly_plan(
-        link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, summary_path=summary,
-        progress=progress.append,
-    )
-    _assert_followed(report, fake, trajectory)
+    report, meter = _fly(link, trajectory, summary_path=summary, progress=progress.append)
+    _assert_followed(report, fake, trajectory, meter)
     phases = list(dict.fromkeys(p.phase for p in progress))
     assert phases == ["connect", "preflight", "takeoff", "goto_start", "plan", "hold", "done"]
     times = [p.plan_time_s for p in progress]
@@ -64,12 +82,13 @@ def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, t
     assert {"HEARTBEAT", "COMMAND_LONG", "COMMAND_ACK", "LOCAL_POSITION_NED"} <= set(msgs)
 
 
+@RERUN_IF_STALLED
 def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_link, trajectory):
     fake = make_fake("ardupilot", listen="tcpin:127.0.0.1:0", home_lat_deg=45.0, home_lon_deg=7.0)
     link = make_link(f"tcp:127.0.0.1:{fake.address[1]}")
     origin = LocalTangentPlane(lat_deg=45.0, lon_deg=7.0)
-    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, origin=origin, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
-    _assert_followed(report, fake, trajectory)
+    report, meter = _fly(link, trajectory, origin=origin)
+    _assert_followed(report, fake, trajectory, meter)
     assert report.options["frame"] == "global_int"
     link.close()
     msgs = [m.get_type() for _, m in read_tlog(report.tlog_path)]
@@ -97,6 +116,7 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
     assert not fake.wait_for(lambda s: s.last_setpoint_time_s != last, timeout_s=0.5)
 
 
+@RERUN_IF_STALLED
 def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link, trajectory):
     from planner.trajectory import Trajectory
 
@@ -108,13 +128,12 @@ def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link
     back = Trajectory([end, [100.0, 60.0], [5.0, 100.0]], 20.0)  # a replanned leg from where it holds
     refused = fly_plan(link, back, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
     assert refused.outcome == "preflight_failed" and "already armed" in refused.message
-    second = fly_plan(
-        link, back, altitude_m=ALTITUDE_M + 5.0, rate_hz=RATE_HZ, time_scale=TIME_SCALE, airborne_handover=True,
-    )
+    second, meter = _fly(link, back, altitude_m=ALTITUDE_M + 5.0, airborne_handover=True)
     assert second.outcome == "completed", (second.message, second.events)
     kinds = [e.kind for e in second.events]
     assert "handover" in kinds and "armed" not in kinds and "takeoff" not in kinds
-    assert second.tracking.p95_m < P95_BOUND_M, second.tracking
+    with meter.blame():
+        assert second.tracking.p95_m < P95_BOUND_M, second.tracking
     truth = fake.state
     assert truth.mode == "HOLD" and truth.armed and not truth.landed
     assert math.hypot(truth.position_ned_m[0] - 100.0, truth.position_ned_m[1] - 5.0) < 1.5

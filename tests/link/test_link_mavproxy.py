@@ -18,6 +18,7 @@ import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
 
 from gcs.link.flight import fly_plan
+from sitl_fixtures.stalls import StallMeter
 
 
 def _mavproxy() -> str | None:
@@ -44,6 +45,7 @@ def _wait_for_text(path: Path, text: str, proc: subprocess.Popen, timeout_s: flo
 
 
 @pytest.mark.slow
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_flight_through_mavproxy_router(make_fake, make_link, trajectory, tmp_path):
     exe = _mavproxy()
     if exe is None:
@@ -62,9 +64,11 @@ def test_flight_through_mavproxy_router(make_fake, make_link, trajectory, tmp_pa
         _wait_for_text(log, "Detected vehicle 1:1", proc, timeout_s=30.0)  # MAVProxy saw the heartbeat
         _wait_for_text(log, "online system 1", proc, timeout_s=10.0)
         link = make_link(f"udpout:127.0.0.1:{out_port}")
-        report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+        with StallMeter() as meter:
+            report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
         assert report.outcome == "completed", (report.message, report.events)
-        assert report.tracking.p95_m < 2.0, report.tracking
+        with meter.blame():  # a miss while the machine stalled is flown again (test_link_flight)
+            assert report.tracking.p95_m < 2.0, report.tracking
         assert fake.state.mode == "HOLD" and fake.state.armed
         assert (tmp_path / "mavproxy.tlog").stat().st_size > 0  # MAVProxy logged the traffic it routed
     finally:

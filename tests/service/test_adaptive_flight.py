@@ -29,6 +29,7 @@ from gcs.api.server import ServiceProcess, wait_until
 from planner.mission import parse_mission
 from planner.planfile import PlanFile
 from sitl_fixtures import CameraSpec, SimulatedCamera
+from sitl_fixtures.stalls import StallMeter
 
 API = "/api/v1"
 TIME_SCALE = 3.0  # plan seconds per wall second: a replan (~0.1 s wall) fits in its 2 plan-second lead
@@ -85,6 +86,7 @@ def _hidden_target(mission: dict, plan_body: dict) -> tuple[np.ndarray, np.ndarr
     return cells[np.argmin(d2)], cells
 
 
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, db_url) -> None:
     mission = small_mission()
     # a camera seeing 30 m (the map's model is the same sensor): with scenario 2's 20 m, an
@@ -109,6 +111,7 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
             assert c.get(f"{API}/flights").json() == []
 
             replan = {"period_s": 3.0, "lead_s": 2.0, "time_budget_s": 0.1}
+            meter = StallMeter().start()
             started = c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE,
                                                      "adaptive": True, "replan": replan})
             assert started.status_code == 201, started.text
@@ -124,6 +127,7 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
                 assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] not in
                                   ("starting", "running", "holding"), timeout_s=90, interval_s=0.25)
             finally:
+                meter.stop()
                 stop.set()
                 cam.join(timeout=30)
             flight = c.get(f"{API}/flights/{fid}").json()
@@ -134,10 +138,11 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
 
         report = flight["report"]
         stream = report["adaptive"]["stream"]
-        assert report["stream_overruns"] == 0, stream
-        assert stream["ticks"] > 0.5 * RATE_HZ * 30.0 / TIME_SCALE
-        # jitter: the tick intervals (p99, max) and the ticks later than 1.5 periods, during a replan or not
-        assert stream["interval_p99_s"] < 1.5 / RATE_HZ and stream["late_during_replan"] <= 1, stream
+        with meter.blame():  # a miss while the machine stalled is flown again (sitl_fixtures/stalls.py)
+            assert report["stream_overruns"] == 0, stream
+            assert stream["ticks"] > 0.5 * RATE_HZ * 30.0 / TIME_SCALE
+            # jitter: the tick intervals (p99, max) and the ticks later than 1.5 periods, during a replan or not
+            assert stream["interval_p99_s"] < 1.5 / RATE_HZ and stream["late_during_replan"] <= 1, stream
         replans = flight["adaptive"]["replans"]
         accepted = [r for r in replans if r["accepted"]]
         assert len(replans) >= 3 and len(accepted) >= 2, [(r["reason"], r["message"]) for r in replans]

@@ -13,6 +13,7 @@ import pytest
 from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
+from sitl_fixtures.stalls import StallMeter
 
 API = "/api/v1"
 TIME_SCALE = 2.0
@@ -39,6 +40,9 @@ def _hammer(base_url: str, paths: list[str], stop: threading.Event, codes: list[
             k += 1
 
 
+# a miss while the machine itself stalled (hypervisor steal, sitl_fixtures/stalls.py) is flown
+# again; the witness runs at nice -10, so this test's own load does not count as a stall
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_flight_keeps_its_stream_while_the_service_is_hammered(service):
     c = httpx.Client(base_url=service.url, headers=AUTH, timeout=60)
     mid = c.post(f"{API}/missions", json=small_mission()).json()["id"]
@@ -47,6 +51,7 @@ def test_flight_keeps_its_stream_while_the_service_is_hammered(service):
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=7, params=M100_SPEED["px4"]) as fake:
         vid = c.post(f"{API}/vehicles", json={"url": fake.url}).json()["id"]
         assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=10)
+        meter = StallMeter().start()
         fid = c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid,
                                              "time_scale": TIME_SCALE}).json()["id"]
         paths = [f"{API}/missions/{mid}", f"{API}/vehicles/{vid}", f"{API}/vehicles/{vid}/state",
@@ -60,12 +65,14 @@ def test_flight_keeps_its_stream_while_the_service_is_hammered(service):
             assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] not in
                               ("starting", "running", "holding"), timeout_s=120, interval_s=0.5)
         finally:
+            meter.stop()
             stop.set()
             for t in threads:
                 t.join(timeout=60)
         flight = c.get(f"{API}/flights/{fid}").json()
-    assert flight["status"] == "succeeded", flight
     report = flight["report"]
-    assert report["stream_overruns"] == 0, report["stream_overruns"]
-    assert not [e for e in report["events"] if e["kind"] == "mode_changed"], report["events"]
+    with meter.blame():
+        assert flight["status"] == "succeeded", flight
+        assert report["stream_overruns"] == 0, report["stream_overruns"]
+        assert not [e for e in report["events"] if e["kind"] == "mode_changed"], report["events"]
     assert len(codes) > 200 and all(code == 200 for code in codes), sorted(set(codes))

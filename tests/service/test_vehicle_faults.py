@@ -17,6 +17,7 @@ from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, planned_missio
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
+from sitl_fixtures.stalls import StallMeter
 
 API = "/api/v1"
 TIME_SCALE = 2.0
@@ -94,8 +95,10 @@ def test_vehicle_process_killed_mid_flight_fails_the_flight_and_comes_back(clien
         assert hold.json()["status"]["mode"] == "AUTO.LOITER"
 
 
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])  # sitl_fixtures/stalls.py
 def test_a_locked_database_delays_the_rows_not_the_flight(client, tmp_path):
-    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=8, params=M100_SPEED["px4"]) as fake:
+    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=8, params=M100_SPEED["px4"]) as fake, \
+            StallMeter() as meter:
         _mid, _vid, fid = _flying(client, fake)
         blocker = sqlite3.connect(tmp_path / "gcs.db", timeout=30)
         blocker.execute("BEGIN EXCLUSIVE")  # every writer of the service waits behind this
@@ -105,6 +108,7 @@ def test_a_locked_database_delays_the_rows_not_the_flight(client, tmp_path):
         blocker.close()
         flight = _until(lambda: (f := client.get(f"{API}/flights/{fid}").json())["status"]
                         not in ("starting", "running", "holding") and f, 60, "flight finished")
-    assert flight["status"] == "succeeded", flight
-    assert flight["report"]["stream_overruns"] == 0
-    assert not [e for e in flight["report"]["events"] if e["kind"] == "mode_changed"]
+    with meter.blame():
+        assert flight["status"] == "succeeded", flight
+        assert flight["report"]["stream_overruns"] == 0
+        assert not [e for e in flight["report"]["events"] if e["kind"] == "mode_changed"]
