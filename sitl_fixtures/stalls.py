@@ -6,12 +6,15 @@ virtual machine (the hypervisor running another guest, say) leaves the fake 1.8 
 plan time behind, metres off the plan, through no fault of the ground station. At time
 scale 1 the same stall costs a real vehicle a few centimetres.
 
-:class:`StallMeter` measures such stalls from outside the code under test, two ways:
+:class:`StallMeter` measures such stalls from outside the code under test, three ways:
 
 - **steal time**: the time the hypervisor took the machine's CPUs away, summed over
   CPUs, from ``/proc/stat`` (Linux; in 10 ms ticks);
 - **a witness process** that sleeps 1 ms at a time at a raised priority (nice -10 when
-  allowed, so load of our own does not delay it) and keeps its largest oversleep.
+  allowed, so load of our own does not delay it) and keeps its largest oversleep;
+- **the garbage collector of this process**: its longest full collection (generation 2)
+  in the window. A test process that has run hundreds of tests holds a large heap, and a
+  full collection stops every thread in it, the fake's and the ground station's alike.
 
 A test that fails a timing bound while the meter saw the machine stall raises
 :class:`MachineStalled` (an ``AssertionError``), which the test suite reruns
@@ -21,6 +24,7 @@ stall seen is the code's, and fails at once.
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
 import time
@@ -76,7 +80,9 @@ class StallMeter:
         self.threshold_s = float(threshold_s)
         self.stolen_s: float | None = None
         self.witness_gap_s: float | None = None
+        self.gc_pause_s = 0.0
         self.window_s = 0.0
+        self._gc_t0: float | None = None
         self._proc: subprocess.Popen[str] | None = None
         self._steal0: int | None = None
         self._t0 = 0.0
@@ -88,11 +94,23 @@ class StallMeter:
         assert self._proc.stdout is not None
         self._proc.stdout.readline()  # "ready": the witness is watching
         self._steal0 = steal_ticks()
+        gc.callbacks.append(self._on_gc)
         self._t0 = time.monotonic()
         return self
 
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if info.get("generation") != 2:
+            return
+        if phase == "start":
+            self._gc_t0 = time.monotonic()
+        elif self._gc_t0 is not None:
+            self.gc_pause_s = max(self.gc_pause_s, time.monotonic() - self._gc_t0)
+            self._gc_t0 = None
+
     def stop(self) -> StallMeter:
         self.window_s = time.monotonic() - self._t0
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
         steal1 = steal_ticks()
         if self._steal0 is not None and steal1 is not None:
             self.stolen_s = (steal1 - self._steal0) * TICK_S
@@ -114,15 +132,17 @@ class StallMeter:
 
     @property
     def stalled(self) -> bool:
-        """True when the machine lost at least ``threshold_s`` either way."""
-        return any(v is not None and v >= self.threshold_s for v in (self.stolen_s, self.witness_gap_s))
+        """True when the machine lost at least ``threshold_s`` in any of the three ways."""
+        measures = (self.stolen_s, self.witness_gap_s, self.gc_pause_s)
+        return any(v is not None and v >= self.threshold_s for v in measures)
 
     def describe(self) -> str:
         def ms(value: float | None) -> str:
             return "unknown" if value is None else f"{value * 1000:.0f} ms"
 
-        return (f"over {self.window_s:.1f} s the hypervisor stole {ms(self.stolen_s)} of CPU and a "
-                f"witness process overslept by up to {ms(self.witness_gap_s)}")
+        return (f"over {self.window_s:.1f} s the hypervisor stole {ms(self.stolen_s)} of CPU, a witness "
+                f"process overslept by up to {ms(self.witness_gap_s)} and a full garbage collection "
+                f"here paused {ms(self.gc_pause_s)}")
 
     @contextmanager
     def blame(self) -> Iterator[None]:

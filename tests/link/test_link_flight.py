@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 
 import numpy as np
@@ -25,6 +26,7 @@ RERUN_IF_STALLED = pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 
 def _fly(link, trajectory, **options):
     """``fly_plan`` at the link tests' time scale, with the StallMeter that watched it."""
+    gc.collect()  # a full collection now, on the heap of every test before, rather than mid-flight
     with StallMeter() as meter:
         report = fly_plan(link, trajectory, altitude_m=options.pop("altitude_m", ALTITUDE_M), rate_hz=RATE_HZ,
                           time_scale=TIME_SCALE, **options)

@@ -32,10 +32,24 @@ def test_steal_time_is_read_where_linux_reports_it():
     assert meter.witness_gap_s is not None and meter._proc is None  # the witness is gone
 
 
-def _meter(stolen_s, witness_gap_s):
+def _meter(stolen_s, witness_gap_s, gc_pause_s=0.0):
     meter = StallMeter(threshold_s=0.03)
-    meter.stolen_s, meter.witness_gap_s = stolen_s, witness_gap_s
+    meter.stolen_s, meter.witness_gap_s, meter.gc_pause_s = stolen_s, witness_gap_s, gc_pause_s
     return meter
+
+
+def test_a_full_garbage_collection_in_the_window_is_timed():
+    import gc
+
+    junk = [[{}] for _ in range(300_000)]  # enough objects for a collection that takes a while
+    with StallMeter() as meter:
+        gc.collect(1)  # a young collection is not a stall
+        young = meter.gc_pause_s
+        gc.collect()
+    del junk
+    assert young == 0.0 and meter.gc_pause_s > 0.0
+    assert meter._on_gc not in gc.callbacks
+    assert _meter(0.0, 0.001, gc_pause_s=0.05).stalled
 
 
 @pytest.mark.parametrize(("stolen_s", "gap_s", "stalled"), [
