@@ -207,8 +207,8 @@ def takeoff(link: VehicleLink, *, altitude_m: float, timeout_s: float = 1.0, ret
     )
 
 
-def set_message_interval(link: VehicleLink, message_id: int, *, rate_hz: float) -> Any:
+def set_message_interval(link: VehicleLink, message_id: int, *, rate_hz: float, retries: int = 3) -> Any:
     """MAV_CMD_SET_MESSAGE_INTERVAL: ask for ``message_id`` at ``rate_hz``."""
     if rate_hz <= 0:
         raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
-    return send_command_long(link, MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, 1e6 / rate_hz))
+    return send_command_long(link, MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, 1e6 / rate_hz), retries=retries)

@@ -94,13 +94,18 @@ _ARDUPILOT_GROUPS = {
 def request_streams(link: VehicleLink, streams: tuple[Stream, ...], *, flavor: Flavor) -> list[str]:
     """Ask for each stream with SET_MESSAGE_INTERVAL; on ArduPilot, a refused one falls back
     to REQUEST_DATA_STREAM for its group. Returns one note per refusal (not fatal here:
-    :func:`check_streams` decides)."""
+    :func:`check_streams` decides). Once a request has gone unanswered through all its
+    retries, the vehicle is taken to be one that does not answer, and the next are asked once
+    each until one is answered (8 streams then cost 10 s, not 24 s)."""
     notes: list[str] = []
     groups: dict[int, float] = {}
+    retries = 3
     for stream in streams:
         try:
-            commands.set_message_interval(link, stream.msg_id, rate_hz=stream.rate_hz)
+            commands.set_message_interval(link, stream.msg_id, rate_hz=stream.rate_hz, retries=retries)
+            retries = 3  # it answers: a lost request was the link's, not a silent vehicle's
         except (CommandDenied, CommandTimeout) as exc:
+            retries = 1 if isinstance(exc, CommandTimeout) else 3
             notes.append(f"{stream.name} at {stream.rate_hz:g} Hz: {exc}")
             group = _ARDUPILOT_GROUPS.get(stream.name)
             if flavor.name == "ardupilot" and group is not None:

@@ -118,6 +118,10 @@ def test_a_stream_that_never_comes_is_named(scripted):
     asked = time.monotonic()
     notes = readiness.request_streams(link, streams, flavor=ARDUPILOT)
     assert any("ATTITUDE" in n for n in notes)  # SET_MESSAGE_INTERVAL went unanswered
+    # the first unanswered request is tried three times; after it, the vehicle is known to stay
+    # silent and each other stream is asked once
+    silent = [n for n in notes if "no COMMAND_ACK" in n]
+    assert "after 3 attempt(s)" in silent[0] and all("after 1 attempt(s)" in n for n in silent[1:]), notes
     with pytest.raises(MissingTelemetry) as err:
         readiness.check_streams(link, streams, since_s=asked, timeout_s=0.5)
     missing = set(err.value.missing)
