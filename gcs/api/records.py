@@ -113,7 +113,7 @@ def flight_out(flight: Flight, replans: list[Replan] | None = None) -> FlightOut
     return FlightOut(
         id=flight.id, mission_id=flight.mission_id, plan_id=flight.plan_id, vehicle_id=flight.vehicle_id,
         status=flight.status, message=flight.message, progress=flight.progress,  # type: ignore[arg-type]
-        time_scale=flight.time_scale, report=flight.report, adaptive=adaptive,
+        time_scale=flight.time_scale, report=flight.report, adaptive=adaptive, vehicle_setup=flight.vehicle_setup,
         created_at=utc(flight.created_at), updated_at=utc(flight.updated_at),
     )
 

@@ -296,6 +296,10 @@ class FlightOut(BaseModel):
     report: dict[str, Any] | None
     adaptive: FlightAdaptiveOut | None = Field(
         default=None, description="an adaptive flight's settings and (in GET /flights/{id}) its replans")
+    vehicle_setup: dict[str, Any] | None = Field(
+        default=None, description="what the flight changed on the vehicle, restored when it ends: "
+        "limits_raised ({param: [old, new]}) and failsafe (PX4's offboard-loss action); null when nothing. "
+        "A service killed mid-flight cannot restore them: the interrupted flight's message says so")
     created_at: datetime
     updated_at: datetime
 

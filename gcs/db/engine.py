@@ -8,8 +8,9 @@ request that cannot get a connection within ``pool_timeout_s`` gets
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, update
+from sqlalchemy import Engine, create_engine, event, select, update
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
@@ -19,6 +20,7 @@ from gcs.db.models import Flight, Job, utcnow
 
 # Flight states in which a vehicle may still be under our control.
 ACTIVE_FLIGHT_STATES = ("starting", "running", "holding")
+INTERRUPTED_FLIGHT = "the service stopped during this flight"
 ACTIVE_JOB_STATES = ("queued", "running")
 NEVER_STARTED = "never started: the service stopped before a worker took this job; plan again"
 
@@ -116,9 +118,19 @@ def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
             .where(Job.status == "queued")
             .values(status="interrupted", message=NEVER_STARTED, updated_at=now)
         ).rowcount
-        flights = session.execute(
-            update(Flight)
-            .where(Flight.status.in_(ACTIVE_FLIGHT_STATES))
-            .values(status="interrupted", message="the service stopped during this flight", updated_at=now)
-        ).rowcount
-    return int(ran or 0) + int(queued or 0), int(flights or 0)
+        flights = 0
+        for row in session.scalars(select(Flight).where(Flight.status.in_(ACTIVE_FLIGHT_STATES))).all():
+            row.status, row.updated_at = "interrupted", now
+            row.message = INTERRUPTED_FLIGHT
+            if row.vehicle_setup:  # nobody restored what the flight changed on the vehicle
+                row.message += f"; still set on the vehicle, restore by hand: {describe_vehicle_setup(row.vehicle_setup)}"
+            flights += 1
+    return int(ran or 0) + int(queued or 0), flights
+
+
+def describe_vehicle_setup(setup: dict[str, Any]) -> str:
+    """``flights.vehicle_setup`` in words: ``"WPNAV_SPEED 1000 -> 1500, COM_OBL_RC_ACT 0 -> 5 (Hold)"``."""
+    parts = [f"{name} {old:g} -> {new:g}" for name, (old, new) in (setup.get("limits_raised") or {}).items()]
+    if setup.get("failsafe"):
+        parts.append(str(setup["failsafe"]))
+    return ", ".join(parts)

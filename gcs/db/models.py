@@ -105,6 +105,9 @@ class Flight(Base):
     report: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     # an adaptive flight's request: {"settings", "tolerance"} (null: the plan is flown as planned)
     adaptive: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # what the flight changed on the vehicle, restored when it ends: {"limits_raised": {name:
+    # [old, new]}, "failsafe": text} (null: nothing); a service killed mid-flight leaves it set
+    vehicle_setup: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 

@@ -61,6 +61,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
                                                      "time_scale": TIME_SCALE}), 201)
         fid = started["id"]
         assert "offboard-loss failsafe set to hold for the flight: COM_OBL_RC_ACT 0 -> 5 (Hold)" in started["message"]
+        assert started["vehicle_setup"] == {"failsafe": "COM_OBL_RC_ACT 0 -> 5 (Hold)"}
         assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] == "running", timeout_s=40)
         assert fake.params.get("COM_OBL_RC_ACT") == 5
         for k in range(3):
@@ -101,6 +102,10 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
             assert _ok(c.get(f"{API}/missions/{mid}/map")) == map_before
             flight = _ok(c.get(f"{API}/flights/{fid}"))
             assert flight["status"] == "interrupted" and "stopped" in flight["message"]
+            # nobody wrote COM_OBL_RC_ACT back: the flight says so, and what to restore
+            assert flight["message"].endswith("still set on the vehicle, restore by hand: "
+                                              "COM_OBL_RC_ACT 0 -> 5 (Hold)"), flight["message"]
+            assert flight["vehicle_setup"] == started["vehicle_setup"]
             assert _ok(c.get(f"{API}/jobs/{job['id']}"))["status"] == "succeeded"
             assert _ok(c.get(f"{API}/jobs/{slow_job}"))["status"] == "interrupted"
             # The vehicle's link is reopened from the database and sees it holding.

@@ -203,7 +203,12 @@ def _check_restart(c: httpx.Client, before: dict[str, Any], flights: dict[str, d
     for flavor, ids in flights.items():
         flight = _ok(c.get(f"{API}/flights/{ids['flight_id']}"))
         assert flight["status"] == "interrupted", (flavor, flight)
-        assert flight["message"] == "the service stopped during this flight", (flavor, flight)
+        assert flight["message"].startswith("the service stopped during this flight"), (flavor, flight)
+        setup = flight["vehicle_setup"] or {}
+        if flavor == "px4":  # COM_OBL_RC_ACT was set to Hold and nobody wrote the old value back
+            assert setup.get("failsafe", "").startswith("COM_OBL_RC_ACT "), (flavor, flight)
+        if setup:
+            assert "still set on the vehicle, restore by hand: " in flight["message"], (flavor, flight)
         vid = ids["vehicle_id"]
         assert wait_until(lambda v=vid: c.get(f"{API}/vehicles/{v}").json()["connected"], timeout_s=20), flavor
         assert wait_until(lambda v=vid, f=flavor: c.get(f"{API}/vehicles/{v}/state").json()["mode"] in HOLD_MODES[f],

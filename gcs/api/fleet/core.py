@@ -321,9 +321,11 @@ class Fleet:
                     f"{name} {old:g} -> {new:g}" for name, (old, new) in prepared["changed"].items())
             if prepared.get("failsafe"):
                 message = f"{message}; offboard-loss failsafe set to hold for the flight: {prepared['failsafe']}"
+            setup = {k: v for k, v in (("limits_raised", prepared["changed"]),
+                                       ("failsafe", prepared.get("failsafe"))) if v}
             with self._sessions.begin() as session:
                 row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
-                             status="starting", message=message, time_scale=scale,
+                             status="starting", message=message, time_scale=scale, vehicle_setup=setup or None,
                              adaptive=None if adaptive is None else
                              {k: v for k, v in adaptive.items() if k != "map"})
                 session.add(row)
