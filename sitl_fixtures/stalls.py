@@ -42,9 +42,9 @@ try:
     os.nice(-10)
 except OSError:
     pass
-print("ready", flush=True)
 worst = 0.0
-last = time.monotonic()
+last = time.monotonic()  # before "ready": a stall from then on is measured
+print("ready", flush=True)
 while True:
     readable, _, _ = select.select([sys.stdin], [], [], 0.001)
     now = time.monotonic()

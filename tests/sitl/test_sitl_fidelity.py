@@ -79,6 +79,13 @@ def test_ardupilot_refuses_guided_until_the_ekf_has_a_position(make_fake, make_g
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
 
 
+def _until_params(fake, values: dict[str, float], timeout_s: float = 3.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while any(fake.params.get(name) != value for name, value in values.items()):
+        assert time.monotonic() < deadline, {name: fake.params.get(name) for name in values}
+        time.sleep(0.01)
+
+
 def test_ardupilot_streams_only_what_it_is_asked_for(make_fake, make_gcs):
     fake = make_fake(flavor="ardupilot")
     gcs = make_gcs(fake)
@@ -95,6 +102,10 @@ def test_ardupilot_streams_only_what_it_is_asked_for(make_fake, make_gcs):
     assert fake.params.get("MAV1_POSITION") == 8
     gcs.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 4, 1)
     gcs.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 0, 0)
+    # REQUEST_DATA_STREAM has no ACK: wait until the fake has taken both, and for a position
+    # report it sent just before to arrive, then drain it
+    _until_params(fake, {"MAV1_EXTRA1": 4, "MAV1_POSITION": 0})
+    time.sleep(0.05)
     gcs.drain()
     seen = _ids(gcs, 1.0)
     assert "ATTITUDE" in seen and "GLOBAL_POSITION_INT" not in seen

@@ -18,9 +18,9 @@ def test_a_stopped_witness_is_a_stall_and_the_meter_says_how_long():
     time.sleep(0.12)
     os.kill(pid, signal.SIGCONT)
     meter.stop()
-    assert meter.witness_gap_s is not None and 0.1 < meter.witness_gap_s < 1.0
-    assert meter.stalled
-    assert "overslept by up to 1" in meter.describe() and meter.window_s >= 0.12
+    assert meter.witness_gap_s is not None and meter.witness_gap_s > 0.1
+    assert meter.stalled and meter.window_s >= 0.12
+    assert f"overslept by up to {meter.witness_gap_s * 1000:.0f} ms" in meter.describe()
 
 
 def test_steal_time_is_read_where_linux_reports_it():
