@@ -123,7 +123,8 @@ def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
             row.status, row.updated_at = "interrupted", now
             row.message = INTERRUPTED_FLIGHT
             if row.vehicle_setup:  # nobody restored what the flight changed on the vehicle
-                row.message += f"; still set on the vehicle, restore by hand: {describe_vehicle_setup(row.vehicle_setup)}"
+                still = describe_vehicle_setup(row.vehicle_setup)
+                row.message += f"; still set on the vehicle, restore by hand: {still}"
             flights += 1
     return int(ran or 0) + int(queued or 0), flights
 

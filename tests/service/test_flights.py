@@ -152,7 +152,9 @@ def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(clie
         started = client.post(f"{API}/flights", headers=AUTH, json={
             "mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE, "set_vehicle_limits": True})
         assert started.status_code == 201, started.text
-        assert "WPNAV_SPEED 1000 ->" in started.json()["message"]
+        assert "vehicle limits raised for the flight: WPNAV_SPEED 1000 ->" in started.json()["message"]
+        raised = started.json()["vehicle_setup"]["limits_raised"]
+        assert raised["WPNAV_SPEED"][0] == 1000.0 and raised["WPNAV_SPEED"][1] >= need * 100, raised
         fid = started.json()["id"]
         _wait_flight(client, fid, {"running"})
         assert client.post(f"{API}/flights/{fid}/abort", headers=AUTH).status_code == 200

@@ -27,7 +27,7 @@ from gcs.api.fleet import replan_fly, urls, views
 from gcs.api.fleet.supervisor import VehicleProcess
 from gcs.api.fleet.writer import FlightWriter
 from gcs.api.schemas import VehicleCommandOut, VehicleLimitsOut, VehicleOut, VehicleStateOut
-from gcs.db.engine import ACTIVE_FLIGHT_STATES
+from gcs.db.engine import ACTIVE_FLIGHT_STATES, describe_vehicle_setup
 from gcs.db.models import Flight, Plan, Vehicle, utcnow
 from gcs.settings import Settings
 
@@ -316,13 +316,13 @@ class Fleet:
             prepared = proc.request("prepare", timeout_s=PREPARE_TIMEOUT_S, token=token, plan=body,
                                     url=proc.url, set_vehicle_limits=set_vehicle_limits,
                                     mission=plan.planned_mission, adaptive=adaptive)
-            if prepared["changed"]:
-                message = f"{message}; vehicle limits raised for the flight: " + ", ".join(
-                    f"{name} {old:g} -> {new:g}" for name, (old, new) in prepared["changed"].items())
-            if prepared.get("failsafe"):
-                message = f"{message}; offboard-loss failsafe set to hold for the flight: {prepared['failsafe']}"
             setup = {k: v for k, v in (("limits_raised", prepared["changed"]),
                                        ("failsafe", prepared.get("failsafe"))) if v}
+            if "limits_raised" in setup:
+                limits = describe_vehicle_setup({"limits_raised": setup["limits_raised"]})
+                message = f"{message}; vehicle limits raised for the flight: {limits}"
+            if "failsafe" in setup:
+                message = f"{message}; offboard-loss failsafe set to hold for the flight: {setup['failsafe']}"
             with self._sessions.begin() as session:
                 row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
                              status="starting", message=message, time_scale=scale, vehicle_setup=setup or None,
