@@ -148,8 +148,9 @@ def _fly(c: httpx.Client, mid: int, vids: dict[str, int]) -> dict[str, dict[str,
                                  if state["armed"] else "take-off from the ground"))
         body = {"mission_id": mid, "vehicle_id": vids[flavor], "time_scale": SPEEDUP[flavor],
                 "set_vehicle_limits": True, "airborne": True}
-        fid = _ok(c.post(f"{API}/flights", json=body), 201)["id"]
-        flights[flavor] = {"vehicle_id": vids[flavor], "flight_id": fid}
+        started = _ok(c.post(f"{API}/flights", json=body), 201)
+        fid = started["id"]
+        flights[flavor] = {"vehicle_id": vids[flavor], "flight_id": fid, "vehicle_setup": started["vehicle_setup"]}
         assert wait_until(lambda f=flavor: plan_time(f) > 0.0, timeout_s=150, interval_s=0.1), flavor
     assert wait_until(lambda: all(plan_time(f) >= KILL_AFTER_PLAN_S for f in FLY_ORDER), timeout_s=30,
                       interval_s=0.1), {f: plan_time(f) for f in FLY_ORDER}
@@ -195,6 +196,10 @@ def _check_holding(outcome: dict[str, Any], backend: str) -> None:
     assert outcome["vehicle_exit_s"] <= VEHICLE_EXIT_S + VEHICLE_EXIT_SLACK_S, outcome
 
 
+# a falsy list until a killed service has left PX4's COM_OBL_RC_ACT at Hold (the SITLs live per module)
+_LEFT_HOLD_ON_PX4: list[bool] = []
+
+
 def _check_restart(c: httpx.Client, before: dict[str, Any], flights: dict[str, dict[str, int]]) -> None:
     after = _stored(c)
     assert after.keys() == before.keys()
@@ -205,8 +210,15 @@ def _check_restart(c: httpx.Client, before: dict[str, Any], flights: dict[str, d
         assert flight["status"] == "interrupted", (flavor, flight)
         assert flight["message"].startswith("the service stopped during this flight"), (flavor, flight)
         setup = flight["vehicle_setup"] or {}
-        if flavor == "px4":  # COM_OBL_RC_ACT was set to Hold and nobody wrote the old value back
-            assert setup.get("failsafe", "").startswith("COM_OBL_RC_ACT "), (flavor, flight)
+        assert flight["vehicle_setup"] == ids["vehicle_setup"], (flavor, flight)
+        if flavor == "px4":
+            # The first flight of the module sets COM_OBL_RC_ACT to Hold, and the killed service
+            # never writes the old value back; so the next flight finds Hold and changes nothing.
+            if _LEFT_HOLD_ON_PX4:
+                assert "failsafe" not in setup, (flavor, flight)
+            else:
+                assert setup.get("failsafe", "").startswith("COM_OBL_RC_ACT 0 -> 5"), (flavor, flight)
+            _LEFT_HOLD_ON_PX4.append(True)
         if setup:
             assert "still set on the vehicle, restore by hand: " in flight["message"], (flavor, flight)
         vid = ids["vehicle_id"]
