@@ -1,0 +1,4 @@
+"""Plugins of the whole suite: ``stall_reruns`` (a test reruns only for a measured machine
+stall, and every rerun is reported) and pytest's ``pytester``, which its own test uses."""
+
+pytest_plugins = ["stall_reruns", "pytester"]
