@@ -26,7 +26,7 @@ from gcs.link.report import FailurePolicy
 from planner.api import plan_mission
 from planner.mission import parse_mission
 from planner.planfile import load_plan
-from sitl_fixtures.stalls import StallMeter
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 ALTITUDE_M = 10.0
 SCENARIO_PLAN = Path(__file__).resolve().parents[1] / "data" / "detection-2-beta.plan.json"
@@ -125,8 +125,9 @@ def test_a_plan_beyond_the_vehicle_limits_is_refused(vehicle, tmp_path):
 @pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
     link = vehicle.link(tmp_path)
+    trajectory = plans["out"].trajectory()
     with StallMeter() as meter:
-        report = Flight(link, plans["out"].trajectory(), _options(vehicle)).run()
+        report = Flight(link, trajectory, _options(vehicle)).run()
     assert report.outcome == "completed", report.message
     kinds = [e.kind for e in report.events]
     assert "armed" in kinds and "altitude_reached" in kinds and "at_start" in kinds
@@ -134,9 +135,11 @@ def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
     assert tr is not None and tr.samples > 20
     # at a simulator speed-up every wall-clock hiccup is that many vehicle seconds late, so
     # the on-time bound is looser here; benchmarks/bench_sitl.py measures it at real time. A
-    # miss while the machine stalled is flown again (sitl_fixtures/stalls.py).
-    with meter.blame():
-        assert tr.path_p95_m < 1.5 and tr.p95_m < 2.0 * vehicle.time_scale ** 0.5, tr
+    # miss that a measured gap explains is flown again (sitl_fixtures/stalls.py).
+    speed = float(trajectory.speed(np.linspace(0.0, trajectory.duration_s, 1001)).max())
+    for what, value, bound_m in (("path p95", tr.path_p95_m, 1.5), ("p95", tr.p95_m, 2.0 * vehicle.time_scale ** 0.5)):
+        meter.check_timing(f"tracking {what} (m)", value, below=bound_m, detail=tr,
+                           explain_s=tracking_gap_s(bound_m, speed_m_s=speed, time_scale=vehicle.time_scale))
     end = plans["out"].trajectory().position(np.array([plans["out"].duration_s]))[0]
     pos = link.state.position_ned_m
     assert np.hypot(pos[1] - end[0], pos[0] - end[1]) < 2.0

@@ -6,7 +6,10 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
+
 from planner.planfile import PlanFile, load_plan
+from planner.trajectory import Trajectory
 
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12
@@ -35,6 +38,11 @@ def test_plan() -> PlanFile:
 
 
 test_plan.__test__ = False  # a helper, not a test
+
+
+def plan_speed_max_m_s(trajectory: Trajectory) -> float:
+    """The plan's top speed, sampled at 1001 points: what a stall lets it run ahead at."""
+    return float(trajectory.speed(np.linspace(0.0, trajectory.duration_s, 1001)).max())
 
 
 def read_json(path: str | Path) -> dict:

@@ -7,13 +7,13 @@ import threading
 import time
 
 import pytest
-from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
+from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s
 
 from gcs.link.codec import read_tlog
 from gcs.link.flavors import FLAVORS
 from gcs.link.flight import Flight, FlightOptions
 from gcs.link.report import FailurePolicy
-from sitl_fixtures.stalls import StallMeter
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
 SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
@@ -176,10 +176,11 @@ def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_f
     assert report.outcome == "completed", report.message
     # stated degradation (report): p95 under 3 m, max under 6 m with 10 % loss and 50 ms
     # latency each way (measured: p95 1.4-1.8 m, max 1.5-2.8 m on the bend and the planned
-    # scenario-2 curve); a miss while the machine stalled is flown again (test_link_flight)
-    with meter.blame():
-        assert report.tracking.p95_m < 3.0, (report.tracking, report.events)
-        assert report.tracking.max_m < 6.0, (report.tracking, report.events)
+    # scenario-2 curve); a miss that a measured gap explains is flown again (test_link_flight)
+    speed = plan_speed_max_m_s(trajectory)
+    for what, value, bound_m in (("p95", report.tracking.p95_m, 3.0), ("max", report.tracking.max_m, 6.0)):
+        meter.check_timing(f"tracking {what} (m)", value, below=bound_m, detail=(report.tracking, report.events),
+                           explain_s=tracking_gap_s(bound_m, speed_m_s=speed, time_scale=scale))
 
 
 def test_no_vehicle_is_a_link_failure_not_a_hang(make_link, trajectory):

@@ -7,17 +7,18 @@ import math
 
 import numpy as np
 import pytest
-from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, read_json
+from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s, read_json
 
 from gcs.link.codec import read_tlog
 from gcs.link.flight import Flight, FlightOptions, fly_plan
 from gcs.link.setpoints import LocalTangentPlane
-from sitl_fixtures.stalls import StallMeter
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 # Stated bound (report): horizontal tracking error p95 under 2 m, max under 4 m on the fake
 # (measured: p95 about 0.5 m, max under 1 m). At time scale 12 a stall of the machine of
 # 150 ms leaves the fake 1.8 s of plan time without a setpoint and p95 at 7-13 m (measured
-# with SIGSTOP): a flight the StallMeter saw stalled and that misses a bound is flown again.
+# with SIGSTOP): a miss of a tracking bound that a gap the StallMeter measured explains is
+# flown again; the outcome and the end state are checked outside the meter.
 P95_BOUND_M = 2.0
 MAX_BOUND_M = 4.0
 HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}
@@ -34,18 +35,23 @@ def _fly(link, trajectory, **options):
 
 
 def _assert_followed(report, fake, trajectory, meter):
-    with meter.blame():
-        _assert_tracking(report)
-    _assert_holding_at_the_end(fake, trajectory)
-
-
-def _assert_tracking(report):
     assert report.outcome == "completed", report.message
     tr = report.tracking
     assert tr is not None and tr.samples >= 30
-    assert tr.p95_m < P95_BOUND_M, tr
-    assert tr.max_m < MAX_BOUND_M, tr
-    assert tr.altitude_error_max_m < 1.0
+    assert tr.altitude_error_max_m < 1.0  # the plan holds its altitude: a stall does not move it
+    _check_tracking(meter, tr, trajectory, max_bound_m=MAX_BOUND_M)
+    _assert_holding_at_the_end(fake, trajectory)
+
+
+def _check_tracking(meter, tr, trajectory, *, max_bound_m=None):
+    """The timing-bound part of a flight: its tracking error, blamed on a stall only when a
+    gap measured in one piece could leave the plan that far ahead."""
+    speed = plan_speed_max_m_s(trajectory)
+    meter.check_timing("tracking p95 (m)", tr.p95_m, below=P95_BOUND_M, detail=tr,
+                       explain_s=tracking_gap_s(P95_BOUND_M, speed_m_s=speed, time_scale=TIME_SCALE))
+    if max_bound_m is not None:
+        meter.check_timing("tracking max (m)", tr.max_m, below=max_bound_m, detail=tr,
+                           explain_s=tracking_gap_s(max_bound_m, speed_m_s=speed, time_scale=TIME_SCALE))
 
 
 def _assert_holding_at_the_end(fake, trajectory):
@@ -134,8 +140,7 @@ def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link
     assert second.outcome == "completed", (second.message, second.events)
     kinds = [e.kind for e in second.events]
     assert "handover" in kinds and "armed" not in kinds and "takeoff" not in kinds
-    with meter.blame():
-        assert second.tracking.p95_m < P95_BOUND_M, second.tracking
+    _check_tracking(meter, second.tracking, back)
     truth = fake.state
     assert truth.mode == "HOLD" and truth.armed and not truth.landed
     assert math.hypot(truth.position_ned_m[0] - 100.0, truth.position_ned_m[1] - 5.0) < 1.5

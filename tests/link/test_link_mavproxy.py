@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
+from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s
 
 from gcs.link.flight import fly_plan
-from sitl_fixtures.stalls import StallMeter
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 
 def _mavproxy() -> str | None:
@@ -67,8 +67,10 @@ def test_flight_through_mavproxy_router(make_fake, make_link, trajectory, tmp_pa
         with StallMeter() as meter:
             report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
         assert report.outcome == "completed", (report.message, report.events)
-        with meter.blame():  # a miss while the machine stalled is flown again (test_link_flight)
-            assert report.tracking.p95_m < 2.0, report.tracking
+        # a miss that a measured gap explains is flown again (test_link_flight)
+        meter.check_timing("tracking p95 (m)", report.tracking.p95_m, below=2.0, detail=report.tracking,
+                           explain_s=tracking_gap_s(2.0, speed_m_s=plan_speed_max_m_s(trajectory),
+                                                    time_scale=TIME_SCALE))
         assert fake.state.mode == "HOLD" and fake.state.armed
         assert (tmp_path / "mavproxy.tlog").stat().st_size > 0  # MAVProxy logged the traffic it routed
     finally:

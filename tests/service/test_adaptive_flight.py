@@ -138,11 +138,16 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
 
         report = flight["report"]
         stream = report["adaptive"]["stream"]
-        with meter.blame():  # a miss while the machine stalled is flown again (sitl_fixtures/stalls.py)
-            assert report["stream_overruns"] == 0, stream
-            assert stream["ticks"] > 0.5 * RATE_HZ * 30.0 / TIME_SCALE
-            # jitter: the tick intervals (p99, max) and the ticks later than 1.5 periods, during a replan or not
-            assert stream["interval_p99_s"] < 1.5 / RATE_HZ and stream["late_during_replan"] <= 1, stream
+        assert stream["ticks"] > 0.5 * RATE_HZ * 30.0 / TIME_SCALE, stream
+        # The stream's timing; a miss that a gap the meter measured explains is flown again
+        # (sitl_fixtures/stalls.py). An overrun is a tick more than a period late; a gap of g
+        # stretches one tick interval to a period plus g.
+        period_s = 1.0 / RATE_HZ
+        meter.check_timing("stream overruns", report["stream_overruns"], at_most=0, explain_s=period_s, detail=stream)
+        meter.check_timing("tick interval p99 (s)", stream["interval_p99_s"], below=1.5 * period_s,
+                           explain_s=0.5 * period_s, detail=stream)
+        meter.check_timing("late ticks during a replan", stream["late_during_replan"], at_most=1,
+                           explain_s=stream["late_threshold_s"] - period_s, detail=stream)
         replans = flight["adaptive"]["replans"]
         accepted = [r for r in replans if r["accepted"]]
         assert len(replans) >= 3 and len(accepted) >= 2, [(r["reason"], r["message"]) for r in replans]

@@ -18,6 +18,7 @@ from sitl_fixtures.stalls import StallMeter
 API = "/api/v1"
 TIME_SCALE = 2.0
 CLIENTS = 32
+RATE_HZ = 20.0  # the service's setpoint rate (FlightOptions' default), wall Hz
 
 
 @pytest.fixture
@@ -40,8 +41,8 @@ def _hammer(base_url: str, paths: list[str], stop: threading.Event, codes: list[
             k += 1
 
 
-# a miss while the machine itself stalled (hypervisor steal, sitl_fixtures/stalls.py) is flown
-# again; the witness runs at nice -10, so this test's own load does not count as a stall
+# an overrun that a gap the StallMeter measured explains (hypervisor steal, sitl_fixtures/stalls.py)
+# is flown again; the witness runs at nice -10, so this test's own load does not count as a stall
 @pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_flight_keeps_its_stream_while_the_service_is_hammered(service):
     c = httpx.Client(base_url=service.url, headers=AUTH, timeout=60)
@@ -71,8 +72,8 @@ def test_flight_keeps_its_stream_while_the_service_is_hammered(service):
                 t.join(timeout=60)
         flight = c.get(f"{API}/flights/{fid}").json()
     report = flight["report"]
-    with meter.blame():
-        assert flight["status"] == "succeeded", flight
-        assert report["stream_overruns"] == 0, report["stream_overruns"]
-        assert not [e for e in report["events"] if e["kind"] == "mode_changed"], report["events"]
+    assert flight["status"] == "succeeded", flight
+    assert not [e for e in report["events"] if e["kind"] == "mode_changed"], report["events"]
+    # an overrun is a tick more than a period late: only a gap of a period explains one
+    meter.check_timing("stream overruns", report["stream_overruns"], at_most=0, explain_s=1.0 / RATE_HZ)
     assert len(codes) > 200 and all(code == 200 for code in codes), sorted(set(codes))

@@ -23,6 +23,7 @@ API = "/api/v1"
 TIME_SCALE = 2.0
 HEARTBEAT_TIMEOUT_S = 2.0
 MARGIN_S = 1.5  # a status period, the writer's period and a loaded machine's scheduling
+RATE_HZ = 20.0  # the service's setpoint rate (FlightOptions' default), wall Hz
 
 
 @pytest.fixture
@@ -108,7 +109,7 @@ def test_a_locked_database_delays_the_rows_not_the_flight(client, tmp_path):
         blocker.close()
         flight = _until(lambda: (f := client.get(f"{API}/flights/{fid}").json())["status"]
                         not in ("starting", "running", "holding") and f, 60, "flight finished")
-    with meter.blame():
-        assert flight["status"] == "succeeded", flight
-        assert flight["report"]["stream_overruns"] == 0
-        assert not [e for e in flight["report"]["events"] if e["kind"] == "mode_changed"]
+    assert flight["status"] == "succeeded", flight
+    assert not [e for e in flight["report"]["events"] if e["kind"] == "mode_changed"]
+    # an overrun is a tick more than a period late: only a gap of a period explains one
+    meter.check_timing("stream overruns", flight["report"]["stream_overruns"], at_most=0, explain_s=1.0 / RATE_HZ)

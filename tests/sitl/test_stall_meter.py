@@ -16,7 +16,14 @@ import time
 import pytest
 
 from sitl_fixtures.stall_witness import STEAL_SAMPLE_S, TICK_S, StealPieces, parse_steal, watch
-from sitl_fixtures.stalls import Gap, MachineStalled, StallMeter, TimingMiss, steal_ticks, tracking_gap_s
+from sitl_fixtures.stalls import (
+    Gap,
+    MachineStalled,
+    StallMeter,
+    TimingMiss,
+    steal_ticks,
+    tracking_gap_s,
+)
 
 PROC_STAT = """cpu  22190 158 5257 31295 378 0 171 {total} 0 0
 cpu0 6117 135 1310 21911 97 0 57 {cpu0} 0 0
