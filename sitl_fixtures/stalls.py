@@ -15,8 +15,9 @@ one piece**, three ways, and keeps the longest of each:
 - **steal time**, the time the hypervisor took a CPU away, which the witness samples
   from ``/proc/stat`` every 50 ms: the longest piece one CPU lost (a run of mostly-stolen
   sampling intervals and its two ends, see ``stall_witness.py``), never a sum over the
-  window. Steal on this machine advances about a tick (10 ms) every 20 s: over a 60 s
-  flight that adds up to 30 ms while no piece is longer than 10 ms;
+  window. Ordinary steal, a tick (10 ms) now and then, adds up past 30 ms over a 60 s
+  flight while no piece is longer than a tick or two (measured on the 2-core CI machine
+  shared with other sessions: 490 ms summed over 60 s, the longest piece 20 ms);
 - **the garbage collector of this process**: its longest full collection (generation 2).
   A test process that has run hundreds of tests holds a large heap, and a full collection
   stops every thread in it, the fake's and the ground station's alike.
