@@ -9,7 +9,7 @@ For each mission file it prints the median planning time over ``--runs`` runs
 (each run plans from scratch), the speed-up against the thesis's MATLAB time
 (docs/architecture.md#reference-numbers-from-the-thesis), J, the certificate, and J of the best
 lawnmower pattern flown by the same vehicle for the same duration
-(``planner.baseline``). With ``--auto`` each detection scenario is planned a
+(``planner.patterns.lawnmower``). With ``--auto`` each detection scenario is planned a
 second time with ``degree: "auto"`` and its J compared with the lawnmower.
 
 ``--cold`` times every scenario as a fresh ``gcs plan`` process (start-up and
@@ -18,10 +18,10 @@ process, and both speed-ups against the thesis. ``--segments-auto`` plans the
 detection scenarios with ``segments: "auto"``, ``degree: "auto"`` and a 5 s
 budget, and states J/lawnmower against the targets (at most 0.9 on the
 uniform prior, at most 0.8 on every informative one), beside the lower bound
-on J of any path of the same length (``planner.bounds``, docs/maths.md#a-lower-bound-on-j)
+on J of any path of the same length (``planner.evaluation.bounds``, docs/maths.md#a-lower-bound-on-j)
 over the lawnmower's J: a target below that column is out of reach.
 ``--join-times`` plans the same rows twice, with the segment durations held
-equal and with the join times free (``planner.composite_times``), and prints
+equal and with the join times free (``planner.planning.composite_times``), and prints
 J before and after; with ``--same-start`` it solves the composite program
 from each of its first three starts instead (no single-curve stage), with
 equal durations and with free join times, ``--budget`` seconds each.
@@ -41,11 +41,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner import composite_plan
-from planner.api import plan_mission
-from planner.baseline import lawnmower
-from planner.bounds import detection_bound
-from planner.mission import parse_mission
+from planner.evaluation import detection_bound
+from planner.formats import parse_mission
+from planner.patterns import lawnmower
+from planner.planning import composite_plan, plan_mission
 
 # docs/architecture.md#reference-numbers-from-the-thesis (seconds, MATLAB fmincon SQP, Xeon W-2123)
 SEED_TIME_S = {
@@ -248,8 +247,7 @@ def join_times_table(folder: Path, only: str, budget_s: float) -> None:
 
 def same_start_table(folder: Path, only: str, budget_s: float) -> None:
     """The composite program from the same starts, equal durations against free join times, ``budget_s`` each."""
-    from planner.problem import build_context
-    from planner.solver import solve
+    from planner.program import build_context, solve
 
     print(f"# composite starts (segments 'auto', degree 6), {budget_s:g} s each; J (feasible)")
     print(f"{'scenario':34s} {'start':>22s} {'J equal':>14s} {'J free':>14s}")

@@ -1,13 +1,13 @@
 """Timing of warm receding-horizon replans inside closed-loop searches: prints a table.
 
 Run from the repository root: ``.venv/bin/python -m benchmarks.bench_replan [RUNS]``.
-Each closed-loop run of ``planner.closedloop`` flies the scenario's certified
+Each closed-loop run of ``planner.evaluation.closedloop`` flies the scenario's certified
 plan over its own hidden target with p_D = r, p_F = 0.1 r, and replans from
 its live map (every 4 s, or on an entropy or peak change) with the default
-:class:`planner.receding.ReplanSettings` (degree 6, to the mission's end,
+:class:`planner.replanning.receding.ReplanSettings` (degree 6, to the mission's end,
 120 evaluations, 80 ms budget) and, as ``gcs fly --adaptive``, the plan's
 acceleration bound. Every replan is warm-started from the
-remaining plan; its time is measured inside :func:`planner.receding.replan`
+remaining plan; its time is measured inside :func:`planner.replanning.receding.replan`
 (map check, program, warm start, solve, certificate). The first replan of the
 process (caches of basis matrices being filled) is reported apart.
 """
@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.api import plan_mission
-from planner.closedloop import CompareSetup, compare_policies
-from planner.mission import load_mission
-from planner.receding import ReplanSettings
+from planner.evaluation import CompareSetup, compare_policies
+from planner.formats import load_mission
+from planner.planning import plan_mission
+from planner.replanning import ReplanSettings
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "gcs" / "scenarios"
 CASES = (("detection-2-beta", "scenario 2, Beta prior, 41x41"),

@@ -46,9 +46,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from planner.api import plan_mission
-from planner.mission import parse_mission
-from planner.planfile import save_plan
+from planner.formats import parse_mission, save_plan
+from planner.planning import plan_mission
 from sitl_fixtures import real_sitl
 
 ROOT = Path(__file__).resolve().parents[1]

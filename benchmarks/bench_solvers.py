@@ -6,7 +6,7 @@ Run from the repository root::
         [--time-cap 60] [--no-cobyqa] [--blas-threads 1] [--verbose]
 
 For every scenario it builds the planner's final-stage program exactly as
-``planner.api`` does (``build_context``, ``_layout``, ``_program``)
+``planner.planning.ladder`` does (``build_context``, ``_layout``, ``_program``)
 at the mission's degree, packs ONE start and solves that same program from
 that same start with every method. The start is the "straight" guess of
 ``_initial_guesses``; with ``--start planner`` (the default) a
@@ -16,7 +16,7 @@ as ``_solve_degree`` does; from the
 raw straight line the camera sees no cell in the detection scenarios, J = 1
 is flat there and every method stops at once). The methods:
 
-* ``SLSQP``: ``planner.solver.solve`` (what ``plan_mission`` runs), capped at
+* ``SLSQP``: ``planner.program.solver.solve`` (what ``plan_mission`` runs), capped at
   the mission's ``planner.max_evaluations``;
 * ``trust-constr``: ``scipy.optimize.minimize`` with the same analytic
   objective gradient, the constraint rows as one ``NonlinearConstraint`` with
@@ -50,7 +50,7 @@ How to read the table:
   scenario (0 = the best; ``-`` when the row is not certified).
 * ``viol``: largest violation of the program's constraint rows ``g >= 0``
   at the result (scaled units, the solver's own view).
-* ``feas``: the convex-hull certificate of ``planner.certify`` via ``_candidate``
+* ``feas``: the convex-hull certificate of ``planner.curves.certify`` via ``_candidate``
   (the same check ``plan_mission`` uses to accept a plan).
 * ``status``: converged (the method's own success flag) or stopped (cap,
   time limit or failure), with the method's message in ``--verbose`` mode.
@@ -81,14 +81,13 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import Bounds, NonlinearConstraint, minimize
 
-from planner.detection_first import project_clear, wide_optimum
-from planner.mission import load_mission
-from planner.problem import Context, build_context
-from planner.single import candidate as _candidate
-from planner.single import initial_guesses as _initial_guesses
-from planner.single import layout_for as _layout
-from planner.single import program_for as _program
-from planner.solver import Outcome, Program, solve
+from planner.formats import load_mission
+from planner.planning import initial_guesses as _initial_guesses
+from planner.planning import layout_for as _layout
+from planner.planning import program_for as _program
+from planner.planning import project_clear, wide_optimum
+from planner.program import Context, Outcome, Program, build_context, solve
+from planner.program import candidate as _candidate
 
 SCENARIOS = (
     "obstacle-1-n4",

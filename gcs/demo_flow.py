@@ -25,10 +25,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from planner.detection import exposure_by_time
-from planner.mission import parse_mission
-from planner.planfile import PlanFile
-from planner.problem import build_context
+from planner import PlanFile, build_context, exposure_by_time, parse_mission
 
 API = "/api/v1"
 Echo = Callable[[str], None]

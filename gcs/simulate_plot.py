@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.mission import Mission
-from planner.planfile import PlanFile
+from planner import Mission, PlanFile
 
 
 def render_simulation_png(mission: Mission, plan: PlanFile, res: object, miss_curve: np.ndarray,

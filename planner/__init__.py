@@ -7,4 +7,148 @@ Array conventions, kept everywhere in this package:
 - normalised times ``s`` in ``[0, 1]``: ``(m,)``; physical times ``t = s * t_f``;
 - sampled values: ``(m, dim)``;
 - grid values: ``(ny, nx)`` with y rows from ``y_min`` (see ``estimator``).
+
+The package is layered; each layer imports only the ones above it:
+
+- ``planner.curves``: Bernstein algebra, trajectories, plane geometry, certificates;
+- ``planner.formats``: mission files (input) and plan files (output);
+- ``planner.program``: one nonlinear program from a mission (context, variables,
+  objectives, constraints, solver, initial guesses);
+- ``planner.patterns``: the search patterns a crew would fly;
+- ``planner.planning``: offline planning (degree ladder, composite plans);
+- ``planner.replanning``: receding-horizon replanning on a live map, adaptive search;
+- ``planner.evaluation``: bounds, detection over time, closed-loop comparison, pictures.
+
+This module is the face other packages import (``from planner import plan_mission``).
+Its names load on first use, so importing one layer does not import them all.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from planner.errors import PlanCancelled, PlanFileError, PlannerError, ReplanError, WarmStartError
+
+if TYPE_CHECKING:
+    from planner.curves import CompositeTrajectory, Trajectory
+    from planner.evaluation import (
+        POLICIES,
+        CompareSetup,
+        compare_policies,
+        expected_shares,
+        exposure_by_time,
+        paired_margin,
+        render_plan_png,
+        summarise,
+    )
+    from planner.formats import (
+        BetaAreaTarget,
+        BetaTarget,
+        Certificate,
+        GridTarget,
+        KnownTarget,
+        Mission,
+        MissionError,
+        PlanFile,
+        PlannerOptions,
+        UnknownTarget,
+        load_mission,
+        load_plan,
+        parse_mission,
+        plan_to_dict,
+        save_plan,
+    )
+    from planner.planning import plan_mission
+    from planner.program import Context, build_context
+    from planner.replanning import AdaptiveSearch, Replan, ReplanSettings, map_entropy, replan
+
+_LAYER_OF = {
+    "AdaptiveSearch": "planner.replanning",
+    "BetaAreaTarget": "planner.formats",
+    "BetaTarget": "planner.formats",
+    "Certificate": "planner.formats",
+    "CompareSetup": "planner.evaluation",
+    "CompositeTrajectory": "planner.curves",
+    "Context": "planner.program",
+    "GridTarget": "planner.formats",
+    "KnownTarget": "planner.formats",
+    "Mission": "planner.formats",
+    "MissionError": "planner.formats",
+    "POLICIES": "planner.evaluation",
+    "PlanFile": "planner.formats",
+    "PlannerOptions": "planner.formats",
+    "Replan": "planner.replanning",
+    "ReplanSettings": "planner.replanning",
+    "Trajectory": "planner.curves",
+    "UnknownTarget": "planner.formats",
+    "build_context": "planner.program",
+    "compare_policies": "planner.evaluation",
+    "expected_shares": "planner.evaluation",
+    "exposure_by_time": "planner.evaluation",
+    "load_mission": "planner.formats",
+    "load_plan": "planner.formats",
+    "map_entropy": "planner.replanning",
+    "paired_margin": "planner.evaluation",
+    "parse_mission": "planner.formats",
+    "plan_mission": "planner.planning",
+    "plan_to_dict": "planner.formats",
+    "render_plan_png": "planner.evaluation",
+    "replan": "planner.replanning",
+    "save_plan": "planner.formats",
+    "summarise": "planner.evaluation",
+}
+
+__all__ = [
+    "AdaptiveSearch",
+    "BetaAreaTarget",
+    "BetaTarget",
+    "Certificate",
+    "CompareSetup",
+    "CompositeTrajectory",
+    "Context",
+    "GridTarget",
+    "KnownTarget",
+    "Mission",
+    "MissionError",
+    "POLICIES",
+    "PlanCancelled",
+    "PlanFile",
+    "PlanFileError",
+    "PlannerError",
+    "PlannerOptions",
+    "Replan",
+    "ReplanError",
+    "ReplanSettings",
+    "Trajectory",
+    "UnknownTarget",
+    "WarmStartError",
+    "build_context",
+    "compare_policies",
+    "expected_shares",
+    "exposure_by_time",
+    "load_mission",
+    "load_plan",
+    "map_entropy",
+    "paired_margin",
+    "parse_mission",
+    "plan_mission",
+    "plan_to_dict",
+    "render_plan_png",
+    "replan",
+    "save_plan",
+    "summarise",
+]
+
+
+def __getattr__(name: str) -> Any:
+    layer = _LAYER_OF.get(name)
+    if layer is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(layer), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

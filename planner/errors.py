@@ -21,3 +21,7 @@ class PlanFileError(PlannerError):
 
 class WarmStartError(PlannerError):
     """Initial control points passed to the planner that do not fit the mission's start or segments."""
+
+
+class ReplanError(PlannerError):
+    """Bad replanning input (settings, map, switch time): the message names what is wrong."""

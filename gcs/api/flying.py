@@ -29,8 +29,7 @@ from gcs.link.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.live_replan import LiveReplanner, live_replanner, measured_state
 from gcs.link.replan_worker import ReplanWorker
 from gcs.link.report import FailurePolicy, FlightReport
-from planner.mission import parse_mission
-from planner.planfile import PlanFile
+from planner import PlanFile, parse_mission
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ import numpy as np
 from pyproj import Transformer
 
 from gcs.api.errors import Conflict
-from planner.planfile import PlanFile
+from planner import PlanFile
 
 SAMPLES = 201
 

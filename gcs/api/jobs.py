@@ -39,7 +39,7 @@ from gcs.api.workers import Outcome, PlanWorker
 from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED
 from gcs.db.models import Job, Plan, utcnow
 from gcs.settings import Settings
-from planner.mission import PlannerOptions
+from planner import PlannerOptions
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""The seam between a mission (planner.mission) and its probability map (estimator).
+"""The seam between a mission (planner.formats.mission) and its probability map (estimator).
 
 Builds the estimator's grid, obstacles, sensor and prior from the mission file v1
 (docs/formats.md#mission-file-v1, docs/maths.md#grid-and-priors), and converts API scans (compass degrees) to the
@@ -14,14 +14,13 @@ import numpy as np
 
 from estimator import priors
 from estimator.map import ProbabilityMap, Scan
-from planner.mission import Mission, UnknownTarget
-from planner.problem import build_context
+from planner import Mission, UnknownTarget, build_context
 
 
 def new_map(mission: Mission) -> ProbabilityMap:
     """The mission's map before any scan: its prior, moving-target prediction for ``unknown``.
 
-    The grid, obstacles, camera and prior are the planner's own (``planner.problem``), so
+    The grid, obstacles, camera and prior are the planner's own (``planner.program.context``), so
     the map the service updates is the map the plan was optimised on. A mission without a
     target starts from a uniform prior.
     """

@@ -21,8 +21,8 @@ from estimator.map import Peak, ProbabilityMap
 from gcs.api.errors import InvalidInput, NotFound
 from gcs.api.mapping import new_map, to_scan
 from gcs.db.models import MapSnapshot, Mission, Scan
-from planner.mission import Mission as MissionModel
-from planner.mission import parse_mission
+from planner import Mission as MissionModel
+from planner import parse_mission
 
 
 @dataclass

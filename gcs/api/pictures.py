@@ -1,4 +1,4 @@
-"""PNG pictures: the plan (drawn by ``planner.render``) and the probability map.
+"""PNG pictures: the plan (drawn by ``planner.evaluation.render``) and the probability map.
 
 Rendering holds a lock: matplotlib's state is not thread-safe and the API serves
 requests from a thread pool.
@@ -16,10 +16,8 @@ _lock = threading.Lock()
 
 
 def plan_png(mission: dict[str, Any], plan: dict[str, Any]) -> bytes:
-    """The plan's picture as PNG bytes, drawn by ``planner.render.render_plan_png``."""
-    from planner.mission import parse_mission
-    from planner.planfile import PlanFile
-    from planner.render import render_plan_png
+    """The plan's picture as PNG bytes, drawn by ``planner.evaluation.render.render_plan_png``."""
+    from planner import PlanFile, parse_mission, render_plan_png
 
     parsed = parse_mission(mission)
     plan_file = PlanFile.model_validate(plan)

@@ -1,7 +1,7 @@
 """The planning seam: what runs inside a worker (process or thread) for a plan job.
 
 The worker validates the mission dict again (it crosses a process boundary as
-plain JSON), calls ``planner.api.plan_mission`` with a progress callback and a
+plain JSON), calls ``planner.planning.ladder.plan_mission`` with a progress callback and a
 stop flag, and returns plain JSON data: the parent process owns the database.
 
 Progress goes through a queue installed by :func:`init_worker` (a
@@ -88,7 +88,7 @@ def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_ev
     init_worker(progress_queue, stop_event, watch_parent=True)
     with contextlib.suppress(OSError):
         os.nice(WORKER_NICENESS)  # planning is background work: the web and the flights come first
-    import planner.api  # noqa: F401  (import the planner now, not on the first job)
+    from planner import plan_mission  # noqa: F401  (import the planner now, not on the first job)
 
     while True:
         try:
@@ -112,9 +112,7 @@ def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = 
     """Plan ``mission_dict`` (mission file v1); returns ``{"success", "message", "plan",
     "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None). Planning
     stops early when ``cancel`` or the service-wide stop flag is set."""
-    from planner.api import plan_mission
-    from planner.mission import parse_mission
-    from planner.planfile import plan_to_dict
+    from planner import parse_mission, plan_mission, plan_to_dict
 
     _report(job_id, 0.0, "planning")
     mission = parse_mission(mission_dict)

@@ -13,7 +13,7 @@ import click
 def load_replan_settings(path: Path | None, *, plan_accel_m_s2: float | None) -> Any:
     """Replan settings from a JSON file, over these defaults: no wall-clock budget (so runs repeat)
     and, as ``gcs fly --adaptive``, no more acceleration than the plan's certified bound."""
-    from planner.receding import ReplanError, ReplanSettings
+    from planner import ReplanError, ReplanSettings
 
     try:
         data = {} if path is None else json.loads(path.read_text())
@@ -35,7 +35,7 @@ def compare_block(
     """Fly the runs under the three policies (common random numbers) and summarise each."""
     from tqdm import tqdm
 
-    from planner.closedloop import (
+    from planner import (
         POLICIES,
         CompareSetup,
         compare_policies,

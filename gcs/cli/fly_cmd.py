@@ -34,16 +34,12 @@ from gcs.link.transport import open_transport, parse_connection_string
 
 
 def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajectory, Mission)
-    from pydantic import ValidationError
-
-    from planner.mission import MissionError, load_mission
-    from planner.planfile import load_plan
+    from planner import MissionError, PlanFileError, load_mission, load_plan
 
     try:
         plan = load_plan(plan_path)
-    except (OSError, ValueError) as exc:
-        detail = exc.errors()[0]["msg"] if isinstance(exc, ValidationError) else str(exc)
-        raise click.BadParameter(f"cannot load plan {plan_path}: {detail}", param_hint="PLAN") from None
+    except PlanFileError as exc:
+        raise click.BadParameter(f"cannot load plan: {exc}", param_hint="PLAN") from None
     try:
         mission = load_mission(mission_path)
     except MissionError as exc:
@@ -88,7 +84,7 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="With --adaptive: JSON-lines file the camera appends scans to, one object per line: "
                    '{"vehicle": {"position_m": [x, y], "heading_deg": h}, "detections": [[x, y], ...]}.')
 @click.option("--replan-settings", "replan_settings_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="With --adaptive: JSON object of planner.receding.ReplanSettings.")
+              help="With --adaptive: JSON object of planner.replanning.receding.ReplanSettings.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
@@ -197,8 +193,7 @@ def _adaptive_controller(plan: object, mission: object, mission_path: Path, scan
     hold this process's interpreter lock while the setpoint stream needs it."""
     from gcs.link.adaptive import AdaptiveController, ScanFile, SplicedPlan
     from gcs.link.replan_worker import ReplanWorker
-    from planner.adaptive import AdaptiveSearch
-    from planner.receding import ReplanError, ReplanSettings
+    from planner import AdaptiveSearch, ReplanError, ReplanSettings
 
     if scans_path is None:
         raise click.BadParameter("--adaptive needs a scan source: --scans FILE.jsonl", param_hint="--scans")

@@ -23,9 +23,7 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
     """
     import json
 
-    from planner.api import plan_mission
-    from planner.mission import MissionError, load_mission
-    from planner.planfile import plan_to_dict, save_plan
+    from planner import MissionError, load_mission, plan_mission, plan_to_dict, save_plan
 
     try:
         mission = load_mission(mission_path)
@@ -45,7 +43,7 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
     else:
         save_plan(result.plan, output)
     if png is not None:
-        from planner.render import render_plan_png
+        from planner import render_plan_png
 
         render_plan_png(mission, result.plan, png)
     p = result.plan

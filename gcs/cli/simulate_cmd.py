@@ -33,7 +33,7 @@ def _pair(value: str | None) -> tuple[float, float] | None:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="RESULT.json")
 @click.option("--png", type=click.Path(dir_okay=False, path_type=Path), help="picture of maps, peaks and detection over time")
 @click.option("--closed-loop", is_flag=True, help="also fly every run replanned from its live map (receding horizon) and the lawnmower: RESULT.json gets 'compare'")
-@click.option("--replan-settings", type=click.Path(dir_okay=False, path_type=Path), help="JSON object of replan settings for --closed-loop (default: planner.receding.ReplanSettings, no wall-clock budget)")
+@click.option("--replan-settings", type=click.Path(dir_okay=False, path_type=Path), help="JSON object of replan settings for --closed-loop (default: planner.replanning.receding.ReplanSettings, no wall-clock budget)")
 @click.option("--workers", type=click.IntRange(1, 2), default=1, show_default=True, help="processes for --closed-loop")
 def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None, p_detect: float | None,
              p_false: float | None, sim_p_detect: float | None, sim_p_false: float | None, seed: int,
@@ -44,21 +44,21 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
     Vectorised across runs; reproducible from --seed. For a moving (unknown)
     target the true target random-walks and the filter predicts.
     """
-    from pydantic import ValidationError
     from tqdm import tqdm
 
     from estimator.errors import EstimatorError
     from estimator.montecarlo import run_monte_carlo
-    from planner.mission import (
+    from planner import (
         BetaAreaTarget,
         BetaTarget,
         KnownTarget,
         MissionError,
+        PlanFileError,
         UnknownTarget,
+        build_context,
         load_mission,
+        load_plan,
     )
-    from planner.planfile import load_plan
-    from planner.problem import build_context
 
     try:
         mission = load_mission(mission_path)
@@ -66,7 +66,7 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
     except MissionError as exc:
         click.echo(f"gcs simulate: rejected {mission_path}: {exc}", err=True)
         sys.exit(2)
-    except (OSError, json.JSONDecodeError, ValidationError) as exc:
+    except PlanFileError as exc:
         click.echo(f"gcs simulate: cannot read plan {plan_path}: {exc}", err=True)
         sys.exit(2)
     if mission.target is None:
@@ -163,7 +163,7 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
 
 def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """J(t_k): the plan's expected miss probability using only the frames up to t_k (docs/maths.md#objective)."""
-    from planner.detection import exposure_by_time
+    from planner import exposure_by_time
 
     exposure = exposure_by_time(traj, times, sensor=ctx.sensor, obstacles=ctx.obstacles, cells_xy=ctx.grid.cells_xy,
                                 start_psi_rad=float(psi[0]))

@@ -6,14 +6,14 @@ Three pieces, each small:
   is a list of ``(start_s, curve)`` pieces; plan time ``t`` is served by the
   last piece starting at or before ``t``. A replan appends a piece that joins
   the one before with continuous position and velocity
-  (:mod:`planner.receding`), so the setpoints stay smooth across the switch.
+  (:mod:`planner.replanning.receding`), so the setpoints stay smooth across the switch.
   Readers (the streamer thread) take one snapshot of the piece tuple per call.
 - :class:`ScanFile`: a scan source, a JSON-lines file another process (the
   camera's pipeline) appends to. One object per line, the service's scan body:
   ``{"vehicle": {"position_m": [x, y], "heading_deg": h}, "detections": [[x, y], ...]}``
   with an optional ``time_s`` (plan time; missing: stamped on receipt).
 - :class:`AdaptiveController`: a thread that, while the plan is flown, reads
-  new scans, feeds them to :class:`planner.adaptive.AdaptiveSearch` and
+  new scans, feeds them to :class:`planner.replanning.adaptive.AdaptiveSearch` and
   splices every accepted replan in.
 """
 
@@ -213,7 +213,7 @@ class AdaptiveController:
     def summary(self) -> dict:
         """Replans (every record), the map's final peak and entropy, and the scans used (JSON-ready)."""
         peak = self.search.map.peak()
-        from planner.adaptive import map_entropy
+        from planner import map_entropy
 
         return {
             "replans": [r.to_dict() for r in self.search.records],

@@ -84,7 +84,7 @@ class _Interrupted(Exception):
 
 
 class Flight:
-    """One flight of ``trajectory`` (a ``planner.trajectory.Trajectory``) with ``options``."""
+    """One flight of ``trajectory`` (a ``planner.curves.trajectory.Trajectory``) with ``options``."""
 
     def __init__(
         self,

@@ -5,7 +5,7 @@ The vehicle's process runs one :class:`LiveReplanner` beside the flight. It is f
 flat values ``(n * n,)`` with a version, the scan's id) and reads the vehicle's
 *measured* state from telemetry. A replan is due every ``period_s`` of plan time, or
 earlier when the map's entropy or peak moved by the set amount (the semantics of
-:meth:`planner.adaptive.AdaptiveSearch.due`); its thread has :func:`planner.receding.replan`
+:meth:`planner.replanning.adaptive.AdaptiveSearch.due`); its thread has :func:`planner.replanning.receding.replan`
 (warm-started from the remaining plan, certified before use) computed by a ``solver``,
 in flight a worker process (:mod:`gcs.link.replan_worker`) so that the setpoint
 streamer's thread never waits for the interpreter lock, and an accepted curve is spliced
@@ -43,11 +43,17 @@ import numpy as np
 
 from gcs.link.adaptive import SplicedPlan
 from gcs.link.flight_options import FlightProgress, Phase
-from planner.adaptive import map_entropy
-from planner.mission import Mission
-from planner.planfile import PlanFile
-from planner.problem import Context, build_context
-from planner.receding import Replan, ReplanError, ReplanSettings, replan
+from planner import (
+    Context,
+    Mission,
+    PlanFile,
+    Replan,
+    ReplanError,
+    ReplanSettings,
+    build_context,
+    map_entropy,
+    replan,
+)
 
 _log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""A replan worker: :func:`planner.receding.replan` in a process of its own, beside a flight.
+"""A replan worker: :func:`planner.replanning.receding.replan` in a process of its own, beside a flight.
 
 The vehicle's process streams setpoints from a Python thread; a replan computed on another
 thread of that process would hold its interpreter lock for tens of milliseconds at a time
@@ -22,7 +22,7 @@ import sys
 import threading
 from typing import Any, BinaryIO
 
-from planner.receding import Replan, ReplanError
+from planner import Replan, ReplanError
 
 WORKER_NICE = 10
 
@@ -42,7 +42,7 @@ class ReplanWorker:
         self._proc.stdin.flush()
 
     def replan(self, **kwargs: Any) -> Replan:
-        """:func:`planner.receding.replan` without ``ctx`` (the worker's own); ReplanError when it fails."""
+        """:func:`planner.replanning.receding.replan` without ``ctx`` (the worker's own); ReplanError when it fails."""
         with self._lock:
             try:
                 self._send(("replan", kwargs))
@@ -70,9 +70,7 @@ class ReplanWorker:
 
 def serve(inp: BinaryIO, out: BinaryIO) -> None:
     """The worker's loop: build the mission's context once, answer replans until ``inp`` ends."""
-    from planner.mission import parse_mission
-    from planner.problem import build_context
-    from planner.receding import replan
+    from planner import build_context, parse_mission, replan
 
     try:
         kind, mission = pickle.load(inp)

@@ -23,9 +23,7 @@ from gcs.link.limits import check_vehicle_for_plan
 from gcs.link.operator import Operator, height_above_home_m
 from gcs.link.params import ParamClient
 from gcs.link.report import FailurePolicy
-from planner.api import plan_mission
-from planner.mission import parse_mission
-from planner.planfile import load_plan
+from planner import load_plan, parse_mission, plan_mission
 from sitl_fixtures.stalls import StallMeter
 
 ALTITUDE_M = 10.0

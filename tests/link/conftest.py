@@ -14,7 +14,7 @@ from link_support import TIME_SCALE, test_plan
 
 from gcs.link.connection import VehicleLink
 from gcs.link.transport import open_transport
-from planner.trajectory import Trajectory
+from planner import Trajectory
 from sitl_fixtures import FakeAutopilot
 
 

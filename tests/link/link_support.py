@@ -6,7 +6,7 @@ import json
 import os
 from pathlib import Path
 
-from planner.planfile import PlanFile, load_plan
+from planner import PlanFile, load_plan
 
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 from link_support import RATE_HZ, test_plan
 
 from gcs.cli import main
-from planner.planfile import save_plan
+from planner import save_plan
 from sitl_fixtures import CameraSpec, SimulatedCamera
 
 TIME_SCALE = 4.0  # slower than the other link tests: a replan (~50 ms wall) must finish inside its lead
@@ -108,7 +108,7 @@ def test_adaptive_flight_replans_and_finds_the_target(make_fake, tmp_path) -> No
 
 def test_spliced_plan_serves_each_piece_and_refuses_bad_pieces() -> None:
     from gcs.link.adaptive import SplicedPlan
-    from planner.trajectory import Trajectory
+    from planner import Trajectory
 
     first = Trajectory([[0.0, 0.0], [8.0, 0.0], [16.0, 8.0]], 16.0)
     tail = first.tail(4.0)

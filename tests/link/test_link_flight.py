@@ -120,7 +120,7 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
 
 @RERUN_IF_STALLED
 def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link, trajectory):
-    from planner.trajectory import Trajectory
+    from planner import Trajectory
 
     fake = make_fake("px4")
     link = make_link(fake)

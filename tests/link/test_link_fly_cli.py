@@ -10,7 +10,7 @@ from link_support import RATE_HZ, TIME_SCALE, test_plan
 
 from gcs.cli import main
 from gcs.link.codec import read_tlog
-from planner.planfile import save_plan
+from planner import save_plan
 
 MISSION = {
     "name": "detection-2",

@@ -19,8 +19,7 @@ from gcs.link.limits import (
     read_vehicle_limits,
 )
 from gcs.link.params import ParamClient, decode_param, encode_param
-from planner.mission import parse_mission
-from planner.planfile import Certificate
+from planner import Certificate, parse_mission
 
 SPEED_PARAM = {"px4": "MPC_XY_VEL_MAX", "ardupilot": "WPNAV_SPEED"}
 SPEED_SCALE = {"px4": 1.0, "ardupilot": 0.01}  # raw -> m/s

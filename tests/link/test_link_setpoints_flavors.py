@@ -23,7 +23,7 @@ from gcs.link.setpoints import (
     wrap_pi,
     yaw_from_psi,
 )
-from planner.trajectory import Trajectory
+from planner import Trajectory
 
 BEND = Trajectory([[5, 100], [60, 100], [100, 170], [150, 100], [195, 100]], 30.0)
 

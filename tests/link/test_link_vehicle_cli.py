@@ -13,7 +13,7 @@ from gcs.cli import main
 from gcs.link.connection import VehicleLink
 from gcs.link.params import ParamClient
 from gcs.link.transport import open_transport
-from planner.mission import parse_mission
+from planner import parse_mission
 
 SPEED = {"px4": ("MPC_XY_VEL_MAX", 1.0), "ardupilot": ("WPNAV_SPEED", 100.0)}  # name, raw per m/s
 

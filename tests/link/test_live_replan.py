@@ -28,10 +28,7 @@ from gcs.link.live_replan import (
 )
 from gcs.link.replan_worker import ReplanWorker
 from gcs.link.telemetry import VehicleState
-from planner.api import plan_mission
-from planner.mission import load_mission
-from planner.problem import build_context
-from planner.receding import ReplanError, ReplanSettings, replan
+from planner import ReplanError, ReplanSettings, build_context, load_mission, plan_mission, replan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 # No wall-clock budget (the outcome must not depend on the machine's load); 200 evaluations let

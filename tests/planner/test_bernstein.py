@@ -10,8 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
-from planner import bernstein
-from planner.certify import bp_max, bp_min, split_halves
+from planner.curves import bernstein, bp_max, bp_min, split_halves
 
 coords = st.floats(min_value=-100, max_value=100, allow_nan=False, allow_infinity=False)
 

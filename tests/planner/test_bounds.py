@@ -1,4 +1,4 @@
-"""The lower bound on J (planner.bounds) against brute force: no sampled pose, path or lawnmower beats it."""
+"""The lower bound on J (planner.evaluation.bounds) against brute force: no sampled pose, path or lawnmower beats it."""
 
 from __future__ import annotations
 
@@ -10,11 +10,15 @@ import numpy as np
 import pytest
 
 from estimator.sensor import SensorModel
-from planner.baseline import lawnmower
-from planner.bounds import _box_upper, detection_bound, lattice_rate_sum_max, seen_cells_max
-from planner.build import objective_for
-from planner.mission import parse_mission
-from planner.problem import build_context
+from planner.evaluation import (
+    box_upper,
+    detection_bound,
+    lattice_rate_sum_max,
+    seen_cells_max,
+)
+from planner.formats import parse_mission
+from planner.patterns import lawnmower
+from planner.program import build_context, objective_for
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 CAMERA = SensorModel.from_degrees(fov_deg=120, range_min_m=0, range_max_m=20, shape_alpha=3, false_alarm_ratio=0.1)
@@ -41,8 +45,8 @@ def test_each_box_bound_is_above_the_sum_at_every_pose_inside_it(sensor: SensorM
     ni, nj = math.ceil(sensor.range_max_m / dx) + 3, math.ceil(sensor.range_max_m / dy) + 3
     ii, jj = np.meshgrid(np.arange(-ni, ni + 1), np.arange(-nj, nj + 1))
     nodes = np.stack([ii.ravel() * dx, jj.ravel() * dy], axis=1)
-    upper = _box_upper(sensor, boxes, nodes)
-    upper_detection = _box_upper(sensor, boxes, nodes, lambda r: 1.0 - np.exp(-0.5 * r))
+    upper = box_upper(sensor, boxes, nodes)
+    upper_detection = box_upper(sensor, boxes, nodes, lambda r: 1.0 - np.exp(-0.5 * r))
     for _ in range(20):  # 20 random poses in every box
         t = rng.uniform(0.0, 1.0, (200, 3))
         poses = np.stack([boxes[:, 0] + t[:, 0] * size[:, 0], boxes[:, 2] + t[:, 1] * size[:, 1]], axis=1)

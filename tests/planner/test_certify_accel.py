@@ -11,9 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from planner import bernstein
-from planner.certify import accel_max
-from planner.planfile import PlanFile, load_plan
+from planner.curves import accel_max, bernstein
+from planner.formats import PlanFile, load_plan
 
 OLD_PLAN = Path(__file__).resolve().parents[1] / "data" / "detection-2-beta.plan.json"
 

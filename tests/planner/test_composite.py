@@ -10,17 +10,24 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from planner import bernstein
-from planner.api import plan_mission
-from planner.build import objective_for
-from planner.certify import certify
-from planner.composite import CompositeLayout
-from planner.composite_plan import composite_program, make_layout, split_curve
-from planner.errors import PlannerError, WarmStartError
-from planner.mission import MissionError, parse_mission
-from planner.planfile import PlanFile, load_plan, plan_to_dict, save_plan
-from planner.problem import build_context
-from planner.trajectory import CompositeTrajectory, Trajectory
+from planner import PlannerError, WarmStartError
+from planner.curves import CompositeTrajectory, Trajectory, bernstein, certify
+from planner.formats import (
+    MissionError,
+    PlanFile,
+    load_plan,
+    parse_mission,
+    plan_to_dict,
+    save_plan,
+)
+from planner.planning import (
+    CompositeLayout,
+    composite_program,
+    make_layout,
+    plan_mission,
+    split_curve,
+)
+from planner.program import build_context, objective_for
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "gcs" / "scenarios"

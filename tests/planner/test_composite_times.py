@@ -1,4 +1,4 @@
-"""Free join times (planner.composite_times): derivatives against finite differences, certified plans."""
+"""Free join times (planner.planning.composite_times): derivatives against finite differences, certified plans."""
 
 from __future__ import annotations
 
@@ -9,13 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.api import plan_mission
-from planner.build import objective_for
-from planner.certify import certify
-from planner.composite_plan import composite_program, make_layout
-from planner.composite_times import MIN_SHARE, free_join_program, join_derivatives
-from planner.mission import parse_mission
-from planner.problem import build_context
+from planner.curves import certify
+from planner.formats import parse_mission
+from planner.planning import (
+    MIN_SHARE,
+    composite_program,
+    free_join_program,
+    join_derivatives,
+    make_layout,
+    plan_mission,
+)
+from planner.program import build_context, objective_for
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 
@@ -126,8 +130,7 @@ def test_an_infeasible_free_join_start_falls_back_to_equal_durations(monkeypatch
     import dataclasses
     import time
 
-    from planner import composite_plan
-
+    from planner.planning import composite_plan
     ctx = build_context(mission_with("detection-2-beta", segments=2, degree=5, max_evaluations=40))
     real_free, real_starts = composite_plan.free_join_candidate, composite_plan.starts
     refused = {"value": True}

@@ -11,10 +11,9 @@ import pytest
 from estimator.obstacles import Obstacles
 from gcs.cli.simulate_cmd import _miss_curve
 from gcs.demo_flow import plan_detection
-from planner.detection import exposure_by_time
-from planner.mission import load_mission
-from planner.planfile import load_plan, plan_to_dict
-from planner.problem import build_context
+from planner.evaluation import exposure_by_time
+from planner.formats import load_mission, load_plan, plan_to_dict
+from planner.program import build_context
 
 ROOT = Path(__file__).resolve().parents[2]
 

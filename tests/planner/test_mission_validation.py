@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.mission import MissionError, load_mission, parse_mission
+from planner.formats import MissionError, load_mission, parse_mission
 
 BASE = json.loads((Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "detection-2-beta.json").read_text())
 
@@ -134,7 +134,7 @@ def test_shared_scenarios_still_validate() -> None:
 def test_the_largest_max_evaluations_still_iterates() -> None:
     """SLSQP's iteration count is a Fortran int32: 2**31 stopped it after 0 iterations with a
     poor J. The schema's largest value plans as well as the default."""
-    from planner.api import plan_mission
+    from planner.planning import plan_mission
 
     def small(**opts):
         return parse_mission(mutate(lambda d: d["planner"].update(

@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from estimator.grid import Grid
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
-from planner.objective import DetectionObjective
+from planner.program import DetectionObjective
 
 RNG = np.random.default_rng(7)
 

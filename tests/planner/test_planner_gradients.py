@@ -10,10 +10,15 @@ from numpy.testing import assert_allclose
 
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
-from planner import bernstein, guesses
-from planner.constraints import Clearance, Dynamics
-from planner.layout import Layout
-from planner.objective import DetectionObjective, LengthObjective
+from planner.curves import bernstein
+from planner.program import (
+    Clearance,
+    DetectionObjective,
+    Dynamics,
+    Layout,
+    LengthObjective,
+    guesses,
+)
 
 RNG = np.random.default_rng(20261213)
 SENSOR = SensorModel.from_degrees(fov_deg=120, range_min_m=0, range_max_m=20, shape_alpha=3, false_alarm_ratio=0.1)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.api import plan_mission
-from planner.mission import load_mission
-from planner.problem import build_context
+from planner.formats import load_mission
+from planner.planning import plan_mission
+from planner.program import build_context
 
 SCENARIOS = sorted((Path(__file__).resolve().parents[2] / "gcs" / "scenarios").glob("*.json"))
 GOLDEN = json.loads((Path(__file__).parent / "golden_objectives.json").read_text())
@@ -96,8 +96,8 @@ def test_no_regression_against_golden_objective(plans: dict, name: str) -> None:
 
 
 def test_polygon_obstacle_plan_is_certified_against_dense_sampling() -> None:
-    from planner.geometry import polygon_signed_distance
-    from planner.mission import parse_mission
+    from planner.curves import polygon_signed_distance
+    from planner.formats import parse_mission
 
     data = json.loads((SCENARIOS[0].parent / "detection-2-beta.json").read_text())
     data["name"] = "polygon-and-circle"
@@ -115,9 +115,7 @@ def test_polygon_obstacle_plan_is_certified_against_dense_sampling() -> None:
 
 
 def test_polygon_clearance_certificate_is_a_lower_bound() -> None:
-    from planner import bernstein
-    from planner.certify import polygon_clearance
-    from planner.geometry import polygon_signed_distance
+    from planner.curves import bernstein, polygon_clearance, polygon_signed_distance
 
     rng = np.random.default_rng(11)
     square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])

@@ -10,13 +10,18 @@ import pytest
 from numpy.testing import assert_allclose
 
 from estimator.map import Scan
-from planner import bernstein
-from planner.adaptive import AdaptiveSearch
-from planner.api import plan_mission
-from planner.mission import load_mission
-from planner.problem import build_context
-from planner.receding import JoinLayout, ReplanError, ReplanSettings, fit_fixed, replan
-from planner.trajectory import Trajectory
+from planner.curves import Trajectory, bernstein
+from planner.formats import load_mission
+from planner.planning import plan_mission
+from planner.program import build_context
+from planner.replanning import (
+    AdaptiveSearch,
+    JoinLayout,
+    ReplanError,
+    ReplanSettings,
+    fit_fixed,
+    replan,
+)
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 
@@ -165,9 +170,9 @@ def test_acceleration_cap_holds_on_the_new_plan(scenario2) -> None:
 
 def test_a_rejoining_piece_keeps_the_tail_and_its_j_is_over_the_remaining_time(scenario2) -> None:
     """The old plan's own piece, rejoining it at 10 s, has the old plan's J over the rest: the tail is counted."""
-    from planner.replan_problem import frame_objective_on_map as _frame_objective
-    from planner.replan_problem import rejoin_piece as _rejoin_piece
-    from planner.trajectory import CompositeTrajectory
+    from planner.curves import CompositeTrajectory
+    from planner.replanning import frame_objective_on_map as _frame_objective
+    from planner.replanning import rejoin_piece as _rejoin_piece
 
     mission, ctx, old = scenario2
     halves = CompositeTrajectory((Trajectory(bernstein.split(old.cpts, 0.5)[0], 15.0), old.tail(15.0)))

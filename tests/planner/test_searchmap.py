@@ -15,11 +15,10 @@ from estimator.grid import Grid
 from estimator.map import ProbabilityMap, Scan
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
-from planner.frame_objective import FrameMissObjective
-from planner.mission import load_mission
-from planner.problem import build_context
-from planner.searchmap import UndetectedMap
-from planner.trajectory import Trajectory
+from planner.curves import Trajectory
+from planner.formats import load_mission
+from planner.program import FrameMissObjective, build_context
+from planner.replanning import UndetectedMap
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 SENSOR = SensorModel.from_degrees(fov_deg=120, range_min_m=0, range_max_m=20, shape_alpha=3, false_alarm_ratio=0.1)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.closedloop import RunOutcome, paired_margin, summarise, wilson_interval
+from planner.evaluation import RunOutcome, paired_margin, summarise, wilson_interval
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 FIGURES = {"detected_share", "detected_share_ci95", "time_to_detection_median_s", "time_to_detection_p90_s",
@@ -115,11 +115,11 @@ def test_expected_share_is_the_simulated_share_of_many_runs() -> None:
     from estimator.correction import footprints
     from estimator.measurement import RandomWalk
     from estimator.motion import steps_at
-    from planner.api import plan_mission
-    from planner.closedloop import CompareSetup, expected_shares
-    from planner.mission import load_mission
-    from planner.problem import build_context
-    from planner.receding import ReplanSettings
+    from planner.evaluation import CompareSetup, expected_shares
+    from planner.formats import load_mission
+    from planner.planning import plan_mission
+    from planner.program import build_context
+    from planner.replanning import ReplanSettings
 
     mission = load_mission(SCENARIOS / "detection-3-unknown-tf30-ks41.json")
     plan = plan_mission(mission).plan

@@ -8,11 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import api, guesses, single
-from planner.detection_first import project_clear, wide_optimum
-from planner.mission import load_mission, parse_mission
-from planner.problem import build_context
-from planner.solver import STALL_RTOL, solve
+from planner.formats import load_mission, parse_mission
+from planner.planning import ladder, one_curve, project_clear, wide_optimum
+from planner.program import STALL_RTOL, build_context, guesses, solve
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 
@@ -25,13 +23,13 @@ def setup(name: str) -> tuple:
     mission = load(name)
     ctx = build_context(mission)
     n = int(mission.planner.degree)
-    layout = single.layout_for(ctx, n)
-    return mission, ctx, n, layout, single.program_for(ctx, n, layout)
+    layout = one_curve.layout_for(ctx, n)
+    return mission, ctx, n, layout, one_curve.program_for(ctx, n, layout)
 
 
 def test_stall_stop_ends_the_flat_valley_of_path_length_early_and_keeps_the_length() -> None:
     mission, ctx, n, layout, final = setup("obstacle-1-n12")
-    start = guesses.fit_polyline(single.shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
+    start = guesses.fit_polyline(one_curve.shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
     z0 = layout.pack(start, mission.nominal_duration_s)
     full = solve(final, z0, max_evaluations=4000)
     early = solve(final, z0, max_evaluations=4000, stall_rtol=STALL_RTOL)
@@ -46,7 +44,7 @@ def test_stall_stop_ends_the_flat_valley_of_path_length_early_and_keeps_the_leng
 
 def test_stall_stop_is_off_unless_asked() -> None:
     mission, ctx, n, layout, final = setup("obstacle-1-n4")
-    start = guesses.fit_polyline(single.shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
+    start = guesses.fit_polyline(one_curve.shortest_polyline(ctx, ctx.goal), n, start=ctx.start, end=ctx.goal)
     out = solve(final, layout.pack(start, mission.nominal_duration_s), max_evaluations=4000)
     assert out.message == "Optimization terminated successfully"
 
@@ -54,7 +52,7 @@ def test_stall_stop_is_off_unless_asked() -> None:
 @pytest.mark.parametrize("name", ["detection-1-known", "detection-1-free-goal", "detection-2-beta"])
 def test_projection_clears_the_obstacles_near_the_wide_optimum(name: str) -> None:
     mission, ctx, n, layout, final = setup(name)
-    straight = dict(single.initial_guesses(ctx, n, layout))["straight"]
+    straight = dict(one_curve.initial_guesses(ctx, n, layout))["straight"]
     z1 = wide_optimum(ctx, n, final, straight)
     clearance_rows = lambda z: final.clearance.rows(layout.control_points(z))[0]  # noqa: E731
     assert clearance_rows(z1).min() < 0.0  # the wide optimum flies through the obstacle
@@ -71,10 +69,10 @@ def test_projection_is_the_identity_without_obstacles() -> None:
     mission = parse_mission(data)
     ctx = build_context(mission)
     n = int(mission.planner.degree)
-    layout = single.layout_for(ctx, n)
-    final = single.program_for(ctx, n, layout)
+    layout = one_curve.layout_for(ctx, n)
+    final = one_curve.program_for(ctx, n, layout)
     assert final.clearance is None
-    z = layout.pack(dict(single.initial_guesses(ctx, n, layout))["straight"], mission.nominal_duration_s)
+    z = layout.pack(dict(one_curve.initial_guesses(ctx, n, layout))["straight"], mission.nominal_duration_s)
     assert project_clear(final, z) is z
 
 
@@ -85,16 +83,16 @@ def test_a_warm_start_with_a_tiny_gradient_still_moves(monkeypatch: pytest.Monke
     less than its absolute ftol and it stops after one iteration, so a higher
     degree could never improve on a lower one. The gradient floor fixes that.
     """
-    from planner import bernstein, solver
-
+    from planner.curves import bernstein
+    from planner.program import solver
     data = json.loads((SCENARIOS / "detection-3-unknown-tf30-ks41.json").read_text())
     data["planner"]["degree"] = 12
-    low = api.plan_mission(parse_mission(data))
+    low = ladder.plan_mission(parse_mission(data))
     data["planner"]["degree"] = 16
     mission = parse_mission(data)
     ctx = build_context(mission)
-    layout = single.layout_for(ctx, 16)
-    final = single.program_for(ctx, 16, layout)
+    layout = one_curve.layout_for(ctx, 16)
+    final = one_curve.program_for(ctx, 16, layout)
     z0 = layout.pack(bernstein.elevate(np.array(low.plan.control_points_m), 16), mission.nominal_duration_s)
     j0 = final.fun(z0)[0]
     moved = solve(final, z0, max_evaluations=4000)

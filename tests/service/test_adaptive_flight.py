@@ -26,8 +26,7 @@ from websockets.sync.client import connect
 
 from gcs.api.mapping import new_map
 from gcs.api.server import ServiceProcess, wait_until
-from planner.mission import parse_mission
-from planner.planfile import PlanFile
+from planner import PlanFile, parse_mission
 from sitl_fixtures import CameraSpec, SimulatedCamera
 from sitl_fixtures.stalls import StallMeter
 

@@ -14,7 +14,7 @@ import time
 import pytest
 from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, small_mission, wait_job
 
-from planner.mission import parse_mission
+from planner import parse_mission
 
 API = "/api/v1"
 TIME_SCALE = 2.0

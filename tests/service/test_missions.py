@@ -8,7 +8,7 @@ import pytest
 from pyproj import Geod
 from service_helpers import planned_mission, small_mission, wait_job
 
-from planner.planfile import PlanFile
+from planner import PlanFile
 
 pytestmark = pytest.mark.both_backends  # persistence: the database matters
 

@@ -10,7 +10,7 @@ from service_helpers import small_mission
 
 from gcs.api.mapping import new_map
 from gcs.api.replan import replan_mission
-from planner.mission import GridTarget, parse_mission
+from planner import GridTarget, parse_mission
 
 
 def test_replan_mission_is_a_valid_mission_from_the_current_state():

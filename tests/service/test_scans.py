@@ -9,7 +9,7 @@ from service_helpers import small_mission
 
 from estimator.map import Scan
 from gcs.api.mapping import new_map
-from planner.mission import parse_mission
+from planner import parse_mission
 
 pytestmark = pytest.mark.both_backends  # persistence of the map and the scans: the database matters
 

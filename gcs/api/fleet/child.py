@@ -44,9 +44,7 @@ from gcs.link.live_replan import check_request
 from gcs.link.operator import Operator
 from gcs.link.params import ParamClient
 from gcs.settings import check_signing_key_hex
-from planner.mission import parse_mission
-from planner.planfile import PlanFile
-from planner.receding import ReplanError
+from planner import PlanFile, ReplanError, parse_mission
 
 log = logging.getLogger(__name__)
 

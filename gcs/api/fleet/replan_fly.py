@@ -9,7 +9,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
 from gcs.db.models import Flight, Job, Plan
-from planner.planfile import PlanFile
+from planner import PlanFile
 
 if TYPE_CHECKING:
     from gcs.api.fleet.core import Fleet

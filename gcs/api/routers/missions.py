@@ -18,7 +18,7 @@ from gcs.api.errors import Conflict, InvalidInput
 from gcs.api.records import API, job_out, mission_or_404, mission_out
 from gcs.api.schemas import ErrorOut, JobOut, MissionList, MissionOut
 from gcs.db.models import Job, Mission
-from planner.mission import MissionError, parse_mission
+from planner import MissionError, parse_mission
 
 router = APIRouter(prefix="/missions", tags=["missions"])
 

@@ -22,7 +22,7 @@ from gcs.api.deps import (
 from gcs.api.records import latest_plan, mission_or_404, plan_or_404, plan_or_409, plan_summary
 from gcs.api.schemas import ErrorOut, PlanList
 from gcs.db.models import Plan
-from planner.planfile import PlanFile, plan_to_dict
+from planner import PlanFile, plan_to_dict
 
 router = APIRouter(tags=["plans"])
 

@@ -1,0 +1,18 @@
+"""Bernstein curves and their certificates: algebra, trajectories, plane geometry, hull bounds."""
+
+from __future__ import annotations
+
+from planner.curves import bernstein
+from planner.curves.certify import (
+    Bounds,
+    accel_max,
+    bp_max,
+    bp_min,
+    certify,
+    polygon_clearance,
+    split_halves,
+)
+from planner.curves.geometry import polygon_signed_distance
+from planner.curves.trajectory import CompositeTrajectory, Kinematics, Trajectory
+
+__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "polygon_clearance", "polygon_signed_distance", "split_halves"]

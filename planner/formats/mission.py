@@ -1,0 +1,466 @@
+"""Mission file v1 (docs/formats.md#mission-file-v1): the validated input of the planner.
+
+Every length is metres, headings are compass degrees (clockwise from north) in
+the file; :meth:`Mission.start_psi_rad` converts to the internal psi. Unknown
+keys, NaN and infinities are rejected; cross-field checks (start inside an
+obstacle, goal outside the area, ...) raise with the field path in the message.
+
+Numbers are strict: a boolean or a string is never read as a number (an int is
+accepted where a float is expected), and every number has a sane magnitude
+(``COORD_MAX_M``, ``DURATION_MAX_S``, the planner option bounds below).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Strict,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from planner.curves import geometry
+from planner.errors import PlannerError
+
+VEHICLE_PRESETS: dict[str, dict[str, float]] = {
+    # thesis table 5.1
+    "dji-matrice-100": {"v_min_m_s": 0.0, "v_max_m_s": 17.0, "turn_rate_max_deg_s": 150.0},
+    "dji-matrice-300": {"v_min_m_s": 0.0, "v_max_m_s": 23.0, "turn_rate_max_deg_s": 100.0},
+}
+
+
+class MissionError(PlannerError):
+    """A mission file that cannot be accepted; ``errors`` lists ``(field, reason)`` pairs."""
+
+    def __init__(self, errors: list[tuple[str, str]]) -> None:
+        self.errors = errors
+        super().__init__("; ".join(f"{field}: {reason}" for field, reason in errors))
+
+
+COORD_MAX_M = 100_000.0  # local frame: |x|, |y| within 100 km of the origin
+LENGTH_MAX_M = 2 * COORD_MAX_M
+DURATION_MAX_S = 3 * 3600.0  # longer than any multicopter battery
+SPEED_MAX_M_S = 200.0
+EVALUATIONS_MAX = 1_000_000  # SLSQP's iteration count is a Fortran int32: stay far below 2**31
+TIME_BUDGET_MAX_S = 3600.0
+GRID_VALUES_MAX = 401**2  # grid_points <= 401
+
+Num = Annotated[float, Strict()]  # a JSON number: int or float, never a boolean or a string
+Int = Annotated[int, Strict()]
+Coord = Annotated[float, Strict(), Field(ge=-COORD_MAX_M, le=COORD_MAX_M)]
+Length = Annotated[float, Strict(), Field(gt=0, le=LENGTH_MAX_M)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+Point = tuple[Coord, Coord]
+
+
+class Origin(_Strict):
+    lat_deg: Num = Field(ge=-90, le=90)
+    lon_deg: Num = Field(ge=-180, le=180)
+    alt_m: Num = Field(default=0.0, ge=-1000, le=10_000)
+
+
+class Frame(_Strict):
+    origin: Origin | None = None
+
+
+class Area(_Strict):
+    x_min_m: Coord
+    x_max_m: Coord
+    y_min_m: Coord
+    y_max_m: Coord
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Area:
+        if self.x_max_m <= self.x_min_m:
+            raise ValueError(f"x_max_m must exceed x_min_m, got {self.x_min_m} .. {self.x_max_m}")
+        if self.y_max_m <= self.y_min_m:
+            raise ValueError(f"y_max_m must exceed y_min_m, got {self.y_min_m} .. {self.y_max_m}")
+        return self
+
+    def contains(self, p: Point) -> bool:
+        return self.x_min_m <= p[0] <= self.x_max_m and self.y_min_m <= p[1] <= self.y_max_m
+
+
+class CircleObstacle(_Strict):
+    kind: Literal["circle"]
+    center_m: Point
+    radius_m: Length
+
+
+class PolygonObstacle(_Strict):
+    kind: Literal["polygon"]
+    vertices_m: list[Point] = Field(min_length=3, max_length=1000)
+
+    @field_validator("vertices_m")
+    @classmethod
+    def _convex(cls, value: list[Point]) -> list[Point]:
+        return [tuple(v) for v in geometry.convex_ccw(np.asarray(value, dtype=float))]
+
+
+Obstacle = Annotated[CircleObstacle | PolygonObstacle, Field(discriminator="kind")]
+
+
+class VehiclePreset(_Strict):
+    preset: Literal["dji-matrice-100", "dji-matrice-300"]
+
+
+class VehicleLimits(_Strict):
+    v_min_m_s: Num = Field(ge=0, le=SPEED_MAX_M_S)
+    v_max_m_s: Num = Field(gt=0, le=SPEED_MAX_M_S)
+    turn_rate_max_deg_s: Num = Field(gt=0, le=3600)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> VehicleLimits:
+        if self.v_max_m_s <= self.v_min_m_s:
+            raise ValueError(
+                f"v_max_m_s ({self.v_max_m_s}) must exceed v_min_m_s ({self.v_min_m_s})"
+            )
+        return self
+
+
+class Sensor(_Strict):
+    fov_deg: Num = Field(default=120.0, gt=0, le=360)
+    range_min_m: Num = Field(default=0.0, ge=0, le=LENGTH_MAX_M)
+    range_max_m: Num = Field(default=20.0, gt=0, le=LENGTH_MAX_M)
+    shape_alpha: Num = Field(default=3.0, ge=1, le=1000)
+    false_alarm_ratio: Num = Field(default=0.1, ge=0, le=1)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Sensor:
+        if self.range_max_m <= self.range_min_m:
+            raise ValueError(
+                f"range_max_m ({self.range_max_m}) must exceed range_min_m ({self.range_min_m})"
+            )
+        return self
+
+
+class KnownTarget(_Strict):
+    kind: Literal["known"]
+    position_m: Point
+
+
+class BetaTarget(_Strict):
+    kind: Literal["beta"]
+    center_m: Point
+    extent_m: tuple[Length, Length]
+    alpha: Num = Field(ge=1, le=1000)
+
+
+class BetaAreaTarget(_Strict):
+    kind: Literal["beta_area"]
+    mode_m: Point
+    alpha: tuple[Annotated[float, Strict(), Field(gt=1, le=1000)], Annotated[float, Strict(), Field(gt=1, le=1000)]]
+
+
+class UnknownTarget(_Strict):
+    kind: Literal["unknown"]
+    speed_max_m_s: Num = Field(gt=0, le=SPEED_MAX_M_S)
+
+
+class GridTarget(_Strict):
+    """A prior on the planner's grid: ``grid_points ** 2`` weights, row-major as a flat
+    list, or as ``grid_points`` rows of ``grid_points`` numbers (flattened here)."""
+
+    kind: Literal["grid"]
+    values: list[Annotated[float, Strict(), Field(ge=0, le=1e12)]] = Field(max_length=GRID_VALUES_MAX)
+
+    @field_validator("values", mode="before")
+    @classmethod
+    def _flatten_rows(cls, value: Any) -> Any:
+        if not isinstance(value, list) or not any(isinstance(row, list) for row in value):
+            return value
+        lengths = [len(row) if isinstance(row, list) else None for row in value]
+        if any(n != len(value) for n in lengths):
+            shown = ", ".join("a number" if n is None else str(n) for n in lengths[:8])
+            more = ", ..." if len(lengths) > 8 else ""
+            raise ValueError(
+                "must be a flat list of grid_points**2 numbers, or grid_points rows of grid_points "
+                f"numbers each; got {len(value)} rows of lengths {shown}{more}"
+            )
+        return [v for row in value for v in row]
+
+
+Target = Annotated[
+    KnownTarget | BetaTarget | BetaAreaTarget | UnknownTarget | GridTarget,
+    Field(discriminator="kind"),
+]
+
+
+class Start(_Strict):
+    position_m: Point
+    heading_deg: Num | None = Field(default=None, ge=-360, le=360)
+
+
+class Goal(_Strict):
+    position_m: Point
+
+
+class FreeDuration(_Strict):
+    free: Literal[True]
+    min_s: Num = Field(gt=0, le=DURATION_MAX_S)
+    max_s: Num = Field(gt=0, le=DURATION_MAX_S)
+    weight: Num = Field(default=0.01, ge=0, le=1000)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> FreeDuration:
+        if self.max_s <= self.min_s:
+            raise ValueError(f"max_s ({self.max_s}) must exceed min_s ({self.min_s})")
+        return self
+
+
+class PlannerOptions(_Strict):
+    degree: Int | Literal["auto"] = 4
+    elevation_degree: Int = Field(default=40, ge=0, le=200)
+    grid_points: Int = Field(default=41, ge=3, le=401)
+    time_samples: Int = Field(default=41, ge=3, le=2001)
+    initial_guess: Literal["straight", "detection_first", "graph"] = "detection_first"
+    objective: Literal["detection", "length", "none"] = "detection"
+    keep_in_area: Annotated[bool, Strict()] = True
+    max_evaluations: Int = Field(default=4000, ge=10, le=EVALUATIONS_MAX)
+    time_budget_s: Num = Field(default=20.0, gt=0, le=TIME_BUDGET_MAX_S)
+    segments: Int | Literal["auto"] = Field(
+        default=1,
+        description="Bernstein segments joined C2 (position, velocity, acceleration); 'auto' picks "
+                    "the count from the duration and the prior",
+    )
+
+    @field_validator("segments")
+    @classmethod
+    def _segments_range(cls, value: int | str) -> int | str:
+        if isinstance(value, int) and not 1 <= value <= 40:
+            raise ValueError(f"segments must be between 1 and 40 or 'auto', got {value}")
+        return value
+
+    @field_validator("degree")
+    @classmethod
+    def _degree_range(cls, value: int | str) -> int | str:
+        if isinstance(value, int) and not 1 <= value <= 30:
+            raise ValueError(f"degree must be between 1 and 30 or 'auto', got {value}")
+        return value
+
+
+def _vehicle_tag(value: Any) -> str:
+    if isinstance(value, dict):
+        return "preset" if "preset" in value else "limits"
+    return "preset" if isinstance(value, VehiclePreset) else "limits"
+
+
+def _duration_tag(value: Any) -> str:
+    return "free" if isinstance(value, dict | FreeDuration) else "fixed"
+
+
+Vehicle = Annotated[
+    Annotated[VehiclePreset, Tag("preset")] | Annotated[VehicleLimits, Tag("limits")],
+    Discriminator(_vehicle_tag),
+]
+Duration = Annotated[
+    Annotated[Annotated[float, Strict(), Field(gt=0, le=DURATION_MAX_S)], Tag("fixed")]
+    | Annotated[FreeDuration, Tag("free")],
+    Discriminator(_duration_tag),
+]
+
+
+class Mission(_Strict):
+    """A validated search mission (mission file v1)."""
+
+    name: str = Field(min_length=1, max_length=200)
+    frame: Frame | None = None
+    area: Area
+    flight_altitude_m: Num = Field(default=20.0, gt=0, le=10_000)
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
+    safety_distance_m: Num = Field(default=1.0, ge=0, le=10_000)
+    vehicle: Vehicle = VehiclePreset(preset="dji-matrice-100")
+    sensor: Sensor = Sensor()
+    target: Target | None = None
+    start: Start
+    goal: Goal | None = None
+    duration_s: Duration
+    planner: PlannerOptions = PlannerOptions()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Mission:
+        errors = _cross_field_errors(self)
+        if errors:
+            raise MissionError(errors)
+        return self
+
+    # Derived quantities --------------------------------------------------------------
+
+    @property
+    def limits(self) -> VehicleLimits:
+        if isinstance(self.vehicle, VehiclePreset):
+            return VehicleLimits(**VEHICLE_PRESETS[self.vehicle.preset])
+        return self.vehicle
+
+    @property
+    def start_psi_rad(self) -> float | None:
+        if self.start.heading_deg is None:
+            return None
+        return math.radians(90.0 - self.start.heading_deg)
+
+    @property
+    def free_duration(self) -> FreeDuration | None:
+        return self.duration_s if isinstance(self.duration_s, FreeDuration) else None
+
+    @property
+    def nominal_duration_s(self) -> float:
+        """The fixed duration, or the middle of the free range as a starting value."""
+        free = self.free_duration
+        if free is None:
+            return float(self.duration_s)
+        return 0.5 * (free.min_s + free.max_s)
+
+    def circles(self) -> np.ndarray:
+        """Circular obstacles as ``(k, 3)`` rows ``[cx, cy, r]`` in metres."""
+        rows = [(*o.center_m, o.radius_m) for o in self.obstacles if o.kind == "circle"]
+        return np.array(rows, dtype=float).reshape(-1, 3)
+
+    def polygons(self) -> tuple[np.ndarray, ...]:
+        """Polygonal obstacles, each ``(v, 2)`` convex and counter-clockwise."""
+        return tuple(np.array(o.vertices_m, dtype=float) for o in self.obstacles if o.kind == "polygon")
+
+
+def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
+    errors: list[tuple[str, str]] = []
+    circles, polygons = m.circles(), m.polygons()
+
+    def check_point(field: str, p: Point, *, margin: float) -> None:
+        if not m.area.contains(p):
+            errors.append((field, f"{list(p)} is outside the area {_area_text(m.area)}"))
+            return
+        clearance = geometry.point_clearance(np.asarray(p, dtype=float), circles, polygons)
+        if clearance < 0:
+            errors.append((field, f"{list(p)} is inside an obstacle"))
+        elif clearance < margin:
+            errors.append(
+                (field, f"{list(p)} is {clearance:.2f} m from an obstacle, closer than "
+                 f"safety_distance_m {margin}")
+            )
+
+    check_point("start.position_m", m.start.position_m, margin=m.safety_distance_m)
+    if m.goal is not None:
+        check_point("goal.position_m", m.goal.position_m, margin=m.safety_distance_m)
+
+    opts = m.planner
+    if m.target is None and opts.objective == "detection":
+        errors.append(("target", "required when planner.objective is 'detection'"))
+    target = m.target
+    if isinstance(target, KnownTarget):
+        check_point("target.position_m", target.position_m, margin=0.0)
+    elif isinstance(target, BetaTarget):
+        if not m.area.contains(target.center_m):
+            errors.append(("target.center_m", f"{list(target.center_m)} is outside the area"))
+    elif isinstance(target, BetaAreaTarget):
+        a = m.area
+        inside = a.x_min_m < target.mode_m[0] < a.x_max_m and a.y_min_m < target.mode_m[1] < a.y_max_m
+        if not inside:
+            errors.append(("target.mode_m", f"{list(target.mode_m)} must lie strictly inside the area"))
+    elif isinstance(target, GridTarget):
+        expected = opts.grid_points**2
+        if len(target.values) != expected:
+            errors.append(
+                ("target.values", f"grid_points {opts.grid_points} needs {expected} values "
+                 f"({opts.grid_points} x {opts.grid_points}), got {len(target.values)}")
+            )
+        elif not any(v > 0 for v in target.values):
+            errors.append(("target.values", "all values are zero: the prior has no mass"))
+
+    if isinstance(opts.segments, int) and opts.segments > 1:
+        if m.free_duration is not None:
+            errors.append(("planner.segments", f"a composite plan ({opts.segments} segments) needs a fixed "
+                           "duration_s, not a free duration"))
+        lowest = 4 if m.start.heading_deg is not None else 3
+        if isinstance(opts.degree, int) and opts.degree < lowest:
+            errors.append(("planner.degree", f"segments joined C2 need degree >= {lowest}"
+                           f"{' with a start heading' if lowest == 4 else ''}, got {opts.degree}"))
+    degree = opts.degree
+    if isinstance(degree, int):
+        if m.start.heading_deg is not None and degree < 3:
+            errors.append(
+                ("planner.degree", f"a start heading needs degree >= 3, got {degree}")
+            )
+        if opts.elevation_degree and opts.elevation_degree < 2 * degree - 2:
+            errors.append(
+                ("planner.elevation_degree", f"must be 0 or at least 2 * degree - 2 = "
+                 f"{2 * degree - 2} (the degree of V^2), got {opts.elevation_degree}")
+            )
+    return errors
+
+
+def _area_text(a: Area) -> str:
+    return f"x {a.x_min_m}..{a.x_max_m}, y {a.y_min_m}..{a.y_max_m}"
+
+
+def parse_mission(data: Any) -> Mission:
+    """Validate a mission dict; raise :class:`MissionError` with field paths on bad input."""
+    try:
+        return Mission.model_validate(data)
+    except MissionError:
+        raise
+    except ValidationError as exc:
+        raise MissionError(_flatten(exc)) from None
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file (JSON)."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise MissionError([("file", f"cannot read {path}: {exc.strerror}")]) from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MissionError([("file", f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")]) from None
+    return parse_mission(data)
+
+
+def _flatten(exc: ValidationError) -> list[tuple[str, str]]:
+    out: list[tuple[str, str]] = []
+    for err in exc.errors():
+        ctx_error = err.get("ctx", {}).get("error")
+        if isinstance(ctx_error, MissionError):
+            out.extend(ctx_error.errors)
+            continue
+        loc = ".".join(str(p) for p in err["loc"] if not _is_union_tag(p))
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif err["type"] == "finite_number":
+            msg = f"must be a finite number, got {err.get('input')!r}"
+        elif isinstance(err.get("input"), bool) and err["type"] in _NUMBER_TYPES:
+            msg = f"must be a number, not a boolean (got {str(err['input']).lower()})"
+        elif err["type"] == "int_type" and isinstance(err.get("input"), float):
+            msg = f"must be a whole number (an integer), got {err['input']!r}"
+        elif msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if (loc or "mission", msg) not in out:  # a union reports once per member
+            out.append((loc or "mission", msg))
+    return out
+
+
+_NUMBER_TYPES = {"float_type", "int_type", "literal_error"}
+
+
+def _is_union_tag(part: object) -> bool:
+    # pydantic puts the union member name in the location ("circle", "VehicleLimits", "float")
+    return isinstance(part, str) and (
+        part in {"circle", "polygon", "known", "beta", "beta_area", "unknown", "grid"}
+        or part[:1].isupper()
+        or part in {"preset", "limits", "fixed", "free", "int", "literal['auto']"}
+    )

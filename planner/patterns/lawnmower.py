@@ -1,0 +1,98 @@
+"""The lawnmower (boustrophedon) baseline: the pattern a crew would fly without a planner.
+
+Flown by the same vehicle (at its maximum speed) for the same duration, with the
+same camera and the same J (docs/maths.md#objective), so the comparison is fair.
+To keep the baseline strong we try both lane directions and several lane
+spacings and keep the best J; it is also allowed to fly over obstacles (only
+their occlusion of the camera counts), which can only flatter it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.formats.mission import Mission
+from planner.program.context import Context, build_context
+from planner.program.objective import DetectionObjective
+
+
+@dataclass(frozen=True)
+class Lawnmower:
+    objective: float
+    lanes_along: str
+    spacing_m: float
+    path_m: np.ndarray  # (k, 2) polyline vertices
+
+
+def lawnmower_polyline(start: np.ndarray, area: tuple[float, float, float, float], *, spacing_m: float, along: str) -> np.ndarray:
+    """Boustrophedon vertices from ``start``: lanes parallel to x (``along='x'``) or y, ``spacing_m`` apart.
+
+    The first lane passes through the start; lanes then step towards the far
+    side of the area, and once there sweep back over the near side.
+    """
+    x0, x1, y0, y1 = area
+    axis = 0 if along == "x" else 1
+    other = 1 - axis
+    lo, hi = (x0, x1) if axis == 0 else (y0, y1)
+    olo, ohi = (y0, y1) if axis == 0 else (x0, x1)
+    inset = min(spacing_m / 2, (hi - lo) / 4)
+    a_lo, a_hi = lo + inset, hi - inset
+    s0 = float(start[other])
+    direction = 1.0 if (ohi - s0) >= (s0 - olo) else -1.0
+    far = np.arange(s0, ohi + 1e-9 if direction > 0 else olo - 1e-9, direction * spacing_m)
+    near_start = s0 - direction * spacing_m
+    near = np.arange(near_start, olo - 1e-9 if direction > 0 else ohi + 1e-9, -direction * spacing_m)
+    offsets = np.concatenate([far, near])
+    go_high = abs(float(start[axis]) - a_lo) <= abs(float(start[axis]) - a_hi)
+    pts = [np.asarray(start, dtype=float)]
+    for off in offsets:
+        ends = (a_lo, a_hi) if go_high else (a_hi, a_lo)
+        for e in ends:
+            p = np.empty(2)
+            p[axis] = e
+            p[other] = off
+            pts.append(p)
+        go_high = not go_high
+    return np.array(pts)
+
+
+def sample_polyline(path: np.ndarray, speed_m_s: float, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses ``(K, 2)`` and headings ``(K,)`` flying the polyline at constant speed (stops at its end)."""
+    seg = np.diff(path, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    keep = length > 1e-9
+    seg, length, starts = seg[keep], length[keep], path[:-1][keep]
+    cum = np.concatenate([[0.0], np.cumsum(length)])
+    dist = np.clip(speed_m_s * times_s, 0.0, cum[-1])
+    k = np.clip(np.searchsorted(cum, dist, side="right") - 1, 0, len(length) - 1)
+    frac = (dist - cum[k]) / length[k]
+    poses = starts[k] + frac[:, None] * seg[k]
+    psi = np.arctan2(seg[k, 1], seg[k, 0])
+    return poses, psi
+
+
+def lawnmower(mission: Mission, *, ctx: Context | None = None, duration_s: float | None = None) -> Lawnmower:
+    """Best lawnmower J over lane directions and spacings, for the mission's duration."""
+    ctx = ctx or build_context(mission)
+    tf = duration_s if duration_s is not None else mission.nominal_duration_s
+    cells, weights = ctx.weighted_cells()
+    obj = DetectionObjective(
+        degree=1, time_samples=mission.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,
+        cells_xy=cells, weights=weights,
+    )
+    s = mission.sensor
+    half_width = s.range_max_m * (math.sin(math.radians(min(s.fov_deg, 180.0)) / 2) if s.fov_deg < 180 else 1.0)
+    times = np.linspace(0.0, tf, mission.planner.time_samples)
+    best: Lawnmower | None = None
+    for along in ("x", "y"):
+        for factor in (0.75, 1.0, 1.5, 2.0):
+            spacing = factor * half_width
+            path = lawnmower_polyline(ctx.start, ctx.area, spacing_m=spacing, along=along)
+            poses, psi = sample_polyline(path, mission.limits.v_max_m_s, times)
+            value = obj.value_of_poses(poses, psi, tf)
+            if best is None or value < best.objective:
+                best = Lawnmower(value, along, spacing, path)
+    return best

@@ -1,0 +1,13 @@
+"""Offline planning: the degree ladder, one curve, the detection-first continuation, composite plans."""
+
+from __future__ import annotations
+
+from planner.planning import composite_plan, ladder, one_curve
+from planner.planning.composite import CompositeLayout
+from planner.planning.composite_plan import composite_program, make_layout, split_curve
+from planner.planning.composite_times import MIN_SHARE, free_join_program, join_derivatives
+from planner.planning.detection_first import project_clear, wide_optimum
+from planner.planning.ladder import plan_mission
+from planner.planning.one_curve import initial_guesses, layout_for, program_for
+
+__all__ = ["CompositeLayout", "MIN_SHARE", "composite_plan", "composite_program", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "make_layout", "one_curve", "plan_mission", "program_for", "project_clear", "split_curve", "wide_optimum"]

@@ -1,0 +1,18 @@
+"""Replanning on a live map: receding horizon, the undetected-target map, adaptive search."""
+
+from __future__ import annotations
+
+from planner.replanning.adaptive import AdaptiveSearch, map_entropy
+from planner.replanning.problem import frame_objective_on_map, rejoin_piece
+from planner.replanning.receding import (
+    JoinLayout,
+    Replan,
+    ReplanError,
+    ReplanRecord,
+    ReplanSettings,
+    fit_fixed,
+    replan,
+)
+from planner.replanning.searchmap import UndetectedMap
+
+__all__ = ["AdaptiveSearch", "JoinLayout", "Replan", "ReplanError", "ReplanRecord", "ReplanSettings", "UndetectedMap", "fit_fixed", "frame_objective_on_map", "map_entropy", "rejoin_piece", "replan"]
