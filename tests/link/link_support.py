@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.planfile import PlanFile, load_plan
-from planner.trajectory import Trajectory
+from planner import PlanFile, Trajectory, load_plan
 
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12
