@@ -1,4 +1,4 @@
-"""Plugins of the whole suite: ``stall_reruns`` (a test reruns only for a measured machine
-stall, and every rerun is reported) and pytest's ``pytester``, which its own test uses."""
+"""Plugins of the whole suite: ``tests.stall_reruns`` (a test reruns only for a measured
+machine stall, and every rerun is reported) and pytest's ``pytester``, which its own test uses."""
 
-pytest_plugins = ["stall_reruns", "pytester"]
+pytest_plugins = ["tests.stall_reruns", "pytester"]

@@ -1,4 +1,5 @@
-"""Reruns only for a measured machine stall, and every one reported (loaded by tests/conftest.py).
+"""Reruns only for a measured machine stall, and every one reported (``tests.stall_reruns``,
+loaded by tests/conftest.py).
 
 pytest-rerunfailures reruns a test marked
 ``@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])`` when it fails with

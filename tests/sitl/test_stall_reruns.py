@@ -7,7 +7,8 @@ loses one run in a few: it must fail the run unless a measured gap explains its 
 from __future__ import annotations
 
 import pytest
-from stall_reruns import REPORT_ENV
+
+from tests.stall_reruns import REPORT_ENV
 
 RACY = '''
 import pytest
@@ -78,7 +79,7 @@ def run(pytester, monkeypatch, tmp_path):
 
     def run(body: str, *args: str):
         pytester.makepyfile(test_racy=RACY.replace("{body}", body))
-        result = pytester.runpytest_inprocess("-p", "stall_reruns", "-p", "no:cacheprovider", *args)
+        result = pytester.runpytest_inprocess("-p", "tests.stall_reruns", "-p", "no:cacheprovider", *args)
         return result, report.read_text() if report.exists() else None
 
     return run
