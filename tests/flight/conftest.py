@@ -110,10 +110,20 @@ HERE = Path(__file__).resolve().parent
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Mark ``slow`` the flight tests not marked ``sitl_default``."""
+    """Mark ``slow`` the flight tests not marked ``sitl_default``; one xdist group per vehicle.
+
+    A vehicle's tests run in file order on one worker (each leaves the vehicle in a stated
+    state for the next); the four vehicles fly on different workers at once.
+    """
     for item in items:
-        if item.path.is_relative_to(HERE) and not item.get_closest_marker("sitl_default"):
+        if not item.path.is_relative_to(HERE):
+            continue
+        if not item.get_closest_marker("sitl_default"):
             item.add_marker(pytest.mark.slow)
+        callspec = getattr(item, "callspec", None)
+        backend = callspec.params.get("vehicle") if callspec is not None else None
+        if backend is not None:
+            item.add_marker(pytest.mark.xdist_group(f"flight-{backend}"))
 
 
 _BACKENDS: dict[str, Future[Vehicle]] = {}
@@ -142,7 +152,13 @@ def _backend_pool(request: pytest.FixtureRequest,
 
 
 def _sitl_backends_selected(request: pytest.FixtureRequest) -> list[str]:
-    """The real-SITL backends that the selected tests of the requesting module fly on."""
+    """The real-SITL backends that the selected tests of the requesting module fly on.
+
+    Under xdist a worker does not know which groups it will be given: none boots ahead, and
+    each SITL boots on the worker that flies it, at its first test.
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        return []
     names = set()
     for item in request.session.items:
         callspec = getattr(item, "callspec", None)

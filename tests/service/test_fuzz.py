@@ -18,7 +18,8 @@ from service_helpers import AUTH, TOKEN, planned_mission, small_mission
 from gcs.api.main import create_app
 from gcs.settings import Settings
 
-pytestmark = pytest.mark.both_backends  # fuzzing: the database matters
+# fuzzing: the database matters; the two backends fuzz on two xdist workers at once
+pytestmark = [pytest.mark.both_backends, pytest.mark.xdist_spread("running_app")]
 
 # per operation: a few in the default run (both backends), more in the slow remainder
 MAX_EXAMPLES = 5
