@@ -12,15 +12,15 @@ import numpy as np
 
 from estimator import motion
 from planner.curves import bernstein
-from planner.curves.certify import certify
-from planner.curves.trajectory import CompositeTrajectory
+from planner.curves.certify import Bounds, certify
+from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.formats.mission import UnknownTarget
 from planner.program.assemble import GRID_PATH_CELLS, PRUNE, violations
 from planner.program.constraints import Clearance, Dynamics
 from planner.program.context import Context
 from planner.program.frame_objective import FrameMissObjective
 from planner.program.objective import DetectionObjective
-from planner.program.solver import Program, solve
+from planner.program.solver import Outcome, Program, solve
 from planner.program.variables import Layout
 from planner.replanning.settings import PlanCurve, ReplanError, ReplanSettings
 
@@ -63,11 +63,41 @@ class JoinLayout(Layout):
         object.__setattr__(self, "b", b)
 
 
+@dataclass(frozen=True)
+class CertifiedSolve:
+    """One solve of a replan and its certificate.
+
+    ``cpts`` ``(n + 1, 2)`` over ``[0, horizon_s]``; ``violations`` empty when every limit
+    holds; ``objective`` J of the new curve over the horizon on the map.
+    """
+
+    outcome: Outcome
+    cpts: np.ndarray
+    violations: list[str]
+    bounds: Bounds
+    objective: float
+
+
+@dataclass(frozen=True)
+class RejoinPiece:
+    """A piece that rejoins the current plan: its layout and J, and the tail it hands over to.
+
+    The piece flies ``[switch_s, rejoin_at_s]`` (``horizon_s`` long); ``tail`` is the rest of
+    the current plan from ``rejoin_at_s``, as segments.
+    """
+
+    layout: JoinLayout
+    objective: FrameMissObjective
+    horizon_s: float
+    tail: tuple[Trajectory, ...]
+    rejoin_at_s: float
+
+
 def solve_and_certify(
     ctx: Context, program: Program, layout: JoinLayout, cpts0: np.ndarray, horizon_s: float,
     settings: ReplanSettings, deadline: float | None,
-) -> tuple:
-    """One solve from control points ``cpts0``: (outcome, control points, violations, bounds, J)."""
+) -> CertifiedSolve:
+    """One solve from control points ``cpts0``, certified against the mission and the settings."""
     mission = ctx.mission
     out = solve(program, layout.pack(cpts0), max_evaluations=settings.max_evaluations, deadline=deadline)
     cpts = layout.control_points(out.z)
@@ -77,13 +107,13 @@ def solve_and_certify(
     cap = settings.accel_max_m_s2
     if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
         failed.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {cap} m/s^2")
-    return out, cpts, failed, bounds, float(program.objective.value(cpts, horizon_s))
+    return CertifiedSolve(out, cpts, failed, bounds, float(program.objective.value(cpts, horizon_s)))
 
 
 def rejoin_piece(
     ctx: Context, flat: np.ndarray, current: PlanCurve, *, plan_start_s: float, switch_s: float,
     settings: ReplanSettings, p0: np.ndarray, v0: np.ndarray,
-) -> tuple | None:
+) -> RejoinPiece | None:
     """A piece over ``[t_s, t_s + rejoin_s]`` that rejoins ``current`` (C1) and keeps its tail, or None.
 
     Its J is over the whole remaining time: the tail's frames enter as the
@@ -114,7 +144,7 @@ def rejoin_piece(
                         second_m=p0 + v0 * r_horizon / n, penultimate_m=end_xy - end_v * r_horizon / n)
     objective = frame_objective_on_map(ctx, flat, degree=n, frame_times_s=switch_s + np.linspace(0.0, r_horizon, frames + 1),
                                  terminal=terminal)
-    return layout, objective, r_horizon, tail_segments, rejoin_at
+    return RejoinPiece(layout, objective, r_horizon, tuple(tail_segments), rejoin_at)
 
 
 def fit_fixed(samples_xy: np.ndarray, layout: Layout) -> np.ndarray:

@@ -159,7 +159,8 @@ def replan(
     j_before = float(objective.value_of_poses(old_xy, np.arctan2(old_v[:, 1], old_v[:, 0]), horizon))
     warm = fit_fixed(old_xy, layout)
     deadline = started + settings.time_budget_s if settings.time_budget_s > 0 else None
-    out, cpts, failed, bounds, j_after = solve_and_certify(ctx, program, layout, warm, horizon, settings, deadline)
+    first = solve_and_certify(ctx, program, layout, warm, horizon, settings, deadline)
+    out, cpts, failed, bounds, j_after = first.outcome, first.cpts, first.violations, first.bounds, first.objective
     new: Trajectory | CompositeTrajectory = Trajectory(cpts, horizon)
     rejoin_s = None
     piece = None
@@ -167,16 +168,15 @@ def replan(
         piece = rejoin_piece(ctx, weights, current, plan_start_s=plan_start_s, switch_s=switch_s,
                               settings=settings, p0=p0, v0=v0)
     if piece is not None and (deadline is None or time.perf_counter() < deadline):
-        r_layout, r_objective, r_horizon, tail, rejoin_at = piece
-        r_program = build_program(ctx, r_layout, r_objective, r_horizon, settings)
+        r_program = build_program(ctx, piece.layout, piece.objective, piece.horizon_s, settings)
         r_warm = fit_fixed(np.asarray(current.position((switch_s - plan_start_s) + np.linspace(
-            0.0, r_horizon, r_objective.time_samples)), dtype=float), r_layout)
-        r = solve_and_certify(ctx, r_program, r_layout, r_warm, r_horizon, settings, deadline)
-        evaluations = out.evaluations + r[0].evaluations
-        if not r[2] and (failed or r[4] < j_after):  # certified, and better over the same remaining time
-            out, cpts, failed, bounds, j_after = r
-            new = CompositeTrajectory((Trajectory(cpts, r_horizon), *tail))
-            rejoin_s = rejoin_at
+            0.0, piece.horizon_s, piece.objective.time_samples)), dtype=float), piece.layout)
+        r = solve_and_certify(ctx, r_program, piece.layout, r_warm, piece.horizon_s, settings, deadline)
+        evaluations = out.evaluations + r.outcome.evaluations
+        if not r.violations and (failed or r.objective < j_after):  # certified, and better over the same remaining time
+            out, cpts, failed, bounds, j_after = r.outcome, r.cpts, r.violations, r.bounds, r.objective
+            new = CompositeTrajectory((Trajectory(cpts, piece.horizon_s), *piece.tail))
+            rejoin_s = piece.rejoin_at_s
         out = dataclasses.replace(out, evaluations=evaluations)
     pos_err = float(np.linalg.norm(new.position(np.zeros(1))[0] - p0))
     vel_err = float(np.linalg.norm(new.velocity(np.zeros(1))[0] - v0))

@@ -179,8 +179,8 @@ def test_a_rejoining_piece_keeps_the_tail_and_its_j_is_over_the_remaining_time(s
     settings = ReplanSettings(time_budget_s=0.0, rejoin_s=4.0)
     flat = ctx.prior.ravel()
     p0, v0 = halves.position(np.array([6.0]))[0], halves.velocity(np.array([6.0]))[0]
-    layout, objective, horizon, tail, rejoin_at = _rejoin_piece(
-        ctx, flat, halves, plan_start_s=0.0, switch_s=6.0, settings=settings, p0=p0, v0=v0)
+    piece = _rejoin_piece(ctx, flat, halves, plan_start_s=0.0, switch_s=6.0, settings=settings, p0=p0, v0=v0)
+    layout, objective, horizon, tail, rejoin_at = piece.layout, piece.objective, piece.horizon_s, piece.tail, piece.rejoin_at_s
     assert horizon == pytest.approx(3.75) and rejoin_at == pytest.approx(9.75)  # whole frames of 0.75 s
     assert sum(s.duration_s for s in tail) == pytest.approx(30.0 - rejoin_at)
     own = fit_fixed(halves.position(6.0 + np.linspace(0.0, horizon, objective.time_samples)), layout)
