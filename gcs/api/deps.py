@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Annotated
 
 import anyio
-from fastapi import Depends, Path
+from fastapi import Depends, Path, Query
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -24,7 +24,7 @@ from gcs.api.fleet import Fleet
 from gcs.api.health import HealthRegistry
 from gcs.api.jobs import JobRunner
 from gcs.api.maps import MapStore
-from gcs.api.schemas import MAX_ID
+from gcs.api.schemas import MAX_ID, PAGE_LIMIT_DEFAULT, PAGE_LIMIT_MAX
 from gcs.db.changes import Generations
 from gcs.settings import Settings
 
@@ -135,3 +135,23 @@ JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
 PlanId = Annotated[int, Path(ge=1, le=MAX_ID, description="plan id")]
 VehicleId = Annotated[int, Path(ge=1, le=MAX_ID, description="vehicle id")]
 FlightId = Annotated[int, Path(ge=1, le=MAX_ID, description="flight id")]
+
+
+@dataclass(frozen=True)
+class PageParams:
+    """Which page of a list a request asks for: ``limit`` entries from index ``offset``."""
+
+    limit: int
+    offset: int
+
+
+def get_page(
+    limit: Annotated[int, Query(ge=1, le=PAGE_LIMIT_MAX, description="the most entries to return")]
+    = PAGE_LIMIT_DEFAULT,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID, description="entries of the list to skip")] = 0,
+) -> PageParams:
+    """``?limit=&offset=`` of a list endpoint; a value out of bounds is a 422 naming it."""
+    return PageParams(limit=limit, offset=offset)
+
+
+PageDep = Annotated[PageParams, Depends(get_page)]

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import UTC, datetime
+from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound
@@ -17,6 +19,13 @@ API = "/api/v1"
 def utc(moment: datetime) -> datetime:
     """SQLite returns naive datetimes; every stored time is UTC."""
     return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
+
+
+def page_rows(session: Session, query: Select[Any], *, limit: int, offset: int) -> tuple[Sequence[Any], int]:
+    """Rows ``offset`` to ``offset + limit - 1`` of ``query`` (ordered by the caller), and
+    how many rows the whole query has."""
+    total = session.scalar(select(func.count()).select_from(query.order_by(None).subquery()))
+    return session.scalars(query.limit(limit).offset(offset)).all(), int(total or 0)
 
 
 def mission_or_404(session: Session, mission_id: int) -> Mission:

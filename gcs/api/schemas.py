@@ -8,7 +8,7 @@ unknown keys and non-finite numbers.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -18,6 +18,22 @@ Point = tuple[float, float]
 
 MAX_ID = 2**31 - 1  # portable INTEGER primary keys (SQLite and PostgreSQL)
 Id = Annotated[int, Field(ge=1, le=MAX_ID)]
+
+
+# Every list endpoint answers one page of its list, oldest first: ``?limit=&offset=``.
+PAGE_LIMIT_DEFAULT = 100
+PAGE_LIMIT_MAX = 1000
+ItemT = TypeVar("ItemT")
+
+
+class Page(BaseModel, Generic[ItemT]):
+    """One page of a list: ``items`` are the list's entries ``offset`` to ``offset + limit - 1``
+    (oldest first), of ``total`` in the whole list."""
+
+    items: list[ItemT]
+    total: int = Field(ge=0, description="entries in the whole list")
+    limit: int = Field(ge=1, le=PAGE_LIMIT_MAX, description="the most entries a page holds")
+    offset: int = Field(ge=0, description="index of the first entry of this page in the list")
 
 
 class _Request(BaseModel):
@@ -48,8 +64,8 @@ class MissionOut(BaseModel):
     links: dict[str, str]
 
 
-class MissionList(BaseModel):
-    missions: list[MissionOut]
+class MissionPage(Page[MissionOut]):
+    pass
 
 
 class PlanSummary(BaseModel):
@@ -65,11 +81,10 @@ class PlanSummary(BaseModel):
     links: dict[str, str]
 
 
-class PlanList(BaseModel):
+class PlanPage(Page[PlanSummary]):
     mission_id: int
     current_plan_id: int | None = Field(
         description="the plan a flight flies by default: the latest of origin plan")
-    plans: list[PlanSummary] = Field(description="oldest first")
 
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted", "cancelled"]
@@ -87,6 +102,10 @@ class JobOut(BaseModel):
     fly_vehicle_id: int | None = None
     created_at: datetime
     updated_at: datetime
+
+
+class JobPage(Page[JobOut]):
+    pass
 
 
 # Vehicles and flights -----------------------------------------------------------------
@@ -122,8 +141,8 @@ class VehicleOut(BaseModel):
     flight_id: int | None = Field(description="the flight flying this vehicle now, if any")
 
 
-class VehicleList(BaseModel):
-    vehicles: list[VehicleOut]
+class VehiclePage(Page[VehicleOut]):
+    pass
 
 
 class VehicleStateOut(BaseModel):
@@ -304,6 +323,10 @@ class FlightOut(BaseModel):
     updated_at: datetime
 
 
+class FlightPage(Page[FlightOut]):
+    pass
+
+
 class ReplanOut(BaseModel):
     """One replan of an adaptive flight; ``record`` holds every measured fact of it."""
 
@@ -372,6 +395,10 @@ class ScanOut(BaseModel):
     heading_deg: float
     detections: int
     peak: Peak
+
+
+class ScanPage(Page[ScanOut]):
+    pass
 
 
 class GridOut(BaseModel):

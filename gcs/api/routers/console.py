@@ -22,8 +22,9 @@ from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
+from gcs.api.deps import PageDep
 from gcs.api.errors import NotFound
-from gcs.api.schemas import ErrorOut
+from gcs.api.schemas import ErrorOut, Page
 
 router = APIRouter(tags=["console"])
 
@@ -38,8 +39,8 @@ class ScenarioOut(BaseModel):
     link: str
 
 
-class ScenarioList(BaseModel):
-    scenarios: list[ScenarioOut]
+class ScenarioPage(Page[ScenarioOut]):
+    pass
 
 
 def _scenario_path(name: str) -> Path:
@@ -50,15 +51,17 @@ def _scenario_path(name: str) -> Path:
     return path
 
 
-@router.get("/scenarios", response_model=ScenarioList)
-def list_scenarios() -> ScenarioList:
-    """The mission files shipped with the package (``gcs/scenarios/*.json``), by name."""
+@router.get("/scenarios", response_model=ScenarioPage, responses={422: {"model": ErrorOut}})
+def list_scenarios(page: PageDep) -> ScenarioPage:
+    """The mission files shipped with the package (``gcs/scenarios/*.json``), by name, one
+    page at a time."""
+    paths = sorted(SCENARIO_DIR.glob("*.json"), key=lambda p: p.stem)
     items = []
-    for path in sorted(SCENARIO_DIR.glob("*.json"), key=lambda p: p.stem):
+    for path in paths[page.offset:page.offset + page.limit]:
         body = json.loads(path.read_text())
         items.append(ScenarioOut(name=path.stem, title=str(body.get("name", path.stem)),
                                  link=f"/api/v1/scenarios/{path.stem}"))
-    return ScenarioList(scenarios=items)
+    return ScenarioPage(items=items, total=len(paths), limit=page.limit, offset=page.offset)
 
 
 @router.get("/scenarios/{name}", responses={404: {"model": ErrorOut}})

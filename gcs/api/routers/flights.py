@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Query, Response, status
 from sqlalchemy import select
 
 from gcs.api.deps import (
@@ -17,6 +17,7 @@ from gcs.api.deps import (
     FlightId,
     MapsDep,
     MissionId,
+    PageDep,
     RunnerDep,
     SessionDep,
     SettingsDep,
@@ -24,13 +25,23 @@ from gcs.api.deps import (
     require_token,
 )
 from gcs.api.errors import Conflict, NotFound
-from gcs.api.records import API, flight_out, flight_replans, job_out, mission_or_404, plan_to_fly
+from gcs.api.records import (
+    API,
+    flight_out,
+    flight_replans,
+    job_out,
+    mission_or_404,
+    page_rows,
+    plan_to_fly,
+)
 from gcs.api.replan import replan_mission
 from gcs.api.routers.missions import validate_mission
 from gcs.api.schemas import (
+    MAX_ID,
     ErrorOut,
     FlightIn,
     FlightOut,
+    FlightPage,
     JobOut,
     ReplanIn,
     ReplanSettingsIn,
@@ -72,9 +83,16 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     return flight_out(row)
 
 
-@router.get("/flights", response_model=list[FlightOut])
-def list_flights(session: SessionDep) -> list[FlightOut]:
-    return [flight_out(f) for f in session.scalars(select(Flight).order_by(Flight.id)).all()]
+@router.get("/flights", response_model=FlightPage, responses={422: {"model": ErrorOut}})
+def list_flights(session: SessionDep, page: PageDep,
+                 mission_id: int | None = Query(default=None, ge=1, le=MAX_ID)) -> FlightPage:  # noqa: B008
+    """Every flight, oldest first (``?mission_id=`` filters), one page at a time; an adaptive
+    flight's replans are left out here (read the flight for them)."""
+    query = select(Flight).order_by(Flight.id)
+    if mission_id is not None:
+        query = query.where(Flight.mission_id == mission_id)
+    rows, total = page_rows(session, query, limit=page.limit, offset=page.offset)
+    return FlightPage(items=[flight_out(f) for f in rows], total=total, limit=page.limit, offset=page.offset)
 
 
 @router.get("/flights/{flight_id}", response_model=FlightOut, responses=_ERRORS)

@@ -7,12 +7,13 @@ from sqlalchemy import select
 
 from gcs.api.deps import (
     JobId,
+    PageDep,
     RunnerDep,
     SessionDep,
 )
 from gcs.api.errors import Conflict, NotFound
-from gcs.api.records import job_out
-from gcs.api.schemas import MAX_ID, ErrorOut, JobOut
+from gcs.api.records import job_out, page_rows
+from gcs.api.schemas import MAX_ID, ErrorOut, JobOut, JobPage
 from gcs.db.engine import ACTIVE_JOB_STATES
 from gcs.db.models import Job
 
@@ -21,12 +22,15 @@ router = APIRouter(prefix="/jobs", tags=["jobs"])
 _CANCEL_ERRORS: dict[int | str, dict] = {404: {"model": ErrorOut}, 409: {"model": ErrorOut}}
 
 
-@router.get("", response_model=list[JobOut])
-def list_jobs(session: SessionDep, mission_id: int | None = Query(default=None, ge=1, le=MAX_ID)) -> list[JobOut]:  # noqa: B008
+@router.get("", response_model=JobPage, responses={422: {"model": ErrorOut}})
+def list_jobs(session: SessionDep, page: PageDep,
+              mission_id: int | None = Query(default=None, ge=1, le=MAX_ID)) -> JobPage:  # noqa: B008
+    """Every job, oldest first (``?mission_id=`` filters), one page at a time."""
     query = select(Job).order_by(Job.id)
     if mission_id is not None:
         query = query.where(Job.mission_id == mission_id)
-    return [job_out(j) for j in session.scalars(query).all()]
+    rows, total = page_rows(session, query, limit=page.limit, offset=page.offset)
+    return JobPage(items=[job_out(j) for j in rows], total=total, limit=page.limit, offset=page.offset)
 
 
 @router.get("/{job_id}", response_model=JobOut, responses={404: {"model": ErrorOut}})

@@ -11,12 +11,13 @@ from gcs.api.deps import (
     FleetDep,
     MapsDep,
     MissionId,
+    PageDep,
     RunnerDep,
     SessionDep,
 )
 from gcs.api.errors import Conflict, InvalidInput
-from gcs.api.records import API, job_out, mission_or_404, mission_out
-from gcs.api.schemas import ErrorOut, JobOut, MissionList, MissionOut
+from gcs.api.records import API, job_out, mission_or_404, mission_out, page_rows
+from gcs.api.schemas import ErrorOut, JobOut, MissionOut, MissionPage
 from gcs.db.models import Job, Mission
 from planner.mission import MissionError, parse_mission
 
@@ -60,10 +61,12 @@ def create_mission(
     return mission_out(session, row)
 
 
-@router.get("", response_model=MissionList)
-def list_missions(session: SessionDep) -> MissionList:
-    rows = session.scalars(select(Mission).order_by(Mission.id)).all()
-    return MissionList(missions=[mission_out(session, m) for m in rows])
+@router.get("", response_model=MissionPage, responses={422: {"model": ErrorOut}})
+def list_missions(session: SessionDep, page: PageDep) -> MissionPage:
+    """The stored missions, oldest first, one page (``?limit=&offset=``) at a time."""
+    rows, total = page_rows(session, select(Mission).order_by(Mission.id), limit=page.limit, offset=page.offset)
+    return MissionPage(items=[mission_out(session, m) for m in rows], total=total,
+                       limit=page.limit, offset=page.offset)
 
 
 @router.get("/{mission_id}", response_model=MissionOut, responses=_ERRORS)

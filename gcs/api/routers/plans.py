@@ -16,11 +16,19 @@ from sqlalchemy import select
 from gcs.api import geo, pictures
 from gcs.api.deps import (
     MissionId,
+    PageDep,
     PlanId,
     SessionDep,
 )
-from gcs.api.records import latest_plan, mission_or_404, plan_or_404, plan_or_409, plan_summary
-from gcs.api.schemas import ErrorOut, PlanList
+from gcs.api.records import (
+    latest_plan,
+    mission_or_404,
+    page_rows,
+    plan_or_404,
+    plan_or_409,
+    plan_summary,
+)
+from gcs.api.schemas import ErrorOut, PlanPage
 from gcs.db.models import Plan
 from planner.planfile import PlanFile, plan_to_dict
 
@@ -65,14 +73,16 @@ def plan_geojson(plan_id: PlanId, session: SessionDep) -> JSONResponse:
     return _geojson(plan_or_404(session, plan_id))
 
 
-@router.get("/missions/{mission_id}/plans", response_model=PlanList, responses=_ERRORS)
-def list_mission_plans(mission_id: MissionId, session: SessionDep) -> PlanList:
-    """Every plan of the mission, oldest first, with its origin (plan or replan) and vehicle."""
+@router.get("/missions/{mission_id}/plans", response_model=PlanPage, responses=_ERRORS)
+def list_mission_plans(mission_id: MissionId, session: SessionDep, page: PageDep) -> PlanPage:
+    """Every plan of the mission, oldest first, with its origin (plan or replan) and vehicle,
+    one page at a time; ``current_plan_id`` is the mission's whatever the page."""
     mission_or_404(session, mission_id)
-    rows = session.scalars(select(Plan).where(Plan.mission_id == mission_id).order_by(Plan.id)).all()
+    query = select(Plan).where(Plan.mission_id == mission_id).order_by(Plan.id)
+    rows, total = page_rows(session, query, limit=page.limit, offset=page.offset)
     current = latest_plan(session, mission_id)
-    return PlanList(mission_id=mission_id, current_plan_id=current.id if current else None,
-                    plans=[plan_summary(p) for p in rows])
+    return PlanPage(mission_id=mission_id, current_plan_id=current.id if current else None,
+                    items=[plan_summary(p) for p in rows], total=total, limit=page.limit, offset=page.offset)
 
 
 @router.get("/missions/{mission_id}/plan", responses=_PLAN)

@@ -13,11 +13,12 @@ from gcs.api.deps import (
     FleetDep,
     MapsDep,
     MissionId,
+    PageDep,
     SessionDep,
 )
 from gcs.api.errors import Conflict
-from gcs.api.records import mission_or_404
-from gcs.api.schemas import ErrorOut, GridOut, MapOut, Peak, ScanIn, ScanOut
+from gcs.api.records import mission_or_404, page_rows
+from gcs.api.schemas import ErrorOut, GridOut, MapOut, Peak, ScanIn, ScanOut, ScanPage
 from gcs.db.models import Scan
 
 router = APIRouter(prefix="/missions/{mission_id}", tags=["scans and map"])
@@ -58,14 +59,16 @@ def ingest_scan(mission_id: MissionId, body: ScanIn, maps: MapsDep, fleet: Fleet
                    heading_deg=heading, detections=len(body.detections), peak=_peak(done.peak))
 
 
-@router.get("/scans", response_model=list[ScanOut], responses=_ERRORS)
-def list_scans(mission_id: MissionId, session: SessionDep) -> list[ScanOut]:
-    """The mission's scans in order, each with the map's peak right after it."""
+@router.get("/scans", response_model=ScanPage, responses=_ERRORS)
+def list_scans(mission_id: MissionId, session: SessionDep, page: PageDep) -> ScanPage:
+    """The mission's scans in order, each with the map's peak right after it, one page at a time."""
     mission_or_404(session, mission_id)
-    rows = session.scalars(select(Scan).where(Scan.mission_id == mission_id).order_by(Scan.id)).all()
-    return [ScanOut(id=r.id, mission_id=mission_id, time_s=r.time_s, position_m=tuple(r.position_m),
-                    heading_deg=r.heading_deg, detections=len(r.detections_m), peak=Peak(**r.peak))
-            for r in rows]
+    query = select(Scan).where(Scan.mission_id == mission_id).order_by(Scan.id)
+    rows, total = page_rows(session, query, limit=page.limit, offset=page.offset)
+    items = [ScanOut(id=r.id, mission_id=mission_id, time_s=r.time_s, position_m=tuple(r.position_m),
+                     heading_deg=r.heading_deg, detections=len(r.detections_m), peak=Peak(**r.peak))
+             for r in rows]
+    return ScanPage(items=items, total=total, limit=page.limit, offset=page.offset)
 
 
 @router.get("/map", response_model=MapOut, responses=_ERRORS)

@@ -10,20 +10,21 @@ from sqlalchemy import select
 
 from gcs.api.deps import (
     FleetDep,
+    PageDep,
     SessionDep,
     TokenDep,
     VehicleId,
 )
 from gcs.api.errors import NotFound
-from gcs.api.records import API
+from gcs.api.records import API, page_rows
 from gcs.api.schemas import (
     ErrorOut,
     VehicleCommandIn,
     VehicleCommandOut,
     VehicleIn,
     VehicleLimitsOut,
-    VehicleList,
     VehicleOut,
+    VehiclePage,
     VehicleStateOut,
 )
 from gcs.db.models import Vehicle
@@ -46,10 +47,12 @@ def register_vehicle(body: VehicleIn, _token: TokenDep, fleet: FleetDep, respons
     return fleet.vehicle_out(row)
 
 
-@router.get("", response_model=VehicleList)
-def list_vehicles(session: SessionDep, fleet: FleetDep) -> VehicleList:
-    rows = session.scalars(select(Vehicle).order_by(Vehicle.id)).all()
-    return VehicleList(vehicles=[fleet.vehicle_out(r) for r in rows])
+@router.get("", response_model=VehiclePage, responses={422: {"model": ErrorOut}})
+def list_vehicles(session: SessionDep, fleet: FleetDep, page: PageDep) -> VehiclePage:
+    """The registered vehicles, oldest first, with their live link state, one page at a time."""
+    rows, total = page_rows(session, select(Vehicle).order_by(Vehicle.id), limit=page.limit, offset=page.offset)
+    return VehiclePage(items=[fleet.vehicle_out(r) for r in rows], total=total,
+                       limit=page.limit, offset=page.offset)
 
 
 @router.get("/{vehicle_id}", response_model=VehicleOut, responses=_ERRORS)
