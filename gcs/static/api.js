@@ -58,6 +58,34 @@ export async function api(method, path, body) {
   return data;
 }
 
+// Every list endpoint answers one page of its list, oldest first:
+// {"items": [...], "total": N, "limit": L, "offset": O}, with ?limit= and ?offset=.
+function withQuery(path, query) {
+  return path + (path.includes("?") ? "&" : "?") + query;
+}
+
+// Every entry of a list, `limit` at a time. Without `limit` the first page is asked for
+// without paging parameters, so that a poll of a short list is answered from the service's
+// read cache.
+export async function apiAll(path, limit) {
+  const sized = limit ? withQuery(path, `limit=${limit}`) : path;
+  let page = await api("GET", sized);
+  const items = [...page.items];
+  while (page.items.length && items.length < page.total) {
+    page = await api("GET", withQuery(sized, `offset=${items.length}`));
+    items.push(...page.items);
+  }
+  return items;
+}
+
+// The newest entry of a list (null when it is empty), in at most two requests.
+export async function apiLast(path) {
+  const first = await api("GET", withQuery(path, "limit=1"));
+  if (first.total <= 1) return first.items[0] || null;
+  const last = await api("GET", withQuery(path, `limit=1&offset=${first.total - 1}`));
+  return last.items[0] || null;
+}
+
 export function streamUrl() {
   const scheme = location.protocol === "https:" ? "wss:" : "ws:";
   return `${scheme}//${location.host}${PREFIX}/stream`;

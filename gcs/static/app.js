@@ -1,7 +1,7 @@
 // The console's controller: the controls, the REST calls behind them, and the live stream.
 // All state lives in the service; this page only mirrors it, so several can be open at once.
 
-import { api, setToken, streamUrl, token } from "./api.js";
+import { api, apiAll, apiLast, setToken, streamUrl, token } from "./api.js";
 import { airStateText, inAir, replanSummary } from "./flightview.js";
 import { MapView } from "./mapview.js";
 
@@ -68,7 +68,7 @@ function timeScale() {
 // Missions, plans, jobs --------------------------------------------------------------
 
 async function refreshMissions() {
-  const { missions } = await api("GET", "/missions");
+  const missions = await apiAll("/missions");
   const select = $("mission-select");
   const keep = state.missionId;
   select.replaceChildren(new Option("(none)", ""),
@@ -93,9 +93,9 @@ async function selectMission(id) {
   view.setMission(row.mission);
   $("mission-select").value = String(id);
   await Promise.all([showPlan(row.plan_id), refreshMap(), followJobs()]);
-  const flights = (await api("GET", "/flights")).filter((f) => f.mission_id === id);
+  const latest = await apiLast(`/flights?mission_id=${id}`);
   // the list leaves an adaptive flight's replans out: the flight itself has them
-  if (flights.length) showFlight(await api("GET", `/flights/${flights[flights.length - 1].id}`));
+  if (latest) showFlight(await api("GET", `/flights/${latest.id}`));
 }
 
 async function createMission(body, origin) {
@@ -142,8 +142,7 @@ async function watchJob(job) {
 // A job another browser started shows here too.
 async function followJobs() {
   if (!state.missionId) return;
-  const jobs = await api("GET", `/jobs?mission_id=${state.missionId}`);
-  const last = jobs[jobs.length - 1];
+  const last = await apiLast(`/jobs?mission_id=${state.missionId}`);
   if (!last) {
     $("job-progress").value = 0;
     $("job-status").textContent = "no job";
@@ -163,7 +162,7 @@ async function refreshMap() {
   state.mapBusy = true;
   try {
     const id = state.missionId;
-    const [out, scans] = await Promise.all([api("GET", `/missions/${id}/map`), api("GET", `/missions/${id}/scans`)]);
+    const [out, scans] = await Promise.all([api("GET", `/missions/${id}/map`), apiAll(`/missions/${id}/scans`, 1000)]);
     if (id !== state.missionId) return;
     state.lastMapAt = Date.now();
     view.setProbability(out);
@@ -193,7 +192,7 @@ function requestMap() {
 // Vehicles and flights ---------------------------------------------------------------
 
 async function refreshVehicles() {
-  const { vehicles } = await api("GET", "/vehicles");
+  const vehicles = await apiAll("/vehicles");
   const select = $("vehicle-select");
   const keep = select.value;
   select.replaceChildren(new Option("(none)", ""),
@@ -431,7 +430,7 @@ action("replan", async () => {
 
 async function start() {
   $("token-state").textContent = token() ? "token set for this tab" : "no token: commands will be refused";
-  const { scenarios } = await api("GET", "/scenarios");
+  const scenarios = await apiAll("/scenarios");
   $("scenario-select").replaceChildren(...scenarios.map((s) => new Option(s.name, s.name)));
   await Promise.all([refreshMissions(), refreshVehicles()]);
   connect();

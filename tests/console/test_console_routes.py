@@ -45,7 +45,7 @@ def test_static_files_stay_inside_the_static_folder(client):
 
 
 def test_scenarios_are_listed_and_each_is_a_valid_mission(client):
-    listed = client.get("/api/v1/scenarios").json()["scenarios"]
+    listed = client.get("/api/v1/scenarios").json()["items"]
     assert [s["name"] for s in listed] == SCENARIOS and len(SCENARIOS) >= 20
     for item in listed:
         body = client.get(item["link"]).json()

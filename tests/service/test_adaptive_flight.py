@@ -108,7 +108,7 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
             for extra, named in bad:
                 refused = c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, **extra})
                 assert refused.status_code == 422 and named in refused.json()["detail"], (extra, refused.text)
-            assert c.get(f"{API}/flights").json() == []
+            assert c.get(f"{API}/flights").json()["items"] == []
 
             replan = {"period_s": 3.0, "lead_s": 2.0, "time_budget_s": 0.1}
             meter = StallMeter().start()

@@ -34,7 +34,7 @@ def test_no_token_configured_refuses_with_503(open_client, method, path, body):
     response = open_client.request(method, API + path, json=body, headers=AUTH)
     assert response.status_code == 503
     assert "GCS_API_TOKEN" in response.json()["detail"]
-    assert open_client.get(f"{API}/vehicles").json()["vehicles"] == []
+    assert open_client.get(f"{API}/vehicles").json()["items"] == []
 
 
 @pytest.mark.parametrize(("method", "path", "body"), COMMANDS)
@@ -44,8 +44,8 @@ def test_missing_or_wrong_token_is_401(client, method, path, body, headers):
     assert response.status_code == 401, response.text
     assert response.headers["www-authenticate"] == "Bearer"
     assert "token" in response.json()["detail"] or "Authorization" in response.json()["detail"]
-    assert client.get(f"{API}/vehicles").json()["vehicles"] == []
-    assert client.get(f"{API}/flights").json() == []
+    assert client.get(f"{API}/vehicles").json()["items"] == []
+    assert client.get(f"{API}/flights").json()["items"] == []
 
 
 @pytest.mark.parametrize(
@@ -66,7 +66,7 @@ def test_bad_vehicle_registration_is_422(client, body, words):
     response = client.post(f"{API}/vehicles", json=body, headers=AUTH)
     assert response.status_code == 422, response.text
     assert words in response.json()["detail"]
-    assert client.get(f"{API}/vehicles").json()["vehicles"] == []
+    assert client.get(f"{API}/vehicles").json()["items"] == []
 
 
 def test_registration_with_token_stores_the_vehicle_without_its_key(client):

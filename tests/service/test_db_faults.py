@@ -42,7 +42,7 @@ def test_saturated_pool_answers_503_with_retry_after(settings):
         finally:
             held.close()
         assert client.get(f"{API}/missions/{mid}").status_code == 200
-        assert [m["id"] for m in client.get(f"{API}/missions").json()["missions"]] == [mid]  # nothing half-written
+        assert [m["id"] for m in client.get(f"{API}/missions").json()["items"]] == [mid]  # nothing half-written
 
 
 def test_postgres_stopped_gives_health_503_and_json_503s_then_recovers(own_postgres, tmp_path: Any):
@@ -77,7 +77,7 @@ def test_postgres_stopped_gives_health_503_and_json_503s_then_recovers(own_postg
             time.sleep(0.1)
         assert health.status_code == 200, health.text
         missions = client.get(f"{API}/missions")
-        assert missions.status_code == 200 and [m["id"] for m in missions.json()["missions"]] == [mid]
+        assert missions.status_code == 200 and [m["id"] for m in missions.json()["items"]] == [mid]
 
 
 def test_a_burst_of_200_concurrent_gets_gets_no_5xx(db_url, tmp_path: Any):

@@ -51,7 +51,7 @@ def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
 
         refused = client.post(f"{API}/flights", json={"mission_id": unplanned, "vehicle_id": vid}, headers=AUTH)
         assert refused.status_code == 409 and "no plan yet" in refused.json()["detail"]
-        assert client.get(f"{API}/flights").json() == []
+        assert client.get(f"{API}/flights").json()["items"] == []
 
         started = client.post(f"{API}/flights", headers=AUTH,
                               json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
@@ -60,7 +60,7 @@ def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
         busy = client.post(f"{API}/flights", headers=AUTH,
                            json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
         assert busy.status_code == 409 and "one flight per vehicle" in busy.json()["detail"]
-        assert [f["id"] for f in client.get(f"{API}/flights").json()] == [fid]
+        assert [f["id"] for f in client.get(f"{API}/flights").json()["items"]] == [fid]
         assert client.delete(f"{API}/missions/{mid}").status_code == 409
 
         _wait_flight(client, fid, {"running"})
@@ -85,7 +85,7 @@ def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
         assert job.status_code == 202, job.text
         replanned = wait_job(client, job.json()["id"])
         assert replanned["kind"] == "replan" and replanned["status"] in ("succeeded", "failed"), replanned
-        request = next(j for j in client.get(f"{API}/jobs", params={"mission_id": mid}).json()
+        request = next(j for j in client.get(f"{API}/jobs", params={"mission_id": mid}).json()["items"]
                        if j["id"] == replanned["id"])
         assert request["plan_id"] is not None
         plan = client.get(request["result"]).json()
@@ -107,7 +107,7 @@ def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
             finished = client.get(f"{API}/jobs/{finished['id']}").json()
         assert "planned and flown" in finished["message"], finished
         assert _wait_flight(client, fid, {"held", "failed", "succeeded", "aborted"})["status"] == "held"
-        flights = client.get(f"{API}/flights").json()
+        flights = client.get(f"{API}/flights").json()["items"]
         new_fid = max(f["id"] for f in flights)
         assert new_fid != fid and f"flight {new_fid}" in finished["message"]
         _wait_flight(client, new_fid, {"running"})
@@ -148,7 +148,7 @@ def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(clie
         assert refused.status_code == 409, refused.text
         detail = refused.json()["detail"]
         assert "WPNAV_SPEED" in detail and f"{need:.2f} m/s" in detail and "10.00 m/s" in detail
-        assert "set_vehicle_limits" in detail and client.get(f"{API}/flights").json() == []
+        assert "set_vehicle_limits" in detail and client.get(f"{API}/flights").json()["items"] == []
         started = client.post(f"{API}/flights", headers=AUTH, json={
             "mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE, "set_vehicle_limits": True})
         assert started.status_code == 201, started.text

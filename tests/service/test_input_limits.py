@@ -29,7 +29,7 @@ def test_control_characters_in_a_mission_name_are_422_naming_the_field(client, n
     assert response.status_code == 422, response.text
     error = response.json()["errors"][0]
     assert error["field"] == "body.name" and f"U+{ord(char):04X}" in error["reason"]
-    assert client.get(f"{API}/missions").json()["missions"] == []  # nothing stored
+    assert client.get(f"{API}/missions").json()["items"] == []  # nothing stored
 
 
 def test_nul_anywhere_in_a_body_and_in_vehicle_fields(client):
@@ -49,7 +49,7 @@ def test_nul_anywhere_in_a_body_and_in_vehicle_fields(client):
         refused = client.post(f"{API}/vehicles", json=body, headers=AUTH)
         assert refused.status_code == 422, refused.text
         assert refused.json()["errors"][0]["field"] == field
-    assert client.get(f"{API}/vehicles").json()["vehicles"] == []
+    assert client.get(f"{API}/vehicles").json()["items"] == []
     ok = small_mission()
     ok["name"] = "Überflug Nord – 2"  # printable non-ASCII text is fine
     assert client.post(f"{API}/missions", json=ok).status_code == 201

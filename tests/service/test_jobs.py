@@ -171,7 +171,7 @@ def test_a_job_above_the_caps_is_refused_naming_the_cap(client: TestClient, opti
     assert r.status_code == 422, r.text
     (error,) = r.json()["errors"]
     assert error["field"] == f"mission.planner.{option}" and cap in error["reason"]
-    assert client.get(f"{API}/jobs", params={"mission_id": mid}).json() == []  # nothing left behind
+    assert client.get(f"{API}/jobs", params={"mission_id": mid}).json()["items"] == []  # nothing left behind
 
 
 def test_the_caps_are_settings(settings: Settings) -> None:
@@ -196,7 +196,7 @@ def test_bad_numbers_are_refused_naming_the_field(client: TestClient, where: str
     r = client.post(f"{API}/missions", json=mission)
     assert r.status_code == 422, r.text
     assert [e["field"] for e in r.json()["errors"]] == [field]
-    assert client.get(f"{API}/missions").json()["missions"] == []
+    assert client.get(f"{API}/missions").json()["items"] == []
 
 
 def test_a_worker_past_its_wall_time_limit_is_terminated(tmp_path) -> None:

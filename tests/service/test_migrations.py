@@ -187,7 +187,7 @@ def test_sqlite_file_made_by_v1_ddl_is_upgraded_and_served(tmp_path):
                         plan_executor="thread")
     with TestClient(create_app(settings)) as client:
         assert client.get(f"{API}/missions/1").json()["plan_id"] == 1
-        plans = client.get(f"{API}/missions/1/plans").json()["plans"]
+        plans = client.get(f"{API}/missions/1/plans").json()["items"]
         assert [(p["origin"], p["vehicle_id"]) for p in plans] == [("plan", None), ("replan", 1)]
 
 

@@ -22,7 +22,7 @@ def test_create_list_read_delete(client):
     body = created.json()
     assert created.headers["location"] == f"{API}/missions/{body['id']}"
     assert body["mission"] == mission and body["plan_id"] is None
-    assert [m["id"] for m in client.get(f"{API}/missions").json()["missions"]] == [body["id"]]
+    assert [m["id"] for m in client.get(f"{API}/missions").json()["items"]] == [body["id"]]
     assert client.get(f"{API}/missions/{body['id']}").json()["name"] == mission["name"]
     assert client.delete(f"{API}/missions/{body['id']}").status_code == 204
     gone = client.get(f"{API}/missions/{body['id']}")
@@ -49,7 +49,7 @@ def test_bad_mission_is_422_naming_the_field_and_stores_nothing(client, edit, fi
     body = response.json()
     assert any(e["field"] == field and words in e["reason"] for e in body["errors"]), body
     assert field.removeprefix("body.") in body["detail"]
-    assert client.get(f"{API}/missions").json()["missions"] == []
+    assert client.get(f"{API}/missions").json()["items"] == []
 
 
 def test_malformed_json_and_wrong_body_type_are_422(client):
@@ -57,7 +57,7 @@ def test_malformed_json_and_wrong_body_type_are_422(client):
     assert bad.status_code == 422 and "JSON" in bad.json()["detail"]
     not_object = client.post(f"{API}/missions", json=[1, 2, 3])
     assert not_object.status_code == 422 and "dictionary" in not_object.json()["detail"]
-    assert client.get(f"{API}/missions").json()["missions"] == []
+    assert client.get(f"{API}/missions").json()["items"] == []
 
 
 def test_unknown_ids_are_404(client):
@@ -67,7 +67,7 @@ def test_unknown_ids_are_404(client):
         assert response.status_code == 404, path
         assert "99" in response.json()["detail"]
     assert client.post(f"{API}/missions/99/plan").status_code == 404
-    assert client.get(f"{API}/jobs").json() == []
+    assert client.get(f"{API}/jobs").json()["items"] == []
 
 
 def test_plan_job_lifecycle_and_plan_file(client):
@@ -118,4 +118,4 @@ def test_delete_removes_plans_and_jobs(client):
     plan_id = client.get(f"{API}/missions/{mid}").json()["plan_id"]
     assert client.delete(f"{API}/missions/{mid}").status_code == 204
     assert client.get(f"{API}/plans/{plan_id}").status_code == 404
-    assert client.get(f"{API}/jobs", params={"mission_id": mid}).json() == []
+    assert client.get(f"{API}/jobs", params={"mission_id": mid}).json()["items"] == []

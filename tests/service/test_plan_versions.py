@@ -46,9 +46,9 @@ def test_replan_for_vehicle_1_then_a_flight_on_vehicle_2_flies_the_missions_own_
 
         listed = client.get(f"{API}/missions/{mid}/plans").json()
         assert listed["current_plan_id"] == own
-        assert [(p["id"], p["origin"], p["vehicle_id"]) for p in listed["plans"]] == [
+        assert [(p["id"], p["origin"], p["vehicle_id"]) for p in listed["items"]] == [
             (own, "plan", None), (replan_id, "replan", v1)]
-        assert listed["plans"][1]["job_id"] == replanned["id"] and listed["plans"][1]["feasible"] is True
+        assert listed["items"][1]["job_id"] == replanned["id"] and listed["items"][1]["feasible"] is True
         assert client.get(f"{API}/missions/{mid}").json()["plan_id"] == own
         assert client.get(f"{API}/missions/{mid}/plan").json() == client.get(f"{API}/plans/{own}").json()
 
@@ -63,7 +63,7 @@ def test_replan_for_vehicle_1_then_a_flight_on_vehicle_2_flies_the_missions_own_
         missing = client.post(f"{API}/flights", headers=AUTH, json={
             "mission_id": mid, "vehicle_id": v2, "plan_id": 999_999, "time_scale": TIME_SCALE})
         assert missing.status_code == 404
-        assert client.get(f"{API}/flights").json() == []
+        assert client.get(f"{API}/flights").json()["items"] == []
 
         started = client.post(f"{API}/flights", headers=AUTH,
                               json={"mission_id": mid, "vehicle_id": v2, "time_scale": TIME_SCALE})
@@ -83,4 +83,4 @@ def test_plans_of_an_unknown_or_unplanned_mission(client):
     assert client.get(f"{API}/missions/424242/plans").status_code == 404
     mid = client.post(f"{API}/missions", json=small_mission()).json()["id"]
     assert client.get(f"{API}/missions/{mid}/plans").json() == {
-        "mission_id": mid, "current_plan_id": None, "plans": []}
+        "mission_id": mid, "current_plan_id": None, "items": [], "total": 0, "limit": 100, "offset": 0}

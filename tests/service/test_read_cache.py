@@ -133,7 +133,7 @@ def test_service_reads_see_every_write(client: Any) -> None:
     job = wait_job(client, job_id)  # the runner's own sessions write the job and the plan
     assert read(f"/api/v1/missions/{mid}")["plan_id"] == job["plan_id"] is not None
     assert read(f"/api/v1/jobs/{job_id}")["status"] == "succeeded"
-    assert [m["plan_id"] for m in read("/api/v1/missions")["missions"]] == [job["plan_id"]]
+    assert [m["plan_id"] for m in read("/api/v1/missions")["items"]] == [job["plan_id"]]
 
     # A write by one of the service's own sessions (as the flight writer makes) shows at once.
     with services.sessions.begin() as session:
@@ -146,7 +146,7 @@ def test_service_reads_see_every_write(client: Any) -> None:
         with services.sessions.begin() as session:
             session.get(Flight, fid).progress = progress
         assert read(f"/api/v1/flights/{fid}")["progress"] == progress
-        assert read("/api/v1/flights")[-1]["progress"] == progress
+        assert read("/api/v1/flights")["items"][-1]["progress"] == progress
     with services.sessions.begin() as session:  # a bulk update, as recovery after a restart makes
         session.execute(update(Job).where(Job.id == job_id).values(message="bulk"))
     assert read(f"/api/v1/jobs/{job_id}")["message"] == "bulk"
@@ -157,19 +157,19 @@ def test_service_reads_see_every_write(client: Any) -> None:
     assert client.delete(f"/api/v1/missions/{mid}").status_code == 204
     for path in (f"/api/v1/missions/{mid}", f"/api/v1/flights/{fid}", f"/api/v1/jobs/{job_id}"):
         assert client.get(path).status_code == 404, path
-    assert read("/api/v1/missions")["missions"] == [] and read("/api/v1/flights") == []
+    assert read("/api/v1/missions")["items"] == [] and read("/api/v1/flights")["items"] == []
 
 
 def test_vehicle_views_follow_rows(client: Any) -> None:
     services = client.app.state.services
-    assert client.get("/api/v1/vehicles").json()["vehicles"] == []
+    assert client.get("/api/v1/vehicles").json()["items"] == []
     with services.sessions.begin() as session:
         session.add(Vehicle(name="v", url="udpin:127.0.0.1:14999"))
-    vehicles = client.get("/api/v1/vehicles").json()["vehicles"]
+    vehicles = client.get("/api/v1/vehicles").json()["items"]
     assert [(v["name"], v["connected"]) for v in vehicles] == [("v", False)]
     vid = vehicles[0]["id"]
     assert client.get(f"/api/v1/vehicles/{vid}").json()["name"] == "v"
     with services.sessions.begin() as session:
         session.get(Vehicle, vid).name = "renamed"
     assert client.get(f"/api/v1/vehicles/{vid}").json()["name"] == "renamed"
-    assert client.get("/api/v1/vehicles").json()["vehicles"][0]["name"] == "renamed"
+    assert client.get("/api/v1/vehicles").json()["items"][0]["name"] == "renamed"

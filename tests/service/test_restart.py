@@ -95,7 +95,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
         second = service()
         with second:
             c = httpx.Client(base_url=second.url, headers=AUTH, timeout=30)
-            missions = _ok(c.get(f"{API}/missions"))["missions"]
+            missions = _ok(c.get(f"{API}/missions"))["items"]
             assert [m["id"] for m in missions] == [mid, slow_id]
             assert _ok(c.get(f"{API}/missions/{mid}/plan")) == plan
             assert _ok(c.get(f"{API}/missions/{mid}/scans")) == scans_before

@@ -46,7 +46,7 @@ def test_scans_match_the_estimator_applied_directly(client):
     assert got["peak"] == {"position_m": list(peak.position_m), "cell": peak.cell_index,
                            "probability": peak.probability}
     assert got["peak"]["position_m"] == [160.0, 170.0]  # detected twice, in view every time
-    listed = client.get(f"{API}/missions/{mid}/scans").json()
+    listed = client.get(f"{API}/missions/{mid}/scans").json()["items"]
     assert [s["time_s"] for s in listed] == [1.0, 2.0, 3.0] and listed[2]["detections"] == 2
     assert [s["peak"] for s in listed] == peaks  # the peak right after each scan
 
@@ -75,7 +75,7 @@ def test_bad_scans_are_rejected_and_change_nothing(client):
     assert no_pose.status_code == 409 and "no vehicle is flying" in no_pose.json()["detail"]
     assert client.post(f"{API}/missions/99/scans", json=_scan(7.0)).status_code == 404
     assert client.get(f"{API}/missions/{mid}/map").json() == before
-    assert len(client.get(f"{API}/missions/{mid}/scans").json()) == 1
+    assert len(client.get(f"{API}/missions/{mid}/scans").json()["items"]) == 1
 
 
 def test_moving_target_map_is_predicted_between_scans(client):

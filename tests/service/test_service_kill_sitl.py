@@ -99,7 +99,7 @@ def _stored(c: httpx.Client) -> dict[str, tuple[int, bytes]]:
     (status and body bytes): the data that must survive the kill bit for bit."""
     listing = c.get(f"{API}/missions")
     out = {"/missions": (listing.status_code, listing.content)}
-    for m in _ok(listing)["missions"]:
+    for m in _ok(listing)["items"]:
         for what in ("", "/plan", "/plans", "/scans", "/map"):
             r = c.get(f"{API}/missions/{m['id']}{what}")
             assert r.status_code in (200, 409), r.text  # 409: the plan of a mission never planned

@@ -68,7 +68,7 @@ def test_aliases_conflict_and_the_canonical_form_is_stored(client):
     assert v6.json()["url"] == "udpout:[::1]:14999"
     v6_alias = client.post(f"{API}/vehicles", headers=AUTH, json={"url": "udpout:[0::1]:14999"})
     assert v6_alias.status_code == 409
-    urls = [v["url"] for v in client.get(f"{API}/vehicles").json()["vehicles"]]
+    urls = [v["url"] for v in client.get(f"{API}/vehicles").json()["items"]]
     assert urls == ["udpout:127.0.0.1:14651", "udpout:[::1]:14999"]
 
 
@@ -81,7 +81,7 @@ def test_a_running_service_refuses_its_own_port(tmp_path):
                 refused = c.post(f"{API}/vehicles", json={"url": url})
                 assert refused.status_code == 422, refused.text
                 assert "service's own HTTP port" in refused.json()["detail"]
-            assert c.get(f"{API}/vehicles").json()["vehicles"] == []
+            assert c.get(f"{API}/vehicles").json()["items"] == []
 
 
 @pytest.mark.both_backends  # rows written before canonical URLs, on either database

@@ -64,4 +64,4 @@ def test_duplicate_url_is_409_and_unreachable_tcp_is_422(client):
         port = probe.getsockname()[1]
     refused = client.post(f"{API}/vehicles", headers=AUTH, json={"url": f"tcp:127.0.0.1:{port}"})
     assert refused.status_code == 422 and "connect failed" in refused.json()["detail"]
-    assert [v["id"] for v in client.get(f"{API}/vehicles").json()["vehicles"]] == [first.json()["id"]]
+    assert [v["id"] for v in client.get(f"{API}/vehicles").json()["items"]] == [first.json()["id"]]
