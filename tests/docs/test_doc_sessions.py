@@ -7,7 +7,7 @@ that holds the checkout's ``gcs/scenarios``: the real ``gcs`` CLI, a real ``gcs 
 127.0.0.1, the real fake autopilot and curl. The only thing the test chooses is the ports,
 through the ``PORT`` and ``MAV_PORT`` variables the blocks themselves use (free ones, so that
 the blocks run side by side and beside other tests; the documented defaults are 8000 and
-14550). The four run at once, so the whole module takes about as long as the longest.
+14550). The four run at once, so the module takes about as long as the longest (the CLI's).
 
 operator.md's PX4 and ArduCopter SITL sections run the same way (``slow``) against the real
 autopilots when their builds are there: ``GCS_SITL_DIR``, or ``../shared/sitl`` beside the
@@ -121,8 +121,10 @@ class Run:
         except subprocess.TimeoutExpired:
             code = None
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            with contextlib.suppress(ProcessLookupError):
+            try:
                 os.killpg(self.process.pid, sig)
+            except ProcessLookupError:
+                break  # nothing left in the group
             time.sleep(0.5)
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.process.wait(timeout=5)
