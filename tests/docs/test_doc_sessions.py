@@ -161,29 +161,33 @@ def check(run: Run, *, timeout_s: float) -> None:
     assert not missing, f"{run.name}: the output lacks {missing}:\n{tail}"
 
 
-@pytest.fixture(scope="module")
-def sessions(tmp_path_factory: pytest.TempPathFactory):
-    """Every default session, started at once."""
-    base = tmp_path_factory.mktemp("doc-sessions")
-    runs = {name: start(name, doc, heading, expected, base / name)
-            for name, (doc, heading, expected) in SESSIONS.items()}
-    yield runs
-    for run in runs.values():
-        run.finish(0)
-
-
 def test_blocks_are_found_as_a_reader_sees_them():
     body = section("# T\n## A\ntext\n```sh\na 1\n```\n    b 2\n    c 3\n\n```json\n{}\n```\n"
                    "### A.1\n```\nd 4\n```\n## B\n```sh\ne 5\n```\n", "## A")
     assert shell_blocks(body) == ["a 1", "b 2\nc 3", "d 4"]
 
 
-@pytest.mark.parametrize("name", list(SESSIONS))
-def test_the_documented_session_runs_as_written(sessions, name):
-    check(sessions[name], timeout_s=150.0)
-    if name == "cli-typical-use":
-        assert (sessions[name].workdir / "plan.png").stat().st_size > 1000
-        assert (sessions[name].workdir / "simulate.png").stat().st_size > 1000
+def test_the_documented_sessions_run_as_written(tmp_path):
+    """All four at once (one test, so that a parallel runner keeps them together), each
+    judged on its own."""
+    runs: list[Run] = []
+    failures = []
+    try:
+        for name, (doc, heading, expected) in SESSIONS.items():
+            runs.append(start(name, doc, heading, expected, tmp_path / name))
+        for run in runs:
+            try:
+                check(run, timeout_s=max(1.0, 150.0 - (time.monotonic() - run.started)))
+            except AssertionError as exc:
+                failures.append(str(exc))
+    finally:
+        for run in runs:
+            run.finish(0)
+    for picture in ("plan.png", "simulate.png"):
+        path = tmp_path / "cli-typical-use" / picture
+        if not (path.exists() and path.stat().st_size > 1000):
+            failures.append(f"cli-typical-use: {picture} was not drawn")
+    assert not failures, "\n\n".join(failures)
 
 
 def _sitl_dir() -> Path:
