@@ -19,7 +19,7 @@ from gcs.api.errors import Conflict, InvalidInput
 from gcs.api.records import API, job_out, mission_or_404, mission_out, page_rows
 from gcs.api.schemas import ErrorOut, JobOut, MissionOut, MissionPage
 from gcs.db.models import Job, Mission
-from planner.mission import MissionError, parse_mission
+from planner import MissionError, parse_mission
 
 router = APIRouter(prefix="/missions", tags=["missions"])
 

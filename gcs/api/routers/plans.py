@@ -30,7 +30,7 @@ from gcs.api.records import (
 )
 from gcs.api.schemas import ErrorOut, PlanPage
 from gcs.db.models import Plan
-from planner.planfile import PlanFile, plan_to_dict
+from planner import PlanFile, plan_to_dict
 
 router = APIRouter(tags=["plans"])
 
