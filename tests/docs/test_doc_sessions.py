@@ -209,6 +209,16 @@ def _need_free(ports: list[tuple[int, int]]) -> None:
                 pytest.skip(f"port {port} is taken: the documented SITL command uses it")
 
 
+def _socket_in_use(path: Path) -> bool:
+    """A process answers on the UNIX socket (PX4's daemon socket of an instance)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+        try:
+            sock.connect(str(path))
+        except OSError:
+            return False
+        return True
+
+
 def _px4_build(sitl: Path, where: Path) -> Path:
     """A PX4 build directory as ``make px4_sitl_default`` leaves it (``bin/px4``, its
     ``px4-*`` command links, ``etc/``) made of the SITL directory's files."""
@@ -231,8 +241,8 @@ def test_the_documented_sitl_session_runs_as_written(tmp_path, flavor):
     sitl = _sitl_dir()
     if flavor == "px4":
         _need_free([(14550, socket.SOCK_DGRAM), *((p, socket.SOCK_DGRAM) for p in (18570, 14580, 14280, 13030, 19450))])
-        if Path("/tmp/px4-sock-0").exists():
-            pytest.skip("/tmp/px4-sock-0 exists: a PX4 instance 0 may be running")
+        if _socket_in_use(Path("/tmp/px4-sock-0")):
+            pytest.skip("a PX4 instance 0 is running (/tmp/px4-sock-0 answers)")
         env = {"PX4_DIR": str(_px4_build(sitl, tmp_path / "build"))}
     else:
         _need_free([(14550, socket.SOCK_DGRAM), (5501, socket.SOCK_DGRAM)])
