@@ -4,6 +4,10 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+# pytest-xdist workers: most tests wait on real-time flights, so four share two cores well.
+# `make test WORKERS=0` runs everything in this process, one test at a time.
+WORKERS ?= 4
+XDIST := -n $(WORKERS) --dist loadgroup
 
 .PHONY: install demo test test-slow test-all lint
 
@@ -25,13 +29,13 @@ lint: install
 # half of the service tests where the database matters.
 test: install
 	$(BIN)/ruff check .
-	$(BIN)/pytest -m "not slow"
+	$(BIN)/pytest -m "not slow" $(XDIST)
 
 # the tests marked slow: the rest of the real-SITL matrix, the browser, the PostgreSQL half
 # of the other service tests.
 test-slow: install
-	$(BIN)/pytest -m slow
+	$(BIN)/pytest -m slow $(XDIST)
 
 test-all: install
 	$(BIN)/ruff check .
-	$(BIN)/pytest
+	$(BIN)/pytest $(XDIST)

@@ -12,6 +12,11 @@ from planner import PlanFile, Trajectory, load_plan
 
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12
+# Flights held to a tracking bound fly slower: at 12x, 10 ms of scheduling delay on a busy
+# machine (the suite runs on several xdist workers) is 120 ms of plan time without a fresh
+# setpoint, 1.8 m at 15 m/s; at 4x it is 0.6 m.
+TRACKING_TIME_SCALE = 4.0
+TRACKING_RATE_HZ = 20.0  # 5 Hz of plan time at TRACKING_TIME_SCALE
 ALTITUDE_M = 20.0
 SCENARIO_PLAN = Path(__file__).resolve().parents[1] / "data" / "detection-2-beta.plan.json"
 # the hand-made degree-4 bend from (5, 100) to (195, 100) around the obstacle at (100, 110)

@@ -7,7 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s, read_json
+from link_support import ALTITUDE_M, plan_speed_max_m_s, read_json
+from link_support import TRACKING_RATE_HZ as RATE_HZ
+from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 
 from gcs.link.codec import read_tlog
 from gcs.link.flight import Flight, FlightOptions, fly_plan
@@ -67,7 +69,7 @@ def _assert_holding_at_the_end(fake, trajectory):
 @RERUN_IF_STALLED
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, tmp_path):
-    fake = make_fake(flavor)
+    fake = make_fake(flavor, time_scale=TIME_SCALE)
     link = make_link(fake)
     summary = tmp_path / "summary.json"
     progress = []
@@ -92,7 +94,7 @@ def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, t
 
 @RERUN_IF_STALLED
 def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_link, trajectory):
-    fake = make_fake("ardupilot", listen="tcpin:127.0.0.1:0", home_lat_deg=45.0, home_lon_deg=7.0)
+    fake = make_fake("ardupilot", time_scale=TIME_SCALE, listen="tcpin:127.0.0.1:0", home_lat_deg=45.0, home_lon_deg=7.0)
     link = make_link(f"tcp:127.0.0.1:{fake.address[1]}")
     origin = LocalTangentPlane(lat_deg=45.0, lon_deg=7.0)
     report, meter = _fly(link, trajectory, origin=origin)
@@ -107,7 +109,7 @@ def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_li
 def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link, trajectory):
     import threading
 
-    fake = make_fake("px4")
+    fake = make_fake("px4", time_scale=TIME_SCALE)
     link = make_link(fake)
     flight = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE))
     reports = []
@@ -128,7 +130,7 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
 def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link, trajectory):
     from planner import Trajectory
 
-    fake = make_fake("px4")
+    fake = make_fake("px4", time_scale=TIME_SCALE)
     link = make_link(fake)
     first = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
     assert first.outcome == "completed" and fake.state.mode == "HOLD"

@@ -6,7 +6,9 @@ import json
 import socket
 
 from click.testing import CliRunner
-from link_support import RATE_HZ, TIME_SCALE, test_plan
+from link_support import TRACKING_RATE_HZ as RATE_HZ
+from link_support import TRACKING_TIME_SCALE as TIME_SCALE
+from link_support import test_plan
 
 from gcs.cli import main
 from gcs.link.codec import read_tlog
@@ -44,7 +46,7 @@ def _allow_speed(fake, speed_m_s: float) -> None:
 
 
 def test_gcs_fly_completes_and_writes_tlog_and_summary(make_fake, tmp_path):
-    fake = make_fake("ardupilot")
+    fake = make_fake("ardupilot", time_scale=TIME_SCALE)
     _allow_speed(fake, 17.0)
     plan_path, mission_path = _files(tmp_path)
     log_dir = tmp_path / "logs"
@@ -99,7 +101,7 @@ def test_gcs_fly_bad_inputs_exit_2_naming_the_problem(tmp_path):
 
 def test_gcs_fly_on_px4_holds_on_offboard_loss_for_the_flight(make_fake, tmp_path):
     """PX4's offboard-loss action is Hold while the plan streams, the operator's value after."""
-    fake = make_fake("px4")
+    fake = make_fake("px4", time_scale=TIME_SCALE)
     _allow_speed(fake, 17.0)
     assert fake.params.get("COM_OBL_RC_ACT") == 0
     plan_path, mission_path = _files(tmp_path)

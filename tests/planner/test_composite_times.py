@@ -96,7 +96,7 @@ def test_j_and_every_row_have_the_derivatives_of_finite_differences(name: str, d
 
 
 def test_a_plan_with_free_join_times_is_certified_segment_by_segment() -> None:
-    mission = mission_with("detection-2-beta", segments=4, degree=6, time_budget_s=6.0)
+    mission = mission_with("detection-2-beta", segments=4, degree=6, time_budget_s=20.0)
     result = plan_mission(mission)
     assert result.success, result.message
     plan = result.plan
