@@ -141,6 +141,7 @@ class Bounds:
     clearance_min_m: float | None
     in_area: bool | None
     accel_max_m_s2: float = 0.0
+    area_clearance_min_m: float | None = None  # to the parts outside a polygon area (None: a rectangle)
 
 
 def certify(
@@ -151,9 +152,17 @@ def certify(
     circles: np.ndarray,
     polygons: tuple[np.ndarray, ...],
     area: tuple[float, float, float, float] | None,
+    outside: tuple[np.ndarray, ...] = (),
     with_turn_rate: bool = True,
 ) -> Bounds:
-    """Bounds of speed, turn rate, acceleration and obstacle clearance valid for every t in [0, t_f]."""
+    """Bounds of speed, turn rate, acceleration and obstacle clearance valid for every t in [0, t_f].
+
+    ``area`` is the box ``(x_min, x_max, y_min, y_max)``; the curve is in it for every t when its
+    control points are (convex hull). ``outside`` lists the convex parts of that box which are not
+    the area (a polygon area's holes and the box minus its outer ring): the curve is in the
+    polygon for every t when it is in the box and a certified distance to every part
+    (:func:`polygon_clearance`) is positive.
+    """
     n = cpts.shape[0] - 1
     q, s = dynamics_tensors(n, max(hull_degree, 2 * n - 2))
     px, py = cpts[:, 0], cpts[:, 1]
@@ -166,11 +175,15 @@ def certify(
         turn = ratio_abs_max(cross, v2, tol=1e-5)
     clearance = curve_clearance(cpts, circles, polygons)
     in_area = None
+    area_clearance = None
     if area is not None:
         in_area = bool(
             (cpts[:, 0] >= area[0] - 1e-9).all() and (cpts[:, 0] <= area[1] + 1e-9).all()
             and (cpts[:, 1] >= area[2] - 1e-9).all() and (cpts[:, 1] <= area[3] + 1e-9).all()
         )
+        if outside:
+            area_clearance = min(polygon_clearance(cpts, part) for part in outside)
+            in_area = in_area and area_clearance > 0.0
     return Bounds(
         speed_max_m_s=float(np.sqrt(max(v2_max, 0.0))),
         speed_min_m_s=float(np.sqrt(max(v2_min, 0.0))),
@@ -178,6 +191,7 @@ def certify(
         clearance_min_m=clearance,
         in_area=in_area,
         accel_max_m_s2=accel_max(cpts, duration_s),
+        area_clearance_min_m=area_clearance,
     )
 
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from planner.formats.endurance import endurance_refusal
 from planner.formats.mission import (
+    MISSION_VERSION,
     BetaAreaTarget,
     BetaTarget,
     GridTarget,
@@ -10,6 +12,7 @@ from planner.formats.mission import (
     Mission,
     MissionError,
     PlannerOptions,
+    PolygonArea,
     UnknownTarget,
     load_mission,
     parse_mission,
@@ -22,4 +25,4 @@ from planner.formats.planfile import (
     save_plan,
 )
 
-__all__ = ["BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "Mission", "MissionError", "PlanFile", "PlannerOptions", "UnknownTarget", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]
+__all__ = ["MISSION_VERSION", "BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "Mission", "MissionError", "PlanFile", "PlannerOptions", "PolygonArea", "UnknownTarget", "endurance_refusal", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]

@@ -1,4 +1,7 @@
-"""Mission file v1 (docs/formats.md#mission-file-v1): the validated input of the planner.
+"""Mission file v1 and v2 (docs/formats.md#mission-file-v1): the validated input of the planner.
+
+Version 2 adds polygon areas with holes, concave no-fly zones and the vehicle's endurance; a
+file without ``version`` is version 1, and a version newer than ``MISSION_VERSION`` is refused.
 
 Every length is metres, headings are compass degrees (clockwise from north) in
 the file; :meth:`Mission.start_psi_rad` converts to the internal psi. Unknown
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -48,6 +52,7 @@ class MissionError(PlannerError):
         super().__init__("; ".join(f"{field}: {reason}" for field, reason in errors))
 
 
+MISSION_VERSION = 2  # the newest mission file version this reader knows (docs/formats.md)
 COORD_MAX_M = 100_000.0  # local frame: |x|, |y| within 100 km of the origin
 LENGTH_MAX_M = 2 * COORD_MAX_M
 DURATION_MAX_S = 3 * 3600.0  # longer than any multicopter battery
@@ -96,6 +101,95 @@ class Area(_Strict):
     def contains(self, p: Point) -> bool:
         return self.x_min_m <= p[0] <= self.x_max_m and self.y_min_m <= p[1] <= self.y_max_m
 
+    def outside(self) -> tuple[np.ndarray, ...]:
+        """A rectangle is its own bounding box: nothing of the box lies outside it."""
+        return ()
+
+
+Ring = Annotated[list[Point], Field(min_length=3, max_length=5000)]
+
+
+class PolygonArea(_Strict):
+    """A search area drawn as a polygon (concave allowed) with optional holes (mission file v2).
+
+    The planner's grid covers its bounding box (``x_min_m`` .. ``y_max_m``); the cells outside
+    the polygon or in a hole get no prior mass, and the curve is kept inside the polygon.
+    """
+
+    kind: Literal["polygon"]
+    vertices_m: Ring
+    holes_m: list[Ring] = Field(default_factory=list, max_length=1000)
+
+    @model_validator(mode="after")
+    def _valid(self) -> PolygonArea:
+        problem = geometry.polygon_problem(np.asarray(self.vertices_m, dtype=float), self._holes())
+        if problem is not None:
+            raise ValueError(problem)
+        return self
+
+    def _holes(self) -> tuple[np.ndarray, ...]:
+        return tuple(np.asarray(h, dtype=float) for h in self.holes_m)
+
+    @property
+    def x_min_m(self) -> float:
+        return min(v[0] for v in self.vertices_m)
+
+    @property
+    def x_max_m(self) -> float:
+        return max(v[0] for v in self.vertices_m)
+
+    @property
+    def y_min_m(self) -> float:
+        return min(v[1] for v in self.vertices_m)
+
+    @property
+    def y_max_m(self) -> float:
+        return max(v[1] for v in self.vertices_m)
+
+    def contains(self, p: Point) -> bool:
+        """True when ``p`` is in the polygon, its boundary included, and in no hole's interior."""
+        return bool(geometry.covers_points(self.vertices_m, self.holes_m, np.asarray([p], dtype=float))[0])
+
+    def contains_points(self, xy: np.ndarray) -> np.ndarray:
+        """Bool ``(m,)``: which points ``(m, 2)`` are in the area (boundary included)."""
+        return geometry.covers_points(self.vertices_m, self.holes_m, np.asarray(xy, dtype=float))
+
+    def outside(self) -> tuple[np.ndarray, ...]:
+        """Convex parts of the bounding box that are not the area (its holes included)."""
+        return _outside_parts(_ring_key(self.vertices_m), tuple(_ring_key(h) for h in self.holes_m))
+
+
+def _area_tag(value: Any) -> str:
+    if isinstance(value, dict):
+        return "polygon" if "kind" in value or "vertices_m" in value else "rectangle"
+    return "polygon" if isinstance(value, PolygonArea) else "rectangle"
+
+
+AreaShape = Annotated[
+    Annotated[Area, Tag("rectangle")] | Annotated[PolygonArea, Tag("polygon")],
+    Discriminator(_area_tag),
+]
+
+
+def _ring_key(ring: list[Point]) -> tuple[tuple[float, float], ...]:
+    return tuple((float(x), float(y)) for x, y in ring)
+
+
+@lru_cache(maxsize=256)
+def _outside_parts(shell: tuple, holes: tuple) -> tuple[np.ndarray, ...]:
+    return _frozen(geometry.outside_parts(np.asarray(shell), tuple(np.asarray(h) for h in holes)))
+
+
+@lru_cache(maxsize=1024)
+def _polygon_parts(vertices: tuple) -> tuple[np.ndarray, ...]:
+    return _frozen(geometry.convex_parts(np.asarray(vertices)))
+
+
+def _frozen(parts: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    for part in parts:
+        part.setflags(write=False)
+    return parts
+
 
 class CircleObstacle(_Strict):
     kind: Literal["circle"]
@@ -109,18 +203,51 @@ class PolygonObstacle(_Strict):
 
     @field_validator("vertices_m")
     @classmethod
-    def _convex(cls, value: list[Point]) -> list[Point]:
-        return [tuple(v) for v in geometry.convex_ccw(np.asarray(value, dtype=float))]
+    def _simple(cls, value: list[Point]) -> list[Point]:
+        pts = np.asarray(value, dtype=float)
+        problem = geometry.polygon_problem(pts)
+        if problem is not None:
+            raise ValueError(problem)
+        try:  # a convex zone keeps the strict check (collinear or repeated vertices named)
+            return [tuple(v) for v in geometry.convex_ccw(pts)]
+        except ValueError as exc:
+            if "convex" not in str(exc):
+                raise
+        area2 = float(np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1]))
+        return [tuple(v) for v in (pts if area2 > 0 else pts[::-1])]
+
+    @property
+    def convex(self) -> bool:
+        return len(self.parts()) == 1
+
+    def parts(self) -> tuple[np.ndarray, ...]:
+        """Convex counter-clockwise parts ``(v, 2)`` whose union is the zone (one when it is convex)."""
+        return _polygon_parts(_ring_key(self.vertices_m))
 
 
 Obstacle = Annotated[CircleObstacle | PolygonObstacle, Field(discriminator="kind")]
 
 
-class VehiclePreset(_Strict):
+class _Endurance(_Strict):
+    """How long the vehicle can fly (mission file v2): ``endurance_s`` of battery, ``reserve_s`` of it kept."""
+
+    endurance_s: Num | None = Field(default=None, gt=0, le=DURATION_MAX_S)
+    reserve_s: Num = Field(default=0.0, ge=0, le=DURATION_MAX_S)
+
+    @model_validator(mode="after")
+    def _reserve_below(self) -> _Endurance:
+        if self.endurance_s is None and self.reserve_s:
+            raise ValueError(f"reserve_s ({self.reserve_s}) needs endurance_s")
+        if self.endurance_s is not None and self.reserve_s >= self.endurance_s:
+            raise ValueError(f"reserve_s ({self.reserve_s}) must be below endurance_s ({self.endurance_s})")
+        return self
+
+
+class VehiclePreset(_Endurance):
     preset: Literal["dji-matrice-100", "dji-matrice-300"]
 
 
-class VehicleLimits(_Strict):
+class VehicleLimits(_Endurance):
     v_min_m_s: Num = Field(ge=0, le=SPEED_MAX_M_S)
     v_max_m_s: Num = Field(gt=0, le=SPEED_MAX_M_S)
     turn_rate_max_deg_s: Num = Field(gt=0, le=3600)
@@ -279,9 +406,10 @@ Duration = Annotated[
 class Mission(_Strict):
     """A validated search mission (mission file v1)."""
 
+    version: Int = Field(default=1, ge=1)
     name: str = Field(min_length=1, max_length=200)
     frame: Frame | None = None
-    area: Area
+    area: AreaShape
     flight_altitude_m: Num = Field(default=20.0, gt=0, le=10_000)
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=1000)
     safety_distance_m: Num = Field(default=1.0, ge=0, le=10_000)
@@ -292,6 +420,15 @@ class Mission(_Strict):
     goal: Goal | None = None
     duration_s: Duration
     planner: PlannerOptions = PlannerOptions()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_version(cls, data: Any) -> Any:
+        version = data.get("version") if isinstance(data, dict) else None
+        if isinstance(version, int) and not isinstance(version, bool) and version > MISSION_VERSION:
+            raise MissionError([("version", f"mission file version {version} is newer than this reader "
+                                 f"knows (version {MISSION_VERSION}); upgrade the ground station")])
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> Mission:
@@ -307,6 +444,12 @@ class Mission(_Strict):
         if isinstance(self.vehicle, VehiclePreset):
             return VehicleLimits(**VEHICLE_PRESETS[self.vehicle.preset])
         return self.vehicle
+
+    @property
+    def usable_endurance_s(self) -> float | None:
+        """``vehicle.endurance_s`` less ``vehicle.reserve_s``: the flight time a plan may use (None: no limit)."""
+        v = self.vehicle
+        return None if v.endurance_s is None else v.endurance_s - v.reserve_s
 
     @property
     def start_psi_rad(self) -> float | None:
@@ -332,8 +475,12 @@ class Mission(_Strict):
         return np.array(rows, dtype=float).reshape(-1, 3)
 
     def polygons(self) -> tuple[np.ndarray, ...]:
-        """Polygonal obstacles, each ``(v, 2)`` convex and counter-clockwise."""
-        return tuple(np.array(o.vertices_m, dtype=float) for o in self.obstacles if o.kind == "polygon")
+        """Polygonal obstacles as convex counter-clockwise parts ``(v, 2)`` (a concave zone gives several)."""
+        return tuple(part for o in self.obstacles if o.kind == "polygon" for part in o.parts())
+
+    def area_outside(self) -> tuple[np.ndarray, ...]:
+        """Convex parts ``(v, 2)`` of the area's bounding box outside the area (none for a rectangle)."""
+        return self.area.outside()
 
 
 def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
@@ -353,6 +500,22 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
                  f"safety_distance_m {margin}")
             )
 
+    if m.version < 2:
+        newer = [("area", "a polygon area")] if isinstance(m.area, PolygonArea) else []
+        newer += [(f"obstacles.{i}.vertices_m", "a concave no-fly zone") for i, o in enumerate(m.obstacles)
+                  if isinstance(o, PolygonObstacle) and not o.convex]
+        if m.vehicle.endurance_s is not None:
+            newer.append(("vehicle.endurance_s", "an endurance limit"))
+        errors.extend((field, f"{what} needs mission file version 2 (add \"version\": 2), the file says "
+                       f"version {m.version}") for field, what in newer)
+    usable = m.usable_endurance_s
+    if usable is not None:
+        free = m.free_duration
+        field, shortest = ("duration_s.min_s", free.min_s) if free is not None else ("duration_s", float(m.duration_s))
+        if shortest > usable:
+            errors.append((field, f"{shortest:g} s is longer than the vehicle's endurance: vehicle.endurance_s "
+                           f"{m.vehicle.endurance_s:g} s less vehicle.reserve_s {m.vehicle.reserve_s:g} s "
+                           f"leaves {usable:g} s"))
     check_point("start.position_m", m.start.position_m, margin=m.safety_distance_m)
     if m.goal is not None:
         check_point("goal.position_m", m.goal.position_m, margin=m.safety_distance_m)
@@ -403,8 +566,9 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
     return errors
 
 
-def _area_text(a: Area) -> str:
-    return f"x {a.x_min_m}..{a.x_max_m}, y {a.y_min_m}..{a.y_max_m}"
+def _area_text(a: Area | PolygonArea) -> str:
+    box = f"x {a.x_min_m}..{a.x_max_m}, y {a.y_min_m}..{a.y_max_m}"
+    return f"(the polygon in {box})" if isinstance(a, PolygonArea) else box
 
 
 def parse_mission(data: Any) -> Mission:
@@ -460,7 +624,7 @@ _NUMBER_TYPES = {"float_type", "int_type", "literal_error"}
 def _is_union_tag(part: object) -> bool:
     # pydantic puts the union member name in the location ("circle", "VehicleLimits", "float")
     return isinstance(part, str) and (
-        part in {"circle", "polygon", "known", "beta", "beta_area", "unknown", "grid"}
+        part in {"circle", "polygon", "rectangle", "known", "beta", "beta_area", "unknown", "grid"}
         or part[:1].isupper()
         or part in {"preset", "limits", "fixed", "free", "int", "literal['auto']"}
     )

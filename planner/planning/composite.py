@@ -285,9 +285,11 @@ class CompositeProgram:
 def certify_segments(
     segments: list[np.ndarray], durations: np.ndarray, *, hull_degree: int, circles: np.ndarray,
     polygons: tuple[np.ndarray, ...], area: tuple[float, float, float, float] | None,
+    outside: tuple[np.ndarray, ...] = (),
 ) -> tuple[Bounds, list[Bounds]]:
     """Certify every segment as a single curve, and the plan's bounds: the worst over the segments."""
-    each = [certify(c, float(t), hull_degree=hull_degree, circles=circles, polygons=polygons, area=area)
+    each = [certify(c, float(t), hull_degree=hull_degree, circles=circles, polygons=polygons, area=area,
+                    outside=outside)
             for c, t in zip(segments, durations, strict=True)]
     turns = [b.turn_rate_max_rad_s for b in each]
     clear = [b.clearance_min_m for b in each]
@@ -299,6 +301,7 @@ def certify_segments(
         clearance_min_m=None if any(c is None for c in clear) else min(clear),
         in_area=None if any(a is None for a in areas) else all(areas),
         accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
+        area_clearance_min_m=None if not outside else min(b.area_clearance_min_m for b in each),
     )
     return worst, each
 

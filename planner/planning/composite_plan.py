@@ -84,8 +84,10 @@ def composite_program(ctx: Context, layout: CompositeLayout) -> CompositeProgram
     dyn = Dynamics(degree=n, hull_degree=hull_degree(m, n), v_min_m_s=lim.v_min_m_s, v_max_m_s=lim.v_max_m_s,
                    omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s))
     clearance = None
-    if m.obstacles:
-        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
+    outside = ctx.outside if m.planner.keep_in_area else ()
+    if m.obstacles or outside:
+        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m,
+                              outside=outside)
     area = ctx.area if m.planner.keep_in_area else None
     objective = objective_for(ctx, n, stage="final", sample_bases=_bases(ctx, layout))
     if m.planner.objective != "detection":  # path length (or none): the sum over the segments
@@ -192,7 +194,7 @@ def candidate(ctx: Context, program: CompositeProgram, label: str, out: Outcome)
     tf = m.nominal_duration_s
     bounds, _ = certify_segments(layout.split_segments(cpts), layout.durations(tf),
                                  hull_degree=hull_degree(m, layout.degree), circles=m.circles(),
-                                 polygons=m.polygons(), area=ctx.area)
+                                 polygons=m.polygons(), area=ctx.area, outside=ctx.outside)
     objective = float(program.objective.value(cpts, tf))
     if m.planner.objective == "detection":
         report = objective_for(ctx, layout.degree, stage="report", sample_bases=_bases(ctx, layout))

@@ -46,8 +46,10 @@ def program_for(ctx: Context, n: int, layout: Layout) -> Program:
         omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s),
     )
     clearance = None
-    if m.obstacles:
-        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
+    outside = ctx.outside if m.planner.keep_in_area else ()
+    if m.obstacles or outside:
+        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m,
+                              outside=outside)
     free = m.free_duration
     tf_range = (free.min_s, free.max_s) if free is not None else None
     area = ctx.area if m.planner.keep_in_area else None

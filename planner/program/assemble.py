@@ -127,7 +127,8 @@ def violations(m: Mission, b: Bounds) -> list[str]:
     if b.clearance_min_m is not None and b.clearance_min_m < m.safety_distance_m * (1 - rel) - 1e-9:
         out.append(f"obstacle clearance {b.clearance_min_m:.3f} m is below safety_distance_m {m.safety_distance_m} m")
     if m.planner.keep_in_area and b.in_area is False:
-        out.append("control points leave the area (keep_in_area)")
+        out.append("the curve may leave the area polygon (keep_in_area)" if b.area_clearance_min_m is not None
+                   else "control points leave the area (keep_in_area)")
     return out
 
 
@@ -142,7 +143,7 @@ def candidate(ctx: Context, n: int, label: str, program: Program, out: Outcome) 
     cpts, tf = program.split(out.z)
     bounds = certify(
         cpts, tf, hull_degree=hull_degree(m, n), circles=m.circles(), polygons=m.polygons(),
-        area=ctx.area,
+        area=ctx.area, outside=ctx.outside,
     )
     objective = float(program.objective.value(cpts, tf))
     if m.planner.objective == "detection":  # report J on every cell, not the pruned set

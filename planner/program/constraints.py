@@ -220,12 +220,18 @@ class FixedDurationRows:
 
 @dataclass(frozen=True)
 class Clearance:
-    """Obstacle clearance rows: one per obstacle, ``min_t dist - safety >= 0`` (scaled by 1/10 m)."""
+    """Obstacle clearance rows: one per obstacle, ``min_t dist - safety >= 0`` (scaled by 1/10 m).
+
+    ``outside`` holds the convex parts of a polygon area's box that are not the area: one row
+    per part, ``min_t dist >= 0`` (the area's edge needs no safety distance, as a rectangle's
+    does not), the same rows the certificate's in-area check bounds.
+    """
 
     degree: int
     circles: np.ndarray  # (k, 3)
     polygons: tuple[np.ndarray, ...]
     safety_m: float
+    outside: tuple[np.ndarray, ...] = ()
     samples: int = 129
     minima: int = 2  # circle rows per obstacle: its lowest local minima of the distance
     margin_m: float = 5e-3  # the solver aims this far outside so the certificate holds
@@ -241,7 +247,7 @@ class Clearance:
 
     @property
     def count(self) -> int:
-        return len(self.circles) + len(self.polygons)
+        return len(self.circles) + len(self.polygons) + len(self.outside)
 
     def rows(self, cpts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Values ``(k,)`` and gradients ``(k, n + 1, 2)`` w.r.t. the control points."""
@@ -251,13 +257,17 @@ class Clearance:
             d, g = circle_min_distance(cpts, self.circles, basis=self.basis, s_grid=self.s_grid, minima=self.minima)
             value = (d - (self.circles[:, 2] + self.safety_m + self.margin_m)[:, None]).ravel() * self.SCALE
             grad = g.reshape(-1, *cpts.shape) * self.SCALE
-            if not self.polygons:
+            if not self.polygons and not self.outside:
                 return value, grad
             values.append(value)
             grads.append(grad)
         for poly in self.polygons:
             d, g = polygon_min_distance(cpts, poly, basis=self.basis, s_grid=self.s_grid)
             values.append(np.array([d - self.safety_m - self.margin_m]) * self.SCALE)
+            grads.append(g[None] * self.SCALE)
+        for part in self.outside:
+            d, g = polygon_min_distance(cpts, part, basis=self.basis, s_grid=self.s_grid)
+            values.append(np.array([d - self.margin_m]) * self.SCALE)
             grads.append(g[None] * self.SCALE)
         if not values:
             return np.zeros(0), np.zeros((0, *cpts.shape))
@@ -357,6 +367,10 @@ def _power_derivatives(n: int) -> np.ndarray:
     return out
 
 
+_ZOOM_POINTS = 17  # samples per bracket and round: a bracket shrinks 8-fold a round
+_ZOOM_ROUNDS = 4  # from two grid steps (1/64 of s) to 4e-6 of s
+
+
 def polygon_min_distance(
     cpts: np.ndarray, polygon: np.ndarray, *, basis: np.ndarray, s_grid: np.ndarray
 ) -> tuple[float, np.ndarray]:
@@ -366,7 +380,8 @@ def polygon_min_distance(
     penetration, which still gives the solver a direction out). The distance
     has kinks where the nearest feature switches between an edge and a vertex,
     so every sampled local minimum within one sample step of the best is
-    refined by golden-section search on its neighbouring interval; the
+    refined on its neighbouring interval by a zoom that needs no smoothness
+    (all brackets sampled at once, each shrunk round its best sample); the
     gradient is the envelope-theorem one at the best.
     """
     n = cpts.shape[0] - 1
@@ -377,22 +392,23 @@ def polygon_min_distance(
     right = np.concatenate([sd[1:], [np.inf]])
     local = np.nonzero((sd <= left) & (sd <= right) & (sd <= sd.min() + step))[0]
     best_s, best_d = float(s_grid[int(sd.argmin())]), float(sd.min())
-    phi = (np.sqrt(5.0) - 1.0) / 2.0
     last = len(s_grid) - 1
-    for i in local[:8]:  # a handful of candidate minima, not a loop over samples
-        a, b = s_grid[max(i - 1, 0)], s_grid[min(i + 1, last)]
-        for _ in range(30):
-            c1 = b - phi * (b - a)
-            c2 = a + phi * (b - a)
-            f = geometry.polygon_signed_distance(bernstein.evaluate(cpts, np.array([c1, c2])), polygon)
-            if f[0] < f[1]:
-                b = c2
-            else:
-                a = c1
-        s_mid = 0.5 * (a + b)
-        d = float(geometry.polygon_signed_distance(bernstein.evaluate(cpts, np.array([s_mid])), polygon)[0])
-        if d < best_d:
-            best_s, best_d = s_mid, d
+    cand = local[:8]  # a handful of candidate minima, refined together
+    if len(cand):
+        lo = s_grid[np.maximum(cand - 1, 0)]
+        hi = s_grid[np.minimum(cand + 1, last)]
+        u = np.linspace(0.0, 1.0, _ZOOM_POINTS)
+        rows = np.arange(len(cand))
+        for _ in range(_ZOOM_ROUNDS):  # each round samples every bracket and shrinks it round its best
+            ss = lo[:, None] + (hi - lo)[:, None] * u
+            f = geometry.polygon_signed_distance(bernstein.evaluate(cpts, ss.ravel()), polygon).reshape(ss.shape)
+            k = f.argmin(axis=1)
+            if f[rows, k].min() < best_d:
+                at = int(f[rows, k].argmin())
+                best_s, best_d = float(ss[at, k[at]]), float(f[at, k[at]])
+            width = (hi - lo) / (_ZOOM_POINTS - 1)
+            centre = ss[rows, k]
+            lo, hi = np.maximum(centre - width, lo), np.minimum(centre + width, hi)
     p = bernstein.evaluate(cpts, np.array([best_s]))
     grad_pt = _polygon_distance_gradient(p[0], polygon)
     bvec = bernstein.basis_matrix(n, np.array([best_s]))[0]

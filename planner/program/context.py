@@ -16,6 +16,7 @@ from planner.formats.mission import (
     GridTarget,
     KnownTarget,
     Mission,
+    PolygonArea,
     UnknownTarget,
 )
 
@@ -31,6 +32,7 @@ class Context:
     prior: np.ndarray | None
     sensor: SensorModel
     area: tuple[float, float, float, float]
+    outside: tuple[np.ndarray, ...] = ()  # convex parts of the area's box outside a polygon area
     cache: dict = field(default_factory=dict, compare=False, repr=False)  # derived once per context (grid paths)
 
     @property
@@ -61,6 +63,8 @@ def build_context(mission: Mission) -> Context:
     grid = Grid(a.x_min_m, a.x_max_m, a.y_min_m, a.y_max_m, mission.planner.grid_points)
     obstacles = Obstacles(circles=mission.circles(), polygons=mission.polygons())
     free = obstacles.free_mask(grid)
+    if isinstance(a, PolygonArea):  # cells outside the polygon or in a hole are not searched
+        free = free & a.contains_points(grid.cells_xy).reshape(grid.shape)
     s = mission.sensor
     sensor = SensorModel.from_degrees(
         fov_deg=s.fov_deg, range_min_m=s.range_min_m, range_max_m=s.range_max_m,
@@ -69,7 +73,7 @@ def build_context(mission: Mission) -> Context:
     return Context(
         mission=mission, grid=grid, obstacles=obstacles, free=free,
         prior=build_prior(mission, grid, free), sensor=sensor,
-        area=(a.x_min_m, a.x_max_m, a.y_min_m, a.y_max_m),
+        area=(a.x_min_m, a.x_max_m, a.y_min_m, a.y_max_m), outside=mission.area_outside(),
     )
 
 

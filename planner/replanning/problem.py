@@ -72,7 +72,7 @@ def solve_and_certify(
     out = solve(program, layout.pack(cpts0), max_evaluations=settings.max_evaluations, deadline=deadline)
     cpts = layout.control_points(out.z)
     bounds = certify(cpts, horizon_s, hull_degree=hull_degree(settings), circles=mission.circles(),
-                     polygons=mission.polygons(), area=ctx.area)
+                     polygons=mission.polygons(), area=ctx.area, outside=ctx.outside)
     failed = violations(mission, bounds)
     cap = settings.accel_max_m_s2
     if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
@@ -199,8 +199,10 @@ def build_program(ctx: Context, layout: JoinLayout, objective: DetectionObjectiv
     dyn = Dynamics(degree=n, hull_degree=hull_degree(settings), v_min_m_s=lim.v_min_m_s, v_max_m_s=lim.v_max_m_s,
                    omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s))
     clearance = None
-    if m.obstacles:
-        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
+    outside = ctx.outside if m.planner.keep_in_area else ()
+    if m.obstacles or outside:
+        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m,
+                              outside=outside)
     area = ctx.area if m.planner.keep_in_area else None
     if settings.accel_max_m_s2 is not None:
         return _AccelProgram(layout=layout, objective=objective, dynamics=dyn, clearance=clearance,
