@@ -18,13 +18,21 @@ from planner import PlanFile
 SAMPLES = 201
 
 
-def local_to_wgs84(origin: dict[str, float]) -> Transformer:
-    """A transformer from mission-frame ``(x east, y north)`` metres to ``(lon, lat)`` degrees."""
-    proj = (
+def _aeqd(origin: dict[str, float]) -> str:
+    return (
         f"+proj=aeqd +lat_0={origin['lat_deg']} +lon_0={origin['lon_deg']} "
         "+x_0=0 +y_0=0 +datum=WGS84 +units=m +no_defs"
     )
-    return Transformer.from_crs(proj, "EPSG:4326", always_xy=True)
+
+
+def local_to_wgs84(origin: dict[str, float]) -> Transformer:
+    """A transformer from mission-frame ``(x east, y north)`` metres to ``(lon, lat)`` degrees."""
+    return Transformer.from_crs(_aeqd(origin), "EPSG:4326", always_xy=True)
+
+
+def wgs84_to_local(origin: dict[str, float]) -> Transformer:
+    """The inverse of :func:`local_to_wgs84`: ``(lon, lat)`` degrees to mission-frame metres."""
+    return Transformer.from_crs("EPSG:4326", _aeqd(origin), always_xy=True)
 
 
 def plan_geojson(mission: dict[str, Any], plan: dict[str, Any], *, plan_id: int) -> dict[str, Any]:

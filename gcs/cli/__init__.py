@@ -15,6 +15,7 @@ import click
 # name -> "module:attribute" of a click.Command
 SUBCOMMANDS: dict[str, str] = {
     "plan": "gcs.cli.plan_cmd:plan",
+    "mission": "gcs.cli.mission_cmd:mission",
     "simulate": "gcs.cli.simulate_cmd:simulate",
     "fly": "gcs.cli.fly_cmd:fly",
     "vehicle-limits": "gcs.cli.vehicle_cmd:vehicle_limits",
