@@ -52,6 +52,31 @@ class MissionList(BaseModel):
     missions: list[MissionOut]
 
 
+class GeoFileIn(_Request):
+    """One GeoJSON or KML file's text, WGS-84."""
+
+    format: Literal["geojson", "kml"]
+    content: str = Field(max_length=4 * 1024 * 1024, description="the file's text")
+    name: str = Field(default="", max_length=200, description="a file name shown in messages")
+
+
+class LatLon(_Request):
+    lat_deg: float = Field(ge=-90, le=90)
+    lon_deg: float = Field(ge=-180, le=180)
+
+
+class MissionImportIn(_Request):
+    """A search area and no-fly zones drawn in WGS-84, made into a mission file v2 (docs/formats.md#import)."""
+
+    area: GeoFileIn = Field(description="one polygon (holes allowed) and at most one point, the start")
+    no_fly: list[GeoFileIn] = Field(default_factory=list, max_length=100, description="files of no-fly polygons")
+    template: dict[str, Any] | None = Field(
+        default=None, description="a mission file whose vehicle, sensor, duration, planner... blocks are taken")
+    start: LatLon | None = Field(default=None, description="the start; default: the area file's point")
+    duration_s: float | None = Field(default=None, gt=0)
+    name: str | None = Field(default=None, min_length=1, max_length=200)
+
+
 class PlanSummary(BaseModel):
     id: int
     mission_id: int

@@ -8,8 +8,9 @@ it, also when it fails).
 
 Exit codes: 0 the plan was flown and the vehicle holds at its end; 1 the flight
 did not complete (the message says why and what the vehicle was told to do);
-2 bad input (unreadable plan or mission, malformed connection string) or a plan
-beyond the vehicle's limits.
+2 bad input (unreadable plan or mission, malformed connection string), a plan
+beyond the vehicle's limits, or a plan whose duration plus the way home (straight back to
+the start at v_max) exceeds the mission's ``vehicle.endurance_s`` less ``reserve_s``.
 """
 
 from __future__ import annotations
@@ -105,6 +106,12 @@ def fly(
             "pass --allow-uncertified to fly it anyway", param_hint="PLAN")
     if plan.mission != mission.name:
         click.echo(f"warning: plan is for mission {plan.mission!r}, mission file is {mission.name!r}", err=True)
+    from planner import endurance_refusal
+
+    short = endurance_refusal(mission, plan)
+    if short is not None:
+        click.echo(f"error: {plan_path} does not fit the vehicle's endurance: {short}", err=True)
+        sys.exit(2)
     try:
         parse_connection_string(url)
         failure_policy = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=heartbeat_timeout_s)  # type: ignore[arg-type]

@@ -237,9 +237,9 @@ class _Endurance(_Strict):
     @model_validator(mode="after")
     def _reserve_below(self) -> _Endurance:
         if self.endurance_s is None and self.reserve_s:
-            raise ValueError(f"reserve_s ({self.reserve_s}) needs endurance_s")
+            raise ValueError(f"reserve_s ({self.reserve_s:g}) needs endurance_s")
         if self.endurance_s is not None and self.reserve_s >= self.endurance_s:
-            raise ValueError(f"reserve_s ({self.reserve_s}) must be below endurance_s ({self.endurance_s})")
+            raise ValueError(f"reserve_s ({self.reserve_s:g}) must be below endurance_s ({self.endurance_s:g})")
         return self
 
 

@@ -37,6 +37,7 @@ from gcs.api.schemas import (
     ResumeIn,
 )
 from gcs.db.models import Flight, Job, Vehicle
+from planner import PlanFile, endurance_refusal
 
 router = APIRouter(tags=["flights"])
 
@@ -52,8 +53,10 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     """Fly a plan of the mission on the vehicle: ``plan_id``, or by default the mission's current
     plan (its latest of origin plan; a replan made for another vehicle never flies here).
 
-    409: unplanned mission, busy vehicle, or a plan beyond the vehicle's own limits (the message
-    names the parameter and both values) unless ``set_vehicle_limits`` raises them for the flight.
+    409: unplanned mission, busy vehicle, a plan whose duration and way home exceed the mission's
+    ``vehicle.endurance_s`` less ``reserve_s`` (the message names every number), or a plan beyond
+    the vehicle's own limits (the message names the parameter and both values) unless
+    ``set_vehicle_limits`` raises them for the flight.
     ``adaptive``: the vehicle's process replans the flight from the mission's map, which it is
     sent after every scan posted (422 when the mission has no target or ``replan`` is out of bounds).
     """
@@ -61,6 +64,9 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     plan = plan_to_fly(session, mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan_id=body.plan_id)
+    short = endurance_refusal(validate_mission(plan.planned_mission), PlanFile.model_validate(plan.body))
+    if short is not None:
+        raise Conflict(f"plan {plan.id} does not fit the vehicle's endurance: {short}")
     session.close()  # the vehicle's checks take seconds: give the connection back first
     adaptive = None
     if body.adaptive:

@@ -16,8 +16,9 @@ from gcs.api.deps import (
 )
 from gcs.api.errors import Conflict, InvalidInput
 from gcs.api.records import API, job_out, mission_or_404, mission_out
-from gcs.api.schemas import ErrorOut, JobOut, MissionList, MissionOut
+from gcs.api.schemas import ErrorOut, JobOut, MissionImportIn, MissionList, MissionOut
 from gcs.db.models import Job, Mission
+from gcs.mission_import import GeoSource, ImportRefused, import_mission
 from planner import MissionError, parse_mission
 
 router = APIRouter(prefix="/missions", tags=["missions"])
@@ -54,6 +55,32 @@ def create_mission(
     """Store a mission after validating it as mission file v1 (422 naming the field otherwise)."""
     mission = validate_mission(body)
     row = Mission(name=mission.name, body=body)
+    session.add(row)
+    session.commit()
+    response.headers["Location"] = f"{API}/missions/{row.id}"
+    return mission_out(session, row)
+
+
+@router.post("/import", status_code=status.HTTP_201_CREATED, response_model=MissionOut, responses=_ERRORS)
+def import_mission_files(session: SessionDep, response: Response, body: MissionImportIn) -> MissionOut:
+    """Store a mission file v2 made from a search area and no-fly zones in WGS-84 (GeoJSON or KML).
+
+    ``frame.origin`` is the area's centroid; the other blocks come from ``template``. Bad geometry
+    (an empty or unreadable file, a feature that is not a polygon, coordinates out of range, a
+    self-intersecting ring, a start outside the area or in a no-fly zone) is a 422 whose
+    ``errors`` name the field (``body.area``, ``body.no_fly.1``, ``body.start``...); nothing is stored.
+    """
+    sources = [GeoSource(body.area.content, body.area.format, body.area.name or "area file", "area")]
+    sources += [GeoSource(f.content, f.format, f.name or f"no-fly file {i}", f"no_fly.{i}")
+                for i, f in enumerate(body.no_fly)]
+    start = None if body.start is None else (body.start.lat_deg, body.start.lon_deg)
+    try:
+        mission_body = import_mission(sources[0], sources[1:], template=body.template, name=body.name,
+                                      start_lat_lon=start, duration_s=body.duration_s)
+    except ImportRefused as exc:
+        errors = [{"field": f"body.{field}", "reason": reason} for field, reason in exc.errors]
+        raise InvalidInput(f"invalid import: {exc}", errors=errors) from None
+    row = Mission(name=mission_body["name"], body=mission_body)
     session.add(row)
     session.commit()
     response.headers["Location"] = f"{API}/missions/{row.id}"
