@@ -5,7 +5,8 @@ it silently, so every JSON request body is checked once, before its route runs, 
 every backend alike: a string anywhere in it (a mission's name, a vehicle's name or
 URL, any key) with a character of Unicode category Cc (C0/C1 controls, NUL, tab,
 newline, DEL) or Cs (an unpaired surrogate from a ``\\ud800`` escape) is a 422 naming
-the field and the character.
+the field and the character. One exception: a file's text sent as a string under the key
+``content`` (POST /missions/import) may hold tabs and line breaks; it is parsed, never stored.
 """
 
 from __future__ import annotations
@@ -20,12 +21,14 @@ from gcs.api.errors import InvalidInput
 
 _REFUSED = {"Cc": "control character", "Cs": "unpaired surrogate"}
 _MAX_REPORTED = 20
+_FILE_TEXT_KEY = "content"  # a file's text: tabs and line breaks allowed
+_LAYOUT = "\t\n\r"
 
 
 def bad_text(value: Any, path: tuple[str | int, ...] = ("body",)) -> Iterator[tuple[str, str]]:
     """``(field, reason)`` for every string in the JSON value ``value`` holding a refused character."""
     if isinstance(value, str):
-        reason = _first_refused(value)
+        reason = _first_refused(value, allowed=_LAYOUT if path[-1] == _FILE_TEXT_KEY else "")
         if reason is not None:
             yield ".".join(str(p) for p in path), reason
     elif isinstance(value, dict):
@@ -39,10 +42,12 @@ def bad_text(value: Any, path: tuple[str | int, ...] = ("body",)) -> Iterator[tu
             yield from bad_text(item, (*path, index))
 
 
-def _first_refused(text: str) -> str | None:
+def _first_refused(text: str, *, allowed: str = "") -> str | None:
     if text.isprintable():  # fast path: no Cc/Cs (nor Zl/Zp/Cf, which are allowed below)
         return None
     for position, char in enumerate(text):
+        if char in allowed:
+            continue
         category = unicodedata.category(char)
         if category in _REFUSED:
             return f"{_REFUSED[category]} U+{ord(char):04X} at position {position} is not allowed in text"
