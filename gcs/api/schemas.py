@@ -66,7 +66,7 @@ class LatLon(_Request):
 
 
 class MissionImportIn(_Request):
-    """A search area and no-fly zones drawn in WGS-84, made into a mission file v2 (docs/formats.md#import)."""
+    """A search area and no-fly zones drawn in WGS-84, made into a mission file v2 (docs/formats.md#import-from-geojson-and-kml)."""
 
     area: GeoFileIn = Field(description="one polygon (holes allowed) and at most one point, the start")
     no_fly: list[GeoFileIn] = Field(default_factory=list, max_length=100, description="files of no-fly polygons")

@@ -19,11 +19,6 @@ from gcs.mission_import import GeoSource, ImportRefused, format_of, import_missi
 EXIT_REJECTED = 2
 
 
-@click.group("mission")
-def mission() -> None:
-    """Mission files: import a search area drawn in WGS-84."""
-
-
 def _lat_lon(value: str | None) -> tuple[float, float] | None:
     if value is None:
         return None
@@ -34,7 +29,8 @@ def _lat_lon(value: str | None) -> tuple[float, float] | None:
     return lat, lon
 
 
-@mission.command("import")
+@click.command("mission")
+@click.argument("action", type=click.Choice(["import"]))
 @click.argument("area_path", metavar="AREA.geojson|AREA.kml", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--no-fly", "no_fly", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
               help="A GeoJSON or KML file of no-fly polygons (repeat for several files).")
@@ -48,9 +44,14 @@ def _lat_lon(value: str | None) -> tuple[float, float] | None:
 @click.option("--name", "name", help="Mission name (default: the template's, else the area file's stem).")
 @click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Mission file to write.")
-def import_area(area_path: Path, no_fly: tuple[Path, ...], template_path: Path | None, start: str | None,
+def mission(action: str, area_path: Path, no_fly: tuple[Path, ...], template_path: Path | None, start: str | None,
                 duration_s: float | None, name: str | None, output: Path) -> None:
-    """Make a mission file v2 from a search area and no-fly zones in WGS-84 (GeoJSON or KML)."""
+    """import: make a mission file v2 from a search area and no-fly zones in WGS-84 (GeoJSON or KML).
+
+    The area file holds one polygon (holes allowed) and at most one point, the start. The
+    mission frame's origin is the area's centroid. Exit status: 0 written, 2 refused (every
+    problem listed, naming the file; nothing written).
+    """
     start_lat_lon = _lat_lon(start)
     try:
         template = None
