@@ -98,8 +98,21 @@ export class MapView {
     this.mission = mission;
     if (!mission) return;
     const a = mission.area;
-    const bounds = L.latLngBounds([a.y_min_m, a.x_min_m], [a.y_max_m, a.x_max_m]);
-    L.rectangle(bounds, { color: "#444", weight: 1, fill: false, interactive: false }).addTo(this.layers.area);
+    const outline = { color: "#444", weight: 1, fill: false, interactive: false };
+    let bounds;
+    if (a.kind === "polygon") {
+      // a polygon area (mission file v2): its outer ring and its holes, one Leaflet polygon
+      const rings = [a.vertices_m, ...(a.holes_m || [])].map((ring) => ring.map(ll));
+      const area = L.polygon(rings, { ...outline, className: "search-area" }).addTo(this.layers.area);
+      for (const hole of a.holes_m || []) {
+        L.polygon(hole.map(ll), { ...outline, dashArray: "4 3", fill: true, fillColor: "#888", fillOpacity: 0.2,
+          className: "search-area-hole" }).addTo(this.layers.area);
+      }
+      bounds = area.getBounds();
+    } else {
+      bounds = L.latLngBounds([a.y_min_m, a.x_min_m], [a.y_max_m, a.x_max_m]);
+      L.rectangle(bounds, outline).addTo(this.layers.area);
+    }
     for (const ob of mission.obstacles || []) {
       const style = { color: "#b22", weight: 2, fillColor: "#b22", fillOpacity: 0.35, className: "obstacle" };
       if (ob.kind === "circle") L.circle(ll(ob.center_m), { radius: ob.radius_m, ...style }).addTo(this.layers.obstacles);

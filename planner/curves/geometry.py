@@ -147,8 +147,11 @@ def _ccw_vertices(poly: Polygon) -> np.ndarray:
     return np.ascontiguousarray(pts)
 
 
-def covers_points(shell: object, holes: object, xy: np.ndarray) -> np.ndarray:
-    """Bool ``(m,)``: which points ``(m, 2)`` lie in the polygon ``shell`` minus ``holes`` (boundary in)."""
+def covers_points(shell: object, holes: object, xy: np.ndarray, *, tol_m: float = 0.0) -> np.ndarray:
+    """Bool ``(m,)``: which points ``(m, 2)`` lie in the polygon ``shell`` minus ``holes`` (boundary in),
+    or within ``tol_m`` of it."""
     pts = np.asarray(xy, dtype=float).reshape(-1, 2)
     poly = Polygon(np.asarray(shell, dtype=float), [np.asarray(h, dtype=float) for h in holes])  # type: ignore[union-attr]
+    if tol_m > 0:
+        return shapely.dwithin(poly, shapely.points(pts), tol_m)
     return shapely.intersects_xy(poly, pts[:, 0], pts[:, 1])

@@ -61,6 +61,10 @@ def plan_figure(mission: Mission, plan: PlanFile, *, map_values: np.ndarray | No
             ax.add_patch(Circle(o.center_m, o.radius_m + mission.safety_distance_m, fill=False, ls="--", color="0.35", zorder=3))
         else:
             ax.add_patch(Polygon(o.vertices_m, closed=True, color="0.35", zorder=3))
+    area = mission.area
+    if area.kind == "polygon":  # a polygon area: its outline and holes over the bounding-box grid
+        for ring in (area.vertices_m, *area.holes_m):
+            ax.add_patch(Polygon(ring, closed=True, fill=False, color="white", lw=1.2, zorder=3))
     t = np.linspace(0.0, plan.duration_s, mission.planner.time_samples)
     pos = traj.position(t)
     psi = traj.heading_psi(t)

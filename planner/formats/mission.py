@@ -101,6 +101,11 @@ class Area(_Strict):
     def contains(self, p: Point) -> bool:
         return self.x_min_m <= p[0] <= self.x_max_m and self.y_min_m <= p[1] <= self.y_max_m
 
+    @property
+    def kind(self) -> Literal["rectangle"]:
+        """The area's shape, as :attr:`PolygonArea.kind` (the file has no ``kind`` for a rectangle)."""
+        return "rectangle"
+
     def outside(self) -> tuple[np.ndarray, ...]:
         """A rectangle is its own bounding box: nothing of the box lies outside it."""
         return ()
@@ -150,9 +155,9 @@ class PolygonArea(_Strict):
         """True when ``p`` is in the polygon, its boundary included, and in no hole's interior."""
         return bool(geometry.covers_points(self.vertices_m, self.holes_m, np.asarray([p], dtype=float))[0])
 
-    def contains_points(self, xy: np.ndarray) -> np.ndarray:
-        """Bool ``(m,)``: which points ``(m, 2)`` are in the area (boundary included)."""
-        return geometry.covers_points(self.vertices_m, self.holes_m, np.asarray(xy, dtype=float))
+    def contains_points(self, xy: np.ndarray, *, tol_m: float = 0.0) -> np.ndarray:
+        """Bool ``(m,)``: which points ``(m, 2)`` are in the area (boundary included) or within ``tol_m``."""
+        return geometry.covers_points(self.vertices_m, self.holes_m, np.asarray(xy, dtype=float), tol_m=tol_m)
 
     def outside(self) -> tuple[np.ndarray, ...]:
         """Convex parts of the bounding box that are not the area (its holes included)."""

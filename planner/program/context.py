@@ -21,6 +21,9 @@ from planner.formats.mission import (
 )
 
 
+AREA_NODE_TOL = 0.05  # of a grid step: how far outside a polygon area a grid node still counts as in it
+
+
 @dataclass(frozen=True)
 class Context:
     """Everything derived once per mission (grid values ``(n, n)``, y rows)."""
@@ -63,8 +66,11 @@ def build_context(mission: Mission) -> Context:
     grid = Grid(a.x_min_m, a.x_max_m, a.y_min_m, a.y_max_m, mission.planner.grid_points)
     obstacles = Obstacles(circles=mission.circles(), polygons=mission.polygons())
     free = obstacles.free_mask(grid)
-    if isinstance(a, PolygonArea):  # cells outside the polygon or in a hole are not searched
-        free = free & a.contains_points(grid.cells_xy).reshape(grid.shape)
+    if isinstance(a, PolygonArea):
+        # cells outside the polygon or in a hole are not searched; a node within 5 % of a grid
+        # step counts as in (an imported edge along the box is straight only to the projection)
+        step = min(a.x_max_m - a.x_min_m, a.y_max_m - a.y_min_m) / (mission.planner.grid_points - 1)
+        free = free & a.contains_points(grid.cells_xy, tol_m=AREA_NODE_TOL * step).reshape(grid.shape)
     s = mission.sensor
     sensor = SensorModel.from_degrees(
         fov_deg=s.fov_deg, range_min_m=s.range_min_m, range_max_m=s.range_max_m,
