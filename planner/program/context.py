@@ -20,7 +20,6 @@ from planner.formats.mission import (
     UnknownTarget,
 )
 
-
 AREA_NODE_TOL = 0.05  # of a grid step: how far outside a polygon area a grid node still counts as in it
 
 
