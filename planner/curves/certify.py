@@ -131,6 +131,9 @@ def accel_max(cpts: np.ndarray, duration_s: float, *, tol: float = 1e-6) -> floa
     return upper_bound((d2[:, 0], d2[:, 1]), piece, np.hypot, tol=tol * float(norms.max()))
 
 
+AREA_ENOUGH_M = 1.0  # the in-area check refines the distance to an outside part only below this
+
+
 @dataclass(frozen=True)
 class Bounds:
     """Certified bounds of one trajectory over its whole duration."""
@@ -141,7 +144,8 @@ class Bounds:
     clearance_min_m: float | None
     in_area: bool | None
     accel_max_m_s2: float = 0.0
-    area_clearance_min_m: float | None = None  # to the parts outside a polygon area (None: a rectangle)
+    # to the parts outside a polygon area, exact to 1 mm below AREA_ENOUGH_M (None: a rectangle)
+    area_clearance_min_m: float | None = None
 
 
 def certify(
@@ -182,7 +186,7 @@ def certify(
             and (cpts[:, 1] >= area[2] - 1e-9).all() and (cpts[:, 1] <= area[3] + 1e-9).all()
         )
         if outside:
-            area_clearance = min(polygon_clearance(cpts, part) for part in outside)
+            area_clearance = min(polygon_clearance(cpts, part, enough=AREA_ENOUGH_M) for part in outside)
             in_area = in_area and area_clearance > 0.0
     return Bounds(
         speed_max_m_s=float(np.sqrt(max(v2_max, 0.0))),
@@ -216,8 +220,15 @@ def curve_clearance(cpts: np.ndarray, circles: np.ndarray, polygons: tuple[np.nd
     return best
 
 
-def polygon_clearance(cpts: np.ndarray, polygon: np.ndarray, *, tol: float = 1e-3, max_depth: int = 14) -> float:
-    """Lower bound of the distance between a BP curve and a convex polygon (0 or less if they may touch)."""
+def polygon_clearance(
+    cpts: np.ndarray, polygon: np.ndarray, *, tol: float = 1e-3, max_depth: int = 14, enough: float = np.inf,
+) -> float:
+    """Lower bound of the distance between a BP curve and a convex polygon (0 or less if they may touch).
+
+    Within ``tol`` of the true distance, except that a piece of the curve whose hull is at
+    least ``enough`` away is not refined further (the bound is then only known to be at least
+    ``enough``): a yes-or-no question such as "does the curve stay out?" needs no more.
+    """
     pieces = [np.asarray(cpts, dtype=float)]
     closed = np.inf
     best_exact = np.inf
@@ -229,7 +240,7 @@ def polygon_clearance(cpts: np.ndarray, polygon: np.ndarray, *, tol: float = 1e-
             lb = hull_polygon_distance(piece, polygon)
             ends = polygon_signed_distance(piece[[0, -1]], polygon)
             best_exact = min(best_exact, float(ends.min()))
-            if lb >= best_exact - tol or lb >= 1e6:
+            if lb >= best_exact - tol or lb >= min(enough, 1e6):
                 closed = min(closed, lb)
             else:
                 left, right = bernstein.split(piece, 0.5)
