@@ -121,8 +121,9 @@ def import_mission(
         raise ImportRefused(errors)
 
     template = dict(template or {})
+    alt_m = _dict(_dict(template.get("frame")).get("origin")).get("alt_m", 0.0)
     origin = {"lat_deg": round(area_poly.centroid.y, 7), "lon_deg": round(area_poly.centroid.x, 7),
-              "alt_m": float(((template.get("frame") or {}).get("origin") or {}).get("alt_m", 0.0))}
+              "alt_m": alt_m if isinstance(alt_m, int | float) and not isinstance(alt_m, bool) else 0.0}
     to_local = wgs84_to_local(origin)
 
     def local(ring: np.ndarray) -> list[list[float]]:
@@ -135,7 +136,7 @@ def import_mission(
         area_block["holes_m"] = [local(h) for h in holes]
     obstacles = [{"kind": "polygon", "vertices_m": local(shape.rings[0])} for _src, shape, _poly in zones]
     start_block: dict[str, Any] = {"position_m": local(start[None])[0]}
-    heading = (template.get("start") or {}).get("heading_deg")
+    heading = _dict(template.get("start")).get("heading_deg")
     if heading is not None:
         start_block["heading_deg"] = heading
 
@@ -150,7 +151,7 @@ def import_mission(
     target = template.get("target")
     if isinstance(target, dict) and target.get("kind") == "unknown":
         body["target"] = target
-    elif target is not None or (template.get("planner") or {}).get("objective", "detection") == "detection":
+    elif target is not None or _dict(template.get("planner")).get("objective", "detection") == "detection":
         xs = [v[0] for v in area_block["vertices_m"]]
         ys = [v[1] for v in area_block["vertices_m"]]
         body["target"] = {"kind": "beta", "center_m": [(min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2],
@@ -160,6 +161,10 @@ def import_mission(
     except MissionError as exc:
         raise ImportRefused([(f"mission.{field}", reason) for field, reason in exc.errors]) from None
     return {key: body[key] for key in ("version", "name", *[k for k in body if k not in ("version", "name")])}
+
+
+def _dict(value: Any) -> dict[str, Any]:
+    return value if isinstance(value, dict) else {}
 
 
 def _read(src: GeoSource) -> list[_Shape]:
@@ -220,7 +225,10 @@ def _kml_features(src: GeoSource) -> list[tuple[str, Any]]:
             else:
                 out.append((getattr(f, "name", "") or "", None))
 
-    walk(doc.features)
+    try:
+        walk(doc.features)
+    except Exception as exc:  # noqa: BLE001 - a placemark fastkml cannot turn into a geometry
+        raise ImportRefused([(src.field, f"{src.label}: a placemark cannot be read: {exc}")]) from None
     return out
 
 
