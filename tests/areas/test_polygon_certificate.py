@@ -140,3 +140,28 @@ def test_a_version_1_rectangle_mission_still_loads():
     m = parse_mission(d)
     assert m.version == 1 and m.area_outside() == ()
     assert parse_mission({k: v for k, v in d.items() if k != "version"}).version == 1
+
+
+def test_the_solver_rows_for_the_outside_parts_agree_with_sampling_and_the_certificate():
+    from planner.program import Clearance
+
+    m = parse_mission(mission(obstacles=[]))
+    parts = m.area_outside()
+    rng = np.random.default_rng(7)
+    s = np.linspace(0.0, 1.0, SAMPLES)
+    n = 5
+    rows = Clearance(degree=n, circles=np.zeros((0, 3)), polygons=(), safety_m=1.0, outside=parts)
+    assert rows.count == len(parts)
+    for _ in range(30):
+        cpts = np.clip(rng.uniform([5, 5], [195, 150]) + rng.normal(scale=30, size=(n + 1, 2)), 0, 200)
+        values, grads = rows.rows(cpts)
+        distance = values / rows.SCALE + rows.margin_m  # no safety distance at the area's edge
+        pts = bernstein.evaluate(cpts, s)
+        for part, d in zip(parts, distance, strict=True):
+            sampled = shapely.distance(Polygon(part), shapely.points(pts)).min()
+            if sampled > 0:  # outside the part: the row is the distance, to a millimetre
+                assert abs(d - sampled) < 1e-3, (d, sampled)
+            else:
+                assert d <= 1e-9
+        certified_in = certify_area(cpts, m).in_area
+        assert certified_in == bool((values > 0).all()) or abs(values).min() < 1e-3
