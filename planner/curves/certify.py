@@ -131,6 +131,9 @@ def accel_max(cpts: np.ndarray, duration_s: float, *, tol: float = 1e-6) -> floa
     return upper_bound((d2[:, 0], d2[:, 1]), piece, np.hypot, tol=tol * float(norms.max()))
 
 
+AREA_ENOUGH_M = 1.0  # the in-area check refines the distance to an outside part only below this
+
+
 @dataclass(frozen=True)
 class Bounds:
     """Certified bounds of one trajectory over its whole duration."""
@@ -141,6 +144,8 @@ class Bounds:
     clearance_min_m: float | None
     in_area: bool | None
     accel_max_m_s2: float = 0.0
+    # to the parts outside a polygon area, exact to 1 mm below AREA_ENOUGH_M (None: a rectangle)
+    area_clearance_min_m: float | None = None
 
 
 def certify(
@@ -151,9 +156,17 @@ def certify(
     circles: np.ndarray,
     polygons: tuple[np.ndarray, ...],
     area: tuple[float, float, float, float] | None,
+    outside: tuple[np.ndarray, ...] = (),
     with_turn_rate: bool = True,
 ) -> Bounds:
-    """Bounds of speed, turn rate, acceleration and obstacle clearance valid for every t in [0, t_f]."""
+    """Bounds of speed, turn rate, acceleration and obstacle clearance valid for every t in [0, t_f].
+
+    ``area`` is the box ``(x_min, x_max, y_min, y_max)``; the curve is in it for every t when its
+    control points are (convex hull). ``outside`` lists the convex parts of that box which are not
+    the area (a polygon area's holes and the box minus its outer ring): the curve is in the
+    polygon for every t when it is in the box and a certified distance to every part
+    (:func:`polygon_clearance`) is positive.
+    """
     n = cpts.shape[0] - 1
     q, s = dynamics_tensors(n, max(hull_degree, 2 * n - 2))
     px, py = cpts[:, 0], cpts[:, 1]
@@ -166,11 +179,15 @@ def certify(
         turn = ratio_abs_max(cross, v2, tol=1e-5)
     clearance = curve_clearance(cpts, circles, polygons)
     in_area = None
+    area_clearance = None
     if area is not None:
         in_area = bool(
             (cpts[:, 0] >= area[0] - 1e-9).all() and (cpts[:, 0] <= area[1] + 1e-9).all()
             and (cpts[:, 1] >= area[2] - 1e-9).all() and (cpts[:, 1] <= area[3] + 1e-9).all()
         )
+        if outside:
+            area_clearance = min(polygon_clearance(cpts, part, enough=AREA_ENOUGH_M) for part in outside)
+            in_area = in_area and area_clearance > 0.0
     return Bounds(
         speed_max_m_s=float(np.sqrt(max(v2_max, 0.0))),
         speed_min_m_s=float(np.sqrt(max(v2_min, 0.0))),
@@ -178,6 +195,7 @@ def certify(
         clearance_min_m=clearance,
         in_area=in_area,
         accel_max_m_s2=accel_max(cpts, duration_s),
+        area_clearance_min_m=area_clearance,
     )
 
 
@@ -202,8 +220,15 @@ def curve_clearance(cpts: np.ndarray, circles: np.ndarray, polygons: tuple[np.nd
     return best
 
 
-def polygon_clearance(cpts: np.ndarray, polygon: np.ndarray, *, tol: float = 1e-3, max_depth: int = 14) -> float:
-    """Lower bound of the distance between a BP curve and a convex polygon (0 or less if they may touch)."""
+def polygon_clearance(
+    cpts: np.ndarray, polygon: np.ndarray, *, tol: float = 1e-3, max_depth: int = 14, enough: float = np.inf,
+) -> float:
+    """Lower bound of the distance between a BP curve and a convex polygon (0 or less if they may touch).
+
+    Within ``tol`` of the true distance, except that a piece of the curve whose hull is at
+    least ``enough`` away is not refined further (the bound is then only known to be at least
+    ``enough``): a yes-or-no question such as "does the curve stay out?" needs no more.
+    """
     pieces = [np.asarray(cpts, dtype=float)]
     closed = np.inf
     best_exact = np.inf
@@ -215,7 +240,7 @@ def polygon_clearance(cpts: np.ndarray, polygon: np.ndarray, *, tol: float = 1e-
             lb = hull_polygon_distance(piece, polygon)
             ends = polygon_signed_distance(piece[[0, -1]], polygon)
             best_exact = min(best_exact, float(ends.min()))
-            if lb >= best_exact - tol or lb >= 1e6:
+            if lb >= best_exact - tol or lb >= min(enough, 1e6):
                 closed = min(closed, lb)
             else:
                 left, right = bernstein.split(piece, 0.5)
