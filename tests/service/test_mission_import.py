@@ -60,7 +60,7 @@ def test_bad_import_is_422_naming_the_field_and_stores_nothing(client, edit, fie
     assert response.status_code == 422, response.text
     errors = response.json()["errors"]
     assert any(e["field"] == field and words in e["reason"] for e in errors), errors
-    assert client.get(f"{API}/missions").json()["missions"] == []
+    assert client.get(f"{API}/missions").json()["items"] == []
 
 
 def test_a_flight_whose_plan_and_way_home_outlast_the_battery_is_refused_naming_both(client):
@@ -75,4 +75,4 @@ def test_a_flight_whose_plan_and_way_home_outlast_the_battery_is_refused_naming_
     detail = refused.json()["detail"]
     assert "does not fit the vehicle's endurance: the plan needs" in detail
     assert "but the vehicle has 32.0 s (vehicle.endurance_s 36 s less vehicle.reserve_s 4 s)" in detail
-    assert client.get(f"{API}/flights").json() == []
+    assert client.get(f"{API}/flights").json()["items"] == []
