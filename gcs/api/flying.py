@@ -1,6 +1,6 @@
-"""The seam between the service and ``gcs.link.flight``: one flight in its own thread.
+"""The seam between the service and ``gcs.flight.flight``: one flight in its own thread.
 
-:class:`FlightHandle` builds a :class:`gcs.link.flight.Flight` from the stored plan
+:class:`FlightHandle` builds a :class:`gcs.flight.flight.Flight` from the stored plan
 file v1 and mission file v1, runs it on a daemon thread, forwards throttled
 progress in memory, and hands a :class:`FlightResult` (status for the
 ``flights`` row, the report as JSON data) to ``on_done``. ``hold()``/``abort()`` are the link's own,
@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from gcs.link.adaptive import SplicedPlan
-from gcs.link.flight import Flight, FlightOptions, FlightProgress
-from gcs.link.live_replan import LiveReplanner, live_replanner, measured_state
-from gcs.link.replan_worker import ReplanWorker
-from gcs.link.report import FailurePolicy, FlightReport
+from gcs.adaptive.controller import SplicedPlan
+from gcs.flight.flight import Flight, FlightOptions, FlightProgress
+from gcs.adaptive.live import LiveReplanner, live_replanner, measured_state
+from gcs.adaptive.worker import ReplanWorker
+from gcs.flight.report import FailurePolicy, FlightReport
 from planner import PlanFile, parse_mission
 
 log = logging.getLogger(__name__)

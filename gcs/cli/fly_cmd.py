@@ -27,9 +27,9 @@ import click
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ConnectionLost, LinkError
 from gcs.link.failsafe import offboard_loss_hold
-from gcs.link.flight import Flight, FlightOptions, FlightProgress
+from gcs.flight.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.limits import check_vehicle_for_plan, raised_limits
-from gcs.link.report import FailurePolicy, FlightReport
+from gcs.flight.report import FailurePolicy, FlightReport
 from gcs.link.transport import open_transport, parse_connection_string
 
 
@@ -188,11 +188,11 @@ def fly(
 
 def _adaptive_controller(plan: object, mission: object, mission_path: Path, scans_path: Path | None,
                          settings_path: Path | None, *, lead_s: float, mission_upload: bool) -> object:
-    """The replanning thread of ``--adaptive`` (:mod:`gcs.link.adaptive`), or exit 2 on bad options.
-    The replans themselves run in a worker process (:mod:`gcs.link.replan_worker`), so they never
+    """The replanning thread of ``--adaptive`` (:mod:`gcs.adaptive.controller`), or exit 2 on bad options.
+    The replans themselves run in a worker process (:mod:`gcs.adaptive.worker`), so they never
     hold this process's interpreter lock while the setpoint stream needs it."""
-    from gcs.link.adaptive import AdaptiveController, ScanFile, SplicedPlan
-    from gcs.link.replan_worker import ReplanWorker
+    from gcs.adaptive.controller import AdaptiveController, ScanFile, SplicedPlan
+    from gcs.adaptive.worker import ReplanWorker
     from planner import AdaptiveSearch, ReplanError, ReplanSettings
 
     if scans_path is None:

@@ -1,6 +1,7 @@
 """The ground station's side of MAVLink to a PX4 or ArduPilot quadcopter (docs/architecture.md#the-link-to-a-vehicle).
 
-One module per capability, in the spirit of MAVSDK-Python:
+A MAVLink client and nothing more: flights are :mod:`gcs.flight`, adaptive replanning
+:mod:`gcs.adaptive`. One module per capability, in the spirit of MAVSDK-Python:
 
 - ``transport``      byte pipes (UDP in/out, TCP, serial) and pymavlink connection strings;
 - ``codec``          pymavlink's generated MAVLink 2 codec on a transport, signing, the .tlog format;
@@ -12,8 +13,6 @@ One module per capability, in the spirit of MAVSDK-Python:
 - ``playback``       the clock warp that starts and ends the plan from rest on its own path;
 - ``streamer``       the fixed-rate, drift-free setpoint thread with its mode checks;
 - ``mission_upload`` waypoint sampling with a chord-error bound and the mission protocol;
-- ``recorder``, ``report``  events, tracking error statistics, failure policy, JSON summary;
-- ``flight``         ``Flight`` / ``fly_plan``: the whole flight and its failure policy;
 - ``errors``         the one exception hierarchy (``LinkError`` and its subclasses).
 
 Frames: mission x east / y north, psi CCW from +x; MAVLink NED with yaw = pi/2 - psi.

@@ -79,7 +79,7 @@ class AdaptiveSearch:
         self.mission = mission
         self.context = context if context is not None else build_context(mission)
         self.settings = settings if settings is not None else ReplanSettings()
-        # replan(**kwargs) without the context: a worker process (gcs.link.replan_worker), or here
+        # replan(**kwargs) without the context: a worker process (gcs.adaptive.worker), or here
         self._solve = solver if solver is not None else (lambda **kw: replan(self.context, **kw))
         if search_map is None:
             t = mission.target

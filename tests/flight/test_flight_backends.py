@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 
 from gcs.link import commands
-from gcs.link.flight import Flight, FlightOptions
+from gcs.flight.flight import Flight, FlightOptions
 from gcs.link.limits import check_vehicle_for_plan
 from gcs.link.operator import Operator, height_above_home_m
 from gcs.link.params import ParamClient
-from gcs.link.report import FailurePolicy
+from gcs.flight.report import FailurePolicy
 from planner import load_plan, parse_mission, plan_mission
 from sitl_fixtures.stalls import StallMeter
 

@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 from gcs.link import commands
 from gcs.link.codec import read_tlog
 from gcs.link.errors import CommandDenied, CommandTimeout, MissionUploadError, ModeChangeRejected
-from gcs.link.flight import fly_plan
+from gcs.flight.flight import fly_plan
 from gcs.link.mission_upload import mission_items, sample_waypoints, upload_mission
 from gcs.link.setpoints import LocalTangentPlane
 

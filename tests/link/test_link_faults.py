@@ -11,8 +11,8 @@ from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
 
 from gcs.link.codec import read_tlog
 from gcs.link.flavors import FLAVORS
-from gcs.link.flight import Flight, FlightOptions
-from gcs.link.report import FailurePolicy
+from gcs.flight.flight import Flight, FlightOptions
+from gcs.flight.report import FailurePolicy
 from sitl_fixtures.stalls import StallMeter
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}

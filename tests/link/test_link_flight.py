@@ -10,7 +10,7 @@ import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, read_json
 
 from gcs.link.codec import read_tlog
-from gcs.link.flight import Flight, FlightOptions, fly_plan
+from gcs.flight.flight import Flight, FlightOptions, fly_plan
 from gcs.link.setpoints import LocalTangentPlane
 from sitl_fixtures.stalls import StallMeter
 

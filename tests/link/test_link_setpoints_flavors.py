@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from gcs.link.codec import make_codec
 from gcs.link.flavors import ARDUPILOT, PX4, flavor_from_autopilot
 from gcs.link.mission_upload import mission_items, sample_waypoints
-from gcs.link.report import distance_to_curve, tracking_stats
+from gcs.flight.report import distance_to_curve, tracking_stats
 from gcs.link.setpoints import (
     TYPE_MASK_FULL,
     TYPE_MASK_POSITION_YAW,

@@ -151,7 +151,7 @@ def test_telemetry_locks_onto_the_first_autopilot_and_ignores_gcs_heartbeats():
 def test_a_flight_runs_once(make_link, trajectory):
     import socket
 
-    from gcs.link.flight import Flight, FlightOptions
+    from gcs.flight.flight import Flight, FlightOptions
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))

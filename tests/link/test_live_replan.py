@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from gcs.link.adaptive import SplicedPlan
-from gcs.link.flight_options import FlightProgress
-from gcs.link.live_replan import (
+from gcs.adaptive.controller import SplicedPlan
+from gcs.flight.options import FlightProgress
+from gcs.adaptive.live import (
     JoinTolerance,
     LiveReplanner,
     MeasuredState,
     RebasedPlan,
     measured_state,
 )
-from gcs.link.replan_worker import ReplanWorker
+from gcs.adaptive.worker import ReplanWorker
 from gcs.link.telemetry import VehicleState
 from planner import ReplanError, ReplanSettings, build_context, load_mission, plan_mission, replan
 

@@ -13,7 +13,7 @@ Messages to the parent (``events`` queue), all dicts with a ``kind``:
 - ``reply`` to each request (``id``, ``ok``, ``value`` or ``error`` + ``message``);
 - ``link_lost`` when the vehicle's heartbeat stops during a flight (``flight_id``, ``detail``);
 - ``replan`` for each replan of an adaptive flight (``flight_id``, ``record``: a dict,
-  :mod:`gcs.link.live_replan`);
+  :mod:`gcs.adaptive.live`);
 - ``done`` when a flight ends (``flight_id``, ``result``: a :class:`~gcs.api.flying.FlightResult` as a dict).
 
 Requests (``requests`` queue): ``{"id", "op", "args"}``, each served on its own thread so
@@ -40,7 +40,7 @@ from gcs.link.connection import VehicleLink
 from gcs.link.errors import ConnectionLost, LinkError, ParameterError
 from gcs.link.failsafe import offboard_loss_hold
 from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
-from gcs.link.live_replan import check_request
+from gcs.adaptive.live import check_request
 from gcs.link.operator import Operator
 from gcs.link.params import ParamClient
 from gcs.settings import check_signing_key_hex

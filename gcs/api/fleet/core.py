@@ -300,7 +300,7 @@ class Fleet:
         after a previous flight) instead of refusing an armed vehicle. ``plan_body`` (default
         the plan's own) and ``plan_offset_s`` fly a part of the plan: a resumed flight.
         ``adaptive`` (``{"settings", "tolerance", "map"}``) replans the flight from the live map
-        (:mod:`gcs.link.live_replan`); :meth:`feed_map` sends it the map after every scan.
+        (:mod:`gcs.adaptive.live`); :meth:`feed_map` sends it the map after every scan.
         """
         if not plan.feasible:
             raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")

@@ -7,7 +7,7 @@ flat values ``(n * n,)`` with a version, the scan's id) and reads the vehicle's
 earlier when the map's entropy or peak moved by the set amount (the semantics of
 :meth:`planner.replanning.adaptive.AdaptiveSearch.due`); its thread has :func:`planner.replanning.receding.replan`
 (warm-started from the remaining plan, certified before use) computed by a ``solver``,
-in flight a worker process (:mod:`gcs.link.replan_worker`) so that the setpoint
+in flight a worker process (:mod:`gcs.adaptive.worker`) so that the setpoint
 streamer's thread never waits for the interpreter lock, and an accepted curve is spliced
 into the :class:`SplicedPlan` the streamer plays from the switch time ``now + lead_s`` on.
 
@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.link.adaptive import SplicedPlan
-from gcs.link.flight_options import FlightProgress, Phase
+from gcs.adaptive.controller import SplicedPlan
+from gcs.flight.options import FlightProgress, Phase
 from planner import (
     Context,
     Mission,
@@ -176,7 +176,7 @@ class LiveReplanner:
         self.accepted = 0
         self._state = state
         self._on_record = on_record
-        # replan(**kwargs) without ctx: a worker process (gcs.link.replan_worker), or on this thread
+        # replan(**kwargs) without ctx: a worker process (gcs.adaptive.worker), or on this thread
         self._solve = solver if solver is not None else (lambda **kw: replan(context, **kw))
         self._poll_s = float(poll_s)
         self._map: tuple[int, np.ndarray] = (0, flat)

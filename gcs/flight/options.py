@@ -1,7 +1,7 @@
 """What a flight is told and what it reports as it goes: options, phases, progress.
 
-Kept apart from :mod:`gcs.link.flight` so the CLI, the API and tests can build and
-check options without the flight machinery; ``gcs.link.flight`` re-exports them.
+Kept apart from :mod:`gcs.flight.flight` so the CLI, the API and tests can build and
+check options without the flight machinery; ``gcs.flight.flight`` re-exports them.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from gcs.link.report import FailurePolicy
+from gcs.flight.report import FailurePolicy
 
 
 class Phase(StrEnum):

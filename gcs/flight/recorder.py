@@ -1,7 +1,7 @@
 """What a flight records while it runs: events, mode transitions and position reports.
 
 Fed from the link's reader thread (``on_state``) and the flight thread
-(``event``); turned into :class:`~gcs.link.report.TrackingStats` at the end
+(``event``); turned into :class:`~gcs.flight.report.TrackingStats` at the end
 (docs/architecture.md#the-link-to-a-vehicle, tracking error). Position reports are kept
 raw, ``(receive_s, boot_s, x_east_m | lon_deg, y_north_m | lat_deg, alt_m)``,
 and projected in one vectorised call at the end.
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from gcs.link.playback import TimeWarp
-from gcs.link.report import FlightEvent, TrackingStats, flight_clock_times, tracking_stats
+from gcs.flight.report import FlightEvent, TrackingStats, flight_clock_times, tracking_stats
 from gcs.link.setpoints import LocalTangentPlane
 from gcs.link.telemetry import VehicleState
 

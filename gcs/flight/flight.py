@@ -44,7 +44,7 @@ from gcs.link.errors import (
     PreflightError,
 )
 from gcs.link.flavors import Flavor
-from gcs.link.flight_options import FlightOptions, FlightProgress, Phase, ProgressCallback
+from gcs.flight.options import FlightOptions, FlightProgress, Phase, ProgressCallback
 from gcs.link.mission_upload import (
     mission_complete,
     mission_items,
@@ -52,8 +52,8 @@ from gcs.link.mission_upload import (
     upload_mission,
 )
 from gcs.link.readiness import Stream, check_streams, request_streams, streams_for, wait_ready
-from gcs.link.recorder import FlightRecorder
-from gcs.link.report import (
+from gcs.flight.recorder import FlightRecorder
+from gcs.flight.report import (
     FlightEvent,
     FlightReport,
     Outcome,

@@ -4,7 +4,7 @@ The vehicle's process streams setpoints from a Python thread; a replan computed 
 thread of that process would hold its interpreter lock for tens of milliseconds at a time
 (and, at a lower priority on a loaded machine, hold it while not even running), delaying
 ticks. :class:`ReplanWorker` runs the replans in a child process instead (``python -m
-gcs.link.replan_worker``, at nice +10): the calling thread only waits on a pipe.
+gcs.adaptive.worker``, at nice +10): the calling thread only waits on a pipe.
 
 Protocol: pickles on the child's stdin and stdout (self-delimiting). First
 ``("init", mission_dict)``, then per replan ``("replan", kwargs)`` answered by ``("ok",
@@ -31,7 +31,7 @@ class ReplanWorker:
     """One worker process for the replans of one flight; :meth:`replan` is called from one thread at a time."""
 
     def __init__(self, mission: dict[str, Any]) -> None:
-        self._proc = subprocess.Popen([sys.executable, "-m", "gcs.link.replan_worker"], stdin=subprocess.PIPE,
+        self._proc = subprocess.Popen([sys.executable, "-m", "gcs.adaptive.worker"], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE)
         self._lock = threading.Lock()
         self._send(("init", mission))
