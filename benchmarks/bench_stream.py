@@ -31,10 +31,14 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from gcs.link.connection import VehicleLink
-from gcs.link.setpoints import SetpointEncoder, hold_setpoint
-from gcs.link.streamer import ConstantSource, SetpointStreamer
-from gcs.link.transport import UdpOutTransport
+from gcs.link import (
+    ConstantSource,
+    SetpointEncoder,
+    SetpointStreamer,
+    UdpOutTransport,
+    VehicleLink,
+    hold_setpoint,
+)
 from sitl_fixtures import FakeAutopilot
 
 SETPOINT_MSG_IDS = {84, 86}  # SET_POSITION_TARGET_LOCAL_NED, _GLOBAL_INT

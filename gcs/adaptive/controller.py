@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from estimator.map import Scan
-from gcs.flight.options import FlightProgress, Phase
+from gcs.flight import FlightProgress, Phase
 
 _log = logging.getLogger(__name__)
 

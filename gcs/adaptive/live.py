@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from gcs.adaptive.controller import SplicedPlan
-from gcs.flight.options import FlightProgress, Phase
+from gcs.flight import FlightProgress, Phase
 from planner import (
     Context,
     Mission,

@@ -24,11 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.adaptive.controller import SplicedPlan
-from gcs.flight.flight import Flight, FlightOptions, FlightProgress
-from gcs.adaptive.live import LiveReplanner, live_replanner, measured_state
-from gcs.adaptive.worker import ReplanWorker
-from gcs.flight.report import FailurePolicy, FlightReport
+from gcs.adaptive import LiveReplanner, ReplanWorker, SplicedPlan, live_replanner, measured_state
+from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
 from planner import PlanFile, parse_mission
 
 log = logging.getLogger(__name__)

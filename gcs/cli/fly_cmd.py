@@ -24,13 +24,17 @@ from pathlib import Path
 
 import click
 
-from gcs.link.connection import VehicleLink
-from gcs.link.errors import ConnectionLost, LinkError
-from gcs.link.failsafe import offboard_loss_hold
-from gcs.flight.flight import Flight, FlightOptions, FlightProgress
-from gcs.link.limits import check_vehicle_for_plan, raised_limits
-from gcs.flight.report import FailurePolicy, FlightReport
-from gcs.link.transport import open_transport, parse_connection_string
+from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
+from gcs.link import (
+    ConnectionLost,
+    LinkError,
+    VehicleLink,
+    check_vehicle_for_plan,
+    offboard_loss_hold,
+    open_transport,
+    parse_connection_string,
+    raised_limits,
+)
 
 
 def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajectory, Mission)
@@ -191,8 +195,7 @@ def _adaptive_controller(plan: object, mission: object, mission_path: Path, scan
     """The replanning thread of ``--adaptive`` (:mod:`gcs.adaptive.controller`), or exit 2 on bad options.
     The replans themselves run in a worker process (:mod:`gcs.adaptive.worker`), so they never
     hold this process's interpreter lock while the setpoint stream needs it."""
-    from gcs.adaptive.controller import AdaptiveController, ScanFile, SplicedPlan
-    from gcs.adaptive.worker import ReplanWorker
+    from gcs.adaptive import AdaptiveController, ReplanWorker, ScanFile, SplicedPlan
     from planner import AdaptiveSearch, ReplanError, ReplanSettings
 
     if scans_path is None:

@@ -17,9 +17,7 @@ import sys
 
 import click
 
-from gcs.link.connection import VehicleLink
-from gcs.link.errors import LinkError
-from gcs.link.transport import open_transport, parse_connection_string
+from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_string
 
 
 def _open(url: str) -> VehicleLink:
@@ -41,7 +39,7 @@ def _open(url: str) -> VehicleLink:
 @click.option("--mission-upload", is_flag=True, help="The limits of a plan flown as an AUTO mission.")
 def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
     """Print the mission `vehicle` block (JSON) that matches the vehicle's own limits."""
-    from gcs.link.limits import read_vehicle_limits
+    from gcs.link import read_vehicle_limits
 
     kind = "mission" if mission_upload else "setpoints"
     link = _open(url)
@@ -80,7 +78,7 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
 def vehicle(action: str, url: str, altitude_m: float | None, wait_landed: bool, time_scale: float,
             timeout_s: float) -> None:
     """Run one operator command (take-off, land, RTL, hold, arm, disarm) and print the resulting state."""
-    from gcs.link.operator import Operator
+    from gcs.link import Operator
 
     if action == "takeoff" and altitude_m is None:
         raise click.BadParameter("takeoff needs --altitude METRES", param_hint="--altitude")
@@ -98,7 +96,7 @@ def vehicle(action: str, url: str, altitude_m: float | None, wait_landed: bool, 
         state = link.state
         click.echo(f"error: {action} failed: {type(exc).__name__}: {exc}", err=True)
         if state.heartbeat_time_s is not None:
-            from gcs.link.operator import VehicleStatus
+            from gcs.link import VehicleStatus
 
             click.echo(f"vehicle: {VehicleStatus.of(state).describe()}", err=True)
         sys.exit(1)

@@ -31,27 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.link import commands
-from gcs.link.connection import VehicleLink
-from gcs.link.errors import (
-    CommandDenied,
-    CommandTimeout,
-    ConnectionLost,
-    LinkError,
-    MissionUploadError,
-    ModeChangeRejected,
-    PhaseTimeout,
-    PreflightError,
-)
-from gcs.link.flavors import Flavor
 from gcs.flight.options import FlightOptions, FlightProgress, Phase, ProgressCallback
-from gcs.link.mission_upload import (
-    mission_complete,
-    mission_items,
-    sample_waypoints,
-    upload_mission,
-)
-from gcs.link.readiness import Stream, check_streams, request_streams, streams_for, wait_ready
 from gcs.flight.recorder import FlightRecorder
 from gcs.flight.report import (
     FlightEvent,
@@ -59,15 +39,37 @@ from gcs.flight.report import (
     Outcome,
     write_summary,
 )
-from gcs.link.setpoints import (
+from gcs.link import (
+    CommandDenied,
+    CommandTimeout,
+    ConnectionLost,
+    ConstantSource,
+    Flavor,
+    LinkError,
     LocalTangentPlane,
+    MissionUploadError,
+    ModeChangeRejected,
+    PhaseTimeout,
+    PlanSource,
+    PreflightError,
     SetpointEncoder,
     Setpoints,
+    SetpointStreamer,
+    Stream,
+    VehicleLink,
+    VehicleState,
+    check_streams,
+    commands,
     hold_setpoint,
+    mission_complete,
+    mission_items,
     plan_setpoints,
+    request_streams,
+    sample_waypoints,
+    streams_for,
+    upload_mission,
+    wait_ready,
 )
-from gcs.link.streamer import ConstantSource, PlanSource, SetpointStreamer
-from gcs.link.telemetry import VehicleState
 
 _log = logging.getLogger(__name__)
 _POLL_S = 0.02

@@ -16,10 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.link.playback import TimeWarp
 from gcs.flight.report import FlightEvent, TrackingStats, flight_clock_times, tracking_stats
-from gcs.link.setpoints import LocalTangentPlane
-from gcs.link.telemetry import VehicleState
+from gcs.link import LocalTangentPlane, TimeWarp, VehicleState
 
 
 class FlightRecorder:

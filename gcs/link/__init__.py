@@ -1,20 +1,233 @@
 """The ground station's side of MAVLink to a PX4 or ArduPilot quadcopter (docs/architecture.md#the-link-to-a-vehicle).
 
-A MAVLink client and nothing more: flights are :mod:`gcs.flight`, adaptive replanning
-:mod:`gcs.adaptive`. One module per capability, in the spirit of MAVSDK-Python:
+A MAVLink client and nothing more (it knows nothing of planning: flights are
+:mod:`gcs.flight`, adaptive replanning :mod:`gcs.adaptive`). One module per
+capability, in the spirit of MAVSDK-Python:
 
 - ``transport``      byte pipes (UDP in/out, TCP, serial) and pymavlink connection strings;
 - ``codec``          pymavlink's generated MAVLink 2 codec on a transport, signing, the .tlog format;
 - ``connection``     ``VehicleLink``: reader thread, GCS heartbeat, heartbeat-loss watchdog, waiters;
 - ``telemetry``      the immutable ``VehicleState`` and its subscribers;
-- ``flavors``        PX4 / ArduCopter custom modes, takeoff style, hold and RTL modes;
+- ``flavors``        what differs between PX4 and ArduCopter, as data on a ``Flavor``;
 - ``commands``       COMMAND_LONG with ACK matching and retries; arm, set_mode, takeoff;
-- ``setpoints``      BP -> SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (frames, yaw, feed-forward);
-- ``playback``       the clock warp that starts and ends the plan from rest on its own path;
+- ``readiness``      the telemetry streams a flight needs and the ready-to-arm checks;
+- ``params``         PARAM_* read and write; ``limits`` the vehicle's speed limits against a plan's;
+- ``failsafe``       the vehicle's own offboard-loss action while a ground station streams;
+- ``operator``       one-shot operator commands (arm, take off, hold, land, return) with their effect awaited;
+- ``setpoints``      a curve -> SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (frames, yaw, feed-forward);
+- ``playback``       the clock warp that starts and ends a curve from rest on its own path;
 - ``streamer``       the fixed-rate, drift-free setpoint thread with its mode checks;
 - ``mission_upload`` waypoint sampling with a chord-error bound and the mission protocol;
 - ``errors``         the one exception hierarchy (``LinkError`` and its subclasses).
 
 Frames: mission x east / y north, psi CCW from +x; MAVLink NED with yaw = pi/2 - psi.
-Nothing is imported here, so ``import gcs.link`` costs nothing; import the modules.
+
+This module is the face other packages import (``from gcs.link import VehicleLink``).
+Its names load on first use, so ``import gcs.link`` costs nothing.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gcs.link import commands
+    from gcs.link.codec import read_tlog
+    from gcs.link.connection import VehicleLink
+    from gcs.link.errors import (
+        CommandDenied,
+        CommandTimeout,
+        ConnectionLost,
+        LinkError,
+        MissingTelemetry,
+        MissionUploadError,
+        ModeChangeRejected,
+        NotReadyToArm,
+        OperatorCommandFailed,
+        ParameterError,
+        ParameterNotFound,
+        ParameterSetFailed,
+        PhaseTimeout,
+        PlanExceedsLimits,
+        PreflightError,
+        UnexpectedMode,
+    )
+    from gcs.link.failsafe import offboard_loss_hold
+    from gcs.link.flavors import ARDUPILOT, FLAVORS, PX4, Flavor, flavor_from_autopilot, is_armed
+    from gcs.link.limits import (
+        VehicleLimits,
+        check_plan,
+        check_vehicle_for_plan,
+        raised_limits,
+        read_vehicle_limits,
+    )
+    from gcs.link.mission_upload import (
+        mission_complete,
+        mission_items,
+        sample_waypoints,
+        upload_mission,
+    )
+    from gcs.link.operator import Operator, VehicleStatus
+    from gcs.link.params import ParamClient
+    from gcs.link.playback import TimeWarp
+    from gcs.link.readiness import Stream, check_streams, request_streams, streams_for, wait_ready
+    from gcs.link.setpoints import (
+        LocalTangentPlane,
+        SetpointEncoder,
+        Setpoints,
+        hold_setpoint,
+        plan_setpoints,
+    )
+    from gcs.link.streamer import ConstantSource, PlanSource, SetpointStreamer
+    from gcs.link.telemetry import Telemetry, VehicleState
+    from gcs.link.transport import (
+        Endpoint,
+        SerialTransport,
+        TcpTransport,
+        Transport,
+        UdpInTransport,
+        UdpOutTransport,
+        open_transport,
+        parse_connection_string,
+    )
+
+_MODULE_OF = {
+    "commands": "gcs.link.commands",
+    "read_tlog": "gcs.link.codec",
+    "VehicleLink": "gcs.link.connection",
+    "CommandDenied": "gcs.link.errors",
+    "CommandTimeout": "gcs.link.errors",
+    "ConnectionLost": "gcs.link.errors",
+    "LinkError": "gcs.link.errors",
+    "MissingTelemetry": "gcs.link.errors",
+    "MissionUploadError": "gcs.link.errors",
+    "ModeChangeRejected": "gcs.link.errors",
+    "NotReadyToArm": "gcs.link.errors",
+    "OperatorCommandFailed": "gcs.link.errors",
+    "ParameterError": "gcs.link.errors",
+    "ParameterNotFound": "gcs.link.errors",
+    "ParameterSetFailed": "gcs.link.errors",
+    "PhaseTimeout": "gcs.link.errors",
+    "PlanExceedsLimits": "gcs.link.errors",
+    "PreflightError": "gcs.link.errors",
+    "UnexpectedMode": "gcs.link.errors",
+    "offboard_loss_hold": "gcs.link.failsafe",
+    "ARDUPILOT": "gcs.link.flavors",
+    "FLAVORS": "gcs.link.flavors",
+    "PX4": "gcs.link.flavors",
+    "Flavor": "gcs.link.flavors",
+    "flavor_from_autopilot": "gcs.link.flavors",
+    "is_armed": "gcs.link.flavors",
+    "VehicleLimits": "gcs.link.limits",
+    "check_plan": "gcs.link.limits",
+    "check_vehicle_for_plan": "gcs.link.limits",
+    "raised_limits": "gcs.link.limits",
+    "read_vehicle_limits": "gcs.link.limits",
+    "mission_complete": "gcs.link.mission_upload",
+    "mission_items": "gcs.link.mission_upload",
+    "sample_waypoints": "gcs.link.mission_upload",
+    "upload_mission": "gcs.link.mission_upload",
+    "Operator": "gcs.link.operator",
+    "VehicleStatus": "gcs.link.operator",
+    "ParamClient": "gcs.link.params",
+    "TimeWarp": "gcs.link.playback",
+    "Stream": "gcs.link.readiness",
+    "check_streams": "gcs.link.readiness",
+    "request_streams": "gcs.link.readiness",
+    "streams_for": "gcs.link.readiness",
+    "wait_ready": "gcs.link.readiness",
+    "LocalTangentPlane": "gcs.link.setpoints",
+    "SetpointEncoder": "gcs.link.setpoints",
+    "Setpoints": "gcs.link.setpoints",
+    "hold_setpoint": "gcs.link.setpoints",
+    "plan_setpoints": "gcs.link.setpoints",
+    "ConstantSource": "gcs.link.streamer",
+    "PlanSource": "gcs.link.streamer",
+    "SetpointStreamer": "gcs.link.streamer",
+    "Telemetry": "gcs.link.telemetry",
+    "VehicleState": "gcs.link.telemetry",
+    "Endpoint": "gcs.link.transport",
+    "SerialTransport": "gcs.link.transport",
+    "TcpTransport": "gcs.link.transport",
+    "Transport": "gcs.link.transport",
+    "UdpInTransport": "gcs.link.transport",
+    "UdpOutTransport": "gcs.link.transport",
+    "open_transport": "gcs.link.transport",
+    "parse_connection_string": "gcs.link.transport",
+}
+
+__all__ = [
+    "ARDUPILOT",
+    "CommandDenied",
+    "CommandTimeout",
+    "ConnectionLost",
+    "ConstantSource",
+    "Endpoint",
+    "FLAVORS",
+    "Flavor",
+    "LinkError",
+    "LocalTangentPlane",
+    "MissingTelemetry",
+    "MissionUploadError",
+    "ModeChangeRejected",
+    "NotReadyToArm",
+    "Operator",
+    "OperatorCommandFailed",
+    "PX4",
+    "ParamClient",
+    "ParameterError",
+    "ParameterNotFound",
+    "ParameterSetFailed",
+    "PhaseTimeout",
+    "PlanExceedsLimits",
+    "PlanSource",
+    "PreflightError",
+    "SerialTransport",
+    "SetpointEncoder",
+    "SetpointStreamer",
+    "Setpoints",
+    "Stream",
+    "TcpTransport",
+    "Telemetry",
+    "TimeWarp",
+    "Transport",
+    "UdpInTransport",
+    "UdpOutTransport",
+    "UnexpectedMode",
+    "VehicleLimits",
+    "VehicleLink",
+    "VehicleState",
+    "VehicleStatus",
+    "check_plan",
+    "check_streams",
+    "check_vehicle_for_plan",
+    "commands",
+    "flavor_from_autopilot",
+    "hold_setpoint",
+    "is_armed",
+    "mission_complete",
+    "mission_items",
+    "offboard_loss_hold",
+    "open_transport",
+    "parse_connection_string",
+    "plan_setpoints",
+    "raised_limits",
+    "read_tlog",
+    "read_vehicle_limits",
+    "request_streams",
+    "sample_waypoints",
+    "streams_for",
+    "upload_mission",
+    "wait_ready",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    loaded = importlib.import_module(module)
+    value = loaded if module == f"{__name__}.{name}" else getattr(loaded, name)
+    globals()[name] = value
+    return value

@@ -31,9 +31,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from relay import UdpRelay
 
-from gcs.link.connection import VehicleLink
-from gcs.link.flavors import FLAVORS, Flavor
-from gcs.link.transport import open_transport
+from gcs.link import FLAVORS, Flavor, VehicleLink, open_transport
 from sitl_fixtures import FakeAutopilot, real_sitl
 
 ROOT = Path(__file__).resolve().parents[2]

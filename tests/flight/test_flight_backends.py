@@ -17,12 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.link import commands
-from gcs.flight.flight import Flight, FlightOptions
-from gcs.link.limits import check_vehicle_for_plan
-from gcs.link.operator import Operator, height_above_home_m
-from gcs.link.params import ParamClient
-from gcs.flight.report import FailurePolicy
+from gcs.flight import FailurePolicy, Flight, FlightOptions
+from gcs.link import Operator, ParamClient, check_vehicle_for_plan, commands
+from gcs.link.operator import height_above_home_m
 from planner import load_plan, parse_mission, plan_mission
 from sitl_fixtures.stalls import StallMeter
 

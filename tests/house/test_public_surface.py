@@ -1,7 +1,9 @@
 """Each package's public face is pinned, and nothing outside planner reaches past it.
 
 The faces are ``planner`` (what gcs uses), its layers ``planner.curves`` ... ``planner.evaluation``
-(what white-box tests and benchmarks use), ``estimator``, ``sitl_fixtures`` and ``gcs.db``.
+(what white-box tests and benchmarks use), ``estimator``, ``sitl_fixtures``, ``gcs.db`` and the
+three layers of the vehicle side: ``gcs.link`` (the MAVLink client), ``gcs.flight`` (a flight on
+it) and ``gcs.adaptive`` (replanning in flight).
 ``public_surface.json`` beside this file is the pinned list: changing a face means changing it
 too, on purpose. A module inside a layer (``planner/curves/certify.py``) is private: code outside
 planner imports its names from the layer's face, and gcs only from ``planner`` itself.
@@ -27,18 +29,25 @@ def test_the_face_exports_exactly_the_pinned_names(package):
     assert missing == [], f"{package} lists names it does not have: {missing}"
 
 
-def test_the_lazy_planner_face_agrees_with_its_type_checking_imports():
-    """planner/__init__ loads its names on first use; its TYPE_CHECKING block is what mypy sees."""
-    import planner
+LAZY_FACES = {"planner": "_LAYER_OF", "gcs.link": "_MODULE_OF", "gcs.flight": "_MODULE_OF",
+              "gcs.adaptive": "_MODULE_OF"}
+GCS_FACES = ("gcs.link", "gcs.flight", "gcs.adaptive")
 
-    tree = ast.parse((ROOT / "planner" / "__init__.py").read_text())
+
+@pytest.mark.parametrize("package", sorted(LAZY_FACES))
+def test_a_lazy_face_agrees_with_its_type_checking_imports(package):
+    """A lazy face loads its names on first use; its TYPE_CHECKING block is what mypy sees."""
+    module = importlib.import_module(package)
+    tree = ast.parse((ROOT / package.replace(".", "/") / "__init__.py").read_text())
     typed: dict[str, str] = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
             for sub in ast.walk(node):
                 if isinstance(sub, ast.ImportFrom):
-                    typed.update({a.name: sub.module for a in sub.names})
-    assert typed == planner._LAYER_OF
+                    # ``from gcs.link import commands`` names a submodule: its table says gcs.link.commands
+                    typed.update({a.name: sub.module if sub.module != package else f"{package}.{a.name}"
+                                  for a in sub.names})
+    assert typed == getattr(module, LAZY_FACES[package])
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -90,4 +99,42 @@ def test_planner_layers_import_only_the_layers_above_them():
             pieces = module.split(".")
             if pieces[0] == "planner" and len(pieces) > 1 and pieces[1] in order and order.index(pieces[1]) > mine:
                 offenders.append(f"{'/'.join(parts)}.py:{line} ({parts[1]}) imports {module}")
+    assert offenders == [], "\n".join(offenders)
+
+
+def test_the_link_imports_nothing_of_planning_flights_or_the_service():
+    """gcs/link is the MAVLink client: it reads on its own, below gcs.flight and gcs.adaptive."""
+    offenders = [f"{p.relative_to(ROOT)}:{line} imports {m}"
+                 for p in _python_files("gcs/link") for line, m in _imports(p)
+                 if m.split(".")[0] in ("planner", "estimator")
+                 or (m.startswith("gcs.") and not (m == "gcs.link" or m.startswith("gcs.link.")))]
+    offenders += [f"{p.relative_to(ROOT)}:{line} imports {m}"
+                  for p in _python_files("gcs/flight") for line, m in _imports(p)
+                  if m.split(".")[0] == "planner" or m.startswith(("gcs.adaptive", "gcs.api", "gcs.cli"))]
+    assert offenders == [], "\n".join(offenders)
+
+
+def _from_imports(path: Path) -> list[tuple[int, str, list[str]]]:
+    return [(node.lineno, node.module, [a.name for a in node.names])
+            for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.ImportFrom) and node.module]
+
+
+def test_code_outside_a_gcs_face_imports_from_the_face():
+    """gcs code and benchmarks import ``from gcs.link import X`` (X on the face), never a module file;
+    white-box tests may import a name the face does not export from its module, and only such a name."""
+    faces = {name: set(PINNED[name]) for name in GCS_FACES}
+    offenders = []
+    for path in _python_files("gcs", "benchmarks", "tests"):
+        rel = path.relative_to(ROOT)
+        for line, module, names in _from_imports(path):
+            for face, public in faces.items():
+                if str(rel).startswith(face.replace(".", "/") + "/"):
+                    continue  # inside the package: its own modules
+                if module == face:
+                    unknown = [n for n in names if n not in public and rel.parts[0] != "tests"]
+                    offenders += [f"{rel}:{line} imports {n} from {face}, which does not export it" for n in unknown]
+                elif module.startswith(face + "."):
+                    wrong = [n for n in names if n in public or rel.parts[0] != "tests"]
+                    offenders += [f"{rel}:{line} imports {n} from {module}: use {face}" for n in wrong]
     assert offenders == [], "\n".join(offenders)

@@ -12,8 +12,7 @@ from pathlib import Path
 import pytest
 from link_support import TIME_SCALE, test_plan
 
-from gcs.link.connection import VehicleLink
-from gcs.link.transport import open_transport
+from gcs.link import VehicleLink, open_transport
 from planner import Trajectory
 from sitl_fixtures import FakeAutopilot
 

@@ -107,7 +107,7 @@ def test_adaptive_flight_replans_and_finds_the_target(make_fake, tmp_path) -> No
 
 
 def test_spliced_plan_serves_each_piece_and_refuses_bad_pieces() -> None:
-    from gcs.adaptive.controller import SplicedPlan
+    from gcs.adaptive import SplicedPlan
     from planner import Trajectory
 
     first = Trajectory([[0.0, 0.0], [8.0, 0.0], [16.0, 8.0]], 16.0)
@@ -125,7 +125,8 @@ def test_spliced_plan_serves_each_piece_and_refuses_bad_pieces() -> None:
 
 
 def test_scan_file_reads_complete_lines_and_names_a_bad_one(tmp_path) -> None:
-    from gcs.adaptive.controller import ScanFile, ScanFormatError, scan_from_json
+    from gcs.adaptive import ScanFile, ScanFormatError
+    from gcs.adaptive.controller import scan_from_json
 
     path = tmp_path / "scans.jsonl"
     source = ScanFile(path)

@@ -7,12 +7,19 @@ import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
 from numpy.testing import assert_allclose
 
-from gcs.link import commands
-from gcs.link.codec import read_tlog
-from gcs.link.errors import CommandDenied, CommandTimeout, MissionUploadError, ModeChangeRejected
-from gcs.flight.flight import fly_plan
-from gcs.link.mission_upload import mission_items, sample_waypoints, upload_mission
-from gcs.link.setpoints import LocalTangentPlane
+from gcs.flight import fly_plan
+from gcs.link import (
+    CommandDenied,
+    CommandTimeout,
+    LocalTangentPlane,
+    MissionUploadError,
+    ModeChangeRejected,
+    commands,
+    mission_items,
+    read_tlog,
+    sample_waypoints,
+    upload_mission,
+)
 
 
 @pytest.fixture

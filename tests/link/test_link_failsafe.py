@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.link.failsafe import offboard_loss_hold
-from gcs.link.params import ParamClient
+from gcs.link import ParamClient, offboard_loss_hold
 
 
 def _connected(make_fake, make_link, flavor, **params):

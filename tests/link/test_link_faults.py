@@ -9,10 +9,8 @@ import time
 import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
 
-from gcs.link.codec import read_tlog
-from gcs.link.flavors import FLAVORS
-from gcs.flight.flight import Flight, FlightOptions
-from gcs.flight.report import FailurePolicy
+from gcs.flight import FailurePolicy, Flight, FlightOptions
+from gcs.link import FLAVORS, read_tlog
 from sitl_fixtures.stalls import StallMeter
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}

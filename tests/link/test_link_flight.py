@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, read_json
 
-from gcs.link.codec import read_tlog
-from gcs.flight.flight import Flight, FlightOptions, fly_plan
-from gcs.link.setpoints import LocalTangentPlane
+from gcs.flight import Flight, FlightOptions, fly_plan
+from gcs.link import LocalTangentPlane, read_tlog
 from sitl_fixtures.stalls import StallMeter
 
 # Stated bound (report): horizontal tracking error p95 under 2 m, max under 4 m on the fake

@@ -9,7 +9,7 @@ from click.testing import CliRunner
 from link_support import RATE_HZ, TIME_SCALE, test_plan
 
 from gcs.cli import main
-from gcs.link.codec import read_tlog
+from gcs.link import read_tlog
 from planner import save_plan
 
 MISSION = {

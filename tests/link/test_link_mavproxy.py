@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE
 
-from gcs.flight.flight import fly_plan
+from gcs.flight import fly_plan
 from sitl_fixtures.stalls import StallMeter
 
 

@@ -6,8 +6,7 @@ from __future__ import annotations
 import pytest
 from link_support import TIME_SCALE
 
-from gcs.link.errors import CommandDenied, PreflightError
-from gcs.link.operator import Operator
+from gcs.link import CommandDenied, Operator, PreflightError
 
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 AFTER_TAKEOFF = {"px4": "AUTO.LOITER", "ardupilot": "GUIDED"}

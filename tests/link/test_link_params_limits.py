@@ -7,18 +7,19 @@ import math
 import pytest
 from link_support import test_plan
 
-from gcs.link.errors import ParameterNotFound, ParameterSetFailed, PlanExceedsLimits
-from gcs.link.limits import (
-    ARDUCOPTER_SPECS,
-    PX4_SPECS,
-    Limit,
+from gcs.link import (
+    ParamClient,
+    ParameterNotFound,
+    ParameterSetFailed,
+    PlanExceedsLimits,
     VehicleLimits,
     check_plan,
     check_vehicle_for_plan,
     raised_limits,
     read_vehicle_limits,
 )
-from gcs.link.params import ParamClient, decode_param, encode_param
+from gcs.link.limits import ARDUCOPTER_SPECS, PX4_SPECS, Limit
+from gcs.link.params import decode_param, encode_param
 from planner import Certificate, parse_mission
 
 SPEED_PARAM = {"px4": "MPC_XY_VEL_MAX", "ardupilot": "WPNAV_SPEED"}

@@ -15,12 +15,20 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link import commands, readiness
-from gcs.link.connection import VehicleLink, _statustext
-from gcs.link.errors import CommandDenied, MissingTelemetry, NotReadyToArm
-from gcs.link.flavors import ARDUPILOT, PX4
-from gcs.link.telemetry import Telemetry, VehicleState
-from gcs.link.transport import open_transport
+from gcs.link import (
+    ARDUPILOT,
+    PX4,
+    CommandDenied,
+    MissingTelemetry,
+    NotReadyToArm,
+    Telemetry,
+    VehicleLink,
+    VehicleState,
+    commands,
+    open_transport,
+    readiness,
+)
+from gcs.link.connection import _statustext
 
 PREARM = readiness.MAV_SYS_STATUS_PREARM_CHECK
 

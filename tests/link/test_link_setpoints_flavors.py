@@ -9,20 +9,20 @@ import pytest
 from link_support import CaptureTransport
 from numpy.testing import assert_allclose
 
-from gcs.link.codec import make_codec
-from gcs.link.flavors import ARDUPILOT, PX4, flavor_from_autopilot
-from gcs.link.mission_upload import mission_items, sample_waypoints
 from gcs.flight.report import distance_to_curve, tracking_stats
-from gcs.link.setpoints import (
-    TYPE_MASK_FULL,
-    TYPE_MASK_POSITION_YAW,
+from gcs.link import (
+    ARDUPILOT,
+    PX4,
     LocalTangentPlane,
     SetpointEncoder,
+    flavor_from_autopilot,
     hold_setpoint,
+    mission_items,
     plan_setpoints,
-    wrap_pi,
-    yaw_from_psi,
+    sample_waypoints,
 )
+from gcs.link.codec import make_codec
+from gcs.link.setpoints import TYPE_MASK_FULL, TYPE_MASK_POSITION_YAW, wrap_pi, yaw_from_psi
 from planner import Trajectory
 
 BEND = Trajectory([[5, 100], [60, 100], [100, 170], [150, 100], [195, 100]], 30.0)
@@ -171,7 +171,7 @@ def test_tracking_statistics_against_hand_computed_offsets():
 
 
 def test_time_warp_starts_and_ends_at_rest_on_the_path_never_faster():
-    from gcs.link.playback import TimeWarp
+    from gcs.link import TimeWarp
 
     warp = TimeWarp.for_plan(BEND, accel_m_s2=2.0)
     v0, v1 = BEND.speed(np.array([0.0, 30.0]))
@@ -195,7 +195,7 @@ def test_time_warp_starts_and_ends_at_rest_on_the_path_never_faster():
 
 
 def test_time_warp_rejects_ramps_longer_than_the_plan():
-    from gcs.link.playback import TimeWarp
+    from gcs.link import TimeWarp
 
     with pytest.raises(ValueError, match="exceed the plan"):
         TimeWarp(4.0, ramp_in_s=6.0, ramp_out_s=6.0)

@@ -8,10 +8,14 @@ import threading
 
 import pytest
 
-from gcs.link import commands, readiness
-from gcs.link.errors import ConnectionLost
-from gcs.link.telemetry import VehicleState
-from gcs.link.transport import SerialTransport, open_transport
+from gcs.link import (
+    ConnectionLost,
+    SerialTransport,
+    VehicleState,
+    commands,
+    open_transport,
+    readiness,
+)
 
 KEY = bytes(range(100, 132))
 
@@ -133,7 +137,7 @@ def _decoded(build):
 
 
 def test_telemetry_locks_onto_the_first_autopilot_and_ignores_gcs_heartbeats():
-    from gcs.link.telemetry import Telemetry
+    from gcs.link import Telemetry
 
     tel = Telemetry()
     px4_offboard = 6 << 16
@@ -151,7 +155,7 @@ def test_telemetry_locks_onto_the_first_autopilot_and_ignores_gcs_heartbeats():
 def test_a_flight_runs_once(make_link, trajectory):
     import socket
 
-    from gcs.flight.flight import Flight, FlightOptions
+    from gcs.flight import Flight, FlightOptions
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))

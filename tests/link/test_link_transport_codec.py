@@ -9,15 +9,16 @@ import pytest
 from link_support import CaptureTransport
 from pymavlink import mavutil
 
-from gcs.link.codec import TlogWriter, make_codec, read_tlog
-from gcs.link.errors import ConnectionLost
-from gcs.link.transport import (
+from gcs.link import (
+    ConnectionLost,
     Endpoint,
     TcpTransport,
     UdpInTransport,
     UdpOutTransport,
     parse_connection_string,
+    read_tlog,
 )
+from gcs.link.codec import TlogWriter, make_codec
 
 
 @pytest.mark.parametrize(

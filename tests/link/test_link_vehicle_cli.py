@@ -10,9 +10,7 @@ from link_support import RATE_HZ, TIME_SCALE, test_plan
 from test_link_fly_cli import _files
 
 from gcs.cli import main
-from gcs.link.connection import VehicleLink
-from gcs.link.params import ParamClient
-from gcs.link.transport import open_transport
+from gcs.link import ParamClient, VehicleLink, open_transport
 from planner import parse_mission
 
 SPEED = {"px4": ("MPC_XY_VEL_MAX", 1.0), "ardupilot": ("WPNAV_SPEED", 100.0)}  # name, raw per m/s

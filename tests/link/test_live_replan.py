@@ -17,17 +17,17 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from gcs.adaptive.controller import SplicedPlan
-from gcs.flight.options import FlightProgress
-from gcs.adaptive.live import (
+from gcs.adaptive import (
     JoinTolerance,
     LiveReplanner,
     MeasuredState,
-    RebasedPlan,
+    ReplanWorker,
+    SplicedPlan,
     measured_state,
 )
-from gcs.adaptive.worker import ReplanWorker
-from gcs.link.telemetry import VehicleState
+from gcs.adaptive.live import RebasedPlan
+from gcs.flight import FlightProgress
+from gcs.link import VehicleState
 from planner import ReplanError, ReplanSettings, build_context, load_mission, plan_mission, replan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"

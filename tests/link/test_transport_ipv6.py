@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.link.transport import Endpoint, open_transport, parse_connection_string
+from gcs.link import Endpoint, open_transport, parse_connection_string
 
 
 def test_bracketed_ipv6_is_parsed_and_unbracketed_refused():

@@ -221,8 +221,7 @@ def load_mission_named(name: str):
 
 
 def test_the_link_flies_a_composite_plan_continuously_and_uploads_it_within_tolerance(composite_plan) -> None:
-    from gcs.link.mission_upload import sample_waypoints
-    from gcs.link.setpoints import plan_setpoints
+    from gcs.link import plan_setpoints, sample_waypoints
 
     _, result = composite_plan
     traj = result.plan.trajectory()

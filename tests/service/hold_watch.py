@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.link.flavors import flavor_from_autopilot, is_armed
+from gcs.link import flavor_from_autopilot, is_armed
 
 
 @dataclass

@@ -35,14 +35,21 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gcs.adaptive import check_request
 from gcs.api import flying
-from gcs.link.connection import VehicleLink
-from gcs.link.errors import ConnectionLost, LinkError, ParameterError
-from gcs.link.failsafe import offboard_loss_hold
-from gcs.link.limits import VehicleLimits, check_plan, raised_limits, read_vehicle_limits
-from gcs.adaptive.live import check_request
-from gcs.link.operator import Operator
-from gcs.link.params import ParamClient
+from gcs.link import (
+    ConnectionLost,
+    LinkError,
+    Operator,
+    ParamClient,
+    ParameterError,
+    VehicleLimits,
+    VehicleLink,
+    check_plan,
+    offboard_loss_hold,
+    raised_limits,
+    read_vehicle_limits,
+)
 from gcs.settings import check_signing_key_hex
 from planner import PlanFile, ReplanError, parse_mission
 

@@ -15,7 +15,7 @@ import socket
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from gcs.link.transport import Endpoint, parse_connection_string
+from gcs.link import Endpoint, parse_connection_string
 
 _TCP_LISTEN = "0A"  # /proc/net/tcp state of a listening socket
 
