@@ -61,7 +61,14 @@ if TYPE_CHECKING:
     )
     from planner.planning import plan_mission
     from planner.program import Context, build_context
-    from planner.replanning import AdaptiveSearch, Replan, ReplanSettings, map_entropy, replan
+    from planner.replanning import (
+        AdaptiveSearch,
+        Replan,
+        ReplanSettings,
+        ReplanTrigger,
+        map_entropy,
+        replan,
+    )
 
 _LAYER_OF = {
     "AdaptiveSearch": "planner.replanning",
@@ -80,6 +87,7 @@ _LAYER_OF = {
     "PlannerOptions": "planner.formats",
     "Replan": "planner.replanning",
     "ReplanSettings": "planner.replanning",
+    "ReplanTrigger": "planner.replanning",
     "Trajectory": "planner.curves",
     "UnknownTarget": "planner.formats",
     "build_context": "planner.program",
@@ -120,6 +128,7 @@ __all__ = [
     "Replan",
     "ReplanError",
     "ReplanSettings",
+    "ReplanTrigger",
     "Trajectory",
     "UnknownTarget",
     "WarmStartError",

@@ -4,9 +4,9 @@ The vehicle's process runs one :class:`LiveReplanner` beside the flight. It is f
 *map snapshots* (the service's map of the mission after each scan it ingested, as
 flat values ``(n * n,)`` with a version, the scan's id) and reads the vehicle's
 *measured* state from telemetry. A replan is due every ``period_s`` of plan time, or
-earlier when the map's entropy or peak moved by the set amount (the semantics of
-:meth:`planner.replanning.adaptive.AdaptiveSearch.due`); its thread has :func:`planner.replanning.receding.replan`
-(warm-started from the remaining plan, certified before use) computed by a ``solver``,
+earlier when the map's entropy or peak moved by the set amount (the rule of
+:class:`planner.ReplanTrigger`, which ``gcs fly --adaptive`` follows too); its thread has
+:func:`planner.replanning.receding.replan` (warm-started from the remaining plan, certified before use) computed by a ``solver``,
 in flight a worker process (:mod:`gcs.adaptive.worker`) so that the setpoint
 streamer's thread never waits for the interpreter lock, and an accepted curve is spliced
 into the :class:`SplicedPlan` the streamer plays from the switch time ``now + lead_s`` on.
@@ -50,6 +50,7 @@ from planner import (
     Replan,
     ReplanError,
     ReplanSettings,
+    ReplanTrigger,
     build_context,
     map_entropy,
     replan,
@@ -184,9 +185,7 @@ class LiveReplanner:
         self._plan_time_s: float | None = None
         self._ticks: list[float] = []  # monotonic time of every plan-phase tick: the stream's jitter
         self._busy: list[tuple[float, float]] = []  # monotonic (start, end) of every replan
-        self._last_s = 0.0
-        self._last_entropy = map_entropy(flat)
-        self._last_peak = float(flat.max())
+        self.trigger = ReplanTrigger(settings, duration_s=t_f, map_flat=flat)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="replan", daemon=True)
 
@@ -232,19 +231,7 @@ class LiveReplanner:
 
     def due(self, now_s: float, flat: np.ndarray) -> str | None:
         """``period``, ``entropy`` or ``peak`` when a replan is due at plan time ``now_s``, else None."""
-        s = self.settings
-        if now_s + s.lead_s > self.context.mission.nominal_duration_s - s.min_horizon_s:
-            return None
-        since = now_s - self._last_s
-        if since >= s.period_s:
-            return "period"
-        if since < s.min_interval_s:
-            return None
-        if abs(map_entropy(flat) - self._last_entropy) >= s.entropy_change_nats:
-            return "entropy"
-        if abs(float(flat.max()) - self._last_peak) >= s.peak_change:
-            return "peak"
-        return None
+        return self.trigger.due(now_s, flat)
 
     def step(self, now_s: float) -> dict[str, Any] | None:
         """Replan at plan time ``now_s`` when due; returns the record (accepted or not), else None."""
@@ -252,7 +239,7 @@ class LiveReplanner:
         reason = self.due(now_s, flat)
         if reason is None:
             return None
-        self._last_s, self._last_entropy, self._last_peak = now_s, map_entropy(flat), float(flat.max())
+        self.trigger.replanned(now_s, flat)
         switch = now_s + self.settings.lead_s
         started = time.monotonic()
         current, join = self._join_curve(now_s, switch)

@@ -50,6 +50,46 @@ def map_entropy(flat: np.ndarray) -> float:
     return float(-(p @ np.log(p)))
 
 
+class ReplanTrigger:
+    """When a replan is due (docs/maths.md, "When"): the one rule of every adaptive controller.
+
+    Due every ``settings.period_s`` since the last replan (``period``), or earlier, but not
+    within ``min_interval_s`` of it, when the map's entropy moved by ``entropy_change_nats``
+    (``entropy``) or its peak by ``peak_change`` (``peak``); never when the switch
+    (``time_s + lead_s``) falls within ``min_horizon_s`` of the mission's end ``duration_s``.
+    Times are mission (plan) seconds, maps flat ``(N,)``; ``map_flat`` is the map at time 0.
+    """
+
+    def __init__(self, settings: ReplanSettings, *, duration_s: float, map_flat: np.ndarray) -> None:
+        self.settings = settings
+        self.duration_s = float(duration_s)
+        self.last_s = 0.0
+        self.last_entropy = map_entropy(map_flat)
+        self.last_peak = float(map_flat.max())
+
+    def due(self, time_s: float, map_flat: np.ndarray) -> str | None:
+        """``period``, ``entropy`` or ``peak`` when a replan is due at ``time_s`` on ``map_flat``, else None."""
+        s = self.settings
+        if time_s + s.lead_s > self.duration_s - s.min_horizon_s:
+            return None
+        since = time_s - self.last_s
+        if since >= s.period_s:
+            return "period"
+        if since < s.min_interval_s:
+            return None
+        if abs(map_entropy(map_flat) - self.last_entropy) >= s.entropy_change_nats:
+            return "entropy"
+        if abs(float(map_flat.max()) - self.last_peak) >= s.peak_change:
+            return "peak"
+        return None
+
+    def replanned(self, time_s: float, map_flat: np.ndarray) -> None:
+        """A replan was tried at ``time_s`` on ``map_flat`` (accepted or not): the next is measured from it."""
+        self.last_s = float(time_s)
+        self.last_entropy = map_entropy(map_flat)
+        self.last_peak = float(map_flat.max())
+
+
 class AdaptiveSearch:
     """Receding-horizon search over a live map.
 
@@ -95,9 +135,8 @@ class AdaptiveSearch:
         self.plan: PlanCurve = plan
         self.plan_start_s = 0.0
         self.records: list[ReplanRecord] = []
-        self._last_s: float | None = None
-        self._last_entropy = map_entropy(self.planning_map)
-        self._last_peak = float(self.planning_map.max())
+        self.trigger = ReplanTrigger(self.settings, duration_s=mission.nominal_duration_s,
+                                     map_flat=self.planning_map)
         self._state_gap_m: float | None = None
 
     def observe(self, scans: Iterable[Scan]) -> None:
@@ -113,22 +152,7 @@ class AdaptiveSearch:
 
     def due(self, time_s: float) -> str | None:
         """Why a replan is due at mission time ``time_s`` (``period``, ``entropy``, ``peak``), or None."""
-        s = self.settings
-        t_f = self.mission.nominal_duration_s
-        if time_s + s.lead_s > t_f - s.min_horizon_s:
-            return None
-        last = self._last_s if self._last_s is not None else 0.0
-        since = time_s - last
-        if since >= s.period_s:
-            return "period"
-        if since < s.min_interval_s:
-            return None
-        flat = self.planning_map
-        if abs(map_entropy(flat) - self._last_entropy) >= s.entropy_change_nats:
-            return "entropy"
-        if abs(float(flat.max()) - self._last_peak) >= s.peak_change:
-            return "peak"
-        return None
+        return self.trigger.due(time_s, self.planning_map)
 
     def step(
         self, time_s: float, scans: Iterable[Scan] = (), vehicle: VehicleState | None = None,
@@ -154,9 +178,7 @@ class AdaptiveSearch:
         result = self._solve(map_flat=flat, current=self.plan, plan_start_s=self.plan_start_s, switch_s=switch,
                              reason=reason, settings=self.settings)
         self.records.append(result.record)
-        self._last_s = time_s
-        self._last_entropy = map_entropy(flat)
-        self._last_peak = float(flat.max())
+        self.trigger.replanned(time_s, flat)
         if not result.accepted:
             return None
         self.plan = result.trajectory

@@ -19,6 +19,7 @@ from planner.replanning import (
     JoinLayout,
     ReplanError,
     ReplanSettings,
+    ReplanTrigger,
     fit_fixed,
     replan,
 )
@@ -106,6 +107,26 @@ def test_bad_settings_and_inputs_are_named(scenario2) -> None:
         replan(ctx, np.ones(10) / 10, old, plan_start_s=0.0, switch_s=4.0, reason="x", settings=ReplanSettings())
     with pytest.raises(ReplanError, match="switch time must be in"):
         replan(ctx, ctx.prior.ravel(), old, plan_start_s=0.0, switch_s=30.0, reason="x", settings=ReplanSettings())
+
+
+def test_the_replan_trigger_by_hand() -> None:
+    """The one rule both adaptive controllers use, on four-cell maps with hand-worked entropies."""
+    settings = ReplanSettings(period_s=4.0, min_interval_s=1.0, entropy_change_nats=0.5, peak_change=0.05,
+                              lead_s=0.5, min_horizon_s=3.0)
+    flat = np.full(4, 0.25)  # entropy ln 4 = 1.386 nats, peak 0.25
+    trigger = ReplanTrigger(settings, duration_s=20.0, map_flat=flat)
+    assert trigger.due(0.5, flat) is None  # within min_interval_s of time 0
+    assert trigger.due(2.0, flat) is None  # nothing moved
+    assert trigger.due(4.0, flat) == "period"
+    peaked = np.array([0.3125, 0.25, 0.25, 0.1875])  # entropy moves 0.016 nats, the peak 0.0625
+    assert trigger.due(2.0, peaked) == "peak"
+    narrow = np.array([0.5, 0.5, 0.0, 0.0])  # entropy ln 2: moved 0.693 nats
+    assert trigger.due(2.0, narrow) == "entropy"
+    trigger.replanned(2.0, narrow)
+    assert trigger.due(2.5, flat) is None  # within min_interval_s of the replan at 2 s
+    assert trigger.due(3.5, narrow) is None  # nothing moved since
+    assert trigger.due(6.0, narrow) == "period"
+    assert trigger.due(16.6, narrow) is None  # the switch at 17.1 s is within 3 s of the end
 
 
 def test_adaptive_search_replans_on_period_and_on_a_detection(scenario2) -> None:
