@@ -259,7 +259,7 @@ class Flight:
             )
         if state.armed:
             require_position()
-            allowed = {flavor.offboard_mode, flavor.hold_mode}
+            allowed = {flavor.setpoint_mode, flavor.hold_mode}
             if state.mode not in allowed or (state.altitude_m or 0.0) < MIN_HANDOVER_ALTITUDE_M:
                 raise PreflightError(
                     f"airborne handover needs the vehicle in {'/'.join(sorted(allowed))} above "
@@ -293,13 +293,13 @@ class Flight:
         pos = np.array(state.position_ned_m, dtype=float)
         here = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
         self._event("handover", f"taking over in {state.mode} at {state.altitude_m:.1f} m")
-        self.streamer.start(ConstantSource(here), expected_modes={flavor.offboard_mode, flavor.hold_mode})
-        self._expect({flavor.offboard_mode, flavor.hold_mode})
-        if state.mode != flavor.offboard_mode:
+        self.streamer.start(ConstantSource(here), expected_modes={flavor.setpoint_mode, flavor.hold_mode})
+        self._expect({flavor.setpoint_mode, flavor.hold_mode})
+        if state.mode != flavor.setpoint_mode:
             # PX4 wants the stream flowing before OFFBOARD; ArduPilot ignores setpoints until GUIDED
             self._warm_up_stream()
-            self._set_mode(flavor.offboard_mode)
-        self._expect({flavor.offboard_mode})
+            self._set_mode(flavor.setpoint_mode)
+        self._expect({flavor.setpoint_mode})
         self._wait_altitude(f"change altitude to {self.altitude_m:.1f} m")
 
     def _takeoff(self) -> None:
@@ -308,7 +308,9 @@ class Flight:
         state = self.link.state
         pos = np.array(state.position_ned_m, dtype=float)
         climb = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
-        TAKEOFF_STRATEGIES[flavor.takeoff](self, climb)
+        # the vehicle stays in its setpoint mode from the ground on: where the autopilot's own
+        # take-off would leave it (PX4's AUTO.TAKEOFF), the climb is flown on the setpoint itself
+        (_climb_on_setpoints if flavor.takeoff_mode else _nav_takeoff)(self, climb)
         self._wait_altitude(f"climb to {self.altitude_m:.1f} m")
         if not self.streamer.running:
             self.streamer.start(ConstantSource(climb), expected_modes=self._expected_modes)
@@ -385,7 +387,7 @@ class Flight:
         upload_mission(self.link, items)
         self._event("mission_uploaded", f"{len(items)} items")
         # keep streaming until AUTO is confirmed: PX4 would fail-safe out of OFFBOARD otherwise
-        self._expect({flavor.offboard_mode, flavor.mission_mode})
+        self._expect({flavor.setpoint_mode, flavor.mission_mode})
         self._plan_t0 = time.monotonic()
         with self.link.expect(mission_complete(last_seq=len(items) - 1)) as done:
             self._set_mode(flavor.mission_mode)
@@ -412,7 +414,7 @@ class Flight:
         flavor = self._require_flavor()
         self._set_phase(Phase.HOLD)
         if self.streamer.running and self._plan_source is not None:
-            self.streamer.switch(ConstantSource(self._plan_source.final), expected_modes={flavor.offboard_mode, flavor.hold_mode})
+            self.streamer.switch(ConstantSource(self._plan_source.final), expected_modes={flavor.setpoint_mode, flavor.hold_mode})
         self._expect(None)
         self._set_mode(flavor.hold_mode)
         self._stop_stream()
@@ -575,7 +577,7 @@ class Flight:
         )
 
 
-def _offboard_climb(flight: Flight, climb: Setpoints) -> None:
+def _climb_on_setpoints(flight: Flight, climb: Setpoints) -> None:
     """PX4: stream the climb setpoint, switch to OFFBOARD, arm; the setpoint itself lifts off.
 
     PX4 accepts OFFBOARD only with a setpoint fresher than COM_OF_LOSS_T, and after a
@@ -584,24 +586,24 @@ def _offboard_climb(flight: Flight, climb: Setpoints) -> None:
     first put in its hold mode.
     """
     flavor = flight._require_flavor()
-    if flight.link.state.mode == flavor.offboard_mode:
+    if flight.link.state.mode == flavor.setpoint_mode:
         flight._set_mode(flavor.hold_mode)
     flight.streamer.start(ConstantSource(climb), expected_modes=None)
     flight._warm_up_stream()
-    flight._set_mode(flavor.offboard_mode)
-    flight._expect({flavor.offboard_mode})
+    flight._set_mode(flavor.setpoint_mode)
+    flight._expect({flavor.setpoint_mode})
     flight._arm()
 
 
-def _guided_takeoff(flight: Flight, climb: Setpoints) -> None:
+def _nav_takeoff(flight: Flight, climb: Setpoints) -> None:
     """ArduCopter: GUIDED, arm, MAV_CMD_NAV_TAKEOFF (relative altitude); setpoints after that."""
     flavor = flight._require_flavor()
     opts = flight.options
-    flight._set_mode(flavor.offboard_mode)
-    flight._expect({flavor.offboard_mode})
+    flight._set_mode(flavor.setpoint_mode)
+    flight._expect({flavor.setpoint_mode})
     flight._arm()
     try:
-        commands.takeoff(flight.link, altitude_m=flight.altitude_m, retries=opts.command_retries)
+        commands.takeoff(flight.link, altitude_m=flight.altitude_m, flavor=flavor, retries=opts.command_retries)
     except CommandDenied as exc:
         # a refused *retry*: the first takeoff was likely executed and its ack lost
         # ("already flying"); believe it only if the vehicle is seen climbing
@@ -612,12 +614,6 @@ def _guided_takeoff(flight: Flight, climb: Setpoints) -> None:
         flight._event("takeoff_ack_lost", f"retry answered {exc}, but the vehicle is climbing")
     flight._event("takeoff", f"MAV_CMD_NAV_TAKEOFF to {flight.altitude_m:.1f} m")
 
-
-TakeoffStrategy = Callable[[Flight, Setpoints], None]
-TAKEOFF_STRATEGIES: dict[str, TakeoffStrategy] = {
-    "offboard_climb": _offboard_climb,
-    "guided_takeoff": _guided_takeoff,
-}
 
 
 def fly_plan(

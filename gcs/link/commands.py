@@ -9,6 +9,7 @@ MAVLink command protocol asks; an IN_PROGRESS ack extends the wait.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -199,12 +200,23 @@ def request_heartbeat(link: VehicleLink) -> None:
     ))
 
 
-def takeoff(link: VehicleLink, *, altitude_m: float, timeout_s: float = 1.0, retries: int = 3) -> Any:
-    """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home (param7), ArduPilot GUIDED style."""
-    return send_command_long(
-        link, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, altitude_m),
-        timeout_s=timeout_s, retries=retries,
-    )
+def takeoff(
+    link: VehicleLink, *, altitude_m: float, flavor: Flavor, home_amsl_m: float | None = None,
+    timeout_s: float = 1.0, retries: int = 3,
+) -> Any:
+    """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home, param7 as the flavour reads it.
+
+    Above home (ArduPilot, every other param 0), or AMSL (PX4: ``home_amsl_m + altitude_m``,
+    the unused params NaN, "keep the current value"); ``ValueError`` without ``home_amsl_m`` then.
+    """
+    if not flavor.takeoff_alt_amsl:
+        params: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m)
+    elif home_amsl_m is None:
+        raise ValueError(f"{flavor.mode_table.autopilot} takes off to an AMSL altitude: home_amsl_m is needed")
+    else:
+        nan = math.nan
+        params = (nan, 0.0, 0.0, nan, nan, nan, home_amsl_m + altitude_m)
+    return send_command_long(link, MAV_CMD_NAV_TAKEOFF, params, timeout_s=timeout_s, retries=retries)
 
 
 def set_message_interval(link: VehicleLink, message_id: int, *, rate_hz: float, retries: int = 3) -> Any:

@@ -30,45 +30,41 @@ from gcs.link.params import ParamClient
 
 _log = logging.getLogger(__name__)
 
-PX4_OFFBOARD_LOSS_PARAM = "COM_OBL_RC_ACT"
-PX4_HOLD = 5
-# COM_OBL_RC_ACT values that are an operator's deliberate, pilot-free choice: kept as they are
-PX4_KEPT = {3: "Return", 4: "Land", 5: "Hold"}
-
-
 @contextlib.contextmanager
 def offboard_loss_hold(link: VehicleLink, *, client: ParamClient | None = None) -> Iterator[str | None]:
     """For the block, a vehicle whose setpoint stream stops holds where it is (see the module).
 
     Yields a note naming the parameter changed (``"COM_OBL_RC_ACT 0 -> 5 (Hold)"``), or None
-    when nothing needed changing (ArduCopter, or PX4 already on Return, Land or Hold). Raises
+    when nothing needed changing (a flavour without an ``offboard_loss`` parameter, ArduCopter,
+    or one already on a value the operator chose: PX4's Return, Land or Hold). Raises
     :class:`~gcs.link.errors.ParameterError` when the parameter cannot be read or set; on
     leaving the block the original value is written back (:class:`ParameterSetFailed` when
     that fails too).
     """
-    if link.flavor.name != "px4":
+    loss = link.flavor.offboard_loss
+    if loss is None:
         yield None
         return
     client = client or ParamClient(link)
-    old = client.read(PX4_OFFBOARD_LOSS_PARAM).value
-    if int(old) in PX4_KEPT:
+    old = client.read(loss.name).value
+    if int(old) in loss.kept:
         yield None
         return
-    client.set(PX4_OFFBOARD_LOSS_PARAM, PX4_HOLD)
-    _log.info("%s set from %g to %d (Hold) for the flight", PX4_OFFBOARD_LOSS_PARAM, old, PX4_HOLD)
+    client.set(loss.name, loss.hold)
+    _log.info("%s set from %g to %d (Hold) for the flight", loss.name, old, loss.hold)
     try:
-        yield f"{PX4_OFFBOARD_LOSS_PARAM} {old:g} -> {PX4_HOLD} (Hold)"
+        yield f"{loss.name} {old:g} -> {loss.hold} (Hold)"
     finally:
         error: ParameterError | None = None
         for _attempt in range(2):  # once more on a lossy link
             try:
-                client.set(PX4_OFFBOARD_LOSS_PARAM, old)
-                _log.info("%s restored to %g", PX4_OFFBOARD_LOSS_PARAM, old)
+                client.set(loss.name, old)
+                _log.info("%s restored to %g", loss.name, old)
                 error = None
                 break
             except ParameterError as exc:
                 error = exc
         if error is not None:
-            raise ParameterSetFailed(PX4_OFFBOARD_LOSS_PARAM, requested=old, actual=getattr(error, "actual", None),
+            raise ParameterSetFailed(loss.name, requested=old, actual=getattr(error, "actual", None),
                                      detail=f"restoring the original value after the flight (the vehicle keeps "
-                                            f"{PX4_HOLD}, Hold): {error}")
+                                            f"{loss.hold}, Hold): {error}")

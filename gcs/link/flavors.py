@@ -1,21 +1,30 @@
 """Autopilot flavours: PX4 and ArduPilot Copter (docs/architecture.md#the-link-to-a-vehicle).
 
-What differs between the two on the wire is data, kept here:
+Everything that differs between the two on the link side is data on a :class:`Flavor`
+(as the fake autopilot's ``sitl_fixtures.profiles.Profile`` is for the other side, with the
+same field names where they name the same thing), so no module of the link asks which
+autopilot it talks to:
 
-- HEARTBEAT.custom_mode encoding. PX4 packs ``main_mode`` in bits 16-23 and
-  ``sub_mode`` in bits 24-31 (px4_custom_mode.h); ArduCopter puts its mode
+- HEARTBEAT.custom_mode encoding (:class:`ModeTable`). PX4 packs ``main_mode`` in bits
+  16-23 and ``sub_mode`` in bits 24-31 (px4_custom_mode.h); ArduCopter puts its mode
   number in the whole field.
-- the mode names the flight uses for "fly setpoints", "hold" and "return".
-- how to take off:
+- the modes a flight uses to fly setpoints, hold, return, land and fly a mission, and
+  those it cannot arm in or look ready in;
+- how ``MAV_CMD_NAV_TAKEOFF`` behaves (``takeoff_mode``, ``takeoff_alt_amsl``), which
+  decides how a flight and an operator's take-off leave the ground:
 
-  * ArduPilot Copter: GUIDED, arm, ``MAV_CMD_NAV_TAKEOFF`` with the altitude in
-    param7; GUIDED then accepts SET_POSITION_TARGET_* directly.
-  * PX4: stream setpoints (PX4 refuses OFFBOARD without a stream above 2 Hz),
-    switch to OFFBOARD, arm, and climb by the position setpoint itself. Chosen
-    over AUTO.TAKEOFF + OFFBOARD because the vehicle then stays in one mode from
-    the ground to the end of the plan: no second mode switch mid-air, and the
-    climb is flown on our own setpoints, so the "leaves the expected mode" check
-    covers the whole flight.
+  * ArduPilot Copter climbs in GUIDED, its setpoint mode: GUIDED, arm,
+    ``MAV_CMD_NAV_TAKEOFF`` with the altitude above home in param7; GUIDED then accepts
+    SET_POSITION_TARGET_* directly.
+  * PX4's take-off runs in a mode of its own (AUTO.TAKEOFF, ending in AUTO.LOITER) with
+    an AMSL altitude. An operator's take-off uses it; a flight instead streams setpoints
+    (PX4 refuses OFFBOARD without a stream above 2 Hz), switches to OFFBOARD, arms and
+    climbs by the position setpoint itself, so the vehicle stays in one mode from the
+    ground to the end of the plan: no second mode switch mid-air, and the "leaves the
+    expected mode" check covers the whole flight.
+- the telemetry it needs asking for and reports readiness by (GPS fix, EKF_STATUS_REPORT,
+  REQUEST_DATA_STREAM groups), how it puts integers in PARAM_VALUE's float, and the
+  parameter that says what it does when the setpoint stream stops.
 
 Mode names are PX4's ("OFFBOARD", "AUTO.LOITER", ...) and ArduCopter's ("GUIDED",
 "LOITER", ...); an unknown encoding decodes to ``"UNKNOWN(<custom_mode>)"``.
@@ -23,7 +32,9 @@ Mode names are PX4's ("OFFBOARD", "AUTO.LOITER", ...) and ArduCopter's ("GUIDED"
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Literal
 
 FlavorName = Literal["px4", "ardupilot"]
@@ -50,7 +61,6 @@ _PX4_MODES: dict[str, tuple[int, int]] = {
     "OFFBOARD": (6, 0),
     "STABILIZED": (7, 0),
 }
-_PX4_BY_CODE = {code: name for name, code in _PX4_MODES.items()}
 
 # ArduCopter mode numbers (ArduCopter/mode.h, enum class Mode::Number).
 _COPTER_MODES: dict[str, int] = {
@@ -80,74 +90,141 @@ _COPTER_MODES: dict[str, int] = {
     "AUTOROTATE": 26,
     "AUTO_RTL": 27,
 }
-_COPTER_BY_CODE = {code: name for name, code in _COPTER_MODES.items()}
+
+
+@dataclass(frozen=True)
+class ModeTable:
+    """An autopilot's custom modes and how HEARTBEAT.custom_mode carries them.
+
+    ``codes``: mode name -> ``(main, sub)``; ``custom_mode = main << main_shift | sub << sub_shift``,
+    ``main`` in ``main_bits`` bits. ``sub_shift`` None: no sub modes (``sub`` is 0). A sub mode
+    is read only for the main modes that have them (PX4's AUTO).
+    """
+
+    autopilot: str  # how error messages name it
+    codes: Mapping[str, tuple[int, int]]
+    main_shift: int
+    main_bits: int
+    sub_shift: int | None
+
+    def encode(self, mode: str) -> tuple[int, int]:
+        """``(main, sub)`` of ``mode`` (any case); ``ValueError`` naming the known modes."""
+        code = self.codes.get(mode.upper())
+        if code is None:
+            raise ValueError(f"unknown {self.autopilot} mode {mode!r}, expected one of {sorted(self.codes)}")
+        return code
+
+    def custom_mode(self, mode: str) -> int:
+        """HEARTBEAT.custom_mode of ``mode``."""
+        main, sub = self.encode(mode)
+        return (main << self.main_shift) | (sub << self.sub_shift if self.sub_shift is not None else 0)
+
+    def decode(self, custom_mode: int) -> str:
+        """Mode name from HEARTBEAT.custom_mode; ``"UNKNOWN(<custom_mode>)"`` when not in the table."""
+        main = (custom_mode >> self.main_shift) & ((1 << self.main_bits) - 1)
+        sub = 0
+        if self.sub_shift is not None and main in self._mains_with_subs:
+            sub = (custom_mode >> self.sub_shift) & 0xFF
+        return self._by_code.get((main, sub), f"UNKNOWN({custom_mode})")
+
+    @functools.cached_property
+    def _by_code(self) -> dict[tuple[int, int], str]:
+        return {code: name for name, code in self.codes.items()}
+
+    @functools.cached_property
+    def _mains_with_subs(self) -> frozenset[int]:
+        return frozenset(main for main, sub in self.codes.values() if sub)
+
+
+@dataclass(frozen=True)
+class OffboardLossParam:
+    """The parameter naming the mode the autopilot takes when the setpoint stream stops
+    (:mod:`gcs.link.failsafe`): its value for a hold, and the values an operator chose on purpose."""
+
+    name: str
+    hold: int
+    kept: Mapping[int, str]
 
 
 @dataclass(frozen=True)
 class Flavor:
-    """One autopilot family: its mode table and the modes a flight uses."""
+    """One autopilot family: its mode table and everything a flight does differently on it."""
 
     name: FlavorName
     autopilot: int
-    offboard_mode: str
+    mode_table: ModeTable
+    setpoint_mode: str  # the mode that flies streamed SET_POSITION_TARGET_* (PX4 OFFBOARD, ArduCopter GUIDED)
     hold_mode: str
     rtl_mode: str
     mission_mode: str
     land_mode: str
-    takeoff: Literal["offboard_climb", "guided_takeoff"]
-    mission_home_item: bool  # ArduPilot treats mission seq 0 as home
+    # arming is refused in these; an operator's arm first selects arm_mode
+    no_arm_modes: frozenset[str]
+    arm_mode: str
+    # on the ground in these, the vehicle never reports ready (PX4 clears its pre-arm bit)
+    # until another mode is chosen: the readiness wait selects hold_mode
+    not_ready_modes: frozenset[str]
+    # MAV_CMD_NAV_TAKEOFF switches to a take-off mode of the autopilot's own that ends in
+    # hold_mode (PX4); False: it climbs in setpoint_mode, which must be selected first
+    takeoff_mode: bool
+    takeoff_alt_amsl: bool  # NAV_TAKEOFF param7 is AMSL (PX4), else above home (ArduPilot)
+    mission_home_item: bool  # mission seq 0 is home (ArduPilot)
+    gps_fix_required: bool  # ready only with a 3-D fix in GPS_RAW_INT (ArduPilot)
+    ekf_status_report: bool  # has EKF_STATUS_REPORT and reports its position estimate there (ArduPilot)
+    stream_groups: bool  # honours REQUEST_DATA_STREAM where SET_MESSAGE_INTERVAL is refused (ArduPilot)
+    param_encoding: Literal["bytewise", "c_cast"]  # integers in PARAM_VALUE when AUTOPILOT_VERSION does not say
+    offboard_loss: OffboardLossParam | None = field(default=None)  # None: it holds by itself
 
     @property
     def modes(self) -> tuple[str, ...]:
-        return tuple(_PX4_MODES if self.name == "px4" else _COPTER_MODES)
+        return tuple(self.mode_table.codes)
 
     def encode_mode(self, mode: str) -> tuple[int, int, int]:
         """``(base_mode, custom_mode, custom_sub_mode)`` of ``mode`` for MAV_CMD_DO_SET_MODE
         params 1-3; ``custom_mode`` is the HEARTBEAT field value. Raises ``ValueError``."""
-        name = mode.upper()
-        if self.name == "px4":
-            if name not in _PX4_MODES:
-                raise ValueError(f"unknown PX4 mode {mode!r}, expected one of {sorted(_PX4_MODES)}")
-            main, sub = _PX4_MODES[name]
-            return MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub
-        if name not in _COPTER_MODES:
-            raise ValueError(f"unknown ArduCopter mode {mode!r}, expected one of {sorted(_COPTER_MODES)}")
-        return MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _COPTER_MODES[name], 0
+        main, sub = self.mode_table.encode(mode)
+        return MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub
 
     def heartbeat_custom_mode(self, mode: str) -> int:
         """HEARTBEAT.custom_mode of ``mode`` (PX4: main << 16 | sub << 24)."""
-        _, main, sub = self.encode_mode(mode)
-        if self.name == "px4":
-            return (main << 16) | (sub << 24)
-        return main
+        return self.mode_table.custom_mode(mode)
 
     def decode_mode(self, custom_mode: int) -> str:
         """Mode name from HEARTBEAT.custom_mode."""
-        if self.name == "px4":
-            main = (custom_mode >> 16) & 0xFF
-            sub = (custom_mode >> 24) & 0xFF
-            if main == 4:
-                return _PX4_BY_CODE.get((4, sub), f"UNKNOWN({custom_mode})")
-            return _PX4_BY_CODE.get((main, 0), f"UNKNOWN({custom_mode})")
-        return _COPTER_BY_CODE.get(custom_mode, f"UNKNOWN({custom_mode})")
+        return self.mode_table.decode(custom_mode)
 
 
 PX4 = Flavor(
     name="px4",
     autopilot=MAV_AUTOPILOT_PX4,
-    offboard_mode="OFFBOARD",
+    mode_table=ModeTable("PX4", _PX4_MODES, main_shift=16, main_bits=8, sub_shift=24),
+    setpoint_mode="OFFBOARD",
     hold_mode="AUTO.LOITER",
     rtl_mode="AUTO.RTL",
     mission_mode="AUTO.MISSION",
     land_mode="AUTO.LAND",
-    takeoff="offboard_climb",
+    # OFFBOARD without a stream, and LAND / RTL on the ground
+    no_arm_modes=frozenset({"OFFBOARD", "AUTO.LAND", "AUTO.RTL"}),
+    arm_mode="AUTO.LOITER",
+    # a vehicle that landed in AUTO.LAND (or was left in RTL) never looks ready in it
+    not_ready_modes=frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.TAKEOFF", "AUTO.MISSION", "AUTO.PRECLAND"}),
+    takeoff_mode=True,
+    takeoff_alt_amsl=True,
     mission_home_item=False,
+    gps_fix_required=False,
+    ekf_status_report=False,
+    stream_groups=False,
+    param_encoding="bytewise",
+    # COM_OBL_RC_ACT: 5 is Hold; 3 Return, 4 Land and 5 are an operator's pilot-free choice
+    offboard_loss=OffboardLossParam("COM_OBL_RC_ACT", hold=5, kept={3: "Return", 4: "Land", 5: "Hold"}),
 )
 
 ARDUPILOT = Flavor(
     name="ardupilot",
     autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
-    offboard_mode="GUIDED",
+    mode_table=ModeTable("ArduCopter", {name: (number, 0) for name, number in _COPTER_MODES.items()},
+                         main_shift=0, main_bits=32, sub_shift=None),
+    setpoint_mode="GUIDED",
     # BRAKE holds position and altitude on GPS with no pilot input. LOITER would let a
     # pilot nudge it, but with no RC throttle at centre it descends: measured on ArduCopter
     # 4.7 SITL, a vehicle left in LOITER at 10 m landed and disarmed within 8 s.
@@ -155,8 +232,18 @@ ARDUPILOT = Flavor(
     rtl_mode="RTL",
     mission_mode="AUTO",
     land_mode="LAND",
-    takeoff="guided_takeoff",
+    no_arm_modes=frozenset({"AUTO", "RTL", "LAND", "BRAKE"}),
+    arm_mode="GUIDED",
+    not_ready_modes=frozenset(),
+    takeoff_mode=False,
+    takeoff_alt_amsl=False,
     mission_home_item=True,
+    gps_fix_required=True,
+    ekf_status_report=True,
+    stream_groups=True,
+    param_encoding="c_cast",
+    # GUIDED keeps its last position target and brakes when the stream stops
+    offboard_loss=None,
 )
 
 FLAVORS: dict[str, Flavor] = {"px4": PX4, "ardupilot": ARDUPILOT}

@@ -191,10 +191,8 @@ class Operator:
         state = self.link.state
         if state.armed:
             return self._fresh_status()
-        if flavor.name == "px4" and state.mode in ("OFFBOARD", "AUTO.LAND", "AUTO.RTL"):
-            self._set_mode(flavor.hold_mode, flavor)  # PX4 refuses OFFBOARD without a stream, and LAND/RTL
-        elif flavor.name == "ardupilot" and state.mode in ("AUTO", "RTL", "LAND", "BRAKE"):
-            self._set_mode(flavor.offboard_mode, flavor)  # ArduCopter does not arm in these
+        if state.mode in flavor.no_arm_modes:
+            self._set_mode(flavor.arm_mode, flavor)
         deadline = time.monotonic() + self.arm_timeout_s / self.time_scale
         # a vehicle just booted is still settling (PX4 20-40 s, ArduCopter's EKF about 40 s)
         wait_ready(self.link, flavor, timeout_s=self.arm_timeout_s / self.time_scale)
@@ -236,16 +234,11 @@ class Operator:
                 "hold, land or fly a plan with the airborne option instead")
         # no wait for the armed heartbeat: the take-off must follow the arming before the
         # vehicle's preflight auto-disarm, and the climb proves the arming anyway
-        if flavor.name == "px4":
-            self._arm(confirm=False)
-            home_amsl = self._home_amsl_m()
-            nan = math.nan
-            self._takeoff_command(flavor, (nan, 0.0, 0.0, nan, nan, nan, home_amsl + altitude_m))
-        else:
-            if self.link.state.mode != flavor.offboard_mode:
-                self._set_mode(flavor.offboard_mode, flavor)
-            self._arm(confirm=False)
-            self._takeoff_command(flavor, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude_m))
+        if not flavor.takeoff_mode and self.link.state.mode != flavor.setpoint_mode:
+            self._set_mode(flavor.setpoint_mode, flavor)  # it climbs in its setpoint mode
+        self._arm(confirm=False)
+        home_amsl = self._home_amsl_m() if flavor.takeoff_alt_amsl else None
+        self._takeoff_command(flavor, altitude_m=altitude_m, home_amsl_m=home_amsl)
         tol = self.altitude_tolerance_m
         def reached(s: VehicleState) -> bool:
             # Our height above home, or the autopilot's own (GLOBAL_POSITION_INT.relative_alt, against
@@ -256,13 +249,14 @@ class Operator:
 
         self._wait("takeoff", reached, timeout_s=self.climb_timeout_s,
                    what=f"altitude {altitude_m:.1f} +/- {tol:.1f} m")
-        if flavor.name == "px4":  # PX4 ends its take-off in AUTO.LOITER
+        if flavor.takeoff_mode:  # its take-off mode ends in the hold mode
             self._wait_mode("takeoff", flavor.hold_mode, timeout_s=10.0)
         return self._fresh_status()
 
-    def _takeoff_command(self, flavor: Flavor, params: tuple[float, ...]) -> None:
+    def _takeoff_command(self, flavor: Flavor, *, altitude_m: float, home_amsl_m: float | None) -> None:
         try:
-            commands.send_command_long(self.link, commands.MAV_CMD_NAV_TAKEOFF, params, retries=self.command_retries)
+            commands.takeoff(self.link, altitude_m=altitude_m, flavor=flavor, home_amsl_m=home_amsl_m,
+                             retries=self.command_retries)
         except CommandDenied as exc:
             # a refused *retry*: the first was likely executed and its ack lost; believe it if climbing
             if exc.attempt == 0 or self.link.telemetry.wait_for(

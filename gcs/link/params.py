@@ -111,9 +111,7 @@ class ParamClient:
         """How the vehicle puts integers in the float field, from AUTOPILOT_VERSION.capabilities;
         the flavour's convention (PX4 byte-wise, ArduPilot C cast) when it does not answer."""
         if self._encoding is None:
-            self._encoding = self._encoding_from_version() or (
-                "bytewise" if self.link.flavor.name == "px4" else "c_cast"
-            )
+            self._encoding = self._encoding_from_version() or self.link.flavor.param_encoding
         return self._encoding
 
     def _encoding_from_version(self) -> Encoding | None:

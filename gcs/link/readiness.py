@@ -68,14 +68,14 @@ def streams_for(flavor: Flavor, *, rate_hz: float, need_global: bool) -> tuple[S
     """The messages a flight of ``flavor`` asks for; ``rate_hz`` for the position and attitude ones."""
     out = [
         Stream("SYS_STATUS", 1, 2.0),
-        Stream("GPS_RAW_INT", 24, 2.0, required=flavor.name == "ardupilot"),
+        Stream("GPS_RAW_INT", 24, 2.0, required=flavor.gps_fix_required),
         Stream("ATTITUDE", 30, rate_hz),
         Stream("LOCAL_POSITION_NED", 32, rate_hz),
         Stream("GLOBAL_POSITION_INT", 33, rate_hz, required=need_global),
         Stream("HOME_POSITION", 242, 0.5, required=False),
         Stream("EXTENDED_SYS_STATE", 245, 2.0, required=False),
     ]
-    if flavor.name == "ardupilot":
+    if flavor.ekf_status_report:
         out.append(Stream("EKF_STATUS_REPORT", 193, 2.0))
     return tuple(out)
 
@@ -92,8 +92,8 @@ _ARDUPILOT_GROUPS = {
 
 
 def request_streams(link: VehicleLink, streams: tuple[Stream, ...], *, flavor: Flavor) -> list[str]:
-    """Ask for each stream with SET_MESSAGE_INTERVAL; on ArduPilot, a refused one falls back
-    to REQUEST_DATA_STREAM for its group. Returns one note per refusal (not fatal here:
+    """Ask for each stream with SET_MESSAGE_INTERVAL; where the flavour has stream groups
+    (ArduPilot), a refused one falls back to REQUEST_DATA_STREAM for its group. Returns one note per refusal (not fatal here:
     :func:`check_streams` decides). Once a request has gone unanswered through all its
     retries, the vehicle is taken to be one that does not answer, and the next are asked once
     each until one is answered (8 streams then cost 10 s, not 24 s)."""
@@ -108,7 +108,7 @@ def request_streams(link: VehicleLink, streams: tuple[Stream, ...], *, flavor: F
             retries = 1 if isinstance(exc, CommandTimeout) else 3
             notes.append(f"{stream.name} at {stream.rate_hz:g} Hz: {exc}")
             group = _ARDUPILOT_GROUPS.get(stream.name)
-            if flavor.name == "ardupilot" and group is not None:
+            if flavor.stream_groups and group is not None:
                 groups[group] = max(groups.get(group, 0.0), stream.rate_hz)
     for group, rate in groups.items():
         link.send(link.mav.request_data_stream_encode(
@@ -143,9 +143,9 @@ def not_ready_reason(state: VehicleState, flavor: Flavor) -> str | None:
         return "pre-arm checks failing (SYS_STATUS)"
     if state.position_ned_m is None:
         return "no position estimate (LOCAL_POSITION_NED)"
-    if flavor.name == "ardupilot":
-        if state.gps_fix_type is None or state.gps_fix_type < GPS_FIX_TYPE_3D:
-            return f"no 3-D GPS fix (fix type {state.gps_fix_type})"
+    if flavor.gps_fix_required and (state.gps_fix_type is None or state.gps_fix_type < GPS_FIX_TYPE_3D):
+        return f"no 3-D GPS fix (fix type {state.gps_fix_type})"
+    if flavor.ekf_status_report:
         flags = state.ekf_flags
         if flags is None:
             return "no EKF_STATUS_REPORT yet"
@@ -154,9 +154,6 @@ def not_ready_reason(state: VehicleState, flavor: Flavor) -> str | None:
     return None
 
 
-# PX4 clears its pre-arm bit in modes it cannot arm in: a vehicle that landed in AUTO.LAND
-# (or was left in RTL) on the ground never looks ready until another mode is selected
-_PX4_UNARMABLE = frozenset({"AUTO.LAND", "AUTO.RTL", "AUTO.TAKEOFF", "AUTO.MISSION", "AUTO.PRECLAND"})
 _MODE_RETRY_S = 5.0
 
 
@@ -169,8 +166,9 @@ def wait_ready(
 ) -> float:
     """Block until :func:`not_ready_reason` is None; the seconds waited.
 
-    A PX4 on the ground in a mode it cannot arm in is put in its hold mode (every 5 s
-    until it takes it: early after boot it refuses any mode). ``on_wait(detail)`` is
+    A vehicle on the ground in one of its flavour's ``not_ready_modes`` (PX4 clears its
+    pre-arm bit there: one that landed in AUTO.LAND never looks ready) is put in its hold
+    mode (every 5 s until it takes it: early after boot it refuses any mode). ``on_wait(detail)`` is
     called when the reason or the vehicle's latest STATUSTEXT changes. Raises
     :class:`NotReadyToArm` after ``timeout_s`` with the reason and the vehicle's recent
     STATUSTEXTs.
@@ -180,11 +178,12 @@ def wait_ready(
     last_switch = -_MODE_RETRY_S
     while True:
         state = link.state
-        if flavor.name == "px4" and state.mode in _PX4_UNARMABLE and not state.armed:
+        if state.mode in flavor.not_ready_modes and not state.armed:
             if time.monotonic() - last_switch >= _MODE_RETRY_S:
                 last_switch = time.monotonic()
                 if on_wait is not None:
-                    on_wait(f"vehicle on the ground in {state.mode}, where PX4 cannot arm: selecting {flavor.hold_mode}")
+                    on_wait(f"vehicle on the ground in {state.mode}, where {flavor.mode_table.autopilot} cannot arm: "
+                            f"selecting {flavor.hold_mode}")
                 try:
                     commands.set_mode(link, flavor.hold_mode, flavor=flavor, busy_timeout_s=0.0)
                 except LinkError:

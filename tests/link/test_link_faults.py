@@ -58,7 +58,7 @@ def _assert_no_setpoint_after_mode_left(tlog_path, flavor):
     """After the first heartbeat that shows the vehicle out of the setpoint mode, nothing was streamed."""
     fl = FLAVORS[flavor]
     ours, theirs = _tlog(tlog_path)
-    wanted = fl.heartbeat_custom_mode(fl.offboard_mode)
+    wanted = fl.heartbeat_custom_mode(fl.setpoint_mode)
     seen_in_mode = False
     left_at = None
     for stamp, msg in theirs:
@@ -151,7 +151,7 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
     link = make_link(fake)
     report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)).run()
     assert report.outcome == "command_failed"
-    assert "ModeChangeRejected" in report.message and FLAVORS[flavor].offboard_mode in report.message
+    assert "ModeChangeRejected" in report.message and FLAVORS[flavor].setpoint_mode in report.message
     assert not fake.state.armed and fake.state.landed
     _assert_stream_frozen(fake)
 
