@@ -33,7 +33,6 @@ from gcs.settings import Settings
 
 log = logging.getLogger(__name__)
 
-HANDOVER_JOIN_TIMEOUT_S = 15.0  # how long a hold waits for the current flight to end
 PREPARE_TIMEOUT_S = 60.0  # read the limits (and raise them): a few parameter round trips
 REQUEST_TIMEOUT_S = 10.0
 COMMAND_TIMEOUT_S = 900.0  # an operator command waits for its effect (a take-off, a landing)
@@ -242,7 +241,7 @@ class Fleet:
                 raise Conflict(f"vehicle {vehicle_id} is flying flight {active.flight_id}: "
                                f"hold or abort that flight before {action!r}")
             self.command(active.flight_id, "hold")
-            active.ended.wait(HANDOVER_JOIN_TIMEOUT_S)
+            active.ended.wait(replan_fly.HANDOVER_JOIN_TIMEOUT_S)
             status = views.status_of(proc.state())
             return views.command_out(vehicle_id, action, status,
                                      f"flight {active.flight_id} held; vehicle in {status['mode']}")

@@ -3,19 +3,41 @@
 from __future__ import annotations
 
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
+from gcs.api.fleet.writer import FlightWriter
+from gcs.api.schemas import VehicleStateOut
 from gcs.db.models import Flight, Job, Plan
 from planner import PlanFile
 
-if TYPE_CHECKING:
-    from gcs.api.fleet.core import Fleet
-
-HANDOVER_JOIN_TIMEOUT_S = 15.0  # how long a replan-and-fly waits for the current flight to end
+HANDOVER_JOIN_TIMEOUT_S = 15.0  # how long a hold waits for the vehicle's current flight to end
 RESUME_MIN_REMAINING_S = 0.5
+
+
+class FlightOnVehicle(Protocol):
+    """The flight a vehicle is flying, as these handovers see it."""
+
+    flight_id: int
+    ended: threading.Event
+
+
+class Fleet(Protocol):
+    """What a flight that follows another needs of the fleet; :class:`gcs.api.fleet.core.Fleet`
+    passes itself (this module does not import it: the core imports this one)."""
+
+    writer: FlightWriter
+
+    def active(self, vehicle_id: int) -> FlightOnVehicle | None: ...
+
+    def state(self, vehicle_id: int) -> VehicleStateOut: ...
+
+    def command(self, flight_id: int, action: str) -> Flight: ...
+
+    def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
+            policy: str, airborne_handover: bool = False) -> Flight: ...
 
 
 def on_job_finished(fleet: Fleet, sessions: sessionmaker[Session], job_id: int) -> None:
