@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from planner.errors import PlanCancelled, PlanFileError, PlannerError, ReplanError, WarmStartError
 
 if TYPE_CHECKING:
-    from planner.curves import CompositeTrajectory, Trajectory
+    from planner.curves import CompositeTrajectory, Trajectory, psi_from_compass
     from planner.evaluation import (
         POLICIES,
         CompareSetup,
@@ -67,6 +67,7 @@ if TYPE_CHECKING:
         ReplanSettings,
         ReplanTrigger,
         map_entropy,
+        mission_map,
         replan,
     )
 
@@ -97,10 +98,12 @@ _LAYER_OF = {
     "load_mission": "planner.formats",
     "load_plan": "planner.formats",
     "map_entropy": "planner.replanning",
+    "mission_map": "planner.replanning",
     "paired_margin": "planner.evaluation",
     "parse_mission": "planner.formats",
     "plan_mission": "planner.planning",
     "plan_to_dict": "planner.formats",
+    "psi_from_compass": "planner.curves",
     "render_plan_png": "planner.evaluation",
     "replan": "planner.replanning",
     "save_plan": "planner.formats",
@@ -139,10 +142,12 @@ __all__ = [
     "load_mission",
     "load_plan",
     "map_entropy",
+    "mission_map",
     "paired_margin",
     "parse_mission",
     "plan_mission",
     "plan_to_dict",
+    "psi_from_compass",
     "render_plan_png",
     "replan",
     "save_plan",

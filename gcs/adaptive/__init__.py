@@ -17,7 +17,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from gcs.adaptive.controller import AdaptiveController, ScanFile, ScanFormatError, SplicedPlan
+    from gcs.adaptive.controller import AdaptiveController, ScanFile, SplicedPlan
     from gcs.adaptive.live import (
         JoinTolerance,
         LiveReplanner,
@@ -31,7 +31,6 @@ if TYPE_CHECKING:
 _MODULE_OF = {
     "AdaptiveController": "gcs.adaptive.controller",
     "ScanFile": "gcs.adaptive.controller",
-    "ScanFormatError": "gcs.adaptive.controller",
     "SplicedPlan": "gcs.adaptive.controller",
     "JoinTolerance": "gcs.adaptive.live",
     "LiveReplanner": "gcs.adaptive.live",
@@ -49,7 +48,6 @@ __all__ = [
     "MeasuredState",
     "ReplanWorker",
     "ScanFile",
-    "ScanFormatError",
     "SplicedPlan",
     "check_request",
     "live_replanner",

@@ -9,9 +9,8 @@ Three pieces, each small:
   (:mod:`planner.replanning.receding`), so the setpoints stay smooth across the switch.
   Readers (the streamer thread) take one snapshot of the piece tuple per call.
 - :class:`ScanFile`: a scan source, a JSON-lines file another process (the
-  camera's pipeline) appends to. One object per line, the service's scan body:
-  ``{"vehicle": {"position_m": [x, y], "heading_deg": h}, "detections": [[x, y], ...]}``
-  with an optional ``time_s`` (plan time; missing: stamped on receipt).
+  camera's pipeline) appends to. One object per line, the service's scan body
+  (:mod:`gcs.scan_body`), with ``time_s`` plan time, optional (missing: stamped on receipt).
 - :class:`AdaptiveController`: a thread that, while the plan is flown, reads
   new scans, feeds them to :class:`planner.replanning.adaptive.AdaptiveSearch` and
   splices every accepted replan in.
@@ -30,12 +29,9 @@ import numpy as np
 
 from estimator.map import Scan
 from gcs.flight import FlightProgress, Phase
+from gcs.scan_body import ScanFormatError, scan_from_body
 
 _log = logging.getLogger(__name__)
-
-
-class ScanFormatError(ValueError):
-    """A scan line that cannot be read; the message names the line and the field."""
 
 
 class SplicedPlan:
@@ -133,19 +129,6 @@ class ScanFile:
         return out
 
 
-def scan_from_json(obj: dict, *, time_s: float) -> Scan:
-    """A :class:`Scan` from a scan body (compass heading in degrees); ``time_s`` when the line has none."""
-    try:
-        vehicle = obj["vehicle"]
-        xy = np.asarray(vehicle["position_m"], dtype=float)
-        psi = math.radians(90.0 - float(vehicle["heading_deg"]))
-        detections = np.asarray(obj.get("detections", []), dtype=float).reshape(-1, 2)
-        t = float(obj.get("time_s", time_s))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ScanFormatError(f"scan needs vehicle.position_m, vehicle.heading_deg and detections: {exc}") from None
-    return Scan(time_s=t, vehicle_xy_m=xy, psi_rad=psi, detections_xy_m=detections)
-
-
 class AdaptiveController:
     """Replans a :class:`SplicedPlan` from scans while the flight is in its plan phase.
 
@@ -196,7 +179,7 @@ class AdaptiveController:
         batch = []
         for obj in self.scans.read_new():
             try:
-                scan = scan_from_json(obj, time_s=t)
+                scan = scan_from_body(obj, time_s=t)
             except (ScanFormatError, ValueError) as exc:
                 self.errors.append(str(exc))
                 continue

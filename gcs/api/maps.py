@@ -19,10 +19,10 @@ from sqlalchemy.orm import Session, sessionmaker
 from estimator.errors import EstimatorError
 from estimator.map import Peak, ProbabilityMap
 from gcs.api.errors import InvalidInput, NotFound
-from gcs.api.mapping import new_map, to_scan
 from gcs.db.models import MapSnapshot, Mission, Scan
+from gcs.scan_body import to_scan
 from planner import Mission as MissionModel
-from planner import parse_mission
+from planner import mission_map, parse_mission
 
 
 @dataclass
@@ -119,7 +119,7 @@ class MapStore:
             ).first()
             count = session.scalar(select(func.count()).select_from(Scan).where(Scan.mission_id == mission_id))
         if snap is None:
-            live = LiveMap(mission=mission, pmap=new_map(mission), scans=0, last_scan_time_s=None)
+            live = LiveMap(mission=mission, pmap=mission_map(mission), scans=0, last_scan_time_s=None)
         else:
             live = LiveMap(mission=mission, pmap=ProbabilityMap.from_json(snap.body),
                            scans=int(count or 0), last_scan_time_s=snap.time_s)

@@ -13,6 +13,6 @@ from planner.curves.certify import (
     split_halves,
 )
 from planner.curves.geometry import polygon_signed_distance
-from planner.curves.trajectory import CompositeTrajectory, Kinematics, Trajectory
+from planner.curves.trajectory import CompositeTrajectory, Kinematics, Trajectory, psi_from_compass
 
-__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "polygon_clearance", "polygon_signed_distance", "split_halves"]
+__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "split_halves"]

@@ -13,7 +13,6 @@ accepted where a float is expected), and every number has a sane magnitude
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -30,7 +29,7 @@ from pydantic import (
     model_validator,
 )
 
-from planner.curves import geometry
+from planner.curves import geometry, psi_from_compass
 from planner.errors import PlannerError
 
 VEHICLE_PRESETS: dict[str, dict[str, float]] = {
@@ -312,7 +311,7 @@ class Mission(_Strict):
     def start_psi_rad(self) -> float | None:
         if self.start.heading_deg is None:
             return None
-        return math.radians(90.0 - self.start.heading_deg)
+        return psi_from_compass(self.start.heading_deg)
 
     @property
     def free_duration(self) -> FreeDuration | None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from planner.replanning.adaptive import AdaptiveSearch, ReplanTrigger, map_entropy
+from planner.replanning.adaptive import AdaptiveSearch, ReplanTrigger, map_entropy, mission_map
 from planner.replanning.problem import frame_objective_on_map, rejoin_piece
 from planner.replanning.receding import (
     JoinLayout,
@@ -15,4 +15,4 @@ from planner.replanning.receding import (
 )
 from planner.replanning.searchmap import UndetectedMap
 
-__all__ = ["AdaptiveSearch", "JoinLayout", "Replan", "ReplanError", "ReplanRecord", "ReplanSettings", "ReplanTrigger", "UndetectedMap", "fit_fixed", "frame_objective_on_map", "map_entropy", "rejoin_piece", "replan"]
+__all__ = ["AdaptiveSearch", "JoinLayout", "Replan", "ReplanError", "ReplanRecord", "ReplanSettings", "ReplanTrigger", "UndetectedMap", "fit_fixed", "frame_objective_on_map", "map_entropy", "mission_map", "rejoin_piece", "replan"]

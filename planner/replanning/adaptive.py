@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimator import priors
 from estimator.map import ProbabilityMap, Scan
 from planner.formats.mission import Mission, UnknownTarget
 from planner.program.context import Context, build_context
@@ -42,6 +43,26 @@ class VehicleState:
 
     position_m: np.ndarray
     velocity_m_s: np.ndarray
+
+
+def mission_map(
+    mission: Mission, *, context: Context | None = None, p_detect: float | None = None,
+    p_false: float | None = None,
+) -> ProbabilityMap:
+    """The mission's map before any scan: its prior, moving-target prediction for ``unknown``.
+
+    The grid, obstacles, camera and prior are the planner's own (``context``, built from the
+    mission when None), so the map scans update is the map the plan was optimised on. A
+    mission without a target (a ``length`` or ``none`` objective) starts from a uniform prior
+    over the free cells: nothing is known of where a target would be. ``p_detect`` /
+    ``p_false``: the correction model (None: the sensor's p_D = r, p_F = ratio * p_D).
+    """
+    ctx = context if context is not None else build_context(mission)
+    prior = ctx.prior if ctx.prior is not None else priors.uniform(ctx.grid, ctx.free)
+    t = mission.target
+    speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
+    return ProbabilityMap.from_prior(ctx.grid, prior, sensor=ctx.sensor, obstacles=ctx.obstacles,
+                                     target_speed_max_m_s=speed, p_detect=p_detect, p_false=p_false)
 
 
 def map_entropy(flat: np.ndarray) -> float:
@@ -122,11 +143,7 @@ class AdaptiveSearch:
         # replan(**kwargs) without the context: a worker process (gcs.adaptive.worker), or here
         self._solve = solver if solver is not None else (lambda **kw: replan(self.context, **kw))
         if search_map is None:
-            t = mission.target
-            speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
-            ctx = self.context
-            search_map = ProbabilityMap(ctx.grid, ctx.prior, sensor=ctx.sensor, obstacles=ctx.obstacles,
-                                        target_speed_max_m_s=speed, p_detect=p_detect, p_false=p_false)
+            search_map = mission_map(mission, context=self.context, p_detect=p_detect, p_false=p_false)
         self.map = search_map
         self.undetected = UndetectedMap(
             search_map.grid, search_map.flat, sensor=search_map.sensor, obstacles=search_map.obstacles,

@@ -125,8 +125,8 @@ def test_spliced_plan_serves_each_piece_and_refuses_bad_pieces() -> None:
 
 
 def test_scan_file_reads_complete_lines_and_names_a_bad_one(tmp_path) -> None:
-    from gcs.adaptive import ScanFile, ScanFormatError
-    from gcs.adaptive.controller import scan_from_json
+    from gcs.adaptive import ScanFile
+    from gcs.scan_body import ScanFormatError, scan_from_body
 
     path = tmp_path / "scans.jsonl"
     source = ScanFile(path)
@@ -134,7 +134,7 @@ def test_scan_file_reads_complete_lines_and_names_a_bad_one(tmp_path) -> None:
     line = {"vehicle": {"position_m": [10.0, 20.0], "heading_deg": 90.0}, "detections": [[12.0, 20.0]]}
     path.write_text(json.dumps(line) + "\n" + '{"vehicle": ')  # the second line is still being written
     (obj,) = source.read_new()
-    scan = scan_from_json(obj, time_s=3.0)
+    scan = scan_from_body(obj, time_s=3.0)
     assert scan.time_s == 3.0 and scan.psi_rad == pytest.approx(0.0)
     np.testing.assert_allclose(scan.detections_xy_m, [[12.0, 20.0]])
     with path.open("a") as fh:  # the writer finishes line 2, then writes a broken line 3
@@ -145,4 +145,4 @@ def test_scan_file_reads_complete_lines_and_names_a_bad_one(tmp_path) -> None:
     assert source.errors[0].endswith("line 3: not JSON (Expecting value)")
     assert source.errors[1].endswith("line 4: expected an object")
     with pytest.raises(ScanFormatError, match="vehicle.position_m"):
-        scan_from_json({"position_m": [1, 2]}, time_s=0.0)
+        scan_from_body({"position_m": [1, 2]}, time_s=0.0)

@@ -24,9 +24,8 @@ import pytest
 from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, small_mission, wait_job
 from websockets.sync.client import connect
 
-from gcs.api.mapping import new_map
 from gcs.api.server import ServiceProcess, wait_until
-from planner import PlanFile, parse_mission
+from planner import PlanFile, mission_map, parse_mission
 from sitl_fixtures import CameraSpec, SimulatedCamera
 from sitl_fixtures.stalls import StallMeter
 
@@ -75,7 +74,7 @@ def _replans_on_the_stream(base_url: str, mid: int, fid: int, timeout_s: float =
 
 def _hidden_target(mission: dict, plan_body: dict) -> tuple[np.ndarray, np.ndarray]:
     """A grid node of the prior's mass, not its peak: the one nearest 10 m ahead of the plan at 16 s."""
-    prior = new_map(parse_mission(mission))
+    prior = mission_map(parse_mission(mission))
     flat, cells = prior.flat, prior.grid.cells_xy  # flat order: x fastest
     traj = PlanFile.model_validate(plan_body).trajectory()
     xy, v = traj.position(np.array([16.0]))[0], traj.velocity(np.array([16.0]))[0]

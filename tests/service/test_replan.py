@@ -8,16 +8,15 @@ import copy
 import numpy as np
 from service_helpers import small_mission
 
-from gcs.api.mapping import new_map
 from gcs.api.replan import replan_mission
-from planner import GridTarget, parse_mission
+from planner import GridTarget, mission_map, parse_mission
 
 
 def test_replan_mission_is_a_valid_mission_from_the_current_state():
     mission = small_mission()
     mission["duration_s"] = {"free": True, "min_s": 10, "max_s": 40}
     original = copy.deepcopy(mission)
-    values = new_map(parse_mission(small_mission())).flat
+    values = mission_map(parse_mission(small_mission())).flat
     values = values * 0.0 + (values > 0) / np.count_nonzero(values > 0)  # any valid map
     out = replan_mission(mission, position_m=(120.0, 170.0), heading_deg=-90.0, duration_s=12.5,
                          values=values.tolist())

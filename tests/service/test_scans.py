@@ -8,8 +8,7 @@ import pytest
 from service_helpers import small_mission
 
 from estimator.map import Scan
-from gcs.api.mapping import new_map
-from planner import parse_mission
+from planner import mission_map, parse_mission
 
 pytestmark = pytest.mark.both_backends  # persistence of the map and the scans: the database matters
 
@@ -29,7 +28,7 @@ def test_scans_match_the_estimator_applied_directly(client):
     assert abs(sum(prior["values"]) - 1.0) < 1e-12
 
     scans = [_scan(1.0, det=[(160, 170)]), _scan(2.0, pos=(155, 165)), _scan(3.0, det=[(160, 170), (170, 170)])]
-    reference = new_map(parse_mission(mission))
+    reference = mission_map(parse_mission(mission))
     peaks = []
     for body in scans:
         response = client.post(f"{API}/missions/{mid}/scans", json=body)
