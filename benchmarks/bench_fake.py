@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flavor", choices=["px4", "ardupilot"], default="px4")
     args = parser.parse_args(argv)
     scales = [float(s) for s in args.scales.split(",")]
-    print(f"# fake autopilot benchmark: flavor {args.flavor}, {args.seconds:g} s per scale, "
+    print(f"# fake autopilot benchmark: flavour {args.flavor}, {args.seconds:g} s per scale, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"load {os.getloadavg()[0]:.2f}")
     print("| time scale | achieved | LOCAL_POSITION_NED Hz | track RMS m | track max m "
