@@ -138,3 +138,16 @@ def test_code_outside_a_gcs_face_imports_from_the_face():
                     wrong = [n for n in names if n in public or rel.parts[0] != "tests"]
                     offenders += [f"{rel}:{line} imports {n} from {module}: use {face}" for n in wrong]
     assert offenders == [], "\n".join(offenders)
+
+
+def test_gcs_never_asks_which_autopilot_it_talks_to():
+    """What differs between PX4 and ArduPilot is data on ``gcs.link.Flavor``: no ``== "px4"`` in gcs."""
+    names = {"px4", "ardupilot"}
+    offenders = []
+    for path in _python_files("gcs"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Compare):
+                sides = [node.left, *node.comparators]
+                if any(isinstance(s, ast.Constant) and s.value in names for s in sides):
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}: {ast.unparse(node)}")
+    assert offenders == [], "\n".join(offenders)
