@@ -154,6 +154,8 @@ class Flavor:
     autopilot: int
     mode_table: ModeTable
     setpoint_mode: str  # the mode that flies streamed SET_POSITION_TARGET_* (PX4 OFFBOARD, ArduCopter GUIDED)
+    # the mode the ground station commands to hold; the fake's Profile.hold_mode is the one the
+    # autopilot picks by itself (the same on PX4; ArduCopter's LOITER, which a flight avoids)
     hold_mode: str
     rtl_mode: str
     mission_mode: str
@@ -203,7 +205,8 @@ PX4 = Flavor(
     rtl_mode="AUTO.RTL",
     mission_mode="AUTO.MISSION",
     land_mode="AUTO.LAND",
-    # OFFBOARD without a stream, and LAND / RTL on the ground
+    # OFFBOARD without a stream is refused; LAND and RTL are left first too, as a precaution
+    # (the fake measured PX4 v1.15 arming in both on the ground, so its profile has none)
     no_arm_modes=frozenset({"OFFBOARD", "AUTO.LAND", "AUTO.RTL"}),
     arm_mode="AUTO.LOITER",
     # a vehicle that landed in AUTO.LAND (or was left in RTL) never looks ready in it
