@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from planner.errors import PlanCancelled, PlanFileError, PlannerError, ReplanError, WarmStartError
 
 if TYPE_CHECKING:
-    from planner.curves import CompositeTrajectory, Trajectory
+    from planner.curves import CompositeTrajectory, Trajectory, psi_from_compass
     from planner.evaluation import (
         POLICIES,
         CompareSetup,
@@ -63,7 +63,15 @@ if TYPE_CHECKING:
     )
     from planner.planning import plan_mission
     from planner.program import Context, build_context
-    from planner.replanning import AdaptiveSearch, Replan, ReplanSettings, map_entropy, replan
+    from planner.replanning import (
+        AdaptiveSearch,
+        Replan,
+        ReplanSettings,
+        ReplanTrigger,
+        map_entropy,
+        mission_map,
+        replan,
+    )
 
 _LAYER_OF = {
     "AdaptiveSearch": "planner.replanning",
@@ -83,6 +91,7 @@ _LAYER_OF = {
     "PlannerOptions": "planner.formats",
     "Replan": "planner.replanning",
     "ReplanSettings": "planner.replanning",
+    "ReplanTrigger": "planner.replanning",
     "Trajectory": "planner.curves",
     "UnknownTarget": "planner.formats",
     "build_context": "planner.program",
@@ -93,10 +102,12 @@ _LAYER_OF = {
     "load_mission": "planner.formats",
     "load_plan": "planner.formats",
     "map_entropy": "planner.replanning",
+    "mission_map": "planner.replanning",
     "paired_margin": "planner.evaluation",
     "parse_mission": "planner.formats",
     "plan_mission": "planner.planning",
     "plan_to_dict": "planner.formats",
+    "psi_from_compass": "planner.curves",
     "render_plan_png": "planner.evaluation",
     "replan": "planner.replanning",
     "save_plan": "planner.formats",
@@ -125,6 +136,7 @@ __all__ = [
     "Replan",
     "ReplanError",
     "ReplanSettings",
+    "ReplanTrigger",
     "Trajectory",
     "UnknownTarget",
     "WarmStartError",
@@ -136,10 +148,12 @@ __all__ = [
     "load_mission",
     "load_plan",
     "map_entropy",
+    "mission_map",
     "paired_margin",
     "parse_mission",
     "plan_mission",
     "plan_to_dict",
+    "psi_from_compass",
     "render_plan_png",
     "replan",
     "save_plan",

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimator import priors
 from estimator.map import ProbabilityMap, Scan
 from planner.formats.mission import Mission, UnknownTarget
 from planner.program.context import Context, build_context
@@ -44,10 +45,70 @@ class VehicleState:
     velocity_m_s: np.ndarray
 
 
+def mission_map(
+    mission: Mission, *, context: Context | None = None, p_detect: float | None = None,
+    p_false: float | None = None,
+) -> ProbabilityMap:
+    """The mission's map before any scan: its prior, moving-target prediction for ``unknown``.
+
+    The grid, obstacles, camera and prior are the planner's own (``context``, built from the
+    mission when None), so the map scans update is the map the plan was optimised on. A
+    mission without a target (a ``length`` or ``none`` objective) starts from a uniform prior
+    over the free cells: nothing is known of where a target would be. ``p_detect`` /
+    ``p_false``: the correction model (None: the sensor's p_D = r, p_F = ratio * p_D).
+    """
+    ctx = context if context is not None else build_context(mission)
+    prior = ctx.prior if ctx.prior is not None else priors.uniform(ctx.grid, ctx.free)
+    t = mission.target
+    speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
+    return ProbabilityMap.from_prior(ctx.grid, prior, sensor=ctx.sensor, obstacles=ctx.obstacles,
+                                     target_speed_max_m_s=speed, p_detect=p_detect, p_false=p_false)
+
+
 def map_entropy(flat: np.ndarray) -> float:
     """Shannon entropy of a map ``(N,)`` in nats (0 log 0 = 0)."""
     p = flat[flat > 0]
     return float(-(p @ np.log(p)))
+
+
+class ReplanTrigger:
+    """When a replan is due (docs/maths.md, "When"): the one rule of every adaptive controller.
+
+    Due every ``settings.period_s`` since the last replan (``period``), or earlier, but not
+    within ``min_interval_s`` of it, when the map's entropy moved by ``entropy_change_nats``
+    (``entropy``) or its peak by ``peak_change`` (``peak``); never when the switch
+    (``time_s + lead_s``) falls within ``min_horizon_s`` of the mission's end ``duration_s``.
+    Times are mission (plan) seconds, maps flat ``(N,)``; ``map_flat`` is the map at time 0.
+    """
+
+    def __init__(self, settings: ReplanSettings, *, duration_s: float, map_flat: np.ndarray) -> None:
+        self.settings = settings
+        self.duration_s = float(duration_s)
+        self.last_s = 0.0
+        self.last_entropy = map_entropy(map_flat)
+        self.last_peak = float(map_flat.max())
+
+    def due(self, time_s: float, map_flat: np.ndarray) -> str | None:
+        """``period``, ``entropy`` or ``peak`` when a replan is due at ``time_s`` on ``map_flat``, else None."""
+        s = self.settings
+        if time_s + s.lead_s > self.duration_s - s.min_horizon_s:
+            return None
+        since = time_s - self.last_s
+        if since >= s.period_s:
+            return "period"
+        if since < s.min_interval_s:
+            return None
+        if abs(map_entropy(map_flat) - self.last_entropy) >= s.entropy_change_nats:
+            return "entropy"
+        if abs(float(map_flat.max()) - self.last_peak) >= s.peak_change:
+            return "peak"
+        return None
+
+    def replanned(self, time_s: float, map_flat: np.ndarray) -> None:
+        """A replan was tried at ``time_s`` on ``map_flat`` (accepted or not): the next is measured from it."""
+        self.last_s = float(time_s)
+        self.last_entropy = map_entropy(map_flat)
+        self.last_peak = float(map_flat.max())
 
 
 class AdaptiveSearch:
@@ -79,14 +140,10 @@ class AdaptiveSearch:
         self.mission = mission
         self.context = context if context is not None else build_context(mission)
         self.settings = settings if settings is not None else ReplanSettings()
-        # replan(**kwargs) without the context: a worker process (gcs.link.replan_worker), or here
+        # replan(**kwargs) without the context: a worker process (gcs.adaptive.worker), or here
         self._solve = solver if solver is not None else (lambda **kw: replan(self.context, **kw))
         if search_map is None:
-            t = mission.target
-            speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
-            ctx = self.context
-            search_map = ProbabilityMap(ctx.grid, ctx.prior, sensor=ctx.sensor, obstacles=ctx.obstacles,
-                                        target_speed_max_m_s=speed, p_detect=p_detect, p_false=p_false)
+            search_map = mission_map(mission, context=self.context, p_detect=p_detect, p_false=p_false)
         self.map = search_map
         self.undetected = UndetectedMap(
             search_map.grid, search_map.flat, sensor=search_map.sensor, obstacles=search_map.obstacles,
@@ -95,9 +152,8 @@ class AdaptiveSearch:
         self.plan: PlanCurve = plan
         self.plan_start_s = 0.0
         self.records: list[ReplanRecord] = []
-        self._last_s: float | None = None
-        self._last_entropy = map_entropy(self.planning_map)
-        self._last_peak = float(self.planning_map.max())
+        self.trigger = ReplanTrigger(self.settings, duration_s=mission.nominal_duration_s,
+                                     map_flat=self.planning_map)
         self._state_gap_m: float | None = None
 
     def observe(self, scans: Iterable[Scan]) -> None:
@@ -113,22 +169,7 @@ class AdaptiveSearch:
 
     def due(self, time_s: float) -> str | None:
         """Why a replan is due at mission time ``time_s`` (``period``, ``entropy``, ``peak``), or None."""
-        s = self.settings
-        t_f = self.mission.nominal_duration_s
-        if time_s + s.lead_s > t_f - s.min_horizon_s:
-            return None
-        last = self._last_s if self._last_s is not None else 0.0
-        since = time_s - last
-        if since >= s.period_s:
-            return "period"
-        if since < s.min_interval_s:
-            return None
-        flat = self.planning_map
-        if abs(map_entropy(flat) - self._last_entropy) >= s.entropy_change_nats:
-            return "entropy"
-        if abs(float(flat.max()) - self._last_peak) >= s.peak_change:
-            return "peak"
-        return None
+        return self.trigger.due(time_s, self.planning_map)
 
     def step(
         self, time_s: float, scans: Iterable[Scan] = (), vehicle: VehicleState | None = None,
@@ -154,9 +195,7 @@ class AdaptiveSearch:
         result = self._solve(map_flat=flat, current=self.plan, plan_start_s=self.plan_start_s, switch_s=switch,
                              reason=reason, settings=self.settings)
         self.records.append(result.record)
-        self._last_s = time_s
-        self._last_entropy = map_entropy(flat)
-        self._last_peak = float(flat.max())
+        self.trigger.replanned(time_s, flat)
         if not result.accepted:
             return None
         self.plan = result.trajectory

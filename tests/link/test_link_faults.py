@@ -9,10 +9,8 @@ import time
 import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s
 
-from gcs.link.codec import read_tlog
-from gcs.link.flavors import FLAVORS
-from gcs.link.flight import Flight, FlightOptions
-from gcs.link.report import FailurePolicy
+from gcs.flight import FailurePolicy, Flight, FlightOptions
+from gcs.link import FLAVORS, read_tlog
 from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 SETPOINT_MSGS = {"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
@@ -60,7 +58,7 @@ def _assert_no_setpoint_after_mode_left(tlog_path, flavor):
     """After the first heartbeat that shows the vehicle out of the setpoint mode, nothing was streamed."""
     fl = FLAVORS[flavor]
     ours, theirs = _tlog(tlog_path)
-    wanted = fl.heartbeat_custom_mode(fl.offboard_mode)
+    wanted = fl.heartbeat_custom_mode(fl.setpoint_mode)
     seen_in_mode = False
     left_at = None
     for stamp, msg in theirs:
@@ -153,7 +151,7 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
     link = make_link(fake)
     report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)).run()
     assert report.outcome == "command_failed"
-    assert "ModeChangeRejected" in report.message and FLAVORS[flavor].offboard_mode in report.message
+    assert "ModeChangeRejected" in report.message and FLAVORS[flavor].setpoint_mode in report.message
     assert not fake.state.armed and fake.state.landed
     _assert_stream_frozen(fake)
 

@@ -11,9 +11,8 @@ from link_support import ALTITUDE_M, plan_speed_max_m_s, read_json
 from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 
-from gcs.link.codec import read_tlog
-from gcs.link.flight import Flight, FlightOptions, fly_plan
-from gcs.link.setpoints import LocalTangentPlane
+from gcs.flight import Flight, FlightOptions, fly_plan
+from gcs.link import LocalTangentPlane, read_tlog
 from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 # Stated bound (report): horizontal tracking error p95 under 2 m, max under 4 m on the fake

@@ -11,7 +11,7 @@ from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 from link_support import test_plan
 
 from gcs.cli import main
-from gcs.link.codec import read_tlog
+from gcs.link import read_tlog
 from planner import save_plan
 
 MISSION = {

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s
 
-from gcs.link.flight import fly_plan
+from gcs.flight import fly_plan
 from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 

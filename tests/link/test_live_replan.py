@@ -17,17 +17,17 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from gcs.link.adaptive import SplicedPlan
-from gcs.link.flight_options import FlightProgress
-from gcs.link.live_replan import (
+from gcs.adaptive import (
     JoinTolerance,
     LiveReplanner,
     MeasuredState,
-    RebasedPlan,
+    ReplanWorker,
+    SplicedPlan,
     measured_state,
 )
-from gcs.link.replan_worker import ReplanWorker
-from gcs.link.telemetry import VehicleState
+from gcs.adaptive.live import RebasedPlan
+from gcs.flight import FlightProgress
+from gcs.link import VehicleState
 from planner import ReplanError, ReplanSettings, build_context, load_mission, plan_mission, replan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
