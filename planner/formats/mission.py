@@ -32,6 +32,7 @@ from pydantic import (
 
 from planner.curves import geometry
 from planner.errors import PlannerError
+from planner.formats.pattern_spec import PatternSpec, pattern_errors
 
 VEHICLE_PRESETS: dict[str, dict[str, float]] = {
     # thesis table 5.1
@@ -239,6 +240,10 @@ class PlannerOptions(_Strict):
         description="Bernstein segments joined C2 (position, velocity, acceleration); 'auto' picks "
                     "the count from the duration and the prior",
     )
+    pattern: PatternSpec | None = Field(
+        default=None,
+        description="fly a certified search pattern instead of optimising (planner.formats.pattern_spec)",
+    )
 
     @field_validator("segments")
     @classmethod
@@ -389,6 +394,7 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
         if isinstance(opts.degree, int) and opts.degree < lowest:
             errors.append(("planner.degree", f"segments joined C2 need degree >= {lowest}"
                            f"{' with a start heading' if lowest == 4 else ''}, got {opts.degree}"))
+    errors += pattern_errors(m)
     degree = opts.degree
     if isinstance(degree, int):
         if m.start.heading_deg is not None and degree < 3:
@@ -460,7 +466,8 @@ _NUMBER_TYPES = {"float_type", "int_type", "literal_error"}
 def _is_union_tag(part: object) -> bool:
     # pydantic puts the union member name in the location ("circle", "VehicleLimits", "float")
     return isinstance(part, str) and (
-        part in {"circle", "polygon", "known", "beta", "beta_area", "unknown", "grid"}
+        part in {"circle", "polygon", "known", "beta", "beta_area", "unknown", "grid", "parallel_track",
+                 "creeping_line", "expanding_square", "sector", "auto"}
         or part[:1].isupper()
         or part in {"preset", "limits", "fixed", "free", "int", "literal['auto']"}
     )

@@ -1,0 +1,152 @@
+"""The IAMSAR search patterns as polylines (metres): parallel track, creeping line, expanding square, sector.
+
+Each function returns the pattern's way points ``(k, 2)`` in flight order; the
+corners are rounded later (:func:`planner.patterns.paths.fillet`). A region is
+a shapely polygon in the mission frame, so a box (any orientation) and a
+polygon search area are the same case. Directions are compass degrees
+(clockwise from north) as in the mission file.
+
+- Parallel track: tracks ``spacing_m`` apart along ``track_deg`` across the
+  region, flown boustrophedon (alternate directions), the first track the one
+  nearest the start.
+- Creeping line: the same tracks across the region's *short* side, the search
+  advancing ("creeping") along ``creep_deg`` (IAMSAR: from the likeliest end).
+- Expanding square: from the datum, legs of ``s, s, 2s, 2s, 3s, ...`` with
+  90 degree right turns, the first on ``first_leg_deg``.
+- Sector: three equilateral triangles of side ``radius_m`` through the datum
+  (120 degree right turns), each rotated 30 degrees right of the last.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from shapely import affinity, intersects_xy
+from shapely.geometry import LineString, Polygon, box
+
+EDGE_MARGIN_M = 1.0  # track ends stay this far inside the region, so rounded turns do too
+SECTOR_TRIANGLES = 3
+SECTOR_ROTATION_DEG = 30.0
+
+
+def unit_of_compass(deg: float) -> np.ndarray:
+    """The unit vector ``(2,)`` (x east, y north) of a compass direction in degrees."""
+    a = math.radians(deg)
+    return np.array([math.sin(a), math.cos(a)])
+
+
+def box_region(x_min: float, x_max: float, y_min: float, y_max: float) -> Polygon:
+    return box(x_min, y_min, x_max, y_max)
+
+
+def long_axis_deg(region: Polygon) -> float:
+    """Compass direction of the long side of the region's minimum rotated rectangle (in [0, 180))."""
+    rect = np.asarray(region.minimum_rotated_rectangle.exterior.coords)[:4]
+    e0, e1 = rect[1] - rect[0], rect[2] - rect[1]
+    e = e0 if np.hypot(*e0) >= np.hypot(*e1) else e1
+    return math.degrees(math.atan2(e[0], e[1])) % 180.0
+
+
+def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start: np.ndarray,
+                   creep_deg: float | None = None, end_inset_m: float = 0.0) -> np.ndarray:
+    """Boustrophedon tracks over ``region``, in flight order: ``(k, 2, 2)`` (track, its start and end).
+
+    Tracks run along ``track_deg``, at most ``spacing_m`` apart, the outer ones
+    half a spacing inside the region's edge; their ends stay ``end_inset_m``
+    (at least ``EDGE_MARGIN_M``) inside it, room for the turns. Without
+    ``creep_deg`` the tracks are flown from the end of the region nearest
+    ``start``; with it, in that direction. Where a track crosses the region
+    more than once (a concave polygon) its longest piece is flown.
+    """
+    if not spacing_m > 0:
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
+    # rotate the region so the tracks run along +x' (track_deg -> east)
+    rot = 90.0 - track_deg  # compass -> math angle of the track direction
+    origin = region.centroid
+    local = affinity.rotate(region, -rot, origin=origin)
+    inset = max(EDGE_MARGIN_M, end_inset_m)
+    x0, y0, x1, y1 = local.bounds
+    width = y1 - y0
+    count = max(1, math.ceil(width / spacing_m - 1e-9))  # tracks at most spacing_m apart, half a gap from the edges
+    offsets = y0 + (np.arange(count) + 0.5) * (width / count)
+    lanes = []
+    for yo in offsets:  # a loop over tracks
+        cut = local.intersection(LineString([(x0 - 1.0, yo), (x1 + 1.0, yo)]))
+        pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, LineString) and g.length > 1e-6]
+        if not pieces:
+            continue
+        best = max(pieces, key=lambda g: g.length)
+        xs = [c[0] for c in best.coords]
+        lo, hi = min(xs) + inset, max(xs) - inset
+        if hi - lo > 1e-6:
+            lanes.append(((lo, yo), (hi, yo)))
+    if not lanes:
+        raise ValueError(f"no track {spacing_m} m apart fits in the region")
+    c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))
+    ox, oy = origin.x, origin.y
+
+    def to_world(p: tuple[float, float]) -> np.ndarray:
+        x, y = p[0] - ox, p[1] - oy
+        return np.array([ox + c * x - s * y, oy + s * x + c * y])
+
+    world = [(to_world(a), to_world(b)) for a, b in lanes]
+    orders = []
+    for reverse_lanes in (False, True):
+        seq = world[::-1] if reverse_lanes else world
+        for flip_first in (False, True):
+            tracks = []
+            flip = flip_first
+            for a, b in seq:
+                tracks.append([b, a] if flip else [a, b])
+                flip = not flip
+            orders.append(np.array(tracks))
+    if creep_deg is not None:
+        u = unit_of_compass(creep_deg)
+        orders = [o for o in orders if float((o[-1, 0] - o[0, 0]) @ u) >= -1e-6] or orders
+    return min(orders, key=lambda o: float(np.hypot(*(o[0, 0] - start))))
+
+
+def creeping_line(region: Polygon, *, spacing_m: float, creep_deg: float | None, start: np.ndarray,
+                  end_inset_m: float = 0.0) -> np.ndarray:
+    """Tracks ``(k, 2, 2)`` across the region's short side, creeping along its long axis (``creep_deg`` or from the start's end)."""
+    axis = long_axis_deg(region) if creep_deg is None else creep_deg
+    return parallel_track(region, spacing_m=spacing_m, track_deg=axis + 90.0, start=start, creep_deg=creep_deg,
+                          end_inset_m=end_inset_m)
+
+
+def expanding_square(datum: np.ndarray, *, spacing_m: float, first_leg_deg: float, reach_m: float) -> np.ndarray:
+    """Way points of the expanding square from ``datum``, until the legs have ``reach_m`` of path."""
+    if not spacing_m > 0:
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
+    pts = [np.asarray(datum, dtype=float)]
+    heading, total, k = first_leg_deg, 0.0, 0
+    while total < reach_m:
+        leg = spacing_m * (k // 2 + 1)
+        pts.append(pts[-1] + leg * unit_of_compass(heading))
+        total += leg
+        heading += 90.0  # right turns
+        k += 1
+    return np.array(pts)
+
+
+def sector(datum: np.ndarray, *, radius_m: float, first_leg_deg: float) -> np.ndarray:
+    """Way points of the sector search: triangles of side ``radius_m`` through ``datum``, ending there."""
+    if not radius_m > 0:
+        raise ValueError(f"radius_m must be > 0, got {radius_m}")
+    d = np.asarray(datum, dtype=float)
+    pts = [d]
+    for tri in range(SECTOR_TRIANGLES):
+        h = first_leg_deg + tri * SECTOR_ROTATION_DEG
+        a = d + radius_m * unit_of_compass(h)
+        b = a + radius_m * unit_of_compass(h + 120.0)
+        pts += [a, b, d]
+    return np.array(pts)
+
+
+def inside(region: Polygon, points: np.ndarray, *, margin_m: float = 0.0) -> bool:
+    """True when every point ``(m, 2)`` lies in ``region`` at least ``margin_m`` from its edge."""
+    shrunk = region.buffer(-margin_m, join_style="mitre") if margin_m > 0 else region
+    if shrunk.is_empty:
+        return False
+    return bool(intersects_xy(shrunk, points[:, 0], points[:, 1]).all())  # on the edge counts as inside
