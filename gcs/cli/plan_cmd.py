@@ -37,7 +37,13 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
         if not quiet:
             click.echo(f"[{fraction * 100:5.1f}%] {message}", err=True)
 
-    result = plan_mission(mission, progress=progress)
+    try:
+        result = plan_mission(mission, progress=progress)
+    except MissionError as exc:  # a planner.pattern that cannot be flown in this mission
+        click.echo(f"gcs plan: rejected {mission_path}:", err=True)
+        for field, reason in exc.errors:
+            click.echo(f"  {field}: {reason}", err=True)
+        sys.exit(EXIT_REJECTED)
     if output is None:
         click.echo(json.dumps(plan_to_dict(result.plan), indent=2))
     else:

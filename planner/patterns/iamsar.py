@@ -49,12 +49,14 @@ def long_axis_deg(region: Polygon) -> float:
 
 
 def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start: np.ndarray,
-                   creep_deg: float | None = None, end_inset_m: float = 0.0) -> np.ndarray:
+                   creep_deg: float | None = None, end_inset_m: float = 0.0, min_gap_m: float = 0.0) -> np.ndarray:
     """Boustrophedon tracks over ``region``, in flight order: ``(k, 2, 2)`` (track, its start and end).
 
     Tracks run along ``track_deg``, at most ``spacing_m`` apart, the outer ones
     half a spacing inside the region's edge; their ends stay ``end_inset_m``
-    (at least ``EDGE_MARGIN_M``) inside it, room for the turns. Without
+    (at least ``EDGE_MARGIN_M``) inside it, room for the turns. Tracks
+    closer than ``min_gap_m`` (twice the turn radius) are flown interleaved
+    (:func:`interleaved`), so that every turn is a plain U-turn. Without
     ``creep_deg`` the tracks are flown from the end of the region nearest
     ``start``; with it, in that direction. Where a track crosses the region
     more than once (a concave polygon) its longest piece is flown.
@@ -69,6 +71,9 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     x0, y0, x1, y1 = local.bounds
     width = y1 - y0
     count = max(1, math.ceil(width / spacing_m - 1e-9))  # tracks at most spacing_m apart, half a gap from the edges
+    jump = 0
+    if count > 1 and width / count < min_gap_m:
+        count, jump = _interleave_count(width, count, min_gap_m)
     offsets = y0 + (np.arange(count) + 0.5) * (width / count)
     lanes = []
     for yo in offsets:  # a loop over tracks
@@ -94,6 +99,8 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     orders = []
     for reverse_lanes in (False, True):
         seq = world[::-1] if reverse_lanes else world
+        if jump and len(seq) == count:
+            seq = [seq[i] for i in interleaved(count, jump)]
         for flip_first in (False, True):
             tracks = []
             flip = flip_first
@@ -107,12 +114,41 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     return min(orders, key=lambda o: float(np.hypot(*(o[0, 0] - start))))
 
 
+def _interleave_count(width: float, count: int, min_gap_m: float) -> tuple[int, int]:
+    """``(tracks, jump)``: a multiple of ``2 jump`` tracks across ``width``, ``(jump - 1)`` gaps at least ``min_gap_m``."""
+    n = count
+    while True:  # a loop over candidate counts: at most a few
+        gap = width / n
+        jump = math.ceil(min_gap_m / gap - 1e-9) + 1
+        padded = 2 * jump * math.ceil(n / (2 * jump))
+        if (jump - 1) * width / padded >= min_gap_m - 1e-9:
+            return padded, jump
+        n = padded + 1
+
+
+def interleaved(count: int, jump: int) -> list[int]:
+    """Track order in blocks of ``2 jump``: the first block ``0, j, 1, j + 1, ..``, the others from their upper half.
+
+    Consecutive tracks are then ``jump - 1``, ``jump`` or more gaps apart (a
+    block that starts at its upper half follows one that ended low or high,
+    ``k + 1`` or ``2 k + 1`` gaps away), so no turn is tighter than the gap.
+    """
+    order: list[int] = []
+    for base in range(0, count, 2 * jump):
+        lower = list(range(base, base + jump))
+        upper = list(range(base + jump, base + 2 * jump))
+        pairs = zip(lower, upper, strict=True) if base == 0 else zip(upper, lower, strict=True)
+        for a, b in pairs:
+            order += [a, b]
+    return order
+
+
 def creeping_line(region: Polygon, *, spacing_m: float, creep_deg: float | None, start: np.ndarray,
-                  end_inset_m: float = 0.0) -> np.ndarray:
+                  end_inset_m: float = 0.0, min_gap_m: float = 0.0) -> np.ndarray:
     """Tracks ``(k, 2, 2)`` across the region's short side, creeping along its long axis (``creep_deg`` or from the start's end)."""
     axis = long_axis_deg(region) if creep_deg is None else creep_deg
     return parallel_track(region, spacing_m=spacing_m, track_deg=axis + 90.0, start=start, creep_deg=creep_deg,
-                          end_inset_m=end_inset_m)
+                          end_inset_m=end_inset_m, min_gap_m=min_gap_m)
 
 
 def expanding_square(datum: np.ndarray, *, spacing_m: float, first_leg_deg: float, reach_m: float) -> np.ndarray:

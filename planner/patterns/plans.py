@@ -324,19 +324,20 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
         spacing = spec.spacing_m or spacing_m
         if isinstance(spec, ParallelTrack):
             track = spec.track_deg if spec.track_deg is not None else iamsar.long_axis_deg(region)
-            lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start, end_inset_m=inset)
+            lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start, end_inset_m=inset,
+                                          min_gap_m=2 * (inset - AREA_MARGIN_M))
             params = {"spacing_m": spacing, "track_deg": track}
         else:
             lanes = iamsar.creeping_line(region, spacing_m=spacing, creep_deg=spec.creep_deg, start=start,
-                                         end_inset_m=inset)
+                                         end_inset_m=inset, min_gap_m=2 * (inset - AREA_MARGIN_M))
             params = {"spacing_m": spacing, "creep_deg": spec.creep_deg}
         return [Layout(f"{spec.kind} {_params_text(params)}", spec.kind, {**params, "box": box, "accel_max_m_s2": accel},
                        tuple(lanes))]
     if isinstance(spec, ExpandingSquare):
         datum = np.asarray(spec.datum_m, dtype=float) if spec.datum_m is not None else likeliest_cell(ctx)
         spacing = spec.spacing_m or spacing_m
-        pts = _inside_prefix(ctx, iamsar.expanding_square(datum, spacing_m=spacing, first_leg_deg=spec.first_leg_deg,
-                                                          reach_m=reach), inset)
+        pts = _inside_prefix(ctx, _roomy_start(iamsar.expanding_square(
+            datum, spacing_m=spacing, first_leg_deg=spec.first_leg_deg, reach_m=reach), inset - AREA_MARGIN_M), inset)
         params = {"datum_m": datum.tolist(), "spacing_m": spacing, "first_leg_deg": spec.first_leg_deg}
         return [Layout(f"expanding_square {_params_text(params)}", spec.kind, {**params, "accel_max_m_s2": accel}, (pts,))]
     if isinstance(spec, Sector):
@@ -347,6 +348,19 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
     if isinstance(spec, AutoPattern):
         return _auto_layouts(ctx, spacing_m=spacing_m, accel=accel, reach=reach, inset=inset)
     raise TypeError(f"unknown pattern kind {type(spec).__name__}")
+
+
+def _roomy_start(pts: np.ndarray, radius: float) -> np.ndarray:
+    """The expanding square from its first corner whose next leg has room for two turns of ``radius``.
+
+    The innermost legs (one spacing) are shorter than two turn radii when the
+    spacing is below ``2 r``; the camera, looking ahead, sees the datum from
+    the first wider ring.
+    """
+    legs = np.hypot(*np.diff(pts, axis=0).T)
+    roomy = np.flatnonzero(legs[1:] >= 2 * radius - 1e-9)
+    first = int(roomy[0]) if len(roomy) else 0
+    return pts[first:]
 
 
 def _inside_prefix(ctx: Context, pts: np.ndarray, margin: float) -> np.ndarray:
@@ -386,7 +400,7 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
                 spacing = factor * spacing_m
                 try:
                     lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start,
-                                                  end_inset_m=inset)
+                                                  end_inset_m=inset, min_gap_m=2 * (inset - AREA_MARGIN_M))
                 except ValueError:
                     continue
                 params = {"spacing_m": spacing, "track_deg": track % 360.0, "mass_fraction": fraction}
@@ -395,8 +409,8 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
     datum = likeliest_cell(ctx)
     for factor in SPACING_FACTORS[:2]:
         spacing = factor * spacing_m
-        pts = _inside_prefix(ctx, iamsar.expanding_square(datum, spacing_m=spacing, first_leg_deg=0.0, reach_m=reach),
-                             inset)
+        pts = _inside_prefix(ctx, _roomy_start(iamsar.expanding_square(
+            datum, spacing_m=spacing, first_leg_deg=0.0, reach_m=reach), inset - AREA_MARGIN_M), inset)
         params = {"datum_m": datum.tolist(), "spacing_m": spacing}
         out.append(Layout(f"expanding_square {_params_text(params)}", "expanding_square",
                           {**params, "accel_max_m_s2": accel}, (pts,)))
@@ -503,11 +517,15 @@ def pattern_plan(ctx: Context, spec: PatternSpec) -> PatternPlan:
     return best_pattern(ctx, spec)
 
 
-def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = COMPILE_TOP) -> PatternPlan:
+def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = COMPILE_TOP,
+                 deadline: float | None = None) -> PatternPlan:
     """Rank the candidates of ``spec`` (default ``auto``) by the J of their exact paths; compile the best ``top``.
 
     Returns the certified plan with the lowest J (an uncertified one only when
-    none certifies). Raises :class:`PatternError` when no candidate can be flown.
+    none certifies). Candidates are visited in a fixed order; past
+    ``deadline`` (``time.perf_counter()``) no more are ranked once one has
+    been, and only the best is compiled. Raises :class:`PatternError` when no
+    candidate can be flown.
     """
     t0 = time.perf_counter()
     spec = spec or AutoPattern(kind="auto")
@@ -520,6 +538,8 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     layouts = layouts_for(ctx, spec, spacing_m=spacing)
     detect = m.planner.objective == "detection" and ctx.prior is not None
     for layout in layouts:
+        if deadline is not None and scored and time.perf_counter() > deadline:
+            break
         try:
             path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
         except (PatternError, ValueError) as exc:
@@ -529,7 +549,11 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     if not scored:
         raise PatternError("no pattern can be flown: " + "; ".join(problems[:3]))
     scored.sort(key=lambda item: item[0])
-    plans = [compile_layout(ctx, layout) for _, layout in scored[:top]]
+    plans = []
+    for _, layout in scored[:top]:
+        plans.append(compile_layout(ctx, layout))
+        if deadline is not None and time.perf_counter() > deadline and any(p.feasible for p in plans):
+            break
     certified = [p for p in plans if p.feasible]
     pick = min(certified or plans, key=lambda p: p.objective)
     ranked = tuple((layout.label, value) for value, layout in scored)

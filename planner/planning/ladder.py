@@ -30,6 +30,7 @@ from planner.planning.composite_plan import (
     segment_count,
 )
 from planner.planning.one_curve import solve_degree
+from planner.planning.pattern_guard import plan_with_patterns
 from planner.program.assemble import (
     Candidate,
     hull_degree,
@@ -87,7 +88,11 @@ def plan_mission(
     time on 2 cores) and compete with the service's other work.
     """
     with _blas_controller().limit(limits=1, user_api="blas"):
-        return _plan_mission(mission, progress=progress, should_stop=should_stop, warm=_checked_warm(mission, warm_start))
+        warm = _checked_warm(mission, warm_start)
+        return plan_with_patterns(
+            mission, warm=warm, plan_file=_plan_file, result_type=PlanResult,
+            solve=lambda m, start: _plan_mission(m, progress=progress, should_stop=should_stop, warm=warm,
+                                                 pattern_start=start))
 
 
 @lru_cache(maxsize=1)
@@ -114,6 +119,7 @@ def _checked_warm(mission: Mission, warm: Pieces | None) -> Pieces | None:
 
 def _plan_mission(
     mission: Mission, *, progress: Progress | None, should_stop: Callable[[], bool] | None, warm: Pieces | None,
+    pattern_start: Pieces | None = None,
 ) -> PlanResult:
     t_start = time.perf_counter()
     opts = mission.planner
@@ -121,7 +127,7 @@ def _plan_mission(
     ctx = build_context(mission)
     segments = segment_count(ctx)
     if segments > 1:
-        return _plan_composite(ctx, segments, None, [], 0, warm=warm, t_start=t_start, deadline=deadline,
+        return _plan_composite(ctx, segments, None, [], 0, warm=warm if warm is not None else pattern_start, t_start=t_start, deadline=deadline,
                                progress=progress, should_stop=should_stop)
     composite_later = opts.segments == "auto" and auto_composite_count(ctx) > 1
     single_deadline = t_start + COMPOSITE_SHARE_SINGLE * opts.time_budget_s if composite_later else deadline
@@ -164,7 +170,8 @@ def _plan_mission(
         if best is not None and best.feasible:
             mission = mission_used
     if composite_later and not stopped(should_stop):
-        return _plan_composite(ctx, auto_composite_count(ctx), best, tried, evaluations, warm=warm, t_start=t_start,
+        return _plan_composite(ctx, auto_composite_count(ctx), best, tried, evaluations, warm=warm if warm is not None else pattern_start,
+                               t_start=t_start,
                                deadline=deadline, progress=progress, should_stop=should_stop, notes=notes)
     report(1.0, "certified" if best is not None and best.feasible else "done")
     if best is None:
