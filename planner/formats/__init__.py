@@ -14,6 +14,7 @@ from planner.formats.mission import (
     load_mission,
     parse_mission,
 )
+from planner.formats.pattern_spec import PATTERN_KINDS, PatternSpec
 from planner.formats.planfile import (
     Certificate,
     PlanFile,
@@ -22,4 +23,4 @@ from planner.formats.planfile import (
     save_plan,
 )
 
-__all__ = ["BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "Mission", "MissionError", "PlanFile", "PlannerOptions", "UnknownTarget", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]
+__all__ = ["PATTERN_KINDS", "PatternSpec", "BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "Mission", "MissionError", "PlanFile", "PlannerOptions", "UnknownTarget", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]

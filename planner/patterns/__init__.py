@@ -1,7 +1,29 @@
-"""Search patterns a crew would fly, as certified plans."""
+"""Search patterns a crew would fly, as certified plans.
+
+- :mod:`planner.patterns.lawnmower`: the idealised boustrophedon (polyline, no turns), a reference;
+- :mod:`planner.patterns.iamsar`: IAMSAR pattern geometry (parallel track, creeping line,
+  expanding square, sector) over shapely regions;
+- :mod:`planner.patterns.paths`: legs, turns, fillets and Dubins ways;
+- :mod:`planner.patterns.compile`: C2 Bernstein segments of a path and their certificate;
+- :mod:`planner.patterns.plans`: choosing, compiling and scoring a pattern plan.
+"""
 
 from __future__ import annotations
 
+from planner.patterns import iamsar, paths
+from planner.patterns.compile import DEGREE, certify_pieces, compile_path, join_gaps
 from planner.patterns.lawnmower import lawnmower, sample_polyline
+from planner.patterns.plans import (
+    PatternError,
+    PatternPlan,
+    best_pattern,
+    likely_box,
+    path_value,
+    pattern_plan,
+    pieces_value,
+    sweep_width_m,
+)
 
-__all__ = ["lawnmower", "sample_polyline"]
+__all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pieces", "compile_path", "iamsar",
+           "join_gaps", "lawnmower", "likely_box", "path_value", "paths", "pattern_plan", "pieces_value",
+           "sample_polyline", "sweep_width_m"]

@@ -36,6 +36,7 @@ from shapely.geometry import Polygon
 
 from estimator.sensor import SensorModel
 from planner.curves.geometry import polygon_signed_distance
+from planner.errors import PlannerError
 from planner.formats.pattern_spec import (
     AutoPattern,
     CreepingLine,
@@ -55,13 +56,14 @@ TURN_MARGIN = 1.4  # turn radius over v / omega_max: the C2 turn's curvature pea
 MASS_FRACTIONS = (0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
 SPACING_FACTORS = (0.8, 1.0, 1.25)
 COMPILE_TOP = 3  # how many of the best-ranked candidates are compiled and certified
-AREA_MARGIN_M = 1.0  # transit paths keep this far inside the area
+AREA_MARGIN_M = 1.0  # paths keep this far inside the area, plus HULL_BULGE times the turn radius
+HULL_BULGE = 0.12  # a C2 turn's control points lie up to 0.11 r outside its arc (the in-area test is on them)
 CHECK_STEP_M = 2.0  # transit paths are checked against area and obstacles every this many metres
 SLOWER = 0.93  # speed factor of each retry when the certificate refuses a plan
 RETRIES = 4
 
 
-class PatternError(ValueError):
+class PatternError(PlannerError):
     """A pattern that cannot be flown in this mission (no way to its start, no track fits)."""
 
 
@@ -165,9 +167,9 @@ def _speed_for(radius: float, omega: float, accel: float | None, v_cap: float) -
 class _Checker:
     """Is a path inside the area (with a margin) and clear of every obstacle by the safety distance?"""
 
-    def __init__(self, ctx: Context, region: Polygon) -> None:
+    def __init__(self, ctx: Context, region: Polygon, radius: float) -> None:
         m = ctx.mission
-        self.region = region.buffer(-AREA_MARGIN_M, join_style="mitre")
+        self.region = region.buffer(-edge_margin(radius), join_style="mitre")
         self.circles, self.polygons = m.circles(), m.polygons()
         self.safety = m.safety_distance_m + 0.5
 
@@ -182,6 +184,11 @@ class _Checker:
         total = paths.length(path)
         pts, _ = paths.sample(path, np.linspace(0.0, total, max(2, int(total / CHECK_STEP_M) + 1)))
         return self.points_ok(pts)
+
+
+def edge_margin(radius: float) -> float:
+    """How far inside the area a path with turns of ``radius`` keeps (its control points then stay inside)."""
+    return AREA_MARGIN_M + HULL_BULGE * radius
 
 
 def clearances(pts: np.ndarray, circles: np.ndarray, polygons: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -242,7 +249,7 @@ def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, r
     m = ctx.mission
     omega = math.radians(m.limits.turn_rate_max_deg_s)
     accel = layout.params.get("accel_max_m_s2")
-    check = _Checker(ctx, region)
+    check = _Checker(ctx, region, radius)
     body: paths.Path = ()
     for track in layout.tracks:  # a loop over tracks
         piece = paths.fillet(track, radius)
@@ -315,7 +322,8 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
     """The candidate layouts of a pattern block (one for an explicit kind with every parameter; many for ``auto``)."""
     accel = spec.accel_max_m_s2
     start = ctx.start
-    inset = cruise(ctx, accel)[1] + AREA_MARGIN_M  # a Dubins turn reaches one radius beyond a track's end
+    radius = cruise(ctx, accel)[1]
+    inset = radius + edge_margin(radius) + AREA_MARGIN_M  # a Dubins turn reaches one radius beyond a track end
     tf = ctx.mission.nominal_duration_s
     reach = 2.0 * ctx.mission.limits.v_max_m_s * tf
     if isinstance(spec, ParallelTrack | CreepingLine):
@@ -325,11 +333,11 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
         if isinstance(spec, ParallelTrack):
             track = spec.track_deg if spec.track_deg is not None else iamsar.long_axis_deg(region)
             lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start, end_inset_m=inset,
-                                          min_gap_m=2 * (inset - AREA_MARGIN_M))
+                                          min_gap_m=2 * radius)
             params = {"spacing_m": spacing, "track_deg": track}
         else:
             lanes = iamsar.creeping_line(region, spacing_m=spacing, creep_deg=spec.creep_deg, start=start,
-                                         end_inset_m=inset, min_gap_m=2 * (inset - AREA_MARGIN_M))
+                                         end_inset_m=inset, min_gap_m=2 * radius)
             params = {"spacing_m": spacing, "creep_deg": spec.creep_deg}
         return [Layout(f"{spec.kind} {_params_text(params)}", spec.kind, {**params, "box": box, "accel_max_m_s2": accel},
                        tuple(lanes))]
@@ -337,7 +345,7 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
         datum = np.asarray(spec.datum_m, dtype=float) if spec.datum_m is not None else likeliest_cell(ctx)
         spacing = spec.spacing_m or spacing_m
         pts = _inside_prefix(ctx, _roomy_start(iamsar.expanding_square(
-            datum, spacing_m=spacing, first_leg_deg=spec.first_leg_deg, reach_m=reach), inset - AREA_MARGIN_M), inset)
+            datum, spacing_m=spacing, first_leg_deg=spec.first_leg_deg, reach_m=reach), radius), inset)
         params = {"datum_m": datum.tolist(), "spacing_m": spacing, "first_leg_deg": spec.first_leg_deg}
         return [Layout(f"expanding_square {_params_text(params)}", spec.kind, {**params, "accel_max_m_s2": accel}, (pts,))]
     if isinstance(spec, Sector):
@@ -346,7 +354,7 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
         params = {"datum_m": datum.tolist(), "radius_m": spec.radius_m, "first_leg_deg": spec.first_leg_deg}
         return [Layout(f"sector {_params_text(params)}", spec.kind, {**params, "accel_max_m_s2": accel}, (pts,))]
     if isinstance(spec, AutoPattern):
-        return _auto_layouts(ctx, spacing_m=spacing_m, accel=accel, reach=reach, inset=inset)
+        return _auto_layouts(ctx, spacing_m=spacing_m, accel=accel, reach=reach, inset=inset, radius=radius)
     raise TypeError(f"unknown pattern kind {type(spec).__name__}")
 
 
@@ -383,7 +391,8 @@ def _params_text(params: dict) -> str:
     return ", ".join(parts)
 
 
-def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach: float, inset: float) -> list[Layout]:
+def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach: float, inset: float,
+                  radius: float) -> list[Layout]:
     out: list[Layout] = []
     start = ctx.start
     seen: set[tuple] = set()
@@ -400,7 +409,7 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
                 spacing = factor * spacing_m
                 try:
                     lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start,
-                                                  end_inset_m=inset, min_gap_m=2 * (inset - AREA_MARGIN_M))
+                                                  end_inset_m=inset, min_gap_m=2 * radius)
                 except ValueError:
                     continue
                 params = {"spacing_m": spacing, "track_deg": track % 360.0, "mass_fraction": fraction}
@@ -410,7 +419,7 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
     for factor in SPACING_FACTORS[:2]:
         spacing = factor * spacing_m
         pts = _inside_prefix(ctx, _roomy_start(iamsar.expanding_square(
-            datum, spacing_m=spacing, first_leg_deg=0.0, reach_m=reach), inset - AREA_MARGIN_M), inset)
+            datum, spacing_m=spacing, first_leg_deg=0.0, reach_m=reach), radius), inset)
         params = {"datum_m": datum.tolist(), "spacing_m": spacing}
         out.append(Layout(f"expanding_square {_params_text(params)}", "expanding_square",
                           {**params, "accel_max_m_s2": accel}, (pts,)))

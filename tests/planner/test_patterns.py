@@ -1,0 +1,243 @@
+"""Search patterns as certified plans: geometry, C2 fillets, certificates against dense sampling, the guard."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import CompositeTrajectory, MissionError, build_context, parse_mission, plan_mission
+from planner.patterns import (
+    DEGREE,
+    best_pattern,
+    certify_pieces,
+    compile_path,
+    iamsar,
+    join_gaps,
+    likely_box,
+    paths,
+    pattern_plan,
+    pieces_value,
+    sweep_width_m,
+)
+
+WIDE = Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "wide"
+DENSE = 10_000
+
+
+def _wide(name: str = "wide-1km-beta-10min", **planner: object) -> dict:
+    data = json.loads((WIDE / f"{name}.json").read_text())
+    data["planner"].update(planner)
+    return data
+
+
+def _dense_motion(traj: CompositeTrajectory) -> tuple[np.ndarray, ...]:
+    """Positions, speeds, turn rates and accelerations at DENSE times (derivatives of every segment)."""
+    t = np.linspace(0.0, traj.duration_s, DENSE)
+    pos, vel, acc = traj.position(t), traj.velocity(t), traj.acceleration(t)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    turn = np.abs(vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0]) / np.maximum(speed**2, 1e-12)
+    return pos, speed, turn, np.hypot(acc[:, 0], acc[:, 1])
+
+
+PATTERNS = [
+    {"kind": "parallel_track", "spacing_m": 60, "track_deg": 0},
+    {"kind": "parallel_track", "spacing_m": 30, "track_deg": 30, "box_m": {"x_min_m": 300, "x_max_m": 900,
+                                                                            "y_min_m": 300, "y_max_m": 950}},
+    {"kind": "creeping_line", "spacing_m": 50, "creep_deg": 90},
+    {"kind": "expanding_square", "datum_m": [600, 650], "spacing_m": 40},
+    {"kind": "sector", "datum_m": [600, 650], "radius_m": 250, "first_leg_deg": 45},
+    {"kind": "auto"},
+]
+
+
+@pytest.mark.parametrize("pattern", PATTERNS, ids=lambda p: p["kind"])
+def test_each_pattern_is_certified_inside_the_area_and_dense_samples_agree(pattern):
+    mission = parse_mission(_wide(pattern=pattern))
+    result = plan_mission(mission)
+    plan = result.plan
+    assert result.success and plan.feasible, result.message
+    assert plan.version == 2 and len(plan.segments) > 3
+    assert plan.solver.status == "pattern"
+    cert, lim = plan.certificate, mission.limits
+    assert cert.in_area is True
+    pos, speed, turn, accel = _dense_motion(plan.trajectory())
+    a = mission.area
+    assert (pos[:, 0] >= a.x_min_m).all() and (pos[:, 0] <= a.x_max_m).all()
+    assert (pos[:, 1] >= a.y_min_m).all() and (pos[:, 1] <= a.y_max_m).all()
+    # the certificate bounds every instant: the dense samples never exceed it
+    assert speed.max() <= cert.speed_max_m_s * (1 + 1e-9) + 1e-9
+    assert speed.min() >= cert.speed_min_m_s * (1 - 1e-9) - 1e-9
+    assert math.degrees(turn.max()) <= cert.turn_rate_max_deg_s * (1 + 1e-6)
+    assert accel.max() <= cert.accel_max_m_s2 * (1 + 1e-6)
+    # and the certificate meets the vehicle's limits
+    assert cert.speed_max_m_s <= lim.v_max_m_s and cert.turn_rate_max_deg_s <= lim.turn_rate_max_deg_s
+    # and it is tight: the samples come within a few per cent of the bounds
+    assert speed.max() >= 0.97 * cert.speed_max_m_s
+    assert math.degrees(turn.max()) >= 0.9 * cert.turn_rate_max_deg_s
+    # J is the plan's own J on the mission's grid and time samples
+    assert 0.0 < result.objective < 1.0
+    assert result.objective == pytest.approx(plan.objective)
+
+
+def test_fillets_are_c2_and_respect_speed_turn_rate_and_acceleration():
+    v, omega, a_max = 10.0, math.radians(45.0), 3.0
+    radius = 1.4 * max(v / omega, v * v / a_max)
+    corners = np.array([[0.0, 0.0], [400.0, 0.0], [400.0, 150.0], [100.0, 150.0], [250.0, 400.0]])
+    path = paths.fillet(corners, radius)
+    kinds = [type(p).__name__ for p in path]
+    assert kinds == ["Leg", "Turn", "Leg", "Turn", "Leg", "Turn", "Leg"]
+    pieces = compile_path(path, v)
+    assert all(len(c) == DEGREE + 1 for c, _ in pieces)
+    np.testing.assert_allclose(join_gaps(pieces), 0.0, atol=1e-9)  # position, velocity, acceleration
+    bounds = certify_pieces(pieces, hull_degree=40, circles=np.zeros((0, 3)), polygons=(), area=None).worst
+    assert bounds.turn_rate_max_rad_s <= omega
+    assert bounds.accel_max_m_s2 <= a_max
+    assert bounds.speed_max_m_s <= 1.025 * v  # the C2 turn overshoots the cruise speed by about 2 %
+    _, speed, turn, accel = _dense_motion(CompositeTrajectory.from_pieces(pieces))
+    assert turn.max() <= bounds.turn_rate_max_rad_s * (1 + 1e-6)
+    assert accel.max() <= bounds.accel_max_m_s2 * (1 + 1e-6)
+    # a straight leg is flown exactly at the cruise speed, a turn's ends with zero acceleration
+    leg, t_leg = pieces[0]
+    np.testing.assert_allclose(np.diff(leg, axis=0) * DEGREE / t_leg, np.tile([v, 0.0], (DEGREE, 1)), atol=1e-9)
+
+
+def test_a_pattern_with_an_acceleration_limit_keeps_it():
+    pattern = {"kind": "parallel_track", "spacing_m": 80, "track_deg": 90, "accel_max_m_s2": 2.0}
+    result = plan_mission(parse_mission(_wide(pattern=pattern)))
+    assert result.success
+    assert result.plan.certificate.accel_max_m_s2 <= 2.0
+    _, _, _, accel = _dense_motion(result.plan.trajectory())
+    assert accel.max() <= 2.0
+
+
+def test_dubins_ways_end_at_the_pose_they_aim_for():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        p0, p1 = rng.uniform(0, 300, 2), rng.uniform(0, 300, 2)
+        psi0, psi1 = rng.uniform(-math.pi, math.pi, 2)
+        way = paths.dubins(p0, psi0, p1, psi1, 20.0)
+        end, psi_end = paths.end_pose(way)
+        start, psi_start = way[0].at(np.array([0.0]))
+        np.testing.assert_allclose(start[0], p0, atol=1e-6)
+        np.testing.assert_allclose(end, p1, atol=1e-6)
+        assert abs(math.remainder(psi_end - psi1, 2 * math.pi)) < 1e-6
+        assert abs(math.remainder(psi_start[0] - psi0, 2 * math.pi)) < 1e-6
+        # tangent continuity between the primitives
+        for a, b in zip(way[:-1], way[1:], strict=True):
+            pa, ha = a.at(np.array([a.length_m]))
+            pb, hb = b.at(np.array([0.0]))
+            np.testing.assert_allclose(pa, pb, atol=1e-6)
+            assert abs(math.remainder(ha[0] - hb[0], 2 * math.pi)) < 1e-6
+
+
+def test_sampling_a_path_matches_each_primitive():
+    path = paths.fillet(np.array([[0.0, 0.0], [300.0, 0.0], [300.0, 40.0], [0.0, 40.0]]), 15.0)
+    d = np.linspace(0.0, paths.length(path), 501)
+    pts, psi = paths.sample(path, d)
+    ends = np.cumsum([p.length_m for p in path])
+    for i, di in enumerate(d):  # the loop oracle
+        k = min(int(np.searchsorted(ends, di)), len(path) - 1)
+        q, h = path[k].at(np.array([di - (ends[k] - path[k].length_m)]))
+        np.testing.assert_allclose(pts[i], q[0], atol=1e-9)
+        assert abs(math.remainder(psi[i] - h[0], 2 * math.pi)) < 1e-9
+
+
+def test_tracks_closer_than_two_turn_radii_are_interleaved_with_wide_turns():
+    region = iamsar.box_region(0, 1000, 0, 500)
+    tracks = iamsar.parallel_track(region, spacing_m=20.0, track_deg=90.0, start=np.array([0.0, 0.0]),
+                                   end_inset_m=20.0, min_gap_m=40.0)
+    offsets = tracks[:, 0, 1]
+    assert len(set(np.round(offsets, 6))) == len(tracks)  # every track flown once
+    assert np.diff(np.sort(offsets)).max() <= 20.0 + 1e-9
+    assert np.abs(np.diff(offsets)).min() >= 40.0 - 1e-9
+    # boustrophedon: each track is flown the other way from the one before
+    dirs = np.sign(tracks[:, 1, 0] - tracks[:, 0, 0])
+    assert (dirs[1:] == -dirs[:-1]).all()
+
+
+def test_sweep_width_from_the_camera_and_the_likeliest_box():
+    ctx = build_context(parse_mission(_wide()))
+    w = sweep_width_m(ctx.sensor, 10.0)
+    # a 40 m, 90 degree forward camera: narrower than its footprint's width (2 * 40 sin 45 deg)
+    assert 10.0 < w < 2 * 40 * math.sin(math.radians(45))
+    assert sweep_width_m(ctx.sensor, 5.0) > w  # slower: more exposure across the track
+    boxes = [likely_box(ctx, f) for f in (0.25, 0.5, 0.85, 1.0)]
+    areas = [(b[1] - b[0]) * (b[3] - b[2]) for b in boxes]
+    assert areas == sorted(areas)
+    assert boxes[-1] == pytest.approx(ctx.area, abs=ctx.grid.dx_m)
+    x0, x1, y0, y1 = boxes[0]
+    assert x0 <= 600 <= x1 and y0 <= 650 <= y1  # the mode is inside the likeliest quarter
+
+
+def test_the_planner_never_returns_a_plan_worse_than_the_best_pattern():
+    mission = parse_mission(_wide(time_budget_s=4.0))
+    result = plan_mission(mission)
+    assert result.success
+    rows = [row for row in result.tried if row["status"] == "pattern"]
+    assert len(rows) == 1 and rows[0]["feasible"]
+    assert result.objective <= rows[0]["objective"] + 1e-12
+    assert result.plan.solver.time_s <= 4.0 * 1.5  # time_budget_s respected (plus the last solve's tail)
+    if result.plan.solver.status == "pattern":
+        assert "best search pattern" in result.message
+
+
+def test_pattern_j_is_the_planner_evaluator():
+    ctx = build_context(parse_mission(_wide(pattern={"kind": "expanding_square", "spacing_m": 40})))
+    pp = pattern_plan(ctx, ctx.mission.planner.pattern)
+    assert pp.objective == pytest.approx(pieces_value(ctx, pp.pieces))
+    # the same J from the sampled detection exposure of the flown trajectory
+    from planner import exposure_by_time
+
+    times = np.linspace(0.0, ctx.mission.nominal_duration_s, ctx.mission.planner.time_samples)
+    traj = CompositeTrajectory.from_pieces(pp.pieces)
+    exposure = exposure_by_time(traj, times, sensor=ctx.sensor, obstacles=ctx.obstacles,
+                                cells_xy=ctx.grid.cells_xy)
+    assert float(np.exp(-exposure[-1]) @ ctx.prior.ravel()) == pytest.approx(pp.objective, rel=1e-9)
+
+
+def test_best_pattern_beats_a_single_sweep_of_the_whole_area():
+    ctx = build_context(parse_mission(_wide()))
+    best = best_pattern(ctx)
+    whole = pattern_plan(ctx, parse_mission(_wide(pattern={"kind": "parallel_track"})).planner.pattern)
+    assert best.feasible and whole.feasible
+    assert best.objective < whole.objective
+
+
+@pytest.mark.parametrize(("pattern", "field", "words"), [
+    ({"kind": "zigzag"}, "planner.pattern", "does not match"),
+    ({"kind": "parallel_track", "spacing_m": -5}, "planner.pattern.spacing_m", "greater than 0"),
+    ({"kind": "parallel_track", "spacing_m": True}, "planner.pattern.spacing_m", "boolean"),
+    ({"kind": "parallel_track", "lanes": 3}, "planner.pattern.lanes", "unknown key"),
+    ({"kind": "sector", "datum_m": [500, 500]}, "planner.pattern.radius_m", "required"),
+    ({"kind": "expanding_square", "datum_m": [5000, 5]}, "planner.pattern.datum_m", "outside the area"),
+    ({"kind": "creeping_line", "box_m": {"x_min_m": 0, "x_max_m": 2000, "y_min_m": 0, "y_max_m": 10}},
+     "planner.pattern.box_m", "not inside the area"),
+    ({"kind": "parallel_track", "box_m": {"x_min_m": 50, "x_max_m": 10, "y_min_m": 0, "y_max_m": 10}},
+     "planner.pattern.box_m", "x_max_m must exceed"),
+    ({"kind": "sector", "radius_m": 100, "first_leg_deg": 400}, "planner.pattern.first_leg_deg", "less than"),
+    ({"kind": "auto", "accel_max_m_s2": float("nan")}, "planner.pattern.accel_max_m_s2", "finite"),
+])
+def test_bad_pattern_blocks_are_refused_naming_the_field(pattern, field, words):
+    with pytest.raises(MissionError) as err:
+        parse_mission(_wide(pattern=pattern))
+    fields = dict(err.value.errors)
+    assert field in fields, err.value.errors
+    assert words in fields[field]
+
+
+def test_a_pattern_needs_a_fixed_duration():
+    data = _wide(pattern={"kind": "auto"})
+    data["duration_s"] = {"free": True, "min_s": 100, "max_s": 600}
+    with pytest.raises(MissionError, match="planner.pattern: a pattern plan needs a fixed duration_s"):
+        parse_mission(data)
+
+
+def test_a_pattern_that_cannot_be_flown_is_refused_naming_it():
+    # a sector far larger than the area: its legs leave it
+    mission = parse_mission(_wide(pattern={"kind": "sector", "radius_m": 5000}))
+    with pytest.raises(MissionError, match="planner.pattern: no pattern can be flown"):
+        plan_mission(mission)
