@@ -41,6 +41,7 @@ if TYPE_CHECKING:
         paired_margin,
         render_plan_png,
         summarise,
+        with_survey,
     )
     from planner.formats import (
         BetaAreaTarget,
@@ -97,6 +98,7 @@ _LAYER_OF = {
     "replan": "planner.replanning",
     "save_plan": "planner.formats",
     "summarise": "planner.evaluation",
+    "with_survey": "planner.evaluation",
 }
 
 __all__ = [
@@ -138,6 +140,7 @@ __all__ = [
     "replan",
     "save_plan",
     "summarise",
+    "with_survey",
 ]
 
 

@@ -1,4 +1,4 @@
-"""`gcs simulate --closed-loop`: the `compare` object of RESULT.json (closed loop, open loop, lawnmower)."""
+"""`gcs simulate --closed-loop`: the `compare` object of RESULT.json (closed loop, open loop, search pattern)."""
 
 from __future__ import annotations
 
@@ -42,13 +42,14 @@ def compare_block(
         expected_shares,
         paired_margin,
         summarise,
+        with_survey,
     )
 
-    setup = CompareSetup(
+    setup = with_survey(CompareSetup(
         mission=mission, plan_pieces=tuple(plan.pieces()),
         settings=settings, target_xy_m=target_xy, p_detect=p_detect, p_false=p_false,
         sim_p_detect=sim_p_detect, sim_p_false=sim_p_false, seed=seed,
-    )
+    ))
     bar = tqdm(total=runs, desc="closed loop", unit="run", disable=not sys.stderr.isatty(), file=sys.stderr)
 
     def progress(done: int) -> None:
@@ -65,8 +66,9 @@ def compare_block(
         block[policy]["detected_share_expected"] = share
     block["margins"] = {
         "closed_minus_open": paired_margin(outcomes["closed_loop"], outcomes["open_loop"]),
-        "open_minus_lawnmower": paired_margin(outcomes["open_loop"], outcomes["lawnmower"]),
+        "open_minus_pattern": paired_margin(outcomes["open_loop"], outcomes["pattern"]),
     }
+    block["pattern"]["survey"] = setup.survey_label
     block["replan_settings"] = dict(settings.__dict__)
     block["notes"] = ("same runs, targets and measurement draws for every policy; time_to_detection over the "
                       "runs that detected the target; ci95: Wilson interval (shares), normal interval of the "

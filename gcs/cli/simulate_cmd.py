@@ -24,7 +24,9 @@ def _pair(value: str | None) -> tuple[float, float] | None:
 @click.argument("mission_path", metavar="MISSION.json", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("plan_path", metavar="PLAN.json", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--runs", type=click.IntRange(1, 100_000), default=500, show_default=True)
-@click.option("--target", "target", metavar="X,Y|prior", help="hidden target start in metres, or 'prior' to draw it from the prior in every run (default: the prior's centre or mode; drawn from the prior for unknown and grid targets)")
+@click.option("--target", "target", metavar="X,Y|prior|centre", default="prior", show_default=True,
+              help="hidden target start: drawn from the prior in every run (seeded by --seed), X,Y in metres, or "
+                   "'centre' for the prior's centre (beta), mode (beta_area) or position (known)")
 @click.option("--p-detect", type=click.FloatRange(0, 1), help="p_D of the correction (default: the sensor model r)")
 @click.option("--p-false", type=click.FloatRange(0, 1), help="p_F of the correction (default: false_alarm_ratio * p_D)")
 @click.option("--sim-p-detect", type=click.FloatRange(0, 1), help="p_D of the simulated camera when it differs from the model (mismatch, thesis fig. 5.10)")
@@ -32,7 +34,7 @@ def _pair(value: str | None) -> tuple[float, float] | None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="RESULT.json")
 @click.option("--png", type=click.Path(dir_okay=False, path_type=Path), help="picture of maps, peaks and detection over time")
-@click.option("--closed-loop", is_flag=True, help="also fly every run replanned from its live map (receding horizon) and the lawnmower: RESULT.json gets 'compare'")
+@click.option("--closed-loop", is_flag=True, help="also fly every run replanned from its live map (receding horizon) and the best certified search pattern: RESULT.json gets 'compare'")
 @click.option("--replan-settings", type=click.Path(dir_okay=False, path_type=Path), help="JSON object of replan settings for --closed-loop (default: planner.replanning.receding.ReplanSettings, no wall-clock budget)")
 @click.option("--workers", type=click.IntRange(1, 2), default=1, show_default=True, help="processes for --closed-loop")
 def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None, p_detect: float | None,
@@ -78,8 +80,8 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
         settings = load_replan_settings(replan_settings, plan_accel_m_s2=plan.certificate.accel_max_m_s2)
     ctx = build_context(mission)
     t = mission.target
-    target_xy = None if target == "prior" else _pair(target)
-    if target_xy is None and target != "prior":
+    target_xy = None if target in ("prior", "centre", "center") else _pair(target)
+    if target in ("centre", "center"):
         if isinstance(t, KnownTarget):
             target_xy = t.position_m
         elif isinstance(t, BetaTarget):
@@ -158,7 +160,7 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
         c = result["compare"]
         click.echo("detected by t_f: " + ", ".join(
             f"{k} {c[k]['detected_share']:.1%} [{c[k]['detected_share_ci95'][0]:.1%}, {c[k]['detected_share_ci95'][1]:.1%}]"
-            for k in ("closed_loop", "open_loop", "lawnmower")))
+            for k in ("closed_loop", "open_loop", "pattern")))
 
 
 def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:

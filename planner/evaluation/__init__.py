@@ -17,8 +17,9 @@ from planner.evaluation.closedloop import (
     paired_margin,
     summarise,
     wilson_interval,
+    with_survey,
 )
 from planner.evaluation.detection import exposure_by_time
 from planner.evaluation.render import plan_figure, render_plan_png
 
-__all__ = ["CompareSetup", "POLICIES", "RunOutcome", "box_upper", "compare_policies", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "plan_figure", "render_plan_png", "seen_cells_max", "summarise", "wilson_interval"]
+__all__ = ["CompareSetup", "POLICIES", "RunOutcome", "box_upper", "compare_policies", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "plan_figure", "render_plan_png", "seen_cells_max", "summarise", "wilson_interval", "with_survey"]

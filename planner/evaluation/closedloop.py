@@ -1,4 +1,4 @@
-"""Closed loop against open loop against the lawnmower: one search, three ways of flying it.
+"""Closed loop against open loop against the search pattern: one search, three ways of flying it.
 
 Every run draws one hidden target (its start and, for a moving target, its
 random walk) and one table of uniform draws ``u (K, N)``, one per camera frame
@@ -13,7 +13,11 @@ is:
   :class:`planner.replanning.adaptive.AdaptiveSearch` from the run's own scans (by
   default on the map given no detection yet, :mod:`planner.replanning.searchmap`: a
   run is judged by its first true detection, so reports are not chased);
-- ``lawnmower``: the best boustrophedon of :mod:`planner.patterns.lawnmower`.
+- ``pattern``: the survey a crew would fly: the best certified search
+  pattern (:func:`planner.patterns.best_pattern`: over the likeliest region
+  of the prior, spacing from the camera), or, when no pattern can be flown
+  in the mission, the lawnmower over the likeliest box with idealised turns
+  (:func:`planner.patterns.lawnmower.likely_box_lawnmower`).
 
 Frames are the mission's time samples. A run's randomness comes from
 ``numpy.random.default_rng([seed, run])``, so a run's outcome does not depend
@@ -22,6 +26,7 @@ on how runs are split between worker processes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -35,12 +40,13 @@ from estimator.measurement import RandomWalk, sample_cells
 from estimator.motion import apply, steps_at, transition_matrix
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.formats.mission import Mission, UnknownTarget
-from planner.patterns.lawnmower import lawnmower, sample_polyline
+from planner.patterns.lawnmower import likely_box_lawnmower, sample_polyline
+from planner.patterns.plans import PatternError, best_pattern
 from planner.program.context import Context, build_context
 from planner.replanning.adaptive import AdaptiveSearch
 from planner.replanning.receding import ReplanSettings
 
-POLICIES = ("closed_loop", "open_loop", "lawnmower")
+POLICIES = ("closed_loop", "open_loop", "pattern")
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,28 @@ class CompareSetup:
     sim_p_detect: float | None = None
     sim_p_false: float | None = None
     seed: int = 0
+    # the pattern policy's path: (control points, duration_s) per segment of a certified pattern, or a
+    # polyline (k, 2) flown at v_max; filled once by :func:`with_survey` (None: computed on use)
+    survey_pieces: tuple[tuple[np.ndarray, float], ...] | None = None
+    survey_polyline: np.ndarray | None = None
+    survey_label: str = ""
+
+
+def with_survey(setup: CompareSetup) -> CompareSetup:
+    """``setup`` with the pattern policy's path chosen (once, before the runs are shared out)."""
+    if setup.survey_pieces is not None or setup.survey_polyline is not None:
+        return setup
+    ctx = build_context(setup.mission)
+    try:
+        pp = best_pattern(ctx)
+    except PatternError:
+        pp = None
+    if pp is not None and pp.feasible:
+        return dataclasses.replace(setup, survey_pieces=tuple(pp.pieces), survey_label=f"pattern: {pp.layout.label}")
+    lm = likely_box_lawnmower(setup.mission, ctx=ctx)
+    label = (f"lawnmower over the likeliest {lm.mass_fraction:.0%} box, {lm.spacing_m:.0f} m, idealised turns "
+             "(no certified pattern can be flown here)")
+    return dataclasses.replace(setup, survey_polyline=lm.path_m, survey_label=label)
 
 
 def compare_policies(
@@ -77,6 +105,7 @@ def compare_policies(
     """Fly ``runs`` runs under every policy; ``progress(done_runs)`` after each chunk. ``workers`` <= 2 is polite."""
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
+    setup = with_survey(setup)
     chunk = max(1, min(25, math.ceil(runs / max(1, 4 * workers))))
     ranges = [(a, min(a + chunk, runs)) for a in range(0, runs, chunk)]
     out: dict[str, list[RunOutcome]] = {p: [] for p in POLICIES}
@@ -93,13 +122,14 @@ def compare_policies(
 
 
 def expected_shares(setup: CompareSetup) -> dict[str, float]:
-    """Exact detected share by t_f of the two fixed paths (``open_loop``, ``lawnmower``): no sampling noise.
+    """Exact detected share by t_f of the two fixed paths (``open_loop``, ``pattern``): no sampling noise.
 
     The probability of a first true detection is ``1 - sum(u_K)`` with
     ``u_0`` the prior and, frame by frame, ``u_k = (1 - p_D(k)) * A^{s_k} u_{k-1}``
     (the simulated target's random walk ``A``, none for a fixed target); a
     known start (``target_xy_m``) starts ``u_0`` on its cell.
     """
+    setup = with_survey(setup)
     ctx = build_context(setup.mission)
     world = _World(setup, ctx)
     if world.target_cell is None:
@@ -109,7 +139,7 @@ def expected_shares(setup: CompareSetup) -> dict[str, float]:
         start[world.target_cell] = 1.0
     operator = transition_matrix(ctx.free) if world.moving else None
     out = {}
-    for name, prints in (("open_loop", world.open_prints), ("lawnmower", world.mower_prints)):
+    for name, prints in (("open_loop", world.open_prints), ("pattern", world.survey_prints)):
         u = start.copy()
         for k, fp in enumerate(prints):
             if operator is not None and world.steps[k]:
@@ -135,7 +165,7 @@ def _run_chunk(setup: CompareSetup, first: int, last: int) -> dict[str, list[Run
     for run in range(first, last):
         targets, draws = world.draw(run)
         out["open_loop"].append(world.fixed_path(world.open_prints, targets, draws))
-        out["lawnmower"].append(world.fixed_path(world.mower_prints, targets, draws))
+        out["pattern"].append(world.fixed_path(world.survey_prints, targets, draws))
         out["closed_loop"].append(world.closed_loop(targets, draws))
     return out
 
@@ -161,9 +191,15 @@ class _World:
         if m.start_psi_rad is not None:
             psi[0] = m.start_psi_rad
         self.open_prints = self._sim_prints(poses, psi)
-        mower = lawnmower(m, ctx=ctx)
-        mpos, mpsi = sample_polyline(mower.path_m, m.limits.v_max_m_s, self.times)
-        self.mower_prints = self._sim_prints(mpos, mpsi)
+        survey = with_survey(setup)
+        if survey.survey_pieces is not None:
+            flown = CompositeTrajectory.from_pieces(list(survey.survey_pieces))
+            spos, spsi = flown.position(self.times), flown.heading_psi(self.times)
+            if m.start_psi_rad is not None:
+                spsi[0] = m.start_psi_rad
+        else:
+            spos, spsi = sample_polyline(survey.survey_polyline, m.limits.v_max_m_s, self.times)
+        self.survey_prints = self._sim_prints(spos, spsi)
         self.target_cell = None
         if setup.target_xy_m is not None:
             self.target_cell = int(ctx.grid.cell_index(np.asarray(setup.target_xy_m, dtype=float)))

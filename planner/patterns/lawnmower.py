@@ -15,6 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.formats.mission import Mission
+from planner.patterns import iamsar
+from planner.patterns.plans import likely_box
+from planner.program.assemble import objective_for
 from planner.program.context import Context, build_context
 from planner.program.objective import DetectionObjective
 
@@ -95,4 +98,51 @@ def lawnmower(mission: Mission, *, ctx: Context | None = None, duration_s: float
             value = obj.value_of_poses(poses, psi, tf)
             if best is None or value < best.objective:
                 best = Lawnmower(value, along, spacing, path)
+    return best
+
+
+LIKELY_FRACTIONS = tuple(round(0.25 + 0.05 * k, 2) for k in range(13))  # 0.25 .. 0.85
+
+
+@dataclass(frozen=True)
+class BoxLawnmower:
+    """The reference survey of issue 18: a lawnmower over the likeliest box, idealised turns."""
+
+    objective: float
+    mass_fraction: float
+    box: tuple[float, float, float, float]
+    spacing_m: float
+    track_deg: float
+    path_m: np.ndarray  # (k, 2) polyline vertices, the start first
+
+
+def likely_box_lawnmower(mission: Mission, *, ctx: Context | None = None,
+                         fractions: tuple[float, ...] = LIKELY_FRACTIONS) -> BoxLawnmower:
+    """Best J of a lawnmower over the bounding box of the cells holding the likeliest X of the prior.
+
+    X runs over ``fractions`` (25 to 85 % by default); lanes along x and y at
+    the spacings of :func:`lawnmower`; the polyline (from the start straight
+    to the nearest lane end, then boustrophedon) is flown at v_max with
+    idealised turns (no turn radius, no slowing), J on the mission's grid and
+    time samples.
+    """
+    ctx = ctx or build_context(mission)
+    tf = mission.nominal_duration_s
+    obj = objective_for(ctx, 1, stage="report")  # J on every cell, windowed pairs on a large grid
+    s = mission.sensor
+    half_width = s.range_max_m * (math.sin(math.radians(min(s.fov_deg, 180.0)) / 2) if s.fov_deg < 180 else 1.0)
+    times = np.linspace(0.0, tf, mission.planner.time_samples)
+    best: BoxLawnmower | None = None
+    for fraction in fractions:
+        box = likely_box(ctx, fraction)
+        region = iamsar.box_region(*box)
+        for track in (0.0, 90.0):
+            for factor in (0.75, 1.0, 1.5, 2.0):
+                spacing = factor * half_width
+                tracks = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=ctx.start)
+                path = np.concatenate([ctx.start[None], tracks.reshape(-1, 2)])
+                poses, psi = sample_polyline(path, mission.limits.v_max_m_s, times)
+                value = obj.value_of_poses(poses, psi, tf)
+                if best is None or value < best.objective:
+                    best = BoxLawnmower(value, fraction, box, spacing, track, path)
     return best

@@ -20,9 +20,9 @@ plan the certificate refuses is retried slower.
 ``{"kind": "auto"}`` (and :func:`best_pattern`) ranks candidates by J of the
 exact path at the time samples, then compiles and certifies the best few:
 parallel tracks over the bounding box of the cells holding the likeliest
-X % of the prior (X in :data:`MASS_FRACTIONS`), across and along it, at
-spacings around the camera's sweep width; the expanding square and the
-sector around the prior's likeliest cell.
+X % of the prior (X in :data:`MASS_FRACTIONS`), across and along it, 1.4
+sweep widths apart, then the best three of them at other spacings; the
+expanding square and the sector around the prior's likeliest cell.
 """
 
 from __future__ import annotations
@@ -53,8 +53,11 @@ from planner.program.solver import Outcome
 
 SPEED_MARGIN = 0.975  # cruise below v_max: the C2 turns overshoot the cruise speed by about 2 %
 TURN_MARGIN = 1.4  # turn radius over v / omega_max: the C2 turn's curvature peaks about 1.35 times the arc's
-MASS_FRACTIONS = (0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
-SPACING_FACTORS = (0.8, 1.0, 1.25)
+MASS_FRACTIONS = (0.25, 0.35, 0.45, 0.55, 0.7, 0.85, 1.0)
+FIRST_SPACING = 1.4  # stage one: tracks this many sweep widths apart (time is short of full coverage)
+REFINE_TOP = 3  # stage two: the best stage-one track layouts ...
+REFINE_SPACINGS = (1.0, 1.2, 1.7, 2.0)  # ... at these many sweep widths
+SQUARE_SPACINGS = (1.0, 1.4, 1.8)
 COMPILE_TOP = 3  # how many of the best-ranked candidates are compiled and certified
 AREA_MARGIN_M = 1.0  # paths keep this far inside the area, plus HULL_BULGE times the turn radius
 HULL_BULGE = 0.12  # a C2 turn's control points lie up to 0.11 r outside its arc (the in-area test is on them)
@@ -393,8 +396,9 @@ def _params_text(params: dict) -> str:
 
 def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach: float, inset: float,
                   radius: float) -> list[Layout]:
+    """Stage one of ``auto``: every likeliest box, both track directions, at ``FIRST_SPACING`` sweep widths;
+    expanding squares and sectors around the likeliest cell."""
     out: list[Layout] = []
-    start = ctx.start
     seen: set[tuple] = set()
     for fraction in MASS_FRACTIONS:
         box = likely_box(ctx, fraction)
@@ -402,21 +406,14 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
         if key in seen:
             continue
         seen.add(key)
-        region = region_of(ctx, box)
-        long_deg = iamsar.long_axis_deg(region)
+        long_deg = iamsar.long_axis_deg(region_of(ctx, box))
         for track in (long_deg, long_deg + 90.0):
-            for factor in SPACING_FACTORS:
-                spacing = factor * spacing_m
-                try:
-                    lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start,
-                                                  end_inset_m=inset, min_gap_m=2 * radius)
-                except ValueError:
-                    continue
-                params = {"spacing_m": spacing, "track_deg": track % 360.0, "mass_fraction": fraction}
-                out.append(Layout(f"parallel_track {_params_text(params)}", "parallel_track",
-                                  {**params, "box": box, "accel_max_m_s2": accel}, tuple(lanes)))
+            lay = _track_layout(ctx, box, fraction, track % 360.0, FIRST_SPACING * spacing_m, accel=accel,
+                                inset=inset, radius=radius)
+            if lay is not None:
+                out.append(lay)
     datum = likeliest_cell(ctx)
-    for factor in SPACING_FACTORS[:2]:
+    for factor in SQUARE_SPACINGS:
         spacing = factor * spacing_m
         pts = _inside_prefix(ctx, _roomy_start(iamsar.expanding_square(
             datum, spacing_m=spacing, first_leg_deg=0.0, reach_m=reach), radius), inset)
@@ -425,10 +422,37 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
                           {**params, "accel_max_m_s2": accel}, (pts,)))
     for fraction in (0.55, 0.85):
         x0, x1, y0, y1 = likely_box(ctx, fraction)
-        radius = 0.5 * max(x1 - x0, y1 - y0)
-        params = {"datum_m": datum.tolist(), "radius_m": radius, "mass_fraction": fraction}
+        sector_r = 0.5 * max(x1 - x0, y1 - y0)
+        params = {"datum_m": datum.tolist(), "radius_m": sector_r, "mass_fraction": fraction}
         out.append(Layout(f"sector {_params_text(params)}", "sector", {**params, "accel_max_m_s2": accel},
-                          (iamsar.sector(datum, radius_m=radius, first_leg_deg=0.0),)))
+                          (iamsar.sector(datum, radius_m=sector_r, first_leg_deg=0.0),)))
+    return out
+
+
+def _track_layout(ctx: Context, box: tuple[float, float, float, float], fraction: float, track: float,
+                  spacing: float, *, accel: float | None, inset: float, radius: float) -> Layout | None:
+    try:
+        lanes = iamsar.parallel_track(region_of(ctx, box), spacing_m=spacing, track_deg=track, start=ctx.start,
+                                      end_inset_m=inset, min_gap_m=2 * radius)
+    except ValueError:
+        return None
+    params = {"spacing_m": spacing, "track_deg": track, "mass_fraction": fraction}
+    return Layout(f"parallel_track {_params_text(params)}", "parallel_track",
+                  {**params, "box": box, "accel_max_m_s2": accel}, tuple(lanes))
+
+
+def _refined(ctx: Context, scored: list[tuple[float, Layout]], *, spacing_m: float, accel: float | None) -> list[Layout]:
+    """Stage two of ``auto``: the best ``REFINE_TOP`` track layouts of stage one at ``REFINE_SPACINGS`` sweep widths."""
+    radius = cruise(ctx, accel)[1]
+    inset = radius + edge_margin(radius) + AREA_MARGIN_M
+    tracks = [lay for _, lay in sorted(scored, key=lambda item: item[0]) if lay.kind == "parallel_track"]
+    out = []
+    for lay in tracks[:REFINE_TOP]:
+        for factor in REFINE_SPACINGS:
+            new = _track_layout(ctx, lay.params["box"], lay.params["mass_fraction"], lay.params["track_deg"],
+                                factor * spacing_m, accel=accel, inset=inset, radius=radius)
+            if new is not None:
+                out.append(new)
     return out
 
 
@@ -546,15 +570,21 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     problems: list[str] = []
     layouts = layouts_for(ctx, spec, spacing_m=spacing)
     detect = m.planner.objective == "detection" and ctx.prior is not None
-    for layout in layouts:
-        if deadline is not None and scored and time.perf_counter() > deadline:
-            break
-        try:
-            path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
-        except (PatternError, ValueError) as exc:
-            problems.append(str(exc))
-            continue
-        scored.append((path_value(ctx, path, speed) if detect else paths.length(path), layout))
+
+    def rank(batch: list[Layout]) -> None:
+        for layout in batch:
+            if deadline is not None and scored and time.perf_counter() > deadline:
+                return
+            try:
+                path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
+            except (PatternError, ValueError) as exc:
+                problems.append(str(exc))
+                continue
+            scored.append((path_value(ctx, path, speed) if detect else paths.length(path), layout))
+
+    rank(layouts)
+    if isinstance(spec, AutoPattern) and scored:
+        rank(_refined(ctx, scored, spacing_m=spacing, accel=spec.accel_max_m_s2))
     if not scored:
         raise PatternError("no pattern can be flown: " + "; ".join(problems[:3]))
     scored.sort(key=lambda item: item[0])

@@ -29,7 +29,8 @@ def plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_ideal_sensor_puts_every_peak_on_the_target(plan_path: Path, tmp_path: Path) -> None:
     out, png = tmp_path / "result.json", tmp_path / "result.png"
     proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", "300",
-               "--p-detect", "1", "--p-false", "0", "--seed", "3", "-o", str(out), "--png", str(png))
+               "--p-detect", "1", "--p-false", "0", "--seed", "3", "--target", "centre", "-o", str(out),
+               "--png", str(png))
     assert proc.returncode == 0, proc.stderr
     result = json.loads(out.read_text())
     assert result["runs"] == 300

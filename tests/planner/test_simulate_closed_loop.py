@@ -42,7 +42,7 @@ def simulate(plan_path: Path, out: Path, *extra: str) -> dict:
 def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path) -> None:
     result = simulate(plan_path, tmp_path / "a.json")
     compare = result["compare"]
-    for policy in ("closed_loop", "open_loop", "lawnmower"):
+    for policy in ("closed_loop", "open_loop", "pattern"):
         block = compare[policy]
         assert FIGURES <= set(block)
         assert block["runs"] == 4
@@ -51,15 +51,15 @@ def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path) -> 
         assert block["false_detections_mean"] >= 0.0
         for key in ("time_to_detection_median_s", "time_to_detection_p90_s"):
             assert block[key] is None or 0.0 <= block[key] <= 30.0
-    for policy in ("open_loop", "lawnmower"):  # exact shares of the fixed paths
+    for policy in ("open_loop", "pattern"):  # exact shares of the fixed paths
         assert 0.0 <= compare[policy]["detected_share_expected"] <= 1.0
     assert "detected_share_expected" not in compare["closed_loop"]
     closed = compare["closed_loop"]
     assert closed["replans_per_run_mean"] >= 1.0 and closed["replan_time_p95_s"] > 0.0
-    assert set(compare["margins"]) == {"closed_minus_open", "open_minus_lawnmower"}
+    assert set(compare["margins"]) == {"closed_minus_open", "open_minus_pattern"}
     # the same seed gives the same figures, also when the runs are split over two processes
     again = simulate(plan_path, tmp_path / "b.json", "--workers", "2")["compare"]
-    for policy in ("closed_loop", "open_loop", "lawnmower"):
+    for policy in ("closed_loop", "open_loop", "pattern"):
         for key in FIGURES:
             assert again[policy][key] == compare[policy][key]
 
