@@ -117,7 +117,8 @@ async function showPlan(planId) {
   const cert = plan.certificate || {};
   table($("certificate"), [
     ["plan", planId], ["feasible", plan.feasible], ["objective J", plan.objective],
-    ["degree", plan.degree], ["duration s", plan.duration_s],
+    ["degree", plan.segments ? `${plan.segments.length} segments of degree ${Math.max(...plan.segments.map((s) => s.degree))}` : plan.degree],
+    ["duration s", plan.duration_s],
     ...Object.entries(cert), ["solver", (plan.solver || {}).status],
   ]);
 }

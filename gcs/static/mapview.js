@@ -21,17 +21,32 @@ function casteljau(points, s) {
   return work[0];
 }
 
-export function planSample(plan, t) {
-  const cpts = plan.control_points_m;
+// The curves of a plan file: one for v1, one per segment for v2 (composite plans).
+export function planPieces(plan) {
+  if (plan.segments) return plan.segments.map((seg) => ({ cpts: seg.control_points_m, duration_s: seg.duration_s }));
+  return [{ cpts: plan.control_points_m, duration_s: plan.duration_s }];
+}
+
+function curveSample(cpts, duration, t) {
   const n = cpts.length - 1;
-  const s = Math.min(Math.max(t / plan.duration_s, 0), 1);
+  const s = Math.min(Math.max(t / duration, 0), 1);
   const hodo = [];
   for (let i = 0; i < n; i += 1) {
-    hodo.push([(n * (cpts[i + 1][0] - cpts[i][0])) / plan.duration_s,
-      (n * (cpts[i + 1][1] - cpts[i][1])) / plan.duration_s]);
+    hodo.push([(n * (cpts[i + 1][0] - cpts[i][0])) / duration, (n * (cpts[i + 1][1] - cpts[i][1])) / duration]);
   }
   const v = n > 0 ? casteljau(hodo, s) : [0, 0];
   return { position: casteljau(cpts, s), psi: Math.atan2(v[1], v[0]) };
+}
+
+export function planSample(plan, t) {
+  const pieces = planPieces(plan);
+  let start = 0;
+  let k = 0;
+  while (k < pieces.length - 1 && t > start + pieces[k].duration_s) {
+    start += pieces[k].duration_s;
+    k += 1;
+  }
+  return curveSample(pieces[k].cpts, pieces[k].duration_s, t - start);
 }
 
 // Camera footprint: the annular sector in front of the vehicle (psi counter-clockwise from +x).
@@ -118,11 +133,14 @@ export class MapView {
     this.layers.plan.clearLayers();
     this.layers.footprints.clearLayers();
     if (!plan) return;
+    const pieces = planPieces(plan);
+    const steps = Math.min(4000, Math.max(200, 24 * pieces.length));  // a composite plan: enough per segment
     const curve = [];
-    for (let i = 0; i <= 200; i += 1) curve.push(ll(planSample(plan, (plan.duration_s * i) / 200).position));
+    for (let i = 0; i <= steps; i += 1) curve.push(ll(planSample(plan, (plan.duration_s * i) / steps).position));
     L.polyline(curve, { color: "#f60", weight: 3, className: "plan-curve" }).addTo(this.layers.plan);
-    L.polyline(plan.control_points_m.map(ll), { color: "#f60", weight: 1, dashArray: "4 4" }).addTo(this.layers.plan);
-    plan.control_points_m.forEach((p, i) => {
+    const points = pieces.flatMap((piece) => piece.cpts);
+    L.polyline(points.map(ll), { color: "#f60", weight: 1, dashArray: "4 4" }).addTo(this.layers.plan);
+    points.forEach((p, i) => {
       L.circleMarker(ll(p), { radius: 4, color: "#f60", fillColor: "#fff", fillOpacity: 1, weight: 2 })
         .bindTooltip(`control point ${i}: (${p[0].toFixed(1)}, ${p[1].toFixed(1)}) m`).addTo(this.layers.plan);
     });

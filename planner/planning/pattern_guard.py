@@ -2,7 +2,8 @@
 
 - A mission with ``planner.pattern`` gets that pattern, compiled and
   certified (:mod:`planner.patterns.plans`): no optimisation.
-- Otherwise, for the detection objective with a fixed duration, the best
+- Otherwise, for the detection objective with a fixed duration and
+  ``segments`` other than 1 (``"auto"`` or several), the best
   certified pattern (``auto``) is built first, on at most ``PATTERN_SHARE`` of
   the time budget; it is a start of the composite solve, and the plan
   returned is the optimised one only when its J is at least as good; else the
@@ -27,9 +28,12 @@ PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern searc
 
 
 def guarded(mission: Mission) -> bool:
-    """True when the planner compares its plan with the best pattern: detection, a prior, a fixed duration."""
-    return (mission.planner.objective == "detection" and mission.target is not None
-            and mission.free_duration is None and mission.planner.pattern is None)
+    """True when the planner compares its plan with the best pattern: detection, a prior, a fixed duration,
+    and a composite plan allowed (``segments`` not 1: a pattern is a composite plan, and a mission that
+    asks for one curve gets one)."""
+    opts = mission.planner
+    return (opts.objective == "detection" and mission.target is not None and mission.free_duration is None
+            and opts.pattern is None and opts.segments != 1)
 
 
 def pattern_entry(pp: PatternPlan) -> dict[str, Any]:
