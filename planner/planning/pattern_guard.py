@@ -3,7 +3,7 @@
 - A mission with ``planner.pattern`` gets that pattern, compiled and
   certified (:mod:`planner.patterns.plans`): no optimisation.
 - Otherwise, for the detection objective with a fixed duration and
-  ``segments`` other than 1 (``"auto"`` or several), the best
+  ``segments: "auto"``, the best
   certified pattern (``auto``) is built first, on at most ``PATTERN_SHARE`` of
   the time budget; it is a start of the composite solve, and the plan
   returned is the optimised one only when its J is at least as good; else the
@@ -29,11 +29,11 @@ PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern searc
 
 def guarded(mission: Mission) -> bool:
     """True when the planner compares its plan with the best pattern: detection, a prior, a fixed duration,
-    and a composite plan allowed (``segments`` not 1: a pattern is a composite plan, and a mission that
-    asks for one curve gets one)."""
+    and ``segments: "auto"`` (a pattern is a composite plan of its own segment count; a mission that asks
+    for a number of segments gets that many)."""
     opts = mission.planner
     return (opts.objective == "detection" and mission.target is not None and mission.free_duration is None
-            and opts.pattern is None and opts.segments != 1)
+            and opts.pattern is None and opts.segments == "auto")
 
 
 def pattern_entry(pp: PatternPlan) -> dict[str, Any]:
