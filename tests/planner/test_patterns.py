@@ -241,3 +241,21 @@ def test_a_pattern_that_cannot_be_flown_is_refused_naming_it():
     mission = parse_mission(_wide(pattern={"kind": "sector", "radius_m": 5000}))
     with pytest.raises(MissionError, match="planner.pattern: no pattern can be flown"):
         plan_mission(mission)
+
+
+def test_the_closed_loop_baseline_is_the_best_certified_pattern():
+    from planner import CompareSetup, ReplanSettings, expected_shares, load_mission, with_survey
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "detection-2-beta.json")
+    ctx = build_context(mission)
+    best = best_pattern(ctx)
+    straight = (np.array([[5.0, 100.0], [195.0, 100.0]]), 30.0)  # a degree-1 plan along y = 100
+    setup = with_survey(CompareSetup(mission=mission, plan_pieces=(straight,), settings=ReplanSettings(),
+                                     target_xy_m=None, seed=1))
+    assert setup.survey_label == f"pattern: {best.layout.label}"
+    assert len(setup.survey_pieces) == len(best.pieces)
+    shares = expected_shares(setup)
+    # the survey detects far more than a straight line across the area, and at least 1 - J: per frame a
+    # cell is missed with 1 - r <= exp(-r dt) (dt = 0.75 s here), the miss of J
+    assert shares["pattern"] > shares["open_loop"] + 0.2
+    assert shares["pattern"] >= 1.0 - best.objective

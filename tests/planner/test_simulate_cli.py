@@ -60,3 +60,13 @@ def test_bad_target_is_a_clear_error(plan_path: Path) -> None:
     proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--target", "abc")
     assert proc.returncode == 2
     assert "expected X,Y" in proc.stderr
+
+
+def test_the_target_is_drawn_from_the_prior_unless_centre_is_asked(plan_path: Path, tmp_path: Path) -> None:
+    drawn, centre = tmp_path / "drawn.json", tmp_path / "centre.json"
+    for out, extra in ((drawn, ()), (centre, ("--target", "centre"))):
+        proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", "50",
+                   "--seed", "2", "-o", str(out), *extra)
+        assert proc.returncode == 0, proc.stderr
+    assert json.loads(drawn.read_text())["target_m"] is None  # a new target from the prior in every run
+    assert json.loads(centre.read_text())["target_m"] == [165.0, 165.0]  # the Beta prior's centre
