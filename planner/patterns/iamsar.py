@@ -49,7 +49,8 @@ def long_axis_deg(region: Polygon) -> float:
 
 
 def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start: np.ndarray,
-                   creep_deg: float | None = None, end_inset_m: float = 0.0, min_gap_m: float = 0.0) -> np.ndarray:
+                   creep_deg: float | None = None, end_inset_m: float = 0.0, min_gap_m: float = 0.0,
+                   keep_out: Polygon | None = None) -> np.ndarray:
     """Boustrophedon tracks over ``region``, in flight order: ``(k, 2, 2)`` (track, its start and end).
 
     Tracks run along ``track_deg``, at most ``spacing_m`` apart, the outer ones
@@ -59,7 +60,9 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     (:func:`interleaved`), so that every turn is a plain U-turn. Without
     ``creep_deg`` the tracks are flown from the end of the region nearest
     ``start``; with it, in that direction. Where a track crosses the region
-    more than once (a concave polygon) its longest piece is flown.
+    more than once (a concave polygon, or ``keep_out``: obstacles grown by
+    their safety distance) every piece is flown, in order; the way between
+    two pieces is left to the caller (a Dubins way around the obstacle).
     """
     if not spacing_m > 0:
         raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
@@ -75,18 +78,19 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     if count > 1 and width / count < min_gap_m:
         count, jump = _interleave_count(width, count, min_gap_m)
     offsets = y0 + (np.arange(count) + 0.5) * (width / count)
-    lanes = []
+    free = local if keep_out is None else local.difference(affinity.rotate(keep_out, -rot, origin=origin))
+    lanes: list[list[tuple[tuple[float, float], tuple[float, float]]]] = []
     for yo in offsets:  # a loop over tracks
-        cut = local.intersection(LineString([(x0 - 1.0, yo), (x1 + 1.0, yo)]))
+        cut = free.intersection(LineString([(x0 - 1.0, yo), (x1 + 1.0, yo)]))
         pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, LineString) and g.length > 1e-6]
-        if not pieces:
-            continue
-        best = max(pieces, key=lambda g: g.length)
-        xs = [c[0] for c in best.coords]
-        lo, hi = min(xs) + inset, max(xs) - inset
-        if hi - lo > 1e-6:
-            lanes.append(((lo, yo), (hi, yo)))
-    if not lanes:
+        lane = []
+        for g in sorted(pieces, key=lambda g: min(c[0] for c in g.coords)):
+            xs = [c[0] for c in g.coords]
+            lo, hi = min(xs) + inset, max(xs) - inset
+            if hi - lo > 1e-6:
+                lane.append(((lo, yo), (hi, yo)))
+        lanes.append(lane)
+    if not any(lanes):
         raise ValueError(f"no track {spacing_m} m apart fits in the region")
     c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))
     ox, oy = origin.x, origin.y
@@ -95,17 +99,18 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
         x, y = p[0] - ox, p[1] - oy
         return np.array([ox + c * x - s * y, oy + s * x + c * y])
 
-    world = [(to_world(a), to_world(b)) for a, b in lanes]
+    world = [[(to_world(a), to_world(b)) for a, b in lane] for lane in lanes]
     orders = []
     for reverse_lanes in (False, True):
         seq = world[::-1] if reverse_lanes else world
         if jump and len(seq) == count:
             seq = [seq[i] for i in interleaved(count, jump)]
+        seq = [lane for lane in seq if lane]
         for flip_first in (False, True):
             tracks = []
             flip = flip_first
-            for a, b in seq:
-                tracks.append([b, a] if flip else [a, b])
+            for lane in seq:
+                tracks += [[b, a] for a, b in lane[::-1]] if flip else [[a, b] for a, b in lane]
                 flip = not flip
             orders.append(np.array(tracks))
     if creep_deg is not None:
@@ -144,11 +149,11 @@ def interleaved(count: int, jump: int) -> list[int]:
 
 
 def creeping_line(region: Polygon, *, spacing_m: float, creep_deg: float | None, start: np.ndarray,
-                  end_inset_m: float = 0.0, min_gap_m: float = 0.0) -> np.ndarray:
+                  end_inset_m: float = 0.0, min_gap_m: float = 0.0, keep_out: Polygon | None = None) -> np.ndarray:
     """Tracks ``(k, 2, 2)`` across the region's short side, creeping along its long axis (``creep_deg`` or from the start's end)."""
     axis = long_axis_deg(region) if creep_deg is None else creep_deg
     return parallel_track(region, spacing_m=spacing_m, track_deg=axis + 90.0, start=start, creep_deg=creep_deg,
-                          end_inset_m=end_inset_m, min_gap_m=min_gap_m)
+                          end_inset_m=end_inset_m, min_gap_m=min_gap_m, keep_out=keep_out)
 
 
 def expanding_square(datum: np.ndarray, *, spacing_m: float, first_leg_deg: float, reach_m: float) -> np.ndarray:

@@ -189,6 +189,18 @@ class _Checker:
         return self.points_ok(pts)
 
 
+def keep_out(ctx: Context, radius: float) -> Polygon | None:
+    """The obstacles grown by the safety distance and a turn's hull bulge: tracks stop at its edge."""
+    from shapely.geometry import Point
+    from shapely.ops import unary_union
+
+    m = ctx.mission
+    grow = m.safety_distance_m + edge_margin(radius)
+    shapes = [Point(c[0], c[1]).buffer(c[2] + grow) for c in m.circles()]
+    shapes += [Polygon(p).buffer(grow) for p in m.polygons()]
+    return unary_union(shapes) if shapes else None
+
+
 def edge_margin(radius: float) -> float:
     """How far inside the area a path with turns of ``radius`` keeps (its control points then stay inside)."""
     return AREA_MARGIN_M + HULL_BULGE * radius
@@ -218,18 +230,28 @@ def _transit(ctx: Context, check: _Checker, p1: np.ndarray, psi1: float, radius:
         pre: paths.Path = (paths.Leg(start, start + lead * head),) if lead > 0 else ()
         if pre and not check(pre):
             break
-        p0 = start + lead * head
-        way = paths.dubins(p0, psi0, p1, psi1, radius, accept=check)
+        way = connect(ctx, check, start + lead * head, psi0, p1, psi1, radius, via=lead == 0.0)
         if way is not None:
             return pre + way
-    for via, psi_v in _via_points(ctx, radius):
-        first = paths.dubins(start, psi0, via, psi_v, radius, accept=check)
+    raise PatternError("no Dubins way from the start pose to the pattern stays inside the area and clear of obstacles")
+
+
+def connect(ctx: Context, check: _Checker, p0: np.ndarray, psi0: float, p1: np.ndarray, psi1: float, radius: float,
+            *, via: bool = True) -> paths.Path | None:
+    """The shortest Dubins way between two poses that ``check`` accepts, else one through a pose beside an
+    obstacle (:func:`_via_points`), else None."""
+    way = paths.dubins(p0, psi0, p1, psi1, radius, accept=check)
+    if way is not None or not via:
+        return way
+    best: paths.Path | None = None
+    for point, psi_v in _via_points(ctx, radius):
+        first = paths.dubins(p0, psi0, point, psi_v, radius, accept=check)
         if first is None:
             continue
-        second = paths.dubins(via, psi_v, p1, psi1, radius, accept=check)
-        if second is not None:
-            return first + second
-    raise PatternError("no Dubins way from the start pose to the pattern stays inside the area and clear of obstacles")
+        second = paths.dubins(point, psi_v, p1, psi1, radius, accept=check)
+        if second is not None and (best is None or paths.length(first + second) < paths.length(best)):
+            best = first + second
+    return best
 
 
 def _via_points(ctx: Context, radius: float) -> list[tuple[np.ndarray, float]]:
@@ -259,9 +281,10 @@ def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, r
         if body:
             end, psi_end = paths.end_pose(body)
             q, psi_q = piece[0].at(np.array([0.0]))
-            turn = paths.dubins(end, psi_end, q[0], float(psi_q[0]), radius, accept=check)
+            turn = connect(ctx, check, end, psi_end, q[0], float(psi_q[0]), radius)
             if turn is None:
-                raise PatternError(f"{layout.label}: no turn between two tracks stays inside the area")
+                raise PatternError(f"{layout.label}: no turn between two tracks stays inside the area and clear "
+                                   "of obstacles")
             body = body + turn
         body = body + piece
     turns = [p.radius_m for p in body if isinstance(p, paths.Turn)]
@@ -277,7 +300,7 @@ def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, r
     reserve = 0.0 if goal is None else float(np.hypot(*(goal - ctx.start))) + float(np.hypot(*(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])))
     while paths.length(flown) < budget + reserve:  # repeat the pattern from its first track
         end, psi_end = paths.end_pose(flown)
-        back = paths.dubins(end, psi_end, p1[0], float(psi1[0]), radius, accept=check)
+        back = connect(ctx, check, end, psi_end, p1[0], float(psi1[0]), radius)
         if back is None:
             break
         flown = flown + back + body
@@ -336,11 +359,11 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
         if isinstance(spec, ParallelTrack):
             track = spec.track_deg if spec.track_deg is not None else iamsar.long_axis_deg(region)
             lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start, end_inset_m=inset,
-                                          min_gap_m=2 * radius)
+                                          min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
             params = {"spacing_m": spacing, "track_deg": track}
         else:
             lanes = iamsar.creeping_line(region, spacing_m=spacing, creep_deg=spec.creep_deg, start=start,
-                                         end_inset_m=inset, min_gap_m=2 * radius)
+                                         end_inset_m=inset, min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
             params = {"spacing_m": spacing, "creep_deg": spec.creep_deg}
         return [Layout(f"{spec.kind} {_params_text(params)}", spec.kind, {**params, "box": box, "accel_max_m_s2": accel},
                        tuple(lanes))]
@@ -433,7 +456,7 @@ def _track_layout(ctx: Context, box: tuple[float, float, float, float], fraction
                   spacing: float, *, accel: float | None, inset: float, radius: float) -> Layout | None:
     try:
         lanes = iamsar.parallel_track(region_of(ctx, box), spacing_m=spacing, track_deg=track, start=ctx.start,
-                                      end_inset_m=inset, min_gap_m=2 * radius)
+                                      end_inset_m=inset, min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
     except ValueError:
         return None
     params = {"spacing_m": spacing, "track_deg": track, "mass_fraction": fraction}

@@ -259,3 +259,20 @@ def test_the_closed_loop_baseline_is_the_best_certified_pattern():
     # cell is missed with 1 - r <= exp(-r dt) (dt = 0.75 s here), the miss of J
     assert shares["pattern"] > shares["open_loop"] + 0.2
     assert shares["pattern"] >= 1.0 - best.objective
+
+
+def test_tracks_stop_at_an_obstacle_and_the_pattern_flies_around_it():
+    data = json.loads((Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "detection-3-unknown-tf30-ks41.json")
+                      .read_text())
+    data["planner"]["pattern"] = {"kind": "parallel_track", "spacing_m": 40, "track_deg": 90}
+    mission = parse_mission(data)
+    result = plan_mission(mission)
+    assert result.success, result.message
+    cert = result.plan.certificate
+    assert cert.clearance_min_m >= mission.safety_distance_m and cert.in_area
+    pos, *_ = _dense_motion(result.plan.trajectory())
+    (cx, cy, r), = mission.circles()
+    assert (np.hypot(pos[:, 0] - cx, pos[:, 1] - cy) - r).min() >= cert.clearance_min_m - 1e-6
+    # the tracks on both sides of the obstacle are flown
+    assert (pos[:, 0] < cx - r).any() and (pos[:, 0] > cx + r).any()
+    np.testing.assert_allclose(pos[-1], mission.goal.position_m, atol=1e-6)  # and it ends at the goal
