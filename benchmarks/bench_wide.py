@@ -36,8 +36,7 @@ import time
 from pathlib import Path
 
 from planner.formats import parse_mission
-from planner.patterns import best_pattern
-from planner.patterns.lawnmower import likely_box_lawnmower
+from planner.patterns import best_pattern, likely_box_lawnmower
 from planner.planning import plan_mission
 from planner.program import build_context
 

@@ -40,8 +40,9 @@ from estimator.measurement import RandomWalk, sample_cells
 from estimator.motion import apply, steps_at, transition_matrix
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.formats.mission import Mission, UnknownTarget
+from planner.patterns.flight import PatternError
 from planner.patterns.lawnmower import likely_box_lawnmower, sample_polyline
-from planner.patterns.plans import PatternError, best_pattern
+from planner.patterns.plans import best_pattern
 from planner.program.context import Context, build_context
 from planner.replanning.adaptive import AdaptiveSearch
 from planner.replanning.receding import ReplanSettings

@@ -5,6 +5,8 @@
   expanding square, sector) over shapely regions;
 - :mod:`planner.patterns.paths`: legs, turns, fillets and Dubins ways;
 - :mod:`planner.patterns.compile`: C2 Bernstein segments of a path and their certificate;
+- :mod:`planner.patterns.flight`: cruise speed, turn radius, the flown path of a layout;
+- :mod:`planner.patterns.layouts`: the candidates of a pattern block, from the camera and the prior;
 - :mod:`planner.patterns.plans`: choosing, compiling and scoring a pattern plan.
 """
 
@@ -12,18 +14,11 @@ from __future__ import annotations
 
 from planner.patterns import iamsar, paths
 from planner.patterns.compile import DEGREE, certify_pieces, compile_path, join_gaps
-from planner.patterns.lawnmower import lawnmower, sample_polyline
-from planner.patterns.plans import (
-    PatternError,
-    PatternPlan,
-    best_pattern,
-    likely_box,
-    path_value,
-    pattern_plan,
-    pieces_value,
-    sweep_width_m,
-)
+from planner.patterns.flight import PatternError
+from planner.patterns.lawnmower import lawnmower, likely_box_lawnmower, sample_polyline
+from planner.patterns.layouts import likely_box, sweep_width_m
+from planner.patterns.plans import PatternPlan, best_pattern, path_value, pattern_plan, pieces_value
 
 __all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pieces", "compile_path", "iamsar",
-           "join_gaps", "lawnmower", "likely_box", "path_value", "paths", "pattern_plan", "pieces_value",
-           "sample_polyline", "sweep_width_m"]
+           "join_gaps", "lawnmower", "likely_box", "likely_box_lawnmower", "path_value", "paths", "pattern_plan",
+           "pieces_value", "sample_polyline", "sweep_width_m"]

@@ -16,7 +16,7 @@ import numpy as np
 
 from planner.formats.mission import Mission
 from planner.patterns import iamsar
-from planner.patterns.plans import likely_box
+from planner.patterns.layouts import likely_box
 from planner.program.assemble import objective_for
 from planner.program.context import Context, build_context
 from planner.program.objective import DetectionObjective

@@ -21,7 +21,8 @@ from typing import Any
 
 from planner.formats.mission import Mission, MissionError
 from planner.patterns.compile import Pieces
-from planner.patterns.plans import PatternError, PatternPlan, best_pattern
+from planner.patterns.flight import PatternError
+from planner.patterns.plans import PatternPlan, best_pattern
 from planner.program.context import build_context
 
 PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern search
