@@ -5,14 +5,15 @@ Run from the repository root::
     .venv/bin/python -m benchmarks.bench_wide [--budget 60] [--only SUBSTRING] [--no-plan]
 
 Missions from 0.04 to 5 km² and 30 s to 30 min: the thesis's detection-2
-(200 m square, 30 s), the wide scenarios of ``gcs/scenarios/wide``
+(200 m square, 30 s; as the thesis plans it, degree 4 and one segment, and
+with ``degree`` and ``segments`` ``"auto"``), the wide scenarios of ``gcs/scenarios/wide``
 (``benchmarks/make_wide_scenarios.py``: 1-4 km², 10-30 min, 10 m/s, a 40 m
 camera) and a 5 km² one derived from the 4 km² scenario (2.5 km x 2 km, grid
 kept at 20 m). For each it prints:
 
 - ``segments`` and ``plan s``: the plan ``plan_mission`` returns at
-  ``--budget`` seconds (with the pattern guard: never worse than the best
-  pattern) and its wall time;
+  ``--budget`` seconds and its wall time (with ``segments: "auto"`` the
+  pattern guard applies: never worse than the best pattern);
 - ``J``: that plan's J;
 - ``J pattern``: the best certified search pattern (``planner.patterns.best_pattern``,
   the ``{"kind": "auto"}`` plan) and its time;
@@ -46,7 +47,11 @@ SCENARIOS = ROOT / "gcs" / "scenarios"
 
 def missions() -> list[dict]:
     """The benchmark's missions as mission dicts, smallest first."""
-    out = [json.loads((SCENARIOS / "detection-2-beta.json").read_text())]
+    thesis = json.loads((SCENARIOS / "detection-2-beta.json").read_text())
+    auto = json.loads(json.dumps(thesis))
+    auto["name"] = "detection-2-beta-auto"  # the same mission with degree and segments "auto": the guard applies
+    auto["planner"].update(degree="auto", segments="auto")
+    out = [thesis, auto]
     wide = sorted((SCENARIOS / "wide").glob("*.json"))
     for path in wide:
         out.append(json.loads(path.read_text()))
