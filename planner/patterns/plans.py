@@ -19,6 +19,7 @@ samples, then compiles and certifies the best few.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -83,34 +84,60 @@ def pieces_value(ctx: Context, pieces: Pieces) -> float:
 
 
 def compile_layout(ctx: Context, layout: Layout) -> PatternPlan:
-    """Compile one layout into certified pieces, slowing down until the certificate holds (or giving up)."""
+    """Compile one layout into certified pieces: slower until the certificate holds, then as fast as it allows.
+
+    The cruise speed leaves room for the C2 turns' overshoot; once a plan is
+    certified it is compiled once more at the speed its certificate says the
+    limits allow (speed, turn rate and acceleration scale with it at a fixed
+    radius), and kept when that one is certified too.
+    """
     t0 = time.perf_counter()
     m = ctx.mission
     accel = layout.params.get("accel_max_m_s2")
     v, radius = cruise(ctx, accel)
     region = region_of(ctx, None)
-    hull = hull_degree(m, DEGREE)
-    cand: Candidate | None = None
+    best: tuple[Candidate, Pieces, float] | None = None
     for _attempt in range(RETRIES):
-        path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
-        pieces = _merge_short(compile_path(path, speed))
-        pieces = _fix_total(pieces, m.nominal_duration_s)
-        bounds = certify_pieces(pieces, hull_degree=hull, circles=m.circles(), polygons=m.polygons(), area=ctx.area).worst
-        bad = violations(m, bounds)
-        if accel is not None and bounds.accel_max_m_s2 > accel * (1 + 1e-9):
-            bad.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {accel} m/s^2")
-        j = pieces_value(ctx, pieces) if m.planner.objective == "detection" and ctx.prior is not None else 0.0
-        outcome = Outcome(z=np.zeros(0), status="pattern", message=f"{layout.label}, certified" if not bad else
-                          f"{layout.label}: " + "; ".join(bad), iterations=0, evaluations=0,
-                          time_s=time.perf_counter() - t0, max_violation=0.0 if not bad else 1.0)
-        durations = np.array([t for _, t in pieces])
-        cand = Candidate(DEGREE, f"pattern: {layout.label}", np.concatenate([c for c, _ in pieces]),
-                         float(durations.sum()), j, j, bounds, bad, outcome,
-                         fractions=tuple(durations / durations.sum()))
-        if not bad:
+        cand, pieces, speed = _compiled(ctx, layout, v, radius, region, accel, t0)
+        best = (cand, pieces, speed)
+        if cand.feasible:
             break
         v *= SLOWER  # slower at the same radius: every turn rate and acceleration drops
+    cand, pieces, speed = best
+    if cand.feasible:
+        b, lim = cand.bounds, m.limits
+        ratios = [lim.v_max_m_s / b.speed_max_m_s]
+        if b.turn_rate_max_rad_s:
+            ratios.append(math.radians(lim.turn_rate_max_deg_s) / b.turn_rate_max_rad_s)
+        if accel is not None and b.accel_max_m_s2 > 0:
+            ratios.append(math.sqrt(accel / b.accel_max_m_s2))
+        faster = v * min(ratios) * (1 - 1e-6)
+        if faster > v * 1.002:
+            quick = _compiled(ctx, layout, faster, radius, region, accel, t0)
+            if quick[0].feasible and quick[0].objective <= cand.objective:
+                cand, pieces, speed = quick
     return PatternPlan(layout, cand, pieces, speed, radius, (), time.perf_counter() - t0)
+
+
+def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: object, accel: float | None,
+              t0: float) -> tuple[Candidate, Pieces, float]:
+    """The certified candidate of ``layout`` flown at cruise ``v`` with turns of ``radius``."""
+    m = ctx.mission
+    path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
+    pieces = _fix_total(_merge_short(compile_path(path, speed)), m.nominal_duration_s)
+    bounds = certify_pieces(pieces, hull_degree=hull_degree(m, DEGREE), circles=m.circles(), polygons=m.polygons(),
+                            area=ctx.area).worst
+    bad = violations(m, bounds)
+    if accel is not None and bounds.accel_max_m_s2 > accel * (1 + 1e-9):
+        bad.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {accel} m/s^2")
+    j = pieces_value(ctx, pieces) if m.planner.objective == "detection" and ctx.prior is not None else 0.0
+    outcome = Outcome(z=np.zeros(0), status="pattern", message=f"{layout.label}, certified" if not bad else
+                      f"{layout.label}: " + "; ".join(bad), iterations=0, evaluations=0,
+                      time_s=time.perf_counter() - t0, max_violation=0.0 if not bad else 1.0)
+    durations = np.array([t for _, t in pieces])
+    cand = Candidate(DEGREE, f"pattern: {layout.label}", np.concatenate([c for c, _ in pieces]),
+                     float(durations.sum()), j, j, bounds, bad, outcome, fractions=tuple(durations / durations.sum()))
+    return cand, pieces, speed
 
 
 def _merge_short(pieces: Pieces, *, min_s: float = 0.05) -> Pieces:
