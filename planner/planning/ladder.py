@@ -126,8 +126,9 @@ def _plan_mission(
     deadline = t_start + opts.time_budget_s
     ctx = build_context(mission)
     segments = segment_count(ctx)
+    composite_warm = warm if warm is not None else pattern_start  # the best pattern starts composite solves
     if segments > 1:
-        return _plan_composite(ctx, segments, None, [], 0, warm=warm if warm is not None else pattern_start, t_start=t_start, deadline=deadline,
+        return _plan_composite(ctx, segments, None, [], 0, warm=composite_warm, t_start=t_start, deadline=deadline,
                                progress=progress, should_stop=should_stop)
     composite_later = opts.segments == "auto" and auto_composite_count(ctx) > 1
     single_deadline = t_start + COMPOSITE_SHARE_SINGLE * opts.time_budget_s if composite_later else deadline
@@ -170,9 +171,9 @@ def _plan_mission(
         if best is not None and best.feasible:
             mission = mission_used
     if composite_later and not stopped(should_stop):
-        return _plan_composite(ctx, auto_composite_count(ctx), best, tried, evaluations, warm=warm if warm is not None else pattern_start,
-                               t_start=t_start,
-                               deadline=deadline, progress=progress, should_stop=should_stop, notes=notes)
+        return _plan_composite(ctx, auto_composite_count(ctx), best, tried, evaluations, warm=composite_warm,
+                               t_start=t_start, deadline=deadline, progress=progress, should_stop=should_stop,
+                               notes=notes)
     report(1.0, "certified" if best is not None and best.feasible else "done")
     if best is None:
         raise PlanCancelled("planning was cancelled before the first solve finished")

@@ -76,7 +76,9 @@ def plan_with_patterns(
     result.tried.append(pattern_entry(pp))
     note = f"best certified pattern: {pp.layout.label}, J {pp.objective:.6f} ({pp.time_s:.2f} s)"
     if result.success and result.objective is not None and result.objective <= pp.objective:
-        result.plan.solver.notes = [*getattr(result.plan.solver, "notes", []), note]  # type: ignore[attr-defined]
+        solver = result.plan.solver
+        solver.notes = [*getattr(solver, "notes", []), note]  # type: ignore[attr-defined]
+        solver.time_s = round(time.perf_counter() - t0, 6)  # the pattern search counts
         return result
     why = (f"the optimised plan's J {result.objective:.6f} is worse" if result.success
            else f"the optimised plan is not certified ({result.message})")
