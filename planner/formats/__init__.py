@@ -17,6 +17,7 @@ from planner.formats.mission import (
     load_mission,
     parse_mission,
 )
+from planner.formats.pattern_spec import PATTERN_KINDS, PatternSpec
 from planner.formats.planfile import (
     Certificate,
     PlanFile,
@@ -25,4 +26,4 @@ from planner.formats.planfile import (
     save_plan,
 )
 
-__all__ = ["MISSION_VERSION", "BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "Mission", "MissionError", "PlanFile", "PlannerOptions", "PolygonArea", "UnknownTarget", "endurance_refusal", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]
+__all__ = ["BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "MISSION_VERSION", "Mission", "MissionError", "PATTERN_KINDS", "PatternSpec", "PlanFile", "PlannerOptions", "PolygonArea", "UnknownTarget", "endurance_refusal", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]
