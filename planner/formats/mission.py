@@ -54,6 +54,7 @@ DURATION_MAX_S = 3 * 3600.0  # longer than any multicopter battery
 SPEED_MAX_M_S = 200.0
 EVALUATIONS_MAX = 1_000_000  # SLSQP's iteration count is a Fortran int32: stay far below 2**31
 TIME_BUDGET_MAX_S = 3600.0
+SEGMENTS_MAX = 400  # planner.segments: a 40-minute flight at 25 m/s in 150 m segments
 GRID_VALUES_MAX = 401**2  # grid_points <= 401
 
 Num = Annotated[float, Strict()]  # a JSON number: int or float, never a boolean or a string
@@ -243,8 +244,8 @@ class PlannerOptions(_Strict):
     @field_validator("segments")
     @classmethod
     def _segments_range(cls, value: int | str) -> int | str:
-        if isinstance(value, int) and not 1 <= value <= 40:
-            raise ValueError(f"segments must be between 1 and 40 or 'auto', got {value}")
+        if isinstance(value, int) and not 1 <= value <= SEGMENTS_MAX:
+            raise ValueError(f"segments must be between 1 and {SEGMENTS_MAX} or 'auto', got {value}")
         return value
 
     @field_validator("degree")

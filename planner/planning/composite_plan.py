@@ -21,6 +21,7 @@ import numpy as np
 
 from planner.curves import bernstein
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
+from planner.formats.mission import SEGMENTS_MAX
 from planner.patterns.lawnmower import lawnmower, sample_polyline
 from planner.planning.composite import (
     CompositeLayout,
@@ -44,7 +45,8 @@ from planner.program.solver import Outcome, solve
 
 AUTO_SEGMENT_DEGREE = 6
 AUTO_SEGMENT_PATH_M = 60.0  # about one segment per this much path at v_max (a lane or a turn)
-MAX_AUTO_SEGMENTS = 16
+MAX_AUTO_SEGMENTS = 16  # above this many segments a plan is optimised a window at a time
+LONG_SEGMENT_PATH_M = 150.0  # "auto" above MAX_AUTO_SEGMENTS: one segment per this much path at v_max
 SEED_FTOL = 1e-7
 FREE_JOIN_TIMES = True  # detection plans: solve every start with the join times free (False: equal durations)
 TIME_SCALE = 1.0  # the solver's unit of duration: 1 / (TIME_SCALE v_max) s, one metre of path at v_max
@@ -63,12 +65,27 @@ def segment_count(ctx: Context) -> int:
 
 
 def auto_composite_count(ctx: Context) -> int:
-    """Segments for ``"auto"``: about one per 60 m of path at v_max (a lane or a turn), 1 when not searching."""
+    """Segments for ``"auto"``, following the path the vehicle can fly (``v_max t_f``); 1 when not searching.
+
+    Short flights get one segment per ``AUTO_SEGMENT_PATH_M`` of path (a lane or
+    a turn) up to ``MAX_AUTO_SEGMENTS``; longer ones one per
+    ``LONG_SEGMENT_PATH_M`` (a degree-6 segment that long still holds a turn at
+    the turn-rate limit), planned a window at a time (:func:`windowed`).
+    """
     m = ctx.mission
     if m.free_duration is not None or m.planner.objective != "detection":
         return 1
     path = m.limits.v_max_m_s * m.nominal_duration_s
-    return int(min(MAX_AUTO_SEGMENTS, max(2, round(path / AUTO_SEGMENT_PATH_M))))
+    short = max(2, round(path / AUTO_SEGMENT_PATH_M))
+    if short <= MAX_AUTO_SEGMENTS:
+        return short
+    return int(min(SEGMENTS_MAX, max(MAX_AUTO_SEGMENTS + 1, round(path / LONG_SEGMENT_PATH_M))))
+
+
+def windowed(ctx: Context, segments: int) -> bool:
+    """True when a plan of ``segments`` is optimised a window at a time (a detection plan above ``MAX_AUTO_SEGMENTS``)."""
+    m = ctx.mission
+    return segments > MAX_AUTO_SEGMENTS and m.planner.objective == "detection" and ctx.prior is not None
 
 
 def segment_degree(ctx: Context) -> int:

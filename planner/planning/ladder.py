@@ -26,10 +26,14 @@ from planner.formats.planfile import Certificate, PlanFile, SolverReport, segmen
 from planner.planning.composite_plan import (
     Pieces,
     auto_composite_count,
+    make_layout,
     plan_segments,
     segment_count,
+    segment_degree,
+    windowed,
 )
 from planner.planning.one_curve import solve_degree
+from planner.planning.windowed import plan_windowed
 from planner.program.assemble import (
     Candidate,
     hull_degree,
@@ -120,6 +124,10 @@ def _plan_mission(
     deadline = t_start + opts.time_budget_s
     ctx = build_context(mission)
     segments = segment_count(ctx)
+    long = auto_composite_count(ctx) if opts.segments == "auto" else segments
+    if windowed(ctx, long):
+        return _plan_composite(ctx, long, None, [], 0, warm=warm, t_start=t_start, deadline=deadline,
+                               progress=progress, should_stop=should_stop)
     if segments > 1:
         return _plan_composite(ctx, segments, None, [], 0, warm=warm, t_start=t_start, deadline=deadline,
                                progress=progress, should_stop=should_stop)
@@ -183,7 +191,12 @@ def _plan_composite(
     report = progress or (lambda fraction, message: None)
     report(0.5 if single is not None else 0.0, f"{segments} segments")
     best = single
-    for cand in plan_segments(ctx, segments, single=single, warm=warm, deadline=deadline, should_stop=should_stop):
+    if windowed(ctx, segments):  # a long plan: a window of segments at a time, from the best sweep
+        found = plan_windowed(ctx, make_layout(ctx, segments, segment_degree(ctx)), deadline=deadline,
+                              should_stop=should_stop, warm=warm)
+    else:
+        found = plan_segments(ctx, segments, single=single, warm=warm, deadline=deadline, should_stop=should_stop)
+    for cand in found:
         evaluations += cand.outcome.evaluations
         tried.append({"degree": cand.degree, "segments": cand.segments, "guess": cand.guess,
                       "objective": cand.objective, "feasible": cand.feasible, "status": cand.outcome.status})
