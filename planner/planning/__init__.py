@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
-from planner.planning import composite_plan, ladder, one_curve
+from planner.planning import composite_plan, ladder, long_starts, one_curve, windowed
 from planner.planning.composite import CompositeLayout
-from planner.planning.composite_plan import composite_program, make_layout, split_curve
+from planner.planning.composite_plan import (
+    auto_composite_count,
+    composite_program,
+    make_layout,
+    split_curve,
+)
 from planner.planning.composite_times import MIN_SHARE, free_join_program, join_derivatives
 from planner.planning.detection_first import project_clear, wide_optimum
 from planner.planning.ladder import plan_mission
 from planner.planning.one_curve import initial_guesses, layout_for, program_for
+from planner.planning.windowed import fit_sparse, long_plan, optimise, plan_windowed
 
-__all__ = ["CompositeLayout", "MIN_SHARE", "composite_plan", "composite_program", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "make_layout", "one_curve", "plan_mission", "program_for", "project_clear", "split_curve", "wide_optimum"]
+__all__ = ["CompositeLayout", "MIN_SHARE", "auto_composite_count", "composite_plan", "composite_program", "fit_sparse", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "long_plan", "long_starts", "make_layout", "one_curve", "optimise", "plan_mission", "plan_windowed", "program_for", "project_clear", "split_curve", "wide_optimum", "windowed"]

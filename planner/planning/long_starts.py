@@ -91,10 +91,18 @@ def sweep_polyline(
     if abs(start[1] - lanes[-1][0]) < abs(start[1] - lanes[0][0]):
         lanes = lanes[::-1]
     left_first = abs(start[0] - lanes[0][1]) <= abs(start[0] - lanes[0][2])
+    ys_, lo_, hi_ = (np.array(v, dtype=float) for v in zip(*lanes, strict=True))
+    # a turn joins two lanes at one side: both end where the longer one does, so the turn is a
+    # plain step across (a semicircle once filleted), never a diagonal dash
+    for k in range(len(lanes) - 1):
+        if (k % 2 == 0) == left_first:  # lane k ends on the high side
+            hi_[k] = hi_[k + 1] = max(hi_[k], hi_[k + 1])
+        else:
+            lo_[k] = lo_[k + 1] = min(lo_[k], lo_[k + 1])
     pts = []
-    for k, (y, a, b) in enumerate(lanes):
-        ends = (a, b) if (k % 2 == 0) == left_first else (b, a)
-        pts += [(ends[0], y), (ends[1], y)]
+    for k in range(len(lanes)):
+        ends = (lo_[k], hi_[k]) if (k % 2 == 0) == left_first else (hi_[k], lo_[k])
+        pts += [(ends[0], ys_[k]), (ends[1], ys_[k])]
     once = np.array(pts)
     path = [np.asarray(start, dtype=float)[None, :], once]
     total = float(np.linalg.norm(once[0] - start) + np.linalg.norm(np.diff(once, axis=0), axis=1).sum())
@@ -132,3 +140,58 @@ def best_sweeps(
                     value = objective.value_of_poses(poses, psi, tf)
                     out.append(Sweep(value, kind, fraction, along, factor * half, path))
     return sorted(out, key=lambda s: s.objective)
+
+
+def timed_poses(path_m: np.ndarray, speed_m_s: float, turn_rate_rad_s: float, times_s: np.ndarray, *,
+                turn_share: float = 0.6) -> np.ndarray:
+    """Positions ``(K, 2)`` at ``times_s`` flying the polyline ``(k, 2)`` with filleted corners.
+
+    Each corner becomes a circular arc tangent to both legs, as wide as half
+    the shorter leg allows (a U-turn between lanes becomes a semicircle); the
+    vehicle flies the straights at ``speed_m_s`` and every arc at no more than
+    ``turn_share`` ``turn_rate_rad_s`` times its radius, so the turn rate stays within the
+    limit. After the end of the path it stays there.
+    """
+    pts = np.asarray(path_m, dtype=float)
+    legs = np.diff(pts, axis=0)
+    length = np.linalg.norm(legs, axis=1)
+    keep = np.concatenate([[True], length > 1e-9])
+    pts = pts[keep]
+    legs = np.diff(pts, axis=0)
+    length = np.linalg.norm(legs, axis=1)
+    if len(length) == 0:
+        return np.repeat(pts[:1], len(times_s), axis=0)
+    unit = legs / length[:, None]
+    d_in, d_out = unit[:-1], unit[1:]  # at the interior vertices
+    cos_t = np.clip((d_in * d_out).sum(axis=1), -1.0, 1.0)
+    theta = np.arccos(cos_t)  # turning angle
+    half_tan = np.tan(0.5 * np.minimum(theta, math.pi - 1e-6))
+    tangent = 0.5 * np.minimum(length[:-1], length[1:])  # each fillet takes at most half of either leg
+    turning = theta > 1e-6
+    radius = np.where(turning, tangent / np.where(turning, half_tan, 1.0), np.inf)
+    tangent = np.where(turning, tangent, 0.0)
+    cross = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
+    # dense points with the speed of the piece that ends at each: straights, then arcs, vertex by vertex
+    chunks, speeds = [pts[:1]], [np.zeros(1)]
+    for v in range(len(pts) - 1):  # a loop over the polyline's vertices, tens to hundreds
+        end = pts[v + 1] - (tangent[v] * unit[v] if v < len(tangent) else 0.0)
+        chunks.append(end[None])
+        speeds.append(np.array([speed_m_s]))
+        if v < len(tangent) and turning[v]:
+            r = radius[v]
+            side = 1.0 if cross[v] > 0 else -1.0
+            normal = side * np.array([-unit[v, 1], unit[v, 0]])
+            centre = end + r * normal
+            steps = max(2, int(math.ceil(theta[v] / (math.pi / 16))))
+            angles = np.linspace(0.0, theta[v], steps + 1)[1:]
+            start_vec = end - centre
+            c, s = np.cos(side * angles), np.sin(side * angles)
+            arc = centre + np.stack([c * start_vec[0] - s * start_vec[1], s * start_vec[0] + c * start_vec[1]], axis=1)
+            chunks.append(arc)
+            speeds.append(np.full(steps, min(speed_m_s, turn_share * turn_rate_rad_s * r)))
+    dense = np.concatenate(chunks)
+    speed = np.concatenate(speeds)
+    step = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    clock = np.concatenate([[0.0], np.cumsum(step / np.maximum(speed[1:], 1e-6))])
+    t = np.clip(times_s, 0.0, clock[-1])
+    return np.stack([np.interp(t, clock, dense[:, 0]), np.interp(t, clock, dense[:, 1])], axis=1)

@@ -36,9 +36,8 @@ from scipy.sparse.linalg import spsolve
 
 from planner.curves import bernstein
 from planner.curves.trajectory import CompositeTrajectory
-from planner.patterns.lawnmower import sample_polyline
 from planner.planning.composite import CompositeLayout, certify_segments
-from planner.planning.long_starts import best_sweeps
+from planner.planning.long_starts import best_sweeps, timed_poses
 from planner.program.assemble import PRUNE, Candidate, hull_degree, objective_for, violations
 from planner.program.constraints import Clearance, Dynamics
 from planner.program.context import Context
@@ -51,8 +50,9 @@ WINDOW_SEGMENTS = 4  # segments a window optimises
 WINDOW_STEP = 2  # segments a window slides by
 WINDOW_EVALUATIONS = 40  # SLSQP evaluations per window
 SWEEP_SPEED = 0.9  # the start sweep is flown at this share of v_max (the fit cuts its corners)
-START_FITS = 3  # the best sweeps fitted to the layout; the best fitted one starts the windows
+START_FITS = 6  # the best sweeps fitted to the layout; the best fitted one starts the windows
 CERTIFY_RESERVE = 0.08  # share of the budget kept for the certificate and the report
+ROW_HULL_DEGREE = 20  # the hull degree of the solver's speed and turn-rate rows (at most the certificate's)
 FEASIBLE = 1e-6  # scaled rows: the solver's tolerance, well inside the rows' margins from the limits
 
 
@@ -205,9 +205,9 @@ def long_plan(ctx: Context, layout: CompositeLayout) -> Long:
     m = ctx.mission
     n = layout.degree
     lim = m.limits
-    # the rows at the curve's own hull degree: 4x fewer than at the certificate's elevation, and stricter
-    # (an unelevated hull is looser), so rows met imply the certificate's bounds are met
-    dyn = Dynamics(degree=n, hull_degree=2 * n - 2, v_min_m_s=lim.v_min_m_s, v_max_m_s=lim.v_max_m_s,
+    # the rows at a lower hull degree than the certificate's: fewer rows for SLSQP, and stricter (a hull
+    # of lower degree is looser), so rows met imply the certificate's bounds are met
+    dyn = Dynamics(degree=n, hull_degree=min(hull_degree(m, n), max(ROW_HULL_DEGREE, 2 * n - 2)), v_min_m_s=lim.v_min_m_s, v_max_m_s=lim.v_max_m_s,
                    omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s))
     clearance = None
     if m.obstacles:
@@ -264,6 +264,7 @@ def start_of(long: Long, *, deadline: float, warm: Pieces | None = None) -> tupl
     ctx = long.ctx
     m = ctx.mission
     speed = SWEEP_SPEED * m.limits.v_max_m_s
+    omega = math.radians(m.limits.turn_rate_max_deg_s)
     scorer = objective_for(ctx, 1, stage="report")
     sweeps = best_sweeps(ctx, scorer, speed_m_s=speed)
     tf = m.nominal_duration_s
@@ -274,7 +275,7 @@ def start_of(long: Long, *, deadline: float, warm: Pieces | None = None) -> tupl
         fits.append(("warm start", traj.position(dense * (traj.duration_s / tf))))
     for sw in sweeps[:START_FITS]:
         label = f"{sw.kind} sweep {sw.fraction:.0%} along {sw.along} {sw.spacing_m:.0f} m"
-        fits.append((label, sample_polyline(sw.path_m, speed, dense)[0]))
+        fits.append((label, timed_poses(sw.path_m, speed, omega, dense)))
     best: tuple[tuple[bool, float, float], str, np.ndarray] | None = None
     for label, poses in fits:
         z = fit_sparse(long.layout, dense, poses, tf)
