@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from planner import build_context, load_mission, plan_mission
-from planner.planning.long_starts import best_sweeps
+from planner.planning import long_starts
 from planner.program import objective_for
 
 WIDE = Path(__file__).resolve().parents[1] / "gcs" / "scenarios" / "wide"
@@ -28,7 +28,7 @@ WIDE = Path(__file__).resolve().parents[1] / "gcs" / "scenarios" / "wide"
 def box_lawnmower_j(mission) -> tuple[float, str]:
     """J of the best lawnmower over the likeliest box, and how it was built."""
     ctx = build_context(mission)
-    best = best_sweeps(ctx, objective_for(ctx, 1, stage="report"), speed_m_s=mission.limits.v_max_m_s,
+    best = long_starts.best_sweeps(ctx, objective_for(ctx, 1, stage="report"), speed_m_s=mission.limits.v_max_m_s,
                        kinds=("box",))[0]
     return best.objective, f"{best.fraction:.0%} {best.along} {best.spacing_m:.0f} m"
 

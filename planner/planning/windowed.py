@@ -173,17 +173,15 @@ class Window:
         n1 = lg.layout.degree + 1
         pts = self.points(w)
         durations = lg.layout.durations(lg.ctx.mission.nominal_duration_s)
-        gs, js = [], []
-        for i, s in enumerate(self.segs):  # a loop over the window's few segments
-            seg = pts[i * n1: (i + 1) * n1]
-            a_s = self.a[2 * i * n1: 2 * (i + 1) * n1]
-            g, dg, _ = lg.dynamics.rows(seg, float(durations[s]))
-            gs.append(g)
-            js.append(dg.reshape(len(g), -1) @ a_s)
-            if lg.clearance is not None and lg.clearance.count:
-                gc, dgc = lg.clearance.rows(seg)
+        segs = pts.reshape(len(self.segs), n1, 2)
+        a_s = self.a.reshape(len(self.segs), 2 * n1, -1)
+        g, dg = dynamics_rows(lg.dynamics, segs, durations[self.segs])
+        gs, js = [g.ravel()], [np.einsum("srp,spc->src", dg.reshape(*g.shape, -1), a_s).reshape(g.size, -1)]
+        if lg.clearance is not None and lg.clearance.count:
+            for i in range(len(self.segs)):  # a loop over the window's few segments
+                gc, dgc = lg.clearance.rows(segs[i])
                 gs.append(gc)
-                js.append(dgc.reshape(len(gc), -1) @ a_s)
+                js.append(dgc.reshape(len(gc), -1) @ a_s[i])
         if self.area_rows is not None and len(self.area_rows[0]):
             local, axis = self.area_rows
             x0, x1, y0, y1 = lg.area
@@ -199,6 +197,33 @@ class Window:
             if self.best is None or self._last_f[1] < self.best[0]:
                 self.best = (self._last_f[1], np.array(w, dtype=float))
         return g, np.concatenate(js, axis=0)
+
+
+def dynamics_rows(dyn: Dynamics, segs: np.ndarray, durations_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Dynamics.rows` of many segments at once: values ``(S, r)`` and ``dg/dP`` ``(S, r, n + 1, 2)``.
+
+    ``segs`` ``(S, n + 1, 2)`` are the segments' control points, ``durations_s`` ``(S,)`` their durations.
+    """
+    c0, cv, cc = dyn._blocks
+    k = dyn.q.shape[0]
+    blocks = len(c0) // k
+    px, py = segs[:, :, 0], segs[:, :, 1]
+    inv2 = 1.0 / durations_s[:, None] ** 2
+    qx = np.einsum("kab,sb->ska", dyn.q, px)  # (S, k, n + 1)
+    qy = np.einsum("kab,sb->ska", dyn.q, py)
+    v2 = (np.einsum("ska,sa->sk", qx, px) + np.einsum("ska,sa->sk", qy, py)) * inv2
+    dv2 = np.stack([qx, qy], axis=-1) * (2.0 * inv2)[:, :, None, None]
+    values = c0[None, :] + cv[None, :] * np.tile(v2, (1, blocks))
+    grads = cv[None, :, None, None] * np.tile(dv2, (1, blocks, 1, 1))
+    if dyn._has_turn:
+        inv3 = inv2 / durations_s[:, None]
+        sy = np.einsum("kab,sb->ska", dyn.s, py)  # d cross / d px
+        sx = np.einsum("kab,sa->skb", dyn.s, px)  # d cross / d py
+        cross = np.einsum("ska,sa->sk", sy, px) * inv3
+        dcross = np.stack([sy, sx], axis=-1) * inv3[:, :, None, None]
+        values = values + cc[None, :] * np.tile(cross, (1, blocks))
+        grads = grads + cc[None, :, None, None] * np.tile(dcross, (1, blocks, 1, 1))
+    return values, grads
 
 
 def long_plan(ctx: Context, layout: CompositeLayout) -> Long:
