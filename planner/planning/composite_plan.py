@@ -38,6 +38,7 @@ from planner.program.assemble import (
     objective_for,
     objective_scale,
     violations,
+    wide_prior,
 )
 from planner.program.constraints import Clearance, Dynamics
 from planner.program.context import Context
@@ -70,15 +71,16 @@ def auto_composite_count(ctx: Context) -> int:
     Short flights get one segment per ``AUTO_SEGMENT_PATH_M`` of path (a lane or
     a turn) up to ``MAX_AUTO_SEGMENTS``; longer ones one per
     ``LONG_SEGMENT_PATH_M`` (a degree-6 segment that long still holds a turn at
-    the turn-rate limit), planned a window at a time (:func:`windowed`).
+    the turn-rate limit), planned a window at a time (:func:`windowed`), when
+    the prior is wide enough to be swept (:func:`wide_prior`).
     """
     m = ctx.mission
     if m.free_duration is not None or m.planner.objective != "detection":
         return 1
     path = m.limits.v_max_m_s * m.nominal_duration_s
     short = max(2, round(path / AUTO_SEGMENT_PATH_M))
-    if short <= MAX_AUTO_SEGMENTS:
-        return short
+    if short <= MAX_AUTO_SEGMENTS or not wide_prior(ctx):  # a prior the camera covers in a few passes: 16 at most
+        return min(short, MAX_AUTO_SEGMENTS)
     return int(min(SEGMENTS_MAX, max(MAX_AUTO_SEGMENTS + 1, round(path / LONG_SEGMENT_PATH_M))))
 
 

@@ -27,6 +27,7 @@ from planner.program.objective import DetectionObjective
 
 FRACTIONS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85)
 SPACING_FACTORS = (1.0, 1.25, 1.5, 2.0)  # lane spacing in camera half-widths
+MAX_REPEATS = 100  # passes over a short sweep, at most
 
 
 @dataclass(frozen=True)
@@ -105,13 +106,11 @@ def sweep_polyline(
         pts += [(ends[0], ys_[k]), (ends[1], ys_[k])]
     once = np.array(pts)
     path = [np.asarray(start, dtype=float)[None, :], once]
-    total = float(np.linalg.norm(once[0] - start) + np.linalg.norm(np.diff(once, axis=0), axis=1).sum())
     one_pass = float(np.linalg.norm(np.diff(once, axis=0), axis=1).sum())
-    forward = False
-    while total < length_m and one_pass > 0.0:
-        path.append(once[::1 if forward else -1][1:])
-        total += one_pass
-        forward = not forward
+    total = float(np.linalg.norm(once[0] - start)) + one_pass
+    repeats = min(int(math.ceil(max(length_m - total, 0.0) / one_pass)), MAX_REPEATS) if one_pass >= 1.0 else 0
+    for k in range(repeats):  # back over the same lanes, then forward again
+        path.append(once[::1 if k % 2 else -1][1:])
     return np.concatenate(path)
 
 
