@@ -324,7 +324,8 @@ def optimise(long: Long, z0: np.ndarray, *, deadline: float, should_stop: Callab
     segs = long.layout.segments
     cpts = long.layout.control_points(z)
     exposure = long.exposure(cpts, np.arange(len(long.times_s)))
-    stats = {"sweeps": 0, "windows": 0, "evaluations": 0, "accepted": 0}
+    stats: dict = {"sweeps": 0, "windows": 0, "evaluations": 0, "accepted": 0,
+                   "j_after_sweep": [float(long.weights @ np.exp(-exposure))]}
     offset = 0
     while time.perf_counter() < deadline and not (should_stop is not None and should_stop()):
         firsts = list(range(-offset if offset else 0, segs, step))
@@ -352,6 +353,7 @@ def optimise(long: Long, z0: np.ndarray, *, deadline: float, should_stop: Callab
                 exposure = win.fixed + long.exposure(new_pts, win.rows)
                 stats["accepted"] += 1
         stats["sweeps"] += 1
+        stats["j_after_sweep"].append(float(long.weights @ np.exp(-exposure)))
         offset = (offset + 1) % step if step > 1 else 0
     return z, stats
 
