@@ -55,6 +55,7 @@ SPEED_MAX_M_S = 200.0
 EVALUATIONS_MAX = 1_000_000  # SLSQP's iteration count is a Fortran int32: stay far below 2**31
 TIME_BUDGET_MAX_S = 3600.0
 SEGMENTS_MAX = 400  # planner.segments: a 40-minute flight at 25 m/s in 150 m segments
+SEGMENTS_JOINT_MAX = 16  # above this many segments a plan is optimised a window at a time (detection only)
 GRID_VALUES_MAX = 401**2  # grid_points <= 401
 
 Num = Annotated[float, Strict()]  # a JSON number: int or float, never a boolean or a string
@@ -386,6 +387,10 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
         if m.free_duration is not None:
             errors.append(("planner.segments", f"a composite plan ({opts.segments} segments) needs a fixed "
                            "duration_s, not a free duration"))
+        if opts.segments > SEGMENTS_JOINT_MAX and opts.objective != "detection":
+            errors.append(("planner.segments", f"more than {SEGMENTS_JOINT_MAX} segments are planned a window at a "
+                           f"time, for the detection objective only; got {opts.segments} with objective "
+                           f"{opts.objective!r}"))
         lowest = 4 if m.start.heading_deg is not None else 3
         if isinstance(opts.degree, int) and opts.degree < lowest:
             errors.append(("planner.degree", f"segments joined C2 need degree >= {lowest}"

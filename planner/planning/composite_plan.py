@@ -21,7 +21,7 @@ import numpy as np
 
 from planner.curves import bernstein
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
-from planner.formats.mission import SEGMENTS_MAX
+from planner.formats.mission import SEGMENTS_JOINT_MAX, SEGMENTS_MAX
 from planner.patterns.lawnmower import lawnmower, sample_polyline
 from planner.planning.composite import (
     CompositeLayout,
@@ -46,7 +46,7 @@ from planner.program.solver import Outcome, solve
 
 AUTO_SEGMENT_DEGREE = 6
 AUTO_SEGMENT_PATH_M = 60.0  # about one segment per this much path at v_max (a lane or a turn)
-MAX_AUTO_SEGMENTS = 16  # above this many segments a plan is optimised a window at a time
+MAX_AUTO_SEGMENTS = SEGMENTS_JOINT_MAX  # above this many segments a plan is optimised a window at a time
 LONG_SEGMENT_PATH_M = 150.0  # "auto" above MAX_AUTO_SEGMENTS: one segment per this much path at v_max
 SEED_FTOL = 1e-7
 FREE_JOIN_TIMES = True  # detection plans: solve every start with the join times free (False: equal durations)

@@ -84,7 +84,11 @@ def plan_mission(
     ``planner.segments`` above 1 plans a composite plan (plan file v2); with
     ``"auto"`` the single-curve ladder runs on part of the budget and a
     composite plan started from its best curve (and the other composite
-    starts) on the rest, and the better certified plan is kept.
+    starts) on the rest, and the better certified plan is kept. A detection plan
+    of more than 16 segments (a long flight with ``"auto"``: one segment per
+    150 m of path) skips the single curve and is optimised a window of segments
+    at a time from the best sweep of the likeliest part of the prior
+    (:mod:`planner.planning.windowed`).
 
     BLAS runs single-threaded meanwhile: the planner's matrices are small, and
     BLAS threads only add scheduling noise (measured: up to 2x on the median

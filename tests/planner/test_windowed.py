@@ -197,3 +197,14 @@ def test_batched_dynamics_rows_equal_the_single_curve_rows() -> None:
         g, dg, _ = dyn.rows(segs[i], float(durations[i]))
         assert_allclose(values[i], g, rtol=1e-12, atol=1e-12)
         assert_allclose(grads[i], dg, rtol=1e-12, atol=1e-12)
+
+
+def test_many_segments_need_the_detection_objective() -> None:
+    from planner.formats import MissionError
+
+    data = json.loads((ROOT / "gcs" / "scenarios" / "obstacle-1-n4.json").read_text())
+    data["planner"].update(segments=17, degree=6)
+    with pytest.raises(MissionError, match="planner.segments.*window at a time"):
+        parse_mission(data)
+    data["planner"].update(segments=16)
+    assert parse_mission(data).planner.segments == 16
