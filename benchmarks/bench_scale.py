@@ -3,8 +3,8 @@
 For each mission in gcs/scenarios/wide/ (or the files given) it plans with ``plan_mission``
 and prints the segments, the solver evaluations, the planning time, J, and J of the
 reference survey of issue 18: a lawnmower over the bounding box of the cells holding the
-likeliest 25-85 % of the prior's mass (best over those fractions, both lane directions and
-four lane spacings), flown at v_max with idealised turns, on the mission's own grid and
+likeliest 25-85 % of the prior's mass (best over those fractions in steps of 10 %, both lane
+directions and lane spacings of 1, 1.25 and 1.5 camera half-widths), flown at v_max with idealised turns, on the mission's own grid and
 time samples. ``ratio`` is J / that lawnmower's J.
 
     .venv/bin/python -m benchmarks.bench_scale [--budget 60] [mission.json ...]

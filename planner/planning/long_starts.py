@@ -26,7 +26,7 @@ from planner.program.context import Context
 from planner.program.objective import DetectionObjective
 
 FRACTIONS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85)
-SPACING_FACTORS = (1.0, 1.25, 1.5, 2.0)  # lane spacing in camera half-widths
+SPACING_FACTORS = (1.0, 1.25, 1.5)  # lane spacing in camera half-widths
 MAX_REPEATS = 100  # passes over a short sweep, at most
 
 

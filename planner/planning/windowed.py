@@ -48,7 +48,7 @@ Pieces = list[tuple[np.ndarray, float]]  # (control points (n + 1, 2), duration_
 
 WINDOW_SEGMENTS = 4  # segments a window optimises
 WINDOW_STEP = 2  # segments a window slides by
-WINDOW_EVALUATIONS = 40  # SLSQP evaluations per window
+WINDOW_EVALUATIONS = 150  # SLSQP evaluations per window
 SWEEP_SPEED = 0.95  # the start sweep is flown at this share of v_max (the fit cuts its corners)
 START_FITS = 6  # the best sweeps fitted to the layout; the best fitted one starts the windows
 CERTIFY_RESERVE = 0.08  # share of the budget kept for the certificate and the report
