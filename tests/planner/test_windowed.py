@@ -24,6 +24,7 @@ from planner.planning import (
     make_layout,
     optimise,
     plan_mission,
+    windowed,
 )
 from planner.program import DetectionObjective, build_context
 
@@ -185,14 +186,13 @@ def test_a_long_plan_is_certified_against_dense_sampling() -> None:
 
 
 def test_batched_dynamics_rows_equal_the_single_curve_rows() -> None:
-    from planner.planning.windowed import dynamics_rows
     from planner.program import Dynamics
 
     rng = np.random.default_rng(9)
     dyn = Dynamics(degree=6, hull_degree=20, v_min_m_s=0.0, v_max_m_s=10.0, omega_max_rad_s=math.radians(45))
     segs = rng.uniform(0.0, 200.0, size=(5, 7, 2))
     durations = rng.uniform(5.0, 20.0, size=5)
-    values, grads = dynamics_rows(dyn, segs, durations)
+    values, grads = windowed.dynamics_rows(dyn, segs, durations)
     for i in range(5):  # the loop oracle
         g, dg, _ = dyn.rows(segs[i], float(durations[i]))
         assert_allclose(values[i], g, rtol=1e-12, atol=1e-12)
