@@ -26,11 +26,15 @@ from planner.formats.planfile import Certificate, PlanFile, SolverReport, segmen
 from planner.planning.composite_plan import (
     Pieces,
     auto_composite_count,
+    make_layout,
     plan_segments,
     segment_count,
+    segment_degree,
+    windowed,
 )
 from planner.planning.one_curve import solve_degree
 from planner.planning.pattern_guard import plan_with_patterns
+from planner.planning.windowed import plan_windowed
 from planner.program.assemble import (
     Candidate,
     hull_degree,
@@ -81,7 +85,11 @@ def plan_mission(
     ``planner.segments`` above 1 plans a composite plan (plan file v2); with
     ``"auto"`` the single-curve ladder runs on part of the budget and a
     composite plan started from its best curve (and the other composite
-    starts) on the rest, and the better certified plan is kept.
+    starts) on the rest, and the better certified plan is kept. A detection plan
+    of more than 16 segments (a long flight with ``"auto"``: one segment per
+    150 m of path) skips the single curve and is optimised a window of segments
+    at a time from the best sweep of the likeliest part of the prior
+    (:mod:`planner.planning.windowed`).
 
     BLAS runs single-threaded meanwhile: the planner's matrices are small, and
     BLAS threads only add scheduling noise (measured: up to 2x on the median
@@ -127,6 +135,10 @@ def _plan_mission(
     ctx = build_context(mission)
     segments = segment_count(ctx)
     composite_warm = warm if warm is not None else pattern_start  # the best pattern starts composite solves
+    long = auto_composite_count(ctx) if opts.segments == "auto" else segments
+    if windowed(ctx, long):
+        return _plan_composite(ctx, long, None, [], 0, warm=composite_warm, t_start=t_start, deadline=deadline,
+                               progress=progress, should_stop=should_stop)
     if segments > 1:
         return _plan_composite(ctx, segments, None, [], 0, warm=composite_warm, t_start=t_start, deadline=deadline,
                                progress=progress, should_stop=should_stop)
@@ -191,7 +203,12 @@ def _plan_composite(
     report = progress or (lambda fraction, message: None)
     report(0.5 if single is not None else 0.0, f"{segments} segments")
     best = single
-    for cand in plan_segments(ctx, segments, single=single, warm=warm, deadline=deadline, should_stop=should_stop):
+    if windowed(ctx, segments):  # a long plan: a window of segments at a time, from the best sweep
+        found = plan_windowed(ctx, make_layout(ctx, segments, segment_degree(ctx)), deadline=deadline,
+                              should_stop=should_stop, warm=warm)
+    else:
+        found = plan_segments(ctx, segments, single=single, warm=warm, deadline=deadline, should_stop=should_stop)
+    for cand in found:
         evaluations += cand.outcome.evaluations
         tried.append({"degree": cand.degree, "segments": cand.segments, "guess": cand.guess,
                       "objective": cand.objective, "feasible": cand.feasible, "status": cand.outcome.status})
