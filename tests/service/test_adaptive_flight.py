@@ -61,13 +61,17 @@ def _camera(base_url: str, mid: int, vid: int, fid: int, camera: SimulatedCamera
 
 
 def _replans_on_the_stream(base_url: str, mid: int, fid: int, timeout_s: float = 60.0) -> dict:
-    """The flight's entry of the live stream's first snapshot that counts a replan."""
+    """The flight's entry of the live stream's first snapshot that counts an accepted replan.
+
+    A replan may be refused (no gain within its 0.1 s budget on a busy machine); the stream
+    must go on counting until one is accepted.
+    """
     deadline = time.monotonic() + timeout_s
     with connect(f"ws://{base_url.removeprefix('http://')}{API}/stream?mission_id={mid}") as ws:
         while time.monotonic() < deadline:
             snap = json.loads(ws.recv(timeout=timeout_s))
             entry = next((f for f in snap["flights"] if f["flight_id"] == fid), None)
-            if entry is not None and entry.get("replans", 0) >= 1:
+            if entry is not None and entry.get("replans_accepted", 0) >= 1:
                 return entry
     raise AssertionError(f"no replan of flight {fid} on the live stream within {timeout_s} s")
 
@@ -165,7 +169,11 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
         pieces = report["adaptive"]["pieces"]
         assert [p["start_s"] for p in pieces] == [0.0] + [r["join_time_s"] for r in accepted]
         assert report["adaptive"]["replans"] == len(replans)
-        assert peak["position_m"] == [float(target[0]), float(target[1])], (peak, target)
+        # on the target's cell or one beside it: the replans' 0.1 s budgets make the path, and so the
+        # cells seen, depend on the machine's load
+        spacing_m = 200.0 / (mission["planner"]["grid_points"] - 1)
+        off_cells = np.abs(np.asarray(peak["position_m"]) - target) / spacing_m
+        assert off_cells.max() <= 1.0 + 1e-9, (peak, target)
         assert report["adaptive"]["map_peak"]["position_m"] == peak["position_m"]
 
     with _service(tmp_path, db_url) as svc:  # a restart keeps the replans

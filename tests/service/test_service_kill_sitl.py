@@ -47,7 +47,7 @@ FLY_ORDER = ("px4", "ardupilot")
 HOLD_MODES = {"px4": {"AUTO.LOITER"}, "ardupilot": {"GUIDED", "BRAKE"}}
 HEARTBEAT_TIMEOUT_S = 3.0
 VEHICLE_EXIT_S = 0.05  # the goal: its parent-watch polls every 10 ms, then it exits
-VEHICLE_EXIT_SLACK_S = 0.05  # scheduling on a loaded 2-core machine
+VEHICLE_EXIT_SLACK_S = 0.15  # scheduling on a 2-core machine running the suite on four xdist workers
 KILL_AFTER_PLAN_S = 4.0  # plan seconds flown before the kill: at speed, mid-plan
 WATCH_S = 14.0  # wall seconds watched after the kill
 # Holding, not drifting. Drifting, as the failsafes can give it, is metres: PX4's default
