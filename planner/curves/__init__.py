@@ -9,10 +9,11 @@ from planner.curves.certify import (
     bp_max,
     bp_min,
     certify,
+    certify_pieces,
     polygon_clearance,
     split_halves,
 )
 from planner.curves.geometry import polygon_signed_distance
 from planner.curves.trajectory import CompositeTrajectory, Kinematics, Trajectory, psi_from_compass
 
-__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "split_halves"]
+__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "certify_pieces", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "split_halves"]

@@ -312,3 +312,30 @@ def _points_to_polygon_edges(points: np.ndarray, polygon: np.ndarray) -> float:
     t = np.clip(np.einsum("mvd,vd->mv", ap, ab) / denom, 0.0, 1.0)
     closest = a[None] + t[..., None] * ab[None]
     return float(np.linalg.norm(points[:, None, :] - closest, axis=2).min())
+
+
+def certify_pieces(
+    pieces: list[tuple[np.ndarray, float]] | tuple[tuple[np.ndarray, float], ...], *, hull_degree: int,
+    circles: np.ndarray, polygons: tuple[np.ndarray, ...], area: tuple[float, float, float, float] | None,
+    outside: tuple[np.ndarray, ...] = (),
+) -> tuple[Bounds, list[Bounds]]:
+    """Certify each ``(control points (n + 1, 2), duration_s)`` piece of a composite plan as one curve.
+
+    Returns the plan's bounds, the worst over the pieces (valid for every instant of the
+    plan), and each piece's own.
+    """
+    each = [certify(c, float(t), hull_degree=hull_degree, circles=circles, polygons=polygons, area=area,
+                    outside=outside) for c, t in pieces]
+    turns = [b.turn_rate_max_rad_s for b in each]
+    clear = [b.clearance_min_m for b in each]
+    areas = [b.in_area for b in each]
+    worst = Bounds(
+        speed_max_m_s=max(b.speed_max_m_s for b in each),
+        speed_min_m_s=min(b.speed_min_m_s for b in each),
+        turn_rate_max_rad_s=None if any(t is None for t in turns) else max(turns),
+        clearance_min_m=None if any(c is None for c in clear) else min(clear),
+        in_area=None if any(a is None for a in areas) else all(areas),
+        accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
+        area_clearance_min_m=None if not outside else min(b.area_clearance_min_m for b in each),
+    )
+    return worst, each

@@ -13,12 +13,12 @@
 from __future__ import annotations
 
 from planner.patterns import iamsar, paths
-from planner.patterns.compile import DEGREE, certify_pieces, compile_path, join_gaps
+from planner.patterns.compile import DEGREE, certify_pattern, compile_path, join_gaps
 from planner.patterns.flight import PatternError
 from planner.patterns.lawnmower import lawnmower, likely_box_lawnmower, sample_polyline
 from planner.patterns.layouts import likely_box, sweep_width_m
 from planner.patterns.plans import PatternPlan, best_pattern, path_value, pattern_plan, pieces_value
 
-__all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pieces", "compile_path", "iamsar",
+__all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pattern", "compile_path", "iamsar",
            "join_gaps", "lawnmower", "likely_box", "likely_box_lawnmower", "path_value", "paths", "pattern_plan",
            "pieces_value", "sample_polyline", "sweep_width_m"]

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.curves import bernstein
-from planner.curves.certify import Bounds, certify
+from planner.curves.certify import Bounds, certify_pieces
 from planner.patterns.paths import Leg, Path, Turn
 
 DEGREE = 8
@@ -106,23 +106,13 @@ class PieceBounds:
     each: tuple[Bounds, ...]
 
 
-def certify_pieces(pieces: Pieces, *, hull_degree: int, circles: np.ndarray, polygons: tuple[np.ndarray, ...],
-                   area: tuple[float, float, float, float] | None) -> PieceBounds:
-    """Certify every segment as a single curve (:func:`certify`); the plan's bounds are the worst."""
-    each = tuple(certify(c, float(t), hull_degree=hull_degree, circles=circles, polygons=polygons, area=area)
-                 for c, t in pieces)
-    turns = [b.turn_rate_max_rad_s for b in each]
-    clear = [b.clearance_min_m for b in each]
-    areas = [b.in_area for b in each]
-    worst = Bounds(
-        speed_max_m_s=max(b.speed_max_m_s for b in each),
-        speed_min_m_s=min(b.speed_min_m_s for b in each),
-        turn_rate_max_rad_s=None if any(t is None for t in turns) else max(turns),
-        clearance_min_m=None if any(c is None for c in clear) else min(clear),
-        in_area=None if any(a is None for a in areas) else all(areas),
-        accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
-    )
-    return PieceBounds(worst, each)
+def certify_pattern(pieces: Pieces, *, hull_degree: int, circles: np.ndarray, polygons: tuple[np.ndarray, ...],
+                    area: tuple[float, float, float, float] | None,
+                    outside: tuple[np.ndarray, ...] = ()) -> PieceBounds:
+    """Certify every segment as a single curve (:func:`certify_pieces`); the plan's bounds are the worst."""
+    worst, each = certify_pieces(pieces, hull_degree=hull_degree, circles=circles, polygons=polygons, area=area,
+                                 outside=outside)
+    return PieceBounds(worst, tuple(each))
 
 
 def join_gaps(pieces: Pieces) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 from planner.curves.trajectory import CompositeTrajectory
 from planner.formats.pattern_spec import AutoPattern, PatternSpec
 from planner.patterns import paths
-from planner.patterns.compile import DEGREE, Pieces, certify_pieces, compile_path
+from planner.patterns.compile import DEGREE, Pieces, certify_pattern, compile_path
 from planner.patterns.flight import Layout, PatternError, cruise, pattern_path, region_of
 from planner.patterns.layouts import layouts_for, refined, sweep_width_m
 from planner.program.assemble import Candidate, hull_degree, objective_for, violations
@@ -125,8 +125,9 @@ def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: obj
     m = ctx.mission
     path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
     pieces = _fix_total(_merge_short(compile_path(path, speed)), m.nominal_duration_s)
-    bounds = certify_pieces(pieces, hull_degree=hull_degree(m, DEGREE), circles=m.circles(), polygons=m.polygons(),
-                            area=ctx.area).worst
+    keep_in = m.planner.keep_in_area
+    bounds = certify_pattern(pieces, hull_degree=hull_degree(m, DEGREE), circles=m.circles(), polygons=m.polygons(),
+                             area=ctx.area if keep_in else None, outside=ctx.outside if keep_in else ()).worst
     bad = violations(m, bounds)
     if accel is not None and bounds.accel_max_m_s2 > accel * (1 + 1e-9):
         bad.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {accel} m/s^2")

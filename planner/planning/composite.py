@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.curves import bernstein
-from planner.curves.certify import Bounds, certify
+from planner.curves.certify import Bounds, certify_pieces
 from planner.program.constraints import Clearance, Dynamics, FixedDurationRows
 from planner.program.objective import ObjectiveValue
 from planner.program.variables import _ray_box_length
@@ -288,22 +288,8 @@ def certify_segments(
     outside: tuple[np.ndarray, ...] = (),
 ) -> tuple[Bounds, list[Bounds]]:
     """Certify every segment as a single curve, and the plan's bounds: the worst over the segments."""
-    each = [certify(c, float(t), hull_degree=hull_degree, circles=circles, polygons=polygons, area=area,
-                    outside=outside)
-            for c, t in zip(segments, durations, strict=True)]
-    turns = [b.turn_rate_max_rad_s for b in each]
-    clear = [b.clearance_min_m for b in each]
-    areas = [b.in_area for b in each]
-    worst = Bounds(
-        speed_max_m_s=max(b.speed_max_m_s for b in each),
-        speed_min_m_s=min(b.speed_min_m_s for b in each),
-        turn_rate_max_rad_s=None if any(t is None for t in turns) else max(turns),
-        clearance_min_m=None if any(c is None for c in clear) else min(clear),
-        in_area=None if any(a is None for a in areas) else all(areas),
-        accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
-        area_clearance_min_m=None if not outside else min(b.area_clearance_min_m for b in each),
-    )
-    return worst, each
+    return certify_pieces(list(zip(segments, durations, strict=True)), hull_degree=hull_degree, circles=circles,
+                          polygons=polygons, area=area, outside=outside)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from planner import CompositeTrajectory, MissionError, build_context, parse_miss
 from planner.patterns import (
     DEGREE,
     best_pattern,
-    certify_pieces,
+    certify_pattern,
     compile_path,
     iamsar,
     join_gaps,
@@ -93,7 +93,7 @@ def test_fillets_are_c2_and_respect_speed_turn_rate_and_acceleration():
     pieces = compile_path(path, v)
     assert all(len(c) == DEGREE + 1 for c, _ in pieces)
     np.testing.assert_allclose(join_gaps(pieces), 0.0, atol=1e-9)  # position, velocity, acceleration
-    bounds = certify_pieces(pieces, hull_degree=40, circles=np.zeros((0, 3)), polygons=(), area=None).worst
+    bounds = certify_pattern(pieces, hull_degree=40, circles=np.zeros((0, 3)), polygons=(), area=None).worst
     assert bounds.turn_rate_max_rad_s <= omega
     assert bounds.accel_max_m_s2 <= a_max
     assert bounds.speed_max_m_s <= 1.025 * v  # the C2 turn overshoots the cruise speed by about 2 %
