@@ -11,6 +11,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from estimator.errors import EstimatorError, PriorError
 from estimator.grid import Grid
@@ -163,7 +164,8 @@ def _mask(grid: Grid, free: np.ndarray) -> np.ndarray:
         raise PriorError(str(exc)) from None
 
 
-def _pair(value: Sequence[float], name: str) -> np.ndarray:
+def _pair(value: ArrayLike, name: str) -> np.ndarray:
+    """``value`` as a finite ``(2,)`` float array; PriorError naming ``name`` for anything else."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):

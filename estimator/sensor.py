@@ -136,7 +136,8 @@ class SensorModel:
         u, h, c, vis = self._check(vehicle_xy, psi, cells_xy, visible)
         i, j = self._pairs(u, c)
         m, nc = u.shape[0], c.shape[0]
-        outs = tuple(np.zeros((m, nc)) for _ in range(4))
+        rate, d_dx, d_dy, d_dpsi = (np.zeros((m, nc)) for _ in range(4))
+        outs = (rate, d_dx, d_dy, d_dpsi)
         if i.size:
             for out, val in zip(outs, self._entries(u[i], h[i], c[j], with_grad=True), strict=True):
                 out[i, j] = val
@@ -218,7 +219,8 @@ class SensorModel:
         """:meth:`rate_and_grad` over ``grid.cells_xy``: four ``(m, n * n)`` arrays."""
         u, h, c, vis = self._check(vehicle_xy, psi, grid.cells_xy, visible)
         i, j = self.grid_pairs(grid, u)
-        outs = tuple(np.zeros((u.shape[0], c.shape[0])) for _ in range(4))
+        rate, d_dx, d_dy, d_dpsi = (np.zeros((u.shape[0], c.shape[0])) for _ in range(4))
+        outs = (rate, d_dx, d_dy, d_dpsi)
         for out, val in zip(outs, self._entries(u[i], h[i], c[j], with_grad=True), strict=True):
             out[i, j] = val
             if vis is not None:
@@ -234,7 +236,8 @@ class SensorModel:
         inside = d2 <= self.range_max_m * self.range_max_m
         if self.range_min_m > 0.0:
             inside &= d2 >= self.range_min_m * self.range_min_m
-        return np.nonzero(inside)
+        i, j = np.nonzero(inside)
+        return i, j
 
     def _entries(
         self, u: np.ndarray, psi: np.ndarray, c: np.ndarray, *, with_grad: bool
@@ -300,8 +303,8 @@ class SensorModel:
 @functools.lru_cache(maxsize=32)
 def _window(wx: int, wy: int) -> tuple[np.ndarray, np.ndarray]:
     """Node offsets ``(ox, oy)``, each ``((2 wx + 1) (2 wy + 1),)``, row-major; read-only."""
-    ox, oy = np.meshgrid(np.arange(-wx, wx + 1), np.arange(-wy, wy + 1))
-    ox, oy = ox.ravel(), oy.ravel()
+    gx, gy = np.meshgrid(np.arange(-wx, wx + 1), np.arange(-wy, wy + 1))
+    ox, oy = gx.ravel(), gy.ravel()
     ox.setflags(write=False)
     oy.setflags(write=False)
     return ox, oy
