@@ -151,8 +151,8 @@ class FakeAutopilot:
         self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2)
         self.profile = profile
         self.params = Params(flavor, system_id=self.system_id)
-        for name, value in (params or {}).items():
-            self.params.set_by_name(name, value)
+        for param_name, param_value in (params or {}).items():
+            self.params.set_by_name(param_name, param_value)
         self._vehicle = Vehicle(profile=profile, origin=self._origin, limits=self._limits,
                                 params=self.params, faults=self._faults,
                                 ready_after_s=float(ready_after_s))
@@ -161,8 +161,8 @@ class FakeAutopilot:
         self._thread: threading.Thread | None = None
         self._transport: Transport | None = None
         self._link_down_until = 0.0
-        self._inbound = LinkGate(self._faults, self._rng)
-        self._outbound = LinkGate(self._faults, self._rng)
+        self._inbound: LinkGate[mavlink.MAVLink_message] = LinkGate(self._faults, self._rng)
+        self._outbound: LinkGate[bytes] = LinkGate(self._faults, self._rng)
         self._tx = self._new_mavlink(_Capture(self._queue_out))
         self._rx = self._new_mavlink(None)
         self._connections = 0

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -37,7 +38,7 @@ from sitl_fixtures.setpoints import GLOBAL_RELATIVE_FRAMES
 from sitl_fixtures.streams import StreamSchedule
 from sitl_fixtures.vehicle import ACCEPTED, DENIED, FORCE_MAGIC, UNSUPPORTED, Vehicle
 
-Msg = mavlink.MAVLink_message
+Msg: TypeAlias = mavlink.MAVLink_message
 _INT_LIMIT = 2**31
 
 
@@ -68,11 +69,14 @@ class Command:
     @classmethod
     def from_message(cls, msg: Msg) -> Command:
         """From a COMMAND_LONG or COMMAND_INT message."""
+        frame: int | None = None
         if msg.get_type() == "COMMAND_INT":
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-            return cls(int(msg.command), tuple(float(p) for p in params), int(msg.frame))
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        return cls(int(msg.command), tuple(float(p) for p in params))
+            last, frame = (msg.x, msg.y, msg.z), int(msg.frame)
+        else:
+            last = (msg.param5, msg.param6, msg.param7)
+        p1, p2, p3, p4 = (float(p) for p in (msg.param1, msg.param2, msg.param3, msg.param4))
+        p5, p6, p7 = (float(p) for p in last)
+        return cls(int(msg.command), (p1, p2, p3, p4, p5, p6, p7), frame)
 
     def lat_lon_deg(self) -> tuple[float, float]:
         """param5/param6 as degrees (COMMAND_INT carries degE7)."""

@@ -20,6 +20,7 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -50,7 +51,10 @@ class Faults:
         super().__setattr__(name, value)
 
 
-class LinkGate:
+T = TypeVar("T")
+
+
+class LinkGate(Generic[T]):
     """Applies loss, latency and outages to one direction of the link.
 
     `admit(item, now_s)` either drops the item or queues it for delivery at
@@ -60,12 +64,12 @@ class LinkGate:
     def __init__(self, faults: Faults, rng: np.random.Generator) -> None:
         self._faults = faults
         self._rng = rng
-        self._queue: list[tuple[float, int, object]] = []
+        self._queue: list[tuple[float, int, T]] = []
         self._order = itertools.count()
         self.dropped = 0
         self.passed = 0
 
-    def admit(self, item: object, *, now_s: float, link_ok: bool) -> None:
+    def admit(self, item: T, *, now_s: float, link_ok: bool) -> None:
         """Drop `item` (link down or a lost packet) or queue it for delivery."""
         faults = self._faults
         if not link_ok or (faults.packet_loss > 0.0 and self._rng.random() < faults.packet_loss):
@@ -73,9 +77,9 @@ class LinkGate:
             return
         heapq.heappush(self._queue, (now_s + float(faults.latency_s), next(self._order), item))
 
-    def due(self, *, now_s: float, link_ok: bool) -> list[object]:
+    def due(self, *, now_s: float, link_ok: bool) -> list[T]:
         """Items whose delivery time has passed; items in flight are lost when the link is down."""
-        out: list[object] = []
+        out: list[T] = []
         while self._queue and self._queue[0][0] <= now_s:
             _, _, item = heapq.heappop(self._queue)
             if link_ok:

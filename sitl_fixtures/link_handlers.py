@@ -10,7 +10,7 @@ handler may touch), so this module does not import `autopilot`.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Protocol, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -51,7 +51,7 @@ class AutopilotPort(Protocol):
     def set_stream_rate(self, param: str, rate_hz: float) -> None: ...
 
 
-Msg = mavlink.MAVLink_message
+Msg: TypeAlias = mavlink.MAVLink_message
 _MISSION_TYPES = frozenset(
     {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
      "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK"}

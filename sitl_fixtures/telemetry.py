@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TypeAlias
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -18,7 +19,7 @@ from sitl_fixtures import modes
 from sitl_fixtures.dynamics import attitude_rad
 from sitl_fixtures.vehicle import Vehicle
 
-Msg = mavlink.MAVLink_message
+Msg: TypeAlias = mavlink.MAVLink_message
 
 _SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL

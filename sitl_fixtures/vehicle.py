@@ -179,10 +179,11 @@ class Vehicle:
             self.mission_done = False
             self.plan = FlightPlan(phase="mission")
 
-    def _enter_land(self, *, phase: str = "land") -> None:
-        p = self.body.position_ned_m
+    def _enter_land(self, *, phase: str = "land", at_xy_m: NDArray[np.float64] | None = None) -> None:
+        """Descend at the land speed, above ``at_xy_m`` (north, east) or where the vehicle is."""
+        x, y = self.body.position_ned_m[:2] if at_xy_m is None else at_xy_m
         self.plan = FlightPlan(
-            Setpoint(position_ned_m=np.array([p[0], p[1], math.nan]),
+            Setpoint(position_ned_m=np.array([x, y, math.nan]),
                      velocity_ned_m_s=np.array([0.0, 0.0, self.profile.land_speed.read(self.params)]),
                      yaw_rad=self.body.yaw_rad),
             phase=phase,
@@ -558,8 +559,7 @@ class Vehicle:
             target[:2] = p[:2]  # a vertical climb where the vehicle stands
         if cmd == mavlink.MAV_CMD_NAV_LAND:
             if self.plan.phase != "land":
-                self._enter_land()
-                self.plan.setpoint.position_ned_m[:2] = target[:2]
+                self._enter_land(at_xy_m=target[:2])
             if self.landed:
                 self._advance_mission(seq)
             return
