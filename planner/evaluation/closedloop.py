@@ -26,10 +26,11 @@ import math
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from estimator.correction import footprints
+from estimator.correction import Footprint, footprints
 from estimator.map import Scan
 from estimator.measurement import RandomWalk, sample_cells
 from estimator.motion import apply, steps_at, transition_matrix
@@ -119,7 +120,7 @@ def expected_shares(setup: CompareSetup) -> dict[str, float]:
     return out
 
 
-def _merge(out: dict, part: dict, done: int, progress: Callable[[int], None] | None) -> int:
+def _merge(out: dict[str, list[RunOutcome]], part: dict[str, list[RunOutcome]], done: int, progress: Callable[[int], None] | None) -> int:
     for p in POLICIES:
         out[p].extend(part[p])
     done += len(part[POLICIES[0]])
@@ -152,9 +153,9 @@ class _World:
         self.times = np.linspace(0.0, m.nominal_duration_s, m.planner.time_samples)
         t = m.target
         self.moving = isinstance(t, UnknownTarget)
-        self.speed = t.speed_max_m_s if self.moving else None
+        self.speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
         self.steps = (steps_at(self.times, dx_m=min(ctx.grid.dx_m, ctx.grid.dy_m), speed_max_m_s=self.speed)
-                      if self.moving else np.zeros(self.times.size, dtype=np.int64))
+                      if self.speed is not None else np.zeros(self.times.size, dtype=np.int64))
         self.walk = RandomWalk(ctx.free)
         poses = self.plan.position(self.times)
         psi = self.plan.heading_psi(self.times)
@@ -168,7 +169,7 @@ class _World:
         if setup.target_xy_m is not None:
             self.target_cell = int(ctx.grid.cell_index(np.asarray(setup.target_xy_m, dtype=float)))
 
-    def _sim_prints(self, poses: np.ndarray, psi: np.ndarray) -> list:
+    def _sim_prints(self, poses: np.ndarray, psi: np.ndarray) -> list[Footprint]:
         s = self.setup
         return footprints(self.ctx.sensor, self.ctx.obstacles, self.ctx.grid, poses, psi,
                           p_detect=s.sim_p_detect, p_false=s.sim_p_false)
@@ -177,7 +178,7 @@ class _World:
         """The run's target cell at every frame ``(K,)`` and its uniform draws ``(K, N)``."""
         rng = np.random.default_rng([self.setup.seed, run])
         if self.target_cell is None:
-            start = sample_cells(self.ctx.prior, rng, runs=1)
+            start = sample_cells(self.ctx.target_prior(), rng, runs=1)
         else:
             start = np.array([self.target_cell])
         cells = np.empty(self.times.size, dtype=np.int64)
@@ -188,7 +189,7 @@ class _World:
             cells[k] = cur[0]
         return cells, rng.random((self.times.size, self.ctx.grid.size))
 
-    def fixed_path(self, prints: list, targets: np.ndarray, draws: np.ndarray) -> RunOutcome:
+    def fixed_path(self, prints: list[Footprint], targets: np.ndarray, draws: np.ndarray) -> RunOutcome:
         first, false = math.nan, 0
         for k, fp in enumerate(prints):
             hit, n_false = _measure(fp, targets[k], draws[k])
@@ -224,14 +225,14 @@ class _World:
                           sum("time budget" in r.message for r in recs))
 
 
-def _measure(fp: object, target: int, u: np.ndarray) -> tuple[bool, int]:
+def _measure(fp: Footprint, target: int, u: np.ndarray) -> tuple[bool, int]:
     """(true detection?, number of false detections) of one frame with draws ``u (N,)``."""
     at = fp.cells == target
     y = u[fp.cells] < np.where(at, fp.p_d, fp.p_f)
     return bool(np.any(y & at)), int(np.count_nonzero(y & ~at))
 
 
-def summarise(outcomes: list[RunOutcome], *, duration_s: float) -> dict:
+def summarise(outcomes: list[RunOutcome], *, duration_s: float) -> dict[str, Any]:
     """The operator's figures of one policy (see ``compare`` in the README)."""
     times = np.array([o.detection_time_s for o in outcomes])
     detected = ~np.isnan(times)
@@ -255,7 +256,7 @@ def summarise(outcomes: list[RunOutcome], *, duration_s: float) -> dict:
     return out
 
 
-def paired_margin(a: list[RunOutcome], b: list[RunOutcome]) -> dict:
+def paired_margin(a: list[RunOutcome], b: list[RunOutcome]) -> dict[str, Any]:
     """Detected share of ``a`` minus ``b`` on the same runs, with a normal 95 % interval of the paired mean."""
     da = np.array([not math.isnan(o.detection_time_s) for o in a], dtype=float)
     db = np.array([not math.isnan(o.detection_time_s) for o in b], dtype=float)

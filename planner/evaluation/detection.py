@@ -11,10 +11,11 @@ import numpy as np
 
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
+from planner.curves.trajectory import CompositeTrajectory, Trajectory
 
 
 def exposure_by_time(
-    trajectory: object, times_s: np.ndarray, *, sensor: SensorModel, obstacles: Obstacles, cells_xy: np.ndarray,
+    trajectory: Trajectory | CompositeTrajectory, times_s: np.ndarray, *, sensor: SensorModel, obstacles: Obstacles, cells_xy: np.ndarray,
     start_psi_rad: float | None = None,
 ) -> np.ndarray:
     """Cumulative exposure ``(K, c)`` of every cell up to each of the uniform ``times_s`` ``(K,)``.

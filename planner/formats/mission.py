@@ -321,10 +321,10 @@ class Mission(_Strict):
     @property
     def nominal_duration_s(self) -> float:
         """The fixed duration, or the middle of the free range as a starting value."""
-        free = self.free_duration
-        if free is None:
-            return float(self.duration_s)
-        return 0.5 * (free.min_s + free.max_s)
+        d = self.duration_s
+        if isinstance(d, FreeDuration):
+            return 0.5 * (d.min_s + d.max_s)
+        return float(d)
 
     def circles(self) -> np.ndarray:
         """Circular obstacles as ``(k, 3)`` rows ``[cx, cy, r]`` in metres."""

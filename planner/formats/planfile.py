@@ -47,6 +47,10 @@ class SolverReport(BaseModel):
     iterations: int = 0
     evaluations: int = 0
     time_s: float = 0.0
+    method: str | None = None
+    initial_guess: str | None = None
+    message: str | None = None
+    notes: list[str] | None = None
 
 
 def _finite_rows(value: list[tuple[float, float]], name: str) -> list[tuple[float, float]]:
@@ -126,12 +130,18 @@ class PlanFile(BaseModel):
     def pieces(self) -> list[tuple[np.ndarray, float]]:
         """``(control points (n + 1, 2), duration_s)`` of every curve, in flight order (one for v1)."""
         if self.segments is None:
-            return [(np.asarray(self.control_points_m, dtype=float), self.duration_s)]
+            return [(np.asarray(self._single()[1], dtype=float), self.duration_s)]
         return [(np.asarray(s.control_points_m, dtype=float), s.duration_s) for s in self.segments]
 
     @property
     def max_degree(self) -> int:
-        return self.degree if self.segments is None else max(s.degree for s in self.segments)
+        return self._single()[0] if self.segments is None else max(s.degree for s in self.segments)
+
+    def _single(self) -> tuple[int, list[tuple[float, float]]]:
+        """Degree and control points of a v1 plan (its validator requires both)."""
+        if self.degree is None or self.control_points_m is None:
+            raise PlanFileError("a version 1 plan needs degree and control_points_m")
+        return self.degree, self.control_points_m
 
     def all_control_points(self) -> np.ndarray:
         """Every control point ``(p, 2)``, segments one after the other (for drawing)."""
@@ -140,7 +150,7 @@ class PlanFile(BaseModel):
     def trajectory(self) -> Trajectory | CompositeTrajectory:
         """The curve to fly: a :class:`Trajectory` (v1) or a :class:`CompositeTrajectory` (v2)."""
         if self.segments is None:
-            return Trajectory(self.control_points_m, self.duration_s)
+            return Trajectory(np.asarray(self._single()[1], dtype=float), self.duration_s)
         return CompositeTrajectory.from_pieces(self.pieces())
 
     def remainder(self, t_s: float) -> PlanFile:
@@ -159,7 +169,7 @@ class PlanFile(BaseModel):
         if isinstance(tail, CompositeTrajectory):
             update["segments"] = [segment_of(s.cpts, s.duration_s) for s in tail.segments]
         else:
-            update["control_points_m"] = [tuple(map(float, p)) for p in tail.cpts]
+            update["control_points_m"] = [(float(x), float(y)) for x, y in tail.cpts]
         return self.model_copy(update=update)
 
 
@@ -167,7 +177,7 @@ def segment_of(cpts: np.ndarray, duration_s: float) -> PlanSegment:
     """A v2 plan segment from control points ``(n + 1, 2)`` and a duration."""
     pts = np.asarray(cpts, dtype=float)
     return PlanSegment(degree=len(pts) - 1, duration_s=float(duration_s),
-                       control_points_m=[tuple(map(float, p)) for p in pts])
+                       control_points_m=[(float(x), float(y)) for x, y in pts])
 
 
 def load_plan(path: str | Path) -> PlanFile:

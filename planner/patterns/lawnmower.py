@@ -86,13 +86,11 @@ def lawnmower(mission: Mission, *, ctx: Context | None = None, duration_s: float
     s = mission.sensor
     half_width = s.range_max_m * (math.sin(math.radians(min(s.fov_deg, 180.0)) / 2) if s.fov_deg < 180 else 1.0)
     times = np.linspace(0.0, tf, mission.planner.time_samples)
-    best: Lawnmower | None = None
+    tried = []
     for along in ("x", "y"):
         for factor in (0.75, 1.0, 1.5, 2.0):
             spacing = factor * half_width
             path = lawnmower_polyline(ctx.start, ctx.area, spacing_m=spacing, along=along)
             poses, psi = sample_polyline(path, mission.limits.v_max_m_s, times)
-            value = obj.value_of_poses(poses, psi, tf)
-            if best is None or value < best.objective:
-                best = Lawnmower(value, along, spacing, path)
-    return best
+            tried.append(Lawnmower(obj.value_of_poses(poses, psi, tf), along, spacing, path))
+    return min(tried, key=lambda lm: lm.objective)  # the first of equal ones

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +32,7 @@ import numpy as np
 from planner.curves import bernstein
 from planner.curves.certify import Bounds, certify
 from planner.program.constraints import Clearance, Dynamics, FixedDurationRows
-from planner.program.objective import ObjectiveValue
+from planner.program.objective import Objective, ObjectiveValue
 from planner.program.variables import _ray_box_length
 
 
@@ -159,7 +160,7 @@ class CompositeLayout:
         ``keep_in_area`` rows of the program, not by bounds.
         """
         out: list[tuple[float | None, float | None]] = []
-        if self.has_heading:
+        if self.psi0_rad is not None:
             out.append((0.0, _ray_box_length(self.start_m, self.psi0_rad, area) if area is not None else None))
         for _ in range((self.n_points_vars - int(self.has_heading)) // 2):
             out.extend([(area[0], area[1]), (area[2], area[3])] if area is not None else [(None, None)] * 2)
@@ -212,7 +213,7 @@ class CompositeProgram:
     """The program of a composite plan: the same interface as :class:`planner.program.solver.Program`."""
 
     layout: CompositeLayout
-    objective: object  # an objective of the stacked control points (DetectionObjective with sample bases)
+    objective: Objective  # an objective of the stacked control points (DetectionObjective with sample bases)
     dynamics: Dynamics | None
     clearance: Clearance | None
     fixed_duration_s: float
@@ -222,7 +223,7 @@ class CompositeProgram:
     bounds: list[tuple[float | None, float | None]] | None = None
     _rows: FixedDurationRows | None = field(default=None, init=False, repr=False)
 
-    def with_objective(self, objective: object, *, objective_scale: float = 1.0, clearance: bool = True,
+    def with_objective(self, objective: Objective, *, objective_scale: float = 1.0, clearance: bool = True,
                        dynamics: bool = True) -> CompositeProgram:
         out = dataclasses.replace(self, objective=objective, objective_scale=objective_scale,
                                   clearance=self.clearance if clearance else None,
@@ -231,12 +232,13 @@ class CompositeProgram:
             out._rows = self._rows
         return out
 
-    def _dynamics_rows(self) -> FixedDurationRows:
+    def _dynamics_rows(self, dynamics: Dynamics) -> FixedDurationRows:
+        """``dynamics`` (this program's) in the variables, each segment at its duration."""
         if self._rows is None:
             parts = []
             for k, tk in enumerate(self.layout.durations(self.fixed_duration_s)):
                 a_k, b_k = self.layout.segment_rows(k)
-                parts.append(self.dynamics.in_variables(a_k, b_k).at_duration(float(tk)))
+                parts.append(dynamics.in_variables(a_k, b_k).at_duration(float(tk)))
             nz = self.layout.n_points_vars
             self._rows = FixedDurationRows(
                 nz=nz, h2=np.concatenate([p.h2 for p in parts]), lin=np.concatenate([p.lin for p in parts]),
@@ -258,7 +260,7 @@ class CompositeProgram:
         nz = lay.n_points_vars
         gs, js = [], []
         if self.dynamics is not None:
-            g, jac = self._dynamics_rows().rows(z)
+            g, jac = self._dynamics_rows(self.dynamics).rows(z)
             gs.append(g)
             js.append(jac)
         cpts = lay.control_points(z)
@@ -282,6 +284,12 @@ class CompositeProgram:
         return np.concatenate(gs), np.concatenate(js, axis=0)
 
 
+def _when_all_known(values: list[float | None], pick: Callable[[list[float]], float]) -> float | None:
+    """``pick`` (max or min) of the values when every segment has one, else None."""
+    known = [v for v in values if v is not None]
+    return pick(known) if len(known) == len(values) else None
+
+
 def certify_segments(
     segments: list[np.ndarray], durations: np.ndarray, *, hull_degree: int, circles: np.ndarray,
     polygons: tuple[np.ndarray, ...], area: tuple[float, float, float, float] | None,
@@ -295,8 +303,8 @@ def certify_segments(
     worst = Bounds(
         speed_max_m_s=max(b.speed_max_m_s for b in each),
         speed_min_m_s=min(b.speed_min_m_s for b in each),
-        turn_rate_max_rad_s=None if any(t is None for t in turns) else max(turns),
-        clearance_min_m=None if any(c is None for c in clear) else min(clear),
+        turn_rate_max_rad_s=_when_all_known(turns, max),
+        clearance_min_m=_when_all_known(clear, min),
         in_area=None if any(a is None for a in areas) else all(areas),
         accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
     )
@@ -307,7 +315,7 @@ def certify_segments(
 class PerSegment:
     """An additive objective of one curve (path length) summed over the segments of a composite plan."""
 
-    single: object  # LengthObjective or NoObjective of one degree-n segment
+    single: Objective  # LengthObjective or NoObjective of one degree-n segment
     layout: CompositeLayout
 
     def value(self, cpts: np.ndarray, duration_s: float) -> float:

@@ -17,13 +17,25 @@ program.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from planner.curves import bernstein
 from planner.planning.composite import CompositeLayout, CompositeProgram
+from planner.program.objective import Objective
 
 MIN_SHARE = 0.25  # a segment lasts at least this share of t_f / S
+
+
+class _State(NamedTuple):
+    """What one iterate ``w`` determines: shared by fun and cons."""
+
+    layout: CompositeLayout
+    durations: np.ndarray  # (S,) s, the last one floored for evaluation
+    cpts: np.ndarray  # (p, 2) m
+    dp: np.ndarray  # (S - 1, p, 2) dP/dtau
+    last_s: float  # the last duration as the iterate has it (its row reads this)
 
 
 @dataclass
@@ -31,12 +43,12 @@ class FreeJoinProgram:
     """The composite program with the join times free: the interface of :class:`planner.program.solver.Program`."""
 
     base: CompositeProgram  # the program at equal (or any) durations: objective inputs, constraints, area
-    objective: object  # DetectionObjective on identity bases: "control points" are (poses; velocities) at the samples
+    objective: Objective  # DetectionObjective on identity bases: "control points" are (poses; velocities) at the samples
     times_s: np.ndarray  # (K,) the objective's sample times
     min_duration_s: float
     time_scale: float = 1.0  # the solver's duration variables are T * time_scale (comparable to metres of z)
     bounds: list[tuple[float | None, float | None]] | None = None
-    _cache: dict = field(default_factory=dict, init=False, repr=False)
+    _cache: tuple[bytes, _State] | None = field(default=None, init=False, repr=False)
 
     @property
     def segments(self) -> int:
@@ -59,27 +71,26 @@ class FreeJoinProgram:
     def pack(self, z: np.ndarray, durations: np.ndarray) -> np.ndarray:
         return np.concatenate([z, np.asarray(durations, dtype=float)[:-1] * self.time_scale])
 
-    def _state(self, w: np.ndarray) -> tuple:
-        """``(layout, durations, P (p, 2), dP/dtau (S - 1, p, 2))`` at ``w``, cached for fun and cons."""
+    def _state(self, w: np.ndarray) -> _State:
+        """Layout, durations, ``P`` and ``dP/dtau`` at ``w``, cached for fun and cons."""
         key = w.tobytes()
-        if self._cache.get("key") != key:
+        if self._cache is None or self._cache[0] != key:
             raw = self.durations(w)
             # a line search may push the last duration (a row, not a bound) below its floor: evaluate the
             # curve at half the floor there, and let the row (on the raw value) pull it back
             durations = np.append(raw[:-1], max(raw[-1], 0.5 * self.min_duration_s))
-            self._cache["last_s"] = float(raw[-1])
             layout = self.layout_at(durations)
             z = w[: layout.n_points_vars]
             cpts = layout.control_points(z)
             d_ratio = join_derivatives(cpts, layout.degree, durations)  # (S - 1, p, 2) per r_k
-            self._cache.update(key=key, state=(layout, durations, cpts, _to_durations(d_ratio, durations)))
-        return self._cache["state"]
+            self._cache = key, _State(layout, durations, cpts, _to_durations(d_ratio, durations), float(raw[-1]))
+        return self._cache[1]
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, float]:
-        return self._state(w)[2], self.tf
+        return self._state(w).cpts, self.tf
 
     def fun(self, w: np.ndarray) -> tuple[float, np.ndarray]:
-        layout, durations, cpts, dp = self._state(w)
+        layout, durations, cpts, dp, _ = self._state(w)
         pos, vel, acc, k, s = sample_motion(cpts, layout.degree, durations, self.times_s)
         ov = self.objective.evaluate(np.concatenate([pos, vel]), self.tf)
         m = len(self.times_s)
@@ -102,7 +113,7 @@ class FreeJoinProgram:
 
     def cons(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every row ``g >= 0`` and its Jacobian in ``w``: dynamics, clearance, area, the last duration."""
-        layout, durations, cpts, dp = self._state(w)
+        layout, durations, cpts, dp, last_s = self._state(w)
         prog = self.base
         nz, n_tau, n1 = layout.n_points_vars, self.segments - 1, layout.degree + 1
         dt_dtau = np.vstack([np.eye(n_tau), -np.ones((1, n_tau))]) / self.time_scale  # (S, S - 1)
@@ -130,12 +141,12 @@ class FreeJoinProgram:
             jac = np.concatenate([layout.A[rows], dp.reshape(n_tau, -1).T[rows] / self.time_scale], axis=1) * scale
             gs += [(flat - lo) * scale, (hi - flat) * scale]
             js += [jac, -jac]
-        gs.append(np.array([self._cache["last_s"] - self.min_duration_s]))
+        gs.append(np.array([last_s - self.min_duration_s]))
         js.append(np.concatenate([np.zeros(nz), -np.ones(n_tau) / self.time_scale])[None, :])
         return np.concatenate(gs), np.concatenate(js, axis=0)
 
 
-def free_join_program(base: CompositeProgram, objective_on_samples: object, times_s: np.ndarray, *,
+def free_join_program(base: CompositeProgram, objective_on_samples: Objective, times_s: np.ndarray, *,
                       time_scale: float = 1.0) -> FreeJoinProgram:
     """The free-join-time form of ``base``; durations start from ``base``'s and stay >= MIN_SHARE t_f / S.
 
@@ -148,7 +159,7 @@ def free_join_program(base: CompositeProgram, objective_on_samples: object, time
     if not time_scale > 0:
         raise ValueError(f"time_scale must be > 0, got {time_scale}")
     t_min = MIN_SHARE * tf / segs
-    bounds = list(base.bounds) + [(t_min * time_scale, (tf - (segs - 1) * t_min) * time_scale)] * (segs - 1)
+    bounds = list(base.bounds or ()) + [(t_min * time_scale, (tf - (segs - 1) * t_min) * time_scale)] * (segs - 1)
     return FreeJoinProgram(base=base, objective=objective_on_samples, times_s=np.asarray(times_s, dtype=float),
                            min_duration_s=t_min, time_scale=time_scale, bounds=bounds)
 

@@ -50,7 +50,7 @@ def detection_first(
     def projected(z0: np.ndarray) -> np.ndarray:
         return project_clear(final, z0, deadline=deadline, should_stop=should_stop)
 
-    blind_j = float(ctx.prior.sum())  # J of a path whose camera sees no cell: a flat start for the final J
+    blind_j = float(ctx.target_prior().sum())  # J of a path whose camera sees no cell: a flat start for the final J
     results: list[Candidate] = []
 
     def final_from(label: str, zp: np.ndarray) -> bool:

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Literal
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
@@ -58,7 +59,7 @@ class PlanResult:
     message: str
     plan: PlanFile
     objective: float | None
-    tried: list[dict] = field(default_factory=list)
+    tried: list[dict[str, object]] = field(default_factory=list)
 
 
 def plan_mission(
@@ -128,7 +129,7 @@ def _plan_mission(
     degrees = _degrees(mission, ctx)
     report = progress or (lambda fraction, message: None)
     best: Candidate | None = None
-    tried: list[dict] = []
+    tried: list[dict[str, object]] = []
     evaluations = 0
     for step, n in enumerate(degrees):
         if should_stop is not None and should_stop():
@@ -175,7 +176,7 @@ def _plan_mission(
 
 
 def _plan_composite(
-    ctx: Context, segments: int, single: Candidate | None, tried: list[dict], evaluations: int, *,
+    ctx: Context, segments: int, single: Candidate | None, tried: list[dict[str, object]], evaluations: int, *,
     warm: Pieces | None, t_start: float, deadline: float, progress: Progress | None,
     should_stop: Callable[[], bool] | None, notes: list[str] | None = None,
 ) -> PlanResult:
@@ -259,13 +260,17 @@ def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, not
         time_s=round(time_s, 6), method="SLSQP", initial_guess=c.guess, message=c.outcome.message,
         notes=notes,
     )
+    version: Literal[1, 2] = 1
+    degree, points, segments = None, None, None
     if c.segments > 1:
         pieces = np.asarray(c.cpts).reshape(c.segments, c.degree + 1, 2)
-        curve = {"version": 2, "segments": [segment_of(p, f * c.duration_s) for p, f in zip(pieces, c.fractions, strict=True)]}
+        version = 2
+        segments = [segment_of(p, f * c.duration_s) for p, f in zip(pieces, c.fractions, strict=True)]
     else:
-        curve = {"degree": c.degree, "control_points_m": [tuple(map(float, p)) for p in c.cpts]}
+        degree, points = c.degree, [(float(x), float(y)) for x, y in c.cpts]
     return PlanFile(
-        mission=m.name, duration_s=c.duration_s, **curve,
+        mission=m.name, duration_s=c.duration_s, version=version, degree=degree, control_points_m=points,
+        segments=segments,
         objective=c.objective, objective_kind=m.planner.objective, feasible=c.feasible,
         certificate=cert, solver=solver,
         message="certified feasible" if c.feasible else "infeasible: " + "; ".join(c.violations),

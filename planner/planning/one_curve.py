@@ -156,8 +156,9 @@ def solve_degree(
             # later starts get a budget relative to the first solve: a start that needs many times
             # more work than the first is rarely the better one, and it must not dominate the time
             first = results[0] if results else None
-            converged = first is not None and first.feasible and first.outcome.status == "converged"
-            cap = min(max_eval, max(200, 5 * first.outcome.evaluations)) if converged else max_eval
+            cap = max_eval
+            if first is not None and first.feasible and first.outcome.status == "converged":
+                cap = min(max_eval, max(200, 5 * first.outcome.evaluations))
             out = solve(final, layout.pack(cpts, tf0), max_evaluations=cap, deadline=deadline,
                         should_stop=should_stop, stall_rtol=STALL_RTOL if kind == "length" else None)
             results.append(candidate(ctx, n, label, final, out))

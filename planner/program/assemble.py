@@ -15,7 +15,7 @@ import numpy as np
 from planner.curves.certify import Bounds, certify
 from planner.formats.mission import Mission
 from planner.program.context import Context
-from planner.program.objective import DetectionObjective, LengthObjective, NoObjective
+from planner.program.objective import DetectionObjective, LengthObjective, NoObjective, Objective
 from planner.program.solver import Outcome, Program
 
 GRID_PATH_CELLS = 256  # above this many weighted cells the objective searches pairs on the grid
@@ -54,7 +54,7 @@ def hull_degree(mission: Mission, n: int) -> int:
 
 def objective_for(
     ctx: Context, n: int, *, stage: str, sample_bases: tuple[np.ndarray, np.ndarray] | None = None,
-) -> object:
+) -> Objective:
     """The objective for ``stage``: ``final`` (the solver's), ``report`` (J on every cell) or ``odo`` (wide footprint)."""
     m = ctx.mission
     kind = m.planner.objective
@@ -72,7 +72,7 @@ def objective_for(
     if radius is None and len(weights) > GRID_PATH_CELLS:
         # many weighted cells: search pose/cell pairs on the whole grid by window instead
         grid, cells = ctx.grid, ctx.grid.cells_xy
-        flat = ctx.prior.ravel()
+        flat = ctx.target_prior().ravel()
         weights = np.where(flat > (PRUNE * float(flat.max()) if stage != "report" else 0.0), flat, 0.0)
     return DetectionObjective(
         degree=n, time_samples=m.planner.time_samples, sensor=ctx.sensor, obstacles=ctx.obstacles,

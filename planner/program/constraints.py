@@ -44,6 +44,11 @@ class Dynamics:
     margin: float = 1e-4  # relative; the solver aims inside the limits so the certificate holds
     q: np.ndarray = field(init=False, repr=False)
     s: np.ndarray = field(init=False, repr=False)
+    # q and s flattened for the row evaluations, and the row coefficients (c0, cv, cc) of rows()
+    _q2: np.ndarray = field(init=False, repr=False, compare=False)
+    _s2: np.ndarray = field(init=False, repr=False, compare=False)
+    _st2: np.ndarray = field(init=False, repr=False, compare=False)
+    _blocks: tuple[np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         q, s = dynamics_tensors(self.degree, self.hull_degree)
@@ -65,9 +70,10 @@ class Dynamics:
             c0.append(np.full(k, -((v_floor * (1 + self.margin)) ** 2) * scale))
             cv.append(np.full(k, scale))
             cc.append(np.zeros(k))
-        if self._has_turn:
-            w = self.omega_max_rad_s * (1 - self.margin)
-            cscale = scale / max(self.omega_max_rad_s, 1e-9)
+        omega = self._turn_limit
+        if omega is not None:
+            w = omega * (1 - self.margin)
+            cscale = scale / max(omega, 1e-9)
             for sign in (1.0, -1.0):
                 c0.append(np.zeros(k))
                 cv.append(np.full(k, w * cscale))
@@ -120,8 +126,13 @@ class Dynamics:
         return values, grads, dts
 
     @property
+    def _turn_limit(self) -> float | None:
+        """The turn-rate limit (rad/s) when there are turn-rate rows: a limit, and degree >= 2."""
+        return self.omega_max_rad_s if self.degree >= 2 else None
+
+    @property
     def _has_turn(self) -> bool:
-        return self.omega_max_rad_s is not None and self.degree >= 2
+        return self._turn_limit is not None
 
     def in_variables(self, a: np.ndarray, b: np.ndarray) -> DynamicsInZ:
         """These rows as functions of solver variables ``z`` with ``vec(P) = a @ z + b`` (see :class:`DynamicsInZ`)."""
@@ -130,9 +141,9 @@ class Dynamics:
         qf = np.einsum("kab,de->kadbe", self.q, eye).reshape(k, 2 * n1, 2 * n1)
         forms = [qf]
         if self._has_turn:
-            sf = np.zeros((k, n1, 2, n1, 2))
-            sf[:, :, 0, :, 1] = self.s  # Px^T S Py
-            sf = sf.reshape(k, 2 * n1, 2 * n1)
+            sf5 = np.zeros((k, n1, 2, n1, 2))
+            sf5[:, :, 0, :, 1] = self.s  # Px^T S Py
+            sf = sf5.reshape(k, 2 * n1, 2 * n1)
             forms.append(0.5 * (sf + sf.transpose(0, 2, 1)))
         m = np.concatenate(forms)  # (f k, 2 n1, 2 n1), symmetric
         h = np.einsum("ip,kij,jq->kpq", a, m, a, optimize=True)
@@ -256,9 +267,9 @@ class Clearance:
             values.append(value)
             grads.append(grad)
         for poly in self.polygons:
-            d, g = polygon_min_distance(cpts, poly, basis=self.basis, s_grid=self.s_grid)
-            values.append(np.array([d - self.safety_m - self.margin_m]) * self.SCALE)
-            grads.append(g[None] * self.SCALE)
+            dp, gp = polygon_min_distance(cpts, poly, basis=self.basis, s_grid=self.s_grid)
+            values.append(np.array([dp - self.safety_m - self.margin_m]) * self.SCALE)
+            grads.append(gp[None] * self.SCALE)
         if not values:
             return np.zeros(0), np.zeros((0, *cpts.shape))
         return np.concatenate(values), np.concatenate(grads)

@@ -10,6 +10,7 @@ from estimator import priors
 from estimator.grid import Grid
 from estimator.obstacles import Obstacles
 from estimator.sensor import SensorModel
+from planner.errors import PlannerError
 from planner.formats.mission import (
     BetaAreaTarget,
     BetaTarget,
@@ -31,7 +32,7 @@ class Context:
     prior: np.ndarray | None
     sensor: SensorModel
     area: tuple[float, float, float, float]
-    cache: dict = field(default_factory=dict, compare=False, repr=False)  # derived once per context (grid paths)
+    cache: dict[tuple[str, bytes], np.ndarray] = field(default_factory=dict, compare=False, repr=False)  # derived once per context (grid paths)
 
     @property
     def start(self) -> np.ndarray:
@@ -41,6 +42,12 @@ class Context:
     def goal(self) -> np.ndarray | None:
         g = self.mission.goal
         return None if g is None else np.asarray(g.position_m, dtype=float)
+
+    def target_prior(self) -> np.ndarray:
+        """The prior ``(n, n)``, for what needs a target (the detection objective, its seeds)."""
+        if self.prior is None:
+            raise PlannerError("the mission has no target: detection needs a prior")
+        return self.prior
 
     def weighted_cells(self, *, prune: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Cells with prior mass ``(c, 2)`` and their masses ``(c,)``.

@@ -68,7 +68,7 @@ class FrameMissObjective(DetectionObjective):
     steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     free: np.ndarray | None = field(default=None, repr=False)
     terminal: np.ndarray | None = field(default=None, repr=False)  # (c,) what a miss at the end is worth (None: 1)
-    _walk: tuple | None = field(default=None, init=False, repr=False, compare=False)
+    _walk: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -152,10 +152,16 @@ class FrameMissObjective(DetectionObjective):
 
         The neighbour relation is symmetric, so ``(A u)_l = sum_{j ~ l} u_j / count_j``: a gather, not a sparse product.
         """
-        nbr, inv_count = self._walk
+        nbr, inv_count = self._walk_tables()
         return np.append(u * inv_count, 0.0)[nbr].sum(axis=0)
 
     def _step_adjoint(self, lam: np.ndarray) -> np.ndarray:
         """``A^T lam``: ``(A^T lam)_j = sum_{l ~ j} lam_l / count_j``."""
-        nbr, inv_count = self._walk
+        nbr, inv_count = self._walk_tables()
         return np.append(lam, 0.0)[nbr].sum(axis=0) * inv_count
+
+    def _walk_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """The neighbour tables of the random walk; __post_init__ refuses steps without them."""
+        if self._walk is None:
+            raise ValueError("prediction steps need the free cells the target walks on")
+        return self._walk

@@ -6,9 +6,14 @@ layout (which projects the second point onto the start-heading ray).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from planner.curves import bernstein
+
+if TYPE_CHECKING:
+    from scipy.sparse import csr_matrix
 
 
 def straight(start: np.ndarray, end: np.ndarray, degree: int) -> np.ndarray:
@@ -126,10 +131,11 @@ def graph_path(
     return pts
 
 
-def _path(graph: object, a: int, b: int) -> list[int]:
+def _path(graph: csr_matrix[np.float64], a: int, b: int) -> list[int]:
     from scipy.sparse.csgraph import dijkstra
 
-    _, pred = dijkstra(graph, indices=a, return_predecessors=True)
+    # scipy-stubs lacks the int form of indices that scipy documents (a 1-D result)
+    _, pred = dijkstra(graph, indices=a, return_predecessors=True)  # type: ignore[call-overload]
     out = [b]
     while out[-1] != a and pred[out[-1]] >= 0:
         out.append(int(pred[out[-1]]))

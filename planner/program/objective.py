@@ -16,6 +16,7 @@ in the gradient, as the mask is piecewise constant).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -46,6 +47,14 @@ class ObjectiveValue:
     grad_duration: float
 
 
+class Objective(Protocol):
+    """An objective of the control points ``(n + 1, 2)`` (m) and the duration (s), as the solver uses it."""
+
+    def value(self, cpts: np.ndarray, duration_s: float) -> float: ...
+
+    def evaluate(self, cpts: np.ndarray, duration_s: float) -> ObjectiveValue: ...
+
+
 @dataclass(frozen=True)
 class DetectionObjective:
     """J of the detection model for a degree-n curve; ``cells_xy (c, 2)`` and ``weights (c,)`` hold f_j > 0."""
@@ -64,6 +73,9 @@ class DetectionObjective:
     sample_bases: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     basis: np.ndarray = field(init=False, repr=False)
     dbasis: np.ndarray = field(init=False, repr=False)
+    _bases_t: np.ndarray = field(init=False, repr=False, compare=False)  # (p, 2K): basis and dbasis stacked, transposed
+    _cx: np.ndarray = field(init=False, repr=False, compare=False)  # (c,) contiguous cell x
+    _cy: np.ndarray = field(init=False, repr=False, compare=False)  # (c,) contiguous cell y
 
     def __post_init__(self) -> None:
         n, k = self.degree, self.time_samples

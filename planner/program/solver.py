@@ -12,11 +12,13 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.optimize import minimize
 
 from planner.program.constraints import Clearance, Dynamics, DynamicsInZ, FixedDurationRows
+from planner.program.objective import Objective
 from planner.program.variables import Layout
 
 STALL_ITERATIONS = 10
@@ -34,7 +36,7 @@ class Program:
     """The pieces of one nonlinear program: variables, objective, constraint rows."""
 
     layout: Layout
-    objective: object  # DetectionObjective | LengthObjective | NoObjective
+    objective: Objective  # DetectionObjective | LengthObjective | NoObjective
     dynamics: Dynamics | None  # None: no speed or turn-rate rows (a stage that only clears obstacles)
     clearance: Clearance | None
     fixed_duration_s: float
@@ -44,7 +46,7 @@ class Program:
     _dynamics_z: DynamicsInZ | FixedDurationRows | None = field(default=None, init=False, repr=False)  # built on first use
 
     def with_objective(
-        self, objective: object, *, objective_scale: float = 1.0, clearance: bool = True, dynamics: bool = True,
+        self, objective: Objective, *, objective_scale: float = 1.0, clearance: bool = True, dynamics: bool = True,
     ) -> Program:
         """The same variables and constraints (sharing their precomputed forms) with another objective.
 
@@ -55,12 +57,13 @@ class Program:
             clearance=self.clearance if clearance else None, dynamics=self.dynamics if dynamics else None,
         )
         if dynamics and self.dynamics is not None:
-            out._dynamics_z = self._dynamics_rows()
+            out._dynamics_z = self._dynamics_rows(self.dynamics)
         return out
 
-    def _dynamics_rows(self) -> DynamicsInZ | FixedDurationRows:
+    def _dynamics_rows(self, dynamics: Dynamics) -> DynamicsInZ | FixedDurationRows:
+        """``dynamics`` (this program's) in the variables: with the duration free, or at the fixed one."""
         if self._dynamics_z is None:
-            rows = self.dynamics.in_variables(self.layout.A, self.layout.b)
+            rows = dynamics.in_variables(self.layout.A, self.layout.b)
             self._dynamics_z = rows if self.layout.free_duration else rows.at_duration(self.fixed_duration_s)
         return self._dynamics_z
 
@@ -81,11 +84,13 @@ class Program:
         zp = z[: self.layout.n_points_vars]
         if self.dynamics is None:
             g, jac = np.zeros(0), np.zeros((0, self.layout.size))
-        elif self.layout.free_duration:
-            g, jac, dg_dt = self._dynamics_rows().rows(zp, float(z[-1]))
-            jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
         else:
-            g, jac = self._dynamics_rows().rows(zp)
+            rows = self._dynamics_rows(self.dynamics)
+            if isinstance(rows, DynamicsInZ):  # the duration is the last variable
+                g, jac, dg_dt = rows.rows(zp, float(z[-1]))
+                jac = np.concatenate([jac, dg_dt[:, None]], axis=1)
+            else:
+                g, jac = rows.rows(zp)
         if self.clearance is not None and self.clearance.count:
             gc, dgc = self.clearance.rows(self.layout.control_points(z))
             jc = self.layout.grad_to_z(dgc)
@@ -94,6 +99,16 @@ class Program:
             g = np.concatenate([g, gc])
             jac = np.concatenate([jac, jc], axis=0)
         return g, jac
+
+
+class Solvable(Protocol):
+    """What :func:`solve` needs of a program: :class:`Program` and the composite ones."""
+
+    bounds: list[tuple[float | None, float | None]] | None
+
+    def fun(self, z: np.ndarray) -> tuple[float, np.ndarray]: ...
+
+    def cons(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -108,7 +123,7 @@ class Outcome:
 
 
 def solve(
-    program: Program,
+    program: Solvable,
     z0: np.ndarray,
     *,
     max_evaluations: int,
@@ -134,16 +149,17 @@ def solve(
     t0 = time.perf_counter()
     start = np.array(z0, dtype=float)
     counter = {"f": 0, "it": 0}
-    cache: dict[str, tuple[bytes, tuple]] = {}
+    cons_cache: dict[str, tuple[bytes, tuple[np.ndarray, np.ndarray]]] = {}
+    fun_cache: dict[str, tuple[bytes, tuple[float, np.ndarray]]] = {}
     last = {"z": start}
     history: list[float] = []
 
     def cons_cached(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         key = z.tobytes()
-        hit = cache.get("c")
+        hit = cons_cache.get("c")
         if hit is None or hit[0] != key:
-            cache["c"] = (key, program.cons(z))
-        return cache["c"][1]
+            cons_cache["c"] = (key, program.cons(z))
+        return cons_cache["c"][1]
 
     # SLSQP's first step is the negative gradient and its ftol is absolute: with J in [0, 1] and
     # metres as variables the gradient of a warm start is ~1e-5, the first step changes J by less
@@ -153,10 +169,10 @@ def solve(
     counter["f"] += 1
     g_inf = float(np.abs(g0).max()) if g0.size else 0.0
     scale = min(max(1.0, GRADIENT_FLOOR / g_inf), 1e4) if g_inf > 0.0 else 1.0
-    cache["f"] = (start.tobytes(), (f0 * scale, g0 * scale))
+    fun_cache["f"] = (start.tobytes(), (f0 * scale, g0 * scale))
 
     def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
-        hit = cache.get("f")
+        hit = fun_cache.get("f")
         if hit is not None and hit[0] == z.tobytes():
             return hit[1]
         counter["f"] += 1
@@ -168,16 +184,16 @@ def solve(
             raise _Stop("cancelled")
         f, g = program.fun(z)
         out = (f * scale, g * scale)
-        cache["f"] = (z.tobytes(), out)
+        fun_cache["f"] = (z.tobytes(), out)
         return out
 
-    def callback(z: np.ndarray) -> None:
+    def callback(xk: np.ndarray) -> None:
         counter["it"] += 1
-        last["z"] = np.array(z, dtype=float)
+        last["z"] = np.array(xk, dtype=float)
         if stall_rtol is None:
             return
-        f = fun(z)[0]  # cached: SLSQP has just evaluated this iterate
-        g = cons_cached(z)[0]
+        f = fun(xk)[0]  # cached: SLSQP has just evaluated this iterate
+        g = cons_cached(xk)[0]
         history.append(f)
         if len(history) > stall_iterations and (not g.size or float(g.min()) >= -STALL_VIOLATION):
             if abs(history[-1 - stall_iterations] - f) <= stall_rtol * max(abs(f), 1e-12):
@@ -186,7 +202,8 @@ def solve(
     constraints = [{"type": "ineq", "fun": lambda z: cons_cached(z)[0], "jac": lambda z: cons_cached(z)[1]}]
     for _ in range(1 + restarts):
         try:
-            res = minimize(
+            # scipy-stubs types a constraint's fun as scalar-valued; SLSQP takes a vector of rows
+            res = minimize(  # type: ignore[call-overload]
                 fun, start, jac=True, method="SLSQP", bounds=program.bounds,
                 constraints=constraints, callback=callback,
                 options={"maxiter": max(10, max_evaluations), "ftol": ftol},

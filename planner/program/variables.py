@@ -81,6 +81,8 @@ class Layout:
         if self.has_heading:
             zp[0] = max(zp[0], 0.0)
         if self.free_duration:
+            if duration_s is None:
+                raise ValueError("this layout's duration is a variable: pack needs duration_s, got None")
             return np.append(zp, duration_s)
         return zp
 
@@ -92,7 +94,7 @@ class Layout:
     def bounds(self, area: tuple[float, float, float, float] | None, *, tf_range: tuple[float, float] | None) -> list[tuple[float | None, float | None]]:
         """Variable bounds: ``lam >= 0`` (and P_1 inside the area), control points in the area."""
         out: list[tuple[float | None, float | None]] = []
-        if self.has_heading:
+        if self.psi0_rad is not None:
             hi = None
             if area is not None:
                 hi = _ray_box_length(self.start_m, self.psi0_rad, area)

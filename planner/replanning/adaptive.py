@@ -80,12 +80,13 @@ class AdaptiveSearch:
         self.context = context if context is not None else build_context(mission)
         self.settings = settings if settings is not None else ReplanSettings()
         # replan(**kwargs) without the context: a worker process (gcs.link.replan_worker), or here
-        self._solve = solver if solver is not None else (lambda **kw: replan(self.context, **kw))
+        self._solve: Callable[..., Replan] = (
+            solver if solver is not None else (lambda **kw: replan(self.context, **kw)))
         if search_map is None:
             t = mission.target
             speed = t.speed_max_m_s if isinstance(t, UnknownTarget) else None
             ctx = self.context
-            search_map = ProbabilityMap(ctx.grid, ctx.prior, sensor=ctx.sensor, obstacles=ctx.obstacles,
+            search_map = ProbabilityMap(ctx.grid, ctx.target_prior(), sensor=ctx.sensor, obstacles=ctx.obstacles,
                                         target_speed_max_m_s=speed, p_detect=p_detect, p_false=p_false)
         self.map = search_map
         self.undetected = UndetectedMap(

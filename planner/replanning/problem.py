@@ -5,6 +5,7 @@ Shapes as in the planner: control points ``(n + 1, 2)``, maps flat ``(N,)``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -12,17 +13,18 @@ import numpy as np
 
 from estimator import motion
 from planner.curves import bernstein
-from planner.curves.certify import certify
-from planner.curves.trajectory import CompositeTrajectory
+from planner.curves.certify import Bounds, certify
+from planner.curves.trajectory import CompositeTrajectory, Trajectory
+from planner.errors import ReplanError
 from planner.formats.mission import UnknownTarget
 from planner.program.assemble import GRID_PATH_CELLS, PRUNE, violations
 from planner.program.constraints import Clearance, Dynamics
 from planner.program.context import Context
 from planner.program.frame_objective import FrameMissObjective
 from planner.program.objective import DetectionObjective
-from planner.program.solver import Program, solve
+from planner.program.solver import Outcome, Program, solve
 from planner.program.variables import Layout
-from planner.replanning.settings import PlanCurve, ReplanError, ReplanSettings
+from planner.replanning.settings import PlanCurve, ReplanSettings
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,7 @@ class JoinLayout(Layout):
 def solve_and_certify(
     ctx: Context, program: Program, layout: JoinLayout, cpts0: np.ndarray, horizon_s: float,
     settings: ReplanSettings, deadline: float | None,
-) -> tuple:
+) -> tuple[Outcome, np.ndarray, list[str], Bounds, float]:
     """One solve from control points ``cpts0``: (outcome, control points, violations, bounds, J)."""
     mission = ctx.mission
     out = solve(program, layout.pack(cpts0), max_evaluations=settings.max_evaluations, deadline=deadline)
@@ -83,7 +85,7 @@ def solve_and_certify(
 def rejoin_piece(
     ctx: Context, flat: np.ndarray, current: PlanCurve, *, plan_start_s: float, switch_s: float,
     settings: ReplanSettings, p0: np.ndarray, v0: np.ndarray,
-) -> tuple | None:
+) -> tuple[JoinLayout, FrameMissObjective, float, tuple[Trajectory, ...], float] | None:
     """A piece over ``[t_s, t_s + rejoin_s]`` that rejoins ``current`` (C1) and keeps its tail, or None.
 
     Its J is over the whole remaining time: the tail's frames enter as the
@@ -150,17 +152,18 @@ def frame_objective_on_map(ctx: Context, flat: np.ndarray, *, degree: int, frame
     objective (the pruning depends on ``flat`` only, so it matches another call's).
     """
     target = ctx.mission.target
-    common = {"degree": degree, "time_samples": frame_times_s.size, "sensor": ctx.sensor, "obstacles": ctx.obstacles}
+    common = functools.partial(FrameMissObjective, degree=degree, time_samples=frame_times_s.size, sensor=ctx.sensor,
+                               obstacles=ctx.obstacles)
     if not isinstance(target, UnknownTarget):  # a fixed target: only the cells with mass, as J
         keep = flat > PRUNE * float(flat.max())
         cells, weights, grid = ctx.grid.cells_xy[keep], flat[keep], None
         if np.count_nonzero(keep) > GRID_PATH_CELLS:
             cells, weights, grid = ctx.grid.cells_xy, np.where(keep, flat, 0.0), ctx.grid
-        return FrameMissObjective(**common, cells_xy=cells, weights=weights, grid=grid,
-                                  steps=np.zeros(frame_times_s.size, dtype=np.int64), terminal=terminal)
+        return common(cells_xy=cells, weights=weights, grid=grid,
+                      steps=np.zeros(frame_times_s.size, dtype=np.int64), terminal=terminal)
     steps = motion.steps_at(frame_times_s, dx_m=min(ctx.grid.dx_m, ctx.grid.dy_m), speed_max_m_s=target.speed_max_m_s)
-    return FrameMissObjective(**common, cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps,
-                              free=ctx.free, terminal=terminal)
+    return common(cells_xy=ctx.grid.cells_xy, weights=flat, grid=ctx.grid, steps=steps,
+                  free=ctx.free, terminal=terminal)
 
 
 def hull_degree(settings: ReplanSettings) -> int:

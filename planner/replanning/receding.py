@@ -39,11 +39,14 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
+from planner.errors import ReplanError
 from planner.program.context import Context
+from planner.program.objective import DetectionObjective
 from planner.replanning.problem import (
     JoinLayout,
     build_program,
@@ -57,7 +60,6 @@ from planner.replanning.settings import (
     OBJECTIVES,
     PLAN_MAPS,
     PlanCurve,
-    ReplanError,
     ReplanSettings,
 )
 
@@ -88,9 +90,9 @@ class ReplanRecord:
     evaluations: int
     join_position_error_m: float
     join_velocity_error_m_s: float
-    certificate: dict = field(default_factory=dict)
+    certificate: dict[str, Any] = field(default_factory=dict)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
 
 
@@ -146,6 +148,7 @@ def replan(
     layout = JoinLayout(degree=n, start_m=p0, psi0_rad=None, goal_m=goal, free_duration=False,
                         second_m=p0 + v0 * horizon / n)
     k = max(5, round((mission.planner.time_samples - 1) * horizon / t_f) + 1)
+    objective: DetectionObjective
     if settings.objective == "frames":
         objective = frame_objective_on_map(ctx, weights, degree=n, frame_times_s=switch_s + np.linspace(0.0, horizon, k))
     else:

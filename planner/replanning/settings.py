@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -91,7 +91,7 @@ class ReplanSettings:
             raise ReplanError(f"max_evaluations must be an integer >= 1, got {self.max_evaluations!r}")
 
     @classmethod
-    def from_dict(cls, data: dict) -> ReplanSettings:
+    def from_dict(cls, data: dict[str, Any]) -> ReplanSettings:
         """Settings from a dict (e.g. a JSON file); a misspelled key is rejected by name."""
         known = set(cls.__dataclass_fields__)
         unknown = sorted(set(data) - known)

@@ -54,7 +54,7 @@ def test_the_join_rule_derivative_matches_finite_differences_of_the_layout(degre
     durations = np.array([7.0, 4.0, 5.5, 3.5])
     durations *= free.tf / durations.sum()
     w = random_iterate(program, free, durations, 1)
-    _, _, _, dp = free._state(w)
+    dp = free._state(w).dp
     z = w[: program.layout.n_points_vars]
     for m in range(3):
         step = np.zeros(3)
