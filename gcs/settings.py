@@ -28,7 +28,7 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -89,6 +89,6 @@ def check_signing_key_hex(text: str) -> bytes:
         raise ValueError("signing key must contain only hex digits 0-9a-f") from None
 
 
-def load_settings(**overrides: object) -> Settings:
+def load_settings(**overrides: Any) -> Settings:
     """Read the environment (``GCS_*``) now, with explicit ``overrides`` taking precedence."""
     return Settings(**overrides)

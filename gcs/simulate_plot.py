@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planner import Mission, PlanFile
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
-def render_simulation_png(mission: Mission, plan: PlanFile, res: object, miss_curve: np.ndarray,
+    from estimator.montecarlo import MonteCarloResult
+
+
+def render_simulation_png(mission: Mission, plan: PlanFile, res: MonteCarloResult, miss_curve: np.ndarray,
                           target_xy: tuple[float, float] | None, path: str | Path) -> None:
     """Mean maps at three times, final peaks coloured by probability, detection over time."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -23,7 +29,7 @@ def render_simulation_png(mission: Mission, plan: PlanFile, res: object, miss_cu
     grid = fig.add_gridspec(2, 3)
     dense = plan.trajectory().position(np.linspace(0, plan.duration_s, 400))
 
-    def decorate(ax: object) -> None:
+    def decorate(ax: Axes) -> None:
         for o in mission.obstacles:
             if o.kind == "circle":
                 ax.add_patch(Circle(o.center_m, o.radius_m, color="0.4"))

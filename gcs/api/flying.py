@@ -20,7 +20,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -78,7 +78,7 @@ class FlightHandle:
         plan: dict[str, Any],
         mission: dict[str, Any],
         time_scale: float,
-        policy: str,
+        policy: Literal["hold", "rtl"],
         heartbeat_timeout_s: float,
         log_dir: Path,
         on_done: Callable[[FlightResult], None],
@@ -116,7 +116,7 @@ class FlightHandle:
         log_dir.mkdir(parents=True, exist_ok=True)
         options = FlightOptions(
             altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
-            policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,  # type: ignore[arg-type]
+            policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,
                                  heartbeat_timeout_s=heartbeat_timeout_s),
             summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover,
         )

@@ -21,12 +21,14 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from sqlalchemy import Engine, create_engine, text
 from sqlalchemy.engine import make_url
 
 HealthCheck = Callable[[], dict[str, Any]]
+HealthStatus = Literal["ok", "degraded", "unavailable"]
+Report = tuple[HealthStatus, dict[str, dict[str, Any]]]  # (status, {check name: its part})
 
 
 @dataclass(frozen=True)
@@ -43,8 +45,8 @@ class HealthRegistry:
         self._entries: dict[str, _Entry] = {}
         self._lock = threading.Lock()
         self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="health")
-        self._last: tuple[float, tuple[str, dict[str, dict[str, Any]]]] | None = None
-        self._running: asyncio.Future[tuple[str, dict[str, dict[str, Any]]]] | None = None
+        self._last: tuple[float, Report] | None = None
+        self._running: asyncio.Future[Report] | None = None
         self._answer: tuple[object, Any] | None = None
 
     def register(self, name: str, check: HealthCheck, *, critical: bool = False,
@@ -57,7 +59,7 @@ class HealthRegistry:
         with self._lock:
             return list(self._entries)
 
-    async def report(self, *, max_age_s: float = 0.0) -> tuple[str, dict[str, dict[str, Any]]]:
+    async def report(self, *, max_age_s: float = 0.0) -> Report:
         """``(status, {name: part})`` with ``status`` ok, degraded or unavailable.
 
         A report made less than ``max_age_s`` ago is answered again, and callers that arrive
@@ -70,7 +72,7 @@ class HealthRegistry:
             self._running = asyncio.ensure_future(self._report_now())
         return await asyncio.shield(self._running)
 
-    async def answer(self, build: Callable[[str, dict[str, dict[str, Any]]], Any], *,
+    async def answer(self, build: Callable[[HealthStatus, dict[str, dict[str, Any]]], Any], *,
                      max_age_s: float = 0.0) -> Any:
         """``build(status, checks)`` of :meth:`report`, built once per report (an HTTP body, say)."""
         report = await self.report(max_age_s=max_age_s)
@@ -80,13 +82,13 @@ class HealthRegistry:
             self._answer = memo
         return memo[1]
 
-    async def _report_now(self) -> tuple[str, dict[str, dict[str, Any]]]:
+    async def _report_now(self) -> Report:
         started = time.monotonic()
         result = await self._checks()
         self._last = (started, result)
         return result
 
-    async def _checks(self) -> tuple[str, dict[str, dict[str, Any]]]:
+    async def _checks(self) -> Report:
         with self._lock:
             entries = dict(self._entries)
         loop = asyncio.get_running_loop()

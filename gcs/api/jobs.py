@@ -36,7 +36,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from gcs.api import planning
 from gcs.api.errors import InvalidInput, Unavailable
 from gcs.api.workers import Outcome, PlanWorker
-from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED
+from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED, rows_matched
 from gcs.db.models import Job, Plan, utcnow
 from gcs.settings import Settings
 from planner import PlannerOptions
@@ -281,10 +281,9 @@ class JobRunner:
 
     def _mark_running(self, job_id: int) -> bool:
         with self._sessions.begin() as session:
-            return bool(session.execute(
-                update(Job).where(Job.id == job_id, Job.status == "queued")
-                .values(status="running", message="planning", updated_at=utcnow())
-            ).rowcount)
+            return bool(rows_matched(
+                session, update(Job).where(Job.id == job_id, Job.status == "queued")
+                .values(status="running", message="planning", updated_at=utcnow())))
 
     def _drain_progress(self) -> None:
         last_write: dict[int, float] = {}
@@ -379,5 +378,5 @@ class JobRunner:
         if only_active:
             query = query.where(Job.status.in_(ACTIVE_JOB_STATES))
         with self._sessions.begin() as session:
-            changed = session.execute(query.values(status=status, message=message, updated_at=utcnow())).rowcount
+            changed = rows_matched(session, query.values(status=status, message=message, updated_at=utcnow()))
         return bool(changed)

@@ -75,7 +75,7 @@ def plan_to_fly(session: Session, *, mission_id: int, vehicle_id: int, plan_id: 
 
 def plan_summary(plan: Plan) -> PlanSummary:
     return PlanSummary(
-        id=plan.id, mission_id=plan.mission_id, origin=plan.origin,  # type: ignore[arg-type]
+        id=plan.id, mission_id=plan.mission_id, origin=plan.origin,
         vehicle_id=plan.vehicle_id, job_id=plan.job_id, created_at=utc(plan.created_at),
         objective=plan.objective, feasible=plan.feasible,
         links={"self": f"{API}/plans/{plan.id}", "picture": f"{API}/plans/{plan.id}/picture.png",
@@ -96,7 +96,7 @@ def mission_out(session: Session, mission: Mission) -> MissionOut:
 
 def job_out(job: Job) -> JobOut:
     return JobOut(
-        id=job.id, mission_id=job.mission_id, kind=job.kind, status=job.status,  # type: ignore[arg-type]
+        id=job.id, mission_id=job.mission_id, kind=job.kind, status=job.status,
         progress=job.progress, message=job.message, plan_id=job.plan_id,
         result=f"{API}/plans/{job.plan_id}" if job.plan_id is not None else None,
         fly_vehicle_id=job.fly_vehicle_id, created_at=utc(job.created_at), updated_at=utc(job.updated_at),
@@ -112,7 +112,7 @@ def flight_out(flight: Flight, replans: list[Replan] | None = None) -> FlightOut
                                      replans=None if replans is None else [replan_out(r) for r in replans])
     return FlightOut(
         id=flight.id, mission_id=flight.mission_id, plan_id=flight.plan_id, vehicle_id=flight.vehicle_id,
-        status=flight.status, message=flight.message, progress=flight.progress,  # type: ignore[arg-type]
+        status=flight.status, message=flight.message, progress=flight.progress,
         time_scale=flight.time_scale, report=flight.report, adaptive=adaptive, vehicle_setup=flight.vehicle_setup,
         created_at=utc(flight.created_at), updated_at=utc(flight.updated_at),
     )

@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from gcs.db.models import FlightStatus, JobKind, JobStatus, PlanOrigin
 from gcs.settings import check_signing_key_hex
 
 Point = tuple[float, float]
@@ -55,7 +56,7 @@ class MissionList(BaseModel):
 class PlanSummary(BaseModel):
     id: int
     mission_id: int
-    origin: Literal["plan", "replan"] = Field(
+    origin: PlanOrigin = Field(
         description="plan: the mission's own plan job; replan: planned from vehicle_id's state mid-mission")
     vehicle_id: int | None = Field(description="the vehicle a replan was made for (null for origin plan)")
     job_id: int | None
@@ -72,13 +73,10 @@ class PlanList(BaseModel):
     plans: list[PlanSummary] = Field(description="oldest first")
 
 
-JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted", "cancelled"]
-
-
 class JobOut(BaseModel):
     id: int
     mission_id: int
-    kind: Literal["plan", "replan"]
+    kind: JobKind
     status: JobStatus
     progress: float = Field(ge=0, le=1)
     message: str
@@ -277,11 +275,6 @@ class VehicleLimitsOut(BaseModel):
     params: list[ParamLimitOut]
     missing: list[str] = Field(description="limit parameters this vehicle does not have")
     age_s: float = Field(description="seconds since the parameters were read")
-
-
-FlightStatus = Literal[
-    "starting", "running", "holding", "succeeded", "held", "failed", "aborted", "interrupted"
-]
 
 
 class FlightOut(BaseModel):

@@ -14,7 +14,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 _READY = re.compile(r"Uvicorn running on http://127\.0\.0\.1:(\d+)")
@@ -110,11 +110,11 @@ class ServiceProcess:
         self.stop()
 
 
-def wait_until(predicate: object, *, timeout_s: float, interval_s: float = 0.05) -> bool:
+def wait_until(predicate: Callable[[], object], *, timeout_s: float, interval_s: float = 0.05) -> bool:
     """Poll ``predicate()`` until true or ``timeout_s``; True when it became true."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if predicate():  # type: ignore[operator]
+        if predicate():
             return True
         time.sleep(interval_s)
     return False

@@ -21,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import click
 
@@ -31,6 +32,10 @@ from gcs.link.flight import Flight, FlightOptions, FlightProgress
 from gcs.link.limits import check_vehicle_for_plan, raised_limits
 from gcs.link.report import FailurePolicy, FlightReport
 from gcs.link.transport import open_transport, parse_connection_string
+
+if TYPE_CHECKING:
+    from gcs.link.adaptive import AdaptiveController, SplicedPlan
+    from planner import CompositeTrajectory, Mission, PlanFile, Trajectory
 
 
 def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajectory, Mission)
@@ -87,7 +92,7 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="With --adaptive: JSON object of planner.replanning.receding.ReplanSettings.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
-    policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
+    policy: Literal["hold", "rtl"], heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
     drag_per_s: float, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
     adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None,
 ) -> None:
@@ -107,7 +112,7 @@ def fly(
         click.echo(f"warning: plan is for mission {plan.mission!r}, mission file is {mission.name!r}", err=True)
     try:
         parse_connection_string(url)
-        failure_policy = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=heartbeat_timeout_s)  # type: ignore[arg-type]
+        failure_policy = FailurePolicy(on_heartbeat_loss=policy, heartbeat_timeout_s=heartbeat_timeout_s)
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
     if not (2.0 < rate_hz <= 200.0):
@@ -152,9 +157,11 @@ def fly(
         if not check.ok and not set_vehicle_limits:
             click.echo(f"error: {check.refusal(connect=url)}", err=True)
             sys.exit(2)
-        guard = raised_limits(link, check) if not check.ok else contextlib.nullcontext({})
+        guard: contextlib.AbstractContextManager[dict[str, tuple[float, float]]] = (
+            raised_limits(link, check) if not check.ok else contextlib.nullcontext({}))
         # a streamed flight whose ground station dies leaves the vehicle holding (gcs.link.failsafe)
-        failsafe = offboard_loss_hold(link) if not mission_upload else contextlib.nullcontext(None)
+        failsafe: contextlib.AbstractContextManager[str | None] = (
+            offboard_loss_hold(link) if not mission_upload else contextlib.nullcontext(None))
         report: FlightReport | None = None
         try:
             with guard as changed, failsafe as failsafe_note:
@@ -186,8 +193,9 @@ def fly(
     sys.exit(0 if report.ok else 1)
 
 
-def _adaptive_controller(plan: object, mission: object, mission_path: Path, scans_path: Path | None,
-                         settings_path: Path | None, *, lead_s: float, mission_upload: bool) -> object:
+def _adaptive_controller(plan: PlanFile, mission: Mission, mission_path: Path, scans_path: Path | None,
+                         settings_path: Path | None, *, lead_s: float,
+                         mission_upload: bool) -> AdaptiveController:
     """The replanning thread of ``--adaptive`` (:mod:`gcs.link.adaptive`), or exit 2 on bad options.
     The replans themselves run in a worker process (:mod:`gcs.link.replan_worker`), so they never
     hold this process's interpreter lock while the setpoint stream needs it."""
@@ -207,24 +215,24 @@ def _adaptive_controller(plan: object, mission: object, mission_path: Path, scan
         # the switch must lie beyond the setpoints already sent: the streamer's lead plus one plan second
         data.setdefault("lead_s", lead_s + 1.0)
         # replans need no more acceleration than the first plan, which the vehicle was checked for
-        data.setdefault("accel_max_m_s2", plan.certificate.accel_max_m_s2)  # type: ignore[attr-defined]
+        data.setdefault("accel_max_m_s2", plan.certificate.accel_max_m_s2)
         settings = ReplanSettings.from_dict(data)
         if settings.horizon_s is not None:
             raise ReplanError("a flight replans to the plan's end: horizon_s must be null")
-        trajectory = plan.trajectory()  # type: ignore[attr-defined]
+        trajectory = plan.trajectory()
     except (OSError, json.JSONDecodeError, ReplanError, TypeError) as exc:
         raise click.BadParameter(str(exc), param_hint="--replan-settings") from None
     worker = ReplanWorker(json.loads(mission_path.read_text()))
     try:
-        search = AdaptiveSearch(mission, trajectory, settings=settings, solver=worker.replan)  # type: ignore[arg-type]
+        search = AdaptiveSearch(mission, trajectory, settings=settings, solver=worker.replan)
     except (ReplanError, TypeError) as exc:
         worker.close()
         raise click.BadParameter(str(exc), param_hint="--replan-settings") from None
     return AdaptiveController(search, SplicedPlan(trajectory), ScanFile(scans_path), worker=worker)
 
 
-def _write_replans(controller: object, path: Path) -> None:
-    summary = controller.summary()  # type: ignore[attr-defined]
+def _write_replans(controller: AdaptiveController, path: Path) -> None:
+    summary = controller.summary()
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(summary, indent=1) + "\n")
     peak = summary["map_peak"]
@@ -233,11 +241,11 @@ def _write_replans(controller: object, path: Path) -> None:
                f"p = {peak['probability']:.3f}; log {path}")
 
 
-def _fly_with_progress(link: VehicleLink, trajectory: object, options: FlightOptions, *,
+def _fly_with_progress(link: VehicleLink, trajectory: Trajectory | CompositeTrajectory | SplicedPlan, options: FlightOptions, *,
                        on_progress: Callable[[FlightProgress], None] | None = None) -> FlightReport:
     from tqdm import tqdm
 
-    bar = tqdm(total=round(float(trajectory.duration_s), 1), unit="plan s", desc="connect",  # type: ignore[attr-defined]
+    bar = tqdm(total=round(float(trajectory.duration_s), 1), unit="plan s", desc="connect",
                bar_format="{desc:<12} {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} plan s [{elapsed}] {postfix}",
                mininterval=0.5)
     lock = threading.Lock()

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
+
+if TYPE_CHECKING:
+    from planner import PlanFile
 
 EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_REJECTED = 0, 1, 2
 
@@ -55,8 +59,7 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
     sys.exit(EXIT_FEASIBLE if result.success else EXIT_INFEASIBLE)
 
 
-def _curve_text(plan: object) -> str:
-    segments = getattr(plan, "segments", None)
-    if segments is None:
+def _curve_text(plan: PlanFile) -> str:
+    if plan.segments is None:
         return f"degree {plan.degree}"
-    return f"{len(segments)} segments of degree {plan.max_degree}"
+    return f"{len(plan.segments)} segments of degree {plan.max_degree}"

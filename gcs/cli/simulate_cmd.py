@@ -5,9 +5,13 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
+
+if TYPE_CHECKING:
+    from planner import CompositeTrajectory, Context, Trajectory
 
 
 def _pair(value: str | None) -> tuple[float, float] | None:
@@ -101,12 +105,12 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
 
     try:
         res = run_monte_carlo(
-            ctx.grid, ctx.prior, ctx.sensor, poses_xy_m=traj.position(times), psi_rad=psi, times_s=times,
+            ctx.grid, ctx.target_prior(), ctx.sensor, poses_xy_m=traj.position(times), psi_rad=psi, times_s=times,
             obstacles=ctx.obstacles, target_xy_m=target_xy, runs=runs, seed=seed,
             sim_p_detect=sim_p_detect if sim_p_detect is not None else p_detect,
             sim_p_false=sim_p_false if sim_p_false is not None else p_false,
             p_detect=p_detect, p_false=p_false,
-            target_speed_max_m_s=t.speed_max_m_s if moving else None, predict=moving, target_moves=moving,
+            target_speed_max_m_s=t.speed_max_m_s if isinstance(t, UnknownTarget) else None, predict=moving, target_moves=moving,
             snapshot_times_s=[0.0, plan.duration_s / 2, plan.duration_s], progress=progress,
         )
     except EstimatorError as exc:
@@ -161,10 +165,10 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
             for k in ("closed_loop", "open_loop", "lawnmower")))
 
 
-def _miss_curve(ctx: object, traj: object, times: np.ndarray, psi: np.ndarray) -> np.ndarray:
+def _miss_curve(ctx: Context, traj: Trajectory | CompositeTrajectory, times: np.ndarray, psi: np.ndarray) -> np.ndarray:
     """J(t_k): the plan's expected miss probability using only the frames up to t_k (docs/maths.md#objective)."""
     from planner import exposure_by_time
 
     exposure = exposure_by_time(traj, times, sensor=ctx.sensor, obstacles=ctx.obstacles, cells_xy=ctx.grid.cells_xy,
                                 start_psi_rad=float(psi[0]))
-    return np.exp(-exposure) @ ctx.prior.ravel()
+    return np.exp(-exposure) @ ctx.target_prior().ravel()

@@ -14,12 +14,16 @@ from __future__ import annotations
 
 import json
 import sys
+from typing import TYPE_CHECKING
 
 import click
 
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import LinkError
 from gcs.link.transport import open_transport, parse_connection_string
+
+if TYPE_CHECKING:
+    from gcs.link.limits import FlightKind
 
 
 def _open(url: str) -> VehicleLink:
@@ -41,9 +45,9 @@ def _open(url: str) -> VehicleLink:
 @click.option("--mission-upload", is_flag=True, help="The limits of a plan flown as an AUTO mission.")
 def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
     """Print the mission `vehicle` block (JSON) that matches the vehicle's own limits."""
-    from gcs.link.limits import read_vehicle_limits
+    from gcs.link.limits import QUANTITIES, read_vehicle_limits
 
-    kind = "mission" if mission_upload else "setpoints"
+    kind: FlightKind = "mission" if mission_upload else "setpoints"
     link = _open(url)
     try:
         limits = read_vehicle_limits(link, timeout_s=timeout_s)
@@ -53,8 +57,8 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
     finally:
         link.close()
     click.echo(json.dumps({"vehicle": limits.vehicle_block(kind)}, indent=2))
-    for quantity in ("speed_xy", "accel_xy", "yaw_rate", "climb"):
-        bounding = limits.bounding(quantity, kind)  # type: ignore[arg-type]
+    for quantity in QUANTITIES:
+        bounding = limits.bounding(quantity, kind)
         shown = "; ".join(p.describe() for p in bounding) or "no parameter bounds it"
         click.echo(f"{quantity}: {shown}", err=True)
     accel = limits.limit("accel_xy", kind)

@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, select, update
+from sqlalchemy import CursorResult, Engine, Update, create_engine, event, select, update
 from sqlalchemy.engine import make_url
+from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.exc import ArgumentError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
@@ -87,8 +88,8 @@ def make_engine(url: str, *, pool: DatabasePool | None = None) -> Engine:
                          pool_timeout=pool.timeout_s, pool_pre_ping=True)
 
 
-def _sqlite_pragmas(dbapi_connection: object, _record: object) -> None:
-    cursor = dbapi_connection.cursor()  # type: ignore[attr-defined]
+def _sqlite_pragmas(dbapi_connection: DBAPIConnection, _record: object) -> None:
+    cursor = dbapi_connection.cursor()
     cursor.execute("PRAGMA journal_mode=WAL")
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.execute("PRAGMA synchronous=NORMAL")
@@ -97,6 +98,14 @@ def _sqlite_pragmas(dbapi_connection: object, _record: object) -> None:
 
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
+
+
+def rows_matched(session: Session, statement: Update) -> int:
+    """Run an UPDATE and return how many rows it matched (Session.execute types any result as Result)."""
+    result = session.execute(statement)
+    if not isinstance(result, CursorResult):
+        raise TypeError(f"an UPDATE gives a CursorResult, got {type(result).__name__}")
+    return result.rowcount
 
 
 def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
@@ -108,16 +117,13 @@ def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
     """
     now = utcnow()
     with sessions.begin() as session:
-        ran = session.execute(
-            update(Job)
-            .where(Job.status == "running")
-            .values(status="interrupted", message="the service stopped while this job ran", updated_at=now)
-        ).rowcount
-        queued = session.execute(
-            update(Job)
-            .where(Job.status == "queued")
-            .values(status="interrupted", message=NEVER_STARTED, updated_at=now)
-        ).rowcount
+        ran = rows_matched(session, update(Job)
+                           .where(Job.status == "running")
+                           .values(status="interrupted", message="the service stopped while this job ran",
+                                   updated_at=now))
+        queued = rows_matched(session, update(Job)
+                              .where(Job.status == "queued")
+                              .values(status="interrupted", message=NEVER_STARTED, updated_at=now))
         flights = 0
         for row in session.scalars(select(Flight).where(Flight.status.in_(ACTIVE_FLIGHT_STATES))).all():
             row.status, row.updated_at = "interrupted", now
@@ -126,7 +132,7 @@ def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
                 still = describe_vehicle_setup(row.vehicle_setup)
                 row.message += f"; still set on the vehicle, restore by hand: {still}"
             flights += 1
-    return int(ran or 0) + int(queued or 0), flights
+    return ran + queued, flights
 
 
 def describe_vehicle_setup(setup: dict[str, Any]) -> str:

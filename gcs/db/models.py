@@ -8,10 +8,17 @@ v1, plan file v1, the estimator's map snapshot).
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Literal
 
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+PlanOrigin = Literal["plan", "replan"]
+JobKind = Literal["plan", "replan"]
+JobStatus = Literal["queued", "running", "succeeded", "failed", "interrupted", "cancelled"]
+FlightStatus = Literal[
+    "starting", "running", "holding", "succeeded", "held", "failed", "aborted", "interrupted"
+]
 
 
 def utcnow() -> datetime:
@@ -49,7 +56,7 @@ class Plan(Base):
     body: Mapped[dict[str, Any]] = mapped_column(JSON)
     objective: Mapped[float | None] = mapped_column(Float, nullable=True)
     feasible: Mapped[bool] = mapped_column(Boolean)
-    origin: Mapped[str] = mapped_column(String(10), default="plan", server_default="plan")
+    origin: Mapped[PlanOrigin] = mapped_column(String(10), default="plan", server_default="plan")
     vehicle_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
@@ -61,8 +68,8 @@ class Job(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
-    kind: Mapped[str] = mapped_column(String(20), default="plan")
-    status: Mapped[str] = mapped_column(String(20), default="queued", index=True)
+    kind: Mapped[JobKind] = mapped_column(String(20), default="plan")
+    status: Mapped[JobStatus] = mapped_column(String(20), default="queued", index=True)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     message: Mapped[str] = mapped_column(Text, default="")
     request: Mapped[dict[str, Any]] = mapped_column(JSON)
@@ -98,7 +105,7 @@ class Flight(Base):
     mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
     plan_id: Mapped[int] = mapped_column(Integer)
     vehicle_id: Mapped[int] = mapped_column(Integer, index=True)
-    status: Mapped[str] = mapped_column(String(20), default="starting", index=True)
+    status: Mapped[FlightStatus] = mapped_column(String(20), default="starting", index=True)
     message: Mapped[str] = mapped_column(Text, default="")
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     time_scale: Mapped[float] = mapped_column(Float, default=1.0)

@@ -47,8 +47,10 @@ PLACEHOLDER_TURN_RATE_DEG_S = 360.0  # vehicle block when no yaw-rate parameter 
 
 Quantity = Literal["speed_xy", "accel_xy", "yaw_rate", "climb"]
 FlightKind = Literal["setpoints", "mission"]
+QUANTITIES: tuple[Quantity, ...] = ("speed_xy", "accel_xy", "yaw_rate", "climb")
+FLIGHT_KINDS: tuple[FlightKind, ...] = ("setpoints", "mission")
 
-_QUANTITY = {
+_QUANTITY: dict[Quantity, tuple[str, str]] = {
     "speed_xy": ("horizontal speed", "m/s"),
     "accel_xy": ("horizontal acceleration", "m/s^2"),
     "yaw_rate": ("yaw rate", "deg/s"),
@@ -155,8 +157,9 @@ class VehicleLimits:
 
     def bounding(self, quantity: Quantity, kind: FlightKind = "setpoints") -> tuple[Limit, ...]:
         """The parameters that bound ``quantity`` for a ``kind`` flight, tightest first."""
-        found = [p for p in self.params if p.quantity == quantity and kind in p.kinds and p.value is not None]
-        return tuple(sorted(found, key=lambda p: p.value))  # type: ignore[arg-type, return-value]
+        found = [(p.value, p) for p in self.params
+                 if p.quantity == quantity and kind in p.kinds and p.value is not None]
+        return tuple(p for _, p in sorted(found, key=lambda vp: vp[0]))
 
     def limit(self, quantity: Quantity, kind: FlightKind = "setpoints") -> Limit | None:
         """The binding (smallest) limit of ``quantity``, or None when no parameter bounds it."""
@@ -185,10 +188,10 @@ class VehicleLimits:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON data: the binding limit of each quantity and every parameter read."""
         out: dict[str, Any] = {"flavor": self.flavor}
-        for kind in ("setpoints", "mission"):
+        for kind in FLIGHT_KINDS:
             out[kind] = {}
-            for quantity in _QUANTITY:
-                lim = self.limit(quantity, kind)  # type: ignore[arg-type]
+            for quantity in QUANTITIES:
+                lim = self.limit(quantity, kind)
                 out[kind][quantity] = None if lim is None else {"value": lim.value, "unit": lim.unit,
                                                                 "param": lim.param}
         out["params"] = [p.to_dict() for p in self.params]
@@ -267,7 +270,7 @@ class LimitsCheck:
     """A plan's certificate against a vehicle's limits: ``violations`` empty when it can follow on time."""
 
     limits: VehicleLimits
-    needs: dict[str, float]
+    needs: dict[Quantity, float]
     violations: tuple[Violation, ...]
     kind: FlightKind = "setpoints"
     unchecked: tuple[str, ...] = field(default=())
@@ -312,12 +315,12 @@ def check_plan(limits: VehicleLimits, certificate: Any, *, kind: FlightKind = "s
     violations: list[Violation] = []
     unchecked: list[str] = []
     for quantity, need in needs.items():
-        bounding = limits.bounding(quantity, kind)  # type: ignore[arg-type]
+        bounding = limits.bounding(quantity, kind)
         if not bounding:
             unchecked.append(quantity)
         for lim in bounding:
             if lim.value is not None and need > lim.value * (1 + rel_tol):
-                violations.append(Violation(quantity, need, lim))  # type: ignore[arg-type]
+                violations.append(Violation(quantity, need, lim))
     return LimitsCheck(limits=limits, needs=dict(needs), violations=tuple(violations), kind=kind,
                        unchecked=tuple(unchecked))
 
@@ -366,7 +369,7 @@ def raised_limits(link: VehicleLink, check: LimitsCheck, *, client: ParamClient 
                     if attempt == 1:
                         failed.append((name, old, exc))
         if failed:
-            name, old, exc = failed[0]
+            name, old, first = failed[0]
             others = "".join(f"; {n} not restored to {o:g} either" for n, o, _ in failed[1:])
-            raise ParameterSetFailed(name, requested=old, actual=getattr(exc, "actual", None),
-                                     detail=f"restoring the original value after the flight: {exc}{others}")
+            raise ParameterSetFailed(name, requested=old, actual=getattr(first, "actual", None),
+                                     detail=f"restoring the original value after the flight: {first}{others}")

@@ -281,7 +281,10 @@ class Operator:
                                  "PX4's MAV_CMD_NAV_TAKEOFF needs an AMSL altitude")
         if state.home_alt_amsl_m is not None:
             return float(state.home_alt_amsl_m)
-        return float(state.alt_amsl_m - state.alt_rel_m)  # type: ignore[operator]
+        amsl, rel = state.alt_amsl_m, state.alt_rel_m
+        if amsl is None or rel is None:  # the wait above returns only states that have one or the other
+            raise PreflightError("takeoff: home altitude unknown (GLOBAL_POSITION_INT without altitudes)")
+        return float(amsl - rel)
 
     def land(self) -> VehicleStatus:
         """Land where the vehicle is; returns once landed and disarmed."""

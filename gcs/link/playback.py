@@ -18,8 +18,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+
+
+class TimedCurve(Protocol):
+    """What a warp needs of a plan: its length (s) and its speed (m/s) at plan times ``(m,)``."""
+
+    @property
+    def duration_s(self) -> float: ...
+
+    def speed(self, t_s: np.ndarray, /) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -43,14 +53,14 @@ class TimeWarp:
             )
 
     @classmethod
-    def for_plan(cls, trajectory: object, *, accel_m_s2: float | None) -> TimeWarp:
+    def for_plan(cls, trajectory: TimedCurve, *, accel_m_s2: float | None) -> TimeWarp:
         """Ramps sized for the plan's start and end speeds at ``accel_m_s2`` (None: no ramps)."""
-        duration = float(trajectory.duration_s)  # type: ignore[attr-defined]
+        duration = float(trajectory.duration_s)
         if accel_m_s2 is None:
             return cls(duration)
         if not (math.isfinite(accel_m_s2) and accel_m_s2 > 0):
             raise ValueError(f"accel_m_s2 must be > 0 (or None for no ramps), got {accel_m_s2}")
-        speeds = trajectory.speed(np.array([0.0, duration]))  # type: ignore[attr-defined]
+        speeds = trajectory.speed(np.array([0.0, duration]))
         ramp_in, ramp_out = (float(v) / accel_m_s2 for v in speeds)
         excess = (ramp_in + ramp_out) / 2 / duration
         if excess > 0.5:  # keep at least half the plan at full speed

@@ -66,7 +66,8 @@ def parse_connection_string(url: str) -> Endpoint:
     if scheme == "serial":
         device, _, baud = rest.rpartition(":") if rest.count(":") else (rest, "", "")
         return Endpoint(kind="serial", device=device or rest, baud=_parse_int(baud or "57600", "baud", url))
-    kinds = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp"}
+    kinds: dict[str, Literal["udpin", "udpout", "tcp"]] = {
+        "udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp"}
     if scheme not in kinds:
         raise ValueError(
             f"connection string {url!r}: unknown scheme {scheme!r}, expected one of "
@@ -84,7 +85,7 @@ def parse_connection_string(url: str) -> Endpoint:
     port = _parse_int(port_text, "port", url)
     if not 0 <= port <= 65535 or (port == 0 and kinds[scheme] != "udpin"):
         raise ValueError(f"connection string {url!r}: port must be in 1..65535, got {port}")
-    return Endpoint(kind=kinds[scheme], host=host, port=port)  # type: ignore[arg-type]
+    return Endpoint(kind=kinds[scheme], host=host, port=port)
 
 
 def _host_text(host: str) -> str:
@@ -246,7 +247,7 @@ class SerialTransport:
 
     def __init__(self, device: str, *, baud: int = 57600) -> None:
         try:
-            import serial  # type: ignore[import-not-found]
+            import serial
         except ModuleNotFoundError:
             raise ConnectionLost(
                 f"serial:{device}: pyserial is not installed (pip install pyserial)"

@@ -33,7 +33,7 @@ import signal
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gcs.api import flying
 from gcs.link.connection import VehicleLink
@@ -274,7 +274,7 @@ class VehicleWorker:
             self._limits = None
 
     def op_start(self, token: str, flight_id: int, plan: dict[str, Any], mission: dict[str, Any],
-                 time_scale: float, policy: str, airborne_handover: bool, plan_offset_s: float,
+                 time_scale: float, policy: Literal["hold", "rtl"], airborne_handover: bool, plan_offset_s: float,
                  log_dir: str, adaptive: dict[str, Any] | None = None) -> None:
         with self._lock:
             stack = self._prepared.pop(token, contextlib.ExitStack())

@@ -26,7 +26,13 @@ from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
 from gcs.api.fleet import replan_fly, urls, views
 from gcs.api.fleet.supervisor import VehicleProcess
 from gcs.api.fleet.writer import FlightWriter
-from gcs.api.schemas import VehicleCommandOut, VehicleLimitsOut, VehicleOut, VehicleStateOut
+from gcs.api.schemas import (
+    VehicleAction,
+    VehicleCommandOut,
+    VehicleLimitsOut,
+    VehicleOut,
+    VehicleStateOut,
+)
 from gcs.db.engine import ACTIVE_FLIGHT_STATES, describe_vehicle_setup
 from gcs.db.models import Flight, Plan, Vehicle, utcnow
 from gcs.settings import Settings
@@ -223,7 +229,7 @@ class Fleet:
         data = self.process(vehicle_id).request("limits", timeout_s=PREPARE_TIMEOUT_S)
         return views.limits_out(vehicle_id, data)
 
-    def command_vehicle(self, vehicle_id: int, action: str, *, altitude_m: float | None,
+    def command_vehicle(self, vehicle_id: int, action: VehicleAction, *, altitude_m: float | None,
                         wait_landed: bool, time_scale: float | None) -> VehicleCommandOut:
         """Run one operator command in the vehicle's process and wait for its effect.
 

@@ -7,6 +7,7 @@ from typing import Any
 from gcs.api.schemas import (
     LimitOut,
     ParamLimitOut,
+    VehicleAction,
     VehicleCommandOut,
     VehicleLimitsOut,
     VehicleOut,
@@ -44,8 +45,9 @@ def limits_out(vehicle_id: int, data: dict[str, Any]) -> VehicleLimitsOut:
     )
 
 
-def command_out(vehicle_id: int, action: str, status: dict[str, Any], message: str) -> VehicleCommandOut:
-    return VehicleCommandOut(vehicle_id=vehicle_id, action=action,  # type: ignore[arg-type]
+def command_out(vehicle_id: int, action: VehicleAction, status: dict[str, Any],
+                message: str) -> VehicleCommandOut:
+    return VehicleCommandOut(vehicle_id=vehicle_id, action=action,
                              status=VehicleStatusOut(**status), message=message)
 
 

@@ -8,6 +8,7 @@ from fastapi import APIRouter
 from fastapi.responses import Response
 
 from gcs.api.deps import ServicesDep
+from gcs.api.health import HealthStatus
 from gcs.api.schemas import Health
 
 router = APIRouter(tags=["system"])
@@ -21,8 +22,8 @@ async def health(services: ServicesDep) -> Any:
     timeouts, so a saturated API thread pool or database pool does not delay it. A report is
     reused for ``Settings.health_cache_s`` (1 s), so a burst of requests runs the checks once.
     """
-    def build(status: str, checks: dict[str, dict[str, Any]]) -> tuple[int, bytes]:
-        body = Health(status=status, plan_jobs_active=services.runner.active(),  # type: ignore[arg-type]
+    def build(status: HealthStatus, checks: dict[str, dict[str, Any]]) -> tuple[int, bytes]:
+        body = Health(status=status, plan_jobs_active=services.runner.active(),
                       vehicles=services.fleet.count(), commands_enabled=services.settings.token is not None,
                       checks=checks)
         return (503 if status == "unavailable" else 200), body.model_dump_json().encode()
