@@ -5,7 +5,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install demo test test-slow test-all lint
+.PHONY: install demo test test-slow test-all lint typecheck
 
 $(BIN)/gcs: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -21,10 +21,15 @@ demo: install
 lint: install
 	$(BIN)/ruff check .
 
-# ruff, then every test not marked slow: one real-SITL flight per autopilot, the PostgreSQL
+# mypy with the [tool.mypy] settings of pyproject.toml (strict for estimator, planner, sitl_fixtures)
+typecheck: install
+	$(BIN)/mypy
+
+# ruff and mypy, then every test not marked slow: one real-SITL flight per autopilot, the PostgreSQL
 # half of the service tests where the database matters.
 test: install
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/pytest -m "not slow"
 
 # the tests marked slow: the rest of the real-SITL matrix, the browser, the PostgreSQL half
@@ -34,4 +39,5 @@ test-slow: install
 
 test-all: install
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/pytest
