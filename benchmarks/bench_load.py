@@ -15,7 +15,7 @@ sends a burst of 200 concurrent GETs (missions, flights, vehicles, jobs, health)
 with aiohttp by default: ``--client httpx`` shows what the httpx pool itself costs
 the shared cores (about 2.5 s of CPU per burst here; benchmarks/bench_reads.py).
 
-Goals (issue #10): zero 5xx; p99 GET latency under 1 s; zero setpoint-stream
+Goals: zero 5xx; p99 GET latency under 1 s; zero setpoint-stream
 overruns and p99 setpoint jitter under 5 ms (from the flight's .tlog, where each
 SET_POSITION_TARGET_LOCAL_NED is stamped as it is sent); no mode change, and the
 flight completes.

@@ -1,6 +1,6 @@
 """Answer repeated GETs of the hot read routes from memory, exactly as the route would.
 
-A burst of 200 concurrent ``GET /missions/1`` used to run the route 200 times: a
+Without it, a burst of 200 concurrent ``GET /missions/1`` runs the route 200 times: a
 database session, an ORM load and a pydantic validation each, 1.5-2.5 ms of the
 service's CPU apiece. This ASGI middleware keeps each route's last ``200`` response
 (status, headers, body) with the *version* of what it was built from, and answers a

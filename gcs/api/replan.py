@@ -1,4 +1,4 @@
-"""The mission to plan when replanning from the current state (issue 5)."""
+"""The mission to plan when replanning from the current state."""
 
 from __future__ import annotations
 

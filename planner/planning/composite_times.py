@@ -5,7 +5,7 @@ The variables are ``w = (z, T_0 .. T_{S-2})``: the C2 layout's ``z``
 and every segment duration but the last, ``T_{S-1} = t_f - sum``. Each
 duration is kept at least ``min_duration_s`` (bounds, and one row for the
 last). The join rule depends on ``r_k = T_k / T_{k-1}``, so the control points
-``P(w) = A(T) z + b(T)`` are no longer affine; their derivative in ``T`` comes
+``P(w) = A(T) z + b(T)`` are not affine in ``w``; their derivative in ``T`` comes
 from the join rule differentiated in ``r`` (forward mode along the segments).
 J's derivative in ``T`` adds the motion of every sample along its curve
 (``s = (t - t_k) / T_k`` moves with the durations). The dynamics rows are

@@ -30,8 +30,8 @@ def detection_first(
     Stage 2 projects that optimum onto the obstacles' clearance: the nearest
     curve, in control points, that clears every obstacle. The final solve of
     the true J starts there. A projection keeps the camera on the mass where
-    a short-footprint stage could lose it (this replaced one, which did on
-    the free-goal scenario), and costs a fraction of a detection solve.
+    a short-footprint stage can lose it (one does on the free-goal scenario),
+    and costs a fraction of a detection solve.
 
     The straight projection picks the nearer side of each obstacle; the bowed
     ones (the other sides) are only tried when the final solve fails from it:

@@ -69,7 +69,7 @@ def test_heading_conversion() -> None:
     assert north.start_psi_rad == pytest.approx(1.5707963267948966)
 
 
-# Strict numbers and sane magnitudes (issue 10) ------------------------------------------
+# Strict numbers and sane magnitudes -----------------------------------------------------
 
 NUMBER_CASES = [
     ("degree true", lambda d: d["planner"].update(degree=True), "planner.degree", "not a boolean"),

@@ -1,5 +1,5 @@
 """Input the service must refuse cleanly: control characters in stored text (422 naming the
-field, on SQLite and PostgreSQL alike; PostgreSQL used to answer 500 for a NUL), and bodies
+field, on SQLite and PostgreSQL alike, where PostgreSQL itself rejects a NUL), and bodies
 over ``GCS_MAX_BODY_BYTES`` (413 before they are read: the server's memory stays flat)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Plan jobs are bounded and cancellable (issue 10, "Jobs").
+"""Plan jobs are bounded and cancellable.
 
 The runner here uses real planning processes (``plan_executor="process"``), as the
 service does, on a real SQLite file; a worker's CPU time is read from /proc.

@@ -1,5 +1,5 @@
 """After a restart only the jobs that really ran are marked as interrupted while running;
-jobs that were still queued say they never started (issue 10, "Jobs")."""
+jobs that were still queued say they never started."""
 
 from __future__ import annotations
 
