@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from link_support import TIME_SCALE, test_plan
@@ -24,34 +25,29 @@ def trajectory() -> Trajectory:
 
 
 @pytest.fixture
-def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
-    fakes: list[FakeAutopilot] = []
+def fake_options() -> Callable[[str, dict[str, Any]], dict[str, Any]]:
+    """make_fake's options for link tests: the link's time scale, seed 0, a plan the vehicle can follow."""
 
-    def make(flavor: str = "px4", **options: object) -> FakeAutopilot:
+    def complete(flavor: str, options: dict[str, Any]) -> dict[str, Any]:
         options.setdefault("time_scale", TIME_SCALE)
-        options.setdefault("listen", "udpin:127.0.0.1:0")
+        options.setdefault("seed", 0)
         # The real autopilots settle for 35-44 s before they arm; a short settle keeps the
         # link's pre-arm wait in play without the wait.
         options.setdefault("ready_after_s", 2.0)
         # The test plan peaks at 14.8 m/s: configure the vehicle for it, as an operator (or
         # `--set-vehicle-limits`) would; the defaults, PX4 MPC_XY_VEL_MAX 12 m/s and
         # ArduCopter WPNAV_SPEED 10 m/s, make the vehicle fall behind the plan.
-        limits = {"MPC_XY_VEL_MAX": 15.0} if flavor == "px4" else {"WPNAV_SPEED": 1500.0}
-        options["params"] = {**limits, **dict(options.get("params") or {})}  # type: ignore[arg-type]
-        fake = FakeAutopilot(flavor=flavor, seed=0, **options)  # type: ignore[arg-type]
+        limits: dict[str, float] = {"MPC_XY_VEL_MAX": 15.0} if flavor == "px4" else {"WPNAV_SPEED": 1500.0}
+        params = {**limits, **dict(options.get("params") or {})}
         if flavor == "px4":
             # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 1 s of
             # *wall* time, as on a real PX4 at time scale 1. Unscaled, 42 ms of wall time at
             # time scale 12 is shorter than a scheduling hiccup of a loaded 2-core machine.
-            params = fake.params
-            params.set_by_name("COM_OF_LOSS_T", 1.0 * float(options["time_scale"]))  # type: ignore[arg-type]
-        fake.start()
-        fakes.append(fake)
-        return fake
+            params["COM_OF_LOSS_T"] = 1.0 * float(options["time_scale"])
+        options["params"] = params
+        return options
 
-    yield make
-    for fake in fakes:
-        fake.stop()
+    return complete
 
 
 @pytest.fixture

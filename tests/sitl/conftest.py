@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
@@ -122,22 +123,16 @@ POSITION_ONLY = 0b110111111000
 
 
 @pytest.fixture
-def make_fake() -> Iterator[Callable[..., FakeAutopilot]]:
-    """Factory of started fakes on a free loopback port, all stopped at teardown."""
-    fakes: list[FakeAutopilot] = []
+def fake_options() -> Callable[[str, dict[str, Any]], dict[str, Any]]:
+    """make_fake's options for the fake's own tests: time scale 5, armable at once."""
 
-    def make(**kwargs: object) -> FakeAutopilot:
-        kwargs.setdefault("listen", "udpin:127.0.0.1:0")
-        kwargs.setdefault("time_scale", 5.0)
+    def complete(flavor: str, options: dict[str, Any]) -> dict[str, Any]:
+        options.setdefault("time_scale", 5.0)
         # Protocol tests arm at once; the boot delay itself has its own tests.
-        kwargs.setdefault("ready_after_s", 0.0)
-        fake = FakeAutopilot(**kwargs).start()
-        fakes.append(fake)
-        return fake
+        options.setdefault("ready_after_s", 0.0)
+        return options
 
-    yield make
-    for fake in fakes:
-        fake.stop()
+    return complete
 
 
 @pytest.fixture
