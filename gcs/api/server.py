@@ -69,8 +69,10 @@ class ServiceProcess:
 
     def _read_output(self, proc: subprocess.Popen[str]) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with self.log_path.open("a") as log:
-            for line in proc.stdout or ():
+        if proc.stdout is None:
+            raise RuntimeError("gcs serve was started without a stdout pipe")
+        with self.log_path.open("a") as log, proc.stdout as out:  # the pipe closes with the reader
+            for line in out:
                 log.write(line)
                 log.flush()
                 match = _READY.search(line)

@@ -206,7 +206,14 @@ class TcpTransport:
             raise ConnectionLost(f"{self.description}: connect failed: {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(None)
+        self._drop()
         self._sock = sock
+
+    def _drop(self) -> None:
+        """Close the connection (a lost one too: its descriptor is still open)."""
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            sock.close()
 
     def send_bytes(self, data: bytes) -> None:
         sock = self._sock
@@ -216,7 +223,7 @@ class TcpTransport:
             with self._lock:
                 sock.sendall(data)
         except OSError as exc:
-            self._sock = None
+            self._drop()
             raise ConnectionLost(f"{self.description}: send failed: {exc}") from exc
 
     def recv_bytes(self, timeout_s: float) -> bytes:
@@ -229,17 +236,17 @@ class TcpTransport:
                 return b""
             data = sock.recv(_RECV_SIZE)
         except (OSError, ValueError) as exc:
-            self._sock = None
+            self._drop()
             raise ConnectionLost(f"{self.description}: receive failed: {exc}") from exc
         if not data:
-            self._sock = None
+            self._drop()
             raise ConnectionLost(f"{self.description}: closed by the peer")
         return data
 
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
-            self._sock = None
+            self._drop()
 
 
 class SerialTransport:

@@ -72,6 +72,7 @@ class FakeProcess:
         match = re.search(r"127\.0\.0\.1:(\d+)", line)
         if match is None:
             self.proc.kill()
+            self.proc.communicate(timeout=10)  # reaps it and closes the pipe
             raise RuntimeError(f"fake autopilot did not start: {line!r}")
         self.port = int(match.group(1))
         return self
@@ -88,6 +89,8 @@ class FakeProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=10)
+            if self.proc.stdout is not None:
+                self.proc.stdout.close()
 
 
 # The real autopilots beside the checkout (../shared/sitl, or GCS_SITL_DIR): PX4 SIH in real

@@ -85,20 +85,20 @@ def test_process_entry_prints_ready_and_stops_on_sigterm():
     probe = FakeAutopilot(listen="udpin:127.0.0.1:0").start()
     port = probe.address[1]  # a free port (released below)
     probe.stop()
-    proc = subprocess.Popen(
+    with subprocess.Popen(  # leaving the block closes the pipes and reaps the process
         [sys.executable, "-m", "sitl_fixtures", "--flavor", "ardupilot",
          "--listen", f"tcpin:127.0.0.1:{port}", "--time-scale", "5", "--seed", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        line = proc.stdout.readline()
-        assert line.startswith("fake ardupilot autopilot listening on tcpin:127.0.0.1:")
-        assert line.split()[-3].endswith(f":{port}")
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=5) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    ) as proc:
+        try:
+            line = proc.stdout.readline()
+            assert line.startswith("fake ardupilot autopilot listening on tcpin:127.0.0.1:")
+            assert line.split()[-3].endswith(f":{port}")
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=5) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
 
 
 def test_process_entry_rejects_bad_arguments():
