@@ -8,7 +8,7 @@ unknown keys and non-finite numbers.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -19,6 +19,22 @@ Point = tuple[float, float]
 
 MAX_ID = 2**31 - 1  # portable INTEGER primary keys (SQLite and PostgreSQL)
 Id = Annotated[int, Field(ge=1, le=MAX_ID)]
+
+
+# Every list endpoint answers one page of its list, oldest first: ``?limit=&offset=``.
+PAGE_LIMIT_DEFAULT = 100
+PAGE_LIMIT_MAX = 1000
+ItemT = TypeVar("ItemT")
+
+
+class Page(BaseModel, Generic[ItemT]):
+    """One page of a list: ``items`` are the list's entries ``offset`` to ``offset + limit - 1``
+    (oldest first), of ``total`` in the whole list."""
+
+    items: list[ItemT]
+    total: int = Field(ge=0, description="entries in the whole list")
+    limit: int = Field(ge=1, le=PAGE_LIMIT_MAX, description="the most entries a page holds")
+    offset: int = Field(ge=0, description="index of the first entry of this page in the list")
 
 
 class _Request(BaseModel):
@@ -49,8 +65,33 @@ class MissionOut(BaseModel):
     links: dict[str, str]
 
 
-class MissionList(BaseModel):
-    missions: list[MissionOut]
+class MissionPage(Page[MissionOut]):
+    pass
+
+
+class GeoFileIn(_Request):
+    """One GeoJSON or KML file's text, WGS-84."""
+
+    format: Literal["geojson", "kml"]
+    content: str = Field(max_length=4 * 1024 * 1024, description="the file's text")
+    name: str = Field(default="", max_length=200, description="a file name shown in messages")
+
+
+class LatLon(_Request):
+    lat_deg: float = Field(ge=-90, le=90)
+    lon_deg: float = Field(ge=-180, le=180)
+
+
+class MissionImportIn(_Request):
+    """A search area and no-fly zones drawn in WGS-84, made into a mission file v2 (docs/formats.md#import-from-geojson-and-kml)."""
+
+    area: GeoFileIn = Field(description="one polygon (holes allowed) and at most one point, the start")
+    no_fly: list[GeoFileIn] = Field(default_factory=list, max_length=100, description="files of no-fly polygons")
+    template: dict[str, Any] | None = Field(
+        default=None, description="a mission file whose vehicle, sensor, duration, planner... blocks are taken")
+    start: LatLon | None = Field(default=None, description="the start; default: the area file's point")
+    duration_s: float | None = Field(default=None, gt=0)
+    name: str | None = Field(default=None, min_length=1, max_length=200)
 
 
 class PlanSummary(BaseModel):
@@ -66,11 +107,10 @@ class PlanSummary(BaseModel):
     links: dict[str, str]
 
 
-class PlanList(BaseModel):
+class PlanPage(Page[PlanSummary]):
     mission_id: int
     current_plan_id: int | None = Field(
         description="the plan a flight flies by default: the latest of origin plan")
-    plans: list[PlanSummary] = Field(description="oldest first")
 
 
 class JobOut(BaseModel):
@@ -85,6 +125,10 @@ class JobOut(BaseModel):
     fly_vehicle_id: int | None = None
     created_at: datetime
     updated_at: datetime
+
+
+class JobPage(Page[JobOut]):
+    pass
 
 
 # Vehicles and flights -----------------------------------------------------------------
@@ -120,8 +164,8 @@ class VehicleOut(BaseModel):
     flight_id: int | None = Field(description="the flight flying this vehicle now, if any")
 
 
-class VehicleList(BaseModel):
-    vehicles: list[VehicleOut]
+class VehiclePage(Page[VehicleOut]):
+    pass
 
 
 class VehicleStateOut(BaseModel):
@@ -297,6 +341,10 @@ class FlightOut(BaseModel):
     updated_at: datetime
 
 
+class FlightPage(Page[FlightOut]):
+    pass
+
+
 class ReplanOut(BaseModel):
     """One replan of an adaptive flight; ``record`` holds every measured fact of it."""
 
@@ -365,6 +413,10 @@ class ScanOut(BaseModel):
     heading_deg: float
     detections: int
     peak: Peak
+
+
+class ScanPage(Page[ScanOut]):
+    pass
 
 
 class GridOut(BaseModel):

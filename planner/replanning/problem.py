@@ -65,27 +65,57 @@ class JoinLayout(Layout):
         object.__setattr__(self, "b", b)
 
 
+@dataclass(frozen=True)
+class CertifiedSolve:
+    """One solve of a replan and its certificate.
+
+    ``cpts`` ``(n + 1, 2)`` over ``[0, horizon_s]``; ``violations`` empty when every limit
+    holds; ``objective`` J of the new curve over the horizon on the map.
+    """
+
+    outcome: Outcome
+    cpts: np.ndarray
+    violations: list[str]
+    bounds: Bounds
+    objective: float
+
+
+@dataclass(frozen=True)
+class RejoinPiece:
+    """A piece that rejoins the current plan: its layout and J, and the tail it hands over to.
+
+    The piece flies ``[switch_s, rejoin_at_s]`` (``horizon_s`` long); ``tail`` is the rest of
+    the current plan from ``rejoin_at_s``, as segments.
+    """
+
+    layout: JoinLayout
+    objective: FrameMissObjective
+    horizon_s: float
+    tail: tuple[Trajectory, ...]
+    rejoin_at_s: float
+
+
 def solve_and_certify(
     ctx: Context, program: Program, layout: JoinLayout, cpts0: np.ndarray, horizon_s: float,
     settings: ReplanSettings, deadline: float | None,
-) -> tuple[Outcome, np.ndarray, list[str], Bounds, float]:
-    """One solve from control points ``cpts0``: (outcome, control points, violations, bounds, J)."""
+) -> CertifiedSolve:
+    """One solve from control points ``cpts0``, certified against the mission and the settings."""
     mission = ctx.mission
     out = solve(program, layout.pack(cpts0), max_evaluations=settings.max_evaluations, deadline=deadline)
     cpts = layout.control_points(out.z)
     bounds = certify(cpts, horizon_s, hull_degree=hull_degree(settings), circles=mission.circles(),
-                     polygons=mission.polygons(), area=ctx.area)
+                     polygons=mission.polygons(), area=ctx.area, outside=ctx.outside)
     failed = violations(mission, bounds)
     cap = settings.accel_max_m_s2
     if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
         failed.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {cap} m/s^2")
-    return out, cpts, failed, bounds, float(program.objective.value(cpts, horizon_s))
+    return CertifiedSolve(out, cpts, failed, bounds, float(program.objective.value(cpts, horizon_s)))
 
 
 def rejoin_piece(
     ctx: Context, flat: np.ndarray, current: PlanCurve, *, plan_start_s: float, switch_s: float,
     settings: ReplanSettings, p0: np.ndarray, v0: np.ndarray,
-) -> tuple[JoinLayout, FrameMissObjective, float, tuple[Trajectory, ...], float] | None:
+) -> RejoinPiece | None:
     """A piece over ``[t_s, t_s + rejoin_s]`` that rejoins ``current`` (C1) and keeps its tail, or None.
 
     Its J is over the whole remaining time: the tail's frames enter as the
@@ -116,7 +146,7 @@ def rejoin_piece(
                         second_m=p0 + v0 * r_horizon / n, penultimate_m=end_xy - end_v * r_horizon / n)
     objective = frame_objective_on_map(ctx, flat, degree=n, frame_times_s=switch_s + np.linspace(0.0, r_horizon, frames + 1),
                                  terminal=terminal)
-    return layout, objective, r_horizon, tail_segments, rejoin_at
+    return RejoinPiece(layout, objective, r_horizon, tuple(tail_segments), rejoin_at)
 
 
 def fit_fixed(samples_xy: np.ndarray, layout: Layout) -> np.ndarray:
@@ -202,8 +232,10 @@ def build_program(ctx: Context, layout: JoinLayout, objective: DetectionObjectiv
     dyn = Dynamics(degree=n, hull_degree=hull_degree(settings), v_min_m_s=lim.v_min_m_s, v_max_m_s=lim.v_max_m_s,
                    omega_max_rad_s=math.radians(lim.turn_rate_max_deg_s))
     clearance = None
-    if m.obstacles:
-        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m)
+    outside = ctx.outside if m.planner.keep_in_area else ()
+    if m.obstacles or outside:
+        clearance = Clearance(degree=n, circles=m.circles(), polygons=m.polygons(), safety_m=m.safety_distance_m,
+                              outside=outside)
     area = ctx.area if m.planner.keep_in_area else None
     if settings.accel_max_m_s2 is not None:
         return _AccelProgram(layout=layout, objective=objective, dynamics=dyn, clearance=clearance,

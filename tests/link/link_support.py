@@ -6,10 +6,17 @@ import json
 import os
 from pathlib import Path
 
-from planner import PlanFile, load_plan
+import numpy as np
+
+from planner import PlanFile, Trajectory, load_plan
 
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12
+# Flights held to a tracking bound fly slower: at 12x, 10 ms of scheduling delay on a busy
+# machine (the suite runs on several xdist workers) is 120 ms of plan time without a fresh
+# setpoint, 1.8 m at 15 m/s; at 4x it is 0.6 m.
+TRACKING_TIME_SCALE = 4.0
+TRACKING_RATE_HZ = 20.0  # 5 Hz of plan time at TRACKING_TIME_SCALE
 ALTITUDE_M = 20.0
 SCENARIO_PLAN = Path(__file__).resolve().parents[1] / "data" / "detection-2-beta.plan.json"
 # the hand-made degree-4 bend from (5, 100) to (195, 100) around the obstacle at (100, 110)
@@ -35,6 +42,11 @@ def test_plan() -> PlanFile:
 
 
 test_plan.__test__ = False  # a helper, not a test
+
+
+def plan_speed_max_m_s(trajectory: Trajectory) -> float:
+    """The plan's top speed, sampled at 1001 points: what a stall lets it run ahead at."""
+    return float(trajectory.speed(np.linspace(0.0, trajectory.duration_s, 1001)).max())
 
 
 def read_json(path: str | Path) -> dict:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Query, Response, status
 from sqlalchemy import select
 
 from gcs.api.deps import (
@@ -17,6 +17,7 @@ from gcs.api.deps import (
     FlightId,
     MapsDep,
     MissionId,
+    PageDep,
     RunnerDep,
     SessionDep,
     SettingsDep,
@@ -24,19 +25,30 @@ from gcs.api.deps import (
     require_token,
 )
 from gcs.api.errors import Conflict, NotFound
-from gcs.api.records import API, flight_out, flight_replans, job_out, mission_or_404, plan_to_fly
+from gcs.api.records import (
+    API,
+    flight_out,
+    flight_replans,
+    job_out,
+    mission_or_404,
+    page_rows,
+    plan_to_fly,
+)
 from gcs.api.replan import replan_mission
 from gcs.api.routers.missions import validate_mission
 from gcs.api.schemas import (
+    MAX_ID,
     ErrorOut,
     FlightIn,
     FlightOut,
+    FlightPage,
     JobOut,
     ReplanIn,
     ReplanSettingsIn,
     ResumeIn,
 )
 from gcs.db.models import Flight, Job, Vehicle
+from planner import PlanFile, endurance_refusal
 
 router = APIRouter(tags=["flights"])
 
@@ -52,8 +64,10 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     """Fly a plan of the mission on the vehicle: ``plan_id``, or by default the mission's current
     plan (its latest of origin plan; a replan made for another vehicle never flies here).
 
-    409: unplanned mission, busy vehicle, or a plan beyond the vehicle's own limits (the message
-    names the parameter and both values) unless ``set_vehicle_limits`` raises them for the flight.
+    409: unplanned mission, busy vehicle, a plan whose duration and way home exceed the mission's
+    ``vehicle.endurance_s`` less ``reserve_s`` (the message names every number), or a plan beyond
+    the vehicle's own limits (the message names the parameter and both values) unless
+    ``set_vehicle_limits`` raises them for the flight.
     ``adaptive``: the vehicle's process replans the flight from the mission's map, which it is
     sent after every scan posted (422 when the mission has no target or ``replan`` is out of bounds).
     """
@@ -61,6 +75,9 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     plan = plan_to_fly(session, mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan_id=body.plan_id)
+    short = endurance_refusal(validate_mission(plan.planned_mission), PlanFile.model_validate(plan.body))
+    if short is not None:
+        raise Conflict(f"plan {plan.id} does not fit the vehicle's endurance: {short}")
     session.close()  # the vehicle's checks take seconds: give the connection back first
     adaptive = None
     if body.adaptive:
@@ -72,9 +89,16 @@ def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, 
     return flight_out(row)
 
 
-@router.get("/flights", response_model=list[FlightOut])
-def list_flights(session: SessionDep) -> list[FlightOut]:
-    return [flight_out(f) for f in session.scalars(select(Flight).order_by(Flight.id)).all()]
+@router.get("/flights", response_model=FlightPage, responses={422: {"model": ErrorOut}})
+def list_flights(session: SessionDep, page: PageDep,
+                 mission_id: int | None = Query(default=None, ge=1, le=MAX_ID)) -> FlightPage:  # noqa: B008
+    """Every flight, oldest first (``?mission_id=`` filters), one page at a time; an adaptive
+    flight's replans are left out here (read the flight for them)."""
+    query = select(Flight).order_by(Flight.id)
+    if mission_id is not None:
+        query = query.where(Flight.mission_id == mission_id)
+    rows, total = page_rows(session, query, limit=page.limit, offset=page.offset)
+    return FlightPage(items=[flight_out(f) for f in rows], total=total, limit=page.limit, offset=page.offset)
 
 
 @router.get("/flights/{flight_id}", response_model=FlightOut, responses=_ERRORS)

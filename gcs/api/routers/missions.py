@@ -11,13 +11,15 @@ from gcs.api.deps import (
     FleetDep,
     MapsDep,
     MissionId,
+    PageDep,
     RunnerDep,
     SessionDep,
 )
 from gcs.api.errors import Conflict, InvalidInput
-from gcs.api.records import API, job_out, mission_or_404, mission_out
-from gcs.api.schemas import ErrorOut, JobOut, MissionList, MissionOut
+from gcs.api.records import API, job_out, mission_or_404, mission_out, page_rows
+from gcs.api.schemas import ErrorOut, JobOut, MissionImportIn, MissionOut, MissionPage
 from gcs.db.models import Job, Mission
+from gcs.mission_import import GeoSource, ImportRefused, import_mission
 from planner import MissionError, parse_mission
 
 router = APIRouter(prefix="/missions", tags=["missions"])
@@ -60,10 +62,38 @@ def create_mission(
     return mission_out(session, row)
 
 
-@router.get("", response_model=MissionList)
-def list_missions(session: SessionDep) -> MissionList:
-    rows = session.scalars(select(Mission).order_by(Mission.id)).all()
-    return MissionList(missions=[mission_out(session, m) for m in rows])
+@router.post("/import", status_code=status.HTTP_201_CREATED, response_model=MissionOut, responses=_ERRORS)
+def import_mission_files(session: SessionDep, response: Response, body: MissionImportIn) -> MissionOut:
+    """Store a mission file v2 made from a search area and no-fly zones in WGS-84 (GeoJSON or KML).
+
+    ``frame.origin`` is the area's centroid; the other blocks come from ``template``. Bad geometry
+    (an empty or unreadable file, a feature that is not a polygon, coordinates out of range, a
+    self-intersecting ring, a start outside the area or in a no-fly zone) is a 422 whose
+    ``errors`` name the field (``body.area``, ``body.no_fly.1``, ``body.start``...); nothing is stored.
+    """
+    sources = [GeoSource(body.area.content, body.area.format, body.area.name or "area file", "area")]
+    sources += [GeoSource(f.content, f.format, f.name or f"no-fly file {i}", f"no_fly.{i}")
+                for i, f in enumerate(body.no_fly)]
+    start = None if body.start is None else (body.start.lat_deg, body.start.lon_deg)
+    try:
+        mission_body = import_mission(sources[0], sources[1:], template=body.template, name=body.name,
+                                      start_lat_lon=start, duration_s=body.duration_s)
+    except ImportRefused as exc:
+        errors = [{"field": f"body.{field}", "reason": reason} for field, reason in exc.errors]
+        raise InvalidInput(f"invalid import: {exc}", errors=errors) from None
+    row = Mission(name=mission_body["name"], body=mission_body)
+    session.add(row)
+    session.commit()
+    response.headers["Location"] = f"{API}/missions/{row.id}"
+    return mission_out(session, row)
+
+
+@router.get("", response_model=MissionPage, responses={422: {"model": ErrorOut}})
+def list_missions(session: SessionDep, page: PageDep) -> MissionPage:
+    """The stored missions, oldest first, one page (``?limit=&offset=``) at a time."""
+    rows, total = page_rows(session, select(Mission).order_by(Mission.id), limit=page.limit, offset=page.offset)
+    return MissionPage(items=[mission_out(session, m) for m in rows], total=total,
+                       limit=page.limit, offset=page.offset)
 
 
 @router.get("/{mission_id}", response_model=MissionOut, responses=_ERRORS)
