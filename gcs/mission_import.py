@@ -198,11 +198,11 @@ def _geojson_features(text: str, src: GeoSource) -> list[tuple[str, Any]]:
         raw = [{"type": "Feature", "geometry": data, "properties": {}}]
     else:
         raise ImportRefused([(src.field, f"{src.label}: not GeoJSON (no \"type\" member)")])
-    out = []
+    out: list[tuple[str, Any]] = []
     for feature in raw:
         props = feature.get("properties") if isinstance(feature, dict) else None
-        label = props.get("name") if isinstance(props, dict) and isinstance(props.get("name"), str) else ""
-        out.append((label, feature.get("geometry") if isinstance(feature, dict) else None))
+        name = props.get("name") if isinstance(props, dict) else None
+        out.append((name if isinstance(name, str) else "", feature.get("geometry") if isinstance(feature, dict) else None))
     return out
 
 
@@ -211,7 +211,8 @@ def _kml_features(src: GeoSource) -> list[tuple[str, Any]]:
 
     content = src.content.encode() if isinstance(src.content, str) else src.content
     try:
-        doc = kml.KML.from_string(content)
+        # bytes: lxml refuses a str that carries an encoding declaration; fastkml annotates str
+        doc = kml.KML.from_string(content)  # type: ignore[arg-type]
     except Exception as exc:  # noqa: BLE001 - lxml and fastkml raise many kinds; all mean "unreadable"
         raise ImportRefused([(src.field, f"{src.label}: not a readable KML file: {exc}")]) from None
     out: list[tuple[str, Any]] = []
@@ -241,6 +242,7 @@ def _shapes(geometry: Any, name: str, src: GeoSource, errors: list[tuple[str, st
     if kind == "Point":
         pts = _positions([coords], src, shown, errors)
         return [] if pts is None else [_Shape("point", name, (pts,))]
+    polys: list[Any] | tuple[Any, ...]
     if kind == "Polygon":
         polys = [coords]
     elif kind == "MultiPolygon":
@@ -254,8 +256,9 @@ def _shapes(geometry: Any, name: str, src: GeoSource, errors: list[tuple[str, st
         if not isinstance(rings, list | tuple) or not rings:
             errors.append((src.field, f"{src.label}: {shown} has no rings"))
             continue
-        parsed = [_positions(ring, src, shown, errors) for ring in rings]
-        if any(p is None for p in parsed):
+        maybe = [_positions(ring, src, shown, errors) for ring in rings]
+        parsed = [p for p in maybe if p is not None]
+        if len(parsed) < len(maybe):
             continue
         closed = []
         for ring in parsed:

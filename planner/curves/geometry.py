@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 from shapely.geometry import Polygon, box
+from shapely.geometry.base import BaseGeometry
 
 
 def convex_ccw(vertices: np.ndarray) -> np.ndarray:
@@ -110,9 +114,10 @@ def outside_parts(shell: np.ndarray, holes: tuple[np.ndarray, ...] = ()) -> tupl
 def _convex_parts(poly: Polygon) -> tuple[np.ndarray, ...]:
     if not poly.interiors and poly.convex_hull.area - poly.area <= _CONVEX_RTOL * poly.area:
         return (_ccw_vertices(poly.convex_hull),)
-    triangles = [t for t in shapely.constrained_delaunay_triangles(poly).geoms if t.area > 0]
+    triangles = [t for t in shapely.constrained_delaunay_triangles(poly).geoms
+                 if isinstance(t, Polygon) and t.area > 0]
     parent = list(range(len(triangles)))
-    shape = dict(enumerate(triangles))
+    shape: dict[int, BaseGeometry] = dict(enumerate(triangles))
 
     def root(i: int) -> int:
         while parent[i] != i:
@@ -121,7 +126,7 @@ def _convex_parts(poly: Polygon) -> tuple[np.ndarray, ...]:
         return i
 
     # every interior edge, keyed by its rounded end points, joins the two triangles beside it
-    by_edge: dict[tuple, list[int]] = {}
+    by_edge: dict[tuple[tuple[float, ...], ...], list[int]] = {}
     for i, tri in enumerate(triangles):
         ring = np.round(np.asarray(tri.exterior.coords)[:3], 9)
         for a, b in ((0, 1), (1, 2), (2, 0)):
@@ -141,17 +146,20 @@ def _convex_parts(poly: Polygon) -> tuple[np.ndarray, ...]:
     return tuple(_ccw_vertices(shape[i]) for i in sorted(shape))
 
 
-def _ccw_vertices(poly: Polygon) -> np.ndarray:
-    ring = shapely.orient_polygons(poly).exterior
-    pts = np.asarray(ring.coords, dtype=float)[:-1]
+def _ccw_vertices(geom: BaseGeometry) -> np.ndarray:
+    """The exterior ``(k, 2)`` of a polygon (a convex hull is one), counter-clockwise, not closed."""
+    oriented = shapely.orient_polygons(geom)
+    if not isinstance(oriented, Polygon):
+        raise ValueError(f"expected a polygon, got a {oriented.geom_type}")
+    pts = np.asarray(oriented.exterior.coords, dtype=float)[:-1]
     return np.ascontiguousarray(pts)
 
 
-def covers_points(shell: object, holes: object, xy: np.ndarray, *, tol_m: float = 0.0) -> np.ndarray:
+def covers_points(shell: ArrayLike, holes: Iterable[ArrayLike], xy: np.ndarray, *, tol_m: float = 0.0) -> np.ndarray:
     """Bool ``(m,)``: which points ``(m, 2)`` lie in the polygon ``shell`` minus ``holes`` (boundary in),
     or within ``tol_m`` of it."""
     pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-    poly = Polygon(np.asarray(shell, dtype=float), [np.asarray(h, dtype=float) for h in holes])  # type: ignore[union-attr]
+    poly = Polygon(np.asarray(shell, dtype=float), [np.asarray(h, dtype=float) for h in holes])
     if tol_m > 0:
-        return shapely.dwithin(poly, shapely.points(pts), tol_m)
-    return shapely.intersects_xy(poly, pts[:, 0], pts[:, 1])
+        return np.asarray(shapely.dwithin(poly, shapely.points(pts), tol_m), dtype=bool)
+    return np.asarray(shapely.intersects_xy(poly, pts[:, 0], pts[:, 1]), dtype=bool)

@@ -181,12 +181,13 @@ def _ring_key(ring: list[Point]) -> tuple[tuple[float, float], ...]:
 
 
 @lru_cache(maxsize=256)
-def _outside_parts(shell: tuple, holes: tuple) -> tuple[np.ndarray, ...]:
+def _outside_parts(shell: tuple[tuple[float, float], ...],
+                   holes: tuple[tuple[tuple[float, float], ...], ...]) -> tuple[np.ndarray, ...]:
     return _frozen(geometry.outside_parts(np.asarray(shell), tuple(np.asarray(h) for h in holes)))
 
 
 @lru_cache(maxsize=1024)
-def _polygon_parts(vertices: tuple) -> tuple[np.ndarray, ...]:
+def _polygon_parts(vertices: tuple[tuple[float, float], ...]) -> tuple[np.ndarray, ...]:
     return _frozen(geometry.convex_parts(np.asarray(vertices)))
 
 
@@ -515,8 +516,8 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
                        f"version {m.version}") for field, what in newer)
     usable = m.usable_endurance_s
     if usable is not None:
-        free = m.free_duration
-        field, shortest = ("duration_s.min_s", free.min_s) if free is not None else ("duration_s", float(m.duration_s))
+        d = m.duration_s
+        field, shortest = ("duration_s.min_s", d.min_s) if isinstance(d, FreeDuration) else ("duration_s", float(d))
         if shortest > usable:
             errors.append((field, f"{shortest:g} s is longer than the vehicle's endurance: vehicle.endurance_s "
                            f"{m.vehicle.endurance_s:g} s less vehicle.reserve_s {m.vehicle.reserve_s:g} s "

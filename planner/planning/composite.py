@@ -309,7 +309,7 @@ def certify_segments(
         clearance_min_m=_when_all_known(clear, min),
         in_area=None if any(a is None for a in areas) else all(areas),
         accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
-        area_clearance_min_m=None if not outside else min(b.area_clearance_min_m for b in each),
+        area_clearance_min_m=None if not outside else _when_all_known([b.area_clearance_min_m for b in each], min),
     )
     return worst, each
 
