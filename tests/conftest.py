@@ -1,5 +1,6 @@
-"""Suite-wide plugins and hooks.
+"""Suite-wide plugins, hooks and fixtures.
 
+- ``make_fake``: started FakeAutopilots, stopped at teardown (its defaults: ``fake_options``).
 - ``tests.stall_reruns``: a test reruns only for a measured machine stall, and every rerun is
   reported; pytest's ``pytester``, which its own test uses.
 - How pytest-xdist shares the tests between its workers. `make test` runs the suite on several
@@ -15,9 +16,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
+
+from sitl_fixtures import FakeAutopilot
 
 pytest_plugins = ["tests.stall_reruns", "pytester"]
 
@@ -47,3 +52,33 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             elif callspec is not None and param in callspec.params:
                 group = f"{group}[{callspec.params[param]}]"
         item.add_marker(pytest.mark.xdist_group(group))
+
+
+FakeOptions = Callable[[str, dict[str, Any]], dict[str, Any]]
+
+
+@pytest.fixture
+def fake_options() -> FakeOptions:
+    """``(flavor, options) -> options``: the keyword arguments make_fake passes on (here as given)."""
+    return lambda flavor, options: options
+
+
+@pytest.fixture
+def make_fake(fake_options: FakeOptions) -> Iterator[Callable[..., FakeAutopilot]]:
+    """Factory of started fakes (``make_fake(flavor="px4", **options)``), all stopped at teardown.
+
+    On a free loopback port; a directory that needs other defaults (time scale, boot delay,
+    vehicle parameters) overrides ``fake_options`` in its own conftest.
+    """
+    fakes: list[FakeAutopilot] = []
+
+    def make(flavor: str = "px4", **options: Any) -> FakeAutopilot:
+        options.setdefault("listen", "udpin:127.0.0.1:0")
+        fake = FakeAutopilot(flavor=flavor, **fake_options(flavor, options))
+        fake.start()
+        fakes.append(fake)
+        return fake
+
+    yield make
+    for fake in fakes:
+        fake.stop()

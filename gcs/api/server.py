@@ -14,7 +14,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 _READY = re.compile(r"Uvicorn running on http://127\.0\.0\.1:(\d+)")
@@ -69,8 +69,10 @@ class ServiceProcess:
 
     def _read_output(self, proc: subprocess.Popen[str]) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with self.log_path.open("a") as log:
-            for line in proc.stdout or ():
+        if proc.stdout is None:
+            raise RuntimeError("gcs serve was started without a stdout pipe")
+        with self.log_path.open("a") as log, proc.stdout as out:  # the pipe closes with the reader
+            for line in out:
                 log.write(line)
                 log.flush()
                 match = _READY.search(line)
@@ -110,11 +112,11 @@ class ServiceProcess:
         self.stop()
 
 
-def wait_until(predicate: object, *, timeout_s: float, interval_s: float = 0.05) -> bool:
+def wait_until(predicate: Callable[[], object], *, timeout_s: float, interval_s: float = 0.05) -> bool:
     """Poll ``predicate()`` until true or ``timeout_s``; True when it became true."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if predicate():  # type: ignore[operator]
+        if predicate():
             return True
         time.sleep(interval_s)
     return False

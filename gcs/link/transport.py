@@ -66,7 +66,8 @@ def parse_connection_string(url: str) -> Endpoint:
     if scheme == "serial":
         device, _, baud = rest.rpartition(":") if rest.count(":") else (rest, "", "")
         return Endpoint(kind="serial", device=device or rest, baud=_parse_int(baud or "57600", "baud", url))
-    kinds = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp"}
+    kinds: dict[str, Literal["udpin", "udpout", "tcp"]] = {
+        "udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp"}
     if scheme not in kinds:
         raise ValueError(
             f"connection string {url!r}: unknown scheme {scheme!r}, expected one of "
@@ -84,7 +85,7 @@ def parse_connection_string(url: str) -> Endpoint:
     port = _parse_int(port_text, "port", url)
     if not 0 <= port <= 65535 or (port == 0 and kinds[scheme] != "udpin"):
         raise ValueError(f"connection string {url!r}: port must be in 1..65535, got {port}")
-    return Endpoint(kind=kinds[scheme], host=host, port=port)  # type: ignore[arg-type]
+    return Endpoint(kind=kinds[scheme], host=host, port=port)
 
 
 def _host_text(host: str) -> str:
@@ -205,7 +206,14 @@ class TcpTransport:
             raise ConnectionLost(f"{self.description}: connect failed: {exc}") from exc
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(None)
+        self._drop()
         self._sock = sock
+
+    def _drop(self) -> None:
+        """Close the connection (a lost one too: its descriptor is still open)."""
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            sock.close()
 
     def send_bytes(self, data: bytes) -> None:
         sock = self._sock
@@ -215,7 +223,7 @@ class TcpTransport:
             with self._lock:
                 sock.sendall(data)
         except OSError as exc:
-            self._sock = None
+            self._drop()
             raise ConnectionLost(f"{self.description}: send failed: {exc}") from exc
 
     def recv_bytes(self, timeout_s: float) -> bytes:
@@ -228,17 +236,17 @@ class TcpTransport:
                 return b""
             data = sock.recv(_RECV_SIZE)
         except (OSError, ValueError) as exc:
-            self._sock = None
+            self._drop()
             raise ConnectionLost(f"{self.description}: receive failed: {exc}") from exc
         if not data:
-            self._sock = None
+            self._drop()
             raise ConnectionLost(f"{self.description}: closed by the peer")
         return data
 
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
-            self._sock = None
+            self._drop()
 
 
 class SerialTransport:
@@ -246,7 +254,7 @@ class SerialTransport:
 
     def __init__(self, device: str, *, baud: int = 57600) -> None:
         try:
-            import serial  # type: ignore[import-not-found]
+            import serial
         except ModuleNotFoundError:
             raise ConnectionLost(
                 f"serial:{device}: pyserial is not installed (pip install pyserial)"

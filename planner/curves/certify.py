@@ -332,10 +332,16 @@ def certify_pieces(
     worst = Bounds(
         speed_max_m_s=max(b.speed_max_m_s for b in each),
         speed_min_m_s=min(b.speed_min_m_s for b in each),
-        turn_rate_max_rad_s=None if any(t is None for t in turns) else max(turns),
-        clearance_min_m=None if any(c is None for c in clear) else min(clear),
+        turn_rate_max_rad_s=_when_all_known(turns, max),
+        clearance_min_m=_when_all_known(clear, min),
         in_area=None if any(a is None for a in areas) else all(areas),
         accel_max_m_s2=max(b.accel_max_m_s2 for b in each),
-        area_clearance_min_m=None if not outside else min(b.area_clearance_min_m for b in each),
+        area_clearance_min_m=None if not outside else _when_all_known([b.area_clearance_min_m for b in each], min),
     )
     return worst, each
+
+
+def _when_all_known(values: list[float | None], pick: Callable[[list[float]], float]) -> float | None:
+    """``pick`` (max or min) of the values when every piece has one, else None."""
+    known = [v for v in values if v is not None]
+    return pick(known) if len(known) == len(values) else None

@@ -183,12 +183,13 @@ def _ring_key(ring: list[Point]) -> tuple[tuple[float, float], ...]:
 
 
 @lru_cache(maxsize=256)
-def _outside_parts(shell: tuple, holes: tuple) -> tuple[np.ndarray, ...]:
+def _outside_parts(shell: tuple[tuple[float, float], ...],
+                   holes: tuple[tuple[tuple[float, float], ...], ...]) -> tuple[np.ndarray, ...]:
     return _frozen(geometry.outside_parts(np.asarray(shell), tuple(np.asarray(h) for h in holes)))
 
 
 @lru_cache(maxsize=1024)
-def _polygon_parts(vertices: tuple) -> tuple[np.ndarray, ...]:
+def _polygon_parts(vertices: tuple[tuple[float, float], ...]) -> tuple[np.ndarray, ...]:
     return _frozen(geometry.convex_parts(np.asarray(vertices)))
 
 
@@ -475,10 +476,10 @@ class Mission(_Strict):
     @property
     def nominal_duration_s(self) -> float:
         """The fixed duration, or the middle of the free range as a starting value."""
-        free = self.free_duration
-        if free is None:
-            return float(self.duration_s)
-        return 0.5 * (free.min_s + free.max_s)
+        d = self.duration_s
+        if isinstance(d, FreeDuration):
+            return 0.5 * (d.min_s + d.max_s)
+        return float(d)
 
     def circles(self) -> np.ndarray:
         """Circular obstacles as ``(k, 3)`` rows ``[cx, cy, r]`` in metres."""
@@ -521,8 +522,8 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
                        f"version {m.version}") for field, what in newer)
     usable = m.usable_endurance_s
     if usable is not None:
-        free = m.free_duration
-        field, shortest = ("duration_s.min_s", free.min_s) if free is not None else ("duration_s", float(m.duration_s))
+        d = m.duration_s
+        field, shortest = ("duration_s.min_s", d.min_s) if isinstance(d, FreeDuration) else ("duration_s", float(d))
         if shortest > usable:
             errors.append((field, f"{shortest:g} s is longer than the vehicle's endurance: vehicle.endurance_s "
                            f"{m.vehicle.endurance_s:g} s less vehicle.reserve_s {m.vehicle.reserve_s:g} s "

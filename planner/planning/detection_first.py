@@ -30,8 +30,8 @@ def detection_first(
     Stage 2 projects that optimum onto the obstacles' clearance: the nearest
     curve, in control points, that clears every obstacle. The final solve of
     the true J starts there. A projection keeps the camera on the mass where
-    a short-footprint stage could lose it (this replaced one, which did on
-    the free-goal scenario), and costs a fraction of a detection solve.
+    a short-footprint stage can lose it (one does on the free-goal scenario),
+    and costs a fraction of a detection solve.
 
     The straight projection picks the nearer side of each obstacle; the bowed
     ones (the other sides) are only tried when the final solve fails from it:
@@ -50,7 +50,7 @@ def detection_first(
     def projected(z0: np.ndarray) -> np.ndarray:
         return project_clear(final, z0, deadline=deadline, should_stop=should_stop)
 
-    blind_j = float(ctx.prior.sum())  # J of a path whose camera sees no cell: a flat start for the final J
+    blind_j = float(ctx.target_prior().sum())  # J of a path whose camera sees no cell: a flat start for the final J
     results: list[Candidate] = []
 
     def final_from(label: str, zp: np.ndarray) -> bool:

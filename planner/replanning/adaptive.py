@@ -141,7 +141,8 @@ class AdaptiveSearch:
         self.context = context if context is not None else build_context(mission)
         self.settings = settings if settings is not None else ReplanSettings()
         # replan(**kwargs) without the context: a worker process (gcs.adaptive.worker), or here
-        self._solve = solver if solver is not None else (lambda **kw: replan(self.context, **kw))
+        self._solve: Callable[..., Replan] = (
+            solver if solver is not None else (lambda **kw: replan(self.context, **kw)))
         if search_map is None:
             search_map = mission_map(mission, context=self.context, p_detect=p_detect, p_false=p_false)
         self.map = search_map
