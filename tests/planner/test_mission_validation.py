@@ -51,7 +51,7 @@ def test_bad_mission_rejected_with_field_and_reason(label: str, change, field: s
 
 def test_all_scenarios_parse(scenario_dir: Path) -> None:
     names = [load_mission(p).name for p in sorted(scenario_dir.glob("*.json"))]
-    assert len(names) == 22  # the 21 seed cases and a grid-prior case of ours
+    assert len(names) == 23  # the 21 seed cases, a grid-prior case and scenario 2 for a stock vehicle
 
 
 def test_file_errors(tmp_path: Path) -> None:

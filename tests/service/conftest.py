@@ -21,12 +21,11 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 from postgres_server import PostgresServer, PostgresUnavailable
-from service_helpers import TOKEN
+from service_helpers import BACKENDS, TOKEN
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
 
-BACKENDS = ("sqlite", "postgres")
 HERE = Path(__file__).resolve().parent
 
 

@@ -18,6 +18,9 @@ TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
+BACKENDS = ("sqlite", "postgres")  # every service test that takes `settings` or `client` runs on both
+
+
 def small_mission(**planner: Any) -> dict[str, Any]:
     """Scenario 2 on a 21 x 21 grid with 21 time samples: plans in well under a second."""
     mission = copy.deepcopy(scenario_mission())

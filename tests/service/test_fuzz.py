@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import pytest
 import schemathesis
-from conftest import BACKENDS
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
-from service_helpers import AUTH, TOKEN, planned_mission, small_mission
+from service_helpers import AUTH, BACKENDS, TOKEN, planned_mission, small_mission
 
 from gcs.api.main import create_app
 from gcs.settings import Settings

@@ -8,10 +8,10 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from sitl_support import POSITION_ONLY, mavlink  # noqa: F401  (the fixtures below use them)
 
 from sitl_fixtures import FakeAutopilot
 
-mavlink = mavutil.mavlink
 GCS_SYSID = 255
 GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
@@ -119,7 +119,6 @@ class Gcs:
         return result
 
 
-POSITION_ONLY = 0b110111111000
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from conftest import mavlink
+from sitl_support import mavlink
 
 from sitl_fixtures import ConfigError, FakeAutopilot, NotRunningError, modes
 

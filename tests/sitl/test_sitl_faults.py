@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import mavlink
+from sitl_support import mavlink
 
 from sitl_fixtures import ConfigError
 from sitl_fixtures.faults import Faults, LinkGate

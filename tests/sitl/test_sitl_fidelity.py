@@ -9,7 +9,7 @@ import math
 import time
 
 import numpy as np
-from conftest import POSITION_ONLY, mavlink
+from sitl_support import POSITION_ONLY, mavlink
 
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 NAN = math.nan

@@ -6,7 +6,7 @@ import math
 import time
 
 import numpy as np
-from conftest import POSITION_ONLY, mavlink
+from sitl_support import POSITION_ONLY, mavlink
 
 
 def _offboard_airborne(fake, gcs, alt_m=5.0):

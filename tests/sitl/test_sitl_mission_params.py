@@ -6,7 +6,7 @@ import struct
 import time
 
 import numpy as np
-from conftest import mavlink
+from sitl_support import mavlink
 
 MISSION_ITEMS = 0
 

@@ -10,7 +10,7 @@ import sys
 import time
 
 import numpy as np
-from conftest import POSITION_ONLY, mavlink
+from sitl_support import POSITION_ONLY, mavlink
 
 from sitl_fixtures import FakeAutopilot
 

@@ -6,7 +6,7 @@ import math
 import time
 
 import numpy as np
-from conftest import POSITION_ONLY, mavlink
+from sitl_support import POSITION_ONLY, mavlink
 
 
 def _airborne_px4(fake, gcs, alt_m=5.0, home_alt_m=0.0):
@@ -113,12 +113,13 @@ def test_mission_set_current_and_current_stream(make_fake, make_gcs):
 
 
 def test_auto_disarm_when_armed_but_never_taking_off(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", time_scale=20.0)
+    # at 5x, 100 ms of wall time between the disarm and this test's look at it is 0.5 s simulated
+    fake = make_fake(flavor="px4", time_scale=5.0)
     gcs = make_gcs(fake)
     gcs.hello()
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     armed_at = fake.state.time_s
-    assert fake.wait_for(lambda s: not s.armed, 2.0)
+    assert fake.wait_for(lambda s: not s.armed, 4.0)
     # COM_DISARM_PRFLT = 10 s (sim); armed_at is read just after the ACK, a step or two late.
     assert 9.9 <= fake.state.time_s - armed_at < 10.5
     assert gcs.recv("STATUSTEXT", where=lambda m: "auto preflight disarming" in m.text)
@@ -126,5 +127,5 @@ def test_auto_disarm_when_armed_but_never_taking_off(make_fake, make_gcs):
     gcs.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", -1.0, mavlink.MAV_PARAM_TYPE_REAL32)
     gcs.recv("PARAM_VALUE")
     gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    time.sleep(0.6)  # 12 s of simulated time
+    time.sleep(2.4)  # 12 s of simulated time
     assert fake.state.armed
