@@ -29,11 +29,10 @@ lint: install
 typecheck: install
 	$(BIN)/mypy
 
-# ruff and mypy, then every test not marked slow: one real-SITL flight per autopilot, the PostgreSQL
-# half of the service tests where the database matters.
+# ruff, then every test not marked slow: one real-SITL flight per autopilot, the PostgreSQL
+# half of the service tests where the database matters. (mypy is `make typecheck`; CI runs both.)
 test: install
 	$(BIN)/ruff check .
-	$(BIN)/mypy
 	$(BIN)/pytest -m "not slow" $(XDIST)
 
 # the tests marked slow: the rest of the real-SITL matrix, the browser, the PostgreSQL half

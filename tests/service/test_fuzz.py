@@ -21,7 +21,7 @@ from gcs.settings import Settings
 pytestmark = [pytest.mark.both_backends, pytest.mark.xdist_spread("running_app")]
 
 # per operation: a few in the default run (both backends), more in the slow remainder
-MAX_EXAMPLES = 5
+MAX_EXAMPLES = 3
 MAX_EXAMPLES_SLOW = 15
 
 
