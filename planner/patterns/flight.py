@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from shapely.geometry import Point, Polygon
+from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.ops import unary_union
 
 from planner.curves.geometry import polygon_signed_distance
@@ -45,7 +46,7 @@ class Layout:
 
     label: str
     kind: str
-    params: dict
+    params: dict[str, Any]
     tracks: tuple[np.ndarray, ...]
 
 
@@ -95,13 +96,18 @@ class _Checker:
         return self.points_ok(pts)
 
 
-def keep_out(ctx: Context, radius: float) -> Polygon | None:
+def keep_out(ctx: Context, radius: float) -> Polygon | MultiPolygon | None:
     """The obstacles grown by the safety distance and a turn's hull bulge: tracks stop at its edge."""
     m = ctx.mission
     grow = m.safety_distance_m + edge_margin(radius)
     shapes = [Point(c[0], c[1]).buffer(c[2] + grow) for c in m.circles()]
     shapes += [Polygon(p).buffer(grow) for p in m.polygons()]
-    return unary_union(shapes) if shapes else None
+    if not shapes:
+        return None
+    union = unary_union(shapes)
+    if not isinstance(union, Polygon | MultiPolygon):  # a union of areas is an area
+        raise PatternError(f"the grown obstacles make a {union.geom_type}, not an area")
+    return union
 
 
 def edge_margin(radius: float) -> float:
@@ -225,8 +231,8 @@ def _to_goal(flown: paths.Path, goal: np.ndarray, budget: float, radius: float, 
         if head:
             p, psi = paths.end_pose(head)
         else:
-            p, psi = flown[0].at(np.array([0.0]))
-            p, psi = p[0], float(psi[0])
+            pts, psis = flown[0].at(np.array([0.0]))
+            p, psi = pts[0], float(psis[0])
         tail = paths.turn_to_point(p, psi, goal, radius, accept=check)
         if tail is None:
             continue

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 from shapely import affinity, intersects_xy
-from shapely.geometry import LineString, Polygon, box
+from shapely.geometry import LineString, MultiPolygon, Polygon, box
 
 EDGE_MARGIN_M = 1.0  # track ends stay this far inside the region, so rounded turns do too
 SECTOR_TRIANGLES = 3
@@ -42,7 +42,10 @@ def box_region(x_min: float, x_max: float, y_min: float, y_max: float) -> Polygo
 
 def long_axis_deg(region: Polygon) -> float:
     """Compass direction of the long side of the region's minimum rotated rectangle (in [0, 180))."""
-    rect = np.asarray(region.minimum_rotated_rectangle.exterior.coords)[:4]
+    mrr = region.minimum_rotated_rectangle
+    if not isinstance(mrr, Polygon):  # a point or a line for a region without area
+        raise ValueError(f"the region has no area (its minimum rotated rectangle is a {mrr.geom_type})")
+    rect = np.asarray(mrr.exterior.coords)[:4]
     e0, e1 = rect[1] - rect[0], rect[2] - rect[1]
     e = e0 if np.hypot(*e0) >= np.hypot(*e1) else e1
     return math.degrees(math.atan2(e[0], e[1])) % 180.0
@@ -50,7 +53,7 @@ def long_axis_deg(region: Polygon) -> float:
 
 def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start: np.ndarray,
                    creep_deg: float | None = None, end_inset_m: float = 0.0, min_gap_m: float = 0.0,
-                   keep_out: Polygon | None = None) -> np.ndarray:
+                   keep_out: Polygon | MultiPolygon | None = None) -> np.ndarray:
     """Boustrophedon tracks over ``region``, in flight order: ``(k, 2, 2)`` (track, its start and end).
 
     Tracks run along ``track_deg``, at most ``spacing_m`` apart, the outer ones
@@ -109,8 +112,8 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
         for flip_first in (False, True):
             tracks = []
             flip = flip_first
-            for lane in seq:
-                tracks += [[b, a] for a, b in lane[::-1]] if flip else [[a, b] for a, b in lane]
+            for world_lane in seq:
+                tracks += [[b, a] for a, b in world_lane[::-1]] if flip else [[a, b] for a, b in world_lane]
                 flip = not flip
             orders.append(np.array(tracks))
     if creep_deg is not None:
@@ -149,7 +152,7 @@ def interleaved(count: int, jump: int) -> list[int]:
 
 
 def creeping_line(region: Polygon, *, spacing_m: float, creep_deg: float | None, start: np.ndarray,
-                  end_inset_m: float = 0.0, min_gap_m: float = 0.0, keep_out: Polygon | None = None) -> np.ndarray:
+                  end_inset_m: float = 0.0, min_gap_m: float = 0.0, keep_out: Polygon | MultiPolygon | None = None) -> np.ndarray:
     """Tracks ``(k, 2, 2)`` across the region's short side, creeping along its long axis (``creep_deg`` or from the start's end)."""
     axis = long_axis_deg(region) if creep_deg is None else creep_deg
     return parallel_track(region, spacing_m=spacing_m, track_deg=axis + 90.0, start=start, creep_deg=creep_deg,

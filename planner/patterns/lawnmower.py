@@ -127,6 +127,8 @@ def likely_box_lawnmower(mission: Mission, *, ctx: Context | None = None,
     ctx = ctx or build_context(mission)
     tf = mission.nominal_duration_s
     obj = objective_for(ctx, 1, stage="report")  # J on every cell, windowed pairs on a large grid
+    if not isinstance(obj, DetectionObjective):
+        raise ValueError(f"the lawnmower baseline needs planner.objective 'detection', got {mission.planner.objective!r}")
     s = mission.sensor
     half_width = s.range_max_m * (math.sin(math.radians(min(s.fov_deg, 180.0)) / 2) if s.fov_deg < 180 else 1.0)
     times = np.linspace(0.0, tf, mission.planner.time_samples)
@@ -143,4 +145,6 @@ def likely_box_lawnmower(mission: Mission, *, ctx: Context | None = None,
                 value = obj.value_of_poses(poses, psi, tf)
                 if best is None or value < best.objective:
                     best = BoxLawnmower(value, fraction, box, spacing, track, path)
+    if best is None:
+        raise ValueError("fractions must name at least one mass fraction")
     return best

@@ -10,6 +10,8 @@ the best ``REFINE_TOP`` track layouts at ``REFINE_SPACINGS`` sweep widths.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from estimator.sensor import SensorModel
@@ -86,7 +88,7 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
             track = spec.track_deg if spec.track_deg is not None else iamsar.long_axis_deg(region)
             lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start, end_inset_m=inset,
                                           min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
-            params = {"spacing_m": spacing, "track_deg": track}
+            params: dict[str, Any] = {"spacing_m": spacing, "track_deg": track}
         else:
             lanes = iamsar.creeping_line(region, spacing_m=spacing, creep_deg=spec.creep_deg, start=start,
                                          end_inset_m=inset, min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
@@ -131,7 +133,7 @@ def _inside_prefix(ctx: Context, pts: np.ndarray, margin: float) -> np.ndarray:
     return pts[:stop]
 
 
-def _params_text(params: dict) -> str:
+def _params_text(params: dict[str, Any]) -> str:
     parts = []
     for k, v in params.items():
         if v is None:
@@ -148,7 +150,7 @@ def _auto_layouts(ctx: Context, *, spacing_m: float, accel: float | None, reach:
     """Stage one of ``auto``: every likeliest box, both track directions, at ``FIRST_SPACING`` sweep widths;
     expanding squares and sectors around the likeliest cell."""
     out: list[Layout] = []
-    seen: set[tuple] = set()
+    seen: set[tuple[float, ...]] = set()
     for fraction in MASS_FRACTIONS:
         box = likely_box(ctx, fraction)
         key = tuple(round(b, 3) for b in box)

@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from shapely.geometry import Polygon
 
 from planner.curves.trajectory import CompositeTrajectory
 from planner.formats.pattern_spec import AutoPattern, PatternSpec
@@ -33,6 +34,7 @@ from planner.patterns.flight import Layout, PatternError, cruise, pattern_path, 
 from planner.patterns.layouts import layouts_for, refined, sweep_width_m
 from planner.program.assemble import Candidate, hull_degree, objective_for, violations
 from planner.program.context import Context
+from planner.program.objective import DetectionObjective
 from planner.program.solver import Outcome
 
 COMPILE_TOP = 3  # how many of the best-ranked candidates are compiled and certified
@@ -66,10 +68,18 @@ def _times(ctx: Context) -> np.ndarray:
     return np.linspace(0.0, m.nominal_duration_s, m.planner.time_samples)
 
 
+def _report_objective(ctx: Context) -> DetectionObjective:
+    """The report evaluator J on every cell; a pattern's J is only defined for the detection objective."""
+    obj = objective_for(ctx, DEGREE, stage="report")
+    if not isinstance(obj, DetectionObjective):
+        raise PatternError(f"a pattern's J needs planner.objective 'detection', got {ctx.mission.planner.objective!r}")
+    return obj
+
+
 def path_value(ctx: Context, path: paths.Path, speed: float) -> float:
     """J of the exact path flown at ``speed`` on the mission's grid and time samples (the report evaluator)."""
     poses, psi = paths.sample(path, speed * _times(ctx))
-    return float(objective_for(ctx, DEGREE, stage="report").value_of_poses(poses, psi, ctx.mission.nominal_duration_s))
+    return float(_report_objective(ctx).value_of_poses(poses, psi, ctx.mission.nominal_duration_s))
 
 
 def pieces_value(ctx: Context, pieces: Pieces) -> float:
@@ -80,7 +90,7 @@ def pieces_value(ctx: Context, pieces: Pieces) -> float:
     psi0 = ctx.mission.start_psi_rad
     if psi0 is not None and not np.hypot(*traj.velocity(times[:1])[0]) > 1e-9:
         psi[0] = psi0  # a vehicle standing at the start looks along its start heading
-    return float(objective_for(ctx, DEGREE, stage="report").value_of_poses(poses, psi, ctx.mission.nominal_duration_s))
+    return float(_report_objective(ctx).value_of_poses(poses, psi, ctx.mission.nominal_duration_s))
 
 
 def compile_layout(ctx: Context, layout: Layout) -> PatternPlan:
@@ -103,6 +113,8 @@ def compile_layout(ctx: Context, layout: Layout) -> PatternPlan:
         if cand.feasible:
             break
         v *= SLOWER  # slower at the same radius: every turn rate and acceleration drops
+    if best is None:
+        raise PatternError(f"RETRIES must be at least 1, is {RETRIES}")
     cand, pieces, speed = best
     if cand.feasible:
         b, lim = cand.bounds, m.limits
@@ -119,7 +131,7 @@ def compile_layout(ctx: Context, layout: Layout) -> PatternPlan:
     return PatternPlan(layout, cand, pieces, speed, radius, (), time.perf_counter() - t0)
 
 
-def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: object, accel: float | None,
+def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: Polygon, accel: float | None,
               t0: float) -> tuple[Candidate, Pieces, float]:
     """The certified candidate of ``layout`` flown at cruise ``v`` with turns of ``radius``."""
     m = ctx.mission
