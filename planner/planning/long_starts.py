@@ -129,7 +129,7 @@ def best_sweeps(
     xs, ys = ctx.grid.xs, ctx.grid.ys
     out = []
     for fraction in FRACTIONS:
-        mask = likeliest_mask(ctx.prior, fraction)
+        mask = likeliest_mask(ctx.target_prior(), fraction)
         for kind in kinds:
             for along in ("x", "y"):
                 for factor in SPACING_FACTORS:

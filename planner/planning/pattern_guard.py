@@ -55,11 +55,11 @@ def plan_with_patterns(
     if opts.pattern is not None:
         ctx = build_context(mission)
         try:
-            pp = best_pattern(ctx, opts.pattern)
+            named = best_pattern(ctx, opts.pattern)
         except PatternError as exc:
             raise MissionError([("planner.pattern", str(exc))]) from None
-        return _result(mission, pp, plan_file, result_type, t0, notes=[], tried=[pattern_entry(pp)],
-                       message=_pattern_message(pp))
+        return _result(mission, named, plan_file, result_type, t0, notes=[], tried=[pattern_entry(named)],
+                       message=_pattern_message(named))
     if not guarded(mission):
         return solve(mission, None)
     ctx = build_context(mission)
@@ -77,7 +77,7 @@ def plan_with_patterns(
     note = f"best certified pattern: {pp.layout.label}, J {pp.objective:.6f} ({pp.time_s:.2f} s)"
     if result.success and result.objective is not None and result.objective <= pp.objective:
         solver = result.plan.solver
-        solver.notes = [*getattr(solver, "notes", []), note]  # type: ignore[attr-defined]
+        solver.notes = [*getattr(solver, "notes", []), note]
         solver.time_s = round(time.perf_counter() - t0, 6)  # the pattern search counts
         return result
     why = (f"the optimised plan's J {result.objective:.6f} is worse" if result.success
@@ -93,7 +93,7 @@ def _pattern_message(pp: PatternPlan) -> str:
 
 
 def _result(mission: Mission, pp: PatternPlan, plan_file: Callable[..., Any], result_type: type, t0: float, *,
-            notes: list[str], tried: list[dict], message: str) -> Any:
+            notes: list[str], tried: list[dict[str, Any]], message: str) -> Any:
     plan = plan_file(mission, pp.candidate, evaluations=0, time_s=time.perf_counter() - t0, notes=notes)
     plan = plan.model_copy(update={"message": message})
     return result_type(pp.feasible, message, plan, pp.objective, tried)

@@ -29,6 +29,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -36,6 +37,7 @@ from scipy.sparse.linalg import spsolve
 
 from planner.curves import bernstein
 from planner.curves.trajectory import CompositeTrajectory
+from planner.errors import PlannerError
 from planner.planning.composite import CompositeLayout, certify_segments
 from planner.planning.long_starts import best_sweeps, timed_poses
 from planner.program.assemble import PRUNE, Candidate, hull_degree, objective_for, violations
@@ -184,6 +186,8 @@ class Window:
                 js.append(dgc.reshape(len(gc), -1) @ a_s[i])
         if self.area_rows is not None and len(self.area_rows[0]):
             local, axis = self.area_rows
+            if lg.area is None:
+                raise PlannerError("a window has area rows only when the plan keeps in an area")
             x0, x1, y0, y1 = lg.area
             lo, hi = np.where(axis == 0, x0, y0), np.where(axis == 0, x1, y1)
             flat = pts.ravel()[local]
@@ -243,11 +247,13 @@ def long_plan(ctx: Context, layout: CompositeLayout) -> Long:
     big_b, big_d = layout.sample_matrices(times, tf)
     ends = np.cumsum(layout.durations(tf))
     sample_segment = np.minimum(np.searchsorted(ends, times, side="right"), layout.segments - 1)
-    flat = ctx.prior.ravel()
+    flat = ctx.target_prior().ravel()
     weights = np.where(flat > PRUNE * float(flat.max()), flat, 0.0)
+    bounds = layout.bounds(area)
+    if bounds is None:
+        raise PlannerError("a composite layout gives variable bounds, got None")
     return Long(ctx=ctx, layout=layout, dynamics=dyn, clearance=clearance, area=area, times_s=times,
-                sample_segment=sample_segment, big_b=big_b, big_d=big_d, weights=weights,
-                bounds=layout.bounds(area))
+                sample_segment=sample_segment, big_b=big_b, big_d=big_d, weights=weights, bounds=bounds)
 
 
 def fit_sparse(layout: CompositeLayout, times_s: np.ndarray, points_m: np.ndarray, duration_s: float) -> np.ndarray:
@@ -291,6 +297,8 @@ def start_of(long: Long, *, deadline: float, warm: Pieces | None = None) -> tupl
     speed = SWEEP_SPEED * m.limits.v_max_m_s
     omega = math.radians(m.limits.turn_rate_max_deg_s)
     scorer = objective_for(ctx, 1, stage="report")
+    if not isinstance(scorer, DetectionObjective):
+        raise PlannerError(f"a windowed plan needs planner.objective 'detection', got {m.planner.objective!r}")
     sweeps = best_sweeps(ctx, scorer, speed_m_s=speed)
     tf = m.nominal_duration_s
     dense = np.linspace(0.0, tf, 8 * long.layout.segments * (long.layout.degree + 1))
@@ -310,11 +318,13 @@ def start_of(long: Long, *, deadline: float, warm: Pieces | None = None) -> tupl
             best = (key, label, z)
         if time.perf_counter() > deadline:
             break
+    if best is None:
+        raise PlannerError("no start to fit: the layout has no sweep and no warm start")
     return best[1], best[2]
 
 
 def optimise(long: Long, z0: np.ndarray, *, deadline: float, should_stop: Callable[[], bool] | None,
-             width: int = WINDOW_SEGMENTS, step: int = WINDOW_STEP) -> tuple[np.ndarray, dict]:
+             width: int = WINDOW_SEGMENTS, step: int = WINDOW_STEP) -> tuple[np.ndarray, dict[str, Any]]:
     """Slide windows of ``width`` segments by ``step`` over the plan, sweep after sweep, until ``deadline``.
 
     A window's result replaces its variables only when it is no worse: less
@@ -324,7 +334,7 @@ def optimise(long: Long, z0: np.ndarray, *, deadline: float, should_stop: Callab
     segs = long.layout.segments
     cpts = long.layout.control_points(z)
     exposure = long.exposure(cpts, np.arange(len(long.times_s)))
-    stats: dict = {"sweeps": 0, "windows": 0, "evaluations": 0, "accepted": 0,
+    stats: dict[str, Any] = {"sweeps": 0, "windows": 0, "evaluations": 0, "accepted": 0,
                    "j_after_sweep": [float(long.weights @ np.exp(-exposure))]}
     offset = 0
     while time.perf_counter() < deadline and not (should_stop is not None and should_stop()):

@@ -104,7 +104,9 @@ class Program:
 class Solvable(Protocol):
     """What :func:`solve` needs of a program: :class:`Program` and the composite ones."""
 
-    bounds: list[tuple[float | None, float | None]] | None
+    @property
+    def bounds(self) -> list[tuple[float | None, float | None]] | None:
+        """Variable bounds ``(lo, hi)`` per variable, or None for none; read only, so a program may narrow it."""
 
     def fun(self, z: np.ndarray) -> tuple[float, np.ndarray]: ...
 
