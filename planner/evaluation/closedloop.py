@@ -199,8 +199,10 @@ class _World:
             spos, spsi = flown.position(self.times), flown.heading_psi(self.times)
             if m.start_psi_rad is not None:
                 spsi[0] = m.start_psi_rad
-        else:
+        elif survey.survey_polyline is not None:
             spos, spsi = sample_polyline(survey.survey_polyline, m.limits.v_max_m_s, self.times)
+        else:
+            raise ValueError("the setup's survey has neither survey_pieces nor survey_polyline")
         self.survey_prints = self._sim_prints(spos, spsi)
         self.target_cell = None
         if setup.target_xy_m is not None:
