@@ -68,6 +68,8 @@ class SplicedPlan:
             if out is None:
                 out = np.zeros((t.size, *values.shape[1:]))
             out[mask] = values
+        if out is None:  # the pieces cover [0, duration_s], so only an empty t_s is left unset
+            raise ValueError("t_s must hold at least one plan time, got an empty array")
         return out
 
     def position(self, t_s: np.ndarray) -> np.ndarray:

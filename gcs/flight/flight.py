@@ -405,6 +405,8 @@ class Flight:
                 "an AUTO mission needs global waypoints: give the mission a frame.origin, or let the vehicle "
                 "send HOME_POSITION (none arrived within 5 s)"
             )
+        if st.home_lat_deg is None or st.home_lon_deg is None:  # HOME_POSITION sets both together
+            raise PreflightError("HOME_POSITION arrived without a latitude and longitude")
         home = np.asarray(st.home_position_ned_m, dtype=float)
         plane = LocalTangentPlane(lat_deg=st.home_lat_deg, lon_deg=st.home_lon_deg, alt_m=st.home_alt_amsl_m or 0.0)
         shifted = np.asarray(waypoints, dtype=float) - np.array([home[1], home[0]])  # mission x east, y north
