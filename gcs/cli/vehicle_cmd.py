@@ -21,7 +21,7 @@ import click
 from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_string
 
 if TYPE_CHECKING:
-    from gcs.link.limits import FlightKind
+    from gcs.link import FlightKind
 
 
 def _open(url: str) -> VehicleLink:

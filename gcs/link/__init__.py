@@ -56,6 +56,8 @@ if TYPE_CHECKING:
     from gcs.link.failsafe import offboard_loss_hold
     from gcs.link.flavors import ARDUPILOT, FLAVORS, PX4, Flavor, flavor_from_autopilot, is_armed
     from gcs.link.limits import (
+        QUANTITIES,
+        FlightKind,
         VehicleLimits,
         check_plan,
         check_vehicle_for_plan,
@@ -120,6 +122,8 @@ _MODULE_OF = {
     "flavor_from_autopilot": "gcs.link.flavors",
     "is_armed": "gcs.link.flavors",
     "VehicleLimits": "gcs.link.limits",
+    "QUANTITIES": "gcs.link.limits",
+    "FlightKind": "gcs.link.limits",
     "check_plan": "gcs.link.limits",
     "check_vehicle_for_plan": "gcs.link.limits",
     "raised_limits": "gcs.link.limits",
@@ -166,6 +170,7 @@ __all__ = [
     "Endpoint",
     "FLAVORS",
     "Flavor",
+    "FlightKind",
     "LinkError",
     "LocalTangentPlane",
     "MissingTelemetry",
@@ -183,6 +188,7 @@ __all__ = [
     "PlanExceedsLimits",
     "PlanSource",
     "PreflightError",
+    "QUANTITIES",
     "SerialTransport",
     "SetpointEncoder",
     "SetpointStreamer",

@@ -26,8 +26,10 @@ MAX_EXAMPLES_SLOW = 15
 
 
 # The schema is read at collection time (schemathesis parametrizes one test per operation)
-# from an app that is never started; the requests go to the running app of each backend.
-schema = schemathesis.openapi.from_asgi("/openapi.json", create_app(Settings(api_token=TOKEN)))
+# from an app that is never started (its OpenAPI document, not a request: a request would run
+# the lifespan and migrate the default database, from every xdist worker at once); the requests
+# go to the running app of each backend.
+schema = schemathesis.openapi.from_dict(create_app(Settings(api_token=TOKEN)).openapi())
 
 
 @pytest.fixture(scope="module", params=BACKENDS)
