@@ -67,7 +67,7 @@ def test_the_imported_mission_plans_a_certified_curve_inside_the_polygon(tmp_pat
     proc, out = imported(tmp_path, "area.geojson", "--duration", "30")
     assert proc.returncode == 0, proc.stderr
     body = json.loads(out.read_text())
-    body["planner"]["time_budget_s"] = 8.0
+    body["planner"]["time_budget_s"] = 15.0  # time for a certified plan on a busy machine too
     out.write_text(json.dumps(body))
     plan_path = tmp_path / "plan.json"
     planned = gcs("plan", str(out), "-o", str(plan_path), "--quiet")

@@ -114,8 +114,11 @@ def test_tlog_is_replayable_by_pymavlink(tmp_path):
     # pymavlink's own .tlog reader (what MAVProxy's replay uses) sees the same messages
     replay = mavutil.mavlink_connection(str(path))
     kinds = []
-    while (msg := replay.recv_match(blocking=False)) is not None:
-        kinds.append(msg.get_type())
+    try:
+        while (msg := replay.recv_match(blocking=False)) is not None:
+            kinds.append(msg.get_type())
+    finally:
+        replay.close()
     assert kinds == ["HEARTBEAT", "COMMAND_LONG"]
 
 

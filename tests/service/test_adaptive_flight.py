@@ -112,7 +112,9 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
                 assert refused.status_code == 422 and named in refused.json()["detail"], (extra, refused.text)
             assert c.get(f"{API}/flights").json()["items"] == []
 
-            replan = {"period_s": 3.0, "lead_s": 2.0, "time_budget_s": 0.1}
+            # the evaluation cap, not the clock, ends each replan (0.5 s still fits the 2 s lead at 3x),
+            # so a busy machine flies the same replans
+            replan = {"period_s": 3.0, "lead_s": 2.0, "time_budget_s": 0.5, "max_evaluations": 60}
             meter = StallMeter().start()
             started = c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE,
                                                      "adaptive": True, "replan": replan})
@@ -169,8 +171,8 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
         pieces = report["adaptive"]["pieces"]
         assert [p["start_s"] for p in pieces] == [0.0] + [r["join_time_s"] for r in accepted]
         assert report["adaptive"]["replans"] == len(replans)
-        # on the target's cell or one beside it: the replans' 0.1 s budgets make the path, and so the
-        # cells seen, depend on the machine's load
+        # on the target's cell or one beside it: the scans' timing (a camera thread on the wall
+        # clock) still depends on the machine's load
         spacing_m = 200.0 / (mission["planner"]["grid_points"] - 1)
         off_cells = np.abs(np.asarray(peak["position_m"]) - target) / spacing_m
         assert off_cells.max() <= 1.0 + 1e-9, (peak, target)
