@@ -62,7 +62,7 @@ if TYPE_CHECKING:
         plan_to_dict,
         save_plan,
     )
-    from planner.planning import plan_mission
+    from planner.planning import Transit, TransitError, plan_mission, plan_transit
     from planner.program import Context, build_context
     from planner.replanning import (
         AdaptiveSearch,
@@ -107,6 +107,9 @@ _LAYER_OF = {
     "paired_margin": "planner.evaluation",
     "parse_mission": "planner.formats",
     "plan_mission": "planner.planning",
+    "plan_transit": "planner.planning",
+    "Transit": "planner.planning",
+    "TransitError": "planner.planning",
     "plan_to_dict": "planner.formats",
     "psi_from_compass": "planner.curves",
     "render_plan_png": "planner.evaluation",
@@ -140,6 +143,8 @@ __all__ = [
     "ReplanSettings",
     "ReplanTrigger",
     "Trajectory",
+    "Transit",
+    "TransitError",
     "UnknownTarget",
     "WarmStartError",
     "build_context",
@@ -155,6 +160,7 @@ __all__ = [
     "parse_mission",
     "plan_mission",
     "plan_to_dict",
+    "plan_transit",
     "psi_from_compass",
     "render_plan_png",
     "replan",

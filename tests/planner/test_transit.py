@@ -1,0 +1,58 @@
+"""The transit to a plan's start: around the obstacles, certified, C2 on the start state."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import TransitError, load_mission, plan_mission, plan_transit
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def scenario2():
+    mission = load_mission(SCENARIOS / "detection-2-beta.json")
+    result = plan_mission(mission)
+    assert result.success, result.message
+    traj = result.plan.trajectory()
+    t = np.array([0.0])
+    return mission, (traj.position(t)[0], traj.velocity(t)[0], traj.acceleration(t)[0])
+
+
+def _sampled_clearance(mission, traj) -> float:
+    p = traj.position(np.linspace(0.0, traj.duration_s, 5000))
+    c = mission.circles()[0]
+    return float((np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) - c[2]).min())
+
+
+def test_a_transit_from_behind_the_obstacle_goes_round_it_and_ends_c2_on_the_start(scenario2) -> None:
+    mission, start = scenario2
+    here = np.array([150.0, 110.0])  # the straight line to the start (5, 100) crosses the circle
+    transit = plan_transit(mission, here, start)
+    b = transit.bounds
+    assert b.clearance_min_m >= mission.safety_distance_m
+    assert b.in_area
+    assert b.speed_max_m_s <= mission.limits.v_max_m_s + 1e-9
+    assert _sampled_clearance(mission, transit.trajectory) >= b.clearance_min_m - 1e-6
+    end = np.array([transit.duration_s])
+    traj = transit.trajectory
+    np.testing.assert_allclose(traj.position(np.array([0.0]))[0], here, atol=1e-9)
+    np.testing.assert_allclose(traj.velocity(np.array([0.0]))[0], 0.0, atol=1e-9)
+    for got, want in zip((traj.position(end), traj.velocity(end), traj.acceleration(end)), start, strict=True):
+        np.testing.assert_allclose(got[0], want, atol=1e-6)
+
+
+def test_an_airborne_vehicle_brakes_before_the_way_round(scenario2) -> None:
+    mission, start = scenario2
+    transit = plan_transit(mission, np.array([150.0, 110.0]), start, velocity_m_s=np.array([0.0, 4.0]))
+    np.testing.assert_allclose(transit.trajectory.velocity(np.array([0.0]))[0], [0.0, 4.0], atol=1e-9)
+    assert transit.bounds.clearance_min_m >= mission.safety_distance_m
+
+
+def test_a_vehicle_inside_the_obstacle_clearance_gets_no_transit_naming_it(scenario2) -> None:
+    mission, start = scenario2
+    with pytest.raises(TransitError, match="obstacle clearance.*safety_distance_m 1"):
+        plan_transit(mission, np.array([100.0, 79.5]), start)  # 0.5 m from the circle
