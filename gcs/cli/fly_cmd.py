@@ -6,8 +6,15 @@ plan the vehicle cannot follow on time is refused with exit 2, unless
 ``--set-vehicle-limits`` raises those parameters for the flight (restored after
 it, also when it fails).
 
+The way from the vehicle to the plan's start is planned around the mission's
+obstacles and certified (``planner.plan_transit``): with no certified way the
+flight is refused before take-off (exit 1, ``preflight_failed``, naming the
+obstacle clearance). The tracking error is watched against the safety distance
+(``--on-tracking``, ``--tracking-window``).
+
 Exit codes: 0 the plan was flown and the vehicle holds at its end; 1 the flight
-did not complete (the message says why and what the vehicle was told to do);
+did not complete or left its certificate (``tracking_exceeded``; the message says
+why and what the vehicle was told to do);
 2 bad input (unreadable plan or mission, malformed connection string), a plan
 beyond the vehicle's limits, or a plan whose duration plus the way home (straight back to
 the start at v_max) exceeds the mission's ``vehicle.endurance_s`` less ``reserve_s``.
@@ -90,11 +97,18 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
                    '{"vehicle": {"position_m": [x, y], "heading_deg": h}, "detections": [[x, y], ...]}.')
 @click.option("--replan-settings", "replan_settings_path", type=click.Path(dir_okay=False, path_type=Path),
               help="With --adaptive: JSON object of planner.replanning.receding.ReplanSettings.")
+@click.option("--on-tracking", "on_tracking", type=click.Choice(["hold", "slow"]), default="hold", show_default=True,
+              help="When the vehicle is off the setpoint by more than the mission's safety_distance_m for longer "
+                   "than --tracking-window: hold where it is, or fly the rest of the plan at half the speed "
+                   "(holding if it happens again). Either way the outcome is tracking_exceeded, exit 1.")
+@click.option("--tracking-window", "tracking_window_s", default=1.0, show_default=True, type=float,
+              help="Wall seconds the tracking error may stay above the safety distance before --on-tracking acts.")
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: str, heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
     drag_per_s: float, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
-    adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None,
+    adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None, on_tracking: str = "hold",
+    tracking_window_s: float = 1.0,
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight.
 
@@ -142,7 +156,8 @@ def fly(
             altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
             policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
             connect_timeout_s=connect_timeout_s, ready_timeout_s=ready_timeout_s, lead_s=lead_s,
-            drag_per_s=drag_per_s, airborne_handover=airborne,
+            drag_per_s=drag_per_s, airborne_handover=airborne, mission=mission,
+            on_tracking=on_tracking, tracking_window_s=tracking_window_s,  # type: ignore[arg-type]
         )
     except ValueError as exc:
         link.close()

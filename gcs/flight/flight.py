@@ -130,6 +130,13 @@ class Flight:
         self.ready_wait_s: float | None = None
         self._streams: tuple[Stream, ...] = ()
         self._streams_asked_s = 0.0
+        self.transit: Any | None = None  # the certified transit to the start (a planner.Transit)
+        self._watched: tuple[PlanSource, Any] | None = None  # the source streamed and its trajectory
+        self._over_since: float | None = None
+        self.tracking_error_max_m = 0.0
+        self._slowed = False
+        self._slow_detail = ""
+        self._catching_up = False
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -172,6 +179,8 @@ class Flight:
         try:
             self._connect()
             self._preflight()
+            if self.options.mission is not None:
+                self._plan_transit()
             if self.link.state.armed and self.options.airborne_handover:
                 self._take_over()
             else:
@@ -182,6 +191,9 @@ class Flight:
             else:
                 self._fly_stream()
             self._end_in_hold()
+            if self._slowed:
+                outcome = "tracking_exceeded"
+                message = f"{self._slow_detail}; the rest of the plan flown at half the speed, vehicle holding"
         except _Interrupted as intr:
             outcome, message = self._handle_interrupt(intr)
         except (CommandDenied, CommandTimeout, ModeChangeRejected, MissionUploadError) as exc:
@@ -336,9 +348,92 @@ class Flight:
         )
         self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
 
+    def _mission_xy(self, s: VehicleState) -> np.ndarray | None:
+        """The vehicle's horizontal position in the mission frame (x east, y north)."""
+        if self.plane is None:
+            return None if s.position_ned_m is None else np.array([s.position_ned_m[1], s.position_ned_m[0]])
+        if s.lat_deg is None or s.lon_deg is None:
+            return None
+        x, y = self.plane.to_mission(np.array([s.lat_deg]), np.array([s.lon_deg]))[0]
+        return np.array([x, y])
+
+    def _plan_transit(self) -> None:
+        """Plan and certify the way from where the vehicle is to the plan's start, or refuse."""
+        from planner import TransitError, plan_transit
+
+        here = self._mission_xy(self.link.state)
+        if here is None:
+            raise PreflightError("no position in the mission frame to plan the transit from")
+        t0 = np.array([0.0])
+        # the stream ramps the plan up from rest (TimeWarp): the transit ends at rest on its start
+        start = (self.trajectory.position(t0)[0], np.zeros(2), np.zeros(2))
+        try:
+            self.transit = plan_transit(self.options.mission, here, start, speed_m_s=self.options.transit_speed_m_s)
+        except TransitError as exc:
+            raise PreflightError(f"refusing to take off: {exc}") from None
+        b = self.transit.bounds
+        clearance = "no obstacles" if b.clearance_min_m is None else f"obstacle clearance {b.clearance_min_m:.2f} m"
+        self._event("transit_planned", f"{self.transit.duration_s:.1f} s, {len(self.transit.waypoints) - 1} legs, "
+                    f"certified: {clearance}, speed <= {b.speed_max_m_s:.2f} m/s")
+
+    def _fly_transit(self) -> None:
+        source = PlanSource(self.transit.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale,
+                            drag_per_s=self.options.drag_per_s)
+        self.streamer.switch(source, expected_modes=self._expected_modes)
+        self._watch(source, self.transit.trajectory)
+        self._event("transit_started", f"{source.duration_s:.1f} s around the obstacles")
+        wall_s = source.flight_duration_s / self.time_scale
+        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="fly the transit")
+        self._watched = None
+        self._event("transit_finished", f"max tracking error {self.tracking_error_max_m:.2f} m")
+
+    # the tracking watch -------------------------------------------------------------------
+    def _watch(self, source: PlanSource, trajectory: Any) -> None:
+        self._watched = (source, trajectory) if self.options.margin_m is not None else None
+        self._over_since = None
+
+    def _tracking_error_m(self, s: VehicleState) -> float | None:
+        if self._watched is None or self.streamer.source_t0 is None:
+            return None
+        here = self._mission_xy(s)
+        if here is None:
+            return None
+        stamp = s.position_time_s if self.plane is None else s.global_time_s
+        if stamp is None:
+            return None
+        # the report's receive time, as the recorder does: a state read between reports is not late
+        source, trajectory = self._watched
+        tp = source.plan_time_s(max(0.0, stamp - self.streamer.source_t0))
+        want = trajectory.position(np.array([min(tp, float(trajectory.duration_s))]))[0]
+        return float(np.hypot(*(here - want)))
+
+    def _check_tracking(self, s: VehicleState) -> None:
+        err = self._tracking_error_m(s)
+        if err is None:
+            return
+        self.tracking_error_max_m = max(self.tracking_error_max_m, err)
+        margin = float(self.options.margin_m)  # type: ignore[arg-type]
+        if err <= margin:
+            self._over_since = None
+            self._catching_up = False
+            return
+        if self._catching_up:  # slowed down: the vehicle closes on the setpoint before it is watched again
+            return
+        now = time.monotonic()
+        if self._over_since is None:
+            self._over_since = now
+        if now - self._over_since > self.options.tracking_window_s:
+            raise _Interrupted("tracking_exceeded", (
+                f"tracking error {err:.2f} m (max {self.tracking_error_max_m:.2f} m) above the certificate's "
+                f"margin {margin:g} m (safety_distance_m) for over {self.options.tracking_window_s:g} s "
+                f"during {self._phase}"
+            ))
+
     def _goto_start(self) -> None:
         opts = self.options
         self._set_phase(Phase.GOTO_START)
+        if self.transit is not None:
+            self._fly_transit()
         first = plan_setpoints(self.trajectory, np.array([0.0]), altitude_m=self.altitude_m)
         target = first.position_ned_m[0]
         yaw = float(first.yaw_rad[0])
@@ -368,10 +463,33 @@ class Flight:
         self._plan_source = source
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_t0 = self.streamer.source_t0
+        self._watch(source, self.trajectory)
         self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}")
         wall_s = source.flight_duration_s / self.time_scale
-        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan")
+        try:
+            self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan")
+        except _Interrupted as intr:
+            if intr.kind != "tracking_exceeded" or self.options.on_tracking != "slow" or self._slowed:
+                raise
+            self._slow_down(source, intr.detail)
+        self._watched = None
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
+
+    def _slow_down(self, source: PlanSource, detail: str) -> None:
+        """``on_tracking="slow"``: the rest of the plan, from rest where the setpoint is, at half the speed."""
+        self._slowed = True
+        self._slow_detail = detail
+        tp = source.plan_time_s(max(0.0, time.monotonic() - (self.streamer.source_t0 or time.monotonic())))
+        rest = self.trajectory.tail(min(tp, float(self.trajectory.duration_s) - 1e-3))
+        slow = PlanSource(rest, altitude_m=self.altitude_m, time_scale=0.5 * self.time_scale,
+                          drag_per_s=self.options.drag_per_s)
+        self._event("tracking_exceeded", f"{detail}; flying the rest of the plan at half the speed")
+        self.streamer.switch(slow, expected_modes=self._expected_modes)
+        self._watch(slow, rest)
+        self._catching_up = True
+        wall_s = slow.flight_duration_s / (0.5 * self.time_scale)
+        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan slowly")
+        self._plan_source = slow
 
     def _fly_mission(self) -> None:
         flavor = self._require_flavor()
@@ -436,6 +554,11 @@ class Flight:
             self._event("link_regained", f"vehicle in {back.mode}")
             commanded = self._command_mode_best_effort(mode)
             return "heartbeat_lost", f"{intr.detail}; link returned, {commanded}"
+        if intr.kind == "tracking_exceeded":
+            self._event("tracking_exceeded", intr.detail)
+            commanded = self._command_mode_best_effort("hold")
+            slowed = " after slowing to half the speed" if self._slowed else ""
+            return "tracking_exceeded", f"{intr.detail}{slowed}: the flight left its certificate; {commanded}"
         if intr.kind in ("aborted", "held"):
             self._event(intr.kind, "by the operator")
             commanded = self._command_mode_best_effort(self.policy.on_abort if intr.kind == "aborted" else "hold")
@@ -478,6 +601,7 @@ class Flight:
             state = self.link.state
             if state.heartbeat_age_s() > self.policy.heartbeat_timeout_s:
                 raise _Interrupted("heartbeat_lost", f"no vehicle heartbeat for {state.heartbeat_age_s():.1f} s during {what}")
+            self._check_tracking(state)
             if predicate(state):  # before the mode check: an AUTO mission ends in hold by itself
                 return state
             expected = self._expected_modes
@@ -573,6 +697,14 @@ class Flight:
                 "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s, "drag_per_s": self.options.drag_per_s,
                 "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
                 "frame": "global_int" if self.plane is not None else "local_ned",
+                "tracking_margin_m": self.options.margin_m, "on_tracking": self.options.on_tracking,
+                "tracking_error_max_m": round(self.tracking_error_max_m, 3),
+                "transit": None if self.transit is None else {
+                    "duration_s": round(self.transit.duration_s, 3),
+                    "waypoints_m": np.round(self.transit.waypoints, 3).tolist(),
+                    "clearance_min_m": self.transit.bounds.clearance_min_m,
+                    "speed_max_m_s": self.transit.bounds.speed_max_m_s,
+                },
             },
         )
 

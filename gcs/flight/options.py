@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gcs.flight.report import FailurePolicy
 
@@ -60,6 +60,18 @@ class FlightOptions:
     acceleration feed-forward for an airframe with linear drag ``k`` (1/s; PX4's SIH
     quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
     to its velocity integrator (see ``benchmarks/bench_sitl.py``).
+
+    ``mission`` (a ``planner.Mission``) makes every metre flown certified: the way from
+    the vehicle to the plan's start is planned around its obstacles and certified
+    (``planner.plan_transit``, at ``transit_speed_m_s``, default the mission's
+    ``v_max_m_s``), and a flight with no certified transit is refused before take-off;
+    while the transit and the plan are streamed, a horizontal tracking error above
+    ``tracking_margin_m`` (default the mission's ``safety_distance_m``, the margin the
+    certificate assumed) for longer than ``tracking_window_s`` wall seconds ends the
+    flight as ``tracking_exceeded``: ``on_tracking`` "hold" holds where the vehicle is,
+    "slow" flies the rest of the plan at half the speed (from rest where the
+    vehicle is told to wait for it) and holds if the error is exceeded again.
+    Without a mission neither applies (a straight position setpoint to the start).
     """
 
     altitude_m: float
@@ -82,6 +94,11 @@ class FlightOptions:
     telemetry_rate_hz: float | None = 20.0
     lead_s: float = 0.0
     drag_per_s: float = 0.0
+    mission: Any | None = None
+    transit_speed_m_s: float | None = None
+    tracking_margin_m: float | None = None
+    tracking_window_s: float = 1.0
+    on_tracking: Literal["hold", "slow"] = "hold"
 
     def __post_init__(self) -> None:
         for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
@@ -92,3 +109,18 @@ class FlightOptions:
             raise ValueError(f"lead_s must be within [0, 2] s, got {self.lead_s!r}")
         if not (math.isfinite(self.drag_per_s) and 0.0 <= self.drag_per_s <= 5.0):
             raise ValueError(f"drag_per_s must be within [0, 5] 1/s, got {self.drag_per_s!r}")
+        if self.on_tracking not in ("hold", "slow"):
+            raise ValueError(f"on_tracking must be 'hold' or 'slow', got {self.on_tracking!r}")
+        if not (math.isfinite(self.tracking_window_s) and self.tracking_window_s >= 0):
+            raise ValueError(f"tracking_window_s must be a finite number >= 0, got {self.tracking_window_s!r}")
+        for name in ("tracking_margin_m", "transit_speed_m_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+    @property
+    def margin_m(self) -> float | None:
+        """The tracking error the flight tolerates (None: not watched)."""
+        if self.tracking_margin_m is not None:
+            return float(self.tracking_margin_m)
+        return None if self.mission is None else float(self.mission.safety_distance_m)

@@ -20,7 +20,7 @@ import numpy as np
 
 Outcome = Literal[
     "completed", "aborted", "held", "mode_changed", "heartbeat_lost",
-    "command_failed", "preflight_failed", "link_failed", "timeout", "error",
+    "command_failed", "preflight_failed", "link_failed", "timeout", "error", "tracking_exceeded",
 ]
 
 

@@ -1,0 +1,133 @@
+"""Every metre flown is certified: the transit round an obstacle, and a flight that leaves its certificate.
+
+The vehicle (the fake autopilot, at home: mission (0, 0), no frame origin, so mission x is
+east) starts on the far side of scenario 2's obstacle from the plan's start: the straight
+line to the start crosses the circle. The fake's truth, sampled on its own thread, must keep
+the safety distance from the circle all the way.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+from link_support import TRACKING_RATE_HZ as RATE_HZ
+from link_support import TRACKING_TIME_SCALE as TIME_SCALE
+
+from gcs.flight import fly_plan
+from planner import parse_mission, plan_mission
+
+ALTITUDE_M = 15.0
+# scenario 2's 1 m safety distance is below what the fake tracks a 10 m/s plan within at every
+# instant (measured: up to 2.2 m for over a second on ArduCopter's): 2.5 m here
+CENTER, RADIUS, SAFETY = (-50.0, 0.0), 30.0, 2.5
+# scenario 2 (detection-2-beta) moved by (-150, -110): the vehicle's home is where (150, 110) was
+MISSION = {
+    "name": "detection-2-far-side",
+    "area": {"x_min_m": -150, "x_max_m": 50, "y_min_m": -110, "y_max_m": 90},
+    "flight_altitude_m": ALTITUDE_M,
+    "safety_distance_m": SAFETY,
+    "obstacles": [{"kind": "circle", "center_m": list(CENTER), "radius_m": RADIUS}],
+    "vehicle": {"preset": "dji-matrice-100"},
+    "sensor": {"fov_deg": 120, "range_min_m": 0, "range_max_m": 20, "shape_alpha": 3, "false_alarm_ratio": 0.1},
+    "target": {"kind": "beta", "center_m": [15, 55], "extent_m": [70, 70], "alpha": 3},
+    "start": {"position_m": [-145, -10], "heading_deg": 90},
+    "goal": {"position_m": [45, -10]},
+    "duration_s": 30,
+}
+
+
+@pytest.fixture(scope="module")
+def far_side():
+    mission = parse_mission(MISSION)
+    result = plan_mission(mission)
+    assert result.success, result.message
+    return mission, result.plan.trajectory()
+
+
+class _Truth:
+    """The fake's true horizontal positions (mission frame), sampled every 5 ms of wall time."""
+
+    def __init__(self, fake) -> None:
+        self.fake, self.xy, self._stop = fake, [], threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.005):
+            s = self.fake.state
+            if -s.position_ned_m[2] > 1.0:  # airborne
+                self.xy.append((s.position_ned_m[1], s.position_ned_m[0]))
+
+    def __enter__(self) -> _Truth:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def obstacle_distance_m(self) -> float:
+        xy = np.array(self.xy)
+        return float((np.hypot(xy[:, 0] - CENTER[0], xy[:, 1] - CENTER[1]) - RADIUS).min())
+
+
+def test_the_straight_way_would_cross_the_obstacle(far_side) -> None:
+    mission, trajectory = far_side
+    start = trajectory.position(np.array([0.0]))[0]
+    s = np.linspace(0.0, 1.0, 200)[:, None]
+    line = s * start[None]  # from home (0, 0)
+    assert (np.hypot(line[:, 0] - CENTER[0], line[:, 1] - CENTER[1]) < RADIUS).any()
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_the_transit_goes_round_the_obstacle_keeping_the_safety_distance(flavor, far_side, make_fake, make_link):
+    mission, trajectory = far_side
+    fake = make_fake(flavor, time_scale=TIME_SCALE)
+    link = make_link(fake)
+    with _Truth(fake) as truth:
+        report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+                          mission=mission)
+    assert report.outcome == "completed", report.message
+    transit = report.options["transit"]
+    assert transit is not None and transit["clearance_min_m"] >= SAFETY
+    assert len(transit["waypoints_m"]) >= 3  # a way round, not the straight line
+    # the whole flight, the transit and the plan, as the vehicle truly flew it
+    assert len(truth.xy) > 500
+    assert truth.obstacle_distance_m() >= SAFETY, truth.obstacle_distance_m()
+
+
+def test_no_certified_transit_refuses_to_take_off_naming_the_clearance(far_side, make_fake, make_link) -> None:
+    mission, trajectory = far_side
+    # the vehicle's home 0.5 m from the circle: inside the safety distance
+    near = parse_mission({**MISSION, "obstacles": [{"kind": "circle", "center_m": [-30.5, 0.0], "radius_m": 30}],
+                          "safety_distance_m": 1.0})
+    fake = make_fake("px4", time_scale=TIME_SCALE)
+    link = make_link(fake)
+    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, mission=near)
+    assert report.outcome == "preflight_failed"
+    assert "refusing to take off" in report.message and "obstacle clearance" in report.message
+    assert not fake.state.armed
+
+
+@pytest.mark.parametrize("on_tracking", ["hold", "slow"])
+def test_a_plan_the_airframe_cannot_follow_ends_tracking_exceeded_naming_the_error(
+        on_tracking, far_side, make_fake, make_link) -> None:
+    mission, trajectory = far_side
+    speed = float(np.max(np.hypot(*trajectory.velocity(np.linspace(0, trajectory.duration_s, 400)).T)))
+    # slowed to half the speed the plan fits the limit: the rest is flown, the outcome still says so
+    fake = make_fake("px4", time_scale=TIME_SCALE, params={"MPC_XY_VEL_MAX": 0.6 * speed})
+    link = make_link(fake)
+    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+                      mission=mission, transit_speed_m_s=0.3 * speed, on_tracking=on_tracking)
+    assert report.outcome == "tracking_exceeded", report.message
+    assert not report.ok
+    assert "tracking error" in report.message and f"margin {SAFETY:g} m" in report.message
+    kinds = [e.kind for e in report.events]
+    assert "tracking_exceeded" in kinds
+    assert report.options["tracking_error_max_m"] > SAFETY
+    assert fake.state.mode == "HOLD" and fake.state.armed
+    if on_tracking == "slow":
+        assert "half the speed" in report.message
+    assert math.isfinite(report.options["tracking_error_max_m"])
