@@ -8,7 +8,9 @@ safe from any thread.
 
 Outcome -> status: completed -> succeeded, held -> held, aborted -> aborted,
 anything else (mode changed under us, heartbeat lost, a refused command,
-preflight, timeout) -> failed, with the link's message.
+preflight (no certified transit to the plan's start among them), timeout,
+``tracking_exceeded``: the vehicle left the plan by more than the mission's
+safety distance) -> failed, with the link's message.
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ class FlightHandle:
             altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
             policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,  # type: ignore[arg-type]
                                  heartbeat_timeout_s=heartbeat_timeout_s),
-            summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover,
+            summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover, mission=parsed,
         )
         self.flight = Flight(link, trajectory, options, progress=self._progress)
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)
