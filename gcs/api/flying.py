@@ -15,6 +15,7 @@ safety distance) -> failed, with the link's message.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -28,7 +29,7 @@ import numpy as np
 
 from gcs.adaptive import LiveReplanner, ReplanWorker, SplicedPlan, live_replanner, measured_state
 from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
-from planner import PlanFile, parse_mission
+from planner import PlanFile, parse_mission, plan_transit
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +119,7 @@ class FlightHandle:
             policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,  # type: ignore[arg-type]
                                  heartbeat_timeout_s=heartbeat_timeout_s),
             summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover, mission=parsed,
+            transit_planner=functools.partial(plan_transit, parsed),
         )
         self.flight = Flight(link, trajectory, options, progress=self._progress)
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)

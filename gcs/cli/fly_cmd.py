@@ -23,6 +23,7 @@ the start at v_max) exceeds the mission's ``vehicle.endurance_s`` less ``reserve
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import sys
 import threading
@@ -151,12 +152,15 @@ def fly(
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)
     origin = mission.frame.origin if mission.frame is not None else None
+    from planner import plan_transit
+
     try:
         options = FlightOptions(
             altitude_m=mission.flight_altitude_m, origin=origin, rate_hz=rate_hz, time_scale=time_scale,
             policy=failure_policy, summary_path=summary_path, mission_upload=mission_upload,
             connect_timeout_s=connect_timeout_s, ready_timeout_s=ready_timeout_s, lead_s=lead_s,
             drag_per_s=drag_per_s, airborne_handover=airborne, mission=mission,
+            transit_planner=functools.partial(plan_transit, mission),
             on_tracking=on_tracking, tracking_window_s=tracking_window_s,  # type: ignore[arg-type]
         )
     except ValueError as exc:

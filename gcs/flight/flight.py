@@ -179,7 +179,7 @@ class Flight:
         try:
             self._connect()
             self._preflight()
-            if self.options.mission is not None:
+            if self.options.transit_planner is not None:
                 self._plan_transit()
             if self.link.state.armed and self.options.airborne_handover:
                 self._take_over()
@@ -359,8 +359,6 @@ class Flight:
 
     def _plan_transit(self) -> None:
         """Plan and certify the way from where the vehicle is to the plan's start, or refuse."""
-        from planner import TransitError, plan_transit
-
         here = self._mission_xy(self.link.state)
         if here is None:
             raise PreflightError("no position in the mission frame to plan the transit from")
@@ -368,8 +366,8 @@ class Flight:
         # the stream ramps the plan up from rest (TimeWarp): the transit ends at rest on its start
         start = (self.trajectory.position(t0)[0], np.zeros(2), np.zeros(2))
         try:
-            self.transit = plan_transit(self.options.mission, here, start, speed_m_s=self.options.transit_speed_m_s)
-        except TransitError as exc:
+            self.transit = self.options.transit_planner(here, start)  # type: ignore[misc]
+        except ValueError as exc:  # planner.TransitError (a PlannerError, a ValueError)
             raise PreflightError(f"refusing to take off: {exc}") from None
         b = self.transit.bounds
         clearance = "no obstacles" if b.clearance_min_m is None else f"obstacle clearance {b.clearance_min_m:.2f} m"

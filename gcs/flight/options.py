@@ -61,17 +61,18 @@ class FlightOptions:
     quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
     to its velocity integrator (see ``benchmarks/bench_sitl.py``).
 
-    ``mission`` (a ``planner.Mission``) makes every metre flown certified: the way from
-    the vehicle to the plan's start is planned around its obstacles and certified
-    (``planner.plan_transit``, at ``transit_speed_m_s``, default the mission's
-    ``v_max_m_s``), and a flight with no certified transit is refused before take-off;
-    while the transit and the plan are streamed, a horizontal tracking error above
-    ``tracking_margin_m`` (default the mission's ``safety_distance_m``, the margin the
-    certificate assumed) for longer than ``tracking_window_s`` wall seconds ends the
-    flight as ``tracking_exceeded``: ``on_tracking`` "hold" holds where the vehicle is,
-    "slow" flies the rest of the plan at half the speed (from rest where the
-    vehicle is told to wait for it) and holds if the error is exceeded again.
-    Without a mission neither applies (a straight position setpoint to the start).
+    ``transit_planner`` makes every metre flown certified: called before take-off with the
+    vehicle's position in the mission frame and the plan's start state (position, velocity,
+    acceleration), it returns a certified transit (``planner.plan_transit`` with the mission
+    bound: ``gcs.cli`` and the service pass it), flown as setpoints to the start; a
+    ``ValueError`` from it (``planner.TransitError``) refuses the flight before take-off.
+    Without it the vehicle goes to the start on a straight position setpoint. While the
+    transit and the plan are streamed, a horizontal tracking error above ``margin_m``
+    (``tracking_margin_m``, default the ``mission``'s ``safety_distance_m``: the margin the
+    certificate assumed; neither given, nothing is watched) for longer than
+    ``tracking_window_s`` wall seconds ends the flight as ``tracking_exceeded``:
+    ``on_tracking`` "hold" holds where the vehicle is, "slow" flies the rest of the plan
+    at half the speed (from rest at the point reached) and holds if it happens again.
     """
 
     altitude_m: float
@@ -95,7 +96,7 @@ class FlightOptions:
     lead_s: float = 0.0
     drag_per_s: float = 0.0
     mission: Any | None = None
-    transit_speed_m_s: float | None = None
+    transit_planner: Callable[[Any, tuple[Any, Any, Any]], Any] | None = None
     tracking_margin_m: float | None = None
     tracking_window_s: float = 1.0
     on_tracking: Literal["hold", "slow"] = "hold"
@@ -113,7 +114,7 @@ class FlightOptions:
             raise ValueError(f"on_tracking must be 'hold' or 'slow', got {self.on_tracking!r}")
         if not (math.isfinite(self.tracking_window_s) and self.tracking_window_s >= 0):
             raise ValueError(f"tracking_window_s must be a finite number >= 0, got {self.tracking_window_s!r}")
-        for name in ("tracking_margin_m", "transit_speed_m_s"):
+        for name in ("tracking_margin_m",):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")

@@ -8,10 +8,12 @@ distance from the circle. Marked ``slow`` (a real flight of about a minute per a
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from gcs.flight import FailurePolicy, Flight, FlightOptions
-from planner import parse_mission, plan_mission
+from planner import parse_mission, plan_mission, plan_transit
 
 ALTITUDE_M = 10.0
 CENTER, RADIUS, SAFETY = (-25.0, 0.0), 10.0, 2.5
@@ -47,6 +49,7 @@ def test_the_transit_keeps_the_safety_distance_from_the_obstacle(vehicle, tmp_pa
             altitude_m=ALTITUDE_M, time_scale=vehicle.time_scale, rate_hz=20.0 if vehicle.is_sitl else 40.0,
             drag_per_s=1.0 if vehicle.name == "sitl-px4" else 0.0, ready_timeout_s=150.0, phase_timeout_s=150.0,
             policy=FailurePolicy(heartbeat_timeout_s=3.0), mission=mission,
+            transit_planner=functools.partial(plan_transit, mission),
         )).run()
     finally:
         unsubscribe()

@@ -8,6 +8,7 @@ the safety distance from the circle all the way.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 
@@ -17,7 +18,7 @@ from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 
 from gcs.flight import fly_plan
-from planner import parse_mission, plan_mission
+from planner import parse_mission, plan_mission, plan_transit
 
 ALTITUDE_M = 15.0
 # scenario 2's 1 m safety distance is below what the fake tracks a 10 m/s plan within at every
@@ -88,7 +89,7 @@ def test_the_transit_goes_round_the_obstacle_keeping_the_safety_distance(flavor,
     link = make_link(fake)
     with _Truth(fake) as truth:
         report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
-                          mission=mission)
+                          mission=mission, transit_planner=functools.partial(plan_transit, mission))
     assert report.outcome == "completed", report.message
     transit = report.options["transit"]
     assert transit is not None and transit["clearance_min_m"] >= SAFETY
@@ -105,7 +106,8 @@ def test_no_certified_transit_refuses_to_take_off_naming_the_clearance(far_side,
                           "safety_distance_m": 1.0})
     fake = make_fake("px4", time_scale=TIME_SCALE)
     link = make_link(fake)
-    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, mission=near)
+    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE, mission=near,
+                      transit_planner=functools.partial(plan_transit, near))
     assert report.outcome == "preflight_failed"
     assert "refusing to take off" in report.message and "obstacle clearance" in report.message
     assert not fake.state.armed
@@ -120,7 +122,8 @@ def test_a_plan_the_airframe_cannot_follow_ends_tracking_exceeded_naming_the_err
     fake = make_fake("px4", time_scale=TIME_SCALE, params={"MPC_XY_VEL_MAX": 0.6 * speed})
     link = make_link(fake)
     report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
-                      mission=mission, transit_speed_m_s=0.3 * speed, on_tracking=on_tracking)
+                      mission=mission, on_tracking=on_tracking,
+                      transit_planner=functools.partial(plan_transit, mission, speed_m_s=0.3 * speed))
     assert report.outcome == "tracking_exceeded", report.message
     assert not report.ok
     assert "tracking error" in report.message and f"margin {SAFETY:g} m" in report.message
