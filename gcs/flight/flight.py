@@ -74,6 +74,7 @@ from gcs.link import (
 _log = logging.getLogger(__name__)
 _POLL_S = 0.02
 MIN_HANDOVER_ALTITUDE_M = 2.0
+TRACKING_LAG_S = 0.3  # plan seconds behind the plan clock the tracking watch forgives
 
 
 class _Interrupted(Exception):
@@ -402,8 +403,11 @@ class Flight:
         # the report's receive time, as the recorder does: a state read between reports is not late
         source, trajectory = self._watched
         tp = source.plan_time_s(max(0.0, stamp - self.streamer.source_t0))
-        want = trajectory.position(np.array([min(tp, float(trajectory.duration_s))]))[0]
-        return float(np.hypot(*(here - want)))
+        # the distance to the plan over the last TRACKING_LAG_S of plan time: the link's latency
+        # and the telemetry period (times the time scale) are not an error, a lag beyond that is
+        ts = np.clip(np.linspace(tp - TRACKING_LAG_S, tp, 11), 0.0, float(trajectory.duration_s))
+        want = trajectory.position(ts)
+        return float(np.hypot(want[:, 0] - here[0], want[:, 1] - here[1]).min())
 
     def _check_tracking(self, s: VehicleState) -> None:
         err = self._tracking_error_m(s)

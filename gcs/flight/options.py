@@ -67,7 +67,8 @@ class FlightOptions:
     bound: ``gcs.cli`` and the service pass it), flown as setpoints to the start; a
     ``ValueError`` from it (``planner.TransitError``) refuses the flight before take-off.
     Without it the vehicle goes to the start on a straight position setpoint. While the
-    transit and the plan are streamed, a horizontal tracking error above ``margin_m``
+    transit and the plan are streamed, a horizontal tracking error (the distance to the plan
+    over the last 0.3 plan seconds: latency is not lag) above ``margin_m``
     (``tracking_margin_m``, default the ``mission``'s ``safety_distance_m``: the margin the
     certificate assumed; neither given, nothing is watched) for longer than
     ``tracking_window_s`` wall seconds ends the flight as ``tracking_exceeded``:
