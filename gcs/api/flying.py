@@ -8,11 +8,14 @@ safe from any thread.
 
 Outcome -> status: completed -> succeeded, held -> held, aborted -> aborted,
 anything else (mode changed under us, heartbeat lost, a refused command,
-preflight, timeout) -> failed, with the link's message.
+preflight (no certified transit to the plan's start among them), timeout,
+``tracking_exceeded``: the vehicle left the plan by more than the mission's
+safety distance) -> failed, with the link's message.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -26,7 +29,7 @@ import numpy as np
 
 from gcs.adaptive import LiveReplanner, ReplanWorker, SplicedPlan, live_replanner, measured_state
 from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
-from planner import PlanFile, parse_mission
+from planner import PlanFile, parse_mission, plan_transit
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +118,8 @@ class FlightHandle:
             altitude_m=parsed.flight_altitude_m, origin=origin, time_scale=time_scale,
             policy=FailurePolicy(on_heartbeat_loss=policy, on_abort=policy,
                                  heartbeat_timeout_s=heartbeat_timeout_s),
-            summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover,
+            summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover, mission=parsed,
+            transit_planner=functools.partial(plan_transit, parsed),
         )
         self.flight = Flight(link, trajectory, options, progress=self._progress)
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)

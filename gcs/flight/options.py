@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gcs.flight.report import FailurePolicy
 
@@ -60,6 +60,20 @@ class FlightOptions:
     acceleration feed-forward for an airframe with linear drag ``k`` (1/s; PX4's SIH
     quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
     to its velocity integrator (see ``benchmarks/bench_sitl.py``).
+
+    ``transit_planner`` makes every metre flown certified: called before take-off with the
+    vehicle's position in the mission frame and the plan's start state (position, velocity,
+    acceleration), it returns a certified transit (``planner.plan_transit`` with the mission
+    bound: ``gcs.cli`` and the service pass it), flown as setpoints to the start; a
+    ``ValueError`` from it (``planner.TransitError``) refuses the flight before take-off.
+    Without it the vehicle goes to the start on a straight position setpoint. While the
+    transit and the plan are streamed, a horizontal tracking error (the distance to the plan
+    over the last 0.3 plan seconds: latency is not lag) above ``margin_m``
+    (``tracking_margin_m``, default the ``mission``'s ``safety_distance_m``: the margin the
+    certificate assumed; neither given, nothing is watched) for longer than
+    ``tracking_window_s`` wall seconds ends the flight as ``tracking_exceeded``:
+    ``on_tracking`` "hold" holds where the vehicle is, "slow" flies the rest of the plan
+    at half the speed (from rest at the point reached) and holds if it happens again.
     """
 
     altitude_m: float
@@ -82,6 +96,11 @@ class FlightOptions:
     telemetry_rate_hz: float | None = 20.0
     lead_s: float = 0.0
     drag_per_s: float = 0.0
+    mission: Any | None = None
+    transit_planner: Callable[[Any, tuple[Any, Any, Any]], Any] | None = None
+    tracking_margin_m: float | None = None
+    tracking_window_s: float = 1.0
+    on_tracking: Literal["hold", "slow"] = "hold"
 
     def __post_init__(self) -> None:
         for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
@@ -92,3 +111,18 @@ class FlightOptions:
             raise ValueError(f"lead_s must be within [0, 2] s, got {self.lead_s!r}")
         if not (math.isfinite(self.drag_per_s) and 0.0 <= self.drag_per_s <= 5.0):
             raise ValueError(f"drag_per_s must be within [0, 5] 1/s, got {self.drag_per_s!r}")
+        if self.on_tracking not in ("hold", "slow"):
+            raise ValueError(f"on_tracking must be 'hold' or 'slow', got {self.on_tracking!r}")
+        if not (math.isfinite(self.tracking_window_s) and self.tracking_window_s >= 0):
+            raise ValueError(f"tracking_window_s must be a finite number >= 0, got {self.tracking_window_s!r}")
+        for name in ("tracking_margin_m",):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+    @property
+    def margin_m(self) -> float | None:
+        """The tracking error the flight tolerates (None: not watched)."""
+        if self.tracking_margin_m is not None:
+            return float(self.tracking_margin_m)
+        return None if self.mission is None else float(self.mission.safety_distance_m)
