@@ -11,8 +11,11 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
   ``Retry-After``. ``GCS_DB_HEALTH_TIMEOUT_S`` (2): the ``/health`` database round-trip.
 - ``GCS_MAX_BODY_BYTES``: the largest request body, 4 MiB (4194304) by default; larger
   bodies get 413 before they are read into memory.
-- ``GCS_API_TOKEN``: bearer token required by every endpoint that commands a vehicle;
-  unset means those endpoints refuse (503), never open by default.
+- ``GCS_API_TOKEN``: the operator's bearer token, with every scope (read, camera, plan, pilot,
+  admin). Credentials of narrower scopes are made with ``gcs credentials create``. With neither
+  this token nor a stored credential, every write endpoint refuses (503), never open by default.
+- ``GCS_READ_CREDENTIAL``: whether GETs and the websocket need a credential of scope ``read``:
+  ``required``, ``open``, or ``auto`` (default: required when ``host`` is not loopback).
 - ``GCS_VEHICLE_HOSTS``: JSON list of hosts a vehicle URL may name (loopback only by
   default, so nothing on the API can make the service talk to another machine);
   ``GCS_ALLOW_SERIAL`` allows serial devices.
@@ -47,6 +50,7 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=4 * 1024 * 1024, ge=1024, le=1024**3)
     api_token: SecretStr | None = None
     signing_key_hex: SecretStr | None = None
+    read_credential: Literal["auto", "required", "open"] = "auto"
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     plan_workers: int = Field(default=1, ge=1, le=32)
@@ -77,6 +81,16 @@ class Settings(BaseSettings):
         if self.api_token is None or not self.api_token.get_secret_value():
             return None
         return self.api_token.get_secret_value()
+
+    @property
+    def reads_need_credential(self) -> bool:
+        """Whether GETs and the websocket need a ``read`` credential (``read_credential``)."""
+        if self.read_credential == "auto":
+            return self.host not in LOOPBACK_HOSTS
+        return self.read_credential == "required"
+
+
+LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
 
 
 def check_signing_key_hex(text: str) -> bytes:

@@ -7,8 +7,7 @@ and stored on ``app.state``; tests replace any of them with
 
 from __future__ import annotations
 
-import secrets
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -19,7 +18,8 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
-from gcs.api.errors import Unauthorized, Unavailable
+from gcs.api.auth import MAX_TOKEN_CHARS, Principal, Scope, any_credential, lookup
+from gcs.api.errors import Forbidden, Unauthorized, Unavailable
 from gcs.api.fleet import Fleet
 from gcs.api.health import HealthRegistry
 from gcs.api.jobs import JobRunner
@@ -103,30 +103,81 @@ RunnerDep = Annotated[JobRunner, Depends(get_runner)]
 FleetDep = Annotated[Fleet, Depends(get_fleet)]
 MapsDep = Annotated[MapStore, Depends(get_maps)]
 
-bearer_scheme = HTTPBearer(auto_error=False, description="GCS_API_TOKEN; required to command a vehicle")
+bearer_scheme = HTTPBearer(auto_error=False, description=(
+    "a credential (`gcs credentials create`) or GCS_API_TOKEN; every write needs one of its scope"))
 CredentialsDep = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]
 
-
-def require_token(
-    settings: SettingsDep,
-    credentials: CredentialsDep,
-) -> None:
-    """Refuse unless the request carries ``Authorization: Bearer <GCS_API_TOKEN>``.
-
-    With no token configured, vehicle commands are disabled (503), never open.
-    """
-    expected = settings.token
-    if expected is None:
-        raise Unavailable(
-            "vehicle commands are disabled: no API token is configured (set GCS_API_TOKEN)"
-        )
-    if credentials is None:
-        raise Unauthorized("this endpoint commands a vehicle: send 'Authorization: Bearer <token>'")
-    if not secrets.compare_digest(credentials.credentials.encode(), expected.encode()):
-        raise Unauthorized("wrong API token")
+_CONFIGURE = "set GCS_API_TOKEN or make one with 'gcs credentials create'"
 
 
-TokenDep = Annotated[None, Depends(require_token)]
+def _principal(conn: HTTPConnection, services: Services, settings: Settings, scope: Scope, *,
+               query_token: bool = False) -> Principal:
+    """Who sent ``conn``, or a 401 (no, malformed, unknown or revoked credential) / 503 (none
+    configured at all) naming ``scope``. The websocket may send its token as ``?access_token=``."""
+    header = conn.headers.get("authorization")
+    if header is None and query_token and "access_token" in conn.query_params:
+        header = "Bearer " + conn.query_params["access_token"]
+    need = f"this endpoint needs a credential of scope '{scope}'"
+    if header is not None and len(header) > MAX_TOKEN_CHARS + len("Bearer "):
+        raise Unauthorized(f"{need}: the Authorization header is too long "
+                           f"(a token has at most {MAX_TOKEN_CHARS} characters)")
+    kind, _, token = (header or "").partition(" ")
+    token = token.strip()
+    with services.sessions() as session:
+        principal = None
+        if kind.lower() == "bearer" and token:
+            principal = lookup(session, token, settings.token)
+        if principal is None and settings.token is None and not any_credential(session):
+            raise Unavailable(f"writes are disabled: no credential is configured ({_CONFIGURE})")
+    if principal is not None:
+        return principal
+    if header is None:
+        raise Unauthorized(f"{need}: send 'Authorization: Bearer <token>'")
+    if kind.lower() != "bearer" or not token:
+        raise Unauthorized(f"{need}: malformed Authorization header, expected 'Bearer <token>'")
+    raise Unauthorized(f"{need}: unknown or revoked token")
+
+
+def _requiring(scope: Scope) -> Callable[..., Principal]:
+    def require(conn: HTTPConnection, services: ServicesDep, settings: SettingsDep,
+                _bearer: CredentialsDep) -> Principal:
+        principal = _principal(conn, services, settings, scope)
+        conn.state.principal = principal  # the audit trail names it (gcs.api.audit)
+        if scope not in principal.scopes:
+            raise Forbidden(f"this endpoint needs scope '{scope}'; credential '{principal.name}' "
+                            f"has {', '.join(sorted(principal.scopes))}")
+        return principal
+
+    require.__name__ = f"require_{scope}"
+    return require
+
+
+# One dependency per scope: every write route declares exactly one of these
+# (tests/service/test_credentials.py enumerates the routes to check it).
+CameraScope = Annotated[Principal, Depends(_requiring("camera"))]
+PlanScope = Annotated[Principal, Depends(_requiring("plan"))]
+PilotScope = Annotated[Principal, Depends(_requiring("pilot"))]
+AdminScope = Annotated[Principal, Depends(_requiring("admin"))]
+
+
+def require_also(principal: Principal, scope: Scope) -> None:
+    """403 unless ``principal`` also has ``scope`` (a route whose options need a second one)."""
+    if scope not in principal.scopes:
+        raise Forbidden(f"this request also needs scope '{scope}'; credential '{principal.name}' "
+                        f"has {', '.join(sorted(principal.scopes))}")
+
+
+def read_gate(conn: HTTPConnection, services: ServicesDep, settings: SettingsDep) -> None:
+    """App-wide: GETs and the websocket need a ``read`` credential when
+    ``Settings.reads_need_credential``; writes are checked by their own scope dependency."""
+    is_socket = conn.scope["type"] == "websocket"
+    if not settings.reads_need_credential or (
+            not is_socket and conn.scope.get("method") not in ("GET", "HEAD")):
+        return
+    principal = _principal(conn, services, settings, "read", query_token=is_socket)
+    if "read" not in principal.scopes:
+        raise Forbidden(f"this endpoint needs scope 'read'; credential '{principal.name}' "
+                        f"has {', '.join(sorted(principal.scopes))}")
 
 
 # Path identifiers: positive and within a portable INTEGER (a 422 otherwise, never a 500).

@@ -6,7 +6,8 @@
     ├── NotFound            404: unknown mission, job, plan, vehicle, flight
     ├── Conflict            409: the resource is in the wrong state (unplanned mission, busy vehicle)
     ├── InvalidInput        422: a body that parses but is wrong (bad mission, bad scan)
-    ├── Unauthorized        401: missing or wrong bearer token
+    ├── Unauthorized        401: missing, malformed, unknown or revoked credential
+    ├── Forbidden           403: a credential without the scope the endpoint needs
     ├── Unavailable         503: a capability switched off (no token configured) or a link down
     │   ├── DatabaseBusy    503 + Retry-After: no database connection free within the pool timeout
     │   └── DatabaseDown    503 + Retry-After: the database refused or dropped the connection
@@ -63,6 +64,11 @@ class InvalidInput(ServiceError):
 class Unauthorized(ServiceError):
     status_code = 401
     code = "unauthorized"
+
+
+class Forbidden(ServiceError):
+    status_code = 403
+    code = "forbidden"
 
 
 class Unavailable(ServiceError):

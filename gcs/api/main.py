@@ -14,7 +14,8 @@ from typing import Any
 
 from fastapi import Depends, FastAPI
 
-from gcs.api.deps import Services
+from gcs.api.audit import AuditTrail
+from gcs.api.deps import Services, read_gate
 from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
 from gcs.api.health import DatabaseProbe, HealthRegistry
@@ -22,7 +23,18 @@ from gcs.api.jobs import JobRunner, job_caps
 from gcs.api.limits import BodyLimit
 from gcs.api.maps import MapStore
 from gcs.api.readcache import ReadCache, hot_routes
-from gcs.api.routers import console, flights, jobs, missions, plans, scans, stream, system, vehicles
+from gcs.api.routers import (
+    console,
+    credentials,
+    flights,
+    jobs,
+    missions,
+    plans,
+    scans,
+    stream,
+    system,
+    vehicles,
+)
 from gcs.api.text import refuse_control_text
 from gcs.db import migrate
 from gcs.db.changes import Generations, watch
@@ -75,13 +87,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="1.0.0",
         summary="Plan certified search trajectories, fly them over MAVLink, keep the target map.",
         lifespan=lifespan,
-        dependencies=[Depends(refuse_control_text)],
+        dependencies=[Depends(refuse_control_text), Depends(read_gate)],
     )
     install_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=lambda: app.state.services.settings.max_body_bytes)
     app.add_middleware(ReadCache, routes=hot_routes(API_PREFIX),
-                       ttl_s=lambda services: services.settings.read_cache_ttl_s)
-    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream):
+                       # no shared answers when reads need a credential: each request is checked
+                       ttl_s=lambda services: 0.0 if services.settings.reads_need_credential
+                       else services.settings.read_cache_ttl_s)
+    app.add_middleware(AuditTrail, prefix=API_PREFIX)  # outermost: refused bodies are recorded too
+    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream, credentials):
         app.include_router(module.router, prefix=API_PREFIX)
     console.install(app, api_prefix=API_PREFIX)
     return app

@@ -447,3 +447,47 @@ class ErrorOut(BaseModel):
     detail: str
     code: str
     errors: list[dict[str, Any]] | None = None
+
+
+ScopeName = Literal["read", "camera", "plan", "pilot", "admin"]
+
+
+class CredentialIn(_Request):
+    """A new credential: a name, its scopes, and (for a camera) the one mission it may post scans for."""
+
+    name: str = Field(min_length=1, max_length=200)
+    scopes: list[ScopeName] = Field(min_length=1, max_length=5)
+    mission_id: Id | None = Field(default=None, description="camera credentials: scans for this mission only")
+
+
+class CredentialOut(BaseModel):
+    id: int
+    name: str
+    scopes: list[ScopeName]
+    mission_id: int | None
+    created_at: datetime
+    revoked_at: datetime | None
+
+
+class CredentialCreated(CredentialOut):
+    token: str = Field(description="the bearer token, shown only in this answer (only its hash is stored)")
+
+
+class CredentialPage(Page[CredentialOut]):
+    pass
+
+
+class AuditOut(BaseModel):
+    id: int
+    at: datetime
+    credential_id: int | None = Field(description="null: the operator token (GCS_API_TOKEN) or no credential")
+    credential_name: str | None
+    method: str
+    route: str
+    path: str
+    targets: dict[str, Any] = Field(description="the ids the request's path named")
+    status: int = Field(description="the status code the request was answered with")
+
+
+class AuditPage(Page[AuditOut]):
+    pass

@@ -20,7 +20,7 @@ SCENARIOS = sorted(p.name[:-5] for p in resources.files("gcs").joinpath("scenari
 def client(tmp_path):
     settings = Settings(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", data_dir=tmp_path / "data",
                         api_token="console-token", plan_executor="thread")
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), headers={"Authorization": "Bearer console-token"}) as c:
         yield c
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 from postgres_server import PostgresServer, PostgresUnavailable
-from service_helpers import TOKEN
+from service_helpers import AUTH, TOKEN
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
@@ -97,5 +97,6 @@ def settings(tmp_path: Any, db_url: str) -> Settings:
 
 @pytest.fixture
 def client(settings: Settings) -> Any:
-    with TestClient(create_app(settings)) as c:
+    """Sends the operator token (every scope) unless a request replaces its Authorization."""
+    with TestClient(create_app(settings), headers=AUTH) as c:
         yield c

@@ -25,7 +25,7 @@ COMMANDS = [
 def open_client(tmp_path):
     settings = Settings(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", data_dir=tmp_path / "data",
                         plan_executor="thread")
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), headers=AUTH) as c:
         yield c
 
 
@@ -40,6 +40,7 @@ def test_no_token_configured_refuses_with_503(open_client, method, path, body):
 @pytest.mark.parametrize(("method", "path", "body"), COMMANDS)
 @pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic abc"}])
 def test_missing_or_wrong_token_is_401(client, method, path, body, headers):
+    del client.headers["Authorization"]  # the fixture's default operator token
     response = client.request(method, API + path, json=body, headers=headers)
     assert response.status_code == 401, response.text
     assert response.headers["www-authenticate"] == "Bearer"

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import TOKEN, small_mission
+from service_helpers import AUTH, TOKEN, small_mission
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
@@ -24,7 +24,7 @@ def _tiny_pool(settings: Settings) -> Settings:
 
 
 def test_saturated_pool_answers_503_with_retry_after(settings):
-    with TestClient(create_app(_tiny_pool(settings))) as client:
+    with TestClient(create_app(_tiny_pool(settings)), headers=AUTH) as client:
         mid = client.post(f"{API}/missions", json=small_mission()).json()["id"]
         engine = client.app.state.services.engine
         held = engine.connect()  # the pool's only connection, held as a slow request would
@@ -48,7 +48,7 @@ def test_saturated_pool_answers_503_with_retry_after(settings):
 def test_postgres_stopped_gives_health_503_and_json_503s_then_recovers(own_postgres, tmp_path: Any):
     settings = Settings(db_url=own_postgres.new_database(), data_dir=tmp_path / "data", api_token=TOKEN,
                         plan_executor="thread", db_pool_timeout_s=2.0, db_health_timeout_s=2.0)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=AUTH) as client:
         mid = client.post(f"{API}/missions", json=small_mission()).json()["id"]
         assert client.get(f"{API}/health").json()["checks"]["database"]["status"] == "ok"
         read_before = client.get(f"{API}/missions/{mid}")  # kept by the read cache

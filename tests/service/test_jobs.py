@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import small_mission, wait_job
+from service_helpers import AUTH, small_mission, wait_job
 
 from gcs.api.main import create_app
 from gcs.db.models import Base, Job
@@ -51,7 +51,7 @@ def until(predicate: Any, timeout_s: float, what: str) -> float:
 
 @pytest.fixture
 def proc_client(settings: Settings) -> Any:
-    with TestClient(create_app(settings.model_copy(update={"plan_executor": "process"}))) as c:
+    with TestClient(create_app(settings.model_copy(update={"plan_executor": "process"})), headers=AUTH) as c:
         yield c
 
 
@@ -176,7 +176,7 @@ def test_a_job_above_the_caps_is_refused_naming_the_cap(client: TestClient, opti
 
 def test_the_caps_are_settings(settings: Settings) -> None:
     raised = settings.model_copy(update={"job_time_budget_max_s": 200.0})
-    with TestClient(create_app(raised)) as c:
+    with TestClient(create_app(raised), headers=AUTH) as c:
         mid = c.post(f"{API}/missions", json=small_mission(time_budget_s=120)).json()["id"]
         assert wait_job(c, c.post(f"{API}/missions/{mid}/plan").json()["id"])["status"] == "succeeded"
 

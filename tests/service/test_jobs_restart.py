@@ -8,7 +8,7 @@ import time
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import TOKEN, small_mission
+from service_helpers import AUTH, TOKEN, small_mission
 
 from gcs.api.main import create_app
 from gcs.api.server import ServiceProcess, wait_until
@@ -54,9 +54,9 @@ def test_sigkill_then_restart_tells_running_from_never_started(tmp_path) -> None
 
 
 def test_graceful_stop_then_restart_keeps_the_same_story(settings: Settings) -> None:
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), headers=AUTH) as c:
         ran, waiting = _two_jobs(c)
-    with TestClient(create_app(settings)) as c:  # a second lifespan on the same SQLite file
+    with TestClient(create_app(settings), headers=AUTH) as c:  # a second lifespan on the same SQLite file
         ran_job, waiting_job = c.get(f"{API}/jobs/{ran}").json(), c.get(f"{API}/jobs/{waiting}").json()
     # Stopped by the shutdown: interrupted, or its best certified plan so far kept as such.
     assert ran_job["status"] in ("interrupted", "succeeded", "failed")

@@ -18,7 +18,7 @@ import sqlalchemy as sa
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from fastapi.testclient import TestClient
-from service_helpers import TOKEN
+from service_helpers import AUTH, TOKEN
 
 from gcs.api.main import create_app
 from gcs.db import migrate
@@ -185,7 +185,7 @@ def test_sqlite_file_made_by_v1_ddl_is_upgraded_and_served(tmp_path):
     # and the service opens it: the mission's plan is its own, the replan is listed as one
     settings = Settings(db_url=f"sqlite:///{path}", data_dir=tmp_path / "data", api_token=TOKEN,
                         plan_executor="thread")
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=AUTH) as client:
         assert client.get(f"{API}/missions/1").json()["plan_id"] == 1
         plans = client.get(f"{API}/missions/1/plans").json()["items"]
         assert [(p["origin"], p["vehicle_id"]) for p in plans] == [("plan", None), ("replan", 1)]

@@ -30,7 +30,7 @@ RATE_HZ = 20.0  # the service's setpoint rate (FlightOptions' default), wall Hz
 def client(tmp_path):
     settings = Settings(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", data_dir=tmp_path / "data", api_token=TOKEN,
                         plan_executor="thread", stream_interval_s=0.1, heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S)
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), headers=AUTH) as c:
         yield c
 
 

@@ -86,7 +86,7 @@ def test_a_running_service_refuses_its_own_port(tmp_path):
 
 @pytest.mark.both_backends  # rows written before canonical URLs, on either database
 def test_aliases_stored_before_canonical_urls_open_one_link(settings, tmp_path):
-    with TestClient(create_app(settings)):
+    with TestClient(create_app(settings), headers=AUTH):
         pass  # the schema, as the service makes it
     engine = sqlalchemy.create_engine(settings.db_url)  # two spellings stored by an older version
     with engine.begin() as db:
@@ -94,7 +94,7 @@ def test_aliases_stored_before_canonical_urls_open_one_link(settings, tmp_path):
                                    "VALUES (:name, :url, '2026-01-01 00:00:00')"),
                    [{"name": "a", "url": "udpout:localhost:14661"}, {"name": "b", "url": "udpout:127.0.0.1:14661"}])
     engine.dispose()
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), headers=AUTH) as client:
         assert client.app.state.services.fleet.vehicle_ids() == [1]  # one link for the endpoint
         again = client.post(f"{API}/vehicles", headers=AUTH, json={"url": "udpout:127.0.0.1:14661"})
         assert again.status_code == 409

@@ -45,7 +45,7 @@ def test_signing_key_in_the_body(client):
 def test_signing_key_from_the_settings(tmp_path):
     settings = Settings(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", data_dir=tmp_path / "data", api_token=TOKEN,
                         plan_executor="thread", signing_key_hex=KEY.hex())
-    with TestClient(create_app(settings)) as client, \
+    with TestClient(create_app(settings), headers=AUTH) as client, \
             FakeAutopilot(flavor="ardupilot", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as fake:
         vid = client.post(f"{API}/vehicles", headers=AUTH,
                           json={"url": f"udpout:127.0.0.1:{fake.address[1]}"}).json()["id"]

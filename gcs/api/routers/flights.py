@@ -12,17 +12,17 @@ from fastapi import APIRouter, Query, Response, status
 from sqlalchemy import select
 
 from gcs.api.deps import (
-    CredentialsDep,
     FleetDep,
     FlightId,
     MapsDep,
     MissionId,
     PageDep,
+    PilotScope,
+    PlanScope,
     RunnerDep,
     SessionDep,
     SettingsDep,
-    TokenDep,
-    require_token,
+    require_also,
 )
 from gcs.api.errors import Conflict, NotFound
 from gcs.api.records import (
@@ -59,7 +59,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 
 @router.post("/flights", status_code=status.HTTP_201_CREATED, response_model=FlightOut, responses=_ERRORS)
-def fly(body: FlightIn, _token: TokenDep, session: SessionDep, fleet: FleetDep, maps: MapsDep,
+def fly(body: FlightIn, _who: PilotScope, session: SessionDep, fleet: FleetDep, maps: MapsDep,
         response: Response) -> FlightOut:
     """Fly a plan of the mission on the vehicle: ``plan_id``, or by default the mission's current
     plan (its latest of origin plan; a replan made for another vehicle never flies here).
@@ -110,14 +110,14 @@ def read_flight(flight_id: FlightId, session: SessionDep) -> FlightOut:
 
 
 @router.post("/flights/{flight_id}/hold", response_model=FlightOut, responses=_ERRORS)
-def hold(flight_id: FlightId, _token: TokenDep, fleet: FleetDep) -> FlightOut:
+def hold(flight_id: FlightId, _who: PilotScope, fleet: FleetDep) -> FlightOut:
     """Stop streaming and command the vehicle to hold where it is."""
     return flight_out(fleet.command(flight_id, "hold"))
 
 
 @router.post("/flights/{flight_id}/resume", status_code=status.HTTP_201_CREATED, response_model=FlightOut,
              responses=_ERRORS)
-def resume(flight_id: FlightId, _token: TokenDep, fleet: FleetDep, response: Response,
+def resume(flight_id: FlightId, _who: PilotScope, fleet: FleetDep, response: Response,
            body: ResumeIn | None = None) -> FlightOut:
     """Continue a held flight from where it stopped: a new flight that takes the vehicle over in
     the air and flies the rest of the plan (409 unless the flight is ``held``)."""
@@ -128,7 +128,7 @@ def resume(flight_id: FlightId, _token: TokenDep, fleet: FleetDep, response: Res
 
 
 @router.post("/flights/{flight_id}/abort", response_model=FlightOut, responses=_ERRORS)
-def abort(flight_id: FlightId, _token: TokenDep, fleet: FleetDep) -> FlightOut:
+def abort(flight_id: FlightId, _who: PilotScope, fleet: FleetDep) -> FlightOut:
     """Stop streaming and command the flight's policy mode (hold or RTL)."""
     return flight_out(fleet.command(flight_id, "abort"))
 
@@ -144,16 +144,16 @@ def replan(
     runner: RunnerDep,
     settings: SettingsDep,
     response: Response,
-    credentials: CredentialsDep,
+    who: PlanScope,
 ) -> JobOut:
     """Plan again from the vehicle's current state and the current map (a background job).
 
     The new mission: start = the vehicle's position and heading, target = the map
     (``kind: grid``), duration = ``duration_s`` or what remains of the vehicle's flight.
-    With ``fly: true`` (token required) the new plan is flown on the vehicle when ready.
+    With ``fly: true`` (scope ``pilot`` as well) the new plan is flown on the vehicle when ready.
     """
     if body.fly:
-        require_token(settings, credentials)
+        require_also(who, "pilot")
     mission = mission_or_404(session, mission_id)
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")

@@ -8,6 +8,7 @@ from sqlalchemy import select
 from gcs.api.deps import (
     JobId,
     PageDep,
+    PlanScope,
     RunnerDep,
     SessionDep,
 )
@@ -42,14 +43,14 @@ def read_job(job_id: JobId, session: SessionDep) -> JobOut:
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut, responses=_CANCEL_ERRORS)
-def cancel_job(job_id: JobId, session: SessionDep, runner: RunnerDep) -> JobOut:
+def cancel_job(job_id: JobId, _who: PlanScope, session: SessionDep, runner: RunnerDep) -> JobOut:
     """Cancel a queued or running job: it ends ``cancelled`` and its worker stops within a
     second. Cancelling a cancelled job again is harmless; a finished one answers 409."""
     return _cancel(job_id, session, runner)
 
 
 @router.delete("/{job_id}", response_model=JobOut, responses=_CANCEL_ERRORS)
-def delete_job(job_id: JobId, session: SessionDep, runner: RunnerDep) -> JobOut:
+def delete_job(job_id: JobId, _who: PlanScope, session: SessionDep, runner: RunnerDep) -> JobOut:
     """Same as ``POST /jobs/{id}/cancel``: the job's row stays, as a record, ``cancelled``."""
     return _cancel(job_id, session, runner)
 

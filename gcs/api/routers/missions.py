@@ -12,6 +12,7 @@ from gcs.api.deps import (
     MapsDep,
     MissionId,
     PageDep,
+    PlanScope,
     RunnerDep,
     SessionDep,
 )
@@ -49,6 +50,7 @@ def validate_mission(body: Any) -> Any:
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=MissionOut, responses=_ERRORS)
 def create_mission(
+    _who: PlanScope,
     session: SessionDep,
     response: Response,
     body: dict[str, Any] = Body(description="a mission file v1 (docs/formats.md#mission-file-v1)", examples=[_EXAMPLE]),  # noqa: B008
@@ -63,7 +65,7 @@ def create_mission(
 
 
 @router.post("/import", status_code=status.HTTP_201_CREATED, response_model=MissionOut, responses=_ERRORS)
-def import_mission_files(session: SessionDep, response: Response, body: MissionImportIn) -> MissionOut:
+def import_mission_files(_who: PlanScope, session: SessionDep, response: Response, body: MissionImportIn) -> MissionOut:
     """Store a mission file v2 made from a search area and no-fly zones in WGS-84 (GeoJSON or KML).
 
     ``frame.origin`` is the area's centroid; the other blocks come from ``template``. Bad geometry
@@ -102,7 +104,7 @@ def read_mission(mission_id: MissionId, session: SessionDep) -> MissionOut:
 
 
 @router.delete("/{mission_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
-def delete_mission(mission_id: MissionId, session: SessionDep, fleet: FleetDep, maps: MapsDep,
+def delete_mission(mission_id: MissionId, _who: PlanScope, session: SessionDep, fleet: FleetDep, maps: MapsDep,
                    runner: RunnerDep) -> Response:
     """Delete a mission with its plans, jobs, scans and maps; 409 while it is being flown.
     Its unfinished plan jobs are cancelled first (their workers stop)."""
@@ -119,7 +121,7 @@ def delete_mission(mission_id: MissionId, session: SessionDep, fleet: FleetDep, 
 
 @router.post("/{mission_id}/plan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
              responses=_ERRORS)
-def plan_mission(mission_id: MissionId, session: SessionDep, runner: RunnerDep, response: Response) -> JobOut:
+def plan_mission(mission_id: MissionId, _who: PlanScope, session: SessionDep, runner: RunnerDep, response: Response) -> JobOut:
     """Start planning the mission in the background; poll the returned job."""
     mission = mission_or_404(session, mission_id)
     job = Job(mission_id=mission.id, kind="plan", status="queued", request=mission.body,

@@ -10,13 +10,14 @@ from sqlalchemy import select
 
 from gcs.api import pictures
 from gcs.api.deps import (
+    CameraScope,
     FleetDep,
     MapsDep,
     MissionId,
     PageDep,
     SessionDep,
 )
-from gcs.api.errors import Conflict
+from gcs.api.errors import Conflict, Forbidden
 from gcs.api.records import mission_or_404, page_rows
 from gcs.api.schemas import ErrorOut, GridOut, MapOut, Peak, ScanIn, ScanOut, ScanPage
 from gcs.db.models import Scan
@@ -33,13 +34,18 @@ def _peak(p: Any) -> Peak:
 
 
 @router.post("/scans", status_code=status.HTTP_201_CREATED, response_model=ScanOut, responses=_ERRORS)
-def ingest_scan(mission_id: MissionId, body: ScanIn, maps: MapsDep, fleet: FleetDep) -> ScanOut:
+def ingest_scan(mission_id: MissionId, who: CameraScope, body: ScanIn, maps: MapsDep,
+                fleet: FleetDep) -> ScanOut:
     """Update the mission's map with one frame's detections (prediction first for a moving target).
 
     The pose is given (``vehicle``) or read from telemetry (``use_telemetry``: the vehicle
     ``vehicle_id``, or the one flying this mission). An adaptive flight of the mission is sent
-    the new map at once (it replans on it).
+    the new map at once (it replans on it). Needs scope ``camera`` (for this mission, when the
+    credential was made for one).
     """
+    if who.mission_id is not None and who.mission_id != mission_id:
+        raise Forbidden(f"credential '{who.name}' may post scans for mission {who.mission_id} only, "
+                        f"not mission {mission_id}")
     maps.get(mission_id)  # 404 before anything else
     if body.vehicle is not None:
         position, heading = body.vehicle.position_m, body.vehicle.heading_deg

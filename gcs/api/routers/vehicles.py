@@ -11,8 +11,8 @@ from sqlalchemy import select
 from gcs.api.deps import (
     FleetDep,
     PageDep,
+    PilotScope,
     SessionDep,
-    TokenDep,
     VehicleId,
 )
 from gcs.api.errors import NotFound
@@ -38,7 +38,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=VehicleOut, responses=_ERRORS)
-def register_vehicle(body: VehicleIn, _token: TokenDep, fleet: FleetDep, response: Response) -> VehicleOut:
+def register_vehicle(body: VehicleIn, _who: PilotScope, fleet: FleetDep, response: Response) -> VehicleOut:
     """Start the vehicle's process, which opens a MAVLink link to ``url`` (loopback hosts unless
     configured), and register the vehicle under the canonical URL (409 for another spelling of a
     registered endpoint; 422 for whitespace, an unbracketed IPv6 host or the service's own port)."""
@@ -77,7 +77,7 @@ def vehicle_limits(vehicle_id: VehicleId, fleet: FleetDep) -> VehicleLimitsOut:
 
 
 @router.post("/{vehicle_id}/commands", response_model=VehicleCommandOut, responses=_ERRORS)
-def vehicle_command(vehicle_id: VehicleId, body: VehicleCommandIn, _token: TokenDep,
+def vehicle_command(vehicle_id: VehicleId, body: VehicleCommandIn, _who: PilotScope,
                     fleet: FleetDep) -> VehicleCommandOut:
     """Take off (``altitude_m``), land, return to launch, hold, arm or disarm; answers once the
     effect is seen (mode, armed flag, altitude) with the state the vehicle is left in.

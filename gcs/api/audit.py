@@ -1,0 +1,68 @@
+"""The audit trail: every write request (POST, PUT, PATCH, DELETE under the API) is one committed
+row of ``audit``, written before its answer is sent: when, which credential, the route and the
+ids in its path, and the status code. Refused requests (401, 403, 422, ...) are recorded too."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import anyio
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from gcs.api.auth import Principal
+from gcs.db.models import AuditEntry
+
+log = logging.getLogger(__name__)
+
+READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+class AuditTrail:
+    """ASGI middleware writing one ``audit`` row per write request under ``prefix``."""
+
+    def __init__(self, app: ASGIApp, *, prefix: str) -> None:
+        self.app = app
+        self.prefix = prefix
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (scope["type"] != "http" or scope["method"] in READ_METHODS
+                or not scope["path"].startswith(self.prefix)):
+            await self.app(scope, receive, send)
+            return
+        recorded = False
+
+        async def recording_send(message: Message) -> None:
+            nonlocal recorded
+            if message["type"] == "http.response.start" and not recorded:
+                recorded = True
+                await anyio.to_thread.run_sync(self._record, scope, int(message["status"]))
+            await send(message)
+
+        try:
+            await self.app(scope, receive, recording_send)
+        except Exception:
+            if not recorded:
+                await anyio.to_thread.run_sync(self._record, scope, 500)
+            raise
+
+    @staticmethod
+    def _record(scope: Scope, status: int) -> None:
+        state: dict[str, Any] = scope.get("state") or {}
+        principal: Principal | None = state.get("principal")
+        route = scope.get("route")
+        row = AuditEntry(
+            credential_id=principal.id if principal else None,
+            credential_name=principal.name if principal else None,
+            method=scope["method"],
+            route=getattr(route, "path", scope["path"])[:200],
+            path=scope["path"][:500],
+            targets={k: v for k, v in (scope.get("path_params") or {}).items()},
+            status=status,
+        )
+        try:
+            with scope["app"].state.services.sessions() as session:
+                session.add(row)
+                session.commit()
+        except Exception:  # the request was answered; a lost row is logged, never silent
+            log.exception("audit row of %s %s (status %d) not written", row.method, row.path, status)
