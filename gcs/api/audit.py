@@ -46,18 +46,22 @@ class AuditTrail:
                 await anyio.to_thread.run_sync(self._record, scope, 500)
             raise
 
-    @staticmethod
-    def _record(scope: Scope, status: int) -> None:
+    def _record(self, scope: Scope, status: int) -> None:
         state: dict[str, Any] = scope.get("state") or {}
         principal: Principal | None = state.get("principal")
-        route = scope.get("route")
+        template = getattr(scope.get("route"), "path", None)
+        if template is None:  # no route matched (404, 405): the path as asked
+            template = scope["path"]
+        elif not template.startswith(self.prefix):  # a route of a router included under the prefix
+            template = self.prefix + template
         row = AuditEntry(
             credential_id=principal.id if principal else None,
             credential_name=principal.name if principal else None,
             method=scope["method"],
-            route=getattr(route, "path", scope["path"])[:200],
+            route=template[:200],
             path=scope["path"][:500],
-            targets={k: v for k, v in (scope.get("path_params") or {}).items()},
+            targets={k: int(v) if isinstance(v, str) and v.isdigit() and len(v) < 12 else v
+                     for k, v in (scope.get("path_params") or {}).items()},
             status=status,
         )
         try:

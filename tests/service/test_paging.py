@@ -13,7 +13,7 @@ from gcs.db.models import Flight
 
 API = "/api/v1"
 LISTS = {"/missions", "/jobs", "/flights", "/vehicles", "/scenarios",
-         "/missions/{mission_id}/plans", "/missions/{mission_id}/scans"}
+         "/missions/{mission_id}/plans", "/missions/{mission_id}/scans", "/credentials", "/audit"}
 
 
 def _get(client: Any, path: str, **params: Any) -> dict[str, Any]:
@@ -88,6 +88,8 @@ def test_pages_of_every_list_and_bad_paging_refused_by_name(client: Any) -> None
     assert [v["id"] for v in _get(client, "/vehicles", offset=1)["items"]] == vids[1:]
     scenarios = _get(client, "/scenarios", limit=3)
     assert len(scenarios["items"]) == 3 and scenarios["total"] >= 20
+    audit = _get(client, "/audit", limit=2, offset=1)  # one row per write above: 5 + 4 + 3 + 2
+    assert audit["total"] == 14 and [a["id"] for a in audit["items"]] == [2, 3]
 
     for path in sorted(LISTS):
         path = path.replace("{mission_id}", str(mids[0]))
