@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, str] = {
     "fake-autopilot": "gcs.cli.fake_cmd:fake_autopilot",
     "serve": "gcs.cli.serve_cmd:serve",
     "demo": "gcs.cli.demo_cmd:demo",
+    "credentials": "gcs.cli.credentials_cmd:credentials",
 }
 
 

@@ -245,3 +245,36 @@ def test_stored_credential_alone_enables_writes(tmp_path: Path) -> None:
             _, token = create_credential(session, name="planner", scopes=["plan"])
         assert client.post(f"{API}/missions", json=small_mission()).status_code == 401
         assert client.post(f"{API}/missions", json=small_mission(), headers=bearer(token)).status_code == 201
+
+
+def test_cli_creates_lists_and_revokes_on_the_service_database(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from gcs.cli import main
+
+    db = f"sqlite:///{tmp_path / 'gcs.db'}"
+    runner = CliRunner()
+    made = runner.invoke(main, ["credentials", "create", "--name", "ops", "--scope", "plan", "--scope", "pilot",
+                                "--db", db])
+    assert made.exit_code == 0, made.output
+    token = made.stdout.strip().splitlines()[-1]
+    assert token.startswith("gcs_")
+    admin = runner.invoke(main, ["credentials", "create", "--name", "boss", "--scope", "admin", "--db", db])
+    admin_token = admin.stdout.strip().splitlines()[-1]
+    bad = runner.invoke(main, ["credentials", "create", "--name", "x", "--scope", "root", "--db", db])
+    assert bad.exit_code == 2 and "'root' is not one of" in bad.output
+    settings = Settings(db_url=db, data_dir=tmp_path / "data", plan_executor="thread")
+    with TestClient(create_app(settings)) as client:
+        assert client.post(f"{API}/missions", json=small_mission(), headers=bearer(token)).status_code == 201
+        listed = runner.invoke(main, ["credentials", "list", "--db", db])
+        assert listed.exit_code == 0 and "\tops\tplan,pilot\t" in listed.stdout and token not in listed.stdout
+        assert runner.invoke(main, ["credentials", "revoke", "1", "--db", db]).exit_code == 0
+        assert client.post(f"{API}/missions", json=small_mission(), headers=bearer(token)).status_code == 401
+        missing = runner.invoke(main, ["credentials", "revoke", "7", "--db", db])
+        assert missing.exit_code == 1 and "no credential with id 7" in missing.output
+        rows = client.get(f"{API}/audit", headers=bearer(admin_token)).json()["items"]
+        assert [(r["route"], r["targets"], r["status"]) for r in rows] == [
+            ("gcs credentials create", {"credential_id": 1}, 201),
+            ("gcs credentials create", {"credential_id": 2}, 201),
+            (f"{API}/missions", {}, 201), ("gcs credentials revoke", {"credential_id": 1}, 200),
+            (f"{API}/missions", {}, 401), ("gcs credentials revoke", {"credential_id": 7}, 404)]
