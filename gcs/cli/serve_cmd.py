@@ -20,7 +20,8 @@ def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_e
           log_level: str) -> None:
     """Serve the REST API (/api/v1, OpenAPI at /docs) until Ctrl-C.
 
-    Vehicle commands need GCS_API_TOKEN set (clients send 'Authorization: Bearer <token>').
+    Writes need a credential of their scope: GCS_API_TOKEN (every scope) or one made with
+    'gcs credentials create' (clients send 'Authorization: Bearer <token>').
     """
     import uvicorn
     from pydantic import ValidationError
