@@ -160,6 +160,15 @@ PilotScope = Annotated[Principal, Depends(_requiring("pilot"))]
 AdminScope = Annotated[Principal, Depends(_requiring("admin"))]
 
 
+def identify(conn: HTTPConnection, services: ServicesDep, settings: SettingsDep,
+             _bearer: CredentialsDep) -> Principal:
+    """Whoever sent the request, whatever their scopes (401 without a valid credential)."""
+    return _principal(conn, services, settings, "read")
+
+
+WhoDep = Annotated[Principal, Depends(identify)]
+
+
 def require_also(principal: Principal, scope: Scope) -> None:
     """403 unless ``principal`` also has ``scope`` (a route whose options need a second one)."""
     if scope not in principal.scopes:

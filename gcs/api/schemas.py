@@ -469,6 +469,13 @@ class CredentialOut(BaseModel):
     revoked_at: datetime | None
 
 
+class WhoAmI(BaseModel):
+    id: int | None = Field(description="null: the operator token (GCS_API_TOKEN)")
+    name: str
+    scopes: list[ScopeName]
+    mission_id: int | None
+
+
 class CredentialCreated(CredentialOut):
     token: str = Field(description="the bearer token, shown only in this answer (only its hash is stored)")
 

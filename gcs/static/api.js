@@ -51,7 +51,8 @@ export async function api(method, path, body) {
     data = null;
   }
   if (!response.ok) {
-    const hint = response.status === 401 ? " (set the API token under Vehicle)" : "";
+    const hint = response.status === 401 ? " (set the API token under Vehicle)"
+      : response.status === 403 ? " (this credential lacks the scope named)" : "";
     throw new ApiError(response.status,
       `${method} ${path}: HTTP ${response.status}: ${explain(data, text)}${hint}`, data);
   }
@@ -87,6 +88,22 @@ export async function apiLast(path) {
 }
 
 export function streamUrl() {
+  // A browser's websocket cannot send headers: the token goes as ?access_token= (needed only
+  // when the service requires a read credential).
   const scheme = location.protocol === "https:" ? "wss:" : "ws:";
-  return `${scheme}//${location.host}${PREFIX}/stream`;
+  const secret = token();
+  const query = secret ? `?access_token=${encodeURIComponent(secret)}` : "";
+  return `${scheme}//${location.host}${PREFIX}/stream${query}`;
+}
+
+export async function credentialState() {
+  // What the tab's credential allows, as a line for the console.
+  if (!token()) return "no credential: writes will be refused";
+  try {
+    const me = await api("GET", "/credentials/me");
+    const mission = me.mission_id ? ` (mission ${me.mission_id})` : "";
+    return `credential "${me.name}": ${me.scopes.join(", ")}${mission}`;
+  } catch (exc) {
+    return `credential refused: ${exc.message}`;
+  }
 }

@@ -1,7 +1,7 @@
 // The console's controller: the controls, the REST calls behind them, and the live stream.
 // All state lives in the service; this page only mirrors it, so several can be open at once.
 
-import { api, apiAll, apiLast, setToken, streamUrl, token } from "./api.js";
+import { api, apiAll, apiLast, credentialState, setToken, streamUrl } from "./api.js";
 import { airStateText, inAir, replanSummary } from "./flightview.js";
 import { MapView } from "./mapview.js";
 
@@ -375,7 +375,7 @@ action("plan", async () => {
 action("token-save", async () => {
   setToken($("token").value.trim());
   $("token").value = "";
-  $("token-state").textContent = token() ? "token set for this tab" : "no token";
+  $("token-state").textContent = await credentialState();
 });
 
 action("vehicle-register", async () => {
@@ -430,7 +430,7 @@ action("replan", async () => {
 // Start ------------------------------------------------------------------------------
 
 async function start() {
-  $("token-state").textContent = token() ? "token set for this tab" : "no token: commands will be refused";
+  $("token-state").textContent = await credentialState();
   const scenarios = await apiAll("/scenarios");
   $("scenario-select").replaceChildren(...scenarios.map((s) => new Option(s.name, s.name)));
   await Promise.all([refreshMissions(), refreshVehicles()]);

@@ -226,6 +226,16 @@ def test_reads_need_a_read_credential_when_required(tmp_path: Path) -> None:
         assert response.status_code == 403 and "scope 'plan'" in response.json()["detail"]
 
 
+def test_credentials_me_says_what_the_credential_allows(client: Any) -> None:
+    camera = make(client, "camera", "read", name="cam", mission_id=4)
+    assert client.get(f"{API}/credentials/me").json() == {
+        "id": None, "name": "operator (GCS_API_TOKEN)", "scopes": list(SCOPES), "mission_id": None}
+    anonymous(client)
+    assert client.get(f"{API}/credentials/me", headers=bearer(camera["token"])).json() == {
+        "id": camera["id"], "name": "cam", "scopes": ["read", "camera"], "mission_id": 4}
+    assert client.get(f"{API}/credentials/me").status_code == 401
+
+
 def test_reads_are_open_on_loopback_by_default(client: Any, settings: Settings) -> None:
     assert not settings.reads_need_credential
     assert settings.model_copy(update={"host": "0.0.0.0"}).reads_need_credential

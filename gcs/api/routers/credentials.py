@@ -1,4 +1,4 @@
-"""Credentials (create, list, revoke) and the audit trail: scope ``admin``."""
+"""Credentials (create, list, revoke: scope ``admin``; ``me``: any credential) and the audit trail (``admin``)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Path, status
 from sqlalchemy import select
 
-from gcs.api.auth import create_credential, revoke_credential
-from gcs.api.deps import AdminScope, PageDep, SessionDep
+from gcs.api.auth import SCOPES, create_credential, revoke_credential
+from gcs.api.deps import AdminScope, PageDep, SessionDep, WhoDep
 from gcs.api.errors import NotFound
 from gcs.api.records import page_rows
 from gcs.api.schemas import (
@@ -20,6 +20,7 @@ from gcs.api.schemas import (
     CredentialOut,
     CredentialPage,
     ErrorOut,
+    WhoAmI,
 )
 from gcs.db.models import AuditEntry, Credential
 
@@ -48,6 +49,13 @@ def list_credentials(_who: AdminScope, session: SessionDep, page: PageDep) -> Cr
     """Every credential, revoked ones included, oldest first (never a token or its hash)."""
     rows, total = page_rows(session, select(Credential).order_by(Credential.id), limit=page.limit, offset=page.offset)
     return CredentialPage(items=[credential_out(r) for r in rows], total=total, limit=page.limit, offset=page.offset)
+
+
+@router.get("/credentials/me", response_model=WhoAmI, responses=_ERRORS)
+def whoami(who: WhoDep) -> WhoAmI:
+    """The credential this request carries: its name and what it allows (any valid credential)."""
+    return WhoAmI(id=who.id, name=who.name, scopes=[s for s in SCOPES if s in who.scopes],
+                  mission_id=who.mission_id)
 
 
 @router.delete("/credentials/{credential_id}", response_model=CredentialOut, responses=_ERRORS)
