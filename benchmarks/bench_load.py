@@ -189,7 +189,8 @@ class Load:
 
     async def _main(self) -> None:
         limits = httpx.Limits(max_connections=20, max_keepalive_connections=20)
-        async with httpx.AsyncClient(base_url=self.base_url, timeout=60.0, limits=limits) as jobs_client, \
+        async with httpx.AsyncClient(base_url=self.base_url, timeout=60.0, limits=limits,
+                                     headers=AUTH) as jobs_client, \
                 contextlib.AsyncExitStack() as stack:
             if self.client_kind == "aiohttp":
                 import aiohttp

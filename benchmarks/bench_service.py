@@ -34,10 +34,11 @@ TARGET_MS = 50.0
 
 def measure(executor: str, mission: dict, *, jobs: int, period_s: float) -> tuple[dict[str, list[float]], float]:
     with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
-        service = ServiceProcess(db_url=f"sqlite:///{Path(tmp) / 'gcs.db'}", token=None,
+        service = ServiceProcess(db_url=f"sqlite:///{Path(tmp) / 'gcs.db'}", token="bench-token",
                                  data_dir=Path(tmp) / "data", log_path=Path(tmp) / "service.log",
                                  plan_executor=executor)
-        with service, httpx.Client(base_url=service.url, timeout=30.0) as client:
+        with service, httpx.Client(base_url=service.url, timeout=30.0,
+                                   headers={"Authorization": "Bearer bench-token"}) as client:
             mid = client.post("/api/v1/missions", json=mission).json()["id"]
             warm = client.post(f"/api/v1/missions/{mid}/plan").json()["id"]  # spawns and warms the pool
             while client.get(f"/api/v1/jobs/{warm}").json()["status"] in ("queued", "running"):

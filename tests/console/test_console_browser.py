@@ -95,7 +95,7 @@ def marker_xy(driver) -> tuple[float, float] | None:
 
 def post_scans(base_url: str, mission_id: int, *, count: int, start_s: float) -> None:
     """Camera frames tagged with the flying vehicle's telemetry pose, one with a detection."""
-    with httpx.Client(base_url=base_url, timeout=10.0) as client:
+    with httpx.Client(base_url=base_url, timeout=10.0, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
         for k in range(count):
             detections = [[150.0, 150.0]] if k == count // 2 else []
             r = client.post(f"/api/v1/missions/{mission_id}/scans",
@@ -122,6 +122,10 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         driver.get(service.url + "/")
         wait_for(driver, lambda: len(driver.find_elements("css selector", "#scenario-select option")) > 5, "scenarios")
 
+        # the operator's credential first: every write needs one; the console shows its scopes
+        type_into(driver, "token", TOKEN)
+        click(driver, "token-save")
+        wait_for(driver, lambda: "admin" in text(driver, "token-state"), "the credential's scopes")
         # a shipped scenario, then a bad and a good mission file
         driver.find_element("css selector", "#scenario-select option[value='detection-2-beta']").click()
         click(driver, "scenario-load")
@@ -147,7 +151,7 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         type_into(driver, "vehicle-url", f"udpout:{host}:{port}")
         click(driver, "vehicle-register")
         message = wait_for(driver, lambda: error_text(driver), "the wrong token's error")
-        assert "HTTP 401" in message and "wrong API token" in message, message
+        assert "HTTP 401" in message and "unknown or revoked token" in message, message
         type_into(driver, "token", TOKEN)
         click(driver, "token-save")
         click(driver, "vehicle-register")
@@ -162,7 +166,8 @@ def test_console_plans_and_flies_scenario_2(tmp_path):
         version_before = driver.find_element("css selector", "img.heatmap").get_attribute("data-version")
         # a frame over the prior's mass, with a detection: the heatmap image itself changes
         heat_before = driver.find_element("css selector", "img.heatmap").get_attribute("src")
-        r = httpx.post(f"{service.url}/api/v1/missions/{mission_id}/scans", timeout=10.0, json={
+        r = httpx.post(f"{service.url}/api/v1/missions/{mission_id}/scans", timeout=10.0,
+                       headers={"Authorization": f"Bearer {TOKEN}"}, json={
             "time_s": 0.2, "vehicle": {"position_m": [140, 165], "heading_deg": 90},
             "detections": [[155, 165]]})
         assert r.status_code == 201, r.text

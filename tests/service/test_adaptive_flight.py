@@ -45,7 +45,7 @@ def _camera(base_url: str, mid: int, vid: int, fid: int, camera: SimulatedCamera
             stop: threading.Event, posted: list[int]) -> None:
     """The camera pipeline: pose from the service, a simulated frame, the detections posted as a scan."""
     os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)  # the service's work is under test, not ours
-    with httpx.Client(base_url=base_url, timeout=30) as c:
+    with httpx.Client(base_url=base_url, headers=AUTH, timeout=30) as c:
         t0 = time.monotonic()
         while not stop.wait(FRAME_PERIOD_S / TIME_SCALE):
             state = c.get(f"{API}/vehicles/{vid}/state").json()

@@ -90,13 +90,13 @@ def test_a_burst_of_200_concurrent_gets_gets_no_5xx(db_url, tmp_path: Any):
     from gcs.api.server import ServiceProcess
 
     async def burst(url: str, n: int) -> list[int]:
-        async with httpx.AsyncClient(base_url=url, timeout=120, limits=httpx.Limits(max_connections=n)) as c:
+        async with httpx.AsyncClient(base_url=url, headers=AUTH, timeout=120, limits=httpx.Limits(max_connections=n)) as c:
             responses = await asyncio.gather(*(c.get(f"{API}/missions/1") for _ in range(n)))
             health = await c.get(f"{API}/health")
         return [r.status_code for r in responses] + [health.status_code]
 
     with ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log",
                         plan_executor="thread") as service:
-        assert httpx.post(f"{service.url}{API}/missions", json=small_mission(), timeout=30).status_code == 201
+        assert httpx.post(f"{service.url}{API}/missions", json=small_mission(), headers=AUTH, timeout=30).status_code == 201
         codes = asyncio.run(burst(service.url, 200))
     assert codes == [200] * 201, sorted(set(codes))

@@ -31,7 +31,7 @@ def service(tmp_path):
 def _hammer(base_url: str, paths: list[str], stop: threading.Event, codes: list[int]) -> None:
     # The load under test is the service's; this test's own client threads yield to everything else.
     os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
-    with httpx.Client(base_url=base_url, timeout=60) as c:
+    with httpx.Client(base_url=base_url, headers=AUTH, timeout=60) as c:
         k = 0
         while not stop.is_set():
             try:

@@ -120,6 +120,6 @@ def test_bodies_over_the_limit_are_413_without_growing_the_server(tmp_path):
         # a body under the limit is still read and judged on its content
         import httpx
 
-        under = httpx.post(f"{service.url}{API}/missions", json={"name": "x" * (2 * MB)}, timeout=30)
+        under = httpx.post(f"{service.url}{API}/missions", json={"name": "x" * (2 * MB)}, headers=AUTH, timeout=30)
         assert under.status_code == 422, under.text
         assert httpx.get(f"{service.url}{API}/health", timeout=10).status_code == 200

@@ -40,11 +40,11 @@ def test_sigkill_then_restart_tells_running_from_never_started(tmp_path) -> None
 
     first = service()
     first.start()
-    with httpx.Client(base_url=first.url, timeout=30) as c:
+    with httpx.Client(base_url=first.url, headers=AUTH, timeout=30) as c:
         ran, waiting = _two_jobs(c)
     first.kill()
 
-    with service() as second, httpx.Client(base_url=second.url, timeout=30) as c:
+    with service() as second, httpx.Client(base_url=second.url, headers=AUTH, timeout=30) as c:
         ran_job, waiting_job = c.get(f"{API}/jobs/{ran}").json(), c.get(f"{API}/jobs/{waiting}").json()
     assert ran_job["status"] == "interrupted"
     assert ran_job["message"] == "the service stopped while this job ran"
