@@ -288,3 +288,38 @@ def test_cli_creates_lists_and_revokes_on_the_service_database(tmp_path: Path) -
             ("gcs credentials create", {"credential_id": 2}, 201),
             (f"{API}/missions", {}, 201), ("gcs credentials revoke", {"credential_id": 1}, 200),
             (f"{API}/missions", {}, 401), ("gcs credentials revoke", {"credential_id": 7}, 404)]
+
+
+@pytest.mark.both_backends
+def test_audit_rows_survive_a_kill_9_of_the_service(tmp_path: Path, db_url: str) -> None:
+    import httpx
+    from service_helpers import TOKEN
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+
+    from gcs.api.server import ServiceProcess
+    from gcs.db.engine import make_engine
+    from gcs.db.models import AuditEntry
+
+    service = ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / "data",
+                             log_path=tmp_path / "service.log", plan_executor="thread")
+    with service:
+        with httpx.Client(base_url=service.url + API, timeout=30) as c:
+            planner = c.post("/credentials", headers=AUTH, json={"name": "planner", "scopes": ["plan"]}).json()
+            assert c.post("/missions", json=small_mission()).status_code == 401
+            mission = c.post("/missions", json=small_mission(), headers=bearer(planner["token"])).json()["id"]
+            assert c.post(f"/missions/{mission}/scans", json=FALSE_SCAN,
+                          headers=bearer(planner["token"])).status_code == 403
+        service.kill()
+    engine = make_engine(db_url)
+    try:
+        with Session(engine) as session:
+            rows = session.scalars(select(AuditEntry).order_by(AuditEntry.id)).all()
+            assert [(r.route, r.credential_name, r.status, r.targets) for r in rows] == [
+                (f"{API}/credentials", "operator (GCS_API_TOKEN)", 201, {}),
+                (f"{API}/missions", None, 401, {}),
+                (f"{API}/missions", "planner", 201, {}),
+                (f"{API}/missions/{{mission_id}}/scans", "planner", 403, {"mission_id": mission}),
+            ]
+    finally:
+        engine.dispose()
