@@ -1,6 +1,6 @@
 """The audit trail: every write request (POST, PUT, PATCH, DELETE under the API) is one committed
-row of ``audit``, written before its answer is sent: when, which credential, the route and the
-ids in its path, and the status code. Refused requests (401, 403, 422, ...) are recorded too."""
+row of ``audit``, written before its answer is sent: when, which credential, the route, the
+ids in its path and what it made (its ``Location``), and the status code. Refused requests (401, 403, 422, ...) are recorded too."""
 
 from __future__ import annotations
 
@@ -36,7 +36,8 @@ class AuditTrail:
             nonlocal recorded
             if message["type"] == "http.response.start" and not recorded:
                 recorded = True
-                await anyio.to_thread.run_sync(self._record, scope, int(message["status"]))
+                location = dict(message.get("headers") or []).get(b"location", b"").decode("latin-1")
+                await anyio.to_thread.run_sync(self._record, scope, int(message["status"]), location)
             await send(message)
 
         try:
@@ -46,7 +47,7 @@ class AuditTrail:
                 await anyio.to_thread.run_sync(self._record, scope, 500)
             raise
 
-    def _record(self, scope: Scope, status: int) -> None:
+    def _record(self, scope: Scope, status: int, location: str = "") -> None:
         state: dict[str, Any] = scope.get("state") or {}
         principal: Principal | None = state.get("principal")
         template = getattr(scope.get("route"), "path", None)
@@ -54,14 +55,17 @@ class AuditTrail:
             template = scope["path"]
         elif not template.startswith(self.prefix):  # a route of a router included under the prefix
             template = self.prefix + template
+        targets: dict[str, Any] = {k: int(v) if isinstance(v, str) and v.isdigit() and len(v) < 12 else v
+                                   for k, v in (scope.get("path_params") or {}).items()}
+        if location:  # what the request made (a mission, a job, a flight)
+            targets["created"] = location[:500]
         row = AuditEntry(
             credential_id=principal.id if principal else None,
             credential_name=principal.name if principal else None,
             method=scope["method"],
             route=template[:200],
             path=scope["path"][:500],
-            targets={k: int(v) if isinstance(v, str) and v.isdigit() and len(v) < 12 else v
-                     for k, v in (scope.get("path_params") or {}).items()},
+            targets=targets,
             status=status,
         )
         try:

@@ -178,9 +178,10 @@ def require_also(principal: Principal, scope: Scope) -> None:
 
 def read_gate(conn: HTTPConnection, services: ServicesDep, settings: SettingsDep) -> None:
     """App-wide: GETs and the websocket need a ``read`` credential when
-    ``Settings.reads_need_credential``; writes are checked by their own scope dependency."""
+    ``Settings.reads_need_credential``; writes are checked by their own scope dependency. The
+    console's page and files (``/``, ``/static``) hold no data and stay open: it asks for the token."""
     is_socket = conn.scope["type"] == "websocket"
-    if not settings.reads_need_credential or (
+    if not settings.reads_need_credential or not conn.url.path.startswith("/api/") or (
             not is_socket and conn.scope.get("method") not in ("GET", "HEAD")):
         return
     principal = _principal(conn, services, settings, "read", query_token=is_socket)

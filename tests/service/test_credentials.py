@@ -213,6 +213,7 @@ def test_reads_need_a_read_credential_when_required(tmp_path: Path) -> None:
         camera = make(client, "camera", name="cam", headers=operator)["token"]
         response = client.get(f"{API}/missions")
         assert response.status_code == 401 and "scope 'read'" in response.json()["detail"]
+        assert client.get("/").status_code == 200  # the console page: it asks for the credential
         response = client.get(f"{API}/missions", headers=bearer(camera))
         assert response.status_code == 403 and "scope 'read'" in response.json()["detail"]
         assert client.get(f"{API}/missions", headers=bearer(reader)).status_code == 200
@@ -286,7 +287,8 @@ def test_cli_creates_lists_and_revokes_on_the_service_database(tmp_path: Path) -
         assert [(r["route"], r["targets"], r["status"]) for r in rows] == [
             ("gcs credentials create", {"credential_id": 1}, 201),
             ("gcs credentials create", {"credential_id": 2}, 201),
-            (f"{API}/missions", {}, 201), ("gcs credentials revoke", {"credential_id": 1}, 200),
+            (f"{API}/missions", {"created": f"{API}/missions/1"}, 201),
+            ("gcs credentials revoke", {"credential_id": 1}, 200),
             (f"{API}/missions", {}, 401), ("gcs credentials revoke", {"credential_id": 7}, 404)]
 
 
@@ -318,7 +320,7 @@ def test_audit_rows_survive_a_kill_9_of_the_service(tmp_path: Path, db_url: str)
             assert [(r.route, r.credential_name, r.status, r.targets) for r in rows] == [
                 (f"{API}/credentials", "operator (GCS_API_TOKEN)", 201, {}),
                 (f"{API}/missions", None, 401, {}),
-                (f"{API}/missions", "planner", 201, {}),
+                (f"{API}/missions", "planner", 201, {"created": f"{API}/missions/{mission}"}),
                 (f"{API}/missions/{{mission_id}}/scans", "planner", 403, {"mission_id": mission}),
             ]
     finally:
