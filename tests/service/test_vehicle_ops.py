@@ -98,6 +98,7 @@ def test_resume_after_hold_flies_the_rest_of_the_plan_from_the_air(server):
 
 
 def test_command_input_errors_and_the_token(client):
+    del client.headers["Authorization"]  # the fixture's default operator token
     bad = [
         ({"action": "takeoff"}, "altitude_m is required"),
         ({"action": "land", "altitude_m": 5}, "altitude_m is only for action 'takeoff'"),
