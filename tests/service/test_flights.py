@@ -96,8 +96,10 @@ def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
 
         # Replan-and-fly while airborne: the current flight holds and ends, and a new flight
         # of the replanned mission takes the vehicle over in the air (no landing, no re-arming).
-        no_token = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vid, "fly": True})
-        assert no_token.status_code == 401
+        planner = client.post(f"{API}/credentials", json={"name": "planner", "scopes": ["plan"]}).json()["token"]
+        plan_only = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vid, "fly": True},
+                                headers={"Authorization": f"Bearer {planner}"})
+        assert plan_only.status_code == 403 and "scope 'pilot'" in plan_only.json()["detail"], plan_only.text
         fly_job = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vid, "fly": True}, headers=AUTH)
         assert fly_job.status_code == 202 and fly_job.json()["fly_vehicle_id"] == vid
         finished = wait_job(client, fly_job.json()["id"])

@@ -40,7 +40,7 @@ def running_app(request, tmp_path_factory):
     else:
         db_url = request.getfixturevalue("postgres_server").new_database()
     app = create_app(Settings(db_url=db_url, data_dir=tmp / "data", api_token=TOKEN, plan_executor="thread"))
-    with TestClient(app) as client:
+    with TestClient(app, headers=AUTH) as client:
         planned_mission(client, small_mission())  # mission 1 exists, with a plan and a map
         yield app
 
