@@ -376,6 +376,8 @@ class Flight:
                     f"certified: {clearance}, speed <= {b.speed_max_m_s:.2f} m/s")
 
     def _fly_transit(self) -> None:
+        if self.transit is None:
+            raise PreflightError("no transit was planned before the flight flew it")
         source = PlanSource(self.transit.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale,
                             drag_per_s=self.options.drag_per_s)
         self.streamer.switch(source, expected_modes=self._expected_modes)

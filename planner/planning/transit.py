@@ -24,9 +24,11 @@ import heapq
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
 from planner.curves.certify import Bounds, certify_pieces
@@ -59,7 +61,7 @@ class Transit:
         return float(self.trajectory.duration_s)
 
 
-def _keep_out(mission: Mission, grow: float) -> Polygon | None:
+def _keep_out(mission: Mission, grow: float) -> BaseGeometry | None:
     shapes = []
     for cx, cy, r in mission.circles():
         # a polygon circumscribing the grown circle (its edges are outside the circle)
@@ -70,15 +72,15 @@ def _keep_out(mission: Mission, grow: float) -> Polygon | None:
     return unary_union(shapes) if shapes else None
 
 
-def _area(mission: Mission) -> Polygon:
+def _area(mission: Mission) -> BaseGeometry:
     a = mission.area
-    box = Polygon([(a.x_min_m, a.y_min_m), (a.x_max_m, a.y_min_m), (a.x_max_m, a.y_max_m), (a.x_min_m, a.y_max_m)])
+    box: BaseGeometry = Polygon([(a.x_min_m, a.y_min_m), (a.x_max_m, a.y_min_m), (a.x_max_m, a.y_max_m), (a.x_min_m, a.y_max_m)])
     for part in mission.area_outside():
         box = box.difference(Polygon(part))
     return box
 
 
-def _free(mission: Mission) -> tuple[Polygon, Polygon | None]:
+def _free(mission: Mission) -> tuple[BaseGeometry, BaseGeometry | None]:
     """The area less the grown obstacles, and the grown obstacles."""
     keep_out = _keep_out(mission, float(mission.safety_distance_m) + MARGIN_M)
     area = _area(mission).buffer(1e-6)
@@ -144,6 +146,11 @@ def _segment(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.ndarray, v1:
         s = (k - 2) / (n - 4)
         c[k] = (1 - s) * c[2] + s * c[n - 2]
     return c
+
+
+def _leg(q0: np.ndarray, q1: np.ndarray, zero: np.ndarray, t: float) -> np.ndarray:
+    """A straight leg from rest at ``q0`` to rest at ``q1`` in ``t`` seconds."""
+    return _segment(q0, zero, zero, q1, zero, zero, t)
 
 
 def _fit_time(make: Callable[[float], np.ndarray], t0: float, speed: float, accel: float,
@@ -215,8 +222,8 @@ def plan_transit(
         if length < 1e-6:
             continue
         t0 = max(2.0 * length / speed, 2.0 * math.sqrt(length / accel_m_s2))
-        pieces.append(_fit_time(lambda t, q0=q0, q1=q1: _segment(q0, zero, zero, q1, zero, zero, t), t0, speed,
-                                accel_m_s2, certify_one))
+        leg: Callable[[float], np.ndarray] = partial(_leg, q0, q1, zero)
+        pieces.append(_fit_time(leg, t0, speed, accel_m_s2, certify_one))
     if vs_norm > 0.05 or float(np.linalg.norm(acs)) > 1e-9:
         pieces.append(_fit_time(lambda t: _segment(lead, zero, zero, ps, vs, acs, t), t_in,
                                 max(speed, vs_norm), max(accel_m_s2, float(np.linalg.norm(acs))) * 3.0,
