@@ -358,18 +358,28 @@ class Flight:
         x, y = self.plane.to_mission(np.array([s.lat_deg]), np.array([s.lon_deg]))[0]
         return np.array([x, y])
 
-    def _plan_transit(self) -> None:
-        """Plan and certify the way from where the vehicle is to the plan's start, or refuse."""
-        here = self._mission_xy(self.link.state)
+    def _plan_transit(self, *, moving: bool = False) -> None:
+        """Plan and certify the way from where the vehicle is to the plan's start, or refuse.
+
+        Before take-off from where the vehicle stands; again just before the transit is flown
+        (``moving``), from where the vehicle then is and how fast it moves (a vehicle taken
+        over in the air may still be braking from a hold).
+        """
+        s = self.link.state
+        here = self._mission_xy(s)
         if here is None:
             raise PreflightError("no position in the mission frame to plan the transit from")
         t0 = np.array([0.0])
         # the stream ramps the plan up from rest (TimeWarp): the transit ends at rest on its start
         start = (self.trajectory.position(t0)[0], np.zeros(2), np.zeros(2))
+        velocity = None
+        if moving and s.velocity_ned_m_s is not None:
+            velocity = np.array([s.velocity_ned_m_s[1], s.velocity_ned_m_s[0]])  # NED -> x east, y north
         try:
-            self.transit = self.options.transit_planner(here, start)  # type: ignore[misc]
+            self.transit = self.options.transit_planner(here, start, velocity_m_s=velocity)
         except ValueError as exc:  # planner.TransitError (a PlannerError, a ValueError)
-            raise PreflightError(f"refusing to take off: {exc}") from None
+            what = "no certified transit from where the vehicle is now" if moving else "refusing to take off"
+            raise PreflightError(f"{what}: {exc}") from None
         b = self.transit.bounds
         clearance = "no obstacles" if b.clearance_min_m is None else f"obstacle clearance {b.clearance_min_m:.2f} m"
         self._event("transit_planned", f"{self.transit.duration_s:.1f} s, {len(self.transit.waypoints) - 1} legs, "
@@ -437,6 +447,7 @@ class Flight:
         opts = self.options
         self._set_phase(Phase.GOTO_START)
         if self.transit is not None:
+            self._plan_transit(moving=True)
             self._fly_transit()
         first = plan_setpoints(self.trajectory, np.array([0.0]), altitude_m=self.altitude_m)
         target = first.position_ned_m[0]

@@ -97,7 +97,7 @@ class FlightOptions:
     lead_s: float = 0.0
     drag_per_s: float = 0.0
     mission: Any | None = None
-    transit_planner: Callable[[Any, tuple[Any, Any, Any]], Any] | None = None
+    transit_planner: Callable[..., Any] | None = None
     tracking_margin_m: float | None = None
     tracking_window_s: float = 1.0
     on_tracking: Literal["hold", "slow"] = "hold"

@@ -61,6 +61,9 @@ class Transit:
         return float(self.trajectory.duration_s)
 
 
+TRANSIT_SPEED_SHARE = 0.6  # of the mission's v_max_m_s, unless plan_transit is given a speed
+
+
 def _keep_out(mission: Mission, grow: float) -> BaseGeometry | None:
     shapes = []
     for cx, cy, r in mission.circles():
@@ -177,13 +180,15 @@ def plan_transit(
     """A certified transit from ``position_m`` (x, y; moving at ``velocity_m_s`` if airborne) to the plan's
     start ``start_state`` = (position, velocity, acceleration at t = 0), ending C2 on it.
 
-    ``speed_m_s`` caps the transit's speed (default: the mission's ``v_max_m_s``), ``accel_m_s2``
+    ``speed_m_s`` caps the transit's speed (default: ``TRANSIT_SPEED_SHARE`` of the mission's
+    ``v_max_m_s``: the way to the start is not a search, and an airframe slower than the plan's
+    limits still tracks it within the certificate's margin), ``accel_m_s2``
     its acceleration. Raises :class:`TransitError` naming the obstacle clearance when no
     certified transit exists.
     """
     if not (accel_m_s2 > 0 and math.isfinite(accel_m_s2)):
         raise ValueError(f"accel_m_s2 must be > 0, got {accel_m_s2}")
-    speed = float(mission.limits.v_max_m_s if speed_m_s is None else speed_m_s)
+    speed = float(TRANSIT_SPEED_SHARE * mission.limits.v_max_m_s if speed_m_s is None else speed_m_s)
     if not (speed > 0 and math.isfinite(speed)):
         raise ValueError(f"speed_m_s must be > 0, got {speed_m_s}")
     p = np.asarray(position_m, dtype=float)[:2]
