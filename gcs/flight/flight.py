@@ -365,6 +365,9 @@ class Flight:
         (``moving``), from where the vehicle then is and how fast it moves (a vehicle taken
         over in the air may still be braking from a hold).
         """
+        planner = self.options.transit_planner
+        if planner is None:
+            raise PreflightError("no transit planner was given to plan the way to the start")
         s = self.link.state
         here = self._mission_xy(s)
         if here is None:
@@ -376,7 +379,7 @@ class Flight:
         if moving and s.velocity_ned_m_s is not None:
             velocity = np.array([s.velocity_ned_m_s[1], s.velocity_ned_m_s[0]])  # NED -> x east, y north
         try:
-            self.transit = self.options.transit_planner(here, start, velocity_m_s=velocity)
+            self.transit = planner(here, start, velocity_m_s=velocity)
         except ValueError as exc:  # planner.TransitError (a PlannerError, a ValueError)
             what = "no certified transit from where the vehicle is now" if moving else "refusing to take off"
             raise PreflightError(f"{what}: {exc}") from None
