@@ -77,6 +77,9 @@ MIN_HANDOVER_ALTITUDE_M = 2.0
 TRACKING_LAG_S = 0.3  # plan seconds behind the plan clock the tracking watch forgives
 
 
+MOVING_M_S = 0.5  # slower than this, a vehicle's transit starts from rest
+
+
 class _Interrupted(Exception):
     """Internal: a wait was cut short by a fault or the operator (never leaves this module)."""
 
@@ -376,7 +379,7 @@ class Flight:
         # the stream ramps the plan up from rest (TimeWarp): the transit ends at rest on its start
         start = (self.trajectory.position(t0)[0], np.zeros(2), np.zeros(2))
         velocity = None
-        if moving and s.velocity_ned_m_s is not None:
+        if moving and s.velocity_ned_m_s is not None and float(np.hypot(*s.velocity_ned_m_s[:2])) > MOVING_M_S:
             velocity = np.array([s.velocity_ned_m_s[1], s.velocity_ned_m_s[0]])  # NED -> x east, y north
         try:
             self.transit = planner(here, start, velocity_m_s=velocity)
@@ -430,6 +433,10 @@ class Flight:
             return
         self.tracking_error_max_m = max(self.tracking_error_max_m, err)
         margin = float(self.options.margin_m)  # type: ignore[arg-type]
+        if self._phase == Phase.GOTO_START:
+            # the transit's error is measured and reported (``transit_finished``), not enforced: its
+            # first second tracks a vehicle that was just taken over, still settling from the hold
+            return
         if err <= margin:
             self._over_since = None
             self._catching_up = False
