@@ -37,7 +37,7 @@ from planner.errors import PlannerError
 from planner.formats.mission import Mission
 
 DEGREE = 8
-MARGIN_M = 0.5  # beyond the safety distance: the graph's edges keep this much more
+MARGIN_M = 1.0  # beyond the safety distance: the graph's edges keep this much more
 CIRCLE_SIDES = 16
 STRETCH = 1.25
 MAX_STRETCHES = 40
@@ -62,6 +62,7 @@ class Transit:
 
 
 TRANSIT_SPEED_SHARE = 0.6  # of the mission's v_max_m_s, unless plan_transit is given a speed
+TRANSIT_REACH_M = 5000.0  # how far from the search area a transit may start
 
 
 def _keep_out(mission: Mission, grow: float) -> BaseGeometry | None:
@@ -84,9 +85,13 @@ def _area(mission: Mission) -> BaseGeometry:
 
 
 def _free(mission: Mission) -> tuple[BaseGeometry, BaseGeometry | None]:
-    """The area less the grown obstacles, and the grown obstacles."""
+    """Where a transit may fly, and the grown obstacles.
+
+    The search area is not a fence for the way to it: a vehicle often takes off outside the area,
+    so the transit keeps clear of the grown obstacles within ``TRANSIT_REACH_M`` of the area.
+    """
     keep_out = _keep_out(mission, float(mission.safety_distance_m) + MARGIN_M)
-    area = _area(mission).buffer(1e-6)
+    area = _area(mission).envelope.buffer(TRANSIT_REACH_M, join_style="mitre")
     return (area if keep_out is None else area.difference(keep_out)), keep_out
 
 
@@ -107,7 +112,7 @@ def _route(mission: Mission, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if not free.covers(Point(p)):
             raise TransitError(f"no certified transit: {name} {np.round(p, 2).tolist()} is within the obstacle "
                                f"clearance (safety_distance_m {mission.safety_distance_m:g} + {MARGIN_M} m) "
-                               "or outside the area")
+                               f"or more than {TRANSIT_REACH_M:g} m from the area")
     dist = {0: 0.0}
     prev: dict[int, int] = {}
     heap = [(0.0, 0)]
@@ -196,13 +201,10 @@ def plan_transit(
     ps, vs, acs = (np.asarray(x, dtype=float)[:2] for x in start_state)
     zero = np.zeros(2)
     circles, polygons = mission.circles(), mission.polygons()
-    a = mission.area
-    box = (a.x_min_m, a.x_max_m, a.y_min_m, a.y_max_m)
-    outside = mission.area_outside()
 
     def certify_one(c: np.ndarray, t: float) -> Bounds:
         return certify_pieces([(c, t)], hull_degree=2 * DEGREE - 2, circles=circles, polygons=polygons,
-                              area=box, outside=outside)[0]
+                              area=None)[0]
 
     pieces: list[tuple[np.ndarray, float]] = []
     here = p
@@ -235,8 +237,7 @@ def plan_transit(
                                 certify_one))
     if not pieces:  # already there, at rest
         pieces.append((np.repeat(ps[None], DEGREE + 1, axis=0), 1.0))
-    worst, _ = certify_pieces(pieces, hull_degree=2 * DEGREE - 2, circles=circles, polygons=polygons, area=box,
-                              outside=outside)
+    worst, _ = certify_pieces(pieces, hull_degree=2 * DEGREE - 2, circles=circles, polygons=polygons, area=None)
     clearance = worst.clearance_min_m
     safety = float(mission.safety_distance_m)
     if clearance is not None and clearance < safety:
@@ -246,6 +247,4 @@ def plan_transit(
     if worst.turn_rate_max_rad_s is not None and worst.turn_rate_max_rad_s > turn_max + 1e-9:
         raise TransitError(f"no certified transit: its turn rate {math.degrees(worst.turn_rate_max_rad_s):.1f} deg/s "
                            f"exceeds turn_rate_max_deg_s {mission.limits.turn_rate_max_deg_s:g}")
-    if worst.in_area is False:
-        raise TransitError("no certified transit: it leaves the search area")
     return Transit(CompositeTrajectory.from_pieces(pieces), worst, corners, safety)

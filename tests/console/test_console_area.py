@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from browser import chromium, color_mask, require_browser, screenshot_rgb
-from test_console_browser import wait_for
+from test_console_browser import click, text, type_into, wait_for
 
 from gcs.api.server import ServiceProcess
 from gcs.mission_import import GeoSource, import_mission
@@ -40,6 +40,10 @@ def test_console_draws_the_polygon_area_its_hole_and_the_no_fly_zones(tmp_path):
     with service, chromium() as driver:
         driver.get(service.url + "/")
         wait_for(driver, lambda: driver.find_elements("id", "mission-file"), "the page")
+        # the operator's credential first: writing a mission needs the plan scope
+        type_into(driver, "token", TOKEN)
+        click(driver, "token-save")
+        wait_for(driver, lambda: "admin" in text(driver, "token-state"), "the credential's scopes")
         driver.find_element("id", "mission-file").send_keys(str(path))
         wait_for(driver, lambda: "valley" in driver.find_element("css selector", "#mission-select option:checked").text,
                  "the imported mission")

@@ -34,7 +34,7 @@ def test_a_transit_from_behind_the_obstacle_goes_round_it_and_ends_c2_on_the_sta
     transit = plan_transit(mission, here, start)
     b = transit.bounds
     assert b.clearance_min_m >= mission.safety_distance_m
-    assert b.in_area
+    assert b.in_area is None  # the search area is not a fence for the way to it (a launch may be outside)
     assert b.speed_max_m_s <= mission.limits.v_max_m_s + 1e-9
     assert _sampled_clearance(mission, transit.trajectory) >= b.clearance_min_m - 1e-6
     end = np.array([transit.duration_s])
