@@ -34,6 +34,7 @@ Built only on the standard library and pymavlink, like the rest of the package.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import shutil
 import signal
@@ -211,12 +212,28 @@ def _start_px4(root: Path, run: Path, *, gcs_port: int, home: tuple[float, float
     return SitlProcess("px4", process, run, log_path, gcs_port, instance)
 
 
+_INSTANCE_LOCKS: list[int] = []  # lock files held for this process's life: one instance per PX4 boot
+
+
 def _free_px4_instance() -> int:
+    """The first instance number no other process holds: its lock file, its socket and its ports.
+
+    The lock (flock on /tmp/gcs-px4-instance-N.lock, released when this process exits) closes the
+    window between choosing N and PX4 creating its socket, when two test workers boot at once.
+    """
     for n in range(1, 64):
         if Path(f"/tmp/px4-sock-{n}").exists() and _socket_in_use(Path(f"/tmp/px4-sock-{n}")):
             continue
-        if all(_udp_port_free(base + n) for base in PX4_BASE_PORTS):
-            return n
+        if not all(_udp_port_free(base + n) for base in PX4_BASE_PORTS):
+            continue
+        fd = os.open(f"/tmp/gcs-px4-instance-{n}.lock", os.O_CREAT | os.O_RDWR, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _INSTANCE_LOCKS.append(fd)
+        return n
     raise SitlBootError("no free PX4 instance number (ports 1857N..., /tmp/px4-sock-N all taken)")
 
 
