@@ -226,14 +226,8 @@ def _free_px4_instance() -> int:
             continue
         if not all(_udp_port_free(base + n) for base in PX4_BASE_PORTS):
             continue
-        fd = os.open(f"/tmp/gcs-px4-instance-{n}.lock", os.O_CREAT | os.O_RDWR, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        _INSTANCE_LOCKS.append(fd)
-        return n
+        if _hold_instance("px4", n):
+            return n
     raise SitlBootError("no free PX4 instance number (ports 1857N..., /tmp/px4-sock-N all taken)")
 
 
@@ -267,9 +261,26 @@ def _start_ardupilot(
 def _free_ardupilot_instance() -> int:
     for n in range(1, 64):
         ports_tcp = (ARDUPILOT_BASE_TCP + 10 * n, ARDUPILOT_BASE_TCP + 3 + 10 * n)
-        if all(_tcp_port_free(p) for p in ports_tcp) and _udp_port_free(5501 + 10 * n):
+        if all(_tcp_port_free(p) for p in ports_tcp) and _udp_port_free(5501 + 10 * n) \
+                and _hold_instance("ardupilot", n):
             return n
     raise SitlBootError("no free ArduCopter instance number (TCP 5760+10N taken)")
+
+
+def _hold_instance(kind: str, n: int) -> bool:
+    """Take instance ``n`` of ``kind`` for this process's life (an flock on a lock file); False if taken.
+
+    It closes the window between choosing a free instance and the autopilot binding its ports,
+    when two test workers boot at once.
+    """
+    fd = os.open(f"/tmp/gcs-{kind}-instance-{n}.lock", os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _INSTANCE_LOCKS.append(fd)
+    return True
 
 
 # shared ------------------------------------------------------------------------------------
