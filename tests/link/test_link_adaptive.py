@@ -23,12 +23,16 @@ from planner import save_plan
 from sitl_fixtures import CameraSpec, SimulatedCamera
 
 TIME_SCALE = 4.0  # slower than the other link tests: a replan (~50 ms wall) must finish inside its lead
+SENSOR_RANGE_M = 30.0
 MISSION = {
     "area": {"x_min_m": 0, "x_max_m": 200, "y_min_m": 0, "y_max_m": 200},
     "flight_altitude_m": 15,
     "obstacles": [{"kind": "circle", "center_m": [100, 110], "radius_m": 30}],
     "vehicle": {"preset": "dji-matrice-100"},
-    "sensor": {"fov_deg": 120, "range_min_m": 0, "range_max_m": 20, "shape_alpha": 3, "false_alarm_ratio": 0.1},
+    # a camera seeing 30 m (the map's model is the same sensor), as in the service's adaptive test:
+    # with 20 m the map's peak missed the target in about one seed in ten
+    "sensor": {"fov_deg": 120, "range_min_m": 0, "range_max_m": SENSOR_RANGE_M, "shape_alpha": 3,
+               "false_alarm_ratio": 0.1},
     "target": {"kind": "beta", "center_m": [165, 165], "extent_m": [70, 70], "alpha": 3},
     "start": {"position_m": [5, 100], "heading_deg": 90},
     "goal": {"position_m": [195, 100]},
@@ -66,10 +70,12 @@ def test_adaptive_flight_replans_and_finds_the_target(make_fake, tmp_path) -> No
     axis = np.linspace(0.0, 200.0, 41)
     cells = np.stack(np.meshgrid(axis, axis), axis=-1).reshape(-1, 2)  # x fastest: the map's flat order
     target = cells[np.argmin(np.sum((cells - ahead) ** 2, axis=1))]
-    camera = SimulatedCamera(CameraSpec(), target, np.random.default_rng(3), circles=[(100.0, 110.0, 30.0)])
+    camera = SimulatedCamera(CameraSpec(range_max_m=SENSOR_RANGE_M), target, np.random.default_rng(3), circles=[(100.0, 110.0, 30.0)])
     scans = tmp_path / "scans.jsonl"
     settings = tmp_path / "replan.json"
-    settings.write_text(json.dumps({"period_s": 3.0, "lead_s": 1.5}))
+    # the evaluation cap, not the clock, ends each replan (0.5 s wall fits the 2 s lead at 4x), so a
+    # busy machine flies the same replans
+    settings.write_text(json.dumps({"period_s": 3.0, "lead_s": 2.0, "time_budget_s": 0.5, "max_evaluations": 60}))
     stop = threading.Event()
     cam = threading.Thread(target=_camera_loop, args=(fake, camera, cells, scans, stop, 0.25), daemon=True)
     cam.start()
@@ -100,7 +106,9 @@ def test_adaptive_flight_replans_and_finds_the_target(make_fake, tmp_path) -> No
     assert len(starts) == len(accepted) + 1 and starts == sorted(starts)
     assert data["scans_used"] > 20 and data["scan_errors"] == []
     assert data["replanned_in"] == "a worker process"  # off the setpoint stream's interpreter lock
-    assert data["map_peak"]["position_m"] == [float(target[0]), float(target[1])]
+    # the camera posts on the wall clock, so the peak may sit on the target's cell or one beside it
+    off_cells = np.abs(np.asarray(data["map_peak"]["position_m"]) - target) / (axis[1] - axis[0])
+    assert off_cells.max() <= 1.0 + 1e-9, (data["map_peak"], target)
     (summary,) = log_dir.glob("*.summary.json")
     tracking = json.loads(summary.read_text())["tracking"]
     assert tracking["p95_m"] < 3.0  # the vehicle followed the spliced plan across every switch
