@@ -63,7 +63,7 @@ if TYPE_CHECKING:
         save_plan,
     )
     from planner.planning import Transit, TransitError, plan_mission, plan_transit
-    from planner.program import Context, build_context
+    from planner.program import Context, PlanCheck, build_context, recheck_plan
     from planner.replanning import (
         AdaptiveSearch,
         Replan,
@@ -88,6 +88,7 @@ _LAYER_OF = {
     "Mission": "planner.formats",
     "MissionError": "planner.formats",
     "POLICIES": "planner.evaluation",
+    "PlanCheck": "planner.program",
     "PlanFile": "planner.formats",
     "PlannerOptions": "planner.formats",
     "Replan": "planner.replanning",
@@ -113,6 +114,7 @@ _LAYER_OF = {
     "plan_to_dict": "planner.formats",
     "psi_from_compass": "planner.curves",
     "render_plan_png": "planner.evaluation",
+    "recheck_plan": "planner.program",
     "replan": "planner.replanning",
     "save_plan": "planner.formats",
     "summarise": "planner.evaluation",
@@ -134,6 +136,7 @@ __all__ = [
     "MissionError",
     "POLICIES",
     "PlanCancelled",
+    "PlanCheck",
     "PlanFile",
     "PlanFileError",
     "PlannerError",
@@ -162,6 +165,7 @@ __all__ = [
     "plan_to_dict",
     "plan_transit",
     "psi_from_compass",
+    "recheck_plan",
     "render_plan_png",
     "replan",
     "save_plan",

@@ -30,7 +30,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import click
 
@@ -63,6 +63,27 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
     except MissionError as exc:
         raise click.BadParameter(f"{mission_path}: {exc}", param_hint="--mission") from None
     return plan, mission
+
+
+def _rechecked(plan: Any, mission: Any, plan_path: Path, mission_path: Path, *, allow_uncertified: bool) -> Any:
+    """The plan with its certificate recomputed against the mission (planner.recheck_plan).
+
+    A file whose claims the curves do not support (an edited ``feasible`` flag or bound, a plan
+    for other limits) is refused naming the difference; --allow-uncertified flies a plan the
+    file itself calls infeasible, never one whose file claims more than holds.
+    """
+    from planner import recheck_plan
+
+    check = recheck_plan(mission, plan)
+    if check.differences:
+        raise click.BadParameter(
+            f"plan {plan_path} does not hold what it claims against {mission_path}: {'; '.join(check.differences)}",
+            param_hint="PLAN")
+    if not check.feasible and not allow_uncertified:
+        raise click.BadParameter(
+            f"plan {plan_path} breaks the limits of {mission_path}: {'; '.join(check.violations)}; "
+            "pass --allow-uncertified to fly it anyway", param_hint="PLAN")
+    return plan.model_copy(update={"certificate": check.certificate, "feasible": check.feasible})
 
 
 @click.command("fly")
@@ -130,6 +151,7 @@ def fly(
             "pass --allow-uncertified to fly it anyway", param_hint="PLAN")
     if plan.mission != mission.name:
         click.echo(f"warning: plan is for mission {plan.mission!r}, mission file is {mission.name!r}", err=True)
+    plan = _rechecked(plan, mission, plan_path, mission_path, allow_uncertified=allow_uncertified)
     from planner import endurance_refusal
 
     short = endurance_refusal(mission, plan)

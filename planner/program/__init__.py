@@ -8,7 +8,8 @@ from planner.program.constraints import Clearance, Dynamics
 from planner.program.context import Context, build_context
 from planner.program.frame_objective import FrameMissObjective
 from planner.program.objective import DetectionObjective, LengthObjective
+from planner.program.recheck import PlanCheck, recheck_plan
 from planner.program.solver import STALL_RTOL, Outcome, Program, solve
 from planner.program.variables import Layout
 
-__all__ = ["Clearance", "Context", "DetectionObjective", "Dynamics", "FrameMissObjective", "Layout", "LengthObjective", "Outcome", "Program", "STALL_RTOL", "build_context", "candidate", "guesses", "objective_for", "solve", "solver"]
+__all__ = ["Clearance", "Context", "DetectionObjective", "Dynamics", "FrameMissObjective", "Layout", "LengthObjective", "Outcome", "PlanCheck", "Program", "STALL_RTOL", "build_context", "candidate", "guesses", "objective_for", "recheck_plan", "solve", "solver"]

@@ -8,6 +8,7 @@ failsafe (0.5 s simulated) is only 250 ms of wall time at time scale 2, on a mac
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -166,3 +167,26 @@ def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(clie
         assert client.get(f"{API}/vehicles/{vid}/state").json()["mode"] in ("LOITER", "BRAKE")
         after = client.get(f"{API}/vehicles/{vid}/limits").json()  # read afresh from the vehicle
         assert after["setpoints"]["speed_xy"]["value"] == 10.0 and after["age_s"] < 5
+
+
+def test_a_stored_plan_edited_to_claim_more_than_it_holds_is_refused_before_take_off(client, settings):
+    """The certificate in the database is a claim: the flight start recomputes it (planner.recheck_plan)."""
+    import sqlalchemy as sa
+
+    mid = planned_mission(client, small_mission())
+    engine = sa.create_engine(settings.db_url)
+    with engine.begin() as conn:
+        stored = conn.execute(sa.text("SELECT id, body FROM plans WHERE mission_id = :m"), {"m": mid}).one()
+        edited = stored.body if isinstance(stored.body, dict) else json.loads(stored.body)
+        # the same path in half the time (twice the speed), still claiming the old certificate
+        edited["duration_s"] = edited["duration_s"] / 2.0
+        conn.execute(sa.text("UPDATE plans SET body = :b WHERE id = :i"), {"b": json.dumps(edited), "i": stored.id})
+    engine.dispose()
+    with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=3, params=M100_SPEED["px4"]) as fake:
+        vid = _register(client, fake)
+        refused = client.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid}, headers=AUTH)
+        assert refused.status_code == 409, refused.text
+        detail = refused.json()["detail"]
+        assert "does not hold what its certificate claims" in detail and "exceeds v_max" in detail, detail
+        assert client.get(f"{API}/flights").json()["items"] == []
+        assert client.get(f"{API}/vehicles/{vid}/state").json()["armed"] is False

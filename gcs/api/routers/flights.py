@@ -48,7 +48,7 @@ from gcs.api.schemas import (
     ResumeIn,
 )
 from gcs.db.models import Flight, Job, Vehicle
-from planner import PlanFile, endurance_refusal
+from planner import PlanFile, endurance_refusal, recheck_plan
 
 router = APIRouter(tags=["flights"])
 
@@ -75,9 +75,14 @@ def fly(body: FlightIn, _who: PilotScope, session: SessionDep, fleet: FleetDep, 
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     plan = plan_to_fly(session, mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan_id=body.plan_id)
-    short = endurance_refusal(validate_mission(plan.planned_mission), PlanFile.model_validate(plan.body))
+    planned, plan_file = validate_mission(plan.planned_mission), PlanFile.model_validate(plan.body)
+    short = endurance_refusal(planned, plan_file)
     if short is not None:
         raise Conflict(f"plan {plan.id} does not fit the vehicle's endurance: {short}")
+    check = recheck_plan(planned, plan_file)  # the stored certificate is a claim: recompute it before take-off
+    if check.differences:
+        raise Conflict(f"plan {plan.id} does not hold what its certificate claims against its mission: "
+                       f"{'; '.join(check.differences)}")
     session.close()  # the vehicle's checks take seconds: give the connection back first
     adaptive = None
     if body.adaptive:
