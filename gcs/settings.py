@@ -30,6 +30,7 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 from typing import Any, Literal
 
@@ -86,11 +87,20 @@ class Settings(BaseSettings):
     def reads_need_credential(self) -> bool:
         """Whether GETs and the websocket need a ``read`` credential (``read_credential``)."""
         if self.read_credential == "auto":
-            return self.host not in LOOPBACK_HOSTS
+            return not is_loopback(self.host)
         return self.read_credential == "required"
 
 
-LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
+
+
+def is_loopback(host: str) -> bool:
+    """True for a host name or address only this machine reaches (localhost, 127.0.0.0/8, ::1)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:  # a host name other than localhost may resolve anywhere
+        return False
 
 
 def check_signing_key_hex(text: str) -> bytes:

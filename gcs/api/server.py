@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-_READY = re.compile(r"Uvicorn running on http://127\.0\.0\.1:(\d+)")
+_READY = re.compile(r"Uvicorn running on (https?)://127\.0\.0\.1:(\d+)")
 _LAUNCH = "import sys; from gcs.cli import main; sys.argv[0] = 'gcs'; main()"
 
 
@@ -29,8 +29,11 @@ class ServiceProcess:
     """
 
     def __init__(self, *, db_url: str, token: str | None, data_dir: Path, log_path: Path,
-                 env: Mapping[str, str] | None = None, plan_executor: str = "process") -> None:
+                 env: Mapping[str, str] | None = None, plan_executor: str = "process",
+                 serve_args: tuple[str, ...] = ()) -> None:
         self.db_url = db_url
+        self._serve_args = serve_args  # more `gcs serve` options (--ssl-certfile ...)
+        self._scheme = "http"
         self.log_path = log_path
         self._env = {**os.environ, **(env or {}), "GCS_DATA_DIR": str(data_dir),
                      "GCS_PLAN_EXECUTOR": plan_executor}
@@ -46,7 +49,7 @@ class ServiceProcess:
     def url(self) -> str:
         if self._port is None:
             raise RuntimeError("the service is not running")
-        return f"http://127.0.0.1:{self._port}"
+        return f"{self._scheme}://127.0.0.1:{self._port}"
 
     @property
     def pid(self) -> int:
@@ -56,7 +59,7 @@ class ServiceProcess:
 
     def start(self, *, timeout_s: float = 60.0) -> None:
         cmd = [sys.executable, "-c", _LAUNCH, "serve", "--host", "127.0.0.1", "--port", "0",
-               "--db", self.db_url, "--log-level", "info"]
+               "--db", self.db_url, "--log-level", "info", *self._serve_args]
         self._proc = subprocess.Popen(cmd, env=self._env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       text=True, bufsize=1)
         self._ready.clear()
@@ -77,7 +80,7 @@ class ServiceProcess:
                 log.flush()
                 match = _READY.search(line)
                 if match:
-                    self._port = int(match.group(1))
+                    self._scheme, self._port = match.group(1), int(match.group(2))
                     self._ready.set()
         self._ready.set()
 

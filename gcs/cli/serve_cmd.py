@@ -16,12 +16,24 @@ import click
               help="Run plan jobs in a process pool (default) or a thread pool.")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["critical", "error", "warning", "info", "debug"]))
+@click.option("--ssl-certfile", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="PEM certificate (chain) to serve HTTPS with; needs --ssl-keyfile.")
+@click.option("--ssl-keyfile", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="PEM private key of --ssl-certfile.")
+@click.option("--accept-exposure-risk", is_flag=True,
+              help="Bind beyond loopback without TLS or without a credential: anyone who reaches the port "
+                   "reads the traffic or commands the vehicles. Off by default.")
 def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_executor: str | None,
-          log_level: str) -> None:
+          log_level: str, ssl_certfile: str | None = None, ssl_keyfile: str | None = None,
+          accept_exposure_risk: bool = False) -> None:
     """Serve the REST API (/api/v1, OpenAPI at /docs) until Ctrl-C.
 
     Writes need a credential of their scope: GCS_API_TOKEN (every scope) or one made with
     'gcs credentials create' (clients send 'Authorization: Bearer <token>').
+
+    The service binds to 127.0.0.1 by default. Binding beyond loopback needs TLS
+    (--ssl-certfile and --ssl-keyfile) and a credential (GCS_API_TOKEN or one in the
+    database), or --accept-exposure-risk; reads then need a credential too.
     """
     import uvicorn
     from pydantic import ValidationError
@@ -40,12 +52,67 @@ def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_e
         settings = load_settings(**overrides)
     except ValidationError as exc:
         raise click.ClickException(f"invalid settings: {exc}") from None
+    if (ssl_certfile is None) != (ssl_keyfile is None):
+        raise click.BadParameter("--ssl-certfile and --ssl-keyfile go together: give both or neither",
+                                 param_hint="--ssl-certfile")
+    if ssl_certfile is not None:
+        _check_tls(ssl_certfile, str(ssl_keyfile))
     revision = _prepare_database(settings.db_url)
     click.echo(f"database {_shown(settings.db_url)} at schema revision {revision}", err=True)
+    refusal = exposure_refusal(settings.host, tls=ssl_certfile is not None,
+                               credentials=settings.token is not None or _has_credentials(settings.db_url))
+    if refusal is not None:
+        if not accept_exposure_risk:
+            raise click.ClickException(f"{refusal}; or pass --accept-exposure-risk")
+        click.echo(f"warning: {refusal} (--accept-exposure-risk)", err=True)
     # Keep idle connections longer than clients do (httpx and browsers drop theirs after 5 s or
     # more): with uvicorn's default of 5 s, a client reusing a connection as the server closes it
     # gets a reset (seen in benchmarks/bench_load.py as ReadError).
-    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, timeout_keep_alive=75)
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, timeout_keep_alive=75,
+                ssl_certfile=ssl_certfile, ssl_keyfile=ssl_keyfile)
+
+
+def exposure_refusal(host: str, *, tls: bool, credentials: bool) -> str | None:
+    """Why binding ``host`` is refused (None when it is loopback, or beyond it with TLS and a credential)."""
+    from gcs.settings import is_loopback
+
+    if is_loopback(host):
+        return None
+    missing = [what for what, ok in (("TLS (--ssl-certfile and --ssl-keyfile)", tls),
+                                     ("a credential (GCS_API_TOKEN or 'gcs credentials create')", credentials))
+               if not ok]
+    if not missing:
+        return None
+    return f"binding {host} exposes the service beyond this machine: it needs {' and '.join(missing)}"
+
+
+def _check_tls(certfile: str, keyfile: str) -> None:
+    """Load the pair as uvicorn will, so a bad file is a clear message, not a traceback at start-up."""
+    import ssl
+
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        context.load_cert_chain(certfile, keyfile)
+    except (ssl.SSLError, OSError) as exc:
+        raise click.BadParameter(f"cannot use {certfile} with {keyfile} for TLS: {exc}",
+                                 param_hint="--ssl-certfile") from None
+
+
+def _has_credentials(url: str) -> bool:
+    """True when the database holds a credential that is not revoked."""
+    from sqlalchemy import func, select
+
+    from gcs.db.engine import make_engine
+    from gcs.db.models import Credential
+
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            count = conn.execute(select(func.count()).select_from(Credential)
+                                 .where(Credential.revoked_at.is_(None))).scalar_one()
+        return bool(count)
+    finally:
+        engine.dispose()
 
 
 def _shown(url: str) -> str:
