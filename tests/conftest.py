@@ -24,7 +24,7 @@ import pytest
 
 from sitl_fixtures import FakeAutopilot
 
-pytest_plugins = ["tests.stall_reruns", "pytester"]
+pytest_plugins = ["tests.stall_reruns", "tests.cpu_meter", "pytester"]
 
 ROOT = Path(__file__).resolve().parent
 

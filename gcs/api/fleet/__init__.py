@@ -6,8 +6,9 @@ pay for the service's web and database stack.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from gcs.faces import lazy_face
 
 if TYPE_CHECKING:
     from gcs.api.fleet.core import ActiveFlight, Fleet
@@ -15,9 +16,4 @@ if TYPE_CHECKING:
 __all__ = ["ActiveFlight", "Fleet"]
 
 
-def __getattr__(name: str) -> Any:
-    if name not in __all__:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module("gcs.api.fleet.core"), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_face(__name__, {name: "gcs.api.fleet.core" for name in __all__})
