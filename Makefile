@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 # pytest-xdist workers: most tests wait on real-time flights, so four share two cores well.
 # `make test WORKERS=0` runs everything in this process, one test at a time.
 WORKERS ?= 4
-XDIST := -n $(WORKERS) --dist loadgroup
+XDIST := -n $(WORKERS) --dist loadgroup --no-loadscope-reorder
 
 .PHONY: install demo test test-slow test-all lint typecheck
 

@@ -10,7 +10,8 @@
   whose tests are independent spreads them further with ``xdist_spread``:
   ``pytestmark = pytest.mark.xdist_spread("running_app")`` makes one group per value of that
   parameter, ``xdist_spread()`` one group per test. A conftest may also give an item its own
-  ``xdist_group`` (tests/flight groups its flights by vehicle).
+  ``xdist_group`` (tests/flight groups its flights by vehicle). The groups start longest first
+  (``tests/durations.json``, see ``tests/cpu_meter.py``).
 """
 
 
@@ -52,6 +53,9 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             elif callspec is not None and param in callspec.params:
                 group = f"{group}[{callspec.params[param]}]"
         item.add_marker(pytest.mark.xdist_group(group))
+    from tests.cpu_meter import longest_groups_first  # a plugin of this conftest: loaded by now
+
+    longest_groups_first(items)
 
 
 FakeOptions = Callable[[str, dict[str, Any]], dict[str, Any]]
