@@ -24,6 +24,11 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
   for more is refused (422 naming the cap), never clamped; a planning process above
   ``GCS_JOB_MEMORY_MAX_MB`` (2048) of resident memory is terminated and its job fails. ``GCS_PLAN_WORKERS`` (1) plan
   survey jobs; ``GCS_REPLAN_WORKERS`` (1) are kept for replans, which never queue behind them.
+- ``GCS_REPLICA_ID`` (default ``<host>-<pid>``): this service's name among the replicas that
+  share one PostgreSQL database; ``GCS_REPLICA_ADDRESS`` (default ``http://<host>:<port>`` as
+  bound): the base URL the other replicas forward this replica's vehicles' requests to;
+  ``GCS_LEASE_S`` (10): how long a replica's heartbeat and its vehicle leases last without
+  renewal; a replica that stops renewing hands its vehicles over after that (docs/replicas.md).
 - ``GCS_SIGNING_KEY_HEX``: default MAVLink 2 signing key (64 hex digits = 32 bytes) for
   vehicles registered without their own key; unset means unsigned links.
 """
@@ -67,6 +72,9 @@ class Settings(BaseSettings):
     heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=120)
     vehicle_hosts: list[str] = Field(default_factory=lambda: ["127.0.0.1", "localhost", "::1"])
     allow_serial: bool = False
+    replica_id: str | None = Field(default=None, min_length=1, max_length=200, pattern=r"^[A-Za-z0-9._:@-]+$")
+    replica_address: str | None = Field(default=None, max_length=500, pattern=r"^https?://[^\s/]+/?$")
+    lease_s: float = Field(default=10.0, ge=1.0, le=600.0)
 
     @field_validator("signing_key_hex")
     @classmethod

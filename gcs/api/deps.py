@@ -24,6 +24,8 @@ from gcs.api.fleet import Fleet
 from gcs.api.health import HealthRegistry
 from gcs.api.jobs import JobRunner
 from gcs.api.maps import MapStore
+from gcs.api.readcache import SharedGenerations
+from gcs.api.replicas import Replicas
 from gcs.api.schemas import MAX_ID, PAGE_LIMIT_DEFAULT, PAGE_LIMIT_MAX
 from gcs.db.changes import Generations
 from gcs.settings import Settings
@@ -32,8 +34,8 @@ from gcs.settings import Settings
 @dataclass
 class Services:
     """What the lifespan owns: settings, database, job runner, vehicle fleet, live maps, the
-    health registry where each of them reports its part of ``/health``, and the tables' commit
-    generations (:mod:`gcs.db.changes`)."""
+    health registry where each of them reports its part of ``/health``, the tables' commit
+    generations (:mod:`gcs.db.changes`) and this replica (:mod:`gcs.api.replicas`)."""
 
     settings: Settings
     engine: Engine
@@ -45,6 +47,8 @@ class Services:
     generations: Generations = field(default_factory=Generations)  # per-table commit counters (the read cache)
     stream_memo: dict[int | None, tuple[float, str]] = field(default_factory=dict)  # shared websocket snapshots
     session_closer: anyio.CapacityLimiter = field(default_factory=lambda: anyio.CapacityLimiter(8))
+    replicas: Replicas | None = None  # this replica: its id, heartbeat, vehicle leases (gcs/api/replicas.py)
+    shared_generations: SharedGenerations | None = None  # PostgreSQL: the database's table counters
 
 
 def get_services(conn: HTTPConnection) -> Services:

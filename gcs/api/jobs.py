@@ -17,6 +17,13 @@ The parent keeps the database: a drain thread moves progress from the workers in
 the job rows (throttled); a job is marked ``running`` when a worker takes it (so a
 restart can tell what really ran), and its lane thread stores the plan and finishes
 the job, then calls ``on_finished(job_id)``.
+
+Replicas on one database (docs/replicas.md): a job is run by the replica that took the
+request. :meth:`JobRunner.submit` records that replica in the row (``jobs.replica_id``), and a
+worker claims the job with a conditional UPDATE (``queued`` -> ``running`` only for a row of
+this replica still queued), so a job runs once whatever the number of replicas. A job
+cancelled through another replica (its row made ``cancelled``) is noticed by the drain
+thread within ``_CANCEL_POLL_S`` and its worker stopped.
 """
 
 from __future__ import annotations
@@ -44,6 +51,7 @@ from planner import PlannerOptions
 log = logging.getLogger(__name__)
 
 _PROGRESS_PERIOD_S = 0.25
+_CANCEL_POLL_S = 0.5  # how often running jobs are checked for a cancel made by another replica
 LANES = ("survey", "replan")
 _DEFAULTS = PlannerOptions()
 WALL_MARGIN_S = 60.0  # building the problem and the certificate come on top of the solver's budget
@@ -118,8 +126,10 @@ class JobRunner:
         kind: Literal["process", "thread"] = "process",
         caps: JobCaps | None = None,
         on_finished: Callable[[int], None] | None = None,
+        replica_id: str | None = None,
     ) -> None:
         self._sessions = sessions
+        self.replica_id = replica_id
         self._sizes = {"survey": workers, "replan": replan_workers}
         self._kind = kind
         self.caps = caps or JobCaps()
@@ -168,6 +178,8 @@ class JobRunner:
                 return  # its mission was deleted meanwhile
             if errors:
                 session.delete(job)
+            else:
+                job.replica_id = self.replica_id  # this replica's runner runs it (and only it)
             lane, mission_id = ("replan" if job.kind == "replan" else "survey"), job.mission_id
         if errors:
             message = "; ".join(f"{e['field']}: {e['reason']}" for e in errors)
@@ -280,15 +292,40 @@ class JobRunner:
             self._jobs.pop(entry.job_id, None)
 
     def _mark_running(self, job_id: int) -> bool:
+        """Claim the job: ``queued`` -> ``running`` for a row of this replica, one UPDATE (run once)."""
+        mine = [] if self.replica_id is None else [Job.replica_id == self.replica_id]
         with self._sessions.begin() as session:
             return bool(rows_matched(
-                session, update(Job).where(Job.id == job_id, Job.status == "queued")
+                session, update(Job).where(Job.id == job_id, Job.status == "queued", *mine)
                 .values(status="running", message="planning", updated_at=utcnow())))
+
+    def _stop_ended_elsewhere(self) -> None:
+        """Stop the workers of running jobs whose row another replica ended (cancelled)."""
+        with self._lock:
+            running = {e.job_id: e for e in self._jobs.values() if e.worker is not None and not e.cancelled}
+        if not running:
+            return
+        with self._sessions() as session:
+            ended = session.scalars(select(Job.id).where(Job.id.in_(running),
+                                                         Job.status.not_in(ACTIVE_JOB_STATES))).all()
+        with self._lock:
+            for job_id in ended:
+                entry = running[job_id]
+                entry.cancelled = True
+                if entry.worker is not None:
+                    entry.worker.cancel()
 
     def _drain_progress(self) -> None:
         last_write: dict[int, float] = {}
         pending: dict[int, tuple[float, str]] = {}
+        polled = time.monotonic()
         while not (self._closing.is_set() and not pending):
+            if self.replica_id is not None and time.monotonic() - polled >= _CANCEL_POLL_S:
+                polled = time.monotonic()
+                try:
+                    self._stop_ended_elsewhere()
+                except Exception:  # a database outage must not end the progress drain
+                    log.exception("checking for jobs cancelled elsewhere failed")
             try:
                 job_id, fraction, message = self._queue.get(timeout=0.1)
                 pending[job_id] = (fraction, message)
@@ -354,7 +391,7 @@ class JobRunner:
             return
         with self._sessions.begin() as session:
             job = session.get(Job, job_id)
-            if job is None or job.status == "cancelled":  # deleted with its mission, or cancelled meanwhile
+            if job is None or job.status not in ACTIVE_JOB_STATES:  # deleted, cancelled or interrupted meanwhile
                 return
             # a replan is stored as one, for its vehicle: it never becomes the mission's plan
             origin = "replan" if job.kind == "replan" else "plan"

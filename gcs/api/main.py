@@ -1,9 +1,11 @@
 """The FastAPI application: wiring only (routers, error handlers, lifespan).
 
 :func:`create_app` builds the app; the lifespan opens the database (migrating its
-schema to the latest revision, then marking work a previous process left running as
-``interrupted``), starts the plan-job runner and the vehicle fleet, registers their
-health checks, and closes them on shutdown. Nothing happens at import time.
+schema to the latest revision), registers this replica (marking work a previous run of it
+left running as ``interrupted``; on SQLite, whatever is unfinished), starts the plan-job
+runner, the vehicle fleet and the replica's lease keeper (on PostgreSQL also the live relay
+and the shared read-cache counters, docs/replicas.md), registers their health checks, and
+closes them on shutdown. Nothing happens at import time.
 """
 
 from __future__ import annotations
@@ -18,11 +20,14 @@ from gcs.api.audit import AuditTrail
 from gcs.api.deps import Services, read_gate
 from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
+from gcs.api.forward import ForwardToHolder
 from gcs.api.health import DatabaseProbe, HealthRegistry
 from gcs.api.jobs import JobRunner, job_caps
 from gcs.api.limits import BodyLimit
+from gcs.api.live import LiveRelay
 from gcs.api.maps import MapStore
-from gcs.api.readcache import ReadCache, hot_routes
+from gcs.api.readcache import ReadCache, SharedGenerations, hot_routes
+from gcs.api.replicas import Replicas
 from gcs.api.routers import (
     console,
     credentials,
@@ -37,8 +42,8 @@ from gcs.api.routers import (
 )
 from gcs.api.text import refuse_control_text
 from gcs.db import migrate
-from gcs.db.changes import Generations, watch
-from gcs.db.engine import DatabasePool, make_engine, make_session_factory, recover_after_restart
+from gcs.db.changes import Generations, read_shared, watch
+from gcs.db.engine import DatabasePool, make_engine, make_session_factory
 from gcs.settings import Settings, load_settings
 
 API_PREFIX = "/api/v1"
@@ -55,28 +60,51 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         migrate.upgrade(engine)
         sessions = make_session_factory(engine)
         generations = Generations()
-        watch(sessions, generations)
-        recover_after_restart(sessions)
+        shared = engine.dialect.name == "postgresql"  # several replicas may share it
+        watch(sessions, generations, shared=shared)
+        replicas = Replicas(sessions, cfg, shared=shared)
+        replicas.register()
         maps = MapStore(sessions)
         fleet = Fleet(sessions, settings=cfg)
+        fleet.replicas = replicas
         runner = JobRunner(sessions, workers=cfg.plan_workers, replan_workers=cfg.replan_workers,
-                           kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished)
+                           kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished,
+                           replica_id=replicas.id)
         runner.start()
         fleet.start()
+        replicas.start(fleet)
+        live = None
+        counters = None
+        if shared:
+            live = LiveRelay(cfg.db_url, replica_id=replicas.id, fleet=fleet, interval_s=cfg.stream_interval_s)
+            fleet.live = live
+            live.start()
+
+            def read_counters() -> dict[str, int]:
+                with engine.connect() as conn:
+                    return read_shared(conn)
+
+            counters = SharedGenerations(read_counters)
         health = HealthRegistry()
         probe = DatabaseProbe(cfg.db_url, timeout_s=cfg.db_health_timeout_s)
         health.register("database", _forgetting_when_down(probe.check, generations), critical=True,
                         timeout_s=cfg.db_health_timeout_s)
         health.register("plan_workers", runner.health)
         health.register("vehicles", lambda: _vehicles_health(fleet.health()))
+        health.register("replicas", replicas.health)
         app.state.health = health
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,
                                       runner=runner, fleet=fleet, maps=maps, health=health,
-                                      generations=generations)
+                                      generations=generations, replicas=replicas, shared_generations=counters)
         try:
             yield
         finally:
+            if live is not None:
+                live.stop()
             fleet.shutdown()
+            replicas.shutdown()
+            if counters is not None:
+                counters.close()
             runner.shutdown()
             health.close()
             probe.close()
@@ -90,6 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         dependencies=[Depends(refuse_control_text), Depends(read_gate)],
     )
     install_handlers(app)
+    app.add_middleware(ForwardToHolder, prefix=API_PREFIX)  # inside BodyLimit: bodies are bounded first
     app.add_middleware(BodyLimit, max_bytes=lambda: app.state.services.settings.max_body_bytes)
     app.add_middleware(ReadCache, routes=hot_routes(API_PREFIX),
                        # no shared answers when reads need a credential: each request is checked

@@ -18,23 +18,35 @@ one's answer instead of each running the route. ``Settings.read_cache_ttl_s`` bo
 an entry's age (a safety net only; 0 switches the cache off). Requests with a query
 string, other methods and errors always go to the route (``/health`` keeps its 503
 too: it is reused for ``Settings.health_cache_s`` in any case).
+
+Replicas on one PostgreSQL (docs/replicas.md): another replica's commits do not raise this
+process's counters, so there the version also holds the database's own counters of the
+view's tables (``table_generations``, raised in each writing transaction). They are read
+*after* the request arrived: concurrent requests share one read, but never one that started
+before they came (:class:`SharedGenerations`), so an answer is never older than a commit
+that any replica had finished when the request arrived. A burst of 200 costs two or three
+such reads, not 200 routes. When the read fails the request goes to the route (which then
+answers 503 if the database is down).
 (docs/api.md#read-cache)
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import re
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 Version = Callable[[Any, re.Match[str]], Hashable]
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -42,6 +54,47 @@ class CachedRoute:
     pattern: re.Pattern[str]
     version: Version
     statuses: frozenset[int] = frozenset({200})  # the answers that may be kept
+    tables: tuple[str, ...] = ()  # the tables the view reads (their shared counters join the version)
+    live: bool = False  # built from in-memory state only: kept per process (``/health``)
+
+
+class SharedGenerations:
+    """The database's table counters, read on a thread of its own; :meth:`current` returns a
+    read that started after it was called (joining one queued, never one already running)."""
+
+    def __init__(self, read: Callable[[], dict[str, int]]) -> None:
+        self._read = read
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="table-generations")
+        self._running: asyncio.Task[dict[str, int] | None] | None = None
+        self._next: asyncio.Task[dict[str, int] | None] | None = None
+        self.reads = 0
+
+    async def current(self) -> dict[str, int] | None:
+        """The counters as committed at some moment after this call; None when the read failed."""
+        task = self._next
+        if task is None:
+            task = self._next = asyncio.get_running_loop().create_task(self._read_after(self._running))
+        return await asyncio.shield(task)
+
+    async def _read_after(self, previous: asyncio.Task[dict[str, int] | None] | None) -> dict[str, int] | None:
+        if previous is not None:
+            await asyncio.wait([previous])
+        task = asyncio.current_task()
+        if self._next is task:
+            self._next = None  # from now on, arrivals wait for a read that starts after this one
+        self._running = task
+        try:
+            self.reads += 1
+            return await asyncio.get_running_loop().run_in_executor(self._executor, self._read)
+        except Exception as exc:  # noqa: BLE001 - the route answers (503 when the database is down)
+            log.debug("reading table_generations failed: %s", exc)
+            return None
+        finally:
+            if self._running is task:
+                self._running = None
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=False, cancel_futures=True)
 
 
 @dataclass(frozen=True)
@@ -71,15 +124,16 @@ def health_period(services: Any, _match: re.Match[str]) -> Hashable:
 def hot_routes(api: str) -> list[CachedRoute]:
     """The read routes whose answer depends only on the tables (and live state) named."""
     prefix = re.escape(api)
-    missions = tables("missions", "plans")
-    table = [
-        (r"/missions", missions), (r"/missions/\d+", missions),
-        (r"/flights", tables("flights")), (r"/flights/\d+", tables("flights", "replans")),
-        (r"/jobs/\d+", tables("jobs")), (r"/plans/\d+", tables("plans")),
-        (r"/vehicles", tables_and_vehicles("vehicles")), (r"/vehicles/\d+", tables_and_vehicles("vehicles")),
+    table: list[tuple[str, Callable[..., Version], tuple[str, ...]]] = [
+        (r"/missions", tables, ("missions", "plans")), (r"/missions/\d+", tables, ("missions", "plans")),
+        (r"/flights", tables, ("flights",)), (r"/flights/\d+", tables, ("flights", "replans")),
+        (r"/jobs/\d+", tables, ("jobs",)), (r"/plans/\d+", tables, ("plans",)),
+        (r"/vehicles", tables_and_vehicles, ("vehicles",)), (r"/vehicles/\d+", tables_and_vehicles, ("vehicles",)),
     ]
-    routes = [CachedRoute(re.compile(prefix + path + r"/?"), version) for path, version in table]
-    return [*routes, CachedRoute(re.compile(prefix + r"/health/?"), health_period, frozenset({200, 503}))]
+    routes = [CachedRoute(re.compile(prefix + path + r"/?"), make(*names), tables=names)
+              for path, make, names in table]
+    return [*routes, CachedRoute(re.compile(prefix + r"/health/?"), health_period, frozenset({200, 503}),
+                                 live=True)]
 
 
 class ReadCache:
@@ -112,6 +166,13 @@ class ReadCache:
         match = route.pattern.fullmatch(path)
         assert match is not None
         version = route.version(services, match)
+        shared: SharedGenerations | None = getattr(services, "shared_generations", None)
+        if shared is not None and not route.live:
+            counters = await shared.current()
+            if counters is None:
+                await self.app(scope, receive, send)
+                return
+            version = (version, tuple(counters.get(t, 0) for t in ("*", *route.tables)))
         answer = self._answers.get(path)
         if answer is not None and answer.version == version and time.monotonic() - answer.at <= ttl:
             self.hits += 1

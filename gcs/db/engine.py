@@ -108,31 +108,45 @@ def rows_matched(session: Session, statement: Update) -> int:
     return result.rowcount
 
 
-def recover_after_restart(sessions: sessionmaker[Session]) -> tuple[int, int]:
+def recover_after_restart(sessions: sessionmaker[Session], *, replica_id: str | None = None) -> tuple[int, int]:
     """Mark what a previous process left unfinished as ``interrupted``: jobs a worker had
     taken (``running``) and active flights as interrupted while running, jobs still
     ``queued`` (no worker took them) with a message saying they never started.
 
-    Returns ``(jobs, flights)`` counts. Called once at startup, before any new work.
+    With ``replica_id`` (several replicas on one database), only that replica's own work (a
+    previous run under the same id) is marked; the work of other replicas is theirs, or is
+    marked when they are found dead (:func:`interrupt_work`). Returns ``(jobs, flights)``
+    counts. Called once at startup, before any new work.
     """
-    now = utcnow()
     with sessions.begin() as session:
-        ran = rows_matched(session, update(Job)
-                           .where(Job.status == "running")
-                           .values(status="interrupted", message="the service stopped while this job ran",
-                                   updated_at=now))
-        queued = rows_matched(session, update(Job)
-                              .where(Job.status == "queued")
-                              .values(status="interrupted", message=NEVER_STARTED, updated_at=now))
-        flights = 0
-        for row in session.scalars(select(Flight).where(Flight.status.in_(ACTIVE_FLIGHT_STATES))).all():
-            row.status, row.updated_at = "interrupted", now
-            row.message = INTERRUPTED_FLIGHT
-            if row.vehicle_setup:  # nobody restored what the flight changed on the vehicle
-                still = describe_vehicle_setup(row.vehicle_setup)
-                row.message += f"; still set on the vehicle, restore by hand: {still}"
-            flights += 1
-    return ran + queued, flights
+        mine = None if replica_id is None else (Job.replica_id == replica_id, Flight.replica_id == replica_id)
+        return interrupt_work(session, mine, ran="the service stopped while this job ran",
+                              flight=INTERRUPTED_FLIGHT)
+
+
+def interrupt_work(session: Session, where: tuple[Any, Any] | None, *, ran: str, flight: str,
+                   never_started: str = NEVER_STARTED) -> tuple[int, int]:
+    """Mark the unfinished jobs and flights that ``where`` (a job and a flight condition; None:
+    all) selects as ``interrupted``, with these messages; ``(jobs, flights)`` counts."""
+    now = utcnow()
+    job_where = [] if where is None else [where[0]]
+    ran_n = rows_matched(session, update(Job)
+                         .where(Job.status == "running", *job_where)
+                         .values(status="interrupted", message=ran, updated_at=now))
+    queued = rows_matched(session, update(Job)
+                          .where(Job.status == "queued", *job_where)
+                          .values(status="interrupted", message=never_started, updated_at=now))
+    flights = 0
+    flight_where = [] if where is None else [where[1]]
+    for row in session.scalars(select(Flight).where(Flight.status.in_(ACTIVE_FLIGHT_STATES),
+                                                    *flight_where)).all():
+        row.status, row.updated_at = "interrupted", now
+        row.message = flight
+        if row.vehicle_setup:  # nobody restored what the flight changed on the vehicle
+            still = describe_vehicle_setup(row.vehicle_setup)
+            row.message += f"; still set on the vehicle, restore by hand: {still}"
+        flights += 1
+    return ran_n + queued, flights
 
 
 def describe_vehicle_setup(setup: dict[str, Any]) -> str:

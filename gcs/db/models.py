@@ -10,7 +10,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any, Literal
 
-from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Integer, String, Text
+from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 PlanOrigin = Literal["plan", "replan"]
@@ -78,6 +78,8 @@ class Job(Base):
     # the vehicle a replan job plans for (fly_vehicle_id is set only when it also flies it)
     vehicle_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
     options: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    # the replica whose runner took the job (gcs/api/replicas.py); null before migration 0007
+    replica_id: Mapped[str | None] = mapped_column(String(200), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
@@ -115,6 +117,8 @@ class Flight(Base):
     # what the flight changed on the vehicle, restored when it ends: {"limits_raised": {name:
     # [old, new]}, "failsafe": text} (null: nothing); a service killed mid-flight leaves it set
     vehicle_setup: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # the replica that flies it (holds the vehicle's lease); null before migration 0007
+    replica_id: Mapped[str | None] = mapped_column(String(200), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
@@ -193,3 +197,36 @@ class AuditEntry(Base):
     path: Mapped[str] = mapped_column(String(500))
     targets: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     status: Mapped[int] = mapped_column(Integer)
+
+
+class Replica(Base):
+    """A running ``gcs serve`` on this database: ``instance`` is ``host:pid:nonce`` of its process,
+    ``address`` the base URL other replicas forward its vehicles' requests to, ``seen_at`` its
+    heartbeat (renewed every ``GCS_LEASE_S / 3``)."""
+
+    __tablename__ = "replicas"
+
+    id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    instance: Mapped[str] = mapped_column(String(300))
+    address: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    started_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    seen_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class VehicleLease(Base):
+    """The replica that holds a vehicle's link until ``expires_at`` (renewed by its holder)."""
+
+    __tablename__ = "vehicle_leases"
+
+    vehicle_id: Mapped[int] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"), primary_key=True)
+    replica_id: Mapped[str] = mapped_column(String(200), index=True)
+    expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+class TableGeneration(Base):
+    """A counter per table, raised in the transaction of every write to it (gcs/db/changes.py)."""
+
+    __tablename__ = "table_generations"
+
+    name: Mapped[str] = mapped_column(String(100), primary_key=True)
+    gen: Mapped[int] = mapped_column(BigInteger, default=0)

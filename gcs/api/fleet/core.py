@@ -17,7 +17,7 @@ import threading
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
@@ -36,6 +36,10 @@ from gcs.api.schemas import (
 from gcs.db.engine import ACTIVE_FLIGHT_STATES, describe_vehicle_setup
 from gcs.db.models import Flight, Plan, Vehicle, utcnow
 from gcs.settings import Settings
+
+if TYPE_CHECKING:
+    from gcs.api.live import LiveRelay
+    from gcs.api.replicas import Replicas
 
 log = logging.getLogger(__name__)
 
@@ -72,10 +76,21 @@ class Fleet:
         self._register_lock = threading.Lock()
         self._closing = False
         self.writer = FlightWriter(sessions)
+        # several replicas on one database (gcs/api/replicas.py): the leases say which vehicles
+        # this process opens; ``live`` shows the vehicles other replicas hold (gcs/api/live.py)
+        self.replicas: Replicas | None = None
+        self.live: LiveRelay | None = None
+
+    @property
+    def replica_id(self) -> str | None:
+        return None if self.replicas is None else self.replicas.id
 
     def start(self) -> None:
-        """Start the processes of vehicles registered before a restart (failures are logged)."""
+        """Start the processes of vehicles registered before a restart (failures are logged);
+        with replicas, only the flight writer: the replica's lease tick opens the vehicles it holds."""
         self.writer.start()
+        if self.replicas is not None:
+            return
         with self._sessions() as session:
             rows = session.scalars(select(Vehicle).order_by(Vehicle.id)).all()
         opened: list[str] = []
@@ -139,6 +154,8 @@ class Fleet:
                 row = Vehicle(name=name or canonical, url=canonical, signing_key_hex=key_hex)
                 session.add(row)
                 session.flush()
+                if self.replicas is not None:  # held here from the start: nobody else opens it
+                    self.replicas.take_for_registration(session, row.id)
                 try:
                     self._open(row.id, canonical, key_hex)
                 except ValueError as exc:  # rolls the row back: nothing half-stored
@@ -161,12 +178,44 @@ class Fleet:
         if old is not None:
             old.close()
 
+    def open_vehicle(self, vehicle_id: int) -> None:
+        """Open the link of stored vehicle ``vehicle_id`` here (this replica took its lease);
+        ValueError with the reason when it cannot be opened."""
+        with self._sessions() as session:
+            row = session.get(Vehicle, vehicle_id)
+        with self._lock:
+            if row is None or vehicle_id in self._procs or self._closing:
+                return
+        self._open(row.id, row.url, row.signing_key_hex)
+
+    def release(self, vehicle_id: int, reason: str) -> None:
+        """Close vehicle ``vehicle_id``'s link here (its lease is gone): its flight's policy
+        commands a hold as at shutdown, and the flight fails with ``reason``."""
+        with self._lock:
+            proc = self._procs.pop(vehicle_id, None)
+            active = self._flights.get(vehicle_id)
+        if proc is None:
+            return
+        log.warning("vehicle %s: closing its link: %s", vehicle_id, reason)
+        proc.close()
+        if active is not None and not active.ended.is_set():
+            self.writer.fail(active.flight_id, f"failed: {reason}; the flight was stopped (hold)")
+            self._end(vehicle_id, active)
+
     def process(self, vehicle_id: int) -> VehicleProcess:
         with self._lock:
             proc = self._procs.get(vehicle_id)
         if proc is None:
             with self._sessions() as session:
                 known = session.get(Vehicle, vehicle_id) is not None
+            if known and self.replicas is not None:
+                holder = self.replicas.holder(vehicle_id)
+                if holder is not None and holder[0] != self.replicas.id:
+                    raise Unavailable(f"vehicle {vehicle_id}: its link is held by replica {holder[0]} "
+                                      f"({holder[1] or 'address not known yet'}); send the request there")
+                if holder is None:
+                    raise Unavailable(f"vehicle {vehicle_id}: no replica holds its link right now (a lease "
+                                      f"expired); one takes it over within GCS_LEASE_S")
             if known:
                 raise Unavailable(f"vehicle {vehicle_id}: its link could not be opened")
             raise NotFound(f"no vehicle with id {vehicle_id}")
@@ -175,12 +224,37 @@ class Fleet:
     def _cached_state(self, vehicle_id: int) -> dict[str, Any] | None:
         with self._lock:
             proc = self._procs.get(vehicle_id)
+        if proc is None:
+            remote = self._remote(vehicle_id)
+            return None if remote is None else remote["state"]
+        return proc.state()
+
+    def local_state(self, vehicle_id: int) -> dict[str, Any] | None:
+        """The cached telemetry of a vehicle whose link this process holds (None otherwise)."""
+        with self._lock:
+            proc = self._procs.get(vehicle_id)
         return None if proc is None else proc.state()
 
-    def vehicle_out(self, row: Vehicle) -> VehicleOut:
+    def _remote(self, vehicle_id: int) -> dict[str, Any] | None:
+        """What the replica holding ``vehicle_id`` last published of it (None: nothing fresh)."""
+        return None if self.live is None else self.live.vehicle(vehicle_id)
+
+    def _flight_id(self, vehicle_id: int) -> int | None:
         with self._lock:
-            active = self._flights.get(row.id)
-        return views.vehicle_out(row, self._cached_state(row.id), active.flight_id if active else None)
+            active = self._flights.get(vehicle_id)
+            local = vehicle_id in self._procs
+        if active is not None or local:
+            return active.flight_id if active else None
+        remote = self._remote(vehicle_id)
+        return None if remote is None or remote["flight"] is None else int(remote["flight"]["flight_id"])
+
+    def vehicle_out(self, row: Vehicle) -> VehicleOut:
+        return views.vehicle_out(row, self._cached_state(row.id), self._flight_id(row.id))
+
+    def all_vehicle_ids(self) -> list[int]:
+        """The vehicles held here and those other replicas publish (the stream shows them all)."""
+        remote = [] if self.live is None else self.live.vehicle_ids()
+        return sorted(set(self.vehicle_ids()) | set(remote))
 
     def view_key(self) -> tuple[tuple[int, bool, str | None, int | None], ...]:
         """What the vehicle views show of the live state, for every vehicle: equal while they would
@@ -192,11 +266,23 @@ class Fleet:
         for vid, proc in procs:
             state = proc.state() or views.DISCONNECTED
             out.append((vid, bool(state["connected"]), state["flavor"], flights.get(vid)))
-        return tuple(out)
+        local = {vid for vid, _ in procs}
+        for vid in ([] if self.live is None else self.live.vehicle_ids()):
+            if vid not in local:
+                state = self._cached_state(vid) or views.DISCONNECTED
+                out.append((vid, bool(state["connected"]), state["flavor"], self._flight_id(vid)))
+        return tuple(sorted(out))
 
     def state(self, vehicle_id: int) -> VehicleStateOut:
-        """The cached telemetry (mission frame: x east, y north); never waits on the vehicle."""
-        self.process(vehicle_id)
+        """The cached telemetry (mission frame: x east, y north); never waits on the vehicle.
+        A vehicle another replica holds shows what that replica last published of it."""
+        remote = None
+        with self._lock:
+            local = vehicle_id in self._procs
+        if not local:
+            remote = self._remote(vehicle_id)
+        if remote is None:
+            self.process(vehicle_id)
         return views.state_out(vehicle_id, self._cached_state(vehicle_id) or views.DISCONNECTED)
 
     def pose(self, vehicle_id: int) -> tuple[tuple[float, float], float]:
@@ -263,7 +349,10 @@ class Fleet:
     # flights ------------------------------------------------------------------------
     def active_flight_for_mission(self, mission_id: int) -> int | None:
         with self._lock:
-            return next((a.flight_id for a in self._flights.values() if a.mission_id == mission_id), None)
+            local = next((a.flight_id for a in self._flights.values() if a.mission_id == mission_id), None)
+        if local is not None or self.live is None:
+            return local
+        return next((int(f["flight_id"]) for f in self.live.flights() if f["mission_id"] == mission_id), None)
 
     def vehicle_flying_mission(self, mission_id: int) -> int | None:
         with self._lock:
@@ -273,12 +362,16 @@ class Fleet:
         with self._lock:
             return self._flights.get(vehicle_id)
 
-    def snapshot(self) -> list[dict[str, Any]]:
-        """Active flights with live progress (for the stream)."""
+    def snapshot(self, *, local_only: bool = False) -> list[dict[str, Any]]:
+        """Active flights with live progress (for the stream), those of other replicas too."""
         with self._lock:
             flights = list(self._flights.values())
-        return [{"flight_id": a.flight_id, "mission_id": a.mission_id, "vehicle_id": a.vehicle_id,
-                 **a.progress} for a in flights]
+        out = [{"flight_id": a.flight_id, "mission_id": a.mission_id, "vehicle_id": a.vehicle_id,
+                **a.progress} for a in flights]
+        if self.live is not None and not local_only:
+            mine = {f["flight_id"] for f in out}
+            out += [f for f in self.live.flights() if f["flight_id"] not in mine]
+        return out
 
     def _check_free(self, vehicle_id: int) -> None:
         if self._closing:
@@ -330,7 +423,8 @@ class Fleet:
                 message = f"{message}; offboard-loss failsafe set to hold for the flight: {setup['failsafe']}"
             with self._sessions.begin() as session:
                 row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
-                             status="starting", message=message, time_scale=scale, vehicle_setup=setup or None,
+                             replica_id=self.replica_id, status="starting", message=message, time_scale=scale,
+                             vehicle_setup=setup or None,
                              adaptive=None if adaptive is None else
                              {k: v for k, v in adaptive.items() if k != "map"})
                 session.add(row)

@@ -8,7 +8,9 @@
      "flights": [{"flight_id", "mission_id", "vehicle_id", "phase", "plan_time_s", "fraction", "streaming"}],
      "maps": [{"mission_id", "peak": {"position_m", "cell", "probability"}}]}
 
-Only in-memory state is read (no database access on the event loop). Clients that
+Only in-memory state is read (no database access on the event loop). With replicas on one
+PostgreSQL, the vehicles and flights other replicas hold come from their notifications
+(:mod:`gcs.api.live`), so every replica's clients see every vehicle. Clients that
 ask for the same ``mission_id`` within half an interval share one snapshot, built
 and encoded once (50 consoles cost what one does).
 """
@@ -33,7 +35,7 @@ def snapshot(services: Any, mission_id: int | None) -> dict[str, Any]:
     fleet, maps = services.fleet, services.maps
     flights = [f for f in fleet.snapshot() if mission_id is None or f["mission_id"] == mission_id]
     vehicles = []
-    for vid in fleet.vehicle_ids():
+    for vid in fleet.all_vehicle_ids():
         if mission_id is not None and all(f["vehicle_id"] != vid for f in flights):
             continue
         try:
