@@ -63,7 +63,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         shared = engine.dialect.name == "postgresql"  # several replicas may share it
         watch(sessions, generations, shared=shared)
         replicas = Replicas(sessions, cfg, shared=shared)
-        replicas.register()
+        try:
+            replicas.register()
+        except BaseException:  # another live service under this replica id: nothing started yet
+            engine.dispose()
+            raise
         maps = MapStore(sessions)
         fleet = Fleet(sessions, settings=cfg)
         fleet.replicas = replicas

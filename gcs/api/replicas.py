@@ -83,6 +83,7 @@ class Replicas:
         self._thread: threading.Thread | None = None
         self._last_ok = time.monotonic()
         self._opening: set[int] = set()
+        self._registering: set[int] = set()  # leased in a registration not yet committed
         self._lock = threading.Lock()
         self.takeovers = 0
 
@@ -201,7 +202,10 @@ class Replicas:
                 .where(or_(VehicleLease.vehicle_id.is_(None), VehicleLease.expires_at < now))
                 .order_by(Vehicle.id)).all()
         self._last_ok = time.monotonic()
-        for vid in set(fleet.vehicle_ids()) - held:
+        with self._lock:
+            self._registering -= held
+            registering = set(self._registering)
+        for vid in set(fleet.vehicle_ids()) - held - registering:
             fleet.release(vid, f"its lease is held by another replica now, not by {self.id}")
         taken = [vid for vid in free if self._take(vid)]
         for vid in sorted((held | set(taken)) - set(fleet.vehicle_ids())):
@@ -258,8 +262,13 @@ class Replicas:
         log.warning("replica %s: took the lease of vehicle %s", self.id, vehicle_id)
         return True
 
+    def registering(self, vehicle_id: int) -> None:
+        """A vehicle is being registered here: its link opens before its lease commits."""
+        with self._lock:
+            self._registering.add(vehicle_id)
+
     def take_for_registration(self, session: Session, vehicle_id: int) -> None:
-        """The lease of a vehicle being registered here, in the registering transaction."""
+        """The lease of a vehicle registered here (its link open), in the registering transaction."""
         now = self._now(session)
         session.add(VehicleLease(vehicle_id=vehicle_id, replica_id=self.id,
                                  expires_at=now + timedelta(seconds=self.lease_s)))
@@ -298,7 +307,8 @@ class Replicas:
     def _now(self, session: Session) -> datetime:
         """The database's clock on PostgreSQL (every replica compares leases to one clock)."""
         if self.shared:
-            return _aware(session.execute(select(func.now())).scalar_one())
+            # clock_timestamp(), not now(): now() is when the transaction began
+            return _aware(session.execute(select(func.clock_timestamp())).scalar_one())
         return utcnow()
 
     def _own_address(self) -> str | None:

@@ -16,8 +16,16 @@ import click
               help="Run plan jobs in a process pool (default) or a thread pool.")
 @click.option("--log-level", default="info", show_default=True,
               type=click.Choice(["critical", "error", "warning", "info", "debug"]))
+@click.option("--http", "http_impl", envvar="GCS_HTTP", show_envvar=True, show_default=True,
+              type=click.Choice(["httptools", "h11"]), default="httptools",
+              help="HTTP/1.1 parser: httptools (C, the default) or h11 (pure Python, slower).")
+@click.option("--access-log/--no-access-log", envvar="GCS_ACCESS_LOG", show_envvar=True, default=False,
+              show_default=True, help="One log line per request; off by default: it doubles what a cached GET "
+                                      "costs, and every write is in the audit trail (GET /audit) anyway.")
+@click.option("--backlog", envvar="GCS_BACKLOG", show_envvar=True, default=2048, show_default=True,
+              type=click.IntRange(64, 65535), help="Connections the kernel queues before they are accepted.")
 def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_executor: str | None,
-          log_level: str) -> None:
+          log_level: str, http_impl: str, access_log: bool, backlog: int) -> None:
     """Serve the REST API (/api/v1, OpenAPI at /docs) until Ctrl-C.
 
     Writes need a credential of their scope: GCS_API_TOKEN (every scope) or one made with
@@ -45,7 +53,10 @@ def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_e
     # Keep idle connections longer than clients do (httpx and browsers drop theirs after 5 s or
     # more): with uvicorn's default of 5 s, a client reusing a connection as the server closes it
     # gets a reset (seen in benchmarks/bench_load.py as ReadError).
-    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, timeout_keep_alive=75)
+    # httptools parses a request in a few microseconds where h11 takes a few hundred: a burst of
+    # 200 GETs on new connections is mostly parsing and connection set-up (docs/replicas.md#bursts).
+    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, timeout_keep_alive=75,
+                http=http_impl, access_log=access_log, backlog=backlog)
 
 
 def _shown(url: str) -> str:

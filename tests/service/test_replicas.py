@@ -28,7 +28,8 @@ from gcs.api.server import ServiceProcess, wait_until
 pytestmark = pytest.mark.slow
 
 API = "/api/v1"
-LEASE_S = 3.0
+LEASE_S = 4.0
+LOGS = Path("/tmp/replicas/logs")
 TIME_SCALE = 2.0
 
 
@@ -44,7 +45,7 @@ class Pair:
         self.db_url = db_url
         env = {"GCS_LEASE_S": f"{LEASE_S:g}", "GCS_STREAM_INTERVAL_S": "0.2"}
         self.services = {name: ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / f"data-{name}",
-                                              log_path=tmp_path / f"service-{name}.log", plan_executor="thread",
+                                              log_path=LOGS / f"service-{name}.log", plan_executor="thread",
                                               env={**env, "GCS_REPLICA_ID": name})
                          for name in ("a", "b")}
         self.clients: dict[str, httpx.Client] = {}
@@ -133,11 +134,11 @@ def test_a_vehicle_registered_on_one_replica_is_seen_and_commanded_through_the_o
         assert _ok(b.get(f"/vehicles/{vid}/state"))["connected"]
         asyncio.run(_stream_vehicle(pair.services["b"].url, vid, flight=False, timeout_s=20))
         limits = b.get(f"/vehicles/{vid}/limits")
-        assert _ok(limits)["vehicle_id"] == vid and limits.headers["x-gcs-served-by"] == "a"
+        assert _ok(limits)["vehicle_id"] == vid and limits.headers.get("x-gcs-served-by") == "a"
         # the command goes to a, which holds the link; b answers with a's answer
         done = b.post(f"/vehicles/{vid}/commands", json={"action": "takeoff", "altitude_m": 5.0,
                                                           "time_scale": TIME_SCALE})
-        assert done.headers["x-gcs-served-by"] == "a"
+        assert done.headers.get("x-gcs-served-by") == "a", done.text
         out = _ok(done)
         assert out["action"] == "takeoff" and out["status"]["armed"], out
         land = b.post(f"/vehicles/{vid}/commands", json={"action": "land", "time_scale": TIME_SCALE})
@@ -156,8 +157,8 @@ def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(pair: Pair
         assert wait_until(lambda: a.get(f"/vehicles/{vid}").json()["connected"], timeout_s=20)
         # the flight is asked for on b and flown by a, which holds the vehicle
         started = b.post("/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
-        assert started.headers["x-gcs-served-by"] == "a"
         fid = _ok(started, 201)["id"]
+        assert started.headers.get("x-gcs-served-by") == "a", started.headers
         assert wait_until(lambda: b.get(f"/flights/{fid}").json()["status"] == "running", timeout_s=60)
         snap = asyncio.run(_stream_vehicle(pair.services["b"].url, vid, flight=True, timeout_s=20))
         assert [f["flight_id"] for f in snap["flights"] if f["vehicle_id"] == vid] == [fid]

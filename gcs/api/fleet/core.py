@@ -154,12 +154,14 @@ class Fleet:
                 row = Vehicle(name=name or canonical, url=canonical, signing_key_hex=key_hex)
                 session.add(row)
                 session.flush()
-                if self.replicas is not None:  # held here from the start: nobody else opens it
-                    self.replicas.take_for_registration(session, row.id)
+                if self.replicas is not None:  # the tick must not close the link before the lease commits
+                    self.replicas.registering(row.id)
                 try:
                     self._open(row.id, canonical, key_hex)
                 except ValueError as exc:  # rolls the row back: nothing half-stored
                     raise InvalidInput(f"body.url: cannot open {url!r}: {exc}") from None
+                if self.replicas is not None:  # held here from the start: nobody else opens it
+                    self.replicas.take_for_registration(session, row.id)
                 session.expunge(row)
         return row
 
