@@ -77,6 +77,13 @@ class LiveRelay:
     def flights(self) -> list[dict[str, Any]]:
         return [e["flight"] for e in self._fresh().values() if e["flight"] is not None]
 
+    def forget(self, *, vehicle_id: int | None = None, replica: str | None = None) -> None:
+        """Drop what was published of ``vehicle_id``, or by ``replica`` (it died, or its lease passed)."""
+        with self._lock:
+            for vid in [v for v, (_, e) in self._entries.items()
+                        if v == vehicle_id or (replica is not None and e.get("replica") == replica)]:
+                del self._entries[vid]
+
     # the threads ----------------------------------------------------------------------------
     def _listen(self) -> None:
         import psycopg

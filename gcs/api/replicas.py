@@ -225,6 +225,8 @@ class Replicas:
                        f"replica {self.id} takes its link over")
             session.execute(delete(VehicleLease).where(VehicleLease.replica_id == row.id))
             session.delete(row)
+            if self._fleet is not None and self._fleet.live is not None:  # its last telemetry is not news
+                self._fleet.live.forget(replica=row.id)
             log.warning("replica %s: %s; %d jobs and %d flights interrupted", self.id, why, jobs, flights)
         if not self.shared:
             return
@@ -258,6 +260,8 @@ class Replicas:
                                       f"flight; replica {self.id} took the vehicle's link over")
         except IntegrityError:
             return False
+        if self._fleet is not None and self._fleet.live is not None:
+            self._fleet.live.forget(vehicle_id=vehicle_id)  # shown from this replica's own link from now on
         self.takeovers += 1
         log.warning("replica %s: took the lease of vehicle %s", self.id, vehicle_id)
         return True

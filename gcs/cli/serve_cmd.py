@@ -54,7 +54,7 @@ def serve(host: str, port: int, db_url: str | None, data_dir: str | None, plan_e
     # more): with uvicorn's default of 5 s, a client reusing a connection as the server closes it
     # gets a reset (seen in benchmarks/bench_load.py as ReadError).
     # httptools parses a request in a few microseconds where h11 takes a few hundred: a burst of
-    # 200 GETs on new connections is mostly parsing and connection set-up (docs/replicas.md#bursts).
+    # 200 GETs on new connections is mostly parsing and connection set-up (docs/replicas.md#bursts-of-reads).
     uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level, timeout_keep_alive=75,
                 http=http_impl, access_log=access_log, backlog=backlog)
 

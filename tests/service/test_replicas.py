@@ -171,8 +171,12 @@ def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(pair: Pair
         flight = _ok(b.get(f"/flights/{fid}"))
         assert flight["status"] == "interrupted", flight
         assert "replica a" in flight["message"] and "replica b" in flight["message"], flight["message"]
-        # b opened the link itself: its own heartbeat from the vehicle, and commands are b's
-        assert wait_until(lambda: b.get(f"/vehicles/{vid}").json()["connected"], timeout_s=30)
+        # b opened the link itself: its own process hears the vehicle, and commands are b's
+        def b_hears_it() -> bool:
+            rows = b.get("/health").json()["checks"]["vehicles"]["vehicles"]
+            return [(r["vehicle_id"], r["connected"]) for r in rows] == [(vid, True)]
+        assert wait_until(b_hears_it, timeout_s=30)
+        assert _ok(b.get(f"/vehicles/{vid}"))["connected"]
         health = _ok(b.get("/health"))["checks"]
         assert health["replicas"]["vehicles"] == {str(vid): "b"}
         assert [r["id"] for r in health["replicas"]["replicas"]] == ["b"]
