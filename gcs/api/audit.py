@@ -1,6 +1,8 @@
 """The audit trail: every write request (POST, PUT, PATCH, DELETE under the API) is one committed
 row of ``audit``, written before its answer is sent: when, which credential, the route, the
-ids in its path and what it made (its ``Location``), and the status code. Refused requests (401, 403, 422, ...) are recorded too."""
+ids in its path and what it made (its ``Location``), and the status code. Refused requests (401, 403, 422, ...) are recorded too.
+A request forwarded to the replica that holds its vehicle (:mod:`gcs.api.forward`) is recorded once, by
+that replica, which checked its credential."""
 
 from __future__ import annotations
 
@@ -36,6 +38,9 @@ class AuditTrail:
             nonlocal recorded
             if message["type"] == "http.response.start" and not recorded:
                 recorded = True
+                if any(k == b"x-gcs-served-by" for k, _ in message.get("headers") or []):
+                    await send(message)  # answered (and recorded) by the replica it was forwarded to
+                    return
                 location = dict(message.get("headers") or []).get(b"location", b"").decode("latin-1")
                 await anyio.to_thread.run_sync(self._record, scope, int(message["status"]), location)
             await send(message)

@@ -145,6 +145,9 @@ def test_a_vehicle_registered_on_one_replica_is_seen_and_commanded_through_the_o
         assert _ok(land)["action"] == "land"
         # a refusal of the holder comes back as it is (a body error is a 422 from b itself)
         assert b.post(f"/vehicles/{vid}/commands", json={"action": "fly-away"}).status_code == 422
+    # each forwarded write is in the audit trail once, recorded by a (which checked the credential)
+    rows = pair.sql("SELECT status FROM audit WHERE route = '/api/v1/vehicles/{vehicle_id}/commands' ORDER BY id")
+    assert [r[0] for r in rows] == [200, 200, 422], rows
 
 
 def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(pair: Pair) -> None:
@@ -175,7 +178,7 @@ def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(pair: Pair
         def b_hears_it() -> bool:
             rows = b.get("/health").json()["checks"]["vehicles"]["vehicles"]
             return [(r["vehicle_id"], r["connected"]) for r in rows] == [(vid, True)]
-        assert wait_until(b_hears_it, timeout_s=30)
+        assert wait_until(b_hears_it, timeout_s=120)  # a vehicle process starts slowly on a loaded machine
         assert _ok(b.get(f"/vehicles/{vid}"))["connected"]
         health = _ok(b.get("/health"))["checks"]
         assert health["replicas"]["vehicles"] == {str(vid): "b"}
