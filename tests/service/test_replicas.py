@@ -29,7 +29,6 @@ pytestmark = pytest.mark.slow
 
 API = "/api/v1"
 LEASE_S = 4.0
-LOGS = Path("/tmp/replicas/logs")
 TIME_SCALE = 2.0
 
 
@@ -45,7 +44,7 @@ class Pair:
         self.db_url = db_url
         env = {"GCS_LEASE_S": f"{LEASE_S:g}", "GCS_STREAM_INTERVAL_S": "0.2"}
         self.services = {name: ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / f"data-{name}",
-                                              log_path=LOGS / f"service-{name}.log", plan_executor="thread",
+                                              log_path=tmp_path / f"service-{name}.log", plan_executor="thread",
                                               env={**env, "GCS_REPLICA_ID": name})
                          for name in ("a", "b")}
         self.clients: dict[str, httpx.Client] = {}

@@ -80,6 +80,7 @@ class Fleet:
         # this process opens; ``live`` shows the vehicles other replicas hold (gcs/api/live.py)
         self.replicas: Replicas | None = None
         self.live: LiveRelay | None = None
+        self._aliases: set[int] = set()  # vehicles not opened: another one has their endpoint
 
     @property
     def replica_id(self) -> str | None:
@@ -188,6 +189,12 @@ class Fleet:
         with self._lock:
             if row is None or vehicle_id in self._procs or self._closing:
                 return
+            alias = next((vid for vid, p in self._procs.items() if urls.same_url(p.url, row.url)), None)
+        if alias is not None:  # rows stored before URLs were canonical may name one endpoint twice
+            if vehicle_id not in self._aliases:
+                self._aliases.add(vehicle_id)
+                log.warning("vehicle %s (%s): same endpoint as vehicle %s: not opened", vehicle_id, row.url, alias)
+            return
         self._open(row.id, row.url, row.signing_key_hex)
 
     def release(self, vehicle_id: int, reason: str) -> None:
