@@ -99,6 +99,8 @@ class Replicas:
                 raise ReplicaConflict(
                     f"another service runs as replica {self.id!r} ({row.instance}, heartbeat {age:.1f} s ago): "
                     "give each replica its own GCS_REPLICA_ID")
+            if not self.shared:
+                self._refuse_a_second_process(session)
             if row is None:
                 session.add(Replica(id=self.id, instance=self.instance, address=self.address,
                                     started_at=now, seen_at=now))
@@ -114,6 +116,16 @@ class Replicas:
                                flight="the service stopped during this flight")
                 session.execute(delete(VehicleLease))
                 session.execute(delete(Replica).where(Replica.id != self.id))
+
+    def _refuse_a_second_process(self, session: Session) -> None:
+        """SQLite is served by one process: refuse to start beside another live ``gcs serve`` of this host."""
+        for other in session.scalars(select(Replica)).all():
+            host, _, rest = other.instance.partition(":")
+            pid = rest.partition(":")[0]
+            if host == self.host and pid.isdigit() and int(pid) != os.getpid() and _pid_alive(int(pid)):
+                raise ReplicaConflict(
+                    f"another gcs serve (pid {pid}, replica {other.id}) serves this SQLite database: SQLite is "
+                    "served by one process; use PostgreSQL for several replicas (docs/replicas.md)")
 
     def start(self, fleet: Fleet) -> None:
         """Take the free vehicles now (their links open before the service answers), then tick."""

@@ -188,3 +188,22 @@ def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(pair: Pair
     # the lease passed once the killed replica's heartbeat was older than the lease (plus a tick);
     # generous bound: the machine is shared
     assert took_s < 4 * LEASE_S + 30, took_s
+
+
+def test_a_second_gcs_serve_on_one_sqlite_file_is_refused(tmp_path: Path) -> None:
+    db = f"sqlite:///{tmp_path / 'gcs.db'}"
+
+    def service(name: str) -> ServiceProcess:
+        return ServiceProcess(db_url=db, token=TOKEN, data_dir=tmp_path / f"data-{name}",
+                              log_path=tmp_path / f"service-{name}.log", plan_executor="thread")
+
+    with service("first") as first:
+        mid = _ok(httpx.post(first.url + f"{API}/missions", json=small_mission(), headers=AUTH), 201)["id"]
+        second = service("second")
+        second.start(timeout_s=60)  # returns when its output ends: it exited at start-up
+        with pytest.raises(RuntimeError, match="not running"):
+            _ = second.url
+        second.kill()
+        assert "SQLite is served by one process" in (tmp_path / "service-second.log").read_text()
+        # the first is untouched: still serving, its rows intact
+        assert _ok(httpx.get(first.url + f"{API}/missions/{mid}", headers=AUTH))["id"] == mid
