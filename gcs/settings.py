@@ -24,6 +24,10 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
   for more is refused (422 naming the cap), never clamped; a planning process above
   ``GCS_JOB_MEMORY_MAX_MB`` (2048) of resident memory is terminated and its job fails. ``GCS_PLAN_WORKERS`` (1) plan
   survey jobs; ``GCS_REPLAN_WORKERS`` (1) are kept for replans, which never queue behind them.
+- ``GCS_DASK_SCHEDULER``: address of a Dask scheduler (``tcp://host:8786``). Set, survey plan
+  jobs and campaigns run on that cluster (one asynchronous client, opened at start-up);
+  unset (the default), they run in the service's own worker processes. Replans stay local.
+  ``GCS_CAMPAIGN_WORKERS`` (2): local processes a campaign uses without a cluster.
 - ``GCS_SIGNING_KEY_HEX``: default MAVLink 2 signing key (64 hex digits = 32 bytes) for
   vehicles registered without their own key; unset means unsigned links.
 """
@@ -67,6 +71,17 @@ class Settings(BaseSettings):
     heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=120)
     vehicle_hosts: list[str] = Field(default_factory=lambda: ["127.0.0.1", "localhost", "::1"])
     allow_serial: bool = False
+    dask_scheduler: str | None = None
+    campaign_workers: int = Field(default=2, ge=1, le=64)
+
+    @field_validator("dask_scheduler")
+    @classmethod
+    def _scheduler_address(cls, value: str | None) -> str | None:
+        if value is None or value == "":
+            return None
+        if not value.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
+            raise ValueError(f"a Dask scheduler address like tcp://host:8786, got {value!r}")
+        return value
 
     @field_validator("signing_key_hex")
     @classmethod

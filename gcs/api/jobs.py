@@ -17,6 +17,12 @@ The parent keeps the database: a drain thread moves progress from the workers in
 the job rows (throttled); a job is marked ``running`` when a worker takes it (so a
 restart can tell what really ran), and its lane thread stores the plan and finishes
 the job, then calls ``on_finished(job_id)``.
+
+With a Dask client (``dask=``, from ``GCS_DASK_SCHEDULER``), the survey lane's workers
+are slots on the cluster (:class:`gcs.api.workers.DaskPlanWorker`: same cancellation,
+wall-time limit, memory cap and progress); the replan lane stays on local processes, as
+replans are asked for mid-flight and must not wait for a cluster. Claiming a job (the
+``queued`` -> ``running`` update) is the same for both.
 """
 
 from __future__ import annotations
@@ -28,18 +34,21 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api import planning
 from gcs.api.errors import InvalidInput, Unavailable
-from gcs.api.workers import Outcome, PlanWorker
+from gcs.api.workers import DaskPlanWorker, Executor, Outcome, PlanWorker
 from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED, rows_matched
 from gcs.db.models import Job, Plan, utcnow
 from gcs.settings import Settings
 from planner import PlannerOptions
+
+if TYPE_CHECKING:
+    from gcs.cluster import DaskBridge
 
 log = logging.getLogger(__name__)
 
@@ -94,14 +103,14 @@ class _Entry:
     lane: str
     mission: dict[str, Any]
     limit_s: float
-    worker: PlanWorker | None = None
+    worker: Executor | None = None
     cancelled: bool = False
 
 
 @dataclass
 class _Lane:
     name: str
-    workers: list[PlanWorker]
+    workers: list[Executor]
     pending: queue.Queue[_Entry | None]
     threads: list[threading.Thread]
 
@@ -118,8 +127,10 @@ class JobRunner:
         kind: Literal["process", "thread"] = "process",
         caps: JobCaps | None = None,
         on_finished: Callable[[int], None] | None = None,
+        dask: DaskBridge | None = None,
     ) -> None:
         self._sessions = sessions
+        self._dask = dask
         self._sizes = {"survey": workers, "replan": replan_workers}
         self._kind = kind
         self.caps = caps or JobCaps()
@@ -141,8 +152,7 @@ class JobRunner:
             self._queue, self._stop = queue.Queue(), threading.Event()
             planning.init_worker(self._queue, self._stop)
         for name in LANES:
-            workers = [PlanWorker(kind=self._kind, ctx=ctx, progress=self._queue, stop=self._stop,
-                                  name=f"plan-{name}-{k}") for k in range(self._sizes[name])]
+            workers = [self._executor(name, k, ctx) for k in range(self._sizes[name])]
             lane = _Lane(name, workers, queue.Queue(), [])
             for worker in workers:
                 worker.warm()
@@ -152,6 +162,13 @@ class JobRunner:
             self._lanes[name] = lane
         self._drain = threading.Thread(target=self._drain_progress, name="job-progress", daemon=True)
         self._drain.start()
+
+    def _executor(self, lane: str, k: int, ctx: Any) -> Executor:
+        """Worker ``k`` of ``lane``: a Dask slot for survey jobs when a cluster is configured,
+        else a local process (or thread)."""
+        if self._dask is not None and lane == "survey":
+            return DaskPlanWorker(self._dask, progress=self._queue, stop=self._stop, name=f"dask-{lane}-{k}")
+        return PlanWorker(kind=self._kind, ctx=ctx, progress=self._queue, stop=self._stop, name=f"plan-{lane}-{k}")
 
     def submit(self, job_id: int, mission_dict: dict[str, Any]) -> None:
         """Queue job ``job_id`` (already committed as ``queued``) to plan ``mission_dict``.
@@ -219,7 +236,9 @@ class JobRunner:
                 "running": running, "queued": len(mine) - running,
             }
         ok = bool(lanes) and all(v["alive"] == v["workers"] for v in lanes.values())
-        return {"status": "ok" if ok else "degraded", "kind": self._kind, "lanes": lanes,
+        extra = {"dask": {"scheduler": self._dask.address, "workers": self._dask.workers(),
+                          "lanes": ["survey"]}} if self._dask is not None else {}
+        return {"status": "ok" if ok else "degraded", "kind": self._kind, "lanes": lanes, **extra,
                 "running": sum(v["running"] for v in lanes.values()),
                 "queued": sum(v["queued"] for v in lanes.values())}
 
@@ -248,7 +267,7 @@ class JobRunner:
 
     # internals ------------------------------------------------------------------
 
-    def _serve(self, lane: _Lane, worker: PlanWorker) -> None:
+    def _serve(self, lane: _Lane, worker: Executor) -> None:
         """A lane thread: hand this lane's jobs, one at a time, to ``worker``."""
         while True:
             entry = lane.pending.get()
@@ -371,6 +390,8 @@ class JobRunner:
             job.message = out["message"] or ("planned" if out["success"] else "no certified plan")
             if out["stopped"]:
                 job.message = f"the service shut down during planning: best plan so far ({job.message})"
+            if outcome.message:  # e.g. a Dask job retried after its worker died
+                job.message = f"{job.message}; {outcome.message}"
             job.updated_at = utcnow()
 
     def _set_status(self, job_id: int, status: str, message: str, *, only_active: bool = False) -> bool:

@@ -8,6 +8,7 @@ health checks, and closes them on shutdown. Nothing happens at import time.
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
@@ -59,8 +60,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recover_after_restart(sessions)
         maps = MapStore(sessions)
         fleet = Fleet(sessions, settings=cfg)
+        bridge = None
+        if cfg.dask_scheduler is not None:  # the one asynchronous Dask client of this service
+            from gcs.cluster import DaskBridge
+
+            bridge = await DaskBridge.connect(cfg.dask_scheduler)
         runner = JobRunner(sessions, workers=cfg.plan_workers, replan_workers=cfg.replan_workers,
-                           kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished)
+                           kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished,
+                           dask=bridge)
         runner.start()
         fleet.start()
         health = HealthRegistry()
@@ -77,7 +84,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             fleet.shutdown()
-            runner.shutdown()
+            if bridge is None:
+                runner.shutdown()
+            else:  # the lane threads wait on the client's loop: keep it free while they end
+                await asyncio.to_thread(runner.shutdown)
+                await bridge.close()
             health.close()
             probe.close()
             engine.dispose()

@@ -51,9 +51,10 @@ def _exit_with_parent(parent_pid: int) -> None:
     os._exit(1)  # orphaned: the service died; nothing here to clean up
 
 
-def _report(job_id: int, fraction: float, message: str) -> None:
-    if _progress_queue is not None:
-        _progress_queue.put_nowait((job_id, fraction, message))
+def _report(job_id: int, fraction: float, message: str, to: _Queue | None = None) -> None:
+    sink = to if to is not None else _progress_queue
+    if sink is not None:
+        sink.put_nowait((job_id, fraction, message))
 
 
 def _fraction(args: tuple[Any, ...], kwargs: dict[str, Any]) -> tuple[float, str]:
@@ -108,18 +109,20 @@ def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_ev
             return
 
 
-def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = None) -> dict[str, Any]:
+def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = None,
+             progress_to: _Queue | None = None) -> dict[str, Any]:
     """Plan ``mission_dict`` (mission file v1); returns ``{"success", "message", "plan",
     "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None). Planning
-    stops early when ``cancel`` or the service-wide stop flag is set."""
+    stops early when ``cancel`` or the service-wide stop flag is set. Progress goes to
+    ``progress_to`` when given (a Dask worker), else to the queue of :func:`init_worker`."""
     from planner import parse_mission, plan_mission, plan_to_dict
 
-    _report(job_id, 0.0, "planning")
+    _report(job_id, 0.0, "planning", progress_to)
     mission = parse_mission(mission_dict)
 
     def progress(*args: Any, **kwargs: Any) -> None:
         fraction, message = _fraction(args, kwargs)
-        _report(job_id, fraction, message or "planning")
+        _report(job_id, fraction, message or "planning", progress_to)
 
     def should_stop() -> bool:
         return (_stop_event is not None and _stop_event.is_set()) or (cancel is not None and cancel.is_set())

@@ -1,4 +1,5 @@
-"""The parent side of one planning worker: a process of its own (or, for tests, a thread).
+"""The parent side of one planning worker: a process of its own (or, for tests, a thread),
+or a slot on a Dask cluster (:class:`DaskPlanWorker`, with ``GCS_DASK_SCHEDULER``).
 
 A :class:`PlanWorker` runs one job at a time and owns its own cancel flag, so one
 job can be cancelled without touching the others. A process worker that does not
@@ -10,14 +11,20 @@ fresh process replaces it.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import multiprocessing
 import os
 import threading
 import time
+import uuid
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from gcs.api import planning
+
+if TYPE_CHECKING:
+    from gcs.cluster import DaskBridge
 
 CANCEL_GRACE_S = 0.3  # then SIGTERM, and SIGKILL 0.1 s later
 _POLL_S = 0.05
@@ -34,6 +41,28 @@ class Outcome:
     kind: OutcomeKind
     out: dict[str, Any] | None = None
     message: str = ""
+
+
+class Executor(Protocol):
+    """What a job lane needs of a worker: :class:`PlanWorker` (a local process or thread) or
+    :class:`DaskPlanWorker` (a slot on a Dask cluster)."""
+
+    name: str
+    cancel_flag: Any
+
+    @property
+    def pid(self) -> int | None: ...
+
+    def alive(self) -> bool: ...
+
+    def warm(self) -> None: ...
+
+    def cancel(self) -> None: ...
+
+    def run(self, job_id: int, mission: dict[str, Any], *, limit_s: float,
+            memory_max_mb: float | None = None) -> Outcome: ...
+
+    def close(self) -> None: ...
 
 
 class PlanWorker:
@@ -181,3 +210,145 @@ def _terminate(proc: multiprocessing.process.BaseProcess) -> None:
     if proc.is_alive():
         proc.kill()
         proc.join(timeout=2.0)
+
+
+MAX_ATTEMPTS = 2  # a job whose Dask worker dies is run once more elsewhere, never a third time
+
+
+class DaskPlanWorker:
+    """One job slot on a Dask cluster, with the same behaviour as a local process worker.
+
+    ``run`` submits :func:`gcs.cluster.plan_task` through the service's one client and
+    supervises it from the client's event loop: progress events go to the runner's
+    progress queue; a cancel (or the service's stop) sets the job's flag on every worker
+    (the planner stops between function evaluations), and a job that has not stopped
+    ``CANCEL_GRACE_S`` later, or runs past its wall-time limit, is dropped from the cluster
+    and its worker restarted (by its nanny), as a local process is terminated. The memory
+    cap is watched on the worker. A worker that dies mid-job: the scheduler runs the job
+    once more on another worker (``distributed.scheduler.allowed-failures``, set it to 1);
+    at a third start, or when the scheduler gives up (``KilledWorker``), the job fails
+    naming the workers that died. Only this slot records the result, once.
+    """
+
+    def __init__(self, bridge: DaskBridge, *, progress: Any, stop: Any, name: str) -> None:
+        self._bridge = bridge
+        self._progress = progress
+        self._stop = stop
+        self.name = name
+        self.cancel_flag = threading.Event()
+        self._restarts: set[asyncio.Task[Any]] = set()
+        self._running_on: tuple[str, int] | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """Process id of the Dask worker running this slot's job (on its own machine), if any."""
+        return self._running_on[1] if self._running_on is not None else None
+
+    @property
+    def worker_address(self) -> str | None:
+        return self._running_on[0] if self._running_on is not None else None
+
+    def alive(self) -> bool:
+        return bool(self._bridge.client.status == "running")
+
+    def warm(self) -> None:
+        pass
+
+    def cancel(self) -> None:
+        self.cancel_flag.set()
+
+    def close(self) -> None:
+        pass
+
+    def run(self, job_id: int, mission: dict[str, Any], *, limit_s: float,
+            memory_max_mb: float | None = None) -> Outcome:
+        try:
+            return self._bridge.call(lambda: self._supervise(job_id, mission, limit_s, memory_max_mb))
+        except RuntimeError as exc:
+            return Outcome("died", message=f"the Dask client is gone: {exc}")
+
+    async def _supervise(self, job_id: int, mission: dict[str, Any], limit_s: float,
+                         memory_max_mb: float | None) -> Outcome:
+        from distributed import KilledWorker
+
+        from gcs.cluster import plan_task, stop_job
+
+        client = self._bridge.client
+        starts: list[str] = []
+        memory: list[str] = []
+        started: list[float] = []
+
+        def on_event(msg: dict[str, Any]) -> None:
+            event = msg.get("event")
+            if event == "start":
+                starts.append(str(msg.get("worker")))
+                self._running_on = (starts[-1], int(msg.get("pid", 0)))
+                started[:] = [time.monotonic()]
+                if len(starts) > 1:
+                    self._progress.put_nowait((job_id, 0.0, f"retried on Dask worker {starts[-1]}: worker "
+                                                            f"{starts[-2]} died during the job"))
+            elif event == "progress":
+                self._progress.put_nowait((job_id, float(msg.get("fraction", 0.0)), str(msg.get("message", ""))))
+            elif event == "memory":
+                memory.append(str(msg.get("message")))
+
+        self._bridge.listen(job_id, on_event)
+        future = client.submit(plan_task, job_id, mission, memory_max_mb, pure=False, retries=0,
+                               key=f"gcs-plan-{job_id}-{uuid.uuid4().hex[:8]}")
+        try:
+            asked_at: float | None = None
+            while not future.done():
+                now = time.monotonic()
+                if len(starts) > MAX_ATTEMPTS:
+                    await self._drop(future, starts)
+                    return Outcome("died", message=f"the Dask workers running it died twice ({', '.join(starts[:-1])}): "
+                                                   "not retried again")
+                stopping = self.cancel_flag.is_set() or self._stop.is_set()
+                if stopping or memory:
+                    if asked_at is None:
+                        asked_at = now
+                        with contextlib.suppress(Exception):
+                            await client.run(stop_job, job_id, on_error="ignore")
+                    elif now - asked_at > CANCEL_GRACE_S:
+                        await self._drop(future, starts)
+                        if memory and not stopping:
+                            return Outcome("memory", message=memory[0])
+                        return Outcome("cancelled" if self.cancel_flag.is_set() else "stopped",
+                                       message="the job was dropped from the Dask cluster and its worker restarted")
+                elif started and now - started[0] > limit_s:
+                    await self._drop(future, starts)
+                    return Outcome("overrun", message=f"stopped after {limit_s:.0f} s of wall time")
+                await asyncio.sleep(_POLL_S)
+            try:
+                tag, payload = await future
+            except KilledWorker as exc:
+                return Outcome("died", message=f"the Dask worker running it died, and again on the retry ({exc})")
+            except asyncio.CancelledError:
+                return Outcome("died", message="the Dask scheduler dropped the job")
+            except Exception as exc:  # noqa: BLE001 - recorded as the job's failure
+                return Outcome("error", message=f"{type(exc).__name__}: {exc}")
+            if tag == "done":
+                note = f"retried once: Dask worker {starts[0]} died during the job" if len(starts) > 1 else ""
+                return Outcome("done", payload, message=note)
+            if tag == "memory":
+                return Outcome("memory", message=str(payload))
+            return Outcome("error", message=str(payload))
+        finally:
+            self._running_on = None
+            self._bridge.forget(job_id)
+            future.release()
+
+    async def _drop(self, future: Any, starts: list[str]) -> None:
+        """Forget the task on the cluster and restart the worker that runs it (in the background)."""
+        client = self._bridge.client
+        with contextlib.suppress(Exception):
+            await client.cancel(future, force=True)
+        if starts:
+            task = asyncio.ensure_future(_restart(client, starts[-1]))
+            self._restarts.add(task)
+            task.add_done_callback(self._restarts.discard)
+
+
+async def _restart(client: Any, address: str) -> None:
+    with contextlib.suppress(Exception):
+        await client.restart_workers([address], raise_for_error=False)

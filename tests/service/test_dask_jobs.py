@@ -1,0 +1,136 @@
+"""Plan jobs on a real Dask cluster (a LocalCluster of worker processes on 127.0.0.1).
+
+The service is the real app (its lifespan opens the one asynchronous Dask client from
+``dask_scheduler``) on a real SQLite file and, for the test marked ``both_backends``, a real
+PostgreSQL. A worker is SIGKILLed mid-job: the job runs once more on the other worker, or
+fails naming the deaths; it is never lost and never stored twice.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from cluster_support import local_cluster
+from fastapi.testclient import TestClient
+from service_helpers import AUTH, small_mission, wait_job
+
+from gcs.api.main import create_app
+from gcs.db.models import Plan
+from gcs.settings import Settings
+
+API = "/api/v1"
+# about 2 x 2 s of planning (the budget, then the fallback stage), long enough to be killed in
+MEDIUM = {"grid_points": 61, "time_samples": 121, "degree": "auto", "time_budget_s": 2, "max_evaluations": 20000}
+LONG = {**MEDIUM, "time_budget_s": 30}  # the same problem, planning for up to a minute
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (/proc/<pid>/stat)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Any]:
+    with local_cluster(2) as c:
+        yield c
+
+
+@pytest.fixture
+def dask_client(settings: Settings, cluster: Any) -> Iterator[TestClient]:
+    cfg = settings.model_copy(update={"dask_scheduler": cluster.scheduler_address, "plan_executor": "process"})
+    with TestClient(create_app(cfg), headers=AUTH) as c:
+        yield c
+
+
+def runner(client: TestClient) -> Any:
+    return client.app.state.services.runner
+
+
+def until(predicate: Any, timeout_s: float, what: str) -> None:
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"{what}: not within {timeout_s} s")
+        time.sleep(0.02)
+
+
+def submit(client: TestClient, mission: dict[str, Any]) -> tuple[int, int]:
+    mid = client.post(f"{API}/missions", json=mission).json()["id"]
+    r = client.post(f"{API}/missions/{mid}/plan")
+    assert r.status_code in (200, 201, 202), r.text
+    return mid, r.json()["id"]
+
+
+def running_pid(client: TestClient) -> int:
+    """The pid of the Dask worker process running the survey job (once it started there)."""
+    pids: list[int] = []
+
+    def started() -> bool:
+        pids[:] = runner(client).worker_pids()["survey"]
+        return bool(pids)
+
+    until(started, 30, "the job started on a Dask worker")
+    return pids[0]
+
+
+@pytest.mark.both_backends
+def test_a_plan_job_runs_on_the_cluster_and_equals_the_local_one(dask_client: TestClient, settings: Settings) -> None:
+    health = dask_client.get(f"{API}/health").json()
+    assert health["checks"]["plan_workers"]["dask"]["workers"] == 2, health["checks"]
+    mission = small_mission()
+    _, jid = submit(dask_client, mission)
+    job = wait_job(dask_client, jid)
+    assert job["status"] == "succeeded", job
+    on_cluster = dask_client.get(f"{API}/plans/{job['plan_id']}").json()
+    local_settings = settings.model_copy(update={"plan_executor": "thread", "db_url": settings.db_url})
+    with TestClient(create_app(local_settings), headers=AUTH) as local:
+        _, jid2 = submit(local, mission)
+        job2 = wait_job(local, jid2)
+        assert job2["status"] == "succeeded", job2
+        here = local.get(f"{API}/plans/{job2['plan_id']}").json()
+    assert on_cluster["control_points_m"] == here["control_points_m"]
+
+
+@pytest.mark.slow
+def test_a_cancelled_job_stops_on_its_dask_worker(dask_client: TestClient) -> None:
+    _, jid = submit(dask_client, small_mission(**LONG))
+    pid = running_pid(dask_client)
+    # progress comes back from the worker: the planner is at its first degree
+    until(lambda: "degree" in dask_client.get(f"{API}/jobs/{jid}").json()["message"], 30, "progress from the worker")
+    assert dask_client.post(f"{API}/jobs/{jid}/cancel").json()["status"] == "cancelled"
+    until(lambda: runner(dask_client).health()["running"] == 0, 2, "the Dask slot free again")
+    c0 = cpu_s(pid)
+    time.sleep(0.5)
+    assert cpu_s(pid) - c0 < 0.05, "the Dask worker is still planning"
+    job = dask_client.get(f"{API}/jobs/{jid}").json()
+    assert job["status"] == "cancelled" and job["plan_id"] is None
+
+
+def test_a_worker_killed_mid_job_the_job_is_retried_on_the_other(dask_client: TestClient) -> None:
+    _, jid = submit(dask_client, small_mission(**MEDIUM))
+    first = running_pid(dask_client)
+    os.kill(first, signal.SIGKILL)
+    job = wait_job(dask_client, jid, timeout_s=90)
+    assert job["status"] == "succeeded", job
+    assert "retried once" in job["message"] and "died" in job["message"], job["message"]
+    with dask_client.app.state.services.sessions() as session:
+        assert session.query(Plan).filter(Plan.job_id == jid).count() == 1  # stored once
+
+
+@pytest.mark.slow
+def test_a_job_whose_worker_dies_twice_fails_naming_it(dask_client: TestClient) -> None:
+    _, jid = submit(dask_client, small_mission(**LONG))
+    first = running_pid(dask_client)
+    os.kill(first, signal.SIGKILL)
+    until(lambda: running_pid(dask_client) != first, 60, "the retry started on another worker")
+    os.kill(running_pid(dask_client), signal.SIGKILL)
+    job = wait_job(dask_client, jid, timeout_s=60)
+    assert job["status"] == "failed" and "died" in job["message"], job
+    assert job["plan_id"] is None
