@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, str] = {
     "plan": "gcs.cli.plan_cmd:plan",
     "mission": "gcs.cli.mission_cmd:mission",
     "simulate": "gcs.cli.simulate_cmd:simulate",
+    "campaign": "gcs.cli.campaign_cmd:campaign",
     "fly": "gcs.cli.fly_cmd:fly",
     "vehicle-limits": "gcs.cli.vehicle_cmd:vehicle_limits",
     "vehicle": "gcs.cli.vehicle_cmd:vehicle",

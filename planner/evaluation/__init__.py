@@ -8,6 +8,14 @@ from planner.evaluation.bounds import (
     lattice_rate_sum_max,
     seen_cells_max,
 )
+from planner.evaluation.campaign import (
+    CampaignError,
+    CampaignSpec,
+    campaign_table,
+    parse_campaign,
+    plan_all,
+    run_campaign,
+)
 from planner.evaluation.closedloop import (
     POLICIES,
     CompareSetup,
@@ -22,4 +30,4 @@ from planner.evaluation.closedloop import (
 from planner.evaluation.detection import exposure_by_time
 from planner.evaluation.render import plan_figure, render_plan_png
 
-__all__ = ["CompareSetup", "POLICIES", "RunOutcome", "box_upper", "compare_policies", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "plan_figure", "render_plan_png", "seen_cells_max", "summarise", "wilson_interval", "with_survey"]
+__all__ = ["CampaignError", "CampaignSpec", "CompareSetup", "campaign_table", "parse_campaign", "plan_all", "run_campaign", "POLICIES", "RunOutcome", "box_upper", "compare_policies", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "plan_figure", "render_plan_png", "seen_cells_max", "summarise", "wilson_interval", "with_survey"]
