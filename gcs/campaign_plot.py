@@ -4,10 +4,10 @@ and the share of searches detected over time."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 
-def render_campaign_png(result: dict[str, Any], path: str | Path) -> None:
+def render_campaign_png(result: dict[str, Any], path: str | Path | IO[bytes]) -> None:
     """Bars of the detected share (Wilson 95 % intervals) and the detection-over-time curves."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -33,4 +33,4 @@ def render_campaign_png(result: dict[str, Any], path: str | Path) -> None:
     curves.set_ylim(0, 1)
     curves.legend(fontsize=7)
     curves.set_title("detection over time", fontsize=9)
-    fig.savefig(str(path), bbox_inches="tight")
+    fig.savefig(path if not isinstance(path, Path) else str(path), bbox_inches="tight", format="png")

@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
 from gcs.api.auth import MAX_TOKEN_CHARS, Principal, Scope, any_credential, lookup
+from gcs.api.campaigns import CampaignRunner
 from gcs.api.errors import Forbidden, Unauthorized, Unavailable
 from gcs.api.fleet import Fleet
 from gcs.api.health import HealthRegistry
@@ -42,6 +43,7 @@ class Services:
     fleet: Fleet
     maps: MapStore
     health: HealthRegistry
+    campaigns: CampaignRunner | None = None  # POST /campaigns (started by the lifespan)
     generations: Generations = field(default_factory=Generations)  # per-table commit counters (the read cache)
     stream_memo: dict[int | None, tuple[float, str]] = field(default_factory=dict)  # shared websocket snapshots
     session_closer: anyio.CapacityLimiter = field(default_factory=lambda: anyio.CapacityLimiter(8))
@@ -79,6 +81,12 @@ def get_runner(services: ServicesDep) -> JobRunner:
     return services.runner
 
 
+def get_campaigns(services: ServicesDep) -> CampaignRunner:
+    if services.campaigns is None:
+        raise RuntimeError("the campaign runner is not started")
+    return services.campaigns
+
+
 def get_fleet(services: ServicesDep) -> Fleet:
     return services.fleet
 
@@ -100,6 +108,7 @@ MAX_REQUEST_SESSIONS = 8
 
 SessionDep = Annotated[Session, Depends(get_session, scope="function", max_concurrency=MAX_REQUEST_SESSIONS)]
 RunnerDep = Annotated[JobRunner, Depends(get_runner)]
+CampaignsDep = Annotated[CampaignRunner, Depends(get_campaigns)]
 FleetDep = Annotated[Fleet, Depends(get_fleet)]
 MapsDep = Annotated[MapStore, Depends(get_maps)]
 
@@ -191,6 +200,7 @@ def read_gate(conn: HTTPConnection, services: ServicesDep, settings: SettingsDep
 
 
 # Path identifiers: positive and within a portable INTEGER (a 422 otherwise, never a 500).
+CampaignId = Annotated[int, Path(ge=1, le=MAX_ID, description="campaign id")]
 MissionId = Annotated[int, Path(ge=1, le=MAX_ID, description="mission id")]
 JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
 PlanId = Annotated[int, Path(ge=1, le=MAX_ID, description="plan id")]

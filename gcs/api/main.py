@@ -16,6 +16,7 @@ from typing import Any
 from fastapi import Depends, FastAPI
 
 from gcs.api.audit import AuditTrail
+from gcs.api.campaigns import CampaignRunner
 from gcs.api.deps import Services, read_gate
 from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
@@ -25,6 +26,7 @@ from gcs.api.limits import BodyLimit
 from gcs.api.maps import MapStore
 from gcs.api.readcache import ReadCache, hot_routes
 from gcs.api.routers import (
+    campaigns,
     console,
     credentials,
     flights,
@@ -69,24 +71,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                            kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished,
                            dask=bridge)
         runner.start()
+        campaign_runner = CampaignRunner(sessions, workers=cfg.campaign_workers, dask=bridge)
+        campaign_runner.start()
         fleet.start()
         health = HealthRegistry()
         probe = DatabaseProbe(cfg.db_url, timeout_s=cfg.db_health_timeout_s)
         health.register("database", _forgetting_when_down(probe.check, generations), critical=True,
                         timeout_s=cfg.db_health_timeout_s)
         health.register("plan_workers", runner.health)
+        health.register("campaigns", campaign_runner.health)
         health.register("vehicles", lambda: _vehicles_health(fleet.health()))
         app.state.health = health
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,
                                       runner=runner, fleet=fleet, maps=maps, health=health,
-                                      generations=generations)
+                                      generations=generations, campaigns=campaign_runner)
         try:
             yield
         finally:
             fleet.shutdown()
             if bridge is None:
+                campaign_runner.shutdown()
                 runner.shutdown()
-            else:  # the lane threads wait on the client's loop: keep it free while they end
+            else:  # the lane and campaign threads wait on the client's loop: keep it free while they end
+                await asyncio.to_thread(campaign_runner.shutdown)
                 await asyncio.to_thread(runner.shutdown)
                 await bridge.close()
             health.close()
@@ -107,7 +114,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        ttl_s=lambda services: 0.0 if services.settings.reads_need_credential
                        else services.settings.read_cache_ttl_s)
     app.add_middleware(AuditTrail, prefix=API_PREFIX)  # outermost: refused bodies are recorded too
-    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream, credentials):
+    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream, credentials, campaigns):
         app.include_router(module.router, prefix=API_PREFIX)
     console.install(app, api_prefix=API_PREFIX)
     return app

@@ -131,6 +131,29 @@ class JobPage(Page[JobOut]):
     pass
 
 
+# Campaigns ----------------------------------------------------------------------------
+
+CampaignStatus = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
+
+
+class CampaignOut(BaseModel):
+    id: int
+    name: str
+    status: CampaignStatus
+    stage: str = Field(description="planning, simulating or done")
+    progress: float = Field(ge=0, le=1)
+    message: str
+    created_at: datetime
+    updated_at: datetime
+    plot: str | None = Field(default=None, description="URL of the result's plot once it succeeded")
+    result: dict[str, Any] | None = Field(default=None, description="the result (rows: detection share, time to "
+                                          "detection, 95 % intervals, per seed), once it succeeded")
+
+
+class CampaignPage(Page[CampaignOut]):
+    pass
+
+
 # Vehicles and flights -----------------------------------------------------------------
 
 

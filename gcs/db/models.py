@@ -193,3 +193,23 @@ class AuditEntry(Base):
     path: Mapped[str] = mapped_column(String(500))
     targets: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     status: Mapped[int] = mapped_column(Integer)
+
+
+class Campaign(Base):
+    """A search campaign (``POST /campaigns``): its spec, its progress and, once done, its result.
+
+    ``status``: queued, running, succeeded, failed, cancelled, interrupted. ``updated_at`` is
+    the heartbeat of the service running it (at least every few seconds while it runs)."""
+
+    __tablename__ = "campaigns"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    status: Mapped[str] = mapped_column(String(20), default="queued", index=True)
+    stage: Mapped[str] = mapped_column(String(20), default="")
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    message: Mapped[str] = mapped_column(Text, default="")
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
