@@ -45,8 +45,10 @@ def _spec(runs: int, batch: int) -> Any:
 
 
 def _warm() -> bool:
-    import planner.evaluation.campaign  # noqa: F401
-    from estimator import montecarlo  # noqa: F401
+    import planner
+    from estimator import run_monte_carlo  # noqa: F401
+
+    planner.run_campaign  # noqa: B018  (loads the evaluation layer, the campaign tasks' module)
 
     return True
 
@@ -57,9 +59,9 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=25, help="searches per task")
     ap.add_argument("--workers", default="1,2,4")
     args = ap.parse_args()
-    from distributed import Client, LocalCluster
-
     import os
+
+    from distributed import Client, LocalCluster
 
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other work on the machine distorts wall times)")
     spec = _spec(args.runs, args.batch)
