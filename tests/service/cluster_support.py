@@ -21,3 +21,34 @@ def local_cluster(workers: int = 2) -> Iterator[Any]:
         dashboard_address=None, worker_dashboard_address=None,
     ) as cluster:
         yield cluster
+
+
+@contextmanager
+def bridge_to(address: str) -> Iterator[Any]:
+    """The service's kind of Dask client (:class:`gcs.cluster.DaskBridge`), on an event loop of
+    its own thread, as the lifespan's loop would be; closed at the end."""
+    import asyncio
+    import threading
+
+    from gcs.cluster import DaskBridge
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, name="bridge-loop", daemon=True)
+    thread.start()
+    bridge = asyncio.run_coroutine_threadsafe(DaskBridge.connect(address), loop).result(30)
+    try:
+        yield bridge
+    finally:
+        asyncio.run_coroutine_threadsafe(bridge.close(), loop).result(30)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(timeout=10)
+        loop.close()
+
+
+@contextmanager
+def cluster_client(cluster: Any) -> Iterator[Any]:
+    """A synchronous client of ``cluster`` (to look at its workers)."""
+    from distributed import Client
+
+    with Client(cluster) as client:
+        yield client

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 from click.testing import CliRunner
-from cluster_support import local_cluster
+from cluster_support import cluster_client, local_cluster
 from fastapi.testclient import TestClient
 from service_helpers import AUTH, small_mission
 
@@ -103,6 +103,29 @@ def test_a_campaign_on_the_dask_cluster_equals_one_core(settings: Settings, clus
         assert "Dask cluster" in row["message"]
         assert row["result"]["rows"] == one_core["rows"]
         assert seen & {"planning", "simulating"}  # progress was visible on the way
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_campaign_changes_nothing(settings: Settings, cluster: Any,
+                                                     one_core: dict[str, Any]) -> None:
+    """A worker SIGKILLed while the plans are made: its task runs again on the other worker
+    (its seed is the campaign's), and the result is still the one-core one."""
+    import os
+    import signal
+
+    cfg = settings.model_copy(update={"dask_scheduler": cluster.scheduler_address})
+    with TestClient(create_app(cfg), headers=AUTH) as client, cluster_client(cluster) as dask:
+        cid = client.post(f"{API}/campaigns", json=spec()).json()["id"]
+        deadline = time.monotonic() + 30
+        while client.get(f"{API}/campaigns/{cid}").json()["stage"] != "planning":
+            assert time.monotonic() < deadline, "the campaign did not start planning"
+            time.sleep(0.02)
+        busy = [w for w, keys in dask.processing().items() if keys]
+        assert busy, "no worker is running a plan task"
+        os.kill(dask.run(os.getpid, workers=busy[:1])[busy[0]], signal.SIGKILL)
+        row = wait_campaign(client, cid)
+        assert row["status"] == "succeeded", row
+        assert row["result"]["rows"] == one_core["rows"]
 
 
 def test_gcs_campaign_on_the_cluster_and_on_one_core(tmp_path, cluster: Any, one_core: dict[str, Any]) -> None:

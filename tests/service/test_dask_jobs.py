@@ -12,10 +12,11 @@ import os
 import signal
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import pytest
-from cluster_support import local_cluster
+from cluster_support import cluster_client, local_cluster
 from fastapi.testclient import TestClient
 from service_helpers import AUTH, small_mission, wait_job
 
@@ -134,3 +135,87 @@ def test_a_job_whose_worker_dies_twice_fails_naming_it(dask_client: TestClient) 
     job = wait_job(dask_client, jid, timeout_s=60)
     assert job["status"] == "failed" and "died" in job["message"], job
     assert job["plan_id"] is None
+
+
+@contextmanager
+def _runner_on(tmp_path, cluster: Any, caps: Any) -> Iterator[tuple[Any, Any, Any]]:
+    """A job runner whose survey lane is on ``cluster``, on its own SQLite file; yields
+    (runner, sessions, bridge)."""
+    from cluster_support import bridge_to
+
+    from gcs.api.jobs import JobRunner
+    from gcs.db.engine import make_engine, make_session_factory
+    from gcs.db.models import Base
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'gcs.db'}")
+    Base.metadata.create_all(engine)
+    sessions = make_session_factory(engine)
+    with bridge_to(cluster.scheduler_address) as bridge:
+        jobs = JobRunner(sessions, kind="thread", caps=caps, dask=bridge)
+        jobs.start()
+        try:
+            yield jobs, sessions, bridge
+        finally:
+            jobs.shutdown()
+            engine.dispose()
+
+
+def _queue(sessions: Any, mission: dict[str, Any]) -> int:
+    from gcs.db.models import Job, Mission
+
+    with sessions.begin() as session:
+        row = Mission(name="m", body=mission)
+        session.add(row)
+        session.flush()
+        job = Job(mission_id=row.id, kind="plan", status="queued", request=mission, message="queued")
+        session.add(job)
+        session.flush()
+        return job.id
+
+
+def _job(sessions: Any, job_id: int) -> Any:
+    from gcs.db.models import Job
+
+    with sessions() as session:
+        return session.get(Job, job_id)
+
+
+def test_a_dask_job_past_its_wall_time_limit_is_dropped_and_fails(tmp_path, cluster: Any) -> None:
+    """A worker frozen mid-job (SIGSTOP: it cannot see its flag) is dropped at the job's wall-time
+    limit, and the job fails saying so, as a local process would."""
+    from gcs.api.jobs import JobCaps
+
+    with _runner_on(tmp_path, cluster, JobCaps(wall_margin_s=1.0)) as (jobs, sessions, _):
+        mission = small_mission(**{**LONG, "time_budget_s": 1})  # a 3 s wall-time limit
+        jid = _queue(sessions, mission)
+        jobs.submit(jid, mission)
+        until(lambda: bool(jobs.worker_pids()["survey"]), 30, "the job started on a worker")
+        (pid,) = jobs.worker_pids()["survey"]
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            until(lambda: jobs.health()["running"] == 0, 15, "the job dropped")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        done = _job(sessions, jid)
+        assert done.status == "failed" and "stopped after 3 s of wall time" in done.message, done.message
+
+
+def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, cluster: Any) -> None:
+    """The cap is the worker process's resident memory: set 30 MB above what the workers hold
+    idle, the long problem (some 60 MB more) goes over it."""
+    from gcs.api.jobs import JobCaps
+
+    def resident_mb() -> float:
+        with open(f"/proc/{os.getpid()}/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    with cluster_client(cluster) as client:
+        idle = max(client.run(resident_mb).values())
+    cap = idle + 30.0
+    with _runner_on(tmp_path, cluster, JobCaps(memory_max_mb=cap)) as (jobs, sessions, _):
+        mission = small_mission(**{**LONG, "grid_points": 81, "time_samples": 201})
+        jid = _queue(sessions, mission)
+        jobs.submit(jid, mission)
+        until(lambda: _job(sessions, jid).status not in ("queued", "running"), 90, "the job ended")
+        done = _job(sessions, jid)
+        assert done.status == "failed" and f"above GCS_JOB_MEMORY_MAX_MB = {cap:g} MB" in done.message, done.message
