@@ -11,7 +11,7 @@ Worker side (this module must import on a Dask worker: install the project there
 - :func:`plan_task` plans one job. Its progress, its start (which worker, which attempt)
   and a memory-cap breach go to the client as Dask events on the topic :data:`TOPIC`
   (``Worker.log_event``). Its cancel flag lives in the worker process
-  (:data:`_FLAGS`), set by the client with ``Client.run(stop_job, job_id)`` on every
+  (:data:`_FLAGS`), set by the client with ``Client.run(stop_job, task_key)`` on every
   worker, so a job stops between two function evaluations as in a local process. A
   watcher thread reads the worker process's resident memory; above the job's cap the job
   is stopped and fails naming ``GCS_JOB_MEMORY_MAX_MB``.
@@ -35,32 +35,35 @@ _MEMORY_PERIOD_S = 0.2
 _PAGE_MB = os.sysconf("SC_PAGE_SIZE") / 2**20
 _FLAG_KEEP_S = 600.0  # a stop flag for a job this worker never ran is forgotten after this
 
-_FLAGS: dict[int, tuple[threading.Event, float]] = {}
+# keyed by the job's Dask task key (unique per submission: two services with their own databases
+# may share a cluster, and their job ids may be the same)
+_FLAGS: dict[str, tuple[threading.Event, float]] = {}
 _FLAGS_LOCK = threading.Lock()
 
 
-def _flag(job_id: int) -> threading.Event:
+def _flag(token: str) -> threading.Event:
     now = time.monotonic()
     with _FLAGS_LOCK:
         for old in [j for j, (_, t) in _FLAGS.items() if now - t > _FLAG_KEEP_S]:
             del _FLAGS[old]
-        if job_id not in _FLAGS:
-            _FLAGS[job_id] = (threading.Event(), now)
-        return _FLAGS[job_id][0]
+        if token not in _FLAGS:
+            _FLAGS[token] = (threading.Event(), now)
+        return _FLAGS[token][0]
 
 
-def stop_job(job_id: int) -> bool:
-    """Run on every worker by the client (``Client.run``): ask job ``job_id`` to stop.
+def stop_job(token: str) -> bool:
+    """Run on every worker by the client (``Client.run``): ask the job submitted as ``token``
+    (its task key) to stop.
 
     A flag set before the job starts here is kept, so a job cancelled while it travels to
     this worker stops at once. Returns whether the job is running in this process."""
-    flag = _flag(job_id)
+    flag = _flag(token)
     flag.set()
     with _FLAGS_LOCK:
-        return _RUNNING.get(job_id, False)
+        return _RUNNING.get(token, False)
 
 
-_RUNNING: dict[int, bool] = {}
+_RUNNING: dict[str, bool] = {}
 
 
 def _resident_mb() -> float | None:
@@ -78,16 +81,16 @@ def _emit(msg: dict[str, Any]) -> None:
         get_worker().log_event(TOPIC, msg)
 
 
-def plan_task(job_id: int, mission: dict[str, Any], memory_max_mb: float | None) -> tuple[str, Any]:
-    """Plan job ``job_id`` on this Dask worker: ``("done", result)`` (as
+def plan_task(job_id: int, mission: dict[str, Any], memory_max_mb: float | None, token: str) -> tuple[str, Any]:
+    """Plan job ``job_id`` (submitted as task ``token``) on this Dask worker: ``("done", result)`` (as
     :func:`gcs.api.planning.plan_job`), ``("memory", message)`` or ``("error", message)``."""
     from threadpoolctl import threadpool_limits
 
     from gcs.api import planning
 
     worker = _worker_address()
-    _emit({"job": job_id, "event": "start", "worker": worker, "pid": os.getpid()})
-    flag = _flag(job_id)
+    _emit({"job": token, "event": "start", "worker": worker, "pid": os.getpid()})
+    flag = _flag(token)
     memory: list[str] = []
     done = threading.Event()
 
@@ -97,16 +100,16 @@ def plan_task(job_id: int, mission: dict[str, Any], memory_max_mb: float | None)
             if used is not None and used > memory_max_mb:
                 memory.append(f"stopped at {used:.0f} MB of memory, above GCS_JOB_MEMORY_MAX_MB = "
                               f"{memory_max_mb:g} MB (Dask worker {worker})")
-                _emit({"job": job_id, "event": "memory", "message": memory[0]})
+                _emit({"job": token, "event": "memory", "message": memory[0]})
                 flag.set()
                 return
 
     class _Progress:
         def put_nowait(self, item: tuple[int, float, str], /) -> None:
-            _emit({"job": item[0], "event": "progress", "fraction": item[1], "message": item[2]})
+            _emit({"job": token, "event": "progress", "fraction": item[1], "message": item[2]})
 
     with _FLAGS_LOCK:
-        _RUNNING[job_id] = True
+        _RUNNING[token] = True
     watcher = threading.Thread(target=watch_memory, name=f"gcs-memory-{job_id}", daemon=True)
     watcher.start()
     try:
@@ -118,8 +121,8 @@ def plan_task(job_id: int, mission: dict[str, Any], memory_max_mb: float | None)
         done.set()
         watcher.join(timeout=1.0)
         with _FLAGS_LOCK:
-            _RUNNING.pop(job_id, None)
-            _FLAGS.pop(job_id, None)
+            _RUNNING.pop(token, None)
+            _FLAGS.pop(token, None)
     if memory:
         return ("memory", memory[0])
     return reply
@@ -139,13 +142,14 @@ class DaskBridge:
 
     Built inside the lifespan (``await DaskBridge.connect(address)``); lane threads run
     coroutines on the lifespan's event loop with :meth:`call`. Job events from the workers
-    (topic :data:`TOPIC`) are dispatched to the handler registered for their job id."""
+    (topic :data:`TOPIC`, seen by every client of the cluster) are dispatched to the handler
+    registered for their task key."""
 
     def __init__(self, client: Any, loop: asyncio.AbstractEventLoop, address: str) -> None:
         self.client = client
         self.loop = loop
         self.address = address
-        self._handlers: dict[int, Callable[[dict[str, Any]], None]] = {}
+        self._handlers: dict[str, Callable[[dict[str, Any]], None]] = {}
         self._lock = threading.Lock()
         client.subscribe_topic(TOPIC, self._on_event)
 
@@ -164,22 +168,29 @@ class DaskBridge:
         """Run ``make()`` on the client's loop from another thread and wait for its result."""
         if self.loop.is_closed():
             raise RuntimeError("the Dask client's event loop is closed")
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self.loop:
+            raise RuntimeError("DaskBridge.call from the client's own event loop would wait for itself")
         return asyncio.run_coroutine_threadsafe(make(), self.loop).result(timeout_s)
 
-    def listen(self, job_id: int, handler: Callable[[dict[str, Any]], None]) -> None:
+    def listen(self, token: str, handler: Callable[[dict[str, Any]], None]) -> None:
+        """Send the events of the task submitted as ``token`` to ``handler`` (on the client's loop)."""
         with self._lock:
-            self._handlers[job_id] = handler
+            self._handlers[token] = handler
 
-    def forget(self, job_id: int) -> None:
+    def forget(self, token: str) -> None:
         with self._lock:
-            self._handlers.pop(job_id, None)
+            self._handlers.pop(token, None)
 
     def _on_event(self, event: tuple[float, Any]) -> None:
         msg = event[1] if isinstance(event, tuple) and len(event) == 2 else event
         if not isinstance(msg, dict) or "job" not in msg:
             return
         with self._lock:
-            handler = self._handlers.get(int(msg["job"]))
+            handler = self._handlers.get(str(msg["job"]))
         if handler is not None:
             handler(msg)
 

@@ -236,8 +236,10 @@ class JobRunner:
                 "running": running, "queued": len(mine) - running,
             }
         ok = bool(lanes) and all(v["alive"] == v["workers"] for v in lanes.values())
-        extra = {"dask": {"scheduler": self._dask.address, "workers": self._dask.workers(),
-                          "lanes": ["survey"]}} if self._dask is not None else {}
+        extra: dict[str, Any] = {}
+        if self._dask is not None:
+            extra["dask"] = {"scheduler": self._dask.address, "workers": self._dask.workers(), "lanes": ["survey"]}
+            ok = ok and extra["dask"]["workers"] > 0  # queued jobs would wait for a worker
         return {"status": "ok" if ok else "degraded", "kind": self._kind, "lanes": lanes, **extra,
                 "running": sum(v["running"] for v in lanes.values()),
                 "queued": sum(v["queued"] for v in lanes.values())}

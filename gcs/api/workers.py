@@ -292,9 +292,9 @@ class DaskPlanWorker:
             elif event == "memory":
                 memory.append(str(msg.get("message")))
 
-        self._bridge.listen(job_id, on_event)
-        future = client.submit(plan_task, job_id, mission, memory_max_mb, pure=False, retries=0,
-                               key=f"gcs-plan-{job_id}-{uuid.uuid4().hex[:8]}")
+        key = f"gcs-plan-{job_id}-{uuid.uuid4().hex}"
+        self._bridge.listen(key, on_event)
+        future = client.submit(plan_task, job_id, mission, memory_max_mb, key, pure=False, retries=0, key=key)
         try:
             asked_at: float | None = None
             while not future.done():
@@ -308,7 +308,7 @@ class DaskPlanWorker:
                     if asked_at is None:
                         asked_at = now
                         with contextlib.suppress(Exception):
-                            await client.run(stop_job, job_id, on_error="ignore")
+                            await client.run(stop_job, key, on_error="ignore")
                     elif now - asked_at > CANCEL_GRACE_S:
                         await self._drop(future, starts)
                         if memory and not stopping:
@@ -335,7 +335,7 @@ class DaskPlanWorker:
             return Outcome("error", message=str(payload))
         finally:
             self._running_on = None
-            self._bridge.forget(job_id)
+            self._bridge.forget(key)
             future.release()
 
     async def _drop(self, future: Any, starts: list[str]) -> None:
