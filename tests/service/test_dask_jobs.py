@@ -201,8 +201,8 @@ def test_a_dask_job_past_its_wall_time_limit_is_dropped_and_fails(tmp_path, clus
 
 
 def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, cluster: Any) -> None:
-    """The cap is the worker process's resident memory: set 30 MB above what the workers hold
-    idle, the long problem (some 60 MB more) goes over it."""
+    """The cap is the worker process's resident memory: set 30 MB above what the leaner worker
+    holds idle, the long problem (some 60 MB more) goes over it on either worker."""
     from gcs.api.jobs import JobCaps
 
     def resident_mb() -> float:
@@ -210,7 +210,7 @@ def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, clus
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
     with cluster_client(cluster) as client:
-        idle = max(client.run(resident_mb).values())
+        idle = min(client.run(resident_mb).values())
     cap = idle + 30.0
     with _runner_on(tmp_path, cluster, JobCaps(memory_max_mb=cap)) as (jobs, sessions, _):
         mission = small_mission(**{**LONG, "grid_points": 81, "time_samples": 201})
