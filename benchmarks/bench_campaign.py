@@ -14,6 +14,9 @@ the clock starts; building each mission's context on a worker is counted).
 - speed-up: wall time on 1 worker / on n workers;
 - per-task overhead: (n x wall - sum of the tasks' own compute times) / tasks, i.e. the
   time a worker slot is not computing a task, per task (scheduling, transfer, idle tails);
+- overhead CPU/task: CPU time the workers, the scheduler and the client spent beyond the
+  tasks' own CPU time (``time.thread_time`` inside each task), per task: unlike wall times,
+  this hardly depends on what else runs on the machine;
 - same result: the campaign's rows equal, bit for bit, those computed on this process.
 
 On a 2-core machine 4 workers share 2 cores: their speed-up is bounded by 2. Wall times
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from typing import Any
 
@@ -42,6 +46,12 @@ def _spec(runs: int, batch: int) -> Any:
         "planners": [{"label": "optimised", "planner": {}},
                      {"label": "auto pattern", "planner": {"pattern": {"kind": "auto"}}}],
     })
+
+
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process (a Dask worker, or the scheduler's and client's)."""
+    t = os.times()
+    return t.user + t.system
 
 
 def _warm() -> bool:
@@ -75,21 +85,26 @@ def main() -> None:
     reference = json.dumps(here["rows"], sort_keys=True)
     print(f"{searches} searches, {here['tasks']} tasks of {args.batch}; this process, no Dask: {serial:.2f} s "
           f"(task compute {here['timing']['task_compute_s_sum']:.2f} s)")
-    print(f"{'workers':>7} {'wall s':>8} {'speed-up':>9} {'overhead/task ms':>17} {'compute s':>10} {'same result':>12}")
+    print(f"{'workers':>7} {'wall s':>8} {'speed-up':>9} {'overhead/task ms':>17} {'overhead CPU/task ms':>21} "
+          f"{'compute s':>10} {'same result':>12}")
     base: float | None = None
     for n in [int(v) for v in args.workers.split(",")]:
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}), LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
                 worker_dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
             client.run(_warm)
+            cpu0, here0 = sum(client.run(_cpu_s).values()), _cpu_s()
             t0 = time.perf_counter()
             out = run_campaign(spec, mapper=dask_client_mapper(client), plans=plans)
             wall = time.perf_counter() - t0
+            cpu = sum(client.run(_cpu_s).values()) - cpu0 + _cpu_s() - here0
         compute = out["timing"]["task_compute_s_sum"]
         base = wall if base is None else base
         overhead_ms = 1000 * (n * wall - compute) / out["tasks"]
+        overhead_cpu_ms = 1000 * (cpu - out["timing"]["task_cpu_s_sum"]) / out["tasks"]
         same = json.dumps(out["rows"], sort_keys=True) == reference
-        print(f"{n:>7} {wall:>8.2f} {base / wall:>8.2f}x {overhead_ms:>17.1f} {compute:>10.2f} {'yes' if same else 'NO':>12}")
+        print(f"{n:>7} {wall:>8.2f} {base / wall:>8.2f}x {overhead_ms:>17.1f} {overhead_cpu_ms:>21.1f} "
+              f"{compute:>10.2f} {'yes' if same else 'NO':>12}")
 
 
 if __name__ == "__main__":

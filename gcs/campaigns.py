@@ -66,20 +66,40 @@ class CampaignStopped(RuntimeError):
     """A campaign stopped on request (cancel, or the service shutting down)."""
 
 
+def _shared(calls: Sequence[tuple[Any, ...]]) -> list[Any]:
+    """The container arguments that several calls pass as the same object (a cell's mission and
+    plan): sent to the cluster once each, not with every task."""
+    seen: dict[int, Any] = {}
+    counts: dict[int, int] = {}
+    for args in calls:
+        for arg in args:
+            if isinstance(arg, dict | list):
+                seen[id(arg)] = arg
+                counts[id(arg)] = counts.get(id(arg), 0) + 1
+    return [seen[k] for k, n in counts.items() if n > 1]
+
+
+def _substituted(calls: Sequence[tuple[Any, ...]], futures: dict[int, Any]) -> list[tuple[Any, ...]]:
+    return [tuple(futures.get(id(a), a) if isinstance(a, dict | list) else a for a in args) for args in calls]
+
+
 def dask_client_mapper(client: Any) -> Mapper:
     """A synchronous ``distributed.Client`` (the CLI): every task submitted at once, collected as they end."""
     def mapper(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
         from distributed import as_completed
 
         tag = uuid.uuid4().hex[:8]
+        shared = _shared(calls)
+        scattered = client.scatter(shared, hash=False) if shared else []
+        sent = _substituted(calls, {id(obj): fut for obj, fut in zip(shared, scattered, strict=True)})
         futures = [client.submit(fn, *args, key=f"gcs-campaign-{fn.__name__}-{tag}-{i}", pure=False,
-                                 retries=TASK_RETRIES) for i, args in enumerate(calls)]
+                                 retries=TASK_RETRIES) for i, args in enumerate(sent)]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for fut in as_completed(futures):
                 yield index[fut.key], fut.result()
         finally:
-            client.cancel(futures)
+            client.cancel(futures + list(scattered))
     return mapper
 
 
@@ -88,11 +108,15 @@ def bridge_mapper(bridge: DaskBridge, *, stop: Callable[[], bool] | None = None)
     def mapper(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
         tag = uuid.uuid4().hex[:8]
 
-        async def submit() -> list[Any]:
-            return [bridge.client.submit(fn, *args, key=f"gcs-campaign-{fn.__name__}-{tag}-{i}", pure=False,
-                                         retries=TASK_RETRIES) for i, args in enumerate(calls)]
+        shared = _shared(calls)
 
-        futures = bridge.call(submit)
+        async def submit() -> tuple[list[Any], list[Any]]:
+            scattered = list(await bridge.client.scatter(shared, hash=False)) if shared else []
+            sent = _substituted(calls, {id(obj): fut for obj, fut in zip(shared, scattered, strict=True)})
+            return [bridge.client.submit(fn, *args, key=f"gcs-campaign-{fn.__name__}-{tag}-{i}", pure=False,
+                                         retries=TASK_RETRIES) for i, args in enumerate(sent)], scattered
+
+        futures, scattered = bridge.call(submit)
         pending = dict(enumerate(futures))
         try:
             while pending:
@@ -111,7 +135,7 @@ def bridge_mapper(bridge: DaskBridge, *, stop: Callable[[], bool] | None = None)
                     yield i, bridge.call(result)
         finally:
             async def cancel() -> None:
-                await bridge.client.cancel(futures)
+                await bridge.client.cancel(futures + scattered)
 
             try:
                 bridge.call(cancel, timeout_s=10.0)

@@ -102,6 +102,11 @@ def parse_campaign(data: Any) -> CampaignSpec:
     missions = data.get("missions")
     if not isinstance(missions, list) or not missions:
         raise CampaignError("missions: a non-empty list of mission objects")
+    for i, mission in enumerate(missions):
+        if not isinstance(mission, dict):
+            raise CampaignError(f"missions[{i}]: a mission object, got {type(mission).__name__}")
+        if not isinstance(mission.get("planner", {}), dict):
+            raise CampaignError(f"missions[{i}].planner: an object of planner keys")
     entries_raw = data.get("planners", [{"label": "mission's planner", "planner": {}}])
     if not isinstance(entries_raw, list) or not entries_raw:
         raise CampaignError("planners: a non-empty list of {label, planner} objects")
@@ -199,7 +204,7 @@ def simulate_task(mission_dict: dict[str, Any], plan_dict: dict[str, Any], runs:
 
     from estimator.montecarlo import run_monte_carlo
 
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.thread_time()
     mission, ctx = _context(mission_dict)
     plan = PlanFile.model_validate(plan_dict)
     times = np.linspace(0.0, plan.duration_s, mission.planner.time_samples)
@@ -220,7 +225,8 @@ def simulate_task(mission_dict: dict[str, Any], plan_dict: dict[str, Any], runs:
     return {"runs": runs, "first_detection_by_frame": [int(v) for v in first],
             "peak_on_target": int(round(res.peak_on_target_share * runs)),
             "peak_within_one_cell": int(round(res.peak_within_one_cell_share * runs)),
-            "times_s": [float(v) for v in times], "compute_s": time.perf_counter() - started}
+            "times_s": [float(v) for v in times], "compute_s": time.perf_counter() - started,
+            "cpu_s": time.thread_time() - cpu}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -313,7 +319,8 @@ def _result(spec: CampaignSpec, plans: dict[tuple[int, int], dict[str, Any]],
             "plans": [{"mission_index": m, "planner": spec.entries[e].label, **plans[(m, e)]}
                       for m, e in sorted(plans)],
             # not part of the reproducible result: wall and compute times of this execution
-            "timing": {"task_compute_s_sum": float(sum(compute))}}
+            "timing": {"task_compute_s_sum": float(sum(compute)),
+                       "task_cpu_s_sum": float(sum(p["cpu_s"] for _, p in parts))}}
 
 
 def _figures(parts: list[dict[str, Any]], *, curve: bool = True) -> dict[str, Any]:
