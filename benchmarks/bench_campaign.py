@@ -1,11 +1,11 @@
 """A campaign of 1,000 simulated searches on 1, 2 and 4 local Dask workers: wall time, speed-up, overhead.
 
-Run from the repository root: ``.venv/bin/python -m benchmarks.bench_campaign [--runs 250] [--batch 25]``.
+Run from the repository root: ``.venv/bin/python -m benchmarks.bench_campaign [--runs 250] [--batch 50]``.
 
 The campaign: scenario detection-2-beta with a camera frame every 0.15 s (201 time
 samples), flown by two planners (the optimiser, the best ``auto`` search pattern), two
 seeds, ``--runs`` searches per (planner, seed): 4 x 250 = 1,000 searches in batches of
-``--batch`` (one Dask task per batch). The two plans are made once, before the clock
+``--batch`` (50: 20 tasks; one Dask task per batch). The two plans are made once, before the clock
 starts; what is timed is the simulation stage (:func:`planner.run_campaign` with the plans
 given), on this process (no Dask) and on a ``LocalCluster`` of 1, 2 and 4 single-threaded
 worker processes on 127.0.0.1 (workers started, and the project imported on them, before
@@ -15,7 +15,8 @@ the clock starts; building each mission's context on a worker is counted).
 - per-task overhead: (n x wall - sum of the tasks' own compute times) / tasks, i.e. the
   time a worker slot is not computing a task, per task (scheduling, transfer, idle tails);
 - overhead CPU/task: CPU time the workers, the scheduler and the client spent beyond the
-  tasks' own CPU time (``time.thread_time`` inside each task), per task: unlike wall times,
+  tasks' own CPU time (``time.thread_time`` inside each task) and beyond the cluster's idle
+  background (its CPU rate over 2 s idle, times the wall time), per task: unlike wall times,
   this hardly depends on what else runs on the machine;
 - same result: the campaign's rows equal, bit for bit, those computed on this process.
 
@@ -66,7 +67,7 @@ def _warm() -> bool:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=250, help="searches per (planner, seed); 4 cells")
-    ap.add_argument("--batch", type=int, default=25, help="searches per task")
+    ap.add_argument("--batch", type=int, default=50, help="searches per task")
     ap.add_argument("--workers", default="1,2,4")
     args = ap.parse_args()
     import os
@@ -93,6 +94,9 @@ def main() -> None:
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
                 worker_dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
             client.run(_warm)
+            idle0, idle_here0, t_idle = sum(client.run(_cpu_s).values()), _cpu_s(), time.perf_counter()
+            time.sleep(2.0)  # the cluster's background CPU (heartbeats, monitors) while idle
+            idle_rate = (sum(client.run(_cpu_s).values()) - idle0 + _cpu_s() - idle_here0) / (time.perf_counter() - t_idle)
             cpu0, here0 = sum(client.run(_cpu_s).values()), _cpu_s()
             t0 = time.perf_counter()
             out = run_campaign(spec, mapper=dask_client_mapper(client), plans=plans)
@@ -101,7 +105,7 @@ def main() -> None:
         compute = out["timing"]["task_compute_s_sum"]
         base = wall if base is None else base
         overhead_ms = 1000 * (n * wall - compute) / out["tasks"]
-        overhead_cpu_ms = 1000 * (cpu - out["timing"]["task_cpu_s_sum"]) / out["tasks"]
+        overhead_cpu_ms = 1000 * (cpu - idle_rate * wall - out["timing"]["task_cpu_s_sum"]) / out["tasks"]
         same = json.dumps(out["rows"], sort_keys=True) == reference
         print(f"{n:>7} {wall:>8.2f} {base / wall:>8.2f}x {overhead_ms:>17.1f} {overhead_cpu_ms:>21.1f} "
               f"{compute:>10.2f} {'yes' if same else 'NO':>12}")

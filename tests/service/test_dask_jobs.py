@@ -219,3 +219,12 @@ def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, clus
         until(lambda: _job(sessions, jid).status not in ("queued", "running"), 90, "the job ended")
         done = _job(sessions, jid)
         assert done.status == "failed" and f"above GCS_JOB_MEMORY_MAX_MB = {cap:g} MB" in done.message, done.message
+
+
+def test_the_scheduler_address_is_checked() -> None:
+    from pydantic import ValidationError
+
+    assert Settings(dask_scheduler="tcp://10.0.0.2:8786").dask_scheduler == "tcp://10.0.0.2:8786"
+    assert Settings(dask_scheduler="").dask_scheduler is None  # an empty variable is unset
+    with pytest.raises(ValidationError, match="tcp://host:8786"):
+        Settings(dask_scheduler="10.0.0.2:8786")
