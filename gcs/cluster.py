@@ -66,6 +66,21 @@ def stop_job(token: str) -> bool:
 _RUNNING: dict[str, bool] = {}
 
 
+def kill_worker_process(dask_worker: Any) -> int | None:
+    """Run on a worker's nanny by the client (``Client.run(..., nanny=True)``): SIGKILL the worker
+    process, whose job would not stop (even a frozen one). The nanny then starts a fresh
+    worker, as the service replaces a terminated planning process. Returns the pid killed."""
+    import signal
+
+    process = getattr(getattr(dask_worker, "process", None), "process", None)
+    pid = getattr(process, "pid", None)
+    if isinstance(pid, int) and pid > 0:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        return pid
+    return None
+
+
 def _resident_mb() -> float | None:
     try:
         with open(f"/proc/{os.getpid()}/statm") as f:

@@ -213,6 +213,7 @@ def _terminate(proc: multiprocessing.process.BaseProcess) -> None:
 
 
 MAX_ATTEMPTS = 2  # a job whose Dask worker dies is run once more elsewhere, never a third time
+_KILL_TIMEOUT_S = 5.0
 
 
 class DaskPlanWorker:
@@ -223,7 +224,8 @@ class DaskPlanWorker:
     progress queue; a cancel (or the service's stop) sets the job's flag on every worker
     (the planner stops between function evaluations), and a job that has not stopped
     ``CANCEL_GRACE_S`` later, or runs past its wall-time limit, is dropped from the cluster
-    and its worker restarted (by its nanny), as a local process is terminated. The memory
+    and its worker process ended (its nanny starts a fresh one), as a local process is
+    terminated. The memory
     cap is watched on the worker. A worker that dies mid-job: the scheduler runs the job
     once more on another worker (``distributed.scheduler.allowed-failures``, set it to 1);
     at a third start, or when the scheduler gives up (``KilledWorker``), the job fails
@@ -339,11 +341,18 @@ class DaskPlanWorker:
             future.release()
 
     async def _drop(self, future: Any, starts: list[str]) -> None:
-        """Forget the task on the cluster and restart the worker that runs it (in the background)."""
+        """Forget the task on the cluster and end the worker process that runs it (its nanny
+        starts a fresh one), as a local planning process is terminated."""
+        from gcs.cluster import kill_worker_process
+
         client = self._bridge.client
         with contextlib.suppress(Exception):
             await client.cancel(future, force=True)
-        if starts:
+        if not starts:
+            return
+        try:
+            await asyncio.wait_for(client.run(kill_worker_process, workers=[starts[-1]], nanny=True), _KILL_TIMEOUT_S)
+        except Exception:  # noqa: BLE001 - no nanny answering: ask the scheduler to restart the worker
             task = asyncio.ensure_future(_restart(client, starts[-1]))
             self._restarts.add(task)
             task.add_done_callback(self._restarts.discard)

@@ -8,6 +8,7 @@ fails naming the deaths; it is never lost and never stored twice.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -28,6 +29,14 @@ API = "/api/v1"
 # about 2 x 2 s of planning (the budget, then the fallback stage), long enough to be killed in
 MEDIUM = {"grid_points": 61, "time_samples": 121, "degree": "auto", "time_budget_s": 2, "max_evaluations": 20000}
 LONG = {**MEDIUM, "time_budget_s": 30}  # the same problem, planning for up to a minute
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def cpu_s(pid: int) -> float:
@@ -107,9 +116,12 @@ def test_a_cancelled_job_stops_on_its_dask_worker(dask_client: TestClient) -> No
     until(lambda: "degree" in dask_client.get(f"{API}/jobs/{jid}").json()["message"], 30, "progress from the worker")
     assert dask_client.post(f"{API}/jobs/{jid}/cancel").json()["status"] == "cancelled"
     until(lambda: runner(dask_client).health()["running"] == 0, 2, "the Dask slot free again")
-    c0 = cpu_s(pid)
-    time.sleep(0.5)
-    assert cpu_s(pid) - c0 < 0.05, "the Dask worker is still planning"
+    try:  # the planner stopped, or its worker process was ended
+        c0 = cpu_s(pid)
+        time.sleep(0.5)
+        assert cpu_s(pid) - c0 < 0.05, "the Dask worker is still planning"
+    except FileNotFoundError:
+        pass
     job = dask_client.get(f"{API}/jobs/{jid}").json()
     assert job["status"] == "cancelled" and job["plan_id"] is None
 
@@ -117,6 +129,8 @@ def test_a_cancelled_job_stops_on_its_dask_worker(dask_client: TestClient) -> No
 def test_a_worker_killed_mid_job_the_job_is_retried_on_the_other(dask_client: TestClient) -> None:
     _, jid = submit(dask_client, small_mission(**MEDIUM))
     first = running_pid(dask_client)
+    # the job's progress comes back from its worker: the planner is at its first degree
+    until(lambda: "degree" in dask_client.get(f"{API}/jobs/{jid}").json()["message"], 30, "progress from the worker")
     os.kill(first, signal.SIGKILL)
     job = wait_job(dask_client, jid, timeout_s=90)
     assert job["status"] == "succeeded", job
@@ -194,8 +208,10 @@ def test_a_dask_job_past_its_wall_time_limit_is_dropped_and_fails(tmp_path, clus
         os.kill(pid, signal.SIGSTOP)
         try:
             until(lambda: jobs.health()["running"] == 0, 15, "the job dropped")
+            until(lambda: not alive(pid), 5, "the frozen worker process ended (by its nanny)")
         finally:
-            os.kill(pid, signal.SIGCONT)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
         done = _job(sessions, jid)
         assert done.status == "failed" and "stopped after 3 s of wall time" in done.message, done.message
 
