@@ -225,8 +225,7 @@ class DaskPlanWorker:
     (the planner stops between function evaluations), and a job that has not stopped
     ``CANCEL_GRACE_S`` later, or runs past its wall-time limit, is dropped from the cluster
     and its worker process ended (its nanny starts a fresh one), as a local process is
-    terminated. The memory
-    cap is watched on the worker. A worker that dies mid-job: the scheduler runs the job
+    terminated. The memory cap is watched on the worker. A worker that dies mid-job: the scheduler runs the job
     once more on another worker (``distributed.scheduler.allowed-failures``, set it to 1);
     at a third start, or when the scheduler gives up (``KilledWorker``), the job fails
     naming the workers that died. Only this slot records the result, once.
@@ -309,14 +308,14 @@ class DaskPlanWorker:
                 if stopping or memory:
                     if asked_at is None:
                         asked_at = now
-                        with contextlib.suppress(Exception):
-                            await client.run(stop_job, key, on_error="ignore")
+                        with contextlib.suppress(Exception):  # a frozen worker never answers: do not wait for it
+                            await asyncio.wait_for(client.run(stop_job, key, on_error="ignore"), CANCEL_GRACE_S)
                     elif now - asked_at > CANCEL_GRACE_S:
                         await self._drop(future, starts)
                         if memory and not stopping:
                             return Outcome("memory", message=memory[0])
                         return Outcome("cancelled" if self.cancel_flag.is_set() else "stopped",
-                                       message="the job was dropped from the Dask cluster and its worker restarted")
+                                       message="the job was dropped from the Dask cluster and its worker process killed")
                 elif started and now - started[0] > limit_s:
                     await self._drop(future, starts)
                     return Outcome("overrun", message=f"stopped after {limit_s:.0f} s of wall time")

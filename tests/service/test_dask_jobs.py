@@ -244,3 +244,28 @@ def test_the_scheduler_address_is_checked() -> None:
     assert Settings(dask_scheduler="").dask_scheduler is None  # an empty variable is unset
     with pytest.raises(ValidationError, match="tcp://host:8786"):
         Settings(dask_scheduler="10.0.0.2:8786")
+
+
+@pytest.mark.slow
+def test_cancelling_a_job_on_a_frozen_worker_kills_that_worker(tmp_path, cluster: Any) -> None:
+    """The worker cannot see its flag (SIGSTOP): the cancel still ends the job within a second
+    and the worker process is killed by its nanny, as a frozen local process is terminated."""
+    from gcs.api.jobs import JobCaps
+
+    with _runner_on(tmp_path, cluster, JobCaps()) as (jobs, sessions, _):
+        mission = small_mission(**LONG)
+        jid = _queue(sessions, mission)
+        jobs.submit(jid, mission)
+        until(lambda: bool(jobs.worker_pids()["survey"]), 30, "the job started on a worker")
+        (pid,) = jobs.worker_pids()["survey"]
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            t0 = time.monotonic()
+            assert jobs.cancel(jid)
+            until(lambda: jobs.health()["running"] == 0, 5, "the slot free again")
+            assert time.monotonic() - t0 < 2.0
+            until(lambda: not alive(pid), 5, "the frozen worker process ended")
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+        assert _job(sessions, jid).status == "cancelled"
