@@ -72,6 +72,7 @@ def test_a_bad_campaign_is_refused_naming_the_field(client: TestClient) -> None:
     assert client.post(f"{API}/campaigns", json=spec(), headers={"Authorization": "Bearer wrong"}).status_code == 401
 
 
+@pytest.mark.slow  # spawns two planning processes: 10-20 s on a shared 2-core machine
 def test_a_campaign_on_local_processes_equals_one_core(settings: Settings, one_core: dict[str, Any]) -> None:
     with TestClient(create_app(settings.model_copy(update={"campaign_workers": 2})), headers=AUTH) as client:
         r = client.post(f"{API}/campaigns", json=spec())
