@@ -29,6 +29,10 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
   bound): the base URL the other replicas forward this replica's vehicles' requests to;
   ``GCS_LEASE_S`` (10): how long a replica's heartbeat and its vehicle leases last without
   renewal; a replica that stops renewing hands its vehicles over after that (docs/replicas.md).
+- ``GCS_DASK_SCHEDULER``: address of a Dask scheduler (``tcp://host:8786``). Set, survey plan
+  jobs and campaigns run on that cluster (one asynchronous client, opened at start-up);
+  unset (the default), they run in the service's own worker processes. Replans stay local.
+  ``GCS_CAMPAIGN_WORKERS`` (2): local processes a campaign uses without a cluster.
 - ``GCS_SIGNING_KEY_HEX``: default MAVLink 2 signing key (64 hex digits = 32 bytes) for
   vehicles registered without their own key; unset means unsigned links.
 """
@@ -76,6 +80,17 @@ class Settings(BaseSettings):
     replica_id: str | None = Field(default=None, min_length=1, max_length=200, pattern=r"^[A-Za-z0-9._:@-]+$")
     replica_address: str | None = Field(default=None, max_length=500, pattern=r"^https?://[^\s/]+/?$")
     lease_s: float = Field(default=10.0, ge=1.0, le=600.0)
+    dask_scheduler: str | None = None
+    campaign_workers: int = Field(default=2, ge=1, le=64)
+
+    @field_validator("dask_scheduler")
+    @classmethod
+    def _scheduler_address(cls, value: str | None) -> str | None:
+        if value is None or value == "":
+            return None
+        if not value.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
+            raise ValueError(f"a Dask scheduler address like tcp://host:8786, got {value!r}")
+        return value
 
     @field_validator("signing_key_hex")
     @classmethod

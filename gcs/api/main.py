@@ -10,6 +10,7 @@ closes them on shutdown. Nothing happens at import time.
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 from fastapi import Depends, FastAPI
 
 from gcs.api.audit import AuditTrail
+from gcs.api.campaigns import CampaignRunner
 from gcs.api.deps import Services, read_gate
 from gcs.api.errors import install_handlers
 from gcs.api.fleet import Fleet
@@ -29,6 +31,7 @@ from gcs.api.maps import MapStore
 from gcs.api.readcache import ReadCache, SharedGenerations, hot_routes
 from gcs.api.replicas import Replicas
 from gcs.api.routers import (
+    campaigns,
     console,
     credentials,
     flights,
@@ -71,10 +74,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         maps = MapStore(sessions)
         fleet = Fleet(sessions, settings=cfg)
         fleet.replicas = replicas
+        bridge = None
+        if cfg.dask_scheduler is not None:  # the one asynchronous Dask client of this service
+            from gcs.cluster import DaskBridge
+
+            bridge = await DaskBridge.connect(cfg.dask_scheduler)
         runner = JobRunner(sessions, workers=cfg.plan_workers, replan_workers=cfg.replan_workers,
                            kind=cfg.plan_executor, caps=job_caps(cfg), on_finished=fleet.on_job_finished,
-                           replica_id=replicas.id)
+                           replica_id=replicas.id, dask=bridge)
         runner.start()
+        campaign_runner = CampaignRunner(sessions, workers=cfg.campaign_workers, dask=bridge)
+        campaign_runner.start()
         fleet.start()
         replicas.start(fleet)
         live = None
@@ -94,12 +104,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         health.register("database", _forgetting_when_down(probe.check, generations), critical=True,
                         timeout_s=cfg.db_health_timeout_s)
         health.register("plan_workers", runner.health)
+        health.register("campaigns", campaign_runner.health)
         health.register("vehicles", lambda: _vehicles_health(fleet.health()))
         health.register("replicas", replicas.health)
         app.state.health = health
         app.state.services = Services(settings=cfg, engine=engine, sessions=sessions,
                                       runner=runner, fleet=fleet, maps=maps, health=health,
-                                      generations=generations, replicas=replicas, shared_generations=counters)
+                                      generations=generations, replicas=replicas, shared_generations=counters,
+                                      campaigns=campaign_runner)
         try:
             yield
         finally:
@@ -109,7 +121,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             replicas.shutdown()
             if counters is not None:
                 counters.close()
-            runner.shutdown()
+            if bridge is None:
+                campaign_runner.shutdown()
+                runner.shutdown()
+            else:  # the lane and campaign threads wait on the client's loop: keep it free while they end
+                await asyncio.to_thread(campaign_runner.shutdown)
+                await asyncio.to_thread(runner.shutdown)
+                await bridge.close()
             health.close()
             probe.close()
             engine.dispose()
@@ -129,7 +147,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        ttl_s=lambda services: 0.0 if services.settings.reads_need_credential
                        else services.settings.read_cache_ttl_s)
     app.add_middleware(AuditTrail, prefix=API_PREFIX)  # outermost: refused bodies are recorded too
-    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream, credentials):
+    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream, credentials, campaigns):
         app.include_router(module.router, prefix=API_PREFIX)
     console.install(app, api_prefix=API_PREFIX)
     return app
