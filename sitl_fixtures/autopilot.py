@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +35,8 @@ from sitl_fixtures.geo import FlatEarth
 from sitl_fixtures.link_handlers import Dispatcher
 from sitl_fixtures.mission import MissionItem, MissionServer
 from sitl_fixtures.params import STREAM_RATE_PARAMS, Params
-from sitl_fixtures.profiles import profile_for
+from sitl_fixtures.profiles import PROFILES, profile_for
+from sitl_fixtures.signing import VehicleSigning
 from sitl_fixtures.streams import StreamSchedule, group_param
 from sitl_fixtures.transport import Transport, open_transport, parse_listen
 from sitl_fixtures.vehicle import Vehicle
@@ -43,7 +45,6 @@ SIM_DT_S = 0.02  # 50 Hz of simulated time
 LOOP_PERIOD_S = 0.005  # wall time between loop iterations at most
 MAX_STEPS_PER_LOOP = 200
 STATUSTEXT_CHARS = 50
-_SIGNING_EPOCH_S = 1420070400.0  # 2015-01-01, the MAVLink signing timestamp origin
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,9 @@ class VehicleTruth:
     mode_since_s: float = 0.0
     flavor: str = modes.PX4
     rejected_signatures: int = 0
+    signing_enabled: bool = False
+    signing_timestamp: int = 0
+    signing_setups: int = 0
     gcs_connections: int = 0
     ready: bool = True
     prearm_ok: bool = True
@@ -109,12 +113,14 @@ class FakeAutopilot:
         system_id: int = 1,
         component_id: int = 1,
         signing_key: bytes | None = None,
+        signing_store: str | Path | None = None,
+        usb: bool = False,
         peer: tuple[str, int] | None = None,
         ready_after_s: float | None = None,
         params: Mapping[str, float] | None = None,
     ) -> None:
-        if flavor not in modes.FLAVORS:
-            raise ConfigError(f"flavor must be one of {modes.FLAVORS}, got {flavor!r}")
+        if flavor not in PROFILES:
+            raise ConfigError(f"flavor must be one of {tuple(PROFILES)}, got {flavor!r}")
         parse_listen(listen)
         _check_positive("time_scale", time_scale)
         _check_positive("max_speed_m_s", max_speed_m_s)
@@ -133,24 +139,30 @@ class FakeAutopilot:
         if signing_key is not None and len(signing_key) != 32:
             raise ConfigError(f"signing_key must be 32 bytes, got {len(signing_key)}")
         profile = profile_for(flavor)
+        if profile.signing is None and (signing_key is not None or signing_store is not None):
+            raise ConfigError(f"{flavor} (v1.15) has no MAVLink signing: use flavor='px4-signing' "
+                              "(PX4 after v1.15) or 'ardupilot' for a signed fake")
         if ready_after_s is None:
             ready_after_s = profile.default_ready_after_s
         if not (isinstance(ready_after_s, int | float) and math.isfinite(ready_after_s)
                 and ready_after_s >= 0):
             raise ConfigError(f"ready_after_s must be a finite number >= 0, got {ready_after_s!r}")
-        self.flavor = flavor
+        self.flavor = profile.flavor
         self.listen = listen
         self.time_scale = float(time_scale)
         self.system_id = int(system_id)
         self.component_id = int(component_id)
         self.signing_key = signing_key
+        self.signing = None if profile.signing is None else VehicleSigning(
+            profile.signing, store=None if signing_store is None else Path(signing_store),
+            usb=usb, key=signing_key)
         self._faults = Faults()
         self._peer = peer
         self._rng = np.random.default_rng(seed)
         self._origin = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
         self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2)
         self.profile = profile
-        self.params = Params(flavor, system_id=self.system_id)
+        self.params = Params(self.flavor, system_id=self.system_id)
         for param_name, param_value in (params or {}).items():
             self.params.set_by_name(param_name, param_value)
         self._vehicle = Vehicle(profile=profile, origin=self._origin, limits=self._limits,
@@ -210,6 +222,8 @@ class FakeAutopilot:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        if self.signing is not None:
+            self.signing.close()
         self._raise_crash()
 
     def _raise_crash(self) -> None:
@@ -264,6 +278,9 @@ class FakeAutopilot:
                 mode_since_s=v.mode_since_s,
                 flavor=self.flavor,
                 rejected_signatures=self.rejected_signatures,
+                signing_enabled=self.signing is not None and self.signing.enabled,
+                signing_timestamp=0 if self.signing is None else self.signing.timestamp,
+                signing_setups=0 if self.signing is None else self.signing.setups,
                 gcs_connections=self._connections,
                 ready=v.ready,
                 prearm_ok=v.prearm_ok,
@@ -349,11 +366,17 @@ class FakeAutopilot:
     def _new_mavlink(self, file: object) -> mavlink.MAVLink:
         mav = mavlink.MAVLink(file, self.system_id, self.component_id)
         mav.robust_parsing = True
-        if self.signing_key is not None:
-            mav.signing.secret_key = self.signing_key
-            mav.signing.sign_outgoing = file is not None
-            mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+        if self.signing is not None:
+            self.signing.attach(mav)  # one signing state for both directions, as on the real ones
         return mav
+
+    def setup_signing(self, msg: mavlink.MAVLink_message) -> None:
+        """SETUP_SIGNING: ignored by an autopilot without signing (PX4 v1.15), as the real one does."""
+        if self.signing is None:
+            return
+        refusal = self.signing.setup(msg, armed=self._vehicle.armed)
+        if refusal is not None:
+            self._send_text(mavlink.MAV_SEVERITY_WARNING, refusal)
 
     def _link_ok(self, now_s: float) -> bool:
         return bool(self._faults.link_up) and now_s >= self._link_down_until
@@ -397,6 +420,8 @@ class FakeAutopilot:
                     self._flush_events()
                 sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, SIM_DT_S * MAX_STEPS_PER_LOOP)
                 self._mission.tick(now_s=now)
+                if self.signing is not None:
+                    self.signing.tick()
                 self._check_gcs_link(now)
                 if transport.has_peer:
                     if not had_peer:  # a (new) GCS: start every stream now

@@ -50,6 +50,8 @@ class AutopilotPort(Protocol):
 
     def set_stream_rate(self, param: str, rate_hz: float) -> None: ...
 
+    def setup_signing(self, msg: mavlink.MAVLink_message) -> None: ...
+
 
 Msg: TypeAlias = mavlink.MAVLink_message
 _MISSION_TYPES = frozenset(
@@ -66,6 +68,7 @@ class Dispatcher:
         self.ignored_setpoints = 0
         self._handlers = {
             "HEARTBEAT": self._on_heartbeat,
+            "SETUP_SIGNING": self._ap.setup_signing,
             "COMMAND_LONG": self._on_command,
             "COMMAND_INT": self._on_command,
             "SET_MODE": self._on_set_mode,

@@ -16,6 +16,7 @@ as on the real autopilots.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -23,6 +24,7 @@ from typing import Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_fixtures import modes
+from sitl_fixtures.signing import ARDUPILOT_SIGNING, PX4_SIGNING, SigningRules
 
 GRAVITY_M_S2 = 9.80665
 
@@ -141,6 +143,8 @@ class Profile:
     # exception, measured); the fake denies those instead. Empty for PX4, which reads NaN
     # as "unset" where a param is optional.
     nan_aborts: dict[int, frozenset[int]]
+
+    signing: SigningRules | None = None  # None: no MAVLink signing (PX4 v1.15)
 
     def gcs_loss_action(self, params: ParamSource, mode: str) -> str | None:
         """The mode the data-link failsafe switches to (None: no action)."""
@@ -368,13 +372,18 @@ ARDUCOPTER_PROFILE = Profile(
         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: frozenset({1, 2, 3, 4, 5, 6, 7}),
         mavlink.MAV_CMD_MISSION_START: frozenset({1, 2}),
     },
+    signing=ARDUPILOT_SIGNING,
 )
 
-PROFILES = {modes.PX4: PX4_PROFILE, modes.ARDUPILOT: ARDUCOPTER_PROFILE}
+# PX4 after v1.15 (mavlink_sign_control.cpp): the same vehicle, with MAVLink signing
+PX4_SIGNING_PROFILE = dataclasses.replace(PX4_PROFILE, version=1 << 24 | 16 << 16 | 0 << 8 | 0xFF,
+                                          signing=PX4_SIGNING)
+
+PROFILES = {modes.PX4: PX4_PROFILE, modes.ARDUPILOT: ARDUCOPTER_PROFILE, "px4-signing": PX4_SIGNING_PROFILE}
 
 
 def profile_for(flavor: str) -> Profile:
-    """The profile of `flavor` ("px4" or "ardupilot")."""
+    """The profile of `flavor`: "px4" (v1.15), "ardupilot", or "px4-signing" (PX4 after v1.15)."""
     try:
         return PROFILES[flavor]
     except KeyError:

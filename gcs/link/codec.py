@@ -21,11 +21,11 @@ from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from gcs.link.signing import KEY_BYTES, SignedMAVLink, SigningConfig, now_ticks
 from gcs.link.transport import Transport
 
 MAVLink = mavlink2.MAVLink
-SIGNING_KEY_BYTES = 32
-_SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z, MAVLink 2 signing timestamp origin
+SIGNING_KEY_BYTES = KEY_BYTES
 _TLOG_STAMP = struct.Struct(">Q")
 
 
@@ -102,27 +102,28 @@ def make_codec(
     signing_key: bytes | None = None,
     signing_link_id: int = 0,
     accept_unsigned: bool = False,
-) -> Any:
+    signing: SigningConfig | None = None,
+    start_ticks: int | None = None,
+) -> SignedMAVLink:
     """A MAVLink 2 codec writing to ``transport`` (and ``tlog``).
 
-    With ``signing_key`` (32 bytes, the MAVLink 2 secret) every outgoing packet is
-    signed and incoming packets with a bad or missing signature are dropped by
-    pymavlink, unless ``accept_unsigned`` lets unsigned ones through.
+    With ``signing`` (or the shorthand ``signing_key`` and ``signing_link_id``) every
+    outgoing packet is signed, starting at timestamp ``start_ticks`` (default: the wall
+    clock), and incoming packets with a bad or missing signature are dropped and counted
+    (:class:`gcs.link.signing.SigningCounters`), except the unsigned message ids the
+    config allows (``accept_unsigned``: every id).
     """
     for name, value in (("system_id", system_id), ("component_id", component_id)):
         if not 1 <= value <= 255:
             raise ValueError(f"{name} must be in 1..255, got {value}")
-    mav = MAVLink(_Writer(transport, tlog), srcSystem=system_id, srcComponent=component_id)
+    mav = SignedMAVLink(_Writer(transport, tlog), srcSystem=system_id, srcComponent=component_id)
     mav.robust_parsing = True
-    if signing_key is not None:
+    if signing is None and signing_key is not None:
         if not isinstance(signing_key, bytes | bytearray) or len(signing_key) != SIGNING_KEY_BYTES:
             got = len(signing_key) if isinstance(signing_key, bytes | bytearray) else type(signing_key).__name__
             raise ValueError(f"signing_key must be {SIGNING_KEY_BYTES} bytes, got {got}")
-        mav.signing.secret_key = bytes(signing_key)
-        mav.signing.sign_outgoing = True
-        mav.signing.link_id = signing_link_id
-        # 10 microsecond ticks since 2015-01-01 (MAVLink 2 signing spec)
-        mav.signing.timestamp = int((max(time.time(), _SIGNING_EPOCH_S) - _SIGNING_EPOCH_S) * 1e5)
-        if accept_unsigned:
-            mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
+        signing = SigningConfig(key=bytes(signing_key), link_id=signing_link_id,
+                                allow_all_unsigned=accept_unsigned)
+    if signing is not None:
+        mav.configure(signing, start_ticks=now_ticks() if start_ticks is None else start_ticks)
     return mav

@@ -29,6 +29,7 @@ from typing import Any
 from gcs.link.codec import TlogWriter, make_codec
 from gcs.link.errors import ConnectionLost, PreflightError
 from gcs.link.flavors import Flavor
+from gcs.link.signing import PERSIST_PERIOD_S, SigningConfig, SigningCounters, TimestampStore, now_ticks
 from gcs.link.telemetry import Telemetry, VehicleState
 from gcs.link.transport import Transport, open_transport
 
@@ -73,6 +74,7 @@ class VehicleLink:
         component_id: int = MAV_COMP_ID_MISSIONPLANNER,
         tlog_path: str | Path | None = None,
         signing_key: bytes | None = None,
+        signing: SigningConfig | None = None,
         heartbeat_timeout_s: float = 3.0,
         heartbeat_rate_hz: float = 1.0,
     ) -> None:
@@ -82,13 +84,12 @@ class VehicleLink:
             raise ValueError(f"heartbeat_rate_hz must be > 0, got {heartbeat_rate_hz}")
         self.transport = transport
         self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
-        self.mav = make_codec(
-            transport,
-            system_id=system_id,
-            component_id=component_id,
-            tlog=self.tlog,
-            signing_key=signing_key,
-        )
+        if signing is None and signing_key is not None:
+            signing = SigningConfig(key=bytes(signing_key))
+        self.mav = make_codec(transport, system_id=system_id, component_id=component_id, tlog=self.tlog)
+        self._signing: SigningConfig | None = None
+        self._stamps: TimestampStore | None = None
+        self._next_persist_s = 0.0
         self.telemetry = Telemetry()
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._hb_period_s = 1.0 / heartbeat_rate_hz
@@ -106,6 +107,8 @@ class VehicleLink:
         self._last_rx: dict[str, float] = {}
         self._texts: collections.deque[tuple[float, int, str]] = collections.deque(maxlen=STATUS_TEXT_KEEP)
         self._text_chunks: dict[int, list[str]] = {}
+        if signing is not None:
+            self.enable_signing(signing)
 
     @classmethod
     def connect(cls, url: str, **options: Any) -> VehicleLink:
@@ -125,6 +128,7 @@ class VehicleLink:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        self._persist_timestamp()
         self.transport.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -135,6 +139,54 @@ class VehicleLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    # signing --------------------------------------------------------------------
+    def enable_signing(self, config: SigningConfig) -> None:
+        """Sign everything sent from now on and refuse unsigned or badly signed input
+        (except ``config.allow_unsigned``); the timestamp starts past the persisted one."""
+        stamps = TimestampStore(config.timestamp_path) if config.timestamp_path is not None else None
+        start = stamps.start_ticks() if stamps is not None else now_ticks()
+        with self._send_lock:
+            self.mav.configure(config, start_ticks=start)
+            self._signing = config
+            self._stamps = stamps
+        self._persist_timestamp()
+
+    @property
+    def signing(self) -> SigningConfig | None:
+        """How this link signs (None: unsigned)."""
+        return self._signing
+
+    @property
+    def signing_counters(self) -> SigningCounters:
+        """What the codec refused, by reason (all zero on an unsigned link)."""
+        return self.mav.counters
+
+    @property
+    def signing_timestamp(self) -> int:
+        """The timestamp the next signed packet carries (10 us ticks since 2015-01-01)."""
+        return int(self.mav.signing.timestamp)
+
+    def _persist_timestamp(self) -> None:
+        stamps = self._stamps
+        if stamps is None:
+            return
+        with self._send_lock:
+            stamp = int(self.mav.signing.timestamp)
+        try:
+            stamps.save(stamp)
+        except OSError as exc:
+            _log.warning("signing timestamp not saved to %s: %s", stamps.path, exc)
+        self._next_persist_s = time.monotonic() + PERSIST_PERIOD_S
+
+    def _tick_signing(self) -> None:
+        """Keep the signing clock at least at the wall clock; persist it every PERSIST_PERIOD_S."""
+        if self._signing is None:
+            return
+        with self._send_lock:
+            self.mav.signing.timestamp = max(int(self.mav.signing.timestamp), now_ticks())
+        if time.monotonic() >= self._next_persist_s:
+            self._persist_timestamp()
 
     # sending --------------------------------------------------------------------
     def send(self, msg: Any) -> None:
@@ -233,6 +285,7 @@ class VehicleLink:
         while not self._stop.is_set():
             now = time.monotonic()
             if now >= next_hb:
+                self._tick_signing()
                 self._send_heartbeat()
                 next_hb = now + self._hb_period_s
             try:

@@ -36,7 +36,7 @@ def fake_options() -> Callable[[str, dict[str, Any]], dict[str, Any]]:
         # The test plan peaks at 14.8 m/s: configure the vehicle for it, as an operator (or
         # `--set-vehicle-limits`) would; the defaults, PX4 MPC_XY_VEL_MAX 12 m/s and
         # ArduCopter WPNAV_SPEED 10 m/s, make the vehicle fall behind the plan.
-        limits: dict[str, float] = {"MPC_XY_VEL_MAX": 15.0} if flavor == "px4" else {"WPNAV_SPEED": 1500.0}
+        limits: dict[str, float] = {"MPC_XY_VEL_MAX": 15.0} if flavor.startswith("px4") else {"WPNAV_SPEED": 1500.0}
         params = {**limits, **dict(options.get("params") or {})}
         if flavor == "px4":
             # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 1 s of

@@ -65,14 +65,14 @@ def test_link_events_and_heartbeat_loss_flag(make_fake, make_link):
 
 
 def test_signed_link_works_and_a_wrong_key_hears_nothing(make_fake, make_link):
-    fake = make_fake("px4", signing_key=KEY)
+    fake = make_fake("px4-signing", signing_key=KEY)
     good = make_link(fake, signing_key=KEY)
     good.wait_heartbeat(timeout_s=5.0)
     commands.set_message_interval(good, 32, rate_hz=10.0)  # a signed command, accepted
     assert fake.state.rejected_signatures == 0
     good.close()
 
-    fake2 = make_fake("px4", signing_key=KEY)
+    fake2 = make_fake("px4-signing", signing_key=KEY)
     wrong = make_link(fake2, signing_key=bytes(32))
     with pytest.raises(ConnectionLost, match="no PX4/ArduPilot heartbeat"):
         wrong.wait_heartbeat(timeout_s=1.5)

@@ -135,11 +135,15 @@ def test_signing_accepts_same_key_and_drops_wrong_or_unsigned():
     assert not [m for m in wrong.parse_buffer(signed) or [] if m.get_type() != "BAD_DATA"]
     unsigned_cap = CaptureTransport()
     plain = make_codec(unsigned_cap, system_id=1, component_id=1)
-    plain.send(plain.heartbeat_encode(2, 12, 0, 0, 4))
+    plain.send(plain.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     strict = make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=key)
     assert not [m for m in strict.parse_buffer(unsigned_cap.packets[-1]) or [] if m.get_type() != "BAD_DATA"]
+    assert strict.counters.unsigned_rejected == 1
+    plain.send(plain.heartbeat_encode(2, 12, 0, 0, 4))  # on the allowlist, as PX4 does
+    assert [m.get_type() for m in strict.parse_buffer(unsigned_cap.packets[-1]) or []] == ["HEARTBEAT"]
+    assert strict.counters.unsigned_allowed == 1
     lenient = make_codec(CaptureTransport(), system_id=255, component_id=190, signing_key=key, accept_unsigned=True)
-    assert [m.get_type() for m in lenient.parse_buffer(unsigned_cap.packets[-1]) or []] == ["HEARTBEAT"]
+    assert [m.get_type() for m in lenient.parse_buffer(unsigned_cap.packets[-2]) or []] == ["ATTITUDE"]
 
 
 @pytest.mark.parametrize("key", [b"short", bytes(33), "x" * 32])

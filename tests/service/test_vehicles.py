@@ -28,8 +28,8 @@ def _connected_within(client, vid, seconds):
 
 
 def test_signing_key_in_the_body(client):
-    with FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as good, \
-            FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as wrong:
+    with FakeAutopilot(flavor="px4-signing", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as good, \
+            FakeAutopilot(flavor="px4-signing", listen="udpin:127.0.0.1:0", signing_key=KEY, ready_after_s=2.0) as wrong:
         ok = client.post(f"{API}/vehicles", headers=AUTH,
                          json={"url": f"udpout:127.0.0.1:{good.address[1]}", "signing_key_hex": KEY.hex()})
         bad = client.post(f"{API}/vehicles", headers=AUTH,

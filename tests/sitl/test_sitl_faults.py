@@ -114,7 +114,7 @@ def test_link_up_flag(make_fake, make_gcs):
 
 
 def test_signed_link_accepts_signed_and_ignores_unsigned(make_fake, make_gcs):
-    fake = make_fake(flavor="px4", signing_key=KEY)
+    fake = make_fake(flavor="px4-signing", signing_key=KEY)
     signed = make_gcs(fake, signing_key=KEY)
     hb = signed.hello()  # our side rejects unsigned input, so this HEARTBEAT was signed
     assert hb.get_signed()
