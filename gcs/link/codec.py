@@ -44,6 +44,12 @@ class TlogWriter:
             if self._file is not None:
                 self._file.write(_TLOG_STAMP.pack(stamp_us) + packet)
 
+    def flush(self) -> None:
+        """Push what was written so far to the file (a reader may open it while the link runs)."""
+        with self._lock:
+            if self._file is not None:
+                self._file.flush()
+
     def close(self) -> None:
         with self._lock:
             if self._file is not None:

@@ -138,6 +138,11 @@ def check_key(key: object) -> bytes:
     return bytes(key)
 
 
+def is_signed_packet(packet: bytes) -> bool:
+    """A MAVLink 2 packet with the signed flag (not whether the signature is good)."""
+    return len(packet) > 2 and packet[0] == 0xFD and bool(packet[2] & 0x01)
+
+
 def key_fingerprint(key: bytes) -> str:
     """8 hex digits that tell two keys apart in a log without revealing either."""
     return hashlib.sha256(b"gcs-signing-fingerprint" + key).hexdigest()[:8]
@@ -304,7 +309,7 @@ def px4_has_signing(version: int | None) -> bool:
 
 def provision(
     link: VehicleLink,
-    key: bytes,
+    key: bytes | SigningConfig,
     *,
     initial_timestamp: int | None = None,
     timeout_s: float = 5.0,
@@ -320,7 +325,8 @@ def provision(
     with ``key`` comes back within ``timeout_s``. On success the link itself signs with
     ``key`` from then on.
     """
-    check_key(key)
+    config = key if isinstance(key, SigningConfig) else SigningConfig(key=check_key(key))
+    key = config.key
     state = link.wait_heartbeat(timeout_s=timeout_s)
     flavor = link.flavor
     if flavor.name == "px4":
@@ -344,10 +350,11 @@ def provision(
     proven = threading.Event()
 
     def check(m: Any) -> None:
-        if m.get_srcSystem() != link.target_system or not m.get_signed():
+        buf = bytes(m.get_msgbuf())
+        if m.get_srcSystem() != link.target_system or not is_signed_packet(buf):
             return
         with contextlib.suppress(Exception):  # pymavlink raises bare MAVError on a bad packet
-            if any(p.get_type() != "BAD_DATA" for p in probe.parse_buffer(bytes(m.get_msgbuf())) or []):
+            if any(p.get_type() != "BAD_DATA" for p in probe.parse_buffer(buf) or []):
                 proven.set()
 
     unsubscribe = link.subscribe(check)
@@ -363,7 +370,7 @@ def provision(
             f"no packet signed with the new key came back within {timeout_s:.1f} s of SETUP_SIGNING"
             + (f"; vehicle says: {said}" if said else "")
         )
-    link.enable_signing(SigningConfig(key=key))
+    link.enable_signing(config)
 
 
 def read_autopilot_version(link: VehicleLink, *, timeout_s: float = 3.0) -> int | None:

@@ -38,7 +38,7 @@ def fake_options() -> Callable[[str, dict[str, Any]], dict[str, Any]]:
         # ArduCopter WPNAV_SPEED 10 m/s, make the vehicle fall behind the plan.
         limits: dict[str, float] = {"MPC_XY_VEL_MAX": 15.0} if flavor.startswith("px4") else {"WPNAV_SPEED": 1500.0}
         params = {**limits, **dict(options.get("params") or {})}
-        if flavor == "px4":
+        if flavor.startswith("px4"):
             # COM_OF_LOSS_T is simulated seconds: scale it so OFFBOARD is lost after 1 s of
             # *wall* time, as on a real PX4 at time scale 1. Unscaled, 42 ms of wall time at
             # time scale 12 is shorter than a scheduling hiccup of a loaded 2-core machine.
