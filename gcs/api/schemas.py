@@ -143,7 +143,16 @@ class VehicleIn(_Request):
     )
     name: str | None = Field(default=None, min_length=1, max_length=200)
     signing_key_hex: str | None = Field(
-        default=None, description="MAVLink 2 signing key, 64 hex digits (32 bytes); write-only"
+        default=None, description="MAVLink 2 signing key, 64 hex digits (32 bytes); write-only, never returned"
+    )
+    signing: bool = Field(
+        default=False,
+        description="sign the link (MAVLink 2); a key is generated unless signing_key_hex is given",
+    )
+    provision_url: str | None = Field(
+        default=None, min_length=1, max_length=500,
+        description="a trusted link (USB, or ArduPilot SITL's SERIAL0) to give the vehicle its key over "
+                    "with SETUP_SIGNING, disarmed; implies signing. Omitted: the vehicle has the key already",
     )
 
     @field_validator("signing_key_hex")
@@ -159,6 +168,8 @@ class VehicleOut(BaseModel):
     name: str
     url: str
     signing: bool
+    signing_fingerprint: str | None = Field(
+        default=None, description="8 hex digits telling the link's key apart (not the key); null: unsigned")
     connected: bool
     flavor: str | None
     flight_id: int | None = Field(description="the flight flying this vehicle now, if any")
@@ -166,6 +177,17 @@ class VehicleOut(BaseModel):
 
 class VehiclePage(Page[VehicleOut]):
     pass
+
+
+class SigningCountersOut(BaseModel):
+    """Packets of the vehicle's signed link, by what became of them."""
+
+    signed_accepted: int
+    unsigned_rejected: int
+    unsigned_allowed: int = Field(description="unsigned HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION")
+    bad_signature: int = Field(description="a wrong key or a tampered packet")
+    replay: int = Field(description="a timestamp not past the stream's last one")
+    stale_timestamp: int = Field(description="a new stream more than a minute behind the link's clock")
 
 
 class VehicleStateOut(BaseModel):
@@ -181,6 +203,8 @@ class VehicleStateOut(BaseModel):
     lat_deg: float | None
     lon_deg: float | None
     heartbeat_age_s: float | None
+    signing: SigningCountersOut | None = Field(
+        default=None, description="what the signed link refused, by reason (null: unsigned link)")
 
 
 class ReplanSettingsIn(_Request):

@@ -83,8 +83,10 @@ class Job(Base):
 
 
 class Vehicle(Base):
-    """A registered vehicle. ``signing_key_hex`` is kept so the link can be reopened
-    after a restart; it is never returned by the API."""
+    """A registered vehicle. ``signing_fingerprint`` (non-null: its link is signed) tells
+    its key apart; the key is in an owner-only file under the data directory
+    (gcs/api/fleet/keys.py). ``signing_key_hex`` is the legacy place of a key, moved to its
+    file and cleared when the service starts; neither is ever returned by the API."""
 
     __tablename__ = "vehicles"
 
@@ -92,6 +94,7 @@ class Vehicle(Base):
     name: Mapped[str] = mapped_column(String(200))
     url: Mapped[str] = mapped_column(String(500))
     signing_key_hex: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    signing_fingerprint: Mapped[str | None] = mapped_column(String(8), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 

@@ -150,7 +150,7 @@ def test_a_restarted_link_resumes_from_its_persisted_timestamp(flavor, make_fake
 
 
 def test_setup_signing_is_refused_while_armed(make_fake, make_link):
-    fake = make_fake("ardupilot", usb=True)
+    fake = make_fake("ardupilot", usb=True, params={"DISARM_DELAY": 0})  # stays armed on the ground
     link = make_link(fake)
     link.wait_heartbeat(timeout_s=5.0)
     _arm(link, fake)
@@ -162,7 +162,7 @@ def test_setup_signing_is_refused_while_armed(make_fake, make_link):
 
 def test_the_fake_ardupilot_refuses_setup_signing_while_armed(make_fake, make_link):
     """The vehicle side of the rule: SETUP_SIGNING sent anyway is refused with ArduPilot's text."""
-    fake = make_fake("ardupilot", usb=True)
+    fake = make_fake("ardupilot", usb=True, params={"DISARM_DELAY": 0})  # stays armed on the ground
     link = make_link(fake)
     link.wait_heartbeat(timeout_s=5.0)
     _arm(link, fake)

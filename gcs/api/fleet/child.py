@@ -50,7 +50,7 @@ from gcs.link import (
     raised_limits,
     read_vehicle_limits,
 )
-from gcs.settings import check_signing_key_hex
+from gcs.link.signing import SigningConfig, read_key_file
 from planner import PlanFile, ReplanError, parse_mission
 
 log = logging.getLogger(__name__)
@@ -77,8 +77,11 @@ def main(config: dict[str, Any], requests: Any, events: Any) -> None:
     logging.basicConfig(level=config.get("log_level", logging.WARNING),
                         format=f"vehicle {config['vehicle_id']}: %(levelname)s %(name)s: %(message)s")
     try:
-        key = check_signing_key_hex(config["signing_key_hex"]) if config.get("signing_key_hex") else None
-        link = VehicleLink.connect(config["url"], signing_key=key, tlog_path=config.get("tlog_path"),
+        signing = None
+        if config.get("signing_key_file"):
+            signing = SigningConfig(key=read_key_file(config["signing_key_file"]),
+                                    timestamp_path=Path(config["signing_timestamp_file"]))
+        link = VehicleLink.connect(config["url"], signing=signing, tlog_path=config.get("tlog_path"),
                                    heartbeat_timeout_s=config["heartbeat_timeout_s"])
     except (OSError, ValueError, LinkError) as exc:
         message = f"{exc.strerror or exc}" if isinstance(exc, OSError) else str(exc)
@@ -400,6 +403,7 @@ def state_dict(link: VehicleLink) -> dict[str, Any]:
         "heading_deg": None if s.yaw_rad is None else math.degrees(s.yaw_rad) % 360.0,
         "lat_deg": s.lat_deg, "lon_deg": s.lon_deg, "heartbeat_age_s": None if math.isinf(age) else float(age),
         "transport": link.transport.description,
+        "signing": None if link.signing is None else link.signing_counters.as_dict(),
     }
 
 

@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
 from gcs.api.fleet import replan_fly, urls, views
+from gcs.api.fleet.keys import KeyStore
 from gcs.api.fleet.supervisor import VehicleProcess
 from gcs.api.fleet.writer import FlightWriter
 from gcs.api.schemas import (
@@ -35,7 +36,9 @@ from gcs.api.schemas import (
 )
 from gcs.db.engine import ACTIVE_FLIGHT_STATES, describe_vehicle_setup
 from gcs.db.models import Flight, Plan, Vehicle, utcnow
-from gcs.settings import Settings
+from gcs.api.fleet import signup
+from gcs.link.signing import generate_key, key_fingerprint
+from gcs.settings import Settings, check_signing_key_hex
 
 log = logging.getLogger(__name__)
 
@@ -72,10 +75,12 @@ class Fleet:
         self._register_lock = threading.Lock()
         self._closing = False
         self.writer = FlightWriter(sessions)
+        self.keys = KeyStore(settings.data_dir)
 
     def start(self) -> None:
         """Start the processes of vehicles registered before a restart (failures are logged)."""
         self.writer.start()
+        self._move_legacy_keys()
         with self._sessions() as session:
             rows = session.scalars(select(Vehicle).order_by(Vehicle.id)).all()
         opened: list[str] = []
@@ -86,10 +91,21 @@ class Fleet:
                             row.id, row.url, alias)
                 continue
             try:
-                self._open(row.id, row.url, row.signing_key_hex)
+                self._open(row.id, row.url, signed=row.signing_fingerprint is not None)
                 opened.append(row.url)
             except ValueError as exc:
                 log.warning("vehicle %s (%s): cannot reopen the link: %s", row.id, row.url, exc)
+
+    def _move_legacy_keys(self) -> None:
+        """Keys a service before migration 0006 kept in ``vehicles.signing_key_hex``: to their files."""
+        with self._sessions.begin() as session:
+            rows = session.scalars(select(Vehicle).where(Vehicle.signing_key_hex.is_not(None))).all()
+            for row in rows:
+                key = check_signing_key_hex(str(row.signing_key_hex))
+                self.keys.save(row.id, key)
+                row.signing_fingerprint = key_fingerprint(key)
+                row.signing_key_hex = None
+                log.info("vehicle %s: signing key moved to %s", row.id, self.keys.key_path(row.id))
 
     def shutdown(self) -> None:
         """Stop every vehicle process (each flight's policy commands a hold), then the writer."""
@@ -121,13 +137,25 @@ class Fleet:
         except ValueError as exc:
             raise InvalidInput(f"body.url: {exc}") from None
 
-    def register(self, *, url: str, name: str | None, signing_key_hex: str | None) -> Vehicle:
+    def register(self, *, url: str, name: str | None, signing_key_hex: str | None = None,
+                 signing: bool = False, provision_url: str | None = None) -> Vehicle:
         """Start the vehicle's process on ``url`` and store the vehicle (committed, canonical URL)
-        once its link is open; 409 when that endpoint is registered under any spelling."""
+        once its link is open; 409 when that endpoint is registered under any spelling.
+
+        Signed when ``signing``, a key is given (or set in the settings) or ``provision_url``
+        names the trusted link to provision the key over (SETUP_SIGNING, disarmed); the key is
+        generated when none is given. A vehicle that cannot sign (PX4 v1.15), an armed one to
+        provision, or a provisioning that is not confirmed is a 422 and nothing is stored.
+        """
         canonical = self.check_url(url)
-        key_hex = signing_key_hex
-        if key_hex is None and self._settings.signing_key_hex is not None:
-            key_hex = self._settings.signing_key_hex.get_secret_value()
+        trusted = self.check_url(provision_url) if provision_url is not None else None
+        key: bytes | None = None
+        if signing_key_hex is not None:
+            key = check_signing_key_hex(signing_key_hex)
+        elif self._settings.signing_key_hex is not None:
+            key = check_signing_key_hex(self._settings.signing_key_hex.get_secret_value())
+        if key is None and (signing or trusted is not None):
+            key = generate_key()
         with self._register_lock:
             with self._sessions() as session:
                 stored = session.execute(select(Vehicle.id, Vehicle.url)).all()
@@ -135,21 +163,32 @@ class Fleet:
             if taken is not None:
                 raise Conflict(f"vehicle {taken[0]} is already registered with url {taken[1]!r} "
                                f"(the same endpoint as {url!r})")
+            if key is not None:
+                signup.check_vehicle(canonical, trusted, key)
             with self._sessions.begin() as session:
-                row = Vehicle(name=name or canonical, url=canonical, signing_key_hex=key_hex)
+                row = Vehicle(name=name or canonical, url=canonical,
+                              signing_fingerprint=None if key is None else key_fingerprint(key))
                 session.add(row)
                 session.flush()
                 try:
-                    self._open(row.id, canonical, key_hex)
+                    if key is not None:
+                        self.keys.save(row.id, key)
+                    self._open(row.id, canonical, signed=key is not None)
                 except ValueError as exc:  # rolls the row back: nothing half-stored
+                    self.keys.delete(row.id)
                     raise InvalidInput(f"body.url: cannot open {url!r}: {exc}") from None
+                except BaseException:
+                    self.keys.delete(row.id)
+                    raise
                 session.expunge(row)
         return row
 
-    def _open(self, vehicle_id: int, url: str, key_hex: str | None) -> None:
+    def _open(self, vehicle_id: int, url: str, *, signed: bool) -> None:
         logs = Path(self._settings.data_dir)
         logs.mkdir(parents=True, exist_ok=True)
-        config = {"vehicle_id": vehicle_id, "url": url, "signing_key_hex": key_hex,
+        config = {"vehicle_id": vehicle_id, "url": url,
+                  "signing_key_file": str(self.keys.key_path(vehicle_id)) if signed else None,
+                  "signing_timestamp_file": str(self.keys.stamp_path(vehicle_id)) if signed else None,
                   "tlog_path": str(logs / f"vehicle-{vehicle_id}.tlog"),
                   "heartbeat_timeout_s": self._settings.heartbeat_timeout_s, "parent_pid": os.getpid(),
                   "log_level": logging.getLogger("gcs").getEffectiveLevel()}
@@ -219,6 +258,7 @@ class Fleet:
                         "heartbeat_age_s": None if state is None else state["heartbeat_age_s"],
                         "flight_id": active.flight_id if active else None,
                         "restarts": proc.restarts if proc else 0,
+                        "signing": None if state is None else state.get("signing"),
                         "last_exit": proc.last_exit if proc else None})
         return out
 

@@ -27,13 +27,15 @@ DISCONNECTED: dict[str, Any] = {"connected": False, "flavor": None, "mode": "UNK
 
 def vehicle_out(row: Vehicle, state: dict[str, Any] | None, flight_id: int | None) -> VehicleOut:
     state = state or DISCONNECTED
-    return VehicleOut(id=row.id, name=row.name, url=row.url, signing=row.signing_key_hex is not None,
+    return VehicleOut(id=row.id, name=row.name, url=row.url, signing=row.signing_fingerprint is not None,
+                      signing_fingerprint=row.signing_fingerprint,
                       connected=bool(state["connected"]), flavor=state["flavor"], flight_id=flight_id)
 
 
 def state_out(vehicle_id: int, state: dict[str, Any]) -> VehicleStateOut:
     """Telemetry in the mission frame: x = east, y = north (the vehicle's local NED origin)."""
-    return VehicleStateOut(vehicle_id=vehicle_id, **{k: state[k] for k in _STATE_FIELDS})
+    return VehicleStateOut(vehicle_id=vehicle_id, signing=state.get("signing"),
+                           **{k: state[k] for k in _STATE_FIELDS})
 
 
 def limits_out(vehicle_id: int, data: dict[str, Any]) -> VehicleLimitsOut:

@@ -41,8 +41,13 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 def register_vehicle(body: VehicleIn, _who: PilotScope, fleet: FleetDep, response: Response) -> VehicleOut:
     """Start the vehicle's process, which opens a MAVLink link to ``url`` (loopback hosts unless
     configured), and register the vehicle under the canonical URL (409 for another spelling of a
-    registered endpoint; 422 for whitespace, an unbracketed IPv6 host or the service's own port)."""
-    row = fleet.register(url=body.url, name=body.name, signing_key_hex=body.signing_key_hex)
+    registered endpoint; 422 for whitespace, an unbracketed IPv6 host or the service's own port).
+
+    Signed (``signing``, ``signing_key_hex`` or ``provision_url``): the key is kept in an
+    owner-only file, never returned; ``provision_url`` gives it to the vehicle first
+    (SETUP_SIGNING, disarmed); a vehicle that cannot sign (PX4 v1.15) is a 422."""
+    row = fleet.register(url=body.url, name=body.name, signing_key_hex=body.signing_key_hex,
+                         signing=body.signing, provision_url=body.provision_url)
     response.headers["Location"] = f"{API}/vehicles/{row.id}"
     return fleet.vehicle_out(row)
 
