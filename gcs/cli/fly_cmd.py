@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Literal
 
 import click
 
+from gcs.cli.signing_opt import signing_config, signing_key_option
 from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
 from gcs.link import (
     ConnectionLost,
@@ -109,12 +110,13 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
                    "(holding if it happens again). Either way the outcome is tracking_exceeded, exit 1.")
 @click.option("--tracking-window", "tracking_window_s", default=1.0, show_default=True, type=float,
               help="Wall seconds the tracking error may stay above the safety distance before --on-tracking acts.")
+@signing_key_option
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: Literal["hold", "rtl"], heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
     drag_per_s: float, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
     adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None, on_tracking: str = "hold",
-    tracking_window_s: float = 1.0,
+    tracking_window_s: float = 1.0, signing_key_path: Path | None = None,
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight.
 
@@ -145,6 +147,7 @@ def fly(
         raise click.BadParameter(f"--rate must be in (2, 200] Hz, got {rate_hz}", param_hint="--rate")
     if not time_scale > 0:
         raise click.BadParameter(f"--time-scale must be > 0, got {time_scale}", param_hint="--time-scale")
+    signing = signing_config(signing_key_path)
 
     controller = _adaptive_controller(plan, mission, mission_path, scans_path, replan_settings_path, lead_s=lead_s,
                                       mission_upload=mission_upload) if adaptive else None
@@ -152,7 +155,8 @@ def fly(
     tlog_path = log_dir / f"flight-{stamp}.tlog"
     summary_path = log_dir / f"flight-{stamp}.summary.json"
     try:
-        link = VehicleLink(open_transport(url), tlog_path=tlog_path, heartbeat_timeout_s=heartbeat_timeout_s)
+        link = VehicleLink(open_transport(url), tlog_path=tlog_path, heartbeat_timeout_s=heartbeat_timeout_s,
+                           signing=signing)
     except LinkError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)

@@ -14,23 +14,26 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
 
+from gcs.cli.signing_opt import signing_config, signing_key_option, stamp_path
 from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_string
+from gcs.link.signing import SigningConfig
 
 if TYPE_CHECKING:
     from gcs.link import FlightKind
 
 
-def _open(url: str) -> VehicleLink:
+def _open(url: str, signing: SigningConfig | None = None) -> VehicleLink:
     try:
         parse_connection_string(url)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--connect") from None
     try:
-        return VehicleLink(open_transport(url))
+        return VehicleLink(open_transport(url), signing=signing)
     except LinkError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)
@@ -70,7 +73,7 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
 
 
 @click.command("vehicle")
-@click.argument("action", type=click.Choice(["takeoff", "land", "rtl", "hold", "arm", "disarm"]))
+@click.argument("action", type=click.Choice(["takeoff", "land", "rtl", "hold", "arm", "disarm", "setup-signing"]))
 @click.option("--connect", "url", required=True, help="pymavlink connection string of the vehicle.")
 @click.option("--altitude", "altitude_m", type=float, default=None,
               help="Take-off altitude above home, metres (takeoff only; required there).")
@@ -79,10 +82,25 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
               help="Simulated seconds per wall second (a simulator's time scale; 1 on a real vehicle).")
 @click.option("--timeout", "timeout_s", default=10.0, show_default=True, type=click.FloatRange(min=0.1),
               help="Seconds to wait for the vehicle's heartbeat.")
+@signing_key_option
+@click.option("--generate", is_flag=True,
+              help="setup-signing: write a new random key to --signing-key FILE (mode 0600; it must not exist).")
 def vehicle(action: str, url: str, altitude_m: float | None, wait_landed: bool, time_scale: float,
-            timeout_s: float) -> None:
-    """Run one operator command (take-off, land, RTL, hold, arm, disarm) and print the resulting state."""
+            timeout_s: float, signing_key_path: Path | None, generate: bool) -> None:
+    """Run one operator command (take-off, land, RTL, hold, arm, disarm) and print the resulting state.
+
+    ``setup-signing`` gives the vehicle the key in --signing-key FILE (SETUP_SIGNING; --connect must
+    be a link you trust, e.g. USB: the key crosses it in clear), while it is disarmed, and checks that
+    it then signs with it. PX4 v1.15 has no signing: that is an error naming its version.
+    """
     from gcs.link import Operator
+
+    if action == "setup-signing":
+        _setup_signing(url, signing_key_path, generate=generate, timeout_s=timeout_s)
+        return
+    if generate:
+        raise click.BadParameter(f"--generate is for setup-signing only, not {action}", param_hint="--generate")
+    signing = signing_config(signing_key_path)
 
     if action == "takeoff" and altitude_m is None:
         raise click.BadParameter("takeoff needs --altitude METRES", param_hint="--altitude")
@@ -90,7 +108,7 @@ def vehicle(action: str, url: str, altitude_m: float | None, wait_landed: bool, 
         raise click.BadParameter(f"--altitude is for takeoff only, not {action}", param_hint="--altitude")
     if wait_landed and action != "rtl":
         raise click.BadParameter(f"--wait is for rtl only, not {action}", param_hint="--wait")
-    link = _open(url)
+    link = _open(url, signing)
     operator = Operator(link, time_scale=time_scale, connect_timeout_s=timeout_s)
     try:
         status = operator.run(action, altitude_m=altitude_m, wait_landed=wait_landed)
@@ -108,3 +126,41 @@ def vehicle(action: str, url: str, altitude_m: float | None, wait_landed: bool, 
         link.close()
     click.echo(f"{action} done; vehicle {status.describe()}")
     click.echo(json.dumps(status.to_dict()))
+
+
+def _setup_signing(url: str, key_path: Path | None, *, generate: bool, timeout_s: float) -> None:
+    from gcs.link.signing import (
+        SigningError,
+        generate_key,
+        key_fingerprint,
+        provision,
+        write_key_file,
+    )
+
+    if key_path is None:
+        raise click.BadParameter("setup-signing needs --signing-key FILE", param_hint="--signing-key")
+    if generate:
+        if key_path.exists():
+            raise click.BadParameter(f"{key_path} exists: --generate never overwrites a key",
+                                     param_hint="--signing-key")
+        key = generate_key()
+    else:
+        config = signing_config(key_path)
+        assert config is not None
+        key = config.key
+    link = _open(url)
+    try:
+        link.start()
+        link.wait_heartbeat(timeout_s=timeout_s)
+        provision(link, SigningConfig(key=key, timestamp_path=stamp_path(key_path)))
+    except SigningError as exc:
+        click.echo(f"error: setup-signing failed: {exc}", err=True)
+        sys.exit(1)
+    except LinkError as exc:
+        click.echo(f"error: setup-signing failed: {type(exc).__name__}: {exc}", err=True)
+        sys.exit(1)
+    finally:
+        link.close()
+    if generate:
+        write_key_file(key_path, key)
+    click.echo(f"signing set up: the vehicle signs with key {key_fingerprint(key)} (fingerprint) from {key_path}")

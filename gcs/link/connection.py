@@ -29,7 +29,13 @@ from typing import Any
 from gcs.link.codec import TlogWriter, make_codec
 from gcs.link.errors import ConnectionLost, PreflightError
 from gcs.link.flavors import Flavor
-from gcs.link.signing import PERSIST_PERIOD_S, SigningConfig, SigningCounters, TimestampStore, now_ticks
+from gcs.link.signing import (
+    PERSIST_PERIOD_S,
+    SigningConfig,
+    SigningCounters,
+    TimestampStore,
+    now_ticks,
+)
 from gcs.link.telemetry import Telemetry, VehicleState
 from gcs.link.transport import Transport, open_transport
 

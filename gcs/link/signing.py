@@ -239,7 +239,7 @@ class SigningCounters:
         return self.unsigned_rejected + self.bad_signature + self.replay + self.stale_timestamp
 
 
-class SignedMAVLink(mavlink2.MAVLink):  # type: ignore[misc]
+class SignedMAVLink(mavlink2.MAVLink):
     """pymavlink's codec, counting why packets are refused (see the module docstring)."""
 
     def __init__(self, file: Any, srcSystem: int, srcComponent: int) -> None:  # noqa: N803 - pymavlink's names

@@ -23,7 +23,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
-from gcs.api.fleet import replan_fly, urls, views
+from gcs.api.fleet import replan_fly, signup, urls, views
 from gcs.api.fleet.keys import KeyStore
 from gcs.api.fleet.supervisor import VehicleProcess
 from gcs.api.fleet.writer import FlightWriter
@@ -36,7 +36,6 @@ from gcs.api.schemas import (
 )
 from gcs.db.engine import ACTIVE_FLIGHT_STATES, describe_vehicle_setup
 from gcs.db.models import Flight, Plan, Vehicle, utcnow
-from gcs.api.fleet import signup
 from gcs.link.signing import generate_key, key_fingerprint
 from gcs.settings import Settings, check_signing_key_hex
 
