@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 import click
 
-from gcs.link.signing import KeyFileError, SigningConfig, read_key_file
+from gcs.link import signing as link_signing
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -32,12 +32,12 @@ def stamp_path(key_path: Path) -> Path:
     return key_path.with_name(key_path.name + ".stamp")
 
 
-def signing_config(key_path: Path | None) -> SigningConfig | None:
+def signing_config(key_path: Path | None) -> link_signing.SigningConfig | None:
     """The link's signing from ``--signing-key`` (None: unsigned); BadParameter on a bad file."""
     if key_path is None:
         return None
     try:
-        key = read_key_file(key_path)
-    except KeyFileError as exc:
+        key = link_signing.read_key_file(key_path)
+    except link_signing.KeyFileError as exc:
         raise click.BadParameter(str(exc), param_hint="--signing-key") from None
-    return SigningConfig(key=key, timestamp_path=stamp_path(key_path))
+    return link_signing.SigningConfig(key=key, timestamp_path=stamp_path(key_path))

@@ -21,13 +21,13 @@ import click
 
 from gcs.cli.signing_opt import signing_config, signing_key_option, stamp_path
 from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_string
-from gcs.link.signing import SigningConfig
+from gcs.link import signing as link_signing
 
 if TYPE_CHECKING:
     from gcs.link import FlightKind
 
 
-def _open(url: str, signing: SigningConfig | None = None) -> VehicleLink:
+def _open(url: str, signing: link_signing.SigningConfig | None = None) -> VehicleLink:
     try:
         parse_connection_string(url)
     except ValueError as exc:
@@ -129,21 +129,13 @@ def vehicle(action: str, url: str, altitude_m: float | None, wait_landed: bool, 
 
 
 def _setup_signing(url: str, key_path: Path | None, *, generate: bool, timeout_s: float) -> None:
-    from gcs.link.signing import (
-        SigningError,
-        generate_key,
-        key_fingerprint,
-        provision,
-        write_key_file,
-    )
-
     if key_path is None:
         raise click.BadParameter("setup-signing needs --signing-key FILE", param_hint="--signing-key")
     if generate:
         if key_path.exists():
             raise click.BadParameter(f"{key_path} exists: --generate never overwrites a key",
                                      param_hint="--signing-key")
-        key = generate_key()
+        key = link_signing.generate_key()
     else:
         config = signing_config(key_path)
         assert config is not None
@@ -152,8 +144,8 @@ def _setup_signing(url: str, key_path: Path | None, *, generate: bool, timeout_s
     try:
         link.start()
         link.wait_heartbeat(timeout_s=timeout_s)
-        provision(link, SigningConfig(key=key, timestamp_path=stamp_path(key_path)))
-    except SigningError as exc:
+        link_signing.provision(link, link_signing.SigningConfig(key=key, timestamp_path=stamp_path(key_path)))
+    except link_signing.SigningError as exc:
         click.echo(f"error: setup-signing failed: {exc}", err=True)
         sys.exit(1)
     except LinkError as exc:
@@ -162,5 +154,5 @@ def _setup_signing(url: str, key_path: Path | None, *, generate: bool, timeout_s
     finally:
         link.close()
     if generate:
-        write_key_file(key_path, key)
-    click.echo(f"signing set up: the vehicle signs with key {key_fingerprint(key)} (fingerprint) from {key_path}")
+        link_signing.write_key_file(key_path, key)
+    click.echo(f"signing set up: the vehicle signs with key {link_signing.key_fingerprint(key)} (fingerprint) from {key_path}")

@@ -18,6 +18,7 @@ capability, in the spirit of MAVSDK-Python:
 - ``playback``       the clock warp that starts and ends a curve from rest on its own path;
 - ``streamer``       the fixed-rate, drift-free setpoint thread with its mode checks;
 - ``mission_upload`` waypoint sampling with a chord-error bound and the mission protocol;
+- ``signing``        MAVLink 2 signing: key files, persisted timestamps, refusal counters, SETUP_SIGNING;
 - ``errors``         the one exception hierarchy (``LinkError`` and its subclasses).
 
 Frames: mission x east / y north, psi CCW from +x; MAVLink NED with yaw = pi/2 - psi.
@@ -32,7 +33,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from gcs.link import commands
+    from gcs.link import commands, signing
     from gcs.link.codec import read_tlog
     from gcs.link.connection import VehicleLink
     from gcs.link.errors import (
@@ -141,6 +142,7 @@ _MODULE_OF = {
     "request_streams": "gcs.link.readiness",
     "streams_for": "gcs.link.readiness",
     "wait_ready": "gcs.link.readiness",
+    "signing": "gcs.link.signing",
     "LocalTangentPlane": "gcs.link.setpoints",
     "SetpointEncoder": "gcs.link.setpoints",
     "Setpoints": "gcs.link.setpoints",
@@ -223,6 +225,7 @@ __all__ = [
     "read_vehicle_limits",
     "request_streams",
     "sample_waypoints",
+    "signing",
     "streams_for",
     "upload_mission",
     "wait_ready",

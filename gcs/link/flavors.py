@@ -176,6 +176,8 @@ class Flavor:
     stream_groups: bool  # honours REQUEST_DATA_STREAM where SET_MESSAGE_INTERVAL is refused (ArduPilot)
     param_encoding: Literal["bytewise", "c_cast"]  # integers in PARAM_VALUE when AUTOPILOT_VERSION does not say
     offboard_loss: OffboardLossParam | None = field(default=None)  # None: it holds by itself
+    # MAVLink 2 signing: versions up to this (major, minor) have none (PX4 v1.15); None: all sign
+    unsigned_through: tuple[int, int] | None = field(default=None)
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -220,6 +222,7 @@ PX4 = Flavor(
     param_encoding="bytewise",
     # COM_OBL_RC_ACT: 5 is Hold; 3 Return, 4 Land and 5 are an operator's pilot-free choice
     offboard_loss=OffboardLossParam("COM_OBL_RC_ACT", hold=5, kept={3: "Return", 4: "Land", 5: "Hold"}),
+    unsigned_through=(1, 15),  # signing came after v1.15 (mavlink_sign_control.cpp)
 )
 
 ARDUPILOT = Flavor(

@@ -57,7 +57,6 @@ ALLOW_UNSIGNED: frozenset[int] = frozenset({
     mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE,
     mavlink2.MAVLINK_MSG_ID_COLLISION,
 })
-PX4_LAST_UNSIGNED = (1, 15)  # PX4 v1.15.x and earlier have no MAVLink signing
 
 
 class SigningError(LinkError):
@@ -300,11 +299,19 @@ def autopilot_version_text(version: int | None) -> str:
     return f"{version >> 24 & 0xFF}.{version >> 16 & 0xFF}.{version >> 8 & 0xFF}"
 
 
-def px4_has_signing(version: int | None) -> bool:
-    """PX4 signs from after v1.15 (mavlink_sign_control.cpp); an unknown version counts as v1.15."""
+def version_signs(version: int | None, unsigned_through: tuple[int, int]) -> bool:
+    """Whether firmware ``version`` (flight_sw_version) is past ``unsigned_through`` (major, minor),
+    the last version without signing (PX4: (1, 15)); an unknown version counts as unsigned."""
     if not version:
         return False
-    return (version >> 24 & 0xFF, version >> 16 & 0xFF) > PX4_LAST_UNSIGNED
+    return (version >> 24 & 0xFF, version >> 16 & 0xFF) > unsigned_through
+
+
+def unsupported_message(autopilot: str, version: int | None, unsigned_through: tuple[int, int]) -> str:
+    major, minor = unsigned_through
+    return (f"{autopilot} {autopilot_version_text(version)} has no MAVLink 2 message signing ({autopilot} "
+            f"added it after v{major}.{minor}): it cannot be provisioned and would accept unsigned commands; "
+            "fly it unsigned on a link you trust, or update its firmware")
 
 
 def provision(
@@ -329,17 +336,14 @@ def provision(
     key = config.key
     state = link.wait_heartbeat(timeout_s=timeout_s)
     flavor = link.flavor
-    if flavor.name == "px4":
+    if flavor.unsigned_through is not None:
         version = (version_fn or read_autopilot_version)(link, timeout_s=timeout_s)
-        if not px4_has_signing(version):
-            raise SigningUnsupported(
-                f"PX4 {autopilot_version_text(version)} has no MAVLink 2 message signing (PX4 added it "
-                "after v1.15): it cannot be provisioned and would accept unsigned commands; "
-                "fly it unsigned on a link you trust, or update its firmware"
-            )
+        if not version_signs(version, flavor.unsigned_through):
+            raise SigningUnsupported(unsupported_message(flavor.mode_table.autopilot, version,
+                                                         flavor.unsigned_through))
     if state.armed:
         raise SigningError(
-            f"the {flavor.name} vehicle is armed: SETUP_SIGNING is refused while armed "
+            f"the {flavor.mode_table.autopilot} vehicle is armed: SETUP_SIGNING is refused while armed "
             "(ArduPilot: \"Won't setup signing when armed\"); land and disarm, then provision"
         )
     stamp = now_ticks() if initial_timestamp is None else int(initial_timestamp)

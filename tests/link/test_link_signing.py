@@ -18,15 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.flight import fly_plan
 from gcs.link import commands, read_tlog
-from gcs.link.signing import (
-    SigningConfig,
-    SigningError,
-    SigningUnsupported,
-    TimestampStore,
-    is_signed_packet,
-    now_ticks,
-    provision,
-)
+from gcs.link import signing as link_signing
 
 KEY = bytes(range(1, 33))
 SIGNED_FLAVORS = ["ardupilot", "px4-signing"]
@@ -44,7 +36,7 @@ def _second_sender(fake, packet: bytes, *, times: int = 3) -> None:
 
 def _signed_commands(tlog_path, command: int) -> list[bytes]:
     return [bytes(m.get_msgbuf()) for _, m in read_tlog(tlog_path)
-            if m.get_type() == "COMMAND_LONG" and m.command == command and is_signed_packet(m.get_msgbuf())]
+            if m.get_type() == "COMMAND_LONG" and m.command == command and link_signing.is_signed_packet(m.get_msgbuf())]
 
 
 def _arm(link, fake) -> None:
@@ -57,14 +49,14 @@ def _arm(link, fake) -> None:
 @pytest.mark.parametrize("flavor", SIGNED_FLAVORS)
 def test_a_signed_flight_completes(flavor, make_fake, make_link, trajectory):
     fake = make_fake(flavor, signing_key=KEY, time_scale=TIME_SCALE)
-    link = make_link(fake, signing=SigningConfig(key=KEY))
+    link = make_link(fake, signing=link_signing.SigningConfig(key=KEY))
     report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=20.0, time_scale=TIME_SCALE)
     assert report.outcome == "completed", report.message
     assert fake.state.rejected_signatures == 0
     counters = link.signing_counters
     assert counters.signed_accepted > 100 and counters.rejected == 0
     link.close()
-    kinds = [(m.get_type(), is_signed_packet(m.get_msgbuf())) for _, m in read_tlog(report.tlog_path)]
+    kinds = [(m.get_type(), link_signing.is_signed_packet(m.get_msgbuf())) for _, m in read_tlog(report.tlog_path)]
     sent = [k for k in kinds if k[0] == "SET_POSITION_TARGET_LOCAL_NED"]
     assert sent and all(signed for _, signed in sent)  # everything the GCS sends is signed
 
@@ -72,7 +64,7 @@ def test_a_signed_flight_completes(flavor, make_fake, make_link, trajectory):
 @pytest.mark.parametrize("flavor", SIGNED_FLAVORS)
 def test_replayed_and_unsigned_commands_from_a_second_sender_are_refused(flavor, make_fake, make_link, tmp_path):
     fake = make_fake(flavor, signing_key=KEY)
-    link = make_link(fake, signing=SigningConfig(key=KEY), tlog_path=tmp_path / "gcs.tlog")
+    link = make_link(fake, signing=link_signing.SigningConfig(key=KEY), tlog_path=tmp_path / "gcs.tlog")
     link.wait_heartbeat(timeout_s=5.0)
     _arm(link, fake)
     commands.send_command_long(link, ARM, (0,))
@@ -95,7 +87,7 @@ def test_replayed_and_unsigned_commands_from_a_second_sender_are_refused(flavor,
 @pytest.mark.parametrize("flavor", SIGNED_FLAVORS)
 def test_the_gcs_refuses_the_vehicles_unsigned_telemetry(flavor, make_fake, make_link):
     fake = make_fake("ardupilot" if flavor == "ardupilot" else "px4")  # a vehicle that does not sign
-    link = make_link(fake, signing=SigningConfig(key=KEY))
+    link = make_link(fake, signing=link_signing.SigningConfig(key=KEY))
     link.wait_heartbeat(timeout_s=5.0)  # HEARTBEAT is on the unsigned allowlist
     time.sleep(1.5)
     assert link.last_received_s("ATTITUDE") is None and link.last_received_s("SYS_STATUS") is None
@@ -107,12 +99,12 @@ def test_the_gcs_refuses_the_vehicles_unsigned_telemetry(flavor, make_fake, make
 @pytest.mark.parametrize("flavor", SIGNED_FLAVORS)
 def test_a_wrong_key_is_counted_as_a_bad_signature(flavor, make_fake, make_link):
     fake = make_fake(flavor, signing_key=KEY)
-    link = make_link(fake, signing=SigningConfig(key=bytes(reversed(KEY))))
+    link = make_link(fake, signing=link_signing.SigningConfig(key=bytes(reversed(KEY))))
     time.sleep(1.2)
     assert fake.state.rejected_signatures > 0  # the vehicle refuses our packets
     # on its USB link the vehicle takes anything and answers, signed with its own key
     usb = make_fake(flavor, signing_key=KEY, usb=True)
-    link = make_link(usb, signing=SigningConfig(key=bytes(reversed(KEY))))
+    link = make_link(usb, signing=link_signing.SigningConfig(key=bytes(reversed(KEY))))
     time.sleep(1.5)
     assert link.state.heartbeat_time_s is None  # a badly signed HEARTBEAT is on no allowlist
     assert link.signing_counters.bad_signature > 3
@@ -122,17 +114,17 @@ def test_a_wrong_key_is_counted_as_a_bad_signature(flavor, make_fake, make_link)
 def test_a_restarted_link_resumes_from_its_persisted_timestamp(flavor, make_fake, make_link, tmp_path):
     fake = make_fake(flavor, usb=True)  # provisioned over its trusted (USB) link
     trusted = make_link(fake)
-    ahead = now_ticks() + 3600 * 100_000  # the vehicle's clock runs an hour ahead of ours
+    ahead = link_signing.now_ticks() + 3600 * 100_000  # the vehicle's clock runs an hour ahead of ours
     stamps = tmp_path / "link.stamp"
-    provision(trusted, SigningConfig(key=KEY, timestamp_path=stamps), initial_timestamp=ahead)
+    link_signing.provision(trusted, link_signing.SigningConfig(key=KEY, timestamp_path=stamps), initial_timestamp=ahead)
     assert fake.state.signing_enabled and fake.state.signing_setups == 1
     fake.signing.usb = False  # from here on, the radio: signed only
     _arm(trusted, fake)  # signed past the vehicle's clock, which it has heard
     commands.send_command_long(trusted, ARM, (0,))
     trusted.close()
-    assert TimestampStore(stamps).load() >= ahead
+    assert link_signing.TimestampStore(stamps).load() >= ahead
 
-    naive = make_link(fake, signing=SigningConfig(key=KEY))  # no persisted timestamp: the wall clock
+    naive = make_link(fake, signing=link_signing.SigningConfig(key=KEY))  # no persisted timestamp: the wall clock
     before = fake.state.rejected_signatures
     for _ in range(3):  # it never hears the vehicle (its packets are refused): no target known
         naive.send(naive.mav.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0))
@@ -142,7 +134,7 @@ def test_a_restarted_link_resumes_from_its_persisted_timestamp(flavor, make_fake
     assert not fake.state.armed and fake.state.rejected_signatures > before  # refused as a replay
     naive.close()
 
-    resumed = make_link(fake, signing=SigningConfig(key=KEY, timestamp_path=stamps))
+    resumed = make_link(fake, signing=link_signing.SigningConfig(key=KEY, timestamp_path=stamps))
     assert resumed.signing_timestamp > ahead
     before = fake.state.rejected_signatures
     _arm(resumed, fake)
@@ -155,8 +147,8 @@ def test_setup_signing_is_refused_while_armed(make_fake, make_link):
     link.wait_heartbeat(timeout_s=5.0)
     _arm(link, fake)
     assert link.telemetry.wait_for(lambda s: s.armed, timeout_s=3.0) is not None
-    with pytest.raises(SigningError, match="armed"):
-        provision(link, KEY)
+    with pytest.raises(link_signing.SigningError, match="armed"):
+        link_signing.provision(link, KEY)
     assert not fake.state.signing_enabled
 
 
@@ -166,7 +158,7 @@ def test_the_fake_ardupilot_refuses_setup_signing_while_armed(make_fake, make_li
     link = make_link(fake)
     link.wait_heartbeat(timeout_s=5.0)
     _arm(link, fake)
-    link.send(link.mav.setup_signing_encode(1, 1, KEY, now_ticks()))
+    link.send(link.mav.setup_signing_encode(1, 1, KEY, link_signing.now_ticks()))
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline and not any("signing" in t for t in link.texts_since(0.0)):
         time.sleep(0.05)
@@ -177,8 +169,8 @@ def test_the_fake_ardupilot_refuses_setup_signing_while_armed(make_fake, make_li
 def test_px4_v1_15_says_it_has_no_signing(make_fake, make_link):
     fake = make_fake("px4")
     link = make_link(fake)
-    with pytest.raises(SigningUnsupported, match=r"PX4 1\.15\.2 has no MAVLink 2 message signing"):
-        provision(link, KEY)
+    with pytest.raises(link_signing.SigningUnsupported, match=r"PX4 1\.15\.2 has no MAVLink 2 message signing"):
+        link_signing.provision(link, KEY)
     assert link.signing is None
 
 
@@ -186,7 +178,7 @@ def test_the_vehicle_keeps_its_key_and_timestamp_across_a_restart(make_fake, mak
     store = tmp_path / "storage.bin"
     fake = make_fake("ardupilot", usb=True, signing_store=store)
     link = make_link(fake)
-    provision(link, KEY)
+    link_signing.provision(link, KEY)
     stamp = fake.state.signing_timestamp
     link.close()
     fake.stop()
@@ -194,5 +186,5 @@ def test_the_vehicle_keeps_its_key_and_timestamp_across_a_restart(make_fake, mak
     again = make_fake("ardupilot", signing_store=store)
     assert again.state.signing_enabled
     assert again.state.signing_timestamp >= stamp + 60 * 100_000 - 1  # ArduPilot: a minute past
-    signed = make_link(again, signing=SigningConfig(key=KEY))
+    signed = make_link(again, signing=link_signing.SigningConfig(key=KEY))
     _arm(signed, again)

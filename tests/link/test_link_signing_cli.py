@@ -8,7 +8,7 @@ from link_support import RATE_HZ, TIME_SCALE
 from test_link_fly_cli import _files
 
 from gcs.cli import main
-from gcs.link.signing import TimestampStore, read_key_file
+from gcs.link import signing as link_signing
 
 
 def _url(fake) -> str:
@@ -19,7 +19,7 @@ def _setup(fake, key_file, runner):
     setup = runner.invoke(main, ["vehicle", "setup-signing", "--connect", _url(fake),
                                  "--signing-key", str(key_file), "--generate"])
     assert setup.exit_code == 0, setup.output
-    key = read_key_file(key_file)
+    key = link_signing.read_key_file(key_file)
     assert key_file.stat().st_mode & 0o777 == 0o600 and key.hex() not in setup.output
     assert fake.state.signing_enabled
     fake.signing.usb = False  # the radio from now on: signed only
@@ -34,7 +34,7 @@ def test_setup_signing_generates_a_key_and_gcs_vehicle_signs_with_it(make_fake, 
     armed = runner.invoke(main, ["vehicle", "arm", "--connect", _url(fake), "--signing-key", str(key_file)])
     assert armed.exit_code == 0, armed.output
     assert fake.state.armed
-    assert TimestampStore(tmp_path / "quad.key.stamp").load() is not None
+    assert link_signing.TimestampStore(tmp_path / "quad.key.stamp").load() is not None
     unsigned = runner.invoke(main, ["vehicle", "disarm", "--connect", _url(fake), "--timeout", "1.5"])
     assert unsigned.exit_code == 1  # the vehicle ignores an unsigned ground station
     assert fake.state.armed

@@ -50,7 +50,7 @@ from gcs.link import (
     raised_limits,
     read_vehicle_limits,
 )
-from gcs.link.signing import SigningConfig, read_key_file
+from gcs.link import signing as link_signing
 from planner import PlanFile, ReplanError, parse_mission
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ def main(config: dict[str, Any], requests: Any, events: Any) -> None:
     try:
         signing = None
         if config.get("signing_key_file"):
-            signing = SigningConfig(key=read_key_file(config["signing_key_file"]),
+            signing = link_signing.SigningConfig(key=link_signing.read_key_file(config["signing_key_file"]),
                                     timestamp_path=Path(config["signing_timestamp_file"]))
         link = VehicleLink.connect(config["url"], signing=signing, tlog_path=config.get("tlog_path"),
                                    heartbeat_timeout_s=config["heartbeat_timeout_s"])

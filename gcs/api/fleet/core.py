@@ -36,7 +36,7 @@ from gcs.api.schemas import (
 )
 from gcs.db.engine import ACTIVE_FLIGHT_STATES, describe_vehicle_setup
 from gcs.db.models import Flight, Plan, Vehicle, utcnow
-from gcs.link.signing import generate_key, key_fingerprint
+from gcs.link import signing as link_signing
 from gcs.settings import Settings, check_signing_key_hex
 
 log = logging.getLogger(__name__)
@@ -102,7 +102,7 @@ class Fleet:
             for row in rows:
                 key = check_signing_key_hex(str(row.signing_key_hex))
                 self.keys.save(row.id, key)
-                row.signing_fingerprint = key_fingerprint(key)
+                row.signing_fingerprint = link_signing.key_fingerprint(key)
                 row.signing_key_hex = None
                 log.info("vehicle %s: signing key moved to %s", row.id, self.keys.key_path(row.id))
 
@@ -154,7 +154,7 @@ class Fleet:
         elif self._settings.signing_key_hex is not None:
             key = check_signing_key_hex(self._settings.signing_key_hex.get_secret_value())
         if key is None and (signing or trusted is not None):
-            key = generate_key()
+            key = link_signing.generate_key()
         with self._register_lock:
             with self._sessions() as session:
                 stored = session.execute(select(Vehicle.id, Vehicle.url)).all()
@@ -166,7 +166,7 @@ class Fleet:
                 signup.check_vehicle(canonical, trusted, key)
             with self._sessions.begin() as session:
                 row = Vehicle(name=name or canonical, url=canonical,
-                              signing_fingerprint=None if key is None else key_fingerprint(key))
+                              signing_fingerprint=None if key is None else link_signing.key_fingerprint(key))
                 session.add(row)
                 session.flush()
                 try:

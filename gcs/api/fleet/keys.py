@@ -12,7 +12,7 @@ import contextlib
 import os
 from pathlib import Path
 
-from gcs.link.signing import read_key_file, write_key_file
+from gcs.link import signing as link_signing
 
 
 class KeyStore:
@@ -36,10 +36,10 @@ class KeyStore:
         self._ensure_root()
         with contextlib.suppress(FileNotFoundError):
             self.stamp_path(vehicle_id).unlink()
-        return write_key_file(self.key_path(vehicle_id), key)
+        return link_signing.write_key_file(self.key_path(vehicle_id), key)
 
     def load(self, vehicle_id: int) -> bytes:
-        return read_key_file(self.key_path(vehicle_id))
+        return link_signing.read_key_file(self.key_path(vehicle_id))
 
     def has(self, vehicle_id: int) -> bool:
         return self.key_path(vehicle_id).is_file()

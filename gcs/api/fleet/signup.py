@@ -14,15 +14,7 @@ import logging
 
 from gcs.api.errors import InvalidInput
 from gcs.link import ConnectionLost, LinkError, VehicleLink, open_transport
-from gcs.link.signing import (
-    SigningConfig,
-    SigningUnsupported,
-    autopilot_version_text,
-    key_fingerprint,
-    provision,
-    px4_has_signing,
-    read_autopilot_version,
-)
+from gcs.link import signing as link_signing
 
 log = logging.getLogger(__name__)
 
@@ -46,21 +38,22 @@ def _provision(url: str, key: bytes) -> None:
     try:
         link.start()
         link.wait_heartbeat(timeout_s=PROVISION_HEARTBEAT_S)
-        provision(link, key, timeout_s=5.0)
+        link_signing.provision(link, key, timeout_s=5.0)
     except ConnectionLost as exc:
         raise InvalidInput(f"body.provision_url: {exc}") from None
-    except SigningUnsupported as exc:
+    except link_signing.SigningUnsupported as exc:
         raise InvalidInput(f"body.signing: {exc}") from None
     except LinkError as exc:
         raise InvalidInput(f"body.provision_url: provisioning the signing key failed: {exc}") from None
     finally:
         link.close()
-    log.info("signing key %s provisioned over %s", key_fingerprint(key), url)
+    log.info("signing key %s provisioned over %s", link_signing.key_fingerprint(key), url)
 
 
 def _probe(url: str, key: bytes) -> None:
     try:
-        link = VehicleLink(open_transport(url), signing=SigningConfig(key=key, allow_all_unsigned=True))
+        link = VehicleLink(open_transport(url),
+                           signing=link_signing.SigningConfig(key=key, allow_all_unsigned=True))
     except (OSError, ValueError, LinkError):
         return  # the vehicle's process reports the same failure, as for an unsigned link
     try:
@@ -69,13 +62,12 @@ def _probe(url: str, key: bytes) -> None:
             link.wait_heartbeat(timeout_s=PROBE_HEARTBEAT_S)
         except ConnectionLost:
             return
-        if link.flavor.name != "px4":
+        unsigned_through = link.flavor.unsigned_through
+        if unsigned_through is None:
             return
-        version = read_autopilot_version(link, timeout_s=2.0)
-        if not px4_has_signing(version):
-            raise InvalidInput(
-                f"body.signing: PX4 {autopilot_version_text(version)} has no MAVLink 2 message signing "
-                "(PX4 added it after v1.15): register it without signing, on a link you trust"
-            )
+        version = link_signing.read_autopilot_version(link, timeout_s=2.0)
+        if not link_signing.version_signs(version, unsigned_through):
+            message = link_signing.unsupported_message(link.flavor.mode_table.autopilot, version, unsigned_through)
+            raise InvalidInput(f"body.signing: {message}")
     finally:
         link.close()
