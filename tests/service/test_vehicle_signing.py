@@ -100,3 +100,23 @@ def test_a_malformed_key_is_a_422(client, settings):
                            json={"url": "udpout:127.0.0.1:9", "signing_key_hex": bad})
         assert resp.status_code == 422 and says in resp.text
     assert _stored(settings) == []
+
+
+def test_a_key_left_in_the_database_by_an_older_service_moves_to_its_file(settings):
+    from fastapi.testclient import TestClient
+
+    from gcs.api.main import create_app
+
+    key_hex = "5a" * 32
+    with TestClient(create_app(settings), headers=AUTH) as client:  # the schema, at head
+        assert client.get(f"{API}/vehicles").status_code == 200
+    with create_engine(settings.db_url).begin() as conn:  # what a service before migration 0006 stored
+        conn.execute(text("INSERT INTO vehicles (id, name, url, signing_key_hex, created_at) "
+                          "VALUES (7, 'old', 'udpout:127.0.0.1:9', :k, CURRENT_TIMESTAMP)"), {"k": key_hex})
+    with TestClient(create_app(settings), headers=AUTH) as client:
+        body = client.get(f"{API}/vehicles/7").json()
+        assert body["signing"] is True and key_hex not in str(body)
+    key_file = settings.data_dir / "signing" / "vehicle-7.key"
+    assert key_file.read_text().strip() == key_hex and key_file.stat().st_mode & 0o777 == 0o600
+    [(vid, legacy, fingerprint)] = _stored(settings)
+    assert (vid, legacy) == (7, None) and fingerprint == body["signing_fingerprint"]
