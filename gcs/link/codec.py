@@ -92,9 +92,10 @@ class _Writer:
     def __init__(self, transport: Transport, tlog: TlogWriter | None) -> None:
         self._transport = transport
         self._tlog = tlog
+        self.log = True  # False while a secret (SETUP_SIGNING) goes out: never into the .tlog
 
     def write(self, packet: bytes) -> None:
-        if self._tlog is not None:
+        if self._tlog is not None and self.log:
             self._tlog.write(bytes(packet))
         self._transport.send_bytes(bytes(packet))
 

@@ -195,10 +195,16 @@ class VehicleLink:
             self._persist_timestamp()
 
     # sending --------------------------------------------------------------------
-    def send(self, msg: Any) -> None:
-        """Pack and send one message (thread-safe; sequence numbers and signing stay ordered)."""
+    def send(self, msg: Any, *, tlog: bool = True) -> None:
+        """Pack and send one message (thread-safe; sequence numbers and signing stay ordered).
+
+        ``tlog=False`` keeps it out of the .tlog (SETUP_SIGNING carries the key in clear)."""
         with self._send_lock:
-            self.mav.send(msg)
+            self.mav.file.log = tlog
+            try:
+                self.mav.send(msg)
+            finally:
+                self.mav.file.log = True
             self.packets_sent += 1
 
     @property

@@ -364,7 +364,7 @@ def provision(
     unsubscribe = link.subscribe(check)
     try:
         while not proven.is_set() and time.monotonic() < deadline:
-            link.send(msg)
+            link.send(msg, tlog=False)  # the key, in clear: never into the .tlog
             proven.wait(min(1.0, max(deadline - time.monotonic(), 0.0)))
     finally:
         unsubscribe()

@@ -188,3 +188,14 @@ def test_the_vehicle_keeps_its_key_and_timestamp_across_a_restart(make_fake, mak
     assert again.state.signing_timestamp >= stamp + 60 * 100_000 - 1  # ArduPilot: a minute past
     signed = make_link(again, signing=link_signing.SigningConfig(key=KEY))
     _arm(signed, again)
+
+
+def test_the_key_never_reaches_the_tlog(make_fake, make_link, tmp_path):
+    fake = make_fake("ardupilot", usb=True)
+    link = make_link(fake, tlog_path=tmp_path / "provision.tlog")
+    link_signing.provision(link, KEY)
+    link.close()
+    data = (tmp_path / "provision.tlog").read_bytes()
+    assert KEY not in data
+    kinds = {m.get_type() for _, m in read_tlog(tmp_path / "provision.tlog")}
+    assert "SETUP_SIGNING" not in kinds and "HEARTBEAT" in kinds  # the rest of the link is there
