@@ -31,6 +31,7 @@ from gcs.link.errors import ConnectionLost, PreflightError
 from gcs.link.flavors import Flavor
 from gcs.link.signing import (
     PERSIST_PERIOD_S,
+    RESTART_MARGIN_TICKS,
     SigningConfig,
     SigningCounters,
     TimestampStore,
@@ -96,6 +97,7 @@ class VehicleLink:
         self._signing: SigningConfig | None = None
         self._stamps: TimestampStore | None = None
         self._next_persist_s = 0.0
+        self._persisted_ticks = 0
         self.telemetry = Telemetry()
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._hb_period_s = 1.0 / heartbeat_rate_hz
@@ -183,6 +185,7 @@ class VehicleLink:
             stamps.save(stamp)
         except OSError as exc:
             _log.warning("signing timestamp not saved to %s: %s", stamps.path, exc)
+        self._persisted_ticks = stamp
         self._next_persist_s = time.monotonic() + PERSIST_PERIOD_S
 
     def _tick_signing(self) -> None:
@@ -190,8 +193,12 @@ class VehicleLink:
         if self._signing is None:
             return
         with self._send_lock:
-            self.mav.signing.timestamp = max(int(self.mav.signing.timestamp), now_ticks())
-        if time.monotonic() >= self._next_persist_s:
+            stamp = max(int(self.mav.signing.timestamp), now_ticks())
+            self.mav.signing.timestamp = stamp
+        # a jump (the vehicle's clock runs ahead: pymavlink follows it) is saved at once, before
+        # a crash could lose more than the restart margin covers
+        jumped = stamp - self._persisted_ticks > RESTART_MARGIN_TICKS // 2
+        if jumped or time.monotonic() >= self._next_persist_s:
             self._persist_timestamp()
 
     # sending --------------------------------------------------------------------
