@@ -199,3 +199,24 @@ def test_the_key_never_reaches_the_tlog(make_fake, make_link, tmp_path):
     assert KEY not in data
     kinds = {m.get_type() for _, m in read_tlog(tmp_path / "provision.tlog")}
     assert "SETUP_SIGNING" not in kinds and "HEARTBEAT" in kinds  # the rest of the link is there
+
+
+def test_the_installed_pymavlink_refuses_a_replay_of_an_older_packet():
+    """The upstream fix pyproject.toml pins (pymavlink >= 2.4.48): each packet moves its stream's
+    timestamp, so a replay of any earlier one is refused, not only of the first."""
+    sent: list[bytes] = []
+
+    class Capture:
+        def write(self, data: bytes) -> None:
+            sent.append(bytes(data))
+
+    sender = mavlink.MAVLink(Capture(), srcSystem=255, srcComponent=190)
+    sender.signing.secret_key, sender.signing.sign_outgoing = KEY, True
+    sender.signing.timestamp = link_signing.now_ticks()
+    for n in range(3):
+        sender.send(sender.command_long_encode(1, 1, ARM, 0, n, 0, 0, 0, 0, 0, 0))
+    receiver = mavlink.MAVLink(None)  # pymavlink's own codec, not ours
+    receiver.robust_parsing = True
+    receiver.signing.secret_key = KEY
+    kinds = [[m.get_type() for m in receiver.parse_buffer(p) or []] for p in [*sent, sent[1]]]
+    assert kinds == [["COMMAND_LONG"]] * 3 + [["BAD_DATA"]]

@@ -165,3 +165,17 @@ def test_a_replayed_signed_command_and_an_unsigned_one_are_refused_and_the_resta
         op.land()
         assert link.signing_counters.stale_timestamp == 0 and link.signing_counters.replay == 0
         assert _wait(lambda: not link.state.armed, 90.0)
+
+
+def test_px4_v1_15_sitl_says_plainly_it_has_no_signing(tmp_path):
+    if not real_sitl.binaries_present(SITL_DIR, "px4"):
+        why = f"real px4 SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
+        if os.environ.get("GCS_REQUIRE_SITL") == "1":
+            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
+        pytest.skip(why)
+    with real_sitl.start("px4", SITL_DIR, tmp_path / "px4") as px4, \
+            VehicleLink(open_transport(px4.gcs_url)) as link:
+        link.wait_heartbeat(timeout_s=30.0)
+        with pytest.raises(link_signing.SigningUnsupported, match=r"PX4 1\.15\.2 has no MAVLink 2 message signing"):
+            link_signing.provision(link, KEY)
+        assert link.signing is None
