@@ -1,7 +1,7 @@
 """`python -m sitl_fixtures`: run a fake autopilot until SIGINT / SIGTERM.
 
 Options: --flavor, --listen, --time-scale, --seed, --home-lat/--home-lon/--home-alt,
---peer, --param NAME=VALUE (repeatable) and --ready-after SECONDS (simulated seconds
+--peer, --param NAME=VALUE (repeatable), --signing-store PATH, --usb and --ready-after SECONDS (simulated seconds
 before the estimator has settled and arming is possible; default the measured value).
 
 Prints one line when the socket is bound:
@@ -19,12 +19,14 @@ import threading
 from sitl_fixtures import modes
 from sitl_fixtures.autopilot import FakeAutopilot
 from sitl_fixtures.errors import ConfigError, SitlError
+from sitl_fixtures.profiles import PROFILES
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line options."""
     parser = argparse.ArgumentParser(prog="python -m sitl_fixtures", description=__doc__)
-    parser.add_argument("--flavor", choices=modes.FLAVORS, default=modes.PX4)
+    parser.add_argument("--flavor", choices=tuple(PROFILES), default=modes.PX4,
+                        help="px4 (v1.15), ardupilot, or px4-signing (PX4 after v1.15, with MAVLink signing)")
     parser.add_argument("--listen", default="udpin:127.0.0.1:14550")
     parser.add_argument("--time-scale", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0)
@@ -39,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--ready-after", type=float, default=None, metavar="SECONDS",
                         help="simulated seconds after boot before arming is possible "
                              "(default: the measured value, PX4 35, ArduCopter 44)")
+    parser.add_argument("--signing-store", default=None, metavar="PATH",
+                        help="the vehicle's MAVLink signing key storage (kept across restarts; set by SETUP_SIGNING)")
+    parser.add_argument("--usb", action="store_true",
+                        help="the port is the autopilot's USB channel: unsigned packets accepted there")
     return parser
 
 
@@ -105,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             flavor=args.flavor, listen=args.listen, time_scale=args.time_scale,
             seed=args.seed, home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
             home_alt_m=args.home_alt, peer=parse_peer(args.peer), ready_after_s=args.ready_after,
+            signing_store=args.signing_store, usb=args.usb,
         )
         apply_params(fake, parse_params(args.param))
         run(fake)
