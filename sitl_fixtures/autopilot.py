@@ -421,7 +421,7 @@ class FakeAutopilot:
                 sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, SIM_DT_S * MAX_STEPS_PER_LOOP)
                 self._mission.tick(now_s=now)
                 if self.signing is not None:
-                    self.signing.tick()
+                    self.signing.tick(sim_time_s=self._vehicle.time_s)
                 self._check_gcs_link(now)
                 if transport.has_peer:
                     if not had_peer:  # a (new) GCS: start every stream now

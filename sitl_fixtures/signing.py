@@ -8,8 +8,8 @@ autopilots is data, a :class:`SigningRules`, read from their sources:
   timestamp and stores them (refused while armed: "ERROR: Won't setup signing when
   armed"); a key of zeros with timestamp 0 turns signing off; unsigned packets are
   accepted on channel 0 (USB; SERIAL0 in SITL) and for RADIO_STATUS and RADIO on any
-  channel; the timestamp is saved every 30 s and a boot starts one minute past the saved
-  one (then at GPS time, which the fake takes as the wall clock, once it has a fix).
+  channel; the timestamp is saved every 30 s, a boot starts one minute past the saved
+  one, and it follows GPS time (the fake's: the wall clock at boot plus simulated time).
 - PX4 after v1.15 (src/modules/mavlink/mavlink_sign_control.cpp): the key and timestamp
   live in a key file (32 key bytes then the 8-byte timestamp, mode 0600) written on
   SETUP_SIGNING (no armed check) and read at boot as they are; unsigned RADIO_STATUS,
@@ -98,6 +98,7 @@ class VehicleSigning:
         self._signing: Any = mavlink.MAVLink(None).signing
         self._signing.allow_unsigned_callback = self._accept_unsigned
         self._last_save_s = time.monotonic()
+        self._boot_ticks = wall_ticks()  # the GPS clock: the wall clock at boot plus simulated time
         stored = self._load()
         if stored is not None:
             stored_key, stamp = stored
@@ -106,8 +107,6 @@ class VehicleSigning:
         if key is not None:
             self._set(key, max(wall_ticks(), self.timestamp))
             self._save()
-        if rules.gps_time and self.enabled:
-            self._signing.timestamp = max(int(self._signing.timestamp), wall_ticks())
 
     # state ----------------------------------------------------------------------
     @property
@@ -148,8 +147,14 @@ class VehicleSigning:
         self._save()
         return None
 
-    def tick(self) -> None:
-        """Save the timestamp when its period has passed (ArduPilot: every 30 s)."""
+    def tick(self, *, sim_time_s: float) -> None:
+        """Follow GPS time (ArduPilot) and save the timestamp when its period has passed (every 30 s).
+
+        The fake's GPS clock is the wall clock at boot plus the simulated time, so at a time
+        scale above 1 it runs ahead of the wall clock, as SITL's does at a speed-up."""
+        if self.rules.gps_time and self.enabled:
+            gps = self._boot_ticks + int(sim_time_s * TICKS_PER_S)
+            self._signing.timestamp = max(int(self._signing.timestamp), gps)
         period = self.rules.save_period_s
         if period is not None and time.monotonic() - self._last_save_s >= period:
             self._save()

@@ -123,36 +123,27 @@ def test_a_key_left_in_the_database_by_an_older_service_moves_to_its_file(settin
     assert (vid, legacy) == (7, None) and fingerprint == body["signing_fingerprint"]
 
 
-def _ardupilot_store(path, key: bytes, stamp: int) -> None:
-    """ArduPilot's signing record (magic, timestamp, key), as the fake keeps it (signing_store)."""
-    import struct
-
-    path.write_bytes(struct.pack("<IQ32s", 0x3852FCD1, stamp, key))
-
-
 @pytest.mark.slow  # three service starts, about 20 s
-def test_a_restarted_service_resumes_the_signed_link_from_its_persisted_timestamp(settings, tmp_path):
-    """The vehicle's clock runs ahead of ours (a GPS clock, a simulator's speed-up; here 30 s,
-    within the minute a new sender is allowed): the link's timestamp follows it, so a service
-    restarted at the wall clock would be refused as a replay of its own earlier packets. It
-    resumes from the persisted timestamp; without it, it does not."""
+def test_a_restarted_service_resumes_the_signed_link_from_its_persisted_timestamp(settings):
+    """The vehicle's clock runs ahead of ours (GPS time at a simulator's speed-up: the fake's runs
+    20 times faster than the wall clock): the link's timestamp follows it, so a service restarted
+    at the wall clock would be refused as a replay of its own earlier packets. It resumes from
+    the persisted timestamp; without it, it does not."""
     from fastapi.testclient import TestClient
 
     from gcs.api.main import create_app
     from gcs.link import signing as link_signing
 
     key = bytes(range(7, 39))
-    store = tmp_path / "ardupilot-storage.bin"
-    # stored 30 s in the past: ArduPilot boots a minute past it, 30 s ahead of the wall clock
-    _ardupilot_store(store, key, link_signing.now_ticks() - 30 * 100_000)
     signed = lambda s: s["connected"] and s["signing"] and s["signing"]["signed_accepted"] >= 2  # noqa: E731
-    with FakeAutopilot(flavor="ardupilot", listen="udpin:127.0.0.1:0", signing_store=store, ready_after_s=2.0) as fake:
+    with FakeAutopilot(flavor="ardupilot", listen="udpin:127.0.0.1:0", signing_key=key, time_scale=20.0,
+                       ready_after_s=2.0) as fake:
         with TestClient(create_app(settings), headers=AUTH) as client:
             vid = client.post(f"{API}/vehicles", headers=AUTH, json={
                 "url": f"udpout:127.0.0.1:{fake.address[1]}", "signing_key_hex": key.hex()}).json()["id"]
             assert _state_within(client, vid, signed, 8.0) is not None
         stamp_file = settings.data_dir / "signing" / f"vehicle-{vid}.stamp"
-        assert link_signing.TimestampStore(stamp_file).load() > link_signing.now_ticks() + 20 * 100_000
+        assert link_signing.TimestampStore(stamp_file).load() > link_signing.now_ticks()  # ahead, with the vehicle
         rejected = fake.state.rejected_signatures
         with TestClient(create_app(settings), headers=AUTH) as client:  # the restart
             assert _state_within(client, vid, signed, 8.0) is not None
