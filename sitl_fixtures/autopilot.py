@@ -91,7 +91,10 @@ class FakeAutopilot:
     autopilots. Tests pass a short value. `params` sets parameters before the
     vehicle starts, e.g. ``{"COM_OF_LOSS_T": 2.0}``; `max_speed_m_s` and
     `max_accel_m_s2` are the airframe's caps, the flavour's speed parameters
-    bound it further.
+    bound it further. `drag_per_s` is the airframe's linear horizontal drag k
+    (1/s, as PX4's SIH: SIH_KDV / SIH_MASS = 1): the body loses k v of the
+    acceleration its tilt gives, so the attitude reported is the thrust's, not the
+    motion's (0: none, the default).
     """
 
     def __init__(
@@ -105,6 +108,7 @@ class FakeAutopilot:
         time_scale: float = 1.0,
         max_speed_m_s: float = 17.0,
         max_accel_m_s2: float = 6.0,
+        drag_per_s: float = 0.0,
         seed: int = 0,
         system_id: int = 1,
         component_id: int = 1,
@@ -119,6 +123,8 @@ class FakeAutopilot:
         _check_positive("time_scale", time_scale)
         _check_positive("max_speed_m_s", max_speed_m_s)
         _check_positive("max_accel_m_s2", max_accel_m_s2)
+        if not (math.isfinite(drag_per_s) and 0.0 <= drag_per_s <= 5.0):
+            raise ConfigError(f"drag_per_s must be within [0, 5] 1/s, got {drag_per_s!r}")
         if not (-90.0 <= home_lat_deg <= 90.0 and -180.0 <= home_lon_deg <= 180.0):
             raise ConfigError(
                 f"home must be lat in [-90, 90], lon in [-180, 180], got ({home_lat_deg}, {home_lon_deg})"
@@ -148,7 +154,7 @@ class FakeAutopilot:
         self._peer = peer
         self._rng = np.random.default_rng(seed)
         self._origin = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
-        self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2)
+        self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2, drag_per_s=float(drag_per_s))
         self.profile = profile
         self.params = Params(flavor, system_id=self.system_id)
         for param_name, param_value in (params or {}).items():

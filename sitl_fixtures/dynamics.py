@@ -11,6 +11,9 @@ ArduPilot use so that velocity stays within limits even for far targets:
                                                    vertical within [-v_up, v_dn])
     a     = clamp(a_sp + K_V (v_cmd - v))         (norm <= a_max)
 
+With a linear drag k (``Limits.drag_per_s``) the body moves by a - k v_xy while its
+attitude shows a: the law above then lags unless the setpoint feeds k v forward.
+
 Unclamped this is a = a_sp + K_V K_P (p_sp - p) + K_V (v_sp - v): a PD law with
 stiffness K_V K_P and damping K_V; K_P = 1 /s and K_V = 4 /s make it critically
 damped (natural frequency 2 rad/s). Fields ignored by a setpoint are None, or
@@ -34,13 +37,15 @@ K_YAW_PER_S = 3.0
 
 @dataclass(frozen=True)
 class Limits:
-    """Kinematic limits: horizontal speed, climb and descent speed, acceleration norm, yaw rate."""
+    """Kinematic limits: horizontal speed, climb and descent speed, acceleration norm, yaw rate;
+    and the airframe's linear horizontal drag (1/s), which the controller does not know of."""
 
     max_speed_m_s: float = 17.0
     max_climb_m_s: float = 3.0
     max_descent_m_s: float = 1.5
     max_accel_m_s2: float = 6.0
     max_yaw_rate_rad_s: float = math.radians(150.0)
+    drag_per_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -102,7 +107,9 @@ def step(body: Body, sp: Setpoint, limits: Limits, *, dt_s: float, airborne: boo
     if sp.accel_ned_m_s2 is not None:
         accel = accel + np.nan_to_num(sp.accel_ned_m_s2)
     accel = _clamp_norm(accel, limits.max_accel_m_s2)
-    velocity = body.velocity_ned_m_s + accel * dt_s
+    # ``accel`` is what the thrust gives (the attitude follows it); the air takes k v of it
+    motion = accel - limits.drag_per_s * np.array([body.velocity_ned_m_s[0], body.velocity_ned_m_s[1], 0.0])
+    velocity = body.velocity_ned_m_s + motion * dt_s
     horizontal = _clamp_norm(velocity[:2], limits.max_speed_m_s)
     down = float(np.clip(velocity[2], -limits.max_climb_m_s, limits.max_descent_m_s))
     velocity = np.array([horizontal[0], horizontal[1], down])

@@ -223,6 +223,7 @@ class Vehicle:
             max_descent_m_s=max(min(cap.max_descent_m_s, refs.descent.read(p)), 0.1),
             max_accel_m_s2=max(accel, 0.1),
             max_yaw_rate_rad_s=max(math.radians(refs.yaw_rate_deg_s.read(p)), 0.01),
+            drag_per_s=cap.drag_per_s,
         )
 
     # ---------------------------------------------------------------- commands

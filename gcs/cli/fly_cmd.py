@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import math
 import sys
 import threading
 import time
@@ -65,6 +66,20 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
     return plan, mission
 
 
+def _parse_drag_ff(text: str) -> float | None:
+    """``--drag-ff``: 'auto' (None: estimate in flight) or a drag in [0, 5] 1/s."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise click.BadParameter(f"must be 'auto' or a number of 1/s in [0, 5], got {text!r}",
+                                 param_hint="--drag-ff") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 5.0):
+        raise click.BadParameter(f"must be 'auto' or a number of 1/s in [0, 5], got {text!r}", param_hint="--drag-ff")
+    return value
+
+
 @click.command("fly")
 @click.argument("plan_path", metavar="PLAN.json", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--mission", "mission_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -86,8 +101,10 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
               help="Seconds to wait for the vehicle's pre-arm checks to pass (PX4 and ArduCopter need 20-40 s after boot).")
 @click.option("--lead", "lead_s", default=0.0, show_default=True, type=float,
               help="Send setpoints this many seconds ahead of the plan clock, to cancel the autopilot's tracking lag.")
-@click.option("--drag-ff", "drag_per_s", default=0.0, show_default=True, type=float,
-              help="Airframe linear drag k (1/s), fed forward as k*v in the acceleration setpoint (PX4 SIH: 1.0).")
+@click.option("--drag-ff", "drag_ff", default="auto", show_default=True,
+              help="Airframe linear drag k (1/s), fed forward as k*v in the acceleration setpoint: 'auto' estimates "
+                   "it in flight from the vehicle's velocity and attitude (climb, transit, plan); a number fixes it "
+                   "(PX4 SIH: 1.0); 0 turns the feed-forward off.")
 @click.option("--mission-upload", is_flag=True, help="Fly the plan as an uploaded AUTO mission of waypoints.")
 @click.option("--allow-uncertified", is_flag=True, help="Fly a plan whose certificate says infeasible.")
 @click.option("--set-vehicle-limits", "set_vehicle_limits", is_flag=True,
@@ -112,7 +129,7 @@ def _load_inputs(plan_path: Path, mission_path: Path):  # noqa: ANN202 - (Trajec
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: Literal["hold", "rtl"], heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
-    drag_per_s: float, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
+    drag_ff: str, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
     adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None, on_tracking: str = "hold",
     tracking_window_s: float = 1.0,
 ) -> None:
@@ -123,6 +140,7 @@ def fly(
     WPNAV_ACCEL, ANGLE_MAX, ATC_SLEW_YAW...): a plan beyond them exits 2 naming the
     parameter, unless --set-vehicle-limits.
     """
+    drag_per_s = _parse_drag_ff(drag_ff)
     plan, mission = _load_inputs(plan_path, mission_path)
     if not plan.feasible and not allow_uncertified:
         raise click.BadParameter(

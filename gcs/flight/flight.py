@@ -44,6 +44,7 @@ from gcs.link import (
     CommandTimeout,
     ConnectionLost,
     ConstantSource,
+    DragEstimator,
     Flavor,
     LinkError,
     LocalTangentPlane,
@@ -120,6 +121,11 @@ class Flight:
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
         )
         self.recorder = FlightRecorder(plane=self.plane)
+        # drag_per_s None: the airframe's drag is estimated from its own telemetry and fed forward
+        self.drag_estimator = DragEstimator() if options.drag_per_s is None else None
+        self._drag_ff: Callable[[], float] | float = (
+            self.drag_estimator.per_s if self.drag_estimator is not None else float(options.drag_per_s or 0.0))
+        self._drag_at_plan_start: float | None = None
         self._operator: str | None = None
         self._t0 = time.monotonic()
         self._phase = Phase.CONNECT
@@ -178,6 +184,8 @@ class Flight:
         self.recorder.restart()
         unsub_link = self.link.on_event(self._on_link_event)
         unsub_tel = self.link.telemetry.subscribe(self.recorder.on_state)
+        unsub_drag = (self.link.telemetry.subscribe(self.drag_estimator.on_state)
+                      if self.drag_estimator is not None else (lambda: None))
         outcome: Outcome = "completed"
         message = "plan flown; vehicle holding at the last point"
         try:
@@ -228,6 +236,7 @@ class Flight:
             self._stop_stream()
             unsub_link()
             unsub_tel()
+            unsub_drag()
         self._set_phase(Phase.DONE)
         report = self._report(outcome, message)
         if self.summary_path is not None:
@@ -395,7 +404,7 @@ class Flight:
         if self.transit is None:
             raise PreflightError("no transit was planned before the flight flew it")
         source = PlanSource(self.transit.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale,
-                            drag_per_s=self.options.drag_per_s)
+                            drag_per_s=self._drag_ff)
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._watch(source, self.transit.trajectory)
         self._event("transit_started", f"{source.duration_s:.1f} s around the obstacles")
@@ -483,8 +492,9 @@ class Flight:
         self._set_phase(Phase.PLAN)
         source = PlanSource(
             self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale, lead_s=self.options.lead_s,
-            drag_per_s=self.options.drag_per_s,
+            drag_per_s=self._drag_ff,
         )
+        self._note_drag()
         self._plan_source = source
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_t0 = self.streamer.source_t0
@@ -500,6 +510,29 @@ class Flight:
         self._watched = None
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
 
+    def _note_drag(self) -> None:
+        """The drag feed-forward the plan starts with, as an event (and in the summary)."""
+        ff = self._drag_ff
+        self._drag_at_plan_start = float(ff() if callable(ff) else ff)
+        if self.drag_estimator is None:
+            self._event("drag_ff", f"fixed at {self._drag_at_plan_start:g} 1/s by the operator")
+            return
+        est = self.drag_estimator.estimate()
+        if est is None:
+            self._event("drag_ff", "no estimate yet (too little flight at speed): 0 until the plan's first seconds give one")
+        else:
+            self._event("drag_ff", f"estimated {est.per_s:.3f} 1/s from {est.seconds:.1f} s of flight at "
+                                   f"{est.speed_mean_m_s:.1f} m/s ({est.source})")
+
+    def _drag_summary(self) -> dict[str, Any]:
+        est = None if self.drag_estimator is None else self.drag_estimator.estimate()
+        return {
+            "mode": "fixed" if self.drag_estimator is None else "estimated",
+            "per_s_at_plan_start": None if self._drag_at_plan_start is None else round(self._drag_at_plan_start, 4),
+            "per_s_final": round(float(self._drag_ff() if callable(self._drag_ff) else self._drag_ff), 4),
+            "estimate": None if est is None else est.as_dict(),
+        }
+
     def _slow_down(self, source: PlanSource, detail: str) -> None:
         """``on_tracking="slow"``: the rest of the plan, from rest where the setpoint is, at half the speed."""
         self._slowed = True
@@ -507,7 +540,7 @@ class Flight:
         tp = source.plan_time_s(max(0.0, time.monotonic() - (self.streamer.source_t0 or time.monotonic())))
         rest = self.trajectory.tail(min(tp, float(self.trajectory.duration_s) - 1e-3))
         slow = PlanSource(rest, altitude_m=self.altitude_m, time_scale=0.5 * self.time_scale,
-                          drag_per_s=self.options.drag_per_s)
+                          drag_per_s=self._drag_ff)
         self._event("tracking_exceeded", f"{detail}; flying the rest of the plan at half the speed")
         self.streamer.switch(slow, expected_modes=self._expected_modes)
         self._watch(slow, rest)
@@ -722,6 +755,7 @@ class Flight:
                 "altitude_m": self.altitude_m, "rate_hz": self.streamer.rate_hz, "time_scale": self.time_scale,
                 "policy": self.policy.__dict__, "mission_upload": self.mission_upload,
                 "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s, "drag_per_s": self.options.drag_per_s,
+                "drag_ff": self._drag_summary(),
                 "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
                 "frame": "global_int" if self.plane is not None else "local_ned",
                 "tracking_margin_m": self.options.margin_m, "on_tracking": self.options.on_tracking,

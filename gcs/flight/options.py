@@ -59,7 +59,10 @@ class FlightOptions:
     the autopilot's systematic tracking lag, and ``drag_per_s`` adds ``k v`` to the
     acceleration feed-forward for an airframe with linear drag ``k`` (1/s; PX4's SIH
     quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
-    to its velocity integrator (see ``benchmarks/bench_sitl.py``).
+    to its velocity integrator. ``None`` (the default) estimates ``k`` in flight from
+    the vehicle's own telemetry (:class:`gcs.link.DragEstimator`: velocity and attitude
+    in the climb, the transit and the plan itself) and feeds the latest estimate forward;
+    a number fixes it, 0 turns the feed-forward off (see ``benchmarks/bench_tracking.py``).
 
     ``transit_planner`` makes every metre flown certified: called before take-off with the
     vehicle's position in the mission frame and the plan's start state (position, velocity,
@@ -95,7 +98,7 @@ class FlightOptions:
     command_retries: int = 5
     telemetry_rate_hz: float | None = 20.0
     lead_s: float = 0.0
-    drag_per_s: float = 0.0
+    drag_per_s: float | None = None
     mission: Any | None = None
     transit_planner: Callable[..., Any] | None = None
     tracking_margin_m: float | None = None
@@ -109,8 +112,9 @@ class FlightOptions:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not (math.isfinite(self.lead_s) and 0.0 <= self.lead_s <= 2.0):
             raise ValueError(f"lead_s must be within [0, 2] s, got {self.lead_s!r}")
-        if not (math.isfinite(self.drag_per_s) and 0.0 <= self.drag_per_s <= 5.0):
-            raise ValueError(f"drag_per_s must be within [0, 5] 1/s, got {self.drag_per_s!r}")
+        if self.drag_per_s is not None and not (
+                isinstance(self.drag_per_s, int | float) and math.isfinite(self.drag_per_s) and 0.0 <= self.drag_per_s <= 5.0):
+            raise ValueError(f"drag_per_s must be within [0, 5] 1/s, or None to estimate it, got {self.drag_per_s!r}")
         if self.on_tracking not in ("hold", "slow"):
             raise ValueError(f"on_tracking must be 'hold' or 'slow', got {self.on_tracking!r}")
         if not (math.isfinite(self.tracking_window_s) and self.tracking_window_s >= 0):

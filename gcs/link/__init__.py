@@ -53,6 +53,7 @@ if TYPE_CHECKING:
         PreflightError,
         UnexpectedMode,
     )
+    from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
     from gcs.link.failsafe import offboard_loss_hold
     from gcs.link.flavors import ARDUPILOT, FLAVORS, PX4, Flavor, flavor_from_autopilot, is_armed
     from gcs.link.limits import (
@@ -114,6 +115,9 @@ _MODULE_OF = {
     "PlanExceedsLimits": "gcs.link.errors",
     "PreflightError": "gcs.link.errors",
     "UnexpectedMode": "gcs.link.errors",
+    "DragEstimate": "gcs.link.drag",
+    "DragEstimator": "gcs.link.drag",
+    "thrust_accel_xy": "gcs.link.drag",
     "offboard_loss_hold": "gcs.link.failsafe",
     "ARDUPILOT": "gcs.link.flavors",
     "FLAVORS": "gcs.link.flavors",
@@ -167,6 +171,8 @@ __all__ = [
     "CommandTimeout",
     "ConnectionLost",
     "ConstantSource",
+    "DragEstimate",
+    "DragEstimator",
     "Endpoint",
     "FLAVORS",
     "Flavor",
@@ -224,6 +230,7 @@ __all__ = [
     "request_streams",
     "sample_waypoints",
     "streams_for",
+    "thrust_accel_xy",
     "upload_mission",
     "wait_ready",
 ]

@@ -44,7 +44,9 @@ class SetpointSource(Protocol):
 class PlanSource:
     """The BP on the flight clock ``tau = elapsed_s * time_scale + lead_s``, warped by a
     :class:`~gcs.link.playback.TimeWarp` (ramps from and to a standstill, on the path);
-    after the end, a hold at its last point."""
+    after the end, a hold at its last point. ``drag_per_s`` (1/s, or a callable giving it
+    at each tick, e.g. :meth:`gcs.link.drag.DragEstimator.per_s`) adds ``k v`` to the
+    acceleration setpoint."""
 
     def __init__(
         self,
@@ -54,16 +56,20 @@ class PlanSource:
         time_scale: float = 1.0,
         ramp_accel_m_s2: float | None = 2.0,
         lead_s: float = 0.0,
-        drag_per_s: float = 0.0,
+        drag_per_s: float | Callable[[], float] = 0.0,
     ) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be a finite number > 0, got {time_scale}")
         if not (math.isfinite(lead_s) and lead_s >= 0):
             raise ValueError(f"lead_s must be a finite number >= 0, got {lead_s}")
         self.lead_s = float(lead_s)
-        if not (math.isfinite(drag_per_s) and drag_per_s >= 0):
-            raise ValueError(f"drag_per_s must be a finite number >= 0, got {drag_per_s}")
-        self.drag_per_s = float(drag_per_s)
+        if callable(drag_per_s):
+            self._drag: Callable[[], float] = drag_per_s
+        else:
+            if not (math.isfinite(drag_per_s) and drag_per_s >= 0):
+                raise ValueError(f"drag_per_s must be a finite number >= 0, got {drag_per_s}")
+            fixed = float(drag_per_s)
+            self._drag = lambda: fixed
         self.trajectory = trajectory
         self.altitude_m = float(altitude_m)
         self.time_scale = float(time_scale)
@@ -71,6 +77,11 @@ class PlanSource:
         self.warp = TimeWarp.for_plan(trajectory, accel_m_s2=ramp_accel_m_s2)
         end = plan_setpoints(trajectory, np.array([self.duration_s]), altitude_m=altitude_m)
         self.final = hold_setpoint(end.position_ned_m[0], yaw_rad=float(end.yaw_rad[0]))
+
+    @property
+    def drag_per_s(self) -> float:
+        """The drag fed forward now (1/s): the fixed value, or the estimator's latest."""
+        return float(self._drag())
 
     @property
     def flight_duration_s(self) -> float:
@@ -89,10 +100,11 @@ class PlanSource:
             return self.final, True
         t, rate, rate_dot = self.warp.evaluate(np.array([tau]))
         sp = plan_setpoints(self.trajectory, t, altitude_m=self.altitude_m, rate=rate, rate_dot_per_s=rate_dot)
-        if self.drag_per_s:
+        drag = self.drag_per_s
+        if drag > 0 and math.isfinite(drag):
             # the airframe's linear drag (a = -k v) as acceleration feed-forward: the autopilot's
             # velocity integrator would otherwise carry it, and lag whenever the velocity turns
-            sp = dataclasses.replace(sp, accel_ned_m_s2=sp.accel_ned_m_s2 + self.drag_per_s * sp.velocity_ned_m_s)
+            sp = dataclasses.replace(sp, accel_ned_m_s2=sp.accel_ned_m_s2 + drag * sp.velocity_ned_m_s)
         return sp, False
 
 

@@ -38,7 +38,8 @@ class VehicleState:
 
     ``position_ned_m`` / ``velocity_ned_m_s`` are ``(3,)`` read-only arrays (None
     before the first LOCAL_POSITION_NED); ``lat_deg``/``lon_deg``/``alt_amsl_m``/
-    ``alt_rel_m`` come from GLOBAL_POSITION_INT; ``*_boot_ms`` are the vehicle's own
+    ``alt_rel_m`` come from GLOBAL_POSITION_INT; ``roll_rad``/``pitch_rad``/``yaw_rad`` from
+    ATTITUDE; ``*_boot_ms`` are the vehicle's own
     ``time_boot_ms`` stamps of those reports. ``mode`` is the flavour's mode name
     ("OFFBOARD", "GUIDED", ...), ``flavor`` "px4" or "ardupilot". ``*_time_s`` are
     ``time.monotonic()`` stamps of receipt. ``sensors_present``/``sensors_health`` are
@@ -65,6 +66,9 @@ class VehicleState:
     global_time_s: float | None = None
     global_boot_ms: int | None = None
     yaw_rad: float | None = None
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    attitude_boot_ms: int | None = None
     battery_voltage_v: float | None = None
     battery_remaining_pct: int | None = None
     home_lat_deg: float | None = None
@@ -186,7 +190,8 @@ class Telemetry:
                 global_boot_ms=int(msg.time_boot_ms),
             )
         elif kind == "ATTITUDE":
-            new = dataclasses.replace(st, yaw_rad=float(msg.yaw))
+            new = dataclasses.replace(st, yaw_rad=float(msg.yaw), roll_rad=float(msg.roll), pitch_rad=float(msg.pitch),
+                                      attitude_boot_ms=int(msg.time_boot_ms))
         elif kind == "SYS_STATUS":
             volt = None if msg.voltage_battery == 65535 else msg.voltage_battery * 1e-3
             pct = None if msg.battery_remaining < 0 else int(msg.battery_remaining)
