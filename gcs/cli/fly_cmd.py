@@ -23,6 +23,7 @@ the start at v_max) exceeds the mission's ``vehicle.endurance_s`` less ``reserve
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import json
 import math
@@ -217,6 +218,8 @@ def fly(
                     click.echo(f"vehicle limit {name} raised from {old:g} to {new:g} for this flight", err=True)
                 if failsafe_note:
                     click.echo(f"offboard-loss failsafe set to hold for this flight: {failsafe_note}", err=True)
+                if not changed:  # the tilt limit read: a plan the airframe's drag cannot hold is refused at its start
+                    options = dataclasses.replace(options, vehicle_limits=check.limits)
                 if controller is None:
                     report = _fly_with_progress(link, plan.trajectory(), options)
                 else:

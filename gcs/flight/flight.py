@@ -61,6 +61,7 @@ from gcs.link import (
     VehicleState,
     check_streams,
     commands,
+    drag_refusal,
     hold_setpoint,
     mission_complete,
     mission_items,
@@ -495,6 +496,7 @@ class Flight:
             drag_per_s=self._drag_ff,
         )
         self._note_drag()
+        self._check_drag()
         self._plan_source = source
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_t0 = self.streamer.source_t0
@@ -523,6 +525,23 @@ class Flight:
         else:
             self._event("drag_ff", f"estimated {est.per_s:.3f} 1/s from {est.seconds:.1f} s of flight at "
                                    f"{est.speed_mean_m_s:.1f} m/s ({est.source})")
+
+    def _check_drag(self) -> None:
+        """Refuse, before the plan, a plan whose speed the airframe's drag and tilt limit cannot hold."""
+        limits = self.options.vehicle_limits
+        tilt = None if limits is None else limits.tilt_accel()
+        if tilt is None:
+            return
+        if self.drag_estimator is None:
+            k, source = float(self.options.drag_per_s or 0.0), "set by the operator"
+        else:
+            est = self.drag_estimator.estimate()
+            if est is None:
+                return
+            k, source = est.per_s, f"estimated from {est.seconds:.0f} s of flight"
+        why = drag_refusal(self.trajectory, drag_per_s=k, tilt=tilt, source=source)
+        if why is not None:
+            raise _Interrupted("airframe_limit", why)
 
     def _drag_summary(self) -> dict[str, Any]:
         est = None if self.drag_estimator is None else self.drag_estimator.estimate()
@@ -619,6 +638,10 @@ class Flight:
             commanded = self._command_mode_best_effort("hold")
             slowed = " after slowing to half the speed" if self._slowed else ""
             return "tracking_exceeded", f"{intr.detail}{slowed}: the flight left its certificate; {commanded}"
+        if intr.kind == "airframe_limit":
+            self._event("airframe_limit", intr.detail)
+            commanded = self._command_mode_best_effort("hold")
+            return "tracking_exceeded", f"{intr.detail}; the plan was not flown, {commanded}"
         if intr.kind in ("aborted", "held"):
             self._event(intr.kind, "by the operator")
             commanded = self._command_mode_best_effort(self.policy.on_abort if intr.kind == "aborted" else "hold")

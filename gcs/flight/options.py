@@ -63,6 +63,10 @@ class FlightOptions:
     the vehicle's own telemetry (:class:`gcs.link.DragEstimator`: velocity and attitude
     in the climb, the transit and the plan itself) and feeds the latest estimate forward;
     a number fixes it, 0 turns the feed-forward off (see ``benchmarks/bench_tracking.py``).
+    ``vehicle_limits`` (a :class:`gcs.link.VehicleLimits`, as the pre-flight limits check
+    read them) lets the flight refuse, at the plan's start, a plan whose speed the airframe
+    cannot hold against that drag within its tilt limit (:func:`gcs.link.limits.drag_refusal`):
+    the vehicle holds at the start and the outcome is ``tracking_exceeded``, naming the speed.
 
     ``transit_planner`` makes every metre flown certified: called before take-off with the
     vehicle's position in the mission frame and the plan's start state (position, velocity,
@@ -99,6 +103,7 @@ class FlightOptions:
     telemetry_rate_hz: float | None = 20.0
     lead_s: float = 0.0
     drag_per_s: float | None = None
+    vehicle_limits: Any | None = None
     mission: Any | None = None
     transit_planner: Callable[..., Any] | None = None
     tracking_margin_m: float | None = None

@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from gcs.link import commands
     from gcs.link.codec import read_tlog
     from gcs.link.connection import VehicleLink
+    from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
     from gcs.link.errors import (
         CommandDenied,
         CommandTimeout,
@@ -53,7 +54,6 @@ if TYPE_CHECKING:
         PreflightError,
         UnexpectedMode,
     )
-    from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
     from gcs.link.failsafe import offboard_loss_hold
     from gcs.link.flavors import ARDUPILOT, FLAVORS, PX4, Flavor, flavor_from_autopilot, is_armed
     from gcs.link.limits import (
@@ -62,6 +62,8 @@ if TYPE_CHECKING:
         VehicleLimits,
         check_plan,
         check_vehicle_for_plan,
+        drag_refusal,
+        holdable_speed_m_s,
         raised_limits,
         read_vehicle_limits,
     )
@@ -130,6 +132,8 @@ _MODULE_OF = {
     "FlightKind": "gcs.link.limits",
     "check_plan": "gcs.link.limits",
     "check_vehicle_for_plan": "gcs.link.limits",
+    "drag_refusal": "gcs.link.limits",
+    "holdable_speed_m_s": "gcs.link.limits",
     "raised_limits": "gcs.link.limits",
     "read_vehicle_limits": "gcs.link.limits",
     "mission_complete": "gcs.link.mission_upload",
@@ -215,8 +219,10 @@ __all__ = [
     "check_streams",
     "check_vehicle_for_plan",
     "commands",
+    "drag_refusal",
     "flavor_from_autopilot",
     "hold_setpoint",
+    "holdable_speed_m_s",
     "is_armed",
     "mission_complete",
     "mission_items",

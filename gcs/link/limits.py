@@ -35,6 +35,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numpy as np
+
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ParameterError, ParameterSetFailed, PlanExceedsLimits
 from gcs.link.params import ParamClient
@@ -169,6 +171,13 @@ class VehicleLimits:
     def value(self, quantity: Quantity, kind: FlightKind = "setpoints") -> float | None:
         lim = self.limit(quantity, kind)
         return None if lim is None else lim.value
+
+    def tilt_accel(self) -> Limit | None:
+        """The tilt limit (MPC_TILTMAX_AIR, ANGLE_MAX) as the horizontal acceleration it allows
+        the thrust, whatever the flight: what must hold the airframe's drag at speed."""
+        tilts = [p for p in self.params if p.quantity == "accel_xy" and p.raw_unit in ("deg", "cdeg")
+                 and p.value is not None]
+        return min(tilts, key=lambda p: p.value or math.inf) if tilts else None
 
     def param(self, name: str) -> Limit:
         for p in self.params:
@@ -331,6 +340,37 @@ def check_vehicle_for_plan(link: VehicleLink, certificate: Any, *, mission_uploa
     pre-flight check the CLI and the API both run before they build a Flight."""
     limits = read_vehicle_limits(link, client=client, timeout_s=timeout_s)
     return check_plan(limits, certificate, kind="mission" if mission_upload else "setpoints")
+
+
+def holdable_speed_m_s(accel_max_m_s2: float, drag_per_s: float) -> float:
+    """The fastest level flight a linear drag ``k`` (1/s) lets a tilt-bound thrust of
+    ``accel_max_m_s2`` hold: ``a_max / k`` (PX4 SIH: 9.81 / 1 = 9.8 m/s; inf without drag)."""
+    return math.inf if drag_per_s <= 0 else accel_max_m_s2 / drag_per_s
+
+
+def drag_refusal(trajectory: Any, *, drag_per_s: float, tilt: Limit, source: str = "",
+                 samples: int = 4001) -> str | None:
+    """Why the airframe cannot fly ``trajectory`` with its drag, or None when it can.
+
+    The thrust must give the plan's acceleration plus the drag's ``k v`` at every instant
+    (the feed-forward asks for exactly that): the largest ``|a + k v|`` over ``samples``
+    instants is held against the tilt limit ``tilt`` (:meth:`VehicleLimits.tilt_accel`).
+    The refusal names the plan's speed there and the fastest speed the airframe holds.
+    """
+    if drag_per_s <= 0 or tilt.value is None:
+        return None
+    t = np.linspace(0.0, float(trajectory.duration_s), samples)
+    v, a = np.asarray(trajectory.velocity(t)), np.asarray(trajectory.acceleration(t))
+    need = np.hypot(*(a + drag_per_s * v).T)
+    worst = int(np.argmax(need))
+    if need[worst] <= tilt.value * 1.0001:
+        return None
+    speed = float(np.hypot(*v[worst]))
+    return (f"the airframe cannot hold the plan's {speed:.2f} m/s at t = {t[worst]:.1f} s: its drag "
+            f"{drag_per_s:.3f} 1/s{(' (' + source + ')') if source else ''} and the plan's acceleration need "
+            f"{need[worst]:.2f} m/s^2 of thrust there, the tilt limit {tilt.describe()} gives "
+            f"{tilt.value:.2f} m/s^2, which holds at most {holdable_speed_m_s(tilt.value, drag_per_s):.2f} m/s "
+            "in straight flight; replan slower (a lower vehicle v_max_m_s)")
 
 
 @contextlib.contextmanager
