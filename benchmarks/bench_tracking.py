@@ -34,6 +34,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pymavlink import mavutil
+
 from sitl_fixtures import real_sitl
 from sitl_fixtures.stalls import StallMeter
 
@@ -71,6 +73,7 @@ def fly_once(flavor: str, sitl_dir: Path, speedup: float, workdir: Path, *, plan
     ff = summary["options"].get("drag_ff") or {}
     est = ff.get("estimate") or {}
     gap = meter.longest_gap
+    sim_rate = simulator_rate(Path(summary["tlog_path"])) if summary.get("tlog_path") else None
     return {
         "autopilot": flavor, "speedup": sitl.speedup, "outcome": summary["outcome"], "exit": proc.returncode,
         "message": summary["message"], "fly_args": " ".join(fly_args) or "(defaults)",
@@ -82,7 +85,25 @@ def fly_once(flavor: str, sitl_dir: Path, speedup: float, workdir: Path, *, plan
         "overruns": summary.get("stream_overruns"), "wall_s": summary.get("duration_wall_s"),
         "load_start": round(load_start[0], 2), "load_end": round(load_end[0], 2),
         "stall_ms": None if gap is None else round(gap.duration_s * 1000.0), "stall_says": meter.describe(),
+        "sim_rate": sim_rate,
     }
+
+
+def simulator_rate(tlog: Path) -> float | None:
+    """Vehicle seconds per wall second while armed: the vehicle's ``time_boot_ms`` against the
+    .tlog's receive stamps over LOCAL_POSITION_NED (a simulator that cannot keep its speed-up
+    on a loaded machine runs below it, and a plan streamed at the speed-up then runs ahead)."""
+    log = mavutil.mavlink_connection(str(tlog))
+    stamps = []
+    while True:
+        msg = log.recv_match(type="LOCAL_POSITION_NED")
+        if msg is None:
+            break
+        stamps.append((msg._timestamp, msg.time_boot_ms / 1000.0))
+    if len(stamps) < 20:
+        return None
+    (w0, b0), (w1, b1) = stamps[len(stamps) // 10], stamps[-1]
+    return round((b1 - b0) / (w1 - w0), 3) if w1 > w0 else None
 
 
 def meets(row: dict[str, Any]) -> bool:
@@ -96,7 +117,7 @@ def table(rows: list[dict[str, Any]]) -> str:
         ("cross_p50_m", "{:.2f}"), ("cross_p95_m", "{:.2f}"), ("cross_max_m", "{:.2f}"),
         ("ontime_p50_m", "{:.2f}"), ("ontime_p95_m", "{:.2f}"), ("ontime_max_m", "{:.2f}"),
         ("drag_mode", "{}"), ("drag_at_plan_start", "{:.3f}"), ("drag_final", "{:.3f}"), ("drag_seconds", "{:.0f}"),
-        ("overruns", "{}"), ("load_start", "{:.1f}"), ("load_end", "{:.1f}"), ("stall_ms", "{}"),
+        ("overruns", "{}"), ("sim_rate", "{:.2f}"), ("load_start", "{:.1f}"), ("load_end", "{:.1f}"), ("stall_ms", "{}"),
     ]
     lines = ["| " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * len(cols)]
     for row in rows:

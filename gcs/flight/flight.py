@@ -125,7 +125,7 @@ class Flight:
         # drag_per_s None: the airframe's drag is estimated from its own telemetry and fed forward
         self.drag_estimator = DragEstimator() if options.drag_per_s is None else None
         self._drag_ff: Callable[[], float] | float = (
-            self.drag_estimator.per_s if self.drag_estimator is not None else float(options.drag_per_s or 0.0))
+            self._estimated_drag if self.drag_estimator is not None else float(options.drag_per_s or 0.0))
         self._drag_at_plan_start: float | None = None
         self._operator: str | None = None
         self._t0 = time.monotonic()
@@ -512,6 +512,13 @@ class Flight:
         self._watched = None
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
 
+    def _estimated_drag(self) -> float:
+        """The estimated drag to feed forward now: the estimate where the flavour's acceleration
+        setpoint feeds the thrust (``Flavor.drag_feed_forward``: PX4), else 0 (recorded only)."""
+        if self.drag_estimator is None or self._flavor is None or not self._flavor.drag_feed_forward:
+            return 0.0
+        return self.drag_estimator.per_s()
+
     def _note_drag(self) -> None:
         """The drag feed-forward the plan starts with, as an event (and in the summary)."""
         ff = self._drag_ff
@@ -523,8 +530,10 @@ class Flight:
         if est is None:
             self._event("drag_ff", "no estimate yet (too little flight at speed): 0 until the plan's first seconds give one")
         else:
+            fed = ("fed forward" if self._require_flavor().drag_feed_forward
+                   else f"not fed forward: {self._require_flavor().name} carries the drag in its own velocity controller")
             self._event("drag_ff", f"estimated {est.per_s:.3f} 1/s from {est.seconds:.1f} s of flight at "
-                                   f"{est.speed_mean_m_s:.1f} m/s ({est.source})")
+                                   f"{est.speed_mean_m_s:.1f} m/s ({est.source}); {fed}")
 
     def _check_drag(self) -> None:
         """Refuse, before the plan, a plan whose speed the airframe's drag and tilt limit cannot hold."""
@@ -547,6 +556,7 @@ class Flight:
         est = None if self.drag_estimator is None else self.drag_estimator.estimate()
         return {
             "mode": "fixed" if self.drag_estimator is None else "estimated",
+            "fed_forward": self.drag_estimator is None or (self._flavor is not None and self._flavor.drag_feed_forward),
             "per_s_at_plan_start": None if self._drag_at_plan_start is None else round(self._drag_at_plan_start, 4),
             "per_s_final": round(float(self._drag_ff() if callable(self._drag_ff) else self._drag_ff), 4),
             "estimate": None if est is None else est.as_dict(),

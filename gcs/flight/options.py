@@ -61,7 +61,10 @@ class FlightOptions:
     quadrotor: SIH_KDV / SIH_MASS = 1.0), which PX4's controller otherwise leaves
     to its velocity integrator. ``None`` (the default) estimates ``k`` in flight from
     the vehicle's own telemetry (:class:`gcs.link.DragEstimator`: velocity and attitude
-    in the climb, the transit and the plan itself) and feeds the latest estimate forward;
+    in the climb, the transit and the plan itself) and feeds the latest estimate forward
+    where the autopilot's acceleration setpoint feeds its thrust (``Flavor.drag_feed_forward``:
+    PX4; ArduCopter carries the drag in its own velocity controller, and the estimate is only
+    recorded);
     a number fixes it, 0 turns the feed-forward off (see ``benchmarks/bench_tracking.py``).
     ``vehicle_limits`` (a :class:`gcs.link.VehicleLimits`, as the pre-flight limits check
     read them) lets the flight refuse, at the plan's start, a plan whose speed the airframe

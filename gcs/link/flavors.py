@@ -176,6 +176,12 @@ class Flavor:
     stream_groups: bool  # honours REQUEST_DATA_STREAM where SET_MESSAGE_INTERVAL is refused (ArduPilot)
     param_encoding: Literal["bytewise", "c_cast"]  # integers in PARAM_VALUE when AUTOPILOT_VERSION does not say
     offboard_loss: OffboardLossParam | None = field(default=None)  # None: it holds by itself
+    # the acceleration of SET_POSITION_TARGET_* goes to the thrust as a feed-forward (PX4's
+    # mc_pos_control), so the airframe's drag k v belongs in it; ArduCopter's GUIDED takes it as
+    # the target's own acceleration, integrates its target with it between setpoints and carries
+    # the drag in its velocity controller (measured on ArduCopter 4.7 SITL at speed-up 4, a 9 m/s
+    # pattern: on-time p95 0.76 m without k v, 6.6 m with it): the estimate is only recorded there
+    drag_feed_forward: bool = False
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -218,6 +224,7 @@ PX4 = Flavor(
     ekf_status_report=False,
     stream_groups=False,
     param_encoding="bytewise",
+    drag_feed_forward=True,
     # COM_OBL_RC_ACT: 5 is Hold; 3 Return, 4 Land and 5 are an operator's pilot-free choice
     offboard_loss=OffboardLossParam("COM_OBL_RC_ACT", hold=5, kept={3: "Return", 4: "Land", 5: "Hold"}),
 )

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -18,7 +19,14 @@ from click.testing import CliRunner
 
 from gcs.cli import main
 from gcs.flight import FlightOptions, fly_plan
-from gcs.link import DragEstimator, PlanSource, VehicleState, thrust_accel_xy
+from gcs.link import (
+    DragEstimator,
+    PlanSource,
+    VehicleState,
+    holdable_speed_m_s,
+    read_vehicle_limits,
+    thrust_accel_xy,
+)
 from sitl_fixtures import FakeAutopilot
 
 G = 9.80665
@@ -133,7 +141,7 @@ def test_the_default_flight_estimates_the_drag_and_tracks_like_the_tuned_one(dra
     default = _fly(draggy_fakes(), make_link, trajectory)
     assert default.outcome == "completed", default.message
     ff = default.options["drag_ff"]
-    assert default.options["drag_per_s"] is None and ff["mode"] == "estimated"
+    assert default.options["drag_per_s"] is None and ff["mode"] == "estimated" and ff["fed_forward"]
     # estimated on the way to the start (about 100 m from home), before the plan begins
     assert ff["per_s_at_plan_start"] == pytest.approx(DRAG, rel=0.15)
     assert ff["estimate"]["per_s"] == pytest.approx(DRAG, rel=0.15)
@@ -153,8 +161,10 @@ def test_a_drag_free_vehicle_is_estimated_near_zero(make_fake, make_link, trajec
     fake = make_fake("ardupilot", time_scale=TIME_SCALE)
     report = _fly(fake, make_link, trajectory)
     assert report.outcome == "completed", report.message
-    est = report.options["drag_ff"]["estimate"]
-    assert est is not None and abs(est["per_s"]) < 0.1
+    ff = report.options["drag_ff"]
+    assert ff["estimate"] is not None and abs(ff["estimate"]["per_s"]) < 0.1
+    # ArduCopter's GUIDED takes the acceleration as the target's own: the estimate is recorded, not fed
+    assert ff["fed_forward"] is False and ff["per_s_final"] == 0.0
 
 
 @pytest.mark.parametrize("bad", ["fast", "-1", "7", "nan"])
@@ -163,3 +173,26 @@ def test_gcs_fly_refuses_a_bad_drag_ff(bad: str, tmp_path) -> None:
                                        "--connect", "udpout:127.0.0.1:9", "--drag-ff", bad])
     assert result.exit_code == 2
     assert "--drag-ff" in result.output and "'auto' or a number" in result.output
+
+
+def test_holdable_speed_is_the_tilt_over_the_drag() -> None:
+    assert holdable_speed_m_s(G, 1.0) == pytest.approx(G)  # PX4 SIH: 45 deg, k = 1
+    assert holdable_speed_m_s(5.0, 0.0) == math.inf
+
+
+def test_a_plan_faster_than_the_airframe_can_hold_is_refused_at_its_start_naming_the_speed(
+        draggy_fakes, make_link, trajectory) -> None:
+    fake = draggy_fakes()
+    # PX4 SIH's 45 deg: 9.8 m/s^2 of thrust holds 9.8 m/s against k = 1; the plan peaks at 14.8 m/s
+    assert fake.params.set(fake.params.index_of("MPC_TILTMAX_AIR"), 45.0)
+    link = make_link(fake)
+    limits = read_vehicle_limits(link)
+    report = fly_plan(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+                                                      telemetry_rate_hz=RATE_HZ, vehicle_limits=limits))
+    assert report.outcome == "tracking_exceeded", report.message
+    assert "cannot hold the plan's" in report.message and "MPC_TILTMAX_AIR" in report.message
+    held = re.search(r"holds at most (\d+\.\d+) m/s", report.message)
+    assert held is not None and 8.0 < float(held.group(1)) < 12.0, report.message  # 9.8 / k, k estimated near 1
+    kinds = [e.kind for e in report.events]
+    assert "airframe_limit" in kinds and "plan_started" not in kinds
+    assert fake.state.mode == "HOLD" and fake.state.armed

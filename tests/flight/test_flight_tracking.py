@@ -1,0 +1,82 @@
+"""Tracking at cruise speed with the default ``gcs fly`` options on the real autopilots (slow).
+
+The stored 10-minute wide-area plan (``tests/data/wide-tracking-10min.*``: the 1 km x 1 km
+mission of ``gcs/scenarios/wide/wide-1km-beta-10min.json`` at 9 m/s, flown as a
+parallel-track pattern whose turns keep to 2 m/s^2) is flown by ``gcs fly PLAN --mission M
+--connect URL --time-scale S`` and nothing else, on a freshly booted PX4 SIH (real time,
+linear drag 1/s: the flight must estimate it and feed it forward) and ArduCopter SITL at
+speed-up 4. Issue 18's bounds: cross-track p95 <= 1 m, on-time p95 <= 1.5 m. Those two are
+timing figures: a miss that a stall of the machine explains (``sitl_fixtures.stalls``) is
+flown again; everything else is a plain assert. ``benchmarks/bench_tracking.py`` prints the
+same flight as a table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import load_plan
+from sitl_fixtures import real_sitl
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
+
+ROOT = Path(__file__).resolve().parents[2]
+SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
+DATA = ROOT / "tests" / "data"
+PLAN, MISSION = DATA / "wide-tracking-10min.plan.json", DATA / "wide-tracking-10min.mission.json"
+GCS = Path(sys.executable).with_name("gcs")
+CROSS_P95_M, ONTIME_P95_M = 1.0, 1.5
+SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+
+
+def test_the_stored_plan_is_a_ten_minute_wide_area_plan_both_autopilots_accept() -> None:
+    plan = load_plan(PLAN)
+    mission = json.loads(MISSION.read_text())
+    assert plan.feasible and plan.duration_s == 600.0
+    assert mission["area"]["x_max_m"] - mission["area"]["x_min_m"] >= 1000.0
+    # within PX4's MPC_XY_VEL_MAX 12 and ArduCopter's WPNAV_SPEED 10 m/s and WPNAV_ACCEL 2.5 m/s^2
+    assert 8.5 < plan.certificate.speed_max_m_s <= 9.0
+    assert plan.certificate.accel_max_m_s2 is not None and plan.certificate.accel_max_m_s2 <= 2.5
+
+
+@pytest.mark.slow
+@pytest.mark.flaky(reruns=1, only_rerun=["MachineStalled"])
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_options(flavor: str, tmp_path: Path) -> None:
+    if not real_sitl.binaries_present(SITL_DIR, flavor):  # type: ignore[arg-type]
+        why = f"real {flavor} SITL not found under {SITL_DIR}"
+        if os.environ.get("GCS_REQUIRE_SITL") == "1":
+            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
+        pytest.skip(why)
+    sitl = real_sitl.start(flavor, SITL_DIR, tmp_path / "sitl", speedup=SPEEDUP[flavor])  # type: ignore[arg-type]
+    logs = tmp_path / "logs"
+    try:
+        with StallMeter() as meter:
+            proc = subprocess.run(
+                [str(GCS), "fly", str(PLAN), "--mission", str(MISSION), "--connect", sitl.gcs_url,
+                 "--time-scale", f"{sitl.speedup:g}", "--ready-timeout", "240", "--log-dir", str(logs)],
+                capture_output=True, text=True, timeout=1800,
+            )
+    finally:
+        sitl.stop()
+    (summary_path,) = logs.glob("*.summary.json")
+    summary = json.loads(summary_path.read_text())
+    assert summary["outcome"] == "completed", (summary["message"], proc.stderr[-2000:])
+    assert proc.returncode == 0
+    ff = summary["options"]["drag_ff"]
+    assert ff["mode"] == "estimated" and ff["estimate"] is not None
+    assert "ATTITUDE" in ff["estimate"]["source"]
+    if flavor == "px4":  # SIH_KDV / SIH_MASS = 1 1/s
+        assert ff["estimate"]["per_s"] == pytest.approx(1.0, abs=0.15)
+    tr = summary["tracking"]
+    assert tr["samples"] > 1000
+    speed = float(load_plan(PLAN).trajectory().speed(np.linspace(0.0, 600.0, 2001)).max())
+    for what, value, bound in (("cross-track p95", tr["path_p95_m"], CROSS_P95_M), ("on-time p95", tr["p95_m"], ONTIME_P95_M)):
+        meter.check_timing(f"{flavor} {what} (m)", value, at_most=bound, detail=tr,
+                           explain_s=tracking_gap_s(bound, speed_m_s=speed, time_scale=sitl.speedup))
