@@ -547,7 +547,10 @@ class Flight:
             est = self.drag_estimator.estimate()
             if est is None:
                 return
-            k, source = est.per_s, f"estimated from {est.seconds:.0f} s of flight"
+            # the estimate's lower bound (two standard errors): a short transit's estimate is rough
+            k = est.per_s - 2.0 * est.stderr_per_s
+            source = (f"at least, of {est.per_s:.3f} +- {est.stderr_per_s:.3f} 1/s estimated from "
+                      f"{est.seconds:.0f} s of flight")
         why = drag_refusal(self.trajectory, drag_per_s=k, tilt=tilt, source=source)
         if why is not None:
             raise _Interrupted("airframe_limit", why)

@@ -50,7 +50,8 @@ class DragEstimate:
     """A fitted linear drag ``per_s`` (1/s) and what it rests on.
 
     ``windows`` of telemetry spanning ``seconds`` vehicle seconds at ``speed_mean_m_s``;
-    ``residual_rms_m_s`` is the RMS of the fit's residual velocity change per window,
+    ``residual_rms_m_s`` is the RMS of the fit's residual velocity change per window and
+    ``stderr_per_s`` the slope's standard error from it (windows taken as independent),
     ``source`` says which messages it came from.
     """
 
@@ -59,11 +60,12 @@ class DragEstimate:
     seconds: float
     speed_mean_m_s: float
     residual_rms_m_s: float
+    stderr_per_s: float
     source: str
 
     def as_dict(self) -> dict[str, Any]:
         out = asdict(self)
-        for key in ("per_s", "seconds", "speed_mean_m_s", "residual_rms_m_s"):
+        for key in ("per_s", "seconds", "speed_mean_m_s", "residual_rms_m_s", "stderr_per_s"):
             out[key] = round(float(out[key]), 4)
         return out
 
@@ -172,10 +174,12 @@ class DragEstimator:
             k = self._sxy / self._syy
             # residual sum of squares of y - k x over the windows' 2 axes
             rss = max(self._sxx - 2 * k * self._sxy + k * k * self._syy, 0.0)
+            dof = max(2 * self._windows - 1, 1)
             return DragEstimate(
                 per_s=k, windows=self._windows, seconds=self._seconds,
                 speed_mean_m_s=self._speed_sum / self._seconds,
                 residual_rms_m_s=math.sqrt(rss / (2 * self._windows)),
+                stderr_per_s=math.sqrt(rss / dof / self._syy),
                 source=(f"LOCAL_POSITION_NED velocity and ATTITUDE tilt, {self._windows} windows of "
                         f"{self.window_s:g} s above {self.min_speed_m_s:g} m/s"),
             )

@@ -350,27 +350,27 @@ def holdable_speed_m_s(accel_max_m_s2: float, drag_per_s: float) -> float:
 
 def drag_refusal(trajectory: Any, *, drag_per_s: float, tilt: Limit, source: str = "",
                  samples: int = 4001) -> str | None:
-    """Why the airframe cannot fly ``trajectory`` with its drag, or None when it can.
+    """Why the airframe cannot hold ``trajectory``'s speed against its drag, or None when it can.
 
-    The thrust must give the plan's acceleration plus the drag's ``k v`` at every instant
-    (the feed-forward asks for exactly that): the largest ``|a + k v|`` over ``samples``
-    instants is held against the tilt limit ``tilt`` (:meth:`VehicleLimits.tilt_accel`).
-    The refusal names the plan's speed there and the fastest speed the airframe holds.
+    In straight level flight the thrust holds the drag ``k v`` within the tilt limit
+    ``tilt`` (:meth:`VehicleLimits.tilt_accel`) up to :func:`holdable_speed_m_s`; a plan
+    faster than that somewhere (of ``samples`` instants) is refused, naming its speed, the
+    speed the airframe holds, the drag and the tilt limit. Give the drag's lower
+    confidence bound when it is an estimate: a turn briefly asking for more thrust than
+    the tilt gives is a lag, not a refusal.
     """
     if drag_per_s <= 0 or tilt.value is None:
         return None
     t = np.linspace(0.0, float(trajectory.duration_s), samples)
-    v, a = np.asarray(trajectory.velocity(t)), np.asarray(trajectory.acceleration(t))
-    need = np.hypot(*(a + drag_per_s * v).T)
-    worst = int(np.argmax(need))
-    if need[worst] <= tilt.value * 1.0001:
+    speed = np.hypot(*np.asarray(trajectory.velocity(t)).T)
+    worst = int(np.argmax(speed))
+    holdable = holdable_speed_m_s(tilt.value, drag_per_s)
+    if speed[worst] <= holdable:
         return None
-    speed = float(np.hypot(*v[worst]))
-    return (f"the airframe cannot hold the plan's {speed:.2f} m/s at t = {t[worst]:.1f} s: its drag "
-            f"{drag_per_s:.3f} 1/s{(' (' + source + ')') if source else ''} and the plan's acceleration need "
-            f"{need[worst]:.2f} m/s^2 of thrust there, the tilt limit {tilt.describe()} gives "
-            f"{tilt.value:.2f} m/s^2, which holds at most {holdable_speed_m_s(tilt.value, drag_per_s):.2f} m/s "
-            "in straight flight; replan slower (a lower vehicle v_max_m_s)")
+    return (f"the airframe cannot hold the plan's {speed[worst]:.2f} m/s (at t = {t[worst]:.1f} s): against its "
+            f"drag of {drag_per_s:.3f} 1/s{(' (' + source + ')') if source else ''} the tilt limit "
+            f"{tilt.describe()} holds at most {holdable:.2f} m/s in straight level flight; "
+            "replan slower (a lower vehicle v_max_m_s)")
 
 
 @contextlib.contextmanager

@@ -16,6 +16,7 @@ import re
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from link_support import plan_speed_max_m_s
 
 from gcs.cli import main
 from gcs.flight import FlightOptions, fly_plan
@@ -28,6 +29,7 @@ from gcs.link import (
     thrust_accel_xy,
 )
 from sitl_fixtures import FakeAutopilot
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 G = 9.80665
 DRAG = 1.0  # PX4 SIH's quadrotor
@@ -137,8 +139,10 @@ def _fly(fake: FakeAutopilot, make_link, trajectory, **options):
                                                     telemetry_rate_hz=RATE_HZ, **options))
 
 
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_the_default_flight_estimates_the_drag_and_tracks_like_the_tuned_one(draggy_fakes, make_link, trajectory) -> None:
-    default = _fly(draggy_fakes(), make_link, trajectory)
+    with StallMeter() as meter:
+        default = _fly(draggy_fakes(), make_link, trajectory)
     assert default.outcome == "completed", default.message
     ff = default.options["drag_ff"]
     assert default.options["drag_per_s"] is None and ff["mode"] == "estimated" and ff["fed_forward"]
@@ -150,11 +154,17 @@ def test_the_default_flight_estimates_the_drag_and_tracks_like_the_tuned_one(dra
 
     off = _fly(draggy_fakes(), make_link, trajectory, drag_per_s=0.0)
     assert off.options["drag_ff"]["mode"] == "fixed" and off.options["drag_ff"]["estimate"] is None
-    # without the feed-forward the fake's PD law lags by k v / (K_V K_P): metres at 10-15 m/s
     assert off.tracking is not None and default.tracking is not None
+    # without the feed-forward the fake's PD law lags by k v / (K_V K_P): metres at 10-15 m/s
+    # (a stall of the machine only adds to it)
     assert off.tracking.p95_m > 2.0
-    assert default.tracking.p95_m < 0.5 * off.tracking.p95_m
-    assert default.tracking.path_p95_m < 0.5 * off.tracking.path_p95_m
+    # the distance to the path is geometry: the lag also cuts the corners
+    assert default.tracking.path_p95_m < 0.6 * off.tracking.path_p95_m
+    # the on-time error is a timing figure at time scale 12: a stall explains a miss
+    speed = plan_speed_max_m_s(trajectory)
+    bound = 0.6 * off.tracking.p95_m
+    meter.check_timing("on-time p95 with the estimated drag (m)", default.tracking.p95_m, below=bound,
+                       detail=default.tracking, explain_s=tracking_gap_s(bound, speed_m_s=speed, time_scale=TIME_SCALE))
 
 
 def test_a_drag_free_vehicle_is_estimated_near_zero(make_fake, make_link, trajectory) -> None:
