@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -34,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pymavlink import mavutil
 
 from sitl_fixtures import real_sitl
@@ -73,7 +75,7 @@ def fly_once(flavor: str, sitl_dir: Path, speedup: float, workdir: Path, *, plan
     ff = summary["options"].get("drag_ff") or {}
     est = ff.get("estimate") or {}
     gap = meter.longest_gap
-    sim_rate = simulator_rate(Path(summary["tlog_path"])) if summary.get("tlog_path") else None
+    sim_rate, sim_rate_min = simulator_rate(Path(summary["tlog_path"])) if summary.get("tlog_path") else (None, None)
     return {
         "autopilot": flavor, "speedup": sitl.speedup, "outcome": summary["outcome"], "exit": proc.returncode,
         "message": summary["message"], "fly_args": " ".join(fly_args) or "(defaults)",
@@ -85,12 +87,13 @@ def fly_once(flavor: str, sitl_dir: Path, speedup: float, workdir: Path, *, plan
         "overruns": summary.get("stream_overruns"), "wall_s": summary.get("duration_wall_s"),
         "load_start": round(load_start[0], 2), "load_end": round(load_end[0], 2),
         "stall_ms": None if gap is None else round(gap.duration_s * 1000.0), "stall_says": meter.describe(),
-        "sim_rate": sim_rate,
+        "sim_rate": sim_rate, "sim_rate_min_2s": sim_rate_min, "events": [
+            e for e in summary["events"] if e["kind"] in ("drag_ff", "tracking_exceeded", "airframe_limit")],
     }
 
 
-def simulator_rate(tlog: Path) -> float | None:
-    """Vehicle seconds per wall second while armed: the vehicle's ``time_boot_ms`` against the
+def simulator_rate(tlog: Path) -> tuple[float | None, float | None]:
+    """Vehicle seconds per wall second, on average and over the slowest 2 s: the vehicle's ``time_boot_ms`` against the
     .tlog's receive stamps over LOCAL_POSITION_NED (a simulator that cannot keep its speed-up
     on a loaded machine runs below it, and a plan streamed at the speed-up then runs ahead)."""
     log = mavutil.mavlink_connection(str(tlog))
@@ -101,9 +104,15 @@ def simulator_rate(tlog: Path) -> float | None:
             break
         stamps.append((msg._timestamp, msg.time_boot_ms / 1000.0))
     if len(stamps) < 20:
-        return None
-    (w0, b0), (w1, b1) = stamps[len(stamps) // 10], stamps[-1]
-    return round((b1 - b0) / (w1 - w0), 3) if w1 > w0 else None
+        return None, None
+    arr = np.array(stamps[len(stamps) // 10:])
+    (w0, b0), (w1, b1) = arr[0], arr[-1]
+    mean = round(float((b1 - b0) / (w1 - w0)), 3) if w1 > w0 else None
+    # the slowest 2 wall seconds: where the simulator fell behind its speed-up for a while
+    idx = np.searchsorted(arr[:, 0], arr[:, 0] + 2.0)
+    ok = idx < len(arr)
+    rates = (arr[idx[ok], 1] - arr[ok, 1]) / (arr[idx[ok], 0] - arr[ok, 0])
+    return mean, (round(float(rates.min()), 3) if len(rates) else None)
 
 
 def meets(row: dict[str, Any]) -> bool:
@@ -117,7 +126,7 @@ def table(rows: list[dict[str, Any]]) -> str:
         ("cross_p50_m", "{:.2f}"), ("cross_p95_m", "{:.2f}"), ("cross_max_m", "{:.2f}"),
         ("ontime_p50_m", "{:.2f}"), ("ontime_p95_m", "{:.2f}"), ("ontime_max_m", "{:.2f}"),
         ("drag_mode", "{}"), ("drag_at_plan_start", "{:.3f}"), ("drag_final", "{:.3f}"), ("drag_seconds", "{:.0f}"),
-        ("overruns", "{}"), ("sim_rate", "{:.2f}"), ("load_start", "{:.1f}"), ("load_end", "{:.1f}"), ("stall_ms", "{}"),
+        ("overruns", "{}"), ("sim_rate", "{:.2f}"), ("sim_rate_min_2s", "{:.2f}"), ("load_start", "{:.1f}"), ("load_end", "{:.1f}"), ("stall_ms", "{}"),
     ]
     lines = ["| " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * len(cols)]
     for row in rows:
@@ -134,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mission", type=Path, default=MISSION)
     ap.add_argument("--fly-arg", action="append", default=[], help="an extra `gcs fly` option (repeat)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--keep", type=Path, default=None, help="keep each flight's .tlog, summary and SITL log here")
     args = ap.parse_args(argv)
     fly_args = [part for arg in args.fly_arg for part in arg.split("=", 1)] if args.fly_arg else []
     for flavor in args.autopilot:
@@ -146,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix=f"bench-tracking-{flavor}-") as tmp:
             row = fly_once(flavor, args.sitl_dir, args.speedup, Path(tmp), plan=args.plan, mission=args.mission,
                            fly_args=fly_args)
+            if args.keep is not None:
+                args.keep.mkdir(parents=True, exist_ok=True)
+                for path in [*(Path(tmp) / "logs").glob("*"), *(Path(tmp) / "sitl").glob("*.log")]:
+                    shutil.copy(path, args.keep / f"{flavor}-{path.name}")
         rows.append(row)
         print(f"{flavor}: {row['outcome']} in {time.monotonic() - started:.0f} s wall; {row['stall_says']}",
               file=sys.stderr, flush=True)
