@@ -47,21 +47,25 @@ import numbers
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Protocol
 
+import numpy as np
+
 from sitl_fixtures.stall_witness import TICK_S, parse_steal, read_proc_stat
 
 __all__ = ["STALL_THRESHOLD_S", "TICK_S", "Gap", "MachineStalled", "ProcessWitness", "StallMeter", "TimingMiss",
+           "simulator_lag_gap",
            "Witness", "steal_ticks", "tracking_gap_s"]
 
 STALL_THRESHOLD_S = 0.03
 WITNESS_SCRIPT = Path(__file__).with_name("stall_witness.py")
 
-GapSource = Literal["witness", "steal", "gc"]
-_SAYS = {"witness": "a witness process overslept", "steal": "the hypervisor took one CPU away for",
+GapSource = Literal["witness", "steal", "gc", "simulator"]
+_SAYS = {"simulator": "the simulator's own clock fell behind its speed-up (in wall time) by",
+         "witness": "a witness process overslept", "steal": "the hypervisor took one CPU away for",
          "gc": "a full garbage collection paused this process for"}
 
 
@@ -135,6 +139,31 @@ def steal_ticks() -> tuple[int, ...] | None:
     """Steal time of each CPU in ticks since boot, or None where ``/proc/stat`` has none."""
     text = read_proc_stat()
     return None if text is None else parse_steal(text)
+
+
+def simulator_lag_gap(receive_s: Sequence[float], boot_s: Sequence[float], *, speedup: float,
+                      window_s: float = 3.0) -> Gap | None:
+    """The longest stall of a simulator, measured on its own clock: the most its ``time_boot_ms``
+    (``boot_s``, vehicle seconds) fell behind ``speedup`` times our receive clock (``receive_s``,
+    ``time.monotonic()``) within any ``window_s`` wall seconds, as wall seconds (a SITL process
+    starved of CPU on a loaded machine runs below its ``--speedup`` for a while and never makes
+    the time up, so a plan streamed at the speed-up runs ahead of it). ``at_s`` counts from the
+    first report. None without reports enough.
+
+    A late *report* only makes the lag look smaller (its receive stamp is later), so the
+    measure cannot blame the link's latency on the simulator.
+    """
+    recv, boot = np.asarray(receive_s, dtype=float), np.asarray(boot_s, dtype=float)
+    if len(recv) < 10 or not speedup > 0:
+        return None
+    lag = (recv - recv[0]) * speedup - (boot - boot[0])  # vehicle seconds behind
+    ahead = np.searchsorted(recv, recv + window_s)
+    ok = ahead < len(recv)
+    if not ok.any():
+        return None
+    growth = lag[ahead[ok]] - lag[ok]
+    k = int(np.argmax(growth))
+    return Gap("simulator", float(growth[k]) / speedup, float(recv[k] - recv[0]))
 
 
 def tracking_gap_s(error_m: float, *, speed_m_s: float, time_scale: float) -> float:

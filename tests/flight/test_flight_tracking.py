@@ -7,7 +7,10 @@ parallel-track pattern whose turns keep to 2 m/s^2) is flown by ``gcs fly PLAN -
 linear drag 1/s: the flight must estimate it and feed it forward) and ArduCopter SITL at
 speed-up 4. Issue 18's bounds: cross-track p95 <= 1 m, on-time p95 <= 1.5 m. Those two are
 timing figures: a miss that a stall of the machine explains (``sitl_fixtures.stalls``) is
-flown again; everything else is a plain assert. ``benchmarks/bench_tracking.py`` prints the
+flown again, and so is a ``tracking_exceeded`` that a stall of the simulator itself explains
+(its own clock, in the .tlog, fell behind the speed-up for long enough: measured on
+ArduCopter at speed-up 4 under a load average of 15-20, 2.5 vehicle seconds lost within 3 s,
+an 18 m excursion at 9 m/s); everything else is a plain assert. ``benchmarks/bench_tracking.py`` prints the
 same flight as a table.
 """
 
@@ -21,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
 from planner import load_plan
 from sitl_fixtures import real_sitl
-from sitl_fixtures.stalls import StallMeter, tracking_gap_s
+from sitl_fixtures.stalls import Gap, MachineStalled, StallMeter, simulator_lag_gap, tracking_gap_s
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
@@ -33,6 +37,22 @@ PLAN, MISSION = DATA / "wide-tracking-10min.plan.json", DATA / "wide-tracking-10
 GCS = Path(sys.executable).with_name("gcs")
 CROSS_P95_M, ONTIME_P95_M = 1.0, 1.5
 SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+
+
+def _simulator_stall(tlog: Path, speedup: float) -> Gap | None:
+    """The longest stall of the SITL process, measured on its own clock in the .tlog."""
+    log = mavutil.mavlink_connection(str(tlog))
+    recv, boot = [], []
+    while (msg := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        recv.append(msg._timestamp)
+        boot.append(msg.time_boot_ms / 1000.0)
+    return simulator_lag_gap(recv, boot, speedup=speedup)
+
+
+def _blame_the_simulator(what: str, gap: Gap | None, needs_s: float) -> None:
+    """A miss that the simulator's own stall explains is a machine stall: flown again."""
+    if gap is not None and gap.duration_s >= needs_s:
+        raise MachineStalled(f"{what}: {gap.describe()}; a miss like this needs {needs_s * 1000:.0f} ms", gap)
 
 
 def test_the_stored_plan_is_a_ten_minute_wide_area_plan_both_autopilots_accept() -> None:
@@ -46,7 +66,7 @@ def test_the_stored_plan_is_a_ten_minute_wide_area_plan_both_autopilots_accept()
 
 
 @pytest.mark.slow
-@pytest.mark.flaky(reruns=1, only_rerun=["MachineStalled"])
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_options(flavor: str, tmp_path: Path) -> None:
     if not real_sitl.binaries_present(SITL_DIR, flavor):  # type: ignore[arg-type]
@@ -67,6 +87,12 @@ def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_opti
         sitl.stop()
     (summary_path,) = logs.glob("*.summary.json")
     summary = json.loads(summary_path.read_text())
+    speed = float(load_plan(PLAN).trajectory().speed(np.linspace(0.0, 600.0, 2001)).max())
+    sim_gap = _simulator_stall(Path(summary["tlog_path"]), sitl.speedup)
+    if summary["outcome"] == "tracking_exceeded":
+        # ArduCopter at speed-up 4 on a loaded 2-core machine: a starved SITL falls seconds behind
+        margin = float(summary["options"]["tracking_margin_m"])
+        _blame_the_simulator(summary["message"], sim_gap, tracking_gap_s(margin, speed_m_s=speed, time_scale=sitl.speedup))
     assert summary["outcome"] == "completed", (summary["message"], proc.stderr[-2000:])
     assert proc.returncode == 0
     ff = summary["options"]["drag_ff"]
@@ -76,7 +102,19 @@ def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_opti
         assert ff["estimate"]["per_s"] == pytest.approx(1.0, abs=0.15)
     tr = summary["tracking"]
     assert tr["samples"] > 1000
-    speed = float(load_plan(PLAN).trajectory().speed(np.linspace(0.0, 600.0, 2001)).max())
     for what, value, bound in (("cross-track p95", tr["path_p95_m"], CROSS_P95_M), ("on-time p95", tr["p95_m"], ONTIME_P95_M)):
-        meter.check_timing(f"{flavor} {what} (m)", value, at_most=bound, detail=tr,
-                           explain_s=tracking_gap_s(bound, speed_m_s=speed, time_scale=sitl.speedup))
+        needs_s = tracking_gap_s(bound, speed_m_s=speed, time_scale=sitl.speedup)
+        if value > bound:
+            _blame_the_simulator(f"{flavor} {what} {value:.2f} m above {bound} m", sim_gap, needs_s)
+        meter.check_timing(f"{flavor} {what} (m)", value, at_most=bound, detail=tr, explain_s=needs_s)
+
+
+def test_a_simulator_stall_is_measured_on_its_own_clock() -> None:
+    recv = np.arange(0.0, 60.0, 0.05)  # 20 Hz of reports, speed-up 4
+    boot = 4.0 * recv
+    boot[recv > 30.0] -= 2.0  # the simulator lost 2 vehicle seconds (0.5 s of wall time) at 30 s
+    gap = simulator_lag_gap(recv, boot, speedup=4.0)
+    assert gap is not None and gap.source == "simulator"
+    assert gap.duration_s == pytest.approx(0.5, abs=1e-6) and 27.0 <= (gap.at_s or 0.0) <= 30.0
+    steady = simulator_lag_gap(recv, 4.0 * recv + 0.01 * np.sin(recv), speedup=4.0)  # link jitter only
+    assert steady is not None and steady.duration_s < 0.01
