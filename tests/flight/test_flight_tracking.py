@@ -55,16 +55,6 @@ def _blame_the_simulator(what: str, gap: Gap | None, needs_s: float) -> None:
         raise MachineStalled(f"{what}: {gap.describe()}; a miss like this needs {needs_s * 1000:.0f} ms", gap)
 
 
-def test_the_stored_plan_is_a_ten_minute_wide_area_plan_both_autopilots_accept() -> None:
-    plan = load_plan(PLAN)
-    mission = json.loads(MISSION.read_text())
-    assert plan.feasible and plan.duration_s == 600.0
-    assert mission["area"]["x_max_m"] - mission["area"]["x_min_m"] >= 1000.0
-    # within PX4's MPC_XY_VEL_MAX 12 and ArduCopter's WPNAV_SPEED 10 m/s and WPNAV_ACCEL 2.5 m/s^2
-    assert 8.5 < plan.certificate.speed_max_m_s <= 9.0
-    assert plan.certificate.accel_max_m_s2 is not None and plan.certificate.accel_max_m_s2 <= 2.5
-
-
 @pytest.mark.slow
 @pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -108,13 +98,3 @@ def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_opti
             _blame_the_simulator(f"{flavor} {what} {value:.2f} m above {bound} m", sim_gap, needs_s)
         meter.check_timing(f"{flavor} {what} (m)", value, at_most=bound, detail=tr, explain_s=needs_s)
 
-
-def test_a_simulator_stall_is_measured_on_its_own_clock() -> None:
-    recv = np.arange(0.0, 60.0, 0.05)  # 20 Hz of reports, speed-up 4
-    boot = 4.0 * recv
-    boot[recv > 30.0] -= 2.0  # the simulator lost 2 vehicle seconds (0.5 s of wall time) at 30 s
-    gap = simulator_lag_gap(recv, boot, speedup=4.0)
-    assert gap is not None and gap.source == "simulator"
-    assert gap.duration_s == pytest.approx(0.5, abs=1e-6) and 27.0 <= (gap.at_s or 0.0) <= 30.0
-    steady = simulator_lag_gap(recv, 4.0 * recv + 0.01 * np.sin(recv), speedup=4.0)  # link jitter only
-    assert steady is not None and steady.duration_s < 0.01

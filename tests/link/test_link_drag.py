@@ -10,8 +10,10 @@ lags the plan by about k v / (K_V K_P).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +30,7 @@ from gcs.link import (
     read_vehicle_limits,
     thrust_accel_xy,
 )
+from planner import load_plan
 from sitl_fixtures import FakeAutopilot
 from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
@@ -36,6 +39,10 @@ DRAG = 1.0  # PX4 SIH's quadrotor
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time, and telemetry asked at 60 Hz: one report per 0.2 plan seconds
 ALTITUDE_M = 20.0
+DATA = Path(__file__).resolve().parents[1] / "data"
+# the 10-minute wide-area plan the slow tests (tests/flight/test_flight_tracking.py) and
+# benchmarks/bench_tracking.py fly on the real autopilots
+WIDE_PLAN, WIDE_MISSION = DATA / "wide-tracking-10min.plan.json", DATA / "wide-tracking-10min.mission.json"
 
 
 def test_thrust_accel_points_where_the_vehicle_leans() -> None:
@@ -206,3 +213,13 @@ def test_a_plan_faster_than_the_airframe_can_hold_is_refused_at_its_start_naming
     kinds = [e.kind for e in report.events]
     assert "airframe_limit" in kinds and "plan_started" not in kinds
     assert fake.state.mode == "HOLD" and fake.state.armed
+
+
+def test_the_stored_plan_is_a_ten_minute_wide_area_plan_both_autopilots_accept() -> None:
+    plan = load_plan(WIDE_PLAN)
+    mission = json.loads(WIDE_MISSION.read_text())
+    assert plan.feasible and plan.duration_s == pytest.approx(600.0)
+    assert mission["area"]["x_max_m"] - mission["area"]["x_min_m"] >= 1000.0
+    # within PX4's MPC_XY_VEL_MAX 12 and ArduCopter's WPNAV_SPEED 10 m/s and WPNAV_ACCEL 2.5 m/s^2
+    assert 8.5 < plan.certificate.speed_max_m_s <= 9.0
+    assert plan.certificate.accel_max_m_s2 is not None and plan.certificate.accel_max_m_s2 <= 2.5

@@ -13,6 +13,7 @@ import os
 import signal
 import time
 
+import numpy as np
 import pytest
 
 from sitl_fixtures.stall_witness import STEAL_SAMPLE_S, TICK_S, StealPieces, parse_steal, watch
@@ -21,6 +22,7 @@ from sitl_fixtures.stalls import (
     MachineStalled,
     StallMeter,
     TimingMiss,
+    simulator_lag_gap,
     steal_ticks,
     tracking_gap_s,
 )
@@ -250,3 +252,14 @@ def test_only_a_timing_number_can_be_blamed():
     # a miss with no gap at all names what it measured
     with pytest.raises(TimingMiss, match=r"p95 7, bound below 2 \(samples 300\); no gap in one piece explains it"):
         _meter(Gap("witness", 0.001)).check_timing("p95", 7.0, below=2.0, detail="samples 300")
+
+
+def test_a_simulator_stall_is_measured_on_its_own_clock() -> None:
+    recv = np.arange(0.0, 60.0, 0.05)  # 20 Hz of reports, speed-up 4
+    boot = 4.0 * recv
+    boot[recv > 30.0] -= 2.0  # the simulator lost 2 vehicle seconds (0.5 s of wall time) at 30 s
+    gap = simulator_lag_gap(recv, boot, speedup=4.0)
+    assert gap is not None and gap.source == "simulator"
+    assert gap.duration_s == pytest.approx(0.5, abs=1e-6) and 27.0 <= (gap.at_s or 0.0) <= 30.0
+    steady = simulator_lag_gap(recv, 4.0 * recv + 0.01 * np.sin(recv), speedup=4.0)  # link jitter only
+    assert steady is not None and steady.duration_s < 0.01
