@@ -103,6 +103,7 @@ def simulator_rate(tlog: Path) -> tuple[float | None, float | None]:
         if msg is None:
             break
         stamps.append((msg._timestamp, msg.time_boot_ms / 1000.0))
+    log.close()
     if len(stamps) < 20:
         return None, None
     arr = np.array(stamps[len(stamps) // 10:])

@@ -46,6 +46,7 @@ def _simulator_stall(tlog: Path, speedup: float) -> Gap | None:
     while (msg := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
         recv.append(msg._timestamp)
         boot.append(msg.time_boot_ms / 1000.0)
+    log.close()
     return simulator_lag_gap(recv, boot, speedup=speedup)
 
 
