@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     from gcs.link import commands, signing
     from gcs.link.codec import read_tlog
     from gcs.link.connection import VehicleLink
+    from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
     from gcs.link.errors import (
         CommandDenied,
         CommandTimeout,
@@ -63,6 +64,8 @@ if TYPE_CHECKING:
         VehicleLimits,
         check_plan,
         check_vehicle_for_plan,
+        drag_refusal,
+        holdable_speed_m_s,
         raised_limits,
         read_vehicle_limits,
     )
@@ -116,6 +119,9 @@ _MODULE_OF = {
     "PlanExceedsLimits": "gcs.link.errors",
     "PreflightError": "gcs.link.errors",
     "UnexpectedMode": "gcs.link.errors",
+    "DragEstimate": "gcs.link.drag",
+    "DragEstimator": "gcs.link.drag",
+    "thrust_accel_xy": "gcs.link.drag",
     "offboard_loss_hold": "gcs.link.failsafe",
     "ARDUPILOT": "gcs.link.flavors",
     "FLAVORS": "gcs.link.flavors",
@@ -128,6 +134,8 @@ _MODULE_OF = {
     "FlightKind": "gcs.link.limits",
     "check_plan": "gcs.link.limits",
     "check_vehicle_for_plan": "gcs.link.limits",
+    "drag_refusal": "gcs.link.limits",
+    "holdable_speed_m_s": "gcs.link.limits",
     "raised_limits": "gcs.link.limits",
     "read_vehicle_limits": "gcs.link.limits",
     "mission_complete": "gcs.link.mission_upload",
@@ -170,6 +178,8 @@ __all__ = [
     "CommandTimeout",
     "ConnectionLost",
     "ConstantSource",
+    "DragEstimate",
+    "DragEstimator",
     "Endpoint",
     "FLAVORS",
     "Flavor",
@@ -212,8 +222,10 @@ __all__ = [
     "check_streams",
     "check_vehicle_for_plan",
     "commands",
+    "drag_refusal",
     "flavor_from_autopilot",
     "hold_setpoint",
+    "holdable_speed_m_s",
     "is_armed",
     "mission_complete",
     "mission_items",
@@ -228,6 +240,7 @@ __all__ = [
     "sample_waypoints",
     "signing",
     "streams_for",
+    "thrust_accel_xy",
     "upload_mission",
     "wait_ready",
 ]

@@ -35,6 +35,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numpy as np
+
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ParameterError, ParameterSetFailed, PlanExceedsLimits
 from gcs.link.params import ParamClient
@@ -169,6 +171,13 @@ class VehicleLimits:
     def value(self, quantity: Quantity, kind: FlightKind = "setpoints") -> float | None:
         lim = self.limit(quantity, kind)
         return None if lim is None else lim.value
+
+    def tilt_accel(self) -> Limit | None:
+        """The tilt limit (MPC_TILTMAX_AIR, ANGLE_MAX) as the horizontal acceleration it allows
+        the thrust, whatever the flight: what must hold the airframe's drag at speed."""
+        tilts = [p for p in self.params if p.quantity == "accel_xy" and p.raw_unit in ("deg", "cdeg")
+                 and p.value is not None]
+        return min(tilts, key=lambda p: p.value or math.inf) if tilts else None
 
     def param(self, name: str) -> Limit:
         for p in self.params:
@@ -331,6 +340,37 @@ def check_vehicle_for_plan(link: VehicleLink, certificate: Any, *, mission_uploa
     pre-flight check the CLI and the API both run before they build a Flight."""
     limits = read_vehicle_limits(link, client=client, timeout_s=timeout_s)
     return check_plan(limits, certificate, kind="mission" if mission_upload else "setpoints")
+
+
+def holdable_speed_m_s(accel_max_m_s2: float, drag_per_s: float) -> float:
+    """The fastest level flight a linear drag ``k`` (1/s) lets a tilt-bound thrust of
+    ``accel_max_m_s2`` hold: ``a_max / k`` (PX4 SIH: 9.81 / 1 = 9.8 m/s; inf without drag)."""
+    return math.inf if drag_per_s <= 0 else accel_max_m_s2 / drag_per_s
+
+
+def drag_refusal(trajectory: Any, *, drag_per_s: float, tilt: Limit, source: str = "",
+                 samples: int = 4001) -> str | None:
+    """Why the airframe cannot hold ``trajectory``'s speed against its drag, or None when it can.
+
+    In straight level flight the thrust holds the drag ``k v`` within the tilt limit
+    ``tilt`` (:meth:`VehicleLimits.tilt_accel`) up to :func:`holdable_speed_m_s`; a plan
+    faster than that somewhere (of ``samples`` instants) is refused, naming its speed, the
+    speed the airframe holds, the drag and the tilt limit. Give the drag's lower
+    confidence bound when it is an estimate: a turn briefly asking for more thrust than
+    the tilt gives is a lag, not a refusal.
+    """
+    if drag_per_s <= 0 or tilt.value is None:
+        return None
+    t = np.linspace(0.0, float(trajectory.duration_s), samples)
+    speed = np.hypot(*np.asarray(trajectory.velocity(t)).T)
+    worst = int(np.argmax(speed))
+    holdable = holdable_speed_m_s(tilt.value, drag_per_s)
+    if speed[worst] <= holdable:
+        return None
+    return (f"the airframe cannot hold the plan's {speed[worst]:.2f} m/s (at t = {t[worst]:.1f} s): against its "
+            f"drag of {drag_per_s:.3f} 1/s{(' (' + source + ')') if source else ''} the tilt limit "
+            f"{tilt.describe()} holds at most {holdable:.2f} m/s in straight level flight; "
+            "replan slower (a lower vehicle v_max_m_s)")
 
 
 @contextlib.contextmanager
