@@ -5,11 +5,14 @@ prior); ``auto`` gives many, in two stages: parallel tracks over the bounding
 box of the cells holding the likeliest X % of the prior (X in
 :data:`MASS_FRACTIONS`), along and across it, ``FIRST_SPACING`` sweep widths
 apart, plus expanding squares and sectors around the likeliest cell; then
-the best ``REFINE_TOP`` track layouts at ``REFINE_SPACINGS`` sweep widths.
+the best ``REFINE_TOP`` track layouts at ``REFINE_SPACINGS`` sweep widths; then, for a
+prior, graded parallel tracks (:mod:`planner.patterns.graded`: lanes closer where the
+prior is dense, over its level set rather than a box).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -23,7 +26,7 @@ from planner.formats.pattern_spec import (
     PatternSpec,
     Sector,
 )
-from planner.patterns import iamsar
+from planner.patterns import graded, iamsar
 from planner.patterns.flight import AREA_MARGIN_M, Layout, cruise, edge_margin, keep_out, region_of
 from planner.program.context import Context
 
@@ -207,3 +210,40 @@ def refined(ctx: Context, scored: list[tuple[float, Layout]], *, spacing_m: floa
     return out
 
 
+
+GRADED_SHARES = (0.92, 1.0)  # graded layouts fill this share of the path v t_f with lanes and turns
+
+
+def graded_layouts(ctx: Context, *, accel: float | None) -> Iterator[Layout]:
+    """Stage three of ``auto``: graded parallel tracks (:mod:`planner.patterns.graded`) along the grid's axes
+    and the prior's principal axis, built one at a time (the caller may stop between them)."""
+    if ctx.prior is None:
+        return
+    v, radius = cruise(ctx, accel)
+    inset = radius + edge_margin(radius) + AREA_MARGIN_M
+    region = region_of(ctx, None)
+    ko = keep_out(ctx, radius)
+    path_m = v * ctx.mission.nominal_duration_s
+    for track in _graded_directions(ctx):
+        for share in GRADED_SHARES:
+            lay = graded.graded_layout(ctx, region, ko, track_deg=track, speed_m_s=v, radius_m=radius,
+                                       end_inset_m=inset, length_m=share * path_m, accel=accel,
+                                       label_extra=f", path share {share:g}")
+            if lay is not None:
+                yield lay
+
+
+def _graded_directions(ctx: Context) -> list[float]:
+    """Compass directions of graded tracks: north and east (the grid's axes), and the prior's long axis."""
+    prior = ctx.target_prior().ravel()
+    xy = ctx.grid.cells_xy
+    mean = prior @ xy
+    d = xy - mean
+    cov = (d * prior[:, None]).T @ d
+    w, vecs = np.linalg.eigh(cov)
+    major = vecs[:, int(np.argmax(w))]
+    deg = float(np.degrees(np.arctan2(major[0], major[1]))) % 180.0  # compass of the long axis
+    out = [0.0, 90.0]
+    if w.max() > 1.2 * w.min() and min(abs(deg - a) % 180.0 for a in (0.0, 90.0, 180.0)) > 10.0:
+        out.append(deg)
+    return out

@@ -9,6 +9,7 @@ A pattern plan is built in three steps:
    first track, the tracks with their corners rounded and Dubins ways between
    them, repeated while flight time remains, cut at ``v t_f`` or, with a
    goal, turned to the goal in time;
+   (``auto`` also tries graded tracks, :mod:`planner.patterns.graded`);
 3. C2 Bernstein segments at one speed (:mod:`planner.patterns.compile`),
    certified segment by segment (a plan the certificate refuses is retried
    slower); J on the mission's grid and time samples.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +33,7 @@ from planner.formats.pattern_spec import AutoPattern, PatternSpec
 from planner.patterns import paths
 from planner.patterns.compile import DEGREE, Pieces, certify_pattern, compile_path
 from planner.patterns.flight import Layout, PatternError, cruise, pattern_path, region_of
-from planner.patterns.layouts import layouts_for, refined, sweep_width_m
+from planner.patterns.layouts import graded_layouts, layouts_for, refined, sweep_width_m
 from planner.program.assemble import Candidate, hull_degree, objective_for, violations
 from planner.program.context import Context
 from planner.program.objective import DetectionObjective
@@ -194,7 +196,7 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     layouts = layouts_for(ctx, spec, spacing_m=spacing)
     detect = m.planner.objective == "detection" and ctx.prior is not None
 
-    def rank(batch: list[Layout]) -> None:
+    def rank(batch: Iterable[Layout]) -> None:
         for layout in batch:
             if deadline is not None and scored and time.perf_counter() > deadline:
                 return
@@ -208,6 +210,8 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     rank(layouts)
     if isinstance(spec, AutoPattern) and scored:
         rank(refined(ctx, scored, spacing_m=spacing, accel=spec.accel_max_m_s2))
+        if detect:
+            rank(graded_layouts(ctx, accel=spec.accel_max_m_s2))
     if not scored:
         raise PatternError("no pattern can be flown: " + "; ".join(problems[:3]))
     scored.sort(key=lambda item: item[0])
