@@ -18,7 +18,14 @@ from planner.patterns.compile import DEGREE, certify_pattern, compile_path, join
 from planner.patterns.flight import PatternError
 from planner.patterns.lawnmower import lawnmower, likely_box_lawnmower, sample_polyline
 from planner.patterns.layouts import graded_layouts, likely_box, sweep_width_m
-from planner.patterns.plans import PatternPlan, best_pattern, compile_layout, path_value, pattern_plan, pieces_value
+from planner.patterns.plans import (
+           PatternPlan,
+           best_pattern,
+           compile_layout,
+           path_value,
+           pattern_plan,
+           pieces_value,
+)
 
 __all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pattern", "compile_layout", "compile_path",
            "graded", "graded_layouts", "iamsar", "join_gaps", "lawnmower", "likely_box", "likely_box_lawnmower", "path_value", "paths", "pattern_plan",

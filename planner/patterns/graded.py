@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import correlate1d
 from shapely.geometry import LineString, MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
 
 from estimator.sensor import SensorModel
 from planner.patterns import iamsar
@@ -163,7 +164,7 @@ def _field(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | Non
     np.add.at(mass, (vi, ui), f)
     # where a lane may run: inside the region (edge margin across, room for the turns along), off the obstacles
     margin = edge_margin(radius_m)
-    free = region.buffer(-margin, join_style="mitre")
+    free: BaseGeometry = region.buffer(-margin, join_style="mitre")
     if keep_out is not None:
         free = free.difference(keep_out)
     along = max(end_inset_m - margin, 0.0)

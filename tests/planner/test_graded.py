@@ -6,7 +6,14 @@ from __future__ import annotations
 import numpy as np
 
 from planner import build_context, parse_mission
-from planner.patterns import best_pattern, compile_layout, graded, graded_layouts, likely_box, sweep_width_m
+from planner.patterns import (
+    best_pattern,
+    compile_layout,
+    graded,
+    graded_layouts,
+    likely_box,
+    sweep_width_m,
+)
 
 N = 31  # grid nodes per axis: 20 m cells over 600 m
 
