@@ -40,6 +40,7 @@ from planner.program.objective import DetectionObjective
 from planner.program.solver import Outcome
 
 COMPILE_TOP = 3  # how many of the best-ranked candidates are compiled and certified
+GRADED_COMPILE = 1  # and how many of the best-ranked graded ones besides
 SLOWER = 0.93  # speed factor of each retry when the certificate refuses a plan
 RETRIES = 4
 
@@ -215,8 +216,12 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     if not scored:
         raise PatternError("no pattern can be flown: " + "; ".join(problems[:3]))
     scored.sort(key=lambda item: item[0])
+    # the best ``top`` of the classic layouts, then the best graded one: adding graded layouts never drops a
+    # classic one from the compiled few, so the pick is never worse than without them
+    classic = [item for item in scored if item[1].kind != "graded_track"][:top]
+    extra = [item for item in scored if item[1].kind == "graded_track"][:GRADED_COMPILE]
     plans = []
-    for _, layout in scored[:top]:
+    for _, layout in classic + extra:
         plans.append(compile_layout(ctx, layout))
         if deadline is not None and time.perf_counter() > deadline and any(p.feasible for p in plans):
             break
