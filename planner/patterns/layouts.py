@@ -12,6 +12,7 @@ prior is dense, over its level set rather than a box).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -214,9 +215,9 @@ def refined(ctx: Context, scored: list[tuple[float, Layout]], *, spacing_m: floa
 GRADED_SHARES = (0.92, 1.0)  # graded layouts fill this share of the path v t_f with lanes and turns
 
 
-def graded_layouts(ctx: Context, *, accel: float | None) -> Iterator[Layout]:
+def graded_layouts(ctx: Context, *, accel: float | None, deadline: float | None = None) -> Iterator[Layout]:
     """Stage three of ``auto``: graded parallel tracks (:mod:`planner.patterns.graded`) along the grid's axes
-    and the prior's principal axis, built one at a time (the caller may stop between them)."""
+    and the prior's principal axis, built one at a time; none is built past ``deadline`` (``time.perf_counter()``)."""
     if ctx.prior is None:
         return
     v, radius = cruise(ctx, accel)
@@ -226,6 +227,8 @@ def graded_layouts(ctx: Context, *, accel: float | None) -> Iterator[Layout]:
     path_m = v * ctx.mission.nominal_duration_s
     for track in _graded_directions(ctx):
         for share in GRADED_SHARES:
+            if deadline is not None and time.perf_counter() > deadline:
+                return
             lay = graded.graded_layout(ctx, region, ko, track_deg=track, speed_m_s=v, radius_m=radius,
                                        end_inset_m=inset, length_m=share * path_m, accel=accel,
                                        label_extra=f", path share {share:g}")

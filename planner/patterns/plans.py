@@ -212,7 +212,7 @@ def best_pattern(ctx: Context, spec: PatternSpec | None = None, *, top: int = CO
     if isinstance(spec, AutoPattern) and scored:
         rank(refined(ctx, scored, spacing_m=spacing, accel=spec.accel_max_m_s2))
         if detect:
-            rank(graded_layouts(ctx, accel=spec.accel_max_m_s2))
+            rank(graded_layouts(ctx, accel=spec.accel_max_m_s2, deadline=deadline))
     if not scored:
         raise PatternError("no pattern can be flown: " + "; ".join(problems[:3]))
     scored.sort(key=lambda item: item[0])
