@@ -3,7 +3,11 @@ uniform spacing on a peaked prior."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from planner import build_context, parse_mission
 from planner.patterns import (
@@ -12,9 +16,11 @@ from planner.patterns import (
     graded,
     graded_layouts,
     likely_box,
+    likely_box_lawnmower,
     sweep_width_m,
 )
 
+WIDE = Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "wide"
 N = 31  # grid nodes per axis: 20 m cells over 600 m
 
 
@@ -88,3 +94,14 @@ def test_lateral_exposure_is_the_camera_swath_and_symmetric():
     assert e[0] == 0.0 and e[-1] == 0.0  # nothing beyond the range
     # integral (1 - e^-E) is the sweep width the lawnmower's spacing comes from
     assert abs((1 - np.exp(-e)).sum() * 2.0 - sweep_width_m(ctx.sensor, 10.0)) < 2.0
+
+
+@pytest.mark.slow
+def test_on_the_two_area_grid_prior_the_best_pattern_is_graded_and_beats_the_box_lawnmower():
+    mission = parse_mission(json.loads((WIDE / "wide-1.5km-grid-15min.json").read_text()))
+    ctx = build_context(mission)
+    pp = best_pattern(ctx)
+    mower = likely_box_lawnmower(mission, ctx=ctx)
+    assert pp.feasible and pp.layout.kind == "graded_track", pp.layout.label
+    # measured 0.821 x the lawnmower over the likeliest box (the classic patterns' best: 0.896)
+    assert pp.objective <= 0.85 * mower.objective, (pp.objective, mower.objective)
