@@ -16,8 +16,10 @@ with straight lanes along one direction:
   lane and ``mu`` times a turn's length, is largest; the residual mass
   ``f e^{-E}`` then drops under it, so a second lane over the core is added
   only when it pays (several passes over the core when the effort is large);
-- ``mu`` (the value of a metre of path) is bisected so the lanes and their
-  turns fill the path the vehicle flies in ``t_f``;
+- the lanes and their turns fill the path the vehicle flies in ``t_f``; of
+  several ``mu`` (the value of a metre of path) the one whose lanes leave the
+  least mass undetected is kept, and the lanes are rebuilt near it while
+  their flight (with the way to them) overruns the path;
 - the lanes are flown in a nearest-neighbour order of U-turns.
 
 The layout is a :class:`planner.patterns.flight.Layout` like the others:
@@ -40,7 +42,8 @@ from planner.patterns.flight import Layout, edge_margin
 from planner.program.context import Context
 
 CROSS_BIN_M = 2.0  # width of the cross-track bins (and the step between candidate lane positions)
-MU_STEPS = 16  # values of mu, the value of a metre of path, tried (a factor 1.47 apart)
+MU_STEPS = 9  # values of mu, the value of a metre of path, tried first (a factor 2 apart)
+MU_NEAR = 1.4  # a rebuild tries the best mu, and it times and over this
 TURN_SHARE = math.pi  # a U-turn between lanes costs about pi turn radii of path
 MAX_LANES = 400
 CALIBRATIONS = 3  # rebuilds of the lanes until their flight fits in the path
@@ -153,7 +156,7 @@ def _field(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | Non
     cells = ctx.grid.cells_xy
     keep = prior > 0.0
     u_c, v_c, f = cells[keep] @ t, cells[keep] @ n, prior[keep]
-    du = min(ctx.grid.dx_m, ctx.grid.dy_m)
+    du = max(abs(float(t[0])) * ctx.grid.dx_m, abs(float(t[1])) * ctx.grid.dy_m)  # the grid's step along the track
     corners = np.asarray(region.exterior.coords)
     cu, cv = corners @ t, corners @ n
     u_edges = np.arange(cu.min() - 0.5 * du, cu.max() + du, du)
@@ -187,22 +190,34 @@ def _field(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | Non
 
 
 def graded_lanes(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
-                 speed_m_s: float, radius_m: float, end_inset_m: float, length_m: float) -> list[Lane]:
-    """The greedy lanes whose length and turns fill ``length_m`` of path, in the track frame (unordered)."""
+                 speed_m_s: float, radius_m: float, end_inset_m: float, length_m: float,
+                 mus: tuple[float, ...] | None = None) -> tuple[list[Lane], float]:
+    """The greedy lanes whose length and turns fill ``length_m`` of path, in the track frame (unordered), and
+    the ``mu`` they were built with.
+
+    ``mus`` are the values of a metre of path tried, as shares of the largest
+    gain per metre of a lane (default ``MU_STEPS`` from 1 to 10^-2.5); the lanes of
+    each fill the budget greedily and the best by the model's J is kept.
+    """
     fld = _field(ctx, region, keep_out, track_deg=track_deg, speed_m_s=speed_m_s, radius_m=radius_m,
                  end_inset_m=end_inset_m)
-    overhead = TURN_SHARE * radius_m
-    # mu, the value of a metre of path: from the largest gain per metre (no lane) down; the lanes of each
-    # fill the budget greedily, the best by the model's J is kept
-    top = float(fld.mass.sum()) / fld.du
-    best: tuple[float, list[tuple[int, int, int]]] | None = None
-    for mu in top * np.logspace(-1.0, -3.5, MU_STEPS):
-        lanes, miss = fld.greedy(float(mu), overhead, length_m)
+    return _lanes(fld, TURN_SHARE * radius_m, length_m, mus)
+
+
+def _lanes(fld: _Field, overhead: float, length_m: float,
+           mus: tuple[float, ...] | None) -> tuple[list[Lane], float]:
+    # the largest gain per metre of any lane bin: mu at or above it adds no lane
+    top = float(correlate1d(fld.mass, 1.0 - np.exp(-fld.kernel), axis=0, mode="constant").max()) / fld.du
+    shares = mus if mus is not None else tuple(float(x) for x in np.logspace(0.0, -2.5, MU_STEPS))
+    best: tuple[float, list[tuple[int, int, int]], float] | None = None
+    for share in shares:
+        lanes, miss = fld.greedy(top * share, overhead, length_m)
         if lanes and (best is None or miss < best[0]):
-            best = (miss, lanes)
+            best = (miss, lanes, share)
     if best is None:
-        return []
-    return [Lane(float(fld.v_centres[c]), float(fld.u_edges[a]), float(fld.u_edges[b + 1])) for c, a, b in best[1]]
+        return [], shares[0]
+    return ([Lane(float(fld.v_centres[c]), float(fld.u_edges[a]), float(fld.u_edges[b + 1])) for c, a, b in best[1]],
+            best[2])
 
 
 def order_lanes(lanes: list[Lane], start_uv: np.ndarray, radius_m: float) -> tuple[list[tuple[np.ndarray, np.ndarray]], float]:
@@ -261,16 +276,20 @@ def graded_layout(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygo
     budget = length_m
     ordered: list[tuple[np.ndarray, np.ndarray]] = []
     lanes: list[Lane] = []
-    for _ in range(CALIBRATIONS):  # the lanes' budget less the way to them and the turns' along-track legs
-        lanes = graded_lanes(ctx, region, keep_out, track_deg=track_deg, speed_m_s=speed_m_s, radius_m=radius_m,
-                             end_inset_m=end_inset_m, length_m=budget)
+    fld = _field(ctx, region, keep_out, track_deg=track_deg, speed_m_s=speed_m_s, radius_m=radius_m,
+                 end_inset_m=end_inset_m)
+    overhead = TURN_SHARE * radius_m
+    mus: tuple[float, ...] | None = None
+    for step in range(CALIBRATIONS + 1):  # the lanes' budget less the way to them and the turns' along-track legs
+        lanes, mu = _lanes(fld, overhead, budget, mus)
+        mus = (mu / MU_NEAR, mu, mu * MU_NEAR)  # a rebuild looks near the best mu only
         if not lanes:
             return None
         ordered, flown = order_lanes(lanes, start_uv, radius_m)
-        if flown <= length_m * 1.01:
+        if step and flown <= length_m * 1.01:  # the first rebuild refines mu even when the flight fits
             break
-        lane_turns = sum(ln.b - ln.a for ln in lanes) + TURN_SHARE * radius_m * len(lanes)
-        budget = max(budget - (flown - length_m) * budget / max(lane_turns, 1.0), 0.3 * budget)
+        lane_turns = sum(ln.b - ln.a for ln in lanes) + overhead * len(lanes)
+        budget = max(budget - max(flown - length_m, 0.0) * budget / max(lane_turns, 1.0), 0.3 * budget)
     tracks = tuple(np.array([p[0] * t + p[1] * n, q[0] * t + q[1] * n]) for p, q in ordered)
     lane_m = sum(ln.b - ln.a for ln in lanes)
     params = {"track_deg": float(track_deg), "lanes": len(lanes), "lane_m": round(lane_m, 1),

@@ -212,7 +212,7 @@ def refined(ctx: Context, scored: list[tuple[float, Layout]], *, spacing_m: floa
 
 
 
-GRADED_SHARES = (0.92, 1.0)  # graded layouts fill this share of the path v t_f with lanes and turns
+GRADED_SHARES = (1.0,)  # graded layouts fill this share of the path v t_f with lanes and turns
 
 
 def graded_layouts(ctx: Context, *, accel: float | None, deadline: float | None = None) -> Iterator[Layout]:
