@@ -71,26 +71,23 @@ class Lane:
 def _best_runs(x: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row of ``x`` ``(R, U)``: the largest sum of a run of allowed columns, its first and last column.
 
-    Kadane's scan, vectorised across rows (a loop over the columns).
+    The sum of columns ``lo..hi`` is ``C[hi] - C[lo - 1]`` with ``C`` the prefix sums; a column that is not
+    allowed subtracts a large constant from every later prefix, so the lowest earlier prefix always lies
+    after the last such column (no run crosses it). Rows without an allowed column get ``-inf``.
     """
     rows, cols = x.shape
-    best = np.full(rows, -np.inf)
-    best_lo = np.zeros(rows, dtype=int)
-    best_hi = np.zeros(rows, dtype=int)
-    cur = np.full(rows, -np.inf)
-    cur_lo = np.zeros(rows, dtype=int)
-    for u in range(cols):  # a loop over the along-track bins (a few hundred)
-        ok = allowed[:, u]
-        xu = x[:, u]
-        extend = cur + xu
-        restart = ~(extend > xu)
-        cur = np.where(ok, np.where(restart, xu, extend), -np.inf)
-        cur_lo = np.where(restart, u, cur_lo)
-        better = ok & (cur > best)
-        best = np.where(better, cur, best)
-        best_lo = np.where(better, cur_lo, best_lo)
-        best_hi = np.where(better, u, best_hi)
-    return best, best_lo, best_hi
+    if cols == 0:
+        return np.full(rows, -np.inf), np.zeros(rows, dtype=int), np.zeros(rows, dtype=int)
+    big = 1e3 * (float(np.abs(x).sum()) + 1.0)
+    step = np.where(allowed, x, -big)
+    prefix = np.concatenate([np.zeros((rows, 1)), np.cumsum(step, axis=1)], axis=1)  # (R, U + 1): C[-1], C[0..]
+    low = np.minimum.accumulate(prefix[:, :-1], axis=1)  # lowest prefix before each column
+    ending = np.where(allowed, prefix[:, 1:] - low, -np.inf)  # best run ending at each column
+    hi = np.argmax(ending, axis=1)
+    best = ending[np.arange(rows), hi]
+    before = np.where(np.arange(cols + 1)[None, :] <= hi[:, None], prefix, np.inf)
+    lo = np.argmin(before, axis=1)  # the run starts after the lowest prefix
+    return best, lo, hi
 
 
 @dataclass
