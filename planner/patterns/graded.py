@@ -29,6 +29,7 @@ flown, compiled, certified and scored by J by :mod:`planner.patterns.plans`.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -201,13 +202,15 @@ def graded_lanes(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon
     return _lanes(fld, TURN_SHARE * radius_m, length_m, mus)
 
 
-def _lanes(fld: _Field, overhead: float, length_m: float,
-           mus: tuple[float, ...] | None) -> tuple[list[Lane], float]:
+def _lanes(fld: _Field, overhead: float, length_m: float, mus: tuple[float, ...] | None,
+           deadline: float | None = None) -> tuple[list[Lane], float]:
     # the largest gain per metre of any lane bin: mu at or above it adds no lane
     top = float(correlate1d(fld.mass, 1.0 - np.exp(-fld.kernel), axis=0, mode="constant").max()) / fld.du
     shares = mus if mus is not None else tuple(float(x) for x in np.logspace(0.0, -2.5, MU_STEPS))
     best: tuple[float, list[tuple[int, int, int]], float] | None = None
     for share in shares:
+        if best is not None and deadline is not None and time.perf_counter() > deadline:
+            break  # past the deadline: the best lanes so far
         lanes, miss = fld.greedy(top * share, overhead, length_m)
         if lanes and (best is None or miss < best[0]):
             best = (miss, lanes, share)
@@ -266,8 +269,11 @@ def order_lanes(lanes: list[Lane], start_uv: np.ndarray, radius_m: float) -> tup
 
 def graded_layout(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
                   speed_m_s: float, radius_m: float, end_inset_m: float, length_m: float,
-                  accel: float | None, label_extra: str = "") -> Layout | None:
-    """The graded parallel-track layout along ``track_deg`` filling ``length_m`` of lanes and turns, or None."""
+                  accel: float | None, label_extra: str = "", deadline: float | None = None) -> Layout | None:
+    """The graded parallel-track layout along ``track_deg`` filling ``length_m`` of lanes and turns, or None.
+
+    Past ``deadline`` (``time.perf_counter()``) the lanes found so far are kept and not rebuilt.
+    """
     t, n = _frame(track_deg)
     start_uv = np.array([float(ctx.start @ t), float(ctx.start @ n)])
     budget = length_m
@@ -278,12 +284,14 @@ def graded_layout(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygo
     overhead = TURN_SHARE * radius_m
     mus: tuple[float, ...] | None = None
     for step in range(CALIBRATIONS + 1):  # the lanes' budget less the way to them and the turns' along-track legs
-        lanes, mu = _lanes(fld, overhead, budget, mus)
+        lanes, mu = _lanes(fld, overhead, budget, mus, deadline)
         mus = (mu / MU_NEAR, mu, mu * MU_NEAR)  # a rebuild looks near the best mu only
         if not lanes:
             return None
         ordered, flown = order_lanes(lanes, start_uv, radius_m)
         if step and flown <= length_m * 1.01:  # the first rebuild refines mu even when the flight fits
+            break
+        if deadline is not None and time.perf_counter() > deadline:
             break
         lane_turns = sum(ln.b - ln.a for ln in lanes) + overhead * len(lanes)
         budget = max(budget - max(flown - length_m, 0.0) * budget / max(lane_turns, 1.0), 0.3 * budget)

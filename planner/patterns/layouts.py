@@ -231,7 +231,7 @@ def graded_layouts(ctx: Context, *, accel: float | None, deadline: float | None 
                 return
             lay = graded.graded_layout(ctx, region, ko, track_deg=track, speed_m_s=v, radius_m=radius,
                                        end_inset_m=inset, length_m=share * path_m, accel=accel,
-                                       label_extra=f", path share {share:g}")
+                                       label_extra=f", path share {share:g}", deadline=deadline)
             if lay is not None:
                 yield lay
 
