@@ -21,7 +21,15 @@ kept at 20 m). For each it prints:
   the cells holding the likeliest 25-85 % of the prior's mass, best over
   those fractions, lane directions and spacings, flown at v_max with
   idealised turns (``planner.patterns.lawnmower.likely_box_lawnmower``);
-- the ratios J / J box-mower and J / J pattern.
+- the ratios J / J box-mower and J / J pattern;
+- ``J bound / mower``: a lower bound on any plan's J over the box-mower's J
+  (Koopman's optimal spread of search effort, :func:`koopman_bound`): J
+  depends only on each cell's exposure, and a flight of K samples spends about
+  ``K dt R`` of exposure in all (``R``: the camera's summed rate over the grid
+  nodes at one pose, averaged over sub-cell positions and headings); the best
+  any plan can do with that total is ``e_j = max(0, ln(f_j / lambda))``.
+  Only a path that puts every sample where the grid's nodes happen to give the
+  camera the most rate can go below it.
 
 Every J is the same evaluator (the planner's report objective: J on every
 cell of the mission's grid at the mission's time samples).
@@ -31,15 +39,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
 from pathlib import Path
 
+import numpy as np
+
 from planner.formats import parse_mission
 from planner.patterns import best_pattern, likely_box_lawnmower
 from planner.planning import plan_mission
-from planner.program import build_context
+from planner.program import Context, build_context
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "gcs" / "scenarios"
@@ -69,6 +80,49 @@ def missions() -> list[dict]:
     return sorted(out, key=size)
 
 
+def koopman_bound(ctx: Context, *, poses: int = 400, seed: int = 0) -> float:
+    """Koopman's lower bound on J: the mission's total exposure spread optimally over the prior's cells.
+
+    The total is ``K dt R`` with ``R`` the camera's summed rate over the grid's
+    nodes at a pose in the open (the node nearest the centre at least the
+    camera's range from the edges and the obstacles, random sub-cell offsets
+    and headings, seeded; no occlusion, which only raises the total); ``e_j = max(0, ln(f_j / lambda))`` with ``lambda`` bisected so the
+    ``e_j`` sum to it; the bound is ``sum_j f_j exp(-e_j)``.
+    """
+    m = ctx.mission
+    rng = np.random.default_rng(seed)
+    x0, x1, y0, y1 = ctx.area
+    reach = ctx.sensor.range_max_m
+    nodes = ctx.grid.cells_xy
+    # "in the open": the node nearest the centre at least the camera's range from the edges and every obstacle
+    ok = (nodes[:, 0] >= x0 + reach) & (nodes[:, 0] <= x1 - reach) & (nodes[:, 1] >= y0 + reach) & (nodes[:, 1] <= y1 - reach)
+    for cx, cy, cr in m.circles():
+        ok &= np.hypot(nodes[:, 0] - cx, nodes[:, 1] - cy) >= cr + reach
+    for poly in m.polygons():
+        ok &= np.hypot(*(nodes[:, None, :] - poly[None, :, :]).transpose(2, 0, 1)).min(axis=1) >= reach
+    if not ok.any():
+        return float("nan")
+    open_nodes = nodes[ok]
+    centre = open_nodes[np.argmin(np.hypot(*(open_nodes - [(x0 + x1) / 2, (y0 + y1) / 2]).T))]
+    xy = centre + rng.uniform(-1.0, 1.0, (poses, 2)) * np.array([ctx.grid.dx_m, ctx.grid.dy_m])
+    psi = rng.uniform(0.0, 2 * math.pi, poses)
+    near = nodes[np.hypot(*(nodes - centre).T) <= reach + 2 * max(ctx.grid.dx_m, ctx.grid.dy_m)]
+    rate = float(ctx.sensor.rate(xy, psi, near).sum(axis=1).mean())  # every node the camera may see, no occlusion
+    k = m.planner.time_samples
+    total = k * (m.nominal_duration_s / (k - 1)) * rate
+    f = ctx.target_prior().ravel()
+    f = f[f > 0]
+    lo, hi = math.log(f.max()) - 60.0, math.log(f.max())
+    for _ in range(100):  # bisect ln(lambda): the effort is decreasing in it
+        mid = 0.5 * (lo + hi)
+        if np.maximum(np.log(f) - mid, 0.0).sum() > total:
+            lo = mid
+        else:
+            hi = mid
+    e = np.maximum(np.log(f) - hi, 0.0)
+    return float(f @ np.exp(-e))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--budget", type=float, default=60.0, help="time_budget_s of every plan (s)")
@@ -78,7 +132,7 @@ def main() -> None:
     print(f"# bench_wide on {platform.node()} ({os.cpu_count()} cores), load {os.getloadavg()[0]:.1f}, "
           f"budget {args.budget:g} s")
     head = (f"{'mission':28s} {'km2':>5s} {'t_f s':>6s} {'segs':>5s} {'plan s':>7s} {'J':>7s} "
-            f"{'J pattern':>9s} {'pat s':>6s} {'J box-mower':>11s} {'J/mower':>8s} {'J/pattern':>9s}  pattern")
+            f"{'J pattern':>9s} {'pat s':>6s} {'J box-mower':>11s} {'J/mower':>8s} {'J/pattern':>9s} {'bound/mower':>11s}  pattern")
     print(head)
     print("-" * len(head))
     for data in missions():
@@ -93,6 +147,7 @@ def main() -> None:
         pattern = best_pattern(ctx)
         pattern_s = time.perf_counter() - t0
         mower = likely_box_lawnmower(mission, ctx=ctx)
+        bound = koopman_bound(ctx)
         segs, plan_s, j = "-", float("nan"), float("nan")
         if not args.no_plan:
             t0 = time.perf_counter()
@@ -105,7 +160,7 @@ def main() -> None:
                 segs += "p"  # the guard returned the pattern
         print(f"{mission.name:28s} {km2:5.2f} {mission.nominal_duration_s:6.0f} {segs:>5s} {plan_s:7.1f} "
               f"{j:7.4f} {pattern.objective:9.4f} {pattern_s:6.1f} {mower.objective:11.4f} "
-              f"{j / mower.objective:8.3f} {j / pattern.objective:9.3f}  {pattern.layout.label}"
+              f"{j / mower.objective:8.3f} {j / pattern.objective:9.3f} {bound / mower.objective:11.3f}  {pattern.layout.label}"
               + ("" if pattern.feasible else " (NOT certified)"), flush=True)
     print("segs ending in p: the planner returned the best pattern (its optimised plan was not better)")
 
