@@ -103,11 +103,13 @@ def test_planner_layers_import_only_the_layers_above_them():
 
 
 def test_the_link_imports_nothing_of_planning_flights_or_the_service():
-    """gcs/link is the MAVLink client: it reads on its own, below gcs.flight and gcs.adaptive."""
+    """gcs/link is the MAVLink client: it reads on its own, below gcs.flight and gcs.adaptive
+    (gcs.faces, the lazy-face helper every gcs face uses, is the one other gcs module it may import)."""
     offenders = [f"{p.relative_to(ROOT)}:{line} imports {m}"
                  for p in _python_files("gcs/link") for line, m in _imports(p)
                  if m.split(".")[0] in ("planner", "estimator")
-                 or (m.startswith("gcs.") and not (m == "gcs.link" or m.startswith("gcs.link.")))]
+                 or (m.startswith("gcs.") and m != "gcs.faces"
+                     and not (m == "gcs.link" or m.startswith("gcs.link.")))]
     offenders += [f"{p.relative_to(ROOT)}:{line} imports {m}"
                   for p in _python_files("gcs/flight") for line, m in _imports(p)
                   if m.split(".")[0] == "planner" or m.startswith(("gcs.adaptive", "gcs.api", "gcs.cli"))]
