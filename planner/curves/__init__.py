@@ -1,4 +1,4 @@
-"""Bernstein curves and their certificates: algebra, trajectories, plane geometry, hull bounds."""
+"""Bernstein curves and their certificates: algebra, trajectories, plane geometry, hull bounds, team separation."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from planner.curves.certify import (
     split_halves,
 )
 from planner.curves.geometry import polygon_signed_distance
+from planner.curves.separation import PairSeparation, pair_separation, team_separation
 from planner.curves.trajectory import CompositeTrajectory, Kinematics, Trajectory, psi_from_compass
 
-__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "certify_pieces", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "split_halves"]
+__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "PairSeparation", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "certify_pieces", "pair_separation", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "split_halves", "team_separation"]
