@@ -1,4 +1,4 @@
-"""The two file formats: mission files (input) and plan files (output)."""
+"""The file formats: mission files (input), plan files and team plan files (output)."""
 
 from __future__ import annotations
 
@@ -25,5 +25,15 @@ from planner.formats.planfile import (
     plan_to_dict,
     save_plan,
 )
+from planner.formats.teamfile import (
+    TEAM_PLAN_VERSION,
+    PairCertificate,
+    TeamCertificate,
+    TeamPlanFile,
+    is_team_plan,
+    load_team_plan,
+    save_team_plan,
+    team_plan_to_dict,
+)
 
-__all__ = ["BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "MISSION_VERSION", "Mission", "MissionError", "PATTERN_KINDS", "PatternSpec", "PlanFile", "PlannerOptions", "PolygonArea", "UnknownTarget", "endurance_refusal", "load_mission", "load_plan", "parse_mission", "plan_to_dict", "save_plan"]
+__all__ = ["BetaAreaTarget", "BetaTarget", "Certificate", "GridTarget", "KnownTarget", "MISSION_VERSION", "Mission", "MissionError", "PATTERN_KINDS", "PairCertificate", "PatternSpec", "PlanFile", "PlannerOptions", "PolygonArea", "TEAM_PLAN_VERSION", "TeamCertificate", "TeamPlanFile", "UnknownTarget", "endurance_refusal", "is_team_plan", "load_mission", "load_plan", "load_team_plan", "parse_mission", "plan_to_dict", "save_plan", "save_team_plan", "team_plan_to_dict"]

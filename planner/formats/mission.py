@@ -1,7 +1,9 @@
-"""Mission file v1 and v2 (docs/formats.md#mission-file-v1): the validated input of the planner.
+"""Mission file v1, v2 and v3 (docs/formats.md#mission-file-v1): the validated input of the planner.
 
-Version 2 adds polygon areas with holes, concave no-fly zones and the vehicle's endurance; a
-file without ``version`` is version 1, and a version newer than ``MISSION_VERSION`` is refused.
+Version 2 adds polygon areas with holes, concave no-fly zones and the vehicle's endurance;
+version 3 a search team (``team``: vehicles with their own start, goal, limits and camera, and a
+separation distance). A file without ``version`` is version 1, and a version newer than
+``MISSION_VERSION`` is refused.
 
 Every length is metres, headings are compass degrees (clockwise from north) in
 the file; :meth:`Mission.start_psi_rad` converts to the internal psi. Unknown
@@ -16,6 +18,7 @@ accepted where a float is expected), and every number has a sane magnitude
 from __future__ import annotations
 
 import json
+import math
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -52,7 +55,7 @@ class MissionError(PlannerError):
         super().__init__("; ".join(f"{field}: {reason}" for field, reason in errors))
 
 
-MISSION_VERSION = 2  # the newest mission file version this reader knows (docs/formats.md)
+MISSION_VERSION = 3  # the newest mission file version this reader knows (docs/formats.md)
 COORD_MAX_M = 100_000.0  # local frame: |x|, |y| within 100 km of the origin
 LENGTH_MAX_M = 2 * COORD_MAX_M
 DURATION_MAX_S = 3 * 3600.0  # longer than any multicopter battery
@@ -62,6 +65,7 @@ TIME_BUDGET_MAX_S = 3600.0
 SEGMENTS_MAX = 400  # planner.segments: a 40-minute flight at 25 m/s in 150 m segments
 SEGMENTS_JOINT_MAX = 16  # above this many segments a plan is optimised a window at a time (detection only)
 GRID_VALUES_MAX = 401**2  # grid_points <= 401
+TEAM_MAX = 8  # vehicles in one team
 
 Num = Annotated[float, Strict()]  # a JSON number: int or float, never a boolean or a string
 Int = Annotated[int, Strict()]
@@ -415,6 +419,23 @@ Duration = Annotated[
 ]
 
 
+class TeamVehicle(_Strict):
+    """One vehicle of a team (mission file v3): its own start and goal; limits and camera default to the mission's."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    start: Start
+    goal: Goal | None = None
+    vehicle: Vehicle | None = None
+    sensor: Sensor | None = None
+
+
+class Team(_Strict):
+    """A search team: ``vehicles`` planned jointly, never closer than ``separation_m`` at any instant."""
+
+    separation_m: Num = Field(gt=0, le=10_000)
+    vehicles: list[TeamVehicle] = Field(min_length=1, max_length=TEAM_MAX)
+
+
 class Mission(_Strict):
     """A validated search mission (mission file v1)."""
 
@@ -432,6 +453,7 @@ class Mission(_Strict):
     goal: Goal | None = None
     duration_s: Duration
     planner: PlannerOptions = PlannerOptions()
+    team: Team | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -440,7 +462,7 @@ class Mission(_Strict):
         if isinstance(version, int) and not isinstance(version, bool) and version > MISSION_VERSION:
             raise MissionError([("version", f"mission file version {version} is newer than this reader "
                                  f"knows (version {MISSION_VERSION}); upgrade the ground station")])
-        return data
+        return _first_vehicle_defaults(data)
 
     @model_validator(mode="after")
     def _consistent(self) -> Mission:
@@ -450,6 +472,38 @@ class Mission(_Strict):
         return self
 
     # Derived quantities --------------------------------------------------------------
+
+    @property
+    def team_size(self) -> int:
+        """How many vehicles fly the mission (1 without a team)."""
+        return 1 if self.team is None else len(self.team.vehicles)
+
+    def member(self, index: int) -> Mission:
+        """The single-vehicle mission of team vehicle ``index``: its start, goal, limits and camera, no team.
+
+        Raises :class:`MissionError` with the member's fields under ``team.vehicles.<index>``.
+        """
+        if self.team is None:
+            if index != 0:
+                raise IndexError(f"a mission without a team has one vehicle (index 0), got {index}")
+            return self
+        v = self.team.vehicles[index]
+        data = self.model_dump(mode="python", exclude={"team", "start", "goal"}, exclude_none=True)
+        data.update(start=v.start.model_dump(exclude_none=True),
+                    vehicle=(v.vehicle or self.vehicle).model_dump(exclude_none=True),
+                    sensor=(v.sensor or self.sensor).model_dump())
+        if v.goal is not None:
+            data["goal"] = v.goal.model_dump()
+        try:
+            return Mission.model_validate(data)
+        except ValidationError as exc:
+            raise MissionError(_member_fields(_flatten(exc), index)) from None
+        except MissionError as exc:
+            raise MissionError(_member_fields(exc.errors, index)) from None
+
+    def members(self) -> list[Mission]:
+        """Every vehicle's single-vehicle mission, in team order (the mission itself without a team)."""
+        return [self.member(i) for i in range(self.team_size)]
 
     @property
     def limits(self) -> VehicleLimits:
@@ -520,6 +574,9 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
             newer.append(("vehicle.endurance_s", "an endurance limit"))
         errors.extend((field, f"{what} needs mission file version 2 (add \"version\": 2), the file says "
                        f"version {m.version}") for field, what in newer)
+    if m.version < 3 and m.team is not None:
+        errors.append(("team", f"a search team needs mission file version 3 (add \"version\": 3), the file says "
+                       f"version {m.version}"))
     usable = m.usable_endurance_s
     if usable is not None:
         d = m.duration_s
@@ -569,6 +626,8 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
             errors.append(("planner.degree", f"segments joined C2 need degree >= {lowest}"
                            f"{' with a start heading' if lowest == 4 else ''}, got {opts.degree}"))
     errors += pattern_errors(m)
+    if m.team is not None:
+        errors += _team_errors(m, m.team)
     degree = opts.degree
     if isinstance(degree, int):
         if m.start.heading_deg is not None and degree < 3:
@@ -581,6 +640,73 @@ def _cross_field_errors(m: Mission) -> list[tuple[str, str]]:
                  f"{2 * degree - 2} (the degree of V^2), got {opts.elevation_degree}")
             )
     return errors
+
+
+def _first_vehicle_defaults(data: Any) -> Any:
+    """With a team and no ``start`` (or ``goal``), the mission's are the first vehicle's (a raw dict, before validation)."""
+    if not isinstance(data, dict) or not isinstance(data.get("team"), dict):
+        return data
+    vehicles = data["team"].get("vehicles")
+    if not isinstance(vehicles, list) or not vehicles or not isinstance(vehicles[0], dict):
+        return data
+    first = vehicles[0]
+    out = dict(data)
+    if "start" not in out and "start" in first:
+        out["start"] = first["start"]
+    if "goal" not in out and first.get("goal") is not None:
+        out["goal"] = first["goal"]
+    return out
+
+
+def _team_errors(m: Mission, team: Team) -> list[tuple[str, str]]:
+    """A team's own checks: unique names, the mission's start and goal are the first vehicle's, every member
+    mission valid (its fields under ``team.vehicles.<i>``), starts and goals ``separation_m`` apart."""
+    errors: list[tuple[str, str]] = []
+    first = team.vehicles[0]
+    if m.start != first.start:
+        errors.append(("start", "with a team every vehicle has its own start (team.vehicles.<i>.start); the "
+                       "mission's start, when given, must be the first vehicle's"))
+    if m.goal != first.goal:
+        errors.append(("goal", "with a team every vehicle has its own goal (team.vehicles.<i>.goal); the "
+                       "mission's goal, when given, must be the first vehicle's"))
+    seen: dict[str, int] = {}
+    for i, v in enumerate(team.vehicles):
+        if v.name in seen:
+            errors.append((f"team.vehicles.{i}.name", f"{v.name!r} is already the name of vehicle {seen[v.name]}"))
+        seen.setdefault(v.name, i)
+        try:
+            m.member(i)
+        except MissionError as exc:
+            errors.extend(exc.errors)
+    sep = team.separation_m
+    for what in ("start", "goal"):
+        for i, vi in enumerate(team.vehicles):
+            for j in range(i):
+                vj = team.vehicles[j]
+                pi = vi.start.position_m if what == "start" else (vi.goal.position_m if vi.goal else None)
+                pj = vj.start.position_m if what == "start" else (vj.goal.position_m if vj.goal else None)
+                if pi is None or pj is None:
+                    continue
+                gap = math.dist(pi, pj)
+                if gap < sep:
+                    errors.append((f"team.vehicles.{i}.{what}.position_m",
+                                   f"{list(pi)} is {gap:.2f} m from the {what} of vehicle {vj.name!r}, closer than "
+                                   f"team.separation_m {sep:g}"))
+    return errors
+
+
+def _member_fields(errors: list[tuple[str, str]], index: int) -> list[tuple[str, str]]:
+    """A member mission's errors under ``team.vehicles.<index>`` for the vehicle's own fields."""
+    own = ("start", "goal", "vehicle", "sensor")
+    out = []
+    for field, reason in errors:
+        head = field.split(".", 1)[0]
+        if head == "duration_s" and "endurance" in reason:  # the vehicle's endurance is what is short
+            out.append((f"team.vehicles.{index}.vehicle.endurance_s", reason))
+            continue
+        out.append((f"team.vehicles.{index}.{field}" if head in own else field,
+                    reason if head in own else f"vehicle {index}: {reason}"))
+    return out
 
 
 def _area_text(a: Area | PolygonArea) -> str:

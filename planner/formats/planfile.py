@@ -194,6 +194,10 @@ def load_plan(path: str | Path) -> PlanFile:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PlanFileError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    if isinstance(data, dict) and data.get("kind") == "team":
+        count = len(data["vehicles"]) if isinstance(data.get("vehicles"), list) else "several"
+        raise PlanFileError(f"{path}: a team plan file ({count} vehicles), not one vehicle's plan; "
+                            "read it as a team plan (planner.load_team_plan)")
     try:
         return PlanFile.model_validate(data)
     except ValidationError as exc:

@@ -7,7 +7,8 @@
 - :mod:`planner.patterns.compile`: C2 Bernstein segments of a path and their certificate;
 - :mod:`planner.patterns.flight`: cruise speed, turn radius, the flown path of a layout;
 - :mod:`planner.patterns.layouts`: the candidates of a pattern block, from the camera and the prior;
-- :mod:`planner.patterns.plans`: choosing, compiling and scoring a pattern plan.
+- :mod:`planner.patterns.plans`: choosing, compiling and scoring a pattern plan;
+- :mod:`planner.patterns.team_split`: the likely area split between a team, and split-area lawnmowers.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from planner.patterns.flight import PatternError
 from planner.patterns.lawnmower import lawnmower, likely_box_lawnmower, sample_polyline
 from planner.patterns.layouts import likely_box, sweep_width_m
 from planner.patterns.plans import PatternPlan, best_pattern, path_value, pattern_plan, pieces_value
+from planner.patterns.team_split import Split, SplitLawnmower, split_lawnmowers, strip_masks
 
-__all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pattern", "compile_path", "iamsar",
+__all__ = ["DEGREE", "PatternError", "PatternPlan", "Split", "SplitLawnmower", "best_pattern", "certify_pattern", "compile_path", "iamsar",
            "join_gaps", "lawnmower", "likely_box", "likely_box_lawnmower", "path_value", "paths", "pattern_plan",
-           "pieces_value", "sample_polyline", "sweep_width_m"]
+           "pieces_value", "sample_polyline", "split_lawnmowers", "strip_masks", "sweep_width_m"]

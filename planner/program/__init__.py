@@ -9,6 +9,7 @@ from planner.program.context import Context, build_context
 from planner.program.frame_objective import FrameMissObjective
 from planner.program.objective import DetectionObjective, LengthObjective
 from planner.program.solver import STALL_RTOL, Outcome, Program, solve
+from planner.program.team_objective import others_weights, pose_exposure, team_miss
 from planner.program.variables import Layout
 
-__all__ = ["Clearance", "Context", "DetectionObjective", "Dynamics", "FrameMissObjective", "Layout", "LengthObjective", "Outcome", "Program", "STALL_RTOL", "build_context", "candidate", "guesses", "objective_for", "solve", "solver"]
+__all__ = ["Clearance", "Context", "DetectionObjective", "Dynamics", "FrameMissObjective", "Layout", "LengthObjective", "Outcome", "Program", "STALL_RTOL", "build_context", "candidate", "guesses", "objective_for", "others_weights", "pose_exposure", "solve", "solver", "team_miss"]

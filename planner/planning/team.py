@@ -1,0 +1,217 @@
+"""Plan a search team jointly (DESIGN.md, Teams; docs/maths.md#teams).
+
+J is the probability that every camera misses (:mod:`planner.program.team_objective`). The plan
+is built in three steps, each vehicle planned by the single-vehicle planner
+(:func:`planner.planning.ladder.plan_mission`: its degree ladder, composite and windowed plans and
+the never-worse-than-the-pattern guard) on a prior of its own:
+
+1. **Split.** The likeliest box is cut into strips, one per vehicle, widths in proportion to
+   ``v_max * sweep width`` (:mod:`planner.patterns.team_split`; the box, axis and mass fraction of
+   the best split-area lawnmowers); each vehicle's first plan searches the prior of its strip (the cut
+   lines extended over the area).
+2. **Rounds.** Vehicle by vehicle, the others' plans fixed, the vehicle is replanned (warm-started
+   from its plan) on the weights ``f_j exp(-sum_{u != v} E_u,j)``: its own J on those weights is the
+   team's J, so a better plan for it is a better team plan. A replan is kept only when the team's J
+   drops and its separation from every other vehicle is certified.
+3. **Certificate.** Every pair's separation is certified for every instant
+   (:mod:`planner.curves.separation`); the team plan is feasible only when every pair and every
+   vehicle's own certificate hold. A first plan that comes closer than the separation distance to an
+   earlier vehicle is replanned once with the prior near that vehicle's path removed; a pair that still
+   fails is reported, never returned as feasible.
+
+The time budget (``planner.time_budget_s``) is the whole team's: every single-vehicle call gets
+what is left of it shared by the calls still to make (the split is part of the budget).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner.curves.separation import PairSeparation, pair_separation, team_separation
+from planner.errors import PlanCancelled
+from planner.formats.mission import GridTarget, Mission
+from planner.formats.planfile import PlanFile
+from planner.formats.teamfile import PairCertificate, TeamCertificate, TeamPlanFile, TeamSolverReport, TeamVehiclePlan
+from planner.patterns.team_split import node_objectives, split_lawnmowers, strip_masks
+from planner.planning.ladder import plan_mission
+from planner.program.context import build_context
+from planner.program.objective import DetectionObjective
+from planner.program.team_objective import others_weights, pose_exposure, team_miss
+
+Progress = Callable[[float, str], None]
+
+TEAM_ROUNDS = 2  # rounds of one-vehicle-at-a-time replans after the split starts
+IMPROVE_RTOL = 1e-6  # a replan is kept when it lowers the team's J by more than this share
+CERTIFY_RESERVE = 0.04  # share of the budget kept for the separation certificate and the report
+MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
+
+
+@dataclass(frozen=True)
+class TeamResult:
+    """Result of :func:`plan_team`: ``success`` only for a certified feasible team plan (every vehicle and pair)."""
+
+    success: bool
+    message: str
+    plan: TeamPlanFile
+    objective: float | None
+    tried: list[dict[str, Any]] = field(default_factory=list)
+
+
+def vehicle_names(mission: Mission) -> list[str]:
+    return ["vehicle"] if mission.team is None else [v.name for v in mission.team.vehicles]
+
+
+def separation_m(mission: Mission) -> float:
+    """The team's separation distance (the safety distance for a mission without a team)."""
+    return mission.team.separation_m if mission.team is not None else max(mission.safety_distance_m, 1e-9)
+
+
+def plan_exposure(obj: DetectionObjective, plan: PlanFile, mission: Mission) -> np.ndarray:
+    """Exposure ``(N,)`` of every grid node from one vehicle's plan, on the mission's time samples."""
+    times = np.linspace(0.0, plan.duration_s, mission.planner.time_samples)
+    traj = plan.trajectory()
+    poses, psi = traj.position(times), traj.heading_psi(times)
+    if mission.start_psi_rad is not None and not np.hypot(*traj.velocity(times[:1])[0]) > 1e-9:
+        psi[0] = mission.start_psi_rad  # a vehicle standing at the start looks along its start heading
+    return pose_exposure(obj, poses, psi, plan.duration_s)
+
+
+def _on_prior(member: Mission, values: np.ndarray, budget_s: float) -> Mission:
+    """``member`` searching the grid prior ``values`` ``(N,)`` within ``budget_s``."""
+    if not float(values.max(initial=0.0)) > 0.0:
+        values = np.ones_like(values)
+    target = GridTarget(kind="grid", values=[float(v) for v in values])
+    opts = member.planner.model_copy(update={"time_budget_s": budget_s})
+    return member.model_copy(update={"target": target, "planner": opts})
+
+
+def _near_path(cells_xy: np.ndarray, poses_xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """Bool ``(N,)``: nodes within ``radius_m`` of any of the sampled positions ``(K, 2)``."""
+    near = np.zeros(len(cells_xy), dtype=bool)
+    for p in poses_xy:  # a loop over the path's samples, each a vectorised test of every node
+        near |= np.hypot(cells_xy[:, 0] - p[0], cells_xy[:, 1] - p[1]) <= radius_m
+    return near
+
+
+def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
+              rounds: int = TEAM_ROUNDS) -> TeamResult:
+    """Plan every vehicle of ``mission.team`` jointly (module docstring); a mission without a team is a team of one."""
+    t0 = time.perf_counter()
+    report = progress or (lambda fraction, message: None)
+    members = mission.members()
+    names = vehicle_names(mission)
+    count = len(members)
+    sep = separation_m(mission)
+    contexts = [build_context(m) for m in members]
+    objs = node_objectives(contexts)
+    prior = objs[0].weights
+    budget = mission.planner.time_budget_s
+    deadline = t0 + (1.0 - CERTIFY_RESERVE) * budget
+    calls = count * (1 + (rounds if count > 1 else 0))
+
+    def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
+        return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
+    tried: list[dict[str, Any]] = []
+    notes: list[str] = []
+    reference = split_lawnmowers(mission) if count > 1 else None
+    if reference is not None:
+        masks = strip_masks(contexts[0], reference.split)
+        notes.append(f"split: the likeliest {reference.mass_fraction:.0%} box in strips across "
+                     f"{'xy'[reference.split.axis]}; split-area lawnmowers J {reference.objective:.6f}")
+    else:
+        masks = np.ones((1, len(prior)), dtype=bool)
+    plans: list[PlanFile] = []
+    exposures: list[np.ndarray] = []
+    for v in range(count):
+        if should_stop is not None and should_stop():
+            raise PlanCancelled("team planning was cancelled")
+        report(v / (count * (1 + rounds)), f"{names[v]}: its strip")
+        values = prior * masks[v]
+        res = plan_mission(_on_prior(members[v], values, per_call(v)), should_stop=should_stop)
+        tried.append({"vehicle": names[v], "stage": "strip", "objective": res.objective, "feasible": res.success})
+        conflicts = [u for u in range(v) if not pair_separation(plans[u].pieces(), res.plan.pieces(),
+                                                                separation_m=sep).holds]
+        if conflicts:  # replan once away from the earlier vehicles' paths
+            times = np.linspace(0.0, mission.nominal_duration_s, mission.planner.time_samples)
+            radius = sep + max(c.sensor.range_max_m for c in contexts)
+            near = np.zeros(len(prior), dtype=bool)
+            for u in conflicts:
+                near |= _near_path(contexts[0].grid.cells_xy, plans[u].trajectory().position(times), radius)
+            again = plan_mission(_on_prior(members[v], values * ~near, per_call(v)), should_stop=should_stop)
+            clear = all(pair_separation(plans[u].pieces(), again.plan.pieces(), separation_m=sep).holds
+                        for u in range(v))
+            tried.append({"vehicle": names[v], "stage": "strip, away from " + ", ".join(names[u] for u in conflicts),
+                          "objective": again.objective, "feasible": again.success and clear})
+            if clear or not again.success:
+                res = again if again.success else res
+            notes.append(f"{names[v]}: its first plan came closer than {sep:g} m to "
+                         f"{', '.join(names[u] for u in conflicts)}; replanned away from their paths"
+                         + ("" if clear else " (still too close)"))
+        plans.append(res.plan)
+        exposures.append(plan_exposure(objs[v], res.plan, members[v]))
+    value = team_miss(prior, exposures)
+    j_after = [value]
+    accepted = 0
+    for r in range(rounds if count > 1 else 0):
+        for v in range(count):
+            if time.perf_counter() > deadline or (should_stop is not None and should_stop()):
+                break
+            report((count * (1 + r) + v) / (count * (1 + rounds)), f"{names[v]}: round {r + 1}")
+            weights = others_weights(prior, exposures, v)
+            res = plan_mission(_on_prior(members[v], weights, per_call(count * (1 + r) + v)), should_stop=should_stop,
+                               warm_start=plans[v].pieces())
+            if not res.success:
+                tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": None, "feasible": False})
+                continue
+            e_new = plan_exposure(objs[v], res.plan, members[v])
+            new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
+            clear = all(pair_separation(plans[u].pieces(), res.plan.pieces(), separation_m=sep).holds
+                        for u in range(count) if u != v)
+            keep = clear and new_value < value * (1 - IMPROVE_RTOL)
+            tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": new_value,
+                          "feasible": clear, "accepted": keep})
+            if keep:
+                plans[v], exposures[v], value = res.plan, e_new, new_value
+                accepted += 1
+        j_after.append(value)
+    report(1.0, "certifying separation")
+    pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
+    elapsed = time.perf_counter() - t0
+    notes.append("team J after the starts and each round: " + ", ".join(f"{j:.6f}" for j in j_after))
+    team_plan = team_plan_file(mission, plans, pairs, objective=value, exposures=exposures, prior=prior,
+                               time_s=elapsed, rounds=rounds if count > 1 else 0, accepted=accepted, notes=notes)
+    return TeamResult(team_plan.feasible, team_plan.message, team_plan, value, tried)
+
+
+def team_plan_file(mission: Mission, plans: list[PlanFile], pairs: tuple[PairSeparation, ...], *, objective: float,
+                   exposures: list[np.ndarray], prior: np.ndarray, time_s: float, rounds: int, accepted: int,
+                   notes: list[str]) -> TeamPlanFile:
+    """The team plan file: every plan (its ``objective`` the vehicle's J alone on the prior) and the certificate."""
+    names = vehicle_names(mission)
+    sep = separation_m(mission)
+    violations = [f"{names[v]}: " + "; ".join(p.certificate.violations or [p.message]) for v, p in enumerate(plans)
+                  if not p.feasible]
+    violations += [f"{names[p.first]} and {names[p.second]} may come {p.lower_bound_m:.3f} m apart "
+                   f"(closest found {p.sampled_min_m:.3f} m at {p.at_time_s:.3f} s), closer than separation_m {sep:g}"
+                   for p in pairs if not p.holds]
+    feasible = not violations
+    alone = [p.model_copy(update={"objective": team_miss(prior, [e])}) for p, e in zip(plans, exposures, strict=True)]
+    cert = TeamCertificate(separation_m=sep, violations=violations, pairs=[
+        PairCertificate(first=names[p.first], second=names[p.second], min_separation_lower_bound_m=p.lower_bound_m,
+                        min_separation_sampled_m=p.sampled_min_m, at_time_s=p.at_time_s, holds=p.holds)
+        for p in pairs])
+    least = min((p.lower_bound_m for p in pairs), default=None)
+    message = ("certified feasible" + (f": every pair at least {least:.3f} m apart" if least is not None else "")
+               if feasible else "infeasible: " + "; ".join(violations))
+    return TeamPlanFile(
+        mission=mission.name, duration_s=plans[0].duration_s, objective=objective, feasible=feasible,
+        vehicles=[TeamVehiclePlan(name=n, plan=p) for n, p in zip(names, alone, strict=True)], certificate=cert,
+        solver=TeamSolverReport(status="certified" if feasible else "infeasible", time_s=round(time_s, 6),
+                                rounds=rounds, accepted=accepted, notes=notes),
+        message=message,
+    )
