@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
 
 if TYPE_CHECKING:
-    from planner import PlanFile
+    from planner import Mission, PlanFile
 
 EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_REJECTED = 0, 1, 2
 
@@ -41,6 +42,8 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
         if not quiet:
             click.echo(f"[{fraction * 100:5.1f}%] {message}", err=True)
 
+    if mission.team is not None:
+        _plan_team(mission, output, png, progress)
     try:
         result = plan_mission(mission, progress=progress)
     except MissionError as exc:  # a planner.pattern that cannot be flown in this mission
@@ -62,6 +65,27 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
                f"{p.objective_kind} objective {p.objective:.4f}, speed <= {c.speed_max_m_s:.2f} m/s, "
                f"planned in {p.solver.time_s:.3f} s")
     click.echo(summary, err=True)
+    sys.exit(EXIT_FEASIBLE if result.success else EXIT_INFEASIBLE)
+
+
+def _plan_team(mission: Mission, output: Path | None, png: Path | None, progress: Callable[[float, str], None]) -> None:
+    """A mission with a team: the team plan file (every vehicle's plan and the separation certificate)."""
+    import json
+
+    from planner import plan_team, save_team_plan, team_plan_to_dict
+
+    if png is not None:
+        click.echo("gcs plan: --png draws one vehicle's plan; a team plan is not drawn (omit --png)", err=True)
+        sys.exit(EXIT_REJECTED)
+    result = plan_team(mission, progress=progress)
+    if output is None:
+        click.echo(json.dumps(team_plan_to_dict(result.plan), indent=2))
+    else:
+        save_team_plan(result.plan, output)
+    p = result.plan
+    pairs = ", ".join(f"{c.first}-{c.second} >= {c.min_separation_lower_bound_m:.2f} m" for c in p.certificate.pairs)
+    click.echo(f"{p.mission}: team of {len(p.vehicles)}: {result.message}; team J {p.objective:.4f}; {pairs}; "
+               f"planned in {p.solver.time_s:.3f} s", err=True)
     sys.exit(EXIT_FEASIBLE if result.success else EXIT_INFEASIBLE)
 
 

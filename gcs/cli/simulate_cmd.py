@@ -41,15 +41,23 @@ def _pair(value: str | None) -> tuple[float, float] | None:
 @click.option("--closed-loop", is_flag=True, help="also fly every run replanned from its live map (receding horizon) and the best certified search pattern: RESULT.json gets 'compare'")
 @click.option("--replan-settings", type=click.Path(dir_okay=False, path_type=Path), help="JSON object of replan settings for --closed-loop (default: planner.replanning.receding.ReplanSettings, no wall-clock budget)")
 @click.option("--workers", type=click.IntRange(1, 2), default=1, show_default=True, help="processes for --closed-loop")
+@click.option("--single", "single_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="team plans: the one-vehicle plan to compare with (default: planned here for the first vehicle)")
 def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None, p_detect: float | None,
              p_false: float | None, sim_p_detect: float | None, sim_p_false: float | None, seed: int,
              output: Path | None, png: Path | None, closed_loop: bool, replan_settings: Path | None,
-             workers: int) -> None:
+             workers: int, single_path: Path | None) -> None:
     """Fly PLAN.json many times over a hidden target and report where the map's peak ends.
 
     Vectorised across runs; reproducible from --seed. For a moving (unknown)
-    target the true target random-walks and the filter predicts.
+    target the true target random-walks and the filter predicts. A team plan
+    file is judged by detection instead: the team, one vehicle flying as long,
+    and the team flying split-area lawnmowers, on common random numbers.
     """
+    if _is_team_file(plan_path):
+        _simulate_team(mission_path, plan_path, runs=runs, seed=seed, p_detect=sim_p_detect or p_detect,
+                       output=output, single_path=single_path)
+        return
     from tqdm import tqdm
 
     from estimator.errors import EstimatorError
@@ -165,6 +173,54 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
         click.echo("detected by t_f: " + ", ".join(
             f"{k} {c[k]['detected_share']:.1%} [{c[k]['detected_share_ci95'][0]:.1%}, {c[k]['detected_share_ci95'][1]:.1%}]"
             for k in ("closed_loop", "open_loop", "pattern")))
+
+
+def _is_team_file(path: Path) -> bool:
+    from planner import is_team_plan
+
+    try:
+        return is_team_plan(json.loads(path.read_text()))
+    except (OSError, ValueError):
+        return False  # load_plan reports what is wrong with it
+
+
+def _simulate_team(mission_path: Path, plan_path: Path, *, runs: int, seed: int, p_detect: float | None,
+                   output: Path | None, single_path: Path | None) -> None:
+    """``gcs simulate`` of a team plan file: detection share and time to detection of the three policies."""
+    from planner import MissionError, PlanFileError, compare_team, load_mission, load_plan, load_team_plan, plan_mission
+
+    try:
+        mission = load_mission(mission_path)
+        team = load_team_plan(plan_path)
+        single = load_plan(single_path) if single_path is not None else None
+    except MissionError as exc:
+        click.echo(f"gcs simulate: rejected {mission_path}: {exc}", err=True)
+        sys.exit(2)
+    except PlanFileError as exc:
+        click.echo(f"gcs simulate: cannot read plan: {exc}", err=True)
+        sys.exit(2)
+    if mission.target is None or mission.team is None:
+        click.echo("gcs simulate: a team plan needs its mission's team and target", err=True)
+        sys.exit(2)
+    if single is None:
+        click.echo(f"gcs simulate: planning {team.vehicles[0].name} alone over the whole mission to compare", err=True)
+        single = plan_mission(mission.member(0)).plan
+    try:
+        result = compare_team(mission, team, single_plan=single, runs=runs, seed=seed, p_detect=p_detect)
+    except ValueError as exc:
+        click.echo(f"gcs simulate: {exc}", err=True)
+        sys.exit(2)
+    summary = {"mission": mission.name, "seed": seed, "team_objective": team.objective,
+               "team_feasible": team.feasible, "compare": result.summary()}
+    if output is not None:
+        tmp = output.with_suffix(output.suffix + ".tmp")
+        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+        tmp.replace(output)
+    c = summary["compare"]
+    click.echo(f"{mission.name}: {runs} runs; detected by t_f: " + ", ".join(
+        f"{k} {c[k]['detected_share']:.1%} [{c[k]['detected_share_ci95'][0]:.1%}, {c[k]['detected_share_ci95'][1]:.1%}]"
+        + (f", median {c[k]['time_to_detection_median_s']:.1f} s" if c[k]["time_to_detection_median_s"] is not None else "")
+        for k in ("team", "single", "split_lawnmowers")))
 
 
 def _miss_curve(ctx: Context, traj: Trajectory | CompositeTrajectory, times: np.ndarray, psi: np.ndarray) -> np.ndarray:

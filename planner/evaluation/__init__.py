@@ -21,5 +21,6 @@ from planner.evaluation.closedloop import (
 )
 from planner.evaluation.detection import exposure_by_time
 from planner.evaluation.render import plan_figure, render_plan_png
+from planner.evaluation.team import TEAM_POLICIES, TeamCompare, compare_team
 
-__all__ = ["CompareSetup", "POLICIES", "RunOutcome", "box_upper", "compare_policies", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "plan_figure", "render_plan_png", "seen_cells_max", "summarise", "wilson_interval", "with_survey"]
+__all__ = ["CompareSetup", "POLICIES", "RunOutcome", "TEAM_POLICIES", "TeamCompare", "box_upper", "compare_policies", "compare_team", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "plan_figure", "render_plan_png", "seen_cells_max", "summarise", "wilson_interval", "with_survey"]

@@ -669,6 +669,9 @@ def _team_errors(m: Mission, team: Team) -> list[tuple[str, str]]:
     if m.goal != first.goal:
         errors.append(("goal", "with a team every vehicle has its own goal (team.vehicles.<i>.goal); the "
                        "mission's goal, when given, must be the first vehicle's"))
+    if m.free_duration is not None:
+        errors.append(("duration_s", "a team flies one fixed duration (its separation is certified over it), "
+                       "not a free duration"))
     seen: dict[str, int] = {}
     for i, v in enumerate(team.vehicles):
         if v.name in seen:

@@ -112,7 +112,7 @@ def test_grid_cells_outside_the_polygon_or_in_the_hole_carry_no_prior_mass():
 @pytest.mark.parametrize(
     ("edit", "field", "words"),
     [
-        (lambda d: d.update(version=3), "version", "version 3 is newer than this reader knows (version 2)"),
+        (lambda d: d.update(version=4), "version", "version 4 is newer than this reader knows (version 3)"),
         (lambda d: d.update(version=1), "area", "a polygon area needs mission file version 2"),
         (lambda d: d["start"].update(position_m=[100, 150]), "start.position_m", "is outside the area"),
         (lambda d: d["start"].update(position_m=[50, 45]), "start.position_m", "is outside the area"),

@@ -1,0 +1,118 @@
+"""Team benchmark: planning time and J for 1 to 4 vehicles, certified separation, detection share at t_f.
+
+Run from the repository root::
+
+    .venv/bin/python -m benchmarks.bench_team [--budget 60] [--only SUBSTRING] [--sizes 1,2,3,4] [--runs 1000]
+
+Missions: the thesis's detection scenario 2 area (``gcs/scenarios/team/team-3-detection-2.json``: the
+200 m square, 30 s, its obstacle and prior, degree and segments ``"auto"``, no goal) and a wide-area
+mission (``gcs/scenarios/team/team-3-wide-1km-beta-10min.json``: 1 km², 10 min, 10 m/s, a 40 m camera).
+A team of V takes the first V vehicles of the file's team (a fourth is added beside the third). For
+each it prints:
+
+- ``plan s``: the wall time of ``plan_team`` at ``--budget`` seconds (the whole team's budget);
+- ``J``: the team's J (every camera misses); ``J split``: the team flying split-area lawnmowers over
+  the likeliest box (``planner.patterns.split_lawnmowers``) and the ratio;
+- ``min sep cert`` / ``min sep dense``: the smallest pair distance by the certificate (a proven lower
+  bound) and by 10,000 samples per pair; ``feasible``;
+- ``share t_f``: the detection share at t_f of ``--runs`` simulated runs (``planner.compare_team``,
+  the team policy) with its Wilson 95 % interval, and the exact ``1 - J``.
+
+Timings on a shared machine are distorted by whatever else runs; the budget is a wall-clock limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from planner.curves import CompositeTrajectory
+from planner.evaluation import compare_team
+from planner.formats import parse_mission
+from planner.patterns import split_lawnmowers
+from planner.planning import plan_team
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ("team-3-detection-2", "team-3-wide-1km-beta-10min")
+DENSE = 10_000
+
+
+def team_of(data: dict, size: int, budget: float) -> dict:
+    d = copy.deepcopy(data)
+    vehicles = d["team"]["vehicles"]
+    if size > len(vehicles):  # one more beside the last, as far from it as the last two are apart
+        a, b = np.asarray(vehicles[-2]["start"]["position_m"]), np.asarray(vehicles[-1]["start"]["position_m"])
+        extra = copy.deepcopy(vehicles[-1])
+        extra["name"] = "delta"
+        step = b - a if np.hypot(*(b - a)) > 0 else np.array([0.0, 30.0])
+        extra["start"]["position_m"] = (b + np.array([step[1], -step[0]]) if "wide" in d["name"] else b + step).tolist()
+        vehicles.append(extra)
+    d["team"]["vehicles"] = vehicles[:size]
+    d["name"] = f"{d['name']}-{size}"
+    d["planner"]["time_budget_s"] = budget
+    return d
+
+
+def dense_min(plan) -> float:
+    trajs = [CompositeTrajectory.from_pieces(v.plan.pieces()) for v in plan.vehicles]
+    t = np.linspace(0.0, plan.duration_s, DENSE)
+    pos = [tr.position(t) for tr in trajs]
+    best = np.inf
+    for i in range(len(pos)):
+        for j in range(i + 1, len(pos)):
+            best = min(best, float(np.linalg.norm(pos[i] - pos[j], axis=1).min()))
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--budget", type=float, default=60.0)
+    ap.add_argument("--only", default="")
+    ap.add_argument("--sizes", default="1,2,3,4")
+    ap.add_argument("--runs", type=int, default=1000)
+    ap.add_argument("--json", type=Path, help="also write the rows here")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows = []
+    print(f"{'mission':34} {'V':>2} {'plan s':>7} {'J':>8} {'J split':>8} {'ratio':>6} {'sep cert':>9} "
+          f"{'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6}")
+    for name in MISSIONS:
+        if args.only not in name:
+            continue
+        data = json.loads((ROOT / "gcs" / "scenarios" / "team" / f"{name}.json").read_text())
+        single = None
+        for size in sizes:
+            mission = parse_mission(team_of(data, size, args.budget))
+            t0 = time.perf_counter()
+            result = plan_team(mission)
+            elapsed = time.perf_counter() - t0
+            plan = result.plan
+            if size == 1:
+                single = plan.vehicles[0].plan
+            ref = split_lawnmowers(mission)
+            pairs = plan.certificate.pairs
+            cert = min((p.min_separation_lower_bound_m for p in pairs), default=float("nan"))
+            dense = dense_min(plan) if size > 1 else float("nan")
+            cmp = compare_team(mission, plan, single_plan=single or plan.vehicles[0].plan, runs=args.runs, seed=0)
+            s = cmp.summary()["team"]
+            j = float(plan.objective or 1.0)
+            row = {"mission": name, "vehicles": size, "plan_s": elapsed, "J": j, "J_split": ref.objective,
+                   "ratio": j / ref.objective, "min_sep_certified_m": cert, "min_sep_dense_m": dense,
+                   "feasible": plan.feasible, "share": s["detected_share"], "share_ci95": s["detected_share_ci95"],
+                   "expected_share": s["expected_share"], "separation_m": plan.certificate.separation_m}
+            rows.append(row)
+            ci = s["detected_share_ci95"]
+            print(f"{name:34} {size:>2} {elapsed:7.1f} {j:8.4f} {ref.objective:8.4f} {j / ref.objective:6.3f} "
+                  f"{cert:9.3f} {dense:9.3f} {str(plan.feasible):>8} "
+                  f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {1 - j:6.3f}", flush=True)
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
