@@ -34,10 +34,10 @@ if TYPE_CHECKING:
     from planner.curves import CompositeTrajectory, Trajectory, psi_from_compass
     from planner.evaluation import (
         POLICIES,
-        TeamCompare,
-        compare_team,
         CompareSetup,
+        TeamCompare,
         compare_policies,
+        compare_team,
         expected_shares,
         exposure_by_time,
         paired_margin,
@@ -56,20 +56,27 @@ if TYPE_CHECKING:
         MissionError,
         PlanFile,
         PlannerOptions,
+        TeamPlanFile,
         UnknownTarget,
         endurance_refusal,
+        is_team_plan,
         load_mission,
         load_plan,
+        load_team_plan,
         parse_mission,
         plan_to_dict,
-        TeamPlanFile,
-        is_team_plan,
-        load_team_plan,
         save_plan,
         save_team_plan,
         team_plan_to_dict,
     )
-    from planner.planning import TeamResult, Transit, TransitError, plan_mission, plan_team, plan_transit
+    from planner.planning import (
+        TeamResult,
+        Transit,
+        TransitError,
+        plan_mission,
+        plan_team,
+        plan_transit,
+    )
     from planner.program import Context, build_context
     from planner.replanning import (
         AdaptiveSearch,

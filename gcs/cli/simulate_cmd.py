@@ -187,7 +187,15 @@ def _is_team_file(path: Path) -> bool:
 def _simulate_team(mission_path: Path, plan_path: Path, *, runs: int, seed: int, p_detect: float | None,
                    output: Path | None, single_path: Path | None) -> None:
     """``gcs simulate`` of a team plan file: detection share and time to detection of the three policies."""
-    from planner import MissionError, PlanFileError, compare_team, load_mission, load_plan, load_team_plan, plan_mission
+    from planner import (
+        MissionError,
+        PlanFileError,
+        compare_team,
+        load_mission,
+        load_plan,
+        load_team_plan,
+        plan_mission,
+    )
 
     try:
         mission = load_mission(mission_path)
@@ -210,13 +218,14 @@ def _simulate_team(mission_path: Path, plan_path: Path, *, runs: int, seed: int,
     except ValueError as exc:
         click.echo(f"gcs simulate: {exc}", err=True)
         sys.exit(2)
+    compare = result.summary()
     summary = {"mission": mission.name, "seed": seed, "team_objective": team.objective,
-               "team_feasible": team.feasible, "compare": result.summary()}
+               "team_feasible": team.feasible, "compare": compare}
     if output is not None:
         tmp = output.with_suffix(output.suffix + ".tmp")
         tmp.write_text(json.dumps(summary, indent=1) + "\n")
         tmp.replace(output)
-    c = summary["compare"]
+    c = compare
     click.echo(f"{mission.name}: {runs} runs; detected by t_f: " + ", ".join(
         f"{k} {c[k]['detected_share']:.1%} [{c[k]['detected_share_ci95'][0]:.1%}, {c[k]['detected_share_ci95'][1]:.1%}]"
         + (f", median {c[k]['time_to_detection_median_s']:.1f} s" if c[k]["time_to_detection_median_s"] is not None else "")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from planner.curves import bernstein
+from planner.curves import bernstein, separation
 from planner.curves.certify import (
     Bounds,
     accel_max,
@@ -17,4 +17,4 @@ from planner.curves.geometry import polygon_signed_distance
 from planner.curves.separation import PairSeparation, pair_separation, team_separation
 from planner.curves.trajectory import CompositeTrajectory, Kinematics, Trajectory, psi_from_compass
 
-__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "PairSeparation", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "certify_pieces", "pair_separation", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "split_halves", "team_separation"]
+__all__ = ["Bounds", "CompositeTrajectory", "Kinematics", "PairSeparation", "Trajectory", "accel_max", "bernstein", "bp_max", "bp_min", "certify", "certify_pieces", "pair_separation", "polygon_clearance", "polygon_signed_distance", "psi_from_compass", "separation", "split_halves", "team_separation"]

@@ -32,6 +32,7 @@ from planner.program.team_objective import pose_exposure, team_miss
 Box = tuple[float, float, float, float]
 
 SPACING_FACTORS = (0.75, 1.0, 1.5, 2.0)  # lane spacings, in camera half widths (as the one-vehicle lawnmower)
+SPREAD_TIE_M = 1.0  # starts whose spreads along x and y differ by less than this have no preferred cut axis
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,15 @@ def split(box: Box, axis: int, shares: np.ndarray, starts: np.ndarray) -> Split:
     cuts = lo + np.concatenate([[0.0], np.cumsum(widths)])
     cuts[-1] = hi
     return Split(box, axis, tuple(float(c) for c in cuts), order)
+
+
+def start_axis(starts: np.ndarray) -> int | None:
+    """The axis along which the starts ``(V, 2)`` spread most (strips in that order need no crossing), or None
+    when they spread about equally (within ``SPREAD_TIE_M``)."""
+    spread = np.ptp(np.asarray(starts, dtype=float), axis=0)
+    if abs(float(spread[0] - spread[1])) <= SPREAD_TIE_M:
+        return None
+    return int(np.argmax(spread))
 
 
 def strip_masks(ctx: Context, sp: Split) -> np.ndarray:
@@ -106,8 +116,12 @@ def node_objectives(contexts: Sequence[Context]) -> list[DetectionObjective]:
     return out
 
 
-def split_lawnmowers(mission: Mission, *, fractions: tuple[float, ...] = LIKELY_FRACTIONS) -> SplitLawnmower:
-    """Best team J of split-area lawnmowers over the likeliest box (module docstring), on the mission's grid and samples."""
+def split_lawnmowers(mission: Mission, *, fractions: tuple[float, ...] = LIKELY_FRACTIONS,
+                     axes: tuple[int, ...] = (0, 1)) -> SplitLawnmower:
+    """Best team J of split-area lawnmowers over the likeliest box (module docstring), on the mission's grid and samples.
+
+    ``axes`` are the cut axes tried (0: strips side by side along x, 1: along y).
+    """
     members = mission.members()
     contexts = [build_context(m) for m in members]
     objs = node_objectives(contexts)
@@ -118,7 +132,7 @@ def split_lawnmowers(mission: Mission, *, fractions: tuple[float, ...] = LIKELY_
     best: SplitLawnmower | None = None
     for fraction in fractions:
         box = likely_box(contexts[0], fraction)
-        for axis in (0, 1):
+        for axis in axes:
             sp = split(box, axis, shares, starts)
             for track in (0.0, 90.0):
                 for factor in SPACING_FACTORS:

@@ -6,13 +6,15 @@ is built in three steps, each vehicle planned by the single-vehicle planner
 the never-worse-than-the-pattern guard) on a prior of its own:
 
 1. **Split.** The likeliest box is cut into strips, one per vehicle, widths in proportion to
-   ``v_max * sweep width`` (:mod:`planner.patterns.team_split`; the box, axis and mass fraction of
-   the best split-area lawnmowers); each vehicle's first plan searches the prior of its strip (the cut
-   lines extended over the area).
+   ``v_max * sweep width`` (:mod:`planner.patterns.team_split`), side by side across the axis the
+   starts spread along, in the starts' order (the box's mass fraction that of the best split-area
+   lawnmowers on that axis); each vehicle's first plan searches the prior of its strip (the cut lines
+   extended over the area).
 2. **Rounds.** Vehicle by vehicle, the others' plans fixed, the vehicle is replanned (warm-started
    from its plan) on the weights ``f_j exp(-sum_{u != v} E_u,j)``: its own J on those weights is the
    team's J, so a better plan for it is a better team plan. A replan is kept only when the team's J
-   drops and its separation from every other vehicle is certified.
+   drops and its separation from every other vehicle is certified (or when it brings fewer pairs too
+   close: a repair comes first).
 3. **Certificate.** Every pair's separation is certified for every instant
    (:mod:`planner.curves.separation`); the team plan is feasible only when every pair and every
    vehicle's own certificate hold. A first plan that comes closer than the separation distance to an
@@ -36,8 +38,14 @@ from planner.curves.separation import PairSeparation, pair_separation, team_sepa
 from planner.errors import PlanCancelled
 from planner.formats.mission import GridTarget, Mission
 from planner.formats.planfile import PlanFile
-from planner.formats.teamfile import PairCertificate, TeamCertificate, TeamPlanFile, TeamSolverReport, TeamVehiclePlan
-from planner.patterns.team_split import node_objectives, split_lawnmowers, strip_masks
+from planner.formats.teamfile import (
+    PairCertificate,
+    TeamCertificate,
+    TeamPlanFile,
+    TeamSolverReport,
+    TeamVehiclePlan,
+)
+from planner.patterns.team_split import node_objectives, split_lawnmowers, start_axis, strip_masks
 from planner.planning.ladder import plan_mission
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
@@ -48,6 +56,8 @@ Progress = Callable[[float, str], None]
 TEAM_ROUNDS = 2  # rounds of one-vehicle-at-a-time replans after the split starts
 IMPROVE_RTOL = 1e-6  # a replan is kept when it lowers the team's J by more than this share
 CERTIFY_RESERVE = 0.04  # share of the budget kept for the separation certificate and the report
+REPAIRS = 2  # replans of a vehicle still too close to another after the rounds
+REPAIR_SHARE = 0.1  # share of the budget kept for them (unused when every pair holds)
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
 
 
@@ -98,6 +108,12 @@ def _near_path(cells_xy: np.ndarray, poses_xy: np.ndarray, radius_m: float) -> n
     return near
 
 
+def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:
+    """The other vehicles whose plans ``plan`` (vehicle ``v``'s) is not certified ``sep`` apart from."""
+    return [u for u in range(len(plans)) if u != v
+            and not pair_separation(plans[u].pieces(), plan.pieces(), separation_m=sep).holds]
+
+
 def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
               rounds: int = TEAM_ROUNDS) -> TeamResult:
     """Plan every vehicle of ``mission.team`` jointly (module docstring); a mission without a team is a team of one."""
@@ -111,18 +127,22 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     objs = node_objectives(contexts)
     prior = objs[0].weights
     budget = mission.planner.time_budget_s
-    deadline = t0 + (1.0 - CERTIFY_RESERVE) * budget
+    deadline = t0 + (1.0 - CERTIFY_RESERVE - REPAIR_SHARE) * budget
+    repair_deadline = t0 + (1.0 - CERTIFY_RESERVE) * budget
     calls = count * (1 + (rounds if count > 1 else 0))
 
     def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
         return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
     tried: list[dict[str, Any]] = []
     notes: list[str] = []
-    reference = split_lawnmowers(mission) if count > 1 else None
+    # strips side by side across the axis the starts spread along (no vehicle crosses another to its strip);
+    # the box's mass fraction from the best split-area lawnmowers on that axis
+    axis = start_axis(np.array([c.start for c in contexts]))
+    reference = split_lawnmowers(mission, axes=(0, 1) if axis is None else (axis,)) if count > 1 else None
     if reference is not None:
         masks = strip_masks(contexts[0], reference.split)
         notes.append(f"split: the likeliest {reference.mass_fraction:.0%} box in strips across "
-                     f"{'xy'[reference.split.axis]}; split-area lawnmowers J {reference.objective:.6f}")
+                     f"{'xy'[reference.split.axis]}; split-area lawnmowers on that split J {reference.objective:.6f}")
     else:
         masks = np.ones((1, len(prior)), dtype=bool)
     plans: list[PlanFile] = []
@@ -170,15 +190,36 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                 continue
             e_new = plan_exposure(objs[v], res.plan, members[v])
             new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
-            clear = all(pair_separation(plans[u].pieces(), res.plan.pieces(), separation_m=sep).holds
-                        for u in range(count) if u != v)
-            keep = clear and new_value < value * (1 - IMPROVE_RTOL)
+            bad_new = _too_close(plans, v, res.plan, sep)
+            bad_old = _too_close(plans, v, plans[v], sep)
+            # a replan that brings fewer pairs too close is kept (repair first); else one as clear with a lower J
+            keep = len(bad_new) < len(bad_old) or (len(bad_new) == len(bad_old) and new_value < value * (1 - IMPROVE_RTOL))
             tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": new_value,
-                          "feasible": clear, "accepted": keep})
+                          "feasible": not bad_new, "accepted": keep})
             if keep:
                 plans[v], exposures[v], value = res.plan, e_new, new_value
                 accepted += 1
         j_after.append(value)
+    for _ in range(REPAIRS if count > 1 else 0):  # pairs still too close: replan one of each away from the other
+        close = [(u, v) for v in range(count) for u in _too_close(plans, v, plans[v], sep) if u < v]
+        if not close or (should_stop is not None and should_stop()):
+            break
+        u, v = close[0]
+        times = np.linspace(0.0, mission.nominal_duration_s, mission.planner.time_samples)
+        radius = sep + max(c.sensor.range_max_m for c in contexts)
+        near = _near_path(contexts[0].grid.cells_xy, plans[u].trajectory().position(times), radius)
+        weights = others_weights(prior, exposures, v) * masks[v] * ~near
+        res = plan_mission(_on_prior(members[v], weights, max(repair_deadline - time.perf_counter(), MIN_CALL_S)),
+                           should_stop=should_stop)
+        before, after = _too_close(plans, v, plans[v], sep), _too_close(plans, v, res.plan, sep)
+        keep = res.success and len(after) < len(before)
+        tried.append({"vehicle": names[v], "stage": f"repair, away from {names[u]}", "feasible": not after,
+                      "accepted": keep})
+        if not keep:
+            break
+        plans[v], exposures[v] = res.plan, plan_exposure(objs[v], res.plan, members[v])
+        value = team_miss(prior, exposures)
+        notes.append(f"{names[v]}: replanned away from {names[u]}'s path to keep {sep:g} m apart")
     report(1.0, "certifying separation")
     pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
     elapsed = time.perf_counter() - t0

@@ -13,7 +13,14 @@ from team_support import small_team
 
 from planner import PlanFileError
 from planner.curves import CompositeTrajectory
-from planner.formats import TeamPlanFile, load_plan, load_team_plan, parse_mission, save_team_plan, team_plan_to_dict
+from planner.formats import (
+    TeamPlanFile,
+    load_plan,
+    load_team_plan,
+    parse_mission,
+    save_team_plan,
+    team_plan_to_dict,
+)
 from planner.planning import plan_team
 from planner.program import build_context, objective_for, others_weights, pose_exposure, team_miss
 

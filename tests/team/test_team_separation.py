@@ -9,8 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.special import comb
 
-from planner.curves import CompositeTrajectory, bernstein, pair_separation, team_separation
-from planner.curves.separation import common_intervals, restrict, squared_distance_bp
+from planner.curves import CompositeTrajectory, bernstein, pair_separation, separation, team_separation
 
 DENSE = 10_000
 
@@ -65,7 +64,7 @@ def test_squared_distance_matches_a_loop_oracle():
     for i in range(d + 1):
         for j in range(d + 1):
             oracle[i + j] += comb(d, i) * comb(d, j) / comb(2 * d, i + j) * float(diff[i] @ diff[j])
-    assert_allclose(squared_distance_bp(diff), oracle, rtol=1e-12, atol=1e-12)
+    assert_allclose(separation.squared_distance_bp(diff), oracle, rtol=1e-12, atol=1e-12)
     s = np.linspace(0, 1, 33)
     values = np.sum(bernstein.evaluate(diff, s) ** 2, axis=1)
     assert_allclose(bernstein.evaluate(oracle, s)[:, 0], values, rtol=1e-10, atol=1e-12)
@@ -76,7 +75,7 @@ def test_restrict_is_the_same_curve_on_the_sub_interval():
     cpts = rng.normal(size=(7, 2)) * 10
     u = np.linspace(0, 1, 17)
     for s0, s1 in ((0.0, 0.3), (0.25, 0.5), (0.6, 1.0), (0.0, 1.0)):
-        sub = restrict(cpts, s0, s1)
+        sub = separation.restrict(cpts, s0, s1)
         assert_allclose(bernstein.evaluate(sub, u), bernstein.evaluate(cpts, s0 + u * (s1 - s0)), atol=1e-9)
 
 
@@ -98,7 +97,7 @@ def test_different_segment_breaks_give_the_same_certificate():
     whole = pair_separation([(a_curve, 20.0)], [(b_curve, 20.0)], separation_m=1.0)
     a = split_plan(a_curve, 20.0, [0.1, 0.45, 0.7])
     b = split_plan(b_curve, 20.0, [0.3, 0.45, 0.9])
-    assert len(common_intervals(a, b)) - 1 == 6  # 0.45 is shared
+    assert len(separation.common_intervals(a, b)) - 1 == 6  # 0.45 is shared
     cut = pair_separation(a, b, separation_m=1.0)
     assert cut.lower_bound_m == pytest.approx(whole.lower_bound_m, abs=1e-5)
     assert cut.sampled_min_m == pytest.approx(whole.sampled_min_m, abs=1e-5)
