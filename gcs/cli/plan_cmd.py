@@ -23,6 +23,9 @@ EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_REJECTED = 0, 1, 2
 def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool) -> None:
     """Plan a certified search trajectory for a mission file.
 
+    A mission with a team (mission file v3) gets a team plan file: every vehicle's plan and the
+    certified separation of every pair.
+
     Exit status: 0 for a certified feasible plan, 1 for an honest infeasible one
     (the plan file says which limit fails), 2 for a rejected mission.
     """

@@ -1,4 +1,4 @@
-"""Separation of two vehicles' plans, certified for every instant (DESIGN.md, Teams; docs/maths.md#team-separation).
+"""Separation of two vehicles' plans, certified for every instant (docs/maths.md#teams).
 
 Two composite plans ``A`` and ``B`` (lists of ``(control points (n + 1, 2),
 duration_s)`` pieces flown one after the other, possibly with different

@@ -7,7 +7,7 @@ in the order of their starts along that axis (so no two vehicles cross to reach 
 cut lines extend over the whole area: every cell belongs to one vehicle's strip
 (:func:`strip_masks`), which the team planner uses as each vehicle's first prior.
 
-:func:`split_lawnmowers` is the reference of issue 19: every vehicle flies a lawnmower over its strip
+:func:`split_lawnmowers` is the team's reference survey: every vehicle flies a lawnmower over its strip
 of the likeliest box (idealised turns, at its v_max, as :func:`planner.patterns.lawnmower.likely_box_lawnmower`
 for one vehicle), the best team J over the box's mass fraction, the cut axis, the lane direction and
 the spacing.

@@ -1,4 +1,4 @@
-"""Plan a search team jointly (DESIGN.md, Teams; docs/maths.md#teams).
+"""Plan a search team jointly (docs/maths.md#teams).
 
 J is the probability that every camera misses (:mod:`planner.program.team_objective`). The plan
 is built in three steps, each vehicle planned by the single-vehicle planner

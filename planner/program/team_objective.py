@@ -1,4 +1,4 @@
-"""J of a team (DESIGN.md, Teams): the probability that every camera misses, over one prior.
+"""J of a team (docs/maths.md#teams): the probability that every camera misses, over one prior.
 
 Each vehicle's camera gives every cell an exposure ``E_v,j = dt sum_k r_v(x_v(t_k), psi_v(t_k), cell_j)``
 on the mission's time samples (docs/maths.md#objective); the miss rates add across vehicles, so
