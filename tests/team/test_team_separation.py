@@ -9,7 +9,13 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.special import comb
 
-from planner.curves import CompositeTrajectory, bernstein, pair_separation, separation, team_separation
+from planner.curves import (
+    CompositeTrajectory,
+    bernstein,
+    pair_separation,
+    separation,
+    team_separation,
+)
 
 DENSE = 10_000
 
