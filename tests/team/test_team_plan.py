@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from team_support import small_team
 
+from gcs.cli import main
 from planner import PlanFileError
 from planner.curves import CompositeTrajectory
 from planner.formats import (
@@ -104,23 +103,21 @@ def test_gcs_plan_and_simulate_a_team(tmp_path):
     mission_path = tmp_path / "team.json"
     mission_path.write_text(json.dumps(small_team(2, budget_s=2.0)))
     plan_path, single_path = tmp_path / "team.plan.json", tmp_path / "single.plan.json"
-    gcs = [str(Path(sys.executable).with_name("gcs"))]
-    out = subprocess.run([*gcs, "plan", str(mission_path), "-o", str(plan_path), "--quiet"], capture_output=True,
-                         text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert "team of 2: certified feasible" in out.stderr
+    runner = CliRunner()
+    out = runner.invoke(main, ["plan", str(mission_path), "-o", str(plan_path), "--quiet"])
+    assert out.exit_code == 0, out.output
+    assert "team of 2: certified feasible" in out.output
     team = load_team_plan(plan_path)
-    single = json.loads(plan_path.read_text())["vehicles"][0]["plan"]
-    single_path.write_text(json.dumps(single))
+    single_path.write_text(json.dumps(json.loads(plan_path.read_text())["vehicles"][0]["plan"]))
     results = []
     for _ in range(2):  # the same seed twice: the same numbers
         res_path = tmp_path / "sim.json"
-        out = subprocess.run([*gcs, "simulate", str(mission_path), str(plan_path), "--runs", "200", "--seed", "3",
-                              "--single", str(single_path), "-o", str(res_path)], capture_output=True, text=True,
-                             timeout=120)
-        assert out.returncode == 0, out.stderr
+        out = runner.invoke(main, ["simulate", str(mission_path), str(plan_path), "--runs", "200", "--seed", "3",
+                                   "--single", str(single_path), "-o", str(res_path)])
+        assert out.exit_code == 0, out.output
+        assert "detected by t_f: team" in out.output
         results.append(json.loads(res_path.read_text()))
-    assert results[0] == results[1]  # seeded
+    assert results[0] == results[1]
     c = results[0]["compare"]
     for name in ("team", "single", "split_lawnmowers"):
         lo, hi = c[name]["detected_share_ci95"]
