@@ -119,3 +119,19 @@ def test_delete_removes_plans_and_jobs(client):
     assert client.delete(f"{API}/missions/{mid}").status_code == 204
     assert client.get(f"{API}/plans/{plan_id}").status_code == 404
     assert client.get(f"{API}/jobs", params={"mission_id": mid}).json()["items"] == []
+
+
+def test_a_team_mission_is_stored_but_its_plan_is_refused_naming_gcs_plan(client):
+    mission = small_mission()
+    start = mission.pop("start")
+    mission.pop("goal", None)
+    mission["version"] = 3
+    mission["name"] = "team-of-two"
+    mission["team"] = {"separation_m": 10, "vehicles": [
+        {"name": "alpha", "start": start},
+        {"name": "bravo", "start": {"position_m": [start["position_m"][0], start["position_m"][1] + 30]}}]}
+    created = client.post(f"{API}/missions", json=mission)
+    assert created.status_code == 201, created.text
+    refused = client.post(f"{API}/missions/{created.json()['id']}/plan")
+    assert refused.status_code == 409 and "gcs plan" in refused.json()["detail"]
+    assert client.get(f"{API}/jobs").json()["items"] == []
