@@ -90,13 +90,17 @@ def test_the_team_plan_file_round_trips_and_is_checked(planned, tmp_path):
 def test_a_pair_too_close_is_never_feasible():
     d = small_team(2)
     d["team"]["separation_m"] = 30.0  # the starts are exactly 30 m apart ...
-    d["team"]["vehicles"][1]["start"]["heading_deg"] = 180  # ... and bravo turns towards alpha
-    d["team"]["vehicles"][0]["start"]["heading_deg"] = 0
+    d["team"]["vehicles"][0]["start"]["heading_deg"] = 0  # ... and the two set off towards each other
+    d["team"]["vehicles"][1]["start"]["heading_deg"] = 180
     result = plan_team(parse_mission(d), rounds=0)
     pair = result.plan.certificate.pairs[0]
-    assert pair.holds == (pair.min_separation_lower_bound_m >= 30.0)
+    assert result.success == result.plan.feasible == pair.holds
+    a, b = (CompositeTrajectory.from_pieces(v.plan.pieces()) for v in result.plan.vehicles)
+    at = np.array([pair.at_time_s])
+    assert float(np.linalg.norm(a.position(at) - b.position(at))) == pytest.approx(pair.min_separation_sampled_m, abs=1e-6)
     if not pair.holds:
-        assert not result.success and not result.plan.feasible and "closer than separation_m 30" in result.message
+        assert "closer than separation_m 30" in result.message
+        assert result.plan.certificate.violations and result.plan.solver.status == "infeasible"
 
 
 def test_gcs_plan_and_simulate_a_team(tmp_path):
