@@ -28,6 +28,8 @@ from shapely.geometry import Point, Polygon
 from gcs.api.geo import wgs84_to_local
 from planner import MISSION_VERSION, MissionError, parse_mission
 
+POLYGON_VERSION = 2  # the mission file version that brought polygon areas and no-fly zones
+
 GeoFormat = Literal["geojson", "kml"]
 DEFAULT_DURATION_S = 600.0
 _FRAME_KEYS = ("version", "frame", "area", "obstacles", "start", "goal", "target")
@@ -142,7 +144,8 @@ def import_mission(
 
     body = {key: value for key, value in template.items() if key not in _FRAME_KEYS}
     body["name"] = name or template.get("name") or PurePath(area.label).stem or "imported"
-    body["version"] = MISSION_VERSION
+    # the lowest version that holds a polygon area (2); a template's team needs version 3
+    body["version"] = MISSION_VERSION if body.get("team") is not None else POLYGON_VERSION
     body["frame"] = {"origin": origin}
     body["area"] = area_block
     body["obstacles"] = obstacles
