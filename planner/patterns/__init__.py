@@ -8,7 +8,8 @@
 - :mod:`planner.patterns.flight`: cruise speed, turn radius, the flown path of a layout;
 - :mod:`planner.patterns.layouts`: the candidates of a pattern block, from the camera and the prior;
 - :mod:`planner.patterns.graded`: graded parallel tracks, closer where the prior is dense (Koopman);
-- :mod:`planner.patterns.plans`: choosing, compiling and scoring a pattern plan.
+- :mod:`planner.patterns.plans`: choosing, compiling and scoring a pattern plan;
+- :mod:`planner.patterns.team_split`: the likely area split between a team, and split-area lawnmowers.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ from planner.patterns.plans import (
            pattern_plan,
            pieces_value,
 )
+from planner.patterns.team_split import Split, SplitLawnmower, split_lawnmowers, strip_masks
 
-__all__ = ["DEGREE", "PatternError", "PatternPlan", "best_pattern", "certify_pattern", "compile_layout", "compile_path",
-           "graded", "graded_layouts", "iamsar", "join_gaps", "lawnmower", "likely_box", "likely_box_lawnmower", "path_value", "paths", "pattern_plan",
-           "pieces_value", "sample_polyline", "sweep_width_m"]
+__all__ = ["DEGREE", "PatternError", "PatternPlan", "Split", "SplitLawnmower", "best_pattern", "certify_pattern",
+           "compile_layout", "compile_path", "graded", "graded_layouts", "iamsar", "join_gaps", "lawnmower", "likely_box",
+           "likely_box_lawnmower", "path_value", "paths", "pattern_plan", "pieces_value", "sample_polyline",
+           "split_lawnmowers", "strip_masks", "sweep_width_m"]
