@@ -24,7 +24,7 @@ environment when the service starts, and tests build ``Settings(...)`` directly.
   for more is refused (422 naming the cap), never clamped; a planning process above
   ``GCS_JOB_MEMORY_MAX_MB`` (2048) of resident memory is terminated and its job fails. ``GCS_PLAN_WORKERS`` (1) plan
   survey jobs; ``GCS_REPLAN_WORKERS`` (1) are kept for replans, which never queue behind them.
-- ``GCS_REPLICA_ID`` (default ``<host>-<pid>``): this service's name among the replicas that
+- ``GCS_REPLICA_ID`` (default ``<host>-<pid>-<nonce>``): this service's name among the replicas that
   share one PostgreSQL database; ``GCS_REPLICA_ADDRESS`` (default ``http://<host>:<port>`` as
   bound): the base URL the other replicas forward this replica's vehicles' requests to;
   ``GCS_LEASE_S`` (10): how long a replica's heartbeat and its vehicle leases last without

@@ -27,6 +27,7 @@ import httpx
 from sqlalchemy import select
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from gcs.api.schemas import MAX_ID
 from gcs.db.models import Flight
 
 log = logging.getLogger(__name__)
@@ -63,12 +64,13 @@ class ForwardToHolder:
         for pattern, wanted in self._by_path:
             match = pattern.fullmatch(path)
             if match and method == wanted:
-                vehicle_id = int(match.group(1))
+                vehicle_id = _stored_id(int(match.group(1)))
         if vehicle_id is None and method == "POST" and any(p.fullmatch(path) for p in self._by_body):
             body = await _read_body(receive)
             vehicle_id = _body_vehicle(body)
-        if vehicle_id is None and method == "POST" and (match := self._by_flight.fullmatch(path)):
-            vehicle_id = await anyio.to_thread.run_sync(_flight_vehicle, services, int(match.group(1)),
+        if (vehicle_id is None and method == "POST" and (match := self._by_flight.fullmatch(path))
+                and (flight_id := _stored_id(int(match.group(1)))) is not None):
+            vehicle_id = await anyio.to_thread.run_sync(_flight_vehicle, services, flight_id,
                                                         limiter=self._limiter)
         holder = None
         if vehicle_id is not None and vehicle_id not in services.fleet.vehicle_ids():
@@ -138,7 +140,12 @@ def _body_vehicle(body: bytes) -> int | None:
         value = json.loads(body).get("vehicle_id")
     except (ValueError, AttributeError):
         return None  # the route answers 422 naming what is wrong
-    return value if isinstance(value, int) and not isinstance(value, bool) and value > 0 else None
+    return _stored_id(value) if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def _stored_id(value: int) -> int | None:
+    """``value`` when a row could have it as its id, else None (the route answers 404 or 422)."""
+    return value if 0 < value <= MAX_ID else None
 
 
 def _flight_vehicle(services: Any, flight_id: int) -> int | None:

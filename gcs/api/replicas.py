@@ -74,8 +74,11 @@ class Replicas:
         self.shared = shared  # PostgreSQL: other replicas may exist
         host = socket.gethostname()
         self.host = host
-        self.id = settings.replica_id or f"{host}-{os.getpid()}"
-        self.instance = f"{host}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        nonce = uuid.uuid4().hex[:8]
+        # by default every service (every lifespan, even two apps in one process) is a replica of
+        # its own: a restart is a new replica, and the dead one's work is interrupted by the sweep
+        self.id = settings.replica_id or f"{host}-{os.getpid()}-{nonce}"
+        self.instance = f"{host}:{os.getpid()}:{nonce}"
         self.lease_s = settings.lease_s
         self.address = settings.replica_address.rstrip("/") if settings.replica_address else None
         self._fleet: Fleet | None = None

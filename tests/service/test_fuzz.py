@@ -43,11 +43,24 @@ def running_app(request, tmp_path_factory):
     app = create_app(Settings(db_url=db_url, data_dir=tmp / "data", api_token=TOKEN, plan_executor="thread"))
     with TestClient(app, headers=AUTH) as client:
         planned_mission(client, small_mission())  # mission 1 exists, with a plan and a map
-        yield app
+        yield client
 
 
-def _no_server_error(case, app) -> None:
-    response = case.call(app=app, headers=AUTH)
+def _no_server_error(case, client: TestClient) -> None:
+    # sent through the running app's own client: ``case.call(app=...)`` would start a lifespan of
+    # its own for every call, a second service on the same database (a second replica, on PostgreSQL)
+    kwargs = case.as_transport_kwargs(base_url=str(client.base_url), headers=AUTH)
+    body = kwargs.pop("data", None)
+    if isinstance(body, (bytes, str)):
+        kwargs["content"] = body
+    elif body is not None:
+        kwargs["data"] = body
+    kwargs.pop("timeout", None)
+    kwargs.pop("verify", None)
+    cookies = kwargs.pop("cookies", None)
+    if cookies:  # per request, as a header (httpx keeps cookies= on the client only)
+        kwargs["headers"] = {**kwargs.get("headers", {}), "Cookie": "; ".join(f"{k}={v}" for k, v in cookies.items())}
+    response = client.request(**kwargs)
     assert response.status_code < 500, (case.method, case.formatted_path, case.body, response.text)
 
 
