@@ -217,8 +217,9 @@ def test_a_dask_job_past_its_wall_time_limit_is_dropped_and_fails(tmp_path, clus
 
 
 def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, cluster: Any) -> None:
-    """The cap is the worker process's resident memory: set 30 MB above what the leaner worker
-    holds idle, the long problem (some 60 MB more) goes over it on either worker."""
+    """The cap is the worker process's resident memory: set 5 MB above what the leaner worker
+    holds idle, the long problem (some 60 MB more) goes over it on either worker (with 30 MB, a
+    worker that had already loaded the planner stayed under it on a quiet machine)."""
     from gcs.api.jobs import JobCaps
 
     def resident_mb() -> float:
@@ -227,7 +228,7 @@ def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, clus
 
     with cluster_client(cluster) as client:
         idle = min(client.run(resident_mb).values())
-    cap = idle + 30.0
+    cap = idle + 5.0
     with _runner_on(tmp_path, cluster, JobCaps(memory_max_mb=cap)) as (jobs, sessions, _):
         mission = small_mission(**{**LONG, "grid_points": 81, "time_samples": 201})
         jid = _queue(sessions, mission)

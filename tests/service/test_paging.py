@@ -13,7 +13,7 @@ from gcs.db.models import Flight
 
 API = "/api/v1"
 LISTS = {"/missions", "/jobs", "/flights", "/vehicles", "/scenarios",
-         "/missions/{mission_id}/plans", "/missions/{mission_id}/scans", "/credentials", "/audit"}
+         "/missions/{mission_id}/plans", "/missions/{mission_id}/scans", "/credentials", "/audit", "/campaigns"}
 
 
 def _get(client: Any, path: str, **params: Any) -> dict[str, Any]:

@@ -233,7 +233,7 @@ def test_ardupilot_disarms_after_disarm_delay_without_takeoff(make_fake, make_gc
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     armed_at = fake.state.time_s
     assert fake.wait_for(lambda s: not s.armed, 2.5)
-    assert 10.0 <= fake.state.time_s - armed_at <= 10.3
+    assert 10.0 - 1e-9 <= fake.state.time_s - armed_at <= 10.3  # 10.04 - 0.04 is 9.99999999999987 in floats
     assert gcs.recv("STATUSTEXT", where=lambda m: m.text == "Disarming motors") is not None
 
 
