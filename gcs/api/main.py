@@ -71,7 +71,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except BaseException:  # another live service under this replica id: nothing started yet
             engine.dispose()
             raise
-        maps = MapStore(sessions)
+        maps = MapStore(sessions, shared=shared)  # several replicas: maps follow the latest snapshot
         fleet = Fleet(sessions, settings=cfg)
         fleet.replicas = replicas
         bridge = None

@@ -98,6 +98,24 @@ def test_a_write_on_one_replica_is_read_on_the_other_at_once_and_a_job_runs_once
     assert _ok(b.get("/missions"))["items"] == []
 
 
+def test_scans_posted_to_either_replica_make_one_map_read_alike_on_both(pair: Pair) -> None:
+    a, b = pair.clients["a"], pair.clients["b"]
+    mid = _ok(a.post("/missions", json=small_mission()), 201)["id"]
+    assert _ok(b.get(f"/missions/{mid}/map"))["scans"] == 0  # b now holds the prior in memory
+    view = {"vehicle": {"position_m": [150.0, 150.0], "heading_deg": 45.0}}
+    _ok(a.post(f"/missions/{mid}/scans", json={"time_s": 1.0, **view, "detections": [[160.0, 160.0]]}), 201)
+    on_b = _ok(b.get(f"/missions/{mid}/map"))  # a's scan, at once
+    assert on_b["scans"] == 1 and on_b == _ok(a.get(f"/missions/{mid}/map"))
+    # the next scan, posted to b, is applied on top of a's (not to b's stale prior)
+    _ok(b.post(f"/missions/{mid}/scans", json={"time_s": 2.0, **view, "detections": [[160.0, 160.0]]}), 201)
+    both = _ok(a.get(f"/missions/{mid}/map")), _ok(b.get(f"/missions/{mid}/map"))
+    assert both[0] == both[1] and both[0]["scans"] == 2
+    # time order is kept across replicas: a scan before the last one is refused on either
+    late = a.post(f"/missions/{mid}/scans", json={"time_s": 1.5, **view, "detections": []})
+    assert late.status_code == 422 and "before the mission's last scan" in late.json()["detail"]
+    assert pair.sql("SELECT count(*) FROM scans WHERE mission_id = %s", mid) == [(2,)]
+
+
 def test_a_job_running_on_one_replica_is_cancelled_through_the_other(pair: Pair) -> None:
     a, b = pair.clients["a"], pair.clients["b"]
     slow = small_mission(grid_points=61, time_samples=61, degree="auto", time_budget_s=30.0, max_evaluations=20000)
