@@ -56,7 +56,10 @@ def test_set_vehicle_limits_flies_the_plan_and_restores_the_params(flavor, make_
     name, per_m_s = SPEED[flavor]
     original = _read_back(fake, name)
     plan_path, mission_path = _files(tmp_path)
-    result = _fly(fake, plan_path, mission_path, tmp_path, "--set-vehicle-limits")
+    # the parameters are what this test is about: at time scale 12 on a busy CI machine a stall
+    # left the fake (held to the plan's top speed) 25-115 m behind for a wall second, which the
+    # tracking watch rightly ends (tests/link/test_link_transit.py tests that watch)
+    result = _fly(fake, plan_path, mission_path, tmp_path, "--set-vehicle-limits", "--tracking-window", "10")
     assert result.exit_code == 0, result.output
     assert "outcome: completed" in result.output
     assert f"vehicle limit {name} raised from {original:g} to" in result.output
