@@ -38,6 +38,9 @@ GCS = Path(sys.executable).with_name("gcs")
 CROSS_P95_M, ONTIME_P95_M = 1.0, 1.5
 SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
 
+# the two autopilots fly at once (PX4 SIH in real time takes 11 minutes of it)
+pytestmark = pytest.mark.xdist_spread("flavor")
+
 
 def _simulator_stall(tlog: Path, speedup: float) -> Gap | None:
     """The longest stall of the SITL process, measured on its own clock in the .tlog."""

@@ -208,7 +208,12 @@ def _check_restart(c: httpx.Client, before: dict[str, Any], flights: dict[str, d
     for flavor, ids in flights.items():
         flight = _ok(c.get(f"{API}/flights/{ids['flight_id']}"))
         assert flight["status"] == "interrupted", (flavor, flight)
-        assert flight["message"].startswith("the service stopped during this flight"), (flavor, flight)
+        # SQLite: "the service stopped during this flight"; PostgreSQL: the restarted service is a
+        # new replica, which names the dead one ("replica X stopped (no heartbeat for N s) during this flight")
+        message = flight["message"]
+        assert message.startswith("the service stopped during this flight") or (
+            message.startswith("replica ") and "stopped (no heartbeat" in message and "during this flight" in message
+        ), (flavor, flight)
         setup = flight["vehicle_setup"] or {}
         assert flight["vehicle_setup"] == ids["vehicle_setup"], (flavor, flight)
         if flavor == "px4":
