@@ -48,6 +48,7 @@ HOLD_MODES = {"px4": {"AUTO.LOITER"}, "ardupilot": {"GUIDED", "BRAKE"}}
 HEARTBEAT_TIMEOUT_S = 3.0
 VEHICLE_EXIT_S = 0.05  # the goal: its parent-watch polls every 10 ms, then it exits
 VEHICLE_EXIT_SLACK_S = 0.15  # scheduling on a 2-core machine running the suite on four xdist workers
+SAFETY_M = 4.0  # the mission's safety distance, the tracking watch's margin
 KILL_AFTER_PLAN_S = 4.0  # plan seconds flown before the kill: at speed, mid-plan
 WATCH_S = 14.0  # wall seconds watched after the kill
 # Holding, not drifting. Drifting, as the failsafes can give it, is metres: PX4's default
@@ -109,7 +110,10 @@ def _stored(c: httpx.Client) -> dict[str, tuple[int, bytes]]:
 
 def _setup_missions(c: httpx.Client) -> int:
     """A planned mission with three scans (so its map exists), and a second one unplanned."""
-    mid = _ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+    # a safety distance a real airframe tracks within: the flight watches its tracking error
+    # against it, and PX4 SIH at scenario 2's 15 m/s lags more than the thesis's 1 m (the flight
+    # then ended tracking_exceeded before the kill)
+    mid = _ok(c.post(f"{API}/missions", json={**small_mission(), "safety_distance_m": SAFETY_M}), 201)["id"]
     job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)["id"]
     assert wait_until(lambda: c.get(f"{API}/jobs/{job}").json()["status"] == "succeeded", timeout_s=60)
     for k, (pose, hits) in enumerate(((([40.0, 60.0], 0.0), []), (([80.0, 100.0], 45.0), [[60.0, 110.0]]),

@@ -45,7 +45,7 @@ def test_a_team_of_three_is_certified_apart_for_every_instant(name):
     assert not plan.feasible or all(p.holds for p in plan.certificate.pairs), result.message
     assert result.success == plan.feasible, result.message
     if not result.success:
-        # seen once in CI (scenario 2, four xdist workers: a pair 8.3 m apart after the repair):
+        # seen in CI (scenario 2: pairs 8.3 and 9.3 m apart after the repair, in two runs of three):
         # the wall-clock budget left the rounds short. An open defect of #19, reported, not hidden
         pytest.xfail(f"the team planner did not separate the team within its budget: {result.message}")
     for pair in plan.certificate.pairs:
