@@ -81,49 +81,13 @@ class MapStore:
     def ingest(self, mission_id: int, *, time_s: float, position_m: tuple[float, float],
                heading_deg: float, detections_m: list[tuple[float, float]]) -> Ingested:
         """Predict to ``time_s``, correct with the detections, persist; InvalidInput on a bad scan."""
-        with self._lock(mission_id):
-            if self._shared:
-                return self._ingest_shared(mission_id, time_s=time_s, position_m=position_m,
-                                           heading_deg=heading_deg, detections_m=detections_m)
-            live = self._load(mission_id)
-            if live.last_scan_time_s is not None and time_s < live.last_scan_time_s:
-                raise InvalidInput(
-                    f"scan time_s {time_s} is before the mission's last scan at "
-                    f"{live.last_scan_time_s} s: scans must come in time order"
-                )
-            updated = live.pmap.copy()
-            try:
-                scan = to_scan(time_s=time_s, position_m=position_m, heading_deg=heading_deg,
-                               detections_m=detections_m)
-                report = updated.assimilate(scan)
-            except EstimatorError as exc:
-                raise InvalidInput(f"scan rejected, map unchanged: {exc}") from None
-            peak = updated.peak()
-            with self._sessions.begin() as session:
-                row = Scan(mission_id=mission_id, time_s=time_s, position_m=list(position_m),
-                           heading_deg=heading_deg, detections_m=[list(d) for d in detections_m],
-                           peak={"position_m": list(peak.position_m), "cell": peak.cell_index,
-                                 "probability": peak.probability})
-                session.add(row)
-                session.flush()
-                snapshot = MapSnapshot(mission_id=mission_id, scan_id=row.id, time_s=time_s, body=updated.to_json())
-                session.add(snapshot)
-                session.flush()
-                scan_id, snapshot_id = row.id, snapshot.id
-            live.pmap = updated
-            live.scans += 1
-            live.last_scan_time_s = time_s
-            live.snapshot_id = snapshot_id
-            return Ingested(scan_id=scan_id, peak=peak, cells_in_view=report.cells_in_view,
-                            detections_used=report.detections_used, values=updated.flat)
-
-    def _ingest_shared(self, mission_id: int, *, time_s: float, position_m: tuple[float, float],
-                       heading_deg: float, detections_m: list[tuple[float, float]]) -> Ingested:
-        """:meth:`ingest` with the mission's row locked: on the latest snapshot, whoever wrote it."""
-        with self._sessions.begin() as session:
-            if session.scalar(select(Mission.id).where(Mission.id == mission_id).with_for_update()) is None:
-                raise NotFound(f"no mission with id {mission_id}")
-            live = self._load_in(session, mission_id)
+        with self._lock(mission_id), self._sessions.begin() as session:
+            if self._shared:  # other replicas add snapshots: apply this scan on the latest, row locked
+                if session.scalar(select(Mission.id).where(Mission.id == mission_id).with_for_update()) is None:
+                    raise NotFound(f"no mission with id {mission_id}")
+                live = self._load_in(session, mission_id)
+            else:
+                live = self._maps.get(mission_id) or self._load_in(session, mission_id)
             if live.last_scan_time_s is not None and time_s < live.last_scan_time_s:
                 raise InvalidInput(
                     f"scan time_s {time_s} is before the mission's last scan at "
@@ -147,10 +111,10 @@ class MapStore:
             session.add(snapshot)
             session.flush()
             scan_id, snapshot_id = row.id, snapshot.id
-        fresh = LiveMap(mission=live.mission, pmap=updated, scans=live.scans + 1, last_scan_time_s=time_s,
-                        snapshot_id=snapshot_id)
+        # only once committed does the new map replace the live one
         with self._guard:
-            self._maps[mission_id] = fresh
+            self._maps[mission_id] = LiveMap(mission=live.mission, pmap=updated, scans=live.scans + 1,
+                                             last_scan_time_s=time_s, snapshot_id=snapshot_id)
         return Ingested(scan_id=scan_id, peak=peak, cells_in_view=report.cells_in_view,
                         detections_used=report.detections_used, values=updated.flat)
 
