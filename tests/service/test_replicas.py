@@ -40,9 +40,9 @@ def _ok(response: httpx.Response, code: int = 200) -> Any:
 class Pair:
     """Replicas ``a`` and ``b`` on one database, each with its own client."""
 
-    def __init__(self, db_url: str, tmp_path: Path) -> None:
+    def __init__(self, db_url: str, tmp_path: Path, lease_s: float) -> None:
         self.db_url = db_url
-        env = {"GCS_LEASE_S": f"{LEASE_S:g}", "GCS_STREAM_INTERVAL_S": "0.2"}
+        env = {"GCS_LEASE_S": f"{lease_s:g}", "GCS_STREAM_INTERVAL_S": "0.2"}
         self.services = {name: ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / f"data-{name}",
                                               log_path=tmp_path / f"service-{name}.log", plan_executor="thread",
                                               env={**env, "GCS_REPLICA_ID": name})
@@ -65,14 +65,37 @@ class Pair:
             return conn.execute(query, args).fetchall()
 
 
-@pytest.fixture
-def pair(postgres_server: Any, tmp_path: Path) -> Iterator[Pair]:
-    replicas = Pair(postgres_server.new_database(), tmp_path)
+def _ended(client: httpx.Client, job_id: int, pair: Pair, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Job ``job_id`` once it has ended, read through ``client``; a job still running after
+    ``timeout_s`` fails the test with both replicas' log tails."""
+    job: dict[str, Any] = {}
+    if wait_until(lambda: (job.update(_ok(client.get(f"/jobs/{job_id}"))) or
+                           job["status"] not in ("queued", "running")), timeout_s=timeout_s):
+        return job
+    logs = {name: s.log_path.read_text(errors="replace")[-3000:] for name, s in pair.services.items()
+            if s.log_path.exists()}
+    raise AssertionError(f"job {job_id} still {job.get('status')} after {timeout_s:g} s: {job}; logs: {logs}")
+
+
+def _pair(postgres_server: Any, tmp_path: Path, lease_s: float) -> Iterator[Pair]:
+    replicas = Pair(postgres_server.new_database(), tmp_path, lease_s)
     try:
         replicas.start()
         yield replicas
     finally:
         replicas.close()
+
+
+@pytest.fixture
+def pair(postgres_server: Any, tmp_path: Path) -> Iterator[Pair]:
+    """Two replicas with the default lease (10 s): a busy machine's pause is not a death."""
+    yield from _pair(postgres_server, tmp_path, 10.0)
+
+
+@pytest.fixture
+def fast_pair(postgres_server: Any, tmp_path: Path) -> Iterator[Pair]:
+    """Two replicas with a short lease (LEASE_S), for the take-over test."""
+    yield from _pair(postgres_server, tmp_path, LEASE_S)
 
 
 def test_a_write_on_one_replica_is_read_on_the_other_at_once_and_a_job_runs_once(pair: Pair) -> None:
@@ -88,8 +111,8 @@ def test_a_write_on_one_replica_is_read_on_the_other_at_once_and_a_job_runs_once
     for name, ids in jobs.items():
         for job_id in ids:
             other = b if name == "a" else a
-            assert wait_until(lambda j=job_id, c=other: c.get(f"/jobs/{j}").json()["status"] == "succeeded",
-                              timeout_s=120)
+            job = _ended(other, job_id, pair)
+            assert job["status"] == "succeeded", job
             assert pair.sql("SELECT replica_id FROM jobs WHERE id = %s", job_id) == [(name,)]
             assert pair.sql("SELECT count(*) FROM plans WHERE job_id = %s", job_id) == [(1,)]
     # a delete on a is seen by b's next reads (its cached answers are not reused)
@@ -167,11 +190,12 @@ def test_a_vehicle_registered_on_one_replica_is_seen_and_commanded_through_the_o
     assert [r[0] for r in rows] == [200, 200, 422], rows
 
 
-def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(pair: Pair) -> None:
+def test_kill_9_of_the_replica_flying_a_vehicle_hands_it_to_the_other(fast_pair: Pair) -> None:
+    pair = fast_pair
     a, b = pair.clients["a"], pair.clients["b"]
     mid = _ok(a.post("/missions", json=small_mission()), 201)["id"]
-    job = _ok(a.post(f"/missions/{mid}/plan"), 202)["id"]
-    assert wait_until(lambda: a.get(f"/jobs/{job}").json()["status"] == "succeeded", timeout_s=120)
+    job = _ended(a, _ok(a.post(f"/missions/{mid}/plan"), 202)["id"], pair)
+    assert job["status"] == "succeeded", job
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=12, params=M100_SPEED["px4"]) as fake:
         vid = _ok(a.post("/vehicles", json={"url": fake.url}), 201)["id"]
         assert wait_until(lambda: a.get(f"/vehicles/{vid}").json()["connected"], timeout_s=20)

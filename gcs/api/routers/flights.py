@@ -180,7 +180,8 @@ def replan(
     options = {"time_scale": body.time_scale} if body.time_scale is not None else {}
     job = Job(mission_id=mission_id, kind="replan", status="queued", request=new_mission,
               message="queued", vehicle_id=body.vehicle_id,
-              fly_vehicle_id=body.vehicle_id if body.fly else None, options=options)
+              fly_vehicle_id=body.vehicle_id if body.fly else None, options=options,
+              replica_id=runner.replica_id)  # owned from its first commit
     session.add(job)
     session.commit()
     runner.submit(job.id, new_mission)

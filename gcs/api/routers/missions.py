@@ -129,7 +129,7 @@ def plan_mission(mission_id: MissionId, _who: PlanScope, session: SessionDep, ru
         raise Conflict("this mission names a team: the service plans one vehicle per mission; plan the team with "
                        "'gcs plan' (a team plan file), or post one mission per vehicle")
     job = Job(mission_id=mission.id, kind="plan", status="queued", request=mission.body,
-              message="queued")
+              message="queued", replica_id=runner.replica_id)  # owned from its first commit
     session.add(job)
     session.commit()
     runner.submit(job.id, mission.body)
