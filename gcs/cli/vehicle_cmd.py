@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import click
 
 from gcs.cli.signing_opt import signing_config, signing_key_option, stamp_path
-from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_string
+from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_string, provisioning
 from gcs.link import signing as link_signing
 
 if TYPE_CHECKING:
@@ -144,7 +144,7 @@ def _setup_signing(url: str, key_path: Path | None, *, generate: bool, timeout_s
     try:
         link.start()
         link.wait_heartbeat(timeout_s=timeout_s)
-        link_signing.provision(link, link_signing.SigningConfig(key=key, timestamp_path=stamp_path(key_path)))
+        provisioning.provision(link, link_signing.SigningConfig(key=key, timestamp_path=stamp_path(key_path)))
     except link_signing.SigningError as exc:
         click.echo(f"error: setup-signing failed: {exc}", err=True)
         sys.exit(1)

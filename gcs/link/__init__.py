@@ -18,7 +18,8 @@ capability, in the spirit of MAVSDK-Python:
 - ``playback``       the clock warp that starts and ends a curve from rest on its own path;
 - ``streamer``       the fixed-rate, drift-free setpoint thread with its mode checks;
 - ``mission_upload`` waypoint sampling with a chord-error bound and the mission protocol;
-- ``signing``        MAVLink 2 signing: key files, persisted timestamps, refusal counters, SETUP_SIGNING;
+- ``signing``        MAVLink 2 signing: key files, persisted timestamps, refusal counters;
+- ``provisioning``   SETUP_SIGNING: a key given to a disarmed vehicle, and proof that it signs;
 - ``errors``         the one exception hierarchy (``LinkError`` and its subclasses).
 
 Frames: mission x east / y north, psi CCW from +x; MAVLink NED with yaw = pi/2 - psi.
@@ -34,7 +35,7 @@ from typing import TYPE_CHECKING
 from gcs.faces import lazy_face
 
 if TYPE_CHECKING:
-    from gcs.link import commands, signing
+    from gcs.link import commands, provisioning, signing
     from gcs.link.codec import read_tlog
     from gcs.link.connection import VehicleLink
     from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
@@ -152,6 +153,7 @@ _MODULE_OF = {
     "streams_for": "gcs.link.readiness",
     "wait_ready": "gcs.link.readiness",
     "signing": "gcs.link.signing",
+    "provisioning": "gcs.link.provisioning",
     "LocalTangentPlane": "gcs.link.setpoints",
     "SetpointEncoder": "gcs.link.setpoints",
     "Setpoints": "gcs.link.setpoints",
@@ -233,6 +235,7 @@ __all__ = [
     "open_transport",
     "parse_connection_string",
     "plan_setpoints",
+    "provisioning",
     "raised_limits",
     "read_tlog",
     "read_vehicle_limits",

@@ -17,7 +17,7 @@ from link_support import ALTITUDE_M, TIME_SCALE
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.flight import fly_plan
-from gcs.link import commands, read_tlog
+from gcs.link import commands, provisioning, read_tlog
 from gcs.link import signing as link_signing
 
 KEY = bytes(range(1, 33))
@@ -116,7 +116,7 @@ def test_a_restarted_link_resumes_from_its_persisted_timestamp(flavor, make_fake
     trusted = make_link(fake)
     ahead = link_signing.now_ticks() + 3600 * 100_000  # the vehicle's clock runs an hour ahead of ours
     stamps = tmp_path / "link.stamp"
-    link_signing.provision(trusted, link_signing.SigningConfig(key=KEY, timestamp_path=stamps), initial_timestamp=ahead)
+    provisioning.provision(trusted, link_signing.SigningConfig(key=KEY, timestamp_path=stamps), initial_timestamp=ahead)
     assert fake.state.signing_enabled and fake.state.signing_setups == 1
     fake.signing.usb = False  # from here on, the radio: signed only
     _arm(trusted, fake)  # signed past the vehicle's clock, which it has heard
@@ -148,7 +148,7 @@ def test_setup_signing_is_refused_while_armed(make_fake, make_link):
     _arm(link, fake)
     assert link.telemetry.wait_for(lambda s: s.armed, timeout_s=3.0) is not None
     with pytest.raises(link_signing.SigningError, match="armed"):
-        link_signing.provision(link, KEY)
+        provisioning.provision(link, KEY)
     assert not fake.state.signing_enabled
 
 
@@ -170,7 +170,7 @@ def test_px4_v1_15_says_it_has_no_signing(make_fake, make_link):
     fake = make_fake("px4")
     link = make_link(fake)
     with pytest.raises(link_signing.SigningUnsupported, match=r"PX4 1\.15\.2 has no MAVLink 2 message signing"):
-        link_signing.provision(link, KEY)
+        provisioning.provision(link, KEY)
     assert link.signing is None
 
 
@@ -178,7 +178,7 @@ def test_the_vehicle_keeps_its_key_and_timestamp_across_a_restart(make_fake, mak
     store = tmp_path / "storage.bin"
     fake = make_fake("ardupilot", usb=True, signing_store=store)
     link = make_link(fake)
-    link_signing.provision(link, KEY)
+    provisioning.provision(link, KEY)
     stamp = fake.state.signing_timestamp
     link.close()
     fake.stop()
@@ -193,7 +193,7 @@ def test_the_vehicle_keeps_its_key_and_timestamp_across_a_restart(make_fake, mak
 def test_the_key_never_reaches_the_tlog(make_fake, make_link, tmp_path):
     fake = make_fake("ardupilot", usb=True)
     link = make_link(fake, tlog_path=tmp_path / "provision.tlog")
-    link_signing.provision(link, KEY)
+    provisioning.provision(link, KEY)
     link.close()
     data = (tmp_path / "provision.tlog").read_bytes()
     assert KEY not in data

@@ -18,7 +18,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.flight import FailurePolicy, Flight, FlightOptions
-from gcs.link import Operator, VehicleLink, open_transport, read_tlog
+from gcs.link import Operator, VehicleLink, open_transport, provisioning, read_tlog
 from gcs.link import signing as link_signing
 from planner import parse_mission, plan_mission
 from sitl_fixtures import real_sitl
@@ -119,7 +119,7 @@ def test_the_gcs_refuses_the_unsigned_telemetry_of_a_vehicle_without_the_key(sit
 def test_provision_over_usb_then_a_signed_flight_completes(sitl, stamps, captured, tmp_path):
     with VehicleLink(open_transport(f"tcp:127.0.0.1:{_serial(sitl, 0)}")) as usb:
         usb.wait_heartbeat(timeout_s=30.0)
-        link_signing.provision(usb, KEY, timeout_s=10.0)
+        provisioning.provision(usb, KEY, timeout_s=10.0)
     trajectory = plan_mission(parse_mission(MISSION)).plan.trajectory()
     link = VehicleLink(open_transport(sitl.gcs_url), signing=link_signing.SigningConfig(key=KEY, timestamp_path=stamps),
                        tlog_path=tmp_path / "signed.tlog")
@@ -177,5 +177,5 @@ def test_px4_v1_15_sitl_says_plainly_it_has_no_signing(tmp_path):
             VehicleLink(open_transport(px4.gcs_url)) as link:
         link.wait_heartbeat(timeout_s=30.0)
         with pytest.raises(link_signing.SigningUnsupported, match=r"PX4 1\.15\.2 has no MAVLink 2 message signing"):
-            link_signing.provision(link, KEY)
+            provisioning.provision(link, KEY)
         assert link.signing is None

@@ -2,7 +2,7 @@
 
 Runs in the service process, before the vehicle's own process opens its link (a UDP port is
 bound by one of them at a time). With a trusted link (``provision_url``: USB, or ArduPilot
-SITL's SERIAL0), the key goes to the vehicle by SETUP_SIGNING (:func:`gcs.link.signing.provision`:
+SITL's SERIAL0), the key goes to the vehicle by SETUP_SIGNING (:func:`gcs.link.provisioning.provision`:
 disarmed, then proven by a packet signed with it). Without one, the vehicle is expected to
 have the key already; a short probe (signed, accepting unsigned answers so it can see an
 autopilot that does not sign) refuses PX4 v1.15, which has no signing.
@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 
 from gcs.api.errors import InvalidInput
-from gcs.link import ConnectionLost, LinkError, VehicleLink, open_transport
+from gcs.link import ConnectionLost, LinkError, VehicleLink, open_transport, provisioning
 from gcs.link import signing as link_signing
 
 log = logging.getLogger(__name__)
@@ -38,7 +38,7 @@ def _provision(url: str, key: bytes) -> None:
     try:
         link.start()
         link.wait_heartbeat(timeout_s=PROVISION_HEARTBEAT_S)
-        link_signing.provision(link, key, timeout_s=5.0)
+        provisioning.provision(link, key, timeout_s=5.0)
     except ConnectionLost as exc:
         raise InvalidInput(f"body.provision_url: {exc}") from None
     except link_signing.SigningUnsupported as exc:
@@ -65,9 +65,9 @@ def _probe(url: str, key: bytes) -> None:
         unsigned_through = link.flavor.unsigned_through
         if unsigned_through is None:
             return
-        version = link_signing.read_autopilot_version(link, timeout_s=2.0)
-        if not link_signing.version_signs(version, unsigned_through):
-            message = link_signing.unsupported_message(link.flavor.mode_table.autopilot, version, unsigned_through)
+        version = provisioning.read_autopilot_version(link, timeout_s=2.0)
+        if not provisioning.version_signs(version, unsigned_through):
+            message = provisioning.unsupported_message(link.flavor.mode_table.autopilot, version, unsigned_through)
             raise InvalidInput(f"body.signing: {message}")
     finally:
         link.close()
