@@ -7,6 +7,10 @@ BIN := $(VENV)/bin
 # pytest-xdist workers: most tests wait on real-time flights, so four share two cores well.
 # `make test WORKERS=0` runs everything in this process, one test at a time.
 WORKERS ?= 4
+# Byte-code caching on for the tests, whatever the environment says: with PYTHONDONTWRITEBYTECODE
+# every pytest worker rewrites ~500 modules' asserts, and every fake, vehicle process and
+# `gcs` subprocess recompiles the project, at each start (5 s of CPU per pytest process).
+unexport PYTHONDONTWRITEBYTECODE
 XDIST := -n $(WORKERS) --dist loadgroup --no-loadscope-reorder
 
 .PHONY: install demo test test-slow test-all lint typecheck

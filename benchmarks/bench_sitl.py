@@ -178,6 +178,14 @@ def run_one(flavor: str, sitl_dir: Path, speedup: float, workdir: Path) -> dict:
     }
 
 
+def sitl_missing(sitl_dir: Path, flavors: list[str]) -> bool:
+    """True (having said which, on stderr) when a SITL of ``flavors`` is not under ``sitl_dir``."""
+    missing = [f for f in flavors if not real_sitl.binaries_present(sitl_dir, f)]
+    for flavor in missing:
+        print(f"no {flavor} SITL under {sitl_dir}: nothing to measure", file=sys.stderr)
+    return bool(missing)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--autopilot", nargs="+", default=["px4", "ardupilot"], choices=["px4", "ardupilot"])
@@ -186,10 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    for flavor in args.autopilot:
-        if not real_sitl.binaries_present(args.sitl_dir, flavor):
-            print(f"no {flavor} SITL under {args.sitl_dir}: nothing to measure", file=sys.stderr)
-            return 2
+    if sitl_missing(args.sitl_dir, args.autopilot):
+        return 2
     rows = []
     for flavor in args.autopilot:
         for run in range(args.runs):

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from pymavlink import mavutil
 
+from benchmarks.bench_sitl import sitl_missing
 from sitl_fixtures import real_sitl
 from sitl_fixtures.stalls import StallMeter
 
@@ -147,10 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep each flight's .tlog, summary and SITL log here")
     args = ap.parse_args(argv)
     fly_args = [part for arg in args.fly_arg for part in arg.split("=", 1)] if args.fly_arg else []
-    for flavor in args.autopilot:
-        if not real_sitl.binaries_present(args.sitl_dir, flavor):
-            print(f"no {flavor} SITL under {args.sitl_dir}: nothing to measure", file=sys.stderr)
-            return 2
+    if sitl_missing(args.sitl_dir, args.autopilot):
+        return 2
     rows = []
     for flavor in args.autopilot:
         started = time.monotonic()

@@ -48,7 +48,7 @@ def parse_steal(text: str) -> tuple[int, ...] | None:
             continue
         if fields[0] == "cpu":
             total = (int(fields[_STEAL_FIELD]),)
-        elif fields[0][3:].isdigit():
+        elif fields[0][3:].isascii() and fields[0][3:].isdigit():
             per_cpu.append(int(fields[_STEAL_FIELD]))
     return tuple(per_cpu) if per_cpu else total
 

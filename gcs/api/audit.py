@@ -60,7 +60,7 @@ class AuditTrail:
             template = scope["path"]
         elif not template.startswith(self.prefix):  # a route of a router included under the prefix
             template = self.prefix + template
-        targets: dict[str, Any] = {k: int(v) if isinstance(v, str) and v.isdigit() and len(v) < 12 else v
+        targets: dict[str, Any] = {k: int(v) if isinstance(v, str) and v.isascii() and v.isdigit() and len(v) < 12 else v
                                    for k, v in (scope.get("path_params") or {}).items()}
         if location:  # what the request made (a mission, a job, a flight)
             targets["created"] = location[:500]

@@ -125,7 +125,7 @@ class Replicas:
         for other in session.scalars(select(Replica)).all():
             host, _, rest = other.instance.partition(":")
             pid = rest.partition(":")[0]
-            if host == self.host and pid.isdigit() and int(pid) != os.getpid() and _pid_alive(int(pid)):
+            if host == self.host and pid.isascii() and pid.isdigit() and int(pid) != os.getpid() and _pid_alive(int(pid)):
                 raise ReplicaConflict(
                     f"another gcs serve (pid {pid}, replica {other.id}) serves this SQLite database: SQLite is "
                     "served by one process; use PostgreSQL for several replicas (docs/replicas.md)")
@@ -321,7 +321,7 @@ class Replicas:
             return True
         host, _, rest = row.instance.partition(":")
         pid = rest.partition(":")[0]
-        return host == self.host and pid.isdigit() and row.instance != self.instance and not _pid_alive(int(pid))
+        return host == self.host and pid.isascii() and pid.isdigit() and row.instance != self.instance and not _pid_alive(int(pid))
 
     def _now(self, session: Session) -> datetime:
         """The database's clock on PostgreSQL (every replica compares leases to one clock)."""

@@ -174,7 +174,7 @@ class TimestampStore:
             text = self.path.read_text(encoding="ascii").strip()
         except (OSError, UnicodeDecodeError):
             return None
-        return int(text) if text.isdigit() else None
+        return int(text) if text.isascii() and text.isdigit() else None
 
     def save(self, ticks: int) -> None:
         """Store ``ticks`` unless a later one is stored already (never backwards)."""

@@ -180,20 +180,26 @@ def segment_of(cpts: np.ndarray, duration_s: float) -> PlanSegment:
                        control_points_m=[(float(x), float(y)) for x, y in pts])
 
 
+def read_plan_json(path: str | Path) -> Any:
+    """The parsed JSON of plan file ``path`` (one vehicle's or a team's); :class:`PlanFileError`
+    names the file when it cannot be read or is not JSON."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise PlanFileError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PlanFileError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+
+
 def load_plan(path: str | Path) -> PlanFile:
     """Read and validate a plan file.
 
     Raises :class:`~planner.errors.PlanFileError` naming the file, and the field and the
     reason, for a file that cannot be read, is not JSON, or is not a valid plan.
     """
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise PlanFileError(f"cannot read {path}: {exc.strerror}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PlanFileError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    data = read_plan_json(path)
     if isinstance(data, dict) and data.get("kind") == "team":
         count = len(data["vehicles"]) if isinstance(data.get("vehicles"), list) else "several"
         raise PlanFileError(f"{path}: a team plan file ({count} vehicles), not one vehicle's plan; "

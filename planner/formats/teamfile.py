@@ -16,7 +16,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from planner.errors import PlanFileError
-from planner.formats.planfile import PlanFile, describe_validation_error
+from planner.formats.planfile import PlanFile, describe_validation_error, read_plan_json
 
 TEAM_PLAN_VERSION = 1
 
@@ -119,14 +119,7 @@ def is_team_plan(data: Any) -> bool:
 
 def load_team_plan(path: str | Path) -> TeamPlanFile:
     """Read and validate a team plan file; :class:`PlanFileError` names the file, the field and the reason."""
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise PlanFileError(f"cannot read {path}: {exc.strerror}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PlanFileError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    data = read_plan_json(path)
     if not is_team_plan(data):
         raise PlanFileError(f"{path}: not a team plan file (no \"kind\": \"team\"); read it as a plan file")
     try:

@@ -33,6 +33,7 @@ from relay import UdpRelay
 
 from gcs.link import FLAVORS, Flavor, VehicleLink, open_transport
 from sitl_fixtures import FakeAutopilot, real_sitl
+from tests.real_sitl import require_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
@@ -92,11 +93,7 @@ def _start_backend(name: str, tmp_root: Path) -> Vehicle:
         fake.start()
         relay = UdpRelay(vehicle_addr=("127.0.0.1", fake.address[1]))
         return Vehicle(name, flavor, FAKE_TIME_SCALE, relay, fake=fake)
-    if not real_sitl.binaries_present(SITL_DIR, flavor):  # type: ignore[arg-type]
-        why = f"real {flavor} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
+    require_sitl(flavor, sitl_dir=SITL_DIR)
     speedup = SITL_ARDUPILOT_SPEEDUP if flavor == "ardupilot" else 1.0
     sitl = real_sitl.start(flavor, SITL_DIR, tmp_root / name, speedup=speedup)  # type: ignore[arg-type]
     relay = UdpRelay(vehicle_port=sitl.gcs_port)

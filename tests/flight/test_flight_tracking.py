@@ -29,6 +29,7 @@ from pymavlink import mavutil
 from planner import load_plan
 from sitl_fixtures import real_sitl
 from sitl_fixtures.stalls import Gap, MachineStalled, StallMeter, simulator_lag_gap, tracking_gap_s
+from tests.real_sitl import require_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
@@ -63,11 +64,7 @@ def _blame_the_simulator(what: str, gap: Gap | None, needs_s: float) -> None:
 @pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_options(flavor: str, tmp_path: Path) -> None:
-    if not real_sitl.binaries_present(SITL_DIR, flavor):  # type: ignore[arg-type]
-        why = f"real {flavor} SITL not found under {SITL_DIR}"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
+    require_sitl(flavor, sitl_dir=SITL_DIR)
     sitl = real_sitl.start(flavor, SITL_DIR, tmp_path / "sitl", speedup=SPEEDUP[flavor])  # type: ignore[arg-type]
     logs = tmp_path / "logs"
     try:

@@ -122,22 +122,11 @@ def test_plan_source_feeds_a_live_drag_forward(trajectory) -> None:
 
 
 @pytest.fixture
-def draggy_fakes():
-    fakes: list[FakeAutopilot] = []
-
-    def make() -> FakeAutopilot:
-        # PX4 SIH's drag; thrust enough for it at the test plan's 14.8 m/s; speed allowed for the plan
-        fake = FakeAutopilot(flavor="px4", listen="udpin:127.0.0.1:0", time_scale=TIME_SCALE, seed=0,
-                             ready_after_s=2.0, drag_per_s=DRAG, max_accel_m_s2=25.0,
-                             params={"MPC_XY_VEL_MAX": 15.0, "MPC_ACC_HOR_MAX": 25.0, "MPC_TILTMAX_AIR": 70.0,
-                                     "COM_OF_LOSS_T": TIME_SCALE})
-        fake.start()
-        fakes.append(fake)
-        return fake
-
-    yield make
-    for fake in fakes:
-        fake.stop()
+def draggy_fakes(make_fake):
+    """Factory of fakes with PX4 SIH's drag; thrust enough for it at the test plan's 14.8 m/s,
+    speed allowed for the plan (the link conftest's defaults do the rest)."""
+    return lambda: make_fake("px4", drag_per_s=DRAG, max_accel_m_s2=25.0,
+                             params={"MPC_XY_VEL_MAX": 15.0, "MPC_ACC_HOR_MAX": 25.0, "MPC_TILTMAX_AIR": 70.0})
 
 
 def _fly(fake: FakeAutopilot, make_link, trajectory, **options):

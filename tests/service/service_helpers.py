@@ -21,6 +21,32 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 BACKENDS = ("sqlite", "postgres")  # every service test that takes `settings` or `client` runs on both
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` and its threads (/proc/<pid>/stat)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def alive(pid: int) -> bool:
+    """Process ``pid`` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def until(predicate: Any, timeout_s: float, what: str) -> float:
+    """Poll ``predicate`` until true; returns the seconds it took, fails naming ``what`` after ``timeout_s``."""
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"{what}: not within {timeout_s} s")
+        time.sleep(0.02)
+    return time.monotonic() - t0
+
+
 def small_mission(**planner: Any) -> dict[str, Any]:
     """Scenario 2 on a 21 x 21 grid with 21 time samples: plans in well under a second."""
     mission = copy.deepcopy(scenario_mission())
@@ -104,13 +130,6 @@ SITL_SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
 
 def require_sitl() -> None:
     """Skip, saying why, without both SITL builds (a user's clone); a failure under GCS_REQUIRE_SITL=1."""
-    import pytest
+    from tests.real_sitl import require_sitl as require
 
-    from sitl_fixtures import real_sitl
-
-    missing = [f for f in SITL_SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
-    if missing:
-        why = f"real {', '.join(missing)} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
+    require(*SITL_SPEEDUP, sitl_dir=SITL_DIR)

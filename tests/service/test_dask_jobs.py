@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from cluster_support import cluster_client, local_cluster
 from fastapi.testclient import TestClient
-from service_helpers import AUTH, small_mission, wait_job
+from service_helpers import AUTH, alive, cpu_s, small_mission, until, wait_job
 
 from gcs.api.main import create_app
 from gcs.db.models import Plan
@@ -29,21 +29,6 @@ API = "/api/v1"
 # about 2 x 2 s of planning (the budget, then the fallback stage), long enough to be killed in
 MEDIUM = {"grid_points": 61, "time_samples": 121, "degree": "auto", "time_budget_s": 2, "max_evaluations": 20000}
 LONG = {**MEDIUM, "time_budget_s": 30}  # the same problem, planning for up to a minute
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` (/proc/<pid>/stat)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 @pytest.fixture(scope="module")
@@ -61,14 +46,6 @@ def dask_client(settings: Settings, cluster: Any) -> Iterator[TestClient]:
 
 def runner(client: TestClient) -> Any:
     return client.app.state.services.runner
-
-
-def until(predicate: Any, timeout_s: float, what: str) -> None:
-    t0 = time.monotonic()
-    while not predicate():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.02)
 
 
 def submit(client: TestClient, mission: dict[str, Any]) -> tuple[int, int]:
@@ -194,6 +171,22 @@ def _job(sessions: Any, job_id: int) -> Any:
         return session.get(Job, job_id)
 
 
+@contextlib.contextmanager
+def _frozen_worker(jobs: Any, sessions: Any, mission: dict[str, Any]) -> Iterator[tuple[int, int]]:
+    """Submit ``mission``, then freeze (SIGSTOP) the worker process it started on: ``(job id, pid)``;
+    the process is let go (SIGCONT) at the end, if it still exists."""
+    jid = _queue(sessions, mission)
+    jobs.submit(jid, mission)
+    until(lambda: bool(jobs.worker_pids()["survey"]), 30, "the job started on a worker")
+    (pid,) = jobs.worker_pids()["survey"]
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        yield jid, pid
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+
+
 def test_a_dask_job_past_its_wall_time_limit_is_dropped_and_fails(tmp_path, cluster: Any) -> None:
     """A worker frozen mid-job (SIGSTOP: it cannot see its flag) is dropped at the job's wall-time
     limit, and the job fails saying so, as a local process would."""
@@ -201,17 +194,9 @@ def test_a_dask_job_past_its_wall_time_limit_is_dropped_and_fails(tmp_path, clus
 
     with _runner_on(tmp_path, cluster, JobCaps(wall_margin_s=1.0)) as (jobs, sessions, _):
         mission = small_mission(**{**LONG, "time_budget_s": 1})  # a 3 s wall-time limit
-        jid = _queue(sessions, mission)
-        jobs.submit(jid, mission)
-        until(lambda: bool(jobs.worker_pids()["survey"]), 30, "the job started on a worker")
-        (pid,) = jobs.worker_pids()["survey"]
-        os.kill(pid, signal.SIGSTOP)
-        try:
+        with _frozen_worker(jobs, sessions, mission) as (jid, pid):
             until(lambda: jobs.health()["running"] == 0, 15, "the job dropped")
             until(lambda: not alive(pid), 5, "the frozen worker process ended (by its nanny)")
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGCONT)
         done = _job(sessions, jid)
         assert done.status == "failed" and "stopped after 3 s of wall time" in done.message, done.message
 
@@ -254,19 +239,10 @@ def test_cancelling_a_job_on_a_frozen_worker_kills_that_worker(tmp_path, cluster
     from gcs.api.jobs import JobCaps
 
     with _runner_on(tmp_path, cluster, JobCaps()) as (jobs, sessions, _):
-        mission = small_mission(**LONG)
-        jid = _queue(sessions, mission)
-        jobs.submit(jid, mission)
-        until(lambda: bool(jobs.worker_pids()["survey"]), 30, "the job started on a worker")
-        (pid,) = jobs.worker_pids()["survey"]
-        os.kill(pid, signal.SIGSTOP)
-        try:
+        with _frozen_worker(jobs, sessions, small_mission(**LONG)) as (jid, pid):
             t0 = time.monotonic()
             assert jobs.cancel(jid)
             until(lambda: jobs.health()["running"] == 0, 5, "the slot free again")
             assert time.monotonic() - t0 < 2.0
             until(lambda: not alive(pid), 5, "the frozen worker process ended")
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGCONT)
         assert _job(sessions, jid).status == "cancelled"

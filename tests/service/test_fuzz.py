@@ -20,7 +20,8 @@ from gcs.settings import Settings
 # fuzzing: the database matters; the two backends fuzz on two xdist workers at once
 pytestmark = [pytest.mark.both_backends, pytest.mark.xdist_spread("running_app")]
 
-# per operation: a few in the default run (both backends), more in the slow remainder
+# per operation: a few in the default run (both backends), more in the slow remainder; the
+# examples are derived from each test's name (derandomize), the same on every run
 MAX_EXAMPLES = 3
 MAX_EXAMPLES_SLOW = 15
 
@@ -65,7 +66,7 @@ def _no_server_error(case, client: TestClient) -> None:
 
 
 @schema.parametrize()
-@settings(max_examples=MAX_EXAMPLES, deadline=None,
+@settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 def test_no_server_errors(case, running_app):
     _no_server_error(case, running_app)
@@ -73,7 +74,19 @@ def test_no_server_errors(case, running_app):
 
 @pytest.mark.slow
 @schema.parametrize()
-@settings(max_examples=MAX_EXAMPLES_SLOW, deadline=None,
+@settings(max_examples=MAX_EXAMPLES_SLOW, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 def test_no_server_errors_with_more_examples(case, running_app):
     _no_server_error(case, running_app)
+
+
+@pytest.mark.parametrize("path", ["/api/v1/campaigns/\u00b2/cancel", "/api/v1/missions/\u0663/plan",
+                                  "/api/v1/jobs/\uff11/cancel"])
+def test_an_id_in_non_ascii_digits_is_refused_and_audited(path: str, running_app: TestClient) -> None:
+    """"\u00b2" (superscript two) is a digit to ``str.isdigit`` but not to ``int``: found by the fuzzer as a
+    500 in the audit trail. The route refuses it (422) and the audit row keeps the path as it came."""
+    response = running_app.post(path)
+    assert response.status_code == 422, response.text
+    last = running_app.get("/api/v1/audit", params={"limit": 1}).json()["total"]
+    (row,) = running_app.get("/api/v1/audit", params={"limit": 1, "offset": last - 1}).json()["items"]
+    assert (row["path"], row["status"]) == (path, 422), row

@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import AUTH, small_mission, wait_job
+from service_helpers import AUTH, alive, cpu_s, small_mission, until, wait_job
 
 from gcs.api.main import create_app
 from gcs.db.models import Base, Job
@@ -22,31 +22,6 @@ from gcs.settings import Settings
 API = "/api/v1"
 # Plans for minutes if left alone (fine grid, many samples, every degree), within the caps.
 HEAVY = {"grid_points": 81, "time_samples": 201, "degree": "auto", "time_budget_s": 60, "max_evaluations": 20000}
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` (/proc/<pid>/stat)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
-def until(predicate: Any, timeout_s: float, what: str) -> float:
-    """Poll ``predicate`` until true; returns the seconds it took, fails after ``timeout_s``."""
-    t0 = time.monotonic()
-    while not predicate():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.02)
-    return time.monotonic() - t0
 
 
 @pytest.fixture

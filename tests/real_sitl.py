@@ -1,0 +1,28 @@
+"""Where the real autopilots are for the tests, and the one rule for when they are not there.
+
+The SITL builds live beside the checkout (``../shared/sitl``, or ``GCS_SITL_DIR``), never in a
+user's clone: a test that needs them skips saying so, and fails instead under
+``GCS_REQUIRE_SITL=1`` (set by ``.ci/run`` where they are present).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from sitl_fixtures import real_sitl
+
+SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[1].parent / "shared" / "sitl"))
+
+
+def require_sitl(*flavors: str, sitl_dir: Path = SITL_DIR) -> None:
+    """Skip the calling test, saying which build is missing, unless every SITL of ``flavors``
+    ("px4", "ardupilot") is under ``sitl_dir``; a failure under ``GCS_REQUIRE_SITL=1``."""
+    missing = [f for f in flavors if not real_sitl.binaries_present(sitl_dir, f)]  # type: ignore[arg-type]
+    if missing:
+        why = f"real {', '.join(missing)} SITL not found under {sitl_dir} (../shared/sitl is not in a user's clone)"
+        if os.environ.get("GCS_REQUIRE_SITL") == "1":
+            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
+        pytest.skip(why)
