@@ -75,6 +75,7 @@ class Settings(BaseSettings):
     read_cache_ttl_s: float = Field(default=5.0, ge=0, le=3600)
     health_cache_s: float = Field(default=1.0, ge=0, le=60)
     heartbeat_timeout_s: float = Field(default=3.0, gt=0, le=120)
+    link_audit_period_s: float = Field(default=60.0, ge=1.0, le=3600)
     vehicle_hosts: list[str] = Field(default_factory=lambda: ["127.0.0.1", "localhost", "::1"])
     allow_serial: bool = False
     replica_id: str | None = Field(default=None, min_length=1, max_length=200, pattern=r"^[A-Za-z0-9._:@-]+$")

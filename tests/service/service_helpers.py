@@ -114,3 +114,85 @@ def require_sitl() -> None:
         if os.environ.get("GCS_REQUIRE_SITL") == "1":
             pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
         pytest.skip(why)
+
+
+GCS_SYSTEM_ID = 255  # the service's vehicle links (gcs.link.VehicleLink's default)
+
+
+class Relay:
+    """The radio between a vehicle and the service: binds ``vehicle_port`` (the port the vehicle
+    sends to: ArduCopter SITL's SERIAL1 target, a fake's ``peer``; 0 picks one), passes the
+    vehicle's packets to the service's ``udpin:127.0.0.1:{service_port}`` and the service's back.
+
+    It keeps what the service sent (``sent``: ``(run, signing timestamp, signed?)`` per packet,
+    ``run`` being :attr:`run` when it passed; one MAVLink packet per datagram, as
+    gcs.link.transport sends) and the signed packets the vehicle sent (``heard``, the first 100),
+    and :meth:`inject` puts a second sender's packets on the channel, towards the service.
+    Unlike the service's .tlog it misses nothing when the service is killed."""
+
+    def __init__(self, vehicle_port: int = 0) -> None:
+        import socket
+        import threading
+
+        from sitl_fixtures import real_sitl
+
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", vehicle_port))
+        self.vehicle_port = int(self.vehicle_side.getsockname()[1])
+        self.service_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.service_side.bind(("127.0.0.1", 0))
+        self.service_port = real_sitl.free_udp_port()
+        self.run = 0
+        self.sent: list[tuple[int, int, bool]] = []
+        self.heard: list[bytes] = []
+        self._vehicle: tuple[str, int] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._pass, name="relay", daemon=True)
+        self._thread.start()
+
+    @property
+    def service_url(self) -> str:
+        return f"udpin:127.0.0.1:{self.service_port}"
+
+    def _pass(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.vehicle_side, self.service_side], [], [], 0.1)
+            for sock in ready:
+                try:
+                    data, sender = sock.recvfrom(65535)
+                    if sock is self.vehicle_side:
+                        self._vehicle = sender
+                        if _signed(data) and len(self.heard) < 100:
+                            self.heard.append(data)
+                        self.service_side.sendto(data, ("127.0.0.1", self.service_port))
+                    elif self._vehicle is not None:
+                        self._keep(data)
+                        self.vehicle_side.sendto(data, self._vehicle)
+                except OSError:  # the service is not running (an ICMP "port unreachable" came back)
+                    continue
+
+    def _keep(self, data: bytes) -> None:
+        import struct
+
+        # MAVLink 2: 0xFD, length, incompat flags, compat flags, sequence, system id (byte 5), ...
+        if len(data) > 12 and data[0] == 0xFD and data[5] == GCS_SYSTEM_ID:
+            low, high = struct.unpack("<IH", data[-12:-6]) if _signed(data) else (0, 0)
+            self.sent.append((self.run, low + (high << 32), _signed(data)))
+
+    def inject(self, packets: list[bytes], *, gap_s: float = 0.01) -> None:
+        """Send ``packets`` (raw bytes) to the service from the channel, ``gap_s`` apart."""
+        for packet in packets:
+            self.service_side.sendto(packet, ("127.0.0.1", self.service_port))
+            time.sleep(gap_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.vehicle_side.close()
+        self.service_side.close()
+
+
+def _signed(packet: bytes) -> bool:
+    return len(packet) > 12 and packet[0] == 0xFD and bool(packet[2] & 0x01)

@@ -6,6 +6,7 @@ vehicle refused with a 422 and nothing stored."""
 from __future__ import annotations
 
 import time
+from datetime import datetime
 
 import pytest
 from service_helpers import AUTH
@@ -153,3 +154,129 @@ def test_a_restarted_service_resumes_the_signed_link_from_its_persisted_timestam
             time.sleep(3.0)
             assert not client.get(f"{API}/vehicles/{vid}/state").json()["connected"]
         assert fake.state.rejected_signatures > rejected  # refused as replays
+
+
+REFUSAL_KINDS = ("unsigned_rejected", "bad_signature", "replay", "stale_timestamp")
+AUDIT_PERIOD_S = 1.0  # GCS_LINK_AUDIT_PERIOD_S in the test (60 s by default)
+
+
+def _forgeries(key: bytes, captured: bytes) -> dict[str, list[bytes]]:
+    """What a second sender on the vehicle's radio channel sends the service, by the refusal it earns
+    (a different number of each, to tell them apart): spoofed positions unsigned, signed with another
+    key, a genuine signed packet of the vehicle replayed, a genuine signed packet too old for a new stream."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from gcs.link import signing as link_signing
+
+    spoof = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    position = lambda m: m.global_position_int_encode(1000, 450_100_000, 70_100_000, 50_000, 50_000,  # noqa: E731
+                                                      0, 0, 0, 9000).pack(m)
+    wrong = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    wrong.signing.secret_key, wrong.signing.sign_outgoing = bytes(reversed(key)), True
+    wrong.signing.timestamp = link_signing.now_ticks()
+    old = mavlink.MAVLink(None, srcSystem=1, srcComponent=42)  # a stream the service has not heard yet
+    old.signing.secret_key, old.signing.sign_outgoing = key, True
+    old.signing.timestamp = link_signing.now_ticks() - 600 * link_signing.TICKS_PER_S  # ten minutes old
+    return {"unsigned_rejected": [position(spoof) for _ in range(5)],
+            "bad_signature": [position(wrong) for _ in range(7)],
+            "replay": [captured] * 3,
+            "stale_timestamp": [position(old) for _ in range(4)]}
+
+
+def _link_rows(rows: list[dict], vid: int) -> list[dict]:
+    return [r for r in rows if r["method"] == "MAVLINK" and r["targets"]["vehicle_id"] == vid]
+
+
+def _sums(rows: list[dict]) -> dict[str, int]:
+    return {k: sum(r["targets"]["count"] for r in rows if r["targets"]["refused"] == k) for k in REFUSAL_KINDS}
+
+
+def test_a_signed_links_refusals_are_audit_rows_that_survive_a_kill_9(tmp_path, db_url):
+    """On the fake in both signing flavours, one real service: a second sender on the radio channel
+    (a relay between each fake and the service's GCS port) injects forged packets; each kind of
+    refusal is an audit row at once, then at most one row a period with the count since the last
+    (a flood of 200 is a row or two), and the rows are in the database after a SIGKILL of the service."""
+    import httpx
+    from service_helpers import TOKEN, Relay
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+
+    from gcs.api.server import ServiceProcess, wait_until
+    from gcs.db.engine import make_engine
+    from gcs.db.models import AuditEntry
+
+    key = bytes(range(50, 82))
+    flavors = ("ardupilot", "px4-signing")
+    service = ServiceProcess(db_url=db_url, token=TOKEN, data_dir=tmp_path / "data", log_path=tmp_path / "service.log",
+                             plan_executor="thread", env={"GCS_LINK_AUDIT_PERIOD_S": str(AUDIT_PERIOD_S)})
+    relays = {f: Relay() for f in flavors}
+    fakes = {f: FakeAutopilot(flavor=f, listen="udpin:127.0.0.1:0", signing_key=key, ready_after_s=2.0,
+                              peer=("127.0.0.1", relays[f].vehicle_port)) for f in flavors}
+    try:
+        for fake in fakes.values():
+            fake.start()
+        with service, httpx.Client(base_url=service.url + API, headers=AUTH, timeout=30) as c:
+            vids = {}
+            for flavor in flavors:  # the service's GCS port: udpin, the vehicle talks first
+                resp = c.post("/vehicles", json={"url": relays[flavor].service_url, "name": flavor,
+                                                 "signing_key_hex": key.hex()})
+                assert resp.status_code == 201, resp.text
+                vids[flavor] = resp.json()["id"]
+
+            def counters(flavor):
+                return c.get(f"/vehicles/{vids[flavor]}/state").json()["signing"] or {}
+
+            for flavor in flavors:
+                assert wait_until(lambda f=flavor: counters(f).get("signed_accepted", 0) >= 2, timeout_s=15), flavor
+                assert all(counters(flavor)[k] == 0 for k in REFUSAL_KINDS), counters(flavor)
+            # a genuine signed packet of each vehicle, heard on the channel, to replay
+            forged = {f: _forgeries(key, relays[f].heard[0]) for f in flavors}
+            sent = {f: {k: len(v) for k, v in forged[f].items()} for f in flavors}
+            for flavor in flavors:
+                for packets in forged[flavor].values():
+                    relays[flavor].inject(packets)
+
+            def rows():
+                return c.get("/audit", params={"limit": 500}).json()["items"]
+
+            for flavor in flavors:  # every packet counted, and every count in the audit trail
+                assert wait_until(lambda f=flavor: all(counters(f)[k] == n for k, n in sent[f].items()), timeout_s=5), (
+                    flavor, counters(flavor), sent[flavor])
+                assert wait_until(lambda f=flavor: _sums(_link_rows(rows(), vids[f])) == sent[f],
+                                  timeout_s=3 * AUDIT_PERIOD_S + 2), (flavor, _link_rows(rows(), vids[flavor]))
+
+            relays["ardupilot"].inject(forged["ardupilot"]["bad_signature"][:1] * 200, gap_s=0.002)
+            total = sent["ardupilot"]["bad_signature"] + 200
+            assert wait_until(lambda: counters("ardupilot")["bad_signature"] == total, timeout_s=5), counters("ardupilot")
+            assert wait_until(lambda: _sums(_link_rows(rows(), vids["ardupilot"]))["bad_signature"] == total,
+                              timeout_s=3 * AUDIT_PERIOD_S + 2), _link_rows(rows(), vids["ardupilot"])
+            assert all(fake.state.armed is False for fake in fakes.values())
+            shown = [r for r in rows() if r["method"] == "MAVLINK"]
+            service.kill()
+    finally:
+        for fake in fakes.values():
+            fake.stop()
+        for relay in relays.values():
+            relay.close()
+
+    for flavor, vid in vids.items():
+        mine = _link_rows(shown, vid)
+        for row in mine:
+            assert (row["route"], row["path"], row["status"], row["credential_id"]) == (
+                "vehicles/{vehicle_id}/link", relays[flavor].service_url, 403, None), row
+        for kind in REFUSAL_KINDS:
+            of_kind = [r for r in mine if r["targets"]["refused"] == kind]
+            assert of_kind and of_kind[-1]["targets"]["total"] == sum(r["targets"]["count"] for r in of_kind)
+            times = [datetime.fromisoformat(r["at"]) for r in of_kind]
+            gaps = [(b - a).total_seconds() for a, b in zip(times, times[1:], strict=False)]
+            assert all(g >= AUDIT_PERIOD_S - 0.05 for g in gaps), (flavor, kind, gaps)  # at most one a period
+    flooded = [r for r in _link_rows(shown, vids["ardupilot"]) if r["targets"]["refused"] == "bad_signature"]
+    assert len(flooded) <= 4, flooded  # 207 refusals, a handful of rows
+    engine = make_engine(db_url)
+    try:
+        with Session(engine) as session:
+            stored = session.scalars(select(AuditEntry).where(AuditEntry.method == "MAVLINK")
+                                     .order_by(AuditEntry.id)).all()
+            assert [(r.id, r.targets, r.status) for r in stored] == [(r["id"], r["targets"], r["status"]) for r in shown]
+    finally:
+        engine.dispose()

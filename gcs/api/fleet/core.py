@@ -25,6 +25,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
 from gcs.api.fleet import replan_fly, signup, urls, views
 from gcs.api.fleet.keys import KeyStore
+from gcs.api.fleet.refusals import RefusalAudit
 from gcs.api.fleet.supervisor import VehicleProcess
 from gcs.api.fleet.writer import FlightWriter
 from gcs.api.schemas import (
@@ -78,6 +79,8 @@ class Fleet:
         self._register_lock = threading.Lock()
         self._closing = False
         self.writer = FlightWriter(sessions)
+        # what signed links refuse, as audit rows (one per kind at once, then at most one a period)
+        self.refusals = RefusalAudit(self.writer.audit, period_s=settings.link_audit_period_s)
         self.keys = KeyStore(settings.data_dir)
         # several replicas on one database (gcs/api/replicas.py): the leases say which vehicles
         # this process opens; ``live`` shows the vehicles other replicas hold (gcs/api/live.py)
@@ -132,6 +135,7 @@ class Fleet:
             t.start()
         for t in threads:
             t.join(timeout=15.0)
+        self.refusals.flush()  # the refusals counted since their last row
         self.writer.stop()
 
     # vehicles ---------------------------------------------------------------------
@@ -212,6 +216,7 @@ class Fleet:
                   "heartbeat_timeout_s": self._settings.heartbeat_timeout_s, "parent_pid": os.getpid(),
                   "log_level": logging.getLogger("gcs").getEffectiveLevel()}
         proc = VehicleProcess(config, on_message=self._on_message, on_exit=self._on_exit)
+        self.refusals.restarted(vehicle_id)
         proc.start()
         with self._lock:
             old = self._procs.pop(vehicle_id, None)
@@ -245,6 +250,7 @@ class Fleet:
             return
         log.warning("vehicle %s: closing its link: %s", vehicle_id, reason)
         proc.close()
+        self.refusals.flush(vehicle_id)
         if active is not None and not active.ended.is_set():
             self.writer.fail(active.flight_id, f"failed: {reason}; the flight was stopped (hold)")
             self._end(vehicle_id, active)
@@ -550,6 +556,9 @@ class Fleet:
 
     # messages from the vehicle processes (their reader threads) ---------------------------
     def _on_message(self, vehicle_id: int, msg: dict[str, Any]) -> None:
+        if msg.get("kind") == "status":
+            state = msg.get("state") or {}
+            self.refusals.observe(vehicle_id, state.get("transport"), state.get("signing"))
         with self._lock:
             active = self._flights.get(vehicle_id)
         if active is None or msg.get("kind") not in ("status", "link_lost", "done", "replan"):
@@ -571,6 +580,7 @@ class Fleet:
             self._end(vehicle_id, active)
 
     def _on_exit(self, vehicle_id: int, how: str) -> None:
+        self.refusals.restarted(vehicle_id)
         with self._lock:
             active = self._flights.get(vehicle_id)
         if active is not None:

@@ -2,8 +2,9 @@
 
 The vehicle processes report progress several times a second; :class:`FlightWriter`
 keeps only the latest progress per flight and writes it at most every ``PROGRESS_PERIOD_S``.
-Final results, link-loss failures and the replans of adaptive flights are written in the
-order they arrive. A failed write
+Final results, link-loss failures, the replans of adaptive flights and the audit rows of
+what signed links refuse (:mod:`.refusals`) are written in the order they arrive, each
+committed on its own. A failed write
 is logged and retried (progress next period, results up to ``RETRIES`` times), so a slow or
 locked database delays only the rows, never a setpoint.
 """
@@ -20,7 +21,7 @@ from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.db.engine import ACTIVE_FLIGHT_STATES
-from gcs.db.models import Flight, Job, Replan, utcnow
+from gcs.db.models import AuditEntry, Flight, Job, Replan, utcnow
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,10 @@ class FlightWriter:
         """One replan of an adaptive flight (a row of ``replans``), in the order they come."""
         self._queue.put(("replan", flight_id, record, 0))
 
+    def audit(self, row: dict[str, Any]) -> None:
+        """One row of ``audit`` (the columns of :class:`~gcs.db.models.AuditEntry` as a dict)."""
+        self._queue.put(("audit", 0, row, 0))
+
     def job_message(self, job_id: int, message: str) -> None:
         self._queue.put(("job", job_id, message, 0))
 
@@ -96,6 +101,9 @@ class FlightWriter:
                     session.add(Replan(flight_id=key, seq=int(value["seq"]), reason=str(value["reason"]),
                                        accepted=bool(value["accepted"]), join_time_s=value.get("join_time_s"),
                                        record=value))
+            elif kind == "audit":
+                with self._sessions.begin() as session:
+                    session.add(AuditEntry(**value))
             else:
                 with self._sessions.begin() as session:
                     session.execute(update(Job).where(Job.id == key).values(message=value))
