@@ -2,7 +2,8 @@
 row of ``audit``, written before its answer is sent: when, which credential, the route, the
 ids in its path and what it made (its ``Location``), and the status code. Refused requests (401, 403, 422, ...) are recorded too.
 A request forwarded to the replica that holds its vehicle (:mod:`gcs.api.forward`) is recorded once, by
-that replica, which checked its credential."""
+that replica, which checked its credential. What a signed vehicle link refuses is in the same
+table, as rows of method ``MAVLINK`` (:mod:`gcs.api.fleet.refusals`)."""
 
 from __future__ import annotations
 

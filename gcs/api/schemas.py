@@ -532,7 +532,8 @@ class AuditOut(BaseModel):
     method: str
     route: str
     path: str
-    targets: dict[str, Any] = Field(description="the ids the request's path named")
+    targets: dict[str, Any] = Field(description="the ids the request's path named; a MAVLINK row: "
+                                                "vehicle_id, refused (the kind), count, total")
     status: int = Field(description="the status code the request was answered with")
 
 

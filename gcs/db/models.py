@@ -187,7 +187,9 @@ class Credential(Base):
 
 class AuditEntry(Base):
     """One write request: when, by which credential (null id: the operator token or none), the
-    route and the ids it named, and the status code it was answered with."""
+    route and the ids it named, and the status code it was answered with. Method ``CLI``: a
+    change made by ``gcs credentials``; method ``MAVLINK``: packets a signed vehicle link refused
+    (``targets``: ``vehicle_id``, ``refused``, ``count``, ``total``; gcs/api/fleet/refusals.py)."""
 
     __tablename__ = "audit"
 
