@@ -102,13 +102,14 @@ SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[
 SITL_SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
 
 
-def require_sitl() -> None:
-    """Skip, saying why, without both SITL builds (a user's clone); a failure under GCS_REQUIRE_SITL=1."""
+def require_sitl(*flavors: str) -> None:
+    """Skip, saying why, without the SITL builds of ``flavors`` (default: both) (a user's clone);
+    a failure under GCS_REQUIRE_SITL=1."""
     import pytest
 
     from sitl_fixtures import real_sitl
 
-    missing = [f for f in SITL_SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
+    missing = [f for f in flavors or SITL_SPEEDUP if not real_sitl.binaries_present(SITL_DIR, f)]  # type: ignore[arg-type]
     if missing:
         why = f"real {', '.join(missing)} SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
         if os.environ.get("GCS_REQUIRE_SITL") == "1":
@@ -121,8 +122,11 @@ GCS_SYSTEM_ID = 255  # the service's vehicle links (gcs.link.VehicleLink's defau
 
 class Relay:
     """The radio between a vehicle and the service: binds ``vehicle_port`` (the port the vehicle
-    sends to: ArduCopter SITL's SERIAL1 target, a fake's ``peer``; 0 picks one), passes the
-    vehicle's packets to the service's ``udpin:127.0.0.1:{service_port}`` and the service's back.
+    sends to: ArduCopter SITL's SERIAL1 target, a fake's ``peer``; 0 picks one) and passes the
+    vehicle's packets to the service and the service's back. The service connects with
+    :attr:`service_url`: ``udpin:`` (``service_speaks_first=False``: the relay sends to the port
+    the service binds, and the service answers whoever it heard) or ``udpout:`` (the relay binds
+    a port the service sends to; nothing reaches the service before it has spoken).
 
     It keeps what the service sent (``sent``: ``(run, signing timestamp, signed?)`` per packet,
     ``run`` being :attr:`run` when it passed; one MAVLink packet per datagram, as
@@ -130,7 +134,7 @@ class Relay:
     and :meth:`inject` puts a second sender's packets on the channel, towards the service.
     Unlike the service's .tlog it misses nothing when the service is killed."""
 
-    def __init__(self, vehicle_port: int = 0) -> None:
+    def __init__(self, vehicle_port: int = 0, *, service_speaks_first: bool = False) -> None:
         import socket
         import threading
 
@@ -141,7 +145,15 @@ class Relay:
         self.vehicle_port = int(self.vehicle_side.getsockname()[1])
         self.service_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.service_side.bind(("127.0.0.1", 0))
-        self.service_port = real_sitl.free_udp_port()
+        self._service: tuple[str, int] | None = None
+        if service_speaks_first:
+            self.service_port = int(self.service_side.getsockname()[1])
+            self.service_url = f"udpout:127.0.0.1:{self.service_port}"
+        else:
+            self.service_port = real_sitl.free_udp_port()
+            self.service_url = f"udpin:127.0.0.1:{self.service_port}"
+            self._service = ("127.0.0.1", self.service_port)
+        self._learn_service = service_speaks_first
         self.run = 0
         self.sent: list[tuple[int, int, bool]] = []
         self.heard: list[bytes] = []
@@ -149,10 +161,6 @@ class Relay:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._pass, name="relay", daemon=True)
         self._thread.start()
-
-    @property
-    def service_url(self) -> str:
-        return f"udpin:127.0.0.1:{self.service_port}"
 
     def _pass(self) -> None:
         import select
@@ -166,10 +174,14 @@ class Relay:
                         self._vehicle = sender
                         if _signed(data) and len(self.heard) < 100:
                             self.heard.append(data)
-                        self.service_side.sendto(data, ("127.0.0.1", self.service_port))
-                    elif self._vehicle is not None:
+                        if self._service is not None:
+                            self.service_side.sendto(data, self._service)
+                    else:
+                        if self._learn_service:
+                            self._service = sender
                         self._keep(data)
-                        self.vehicle_side.sendto(data, self._vehicle)
+                        if self._vehicle is not None:
+                            self.vehicle_side.sendto(data, self._vehicle)
                 except OSError:  # the service is not running (an ICMP "port unreachable" came back)
                     continue
 
@@ -183,8 +195,10 @@ class Relay:
 
     def inject(self, packets: list[bytes], *, gap_s: float = 0.01) -> None:
         """Send ``packets`` (raw bytes) to the service from the channel, ``gap_s`` apart."""
+        if self._service is None:
+            raise RuntimeError("the service has not spoken on the channel yet")
         for packet in packets:
-            self.service_side.sendto(packet, ("127.0.0.1", self.service_port))
+            self.service_side.sendto(packet, self._service)
             time.sleep(gap_s)
 
     def close(self) -> None:

@@ -17,9 +17,14 @@ shows it:
   UDP relay on the radio's path (SERIAL1 to the service's port), which, unlike the service's
   .tlog, misses nothing when the service is killed.
 
-At ``--speedup 4`` ArduCopter's GPS clock, which its signing timestamp follows, runs four times
-faster than the wall clock; the link's own timestamp follows the vehicle's, so a restart at the
-wall clock would be refused. Marked slow (a SITL boot, three service starts): ``make test-slow``.
+The vehicle's signing clock is put ten minutes ahead of ours first (SETUP_SIGNING again over
+the trusted link, the same key with an initial timestamp ten minutes ahead), as a vehicle whose
+clock leads the ground station's has it: ArduCopter's advances only by a tick a packet between
+GPS time updates (measured: a minute's lead after provisioning shrinks with the wall clock), so
+without this the wall clock catches up with it within the test. The link's
+own timestamp follows the vehicle's, so a service restarted at the wall clock would be refused
+as a replay of its own earlier packets (the relay check fails then: tried by deleting the
+timestamp file between runs). Marked slow (a SITL boot, three service starts): ``make test-slow``.
 Skipped, saying why, without the SITL builds; a failure under ``GCS_REQUIRE_SITL=1``.
 """
 
@@ -33,6 +38,7 @@ import pytest
 from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, Relay, require_sitl
 
 from gcs.api.server import ServiceProcess, wait_until
+from gcs.link import VehicleLink, open_transport, provisioning
 from gcs.link import signing as link_signing
 from sitl_fixtures import real_sitl
 
@@ -41,11 +47,13 @@ pytestmark = pytest.mark.slow
 API = "/api/v1"
 SPEEDUP = SITL_SPEEDUP["ardupilot"]
 REFUSALS = ("bad_signature", "replay", "stale_timestamp")
+KEY = bytes(range(150, 182))
+AHEAD_TICKS = 600 * link_signing.TICKS_PER_S  # the vehicle's clock: ten minutes ahead of ours
 
 
 @pytest.fixture(scope="module")
 def sitl(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    require_sitl()
+    require_sitl("ardupilot")
     proc = real_sitl.start("ardupilot", SITL_DIR, tmp_path_factory.mktemp("sitl-signed-service"), speedup=SPEEDUP)
     try:
         yield proc
@@ -61,6 +69,16 @@ def _ok(response: httpx.Response, code: int = 200) -> Any:
 def _service(tmp: Path) -> ServiceProcess:
     return ServiceProcess(db_url=f"sqlite:///{tmp / 'gcs.db'}", token=TOKEN, data_dir=tmp / "data",
                           log_path=tmp / "service.log", plan_executor="thread")
+
+
+def _put_the_vehicles_clock_ahead(usb_port: int) -> int:
+    """SETUP_SIGNING over SERIAL0 with the same key and a timestamp AHEAD_TICKS past now: ArduCopter
+    signs from there on. Returns that timestamp."""
+    ahead = link_signing.now_ticks() + AHEAD_TICKS
+    with VehicleLink(open_transport(f"tcp:127.0.0.1:{usb_port}")) as usb:
+        usb.wait_heartbeat(timeout_s=10.0)
+        provisioning.provision(usb, KEY, initial_timestamp=ahead, timeout_s=10.0)
+    return ahead
 
 
 def _check_signed_and_answering(c: httpx.Client, vid: int) -> dict[str, Any]:
@@ -81,10 +99,9 @@ def _check_signed_and_answering(c: httpx.Client, vid: int) -> dict[str, Any]:
 
 
 def test_the_signed_link_resumes_after_a_clean_stop_and_a_kill_of_the_service(sitl, tmp_path):
-    usb = f"tcp:127.0.0.1:{5760 + 10 * sitl.instance}"  # SERIAL0: the trusted link
-    relay = Relay(sitl.gcs_port)
+    relay = Relay(sitl.gcs_port, service_speaks_first=True)
     try:
-        _three_runs(sitl, relay, usb, tmp_path)
+        _three_runs(sitl, relay, 5760 + 10 * sitl.instance, tmp_path)  # SERIAL0: the trusted link
     finally:
         relay.close()
     runs = [[stamp for run, stamp, signed in relay.sent if run == n and signed] for n in (1, 2, 3)]
@@ -98,22 +115,27 @@ def test_the_signed_link_resumes_after_a_clean_stop_and_a_kill_of_the_service(si
         print(f"restart: first timestamp {after[0] - before[-1]} ticks past the last one before")
 
 
-def _three_runs(sitl: real_sitl.SitlProcess, relay: Relay, usb: str, tmp_path: Path) -> None:
-    url = f"udpin:127.0.0.1:{relay.service_port}"
+def _three_runs(sitl: real_sitl.SitlProcess, relay: Relay, usb_port: int, tmp_path: Path) -> None:
+    url = relay.service_url  # udpout: the service speaks first, with the timestamp it starts at
     relay.run = 1
     first = _service(tmp_path)
     first.start()
     try:
         with httpx.Client(base_url=first.url, headers=AUTH, timeout=60) as c:
             body = _ok(c.post(f"{API}/vehicles", json={"url": url, "name": "signed copter",
-                                                       "signing": True, "provision_url": usb}), 201)
+                                                       "signing_key_hex": KEY.hex(),
+                                                       "provision_url": f"tcp:127.0.0.1:{usb_port}"}), 201)
             vid = body["id"]
             assert vid == 1 and body["signing"] is True and len(body["signing_fingerprint"]) == 8, body
+            _check_signed_and_answering(c, vid)
+            ahead = _put_the_vehicles_clock_ahead(usb_port)
+            # the service's link follows the vehicle's clock (pymavlink: the latest timestamp accepted)
+            assert wait_until(lambda: any(stamp >= ahead for _, stamp, _ in relay.sent), timeout_s=10)
             _check_signed_and_answering(c, vid)
     finally:
         first.stop()  # SIGINT: the vehicle process closes its link and saves its timestamp
     stamp = link_signing.TimestampStore(tmp_path / "data" / "signing" / f"vehicle-{vid}.stamp").load()
-    assert stamp is not None and stamp > link_signing.now_ticks(), "the vehicle's clock runs ahead of ours"
+    assert stamp is not None and stamp >= ahead, "the saved timestamp is the vehicle's, ahead of ours"
 
     for n, end in ((2, "kill"), (3, "stop")):
         relay.run = n
@@ -125,5 +147,8 @@ def _three_runs(sitl: real_sitl.SitlProcess, relay: Relay, usb: str, tmp_path: P
                 assert vehicle["signing"] is True and vehicle["signing_fingerprint"] == body["signing_fingerprint"]
                 counters = _check_signed_and_answering(c, vid)
                 print(f"\nrun {n} (after a {'clean stop' if n == 2 else 'kill -9'}): {counters}")
+                refused = [r for r in _ok(c.get(f"{API}/audit", params={"limit": 500}))["items"]
+                           if r["method"] == "MAVLINK" and r["targets"]["refused"] in REFUSALS]
+                assert refused == [], refused  # the audit trail of every run so far: no such refusal
         finally:
             service.kill() if end == "kill" else service.stop()
