@@ -128,8 +128,104 @@ SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[
 SITL_SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
 
 
-def require_sitl() -> None:
-    """Skip, saying why, without both SITL builds (a user's clone); a failure under GCS_REQUIRE_SITL=1."""
+def require_sitl(*flavors: str) -> None:
+    """Skip, saying why, without the SITL builds of ``flavors`` (default: both) (a user's clone);
+    a failure under GCS_REQUIRE_SITL=1."""
     from tests.real_sitl import require_sitl as require
 
-    require(*SITL_SPEEDUP, sitl_dir=SITL_DIR)
+    require(*(flavors or SITL_SPEEDUP), sitl_dir=SITL_DIR)
+
+
+GCS_SYSTEM_ID = 255  # the service's vehicle links (gcs.link.VehicleLink's default)
+
+
+class Relay:
+    """The radio between a vehicle and the service: binds ``vehicle_port`` (the port the vehicle
+    sends to: ArduCopter SITL's SERIAL1 target, a fake's ``peer``; 0 picks one) and passes the
+    vehicle's packets to the service and the service's back. The service connects with
+    :attr:`service_url`: ``udpin:`` (``service_speaks_first=False``: the relay sends to the port
+    the service binds, and the service answers whoever it heard) or ``udpout:`` (the relay binds
+    a port the service sends to; nothing reaches the service before it has spoken).
+
+    It keeps what the service sent (``sent``: ``(run, signing timestamp, signed?)`` per packet,
+    ``run`` being :attr:`run` when it passed; one MAVLink packet per datagram, as
+    gcs.link.transport sends) and the signed packets the vehicle sent (``heard``, the first 100),
+    and :meth:`inject` puts a second sender's packets on the channel, towards the service.
+    Unlike the service's .tlog it misses nothing when the service is killed."""
+
+    def __init__(self, vehicle_port: int = 0, *, service_speaks_first: bool = False) -> None:
+        import socket
+        import threading
+
+        from sitl_fixtures import real_sitl
+
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", vehicle_port))
+        self.vehicle_port = int(self.vehicle_side.getsockname()[1])
+        self.service_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.service_side.bind(("127.0.0.1", 0))
+        self._service: tuple[str, int] | None = None
+        if service_speaks_first:
+            self.service_port = int(self.service_side.getsockname()[1])
+            self.service_url = f"udpout:127.0.0.1:{self.service_port}"
+        else:
+            self.service_port = real_sitl.free_udp_port()
+            self.service_url = f"udpin:127.0.0.1:{self.service_port}"
+            self._service = ("127.0.0.1", self.service_port)
+        self._learn_service = service_speaks_first
+        self.run = 0
+        self.sent: list[tuple[int, int, bool]] = []
+        self.heard: list[bytes] = []
+        self._vehicle: tuple[str, int] | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._pass, name="relay", daemon=True)
+        self._thread.start()
+
+    def _pass(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.vehicle_side, self.service_side], [], [], 0.1)
+            for sock in ready:
+                try:
+                    data, sender = sock.recvfrom(65535)
+                    if sock is self.vehicle_side:
+                        self._vehicle = sender
+                        if _signed(data) and len(self.heard) < 100:
+                            self.heard.append(data)
+                        if self._service is not None:
+                            self.service_side.sendto(data, self._service)
+                    else:
+                        if self._learn_service:
+                            self._service = sender
+                        self._keep(data)
+                        if self._vehicle is not None:
+                            self.vehicle_side.sendto(data, self._vehicle)
+                except OSError:  # the service is not running (an ICMP "port unreachable" came back)
+                    continue
+
+    def _keep(self, data: bytes) -> None:
+        import struct
+
+        # MAVLink 2: 0xFD, length, incompat flags, compat flags, sequence, system id (byte 5), ...
+        if len(data) > 12 and data[0] == 0xFD and data[5] == GCS_SYSTEM_ID:
+            low, high = struct.unpack("<IH", data[-12:-6]) if _signed(data) else (0, 0)
+            self.sent.append((self.run, low + (high << 32), _signed(data)))
+
+    def inject(self, packets: list[bytes], *, gap_s: float = 0.01) -> None:
+        """Send ``packets`` (raw bytes) to the service from the channel, ``gap_s`` apart."""
+        if self._service is None:
+            raise RuntimeError("the service has not spoken on the channel yet")
+        for packet in packets:
+            self.service_side.sendto(packet, self._service)
+            time.sleep(gap_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.vehicle_side.close()
+        self.service_side.close()
+
+
+def _signed(packet: bytes) -> bool:
+    return len(packet) > 12 and packet[0] == 0xFD and bool(packet[2] & 0x01)
