@@ -4,14 +4,17 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# pytest-xdist workers: most tests wait on real-time flights, so four share two cores well.
-# `make test WORKERS=0` runs everything in this process, one test at a time.
-WORKERS ?= 4
+# pytest-xdist workers: most tests wait on real-time flights, so several share two cores well:
+# five for the default suite (about 80 % of two cores), four for the slow one, whose real-SITL
+# flights are the most timing-bound. `make test WORKERS=0` runs everything in one process.
+WORKERS ?= 5
+SLOW_WORKERS ?= 4
 # Byte-code caching on for the tests, whatever the environment says: with PYTHONDONTWRITEBYTECODE
 # every pytest worker rewrites ~500 modules' asserts, and every fake, vehicle process and
 # `gcs` subprocess recompiles the project, at each start (5 s of CPU per pytest process).
 unexport PYTHONDONTWRITEBYTECODE
 XDIST := -n $(WORKERS) --dist loadgroup --no-loadscope-reorder
+SLOW_XDIST := -n $(SLOW_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 .PHONY: install demo test test-slow test-all lint typecheck
 
@@ -42,7 +45,7 @@ test: install
 # the tests marked slow: the rest of the real-SITL matrix, the browser, the PostgreSQL half
 # of the other service tests.
 test-slow: install
-	$(BIN)/pytest -m slow $(XDIST)
+	$(BIN)/pytest -m slow $(SLOW_XDIST)
 
 test-all: install
 	$(BIN)/ruff check .

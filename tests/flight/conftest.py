@@ -89,7 +89,11 @@ class Vehicle:
 def _start_backend(name: str, tmp_root: Path) -> Vehicle:
     kind, flavor = name.split("-", 1)
     if kind == "fake":
-        fake = FakeAutopilot(flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=FAKE_TIME_SCALE, seed=0)  # type: ignore[arg-type]
+        # PX4's COM_OF_LOSS_T is simulated seconds: scaled, OFFBOARD is lost after 1 s of wall time as
+        # on the real PX4 SIH (real time); unscaled, a 250 ms gap of a busy machine ends the flight
+        params = {"COM_OF_LOSS_T": 1.0 * FAKE_TIME_SCALE} if flavor == "px4" else {}
+        fake = FakeAutopilot(flavor=flavor, listen="udpin:127.0.0.1:0", time_scale=FAKE_TIME_SCALE,  # type: ignore[arg-type]
+                             seed=0, params=params)
         fake.start()
         relay = UdpRelay(vehicle_addr=("127.0.0.1", fake.address[1]))
         return Vehicle(name, flavor, FAKE_TIME_SCALE, relay, fake=fake)
