@@ -91,7 +91,7 @@ def main() -> None:
     base: float | None = None
     for n in [int(v) for v in args.workers.split(",")]:
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}), LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
                 worker_dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
             client.run(_warm)
             idle0, idle_here0, t_idle = sum(client.run(_cpu_s).values()), _cpu_s(), time.perf_counter()

@@ -12,13 +12,15 @@ import dask
 @contextmanager
 def local_cluster(workers: int = 2) -> Iterator[Any]:
     """``workers`` single-threaded worker processes (with nannies) and an in-process scheduler,
-    all on 127.0.0.1, no dashboard; a task whose worker dies is retried once
+    all on 127.0.0.1, the scheduler's HTTP server on a free port (with ``None`` it takes 8787, and a
+    second cluster on the machine, another xdist worker's, warns "Port 8787 is already in use",
+    an error under pytest's warning filter); a task whose worker dies is retried once
     (``allowed-failures`` 1, as docs/deployment.md asks of a production scheduler)."""
     from distributed import LocalCluster
 
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}), LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, worker_dashboard_address=None,
+        dashboard_address="127.0.0.1:0", worker_dashboard_address=None,
     ) as cluster:
         yield cluster
 
