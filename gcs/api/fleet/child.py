@@ -33,10 +33,8 @@ import signal
 import threading
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from gcs.adaptive import check_request
-from gcs.api import flying
 from gcs.link import (
     ConnectionLost,
     LinkError,
@@ -51,7 +49,10 @@ from gcs.link import (
     read_vehicle_limits,
 )
 from gcs.link import signing as link_signing
-from planner import PlanFile, ReplanError, parse_mission
+from planner import ReplanError
+
+if TYPE_CHECKING:
+    from gcs.api import flying
 
 log = logging.getLogger(__name__)
 
@@ -247,7 +248,13 @@ class VehicleWorker:
         is restored when the flight of ``token`` ends (or is cancelled).
         An ``adaptive`` request is checked first (its settings, the map against the plan's mission)."""
         self._check_free()
+        # the planner and the flight machinery load on the first flight, not when the link opens:
+        # a vehicle that is only registered, watched and commanded never pays for them
+        from planner import PlanFile, parse_mission
+
         if adaptive is not None:
+            from gcs.adaptive import check_request
+
             try:
                 check_request(PlanFile.model_validate(plan), parse_mission(mission or {}), adaptive)
             except ReplanError as exc:
@@ -290,6 +297,8 @@ class VehicleWorker:
             stack = self._prepared.pop(token, contextlib.ExitStack())
         try:
             self._check_free()
+            from gcs.api import flying
+
             handle = flying.FlightHandle(
                 self.link, plan=plan, mission=mission, time_scale=time_scale, policy=policy,
                 heartbeat_timeout_s=self.config["heartbeat_timeout_s"], log_dir=Path(log_dir),
