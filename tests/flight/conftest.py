@@ -33,10 +33,9 @@ from relay import UdpRelay
 
 from gcs.link import FLAVORS, Flavor, VehicleLink, open_transport
 from sitl_fixtures import FakeAutopilot, real_sitl
-from tests.real_sitl import require_sitl
+from tests.real_sitl import SITL_DIR, require_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
 SITL_ARDUPILOT_SPEEDUP = 4.0
 FAKE_TIME_SCALE = 4.0
 BACKENDS = ["fake-px4", "fake-ardupilot", "sitl-px4", "sitl-ardupilot"]
@@ -97,7 +96,7 @@ def _start_backend(name: str, tmp_root: Path) -> Vehicle:
         fake.start()
         relay = UdpRelay(vehicle_addr=("127.0.0.1", fake.address[1]))
         return Vehicle(name, flavor, FAKE_TIME_SCALE, relay, fake=fake)
-    require_sitl(flavor, sitl_dir=SITL_DIR)
+    require_sitl(flavor)
     speedup = SITL_ARDUPILOT_SPEEDUP if flavor == "ardupilot" else 1.0
     sitl = real_sitl.start(flavor, SITL_DIR, tmp_root / name, speedup=speedup)  # type: ignore[arg-type]
     relay = UdpRelay(vehicle_port=sitl.gcs_port)

@@ -17,7 +17,6 @@ same flight as a table.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -29,10 +28,9 @@ from pymavlink import mavutil
 from planner import load_plan
 from sitl_fixtures import real_sitl
 from sitl_fixtures.stalls import Gap, MachineStalled, StallMeter, simulator_lag_gap, tracking_gap_s
-from tests.real_sitl import require_sitl
+from tests.real_sitl import SITL_DIR, require_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", ROOT.parent / "shared" / "sitl"))
 DATA = ROOT / "tests" / "data"
 PLAN, MISSION = DATA / "wide-tracking-10min.plan.json", DATA / "wide-tracking-10min.mission.json"
 GCS = Path(sys.executable).with_name("gcs")
@@ -64,7 +62,7 @@ def _blame_the_simulator(what: str, gap: Gap | None, needs_s: float) -> None:
 @pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_options(flavor: str, tmp_path: Path) -> None:
-    require_sitl(flavor, sitl_dir=SITL_DIR)
+    require_sitl(flavor)
     sitl = real_sitl.start(flavor, SITL_DIR, tmp_path / "sitl", speedup=SPEEDUP[flavor])  # type: ignore[arg-type]
     logs = tmp_path / "logs"
     try:

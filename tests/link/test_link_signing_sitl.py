@@ -9,7 +9,6 @@ a failure under ``GCS_REQUIRE_SITL=1``.
 
 from __future__ import annotations
 
-import os
 import socket
 import time
 from pathlib import Path
@@ -22,10 +21,10 @@ from gcs.link import Operator, VehicleLink, open_transport, provisioning, read_t
 from gcs.link import signing as link_signing
 from planner import parse_mission, plan_mission
 from sitl_fixtures import real_sitl
+from tests.real_sitl import SITL_DIR, require_sitl
 
 pytestmark = pytest.mark.slow
 
-SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[2].parent / "shared" / "sitl"))
 SPEEDUP = 4.0
 KEY = bytes(range(100, 132))
 ALTITUDE_M = 10.0
@@ -47,11 +46,7 @@ MISSION = {
 
 @pytest.fixture(scope="module")
 def sitl(tmp_path_factory):
-    if not real_sitl.binaries_present(SITL_DIR, "ardupilot"):
-        why = f"real ardupilot SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
+    require_sitl("ardupilot")
     proc = real_sitl.start("ardupilot", SITL_DIR, tmp_path_factory.mktemp("sitl-signing"), speedup=SPEEDUP)
     yield proc
     proc.stop()
@@ -168,11 +163,7 @@ def test_a_replayed_signed_command_and_an_unsigned_one_are_refused_and_the_resta
 
 
 def test_px4_v1_15_sitl_says_plainly_it_has_no_signing(tmp_path):
-    if not real_sitl.binaries_present(SITL_DIR, "px4"):
-        why = f"real px4 SITL not found under {SITL_DIR} (../shared/sitl is not in a user's clone)"
-        if os.environ.get("GCS_REQUIRE_SITL") == "1":
-            pytest.fail(f"{why}, but GCS_REQUIRE_SITL=1 says it must run")
-        pytest.skip(why)
+    require_sitl("px4")
     with real_sitl.start("px4", SITL_DIR, tmp_path / "px4") as px4, \
             VehicleLink(open_transport(px4.gcs_url)) as link:
         link.wait_heartbeat(timeout_s=30.0)

@@ -9,10 +9,12 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from gcs.cli.demo_cmd import scenario_mission
+from gcs.link.signing import is_signed_packet
+from tests.real_sitl import SITL_DIR as SITL_DIR  # re-exported to the service tests
+from tests.real_sitl import require_sitl as _require_sitl
 
 TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -124,16 +126,13 @@ class FakeProcess:
 
 # The real autopilots beside the checkout (../shared/sitl, or GCS_SITL_DIR): PX4 SIH in real
 # time, ArduCopter at --speedup 4
-SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[2].parent / "shared" / "sitl"))
 SITL_SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
 
 
 def require_sitl(*flavors: str) -> None:
     """Skip, saying why, without the SITL builds of ``flavors`` (default: both) (a user's clone);
     a failure under GCS_REQUIRE_SITL=1."""
-    from tests.real_sitl import require_sitl as require
-
-    require(*(flavors or SITL_SPEEDUP), sitl_dir=SITL_DIR)
+    _require_sitl(*(flavors or SITL_SPEEDUP))
 
 
 GCS_SYSTEM_ID = 255  # the service's vehicle links (gcs.link.VehicleLink's default)
@@ -191,7 +190,7 @@ class Relay:
                     data, sender = sock.recvfrom(65535)
                     if sock is self.vehicle_side:
                         self._vehicle = sender
-                        if _signed(data) and len(self.heard) < 100:
+                        if is_signed_packet(data) and len(self.heard) < 100:
                             self.heard.append(data)
                         if self._service is not None:
                             self.service_side.sendto(data, self._service)
@@ -209,8 +208,8 @@ class Relay:
 
         # MAVLink 2: 0xFD, length, incompat flags, compat flags, sequence, system id (byte 5), ...
         if len(data) > 12 and data[0] == 0xFD and data[5] == GCS_SYSTEM_ID:
-            low, high = struct.unpack("<IH", data[-12:-6]) if _signed(data) else (0, 0)
-            self.sent.append((self.run, low + (high << 32), _signed(data)))
+            low, high = struct.unpack("<IH", data[-12:-6]) if is_signed_packet(data) else (0, 0)
+            self.sent.append((self.run, low + (high << 32), is_signed_packet(data)))
 
     def inject(self, packets: list[bytes], *, gap_s: float = 0.01) -> None:
         """Send ``packets`` (raw bytes) to the service from the channel, ``gap_s`` apart."""
@@ -226,6 +225,3 @@ class Relay:
         self.vehicle_side.close()
         self.service_side.close()
 
-
-def _signed(packet: bytes) -> bool:
-    return len(packet) > 12 and packet[0] == 0xFD and bool(packet[2] & 0x01)
