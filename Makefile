@@ -4,10 +4,11 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# pytest-xdist workers: most tests wait on real-time flights, so several share two cores well:
-# five for the default suite (about 80 % of two cores), four for the slow one, whose real-SITL
-# flights are the most timing-bound. `make test WORKERS=0` runs everything in one process.
-WORKERS ?= 5
+# pytest-xdist workers: most tests wait on real-time flights, so four share two cores well
+# (five ran the default suite in 6:46 instead of about 7:40, but at 80-89 % of the two cores the
+# ArduCopter SITL flight of the default suite fell 13-21 m behind its plan in one run of four).
+# `make test WORKERS=0` runs everything in one process.
+WORKERS ?= 4
 SLOW_WORKERS ?= 4
 # Byte-code caching on for the tests, whatever the environment says: with PYTHONDONTWRITEBYTECODE
 # every pytest worker rewrites ~500 modules' asserts, and every fake, vehicle process and
