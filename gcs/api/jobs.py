@@ -35,7 +35,6 @@ replans are asked for mid-flight and must not wait for a cluster. Claiming a job
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import queue
 import threading
 import time
@@ -46,7 +45,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from gcs.api import planning
+from gcs.api import planning, processes
 from gcs.api.errors import InvalidInput, Unavailable
 from gcs.api.workers import DaskPlanWorker, Executor, Outcome, PlanWorker
 from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED, rows_matched
@@ -155,7 +154,7 @@ class JobRunner:
 
     def start(self) -> None:
         if self._kind == "process":
-            ctx: Any = multiprocessing.get_context("spawn")  # no fork of a threaded server
+            ctx: Any = processes.context()  # no fork of a threaded server: forks of the preloaded forkserver
             self._queue, self._stop = ctx.Queue(), ctx.Event()
         else:
             ctx = threading

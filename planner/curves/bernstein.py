@@ -9,10 +9,10 @@ scale by ``1 / t_f`` per order.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.special import comb
 
 __all__ = [
     "basis_matrix",
@@ -39,11 +39,37 @@ def _as_cpts(cpts: np.ndarray) -> np.ndarray:
     return arr
 
 
+@lru_cache(maxsize=128)
+def _pascal(n_max: int) -> np.ndarray:
+    """``(n_max + 1, n_max + 1)`` table of ``comb(n, k)`` as floats, 0 above the diagonal (read-only)."""
+    table = np.zeros((n_max + 1, n_max + 1))
+    for n in range(n_max + 1):
+        table[n, : n + 1] = [math.comb(n, k) for k in range(n + 1)]
+    table.setflags(write=False)
+    return table
+
+
+def binomial(n: np.ndarray | int, k: np.ndarray | int) -> np.ndarray:
+    """``comb(n, k)`` elementwise as floats (broadcast), 0 where ``k < 0`` or ``k > n``.
+
+    The degrees of Bernstein curves are small, so a cached Pascal table serves every call
+    (and keeps SciPy off the import path of everything that only evaluates curves).
+    """
+    n_arr, k_arr = np.broadcast_arrays(np.asarray(n, dtype=np.int64), np.asarray(k, dtype=np.int64))
+    if n_arr.size == 0:
+        return np.zeros(n_arr.shape)
+    if int(n_arr.min()) < 0:
+        raise ValueError("binomial: n must be >= 0")
+    table = _pascal(int(n_arr.max()))
+    inside = (k_arr >= 0) & (k_arr <= n_arr)
+    return np.where(inside, table[n_arr, np.clip(k_arr, 0, table.shape[1] - 1)], 0.0)
+
+
 @lru_cache(maxsize=256)
 def _binomials(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``comb(n, i)``, ``i`` and ``n - i`` for ``i = 0..n`` (read-only)."""
     i = np.arange(n + 1)
-    out = (comb(n, i, exact=False), i, n - i)
+    out = (binomial(n, i), i, n - i)
     for a in out:
         a.setflags(write=False)
     return out
@@ -105,7 +131,7 @@ def halving_matrices(d: int) -> tuple[np.ndarray, np.ndarray]:
     """
     i = np.arange(d + 1)[:, None]
     j = np.arange(d + 1)[None, :]
-    left = np.where(j <= i, comb(i, j) / 2.0**i, 0.0)  # (i, j): left_i from P_j
+    left = np.where(j <= i, binomial(i, j) / 2.0**i, 0.0)  # (i, j): left_i from P_j
     out = (np.ascontiguousarray(left.T), np.ascontiguousarray(left[::-1, ::-1].T))
     for m in out:
         m.setflags(write=False)
@@ -140,7 +166,7 @@ def elevation_matrix(n: int, m: int) -> np.ndarray:
         raise ValueError(f"cannot elevate a degree {n} BP to lower degree {m}")
     k = np.arange(m + 1)[:, None]
     i = np.arange(n + 1)[None, :]
-    e = comb(n, i) * comb(m - n, k - i) / comb(m, k)
+    e = binomial(n, i) * binomial(m - n, k - i) / binomial(m, k)
     e[(k - i < 0) | (k - i > m - n)] = 0.0
     e.setflags(write=False)
     return e
@@ -158,7 +184,7 @@ def product_matrices(n: int, m: int) -> np.ndarray:
     t = np.zeros((n + m + 1, n + 1, m + 1))
     i = np.arange(n + 1)[:, None]
     j = np.arange(m + 1)[None, :]
-    coef = comb(n, i) * comb(m, j) / comb(n + m, i + j)
+    coef = binomial(n, i) * binomial(m, j) / binomial(n + m, i + j)
     ii, jj = np.broadcast_arrays(i, j)
     t[(ii + jj).ravel(), ii.ravel(), jj.ravel()] = coef.ravel()
     t.setflags(write=False)

@@ -24,10 +24,9 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.special import comb
 
 from planner.curves import bernstein, geometry
-from planner.curves.bernstein import dynamics_tensors
+from planner.curves.bernstein import binomial, dynamics_tensors
 
 SPEED_FLOOR_M_S = 0.2  # lower speed bound whenever the turn rate is bounded
 
@@ -290,7 +289,7 @@ def bernstein_to_power(n: int) -> np.ndarray:
     """``(n + 1, n + 1)`` matrix M with power coefficients ``a = M @ P`` (``C(s) = sum_k a_k s^k``)."""
     k = np.arange(n + 1)[:, None]
     i = np.arange(n + 1)[None, :]
-    m = np.where(k >= i, (-1.0) ** (k - i) * comb(n, k) * comb(k, i), 0.0)
+    m = np.where(k >= i, (-1.0) ** (k - i) * binomial(n, k) * binomial(k, i), 0.0)
     m.setflags(write=False)
     return m
 

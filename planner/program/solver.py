@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from scipy.optimize import minimize
 
 from planner.program.constraints import Clearance, Dynamics, DynamicsInZ, FixedDurationRows
 from planner.program.objective import Objective
@@ -200,6 +199,9 @@ def solve(
         if len(history) > stall_iterations and (not g.size or float(g.min()) >= -STALL_VIOLATION):
             if abs(history[-1 - stall_iterations] - f) <= stall_rtol * max(abs(f), 1e-12):
                 raise _Stop("converged: no progress over the last iterations")
+
+    # imported here: what only reads or certifies plans never loads SciPy's optimiser
+    from scipy.optimize import minimize
 
     constraints = [{"type": "ineq", "fun": lambda z: cons_cached(z)[0], "jac": lambda z: cons_cached(z)[1]}]
     for _ in range(1 + restarts):

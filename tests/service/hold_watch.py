@@ -140,14 +140,19 @@ def hold_figures(watch: Watch, *, hold_modes: set[str], settle_speed_m_s: float)
 
 # the service's vehicle processes ------------------------------------------------------
 def vehicle_pids(service_pid: int) -> list[int]:
-    """The service's multiprocessing (spawn) children, without its resource tracker."""
+    """The service's own processes (vehicles, planners): the children of its forkserver."""
     pids: list[int] = []
-    for task in Path(f"/proc/{service_pid}/task").iterdir():
-        for child in (task / "children").read_text().split():
-            cmdline = _cmdline(int(child))
-            if "spawn_main" in cmdline and "resource_tracker" not in cmdline:
-                pids.append(int(child))
+    for child in _children(service_pid):
+        if "multiprocessing.forkserver" in _cmdline(child):
+            pids.extend(_children(child))
     return sorted(set(pids))
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out.extend(int(c) for c in (task / "children").read_text().split())
+    return out
 
 
 def _cmdline(pid: int) -> str:

@@ -14,6 +14,7 @@ import signal
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -68,7 +69,8 @@ def running_pid(client: TestClient) -> int:
 
 
 @pytest.mark.both_backends
-def test_a_plan_job_runs_on_the_cluster_and_equals_the_local_one(dask_client: TestClient, settings: Settings) -> None:
+def test_a_plan_job_runs_on_the_cluster_and_equals_the_local_one(dask_client: TestClient, settings: Settings,
+                                                                 tmp_path: Path) -> None:
     health = dask_client.get(f"{API}/health").json()
     assert health["checks"]["plan_workers"]["dask"]["workers"] == 2, health["checks"]
     mission = small_mission()
@@ -76,7 +78,10 @@ def test_a_plan_job_runs_on_the_cluster_and_equals_the_local_one(dask_client: Te
     job = wait_job(dask_client, jid)
     assert job["status"] == "succeeded", job
     on_cluster = dask_client.get(f"{API}/plans/{job['plan_id']}").json()
-    local_settings = settings.model_copy(update={"plan_executor": "thread", "db_url": settings.db_url})
+    # a service of its own, on its own database: a second service on the same SQLite file is a
+    # restart of the first, which would interrupt the other's work
+    local_settings = settings.model_copy(update={"plan_executor": "thread",
+                                                 "db_url": f"sqlite:///{tmp_path / 'local.db'}"})
     with TestClient(create_app(local_settings), headers=AUTH) as local:
         _, jid2 = submit(local, mission)
         job2 = wait_job(local, jid2)

@@ -52,7 +52,8 @@ def test_pages_of_every_list_and_bad_paging_refused_by_name(client: Any) -> None
     jobs = [client.post(f"{API}/missions/{mids[0]}/plan").json()["id"] for _ in range(3)]
     jobs.append(client.post(f"{API}/missions/{mids[1]}/plan").json()["id"])
     for job in jobs:
-        assert wait_job(client, job)["status"] == "succeeded"
+        done = wait_job(client, job)
+        assert done["status"] == "succeeded", done
     for t in (1.0, 2.0, 3.0):
         scan = {"time_s": t, "vehicle": {"position_m": [100.0, 100.0], "heading_deg": 0.0}, "detections": []}
         assert client.post(f"{API}/missions/{mids[0]}/scans", json=scan).status_code == 201

@@ -1,4 +1,4 @@
-"""The vehicle process: one per registered vehicle, started by the supervisor (spawn context).
+"""The vehicle process: one per registered vehicle, started by the supervisor (a fork of the service's forkserver).
 
 It owns the vehicle's :class:`~gcs.link.connection.VehicleLink` and everything that talks
 over it: telemetry, parameter and limit reads, operator commands and the flight state
@@ -58,6 +58,7 @@ log = logging.getLogger(__name__)
 
 STATUS_PERIOD_S = 0.1
 PARENT_POLL_S = 0.01  # a vehicle process outlives a killed service by at most this (plus its exit)
+SERVICE_POLL_S = 0.5
 VEHICLE_NICE = -5  # the setpoint stream's process runs ahead of the web and the planner
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
 
@@ -71,10 +72,11 @@ class Invalid(Exception):
 
 
 def main(config: dict[str, Any], requests: Any, events: Any) -> None:
-    """The process entry point (picklable for the spawn context)."""
+    """The process entry point (picklable: the forkserver receives it pickled)."""
     # Ctrl-C reaches the whole process group: the service's shutdown stops this process,
     # after its flight has commanded a hold, instead of dying mid-flight on the signal.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent_pid = os.getppid()  # the service's forkserver, before anything can take long
     logging.basicConfig(level=config.get("log_level", logging.WARNING),
                         format=f"vehicle {config['vehicle_id']}: %(levelname)s %(name)s: %(message)s")
     try:
@@ -91,7 +93,8 @@ def main(config: dict[str, Any], requests: Any, events: Any) -> None:
         events.join_thread()
         return
     _raise_priority()
-    threading.Thread(target=_watch_parent, args=(config["parent_pid"],), name="parent-watch", daemon=True).start()
+    threading.Thread(target=_watch_parent, args=(parent_pid, int(config["parent_pid"])), name="parent-watch",
+                     daemon=True).start()
     worker = VehicleWorker(link, config, events)
     events.put({"kind": "opened"})
     worker.serve(requests)
@@ -106,12 +109,40 @@ def _raise_priority() -> None:
         log.info("keeping the default priority: %s", exc)
 
 
-def _watch_parent(parent_pid: int) -> None:
+def _watch_parent(parent_pid: int, service_pid: int) -> None:
     """Exit at once when the service process dies (even by SIGKILL): a vehicle process must
-    never stream setpoints for a service that is gone; the autopilot's failsafe then holds."""
+    never stream setpoints for a service that is gone; the autopilot's failsafe then holds.
+
+    ``parent_pid`` is this process's parent at its start: the service's forkserver, which
+    exits the moment the service dies, and this process is then given a new parent. The
+    service itself is checked too (every ``SERVICE_POLL_S``), in case it died before this
+    process read its parent."""
+    next_check = 0.0
     while os.getppid() == parent_pid:
+        now = time.monotonic()
+        if now >= next_check:
+            if process_gone(service_pid):
+                break
+            next_check = now + SERVICE_POLL_S
         time.sleep(PARENT_POLL_S)
     os._exit(3)
+
+
+def process_gone(pid: int) -> bool:
+    """True when ``pid`` no longer runs: no such process, or a zombie waiting to be reaped."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    except OSError:  # no /proc here: ask the kernel whether the pid exists
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
 
 
 class VehicleWorker:

@@ -1,6 +1,7 @@
 """The parent's side of one vehicle process: start it, talk to it, restart it when it dies.
 
-:class:`VehicleProcess` starts :func:`gcs.api.fleet.child.main` in a spawn-context process
+:class:`VehicleProcess` starts :func:`gcs.api.fleet.child.main` in a process of the service's
+forkserver (:mod:`gcs.api.processes`)
 with a fresh pair of queues for each incarnation. A reader thread takes the child's
 messages: the status snapshot is cached here (HTTP reads it, never waits on the vehicle),
 replies complete the matching :meth:`request`, and flight messages go to the ``on_message``
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import itertools
 import logging
-import multiprocessing
 import queue
 import signal
 import threading
@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gcs.api import processes
 from gcs.api.errors import Conflict, InvalidInput, Unavailable
 from gcs.api.fleet import child
 
@@ -30,7 +31,7 @@ OPEN_TIMEOUT_S = 20.0  # spawning a Python process and opening its link (a TCP c
 STATUS_STALE_S = 1.0  # a snapshot older than this means the process is not answering
 RESTART_DELAY_S = 0.5
 
-_ctx = multiprocessing.get_context("spawn")  # never fork a threaded server
+_ctx = processes.context()  # never fork a threaded server: fork the preloaded forkserver
 
 
 def describe_exit(code: int | None) -> str:
