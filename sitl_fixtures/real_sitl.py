@@ -201,10 +201,18 @@ def _start_px4(root: Path, run: Path, *, gcs_port: int, home: tuple[float, float
     rootfs = run / "rootfs"
     rootfs.mkdir(exist_ok=True)
     lat, lon, alt, _ = home
+    # The start-up script hands PX4_HOME_LAT/LON to `param set SIH_LOC_LAT0/LON0`, which in
+    # v1.15 are INT32 in 1e-7 degrees (read back over MAVLink): "45.0" would become 45, a
+    # home 5 m from (0, 0). It never sets the altitude: SIH_LOC_H0 is set in the copy.
+    sim_rc = etc / "init.d-posix" / "px4-rc.simulator"
+    sim_text = sim_rc.read_text()
+    lon_line = "\t\tparam set SIH_LOC_LON0 ${PX4_HOME_LON}\n"
+    if lon_line in sim_text:
+        sim_rc.write_text(sim_text.replace(lon_line, lon_line + "\t\tparam set SIH_LOC_H0 ${PX4_HOME_ALT}\n", 1))
     env = dict(os.environ)
     env.update({
         "PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_MODEL": "sihsim_quadx",
-        "PX4_HOME_LAT": f"{lat}", "PX4_HOME_LON": f"{lon}", "PX4_HOME_ALT": f"{alt}",
+        "PX4_HOME_LAT": f"{round(lat * 1e7)}", "PX4_HOME_LON": f"{round(lon * 1e7)}", "PX4_HOME_ALT": f"{alt:g}",
     })
     log_path = run / "px4.log"
     cmd = [str(bin_dir / "px4"), "-d", str(etc), "-w", str(rootfs), "-i", str(instance)]
