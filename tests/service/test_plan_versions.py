@@ -9,7 +9,7 @@ import time
 from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, small_mission, wait_job
 
 API = "/api/v1"
-TIME_SCALE = 2.0
+TIME_SCALE = 4.0
 
 
 def _register(client, fake):

@@ -20,7 +20,7 @@ from gcs.settings import Settings
 from sitl_fixtures.stalls import StallMeter
 
 API = "/api/v1"
-TIME_SCALE = 2.0
+TIME_SCALE = 4.0
 HEARTBEAT_TIMEOUT_S = 2.0
 MARGIN_S = 1.5  # a status period, the writer's period and a loaded machine's scheduling
 RATE_HZ = 20.0  # the service's setpoint rate (FlightOptions' default), wall Hz

@@ -11,7 +11,7 @@ from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, small_mission
 from gcs.api.server import ServiceProcess, wait_until
 
 API = "/api/v1"
-TIME_SCALE = 2.0
+TIME_SCALE = 4.0
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 
 
