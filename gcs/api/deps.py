@@ -210,6 +210,7 @@ JobId = Annotated[int, Path(ge=1, le=MAX_ID, description="job id")]
 PlanId = Annotated[int, Path(ge=1, le=MAX_ID, description="plan id")]
 VehicleId = Annotated[int, Path(ge=1, le=MAX_ID, description="vehicle id")]
 FlightId = Annotated[int, Path(ge=1, le=MAX_ID, description="flight id")]
+TeamFlightId = Annotated[int, Path(ge=1, le=MAX_ID, description="team flight id")]
 
 
 @dataclass(frozen=True)

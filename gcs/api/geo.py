@@ -66,3 +66,13 @@ def plan_geojson(mission: dict[str, Any], plan: dict[str, Any], *, plan_id: int)
              "properties": {"role": "end", "time_s": traj.duration_s}},
         ],
     }
+
+
+def team_plan_geojson(mission: dict[str, Any], plan: dict[str, Any], *, plan_id: int) -> dict[str, Any]:
+    """A team plan's FeatureCollection: every vehicle's features (:func:`plan_geojson`), each with
+    its ``vehicle`` name in its properties. Raises Conflict (409) without a geodetic origin."""
+    features = []
+    for member in plan["vehicles"]:
+        one = plan_geojson(mission, member["plan"], plan_id=plan_id)
+        features += [{**f, "properties": {**f["properties"], "vehicle": member["name"]}} for f in one["features"]]
+    return {"type": "FeatureCollection", "features": features}

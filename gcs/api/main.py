@@ -41,6 +41,7 @@ from gcs.api.routers import (
     scans,
     stream,
     system,
+    team_flights,
     vehicles,
 )
 from gcs.api.text import refuse_control_text
@@ -147,7 +148,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        ttl_s=lambda services: 0.0 if services.settings.reads_need_credential
                        else services.settings.read_cache_ttl_s)
     app.add_middleware(AuditTrail, prefix=API_PREFIX)  # outermost: refused bodies are recorded too
-    for module in (system, missions, jobs, plans, vehicles, flights, scans, stream, credentials, campaigns):
+    for module in (system, missions, jobs, plans, vehicles, flights, team_flights, scans, stream, credentials, campaigns):
         app.include_router(module.router, prefix=API_PREFIX)
     console.install(app, api_prefix=API_PREFIX)
     return app

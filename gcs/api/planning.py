@@ -112,10 +112,20 @@ def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_ev
 def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = None,
              progress_to: _Queue | None = None) -> dict[str, Any]:
     """Plan ``mission_dict`` (mission file v1); returns ``{"success", "message", "plan",
-    "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None). Planning
-    stops early when ``cancel`` or the service-wide stop flag is set. Progress goes to
-    ``progress_to`` when given (a Dask worker), else to the queue of :func:`init_worker`."""
-    from planner import parse_mission, plan_mission, plan_to_dict
+    "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None). A mission with a
+    ``team`` is planned jointly (``planner.plan_team``): ``plan`` is then the team plan file
+    (every vehicle's plan and the separation certificate) and ``success`` means certified
+    feasible. Planning stops early when ``cancel`` or the service-wide stop flag is set.
+    Progress goes to ``progress_to`` when given (a Dask worker), else to the queue of
+    :func:`init_worker`."""
+    from planner import (
+        PlanCancelled,
+        parse_mission,
+        plan_mission,
+        plan_team,
+        plan_to_dict,
+        team_plan_to_dict,
+    )
 
     _report(job_id, 0.0, "planning", progress_to)
     mission = parse_mission(mission_dict)
@@ -127,6 +137,13 @@ def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = 
     def should_stop() -> bool:
         return (_stop_event is not None and _stop_event.is_set()) or (cancel is not None and cancel.is_set())
 
+    if mission.team is not None:
+        try:
+            team = plan_team(mission, progress=progress, should_stop=should_stop)
+        except PlanCancelled as exc:
+            return {"success": False, "message": str(exc), "plan": None, "objective": None, "stopped": True}
+        return {"success": bool(team.success), "message": team.message, "plan": team_plan_to_dict(team.plan),
+                "objective": None if team.objective is None else float(team.objective), "stopped": should_stop()}
     result = plan_mission(mission, progress=progress, should_stop=should_stop)
     plan = getattr(result, "plan", None)
     objective = getattr(result, "objective", None)

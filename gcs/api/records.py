@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 from gcs.api.errors import Conflict, InvalidInput, NotFound
 from gcs.api.schemas import FlightAdaptiveOut, FlightOut, JobOut, MissionOut, PlanSummary, ReplanOut
 from gcs.db.models import Flight, Job, Mission, Plan, Replan
+from planner import TeamPlanFile, is_team_plan, parse_mission
 
 API = "/api/v1"
 
@@ -82,9 +83,25 @@ def plan_to_fly(session: Session, *, mission_id: int, vehicle_id: int, plan_id: 
     return plan
 
 
+def member_plan(plan: Plan, name: str) -> Plan:
+    """Team vehicle ``name``'s part of team plan ``plan``, as a plan of its own (not stored): its
+    plan file and its single-vehicle mission, under the team plan's id (the plan its flight flies)."""
+    team = TeamPlanFile.model_validate(plan.body)
+    names = [v.name for v in team.vehicles]
+    if name not in names:
+        raise Conflict(f"plan {plan.id} has no team vehicle {name!r}; its vehicles are {names}")
+    mission = parse_mission(plan.planned_mission)
+    own = team.plan_of(name)
+    return Plan(id=plan.id, mission_id=plan.mission_id, job_id=plan.job_id, origin=plan.origin,
+                planned_mission=mission.member(names.index(name)).model_dump(mode="json", exclude_none=True),
+                body=own.model_dump(mode="json", exclude_none=True), objective=own.objective,
+                feasible=bool(own.feasible and team.feasible), created_at=plan.created_at)
+
+
 def plan_summary(plan: Plan) -> PlanSummary:
     return PlanSummary(
         id=plan.id, mission_id=plan.mission_id, origin=plan.origin,
+        kind="team" if is_team_plan(plan.body) else "plan",
         vehicle_id=plan.vehicle_id, job_id=plan.job_id, created_at=utc(plan.created_at),
         objective=plan.objective, feasible=plan.feasible,
         links={"self": f"{API}/plans/{plan.id}", "picture": f"{API}/plans/{plan.id}/picture.png",

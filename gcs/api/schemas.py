@@ -100,6 +100,8 @@ class PlanSummary(BaseModel):
     origin: PlanOrigin = Field(
         description="plan: the mission's own plan job; replan: planned from vehicle_id's state mid-mission")
     vehicle_id: int | None = Field(description="the vehicle a replan was made for (null for origin plan)")
+    kind: Literal["plan", "team"] = Field(
+        default="plan", description="team: a team plan (every vehicle's plan and the separation certificate)")
     job_id: int | None
     created_at: datetime
     objective: float | None
@@ -304,6 +306,77 @@ class ResumeIn(_Request):
     time_scale: float | None = Field(default=None, gt=0, le=100,
                                      description="default: the held flight's time scale")
     set_vehicle_limits: bool = False
+
+
+class TeamFlightIn(_Request):
+    mission_id: Id
+    vehicles: dict[Annotated[str, Field(min_length=1, max_length=200)], Id] = Field(
+        min_length=1, description="every team vehicle's name (the mission's team.vehicles[].name) -> the "
+                                  "registered vehicle that flies it; each vehicle once")
+    plan_id: Id | None = Field(
+        default=None, description="the team plan to fly (GET /missions/{id}/plans, kind team); default: the "
+                                  "mission's latest plan of origin plan")
+    time_scale: float | None = Field(
+        default=None, gt=0, le=100, description="plan seconds per wall second (the fakes' time_scale)")
+    policy: Literal["hold", "rtl"] = Field(
+        default="hold", description="what each vehicle does when its link is lost or its flight is aborted")
+    set_vehicle_limits: bool = Field(
+        default=False, description="as for POST /flights, for every vehicle of the team")
+
+
+class TeamResumeIn(_Request):
+    time_scale: float | None = Field(default=None, gt=0, le=100,
+                                     description="default: each held flight's time scale")
+    set_vehicle_limits: bool = False
+
+
+TeamFlightStatus = Literal["flying", "completed", "held", "aborted", "failed"]
+
+
+class TeamMemberOut(BaseModel):
+    name: str = Field(description="the team vehicle's name in the mission and the team plan")
+    vehicle_id: int
+    flight_id: int | None = Field(description="its current flight (the latest: a resumed flight replaces the held one)")
+    flights: list[int] = Field(description="every flight of this member, oldest first")
+    status: FlightStatus | None
+    message: str
+    progress: float
+    link_lost: bool = Field(description="its current flight ended because its vehicle's link was lost")
+
+
+class TeamFlightOut(BaseModel):
+    id: int
+    mission_id: int
+    plan_id: int = Field(description="the team plan flown")
+    status: TeamFlightStatus = Field(
+        description="flying while any member flight is active; then completed (every member succeeded), "
+                    "failed (a member failed or was interrupted: named in message), aborted, or held")
+    message: str
+    policy: Literal["hold", "rtl"]
+    time_scale: float
+    members: list[TeamMemberOut]
+    failed: list[str] = Field(description="members whose current flight failed or was interrupted")
+    link_lost: list[str] = Field(description="members whose vehicle's link was lost")
+    created_at: datetime
+    links: dict[str, str]
+
+
+class TeamFlightPage(Page[TeamFlightOut]):
+    pass
+
+
+class TeamCommandResult(BaseModel):
+    name: str
+    vehicle_id: int
+    flight_id: int | None
+    done: bool = Field(description="the action was taken on this member")
+    message: str
+
+
+class TeamCommandOut(BaseModel):
+    action: Literal["hold", "resume", "abort", "rtl"]
+    results: list[TeamCommandResult]
+    team_flight: TeamFlightOut
 
 
 VehicleAction = Literal["takeoff", "land", "rtl", "hold", "arm", "disarm"]

@@ -1,4 +1,4 @@
-"""ORM models: missions, plans, jobs, vehicles, flights (and their replans), scans and map snapshots.
+"""ORM models: missions, plans, jobs, vehicles, flights (and their replans), team flights, scans and map snapshots.
 
 Every row is committed before the API answers, so a restart loses nothing that was
 acknowledged. JSON columns hold the documents in their file formats (mission file
@@ -122,8 +122,29 @@ class Flight(Base):
     vehicle_setup: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     # the replica that flies it (holds the vehicle's lease); null before migration 0007
     replica_id: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    # a member flight of a team flight: the team flight and the team vehicle's name (null: a flight
+    # of its own); a member's resumed flight belongs to the same team flight (migration 0009)
+    team_flight_id: Mapped[int | None] = mapped_column(Integer, nullable=True, index=True)
+    team_member: Mapped[str | None] = mapped_column(String(200), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class TeamFlight(Base):
+    """One request that flies a team plan: ``members`` maps each team vehicle's name to the
+    registered vehicle flying it. Its state is its member flights' (``flights.team_flight_id``),
+    read from them, never stored twice."""
+
+    __tablename__ = "team_flights"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
+    plan_id: Mapped[int] = mapped_column(Integer)
+    members: Mapped[dict[str, Any]] = mapped_column(JSON)
+    policy: Mapped[str] = mapped_column(String(10), default="hold")
+    time_scale: Mapped[float] = mapped_column(Float, default=1.0)
+    message: Mapped[str] = mapped_column(Text, default="")
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
 class Replan(Base):

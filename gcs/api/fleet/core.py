@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,7 @@ log = logging.getLogger(__name__)
 
 PREPARE_TIMEOUT_S = 60.0  # read the limits (and raise them): a few parameter round trips
 REQUEST_TIMEOUT_S = 10.0
+NOTE_WAIT_S = 5.0  # how long rtl() waits for the writer thread to write its note
 COMMAND_TIMEOUT_S = 900.0  # an operator command waits for its effect (a take-off, a landing)
 
 
@@ -64,6 +66,26 @@ class ActiveFlight:
 
     def elapsed_plan_s(self) -> float:
         return float(self.progress["plan_time_s"])
+
+
+@dataclass(frozen=True)
+class PreparedFlight:
+    """A flight :meth:`Fleet.prepare` checked and reserved its vehicle for: what :meth:`Fleet.launch` flies."""
+
+    token: str
+    proc: VehicleProcess
+    mission_id: int
+    vehicle_id: int
+    plan: Plan
+    body: dict[str, Any]
+    time_scale: float
+    policy: str
+    airborne_handover: bool
+    plan_offset_s: float
+    message: str
+    adaptive: dict[str, Any] | None
+    setup: dict[str, Any]
+    team: tuple[int, str] | None
 
 
 class Fleet:
@@ -443,7 +465,8 @@ class Fleet:
     def fly(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
             policy: str, airborne_handover: bool = False, set_vehicle_limits: bool = False,
             plan_body: dict[str, Any] | None = None, plan_offset_s: float = 0.0,
-            message: str = "starting", adaptive: dict[str, Any] | None = None) -> Flight:
+            message: str = "starting", adaptive: dict[str, Any] | None = None,
+            team: tuple[int, str] | None = None) -> Flight:
         """Start flying ``plan`` on ``vehicle_id``; 409 when the vehicle is busy, the plan infeasible,
         or beyond the vehicle's own limits (then the message names the parameter, both values and
         the remedies) unless ``set_vehicle_limits`` raises them for the flight.
@@ -453,7 +476,23 @@ class Fleet:
         the plan's own) and ``plan_offset_s`` fly a part of the plan: a resumed flight.
         ``adaptive`` (``{"settings", "tolerance", "map"}``) replans the flight from the live map
         (:mod:`gcs.adaptive.live`); :meth:`feed_map` sends it the map after every scan.
+        ``team`` (``(team flight id, team vehicle name)``) makes it a member flight of a team flight.
+        :meth:`prepare` and :meth:`launch` are its two halves (a team flight prepares every vehicle
+        before it starts any).
         """
+        return self.launch(self.prepare(
+            mission_id=mission_id, vehicle_id=vehicle_id, plan=plan, time_scale=time_scale, policy=policy,
+            airborne_handover=airborne_handover, set_vehicle_limits=set_vehicle_limits, plan_body=plan_body,
+            plan_offset_s=plan_offset_s, message=message, adaptive=adaptive, team=team))
+
+    def prepare(self, *, mission_id: int, vehicle_id: int, plan: Plan, time_scale: float | None,
+                policy: str, airborne_handover: bool = False, set_vehicle_limits: bool = False,
+                plan_body: dict[str, Any] | None = None, plan_offset_s: float = 0.0,
+                message: str = "starting", adaptive: dict[str, Any] | None = None,
+                team: tuple[int, str] | None = None) -> PreparedFlight:
+        """The checks of :meth:`fly` (the vehicle free, the plan within its limits, raised when
+        asked) and the vehicle reserved for the flight; nothing flies until :meth:`launch`, and
+        :meth:`cancel` gives the vehicle back as it was."""
         if not plan.feasible:
             raise Conflict(f"plan {plan.id} of mission {mission_id} is not certified feasible: replan first")
         body = plan_body if plan_body is not None else plan.body
@@ -463,49 +502,77 @@ class Fleet:
             self._check_free(vehicle_id)
             self._busy.add(vehicle_id)
         token = uuid.uuid4().hex
-        row: Flight | None = None
         try:
             prepared = proc.request("prepare", timeout_s=PREPARE_TIMEOUT_S, token=token, plan=body,
                                     url=proc.url, set_vehicle_limits=set_vehicle_limits,
                                     mission=plan.planned_mission, adaptive=adaptive)
-            setup = {k: v for k, v in (("limits_raised", prepared["changed"]),
-                                       ("failsafe", prepared.get("failsafe"))) if v}
-            if "limits_raised" in setup:
-                limits = describe_vehicle_setup({"limits_raised": setup["limits_raised"]})
-                message = f"{message}; vehicle limits raised for the flight: {limits}"
-            if "failsafe" in setup:
-                message = f"{message}; offboard-loss failsafe set to hold for the flight: {setup['failsafe']}"
+        except BaseException:
+            self._cancel_token(proc, token)
+            with self._lock:
+                self._busy.discard(vehicle_id)
+            raise
+        setup = {k: v for k, v in (("limits_raised", prepared["changed"]),
+                                   ("failsafe", prepared.get("failsafe"))) if v}
+        if "limits_raised" in setup:
+            limits = describe_vehicle_setup({"limits_raised": setup["limits_raised"]})
+            message = f"{message}; vehicle limits raised for the flight: {limits}"
+        if "failsafe" in setup:
+            message = f"{message}; offboard-loss failsafe set to hold for the flight: {setup['failsafe']}"
+        return PreparedFlight(token=token, proc=proc, mission_id=mission_id, vehicle_id=vehicle_id, plan=plan,
+                              body=body, time_scale=scale, policy=policy, airborne_handover=airborne_handover,
+                              plan_offset_s=plan_offset_s, message=message, adaptive=adaptive, setup=setup,
+                              team=team)
+
+    def cancel(self, prepared: PreparedFlight) -> None:
+        """Give back a vehicle :meth:`prepare` reserved (what it changed on the vehicle is restored)."""
+        try:
+            self._cancel_token(prepared.proc, prepared.token)
+        finally:
+            with self._lock:
+                self._busy.discard(prepared.vehicle_id)
+
+    def launch(self, prepared: PreparedFlight) -> Flight:
+        """Fly what :meth:`prepare` checked: the flight's row, then the flight in the vehicle's process."""
+        p = prepared
+        row: Flight | None = None
+        try:
             with self._sessions.begin() as session:
-                row = Flight(mission_id=mission_id, plan_id=plan.id, vehicle_id=vehicle_id,
-                             replica_id=self.replica_id, status="starting", message=message, time_scale=scale,
-                             vehicle_setup=setup or None,
-                             adaptive=None if adaptive is None else
-                             {k: v for k, v in adaptive.items() if k != "map"})
+                row = Flight(mission_id=p.mission_id, plan_id=p.plan.id, vehicle_id=p.vehicle_id,
+                             replica_id=self.replica_id, status="starting", message=p.message,
+                             time_scale=p.time_scale, vehicle_setup=p.setup or None,
+                             adaptive=None if p.adaptive is None else
+                             {k: v for k, v in p.adaptive.items() if k != "map"},
+                             team_flight_id=None if p.team is None else p.team[0],
+                             team_member=None if p.team is None else p.team[1])
                 session.add(row)
                 session.flush()
                 session.expunge(row)
-            active = ActiveFlight(row.id, mission_id, vehicle_id, float(body["duration_s"]),
-                                  adaptive=adaptive is not None)
+            active = ActiveFlight(row.id, p.mission_id, p.vehicle_id, float(p.body["duration_s"]),
+                                  adaptive=p.adaptive is not None)
             with self._lock:
-                self._flights[vehicle_id] = active
-            proc.request("start", timeout_s=REQUEST_TIMEOUT_S, token=token, flight_id=row.id, plan=body,
-                         mission=plan.planned_mission, time_scale=scale, policy=policy,
-                         airborne_handover=airborne_handover, plan_offset_s=plan_offset_s,
-                         log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"), adaptive=adaptive)
+                self._flights[p.vehicle_id] = active
+            p.proc.request("start", timeout_s=REQUEST_TIMEOUT_S, token=p.token, flight_id=row.id, plan=p.body,
+                           mission=p.plan.planned_mission, time_scale=p.time_scale, policy=p.policy,
+                           airborne_handover=p.airborne_handover, plan_offset_s=p.plan_offset_s,
+                           log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"), adaptive=p.adaptive)
         except BaseException as exc:
-            self._undo_start(proc, vehicle_id, token, row, exc)
+            self._undo_start(p.proc, p.vehicle_id, p.token, row, exc)
             raise
         finally:
             with self._lock:
-                self._busy.discard(vehicle_id)
+                self._busy.discard(p.vehicle_id)
         return row
 
-    def _undo_start(self, proc: VehicleProcess, vehicle_id: int, token: str, row: Flight | None,
-                    exc: BaseException) -> None:
+    @staticmethod
+    def _cancel_token(proc: VehicleProcess, token: str) -> None:
         try:
             proc.request("cancel", timeout_s=REQUEST_TIMEOUT_S, token=token)
         except (Conflict, InvalidInput, Unavailable):
             pass
+
+    def _undo_start(self, proc: VehicleProcess, vehicle_id: int, token: str, row: Flight | None,
+                    exc: BaseException) -> None:
+        self._cancel_token(proc, token)
         if row is None:
             return
         with self._lock:
@@ -541,6 +608,30 @@ class Fleet:
                                                  Flight.status.in_(ACTIVE_FLIGHT_STATES)).values(**values))
         with self._sessions() as session:
             return session.get(Flight, flight_id) or row
+
+    def rtl(self, flight_id: int, *, time_scale: float | None = None) -> Flight:
+        """Return flight ``flight_id``'s vehicle to launch: the flight is aborted (streaming stops, its
+        policy mode), then, once it ended, the vehicle is commanded to RTL (answered when the vehicle
+        is in its RTL mode). 404/409 as :meth:`command`; 409 when the vehicle refuses RTL."""
+        row = self.command(flight_id, "abort")
+        with self._lock:
+            active = self._flights.get(row.vehicle_id)
+        if active is not None and active.flight_id == flight_id \
+                and not active.ended.wait(replan_fly.HANDOVER_JOIN_TIMEOUT_S):
+            raise Conflict(f"flight {flight_id} did not end within {replan_fly.HANDOVER_JOIN_TIMEOUT_S:.0f} s "
+                           "after abort: RTL not commanded")
+        out = self.command_vehicle(row.vehicle_id, "rtl", altitude_m=None, wait_landed=False,
+                                   time_scale=time_scale if time_scale is not None else row.time_scale)
+        note = f"RTL commanded by the operator: {out.message}"
+        self.writer.note(flight_id, note)
+        deadline = time.monotonic() + NOTE_WAIT_S
+        while time.monotonic() < deadline:  # answer with the row the writer thread wrote
+            with self._sessions() as session:
+                now = session.get(Flight, flight_id)
+                if now is not None and now.message.endswith(note):
+                    return now
+            time.sleep(0.02)
+        return row
 
     def feed_map(self, mission_id: int, *, version: int, values: Any) -> int:
         """Send the mission's map (flat values after scan ``version``) to its adaptive flights,

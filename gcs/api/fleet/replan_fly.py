@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, Unavailable
 from gcs.api.fleet.writer import FlightWriter
+from gcs.api.records import member_plan
 from gcs.api.schemas import VehicleStateOut
 from gcs.db.models import Flight, Job, Plan
 from planner import PlanFile
@@ -100,6 +101,10 @@ def resume_args(sessions: sessionmaker[Session], flight_id: int) -> dict[str, An
             raise Conflict(f"flight {flight_id}: its plan {row.plan_id} no longer exists")
         session.expunge(plan)
         session.expunge(row)
+    team = None
+    if row.team_flight_id is not None and row.team_member is not None:  # a team's member flight stays one
+        team = (row.team_flight_id, row.team_member)
+        plan = member_plan(plan, row.team_member)
     if row.status != "held":
         raise Conflict(f"flight {flight_id} is {row.status}, not held: only a held flight can be resumed")
     if row.adaptive is not None:
@@ -115,5 +120,5 @@ def resume_args(sessions: sessionmaker[Session], flight_id: int) -> dict[str, An
     rest = full.remainder(resume_at)
     return {"mission_id": row.mission_id, "vehicle_id": row.vehicle_id, "plan": plan,
             "time_scale": row.time_scale, "policy": "hold", "airborne_handover": True,
-            "plan_body": rest.model_dump(mode="json", exclude_none=True), "plan_offset_s": resume_at,
+            "plan_body": rest.model_dump(mode="json", exclude_none=True), "plan_offset_s": resume_at, "team": team,
             "message": f"starting: resumes flight {flight_id} from plan time {resume_at:.2f} s"}

@@ -61,6 +61,10 @@ class FlightWriter:
         """Mark a still active flight ``failed`` now (its final report may follow)."""
         self._queue.put(("fail", flight_id, message, 0))
 
+    def note(self, flight_id: int, text: str) -> None:
+        """Append ``text`` to the flight's message, after whatever was queued before (its final status)."""
+        self._queue.put(("note", flight_id, text, 0))
+
     def replan(self, flight_id: int, record: dict[str, Any]) -> None:
         """One replan of an adaptive flight (a row of ``replans``), in the order they come."""
         self._queue.put(("replan", flight_id, record, 0))
@@ -96,6 +100,12 @@ class FlightWriter:
                 self._write_finish(key, value)
             elif kind == "fail":
                 self._write_fail(key, value)
+            elif kind == "note":
+                with self._sessions.begin() as session:
+                    row = session.get(Flight, key)
+                    if row is not None:
+                        row.message = f"{row.message}; {value}"
+                        row.updated_at = utcnow()
             elif kind == "replan":
                 with self._sessions.begin() as session:
                     session.add(Replan(flight_id=key, seq=int(value["seq"]), reason=str(value["reason"]),

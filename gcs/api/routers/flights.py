@@ -48,7 +48,7 @@ from gcs.api.schemas import (
     ResumeIn,
 )
 from gcs.db.models import Flight, Job, Vehicle
-from planner import PlanFile, endurance_refusal, recheck_plan
+from planner import PlanFile, endurance_refusal, is_team_plan, recheck_plan
 
 router = APIRouter(tags=["flights"])
 
@@ -75,6 +75,9 @@ def fly(body: FlightIn, _who: PilotScope, session: SessionDep, fleet: FleetDep, 
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     plan = plan_to_fly(session, mission_id=body.mission_id, vehicle_id=body.vehicle_id, plan_id=body.plan_id)
+    if is_team_plan(plan.body):
+        raise Conflict(f"plan {plan.id} of mission {body.mission_id} is a team plan: fly it on every team vehicle "
+                       f"with POST {API}/team-flights")
     planned, plan_file = validate_mission(plan.planned_mission), PlanFile.model_validate(plan.body)
     short = endurance_refusal(planned, plan_file)
     if short is not None:
@@ -138,6 +141,13 @@ def abort(flight_id: FlightId, _who: PilotScope, fleet: FleetDep) -> FlightOut:
     return flight_out(fleet.command(flight_id, "abort"))
 
 
+@router.post("/flights/{flight_id}/rtl", response_model=FlightOut, responses=_ERRORS)
+def rtl(flight_id: FlightId, _who: PilotScope, fleet: FleetDep) -> FlightOut:
+    """Abort the flight (streaming stops), then command its vehicle to return to launch; answered
+    once the vehicle is in its RTL mode (409 when the flight is not active or the vehicle refuses)."""
+    return flight_out(fleet.rtl(flight_id))
+
+
 @router.post("/missions/{mission_id}/replan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
              responses=_ERRORS)
 def replan(
@@ -160,6 +170,9 @@ def replan(
     if body.fly:
         require_also(who, "pilot")
     mission = mission_or_404(session, mission_id)
+    if isinstance(mission.body, dict) and mission.body.get("team") is not None:
+        raise Conflict(f"mission {mission_id} names a team: the service does not replan one vehicle of a team "
+                       "(its replan must be certified against the others' plans); fly the team plan as planned")
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
     position, heading = fleet.pose(body.vehicle_id)

@@ -122,12 +122,10 @@ def delete_mission(mission_id: MissionId, _who: PlanScope, session: SessionDep, 
 @router.post("/{mission_id}/plan", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut,
              responses=_ERRORS)
 def plan_mission(mission_id: MissionId, _who: PlanScope, session: SessionDep, runner: RunnerDep, response: Response) -> JobOut:
-    """Start planning the mission in the background; poll the returned job. A mission with a team is
-    refused (409): the service plans one vehicle per mission; ``gcs plan`` plans a team."""
+    """Start planning the mission in the background; poll the returned job. A mission with a team
+    is planned jointly: the job's plan is a team plan (every vehicle's plan and the separation
+    certificate), flown with ``POST /team-flights``."""
     mission = mission_or_404(session, mission_id)
-    if isinstance(mission.body, dict) and mission.body.get("team") is not None:
-        raise Conflict("this mission names a team: the service plans one vehicle per mission; plan the team with "
-                       "'gcs plan' (a team plan file), or post one mission per vehicle")
     job = Job(mission_id=mission.id, kind="plan", status="queued", request=mission.body,
               message="queued", replica_id=runner.replica_id)  # owned from its first commit
     session.add(job)

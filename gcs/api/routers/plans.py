@@ -1,4 +1,4 @@
-"""Plans (plan file v1), their picture (PNG) and their GeoJSON export (WGS-84).
+"""Plans (plan file v1 or v2, or a team plan file), their picture (PNG) and their GeoJSON export (WGS-84).
 
 Each is reachable by plan id (``/plans/{id}``, the job's ``result`` link) and as the
 mission's current plan (``/missions/{id}/plan``: its latest of origin ``plan``).
@@ -20,6 +20,7 @@ from gcs.api.deps import (
     PlanId,
     SessionDep,
 )
+from gcs.api.errors import Conflict
 from gcs.api.records import (
     latest_plan,
     mission_or_404,
@@ -30,7 +31,7 @@ from gcs.api.records import (
 )
 from gcs.api.schemas import ErrorOut, PlanPage
 from gcs.db.models import Plan
-from planner import PlanFile, plan_to_dict
+from planner import PlanFile, TeamPlanFile, is_team_plan, plan_to_dict, team_plan_to_dict
 
 router = APIRouter(tags=["plans"])
 
@@ -42,23 +43,34 @@ _PLAN: dict[int | str, dict[str, Any]] = {200: {"model": PlanFile}, **_ERRORS}
 
 def _plan_file(plan: Plan) -> dict[str, Any]:
     # through the model: a plan stored before the certificate had accel_max_m_s2 gets it here
+    if is_team_plan(plan.body):
+        return team_plan_to_dict(TeamPlanFile.model_validate(plan.body))
     return plan_to_dict(PlanFile.model_validate(plan.body))
+
+
 _PNG: dict[int | str, dict[str, Any]] = {200: {"content": {"image/png": {}}}, **_ERRORS}
 _GEOJSON: dict[int | str, dict[str, Any]] = {200: {"content": {"application/geo+json": {}}}, **_ERRORS}
 
 
 def _png(plan: Plan) -> Response:
+    if is_team_plan(plan.body):
+        raise Conflict(f"plan {plan.id} is a team plan: the service draws one vehicle's plan; read the team plan "
+                       f"(GET /plans/{plan.id}) or its GeoJSON (GET /plans/{plan.id}/geojson, one line per vehicle)")
     return Response(pictures.plan_png(plan.planned_mission, plan.body), media_type="image/png")
 
 
 def _geojson(plan: Plan) -> JSONResponse:
+    if is_team_plan(plan.body):
+        return JSONResponse(geo.team_plan_geojson(plan.planned_mission, plan.body, plan_id=plan.id),
+                            media_type="application/geo+json")
     return JSONResponse(geo.plan_geojson(plan.planned_mission, plan.body, plan_id=plan.id),
                         media_type="application/geo+json")
 
 
 @router.get("/plans/{plan_id}", responses=_PLAN)
 def read_plan(plan_id: PlanId, session: SessionDep) -> dict[str, Any]:
-    """The plan file v1 of plan ``plan_id``."""
+    """The plan file of plan ``plan_id`` (v1, v2 for a composite plan, or a team plan file: every
+    vehicle's plan and the separation certificate with each pair's minimum separation)."""
     return _plan_file(plan_or_404(session, plan_id))
 
 
@@ -69,7 +81,8 @@ def plan_picture(plan_id: PlanId, session: SessionDep) -> Response:
 
 @router.get("/plans/{plan_id}/geojson", response_class=JSONResponse, responses=_GEOJSON)
 def plan_geojson(plan_id: PlanId, session: SessionDep) -> JSONResponse:
-    """The trajectory in WGS-84 (lon, lat, alt); 409 when the mission has no ``frame.origin``."""
+    """The trajectory in WGS-84 (lon, lat, alt), one per vehicle for a team plan; 409 when the
+    mission has no ``frame.origin``."""
     return _geojson(plan_or_404(session, plan_id))
 
 

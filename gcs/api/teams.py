@@ -1,0 +1,308 @@
+"""Team flights: one request flies a team plan on several registered vehicles, one flight each.
+
+A team plan is what a plan job makes of a mission with a ``team`` (the team plan file: every
+vehicle's plan and the separation certificate). :func:`start_team_flight` checks everything before
+anything flies: the plan certified feasible, every team vehicle given exactly one registered
+vehicle and each vehicle once, each vehicle free, each vehicle's plan within its endurance and
+its certificate recomputed; then every vehicle is prepared in its own process (its limits read and
+checked, raised when asked: :meth:`Fleet.prepare`), and only when every one is ready are the
+flights started, so a refusal starts none and changes nothing on any vehicle.
+
+Each member flight is an ordinary flight of its own vehicle process (``flights.team_flight_id``
+and ``team_member``): hold, resume, abort and RTL act on one member through ``/flights/{id}`` and
+on every member through ``/team-flights/{id}`` (:func:`command_team`). A member whose vehicle's
+link is lost fails at once (``link_lost:``), its vehicle process stops streaming and commands the
+flight's policy (hold or RTL) when the link returns; the other members fly on. The team flight's
+state is read from its members' rows, never stored twice (:func:`team_out`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from gcs.api.errors import Conflict, InvalidInput, NotFound, ServiceError
+from gcs.api.fleet.core import Fleet, PreparedFlight
+from gcs.api.records import API, member_plan, plan_or_404, plan_or_409, utc
+from gcs.api.schemas import (
+    TeamCommandOut,
+    TeamCommandResult,
+    TeamFlightIn,
+    TeamFlightOut,
+    TeamFlightStatus,
+    TeamMemberOut,
+)
+from gcs.db.engine import ACTIVE_FLIGHT_STATES
+from gcs.db.models import Flight, Mission, Plan, TeamFlight, Vehicle
+from planner import (
+    PlanFile,
+    TeamPlanFile,
+    endurance_refusal,
+    is_team_plan,
+    parse_mission,
+    recheck_plan,
+)
+
+LINK_LOST = ("link_lost:", "heartbeat_lost:")  # how a flight's message starts when its vehicle's link was lost
+
+
+def team_plan_to_fly(session: Session, *, mission_id: int, plan_id: int | None) -> tuple[Plan, TeamPlanFile]:
+    """The team plan a team flight of ``mission_id`` flies: ``plan_id`` or the mission's current plan.
+
+    422 for a plan of another mission; 409 for a mission without a plan, a plan that is not a team
+    plan, or a team plan that is not certified feasible (the message gives the certificate's reasons)."""
+    plan = plan_or_409(session, mission_id) if plan_id is None else plan_or_404(session, plan_id)
+    if plan.mission_id != mission_id:
+        raise InvalidInput(f"plan {plan.id} belongs to mission {plan.mission_id}, not mission {mission_id}",
+                           errors=[{"field": "body.plan_id", "reason": f"not a plan of mission {mission_id}"}])
+    if not is_team_plan(plan.body):
+        raise Conflict(f"plan {plan.id} of mission {mission_id} is a single-vehicle plan: fly it with "
+                       f"POST {API}/flights")
+    team = TeamPlanFile.model_validate(plan.body)
+    if not team.feasible:
+        raise Conflict(f"team plan {plan.id} of mission {mission_id} is not certified feasible: {team.message}")
+    return plan, team
+
+
+def _check_members(session: Session, body: TeamFlightIn, team: TeamPlanFile) -> None:
+    """Every team vehicle given exactly one registered vehicle, each vehicle once (422, 404)."""
+    names = [v.name for v in team.vehicles]
+    errors = [{"field": f"body.vehicles.{name}", "reason": f"not a vehicle of the team {names}"}
+              for name in body.vehicles if name not in names]
+    errors += [{"field": "body.vehicles", "reason": f"team vehicle {name!r} has no vehicle to fly it"}
+               for name in names if name not in body.vehicles]
+    seen: dict[int, str] = {}
+    for name, vid in body.vehicles.items():
+        if vid in seen:
+            errors.append({"field": f"body.vehicles.{name}",
+                           "reason": f"vehicle {vid} is listed twice: for {seen[vid]!r} and {name!r}"})
+        seen.setdefault(vid, name)
+    if errors:
+        raise InvalidInput("invalid team flight: " + "; ".join(f"{e['field']}: {e['reason']}" for e in errors),
+                           errors=errors)
+    for name, vid in body.vehicles.items():
+        if session.get(Vehicle, vid) is None:
+            raise NotFound(f"no vehicle with id {vid} (given for team vehicle {name!r})")
+
+
+def _check_plans(plan: Plan, team: TeamPlanFile) -> dict[str, Plan]:
+    """Each member's plan as a plan of its own, its endurance and recomputed certificate checked (409)."""
+    mission = parse_mission(plan.planned_mission)
+    out = {}
+    for i, member in enumerate(team.vehicles):
+        planned, own = mission.member(i), PlanFile.model_validate(member.plan.model_dump(mode="json"))
+        short = endurance_refusal(planned, own)
+        if short is not None:
+            raise Conflict(f"team vehicle {member.name!r} of plan {plan.id}: its plan does not fit the vehicle's "
+                           f"endurance: {short}")
+        check = recheck_plan(planned, own)
+        if check.differences:
+            raise Conflict(f"team vehicle {member.name!r} of plan {plan.id}: its plan does not hold what its "
+                           f"certificate claims: {'; '.join(check.differences)}")
+        out[member.name] = member_plan(plan, member.name)
+    return out
+
+
+def _named(name: str, vid: int, exc: ServiceError) -> ServiceError:
+    """``exc`` again, its message starting with the team vehicle it is about."""
+    again = type(exc)(f"team vehicle {name!r} (vehicle {vid}): {exc.message}", errors=exc.errors)
+    return again
+
+
+def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamFlightIn) -> TeamFlight:
+    """Fly the team plan: every check, then every vehicle prepared, then every flight started
+    (module docstring). A refusal (404, 409, 422, 503) names the team vehicle and starts nothing."""
+    with sessions() as session:
+        if session.get(Mission, body.mission_id) is None:
+            raise NotFound(f"no mission with id {body.mission_id}")
+        plan, team = team_plan_to_fly(session, mission_id=body.mission_id, plan_id=body.plan_id)
+        _check_members(session, body, team)
+        session.expunge(plan)
+    plans = _check_plans(plan, team)
+    for name, vid in body.vehicles.items():  # the cheap refusals before any vehicle is asked anything
+        try:
+            fleet.process(vid)
+            active = fleet.active(vid)
+        except ServiceError as exc:
+            raise _named(name, vid, exc) from None
+        if active is not None:
+            raise Conflict(f"team vehicle {name!r} (vehicle {vid}) is flying mission {active.mission_id} "
+                           f"(flight {active.flight_id}): one flight per vehicle; hold or abort it first")
+    order = [v.name for v in team.vehicles]
+
+    def prepare(name: str) -> PreparedFlight:
+        vid = body.vehicles[name]
+        try:
+            return fleet.prepare(mission_id=body.mission_id, vehicle_id=vid, plan=plans[name],
+                                 time_scale=body.time_scale, policy=body.policy,
+                                 set_vehicle_limits=body.set_vehicle_limits,
+                                 message=f"starting: team flight vehicle {name!r}")
+        except ServiceError as exc:
+            raise _named(name, vid, exc) from None
+
+    prepared, refusal = _all(prepare, order)
+    if refusal is not None:
+        for p in prepared.values():
+            fleet.cancel(p)
+        raise refusal
+    with sessions.begin() as session:
+        row = TeamFlight(mission_id=body.mission_id, plan_id=plan.id, members=dict(body.vehicles),
+                         policy=body.policy, time_scale=next(iter(prepared.values())).time_scale,
+                         message=f"{len(order)} vehicles: " + ", ".join(f"{n} on vehicle {body.vehicles[n]}"
+                                                                      for n in order))
+        session.add(row)
+        session.flush()
+        session.expunge(row)
+    started: list[Flight] = []
+    for name in order:
+        try:
+            started.append(fleet.launch(dataclasses.replace(prepared.pop(name), team=(row.id, name))))
+        except ServiceError as exc:
+            for p in prepared.values():
+                fleet.cancel(p)
+            for flight in started:
+                try:
+                    fleet.command(flight.id, "abort")
+                except ServiceError:
+                    pass  # it ended meanwhile
+            raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
+                           f"start: {exc.message}; the members started before it were aborted") from None
+    return row
+
+
+def _all(prepare: Callable[[str], PreparedFlight], order: list[str]
+         ) -> tuple[dict[str, PreparedFlight], ServiceError | None]:
+    """Prepare every member at once (each waits on its own vehicle); the prepared ones and the first refusal."""
+    with ThreadPoolExecutor(max_workers=len(order), thread_name_prefix="team-prepare") as pool:
+        futures = {name: pool.submit(prepare, name) for name in order}
+    done: dict[str, PreparedFlight] = {}
+    refusal: ServiceError | None = None
+    for name in order:
+        exc = futures[name].exception()
+        if exc is None:
+            done[name] = futures[name].result()
+        elif isinstance(exc, ServiceError):
+            refusal = refusal or exc
+        else:
+            raise exc
+    return done, refusal
+
+
+# reading a team flight ---------------------------------------------------------------------
+
+
+def _members(session: Session, row: TeamFlight) -> list[tuple[str, int, list[Flight]]]:
+    flights = session.scalars(select(Flight).where(Flight.team_flight_id == row.id).order_by(Flight.id)).all()
+    return [(name, int(vid), [f for f in flights if f.team_member == name]) for name, vid in row.members.items()]
+
+
+def _member_out(name: str, vid: int, flights: list[Flight]) -> TeamMemberOut:
+    current = flights[-1] if flights else None
+    lost = current is not None and current.status == "failed" and current.message.startswith(LINK_LOST)
+    return TeamMemberOut(name=name, vehicle_id=vid, flight_id=current.id if current else None,
+                         flights=[f.id for f in flights], status=current.status if current else None,
+                         message=current.message if current else "no flight", progress=current.progress if current
+                         else 0.0, link_lost=lost)
+
+
+def _who(m: TeamMemberOut) -> str:
+    return f"{m.name} (vehicle {m.vehicle_id}, flight {m.flight_id})"
+
+
+def team_out(session: Session, row: TeamFlight) -> TeamFlightOut:
+    """The team flight with its members' state; its status and message from theirs (module docstring)."""
+    members = [_member_out(*m) for m in _members(session, row)]
+    statuses = [m.status for m in members]
+    failed = [m for m in members if m.status in ("failed", "interrupted")]
+    lost = [m for m in members if m.link_lost]
+    notes = [f"{_who(m)} lost its link ({m.message}): setpoints stopped, its policy ({row.policy}) is "
+             "commanded when the link returns" for m in lost]
+    notes += [f"{_who(m)} {m.status}: {m.message}" for m in failed if m not in lost]
+    ok = [m.name for m in members if m.status == "succeeded"]
+    status: TeamFlightStatus
+    if any(s in ACTIVE_FLIGHT_STATES for s in statuses):
+        status = "flying"
+        flying = ", ".join(f"{m.name} {m.status}" for m in members if m.status in ACTIVE_FLIGHT_STATES)
+        message = f"flying: {flying}" + "".join(f"; {n}" for n in notes) + ("; the others fly on" if notes else "")
+    elif all(s == "succeeded" for s in statuses):
+        status, message = "completed", "completed: every vehicle flew its plan"
+    elif failed:
+        status = "failed"
+        message = "failed: " + "; ".join(notes) + (f"; {', '.join(ok)} succeeded" if ok else "")
+    elif any(s == "aborted" for s in statuses):
+        status = "aborted"
+        message = "aborted: " + ", ".join(f"{m.name} {m.status}" for m in members)
+    else:
+        status = "held"
+        message = ("held: " + ", ".join(m.name for m in members if m.status == "held")
+                   + f" held (POST {API}/team-flights/{row.id}/resume flies the rest)"
+                   + (f"; {', '.join(ok)} succeeded" if ok else ""))
+    return TeamFlightOut(
+        id=row.id, mission_id=row.mission_id, plan_id=row.plan_id, status=status, message=message,
+        policy="rtl" if row.policy == "rtl" else "hold", time_scale=row.time_scale, members=members,
+        failed=[m.name for m in failed], link_lost=[m.name for m in lost], created_at=utc(row.created_at),
+        links={"self": f"{API}/team-flights/{row.id}", "plan": f"{API}/plans/{row.plan_id}",
+               "mission": f"{API}/missions/{row.mission_id}", "map": f"{API}/missions/{row.mission_id}/map"},
+    )
+
+
+def team_or_404(session: Session, team_flight_id: int) -> TeamFlight:
+    row = session.get(TeamFlight, team_flight_id)
+    if row is None:
+        raise NotFound(f"no team flight with id {team_flight_id}")
+    return row
+
+
+# commands on every member --------------------------------------------------------------------
+
+
+def command_team(sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: int, action: str, *,
+                 time_scale: float | None = None, set_vehicle_limits: bool = False) -> TeamCommandOut:
+    """``hold``, ``abort``, ``rtl`` or ``resume`` every member it applies to, all at once; 409 when it
+    applies to none (the message says why for each). ``hold`` and ``abort`` take the active members,
+    ``resume`` the held ones (one new flight each, in the air), ``rtl`` the active ones (aborted, then
+    RTL) and those whose vehicle is still in the air after its flight ended."""
+    with sessions() as session:
+        row = team_or_404(session, team_flight_id)
+        members = [_member_out(*m) for m in _members(session, row)]
+
+    def act(m: TeamMemberOut) -> TeamCommandResult:
+        def result(done: bool, message: str, flight_id: int | None = m.flight_id) -> TeamCommandResult:
+            return TeamCommandResult(name=m.name, vehicle_id=m.vehicle_id, flight_id=flight_id, done=done,
+                                     message=message)
+        active = m.status in ACTIVE_FLIGHT_STATES and m.flight_id is not None
+        try:
+            if action in ("hold", "abort"):
+                if not active:
+                    return result(False, f"flight {m.flight_id} is {m.status}: nothing to {action}")
+                return result(True, fleet.command(int(m.flight_id), action).message)  # type: ignore[arg-type]
+            if action == "resume":
+                if m.status != "held" or m.flight_id is None:
+                    return result(False, f"flight {m.flight_id} is {m.status}: nothing to resume")
+                new = fleet.resume(m.flight_id, time_scale=time_scale, set_vehicle_limits=set_vehicle_limits)
+                return result(True, new.message, new.id)
+            if active:
+                return result(True, fleet.rtl(int(m.flight_id), time_scale=time_scale).message)  # type: ignore[arg-type]
+            if not fleet.state(m.vehicle_id).armed:
+                return result(False, f"flight {m.flight_id} is {m.status} and the vehicle is not armed: no RTL")
+            scale = time_scale if time_scale is not None else row.time_scale
+            out = fleet.command_vehicle(m.vehicle_id, "rtl", altitude_m=None, wait_landed=False, time_scale=scale)
+            return result(True, out.message)
+        except ServiceError as exc:
+            return result(False, exc.message)
+
+    with ThreadPoolExecutor(max_workers=len(members), thread_name_prefix=f"team-{action}") as pool:
+        results = list(pool.map(act, members))
+    if not any(r.done for r in results):
+        raise Conflict(f"team flight {team_flight_id}: {action} applies to no member: "
+                       + "; ".join(f"{r.name}: {r.message}" for r in results))
+    with sessions() as session:
+        out = team_out(session, team_or_404(session, team_flight_id))
+    return TeamCommandOut(action=action, results=results, team_flight=out)  # type: ignore[arg-type]
+
+
+__all__ = ["command_team", "start_team_flight", "team_or_404", "team_out", "team_plan_to_fly"]

@@ -1,0 +1,231 @@
+"""Team flights through a real ``gcs serve`` (uvicorn on 127.0.0.1, a real SQLite file): a mission
+with a team is planned by a plan job into a team plan (every vehicle's plan and the separation
+certificate), flown by one request on fake PX4 and ArduPilot vehicles (real MAVLink over UDP on
+127.0.0.1), each in its own vehicle process; refusals start nothing; hold, resume, abort and RTL
+act on one member or on all; one vehicle's link cut mid-flight fails that member only (its vehicle
+holds when the link returns) while the others complete; every vehicle's scans feed the one map."""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from typing import Any
+
+import httpx
+import pytest
+from service_helpers import AUTH, TOKEN, until
+
+from gcs.api.server import ServiceProcess
+from gcs.cli.demo_cmd import scenario_mission
+
+API = "/api/v1"
+TIME_SCALE = 4.0
+HEARTBEAT_TIMEOUT_S = 1.5
+HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
+RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
+DONE = ("succeeded", "held", "failed", "aborted", "interrupted")
+
+
+def team_mission(size: int, **vehicle: Any) -> dict[str, Any]:
+    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each (plans in seconds)."""
+    d = scenario_mission("team/team-3-detection-2")
+    d["name"] = f"team-{size}-service"
+    d["team"]["vehicles"] = d["team"]["vehicles"][:size]
+    d["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
+                    "initial_guess": "straight", "time_budget_s": 1.5 * size}
+    for v in d["team"]["vehicles"]:
+        v.update(copy.deepcopy(vehicle))
+    return d
+
+
+def _ok(response: httpx.Response, code: int = 200) -> Any:
+    assert response.status_code == code, response.text
+    return response.json()
+
+
+@pytest.fixture
+def server(tmp_path):
+    with ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
+                        log_path=tmp_path / "service.log",
+                        env={"GCS_HEARTBEAT_TIMEOUT_S": str(HEARTBEAT_TIMEOUT_S)}) as service:
+        with httpx.Client(base_url=service.url, headers=AUTH, timeout=120) as client:
+            yield client
+
+
+def _fake(make_fake, flavor: str, seed: int):
+    params = {"MPC_XY_VEL_MAX": 17.0, "COM_OF_LOSS_T": 1.0 * TIME_SCALE} if flavor == "px4" \
+        else {"WPNAV_SPEED": 1700.0}
+    return make_fake(flavor=flavor, time_scale=TIME_SCALE, seed=seed, ready_after_s=1.0, params=params)
+
+
+def _register(c: httpx.Client, fake, name: str) -> int:
+    url = f"udpout:127.0.0.1:{fake.address[1]}"
+    vid = _ok(c.post(f"{API}/vehicles", json={"url": url, "name": name}), 201)["id"]
+    until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], 10, f"heartbeat from {name}")
+    return vid
+
+
+def _planned(c: httpx.Client, mission: dict[str, Any]) -> tuple[int, dict[str, Any]]:
+    mid = _ok(c.post(f"{API}/missions", json=mission), 201)["id"]
+    job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)
+    until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] not in ("queued", "running"), 60, "team plan job")
+    job = _ok(c.get(f"{API}/jobs/{job['id']}"))
+    return mid, job
+
+
+def _team(c: httpx.Client, tid: int) -> dict[str, Any]:
+    return _ok(c.get(f"{API}/team-flights/{tid}"))
+
+
+def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_nothing(server, make_fake):
+    c = server
+    mid, job = _planned(c, team_mission(2))
+    assert job["status"] == "succeeded", job
+    plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
+    assert plan == _ok(c.get(job["result"]))
+    assert plan["kind"] == "team" and plan["feasible"] is True
+    assert [v["name"] for v in plan["vehicles"]] == ["alpha", "bravo"]
+    assert all(v["plan"]["feasible"] for v in plan["vehicles"])
+    (pair,) = plan["certificate"]["pairs"]
+    assert (pair["first"], pair["second"]) == ("alpha", "bravo") and pair["holds"]
+    assert pair["min_separation_lower_bound_m"] >= plan["certificate"]["separation_m"] == 10.0
+    listed = _ok(c.get(f"{API}/missions/{mid}/plans"))["items"]
+    assert [(p["id"], p["kind"], p["feasible"]) for p in listed] == [(job["plan_id"], "team", True)]
+    picture = c.get(f"{API}/plans/{job['plan_id']}/picture.png")
+    assert picture.status_code == 409 and "team plan" in picture.json()["detail"]
+
+    px4 = _register(c, _fake(make_fake, "px4", 1), "quad-1")
+    ardu = _register(c, _fake(make_fake, "ardupilot", 2), "quad-2")
+    single = c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": px4})
+    assert single.status_code == 409 and "team-flights" in single.json()["detail"], single.text
+
+    def refused(body: dict[str, Any], code: int, *needles: str) -> None:
+        r = c.post(f"{API}/team-flights", json={"mission_id": mid, "time_scale": TIME_SCALE, **body})
+        assert r.status_code == code, (body, r.text)
+        for needle in needles:
+            assert needle in r.text, (body, r.text)
+
+    refused({"vehicles": {"alpha": px4, "bravo": 99}}, 404, "no vehicle with id 99", "'bravo'")
+    refused({"vehicles": {"alpha": px4, "bravo": px4}}, 422, "vehicle 1 is listed twice", "body.vehicles.bravo")
+    refused({"vehicles": {"alpha": px4}}, 422, "team vehicle 'bravo' has no vehicle")
+    refused({"vehicles": {"alpha": px4, "bravo": ardu, "zulu": 3}}, 422, "body.vehicles.zulu", "not a vehicle of the team")
+    other, _ = _planned(c, team_mission(2))
+    refused({"vehicles": {"alpha": px4, "bravo": ardu}, "plan_id": job["plan_id"] + 1}, 422,
+            f"belongs to mission {other}")
+
+    # a team whose second vehicle cannot reach its goal in time: planned, not certified, not flown
+    slow = team_mission(2)
+    slow["team"]["vehicles"][1]["goal"] = {"position_m": [195, 100]}
+    slow["team"]["vehicles"][1]["vehicle"] = {"v_min_m_s": 0, "v_max_m_s": 2.0, "turn_rate_max_deg_s": 150}
+    bad, bad_job = _planned(c, slow)
+    bad_plan = _ok(c.get(f"{API}/missions/{bad}/plan"))
+    assert bad_job["status"] == "failed" and bad_plan["feasible"] is False, bad_job
+    r = c.post(f"{API}/team-flights", json={"mission_id": bad, "vehicles": {"alpha": px4, "bravo": ardu}})
+    assert r.status_code == 409 and "not certified feasible" in r.json()["detail"] and "bravo" in r.json()["detail"]
+
+    assert _ok(c.get(f"{API}/flights"))["items"] == []
+    assert _ok(c.get(f"{API}/team-flights"))["total"] == 0
+    for vid in (px4, ardu):
+        state = _ok(c.get(f"{API}/vehicles/{vid}/state"))
+        assert state["armed"] is False and _ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
+
+
+def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_every_scan_feeds_one_map(
+        server, make_fake):
+    c = server
+    mid, job = _planned(c, team_mission(3))
+    assert job["status"] == "succeeded", job
+    flavors = {"alpha": "px4", "bravo": "ardupilot", "charlie": "px4"}
+    fakes = {name: _fake(make_fake, flavor, seed) for seed, (name, flavor) in enumerate(flavors.items(), 3)}
+    vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
+    started = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE})
+    team = _ok(started, 201)
+    tid = team["id"]
+    assert started.headers["location"] == f"{API}/team-flights/{tid}"
+    assert team["status"] == "flying" and team["plan_id"] == job["plan_id"]
+    assert [(m["name"], m["vehicle_id"]) for m in team["members"]] == list(vids.items())
+    flights = {m["name"]: m["flight_id"] for m in team["members"]}
+    assert len(set(flights.values())) == 3
+    busy = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids})
+    assert busy.status_code == 409 and "one flight per vehicle" in busy.json()["detail"], busy.text
+    assert _ok(c.get(f"{API}/team-flights"))["total"] == 1 and _ok(c.get(f"{API}/flights"))["total"] == 3
+
+    until(lambda: all(_ok(c.get(f"{API}/flights/{f}"))["progress"] > 0.15 for f in flights.values()), 60,
+          "every member flying its plan")
+    # one scan from each vehicle's telemetry: all three into the mission's one map
+    scans = []
+    for k, (name, vid) in enumerate(vids.items()):
+        scan = _ok(c.post(f"{API}/missions/{mid}/scans",
+                          json={"time_s": 1.0 + k, "use_telemetry": True, "vehicle_id": vid}), 201)
+        truth = fakes[name].state
+        assert math.dist(scan["position_m"], (truth.position_ned_m[1], truth.position_ned_m[0])) < 15.0, name
+        scans.append(scan["position_m"])
+    assert min(math.dist(a, b) for i, a in enumerate(scans) for b in scans[i + 1:]) > 5.0  # three vehicles' poses
+    pmap = _ok(c.get(f"{API}/missions/{mid}/map"))
+    assert pmap["scans"] == 3
+
+    fakes["bravo"].faults.link_up = False  # bravo's radio goes quiet mid-flight
+    lost = until(lambda: "bravo" in _team(c, tid)["link_lost"], 10, "bravo's link loss shown in the team flight")
+    team = _team(c, tid)
+    assert team["status"] == "flying" and "bravo" in team["message"] and "lost its link" in team["message"]
+    assert "the others fly on" in team["message"] and team["failed"] == ["bravo"]
+    assert lost <= HEARTBEAT_TIMEOUT_S + 3.0
+    time.sleep(1.0)
+    fakes["bravo"].faults.link_up = True
+    until(lambda: _team(c, tid)["status"] != "flying", 90, "every member ended")
+    team = _team(c, tid)
+    by_name = {m["name"]: m for m in team["members"]}
+    assert by_name["alpha"]["status"] == "succeeded" and by_name["charlie"]["status"] == "succeeded", team
+    assert by_name["bravo"]["status"] == "failed" and by_name["bravo"]["link_lost"], by_name["bravo"]
+    assert team["status"] == "failed" and team["failed"] == ["bravo"] and team["link_lost"] == ["bravo"]
+    assert "bravo (vehicle" in team["message"] and "alpha, charlie succeeded" in team["message"], team["message"]
+    assert "link returned" in by_name["bravo"]["message"], by_name["bravo"]["message"]
+    until(lambda: _ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == HOLD["ardupilot"], 10,
+          "bravo holding after its link returned")
+    for name in ("alpha", "charlie"):
+        flight = _ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
+        assert flight["report"]["outcome"] == "completed" and not [
+            e for e in flight["report"]["events"] if e["kind"] == "heartbeat_lost"], name
+
+
+def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, make_fake):
+    c = server
+    mid, job = _planned(c, team_mission(2))
+    assert job["status"] == "succeeded", job
+    vids = {"alpha": _register(c, _fake(make_fake, "px4", 7), "quad-a"),
+            "bravo": _register(c, _fake(make_fake, "px4", 8), "quad-b")}
+    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE}),
+              201)["id"]
+    first = {m["name"]: m["flight_id"] for m in _team(c, tid)["members"]}
+    until(lambda: all(_ok(c.get(f"{API}/flights/{f}"))["progress"] > 0.1 for f in first.values()), 60,
+          "both flying their plans")
+    held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
+    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held
+    until(lambda: _team(c, tid)["status"] == "held", 30, "the team held")
+    for vid in vids.values():
+        assert _ok(c.get(f"{API}/vehicles/{vid}/state"))["mode"] == HOLD["px4"]
+    again = c.post(f"{API}/team-flights/{tid}/hold")
+    assert again.status_code == 409 and "applies to no member" in again.json()["detail"]
+
+    resumed = _ok(c.post(f"{API}/team-flights/{tid}/resume"))
+    assert all(r["done"] and "resumes flight" in r["message"] for r in resumed["results"]), resumed
+    team = resumed["team_flight"]
+    assert team["status"] == "flying"
+    now = {m["name"]: m["flight_id"] for m in team["members"]}
+    assert all(now[n] != first[n] for n in now)
+    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [first[n], now[n]] for n in now}
+
+    # one vehicle home: the member flight's own route; the other flies on
+    home = _ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))
+    assert home["status"] == "aborted" and "RTL commanded by the operator" in home["message"], home
+    assert _ok(c.get(f"{API}/vehicles/{vids['alpha']}/state"))["mode"] == RTL["px4"]
+    assert _ok(c.get(f"{API}/flights/{now['bravo']}"))["status"] in ("starting", "running")
+    aborted = _ok(c.post(f"{API}/team-flights/{tid}/abort"))
+    assert [(r["name"], r["done"]) for r in aborted["results"]] == [("alpha", False), ("bravo", True)], aborted
+    until(lambda: _team(c, tid)["status"] != "flying", 30, "the team ended")
+    team = _team(c, tid)
+    assert team["status"] == "aborted" and [m["status"] for m in team["members"]] == ["aborted", "aborted"]
+    rtl = _ok(c.post(f"{API}/team-flights/{tid}/rtl"))  # both vehicles are still armed in the air
+    assert [r["done"] for r in rtl["results"]] == [True, True], rtl
+    assert _ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == RTL["px4"]
