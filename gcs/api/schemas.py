@@ -357,6 +357,9 @@ class TeamFlightOut(BaseModel):
     members: list[TeamMemberOut]
     failed: list[str] = Field(description="members whose current flight failed or was interrupted")
     link_lost: list[str] = Field(description="members whose vehicle's link was lost")
+    start_gate: str = Field(
+        description="the common start: each member holds at its start until all are at theirs, then all "
+                    "resume at once (their second flight flies the plan); what it did so far")
     created_at: datetime
     links: dict[str, str]
 

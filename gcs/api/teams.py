@@ -19,13 +19,18 @@ state is read from its members' rows, never stored twice (:func:`team_out`).
 from __future__ import annotations
 
 import dataclasses
+import logging
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, ServiceError
+from gcs.api.fleet import replan_fly
 from gcs.api.fleet.core import Fleet, PreparedFlight
 from gcs.api.records import API, member_plan, plan_or_404, plan_or_409, utc
 from gcs.api.schemas import (
@@ -47,7 +52,14 @@ from planner import (
     recheck_plan,
 )
 
+log = logging.getLogger(__name__)
+
 LINK_LOST = ("link_lost:", "heartbeat_lost:")  # how a flight's message starts when its vehicle's link was lost
+GATE_TIMEOUT_S = 600.0  # wall seconds the members at their starts wait for the others
+GATE_POLL_S = 0.02
+GATE_ENDED = ("opened", "no member", "failed")  # how the start gate's last word starts once it has done its work
+GATE_HOLD_AFTER_S = 0.5  # plan seconds a member flies before the gate holds it (off its start: a real transit back)
+GATE_HOLD_WAIT_S = 15.0  # a member's hold, from the command to its row ``held``
 
 
 def team_plan_to_fly(session: Session, *, mission_id: int, plan_id: int | None) -> tuple[Plan, TeamPlanFile]:
@@ -171,7 +183,110 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
                     pass  # it ended meanwhile
             raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
                            f"start: {exc.message}; the members started before it were aborted") from None
+    gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started},
+                     set_vehicle_limits=body.set_vehicle_limits)
+    gate.start()
     return row
+
+
+class StartGate(threading.Thread):
+    """The team's common clock: the separation certificate holds for plans flown from one t = 0.
+
+    Each member's first flight takes off and flies to its start on its own (an ArduCopter's
+    take-off and the transits of different lengths take different times); the moment it begins
+    its plan it is held there. When every member still flying is held at its start, all are
+    resumed at once (:meth:`Fleet.resume`, each a new flight taken over in the air from the plan
+    time it was held at), so the plans run on one clock, apart by the resumes' hand-over times
+    instead of the take-offs'. A member that ends before its start (a lost link) is left out and
+    the others go on; after ``GATE_TIMEOUT_S`` the gate opens for those at their starts.
+    """
+
+    def __init__(self, sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: int,
+                 members: dict[str, tuple[int, int]], *, set_vehicle_limits: bool) -> None:
+        super().__init__(name=f"team-{team_flight_id}-gate", daemon=True)
+        self._sessions = sessions
+        self._fleet = fleet
+        self._team = team_flight_id
+        self._members = members
+        self._limits = set_vehicle_limits
+
+    def _say(self, text: str) -> None:
+        with self._sessions.begin() as session:
+            row = session.get(TeamFlight, self._team)
+            if row is not None:
+                row.message = f"{row.message.split('; start gate:')[0]}; start gate: {text}"
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # noqa: BLE001 - a gate that fails says so; the members keep their flights
+            log.exception("team flight %s: start gate failed", self._team)
+            self._say(f"failed ({type(exc).__name__}: {exc}); members not resumed stay held")
+
+    def _run(self) -> None:
+        pending = dict(self._members)
+        held: dict[str, int] = {}
+        dropped: list[str] = []
+        deadline = time.monotonic() + GATE_TIMEOUT_S
+        self._say("every member flies to its start and holds there until all are at theirs")
+        while pending and time.monotonic() < deadline:
+            for name, (vid, fid) in list(pending.items()):
+                active = self._fleet.active(vid)
+                if active is None or active.flight_id != fid:  # ended before its start: left out
+                    dropped.append(name)
+                    del pending[name]
+                elif active.progress.get("phase") == "plan" and \
+                        float(active.progress.get("plan_time_s", 0.0)) >= GATE_HOLD_AFTER_S:
+                    try:
+                        self._fleet.command(fid, "hold")
+                        held[name] = fid
+                    except ServiceError:
+                        dropped.append(name)
+                    del pending[name]
+            time.sleep(GATE_POLL_S)
+        dropped += list(pending)  # the timeout: those not at their starts fly on, on their own clocks
+        if not held:
+            self._say("no member reached its start: " + ", ".join(dropped))
+            return
+        at_start = [n for n in self._members if n in held]
+        ready = [n for n in at_start if self._wait_held(held[n])]
+        self._say(f"{', '.join(ready)} at their starts; resuming together"
+                  + (f" ({', '.join(dropped)} did not reach theirs)" if dropped else ""))
+        if not ready:
+            self._say("no member reached its start: no member's hold was written")
+            return
+        args = {n: replan_fly.resume_args(self._sessions, held[n]) for n in ready}
+        common = max(float(a["plan_offset_s"]) for a in args.values())  # one plan time for every member
+        with ThreadPoolExecutor(max_workers=len(ready), thread_name_prefix=f"team-{self._team}-go") as pool:
+            outcome = dict(zip(ready, pool.map(lambda n: self._resume(args[n], held[n], common), ready), strict=True))
+        failed = [f"{n}: {m}" for n, m in outcome.items() if m]
+        self._say(f"opened: {', '.join(n for n, m in outcome.items() if not m) or 'nobody'} resumed at once "
+                  f"from plan time {common:.2f} s"
+                  + (f"; not resumed: {'; '.join(failed)}" if failed else "")
+                  + (f"; {', '.join(dropped)} did not reach their starts" if dropped else ""))
+
+    def _wait_held(self, flight_id: int) -> bool:
+        """The member's hold is written (``held``), so it can be resumed."""
+        deadline = time.monotonic() + GATE_HOLD_WAIT_S
+        while time.monotonic() < deadline:
+            with self._sessions() as session:
+                row = session.get(Flight, flight_id)
+                if row is None or row.status not in ACTIVE_FLIGHT_STATES:
+                    return row is not None and row.status == "held"
+            time.sleep(GATE_POLL_S)
+        return False
+
+    def _resume(self, args: dict[str, Any], flight_id: int, at_s: float) -> str:
+        """Fly the rest of the member's plan from the team's plan time ``at_s`` (a new flight, in the air)."""
+        try:
+            full = PlanFile.model_validate(args["plan"].body)
+            args = {**args, "plan_body": full.remainder(at_s).model_dump(mode="json", exclude_none=True),
+                    "plan_offset_s": at_s, "message": f"starting: team start gate: resumes flight {flight_id} "
+                                                      f"from the team's plan time {at_s:.2f} s"}
+            self._fleet.fly(**args, set_vehicle_limits=self._limits)
+        except ServiceError as exc:
+            return exc.message
+        return ""
 
 
 def _all(prepare: Callable[[str], PreparedFlight], order: list[str]
@@ -223,8 +338,13 @@ def team_out(session: Session, row: TeamFlight) -> TeamFlightOut:
              "commanded when the link returns" for m in lost]
     notes += [f"{_who(m)} {m.status}: {m.message}" for m in failed if m not in lost]
     ok = [m.name for m in members if m.status == "succeeded"]
+    gate = row.message.split("; start gate: ", 1)[1] if "; start gate: " in row.message else ""
     status: TeamFlightStatus
-    if any(s in ACTIVE_FLIGHT_STATES for s in statuses):
+    if gate and not gate.startswith(GATE_ENDED):  # members at their starts wait (held) for the others
+        status = "flying"
+        message = f"starting: {gate}; " + ", ".join(f"{m.name} {m.status}" for m in members)
+        message += "".join(f"; {n}" for n in notes)
+    elif any(s in ACTIVE_FLIGHT_STATES for s in statuses):
         status = "flying"
         flying = ", ".join(f"{m.name} {m.status}" for m in members if m.status in ACTIVE_FLIGHT_STATES)
         message = f"flying: {flying}" + "".join(f"; {n}" for n in notes) + ("; the others fly on" if notes else "")
@@ -245,6 +365,7 @@ def team_out(session: Session, row: TeamFlight) -> TeamFlightOut:
         id=row.id, mission_id=row.mission_id, plan_id=row.plan_id, status=status, message=message,
         policy="rtl" if row.policy == "rtl" else "hold", time_scale=row.time_scale, members=members,
         failed=[m.name for m in failed], link_lost=[m.name for m in lost], created_at=utc(row.created_at),
+        start_gate=gate,
         links={"self": f"{API}/team-flights/{row.id}", "plan": f"{API}/plans/{row.plan_id}",
                "mission": f"{API}/missions/{row.mission_id}", "map": f"{API}/missions/{row.mission_id}/map"},
     )

@@ -78,6 +78,28 @@ def _team(c: httpx.Client, tid: int) -> dict[str, Any]:
     return _ok(c.get(f"{API}/team-flights/{tid}"))
 
 
+def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
+    """Wait for the start gate: every member held at its start, then all resumed from one plan time."""
+    until(lambda: _team(c, tid)["start_gate"].startswith("opened"), 90, "the team's start gate opened")
+    team = _team(c, tid)
+    assert team["start_gate"].startswith("opened: " + ", ".join(m["name"] for m in team["members"]) + " resumed "
+                                         "at once from plan time "), team["start_gate"]
+    assert [len(m["flights"]) for m in team["members"]] == [2] * size, team
+    common = float(team["start_gate"].split("from plan time ")[1].split(" s")[0])
+    for m in team["members"]:
+        gate = _ok(c.get(f"{API}/flights/{m['flights'][0]}"))
+        assert gate["status"] == "held", gate  # held at its start by the gate, then flown on by a new flight
+    return {**team, "common_plan_time_s": common}
+
+
+def _past(c: httpx.Client, flight_ids: Any, fraction: float) -> bool:
+    """Every flight past ``fraction`` of its plan; fails at once, with its message, on one that ended."""
+    flights = [_ok(c.get(f"{API}/flights/{f}")) for f in flight_ids]
+    ended = [f for f in flights if f["status"] in DONE]
+    assert not ended, [(f["id"], f["status"], f["message"]) for f in ended]
+    return all(f["progress"] > fraction for f in flights)
+
+
 def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_nothing(server, make_fake):
     c = server
     mid, job = _planned(c, team_mission(2))
@@ -131,6 +153,7 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
         assert state["armed"] is False and _ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
 
 
+@pytest.mark.slow  # about 50 s: the fake ArduCopter's take-off, three vehicles, a link cut and its return
 def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_every_scan_feeds_one_map(
         server, make_fake):
     c = server
@@ -145,14 +168,14 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     assert started.headers["location"] == f"{API}/team-flights/{tid}"
     assert team["status"] == "flying" and team["plan_id"] == job["plan_id"]
     assert [(m["name"], m["vehicle_id"]) for m in team["members"]] == list(vids.items())
-    flights = {m["name"]: m["flight_id"] for m in team["members"]}
-    assert len(set(flights.values())) == 3
+    assert len({m["flight_id"] for m in team["members"]}) == 3
     busy = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids})
     assert busy.status_code == 409 and "one flight per vehicle" in busy.json()["detail"], busy.text
     assert _ok(c.get(f"{API}/team-flights"))["total"] == 1 and _ok(c.get(f"{API}/flights"))["total"] == 3
+    gate = _gate_opened(c, tid, 3)
+    flights = {m["name"]: m["flight_id"] for m in gate["members"]}
 
-    until(lambda: all(_ok(c.get(f"{API}/flights/{f}"))["progress"] > 0.15 for f in flights.values()), 60,
-          "every member flying its plan")
+    until(lambda: _past(c, flights.values(), 0.15), 60, "every member flying its plan")
     # one scan from each vehicle's telemetry: all three into the mission's one map
     scans = []
     for k, (name, vid) in enumerate(vids.items()):
@@ -185,10 +208,12 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
           "bravo holding after its link returned")
     for name in ("alpha", "charlie"):
         flight = _ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
+        assert flight["report"]["plan_offset_s"] == pytest.approx(gate["common_plan_time_s"], abs=0.01)
         assert flight["report"]["outcome"] == "completed" and not [
             e for e in flight["report"]["events"] if e["kind"] == "heartbeat_lost"], name
 
 
+@pytest.mark.slow  # about 30 s: the start gate, a hold, a resume, an RTL and an abort of two vehicles
 def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, make_fake):
     c = server
     mid, job = _planned(c, team_mission(2))
@@ -197,9 +222,9 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
             "bravo": _register(c, _fake(make_fake, "px4", 8), "quad-b")}
     tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE}),
               201)["id"]
-    first = {m["name"]: m["flight_id"] for m in _team(c, tid)["members"]}
-    until(lambda: all(_ok(c.get(f"{API}/flights/{f}"))["progress"] > 0.1 for f in first.values()), 60,
-          "both flying their plans")
+    first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
+    gated = {m["name"]: m["flights"][0] for m in _team(c, tid)["members"]}
+    until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
     assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held
     until(lambda: _team(c, tid)["status"] == "held", 30, "the team held")
@@ -214,7 +239,7 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     assert team["status"] == "flying"
     now = {m["name"]: m["flight_id"] for m in team["members"]}
     assert all(now[n] != first[n] for n in now)
-    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [first[n], now[n]] for n in now}
+    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [gated[n], first[n], now[n]] for n in now}
 
     # one vehicle home: the member flight's own route; the other flies on
     home = _ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))
