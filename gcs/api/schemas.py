@@ -360,6 +360,9 @@ class TeamFlightOut(BaseModel):
     start_gate: str = Field(
         description="the common start: each member holds at its start until all are at theirs, then all "
                     "resume at once (their second flight flies the plan); what it did so far")
+    plan_clock_spread_s: float | None = Field(
+        default=None, description="how far apart the members' plan clocks are now, plan seconds (from the "
+                                  "vehicle processes' progress; null unless two or more fly their plans)")
     created_at: datetime
     links: dict[str, str]
 

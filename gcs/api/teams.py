@@ -233,18 +233,18 @@ class StartGate(threading.Thread):
             for name, (vid, fid) in list(pending.items()):
                 active = self._fleet.active(vid)
                 if active is None or active.flight_id != fid:  # ended before its start: left out
-                    dropped.append(name)
+                    dropped.append(f"{name} ({self._ended(fid)})")
                     del pending[name]
                 elif active.progress.get("phase") == "plan" and \
                         float(active.progress.get("plan_time_s", 0.0)) >= GATE_HOLD_AFTER_S:
                     try:
                         self._fleet.command(fid, "hold")
                         held[name] = fid
-                    except ServiceError:
-                        dropped.append(name)
+                    except ServiceError as exc:
+                        dropped.append(f"{name} (not held: {exc.message})")
                     del pending[name]
             time.sleep(GATE_POLL_S)
-        dropped += list(pending)  # the timeout: those not at their starts fly on, on their own clocks
+        dropped += [f"{n} (not at its start within {GATE_TIMEOUT_S:.0f} s)" for n in pending]  # fly on their own clocks
         if not held:
             self._say("no member reached its start: " + ", ".join(dropped))
             return
@@ -264,6 +264,11 @@ class StartGate(threading.Thread):
                   f"from plan time {common:.2f} s"
                   + (f"; not resumed: {'; '.join(failed)}" if failed else "")
                   + (f"; {', '.join(dropped)} did not reach their starts" if dropped else ""))
+
+    def _ended(self, flight_id: int) -> str:
+        with self._sessions() as session:
+            row = session.get(Flight, flight_id)
+            return "gone" if row is None else f"flight {flight_id} {row.status}: {row.message}"
 
     def _wait_held(self, flight_id: int) -> bool:
         """The member's hold is written (``held``), so it can be resumed."""
@@ -328,8 +333,17 @@ def _who(m: TeamMemberOut) -> str:
     return f"{m.name} (vehicle {m.vehicle_id}, flight {m.flight_id})"
 
 
-def team_out(session: Session, row: TeamFlight) -> TeamFlightOut:
-    """The team flight with its members' state; its status and message from theirs (module docstring)."""
+def clock_spread_s(members: list[TeamMemberOut], live: list[dict[str, Any]]) -> float | None:
+    """How far apart the members' plan clocks are now (plan seconds), from the vehicle processes'
+    progress ``live`` (:meth:`Fleet.snapshot`); None unless two or more fly their plans."""
+    current = {m.flight_id for m in members}
+    times = [float(f["plan_time_s"]) for f in live if f["flight_id"] in current and f.get("phase") == "plan"]
+    return round(max(times) - min(times), 3) if len(times) >= 2 else None
+
+
+def team_out(session: Session, row: TeamFlight, live: list[dict[str, Any]] | None = None) -> TeamFlightOut:
+    """The team flight with its members' state; its status and message from theirs (module docstring).
+    ``live``: the fleet's progress snapshot, for ``plan_clock_spread_s``."""
     members = [_member_out(*m) for m in _members(session, row)]
     statuses = [m.status for m in members]
     failed = [m for m in members if m.status in ("failed", "interrupted")]
@@ -365,7 +379,7 @@ def team_out(session: Session, row: TeamFlight) -> TeamFlightOut:
         id=row.id, mission_id=row.mission_id, plan_id=row.plan_id, status=status, message=message,
         policy="rtl" if row.policy == "rtl" else "hold", time_scale=row.time_scale, members=members,
         failed=[m.name for m in failed], link_lost=[m.name for m in lost], created_at=utc(row.created_at),
-        start_gate=gate,
+        start_gate=gate, plan_clock_spread_s=None if live is None else clock_spread_s(members, live),
         links={"self": f"{API}/team-flights/{row.id}", "plan": f"{API}/plans/{row.plan_id}",
                "mission": f"{API}/missions/{row.mission_id}", "map": f"{API}/missions/{row.mission_id}/map"},
     )
@@ -422,7 +436,7 @@ def command_team(sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: 
         raise Conflict(f"team flight {team_flight_id}: {action} applies to no member: "
                        + "; ".join(f"{r.name}: {r.message}" for r in results))
     with sessions() as session:
-        out = team_out(session, team_or_404(session, team_flight_id))
+        out = team_out(session, team_or_404(session, team_flight_id), fleet.snapshot())
     return TeamCommandOut(action=action, results=results, team_flight=out)  # type: ignore[arg-type]
 
 

@@ -121,7 +121,7 @@ def test_delete_removes_plans_and_jobs(client):
     assert client.get(f"{API}/jobs", params={"mission_id": mid}).json()["items"] == []
 
 
-def test_a_team_mission_is_stored_but_its_plan_is_refused_naming_gcs_plan(client):
+def test_a_team_mission_is_stored_planned_as_a_team_and_never_replanned_for_one_vehicle(client):
     mission = small_mission()
     start = mission.pop("start")
     mission.pop("goal", None)
@@ -132,6 +132,9 @@ def test_a_team_mission_is_stored_but_its_plan_is_refused_naming_gcs_plan(client
         {"name": "bravo", "start": {"position_m": [start["position_m"][0], start["position_m"][1] + 30]}}]}
     created = client.post(f"{API}/missions", json=mission)
     assert created.status_code == 201, created.text
-    refused = client.post(f"{API}/missions/{created.json()['id']}/plan")
-    assert refused.status_code == 409 and "gcs plan" in refused.json()["detail"]
-    assert client.get(f"{API}/jobs").json()["items"] == []
+    mid = created.json()["id"]
+    replan = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": 1, "duration_s": 10})
+    assert replan.status_code == 409 and "names a team" in replan.json()["detail"], replan.text
+    job = client.post(f"{API}/missions/{mid}/plan")  # tests/service/test_team_flights.py plans and flies one
+    assert job.status_code == 202 and job.json()["kind"] == "plan", job.text
+    assert client.post(f"{API}/jobs/{job.json()['id']}/cancel").json()["status"] == "cancelled"

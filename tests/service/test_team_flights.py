@@ -8,6 +8,7 @@ holds when the link returns) while the others complete; every vehicle's scans fe
 from __future__ import annotations
 
 import copy
+import json
 import math
 import time
 from typing import Any
@@ -15,6 +16,7 @@ from typing import Any
 import httpx
 import pytest
 from service_helpers import AUTH, TOKEN, until
+from websockets.sync.client import connect
 
 from gcs.api.server import ServiceProcess
 from gcs.cli.demo_cmd import scenario_mission
@@ -92,6 +94,21 @@ def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
     return {**team, "common_plan_time_s": common}
 
 
+def _clock_spread_s(c: httpx.Client, mid: int, flight_ids: list[int]) -> float:
+    """The members' plan times in one live snapshot (the vehicle processes' own clocks, 10 Hz),
+    once all fly their plans: the largest difference between two, plan seconds."""
+    with connect(f"ws://{str(c.base_url).removeprefix('http://').rstrip('/')}{API}/stream?mission_id={mid}") as ws:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            snap = {f["flight_id"]: f for f in json.loads(ws.recv(timeout=10))["flights"]}
+            if all(snap.get(f, {}).get("phase") == "plan" and snap[f]["plan_time_s"] > 0 for f in flight_ids):
+                times = [snap[f]["plan_time_s"] for f in flight_ids]
+                return max(times) - min(times)
+    states = [(f, _ok(c.get(f"{API}/flights/{f}"))["status"], _ok(c.get(f"{API}/flights/{f}"))["message"])
+              for f in flight_ids]
+    raise AssertionError(f"flights {flight_ids} not all flying their plans within 30 s: {states}")
+
+
 def _past(c: httpx.Client, flight_ids: Any, fraction: float) -> bool:
     """Every flight past ``fraction`` of its plan; fails at once, with its message, on one that ended."""
     flights = [_ok(c.get(f"{API}/flights/{f}")) for f in flight_ids]
@@ -162,7 +179,8 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     flavors = {"alpha": "px4", "bravo": "ardupilot", "charlie": "px4"}
     fakes = {name: _fake(make_fake, flavor, seed) for seed, (name, flavor) in enumerate(flavors.items(), 3)}
     vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
-    started = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE})
+    started = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+                                                      "set_vehicle_limits": True})
     team = _ok(started, 201)
     tid = team["id"]
     assert started.headers["location"] == f"{API}/team-flights/{tid}"
@@ -175,6 +193,12 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     gate = _gate_opened(c, tid, 3)
     flights = {m["name"]: m["flight_id"] for m in gate["members"]}
 
+    spread = _clock_spread_s(c, mid, list(flights.values()))
+    print(f"mixed team's plan clocks after the start gate: {spread:.3f} s apart (plan time, time scale "
+          f"{TIME_SCALE:g}); the service says {_team(c, tid)['plan_clock_spread_s']}")
+    # the resumes' hand-overs apart (an ArduCopter's is the slowest), not the take-offs and transits
+    # (without the gate the last member began its plan about 28 plan seconds after the first)
+    assert spread <= 2.0 * TIME_SCALE
     until(lambda: _past(c, flights.values(), 0.15), 60, "every member flying its plan")
     # one scan from each vehicle's telemetry: all three into the mission's one map
     scans = []
@@ -220,10 +244,14 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     assert job["status"] == "succeeded", job
     vids = {"alpha": _register(c, _fake(make_fake, "px4", 7), "quad-a"),
             "bravo": _register(c, _fake(make_fake, "px4", 8), "quad-b")}
-    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE}),
+    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+                                                      "set_vehicle_limits": True}),
               201)["id"]
     first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
     gated = {m["name"]: m["flights"][0] for m in _team(c, tid)["members"]}
+    spread = _clock_spread_s(c, mid, list(first.values()))
+    print(f"two PX4s' plan clocks after the start gate: {spread:.3f} s apart (plan time, time scale {TIME_SCALE:g})")
+    assert spread <= 1.0 * TIME_SCALE
     until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
     assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held

@@ -47,25 +47,26 @@ def fly_team(body: TeamFlightIn, _who: PilotScope, services: ServicesDep, fleet:
     row = teams.start_team_flight(services.sessions, fleet, body)
     response.headers["Location"] = f"{API}/team-flights/{row.id}"
     with services.sessions() as session:
-        return teams.team_out(session, teams.team_or_404(session, row.id))
+        return teams.team_out(session, teams.team_or_404(session, row.id), fleet.snapshot())
 
 
 @router.get("", response_model=TeamFlightPage, responses={422: {"model": ErrorOut}})
-def list_team_flights(session: SessionDep, page: PageDep,
+def list_team_flights(session: SessionDep, page: PageDep, fleet: FleetDep,
                       mission_id: int | None = Query(default=None, ge=1, le=MAX_ID)) -> TeamFlightPage:  # noqa: B008
     """Every team flight, oldest first (``?mission_id=`` filters), one page at a time."""
     query = select(TeamFlight).order_by(TeamFlight.id)
     if mission_id is not None:
         query = query.where(TeamFlight.mission_id == mission_id)
     rows, total = page_rows(session, query, limit=page.limit, offset=page.offset)
-    return TeamFlightPage(items=[teams.team_out(session, r) for r in rows], total=total,
+    live = fleet.snapshot()
+    return TeamFlightPage(items=[teams.team_out(session, r, live) for r in rows], total=total,
                           limit=page.limit, offset=page.offset)
 
 
 @router.get("/{team_flight_id}", response_model=TeamFlightOut, responses=_ERRORS)
-def read_team_flight(team_flight_id: TeamFlightId, session: SessionDep) -> TeamFlightOut:
+def read_team_flight(team_flight_id: TeamFlightId, session: SessionDep, fleet: FleetDep) -> TeamFlightOut:
     """The team flight, its status from its members' flights, and each member's flight."""
-    return teams.team_out(session, teams.team_or_404(session, team_flight_id))
+    return teams.team_out(session, teams.team_or_404(session, team_flight_id), fleet.snapshot())
 
 
 @router.post("/{team_flight_id}/hold", response_model=TeamCommandOut, responses=_ERRORS)
