@@ -140,6 +140,7 @@ def flight_out(flight: Flight, replans: list[Replan] | None = None) -> FlightOut
         id=flight.id, mission_id=flight.mission_id, plan_id=flight.plan_id, vehicle_id=flight.vehicle_id,
         status=flight.status, message=flight.message, progress=flight.progress,
         time_scale=flight.time_scale, report=flight.report, adaptive=adaptive, vehicle_setup=flight.vehicle_setup,
+        team_flight_id=flight.team_flight_id, team_member=flight.team_member,
         created_at=utc(flight.created_at), updated_at=utc(flight.updated_at),
     )
 

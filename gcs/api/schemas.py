@@ -459,6 +459,8 @@ class FlightOut(BaseModel):
     report: dict[str, Any] | None
     adaptive: FlightAdaptiveOut | None = Field(
         default=None, description="an adaptive flight's settings and (in GET /flights/{id}) its replans")
+    team_flight_id: int | None = Field(default=None, description="the team flight it is a member flight of")
+    team_member: str | None = Field(default=None, description="its team vehicle's name in the team plan")
     vehicle_setup: dict[str, Any] | None = Field(
         default=None, description="what the flight changed on the vehicle, restored when it ends: "
         "limits_raised ({param: [old, new]}) and failsafe (PX4's offboard-loss action); null when nothing. "

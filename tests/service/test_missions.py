@@ -137,4 +137,8 @@ def test_a_team_mission_is_stored_planned_as_a_team_and_never_replanned_for_one_
     assert replan.status_code == 409 and "names a team" in replan.json()["detail"], replan.text
     job = client.post(f"{API}/missions/{mid}/plan")  # tests/service/test_team_flights.py plans and flies one
     assert job.status_code == 202 and job.json()["kind"] == "plan", job.text
-    assert client.post(f"{API}/jobs/{job.json()['id']}/cancel").json()["status"] == "cancelled"
+    done = wait_job(client, job.json()["id"])
+    assert done["plan_id"] is not None, done
+    plan = client.get(f"{API}/missions/{mid}/plan").json()
+    assert plan["kind"] == "team" and [v["name"] for v in plan["vehicles"]] == ["alpha", "bravo"]
+    assert plan["feasible"] is (done["status"] == "succeeded")

@@ -232,6 +232,7 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
           "bravo holding after its link returned")
     for name in ("alpha", "charlie"):
         flight = _ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
+        assert (flight["team_flight_id"], flight["team_member"], flight["plan_id"]) == (tid, name, job["plan_id"])
         assert flight["report"]["plan_offset_s"] == pytest.approx(gate["common_plan_time_s"], abs=0.01)
         assert flight["report"]["outcome"] == "completed" and not [
             e for e in flight["report"]["events"] if e["kind"] == "heartbeat_lost"], name
