@@ -170,6 +170,34 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
         assert state["armed"] is False and _ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
 
 
+@pytest.mark.slow  # about 26 s: a plan job, two take-offs, the start gate and a 15 s search at time scale 4
+def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_feed_the_map(server, make_fake):
+    c = server
+    mid, job = _planned(c, {**team_mission(2), "duration_s": 15})  # a short search: a test of seconds
+    assert job["status"] == "succeeded", job
+    fakes = {"alpha": _fake(make_fake, "px4", 11), "bravo": _fake(make_fake, "px4", 12)}
+    vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
+    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+                                                "set_vehicle_limits": True}), 201)["id"]
+    flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
+    until(lambda: _past(c, flights.values(), 0.2), 30, "both flying their plans")
+    for k, (name, vid) in enumerate(vids.items()):  # each vehicle's frame, into the mission's one map
+        scan = _ok(c.post(f"{API}/missions/{mid}/scans",
+                          json={"time_s": 1.0 + k, "use_telemetry": True, "vehicle_id": vid}), 201)
+        truth = fakes[name].state
+        assert math.dist(scan["position_m"], (truth.position_ned_m[1], truth.position_ned_m[0])) < 15.0, name
+    scans = _ok(c.get(f"{API}/missions/{mid}/scans"))["items"]
+    assert len(scans) == 2 and math.dist(scans[0]["position_m"], scans[1]["position_m"]) > 5.0
+    assert _ok(c.get(f"{API}/missions/{mid}/map"))["scans"] == 2
+    until(lambda: _team(c, tid)["status"] != "flying", 60, "the team done")
+    team = _team(c, tid)
+    assert team["status"] == "completed" and team["message"] == "completed: every vehicle flew its plan", team
+    assert team["failed"] == [] and team["link_lost"] == [] and team["plan_clock_spread_s"] is None
+    for m in team["members"]:
+        flight = _ok(c.get(f"{API}/flights/{m['flight_id']}"))
+        assert flight["status"] == "succeeded" and flight["report"]["outcome"] == "completed", flight["message"]
+
+
 @pytest.mark.slow  # about 50 s: the fake ArduCopter's take-off, three vehicles, a link cut and its return
 def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_every_scan_feeds_one_map(
         server, make_fake):
