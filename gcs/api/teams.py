@@ -295,20 +295,20 @@ class StartGate(threading.Thread):
 
 
 def _all(prepare: Callable[[str], PreparedFlight], order: list[str]
-         ) -> tuple[dict[str, PreparedFlight], ServiceError | None]:
-    """Prepare every member at once (each waits on its own vehicle); the prepared ones and the first refusal."""
+         ) -> tuple[dict[str, PreparedFlight], BaseException | None]:
+    """Prepare every member at once (each waits on its own vehicle); the prepared ones and the first
+    refusal (a :class:`ServiceError`, or anything else that went wrong: the caller cancels the
+    prepared ones before raising it)."""
     with ThreadPoolExecutor(max_workers=len(order), thread_name_prefix="team-prepare") as pool:
         futures = {name: pool.submit(prepare, name) for name in order}
     done: dict[str, PreparedFlight] = {}
-    refusal: ServiceError | None = None
+    refusal: BaseException | None = None
     for name in order:
         exc = futures[name].exception()
         if exc is None:
             done[name] = futures[name].result()
-        elif isinstance(exc, ServiceError):
-            refusal = refusal or exc
-        else:
-            raise exc
+        elif refusal is None:  # the first in team order
+            refusal = exc
     return done, refusal
 
 

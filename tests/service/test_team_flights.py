@@ -7,7 +7,6 @@ holds when the link returns) while the others complete; every vehicle's scans fe
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import time
@@ -23,21 +22,20 @@ from gcs.cli.demo_cmd import scenario_mission
 
 API = "/api/v1"
 TIME_SCALE = 4.0
-HEARTBEAT_TIMEOUT_S = 1.5
+HEARTBEAT_TIMEOUT_S = 3.0  # the default; the fakes send a heartbeat a second, from this (busy) process
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
 DONE = ("succeeded", "held", "failed", "aborted", "interrupted")
 
 
-def team_mission(size: int, **vehicle: Any) -> dict[str, Any]:
-    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each (plans in seconds)."""
+def team_mission(size: int) -> dict[str, Any]:
+    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each: a plan in seconds
+    (the budget is wall time: a loaded machine plans less, so it is not cut to the bone)."""
     d = scenario_mission("team/team-3-detection-2")
     d["name"] = f"team-{size}-service"
     d["team"]["vehicles"] = d["team"]["vehicles"][:size]
     d["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
-                    "initial_guess": "straight", "time_budget_s": 1.5 * size}
-    for v in d["team"]["vehicles"]:
-        v.update(copy.deepcopy(vehicle))
+                    "initial_guess": "straight", "time_budget_s": 2.5 * size}
     return d
 
 
@@ -149,12 +147,9 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
     refused({"vehicles": {"alpha": px4, "bravo": px4}}, 422, "vehicle 1 is listed twice", "body.vehicles.bravo")
     refused({"vehicles": {"alpha": px4}}, 422, "team vehicle 'bravo' has no vehicle")
     refused({"vehicles": {"alpha": px4, "bravo": ardu, "zulu": 3}}, 422, "body.vehicles.zulu", "not a vehicle of the team")
-    other, _ = _planned(c, team_mission(2))
-    refused({"vehicles": {"alpha": px4, "bravo": ardu}, "plan_id": job["plan_id"] + 1}, 422,
-            f"belongs to mission {other}")
-
     # a team whose second vehicle cannot reach its goal in time: planned, not certified, not flown
     slow = team_mission(2)
+    slow["planner"]["time_budget_s"] = 1.0
     slow["team"]["vehicles"][1]["goal"] = {"position_m": [195, 100]}
     slow["team"]["vehicles"][1]["vehicle"] = {"v_min_m_s": 0, "v_max_m_s": 2.0, "turn_rate_max_deg_s": 150}
     bad, bad_job = _planned(c, slow)
@@ -162,6 +157,8 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
     assert bad_job["status"] == "failed" and bad_plan["feasible"] is False, bad_job
     r = c.post(f"{API}/team-flights", json={"mission_id": bad, "vehicles": {"alpha": px4, "bravo": ardu}})
     assert r.status_code == 409 and "not certified feasible" in r.json()["detail"] and "bravo" in r.json()["detail"]
+    refused({"vehicles": {"alpha": px4, "bravo": ardu}, "plan_id": bad_job["plan_id"]}, 422,
+            f"belongs to mission {bad}")
 
     assert _ok(c.get(f"{API}/flights"))["items"] == []
     assert _ok(c.get(f"{API}/team-flights"))["total"] == 0
@@ -245,7 +242,7 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     team = _team(c, tid)
     assert team["status"] == "flying" and "bravo" in team["message"] and "lost its link" in team["message"]
     assert "the others fly on" in team["message"] and team["failed"] == ["bravo"]
-    assert lost <= HEARTBEAT_TIMEOUT_S + 3.0
+    assert lost <= HEARTBEAT_TIMEOUT_S + 3.0  # the timeout, a status period, the writer, a loaded machine
     time.sleep(1.0)
     fakes["bravo"].faults.link_up = True
     until(lambda: _team(c, tid)["status"] != "flying", 90, "every member ended")
