@@ -280,7 +280,7 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     assert spread <= 1.0 * TIME_SCALE
     until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
-    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held
+    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held["results"]
     until(lambda: _team(c, tid)["status"] == "held", 30, "the team held")
     for vid in vids.values():
         assert _ok(c.get(f"{API}/vehicles/{vid}/state"))["mode"] == HOLD["px4"]
