@@ -316,7 +316,7 @@ class Flight:
         flavor = self._require_flavor()
         self._set_phase(Phase.TAKEOFF)
         state = self.link.state
-        pos = np.array(state.position_ned_m, dtype=float)
+        pos = self._position_for_setpoints(state)
         here = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
         self._event("handover", f"taking over in {state.mode} at {state.altitude_m:.1f} m")
         self.streamer.start(ConstantSource(here), expected_modes={flavor.setpoint_mode, flavor.hold_mode})
@@ -332,7 +332,7 @@ class Flight:
         flavor = self._require_flavor()
         self._set_phase(Phase.TAKEOFF)
         state = self.link.state
-        pos = np.array(state.position_ned_m, dtype=float)
+        pos = self._position_for_setpoints(state)
         climb = hold_setpoint(np.array([pos[0], pos[1], -self.altitude_m]), yaw_rad=state.yaw_rad or 0.0)
         # the vehicle stays in its setpoint mode from the ground on: where the autopilot's own
         # take-off would leave it (PX4's AUTO.TAKEOFF), the climb is flown on the setpoint itself
@@ -361,6 +361,23 @@ class Flight:
             timeout_s=self.options.phase_timeout_s / self.time_scale, what=what,
         )
         self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
+
+    def _position_for_setpoints(self, s: VehicleState) -> np.ndarray:
+        pos = self._mission_ned(s)
+        if pos is None:
+            raise PreflightError("no position of the vehicle in the mission frame to hold it at")
+        return pos
+
+    def _mission_ned(self, s: VehicleState) -> np.ndarray | None:
+        """The vehicle's position as the setpoints are written: north, east in the mission frame
+        (from its latitude and longitude when the mission has an origin: the autopilot's own local
+        frame starts at its home, which need not be the origin), down from its local frame."""
+        if s.position_ned_m is None:
+            return None
+        xy = self._mission_xy(s)
+        if xy is None:
+            return None
+        return np.array([xy[1], xy[0], float(s.position_ned_m[2])])
 
     def _mission_xy(self, s: VehicleState) -> np.ndarray | None:
         """The vehicle's horizontal position in the mission frame (x east, y north)."""
@@ -475,9 +492,10 @@ class Flight:
         self.streamer.switch(ConstantSource(hold_setpoint(target, yaw_rad=yaw)), expected_modes=self._expected_modes)
 
         def at_start(s: VehicleState) -> bool:
-            if s.position_ned_m is None or s.velocity_ned_m_s is None or s.yaw_rad is None:
+            here = self._mission_ned(s)
+            if here is None or s.velocity_ned_m_s is None or s.yaw_rad is None:
                 return False
-            err = np.asarray(s.position_ned_m) - target
+            err = here - target
             yaw_err = abs(math.remainder(s.yaw_rad - yaw, 2 * math.pi))
             return (
                 float(np.hypot(err[0], err[1])) <= opts.start_tolerance_m

@@ -91,13 +91,30 @@ def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, t
     assert {"HEARTBEAT", "COMMAND_LONG", "COMMAND_ACK", "LOCAL_POSITION_NED"} <= set(msgs)
 
 
+HOME_FROM_ORIGIN_M = np.array([12.0, -9.0])  # x east, y north: the vehicle's home is not the mission's origin
+
+
 @RERUN_IF_STALLED
 def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_link, trajectory):
-    fake = make_fake("ardupilot", time_scale=TIME_SCALE, listen="tcpin:127.0.0.1:0", home_lat_deg=45.0, home_lon_deg=7.0)
-    link = make_link(f"tcp:127.0.0.1:{fake.address[1]}")
+    """The autopilot's local frame starts at its home, here 15 m from the mission's origin: the
+    take-off, the way to the start and its check, the plan and the tracking are all in the
+    mission's frame (from latitude and longitude), never in the autopilot's local one."""
     origin = LocalTangentPlane(lat_deg=45.0, lon_deg=7.0)
+    (home_lat,), (home_lon,) = origin.to_geodetic(HOME_FROM_ORIGIN_M[None, :])
+    fake = make_fake("ardupilot", time_scale=TIME_SCALE, listen="tcpin:127.0.0.1:0", home_lat_deg=float(home_lat),
+                     home_lon_deg=float(home_lon))
+    link = make_link(f"tcp:127.0.0.1:{fake.address[1]}")
     report, meter = _fly(link, trajectory, origin=origin)
-    _assert_followed(report, fake, trajectory, meter)
+    assert report.outcome == "completed", report.message
+    tr = report.tracking
+    assert tr is not None and tr.samples >= 30 and tr.altitude_error_max_m < 1.0
+    _check_tracking(meter, tr, trajectory, max_bound_m=MAX_BOUND_M)
+    # the fake's truth is NED about its home: in the mission frame it ends holding at the plan's end
+    end = trajectory.position(np.array([trajectory.duration_s]))[0]
+    truth = fake.state
+    at = HOME_FROM_ORIGIN_M + np.array([truth.position_ned_m[1], truth.position_ned_m[0]])
+    assert truth.mode == HOLD["ardupilot"] and truth.armed and not truth.landed
+    assert math.dist(at, end) < 1.5, (at, end)
     assert report.options["frame"] == "global_int"
     link.close()
     msgs = [m.get_type() for _, m in read_tlog(report.tlog_path)]
