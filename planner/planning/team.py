@@ -27,6 +27,7 @@ what is left of it shared by the calls still to make (the split is part of the b
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ import numpy as np
 
 from planner.curves.separation import PairSeparation, pair_separation, team_separation
 from planner.errors import PlanCancelled
-from planner.formats.mission import GridTarget, Mission
+from planner.formats.mission import GridTarget, Mission, PolygonObstacle
 from planner.formats.planfile import PlanFile
 from planner.formats.teamfile import (
     PairCertificate,
@@ -45,7 +46,13 @@ from planner.formats.teamfile import (
     TeamSolverReport,
     TeamVehiclePlan,
 )
-from planner.patterns.team_split import node_objectives, split_lawnmowers, start_axis, strip_masks
+from planner.patterns.team_split import (
+    node_objectives,
+    split_lawnmowers,
+    start_axis,
+    strip_masks,
+    team_regions,
+)
 from planner.planning.ladder import plan_mission
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
@@ -58,6 +65,8 @@ IMPROVE_RTOL = 1e-6  # a replan is kept when it lowers the team's J by more than
 CERTIFY_RESERVE = 0.04  # share of the budget kept for the separation certificate and the report
 REPAIRS = 2  # replans of a vehicle still too close to another after the rounds
 REPAIR_SHARE = 0.1  # share of the budget kept for them (unused when every pair holds)
+FENCE_SLACK_M = 0.1  # a fenced vehicle stays this much beyond half the separation from the others' regions
+START_ROOM_M = 1.0  # and its start this much beyond its fences' safety distance
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
 
 
@@ -108,6 +117,33 @@ def _near_path(cells_xy: np.ndarray, poses_xy: np.ndarray, radius_m: float) -> n
     return near
 
 
+def _fenced(member: Mission, fences: list[PolygonObstacle]) -> Mission:
+    """``member`` with the other vehicles' regions (grown) as no-fly zones besides its own obstacles."""
+    return member.model_copy(update={"obstacles": [*member.obstacles, *fences]})
+
+
+def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: np.ndarray,
+                 sep: float) -> tuple[list[int], int]:
+    """The plan of every vehicle among its ``options`` (label, plan, exposure ``(N,)``) that brings the fewest pairs
+    closer than ``sep``, the lowest team J among those; and how many pairs are too close. Every pair of options is
+    certified once."""
+    holds: dict[tuple[int, int, int, int], bool] = {}
+
+    def apart(u: int, a: int, v: int, b: int) -> bool:
+        if (u, a, v, b) not in holds:
+            holds[(u, a, v, b)] = pair_separation(options[u][a][1].pieces(), options[v][b][1].pieces(),
+                                                  separation_m=sep).holds
+        return holds[(u, a, v, b)]
+    best: tuple[int, float, list[int]] | None = None
+    for combo in itertools.product(*[range(len(o)) for o in options]):  # at most 2^V choices
+        bad = sum(not apart(u, combo[u], v, combo[v]) for u in range(len(combo)) for v in range(u + 1, len(combo)))
+        value = team_miss(prior, [options[v][k][2] for v, k in enumerate(combo)])
+        if best is None or (bad, value) < best[:2]:
+            best = (bad, value, list(combo))
+    assert best is not None
+    return best[2], best[0]
+
+
 def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:
     """The other vehicles whose plans ``plan`` (vehicle ``v``'s) is not certified ``sep`` apart from."""
     return [u for u in range(len(plans)) if u != v
@@ -129,10 +165,6 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     budget = mission.planner.time_budget_s
     deadline = t0 + (1.0 - CERTIFY_RESERVE - REPAIR_SHARE) * budget
     repair_deadline = t0 + (1.0 - CERTIFY_RESERVE) * budget
-    calls = count * (1 + (rounds if count > 1 else 0))
-
-    def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
-        return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
     tried: list[dict[str, Any]] = []
     notes: list[str] = []
     # strips side by side across the axis the starts spread along (no vehicle crosses another to its strip);
@@ -145,35 +177,49 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                      f"{'xy'[reference.split.axis]}; split-area lawnmowers on that split J {reference.objective:.6f}")
     else:
         masks = np.ones((1, len(prior)), dtype=bool)
-    plans: list[PlanFile] = []
-    exposures: list[np.ndarray] = []
+    # regions: the area cut between the vehicles so that each holds its start and its strip; a vehicle kept
+    # inside its own region, fenced off the others' grown by what separation needs, is separated by construction
+    regions = None
+    grow = [sep / 2 - m.safety_distance_m + FENCE_SLACK_M for m in members]
+    if reference is not None:
+        clearance = max(max(g, 0.0) + 2 * m.safety_distance_m for g, m in zip(grow, members, strict=True)) + START_ROOM_M
+        regions = team_regions(mission, reference.split, clearance_m=clearance)
+        notes.append("regions: none of the strips' orders gives every start room inside its own region"
+                     if regions is None else
+                     "regions: the area cut between the vehicles (strips in the order "
+                     + ", ".join(names[v] for v in regions.split.order) + f"), each fenced {sep / 2:g} m off the others")
+    region_masks = regions.masks(contexts[0].grid.cells_xy) if regions is not None else masks
+    calls = count * ((2 if regions is not None else 1) + (rounds if count > 1 else 0))
+
+    def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
+        return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
+    options: list[list[tuple[str, PlanFile, np.ndarray]]] = []
+    done = 0
     for v in range(count):
         if should_stop is not None and should_stop():
             raise PlanCancelled("team planning was cancelled")
-        report(v / (count * (1 + rounds)), f"{names[v]}: its strip")
-        values = prior * masks[v]
-        res = plan_mission(_on_prior(members[v], values, per_call(v)), should_stop=should_stop)
+        report(done / calls, f"{names[v]}: its strip")
+        res = plan_mission(_on_prior(members[v], prior * masks[v], per_call(done)), should_stop=should_stop)
+        done += 1
         tried.append({"vehicle": names[v], "stage": "strip", "objective": res.objective, "feasible": res.success})
-        conflicts = [u for u in range(v) if not pair_separation(plans[u].pieces(), res.plan.pieces(),
-                                                                separation_m=sep).holds]
-        if conflicts:  # replan once away from the earlier vehicles' paths
-            times = np.linspace(0.0, mission.nominal_duration_s, mission.planner.time_samples)
-            radius = sep + max(c.sensor.range_max_m for c in contexts)
-            near = np.zeros(len(prior), dtype=bool)
-            for u in conflicts:
-                near |= _near_path(contexts[0].grid.cells_xy, plans[u].trajectory().position(times), radius)
-            again = plan_mission(_on_prior(members[v], values * ~near, per_call(v)), should_stop=should_stop)
-            clear = all(pair_separation(plans[u].pieces(), again.plan.pieces(), separation_m=sep).holds
-                        for u in range(v))
-            tried.append({"vehicle": names[v], "stage": "strip, away from " + ", ".join(names[u] for u in conflicts),
-                          "objective": again.objective, "feasible": again.success and clear})
-            if clear or not again.success:
-                res = again if again.success else res
-            notes.append(f"{names[v]}: its first plan came closer than {sep:g} m to "
-                         f"{', '.join(names[u] for u in conflicts)}; replanned away from their paths"
-                         + ("" if clear else " (still too close)"))
-        plans.append(res.plan)
-        exposures.append(plan_exposure(objs[v], res.plan, members[v]))
+        here = [("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]))] if res.success else []
+        if regions is not None:
+            report(done / calls, f"{names[v]}: its region")
+            fenced = _fenced(members[v], regions.fences(v, grow[v]))
+            again = plan_mission(_on_prior(fenced, prior * region_masks[v], per_call(done)), should_stop=should_stop)
+            done += 1
+            tried.append({"vehicle": names[v], "stage": "region", "objective": again.objective,
+                          "feasible": again.success})
+            if again.success:
+                here.append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v])))
+        if not here:  # nothing certified: the strip plan is reported with its violations
+            here.append(("strip", res.plan, plan_exposure(objs[v], res.plan, members[v])))
+        options.append(here)
+    pick, bad = _best_choice(options, prior, sep)
+    plans = [options[v][k][1] for v, k in enumerate(pick)]
+    exposures = [options[v][k][2] for v, k in enumerate(pick)]
+    notes.append("starts: " + ", ".join(f"{names[v]} its {options[v][k][0]} plan" for v, k in enumerate(pick))
+                 + (f" ({bad} pair{'s' if bad != 1 else ''} too close)" if bad else " (every pair certified apart)"))
     value = team_miss(prior, exposures)
     j_after = [value]
     accepted = 0
@@ -181,24 +227,35 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         for v in range(count):
             if time.perf_counter() > deadline or (should_stop is not None and should_stop()):
                 break
-            report((count * (1 + r) + v) / (count * (1 + rounds)), f"{names[v]}: round {r + 1}")
+            report(done / calls, f"{names[v]}: round {r + 1}")
             weights = others_weights(prior, exposures, v)
-            res = plan_mission(_on_prior(members[v], weights, per_call(count * (1 + r) + v)), should_stop=should_stop,
-                               warm_start=plans[v].pieces())
-            if not res.success:
-                tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": None, "feasible": False})
-                continue
-            e_new = plan_exposure(objs[v], res.plan, members[v])
-            new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
-            bad_new = _too_close(plans, v, res.plan, sep)
             bad_old = _too_close(plans, v, plans[v], sep)
-            # a replan that brings fewer pairs too close is kept (repair first); else one as clear with a lower J
-            keep = len(bad_new) < len(bad_old) or (len(bad_new) == len(bad_old) and new_value < value * (1 - IMPROVE_RTOL))
-            tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": new_value,
-                          "feasible": not bad_new, "accepted": keep})
-            if keep:
-                plans[v], exposures[v], value = res.plan, e_new, new_value
-                accepted += 1
+            tries = [(f"round {r + 1}", members[v], weights)]
+            if regions is not None:  # a replan too close to the others is tried again inside the vehicle's region
+                tries.append((f"round {r + 1}, in its region", _fenced(members[v], regions.fences(v, grow[v])),
+                              weights * region_masks[v]))
+            for stage, member, w in tries:  # a loop over at most two tries
+                if stage != tries[0][0] and time.perf_counter() > deadline:
+                    break
+                res = plan_mission(_on_prior(member, w, per_call(done)), should_stop=should_stop,
+                                   warm_start=plans[v].pieces())
+                done += 1
+                if not res.success:
+                    tried.append({"vehicle": names[v], "stage": stage, "objective": None, "feasible": False})
+                    continue
+                e_new = plan_exposure(objs[v], res.plan, members[v])
+                new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
+                bad_new = _too_close(plans, v, res.plan, sep)
+                # a replan that brings fewer pairs too close is kept (repair first); else one as clear with a lower J
+                keep = len(bad_new) < len(bad_old) or (len(bad_new) == len(bad_old)
+                                                       and new_value < value * (1 - IMPROVE_RTOL))
+                tried.append({"vehicle": names[v], "stage": stage, "objective": new_value,
+                              "feasible": not bad_new, "accepted": keep})
+                if keep:
+                    plans[v], exposures[v], value = res.plan, e_new, new_value
+                    accepted += 1
+                if keep or len(bad_new) <= len(bad_old):  # kept, or no closer than before: no second try
+                    break
         j_after.append(value)
     for _ in range(REPAIRS if count > 1 else 0):  # pairs still too close: replan one of each away from the other
         close = [(u, v) for v in range(count) for u in _too_close(plans, v, plans[v], sep) if u < v]
@@ -208,7 +265,7 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         times = np.linspace(0.0, mission.nominal_duration_s, mission.planner.time_samples)
         radius = sep + max(c.sensor.range_max_m for c in contexts)
         near = _near_path(contexts[0].grid.cells_xy, plans[u].trajectory().position(times), radius)
-        weights = others_weights(prior, exposures, v) * masks[v] * ~near
+        weights = others_weights(prior, exposures, v) * region_masks[v] * ~near
         res = plan_mission(_on_prior(members[v], weights, max(repair_deadline - time.perf_counter(), MIN_CALL_S)),
                            should_stop=should_stop)
         before, after = _too_close(plans, v, plans[v], sep), _too_close(plans, v, res.plan, sep)
