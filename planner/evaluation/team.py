@@ -14,10 +14,18 @@ at the target's cell (thesis figure 4.1). The policies:
 A run is judged by its first true detection; the shares carry Wilson 95 % intervals and the team's
 margin over each other policy a paired interval (:func:`planner.evaluation.closedloop.paired_margin`).
 For a fixed target the exact shares by t_f (``1 - J``, no sampling noise) are given too.
+
+:func:`team_effort_bound` is Koopman's lower bound on the team's J: J depends on the plans only through
+every cell's total exposure ``S_j = sum_v E_v,j``, the exposures summed over the cells are at most
+``sum_v K dt R_v`` (``R_v`` the most rate vehicle ``v``'s camera sums over the grid's lattice at any one
+pose, :func:`planner.evaluation.bounds.lattice_rate_sum_max`), and ``sum_j f_j exp(-S_j)`` under that
+total is least for ``S_j = max(0, ln(f_j / lambda))`` (the water level ``lambda`` bisected). No team plan,
+flyable or not, separated or not, can do better.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -27,7 +35,9 @@ import numpy as np
 from estimator.correction import footprints
 from estimator.measurement import RandomWalk, sample_cells
 from estimator.motion import steps_at
+from estimator.sensor import SensorModel
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
+from planner.evaluation.bounds import lattice_rate_sum_max
 from planner.evaluation.closedloop import RunOutcome, paired_margin, summarise
 from planner.formats.mission import Mission, UnknownTarget
 from planner.formats.planfile import PlanFile
@@ -37,6 +47,59 @@ from planner.patterns.team_split import split_lawnmowers
 from planner.program.context import Context, build_context
 
 TEAM_POLICIES = ("team", "single", "split_lawnmowers")
+WATER_STEPS = 200  # bisections of ln(lambda) in the bound's water filling
+
+
+@dataclass(frozen=True)
+class TeamBound:
+    """Koopman's lower bound on a team's J (module docstring): ``j_lower`` and every vehicle's effort ``K dt R_v``."""
+
+    j_lower: float
+    efforts: tuple[float, ...]  # (V,) the most exposure, summed over the grid's cells, each vehicle's camera gives
+    cells_searched: int  # cells of the optimal spread that get any effort
+
+
+def water_filling(weights: np.ndarray, effort: float) -> np.ndarray:
+    """The spread ``S (N,)``, summing to ``effort``, of least ``sum_j f_j exp(-S_j)``: ``max(0, ln(f_j / lambda))``."""
+    f = np.asarray(weights, dtype=float)
+    if effort < 0 or not math.isfinite(effort):
+        raise ValueError(f"effort must be a finite number >= 0, got {effort}")
+    pos = f > 0
+    out = np.zeros_like(f)
+    if not pos.any() or effort == 0:
+        return out
+    logf = np.log(f[pos])
+    lo, hi = float(logf.max()) - effort - 1.0, float(logf.max())  # at lo every cell gets more than effort in total
+    for _ in range(WATER_STEPS):  # bisect ln(lambda): the spread's total decreases in it
+        mid = 0.5 * (lo + hi)
+        if np.maximum(logf - mid, 0.0).sum() > effort:
+            lo = mid
+        else:
+            hi = mid
+    out[pos] = np.maximum(logf - hi, 0.0)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _rate_sum_upper(sensor: SensorModel, dx_m: float, dy_m: float) -> float:
+    """``R``: the most rate one pose of ``sensor`` sums over the lattice (once per camera and grid: team mates share it)."""
+    return lattice_rate_sum_max(sensor, dx_m, dy_m).upper
+
+
+def team_effort_bound(mission: Mission) -> TeamBound:
+    """Koopman's lower bound on the J of any plan of ``mission``'s team (a mission without a team: one vehicle)."""
+    members = mission.members()
+    contexts = [build_context(m) for m in members]
+    if contexts[0].prior is None:
+        raise ValueError("a bound on J needs a mission with a target prior (target.kind 'unknown', 'beta', 'grid' ...)")
+    efforts = []
+    for m, c in zip(members, contexts, strict=True):  # a loop over the vehicles
+        k = m.planner.time_samples
+        rate = _rate_sum_upper(c.sensor, c.grid.dx_m, c.grid.dy_m)
+        efforts.append(k * (m.nominal_duration_s / (k - 1)) * rate)
+    f = contexts[0].target_prior().ravel()
+    spread = water_filling(f, float(sum(efforts)))
+    return TeamBound(float(f @ np.exp(-spread)), tuple(float(e) for e in efforts), int((spread > 0).sum()))
 
 
 @dataclass(frozen=True)

@@ -27,9 +27,15 @@ from planner.patterns.plans import (
            pattern_plan,
            pieces_value,
 )
-from planner.patterns.team_split import Split, SplitLawnmower, split_lawnmowers, strip_masks
+from planner.patterns.team_split import (
+    Regions,
+    Split,
+    SplitLawnmower,
+    SplitLayout,
+    split_lawnmowers,
+    strip_masks,
+    strip_patterns,
+    team_regions,
+)
 
-__all__ = ["DEGREE", "PatternError", "PatternPlan", "Split", "SplitLawnmower", "best_pattern", "certify_pattern",
-           "compile_layout", "compile_path", "graded", "graded_layouts", "iamsar", "join_gaps", "lawnmower", "likely_box",
-           "likely_box_lawnmower", "path_value", "paths", "pattern_plan", "pieces_value", "sample_polyline",
-           "split_lawnmowers", "strip_masks", "sweep_width_m"]
+__all__ = ["DEGREE", "PatternError", "PatternPlan", "Regions", "Split", "SplitLawnmower", "SplitLayout", "best_pattern", "certify_pattern", "compile_layout", "compile_path", "graded", "graded_layouts", "iamsar", "join_gaps", "lawnmower", "likely_box", "likely_box_lawnmower", "path_value", "paths", "pattern_plan", "pieces_value", "sample_polyline", "split_lawnmowers", "strip_masks", "strip_patterns", "sweep_width_m", "team_regions"]

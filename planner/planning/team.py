@@ -47,10 +47,12 @@ from planner.formats.teamfile import (
     TeamVehiclePlan,
 )
 from planner.patterns.team_split import (
+    SplitLawnmower,
     node_objectives,
     split_lawnmowers,
     start_axis,
     strip_masks,
+    strip_patterns,
     team_regions,
 )
 from planner.planning.ladder import plan_mission
@@ -67,6 +69,7 @@ REPAIRS = 2  # replans of a vehicle still too close to another after the rounds
 REPAIR_SHARE = 0.1  # share of the budget kept for them (unused when every pair holds)
 FENCE_SLACK_M = 0.1  # a fenced vehicle stays this much beyond half the separation from the others' regions
 START_ROOM_M = 1.0  # and its start this much beyond its fences' safety distance
+SPLIT_PATTERN_TRIES = 6  # the best layouts of the split-area lawnmowers (idealised J) compiled as flyable patterns
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
 
 
@@ -144,6 +147,52 @@ def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: n
     return best[2], best[0]
 
 
+@dataclass(frozen=True)
+class SplitPatternTeam:
+    """The split-area lawnmowers flown: every vehicle's certified pattern plan over its strip, and the team's J."""
+
+    plans: tuple[PlanFile, ...]
+    exposures: tuple[np.ndarray, ...]
+    objective: float
+    label: str
+
+
+def split_pattern_team(mission: Mission, reference: SplitLawnmower, *, tries: int = SPLIT_PATTERN_TRIES,
+                       should_stop: Callable[[], bool] | None = None) -> SplitPatternTeam | None:
+    """The best of the ``tries`` best split-area lawnmower layouts (by idealised J) compiled as every vehicle's
+    ``planner.pattern`` plan (real turns, the transit from its start) whose vehicles are all certified and every
+    pair certified ``separation_m`` apart; None when none is (a strip too narrow for the turns, say)."""
+    members = mission.members()
+    objs = node_objectives([build_context(m) for m in members])
+    prior = objs[0].weights
+    sep = separation_m(mission)
+    best: SplitPatternTeam | None = None
+    for layout in reference.ranked[:tries]:  # a loop over a few layouts
+        if should_stop is not None and should_stop():
+            raise PlanCancelled("team planning was cancelled")
+        plans: list[PlanFile] = []
+        try:
+            for m, spec in zip(members, strip_patterns(mission, layout), strict=True):
+                res = plan_mission(m.model_copy(update={"planner": m.planner.model_copy(update={"pattern": spec})}))
+                if not res.success:
+                    break
+                plans.append(res.plan)
+        except PlanCancelled:
+            raise
+        except ValueError:  # the pattern cannot be flown over this strip (no track fits between its turns)
+            continue
+        if len(plans) < len(members) or not all(p.holds for p in team_separation([p.pieces() for p in plans],
+                                                                                separation_m=sep)):
+            continue
+        exposures = tuple(plan_exposure(o, p, m) for o, p, m in zip(objs, plans, members, strict=True))
+        value = team_miss(prior, exposures)
+        if best is None or value < best.objective:
+            label = (f"the likeliest {layout.mass_fraction:.0%} box across {'xy'[layout.split.axis]}, tracks "
+                     f"{layout.track_deg:g} deg, {layout.spacing_factor:g} camera half widths apart")
+            best = SplitPatternTeam(tuple(plans), exposures, value, label)
+    return best
+
+
 def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:
     """The other vehicles whose plans ``plan`` (vehicle ``v``'s) is not certified ``sep`` apart from."""
     return [u for u in range(len(plans)) if u != v
@@ -189,7 +238,7 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                      "regions: the area cut between the vehicles (strips in the order "
                      + ", ".join(names[v] for v in regions.split.order) + f"), each fenced {sep / 2:g} m off the others")
     region_masks = regions.masks(contexts[0].grid.cells_xy) if regions is not None else masks
-    calls = count * ((2 if regions is not None else 1) + (rounds if count > 1 else 0))
+    calls = count * (1 + (rounds if count > 1 else 0))  # V more when the region plans are needed
 
     def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
         return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
@@ -202,8 +251,19 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         res = plan_mission(_on_prior(members[v], prior * masks[v], per_call(done)), should_stop=should_stop)
         done += 1
         tried.append({"vehicle": names[v], "stage": "strip", "objective": res.objective, "feasible": res.success})
-        here = [("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]))] if res.success else []
-        if regions is not None:
+        options.append([("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]))])
+    flown = split_pattern_team(mission, reference, should_stop=should_stop) if reference is not None else None
+    if flown is not None:  # a certified, separated team of its own: the team plan is never worse than it
+        notes.append(f"split-area lawnmowers flown as patterns ({flown.label}): J {flown.objective:.6f}")
+        for v in range(count):
+            options[v].append(("split pattern", flown.plans[v], flown.exposures[v]))
+    pick, bad = _best_choice(options, prior, sep)
+    if regions is not None and (bad or not all(options[v][k][1].feasible for v, k in enumerate(pick))):
+        # some strip plans come too close (or are not certified): every vehicle gets its region's plan too
+        calls += count
+        for v in range(count):
+            if should_stop is not None and should_stop():
+                raise PlanCancelled("team planning was cancelled")
             report(done / calls, f"{names[v]}: its region")
             fenced = _fenced(members[v], regions.fences(v, grow[v]))
             again = plan_mission(_on_prior(fenced, prior * region_masks[v], per_call(done)), should_stop=should_stop)
@@ -211,11 +271,10 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
             tried.append({"vehicle": names[v], "stage": "region", "objective": again.objective,
                           "feasible": again.success})
             if again.success:
-                here.append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v])))
-        if not here:  # nothing certified: the strip plan is reported with its violations
-            here.append(("strip", res.plan, plan_exposure(objs[v], res.plan, members[v])))
-        options.append(here)
-    pick, bad = _best_choice(options, prior, sep)
+                options[v].append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v])))
+        # an uncertified strip plan is only kept when its region gave no certified plan either
+        options = [[o for o in opts if o[1].feasible] or opts[:1] for opts in options]
+        pick, bad = _best_choice(options, prior, sep)
     plans = [options[v][k][1] for v, k in enumerate(pick)]
     exposures = [options[v][k][2] for v, k in enumerate(pick)]
     notes.append("starts: " + ", ".join(f"{names[v]} its {options[v][k][0]} plan" for v, k in enumerate(pick))
