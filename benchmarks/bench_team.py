@@ -12,7 +12,12 @@ each it prints:
 
 - ``plan s``: the wall time of ``plan_team`` at ``--budget`` seconds (the whole team's budget);
 - ``J``: the team's J (every camera misses); ``J split``: the team flying split-area lawnmowers over
-  the likeliest box (``planner.patterns.split_lawnmowers``) and the ratio;
+  the likeliest box (``planner.patterns.split_lawnmowers``, idealised turns) and the ratio; ``J flown``:
+  the best of those layouts compiled as flyable, certified and separated patterns
+  (``planner.planning.split_pattern_team``; ``-`` where none can be flown, as on scenario 2's narrow strips);
+- ``bound``: Koopman's lower bound on any team plan's J (``planner.evaluation.team_effort_bound``: the
+  vehicles' summed effort spread optimally over the cells) and its ratio to ``J split``: where that ratio
+  is above 0.9, J <= 0.9 x split lawnmowers is out of reach for every plan;
 - ``min sep cert`` / ``min sep dense``: the smallest pair distance by the certificate (a proven lower
   bound) and by 10,000 samples per pair; ``feasible``;
 - ``share t_f``: the detection share at t_f of ``--runs`` simulated runs (``planner.compare_team``,
@@ -32,10 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from planner.curves import CompositeTrajectory
-from planner.evaluation import compare_team
+from planner.evaluation import compare_team, team_effort_bound
 from planner.formats import parse_mission
 from planner.patterns import split_lawnmowers
-from planner.planning import plan_team
+from planner.planning import plan_team, split_pattern_team
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ("team-3-detection-2", "team-3-wide-1km-beta-10min")
@@ -79,8 +84,8 @@ def main() -> None:
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     rows = []
-    print(f"{'mission':34} {'V':>2} {'plan s':>7} {'J':>8} {'J split':>8} {'ratio':>6} {'sep cert':>9} "
-          f"{'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6}")
+    print(f"{'mission':28} {'V':>2} {'plan s':>6} {'J':>7} {'J split':>7} {'ratio':>6} {'J flown':>7} {'bound':>6} "
+          f"{'b/split':>7} {'sep cert':>8} {'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6}")
     for name in MISSIONS:
         if args.only not in name:
             continue
@@ -95,6 +100,8 @@ def main() -> None:
             if size == 1:
                 single = plan.vehicles[0].plan
             ref = split_lawnmowers(mission)
+            flown = split_pattern_team(mission, ref) if size > 1 else None
+            bound = team_effort_bound(mission).j_lower
             pairs = plan.certificate.pairs
             cert = min((p.min_separation_lower_bound_m for p in pairs), default=float("nan"))
             dense = dense_min(plan) if size > 1 else float("nan")
@@ -102,13 +109,16 @@ def main() -> None:
             s = cmp.summary()["team"]
             j = float(plan.objective or 1.0)
             row = {"mission": name, "vehicles": size, "plan_s": elapsed, "J": j, "J_split": ref.objective,
-                   "ratio": j / ref.objective, "min_sep_certified_m": cert, "min_sep_dense_m": dense,
+                   "ratio": j / ref.objective, "J_flown_split": None if flown is None else flown.objective,
+                   "bound": bound, "bound_over_split": bound / ref.objective, "min_sep_certified_m": cert, "min_sep_dense_m": dense,
                    "feasible": plan.feasible, "share": s["detected_share"], "share_ci95": s["detected_share_ci95"],
                    "expected_share": s["expected_share"], "separation_m": plan.certificate.separation_m}
             rows.append(row)
             ci = s["detected_share_ci95"]
-            print(f"{name:34} {size:>2} {elapsed:7.1f} {j:8.4f} {ref.objective:8.4f} {j / ref.objective:6.3f} "
-                  f"{cert:9.3f} {dense:9.3f} {str(plan.feasible):>8} "
+            fl = "-" if flown is None else f"{flown.objective:.4f}"
+            print(f"{name[:28]:28} {size:>2} {elapsed:6.1f} {j:7.4f} {ref.objective:7.4f} {j / ref.objective:6.3f} "
+                  f"{fl:>7} {bound:6.4f} {bound / ref.objective:7.3f} "
+                  f"{cert:8.3f} {dense:9.3f} {str(plan.feasible):>8} "
                   f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {1 - j:6.3f}", flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

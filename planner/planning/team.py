@@ -125,6 +125,14 @@ def _fenced(member: Mission, fences: list[PolygonObstacle]) -> Mission:
     return member.model_copy(update={"obstacles": [*member.obstacles, *fences]})
 
 
+def _reachable(fenced: Mission, values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """``values`` ``(N,)`` on the nodes ``fenced`` may fly over (its fences and obstacles out), or ``fallback`` there when
+    none of ``values``' mass is left (a region whose likely nodes all lie under its fences)."""
+    free = build_context(_on_prior(fenced, np.ones_like(values), fenced.planner.time_budget_s)).free.ravel()
+    kept = values * free
+    return kept if float(kept.max(initial=0.0)) > 0.0 else fallback * free
+
+
 def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: np.ndarray,
                  sep: float) -> tuple[list[int], int]:
     """The plan of every vehicle among its ``options`` (label, plan, exposure ``(N,)``) that brings the fewest pairs
@@ -266,7 +274,8 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                 raise PlanCancelled("team planning was cancelled")
             report(done / calls, f"{names[v]}: its region")
             fenced = _fenced(members[v], regions.fences(v, grow[v]))
-            again = plan_mission(_on_prior(fenced, prior * region_masks[v], per_call(done)), should_stop=should_stop)
+            values = _reachable(fenced, prior * region_masks[v], prior)
+            again = plan_mission(_on_prior(fenced, values, per_call(done)), should_stop=should_stop)
             done += 1
             tried.append({"vehicle": names[v], "stage": "region", "objective": again.objective,
                           "feasible": again.success})
@@ -291,8 +300,9 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
             bad_old = _too_close(plans, v, plans[v], sep)
             tries = [(f"round {r + 1}", members[v], weights)]
             if regions is not None:  # a replan too close to the others is tried again inside the vehicle's region
-                tries.append((f"round {r + 1}, in its region", _fenced(members[v], regions.fences(v, grow[v])),
-                              weights * region_masks[v]))
+                fenced = _fenced(members[v], regions.fences(v, grow[v]))
+                tries.append((f"round {r + 1}, in its region", fenced,
+                              _reachable(fenced, weights * region_masks[v], weights)))
             for stage, member, w in tries:  # a loop over at most two tries
                 if stage != tries[0][0] and time.perf_counter() > deadline:
                     break

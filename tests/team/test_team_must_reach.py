@@ -3,7 +3,8 @@
 Scenario 2's area and a 1 km² wide-area mission: certified, every pair at least ``separation_m``
 apart by the certificate and by 10,000 samples per pair; on scenario 2 the team's J is at most 0.9
 of the team flying split-area lawnmowers over the likeliest box. Budgets are wall-clock limits: no
-assertion here depends on the machine's speed beyond the plan being certified.
+assertion here depends on the machine's speed beyond the plan being certified (a team separated by
+construction is planned first, within the first calls of the budget).
 """
 
 from __future__ import annotations
@@ -44,10 +45,9 @@ def test_a_team_of_three_is_certified_apart_for_every_instant(name):
         assert not pair.holds or pair.min_separation_lower_bound_m >= sep - 1e-9
     assert not plan.feasible or all(p.holds for p in plan.certificate.pairs), result.message
     assert result.success == plan.feasible, result.message
-    if not result.success:
-        # seen in CI (scenario 2: pairs 8.3 and 9.3 m apart after the repair, in two runs of three):
-        # the wall-clock budget left the rounds short. An open defect of #19, reported, not hidden
-        pytest.xfail(f"the team planner did not separate the team within its budget: {result.message}")
+    # the regions' fenced plans and the flown split patterns give a team separated by construction, and a
+    # round keeps a replan only when the team stays certified (once seen: 8.3 and 9.3 m apart, before them)
+    assert result.success, result.message
     for pair in plan.certificate.pairs:
         assert pair.holds and pair.min_separation_lower_bound_m >= sep
         assert dense[(pair.first, pair.second)] >= sep
