@@ -70,6 +70,8 @@ REPAIR_SHARE = 0.1  # share of the budget kept for them (unused when every pair 
 FENCE_SLACK_M = 0.1  # a fenced vehicle stays this much beyond half the separation from the others' regions
 START_ROOM_M = 1.0  # and its start this much beyond its fences' safety distance
 SPLIT_PATTERN_TRIES = 6  # the best layouts of the split-area lawnmowers (idealised J) compiled as flyable patterns
+STRIP_WEIGHT = 2.0  # a vehicle's strip plan gets this many times a later call's share of the budget (measured
+# on the 1 km² team of three: the first plans' J counts more than the rounds' small steps)
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
 
 
@@ -249,7 +251,12 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     calls = count * (1 + (rounds if count > 1 else 0))  # V more when the region plans are needed
 
     def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
-        return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
+        strips_left = max(count - done, 0)
+        weight = strips_left * STRIP_WEIGHT + max(calls - max(done, count), 0)
+        share = (STRIP_WEIGHT if done < count else 1.0) / max(weight, 1.0)
+        return max((deadline - time.perf_counter()) * share, MIN_CALL_S)
+    # the split-area lawnmowers flown as patterns first (a second or two): the strip plans share what is left
+    flown = split_pattern_team(mission, reference, should_stop=should_stop) if reference is not None else None
     options: list[list[tuple[str, PlanFile, np.ndarray]]] = []
     done = 0
     for v in range(count):
@@ -260,14 +267,13 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         done += 1
         tried.append({"vehicle": names[v], "stage": "strip", "objective": res.objective, "feasible": res.success})
         options.append([("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]))])
-    flown = split_pattern_team(mission, reference, should_stop=should_stop) if reference is not None else None
     if flown is not None:  # a certified, separated team of its own: the team plan is never worse than it
         notes.append(f"split-area lawnmowers flown as patterns ({flown.label}): J {flown.objective:.6f}")
         for v in range(count):
             options[v].append(("split pattern", flown.plans[v], flown.exposures[v]))
     pick, bad = _best_choice(options, prior, sep)
+    # no certified team among those (no flown patterns, strip plans too close): the regions' plans
     if regions is not None and (bad or not all(options[v][k][1].feasible for v, k in enumerate(pick))):
-        # some strip plans come too close (or are not certified): every vehicle gets its region's plan too
         calls += count
         for v in range(count):
             if should_stop is not None and should_stop():
@@ -283,7 +289,7 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                 options[v].append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v])))
         # an uncertified strip plan is only kept when its region gave no certified plan either
         options = [[o for o in opts if o[1].feasible] or opts[:1] for opts in options]
-        pick, bad = _best_choice(options, prior, sep)
+    pick, bad = _best_choice(options, prior, sep)
     plans = [options[v][k][1] for v, k in enumerate(pick)]
     exposures = [options[v][k][2] for v, k in enumerate(pick)]
     notes.append("starts: " + ", ".join(f"{names[v]} its {options[v][k][0]} plan" for v, k in enumerate(pick))
