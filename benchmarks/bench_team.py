@@ -33,12 +33,13 @@ import copy
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from planner.curves import CompositeTrajectory
 from planner.evaluation import compare_team, team_effort_bound
-from planner.formats import parse_mission
+from planner.formats import TeamPlanFile, parse_mission
 from planner.patterns import split_lawnmowers
 from planner.planning import plan_team, split_pattern_team
 
@@ -47,7 +48,7 @@ MISSIONS = ("team-3-detection-2", "team-3-wide-1km-beta-10min")
 DENSE = 10_000
 
 
-def team_of(data: dict, size: int, budget: float) -> dict:
+def team_of(data: dict[str, Any], size: int, budget: float) -> dict[str, Any]:
     d = copy.deepcopy(data)
     vehicles = d["team"]["vehicles"]
     if size > len(vehicles):  # one more beside the last, as far from it as the last two are apart
@@ -63,7 +64,7 @@ def team_of(data: dict, size: int, budget: float) -> dict:
     return d
 
 
-def dense_min(plan) -> float:
+def dense_min(plan: TeamPlanFile) -> float:
     trajs = [CompositeTrajectory.from_pieces(v.plan.pieces()) for v in plan.vehicles]
     t = np.linspace(0.0, plan.duration_s, DENSE)
     pos = [tr.position(t) for tr in trajs]

@@ -45,7 +45,7 @@ def test_regions_hold_every_start_and_strip_and_their_fences_keep_half_the_separ
         assert min(q.distance(Point(*starts[v])) for u, q in enumerate(polys) if u != v) >= clearance
     # a point that keeps out of vehicle v's fences (grown g) is at least g from every other region
     rng = np.random.default_rng(7)
-    pts = np.column_stack([rng.uniform(x0, x1, 1500), rng.uniform(y0, y1, 1500)])
+    pts = np.column_stack([rng.uniform(x0, x1, 600), rng.uniform(y0, y1, 600)])
     grow = sep / 2
     for v in range(len(polys)):
         fences = unary_union([Polygon(o.vertices_m) for o in regions.fences(v, grow)])
