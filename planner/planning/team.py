@@ -302,8 +302,19 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
             if time.perf_counter() > deadline or (should_stop is not None and should_stop()):
                 break
             report(done / calls, f"{names[v]}: round {r + 1}")
-            weights = others_weights(prior, exposures, v)
             bad_old = _too_close(plans, v, plans[v], sep)
+            for label, plan, e_opt in options[v]:  # its other start plans first: one may now fit beside the others
+                if plan is plans[v]:
+                    continue
+                bad_opt = _too_close(plans, v, plan, sep)
+                opt_value = team_miss(prior, [e_opt if u == v else e for u, e in enumerate(exposures)])
+                if len(bad_opt) < len(bad_old) or (len(bad_opt) == len(bad_old)
+                                                   and opt_value < value * (1 - IMPROVE_RTOL)):
+                    tried.append({"vehicle": names[v], "stage": f"round {r + 1}, its {label} plan",
+                                  "objective": opt_value, "feasible": not bad_opt, "accepted": True})
+                    plans[v], exposures[v], value, bad_old = plan, e_opt, opt_value, bad_opt
+                    accepted += 1
+            weights = others_weights(prior, exposures, v)
             tries = [(f"round {r + 1}", members[v], weights)]
             if regions is not None:  # a replan too close to the others is tried again inside the vehicle's region
                 fenced = _fenced(members[v], regions.fences(v, grow[v]))
