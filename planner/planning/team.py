@@ -1,7 +1,7 @@
 """Plan a search team jointly (docs/maths.md#teams).
 
 J is the probability that every camera misses (:mod:`planner.program.team_objective`). The plan
-is built in three steps, each vehicle planned by the single-vehicle planner
+is built in four steps, each vehicle planned by the single-vehicle planner
 (:func:`planner.planning.ladder.plan_mission`: its degree ladder, composite and windowed plans and
 the never-worse-than-the-pattern guard) on a prior of its own:
 
@@ -10,19 +10,27 @@ the never-worse-than-the-pattern guard) on a prior of its own:
    starts spread along, in the starts' order (the box's mass fraction that of the best split-area
    lawnmowers on that axis); each vehicle's first plan searches the prior of its strip (the cut lines
    extended over the area).
-2. **Rounds.** Vehicle by vehicle, the others' plans fixed, the vehicle is replanned (warm-started
-   from its plan) on the weights ``f_j exp(-sum_{u != v} E_u,j)``: its own J on those weights is the
-   team's J, so a better plan for it is a better team plan. A replan is kept only when the team's J
-   drops and its separation from every other vehicle is certified (or when it brings fewer pairs too
-   close: a repair comes first).
-3. **Certificate.** Every pair's separation is certified for every instant
+2. **Separated starts.** Beside the strip plans, two teams separated by construction: the split-area
+   lawnmowers flown (:func:`split_pattern_team`: compiled patterns over the strips, every pair
+   certified apart) and, only when no choice among those is certified apart, every vehicle planned
+   inside its own region of the area (:func:`planner.patterns.team_split.team_regions`) with the others'
+   regions, grown by ``separation_m / 2 - safety_distance_m``, as no-fly zones: two such vehicles stay
+   ``separation_m`` apart at every instant. Every vehicle's start plan is the choice, among its
+   options, with the fewest pairs too close and then the least team J.
+3. **Rounds.** Vehicle by vehicle, the others' plans fixed, the vehicle first tries its other start
+   plans, then is replanned (warm-started from its plan) on the weights ``f_j exp(-sum_{u != v} E_u,j)``:
+   its own J on those weights is the team's J, so a better plan for it is a better team plan. A plan is
+   kept only when the team's J drops and its separation from every other vehicle is certified (or when
+   it brings fewer pairs too close: a repair comes first); a replan too close is tried once more
+   inside its region. A team that starts certified stays so, never worse than the flown patterns.
+4. **Certificate.** Every pair's separation is certified for every instant
    (:mod:`planner.curves.separation`); the team plan is feasible only when every pair and every
-   vehicle's own certificate hold. A first plan that comes closer than the separation distance to an
-   earlier vehicle is replanned once with the prior near that vehicle's path removed; a pair that still
-   fails is reported, never returned as feasible.
+   vehicle's own certificate hold. Pairs still too close get a repair (replanned with the prior near
+   the other's path removed); a pair that still fails is reported, never returned as feasible.
 
 The time budget (``planner.time_budget_s``) is the whole team's: every single-vehicle call gets
-what is left of it shared by the calls still to make (the split is part of the budget).
+what is left of it shared by the calls still to make, a strip plan ``STRIP_WEIGHT`` shares (the split
+and the flown patterns are part of the budget).
 """
 
 from __future__ import annotations
