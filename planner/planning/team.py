@@ -1,7 +1,7 @@
 """Plan a search team jointly (docs/maths.md#teams).
 
 J is the probability that every camera misses (:mod:`planner.program.team_objective`). The plan
-is built in three steps, each vehicle planned by the single-vehicle planner
+is built in four steps, each vehicle planned by the single-vehicle planner
 (:func:`planner.planning.ladder.plan_mission`: its degree ladder, composite and windowed plans and
 the never-worse-than-the-pattern guard) on a prior of its own:
 
@@ -10,23 +10,32 @@ the never-worse-than-the-pattern guard) on a prior of its own:
    starts spread along, in the starts' order (the box's mass fraction that of the best split-area
    lawnmowers on that axis); each vehicle's first plan searches the prior of its strip (the cut lines
    extended over the area).
-2. **Rounds.** Vehicle by vehicle, the others' plans fixed, the vehicle is replanned (warm-started
-   from its plan) on the weights ``f_j exp(-sum_{u != v} E_u,j)``: its own J on those weights is the
-   team's J, so a better plan for it is a better team plan. A replan is kept only when the team's J
-   drops and its separation from every other vehicle is certified (or when it brings fewer pairs too
-   close: a repair comes first).
-3. **Certificate.** Every pair's separation is certified for every instant
+2. **Separated starts.** Beside the strip plans, two teams separated by construction: the split-area
+   lawnmowers flown (:func:`split_pattern_team`: compiled patterns over the strips, every pair
+   certified apart) and, only when no choice among those is certified apart, every vehicle planned
+   inside its own region of the area (:func:`planner.patterns.team_split.team_regions`) with the others'
+   regions, grown by ``separation_m / 2 - safety_distance_m``, as no-fly zones: two such vehicles stay
+   ``separation_m`` apart at every instant. Every vehicle's start plan is the choice, among its
+   options, with the fewest pairs too close and then the least team J.
+3. **Rounds.** Vehicle by vehicle, the others' plans fixed, the vehicle first tries its other start
+   plans, then is replanned (warm-started from its plan) on the weights ``f_j exp(-sum_{u != v} E_u,j)``:
+   its own J on those weights is the team's J, so a better plan for it is a better team plan. A plan is
+   kept only when the team's J drops and its separation from every other vehicle is certified (or when
+   it brings fewer pairs too close: a repair comes first); a replan too close is tried once more
+   inside its region. A team that starts certified stays so, never worse than the flown patterns.
+4. **Certificate.** Every pair's separation is certified for every instant
    (:mod:`planner.curves.separation`); the team plan is feasible only when every pair and every
-   vehicle's own certificate hold. A first plan that comes closer than the separation distance to an
-   earlier vehicle is replanned once with the prior near that vehicle's path removed; a pair that still
-   fails is reported, never returned as feasible.
+   vehicle's own certificate hold. Pairs still too close get a repair (replanned with the prior near
+   the other's path removed); a pair that still fails is reported, never returned as feasible.
 
 The time budget (``planner.time_budget_s``) is the whole team's: every single-vehicle call gets
-what is left of it shared by the calls still to make (the split is part of the budget).
+what is left of it shared by the calls still to make, a strip plan ``STRIP_WEIGHT`` shares (the split
+and the flown patterns are part of the budget).
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +45,7 @@ import numpy as np
 
 from planner.curves.separation import PairSeparation, pair_separation, team_separation
 from planner.errors import PlanCancelled
-from planner.formats.mission import GridTarget, Mission
+from planner.formats.mission import GridTarget, Mission, PolygonObstacle
 from planner.formats.planfile import PlanFile
 from planner.formats.teamfile import (
     PairCertificate,
@@ -45,7 +54,15 @@ from planner.formats.teamfile import (
     TeamSolverReport,
     TeamVehiclePlan,
 )
-from planner.patterns.team_split import node_objectives, split_lawnmowers, start_axis, strip_masks
+from planner.patterns.team_split import (
+    SplitLawnmower,
+    node_objectives,
+    split_lawnmowers,
+    start_axis,
+    strip_masks,
+    strip_patterns,
+    team_regions,
+)
 from planner.planning.ladder import plan_mission
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
@@ -58,6 +75,11 @@ IMPROVE_RTOL = 1e-6  # a replan is kept when it lowers the team's J by more than
 CERTIFY_RESERVE = 0.04  # share of the budget kept for the separation certificate and the report
 REPAIRS = 2  # replans of a vehicle still too close to another after the rounds
 REPAIR_SHARE = 0.1  # share of the budget kept for them (unused when every pair holds)
+FENCE_SLACK_M = 0.1  # a fenced vehicle stays this much beyond half the separation from the others' regions
+START_ROOM_M = 1.0  # and its start this much beyond its fences' safety distance
+SPLIT_PATTERN_TRIES = 6  # the best layouts of the split-area lawnmowers (idealised J) compiled as flyable patterns
+STRIP_WEIGHT = 2.0  # a vehicle's strip plan gets this many times a later call's share of the budget (measured
+# on the 1 km² team of three: the first plans' J counts more than the rounds' small steps)
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
 
 
@@ -108,6 +130,87 @@ def _near_path(cells_xy: np.ndarray, poses_xy: np.ndarray, radius_m: float) -> n
     return near
 
 
+def _fenced(member: Mission, fences: list[PolygonObstacle]) -> Mission:
+    """``member`` with the other vehicles' regions (grown) as no-fly zones besides its own obstacles."""
+    return member.model_copy(update={"obstacles": [*member.obstacles, *fences]})
+
+
+def _reachable(fenced: Mission, values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """``values`` ``(N,)`` on the nodes ``fenced`` may fly over (its fences and obstacles out), or ``fallback`` there when
+    none of ``values``' mass is left (a region whose likely nodes all lie under its fences)."""
+    free = build_context(_on_prior(fenced, np.ones_like(values), fenced.planner.time_budget_s)).free.ravel()
+    kept = values * free
+    return kept if float(kept.max(initial=0.0)) > 0.0 else fallback * free
+
+
+def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: np.ndarray,
+                 sep: float) -> tuple[list[int], int]:
+    """The plan of every vehicle among its ``options`` (label, plan, exposure ``(N,)``) that brings the fewest pairs
+    closer than ``sep``, the lowest team J among those; and how many pairs are too close. Every pair of options is
+    certified once."""
+    holds: dict[tuple[int, int, int, int], bool] = {}
+
+    def apart(u: int, a: int, v: int, b: int) -> bool:
+        if (u, a, v, b) not in holds:
+            holds[(u, a, v, b)] = pair_separation(options[u][a][1].pieces(), options[v][b][1].pieces(),
+                                                  separation_m=sep).holds
+        return holds[(u, a, v, b)]
+    best: tuple[int, float, list[int]] | None = None
+    for combo in itertools.product(*[range(len(o)) for o in options]):  # at most 2^V choices
+        bad = sum(not apart(u, combo[u], v, combo[v]) for u in range(len(combo)) for v in range(u + 1, len(combo)))
+        value = team_miss(prior, [options[v][k][2] for v, k in enumerate(combo)])
+        if best is None or (bad, value) < best[:2]:
+            best = (bad, value, list(combo))
+    assert best is not None
+    return best[2], best[0]
+
+
+@dataclass(frozen=True)
+class SplitPatternTeam:
+    """The split-area lawnmowers flown: every vehicle's certified pattern plan over its strip, and the team's J."""
+
+    plans: tuple[PlanFile, ...]
+    exposures: tuple[np.ndarray, ...]
+    objective: float
+    label: str
+
+
+def split_pattern_team(mission: Mission, reference: SplitLawnmower, *, tries: int = SPLIT_PATTERN_TRIES,
+                       should_stop: Callable[[], bool] | None = None) -> SplitPatternTeam | None:
+    """The best of the ``tries`` best split-area lawnmower layouts (by idealised J) compiled as every vehicle's
+    ``planner.pattern`` plan (real turns, the transit from its start) whose vehicles are all certified and every
+    pair certified ``separation_m`` apart; None when none is (a strip too narrow for the turns, say)."""
+    members = mission.members()
+    objs = node_objectives([build_context(m) for m in members])
+    prior = objs[0].weights
+    sep = separation_m(mission)
+    best: SplitPatternTeam | None = None
+    for layout in reference.ranked[:tries]:  # a loop over a few layouts
+        if should_stop is not None and should_stop():
+            raise PlanCancelled("team planning was cancelled")
+        plans: list[PlanFile] = []
+        try:
+            for m, spec in zip(members, strip_patterns(mission, layout), strict=True):
+                res = plan_mission(m.model_copy(update={"planner": m.planner.model_copy(update={"pattern": spec})}))
+                if not res.success:
+                    break
+                plans.append(res.plan)
+        except PlanCancelled:
+            raise
+        except ValueError:  # the pattern cannot be flown over this strip (no track fits between its turns)
+            continue
+        if len(plans) < len(members) or not all(p.holds for p in team_separation([p.pieces() for p in plans],
+                                                                                separation_m=sep)):
+            continue
+        exposures = tuple(plan_exposure(o, p, m) for o, p, m in zip(objs, plans, members, strict=True))
+        value = team_miss(prior, exposures)
+        if best is None or value < best.objective:
+            label = (f"the likeliest {layout.mass_fraction:.0%} box across {'xy'[layout.split.axis]}, tracks "
+                     f"{layout.track_deg:g} deg, {layout.spacing_factor:g} camera half widths apart")
+            best = SplitPatternTeam(tuple(plans), exposures, value, label)
+    return best
+
+
 def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:
     """The other vehicles whose plans ``plan`` (vehicle ``v``'s) is not certified ``sep`` apart from."""
     return [u for u in range(len(plans)) if u != v
@@ -129,10 +232,6 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     budget = mission.planner.time_budget_s
     deadline = t0 + (1.0 - CERTIFY_RESERVE - REPAIR_SHARE) * budget
     repair_deadline = t0 + (1.0 - CERTIFY_RESERVE) * budget
-    calls = count * (1 + (rounds if count > 1 else 0))
-
-    def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
-        return max((deadline - time.perf_counter()) / max(calls - done, 1), MIN_CALL_S)
     tried: list[dict[str, Any]] = []
     notes: list[str] = []
     # strips side by side across the axis the starts spread along (no vehicle crosses another to its strip);
@@ -145,35 +244,64 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                      f"{'xy'[reference.split.axis]}; split-area lawnmowers on that split J {reference.objective:.6f}")
     else:
         masks = np.ones((1, len(prior)), dtype=bool)
-    plans: list[PlanFile] = []
-    exposures: list[np.ndarray] = []
+    # regions: the area cut between the vehicles so that each holds its start and its strip; a vehicle kept
+    # inside its own region, fenced off the others' grown by what separation needs, is separated by construction
+    regions = None
+    grow = [sep / 2 - m.safety_distance_m + FENCE_SLACK_M for m in members]
+    if reference is not None:
+        clearance = max(max(g, 0.0) + 2 * m.safety_distance_m for g, m in zip(grow, members, strict=True)) + START_ROOM_M
+        regions = team_regions(mission, reference.split, clearance_m=clearance)
+        notes.append("regions: none of the strips' orders gives every start room inside its own region"
+                     if regions is None else
+                     "regions: the area cut between the vehicles (strips in the order "
+                     + ", ".join(names[v] for v in regions.split.order) + f"), each fenced {sep / 2:g} m off the others")
+    region_masks = regions.masks(contexts[0].grid.cells_xy) if regions is not None else masks
+    calls = count * (1 + (rounds if count > 1 else 0))  # V more when the region plans are needed
+
+    def per_call(done: int) -> float:  # what is left of the budget, shared by the calls still to make
+        strips_left = max(count - done, 0)
+        weight = strips_left * STRIP_WEIGHT + max(calls - max(done, count), 0)
+        share = (STRIP_WEIGHT if done < count else 1.0) / max(weight, 1.0)
+        return max((deadline - time.perf_counter()) * share, MIN_CALL_S)
+    # the split-area lawnmowers flown as patterns first (a second or two): the strip plans share what is left
+    flown = split_pattern_team(mission, reference, should_stop=should_stop) if reference is not None else None
+    options: list[list[tuple[str, PlanFile, np.ndarray]]] = []
+    done = 0
     for v in range(count):
         if should_stop is not None and should_stop():
             raise PlanCancelled("team planning was cancelled")
-        report(v / (count * (1 + rounds)), f"{names[v]}: its strip")
-        values = prior * masks[v]
-        res = plan_mission(_on_prior(members[v], values, per_call(v)), should_stop=should_stop)
+        report(done / calls, f"{names[v]}: its strip")
+        res = plan_mission(_on_prior(members[v], prior * masks[v], per_call(done)), should_stop=should_stop)
+        done += 1
         tried.append({"vehicle": names[v], "stage": "strip", "objective": res.objective, "feasible": res.success})
-        conflicts = [u for u in range(v) if not pair_separation(plans[u].pieces(), res.plan.pieces(),
-                                                                separation_m=sep).holds]
-        if conflicts:  # replan once away from the earlier vehicles' paths
-            times = np.linspace(0.0, mission.nominal_duration_s, mission.planner.time_samples)
-            radius = sep + max(c.sensor.range_max_m for c in contexts)
-            near = np.zeros(len(prior), dtype=bool)
-            for u in conflicts:
-                near |= _near_path(contexts[0].grid.cells_xy, plans[u].trajectory().position(times), radius)
-            again = plan_mission(_on_prior(members[v], values * ~near, per_call(v)), should_stop=should_stop)
-            clear = all(pair_separation(plans[u].pieces(), again.plan.pieces(), separation_m=sep).holds
-                        for u in range(v))
-            tried.append({"vehicle": names[v], "stage": "strip, away from " + ", ".join(names[u] for u in conflicts),
-                          "objective": again.objective, "feasible": again.success and clear})
-            if clear or not again.success:
-                res = again if again.success else res
-            notes.append(f"{names[v]}: its first plan came closer than {sep:g} m to "
-                         f"{', '.join(names[u] for u in conflicts)}; replanned away from their paths"
-                         + ("" if clear else " (still too close)"))
-        plans.append(res.plan)
-        exposures.append(plan_exposure(objs[v], res.plan, members[v]))
+        options.append([("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]))])
+    if flown is not None:  # a certified, separated team of its own: the team plan is never worse than it
+        notes.append(f"split-area lawnmowers flown as patterns ({flown.label}): J {flown.objective:.6f}")
+        for v in range(count):
+            options[v].append(("split pattern", flown.plans[v], flown.exposures[v]))
+    pick, bad = _best_choice(options, prior, sep)
+    # no certified team among those (no flown patterns, strip plans too close): the regions' plans
+    if regions is not None and (bad or not all(options[v][k][1].feasible for v, k in enumerate(pick))):
+        calls += count
+        for v in range(count):
+            if should_stop is not None and should_stop():
+                raise PlanCancelled("team planning was cancelled")
+            report(done / calls, f"{names[v]}: its region")
+            fenced = _fenced(members[v], regions.fences(v, grow[v]))
+            values = _reachable(fenced, prior * region_masks[v], prior)
+            again = plan_mission(_on_prior(fenced, values, per_call(done)), should_stop=should_stop)
+            done += 1
+            tried.append({"vehicle": names[v], "stage": "region", "objective": again.objective,
+                          "feasible": again.success})
+            if again.success:
+                options[v].append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v])))
+        # an uncertified strip plan is only kept when its region gave no certified plan either
+        options = [[o for o in opts if o[1].feasible] or opts[:1] for opts in options]
+    pick, bad = _best_choice(options, prior, sep)
+    plans = [options[v][k][1] for v, k in enumerate(pick)]
+    exposures = [options[v][k][2] for v, k in enumerate(pick)]
+    notes.append("starts: " + ", ".join(f"{names[v]} its {options[v][k][0]} plan" for v, k in enumerate(pick))
+                 + (f" ({bad} pair{'s' if bad != 1 else ''} too close)" if bad else " (every pair certified apart)"))
     value = team_miss(prior, exposures)
     j_after = [value]
     accepted = 0
@@ -181,24 +309,47 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         for v in range(count):
             if time.perf_counter() > deadline or (should_stop is not None and should_stop()):
                 break
-            report((count * (1 + r) + v) / (count * (1 + rounds)), f"{names[v]}: round {r + 1}")
-            weights = others_weights(prior, exposures, v)
-            res = plan_mission(_on_prior(members[v], weights, per_call(count * (1 + r) + v)), should_stop=should_stop,
-                               warm_start=plans[v].pieces())
-            if not res.success:
-                tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": None, "feasible": False})
-                continue
-            e_new = plan_exposure(objs[v], res.plan, members[v])
-            new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
-            bad_new = _too_close(plans, v, res.plan, sep)
+            report(done / calls, f"{names[v]}: round {r + 1}")
             bad_old = _too_close(plans, v, plans[v], sep)
-            # a replan that brings fewer pairs too close is kept (repair first); else one as clear with a lower J
-            keep = len(bad_new) < len(bad_old) or (len(bad_new) == len(bad_old) and new_value < value * (1 - IMPROVE_RTOL))
-            tried.append({"vehicle": names[v], "stage": f"round {r + 1}", "objective": new_value,
-                          "feasible": not bad_new, "accepted": keep})
-            if keep:
-                plans[v], exposures[v], value = res.plan, e_new, new_value
-                accepted += 1
+            for label, plan, e_opt in options[v]:  # its other start plans first: one may now fit beside the others
+                if plan is plans[v]:
+                    continue
+                bad_opt = _too_close(plans, v, plan, sep)
+                opt_value = team_miss(prior, [e_opt if u == v else e for u, e in enumerate(exposures)])
+                if len(bad_opt) < len(bad_old) or (len(bad_opt) == len(bad_old)
+                                                   and opt_value < value * (1 - IMPROVE_RTOL)):
+                    tried.append({"vehicle": names[v], "stage": f"round {r + 1}, its {label} plan",
+                                  "objective": opt_value, "feasible": not bad_opt, "accepted": True})
+                    plans[v], exposures[v], value, bad_old = plan, e_opt, opt_value, bad_opt
+                    accepted += 1
+            weights = others_weights(prior, exposures, v)
+            tries = [(f"round {r + 1}", members[v], weights)]
+            if regions is not None:  # a replan too close to the others is tried again inside the vehicle's region
+                fenced = _fenced(members[v], regions.fences(v, grow[v]))
+                tries.append((f"round {r + 1}, in its region", fenced,
+                              _reachable(fenced, weights * region_masks[v], weights)))
+            for stage, member, w in tries:  # a loop over at most two tries
+                if stage != tries[0][0] and time.perf_counter() > deadline:
+                    break
+                res = plan_mission(_on_prior(member, w, per_call(done)), should_stop=should_stop,
+                                   warm_start=plans[v].pieces())
+                done += 1
+                if not res.success:
+                    tried.append({"vehicle": names[v], "stage": stage, "objective": None, "feasible": False})
+                    continue
+                e_new = plan_exposure(objs[v], res.plan, members[v])
+                new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
+                bad_new = _too_close(plans, v, res.plan, sep)
+                # a replan that brings fewer pairs too close is kept (repair first); else one as clear with a lower J
+                keep = len(bad_new) < len(bad_old) or (len(bad_new) == len(bad_old)
+                                                       and new_value < value * (1 - IMPROVE_RTOL))
+                tried.append({"vehicle": names[v], "stage": stage, "objective": new_value,
+                              "feasible": not bad_new, "accepted": keep})
+                if keep:
+                    plans[v], exposures[v], value = res.plan, e_new, new_value
+                    accepted += 1
+                if keep or len(bad_new) <= len(bad_old):  # kept, or no closer than before: no second try
+                    break
         j_after.append(value)
     for _ in range(REPAIRS if count > 1 else 0):  # pairs still too close: replan one of each away from the other
         close = [(u, v) for v in range(count) for u in _too_close(plans, v, plans[v], sep) if u < v]
@@ -208,7 +359,7 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         times = np.linspace(0.0, mission.nominal_duration_s, mission.planner.time_samples)
         radius = sep + max(c.sensor.range_max_m for c in contexts)
         near = _near_path(contexts[0].grid.cells_xy, plans[u].trajectory().position(times), radius)
-        weights = others_weights(prior, exposures, v) * masks[v] * ~near
+        weights = others_weights(prior, exposures, v) * region_masks[v] * ~near
         res = plan_mission(_on_prior(members[v], weights, max(repair_deadline - time.perf_counter(), MIN_CALL_S)),
                            should_stop=should_stop)
         before, after = _too_close(plans, v, plans[v], sep), _too_close(plans, v, res.plan, sep)
