@@ -175,15 +175,18 @@ def objective_on_map(ctx: Context, flat: np.ndarray, *, degree: int, time_sample
 
 
 def frame_objective_on_map(ctx: Context, flat: np.ndarray, *, degree: int, frame_times_s: np.ndarray,
-                     terminal: np.ndarray | None = None) -> FrameMissObjective:
+                     terminal: np.ndarray | None = None,
+                     sample_bases: tuple[np.ndarray, np.ndarray] | None = None) -> FrameMissObjective:
     """The map's forecast of a miss over the frames at mission times ``frame_times_s (K,)``.
 
     ``terminal``: what a miss at the last frame is worth, per cell of the
     objective (the pruning depends on ``flat`` only, so it matches another call's).
+    ``sample_bases``: positions and velocities ``(K, p)`` of ``p`` control points at the
+    frames (a composite curve, :mod:`planner.replanning.window`); None: one degree-``degree`` curve.
     """
     target = ctx.mission.target
     common = functools.partial(FrameMissObjective, degree=degree, time_samples=frame_times_s.size, sensor=ctx.sensor,
-                               obstacles=ctx.obstacles)
+                               obstacles=ctx.obstacles, sample_bases=sample_bases)
     if not isinstance(target, UnknownTarget):  # a fixed target: only the cells with mass, as J
         keep = flat > PRUNE * float(flat.max())
         cells, weights, grid = ctx.grid.cells_xy[keep], flat[keep], None

@@ -39,9 +39,11 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.errors import ReplanError
@@ -62,6 +64,7 @@ from planner.replanning.settings import (
     PlanCurve,
     ReplanSettings,
 )
+from planner.replanning.window import replan_window
 
 __all__ = ["OBJECTIVES", "PLAN_MAPS", "JoinLayout", "PlanCurve", "Replan", "ReplanError", "ReplanRecord",
            "ReplanSettings", "fit_fixed", "horizon_end_s", "replan"]
@@ -132,12 +135,30 @@ def replan(
     new curve and the record; the caller flies the new curve only when
     ``accepted`` (certified, lower J than the old plan on this map).
     """
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return _replan(ctx, map_flat, current, plan_start_s=plan_start_s, switch_s=switch_s, reason=reason,
+                       settings=settings)
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def _replan(
+    ctx: Context, map_flat: np.ndarray, current: PlanCurve, *, plan_start_s: float, switch_s: float, reason: str,
+    settings: ReplanSettings,
+) -> Replan:
+    """:func:`replan` with BLAS single-threaded (its matrices are small: threads only add scheduling on 2 cores)."""
     started = time.perf_counter()
     mission = ctx.mission
     t_f = mission.nominal_duration_s
     weights = _check_map(ctx, map_flat)
     if not (math.isfinite(switch_s) and plan_start_s <= switch_s < t_f):
         raise ReplanError(f"switch time must be in [{plan_start_s}, {t_f}) s of the mission, got {switch_s}")
+    if settings.window_segments is not None and settings.horizon_s is None:
+        return _replan_window(ctx, weights, current, plan_start_s=plan_start_s, switch_s=switch_s, reason=reason,
+                              settings=settings, started=started)
     t_end = horizon_end_s(switch_s, duration_s=t_f, settings=settings)
     horizon = t_end - switch_s
     n = settings.degree
@@ -195,6 +216,41 @@ def replan(
         time_s=float(switch_s), reason=reason, j_before=j_before, j_after=j_after,
         elapsed_s=time.perf_counter() - started, accepted=accepted, certified=not failed, message=message,
         degree=n, duration_s=float(new.duration_s), evaluations=out.evaluations,
+        join_position_error_m=pos_err, join_velocity_error_m_s=vel_err,
+        certificate={"speed_max_m_s": bounds.speed_max_m_s, "speed_min_m_s": bounds.speed_min_m_s,
+                     "turn_rate_max_deg_s": None if bounds.turn_rate_max_rad_s is None
+                     else math.degrees(bounds.turn_rate_max_rad_s),
+                     "clearance_min_m": bounds.clearance_min_m, "in_area": bounds.in_area,
+                     "accel_max_m_s2": bounds.accel_max_m_s2, "violations": failed},
+    )
+    return Replan(new, float(switch_s), record)
+
+
+def _replan_window(
+    ctx: Context, weights: np.ndarray, current: PlanCurve, *, plan_start_s: float, switch_s: float, reason: str,
+    settings: ReplanSettings, started: float,
+) -> Replan:
+    """:func:`replan` by a window of the committed plan (:mod:`planner.replanning.window`)."""
+    deadline = started + settings.time_budget_s if settings.time_budget_s > 0 else None
+    got = replan_window(ctx, weights, current, plan_start_s=plan_start_s, switch_s=switch_s, settings=settings,
+                        deadline=deadline)
+    new, out, bounds, failed = got.trajectory, got.outcome, got.bounds, got.violations
+    local = np.array([switch_s - plan_start_s])
+    pos_err = float(np.linalg.norm(new.position(np.zeros(1))[0] - np.asarray(current.position(local))[0]))
+    vel_err = float(np.linalg.norm(new.velocity(np.zeros(1))[0] - np.asarray(current.velocity(local))[0]))
+    span = f"a window of {got.segments} segment(s) to {got.end_s:.2f} s"
+    span += "" if got.end_s >= ctx.mission.nominal_duration_s - 1e-9 else ", rejoining the plan there"
+    if failed:
+        accepted, message = False, f"not certified ({span}): " + "; ".join(failed) + "; the plan is kept"
+    elif not got.j_after < got.j_before:
+        accepted, message = False, (f"no gain ({span}): J {got.j_after:.6f} is not below the committed plan's "
+                                    f"{got.j_before:.6f} over the remaining time; the plan is kept")
+    else:
+        accepted, message = True, f"certified; {span}; {out.status} ({out.message})"
+    record = ReplanRecord(
+        time_s=float(switch_s), reason=reason, j_before=got.j_before, j_after=got.j_after,
+        elapsed_s=time.perf_counter() - started, accepted=accepted, certified=not failed, message=message,
+        degree=got.degree, duration_s=float(new.duration_s), evaluations=out.evaluations,
         join_position_error_m=pos_err, join_velocity_error_m_s=vel_err,
         certificate={"speed_max_m_s": bounds.speed_max_m_s, "speed_min_m_s": bounds.speed_min_m_s,
                      "turn_rate_max_deg_s": None if bounds.turn_rate_max_rad_s is None

@@ -35,7 +35,21 @@ class ReplanSettings:
     moving target random-walking between them (:mod:`planner.program.frame_objective`);
     or ``"rate"``, the planner's J (thesis eq. 4.17, a target held still).
 
-    ``rejoin_s`` (frames objective only): each replan also tries a piece of
+    ``window_segments`` (default 4): a replan re-optimises that many segments
+    of ``segment_s`` seconds of the committed plan from the switch, starting
+    from the committed stretch itself, and rejoins the committed tail C2
+    (:mod:`planner.replanning.window`); its J and the committed plan's are over
+    the whole remaining time on the same map, evaluated on sampled poses, so a
+    replan is flown only when it is certified and better. ``segment_s`` None is
+    the offline planner's segment length for the mission (one per lane or
+    turn of path). The cost of a replan grows with the window, not with the
+    remaining flight. None: the one-curve replan below (the rest of the flight
+    as one degree-``degree`` curve, and the ``rejoin_s`` piece).
+
+    ``horizon_s`` (one-curve replan only): a fixed horizon with a free end
+    (J over the horizon only); None: to the mission's end.
+
+    ``rejoin_s`` (one-curve replan, frames objective only): each replan also tries a piece of
     that length that rejoins the plan with its position and velocity and keeps
     the plan's tail (so a composite plan's coverage is kept where one curve
     cannot follow it); the better J over the remaining time is taken. None:
@@ -58,6 +72,8 @@ class ReplanSettings:
     rejoin_s: float | None = 4.0
     plan_on: str = "undetected"
     objective: str = "frames"
+    window_segments: int | None = 4
+    segment_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("period_s", "min_interval_s", "entropy_change_nats", "peak_change", "min_horizon_s",
@@ -83,6 +99,14 @@ class ReplanSettings:
                 or self.hull_degree < 2 * self.degree - 2):
             raise ReplanError(f"hull_degree must be None or an integer >= 2 * degree - 2 = {2 * self.degree - 2}, "
                               f"got {self.hull_degree!r}")
+        if self.window_segments is not None and (
+                isinstance(self.window_segments, bool) or not isinstance(self.window_segments, int)
+                or not 1 <= self.window_segments <= 64):
+            raise ReplanError(f"window_segments must be an integer from 1 to 64 or None, got {self.window_segments!r}")
+        if self.segment_s is not None and (
+                isinstance(self.segment_s, bool) or not isinstance(self.segment_s, int | float)
+                or not math.isfinite(self.segment_s) or self.segment_s <= 0):
+            raise ReplanError(f"segment_s must be > 0 s or None (the mission's segment length), got {self.segment_s!r}")
         if self.objective not in OBJECTIVES:
             raise ReplanError(f"objective must be one of {list(OBJECTIVES)}, got {self.objective!r}")
         if self.plan_on not in PLAN_MAPS:
