@@ -242,7 +242,7 @@ def _replan_window(
     span += "" if got.end_s >= ctx.mission.nominal_duration_s - 1e-9 else ", rejoining the plan there"
     if failed:
         accepted, message = False, f"not certified ({span}): " + "; ".join(failed) + "; the plan is kept"
-    elif not got.j_after < got.j_before:
+    elif not got.improved:
         accepted, message = False, (f"no gain ({span}): J {got.j_after:.6f} is not below the committed plan's "
                                     f"{got.j_before:.6f} over the remaining time; the plan is kept")
     else:

@@ -58,6 +58,7 @@ from planner.program.solver import Outcome, solve
 from planner.replanning.problem import frame_objective_on_map, objective_on_map
 from planner.replanning.settings import PlanCurve, ReplanSettings
 
+GAIN_RTOL = 1e-9  # a replan must lower J by more than this share of it: the committed stretch refitted is no gain
 C2_RTOL = 1e-6  # a committed join is C2 when the accelerations on its two sides agree to this (relative)
 SPLIT_ABOVE = 1.5  # a committed piece longer than this many segment_s is cut into pieces of segment_s at most
 MIN_PIECE_SHARE = 0.02  # a committed join closer than this share of segment_s to a window end is not cut at
@@ -511,5 +512,10 @@ def replan_window(
     traj, j_after, failed, bounds = best
     return WindowResult(trajectory=traj, j_before=j_before, j_after=j_after, certified=not failed, violations=failed,
                         bounds=bounds, outcome=out, segments=layout.durations_s.size, degree=n, end_s=end_s,
-                        improved=not failed and j_after < j_before)
+                        improved=not failed and better(j_after, j_before))
+
+
+def better(j_new: float, j_old: float) -> bool:
+    """True when ``j_new`` is below ``j_old`` by more than rounding (``GAIN_RTOL`` of it): a real gain."""
+    return j_new < j_old - GAIN_RTOL * max(j_old, 1e-12)
 
