@@ -92,6 +92,7 @@ if TYPE_CHECKING:
         map_entropy,
         mission_map,
         replan,
+        replan_segment_s,
     )
 
 _LAYER_OF = {
@@ -151,6 +152,7 @@ _LAYER_OF = {
     "render_plan_png": "planner.evaluation",
     "recheck_plan": "planner.program",
     "replan": "planner.replanning",
+    "replan_segment_s": "planner.replanning",
     "save_plan": "planner.formats",
     "summarise": "planner.evaluation",
     "with_survey": "planner.evaluation",
@@ -215,6 +217,7 @@ __all__ = [
     "recheck_plan",
     "render_plan_png",
     "replan",
+    "replan_segment_s",
     "run_campaign",
     "save_plan",
     "save_team_plan",

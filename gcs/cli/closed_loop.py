@@ -10,10 +10,12 @@ from typing import Any
 import click
 
 
-def load_replan_settings(path: Path | None, *, plan_accel_m_s2: float | None) -> Any:
-    """Replan settings from a JSON file, over these defaults: no wall-clock budget (so runs repeat)
-    and, as ``gcs fly --adaptive``, no more acceleration than the plan's certified bound."""
-    from planner import ReplanError, ReplanSettings
+def load_replan_settings(path: Path | None, *, plan_accel_m_s2: float | None, mission: Any = None) -> Any:
+    """Replan settings from a JSON file, over these defaults: no wall-clock budget (so runs repeat);
+    as ``gcs fly --adaptive``, no more acceleration than the plan's certified bound; and, given the
+    mission, a replan every window segment (``period_s`` at least 4 s, one segment of the window
+    replan: 15 s on a 10-minute wide-area flight, so a run is 40 replans, not 150)."""
+    from planner import ReplanError, ReplanSettings, build_context, replan_segment_s
 
     try:
         data = {} if path is None else json.loads(path.read_text())
@@ -21,7 +23,11 @@ def load_replan_settings(path: Path | None, *, plan_accel_m_s2: float | None) ->
             raise ReplanError(f"expected a JSON object of settings, got {type(data).__name__}")
         data.setdefault("time_budget_s", 0.0)
         data.setdefault("accel_max_m_s2", plan_accel_m_s2)
-        return ReplanSettings.from_dict(data)
+        settings = ReplanSettings.from_dict(data)
+        if mission is not None and "period_s" not in data and settings.window_segments is not None:
+            segment = replan_segment_s(build_context(mission), settings)
+            settings = ReplanSettings.from_dict({**data, "period_s": max(settings.period_s, round(segment, 3))})
+        return settings
     except (OSError, json.JSONDecodeError, ReplanError, TypeError) as exc:
         click.echo(f"gcs simulate: rejected replan settings {path}: {exc}", err=True)
         sys.exit(2)

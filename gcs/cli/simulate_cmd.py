@@ -89,7 +89,8 @@ def simulate(mission_path: Path, plan_path: Path, runs: int, target: str | None,
     if closed_loop:
         from gcs.cli.closed_loop import load_replan_settings
 
-        settings = load_replan_settings(replan_settings, plan_accel_m_s2=plan.certificate.accel_max_m_s2)
+        settings = load_replan_settings(replan_settings, plan_accel_m_s2=plan.certificate.accel_max_m_s2,
+                                        mission=mission)
     ctx = build_context(mission)
     t = mission.target
     target_xy = None if target in ("prior", "centre", "center") else _pair(target)

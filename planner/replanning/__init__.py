@@ -14,5 +14,6 @@ from planner.replanning.receding import (
     replan,
 )
 from planner.replanning.searchmap import UndetectedMap
+from planner.replanning.window import replan_segment_s
 
-__all__ = ["AdaptiveSearch", "JoinLayout", "Replan", "ReplanError", "ReplanRecord", "ReplanSettings", "ReplanTrigger", "UndetectedMap", "fit_fixed", "frame_objective_on_map", "map_entropy", "mission_map", "rejoin_piece", "replan"]
+__all__ = ["AdaptiveSearch", "JoinLayout", "Replan", "ReplanError", "ReplanRecord", "ReplanSettings", "ReplanTrigger", "UndetectedMap", "fit_fixed", "frame_objective_on_map", "map_entropy", "mission_map", "rejoin_piece", "replan", "replan_segment_s"]

@@ -64,7 +64,7 @@ SPLIT_ABOVE = 1.5  # a committed piece longer than this many segment_s is cut in
 MIN_PIECE_SHARE = 0.02  # a committed join closer than this share of segment_s to a window end is not cut at
 
 
-def segment_seconds(ctx: Context, settings: ReplanSettings) -> float:
+def replan_segment_s(ctx: Context, settings: ReplanSettings) -> float:
     """A window segment's duration: ``settings.segment_s``, or the offline planner's for the mission.
 
     The offline ladder gives a flight ``auto_composite_count`` segments of
@@ -340,12 +340,12 @@ class WindowProgram:
         null_s = lay.null.reshape(m, n1, q)
         g, dg = dynamics_rows(self.dynamics, segs, lay.durations_s)  # (m, r), (m, r, n + 1, 2)
         gs = [g.ravel()]
-        js = [np.einsum("srpa,spj->srja", dg, null_s).reshape(g.size, 2 * q)]
+        js = [_chain(dg, null_s).reshape(g.size, 2 * q)]
         if self.clearance is not None and self.clearance.count:
             for k in range(m):
                 gc, dgc = self.clearance.rows(segs[k])
                 gs.append(gc)
-                js.append(np.einsum("rpa,pj->rja", dgc, null_s[k]).reshape(len(gc), 2 * q))
+                js.append(_chain(dgc[None], null_s[k:k + 1]).reshape(len(gc), 2 * q))
         if self.accel_max_m_s2 is not None:
             n = lay.degree
             d2 = np.diff(np.eye(n1), n=2, axis=0)  # (n - 1, n + 1)
@@ -355,7 +355,7 @@ class WindowProgram:
                 acc = coef * (d2 @ segs[k])  # (n - 1, 2)
                 gs.append(1.0 - np.sum(acc**2, axis=1) / limit2)
                 grad_p = -2.0 / limit2 * acc[:, None, :] * (coef * d2)[:, :, None]  # (n - 1, n + 1, 2)
-                js.append(np.einsum("rpa,pj->rja", grad_p, null_s[k]).reshape(n - 1, 2 * q))
+                js.append(_chain(grad_p[None], null_s[k:k + 1]).reshape(n - 1, 2 * q))
         if self.area is not None:
             x0, x1, y0, y1 = self.area
             pts = lay.points(z)[self._moved]
@@ -374,6 +374,11 @@ class WindowProgram:
             if self.best is None or self._last_f[1] < self.best[0]:
                 self.best = (self._last_f[1], np.array(z, dtype=float))
         return out, np.concatenate(js, axis=0)
+
+
+def _chain(grad_points: np.ndarray, null_s: np.ndarray) -> np.ndarray:
+    """``d row / d z`` ``(m, r, q, 2)`` from ``d row / d P`` ``(m, r, n + 1, 2)`` and the segments' null rows ``(m, n + 1, q)``."""
+    return np.matmul(null_s[:, None].transpose(0, 1, 3, 2), grad_points)  # (m, r, q, 2)
 
 
 @dataclass(frozen=True)
@@ -410,7 +415,7 @@ def window_end_s(ctx: Context, settings: ReplanSettings, switch_s: float, curren
     moves to that join, so the tail the window rejoins is whole committed segments.
     """
     t_f = ctx.mission.nominal_duration_s
-    seg = segment_seconds(ctx, settings)
+    seg = replan_segment_s(ctx, settings)
     if settings.window_segments is None:
         raise ReplanError("a window replan needs window_segments")
     end = switch_s + settings.window_segments * seg
@@ -430,7 +435,7 @@ def replan_window(
 ) -> WindowResult:
     """One window replan on the map ``flat`` (checked by the caller); see the module docstring."""
     mission = ctx.mission
-    seg = segment_seconds(ctx, settings)
+    seg = replan_segment_s(ctx, settings)
     end_s = window_end_s(ctx, settings, switch_s, current, plan_start_s)
     stretch = committed_stretch(ctx, current, plan_start_s=plan_start_s, switch_s=switch_s, end_s=end_s,
                                 degree=settings.degree, segment_s=seg)
@@ -490,26 +495,33 @@ def replan_window(
     if program.best is not None:
         candidates.append(program.best[1])
 
-    def assess(z: np.ndarray) -> tuple[CompositeTrajectory, float, list[str], Bounds]:
-        segs = layout.segments(z)
-        pieces = [(segs[k], float(layout.durations_s[k])) for k in range(len(segs))]
+    def certificate(pieces: list[tuple[np.ndarray, float]]) -> tuple[list[str], Bounds]:
         bounds, _ = certify_pieces(pieces, hull_degree=h, circles=mission.circles(), polygons=mission.polygons(),
                                    area=ctx.area, outside=ctx.outside)
         failed = violations(mission, bounds)
         cap = settings.accel_max_m_s2
         if cap is not None and bounds.accel_max_m_s2 > cap * (1 + 1e-9):
             failed.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {cap} m/s^2")
-        traj = CompositeTrajectory((*(Trajectory(c, t) for c, t in pieces), *stretch.tail))
-        return traj, j_of(traj, switch_s), failed, bounds
+        return failed, bounds
 
-    best: tuple[CompositeTrajectory, float, list[str], Bounds] | None = None
+    # J of each candidate on sampled poses, then the certificate in order of J (usually only the first's)
+    ranked = []
     for z in candidates:
-        got = assess(z)
-        if best is None or (not got[2] and (best[2] or got[1] < best[1])):
-            best = got
-    if best is None:
+        segs = layout.segments(z)
+        pieces = [(segs[k], float(layout.durations_s[k])) for k in range(len(segs))]
+        traj = CompositeTrajectory((*(Trajectory(c, t) for c, t in pieces), *stretch.tail))
+        ranked.append((j_of(traj, switch_s), len(ranked), traj, pieces))
+    ranked.sort(key=lambda r: (r[0], r[1]))
+    chosen = None
+    for j_value, _, traj, pieces in ranked:
+        failed, bounds = certificate(pieces)
+        if chosen is None or not failed:
+            chosen = (traj, j_value, failed, bounds)
+        if not failed or not better(j_value, j_before):
+            break  # certified, or no candidate left that could gain
+    if chosen is None:
         raise ReplanError("a window replan produced no candidate")
-    traj, j_after, failed, bounds = best
+    traj, j_after, failed, bounds = chosen
     return WindowResult(trajectory=traj, j_before=j_before, j_after=j_after, certified=not failed, violations=failed,
                         bounds=bounds, outcome=out, segments=layout.durations_s.size, degree=n, end_s=end_s,
                         improved=not failed and better(j_after, j_before))
