@@ -505,7 +505,7 @@ def replan_window(
         return failed, bounds
 
     # J of each candidate on sampled poses, then the certificate in order of J (usually only the first's)
-    ranked = []
+    ranked: list[tuple[float, int, CompositeTrajectory, list[tuple[np.ndarray, float]]]] = []
     for z in candidates:
         segs = layout.segments(z)
         pieces = [(segs[k], float(layout.durations_s[k])) for k in range(len(segs))]
