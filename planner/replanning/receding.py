@@ -64,7 +64,7 @@ from planner.replanning.settings import (
     PlanCurve,
     ReplanSettings,
 )
-from planner.replanning.window import replan_window
+from planner.replanning.window import polynomial_plan, replan_window
 
 __all__ = ["OBJECTIVES", "PLAN_MAPS", "JoinLayout", "PlanCurve", "Replan", "ReplanError", "ReplanRecord",
            "ReplanSettings", "fit_fixed", "horizon_end_s", "replan"]
@@ -156,8 +156,11 @@ def _replan(
     weights = _check_map(ctx, map_flat)
     if not (math.isfinite(switch_s) and plan_start_s <= switch_s < t_f):
         raise ReplanError(f"switch time must be in [{plan_start_s}, {t_f}) s of the mission, got {switch_s}")
-    if settings.window_segments is not None and settings.horizon_s is None:
-        return _replan_window(ctx, weights, current, plan_start_s=plan_start_s, switch_s=switch_s, reason=reason,
+    # a window needs the plan as polynomial segments; a plan rebased on the vehicle's measured state (a flight
+    # off its plan) is not, and gets the one-curve replan
+    pieces = polynomial_plan(current) if settings.window_segments is not None and settings.horizon_s is None else None
+    if pieces is not None:
+        return _replan_window(ctx, weights, pieces, plan_start_s=plan_start_s, switch_s=switch_s, reason=reason,
                               settings=settings, started=started)
     t_end = horizon_end_s(switch_s, duration_s=t_f, settings=settings)
     horizon = t_end - switch_s

@@ -121,6 +121,42 @@ def _pieces_of(current: PlanCurve) -> list[tuple[Trajectory, float]]:
     raise ReplanError(f"a window replan needs a Trajectory or CompositeTrajectory plan, got {type(current).__name__}")
 
 
+def _head(curve: Trajectory | CompositeTrajectory, duration_s: float) -> list[Trajectory]:
+    """The segments of ``curve`` over its times ``[0, duration_s]`` (the last one cut there)."""
+    segments = curve.segments if isinstance(curve, CompositeTrajectory) else (curve,)
+    out: list[Trajectory] = []
+    start = 0.0
+    for seg in segments:
+        if start >= duration_s - 1e-12:
+            break
+        keep = min(seg.duration_s, duration_s - start)
+        if keep >= seg.duration_s * (1 - 1e-12):
+            out.append(seg)
+        else:
+            left, _ = bernstein.split(seg.cpts, keep / seg.duration_s)
+            out.append(Trajectory(left, keep))
+        start += seg.duration_s
+    return out
+
+
+def polynomial_plan(current: PlanCurve) -> Trajectory | CompositeTrajectory | None:
+    """``current`` as polynomial segments: itself, or a spliced plan's pieces (``pieces``: ``(start_s, curve)``) cut
+    where each next one starts; None when it is not made of them (a plan rebased on a measured state)."""
+    if isinstance(current, Trajectory | CompositeTrajectory):
+        return current
+    pieces = getattr(current, "pieces", None)
+    if not isinstance(pieces, tuple | list) or not pieces:
+        return None
+    segments: list[Trajectory] = []
+    for k, item in enumerate(pieces):
+        start, curve = item
+        if not isinstance(curve, Trajectory | CompositeTrajectory):
+            return None
+        end = float(pieces[k + 1][0]) if k + 1 < len(pieces) else float(start) + float(curve.duration_s)
+        segments += _head(curve, end - float(start))
+    return CompositeTrajectory(tuple(segments))
+
+
 def _state(piece: Trajectory, local_s: float) -> np.ndarray:
     t = np.array([local_s])
     return np.stack([piece.position(t)[0], piece.velocity(t)[0], piece.acceleration(t)[0]])

@@ -166,8 +166,9 @@ def test_the_worker_process_replans_as_this_process_does(scenario2) -> None:
     finally:
         worker.close()
     here = replan(ctx, **args)
-    assert_allclose(there.trajectory.cpts, here.trajectory.cpts, atol=1e-12)  # same inputs, same solver
-    assert_allclose(again.trajectory.cpts, here.trajectory.cpts, atol=1e-12)
+    t = np.linspace(0.0, here.trajectory.duration_s, 201)  # a window replan is a composite: compare the curves
+    assert_allclose(there.trajectory.position(t), here.trajectory.position(t), atol=1e-12)  # same inputs, same solver
+    assert_allclose(again.trajectory.position(t), here.trajectory.position(t), atol=1e-12)
     assert there.record.accepted == here.record.accepted and there.record.j_after == here.record.j_after
     with pytest.raises(ReplanError, match="the replan worker is gone"):
         worker.replan(**args)
