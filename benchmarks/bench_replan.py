@@ -4,10 +4,10 @@ Run from the repository root: ``.venv/bin/python -m benchmarks.bench_replan [RUN
 Each closed-loop run of ``planner.evaluation.closedloop`` flies the scenario's certified
 plan over its own hidden target with p_D = r, p_F = 0.1 r, and replans from
 its live map (every 4 s, or on an entropy or peak change) with the default
-:class:`planner.replanning.receding.ReplanSettings` (degree 6, to the mission's end,
-120 evaluations, 80 ms budget) and, as ``gcs fly --adaptive``, the plan's
-acceleration bound. Every replan is warm-started from the
-remaining plan; its time is measured inside :func:`planner.replanning.receding.replan`
+:class:`planner.replanning.receding.ReplanSettings` (a window of the plan's next 4
+segments at degree 6, rejoining its tail, 120 evaluations, 80 ms budget) and, as
+``gcs fly --adaptive``, the plan's acceleration bound. Every replan starts from the
+committed stretch it re-optimises; its time is measured inside :func:`planner.replanning.receding.replan`
 (map check, program, warm start, solve, certificate). The first replan of the
 process (caches of basis matrices being filled) is reported apart.
 """
