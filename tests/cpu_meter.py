@@ -64,13 +64,16 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
 
 
 def write_durations(report: Path) -> dict[str, float]:
-    """Sum a report's wall seconds per group into :data:`DURATIONS` (rounded to 0.1 s)."""
+    """Sum a report's wall seconds per group into :data:`DURATIONS` (rounded to 0.1 s). The groups
+    the report does not hold keep their entries: a run of `make test` leaves the slow groups'."""
     wall: dict[str, float] = defaultdict(float)
     for line in report.read_text().splitlines():
         fields = line.split("\t")
         if len(fields) == 4:
             wall[fields[2]] += float(fields[1])
-    table = {g: round(s, 1) for g, s in sorted(wall.items(), key=lambda kv: -kv[1])}
+    known: dict[str, float] = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
+    merged = {**known, **{g: round(s, 1) for g, s in wall.items()}}
+    table = dict(sorted(merged.items(), key=lambda kv: -kv[1]))
     DURATIONS.write_text(json.dumps(table, indent=1) + "\n")
     return table
 

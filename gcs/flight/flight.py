@@ -371,13 +371,19 @@ class Flight:
     def _mission_ned(self, s: VehicleState) -> np.ndarray | None:
         """The vehicle's position as the setpoints are written: north, east in the mission frame
         (from its latitude and longitude when the mission has an origin: the autopilot's own local
-        frame starts at its home, which need not be the origin), down from its local frame."""
-        if s.position_ned_m is None:
-            return None
+        frame starts at its home, which need not be the origin), down from its local frame, or
+        with an origin minus its altitude above home (GLOBAL_RELATIVE_ALT setpoints: the local
+        frame's height can be off it by most of a metre on PX4 SIH)."""
         xy = self._mission_xy(s)
         if xy is None:
             return None
-        return np.array([xy[1], xy[0], float(s.position_ned_m[2])])
+        if self.plane is not None and s.alt_rel_m is not None:
+            down = -float(s.alt_rel_m)
+        elif s.position_ned_m is not None:
+            down = float(s.position_ned_m[2])
+        else:
+            return None
+        return np.array([xy[1], xy[0], down])
 
     def _mission_xy(self, s: VehicleState) -> np.ndarray | None:
         """The vehicle's horizontal position in the mission frame (x east, y north)."""

@@ -50,14 +50,17 @@ DONE = ("completed", "failed", "aborted", "held")
 
 
 def _mission() -> dict[str, Any]:
-    """Scenario 2's team of three, in a geodetic frame, at speeds the SITL airframes hold (their
-    drag tops them out near 10 m/s); one degree-4 curve per vehicle, planned in seconds."""
+    """Scenario 2's team of three, in a geodetic frame, at speeds the SITL airframes track closely,
+    planned as the scenario says (60 s budget)."""
     d = copy.deepcopy(scenario_mission("team/team-3-detection-2"))
     d["name"] = "team-3-sitl"
     d["frame"] = {"origin": ORIGIN}
-    d["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 7.0, "turn_rate_max_deg_s": 90.0}
-    d["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
-                    "initial_guess": "straight", "time_budget_s": 10.0}
+    # at 5 m/s and 45 deg/s a turn needs 3.9 m/s^2, within both autopilots' default tilt (45 deg)
+    d["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 5.0, "turn_rate_max_deg_s": 45.0}
+    # the margin the certificate keeps and the flight watches: scenario 2's 1 m is below what the
+    # autopilots track a plan within at every instant (measured at 7 m/s: PX4 SIH 1.15 m for over a
+    # second; ArduCopter on its path, 0.23 m p95, but 3-5 m behind it in time)
+    d["safety_distance_m"] = 4.0
     return d
 
 
@@ -123,24 +126,27 @@ def team(tmp_path: Path) -> Iterator[dict[str, Any]]:
     require_sitl("px4", "ardupilot")
     mission = _mission()
     homes = _homes(mission)
-    with ThreadPoolExecutor(3) as pool:
-        boots = {name: pool.submit(real_sitl.start, flavor, SITL_DIR, tmp_path / name,  # type: ignore[arg-type]
-                                   speedup=1.0, home=homes[name])
-                 for name, flavor in FLAVORS.items()}
-        sitls = {name: boot.result() for name, boot in boots.items()}
-    relay = UdpRelay(vehicle_port=sitls["bravo"].gcs_port)
+    sitls: dict[str, real_sitl.SitlProcess] = {}
+    relay: UdpRelay | None = None
+    pool = ThreadPoolExecutor(3)
     try:
         with ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
                             log_path=tmp_path / "service.log", plan_executor="thread") as service, \
                 httpx.Client(base_url=service.url, headers=AUTH, timeout=60) as c:
             mid = c.post(f"{API}/missions", json=mission).json()["id"]
             job = c.post(f"{API}/missions/{mid}/plan").json()["id"]
-            until(lambda: c.get(f"{API}/jobs/{job}").json()["status"] not in ("queued", "running"), 120,
+            # the autopilots boot (and PX4 settles) while the team is planned
+            boots = {name: pool.submit(real_sitl.start, flavor, SITL_DIR, tmp_path / name,  # type: ignore[arg-type]
+                                       speedup=1.0, home=homes[name])
+                     for name, flavor in FLAVORS.items()}
+            until(lambda: c.get(f"{API}/jobs/{job}").json()["status"] not in ("queued", "running"), 180,
                   "the team plan job")
+            sitls.update({name: boot.result() for name, boot in boots.items()})
             done = c.get(f"{API}/jobs/{job}").json()
             assert done["status"] == "succeeded", done
             plan = c.get(f"{API}/missions/{mid}/plan").json()
             assert plan["kind"] == "team" and plan["feasible"], plan["certificate"]
+            relay = UdpRelay(vehicle_port=sitls["bravo"].gcs_port)
             urls = {name: relay.gcs_url if name == "bravo" else sitl.gcs_url for name, sitl in sitls.items()}
             vids = {}
             for name, url in urls.items():
@@ -149,7 +155,9 @@ def team(tmp_path: Path) -> Iterator[dict[str, Any]]:
                 until(lambda v=vid: c.get(f"{API}/vehicles/{v}").json()["connected"], 30, f"{name}'s heartbeat")
             yield {"client": c, "mission_id": mid, "plan": plan, "vehicles": vids, "relay": relay, "sitls": sitls}
     finally:
-        relay.close()
+        pool.shutdown(wait=True)
+        if relay is not None:
+            relay.close()
         for sitl in sitls.values():
             sitl.stop()
 
@@ -175,6 +183,16 @@ def _fly(team: dict[str, Any], *, cut_after_fraction: float | None = None) -> tu
     return c.get(f"{API}/team-flights/{tid}").json(), observer
 
 
+def _why(c: httpx.Client, result: dict[str, Any]) -> str:
+    """The team flight's message and each member flight's, for a failure's report."""
+    lines = [f"team flight {result['id']} {result['status']}: {result['message']}"]
+    for m in result["members"]:
+        for fid in m["flights"]:
+            f = c.get(f"{API}/flights/{fid}").json()
+            lines.append(f"  {m['name']} flight {fid} {f['status']}: {f['message']}")
+    return "\n".join(lines)
+
+
 def _report(c: httpx.Client, flight_id: int) -> dict[str, Any]:
     flight = c.get(f"{API}/flights/{flight_id}").json()
     assert flight["report"] is not None, flight
@@ -184,7 +202,7 @@ def _report(c: httpx.Client, flight_id: int) -> dict[str, Any]:
 def test_a_team_of_two_px4_and_one_ardupilot_flies_apart_and_on_its_paths(team) -> None:
     c = team["client"]
     result, observer = _fly(team)
-    assert result["status"] == "completed", result
+    assert result["status"] == "completed", _why(c, result)
     separation = team["plan"]["certificate"]["separation_m"]
     errors = {}
     for m in result["members"]:
@@ -206,7 +224,7 @@ def test_the_ardupilots_link_cut_mid_flight_fails_it_and_the_two_px4_complete(te
     c = team["client"]
     result, _ = _fly(team, cut_after_fraction=0.3)
     by_name = {m["name"]: m for m in result["members"]}
-    assert result["status"] == "failed" and "bravo" in result["message"], result
+    assert result["status"] == "failed" and "bravo" in result["message"], _why(c, result)
     assert "bravo" in result["link_lost"], result
     lost = _report(c, by_name["bravo"]["flight_id"])
     assert lost["status"] == "failed" and "link" in lost["message"], lost["message"]

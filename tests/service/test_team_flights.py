@@ -287,7 +287,8 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     again = c.post(f"{API}/team-flights/{tid}/hold")
     assert again.status_code == 409 and "applies to no member" in again.json()["detail"]
 
-    resumed = _ok(c.post(f"{API}/team-flights/{tid}/resume"))
+    # the team flew with its vehicles' limits raised for the plan (restored at the hold): so does the rest
+    resumed = _ok(c.post(f"{API}/team-flights/{tid}/resume", json={"set_vehicle_limits": True}))
     assert all(r["done"] and "resumes flight" in r["message"] for r in resumed["results"]), resumed
     team = resumed["team_flight"]
     assert team["status"] == "flying"
