@@ -179,6 +179,8 @@ class FakeAutopilot:
         self._thread: threading.Thread | None = None
         self._transport: Transport | None = None
         self._link_down_until = 0.0
+        self._stalled_until = 0.0
+        self._stall_telemetry = True
         self._inbound: LinkGate[mavlink.MAVLink_message] = LinkGate(self._faults, self._rng)
         self._outbound: LinkGate[bytes] = LinkGate(self._faults, self._rng)
         self._tx = self._new_mavlink(_Capture(self._queue_out))
@@ -297,6 +299,23 @@ class FakeAutopilot:
         _check_positive("duration_s", duration_s)
         with self._lock:
             self._link_down_until = time.monotonic() + float(duration_s)
+
+    def stall(self, duration_s: float, *, telemetry: bool = True) -> None:
+        """Scripted fault: the simulator stalls for `duration_s` wall seconds, as a SITL on a
+        loaded machine falls behind its speed-up. Its physics and its clock (`time_boot_ms`)
+        pause, then go on from where they stopped (the time is lost, not caught up); the
+        HEARTBEAT keeps its wall-clock rate and commands are still answered. With `telemetry`
+        the other streams keep their rates too (frozen values and stamps); without it only
+        the HEARTBEAT is sent until the stall ends."""
+        _check_positive("duration_s", duration_s)
+        with self._lock:
+            self._stalled_until = time.monotonic() + float(duration_s)
+            self._stall_telemetry = bool(telemetry)
+
+    @property
+    def stalled(self) -> bool:
+        """True while a scripted `stall` lasts."""
+        return time.monotonic() < self._stalled_until
 
     def leave_offboard(self) -> None:
         """Scripted fault: PX4 drops to HOLD, ArduPilot to LOITER, announced in STATUSTEXT."""
@@ -418,7 +437,9 @@ class FakeAutopilot:
             now = time.monotonic()
             with self._lock:
                 self._receive(transport, chunks, now)
-                sim_debt_s += (now - wall_last) * self.time_scale
+                stalled = now < self._stalled_until
+                if not stalled:  # a stalled simulator loses the time: it never catches up
+                    sim_debt_s += (now - wall_last) * self.time_scale
                 wall_last = now
                 steps = min(int(sim_debt_s / SIM_DT_S), MAX_STEPS_PER_LOOP)
                 for _ in range(steps):
@@ -433,6 +454,8 @@ class FakeAutopilot:
                     if not had_peer:  # a (new) GCS: start every stream now
                         self._schedule.restart()
                     for msg_id in self._schedule.due(now):
+                        if stalled and not self._stall_telemetry and msg_id != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                            continue
                         self._send(self._builders[msg_id]())
                 had_peer = transport.has_peer
                 flush_s = time.monotonic()  # replies queued during this iteration go out now

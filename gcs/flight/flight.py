@@ -57,6 +57,7 @@ from gcs.link import (
     Setpoints,
     SetpointStreamer,
     Stream,
+    VehicleClock,
     VehicleLink,
     VehicleState,
     check_streams,
@@ -117,11 +118,14 @@ class Flight:
             if origin is not None else None
         )
         self.start_yaw_tolerance_rad = math.radians(options.start_yaw_tolerance_deg)
+        # the flight clock: the vehicle's own time (plan_clock "vehicle", the default) or ours
+        self.clock = VehicleClock(time_scale=self.time_scale) if options.plan_clock == "vehicle" else None
         self.streamer = SetpointStreamer(
             link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=options.rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
+            clock=self.clock.now if self.clock is not None else time.monotonic,
         )
-        self.recorder = FlightRecorder(plane=self.plane)
+        self.recorder = FlightRecorder(plane=self.plane, clock=self.clock)
         # drag_per_s None: the airframe's drag is estimated from its own telemetry and fed forward
         self.drag_estimator = DragEstimator() if options.drag_per_s is None else None
         self._drag_ff: Callable[[], float] | float = (
@@ -132,7 +136,8 @@ class Flight:
         self._phase = Phase.CONNECT
         self._detail = ""
         self._expected_modes: frozenset[str] | None = None
-        self._plan_t0: float | None = None
+        self._plan_t0: float | None = None  # time.monotonic() when the plan started
+        self._plan_clock_t0: float | None = None  # the flight clock then (None: the wall clock paced it)
         self._plan_source: PlanSource | None = None
         self._flavor: Flavor | None = None
         self._stream_stopped_by_us = False
@@ -184,6 +189,9 @@ class Flight:
         self._t0 = time.monotonic()
         self.recorder.restart()
         unsub_link = self.link.on_event(self._on_link_event)
+        # the clock first: the recorder stamps each report on the clock it has just advanced
+        unsub_clock = (self.link.telemetry.subscribe(self.clock.on_state)
+                       if self.clock is not None else (lambda: None))
         unsub_tel = self.link.telemetry.subscribe(self.recorder.on_state)
         unsub_drag = (self.link.telemetry.subscribe(self.drag_estimator.on_state)
                       if self.drag_estimator is not None else (lambda: None))
@@ -236,6 +244,7 @@ class Flight:
         finally:
             self._stop_stream()
             unsub_link()
+            unsub_clock()
             unsub_tel()
             unsub_drag()
         self._set_phase(Phase.DONE)
@@ -409,8 +418,8 @@ class Flight:
         self.streamer.switch(source, expected_modes=self._expected_modes)
         self._watch(source, self.transit.trajectory)
         self._event("transit_started", f"{source.duration_s:.1f} s around the obstacles")
-        wall_s = source.flight_duration_s / self.time_scale
-        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="fly the transit")
+        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=self._stream_timeout_s(source),
+                   what="fly the transit")
         self._watched = None
         self._event("transit_finished", f"max tracking error {self.tracking_error_max_m:.2f} m")
 
@@ -426,11 +435,14 @@ class Flight:
         if here is None:
             return None
         stamp = s.position_time_s if self.plane is None else s.global_time_s
+        boot_ms = s.position_boot_ms if self.plane is None else s.global_boot_ms
         if stamp is None:
             return None
-        # the report's receive time, as the recorder does: a state read between reports is not late
+        # the time the report was measured, on the clock the plan is played on (the vehicle's
+        # own boot time, or the receive time on the wall clock): a state read between reports is not late
+        measured = self.clock.at_report(boot_ms, stamp) if self.clock is not None else stamp
         source, trajectory = self._watched
-        tp = source.plan_time_s(max(0.0, stamp - self.streamer.source_t0))
+        tp = source.plan_time_s(max(0.0, measured - self.streamer.source_t0))
         # the distance to the plan over the last TRACKING_LAG_S of plan time: the link's latency
         # and the telemetry period (times the time scale) are not an error, a lag beyond that is
         ts = np.clip(np.linspace(tp - TRACKING_LAG_S, tp, 11), 0.0, float(trajectory.duration_s))
@@ -498,19 +510,38 @@ class Flight:
         self._note_drag()
         self._check_drag()
         self._plan_source = source
+        self._plan_t0 = time.monotonic()
         self.streamer.switch(source, expected_modes=self._expected_modes)
-        self._plan_t0 = self.streamer.source_t0
+        self._plan_clock_t0 = self.streamer.source_t0 if self.clock is not None else None
         self._watch(source, self.trajectory)
-        self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}")
-        wall_s = source.flight_duration_s / self.time_scale
+        self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}, "
+                                    f"on the {self._clock_name()}")
         try:
-            self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan")
+            self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=self._stream_timeout_s(source),
+                       what="stream the plan")
         except _Interrupted as intr:
             if intr.kind != "tracking_exceeded" or self.options.on_tracking != "slow" or self._slowed:
                 raise
             self._slow_down(source, intr.detail)
         self._watched = None
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
+
+    def _stream_timeout_s(self, source: PlanSource) -> float:
+        """Wall seconds a streamed plan may take: twice its nominal wall duration and 10 s (a
+        simulator that lags behind its speed-up is waited for: the plan is on its clock)."""
+        return 2.0 * source.flight_duration_s / source.time_scale + 10.0
+
+    def _clock_name(self) -> str:
+        if self.clock is None:
+            return "ground station's wall clock (plan_clock wall)"
+        return ("vehicle's clock" if self.clock.source == "vehicle"
+                else f"wall clock for now ({self.clock.why_wall})")
+
+    def _clock_summary(self) -> dict[str, Any]:
+        if self.clock is None:
+            return {"paced_on": "wall"}
+        return {"paced_on": "vehicle", "source_at_end": self.clock.source, "fallbacks_to_wall": self.clock.fallbacks,
+                "why_wall": self.clock.why_wall or None}
 
     def _estimated_drag(self) -> float:
         """The estimated drag to feed forward now: the estimate where the flavour's acceleration
@@ -569,7 +600,7 @@ class Flight:
         """``on_tracking="slow"``: the rest of the plan, from rest where the setpoint is, at half the speed."""
         self._slowed = True
         self._slow_detail = detail
-        tp = source.plan_time_s(max(0.0, time.monotonic() - (self.streamer.source_t0 or time.monotonic())))
+        tp = source.plan_time_s(max(0.0, self.streamer.clock() - self.streamer.source_t0))
         rest = self.trajectory.tail(min(tp, float(self.trajectory.duration_s) - 1e-3))
         slow = PlanSource(rest, altitude_m=self.altitude_m, time_scale=0.5 * self.time_scale,
                           drag_per_s=self._drag_ff)
@@ -577,8 +608,8 @@ class Flight:
         self.streamer.switch(slow, expected_modes=self._expected_modes)
         self._watch(slow, rest)
         self._catching_up = True
-        wall_s = slow.flight_duration_s / (0.5 * self.time_scale)
-        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=wall_s + 5.0, what="stream the plan slowly")
+        self._wait(lambda s: self.streamer.wait_finished(0.0), timeout_s=self._stream_timeout_s(slow),
+                   what="stream the plan slowly")
         self._plan_source = slow
 
     def _fly_mission(self) -> None:
@@ -774,6 +805,7 @@ class Flight:
         streamed = self._plan_source is not None and not self.mission_upload
         tracking = self.recorder.tracking(
             self.trajectory, plan_start_s=self._plan_t0, time_scale=self.time_scale,
+            clock_start_s=self._plan_clock_t0 if streamed else None,
             warp=self._plan_source.warp if streamed and self._plan_source else None, altitude_m=self.altitude_m,
         )
         return FlightReport(
@@ -791,7 +823,7 @@ class Flight:
                 "altitude_m": self.altitude_m, "rate_hz": self.streamer.rate_hz, "time_scale": self.time_scale,
                 "policy": self.policy.__dict__, "mission_upload": self.mission_upload,
                 "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s, "drag_per_s": self.options.drag_per_s,
-                "drag_ff": self._drag_summary(),
+                "drag_ff": self._drag_summary(), "plan_clock": self._clock_summary(),
                 "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
                 "frame": "global_int" if self.plane is not None else "local_ned",
                 "tracking_margin_m": self.options.margin_m, "on_tracking": self.options.on_tracking,

@@ -84,6 +84,14 @@ class FlightOptions:
     ``tracking_window_s`` wall seconds ends the flight as ``tracking_exceeded``:
     ``on_tracking`` "hold" holds where the vehicle is, "slow" flies the rest of the plan
     at half the speed (from rest at the point reached) and holds if it happens again.
+
+    ``plan_clock`` is the clock the transit and the plan are played on: "vehicle" (the
+    default) paces them on the vehicle's own ``time_boot_ms`` (:class:`gcs.link.VehicleClock`:
+    extrapolated between reports, never going back, wall time while the vehicle sends no
+    usable boot time), so a simulator that lags behind its speed-up on a loaded machine is
+    commanded the plan at its own time, and the tracking watch and the on-time statistics
+    judge each position at the time the vehicle measured it; on a real vehicle (time scale 1)
+    the two clocks agree. "wall" plays them on the ground station's ``time.monotonic()``.
     """
 
     altitude_m: float
@@ -112,6 +120,7 @@ class FlightOptions:
     tracking_margin_m: float | None = None
     tracking_window_s: float = 1.0
     on_tracking: Literal["hold", "slow"] = "hold"
+    plan_clock: Literal["vehicle", "wall"] = "vehicle"
 
     def __post_init__(self) -> None:
         for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
@@ -125,6 +134,8 @@ class FlightOptions:
             raise ValueError(f"drag_per_s must be within [0, 5] 1/s, or None to estimate it, got {self.drag_per_s!r}")
         if self.on_tracking not in ("hold", "slow"):
             raise ValueError(f"on_tracking must be 'hold' or 'slow', got {self.on_tracking!r}")
+        if self.plan_clock not in ("vehicle", "wall"):
+            raise ValueError(f"plan_clock must be 'vehicle' or 'wall', got {self.plan_clock!r}")
         if not (math.isfinite(self.tracking_window_s) and self.tracking_window_s >= 0):
             raise ValueError(f"tracking_window_s must be a finite number >= 0, got {self.tracking_window_s!r}")
         for name in ("tracking_margin_m",):

@@ -3,7 +3,8 @@
 Fed from the link's reader thread (``on_state``) and the flight thread
 (``event``); turned into :class:`~gcs.flight.report.TrackingStats` at the end
 (docs/architecture.md#the-link-to-a-vehicle, tracking error). Position reports are kept
-raw, ``(receive_s, boot_s, x_east_m | lon_deg, y_north_m | lat_deg, alt_m)``,
+raw, ``(receive_s, boot_s, x_east_m | lon_deg, y_north_m | lat_deg, alt_m, clock_s)``
+(``clock_s``: the flight clock's time at which the report was measured, NaN without one),
 and projected in one vectorised call at the end.
 """
 
@@ -17,17 +18,18 @@ from typing import Any
 import numpy as np
 
 from gcs.flight.report import FlightEvent, TrackingStats, flight_clock_times, tracking_stats
-from gcs.link import LocalTangentPlane, TimeWarp, VehicleState
+from gcs.link import LocalTangentPlane, TimeWarp, VehicleClock, VehicleState
 
 
 class FlightRecorder:
     """Thread-safe event log and position-report buffer of one flight."""
 
-    def __init__(self, *, plane: LocalTangentPlane | None) -> None:
+    def __init__(self, *, plane: LocalTangentPlane | None, clock: VehicleClock | None = None) -> None:
         self.plane = plane
+        self.clock = clock
         self._lock = threading.Lock()
         self._events: list[FlightEvent] = []
-        self._samples: list[tuple[float, float, float, float, float]] = []
+        self._samples: list[tuple[float, float, float, float, float, float]] = []
         self._last_mode: str | None = None
         self.t0 = time.monotonic()
         self.recording = False
@@ -57,15 +59,19 @@ class FlightRecorder:
             if stamp is None or state.position_ned_m is None:
                 return
             n, e, d = (float(v) for v in state.position_ned_m)
-            row = (stamp, math.nan if boot_ms is None else boot_ms / 1000.0, e, n, -d)
+            row = (stamp, math.nan if boot_ms is None else boot_ms / 1000.0, e, n, -d, self._clock_at(boot_ms, stamp))
         else:
             stamp, boot_ms = state.global_time_s, state.global_boot_ms
             if stamp is None or state.lat_deg is None or state.lon_deg is None or state.alt_rel_m is None:
                 return
-            row = (stamp, math.nan if boot_ms is None else boot_ms / 1000.0, state.lon_deg, state.lat_deg, state.alt_rel_m)
+            row = (stamp, math.nan if boot_ms is None else boot_ms / 1000.0, state.lon_deg, state.lat_deg,
+                   state.alt_rel_m, self._clock_at(boot_ms, stamp))
         with self._lock:
             if not self._samples or self._samples[-1][0] != stamp:
                 self._samples.append(row)
+
+    def _clock_at(self, boot_ms: int | None, stamp: float) -> float:
+        return math.nan if self.clock is None else self.clock.at_report(boot_ms, stamp)
 
     def tracking(
         self,
@@ -75,8 +81,14 @@ class FlightRecorder:
         time_scale: float,
         warp: TimeWarp | None,
         altitude_m: float,
+        clock_start_s: float | None = None,
     ) -> TrackingStats | None:
         """Tracking statistics of the reports since ``plan_start_s`` (monotonic).
+
+        With ``clock_start_s`` (the flight clock when the plan started: it was played on the
+        vehicle's clock) each report's flight-clock time is its measurement time on that same
+        clock, ``(clock_s - clock_start_s) * time_scale``; without it, the receive times mapped
+        through the vehicle's boot stamps (:func:`~gcs.flight.report.flight_clock_times`).
 
         With a ``warp`` (streamed plan) each report is compared with the BP at
         ``warp(tau)``; without one (AUTO mission, flown at the autopilot's own pace)
@@ -86,7 +98,10 @@ class FlightRecorder:
             if not self._samples or plan_start_s is None:
                 return None
             arr = np.array(self._samples, dtype=float)
-        tau = flight_clock_times(arr[:, 0], arr[:, 1], plan_start_s=plan_start_s, time_scale=time_scale)
+        if clock_start_s is not None and np.isfinite(arr[:, 5]).all():
+            tau = (arr[:, 5] - clock_start_s) * time_scale
+        else:
+            tau = flight_clock_times(arr[:, 0], arr[:, 1], plan_start_s=plan_start_s, time_scale=time_scale)
         xy = arr[:, 2:4] if self.plane is None else self.plane.to_mission(arr[:, 3], arr[:, 2])
         if warp is None:
             keep = tau >= 0

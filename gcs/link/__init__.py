@@ -17,6 +17,7 @@ capability, in the spirit of MAVSDK-Python:
 - ``setpoints``      a curve -> SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (frames, yaw, feed-forward);
 - ``playback``       the clock warp that starts and ends a curve from rest on its own path;
 - ``streamer``       the fixed-rate, drift-free setpoint thread with its mode checks;
+- ``vehicle_clock``  the flight clock on the vehicle's own ``time_boot_ms`` (plans paced on the vehicle's time);
 - ``mission_upload`` waypoint sampling with a chord-error bound and the mission protocol;
 - ``signing``        MAVLink 2 signing: key files, persisted timestamps, refusal counters;
 - ``provisioning``   SETUP_SIGNING: a key given to a disarmed vehicle, and proof that it signs;
@@ -99,6 +100,7 @@ if TYPE_CHECKING:
         open_transport,
         parse_connection_string,
     )
+    from gcs.link.vehicle_clock import VehicleClock
 
 _MODULE_OF = {
     "commands": "gcs.link.commands",
@@ -164,6 +166,7 @@ _MODULE_OF = {
     "SetpointStreamer": "gcs.link.streamer",
     "Telemetry": "gcs.link.telemetry",
     "VehicleState": "gcs.link.telemetry",
+    "VehicleClock": "gcs.link.vehicle_clock",
     "Endpoint": "gcs.link.transport",
     "SerialTransport": "gcs.link.transport",
     "TcpTransport": "gcs.link.transport",
@@ -216,6 +219,7 @@ __all__ = [
     "UdpInTransport",
     "UdpOutTransport",
     "UnexpectedMode",
+    "VehicleClock",
     "VehicleLimits",
     "VehicleLink",
     "VehicleState",

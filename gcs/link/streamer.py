@@ -9,9 +9,13 @@ if the link is lost, or the vehicle's mode is not one of ``expected_modes``
 :class:`StreamStop` saying why (docs/architecture.md#the-link-to-a-vehicle; PX4 also
 needs this stream above 2 Hz to stay in OFFBOARD).
 
-A *source* maps elapsed wall seconds since it was installed to a one-row
+A *source* maps elapsed clock seconds since it was installed to a one-row
 :class:`Setpoints` and a ``finished`` flag; :class:`PlanSource` plays a BP at
-``time_scale`` plan seconds per wall second and then holds its last point.
+``time_scale`` plan seconds per clock second and then holds its last point. The clock is
+``time.monotonic()`` unless the streamer is given another: a flight gives it a
+:class:`gcs.link.VehicleClock`, so the plan is played on the vehicle's own time (a simulator
+that lags behind its speed-up is commanded the plan at its own pace); ticks stay on
+``time.monotonic()``.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ StopReason = Literal["finished", "mode_changed", "heartbeat_lost", "stopped", "e
 
 
 class SetpointSource(Protocol):
-    def __call__(self, elapsed_s: float) -> tuple[Setpoints, bool]: ...
+    def __call__(self, elapsed_s: float) -> tuple[Setpoints, bool]: ...  # clock seconds since installed
 
 
 class PlanSource:
@@ -89,7 +93,7 @@ class PlanSource:
         return self.warp.total_s
 
     def plan_time_s(self, elapsed_s: float) -> float:
-        """Plan time t being flown ``elapsed_s`` wall seconds after the start."""
+        """Plan time t being flown ``elapsed_s`` clock seconds after the start."""
         return float(self.warp.evaluate(np.array([elapsed_s * self.time_scale]))[0][0])
 
     def __call__(self, elapsed_s: float) -> tuple[Setpoints, bool]:
@@ -143,6 +147,7 @@ class SetpointStreamer:
         on_tick: TickCallback | None = None,
         record_send_times: bool = False,
         heartbeat_timeout_s: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (math.isfinite(rate_hz) and 2.0 < rate_hz <= 200.0):
             raise ValueError(f"rate_hz must be in (2, 200] (PX4 leaves OFFBOARD below 2 Hz), got {rate_hz}")
@@ -150,6 +155,7 @@ class SetpointStreamer:
         self._encoder = encoder
         self.rate_hz = float(rate_hz)
         self._on_tick = on_tick
+        self.clock = clock
         self.heartbeat_timeout_s = link.heartbeat_timeout_s if heartbeat_timeout_s is None else heartbeat_timeout_s
         self._lock = threading.Lock()
         self._source: SetpointSource | None = None
@@ -178,7 +184,7 @@ class SetpointStreamer:
         """Replace the source (its clock restarts at 0) and the allowed modes, atomically."""
         with self._lock:
             self._source = source
-            self._source_t0 = time.monotonic()
+            self._source_t0 = self.clock()
             self._expected = None if expected_modes is None else frozenset(m.upper() for m in expected_modes)
             self._finished_evt.clear()
 
@@ -189,7 +195,7 @@ class SetpointStreamer:
 
     @property
     def source_t0(self) -> float:
-        """``time.monotonic()`` at which the current source started."""
+        """The streamer's clock (``clock()``) when the current source started."""
         return self._source_t0
 
     def stop(self) -> StreamStop:
@@ -255,7 +261,8 @@ class SetpointStreamer:
         if source is None:  # unreachable: start() installs a source before the thread exists
             return True
         now = time.monotonic()
-        setpoint, finished = source(now - t_src0)
+        elapsed = self.clock() - t_src0
+        setpoint, finished = source(elapsed)
         msg = self._encoder.encode(
             setpoint,
             time_boot_ms=int((now - self._boot_t0) * 1000),
@@ -270,7 +277,7 @@ class SetpointStreamer:
             self._finished_evt.set()
         if self._on_tick is not None:
             try:
-                self._on_tick(now - t_src0, setpoint)
+                self._on_tick(elapsed, setpoint)
             except Exception:  # noqa: BLE001 - a progress bar's bug must not stop the vehicle's stream
                 _log.exception("streamer tick callback failed")
         return True

@@ -1,0 +1,166 @@
+"""The flight clock on the vehicle's own time: plans are paced by the vehicle's ``time_boot_ms``.
+
+A simulator run at a speed-up falls behind its nominal speed on a loaded machine (ArduCopter
+SITL at ``--speedup 4``: 2.5 vehicle seconds lost within 3 wall seconds, measured), and a plan
+played on the ground station's wall clock then runs ahead of the vehicle: it ends on its path
+but 13-21 m behind the plan in time. :class:`VehicleClock` is the clock plans are played on
+instead (docs/architecture.md#the-link-to-a-vehicle, the flight clock):
+
+- its unit is the wall-equivalent second (vehicle seconds divided by ``time_scale``), so a
+  source keeps mapping ``elapsed_s * time_scale`` to plan time and, on a real vehicle
+  (time scale 1, a boot clock that runs in real time), it agrees with ``time.monotonic()``;
+- it advances with the newest ``time_boot_ms`` of LOCAL_POSITION_NED, GLOBAL_POSITION_INT and
+  ATTITUDE (a telemetry subscriber, :meth:`on_state`), extrapolated between reports at the
+  time scale for at most ``extrapolate_max_s`` vehicle seconds, and never goes back: a
+  simulator that stalls (its reports frozen, or none at all) stops the clock within that cap,
+  and the plan waits for the vehicle;
+- it falls back to wall time (continuously, without a jump) while the vehicle sends no usable
+  boot time: before two increasing stamps have arrived, when the stamps are 0 (a vehicle that
+  does not fill them), after a reboot (stamps going back) or a jump, and when the boot time
+  has not advanced for ``silent_max_s`` wall seconds.
+
+:meth:`at_report` gives the clock time at which a report was *measured* (its boot stamp on
+the same clock), which the tracking watch and the flight's on-time statistics use: a
+position is compared with the plan at the vehicle's own time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Literal
+
+from gcs.link.telemetry import VehicleState
+
+ClockSource = Literal["wall", "vehicle"]
+REBOOT_BACK_S = 1.0  # a boot stamp this many vehicle seconds older than the newest: a reboot
+JUMP_SLACK_S = 5.0  # vehicle seconds a stamp may run ahead of what the wall time since the last one allows
+
+
+class VehicleClock:
+    """Wall-equivalent seconds that advance with the vehicle's ``time_boot_ms`` (see the module).
+
+    ``now()`` may be called from any thread; ``on_state`` is a
+    :meth:`gcs.link.Telemetry.subscribe` callback (the link's reader thread).
+    """
+
+    def __init__(
+        self,
+        *,
+        time_scale: float = 1.0,
+        extrapolate_max_s: float = 0.25,
+        silent_max_s: float = 5.0,
+        wall: Callable[[], float] = time.monotonic,
+    ) -> None:
+        for name, value in (("time_scale", time_scale), ("extrapolate_max_s", extrapolate_max_s),
+                            ("silent_max_s", silent_max_s)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        self.time_scale = float(time_scale)
+        self.extrapolate_max_s = float(extrapolate_max_s)  # vehicle seconds
+        self.silent_max_s = float(silent_max_s)  # wall seconds
+        self._wall = wall
+        self._lock = threading.Lock()
+        start = wall()
+        self._mode: ClockSource = "wall"
+        self._wall_offset = 0.0  # in wall mode: value = wall + _wall_offset
+        self._offset = 0.0  # in vehicle mode: value = boot_s / time_scale + _offset
+        self._boot_s: float | None = None  # the newest boot stamp (vehicle seconds)
+        self._advanced_at = start  # wall time of the report that brought it
+        self._last = -math.inf  # the latest value returned (the clock never goes back)
+        self.fallbacks = 0  # times the clock went back to wall time after running on the vehicle's
+        self.why_wall = "no boot time from the vehicle yet"
+
+    # reading -------------------------------------------------------------------------
+    @property
+    def source(self) -> ClockSource:
+        """"vehicle" while the clock follows the vehicle's boot time, else "wall"."""
+        with self._lock:
+            self._check_silence(self._wall())
+            return self._mode
+
+    def now(self) -> float:
+        """The clock now (monotonic, wall-equivalent seconds)."""
+        with self._lock:
+            return self._now(self._wall())
+
+    def __call__(self) -> float:
+        return self.now()
+
+    def at_report(self, boot_ms: int | None, receive_s: float) -> float:
+        """The clock time at which a report stamped ``boot_ms`` (received at ``receive_s``,
+        ``time.monotonic()``) was measured; without a usable stamp, the clock at its receipt."""
+        with self._lock:
+            if self._mode == "vehicle" and self._boot_s is not None:
+                if boot_ms is not None and boot_ms > 0 and boot_ms / 1000.0 >= self._boot_s - REBOOT_BACK_S:
+                    return boot_ms / 1000.0 / self.time_scale + self._offset
+                return self._vehicle_estimate(receive_s)
+            return receive_s + self._wall_offset
+
+    # feeding -------------------------------------------------------------------------
+    def on_state(self, state: VehicleState) -> None:
+        """Telemetry subscriber: takes the newest boot stamp of the state's reports."""
+        stamps = [(b, t) for b, t in ((state.position_boot_ms, state.position_time_s),
+                                      (state.global_boot_ms, state.global_time_s)) if b is not None and t is not None]
+        if state.attitude_boot_ms is not None:
+            stamps.append((state.attitude_boot_ms, self._wall()))
+        if stamps:
+            boot_ms, receive_s = max(stamps)
+            self.report(boot_ms, receive_s)
+
+    def report(self, boot_ms: int, receive_s: float) -> None:
+        """One boot stamp (milliseconds) received at ``receive_s`` (``time.monotonic()``)."""
+        with self._lock:
+            boot_s = boot_ms / 1000.0
+            if boot_ms <= 0:
+                if self._mode == "vehicle":
+                    self._to_wall(receive_s, "the vehicle's boot time is 0")
+                return
+            prev = self._boot_s
+            if prev is None:
+                self._boot_s, self._advanced_at = boot_s, receive_s
+                return
+            if boot_s < prev - REBOOT_BACK_S:
+                if self._mode == "vehicle":
+                    self._to_wall(receive_s, f"the vehicle's boot time went back {prev - boot_s:.1f} s (a reboot)")
+                self._boot_s, self._advanced_at = boot_s, receive_s
+                return
+            if boot_s <= prev:
+                return  # frozen (a stalled simulator) or a report stamped a little earlier than the newest
+            allowed = (max(0.0, receive_s - self._advanced_at) * self.time_scale) * 2.0 + JUMP_SLACK_S
+            if self._mode == "vehicle" and boot_s - prev > allowed:
+                self._to_wall(receive_s, f"the vehicle's boot time jumped {boot_s - prev:.1f} s")
+            if self._mode == "wall":
+                # enter (again) without a jump: the clock goes on from where it is
+                here = max(self._last, receive_s + self._wall_offset)
+                self._offset = here - boot_s / self.time_scale
+                self._mode = "vehicle"
+                self.why_wall = ""
+            self._boot_s, self._advanced_at = boot_s, receive_s
+
+    # internals (under the lock) --------------------------------------------------------
+    def _vehicle_estimate(self, wall_s: float) -> float:
+        assert self._boot_s is not None
+        ahead = min(max(0.0, wall_s - self._advanced_at), self.extrapolate_max_s / self.time_scale)
+        return self._boot_s / self.time_scale + self._offset + ahead
+
+    def _check_silence(self, wall_s: float) -> None:
+        if self._mode == "vehicle" and wall_s - self._advanced_at > self.silent_max_s:
+            self._to_wall(self._advanced_at + self.silent_max_s,
+                          f"the vehicle's boot time did not advance for {self.silent_max_s:g} s")
+
+    def _to_wall(self, wall_s: float, why: str) -> None:
+        """Go on at wall rate from the value the clock has at ``wall_s`` (continuous)."""
+        here = max(self._last, self._vehicle_estimate(wall_s)) if self._mode == "vehicle" else self._last
+        self._wall_offset = here - wall_s
+        self._mode = "wall"
+        self.fallbacks += 1
+        self.why_wall = why
+
+    def _now(self, wall_s: float) -> float:
+        self._check_silence(wall_s)
+        est = self._vehicle_estimate(wall_s) if self._mode == "vehicle" else wall_s + self._wall_offset
+        self._last = max(self._last, est)
+        return self._last
