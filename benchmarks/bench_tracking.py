@@ -4,7 +4,8 @@ Run from the repository root (needs the SITL builds; see ``sitl_fixtures.real_si
 
     .venv/bin/python -m benchmarks.bench_tracking [--autopilot px4 ardupilot] [--sitl-dir ../shared/sitl]
                                                   [--speedup 4] [--plan PLAN.json --mission MISSION.json]
-                                                  [--fly-arg=--drag-ff=0 ...] [--json out.json]
+                                                  [--fly-arg=--drag-ff=0 ...] [--runs N] [--json out.json]
+                                                  [--keep DIR]
 
 By default it flies the stored 10-minute wide-area plan (``tests/data/wide-tracking-10min.*``:
 the 1 km x 1 km, 10 min mission of ``gcs/scenarios/wide/wide-1km-beta-10min.json`` at 9 m/s,
@@ -68,6 +69,8 @@ def fly_once(flavor: str, sitl_dir: Path, speedup: float, workdir: Path, *, plan
     finally:
         sitl.stop()
     load_end = os.getloadavg()
+    logs.mkdir(parents=True, exist_ok=True)
+    (logs / "gcs-fly.stderr.txt").write_text(proc.stderr)  # kept with --keep: the flight's own words
     summaries = sorted(logs.glob("*.summary.json"))
     if not summaries:
         raise SystemExit(f"{flavor}: gcs fly wrote no summary (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
@@ -145,29 +148,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mission", type=Path, default=MISSION)
     ap.add_argument("--fly-arg", action="append", default=[], help="an extra `gcs fly` option (repeat)")
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--keep", type=Path, default=None, help="keep each flight's .tlog, summary and SITL log here")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="keep each flight's .tlog, summary, gcs fly's stderr and the SITL log here")
+    ap.add_argument("--runs", type=int, default=1, help="flights per autopilot, each on a freshly booted SITL")
     args = ap.parse_args(argv)
     fly_args = [part for arg in args.fly_arg for part in arg.split("=", 1)] if args.fly_arg else []
     if sitl_missing(args.sitl_dir, args.autopilot):
         return 2
+    if args.runs < 1:
+        ap.error(f"--runs must be at least 1, got {args.runs}")
     rows = []
-    for flavor in args.autopilot:
+    for flavor, run in ((f, r) for f in args.autopilot for r in range(1, args.runs + 1)):
         started = time.monotonic()
         with tempfile.TemporaryDirectory(prefix=f"bench-tracking-{flavor}-") as tmp:
             row = fly_once(flavor, args.sitl_dir, args.speedup, Path(tmp), plan=args.plan, mission=args.mission,
                            fly_args=fly_args)
+            row["run"] = run
             if args.keep is not None:
                 args.keep.mkdir(parents=True, exist_ok=True)
                 for path in [*(Path(tmp) / "logs").glob("*"), *(Path(tmp) / "sitl").glob("*.log")]:
-                    shutil.copy(path, args.keep / f"{flavor}-{path.name}")
+                    shutil.copy(path, args.keep / f"{flavor}-{run}-{path.name}")
         rows.append(row)
         print(f"{flavor}: {row['outcome']} in {time.monotonic() - started:.0f} s wall; {row['stall_says']}",
               file=sys.stderr, flush=True)
         print(f"\n### {flavor}\n\n{table([row])}\n", flush=True)
         if row["drag_source"]:
             print(f"drag estimated from {row['drag_source']}\n", flush=True)
-    if args.json is not None:
-        args.json.write_text(json.dumps(rows, indent=2))
+        if args.json is not None:  # after every flight: a long series interrupted keeps what it flew
+            args.json.write_text(json.dumps(rows, indent=2))
+    for flavor in args.autopilot:
+        mine = [r for r in rows if r["autopilot"] == flavor]
+        print(f"{flavor}: {sum(meets(r) for r in mine)} of {len(mine)} flights completed within cross-track p95 "
+              f"<= {CROSS_P95_M:g} m and on-time p95 <= {ONTIME_P95_M:g} m", flush=True)
     return 0 if all(meets(r) for r in rows) else 1
 
 

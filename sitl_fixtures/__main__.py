@@ -1,8 +1,9 @@
 """`python -m sitl_fixtures`: run a fake autopilot until SIGINT / SIGTERM.
 
 Options: --flavor, --listen, --time-scale, --seed, --home-lat/--home-lon/--home-alt,
---peer, --param NAME=VALUE (repeatable), --signing-store PATH, --usb and --ready-after SECONDS (simulated seconds
-before the estimator has settled and arming is possible; default the measured value).
+--peer, --param NAME=VALUE (repeatable), --signing-store PATH, --usb, --ready-after SECONDS (simulated seconds
+before the estimator has settled and arming is possible; default the measured value), --drag-per-s K (the
+airframe's linear drag, 1/s: PX4 SIH's is 1) and --max-accel M_S2 (the airframe's own acceleration cap).
 
 Prints one line when the socket is bound:
 ``fake px4 autopilot listening on udpin:127.0.0.1:14550 (time_scale 1)``.
@@ -43,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "(default: the measured value, PX4 35, ArduCopter 44)")
     parser.add_argument("--signing-store", default=None, metavar="PATH",
                         help="the vehicle's MAVLink signing key storage (kept across restarts; set by SETUP_SIGNING)")
+    parser.add_argument("--drag-per-s", type=float, default=0.0, metavar="K",
+                        help="the airframe's linear drag a = -k v in 1/s (PX4 SIH: 1.0; default 0)")
+    parser.add_argument("--max-accel", type=float, default=6.0, metavar="M_S2",
+                        help="the airframe's own horizontal acceleration cap (default 6 m/s^2)")
     parser.add_argument("--usb", action="store_true",
                         help="the port is the autopilot's USB channel: unsigned packets accepted there")
     return parser
@@ -111,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
             flavor=args.flavor, listen=args.listen, time_scale=args.time_scale,
             seed=args.seed, home_lat_deg=args.home_lat, home_lon_deg=args.home_lon,
             home_alt_m=args.home_alt, peer=parse_peer(args.peer), ready_after_s=args.ready_after,
-            signing_store=args.signing_store, usb=args.usb,
+            signing_store=args.signing_store, usb=args.usb, drag_per_s=args.drag_per_s,
+            max_accel_m_s2=args.max_accel,
         )
         apply_params(fake, parse_params(args.param))
         run(fake)

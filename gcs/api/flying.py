@@ -29,6 +29,7 @@ import numpy as np
 
 from gcs.adaptive import LiveReplanner, ReplanWorker, SplicedPlan, live_replanner, measured_state
 from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
+from gcs.link import VehicleLimits
 from planner import PlanFile, parse_mission, plan_transit
 
 log = logging.getLogger(__name__)
@@ -69,7 +70,11 @@ def _portable(value: Any) -> Any:
 
 
 class FlightHandle:
-    """A flight of ``plan`` (plan file v1 dict) for ``mission`` (mission file v1 dict) on ``link``."""
+    """A flight of ``plan`` (plan file v1 dict) for ``mission`` (mission file v1 dict) on ``link``.
+
+    ``vehicle_limits`` (as the pre-flight limits check read them) lets the flight refuse, at the
+    plan's start, a plan faster than the airframe's estimated drag lets its tilt limit hold
+    (:class:`gcs.flight.FlightOptions`)."""
 
     def __init__(
         self,
@@ -87,6 +92,7 @@ class FlightHandle:
         cleanup: Callable[[], None] | None = None,
         adaptive: dict[str, Any] | None = None,
         on_replan: Callable[[dict[str, Any]], None] | None = None,
+        vehicle_limits: VehicleLimits | None = None,
     ) -> None:
         parsed = parse_mission(mission)
         plan_file = PlanFile.model_validate(plan)
@@ -120,6 +126,8 @@ class FlightHandle:
                                  heartbeat_timeout_s=heartbeat_timeout_s),
             summary_path=log_dir / "flight-summary.json", airborne_handover=airborne_handover, mission=parsed,
             transit_planner=functools.partial(plan_transit, parsed),
+            # the tilt limit read before the flight: a plan the airframe's drag cannot hold is refused at its start
+            vehicle_limits=vehicle_limits,
         )
         self.flight = Flight(link, trajectory, options, progress=self._progress)
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)

@@ -10,10 +10,14 @@ instead (docs/architecture.md#the-link-to-a-vehicle, the flight clock):
   source keeps mapping ``elapsed_s * time_scale`` to plan time and, on a real vehicle
   (time scale 1, a boot clock that runs in real time), it agrees with ``time.monotonic()``;
 - it advances with the newest ``time_boot_ms`` of LOCAL_POSITION_NED, GLOBAL_POSITION_INT and
-  ATTITUDE (a telemetry subscriber, :meth:`on_state`), extrapolated between reports at the
-  time scale for at most ``extrapolate_max_s`` vehicle seconds, and never goes back: a
-  simulator that stalls (its reports frozen, or none at all) stops the clock within that cap,
-  and the plan waits for the vehicle;
+  ATTITUDE (a telemetry subscriber, :meth:`on_state`), extrapolated at the time scale from the
+  report that brought it, and never goes back. A simulator that stalls while it still reports
+  (a position report whose stamp has not advanced since the previous one of its kind) stops
+  the clock within ``extrapolate_max_s`` vehicle seconds; while no report arrives at all the
+  clock goes on for ``gap_extrapolate_s`` wall seconds before it holds: a gap that short is
+  as likely the ground station reading its socket late (a loaded machine, measured: 100 ms
+  and more) as the vehicle stalling, and holding the plan then would slow a vehicle that flies
+  on (measured on ArduCopter SITL: 7 m behind, more than its speed limit lets it catch up);
 - it falls back to wall time (continuously, without a jump) while the vehicle sends no usable
   boot time: before two increasing stamps have arrived, when the stamps are 0 (a vehicle that
   does not fill them), after a reboot (stamps going back) or a jump, and when the boot time
@@ -51,15 +55,17 @@ class VehicleClock:
         *,
         time_scale: float = 1.0,
         extrapolate_max_s: float = 0.25,
+        gap_extrapolate_s: float = 0.3,
         silent_max_s: float = 5.0,
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         for name, value in (("time_scale", time_scale), ("extrapolate_max_s", extrapolate_max_s),
-                            ("silent_max_s", silent_max_s)):
+                            ("gap_extrapolate_s", gap_extrapolate_s), ("silent_max_s", silent_max_s)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         self.time_scale = float(time_scale)
-        self.extrapolate_max_s = float(extrapolate_max_s)  # vehicle seconds
+        self.extrapolate_max_s = float(extrapolate_max_s)  # vehicle seconds, once a report came frozen
+        self.gap_extrapolate_s = float(gap_extrapolate_s)  # wall seconds, while no report comes
         self.silent_max_s = float(silent_max_s)  # wall seconds
         self._wall = wall
         self._lock = threading.Lock()
@@ -69,6 +75,9 @@ class VehicleClock:
         self._offset = 0.0  # in vehicle mode: value = boot_s / time_scale + _offset
         self._boot_s: float | None = None  # the newest boot stamp (vehicle seconds)
         self._advanced_at = start  # wall time of the report that brought it
+        self._frozen = False  # a report of the same kind came since with a stamp that had not advanced
+        self._stream_boot: dict[str, float] = {}  # the latest stamp of each kind of report
+        self._seen: dict[str, tuple[int, float]] = {}  # on_state: the latest (stamp, receipt) of each kind
         self._last = -math.inf  # the latest value returned (the clock never goes back)
         self.fallbacks = 0  # times the clock went back to wall time after running on the vehicle's
         self.why_wall = "no boot time from the vehicle yet"
@@ -101,34 +110,48 @@ class VehicleClock:
 
     # feeding -------------------------------------------------------------------------
     def on_state(self, state: VehicleState) -> None:
-        """Telemetry subscriber: takes the newest boot stamp of the state's reports."""
-        stamps = [(b, t) for b, t in ((state.position_boot_ms, state.position_time_s),
-                                      (state.global_boot_ms, state.global_time_s)) if b is not None and t is not None]
-        if state.attitude_boot_ms is not None:
-            stamps.append((state.attitude_boot_ms, self._wall()))
-        if stamps:
-            boot_ms, receive_s = max(stamps)
-            self.report(boot_ms, receive_s)
+        """Telemetry subscriber: each new LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ATTITUDE stamp."""
+        for kind, boot_ms, receive_s in (("local", state.position_boot_ms, state.position_time_s),
+                                         ("global", state.global_boot_ms, state.global_time_s),
+                                         ("attitude", state.attitude_boot_ms, None)):
+            if boot_ms is None:
+                continue
+            seen = self._seen.get(kind)
+            if receive_s is None:  # ATTITUDE has no receipt stamp: a new stamp is a new report
+                if seen is not None and seen[0] == boot_ms:
+                    continue
+                receive_s = self._wall()
+            elif seen is not None and seen[1] == receive_s:
+                continue  # the same report (the state changed for another message)
+            self._seen[kind] = (boot_ms, receive_s)
+            self.report(boot_ms, receive_s, kind=kind)
 
-    def report(self, boot_ms: int, receive_s: float) -> None:
-        """One boot stamp (milliseconds) received at ``receive_s`` (``time.monotonic()``)."""
+    def report(self, boot_ms: int, receive_s: float, *, kind: str = "") -> None:
+        """One report stamped ``boot_ms`` (the vehicle's milliseconds) received at ``receive_s``
+        (``time.monotonic()``); ``kind`` names its message, for the frozen-stamp check."""
         with self._lock:
             boot_s = boot_ms / 1000.0
+            last_of_kind = self._stream_boot.get(kind)
+            self._stream_boot[kind] = boot_s
             if boot_ms <= 0:
                 if self._mode == "vehicle":
                     self._to_wall(receive_s, "the vehicle's boot time is 0")
                 return
             prev = self._boot_s
             if prev is None:
-                self._boot_s, self._advanced_at = boot_s, receive_s
+                self._boot_s, self._advanced_at, self._frozen = boot_s, receive_s, False
                 return
             if boot_s < prev - REBOOT_BACK_S:
                 if self._mode == "vehicle":
                     self._to_wall(receive_s, f"the vehicle's boot time went back {prev - boot_s:.1f} s (a reboot)")
-                self._boot_s, self._advanced_at = boot_s, receive_s
+                self._boot_s, self._advanced_at, self._frozen = boot_s, receive_s, False
                 return
             if boot_s <= prev:
-                return  # frozen (a stalled simulator) or a report stamped a little earlier than the newest
+                # a report of a kind whose stamp has not moved: the simulator has stalled (a report a
+                # little older than the newest of another kind, e.g. ATTITUDE after a position, is not)
+                if last_of_kind is not None and boot_s <= last_of_kind:
+                    self._frozen = True
+                return
             allowed = (max(0.0, receive_s - self._advanced_at) * self.time_scale) * 2.0 + JUMP_SLACK_S
             if self._mode == "vehicle" and boot_s - prev > allowed:
                 self._to_wall(receive_s, f"the vehicle's boot time jumped {boot_s - prev:.1f} s")
@@ -138,12 +161,13 @@ class VehicleClock:
                 self._offset = here - boot_s / self.time_scale
                 self._mode = "vehicle"
                 self.why_wall = ""
-            self._boot_s, self._advanced_at = boot_s, receive_s
+            self._boot_s, self._advanced_at, self._frozen = boot_s, receive_s, False
 
     # internals (under the lock) --------------------------------------------------------
     def _vehicle_estimate(self, wall_s: float) -> float:
         assert self._boot_s is not None
-        ahead = min(max(0.0, wall_s - self._advanced_at), self.extrapolate_max_s / self.time_scale)
+        cap = self.extrapolate_max_s / self.time_scale if self._frozen else self.gap_extrapolate_s
+        ahead = min(max(0.0, wall_s - self._advanced_at), cap)
         return self._boot_s / self.time_scale + self._offset + ahead
 
     def _check_silence(self, wall_s: float) -> None:

@@ -109,14 +109,37 @@ def test_it_falls_back_to_wall_time_without_a_jump_when_the_boot_time_is_unusabl
 
 
 def test_the_silent_fallback_holds_then_runs_at_wall_rate() -> None:
-    clock, wall = _clock(time_scale=1.0, silent_max_s=5.0, extrapolate_max_s=0.25)
+    clock, wall = _clock(time_scale=1.0, silent_max_s=5.0, gap_extrapolate_s=0.5)
     _feed(clock, wall, boot_s=1.0, dt_wall=0.0)
     _feed(clock, wall, boot_s=1.1, dt_wall=0.1)
     v0 = clock.now()
     wall.t += 3.0
-    assert clock.now() == pytest.approx(v0 + 0.25)  # held at the cap while the vehicle is silent
+    assert clock.now() == pytest.approx(v0 + 0.5)  # held at the gap's cap while the vehicle is silent
     wall.t += 4.0  # 7 s silent: wall time since the 5th second
-    assert clock.now() == pytest.approx(v0 + 0.25 + 2.0)
+    assert clock.now() == pytest.approx(v0 + 0.5 + 2.0)
+
+
+def test_reports_read_late_do_not_hold_the_plan() -> None:
+    """The ground station reads its socket late (a loaded machine): no report for 200 ms, then
+    the backlog at once. The clock runs on at the time scale through the gap, and the late
+    reports (which look behind) do not set it back."""
+    clock, wall = _clock(time_scale=4.0, extrapolate_max_s=0.25, gap_extrapolate_s=0.5)
+    boot = 50.0
+    _feed(clock, wall, boot_s=boot, dt_wall=0.0)
+    for _ in range(10):
+        boot += 0.05
+        _feed(clock, wall, boot_s=boot, dt_wall=0.0125)
+    v0 = clock.now()
+    wall.t += 0.2
+    assert clock.now() == pytest.approx(v0 + 0.2)  # not held at 0.25 / 4 s
+    for _ in range(16):  # the 0.8 vehicle seconds of the gap, read within a millisecond
+        boot += 0.05
+        clock.report(int(round(boot * 1000)), wall.t)
+    assert clock.now() == pytest.approx(v0 + 0.2)
+    for _ in range(8):  # on time again: the clock follows the vehicle
+        boot += 0.05
+        _feed(clock, wall, boot_s=boot, dt_wall=0.0125)
+    assert clock.now() == pytest.approx(v0 + 0.3, abs=1e-6)
 
 
 def test_it_reads_the_newest_stamp_of_a_telemetry_state() -> None:

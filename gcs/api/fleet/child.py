@@ -299,6 +299,9 @@ class VehicleWorker:
             self._check_free()
             from gcs.api import flying
 
+            # the limits read by op_prepare (or now, when they were raised meanwhile): their tilt
+            # limit lets the flight refuse a plan faster than the airframe's drag allows
+            limits = self._limits[1] if self._limits is not None else self._read_limits()
             handle = flying.FlightHandle(
                 self.link, plan=plan, mission=mission, time_scale=time_scale, policy=policy,
                 heartbeat_timeout_s=self.config["heartbeat_timeout_s"], log_dir=Path(log_dir),
@@ -306,6 +309,7 @@ class VehicleWorker:
                 plan_offset_s=plan_offset_s, cleanup=lambda: self._restore(stack), adaptive=adaptive,
                 on_replan=lambda record: self.events.put({"kind": "replan", "flight_id": flight_id,
                                                           "record": record}),
+                vehicle_limits=limits,
             )
         except ReplanError as exc:
             self._restore(stack)
