@@ -169,6 +169,8 @@ class FakeAutopilot:
         self._limits = Limits(max_speed_m_s=max_speed_m_s, max_accel_m_s2=max_accel_m_s2, drag_per_s=float(drag_per_s))
         self.profile = profile
         self.params = Params(self.flavor, system_id=self.system_id)
+        if self.params.index_of("SIH_KDV") is not None:  # PX4 SIH: the drag is a parameter of the airframe
+            self.params.set_by_name("SIH_KDV", float(drag_per_s) * self.params.get("SIH_MASS"))
         for param_name, param_value in (params or {}).items():
             self.params.set_by_name(param_name, param_value)
         self._vehicle = Vehicle(profile=profile, origin=self._origin, limits=self._limits,

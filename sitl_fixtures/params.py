@@ -58,6 +58,10 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("NAV_ACC_RAD", FLOAT, 2.0),
     ParamSpec("RTL_RETURN_ALT", FLOAT, 30.0),
     ParamSpec("SYS_AUTOSTART", INT32, 10040),
+    # SIH's airframe: linear drag F = -SIH_KDV v on SIH_MASS kg (the real SIH's KDV is 1.0; the
+    # fake's is its drag_per_s times the mass, 0 unless given, and its physics read it live)
+    ParamSpec("SIH_MASS", FLOAT, 1.0),
+    ParamSpec("SIH_KDV", FLOAT, 0.0),
     ParamSpec("MAV_SYS_ID", INT32, 1),
 )
 

@@ -223,8 +223,15 @@ class Vehicle:
             max_descent_m_s=max(min(cap.max_descent_m_s, refs.descent.read(p)), 0.1),
             max_accel_m_s2=max(accel, 0.1),
             max_yaw_rate_rad_s=max(math.radians(refs.yaw_rate_deg_s.read(p)), 0.01),
-            drag_per_s=cap.drag_per_s,
+            drag_per_s=self._drag_per_s(),
         )
+
+    def _drag_per_s(self) -> float:
+        """The linear drag (1/s): PX4 SIH's SIH_KDV / SIH_MASS, read live as SIH does; else the airframe's."""
+        p = self.params
+        if p.index_of("SIH_KDV") is not None and p.index_of("SIH_MASS") is not None and p.get("SIH_MASS") > 0:
+            return min(max(p.get("SIH_KDV") / p.get("SIH_MASS"), 0.0), 5.0)
+        return self.limits.drag_per_s
 
     # ---------------------------------------------------------------- commands
     def request_arm(self, *, arm: bool, force: bool) -> int:

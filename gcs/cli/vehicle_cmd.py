@@ -2,7 +2,11 @@
 
 ``gcs vehicle-limits --connect URL`` prints, as JSON on stdout, the mission file
 v1 ``vehicle`` block that matches the vehicle's own limits (paste it into the
-mission and replan), and on stderr every parameter behind it.
+mission and replan), and on stderr every parameter behind it. With a drag figure
+(``--drag K``, ``--drag-from`` a previous flight's summary, or read from the
+vehicle: PX4 SIH's SIH_KDV / SIH_MASS) ``v_max_m_s`` is also bounded by the speed
+that drag lets the tilt limit hold in straight level flight, ``tilt / k`` (the
+bound ``gcs fly`` refuses a plan beyond at its start).
 
 ``gcs vehicle takeoff|land|rtl|hold|arm|disarm --connect URL`` runs one operator
 command (:mod:`gcs.link.operator`), waits until its effect is seen and prints the
@@ -24,7 +28,7 @@ from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_st
 from gcs.link import signing as link_signing
 
 if TYPE_CHECKING:
-    from gcs.link import FlightKind
+    from gcs.link import DragFigure, FlightKind, VehicleLimits
 
 
 def _open(url: str, signing: link_signing.SigningConfig | None = None) -> VehicleLink:
@@ -44,20 +48,52 @@ def _open(url: str, signing: link_signing.SigningConfig | None = None) -> Vehicl
 @click.option("--timeout", "timeout_s", default=10.0, show_default=True, type=click.FloatRange(min=0.1),
               help="Seconds to wait for the vehicle's heartbeat.")
 @click.option("--mission-upload", is_flag=True, help="The limits of a plan flown as an AUTO mission.")
-def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
-    """Print the mission `vehicle` block (JSON) that matches the vehicle's own limits."""
-    from gcs.link import QUANTITIES, read_vehicle_limits
+@click.option("--drag", "drag_per_s", type=click.FloatRange(min=0.0, max=5.0), default=None,
+              help="The airframe's linear drag k (1/s, e.g. PX4 SIH's 1.0): v_max_m_s is also bounded by tilt / k.")
+@click.option("--drag-from", "drag_from", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="A previous flight's summary (gcs fly --log-dir: *.summary.json) on this airframe: "
+                   "the drag it estimated bounds v_max_m_s.")
+def vehicle_limits(url: str, timeout_s: float, mission_upload: bool, drag_per_s: float | None,
+                   drag_from: Path | None) -> None:
+    """Print the mission `vehicle` block (JSON) that matches the vehicle's own limits.
+
+    The drag figure, first found of: --drag, --drag-from, the simulator's own (PX4 SIH's
+    SIH_KDV / SIH_MASS, read from the vehicle). Without one, v_max_m_s is the speed parameter's
+    and `gcs fly` estimates the drag in flight (refusing, at the plan's start, a plan faster than it allows).
+    """
+    from gcs.link import (
+        QUANTITIES,
+        DragFigure,
+        ParamClient,
+        drag_from_summary,
+        read_vehicle_limits,
+        simulator_drag,
+    )
 
     kind: FlightKind = "mission" if mission_upload else "setpoints"
+    if drag_per_s is not None and drag_from is not None:
+        raise click.BadParameter("give one drag figure: --drag or --drag-from, not both", param_hint="--drag")
+    figure: DragFigure | None = None
+    if drag_per_s is not None:
+        figure = DragFigure(float(drag_per_s), "given with --drag")
+    elif drag_from is not None:
+        try:
+            figure = drag_from_summary(drag_from)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--drag-from") from None
     link = _open(url)
     try:
         limits = read_vehicle_limits(link, timeout_s=timeout_s)
+        if figure is None and limits.flavor == "px4":  # SIH says its own drag; a real PX4 has no SIH_*
+            figure = simulator_drag(ParamClient(link, timeout_s=0.5, retries=1))
     except LinkError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)
     finally:
         link.close()
-    click.echo(json.dumps({"vehicle": limits.vehicle_block(kind)}, indent=2))
+    block = limits.vehicle_block(kind)
+    drag_note = _drag_bound(block, limits, figure)
+    click.echo(json.dumps({"vehicle": block}, indent=2))
     for quantity in QUANTITIES:
         bounding = limits.bounding(quantity, kind)
         shown = "; ".join(p.describe() for p in bounding) or "no parameter bounds it"
@@ -70,6 +106,28 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool) -> None:
         click.echo("note: no yaw-rate parameter bounds this vehicle: turn_rate_max_deg_s is a placeholder", err=True)
     if limits.missing:
         click.echo(f"not on this vehicle: {', '.join(limits.missing)}", err=True)
+    click.echo(drag_note, err=True)
+
+
+def _drag_bound(block: dict[str, float], limits: VehicleLimits, figure: DragFigure | None) -> str:
+    """Bound ``block``'s v_max_m_s by the speed the drag lets the tilt limit hold; say what was done."""
+    from gcs.link import holdable_speed_m_s
+
+    if figure is None:
+        return ("drag: no figure (give --drag K or --drag-from a flight summary of this airframe): v_max_m_s is "
+                "the speed parameter's; gcs fly estimates the drag in flight and refuses, at the plan's start, "
+                "a plan faster than the tilt limit can hold against it")
+    tilt = limits.tilt_accel()
+    if tilt is None or tilt.value is None:
+        return f"drag: {figure.per_s:.3f} 1/s ({figure.source}), but no tilt limit was read: v_max_m_s not bounded by it"
+    holdable = holdable_speed_m_s(tilt.value, figure.per_s)
+    said = (f"drag: {figure.per_s:.3f} 1/s ({figure.source}); the tilt limit {tilt.describe()} holds at most "
+            f"{holdable:.2f} m/s against it in straight level flight")
+    if holdable < block["v_max_m_s"]:
+        param = block["v_max_m_s"]
+        block["v_max_m_s"] = round(holdable, 3)
+        return f"{said}: v_max_m_s is that, below the speed parameter's {param:.2f} m/s"
+    return f"{said}: above the speed parameter's {block['v_max_m_s']:.2f} m/s, which binds"
 
 
 @click.command("vehicle")

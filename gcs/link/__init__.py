@@ -39,7 +39,14 @@ if TYPE_CHECKING:
     from gcs.link import commands, provisioning, signing
     from gcs.link.codec import read_tlog
     from gcs.link.connection import VehicleLink
-    from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
+    from gcs.link.drag import (
+        DragEstimate,
+        DragEstimator,
+        DragFigure,
+        drag_from_summary,
+        simulator_drag,
+        thrust_accel_xy,
+    )
     from gcs.link.errors import (
         CommandDenied,
         CommandTimeout,
@@ -124,6 +131,9 @@ _MODULE_OF = {
     "UnexpectedMode": "gcs.link.errors",
     "DragEstimate": "gcs.link.drag",
     "DragEstimator": "gcs.link.drag",
+    "DragFigure": "gcs.link.drag",
+    "drag_from_summary": "gcs.link.drag",
+    "simulator_drag": "gcs.link.drag",
     "thrust_accel_xy": "gcs.link.drag",
     "offboard_loss_hold": "gcs.link.failsafe",
     "ARDUPILOT": "gcs.link.flavors",
@@ -185,6 +195,7 @@ __all__ = [
     "ConstantSource",
     "DragEstimate",
     "DragEstimator",
+    "DragFigure",
     "Endpoint",
     "FLAVORS",
     "Flavor",
@@ -228,6 +239,7 @@ __all__ = [
     "check_streams",
     "check_vehicle_for_plan",
     "commands",
+    "drag_from_summary",
     "drag_refusal",
     "flavor_from_autopilot",
     "hold_setpoint",
@@ -246,6 +258,7 @@ __all__ = [
     "request_streams",
     "sample_waypoints",
     "signing",
+    "simulator_drag",
     "streams_for",
     "thrust_accel_xy",
     "upload_mission",

@@ -32,9 +32,11 @@ coefficient that fits the speeds flown.
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -188,3 +190,61 @@ class DragEstimator:
         """The drag to feed forward now (1/s): the estimate, clipped, or 0 without one."""
         est = self.estimate()
         return 0.0 if est is None else min(max(est.per_s, 0.0), self.max_per_s)
+
+
+# -- a drag figure for the limits (gcs vehicle-limits) -------------------------------------
+
+SIH_DRAG_PARAMS = ("SIH_KDV", "SIH_MASS")  # PX4 SIH: F = -SIH_KDV v on SIH_MASS kg
+
+
+@dataclass(frozen=True)
+class DragFigure:
+    """A linear drag ``per_s`` (1/s) to bound the limits with, and ``source``: where it comes from."""
+
+    per_s: float
+    source: str
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.per_s) and 0.0 <= self.per_s <= MAX_DRAG_PER_S):
+            raise ValueError(f"a drag figure must be within [0, {MAX_DRAG_PER_S:g}] 1/s, got {self.per_s!r}")
+
+
+def simulator_drag(client: Any) -> DragFigure | None:
+    """PX4 SIH's own drag, ``SIH_KDV / SIH_MASS``, read with ``client`` (a :class:`gcs.link.ParamClient`);
+    None when the vehicle has no such parameters (a real airframe, ArduCopter) or a mass <= 0."""
+    found = client.read_many(list(SIH_DRAG_PARAMS), missing_ok=True)
+    if not all(name in found for name in SIH_DRAG_PARAMS):
+        return None
+    kdv, mass = float(found["SIH_KDV"].value), float(found["SIH_MASS"].value)
+    if not (math.isfinite(kdv) and math.isfinite(mass) and mass > 0 and kdv >= 0):
+        return None
+    return DragFigure(min(kdv / mass, MAX_DRAG_PER_S),
+                      f"SIH_KDV {kdv:g} / SIH_MASS {mass:g} kg, read from the vehicle: the simulator's own drag")
+
+
+def drag_from_summary(path: str | Path) -> DragFigure:
+    """The drag a flight estimated, from its JSON summary (``gcs fly --log-dir``: ``*.summary.json``,
+    ``options.drag_ff.estimate``); ``ValueError`` naming what is wrong with the file."""
+    target = Path(path)
+    try:
+        data = json.loads(target.read_text())
+    except OSError as exc:
+        raise ValueError(f"{target}: cannot read the flight summary: {exc.strerror or exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{target}: not a flight summary (invalid JSON: {exc.msg} at line {exc.lineno})") from None
+    ff = data.get("options", {}).get("drag_ff") if isinstance(data, dict) and isinstance(data.get("options"), dict) else None
+    if not isinstance(ff, dict):
+        raise ValueError(f"{target}: not a flight summary of gcs fly (no options.drag_ff)")
+    est = ff.get("estimate")
+    if not isinstance(est, dict):
+        raise ValueError(f"{target}: that flight has no drag estimate (it flew too little above 2 m/s, "
+                         "or its drag was fixed with --drag-ff): fly a transit or a plan first, or give --drag")
+    try:
+        per_s, stderr = float(est["per_s"]), float(est.get("stderr_per_s", 0.0))
+        seconds, speed = float(est.get("seconds", 0.0)), float(est.get("speed_mean_m_s", 0.0))
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{target}: options.drag_ff.estimate has no numeric per_s") from None
+    if not (math.isfinite(per_s) and 0.0 <= per_s <= MAX_DRAG_PER_S):
+        raise ValueError(f"{target}: the estimated drag {per_s!r} 1/s is outside [0, {MAX_DRAG_PER_S:g}]")
+    return DragFigure(per_s, f"estimated in the flight of {target.name}: {per_s:.3f} +- {stderr:.3f} 1/s "
+                             f"from {seconds:.0f} s of flight at {speed:.1f} m/s")

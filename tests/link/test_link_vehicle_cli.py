@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from click.testing import CliRunner
@@ -95,6 +96,67 @@ _MISSION = {
     "name": "limits", "area": {"x_min_m": 0, "x_max_m": 100, "y_min_m": 0, "y_max_m": 100},
     "start": {"position_m": [5, 5]}, "duration_s": 10, "planner": {"objective": "length"},
 }
+
+
+def test_vehicle_limits_bounds_v_max_by_the_speed_px4_sihs_own_drag_lets_the_tilt_hold(make_fake):
+    # SIH's airframe: SIH_KDV / SIH_MASS = 1 1/s, MPC_TILTMAX_AIR 45 deg: g tan 45 / 1 = 9.81 m/s,
+    # below MPC_XY_VEL_MAX (15 m/s for the link tests, 12 stock)
+    fake = make_fake("px4", drag_per_s=1.0, params={"MPC_TILTMAX_AIR": 45.0})
+    result = CliRunner().invoke(main, ["vehicle-limits", "--connect", _url(fake), "--timeout", "5"])
+    assert result.exit_code == 0, result.stderr
+    block = json.loads(result.stdout)["vehicle"]
+    assert block["v_max_m_s"] == pytest.approx(9.80665 * math.tan(math.radians(45.0)) / 1.0, abs=1e-3)
+    assert "SIH_KDV 1 / SIH_MASS 1 kg" in result.stderr and "below the speed parameter's 15.00 m/s" in result.stderr
+    assert parse_mission({**_MISSION, "vehicle": block}).limits.v_max_m_s == pytest.approx(block["v_max_m_s"])
+    # an operator's figure comes first: a drag of 0.5 holds 19.6 m/s, and the parameter binds
+    result = CliRunner().invoke(main, ["vehicle-limits", "--connect", _url(fake), "--timeout", "5", "--drag", "0.5"])
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["vehicle"]["v_max_m_s"] == pytest.approx(15.0)
+    assert "given with --drag" in result.stderr and "which binds" in result.stderr
+
+
+def _summary(path, estimate):
+    path.write_text(json.dumps({"outcome": "completed", "options": {"drag_ff": {"mode": "estimated",
+                                                                                 "estimate": estimate}}}))
+    return path
+
+
+def test_vehicle_limits_takes_the_drag_a_previous_flight_estimated(make_fake, tmp_path):
+    fake = make_fake("ardupilot")  # ANGLE_MAX 3000 cdeg: g tan 30 = 5.66 m/s^2; no drag parameter
+    summary = _summary(tmp_path / "flight.summary.json", {
+        "per_s": 0.8, "windows": 40, "seconds": 40.0, "speed_mean_m_s": 6.0, "residual_rms_m_s": 0.1,
+        "stderr_per_s": 0.02, "source": "LOCAL_POSITION_NED velocity and ATTITUDE tilt"})
+    result = CliRunner().invoke(main, ["vehicle-limits", "--connect", _url(fake), "--timeout", "5",
+                                       "--drag-from", str(summary)])
+    assert result.exit_code == 0, result.stderr
+    holdable = 9.80665 * math.tan(math.radians(30.0)) / 0.8
+    assert json.loads(result.stdout)["vehicle"]["v_max_m_s"] == pytest.approx(holdable, abs=1e-3)
+    assert "estimated in the flight of flight.summary.json: 0.800 +- 0.020 1/s" in result.stderr
+    assert "ANGLE_MAX" in result.stderr
+    # without a figure: the parameter's speed, and a note saying where one would come from
+    plain = CliRunner().invoke(main, ["vehicle-limits", "--connect", _url(fake), "--timeout", "5"])
+    assert plain.exit_code == 0 and json.loads(plain.stdout)["vehicle"]["v_max_m_s"] == pytest.approx(15.0)
+    assert "drag: no figure" in plain.stderr
+
+
+@pytest.mark.parametrize(("content", "says"), [
+    ("{not json", "invalid JSON"),
+    ('{"options": {}}', "no options.drag_ff"),
+    ('{"options": {"drag_ff": {"mode": "fixed", "estimate": null}}}', "no drag estimate"),
+    ('{"options": {"drag_ff": {"estimate": {"per_s": 9.0}}}}', "outside [0, 5]"),
+])
+def test_vehicle_limits_refuses_a_bad_drag_summary_naming_the_file(content, says, tmp_path):
+    bad = tmp_path / "bad.summary.json"
+    bad.write_text(content)
+    result = CliRunner().invoke(main, ["vehicle-limits", "--connect", "udpout:127.0.0.1:9", "--drag-from", str(bad)])
+    assert result.exit_code == 2
+    assert "bad.summary.json" in result.output and says in result.output
+
+
+def test_vehicle_limits_takes_one_drag_figure(tmp_path):
+    result = CliRunner().invoke(main, ["vehicle-limits", "--connect", "udpout:127.0.0.1:9", "--drag", "1",
+                                       "--drag-from", str(_summary(tmp_path / "s.json", None))])
+    assert result.exit_code == 2 and "not both" in result.output
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
