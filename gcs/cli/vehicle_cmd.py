@@ -84,7 +84,7 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool, drag_per_s:
     link = _open(url)
     try:
         limits = read_vehicle_limits(link, timeout_s=timeout_s)
-        if figure is None and limits.flavor == "px4":  # SIH says its own drag; a real PX4 has no SIH_*
+        if figure is None:  # PX4 SIH says its own drag; a real airframe has no SIH_* (half a second asked)
             figure = simulator_drag(ParamClient(link, timeout_s=0.5, retries=1))
     except LinkError as exc:
         click.echo(f"error: {exc}", err=True)

@@ -119,7 +119,8 @@ class Flight:
         )
         self.start_yaw_tolerance_rad = math.radians(options.start_yaw_tolerance_deg)
         # the flight clock: the vehicle's own time (plan_clock "vehicle", the default) or ours
-        self.clock = VehicleClock(time_scale=self.time_scale) if options.plan_clock == "vehicle" else None
+        self.clock = (VehicleClock(time_scale=self.time_scale, pending=getattr(link.transport, "pending", None))
+                      if options.plan_clock == "vehicle" else None)
         self.streamer = SetpointStreamer(
             link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=options.rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,

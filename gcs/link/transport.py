@@ -26,7 +26,11 @@ _RECV_SIZE = 65535
 
 
 class Transport(Protocol):
-    """What the link needs from a byte pipe. ``recv_bytes`` returns ``b""`` on a timeout."""
+    """What the link needs from a byte pipe. ``recv_bytes`` returns ``b""`` on a timeout.
+
+    The transports here also have ``pending() -> bool``: bytes have arrived that nobody has
+    read yet (the flight clock tells a late reader from a silent vehicle with it).
+    """
 
     description: str
 
@@ -139,6 +143,10 @@ class UdpOutTransport:
     def recv_bytes(self, timeout_s: float) -> bytes:
         return _udp_recv(self._sock, timeout_s)[0]
 
+    def pending(self) -> bool:
+        """Bytes have arrived that are not read yet."""
+        return _readable(self._sock)
+
     def close(self) -> None:
         self._sock.close()
 
@@ -165,6 +173,10 @@ class UdpInTransport:
         except ConnectionRefusedError:
             pass
 
+    def pending(self) -> bool:
+        """Bytes have arrived that are not read yet."""
+        return _readable(self._sock)
+
     def recv_bytes(self, timeout_s: float) -> bytes:
         data, addr = _udp_recv(self._sock, timeout_s)
         if data:
@@ -173,6 +185,15 @@ class UdpInTransport:
 
     def close(self) -> None:
         self._sock.close()
+
+
+def _readable(sock: socket.socket | None) -> bool:
+    if sock is None:
+        return False
+    try:
+        return bool(select.select([sock], [], [], 0.0)[0])
+    except (OSError, ValueError):  # closed meanwhile: nothing to read
+        return False
 
 
 def _udp_recv(sock: socket.socket, timeout_s: float) -> tuple[bytes, tuple[str, int] | None]:
@@ -226,6 +247,10 @@ class TcpTransport:
             self._drop()
             raise ConnectionLost(f"{self.description}: send failed: {exc}") from exc
 
+    def pending(self) -> bool:
+        """Bytes have arrived that are not read yet."""
+        return _readable(self._sock)
+
     def recv_bytes(self, timeout_s: float) -> bytes:
         sock = self._sock
         if sock is None:
@@ -270,6 +295,13 @@ class SerialTransport:
             self._port.write(data)
         except OSError as exc:
             raise ConnectionLost(f"{self.description}: write failed: {exc}") from exc
+
+    def pending(self) -> bool:
+        """Bytes have arrived that are not read yet."""
+        try:
+            return bool(self._port.in_waiting)
+        except OSError:
+            return False
 
     def recv_bytes(self, timeout_s: float) -> bytes:
         try:

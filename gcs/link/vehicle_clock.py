@@ -13,11 +13,15 @@ instead (docs/architecture.md#the-link-to-a-vehicle, the flight clock):
   ATTITUDE (a telemetry subscriber, :meth:`on_state`), extrapolated at the time scale from the
   report that brought it, and never goes back. A simulator that stalls while it still reports
   (a position report whose stamp has not advanced since the previous one of its kind) stops
-  the clock within ``extrapolate_max_s`` vehicle seconds; while no report arrives at all the
-  clock goes on for ``gap_extrapolate_s`` wall seconds before it holds: a gap that short is
-  as likely the ground station reading its socket late (a loaded machine, measured: 100 ms
-  and more) as the vehicle stalling, and holding the plan then would slow a vehicle that flies
-  on (measured on ArduCopter SITL: 7 m behind, more than its speed limit lets it catch up);
+  the clock within ``extrapolate_max_s`` vehicle seconds. While no report arrives at all, the
+  ground station may be reading its socket late (a loaded machine: measured, 100 ms and more,
+  then the backlog within a millisecond) or the vehicle may have stalled; holding the plan in
+  the first case slows a vehicle that flies on (measured on ArduCopter SITL: 7 m behind, more
+  than its speed limit lets it catch up), running it on in the second commands a stalled
+  vehicle the plan ahead of its time. ``pending`` (the transport's ``pending()``: unread bytes
+  wait) tells them apart: with bytes waiting the clock goes on for up to
+  ``late_reader_max_s`` wall seconds, without it holds within ``extrapolate_max_s`` vehicle
+  seconds; without ``pending`` it goes on for ``gap_extrapolate_s`` wall seconds;
 - it falls back to wall time (continuously, without a jump) while the vehicle sends no usable
   boot time: before two increasing stamps have arrived, when the stamps are 0 (a vehicle that
   does not fill them), after a reboot (stamps going back) or a jump, and when the boot time
@@ -56,16 +60,21 @@ class VehicleClock:
         time_scale: float = 1.0,
         extrapolate_max_s: float = 0.25,
         gap_extrapolate_s: float = 0.3,
+        late_reader_max_s: float = 1.0,
         silent_max_s: float = 5.0,
+        pending: Callable[[], bool] | None = None,
         wall: Callable[[], float] = time.monotonic,
     ) -> None:
         for name, value in (("time_scale", time_scale), ("extrapolate_max_s", extrapolate_max_s),
-                            ("gap_extrapolate_s", gap_extrapolate_s), ("silent_max_s", silent_max_s)):
+                            ("gap_extrapolate_s", gap_extrapolate_s), ("late_reader_max_s", late_reader_max_s),
+                            ("silent_max_s", silent_max_s)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         self.time_scale = float(time_scale)
         self.extrapolate_max_s = float(extrapolate_max_s)  # vehicle seconds, once a report came frozen
         self.gap_extrapolate_s = float(gap_extrapolate_s)  # wall seconds, while no report comes
+        self.late_reader_max_s = float(late_reader_max_s)  # wall seconds, while unread bytes wait
+        self._pending = pending
         self.silent_max_s = float(silent_max_s)  # wall seconds
         self._wall = wall
         self._lock = threading.Lock()
@@ -166,8 +175,15 @@ class VehicleClock:
     # internals (under the lock) --------------------------------------------------------
     def _vehicle_estimate(self, wall_s: float) -> float:
         assert self._boot_s is not None
-        cap = self.extrapolate_max_s / self.time_scale if self._frozen else self.gap_extrapolate_s
-        ahead = min(max(0.0, wall_s - self._advanced_at), cap)
+        short = self.extrapolate_max_s / self.time_scale
+        gap = max(0.0, wall_s - self._advanced_at)
+        if self._frozen or gap <= short:
+            cap = short
+        elif self._pending is None:
+            cap = self.gap_extrapolate_s
+        else:  # unread bytes: the ground station reads late, the vehicle flies on
+            cap = self.late_reader_max_s if self._pending() else short
+        ahead = min(gap, cap)
         return self._boot_s / self.time_scale + self._offset + ahead
 
     def _check_silence(self, wall_s: float) -> None:

@@ -151,3 +151,20 @@ def test_it_reads_the_newest_stamp_of_a_telemetry_state() -> None:
     assert clock.source == "vehicle"
     with pytest.raises(ValueError, match="time_scale"):
         VehicleClock(time_scale=0.0)
+
+
+def test_unread_bytes_tell_a_late_reader_from_a_silent_vehicle() -> None:
+    waiting = [False]
+    clock, wall = _clock(time_scale=4.0, extrapolate_max_s=0.25, late_reader_max_s=1.0,
+                         pending=lambda: waiting[0])
+    _feed(clock, wall, boot_s=10.0, dt_wall=0.0)
+    _feed(clock, wall, boot_s=10.05, dt_wall=0.0125)
+    v0 = clock.now()
+    # nothing arrived: the vehicle is silent, the clock holds within 0.25 vehicle seconds
+    wall.t += 0.4
+    assert clock.now() == pytest.approx(v0 + 0.25 / 4.0)
+    # bytes wait unread: the reader is late, the vehicle flies on (up to late_reader_max_s)
+    waiting[0] = True
+    assert clock.now() == pytest.approx(v0 + 0.4)
+    wall.t += 2.0
+    assert clock.now() == pytest.approx(v0 + 1.0)
