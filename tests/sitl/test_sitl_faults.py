@@ -185,3 +185,38 @@ def test_px4_data_link_failsafe_follows_nav_dll_act():
     vehicle.gcs_lost()
     assert vehicle.mode == "LAND"
     assert any("data link lost" in e.text for e in vehicle.outbox)
+
+
+@pytest.mark.parametrize("telemetry", [True, False])
+def test_a_simulator_stall_pauses_the_physics_and_the_boot_clock_and_keeps_the_heartbeat(
+        make_fake, make_gcs, telemetry):
+    fake = make_fake(flavor="px4", time_scale=2.0)
+    gcs = make_gcs(fake)
+    gcs.hello()
+    assert gcs.recv("ATTITUDE", timeout_s=2.0) is not None
+    sim_before = fake.state.time_s
+    fake.stall(1.5, telemetry=telemetry)
+    assert fake.stalled
+    time.sleep(0.2)
+    gcs.drain()
+    stamps, heartbeats = [], 0
+    end = time.monotonic() + 1.0  # inside the stall
+    while time.monotonic() < end:
+        msg = gcs.recv(["ATTITUDE", "HEARTBEAT"], timeout_s=0.05)
+        if msg is None:
+            continue
+        if msg.get_type() == "HEARTBEAT":
+            heartbeats += 1
+        else:
+            stamps.append(msg.time_boot_ms)
+    assert heartbeats >= 1  # the heartbeat keeps its wall-clock rate
+    # the simulated clock stood still (a step of the loop at most), and the stamps with it
+    assert fake.state.time_s - sim_before < 0.1
+    if telemetry:
+        assert len(stamps) >= 5 and max(stamps) - min(stamps) <= 20
+    else:
+        assert stamps == []
+    assert fake.wait_for(lambda s: s.time_s > sim_before + 0.5, timeout_s=3.0)  # and then it goes on
+    assert not fake.stalled
+    with pytest.raises(ConfigError, match="duration_s"):
+        fake.stall(0.0)
