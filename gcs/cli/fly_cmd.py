@@ -149,13 +149,17 @@ def _parse_drag_ff(text: str) -> float | None:
                    "(holding if it happens again). Either way the outcome is tracking_exceeded, exit 1.")
 @click.option("--tracking-window", "tracking_window_s", default=1.0, show_default=True, type=float,
               help="Wall seconds the tracking error may stay above the safety distance before --on-tracking acts.")
+@click.option("--plan-clock", "plan_clock", type=click.Choice(["vehicle", "wall"]), default="vehicle",
+              show_default=True,
+              help="The clock the plan is played on: the vehicle's own time_boot_ms (a simulator that lags behind "
+                   "--time-scale is commanded the plan at its own time), or this computer's.")
 @signing_key_option
 def fly(
     plan_path: Path, mission_path: Path, url: str, rate_hz: float, time_scale: float, log_dir: Path,
     policy: Literal["hold", "rtl"], heartbeat_timeout_s: float, connect_timeout_s: float, ready_timeout_s: float, lead_s: float,
     drag_ff: str, mission_upload: bool, allow_uncertified: bool, set_vehicle_limits: bool, airborne: bool,
     adaptive: bool, scans_path: Path | None, replan_settings_path: Path | None, on_tracking: str = "hold",
-    tracking_window_s: float = 1.0, signing_key_path: Path | None = None,
+    tracking_window_s: float = 1.0, signing_key_path: Path | None = None, plan_clock: str = "vehicle",
 ) -> None:
     """Fly PLAN.json on the vehicle at --connect, with progress and a log of the flight.
 
@@ -212,6 +216,7 @@ def fly(
             drag_per_s=drag_per_s, airborne_handover=airborne, mission=mission,
             transit_planner=functools.partial(plan_transit, mission),
             on_tracking=on_tracking, tracking_window_s=tracking_window_s,  # type: ignore[arg-type]
+            plan_clock=plan_clock,  # type: ignore[arg-type]
         )
     except ValueError as exc:
         link.close()

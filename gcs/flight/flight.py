@@ -139,6 +139,7 @@ class Flight:
         self._expected_modes: frozenset[str] | None = None
         self._plan_t0: float | None = None  # time.monotonic() when the plan started
         self._plan_clock_t0: float | None = None  # the flight clock then (None: the wall clock paced it)
+        self._clock_at_plan_end: str | None = None  # which clock the plan ended on
         self._plan_source: PlanSource | None = None
         self._flavor: Flavor | None = None
         self._stream_stopped_by_us = False
@@ -525,6 +526,7 @@ class Flight:
                 raise
             self._slow_down(source, intr.detail)
         self._watched = None
+        self._clock_at_plan_end = self._clock_name()
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
 
     def _stream_timeout_s(self, source: PlanSource) -> float:
@@ -541,7 +543,7 @@ class Flight:
     def _clock_summary(self) -> dict[str, Any]:
         if self.clock is None:
             return {"paced_on": "wall"}
-        return {"paced_on": "vehicle", "source_at_end": self.clock.source, "fallbacks_to_wall": self.clock.fallbacks,
+        return {"paced_on": "vehicle", "at_plan_end": self._clock_at_plan_end, "fallbacks_to_wall": self.clock.fallbacks,
                 "why_wall": self.clock.why_wall or None}
 
     def _estimated_drag(self) -> float:

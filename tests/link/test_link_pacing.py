@@ -72,7 +72,7 @@ def test_a_simulator_stall_mid_plan_is_waited_for_and_the_plan_is_flown_on_time(
     report, meter = _fly_with_a_stall(fake, link, trajectory, plan_clock="vehicle", telemetry=telemetry)
     assert report.outcome == "completed", report.message
     clock = report.options["plan_clock"]
-    assert clock["paced_on"] == "vehicle" and clock["source_at_end"] == "vehicle" and clock["fallbacks_to_wall"] == 0
+    assert clock["paced_on"] == "vehicle" and clock["at_plan_end"] == "vehicle's clock" and clock["fallbacks_to_wall"] == 0
     # the plan took the stall longer on the wall clock: it waited for the vehicle
     started = next(e.time_s for e in report.events if e.kind == "plan_started")
     finished = next(e.time_s for e in report.events if e.kind == "plan_finished")
