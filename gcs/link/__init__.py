@@ -17,6 +17,7 @@ capability, in the spirit of MAVSDK-Python:
 - ``setpoints``      a curve -> SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT (frames, yaw, feed-forward);
 - ``playback``       the clock warp that starts and ends a curve from rest on its own path;
 - ``streamer``       the fixed-rate, drift-free setpoint thread with its mode checks;
+- ``vehicle_clock``  the flight clock on the vehicle's own ``time_boot_ms`` (plans paced on the vehicle's time);
 - ``mission_upload`` waypoint sampling with a chord-error bound and the mission protocol;
 - ``signing``        MAVLink 2 signing: key files, persisted timestamps, refusal counters;
 - ``provisioning``   SETUP_SIGNING: a key given to a disarmed vehicle, and proof that it signs;
@@ -38,7 +39,14 @@ if TYPE_CHECKING:
     from gcs.link import commands, provisioning, signing
     from gcs.link.codec import read_tlog
     from gcs.link.connection import VehicleLink
-    from gcs.link.drag import DragEstimate, DragEstimator, thrust_accel_xy
+    from gcs.link.drag import (
+        DragEstimate,
+        DragEstimator,
+        DragFigure,
+        drag_from_summary,
+        simulator_drag,
+        thrust_accel_xy,
+    )
     from gcs.link.errors import (
         CommandDenied,
         CommandTimeout,
@@ -99,6 +107,7 @@ if TYPE_CHECKING:
         open_transport,
         parse_connection_string,
     )
+    from gcs.link.vehicle_clock import VehicleClock
 
 _MODULE_OF = {
     "commands": "gcs.link.commands",
@@ -122,6 +131,9 @@ _MODULE_OF = {
     "UnexpectedMode": "gcs.link.errors",
     "DragEstimate": "gcs.link.drag",
     "DragEstimator": "gcs.link.drag",
+    "DragFigure": "gcs.link.drag",
+    "drag_from_summary": "gcs.link.drag",
+    "simulator_drag": "gcs.link.drag",
     "thrust_accel_xy": "gcs.link.drag",
     "offboard_loss_hold": "gcs.link.failsafe",
     "ARDUPILOT": "gcs.link.flavors",
@@ -164,6 +176,7 @@ _MODULE_OF = {
     "SetpointStreamer": "gcs.link.streamer",
     "Telemetry": "gcs.link.telemetry",
     "VehicleState": "gcs.link.telemetry",
+    "VehicleClock": "gcs.link.vehicle_clock",
     "Endpoint": "gcs.link.transport",
     "SerialTransport": "gcs.link.transport",
     "TcpTransport": "gcs.link.transport",
@@ -182,6 +195,7 @@ __all__ = [
     "ConstantSource",
     "DragEstimate",
     "DragEstimator",
+    "DragFigure",
     "Endpoint",
     "FLAVORS",
     "Flavor",
@@ -216,6 +230,7 @@ __all__ = [
     "UdpInTransport",
     "UdpOutTransport",
     "UnexpectedMode",
+    "VehicleClock",
     "VehicleLimits",
     "VehicleLink",
     "VehicleState",
@@ -224,6 +239,7 @@ __all__ = [
     "check_streams",
     "check_vehicle_for_plan",
     "commands",
+    "drag_from_summary",
     "drag_refusal",
     "flavor_from_autopilot",
     "hold_setpoint",
@@ -242,6 +258,7 @@ __all__ = [
     "request_streams",
     "sample_waypoints",
     "signing",
+    "simulator_drag",
     "streams_for",
     "thrust_accel_xy",
     "upload_mission",
