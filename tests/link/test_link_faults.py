@@ -165,7 +165,9 @@ def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_f
     fake = make_fake(flavor, time_scale=scale)
     fake.faults.packet_loss = 0.10  # each way
     fake.faults.latency_s = 0.05 / scale  # 50 ms each way in plan time
-    link = make_link(fake)
+    # a heartbeat a second, 10 % lost: three in a row (the default 3 s timeout) go about once in a
+    # thousand seconds, once in some fifty runs of both flavours; the heartbeat watch has its own tests
+    link = make_link(fake, heartbeat_timeout_s=6.0)
     # 10 Hz of plan time: at 5 plan-Hz one lost setpoint leaves 0.4 s of plan time
     # without a fresh target, which a real 20 Hz stream never sees
     with StallMeter() as meter:

@@ -13,7 +13,8 @@ from gcs.db.models import Flight
 
 API = "/api/v1"
 LISTS = {"/missions", "/jobs", "/flights", "/vehicles", "/scenarios",
-         "/missions/{mission_id}/plans", "/missions/{mission_id}/scans", "/credentials", "/audit", "/campaigns"}
+         "/missions/{mission_id}/plans", "/missions/{mission_id}/scans", "/credentials", "/audit", "/campaigns",
+         "/team-flights"}
 
 
 def _get(client: Any, path: str, **params: Any) -> dict[str, Any]:
