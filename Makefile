@@ -4,11 +4,11 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# pytest-xdist workers: most tests wait on real-time flights, so four share two cores well
-# (five ran the default suite in 6:46 instead of about 7:40, but at 80-89 % of the two cores the
-# ArduCopter SITL flight of the default suite fell 13-21 m behind its plan in one run of four).
-# `make test WORKERS=0` runs everything in one process.
-WORKERS ?= 4
+# pytest-xdist workers: most tests wait on real-time flights, so five share two cores well
+# (6:15 for the default suite on this 2-core machine; six took 5:55, but three timing-sensitive
+# tests failed in that run). Plans are paced on the vehicle's clock, so a SITL that lags on a
+# busy machine is no longer left behind its plan. `make test WORKERS=0` runs everything in one process.
+WORKERS ?= 5
 SLOW_WORKERS ?= 4
 # Byte-code caching on for the tests, whatever the environment says: with PYTHONDONTWRITEBYTECODE
 # every pytest worker rewrites ~500 modules' asserts, and every fake, vehicle process and

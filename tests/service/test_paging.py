@@ -54,7 +54,7 @@ def test_pages_of_every_list_and_bad_paging_refused_by_name(client: Any) -> None
     jobs.append(client.post(f"{API}/missions/{mids[1]}/plan").json()["id"])
     for job in jobs:
         done = wait_job(client, job)
-        assert done["status"] == "succeeded", done
+        assert done["status"] == "succeeded", f"job {job}: {done['status']}: {done.get('message')}"
     for t in (1.0, 2.0, 3.0):
         scan = {"time_s": t, "vehicle": {"position_m": [100.0, 100.0], "heading_deg": 0.0}, "detections": []}
         assert client.post(f"{API}/missions/{mids[0]}/scans", json=scan).status_code == 201
