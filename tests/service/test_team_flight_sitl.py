@@ -39,7 +39,12 @@ from gcs.link import LocalTangentPlane
 from sitl_fixtures import real_sitl
 from tests.flight.relay import UdpRelay
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("service-team-sitl")]
+# A known defect (#19), kept visible: with a mission origin the setpoints are GLOBAL_INT, and the two
+# PX4 SIH hover 0.7-1.2 m off the commanded height above home on the start point (ArduCopter does
+# not), so their at-start check never passes and the flights end "go to the start point not done
+# after 120 s". Strict: when the frames agree the tests pass, and this mark must go.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("service-team-sitl"),
+              pytest.mark.xfail(strict=True, reason="#19: PX4 SIH off its GLOBAL_INT height at the start point")]
 
 API = "/api/v1"
 ORIGIN = {"lat_deg": 45.0, "lon_deg": 7.0, "alt_m": 0.0}
