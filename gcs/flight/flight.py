@@ -425,6 +425,13 @@ class Flight:
         velocity = None
         if moving and s.velocity_ned_m_s is not None and float(np.hypot(*s.velocity_ned_m_s[:2])) > MOVING_M_S:
             velocity = np.array([s.velocity_ned_m_s[1], s.velocity_ned_m_s[0]])  # NED -> x east, y north
+        gap = float(np.hypot(*(start[0] - here)))
+        if velocity is None and gap <= self.options.start_tolerance_m:
+            # already on the start (a flight resumed where it was held): no curve to fly, and a
+            # transit of centimetres has no certifiable turn rate; the start hold takes it there
+            self.transit = None
+            self._event("transit_skipped", f"{gap:.2f} m from the start, within its {self.options.start_tolerance_m:g} m")
+            return
         try:
             self.transit = planner(here, start, velocity_m_s=velocity)
         except ValueError as exc:  # planner.TransitError (a PlannerError, a ValueError)
@@ -505,7 +512,8 @@ class Flight:
         self._set_phase(Phase.GOTO_START)
         if self.transit is not None:
             self._plan_transit(moving=True)
-            self._fly_transit()
+            if self.transit is not None:
+                self._fly_transit()
         first = plan_setpoints(self.trajectory, np.array([0.0]), altitude_m=self.altitude_m)
         target = first.position_ned_m[0]
         yaw = float(first.yaw_rad[0])
