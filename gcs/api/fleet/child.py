@@ -58,7 +58,6 @@ log = logging.getLogger(__name__)
 
 STATUS_PERIOD_S = 0.1
 PARENT_POLL_S = 0.01  # a vehicle process outlives a killed service by at most this (plus its exit)
-SERVICE_POLL_S = 0.5
 VEHICLE_NICE = -5  # the setpoint stream's process runs ahead of the web and the planner
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
 
@@ -114,16 +113,10 @@ def _watch_parent(parent_pid: int, service_pid: int) -> None:
     never stream setpoints for a service that is gone; the autopilot's failsafe then holds.
 
     ``parent_pid`` is this process's parent at its start: the service's forkserver, which
-    exits the moment the service dies, and this process is then given a new parent. The
-    service itself is checked too (every ``SERVICE_POLL_S``), in case it died before this
-    process read its parent."""
-    next_check = 0.0
-    while os.getppid() == parent_pid:
-        now = time.monotonic()
-        if now >= next_check:
-            if process_gone(service_pid):
-                break
-            next_check = now + SERVICE_POLL_S
+    exits when the service dies (after its interpreter's shutdown: 0.1-0.4 s, measured), and
+    this process is then given a new parent. The service itself is watched too, on the same
+    poll: gone or a zombie, it is dead at once."""
+    while os.getppid() == parent_pid and not process_gone(service_pid):
         time.sleep(PARENT_POLL_S)
     os._exit(3)
 
