@@ -56,6 +56,15 @@ def small_mission(**planner: Any) -> dict[str, Any]:
     return mission
 
 
+def sitl_mission(**planner: Any) -> dict[str, Any]:
+    """:func:`small_mission` at speeds the SITL airframes hold: a vehicle flight now passes the
+    vehicle's limits to the drag check, and PX4 SIH's drag tops it out at 10.4 m/s (the
+    M100 preset plans 14-17 m/s); 60 deg/s at 9 m/s turns within a 45 deg tilt."""
+    mission = small_mission(**planner)
+    mission["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 9.0, "turn_rate_max_deg_s": 60.0}
+    return mission
+
+
 def wait_job(client: Any, job_id: int, *, timeout_s: float = 60.0) -> dict[str, Any]:
     deadline = time.monotonic() + timeout_s
     while True:

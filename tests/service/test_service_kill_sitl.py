@@ -32,7 +32,7 @@ from typing import Any
 import httpx
 import pytest
 from hold_watch import HEADER, DeathClock, hold_figures, vehicle_pids, watch_autopilot
-from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, small_mission
+from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, sitl_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import real_sitl
@@ -113,7 +113,7 @@ def _setup_missions(c: httpx.Client) -> int:
     # a safety distance a real airframe tracks within: the flight watches its tracking error
     # against it, and PX4 SIH at scenario 2's 15 m/s lags more than the thesis's 1 m (the flight
     # then ended tracking_exceeded before the kill)
-    mid = _ok(c.post(f"{API}/missions", json={**small_mission(), "safety_distance_m": SAFETY_M}), 201)["id"]
+    mid = _ok(c.post(f"{API}/missions", json={**sitl_mission(), "safety_distance_m": SAFETY_M}), 201)["id"]
     job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)["id"]
     assert wait_until(lambda: c.get(f"{API}/jobs/{job}").json()["status"] == "succeeded", timeout_s=60)
     for k, (pose, hits) in enumerate(((([40.0, 60.0], 0.0), []), (([80.0, 100.0], 45.0), [[60.0, 110.0]]),
@@ -121,7 +121,7 @@ def _setup_missions(c: httpx.Client) -> int:
         _ok(c.post(f"{API}/missions/{mid}/scans",
                    json={"time_s": float(k), "vehicle": {"position_m": pose[0], "heading_deg": pose[1]},
                          "detections": hits}), 201)
-    second = small_mission()
+    second = sitl_mission()
     second["name"] = "second, never planned"
     _ok(c.post(f"{API}/missions", json=second), 201)
     return mid

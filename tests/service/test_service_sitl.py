@@ -16,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import pytest
-from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, small_mission
+from service_helpers import AUTH, SITL_DIR, SITL_SPEEDUP, TOKEN, require_sitl, sitl_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import real_sitl
@@ -62,7 +62,7 @@ def test_autopilot_killed_mid_flight_on_px4_and_ardupilot(tmp_path):
                             log_path=tmp_path / "service.log", plan_executor="thread",
                             env={"GCS_HEARTBEAT_TIMEOUT_S": str(HEARTBEAT_TIMEOUT_S)}) as service, \
                 httpx.Client(base_url=service.url, headers=AUTH, timeout=60) as c:
-            mid = c.post(f"{API}/missions", json=small_mission()).json()["id"]
+            mid = c.post(f"{API}/missions", json=sitl_mission()).json()["id"]
             job = c.post(f"{API}/missions/{mid}/plan").json()["id"]
             assert wait_until(lambda: c.get(f"{API}/jobs/{job}").json()["status"] == "succeeded", timeout_s=60)
             with ThreadPoolExecutor(2) as pool:
