@@ -18,7 +18,7 @@ from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, smal
 from planner import parse_mission
 
 API = "/api/v1"
-TIME_SCALE = 4.0
+TIME_SCALE = 2.0
 
 
 def _wait_flight(client, fid, statuses, timeout_s=40.0):
