@@ -5,7 +5,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 # pytest-xdist workers: most tests wait on real-time flights, so five share two cores well
-# (6:15 for the default suite on this 2-core machine; six took 5:55, but three timing-sensitive
+# (6:29 for the default suite on this 2-core machine; six took 5:55, but three timing-sensitive
 # tests failed in that run). Plans are paced on the vehicle's clock, so a SITL that lags on a
 # busy machine is no longer left behind its plan. `make test WORKERS=0` runs everything in one process.
 WORKERS ?= 5
