@@ -56,3 +56,17 @@ def test_a_vehicle_inside_the_obstacle_clearance_gets_no_transit_naming_it(scena
     mission, start = scenario2
     with pytest.raises(TransitError, match="obstacle clearance.*safety_distance_m 1"):
         plan_transit(mission, np.array([100.0, 79.5]), start)  # 0.5 m from the circle
+
+
+@pytest.mark.parametrize("offset", [0.0, 150.0, 1500.0])
+def test_a_short_transit_far_from_the_origin_is_straight_by_its_certificate(offset: float) -> None:
+    """A vehicle drifting out of a hold, a metre from its start: every piece is straight, so its
+    certified turn rate is nil wherever the mission frame puts it (the cancellation in the
+    hodograph's cross product once read 1214 deg/s here)."""
+    mission = load_mission(SCENARIOS / "detection-2-beta.json")
+    base = np.array([offset, -0.5 * offset])
+    start = (base + np.array([0.0, 0.3]), np.zeros(2), np.zeros(2))
+    transit = plan_transit(mission.model_copy(update={"obstacles": []}), base + np.array([0.3, 0.2]), start,
+                           velocity_m_s=np.array([0.6, -0.4]))
+    assert transit.bounds.turn_rate_max_rad_s < 1e-6
+    assert transit.bounds.turn_rate_max_rad_s <= np.radians(mission.limits.turn_rate_max_deg_s)
