@@ -143,7 +143,7 @@ def _fly(c: httpx.Client, mid: int, vids: dict[str, int]) -> dict[str, dict[str,
 
     def plan_time(flavor: str) -> float:
         flight = c.get(f"{API}/flights/{flights[flavor]['flight_id']}").json()
-        assert flight["status"] in ("starting", "running"), (flavor, flight)
+        assert flight["status"] in ("starting", "running"), (flavor, flight["status"], flight["message"])
         return float(flight["progress"]) * duration
 
     for flavor in FLY_ORDER:
