@@ -43,6 +43,9 @@ def small_mission() -> dict:
     mission = copy.deepcopy(scenario_mission())
     mission["name"] = "detection-2-small"
     mission["planner"].update({"grid_points": 21, "time_samples": 21, "elevation_degree": 20})
+    # the flight watches its tracking error against the safety distance; the fake at 4x on a busy
+    # machine lags a 17 m/s plan by more than scenario 2's 1 m (the flight then holds): 2.5 m here
+    mission["safety_distance_m"] = 2.5
     return mission
 
 
@@ -100,7 +103,9 @@ def post_scans(base_url: str, mission_id: int, *, count: int, start_s: float) ->
             detections = [[150.0, 150.0]] if k == count // 2 else []
             r = client.post(f"/api/v1/missions/{mission_id}/scans",
                             json={"time_s": start_s + 0.5 * k, "use_telemetry": True, "detections": detections})
-            assert r.status_code == 201, r.text
+            if r.status_code != 201:
+                flights = client.get("/api/v1/flights").json()["items"]
+                raise AssertionError(f"{r.text}; flights: {[(f['status'], f['message']) for f in flights]}")
             time.sleep(0.15)  # frames along the path, as a camera sends them
 
 

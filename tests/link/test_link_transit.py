@@ -14,6 +14,8 @@ import threading
 
 import numpy as np
 import pytest
+from link_support import RATE_HZ as FAST_RATE_HZ
+from link_support import TIME_SCALE as FAST_TIME_SCALE
 from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 
@@ -118,10 +120,11 @@ def test_a_plan_the_airframe_cannot_follow_ends_tracking_exceeded_naming_the_err
         on_tracking, far_side, make_fake, make_link) -> None:
     mission, trajectory = far_side
     speed = float(np.max(np.hypot(*trajectory.velocity(np.linspace(0, trajectory.duration_s, 400)).T)))
-    # slowed to half the speed the plan fits the limit: the rest is flown, the outcome still says so
-    fake = make_fake("px4", time_scale=TIME_SCALE, params={"MPC_XY_VEL_MAX": 0.6 * speed})
+    # slowed to half the speed the plan fits the limit: the rest is flown, the outcome still says so.
+    # The outcome is checked, not a tracking bound: the fast time scale
+    fake = make_fake("px4", time_scale=FAST_TIME_SCALE, params={"MPC_XY_VEL_MAX": 0.6 * speed})
     link = make_link(fake)
-    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+    report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=FAST_RATE_HZ, time_scale=FAST_TIME_SCALE,
                       mission=mission, on_tracking=on_tracking,
                       transit_planner=functools.partial(plan_transit, mission, speed_m_s=0.3 * speed))
     assert report.outcome == "tracking_exceeded", report.message
