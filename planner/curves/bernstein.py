@@ -22,6 +22,7 @@ __all__ = [
     "halving_matrices",
     "derivative",
     "derivative_matrix",
+    "segment_bases",
     "elevate",
     "elevation_matrix",
     "product",
@@ -154,6 +155,27 @@ def derivative(cpts: np.ndarray, *, duration_s: float = 1.0) -> np.ndarray:
     if n == 0:
         return np.zeros((1, pts.shape[1]))
     return derivative_matrix(n) @ pts / duration_s
+
+
+def segment_bases(n: int, durations_s: np.ndarray, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity bases ``(K, m (n + 1))`` of ``m`` degree-``n`` segments flown one after
+    the other for ``durations_s``, at times ``times_s`` from the first's start: row k times the
+    stacked control points (one coordinate) is the position (velocity, per second) at ``times_s[k]``.
+    A time past the end reads the last segment's end."""
+    d = np.asarray(durations_s, dtype=float)
+    t = np.asarray(times_s, dtype=float)
+    ends = np.cumsum(d)
+    k = np.minimum(np.searchsorted(ends, t, side="right"), len(d) - 1)
+    s = np.clip((t - (ends[k] - d[k])) / d[k], 0.0, 1.0)
+    pos = basis_matrix(n, s)
+    vel = (basis_matrix(n - 1, s) @ derivative_matrix(n)) / d[k][:, None]
+    big_b = np.zeros((len(t), len(d) * (n + 1)))
+    big_d = np.zeros_like(big_b)
+    cols = k[:, None] * (n + 1) + np.arange(n + 1)[None, :]
+    rows = np.arange(len(t))[:, None]
+    big_b[rows, cols] = pos
+    big_d[rows, cols] = vel
+    return big_b, big_d
 
 
 @lru_cache(maxsize=512)

@@ -167,21 +167,7 @@ class CompositeLayout:
 
     def sample_matrices(self, times_s: np.ndarray, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
         """``(B, D)`` ``(m, segments (n + 1))``: positions ``B @ P`` and velocities (m/s) ``D @ P`` at ``times_s``."""
-        n, segs = self.degree, self.segments
-        durations = self.durations(duration_s)
-        ends = np.cumsum(durations)
-        k = np.minimum(np.searchsorted(ends, times_s, side="right"), segs - 1)
-        begin = ends[k] - durations[k]
-        s = np.clip((times_s - begin) / durations[k], 0.0, 1.0)
-        pos = bernstein.basis_matrix(n, s)
-        vel = (bernstein.basis_matrix(n - 1, s) @ bernstein.derivative_matrix(n)) / durations[k][:, None]
-        big_b = np.zeros((len(times_s), segs * (n + 1)))
-        big_d = np.zeros_like(big_b)
-        cols = k[:, None] * (n + 1) + np.arange(n + 1)[None, :]
-        rows = np.arange(len(times_s))[:, None]
-        big_b[rows, cols] = pos
-        big_d[rows, cols] = vel
-        return big_b, big_d
+        return bernstein.segment_bases(self.degree, self.durations(duration_s), times_s)
 
     def fit(self, times_s: np.ndarray, points_m: np.ndarray, duration_s: float) -> np.ndarray:
         """Least-squares ``z`` whose curve passes nearest ``points_m`` ``(m, 2)`` at ``times_s``."""

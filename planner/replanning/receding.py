@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from planner.curves.certify import Bounds
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.errors import ReplanError
 from planner.program.context import Context
@@ -220,11 +221,7 @@ def _replan(
         elapsed_s=time.perf_counter() - started, accepted=accepted, certified=not failed, message=message,
         degree=n, duration_s=float(new.duration_s), evaluations=out.evaluations,
         join_position_error_m=pos_err, join_velocity_error_m_s=vel_err,
-        certificate={"speed_max_m_s": bounds.speed_max_m_s, "speed_min_m_s": bounds.speed_min_m_s,
-                     "turn_rate_max_deg_s": None if bounds.turn_rate_max_rad_s is None
-                     else math.degrees(bounds.turn_rate_max_rad_s),
-                     "clearance_min_m": bounds.clearance_min_m, "in_area": bounds.in_area,
-                     "accel_max_m_s2": bounds.accel_max_m_s2, "violations": failed},
+        certificate=_certificate(bounds, failed),
     )
     return Replan(new, float(switch_s), record)
 
@@ -255,13 +252,18 @@ def _replan_window(
         elapsed_s=time.perf_counter() - started, accepted=accepted, certified=not failed, message=message,
         degree=got.degree, duration_s=float(new.duration_s), evaluations=out.evaluations,
         join_position_error_m=pos_err, join_velocity_error_m_s=vel_err,
-        certificate={"speed_max_m_s": bounds.speed_max_m_s, "speed_min_m_s": bounds.speed_min_m_s,
-                     "turn_rate_max_deg_s": None if bounds.turn_rate_max_rad_s is None
-                     else math.degrees(bounds.turn_rate_max_rad_s),
-                     "clearance_min_m": bounds.clearance_min_m, "in_area": bounds.in_area,
-                     "accel_max_m_s2": bounds.accel_max_m_s2, "violations": failed},
+        certificate=_certificate(bounds, failed),
     )
     return Replan(new, float(switch_s), record)
+
+
+def _certificate(bounds: Bounds, violations: list[str]) -> dict[str, Any]:
+    """A replan's certificate as its record keeps it."""
+    return {"speed_max_m_s": bounds.speed_max_m_s, "speed_min_m_s": bounds.speed_min_m_s,
+            "turn_rate_max_deg_s": None if bounds.turn_rate_max_rad_s is None
+            else math.degrees(bounds.turn_rate_max_rad_s),
+            "clearance_min_m": bounds.clearance_min_m, "in_area": bounds.in_area,
+            "accel_max_m_s2": bounds.accel_max_m_s2, "violations": violations}
 
 
 def _check_map(ctx: Context, map_flat: np.ndarray) -> np.ndarray:

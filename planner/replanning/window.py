@@ -324,20 +324,7 @@ def window_layout(stretch: Stretch) -> WindowLayout:
 
 def sample_bases(layout: WindowLayout, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Positions and velocities (m/s) ``(K, m (n + 1))`` of the stacked points at window times ``times_s``."""
-    n = layout.degree
-    d = layout.durations_s
-    ends = np.cumsum(d)
-    k = np.minimum(np.searchsorted(ends, times_s, side="right"), len(d) - 1)
-    s = np.clip((times_s - (ends[k] - d[k])) / d[k], 0.0, 1.0)
-    pos = bernstein.basis_matrix(n, s)
-    vel = (bernstein.basis_matrix(n - 1, s) @ bernstein.derivative_matrix(n)) / d[k][:, None]
-    big_b = np.zeros((len(times_s), len(d) * (n + 1)))
-    big_d = np.zeros_like(big_b)
-    cols = k[:, None] * (n + 1) + np.arange(n + 1)[None, :]
-    rows = np.arange(len(times_s))[:, None]
-    big_b[rows, cols] = pos
-    big_d[rows, cols] = vel
-    return big_b, big_d
+    return bernstein.segment_bases(layout.degree, layout.durations_s, times_s)
 
 
 @dataclass

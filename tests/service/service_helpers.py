@@ -83,6 +83,17 @@ def planned_mission(client: Any, mission: dict[str, Any]) -> int:
     return mid
 
 
+def register_vehicle(client: Any, url: str, *, name: str | None = None, timeout_s: float = 10.0) -> int:
+    """Register the vehicle at ``url`` and wait for its first heartbeat; its id."""
+    body = {"url": url} if name is None else {"url": url, "name": name}
+    vehicle = client.post("/api/v1/vehicles", json=body, headers=AUTH)
+    assert vehicle.status_code == 201, vehicle.text
+    vid = int(vehicle.json()["id"])
+    until(lambda: client.get(f"/api/v1/vehicles/{vid}").json()["connected"], timeout_s,
+          f"a heartbeat from vehicle {vid} ({url})")
+    return vid
+
+
 # The DJI Matrice 100 missions plan up to 17 m/s: a vehicle set up to fly them at that speed
 M100_SPEED = {"px4": {"MPC_XY_VEL_MAX": 17.0}, "ardupilot": {"WPNAV_SPEED": 1700.0}}
 

@@ -10,21 +10,17 @@ from __future__ import annotations
 import re
 import time
 
-from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, small_mission
+from service_helpers import (
+    AUTH,
+    M100_SPEED,
+    FakeProcess,
+    planned_mission,
+    register_vehicle,
+    small_mission,
+)
 
 API = "/api/v1"
 TIME_SCALE = 4.0
-
-
-def _register(client, fake) -> int:
-    vehicle = client.post(f"{API}/vehicles", json={"url": fake.url}, headers=AUTH)
-    assert vehicle.status_code == 201, vehicle.text
-    vid = vehicle.json()["id"]
-    deadline = time.monotonic() + 10
-    while not client.get(f"{API}/vehicles/{vid}").json()["connected"]:
-        assert time.monotonic() < deadline, "no heartbeat from the fake"
-        time.sleep(0.05)
-    return vid
 
 
 def _wait_done(client, fid: int, timeout_s: float = 60.0) -> dict:
@@ -46,7 +42,7 @@ def test_a_plan_too_fast_for_the_airframes_drag_is_refused_naming_both_speeds(cl
                        params={**M100_SPEED["px4"], "MPC_ACC_HOR_MAX": 25.0, "MPC_TILTMAX_AIR": 45.0})
     fake.args += ["--drag-per-s", "1.0", "--max-accel", "25"]
     with fake:
-        vid = _register(client, fake)
+        vid = register_vehicle(client, fake.url)
         started = client.post(f"{API}/flights", headers=AUTH,
                               json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})
         assert started.status_code == 201, started.text

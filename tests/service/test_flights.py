@@ -13,7 +13,15 @@ import math
 import time
 
 import pytest
-from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, small_mission, wait_job
+from service_helpers import (
+    AUTH,
+    M100_SPEED,
+    FakeProcess,
+    planned_mission,
+    register_vehicle,
+    small_mission,
+    wait_job,
+)
 
 from planner import parse_mission
 
@@ -31,22 +39,11 @@ def _wait_flight(client, fid, statuses, timeout_s=40.0):
     raise AssertionError(f"flight {fid} never reached {statuses}: {flight}")
 
 
-def _register(client, fake):
-    vehicle = client.post(f"{API}/vehicles", json={"url": fake.url}, headers=AUTH)
-    assert vehicle.status_code == 201, vehicle.text
-    vid = vehicle.json()["id"]
-    deadline = time.monotonic() + 10
-    while not client.get(f"{API}/vehicles/{vid}").json()["connected"]:
-        assert time.monotonic() < deadline, "no heartbeat from the fake"
-        time.sleep(0.05)
-    return vid
-
-
 def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
     mid = planned_mission(client, small_mission())
     unplanned = client.post(f"{API}/missions", json=small_mission()).json()["id"]
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1, params=M100_SPEED["px4"]) as fake:
-        vid = _register(client, fake)
+        vid = register_vehicle(client, fake.url)
         state = client.get(f"{API}/vehicles/{vid}/state").json()
         assert state["flavor"] == "px4" and state["armed"] is False
 
@@ -142,7 +139,7 @@ def _job_request(client, job_id):
 def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(client):
     mid = planned_mission(client, small_mission())
     with FakeProcess(flavor="ardupilot", time_scale=TIME_SCALE, seed=2) as fake:  # WPNAV_SPEED 1000 cm/s
-        vid = _register(client, fake)
+        vid = register_vehicle(client, fake.url)
         before = client.get(f"{API}/vehicles/{vid}/limits").json()
         assert before["setpoints"]["speed_xy"] == {"value": 10.0, "unit": "m/s", "param": "WPNAV_SPEED"}
         need = client.get(f"{API}/missions/{mid}/plan").json()["certificate"]["speed_max_m_s"]
@@ -183,7 +180,7 @@ def test_a_stored_plan_edited_to_claim_more_than_it_holds_is_refused_before_take
         conn.execute(sa.text("UPDATE plans SET body = :b WHERE id = :i"), {"b": json.dumps(edited), "i": stored.id})
     engine.dispose()
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=3, params=M100_SPEED["px4"]) as fake:
-        vid = _register(client, fake)
+        vid = register_vehicle(client, fake.url)
         refused = client.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid}, headers=AUTH)
         assert refused.status_code == 409, refused.text
         detail = refused.json()["detail"]

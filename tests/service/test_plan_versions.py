@@ -6,21 +6,18 @@ from __future__ import annotations
 
 import time
 
-from service_helpers import AUTH, M100_SPEED, FakeProcess, planned_mission, small_mission, wait_job
+from service_helpers import (
+    AUTH,
+    M100_SPEED,
+    FakeProcess,
+    planned_mission,
+    register_vehicle,
+    small_mission,
+    wait_job,
+)
 
 API = "/api/v1"
 TIME_SCALE = 4.0
-
-
-def _register(client, fake):
-    vehicle = client.post(f"{API}/vehicles", json={"url": fake.url}, headers=AUTH)
-    assert vehicle.status_code == 201, vehicle.text
-    vid = vehicle.json()["id"]
-    deadline = time.monotonic() + 10
-    while not client.get(f"{API}/vehicles/{vid}").json()["connected"]:
-        assert time.monotonic() < deadline, "no heartbeat from the fake"
-        time.sleep(0.05)
-    return vid
 
 
 def _stop(client, fid):
@@ -37,7 +34,7 @@ def test_replan_for_vehicle_1_then_a_flight_on_vehicle_2_flies_the_missions_own_
     other = planned_mission(client, small_mission())
     with (FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=4, params=M100_SPEED["px4"]) as one,
           FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=5, params=M100_SPEED["px4"]) as two):
-        v1, v2 = _register(client, one), _register(client, two)
+        v1, v2 = register_vehicle(client, one.url), register_vehicle(client, two.url)
         job = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": v1, "duration_s": 30})
         assert job.status_code == 202, job.text
         replanned = wait_job(client, job.json()["id"])

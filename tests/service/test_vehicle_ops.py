@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, small_mission
+from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, register_vehicle, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 
@@ -28,12 +28,6 @@ def server(tmp_path):
             yield client
 
 
-def _register(c: httpx.Client, fake: FakeProcess) -> int:
-    vid = _ok(c.post(f"{API}/vehicles", json={"url": fake.url}), 201)["id"]
-    assert wait_until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], timeout_s=10)
-    return vid
-
-
 def _command(c: httpx.Client, vid: int, **body) -> dict:
     return _ok(c.post(f"{API}/vehicles/{vid}/commands", json={"time_scale": TIME_SCALE, **body}))
 
@@ -43,7 +37,7 @@ def _command(c: httpx.Client, vid: int, **body) -> dict:
 def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
     c = server
     with FakeProcess(flavor=flavor, time_scale=TIME_SCALE, seed=4) as fake:
-        vid = _register(c, fake)
+        vid = register_vehicle(c, fake.url)
         up = _command(c, vid, action="takeoff", altitude_m=8)
         assert up["status"]["armed"] and abs(up["status"]["altitude_m"] - 8) <= 0.5, up
         assert "takeoff done" in up["message"]
@@ -67,7 +61,7 @@ def test_resume_after_hold_flies_the_rest_of_the_plan_from_the_air(server):
         job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)
         assert wait_until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] == "succeeded", timeout_s=60)
         plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
-        vid = _register(c, fake)
+        vid = register_vehicle(c, fake.url)
         fid = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE}),
                   201)["id"]
         assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["progress"] > 0.25, timeout_s=60)
