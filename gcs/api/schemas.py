@@ -444,6 +444,11 @@ class VehicleLimitsOut(BaseModel):
     mission: dict[str, LimitOut | None] = Field(description="binding limit per quantity, AUTO missions")
     params: list[ParamLimitOut]
     missing: list[str] = Field(description="limit parameters this vehicle does not have")
+    drag_per_s: float | None = Field(
+        default=None, description="the airframe's linear drag (1/s) where the vehicle says it (PX4 SIH), else null")
+    drag_source: str | None = Field(default=None, description="where drag_per_s comes from")
+    drag: str = Field(default="", description="how the drag bounds `vehicle.v_max_m_s` (the tilt limit / drag), "
+                                              "or that no figure was found")
     age_s: float = Field(description="seconds since the parameters were read")
 
 

@@ -28,7 +28,7 @@ from gcs.link import LinkError, VehicleLink, open_transport, parse_connection_st
 from gcs.link import signing as link_signing
 
 if TYPE_CHECKING:
-    from gcs.link import DragFigure, FlightKind, VehicleLimits
+    from gcs.link import DragFigure, FlightKind
 
 
 def _open(url: str, signing: link_signing.SigningConfig | None = None) -> VehicleLink:
@@ -65,6 +65,7 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool, drag_per_s:
         QUANTITIES,
         DragFigure,
         ParamClient,
+        bound_by_drag,
         drag_from_summary,
         read_vehicle_limits,
         simulator_drag,
@@ -92,7 +93,7 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool, drag_per_s:
     finally:
         link.close()
     block = limits.vehicle_block(kind)
-    drag_note = _drag_bound(block, limits, figure)
+    drag_note = bound_by_drag(block, limits, figure)
     click.echo(json.dumps({"vehicle": block}, indent=2))
     for quantity in QUANTITIES:
         bounding = limits.bounding(quantity, kind)
@@ -107,27 +108,6 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool, drag_per_s:
     if limits.missing:
         click.echo(f"not on this vehicle: {', '.join(limits.missing)}", err=True)
     click.echo(drag_note, err=True)
-
-
-def _drag_bound(block: dict[str, float], limits: VehicleLimits, figure: DragFigure | None) -> str:
-    """Bound ``block``'s v_max_m_s by the speed the drag lets the tilt limit hold; say what was done."""
-    from gcs.link import holdable_speed_m_s
-
-    if figure is None:
-        return ("drag: no figure (give --drag K or --drag-from a flight summary of this airframe): v_max_m_s is "
-                "the speed parameter's; gcs fly estimates the drag in flight and refuses, at the plan's start, "
-                "a plan faster than the tilt limit can hold against it")
-    tilt = limits.tilt_accel()
-    if tilt is None or tilt.value is None:
-        return f"drag: {figure.per_s:.3f} 1/s ({figure.source}), but no tilt limit was read: v_max_m_s not bounded by it"
-    holdable = holdable_speed_m_s(tilt.value, figure.per_s)
-    said = (f"drag: {figure.per_s:.3f} 1/s ({figure.source}); the tilt limit {tilt.describe()} holds at most "
-            f"{holdable:.2f} m/s against it in straight level flight")
-    if holdable < block["v_max_m_s"]:
-        param = block["v_max_m_s"]
-        block["v_max_m_s"] = round(holdable, 3)
-        return f"{said}: v_max_m_s is that, below the speed parameter's {param:.2f} m/s"
-    return f"{said}: above the speed parameter's {block['v_max_m_s']:.2f} m/s, which binds"
 
 
 @click.command("vehicle")

@@ -142,6 +142,7 @@ def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(clie
         vid = register_vehicle(client, fake.url)
         before = client.get(f"{API}/vehicles/{vid}/limits").json()
         assert before["setpoints"]["speed_xy"] == {"value": 10.0, "unit": "m/s", "param": "WPNAV_SPEED"}
+        assert before["drag_per_s"] is None and before["drag"].startswith("drag: no figure"), before
         need = client.get(f"{API}/missions/{mid}/plan").json()["certificate"]["speed_max_m_s"]
         refused = client.post(f"{API}/flights", headers=AUTH,
                               json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})

@@ -43,16 +43,19 @@ from gcs.link import (
     ParameterError,
     VehicleLimits,
     VehicleLink,
+    bound_by_drag,
     check_plan,
     offboard_loss_hold,
     raised_limits,
     read_vehicle_limits,
+    simulator_drag,
 )
 from gcs.link import signing as link_signing
 from planner import ReplanError
 
 if TYPE_CHECKING:
     from gcs.api import flying
+    from gcs.link import DragFigure
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +153,7 @@ class VehicleWorker:
         self._prepared: dict[str, contextlib.ExitStack] = {}
         self._commanding = False
         self._limits: tuple[float, VehicleLimits] | None = None
+        self._drag: tuple[DragFigure | None] | None = None  # the simulator's drag, asked once
         self._lost_reported: int | None = None
         self._stop = threading.Event()
         link.on_event(self._on_link_event)
@@ -235,7 +239,17 @@ class VehicleWorker:
             cached = self._limits
         assert cached is not None
         stamp, limits = cached
-        return {"flavor": limits.flavor, "vehicle": limits.vehicle_block(), **limits.to_dict(),
+        if self._drag is None:  # an airframe's drag does not change; a real one has no SIH_* (0.5 s asked)
+            try:
+                self._drag = (simulator_drag(ParamClient(self.link, timeout_s=0.5, retries=1)),)
+            except (ParameterError, ConnectionLost):
+                self._drag = (None,)
+        block = limits.vehicle_block()
+        figure = self._drag[0]
+        note = bound_by_drag(block, limits, figure)
+        return {"flavor": limits.flavor, "vehicle": block, **limits.to_dict(),
+                "drag_per_s": None if figure is None else figure.per_s,
+                "drag_source": None if figure is None else figure.source, "drag": note,
                 "age_s": round(time.monotonic() - stamp, 3)}
 
     def op_command(self, action: str, altitude_m: float | None, wait_landed: bool,

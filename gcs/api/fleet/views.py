@@ -44,6 +44,7 @@ def limits_out(vehicle_id: int, data: dict[str, Any]) -> VehicleLimitsOut:
         setpoints={k: None if v is None else LimitOut(**v) for k, v in data["setpoints"].items()},
         mission={k: None if v is None else LimitOut(**v) for k, v in data["mission"].items()},
         params=[ParamLimitOut(**p) for p in data["params"]], missing=data["missing"], age_s=data["age_s"],
+        drag_per_s=data.get("drag_per_s"), drag_source=data.get("drag_source"), drag=data.get("drag", ""),
     )
 
 
