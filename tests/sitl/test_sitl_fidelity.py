@@ -230,10 +230,15 @@ def test_ardupilot_disarms_after_disarm_delay_without_takeoff(make_fake, make_gc
     gcs = make_gcs(fake)
     gcs.hello()
     assert gcs.set_mode("ardupilot", "GUIDED") == mavlink.MAV_RESULT_ACCEPTED
+    # the arm happens between these two readings of the fake's clock (a busy machine reads the
+    # second one late: once 0.04 s of vehicle time after the arm)
+    before = fake.state.time_s
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
-    armed_at = fake.state.time_s
+    after = fake.state.time_s
     assert fake.wait_for(lambda s: not s.armed, 2.5)
-    assert 10.0 - 1e-9 <= fake.state.time_s - armed_at <= 10.3  # 10.04 - 0.04 is 9.99999999999987 in floats
+    disarmed = fake.state.time_s
+    assert disarmed - before >= 10.0 - 1e-9  # 10.04 - 0.04 is 9.99999999999987 in floats
+    assert disarmed - after <= 10.5  # and read within 50 ms of wall time of the disarm
     assert gcs.recv("STATUSTEXT", where=lambda m: m.text == "Disarming motors") is not None
 
 
