@@ -79,9 +79,12 @@ if TYPE_CHECKING:
         TeamResult,
         Transit,
         TransitError,
+        fence_off_team,
         plan_mission,
         plan_team,
         plan_transit,
+        splice_member_replan,
+        team_replan_mission,
     )
     from planner.program import Context, PlanCheck, build_context, recheck_plan
     from planner.replanning import (
@@ -132,6 +135,9 @@ _LAYER_OF = {
     "is_team_plan": "planner.formats",
     "load_team_plan": "planner.formats",
     "plan_team": "planner.planning",
+    "fence_off_team": "planner.planning",
+    "splice_member_replan": "planner.planning",
+    "team_replan_mission": "planner.planning",
     "save_team_plan": "planner.formats",
     "team_plan_to_dict": "planner.formats",
     "endurance_refusal": "planner.formats",
@@ -211,6 +217,9 @@ __all__ = [
     "plan_all",
     "plan_mission",
     "plan_team",
+    "fence_off_team",
+    "splice_member_replan",
+    "team_replan_mission",
     "plan_to_dict",
     "plan_transit",
     "psi_from_compass",

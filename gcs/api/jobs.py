@@ -413,6 +413,9 @@ class JobRunner:
             job = session.get(Job, job_id)
             if job is None or job.status not in ACTIVE_JOB_STATES:  # deleted, cancelled or interrupted meanwhile
                 return
+            team = (job.options or {}).get("team")
+            if team is not None:  # a team member's replan: the rest of the team plan, every pair certified again
+                out = {**out, **_spliced(session, team, out)}
             # a replan is stored as one, for its vehicle: it never becomes the mission's plan
             origin = "replan" if job.kind == "replan" else "plan"
             plan = Plan(
@@ -439,3 +442,27 @@ class JobRunner:
         with self._sessions.begin() as session:
             changed = rows_matched(session, query.values(status=status, message=message, updated_at=utcnow()))
         return bool(changed)
+
+
+def _spliced(session: Session, team: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
+    """The job's result for a team member's replan (``options.team``: the team plan's id, the member,
+    the team plan time ``at_s``): ``plan`` the rest of the team plan with the member's plan replaced
+    (``planner.splice_member_replan``), ``success`` only when it is certified feasible, the message
+    naming a pair too close."""
+    from planner import PlanFile, TeamPlanFile, splice_member_replan, team_plan_to_dict
+
+    row = session.get(Plan, int(team["plan_id"]))
+    if row is None:
+        return {"success": False, "plan": {**out["plan"], "feasible": False},
+                "message": f"the team plan {team['plan_id']} this replan was for is gone"}
+    try:
+        spliced = splice_member_replan(TeamPlanFile.model_validate(row.body), str(team["member"]),
+                                       PlanFile.model_validate(out["plan"]), at_s=float(team["at_s"]))
+    except ValueError as exc:
+        return {"success": False, "plan": {**out["plan"], "feasible": False},
+                "message": f"the replan does not fit the team plan: {exc}"}
+    message = f"{spliced.message}; {team.get('note', '')}".rstrip("; ")
+    if not out["success"]:
+        message = f"{team['member']}'s replan is not certified ({out['message']}); {message}"
+    return {"plan": team_plan_to_dict(spliced), "success": bool(out["success"]) and spliced.feasible,
+            "message": message}

@@ -14,8 +14,16 @@ from planner.planning.composite_times import MIN_SHARE, free_join_program, join_
 from planner.planning.detection_first import project_clear, wide_optimum
 from planner.planning.ladder import plan_mission
 from planner.planning.one_curve import initial_guesses, layout_for, program_for
-from planner.planning.team import SplitPatternTeam, TeamResult, plan_team, split_pattern_team
+from planner.planning.team import (
+    SplitPatternTeam,
+    TeamResult,
+    fence_off_team,
+    plan_team,
+    splice_member_replan,
+    split_pattern_team,
+    team_replan_mission,
+)
 from planner.planning.transit import Transit, TransitError, plan_transit
 from planner.planning.windowed import fit_sparse, long_plan, optimise, plan_windowed
 
-__all__ = ["CompositeLayout", "MIN_SHARE", "SplitPatternTeam", "TeamResult", "Transit", "TransitError", "auto_composite_count", "composite_plan", "composite_program", "fit_sparse", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "long_plan", "long_starts", "make_layout", "one_curve", "optimise", "plan_mission", "plan_team", "plan_transit", "plan_windowed", "program_for", "project_clear", "split_curve", "split_pattern_team", "wide_optimum", "windowed"]
+__all__ = ["CompositeLayout", "MIN_SHARE", "SplitPatternTeam", "TeamResult", "Transit", "TransitError", "auto_composite_count", "composite_plan", "composite_program", "fence_off_team", "fit_sparse", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "long_plan", "long_starts", "make_layout", "one_curve", "optimise", "plan_mission", "plan_team", "plan_transit", "plan_windowed", "program_for", "project_clear", "splice_member_replan", "split_curve", "split_pattern_team", "team_replan_mission", "wide_optimum", "windowed"]

@@ -45,7 +45,7 @@ import numpy as np
 
 from planner.curves.separation import PairSeparation, pair_separation, team_separation
 from planner.errors import PlanCancelled
-from planner.formats.mission import GridTarget, Mission, PolygonObstacle
+from planner.formats.mission import CircleObstacle, GridTarget, Mission, PolygonObstacle
 from planner.formats.planfile import PlanFile
 from planner.formats.teamfile import (
     PairCertificate,
@@ -407,3 +407,122 @@ def team_plan_file(mission: Mission, plans: list[PlanFile], pairs: tuple[PairSep
                                 rounds=rounds, accepted=accepted, notes=notes),
         message=message,
     )
+
+
+def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, at_s: float) -> TeamPlanFile:
+    """The rest of ``team`` from team plan time ``at_s``, with ``member``'s plan replaced by ``replan``
+    (planned from where that vehicle is at ``at_s``, for the rest of the team's duration), every
+    pair certified again for every instant of the rest: a member's replan is certified against the
+    plans the others are committed to before it is flown.
+
+    The others' plans are their remainders from ``at_s`` (:meth:`PlanFile.remainder`: their
+    certificates hold on every sub-interval); the result's plan time 0 is the team's ``at_s``. It is
+    ``feasible`` only when ``replan`` and every pair hold; :class:`ValueError` names a member not in
+    the team, an ``at_s`` outside the plan, or a replan whose duration is not the rest's.
+    """
+    names = [v.name for v in team.vehicles]
+    if member not in names:
+        raise ValueError(f"no vehicle {member!r} in the team plan; it has {names}")
+    if not (0.0 <= at_s < team.duration_s):
+        raise ValueError(f"at_s must be within the team plan's [0, {team.duration_s:g}) s, got {at_s:g}")
+    rest = team.duration_s - at_s
+    if abs(replan.duration_s - rest) > 1e-6 * max(1.0, rest):
+        raise ValueError(f"a team replan must last the rest of the team plan, {rest:.3f} s from {at_s:.3f} s; "
+                         f"it lasts {replan.duration_s:.3f} s")
+    plans = [replan if v.name == member else v.plan.remainder(at_s) for v in team.vehicles]
+    sep = float(team.certificate.separation_m)
+    pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
+    violations = [f"{member}: " + "; ".join(replan.certificate.violations or [replan.message])] if not replan.feasible \
+        else []
+    violations += [f"{names[p.first]} and {names[p.second]} may come {p.lower_bound_m:.3f} m apart "
+                   f"(closest found {p.sampled_min_m:.3f} m at {at_s + p.at_time_s:.3f} s of the team plan), "
+                   f"closer than separation_m {sep:g}" for p in pairs if not p.holds]
+    feasible = not violations
+    cert = TeamCertificate(separation_m=sep, violations=violations, pairs=[
+        PairCertificate(first=names[p.first], second=names[p.second], min_separation_lower_bound_m=p.lower_bound_m,
+                        min_separation_sampled_m=p.sampled_min_m, at_time_s=p.at_time_s, holds=p.holds)
+        for p in pairs])
+    what = f"{member} replanned from team plan time {at_s:.3f} s"
+    least = min((p.lower_bound_m for p in pairs), default=None)
+    message = (f"{what}: certified feasible" + (f", every pair at least {least:.3f} m apart" if least is not None else "")
+               if feasible else f"{what}: infeasible: " + "; ".join(violations))
+    return TeamPlanFile(
+        mission=team.mission, duration_s=replan.duration_s, objective=None, feasible=feasible,
+        vehicles=[TeamVehiclePlan(name=n, plan=p) for n, p in zip(names, plans, strict=True)], certificate=cert,
+        solver=TeamSolverReport(status="certified" if feasible else "infeasible",
+                                notes=[f"{what}; the others fly their committed plans from there",
+                                       *team.solver.notes]),
+        message=message,
+    )
+
+
+def fence_off_team(team: TeamPlanFile, member: str, mission: Mission, *, at_s: float) -> Mission:
+    """``mission`` (``member``'s replan: its own single-vehicle mission from where it is at team plan
+    time ``at_s``) with no-fly circles along every other vehicle's rest of plan, so that a plan kept
+    ``safety_distance_m`` off them stays the team's ``separation_m`` from every point the others will
+    fly: separated for every instant whatever the timing (the spliced plan is certified again by
+    :func:`splice_member_replan`).
+
+    Circles of radius ``R = sep - safety + d / 2`` at arc-length spacing ``d = sep`` along each path:
+    a point ``R + safety`` from every centre is at least ``sep`` from the path between two of them.
+    :class:`ValueError` when the vehicle is already closer to another's path than that.
+    """
+    names = [v.name for v in team.vehicles]
+    if member not in names:
+        raise ValueError(f"no vehicle {member!r} in the team plan; it has {names}")
+    sep = float(team.certificate.separation_m)
+    spacing = sep
+    radius = sep - float(mission.safety_distance_m) + spacing / 2.0
+    start = np.asarray(mission.start.position_m, dtype=float)
+    circles: list[CircleObstacle] = []
+    for v in team.vehicles:
+        if v.name == member:
+            continue
+        traj = v.plan.trajectory()
+        t = np.linspace(at_s, v.plan.duration_s, max(2, int(np.ceil((v.plan.duration_s - at_s) * 20.0)) + 1))
+        xy = traj.position(t)
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+        marks = np.arange(0.0, float(arc[-1]) + spacing, spacing)
+        centres = np.column_stack([np.interp(marks, arc, xy[:, 0]), np.interp(marks, arc, xy[:, 1])])
+        centres = np.vstack([centres, xy[-1]])  # and where it hovers at its end
+        gap = float(np.hypot(*(centres - start).T).min())
+        if gap < radius + float(mission.safety_distance_m):
+            raise ValueError(f"{member} at ({start[0]:.1f}, {start[1]:.1f}) m is {gap:.1f} m from where {v.name} will "
+                             f"fly, within the {radius + float(mission.safety_distance_m):.1f} m its fence needs for "
+                             f"separation_m {sep:g}: no replan of {member} can be certified apart from it from here")
+        circles += [CircleObstacle(kind="circle", center_m=(float(x), float(y)), radius_m=radius) for x, y in centres]
+    return mission.model_copy(update={"obstacles": [*mission.obstacles, *circles]})
+
+
+def team_replan_mission(mission: Mission, team: TeamPlanFile, member: str, replan: Mission, *,
+                        at_s: float) -> tuple[Mission, str]:
+    """What to plan for ``member``'s replan from team plan time ``at_s``: ``replan`` (its own mission
+    from where it is, for the rest of the team plan, its prior the live map) searching what the
+    others leave (the map times ``exp(-sum E_u)``, the others' exposure over the rest of their
+    plans, each with its own camera: its J there is the team's) and fenced off the others' paths
+    (:func:`fence_off_team`) when it is far enough from them to be. Returns the mission and a note
+    saying which; the plan is certified against the others by :func:`splice_member_replan`."""
+    names = vehicle_names(mission)
+    if member not in names:
+        raise ValueError(f"no vehicle {member!r} in the team; it has {names}")
+    members = mission.members()
+    ctx = build_context(replan)
+    weights = ctx.target_prior().ravel()
+    exposures = []
+    for u, name in enumerate(names):
+        if name == member:
+            continue
+        other = members[u]
+        obj = node_objectives([build_context(other)])[0]
+        if len(obj.weights) != len(weights):
+            raise ValueError(f"the replan's grid has {len(weights)} nodes, the team mission's {len(obj.weights)}: "
+                             "a team replan keeps the mission's planner.grid_points")
+        exposures.append(plan_exposure(obj, team.plan_of(name).remainder(at_s), other))
+    values = weights * np.exp(-np.sum(np.stack(exposures), axis=0)) if exposures else weights
+    searching = _on_prior(replan, values, replan.planner.time_budget_s)
+    others = ", ".join(n for n in names if n != member)
+    try:
+        fenced = fence_off_team(team, member, searching, at_s=at_s)
+    except ValueError as exc:
+        return searching, f"searching what the others ({others}) leave; not fenced off their paths ({exc})"
+    return fenced, f"searching what the others ({others}) leave, fenced off their paths ({separation_m(mission):g} m)"

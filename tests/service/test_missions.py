@@ -121,7 +121,7 @@ def test_delete_removes_plans_and_jobs(client):
     assert client.get(f"{API}/jobs", params={"mission_id": mid}).json()["items"] == []
 
 
-def test_a_team_mission_is_stored_planned_as_a_team_and_never_replanned_for_one_vehicle(client):
+def test_a_team_mission_is_stored_and_planned_as_a_team(client):
     mission = small_mission()
     start = mission.pop("start")
     mission.pop("goal", None)
@@ -133,8 +133,8 @@ def test_a_team_mission_is_stored_planned_as_a_team_and_never_replanned_for_one_
     created = client.post(f"{API}/missions", json=mission)
     assert created.status_code == 201, created.text
     mid = created.json()["id"]
-    replan = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": 1, "duration_s": 10})
-    assert replan.status_code == 409 and "names a team" in replan.json()["detail"], replan.text
+    replan = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": 1})  # tests/service/test_team_replan.py
+    assert replan.status_code == 404 and "no vehicle with id 1" in replan.json()["detail"], replan.text
     job = client.post(f"{API}/missions/{mid}/plan")  # tests/service/test_team_flights.py plans and flies one
     assert job.status_code == 202 and job.json()["kind"] == "plan", job.text
     done = wait_job(client, job.json()["id"])

@@ -47,7 +47,7 @@ from gcs.api.schemas import (
     ReplanSettingsIn,
     ResumeIn,
 )
-from gcs.db.models import Flight, Job, Vehicle
+from gcs.db.models import Flight, Job, Plan, Vehicle
 from planner import PlanFile, endurance_refusal, is_team_plan, recheck_plan
 
 router = APIRouter(tags=["flights"])
@@ -170,11 +170,10 @@ def replan(
     if body.fly:
         require_also(who, "pilot")
     mission = mission_or_404(session, mission_id)
-    if isinstance(mission.body, dict) and mission.body.get("team") is not None:
-        raise Conflict(f"mission {mission_id} names a team: the service does not replan one vehicle of a team "
-                       "(its replan must be certified against the others' plans); fly the team plan as planned")
     if session.get(Vehicle, body.vehicle_id) is None:
         raise NotFound(f"no vehicle with id {body.vehicle_id}")
+    if isinstance(mission.body, dict) and mission.body.get("team") is not None:
+        return _team_replan(mission_id, mission.body, body, session, fleet, maps, runner, response)
     position, heading = fleet.pose(body.vehicle_id)
     duration = body.duration_s
     if duration is None:
@@ -198,5 +197,55 @@ def replan(
     session.add(job)
     session.commit()
     runner.submit(job.id, new_mission)
+    response.headers["Location"] = f"{API}/jobs/{job.id}"
+    return job_out(job)
+
+
+def _team_replan(mission_id: int, team_mission: dict[str, Any], body: ReplanIn, session: SessionDep, fleet: FleetDep,
+                 maps: MapsDep, runner: RunnerDep, response: Response) -> JobOut:
+    """A team member's replan (a background job): from where the vehicle flies its part of the
+    team plan, for the rest of it, on what the others leave of the map and fenced off their paths
+    (``planner.team_replan_mission``); the job's plan is the rest of the team plan with this
+    member replanned, every pair certified again (``planner.splice_member_replan``), and the job
+    fails naming the pair when the replan is not certified apart from the others."""
+    from planner import TeamPlanFile, parse_mission, team_replan_mission
+
+    if body.fly:
+        raise Conflict("a team member's replan is certified and stored, not flown yet: leave fly out, and fly "
+                       "the team plan as planned")
+    if body.duration_s is not None:
+        raise Conflict("a team replan lasts the rest of the team plan: leave duration_s out")
+    active = fleet.active(body.vehicle_id)
+    row = None if active is None else session.get(Flight, active.flight_id)
+    if active is None or row is None or active.mission_id != mission_id or row.team_member is None:
+        raise Conflict(f"vehicle {body.vehicle_id} is not flying mission {mission_id}'s team plan: a team replan "
+                       "starts from where a member flies")
+    team_plan = session.get(Plan, row.plan_id)
+    if team_plan is None or not is_team_plan(team_plan.body):
+        raise Conflict(f"flight {row.id} flies plan {row.plan_id}, not a team plan")
+    team = TeamPlanFile.model_validate(team_plan.body)
+    at_s = team.duration_s - active.plan_duration_s + active.elapsed_plan_s()  # the team's plan time now
+    if not team.duration_s - at_s >= 1.0:
+        raise Conflict(f"only {team.duration_s - at_s:.1f} s of the team plan remain: nothing to replan")
+    position, heading = fleet.pose(body.vehicle_id)
+    whole = parse_mission(team_mission)
+    names = [v.name for v in team.vehicles]
+    member = whole.member(names.index(row.team_member)).model_dump(mode="json", exclude_none=True)
+    live = maps.get(mission_id)
+    alone = replan_mission(member, position_m=position, heading_deg=heading, duration_s=team.duration_s - at_s,
+                           values=live.pmap.flat.tolist())
+    try:
+        searching, note = team_replan_mission(whole, team, row.team_member, parse_mission(alone), at_s=at_s)
+    except ValueError as exc:
+        raise Conflict(f"no team replan of {row.team_member}: {exc}") from None
+    request = searching.model_dump(mode="json", exclude_none=True)
+    validate_mission(request)
+    options = {"team": {"plan_id": team_plan.id, "member": row.team_member, "at_s": at_s, "note": note}}
+    job = Job(mission_id=mission_id, kind="replan", status="queued", request=request,
+              message=f"queued: {row.team_member} from team plan time {at_s:.2f} s, {note}",
+              vehicle_id=body.vehicle_id, options=options, replica_id=runner.replica_id)
+    session.add(job)
+    session.commit()
+    runner.submit(job.id, request)
     response.headers["Location"] = f"{API}/jobs/{job.id}"
     return job_out(job)
