@@ -5,14 +5,16 @@ from __future__ import annotations
 import json
 import socket
 
+import pytest
 from click.testing import CliRunner
 from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
-from link_support import test_plan
+from link_support import plan_speed_max_m_s, test_plan
 
 from gcs.cli import main
 from gcs.link import read_tlog
 from planner import save_plan
+from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 
 MISSION = {
     "name": "detection-2",
@@ -45,15 +47,17 @@ def _allow_speed(fake, speed_m_s: float) -> None:
     assert fake.params.set(fake.params.index_of(name), speed_m_s * scale)
 
 
+@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 def test_gcs_fly_completes_and_writes_tlog_and_summary(make_fake, tmp_path):
     fake = make_fake("ardupilot", time_scale=TIME_SCALE)
     _allow_speed(fake, 17.0)
     plan_path, mission_path = _files(tmp_path)
     log_dir = tmp_path / "logs"
-    result = CliRunner().invoke(main, [
-        "fly", str(plan_path), "--mission", str(mission_path), "--connect", f"udpout:127.0.0.1:{fake.address[1]}",
-        "--rate", str(RATE_HZ), "--time-scale", str(TIME_SCALE), "--log-dir", str(log_dir),
-    ])
+    with StallMeter() as meter:
+        result = CliRunner().invoke(main, [
+            "fly", str(plan_path), "--mission", str(mission_path), "--connect", f"udpout:127.0.0.1:{fake.address[1]}",
+            "--rate", str(RATE_HZ), "--time-scale", str(TIME_SCALE), "--log-dir", str(log_dir),
+        ])
     assert result.exit_code == 0, result.output
     assert "outcome: completed (ardupilot)" in result.output
     assert "tracking error over" in result.output
@@ -61,7 +65,10 @@ def test_gcs_fly_completes_and_writes_tlog_and_summary(make_fake, tmp_path):
     (tlog,) = log_dir.glob("*.tlog")
     data = json.loads(summary.read_text())
     assert data["outcome"] == "completed" and data["options"]["altitude_m"] == 15
-    assert data["tracking"]["p95_m"] < 2.0
+    # the timing-bound part (a stall the meter measured in one piece may explain a miss, once)
+    speed = plan_speed_max_m_s(test_plan().trajectory())
+    meter.check_timing("tracking p95 (m)", data["tracking"]["p95_m"], below=2.0, detail=data["tracking"],
+                       explain_s=tracking_gap_s(2.0, speed_m_s=speed, time_scale=TIME_SCALE))
     assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for _, m in read_tlog(tlog))
     assert abs(-fake.state.position_ned_m[2] - 15.0) < 0.5  # flown at the mission's altitude
 

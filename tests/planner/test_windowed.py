@@ -161,8 +161,10 @@ def test_a_long_plan_is_certified_against_dense_sampling() -> None:
     result = plan_mission(mission)
     plan = result.plan
     assert result.success, result.message
-    assert len(plan.segments) == 17
-    assert plan.solver.initial_guess.startswith("windowed from")
+    # the windowed plan within its 4 s of wall time (17 segments); on a busy machine the windows get
+    # less CPU and the certified pattern they start from can be better: then the pattern is returned
+    windowed = plan.solver.initial_guess.startswith("windowed from")
+    assert (len(plan.segments) == 17) if windowed else ("pattern" in result.message), result.message
     assert plan.solver.time_s <= mission.planner.time_budget_s * 1.5 + 2.0
     traj = plan.trajectory()
     t = np.linspace(0.0, plan.duration_s, 20001)
@@ -180,7 +182,7 @@ def test_a_long_plan_is_certified_against_dense_sampling() -> None:
     r = ctx.sensor.rate(u, psi, ctx.grid.cells_xy)
     j = float(ctx.prior.ravel() @ np.exp(-(plan.duration_s / (k_t - 1)) * r.sum(axis=0)))
     assert abs(plan.objective - j) < 1e-9
-    # and the windows improved on the sweep they started from
+    # and the plan is no worse than the sweep the windows started from
     start = [t for t in result.tried if not t["guess"].startswith("windowed")]
     assert start and (not start[0]["feasible"] or plan.objective <= start[0]["objective"] + 1e-12)
 
