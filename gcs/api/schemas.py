@@ -254,6 +254,16 @@ class ReplanSettingsIn(_Request):
         description="join on the plan when the measured position is within this of it, else from the measured state")
     join_tolerance_m_s: float = Field(default=3.0, ge=0, le=50,
                                       description="the same for the measured velocity")
+    window_segments: int | None = Field(
+        default=4, ge=1, le=64,
+        description="a replan re-optimises this many segments of the committed plan from the switch and rejoins "
+                    "its tail; null: one curve over the rest of the plan")
+    segment_s: float | None = Field(
+        default=None, gt=0, le=600,
+        description="length of a window segment (plan seconds); null: the offline planner's for the mission")
+    objective: Literal["frames", "rate"] = Field(
+        default="frames", description="the J a replan minimises: the map's forecast of a miss over the remaining "
+                                      "frames, or the planner's rate J (a target held still)")
 
     @model_validator(mode="after")
     def _ordered(self) -> ReplanSettingsIn:

@@ -106,7 +106,9 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
             bad = [({"adaptive": False, "replan": {"period_s": 2.0}}, "add \"adaptive\": true"),
                    ({"adaptive": True, "replan": {"period_s": 0.1}}, "period_s"),
                    ({"adaptive": True, "replan": {"lead_s": 1.0, "horizon_s": 5.0}}, "horizon_s"),
-                   ({"adaptive": True, "replan": {"period_s": 2.0, "min_interval_s": 3.0}}, "min_interval_s")]
+                   ({"adaptive": True, "replan": {"period_s": 2.0, "min_interval_s": 3.0}}, "min_interval_s"),
+                   ({"adaptive": True, "replan": {"window_segments": 0}}, "window_segments"),
+                   ({"adaptive": True, "replan": {"objective": "entropy"}}, "objective")]
             for extra, named in bad:
                 refused = c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, **extra})
                 assert refused.status_code == 422 and named in refused.json()["detail"], (extra, refused.text)
@@ -120,7 +122,9 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
                                                      "adaptive": True, "replan": replan})
             assert started.status_code == 201, started.text
             fid = started.json()["id"]
-            assert started.json()["adaptive"]["settings"]["period_s"] == 3.0
+            settings = started.json()["adaptive"]["settings"]
+            assert settings["period_s"] == 3.0
+            assert (settings["window_segments"], settings["objective"]) == (4, "frames")  # the window replan
             camera = SimulatedCamera(CameraSpec(range_max_m=SENSOR_RANGE_M), target, np.random.default_rng(5), circles=[(100.0, 110.0, 30.0)])
             stop, posted = threading.Event(), []
             cam = threading.Thread(target=_camera, args=(svc.url, mid, vid, fid, camera, cells, stop, posted),
