@@ -19,9 +19,12 @@ instead (docs/architecture.md#the-link-to-a-vehicle, the flight clock):
   the first case slows a vehicle that flies on (measured on ArduCopter SITL: 7 m behind, more
   than its speed limit lets it catch up), running it on in the second commands a stalled
   vehicle the plan ahead of its time. ``pending`` (the transport's ``pending()``: unread bytes
-  wait) tells them apart: with bytes waiting the clock goes on for up to
-  ``late_reader_max_s`` wall seconds, without it holds within ``extrapolate_max_s`` vehicle
-  seconds; without ``pending`` it goes on for ``gap_extrapolate_s`` wall seconds;
+  wait) tells them apart: the clock goes on past ``extrapolate_max_s`` vehicle seconds only for
+  as long as bytes have been seen waiting without a break (up to ``late_reader_max_s`` wall
+  seconds), so a heartbeat caught unread for a millisecond while the position streams are
+  silent moves it a millisecond, not the whole gap (the clock never goes back); the backlog,
+  once read, brings it to the vehicle's time. Without ``pending`` it goes on for
+  ``gap_extrapolate_s`` wall seconds;
 - it falls back to wall time (continuously, without a jump) while the vehicle sends no usable
   boot time: before two increasing stamps have arrived, when the stamps are 0 (a vehicle that
   does not fill them), after a reboot (stamps going back) or a jump, and when the boot time
@@ -88,6 +91,7 @@ class VehicleClock:
         self._stream_boot: dict[str, float] = {}  # the latest stamp of each kind of report
         self._seen: dict[str, tuple[int, float]] = {}  # on_state: the latest (stamp, receipt) of each kind
         self._last = -math.inf  # the latest value returned (the clock never goes back)
+        self._pending_since: float | None = None  # wall time unread bytes were first seen waiting, without a break
         self.fallbacks = 0  # times the clock went back to wall time after running on the vehicle's
         self.why_wall = "no boot time from the vehicle yet"
 
@@ -171,9 +175,11 @@ class VehicleClock:
                 self._mode = "vehicle"
                 self.why_wall = ""
             self._boot_s, self._advanced_at, self._frozen = boot_s, receive_s, False
+            self._pending_since = None
 
     # internals (under the lock) --------------------------------------------------------
-    def _vehicle_estimate(self, wall_s: float) -> float:
+    def _vehicle_estimate(self, wall_s: float, late_s: float = 0.0) -> float:
+        """The clock at ``wall_s`` from the newest report; ``late_s``: how long unread bytes have waited."""
         assert self._boot_s is not None
         short = self.extrapolate_max_s / self.time_scale
         gap = max(0.0, wall_s - self._advanced_at)
@@ -181,8 +187,8 @@ class VehicleClock:
             cap = short
         elif self._pending is None:
             cap = self.gap_extrapolate_s
-        else:  # unread bytes: the ground station reads late, the vehicle flies on
-            cap = self.late_reader_max_s if self._pending() else short
+        else:  # unread bytes for late_s: the ground station reads late, the vehicle flies on meanwhile
+            cap = min(self.late_reader_max_s, short + late_s)
         ahead = min(gap, cap)
         return self._boot_s / self.time_scale + self._offset + ahead
 
@@ -199,8 +205,18 @@ class VehicleClock:
         self.fallbacks += 1
         self.why_wall = why
 
+    def _late_s(self, wall_s: float) -> float:
+        """Wall seconds unread bytes have waited without a break (0 when none wait now)."""
+        if self._pending is None or not self._pending():
+            self._pending_since = None
+            return 0.0
+        if self._pending_since is None:
+            self._pending_since = wall_s
+        return wall_s - self._pending_since
+
     def _now(self, wall_s: float) -> float:
         self._check_silence(wall_s)
-        est = self._vehicle_estimate(wall_s) if self._mode == "vehicle" else wall_s + self._wall_offset
+        est = self._vehicle_estimate(wall_s, self._late_s(wall_s)) if self._mode == "vehicle" \
+            else wall_s + self._wall_offset
         self._last = max(self._last, est)
         return self._last

@@ -62,12 +62,10 @@ def _fly_with_a_stall(fake, link, trajectory, *, plan_clock: str, telemetry: boo
 @RERUN_IF_STALLED
 @pytest.mark.parametrize(("flavor", "telemetry"), [
     ("ardupilot", True),
-    # PX4, its streams silent during the stall (only the HEARTBEAT): the clock holds as well
-    # Known defect (#18), kept visible: with only heartbeats arriving, the clock's "bytes waiting
-    # unread" test can take them for late position reports and run the plan on for up to 1 s; in
-    # one CI run on the loaded machine it ended tracking_exceeded (4.5 m, max 11.9 m)
-    pytest.param("px4", False, marks=[pytest.mark.slow, pytest.mark.xfail(
-        reason="#18: silent position streams with live heartbeats can run the vehicle clock on", strict=False)]),
+    # PX4, its streams silent during the stall (only the HEARTBEAT): the clock holds as well; a
+    # heartbeat caught unread moves it by the moment it waited, not by the gap
+    # (tests/link/test_vehicle_clock.py::test_a_heartbeat_caught_unread_does_not_run_the_clock_on)
+    pytest.param("px4", False, marks=pytest.mark.slow),
 ])
 def test_a_simulator_stall_mid_plan_is_waited_for_and_the_plan_is_flown_on_time(
         flavor, telemetry, make_fake, make_link, trajectory):

@@ -163,8 +163,36 @@ def test_unread_bytes_tell_a_late_reader_from_a_silent_vehicle() -> None:
     # nothing arrived: the vehicle is silent, the clock holds within 0.25 vehicle seconds
     wall.t += 0.4
     assert clock.now() == pytest.approx(v0 + 0.25 / 4.0)
-    # bytes wait unread: the reader is late, the vehicle flies on (up to late_reader_max_s)
+    # bytes wait unread: the reader is late, the vehicle flies on from when they were first seen
+    # waiting, for as long as they wait (up to late_reader_max_s)
     waiting[0] = True
-    assert clock.now() == pytest.approx(v0 + 0.4)
+    assert clock.now() == pytest.approx(v0 + 0.25 / 4.0)
+    wall.t += 0.3
+    assert clock.now() == pytest.approx(v0 + 0.25 / 4.0 + 0.3)
     wall.t += 2.0
     assert clock.now() == pytest.approx(v0 + 1.0)
+
+
+def test_a_heartbeat_caught_unread_does_not_run_the_clock_on() -> None:
+    """Position streams silent (a stalled simulator), heartbeats still coming: a heartbeat is
+    unread for a moment once a second. Each moment moves the clock by the moment, never by the
+    whole gap (before, one such moment ran a stalled plan on by up to late_reader_max_s): past
+    the stall's hold the clock is ahead by the longest moment, 1 ms."""
+    waiting = [False]
+    clock, wall = _clock(time_scale=4.0, extrapolate_max_s=0.25, late_reader_max_s=1.0,
+                         pending=lambda: waiting[0])
+    _feed(clock, wall, boot_s=10.0, dt_wall=0.0)
+    _feed(clock, wall, boot_s=10.05, dt_wall=0.0125)
+    v0 = clock.now()
+    for _ in range(3):  # three seconds of a stall, a heartbeat each second
+        for _ in range(49):  # the stream asks 50 times a second
+            wall.t += 0.02
+            clock.now()
+        waiting[0] = True
+        clock.now()
+        wall.t += 0.001  # read a millisecond later
+        clock.now()
+        waiting[0] = False
+        wall.t += 0.019
+        clock.now()
+    assert clock.now() == pytest.approx(v0 + 0.25 / 4.0 + 0.001)
