@@ -1,9 +1,12 @@
 // The console's controller: the controls, the REST calls behind them, and the live stream.
 // All state lives in the service; this page only mirrors it, so several can be open at once.
+// A mission with a team is flown from the Team panel (teampanel.js).
 
 import { api, apiAll, apiLast, credentialState, setToken, streamUrl } from "./api.js";
 import { airStateText, inAir, replanSummary } from "./flightview.js";
 import { MapView } from "./mapview.js";
+import { isTeamPlan, teamCertificateRows } from "./team.js";
+import { TeamPanel } from "./teampanel.js";
 
 const $ = (id) => document.getElementById(id);
 const view = new MapView($("map"));
@@ -46,9 +49,11 @@ function action(id, fn) {
   });
 }
 
+// rows: [key, value] or [key, value, the row's class]
 function table(element, rows) {
-  element.replaceChildren(...rows.map(([key, value]) => {
+  element.replaceChildren(...rows.map(([key, value, cls]) => {
     const tr = document.createElement("tr");
+    if (cls) tr.className = cls;
     const k = document.createElement("td");
     const v = document.createElement("td");
     k.textContent = key;
@@ -64,6 +69,15 @@ function timeScale() {
   const value = $("time-scale").value.trim();
   return value === "" ? undefined : Number(value);
 }
+
+// The Flight panel's options, for a team flight too.
+function flightOptions() {
+  const options = { policy: $("policy").value, set_vehicle_limits: $("set-limits").checked };
+  if (timeScale() !== undefined) options.time_scale = timeScale();
+  return options;
+}
+
+const team = new TeamPanel({ view, log, options: flightOptions });
 
 // Missions, plans, jobs --------------------------------------------------------------
 
@@ -86,13 +100,19 @@ async function selectMission(id) {
   if (!id) {
     state.mission = null;
     view.setMission(null);
+    await team.setMission(null, null);
     return;
   }
   const row = await api("GET", `/missions/${id}`);
   state.mission = row.mission;
   view.setMission(row.mission);
   $("mission-select").value = String(id);
-  await Promise.all([showPlan(row.plan_id), refreshMap(), followJobs()]);
+  await Promise.all([showPlan(row.plan_id), refreshMap(), followJobs(), team.setMission(id, row.mission)]);
+  if (team.active) {
+    $("flight-status").textContent = "a team mission: flown from the Team panel";
+    $("flight-status").dataset.status = "";
+    return;
+  }
   const latest = await apiLast(`/flights?mission_id=${id}`);
   // the list leaves an adaptive flight's replans out: the flight itself has them
   if (latest) showFlight(await api("GET", `/flights/${latest.id}`));
@@ -114,6 +134,10 @@ async function showPlan(planId) {
   }
   const plan = await api("GET", `/plans/${planId}`);
   view.setPlan(plan);
+  if (isTeamPlan(plan)) {
+    table($("certificate"), teamCertificateRows(planId, plan));
+    return;
+  }
   const cert = plan.certificate || {};
   table($("certificate"), [
     ["plan", planId], ["feasible", plan.feasible], ["objective J", plan.objective],
@@ -199,6 +223,7 @@ async function refreshVehicles() {
   select.replaceChildren(new Option("(none)", ""),
     ...vehicles.map((v) => new Option(`${v.id}: ${v.name} ${v.connected ? "" : "(no link)"}`, v.id)));
   select.value = vehicles.some((v) => String(v.id) === keep) ? keep : (vehicles.length ? String(vehicles[0].id) : "");
+  team.setVehicles(vehicles);
 }
 
 // The "take over in the air" switch follows the chosen vehicle's live state: set when it is
@@ -290,7 +315,12 @@ function onSnapshot(snap) {
     row.dataset.vehicleId = String(v.vehicle_id);
     if (v.position_m) [row.dataset.x, row.dataset.y] = v.position_m.map(String);
     const pos = v.position_m ? v.position_m.map((c) => c.toFixed(1)).join(", ") : "?";
-    row.textContent = `vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} (${pos}) m, ` +
+    const member = view.memberOf(v.vehicle_id);
+    if (member) {
+      row.className = `team-member ${member.cls}`;
+      row.style.borderLeftColor = member.colour;
+    }
+    row.textContent = `${member ? `${member.name}: ` : ""}vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} (${pos}) m, ` +
       `alt ${fixed(v.altitude_m, 1)} m, hdg ${fixed(v.heading_deg, 0)}` +
       (v.lat_deg == null ? "" : `, ${v.lat_deg.toFixed(6)}° ${v.lon_deg.toFixed(6)}°`);
     rows.push(row);
@@ -301,7 +331,7 @@ function onSnapshot(snap) {
   const now = new Set();
   for (const f of snap.flights) {
     now.add(f.flight_id);
-    if (f.mission_id === state.missionId && (state.flightId === null || f.flight_id >= state.flightId)) {
+    if (f.mission_id === state.missionId && !team.active && (state.flightId === null || f.flight_id >= state.flightId)) {
       if (f.flight_id !== state.flightId) {
         state.flightAdaptive = null;  // started elsewhere: its first read says
         $("flight-replans").hidden = true;
@@ -316,6 +346,7 @@ function onSnapshot(snap) {
     if (!now.has(id) && id === state.flightId) api("GET", `/flights/${id}`).then(showFlight).catch(showError);
   }
   activeFlights = now;
+  team.onSnapshot(snap);
   // A new peak means new scans: redraw now. Scans that see no probability mass leave the
   // peak as it was, so while the mission is flown the map is also redrawn every second.
   const peak = snap.maps.find((m) => m.mission_id === state.missionId);
@@ -417,6 +448,9 @@ action("abort", () => flightCommand("abort"));
 action("land", () => vehicleCommand("land"));
 action("rtl", () => vehicleCommand("rtl"));
 
+action("team-fly", () => team.fly());
+for (const verb of ["hold", "resume", "abort", "rtl"]) action(`team-${verb}`, () => team.command(verb));
+
 action("replan", async () => {
   const vid = selectedVehicle();
   if (!state.missionId || !vid) throw new Error("replan: choose a mission and the vehicle flying it");
@@ -436,7 +470,7 @@ async function start() {
   await Promise.all([refreshMissions(), refreshVehicles()]);
   connect();
   setInterval(() => {
-    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap(), refreshFlight()])
+    Promise.all([refreshMissions(), refreshVehicles(), followJobs(), refreshMap(), refreshFlight(), team.reload(false)])
       .catch((exc) => log(exc.message, true));
   }, 3000);
 }

@@ -1,12 +1,18 @@
 // The map: Leaflet in L.CRS.Simple, one map unit = one metre of the mission frame
 // (x east, y north; Leaflet's [lat, lng] is [y, x]). Layers: the probability map as a
 // heatmap image, the area, obstacles, the plan (curve, control points, camera footprints),
-// scans and detections, the map's peak, and each live vehicle with heading and trail.
+// scans and detections, the map's peak, and each live vehicle with heading and trail. A team
+// (mission file v3, team plan file) draws every member in its own colour, with a legend.
 
 /* global L */
 
+import { isTeamPlan, teamMembers } from "./team.js";
+
 const SENSOR_DEFAULTS = { fov_deg: 120, range_min_m: 0, range_max_m: 20 };
 const TRAIL_POINTS = 600;
+const PLAN_COLOUR = "#f60";
+const VEHICLE_COLOUR = "#ff0080";  // .vehicle-arrow in console.css
+const TRAIL_COLOUR = "#c06";
 
 const ll = (p) => L.latLng(p[1], p[0]);
 
@@ -89,7 +95,16 @@ export class MapView {
     }
     this.heat = null;
     this.vehicles = new Map();
+    this.members = [];  // the shown team: [{name, colour, cls, ...}] (team.js teamMembers)
+    this.crew = new Map();  // vehicle_id -> its team member, while a team flight is shown
     this.mapVersion = 0;
+    const legend = L.control({ position: "topright" });
+    legend.onAdd = () => {
+      this.legend = L.DomUtil.create("div", "map-legend");
+      this.legend.hidden = true;
+      return this.legend;
+    };
+    legend.addTo(this.map);
     // The cursor's position in the mission frame (metres).
     const where = L.control({ position: "bottomleft" });
     where.onAdd = () => {
@@ -111,6 +126,8 @@ export class MapView {
     if (this.heat) this.heat.remove();
     this.heat = null;
     this.mission = mission;
+    this.members = teamMembers(mission, null);
+    this.showLegend();
     if (!mission) return;
     const a = mission.area;
     const outline = { color: "#444", weight: 1, fill: false, interactive: false };
@@ -133,35 +150,70 @@ export class MapView {
       if (ob.kind === "circle") L.circle(ll(ob.center_m), { radius: ob.radius_m, ...style }).addTo(this.layers.obstacles);
       else L.polygon(ob.vertices_m.map(ll), style).addTo(this.layers.obstacles);
     }
-    L.circleMarker(ll(mission.start.position_m), { radius: 5, color: "#070", fillOpacity: 1 })
-      .bindTooltip("start").addTo(this.layers.area);
-    if (mission.goal) {
-      L.circleMarker(ll(mission.goal.position_m), { radius: 5, color: "#007", fillOpacity: 1 })
-        .bindTooltip("goal").addTo(this.layers.area);
+    const ends = this.members.length ? this.members
+      : [{ name: "", colour: null, cls: "", start: mission.start, goal: mission.goal }];
+    for (const m of ends) {
+      const label = m.name ? `${m.name} ` : "";
+      const style = (fallback) => ({ radius: 5, color: m.colour || fallback, fillOpacity: 1,
+        className: m.name ? `team-end ${m.cls}` : "" });
+      if (m.start) L.circleMarker(ll(m.start.position_m), style("#070")).bindTooltip(`${label}start`).addTo(this.layers.area);
+      if (m.goal) L.circleMarker(ll(m.goal.position_m), style("#007")).bindTooltip(`${label}goal`).addTo(this.layers.area);
     }
     this.map.fitBounds(bounds.pad(0.05));
   }
 
+  // The legend of the shown team: each member's colour, name and the vehicle flying it.
+  showLegend() {
+    this.legend.hidden = this.members.length === 0;
+    const flying = new Map([...this.crew].map(([vid, m]) => [m.name, vid]));
+    this.legend.replaceChildren(...this.members.map((m) => {
+      const entry = L.DomUtil.create("div", `legend-entry ${m.cls}`);
+      const swatch = L.DomUtil.create("span", "swatch", entry);
+      swatch.style.background = m.colour;
+      entry.append(flying.has(m.name) ? `${m.name} (vehicle ${flying.get(m.name)})` : m.name);
+      return entry;
+    }));
+  }
+
+  // A plan file v1 or v2 as one orange curve; a team plan file as every member's curve in its
+  // colour (class `plan-curve member-NAME`), each with its control points and footprints.
   setPlan(plan) {
     this.layers.plan.clearLayers();
     this.layers.footprints.clearLayers();
     if (!plan) return;
+    if (!isTeamPlan(plan)) {
+      this.drawPlan(plan, { name: "", colour: PLAN_COLOUR, cls: "", sensor: null });
+      return;
+    }
+    if (!this.members.length) this.members = teamMembers(null, plan);
+    for (const v of plan.vehicles) {
+      const member = this.members.find((m) => m.name === v.name) || { name: v.name, colour: PLAN_COLOUR, cls: "" };
+      this.drawPlan(v.plan, member);
+    }
+    this.showLegend();
+  }
+
+  drawPlan(plan, member) {
+    const { name, colour, cls } = member;
     const pieces = planPieces(plan);
     const steps = Math.min(4000, Math.max(200, 24 * pieces.length));  // a composite plan: enough per segment
     const curve = [];
     for (let i = 0; i <= steps; i += 1) curve.push(ll(planSample(plan, (plan.duration_s * i) / steps).position));
-    L.polyline(curve, { color: "#f60", weight: 3, className: "plan-curve" }).addTo(this.layers.plan);
+    const line = L.polyline(curve, { color: colour, weight: 3, className: `plan-curve ${cls}`.trim() }).addTo(this.layers.plan);
+    if (name) line.bindTooltip(`${name}: J ${Number(plan.objective).toPrecision(3)}`, { sticky: true });
     const points = pieces.flatMap((piece) => piece.cpts);
-    L.polyline(points.map(ll), { color: "#f60", weight: 1, dashArray: "4 4" }).addTo(this.layers.plan);
+    L.polyline(points.map(ll), { color: colour, weight: 1, dashArray: "4 4" }).addTo(this.layers.plan);
+    const label = name ? `${name} control point` : "control point";
     points.forEach((p, i) => {
-      L.circleMarker(ll(p), { radius: 4, color: "#f60", fillColor: "#fff", fillOpacity: 1, weight: 2 })
-        .bindTooltip(`control point ${i}: (${p[0].toFixed(1)}, ${p[1].toFixed(1)}) m`).addTo(this.layers.plan);
+      L.circleMarker(ll(p), { radius: 4, color: colour, fillColor: "#fff", fillOpacity: 1, weight: 2 })
+        .bindTooltip(`${label} ${i}: (${p[0].toFixed(1)}, ${p[1].toFixed(1)}) m`).addTo(this.layers.plan);
     });
-    const sensor = { ...SENSOR_DEFAULTS, ...((this.mission && this.mission.sensor) || {}) };
+    const sensor = { ...SENSOR_DEFAULTS, ...((this.mission && this.mission.sensor) || {}), ...(member.sensor || {}) };
     for (let i = 0; i <= 10; i += 1) {
       const { position, psi } = planSample(plan, (plan.duration_s * i) / 10);
       L.polygon(footprint(position, psi, sensor), {
-        color: "#fa3", weight: 1, fillOpacity: 0.08, interactive: false, className: "footprint",
+        color: name ? colour : "#fa3", weight: 1, fillOpacity: 0.08, interactive: false,
+        className: `footprint ${cls}`.trim(),
       }).addTo(this.layers.footprints);
     }
   }
@@ -215,6 +267,43 @@ export class MapView {
     }
   }
 
+  // The vehicles of a shown team flight: vehicle_id -> member name; their markers and trails
+  // take the member's colour and a permanent label. An empty map drops the labels.
+  setCrew(nameOf) {
+    this.crew = new Map();
+    for (const [vid, name] of nameOf) {
+      const member = this.members.find((m) => m.name === name);
+      if (member) this.crew.set(vid, member);
+    }
+    for (const [vid, v] of this.vehicles) this.styleVehicle(vid, v);
+    this.showLegend();
+  }
+
+  memberOf(vid) {
+    return this.crew.get(vid) || null;
+  }
+
+  styleVehicle(vid, v) {
+    const member = this.crew.get(vid) || null;
+    if (v.member === member) return;  // a new vehicle's member is undefined: styled once
+    if (v.member) v.trail.getElement().classList.remove(v.member.cls);
+    v.member = member;
+    v.trail.setStyle({ color: member ? member.colour : TRAIL_COLOUR });
+    if (member) v.trail.getElement().classList.add(member.cls);
+    const arrow = v.marker.getElement() && v.marker.getElement().querySelector(".vehicle-arrow");
+    if (arrow) {
+      arrow.className = member ? `vehicle-arrow ${member.cls}` : "vehicle-arrow";
+      arrow.style.background = member ? member.colour : VEHICLE_COLOUR;
+    }
+    v.marker.unbindTooltip();
+    if (!member) v.marker.bindTooltip(`vehicle ${vid}`);
+    else {
+      v.marker.bindTooltip(`${member.name} (vehicle ${vid})`, {
+        permanent: true, direction: "right", offset: [12, 0], className: `vehicle-label ${member.cls}`,
+      });
+    }
+  }
+
   // One vehicle of the stream snapshot: an arrow turned to its compass heading, and its trail.
   updateVehicle(state) {
     if (!state.position_m) return;
@@ -227,10 +316,11 @@ export class MapView {
       });
       v = {
         marker: L.marker(ll(state.position_m), { icon, zIndexOffset: 1000 }).addTo(this.layers.vehicles),
-        trail: L.polyline([], { color: "#c06", weight: 2, className: "trail" }).addTo(this.layers.vehicles),
+        trail: L.polyline([], { color: TRAIL_COLOUR, weight: 2, className: "trail" }).addTo(this.layers.vehicles),
+        member: undefined,
       };
-      v.marker.bindTooltip(`vehicle ${state.vehicle_id}`);
       this.vehicles.set(state.vehicle_id, v);
+      this.styleVehicle(state.vehicle_id, v);
     }
     v.marker.setLatLng(ll(state.position_m));
     const arrow = v.marker.getElement() && v.marker.getElement().querySelector(".vehicle-arrow");
