@@ -18,6 +18,7 @@ export class TeamPanel {
     this.missionId = null;
     this.members = [];
     this.vehicles = [];
+    this.vehiclesKey = "";
     this.team = null;  // the shown team flight
     this.busy = false;
     this.lastAt = 0;
@@ -45,7 +46,11 @@ export class TeamPanel {
   }
 
   // The registered vehicles ({id, name, connected}), as the choices of every member.
+  // Redrawn only when the list changed, so an open choice is not closed under the operator.
   setVehicles(vehicles) {
+    const key = JSON.stringify(vehicles.map((v) => [v.id, v.name, v.connected]));
+    if (key === this.vehiclesKey) return;
+    this.vehiclesKey = key;
     this.vehicles = vehicles;
     this.renderChoices();
   }

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from browser import chromium, color_mask, require_browser, screenshot_rgb
-from test_console_browser import click, text, type_into, wait_for
+from console_support import TOKEN, click, text, type_into, wait_for
 
 from gcs.api.server import ServiceProcess
 from gcs.mission_import import GeoSource, import_mission
@@ -20,7 +20,6 @@ from gcs.mission_import import GeoSource, import_mission
 pytestmark = pytest.mark.slow  # a headless Chromium: make test-slow (CI runs it)
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "areas"
-TOKEN = "console-token-0123456789"
 OBSTACLE = (187, 34, 34)  # #b22 in mapview.js
 
 

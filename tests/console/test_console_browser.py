@@ -12,7 +12,6 @@ replans and succeeds, and the Flight panel counts its replans.
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import re
@@ -23,14 +22,22 @@ import httpx
 import numpy as np
 import pytest
 from browser import centroid, chromium, color_mask, require_browser, screenshot_rgb
+from console_support import (
+    TOKEN,
+    click,
+    element_center,
+    error_text,
+    small_mission,
+    text,
+    type_into,
+    wait_for,
+)
 
 from gcs.api.server import ServiceProcess
-from gcs.cli.demo_cmd import scenario_mission
 from sitl_fixtures import FakeAutopilot
 
 pytestmark = pytest.mark.slow  # a headless Chromium: make test-slow (CI runs it)
 
-TOKEN = "console-token-0123456789"
 TIME_SCALE = 4.0
 VEHICLE = (255, 0, 128)  # .vehicle-arrow in console.css
 SCAN = (0, 255, 255)  # scans without detections in mapview.js
@@ -38,62 +45,9 @@ SCAN = (0, 255, 255)  # scans without detections in mapview.js
 PX4_PARAMS = {"MPC_XY_VEL_MAX": 17.0, "COM_OF_LOSS_T": 1.0 * TIME_SCALE}
 
 
-def small_mission() -> dict:
-    """Scenario 2 on a 21 x 21 grid with 21 time samples: plans in about a second."""
-    mission = copy.deepcopy(scenario_mission())
-    mission["name"] = "detection-2-small"
-    mission["planner"].update({"grid_points": 21, "time_samples": 21, "elevation_degree": 20})
-    # the flight watches its tracking error against the safety distance; the fake at 4x on a busy
-    # machine lags a 17 m/s plan by more than scenario 2's 1 m (the flight then holds): 2.5 m here
-    mission["safety_distance_m"] = 2.5
-    return mission
-
-
-def wait_for(driver, predicate, what: str, *, timeout_s: float = 20.0, interval_s: float = 0.1):
-    """Poll ``predicate()``; the page re-renders its lists every few seconds, so an element
-    gone stale between finding and reading it is read again on the next poll."""
-    from selenium.common.exceptions import StaleElementReferenceException
-
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            value = predicate()
-        except StaleElementReferenceException:
-            value = None
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            page = {i: text(driver, i) for i in ("error", "job-status", "flight-status", "vehicles", "map-status", "log")}
-            page["console"] = driver.get_log("browser")
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; page: {page}")
-        time.sleep(interval_s)
-
-
-def text(driver, element_id: str) -> str:
-    return driver.find_element("id", element_id).text
-
-
-def error_text(driver) -> str:
-    box = driver.find_element("id", "error")
-    return box.text if box.is_displayed() else ""
-
-
-def click(driver, element_id: str) -> None:
-    driver.find_element("id", element_id).click()
-
-
-def type_into(driver, element_id: str, value: str) -> None:
-    field = driver.find_element("id", element_id)
-    field.clear()
-    field.send_keys(value)
-
-
 def marker_xy(driver) -> tuple[float, float] | None:
     found = driver.find_elements("css selector", ".vehicle-arrow")
-    if not found:
-        return None
-    rect = found[0].rect
-    return rect["x"] + rect["width"] / 2, rect["y"] + rect["height"] / 2
+    return element_center(found[0]) if found else None
 
 
 def post_scans(base_url: str, mission_id: int, *, count: int, start_s: float) -> None:
