@@ -4,6 +4,7 @@ the shipped-scenario endpoints."""
 from __future__ import annotations
 
 import json
+import re
 from importlib import resources
 
 import pytest
@@ -32,9 +33,13 @@ def test_the_page_and_every_file_it_loads_are_served(client):
         assert f'"{src}"' in page.text
         r = client.get(src)
         assert r.status_code == 200 and len(r.content) > 500, src
-    for module in ["api.js", "mapview.js", "flightview.js"]:
+    for module in ["api.js", "mapview.js", "flightview.js", "team.js", "teampanel.js"]:
         assert f'"./{module}"' in client.get("/static/app.js").text
         assert client.get(f"/static/{module}").headers["content-type"].startswith("text/javascript")
+    # every module the page's modules import is served
+    for module in ["mapview.js", "teampanel.js"]:
+        for imported in re.findall(r'from "\./([a-z]+\.js)"', client.get(f"/static/{module}").text):
+            assert client.get(f"/static/{imported}").status_code == 200, (module, imported)
     assert client.get("/static/vendor/leaflet/LICENSE").text.startswith("BSD 2-Clause License")
     assert client.get("/static/vendor/leaflet/images/layers.png").content[:4] == b"\x89PNG"
 
