@@ -320,7 +320,8 @@ function onSnapshot(snap) {
       row.className = `team-member ${member.cls}`;
       row.style.borderLeftColor = member.colour;
     }
-    row.textContent = `${member ? `${member.name}: ` : ""}vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} (${pos}) m, ` +
+    row.textContent = (member ? `${member.name}: ` : "") +
+      `vehicle ${v.vehicle_id}: ${v.mode}${v.armed ? " armed" : ""} (${pos}) m, ` +
       `alt ${fixed(v.altitude_m, 1)} m, hdg ${fixed(v.heading_deg, 0)}` +
       (v.lat_deg == null ? "" : `, ${v.lat_deg.toFixed(6)}° ${v.lon_deg.toFixed(6)}°`);
     rows.push(row);
@@ -331,7 +332,9 @@ function onSnapshot(snap) {
   const now = new Set();
   for (const f of snap.flights) {
     now.add(f.flight_id);
-    if (f.mission_id === state.missionId && !team.active && (state.flightId === null || f.flight_id >= state.flightId)) {
+    // a team's member flights are shown by the Team panel
+    const shown = f.mission_id === state.missionId && !team.active;
+    if (shown && (state.flightId === null || f.flight_id >= state.flightId)) {
       if (f.flight_id !== state.flightId) {
         state.flightAdaptive = null;  // started elsewhere: its first read says
         $("flight-replans").hidden = true;

@@ -200,7 +200,7 @@ export class MapView {
     const curve = [];
     for (let i = 0; i <= steps; i += 1) curve.push(ll(planSample(plan, (plan.duration_s * i) / steps).position));
     const line = L.polyline(curve, { color: colour, weight: 3, className: `plan-curve ${cls}`.trim() }).addTo(this.layers.plan);
-    if (name) line.bindTooltip(`${name}: J ${Number(plan.objective).toPrecision(3)}`, { sticky: true });
+    if (name) line.bindTooltip(name + (plan.objective == null ? "" : `: J ${plan.objective.toPrecision(3)}`), { sticky: true });
     const points = pieces.flatMap((piece) => piece.cpts);
     L.polyline(points.map(ll), { color: colour, weight: 1, dashArray: "4 4" }).addTo(this.layers.plan);
     const label = name ? `${name} control point` : "control point";

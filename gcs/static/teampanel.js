@@ -93,8 +93,10 @@ export class TeamPanel {
 
   async command(verb) {
     if (!this.team) throw new Error(`${verb} team: no team flight shown (fly the team first)`);
-    const body = verb === "resume" ? { set_vehicle_limits: this.options().set_vehicle_limits } : undefined;
-    if (body && this.options().time_scale !== undefined) body.time_scale = this.options().time_scale;
+    // a resume takes the Flight panel's time scale and limits switch; the others take no body
+    const { time_scale: scale, set_vehicle_limits: limits } = this.options();
+    const body = verb !== "resume" ? undefined
+      : { set_vehicle_limits: limits, ...(scale === undefined ? {} : { time_scale: scale }) };
     const out = await api("POST", `/team-flights/${this.team.id}/${verb}`, body);
     this.log(commandText(out));
     this.show(out.team_flight);
@@ -107,13 +109,14 @@ export class TeamPanel {
     $("team-status").dataset.status = team.status;
     $("team-status").dataset.teamFlight = String(team.id);
     $("team-status").dataset.startGate = team.start_gate;
-    const colour = new Map(this.members.map((m) => [m.name, m]));
+    const byName = new Map(this.members.map((m) => [m.name, m]));
     $("team-members").replaceChildren(...team.members.map((m) => {
+      const member = byName.get(m.name) || { cls: "", colour: "#888" };
       const row = document.createElement("div");
-      row.className = `team-member ${(colour.get(m.name) || {}).cls || ""}`;
+      row.className = `team-member ${member.cls}`;
       row.dataset.status = m.status || "";
       row.dataset.vehicleId = String(m.vehicle_id);
-      row.style.borderLeftColor = (colour.get(m.name) || {}).colour || "#888";
+      row.style.borderLeftColor = member.colour;
       row.textContent = memberText(m);
       return row;
     }));

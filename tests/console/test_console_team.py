@@ -50,9 +50,30 @@ def rgb(colour: str) -> tuple[int, int, int]:
 
 
 def select(driver: Any, element_id: str, value: str) -> None:
+    """Choose ``value``; a choice redrawn under the click (a vehicle's link came up) is chosen again."""
     from selenium.webdriver.support.ui import Select
 
-    Select(driver.find_element("id", element_id)).select_by_value(value)
+    def choose() -> bool:
+        Select(driver.find_element("id", element_id)).select_by_value(value)
+        return driver.find_element("id", element_id).get_attribute("value") == value
+
+    wait_for(driver, choose, f"{value!r} chosen in {element_id}")
+
+
+def plan_drawn(driver: Any) -> dict[str, Any]:
+    """What the map draws of the plan: each curve's classes and colour, footprints per member."""
+    return {
+        "curves": sorted((c.get_attribute("class"), c.get_attribute("stroke"))
+                         for c in driver.find_elements("css selector", "path.plan-curve")),
+        "footprints": {name: len(driver.find_elements("css selector", f"path.footprint.member-{name}"))
+                       for name in MEMBERS},
+    }
+
+
+def table_rows(driver: Any, element_id: str) -> dict[str, str]:
+    """``{key: value}`` of a panel's table (redrawn as the page polls: read again when stale)."""
+    rows = driver.find_elements("css selector", f"#{element_id} tr")
+    return {r.find_elements("css selector", "td")[0].text: r.find_elements("css selector", "td")[1].text for r in rows}
 
 
 def member_marker(driver: Any, name: str) -> tuple[float, float] | None:
@@ -119,17 +140,13 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
         wait_for(driver, lambda: driver.find_elements("css selector", "tr.separation-row"), "the team certificate")
         plan = api.get(f"/missions/{mission_id}/plan").json()
         assert plan["kind"] == "team" and plan["feasible"], plan["message"]
-        curves = driver.find_elements("css selector", "path.plan-curve")
-        assert len(curves) == len(MEMBERS), [c.get_attribute("class") for c in curves]
-        for name, colour in MEMBERS.items():
-            (curve,) = driver.find_elements("css selector", f"path.plan-curve.member-{name}")
-            assert curve.get_attribute("stroke") == colour
-            assert len(driver.find_elements("css selector", f"path.footprint.member-{name}")) == 11
+        drawn = wait_for(driver, lambda: plan_drawn(driver), "the drawn plan")
+        assert drawn == {"curves": [(f"plan-curve member-{n} leaflet-interactive", c) for n, c in MEMBERS.items()],
+                         "footprints": {name: 11 for name in MEMBERS}}, drawn
         shot = screenshot_rgb(driver)
         for name, colour in MEMBERS.items():
             assert color_mask(shot, rgb(colour)).sum() > 100, f"{name}'s colour on the map"
-        rows = {r.find_elements("css selector", "td")[0].text: r.find_elements("css selector", "td")[1].text
-                for r in driver.find_elements("css selector", "#certificate tr")}
+        rows = wait_for(driver, lambda: table_rows(driver, "certificate"), "the certificate's rows")
         assert rows["feasible"] == "true" and rows["separation m"] == "10", rows
         assert rows["team J"] == f"{plan['objective']:.5g}", rows
         for v in plan["vehicles"]:
@@ -163,8 +180,9 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
                  timeout_s=90)
         assert "start gate: opened: alpha, bravo" in text(driver, "team-status")
         for k, name in enumerate(MEMBERS, 1):
-            row = driver.find_element("css selector", f"#team-members .team-member.member-{name}")
-            assert row.text.startswith(f"{name} (vehicle {k}, flight "), row.text
+            row = wait_for(driver, lambda name=name: driver.find_element(
+                "css selector", f"#team-members .team-member.member-{name}").text, f"{name}'s row")
+            assert row.startswith(f"{name} (vehicle {k}, flight "), row
             (label,) = driver.find_elements("css selector", f".vehicle-label.member-{name}")
             assert label.text == f"{name} (vehicle {k})"
             (trail,) = driver.find_elements("css selector", f"path.trail.member-{name}")
