@@ -190,6 +190,15 @@ export class MapView {
       const member = this.members.find((m) => m.name === v.name) || { name: v.name, colour: PLAN_COLOUR, cls: "" };
       this.drawPlan(v.plan, member);
     }
+    // each pair's closest approach found by the certificate: the two positions at that instant
+    const planOf = new Map(plan.vehicles.map((v) => [v.name, v.plan]));
+    for (const pair of plan.certificate.pairs) {
+      const ends = [pair.first, pair.second].map((name) => ll(planSample(planOf.get(name), pair.at_time_s).position));
+      L.polyline(ends, { color: pair.holds ? "#ddd" : "#f22", weight: 2, dashArray: "2 3",
+        className: pair.holds ? "closest-approach" : "closest-approach too-close" })
+        .bindTooltip(`${pair.first}-${pair.second}: ${pair.min_separation_sampled_m.toFixed(2)} m apart at ` +
+          `t ${pair.at_time_s.toFixed(1)} s (separation ${plan.certificate.separation_m} m)`).addTo(this.layers.plan);
+    }
     this.showLegend();
   }
 

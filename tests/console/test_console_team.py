@@ -67,6 +67,7 @@ def plan_drawn(driver: Any) -> dict[str, Any]:
                          for c in driver.find_elements("css selector", "path.plan-curve")),
         "footprints": {name: len(driver.find_elements("css selector", f"path.footprint.member-{name}"))
                        for name in MEMBERS},
+        "closest_approaches": len(driver.find_elements("css selector", "path.closest-approach")),
     }
 
 
@@ -142,7 +143,7 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
         assert plan["kind"] == "team" and plan["feasible"], plan["message"]
         drawn = wait_for(driver, lambda: plan_drawn(driver), "the drawn plan")
         assert drawn == {"curves": [(f"plan-curve member-{n} leaflet-interactive", c) for n, c in MEMBERS.items()],
-                         "footprints": {name: 11 for name in MEMBERS}}, drawn
+                         "footprints": {name: 11 for name in MEMBERS}, "closest_approaches": 1}, drawn
         shot = screenshot_rgb(driver)
         for name, colour in MEMBERS.items():
             assert color_mask(shot, rgb(colour)).sum() > 100, f"{name}'s colour on the map"
