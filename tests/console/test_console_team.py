@@ -211,8 +211,9 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
         team = api.get("/team-flights/1").json()
         assert [len(m["flights"]) for m in team["members"]] == [3, 3], team  # the gate's two, then the resume
         for m in team["members"]:
-            wait_for(driver, lambda m=m: f"flight {m['flight_id']})" in driver.find_element(
-                "css selector", f"#team-members .member-{m['name']}").text, f"{m['name']}'s resumed flight")
+            wait_for(driver, lambda m=m: f"flight {m['flight_id']}): running" in driver.find_element(
+                "css selector", f"#team-members .member-{m['name']}").text, f"{m['name']}'s resumed flight running",
+                     timeout_s=30)
         click(driver, "team-abort")
         wait_for(driver, lambda: team_status(driver) == "aborted", "the team aborted")
         assert "team flight 1: abort -> " in text(driver, "log")
