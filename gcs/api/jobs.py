@@ -49,7 +49,7 @@ from gcs.api import planning, processes
 from gcs.api.errors import InvalidInput, Unavailable
 from gcs.api.workers import DaskPlanWorker, Executor, Outcome, PlanWorker
 from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED, rows_matched
-from gcs.db.models import Job, Plan, utcnow
+from gcs.db.models import Job, Mission, Plan, utcnow
 from gcs.settings import Settings
 from planner import PlannerOptions
 
@@ -415,11 +415,11 @@ class JobRunner:
                 return
             team = (job.options or {}).get("team")
             if team is not None:  # a team member's replan: the rest of the team plan, every pair certified again
-                out = {**out, **_spliced(session, team, out)}
+                out = {**out, **_spliced(session, job.mission_id, team, out)}
             # a replan is stored as one, for its vehicle: it never becomes the mission's plan
             origin = "replan" if job.kind == "replan" else "plan"
             plan = Plan(
-                mission_id=job.mission_id, job_id=job_id, planned_mission=job.request,
+                mission_id=job.mission_id, job_id=job_id, planned_mission=out.get("planned_mission", job.request),
                 body=out["plan"], objective=out["objective"], feasible=bool(out["plan"].get("feasible")),
                 origin=origin, vehicle_id=(job.vehicle_id or job.fly_vehicle_id) if origin == "replan" else None,
             )
@@ -444,15 +444,17 @@ class JobRunner:
         return bool(changed)
 
 
-def _spliced(session: Session, team: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
+def _spliced(session: Session, job_mission_id: int, team: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
     """The job's result for a team member's replan (``options.team``: the team plan's id, the member,
     the team plan time ``at_s``): ``plan`` the rest of the team plan with the member's plan replaced
     (``planner.splice_member_replan``), ``success`` only when it is certified feasible, the message
-    naming a pair too close."""
+    naming a pair too close; ``planned_mission`` the team mission (the member's fenced mission stays
+    the job's request)."""
     from planner import PlanFile, TeamPlanFile, splice_member_replan, team_plan_to_dict
 
     row = session.get(Plan, int(team["plan_id"]))
-    if row is None:
+    mission = session.get(Mission, job_mission_id)
+    if row is None or mission is None:
         return {"success": False, "plan": {**out["plan"], "feasible": False},
                 "message": f"the team plan {team['plan_id']} this replan was for is gone"}
     try:
@@ -465,4 +467,4 @@ def _spliced(session: Session, team: dict[str, Any], out: dict[str, Any]) -> dic
     if not out["success"]:
         message = f"{team['member']}'s replan is not certified ({out['message']}); {message}"
     return {"plan": team_plan_to_dict(spliced), "success": bool(out["success"]) and spliced.feasible,
-            "message": message}
+            "message": message, "planned_mission": mission.body, "objective": None}

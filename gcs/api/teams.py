@@ -74,6 +74,9 @@ def team_plan_to_fly(session: Session, *, mission_id: int, plan_id: int | None) 
     if not is_team_plan(plan.body):
         raise Conflict(f"plan {plan.id} of mission {mission_id} is a single-vehicle plan: fly it with "
                        f"POST {API}/flights")
+    if plan.origin == "replan":
+        raise Conflict(f"plan {plan.id} is a team member's replan (the rest of the team plan from the time it was "
+                       "asked): it is certified and stored, not flown; fly the mission's team plan")
     team = TeamPlanFile.model_validate(plan.body)
     if not team.feasible:
         raise Conflict(f"team plan {plan.id} of mission {mission_id} is not certified feasible: {team.message}")

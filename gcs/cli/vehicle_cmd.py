@@ -93,7 +93,9 @@ def vehicle_limits(url: str, timeout_s: float, mission_upload: bool, drag_per_s:
     finally:
         link.close()
     block = limits.vehicle_block(kind)
-    drag_note = bound_by_drag(block, limits, figure)
+    block, drag_note = bound_by_drag(block, limits, figure)
+    if figure is None:
+        drag_note += " (give --drag K or --drag-from a flight summary of this airframe to bound it)"
     click.echo(json.dumps({"vehicle": block}, indent=2))
     for quantity in QUANTITIES:
         bounding = limits.bounding(quantity, kind)

@@ -348,25 +348,27 @@ def holdable_speed_m_s(accel_max_m_s2: float, drag_per_s: float) -> float:
     return math.inf if drag_per_s <= 0 else accel_max_m_s2 / drag_per_s
 
 
-def bound_by_drag(block: dict[str, float], limits: VehicleLimits, figure: Any | None) -> str:
-    """Bound a mission ``vehicle`` block's ``v_max_m_s`` by the speed a drag ``figure`` (a
-    :class:`gcs.link.DragFigure`, or None) lets the tilt limit hold in straight level flight;
-    ``block`` is changed in place. Returns a sentence saying what was done."""
+def bound_by_drag(block: dict[str, float], limits: VehicleLimits,
+                  figure: Any | None) -> tuple[dict[str, float], str]:
+    """A mission ``vehicle`` block whose ``v_max_m_s`` is at most the speed a drag ``figure`` (a
+    :class:`gcs.link.DragFigure`, or None) lets the tilt limit hold in straight level flight,
+    rounded down to the millimetre per second, and a sentence saying what was done."""
     if figure is None:
-        return ("drag: no figure (give --drag K or --drag-from a flight summary of this airframe): v_max_m_s is "
-                "the speed parameter's; a flight estimates the drag in the climb and refuses, at the plan's "
-                "start, a plan faster than the tilt limit can hold against it")
+        return dict(block), ("drag: no figure for this airframe: v_max_m_s is the speed parameter's; a flight "
+                             "estimates the drag in its climb and refuses, at the plan's start, a plan faster than "
+                             "the tilt limit can hold against it")
     tilt = limits.tilt_accel()
     if tilt is None or tilt.value is None:
-        return f"drag: {figure.per_s:.3f} 1/s ({figure.source}), but no tilt limit was read: v_max_m_s not bounded by it"
+        return dict(block), (f"drag: {figure.per_s:.3f} 1/s ({figure.source}), but no tilt limit was read: "
+                             "v_max_m_s not bounded by it")
     holdable = holdable_speed_m_s(tilt.value, figure.per_s)
     said = (f"drag: {figure.per_s:.3f} 1/s ({figure.source}); the tilt limit {tilt.describe()} holds at most "
             f"{holdable:.2f} m/s against it in straight level flight")
     if holdable < block["v_max_m_s"]:
-        param = block["v_max_m_s"]
-        block["v_max_m_s"] = round(holdable, 3)
-        return f"{said}: v_max_m_s is that, below the speed parameter's {param:.2f} m/s"
-    return f"{said}: above the speed parameter's {block['v_max_m_s']:.2f} m/s, which binds"
+        bounded = math.floor(holdable * 1000.0) / 1000.0  # never above what the drag check allows
+        return ({**block, "v_max_m_s": bounded},
+                f"{said}: v_max_m_s is that, below the speed parameter's {block['v_max_m_s']:.2f} m/s")
+    return dict(block), f"{said}: above the speed parameter's {block['v_max_m_s']:.2f} m/s, which binds"
 
 
 def drag_refusal(trajectory: Any, *, drag_per_s: float, tilt: Limit, source: str = "",

@@ -169,9 +169,9 @@ def certify(
     """
     n = cpts.shape[0] - 1
     q, s = dynamics_tensors(n, max(hull_degree, 2 * n - 2))
-    # speed and turn rate do not depend on where the curve is: about its own centre, the cross
-    # product of a straight leg far from the origin is not lost to cancellation (a 1 m leg at
-    # x = 150 m read as turning at 10^4 deg/s where it comes to rest)
+    # speed and turn rate do not depend on where the curve is: computed about its own centre, the
+    # hodograph's cross product of a short straight leg far from the origin keeps its zero (in
+    # absolute coordinates the products cancel to rounding noise, divided by a speed near rest)
     rel = cpts - cpts.mean(axis=0)
     px, py = rel[:, 0], rel[:, 1]
     v2 = (np.einsum("kab,a,b->k", q, px, px) + np.einsum("kab,a,b->k", q, py, py)) / duration_s**2

@@ -91,7 +91,10 @@ def team_effort_bound(mission: Mission) -> TeamBound:
     members = mission.members()
     contexts = [build_context(m) for m in members]
     if contexts[0].prior is None:
-        raise ValueError("a bound on J needs a mission with a target prior (target.kind 'unknown', 'beta', 'grid' ...)")
+        raise ValueError("a bound on J needs a mission with a target prior (target.kind 'beta', 'beta_area', 'grid' ...)")
+    if mission.target is not None and mission.target.kind == "unknown":
+        raise ValueError("the bound holds for a target that stays put (J = sum f_j exp(-S_j)); target.kind 'unknown' "
+                         "moves between frames, its J has a prediction step the bound does not cover")
     efforts = []
     for m, c in zip(members, contexts, strict=True):  # a loop over the vehicles
         k = m.planner.time_samples

@@ -81,6 +81,7 @@ SPLIT_PATTERN_TRIES = 6  # the best layouts of the split-area lawnmowers (ideali
 STRIP_WEIGHT = 2.0  # a vehicle's strip plan gets this many times a later call's share of the budget (measured
 # on the 1 km² team of three: the first plans' J counts more than the rounds' small steps)
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
+FENCE_CIRCLES_MAX = 400  # a team replan is fenced off the others' paths by at most this many no-fly circles
 
 
 @dataclass(frozen=True)
@@ -145,9 +146,9 @@ def _reachable(fenced: Mission, values: np.ndarray, fallback: np.ndarray) -> np.
 
 def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: np.ndarray,
                  sep: float) -> tuple[list[int], int]:
-    """The plan of every vehicle among its ``options`` (label, plan, exposure ``(N,)``) that brings the fewest pairs
-    closer than ``sep``, the lowest team J among those; and how many pairs are too close. Every pair of options is
-    certified once."""
+    """The plan of every vehicle among its ``options`` (label, plan, exposure ``(N,)``) with the fewest faults (pairs
+    closer than ``sep`` and plans failing their own certificate), the lowest team J among those; and how many pairs
+    are too close. Every pair of options is certified once."""
     holds: dict[tuple[int, int, int, int], bool] = {}
 
     def apart(u: int, a: int, v: int, b: int) -> bool:
@@ -155,14 +156,15 @@ def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: n
             holds[(u, a, v, b)] = pair_separation(options[u][a][1].pieces(), options[v][b][1].pieces(),
                                                   separation_m=sep).holds
         return holds[(u, a, v, b)]
-    best: tuple[int, float, list[int]] | None = None
-    for combo in itertools.product(*[range(len(o)) for o in options]):  # at most 2^V choices
+    best: tuple[int, float, list[int], int] | None = None
+    for combo in itertools.product(*[range(len(o)) for o in options]):  # at most 3^V choices (strip, pattern, region)
         bad = sum(not apart(u, combo[u], v, combo[v]) for u in range(len(combo)) for v in range(u + 1, len(combo)))
+        unfit = sum(not options[v][k][1].feasible for v, k in enumerate(combo))
         value = team_miss(prior, [options[v][k][2] for v, k in enumerate(combo)])
-        if best is None or (bad, value) < best[:2]:
-            best = (bad, value, list(combo))
+        if best is None or (bad + unfit, value) < best[:2]:
+            best = (bad + unfit, value, list(combo), bad)
     assert best is not None
-    return best[2], best[0]
+    return best[2], best[3]
 
 
 @dataclass(frozen=True)
@@ -380,26 +382,34 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     return TeamResult(team_plan.feasible, team_plan.message, team_plan, value, tried)
 
 
+def _team_certificate(names: list[str], plans: list[PlanFile], pairs: tuple[PairSeparation, ...], sep: float, *,
+                     at_s: float = 0.0) -> TeamCertificate:
+    """The team certificate of ``plans`` (named ``names``): every pair's separation and the violations,
+    a plan failing its own certificate or a pair closer than ``sep`` (instants named in team plan time,
+    the plans starting at the team's ``at_s``)."""
+    where = " of the team plan" if at_s else ""
+    violations = [f"{names[v]}: " + "; ".join(p.certificate.violations or [p.message]) for v, p in enumerate(plans)
+                  if not p.feasible]
+    violations += [f"{names[p.first]} and {names[p.second]} may come {p.lower_bound_m:.3f} m apart (closest found "
+                   f"{p.sampled_min_m:.3f} m at {at_s + p.at_time_s:.3f} s{where}), closer than separation_m {sep:g}"
+                   for p in pairs if not p.holds]
+    return TeamCertificate(separation_m=sep, violations=violations, pairs=[
+        PairCertificate(first=names[p.first], second=names[p.second], min_separation_lower_bound_m=p.lower_bound_m,
+                        min_separation_sampled_m=p.sampled_min_m, at_time_s=p.at_time_s, holds=p.holds)
+        for p in pairs])
+
+
 def team_plan_file(mission: Mission, plans: list[PlanFile], pairs: tuple[PairSeparation, ...], *, objective: float,
                    exposures: list[np.ndarray], prior: np.ndarray, time_s: float, rounds: int, accepted: int,
                    notes: list[str]) -> TeamPlanFile:
     """The team plan file: every plan (its ``objective`` the vehicle's J alone on the prior) and the certificate."""
     names = vehicle_names(mission)
-    sep = separation_m(mission)
-    violations = [f"{names[v]}: " + "; ".join(p.certificate.violations or [p.message]) for v, p in enumerate(plans)
-                  if not p.feasible]
-    violations += [f"{names[p.first]} and {names[p.second]} may come {p.lower_bound_m:.3f} m apart "
-                   f"(closest found {p.sampled_min_m:.3f} m at {p.at_time_s:.3f} s), closer than separation_m {sep:g}"
-                   for p in pairs if not p.holds]
-    feasible = not violations
+    cert = _team_certificate(names, plans, pairs, separation_m(mission))
+    feasible = not cert.violations
     alone = [p.model_copy(update={"objective": team_miss(prior, [e])}) for p, e in zip(plans, exposures, strict=True)]
-    cert = TeamCertificate(separation_m=sep, violations=violations, pairs=[
-        PairCertificate(first=names[p.first], second=names[p.second], min_separation_lower_bound_m=p.lower_bound_m,
-                        min_separation_sampled_m=p.sampled_min_m, at_time_s=p.at_time_s, holds=p.holds)
-        for p in pairs])
     least = min((p.lower_bound_m for p in pairs), default=None)
     message = ("certified feasible" + (f": every pair at least {least:.3f} m apart" if least is not None else "")
-               if feasible else "infeasible: " + "; ".join(violations))
+               if feasible else "infeasible: " + "; ".join(cert.violations))
     return TeamPlanFile(
         mission=mission.name, duration_s=plans[0].duration_s, objective=objective, feasible=feasible,
         vehicles=[TeamVehiclePlan(name=n, plan=p) for n, p in zip(names, alone, strict=True)], certificate=cert,
@@ -432,16 +442,9 @@ def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, a
     plans = [replan if v.name == member else v.plan.remainder(at_s) for v in team.vehicles]
     sep = float(team.certificate.separation_m)
     pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
-    violations = [f"{member}: " + "; ".join(replan.certificate.violations or [replan.message])] if not replan.feasible \
-        else []
-    violations += [f"{names[p.first]} and {names[p.second]} may come {p.lower_bound_m:.3f} m apart "
-                   f"(closest found {p.sampled_min_m:.3f} m at {at_s + p.at_time_s:.3f} s of the team plan), "
-                   f"closer than separation_m {sep:g}" for p in pairs if not p.holds]
+    cert = _team_certificate(names, plans, pairs, sep, at_s=at_s)
+    violations = cert.violations
     feasible = not violations
-    cert = TeamCertificate(separation_m=sep, violations=violations, pairs=[
-        PairCertificate(first=names[p.first], second=names[p.second], min_separation_lower_bound_m=p.lower_bound_m,
-                        min_separation_sampled_m=p.sampled_min_m, at_time_s=p.at_time_s, holds=p.holds)
-        for p in pairs])
     what = f"{member} replanned from team plan time {at_s:.3f} s"
     least = min((p.lower_bound_m for p in pairs), default=None)
     message = (f"{what}: certified feasible" + (f", every pair at least {least:.3f} m apart" if least is not None else "")
@@ -473,6 +476,9 @@ def fence_off_team(team: TeamPlanFile, member: str, mission: Mission, *, at_s: f
     sep = float(team.certificate.separation_m)
     spacing = sep
     radius = sep - float(mission.safety_distance_m) + spacing / 2.0
+    if radius <= 0.0:
+        raise ValueError(f"safety_distance_m {mission.safety_distance_m:g} is above 1.5 x separation_m {sep:g}: "
+                         "the obstacle margin alone keeps the vehicle apart, no fence is drawn")
     start = np.asarray(mission.start.position_m, dtype=float)
     circles: list[CircleObstacle] = []
     for v in team.vehicles:
@@ -491,6 +497,9 @@ def fence_off_team(team: TeamPlanFile, member: str, mission: Mission, *, at_s: f
                              f"fly, within the {radius + float(mission.safety_distance_m):.1f} m its fence needs for "
                              f"separation_m {sep:g}: no replan of {member} can be certified apart from it from here")
         circles += [CircleObstacle(kind="circle", center_m=(float(x), float(y)), radius_m=radius) for x, y in centres]
+        if len(circles) > FENCE_CIRCLES_MAX:
+            raise ValueError(f"the others' paths need more than {FENCE_CIRCLES_MAX} fence circles of {radius:.1f} m "
+                             "(each a clearance constraint of every segment): too long to fence")
     return mission.model_copy(update={"obstacles": [*mission.obstacles, *circles]})
 
 

@@ -176,8 +176,8 @@ def test_unread_bytes_tell_a_late_reader_from_a_silent_vehicle() -> None:
 def test_a_heartbeat_caught_unread_does_not_run_the_clock_on() -> None:
     """Position streams silent (a stalled simulator), heartbeats still coming: a heartbeat is
     unread for a moment once a second. Each moment moves the clock by the moment, never by the
-    whole gap (before, one such moment ran a stalled plan on by up to late_reader_max_s): past
-    the stall's hold the clock is ahead by the longest moment, 1 ms."""
+    whole gap (up to late_reader_max_s of a stalled plan): past the stall's hold the clock is
+    ahead by the longest moment, 1 ms."""
     waiting = [False]
     clock, wall = _clock(time_scale=4.0, extrapolate_max_s=0.25, late_reader_max_s=1.0,
                          pending=lambda: waiting[0])

@@ -61,8 +61,8 @@ def test_a_vehicle_inside_the_obstacle_clearance_gets_no_transit_naming_it(scena
 @pytest.mark.parametrize("offset", [0.0, 150.0, 1500.0])
 def test_a_short_transit_far_from_the_origin_is_straight_by_its_certificate(offset: float) -> None:
     """A vehicle drifting out of a hold, a metre from its start: every piece is straight, so its
-    certified turn rate is nil wherever the mission frame puts it (the cancellation in the
-    hodograph's cross product once read 1214 deg/s here)."""
+    certified turn rate is nil wherever the mission frame puts it (computed in absolute
+    coordinates, rounding in the hodograph's cross product reads as 10^3-10^4 deg/s at rest)."""
     mission = load_mission(SCENARIOS / "detection-2-beta.json")
     base = np.array([offset, -0.5 * offset])
     start = (base + np.array([0.0, 0.3]), np.zeros(2), np.zeros(2))

@@ -46,7 +46,7 @@ def test_a_plan_too_fast_for_the_airframes_drag_is_refused_naming_both_speeds(cl
         # the vehicle says its drag (SIH_KDV / SIH_MASS): its mission block is what the tilt holds against it
         limits = client.get(f"{API}/vehicles/{vid}/limits").json()
         assert limits["drag_per_s"] == 1.0 and "SIH_KDV" in limits["drag_source"], limits
-        assert abs(limits["vehicle"]["v_max_m_s"] - 9.807) < 0.01, limits
+        assert limits["vehicle"]["v_max_m_s"] == 9.806, limits  # 9.80665 m/s rounded down, never above the bound
         assert "holds at most 9.81 m/s" in limits["drag"] and "MPC_TILTMAX_AIR" in limits["drag"], limits["drag"]
         started = client.post(f"{API}/flights", headers=AUTH,
                               json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE})

@@ -101,3 +101,5 @@ def test_a_members_replan_is_the_rest_of_the_team_plan_certified_against_the_oth
     mine = next(p for p in listed if p["id"] == done["plan_id"])
     assert (mine["origin"], mine["vehicle_id"], mine["kind"]) == ("replan", vids["bravo"], "team")
     assert _ok(c.get(f"{API}/missions/{mid}/plan"))["solver"] == whole.solver.model_dump(mode="json")  # unchanged
+    again = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "plan_id": done["plan_id"]})
+    assert again.status_code == 409 and "a team member's replan" in again.json()["detail"], again.text

@@ -46,7 +46,7 @@ def test_a_team_of_three_is_certified_apart_for_every_instant(name):
     assert not plan.feasible or all(p.holds for p in plan.certificate.pairs), result.message
     assert result.success == plan.feasible, result.message
     # the regions' fenced plans and the flown split patterns give a team separated by construction, and a
-    # round keeps a replan only when the team stays certified (once seen: 8.3 and 9.3 m apart, before them)
+    # round keeps a replan only when the team stays certified (the strip plans alone can come 8-9 m apart)
     assert result.success, result.message
     for pair in plan.certificate.pairs:
         assert pair.holds and pair.min_separation_lower_bound_m >= sep

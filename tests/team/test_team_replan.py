@@ -93,10 +93,9 @@ def test_a_vehicle_too_near_anothers_path_is_not_fenced_and_its_replan_is_still_
     assert "not fenced off their paths (alpha at" in note and "from where bravo will fly" in note
     assert len(searching.obstacles) == len(alone.obstacles)
     spliced = splice_member_replan(team, "alpha", _planned(searching), at_s=at_s)
-    (pair,) = spliced.certificate.pairs
-    assert spliced.feasible == pair.holds
-    if not pair.holds:  # measured: 4.9 m apart near the end, named
-        assert "alpha and bravo may come" in spliced.message
+    (pair,) = spliced.certificate.pairs  # unfenced, it ends 4.9 m from bravo (measured): refused, the pair named
+    assert not pair.holds and not spliced.feasible and spliced.solver.status == "infeasible"
+    assert "alpha and bravo may come" in spliced.message and "of the team plan" in spliced.message
 
 
 def test_a_vehicle_already_on_anothers_path_gets_no_fence_naming_the_distance(planned):

@@ -244,9 +244,8 @@ class VehicleWorker:
                 self._drag = (simulator_drag(ParamClient(self.link, timeout_s=0.5, retries=1)),)
             except (ParameterError, ConnectionLost):
                 self._drag = (None,)
-        block = limits.vehicle_block()
         figure = self._drag[0]
-        note = bound_by_drag(block, limits, figure)
+        block, note = bound_by_drag(limits.vehicle_block(), limits, figure)
         return {"flavor": limits.flavor, "vehicle": block, **limits.to_dict(),
                 "drag_per_s": None if figure is None else figure.per_s,
                 "drag_source": None if figure is None else figure.source, "drag": note,
