@@ -187,7 +187,7 @@ def committed_stretch(
     cuts: list[float] = [a]
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         parts = 1 if hi - lo <= SPLIT_ABOVE * segment_s else math.ceil((hi - lo) / segment_s - 1e-9)
-        cuts += [lo + (hi - lo) * k / parts for k in range(1, parts + 1)]
+        cuts += [lo + (hi - lo) * k / parts for k in range(1, parts)] + [hi]  # hi itself: a join is matched exactly
     starts = np.array([s for _, s in pieces])
 
     def piece_at(t: float, side: str) -> int:
@@ -468,6 +468,10 @@ def replan_window(
     inside = frames[frames <= end_s + 1e-9]
     after = frames[frames > end_s + 1e-9]
     dt = mission.nominal_duration_s / (mission.planner.time_samples - 1)
+    if len(inside) < 2:
+        raise ReplanError(f"the window from {switch_s:.2f} s to {end_s:.2f} s ({settings.window_segments} segments of "
+                          f"{seg:.2f} s) holds {len(inside)} of the mission's frames, {dt:.2f} s apart: J needs two; "
+                          "give more window_segments or a longer segment_s")
     local = inside - switch_s
     bases = sample_bases(layout, local)
     tail = CompositeTrajectory(stretch.tail) if stretch.tail else None

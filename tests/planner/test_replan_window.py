@@ -164,3 +164,10 @@ def test_window_settings_are_checked() -> None:
         ReplanSettings(window_segments=0)
     with pytest.raises(ReplanError, match="segment_s must be > 0 s"):
         ReplanSettings(segment_s=-2.0)
+
+
+def test_a_window_shorter_than_two_frames_is_refused_naming_its_length(small) -> None:
+    _, ctx, plan = small  # 21 frames over 30 s: 1.5 s apart
+    with pytest.raises(ReplanError, match=r"1 segments of 0\.50 s\) holds 1 of the mission's frames, 1\.50 s apart"):
+        replan(ctx, ctx.prior.ravel(), plan, plan_start_s=0.0, switch_s=6.0, reason="period",
+               settings=ReplanSettings(time_budget_s=0.0, segment_s=0.5, window_segments=1))
