@@ -13,11 +13,9 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Literal
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
 from planner.curves import bernstein
 from planner.curves.trajectory import CompositeTrajectory
@@ -43,6 +41,7 @@ from planner.program.assemble import (
     wide_prior,
 )
 from planner.program.context import Context, build_context
+from planner.program.solver import one_blas_thread
 
 Progress = Callable[[float, str], None]
 
@@ -96,17 +95,12 @@ def plan_mission(
     BLAS threads only add scheduling noise (measured: up to 2x on the median
     time on 2 cores) and compete with the service's other work.
     """
-    with _blas_controller().limit(limits=1, user_api="blas"):
+    with one_blas_thread():
         warm = _checked_warm(mission, warm_start)
         return plan_with_patterns(
             mission, warm=warm, plan_file=_plan_file, result_type=PlanResult,
             solve=lambda m, start: _plan_mission(m, progress=progress, should_stop=should_stop, warm=warm,
                                                  pattern_start=start))
-
-
-@lru_cache(maxsize=1)
-def _blas_controller() -> ThreadpoolController:
-    return ThreadpoolController()
 
 
 def _checked_warm(mission: Mission, warm: Pieces | None) -> Pieces | None:

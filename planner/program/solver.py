@@ -11,10 +11,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from planner.program.constraints import Clearance, Dynamics, DynamicsInZ, FixedDurationRows
 from planner.program.objective import Objective
@@ -228,3 +231,18 @@ def solve(
     violation = float(max(0.0, -g.min())) if g.size else 0.0
     return Outcome(z, status, message, counter["it"], counter["f"], time.perf_counter() - t0, violation)
 
+
+
+def one_blas_thread() -> AbstractContextManager[object]:
+    """BLAS single-threaded for the block, every BLAS library the process has loaded (SciPy's own
+    among them): the planner's matrices are small, and BLAS threads only add scheduling noise
+    (measured: up to 2x on the median planning time, 10-20x on a replan, on 2 cores) and compete
+    with the service's other work. The limit is the process's, for the block."""
+    return _blas_controller().limit(limits=1, user_api="blas")
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    import scipy.optimize  # noqa: F401 - loaded first, so that its BLAS is one of those limited
+
+    return ThreadpoolController()

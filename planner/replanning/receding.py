@@ -39,17 +39,16 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
 from planner.curves.certify import Bounds
 from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.errors import ReplanError
 from planner.program.context import Context
 from planner.program.objective import DetectionObjective
+from planner.program.solver import one_blas_thread
 from planner.replanning.problem import (
     JoinLayout,
     build_program,
@@ -136,14 +135,9 @@ def replan(
     new curve and the record; the caller flies the new curve only when
     ``accepted`` (certified, lower J than the old plan on this map).
     """
-    with _blas_controller().limit(limits=1, user_api="blas"):
+    with one_blas_thread():
         return _replan(ctx, map_flat, current, plan_start_s=plan_start_s, switch_s=switch_s, reason=reason,
                        settings=settings)
-
-
-@lru_cache(maxsize=1)
-def _blas_controller() -> ThreadpoolController:
-    return ThreadpoolController()
 
 
 def _replan(
