@@ -207,8 +207,9 @@ def _start_px4(root: Path, run: Path, *, gcs_port: int, home: tuple[float, float
     sim_rc = etc / "init.d-posix" / "px4-rc.simulator"
     sim_text = sim_rc.read_text()
     lon_line = "\t\tparam set SIH_LOC_LON0 ${PX4_HOME_LON}\n"
-    if lon_line in sim_text:
-        sim_rc.write_text(sim_text.replace(lon_line, lon_line + "\t\tparam set SIH_LOC_H0 ${PX4_HOME_ALT}\n", 1))
+    if lon_line not in sim_text:
+        raise SitlUnavailable(f"{sim_rc}: the 'param set SIH_LOC_LON0' line was not found; cannot set the home altitude")
+    sim_rc.write_text(sim_text.replace(lon_line, lon_line + "\t\tparam set SIH_LOC_H0 ${PX4_HOME_ALT}\n", 1))
     env = dict(os.environ)
     env.update({
         "PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_MODEL": "sihsim_quadx",

@@ -25,10 +25,15 @@ PRELOAD = [
     "planner.replanning",
 ]
 
-_ctx: ForkServerContext = multiprocessing.get_context("forkserver")
-_ctx.set_forkserver_preload(PRELOAD)
+_ctx: ForkServerContext | None = None
 
 
 def context() -> ForkServerContext:
-    """The multiprocessing context of the service's own processes (forkserver, preloaded)."""
+    """The multiprocessing context of the service's own processes (forkserver, preloaded); the
+    preload is set when it is first asked for, not at import."""
+    global _ctx
+    if _ctx is None:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        _ctx = ctx
     return _ctx

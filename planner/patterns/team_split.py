@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import split as split_polygon
 
@@ -223,8 +224,9 @@ class Regions:
     def masks(self, cells_xy: np.ndarray) -> np.ndarray:
         """Bool ``(V, N)``: the grid nodes in every vehicle's region (a node on a boundary in the first)."""
         owner = np.full(len(cells_xy), -1)
+        x, y = np.asarray(cells_xy, dtype=float).T
         for v, poly in enumerate(self.polygons):  # a loop over the vehicles' regions
-            inside = np.array([poly.covers(Point(float(x), float(y))) for x, y in cells_xy])
+            inside = shapely.intersects_xy(poly, x, y)  # covers: the boundary counts
             owner[(owner < 0) & inside] = v
         return owner[None, :] == np.arange(len(self.polygons))[:, None]
 
