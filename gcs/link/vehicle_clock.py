@@ -206,8 +206,11 @@ class VehicleClock:
         self.why_wall = why
 
     def _late_s(self, wall_s: float) -> float:
-        """Wall seconds unread bytes have waited without a break (0 when none wait now)."""
-        if self._pending is None or not self._pending():
+        """Wall seconds unread bytes have waited without a break (0 when none wait now). The transport
+        is asked only in a gap past the stall hold: a select() on every read of the clock lets other
+        threads take the interpreter lock from the setpoint stream's loop."""
+        if self._pending is None or self._boot_s is None or self._frozen \
+                or wall_s - self._advanced_at <= self.extrapolate_max_s / self.time_scale or not self._pending():
             self._pending_since = None
             return 0.0
         if self._pending_since is None:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 
 import pytest
 from click.testing import CliRunner
-from link_support import RATE_HZ, TIME_SCALE, test_plan
+from link_support import RATE_HZ, TIME_SCALE, TRACKING_RATE_HZ, TRACKING_TIME_SCALE, test_plan
 from test_link_fly_cli import _files
 
 from gcs.cli import main
@@ -21,10 +22,11 @@ def _url(fake) -> str:
     return f"udpout:127.0.0.1:{fake.address[1]}"
 
 
-def _fly(fake, plan_path, mission_path, tmp_path, *extra: str):
+def _fly(fake, plan_path, mission_path, tmp_path, *extra: str, time_scale: float = TIME_SCALE,
+         rate_hz: float = RATE_HZ):
     return CliRunner().invoke(main, [
         "fly", str(plan_path), "--mission", str(mission_path), "--connect", _url(fake),
-        "--rate", str(RATE_HZ), "--time-scale", str(TIME_SCALE), "--log-dir", str(tmp_path / "logs"), *extra,
+        "--rate", str(rate_hz), "--time-scale", str(time_scale), "--log-dir", str(tmp_path / "logs"), *extra,
     ])
 
 
@@ -161,20 +163,25 @@ def test_vehicle_limits_takes_one_drag_figure(tmp_path):
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_vehicle_commands_print_the_resulting_state_and_a_plan_flies_from_the_air(flavor, make_fake, tmp_path):
-    fake = make_fake(flavor)
+    # the plan is flown to the end against the tracking watch's 1 m margin: at the tracking time
+    # scale, where a pause of this (shared) process costs a third of the plan time it does at 12x
+    # (seen at 12x on a loaded machine: 370 ms without a setpoint, 4.4 plan seconds, 53 m behind)
+    fake = make_fake(flavor, time_scale=TRACKING_TIME_SCALE)
     name, per_m_s = SPEED[flavor]
     fake.params.set(fake.params.index_of(name), 17.0 * per_m_s)
     runner = CliRunner()
-    common = ["--connect", _url(fake), "--time-scale", str(TIME_SCALE)]
+    common = ["--connect", _url(fake), "--time-scale", str(TRACKING_TIME_SCALE)]
     up = runner.invoke(main, ["vehicle", "takeoff", "--altitude", "15", *common])
     assert up.exit_code == 0, up.stderr
     state = json.loads(up.stdout.splitlines()[-1])
     # within the take-off's 0.5 m tolerance, read back one telemetry sample later
     assert state["armed"] and abs(state["altitude_m"] - 15) <= 0.6
     plan_path, mission_path = _files(tmp_path)
-    refused = _fly(fake, plan_path, mission_path, tmp_path)  # airborne vehicle without --airborne
+    fly = {"time_scale": TRACKING_TIME_SCALE, "rate_hz": TRACKING_RATE_HZ}
+    refused = _fly(fake, plan_path, mission_path, tmp_path, **fly)  # airborne vehicle without --airborne
     assert refused.exit_code == 1 and "already armed" in refused.output
-    flown = _fly(fake, plan_path, mission_path, tmp_path, "--airborne")
+    gc.collect()  # a full collection now, not mid-flight: it would stop the fake and the flight alike
+    flown = _fly(fake, plan_path, mission_path, tmp_path, "--airborne", **fly)
     assert flown.exit_code == 0, flown.output
     assert "outcome: completed" in flown.output
     land = runner.invoke(main, ["vehicle", "land", *common])

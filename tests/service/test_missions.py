@@ -133,7 +133,7 @@ def test_a_team_mission_is_stored_and_planned_as_a_team(client):
     created = client.post(f"{API}/missions", json=mission)
     assert created.status_code == 201, created.text
     mid = created.json()["id"]
-    replan = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": 1})  # tests/service/test_team_replan.py
+    replan = client.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": 1})  # tests/service/test_service_team_replan.py
     assert replan.status_code == 404 and "no vehicle with id 1" in replan.json()["detail"], replan.text
     job = client.post(f"{API}/missions/{mid}/plan")  # tests/service/test_team_flights.py plans and flies one
     assert job.status_code == 202 and job.json()["kind"] == "plan", job.text
