@@ -20,6 +20,7 @@ import json
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,7 +75,9 @@ class FlightHandle:
 
     ``vehicle_limits`` (as the pre-flight limits check read them) lets the flight refuse, at the
     plan's start, a plan faster than the airframe's estimated drag lets its tilt limit hold
-    (:class:`gcs.flight.FlightOptions`)."""
+    (:class:`gcs.flight.FlightOptions`). ``team_start`` (``{"ramps_s": [in, out]}``: a member of a
+    team's start barrier) waits at the start until :meth:`start_plan_at` gives the team's instant,
+    and plays the plan with the team's common ramps."""
 
     def __init__(
         self,
@@ -93,6 +96,7 @@ class FlightHandle:
         adaptive: dict[str, Any] | None = None,
         on_replan: Callable[[dict[str, Any]], None] | None = None,
         vehicle_limits: VehicleLimits | None = None,
+        team_start: dict[str, Any] | None = None,
     ) -> None:
         parsed = parse_mission(mission)
         plan_file = PlanFile.model_validate(plan)
@@ -128,6 +132,9 @@ class FlightHandle:
             transit_planner=functools.partial(plan_transit, parsed),
             # the tilt limit read before the flight: a plan the airframe's drag cannot hold is refused at its start
             vehicle_limits=vehicle_limits,
+            team_start=team_start is not None,
+            plan_ramps_s=None if team_start is None or team_start.get("ramps_s") is None
+            else (float(team_start["ramps_s"][0]), float(team_start["ramps_s"][1])),
         )
         self.flight = Flight(link, trajectory, options, progress=self._progress)
         self._thread = threading.Thread(target=self._run, name="flight", daemon=True)
@@ -141,12 +148,19 @@ class FlightHandle:
     def abort(self) -> None:
         self.flight.abort()
 
+    def start_plan_at(self, unix_s: float) -> float | None:
+        """Start the plan clock of a flight waiting at its start (``team_start``) at ``unix_s``
+        (``time.time()``, the service's choice: one instant for every member); the seconds it came
+        ahead of that instant (negative: late), or None when the flight is not waiting at its start."""
+        return self.flight.start_plan_at(time.monotonic() + (float(unix_s) - time.time()))
+
     def join(self, *, timeout_s: float) -> bool:
         self._thread.join(timeout=timeout_s)
         return not self._thread.is_alive()
 
     def progress(self) -> dict[str, Any]:
-        """The latest ``{"phase", "plan_time_s", "fraction", "streaming"}``."""
+        """The latest ``{"phase", "plan_time_s", "fraction", "streaming", "detail", "plan_clock_s",
+        "time_unix_s"}``."""
         return dict(self._latest)
 
     def elapsed_plan_s(self) -> float:
@@ -158,8 +172,11 @@ class FlightHandle:
         fraction = min(max(p.plan_time_s / p.duration_s, 0.0), 1.0) if p.duration_s > 0 else 0.0
         fraction = max(fraction, float(self._latest["fraction"]))  # the hold phase reports t = 0
         plan_time = max(float(p.plan_time_s), float(self._latest["plan_time_s"]))
+        # plan_clock_s and time_unix_s: the plan's clock and when it was read (a team's clock spread
+        # compares the members' clocks carried to one instant)
         latest = {"phase": p.phase, "plan_time_s": plan_time, "fraction": fraction,
-                  "streaming": p.phase == "plan", "detail": p.detail}
+                  "streaming": p.phase == "plan", "detail": p.detail, "plan_clock_s": p.plan_clock_s,
+                  "time_unix_s": round(time.time(), 4)}
         if self.replanner is not None:
             self.replanner.on_progress(p)
             latest.update(replans=self.replanner.tried, replans_accepted=self.replanner.accepted)

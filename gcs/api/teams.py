@@ -24,14 +24,14 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, ServiceError
-from gcs.api.fleet import replan_fly
-from gcs.api.fleet.core import Fleet, PreparedFlight
+from gcs.api.fleet.core import ActiveFlight, Fleet, PreparedFlight
 from gcs.api.records import API, member_plan, plan_or_404, plan_or_409, utc
 from gcs.api.schemas import (
     TeamCommandOut,
@@ -43,6 +43,7 @@ from gcs.api.schemas import (
 )
 from gcs.db.engine import ACTIVE_FLIGHT_STATES
 from gcs.db.models import Flight, Mission, Plan, TeamFlight, Vehicle
+from gcs.link import TimeWarp
 from planner import (
     PlanFile,
     TeamPlanFile,
@@ -58,8 +59,9 @@ LINK_LOST = ("link_lost:", "heartbeat_lost:")  # how a flight's message starts w
 GATE_TIMEOUT_S = 600.0  # wall seconds the members at their starts wait for the others
 GATE_POLL_S = 0.02
 GATE_ENDED = ("opened", "no member", "failed")  # how the start gate's last word starts once it has done its work
-GATE_HOLD_AFTER_S = 0.5  # plan seconds a member flies before the gate holds it (off its start: a real transit back)
-GATE_HOLD_WAIT_S = 15.0  # a member's hold, from the command to its row ``held``
+# wall seconds between the gate choosing the team's start instant and the instant: the requests to
+# every vehicle process must arrive before it (a loaded 2-core machine: tens of ms, rarely more)
+GATE_LEAD_S = 0.5
 
 
 def team_plan_to_fly(session: Session, *, mission_id: int, plan_id: int | None) -> tuple[Plan, TeamPlanFile]:
@@ -145,6 +147,8 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
             raise Conflict(f"team vehicle {name!r} (vehicle {vid}) is flying mission {active.mission_id} "
                            f"(flight {active.flight_id}): one flight per vehicle; hold or abort it first")
     order = [v.name for v in team.vehicles]
+    # the members' plans played on one clock: the team's common ramps from and to rest (gcs.link.playback)
+    ramps = TimeWarp.common_ramps([PlanFile.model_validate(plans[n].body).trajectory() for n in order])
 
     def prepare(name: str) -> PreparedFlight:
         vid = body.vehicles[name]
@@ -172,7 +176,8 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
     started: list[Flight] = []
     for name in order:
         try:
-            started.append(fleet.launch(dataclasses.replace(prepared.pop(name), team=(row.id, name))))
+            started.append(fleet.launch(dataclasses.replace(prepared.pop(name), team=(row.id, name),
+                                                            team_start={"ramps_s": list(ramps)})))
         except ServiceError as exc:
             for p in prepared.values():
                 fleet.cancel(p)
@@ -183,32 +188,34 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
                     pass  # it ended meanwhile
             raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
                            f"start: {exc.message}; the members started before it were aborted") from None
-    gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started},
-                     set_vehicle_limits=body.set_vehicle_limits)
+    gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started})
     gate.start()
     return row
 
 
 class StartGate(threading.Thread):
-    """The team's common clock: the separation certificate holds for plans flown from one t = 0.
+    """The team's start barrier: the separation certificate holds for plans flown on one clock.
 
-    Each member's first flight takes off and flies to its start on its own (an ArduCopter's
-    take-off and the transits of different lengths take different times); the moment it begins
-    its plan it is held there. When every member still flying is held at its start, all are
-    resumed at once (:meth:`Fleet.resume`, each a new flight taken over in the air from the plan
-    time it was held at), so the plans run on one clock, apart by the resumes' hand-over times
-    instead of the take-offs'. A member that ends before its start (a lost link) is left out and
-    the others go on; after ``GATE_TIMEOUT_S`` the gate opens for those at their starts.
+    Each member's flight takes off and flies to its start on its own (an ArduCopter's take-off
+    and transits of different lengths take different times) and waits there, nearly stopped,
+    streaming its start setpoint in the setpoint mode (phase ``at_start``: it is ready;
+    :class:`gcs.flight.FlightOptions` ``team_start``). When every member still flying is ready,
+    the gate chooses one instant ``GATE_LEAD_S`` ahead (``time.time()``, which every process on
+    the machine shares) and sends it to every member's vehicle process at once
+    (:meth:`Fleet.start_plan`); each starts its plan clock at that instant, not when the message
+    arrives, and plays its plan with the team's common ramps, so one instant gives every member
+    the same plan time. The same flight flies on: no hold, no hand-over. A member that ends
+    before it is ready (a lost link) is left out and the others go on; after ``GATE_TIMEOUT_S``
+    the gate starts those ready and holds the others where they are.
     """
 
     def __init__(self, sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: int,
-                 members: dict[str, tuple[int, int]], *, set_vehicle_limits: bool) -> None:
+                 members: dict[str, tuple[int, int]]) -> None:
         super().__init__(name=f"team-{team_flight_id}-gate", daemon=True)
         self._sessions = sessions
         self._fleet = fleet
         self._team = team_flight_id
         self._members = members
-        self._limits = set_vehicle_limits
 
     def _say(self, text: str) -> None:
         with self._sessions.begin() as session:
@@ -221,48 +228,56 @@ class StartGate(threading.Thread):
             self._run()
         except Exception as exc:  # noqa: BLE001 - a gate that fails says so; the members keep their flights
             log.exception("team flight %s: start gate failed", self._team)
-            self._say(f"failed ({type(exc).__name__}: {exc}); members not resumed stay held")
+            self._say(f"failed ({type(exc).__name__}: {exc}); members not started wait at their starts "
+                      f"(abort or hold the team flight)")
+
+    def _at_start(self, vid: int, fid: int) -> ActiveFlight | None:
+        active = self._fleet.active(vid)
+        return active if active is not None and active.flight_id == fid else None
 
     def _run(self) -> None:
         pending = dict(self._members)
-        held: dict[str, int] = {}
+        ready: dict[str, int] = {}
         dropped: list[str] = []
         deadline = time.monotonic() + GATE_TIMEOUT_S
-        self._say("every member flies to its start and holds there until all are at theirs")
+        self._say("every member flies to its start and waits there until all are at theirs")
+        said: list[str] = []
         while pending and time.monotonic() < deadline:
             for name, (vid, fid) in list(pending.items()):
-                active = self._fleet.active(vid)
-                if active is None or active.flight_id != fid:  # ended before its start: left out
+                active = self._at_start(vid, fid)
+                if active is None:  # ended before its start: left out
                     dropped.append(f"{name} ({self._ended(fid)})")
                     del pending[name]
-                elif active.progress.get("phase") == "plan" and \
-                        float(active.progress.get("plan_time_s", 0.0)) >= GATE_HOLD_AFTER_S:
-                    try:
-                        self._fleet.command(fid, "hold")
-                        held[name] = fid
-                    except ServiceError as exc:
-                        dropped.append(f"{name} (not held: {exc.message})")
+                elif active.progress.get("phase") == "at_start":
+                    ready[name] = fid
                     del pending[name]
+            if pending and ready and list(ready) != said:
+                said = list(ready)
+                self._say(f"{', '.join(ready)} ready at their starts, waiting for {', '.join(pending)}")
             time.sleep(GATE_POLL_S)
-        dropped += [f"{n} (not at its start within {GATE_TIMEOUT_S:.0f} s)" for n in pending]  # fly on their own clocks
-        if not held:
+        for name, (_vid, fid) in pending.items():  # not at its start in time: held where it is, never on its own clock
+            try:
+                self._fleet.command(fid, "hold")
+                dropped.append(f"{name} (not at its start within {GATE_TIMEOUT_S:.0f} s: held)")
+            except ServiceError as exc:
+                dropped.append(f"{name} (not at its start within {GATE_TIMEOUT_S:.0f} s; hold: {exc.message})")
+        for name, fid in list(ready.items()):  # a member may have ended while it waited
+            if self._at_start(self._members[name][0], fid) is None:
+                dropped.append(f"{name} ({self._ended(fid)})")
+                del ready[name]
+        if not ready:
             self._say("no member reached its start: " + ", ".join(dropped))
             return
-        at_start = [n for n in self._members if n in held]
-        ready = [n for n in at_start if self._wait_held(held[n])]
-        self._say(f"{', '.join(ready)} at their starts; resuming together"
-                  + (f" ({', '.join(dropped)} did not reach theirs)" if dropped else ""))
-        if not ready:
-            self._say("no member reached its start: no member's hold was written")
-            return
-        args = {n: replan_fly.resume_args(self._sessions, held[n]) for n in ready}
-        common = max(float(a["plan_offset_s"]) for a in args.values())  # one plan time for every member
+        at = time.time() + GATE_LEAD_S
         with ThreadPoolExecutor(max_workers=len(ready), thread_name_prefix=f"team-{self._team}-go") as pool:
-            outcome = dict(zip(ready, pool.map(lambda n: self._resume(args[n], held[n], common), ready), strict=True))
-        failed = [f"{n}: {m}" for n, m in outcome.items() if m]
-        self._say(f"opened: {', '.join(n for n, m in outcome.items() if not m) or 'nobody'} resumed at once "
-                  f"from plan time {common:.2f} s"
-                  + (f"; not resumed: {'; '.join(failed)}" if failed else "")
+            outcome = dict(zip(ready, pool.map(lambda n: self._start(ready[n], at), ready), strict=True))
+        started = {n: lead for n, (lead, _) in outcome.items() if lead is not None}
+        failed = [f"{n}: {why}" for n, (lead, why) in outcome.items() if lead is None]
+        stamp = datetime.fromtimestamp(at, tz=UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+        leads = f"{min(started.values()):.2f}-{max(started.values()):.2f} s" if started else "-"
+        self._say(f"opened: {', '.join(started) or 'nobody'} started their plans on one clock at {stamp} "
+                  f"(the instant reached their vehicle processes {leads} ahead of it)"
+                  + (f"; not started: {'; '.join(failed)}" if failed else "")
                   + (f"; {', '.join(dropped)} did not reach their starts" if dropped else ""))
 
     def _ended(self, flight_id: int) -> str:
@@ -270,28 +285,12 @@ class StartGate(threading.Thread):
             row = session.get(Flight, flight_id)
             return "gone" if row is None else f"flight {flight_id} {row.status}: {row.message}"
 
-    def _wait_held(self, flight_id: int) -> bool:
-        """The member's hold is written (``held``), so it can be resumed."""
-        deadline = time.monotonic() + GATE_HOLD_WAIT_S
-        while time.monotonic() < deadline:
-            with self._sessions() as session:
-                row = session.get(Flight, flight_id)
-                if row is None or row.status not in ACTIVE_FLIGHT_STATES:
-                    return row is not None and row.status == "held"
-            time.sleep(GATE_POLL_S)
-        return False
-
-    def _resume(self, args: dict[str, Any], flight_id: int, at_s: float) -> str:
-        """Fly the rest of the member's plan from the team's plan time ``at_s`` (a new flight, in the air)."""
+    def _start(self, flight_id: int, at_unix_s: float) -> tuple[float | None, str]:
+        """Start the member's plan clock at the team's instant: (the lead it came with, "") or (None, why not)."""
         try:
-            full = PlanFile.model_validate(args["plan"].body)
-            args = {**args, "plan_body": full.remainder(at_s).model_dump(mode="json", exclude_none=True),
-                    "plan_offset_s": at_s, "message": f"starting: team start gate: resumes flight {flight_id} "
-                                                      f"from the team's plan time {at_s:.2f} s"}
-            self._fleet.fly(**args, set_vehicle_limits=self._limits)
+            return self._fleet.start_plan(flight_id, at_unix_s=at_unix_s), ""
         except ServiceError as exc:
-            return exc.message
-        return ""
+            return None, exc.message
 
 
 def _all(prepare: Callable[[str], PreparedFlight], order: list[str]
@@ -333,12 +332,22 @@ def _who(m: TeamMemberOut) -> str:
     return f"{m.name} (vehicle {m.vehicle_id}, flight {m.flight_id})"
 
 
-def clock_spread_s(members: list[TeamMemberOut], live: list[dict[str, Any]]) -> float | None:
+def clock_spread_s(members: list[TeamMemberOut], live: list[dict[str, Any]], *, time_scale: float) -> float | None:
     """How far apart the members' plan clocks are now (plan seconds), from the vehicle processes'
-    progress ``live`` (:meth:`Fleet.snapshot`); None unless two or more fly their plans."""
+    progress ``live`` (:meth:`Fleet.snapshot`): each member's plan clock (``plan_clock_s``, plan
+    seconds since its plan started, before the ramps; its plan time where it has none) carried to
+    one instant (the newest report's ``time_unix_s``) at ``time_scale`` plan seconds per second, so
+    reports read at different instants are compared at one; None unless two or more fly their plans."""
     current = {m.flight_id for m in members}
-    times = [float(f["plan_time_s"]) for f in live if f["flight_id"] in current and f.get("phase") == "plan"]
-    return round(max(times) - min(times), 3) if len(times) >= 2 else None
+    flying = [f for f in live if f["flight_id"] in current and f.get("phase") == "plan"]
+    if len(flying) < 2:
+        return None
+    clocked = all(f.get("plan_clock_s") is not None for f in flying)
+    stamps = [f.get("time_unix_s") for f in flying]
+    ref = max((float(t) for t in stamps if t is not None), default=0.0)
+    times = [float(f["plan_clock_s"] if clocked else f["plan_time_s"])
+             + (0.0 if t is None else (ref - float(t)) * time_scale) for f, t in zip(flying, stamps, strict=True)]
+    return round(max(times) - min(times), 3)
 
 
 def team_out(session: Session, row: TeamFlight, live: list[dict[str, Any]] | None = None) -> TeamFlightOut:
@@ -379,7 +388,8 @@ def team_out(session: Session, row: TeamFlight, live: list[dict[str, Any]] | Non
         id=row.id, mission_id=row.mission_id, plan_id=row.plan_id, status=status, message=message,
         policy="rtl" if row.policy == "rtl" else "hold", time_scale=row.time_scale, members=members,
         failed=[m.name for m in failed], link_lost=[m.name for m in lost], created_at=utc(row.created_at),
-        start_gate=gate, plan_clock_spread_s=None if live is None else clock_spread_s(members, live),
+        start_gate=gate,
+        plan_clock_spread_s=None if live is None else clock_spread_s(members, live, time_scale=row.time_scale),
         links={"self": f"{API}/team-flights/{row.id}", "plan": f"{API}/plans/{row.plan_id}",
                "mission": f"{API}/missions/{row.mission_id}", "map": f"{API}/missions/{row.mission_id}/map"},
     )

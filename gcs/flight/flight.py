@@ -17,6 +17,11 @@ mission altitude and the new plan's start.
 ``Flight.abort()`` and ``Flight.hold()`` may be called from any thread (the web
 service does): the running flight stops streaming within one poll (20 ms) and
 commands the policy's abort mode or hold.
+
+With ``team_start`` (a team's start barrier) the flight waits at its start in phase
+``at_start`` until ``Flight.start_plan_at()`` (any thread) gives the instant its plan clock
+starts; the streamer installs the plan at that instant of the flight clock, so members given
+one instant play their plans on one clock (``FlightOptions``).
 """
 
 from __future__ import annotations
@@ -155,6 +160,8 @@ class Flight:
         self._slowed = False
         self._slow_detail = ""
         self._catching_up = False
+        self._team_start_at: float | None = None  # start_plan_at's instant (time.monotonic())
+        self._team_start_lead_s: float | None = None  # how far ahead of it the instant came
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -164,6 +171,19 @@ class Flight:
     def hold(self) -> None:
         """Stop the flight; the vehicle is commanded to hold where it is."""
         self._operator = self._operator or "held"
+
+    def start_plan_at(self, monotonic_s: float) -> float | None:
+        """A team member waiting at its start (``team_start``, phase ``at_start``): start its plan
+        clock at ``monotonic_s`` (``time.monotonic()``; already past: the plan is played from that
+        instant all the same, a little ahead where it would have been). Returns how many seconds
+        ahead of the instant it came (negative: late), or None when the flight is not waiting at
+        its start (nothing changes); a second instant is ignored (the first one's lead again)."""
+        if not (self.options.team_start and self._phase == Phase.AT_START and math.isfinite(monotonic_s)):
+            return None
+        if self._team_start_at is None:
+            self._team_start_lead_s = monotonic_s - time.monotonic()
+            self._team_start_at = float(monotonic_s)
+        return self._team_start_lead_s
 
     @property
     def start_time_s(self) -> float:
@@ -536,16 +556,20 @@ class Flight:
         self._event("at_start", f"within {opts.start_tolerance_m} m and {opts.start_yaw_tolerance_deg:.0f} deg")
 
     def _fly_stream(self) -> None:
-        self._set_phase(Phase.PLAN)
+        team = self.options.team_start
+        self._set_phase(Phase.AT_START if team else Phase.PLAN)
         source = PlanSource(
             self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale, lead_s=self.options.lead_s,
-            drag_per_s=self._drag_ff,
+            drag_per_s=self._drag_ff, ramps_s=self.options.plan_ramps_s,
         )
         self._note_drag()
-        self._check_drag()
+        self._check_drag()  # a team member refuses before it says it is ready, not after the others started
+        if team:
+            self._start_on_team_clock(source)
+        else:
+            self._plan_t0 = time.monotonic()
+            self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_source = source
-        self._plan_t0 = time.monotonic()
-        self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_clock_t0 = self.streamer.source_t0 if self.clock is not None else None
         self._watch(source, self.trajectory)
         self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}, "
@@ -560,6 +584,27 @@ class Flight:
         self._watched = None
         self._clock_at_plan_end = self._clock_name()
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
+
+    def _start_on_team_clock(self, source: PlanSource) -> None:
+        """Phase ``at_start``: stream the start setpoint (no mode change) until the team's instant
+        comes (:meth:`start_plan_at`), then have the streamer install the plan at that instant of
+        the flight clock, and enter phase ``plan``."""
+        opts = self.options
+        self._set_detail("at its start, waiting for the team's start instant")
+        self._wait(lambda s: self._team_start_at is not None, timeout_s=opts.team_start_timeout_s,
+                   what="wait at the start for the team's start instant")
+        at = self._team_start_at
+        assert at is not None
+        # the instant on the flight clock (the vehicle's, in wall-equivalent seconds, or the wall's):
+        # both run at the wall's rate here, so the few hundred ms to the instant map one to one
+        at_clock = self.streamer.clock() + (at - time.monotonic())
+        self.streamer.switch_at(source, at_clock, expected_modes=self._expected_modes)
+        self._event("team_start", f"plan clock starts at the team's instant, given "
+                                  f"{self._team_start_lead_s or 0.0:.3f} s ahead")
+        self._wait(lambda s: not self.streamer.switch_pending, timeout_s=max(5.0, at - time.monotonic() + 5.0),
+                   what="start the plan at the team's instant")
+        self._plan_t0 = at
+        self._set_phase(Phase.PLAN)
 
     def _stream_timeout_s(self, source: PlanSource) -> float:
         """Wall seconds a streamed plan may take: twice its nominal wall duration and 10 s (a
@@ -821,20 +866,24 @@ class Flight:
             self._event("waiting", detail)
             self._emit_progress(self._plan_time_s)
 
-    def _emit_progress(self, plan_time_s: float) -> None:
-        """Progress with the plan time flown so far (it never goes back, whatever the phase)."""
+    def _emit_progress(self, plan_time_s: float, plan_clock_s: float | None = None) -> None:
+        """Progress with the plan time flown so far (it never goes back, whatever the phase) and,
+        while the plan streams, its clock (``plan_clock_s``: plan seconds since the plan started,
+        before the warp; the same function of it gives every member of a team its plan time)."""
         self._plan_time_s = max(self._plan_time_s, plan_time_s)
         if self._progress is not None:
             try:
                 self._progress(FlightProgress(
-                    str(self._phase), self._plan_time_s, float(self.trajectory.duration_s), self._detail
+                    str(self._phase), self._plan_time_s, float(self.trajectory.duration_s), self._detail,
+                    plan_clock_s,
                 ))
             except Exception:  # noqa: BLE001 - a display bug must not stop a flight
                 _log.exception("progress callback failed")
 
     def _on_tick(self, elapsed_s: float, setpoint: Any) -> None:
         if self._phase == Phase.PLAN and self._plan_source is not None:
-            self._emit_progress(self._plan_source.plan_time_s(elapsed_s))
+            clock = None if self._slowed else round(elapsed_s * self.time_scale, 4)
+            self._emit_progress(self._plan_source.plan_time_s(elapsed_s), clock)
 
     def _report(self, outcome: Outcome, message: str) -> FlightReport:
         streamed = self._plan_source is not None and not self.mission_upload

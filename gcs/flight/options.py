@@ -23,6 +23,7 @@ class Phase(StrEnum):
     PREFLIGHT = "preflight"
     TAKEOFF = "takeoff"
     GOTO_START = "goto_start"
+    AT_START = "at_start"  # a team member at its start, waiting for the team's start instant
     PLAN = "plan"
     MISSION = "mission"
     HOLD = "hold"
@@ -32,12 +33,15 @@ class Phase(StrEnum):
 @dataclass(frozen=True)
 class FlightProgress:
     """Where a flight is: its ``phase``, the plan time flown, and a line of ``detail``
-    (what it waits for, the vehicle's latest STATUSTEXT)."""
+    (what it waits for, the vehicle's latest STATUSTEXT); while the plan streams, ``plan_clock_s``:
+    the plan's flight clock (plan seconds since the plan started, before the ramps' warp; None
+    otherwise, and once a plan is slowed)."""
 
     phase: str
     plan_time_s: float
     duration_s: float
     detail: str = ""
+    plan_clock_s: float | None = None
 
 
 ProgressCallback = Callable[[FlightProgress], None]
@@ -92,6 +96,16 @@ class FlightOptions:
     commanded the plan at its own time, and the tracking watch and the on-time statistics
     judge each position at the time the vehicle measured it; on a real vehicle (time scale 1)
     the two clocks agree. "wall" plays them on the ground station's ``time.monotonic()``.
+
+    ``team_start`` makes the flight a member of a team that starts its plans together (the
+    team's start barrier, :mod:`gcs.api.teams`): once at its start, nearly stopped (and the drag
+    check passed), it stays there streaming the start setpoint in the setpoint mode, in phase
+    ``at_start`` (its progress says it is ready), until :meth:`Flight.start_plan_at` gives the
+    instant (``time.monotonic()``) its plan clock starts; ``team_start_timeout_s`` wall seconds
+    without one end it as a timeout, holding. ``plan_ramps_s`` (``(ramp_in_s, ramp_out_s)``,
+    plan seconds: :meth:`gcs.link.TimeWarp.common_ramps` of the team's plans) plays the plan
+    with the team's common ramps instead of its own, so one instant and one flight time give
+    every member the same plan time.
     """
 
     altitude_m: float
@@ -121,9 +135,13 @@ class FlightOptions:
     tracking_window_s: float = 1.0
     on_tracking: Literal["hold", "slow"] = "hold"
     plan_clock: Literal["vehicle", "wall"] = "vehicle"
+    team_start: bool = False
+    team_start_timeout_s: float = 900.0
+    plan_ramps_s: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s"):
+        for name in ("altitude_m", "time_scale", "rate_hz", "ready_timeout_s", "phase_timeout_s", "connect_timeout_s",
+                     "team_start_timeout_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -138,6 +156,9 @@ class FlightOptions:
             raise ValueError(f"plan_clock must be 'vehicle' or 'wall', got {self.plan_clock!r}")
         if not (math.isfinite(self.tracking_window_s) and self.tracking_window_s >= 0):
             raise ValueError(f"tracking_window_s must be a finite number >= 0, got {self.tracking_window_s!r}")
+        if self.plan_ramps_s is not None and not (
+                len(self.plan_ramps_s) == 2 and all(math.isfinite(r) and r >= 0 for r in self.plan_ramps_s)):
+            raise ValueError(f"plan_ramps_s must be two finite numbers >= 0 (ramp in, ramp out), got {self.plan_ramps_s!r}")
         for name in ("tracking_margin_m",):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):

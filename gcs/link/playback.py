@@ -12,15 +12,21 @@ takes ``(ramp_in_s + ramp_out_s) / 2`` longer.
 
 Ramp lengths come from the plan's end speeds and a gentle acceleration:
 ``ramp = v / accel`` (the added acceleration along the path is ``C' d2t/dtau2``).
+After its ramp in, a plan runs ``ramp_in_s / 2`` behind its flight clock; a team's plans are
+played with common ramps (:meth:`TimeWarp.common_ramps`: the longest of the team's), so the
+same flight time is the same plan time on every vehicle.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+
+RAMP_ACCEL_M_S2 = 2.0  # the acceleration along the path the ramps ask for (PlanSource's default)
 
 
 class TimedCurve(Protocol):
@@ -66,6 +72,24 @@ class TimeWarp:
         if excess > 0.5:  # keep at least half the plan at full speed
             ramp_in, ramp_out = ramp_in * 0.5 / excess, ramp_out * 0.5 / excess
         return cls(duration, ramp_in, ramp_out)
+
+    @classmethod
+    def common_ramps(cls, trajectories: Iterable[TimedCurve], *,
+                     accel_m_s2: float = RAMP_ACCEL_M_S2) -> tuple[float, float]:
+        """``(ramp_in_s, ramp_out_s)`` for plans flown on one clock: each the longest of the plans'
+        own (:meth:`for_plan`), so each plan's ramp asks at most ``accel_m_s2`` of it and
+        ``TimeWarp(duration, *ramps)`` maps one flight time to one plan time for all of them;
+        shortened together, as :meth:`for_plan` does, to keep at least half the shortest plan at
+        full speed."""
+        warps = [cls.for_plan(t, accel_m_s2=accel_m_s2) for t in trajectories]
+        if not warps:
+            raise ValueError("common_ramps needs at least one plan")
+        ramp_in = max(w.ramp_in_s for w in warps)
+        ramp_out = max(w.ramp_out_s for w in warps)
+        excess = (ramp_in + ramp_out) / 2 / min(w.duration_s for w in warps)
+        if excess > 0.5:
+            ramp_in, ramp_out = ramp_in * 0.5 / excess, ramp_out * 0.5 / excess
+        return ramp_in, ramp_out
 
     @property
     def total_s(self) -> float:

@@ -15,7 +15,8 @@ A *source* maps elapsed clock seconds since it was installed to a one-row
 ``time.monotonic()`` unless the streamer is given another: a flight gives it a
 :class:`gcs.link.VehicleClock`, so the plan is played on the vehicle's own time (a simulator
 that lags behind its speed-up is commanded the plan at its own pace); ticks stay on
-``time.monotonic()``.
+``time.monotonic()``. :meth:`SetpointStreamer.switch_at` installs a source at a given instant
+of that clock (a team's common start), its time counted from the instant, not from the tick.
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ class SetpointSource(Protocol):
 
 class PlanSource:
     """The BP on the flight clock ``tau = elapsed_s * time_scale + lead_s``, warped by a
-    :class:`~gcs.link.playback.TimeWarp` (ramps from and to a standstill, on the path);
+    :class:`~gcs.link.playback.TimeWarp` (ramps from and to a standstill, on the path: the
+    plan's own, or ``ramps_s`` = ``(ramp_in_s, ramp_out_s)``, a team's common ones);
     after the end, a hold at its last point. ``drag_per_s`` (1/s, or a callable giving it
     at each tick, e.g. :meth:`gcs.link.drag.DragEstimator.per_s`) adds ``k v`` to the
     acceleration setpoint."""
@@ -61,6 +63,7 @@ class PlanSource:
         ramp_accel_m_s2: float | None = 2.0,
         lead_s: float = 0.0,
         drag_per_s: float | Callable[[], float] = 0.0,
+        ramps_s: tuple[float, float] | None = None,
     ) -> None:
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"time_scale must be a finite number > 0, got {time_scale}")
@@ -78,7 +81,9 @@ class PlanSource:
         self.altitude_m = float(altitude_m)
         self.time_scale = float(time_scale)
         self.duration_s = float(trajectory.duration_s)
-        self.warp = TimeWarp.for_plan(trajectory, accel_m_s2=ramp_accel_m_s2)
+        # ramps_s: a team's common ramps (TimeWarp.common_ramps), else the plan's own
+        self.warp = (TimeWarp.for_plan(trajectory, accel_m_s2=ramp_accel_m_s2) if ramps_s is None
+                     else TimeWarp(self.duration_s, float(ramps_s[0]), float(ramps_s[1])))
         end = plan_setpoints(trajectory, np.array([self.duration_s]), altitude_m=altitude_m)
         self.final = hold_setpoint(end.position_ned_m[0], yaw_rad=float(end.yaw_rad[0]))
 
@@ -160,6 +165,7 @@ class SetpointStreamer:
         self._lock = threading.Lock()
         self._source: SetpointSource | None = None
         self._source_t0 = 0.0
+        self._pending: tuple[SetpointSource, float, frozenset[str] | None] | None = None  # switch_at's
         self._expected: frozenset[str] | None = None
         self._stop_evt = threading.Event()
         self._finished_evt = threading.Event()
@@ -185,8 +191,28 @@ class SetpointStreamer:
         with self._lock:
             self._source = source
             self._source_t0 = self.clock()
+            self._pending = None
             self._expected = None if expected_modes is None else frozenset(m.upper() for m in expected_modes)
             self._finished_evt.clear()
+
+    def switch_at(self, source: SetpointSource, at: float, *,
+                  expected_modes: set[str] | frozenset[str] | None) -> None:
+        """Replace the source at ``at`` on the streamer's clock (``clock()``): until then the current
+        source is streamed; from the first tick at or after ``at`` the new one, its elapsed time
+        counted from ``at`` itself (not from that tick), so two streamers given one instant play
+        their sources on one clock. ``at`` already past: from the next tick, counted from ``at``.
+        :meth:`switch` before then cancels it."""
+        if not math.isfinite(at):
+            raise ValueError(f"switch_at needs a finite clock time, got {at!r}")
+        modes = None if expected_modes is None else frozenset(m.upper() for m in expected_modes)
+        with self._lock:
+            self._pending = (source, float(at), modes)
+
+    @property
+    def switch_pending(self) -> bool:
+        """A :meth:`switch_at` source waits for its instant."""
+        with self._lock:
+            return self._pending is not None
 
     def expect_modes(self, expected_modes: set[str] | frozenset[str] | None) -> None:
         """Change the allowed modes without touching the source."""
@@ -250,6 +276,10 @@ class SetpointStreamer:
 
     def _tick(self) -> bool:
         with self._lock:
+            if self._pending is not None and self.clock() >= self._pending[1]:
+                self._source, self._source_t0, self._expected = self._pending
+                self._pending = None
+                self._finished_evt.clear()
             source, t_src0, expected = self._source, self._source_t0, self._expected
         state = self._link.state
         if self._link.heartbeat_lost or state.heartbeat_age_s() > self.heartbeat_timeout_s:

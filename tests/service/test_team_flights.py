@@ -19,6 +19,8 @@ from websockets.sync.client import connect
 
 from gcs.api.server import ServiceProcess
 from gcs.cli.demo_cmd import scenario_mission
+from gcs.link import TimeWarp
+from planner import PlanFile
 
 API = "/api/v1"
 TIME_SCALE = 4.0
@@ -26,6 +28,7 @@ HEARTBEAT_TIMEOUT_S = 3.0  # the default; the fakes send a heartbeat a second, f
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
 DONE = ("succeeded", "held", "failed", "aborted", "interrupted")
+CLOCK_SPREAD_MAX_S = 0.25 * TIME_SCALE  # plan seconds: see _clock_spread_s and docs/api.md#team-flights
 
 
 def team_mission(size: int) -> dict[str, Any]:
@@ -79,29 +82,49 @@ def _team(c: httpx.Client, tid: int) -> dict[str, Any]:
 
 
 def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
-    """Wait for the start gate: every member held at its start, then all resumed from one plan time."""
+    """Wait for the start barrier: every member at its start, waiting (phase ``at_start``), then all
+    their plan clocks started at one instant; each member keeps its one flight (no hold, no hand-over)."""
     until(lambda: _team(c, tid)["start_gate"].startswith("opened"), 90, "the team's start gate opened")
     team = _team(c, tid)
-    assert team["start_gate"].startswith("opened: " + ", ".join(m["name"] for m in team["members"]) + " resumed "
-                                         "at once from plan time "), team["start_gate"]
-    assert [len(m["flights"]) for m in team["members"]] == [2] * size, team
-    common = float(team["start_gate"].split("from plan time ")[1].split(" s")[0])
+    assert team["start_gate"].startswith("opened: " + ", ".join(m["name"] for m in team["members"])
+                                         + " started their plans on one clock at "), team["start_gate"]
+    assert [len(m["flights"]) for m in team["members"]] == [1] * size, team
     for m in team["members"]:
-        gate = _ok(c.get(f"{API}/flights/{m['flights'][0]}"))
-        assert gate["status"] == "held", gate  # held at its start by the gate, then flown on by a new flight
-    return {**team, "common_plan_time_s": common}
+        flight = _ok(c.get(f"{API}/flights/{m['flight_id']}"))
+        assert flight["status"] in ("starting", "running"), flight
+    return team
 
 
-def _clock_spread_s(c: httpx.Client, mid: int, flight_ids: list[int]) -> float:
-    """The members' plan times in one live snapshot (the vehicle processes' own clocks, 10 Hz),
-    once all fly their plans: the largest difference between two, plan seconds."""
+def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], *,
+                    seconds: float = 3.0) -> tuple[float, float, int]:
+    """How far apart the members' plans run once all fly them, for ``seconds``: the largest
+    ``plan_clock_spread_s`` of the team flight (its members' plan clocks, carried to one instant),
+    polled at 10 Hz; and the largest difference of their plan times in the live stream's snapshots
+    (each carried to one instant at the time scale) once every member is past the team's ramp in,
+    where plan time runs at the clock's rate (three snapshots at least). Plan seconds both, and how
+    many snapshots gave the second."""
+    plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
+    ramp_in, _ = TimeWarp.common_ramps([PlanFile.model_validate(v["plan"]).trajectory() for v in plan["vehicles"]])
+    clocks: list[float] = []
+    times_worst, snaps, deadline_clock = 0.0, 0, math.inf
     with connect(f"ws://{str(c.base_url).removeprefix('http://').rstrip('/')}{API}/stream?mission_id={mid}") as ws:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            snap = {f["flight_id"]: f for f in json.loads(ws.recv(timeout=10))["flights"]}
-            if all(snap.get(f, {}).get("phase") == "plan" and snap[f]["plan_time_s"] > 0 for f in flight_ids):
-                times = [snap[f]["plan_time_s"] for f in flight_ids]
-                return max(times) - min(times)
+        while time.monotonic() < deadline and (not clocks or time.monotonic() < deadline_clock or snaps < 3):
+            spread = _team(c, tid)["plan_clock_spread_s"]
+            if spread is not None:
+                if not clocks:
+                    deadline_clock = time.monotonic() + seconds
+                clocks.append(float(spread))
+            try:
+                snap = {f["flight_id"]: f for f in json.loads(ws.recv(timeout=0.1))["flights"]}
+            except TimeoutError:
+                continue
+            if all(snap.get(f, {}).get("phase") == "plan" and snap[f]["plan_time_s"] > ramp_in for f in flight_ids):
+                ref = max(snap[f]["time_unix_s"] for f in flight_ids)
+                times = [snap[f]["plan_time_s"] + (ref - snap[f]["time_unix_s"]) * TIME_SCALE for f in flight_ids]
+                times_worst, snaps = max(times_worst, max(times) - min(times)), snaps + 1
+    if clocks:
+        return max(clocks), times_worst, snaps
     states = [(f, _ok(c.get(f"{API}/flights/{f}"))["status"], _ok(c.get(f"{API}/flights/{f}"))["message"])
               for f in flight_ids]
     raise AssertionError(f"flights {flight_ids} not all flying their plans within 30 s: {states}")
@@ -218,12 +241,12 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     gate = _gate_opened(c, tid, 3)
     flights = {m["name"]: m["flight_id"] for m in gate["members"]}
 
-    spread = _clock_spread_s(c, mid, list(flights.values()))
-    print(f"mixed team's plan clocks after the start gate: {spread:.3f} s apart (plan time, time scale "
-          f"{TIME_SCALE:g}); the service says {_team(c, tid)['plan_clock_spread_s']}")
-    # the resumes' hand-overs apart (an ArduCopter's is the slowest), not the take-offs and transits
-    # (without the gate the last member began its plan about 28 plan seconds after the first)
-    assert spread <= 2.0 * TIME_SCALE
+    spread, times, snaps = _clock_spread_s(c, tid, mid, list(flights.values()))
+    print(f"mixed team's plan clocks after the start barrier: {spread:.3f} s apart at most, plan times "
+          f"{times:.3f} s in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
+    # one instant for every member's plan clock (without the barrier the last member began its plan
+    # about 28 plan seconds after the first; with a hold and a resume per member, 4-10 s)
+    assert spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_MAX_S
     until(lambda: _past(c, flights.values(), 0.15), 60, "every member flying its plan")
     # one scan from each vehicle's telemetry: all three into the mission's one map
     scans = []
@@ -258,7 +281,8 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     for name in ("alpha", "charlie"):
         flight = _ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
         assert (flight["team_flight_id"], flight["team_member"], flight["plan_id"]) == (tid, name, job["plan_id"])
-        assert flight["report"]["plan_offset_s"] == pytest.approx(gate["common_plan_time_s"], abs=0.01)
+        assert flight["report"]["plan_offset_s"] == 0.0  # its one flight flew the whole plan from the barrier
+        assert [e for e in flight["report"]["events"] if e["kind"] == "team_start"], name
         assert flight["report"]["outcome"] == "completed" and not [
             e for e in flight["report"]["events"] if e["kind"] == "heartbeat_lost"], name
 
@@ -274,13 +298,14 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
                                                       "set_vehicle_limits": True}),
               201)["id"]
     first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
-    gated = {m["name"]: m["flights"][0] for m in _team(c, tid)["members"]}
-    spread = _clock_spread_s(c, mid, list(first.values()))
-    print(f"two PX4s' plan clocks after the start gate: {spread:.3f} s apart (plan time, time scale {TIME_SCALE:g})")
-    assert spread <= 1.0 * TIME_SCALE
+    spread, times, snaps = _clock_spread_s(c, tid, mid, list(first.values()), seconds=1.0)  # the rest for the hold
+    print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most, plan times {times:.3f} s "
+          f"in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
+    assert spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_MAX_S
     until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
-    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held["results"]
+    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], \
+        [(r["name"], r["message"]) for r in held["results"]]
     until(lambda: _team(c, tid)["status"] == "held", 30, "the team held")
     for vid in vids.values():
         assert _ok(c.get(f"{API}/vehicles/{vid}/state"))["mode"] == HOLD["px4"]
@@ -294,7 +319,7 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     assert team["status"] == "flying"
     now = {m["name"]: m["flight_id"] for m in team["members"]}
     assert all(now[n] != first[n] for n in now)
-    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [gated[n], first[n], now[n]] for n in now}
+    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [first[n], now[n]] for n in now}
 
     # one vehicle home: the member flight's own route; the other flies on
     home = _ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))

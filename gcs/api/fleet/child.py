@@ -316,7 +316,8 @@ class VehicleWorker:
 
     def op_start(self, token: str, flight_id: int, plan: dict[str, Any], mission: dict[str, Any],
                  time_scale: float, policy: Literal["hold", "rtl"], airborne_handover: bool, plan_offset_s: float,
-                 log_dir: str, adaptive: dict[str, Any] | None = None) -> None:
+                 log_dir: str, adaptive: dict[str, Any] | None = None,
+                 team_start: dict[str, Any] | None = None) -> None:
         with self._lock:
             stack = self._prepared.pop(token, contextlib.ExitStack())
         try:
@@ -333,7 +334,7 @@ class VehicleWorker:
                 plan_offset_s=plan_offset_s, cleanup=lambda: self._restore(stack), adaptive=adaptive,
                 on_replan=lambda record: self.events.put({"kind": "replan", "flight_id": flight_id,
                                                           "record": record}),
-                vehicle_limits=limits,
+                vehicle_limits=limits, team_start=team_start,
             )
         except ReplanError as exc:
             self._restore(stack)
@@ -360,6 +361,15 @@ class VehicleWorker:
 
     def op_abort(self, flight_id: int) -> None:
         self._active(flight_id).abort()
+
+    def op_start_plan(self, flight_id: int, at_unix_s: float) -> dict[str, Any]:
+        """A team's start barrier: start the plan clock of ``flight_id``, waiting at its start, at
+        ``at_unix_s`` (``time.time()``); the answer says how far ahead of the instant it came."""
+        handle = self._active(flight_id)
+        lead = handle.start_plan_at(float(at_unix_s))
+        if lead is None:
+            raise Refused(f"flight {flight_id} is not waiting at its start (phase {handle.progress()['phase']})")
+        return {"lead_s": round(lead, 4)}
 
     def _active(self, flight_id: int) -> flying.FlightHandle:
         with self._lock:

@@ -86,6 +86,7 @@ class PreparedFlight:
     adaptive: dict[str, Any] | None
     setup: dict[str, Any]
     team: tuple[int, str] | None
+    team_start: dict[str, Any] | None = None  # a member of a team's start barrier (gcs.api.teams)
 
 
 class Fleet:
@@ -554,7 +555,8 @@ class Fleet:
             p.proc.request("start", timeout_s=REQUEST_TIMEOUT_S, token=p.token, flight_id=row.id, plan=p.body,
                            mission=p.plan.planned_mission, time_scale=p.time_scale, policy=p.policy,
                            airborne_handover=p.airborne_handover, plan_offset_s=p.plan_offset_s,
-                           log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"), adaptive=p.adaptive)
+                           log_dir=str(Path(self._settings.data_dir) / f"flight-{row.id}"), adaptive=p.adaptive,
+                           team_start=p.team_start)
         except BaseException as exc:
             self._undo_start(p.proc, p.vehicle_id, p.token, row, exc)
             raise
@@ -608,6 +610,23 @@ class Fleet:
                                                  Flight.status.in_(ACTIVE_FLIGHT_STATES)).values(**values))
         with self._sessions() as session:
             return session.get(Flight, flight_id) or row
+
+    def start_plan(self, flight_id: int, *, at_unix_s: float) -> float:
+        """A team's start barrier: start the plan clock of flight ``flight_id`` (waiting at its start)
+        at ``at_unix_s`` (``time.time()``); how many seconds ahead of that instant its vehicle process
+        got it (negative: late). 409 when the flight is not active or not waiting at its start."""
+        with self._sessions() as session:
+            row = session.get(Flight, flight_id)
+            if row is None:
+                raise NotFound(f"no flight with id {flight_id}")
+            vehicle_id = row.vehicle_id
+        with self._lock:
+            active = self._flights.get(vehicle_id)
+        if active is None or active.flight_id != flight_id:
+            raise Conflict(f"flight {flight_id} is not active: it cannot start its plan")
+        out = self.process(vehicle_id).request("start_plan", timeout_s=REQUEST_TIMEOUT_S, flight_id=flight_id,
+                                               at_unix_s=at_unix_s)
+        return float(out["lead_s"])
 
     def rtl(self, flight_id: int, *, time_scale: float | None = None) -> Flight:
         """Return flight ``flight_id``'s vehicle to launch: the flight is aborted (streaming stops, its

@@ -5,7 +5,8 @@
 
     {"type": "snapshot", "time": <unix s>,
      "vehicles": [{"vehicle_id", "connected", "mode", "armed", "position_m", "altitude_m", "heading_deg", ...}],
-     "flights": [{"flight_id", "mission_id", "vehicle_id", "phase", "plan_time_s", "fraction", "streaming"}],
+     "flights": [{"flight_id", "mission_id", "vehicle_id", "phase", "plan_time_s", "fraction", "streaming",
+                  "detail", "plan_clock_s", "time_unix_s"}],
      "maps": [{"mission_id", "peak": {"position_m", "cell", "probability"}}]}
 
 Only in-memory state is read (no database access on the event loop). With replicas on one
