@@ -358,11 +358,12 @@ class TeamFlightOut(BaseModel):
     failed: list[str] = Field(description="members whose current flight failed or was interrupted")
     link_lost: list[str] = Field(description="members whose vehicle's link was lost")
     start_gate: str = Field(
-        description="the common start: each member holds at its start until all are at theirs, then all "
-                    "resume at once (their second flight flies the plan); what it did so far")
+        description="the start barrier: each member waits at its start (phase at_start) until all are at "
+                    "theirs, then one instant starts every member's plan clock; what it did so far")
     plan_clock_spread_s: float | None = Field(
         default=None, description="how far apart the members' plan clocks are now, plan seconds (from the "
-                                  "vehicle processes' progress; null unless two or more fly their plans)")
+                                  "vehicle processes' progress, carried to one instant; null unless two "
+                                  "or more fly their plans)")
     created_at: datetime
     links: dict[str, str]
 

@@ -6,7 +6,9 @@ anything flies: the plan certified feasible, every team vehicle given exactly on
 vehicle and each vehicle once, each vehicle free, each vehicle's plan within its endurance and
 its certificate recomputed; then every vehicle is prepared in its own process (its limits read and
 checked, raised when asked: :meth:`Fleet.prepare`), and only when every one is ready are the
-flights started, so a refusal starts none and changes nothing on any vehicle.
+flights started, so a refusal starts none and changes nothing on any vehicle. The members then
+pass the team's start barrier (:class:`StartGate`): each waits at its start until all are at
+theirs, and one instant starts every member's plan clock.
 
 Each member flight is an ordinary flight of its own vehicle process (``flights.team_flight_id``
 and ``team_member``): hold, resume, abort and RTL act on one member through ``/flights/{id}`` and

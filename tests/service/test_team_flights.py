@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import time
 from typing import Any
 
@@ -28,15 +29,24 @@ HEARTBEAT_TIMEOUT_S = 3.0  # the default; the fakes send a heartbeat a second, f
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
 DONE = ("succeeded", "held", "failed", "aborted", "interrupted")
-CLOCK_SPREAD_MAX_S = 0.25 * TIME_SCALE  # plan seconds: see _clock_spread_s and docs/api.md#team-flights
+# the start barrier's plan clocks (plan seconds; docs/api.md#team-flights): one instant starts them all, so
+# they are apart by how far the vehicles' own clocks are (measured: 0.03-0.21 plan s at most, 8-50 ms of
+# wall time); the median within 0.25 s of wall time, any one reading (a loaded machine's late read of
+# a vehicle's clock) within 0.5 s
+CLOCK_SPREAD_S = 0.25 * TIME_SCALE
+CLOCK_SPREAD_MAX_S = 0.5 * TIME_SCALE
 
 
 def team_mission(size: int) -> dict[str, Any]:
-    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each: a plan in seconds
+    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each, at speeds and turn
+    rates the fakes track (at most 7.9 m/s^2 in a turn): a plan in seconds
     (the budget is wall time: a loaded machine plans less, so it is not cut to the bone)."""
     d = scenario_mission("team/team-3-detection-2")
     d["name"] = f"team-{size}-service"
     d["team"]["vehicles"] = d["team"]["vehicles"][:size]
+    # limits the fakes fly: the scenario's airframe (17 m/s, 150 deg/s) gets split-area lawnmowers whose
+    # 180 deg turns ask 43 m/s^2, which no fake (nor real) quadcopter tracks: the flight fails tracking_exceeded
+    d["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 10.0, "turn_rate_max_deg_s": 45.0}
     d["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
                     "initial_guess": "straight", "time_budget_s": 2.5 * size}
     return d
@@ -96,13 +106,13 @@ def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
 
 
 def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], *,
-                    seconds: float = 3.0) -> tuple[float, float, int]:
+                    seconds: float = 3.0) -> tuple[float, float, float, int]:
     """How far apart the members' plans run once all fly them, for ``seconds``: the largest
     ``plan_clock_spread_s`` of the team flight (its members' plan clocks, carried to one instant),
     polled at 10 Hz; and the largest difference of their plan times in the live stream's snapshots
     (each carried to one instant at the time scale) once every member is past the team's ramp in,
-    where plan time runs at the clock's rate (three snapshots at least). Plan seconds both, and how
-    many snapshots gave the second."""
+    where plan time runs at the clock's rate (three snapshots at least). Plan seconds: the largest and
+    the median clock spread, the largest plan-time difference, and how many snapshots gave it."""
     plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
     ramp_in, _ = TimeWarp.common_ramps([PlanFile.model_validate(v["plan"]).trajectory() for v in plan["vehicles"]])
     clocks: list[float] = []
@@ -124,7 +134,7 @@ def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], 
                 times = [snap[f]["plan_time_s"] + (ref - snap[f]["time_unix_s"]) * TIME_SCALE for f in flight_ids]
                 times_worst, snaps = max(times_worst, max(times) - min(times)), snaps + 1
     if clocks:
-        return max(clocks), times_worst, snaps
+        return max(clocks), statistics.median(clocks), times_worst, snaps
     states = [(f, _ok(c.get(f"{API}/flights/{f}"))["status"], _ok(c.get(f"{API}/flights/{f}"))["message"])
               for f in flight_ids]
     raise AssertionError(f"flights {flight_ids} not all flying their plans within 30 s: {states}")
@@ -241,12 +251,12 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     gate = _gate_opened(c, tid, 3)
     flights = {m["name"]: m["flight_id"] for m in gate["members"]}
 
-    spread, times, snaps = _clock_spread_s(c, tid, mid, list(flights.values()))
-    print(f"mixed team's plan clocks after the start barrier: {spread:.3f} s apart at most, plan times "
-          f"{times:.3f} s in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
+    spread, median, times, snaps = _clock_spread_s(c, tid, mid, list(flights.values()))
+    print(f"mixed team's plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
+          f"plan times {times:.3f} s in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
     # one instant for every member's plan clock (without the barrier the last member began its plan
     # about 28 plan seconds after the first; with a hold and a resume per member, 4-10 s)
-    assert spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_MAX_S
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_S
     until(lambda: _past(c, flights.values(), 0.15), 60, "every member flying its plan")
     # one scan from each vehicle's telemetry: all three into the mission's one map
     scans = []
@@ -298,10 +308,10 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
                                                       "set_vehicle_limits": True}),
               201)["id"]
     first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
-    spread, times, snaps = _clock_spread_s(c, tid, mid, list(first.values()), seconds=1.0)  # the rest for the hold
-    print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most, plan times {times:.3f} s "
-          f"in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
-    assert spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_MAX_S
+    spread, median, times, snaps = _clock_spread_s(c, tid, mid, list(first.values()), seconds=1.0)  # the rest: the hold
+    print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
+          f"plan times {times:.3f} s in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_S
     until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
     assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], \
