@@ -63,6 +63,7 @@ from gcs.link import (
     SetpointStreamer,
     Stream,
     VehicleClock,
+    VehicleHome,
     VehicleLink,
     VehicleState,
     check_streams,
@@ -126,8 +127,10 @@ class Flight:
         # the flight clock: the vehicle's own time (plan_clock "vehicle", the default) or ours
         self.clock = (VehicleClock(time_scale=self.time_scale, pending=getattr(link.transport, "pending", None))
                       if options.plan_clock == "vehicle" else None)
+        # with an origin, an autopilot that flies GLOBAL_RELATIVE_ALT off its height above home (PX4)
+        # is sent LOCAL_NED about its home instead (Flavor.setpoints_about_home)
         self.streamer = SetpointStreamer(
-            link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=options.rate_hz,
+            link, SetpointEncoder(link.mav, plane=self.plane, home=self._home_for_setpoints), rate_hz=options.rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
             clock=self.clock.now if self.clock is not None else time.monotonic,
         )
@@ -387,11 +390,37 @@ class Flight:
 
     def _wait_altitude(self, what: str) -> None:
         tol = self.options.altitude_tolerance_m
-        self._wait(
-            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= tol,
-            timeout_s=self.options.phase_timeout_s / self.time_scale, what=what,
-        )
-        self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
+
+        def there(s: VehicleState) -> bool:
+            height = self._about_home_height_m(s)
+            height = s.altitude_m if height is None else height
+            return height is not None and abs(height - self.altitude_m) <= tol
+
+        self._wait(there, timeout_s=self.options.phase_timeout_s / self.time_scale, what=what)
+        s = self.link.state
+        height = self._about_home_height_m(s)
+        self._event("altitude_reached", f"{s.altitude_m:.2f} m" if height is None else f"{height:.2f} m above home")
+
+    def _about_home(self) -> bool:
+        """Setpoints go out about the vehicle's home (a mission origin and ``Flavor.setpoints_about_home``)."""
+        return self.plane is not None and self._flavor is not None and self._flavor.setpoints_about_home
+
+    def _home_for_setpoints(self) -> VehicleHome | None:
+        """The vehicle's home for the setpoint encoder (the streamer's thread), None: GLOBAL_INT."""
+        if not self._about_home():
+            return None
+        s = self.link.state
+        if s.home_lat_deg is None or s.home_lon_deg is None or s.home_position_ned_m is None:
+            return None
+        ned = s.home_position_ned_m
+        return VehicleHome(float(s.home_lat_deg), float(s.home_lon_deg), (float(ned[0]), float(ned[1]), float(ned[2])))
+
+    def _about_home_height_m(self, s: VehicleState) -> float | None:
+        """Setpoints about home: the height above home in the vehicle's own local frame, the one its
+        setpoints are written in and it regulates (None otherwise, or while no home is known)."""
+        if not self._about_home() or s.home_position_ned_m is None or s.position_ned_m is None:
+            return None
+        return float(s.home_position_ned_m[2] - s.position_ned_m[2])
 
     def _position_for_setpoints(self, s: VehicleState) -> np.ndarray:
         pos = self._mission_ned(s)
@@ -404,11 +433,15 @@ class Flight:
         (from its latitude and longitude when the mission has an origin: the autopilot's own local
         frame starts at its home, which need not be the origin), down from its local frame, or
         with an origin minus its altitude above home (GLOBAL_RELATIVE_ALT setpoints: the local
-        frame's height can be off it by most of a metre on PX4 SIH)."""
+        frame's height can be off it by most of a metre on PX4 SIH); with setpoints about home
+        (PX4 with an origin), the height above home in its local frame, the one it regulates)."""
         xy = self._mission_xy(s)
         if xy is None:
             return None
-        if self.plane is not None and s.alt_rel_m is not None:
+        height = self._about_home_height_m(s)
+        if height is not None:
+            down = -height
+        elif self.plane is not None and s.alt_rel_m is not None:
             down = -float(s.alt_rel_m)
         elif s.position_ned_m is not None:
             down = float(s.position_ned_m[2])
@@ -909,7 +942,8 @@ class Flight:
                 "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s, "drag_per_s": self.options.drag_per_s,
                 "drag_ff": self._drag_summary(), "plan_clock": self._clock_summary(),
                 "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
-                "frame": "global_int" if self.plane is not None else "local_ned",
+                "frame": ("local_ned_about_home" if self._about_home() else "global_int") if self.plane is not None
+                else "local_ned",
                 "tracking_margin_m": self.options.margin_m, "on_tracking": self.options.on_tracking,
                 "tracking_error_max_m": round(self.tracking_error_max_m, 3),
                 "transit": None if self.transit is None else {

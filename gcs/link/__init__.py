@@ -92,6 +92,7 @@ if TYPE_CHECKING:
         LocalTangentPlane,
         SetpointEncoder,
         Setpoints,
+        VehicleHome,
         hold_setpoint,
         plan_setpoints,
     )
@@ -169,6 +170,7 @@ _MODULE_OF = {
     "LocalTangentPlane": "gcs.link.setpoints",
     "SetpointEncoder": "gcs.link.setpoints",
     "Setpoints": "gcs.link.setpoints",
+    "VehicleHome": "gcs.link.setpoints",
     "hold_setpoint": "gcs.link.setpoints",
     "plan_setpoints": "gcs.link.setpoints",
     "ConstantSource": "gcs.link.streamer",
@@ -231,6 +233,7 @@ __all__ = [
     "UdpOutTransport",
     "UnexpectedMode",
     "VehicleClock",
+    "VehicleHome",
     "VehicleLimits",
     "VehicleLink",
     "VehicleState",

@@ -184,6 +184,12 @@ class Flavor:
     # the drag in its velocity controller (measured on ArduCopter 4.7 SITL at speed-up 4, a 9 m/s
     # pattern: on-time p95 0.76 m without k v, 6.6 m with it): the estimate is only recorded there
     drag_feed_forward: bool = False
+    # with a mission origin, position targets go out in the autopilot's own LOCAL_NED frame tied to
+    # the globe at its home (SetpointEncoder ``home``), not as GLOBAL_RELATIVE_ALT: PX4 v1.15 SIH holds
+    # a GLOBAL_RELATIVE_ALT height off the height above home it then reports, by twice its home's
+    # offset from its local origin (measured: 20 m commanded, 24 m flown, home 1.97 m below the
+    # origin; 0.7-1.2 m on other boots), while its local frame and HOME_POSITION agree with it
+    setpoints_about_home: bool = False
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -227,6 +233,7 @@ PX4 = Flavor(
     stream_groups=False,
     param_encoding="bytewise",
     drag_feed_forward=True,
+    setpoints_about_home=True,
     # COM_OBL_RC_ACT: 5 is Hold; 3 Return, 4 Land and 5 are an operator's pilot-free choice
     offboard_loss=OffboardLossParam("COM_OBL_RC_ACT", hold=5, kept={3: "Return", 4: "Land", 5: "Hold"}),
     unsigned_through=(1, 15),  # signing came after v1.15 (mavlink_sign_control.cpp)

@@ -11,11 +11,14 @@ maps the mission plane to WGS-84 with pyproj's azimuthal equidistant
 projection about the origin (exact distances and bearings from the origin;
 well under a centimetre from a true tangent plane over a few km) and targets
 go out as SET_POSITION_TARGET_GLOBAL_INT in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-(altitude above home, as the mission's ``flight_altitude_m`` means).
+(altitude above home, as the mission's ``flight_altitude_m`` means), or, for an autopilot that
+holds such a height off its height above home (``Flavor.setpoints_about_home``: PX4), as
+LOCAL_NED in its own frame tied to the globe at its home (:class:`AboutHome`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -160,19 +163,62 @@ class LocalTangentPlane:
         return np.column_stack([np.asarray(x, dtype=float), np.asarray(y, dtype=float)])
 
 
-class SetpointEncoder:
-    """Builds the MAVLink message for one setpoint: LOCAL_NED, or GLOBAL_INT with a ``plane``."""
+@dataclass(frozen=True)
+class VehicleHome:
+    """Where an autopilot's home is: WGS-84 (HOME_POSITION's latitude and longitude) and in its
+    own LOCAL_NED frame (HOME_POSITION's x, y, z)."""
 
-    def __init__(self, mav: Any, *, plane: LocalTangentPlane | None = None) -> None:
+    lat_deg: float
+    lon_deg: float
+    ned_m: tuple[float, float, float]
+
+
+class AboutHome:
+    """The mission frame (about the mission's origin) -> an autopilot's own LOCAL_NED frame, tied to
+    the globe at its home: a mission point's WGS-84 position, north and east of home on a tangent
+    plane at home, plus home's local position; the height above home (the mission's altitude)
+    plus home's local down. The planes at each home are kept (a home moves when the vehicle arms)."""
+
+    def __init__(self, plane: LocalTangentPlane) -> None:
+        self.plane = plane
+        self._planes: dict[tuple[float, float], LocalTangentPlane] = {}
+
+    def local_ned(self, position_ned_m: np.ndarray, home: VehicleHome) -> np.ndarray:
+        """Mission-frame NED ``(3,)`` (down = minus the height above home) -> the autopilot's LOCAL_NED ``(3,)``."""
+        key = (home.lat_deg, home.lon_deg)
+        at_home = self._planes.get(key)
+        if at_home is None:
+            if len(self._planes) > 8:
+                self._planes.clear()
+            at_home = self._planes[key] = LocalTangentPlane(lat_deg=home.lat_deg, lon_deg=home.lon_deg)
+        pos = np.asarray(position_ned_m, dtype=float).reshape(3)
+        lat, lon = self.plane.to_geodetic(ned_to_mission(pos.reshape(1, 3)))
+        east, north = at_home.to_mission(lat, lon)[0]
+        return np.array([north + home.ned_m[0], east + home.ned_m[1], pos[2] + home.ned_m[2]])
+
+
+class SetpointEncoder:
+    """Builds the MAVLink message for one setpoint: LOCAL_NED, or GLOBAL_INT with a ``plane``;
+    with a ``plane`` and ``home`` (a callable giving the autopilot's :class:`VehicleHome`, None while it is
+    not known) LOCAL_NED in the autopilot's own frame about its home (:class:`AboutHome`), GLOBAL_INT
+    while no home is known."""
+
+    def __init__(self, mav: Any, *, plane: LocalTangentPlane | None = None,
+                 home: Callable[[], VehicleHome | None] | None = None) -> None:
         self._mav = mav
         self.plane = plane
+        self.home = home
+        self._about = AboutHome(plane) if plane is not None and home is not None else None
 
     def encode(self, sp: Setpoints, *, time_boot_ms: int, target_system: int, target_component: int) -> Any:
         """Message for the first (only) row of ``sp``."""
         pos, vel, acc = sp.position_ned_m[0], sp.velocity_ned_m_s[0], sp.accel_ned_m_s2[0]
         yaw, yaw_rate = float(sp.yaw_rad[0]), float(sp.yaw_rate_rad_s[0])
         stamp = int(time_boot_ms) & 0xFFFFFFFF
-        if self.plane is None:
+        home = self.home() if self._about is not None and self.home is not None else None
+        if home is not None and self._about is not None:
+            pos = self._about.local_ned(pos, home)
+        if self.plane is None or home is not None:
             return self._mav.set_position_target_local_ned_encode(
                 stamp, target_system, target_component, MAV_FRAME_LOCAL_NED, sp.type_mask,
                 *map(float, pos), *map(float, vel), *map(float, acc), yaw, yaw_rate,
