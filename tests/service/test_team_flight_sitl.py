@@ -3,8 +3,9 @@ ports, fly one team plan through a real ``gcs serve`` (uvicorn on 127.0.0.1), al
 clock (time scale 1: PX4 SIH runs in real time, so ArduCopter does too).
 
 Each autopilot boots at its own home, a few metres behind its vehicle's start, in one frame whose
-origin the mission names. An observer polls every vehicle's telemetry through the API while the
-team flies; from what it saw:
+origin the mission names; the members pass the team's start barrier (each waits at its start, one
+instant starts every plan clock). An observer polls every vehicle's telemetry through the API while
+the team flies; from what it saw (positions from latitude and longitude, in the mission's frame):
 
 - the team flight completes and every member's cross-track p95 is within 1.5 m;
 - the closest two vehicles came while both flew their plans is at least the separation distance
@@ -21,6 +22,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import statistics
 import threading
 import time
 from collections.abc import Iterator
@@ -39,12 +41,10 @@ from gcs.link import LocalTangentPlane
 from sitl_fixtures import real_sitl
 from tests.flight.relay import UdpRelay
 
-# A known defect (#19), kept visible: with a mission origin the setpoints are GLOBAL_INT, and the two
-# PX4 SIH hover 0.7-1.2 m off the commanded height above home on the start point (ArduCopter does
-# not), so their at-start check never passes and the flights end "go to the start point not done
-# after 120 s". Strict: when the frames agree the tests pass, and this mark must go.
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("service-team-sitl"),
-              pytest.mark.xfail(strict=True, reason="#19: PX4 SIH off its GLOBAL_INT height at the start point")]
+# Each PX4 flies LOCAL_NED setpoints about its own home (gcs.link Flavor.setpoints_about_home): with
+# GLOBAL_RELATIVE_ALT ones, PX4 v1.15 SIH held its height 0.7-4 m off the commanded height above home,
+# so its at-start check never passed (this test was a strict xfail until then)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("service-team-sitl")]
 
 API = "/api/v1"
 ORIGIN = {"lat_deg": 45.0, "lon_deg": 7.0, "alt_m": 0.0}
@@ -80,13 +80,18 @@ def _homes(mission: dict[str, Any]) -> dict[str, tuple[float, float, float, floa
 
 
 class _Observer:
-    """Every vehicle's position (mission frame, from the service's telemetry) and its flight's
-    phase, sampled together every 0.1 s of wall time."""
+    """Every vehicle's position (mission frame, from the latitude and longitude in the service's
+    telemetry: each autopilot's local frame starts at its own home, so its local position says
+    nothing of where it is next to the others), its flight's phase and the team's plan-clock
+    spread, sampled together every 0.1 s of wall time."""
 
     def __init__(self, client: httpx.Client, vehicles: dict[str, int]) -> None:
         self.client, self.vehicles = client, vehicles
         self.flights: dict[str, int] = {}
+        self.team_flight: int | None = None
         self.samples: list[dict[str, Any]] = []
+        self.spreads: list[float] = []
+        self._plane = LocalTangentPlane(lat_deg=ORIGIN["lat_deg"], lon_deg=ORIGIN["lon_deg"])
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="team-observer", daemon=True)
 
@@ -108,9 +113,20 @@ class _Observer:
                     flight = self.client.get(f"{API}/flights/{fid}").json() if fid else {}
                 except (httpx.HTTPError, ValueError):
                     continue
-                row[name] = {"xy": state.get("position_m"), "alt": state.get("altitude_m"),
+                xy = None
+                if state.get("lat_deg") is not None and state.get("lon_deg") is not None:
+                    xy = [float(v) for v in self._plane.to_mission(np.array([state["lat_deg"]]),
+                                                                   np.array([state["lon_deg"]]))[0]]
+                row[name] = {"xy": xy, "alt": state.get("altitude_m"),
                              "flying_plan": flight.get("status") == "running" and flight.get("progress", 0) > 0}
             self.samples.append(row)
+            if self.team_flight is not None:
+                try:
+                    spread = self.client.get(f"{API}/team-flights/{self.team_flight}").json().get("plan_clock_spread_s")
+                except (httpx.HTTPError, ValueError):
+                    continue
+                if spread is not None:
+                    self.spreads.append(float(spread))
 
     def closest_in_plan_m(self) -> dict[tuple[str, str], float]:
         """The closest each pair came while both flew their plans."""
@@ -174,6 +190,7 @@ def _fly(team: dict[str, Any], *, cut_after_fraction: float | None = None) -> tu
     assert started.status_code == 201, started.text
     tid = started.json()["id"]
     with _Observer(c, vids) as observer:
+        observer.team_flight = tid
         # PX4 SIH refuses to arm for 20-30 s after its boot, then take-off, the way to each start, the gate
         until(lambda: c.get(f"{API}/team-flights/{tid}").json()["start_gate"].startswith("opened"), 240,
               "the team's start gate")
@@ -199,9 +216,11 @@ def _why(c: httpx.Client, result: dict[str, Any]) -> str:
 
 
 def _report(c: httpx.Client, flight_id: int) -> dict[str, Any]:
-    flight = c.get(f"{API}/flights/{flight_id}").json()
-    assert flight["report"] is not None, flight
-    return flight
+    """The flight with its report: a member whose link was lost is failed at once, and its vehicle
+    process writes the report when the flight gives the link up (30 s) or the link returns."""
+    until(lambda: c.get(f"{API}/flights/{flight_id}").json()["report"] is not None, 60,
+          f"flight {flight_id}'s report")
+    return c.get(f"{API}/flights/{flight_id}").json()
 
 
 def test_a_team_of_two_px4_and_one_ardupilot_flies_apart_and_on_its_paths(team) -> None:
@@ -209,18 +228,20 @@ def test_a_team_of_two_px4_and_one_ardupilot_flies_apart_and_on_its_paths(team) 
     result, observer = _fly(team)
     assert result["status"] == "completed", _why(c, result)
     separation = team["plan"]["certificate"]["separation_m"]
-    errors = {}
+    errors, p95 = {}, {}
     for m in result["members"]:
         flight = _report(c, m["flight_id"])
-        tracking = flight["report"]["tracking"]
         assert flight["status"] == "succeeded", flight["message"]
-        assert tracking["path_p95_m"] <= CROSS_TRACK_P95_M, (m["name"], tracking)
-        errors[m["name"]] = tracking["max_m"]
+        errors[m["name"]] = flight["report"]["tracking"]["max_m"]
+        p95[m["name"]] = flight["report"]["tracking"]["path_p95_m"]
     closest = observer.closest_in_plan_m()
     print(f"\nteam SITL flight: separation {separation:g} m, closest pairs "
           + ", ".join(f"{a}-{b} {d:.1f} m" for (a, b), d in closest.items())
           + "; tracking max " + ", ".join(f"{n} {e:.2f} m" for n, e in errors.items())
-          + f"; plan clock spread {result.get('plan_clock_spread_s')}")
+          + "; cross-track p95 " + ", ".join(f"{n} {p:.2f} m" for n, p in p95.items())
+          + (f"; plan clock spread {statistics.median(observer.spreads):.3f} s median, "
+             f"{max(observer.spreads):.3f} s max in {len(observer.spreads)} readings" if observer.spreads else ""))
+    assert max(p95.values()) <= CROSS_TRACK_P95_M, p95
     for (a, b), d in closest.items():
         assert d >= separation - errors[a] - errors[b], (a, b, d, errors)
 
@@ -233,6 +254,9 @@ def test_the_ardupilots_link_cut_mid_flight_fails_it_and_the_two_px4_complete(te
     assert "bravo" in result["link_lost"], result
     lost = _report(c, by_name["bravo"]["flight_id"])
     assert lost["status"] == "failed" and "link" in lost["message"], lost["message"]
-    for name in ("alpha", "charlie"):
-        flight = _report(c, by_name[name]["flight_id"])
+    done = {name: _report(c, by_name[name]["flight_id"]) for name in ("alpha", "charlie")}
+    print(f"\nteam SITL flight, bravo's link cut: team {result['status']}; bravo: {lost['message']}; "
+          + "; ".join(f"{n} {f['status']} (cross-track p95 {f['report']['tracking']['path_p95_m']:.2f} m)"
+                      for n, f in done.items()))
+    for name, flight in done.items():
         assert flight["status"] == "succeeded" and flight["report"]["outcome"] == "completed", (name, flight["message"])
