@@ -175,7 +175,9 @@ class FlightHandle:
         # plan_clock_s and time_unix_s: the plan's clock and when it was read (a team's clock spread
         # compares the members' clocks carried to one instant)
         latest = {"phase": p.phase, "plan_time_s": plan_time, "fraction": fraction,
-                  "streaming": p.phase == "plan", "detail": p.detail, "plan_clock_s": p.plan_clock_s,
+                  "streaming": p.phase == "plan", "detail": p.detail,
+                  # a resumed flight's clock counts on from the plan time it resumes at (the whole plan's clock)
+                  "plan_clock_s": None if p.plan_clock_s is None else round(p.plan_clock_s + self._plan_offset_s, 4),
                   "time_unix_s": round(time.time(), 4)}
         if self.replanner is not None:
             self.replanner.on_progress(p)

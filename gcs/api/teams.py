@@ -33,6 +33,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from gcs.api.errors import Conflict, InvalidInput, NotFound, ServiceError
+from gcs.api.fleet import replan_fly
 from gcs.api.fleet.core import ActiveFlight, Fleet, PreparedFlight
 from gcs.api.records import API, member_plan, plan_or_404, plan_or_409, utc
 from gcs.api.schemas import (
@@ -191,7 +192,7 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
             raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
                            f"start: {exc.message}; the members started before it were aborted") from None
     gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started})
-    gate.start()
+    gate.begin()
     return row
 
 
@@ -225,6 +226,11 @@ class StartGate(threading.Thread):
             if row is not None:
                 row.message = f"{row.message.split('; start gate:')[0]}; start gate: {text}"
 
+    def begin(self) -> None:
+        """Say that the gate waits (before the caller answers: the team flight shows it at once), then run."""
+        self._say("every member flies to its start and waits there until all are at theirs")
+        self.start()
+
     def run(self) -> None:
         try:
             self._run()
@@ -242,7 +248,6 @@ class StartGate(threading.Thread):
         ready: dict[str, int] = {}
         dropped: list[str] = []
         deadline = time.monotonic() + GATE_TIMEOUT_S
-        self._say("every member flies to its start and waits there until all are at theirs")
         said: list[str] = []
         while pending and time.monotonic() < deadline:
             for name, (vid, fid) in list(pending.items()):
@@ -330,6 +335,62 @@ def _member_out(name: str, vid: int, flights: list[Flight]) -> TeamMemberOut:
                          else 0.0, link_lost=lost)
 
 
+def _resume_together(sessions: sessionmaker[Session], fleet: Fleet, row: TeamFlight, members: list[TeamMemberOut], *,
+                     time_scale: float | None, set_vehicle_limits: bool) -> list[TeamCommandResult]:
+    """Resume every held member on one clock: each flies the rest of its plan from where it was held
+    (a new flight taking its vehicle over in the air, no transit: it is there), through the start
+    barrier (:class:`StartGate`) as at the team's start, so one instant starts every member's clock
+    again. The clocks are then as far apart as the members' held plan times (one hold command for
+    all: the plan time each had flown when it stopped), which their reported plan clocks include."""
+    out: dict[str, TeamCommandResult] = {}
+    args: dict[str, dict[str, Any]] = {}
+    for m in members:
+        if m.status != "held" or m.flight_id is None:
+            out[m.name] = TeamCommandResult(name=m.name, vehicle_id=m.vehicle_id, flight_id=m.flight_id, done=False,
+                                            message=f"flight {m.flight_id} is {m.status}: nothing to resume")
+            continue
+        try:
+            args[m.name] = replan_fly.resume_args(sessions, m.flight_id)
+        except ServiceError as exc:
+            out[m.name] = TeamCommandResult(name=m.name, vehicle_id=m.vehicle_id, flight_id=m.flight_id, done=False,
+                                            message=exc.message)
+    rests = {n: PlanFile.model_validate(a["plan_body"]) for n, a in args.items()}
+    ramps = TimeWarp.common_ramps([r.trajectory() for r in rests.values()]) if rests else (0.0, 0.0)
+    held_at = {n: float(a["plan_offset_s"]) for n, a in args.items()}
+    apart = max(held_at.values(), default=0.0) - min(held_at.values(), default=0.0)
+    by_name = {m.name: m for m in members}
+
+    def start(name: str) -> tuple[str, Flight | ServiceError]:
+        a, m = args[name], by_name[name]
+        try:
+            prepared = fleet.prepare(
+                mission_id=a["mission_id"], vehicle_id=a["vehicle_id"], plan=a["plan"],
+                time_scale=time_scale if time_scale is not None else a["time_scale"], policy=row.policy,
+                airborne_handover=True, set_vehicle_limits=set_vehicle_limits, plan_body=a["plan_body"],
+                plan_offset_s=held_at[name], team=(row.id, name),
+                message=f"starting: resumes flight {m.flight_id} from plan time {held_at[name]:.2f} s on the "
+                        f"team's clock (the held members' plan times {apart:.2f} s apart)")
+            return name, fleet.launch(dataclasses.replace(prepared, team_start={"ramps_s": list(ramps)}))
+        except ServiceError as exc:
+            return name, exc
+
+    started: dict[str, tuple[int, int]] = {}
+    if args:
+        with ThreadPoolExecutor(max_workers=len(args), thread_name_prefix=f"team-{row.id}-resume") as pool:
+            for name, got in pool.map(start, list(args)):
+                m = by_name[name]
+                if isinstance(got, ServiceError):
+                    out[name] = TeamCommandResult(name=name, vehicle_id=m.vehicle_id, flight_id=m.flight_id,
+                                                  done=False, message=got.message)
+                else:
+                    out[name] = TeamCommandResult(name=name, vehicle_id=m.vehicle_id, flight_id=got.id, done=True,
+                                                  message=got.message)
+                    started[name] = (got.vehicle_id, got.id)
+    if started:
+        StartGate(sessions, fleet, row.id, started).begin()
+    return [out[m.name] for m in members]
+
+
 def _who(m: TeamMemberOut) -> str:
     return f"{m.name} (vehicle {m.vehicle_id}, flight {m.flight_id})"
 
@@ -411,11 +472,16 @@ def command_team(sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: 
                  time_scale: float | None = None, set_vehicle_limits: bool = False) -> TeamCommandOut:
     """``hold``, ``abort``, ``rtl`` or ``resume`` every member it applies to, all at once; 409 when it
     applies to none (the message says why for each). ``hold`` and ``abort`` take the active members,
-    ``resume`` the held ones (one new flight each, in the air), ``rtl`` the active ones (aborted, then
+    ``resume`` the held ones (one new flight each, in the air, all from one plan time through the start
+    barrier: :func:`_resume_together`), ``rtl`` the active ones (aborted, then
     RTL) and those whose vehicle is still in the air after its flight ended."""
     with sessions() as session:
         row = team_or_404(session, team_flight_id)
         members = [_member_out(*m) for m in _members(session, row)]
+    if action == "resume":
+        results = _resume_together(sessions, fleet, row, members, time_scale=time_scale,
+                                   set_vehicle_limits=set_vehicle_limits)
+        return _answer(sessions, fleet, team_flight_id, action, results)
 
     def act(m: TeamMemberOut) -> TeamCommandResult:
         def result(done: bool, message: str, flight_id: int | None = m.flight_id) -> TeamCommandResult:
@@ -427,11 +493,6 @@ def command_team(sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: 
                 if not active:
                     return result(False, f"flight {m.flight_id} is {m.status}: nothing to {action}")
                 return result(True, fleet.command(int(m.flight_id), action).message)  # type: ignore[arg-type]
-            if action == "resume":
-                if m.status != "held" or m.flight_id is None:
-                    return result(False, f"flight {m.flight_id} is {m.status}: nothing to resume")
-                new = fleet.resume(m.flight_id, time_scale=time_scale, set_vehicle_limits=set_vehicle_limits)
-                return result(True, new.message, new.id)
             if active:
                 return result(True, fleet.rtl(int(m.flight_id), time_scale=time_scale).message)  # type: ignore[arg-type]
             if not fleet.state(m.vehicle_id).armed:
@@ -444,6 +505,12 @@ def command_team(sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: 
 
     with ThreadPoolExecutor(max_workers=len(members), thread_name_prefix=f"team-{action}") as pool:
         results = list(pool.map(act, members))
+    return _answer(sessions, fleet, team_flight_id, action, results)
+
+
+def _answer(sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: int, action: str,
+            results: list[TeamCommandResult]) -> TeamCommandOut:
+    """The command's answer: 409 when it applied to no member, else what it did and the team flight."""
     if not any(r.done for r in results):
         raise Conflict(f"team flight {team_flight_id}: {action} applies to no member: "
                        + "; ".join(f"{r.name}: {r.message}" for r in results))

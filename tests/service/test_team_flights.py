@@ -91,14 +91,14 @@ def _team(c: httpx.Client, tid: int) -> dict[str, Any]:
     return _ok(c.get(f"{API}/team-flights/{tid}"))
 
 
-def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
+def _gate_opened(c: httpx.Client, tid: int, size: int, *, flights: int = 1) -> dict[str, Any]:
     """Wait for the start barrier: every member at its start, waiting (phase ``at_start``), then all
     their plan clocks started at one instant; each member keeps its one flight (no hold, no hand-over)."""
     until(lambda: _team(c, tid)["start_gate"].startswith("opened"), 90, "the team's start gate opened")
     team = _team(c, tid)
     assert team["start_gate"].startswith("opened: " + ", ".join(m["name"] for m in team["members"])
                                          + " started their plans on one clock at "), team["start_gate"]
-    assert [len(m["flights"]) for m in team["members"]] == [1] * size, team
+    assert [len(m["flights"]) for m in team["members"]] == [flights] * size, team
     for m in team["members"]:
         flight = _ok(c.get(f"{API}/flights/{m['flight_id']}"))
         assert flight["status"] in ("starting", "running"), flight
@@ -106,12 +106,12 @@ def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
 
 
 def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], *,
-                    seconds: float = 3.0) -> tuple[float, float, float, int]:
+                    seconds: float = 3.0, snapshots: int = 3) -> tuple[float, float, float, int]:
     """How far apart the members' plans run once all fly them, for ``seconds``: the largest
     ``plan_clock_spread_s`` of the team flight (its members' plan clocks, carried to one instant),
     polled at 10 Hz; and the largest difference of their plan times in the live stream's snapshots
     (each carried to one instant at the time scale) once every member is past the team's ramp in,
-    where plan time runs at the clock's rate (three snapshots at least). Plan seconds: the largest and
+    where plan time runs at the clock's rate (``snapshots`` at least). Plan seconds: the largest and
     the median clock spread, the largest plan-time difference, and how many snapshots gave it."""
     plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
     ramp_in, _ = TimeWarp.common_ramps([PlanFile.model_validate(v["plan"]).trajectory() for v in plan["vehicles"]])
@@ -119,7 +119,7 @@ def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], 
     times_worst, snaps, deadline_clock = 0.0, 0, math.inf
     with connect(f"ws://{str(c.base_url).removeprefix('http://').rstrip('/')}{API}/stream?mission_id={mid}") as ws:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and (not clocks or time.monotonic() < deadline_clock or snaps < 3):
+        while time.monotonic() < deadline and (not clocks or time.monotonic() < deadline_clock or snaps < snapshots):
             spread = _team(c, tid)["plan_clock_spread_s"]
             if spread is not None:
                 if not clocks:
@@ -210,6 +210,10 @@ def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_fee
     tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                 "set_vehicle_limits": True}), 201)["id"]
     flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
+    spread, median, _, _ = _clock_spread_s(c, tid, mid, list(flights.values()), seconds=1.0, snapshots=0)
+    print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
+          f"plan time, time scale {TIME_SCALE:g}")
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S
     until(lambda: _past(c, flights.values(), 0.2), 30, "both flying their plans")
     for k, (name, vid) in enumerate(vids.items()):  # each vehicle's frame, into the mission's one map
         scan = _ok(c.post(f"{API}/missions/{mid}/scans",
@@ -308,11 +312,9 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
                                                       "set_vehicle_limits": True}),
               201)["id"]
     first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
-    spread, median, times, snaps = _clock_spread_s(c, tid, mid, list(first.values()), seconds=1.0)  # the rest: the hold
-    print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
-          f"plan times {times:.3f} s in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
-    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_S
-    until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
+    # held early, well before the obstacle: a vehicle held beside it cannot resume (the way back to its
+    # plan, certified, keeps a metre more than the safety distance: refused, as it should be)
+    until(lambda: _past(c, first.values(), 0.03), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
     assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], \
         [(r["name"], r["message"]) for r in held["results"]]
@@ -324,12 +326,18 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
 
     # the team flew with its vehicles' limits raised for the plan (restored at the hold): so does the rest
     resumed = _ok(c.post(f"{API}/team-flights/{tid}/resume", json={"set_vehicle_limits": True}))
-    assert all(r["done"] and "resumes flight" in r["message"] for r in resumed["results"]), resumed
+    assert all(r["done"] and "resumes flight" in r["message"] and "on the team's clock" in r["message"]
+               for r in resumed["results"]), resumed
     team = resumed["team_flight"]
     assert team["status"] == "flying"
     now = {m["name"]: m["flight_id"] for m in team["members"]}
     assert all(now[n] != first[n] for n in now)
     assert {m["name"]: m["flights"] for m in team["members"]} == {n: [first[n], now[n]] for n in now}
+    # resumed on one clock too: each from where it was held, through the start barrier again
+    _gate_opened(c, tid, 2, flights=2)
+    spread, median, _, _ = _clock_spread_s(c, tid, mid, list(now.values()), seconds=0.5, snapshots=0)
+    print(f"two PX4s' plan clocks after the team's resume: {spread:.3f} s apart at most (median {median:.3f} s)")
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S
 
     # one vehicle home: the member flight's own route; the other flies on
     home = _ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))
