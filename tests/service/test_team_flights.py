@@ -1,8 +1,9 @@
 """Team flights through a real ``gcs serve`` (uvicorn on 127.0.0.1, a real SQLite file): a mission
 with a team is planned by a plan job into a team plan (every vehicle's plan and the separation
 certificate), flown by one request on fake PX4 and ArduPilot vehicles (real MAVLink over UDP on
-127.0.0.1), each in its own vehicle process; refusals start nothing; hold, resume, abort and RTL
-act on one member or on all; one vehicle's link cut mid-flight fails that member only (its vehicle
+127.0.0.1), each in its own vehicle process, through the start barrier (each waits at its start,
+one instant starts every plan clock: the spread is measured and bounded); refusals start nothing;
+hold, resume (through the barrier again), abort and RTL act on one member or on all; one vehicle's link cut mid-flight fails that member only (its vehicle
 holds when the link returns) while the others complete; every vehicle's scans feed the one map."""
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
 DONE = ("succeeded", "held", "failed", "aborted", "interrupted")
 # the start barrier's plan clocks (plan seconds; docs/api.md#team-flights): one instant starts them all, so
-# they are apart by how far the vehicles' own clocks are (measured: 0.03-0.21 plan s at most, 8-50 ms of
-# wall time); the median within 0.25 s of wall time, any one reading (a loaded machine's late read of
-# a vehicle's clock) within 0.5 s
+# they are apart by how far the vehicles' own clocks are (measured: 0.01-0.21 plan s at most, 3-50 ms of
+# wall time; after a team's resume 0.12, the plan times the members were held at); the median within
+# 0.25 s of wall time, any one reading (a loaded machine's late read of a vehicle's clock) within 0.5 s
 CLOCK_SPREAD_S = 0.25 * TIME_SCALE
 CLOCK_SPREAD_MAX_S = 0.5 * TIME_SCALE
 
