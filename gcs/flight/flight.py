@@ -17,6 +17,11 @@ mission altitude and the new plan's start.
 ``Flight.abort()`` and ``Flight.hold()`` may be called from any thread (the web
 service does): the running flight stops streaming within one poll (20 ms) and
 commands the policy's abort mode or hold.
+
+With ``team_start`` (a team's start barrier) the flight waits at its start in phase
+``at_start`` until ``Flight.start_plan_at()`` (any thread) gives the instant its plan clock
+starts; the streamer installs the plan at that instant of the flight clock, so members given
+one instant play their plans on one clock (``FlightOptions``).
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ from gcs.link import (
     SetpointStreamer,
     Stream,
     VehicleClock,
+    VehicleHome,
     VehicleLink,
     VehicleState,
     check_streams,
@@ -121,8 +127,10 @@ class Flight:
         # the flight clock: the vehicle's own time (plan_clock "vehicle", the default) or ours
         self.clock = (VehicleClock(time_scale=self.time_scale, pending=getattr(link.transport, "pending", None))
                       if options.plan_clock == "vehicle" else None)
+        # with an origin, an autopilot that flies GLOBAL_RELATIVE_ALT off its height above home (PX4)
+        # is sent LOCAL_NED about its home instead (Flavor.setpoints_about_home)
         self.streamer = SetpointStreamer(
-            link, SetpointEncoder(link.mav, plane=self.plane), rate_hz=options.rate_hz,
+            link, SetpointEncoder(link.mav, plane=self.plane, home=self._home_for_setpoints), rate_hz=options.rate_hz,
             on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
             clock=self.clock.now if self.clock is not None else time.monotonic,
         )
@@ -155,6 +163,8 @@ class Flight:
         self._slowed = False
         self._slow_detail = ""
         self._catching_up = False
+        self._team_start_at: float | None = None  # start_plan_at's instant (time.monotonic())
+        self._team_start_lead_s: float | None = None  # how far ahead of it the instant came
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -164,6 +174,19 @@ class Flight:
     def hold(self) -> None:
         """Stop the flight; the vehicle is commanded to hold where it is."""
         self._operator = self._operator or "held"
+
+    def start_plan_at(self, monotonic_s: float) -> float | None:
+        """A team member waiting at its start (``team_start``, phase ``at_start``): start its plan
+        clock at ``monotonic_s`` (``time.monotonic()``; already past: the plan is played from that
+        instant all the same, a little ahead where it would have been). Returns how many seconds
+        ahead of the instant it came (negative: late), or None when the flight is not waiting at
+        its start (nothing changes); a second instant is ignored (the first one's lead again)."""
+        if not (self.options.team_start and self._phase == Phase.AT_START and math.isfinite(monotonic_s)):
+            return None
+        if self._team_start_at is None:
+            self._team_start_lead_s = monotonic_s - time.monotonic()
+            self._team_start_at = float(monotonic_s)
+        return self._team_start_lead_s
 
     @property
     def start_time_s(self) -> float:
@@ -367,11 +390,37 @@ class Flight:
 
     def _wait_altitude(self, what: str) -> None:
         tol = self.options.altitude_tolerance_m
-        self._wait(
-            lambda s: s.altitude_m is not None and abs(s.altitude_m - self.altitude_m) <= tol,
-            timeout_s=self.options.phase_timeout_s / self.time_scale, what=what,
-        )
-        self._event("altitude_reached", f"{self.link.state.altitude_m:.2f} m")
+
+        def there(s: VehicleState) -> bool:
+            height = self._about_home_height_m(s)
+            height = s.altitude_m if height is None else height
+            return height is not None and abs(height - self.altitude_m) <= tol
+
+        self._wait(there, timeout_s=self.options.phase_timeout_s / self.time_scale, what=what)
+        s = self.link.state
+        height = self._about_home_height_m(s)
+        self._event("altitude_reached", f"{s.altitude_m:.2f} m" if height is None else f"{height:.2f} m above home")
+
+    def _about_home(self) -> bool:
+        """Setpoints go out about the vehicle's home (a mission origin and ``Flavor.setpoints_about_home``)."""
+        return self.plane is not None and self._flavor is not None and self._flavor.setpoints_about_home
+
+    def _home_for_setpoints(self) -> VehicleHome | None:
+        """The vehicle's home for the setpoint encoder (the streamer's thread), None: GLOBAL_INT."""
+        if not self._about_home():
+            return None
+        s = self.link.state
+        if s.home_lat_deg is None or s.home_lon_deg is None or s.home_position_ned_m is None:
+            return None
+        ned = s.home_position_ned_m
+        return VehicleHome(float(s.home_lat_deg), float(s.home_lon_deg), (float(ned[0]), float(ned[1]), float(ned[2])))
+
+    def _about_home_height_m(self, s: VehicleState) -> float | None:
+        """Setpoints about home: the height above home in the vehicle's own local frame, the one its
+        setpoints are written in and it regulates (None otherwise, or while no home is known)."""
+        if not self._about_home() or s.home_position_ned_m is None or s.position_ned_m is None:
+            return None
+        return float(s.home_position_ned_m[2] - s.position_ned_m[2])
 
     def _position_for_setpoints(self, s: VehicleState) -> np.ndarray:
         pos = self._mission_ned(s)
@@ -384,11 +433,15 @@ class Flight:
         (from its latitude and longitude when the mission has an origin: the autopilot's own local
         frame starts at its home, which need not be the origin), down from its local frame, or
         with an origin minus its altitude above home (GLOBAL_RELATIVE_ALT setpoints: the local
-        frame's height can be off it by most of a metre on PX4 SIH)."""
+        frame's height can be off it by most of a metre on PX4 SIH); with setpoints about home
+        (PX4 with an origin), the height above home in its local frame, the one it regulates)."""
         xy = self._mission_xy(s)
         if xy is None:
             return None
-        if self.plane is not None and s.alt_rel_m is not None:
+        height = self._about_home_height_m(s)
+        if height is not None:
+            down = -height
+        elif self.plane is not None and s.alt_rel_m is not None:
             down = -float(s.alt_rel_m)
         elif s.position_ned_m is not None:
             down = float(s.position_ned_m[2])
@@ -536,16 +589,20 @@ class Flight:
         self._event("at_start", f"within {opts.start_tolerance_m} m and {opts.start_yaw_tolerance_deg:.0f} deg")
 
     def _fly_stream(self) -> None:
-        self._set_phase(Phase.PLAN)
+        team = self.options.team_start
+        self._set_phase(Phase.AT_START if team else Phase.PLAN)
         source = PlanSource(
             self.trajectory, altitude_m=self.altitude_m, time_scale=self.time_scale, lead_s=self.options.lead_s,
-            drag_per_s=self._drag_ff,
+            drag_per_s=self._drag_ff, ramps_s=self.options.plan_ramps_s,
         )
         self._note_drag()
-        self._check_drag()
+        self._check_drag()  # a team member refuses before it says it is ready, not after the others started
+        if team:
+            self._start_on_team_clock(source)
+        else:
+            self._plan_t0 = time.monotonic()
+            self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_source = source
-        self._plan_t0 = time.monotonic()
-        self.streamer.switch(source, expected_modes=self._expected_modes)
         self._plan_clock_t0 = self.streamer.source_t0 if self.clock is not None else None
         self._watch(source, self.trajectory)
         self._event("plan_started", f"{source.duration_s:.1f} s plan at time scale {self.time_scale}, "
@@ -560,6 +617,27 @@ class Flight:
         self._watched = None
         self._clock_at_plan_end = self._clock_name()
         self._event("plan_finished", f"{self.streamer.sent} setpoints sent")
+
+    def _start_on_team_clock(self, source: PlanSource) -> None:
+        """Phase ``at_start``: stream the start setpoint (no mode change) until the team's instant
+        comes (:meth:`start_plan_at`), then have the streamer install the plan at that instant of
+        the flight clock, and enter phase ``plan``."""
+        opts = self.options
+        self._set_detail("at its start, waiting for the team's start instant")
+        self._wait(lambda s: self._team_start_at is not None, timeout_s=opts.team_start_timeout_s,
+                   what="wait at the start for the team's start instant")
+        at = self._team_start_at
+        assert at is not None
+        # the instant on the flight clock (the vehicle's, in wall-equivalent seconds, or the wall's):
+        # both run at the wall's rate here, so the few hundred ms to the instant map one to one
+        at_clock = self.streamer.clock() + (at - time.monotonic())
+        self.streamer.switch_at(source, at_clock, expected_modes=self._expected_modes)
+        self._event("team_start", f"plan clock starts at the team's instant, given "
+                                  f"{self._team_start_lead_s or 0.0:.3f} s ahead")
+        self._wait(lambda s: not self.streamer.switch_pending, timeout_s=max(5.0, at - time.monotonic() + 5.0),
+                   what="start the plan at the team's instant")
+        self._plan_t0 = at
+        self._set_phase(Phase.PLAN)
 
     def _stream_timeout_s(self, source: PlanSource) -> float:
         """Wall seconds a streamed plan may take: twice its nominal wall duration and 10 s (a
@@ -821,20 +899,24 @@ class Flight:
             self._event("waiting", detail)
             self._emit_progress(self._plan_time_s)
 
-    def _emit_progress(self, plan_time_s: float) -> None:
-        """Progress with the plan time flown so far (it never goes back, whatever the phase)."""
+    def _emit_progress(self, plan_time_s: float, plan_clock_s: float | None = None) -> None:
+        """Progress with the plan time flown so far (it never goes back, whatever the phase) and,
+        while the plan streams, its clock (``plan_clock_s``: plan seconds since the plan started,
+        before the warp; the same function of it gives every member of a team its plan time)."""
         self._plan_time_s = max(self._plan_time_s, plan_time_s)
         if self._progress is not None:
             try:
                 self._progress(FlightProgress(
-                    str(self._phase), self._plan_time_s, float(self.trajectory.duration_s), self._detail
+                    str(self._phase), self._plan_time_s, float(self.trajectory.duration_s), self._detail,
+                    plan_clock_s,
                 ))
             except Exception:  # noqa: BLE001 - a display bug must not stop a flight
                 _log.exception("progress callback failed")
 
     def _on_tick(self, elapsed_s: float, setpoint: Any) -> None:
         if self._phase == Phase.PLAN and self._plan_source is not None:
-            self._emit_progress(self._plan_source.plan_time_s(elapsed_s))
+            clock = None if self._slowed else round(elapsed_s * self.time_scale, 4)
+            self._emit_progress(self._plan_source.plan_time_s(elapsed_s), clock)
 
     def _report(self, outcome: Outcome, message: str) -> FlightReport:
         streamed = self._plan_source is not None and not self.mission_upload
@@ -860,7 +942,8 @@ class Flight:
                 "airborne_handover": self.options.airborne_handover, "lead_s": self.options.lead_s, "drag_per_s": self.options.drag_per_s,
                 "drag_ff": self._drag_summary(), "plan_clock": self._clock_summary(),
                 "ready_wait_s": None if self.ready_wait_s is None else round(self.ready_wait_s, 2),
-                "frame": "global_int" if self.plane is not None else "local_ned",
+                "frame": ("local_ned_about_home" if self._about_home() else "global_int") if self.plane is not None
+                else "local_ned",
                 "tracking_margin_m": self.options.margin_m, "on_tracking": self.options.on_tracking,
                 "tracking_error_max_m": round(self.tracking_error_max_m, 3),
                 "transit": None if self.transit is None else {

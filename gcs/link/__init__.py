@@ -93,6 +93,7 @@ if TYPE_CHECKING:
         LocalTangentPlane,
         SetpointEncoder,
         Setpoints,
+        VehicleHome,
         hold_setpoint,
         plan_setpoints,
     )
@@ -171,6 +172,7 @@ _MODULE_OF = {
     "LocalTangentPlane": "gcs.link.setpoints",
     "SetpointEncoder": "gcs.link.setpoints",
     "Setpoints": "gcs.link.setpoints",
+    "VehicleHome": "gcs.link.setpoints",
     "hold_setpoint": "gcs.link.setpoints",
     "plan_setpoints": "gcs.link.setpoints",
     "ConstantSource": "gcs.link.streamer",
@@ -233,6 +235,7 @@ __all__ = [
     "UdpOutTransport",
     "UnexpectedMode",
     "VehicleClock",
+    "VehicleHome",
     "VehicleLimits",
     "VehicleLink",
     "VehicleState",

@@ -1,14 +1,16 @@
 """Team flights through a real ``gcs serve`` (uvicorn on 127.0.0.1, a real SQLite file): a mission
 with a team is planned by a plan job into a team plan (every vehicle's plan and the separation
 certificate), flown by one request on fake PX4 and ArduPilot vehicles (real MAVLink over UDP on
-127.0.0.1), each in its own vehicle process; refusals start nothing; hold, resume, abort and RTL
-act on one member or on all; one vehicle's link cut mid-flight fails that member only (its vehicle
+127.0.0.1), each in its own vehicle process, through the start barrier (each waits at its start,
+one instant starts every plan clock: the spread is measured and bounded); refusals start nothing;
+hold, resume (through the barrier again), abort and RTL act on one member or on all; one vehicle's link cut mid-flight fails that member only (its vehicle
 holds when the link returns) while the others complete; every vehicle's scans feed the one map."""
 
 from __future__ import annotations
 
 import json
 import math
+import statistics
 import time
 from typing import Any
 
@@ -19,6 +21,8 @@ from websockets.sync.client import connect
 
 from gcs.api.server import ServiceProcess
 from gcs.cli.demo_cmd import scenario_mission
+from gcs.link import TimeWarp
+from planner import PlanFile
 
 API = "/api/v1"
 TIME_SCALE = 4.0
@@ -26,14 +30,24 @@ HEARTBEAT_TIMEOUT_S = 3.0  # the default; the fakes send a heartbeat a second, f
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
 DONE = ("succeeded", "held", "failed", "aborted", "interrupted")
+# the start barrier's plan clocks (plan seconds; docs/api.md#team-flights): one instant starts them all, so
+# they are apart by how far the vehicles' own clocks are (measured: 0.01-0.21 plan s at most, 3-50 ms of
+# wall time; after a team's resume 0.12, the plan times the members were held at); the median within
+# 0.25 s of wall time, any one reading (a loaded machine's late read of a vehicle's clock) within 0.5 s
+CLOCK_SPREAD_S = 0.25 * TIME_SCALE
+CLOCK_SPREAD_MAX_S = 0.5 * TIME_SCALE
 
 
 def team_mission(size: int) -> dict[str, Any]:
-    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each: a plan in seconds
+    """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each, at speeds and turn
+    rates the fakes track (at most 7.9 m/s^2 in a turn): a plan in seconds
     (the budget is wall time: a loaded machine plans less, so it is not cut to the bone)."""
     d = scenario_mission("team/team-3-detection-2")
     d["name"] = f"team-{size}-service"
     d["team"]["vehicles"] = d["team"]["vehicles"][:size]
+    # limits the fakes fly: the scenario's airframe (17 m/s, 150 deg/s) gets split-area lawnmowers whose
+    # 180 deg turns ask 43 m/s^2, which no fake (nor real) quadcopter tracks: the flight fails tracking_exceeded
+    d["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 10.0, "turn_rate_max_deg_s": 45.0}
     d["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
                     "initial_guess": "straight", "time_budget_s": 2.5 * size}
     return d
@@ -78,30 +92,50 @@ def _team(c: httpx.Client, tid: int) -> dict[str, Any]:
     return _ok(c.get(f"{API}/team-flights/{tid}"))
 
 
-def _gate_opened(c: httpx.Client, tid: int, size: int) -> dict[str, Any]:
-    """Wait for the start gate: every member held at its start, then all resumed from one plan time."""
+def _gate_opened(c: httpx.Client, tid: int, size: int, *, flights: int = 1) -> dict[str, Any]:
+    """Wait for the start barrier: every member at its start, waiting (phase ``at_start``), then all
+    their plan clocks started at one instant; each member keeps its one flight (no hold, no hand-over)."""
     until(lambda: _team(c, tid)["start_gate"].startswith("opened"), 90, "the team's start gate opened")
     team = _team(c, tid)
-    assert team["start_gate"].startswith("opened: " + ", ".join(m["name"] for m in team["members"]) + " resumed "
-                                         "at once from plan time "), team["start_gate"]
-    assert [len(m["flights"]) for m in team["members"]] == [2] * size, team
-    common = float(team["start_gate"].split("from plan time ")[1].split(" s")[0])
+    assert team["start_gate"].startswith("opened: " + ", ".join(m["name"] for m in team["members"])
+                                         + " started their plans on one clock at "), team["start_gate"]
+    assert [len(m["flights"]) for m in team["members"]] == [flights] * size, team
     for m in team["members"]:
-        gate = _ok(c.get(f"{API}/flights/{m['flights'][0]}"))
-        assert gate["status"] == "held", gate  # held at its start by the gate, then flown on by a new flight
-    return {**team, "common_plan_time_s": common}
+        flight = _ok(c.get(f"{API}/flights/{m['flight_id']}"))
+        assert flight["status"] in ("starting", "running"), flight
+    return team
 
 
-def _clock_spread_s(c: httpx.Client, mid: int, flight_ids: list[int]) -> float:
-    """The members' plan times in one live snapshot (the vehicle processes' own clocks, 10 Hz),
-    once all fly their plans: the largest difference between two, plan seconds."""
+def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], *,
+                    seconds: float = 3.0, snapshots: int = 3) -> tuple[float, float, float, int]:
+    """How far apart the members' plans run once all fly them, for ``seconds``: the largest
+    ``plan_clock_spread_s`` of the team flight (its members' plan clocks, carried to one instant),
+    polled at 10 Hz; and the largest difference of their plan times in the live stream's snapshots
+    (each carried to one instant at the time scale) once every member is past the team's ramp in,
+    where plan time runs at the clock's rate (``snapshots`` at least). Plan seconds: the largest and
+    the median clock spread, the largest plan-time difference, and how many snapshots gave it."""
+    plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
+    ramp_in, _ = TimeWarp.common_ramps([PlanFile.model_validate(v["plan"]).trajectory() for v in plan["vehicles"]])
+    clocks: list[float] = []
+    times_worst, snaps, deadline_clock = 0.0, 0, math.inf
     with connect(f"ws://{str(c.base_url).removeprefix('http://').rstrip('/')}{API}/stream?mission_id={mid}") as ws:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            snap = {f["flight_id"]: f for f in json.loads(ws.recv(timeout=10))["flights"]}
-            if all(snap.get(f, {}).get("phase") == "plan" and snap[f]["plan_time_s"] > 0 for f in flight_ids):
-                times = [snap[f]["plan_time_s"] for f in flight_ids]
-                return max(times) - min(times)
+        while time.monotonic() < deadline and (not clocks or time.monotonic() < deadline_clock or snaps < snapshots):
+            spread = _team(c, tid)["plan_clock_spread_s"]
+            if spread is not None:
+                if not clocks:
+                    deadline_clock = time.monotonic() + seconds
+                clocks.append(float(spread))
+            try:
+                snap = {f["flight_id"]: f for f in json.loads(ws.recv(timeout=0.1))["flights"]}
+            except TimeoutError:
+                continue
+            if all(snap.get(f, {}).get("phase") == "plan" and snap[f]["plan_time_s"] > ramp_in for f in flight_ids):
+                ref = max(snap[f]["time_unix_s"] for f in flight_ids)
+                times = [snap[f]["plan_time_s"] + (ref - snap[f]["time_unix_s"]) * TIME_SCALE for f in flight_ids]
+                times_worst, snaps = max(times_worst, max(times) - min(times)), snaps + 1
+    if clocks:
+        return max(clocks), statistics.median(clocks), times_worst, snaps
     states = [(f, _ok(c.get(f"{API}/flights/{f}"))["status"], _ok(c.get(f"{API}/flights/{f}"))["message"])
               for f in flight_ids]
     raise AssertionError(f"flights {flight_ids} not all flying their plans within 30 s: {states}")
@@ -177,6 +211,10 @@ def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_fee
     tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                 "set_vehicle_limits": True}), 201)["id"]
     flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
+    spread, median, _, _ = _clock_spread_s(c, tid, mid, list(flights.values()), seconds=1.0, snapshots=0)
+    print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
+          f"plan time, time scale {TIME_SCALE:g}")
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S
     until(lambda: _past(c, flights.values(), 0.2), 30, "both flying their plans")
     for k, (name, vid) in enumerate(vids.items()):  # each vehicle's frame, into the mission's one map
         scan = _ok(c.post(f"{API}/missions/{mid}/scans",
@@ -218,12 +256,12 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     gate = _gate_opened(c, tid, 3)
     flights = {m["name"]: m["flight_id"] for m in gate["members"]}
 
-    spread = _clock_spread_s(c, mid, list(flights.values()))
-    print(f"mixed team's plan clocks after the start gate: {spread:.3f} s apart (plan time, time scale "
-          f"{TIME_SCALE:g}); the service says {_team(c, tid)['plan_clock_spread_s']}")
-    # the resumes' hand-overs apart (an ArduCopter's is the slowest), not the take-offs and transits
-    # (without the gate the last member began its plan about 28 plan seconds after the first)
-    assert spread <= 2.0 * TIME_SCALE
+    spread, median, times, snaps = _clock_spread_s(c, tid, mid, list(flights.values()))
+    print(f"mixed team's plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
+          f"plan times {times:.3f} s in {snaps} snapshots past the ramp (plan time, time scale {TIME_SCALE:g})")
+    # one instant for every member's plan clock (without the barrier the last member began its plan
+    # about 28 plan seconds after the first; with a hold and a resume per member, 4-10 s)
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S and times <= CLOCK_SPREAD_S
     until(lambda: _past(c, flights.values(), 0.15), 60, "every member flying its plan")
     # one scan from each vehicle's telemetry: all three into the mission's one map
     scans = []
@@ -258,7 +296,8 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     for name in ("alpha", "charlie"):
         flight = _ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
         assert (flight["team_flight_id"], flight["team_member"], flight["plan_id"]) == (tid, name, job["plan_id"])
-        assert flight["report"]["plan_offset_s"] == pytest.approx(gate["common_plan_time_s"], abs=0.01)
+        assert flight["report"]["plan_offset_s"] == 0.0  # its one flight flew the whole plan from the barrier
+        assert [e for e in flight["report"]["events"] if e["kind"] == "team_start"], name
         assert flight["report"]["outcome"] == "completed" and not [
             e for e in flight["report"]["events"] if e["kind"] == "heartbeat_lost"], name
 
@@ -274,13 +313,12 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
                                                       "set_vehicle_limits": True}),
               201)["id"]
     first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
-    gated = {m["name"]: m["flights"][0] for m in _team(c, tid)["members"]}
-    spread = _clock_spread_s(c, mid, list(first.values()))
-    print(f"two PX4s' plan clocks after the start gate: {spread:.3f} s apart (plan time, time scale {TIME_SCALE:g})")
-    assert spread <= 1.0 * TIME_SCALE
-    until(lambda: _past(c, first.values(), 0.1), 60, "both flying their plans")
+    # held early, well before the obstacle: a vehicle held beside it cannot resume (the way back to its
+    # plan, certified, keeps a metre more than the safety distance: refused, as it should be)
+    until(lambda: _past(c, first.values(), 0.03), 60, "both flying their plans")
     held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
-    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], held["results"]
+    assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], \
+        [(r["name"], r["message"]) for r in held["results"]]
     until(lambda: _team(c, tid)["status"] == "held", 30, "the team held")
     for vid in vids.values():
         assert _ok(c.get(f"{API}/vehicles/{vid}/state"))["mode"] == HOLD["px4"]
@@ -289,12 +327,18 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
 
     # the team flew with its vehicles' limits raised for the plan (restored at the hold): so does the rest
     resumed = _ok(c.post(f"{API}/team-flights/{tid}/resume", json={"set_vehicle_limits": True}))
-    assert all(r["done"] and "resumes flight" in r["message"] for r in resumed["results"]), resumed
+    assert all(r["done"] and "resumes flight" in r["message"] and "on the team's clock" in r["message"]
+               for r in resumed["results"]), resumed
     team = resumed["team_flight"]
     assert team["status"] == "flying"
     now = {m["name"]: m["flight_id"] for m in team["members"]}
     assert all(now[n] != first[n] for n in now)
-    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [gated[n], first[n], now[n]] for n in now}
+    assert {m["name"]: m["flights"] for m in team["members"]} == {n: [first[n], now[n]] for n in now}
+    # resumed on one clock too: each from where it was held, through the start barrier again
+    _gate_opened(c, tid, 2, flights=2)
+    spread, median, _, _ = _clock_spread_s(c, tid, mid, list(now.values()), seconds=0.5, snapshots=0)
+    print(f"two PX4s' plan clocks after the team's resume: {spread:.3f} s apart at most (median {median:.3f} s)")
+    assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S
 
     # one vehicle home: the member flight's own route; the other flies on
     home = _ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))
