@@ -476,10 +476,12 @@ class Flight:
         # the stream ramps the plan up from rest (TimeWarp): the transit ends at rest on its start
         start = (self.trajectory.position(t0)[0], np.zeros(2), np.zeros(2))
         velocity = None
-        if moving and s.velocity_ned_m_s is not None and float(np.hypot(*s.velocity_ned_m_s[:2])) > MOVING_M_S:
-            velocity = np.array([s.velocity_ned_m_s[1], s.velocity_ned_m_s[0]])  # NED -> x east, y north
+        v_ned = s.velocity_ned_m_s
+        speed = 0.0 if v_ned is None else float(np.hypot(*v_ned[:2]))
+        if moving and v_ned is not None and speed > MOVING_M_S:
+            velocity = np.array([v_ned[1], v_ned[0]])  # NED -> x east, y north
         gap = float(np.hypot(*(start[0] - here)))
-        if velocity is None and gap <= self.options.start_tolerance_m:
+        if speed <= MOVING_M_S and gap <= self.options.start_tolerance_m:
             # already on the start (a flight resumed where it was held): no curve to fly, and a
             # transit of centimetres has no certifiable turn rate; the start hold takes it there
             self.transit = None
@@ -563,7 +565,7 @@ class Flight:
     def _goto_start(self) -> None:
         opts = self.options
         self._set_phase(Phase.GOTO_START)
-        if self.transit is not None:
+        if opts.transit_planner is not None:  # again from where the vehicle is now (it may have drifted or be braking)
             self._plan_transit(moving=True)
             if self.transit is not None:
                 self._fly_transit()
