@@ -171,20 +171,25 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
         for p in prepared.values():
             fleet.cancel(p)
         raise refusal
-    with sessions.begin() as session:
-        row = TeamFlight(mission_id=body.mission_id, plan_id=plan.id, members=dict(body.vehicles),
-                         policy=body.policy, time_scale=next(iter(prepared.values())).time_scale,
-                         message=f"{len(order)} vehicles: " + ", ".join(f"{n} on vehicle {body.vehicles[n]}"
-                                                                      for n in order))
-        session.add(row)
-        session.flush()
-        session.expunge(row)
+    try:  # whatever goes wrong from here, no prepared vehicle stays reserved with its limits raised
+        with sessions.begin() as session:
+            row = TeamFlight(mission_id=body.mission_id, plan_id=plan.id, members=dict(body.vehicles),
+                             policy=body.policy, time_scale=next(iter(prepared.values())).time_scale,
+                             message=f"{len(order)} vehicles: " + ", ".join(f"{n} on vehicle {body.vehicles[n]}"
+                                                                          for n in order))
+            session.add(row)
+            session.flush()
+            session.expunge(row)
+    except BaseException:
+        for p in prepared.values():
+            fleet.cancel(p)
+        raise
     started: list[Flight] = []
     for name in order:
         try:
             started.append(fleet.launch(dataclasses.replace(prepared.pop(name), team=(row.id, name),
                                                             team_start={"ramps_s": list(ramps)})))
-        except ServiceError as exc:
+        except BaseException as exc:
             for p in prepared.values():
                 fleet.cancel(p)
             for flight in started:
@@ -192,6 +197,8 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
                     fleet.command(flight.id, "abort")
                 except ServiceError:
                     pass  # it ended meanwhile
+            if not isinstance(exc, ServiceError):
+                raise
             raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
                            f"start: {exc.message}; the members started before it were aborted") from None
     gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started})

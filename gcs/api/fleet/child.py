@@ -150,7 +150,8 @@ class VehicleWorker:
         self.events = events
         self._lock = threading.Lock()
         self._flight: tuple[int, flying.FlightHandle] | None = None
-        self._prepared: dict[str, contextlib.ExitStack] = {}
+        # a prepared flight: what to restore when it ends, and the limits it flies with (read back)
+        self._prepared: dict[str, tuple[contextlib.ExitStack, VehicleLimits]] = {}
         self._commanding = False
         self._limits: tuple[float, VehicleLimits] | None = None
         self._drag: tuple[DragFigure | None] | None = None  # the simulator's drag, asked once
@@ -315,16 +316,21 @@ class VehicleWorker:
             stack.close()
             raise Refused(f"vehicle {self.config['vehicle_id']}: setting its offboard-loss failsafe "
                           f"to hold failed: {exc}") from None
+        try:  # the limits the flight flies with, raised ones read back: read here, not at the start
+            limits = self._limits[1] if self._limits is not None else self._read_limits()
+        except BaseException:
+            stack.close()
+            raise
         with self._lock:
-            self._prepared[token] = stack
+            self._prepared[token] = (stack, limits)
         return {"changed": {name: [float(old), float(new)] for name, (old, new) in changed.items()},
                 "failsafe": failsafe}
 
     def op_cancel(self, token: str) -> None:
         with self._lock:
-            stack = self._prepared.pop(token, None)
-        if stack is not None:
-            stack.close()
+            entry = self._prepared.pop(token, None)
+        if entry is not None:
+            entry[0].close()
             self._limits = None
 
     def op_start(self, token: str, flight_id: int, plan: dict[str, Any], mission: dict[str, Any],
@@ -332,14 +338,17 @@ class VehicleWorker:
                  log_dir: str, adaptive: dict[str, Any] | None = None,
                  team_start: dict[str, Any] | None = None) -> None:
         with self._lock:
-            stack = self._prepared.pop(token, contextlib.ExitStack())
+            entry = self._prepared.pop(token, None)
+        if entry is None:
+            raise Refused(f"vehicle {self.config['vehicle_id']}: flight {flight_id} was not prepared on it "
+                          "(or its preparation was given back); nothing started")
+        # the limits op_prepare read (raised ones read back): their tilt limit lets the flight refuse
+        # a plan faster than the airframe's drag allows; nothing is read over the link here
+        stack, limits = entry
         try:
             self._check_free()
             from gcs.api import flying
 
-            # the limits read by op_prepare (or now, when they were raised meanwhile): their tilt
-            # limit lets the flight refuse a plan faster than the airframe's drag allows
-            limits = self._limits[1] if self._limits is not None else self._read_limits()
             handle = flying.FlightHandle(
                 self.link, plan=plan, mission=mission, time_scale=time_scale, policy=policy,
                 heartbeat_timeout_s=self.config["heartbeat_timeout_s"], log_dir=Path(log_dir),
