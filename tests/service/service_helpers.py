@@ -9,6 +9,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from gcs.cli.demo_cmd import scenario_mission
@@ -92,6 +95,26 @@ def register_vehicle(client: Any, url: str, *, name: str | None = None, timeout_
     until(lambda: client.get(f"/api/v1/vehicles/{vid}").json()["connected"], timeout_s,
           f"a heartbeat from vehicle {vid} ({url})")
     return vid
+
+
+def ok(response: Any, code: int = 200) -> Any:
+    """The JSON of ``response``, which must have status ``code`` (its text is the failure message)."""
+    assert response.status_code == code, response.text
+    return response.json()
+
+
+@contextmanager
+def served(tmp_path: Path, **env: str) -> Iterator[Any]:
+    """A real ``gcs serve`` on 127.0.0.1 (a SQLite file under ``tmp_path``, the environment ``env``)
+    and an httpx client with the token, for the ``with`` block."""
+    import httpx
+
+    from gcs.api.server import ServiceProcess
+
+    with ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
+                        log_path=tmp_path / "service.log", env=env or None) as service:
+        with httpx.Client(base_url=service.url, headers=AUTH, timeout=120) as client:
+            yield client
 
 
 # The DJI Matrice 100 missions plan up to 17 m/s: a vehicle set up to fly them at that speed

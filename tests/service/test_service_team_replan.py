@@ -8,12 +8,10 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-import httpx
 import numpy as np
 import pytest
-from service_helpers import AUTH, TOKEN, register_vehicle, until, wait_job
+from service_helpers import ok, register_vehicle, served, until, wait_job
 
-from gcs.api.server import ServiceProcess
 from gcs.cli.demo_cmd import scenario_mission
 from planner import TeamPlanFile
 from planner.curves import CompositeTrajectory
@@ -36,23 +34,17 @@ def _team_of_two() -> dict[str, Any]:
     return d
 
 
-def _ok(response: httpx.Response, code: int = 200) -> Any:
-    assert response.status_code == code, response.text
-    return response.json()
-
 
 @pytest.fixture
 def server(tmp_path):
-    with ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
-                        log_path=tmp_path / "service.log") as service:
-        with httpx.Client(base_url=service.url, headers=AUTH, timeout=120) as client:
-            yield client
+    with served(tmp_path) as client:
+        yield client
 
 
 def test_a_members_replan_is_the_rest_of_the_team_plan_certified_against_the_others(server, make_fake):
     c = server
-    mid = _ok(c.post(f"{API}/missions", json=_team_of_two()), 201)["id"]
-    planned = wait_job(c, _ok(c.post(f"{API}/missions/{mid}/plan"), 202)["id"], timeout_s=120)
+    mid = ok(c.post(f"{API}/missions", json=_team_of_two()), 201)["id"]
+    planned = wait_job(c, ok(c.post(f"{API}/missions/{mid}/plan"), 202)["id"], timeout_s=120)
     assert planned["status"] == "succeeded", planned
     team_plan_id = planned["plan_id"]
     fakes = {name: make_fake("px4", time_scale=TIME_SCALE, seed=seed, ready_after_s=1.0, params=PX4_PARAMS)
@@ -61,25 +53,25 @@ def test_a_members_replan_is_the_rest_of_the_team_plan_certified_against_the_oth
             for name, fake in fakes.items()}
     early = c.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vids["bravo"]})
     assert early.status_code == 409 and "is not flying mission" in early.json()["detail"], early.text
-    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+    tid = ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                 "set_vehicle_limits": True}), 201)["id"]
-    until(lambda: _ok(c.get(f"{API}/team-flights/{tid}"))["start_gate"].startswith("opened"), 90,
+    until(lambda: ok(c.get(f"{API}/team-flights/{tid}"))["start_gate"].startswith("opened"), 90,
           "the team's start gate opened")
-    bravo = next(m for m in _ok(c.get(f"{API}/team-flights/{tid}"))["members"] if m["name"] == "bravo")
-    until(lambda: _ok(c.get(f"{API}/flights/{bravo['flight_id']}"))["progress"] > 0.2, 30, "bravo a fifth in")
+    bravo = next(m for m in ok(c.get(f"{API}/team-flights/{tid}"))["members"] if m["name"] == "bravo")
+    until(lambda: ok(c.get(f"{API}/flights/{bravo['flight_id']}"))["progress"] > 0.2, 30, "bravo a fifth in")
 
     for body, needle in (({"fly": True}, "not flown yet"), ({"duration_s": 10}, "leave duration_s out")):
         refused = c.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vids["bravo"], **body})
         assert refused.status_code == 409 and needle in refused.json()["detail"], refused.text
-    job = _ok(c.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vids["bravo"]}), 202)
+    job = ok(c.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vids["bravo"]}), 202)
     assert job["kind"] == "replan" and "bravo from team plan time" in job["message"], job
     done = wait_job(c, job["id"], timeout_s=120)
     c.post(f"{API}/team-flights/{tid}/abort")
 
     assert done["plan_id"] is not None, done
-    stored = _ok(c.get(f"{API}/plans/{done['plan_id']}"))
+    stored = ok(c.get(f"{API}/plans/{done['plan_id']}"))
     team = TeamPlanFile.model_validate(stored)  # the rest of the team plan, both vehicles
-    whole = TeamPlanFile.model_validate(_ok(c.get(f"{API}/plans/{team_plan_id}")))
+    whole = TeamPlanFile.model_validate(ok(c.get(f"{API}/plans/{team_plan_id}")))
     at_s = whole.duration_s - team.duration_s
     assert 0.2 * whole.duration_s < at_s < whole.duration_s, (at_s, whole.duration_s)
     assert [v.name for v in team.vehicles] == ["alpha", "bravo"]
@@ -97,9 +89,9 @@ def test_a_members_replan_is_the_rest_of_the_team_plan_certified_against_the_oth
         assert dense >= team.certificate.separation_m and "certified feasible" in done["message"]
     else:
         assert "alpha and bravo may come" in done["message"] or "not certified" in done["message"], done["message"]
-    listed = _ok(c.get(f"{API}/missions/{mid}/plans"))["items"]
+    listed = ok(c.get(f"{API}/missions/{mid}/plans"))["items"]
     mine = next(p for p in listed if p["id"] == done["plan_id"])
     assert (mine["origin"], mine["vehicle_id"], mine["kind"]) == ("replan", vids["bravo"], "team")
-    assert _ok(c.get(f"{API}/missions/{mid}/plan"))["solver"] == whole.solver.model_dump(mode="json")  # unchanged
+    assert ok(c.get(f"{API}/missions/{mid}/plan"))["solver"] == whole.solver.model_dump(mode="json")  # unchanged
     again = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "plan_id": done["plan_id"]})
     assert again.status_code == 409 and "a team member's replan" in again.json()["detail"], again.text

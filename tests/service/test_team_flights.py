@@ -16,10 +16,9 @@ from typing import Any
 
 import httpx
 import pytest
-from service_helpers import AUTH, TOKEN, until
+from service_helpers import ok, served, until
 from websockets.sync.client import connect
 
-from gcs.api.server import ServiceProcess
 from gcs.cli.demo_cmd import scenario_mission
 from gcs.link import TimeWarp
 from planner import PlanFile
@@ -53,18 +52,11 @@ def team_mission(size: int) -> dict[str, Any]:
     return d
 
 
-def _ok(response: httpx.Response, code: int = 200) -> Any:
-    assert response.status_code == code, response.text
-    return response.json()
-
 
 @pytest.fixture
 def server(tmp_path):
-    with ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
-                        log_path=tmp_path / "service.log",
-                        env={"GCS_HEARTBEAT_TIMEOUT_S": str(HEARTBEAT_TIMEOUT_S)}) as service:
-        with httpx.Client(base_url=service.url, headers=AUTH, timeout=120) as client:
-            yield client
+    with served(tmp_path, GCS_HEARTBEAT_TIMEOUT_S=str(HEARTBEAT_TIMEOUT_S)) as client:
+        yield client
 
 
 def _fake(make_fake, flavor: str, seed: int):
@@ -75,21 +67,21 @@ def _fake(make_fake, flavor: str, seed: int):
 
 def _register(c: httpx.Client, fake, name: str) -> int:
     url = f"udpout:127.0.0.1:{fake.address[1]}"
-    vid = _ok(c.post(f"{API}/vehicles", json={"url": url, "name": name}), 201)["id"]
+    vid = ok(c.post(f"{API}/vehicles", json={"url": url, "name": name}), 201)["id"]
     until(lambda: c.get(f"{API}/vehicles/{vid}").json()["connected"], 10, f"heartbeat from {name}")
     return vid
 
 
 def _planned(c: httpx.Client, mission: dict[str, Any]) -> tuple[int, dict[str, Any]]:
-    mid = _ok(c.post(f"{API}/missions", json=mission), 201)["id"]
-    job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)
+    mid = ok(c.post(f"{API}/missions", json=mission), 201)["id"]
+    job = ok(c.post(f"{API}/missions/{mid}/plan"), 202)
     until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] not in ("queued", "running"), 60, "team plan job")
-    job = _ok(c.get(f"{API}/jobs/{job['id']}"))
+    job = ok(c.get(f"{API}/jobs/{job['id']}"))
     return mid, job
 
 
 def _team(c: httpx.Client, tid: int) -> dict[str, Any]:
-    return _ok(c.get(f"{API}/team-flights/{tid}"))
+    return ok(c.get(f"{API}/team-flights/{tid}"))
 
 
 def _gate_opened(c: httpx.Client, tid: int, size: int, *, flights: int = 1) -> dict[str, Any]:
@@ -101,7 +93,7 @@ def _gate_opened(c: httpx.Client, tid: int, size: int, *, flights: int = 1) -> d
                                          + " started their plans on one clock at "), team["start_gate"]
     assert [len(m["flights"]) for m in team["members"]] == [flights] * size, team
     for m in team["members"]:
-        flight = _ok(c.get(f"{API}/flights/{m['flight_id']}"))
+        flight = ok(c.get(f"{API}/flights/{m['flight_id']}"))
         assert flight["status"] in ("starting", "running"), flight
     return team
 
@@ -114,7 +106,7 @@ def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], 
     (each carried to one instant at the time scale) once every member is past the team's ramp in,
     where plan time runs at the clock's rate (``snapshots`` at least). Plan seconds: the largest and
     the median clock spread, the largest plan-time difference, and how many snapshots gave it."""
-    plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
+    plan = ok(c.get(f"{API}/missions/{mid}/plan"))
     ramp_in, _ = TimeWarp.common_ramps([PlanFile.model_validate(v["plan"]).trajectory() for v in plan["vehicles"]])
     clocks: list[float] = []
     times_worst, snaps, deadline_clock = 0.0, 0, math.inf
@@ -136,14 +128,14 @@ def _clock_spread_s(c: httpx.Client, tid: int, mid: int, flight_ids: list[int], 
                 times_worst, snaps = max(times_worst, max(times) - min(times)), snaps + 1
     if clocks:
         return max(clocks), statistics.median(clocks), times_worst, snaps
-    states = [(f, _ok(c.get(f"{API}/flights/{f}"))["status"], _ok(c.get(f"{API}/flights/{f}"))["message"])
+    states = [(f, ok(c.get(f"{API}/flights/{f}"))["status"], ok(c.get(f"{API}/flights/{f}"))["message"])
               for f in flight_ids]
     raise AssertionError(f"flights {flight_ids} not all flying their plans within 30 s: {states}")
 
 
 def _past(c: httpx.Client, flight_ids: Any, fraction: float) -> bool:
     """Every flight past ``fraction`` of its plan; fails at once, with its message, on one that ended."""
-    flights = [_ok(c.get(f"{API}/flights/{f}")) for f in flight_ids]
+    flights = [ok(c.get(f"{API}/flights/{f}")) for f in flight_ids]
     ended = [f for f in flights if f["status"] in DONE]
     assert not ended, [(f["id"], f["status"], f["message"]) for f in ended]
     return all(f["progress"] > fraction for f in flights)
@@ -153,15 +145,15 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
     c = server
     mid, job = _planned(c, team_mission(2))
     assert job["status"] == "succeeded", job
-    plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
-    assert plan == _ok(c.get(job["result"]))
+    plan = ok(c.get(f"{API}/missions/{mid}/plan"))
+    assert plan == ok(c.get(job["result"]))
     assert plan["kind"] == "team" and plan["feasible"] is True
     assert [v["name"] for v in plan["vehicles"]] == ["alpha", "bravo"]
     assert all(v["plan"]["feasible"] for v in plan["vehicles"])
     (pair,) = plan["certificate"]["pairs"]
     assert (pair["first"], pair["second"]) == ("alpha", "bravo") and pair["holds"]
     assert pair["min_separation_lower_bound_m"] >= plan["certificate"]["separation_m"] == 10.0
-    listed = _ok(c.get(f"{API}/missions/{mid}/plans"))["items"]
+    listed = ok(c.get(f"{API}/missions/{mid}/plans"))["items"]
     assert [(p["id"], p["kind"], p["feasible"]) for p in listed] == [(job["plan_id"], "team", True)]
     picture = c.get(f"{API}/plans/{job['plan_id']}/picture.png")
     assert picture.status_code == 409 and "team plan" in picture.json()["detail"]
@@ -187,18 +179,18 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
     slow["team"]["vehicles"][1]["goal"] = {"position_m": [195, 100]}
     slow["team"]["vehicles"][1]["vehicle"] = {"v_min_m_s": 0, "v_max_m_s": 2.0, "turn_rate_max_deg_s": 150}
     bad, bad_job = _planned(c, slow)
-    bad_plan = _ok(c.get(f"{API}/missions/{bad}/plan"))
+    bad_plan = ok(c.get(f"{API}/missions/{bad}/plan"))
     assert bad_job["status"] == "failed" and bad_plan["feasible"] is False, bad_job
     r = c.post(f"{API}/team-flights", json={"mission_id": bad, "vehicles": {"alpha": px4, "bravo": ardu}})
     assert r.status_code == 409 and "not certified feasible" in r.json()["detail"] and "bravo" in r.json()["detail"]
     refused({"vehicles": {"alpha": px4, "bravo": ardu}, "plan_id": bad_job["plan_id"]}, 422,
             f"belongs to mission {bad}")
 
-    assert _ok(c.get(f"{API}/flights"))["items"] == []
-    assert _ok(c.get(f"{API}/team-flights"))["total"] == 0
+    assert ok(c.get(f"{API}/flights"))["items"] == []
+    assert ok(c.get(f"{API}/team-flights"))["total"] == 0
     for vid in (px4, ardu):
-        state = _ok(c.get(f"{API}/vehicles/{vid}/state"))
-        assert state["armed"] is False and _ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
+        state = ok(c.get(f"{API}/vehicles/{vid}/state"))
+        assert state["armed"] is False and ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
 
 
 @pytest.mark.slow  # about 26 s: a plan job, two take-offs, the start gate and a 15 s search at time scale 4
@@ -208,7 +200,7 @@ def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_fee
     assert job["status"] == "succeeded", job
     fakes = {"alpha": _fake(make_fake, "px4", 11), "bravo": _fake(make_fake, "px4", 12)}
     vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
-    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+    tid = ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                 "set_vehicle_limits": True}), 201)["id"]
     flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
     spread, median, _, _ = _clock_spread_s(c, tid, mid, list(flights.values()), seconds=1.0, snapshots=0)
@@ -217,19 +209,19 @@ def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_fee
     assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S
     until(lambda: _past(c, flights.values(), 0.2), 30, "both flying their plans")
     for k, (name, vid) in enumerate(vids.items()):  # each vehicle's frame, into the mission's one map
-        scan = _ok(c.post(f"{API}/missions/{mid}/scans",
+        scan = ok(c.post(f"{API}/missions/{mid}/scans",
                           json={"time_s": 1.0 + k, "use_telemetry": True, "vehicle_id": vid}), 201)
         truth = fakes[name].state
         assert math.dist(scan["position_m"], (truth.position_ned_m[1], truth.position_ned_m[0])) < 15.0, name
-    scans = _ok(c.get(f"{API}/missions/{mid}/scans"))["items"]
+    scans = ok(c.get(f"{API}/missions/{mid}/scans"))["items"]
     assert len(scans) == 2 and math.dist(scans[0]["position_m"], scans[1]["position_m"]) > 5.0
-    assert _ok(c.get(f"{API}/missions/{mid}/map"))["scans"] == 2
+    assert ok(c.get(f"{API}/missions/{mid}/map"))["scans"] == 2
     until(lambda: _team(c, tid)["status"] != "flying", 60, "the team done")
     team = _team(c, tid)
     assert team["status"] == "completed" and team["message"] == "completed: every vehicle flew its plan", team
     assert team["failed"] == [] and team["link_lost"] == [] and team["plan_clock_spread_s"] is None
     for m in team["members"]:
-        flight = _ok(c.get(f"{API}/flights/{m['flight_id']}"))
+        flight = ok(c.get(f"{API}/flights/{m['flight_id']}"))
         assert flight["status"] == "succeeded" and flight["report"]["outcome"] == "completed", flight["message"]
 
 
@@ -244,7 +236,7 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
     started = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                       "set_vehicle_limits": True})
-    team = _ok(started, 201)
+    team = ok(started, 201)
     tid = team["id"]
     assert started.headers["location"] == f"{API}/team-flights/{tid}"
     assert team["status"] == "flying" and team["plan_id"] == job["plan_id"]
@@ -252,7 +244,7 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     assert len({m["flight_id"] for m in team["members"]}) == 3
     busy = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids})
     assert busy.status_code == 409 and "one flight per vehicle" in busy.json()["detail"], busy.text
-    assert _ok(c.get(f"{API}/team-flights"))["total"] == 1 and _ok(c.get(f"{API}/flights"))["total"] == 3
+    assert ok(c.get(f"{API}/team-flights"))["total"] == 1 and ok(c.get(f"{API}/flights"))["total"] == 3
     gate = _gate_opened(c, tid, 3)
     flights = {m["name"]: m["flight_id"] for m in gate["members"]}
 
@@ -266,13 +258,13 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     # one scan from each vehicle's telemetry: all three into the mission's one map
     scans = []
     for k, (name, vid) in enumerate(vids.items()):
-        scan = _ok(c.post(f"{API}/missions/{mid}/scans",
+        scan = ok(c.post(f"{API}/missions/{mid}/scans",
                           json={"time_s": 1.0 + k, "use_telemetry": True, "vehicle_id": vid}), 201)
         truth = fakes[name].state
         assert math.dist(scan["position_m"], (truth.position_ned_m[1], truth.position_ned_m[0])) < 15.0, name
         scans.append(scan["position_m"])
     assert min(math.dist(a, b) for i, a in enumerate(scans) for b in scans[i + 1:]) > 5.0  # three vehicles' poses
-    pmap = _ok(c.get(f"{API}/missions/{mid}/map"))
+    pmap = ok(c.get(f"{API}/missions/{mid}/map"))
     assert pmap["scans"] == 3
 
     fakes["bravo"].faults.link_up = False  # bravo's radio goes quiet mid-flight
@@ -291,10 +283,10 @@ def test_a_mixed_team_flies_one_losing_its_link_holds_the_others_complete_and_ev
     assert team["status"] == "failed" and team["failed"] == ["bravo"] and team["link_lost"] == ["bravo"]
     assert "bravo (vehicle" in team["message"] and "alpha, charlie succeeded" in team["message"], team["message"]
     assert "link returned" in by_name["bravo"]["message"], by_name["bravo"]["message"]
-    until(lambda: _ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == HOLD["ardupilot"], 10,
+    until(lambda: ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == HOLD["ardupilot"], 10,
           "bravo holding after its link returned")
     for name in ("alpha", "charlie"):
-        flight = _ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
+        flight = ok(c.get(f"{API}/flights/{by_name[name]['flight_id']}"))
         assert (flight["team_flight_id"], flight["team_member"], flight["plan_id"]) == (tid, name, job["plan_id"])
         assert flight["report"]["plan_offset_s"] == 0.0  # its one flight flew the whole plan from the barrier
         assert [e for e in flight["report"]["events"] if e["kind"] == "team_start"], name
@@ -309,24 +301,24 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     assert job["status"] == "succeeded", job
     vids = {"alpha": _register(c, _fake(make_fake, "px4", 7), "quad-a"),
             "bravo": _register(c, _fake(make_fake, "px4", 8), "quad-b")}
-    tid = _ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+    tid = ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                       "set_vehicle_limits": True}),
               201)["id"]
     first = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
     # held early, well before the obstacle: a vehicle held beside it cannot resume (the way back to its
     # plan, certified, keeps a metre more than the safety distance: refused, as it should be)
     until(lambda: _past(c, first.values(), 0.03), 60, "both flying their plans")
-    held = _ok(c.post(f"{API}/team-flights/{tid}/hold"))
+    held = ok(c.post(f"{API}/team-flights/{tid}/hold"))
     assert held["action"] == "hold" and [r["done"] for r in held["results"]] == [True, True], \
         [(r["name"], r["message"]) for r in held["results"]]
     until(lambda: _team(c, tid)["status"] == "held", 30, "the team held")
     for vid in vids.values():
-        assert _ok(c.get(f"{API}/vehicles/{vid}/state"))["mode"] == HOLD["px4"]
+        assert ok(c.get(f"{API}/vehicles/{vid}/state"))["mode"] == HOLD["px4"]
     again = c.post(f"{API}/team-flights/{tid}/hold")
     assert again.status_code == 409 and "applies to no member" in again.json()["detail"]
 
     # the team flew with its vehicles' limits raised for the plan (restored at the hold): so does the rest
-    resumed = _ok(c.post(f"{API}/team-flights/{tid}/resume", json={"set_vehicle_limits": True}))
+    resumed = ok(c.post(f"{API}/team-flights/{tid}/resume", json={"set_vehicle_limits": True}))
     assert all(r["done"] and "resumes flight" in r["message"] and "on the team's clock" in r["message"]
                for r in resumed["results"]), resumed
     team = resumed["team_flight"]
@@ -341,15 +333,15 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     assert median <= CLOCK_SPREAD_S and spread <= CLOCK_SPREAD_MAX_S
 
     # one vehicle home: the member flight's own route; the other flies on
-    home = _ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))
+    home = ok(c.post(f"{API}/flights/{now['alpha']}/rtl"))
     assert home["status"] == "aborted" and "RTL commanded by the operator" in home["message"], home
-    assert _ok(c.get(f"{API}/vehicles/{vids['alpha']}/state"))["mode"] == RTL["px4"]
-    assert _ok(c.get(f"{API}/flights/{now['bravo']}"))["status"] in ("starting", "running")
-    aborted = _ok(c.post(f"{API}/team-flights/{tid}/abort"))
+    assert ok(c.get(f"{API}/vehicles/{vids['alpha']}/state"))["mode"] == RTL["px4"]
+    assert ok(c.get(f"{API}/flights/{now['bravo']}"))["status"] in ("starting", "running")
+    aborted = ok(c.post(f"{API}/team-flights/{tid}/abort"))
     assert [(r["name"], r["done"]) for r in aborted["results"]] == [("alpha", False), ("bravo", True)], aborted
     until(lambda: _team(c, tid)["status"] != "flying", 30, "the team ended")
     team = _team(c, tid)
     assert team["status"] == "aborted" and [m["status"] for m in team["members"]] == ["aborted", "aborted"]
-    rtl = _ok(c.post(f"{API}/team-flights/{tid}/rtl"))  # both vehicles are still armed in the air
+    rtl = ok(c.post(f"{API}/team-flights/{tid}/rtl"))  # both vehicles are still armed in the air
     assert [r["done"] for r in rtl["results"]] == [True, True], rtl
-    assert _ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == RTL["px4"]
+    assert ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == RTL["px4"]

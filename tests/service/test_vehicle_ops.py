@@ -6,30 +6,32 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, register_vehicle, small_mission
+from service_helpers import (
+    AUTH,
+    M100_SPEED,
+    FakeProcess,
+    ok,
+    register_vehicle,
+    served,
+    small_mission,
+)
 
-from gcs.api.server import ServiceProcess, wait_until
+from gcs.api.server import wait_until
 
 API = "/api/v1"
 TIME_SCALE = 4.0
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 
 
-def _ok(response: httpx.Response, code: int = 200) -> dict:
-    assert response.status_code == code, response.text
-    return response.json()
-
 
 @pytest.fixture
 def server(tmp_path):
-    with ServiceProcess(db_url=f"sqlite:///{tmp_path / 'gcs.db'}", token=TOKEN, data_dir=tmp_path / "data",
-                        log_path=tmp_path / "service.log") as service:
-        with httpx.Client(base_url=service.url, headers=AUTH, timeout=120) as client:
-            yield client
+    with served(tmp_path) as client:
+        yield client
 
 
 def _command(c: httpx.Client, vid: int, **body) -> dict:
-    return _ok(c.post(f"{API}/vehicles/{vid}/commands", json={"time_scale": TIME_SCALE, **body}))
+    return ok(c.post(f"{API}/vehicles/{vid}/commands", json={"time_scale": TIME_SCALE, **body}))
 
 
 # the API path is the same for both; tests/link/test_link_operator flies both flavours' commands
@@ -50,36 +52,36 @@ def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
         assert rtl["status"]["armed"] is False
         assert _command(c, vid, action="arm")["status"]["armed"] is True
         assert _command(c, vid, action="disarm")["status"]["armed"] is False
-        state = _ok(c.get(f"{API}/vehicles/{vid}/state"))
+        state = ok(c.get(f"{API}/vehicles/{vid}/state"))
         assert state["armed"] is False and state["altitude_m"] < 0.5
 
 
 def test_resume_after_hold_flies_the_rest_of_the_plan_from_the_air(server):
     c = server
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=5, params=M100_SPEED["px4"]) as fake:
-        mid = _ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
-        job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)
+        mid = ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+        job = ok(c.post(f"{API}/missions/{mid}/plan"), 202)
         assert wait_until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] == "succeeded", timeout_s=60)
-        plan = _ok(c.get(f"{API}/missions/{mid}/plan"))
+        plan = ok(c.get(f"{API}/missions/{mid}/plan"))
         vid = register_vehicle(c, fake.url)
-        fid = _ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE}),
+        fid = ok(c.post(f"{API}/flights", json={"mission_id": mid, "vehicle_id": vid, "time_scale": TIME_SCALE}),
                   201)["id"]
         assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["progress"] > 0.25, timeout_s=60)
         busy = c.post(f"{API}/vehicles/{vid}/commands", json={"action": "land"})
         assert busy.status_code == 409 and f"flying flight {fid}" in busy.json()["detail"]
         not_held = c.post(f"{API}/flights/{fid}/resume")
         assert not_held.status_code == 409 and "not held" in not_held.json()["detail"]
-        _ok(c.post(f"{API}/flights/{fid}/hold"))
+        ok(c.post(f"{API}/flights/{fid}/hold"))
         assert wait_until(lambda: c.get(f"{API}/flights/{fid}").json()["status"] == "held", timeout_s=30)
-        held = _ok(c.get(f"{API}/flights/{fid}"))
+        held = ok(c.get(f"{API}/flights/{fid}"))
         held_at = held["progress"] * plan["duration_s"]
         assert 0.2 * plan["duration_s"] < held_at < plan["duration_s"]
-        resumed = _ok(c.post(f"{API}/flights/{fid}/resume"), 201)
+        resumed = ok(c.post(f"{API}/flights/{fid}/resume"), 201)
         assert f"resumes flight {fid} from plan time" in resumed["message"]
         rid = resumed["id"]
         assert wait_until(lambda: c.get(f"{API}/flights/{rid}").json()["status"] not in ("starting", "running"),
                           timeout_s=90)
-        done = _ok(c.get(f"{API}/flights/{rid}"))
+        done = ok(c.get(f"{API}/flights/{rid}"))
         assert done["status"] == "succeeded", done["message"]
         report = done["report"]
         assert report["options"]["airborne_handover"] is True
@@ -87,7 +89,7 @@ def test_resume_after_hold_flies_the_rest_of_the_plan_from_the_air(server):
         assert any(e["kind"] == "handover" for e in report["events"])  # taken over in the air, no take-off
         assert not any(e["kind"] == "armed" for e in report["events"])
         goal = plan["control_points_m"][-1]
-        state = _ok(c.get(f"{API}/vehicles/{vid}/state"))
+        state = ok(c.get(f"{API}/vehicles/{vid}/state"))
         assert abs(state["position_m"][0] - goal[0]) < 2.0 and abs(state["position_m"][1] - goal[1]) < 2.0
 
 
