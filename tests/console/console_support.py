@@ -80,12 +80,16 @@ def small_mission() -> dict[str, Any]:
 
 def team_mission(size: int, *, duration_s: float = 15.0) -> dict[str, Any]:
     """The shipped team on scenario 2's area (gcs/scenarios/team/team-3-detection-2), its first
-    ``size`` vehicles, on a coarse grid with one degree-4 curve each: a plan in a few seconds (the
-    budget is wall time: a loaded machine plans less). A short search keeps its flight short."""
+    ``size`` vehicles, on a coarse grid with one degree-4 curve each: a plan in a few seconds of CPU.
+    The budget is the service's cap, which the plan does not reach (each curve ends on convergence),
+    so a loaded machine plans the same team. A short search keeps its flight short."""
     mission = scenario_mission("team/team-3-detection-2")
     mission["name"] = f"team-{size}-console"
     mission["team"]["vehicles"] = mission["team"]["vehicles"][:size]
     mission["duration_s"] = duration_s
+    # limits the fakes fly (as tests/service/test_team_flights.py's team): the scenario's airframe (17 m/s,
+    # 150 deg/s) can get split-area lawnmowers whose 180 deg turns ask 43 m/s^2, which no quadcopter tracks
+    mission["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 10.0, "turn_rate_max_deg_s": 45.0}
     mission["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
-                          "initial_guess": "straight", "time_budget_s": 2.5 * size}
+                          "initial_guess": "straight", "time_budget_s": 60.0}
     return mission

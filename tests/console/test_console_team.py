@@ -177,7 +177,7 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
         assert not error_text(driver), error_text(driver)
         assert team_status(driver) == "flying" and text(driver, "team-status").startswith("team flight 1: flying")
         wait_for(driver, lambda: (driver.find_element("id", "team-status").get_attribute("data-start-gate") or "")
-                 .startswith("opened: alpha, bravo resumed at once from plan time "), "the start gate opened",
+                 .startswith("opened: alpha, bravo started their plans on one clock at "), "the start gate opened",
                  timeout_s=90)
         assert "start gate: opened: alpha, bravo" in text(driver, "team-status")
         for k, name in enumerate(MEMBERS, 1):
@@ -209,7 +209,7 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
         wait_for(driver, lambda: "team flight 1: resume -> " in text(driver, "log"), "the team resumed")
         assert re.search(r"team flight 1: resume -> \w+; alpha done.*; bravo done", text(driver, "log")), text(driver, "log")
         team = api.get("/team-flights/1").json()
-        assert [len(m["flights"]) for m in team["members"]] == [3, 3], team  # the gate's two, then the resume
+        assert [len(m["flights"]) for m in team["members"]] == [2, 2], team  # each its flight, then the resume
         for m in team["members"]:
             wait_for(driver, lambda m=m: f"flight {m['flight_id']}): running" in driver.find_element(
                 "css selector", f"#team-members .member-{m['name']}").text, f"{m['name']}'s resumed flight running",

@@ -39,8 +39,10 @@ CLOCK_SPREAD_MAX_S = 0.5 * TIME_SCALE
 
 def team_mission(size: int) -> dict[str, Any]:
     """Scenario 2's team on a coarse grid, ``size`` vehicles, one degree-4 curve each, at speeds and turn
-    rates the fakes track (at most 7.9 m/s^2 in a turn): a plan in seconds
-    (the budget is wall time: a loaded machine plans less, so it is not cut to the bone)."""
+    rates the fakes track (at most 7.9 m/s^2 in a turn). The budget is the service's cap, which these
+    plans do not reach (each vehicle's plan ends on convergence: 3.5 s of CPU for two, 14 s for three),
+    so a loaded machine plans the same team; a wall-clock budget cut short once left a team of two
+    uncertified under a full `make test`."""
     d = scenario_mission("team/team-3-detection-2")
     d["name"] = f"team-{size}-service"
     d["team"]["vehicles"] = d["team"]["vehicles"][:size]
@@ -48,7 +50,7 @@ def team_mission(size: int) -> dict[str, Any]:
     # 180 deg turns ask 43 m/s^2, which no fake (nor real) quadcopter tracks: the flight fails tracking_exceeded
     d["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 10.0, "turn_rate_max_deg_s": 45.0}
     d["planner"] = {"degree": 4, "elevation_degree": 40, "grid_points": 21, "time_samples": 31,
-                    "initial_guess": "straight", "time_budget_s": 2.5 * size}
+                    "initial_guess": "straight", "time_budget_s": 60.0}
     return d
 
 
@@ -75,7 +77,7 @@ def _register(c: httpx.Client, fake, name: str) -> int:
 def _planned(c: httpx.Client, mission: dict[str, Any]) -> tuple[int, dict[str, Any]]:
     mid = ok(c.post(f"{API}/missions", json=mission), 201)["id"]
     job = ok(c.post(f"{API}/missions/{mid}/plan"), 202)
-    until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] not in ("queued", "running"), 60, "team plan job")
+    until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] not in ("queued", "running"), 180, "team plan job")
     job = ok(c.get(f"{API}/jobs/{job['id']}"))
     return mid, job
 
