@@ -9,7 +9,9 @@ BIN := $(VENV)/bin
 # tests failed in that run). Plans are paced on the vehicle's clock, so a SITL that lags on a
 # busy machine is no longer left behind its plan. `make test WORKERS=0` runs everything in one process.
 WORKERS ?= 5
-SLOW_WORKERS ?= 4
+# the slow suite's flights are timing-bound (SITL, the browser, 10-minute tracking flights): on four
+# workers a different one failed in each of the last two full runs; three leave them room
+SLOW_WORKERS ?= 3
 # Byte-code caching on for the tests, whatever the environment says: with PYTHONDONTWRITEBYTECODE
 # every pytest worker rewrites ~500 modules' asserts, and every fake, vehicle process and
 # `gcs` subprocess recompiles the project, at each start (5 s of CPU per pytest process).

@@ -72,9 +72,11 @@ def small_mission() -> dict[str, Any]:
     mission = copy.deepcopy(scenario_mission())
     mission["name"] = "detection-2-small"
     mission["planner"].update({"grid_points": 21, "time_samples": 21, "elevation_degree": 20})
-    # the flight watches its tracking error against the safety distance; the fake at 4x on a busy
-    # machine lags a 17 m/s plan by more than scenario 2's 1 m (the flight then holds): 2.5 m here
-    mission["safety_distance_m"] = 2.5
+    # the flight watches its tracking error against the safety distance; the fake at 4x beside the
+    # slow suite's other workers lagged a 17 m/s plan by more than 1 m, then 2.5 m (9 m for over a
+    # second once): the console's flight is not a tracking test, so a 10 m/s airframe and a 5 m margin
+    mission["safety_distance_m"] = 5.0
+    mission["vehicle"] = {"v_min_m_s": 0.0, "v_max_m_s": 10.0, "turn_rate_max_deg_s": 60.0}
     return mission
 
 
