@@ -153,13 +153,19 @@ def test_it_reads_the_newest_stamp_of_a_telemetry_state() -> None:
         VehicleClock(time_scale=0.0)
 
 
-def test_unread_bytes_tell_a_late_reader_from_a_silent_vehicle() -> None:
+def _clock_on_vehicle_time_with_pending() -> tuple[VehicleClock, Wall, list[bool], float]:
+    """A 4x clock on the vehicle's time after two reports, its transport's unread-bytes flag
+    (``waiting[0]``, False) and its value then."""
     waiting = [False]
     clock, wall = _clock(time_scale=4.0, extrapolate_max_s=0.25, late_reader_max_s=1.0,
                          pending=lambda: waiting[0])
     _feed(clock, wall, boot_s=10.0, dt_wall=0.0)
     _feed(clock, wall, boot_s=10.05, dt_wall=0.0125)
-    v0 = clock.now()
+    return clock, wall, waiting, clock.now()
+
+
+def test_unread_bytes_tell_a_late_reader_from_a_silent_vehicle() -> None:
+    clock, wall, waiting, v0 = _clock_on_vehicle_time_with_pending()
     # nothing arrived: the vehicle is silent, the clock holds within 0.25 vehicle seconds
     wall.t += 0.4
     assert clock.now() == pytest.approx(v0 + 0.25 / 4.0)
@@ -178,12 +184,7 @@ def test_a_heartbeat_caught_unread_does_not_run_the_clock_on() -> None:
     unread for a moment once a second. Each moment moves the clock by the moment, never by the
     whole gap (up to late_reader_max_s of a stalled plan): past the stall's hold the clock is
     ahead by the longest moment, 1 ms."""
-    waiting = [False]
-    clock, wall = _clock(time_scale=4.0, extrapolate_max_s=0.25, late_reader_max_s=1.0,
-                         pending=lambda: waiting[0])
-    _feed(clock, wall, boot_s=10.0, dt_wall=0.0)
-    _feed(clock, wall, boot_s=10.05, dt_wall=0.0125)
-    v0 = clock.now()
+    clock, wall, waiting, v0 = _clock_on_vehicle_time_with_pending()
     for _ in range(3):  # three seconds of a stall, a heartbeat each second
         for _ in range(49):  # the stream asks 50 times a second
             wall.t += 0.02
