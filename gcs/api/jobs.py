@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from gcs.api import planning, processes
+from gcs.api import processes
 from gcs.api.errors import InvalidInput, Unavailable
 from gcs.api.workers import DaskPlanWorker, Executor, Outcome, PlanWorker
 from gcs.db.engine import ACTIVE_JOB_STATES, NEVER_STARTED, rows_matched
@@ -158,8 +158,7 @@ class JobRunner:
             self._queue, self._stop = ctx.Queue(), ctx.Event()
         else:
             ctx = threading
-            self._queue, self._stop = queue.Queue(), threading.Event()
-            planning.init_worker(self._queue, self._stop)
+            self._queue, self._stop = queue.Queue(), threading.Event()  # passed to each job (plan_job)
         for name in LANES:
             workers = [self._executor(name, k, ctx) for k in range(self._sizes[name])]
             lane = _Lane(name, workers, queue.Queue(), [])

@@ -110,14 +110,16 @@ def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_ev
 
 
 def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = None,
-             progress_to: _Queue | None = None) -> dict[str, Any]:
+             progress_to: _Queue | None = None, stop: _Event | None = None) -> dict[str, Any]:
     """Plan ``mission_dict`` (mission file v1); returns ``{"success", "message", "plan",
     "objective", "stopped"}`` with ``plan`` the plan file v1 dict (or None). A mission with a
     ``team`` is planned jointly (``planner.plan_team``): ``plan`` is then the team plan file
     (every vehicle's plan and the separation certificate) and ``success`` means certified
-    feasible. Planning stops early when ``cancel`` or the service-wide stop flag is set.
-    Progress goes to ``progress_to`` when given (a Dask worker), else to the queue of
-    :func:`init_worker`."""
+    feasible. Planning stops early when ``cancel`` or the service-wide stop flag (``stop``, else
+    the one of :func:`init_worker`) is set. Progress goes to ``progress_to`` when given (a thread
+    or Dask worker), else to the queue of :func:`init_worker`. A thread worker passes both: the
+    module's globals belong to a planning process, and two services in one process (tests,
+    replicas) would otherwise stop and report each other's jobs."""
     from planner import (
         PlanCancelled,
         parse_mission,
@@ -134,8 +136,10 @@ def plan_job(job_id: int, mission_dict: dict[str, Any], cancel: _Event | None = 
         fraction, message = _fraction(args, kwargs)
         _report(job_id, fraction, message or "planning", progress_to)
 
+    service_stop = stop if stop is not None else _stop_event
+
     def should_stop() -> bool:
-        return (_stop_event is not None and _stop_event.is_set()) or (cancel is not None and cancel.is_set())
+        return (service_stop is not None and service_stop.is_set()) or (cancel is not None and cancel.is_set())
 
     if mission.team is not None:
         try:

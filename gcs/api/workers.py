@@ -104,7 +104,8 @@ class PlanWorker:
         so a cancel that comes meanwhile is not lost)."""
         if self._kind == "thread":
             try:
-                return Outcome("done", planning.plan_job(job_id, mission, self.cancel_flag))
+                return Outcome("done", planning.plan_job(job_id, mission, self.cancel_flag,
+                                                          progress_to=self._progress, stop=self._stop))
             except Exception as exc:  # noqa: BLE001 - recorded as the job's failure
                 return Outcome("error", message=f"{type(exc).__name__}: {exc}")
         return self._run_in_process(job_id, mission, limit_s, memory_max_mb)

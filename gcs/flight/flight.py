@@ -115,6 +115,9 @@ class Flight:
         self.altitude_m = float(options.altitude_m)
         self.time_scale = float(options.time_scale)
         self.policy = options.policy
+        # the policy's heartbeat timeout, or the link's own when the policy leaves it open
+        self.heartbeat_timeout_s: float = (link.heartbeat_timeout_s if self.policy.heartbeat_timeout_s is None
+                                           else self.policy.heartbeat_timeout_s)
         self._progress = progress
         self.summary_path = Path(options.summary_path) if options.summary_path is not None else None
         self.mission_upload = options.mission_upload
@@ -131,7 +134,7 @@ class Flight:
         # is sent LOCAL_NED about its home instead (Flavor.setpoints_about_home)
         self.streamer = SetpointStreamer(
             link, SetpointEncoder(link.mav, plane=self.plane, home=self._home_for_setpoints), rate_hz=options.rate_hz,
-            on_tick=self._on_tick, heartbeat_timeout_s=self.policy.heartbeat_timeout_s,
+            on_tick=self._on_tick, heartbeat_timeout_s=self.heartbeat_timeout_s,
             clock=self.clock.now if self.clock is not None else time.monotonic,
         )
         self.recorder = FlightRecorder(plane=self.plane, clock=self.clock)
@@ -841,7 +844,7 @@ class Flight:
             if result is not None and not self._stream_stopped_by_us:
                 raise _Interrupted(result.reason, result.detail)
             state = self.link.state
-            if state.heartbeat_age_s() > self.policy.heartbeat_timeout_s:
+            if state.heartbeat_age_s() > self.heartbeat_timeout_s:
                 raise _Interrupted("heartbeat_lost", f"no vehicle heartbeat for {state.heartbeat_age_s():.1f} s during {what}")
             self._check_tracking(state)
             if predicate(state):  # before the mode check: an AUTO mission ends in hold by itself

@@ -28,7 +28,8 @@ Outcome = Literal[
 class FailurePolicy:
     """How a flight reacts to each fault, in one place.
 
-    - heartbeat loss (no HEARTBEAT for ``heartbeat_timeout_s`` wall seconds): stop
+    - heartbeat loss (no HEARTBEAT for ``heartbeat_timeout_s`` wall seconds; None, the
+      default, is the link's own ``heartbeat_timeout_s``, so one setting governs both): stop
       streaming; when the link returns within ``link_return_timeout_s``, command
       ``on_heartbeat_loss`` ("hold" or "rtl");
     - the vehicle leaves the setpoint mode on its own (pilot or failsafe): stop
@@ -41,7 +42,7 @@ class FailurePolicy:
     on_mode_change: Literal["stop"] = "stop"
     on_command_refused: Literal["hold"] = "hold"
     on_abort: Literal["hold", "rtl"] = "hold"
-    heartbeat_timeout_s: float = 3.0
+    heartbeat_timeout_s: float | None = None
     link_return_timeout_s: float = 30.0
 
     def __post_init__(self) -> None:
@@ -53,6 +54,8 @@ class FailurePolicy:
                 raise ValueError(f"FailurePolicy.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("heartbeat_timeout_s", "link_return_timeout_s"):
             value = getattr(self, name)
+            if value is None and name == "heartbeat_timeout_s":
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"FailurePolicy.{name} must be > 0 s, got {value}")
 

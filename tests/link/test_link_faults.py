@@ -131,6 +131,19 @@ def test_heartbeat_loss_is_detected_in_time_and_the_policy_mode_commanded_on_ret
     assert late == []
 
 
+def test_the_flight_watches_the_links_heartbeat_timeout_unless_its_policy_sets_one(make_fake, make_link, trajectory):
+    """One setting governs the heartbeat watch: a policy without a timeout takes the link's (a
+    policy's default of 3 s once cut short a flight whose link was given 6 s)."""
+    link = make_link(make_fake("px4"), heartbeat_timeout_s=6.0)
+    own = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE))
+    assert own.heartbeat_timeout_s == own.streamer.heartbeat_timeout_s == 6.0
+    set_ = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+                                                  policy=FailurePolicy(heartbeat_timeout_s=1.5)))
+    assert set_.heartbeat_timeout_s == set_.streamer.heartbeat_timeout_s == 1.5
+    with pytest.raises(ValueError, match="heartbeat_timeout_s"):
+        FailurePolicy(heartbeat_timeout_s=0.0)
+
+
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_rejected_arm_aborts_with_a_typed_error_and_commands_hold(flavor, make_fake, make_link, trajectory):
     fake = make_fake(flavor)

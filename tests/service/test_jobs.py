@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import AUTH, alive, cpu_s, small_mission, until, wait_job
+from service_helpers import AUTH, TOKEN, alive, cpu_s, small_mission, until, wait_job
 
 from gcs.api.main import create_app
 from gcs.db.models import Base, Job
@@ -239,3 +239,19 @@ def test_a_worker_above_its_memory_limit_is_terminated(tmp_path) -> None:
     finally:
         jobs.shutdown()
         engine.dispose()
+
+
+def test_two_services_in_one_process_neither_stops_nor_reports_the_others_jobs(tmp_path) -> None:
+    """Thread workers carry their own service's stop flag and progress queue: closing one
+    service (a test's, a replica's) left the other's next job cancelled before it solved."""
+    def app(name: str) -> Any:
+        return create_app(Settings(db_url=f"sqlite:///{tmp_path / name}.db", data_dir=tmp_path / name,
+                                   api_token=TOKEN, plan_executor="thread"))
+
+    with TestClient(app("a"), headers=AUTH) as a:
+        with TestClient(app("b"), headers=AUTH):
+            pass  # b started after a, and is closed: its stop flag is set
+        mid = a.post(f"{API}/missions", json=small_mission()).json()["id"]
+        job = wait_job(a, a.post(f"{API}/missions/{mid}/plan").json()["id"])
+        assert job["status"] == "succeeded", job
+        assert job["progress"] == 1.0, job
