@@ -149,7 +149,10 @@ def test_rejected_arm_aborts_with_a_typed_error_and_commands_hold(flavor, make_f
     fake = make_fake(flavor)
     fake.faults.reject_arm = "test: arming switch off"
     link = make_link(fake)
-    report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)).run()
+    # a refused arm is asked again for arm_retry_s (10 s by default: a real vehicle settling);
+    # this one never gives in, and 1 s shows the same outcome
+    report = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+                                                    arm_retry_s=1.0)).run()
     assert report.outcome == "command_failed"
     assert "CommandDenied" in report.message and "MAV_CMD_COMPONENT_ARM_DISARM" in report.message
     assert not fake.state.armed

@@ -209,8 +209,9 @@ def test_a_worker_past_its_wall_time_limit_is_terminated(tmp_path) -> None:
 
 
 def test_a_worker_above_its_memory_limit_is_terminated(tmp_path) -> None:
-    """The heavy problem holds about 125 MB resident (an idle worker about 60 MB): with a
-    100 MB limit its worker is terminated and the job fails naming the setting."""
+    """A problem on a 201 x 201 grid with 801 time samples holds some hundreds of MB (an idle
+    worker about 60 MB): with a 100 MB limit its worker is terminated and the job fails naming
+    the setting."""
     from gcs.api.jobs import JobCaps, JobRunner
     from gcs.db.engine import make_engine, make_session_factory
     from gcs.db.models import Mission
@@ -221,7 +222,7 @@ def test_a_worker_above_its_memory_limit_is_terminated(tmp_path) -> None:
     jobs = JobRunner(sessions, kind="process", caps=JobCaps(memory_max_mb=100.0))
     jobs.start()
     try:
-        mission = small_mission(**HEAVY)
+        mission = small_mission(**{**HEAVY, "grid_points": 201, "time_samples": 801})
         with sessions.begin() as session:
             row = Mission(name="m", body=mission)
             session.add(row)
