@@ -77,7 +77,8 @@ class FlightHandle:
     plan's start, a plan faster than the airframe's estimated drag lets its tilt limit hold
     (:class:`gcs.flight.FlightOptions`). ``team_start`` (``{"ramps_s": [in, out]}``: a member of a
     team's start barrier) waits at the start until :meth:`start_plan_at` gives the team's instant,
-    and plays the plan with the team's common ramps."""
+    and plays the plan with the team's common ramps; with ``"depart": true`` it first waits on the
+    ground for its turn (:meth:`depart`) to fly to its start."""
 
     def __init__(
         self,
@@ -133,6 +134,7 @@ class FlightHandle:
             # the tilt limit read before the flight: a plan the airframe's drag cannot hold is refused at its start
             vehicle_limits=vehicle_limits,
             team_start=team_start is not None,
+            team_depart=team_start is not None and bool(team_start.get("depart", False)),
             plan_ramps_s=None if team_start is None or team_start.get("ramps_s") is None
             else (float(team_start["ramps_s"][0]), float(team_start["ramps_s"][1])),
         )
@@ -147,6 +149,11 @@ class FlightHandle:
 
     def abort(self) -> None:
         self.flight.abort()
+
+    def depart(self, keep_clear: list[list[float]]) -> bool:
+        """A team member waiting for its turn (``team_start`` with ``"depart": true``): take off and fly to
+        its start, keeping clear of ``keep_clear`` rows ``[x, y, distance]``; False when it is not waiting."""
+        return self.flight.depart(keep_clear)
 
     def start_plan_at(self, unix_s: float) -> float | None:
         """Start the plan clock of a flight waiting at its start (``team_start``) at ``unix_s``

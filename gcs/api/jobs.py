@@ -327,9 +327,16 @@ class JobRunner:
         with self._sessions() as session:
             ended = session.scalars(select(Job.id).where(Job.id.in_(running),
                                                          Job.status.not_in(ACTIVE_JOB_STATES))).all()
+        self._stop_entries(running, ended)
+
+    def _stop_entries(self, running: dict[int, _Entry], ended: Any) -> None:
+        """Stop the workers of ``ended`` (ids of ``running``, a snapshot taken before the query), each only
+        while it still runs that job: one that ended here meanwhile has its worker on the next job."""
         with self._lock:
             for job_id in ended:
                 entry = running[job_id]
+                if self._jobs.get(job_id) is not entry:
+                    continue  # finished and forgotten: a stop now would cancel the worker's next job
                 entry.cancelled = True
                 if entry.worker is not None:
                     entry.worker.cancel()

@@ -7,8 +7,10 @@ vehicle and each vehicle once, each vehicle free, each vehicle's plan within its
 its certificate recomputed; then every vehicle is prepared in its own process (its limits read and
 checked, raised when asked: :meth:`Fleet.prepare`), and only when every one is ready are the
 flights started, so a refusal starts none and changes nothing on any vehicle. The members then
-pass the team's start barrier (:class:`StartGate`): each waits at its start until all are at
-theirs, and one instant starts every member's plan clock.
+pass the team's start barrier (:class:`StartGate`): they depart one at a time, each taking off and
+flying to its start only when the one before it is there, on a way certified to keep
+``separation_m`` from every teammate hovering (:func:`departure_order`); each then waits at its
+start until all are at theirs, and one instant starts every member's plan clock.
 
 Each member flight is an ordinary flight of its own vehicle process (``flights.team_flight_id``
 and ``team_member``): hold, resume, abort and RTL act on one member through ``/flights/{id}`` and
@@ -21,7 +23,9 @@ state is read from its members' rows, never stored twice (:func:`team_out`).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -29,6 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from typing import Any
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -61,7 +66,7 @@ log = logging.getLogger(__name__)
 LINK_LOST = ("link_lost:", "heartbeat_lost:")  # how a flight's message starts when its vehicle's link was lost
 GATE_TIMEOUT_S = 600.0  # wall seconds the members at their starts wait for the others
 GATE_POLL_S = 0.02
-GATE_ENDED = ("opened", "no member", "failed")  # how the start gate's last word starts once it has done its work
+GATE_ENDED = ("opened", "no member", "failed", "ended")  # how the start gate's last word starts once it has done its work
 # wall seconds between the gate choosing the team's start instant and the instant: the requests to
 # every vehicle process must arrive before it (a loaded 2-core machine: tens of ms, rarely more)
 GATE_LEAD_S = 0.5
@@ -127,6 +132,88 @@ def _check_plans(plan: Plan, team: TeamPlanFile) -> dict[str, Plan]:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class Departures:
+    """The order a team's members depart in, and what each must keep clear of on its way.
+
+    ``order`` names the members; ``starts`` and ``positions`` are their plans' starts and where they
+    are now (mission frame), ``airborne`` those already flying (taken over where they hover)."""
+
+    order: tuple[str, ...]
+    starts: dict[str, tuple[float, float]]
+    positions: dict[str, tuple[float, float]]
+    airborne: frozenset[str]
+    separation_m: float
+
+    def keep_clear(self, name: str, departed: list[str]) -> list[tuple[float, float, float]]:
+        """What ``name``'s way to its start keeps ``separation_m`` from: the starts of ``departed`` (they
+        hover there) and where the members still to depart hover, if airborne (on the ground they are
+        below the flight altitude, and take off only once ``name`` is at its start)."""
+        later = [n for n in self.order[self.order.index(name) + 1:] if n in self.airborne]
+        return ([(*self.starts[n], self.separation_m) for n in departed]
+                + [(*self.positions[n], self.separation_m) for n in later])
+
+
+def departure_order(names: list[str], starts: dict[str, tuple[float, float]],
+                    positions: dict[str, tuple[float, float]], airborne: frozenset[str],
+                    separation_m: float) -> tuple[Departures | None, str]:
+    """The order the members depart in (the team's, else the first other that works), or None and why not.
+
+    Members depart one at a time: each takes off (climbs where it is, or is taken over where it
+    hovers) and flies to its start while those before it hover at their starts and those after it
+    wait where they are. An order works when every member's take-off point is ``separation_m`` from
+    the starts of those before it, and its start is ``separation_m`` from where each airborne member
+    after it hovers; its transit then keeps those distances by its certificate (the plan's starts are
+    certified apart by the team certificate)."""
+
+    def conflict(order: tuple[str, ...]) -> str | None:
+        for k, name in enumerate(order):
+            for before in order[:k]:
+                gap = _dist(positions[name], starts[before])
+                if gap < separation_m:
+                    return (f"{name} would take off {gap:.1f} m from {before}'s start, where {before} "
+                            f"hovers by then (separation_m {separation_m:g})")
+            for after in order[k + 1:]:
+                gap = _dist(starts[name], positions[after])
+                if after in airborne and gap < separation_m:
+                    return (f"{name}'s start is {gap:.1f} m from where {after} hovers "
+                            f"(separation_m {separation_m:g})")
+        return None
+
+    first = conflict(tuple(names))
+    if first is None:
+        return Departures(tuple(names), starts, positions, airborne, separation_m), ""
+    for order in itertools.permutations(names):  # at most a few vehicles: a few dozen orders
+        if conflict(order) is None:
+            return Departures(order, starts, positions, airborne, separation_m), ""
+    return None, f"no order of departures keeps the team apart on the way to its starts: {first}"
+
+
+def _dist(a: tuple[float, float], b: tuple[float, float]) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+def _departures(fleet: Fleet, body: TeamFlightIn, team: TeamPlanFile, plans: dict[str, Plan]) -> Departures:
+    """The team's departures from where its vehicles are now; Conflict naming the member when one has no
+    position yet or when no order of departures keeps the team apart."""
+    order = [v.name for v in team.vehicles]
+    starts, positions, airborne = {}, {}, set()
+    for name in order:
+        x, y = PlanFile.model_validate(plans[name].body).trajectory().position(np.array([0.0]))[0]
+        starts[name] = (float(x), float(y))
+        state = fleet.state(body.vehicles[name])
+        if state.position_m is None:
+            raise Conflict(f"team vehicle {name!r} (vehicle {body.vehicles[name]}) has not reported its position "
+                           f"yet: the team's departures need every vehicle's; try again in a moment")
+        positions[name] = (float(state.position_m[0]), float(state.position_m[1]))
+        if state.armed:
+            airborne.add(name)
+    departures, why = departure_order(order, starts, positions, frozenset(airborne), team.certificate.separation_m)
+    if departures is None:
+        raise Conflict(f"team flight refused: {why}; move a vehicle or re-plan the team's starts")
+    return departures
+
+
 def _named(name: str, vid: int, exc: ServiceError) -> ServiceError:
     """``exc`` again, its message starting with the team vehicle it is about."""
     again = type(exc)(f"team vehicle {name!r} (vehicle {vid}): {exc.message}", errors=exc.errors)
@@ -172,6 +259,7 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
             fleet.cancel(p)
         raise refusal
     try:  # whatever goes wrong from here, no prepared vehicle stays reserved with its limits raised
+        departures = _departures(fleet, body, team, plans)
         with sessions.begin() as session:
             row = TeamFlight(mission_id=body.mission_id, plan_id=plan.id, members=dict(body.vehicles),
                              policy=body.policy, time_scale=next(iter(prepared.values())).time_scale,
@@ -188,7 +276,7 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
     for name in order:
         try:
             started.append(fleet.launch(dataclasses.replace(prepared.pop(name), team=(row.id, name),
-                                                            team_start={"ramps_s": list(ramps)})))
+                                                            team_start={"ramps_s": list(ramps), "depart": True})))
         except BaseException as exc:
             for p in prepared.values():
                 fleet.cancel(p)
@@ -201,7 +289,8 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
                 raise
             raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
                            f"start: {exc.message}; the members started before it were aborted") from None
-    gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started})
+    gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started},
+                     departures=departures)
     gate.begin()
     return row
 
@@ -209,8 +298,12 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
 class StartGate(threading.Thread):
     """The team's start barrier: the separation certificate holds for plans flown on one clock.
 
-    Each member's flight takes off and flies to its start on its own (an ArduCopter's take-off
-    and transits of different lengths take different times) and waits there, nearly stopped,
+    With ``departures`` the members first depart one at a time, in its order: each waits on the
+    ground (phase ``depart_wait``) until the one before it is at its start, then takes off and flies
+    to its start on a way certified to keep ``separation_m`` from the teammates hovering
+    (:meth:`Departures.keep_clear`, :meth:`Fleet.depart`); a member that ends on its way is left out
+    and the next departs. Each member's flight flies to its start at its own pace (an ArduCopter's
+    take-off and transits of different lengths take different times) and waits there, nearly stopped,
     streaming its start setpoint in the setpoint mode (phase ``at_start``: it is ready;
     :class:`gcs.flight.FlightOptions` ``team_start``). When every member still flying is ready,
     the gate chooses one instant ``GATE_LEAD_S`` ahead (``time.time()``, which every process on
@@ -223,12 +316,13 @@ class StartGate(threading.Thread):
     """
 
     def __init__(self, sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: int,
-                 members: dict[str, tuple[int, int]]) -> None:
+                 members: dict[str, tuple[int, int]], *, departures: Departures | None = None) -> None:
         super().__init__(name=f"team-{team_flight_id}-gate", daemon=True)
         self._sessions = sessions
         self._fleet = fleet
         self._team = team_flight_id
         self._members = members
+        self._departures = departures
 
     def _say(self, text: str) -> None:
         with self._sessions.begin() as session:
@@ -238,7 +332,11 @@ class StartGate(threading.Thread):
 
     def begin(self) -> None:
         """Say that the gate waits (before the caller answers: the team flight shows it at once), then run."""
-        self._say("every member flies to its start and waits there until all are at theirs")
+        if self._departures is not None:
+            self._say("members depart one at a time (" + ", ".join(self._departures.order)
+                      + "), each once the one before it is at its start, and wait there until all are at theirs")
+        else:
+            self._say("every member flies to its start and waits there until all are at theirs")
         self.start()
 
     def run(self) -> None:
@@ -253,12 +351,48 @@ class StartGate(threading.Thread):
         active = self._fleet.active(vid)
         return active if active is not None and active.flight_id == fid else None
 
+    def _depart_in_turn(self, deadline: float, ready: dict[str, int], dropped: list[str]) -> dict[str, tuple[int, int]]:
+        """The departures, one member at a time (class docstring): those still to reach their starts
+        when the deadline comes are returned (the gate holds them), the others are in ``ready`` or ``dropped``."""
+        assert self._departures is not None
+        departed: list[str] = []
+        for k, name in enumerate(self._departures.order):
+            vid, fid = self._members[name]
+            if self._at_start(vid, fid) is None:
+                dropped.append(f"{name} ({self._ended(fid)})")
+                continue
+            try:
+                self._fleet.depart(fid, keep_clear=self._departures.keep_clear(name, departed))
+            except ServiceError as exc:  # left on the ground: its flight ends there, never on its own
+                dropped.append(f"{name} (did not depart: {exc.message})")
+                try:
+                    self._fleet.command(fid, "hold")
+                except ServiceError:
+                    pass  # it ended meanwhile
+                continue
+            self._say(f"{name} departs ({k + 1} of {len(self._departures.order)})"
+                      + (f"; {', '.join(ready)} at their starts" if ready else ""))
+            while time.monotonic() < deadline:
+                active = self._at_start(vid, fid)
+                if active is None:
+                    dropped.append(f"{name} ({self._ended(fid)})")
+                    break
+                if active.progress.get("phase") == "at_start":
+                    ready[name] = fid
+                    departed.append(name)
+                    break
+                time.sleep(GATE_POLL_S)
+            else:
+                return {n: self._members[n] for n in self._departures.order[k:]}
+        return {}
+
     def _run(self) -> None:
-        pending = dict(self._members)
         ready: dict[str, int] = {}
         dropped: list[str] = []
         deadline = time.monotonic() + GATE_TIMEOUT_S
         said: list[str] = []
+        pending = (self._depart_in_turn(deadline, ready, dropped) if self._departures is not None
+                   else dict(self._members))
         while pending and time.monotonic() < deadline:
             for name, (vid, fid) in list(pending.items()):
                 active = self._at_start(vid, fid)
@@ -435,12 +569,16 @@ def team_out(session: Session, row: TeamFlight, live: list[dict[str, Any]] | Non
     notes += [f"{_who(m)} {m.status}: {m.message}" for m in failed if m not in lost]
     ok = [m.name for m in members if m.status == "succeeded"]
     gate = row.message.split("; start gate: ", 1)[1] if "; start gate: " in row.message else ""
+    active = any(s in ACTIVE_FLIGHT_STATES for s in statuses)
+    if gate and not gate.startswith(GATE_ENDED) and not active:
+        # the gate's thread is gone with its members (a service restart interrupted them all): it waits no more
+        gate = f"ended with its members, none active now (it said: {gate})"
     status: TeamFlightStatus
-    if gate and not gate.startswith(GATE_ENDED):  # members at their starts wait (held) for the others
+    if gate and not gate.startswith(GATE_ENDED) and active:  # members depart, or wait at their starts
         status = "flying"
         message = f"starting: {gate}; " + ", ".join(f"{m.name} {m.status}" for m in members)
         message += "".join(f"; {n}" for n in notes)
-    elif any(s in ACTIVE_FLIGHT_STATES for s in statuses):
+    elif active:
         status = "flying"
         flying = ", ".join(f"{m.name} {m.status}" for m in members if m.status in ACTIVE_FLIGHT_STATES)
         message = f"flying: {flying}" + "".join(f"; {n}" for n in notes) + ("; the others fly on" if notes else "")

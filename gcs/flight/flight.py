@@ -21,7 +21,9 @@ commands the policy's abort mode or hold.
 With ``team_start`` (a team's start barrier) the flight waits at its start in phase
 ``at_start`` until ``Flight.start_plan_at()`` (any thread) gives the instant its plan clock
 starts; the streamer installs the plan at that instant of the flight clock, so members given
-one instant play their plans on one clock (``FlightOptions``).
+one instant play their plans on one clock (``FlightOptions``). With ``team_depart`` it first waits,
+before take-off, in phase ``depart_wait`` until ``Flight.depart()`` gives the points its way to the
+start must keep clear of (the teammates already there).
 """
 
 from __future__ import annotations
@@ -168,6 +170,7 @@ class Flight:
         self._catching_up = False
         self._team_start_at: float | None = None  # start_plan_at's instant (time.monotonic())
         self._team_start_lead_s: float | None = None  # how far ahead of it the instant came
+        self._keep_clear: tuple[tuple[float, float, float], ...] | None = None  # depart()'s points, once given
 
     # operator controls (any thread) ----------------------------------------------
     def abort(self) -> None:
@@ -190,6 +193,20 @@ class Flight:
             self._team_start_lead_s = monotonic_s - time.monotonic()
             self._team_start_at = float(monotonic_s)
         return self._team_start_lead_s
+
+    def depart(self, keep_clear: Any) -> bool:
+        """A team member waiting for its turn (``team_depart``, phase ``depart_wait``): take off and fly
+        to the start, the way kept at least ``distance`` from every ``(x, y, distance)`` of
+        ``keep_clear`` (mission frame). False when the flight is not waiting for its turn (nothing
+        changes); a second call is ignored. Raises ValueError for a malformed row."""
+        rows = tuple((float(x), float(y), float(d)) for x, y, d in keep_clear)
+        if any(not all(math.isfinite(c) for c in row) or row[2] <= 0 for row in rows):
+            raise ValueError(f"keep_clear rows are (x, y, distance > 0) in metres, got {rows}")
+        if not (self.options.team_depart and self._phase == Phase.DEPART_WAIT):
+            return False
+        if self._keep_clear is None:
+            self._keep_clear = rows
+        return True
 
     @property
     def start_time_s(self) -> float:
@@ -230,6 +247,8 @@ class Flight:
             self._preflight()
             if self.options.transit_planner is not None:
                 self._plan_transit()
+            if self.options.team_depart:
+                self._wait_to_depart()
             if self.link.state.armed and self.options.airborne_handover:
                 self._take_over()
             else:
@@ -491,7 +510,8 @@ class Flight:
             self._event("transit_skipped", f"{gap:.2f} m from the start, within its {self.options.start_tolerance_m:g} m")
             return
         try:
-            self.transit = planner(here, start, velocity_m_s=velocity)
+            self.transit = (planner(here, start, velocity_m_s=velocity, keep_clear=self._keep_clear)
+                            if self._keep_clear else planner(here, start, velocity_m_s=velocity))
         except ValueError as exc:  # planner.TransitError (a PlannerError, a ValueError)
             what = "no certified transit from where the vehicle is now" if moving else "refusing to take off"
             raise PreflightError(f"{what}: {exc}") from None
@@ -499,6 +519,19 @@ class Flight:
         clearance = "no obstacles" if b.clearance_min_m is None else f"obstacle clearance {b.clearance_min_m:.2f} m"
         self._event("transit_planned", f"{self.transit.duration_s:.1f} s, {len(self.transit.waypoints) - 1} legs, "
                     f"certified: {clearance}, speed <= {b.speed_max_m_s:.2f} m/s")
+
+    def _wait_to_depart(self) -> None:
+        """Phase ``depart_wait``: wait for the team's word (:meth:`depart`), then plan the way to the
+        start again round the points it gave, before take-off (a refusal leaves the vehicle on the ground)."""
+        self._set_phase(Phase.DEPART_WAIT)
+        self._set_detail("waiting for its turn to fly to its start")
+        self._wait(lambda s: self._keep_clear is not None, timeout_s=self.options.team_start_timeout_s,
+                   what="wait for the team's turn to depart")
+        kept = self._keep_clear or ()
+        self._event("departing", f"its turn: the way to its start keeps clear of {len(kept)} teammate(s)"
+                    + "".join(f"; ({x:.1f}, {y:.1f}) by {d:g} m" for x, y, d in kept))
+        if self.options.transit_planner is not None:
+            self._plan_transit()
 
     def _fly_transit(self) -> None:
         if self.transit is None:

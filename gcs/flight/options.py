@@ -21,6 +21,7 @@ class Phase(StrEnum):
 
     CONNECT = "connect"
     PREFLIGHT = "preflight"
+    DEPART_WAIT = "depart_wait"  # a team member waiting for its turn to take off and fly to its start
     TAKEOFF = "takeoff"
     GOTO_START = "goto_start"
     AT_START = "at_start"  # a team member at its start, waiting for the team's start instant
@@ -106,6 +107,14 @@ class FlightOptions:
     plan seconds: :meth:`gcs.link.TimeWarp.common_ramps` of the team's plans) plays the plan
     with the team's common ramps instead of its own, so one instant and one flight time give
     every member the same plan time.
+
+    ``team_depart`` makes a team member wait for its turn before it takes off (or, airborne, is
+    taken over) and flies to its start: in phase ``depart_wait`` until :meth:`Flight.depart`
+    gives the points to keep clear of on the way (the members already hovering at their starts,
+    ``(x, y, distance)`` in the mission frame); its transit is planned again round them and
+    certified to keep each distance at every instant. Members that depart one at a time are
+    kept apart on the way to their starts as the team certificate keeps them apart on the plan
+    (``team_start_timeout_s`` bounds this wait too).
     """
 
     altitude_m: float
@@ -136,6 +145,7 @@ class FlightOptions:
     on_tracking: Literal["hold", "slow"] = "hold"
     plan_clock: Literal["vehicle", "wall"] = "vehicle"
     team_start: bool = False
+    team_depart: bool = False
     team_start_timeout_s: float = 900.0
     plan_ramps_s: tuple[float, float] | None = None
 

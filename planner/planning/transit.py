@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 
@@ -34,7 +34,7 @@ from shapely.ops import unary_union
 from planner.curves.certify import Bounds, certify_pieces
 from planner.curves.trajectory import CompositeTrajectory
 from planner.errors import PlannerError
-from planner.formats.mission import Mission
+from planner.formats.mission import CircleObstacle, Mission
 
 DEGREE = 8
 MARGIN_M = 1.0  # beyond the safety distance: the graph's edges keep this much more
@@ -173,6 +173,25 @@ def _fit_time(make: Callable[[float], np.ndarray], t0: float, speed: float, acce
     raise TransitError(f"no certified transit: a segment stays above {speed:g} m/s or {accel:g} m/s^2")
 
 
+KEEP_CLEAR_MIN_RADIUS_M = 0.1  # a keep-clear point nearer than the safety distance still gets a circle
+
+
+def keep_clear_mission(mission: Mission, keep_clear: Sequence[tuple[float, float, float]]) -> Mission:
+    """``mission`` with a circular obstacle for each ``(x, y, distance)`` of ``keep_clear``: radius
+    ``distance - safety_distance_m`` (the certificate keeps the safety distance off an obstacle's
+    edge, so the centre stays ``distance`` away; at least :data:`KEEP_CLEAR_MIN_RADIUS_M`)."""
+    rows = [tuple(float(c) for c in row) for row in keep_clear]
+    if not rows:
+        return mission
+    for x, y, d in rows:
+        if not all(math.isfinite(c) for c in (x, y, d)) or d <= 0:
+            raise ValueError(f"keep_clear rows are (x, y, distance > 0) in metres, got {(x, y, d)}")
+    safety = float(mission.safety_distance_m)
+    extra = [CircleObstacle(kind="circle", center_m=(x, y), radius_m=max(d - safety, KEEP_CLEAR_MIN_RADIUS_M))
+             for x, y, d in rows]
+    return mission.model_copy(update={"obstacles": [*mission.obstacles, *extra]})
+
+
 def plan_transit(
     mission: Mission,
     position_m: np.ndarray,
@@ -181,9 +200,14 @@ def plan_transit(
     velocity_m_s: np.ndarray | None = None,
     speed_m_s: float | None = None,
     accel_m_s2: float = 2.0,
+    keep_clear: Sequence[tuple[float, float, float]] = (),
 ) -> Transit:
     """A certified transit from ``position_m`` (x, y; moving at ``velocity_m_s`` if airborne) to the plan's
     start ``start_state`` = (position, velocity, acceleration at t = 0), ending C2 on it.
+
+    ``keep_clear`` rows ``(x, y, distance)`` are points the transit keeps at least ``distance`` from
+    at every instant (a team's members hovering there, :func:`keep_clear_mission`): routed round and
+    certified like circular obstacles.
 
     ``speed_m_s`` caps the transit's speed (default: ``TRANSIT_SPEED_SHARE`` of the mission's
     ``v_max_m_s``: the way to the start is not a search, and an airframe slower than the plan's
@@ -196,6 +220,7 @@ def plan_transit(
     speed = float(TRANSIT_SPEED_SHARE * mission.limits.v_max_m_s if speed_m_s is None else speed_m_s)
     if not (speed > 0 and math.isfinite(speed)):
         raise ValueError(f"speed_m_s must be > 0, got {speed_m_s}")
+    mission = keep_clear_mission(mission, keep_clear)
     p = np.asarray(position_m, dtype=float)[:2]
     v = np.zeros(2) if velocity_m_s is None else np.asarray(velocity_m_s, dtype=float)[:2]
     ps, vs, acs = (np.asarray(x, dtype=float)[:2] for x in start_state)

@@ -70,3 +70,22 @@ def test_a_short_transit_far_from_the_origin_is_straight_by_its_certificate(offs
                            velocity_m_s=np.array([0.6, -0.4]))
     assert transit.bounds.turn_rate_max_rad_s < 1e-6
     assert transit.bounds.turn_rate_max_rad_s <= np.radians(mission.limits.turn_rate_max_deg_s)
+
+
+def test_a_transit_keeps_its_distance_from_the_points_it_is_told_to_keep_clear(scenario2) -> None:
+    """A team member departing while another hovers at its start: the point is routed round like an
+    obstacle and kept ``distance`` away at every instant, by the certificate and by dense sampling."""
+    mission, start = scenario2
+    here = np.array([5.0, 20.0])  # the straight line up to the start (5, 100) passes the hovering teammate
+    mate, distance = np.array([5.0, 60.0]), 10.0
+    straight = plan_transit(mission, here, start)
+    p = straight.trajectory.position(np.linspace(0.0, straight.duration_s, 5000))
+    assert np.hypot(*(p - mate).T).min() < distance  # without it, the way passes within reach of the teammate
+    transit = plan_transit(mission, here, start, keep_clear=[(*mate, distance)])
+    p = transit.trajectory.position(np.linspace(0.0, transit.duration_s, 10_000))
+    sampled = float(np.hypot(*(p - mate).T).min())
+    assert sampled >= distance - 1e-6, sampled
+    assert transit.bounds.clearance_min_m >= mission.safety_distance_m  # the circle is in the certificate
+    np.testing.assert_allclose(p[-1], start[0], atol=1e-6)
+    with pytest.raises(ValueError, match="keep_clear"):
+        plan_transit(mission, here, start, keep_clear=[(5.0, 60.0, -1.0)])

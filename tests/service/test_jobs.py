@@ -256,3 +256,24 @@ def test_two_services_in_one_process_neither_stops_nor_reports_the_others_jobs(t
         job = wait_job(a, a.post(f"{API}/missions/{mid}/plan").json()["id"])
         assert job["status"] == "succeeded", job
         assert job["progress"] == 1.0, job
+
+
+def test_a_stop_for_a_job_that_ended_here_does_not_land_on_the_workers_next_job(client: TestClient) -> None:
+    """The runner polls for jobs another replica ended and stops their workers. Its snapshot of running
+    jobs is taken before the query: a job that ended here meanwhile has its worker on the next job,
+    which such a stop cancelled (a plan job failed "cancelled before the first solve finished")."""
+    runner = client.app.state.services.runner
+    mid = client.post(f"{API}/missions", json=small_mission()).json()["id"]
+    first = client.post(f"{API}/missions/{mid}/plan").json()["id"]
+    until(lambda: first in runner._jobs and runner._jobs[first].worker is not None, 10, "the first job running")
+    with runner._lock:
+        snapshot = {first: runner._jobs[first]}  # what the poll saw
+    assert wait_job(client, first)["status"] == "succeeded"
+    longer = small_mission(grid_points=41, time_samples=81, elevation_degree=40)
+    second = client.post(f"{API}/missions", json=longer).json()["id"]
+    job = client.post(f"{API}/missions/{second}/plan").json()["id"]
+    until(lambda: job in runner._jobs and runner._jobs[job].worker is snapshot[first].worker, 10,
+          "the next job on the same worker")
+    runner._stop_entries(snapshot, [first])  # the poll's answer: the first job's row has ended
+    done = wait_job(client, job)
+    assert done["status"] == "succeeded", done

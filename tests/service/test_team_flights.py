@@ -11,10 +11,12 @@ from __future__ import annotations
 import json
 import math
 import statistics
+import threading
 import time
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 from service_helpers import ok, served, until
 from websockets.sync.client import connect
@@ -195,16 +197,54 @@ def test_a_team_mission_is_planned_into_a_team_plan_and_bad_team_flights_start_n
         assert state["armed"] is False and ok(c.get(f"{API}/vehicles/{vid}"))["flight_id"] is None
 
 
-@pytest.mark.slow  # about 26 s: a plan job, two take-offs, the start gate and a 15 s search at time scale 4
+class Observer(threading.Thread):
+    """Every fake's true position (mission frame: x east, y north; the missions here have no origin, so
+    each fake's local frame is the mission's) and height, at 50 Hz, until stopped."""
+
+    def __init__(self, fakes: dict[str, Any]) -> None:
+        super().__init__(daemon=True)
+        self.fakes, self.samples, self.stop = fakes, [], threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.wait(0.02):
+            row = {}
+            for name, fake in self.fakes.items():
+                n, e, d = fake.state.position_ned_m
+                row[name] = (float(e), float(n), -float(d))
+            self.samples.append(row)
+
+
+@pytest.mark.slow  # about 30 s: a plan job, two take-offs in turn, the start gate and a 15 s search at time scale 4
 def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_feed_the_map(server, make_fake):
     c = server
     mid, job = _planned(c, {**team_mission(2), "duration_s": 15})  # a short search: a test of seconds
     assert job["status"] == "succeeded", job
+    plan = ok(c.get(f"{API}/missions/{mid}/plan"))
+    starts = {v["name"]: PlanFile.model_validate(v["plan"]).trajectory().position(np.array([0.0]))[0]
+              for v in plan["vehicles"]}
     fakes = {"alpha": _fake(make_fake, "px4", 11), "bravo": _fake(make_fake, "px4", 12)}
     vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
+    # both take off from (0, 0): bravo's straight way up to its start (5, 100) would pass 1.5 m from
+    # alpha hovering at its start (5, 70); the members depart in turn, bravo's way kept 10 m off alpha
+    observer = Observer(fakes)
+    observer.start()
     tid = ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                 "set_vehicle_limits": True}), 201)["id"]
+    gate = _team(c, tid)["start_gate"]
+    assert gate.startswith(("members depart one at a time (alpha, bravo)", "alpha departs (1 of 2)",
+                            "bravo departs (2 of 2)")), gate
     flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
+    observer.stop.set()
+    observer.join(2.0)
+    up = [r for r in observer.samples if min(z for *_, z in r.values()) > 1.0]  # both airborne
+    assert up, "never both airborne before the gate opened"
+    closest = min(math.dist(r["alpha"][:2], r["bravo"][:2]) for r in up)
+    first_bravo_up = next(k for k, r in enumerate(observer.samples) if r["bravo"][2] > 0.5)
+    alpha_then = observer.samples[first_bravo_up]["alpha"]
+    print(f"departures: bravo left the ground with alpha {math.dist(alpha_then[:2], starts['alpha']):.2f} m from "
+          f"its start; closest while both airborne {closest:.2f} m (separation 10 m)")
+    assert math.dist(alpha_then[:2], starts["alpha"]) <= 2.0, alpha_then  # bravo waited for alpha to be there
+    assert closest >= 10.0 - 2.0, closest  # the separation less the fakes' tracking (the certificate's margin)
     spread, median, _, _ = _clock_spread_s(c, tid, mid, list(flights.values()), seconds=1.0, snapshots=0)
     print(f"two PX4s' plan clocks after the start barrier: {spread:.3f} s apart at most (median {median:.3f} s), "
           f"plan time, time scale {TIME_SCALE:g}")

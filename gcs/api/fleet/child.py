@@ -384,6 +384,17 @@ class VehicleWorker:
     def op_abort(self, flight_id: int) -> None:
         self._active(flight_id).abort()
 
+    def op_depart(self, flight_id: int, keep_clear: list[list[float]]) -> None:
+        """A team member's turn to depart: take off and fly to its start, keeping clear of ``keep_clear``
+        (rows ``[x, y, distance]``, mission frame)."""
+        handle = self._active(flight_id)
+        try:
+            departed = handle.depart(keep_clear)
+        except (TypeError, ValueError) as exc:
+            raise Refused(f"flight {flight_id}: bad keep_clear: {exc}") from None
+        if not departed:
+            raise Refused(f"flight {flight_id} is not waiting for its turn to depart (phase {handle.progress()['phase']})")
+
     def op_start_plan(self, flight_id: int, at_unix_s: float) -> dict[str, Any]:
         """A team's start barrier: start the plan clock of ``flight_id``, waiting at its start, at
         ``at_unix_s`` (``time.time()``); the answer says how far ahead of the instant it came."""

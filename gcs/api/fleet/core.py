@@ -611,10 +611,16 @@ class Fleet:
         with self._sessions() as session:
             return session.get(Flight, flight_id) or row
 
-    def start_plan(self, flight_id: int, *, at_unix_s: float) -> float:
-        """A team's start barrier: start the plan clock of flight ``flight_id`` (waiting at its start)
-        at ``at_unix_s`` (``time.time()``); how many seconds ahead of that instant its vehicle process
-        got it (negative: late). 409 when the flight is not active or not waiting at its start."""
+    def depart(self, flight_id: int, *, keep_clear: list[tuple[float, float, float]]) -> None:
+        """A team's departures: let flight ``flight_id`` (waiting for its turn before take-off) take off and
+        fly to its start, its way kept at least ``distance`` from each ``(x, y, distance)`` of ``keep_clear``
+        (mission frame). 409 when the flight is not active or not waiting for its turn."""
+        vehicle_id = self._active_vehicle(flight_id, "depart")
+        self.process(vehicle_id).request("depart", timeout_s=REQUEST_TIMEOUT_S, flight_id=flight_id,
+                                         keep_clear=[list(map(float, row)) for row in keep_clear])
+
+    def _active_vehicle(self, flight_id: int, what: str) -> int:
+        """The vehicle of active flight ``flight_id``: 404 when there is no such flight, 409 when it is not active."""
         with self._sessions() as session:
             row = session.get(Flight, flight_id)
             if row is None:
@@ -623,7 +629,14 @@ class Fleet:
         with self._lock:
             active = self._flights.get(vehicle_id)
         if active is None or active.flight_id != flight_id:
-            raise Conflict(f"flight {flight_id} is not active: it cannot start its plan")
+            raise Conflict(f"flight {flight_id} is not active: it cannot {what}")
+        return vehicle_id
+
+    def start_plan(self, flight_id: int, *, at_unix_s: float) -> float:
+        """A team's start barrier: start the plan clock of flight ``flight_id`` (waiting at its start)
+        at ``at_unix_s`` (``time.time()``); how many seconds ahead of that instant its vehicle process
+        got it (negative: late). 409 when the flight is not active or not waiting at its start."""
+        vehicle_id = self._active_vehicle(flight_id, "start its plan")
         out = self.process(vehicle_id).request("start_plan", timeout_s=REQUEST_TIMEOUT_S, flight_id=flight_id,
                                                at_unix_s=at_unix_s)
         return float(out["lead_s"])
