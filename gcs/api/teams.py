@@ -193,25 +193,13 @@ def _dist(a: tuple[float, float], b: tuple[float, float]) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
-def _departures(fleet: Fleet, body: TeamFlightIn, team: TeamPlanFile, plans: dict[str, Plan]) -> Departures:
-    """The team's departures from where its vehicles are now; Conflict naming the member when one has no
-    position yet or when no order of departures keeps the team apart."""
-    order = [v.name for v in team.vehicles]
-    starts, positions, airborne = {}, {}, set()
-    for name in order:
-        x, y = PlanFile.model_validate(plans[name].body).trajectory().position(np.array([0.0]))[0]
-        starts[name] = (float(x), float(y))
-        state = fleet.state(body.vehicles[name])
-        if state.position_m is None:
-            raise Conflict(f"team vehicle {name!r} (vehicle {body.vehicles[name]}) has not reported its position "
-                           f"yet: the team's departures need every vehicle's; try again in a moment")
-        positions[name] = (float(state.position_m[0]), float(state.position_m[1]))
-        if state.armed:
-            airborne.add(name)
-    departures, why = departure_order(order, starts, positions, frozenset(airborne), team.certificate.separation_m)
-    if departures is None:
-        raise Conflict(f"team flight refused: {why}; move a vehicle or re-plan the team's starts")
-    return departures
+def _starts(team: TeamPlanFile, plans: dict[str, Plan]) -> dict[str, tuple[float, float]]:
+    """Each member's plan start (mission frame)."""
+    out = {}
+    for v in team.vehicles:
+        x, y = PlanFile.model_validate(plans[v.name].body).trajectory().position(np.array([0.0]))[0]
+        out[v.name] = (float(x), float(y))
+    return out
 
 
 def _named(name: str, vid: int, exc: ServiceError) -> ServiceError:
@@ -259,7 +247,6 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
             fleet.cancel(p)
         raise refusal
     try:  # whatever goes wrong from here, no prepared vehicle stays reserved with its limits raised
-        departures = _departures(fleet, body, team, plans)
         with sessions.begin() as session:
             row = TeamFlight(mission_id=body.mission_id, plan_id=plan.id, members=dict(body.vehicles),
                              policy=body.policy, time_scale=next(iter(prepared.values())).time_scale,
@@ -290,7 +277,7 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
             raise Conflict(f"team flight {row.id}: team vehicle {name!r} (vehicle {body.vehicles[name]}) did not "
                            f"start: {exc.message}; the members started before it were aborted") from None
     gate = StartGate(sessions, fleet, row.id, {f.team_member or "": (f.vehicle_id, f.id) for f in started},
-                     departures=departures)
+                     starts=_starts(team, plans), separation_m=team.certificate.separation_m)
     gate.begin()
     return row
 
@@ -316,13 +303,15 @@ class StartGate(threading.Thread):
     """
 
     def __init__(self, sessions: sessionmaker[Session], fleet: Fleet, team_flight_id: int,
-                 members: dict[str, tuple[int, int]], *, departures: Departures | None = None) -> None:
+                 members: dict[str, tuple[int, int]], *, starts: dict[str, tuple[float, float]] | None = None,
+                 separation_m: float = 0.0) -> None:
         super().__init__(name=f"team-{team_flight_id}-gate", daemon=True)
         self._sessions = sessions
         self._fleet = fleet
         self._team = team_flight_id
         self._members = members
-        self._departures = departures
+        self._starts = starts  # with them, the members depart one at a time (the flights wait for their turn)
+        self._separation_m = separation_m
 
     def _say(self, text: str) -> None:
         with self._sessions.begin() as session:
@@ -332,9 +321,10 @@ class StartGate(threading.Thread):
 
     def begin(self) -> None:
         """Say that the gate waits (before the caller answers: the team flight shows it at once), then run."""
-        if self._departures is not None:
-            self._say("members depart one at a time (" + ", ".join(self._departures.order)
-                      + "), each once the one before it is at its start, and wait there until all are at theirs")
+        if self._starts is not None:
+            self._say("members depart one at a time (" + ", ".join(self._members)
+                      + " unless another order keeps them apart), each once the one before it is at its start, "
+                      "and wait there until all are at theirs")
         else:
             self._say("every member flies to its start and waits there until all are at theirs")
         self.start()
@@ -352,25 +342,47 @@ class StartGate(threading.Thread):
         return active if active is not None and active.flight_id == fid else None
 
     def _depart_in_turn(self, deadline: float, ready: dict[str, int], dropped: list[str]) -> dict[str, tuple[int, int]]:
-        """The departures, one member at a time (class docstring): those still to reach their starts
-        when the deadline comes are returned (the gate holds them), the others are in ``ready`` or ``dropped``."""
-        assert self._departures is not None
+        """The departures, one member at a time (class docstring). Every member first finishes its
+        preflight and waits on the ground for its turn (its telemetry is flowing by then: where it is
+        decides the order, :func:`departure_order`). Returns the members still to reach their starts when
+        the deadline comes (the gate holds them); the others end in ``ready`` or ``dropped``."""
+        assert self._starts is not None
+        waiting: dict[str, tuple[float, float]] = {}
+        airborne: set[str] = set()
+        for name, (vid, fid) in self._members.items():
+            while True:
+                active = self._at_start(vid, fid)
+                if active is None:
+                    dropped.append(f"{name} ({self._ended(fid)})")
+                    break
+                if active.progress.get("phase") == "depart_wait":
+                    state = self._fleet.state(vid)
+                    if state.position_m is not None:
+                        waiting[name] = (float(state.position_m[0]), float(state.position_m[1]))
+                        if state.armed:
+                            airborne.add(name)
+                        break
+                if time.monotonic() > deadline:  # those not ended are held by the gate
+                    return {n: m for n, m in self._members.items() if self._at_start(*m) is not None}
+                time.sleep(GATE_POLL_S)
+        departures, why = departure_order(list(waiting), {n: self._starts[n] for n in waiting}, waiting,
+                                          frozenset(airborne), self._separation_m)
+        if departures is None:  # none flies: each is held where it is (on the ground, or hovering)
+            for name in waiting:
+                self._hold(name, f"held where it is: {why}", dropped)
+            return {}
         departed: list[str] = []
-        for k, name in enumerate(self._departures.order):
+        for k, name in enumerate(departures.order):
             vid, fid = self._members[name]
             if self._at_start(vid, fid) is None:
                 dropped.append(f"{name} ({self._ended(fid)})")
                 continue
             try:
-                self._fleet.depart(fid, keep_clear=self._departures.keep_clear(name, departed))
-            except ServiceError as exc:  # left on the ground: its flight ends there, never on its own
-                dropped.append(f"{name} (did not depart: {exc.message})")
-                try:
-                    self._fleet.command(fid, "hold")
-                except ServiceError:
-                    pass  # it ended meanwhile
+                self._fleet.depart(fid, keep_clear=departures.keep_clear(name, departed))
+            except ServiceError as exc:  # left where it is: its flight ends there, never on its own
+                self._hold(name, f"did not depart: {exc.message}", dropped)
                 continue
-            self._say(f"{name} departs ({k + 1} of {len(self._departures.order)})"
+            self._say(f"{name} departs ({k + 1} of {len(departures.order)})"
                       + (f"; {', '.join(ready)} at their starts" if ready else ""))
             while time.monotonic() < deadline:
                 active = self._at_start(vid, fid)
@@ -383,15 +395,22 @@ class StartGate(threading.Thread):
                     break
                 time.sleep(GATE_POLL_S)
             else:
-                return {n: self._members[n] for n in self._departures.order[k:]}
+                return {n: self._members[n] for n in departures.order[k:]}
         return {}
+
+    def _hold(self, name: str, why: str, dropped: list[str]) -> None:
+        dropped.append(f"{name} ({why})")
+        try:
+            self._fleet.command(self._members[name][1], "hold")
+        except ServiceError:
+            pass  # it ended meanwhile
 
     def _run(self) -> None:
         ready: dict[str, int] = {}
         dropped: list[str] = []
         deadline = time.monotonic() + GATE_TIMEOUT_S
         said: list[str] = []
-        pending = (self._depart_in_turn(deadline, ready, dropped) if self._departures is not None
+        pending = (self._depart_in_turn(deadline, ready, dropped) if self._starts is not None
                    else dict(self._members))
         while pending and time.monotonic() < deadline:
             for name, (vid, fid) in list(pending.items()):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 import schemathesis
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, Phase, settings
 from service_helpers import AUTH, BACKENDS, TOKEN, planned_mission, small_mission
 
 from gcs.api.main import create_app
@@ -20,10 +20,13 @@ from gcs.settings import Settings
 # fuzzing: the database matters; the two backends fuzz on two xdist workers at once
 pytestmark = [pytest.mark.both_backends, pytest.mark.xdist_spread("running_app")]
 
-# per operation: a few in the default run (both backends), more in the slow remainder; the
-# examples are derived from each test's name (derandomize), the same on every run
+# per operation: a few generated cases in the default run (both backends); in the slow remainder more,
+# and schemathesis's coverage phase too (its boundary cases, attached as explicit examples: building them
+# costs every xdist worker seconds at collection, and running them most of the default run's fuzzing).
+# The examples are derived from each test's name (derandomize), the same on every run
 MAX_EXAMPLES = 3
 MAX_EXAMPLES_SLOW = 15
+DEFAULT_PHASES = (Phase.generate, Phase.shrink)  # no Phase.explicit: no coverage cases
 
 
 # The schema is read at collection time (schemathesis parametrizes one test per operation)
@@ -66,7 +69,7 @@ def _no_server_error(case, client: TestClient) -> None:
 
 
 @schema.parametrize()
-@settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True,
+@settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, phases=DEFAULT_PHASES,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 def test_no_server_errors(case, running_app):
     _no_server_error(case, running_app)

@@ -231,7 +231,7 @@ def test_a_team_of_two_flies_through_the_start_gate_completes_and_both_scans_fee
     tid = ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
                                                 "set_vehicle_limits": True}), 201)["id"]
     gate = _team(c, tid)["start_gate"]
-    assert gate.startswith(("members depart one at a time (alpha, bravo)", "alpha departs (1 of 2)",
+    assert gate.startswith(("members depart one at a time (alpha, bravo", "alpha departs (1 of 2)",
                             "bravo departs (2 of 2)")), gate
     flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, tid, 2)["members"]}
     observer.stop.set()
