@@ -78,6 +78,10 @@ REPAIR_SHARE = 0.1  # share of the budget kept for them (unused when every pair 
 FENCE_SLACK_M = 0.1  # a fenced vehicle stays this much beyond half the separation from the others' regions
 START_ROOM_M = 1.0  # and its start this much beyond its fences' safety distance
 SPLIT_PATTERN_TRIES = 6  # the best layouts of the split-area lawnmowers (idealised J) compiled as flyable patterns
+# and the best few of each lane spacing: the idealised ranking favours lanes closer than a turn's diameter,
+# whose flown turns (loops) cost the most time (1 km², three vehicles: the best idealised layout flew J 0.54,
+# one of 1.5 camera half widths 0.48, a tenth better than its idealised J)
+SPLIT_PATTERN_PER_SPACING = 2
 STRIP_WEIGHT = 2.0  # a vehicle's strip plan gets this many times a later call's share of the budget (measured
 # on the 1 km² team of three: the first plans' J counts more than the rounds' small steps)
 MIN_CALL_S = 0.5  # the least budget one vehicle's plan gets (a late call still ends with a certified plan)
@@ -187,7 +191,7 @@ def split_pattern_team(mission: Mission, reference: SplitLawnmower, *, tries: in
     prior = objs[0].weights
     sep = separation_m(mission)
     best: SplitPatternTeam | None = None
-    for layout in reference.ranked[:tries]:  # a loop over a few layouts
+    for layout in _pattern_layouts(reference.ranked, tries):  # a loop over a dozen layouts
         if should_stop is not None and should_stop():
             raise PlanCancelled("team planning was cancelled")
         plans: list[PlanFile] = []
@@ -211,6 +215,15 @@ def split_pattern_team(mission: Mission, reference: SplitLawnmower, *, tries: in
                      f"{layout.track_deg:g} deg, {layout.spacing_factor:g} camera half widths apart")
             best = SplitPatternTeam(tuple(plans), exposures, value, label)
     return best
+
+
+def _pattern_layouts(ranked: tuple[SplitLayout, ...], tries: int) -> list[SplitLayout]:
+    """The layouts to fly as patterns: the ``tries`` best by idealised J, then the
+    :data:`SPLIT_PATTERN_PER_SPACING` best of every other lane spacing (best first within each)."""
+    chosen = list(ranked[:tries])
+    for factor in sorted({lay.spacing_factor for lay in ranked}):
+        chosen += [lay for lay in ranked if lay.spacing_factor == factor and lay not in chosen][:SPLIT_PATTERN_PER_SPACING]
+    return chosen
 
 
 def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:
