@@ -56,6 +56,7 @@ from planner.formats.teamfile import (
 )
 from planner.patterns.team_split import (
     SplitLawnmower,
+    SplitLayout,
     node_objectives,
     split_lawnmowers,
     start_axis,
