@@ -10,7 +10,7 @@ import pytest
 from gcs.api.teams import departure_order
 from gcs.flight import Flight, FlightOptions
 from gcs.link import VehicleLink, open_transport
-from planner.curves.trajectory import Trajectory
+from planner import Trajectory
 
 SEP = 10.0
 STARTS = {"alpha": (5.0, 70.0), "bravo": (5.0, 100.0), "charlie": (5.0, 130.0)}
