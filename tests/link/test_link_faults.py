@@ -74,7 +74,20 @@ def _assert_no_setpoint_after_mode_left(tlog_path, flavor):
     assert late == [], f"{len(late)} setpoints sent after the mode change was heard"
 
 
+DRAIN_QUIET_S = 0.25  # the fake has read what was sent before the stream stopped once nothing new comes for this long
+DRAIN_MAX_S = 3.0
+
+
 def _assert_stream_frozen(fake):
+    """Nothing more reaches the vehicle once the flight has stopped streaming. A loaded machine's fake
+    may read its socket late: setpoints sent before the stop are first let drain (a stream still running
+    at its rate keeps arriving, and never drains), then half a second must pass without one. (When our
+    own stream stopped is checked from the .tlog: ``_assert_no_setpoint_after_mode_left``.)"""
+    deadline = time.monotonic() + DRAIN_MAX_S
+    while time.monotonic() < deadline:
+        last = fake.state.last_setpoint_time_s
+        if not fake.wait_for(lambda s, last=last: s.last_setpoint_time_s != last, timeout_s=DRAIN_QUIET_S):
+            break
     last = fake.state.last_setpoint_time_s
     assert not fake.wait_for(lambda s: s.last_setpoint_time_s != last, timeout_s=0.5)
 
