@@ -188,9 +188,10 @@ def test_rejected_mode_aborts_before_arming(flavor, make_fake, make_link, trajec
 @pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_packet_loss_and_latency_degrade_but_the_flight_completes(flavor, make_fake, make_link, trajectory):
-    # half the usual time scale: with loss and latency the test must not also depend on how
-    # fast a loaded CI machine can run a 120 Hz stream and the fake side by side
-    scale = TIME_SCALE / 2
+    # a quarter of the usual time scale: with loss and latency the test must not also depend on how
+    # fast a loaded CI machine can run the stream and the fake side by side (at half, 6x, a loaded CI
+    # run's ArduPilot fake tracked p95 4.6 m, median 1.9 m, with no stall in one piece to explain it)
+    scale = TIME_SCALE / 4
     fake = make_fake(flavor, time_scale=scale)
     fake.faults.packet_loss = 0.10  # each way
     fake.faults.latency_s = 0.05 / scale  # 50 ms each way in plan time
