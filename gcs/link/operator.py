@@ -265,14 +265,19 @@ class Operator:
                 raise
 
     def _home_amsl_m(self) -> float:
-        """Home altitude AMSL: HOME_POSITION, else GLOBAL_POSITION_INT's alt - relative_alt."""
+        """Home altitude AMSL for a vehicle on the ground that has just been armed: where it stands
+        (GLOBAL_POSITION_INT's alt: PX4 sets its home there when it arms), else HOME_POSITION, else
+        alt - relative_alt. A HOME_POSITION copy can still be the last arming's: on PX4 SIH, after a
+        flight and a landing, a take-off to an AMSL target from it loitered at 8.7 m for a 10 m one."""
         state = self.link.telemetry.wait_for(
-            lambda s: s.home_alt_amsl_m is not None or (s.alt_amsl_m is not None and s.alt_rel_m is not None),
+            lambda s: s.home_alt_amsl_m is not None or s.alt_amsl_m is not None,
             timeout_s=self.connect_timeout_s,
         )
         if state is None:
             raise PreflightError("takeoff: home altitude unknown (no HOME_POSITION or GLOBAL_POSITION_INT); "
                                  "PX4's MAV_CMD_NAV_TAKEOFF needs an AMSL altitude")
+        if state.alt_amsl_m is not None:
+            return float(state.alt_amsl_m)
         if state.home_alt_amsl_m is not None:
             return float(state.home_alt_amsl_m)
         amsl, rel = state.alt_amsl_m, state.alt_rel_m
