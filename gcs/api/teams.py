@@ -169,12 +169,12 @@ def departure_order(names: list[str], starts: dict[str, tuple[float, float]],
     def conflict(order: tuple[str, ...]) -> str | None:
         for k, name in enumerate(order):
             for before in order[:k]:
-                gap = _dist(positions[name], starts[before])
+                gap = math.dist(positions[name], starts[before])
                 if gap < separation_m:
                     return (f"{name} would take off {gap:.1f} m from {before}'s start, where {before} "
                             f"hovers by then (separation_m {separation_m:g})")
             for after in order[k + 1:]:
-                gap = _dist(starts[name], positions[after])
+                gap = math.dist(starts[name], positions[after])
                 if after in airborne and gap < separation_m:
                     return (f"{name}'s start is {gap:.1f} m from where {after} hovers "
                             f"(separation_m {separation_m:g})")
@@ -187,10 +187,6 @@ def departure_order(names: list[str], starts: dict[str, tuple[float, float]],
         if conflict(order) is None:
             return Departures(order, starts, positions, airborne, separation_m), ""
     return None, f"no order of departures keeps the team apart on the way to its starts: {first}"
-
-
-def _dist(a: tuple[float, float], b: tuple[float, float]) -> float:
-    return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
 def _starts(team: TeamPlanFile, plans: dict[str, Plan]) -> dict[str, tuple[float, float]]:
