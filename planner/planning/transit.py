@@ -29,7 +29,7 @@ from functools import partial
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
 from shapely.geometry.base import BaseGeometry
-from shapely.ops import unary_union
+from shapely.ops import nearest_points, unary_union
 
 from planner.curves.certify import Bounds, certify_pieces
 from planner.curves.trajectory import CompositeTrajectory
@@ -38,6 +38,7 @@ from planner.formats.mission import CircleObstacle, Mission
 
 DEGREE = 8
 MARGIN_M = 1.0  # beyond the safety distance: the graph's edges keep this much more
+EXIT_PUSH_M = 0.05  # a way out of the margin band ends this far inside the free space
 CIRCLE_SIDES = 16
 STRETCH = 1.25
 MAX_STRETCHES = 40
@@ -95,9 +96,53 @@ def _free(mission: Mission) -> tuple[BaseGeometry, BaseGeometry | None]:
     return (area if keep_out is None else area.difference(keep_out)), keep_out
 
 
+def _clearance(mission: Mission, shape: BaseGeometry) -> float:
+    """The exact distance from ``shape`` to the nearest obstacle's edge (inf without obstacles)."""
+    gaps = [shape.distance(Point(cx, cy)) - r for cx, cy, r in mission.circles()]
+    gaps += [shape.distance(Polygon(p)) for p in mission.polygons()]
+    return min(gaps, default=math.inf)
+
+
+def _way_out(mission: Mission, free: BaseGeometry, p: np.ndarray) -> np.ndarray | None:
+    """The nearest point of ``free`` from ``p`` when ``p`` is in the margin band: the straight way
+    there keeps the safety distance from every obstacle (exact distances, not the graph's
+    polygons). ``None`` when ``p`` is within the safety distance, beyond the reach, or has no
+    straight way out."""
+    safety = float(mission.safety_distance_m)
+    reach = _area(mission).envelope.buffer(TRANSIT_REACH_M, join_style="mitre")
+    if not reach.covers(Point(p)) or _clearance(mission, Point(p)) < safety:
+        return None
+    _, near = nearest_points(Point(p), free)
+    q = np.array(near.coords[0])
+    step = q - p
+    if float(np.linalg.norm(step)) > 1e-9:  # a hair past the boundary, so the graph sees it inside
+        q = q + EXIT_PUSH_M * step / float(np.linalg.norm(step))
+    way = LineString([p, q])
+    if not (free.covers(Point(q)) and reach.covers(way) and _clearance(mission, way) >= safety):
+        return None
+    return q
+
+
 def _route(mission: Mission, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Shortest polyline a -> b clear of the grown obstacles and inside the area (visibility graph)."""
+    """Shortest polyline a -> b clear of the grown obstacles and inside the area (visibility graph).
+
+    An end inside the margin band (clear of the safety distance, not of the margin: a vehicle
+    left hovering near an obstacle) is joined by a straight leg to the band's nearest edge."""
     free, keep_out = _free(mission)
+    ends: list[list[np.ndarray]] = [[], []]
+    for k, (name, p) in enumerate((("the vehicle's position", a), ("the plan's start", b))):
+        if free.covers(Point(p)):
+            continue
+        out = _way_out(mission, free, p)
+        if out is None:
+            raise TransitError(f"no certified transit: {name} {np.round(p, 2).tolist()} is within the obstacle "
+                               f"clearance (safety_distance_m {mission.safety_distance_m:g}) or more than "
+                               f"{TRANSIT_REACH_M:g} m from the area")
+        ends[k] = [p]
+        if k == 0:
+            a = out
+        else:
+            b = out
     nodes = [a, b]
     if keep_out is not None:
         corners = keep_out.buffer(0.05, join_style="mitre")  # a corner's node just outside it
@@ -108,11 +153,6 @@ def _route(mission: Mission, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     def visible(p: np.ndarray, q: np.ndarray) -> bool:
         return bool(free.covers(LineString([p, q]))) if np.linalg.norm(p - q) > 1e-9 else True
 
-    for name, p in (("the vehicle's position", a), ("the plan's start", b)):
-        if not free.covers(Point(p)):
-            raise TransitError(f"no certified transit: {name} {np.round(p, 2).tolist()} is within the obstacle "
-                               f"clearance (safety_distance_m {mission.safety_distance_m:g} + {MARGIN_M} m) "
-                               f"or more than {TRANSIT_REACH_M:g} m from the area")
     dist = {0: 0.0}
     prev: dict[int, int] = {}
     heap = [(0.0, 0)]
@@ -138,7 +178,7 @@ def _route(mission: Mission, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     path = [1]
     while path[-1] != 0:
         path.append(prev[path[-1]])
-    return np.array([nodes[i] for i in reversed(path)])
+    return np.array([*ends[0], *(nodes[i] for i in reversed(path)), *ends[1]])
 
 
 def _segment(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.ndarray, v1: np.ndarray, a1: np.ndarray,

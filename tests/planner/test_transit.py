@@ -58,6 +58,23 @@ def test_a_vehicle_inside_the_obstacle_clearance_gets_no_transit_naming_it(scena
         plan_transit(mission, np.array([100.0, 79.5]), start)  # 0.5 m from the circle
 
 
+@pytest.mark.parametrize("velocity", [None, (0.0, 1.0)])
+def test_a_vehicle_hovering_inside_the_routing_margin_steps_out_and_gets_a_certified_transit(
+        scenario2, velocity) -> None:
+    """Clear of the safety distance (1 m) but not of the graph's margin on top (1 m more): a vehicle a
+    killed flight left hovering near the obstacle. It leaves straight for the margin's edge, and the
+    whole way keeps the safety distance by the certificate and by dense sampling."""
+    mission, start = scenario2
+    cx, cy, r = mission.circles()[0]
+    here = np.array([cx, cy - r - 1.5])  # 1.5 m from the circle, below it
+    v = None if velocity is None else np.array(velocity)  # drifting towards the obstacle
+    transit = plan_transit(mission, here, start, velocity_m_s=v)
+    assert transit.bounds.clearance_min_m >= mission.safety_distance_m
+    assert _sampled_clearance(mission, transit.trajectory) >= transit.bounds.clearance_min_m - 1e-6
+    np.testing.assert_allclose(transit.trajectory.position(np.array([0.0]))[0], here, atol=1e-9)
+    np.testing.assert_allclose(transit.trajectory.position(np.array([transit.duration_s]))[0], start[0], atol=1e-6)
+
+
 @pytest.mark.parametrize("offset", [0.0, 150.0, 1500.0])
 def test_a_short_transit_far_from_the_origin_is_straight_by_its_certificate(offset: float) -> None:
     """A vehicle drifting out of a hold, a metre from its start: every piece is straight, so its
