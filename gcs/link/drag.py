@@ -37,11 +37,14 @@ import math
 import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gcs.link.telemetry import VehicleState
+
+if TYPE_CHECKING:
+    from gcs.link.params import ParamClient
 
 G_M_S2 = 9.80665
 MAX_DRAG_PER_S = 5.0
@@ -209,7 +212,7 @@ class DragFigure:
             raise ValueError(f"a drag figure must be within [0, {MAX_DRAG_PER_S:g}] 1/s, got {self.per_s!r}")
 
 
-def simulator_drag(client: Any) -> DragFigure | None:
+def simulator_drag(client: ParamClient) -> DragFigure | None:
     """PX4 SIH's own drag, ``SIH_KDV / SIH_MASS``, read with ``client`` (a :class:`gcs.link.ParamClient`);
     None when the vehicle has no such parameters (a real airframe, ArduCopter) or a mass <= 0."""
     found = client.read_many(list(SIH_DRAG_PARAMS), missing_ok=True)

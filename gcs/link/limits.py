@@ -33,13 +33,16 @@ import logging
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from gcs.link.connection import VehicleLink
 from gcs.link.errors import ParameterError, ParameterSetFailed, PlanExceedsLimits
 from gcs.link.params import ParamClient
+
+if TYPE_CHECKING:
+    from gcs.link.drag import DragFigure
 
 _log = logging.getLogger(__name__)
 
@@ -349,7 +352,7 @@ def holdable_speed_m_s(accel_max_m_s2: float, drag_per_s: float) -> float:
 
 
 def bound_by_drag(block: dict[str, float], limits: VehicleLimits,
-                  figure: Any | None) -> tuple[dict[str, float], str]:
+                  figure: DragFigure | None) -> tuple[dict[str, float], str]:
     """A mission ``vehicle`` block whose ``v_max_m_s`` is at most the speed a drag ``figure`` (a
     :class:`gcs.link.DragFigure`, or None) lets the tilt limit hold in straight level flight,
     rounded down to the millimetre per second, and a sentence saying what was done."""

@@ -56,7 +56,6 @@ class TeamBound:
 
     j_lower: float
     efforts: tuple[float, ...]  # (V,) the most exposure, summed over the grid's cells, each vehicle's camera gives
-    cells_searched: int  # cells of the optimal spread that get any effort
 
 
 def water_filling(weights: np.ndarray, effort: float) -> np.ndarray:
@@ -102,7 +101,7 @@ def team_effort_bound(mission: Mission) -> TeamBound:
         efforts.append(k * (m.nominal_duration_s / (k - 1)) * rate)
     f = contexts[0].target_prior().ravel()
     spread = water_filling(f, float(sum(efforts)))
-    return TeamBound(float(f @ np.exp(-spread)), tuple(float(e) for e in efforts), int((spread > 0).sum()))
+    return TeamBound(float(f @ np.exp(-spread)), tuple(float(e) for e in efforts))
 
 
 @dataclass(frozen=True)

@@ -411,8 +411,7 @@ class WindowResult:
     trajectory: CompositeTrajectory  # from the switch (plan time 0) to the plan's end: window, then the tail
     j_before: float
     j_after: float
-    certified: bool
-    violations: list[str]
+    violations: list[str]  # empty when the window's plan is certified
     bounds: Bounds
     outcome: Outcome
     segments: int
@@ -549,7 +548,7 @@ def replan_window(
     if chosen is None:
         raise ReplanError("a window replan produced no candidate")
     traj, j_after, failed, bounds = chosen
-    return WindowResult(trajectory=traj, j_before=j_before, j_after=j_after, certified=not failed, violations=failed,
+    return WindowResult(trajectory=traj, j_before=j_before, j_after=j_after, violations=failed,
                         bounds=bounds, outcome=out, segments=layout.durations_s.size, degree=n, end_s=end_s,
                         improved=not failed and better(j_after, j_before))
 
