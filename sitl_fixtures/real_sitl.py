@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import math
 import os
 import shutil
 import signal
@@ -141,7 +142,9 @@ def start(
 
     Raises :class:`SitlUnavailable` when the binaries are missing and
     :class:`SitlBootError` when it dies or sends no heartbeat within ``boot_timeout_s``.
-    PX4 SIH ignores ``speedup`` other than 1 (it runs in real time here).
+    ``speedup`` runs the simulator K times faster than real time (ArduCopter's ``--speedup``;
+    PX4 SIH's lockstep ``PX4_SIM_SPEED_FACTOR``, which its start-up script also uses to
+    lengthen the link-loss timeouts by the factor).
     """
     root = Path(sitl_dir).resolve()
     if not binaries_present(root, flavor):
@@ -149,13 +152,11 @@ def start(
     run = Path(workdir).resolve()
     run.mkdir(parents=True, exist_ok=True)
     gcs_port = free_udp_port()
+    if not (speedup > 0 and math.isfinite(speedup)):
+        raise ValueError(f"speedup must be a finite number > 0, got {speedup}")
     if flavor == "px4":
-        if speedup != 1.0:
-            raise ValueError(f"PX4 SIH runs in real time here: speedup must be 1, got {speedup}")
-        sitl = _start_px4(root, run, gcs_port=gcs_port, home=home)
+        sitl = _start_px4(root, run, gcs_port=gcs_port, home=home, speedup=speedup)
     elif flavor == "ardupilot":
-        if not speedup > 0:
-            raise ValueError(f"speedup must be > 0, got {speedup}")
         sitl = _start_ardupilot(root, run, gcs_port=gcs_port, speedup=speedup, home=home)
     else:
         raise ValueError(f"flavor must be 'px4' or 'ardupilot', got {flavor!r}")
@@ -169,7 +170,8 @@ def start(
 
 
 # PX4 ------------------------------------------------------------------------------------
-def _start_px4(root: Path, run: Path, *, gcs_port: int, home: tuple[float, float, float, float]) -> SitlProcess:
+def _start_px4(root: Path, run: Path, *, gcs_port: int, home: tuple[float, float, float, float],
+               speedup: float = 1.0) -> SitlProcess:
     instance = _free_px4_instance()
     bin_dir = run / "bin"
     bin_dir.mkdir(exist_ok=True)
@@ -215,10 +217,13 @@ def _start_px4(root: Path, run: Path, *, gcs_port: int, home: tuple[float, float
         "PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_MODEL": "sihsim_quadx",
         "PX4_HOME_LAT": f"{round(lat * 1e7)}", "PX4_HOME_LON": f"{round(lon * 1e7)}", "PX4_HOME_ALT": f"{alt:g}",
     })
+    env.pop("PX4_SIM_SPEED_FACTOR", None)
+    if speedup != 1.0:
+        env["PX4_SIM_SPEED_FACTOR"] = f"{speedup:g}"
     log_path = run / "px4.log"
     cmd = [str(bin_dir / "px4"), "-d", str(etc), "-w", str(rootfs), "-i", str(instance)]
     process = _popen(cmd, cwd=run, env=env, log_path=log_path)
-    return SitlProcess("px4", process, run, log_path, gcs_port, instance)
+    return SitlProcess("px4", process, run, log_path, gcs_port, instance, speedup=speedup)
 
 
 _INSTANCE_LOCKS: list[int] = []  # lock files held for this process's life: one instance per PX4 boot

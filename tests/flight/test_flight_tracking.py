@@ -3,9 +3,12 @@
 The stored 10-minute wide-area plan (``tests/data/wide-tracking-10min.*``: the 1 km x 1 km
 mission of ``gcs/scenarios/wide/wide-1km-beta-10min.json`` at 9 m/s, flown as a
 parallel-track pattern whose turns keep to 2 m/s^2) is flown by ``gcs fly PLAN --mission M
---connect URL --time-scale S`` and nothing else, on a freshly booted PX4 SIH (real time,
-linear drag 1/s: the flight must estimate it and feed it forward) and ArduCopter SITL at
-speed-up 4. Issue 18's bounds: cross-track p95 <= 1 m, on-time p95 <= 1.5 m. Those two are
+--connect URL --time-scale S`` and nothing else, on a freshly booted PX4 SIH at speed-up 2
+(its lockstep ``PX4_SIM_SPEED_FACTOR``; linear drag 1/s: the flight must estimate it and feed it
+forward) and ArduCopter SITL at speed-up 4. PX4 at speed-up 2 on an idle machine: cross-track
+p95 0.55 m, on-time p95 0.99 m (real time: 0.55 and 0.7-0.9 m); at speed-up 4 on-time p95 was
+1.58 m in three flights, above the bound (the stream's wall-clock latencies count four times in
+plan time), so 2 it is. Issue 18's bounds: cross-track p95 <= 1 m, on-time p95 <= 1.5 m. Those two are
 timing figures: a miss that a stall of the machine explains (``sitl_fixtures.stalls``) is
 flown again, and so is a ``tracking_exceeded`` that a stall of the simulator itself explains
 (its own clock, in the .tlog, fell behind the speed-up for long enough: measured on
@@ -35,9 +38,9 @@ DATA = ROOT / "tests" / "data"
 PLAN, MISSION = DATA / "wide-tracking-10min.plan.json", DATA / "wide-tracking-10min.mission.json"
 GCS = Path(sys.executable).with_name("gcs")
 CROSS_P95_M, ONTIME_P95_M = 1.0, 1.5
-SPEEDUP = {"px4": 1.0, "ardupilot": 4.0}
+SPEEDUP = {"px4": 2.0, "ardupilot": 4.0}
 
-# the two autopilots fly at once (PX4 SIH in real time takes 11 minutes of it)
+# the two autopilots fly at once (PX4 SIH at speed-up 2 takes about 6 minutes of it)
 pytestmark = pytest.mark.xdist_spread("flavor")
 
 
