@@ -2,8 +2,8 @@
 PX4 (SIH) and ArduCopter SITL from the SITL builds beside the checkout (``GCS_SITL_DIR``,
 by default ``../shared/sitl``), all behind a cuttable UDP relay.
 
-The SITL processes are started once per test module and flavour (PX4 SIH runs in real
-time, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``), all of those the module's selected tests
+The SITL processes are started once per test module and flavour (PX4 SIH at
+``SITL_PX4_SPEEDUP``, ArduCopter at ``SITL_ARDUPILOT_SPEEDUP``), all of those the module's selected tests
 need at once when the module begins (they settle, 20-40 s, while the fake's tests run), and
 stopped by process id when the module ends (so they do not load the machine while other
 tests run); the tests of a flavour run in file order on the same vehicle, so each one
@@ -37,6 +37,7 @@ from tests.real_sitl import SITL_DIR, require_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL_ARDUPILOT_SPEEDUP = 4.0
+SITL_PX4_SPEEDUP = 2.0  # lockstep PX4_SIM_SPEED_FACTOR; at 4 its on-time tracking misses 1.5 m
 FAKE_TIME_SCALE = 4.0
 BACKENDS = ["fake-px4", "fake-ardupilot", "sitl-px4", "sitl-ardupilot"]
 
@@ -97,7 +98,7 @@ def _start_backend(name: str, tmp_root: Path) -> Vehicle:
         relay = UdpRelay(vehicle_addr=("127.0.0.1", fake.address[1]))
         return Vehicle(name, flavor, FAKE_TIME_SCALE, relay, fake=fake)
     require_sitl(flavor)
-    speedup = SITL_ARDUPILOT_SPEEDUP if flavor == "ardupilot" else 1.0
+    speedup = SITL_ARDUPILOT_SPEEDUP if flavor == "ardupilot" else SITL_PX4_SPEEDUP
     sitl = real_sitl.start(flavor, SITL_DIR, tmp_root / name, speedup=speedup)  # type: ignore[arg-type]
     relay = UdpRelay(vehicle_port=sitl.gcs_port)
     return Vehicle(name, flavor, speedup, relay, sitl=sitl)
