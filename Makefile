@@ -4,11 +4,12 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# pytest-xdist workers: most tests wait on real-time flights, so five share two cores well
-# (6:29 for the default suite on this 2-core machine; six took 5:55, but three timing-sensitive
-# tests failed in that run). Plans are paced on the vehicle's clock, so a SITL that lags on a
-# busy machine is no longer left behind its plan. `make test WORKERS=0` runs everything in one process.
-WORKERS ?= 5
+# pytest-xdist workers: most tests wait on flights paced in real time (fakes at their time scales,
+# SITL), so six share two cores well: on a fresh clone of this 2-core machine 330 and 340 s of
+# pytest's time with six, 355 and 374 s with five (2026-12-24, all green). Plans are paced on the
+# vehicle's clock, so a SITL that lags on a busy machine is not left behind its plan.
+# `make test WORKERS=0` runs everything in one process.
+WORKERS ?= 6
 # the slow suite's flights are timing-bound (SITL, the browser, 10-minute tracking flights): on four
 # workers a different one failed in each of the last two full runs; three leave them room
 SLOW_WORKERS ?= 3
