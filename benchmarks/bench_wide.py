@@ -29,7 +29,11 @@ kept at 20 m). For each it prints:
   nodes at one pose, averaged over sub-cell positions and headings); the best
   any plan can do with that total is ``e_j = max(0, ln(f_j / lambda))``.
   Only a path that puts every sample where the grid's nodes happen to give the
-  camera the most rate can go below it.
+  camera the most rate can go below it, so it is a typical figure, not a proof;
+- ``proof/mower``: the same spread with the certified most rate ``R`` of
+  any pose (:func:`planner.evaluation.team_effort_bound`), a lower bound on
+  every plan's J of the mission's model (lower than ``bound/mower``: the
+  lattice's summed rate varies with where a pose sits between its nodes).
 
 Every J is the same evaluator (the planner's report objective: J on every
 cell of the mission's grid at the mission's time samples).
@@ -47,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.evaluation import team_effort_bound
 from planner.formats import parse_mission
 from planner.patterns import best_pattern, likely_box_lawnmower
 from planner.planning import plan_mission
@@ -132,7 +137,7 @@ def main() -> None:
     print(f"# bench_wide on {platform.node()} ({os.cpu_count()} cores), load {os.getloadavg()[0]:.1f}, "
           f"budget {args.budget:g} s")
     head = (f"{'mission':28s} {'km2':>5s} {'t_f s':>6s} {'segs':>5s} {'plan s':>7s} {'J':>7s} "
-            f"{'J pattern':>9s} {'pat s':>6s} {'J box-mower':>11s} {'J/mower':>8s} {'J/pattern':>9s} {'bound/mower':>11s}  pattern")
+            f"{'J pattern':>9s} {'pat s':>6s} {'J box-mower':>11s} {'J/mower':>8s} {'J/pattern':>9s} {'bound/mower':>11s} {'proof/mower':>11s}  pattern")
     print(head)
     print("-" * len(head))
     for data in missions():
@@ -148,6 +153,7 @@ def main() -> None:
         pattern_s = time.perf_counter() - t0
         mower = likely_box_lawnmower(mission, ctx=ctx)
         bound = koopman_bound(ctx)
+        proof = team_effort_bound(mission).j_lower if mission.target is not None and mission.target.kind != "unknown" else float("nan")
         segs, plan_s, j = "-", float("nan"), float("nan")
         if not args.no_plan:
             t0 = time.perf_counter()
@@ -160,7 +166,7 @@ def main() -> None:
                 segs += "p"  # the guard returned the pattern
         print(f"{mission.name:28s} {km2:5.2f} {mission.nominal_duration_s:6.0f} {segs:>5s} {plan_s:7.1f} "
               f"{j:7.4f} {pattern.objective:9.4f} {pattern_s:6.1f} {mower.objective:11.4f} "
-              f"{j / mower.objective:8.3f} {j / pattern.objective:9.3f} {bound / mower.objective:11.3f}  {pattern.layout.label}"
+              f"{j / mower.objective:8.3f} {j / pattern.objective:9.3f} {bound / mower.objective:11.3f} {proof / mower.objective:11.3f}  {pattern.layout.label}"
               + ("" if pattern.feasible else " (NOT certified)"), flush=True)
     print("segs ending in p: the planner returned the best pattern (its optimised plan was not better)")
 
