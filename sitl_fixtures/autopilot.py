@@ -43,7 +43,15 @@ from sitl_fixtures.vehicle import Vehicle
 
 SIM_DT_S = 0.02  # 50 Hz of simulated time
 LOOP_PERIOD_S = 0.005  # wall time between loop iterations at most
-MAX_STEPS_PER_LOOP = 200
+# Catching up after the loop ran late (a busy machine), as ArduPilot's SITL does
+# (SIM_Aircraft.cpp, sync_frame_time: its sleep debt goes no lower than -0.1 s of wall time,
+# and the firmware, its MAVLink included, runs between the frames it catches up): the time
+# owed is at most CATCH_UP_WALL_S of wall time at the speed-up, the rest is lost, and one loop
+# steps at most STEP_WALL_S of it, so setpoints are read and telemetry sent while it catches
+# up. (Stepping all of a long delay at once, as this fake once did, ran the vehicle seconds on
+# stale setpoints and stamped its telemetry seconds ahead in one burst.)
+CATCH_UP_WALL_S = 0.1
+STEP_WALL_S = 0.02
 STATUSTEXT_CHARS = 50
 
 
@@ -430,6 +438,8 @@ class FakeAutopilot:
     def _loop(self) -> None:
         wall_last = time.monotonic()
         sim_debt_s = 0.0
+        max_steps = max(1, math.ceil(STEP_WALL_S * self.time_scale / SIM_DT_S))
+        debt_max_s = max(CATCH_UP_WALL_S * self.time_scale, SIM_DT_S)
         had_peer = False
         while not self._stop.is_set():
             transport = self._transport
@@ -443,11 +453,11 @@ class FakeAutopilot:
                 if not stalled:  # a stalled simulator loses the time: it never catches up
                     sim_debt_s += (now - wall_last) * self.time_scale
                 wall_last = now
-                steps = min(int(sim_debt_s / SIM_DT_S), MAX_STEPS_PER_LOOP)
+                steps = min(int(sim_debt_s / SIM_DT_S), max_steps)
                 for _ in range(steps):
                     self._vehicle.advance(SIM_DT_S)
                     self._flush_events()
-                sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, SIM_DT_S * MAX_STEPS_PER_LOOP)
+                sim_debt_s = min(sim_debt_s - steps * SIM_DT_S, debt_max_s)
                 self._mission.tick(now_s=now)
                 if self.signing is not None:
                     self.signing.tick(sim_time_s=self._vehicle.time_s)

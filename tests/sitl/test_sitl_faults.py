@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -220,3 +221,28 @@ def test_a_simulator_stall_pauses_the_physics_and_the_boot_clock_and_keeps_the_h
     assert not fake.stalled
     with pytest.raises(ConfigError, match="duration_s"):
         fake.stall(0.0)
+
+
+def test_a_loop_that_ran_late_catches_up_a_tenth_of_a_second_at_most_as_ardupilots_sitl_does(make_fake):
+    """The fake's loop held off for ~0.4 s (this thread keeps the interpreter lock, as a busy test
+    process does): like ArduPilot's SITL (its sleep debt goes no lower than -0.1 s of wall time) it
+    owes at most 0.1 s of wall time at its speed-up and loses the rest, instead of stepping the
+    whole delay at once on stale setpoints."""
+    scale = 4.0
+    fake = make_fake(flavor="ardupilot", time_scale=scale)
+    assert fake.wait_for(lambda s: s.time_s > 0.5, timeout_s=3.0)
+    before, held = fake.state.time_s, 0.4
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1.0)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < held:  # pure Python: the fake's thread cannot run meanwhile
+            pass
+    finally:
+        sys.setswitchinterval(interval)
+    after_s = 0.3
+    time.sleep(after_s)
+    advanced = fake.state.time_s - before
+    on_time = (held + after_s) * scale  # 2.8 s: what catching all of it up would give
+    assert advanced <= (0.1 + after_s + 0.1) * scale, (advanced, on_time)
+    assert advanced >= 0.5 * after_s * scale, advanced  # and it runs on
