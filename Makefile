@@ -5,11 +5,12 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 # pytest-xdist workers: most tests wait on flights paced in real time (fakes at their time scales,
-# SITL), so six share two cores well: on a fresh clone of this 2-core machine 330 and 340 s of
-# pytest's time with six, 355 and 374 s with five (2026-12-24, all green). Plans are paced on the
-# vehicle's clock, so a SITL that lags on a busy machine is not left behind its plan.
-# `make test WORKERS=0` runs everything in one process.
-WORKERS ?= 6
+# SITL), so five share two cores well. On a fresh clone of this 2-core machine (2026-12-24): five
+# 355 and 374 s of pytest's time; six 330 and 340 s, but in the full CI runs after them one
+# timing-bound fake flight failed (a fake defect, fixed) and then, with the fixed fake (it now loses
+# the time of a late loop, as ArduPilot's SITL does, instead of catching it up at once), six took
+# 405 s. Plans are paced on the vehicle's clock. `make test WORKERS=0` runs everything in one process.
+WORKERS ?= 5
 # the slow suite's flights are timing-bound (SITL, the browser, 10-minute tracking flights): on four
 # workers a different one failed in each of the last two full runs; three leave them room
 SLOW_WORKERS ?= 3

@@ -32,7 +32,7 @@ from planner.planning.composite_plan import (
     windowed,
 )
 from planner.planning.one_curve import solve_degree
-from planner.planning.pattern_guard import plan_with_patterns
+from planner.planning.pattern_guard import no_worse_than_warm, plan_with_patterns
 from planner.planning.windowed import plan_windowed
 from planner.program.assemble import (
     Candidate,
@@ -80,7 +80,9 @@ def plan_mission(
     (n + 1, 2), duration_s)`` pieces, one for a single curve or one per
     segment (``PlanFile.pieces()`` gives them). It is tried first, refitted to
     the mission's segments and degree when they differ; it needs to start
-    where the mission starts.
+    where the mission starts. A detection plan is never worse than a warm start
+    that is itself a certified plan of the mission: that start is returned as it
+    was given when the solve ends above it (a budget cut short on a busy machine).
 
     ``planner.segments`` above 1 plans a composite plan (plan file v2); with
     ``"auto"`` the single-curve ladder runs on part of the budget and a
@@ -95,12 +97,14 @@ def plan_mission(
     BLAS threads only add scheduling noise (measured: up to 2x on the median
     time on 2 cores) and compete with the service's other work.
     """
+    t0 = time.perf_counter()
     with one_blas_thread():
         warm = _checked_warm(mission, warm_start)
-        return plan_with_patterns(
+        result = plan_with_patterns(
             mission, warm=warm, plan_file=_plan_file, result_type=PlanResult,
             solve=lambda m, start: _plan_mission(m, progress=progress, should_stop=should_stop, warm=warm,
                                                  pattern_start=start))
+        return no_worse_than_warm(mission, warm, result, plan_file=_plan_file, result_type=PlanResult, t0=t0)
 
 
 def _checked_warm(mission: Mission, warm: Pieces | None) -> Pieces | None:

@@ -19,11 +19,15 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from planner.formats.mission import Mission, MissionError
-from planner.patterns.compile import Pieces
+from planner.patterns.compile import Pieces, certify_pattern, join_gaps
 from planner.patterns.flight import PatternError
-from planner.patterns.plans import PatternPlan, best_pattern
+from planner.patterns.plans import PatternPlan, best_pattern, pieces_value
+from planner.program.assemble import Candidate, hull_degree, violations
 from planner.program.context import build_context
+from planner.program.solver import Outcome
 
 PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern search
 
@@ -97,3 +101,54 @@ def _result(mission: Mission, pp: PatternPlan, plan_file: Callable[..., Any], re
     plan = plan_file(mission, pp.candidate, evaluations=0, time_s=time.perf_counter() - t0, notes=notes)
     plan = plan.model_copy(update={"message": message})
     return result_type(pp.feasible, message, plan, pp.objective, tried)
+
+
+WARM_JOIN_TOL = 1e-6  # m, m/s, m/s^2: how continuous a warm start's joins, how close its end to the goal
+
+
+def no_worse_than_warm(mission: Mission, warm: Pieces | None, result: Any, *, plan_file: Callable[..., Any],
+                       result_type: type, t0: float) -> Any:
+    """``result``, or the warm start itself when it is a certified plan of ``mission`` with a lower J.
+
+    A warm start is refitted to the planner's segments, and a solve stopped by its budget (a loaded
+    machine) can end above where it started; a replan is then never worse than the plan it was
+    started from. Kept as it is only for the detection objective, pieces of one degree lasting the
+    mission's duration, continuous (C2) at their joins, ending on the mission's goal if it has one,
+    and of the segments and degree the mission asks for."""
+    m = mission
+    if warm is None or m.planner.objective != "detection":
+        return result
+    if m.goal is not None and float(np.hypot(*(np.asarray(warm[-1][0][-1], dtype=float) - m.goal.position_m))) > WARM_JOIN_TOL:
+        return result
+    degrees = {len(c) - 1 for c, _ in warm}
+    total = float(sum(t for _, t in warm))
+    if len(degrees) != 1 or abs(total - m.nominal_duration_s) > 1e-6 * max(1.0, total):
+        return result
+    segments, degree = m.planner.segments, m.planner.degree  # a number, or "auto"
+    if (isinstance(segments, int) and len(warm) != segments) or (isinstance(degree, int) and degrees != {degree}):
+        return result  # the mission asks for another shape of plan
+    if len(warm) > 1 and float(join_gaps(warm).max()) > WARM_JOIN_TOL:
+        return result
+    ctx = build_context(m)
+    if ctx.prior is None:
+        return result
+    (n,) = degrees
+    keep_in = m.planner.keep_in_area
+    bounds = certify_pattern(warm, hull_degree=hull_degree(m, n), circles=m.circles(), polygons=m.polygons(),
+                             area=ctx.area if keep_in else None, outside=ctx.outside if keep_in else ()).worst
+    if violations(m, bounds):
+        return result
+    j = pieces_value(ctx, warm)
+    if result.success and result.objective is not None and result.objective <= j:
+        return result
+    why = (f"the optimised plan's J {result.objective:.6f} is worse" if result.success
+           else f"the optimised plan is not certified ({result.message})")
+    durations = np.array([t for _, t in warm])
+    outcome = Outcome(z=np.zeros(0), status="warm start", message="the warm start, as it was given", iterations=0,
+                      evaluations=0, time_s=time.perf_counter() - t0, max_violation=0.0)
+    cand = Candidate(n, "warm start, as given", np.concatenate([np.asarray(c, dtype=float) for c, _ in warm]), total,
+                     j, j, bounds, [], outcome, fractions=tuple(durations / total))
+    message = f"certified feasible: the warm start is returned as it was given (J {j:.6f}); {why}"
+    plan = plan_file(m, cand, evaluations=0, time_s=time.perf_counter() - t0,
+                     notes=[f"warm start kept: {why}"]).model_copy(update={"message": message})
+    return result_type(True, message, plan, j, result.tried)

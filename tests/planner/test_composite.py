@@ -163,6 +163,21 @@ def test_warm_start_from_a_remaining_plan_is_tried_first(composite_plan) -> None
         plan_mission(mission, warm_start=far)
 
 
+def test_a_replan_cut_short_by_its_budget_is_never_worse_than_its_certified_warm_start(composite_plan) -> None:
+    """With too little budget to get back to where it started (the warm start is refitted to the
+    planner's segments), the warm start itself is returned, as it was given."""
+    mission, result = composite_plan
+    short = mission.model_copy(update={"planner": mission.planner.model_copy(update={"time_budget_s": 0.05})})
+    again = plan_mission(short, warm_start=result.plan.pieces())
+    assert again.success and again.objective <= result.objective + 1e-9
+    if "warm start is returned" in again.message:
+        assert again.objective == pytest.approx(result.objective, abs=1e-9)
+        for (c, t), (c0, t0) in zip(again.plan.pieces(), result.plan.pieces(), strict=True):
+            np.testing.assert_allclose(c, c0, atol=1e-12)
+            assert t == pytest.approx(t0)
+        assert again.plan.feasible and again.plan.certificate.violations == []
+
+
 def test_v1_plan_files_are_still_read() -> None:
     plan = load_plan(ROOT / "tests" / "data" / "detection-2-beta.plan.json")
     assert plan.version == 1 and plan.segments is None

@@ -1,0 +1,1 @@
+"""Search ground station: service, persistence, MAVLink link, CLI."""

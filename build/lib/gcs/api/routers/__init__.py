@@ -1,0 +1,1 @@
+"""One router per resource: missions, jobs, plans, vehicles, flights, scans/maps, stream."""
