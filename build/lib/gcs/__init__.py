@@ -1,1 +1,0 @@
-"""Search ground station: service, persistence, MAVLink link, CLI."""

@@ -1,1 +1,0 @@
-"""One router per resource: missions, jobs, plans, vehicles, flights, scans/maps, stream."""
