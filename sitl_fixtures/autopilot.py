@@ -48,8 +48,7 @@ LOOP_PERIOD_S = 0.005  # wall time between loop iterations at most
 # and the firmware, its MAVLink included, runs between the frames it catches up): the time
 # owed is at most CATCH_UP_WALL_S of wall time at the speed-up, the rest is lost, and one loop
 # steps at most STEP_WALL_S of it, so setpoints are read and telemetry sent while it catches
-# up. (Stepping all of a long delay at once, as this fake once did, ran the vehicle seconds on
-# stale setpoints and stamped its telemetry seconds ahead in one burst.)
+# up: a long delay stepped at once would fly the vehicle seconds on stale setpoints.
 CATCH_UP_WALL_S = 0.1
 STEP_WALL_S = 0.02
 STATUSTEXT_CHARS = 50

@@ -85,6 +85,11 @@ def _area(mission: Mission) -> BaseGeometry:
     return box
 
 
+def _reach(mission: Mission) -> BaseGeometry:
+    """The area's bounding box grown by ``TRANSIT_REACH_M`` (convex): where a transit may start."""
+    return _area(mission).envelope.buffer(TRANSIT_REACH_M, join_style="mitre")
+
+
 def _free(mission: Mission) -> tuple[BaseGeometry, BaseGeometry | None]:
     """Where a transit may fly, and the grown obstacles.
 
@@ -92,7 +97,7 @@ def _free(mission: Mission) -> tuple[BaseGeometry, BaseGeometry | None]:
     so the transit keeps clear of the grown obstacles within ``TRANSIT_REACH_M`` of the area.
     """
     keep_out = _keep_out(mission, float(mission.safety_distance_m) + MARGIN_M)
-    area = _area(mission).envelope.buffer(TRANSIT_REACH_M, join_style="mitre")
+    area = _reach(mission)
     return (area if keep_out is None else area.difference(keep_out)), keep_out
 
 
@@ -103,13 +108,12 @@ def _clearance(mission: Mission, shape: BaseGeometry) -> float:
     return min(gaps, default=math.inf)
 
 
-def _way_out(mission: Mission, free: BaseGeometry, p: np.ndarray) -> np.ndarray | None:
+def _way_out(mission: Mission, free: BaseGeometry, reach: BaseGeometry, p: np.ndarray) -> np.ndarray | None:
     """The nearest point of ``free`` from ``p`` when ``p`` is in the margin band: the straight way
     there keeps the safety distance from every obstacle (exact distances, not the graph's
     polygons). ``None`` when ``p`` is within the safety distance, beyond the reach, or has no
     straight way out."""
     safety = float(mission.safety_distance_m)
-    reach = _area(mission).envelope.buffer(TRANSIT_REACH_M, join_style="mitre")
     if not reach.covers(Point(p)) or _clearance(mission, Point(p)) < safety:
         return None
     _, near = nearest_points(Point(p), free)
@@ -118,7 +122,7 @@ def _way_out(mission: Mission, free: BaseGeometry, p: np.ndarray) -> np.ndarray 
     if float(np.linalg.norm(step)) > 1e-9:  # a hair past the boundary, so the graph sees it inside
         q = q + EXIT_PUSH_M * step / float(np.linalg.norm(step))
     way = LineString([p, q])
-    if not (free.covers(Point(q)) and reach.covers(way) and _clearance(mission, way) >= safety):
+    if not (free.covers(Point(q)) and _clearance(mission, way) >= safety):  # reach is convex: p, q in it
         return None
     return q
 
@@ -133,7 +137,7 @@ def _route(mission: Mission, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     for k, (name, p) in enumerate((("the vehicle's position", a), ("the plan's start", b))):
         if free.covers(Point(p)):
             continue
-        out = _way_out(mission, free, p)
+        out = _way_out(mission, free, _reach(mission), p)
         if out is None:
             raise TransitError(f"no certified transit: {name} {np.round(p, 2).tolist()} is within the obstacle "
                                f"clearance (safety_distance_m {mission.safety_distance_m:g}) or more than "
