@@ -140,20 +140,31 @@ def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: Pol
     m = ctx.mission
     path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
     pieces = _fix_total(_merge_short(compile_path(path, speed)), m.nominal_duration_s)
+    cand = pieces_candidate(ctx, pieces, name=f"pattern: {layout.label}", label=layout.label, status="pattern",
+                            t0=t0, accel=accel)
+    return cand, pieces, speed
+
+
+def pieces_candidate(ctx: Context, pieces: Pieces, *, name: str, label: str, status: str, t0: float,
+                     accel: float | None = None) -> Candidate:
+    """The candidate of ``pieces`` (curves of one degree, with their durations) as they are, with
+    no solve: its certificate's worst bounds, what of the mission they break (and ``accel``, when
+    given), and J for the detection objective (0 otherwise). The outcome's message is ``label``'s."""
+    m = ctx.mission
+    degree = len(pieces[0][0]) - 1
     keep_in = m.planner.keep_in_area
-    bounds = certify_pattern(pieces, hull_degree=hull_degree(m, DEGREE), circles=m.circles(), polygons=m.polygons(),
+    bounds = certify_pattern(pieces, hull_degree=hull_degree(m, degree), circles=m.circles(), polygons=m.polygons(),
                              area=ctx.area if keep_in else None, outside=ctx.outside if keep_in else ()).worst
     bad = violations(m, bounds)
     if accel is not None and bounds.accel_max_m_s2 > accel * (1 + 1e-9):
         bad.append(f"acceleration up to {bounds.accel_max_m_s2:.3f} m/s^2 exceeds accel_max_m_s2 {accel} m/s^2")
     j = pieces_value(ctx, pieces) if m.planner.objective == "detection" and ctx.prior is not None else 0.0
-    outcome = Outcome(z=np.zeros(0), status="pattern", message=f"{layout.label}, certified" if not bad else
-                      f"{layout.label}: " + "; ".join(bad), iterations=0, evaluations=0,
+    outcome = Outcome(z=np.zeros(0), status=status, message=f"{label}, certified" if not bad else
+                      f"{label}: " + "; ".join(bad), iterations=0, evaluations=0,
                       time_s=time.perf_counter() - t0, max_violation=0.0 if not bad else 1.0)
     durations = np.array([t for _, t in pieces])
-    cand = Candidate(DEGREE, f"pattern: {layout.label}", np.concatenate([c for c, _ in pieces]),
+    return Candidate(degree, name, np.concatenate([np.asarray(c, dtype=float) for c, _ in pieces]),
                      float(durations.sum()), j, j, bounds, bad, outcome, fractions=tuple(durations / durations.sum()))
-    return cand, pieces, speed
 
 
 def _merge_short(pieces: Pieces, *, min_s: float = 0.05) -> Pieces:

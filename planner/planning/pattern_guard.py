@@ -22,12 +22,10 @@ from typing import Any
 import numpy as np
 
 from planner.formats.mission import Mission, MissionError
-from planner.patterns.compile import Pieces, certify_pattern, join_gaps
+from planner.patterns.compile import Pieces, join_gaps
 from planner.patterns.flight import PatternError
-from planner.patterns.plans import PatternPlan, best_pattern, pieces_value
-from planner.program.assemble import Candidate, hull_degree, violations
+from planner.patterns.plans import PatternPlan, best_pattern, pieces_candidate
 from planner.program.context import build_context
-from planner.program.solver import Outcome
 
 PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern search
 
@@ -132,22 +130,15 @@ def no_worse_than_warm(mission: Mission, warm: Pieces | None, result: Any, *, pl
     ctx = build_context(m)
     if ctx.prior is None:
         return result
-    (n,) = degrees
-    keep_in = m.planner.keep_in_area
-    bounds = certify_pattern(warm, hull_degree=hull_degree(m, n), circles=m.circles(), polygons=m.polygons(),
-                             area=ctx.area if keep_in else None, outside=ctx.outside if keep_in else ()).worst
-    if violations(m, bounds):
+    cand = pieces_candidate(ctx, warm, name="warm start, as given", label="the warm start, as it was given",
+                            status="warm start", t0=t0)
+    if cand.violations:
         return result
-    j = pieces_value(ctx, warm)
+    j = cand.objective
     if result.success and result.objective is not None and result.objective <= j:
         return result
     why = (f"the optimised plan's J {result.objective:.6f} is worse" if result.success
            else f"the optimised plan is not certified ({result.message})")
-    durations = np.array([t for _, t in warm])
-    outcome = Outcome(z=np.zeros(0), status="warm start", message="the warm start, as it was given", iterations=0,
-                      evaluations=0, time_s=time.perf_counter() - t0, max_violation=0.0)
-    cand = Candidate(n, "warm start, as given", np.concatenate([np.asarray(c, dtype=float) for c, _ in warm]), total,
-                     j, j, bounds, [], outcome, fractions=tuple(durations / total))
     message = f"certified feasible: the warm start is returned as it was given (J {j:.6f}); {why}"
     plan = plan_file(m, cand, evaluations=0, time_s=time.perf_counter() - t0,
                      notes=[f"warm start kept: {why}"]).model_copy(update={"message": message})

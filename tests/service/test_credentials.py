@@ -5,6 +5,7 @@ of these requests leaves an audit row."""
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 from typing import Any
@@ -135,18 +136,30 @@ def test_camera_credential_for_one_mission_cannot_post_to_another(client: Any) -
 
 
 def test_only_a_hash_is_stored(client: Any, settings: Settings) -> None:
-    if not settings.db_url.startswith("sqlite"):
-        pytest.skip("reads the SQLite file")
+    """Every byte the database holds (the SQLite file and its journal, or every row of every
+    table of the PostgreSQL database) has the token's hash and not the token."""
     created = make(client, "pilot", name="pilot")
     token = created["token"]
     assert token.startswith("gcs_") and len(token) >= 40
     assert all("token" not in row and "token_hash" not in row
                for row in client.get(f"{API}/credentials").json()["items"])
     client.app.state.services.engine.dispose()  # checkpoint nothing away: read every file of the database
-    path = Path(settings.db_url.removeprefix("sqlite:///"))
-    stored = b"".join(p.read_bytes() for p in path.parent.glob(path.name + "*"))
+    if settings.db_url.startswith("sqlite"):
+        path = Path(settings.db_url.removeprefix("sqlite:///"))
+        stored = b"".join(p.read_bytes() for p in path.parent.glob(path.name + "*"))
+    else:  # every row of every table of the service's database, as PostgreSQL's COPY writes it
+        import psycopg
+        from sqlalchemy.engine import make_url
+
+        url = make_url(settings.db_url)
+        stored = b""
+        with psycopg.connect(host=url.host, port=url.port, user=url.username, dbname=url.database) as conn:
+            tables = [r[0] for r in conn.execute("SELECT tablename FROM pg_tables WHERE schemaname = 'public'")]
+            assert "credentials" in tables, tables
+            for table in tables:
+                with conn.cursor().copy(f'COPY "{table}" TO STDOUT') as copy:
+                    stored += b"".join(bytes(block) for block in copy)
     assert token.encode() not in stored and token[4:].encode() not in stored
-    import hashlib
     assert hashlib.sha256(token.encode()).hexdigest().encode() in stored
 
 
