@@ -3,14 +3,16 @@
 Run from the repository root (needs the SITL builds; see ``sitl_fixtures.real_sitl``)::
 
     .venv/bin/python -m benchmarks.bench_tracking [--autopilot px4 ardupilot] [--sitl-dir ../shared/sitl]
-                                                  [--speedup 4] [--plan PLAN.json --mission MISSION.json]
+                                                  [--speedup 4] [--px4-speedup 1]
+                                                  [--plan PLAN.json --mission MISSION.json]
                                                   [--fly-arg=--drag-ff=0 ...] [--runs N] [--json out.json]
                                                   [--keep DIR]
 
 By default it flies the stored 10-minute wide-area plan (``tests/data/wide-tracking-10min.*``:
 the 1 km x 1 km, 10 min mission of ``gcs/scenarios/wide/wide-1km-beta-10min.json`` at 9 m/s,
 as a parallel-track pattern whose turns keep to 2 m/s^2, ArduCopter's WPNAV_ACCEL being 2.5)
-on PX4 v1.15 SIH in real time and on ArduCopter SITL at ``--speedup`` (4), each booted fresh,
+on PX4 v1.15 SIH at ``--px4-speedup`` (1: real time; lockstep ``PX4_SIM_SPEED_FACTOR``, the
+tests fly it at 2) and on ArduCopter SITL at ``--speedup`` (4), each booted fresh,
 with ``gcs fly PLAN --mission MISSION --connect URL --time-scale SPEEDUP`` and nothing else
 (``--fly-arg`` adds options, e.g. ``--fly-arg=--drag-ff=0`` for the flight without the drag
 feed-forward). It prints a table per autopilot: outcome, cross-track (distance to the
@@ -53,9 +55,9 @@ ONTIME_P95_M = 1.5
 
 
 def fly_once(flavor: str, sitl_dir: Path, speedup: float, workdir: Path, *, plan: Path, mission: Path,
-             fly_args: list[str]) -> dict[str, Any]:
+             fly_args: list[str], px4_speedup: float = 1.0) -> dict[str, Any]:
     """Boot ``flavor``'s SITL, fly ``plan`` with ``gcs fly`` (plus ``fly_args``) and summarise the flight."""
-    speed = speedup if flavor == "ardupilot" else 1.0
+    speed = speedup if flavor == "ardupilot" else px4_speedup
     sitl = real_sitl.start(flavor, sitl_dir, workdir / "sitl", speedup=speed)  # type: ignore[arg-type]
     logs = workdir / "logs"
     load_start = os.getloadavg()
@@ -143,7 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--autopilot", nargs="+", default=["px4", "ardupilot"], choices=["px4", "ardupilot"])
     ap.add_argument("--sitl-dir", type=Path, default=DEFAULT_SITL)
-    ap.add_argument("--speedup", type=float, default=4.0, help="ArduCopter --speedup (PX4 SIH: real time)")
+    ap.add_argument("--speedup", type=float, default=4.0, help="ArduCopter SITL's --speedup")
+    ap.add_argument("--px4-speedup", type=float, default=1.0,
+                    help="PX4 SIH's lockstep speed factor (1: real time; at 4 its on-time p95 passes 1.5 m)")
     ap.add_argument("--plan", type=Path, default=PLAN)
     ap.add_argument("--mission", type=Path, default=MISSION)
     ap.add_argument("--fly-arg", action="append", default=[], help="an extra `gcs fly` option (repeat)")
@@ -162,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         started = time.monotonic()
         with tempfile.TemporaryDirectory(prefix=f"bench-tracking-{flavor}-") as tmp:
             row = fly_once(flavor, args.sitl_dir, args.speedup, Path(tmp), plan=args.plan, mission=args.mission,
-                           fly_args=fly_args)
+                           fly_args=fly_args, px4_speedup=args.px4_speedup)
             row["run"] = run
             if args.keep is not None:
                 args.keep.mkdir(parents=True, exist_ok=True)
