@@ -139,6 +139,14 @@ class RebasedPlan:
         return np.asarray(self.plan.velocity(t_s)) + on * (d00 * self._dp + d10 * self._dv)
 
 
+REPLAN_ACCEL_FLOOR_M_S2 = 1.0  # a replan may always turn this hard: any quadcopter follows it
+
+Gate = Callable[[float, Any, Callable[[], bool]], tuple[bool, str]]
+"""A team member's gate: ``gate(switch_s, curve, apply) -> (spliced, message)``. It has the curve
+certified against the team's committed plans and, when it is, calls ``apply`` (the splice, False
+when the plan clock passed ``switch_s``) before the team commits it."""
+
+
 class LiveReplanner:
     """Replans ``plan`` (plan time = mission time) over the fed map while the flight is in its plan phase.
 
@@ -160,6 +168,7 @@ class LiveReplanner:
         state: Callable[[], MeasuredState | None],
         on_record: Callable[[dict[str, Any]], None] | None = None,
         solver: Callable[..., Replan] | None = None,
+        gate: Gate | None = None,
         poll_s: float = 0.05,
     ) -> None:
         if settings.horizon_s is not None:
@@ -179,6 +188,7 @@ class LiveReplanner:
         self._on_record = on_record
         # replan(**kwargs) without ctx: a worker process (gcs.adaptive.worker), or on this thread
         self._solve = solver if solver is not None else (lambda **kw: replan(context, **kw))
+        self._gate = gate
         self._poll_s = float(poll_s)
         self._map: tuple[int, np.ndarray] = (0, flat)
         self._map_lock = threading.Lock()
@@ -252,14 +262,35 @@ class LiveReplanner:
         if result.accepted and flown >= switch:
             record.update(accepted=False, message=f"too late: plan time {flown:.2f} s passed the switch at "
                                                   f"{switch:.2f} s while replanning (raise lead_s)")
-        if record["accepted"]:
-            t = np.array([switch])
-            before_p, before_v = self.plan.position(t)[0], self.plan.velocity(t)[0]
-            self.plan.splice(switch, result.trajectory)
-            after_p, after_v = self.plan.position(t)[0], self.plan.velocity(t)[0]
-            record["stream_step_m"] = float(np.linalg.norm(after_p - before_p))
-            record["stream_step_m_s"] = float(np.linalg.norm(after_v - before_v))
+        gate = self._gate
+        if record["accepted"] and gate is None:
+            record.update(self._splice(switch, result.trajectory))
+        elif record["accepted"] and gate is not None:
+            # a team member: spliced only when the team certified it apart from the others, at once
+            # after (``apply``), and only while the plan clock is still before the switch
+            done: dict[str, Any] = {}
+
+            def apply() -> bool:
+                flown_now = self._plan_time_s
+                if flown_now is not None and flown_now >= switch:
+                    return False
+                done.update(self._splice(switch, result.trajectory))
+                return True
+
+            spliced, why = gate(switch, result.trajectory, apply)
+            record.update(done, team=why)
+            if not spliced:
+                record.update(accepted=False, message=f"not spliced: {why}")
         return self._emit(record)
+
+    def _splice(self, switch_s: float, curve: Any) -> dict[str, float]:
+        """Splice ``curve`` in from plan time ``switch_s``; the stream's step there (position, velocity)."""
+        t = np.array([switch_s])
+        before_p, before_v = self.plan.position(t)[0], self.plan.velocity(t)[0]
+        self.plan.splice(switch_s, curve)
+        after_p, after_v = self.plan.position(t)[0], self.plan.velocity(t)[0]
+        return {"stream_step_m": float(np.linalg.norm(after_p - before_p)),
+                "stream_step_m_s": float(np.linalg.norm(after_v - before_v))}
 
     def _join_curve(self, now_s: float, switch_s: float) -> tuple[Any, dict[str, Any]]:
         """The curve the new plan replaces (the plan, or the plan rebased on the measured state) and its facts."""
@@ -320,17 +351,22 @@ def live_replanner(
     state: Callable[[], MeasuredState | None],
     on_record: Callable[[dict[str, Any]], None] | None = None,
     solver: Callable[..., Replan] | None = None,
+    gate: Gate | None = None,
 ) -> LiveReplanner:
-    """The replanner of an adaptive flight from its request ``{"settings", "tolerance", "map"}``.
+    """The replanner of an adaptive flight from its request ``{"settings", "tolerance", "map"}``
+    (``gate``: a team member's, :data:`Gate`).
 
     ``settings``: :class:`ReplanSettings` fields (a misspelled one is refused by name);
     ``accel_max_m_s2`` defaults to the plan's certified bound, which the vehicle was checked
-    for, so a replan never needs more. ``tolerance``: :class:`JoinTolerance` fields.
+    for, so a replan never needs more; but at least ``REPLAN_ACCEL_FLOOR_M_S2`` (a straight
+    plan flown at one speed is certified for 0, and no replan could turn). ``tolerance``:
+    :class:`JoinTolerance` fields.
     ``map``: the service's map of the mission, flat ``(n * n,)``. ReplanError on bad input.
     """
     settings = dict(request.get("settings") or {})
     settings.setdefault("lead_s", DEFAULT_LEAD_S)
-    settings.setdefault("accel_max_m_s2", plan_file.certificate.accel_max_m_s2)
+    bound = plan_file.certificate.accel_max_m_s2
+    settings.setdefault("accel_max_m_s2", None if bound is None else max(float(bound), REPLAN_ACCEL_FLOOR_M_S2))
     try:
         tolerance = JoinTolerance(**(request.get("tolerance") or {}))
     except TypeError as exc:
@@ -339,7 +375,7 @@ def live_replanner(
         raise ReplanError("an adaptive flight needs a mission with a target")
     return LiveReplanner(build_context(mission), plan, settings=ReplanSettings.from_dict(settings),
                          tolerance=tolerance, map_values=np.asarray(request["map"], dtype=float),
-                         state=state, on_record=on_record, solver=solver)
+                         state=state, on_record=on_record, solver=solver, gate=gate)
 
 
 def stream_stats(ticks_s: np.ndarray, busy: list[tuple[float, float]], *, late_s: float = 0.075) -> dict[str, Any]:

@@ -28,7 +28,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from gcs.adaptive import LiveReplanner, ReplanWorker, SplicedPlan, live_replanner, measured_state
+from gcs.adaptive import (
+    Gate,
+    LiveReplanner,
+    ReplanWorker,
+    SplicedPlan,
+    live_replanner,
+    measured_state,
+)
 from gcs.flight import FailurePolicy, Flight, FlightOptions, FlightProgress, FlightReport
 from gcs.link import VehicleLimits
 from planner import PlanFile, parse_mission, plan_transit
@@ -98,6 +105,7 @@ class FlightHandle:
         on_replan: Callable[[dict[str, Any]], None] | None = None,
         vehicle_limits: VehicleLimits | None = None,
         team_start: dict[str, Any] | None = None,
+        gate: Gate | None = None,
     ) -> None:
         parsed = parse_mission(mission)
         plan_file = PlanFile.model_validate(plan)
@@ -113,7 +121,7 @@ class FlightHandle:
                                                 state=lambda: measured_state(link.state, self.flight.plane),
                                                 on_record=None if on_replan is None
                                                 else lambda record: on_replan(json_ready(record)),
-                                                solver=self._worker.replan)
+                                                solver=self._worker.replan, gate=gate)
             except BaseException:
                 self._worker.close()
                 raise

@@ -135,6 +135,7 @@ def flight_out(flight: Flight, replans: list[Replan] | None = None) -> FlightOut
     if flight.adaptive is not None:
         adaptive = FlightAdaptiveOut(settings=flight.adaptive.get("settings") or {},
                                      tolerance=flight.adaptive.get("tolerance") or {},
+                                     team=bool(flight.adaptive.get("team")),
                                      replans=None if replans is None else [replan_out(r) for r in replans])
     return FlightOut(
         id=flight.id, mission_id=flight.mission_id, plan_id=flight.plan_id, vehicle_id=flight.vehicle_id,

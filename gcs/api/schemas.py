@@ -232,6 +232,9 @@ class VehicleStateOut(BaseModel):
         default=None, description="what the signed link refused, by reason (null: unsigned link)")
 
 
+TEAM_LEAD_S = 3.0  # plan seconds from a team member's replan to its switch, by default
+
+
 class ReplanSettingsIn(_Request):
     """When and how an adaptive flight replans (plan seconds; entropy in nats, peak as a probability)."""
 
@@ -332,6 +335,27 @@ class TeamFlightIn(_Request):
         default="hold", description="what each vehicle does when its link is lost or its flight is aborted")
     set_vehicle_limits: bool = Field(
         default=False, description="as for POST /flights, for every vehicle of the team")
+    adaptive: bool = Field(
+        default=False,
+        description="every member replans in flight from the mission's one live map, as an adaptive flight does; "
+                    "a replan is flown only when the team certified it against the member's mission and the "
+                    "others' committed plans (separation for every instant), and only before its switch time")
+    replan: ReplanSettingsIn | None = Field(
+        default=None, description=f"with adaptive: when and how each member replans; lead_s defaults to "
+                                  f"{TEAM_LEAD_S:g} s (the team's certification is a round trip to the service)")
+
+    @model_validator(mode="after")
+    def _replan_needs_adaptive(self) -> TeamFlightIn:
+        if self.replan is not None and not self.adaptive:
+            raise ValueError("'replan' settings are for an adaptive team flight: add \"adaptive\": true")
+        return self
+
+    def replan_request(self) -> dict[str, Any]:
+        """Each member's replanner request (``settings``, ``tolerance``, ``team``), without the map."""
+        settings = self.replan or ReplanSettingsIn()
+        if "lead_s" not in settings.model_fields_set:
+            settings = settings.model_copy(update={"lead_s": TEAM_LEAD_S})
+        return {**settings.request(), "team": True}
 
 
 class TeamResumeIn(_Request):
@@ -508,6 +532,8 @@ class ReplanOut(BaseModel):
 class FlightAdaptiveOut(BaseModel):
     settings: dict[str, Any]
     tolerance: dict[str, Any]
+    team: bool = Field(default=False, description="a member of an adaptive team flight: each replan is spliced "
+                                                  "only when the team certified it (its record's ``team`` says how)")
     replans: list[ReplanOut] | None = Field(default=None, description="null in the flight list")
 
 

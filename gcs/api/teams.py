@@ -204,9 +204,12 @@ def _named(name: str, vid: int, exc: ServiceError) -> ServiceError:
     return again
 
 
-def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamFlightIn) -> TeamFlight:
+def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamFlightIn, *,
+                      adaptive: dict[str, Any] | None = None) -> TeamFlight:
     """Fly the team plan: every check, then every vehicle prepared, then every flight started
-    (module docstring). A refusal (404, 409, 422, 503) names the team vehicle and starts nothing."""
+    (module docstring). A refusal (404, 409, 422, 503) names the team vehicle and starts nothing.
+    ``adaptive`` (the members' replanner request, the map included) makes every member an adaptive
+    flight whose replans the team certifies (:class:`gcs.adaptive.team.TeamSplices`)."""
     with sessions() as session:
         if session.get(Mission, body.mission_id) is None:
             raise NotFound(f"no mission with id {body.mission_id}")
@@ -232,8 +235,9 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
         try:
             return fleet.prepare(mission_id=body.mission_id, vehicle_id=vid, plan=plans[name],
                                  time_scale=body.time_scale, policy=body.policy,
-                                 set_vehicle_limits=body.set_vehicle_limits,
-                                 message=f"starting: team flight vehicle {name!r}")
+                                 set_vehicle_limits=body.set_vehicle_limits, adaptive=adaptive,
+                                 message=f"starting: team flight vehicle {name!r}"
+                                         + (", adaptive" if adaptive is not None else ""))
         except ServiceError as exc:
             raise _named(name, vid, exc) from None
 
@@ -255,6 +259,10 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
         for p in prepared.values():
             fleet.cancel(p)
         raise
+    if adaptive is not None:
+        from gcs.adaptive import TeamSplices
+
+        fleet.team_splices[row.id] = TeamSplices(team, {n: parse_mission(plans[n].planned_mission) for n in order})
     started: list[Flight] = []
     for name in order:
         try:

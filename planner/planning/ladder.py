@@ -101,10 +101,10 @@ def plan_mission(
     with one_blas_thread():
         warm = _checked_warm(mission, warm_start)
         result = plan_with_patterns(
-            mission, warm=warm, plan_file=_plan_file, result_type=PlanResult,
+            mission, warm=warm, plan_file=candidate_plan_file, result_type=PlanResult,
             solve=lambda m, start: _plan_mission(m, progress=progress, should_stop=should_stop, warm=warm,
                                                  pattern_start=start))
-        return no_worse_than_warm(mission, warm, result, plan_file=_plan_file, result_type=PlanResult, t0=t0)
+        return no_worse_than_warm(mission, warm, result, plan_file=candidate_plan_file, result_type=PlanResult, t0=t0)
 
 
 def _checked_warm(mission: Mission, warm: Pieces | None) -> Pieces | None:
@@ -188,7 +188,7 @@ def _plan_mission(
     report(1.0, "certified" if best is not None and best.feasible else "done")
     if best is None:
         raise PlanCancelled("planning was cancelled before the first solve finished")
-    plan = _plan_file(mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start, notes=notes)
+    plan = candidate_plan_file(mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start, notes=notes)
     message = "certified feasible" if best.feasible else "infeasible: " + "; ".join(best.violations)
     return PlanResult(best.feasible, message, plan, best.objective, tried)
 
@@ -216,7 +216,7 @@ def _plan_composite(
     report(1.0, "certified" if best is not None and best.feasible else "done")
     if best is None:
         raise PlanCancelled("planning was cancelled before the first solve finished")
-    plan = _plan_file(ctx.mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start, notes=notes or [])
+    plan = candidate_plan_file(ctx.mission, best, evaluations=evaluations, time_s=time.perf_counter() - t_start, notes=notes or [])
     message = "certified feasible" if best.feasible else "infeasible: " + "; ".join(best.violations)
     return PlanResult(best.feasible, message, plan, best.objective, tried)
 
@@ -266,7 +266,7 @@ def _elevate(best: Candidate, n: int) -> np.ndarray | None:
     return bernstein.elevate(best.cpts, n)
 
 
-def _plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, notes: list[str]) -> PlanFile:
+def candidate_plan_file(m: Mission, c: Candidate, *, evaluations: int, time_s: float, notes: list[str]) -> PlanFile:
     b = c.bounds
     turn = None
     if b.turn_rate_max_rad_s is not None:

@@ -43,7 +43,9 @@ from typing import Any
 
 import numpy as np
 
+from planner.curves import bernstein
 from planner.curves.separation import PairSeparation, pair_separation, team_separation
+from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.errors import PlanCancelled
 from planner.formats.mission import CircleObstacle, GridTarget, Mission, PolygonObstacle
 from planner.formats.planfile import PlanFile
@@ -54,6 +56,7 @@ from planner.formats.teamfile import (
     TeamSolverReport,
     TeamVehiclePlan,
 )
+from planner.patterns.plans import pieces_candidate
 from planner.patterns.team_split import (
     SplitLawnmower,
     SplitLayout,
@@ -64,7 +67,7 @@ from planner.patterns.team_split import (
     strip_patterns,
     team_regions,
 )
-from planner.planning.ladder import plan_mission
+from planner.planning.ladder import candidate_plan_file, plan_mission
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
 from planner.program.team_objective import others_weights, pose_exposure, team_miss
@@ -433,7 +436,8 @@ def team_plan_file(mission: Mission, plans: list[PlanFile], pairs: tuple[PairSep
     )
 
 
-def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, at_s: float) -> TeamPlanFile:
+def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, at_s: float,
+                         origin_s: float = 0.0) -> TeamPlanFile:
     """The rest of ``team`` from team plan time ``at_s``, with ``member``'s plan replaced by ``replan``
     (planned from where that vehicle is at ``at_s``, for the rest of the team's duration), every
     pair certified again for every instant of the rest: a member's replan is certified against the
@@ -442,7 +446,8 @@ def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, a
     The others' plans are their remainders from ``at_s`` (:meth:`PlanFile.remainder`: their
     certificates hold on every sub-interval); the result's plan time 0 is the team's ``at_s``. It is
     ``feasible`` only when ``replan`` and every pair hold; :class:`ValueError` names a member not in
-    the team, an ``at_s`` outside the plan, or a replan whose duration is not the rest's.
+    the team, an ``at_s`` outside the plan, or a replan whose duration is not the rest's. ``origin_s``:
+    the team plan time of ``team``'s time 0 (a team plan spliced before), for the messages' instants.
     """
     names = [v.name for v in team.vehicles]
     if member not in names:
@@ -456,10 +461,10 @@ def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, a
     plans = [replan if v.name == member else v.plan.remainder(at_s) for v in team.vehicles]
     sep = float(team.certificate.separation_m)
     pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
-    cert = _team_certificate(names, plans, pairs, sep, at_s=at_s)
+    cert = _team_certificate(names, plans, pairs, sep, at_s=origin_s + at_s)
     violations = cert.violations
     feasible = not violations
-    what = f"{member} replanned from team plan time {at_s:.3f} s"
+    what = f"{member} replanned from team plan time {origin_s + at_s:.3f} s"
     least = min((p.lower_bound_m for p in pairs), default=None)
     message = (f"{what}: certified feasible" + (f", every pair at least {least:.3f} m apart" if least is not None else "")
                if feasible else f"{what}: infeasible: " + "; ".join(violations))
@@ -471,6 +476,23 @@ def splice_member_replan(team: TeamPlanFile, member: str, replan: PlanFile, *, a
                                        *team.solver.notes]),
         message=message,
     )
+
+
+def member_curve_plan(mission: Mission, curve: Trajectory | CompositeTrajectory, *, note: str = "") -> PlanFile:
+    """``curve`` (a member's replan, its time 0 the team plan time it switches at) as a plan file of
+    ``mission`` (the member's own mission), certified for every instant against that mission's limits,
+    area and obstacles by the same certificate as every plan (none of the replanner's own checks is
+    trusted); ``feasible`` only when it holds. Its pieces of lower degree (a rejoined tail of the
+    committed plan) are elevated to the highest, the same curves."""
+    segments = curve.segments if isinstance(curve, CompositeTrajectory) else (curve,)
+    degree = max(s.degree for s in segments)
+    pieces = [(bernstein.elevate(np.asarray(s.cpts, dtype=float), degree) if s.degree < degree
+               else np.asarray(s.cpts, dtype=float), float(s.duration_s)) for s in segments]
+    t0 = time.perf_counter()
+    cand = pieces_candidate(build_context(mission), pieces, name="a team member's replan", label="the replan",
+                            status="replan", t0=t0)
+    return candidate_plan_file(mission, cand, evaluations=0, time_s=time.perf_counter() - t0,
+                               notes=[note] if note else [])
 
 
 def fence_off_team(team: TeamPlanFile, member: str, mission: Mission, *, at_s: float) -> Mission:

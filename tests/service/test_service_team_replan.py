@@ -60,7 +60,7 @@ def test_a_members_replan_is_the_rest_of_the_team_plan_certified_against_the_oth
     bravo = next(m for m in ok(c.get(f"{API}/team-flights/{tid}"))["members"] if m["name"] == "bravo")
     until(lambda: ok(c.get(f"{API}/flights/{bravo['flight_id']}"))["progress"] > 0.2, 30, "bravo a fifth in")
 
-    for body, needle in (({"fly": True}, "not flown yet"), ({"duration_s": 10}, "leave duration_s out")):
+    for body, needle in (({"fly": True}, '"adaptive": true (POST /team-flights)'), ({"duration_s": 10}, "leave duration_s out")):
         refused = c.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vids["bravo"], **body})
         assert refused.status_code == 409 and needle in refused.json()["detail"], refused.text
     job = ok(c.post(f"{API}/missions/{mid}/replan", json={"vehicle_id": vids["bravo"]}), 202)

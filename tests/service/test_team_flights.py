@@ -387,3 +387,55 @@ def test_hold_resume_rtl_and_abort_on_one_vehicle_or_on_the_whole_team(server, m
     rtl = ok(c.post(f"{API}/team-flights/{tid}/rtl"))  # both vehicles are still armed in the air
     assert [r["done"] for r in rtl["results"]] == [True, True], rtl
     assert ok(c.get(f"{API}/vehicles/{vids['bravo']}/state"))["mode"] == RTL["px4"]
+
+
+def _replans(c: httpx.Client, flight_id: int) -> list[dict[str, Any]]:
+    return ok(c.get(f"{API}/flights/{flight_id}"))["adaptive"]["replans"]
+
+
+@pytest.mark.slow  # about 40 s: a plan job, two take-offs in turn, the start gate and a 30 s adaptive search at scale 4
+def test_an_adaptive_team_splices_only_replans_the_team_certified_apart(server, make_fake):
+    """Both members replan in flight on the one map; each replan that reaches the team is certified
+    against the member's mission and the other's committed plan before it is spliced, the records say
+    which were and why the others were not, and the vehicles stay apart."""
+    c = server
+    mid, job = _planned(c, team_mission(2))
+    assert job["status"] == "succeeded", job
+    fakes = {"alpha": _fake(make_fake, "px4", 21), "bravo": _fake(make_fake, "px4", 22)}
+    vids = {name: _register(c, fake, f"quad-{name}") for name, fake in fakes.items()}
+    bad = c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "replan": {"period_s": 3.0}})
+    assert bad.status_code == 422 and "adaptive team flight" in bad.text, bad.text
+    observer = Observer(fakes)
+    observer.start()
+    # the evaluation cap ends each replan, not the clock; the lead leaves the team's round trip room
+    replan = {"period_s": 3.0, "time_budget_s": 0.5, "max_evaluations": 60}
+    team = ok(c.post(f"{API}/team-flights", json={"mission_id": mid, "vehicles": vids, "time_scale": TIME_SCALE,
+                                                 "set_vehicle_limits": True, "adaptive": True, "replan": replan}), 201)
+    flights = {m["name"]: m["flight_id"] for m in _gate_opened(c, team["id"], 2)["members"]}
+    for fid in flights.values():
+        adaptive = ok(c.get(f"{API}/flights/{fid}"))["adaptive"]
+        assert adaptive["team"] is True and adaptive["settings"]["lead_s"] == 3.0, adaptive
+    until(lambda: all(ok(c.get(f"{API}/flights/{f}"))["status"] in DONE for f in flights.values()), 90,
+          "both members' adaptive flights ended")
+    observer.stop.set()
+    observer.join(2.0)
+    done = {name: ok(c.get(f"{API}/flights/{fid}")) for name, fid in flights.items()}
+    assert all(f["status"] == "succeeded" for f in done.values()), {n: (f["status"], f["message"]) for n, f in done.items()}
+    records = {name: _replans(c, fid) for name, fid in flights.items()}
+    asked = [(name, r) for name, rs in records.items() for r in rs if "team" in r["record"]]
+    print("team replans:", [(name, r["join_time_s"], r["accepted"], r["record"]["team"][:90]) for name, r in asked])
+    assert asked, {name: [(r["accepted"], r["message"][:80]) for r in rs] for name, rs in records.items()}
+    for _, r in asked:
+        if r["accepted"]:
+            assert f"from team plan time {r['join_time_s']:.3f} s: certified feasible, every pair at least" \
+                in r["record"]["team"], r
+        else:
+            assert r["message"].startswith("not spliced: "), r
+    for name, f in done.items():  # what each flew: one piece, and one more for every replan spliced
+        spliced = sum(r["accepted"] for r in records[name])
+        assert len(f["report"]["adaptive"]["pieces"]) == 1 + spliced, (name, f["report"]["adaptive"]["pieces"])
+    both_up = [r for r in observer.samples if min(z for *_, z in r.values()) > 1.0]
+    closest = min(math.dist(r["alpha"][:2], r["bravo"][:2]) for r in both_up)
+    print(f"adaptive team: {sum(r['accepted'] for _, r in asked)} of {len(asked)} team replans spliced; "
+          f"closest while both airborne {closest:.2f} m (separation 10 m)")
+    assert closest >= 10.0 - 2.0, closest  # the separation less the fakes' tracking (the certificate's margin)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import logging
 import math
 import os
@@ -32,6 +33,7 @@ import queue
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -54,6 +56,7 @@ from gcs.link import signing as link_signing
 from planner import ReplanError
 
 if TYPE_CHECKING:
+    from gcs.adaptive import Gate
     from gcs.api import flying
     from gcs.link import DragFigure
 
@@ -63,6 +66,18 @@ STATUS_PERIOD_S = 0.1
 PARENT_POLL_S = 0.01  # a vehicle process outlives a killed service by at most this (plus its exit)
 VEHICLE_NICE = -5  # the setpoint stream's process runs ahead of the web and the planner
 LIMITS_MAX_AGE_S = 10.0  # a limits read this recent is reused by GET .../limits; a flight reads afresh
+
+
+TEAM_GATE_TIMEOUT_S = 10.0  # how long a team member's replan waits for the team's answer
+
+
+@dataclasses.dataclass
+class _GateWait:
+    """A team member's replan waiting for the team's answer."""
+
+    apply: Callable[[], bool]
+    done: threading.Event = dataclasses.field(default_factory=threading.Event)
+    result: tuple[bool, str] = (False, "not answered")
 
 
 class Refused(Exception):
@@ -156,6 +171,8 @@ class VehicleWorker:
         self._limits: tuple[float, VehicleLimits] | None = None
         self._drag: tuple[DragFigure | None] | None = None  # the simulator's drag, asked once
         self._lost_reported: int | None = None
+        self._gates: dict[int, _GateWait] = {}  # a team member's replans waiting for the team's answer
+        self._gate_ids = itertools.count(1)
         self._stop = threading.Event()
         link.on_event(self._on_link_event)
 
@@ -357,6 +374,7 @@ class VehicleWorker:
                 on_replan=lambda record: self.events.put({"kind": "replan", "flight_id": flight_id,
                                                           "record": record}),
                 vehicle_limits=limits, team_start=team_start,
+                gate=self._team_gate(flight_id) if adaptive is not None and adaptive.get("team") else None,
             )
         except ReplanError as exc:
             self._restore(stack)
@@ -377,6 +395,41 @@ class VehicleWorker:
             active[1].replanner.feed(version, values)
         except (ReplanError, TypeError, ValueError) as exc:  # logged: a bad snapshot never stops the requests
             log.warning("flight %s: map snapshot %s refused: %s", flight_id, version, exc)
+
+    # an adaptive team member's replans: certified by the service (gcs.adaptive.team) ----------
+    def _team_gate(self, flight_id: int) -> Gate:
+        """The gate of a team member's replanner: the proposal goes to the service as an event, the
+        answer comes back as ``team_splice`` (which splices it when certified), within
+        ``TEAM_GATE_TIMEOUT_S``."""
+        from gcs.adaptive import curve_pieces
+
+        def gate(switch_s: float, curve: Any, apply: Callable[[], bool]) -> tuple[bool, str]:
+            waiter = _GateWait(apply)
+            with self._lock:
+                rid = next(self._gate_ids)
+                self._gates[rid] = waiter
+            self.events.put({"kind": "team_splice", "flight_id": flight_id, "request_id": rid,
+                             "switch_s": float(switch_s), "curve": curve_pieces(curve)})
+            if not waiter.done.wait(TEAM_GATE_TIMEOUT_S):
+                with self._lock:
+                    unanswered = self._gates.pop(rid, None) is not None
+                if unanswered:
+                    return False, f"no answer from the team within {TEAM_GATE_TIMEOUT_S:g} s"
+                waiter.done.wait()  # answered meanwhile: its request is splicing it
+            return waiter.result
+        return gate
+
+    def op_team_splice(self, flight_id: int, request_id: int, ok: bool, message: str) -> dict[str, Any]:
+        """The team's answer to replan ``request_id``: spliced when ``ok`` and the plan clock is still
+        before its switch; ``applied`` says whether it was (a late or unknown request: not)."""
+        with self._lock:
+            waiter = self._gates.pop(int(request_id), None)
+        if waiter is None:
+            return {"applied": False}
+        applied = bool(ok) and waiter.apply()
+        waiter.result = (applied, str(message))
+        waiter.done.set()
+        return {"applied": applied}
 
     def op_hold(self, flight_id: int) -> None:
         self._active(flight_id).hold()

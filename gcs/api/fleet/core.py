@@ -42,6 +42,7 @@ from gcs.link import signing as link_signing
 from gcs.settings import Settings, check_signing_key_hex
 
 if TYPE_CHECKING:
+    from gcs.adaptive import TeamSplices
     from gcs.api.live import LiveRelay
     from gcs.api.replicas import Replicas
 
@@ -60,6 +61,7 @@ class ActiveFlight:
     vehicle_id: int
     plan_duration_s: float
     adaptive: bool = False
+    team: tuple[int, str] | None = None  # (team flight id, team vehicle name) of a team's member flight
     progress: dict[str, Any] = field(default_factory=lambda: {
         "phase": "starting", "plan_time_s": 0.0, "fraction": 0.0, "streaming": False, "detail": ""})
     ended: threading.Event = field(default_factory=threading.Event)
@@ -110,6 +112,8 @@ class Fleet:
         self.replicas: Replicas | None = None
         self.live: LiveRelay | None = None
         self._aliases: set[int] = set()  # vehicles not opened: another one has their endpoint
+        # adaptive team flights: the team's committed plans, by team flight id (gcs.adaptive.team)
+        self.team_splices: dict[int, TeamSplices] = {}
 
     @property
     def replica_id(self) -> str | None:
@@ -549,7 +553,7 @@ class Fleet:
                 session.flush()
                 session.expunge(row)
             active = ActiveFlight(row.id, p.mission_id, p.vehicle_id, float(p.body["duration_s"]),
-                                  adaptive=p.adaptive is not None)
+                                  adaptive=p.adaptive is not None, team=p.team)
             with self._lock:
                 self._flights[p.vehicle_id] = active
             p.proc.request("start", timeout_s=REQUEST_TIMEOUT_S, token=p.token, flight_id=row.id, plan=p.body,
@@ -684,7 +688,7 @@ class Fleet:
             self.refusals.observe(vehicle_id, state.get("transport"), state.get("signing"))
         with self._lock:
             active = self._flights.get(vehicle_id)
-        if active is None or msg.get("kind") not in ("status", "link_lost", "done", "replan"):
+        if active is None or msg.get("kind") not in ("status", "link_lost", "done", "replan", "team_splice"):
             return
         if msg["kind"] == "status":
             flight = msg["flight"]
@@ -695,6 +699,9 @@ class Fleet:
             return
         elif msg["kind"] == "replan":
             self.writer.replan(active.flight_id, msg["record"])
+        elif msg["kind"] == "team_splice":  # not on the reader thread: the answer is a request to the process
+            threading.Thread(target=self._team_splice, args=(vehicle_id, active, msg), daemon=True,
+                             name=f"team-splice-{active.flight_id}").start()
         elif msg["kind"] == "link_lost":
             active.progress = {**active.progress, "phase": "link_lost", "streaming": False}
             self.writer.fail(active.flight_id, f"link_lost: {msg['detail']}")
@@ -711,10 +718,49 @@ class Fleet:
                                                "setpoints stopped, the autopilot's own failsafe has the vehicle")
             self._end(vehicle_id, active)
 
+    def _team_splice(self, vehicle_id: int, active: ActiveFlight, msg: dict[str, Any]) -> None:
+        """A team member's in-flight replan: certified by the team's splices, spliced by its vehicle
+        process when it is (``team_splice`` answers), and the answer given either way."""
+        from gcs.adaptive import curve_of
+
+        proc = self._procs.get(vehicle_id)
+        asked: list[bool] = []
+
+        def answer(ok: bool, message: str) -> bool:
+            asked.append(ok)
+            if proc is None:
+                return False
+            try:
+                out = proc.request("team_splice", timeout_s=REQUEST_TIMEOUT_S, flight_id=active.flight_id,
+                                   request_id=msg["request_id"], ok=ok, message=message)
+            except (Conflict, InvalidInput, NotFound, Unavailable) as exc:
+                log.warning("flight %s: the team's answer to replan %s was not delivered: %s", active.flight_id,
+                            msg["request_id"], exc)
+                return False
+            return bool(out["applied"])
+
+        with self._lock:
+            splices = None if active.team is None else self.team_splices.get(active.team[0])
+        if splices is None or active.team is None:
+            answer(False, "refused: the flight is not a member of an adaptive team flight")
+            return
+        try:
+            spliced, message = splices.propose(active.team[1], float(msg["switch_s"]), curve_of(msg["curve"]),
+                                               apply=lambda m: answer(True, m))
+        except Exception as exc:  # noqa: BLE001 - a bad proposal is refused, never left unanswered
+            log.exception("flight %s: team replan %s failed", active.flight_id, msg.get("request_id"))
+            spliced, message = False, f"refused: {type(exc).__name__}: {exc}"
+        if not spliced and not asked:
+            answer(False, message)
+
     def _end(self, vehicle_id: int, active: ActiveFlight) -> None:
         with self._lock:
             if self._flights.get(vehicle_id) is active:
                 del self._flights[vehicle_id]
+            if active.team is not None and active.team[0] in self.team_splices:
+                self.team_splices[active.team[0]].stop(active.team[1], f"ended its flight {active.flight_id}")
+                if not any(a.team is not None and a.team[0] == active.team[0] for a in self._flights.values()):
+                    del self.team_splices[active.team[0]]
         active.progress = {**active.progress, "streaming": False}
         active.ended.set()
 

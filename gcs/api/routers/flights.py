@@ -211,8 +211,9 @@ def _team_replan(mission_id: int, team_mission: dict[str, Any], body: ReplanIn, 
     from planner import TeamPlanFile, parse_mission, team_replan_mission
 
     if body.fly:
-        raise Conflict("a team member's replan is certified and stored, not flown yet: leave fly out, and fly "
-                       "the team plan as planned")
+        raise Conflict("a team member's replan through this route is certified and stored, not flown: leave fly "
+                       "out; to replan members in flight, fly the team with \"adaptive\": true (POST /team-flights), "
+                       "which certifies each replan against the others before splicing it")
     if body.duration_s is not None:
         raise Conflict("a team replan lasts the rest of the team plan: leave duration_s out")
     active = fleet.active(body.vehicle_id)

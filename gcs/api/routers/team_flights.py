@@ -12,7 +12,15 @@ from fastapi import APIRouter, Query, Response, status
 from sqlalchemy import select
 
 from gcs.api import teams
-from gcs.api.deps import FleetDep, PageDep, PilotScope, ServicesDep, SessionDep, TeamFlightId
+from gcs.api.deps import (
+    FleetDep,
+    MapsDep,
+    PageDep,
+    PilotScope,
+    ServicesDep,
+    SessionDep,
+    TeamFlightId,
+)
 from gcs.api.records import API, page_rows
 from gcs.api.schemas import (
     MAX_ID,
@@ -34,7 +42,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=TeamFlightOut, responses=_ERRORS)
-def fly_team(body: TeamFlightIn, _who: PilotScope, services: ServicesDep, fleet: FleetDep,
+def fly_team(body: TeamFlightIn, _who: PilotScope, services: ServicesDep, fleet: FleetDep, maps: MapsDep,
              response: Response) -> TeamFlightOut:
     """Fly the mission's team plan: one flight per team vehicle, each on the registered vehicle
     ``vehicles`` names for it, each in its own vehicle process.
@@ -43,8 +51,13 @@ def fly_team(body: TeamFlightIn, _who: PilotScope, services: ServicesDep, fleet:
     the team, a team vehicle without a vehicle, or a vehicle listed twice; 409 for a plan that is
     not a team plan or not certified feasible, a busy vehicle, or a vehicle whose plan does not fit
     its endurance or its limits (unless ``set_vehicle_limits``). Every message names the team vehicle.
+    ``adaptive``: every member replans in flight on the mission's map, each replan certified
+    against the others' committed plans before it is spliced in (:mod:`gcs.adaptive.team`).
     """
-    row = teams.start_team_flight(services.sessions, fleet, body)
+    adaptive = None
+    if body.adaptive:
+        adaptive = {**body.replan_request(), "map": maps.get(body.mission_id).pmap.flat}
+    row = teams.start_team_flight(services.sessions, fleet, body, adaptive=adaptive)
     response.headers["Location"] = f"{API}/team-flights/{row.id}"
     with services.sessions() as session:
         return teams.team_out(session, teams.team_or_404(session, row.id), fleet.snapshot())
