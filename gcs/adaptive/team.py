@@ -1,9 +1,10 @@
 """A team flying adaptively: the one place a member's replan is spliced into the team's plans.
 
 Every member of an adaptive team flight replans in its own vehicle process, as a single
-adaptive flight does (:class:`gcs.adaptive.live.LiveReplanner`), on the mission's one map. Its
-replan is flown only when :class:`TeamSplices` has certified it, for every instant from its
-switch time on:
+adaptive flight does (:class:`gcs.adaptive.live.LiveReplanner`), on the mission's one map as
+the others leave it (:meth:`TeamSplices.search_map`: the map times ``exp(-E)`` of the others'
+committed plans over their rest, so that a member's J is the team's). Its replan is flown only
+when :class:`TeamSplices` has certified it, for every instant from its switch time on:
 
 - against the member's own mission (limits, area, obstacles) by the plan certificate
   (:func:`planner.member_curve_plan`: none of the replanner's own checks is trusted);
@@ -32,7 +33,9 @@ from planner import (
     Mission,
     TeamPlanFile,
     Trajectory,
+    exposure_objectives,
     member_curve_plan,
+    member_search_map,
     splice_member_replan,
 )
 
@@ -60,6 +63,7 @@ class TeamSplices:
         self._committed = team
         self._origin_s = 0.0  # the team plan time of the committed plans' time 0
         self._missions = dict(missions)
+        self._objectives = exposure_objectives(self._missions)  # every member's camera on the grid
         self._stopped: dict[str, str] = {}
         self.splices: list[Splice] = []
 
@@ -71,6 +75,15 @@ class TeamSplices:
         """The team plan time the committed plans start at, and those plans."""
         with self._lock:
             return self._origin_s, self._committed
+
+    def search_map(self, member: str, values: Any, *, at_s: float) -> np.ndarray:
+        """The map ``member``'s replanner searches at team plan time ``at_s``: ``values`` (the mission's
+        map) times what the others' committed plans leave of it over their rest
+        (:func:`planner.member_search_map`), so that its J is the team's."""
+        with self._lock:
+            origin, committed = self._origin_s, self._committed
+        return member_search_map(committed, member, self._missions, self._objectives, np.asarray(values, dtype=float),
+                                 at_s=max(0.0, at_s - origin))
 
     def stop(self, member: str, why: str) -> None:
         """``member`` no longer flies its committed plan: no proposal is accepted from now on."""

@@ -230,12 +230,20 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
     # the members' plans played on one clock: the team's common ramps from and to rest (gcs.link.playback)
     ramps = TimeWarp.common_ramps([PlanFile.model_validate(plans[n].body).trajectory() for n in order])
 
+    splices = None
+    if adaptive is not None:
+        from gcs.adaptive import TeamSplices
+
+        splices = TeamSplices(team, {n: parse_mission(plans[n].planned_mission) for n in order})
+
     def prepare(name: str) -> PreparedFlight:
         vid = body.vehicles[name]
+        own = None if adaptive is None or splices is None else \
+            {**adaptive, "map": splices.search_map(name, adaptive["map"], at_s=0.0)}
         try:
             return fleet.prepare(mission_id=body.mission_id, vehicle_id=vid, plan=plans[name],
                                  time_scale=body.time_scale, policy=body.policy,
-                                 set_vehicle_limits=body.set_vehicle_limits, adaptive=adaptive,
+                                 set_vehicle_limits=body.set_vehicle_limits, adaptive=own,
                                  message=f"starting: team flight vehicle {name!r}"
                                          + (", adaptive" if adaptive is not None else ""))
         except ServiceError as exc:
@@ -259,10 +267,8 @@ def start_team_flight(sessions: sessionmaker[Session], fleet: Fleet, body: TeamF
         for p in prepared.values():
             fleet.cancel(p)
         raise
-    if adaptive is not None:
-        from gcs.adaptive import TeamSplices
-
-        fleet.team_splices[row.id] = TeamSplices(team, {n: parse_mission(plans[n].planned_mission) for n in order})
+    if splices is not None:
+        fleet.team_splices[row.id] = splices
     started: list[Flight] = []
     for name in order:
         try:

@@ -17,8 +17,10 @@ from planner.planning.one_curve import initial_guesses, layout_for, program_for
 from planner.planning.team import (
     SplitPatternTeam,
     TeamResult,
+    exposure_objectives,
     fence_off_team,
     member_curve_plan,
+    member_search_map,
     plan_team,
     splice_member_replan,
     split_pattern_team,
@@ -27,4 +29,4 @@ from planner.planning.team import (
 from planner.planning.transit import Transit, TransitError, plan_transit
 from planner.planning.windowed import fit_sparse, long_plan, optimise, plan_windowed
 
-__all__ = ["CompositeLayout", "MIN_SHARE", "SplitPatternTeam", "TeamResult", "Transit", "TransitError", "auto_composite_count", "composite_plan", "composite_program", "fence_off_team", "fit_sparse", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "long_plan", "long_starts", "make_layout", "member_curve_plan", "one_curve", "optimise", "plan_mission", "plan_team", "plan_transit", "plan_windowed", "program_for", "project_clear", "splice_member_replan", "split_curve", "split_pattern_team", "team_replan_mission", "wide_optimum", "windowed"]
+__all__ = ["CompositeLayout", "MIN_SHARE", "SplitPatternTeam", "TeamResult", "Transit", "TransitError", "auto_composite_count", "composite_plan", "composite_program", "exposure_objectives", "fence_off_team", "fit_sparse", "free_join_program", "initial_guesses", "join_derivatives", "ladder", "layout_for", "long_plan", "long_starts", "make_layout", "member_curve_plan", "member_search_map", "one_curve", "optimise", "plan_mission", "plan_team", "plan_transit", "plan_windowed", "program_for", "project_clear", "splice_member_replan", "split_curve", "split_pattern_team", "team_replan_mission", "wide_optimum", "windowed"]

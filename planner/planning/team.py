@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -493,6 +493,33 @@ def member_curve_plan(mission: Mission, curve: Trajectory | CompositeTrajectory,
                             status="replan", t0=t0)
     return candidate_plan_file(mission, cand, evaluations=0, time_s=time.perf_counter() - t0,
                                notes=[note] if note else [])
+
+
+def exposure_objectives(missions: Mapping[str, Mission]) -> dict[str, DetectionObjective]:
+    """Every member's camera on the grid nodes (by team vehicle name, from its own mission), to
+    measure what its plan exposes (:func:`member_search_map`); build once per team."""
+    return {name: node_objectives([build_context(m)])[0] for name, m in missions.items()}
+
+
+def member_search_map(team: TeamPlanFile, member: str, missions: Mapping[str, Mission],
+                      objectives: Mapping[str, DetectionObjective], values: np.ndarray, *, at_s: float) -> np.ndarray:
+    """The map ``values`` (flat, the mission's grid) a member's in-flight replan from ``team``'s plan
+    time ``at_s`` searches: times ``exp(-E)``, ``E`` the exposure of the others' committed plans over
+    their rest (each with its own camera, ``objectives``, on its own mission's time samples, ``missions``),
+    normalised to sum to 1. Its J there is
+    the team's up to a constant factor: a member replans for what the others leave."""
+    flat = np.asarray(values, dtype=float).ravel()
+    exposure = np.zeros_like(flat)
+    for v in team.vehicles:
+        if v.name == member or at_s >= v.plan.duration_s:
+            continue
+        obj = objectives[v.name]
+        if len(obj.weights) != flat.size:
+            raise ValueError(f"the map has {flat.size} nodes, {v.name}'s camera objective {len(obj.weights)}")
+        exposure += plan_exposure(obj, v.plan.remainder(at_s), missions[v.name])
+    out = flat * np.exp(-exposure)
+    total = float(out.sum())
+    return flat / float(flat.sum()) if not total > 0.0 else out / total
 
 
 def fence_off_team(team: TeamPlanFile, member: str, mission: Mission, *, at_s: float) -> Mission:

@@ -149,3 +149,27 @@ def test_a_replan_switching_before_the_last_splice_is_refused(planned):
     earlier = team.plan_of("alpha").remainder(first["join_time_s"] - 1.0).trajectory()
     spliced, message = splices.propose("alpha", first["join_time_s"] - 1.0, earlier, lambda m: True)
     assert not spliced and "before the last splice" in message
+
+
+def test_a_member_searches_what_the_others_committed_plans_leave(planned):
+    mission, team = planned
+    splices = _splices(mission, team)
+    cells = build_context(mission.member(0)).grid.cells_xy
+    flat = np.full(len(cells), 1.0 / len(cells))  # a map with no likely place: where the others fly tells
+    at_s = 8.0
+    bravo_map = splices.search_map("bravo", flat, at_s=at_s)
+    assert bravo_map.sum() == pytest.approx(1.0) and (bravo_map >= 0).all()
+    alpha_rest = team.plan_of("alpha").trajectory().position(np.linspace(at_s, team.duration_s, 200))
+    gap = np.linalg.norm(cells[:, None, :] - alpha_rest[None, :, :], axis=2).min(axis=1)
+    left = bravo_map / flat
+    near, far = left[gap < 5.0], left[gap > 60.0]
+    print(f"bravo's map against the uniform one: {near.mean():.3f} on alpha's rest of path ({near.size} nodes), "
+          f"{far.mean():.3f} 60 m off it ({far.size} nodes)")
+    assert near.size and far.size and near.mean() < 0.5 * far.mean()
+    # once bravo's replan is spliced, alpha searches what bravo's new plan leaves
+    before = splices.search_map("alpha", flat, at_s=12.0)
+    _, replanner = _replanner(mission, team, "bravo", splices)
+    record = replanner.step(8.0)
+    assert record is not None and record["accepted"], record
+    after = splices.search_map("alpha", flat, at_s=12.0)
+    assert float(np.abs(after - before).max()) > 1e-4 / len(cells)

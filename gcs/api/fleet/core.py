@@ -671,13 +671,18 @@ class Fleet:
 
     def feed_map(self, mission_id: int, *, version: int, values: Any) -> int:
         """Send the mission's map (flat values after scan ``version``) to its adaptive flights,
-        without waiting; returns how many were sent it."""
+        without waiting (an adaptive team's member gets what its teammates leave of it,
+        :meth:`gcs.adaptive.TeamSplices.search_map`); returns how many were sent it."""
         with self._lock:
             flights = [a for a in self._flights.values() if a.mission_id == mission_id and a.adaptive]
-            procs = [(a, self._procs.get(a.vehicle_id)) for a in flights]
+            procs = [(a, self._procs.get(a.vehicle_id),
+                      None if a.team is None else self.team_splices.get(a.team[0])) for a in flights]
         sent = 0
-        for active, proc in procs:
-            if proc is not None and proc.notify("map", flight_id=active.flight_id, version=version, values=values):
+        for active, proc, splices in procs:
+            own = values
+            if splices is not None and active.team is not None:  # a team member searches what the others leave
+                own = splices.search_map(active.team[1], values, at_s=active.elapsed_plan_s())
+            if proc is not None and proc.notify("map", flight_id=active.flight_id, version=version, values=own):
                 sent += 1
         return sent
 
