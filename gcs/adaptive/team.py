@@ -44,7 +44,7 @@ SWITCH_TOL_S = 1e-9
 
 @dataclass(frozen=True)
 class Splice:
-    """One accepted replan: ``member`` from team plan time ``switch_s``, the pairs' least separation."""
+    """One accepted replan: ``member`` from team plan time ``switch_s``, and the team certificate's message."""
 
     member: str
     switch_s: float
