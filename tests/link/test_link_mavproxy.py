@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from link_support import ALTITUDE_M, RATE_HZ, TIME_SCALE, plan_speed_max_m_s
+from link_support import ALTITUDE_M, TRACKING_RATE_HZ, TRACKING_TIME_SCALE, plan_speed_max_m_s
 
 from gcs.flight import fly_plan
 from sitl_fixtures.stalls import StallMeter, tracking_gap_s
@@ -50,7 +50,9 @@ def test_flight_through_mavproxy_router(make_fake, make_link, trajectory, tmp_pa
     exe = _mavproxy()
     if exe is None:
         pytest.skip("mavproxy.py not installed (pip install -e '.[dev]' installs MAVProxy)")
-    fake = make_fake("px4")
+    # the tracking tests' time scale: MAVProxy, a Python router on a loaded machine, adds a few tens of
+    # ms each way, which time scale 12 turned into 2 m of on-time error (its path error 0.02 m)
+    fake = make_fake("px4", time_scale=TRACKING_TIME_SCALE)
     out_port = _free_udp_port()
     log = tmp_path / "mavproxy.out"
     with log.open("w") as stdout:
@@ -65,12 +67,14 @@ def test_flight_through_mavproxy_router(make_fake, make_link, trajectory, tmp_pa
         _wait_for_text(log, "online system 1", proc, timeout_s=10.0)
         link = make_link(f"udpout:127.0.0.1:{out_port}")
         with StallMeter() as meter:
-            report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+            report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=TRACKING_RATE_HZ,
+                              time_scale=TRACKING_TIME_SCALE)
         assert report.outcome == "completed", (report.message, report.events)
+        print(f"through MAVProxy: on-time p95 {report.tracking.p95_m:.2f} m, path p95 {report.tracking.path_p95_m:.2f} m")
         # a miss that a measured gap explains is flown again (test_link_flight)
         meter.check_timing("tracking p95 (m)", report.tracking.p95_m, below=2.0, detail=report.tracking,
                            explain_s=tracking_gap_s(2.0, speed_m_s=plan_speed_max_m_s(trajectory),
-                                                    time_scale=TIME_SCALE))
+                                                    time_scale=TRACKING_TIME_SCALE))
         assert fake.state.mode == "HOLD" and fake.state.armed
         assert (tmp_path / "mavproxy.tlog").stat().st_size > 0  # MAVProxy logged the traffic it routed
     finally:
