@@ -30,7 +30,7 @@ if TYPE_CHECKING:
         live_replanner,
         measured_state,
     )
-    from gcs.adaptive.team import Splice, TeamSplices, curve_of, curve_pieces
+    from gcs.adaptive.team import Splice, TeamSplices
     from gcs.adaptive.worker import ReplanWorker
 
 _MODULE_OF = {
@@ -46,8 +46,6 @@ _MODULE_OF = {
     "measured_state": "gcs.adaptive.live",
     "Splice": "gcs.adaptive.team",
     "TeamSplices": "gcs.adaptive.team",
-    "curve_of": "gcs.adaptive.team",
-    "curve_pieces": "gcs.adaptive.team",
     "ReplanWorker": "gcs.adaptive.worker",
 }
 
@@ -63,8 +61,6 @@ __all__ = [
     "SplicedPlan",
     "TeamSplices",
     "check_request",
-    "curve_of",
-    "curve_pieces",
     "live_replanner",
     "measured_state",
 ]

@@ -67,10 +67,6 @@ class TeamSplices:
         self._stopped: dict[str, str] = {}
         self.splices: list[Splice] = []
 
-    @property
-    def origin_s(self) -> float:
-        return self._origin_s
-
     def committed(self) -> tuple[float, TeamPlanFile]:
         """The team plan time the committed plans start at, and those plans."""
         with self._lock:
@@ -123,13 +119,3 @@ class TeamSplices:
             self.splices.append(Splice(member, switch_s, spliced.message))
             return True, spliced.message
 
-
-def curve_pieces(curve: Trajectory | CompositeTrajectory) -> list[list[Any]]:
-    """``curve`` as JSON rows ``[control points, duration_s]``, one per segment (for the process boundary)."""
-    segments = curve.segments if isinstance(curve, CompositeTrajectory) else (curve,)
-    return [[np.asarray(s.cpts, dtype=float).tolist(), float(s.duration_s)] for s in segments]
-
-
-def curve_of(rows: list[list[Any]]) -> CompositeTrajectory:
-    """The curve :func:`curve_pieces` wrote."""
-    return CompositeTrajectory.from_pieces([(np.asarray(c, dtype=float), float(t)) for c, t in rows])

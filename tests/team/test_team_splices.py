@@ -5,13 +5,15 @@ pair is checked again by dense sampling of what the vehicles would fly."""
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 from team_support import small_team
 
-from gcs.adaptive import SplicedPlan, TeamSplices, curve_of, curve_pieces, live_replanner
+from gcs.adaptive import SplicedPlan, TeamSplices, live_replanner
 from gcs.api.schemas import ReplanSettingsIn
-from planner import build_context, mission_map, parse_mission, plan_team
+from planner import CompositeTrajectory, build_context, mission_map, parse_mission, plan_team
 
 DENSE = 10_000
 
@@ -57,7 +59,7 @@ def _replanner(mission, team, name: str, splices: TeamSplices, *, apply_ok: bool
     request = {**ReplanSettingsIn(time_budget_s=2.0, max_evaluations=60).request(), "map": _scanned_map(mission, team, name).tolist()}
 
     def gate(switch_s, curve, apply):
-        return splices.propose(name, switch_s, curve_of(curve_pieces(curve)),
+        return splices.propose(name, switch_s, pickle.loads(pickle.dumps(curve)),
                                lambda message: apply() if apply_ok else False)
 
     return flown, live_replanner(mission.member(index), own, flown, request, state=lambda: None, gate=gate)
@@ -112,8 +114,8 @@ def test_a_replan_breaking_the_members_own_limits_is_refused_by_its_certificate(
     rest = team.plan_of("bravo").remainder(at_s)
     pieces = rest.pieces()
     # the same path flown in half the time, then hovering: twice the speed the mission allows
-    fast = curve_of([[c.tolist(), t / 2.0] for c, t in pieces] + [[[pieces[-1][0][-1].tolist()] * 2,
-                                                                  rest.duration_s / 2.0]])
+    fast = CompositeTrajectory.from_pieces([(c, t / 2.0) for c, t in pieces]
+                                           + [(np.array([pieces[-1][0][-1]] * 2), rest.duration_s / 2.0)])
     spliced, message = splices.propose("bravo", at_s, fast, lambda m: True)
     assert not spliced and "bravo's replan is not certified" in message and "speed" in message, message
 

@@ -401,15 +401,13 @@ class VehicleWorker:
         """The gate of a team member's replanner: the proposal goes to the service as an event, the
         answer comes back as ``team_splice`` (which splices it when certified), within
         ``TEAM_GATE_TIMEOUT_S``."""
-        from gcs.adaptive import curve_pieces
-
         def gate(switch_s: float, curve: Any, apply: Callable[[], bool]) -> tuple[bool, str]:
             waiter = _GateWait(apply)
             with self._lock:
                 rid = next(self._gate_ids)
                 self._gates[rid] = waiter
             self.events.put({"kind": "team_splice", "flight_id": flight_id, "request_id": rid,
-                             "switch_s": float(switch_s), "curve": curve_pieces(curve)})
+                             "switch_s": float(switch_s), "curve": curve})  # pickled, as the replan worker's
             if not waiter.done.wait(TEAM_GATE_TIMEOUT_S):
                 with self._lock:
                     unanswered = self._gates.pop(rid, None) is not None

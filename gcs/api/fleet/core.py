@@ -726,8 +726,6 @@ class Fleet:
     def _team_splice(self, vehicle_id: int, active: ActiveFlight, msg: dict[str, Any]) -> None:
         """A team member's in-flight replan: certified by the team's splices, spliced by its vehicle
         process when it is (``team_splice`` answers), and the answer given either way."""
-        from gcs.adaptive import curve_of
-
         proc = self._procs.get(vehicle_id)
         asked: list[bool] = []
 
@@ -750,7 +748,7 @@ class Fleet:
             answer(False, "refused: the flight is not a member of an adaptive team flight")
             return
         try:
-            spliced, message = splices.propose(active.team[1], float(msg["switch_s"]), curve_of(msg["curve"]),
+            spliced, message = splices.propose(active.team[1], float(msg["switch_s"]), msg["curve"],
                                                apply=lambda m: answer(True, m))
         except Exception as exc:  # noqa: BLE001 - a bad proposal is refused, never left unanswered
             log.exception("flight %s: team replan %s failed", active.flight_id, msg.get("request_id"))
