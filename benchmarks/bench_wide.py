@@ -22,40 +22,38 @@ kept at 20 m). For each it prints:
   those fractions, lane directions and spacings, flown at v_max with
   idealised turns (``planner.patterns.lawnmower.likely_box_lawnmower``);
 - the ratios J / J box-mower and J / J pattern;
-- ``J bound / mower``: a lower bound on any plan's J over the box-mower's J
-  (Koopman's optimal spread of search effort, :func:`koopman_bound`): J
-  depends only on each cell's exposure, and a flight of K samples spends about
-  ``K dt R`` of exposure in all (``R``: the camera's summed rate over the grid
-  nodes at one pose, averaged over sub-cell positions and headings); the best
-  any plan can do with that total is ``e_j = max(0, ln(f_j / lambda))``.
-  Only a path that puts every sample where the grid's nodes happen to give the
-  camera the most rate can go below it, so it is a typical figure, not a proof;
-- ``proof/mower``: the same spread with the certified most rate ``R`` of
-  any pose (:func:`planner.evaluation.team_effort_bound`), a lower bound on
-  every plan's J of the mission's model (lower than ``bound/mower``: the
-  lattice's summed rate varies with where a pose sits between its nodes).
+- ``proof/mower``: Koopman's lower bound on every plan's J of the mission's
+  model (:func:`planner.evaluation.team_effort_bound`: the certified most rate
+  ``R`` any pose gives the grid's nodes, spread optimally over the cells) over
+  the box-mower's J;
+- ``res`` columns: the same J of the plan, the pattern and the box-mower on a
+  grid and time step that resolve the camera (``planner.program.resolved_miss``,
+  nodes and samples' travel at most a quarter of the camera's range apart),
+  where threading samples through the nodes earns nothing; their ratios;
+- ``reach/mower``: the lower bound on every flight's J with the reach from the
+  start (``planner.evaluation.reach_bound``, weak duality) on a grid twice as
+  fine again (an eighth of the range), over the box-mower's J on that grid:
+  no flight of the mission, flyable or not, gets under it.
 
-Every J is the same evaluator (the planner's report objective: J on every
-cell of the mission's grid at the mission's time samples).
+``--plan-resolved`` plans each mission on its resolved grid instead (the
+plan's J column is then that grid's; the ``res`` column is as always).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import time
 from pathlib import Path
 
-import numpy as np
-
-from planner.evaluation import team_effort_bound
+from planner.curves import CompositeTrajectory
+from planner.evaluation import Polyline, reach_bound, team_effort_bound
 from planner.formats import parse_mission
 from planner.patterns import best_pattern, likely_box_lawnmower
 from planner.planning import plan_mission
-from planner.program import Context, build_context
+from planner.program import build_context, resolution, resolved_miss, resolved_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "gcs" / "scenarios"
@@ -85,59 +83,19 @@ def missions() -> list[dict]:
     return sorted(out, key=size)
 
 
-def koopman_bound(ctx: Context, *, poses: int = 400, seed: int = 0) -> float:
-    """Koopman's lower bound on J: the mission's total exposure spread optimally over the prior's cells.
-
-    The total is ``K dt R`` with ``R`` the camera's summed rate over the grid's
-    nodes at a pose in the open (the node nearest the centre at least the
-    camera's range from the edges and the obstacles, random sub-cell offsets
-    and headings, seeded; no occlusion, which only raises the total); ``e_j = max(0, ln(f_j / lambda))`` with ``lambda`` bisected so the
-    ``e_j`` sum to it; the bound is ``sum_j f_j exp(-e_j)``.
-    """
-    m = ctx.mission
-    rng = np.random.default_rng(seed)
-    x0, x1, y0, y1 = ctx.area
-    reach = ctx.sensor.range_max_m
-    nodes = ctx.grid.cells_xy
-    # "in the open": the node nearest the centre at least the camera's range from the edges and every obstacle
-    ok = (nodes[:, 0] >= x0 + reach) & (nodes[:, 0] <= x1 - reach) & (nodes[:, 1] >= y0 + reach) & (nodes[:, 1] <= y1 - reach)
-    for cx, cy, cr in m.circles():
-        ok &= np.hypot(nodes[:, 0] - cx, nodes[:, 1] - cy) >= cr + reach
-    for poly in m.polygons():
-        ok &= np.hypot(*(nodes[:, None, :] - poly[None, :, :]).transpose(2, 0, 1)).min(axis=1) >= reach
-    if not ok.any():
-        return float("nan")
-    open_nodes = nodes[ok]
-    centre = open_nodes[np.argmin(np.hypot(*(open_nodes - [(x0 + x1) / 2, (y0 + y1) / 2]).T))]
-    xy = centre + rng.uniform(-1.0, 1.0, (poses, 2)) * np.array([ctx.grid.dx_m, ctx.grid.dy_m])
-    psi = rng.uniform(0.0, 2 * math.pi, poses)
-    near = nodes[np.hypot(*(nodes - centre).T) <= reach + 2 * max(ctx.grid.dx_m, ctx.grid.dy_m)]
-    rate = float(ctx.sensor.rate(xy, psi, near).sum(axis=1).mean())  # every node the camera may see, no occlusion
-    k = m.planner.time_samples
-    total = k * (m.nominal_duration_s / (k - 1)) * rate
-    f = ctx.target_prior().ravel()
-    f = f[f > 0]
-    lo, hi = math.log(f.max()) - 60.0, math.log(f.max())
-    for _ in range(100):  # bisect ln(lambda): the effort is decreasing in it
-        mid = 0.5 * (lo + hi)
-        if np.maximum(np.log(f) - mid, 0.0).sum() > total:
-            lo = mid
-        else:
-            hi = mid
-    e = np.maximum(np.log(f) - hi, 0.0)
-    return float(f @ np.exp(-e))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--budget", type=float, default=60.0, help="time_budget_s of every plan (s)")
     parser.add_argument("--only", default="", help="only missions whose name contains this")
     parser.add_argument("--no-plan", action="store_true", help="patterns and the lawnmower only (no optimiser)")
+    parser.add_argument("--plan-resolved", action="store_true", help="plan on the grid that resolves the camera")
+    parser.add_argument("--no-reach", action="store_true", help="skip the reach bound (a minute per camera and grid)")
     args = parser.parse_args()
     print(f"# bench_wide on {platform.node()} ({os.cpu_count()} cores), load {os.getloadavg()[0]:.1f}, "
           f"budget {args.budget:g} s")
     head = (f"{'mission':28s} {'km2':>5s} {'t_f s':>6s} {'segs':>5s} {'plan s':>7s} {'J':>7s} "
-            f"{'J pattern':>9s} {'pat s':>6s} {'J box-mower':>11s} {'J/mower':>8s} {'J/pattern':>9s} {'bound/mower':>11s} {'proof/mower':>11s}  pattern")
+            f"{'J pattern':>9s} {'pat s':>6s} {'J box-mower':>11s} {'J/mower':>8s} {'J/pattern':>9s} {'proof/mower':>11s} "
+            f"{'J res':>7s} {'pat res':>7s} {'mower res':>9s} {'res/mower':>9s} {'res/pat':>7s} {'reach/mower':>11s}  pattern")
     print(head)
     print("-" * len(head))
     for data in missions():
@@ -152,21 +110,32 @@ def main() -> None:
         pattern = best_pattern(ctx)
         pattern_s = time.perf_counter() - t0
         mower = likely_box_lawnmower(mission, ctx=ctx)
-        bound = koopman_bound(ctx)
         proof = team_effort_bound(mission).j_lower if mission.target is not None and mission.target.kind != "unknown" else float("nan")
-        segs, plan_s, j = "-", float("nan"), float("nan")
+        fine = resolved_mission(mission)
+        mower_flight = Polyline(mower.path_m, mission.limits.v_max_m_s)
+        mower_res = resolved_miss(mission, [mower_flight], resolved=fine)
+        pattern_res = resolved_miss(mission, [CompositeTrajectory.from_pieces(list(pattern.pieces))], resolved=fine)
+        reach = float("nan")
+        if not args.no_reach:
+            finer = resolved_mission(mission, resolution(mission, per_range=8))
+            reach = reach_bound(finer).j_lower / resolved_miss(mission, [mower_flight], resolved=finer)
+        segs, plan_s, j, j_res = "-", float("nan"), float("nan"), float("nan")
         if not args.no_plan:
             t0 = time.perf_counter()
-            result = plan_mission(mission)
+            result = plan_mission(fine if args.plan_resolved else mission)
             plan_s = time.perf_counter() - t0
             p = result.plan
             segs = str(len(p.segments) if p.segments else 1)
             j = result.objective if result.success else float("nan")
+            if result.success:
+                j_res = resolved_miss(mission, [p.trajectory()], resolved=fine)
             if result.plan.solver.status == "pattern":
                 segs += "p"  # the guard returned the pattern
         print(f"{mission.name:28s} {km2:5.2f} {mission.nominal_duration_s:6.0f} {segs:>5s} {plan_s:7.1f} "
               f"{j:7.4f} {pattern.objective:9.4f} {pattern_s:6.1f} {mower.objective:11.4f} "
-              f"{j / mower.objective:8.3f} {j / pattern.objective:9.3f} {bound / mower.objective:11.3f} {proof / mower.objective:11.3f}  {pattern.layout.label}"
+              f"{j / mower.objective:8.3f} {j / pattern.objective:9.3f} {proof / mower.objective:11.3f} "
+              f"{j_res:7.4f} {pattern_res:7.4f} {mower_res:9.4f} {j_res / mower_res:9.3f} {j_res / pattern_res:7.3f} "
+              f"{reach:11.3f}  {pattern.layout.label}"
               + ("" if pattern.feasible else " (NOT certified)"), flush=True)
     print("segs ending in p: the planner returned the best pattern (its optimised plan was not better)")
 

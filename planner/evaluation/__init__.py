@@ -29,6 +29,7 @@ from planner.evaluation.closedloop import (
 )
 from planner.evaluation.detection import exposure_by_time
 from planner.evaluation.render import plan_figure, render_plan_png
+from planner.evaluation.resolved import Polyline, ReachBound, reach_bound
 from planner.evaluation.team import (
     TEAM_POLICIES,
     TeamBound,
@@ -38,4 +39,4 @@ from planner.evaluation.team import (
     water_filling,
 )
 
-__all__ = ["CampaignError", "CampaignSpec", "CompareSetup", "POLICIES", "RunOutcome", "TEAM_POLICIES", "TeamBound", "TeamCompare", "box_upper", "campaign_table", "compare_policies", "compare_team", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "parse_campaign", "plan_all", "plan_figure", "render_plan_png", "run_campaign", "seen_cells_max", "summarise", "team_effort_bound", "water_filling", "wilson_interval", "with_survey"]
+__all__ = ["CampaignError", "CampaignSpec", "CompareSetup", "POLICIES", "Polyline", "ReachBound", "RunOutcome", "TEAM_POLICIES", "TeamBound", "TeamCompare", "box_upper", "campaign_table", "compare_policies", "compare_team", "detection_bound", "expected_shares", "exposure_by_time", "lattice_rate_sum_max", "paired_margin", "parse_campaign", "plan_all", "plan_figure", "reach_bound", "render_plan_png", "run_campaign", "seen_cells_max", "summarise", "team_effort_bound", "water_filling", "wilson_interval", "with_survey"]

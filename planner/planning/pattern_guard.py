@@ -7,7 +7,10 @@
   certified pattern (``auto``) is built first, on at most ``PATTERN_SHARE`` of
   the time budget; it is a start of the composite solve, and the plan
   returned is the optimised one only when its J is at least as good; else the
-  pattern itself, and the message says so. The pattern search visits its
+  pattern itself, and the message says so. When the mission's grid or time
+  samples do not resolve the camera (:mod:`planner.program.resolved`), the
+  optimised plan must also be at least as good as the pattern on a grid that
+  does: a gain that only the coarse grid sees is not returned. The pattern search visits its
   candidates in a fixed order until its share of the budget runs out, so a
   larger budget never gives a worse pattern, and the returned J is never
   above it.
@@ -17,15 +20,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from planner.curves.trajectory import CompositeTrajectory
 from planner.formats.mission import Mission, MissionError
 from planner.patterns.compile import Pieces, join_gaps
 from planner.patterns.flight import PatternError
 from planner.patterns.plans import PatternPlan, best_pattern, pieces_candidate
 from planner.program.context import build_context
+from planner.program.resolved import resolution, resolved_miss, resolved_mission
 
 PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern search
 
@@ -77,15 +83,50 @@ def plan_with_patterns(
     result = solve(rest, pp.pieces if warm is None else None)
     result.tried.append(pattern_entry(pp))
     note = f"best certified pattern: {pp.layout.label}, J {pp.objective:.6f} ({pp.time_s:.2f} s)"
-    if result.success and result.objective is not None and result.objective <= pp.objective:
-        solver = result.plan.solver
-        solver.notes = [*getattr(solver, "notes", []), note]
-        solver.time_s = round(time.perf_counter() - t0, 6)  # the pattern search counts
-        return result
+    notes = [note]
+    better = result.success and result.objective is not None and result.objective <= pp.objective
     why = (f"the optimised plan's J {result.objective:.6f} is worse" if result.success
            else f"the optimised plan is not certified ({result.message})")
-    return _result(mission, pp, plan_file, result_type, t0, notes=[note], tried=result.tried,
+    if better:
+        judged = resolved_judgement(mission, result.plan.pieces(), pp.pieces)
+        if judged is not None:
+            notes.append(judged.note)
+            if judged.plan > judged.pattern:
+                better = False
+                why = (f"the optimised plan's J {result.objective:.6f} is below the pattern's only on the mission's "
+                       f"grid: {judged.where}, its J {judged.plan:.6f} is above the pattern's {judged.pattern:.6f}")
+    if better:
+        solver = result.plan.solver
+        solver.notes = [*getattr(solver, "notes", []), *notes]
+        solver.time_s = round(time.perf_counter() - t0, 6)  # the pattern search counts
+        return result
+    return _result(mission, pp, plan_file, result_type, t0, notes=notes, tried=result.tried,
                    message=f"certified feasible: the best search pattern ({pp.layout.label}) is returned; {why}")
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """The optimised plan's and the pattern's J on a grid that resolves the camera, and where that is."""
+
+    plan: float
+    pattern: float
+    where: str  # "on a grid that resolves the camera (5 m nodes, 5 m between samples)"
+
+    @property
+    def note(self) -> str:
+        return f"J {self.where}: optimised plan {self.plan:.6f}, pattern {self.pattern:.6f}"
+
+
+def resolved_judgement(mission: Mission, plan: Pieces, pattern: Pieces) -> Judgement | None:
+    """Both J on the resolved mission, or None when the mission's own grid and samples resolve the camera."""
+    res = resolution(mission)
+    if res.resolved:
+        return None
+    fine = resolved_mission(mission, res)
+    j_plan, j_pattern = (resolved_miss(mission, [CompositeTrajectory.from_pieces(list(p))], resolved=fine)
+                         for p in (plan, pattern))
+    where = f"on a grid that resolves the camera ({res.cell_m:.3g} m nodes, {res.step_m:.3g} m between samples)"
+    return Judgement(j_plan, j_pattern, where)
 
 
 def _pattern_message(pp: PatternPlan) -> str:

@@ -9,8 +9,9 @@ from planner.program.context import Context, build_context
 from planner.program.frame_objective import FrameMissObjective
 from planner.program.objective import DetectionObjective, LengthObjective
 from planner.program.recheck import PlanCheck, recheck_plan
+from planner.program.resolved import Flight, Resolution, resolution, resolved_miss, resolved_mission
 from planner.program.solver import STALL_RTOL, Outcome, Program, solve
 from planner.program.team_objective import others_weights, pose_exposure, team_miss
 from planner.program.variables import Layout
 
-__all__ = ["Clearance", "Context", "DetectionObjective", "Dynamics", "FrameMissObjective", "Layout", "LengthObjective", "Outcome", "PlanCheck", "Program", "STALL_RTOL", "build_context", "candidate", "guesses", "objective_for", "others_weights", "pose_exposure", "recheck_plan", "solve", "solver", "team_miss"]
+__all__ = ["Clearance", "Context", "DetectionObjective", "Dynamics", "Flight", "FrameMissObjective", "Layout", "LengthObjective", "Outcome", "PlanCheck", "Program", "Resolution", "STALL_RTOL", "build_context", "candidate", "guesses", "objective_for", "others_weights", "pose_exposure", "recheck_plan", "resolution", "resolved_miss", "resolved_mission", "solve", "solver", "team_miss"]
