@@ -89,7 +89,7 @@ if TYPE_CHECKING:
         splice_member_replan,
         team_replan_mission,
     )
-    from planner.program import Context, PlanCheck, build_context, recheck_plan
+    from planner.program import Context, PlanCheck, build_context, recheck_plan, resolution, resolved_miss
     from planner.replanning import (
         AdaptiveSearch,
         Replan,
@@ -156,6 +156,8 @@ _LAYER_OF = {
     "paired_margin": "planner.evaluation",
     "parse_mission": "planner.formats",
     "plan_mission": "planner.planning",
+    "resolution": "planner.program",
+    "resolved_miss": "planner.program",
     "plan_transit": "planner.planning",
     "Transit": "planner.planning",
     "TransitError": "planner.planning",
@@ -236,6 +238,8 @@ __all__ = [
     "render_plan_png",
     "replan",
     "replan_segment_s",
+    "resolution",
+    "resolved_miss",
     "run_campaign",
     "save_plan",
     "save_team_plan",

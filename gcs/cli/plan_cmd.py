@@ -68,7 +68,25 @@ def plan(mission_path: Path, output: Path | None, png: Path | None, quiet: bool)
                f"{p.objective_kind} objective {p.objective:.4f}, speed <= {c.speed_max_m_s:.2f} m/s, "
                f"planned in {p.solver.time_s:.3f} s")
     click.echo(summary, err=True)
+    note = _resolution_note(mission, p)
+    if note is not None:
+        click.echo(note, err=True)
     sys.exit(EXIT_FEASIBLE if result.success else EXIT_INFEASIBLE)
+
+
+def _resolution_note(mission: Mission, plan: PlanFile) -> str | None:
+    """The plan's J on a grid that resolves the camera, when the mission's own grid or time samples do not
+    (docs/maths.md#a-grid-that-resolves-the-camera); None when they do or J is not a detection J."""
+    from planner import resolution, resolved_miss
+
+    if mission.planner.objective != "detection" or mission.target is None or mission.target.kind == "unknown":
+        return None
+    res = resolution(mission)
+    if res.resolved:
+        return None
+    j = resolved_miss(mission, [plan.trajectory()])
+    return (f"{plan.mission}: J {j:.4f} on a grid that resolves the camera ({res.cell_m:.3g} m nodes, "
+            f"{res.step_m:.3g} m between samples; the objective above is on the mission's grid)")
 
 
 def _plan_team(mission: Mission, output: Path | None, png: Path | None, progress: Callable[[float, str], None]) -> None:

@@ -30,6 +30,11 @@ def test_feasible_plan_writes_plan_and_picture(tmp_path: Path) -> None:
                                        "accel_max_m_s2"}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "certified feasible" in proc.stderr
+    # scenario 2 samples every 12.75 m of its flight under a 20 m camera: the J of a finer model is said too
+    note = next(line for line in proc.stderr.splitlines() if "on a grid that resolves the camera" in line)
+    assert "(5 m nodes, 4.25 m between samples;" in note
+    resolved = float(note.split(": J ")[1].split()[0])
+    assert abs(resolved - plan["objective"]) < 0.01  # the thesis's grid is fine enough: 0.6594 against 0.6603
 
 
 def test_infeasible_mission_exits_1_and_names_the_limit(tmp_path: Path) -> None:
