@@ -89,7 +89,14 @@ if TYPE_CHECKING:
         splice_member_replan,
         team_replan_mission,
     )
-    from planner.program import Context, PlanCheck, build_context, recheck_plan, resolution, resolved_miss
+    from planner.program import (
+        Context,
+        PlanCheck,
+        build_context,
+        recheck_plan,
+        resolution,
+        resolved_miss,
+    )
     from planner.replanning import (
         AdaptiveSearch,
         Replan,

@@ -9,8 +9,11 @@
   returned is the optimised one only when its J is at least as good; else the
   pattern itself, and the message says so. When the mission's grid or time
   samples do not resolve the camera (:mod:`planner.program.resolved`), the
-  optimised plan must also be at least as good as the pattern on a grid that
-  does: a gain that only the coarse grid sees is not returned. The pattern search visits its
+  solve runs on the resolved mission (its J no longer pays for threading
+  samples through the nodes; the plan's J is then computed on the mission's
+  grid as every J is), and the optimised plan must also be at least as good as
+  the pattern on a grid twice as fine again (``JUDGE_PER_RANGE``): a gain
+  that only a coarse grid sees is not returned. The pattern search visits its
   candidates in a fixed order until its share of the budget runs out, so a
   larger budget never gives a worse pattern, and the returned J is never
   above it.
@@ -18,6 +21,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,11 +33,12 @@ from planner.curves.trajectory import CompositeTrajectory
 from planner.formats.mission import Mission, MissionError
 from planner.patterns.compile import Pieces, join_gaps
 from planner.patterns.flight import PatternError
-from planner.patterns.plans import PatternPlan, best_pattern, pieces_candidate
+from planner.patterns.plans import PatternPlan, best_pattern, pieces_candidate, pieces_value
 from planner.program.context import build_context
 from planner.program.resolved import resolution, resolved_miss, resolved_mission
 
 PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern search
+JUDGE_PER_RANGE = 8  # the judgement's grid: nodes and samples' travel an eighth of the camera's range apart
 
 
 def guarded(mission: Mission) -> bool:
@@ -80,7 +85,17 @@ def plan_with_patterns(
         return solve(mission, None)
     left = max(opts.time_budget_s - (time.perf_counter() - t0), 0.05 * opts.time_budget_s)
     rest = mission.model_copy(update={"planner": opts.model_copy(update={"time_budget_s": left})})
-    result = solve(rest, pp.pieces if warm is None else None)
+    res = resolution(mission)
+    if res.resolved:
+        result = solve(rest, pp.pieces if warm is None else None)
+    else:  # optimise where the grid resolves the camera; J as every J, on the mission's grid
+        result = solve(resolved_mission(rest, res), pp.pieces if warm is None else None)
+        if result.success and result.objective is not None:
+            j = pieces_value(ctx, result.plan.pieces())
+            result = dataclasses.replace(result, objective=j, plan=result.plan.model_copy(update={"objective": j}))
+            result.plan.solver.notes = [*getattr(result.plan.solver, "notes", []),
+                                        f"optimised on a grid that resolves the camera ({res.cell_m:.3g} m nodes, "
+                                        f"{res.step_m:.3g} m between samples); J on the mission's grid"]
     result.tried.append(pattern_entry(pp))
     note = f"best certified pattern: {pp.layout.label}, J {pp.objective:.6f} ({pp.time_s:.2f} s)"
     notes = [note]
@@ -118,8 +133,9 @@ class Judgement:
 
 
 def resolved_judgement(mission: Mission, plan: Pieces, pattern: Pieces) -> Judgement | None:
-    """Both J on the resolved mission, or None when the mission's own grid and samples resolve the camera."""
-    res = resolution(mission)
+    """Both J on the mission resolved to ``JUDGE_PER_RANGE`` nodes per camera range, or None when the mission's own
+    grid and samples are as fine."""
+    res = resolution(mission, per_range=JUDGE_PER_RANGE)
     if res.resolved:
         return None
     fine = resolved_mission(mission, res)

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner.curves import CompositeTrajectory
 from planner.evaluation import Polyline, lattice_rate_sum_max, reach_bound
 from planner.formats import load_plan, parse_mission
 from planner.patterns import best_pattern, likely_box_lawnmower
-from planner.planning import resolved_judgement
+from planner.planning import plan_mission, resolved_judgement
 from planner.program import build_context, resolution, resolved_miss, resolved_mission
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -83,16 +84,15 @@ def test_the_optimisers_gain_on_the_coarse_grid_is_the_grids_and_the_guard_sees_
     assert plan.objective < pattern.objective - 0.02  # on the mission's grid
     judged = resolved_judgement(m, plan.pieces(), pattern.pieces)
     assert judged is not None and judged.plan > judged.pattern
-    assert "10 m nodes, 10 m between samples" in judged.note
-    finer = resolved_mission(m, resolution(m, per_range=8))
-    j8 = resolved_miss(m, [plan.trajectory()], resolved=finer)
-    assert j8 == pytest.approx(judged.plan, abs=2e-3)  # resolved: a finer grid changes it little
-    assert j8 - plan.objective > 0.02  # while the mission's own grid was 0.03 off
+    assert "5 m nodes, 5 m between samples" in judged.note  # judged on a grid an eighth of the range apart
+    j4 = resolved_miss(m, [plan.trajectory()])  # a quarter of the range: 10 m nodes
+    assert j4 == pytest.approx(judged.plan, abs=2e-3)  # resolved: a grid twice as fine changes it little
+    assert j4 - plan.objective > 0.02  # while the mission's own grid was 0.03 off
     mower = likely_box_lawnmower(m, ctx=ctx)
     j_mower = resolved_miss(m, [Polyline(mower.path_m, m.limits.v_max_m_s)])
     assert abs(j_mower - mower.objective) < 0.01  # a lawnmower does not thread the nodes
-    resolved = resolved_mission(m)
-    assert resolved_judgement(resolved, plan.pieces(), pattern.pieces) is None  # nothing to judge again
+    finest = resolved_mission(m, resolution(m, per_range=8))
+    assert resolved_judgement(finest, plan.pieces(), pattern.pieces) is None  # as fine as the judgement
 
 
 def test_resolved_miss_counts_every_team_member_and_refuses_a_wrong_count():
@@ -131,3 +131,23 @@ def test_the_reach_bound_is_below_every_flight_and_above_the_spread_without_reac
     unknown["target"] = {"kind": "unknown", "speed_max_m_s": 1.0}
     with pytest.raises(ValueError, match="stays put"):
         reach_bound(parse_mission(unknown), rate_sum=rate)
+
+
+@pytest.mark.slow
+def test_a_guarded_wide_plan_is_never_worse_than_the_pattern_where_the_grid_resolves_the_camera():
+    """The 1 km² scenario at a 20 s budget: optimised on the 10 m grid, J reported on the mission's 20 m grid,
+    and whichever the guard returns is no worse than the pattern on the 5 m grid either."""
+    data = wide()
+    data["planner"]["time_budget_s"] = 20.0
+    m = parse_mission(data)
+    result = plan_mission(m)
+    assert result.success, result.message
+    plan = result.plan
+    pattern = best_pattern(build_context(m))
+    finest = resolved_mission(m, resolution(m, per_range=8))
+    j_plan = resolved_miss(m, [plan.trajectory()], resolved=finest)
+    j_pattern = resolved_miss(m, [CompositeTrajectory.from_pieces(list(pattern.pieces))], resolved=finest)
+    assert plan.objective <= pattern.objective + 1e-12 and j_plan <= j_pattern + 1e-9, (result.message, j_plan, j_pattern)
+    if "pattern" not in result.message:
+        assert any("optimised on a grid that resolves the camera (10 m nodes" in n for n in plan.solver.notes)
+        assert any(f"optimised plan {j_plan:.6f}" in n for n in plan.solver.notes)  # the judgement is this one

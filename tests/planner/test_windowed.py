@@ -161,10 +161,12 @@ def test_a_long_plan_is_certified_against_dense_sampling() -> None:
     result = plan_mission(mission)
     plan = result.plan
     assert result.success, result.message
-    # the windowed plan within its 4 s of wall time (17 segments); on a busy machine the windows get
-    # less CPU and the certified pattern they start from can be better: then the pattern is returned
-    windowed = plan.solver.initial_guess.startswith("windowed from")
-    assert (len(plan.segments) == 17) if windowed else ("pattern" in result.message), result.message
+    # the windowed plan within its 4 s of wall time (17 segments, solved on the 10 m grid that resolves the
+    # camera); when the windows do not reach a certified point in the budget (a busy machine) their start,
+    # the 17-segment sweep, is returned, or the certified pattern when it is better
+    assert len(plan.segments) == 17 or "pattern" in result.message, result.message
+    if "pattern" not in result.message:
+        assert any(n.startswith("optimised on a grid that resolves the camera (10 m nodes") for n in plan.solver.notes)
     assert plan.solver.time_s <= mission.planner.time_budget_s * 1.5 + 2.0
     traj = plan.trajectory()
     t = np.linspace(0.0, plan.duration_s, 20001)
