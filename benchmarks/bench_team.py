@@ -21,7 +21,10 @@ each it prints:
 - ``min sep cert`` / ``min sep dense``: the smallest pair distance by the certificate (a proven lower
   bound) and by 10,000 samples per pair; ``feasible``;
 - ``share t_f``: the detection share at t_f of ``--runs`` simulated runs (``planner.compare_team``,
-  the team policy) with its Wilson 95 % interval, and the exact ``1 - J``.
+  the team policy) with its Wilson 95 % interval, and the exact ``1 - J``;
+- ``J res``, ``split res``, ``flown res`` and ``res ratio``: the team plan's, the idealised split's and
+  the flown split's J on a grid that resolves the camera (``planner.program.resolved_miss``, nodes and
+  samples' travel a quarter of the range apart), where threading samples through the nodes earns nothing.
 
 Timings on a shared machine are distorted by whatever else runs; the budget is a wall-clock limit.
 """
@@ -38,10 +41,11 @@ from typing import Any
 import numpy as np
 
 from planner.curves import CompositeTrajectory
-from planner.evaluation import compare_team, team_effort_bound
+from planner.evaluation import Polyline, compare_team, team_effort_bound
 from planner.formats import TeamPlanFile, parse_mission
 from planner.patterns import split_lawnmowers
 from planner.planning import plan_team, split_pattern_team
+from planner.program import resolved_miss, resolved_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ("team-3-detection-2", "team-3-wide-1km-beta-10min")
@@ -86,7 +90,8 @@ def main() -> None:
     sizes = [int(s) for s in args.sizes.split(",")]
     rows = []
     print(f"{'mission':28} {'V':>2} {'plan s':>6} {'J':>7} {'J split':>7} {'ratio':>6} {'J flown':>7} {'bound':>6} "
-          f"{'b/split':>7} {'sep cert':>8} {'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6}")
+          f"{'b/split':>7} {'sep cert':>8} {'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6} "
+          f"{'J res':>7} {'split res':>9} {'flown res':>9} {'res ratio':>9}")
     for name in MISSIONS:
         if args.only not in name:
             continue
@@ -109,18 +114,27 @@ def main() -> None:
             cmp = compare_team(mission, plan, single_plan=single or plan.vehicles[0].plan, runs=args.runs, seed=0)
             s = cmp.summary()["team"]
             j = float(plan.objective or 1.0)
+            fine = resolved_mission(mission)
+            j_res = resolved_miss(mission, [CompositeTrajectory.from_pieces(v.plan.pieces()) for v in plan.vehicles],
+                                  resolved=fine)
+            split_res = resolved_miss(mission, [Polyline(p, m.limits.v_max_m_s) for p, m in zip(ref.paths_m, mission.members(),
+                                                                                                  strict=True)], resolved=fine)
+            flown_res = (float("nan") if flown is None else
+                         resolved_miss(mission, [p.trajectory() for p in flown.plans], resolved=fine))
             row = {"mission": name, "vehicles": size, "plan_s": elapsed, "J": j, "J_split": ref.objective,
                    "ratio": j / ref.objective, "J_flown_split": None if flown is None else flown.objective,
                    "bound": bound, "bound_over_split": bound / ref.objective, "min_sep_certified_m": cert, "min_sep_dense_m": dense,
                    "feasible": plan.feasible, "share": s["detected_share"], "share_ci95": s["detected_share_ci95"],
-                   "expected_share": s["expected_share"], "separation_m": plan.certificate.separation_m}
+                   "expected_share": s["expected_share"], "separation_m": plan.certificate.separation_m,
+                   "J_resolved": j_res, "J_split_resolved": split_res, "J_flown_split_resolved": flown_res}
             rows.append(row)
             ci = s["detected_share_ci95"]
             fl = "-" if flown is None else f"{flown.objective:.4f}"
             print(f"{name[:28]:28} {size:>2} {elapsed:6.1f} {j:7.4f} {ref.objective:7.4f} {j / ref.objective:6.3f} "
                   f"{fl:>7} {bound:6.4f} {bound / ref.objective:7.3f} "
                   f"{cert:8.3f} {dense:9.3f} {str(plan.feasible):>8} "
-                  f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {1 - j:6.3f}", flush=True)
+                  f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {1 - j:6.3f} "
+                  f"{j_res:7.4f} {split_res:9.4f} {flown_res:9.4f} {j_res / split_res:9.3f}", flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
 
