@@ -24,7 +24,7 @@ each it prints:
   the team policy) with its Wilson 95 % interval, and the exact ``1 - J``;
 - ``J res``, ``split res``, ``flown res`` and ``res ratio``: the team plan's, the idealised split's and
   the flown split's J on a grid that resolves the camera (``planner.program.resolved_miss``, nodes and
-  samples' travel a quarter of the range apart), where threading samples through the nodes earns nothing.
+  samples' travel an eighth of the range apart), where threading samples through the nodes earns nothing.
 
 Timings on a shared machine are distorted by whatever else runs; the budget is a wall-clock limit.
 """
@@ -45,7 +45,7 @@ from planner.evaluation import Polyline, compare_team, team_effort_bound
 from planner.formats import TeamPlanFile, parse_mission
 from planner.patterns import split_lawnmowers
 from planner.planning import plan_team, split_pattern_team
-from planner.program import resolved_miss, resolved_mission
+from planner.program import resolution, resolved_miss, resolved_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ("team-3-detection-2", "team-3-wide-1km-beta-10min")
@@ -114,7 +114,7 @@ def main() -> None:
             cmp = compare_team(mission, plan, single_plan=single or plan.vehicles[0].plan, runs=args.runs, seed=0)
             s = cmp.summary()["team"]
             j = float(plan.objective or 1.0)
-            fine = resolved_mission(mission)
+            fine = resolved_mission(mission, resolution(mission, per_range=8))
             j_res = resolved_miss(mission, [CompositeTrajectory.from_pieces(v.plan.pieces()) for v in plan.vehicles],
                                   resolved=fine)
             split_res = resolved_miss(mission, [Polyline(p, m.limits.v_max_m_s) for p, m in zip(ref.paths_m, mission.members(),

@@ -28,12 +28,12 @@ kept at 20 m). For each it prints:
   the box-mower's J;
 - ``res`` columns: the same J of the plan, the pattern and the box-mower on a
   grid and time step that resolve the camera (``planner.program.resolved_miss``,
-  nodes and samples' travel at most a quarter of the camera's range apart),
-  where threading samples through the nodes earns nothing; their ratios;
+  nodes and samples' travel at most an eighth of the camera's range apart: twice
+  as fine as the grid guarded plans are optimised on), where threading samples
+  through the nodes earns nothing; their ratios;
 - ``reach/mower``: the lower bound on every flight's J with the reach from the
-  start (``planner.evaluation.reach_bound``, weak duality) on a grid twice as
-  fine again (an eighth of the range), over the box-mower's J on that grid:
-  no flight of the mission, flyable or not, gets under it.
+  start (``planner.evaluation.reach_bound``, weak duality) on that grid, over
+  the box-mower's J there: no flight of the mission, flyable or not, gets under it.
 
 ``--plan-resolved`` plans each mission on its resolved grid instead (the
 plan's J column is then that grid's; the ``res`` column is as always).
@@ -111,18 +111,16 @@ def main() -> None:
         pattern_s = time.perf_counter() - t0
         mower = likely_box_lawnmower(mission, ctx=ctx)
         proof = team_effort_bound(mission).j_lower if mission.target is not None and mission.target.kind != "unknown" else float("nan")
-        fine = resolved_mission(mission)
+        # judged where the grid resolves the camera twice as finely as the grid guarded plans are optimised on
+        fine = resolved_mission(mission, resolution(mission, per_range=8))
         mower_flight = Polyline(mower.path_m, mission.limits.v_max_m_s)
         mower_res = resolved_miss(mission, [mower_flight], resolved=fine)
         pattern_res = resolved_miss(mission, [CompositeTrajectory.from_pieces(list(pattern.pieces))], resolved=fine)
-        reach = float("nan")
-        if not args.no_reach:
-            finer = resolved_mission(mission, resolution(mission, per_range=8))
-            reach = reach_bound(finer).j_lower / resolved_miss(mission, [mower_flight], resolved=finer)
+        reach = float("nan") if args.no_reach else reach_bound(fine).j_lower / mower_res
         segs, plan_s, j, j_res = "-", float("nan"), float("nan"), float("nan")
         if not args.no_plan:
             t0 = time.perf_counter()
-            result = plan_mission(fine if args.plan_resolved else mission)
+            result = plan_mission(resolved_mission(mission) if args.plan_resolved else mission)
             plan_s = time.perf_counter() - t0
             p = result.plan
             segs = str(len(p.segments) if p.segments else 1)
