@@ -36,6 +36,7 @@ from planner.program.context import Context, build_context
 
 MAX_BOXES = 400_000  # pose boxes the branch and bound may split (a cap on its time)
 PROBES = 64  # boxes of largest bound whose centre's exact sum is taken, each round
+BOUND_PAIRS = 2_000_000  # (box, node) pairs bounded at once: the fine lattices' searches stay in memory
 
 
 @dataclass(frozen=True)
@@ -102,8 +103,10 @@ def lattice_rate_sum_max(sensor: SensorModel, dx_m: float, dy_m: float, *, expos
     boxes = np.stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1], lo[:, 2], hi[:, 2]], axis=1)
     psi_scale = 0.5 * (sensor.range_min_m + sensor.range_max_m)
     best, kept_upper, made = 0.0, 0.0, len(boxes)
+    chunk = max(1, BOUND_PAIRS // len(cells))  # boxes per call: a few tens of MB however fine the lattice
     while len(boxes):
-        upper = box_upper(sensor, boxes, cells, summand)
+        upper = np.concatenate([box_upper(sensor, boxes[a:a + chunk], cells, summand)
+                                for a in range(0, len(boxes), chunk)])
         top = boxes[np.argsort(upper)[-PROBES:]]  # the likeliest places of the largest sum
         centre = np.stack([top[:, 0] + top[:, 1], top[:, 2] + top[:, 3]], axis=1) * 0.5
         rates = sensor.rate(centre, 0.5 * (top[:, 4] + top[:, 5]), cells)
