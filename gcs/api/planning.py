@@ -18,6 +18,8 @@ import threading
 import time
 from typing import Any, Protocol
 
+from gcs.api.processes import process_gone
+
 
 class _Queue(Protocol):
     def put_nowait(self, item: tuple[int, float, str], /) -> None: ...
@@ -31,23 +33,25 @@ _progress_queue: _Queue | None = None
 _stop_event: _Event | None = None
 
 
-def init_worker(progress_queue: _Queue, stop_event: _Event, watch_parent: bool = False) -> None:
+def init_worker(progress_queue: _Queue, stop_event: _Event, service_pid: int | None = None) -> None:
     """Executor initializer: remember where progress goes and which flag stops planning.
 
-    ``watch_parent`` (process pool): exit as soon as the service process is gone, so a
-    crashed (SIGKILLed) service does not leave a planner computing for nobody.
+    ``service_pid`` (a planning process): exit as soon as that process, the service, is gone,
+    so a crashed (SIGKILLed) service does not leave a planner computing for nobody. The
+    service's pid, not this process's parent: the parent is the service's forkserver, which
+    outlives the service as long as this process runs (:mod:`gcs.api.processes`).
     """
     global _progress_queue, _stop_event
     _progress_queue = progress_queue
     _stop_event = stop_event
-    if watch_parent:
-        parent = os.getppid()
-        threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watch", daemon=True).start()
+    if service_pid is not None:
+        threading.Thread(target=_exit_with_service, args=(service_pid,), name="parent-watch",
+                         daemon=True).start()
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    while os.getppid() == parent_pid:
-        time.sleep(0.5)
+def _exit_with_service(service_pid: int) -> None:
+    while not process_gone(service_pid):
+        time.sleep(PARENT_POLL_S)
     os._exit(1)  # orphaned: the service died; nothing here to clean up
 
 
@@ -74,19 +78,23 @@ def _fraction(args: tuple[Any, ...], kwargs: dict[str, Any]) -> tuple[float, str
     return min(max(fraction, 0.0), 1.0), message
 
 
+PARENT_POLL_S = 0.5  # a planning process outlives a killed service by at most this (plus its exit)
+
 # Plan workers run at this nice value above the service's: on a 2-core machine, 20 queued plan
 # jobs otherwise take a core from uvicorn and double the p99 of GETs (benchmarks/bench_load.py).
 WORKER_NICENESS = 10
 
 
-def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_event: _Event) -> None:
+def worker_main(conn: Any, progress_queue: _Queue, stop_event: _Event, cancel_event: _Event,
+                service_pid: int) -> None:
     """Body of one planning process: plan each ``(job_id, mission_dict)`` received on
     ``conn`` and send back ``("done", result)`` or ``("error", text)``; ``None`` ends it.
 
     ``cancel_event`` is this worker's own flag (set by the parent to cancel the job it
-    runs); ``stop_event`` is the service-wide one (shutdown).
+    runs); ``stop_event`` is the service-wide one (shutdown); ``service_pid`` the service
+    process, whose death ends this one.
     """
-    init_worker(progress_queue, stop_event, watch_parent=True)
+    init_worker(progress_queue, stop_event, service_pid=service_pid)
     with contextlib.suppress(OSError):
         os.nice(WORKER_NICENESS)  # planning is background work: the web and the flights come first
     from planner import plan_mission  # noqa: F401  (import the planner now, not on the first job)

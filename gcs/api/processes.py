@@ -5,14 +5,17 @@ A threaded server must never fork itself, and a spawned process imports the proj
 planning process). The service's processes are therefore forked from a *forkserver*: a clean,
 single-threaded interpreter, started at the first process the service needs, that imports
 :data:`PRELOAD` once; every process after it is a fork of that interpreter, ready in
-milliseconds. The forkserver exits when the service does (even on SIGKILL), and so, by the
-parent watch each of them keeps, do its processes.
+milliseconds. Each of its processes watches the service's own pid (:func:`process_gone`) and
+exits when the service does, even on SIGKILL; the forkserver exits after them (every process it
+forked holds the write end of the pipe it watches, so it outlives the service while one runs).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 from multiprocessing.context import ForkServerContext
+from pathlib import Path
 
 # What a vehicle process and a planning process import before their first job: the vehicle
 # process's link and flight orchestration, adaptive replanning, and the planner.
@@ -37,3 +40,20 @@ def context() -> ForkServerContext:
         ctx.set_forkserver_preload(PRELOAD)
         _ctx = ctx
     return _ctx
+
+
+def process_gone(pid: int) -> bool:
+    """True when ``pid`` no longer runs: no such process, or a zombie waiting to be reaped."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    except OSError:  # no /proc here: ask the kernel whether the pid exists
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")

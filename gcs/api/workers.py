@@ -135,7 +135,7 @@ class PlanWorker:
         parent_end, child_end = self._ctx.Pipe()
         self._proc = self._ctx.Process(
             target=planning.worker_main, name=self.name, daemon=True,
-            args=(child_end, self._progress, self._stop, self.cancel_flag),
+            args=(child_end, self._progress, self._stop, self.cancel_flag, os.getpid()),
         )
         self._proc.start()
         child_end.close()

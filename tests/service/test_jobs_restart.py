@@ -4,6 +4,7 @@ jobs that were still queued say they never started."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -31,6 +32,29 @@ def _two_jobs(c: httpx.Client | TestClient) -> tuple[int, int]:
     return ran, waiting
 
 
+def _descendants(pid: int) -> set[int]:
+    """The processes under ``pid`` (its children, theirs, ...), from /proc."""
+    found, todo = set(), [pid]
+    while todo:
+        parent = todo.pop()
+        for task in Path(f"/proc/{parent}/task").glob("*"):
+            try:
+                children = {int(c) for c in (task / "children").read_text().split()}
+            except OSError:
+                continue
+            todo.extend(children - found)
+            found |= children
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
 def test_sigkill_then_restart_tells_running_from_never_started(tmp_path) -> None:
     db = f"sqlite:///{tmp_path / 'gcs.db'}"
 
@@ -42,7 +66,13 @@ def test_sigkill_then_restart_tells_running_from_never_started(tmp_path) -> None
     first.start()
     with httpx.Client(base_url=first.url, headers=AUTH, timeout=30) as c:
         ran, waiting = _two_jobs(c)
+    # the service's forkserver and its planning process (busy with the slow job): gone with the
+    # service, not left computing the job for nobody (the job's budget is 60 s)
+    spawned = _descendants(first.pid)
+    assert len(spawned) >= 2, spawned
     first.kill()
+    assert wait_until(lambda: not any(_alive(p) for p in spawned), timeout_s=5), \
+        [p for p in spawned if _alive(p)]
 
     with service() as second, httpx.Client(base_url=second.url, headers=AUTH, timeout=30) as c:
         ran_job, waiting_job = c.get(f"{API}/jobs/{ran}").json(), c.get(f"{API}/jobs/{waiting}").json()

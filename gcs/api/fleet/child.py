@@ -37,6 +37,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from gcs.api.processes import process_gone
 from gcs.link import (
     ConnectionLost,
     LinkError,
@@ -131,29 +132,12 @@ def _watch_parent(parent_pid: int, service_pid: int) -> None:
     never stream setpoints for a service that is gone; the autopilot's failsafe then holds.
 
     ``parent_pid`` is this process's parent at its start: the service's forkserver, which
-    exits when the service dies (after its interpreter's shutdown: 0.1-0.4 s, measured), and
-    this process is then given a new parent. The service itself is watched too, on the same
-    poll: gone or a zombie, it is dead at once."""
+    exits once the service and every process it forked are gone, and this process is then
+    given a new parent. The service itself is watched too, on the same poll: gone or a
+    zombie, it is dead at once."""
     while os.getppid() == parent_pid and not process_gone(service_pid):
         time.sleep(PARENT_POLL_S)
     os._exit(3)
-
-
-def process_gone(pid: int) -> bool:
-    """True when ``pid`` no longer runs: no such process, or a zombie waiting to be reaped."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return True
-    except OSError:  # no /proc here: ask the kernel whether the pid exists
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            return False
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
 
 
 class VehicleWorker:
