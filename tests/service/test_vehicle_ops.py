@@ -21,7 +21,10 @@ from gcs.api.server import wait_until
 API = "/api/v1"
 TIME_SCALE = 4.0
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
-
+# the return altitude below the take-off's 8 m: RTL returns at the height it is at and lands from
+# there (the stock 30 m / 15 m climb, and the descent from it at the landing speed, is 35 s of
+# simulated time that nothing here checks)
+RTL_LOW = {"px4": {"RTL_RETURN_ALT": 5.0}, "ardupilot": {"RTL_ALT": 500.0}}
 
 
 @pytest.fixture
@@ -38,7 +41,7 @@ def _command(c: httpx.Client, vid: int, **body) -> dict:
 @pytest.mark.parametrize("flavor", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
     c = server
-    with FakeProcess(flavor=flavor, time_scale=TIME_SCALE, seed=4) as fake:
+    with FakeProcess(flavor=flavor, time_scale=TIME_SCALE, seed=4, params=RTL_LOW[flavor]) as fake:
         vid = register_vehicle(c, fake.url)
         up = _command(c, vid, action="takeoff", altitude_m=8)
         # done once either of the vehicle's two heights (ours above home, its relative altitude) is within
