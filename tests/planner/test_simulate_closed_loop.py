@@ -31,8 +31,12 @@ def plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+RUNS = 2  # each closed-loop run replans over the whole flight (a few s of CPU): the schema needs two,
+# and two split over two processes give one each
+
+
 def simulate(plan_path: Path, out: Path, *extra: str) -> dict:
-    proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", "4",
+    proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", str(RUNS),
                "--target", "prior", "--seed", "5", "--closed-loop", "-o", str(out), *extra)
     assert proc.returncode == 0, proc.stderr
     assert "closed_loop" in proc.stdout
@@ -45,7 +49,7 @@ def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path) -> 
     for policy in ("closed_loop", "open_loop", "pattern"):
         block = compare[policy]
         assert FIGURES <= set(block)
-        assert block["runs"] == 4
+        assert block["runs"] == RUNS
         lo, hi = block["detected_share_ci95"]
         assert 0.0 <= lo <= block["detected_share"] <= hi <= 1.0
         assert block["false_detections_mean"] >= 0.0
@@ -97,11 +101,11 @@ def test_closed_loop_flies_a_composite_plan(tmp_path: Path) -> None:
     proc = gcs("plan", str(mission_path), "-o", str(plan), "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert len(json.loads(plan.read_text())["segments"]) == 2
-    proc = gcs("simulate", str(mission_path), str(plan), "--runs", "3", "--target", "prior", "--seed", "5",
+    proc = gcs("simulate", str(mission_path), str(plan), "--runs", "2", "--target", "prior", "--seed", "5",
                "--closed-loop", "-o", str(tmp_path / "r.json"))
     assert proc.returncode == 0, proc.stderr
     compare = json.loads((tmp_path / "r.json").read_text())["compare"]
-    assert compare["closed_loop"]["runs"] == 3 and compare["open_loop"]["runs"] == 3
+    assert compare["closed_loop"]["runs"] == 2 and compare["open_loop"]["runs"] == 2
 
 
 def test_expected_share_is_the_simulated_share_of_many_runs() -> None:
