@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from planner import PlanFile, Trajectory, load_plan
+from planner import PlanFile, Trajectory, load_plan, parse_mission, plan_mission, save_plan
 
 TIME_SCALE = 12.0
 RATE_HZ = 60.0  # 5 Hz of plan time at TIME_SCALE 12
@@ -42,6 +44,41 @@ def test_plan() -> PlanFile:
 
 
 test_plan.__test__ = False  # a helper, not a test
+
+# A short hop near the fakes' home (mission (0, 0), no origin): for the flights whose test is what
+# happens around a plan (parameters set and restored, an airborne start, the exit code), not the
+# tracking of a long one. 11 m of transit, 10 s of plan at 6 m/s and 8 m of height, where the
+# scenario plan has 100 m of transit, 30 s of plan and 15-20 m to climb and to land from.
+HOP_ALTITUDE_M = 8.0
+HOP_MISSION: dict[str, Any] = {
+    "name": "hop",
+    "area": {"x_min_m": 0, "x_max_m": 200, "y_min_m": 0, "y_max_m": 200},
+    "flight_altitude_m": HOP_ALTITUDE_M,
+    "obstacles": [{"kind": "circle", "center_m": [100, 110], "radius_m": 30}],
+    "vehicle": {"preset": "dji-matrice-100"},
+    "sensor": {"fov_deg": 120, "range_min_m": 0, "range_max_m": 20, "shape_alpha": 3, "false_alarm_ratio": 0.1},
+    "target": {"kind": "beta", "center_m": [165, 165], "extent_m": [70, 70], "alpha": 3},
+    "start": {"position_m": [5, 10], "heading_deg": 90},
+    "goal": {"position_m": [65, 10]},
+    "duration_s": 10,
+    "planner": {"objective": "length", "degree": 4},
+}
+
+
+@functools.cache
+def hop_plan() -> PlanFile:
+    """The certified plan of :data:`HOP_MISSION` (planned once per process: 0.1 s)."""
+    result = plan_mission(parse_mission(HOP_MISSION))
+    assert result.success, result.message
+    return result.plan
+
+
+def hop_files(tmp_path: Path) -> tuple[Path, Path]:
+    """:func:`hop_plan` and :data:`HOP_MISSION` as files under ``tmp_path``: (plan, mission)."""
+    plan_path, mission_path = tmp_path / "hop.plan.json", tmp_path / "hop.mission.json"
+    save_plan(hop_plan(), plan_path)
+    mission_path.write_text(json.dumps(HOP_MISSION))
+    return plan_path, mission_path
 
 
 def plan_speed_max_m_s(trajectory: Trajectory) -> float:

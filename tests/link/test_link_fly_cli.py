@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
-from link_support import plan_speed_max_m_s, test_plan
+from link_support import hop_files, plan_speed_max_m_s, test_plan
 
 from gcs.cli import main
 from gcs.link import read_tlog
@@ -111,7 +111,7 @@ def test_gcs_fly_on_px4_holds_on_offboard_loss_for_the_flight(make_fake, tmp_pat
     fake = make_fake("px4", time_scale=TIME_SCALE)
     _allow_speed(fake, 17.0)
     assert fake.params.get("COM_OBL_RC_ACT") == 0
-    plan_path, mission_path = _files(tmp_path)
+    plan_path, mission_path = hop_files(tmp_path)  # the parameter around a flight, not its tracking
     result = CliRunner().invoke(main, [
         "fly", str(plan_path), "--mission", str(mission_path), "--connect", f"udpout:127.0.0.1:{fake.address[1]}",
         "--rate", str(RATE_HZ), "--time-scale", str(TIME_SCALE), "--log-dir", str(tmp_path / "logs"),

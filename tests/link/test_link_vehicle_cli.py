@@ -8,7 +8,15 @@ import math
 
 import pytest
 from click.testing import CliRunner
-from link_support import RATE_HZ, TIME_SCALE, TRACKING_RATE_HZ, TRACKING_TIME_SCALE, test_plan
+from link_support import (
+    HOP_ALTITUDE_M,
+    RATE_HZ,
+    TIME_SCALE,
+    TRACKING_RATE_HZ,
+    TRACKING_TIME_SCALE,
+    hop_files,
+    test_plan,
+)
 from test_link_fly_cli import _files
 
 from gcs.cli import main
@@ -171,12 +179,12 @@ def test_vehicle_commands_print_the_resulting_state_and_a_plan_flies_from_the_ai
     fake.params.set(fake.params.index_of(name), 17.0 * per_m_s)
     runner = CliRunner()
     common = ["--connect", _url(fake), "--time-scale", str(TRACKING_TIME_SCALE)]
-    up = runner.invoke(main, ["vehicle", "takeoff", "--altitude", "15", *common])
+    up = runner.invoke(main, ["vehicle", "takeoff", "--altitude", f"{HOP_ALTITUDE_M:g}", *common])
     assert up.exit_code == 0, up.stderr
     state = json.loads(up.stdout.splitlines()[-1])
     # within the take-off's 0.5 m tolerance, read back one telemetry sample later
-    assert state["armed"] and abs(state["altitude_m"] - 15) <= 0.6
-    plan_path, mission_path = _files(tmp_path)
+    assert state["armed"] and abs(state["altitude_m"] - HOP_ALTITUDE_M) <= 0.6
+    plan_path, mission_path = hop_files(tmp_path)  # a short plan: its start and end are the test
     fly = {"time_scale": TRACKING_TIME_SCALE, "rate_hz": TRACKING_RATE_HZ}
     refused = _fly(fake, plan_path, mission_path, tmp_path, **fly)  # airborne vehicle without --airborne
     assert refused.exit_code == 1 and "already armed" in refused.output
