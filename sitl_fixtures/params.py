@@ -78,6 +78,9 @@ ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("WPNAV_RADIUS", FLOAT, 200.0),
     ParamSpec("ANGLE_MAX", INT16, 3000),
     ParamSpec("ATC_SLEW_YAW", FLOAT, 6000.0),
+    # deg/s, 0 = no limit: ArduCopter SITL reads it back as 0 (the yaw is bounded by ATC_SLEW_YAW).
+    # Absent, every limits read (each flight's preflight check) waited out its retries for it.
+    ParamSpec("ATC_RATE_Y_MAX", FLOAT, 0.0),
     ParamSpec("LAND_SPEED", INT16, 50),
     ParamSpec("RTL_ALT", INT32, 1500),
     ParamSpec("DISARM_DELAY", INT8, 10),
