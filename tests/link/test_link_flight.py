@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from link_support import ALTITUDE_M, plan_speed_max_m_s, read_json
+from link_support import ALTITUDE_M, hop_plan, plan_speed_max_m_s, read_json
 from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 
@@ -143,14 +143,16 @@ def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link
 
 
 @RERUN_IF_STALLED
-def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link, trajectory):
+def test_airborne_handover_flies_a_new_plan_without_landing(make_fake, make_link):
     from planner import Trajectory
 
     fake = make_fake("px4", time_scale=TIME_SCALE)
     link = make_link(fake)
-    first = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
+    # the first flight only takes the vehicle into the air and leaves it holding: the short hop
+    hop = hop_plan().trajectory()
+    first = fly_plan(link, hop, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
     assert first.outcome == "completed" and fake.state.mode == "HOLD"
-    end = trajectory.position(np.array([trajectory.duration_s]))[0]
+    end = hop.position(np.array([hop.duration_s]))[0]
     back = Trajectory([end, [100.0, 60.0], [5.0, 100.0]], 20.0)  # a replanned leg from where it holds
     refused = fly_plan(link, back, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE)
     assert refused.outcome == "preflight_failed" and "already armed" in refused.message
