@@ -80,11 +80,14 @@ def test_set_vehicle_limits_flies_the_plan_and_restores_the_params(flavor, make_
 
 def test_set_vehicle_limits_restores_the_params_when_the_flight_fails(make_fake, tmp_path):
     fake = make_fake("px4", params=STOCK["px4"])
-    fake.faults.reject_arm = "test: arming refused"
+    # the flight fails at its first command after the limits are raised (OFFBOARD refused: at
+    # once, where a refused arm is asked again for the flight's 10 s arm_retry_s)
+    fake.faults.reject_mode = {"OFFBOARD"}
     original = _read_back(fake, "MPC_XY_VEL_MAX")
     plan_path, mission_path = _files(tmp_path)
     result = _fly(fake, plan_path, mission_path, tmp_path, "--set-vehicle-limits")
     assert result.exit_code == 1, result.output
+    assert "outcome: command_failed" in result.output and "ModeChangeRejected" in result.output, result.output
     assert "raised from 12 to" in result.output and "restored to 12" in result.output
     assert _read_back(fake, "MPC_XY_VEL_MAX") == pytest.approx(original)
 
