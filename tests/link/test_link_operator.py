@@ -11,6 +11,9 @@ from gcs.link import CommandDenied, Operator, PreflightError
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 AFTER_TAKEOFF = {"px4": "AUTO.LOITER", "ardupilot": "GUIDED"}
 RTL = {"px4": "AUTO.RTL", "ardupilot": "RTL"}
+# a return altitude below the take-off's: RTL lands from where it is, without the stock climb to
+# 30 m (PX4) / 15 m (ArduCopter) and the descent from there at the landing speed
+RTL_LOW = {"px4": {"RTL_RETURN_ALT": 5.0}, "ardupilot": {"RTL_ALT": 500.0}}
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -39,7 +42,7 @@ def test_takeoff_hold_land_arm_disarm_in_sequence(flavor, make_fake, make_link):
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_rtl_returns_home_and_lands(flavor, make_fake, make_link):
-    fake = make_fake(flavor)
+    fake = make_fake(flavor, params=RTL_LOW[flavor])
     link = make_link(fake)
     op = Operator(link, time_scale=TIME_SCALE)
     op.takeoff(altitude_m=10.0)
