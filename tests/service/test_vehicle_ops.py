@@ -27,9 +27,10 @@ HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
 RTL_LOW = {"px4": {"RTL_RETURN_ALT": 5.0}, "ardupilot": {"RTL_ALT": 500.0}}
 
 
-@pytest.fixture
-def server(tmp_path):
-    with served(tmp_path) as client:
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """One service for the module: each test registers its own vehicle and mission and reads only those."""
+    with served(tmp_path_factory.mktemp("vehicle-ops")) as client:
         yield client
 
 
