@@ -59,6 +59,17 @@ def small_mission(**planner: Any) -> dict[str, Any]:
     return mission
 
 
+def hop_mission(**planner: Any) -> dict[str, Any]:
+    """:func:`small_mission` next to the fakes' home, for the tests of what happens during a
+    flight (a hold, a kill, a restart), not of the scenario's plan: 80 m east from (5, 10) in
+    20 s (4 m/s). The mission has no origin, so its frame is the vehicle's local one, home at
+    (0, 0): the flight's transit is 11 m, where scenario 2's start (5, 100) is 100 m away
+    (20 s of simulated time)."""
+    mission = small_mission(**planner)
+    mission.update(start={"position_m": [5, 10], "heading_deg": 90}, goal={"position_m": [85, 10]}, duration_s=20)
+    return mission
+
+
 def sitl_mission(**planner: Any) -> dict[str, Any]:
     """:func:`small_mission` at speeds the SITL airframes hold: a vehicle flight now passes the
     vehicle's limits to the drag check, and PX4 SIH's drag tops it out at 10.4 m/s (the

@@ -15,7 +15,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from service_helpers import AUTH, TOKEN, small_mission
+from service_helpers import AUTH, TOKEN, hop_mission, small_mission
 
 from gcs.api.server import ServiceProcess, wait_until
 from sitl_fixtures import FakeAutopilot
@@ -50,7 +50,7 @@ def test_sigkill_mid_flight_then_restart(tmp_path, db_url):
         first = service()
         first.start()
         c = httpx.Client(base_url=first.url, headers=AUTH, timeout=30)
-        mid = _ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+        mid = _ok(c.post(f"{API}/missions", json=hop_mission()), 201)["id"]  # a flight near home: in the air soon
         job = _ok(c.post(f"{API}/missions/{mid}/plan"), 202)
         assert wait_until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] == "succeeded",
                           timeout_s=60)

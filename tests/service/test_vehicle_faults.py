@@ -13,7 +13,15 @@ import time
 
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import AUTH, M100_SPEED, TOKEN, FakeProcess, planned_mission, small_mission
+from service_helpers import (
+    AUTH,
+    M100_SPEED,
+    TOKEN,
+    FakeProcess,
+    hop_mission,
+    planned_mission,
+    small_mission,
+)
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
@@ -44,8 +52,8 @@ def _until(predicate, timeout_s, what):
     raise AssertionError(f"not within {timeout_s} s: {what}")
 
 
-def _flying(client, fake):
-    mid = planned_mission(client, small_mission())
+def _flying(client, fake, mission=None):
+    mid = planned_mission(client, mission or small_mission())
     vid = client.post(f"{API}/vehicles", json={"url": fake.url}, headers=AUTH).json()["id"]
     _until(lambda: client.get(f"{API}/vehicles/{vid}").json()["connected"], 10, "heartbeat from the fake")
     fid = client.post(f"{API}/flights", headers=AUTH,
@@ -56,7 +64,7 @@ def _flying(client, fake):
 
 def test_autopilot_killed_mid_flight_fails_the_flight_within_the_heartbeat_timeout(client):
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=5, params=M100_SPEED["px4"]) as fake:
-        mid, vid, fid = _flying(client, fake)
+        mid, vid, fid = _flying(client, fake, hop_mission())  # in the air 11 m from home
         fake.proc.send_signal(signal.SIGKILL)
         fake.proc.wait(timeout=5)
         killed = time.monotonic()
@@ -75,7 +83,7 @@ def test_autopilot_killed_mid_flight_fails_the_flight_within_the_heartbeat_timeo
 def test_vehicle_process_killed_mid_flight_fails_the_flight_and_comes_back(client):
     fleet = client.app.state.services.fleet
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=6, params=M100_SPEED["px4"]) as fake:
-        _mid, vid, fid = _flying(client, fake)
+        _mid, vid, fid = _flying(client, fake, hop_mission())
         pid = fleet.process(vid).pid
         os.kill(pid, signal.SIGKILL)
         flight = _until(lambda: (f := client.get(f"{API}/flights/{fid}").json())["status"] == "failed" and f,

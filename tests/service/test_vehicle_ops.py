@@ -10,10 +10,10 @@ from service_helpers import (
     AUTH,
     M100_SPEED,
     FakeProcess,
+    hop_mission,
     ok,
     register_vehicle,
     served,
-    small_mission,
 )
 
 from gcs.api.server import wait_until
@@ -65,7 +65,7 @@ def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
 def test_resume_after_hold_flies_the_rest_of_the_plan_from_the_air(server):
     c = server
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=5, params=M100_SPEED["px4"]) as fake:
-        mid = ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+        mid = ok(c.post(f"{API}/missions", json=hop_mission()), 201)["id"]
         job = ok(c.post(f"{API}/missions/{mid}/plan"), 202)
         assert wait_until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] == "succeeded", timeout_s=60)
         plan = ok(c.get(f"{API}/missions/{mid}/plan"))
