@@ -17,6 +17,7 @@ from service_helpers import (
     AUTH,
     M100_SPEED,
     FakeProcess,
+    hop_mission,
     planned_mission,
     register_vehicle,
     small_mission,
@@ -40,7 +41,9 @@ def _wait_flight(client, fid, statuses, timeout_s=40.0):
 
 
 def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
-    mid = planned_mission(client, small_mission())
+    # near the fake's home (11 m of transit, 100 m for scenario 2's start: 10 s of wall time at
+    # time scale 2), and 30 s long: the replan-and-fly below takes over while it still flies
+    mid = planned_mission(client, {**hop_mission(), "duration_s": 30})
     unplanned = client.post(f"{API}/missions", json=small_mission()).json()["id"]
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1, params=M100_SPEED["px4"]) as fake:
         vid = register_vehicle(client, fake.url)
