@@ -62,11 +62,12 @@ def small_mission(**planner: Any) -> dict[str, Any]:
 def hop_mission(**planner: Any) -> dict[str, Any]:
     """:func:`small_mission` next to the fakes' home, for the tests of what happens during a
     flight (a hold, a kill, a restart), not of the scenario's plan: 80 m east from (5, 10) in
-    20 s (4 m/s). The mission has no origin, so its frame is the vehicle's local one, home at
-    (0, 0): the flight's transit is 11 m, where scenario 2's start (5, 100) is 100 m away
-    (20 s of simulated time)."""
+    scenario 2's 30 s (so a test acting on the flight while it flies its plan has the time it
+    had). The mission has no origin, so its frame is the vehicle's local one, home at (0, 0):
+    the flight's transit is 11 m, where scenario 2's start (5, 100) is 100 m away (20 s of
+    simulated time)."""
     mission = small_mission(**planner)
-    mission.update(start={"position_m": [5, 10], "heading_deg": 90}, goal={"position_m": [85, 10]}, duration_s=20)
+    mission.update(start={"position_m": [5, 10], "heading_deg": 90}, goal={"position_m": [85, 10]})
     return mission
 
 

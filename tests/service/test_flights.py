@@ -41,9 +41,8 @@ def _wait_flight(client, fid, statuses, timeout_s=40.0):
 
 
 def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
-    # near the fake's home (11 m of transit, 100 m for scenario 2's start: 10 s of wall time at
-    # time scale 2), and 30 s long: the replan-and-fly below takes over while it still flies
-    mid = planned_mission(client, {**hop_mission(), "duration_s": 30})
+    # near the fake's home: 11 m of transit, 100 m for scenario 2's start (10 s of wall time at time scale 2)
+    mid = planned_mission(client, hop_mission())
     unplanned = client.post(f"{API}/missions", json=small_mission()).json()["id"]
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1, params=M100_SPEED["px4"]) as fake:
         vid = register_vehicle(client, fake.url)
