@@ -139,7 +139,8 @@ def _job_request(client, job_id):
 
 
 def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(client):
-    mid = planned_mission(client, small_mission())
+    # near the fake's home (hop_mission), 180 m in 15 s: 12 m/s, above a stock ArduCopter's 10
+    mid = planned_mission(client, {**hop_mission(), "goal": {"position_m": [185, 10]}, "duration_s": 15})
     with FakeProcess(flavor="ardupilot", time_scale=TIME_SCALE, seed=2) as fake:  # WPNAV_SPEED 1000 cm/s
         vid = register_vehicle(client, fake.url)
         before = client.get(f"{API}/vehicles/{vid}/limits").json()
