@@ -122,18 +122,16 @@ def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_li
     assert msgs.count("SET_POSITION_TARGET_GLOBAL_INT") == report.setpoints_sent
 
 
-def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link):
+def test_operator_hold_from_another_thread_stops_the_stream(make_fake, make_link, trajectory):
     import threading
 
     fake = make_fake("px4", time_scale=TIME_SCALE)
     link = make_link(fake)
-    # the short hop (east from (5, 10)): held a third of the way along it
-    flight = Flight(link, hop_plan().trajectory(), FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ,
-                                                                  time_scale=TIME_SCALE))
+    flight = Flight(link, trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE))
     reports = []
     worker = threading.Thread(target=lambda: reports.append(flight.run()))
     worker.start()
-    assert fake.wait_for(lambda s: s.mode == "OFFBOARD" and s.position_ned_m[1] > 25.0, timeout_s=20.0)
+    assert fake.wait_for(lambda s: s.mode == "OFFBOARD" and s.position_ned_m[1] > 40.0, timeout_s=20.0)
     assert flight.phase == "plan"
     flight.hold()
     worker.join(10.0)
