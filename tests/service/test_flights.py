@@ -17,6 +17,7 @@ from service_helpers import (
     AUTH,
     M100_SPEED,
     FakeProcess,
+    hop_mission,
     planned_mission,
     register_vehicle,
     small_mission,
@@ -40,7 +41,8 @@ def _wait_flight(client, fid, statuses, timeout_s=40.0):
 
 
 def test_px4_flight_busy_vehicle_telemetry_scan_replan_stream_and_hold(client):
-    mid = planned_mission(client, small_mission())
+    # near the fake's home: 11 m of transit, 100 m for scenario 2's start (10 s of wall time at time scale 2)
+    mid = planned_mission(client, hop_mission())
     unplanned = client.post(f"{API}/missions", json=small_mission()).json()["id"]
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=1, params=M100_SPEED["px4"]) as fake:
         vid = register_vehicle(client, fake.url)
@@ -137,7 +139,8 @@ def _job_request(client, job_id):
 
 
 def test_ardupilot_flight_abort_with_the_vehicle_limits_raised_and_restored(client):
-    mid = planned_mission(client, small_mission())
+    # near the fake's home (hop_mission), 180 m in 15 s: 12 m/s, above a stock ArduCopter's 10
+    mid = planned_mission(client, {**hop_mission(), "goal": {"position_m": [185, 10]}, "duration_s": 15})
     with FakeProcess(flavor="ardupilot", time_scale=TIME_SCALE, seed=2) as fake:  # WPNAV_SPEED 1000 cm/s
         vid = register_vehicle(client, fake.url)
         before = client.get(f"{API}/vehicles/{vid}/limits").json()

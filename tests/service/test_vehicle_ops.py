@@ -10,10 +10,10 @@ from service_helpers import (
     AUTH,
     M100_SPEED,
     FakeProcess,
+    hop_mission,
     ok,
     register_vehicle,
     served,
-    small_mission,
 )
 
 from gcs.api.server import wait_until
@@ -21,12 +21,16 @@ from gcs.api.server import wait_until
 API = "/api/v1"
 TIME_SCALE = 4.0
 HOLD = {"px4": "AUTO.LOITER", "ardupilot": "BRAKE"}
+# the return altitude below the take-off's 8 m: RTL returns at the height it is at and lands from
+# there (the stock 30 m / 15 m climb, and the descent from it at the landing speed, is 35 s of
+# simulated time that nothing here checks)
+RTL_LOW = {"px4": {"RTL_RETURN_ALT": 5.0}, "ardupilot": {"RTL_ALT": 500.0}}
 
 
-
-@pytest.fixture
-def server(tmp_path):
-    with served(tmp_path) as client:
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """One service for the module: each test registers its own vehicle and mission and reads only those."""
+    with served(tmp_path_factory.mktemp("vehicle-ops")) as client:
         yield client
 
 
@@ -38,7 +42,7 @@ def _command(c: httpx.Client, vid: int, **body) -> dict:
 @pytest.mark.parametrize("flavor", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
     c = server
-    with FakeProcess(flavor=flavor, time_scale=TIME_SCALE, seed=4) as fake:
+    with FakeProcess(flavor=flavor, time_scale=TIME_SCALE, seed=4, params=RTL_LOW[flavor]) as fake:
         vid = register_vehicle(c, fake.url)
         up = _command(c, vid, action="takeoff", altitude_m=8)
         # done once either of the vehicle's two heights (ours above home, its relative altitude) is within
@@ -61,7 +65,7 @@ def test_takeoff_hold_land_arm_disarm_rtl_through_the_api(flavor, server):
 def test_resume_after_hold_flies_the_rest_of_the_plan_from_the_air(server):
     c = server
     with FakeProcess(flavor="px4", time_scale=TIME_SCALE, seed=5, params=M100_SPEED["px4"]) as fake:
-        mid = ok(c.post(f"{API}/missions", json=small_mission()), 201)["id"]
+        mid = ok(c.post(f"{API}/missions", json=hop_mission()), 201)["id"]
         job = ok(c.post(f"{API}/missions/{mid}/plan"), 202)
         assert wait_until(lambda: c.get(f"{API}/jobs/{job['id']}").json()["status"] == "succeeded", timeout_s=60)
         plan = ok(c.get(f"{API}/missions/{mid}/plan"))
