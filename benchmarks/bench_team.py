@@ -24,7 +24,10 @@ each it prints:
   the team policy) with its Wilson 95 % interval, and the exact ``1 - J``;
 - ``J res``, ``split res``, ``flown res`` and ``res ratio``: the team plan's, the idealised split's and
   the flown split's J on a grid that resolves the camera (``planner.program.resolved_miss``, nodes and
-  samples' travel an eighth of the range apart), where threading samples through the nodes earns nothing.
+  samples' travel an eighth of the range apart), where threading samples through the nodes earns nothing;
+  ``reach/split``: the lower bound on every team flight's J there (``planner.evaluation.reach_bound``:
+  the cameras' whole exposure spread optimally, less what cells cannot get before the nearest start's
+  vehicle can see them) over the idealised split's resolved J.
 
 Timings on a shared machine are distorted by whatever else runs; the budget is a wall-clock limit.
 """
@@ -41,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from planner.curves import CompositeTrajectory
-from planner.evaluation import Polyline, compare_team, team_effort_bound
+from planner.evaluation import Polyline, compare_team, reach_bound, team_effort_bound
 from planner.formats import TeamPlanFile, parse_mission
 from planner.patterns import split_lawnmowers
 from planner.planning import plan_team, split_pattern_team
@@ -91,7 +94,7 @@ def main() -> None:
     rows = []
     print(f"{'mission':28} {'V':>2} {'plan s':>6} {'J':>7} {'J split':>7} {'ratio':>6} {'J flown':>7} {'bound':>6} "
           f"{'b/split':>7} {'sep cert':>8} {'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6} "
-          f"{'J res':>7} {'split res':>9} {'flown res':>9} {'res ratio':>9}")
+          f"{'J res':>7} {'split res':>9} {'flown res':>9} {'res ratio':>9} {'reach/split':>11}")
     for name in MISSIONS:
         if args.only not in name:
             continue
@@ -121,12 +124,14 @@ def main() -> None:
                                                                                                   strict=True)], resolved=fine)
             flown_res = (float("nan") if flown is None else
                          resolved_miss(mission, [p.trajectory() for p in flown.plans], resolved=fine))
+            reach = reach_bound(fine).j_lower
             row = {"mission": name, "vehicles": size, "plan_s": elapsed, "J": j, "J_split": ref.objective,
                    "ratio": j / ref.objective, "J_flown_split": None if flown is None else flown.objective,
                    "bound": bound, "bound_over_split": bound / ref.objective, "min_sep_certified_m": cert, "min_sep_dense_m": dense,
                    "feasible": plan.feasible, "share": s["detected_share"], "share_ci95": s["detected_share_ci95"],
                    "expected_share": s["expected_share"], "separation_m": plan.certificate.separation_m,
-                   "J_resolved": j_res, "J_split_resolved": split_res, "J_flown_split_resolved": flown_res}
+                   "J_resolved": j_res, "J_split_resolved": split_res, "J_flown_split_resolved": flown_res,
+                   "reach_bound_resolved": reach}
             rows.append(row)
             ci = s["detected_share_ci95"]
             fl = "-" if flown is None else f"{flown.objective:.4f}"
@@ -134,7 +139,8 @@ def main() -> None:
                   f"{fl:>7} {bound:6.4f} {bound / ref.objective:7.3f} "
                   f"{cert:8.3f} {dense:9.3f} {str(plan.feasible):>8} "
                   f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {1 - j:6.3f} "
-                  f"{j_res:7.4f} {split_res:9.4f} {flown_res:9.4f} {j_res / split_res:9.3f}", flush=True)
+                  f"{j_res:7.4f} {split_res:9.4f} {flown_res:9.4f} {j_res / split_res:9.3f} {reach / split_res:11.3f}",
+                  flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
 
