@@ -23,36 +23,40 @@ from sitl_fixtures.stalls import StallMeter, tracking_gap_s
 P95_BOUND_M = 2.0
 MAX_BOUND_M = 4.0
 HOLD = {"px4": "HOLD", "ardupilot": "BRAKE"}
+# The fake ArduCopter flies scenario 2's 14.8 m/s plan on its path (path p95 0.2 m) but a few tens of ms of
+# wall time behind it; at the tracking time scale 4 that is 1.79-2.00 m on time (p95, idle machine, against
+# the 2 m bound; ci29 failed at 2.007). At 3: 1.50-1.59 m (25 s a flight; at 2, 1.27-1.37 m in 37 s).
+SCALE = {"px4": TIME_SCALE, "ardupilot": 3.0}
 RERUN_IF_STALLED = pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
 
 
-def _fly(link, trajectory, **options):
+def _fly(link, trajectory, *, time_scale=TIME_SCALE, **options):
     """``fly_plan`` at the link tests' time scale, with the StallMeter that watched it."""
     gc.collect()  # a full collection now, on the heap of every test before, rather than mid-flight
     with StallMeter() as meter:
         report = fly_plan(link, trajectory, altitude_m=options.pop("altitude_m", ALTITUDE_M), rate_hz=RATE_HZ,
-                          time_scale=TIME_SCALE, **options)
+                          time_scale=time_scale, **options)
     return report, meter
 
 
-def _assert_followed(report, fake, trajectory, meter):
+def _assert_followed(report, fake, trajectory, meter, *, time_scale=TIME_SCALE):
     assert report.outcome == "completed", report.message
     tr = report.tracking
     assert tr is not None and tr.samples >= 30
     assert tr.altitude_error_max_m < 1.0  # the plan holds its altitude: a stall does not move it
-    _check_tracking(meter, tr, trajectory, max_bound_m=MAX_BOUND_M)
+    _check_tracking(meter, tr, trajectory, max_bound_m=MAX_BOUND_M, time_scale=time_scale)
     _assert_holding_at_the_end(fake, trajectory)
 
 
-def _check_tracking(meter, tr, trajectory, *, max_bound_m=None):
+def _check_tracking(meter, tr, trajectory, *, max_bound_m=None, time_scale=TIME_SCALE):
     """The timing-bound part of a flight: its tracking error, blamed on a stall only when a
     gap measured in one piece could leave the plan that far ahead."""
     speed = plan_speed_max_m_s(trajectory)
     meter.check_timing("tracking p95 (m)", tr.p95_m, below=P95_BOUND_M, detail=tr,
-                       explain_s=tracking_gap_s(P95_BOUND_M, speed_m_s=speed, time_scale=TIME_SCALE))
+                       explain_s=tracking_gap_s(P95_BOUND_M, speed_m_s=speed, time_scale=time_scale))
     if max_bound_m is not None:
         meter.check_timing("tracking max (m)", tr.max_m, below=max_bound_m, detail=tr,
-                           explain_s=tracking_gap_s(max_bound_m, speed_m_s=speed, time_scale=TIME_SCALE))
+                           explain_s=tracking_gap_s(max_bound_m, speed_m_s=speed, time_scale=time_scale))
 
 
 def _assert_holding_at_the_end(fake, trajectory):
@@ -68,12 +72,12 @@ def _assert_holding_at_the_end(fake, trajectory):
 @RERUN_IF_STALLED
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_flies_the_plan_in_local_ned(flavor, make_fake, make_link, trajectory, tmp_path):
-    fake = make_fake(flavor, time_scale=TIME_SCALE)
+    fake = make_fake(flavor, time_scale=SCALE[flavor])
     link = make_link(fake)
     summary = tmp_path / "summary.json"
     progress = []
-    report, meter = _fly(link, trajectory, summary_path=summary, progress=progress.append)
-    _assert_followed(report, fake, trajectory, meter)
+    report, meter = _fly(link, trajectory, summary_path=summary, progress=progress.append, time_scale=SCALE[flavor])
+    _assert_followed(report, fake, trajectory, meter, time_scale=SCALE[flavor])
     phases = list(dict.fromkeys(p.phase for p in progress))
     assert phases == ["connect", "preflight", "takeoff", "goto_start", "plan", "hold", "done"]
     times = [p.plan_time_s for p in progress]
@@ -101,14 +105,15 @@ def test_flies_the_plan_in_global_int_with_an_origin_over_tcp(make_fake, make_li
     mission's frame (from latitude and longitude), never in the autopilot's local one."""
     origin = LocalTangentPlane(lat_deg=45.0, lon_deg=7.0)
     (home_lat,), (home_lon,) = origin.to_geodetic(HOME_FROM_ORIGIN_M[None, :])
-    fake = make_fake("ardupilot", time_scale=TIME_SCALE, listen="tcpin:127.0.0.1:0", home_lat_deg=float(home_lat),
+    scale = SCALE["ardupilot"]
+    fake = make_fake("ardupilot", time_scale=scale, listen="tcpin:127.0.0.1:0", home_lat_deg=float(home_lat),
                      home_lon_deg=float(home_lon))
     link = make_link(f"tcp:127.0.0.1:{fake.address[1]}")
-    report, meter = _fly(link, trajectory, origin=origin)
+    report, meter = _fly(link, trajectory, origin=origin, time_scale=scale)
     assert report.outcome == "completed", report.message
     tr = report.tracking
     assert tr is not None and tr.samples >= 30 and tr.altitude_error_max_m < 1.0
-    _check_tracking(meter, tr, trajectory, max_bound_m=MAX_BOUND_M)
+    _check_tracking(meter, tr, trajectory, max_bound_m=MAX_BOUND_M, time_scale=scale)
     # the fake's truth is NED about its home: in the mission frame it ends holding at the plan's end
     end = trajectory.position(np.array([trajectory.duration_s]))[0]
     truth = fake.state
