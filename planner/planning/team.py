@@ -70,7 +70,6 @@ from planner.patterns.team_split import (
 from planner.planning.ladder import candidate_plan_file, plan_mission
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
-from planner.program.resolved import resolution, resolved_mission
 from planner.program.team_objective import others_weights, pose_exposure, team_miss
 
 Progress = Callable[[float, str], None]
@@ -239,26 +238,7 @@ def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> lis
 
 def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
               rounds: int = TEAM_ROUNDS) -> TeamResult:
-    """Plan every vehicle of ``mission.team`` jointly (module docstring); a mission without a team is a team of one.
-
-    When the mission's grid or time samples do not resolve the cameras (:mod:`planner.program.resolved`),
-    the team is planned on the resolved mission, where threading samples through the nodes earns nothing,
-    and its J (the team's and every vehicle's alone) is then taken on the mission's grid, as every J is.
-    """
-    res = resolution(mission)
-    if res.resolved:
-        return _plan_team(mission, mission, progress=progress, should_stop=should_stop, rounds=rounds)
-    result = _plan_team(resolved_mission(mission, res), mission, progress=progress, should_stop=should_stop,
-                        rounds=rounds)
-    result.plan.solver.notes = [*result.plan.solver.notes,
-                                f"planned on a grid that resolves the cameras ({res.cell_m:.3g} m nodes, "
-                                f"{res.step_m:.3g} m between samples); J on the mission's grid"]
-    return result
-
-
-def _plan_team(mission: Mission, reported: Mission, *, progress: Progress | None,
-               should_stop: Callable[[], bool] | None, rounds: int) -> TeamResult:
-    """:func:`plan_team` on ``mission``, its J and plan file on ``reported`` (the same team on its own grid)."""
+    """Plan every vehicle of ``mission.team`` jointly (module docstring); a mission without a team is a team of one."""
     t0 = time.perf_counter()
     report = progress or (lambda fraction, message: None)
     members = mission.members()
@@ -414,13 +394,7 @@ def _plan_team(mission: Mission, reported: Mission, *, progress: Progress | None
     pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
     elapsed = time.perf_counter() - t0
     notes.append("team J after the starts and each round: " + ", ".join(f"{j:.6f}" for j in j_after))
-    if reported is not mission:  # planned on a finer grid: J on the mission's own
-        on_grid = reported.members()
-        objs = node_objectives([build_context(m) for m in on_grid])
-        prior = objs[0].weights
-        exposures = [plan_exposure(objs[v], p, on_grid[v]) for v, p in enumerate(plans)]
-        value = team_miss(prior, exposures)
-    team_plan = team_plan_file(reported, plans, pairs, objective=value, exposures=exposures, prior=prior,
+    team_plan = team_plan_file(mission, plans, pairs, objective=value, exposures=exposures, prior=prior,
                                time_s=elapsed, rounds=rounds if count > 1 else 0, accepted=accepted, notes=notes)
     return TeamResult(team_plan.feasible, team_plan.message, team_plan, value, tried)
 
