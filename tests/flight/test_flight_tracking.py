@@ -62,7 +62,9 @@ def _blame_the_simulator(what: str, gap: Gap | None, needs_s: float) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.flaky(reruns=2, only_rerun=["MachineStalled"])
+# three reruns, each only for a stall measured on the simulator's own clock: PX4 SIH at speed-up 2 fell behind
+# by 0.5-1.5 s in one piece in all three attempts of ci30 (a machine 23 % slower than the run before)
+@pytest.mark.flaky(reruns=3, only_rerun=["MachineStalled"])
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_a_ten_minute_wide_area_plan_tracks_within_a_metre_with_the_default_options(flavor: str, tmp_path: Path) -> None:
     require_sitl(flavor)
