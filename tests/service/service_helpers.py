@@ -34,11 +34,11 @@ def cpu_s(pid: int) -> float:
 
 
 def alive(pid: int) -> bool:
-    """Process ``pid`` exists and is not a zombie."""
+    """Process ``pid`` exists and is not a zombie (one reaped between the open and the read is gone: ESRCH)."""
     try:
         with open(f"/proc/{pid}/stat") as f:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):
         return False
 
 
