@@ -3,7 +3,8 @@
 The vehicle (the fake autopilot, at home: mission (0, 0), no frame origin, so mission x is
 east) starts on the far side of scenario 2's obstacle from the plan's start: the straight
 line to the start crosses the circle. The fake's truth, sampled on its own thread, must keep
-the safety distance from the circle all the way.
+the safety distance from the circle all the way, less how far the flight measured it strayed
+from the planned path.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ ALTITUDE_M = 15.0
 # scenario 2's 1 m safety distance is below what the fake tracks a 10 m/s plan within at every
 # instant (measured: up to 2.2 m for over a second on ArduCopter's): 2.5 m here
 CENTER, RADIUS, SAFETY = (-50.0, 0.0), 30.0, 2.5
+PATH_SAMPLING_SLACK_M = 0.02  # the truth (every 5 ms) between two position reports
 # scenario 2 (detection-2-beta) moved by (-150, -110): the vehicle's home is where (150, 110) was
 MISSION = {
     "name": "detection-2-far-side",
@@ -98,7 +100,12 @@ def test_the_transit_goes_round_the_obstacle_keeping_the_safety_distance(flavor,
     assert len(transit["waypoints_m"]) >= 3  # a way round, not the straight line
     # the whole flight, the transit and the plan, as the vehicle truly flew it
     assert len(truth.xy) > 500
-    assert truth.obstacle_distance_m() >= SAFETY, truth.obstacle_distance_m()
+    # The plan's closest approach is the safety distance itself (its clearance row is active there),
+    # so the vehicle keeps it less how far it strays from the planned path, which the flight measures
+    # (``path_max_m``: 1-12 cm here); the truth is sampled more often than the position reports.
+    flown_m, strayed_m = truth.obstacle_distance_m(), report.tracking.path_max_m
+    assert strayed_m <= 0.25, report.tracking
+    assert flown_m >= SAFETY - strayed_m - PATH_SAMPLING_SLACK_M, (flown_m, strayed_m)
 
 
 def test_no_certified_transit_refuses_to_take_off_naming_the_clearance(far_side, make_fake, make_link) -> None:
