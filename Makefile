@@ -12,7 +12,9 @@ BIN := $(VENV)/bin
 # 405 s. Plans are paced on the vehicle's clock. `make test WORKERS=0` runs everything in one process.
 WORKERS ?= 5
 # the slow suite's flights are timing-bound (SITL, the browser, 10-minute tracking flights): on four
-# workers a different one failed in each of the last two full runs; three leave them room
+# workers a different one failed in each of two full runs, and on this AMD EPYC machine (2026-12-24)
+# PX4 SIH's own clock stalled 0.44-0.53 s in all four attempts of its 10-minute flight (932 s, failed);
+# three leave them room (1040 s, green)
 SLOW_WORKERS ?= 3
 # Byte-code caching on for the tests, whatever the environment says: with PYTHONDONTWRITEBYTECODE
 # every pytest worker rewrites ~500 modules' asserts, and every fake, vehicle process and
