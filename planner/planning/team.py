@@ -27,6 +27,10 @@ the never-worse-than-the-pattern guard) on a prior of its own:
    (:mod:`planner.curves.separation`); the team plan is feasible only when every pair and every
    vehicle's own certificate hold. Pairs still too close get a repair (replanned with the prior near
    the other's path removed); a pair that still fails is reported, never returned as feasible.
+5. **Judged where the grid resolves the cameras** (before the certificate). When the mission's grid or samples do not, the rounds'
+   J (on the mission's grid) can pay for threading samples through the nodes: the team and the flown split
+   patterns are judged again on a grid that does (as the single-vehicle guard judges), and the patterns are
+   returned when the team is worse there, a note giving both J.
 
 The time budget (``planner.time_budget_s``) is the whole team's: every single-vehicle call gets
 what is left of it shared by the calls still to make, a strip plan ``STRIP_WEIGHT`` shares (the split
@@ -68,8 +72,10 @@ from planner.patterns.team_split import (
     team_regions,
 )
 from planner.planning.ladder import candidate_plan_file, plan_mission
+from planner.planning.pattern_guard import JUDGE_PER_RANGE
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
+from planner.program.resolved import resolution, resolved_miss, resolved_mission
 from planner.program.team_objective import others_weights, pose_exposure, team_miss
 
 Progress = Callable[[float, str], None]
@@ -228,6 +234,25 @@ def _pattern_layouts(ranked: tuple[SplitLayout, ...], tries: int) -> list[SplitL
     for factor in sorted({lay.spacing_factor for lay in ranked}):
         chosen += [lay for lay in ranked if lay.spacing_factor == factor and lay not in chosen][:SPLIT_PATTERN_PER_SPACING]
     return chosen
+
+
+def _resolved_guard(mission: Mission, plans: list[PlanFile], flown: SplitPatternTeam) -> tuple[bool, str] | None:
+    """Where the mission's grid or samples do not resolve the cameras, the optimised team and the flown split-area
+    lawnmowers judged on a grid that does (``JUDGE_PER_RANGE``, as the single-vehicle guard judges): whether the
+    patterns are better there, and a note naming both J; None on a resolved mission.
+    The team's rounds compare J on the mission's grid, where threading samples through the nodes pays (a team of
+    four on the 1 km² wide mission: 0.327 on its 20 m grid, 0.373 resolved, against the flown patterns' 0.360)."""
+    res = resolution(mission, per_range=JUDGE_PER_RANGE)
+    if res.resolved:
+        return None
+    fine = resolved_mission(mission, res)
+    j_plan = resolved_miss(mission, [p.trajectory() for p in plans], resolved=fine)
+    j_flown = resolved_miss(mission, [p.trajectory() for p in flown.plans], resolved=fine)
+    where = f"on a grid that resolves the cameras ({res.cell_m:.3g} m nodes, {res.step_m:.3g} m between samples)"
+    if j_flown < j_plan:
+        return True, (f"the split-area lawnmowers flown are returned: J {j_flown:.6f} {where}, the optimised team's "
+                      f"{j_plan:.6f}")
+    return False, f"J {where}: the team {j_plan:.6f}, the split-area lawnmowers flown {j_flown:.6f}"
 
 
 def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:
@@ -390,6 +415,14 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         plans[v], exposures[v] = res.plan, plan_exposure(objs[v], res.plan, members[v])
         value = team_miss(prior, exposures)
         notes.append(f"{names[v]}: replanned away from {names[u]}'s path to keep {sep:g} m apart")
+    if flown is not None and any(a is not b for a, b in zip(plans, flown.plans, strict=True)):
+        report(1.0, "judging the team against the split-area lawnmowers flown, on a grid that resolves the cameras")
+        judged = _resolved_guard(mission, plans, flown)
+        if judged is not None:
+            patterns_better, note = judged
+            notes.append(note)
+            if patterns_better:
+                plans, exposures, value = list(flown.plans), list(flown.exposures), flown.objective
     report(1.0, "certifying separation")
     pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
     elapsed = time.perf_counter() - t0
