@@ -4,11 +4,13 @@
   ``<cpu s>\\t<wall s>\\t<xdist group>\\t<nodeid>`` to that file: CPU of this process and of the
   children it waited for, over setup, call and teardown. `make test` is CPU-bound on two
   cores, so CPU, not wall time on a busy machine, says which tests to make cheaper.
-- ``python -m tests.cpu_meter REPORT`` sums the wall seconds per xdist group into
-  ``tests/durations.json``. The suite's conftest starts the longest groups first (xdist runs
-  with ``--no-loadscope-reorder``): longest-first keeps a long group from starting last and
-  leaving the other workers idle while it finishes. The file only orders the groups; a stale or
-  missing entry costs time, never a result.
+- ``python -m tests.cpu_meter REPORT`` writes each test's wall seconds into ``tests/durations.json``.
+  The suite's conftest starts the longest groups first (xdist runs with ``--no-loadscope-reorder``):
+  longest-first keeps a long group from starting last and leaving the other workers idle while it
+  finishes. A group's length is the sum over the tests of it that this run selected, so `make test`
+  orders its groups by their default-suite tests and `make test-slow` by their slow ones (one
+  vehicle's flight group holds both: 37 s of default tests, 280 s in all). The file only orders
+  the groups; a stale or missing entry costs time, never a result.
 """
 
 from __future__ import annotations
@@ -41,12 +43,16 @@ def group_of(item: pytest.Item) -> str:
 
 
 def longest_groups_first(items: list[pytest.Item]) -> None:
-    """Reorder ``items`` in place: groups by their measured duration, longest first (stable within a group)."""
+    """Reorder ``items`` in place: groups by the measured duration of their tests among ``items``, longest
+    first (stable within a group). A group none of whose tests the file knows takes the file's entry for the
+    group, where it has one."""
     known: dict[str, float] = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
-    counts: dict[str, int] = defaultdict(int)
+    tests: dict[str, list[float | None]] = defaultdict(list)
     for item in items:
-        counts[group_of(item)] += 1
-    estimate = {g: known.get(g, DEFAULT_TEST_S * n) for g, n in counts.items()}
+        tests[group_of(item)].append(known.get(item.nodeid))
+    estimate = {g: (sum(DEFAULT_TEST_S if s is None else s for s in seconds)
+                    if any(s is not None for s in seconds) else known.get(g, DEFAULT_TEST_S * len(seconds)))
+                for g, seconds in tests.items()}
     items.sort(key=lambda item: -estimate[group_of(item)])
 
 
@@ -63,23 +69,25 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         fh.write(line)
 
 
-def write_durations(report: Path) -> dict[str, float]:
-    """Sum a report's wall seconds per group into :data:`DURATIONS` (rounded to 0.1 s). The groups
-    the report does not hold keep their entries: a run of `make test` leaves the slow groups'."""
-    wall: dict[str, float] = defaultdict(float)
-    for line in report.read_text().splitlines():
-        fields = line.split("\t")
-        if len(fields) == 4:
-            wall[fields[2]] += float(fields[1])
+def write_durations(*reports: Path) -> dict[str, float]:
+    """Each test's wall seconds in ``reports`` into :data:`DURATIONS` (rounded to 0.01 s; a test run twice, a
+    rerun, keeps its last). The tests the reports do not hold keep their entries: a run of `make test` leaves
+    the slow tests'."""
+    wall: dict[str, float] = {}
+    for report in reports:
+        for line in report.read_text().splitlines():
+            fields = line.split("\t")
+            if len(fields) == 4:
+                wall[fields[3]] = round(float(fields[1]), 2)
     known: dict[str, float] = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
-    merged = {**known, **{g: round(s, 1) for g, s in wall.items()}}
-    table = dict(sorted(merged.items(), key=lambda kv: -kv[1]))
-    DURATIONS.write_text(json.dumps(table, indent=1) + "\n")
+    merged = {**{k: v for k, v in known.items() if "::" in k}, **wall}
+    table = dict(sorted(merged.items()))
+    DURATIONS.write_text(json.dumps(table, indent=0) + "\n")
     return table
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
-        sys.exit("usage: python -m tests.cpu_meter REPORT.tsv  (a GCS_CPU_REPORT of a quiet run of the suite)")
-    groups = write_durations(Path(sys.argv[1]))
-    print(f"{DURATIONS}: {len(groups)} groups, {sum(groups.values()):.0f} s in all")
+    if len(sys.argv) < 2:
+        sys.exit("usage: python -m tests.cpu_meter REPORT.tsv [REPORT.tsv ...]  (GCS_CPU_REPORTs of quiet runs of the suites)")
+    tests = write_durations(*(Path(a) for a in sys.argv[1:]))
+    print(f"{DURATIONS}: {len(tests)} tests, {sum(tests.values()):.0f} s in all")

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -121,7 +121,8 @@ def plan_with_patterns(
 
 @dataclass(frozen=True)
 class Judgement:
-    """The optimised plan's and the pattern's J on a grid that resolves the camera, and where that is."""
+    """The optimised plan's and the pattern's J on a grid that resolves the camera, and where that is (for a team:
+    the team's J and the patterns' it is judged against)."""
 
     plan: float
     pattern: float
@@ -135,13 +136,21 @@ class Judgement:
 def resolved_judgement(mission: Mission, plan: Pieces, pattern: Pieces) -> Judgement | None:
     """Both J on the mission resolved to ``JUDGE_PER_RANGE`` nodes per camera range, or None when the mission's own
     grid and samples are as fine."""
+    return resolved_team_judgement(mission, [plan], [pattern])
+
+
+def resolved_team_judgement(mission: Mission, plans: Sequence[Pieces], patterns: Sequence[Pieces]) -> Judgement | None:
+    """:func:`resolved_judgement` of a team: J that every camera misses, of the optimised ``plans`` and of the
+    ``patterns`` (one per vehicle each), on the mission resolved to ``JUDGE_PER_RANGE`` nodes per camera range;
+    None when the mission's own grid and samples are as fine."""
     res = resolution(mission, per_range=JUDGE_PER_RANGE)
     if res.resolved:
         return None
     fine = resolved_mission(mission, res)
-    j_plan, j_pattern = (resolved_miss(mission, [CompositeTrajectory.from_pieces(list(p))], resolved=fine)
-                         for p in (plan, pattern))
-    where = f"on a grid that resolves the camera ({res.cell_m:.3g} m nodes, {res.step_m:.3g} m between samples)"
+    j_plan, j_pattern = (resolved_miss(mission, [CompositeTrajectory.from_pieces(list(p)) for p in team], resolved=fine)
+                         for team in (plans, patterns))
+    cameras = "camera" if len(plans) == 1 else "cameras"
+    where = f"on a grid that resolves the {cameras} ({res.cell_m:.3g} m nodes, {res.step_m:.3g} m between samples)"
     return Judgement(j_plan, j_pattern, where)
 
 

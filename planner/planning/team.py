@@ -72,10 +72,9 @@ from planner.patterns.team_split import (
     team_regions,
 )
 from planner.planning.ladder import candidate_plan_file, plan_mission
-from planner.planning.pattern_guard import JUDGE_PER_RANGE
+from planner.planning.pattern_guard import resolved_team_judgement
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
-from planner.program.resolved import resolution, resolved_miss, resolved_mission
 from planner.program.team_objective import others_weights, pose_exposure, team_miss
 
 Progress = Callable[[float, str], None]
@@ -238,21 +237,17 @@ def _pattern_layouts(ranked: tuple[SplitLayout, ...], tries: int) -> list[SplitL
 
 def _resolved_guard(mission: Mission, plans: list[PlanFile], flown: SplitPatternTeam) -> tuple[bool, str] | None:
     """Where the mission's grid or samples do not resolve the cameras, the optimised team and the flown split-area
-    lawnmowers judged on a grid that does (``JUDGE_PER_RANGE``, as the single-vehicle guard judges): whether the
-    patterns are better there, and a note naming both J; None on a resolved mission.
+    lawnmowers judged on a grid that does (:func:`resolved_team_judgement`, as the single-vehicle guard judges):
+    whether the patterns are better there, and a note naming both J; None on a resolved mission.
     The team's rounds compare J on the mission's grid, where threading samples through the nodes pays (a team of
     four on the 1 km² wide mission: 0.327 on its 20 m grid, 0.373 resolved, against the flown patterns' 0.360)."""
-    res = resolution(mission, per_range=JUDGE_PER_RANGE)
-    if res.resolved:
+    judged = resolved_team_judgement(mission, [p.pieces() for p in plans], [p.pieces() for p in flown.plans])
+    if judged is None:
         return None
-    fine = resolved_mission(mission, res)
-    j_plan = resolved_miss(mission, [p.trajectory() for p in plans], resolved=fine)
-    j_flown = resolved_miss(mission, [p.trajectory() for p in flown.plans], resolved=fine)
-    where = f"on a grid that resolves the cameras ({res.cell_m:.3g} m nodes, {res.step_m:.3g} m between samples)"
-    if j_flown < j_plan:
-        return True, (f"the split-area lawnmowers flown are returned: J {j_flown:.6f} {where}, the optimised team's "
-                      f"{j_plan:.6f}")
-    return False, f"J {where}: the team {j_plan:.6f}, the split-area lawnmowers flown {j_flown:.6f}"
+    if judged.pattern < judged.plan:
+        return True, (f"the split-area lawnmowers flown are returned: J {judged.pattern:.6f} {judged.where}, the "
+                      f"optimised team's {judged.plan:.6f}")
+    return False, f"J {judged.where}: the team {judged.plan:.6f}, the split-area lawnmowers flown {judged.pattern:.6f}"
 
 
 def _too_close(plans: list[PlanFile], v: int, plan: PlanFile, sep: float) -> list[int]:

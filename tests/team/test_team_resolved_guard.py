@@ -3,8 +3,9 @@
 On the 1 km² wide team mission (20 m nodes, 20 m between samples under a 40 m camera) the flown
 split-area lawnmowers of the idealised ranking's first layout (lanes closer than a turn's
 diameter: J 0.54 on the mission's grid) are far worse than the best of the layouts
-``split_pattern_team`` flies (0.48): the guard must say so on the resolved grid, both ways round,
-and stay out of a mission whose own grid resolves the cameras.
+``split_pattern_team`` flies (0.48): the team's judgement (``resolved_team_judgement``, which ``plan_team``'s last step
+reads) must say so on the resolved grid, both ways round, and stay out of a mission whose own grid resolves the
+cameras.
 """
 
 from __future__ import annotations
@@ -16,9 +17,7 @@ from team_support import team_data
 
 from planner.formats import parse_mission
 from planner.patterns import split_lawnmowers
-from planner.planning import split_pattern_team
-from planner.planning.pattern_guard import JUDGE_PER_RANGE
-from planner.planning.team import _resolved_guard
+from planner.planning import JUDGE_PER_RANGE, resolved_team_judgement, split_pattern_team
 from planner.program import resolution, resolved_mission
 
 
@@ -34,25 +33,29 @@ def flown():
     return mission, best, first
 
 
+def _pieces(team) -> list:
+    return [p.pieces() for p in team.plans]
+
+
 def test_a_team_worse_than_the_flown_patterns_where_the_grid_resolves_the_cameras_gives_way_to_them(flown) -> None:
     mission, best, first = flown
-    judged = _resolved_guard(mission, list(first.plans), best)
+    judged = resolved_team_judgement(mission, _pieces(first), _pieces(best))
     assert judged is not None
-    patterns_better, note = judged
-    assert patterns_better, note
-    assert note.startswith("the split-area lawnmowers flown are returned") and "5 m nodes" in note
+    assert judged.pattern < judged.plan, judged.note
+    assert "resolves the cameras (5 m nodes, 5 m between samples)" in judged.where
 
 
 def test_a_team_better_than_the_flown_patterns_is_kept_and_both_j_are_noted(flown) -> None:
     mission, best, first = flown
-    judged = _resolved_guard(mission, list(best.plans), first)
+    judged = resolved_team_judgement(mission, _pieces(best), _pieces(first))
     assert judged is not None
-    patterns_better, note = judged
-    assert not patterns_better, note
-    assert "the team 0." in note and "the split-area lawnmowers flown 0." in note
+    assert judged.plan < judged.pattern, judged.note
+    # the judgement's J of one team is J of its flights on the resolved grid, whichever side it is on
+    again = resolved_team_judgement(mission, _pieces(first), _pieces(best))
+    assert again is not None and (again.plan, again.pattern) == pytest.approx((judged.pattern, judged.plan), abs=1e-12)
 
 
 def test_a_mission_whose_grid_resolves_the_cameras_is_not_judged_again(flown) -> None:
     mission, best, first = flown
     fine = resolved_mission(mission, resolution(mission, per_range=JUDGE_PER_RANGE))
-    assert _resolved_guard(fine, list(first.plans), best) is None
+    assert resolved_team_judgement(fine, _pieces(first), _pieces(best)) is None
