@@ -132,8 +132,11 @@ def test_takeoff_and_planned_plan(vehicle, plans, tmp_path):
     # the on-time bound is looser here; benchmarks/bench_sitl.py measures it at real time. A
     # miss that a measured gap explains is flown again (sitl_fixtures/stalls.py).
     speed = float(trajectory.speed(np.linspace(0.0, trajectory.duration_s, 1001)).max())
+    # a miss names the plan clock's account of the flight too (whether it fell back to wall time, and where)
+    detail = {"tracking": tr, "plan_clock": report.options.get("plan_clock"), "wall_s": report.duration_wall_s,
+              "overruns": report.stream_overruns, "events": [(round(e.time_s, 2), e.kind) for e in report.events]}
     for what, value, bound_m in (("path p95", tr.path_p95_m, 1.5), ("p95", tr.p95_m, 2.0 * vehicle.time_scale ** 0.5)):
-        meter.check_timing(f"tracking {what} (m)", value, below=bound_m, detail=tr,
+        meter.check_timing(f"tracking {what} (m)", value, below=bound_m, detail=detail,
                            explain_s=tracking_gap_s(bound_m, speed_m_s=speed, time_scale=vehicle.time_scale))
     end = plans["out"].trajectory().position(np.array([plans["out"].duration_s]))[0]
     pos = link.state.position_ned_m
