@@ -17,6 +17,13 @@ from sitl_fixtures import real_sitl
 SITL_DIR = Path(os.environ.get("GCS_SITL_DIR", Path(__file__).resolve().parents[1].parent / "shared" / "sitl"))
 
 
+# the slow suite's flights that keep several simulators busy at a speed-up for minutes (the 10-minute tracking
+# flights, the team of three): one xdist group, so they fly one after another. Side by side on this 2-core
+# machine (2026-12-24, ci39 and ci40) they were five simulators at once, and both 10-minute flights' first
+# attempts missed 100-133 s in on simulator-clock stalls of 300-486 ms, each rerun costing its whole flight.
+HEAVY_SITL_GROUP = "sitl-heavy"
+
+
 def require_sitl(*flavors: str, sitl_dir: Path = SITL_DIR) -> None:
     """Skip the calling test, saying which build is missing, unless every SITL of ``flavors``
     ("px4", "ardupilot") is under ``sitl_dir``; a failure under ``GCS_REQUIRE_SITL=1``."""

@@ -31,7 +31,7 @@ from pymavlink import mavutil
 from planner import load_plan
 from sitl_fixtures import real_sitl
 from sitl_fixtures.stalls import Gap, MachineStalled, StallMeter, simulator_lag_gap, tracking_gap_s
-from tests.real_sitl import SITL_DIR, require_sitl
+from tests.real_sitl import HEAVY_SITL_GROUP, SITL_DIR, require_sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
@@ -40,8 +40,8 @@ GCS = Path(sys.executable).with_name("gcs")
 CROSS_P95_M, ONTIME_P95_M = 1.0, 1.5
 SPEEDUP = {"px4": 2.0, "ardupilot": 4.0}
 
-# the two autopilots fly at once (PX4 SIH at speed-up 2 takes about 6 minutes of it)
-pytestmark = pytest.mark.xdist_spread("flavor")
+# the two autopilots fly one after the other, with the SITL team flights (tests/real_sitl.HEAVY_SITL_GROUP)
+pytestmark = pytest.mark.xdist_group(HEAVY_SITL_GROUP)
 
 
 def _simulator_stall(tlog: Path, speedup: float) -> Gap | None:

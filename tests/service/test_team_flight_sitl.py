@@ -40,11 +40,12 @@ from gcs.cli.demo_cmd import scenario_mission
 from gcs.link import LocalTangentPlane
 from sitl_fixtures import real_sitl
 from tests.flight.relay import UdpRelay
+from tests.real_sitl import HEAVY_SITL_GROUP
 
 # Each PX4 flies LOCAL_NED setpoints about its own home (gcs.link Flavor.setpoints_about_home): with
 # GLOBAL_RELATIVE_ALT ones, PX4 v1.15 SIH held its height 0.7-4 m off the commanded height above home,
 # so its at-start check never passed (this test was a strict xfail until then)
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("service-team-sitl")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group(HEAVY_SITL_GROUP)]
 
 API = "/api/v1"
 ORIGIN = {"lat_deg": 45.0, "lon_deg": 7.0, "alt_m": 0.0}
