@@ -67,7 +67,9 @@ def test_the_imported_mission_plans_a_certified_curve_inside_the_polygon(tmp_pat
     proc, out = imported(tmp_path, "area.geojson", "--duration", "30")
     assert proc.returncode == 0, proc.stderr
     body = json.loads(out.read_text())
-    body["planner"]["time_budget_s"] = 15.0  # time for a certified plan on a busy machine too
+    # the solve converges in about 5 s alone; the budget only bounds a busy machine (ci41: at 15 s it stopped
+    # with a plan 7 mm/s over v_max, not certified)
+    body["planner"]["time_budget_s"] = 60.0
     out.write_text(json.dumps(body))
     plan_path = tmp_path / "plan.json"
     planned = gcs("plan", str(out), "-o", str(plan_path), "--quiet")
