@@ -9,6 +9,7 @@ saying why; ``GCS_REQUIRE_POSTGRES=1`` (CI) turns that skip into a failure.
 The PostgreSQL half is marked ``slow`` (``make test-slow``, run by CI) unless the test is
 marked ``both_backends``: one whose behaviour depends on the database (persistence,
 migrations, faults, fuzzing, restarts, input limits) runs on both in the default run.
+``running_app`` is the app of each backend the fuzz tests send to, its lifespan running for the module.
 """
 
 from __future__ import annotations
@@ -19,14 +20,30 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from _pytest.mark.expression import Expression
 from fastapi.testclient import TestClient
 from postgres_server import PostgresServer, PostgresUnavailable
-from service_helpers import AUTH, BACKENDS, TOKEN
+from service_helpers import AUTH, BACKENDS, TOKEN, planned_mission, small_mission
 
 from gcs.api.main import create_app
 from gcs.settings import Settings
 
 HERE = Path(__file__).resolve().parent
+
+
+# files all of whose tests are slow and whose collection is dear (schemathesis builds its boundary
+# cases when it collects): not collected where ``-m`` would deselect every test of theirs anyway
+SLOW_ONLY_FILES = {"test_fuzz_more.py": {"slow", "both_backends", "xdist_spread"}}
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """Skip collecting a ``SLOW_ONLY_FILES`` file when ``-m`` selects none of its tests (their marks
+    are the file's: ``-m "not slow"``, `make test`); otherwise leave it to pytest."""
+    marks = SLOW_ONLY_FILES.get(collection_path.name)
+    expression = config.getoption("markexpr")
+    if marks is None or not expression or collection_path.parent != HERE:
+        return None
+    return None if Expression.compile(expression).evaluate(lambda name, /, **_: name in marks) else True
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects
@@ -99,3 +116,17 @@ def client(settings: Settings) -> Any:
     """Sends the operator token (every scope) unless a request replaces its Authorization."""
     with TestClient(create_app(settings), headers=AUTH) as c:
         yield c
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def running_app(request, tmp_path_factory):
+    """The app with its lifespan running, once per backend (SQLite file, PostgreSQL database)."""
+    tmp = tmp_path_factory.mktemp("fuzz")
+    if request.param == "sqlite":
+        db_url = f"sqlite:///{tmp / 'gcs.db'}"
+    else:
+        db_url = request.getfixturevalue("postgres_server").new_database()
+    app = create_app(Settings(db_url=db_url, data_dir=tmp / "data", api_token=TOKEN, plan_executor="thread"))
+    with TestClient(app, headers=AUTH) as client:
+        planned_mission(client, small_mission())  # mission 1 exists, with a plan and a map
+        yield client
