@@ -25,10 +25,13 @@ SLOW_XDIST := -n $(SLOW_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 .PHONY: install demo test test-slow test-all lint typecheck
 
+# pip compiles the byte-code of what it installs on one core (37 s of the 71 s install on this 2-core
+# machine); compileall does the same files on every core (21 s), before any test process needs them.
 $(BIN)/gcs: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet --no-compile -e '.[dev]'
+	$(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 	touch $(BIN)/gcs
 
 install: $(BIN)/gcs
