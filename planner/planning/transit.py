@@ -5,8 +5,10 @@ through a visibility graph of the obstacles grown by the safety distance (and a 
 kept inside the area, then flies it as C2 Bernstein segments of degree :data:`DEGREE`:
 
 - a braking segment first when the vehicle is moving (its velocity to rest, straight on);
-- one rest-to-rest segment per straight leg (velocity and acceleration zero at both
-  ends, so every join is C2 and the turn at a corner is made at rest);
+- per straight leg, from rest to rest (velocity and acceleration zero at both ends, so
+  every join is C2 and the turn at a corner is made at rest): a segment up to the transit's
+  speed, a straight segment on at it and a segment down again, C2 at their joins; a leg
+  too short to reach that speed is one rest-to-rest segment;
 - a last segment from rest to the plan's start state (position, velocity and
   acceleration at t = 0, eq. 2.9 at the end), along a lead-in leg behind the start.
 
@@ -205,6 +207,35 @@ def _leg(q0: np.ndarray, q1: np.ndarray, zero: np.ndarray, t: float) -> np.ndarr
     return _segment(q0, zero, zero, q1, zero, zero, t)
 
 
+# the ramp up to the cruise speed V: its velocity control points are 0, 0, V/2 (four times), V, V, so
+# its speed stays within V, and its acceleration's are at most 3.5 V / t (n (n - 1) / t^2 times V t / 16):
+# the first duration tried, then shortened to what its certified acceleration allows (about 0.8 V / t)
+RAMP_ACCEL_PER_SPEED = 3.5
+
+
+def _leg_pieces(q0: np.ndarray, q1: np.ndarray, speed: float, accel: float,
+                certify_one: Callable[[np.ndarray, float], Bounds]) -> list[tuple[np.ndarray, float]]:
+    """A straight leg from rest at ``q0`` to rest at ``q1``: up to ``speed``, on at it, down again (three
+    pieces, C2 at their joins), or one rest-to-rest piece where the leg is too short to reach ``speed``."""
+    length = float(np.linalg.norm(q1 - q0))
+    u, zero = (q1 - q0) / length, np.zeros(2)
+    def ramp_up(t: float) -> np.ndarray:
+        return _segment(q0, zero, zero, q0 + 0.5 * speed * t * u, speed * u, zero, t)
+
+    up, t_ramp = _fit_time(ramp_up, RAMP_ACCEL_PER_SPEED * speed / accel, speed, accel, certify_one)
+    # its acceleration scales as 1 / t: the shortest ramp within ``accel``, by its certificate
+    up, t_ramp = _fit_time(ramp_up, t_ramp * certify_one(up, t_ramp).accel_max_m_s2 / accel * 1.001, speed, accel,
+                           certify_one)
+    ramp = 0.5 * speed * t_ramp  # metres of each ramp: its mean speed is half the cruise's
+    if 2.0 * ramp < length:
+        a, b = q0 + ramp * u, q1 - ramp * u
+        cruise = a + np.linspace(0.0, 1.0, DEGREE + 1)[:, None] * (b - a)  # evenly spaced: constant velocity
+        down = _segment(b, speed * u, zero, q1, zero, zero, t_ramp)  # the ramp up, run backwards
+        return [(up, t_ramp), (cruise, (length - 2.0 * ramp) / speed), (down, t_ramp)]
+    t0 = max(2.0 * length / speed, 2.0 * math.sqrt(length / accel))
+    return [_fit_time(partial(_leg, q0, q1, zero), t0, speed, accel, certify_one)]
+
+
 def _fit_time(make: Callable[[float], np.ndarray], t0: float, speed: float, accel: float,
               certify_one: Callable[[np.ndarray, float], Bounds]) -> tuple[np.ndarray, float]:
     t = t0
@@ -294,12 +325,8 @@ def plan_transit(
     lead = ps - 0.5 * vs * t_in if vs_norm > 0.05 else ps
     corners = _route(mission, here, lead)
     for q0, q1 in zip(corners[:-1], corners[1:], strict=True):  # a loop over the legs
-        length = float(np.linalg.norm(q1 - q0))
-        if length < 1e-6:
-            continue
-        t0 = max(2.0 * length / speed, 2.0 * math.sqrt(length / accel_m_s2))
-        leg: Callable[[float], np.ndarray] = partial(_leg, q0, q1, zero)
-        pieces.append(_fit_time(leg, t0, speed, accel_m_s2, certify_one))
+        if float(np.linalg.norm(q1 - q0)) >= 1e-6:
+            pieces += _leg_pieces(q0, q1, speed, accel_m_s2, certify_one)
     if vs_norm > 0.05 or float(np.linalg.norm(acs)) > 1e-9:
         pieces.append(_fit_time(lambda t: _segment(lead, zero, zero, ps, vs, acs, t), t_in,
                                 max(speed, vs_norm), max(accel_m_s2, float(np.linalg.norm(acs))) * 3.0,
