@@ -24,6 +24,7 @@ no position on an axis means v_cmd = v_sp there; neither means v_cmd = 0.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -76,20 +77,46 @@ def wrap_pi(angle_rad: float) -> float:
     return math.pi if wrapped == -math.pi else wrapped
 
 
-def _clamp_norm(vec: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
-    norm = float(np.linalg.norm(vec))
-    return vec if norm <= limit or norm == 0.0 else vec * (limit / norm)
+# The law is computed on floats: numpy's per-call cost on 3-vectors made this step most of the fake's CPU
+# (it runs 50 times a simulated second, in every fake of the test suite). NaN axes drop out as
+# ``np.nan_to_num`` has them (NaN -> 0, an infinity -> the largest float of its sign).
+_BIG = sys.float_info.max
+
+
+def _finite(x: float) -> float:
+    if x != x:
+        return 0.0
+    if x == math.inf:
+        return _BIG
+    return -_BIG if x == -math.inf else x
+
+
+def _clamped(x: float, y: float, limit: float) -> tuple[float, float]:
+    """(x, y) scaled down to norm ``limit`` when it is longer."""
+    norm = math.sqrt(x * x + y * y)
+    if norm <= limit or norm == 0.0:
+        return x, y
+    k = limit / norm
+    return x * k, y * k
+
+
+def _command_velocity(body: Body, sp: Setpoint, limits: Limits) -> tuple[float, float, float]:
+    if sp.velocity_ned_m_s is None:
+        vx = vy = vz = 0.0
+    else:
+        vx, vy, vz = (_finite(float(c)) for c in sp.velocity_ned_m_s)
+    if sp.position_ned_m is not None:
+        (px, py, pz), (bx, by, bz) = sp.position_ned_m, body.position_ned_m
+        vx += K_POS_PER_S * _finite(float(px) - float(bx))
+        vy += K_POS_PER_S * _finite(float(py) - float(by))
+        vz += K_POS_PER_S * _finite(float(pz) - float(bz))
+    vx, vy = _clamped(vx, vy, limits.max_speed_m_s)
+    return vx, vy, min(max(vz, -limits.max_climb_m_s), limits.max_descent_m_s)
 
 
 def command_velocity(body: Body, sp: Setpoint, limits: Limits) -> NDArray[np.float64]:
     """The velocity command v_cmd (3,) of the cascaded law, clamped to the speed limits."""
-    v_cmd = np.zeros(3) if sp.velocity_ned_m_s is None else np.nan_to_num(sp.velocity_ned_m_s)
-    if sp.position_ned_m is not None:
-        error = np.nan_to_num(np.asarray(sp.position_ned_m, float) - body.position_ned_m)
-        v_cmd = v_cmd + K_POS_PER_S * error
-    horizontal = _clamp_norm(v_cmd[:2], limits.max_speed_m_s)
-    down = float(np.clip(v_cmd[2], -limits.max_climb_m_s, limits.max_descent_m_s))
-    return np.array([horizontal[0], horizontal[1], down])
+    return np.array(_command_velocity(body, sp, limits))
 
 
 def step(body: Body, sp: Setpoint, limits: Limits, *, dt_s: float, airborne: bool) -> Body:
@@ -103,22 +130,25 @@ def step(body: Body, sp: Setpoint, limits: Limits, *, dt_s: float, airborne: boo
     """
     if not airborne:
         return _unpowered(body, dt_s=dt_s)
-    accel = K_VEL_PER_S * (command_velocity(body, sp, limits) - body.velocity_ned_m_s)
+    cx, cy, cz = _command_velocity(body, sp, limits)
+    vx, vy, vz = (float(c) for c in body.velocity_ned_m_s)
+    ax, ay, az = K_VEL_PER_S * (cx - vx), K_VEL_PER_S * (cy - vy), K_VEL_PER_S * (cz - vz)
     if sp.accel_ned_m_s2 is not None:
-        accel = accel + np.nan_to_num(sp.accel_ned_m_s2)
-    accel = _clamp_norm(accel, limits.max_accel_m_s2)
+        ax, ay, az = (a + _finite(float(f)) for a, f in zip((ax, ay, az), sp.accel_ned_m_s2, strict=True))
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    if norm > limits.max_accel_m_s2:
+        k = limits.max_accel_m_s2 / norm
+        ax, ay, az = ax * k, ay * k, az * k
     # ``accel`` is what the thrust gives (the attitude follows it); the air takes k v of it
-    motion = accel - limits.drag_per_s * np.array([body.velocity_ned_m_s[0], body.velocity_ned_m_s[1], 0.0])
-    velocity = body.velocity_ned_m_s + motion * dt_s
-    horizontal = _clamp_norm(velocity[:2], limits.max_speed_m_s)
-    down = float(np.clip(velocity[2], -limits.max_climb_m_s, limits.max_descent_m_s))
-    velocity = np.array([horizontal[0], horizontal[1], down])
-    position = body.position_ned_m + velocity * dt_s
-    if position[2] > 0.0:
-        position = np.array([position[0], position[1], 0.0])
-        velocity = np.array([velocity[0], velocity[1], min(velocity[2], 0.0)])
+    drag = limits.drag_per_s
+    nx, ny = _clamped(vx + (ax - drag * vx) * dt_s, vy + (ay - drag * vy) * dt_s, limits.max_speed_m_s)
+    nz = min(max(vz + az * dt_s, -limits.max_climb_m_s), limits.max_descent_m_s)
+    px, py, pz = (float(c) for c in body.position_ned_m)
+    px, py, pz = px + nx * dt_s, py + ny * dt_s, pz + nz * dt_s
+    if pz > 0.0:
+        pz, nz = 0.0, min(nz, 0.0)
     yaw, yaw_rate = _yaw_step(body, sp, limits, dt_s=dt_s)
-    return Body(position, velocity, accel, yaw, yaw_rate)
+    return Body(np.array([px, py, pz]), np.array([nx, ny, nz]), np.array([ax, ay, az]), yaw, yaw_rate)
 
 
 def _unpowered(body: Body, *, dt_s: float) -> Body:
@@ -138,7 +168,7 @@ def _yaw_step(body: Body, sp: Setpoint, limits: Limits, *, dt_s: float) -> tuple
     rate = 0.0 if sp.yaw_rate_rad_s is None else sp.yaw_rate_rad_s
     if sp.yaw_rad is not None and math.isfinite(sp.yaw_rad):
         rate = rate + K_YAW_PER_S * wrap_pi(sp.yaw_rad - body.yaw_rad)
-    rate = float(np.clip(rate, -limits.max_yaw_rate_rad_s, limits.max_yaw_rate_rad_s))
+    rate = min(max(rate, -limits.max_yaw_rate_rad_s), limits.max_yaw_rate_rad_s)
     return wrap_pi(body.yaw_rad + rate * dt_s), rate
 
 
