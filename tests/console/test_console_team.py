@@ -40,6 +40,7 @@ from gcs.api.server import ServiceProcess
 pytestmark = pytest.mark.slow  # a headless Chromium and a team flight: make test-slow (CI runs it)
 
 TIME_SCALE = 4.0
+HOLD_AT_PERCENT = 45  # of the 30 s plan: the team is held where no member is near the obstacle
 PX4_PARAMS = {"MPC_XY_VEL_MAX": 17.0, "COM_OF_LOSS_T": 1.0 * TIME_SCALE}
 MEMBERS = {"alpha": "#00a0ff", "bravo": "#ffb000"}  # MEMBER_COLOURS[0:2] in team.js
 API = "/api/v1"
@@ -80,6 +81,12 @@ def table_rows(driver: Any, element_id: str) -> dict[str, str]:
 def member_marker(driver: Any, name: str) -> tuple[float, float] | None:
     found = driver.find_elements("css selector", f".vehicle-arrow.member-{name}")
     return element_center(found[0]) if found else None
+
+
+def member_progress(driver: Any, name: str) -> int:
+    """The percentage of its plan the member's row shows flown (0 before it shows one)."""
+    found = re.search(r"(\d+)%", driver.find_element("css selector", f"#team-members .member-{name}").text)
+    return int(found.group(1)) if found else 0
 
 
 def team_status(driver: Any) -> str:
@@ -198,6 +205,11 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
         wait_for(driver, lambda: all(r.get_attribute("data-status") == "running" for r in
                                      driver.find_elements("css selector", "#team-members .team-member")),
                  "every member running")
+        # held past bravo's pass of the obstacle (8-11 s into the 30 s plan, at about 1.1 m more than the
+        # safety distance from its edge): a member held there brakes straight on, and in ci45 bravo stopped
+        # 0.98 m from the edge, within the 1 m safety distance, where no certified transit takes it back
+        wait_for(driver, lambda: min(member_progress(driver, name) for name in MEMBERS) >= HOLD_AT_PERCENT,
+                 f"every member {HOLD_AT_PERCENT}% through the plan")
         if os.environ.get("GCS_TEAM_SCREENSHOT"):
             Path(os.environ["GCS_TEAM_SCREENSHOT"]).write_bytes(driver.get_screenshot_as_png())
 
