@@ -101,6 +101,7 @@ def _clamped(x: float, y: float, limit: float) -> tuple[float, float]:
 
 
 def _command_velocity(body: Body, sp: Setpoint, limits: Limits) -> tuple[float, float, float]:
+    """The velocity command v_cmd (north, east, down) of the cascaded law, clamped to the speed limits."""
     if sp.velocity_ned_m_s is None:
         vx = vy = vz = 0.0
     else:
@@ -112,11 +113,6 @@ def _command_velocity(body: Body, sp: Setpoint, limits: Limits) -> tuple[float, 
         vz += K_POS_PER_S * _finite(float(pz) - float(bz))
     vx, vy = _clamped(vx, vy, limits.max_speed_m_s)
     return vx, vy, min(max(vz, -limits.max_climb_m_s), limits.max_descent_m_s)
-
-
-def command_velocity(body: Body, sp: Setpoint, limits: Limits) -> NDArray[np.float64]:
-    """The velocity command v_cmd (3,) of the cascaded law, clamped to the speed limits."""
-    return np.array(_command_velocity(body, sp, limits))
 
 
 def step(body: Body, sp: Setpoint, limits: Limits, *, dt_s: float, airborne: bool) -> Body:

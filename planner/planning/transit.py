@@ -219,6 +219,7 @@ def _leg_pieces(q0: np.ndarray, q1: np.ndarray, speed: float, accel: float,
     pieces, C2 at their joins), or one rest-to-rest piece where the leg is too short to reach ``speed``."""
     length = float(np.linalg.norm(q1 - q0))
     u, zero = (q1 - q0) / length, np.zeros(2)
+
     def ramp_up(t: float) -> np.ndarray:
         return _segment(q0, zero, zero, q0 + 0.5 * speed * t * u, speed * u, zero, t)
 
