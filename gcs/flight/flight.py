@@ -517,6 +517,9 @@ class Flight:
             raise PreflightError(f"{what}: {exc}") from None
         b = self.transit.bounds
         clearance = "no obstacles" if b.clearance_min_m is None else f"obstacle clearance {b.clearance_min_m:.2f} m"
+        if b.clearance_min_m is not None and b.clearance_min_m < self.transit.safety_distance_m:
+            clearance += (f" (the vehicle is inside safety_distance_m {self.transit.safety_distance_m:g}: the way "
+                          "leaves straight away, never closer)")
         self._event("transit_planned", f"{self.transit.duration_s:.1f} s, {len(self.transit.waypoints) - 1} legs, "
                     f"certified: {clearance}, speed <= {b.speed_max_m_s:.2f} m/s")
 

@@ -5,6 +5,9 @@ through a visibility graph of the obstacles grown by the safety distance (and a 
 kept inside the area, then flies it as C2 Bernstein segments of degree :data:`DEGREE`:
 
 - a braking segment first when the vehicle is moving (its velocity to rest, straight on);
+- where the vehicle is nearer an obstacle than the graph's margin (a hold braked it there), a
+  straight leg out to the margin's edge; inside the safety distance itself that leg may only
+  lead away: its clearance is never below the vehicle's own (:data:`WAY_OUT_TOL_M`);
 - per straight leg, from rest to rest (velocity and acceleration zero at both ends, so
   every join is C2 and the turn at a corner is made at rest): a segment up to the transit's
   speed, a straight segment on at it and a segment down again, C2 at their joins; a leg
@@ -17,7 +20,9 @@ within the limits. The certificate (:func:`planner.curves.certify.certify_pieces
 gives speed, turn rate (zero on a straight leg; undefined at the stops, where the
 vehicle turns on the spot), acceleration, clearance and in-area for every instant; a
 transit is returned only when the clearance is at least the safety distance and it
-stays in the area, else :class:`TransitError` names the clearance found.
+stays in the area, else :class:`TransitError` names the clearance found. A vehicle
+inside the safety distance (but outside the obstacle) gets a transit whose certified
+clearance is its own less :data:`WAY_OUT_TOL_M`: the way out never brings it closer.
 """
 
 from __future__ import annotations
@@ -41,6 +46,9 @@ from planner.formats.mission import CircleObstacle, Mission
 DEGREE = 8
 MARGIN_M = 1.0  # beyond the safety distance: the graph's edges keep this much more
 EXIT_PUSH_M = 0.05  # a way out of the margin band ends this far inside the free space
+# a way out from inside the safety distance is certified never closer than its start, less this
+# (the certificate's bound is a lower bound: it cannot equal the exact clearance where it starts)
+WAY_OUT_TOL_M = 0.02
 CIRCLE_SIDES = 16
 STRETCH = 1.25
 MAX_STRETCHES = 40
@@ -110,13 +118,17 @@ def _clearance(mission: Mission, shape: BaseGeometry) -> float:
     return min(gaps, default=math.inf)
 
 
-def _way_out(mission: Mission, free: BaseGeometry, reach: BaseGeometry, p: np.ndarray) -> np.ndarray | None:
+def _way_out(mission: Mission, free: BaseGeometry, reach: BaseGeometry, p: np.ndarray, *,
+             inside_safety: bool = False) -> np.ndarray | None:
     """The nearest point of ``free`` from ``p`` when ``p`` is in the margin band: the straight way
     there keeps the safety distance from every obstacle (exact distances, not the graph's
-    polygons). ``None`` when ``p`` is within the safety distance, beyond the reach, or has no
-    straight way out."""
+    polygons). With ``inside_safety``, ``p`` may also be nearer than the safety distance (not
+    inside an obstacle): the way out then keeps ``p``'s own clearance, so it only leads away.
+    ``None`` when ``p`` is too near, beyond the reach, or has no straight way out."""
+    own = _clearance(mission, Point(p))
     safety = float(mission.safety_distance_m)
-    if not reach.covers(Point(p)) or _clearance(mission, Point(p)) < safety:
+    keep = min(safety, own) if inside_safety else safety
+    if not reach.covers(Point(p)) or own < keep or own <= 0.0:
         return None
     _, near = nearest_points(Point(p), free)
     q = np.array(near.coords[0])
@@ -124,25 +136,28 @@ def _way_out(mission: Mission, free: BaseGeometry, reach: BaseGeometry, p: np.nd
     if float(np.linalg.norm(step)) > 1e-9:  # a hair past the boundary, so the graph sees it inside
         q = q + EXIT_PUSH_M * step / float(np.linalg.norm(step))
     way = LineString([p, q])
-    if not (free.covers(Point(q)) and _clearance(mission, way) >= safety):  # reach is convex: p, q in it
+    if not (free.covers(Point(q)) and _clearance(mission, way) >= keep - 1e-9):  # reach is convex: p, q in it
         return None
     return q
 
 
-def _route(mission: Mission, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _route(mission: Mission, a: np.ndarray, b: np.ndarray, vehicle: str = "the vehicle's position") -> np.ndarray:
     """Shortest polyline a -> b clear of the grown obstacles and inside the area (visibility graph).
 
     An end inside the margin band (clear of the safety distance, not of the margin: a vehicle
-    left hovering near an obstacle) is joined by a straight leg to the band's nearest edge."""
+    left hovering near an obstacle) is joined by a straight leg to the band's nearest edge; the
+    vehicle's end (``a``) may be inside the safety distance too, when that leg leads away."""
     free, keep_out = _free(mission)
     ends: list[list[np.ndarray]] = [[], []]
-    for k, (name, p) in enumerate((("the vehicle's position", a), ("the plan's start", b))):
+    for k, (name, p) in enumerate(((vehicle, a), ("the plan's start", b))):
         if free.covers(Point(p)):
             continue
-        out = _way_out(mission, free, _reach(mission), p)
+        out = _way_out(mission, free, _reach(mission), p, inside_safety=k == 0)
         if out is None:
-            raise TransitError(f"no certified transit: {name} {np.round(p, 2).tolist()} is within the obstacle "
-                               f"clearance (safety_distance_m {mission.safety_distance_m:g}) or more than "
+            where = ("is inside an obstacle or has no straight way out of the obstacle clearance" if k == 0
+                     else "is within the obstacle clearance")
+            raise TransitError(f"no certified transit: {name} {np.round(p, 2).tolist()} {where} "
+                               f"(safety_distance_m {mission.safety_distance_m:g}) or is more than "
                                f"{TRANSIT_REACH_M:g} m from the area")
         ends[k] = [p]
         if k == 0:
@@ -324,7 +339,7 @@ def plan_transit(
             break
         t_in *= 0.7
     lead = ps - 0.5 * vs * t_in if vs_norm > 0.05 else ps
-    corners = _route(mission, here, lead)
+    corners = _route(mission, here, lead, "the vehicle's position" if here is p else "where the vehicle's braking ends")
     for q0, q1 in zip(corners[:-1], corners[1:], strict=True):  # a loop over the legs
         if float(np.linalg.norm(q1 - q0)) >= 1e-6:
             pieces += _leg_pieces(q0, q1, speed, accel_m_s2, certify_one)
@@ -337,9 +352,13 @@ def plan_transit(
     worst, _ = certify_pieces(pieces, hull_degree=2 * DEGREE - 2, circles=circles, polygons=polygons, area=None)
     clearance = worst.clearance_min_m
     safety = float(mission.safety_distance_m)
-    if clearance is not None and clearance < safety:
+    # a vehicle inside the safety distance may only leave: never closer than where it (or its braking) is
+    own = min(_clearance(mission, Point(p)), _clearance(mission, Point(here)))
+    floor = safety if own >= safety else own - WAY_OUT_TOL_M
+    if clearance is not None and clearance < floor:
+        below = f"safety_distance_m {safety:g}" if floor == safety else f"the vehicle's own clearance {own:.2f} m"
         raise TransitError(f"no certified transit: its certified obstacle clearance {clearance:.2f} m is below "
-                           f"safety_distance_m {safety:g}")
+                           f"{below}")
     turn_max = math.radians(float(mission.limits.turn_rate_max_deg_s))
     if worst.turn_rate_max_rad_s is not None and worst.turn_rate_max_rad_s > turn_max + 1e-9:
         raise TransitError(f"no certified transit: its turn rate {math.degrees(worst.turn_rate_max_rad_s):.1f} deg/s "

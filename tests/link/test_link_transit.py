@@ -110,8 +110,9 @@ def test_the_transit_goes_round_the_obstacle_keeping_the_safety_distance(flavor,
 
 def test_no_certified_transit_refuses_to_take_off_naming_the_clearance(far_side, make_fake, make_link) -> None:
     mission, trajectory = far_side
-    # the vehicle's home 0.5 m from the circle: inside the safety distance
-    near = parse_mission({**MISSION, "obstacles": [{"kind": "circle", "center_m": [-30.5, 0.0], "radius_m": 30}],
+    # the vehicle's home 0.5 m inside the circle (a home inside the safety distance but outside the
+    # obstacle gets a way out, tests/planner/test_transit.py)
+    near = parse_mission({**MISSION, "obstacles": [{"kind": "circle", "center_m": [-29.5, 0.0], "radius_m": 30}],
                           "safety_distance_m": 1.0})
     fake = make_fake("px4", time_scale=TIME_SCALE)
     link = make_link(fake)

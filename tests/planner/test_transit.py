@@ -9,6 +9,8 @@ import pytest
 
 from planner import TransitError, load_mission, plan_mission, plan_transit
 
+WAY_OUT_TOL_M = 0.02  # planner.planning.transit's: a way out is certified within this of the vehicle's own clearance
+
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 
 
@@ -52,10 +54,45 @@ def test_an_airborne_vehicle_brakes_before_the_way_round(scenario2) -> None:
     assert transit.bounds.clearance_min_m >= mission.safety_distance_m
 
 
-def test_a_vehicle_inside_the_obstacle_clearance_gets_no_transit_naming_it(scenario2) -> None:
+@pytest.mark.parametrize(("gap", "velocity", "where"), [
+    (-0.5, None, "the vehicle's position"),  # inside the circle
+    (0.5, (0.0, 1.0), "where the vehicle's braking ends"),  # braking on 0.5 m, to the circle's edge
+])
+def test_a_vehicle_inside_an_obstacle_gets_no_transit_naming_it(scenario2, gap, velocity, where) -> None:
     mission, start = scenario2
-    with pytest.raises(TransitError, match="obstacle clearance.*safety_distance_m 1"):
-        plan_transit(mission, np.array([100.0, 79.5]), start)  # 0.5 m from the circle
+    cx, cy, r = mission.circles()[0]
+    v = None if velocity is None else np.array(velocity)
+    with pytest.raises(TransitError, match=f"{where} .* is inside an obstacle .*safety_distance_m 1"):
+        plan_transit(mission, np.array([cx, cy - r - gap]), start, velocity_m_s=v)
+
+
+@pytest.mark.parametrize(("gap", "velocity"), [(0.98, None), (0.3, None), (0.05, None), (0.5, (0.0, -1.0)),
+                                               (0.8, (0.0, 0.4))])
+def test_a_vehicle_held_inside_the_safety_distance_leaves_it_never_closer_than_it_is(
+        scenario2, gap, velocity) -> None:
+    """A hold braked the vehicle into the safety distance (1 m) of the circle: its way to the start leaves
+    straight away from it. By dense sampling it is never closer than where it is (or, still drifting
+    towards the circle, where its braking ends) and keeps the safety distance once out; the certified
+    clearance is within WAY_OUT_TOL_M of that nearest point."""
+    mission, start = scenario2
+    cx, cy, r = mission.circles()[0]
+    here = np.array([cx, cy - r - gap])
+    v = None if velocity is None else np.array(velocity)
+    transit = plan_transit(mission, here, start, velocity_m_s=v)
+    b = transit.bounds
+    traj = transit.trajectory
+    p = traj.position(np.linspace(0.0, transit.duration_s, 20000))
+    gaps = np.hypot(p[:, 0] - cx, p[:, 1] - cy) - r
+    nearest = int(np.argmin(gaps))
+    out = int(np.argmax(gaps >= mission.safety_distance_m))
+    assert gaps[nearest] - WAY_OUT_TOL_M <= b.clearance_min_m <= gaps[nearest] + 1e-6
+    if v is None or v[1] < 0:  # at rest or moving away: never closer than it is
+        assert gaps[nearest] >= gap - 1e-9
+    assert nearest < out and np.all(np.diff(gaps[nearest:out + 1]) >= -1e-9)  # from the nearest point, only away
+    assert gaps[out:].min() >= mission.safety_distance_m - 1e-6
+    assert b.speed_max_m_s <= mission.limits.v_max_m_s + 1e-9
+    np.testing.assert_allclose(traj.position(np.array([0.0]))[0], here, atol=1e-9)
+    np.testing.assert_allclose(traj.position(np.array([transit.duration_s]))[0], start[0], atol=1e-6)
 
 
 @pytest.mark.parametrize("velocity", [None, (0.0, 1.0)])
