@@ -33,18 +33,29 @@ def plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 RUNS = 2  # each closed-loop run replans over the whole flight (a few s of CPU): the schema needs two,
 # and two split over two processes give one each
+# a replan due every 10 s of the 30 s flight, not every 4 s (the default): two or three replans a run
+# where six take 2.5 s of CPU, and still replans to count, time and reproduce
+REPLAN_EVERY_S = 10.0
 
 
-def simulate(plan_path: Path, out: Path, *extra: str) -> dict:
+@pytest.fixture(scope="module")
+def replan_settings(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("cl-settings") / "replan.json"
+    path.write_text(json.dumps({"period_s": REPLAN_EVERY_S}))
+    return path
+
+
+def simulate(plan_path: Path, out: Path, settings: Path, *extra: str) -> dict:
     proc = gcs("simulate", str(SCENARIOS / "detection-2-beta.json"), str(plan_path), "--runs", str(RUNS),
-               "--target", "prior", "--seed", "5", "--closed-loop", "-o", str(out), *extra)
+               "--target", "prior", "--seed", "5", "--closed-loop", "--replan-settings", str(settings),
+               "-o", str(out), *extra)
     assert proc.returncode == 0, proc.stderr
     assert "closed_loop" in proc.stdout
     return json.loads(out.read_text())
 
 
-def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path) -> None:
-    result = simulate(plan_path, tmp_path / "a.json")
+def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path, replan_settings: Path) -> None:
+    result = simulate(plan_path, tmp_path / "a.json", replan_settings)
     compare = result["compare"]
     for policy in ("closed_loop", "open_loop", "pattern"):
         block = compare[policy]
@@ -62,7 +73,7 @@ def test_compare_schema_and_reproducibility(plan_path: Path, tmp_path: Path) -> 
     assert closed["replans_per_run_mean"] >= 1.0 and closed["replan_time_p95_s"] > 0.0
     assert set(compare["margins"]) == {"closed_minus_open", "open_minus_pattern"}
     # the same seed gives the same figures, also when the runs are split over two processes
-    again = simulate(plan_path, tmp_path / "b.json", "--workers", "2")["compare"]
+    again = simulate(plan_path, tmp_path / "b.json", replan_settings, "--workers", "2")["compare"]
     for policy in ("closed_loop", "open_loop", "pattern"):
         for key in FIGURES:
             assert again[policy][key] == compare[policy][key]
@@ -90,7 +101,7 @@ def test_summary_figures_by_hand() -> None:
     assert m["runs_only_first"] == 1 and m["runs_only_second"] == 0
 
 
-def test_closed_loop_flies_a_composite_plan(tmp_path: Path) -> None:
+def test_closed_loop_flies_a_composite_plan(tmp_path: Path, replan_settings: Path) -> None:
     """A plan file v2 (two C2-joined segments) is flown by all three policies, like a v1 plan."""
     mission = json.loads((SCENARIOS / "detection-2-beta.json").read_text())
     mission["planner"].update({"segments": 2, "grid_points": 21, "time_samples": 21, "elevation_degree": 20,
@@ -102,7 +113,7 @@ def test_closed_loop_flies_a_composite_plan(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert len(json.loads(plan.read_text())["segments"]) == 2
     proc = gcs("simulate", str(mission_path), str(plan), "--runs", "2", "--target", "prior", "--seed", "5",
-               "--closed-loop", "-o", str(tmp_path / "r.json"))
+               "--closed-loop", "--replan-settings", str(replan_settings), "-o", str(tmp_path / "r.json"))
     assert proc.returncode == 0, proc.stderr
     compare = json.loads((tmp_path / "r.json").read_text())["compare"]
     assert compare["closed_loop"]["runs"] == 2 and compare["open_loop"]["runs"] == 2
