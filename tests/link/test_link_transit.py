@@ -123,6 +123,31 @@ def test_no_certified_transit_refuses_to_take_off_naming_the_clearance(far_side,
     assert not fake.state.armed
 
 
+@pytest.mark.slow  # a whole flight, for a path the planner's tests check curve by curve: make test-slow
+def test_a_vehicle_inside_the_safety_distance_leaves_straight_away_and_flies_the_plan(
+        far_side, make_fake, make_link) -> None:
+    """The vehicle's home 0.5 m from the circle's edge (as a hold braking into the safety distance leaves a
+    vehicle): the flight is not refused; its transit's certified clearance is that 0.5 m (less 2 cm), the way
+    out leads away, and the vehicle as truly flown never comes closer than it stood, less what it strayed."""
+    mission, trajectory = far_side
+    gap, safety = 0.5, 1.0
+    near = parse_mission({**MISSION, "obstacles": [{"kind": "circle", "center_m": [-30.0 - gap, 0.0], "radius_m": 30}],
+                          "safety_distance_m": safety})
+    fake = make_fake("px4", time_scale=TIME_SCALE)
+    link = make_link(fake)
+    with _Truth(fake) as truth:
+        report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
+                          mission=near, transit_planner=functools.partial(plan_transit, near))
+    assert report.outcome == "completed", report.message
+    transit = report.options["transit"]
+    assert gap - 0.02 <= transit["clearance_min_m"] <= gap + 1e-6
+    planned = next(e.detail for e in report.events if e.kind == "transit_planned")
+    assert "inside safety_distance_m 1" in planned and "leaves straight away" in planned
+    xy = np.array(truth.xy)
+    flown_m = float((np.hypot(xy[:, 0] + 30.0 + gap, xy[:, 1]) - 30.0).min())
+    assert flown_m >= gap - report.tracking.path_max_m - PATH_SAMPLING_SLACK_M, (flown_m, report.tracking)
+
+
 @pytest.mark.parametrize("on_tracking", ["hold", "slow"])
 def test_a_plan_the_airframe_cannot_follow_ends_tracking_exceeded_naming_the_error(
         on_tracking, far_side, make_fake, make_link) -> None:
