@@ -206,8 +206,9 @@ def test_console_draws_a_team_plan_and_flies_the_team(tmp_path, make_fake):
                                      driver.find_elements("css selector", "#team-members .team-member")),
                  "every member running")
         # held past bravo's pass of the obstacle (8-11 s into the 30 s plan, at about 1.1 m more than the
-        # safety distance from its edge): a member held there brakes straight on, and in ci45 bravo stopped
-        # 0.98 m from the edge, within the 1 m safety distance, where no certified transit takes it back
+        # safety distance from its edge): a member held there brakes straight on (in ci45 bravo stopped 0.98 m
+        # from the edge) and its resume first leaves the safety distance straight away, a path
+        # tests/link/test_link_transit.py flies; here the hold and resume of the whole team are the point
         wait_for(driver, lambda: min(member_progress(driver, name) for name in MEMBERS) >= HOLD_AT_PERCENT,
                  f"every member {HOLD_AT_PERCENT}% through the plan")
         if os.environ.get("GCS_TEAM_SCREENSHOT"):
