@@ -18,7 +18,8 @@ from multiprocessing.context import ForkServerContext
 from pathlib import Path
 
 # What a vehicle process and a planning process import before their first job: the vehicle
-# process's link and flight orchestration, adaptive replanning, and the planner.
+# process's link and flight orchestration, adaptive replanning, and the planner with its solver
+# (scipy.optimize, which the planner imports on first use).
 PRELOAD = [
     "gcs.api.fleet.child",
     "gcs.api.flying",
@@ -26,6 +27,7 @@ PRELOAD = [
     "gcs.api.planning",
     "planner.planning",
     "planner.replanning",
+    "scipy.optimize",
 ]
 
 _ctx: ForkServerContext | None = None

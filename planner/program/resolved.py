@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
 
 from planner.formats.mission import GridTarget, Mission, parse_mission
 from planner.program.assemble import objective_for
@@ -105,6 +104,9 @@ def resolved_mission(mission: Mission, res: Resolution | None = None) -> Mission
         values = np.asarray(mission.target.values, dtype=float).reshape(n, n)
         along = np.linspace(0.0, n - 1.0, fine)
         yy, xx = np.meshgrid(along, along, indexing="ij")
+        # imported on use: with the scipy.optimize it pulls in, 0.27 s at the service's start
+        from scipy.interpolate import RegularGridInterpolator
+
         interp = RegularGridInterpolator((np.arange(n), np.arange(n)), values)
         data["target"]["values"] = interp(np.stack([yy.ravel(), xx.ravel()], axis=1)).tolist()
     return parse_mission(data)
