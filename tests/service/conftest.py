@@ -3,7 +3,9 @@ lifespan runs: real database, real job runner, real links).
 
 Every test that takes ``settings`` or ``client`` runs twice: on a temporary SQLite file
 and on a database of a real PostgreSQL server the suite starts itself (``initdb`` and
-``pg_ctl``, see ``postgres_server.py``). Without the binaries the PostgreSQL half skips,
+``pg_ctl``, see ``postgres_server.py``), each a copy of one migrated once per process (the
+start-up migration then finds it at head; ``db_url`` is an empty database, for the
+migrations' own tests). Without the binaries the PostgreSQL half skips,
 saying why; ``GCS_REQUIRE_POSTGRES=1`` (CI) turns that skip into a failure.
 
 The PostgreSQL half is marked ``slow`` (``make test-slow``, run by CI) unless the test is
@@ -15,6 +17,7 @@ migrations, faults, fuzzing, restarts, input limits) runs on both in the default
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,6 +29,8 @@ from postgres_server import PostgresServer, PostgresUnavailable
 from service_helpers import AUTH, BACKENDS, TOKEN, planned_mission, small_mission
 
 from gcs.api.main import create_app
+from gcs.db import migrate
+from gcs.db.engine import make_engine
 from gcs.settings import Settings
 
 HERE = Path(__file__).resolve().parent
@@ -53,7 +58,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         if not item.path.is_relative_to(HERE) or item.get_closest_marker("both_backends"):
             continue
         callspec = getattr(item, "callspec", None)
-        if callspec is not None and callspec.params.get("db_url") == "postgres":
+        if callspec is not None and "postgres" in (callspec.params.get("db_url"), callspec.params.get("migrated_db_url")):
             item.add_marker(pytest.mark.slow)
 
 
@@ -105,9 +110,36 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Any) -> str:
     return server.new_database()
 
 
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A SQLite file migrated to head once per test process."""
+    path = tmp_path_factory.mktemp("sqlite-template") / "gcs.db"
+    engine = make_engine(f"sqlite:///{path}")
+    try:
+        migrate.upgrade(engine)
+    finally:
+        engine.dispose()
+    return path
+
+
+@pytest.fixture(params=BACKENDS)
+def migrated_db_url(request: pytest.FixtureRequest, tmp_path: Any) -> str:
+    """A database with the schema at head, as the service's start-up migration leaves an empty one: a copy
+    of one migrated once per process (the migrations' own tests take ``db_url``, an empty database)."""
+    if request.param == "sqlite":
+        template: Path = request.getfixturevalue("sqlite_template")
+        path = tmp_path / "gcs.db"
+        for suffix in ("", "-wal", "-shm"):  # the journal's files too, where closing left any
+            if Path(f"{template}{suffix}").exists():
+                shutil.copyfile(f"{template}{suffix}", f"{path}{suffix}")
+        return f"sqlite:///{path}"
+    server: PostgresServer = request.getfixturevalue("postgres_server")
+    return server.migrated_database()
+
+
 @pytest.fixture
-def settings(tmp_path: Any, db_url: str) -> Settings:
-    return Settings(db_url=db_url, data_dir=tmp_path / "data",
+def settings(tmp_path: Any, migrated_db_url: str) -> Settings:
+    return Settings(db_url=migrated_db_url, data_dir=tmp_path / "data",
                     api_token=TOKEN, plan_executor="thread", stream_interval_s=0.1)
 
 

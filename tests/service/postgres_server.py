@@ -69,6 +69,7 @@ class PostgresServer:
         self.base = Path(tempfile.mkdtemp(prefix="gcs-pg-"))
         self.data = self.base / "data"
         self._names = itertools.count(1)
+        self._template: str | None = None
         if self._run_as is not None:
             entry = pwd.getpwnam(self._run_as)
             os.chown(self.base, entry.pw_uid, entry.pw_gid)
@@ -104,15 +105,32 @@ class PostgresServer:
     def url(self, database: str = "postgres") -> str:
         return f"postgresql+psycopg://{SUPERUSER}@127.0.0.1:{self.port}/{database}"
 
-    def new_database(self) -> str:
-        """A new empty database; its SQLAlchemy URL."""
+    def new_database(self, *, template: str | None = None) -> str:
+        """A new database, empty or a copy of the database named ``template``; its SQLAlchemy URL."""
         import psycopg
 
         name = f"gcs_test_{next(self._names)}"
+        copy = "" if template is None else f' TEMPLATE "{template}"'
         with psycopg.connect(f"host=127.0.0.1 port={self.port} user={SUPERUSER} dbname=postgres",
                              autocommit=True) as conn:
-            conn.execute(f'CREATE DATABASE "{name}"')
+            conn.execute(f'CREATE DATABASE "{name}"{copy}')
         return self.url(name)
+
+    def migrated_database(self) -> str:
+        """A new database with the service's schema at head: a copy of one migrated the first time
+        (``CREATE DATABASE ... TEMPLATE``), what the service's start-up migration makes of an empty one."""
+        if self._template is None:
+            from gcs.db import migrate
+            from gcs.db.engine import make_engine
+
+            url = self.new_database()
+            engine = make_engine(url)
+            try:
+                migrate.upgrade(engine)
+            finally:
+                engine.dispose()  # a template must have no open connection when it is copied
+            self._template = url.rsplit("/", 1)[1]
+        return self.new_database(template=self._template)
 
     def close(self) -> None:
         if self.running():
