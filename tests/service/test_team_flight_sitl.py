@@ -57,7 +57,9 @@ DONE = ("completed", "failed", "aborted", "held")
 
 def _mission() -> dict[str, Any]:
     """Scenario 2's team of three, in a geodetic frame, at speeds the SITL airframes track closely,
-    planned as the scenario says (60 s budget)."""
+    planned in 15 s: the flight needs a certified team plan, not the scenario's best one (idle, this
+    machine: the 60 s budget stops at 39.7 s, J 0.777, pairs >= 13.4 m apart; 15 s stops at 13.8 s, J
+    0.781, >= 13.1 m; `tests/team` checks the planning)."""
     d = copy.deepcopy(scenario_mission("team/team-3-detection-2"))
     d["name"] = "team-3-sitl"
     d["frame"] = {"origin": ORIGIN}
@@ -67,6 +69,7 @@ def _mission() -> dict[str, Any]:
     # autopilots track a plan within at every instant (measured at 7 m/s: PX4 SIH 1.15 m for over a
     # second; ArduCopter on its path, 0.23 m p95, but 3-5 m behind it in time)
     d["safety_distance_m"] = 4.0
+    d["planner"]["time_budget_s"] = 15
     return d
 
 
