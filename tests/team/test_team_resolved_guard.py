@@ -2,8 +2,8 @@
 
 On the 1 km² wide team mission (20 m nodes, 20 m between samples under a 40 m camera) the flown
 split-area lawnmowers of the idealised ranking's first layout (lanes closer than a turn's
-diameter: J 0.54 on the mission's grid) are far worse than the best of the layouts
-``split_pattern_team`` flies (0.48): the team's judgement (``resolved_team_judgement``, which ``plan_team``'s last step
+diameter: J 0.54 on the mission's grid) are far worse than the best-ranked layout with lanes one
+camera half width apart (0.47, the best of the layouts ``split_pattern_team`` flies): the team's judgement (``resolved_team_judgement``, which ``plan_team``'s last step
 reads) must say so on the resolved grid, both ways round, and stay out of a mission whose own grid resolves the
 cameras.
 """
@@ -25,9 +25,12 @@ from planner.program import resolution, resolved_mission
 def flown():
     mission = parse_mission(team_data("team-3-wide-1km-beta-10min"))
     reference = split_lawnmowers(mission)
-    best = split_pattern_team(mission, reference)
-    # the first layout alone (``tries`` also takes the best of every lane spacing)
-    first = split_pattern_team(mission, dataclasses.replace(reference, ranked=reference.ranked[:1]), tries=1)
+
+    def alone(layout):  # one layout flown (``tries`` alone would also take the best of every lane spacing)
+        return split_pattern_team(mission, dataclasses.replace(reference, ranked=(layout,)), tries=1)
+    # the layout the full search returns, flown alone: the search (a dozen layouts) costs 8 s of CPU
+    best = alone(next(lay for lay in reference.ranked if lay.spacing_factor == 1.0))
+    first = alone(reference.ranked[0])
     assert best is not None and first is not None
     assert best.objective < first.objective
     return mission, best, first
