@@ -20,7 +20,7 @@ from link_support import TIME_SCALE as FAST_TIME_SCALE
 from link_support import TRACKING_RATE_HZ as RATE_HZ
 from link_support import TRACKING_TIME_SCALE as TIME_SCALE
 
-from gcs.flight import fly_plan
+from gcs.flight import FlightReport, fly_plan
 from planner import parse_mission, plan_mission, plan_transit
 
 ALTITUDE_M = 15.0
@@ -86,14 +86,19 @@ def test_the_straight_way_would_cross_the_obstacle(far_side) -> None:
     assert (np.hypot(line[:, 0] - CENTER[0], line[:, 1] - CENTER[1]) < RADIUS).any()
 
 
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
-def test_the_transit_goes_round_the_obstacle_keeping_the_safety_distance(flavor, far_side, make_fake, make_link):
-    mission, trajectory = far_side
-    fake = make_fake(flavor, time_scale=TIME_SCALE)
+def _fly_watched(fake, make_link, mission, trajectory) -> tuple[FlightReport, _Truth]:
+    """``trajectory`` flown on ``fake`` with the mission's certified transit first, and the truth of the flight."""
     link = make_link(fake)
     with _Truth(fake) as truth:
         report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
                           mission=mission, transit_planner=functools.partial(plan_transit, mission))
+    return report, truth
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_the_transit_goes_round_the_obstacle_keeping_the_safety_distance(flavor, far_side, make_fake, make_link):
+    mission, trajectory = far_side
+    report, truth = _fly_watched(make_fake(flavor, time_scale=TIME_SCALE), make_link, mission, trajectory)
     assert report.outcome == "completed", report.message
     transit = report.options["transit"]
     assert transit is not None and transit["clearance_min_m"] >= SAFETY
@@ -133,11 +138,7 @@ def test_a_vehicle_inside_the_safety_distance_leaves_straight_away_and_flies_the
     gap, safety = 0.5, 1.0
     near = parse_mission({**MISSION, "obstacles": [{"kind": "circle", "center_m": [-30.0 - gap, 0.0], "radius_m": 30}],
                           "safety_distance_m": safety})
-    fake = make_fake("px4", time_scale=TIME_SCALE)
-    link = make_link(fake)
-    with _Truth(fake) as truth:
-        report = fly_plan(link, trajectory, altitude_m=ALTITUDE_M, rate_hz=RATE_HZ, time_scale=TIME_SCALE,
-                          mission=near, transit_planner=functools.partial(plan_transit, near))
+    report, truth = _fly_watched(make_fake("px4", time_scale=TIME_SCALE), make_link, near, trajectory)
     assert report.outcome == "completed", report.message
     transit = report.options["transit"]
     assert gap - 0.02 <= transit["clearance_min_m"] <= gap + 1e-6
