@@ -18,8 +18,8 @@ from multiprocessing.context import ForkServerContext
 from pathlib import Path
 
 # What a vehicle process and a planning process import before their first job: the vehicle
-# process's link and flight orchestration, adaptive replanning, and the planner with its solver
-# (scipy.optimize, which the planner imports on first use).
+# process's link and flight orchestration, adaptive replanning, and the planner with the parts of
+# scipy it imports on first use (its solver, the patterns' correlation, the windowed fit's solve).
 PRELOAD = [
     "gcs.api.fleet.child",
     "gcs.api.flying",
@@ -27,7 +27,9 @@ PRELOAD = [
     "gcs.api.planning",
     "planner.planning",
     "planner.replanning",
+    "scipy.ndimage",
     "scipy.optimize",
+    "scipy.sparse.linalg",
 ]
 
 _ctx: ForkServerContext | None = None

@@ -33,7 +33,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import correlate1d
 from shapely.geometry import LineString, MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
@@ -67,6 +66,14 @@ class Lane:
     v: float
     a: float
     b: float
+
+
+def _correlate_across(values: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """``values`` correlated with ``kernel`` along axis 0 (across the tracks), zero beyond the field."""
+    # imported on use: 0.2 s at import, which every service start would pay
+    from scipy.ndimage import correlate1d
+
+    return np.asarray(correlate1d(values, kernel, axis=0, mode="constant"))
 
 
 def _best_runs(x: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -109,7 +116,7 @@ class _Field:
         gain_kernel = 1.0 - np.exp(-self.kernel)
         exposure = np.zeros_like(self.mass)
         residual = self.mass.copy()
-        gain = correlate1d(residual, gain_kernel, axis=0, mode="constant")
+        gain = _correlate_across(residual, gain_kernel)
         best, lo, hi = _best_runs(gain - mu * self.du, self.allowed)
         lanes: list[tuple[int, int, int]] = []
         rows = len(self.v_centres)
@@ -135,7 +142,7 @@ class _Field:
             residual[r0:r1, a:b + 1] = self.mass[r0:r1, a:b + 1] * np.exp(-exposure[r0:r1, a:b + 1])
             g0, g1 = max(c - 2 * h, 0), min(c + 2 * h + 1, rows)
             s0, s1 = max(g0 - h, 0), min(g1 + h, rows)  # the rows the correlation of rows g0..g1 reads
-            part = correlate1d(residual[s0:s1], gain_kernel, axis=0, mode="constant")
+            part = _correlate_across(residual[s0:s1], gain_kernel)
             gain[g0:g1] = part[g0 - s0:g1 - s0]
             best[g0:g1], lo[g0:g1], hi[g0:g1] = _best_runs(gain[g0:g1] - mu * self.du, self.allowed[g0:g1])
         return lanes, float(residual.sum())
@@ -205,7 +212,7 @@ def graded_lanes(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon
 def _lanes(fld: _Field, overhead: float, length_m: float, mus: tuple[float, ...] | None,
            deadline: float | None = None) -> tuple[list[Lane], float]:
     # the largest gain per metre of any lane bin: mu at or above it adds no lane
-    top = float(correlate1d(fld.mass, 1.0 - np.exp(-fld.kernel), axis=0, mode="constant").max()) / fld.du
+    top = float(_correlate_across(fld.mass, 1.0 - np.exp(-fld.kernel)).max()) / fld.du
     shares = mus if mus is not None else tuple(float(x) for x in np.logspace(0.0, -2.5, MU_STEPS))
     best: tuple[float, list[tuple[int, int, int]], float] | None = None
     for share in shares:

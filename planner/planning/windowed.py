@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
 
 from planner.curves import bernstein
 from planner.curves.trajectory import CompositeTrajectory
@@ -277,6 +276,9 @@ def fit_sparse(layout: CompositeLayout, times_s: np.ndarray, points_m: np.ndarra
     lhs = sp.kron(big_b, sp.identity(2), format="csr") @ sp.csr_matrix(layout.A)
     rhs = np.asarray(points_m, dtype=float).ravel() - sp.kron(big_b, sp.identity(2), format="csr") @ layout.b
     normal = (lhs.T @ lhs + 1e-6 * sp.identity(layout.n_points_vars)).tocsc()
+    # imported on use: 0.08 s at import, which every service start would pay
+    from scipy.sparse.linalg import spsolve
+
     z = np.atleast_1d(spsolve(normal, lhs.T @ rhs))
     if layout.has_heading:
         z[0] = max(z[0], 0.0)
