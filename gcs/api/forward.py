@@ -20,15 +20,17 @@ from __future__ import annotations
 import json
 import logging
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import anyio
-import httpx
 from sqlalchemy import select
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from gcs.api.schemas import MAX_ID
 from gcs.db.models import Flight
+
+if TYPE_CHECKING:
+    import httpx
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +91,10 @@ class ForwardToHolder:
             await _error(send, 503, f"vehicle {vehicle_id} is held by replica {replica}, whose address is not "
                                     "known yet; retry in a moment", retry_after=1)
             return
+        # imported on use: only a replica that forwards needs it (with its command line's rich and pygments,
+        # 0.15 s at import, which every service start would pay)
+        import httpx
+
         if self._client is None:
             self._client = httpx.AsyncClient(timeout=FORWARD_TIMEOUT_S)
         headers = {k.decode(): v.decode() for k, v in scope.get("headers", []) if k.decode().lower() in _PASS}
