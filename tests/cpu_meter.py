@@ -1,9 +1,10 @@
 """Where the suite's time goes, and the order its groups start in.
 
 - With ``GCS_CPU_REPORT=path`` set, each test appends one line
-  ``<cpu s>\\t<wall s>\\t<xdist group>\\t<nodeid>`` to that file: CPU of this process and of the
-  children it waited for, over setup, call and teardown. `make test` is CPU-bound on two
-  cores, so CPU, not wall time on a busy machine, says which tests to make cheaper.
+  ``<cpu s>\\t<wall s>\\t<xdist group>\\t<nodeid>\\t<end, Unix s>\\t<xdist worker>`` to that file: CPU of
+  this process and of the children it waited for, over setup, call and teardown; when the test ended and
+  on which worker, for a timeline of the run (how long each worker sat idle at the end). `make test` is
+  CPU-bound on two cores, so CPU, not wall time on a busy machine, says which tests to make cheaper.
 - ``python -m tests.cpu_meter REPORT`` writes each test's wall seconds into ``tests/durations.json``.
   The suite's conftest starts the longest groups first (xdist runs with ``--no-loadscope-reorder``):
   longest-first keeps a long group from starting last and leaving the other workers idle while it
@@ -64,7 +65,9 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         return
     cpu0, wall0 = _cpu_s(), time.monotonic()
     yield
-    line = f"{_cpu_s() - cpu0:.3f}\t{time.monotonic() - wall0:.3f}\t{group_of(item)}\t{item.nodeid}\n"
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    line = (f"{_cpu_s() - cpu0:.3f}\t{time.monotonic() - wall0:.3f}\t{group_of(item)}\t{item.nodeid}\t"
+            f"{time.time():.3f}\t{worker}\n")
     with open(path, "a") as fh:  # one short O_APPEND write per test: whole lines from every worker
         fh.write(line)
 
@@ -77,7 +80,7 @@ def write_durations(*reports: Path) -> dict[str, float]:
     for report in reports:
         for line in report.read_text().splitlines():
             fields = line.split("\t")
-            if len(fields) == 4:
+            if len(fields) >= 4:
                 wall[fields[3]] = round(float(fields[1]), 2)
     known: dict[str, float] = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
     merged = {**{k: v for k, v in known.items() if "::" in k}, **wall}

@@ -55,7 +55,8 @@ def test_unknown_tests_count_a_second_and_a_known_group_entry_stands_in_for_unkn
 def test_durations_are_written_per_test_keeping_the_tests_a_report_does_not_hold(durations, tmp_path) -> None:
     durations.write_text(json.dumps({"slow.py::s": 120.0, "old-group": 9.0, "t.py::a": 1.0}))
     report = tmp_path / "report.tsv"
-    report.write_text("0.5\t2.345\tg\tt.py::a\n0.1\t0.2\tt.py::b\tt.py::b\n0.6\t2.5\tg\tt.py::a\nnot a line\n")
+    report.write_text("0.5\t2.345\tg\tt.py::a\n0.1\t0.2\tt.py::b\tt.py::b\n0.6\t2.5\tg\tt.py::a\t1766620000.000\tgw1\n"
+                      "not a line\n")  # the older four fields, and the six with when and where
     table = cpu_meter.write_durations(report)
     assert table == {"slow.py::s": 120.0, "t.py::a": 2.5, "t.py::b": 0.2}  # a rerun keeps its last; groups go
     assert json.loads(durations.read_text()) == table
