@@ -27,11 +27,14 @@ SLOW_XDIST := -n $(SLOW_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 # pip compiles the byte-code of what it installs on one core (37 s of the 71 s install on this 2-core
 # machine); compileall does the same files on every core (21 s), before any test process needs them.
+# The project's own modules too: on a fresh clone the five pytest workers would each compile them at
+# once as they collect (importing gcs.api, gcs.flight and planner.planning: 4.3 s of CPU cold, 3.0 warm).
 $(BIN)/gcs: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e '.[dev]'
 	$(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+	$(BIN)/python -m compileall -q -j 0 gcs planner estimator sitl_fixtures
 	touch $(BIN)/gcs
 
 install: $(BIN)/gcs
