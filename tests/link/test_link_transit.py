@@ -73,9 +73,10 @@ class _Truth:
         self._stop.set()
         self._thread.join()
 
-    def obstacle_distance_m(self) -> float:
+    def obstacle_distance_m(self, center: tuple[float, float] = CENTER, radius: float = RADIUS) -> float:
+        """The closest the vehicle came to the edge of the circle ``center``, ``radius`` (the mission's)."""
         xy = np.array(self.xy)
-        return float((np.hypot(xy[:, 0] - CENTER[0], xy[:, 1] - CENTER[1]) - RADIUS).min())
+        return float((np.hypot(xy[:, 0] - center[0], xy[:, 1] - center[1]) - radius).min())
 
 
 def test_the_straight_way_would_cross_the_obstacle(far_side) -> None:
@@ -144,8 +145,7 @@ def test_a_vehicle_inside_the_safety_distance_leaves_straight_away_and_flies_the
     assert gap - 0.02 <= transit["clearance_min_m"] <= gap + 1e-6
     planned = next(e.detail for e in report.events if e.kind == "transit_planned")
     assert "inside safety_distance_m 1" in planned and "leaves straight away" in planned
-    xy = np.array(truth.xy)
-    flown_m = float((np.hypot(xy[:, 0] + 30.0 + gap, xy[:, 1]) - 30.0).min())
+    flown_m = truth.obstacle_distance_m(center=(-30.0 - gap, 0.0), radius=30.0)
     assert flown_m >= gap - report.tracking.path_max_m - PATH_SAMPLING_SLACK_M, (flown_m, report.tracking)
 
 

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from planner import TransitError, load_mission, plan_mission, plan_transit
-
-WAY_OUT_TOL_M = 0.02  # planner.planning.transit's: a way out is certified within this of the vehicle's own clearance
+from planner.planning import WAY_OUT_TOL_M
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "gcs" / "scenarios"
 
