@@ -15,8 +15,8 @@ kept at 20 m). For each it prints:
   ``--budget`` seconds and its wall time (with ``segments: "auto"`` the
   pattern guard applies: never worse than the best pattern);
 - ``J``: that plan's J;
-- ``J pattern``: the best certified search pattern (``planner.patterns.best_pattern``,
-  the ``{"kind": "auto"}`` plan) and its time;
+- ``J pattern``: the best certified search pattern (``planner.planning.guard_pattern``,
+  the ``{"kind": "auto"}`` plan, chosen where the grid resolves the camera) and its time;
 - ``J box-mower``: issue 18's reference, a lawnmower over the bounding box of
   the cells holding the likeliest 25-85 % of the prior's mass, best over
   those fractions, lane directions and spacings, flown at v_max with
@@ -51,8 +51,8 @@ from pathlib import Path
 from planner.curves import CompositeTrajectory
 from planner.evaluation import Polyline, reach_bound, team_effort_bound
 from planner.formats import parse_mission
-from planner.patterns import best_pattern, likely_box_lawnmower
-from planner.planning import plan_mission
+from planner.patterns import likely_box_lawnmower
+from planner.planning import guard_pattern, plan_mission
 from planner.program import build_context, resolution, resolved_miss, resolved_mission
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -107,7 +107,7 @@ def main() -> None:
         a = mission.area
         km2 = (a.x_max_m - a.x_min_m) * (a.y_max_m - a.y_min_m) / 1e6
         t0 = time.perf_counter()
-        pattern = best_pattern(ctx)
+        pattern = guard_pattern(mission, ctx)
         pattern_s = time.perf_counter() - t0
         mower = likely_box_lawnmower(mission, ctx=ctx)
         proof = team_effort_bound(mission).j_lower if mission.target is not None and mission.target.kind != "unknown" else float("nan")

@@ -14,8 +14,9 @@ is:
   default on the map given no detection yet, :mod:`planner.replanning.searchmap`: a
   run is judged by its first true detection, so reports are not chased);
 - ``pattern``: the survey a crew would fly: the best certified search
-  pattern (:func:`planner.patterns.best_pattern`: over the likeliest region
-  of the prior, spacing from the camera), or, when no pattern can be flown
+  pattern the planner's guard compares with (:func:`planner.planning.guard_pattern`:
+  over the likeliest region of the prior, spacing from the camera, chosen where the
+  grid resolves the camera), or, when no pattern can be flown
   in the mission, the lawnmower over the likeliest box with idealised turns
   (:func:`planner.patterns.lawnmower.likely_box_lawnmower`).
 
@@ -43,7 +44,7 @@ from planner.curves.trajectory import CompositeTrajectory, Trajectory
 from planner.formats.mission import Mission, UnknownTarget
 from planner.patterns.flight import PatternError
 from planner.patterns.lawnmower import likely_box_lawnmower, sample_polyline
-from planner.patterns.plans import best_pattern
+from planner.planning.pattern_guard import guard_pattern
 from planner.program.context import Context, build_context
 from planner.replanning.adaptive import AdaptiveSearch
 from planner.replanning.receding import ReplanSettings
@@ -90,7 +91,7 @@ def with_survey(setup: CompareSetup) -> CompareSetup:
         return setup
     ctx = build_context(setup.mission)
     try:
-        pp = best_pattern(ctx)
+        pp = guard_pattern(setup.mission, ctx)  # the pattern the planner's guard compares with
     except PatternError:
         pp = None
     if pp is not None and pp.feasible:

@@ -26,6 +26,7 @@ from shapely import affinity, intersects_xy
 from shapely.geometry import LineString, MultiPolygon, Polygon, box
 
 EDGE_MARGIN_M = 1.0  # track ends stay this far inside the region, so rounded turns do too
+INTERLEAVE_MAX = 4  # interleaved blocks may pad the tracks to at most this many times the count asked for
 SECTOR_TRIANGLES = 3
 SECTOR_ROTATION_DEG = 30.0
 
@@ -60,7 +61,7 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     half a spacing inside the region's edge; their ends stay ``end_inset_m``
     (at least ``EDGE_MARGIN_M``) inside it, room for the turns. Tracks
     closer than ``min_gap_m`` (twice the turn radius) are flown interleaved
-    (:func:`interleaved`), so that every turn is a plain U-turn. Without
+    (:func:`_interleave`: in phases or blocks), so that every turn is a plain U-turn. Without
     ``creep_deg`` the tracks are flown from the end of the region nearest
     ``start``; with it, in that direction. Where a track crosses the region
     more than once (a concave polygon, or ``keep_out``: obstacles grown by
@@ -77,9 +78,10 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     x0, y0, x1, y1 = local.bounds
     width = y1 - y0
     count = max(1, math.ceil(width / spacing_m - 1e-9))  # tracks at most spacing_m apart, half a gap from the edges
-    jump = 0
+    sequence: list[int] | None = None
     if count > 1 and width / count < min_gap_m:
-        count, jump = _interleave_count(width, count, min_gap_m)
+        sequence = _interleave(width, count, min_gap_m, x1 - x0 - 2 * inset)
+        count = count if sequence is None else len(sequence)
     offsets = y0 + (np.arange(count) + 0.5) * (width / count)
     free = local if keep_out is None else local.difference(affinity.rotate(keep_out, -rot, origin=origin))
     lanes: list[list[tuple[tuple[float, float], tuple[float, float]]]] = []
@@ -106,8 +108,8 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     orders = []
     for reverse_lanes in (False, True):
         seq = world[::-1] if reverse_lanes else world
-        if jump and len(seq) == count:
-            seq = [seq[i] for i in interleaved(count, jump)]
+        if sequence is not None and len(seq) == count:
+            seq = [seq[i] for i in sequence]
         seq = [lane for lane in seq if lane]
         for flip_first in (False, True):
             tracks = []
@@ -122,16 +124,47 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     return min(orders, key=lambda o: float(np.hypot(*(o[0, 0] - start))))
 
 
-def _interleave_count(width: float, count: int, min_gap_m: float) -> tuple[int, int]:
-    """``(tracks, jump)``: a multiple of ``2 jump`` tracks across ``width``, ``(jump - 1)`` gaps at least ``min_gap_m``."""
+def _interleave(width: float, count: int, min_gap_m: float, track_m: float) -> list[int] | None:
+    """The flight order of tracks closer than ``min_gap_m``: the cheaper of :func:`phased` (the ``count`` tracks
+    asked for, the vehicle crossing the region ``m - 1`` times more) and :func:`interleaved` (blocks of ``2 jump``
+    tracks, their count padded to a multiple of it, each extra track ``track_m`` long); every two consecutive
+    tracks at least ``min_gap_m`` apart either way. None when neither fits (a region under two gaps wide): the
+    tracks are then flown in plain order, each turn a wider loop.
+
+    Padding can cost a lot: ten tracks 20 m apart over a 200 m strip with 35 m turns fly as twelve in blocks
+    (two more tracks, each the strip's length), but as ten in two phases (one crossing back over the strip).
+    """
+    gap = width / count
+    m = math.ceil(min_gap_m / gap - 1e-9)
+    blocks = _interleave_count(width, count, min_gap_m)
+    if count >= 3 * m and (blocks is None or (m - 1) * width < (blocks[0] - count) * max(track_m, 0.0)):
+        return phased(count, m)
+    return None if blocks is None else interleaved(*blocks)
+
+
+def phased(count: int, m: int) -> list[int]:
+    """Track order in ``m`` phases across the region: ``0, m, 2 m, ..``, then ``1, m + 1, ..``, and so on.
+
+    Consecutive tracks are ``m`` gaps apart within a phase, and at least ``m`` between phases (from a
+    phase's last track, within ``m`` of the far edge, back to the next phase's first, within ``m`` of the
+    near edge) when there are at least ``3 m`` tracks.
+    """
+    return [k for r in range(m) for k in range(r, count, m)]
+
+
+def _interleave_count(width: float, count: int, min_gap_m: float) -> tuple[int, int] | None:
+    """``(tracks, jump)``: a multiple of ``2 jump`` tracks across ``width``, ``(jump - 1)`` gaps at least ``min_gap_m``;
+    None when no count up to ``INTERLEAVE_MAX`` times ``count`` fits (a block of ``2 jump`` tracks spans at most the
+    width, and its ``jump - 1`` gaps then less than half of it: a region under twice ``min_gap_m`` has none)."""
     n = count
-    while True:  # a loop over candidate counts: at most a few
+    while n <= INTERLEAVE_MAX * count:  # a loop over candidate counts: at most a few
         gap = width / n
         jump = math.ceil(min_gap_m / gap - 1e-9) + 1
         padded = 2 * jump * math.ceil(n / (2 * jump))
         if (jump - 1) * width / padded >= min_gap_m - 1e-9:
             return padded, jump
         n = padded + 1
+    return None
 
 
 def interleaved(count: int, jump: int) -> list[int]:

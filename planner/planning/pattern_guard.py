@@ -9,6 +9,7 @@
   returned is the optimised one only when its J is at least as good; else the
   pattern itself, and the message says so. When the mission's grid or time
   samples do not resolve the camera (:mod:`planner.program.resolved`), the
+  pattern is chosen on the resolved mission (:func:`guard_pattern`), and the
   solve runs on the resolved mission (its J no longer pays for threading
   samples through the nodes; the plan's J is then computed on the mission's
   grid as every J is), and the optimised plan must also be at least as good as
@@ -34,7 +35,7 @@ from planner.formats.mission import Mission, MissionError
 from planner.patterns.compile import Pieces, join_gaps
 from planner.patterns.flight import PatternError
 from planner.patterns.plans import PatternPlan, best_pattern, pieces_candidate, pieces_value
-from planner.program.context import build_context
+from planner.program.context import Context, build_context
 from planner.program.resolved import resolution, resolved_miss, resolved_mission
 
 PATTERN_SHARE = 0.25  # of time_budget_s, at most, for the guard's pattern search
@@ -57,6 +58,22 @@ def pattern_entry(pp: PatternPlan) -> dict[str, Any]:
             "feasible": c.feasible, "status": "pattern"}
 
 
+def guard_pattern(mission: Mission, ctx: Context | None = None, *, deadline: float | None = None) -> PatternPlan:
+    """The guard's pattern: the best certified ``auto`` pattern, ranked and chosen where the grid resolves the
+    camera (:func:`planner.program.resolution`) when the mission's own grid does not, its candidate and J then
+    on the mission's grid (``ctx``, when built). On a coarse grid a pattern can thread samples through the
+    nodes: on the 1 km² wide mission's 20 m grid an expanding square 19.8 m apart is the best with J 0.732,
+    but 0.743 resolved; the resolved ranking's pick, 27.7 m apart, is 0.726 there."""
+    ctx = ctx if ctx is not None else build_context(mission)
+    res = resolution(mission)
+    if res.resolved:
+        return best_pattern(ctx, deadline=deadline)
+    pp = best_pattern(build_context(resolved_mission(mission, res)), deadline=deadline)
+    cand = pieces_candidate(ctx, pp.pieces, name=f"pattern: {pp.layout.label}", label=pp.layout.label,
+                            status="pattern", t0=time.perf_counter(), accel=pp.layout.params.get("accel_max_m_s2"))
+    return dataclasses.replace(pp, candidate=cand)
+
+
 def plan_with_patterns(
     mission: Mission, *, warm: Pieces | None, solve: Callable[..., Any], plan_file: Callable[..., Any],
     result_type: type,
@@ -77,15 +94,15 @@ def plan_with_patterns(
         return solve(mission, None)
     ctx = build_context(mission)
     deadline = t0 + PATTERN_SHARE * opts.time_budget_s
+    res = resolution(mission)
     try:
-        pp: PatternPlan | None = best_pattern(ctx, deadline=deadline)
+        pp: PatternPlan | None = guard_pattern(mission, ctx, deadline=deadline)
     except PatternError:
         pp = None
     if pp is None or not pp.feasible:
         return solve(mission, None)
     left = max(opts.time_budget_s - (time.perf_counter() - t0), 0.05 * opts.time_budget_s)
     rest = mission.model_copy(update={"planner": opts.model_copy(update={"time_budget_s": left})})
-    res = resolution(mission)
     if res.resolved:
         result = solve(rest, pp.pieces if warm is None else None)
     else:  # optimise where the grid resolves the camera; J as every J, on the mission's grid

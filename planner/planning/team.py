@@ -11,8 +11,8 @@ the never-worse-than-the-pattern guard) on a prior of its own:
    lawnmowers on that axis); each vehicle's first plan searches the prior of its strip (the cut lines
    extended over the area).
 2. **Separated starts.** Beside the strip plans, two teams separated by construction: the split-area
-   lawnmowers flown (:func:`split_pattern_team`: compiled patterns over the strips, every pair
-   certified apart) and, only when no choice among those is certified apart, every vehicle planned
+   lawnmowers flown (:func:`split_pattern_team`: compiled patterns over the strips, cut across either axis,
+   every pair certified apart) and, only when no choice among those is certified apart, every vehicle planned
    inside its own region of the area (:func:`planner.patterns.team_split.team_regions`) with the others'
    regions, grown by ``separation_m / 2 - safety_distance_m``, as no-fly zones: two such vehicles stay
    ``separation_m`` apart at every instant. Every vehicle's start plan is the choice, among its
@@ -27,10 +27,12 @@ the never-worse-than-the-pattern guard) on a prior of its own:
    (:mod:`planner.curves.separation`); the team plan is feasible only when every pair and every
    vehicle's own certificate hold. Pairs still too close get a repair (replanned with the prior near
    the other's path removed); a pair that still fails is reported, never returned as feasible.
-5. **Judged where the grid resolves the cameras** (before the certificate). When the mission's grid or samples do not, the rounds'
-   J (on the mission's grid) can pay for threading samples through the nodes: the team and the flown split
-   patterns are judged again on a grid that does (as the single-vehicle guard judges), and the patterns are
-   returned when the team is worse there, a note giving both J.
+5. **Judged where the grid resolves the cameras.** When the mission's grid or samples do not, J on them can pay
+   for threading samples through the nodes: every choice above (the flown layout, the start plans, a round's
+   replan) compares J on a grid that does (:class:`TeamJudge`, ``RESOLVE`` nodes per camera range), and before the
+   certificate the team and the flown split patterns are judged once more on one twice as fine (as the
+   single-vehicle guard judges), the patterns returned when the team is worse there, a note giving both J.
+   The plan file's ``objective`` is J on the mission's grid, as every plan file's.
 
 The time budget (``planner.time_budget_s``) is the whole team's: every single-vehicle call gets
 what is left of it shared by the calls still to make, a strip plan ``STRIP_WEIGHT`` shares (the split
@@ -75,6 +77,7 @@ from planner.planning.ladder import candidate_plan_file, plan_mission
 from planner.planning.pattern_guard import resolved_team_judgement
 from planner.program.context import build_context
 from planner.program.objective import DetectionObjective
+from planner.program.resolved import RESOLVE, resolution, resolved_mission
 from planner.program.team_objective import others_weights, pose_exposure, team_miss
 
 Progress = Callable[[float, str], None]
@@ -127,6 +130,42 @@ def plan_exposure(obj: DetectionObjective, plan: PlanFile, mission: Mission) -> 
     return pose_exposure(obj, poses, psi, plan.duration_s)
 
 
+@dataclass(frozen=True)
+class TeamJudge:
+    """Where a team's plans are compared: every vehicle's camera on a grid, its prior, and what that grid is.
+
+    On the mission's own grid when it resolves the cameras; else on the mission resolved to ``RESOLVE`` nodes
+    (and samples' travel) per camera range, where threading samples through the nodes earns nothing: on the 1 km²
+    wide mission's 20 m grid a team of two flying the split patterns has J 0.530 and its optimised strips 0.536,
+    but 0.555 and 0.548 resolved, so the grid would start the rounds from the worse of the two."""
+
+    objectives: tuple[DetectionObjective, ...]
+    members: tuple[Mission, ...]
+    prior: np.ndarray
+    where: str  # "" on the mission's own grid
+
+    def exposure(self, v: int, plan: PlanFile) -> np.ndarray:
+        """Exposure ``(N,)`` of this grid's nodes from vehicle ``v``'s ``plan``."""
+        return plan_exposure(self.objectives[v], plan, self.members[v])
+
+    def miss(self, exposures: list[np.ndarray] | tuple[np.ndarray, ...]) -> float:
+        """The team's J on this grid: every camera misses."""
+        return team_miss(self.prior, exposures)
+
+
+def team_judge(mission: Mission, objs: list[DetectionObjective] | None = None) -> TeamJudge:
+    """The :class:`TeamJudge` of ``mission``'s team plans (``objs``: the cameras on the mission's grid, when built)."""
+    members = mission.members()
+    res = resolution(mission, per_range=RESOLVE)
+    if res.resolved:
+        own = objs if objs is not None else node_objectives([build_context(m) for m in members])
+        return TeamJudge(tuple(own), tuple(members), own[0].weights, "")
+    fine = resolved_mission(mission, res).members()
+    fine_objs = node_objectives([build_context(m) for m in fine])
+    return TeamJudge(tuple(fine_objs), tuple(fine), fine_objs[0].weights,
+                 f"on a grid that resolves the cameras ({res.cell_m:.3g} m nodes, {res.step_m:.3g} m between samples)")
+
+
 def _on_prior(member: Mission, values: np.ndarray, budget_s: float) -> Mission:
     """``member`` searching the grid prior ``values`` ``(N,)`` within ``budget_s``."""
     if not float(values.max(initial=0.0)) > 0.0:
@@ -157,11 +196,13 @@ def _reachable(fenced: Mission, values: np.ndarray, fallback: np.ndarray) -> np.
     return kept if float(kept.max(initial=0.0)) > 0.0 else fallback * free
 
 
-def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: np.ndarray,
-                 sep: float) -> tuple[list[int], int]:
-    """The plan of every vehicle among its ``options`` (label, plan, exposure ``(N,)``) with the fewest faults (pairs
-    closer than ``sep`` and plans failing their own certificate), the lowest team J among those; and how many pairs
-    are too close. Every pair of options is certified once."""
+Option = tuple[str, PlanFile, np.ndarray, np.ndarray]  # label, plan, exposure on the mission's grid and the judge's
+
+
+def _best_choice(options: list[list[Option]], judge: TeamJudge, sep: float) -> tuple[list[int], int]:
+    """The plan of every vehicle among its ``options`` with the fewest faults (pairs closer than ``sep`` and plans
+    failing their own certificate), the lowest team J by ``judge`` among those; and how many pairs are too close.
+    Every pair of options is certified once."""
     holds: dict[tuple[int, int, int, int], bool] = {}
 
     def apart(u: int, a: int, v: int, b: int) -> bool:
@@ -173,7 +214,7 @@ def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: n
     for combo in itertools.product(*[range(len(o)) for o in options]):  # at most 3^V choices (strip, pattern, region)
         bad = sum(not apart(u, combo[u], v, combo[v]) for u in range(len(combo)) for v in range(u + 1, len(combo)))
         unfit = sum(not options[v][k][1].feasible for v, k in enumerate(combo))
-        value = team_miss(prior, [options[v][k][2] for v, k in enumerate(combo)])
+        value = judge.miss([options[v][k][3] for v, k in enumerate(combo)])
         if best is None or (bad + unfit, value) < best[:2]:
             best = (bad + unfit, value, list(combo), bad)
     assert best is not None
@@ -182,22 +223,28 @@ def _best_choice(options: list[list[tuple[str, PlanFile, np.ndarray]]], prior: n
 
 @dataclass(frozen=True)
 class SplitPatternTeam:
-    """The split-area lawnmowers flown: every vehicle's certified pattern plan over its strip, and the team's J."""
+    """The split-area lawnmowers flown: every vehicle's certified pattern plan over its strip, and the team's J
+    (``objective`` on the mission's grid; ``judged`` the exposures and ``judged_objective`` the J by the
+    :class:`TeamJudge` that chose it)."""
 
     plans: tuple[PlanFile, ...]
     exposures: tuple[np.ndarray, ...]
     objective: float
     label: str
+    judged: tuple[np.ndarray, ...]
+    judged_objective: float
 
 
 def split_pattern_team(mission: Mission, reference: SplitLawnmower, *, tries: int = SPLIT_PATTERN_TRIES,
-                       should_stop: Callable[[], bool] | None = None) -> SplitPatternTeam | None:
-    """The best of the ``tries`` best split-area lawnmower layouts (by idealised J) compiled as every vehicle's
-    ``planner.pattern`` plan (real turns, the transit from its start) whose vehicles are all certified and every
-    pair certified ``separation_m`` apart; None when none is (a strip too narrow for the turns, say)."""
+                       should_stop: Callable[[], bool] | None = None, judge: TeamJudge | None = None) -> SplitPatternTeam | None:
+    """The best by ``judge`` (default :func:`team_judge`) of the ``tries`` best split-area lawnmower layouts (by
+    idealised J) compiled as every vehicle's ``planner.pattern`` plan (real turns, the transit from its start)
+    whose vehicles are all certified and every pair certified ``separation_m`` apart; None when none is (a strip
+    too narrow for the turns, say)."""
     members = mission.members()
     objs = node_objectives([build_context(m) for m in members])
     prior = objs[0].weights
+    judge = judge if judge is not None else team_judge(mission, objs)
     sep = separation_m(mission)
     best: SplitPatternTeam | None = None
     for layout in _pattern_layouts(reference.ranked, tries):  # a loop over a dozen layouts
@@ -217,12 +264,13 @@ def split_pattern_team(mission: Mission, reference: SplitLawnmower, *, tries: in
         if len(plans) < len(members) or not all(p.holds for p in team_separation([p.pieces() for p in plans],
                                                                                 separation_m=sep)):
             continue
-        exposures = tuple(plan_exposure(o, p, m) for o, p, m in zip(objs, plans, members, strict=True))
-        value = team_miss(prior, exposures)
-        if best is None or value < best.objective:
+        judged = tuple(judge.exposure(v, p) for v, p in enumerate(plans))
+        value = judge.miss(judged)
+        if best is None or value < best.judged_objective:
             label = (f"the likeliest {layout.mass_fraction:.0%} box across {'xy'[layout.split.axis]}, tracks "
                      f"{layout.track_deg:g} deg, {layout.spacing_factor:g} camera half widths apart")
-            best = SplitPatternTeam(tuple(plans), exposures, value, label)
+            exposures = tuple(plan_exposure(o, p, m) for o, p, m in zip(objs, plans, members, strict=True))
+            best = SplitPatternTeam(tuple(plans), exposures, team_miss(prior, exposures), label, judged, value)
     return best
 
 
@@ -268,6 +316,7 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     contexts = [build_context(m) for m in members]
     objs = node_objectives(contexts)
     prior = objs[0].weights
+    judge = team_judge(mission, objs)
     budget = mission.planner.time_budget_s
     deadline = t0 + (1.0 - CERTIFY_RESERVE - REPAIR_SHARE) * budget
     repair_deadline = t0 + (1.0 - CERTIFY_RESERVE) * budget
@@ -303,8 +352,12 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         share = (STRIP_WEIGHT if done < count else 1.0) / max(weight, 1.0)
         return max((deadline - time.perf_counter()) * share, MIN_CALL_S)
     # the split-area lawnmowers flown as patterns first (a second or two): the strip plans share what is left
-    flown = split_pattern_team(mission, reference, should_stop=should_stop) if reference is not None else None
-    options: list[list[tuple[str, PlanFile, np.ndarray]]] = []
+    # over strips cut across either axis: a flown layout is kept only with every pair certified apart, so the
+    # strips need not follow the starts (1 km², two vehicles: the best flown across the other axis, J 0.540
+    # resolved, against 0.555 across the starts' axis)
+    every = split_lawnmowers(mission) if reference is not None and axis is not None else reference
+    flown = split_pattern_team(mission, every, should_stop=should_stop, judge=judge) if every is not None else None
+    options: list[list[Option]] = []
     done = 0
     for v in range(count):
         if should_stop is not None and should_stop():
@@ -313,12 +366,12 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
         res = plan_mission(_on_prior(members[v], prior * masks[v], per_call(done)), should_stop=should_stop)
         done += 1
         tried.append({"vehicle": names[v], "stage": "strip", "objective": res.objective, "feasible": res.success})
-        options.append([("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]))])
+        options.append([("strip", res.plan, plan_exposure(objs[v], res.plan, members[v]), judge.exposure(v, res.plan))])
     if flown is not None:  # a certified, separated team of its own: the team plan is never worse than it
         notes.append(f"split-area lawnmowers flown as patterns ({flown.label}): J {flown.objective:.6f}")
         for v in range(count):
-            options[v].append(("split pattern", flown.plans[v], flown.exposures[v]))
-    pick, bad = _best_choice(options, prior, sep)
+            options[v].append(("split pattern", flown.plans[v], flown.exposures[v], flown.judged[v]))
+    pick, bad = _best_choice(options, judge, sep)
     # no certified team among those (no flown patterns, strip plans too close): the regions' plans
     if regions is not None and (bad or not all(options[v][k][1].feasible for v, k in enumerate(pick))):
         calls += count
@@ -333,15 +386,17 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
             tried.append({"vehicle": names[v], "stage": "region", "objective": again.objective,
                           "feasible": again.success})
             if again.success:
-                options[v].append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v])))
+                options[v].append(("region", again.plan, plan_exposure(objs[v], again.plan, members[v]),
+                                   judge.exposure(v, again.plan)))
         # an uncertified strip plan is only kept when its region gave no certified plan either
         options = [[o for o in opts if o[1].feasible] or opts[:1] for opts in options]
-    pick, bad = _best_choice(options, prior, sep)
+    pick, bad = _best_choice(options, judge, sep)
     plans = [options[v][k][1] for v, k in enumerate(pick)]
     exposures = [options[v][k][2] for v, k in enumerate(pick)]
+    judged = [options[v][k][3] for v, k in enumerate(pick)]
     notes.append("starts: " + ", ".join(f"{names[v]} its {options[v][k][0]} plan" for v, k in enumerate(pick))
                  + (f" ({bad} pair{'s' if bad != 1 else ''} too close)" if bad else " (every pair certified apart)"))
-    value = team_miss(prior, exposures)
+    value = judge.miss(judged)
     j_after = [value]
     accepted = 0
     for r in range(rounds if count > 1 else 0):
@@ -350,16 +405,16 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                 break
             report(done / calls, f"{names[v]}: round {r + 1}")
             bad_old = _too_close(plans, v, plans[v], sep)
-            for label, plan, e_opt in options[v]:  # its other start plans first: one may now fit beside the others
+            for label, plan, e_opt, j_opt in options[v]:  # its other start plans first: one may now fit beside the others
                 if plan is plans[v]:
                     continue
                 bad_opt = _too_close(plans, v, plan, sep)
-                opt_value = team_miss(prior, [e_opt if u == v else e for u, e in enumerate(exposures)])
+                opt_value = judge.miss([j_opt if u == v else e for u, e in enumerate(judged)])
                 if len(bad_opt) < len(bad_old) or (len(bad_opt) == len(bad_old)
                                                    and opt_value < value * (1 - IMPROVE_RTOL)):
                     tried.append({"vehicle": names[v], "stage": f"round {r + 1}, its {label} plan",
                                   "objective": opt_value, "feasible": not bad_opt, "accepted": True})
-                    plans[v], exposures[v], value, bad_old = plan, e_opt, opt_value, bad_opt
+                    plans[v], exposures[v], judged[v], value, bad_old = plan, e_opt, j_opt, opt_value, bad_opt
                     accepted += 1
             weights = others_weights(prior, exposures, v)
             tries = [(f"round {r + 1}", members[v], weights)]
@@ -376,8 +431,8 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                 if not res.success:
                     tried.append({"vehicle": names[v], "stage": stage, "objective": None, "feasible": False})
                     continue
-                e_new = plan_exposure(objs[v], res.plan, members[v])
-                new_value = team_miss(prior, [e_new if u == v else e for u, e in enumerate(exposures)])
+                e_new, j_new = plan_exposure(objs[v], res.plan, members[v]), judge.exposure(v, res.plan)
+                new_value = judge.miss([j_new if u == v else e for u, e in enumerate(judged)])
                 bad_new = _too_close(plans, v, res.plan, sep)
                 # a replan that brings fewer pairs too close is kept (repair first); else one as clear with a lower J
                 keep = len(bad_new) < len(bad_old) or (len(bad_new) == len(bad_old)
@@ -385,7 +440,7 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                 tried.append({"vehicle": names[v], "stage": stage, "objective": new_value,
                               "feasible": not bad_new, "accepted": keep})
                 if keep:
-                    plans[v], exposures[v], value = res.plan, e_new, new_value
+                    plans[v], exposures[v], judged[v], value = res.plan, e_new, j_new, new_value
                     accepted += 1
                 if keep or len(bad_new) <= len(bad_old):  # kept, or no closer than before: no second try
                     break
@@ -407,24 +462,27 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
                       "accepted": keep})
         if not keep:
             break
-        plans[v], exposures[v] = res.plan, plan_exposure(objs[v], res.plan, members[v])
-        value = team_miss(prior, exposures)
+        plans[v], exposures[v], judged[v] = res.plan, plan_exposure(objs[v], res.plan, members[v]), judge.exposure(v, res.plan)
+        value = judge.miss(judged)
         notes.append(f"{names[v]}: replanned away from {names[u]}'s path to keep {sep:g} m apart")
     if flown is not None and any(a is not b for a, b in zip(plans, flown.plans, strict=True)):
         report(1.0, "judging the team against the split-area lawnmowers flown, on a grid that resolves the cameras")
-        judged = _resolved_guard(mission, plans, flown)
-        if judged is not None:
-            patterns_better, note = judged
+        verdict = _resolved_guard(mission, plans, flown)
+        if verdict is not None:
+            patterns_better, note = verdict
             notes.append(note)
             if patterns_better:
-                plans, exposures, value = list(flown.plans), list(flown.exposures), flown.objective
+                plans, exposures, judged = list(flown.plans), list(flown.exposures), list(flown.judged)
+                value = flown.judged_objective
     report(1.0, "certifying separation")
     pairs = team_separation([p.pieces() for p in plans], separation_m=sep)
     elapsed = time.perf_counter() - t0
-    notes.append("team J after the starts and each round: " + ", ".join(f"{j:.6f}" for j in j_after))
-    team_plan = team_plan_file(mission, plans, pairs, objective=value, exposures=exposures, prior=prior,
+    notes.append(f"team J{' ' + judge.where if judge.where else ''} after the starts and each round: "
+                 + ", ".join(f"{j:.6f}" for j in j_after) + (f"; returned {value:.6f}" if judge.where else ""))
+    objective = team_miss(prior, exposures)  # on the mission's grid, as every plan file's J
+    team_plan = team_plan_file(mission, plans, pairs, objective=objective, exposures=exposures, prior=prior,
                                time_s=elapsed, rounds=rounds if count > 1 else 0, accepted=accepted, notes=notes)
-    return TeamResult(team_plan.feasible, team_plan.message, team_plan, value, tried)
+    return TeamResult(team_plan.feasible, team_plan.message, team_plan, objective, tried)
 
 
 def _team_certificate(names: list[str], plans: list[PlanFile], pairs: tuple[PairSeparation, ...], sep: float, *,

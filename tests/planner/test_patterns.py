@@ -23,6 +23,7 @@ from planner.patterns import (
     pieces_value,
     sweep_width_m,
 )
+from planner.planning import guard_pattern
 
 WIDE = Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "wide"
 DENSE = 10_000
@@ -248,7 +249,7 @@ def test_the_closed_loop_baseline_is_the_best_certified_pattern():
 
     mission = load_mission(Path(__file__).resolve().parents[2] / "gcs" / "scenarios" / "detection-2-beta.json")
     ctx = build_context(mission)
-    best = best_pattern(ctx)
+    best = guard_pattern(mission, ctx)  # the guard's pattern (its grid resolves the camera: the best pattern)
     straight = (np.array([[5.0, 100.0], [195.0, 100.0]]), 30.0)  # a degree-1 plan along y = 100
     setup = with_survey(CompareSetup(mission=mission, plan_pieces=(straight,), settings=ReplanSettings(),
                                      target_xy_m=None, seed=1))
@@ -276,3 +277,27 @@ def test_tracks_stop_at_an_obstacle_and_the_pattern_flies_around_it():
     # the tracks on both sides of the obstacle are flown
     assert (pos[:, 0] < cx - r).any() and (pos[:, 0] > cx + r).any()
     np.testing.assert_allclose(pos[-1], mission.goal.position_m, atol=1e-6)  # and it ends at the goal
+
+
+def test_tracks_a_turn_too_close_for_fly_in_phases_when_padding_blocks_would_add_tracks():
+    # ten tracks 20 m apart over a 200 m strip, turns 35 m across: blocks of six would pad them to twelve
+    # (two more 560 m tracks); two phases fly the ten asked for, crossing back over the strip once
+    region = iamsar.box_region(300, 880, 300, 500)
+    tracks = iamsar.parallel_track(region, spacing_m=21.0, track_deg=90.0, start=np.array([20.0, 20.0]),
+                                   end_inset_m=20.0, min_gap_m=35.0)
+    offsets = tracks[:, 0, 1]
+    assert len(tracks) == 10 and len(set(np.round(offsets, 6))) == 10
+    assert np.abs(np.diff(offsets)).min() >= 35.0 - 1e-9
+    dirs = np.sign(tracks[:, 1, 0] - tracks[:, 0, 0])
+    assert (dirs[1:] == -dirs[:-1]).all()
+    assert iamsar.phased(10, 2) == [0, 2, 4, 6, 8, 1, 3, 5, 7, 9]
+
+
+def test_a_region_too_narrow_to_interleave_flies_its_tracks_in_order():
+    # 25 m across, tracks 6 m apart, turns 18 m across: no order keeps every turn that wide, so the tracks are
+    # flown side by side (each turn a loop) rather than searched for ever (the old padding never stopped growing)
+    tracks = iamsar.parallel_track(iamsar.box_region(0, 200, 0, 25), spacing_m=6.25, track_deg=90.0,
+                                   start=np.array([0.0, 0.0]), end_inset_m=10.0, min_gap_m=17.7)
+    offsets = tracks[:, 0, 1]
+    assert len(tracks) == 4
+    assert np.allclose(np.abs(np.diff(offsets)), 6.25)

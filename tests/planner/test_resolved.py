@@ -12,7 +12,7 @@ from planner.curves import CompositeTrajectory
 from planner.evaluation import Polyline, lattice_rate_sum_max, reach_bound
 from planner.formats import load_plan, parse_mission
 from planner.patterns import best_pattern, likely_box_lawnmower
-from planner.planning import plan_mission, resolved_judgement
+from planner.planning import guard_pattern, plan_mission, resolved_judgement
 from planner.program import build_context, resolution, resolved_miss, resolved_mission
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -80,7 +80,7 @@ def test_the_optimisers_gain_on_the_coarse_grid_is_the_grids_and_the_guard_sees_
     m = parse_mission(wide())
     ctx = build_context(m)
     plan = load_plan(DATA / "wide-1km-beta-coarse-optimised.plan.json")
-    pattern = best_pattern(ctx)
+    pattern = guard_pattern(m, ctx)  # the guard's: chosen where the grid resolves the camera, J on the mission's grid
     assert plan.objective < pattern.objective - 0.02  # on the mission's grid
     judged = resolved_judgement(m, plan.pieces(), pattern.pieces)
     assert judged is not None and judged.plan > judged.pattern
@@ -143,7 +143,7 @@ def test_a_guarded_wide_plan_is_never_worse_than_the_pattern_where_the_grid_reso
     result = plan_mission(m)
     assert result.success, result.message
     plan = result.plan
-    pattern = best_pattern(build_context(m))
+    pattern = guard_pattern(m)  # the guard's own pattern
     finest = resolved_mission(m, resolution(m, per_range=8))
     j_plan = resolved_miss(m, [plan.trajectory()], resolved=finest)
     j_pattern = resolved_miss(m, [CompositeTrajectory.from_pieces(list(pattern.pieces))], resolved=finest)

@@ -53,24 +53,24 @@ def _planned(mission):
 def test_a_members_replan_is_certified_against_the_others_for_the_rest_of_the_plan(planned):
     mission, team = planned
     at_s = 8.0
-    alone = _member_mission(mission, team, "bravo", at_s)
-    searching, note = team_replan_mission(mission, team, "bravo", alone, at_s=at_s)
-    assert note == "searching what the others (alpha) leave, fenced off their paths (10 m)"
+    alone = _member_mission(mission, team, "alpha", at_s)
+    searching, note = team_replan_mission(mission, team, "alpha", alone, at_s=at_s)
+    assert note == "searching what the others (bravo) leave, fenced off their paths (10 m)"
     assert len(searching.obstacles) > len(alone.obstacles) and searching.target.kind == "grid"
     replan = _planned(searching)
-    spliced = splice_member_replan(team, "bravo", replan, at_s=at_s)
+    spliced = splice_member_replan(team, "alpha", replan, at_s=at_s)
     assert spliced.feasible, spliced.message
     assert spliced.duration_s == pytest.approx(team.duration_s - at_s)
-    assert spliced.plan_of("bravo") == replan
-    alpha = CompositeTrajectory.from_pieces(spliced.plan_of("alpha").pieces())
+    assert spliced.plan_of("alpha") == replan
+    bravo = CompositeTrajectory.from_pieces(spliced.plan_of("bravo").pieces())
     t = np.linspace(0.0, spliced.duration_s, 10_000)
-    np.testing.assert_allclose(alpha.position(t), team.plan_of("alpha").trajectory().position(at_s + t),
-                               atol=1e-6)  # alpha flies on as committed
+    np.testing.assert_allclose(bravo.position(t), team.plan_of("bravo").trajectory().position(at_s + t),
+                               atol=1e-6)  # bravo flies on as committed
     (pair,) = spliced.certificate.pairs
-    bravo = CompositeTrajectory.from_pieces(replan.pieces())
+    alpha = CompositeTrajectory.from_pieces(replan.pieces())
     dense = float(np.linalg.norm(alpha.position(t) - bravo.position(t), axis=1).min())
     assert pair.holds and mission.team.separation_m <= pair.min_separation_lower_bound_m <= dense + 1e-9
-    assert spliced.message.startswith("bravo replanned from team plan time 8.000 s: certified feasible")
+    assert spliced.message.startswith("alpha replanned from team plan time 8.000 s: certified feasible")
 
 
 def test_a_replan_onto_another_members_path_is_refused_naming_the_pair(planned):
@@ -87,13 +87,13 @@ def test_a_replan_onto_another_members_path_is_refused_naming_the_pair(planned):
 
 def test_a_vehicle_too_near_anothers_path_is_not_fenced_and_its_replan_is_still_checked(planned):
     mission, team = planned
-    at_s = 12.0  # alpha is then 6.3 m from where bravo will fly: no fence keeps it 10 m off
+    at_s = 12.0  # alpha is then 4.1 m from where bravo will fly: no fence keeps it 10 m off
     alone = _member_mission(mission, team, "alpha", at_s)
     searching, note = team_replan_mission(mission, team, "alpha", alone, at_s=at_s)
     assert "not fenced off their paths (alpha at" in note and "from where bravo will fly" in note
     assert len(searching.obstacles) == len(alone.obstacles)
     spliced = splice_member_replan(team, "alpha", _planned(searching), at_s=at_s)
-    (pair,) = spliced.certificate.pairs  # unfenced, it ends 4.9 m from bravo (measured): refused, the pair named
+    (pair,) = spliced.certificate.pairs  # unfenced, it comes 4.1 m from bravo (measured): refused, the pair named
     assert not pair.holds and not spliced.feasible and spliced.solver.status == "infeasible"
     assert "alpha and bravo may come" in spliced.message and "of the team plan" in spliced.message
 

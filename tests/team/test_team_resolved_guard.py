@@ -1,11 +1,12 @@
 """The team's last check: judged where the grid resolves the cameras, against the split patterns flown.
 
 On the 1 km² wide team mission (20 m nodes, 20 m between samples under a 40 m camera) the flown
-split-area lawnmowers of the idealised ranking's first layout (lanes closer than a turn's
-diameter: J 0.54 on the mission's grid) are far worse than the best-ranked layout with lanes one
-camera half width apart (0.47, the best of the layouts ``split_pattern_team`` flies): the team's judgement (``resolved_team_judgement``, which ``plan_team``'s last step
-reads) must say so on the resolved grid, both ways round, and stay out of a mission whose own grid resolves the
-cameras.
+split-area lawnmowers of the idealised ranking's first layout (lanes 0.75 camera half widths apart, closer
+than a turn's diameter, flown in phases) look better on the mission's grid (J 0.388) than the best-ranked
+layout with lanes one camera half width apart (0.408), but are worse where the grid resolves the cameras
+(0.418 against 0.412 on 10 m nodes, ``TeamJudge``): the team's judgement (``resolved_team_judgement``, which
+``plan_team``'s last step reads) must say so on its resolved grid, both ways round, and stay out of a mission
+whose own grid resolves the cameras.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def flown():
     best = alone(next(lay for lay in reference.ranked if lay.spacing_factor == 1.0))
     first = alone(reference.ranked[0])
     assert best is not None and first is not None
-    assert best.objective < first.objective
+    assert first.objective < best.objective  # on the mission's grid, where samples threaded through its nodes pay
+    assert best.judged_objective < first.judged_objective  # on the judge's 10 m grid
     return mission, best, first
 
 
