@@ -25,10 +25,11 @@ from planner.curves import CompositeTrajectory, compass_heading_deg
 
 @pytest.fixture(scope="module")
 def planned():
-    # a budget it does not reach (each plan ends on convergence, about a second): the same team plan
-    # on a busy machine, so the replans below start from the same places
+    # a budget it does not reach and no rounds (their replans, fenced inside the vehicles' regions, cost 20 s of
+    # CPU and keep nothing here): the team's best start, the same on a busy machine, so the replans below start
+    # from the same places
     mission = parse_mission(small_team(2, budget_s=120.0))
-    result = plan_team(mission)
+    result = plan_team(mission, rounds=0)
     assert result.success, result.message
     return mission, result.plan
 
