@@ -216,8 +216,17 @@ def test_a_dask_job_above_its_memory_cap_fails_naming_the_setting(tmp_path, clus
         with open(f"/proc/{os.getpid()}/statm") as f:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
+    # every worker's answer: a worker the test before had frozen is restarted by its nanny, and a broadcast that
+    # reaches the old one fails (CommClosedError, seen in CI); asked again until both answer
+    answers: dict[str, Any] = {}
     with cluster_client(cluster) as client:
-        idle = min(client.run(resident_mb).values())
+        client.wait_for_workers(2, timeout=30)
+
+        def both_answer() -> bool:
+            answers.update(client.run(resident_mb, on_error="return"))
+            return sum(isinstance(v, float) for v in answers.values()) >= 2
+        until(both_answer, 30, "both workers report their resident memory")
+    idle = min(v for v in answers.values() if isinstance(v, float))
     cap = idle + 5.0
     with _runner_on(tmp_path, cluster, JobCaps(memory_max_mb=cap)) as (jobs, sessions, _):
         mission = small_mission(**{**LONG, "grid_points": 81, "time_samples": 201})
