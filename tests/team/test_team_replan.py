@@ -53,7 +53,7 @@ def _planned(mission):
 
 def test_a_members_replan_is_certified_against_the_others_for_the_rest_of_the_plan(planned):
     mission, team = planned
-    at_s = 8.0
+    at_s = 10.0  # fenced replans from 6, 8 and 10 s all certify; from 10 s it solves in 1.5 s, from 8 s in 16
     alone = _member_mission(mission, team, "alpha", at_s)
     searching, note = team_replan_mission(mission, team, "alpha", alone, at_s=at_s)
     assert note == "searching what the others (bravo) leave, fenced off their paths (10 m)"
@@ -71,7 +71,7 @@ def test_a_members_replan_is_certified_against_the_others_for_the_rest_of_the_pl
     alpha = CompositeTrajectory.from_pieces(replan.pieces())
     dense = float(np.linalg.norm(alpha.position(t) - bravo.position(t), axis=1).min())
     assert pair.holds and mission.team.separation_m <= pair.min_separation_lower_bound_m <= dense + 1e-9
-    assert spliced.message.startswith("alpha replanned from team plan time 8.000 s: certified feasible")
+    assert spliced.message.startswith("alpha replanned from team plan time 10.000 s: certified feasible")
 
 
 def test_a_replan_onto_another_members_path_is_refused_naming_the_pair(planned):
