@@ -140,9 +140,13 @@ def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: Pol
     m = ctx.mission
     path, speed = pattern_path(ctx, layout, speed=v, radius=radius, region=region)
     pieces = _fix_total(_merge_short(compile_path(path, speed)), m.nominal_duration_s)
-    cand = pieces_candidate(ctx, pieces, name=f"pattern: {layout.label}", label=layout.label, status="pattern",
+    return layout_candidate(ctx, layout, pieces, t0=t0, accel=accel), pieces, speed
+
+
+def layout_candidate(ctx: Context, layout: Layout, pieces: Pieces, *, t0: float, accel: float | None) -> Candidate:
+    """The certified candidate of ``layout`` compiled as ``pieces``, scored on ``ctx``'s grid."""
+    return pieces_candidate(ctx, pieces, name=f"pattern: {layout.label}", label=layout.label, status="pattern",
                             t0=t0, accel=accel)
-    return cand, pieces, speed
 
 
 def pieces_candidate(ctx: Context, pieces: Pieces, *, name: str, label: str, status: str, t0: float,

@@ -34,7 +34,13 @@ from planner.curves.trajectory import CompositeTrajectory
 from planner.formats.mission import Mission, MissionError
 from planner.patterns.compile import Pieces, join_gaps
 from planner.patterns.flight import PatternError
-from planner.patterns.plans import PatternPlan, best_pattern, pieces_candidate, pieces_value
+from planner.patterns.plans import (
+    PatternPlan,
+    best_pattern,
+    layout_candidate,
+    pieces_candidate,
+    pieces_value,
+)
 from planner.program.context import Context, build_context
 from planner.program.resolved import resolution, resolved_miss, resolved_mission
 
@@ -69,8 +75,8 @@ def guard_pattern(mission: Mission, ctx: Context | None = None, *, deadline: flo
     if res.resolved:
         return best_pattern(ctx, deadline=deadline)
     pp = best_pattern(build_context(resolved_mission(mission, res)), deadline=deadline)
-    cand = pieces_candidate(ctx, pp.pieces, name=f"pattern: {pp.layout.label}", label=pp.layout.label,
-                            status="pattern", t0=time.perf_counter(), accel=pp.layout.params.get("accel_max_m_s2"))
+    cand = layout_candidate(ctx, pp.layout, pp.pieces, t0=time.perf_counter(),
+                            accel=pp.layout.params.get("accel_max_m_s2"))
     return dataclasses.replace(pp, candidate=cand)
 
 

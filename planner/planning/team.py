@@ -325,7 +325,11 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     # strips side by side across the axis the starts spread along (no vehicle crosses another to its strip);
     # the box's mass fraction from the best split-area lawnmowers on that axis
     axis = start_axis(np.array([c.start for c in contexts]))
-    reference = split_lawnmowers(mission, axes=(0, 1) if axis is None else (axis,)) if count > 1 else None
+    # every split layout across either axis once: the flown patterns may take any (below), the strips the best
+    # across the starts' axis
+    every = split_lawnmowers(mission) if count > 1 else None
+    reference = (None if every is None else
+                 next(lay for lay in every.ranked if axis is None or lay.split.axis == axis))
     if reference is not None:
         masks = strip_masks(contexts[0], reference.split)
         notes.append(f"split: the likeliest {reference.mass_fraction:.0%} box in strips across "
@@ -355,7 +359,6 @@ def plan_team(mission: Mission, *, progress: Progress | None = None, should_stop
     # over strips cut across either axis: a flown layout is kept only with every pair certified apart, so the
     # strips need not follow the starts (1 km², two vehicles: the best flown across the other axis, J 0.540
     # resolved, against 0.555 across the starts' axis)
-    every = split_lawnmowers(mission) if reference is not None and axis is not None else reference
     flown = split_pattern_team(mission, every, should_stop=should_stop, judge=judge) if every is not None else None
     options: list[list[Option]] = []
     done = 0
