@@ -3,9 +3,11 @@
 One object with a ``kind``:
 
 - ``parallel_track``: ``spacing_m``, ``track_deg`` (compass direction of the
-  tracks), ``box_m`` (the region, ``x_min_m .. y_max_m``; default the area);
+  tracks), ``box_m`` (the region, ``x_min_m .. y_max_m``; default the area) or
+  ``polygon_m`` (the region's vertices ``[[x, y], ...]``: tracks cut to it);
 - ``creeping_line``: ``spacing_m``, ``creep_deg`` (direction the search
-  advances; default along the region's long side from the start's end), ``box_m``;
+  advances; default along the region's long side from the start's end), ``box_m``
+  or ``polygon_m``;
 - ``expanding_square``: ``datum_m``, ``spacing_m``, ``first_leg_deg``;
 - ``sector``: ``datum_m``, ``radius_m``, ``first_leg_deg``;
 - ``auto``: the planner picks kind, region (from the prior), spacing (from
@@ -21,7 +23,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator, model_validator
+
+from planner.curves.geometry import polygon_problem
 
 if TYPE_CHECKING:
     from planner.formats.mission import Mission
@@ -52,19 +57,38 @@ class PatternBox(_Spec):
         return self
 
 
-class ParallelTrack(_Spec):
+class _Tracks(_Spec):
+    """A region of tracks: ``box_m`` or ``polygon_m`` (a simple polygon's vertices, either sense), not both."""
+
+    box_m: PatternBox | None = None
+    polygon_m: tuple[tuple[_Coord, _Coord], ...] | None = Field(default=None, min_length=3, max_length=1000)
+
+    @field_validator("polygon_m")
+    @classmethod
+    def _simple(cls, value: tuple[tuple[float, float], ...] | None) -> tuple[tuple[float, float], ...] | None:
+        problem = None if value is None else polygon_problem(np.asarray(value, dtype=float))
+        if problem is not None:
+            raise ValueError(problem)
+        return value
+
+    @model_validator(mode="after")
+    def _one_region(self) -> _Tracks:
+        if self.box_m is not None and self.polygon_m is not None:
+            raise ValueError("give box_m or polygon_m, not both")
+        return self
+
+
+class ParallelTrack(_Tracks):
     kind: Literal["parallel_track"]
     spacing_m: _Spacing | None = None
     track_deg: _Direction | None = None
-    box_m: PatternBox | None = None
     accel_max_m_s2: _Accel | None = None
 
 
-class CreepingLine(_Spec):
+class CreepingLine(_Tracks):
     kind: Literal["creeping_line"]
     spacing_m: _Spacing | None = None
     creep_deg: _Direction | None = None
-    box_m: PatternBox | None = None
     accel_max_m_s2: _Accel | None = None
 
 
@@ -120,4 +144,10 @@ def pattern_errors(m: Mission) -> list[tuple[str, str]]:
                                    and a.y_min_m <= region.y_min_m and region.y_max_m <= a.y_max_m):
         errors.append((f"{where}.box_m", f"x {region.x_min_m}..{region.x_max_m}, y {region.y_min_m}..{region.y_max_m} "
                        f"is not inside the area x {a.x_min_m}..{a.x_max_m}, y {a.y_min_m}..{a.y_max_m}"))
+    vertices: tuple[tuple[float, float], ...] = getattr(spec, "polygon_m", None) or ()
+    outside = [k for k, v in enumerate(vertices) if not a.contains(v)]
+    if outside:
+        k = outside[0]
+        errors.append((f"{where}.polygon_m[{k}]", f"{list(vertices[k])} is outside the area "
+                       f"x {a.x_min_m}..{a.x_max_m}, y {a.y_min_m}..{a.y_max_m}"))
     return errors

@@ -13,6 +13,7 @@ last word.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,6 +23,7 @@ from shapely.ops import unary_union
 
 from planner.curves.geometry import polygon_signed_distance
 from planner.errors import PlannerError
+from planner.formats.mission import PolygonArea
 from planner.patterns import iamsar, paths
 from planner.program.context import Context
 
@@ -50,10 +52,22 @@ class Layout:
     tracks: tuple[np.ndarray, ...]
 
 
-def region_of(ctx: Context, box: tuple[float, float, float, float] | None) -> Polygon:
-    """The region ``box`` (default: the mission's area) as a shapely polygon: where a polygon area drops in."""
-    x0, x1, y0, y1 = box if box is not None else ctx.area
-    return iamsar.box_region(x0, x1, y0, y1)
+def region_of(ctx: Context, box: tuple[float, float, float, float] | None,
+              polygon: Sequence[tuple[float, float]] | None = None) -> iamsar.Region:
+    """The search region as shapely geometry: the mission's area (its polygon and holes, when it is one),
+    cut to ``box`` or to ``polygon`` when given (a box across a concave area's notch can leave two pieces)."""
+    a = ctx.mission.area
+    cut = Polygon(polygon) if polygon is not None else None if box is None else iamsar.box_region(*box)
+    if not isinstance(a, PolygonArea):
+        return cut if cut is not None else iamsar.box_region(*ctx.area)
+    area = Polygon(a.vertices_m, a.holes_m)
+    if cut is None:
+        return area
+    part = area.intersection(cut)
+    pieces = [g for g in getattr(part, "geoms", [part]) if isinstance(g, Polygon) and g.area > 0]
+    if not pieces:
+        raise PatternError("the pattern's region does not overlap the search area")
+    return pieces[0] if len(pieces) == 1 else MultiPolygon(pieces)
 
 
 def cruise(ctx: Context, accel_max_m_s2: float | None) -> tuple[float, float]:
@@ -77,9 +91,9 @@ def _speed_for(radius: float, omega: float, accel: float | None, v_cap: float) -
 class _Checker:
     """Is a path inside the area (with a margin) and clear of every obstacle by the safety distance?"""
 
-    def __init__(self, ctx: Context, region: Polygon, radius: float) -> None:
+    def __init__(self, ctx: Context, region: iamsar.Region, radius: float) -> None:
         m = ctx.mission
-        self.region = region.buffer(-edge_margin(radius), join_style="mitre")
+        self.region = turn_room(region, radius)
         self.circles, self.polygons = m.circles(), m.polygons()
         self.safety = m.safety_distance_m + 0.5
 
@@ -94,6 +108,11 @@ class _Checker:
         total = paths.length(path)
         pts, _ = paths.sample(path, np.linspace(0.0, total, max(2, int(total / CHECK_STEP_M) + 1)))
         return self.points_ok(pts)
+
+
+def turn_room(region: iamsar.Region, radius: float) -> iamsar.Region:
+    """Where a path with turns of ``radius`` may go in ``region`` (the area): ``edge_margin`` inside its edge."""
+    return region.buffer(-edge_margin(radius), join_style="mitre")
 
 
 def keep_out(ctx: Context, radius: float) -> Polygon | MultiPolygon | None:
@@ -178,14 +197,19 @@ def _via_points(ctx: Context, radius: float) -> list[tuple[np.ndarray, float]]:
     return out
 
 
-def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, region: Polygon) -> tuple[paths.Path, float]:
+def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, region: iamsar.Region) -> tuple[paths.Path, float]:
     """The flown path of ``layout`` (start way, pattern, repeats, goal) and its speed (<= ``speed``)."""
     m = ctx.mission
     omega = math.radians(m.limits.turn_rate_max_deg_s)
     accel = layout.params.get("accel_max_m_s2")
     check = _Checker(ctx, region, radius)
+    tf = m.nominal_duration_s
+    goal = ctx.goal
+    reserve = 0.0 if goal is None else float(np.hypot(*(goal - ctx.start))) + float(np.hypot(*(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])))
     body: paths.Path = ()
     for track in layout.tracks:  # a loop over tracks
+        if paths.length(body) >= speed * tf + reserve:  # the flight ends before the next track
+            break
         piece = paths.fillet(track, radius)
         if body:
             end, psi_end = paths.end_pose(body)
@@ -203,10 +227,7 @@ def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, r
         raise PatternError(f"{layout.label}: the pattern leaves the area or comes too near an obstacle")
     p1, psi1 = body[0].at(np.array([0.0]))
     flown = _transit(ctx, check, p1[0], float(psi1[0]), radius) + body
-    tf = m.nominal_duration_s
-    goal = ctx.goal
     budget = v * tf
-    reserve = 0.0 if goal is None else float(np.hypot(*(goal - ctx.start))) + float(np.hypot(*(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])))
     while paths.length(flown) < budget + reserve:  # repeat the pattern from its first track
         end, psi_end = paths.end_pose(flown)
         back = connect(ctx, check, end, psi_end, p1[0], float(psi1[0]), radius)

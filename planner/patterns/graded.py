@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from shapely.geometry import LineString, MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
@@ -154,7 +155,7 @@ def _frame(track_deg: float) -> tuple[np.ndarray, np.ndarray]:
     return t, np.array([-t[1], t[0]])
 
 
-def _field(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
+def _field(ctx: Context, region: iamsar.Region, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
            speed_m_s: float, radius_m: float, end_inset_m: float) -> _Field:
     prior = ctx.target_prior().ravel()
     t, n = _frame(track_deg)
@@ -162,7 +163,7 @@ def _field(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | Non
     keep = prior > 0.0
     u_c, v_c, f = cells[keep] @ t, cells[keep] @ n, prior[keep]
     du = max(abs(float(t[0])) * ctx.grid.dx_m, abs(float(t[1])) * ctx.grid.dy_m)  # the grid's step along the track
-    corners = np.asarray(region.exterior.coords)
+    corners = shapely.get_coordinates(region)  # every vertex of every piece
     cu, cv = corners @ t, corners @ n
     u_edges = np.arange(cu.min() - 0.5 * du, cu.max() + du, du)
     v_centres = np.arange(cv.min(), cv.max() + 0.5 * CROSS_BIN_M, CROSS_BIN_M)
@@ -194,7 +195,7 @@ def _field(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | Non
     return _Field(mass, u_edges, v_centres, allowed, kernel, du)
 
 
-def graded_lanes(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
+def graded_lanes(ctx: Context, region: iamsar.Region, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
                  speed_m_s: float, radius_m: float, end_inset_m: float, length_m: float,
                  mus: tuple[float, ...] | None = None) -> tuple[list[Lane], float]:
     """The greedy lanes whose length and turns fill ``length_m`` of path, in the track frame (unordered), and
@@ -274,7 +275,7 @@ def order_lanes(lanes: list[Lane], start_uv: np.ndarray, radius_m: float) -> tup
     return out, total
 
 
-def graded_layout(ctx: Context, region: Polygon, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
+def graded_layout(ctx: Context, region: iamsar.Region, keep_out: Polygon | MultiPolygon | None, *, track_deg: float,
                   speed_m_s: float, radius_m: float, end_inset_m: float, length_m: float,
                   accel: float | None, label_extra: str = "", deadline: float | None = None) -> Layout | None:
     """The graded parallel-track layout along ``track_deg`` filling ``length_m`` of lanes and turns, or None.

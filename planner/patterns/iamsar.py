@@ -24,6 +24,7 @@ import math
 import numpy as np
 from shapely import affinity, intersects_xy
 from shapely.geometry import LineString, MultiPolygon, Polygon, box
+from shapely.geometry.base import BaseGeometry
 
 EDGE_MARGIN_M = 1.0  # track ends stay this far inside the region, so rounded turns do too
 INTERLEAVE_MAX = 4  # interleaved blocks may pad the tracks to at most this many times the count asked for
@@ -37,11 +38,14 @@ def unit_of_compass(deg: float) -> np.ndarray:
     return np.array([math.sin(a), math.cos(a)])
 
 
+Region = Polygon | MultiPolygon  # a search region: a polygon, or pieces of one (a box across a notch)
+
+
 def box_region(x_min: float, x_max: float, y_min: float, y_max: float) -> Polygon:
     return box(x_min, y_min, x_max, y_max)
 
 
-def long_axis_deg(region: Polygon) -> float:
+def long_axis_deg(region: Region) -> float:
     """Compass direction of the long side of the region's minimum rotated rectangle (in [0, 180))."""
     mrr = region.minimum_rotated_rectangle
     if not isinstance(mrr, Polygon):  # a point or a line for a region without area
@@ -52,9 +56,9 @@ def long_axis_deg(region: Polygon) -> float:
     return math.degrees(math.atan2(e[0], e[1])) % 180.0
 
 
-def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start: np.ndarray,
+def parallel_track(region: Region, *, spacing_m: float, track_deg: float, start: np.ndarray,
                    creep_deg: float | None = None, end_inset_m: float = 0.0, min_gap_m: float = 0.0,
-                   keep_out: Polygon | MultiPolygon | None = None) -> np.ndarray:
+                   keep_out: Polygon | MultiPolygon | None = None, room: Region | None = None) -> np.ndarray:
     """Boustrophedon tracks over ``region``, in flight order: ``(k, 2, 2)`` (track, its start and end).
 
     Tracks run along ``track_deg``, at most ``spacing_m`` apart, the outer ones
@@ -67,6 +71,10 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
     more than once (a concave polygon, or ``keep_out``: obstacles grown by
     their safety distance) every piece is flown, in order; the way between
     two pieces is left to the caller (a Dubins way around the obstacle).
+    With ``room`` (where the flight may go: the area less its margin), a
+    track's ends are drawn back until a turn's circle (radius ``min_gap_m /
+    2``) towards either neighbouring track fits in it, which matters where
+    the area's edge slants across the tracks.
     """
     if not spacing_m > 0:
         raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
@@ -84,17 +92,17 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
         count = count if sequence is None else len(sequence)
     offsets = y0 + (np.arange(count) + 0.5) * (width / count)
     free = local if keep_out is None else local.difference(affinity.rotate(keep_out, -rot, origin=origin))
+    # where a turn's circle may be centred: `room` less a turn radius (None: anywhere)
+    centres = None if room is None or min_gap_m <= 0 else affinity.rotate(room, -rot, origin=origin).buffer(
+        -0.5 * min_gap_m, join_style="mitre")
     lanes: list[list[tuple[tuple[float, float], tuple[float, float]]]] = []
-    for yo in offsets:  # a loop over tracks
-        cut = free.intersection(LineString([(x0 - 1.0, yo), (x1 + 1.0, yo)]))
-        pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, LineString) and g.length > 1e-6]
-        lane = []
-        for g in sorted(pieces, key=lambda g: min(c[0] for c in g.coords)):
-            xs = [c[0] for c in g.coords]
-            lo, hi = min(xs) + inset, max(xs) - inset
-            if hi - lo > 1e-6:
-                lane.append(((lo, yo), (hi, yo)))
-        lanes.append(lane)
+    for k, yo in enumerate(offsets):  # a loop over tracks
+        spans = [(lo + inset, hi - inset) for lo, hi in _spans(free.intersection(LineString([(x0 - 1.0, yo), (x1 + 1.0, yo)])))]
+        if centres is not None:  # pull the ends back until the turns towards either neighbour fit in the room
+            for side in [s for s, n in ((-1, k > 0), (1, k < count - 1)) if n]:
+                yc = yo + side * 0.5 * min_gap_m
+                spans = _overlap(spans, _spans(centres.intersection(LineString([(x0 - 1.0, yc), (x1 + 1.0, yc)]))))
+        lanes.append([((lo, yo), (hi, yo)) for lo, hi in spans if hi - lo > 1e-6])
     if not any(lanes):
         raise ValueError(f"no track {spacing_m} m apart fits in the region")
     c, s = math.cos(math.radians(rot)), math.sin(math.radians(rot))
@@ -122,6 +130,17 @@ def parallel_track(region: Polygon, *, spacing_m: float, track_deg: float, start
         u = unit_of_compass(creep_deg)
         orders = [o for o in orders if float((o[-1, 0] - o[0, 0]) @ u) >= -1e-6] or orders
     return min(orders, key=lambda o: float(np.hypot(*(o[0, 0] - start))))
+
+
+def _spans(cut: BaseGeometry) -> list[tuple[float, float]]:
+    """The x extents ``(lo, hi)`` of the pieces of a horizontal line's intersection ``cut``, west to east."""
+    pieces = [g for g in getattr(cut, "geoms", [cut]) if isinstance(g, LineString) and g.length > 1e-6]
+    return sorted((min(c[0] for c in g.coords), max(c[0] for c in g.coords)) for g in pieces)
+
+
+def _overlap(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The pieces common to two sets of disjoint intervals."""
+    return [(max(lo, c), min(hi, d)) for lo, hi in a for c, d in b if min(hi, d) - max(lo, c) > 1e-6]
 
 
 def _interleave(width: float, count: int, min_gap_m: float, track_m: float) -> list[int] | None:
@@ -184,12 +203,13 @@ def interleaved(count: int, jump: int) -> list[int]:
     return order
 
 
-def creeping_line(region: Polygon, *, spacing_m: float, creep_deg: float | None, start: np.ndarray,
-                  end_inset_m: float = 0.0, min_gap_m: float = 0.0, keep_out: Polygon | MultiPolygon | None = None) -> np.ndarray:
+def creeping_line(region: Region, *, spacing_m: float, creep_deg: float | None, start: np.ndarray,
+                  end_inset_m: float = 0.0, min_gap_m: float = 0.0, keep_out: Polygon | MultiPolygon | None = None,
+                  room: Region | None = None) -> np.ndarray:
     """Tracks ``(k, 2, 2)`` across the region's short side, creeping along its long axis (``creep_deg`` or from the start's end)."""
     axis = long_axis_deg(region) if creep_deg is None else creep_deg
     return parallel_track(region, spacing_m=spacing_m, track_deg=axis + 90.0, start=start, creep_deg=creep_deg,
-                          end_inset_m=end_inset_m, min_gap_m=min_gap_m, keep_out=keep_out)
+                          end_inset_m=end_inset_m, min_gap_m=min_gap_m, keep_out=keep_out, room=room)
 
 
 def expanding_square(datum: np.ndarray, *, spacing_m: float, first_leg_deg: float, reach_m: float) -> np.ndarray:
@@ -221,7 +241,7 @@ def sector(datum: np.ndarray, *, radius_m: float, first_leg_deg: float) -> np.nd
     return np.array(pts)
 
 
-def inside(region: Polygon, points: np.ndarray, *, margin_m: float = 0.0) -> bool:
+def inside(region: Region, points: np.ndarray, *, margin_m: float = 0.0) -> bool:
     """True when every point ``(m, 2)`` lies in ``region`` at least ``margin_m`` from its edge."""
     shrunk = region.buffer(-margin_m, join_style="mitre") if margin_m > 0 else region
     if shrunk.is_empty:

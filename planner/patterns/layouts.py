@@ -28,7 +28,15 @@ from planner.formats.pattern_spec import (
     Sector,
 )
 from planner.patterns import graded, iamsar
-from planner.patterns.flight import AREA_MARGIN_M, Layout, cruise, edge_margin, keep_out, region_of
+from planner.patterns.flight import (
+    AREA_MARGIN_M,
+    Layout,
+    cruise,
+    edge_margin,
+    keep_out,
+    region_of,
+    turn_room,
+)
 from planner.program.context import Context
 
 MASS_FRACTIONS = (0.25, 0.35, 0.45, 0.55, 0.7, 0.85, 1.0)
@@ -86,16 +94,17 @@ def layouts_for(ctx: Context, spec: PatternSpec, *, spacing_m: float) -> list[La
     reach = 2.0 * ctx.mission.limits.v_max_m_s * tf
     if isinstance(spec, ParallelTrack | CreepingLine):
         box = None if spec.box_m is None else (spec.box_m.x_min_m, spec.box_m.x_max_m, spec.box_m.y_min_m, spec.box_m.y_max_m)
-        region = region_of(ctx, box)
+        region = region_of(ctx, box, spec.polygon_m)
+        room = turn_room(region_of(ctx, None), radius)
         spacing = spec.spacing_m or spacing_m
         if isinstance(spec, ParallelTrack):
             track = spec.track_deg if spec.track_deg is not None else iamsar.long_axis_deg(region)
             lanes = iamsar.parallel_track(region, spacing_m=spacing, track_deg=track, start=start, end_inset_m=inset,
-                                          min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
+                                          min_gap_m=2 * radius, keep_out=keep_out(ctx, radius), room=room)
             params: dict[str, Any] = {"spacing_m": spacing, "track_deg": track}
         else:
-            lanes = iamsar.creeping_line(region, spacing_m=spacing, creep_deg=spec.creep_deg, start=start,
-                                         end_inset_m=inset, min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
+            lanes = iamsar.creeping_line(region, spacing_m=spacing, creep_deg=spec.creep_deg, start=start, end_inset_m=inset,
+                                         min_gap_m=2 * radius, keep_out=keep_out(ctx, radius), room=room)
             params = {"spacing_m": spacing, "creep_deg": spec.creep_deg}
         return [Layout(f"{spec.kind} {_params_text(params)}", spec.kind, {**params, "box": box, "accel_max_m_s2": accel},
                        tuple(lanes))]
@@ -188,7 +197,8 @@ def _track_layout(ctx: Context, box: tuple[float, float, float, float], fraction
                   spacing: float, *, accel: float | None, inset: float, radius: float) -> Layout | None:
     try:
         lanes = iamsar.parallel_track(region_of(ctx, box), spacing_m=spacing, track_deg=track, start=ctx.start,
-                                      end_inset_m=inset, min_gap_m=2 * radius, keep_out=keep_out(ctx, radius))
+                                      end_inset_m=inset, min_gap_m=2 * radius, keep_out=keep_out(ctx, radius),
+                                      room=turn_room(region_of(ctx, None), radius))
     except ValueError:
         return None
     params = {"spacing_m": spacing, "track_deg": track, "mass_fraction": fraction}

@@ -26,11 +26,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from shapely.geometry import Polygon
 
 from planner.curves.trajectory import CompositeTrajectory
 from planner.formats.pattern_spec import AutoPattern, PatternSpec
-from planner.patterns import paths
+from planner.patterns import iamsar, paths
 from planner.patterns.compile import DEGREE, Pieces, certify_pattern, compile_path
 from planner.patterns.flight import Layout, PatternError, cruise, pattern_path, region_of
 from planner.patterns.layouts import graded_layouts, layouts_for, refined, sweep_width_m
@@ -134,7 +133,7 @@ def compile_layout(ctx: Context, layout: Layout) -> PatternPlan:
     return PatternPlan(layout, cand, pieces, speed, radius, (), time.perf_counter() - t0)
 
 
-def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: Polygon, accel: float | None,
+def _compiled(ctx: Context, layout: Layout, v: float, radius: float, region: iamsar.Region, accel: float | None,
               t0: float) -> tuple[Candidate, Pieces, float]:
     """The certified candidate of ``layout`` flown at cruise ``v`` with turns of ``radius``."""
     m = ctx.mission

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shapely.geometry import MultiPoint, Polygon
 
 from planner import CompositeTrajectory, MissionError, build_context, parse_mission, plan_mission
 from planner.patterns import (
@@ -49,13 +50,15 @@ PATTERNS = [
     {"kind": "parallel_track", "spacing_m": 30, "track_deg": 30, "box_m": {"x_min_m": 300, "x_max_m": 900,
                                                                             "y_min_m": 300, "y_max_m": 950}},
     {"kind": "creeping_line", "spacing_m": 50, "creep_deg": 90},
+    {"kind": "parallel_track", "spacing_m": 40, "track_deg": 0, "polygon_m": [[300, 300], [900, 350], [950, 800],
+                                                                             [600, 950], [350, 700]]},
     {"kind": "expanding_square", "datum_m": [600, 650], "spacing_m": 40},
     {"kind": "sector", "datum_m": [600, 650], "radius_m": 250, "first_leg_deg": 45},
     {"kind": "auto"},
 ]
 
 
-@pytest.mark.parametrize("pattern", PATTERNS, ids=lambda p: p["kind"])
+@pytest.mark.parametrize("pattern", PATTERNS, ids=lambda p: p["kind"] + (" polygon" if "polygon_m" in p else ""))
 def test_each_pattern_is_certified_inside_the_area_and_dense_samples_agree(pattern):
     mission = parse_mission(_wide(pattern=pattern))
     result = plan_mission(mission)
@@ -82,6 +85,47 @@ def test_each_pattern_is_certified_inside_the_area_and_dense_samples_agree(patte
     # J is the plan's own J on the mission's grid and time samples
     assert 0.0 < result.objective < 1.0
     assert result.objective == pytest.approx(plan.objective)
+
+
+def test_parallel_tracks_over_a_polygon_are_cut_to_it():
+    triangle = [[200, 200], [900, 300], [500, 900]]
+    mission = parse_mission(_wide(pattern={"kind": "parallel_track", "spacing_m": 40, "track_deg": 90,
+                                           "polygon_m": triangle}))
+    pp = pattern_plan(build_context(mission), mission.planner.pattern)
+    assert pp.feasible
+    ends = np.concatenate(pp.layout.tracks)
+    assert iamsar.inside(Polygon(triangle), ends)  # every track starts and ends inside the triangle
+    # east-west tracks across a triangle: their ends follow its slanted sides, so their lengths differ by hundreds of m
+    lengths = np.array([float(np.hypot(*(t[-1] - t[0]))) for t in pp.layout.tracks])
+    assert lengths.max() - lengths.min() > 300.0
+    # and the flight searches the triangle, not its bounding box: the box's corner outside the triangle gets nothing
+    pos = CompositeTrajectory.from_pieces(pp.pieces).position(np.linspace(0.0, mission.nominal_duration_s, DENSE))
+    corner = np.hypot(pos[:, 0] - 850.0, pos[:, 1] - 850.0)
+    assert corner.min() > 150.0
+
+
+NOTCH = [[0.0, 0.0], [800.0, 0.0], [800.0, 800.0], [400.0, 360.0], [0.0, 800.0]]  # a V cut from the north side
+
+
+@pytest.mark.parametrize("pattern", [{"kind": "parallel_track", "spacing_m": 60, "track_deg": 0},
+                                     {"kind": "parallel_track", "spacing_m": 60, "track_deg": 90},
+                                     {"kind": "auto"}], ids=["north", "east", "auto"])
+def test_patterns_over_a_concave_area_stay_in_its_polygon(pattern):
+    # the tracks are cut to the polygon, not its bounding box, and their ends drawn back where the notch's edges slant
+    # across them, so every turn fits (before, north-south tracks left the area at the notch and were refused)
+    data = {"version": 2, "name": "notch", "area": {"kind": "polygon", "vertices_m": NOTCH},
+            "start": {"position_m": [20, 20]}, "duration_s": 300, "flight_altitude_m": 50,
+            "vehicle": {"v_min_m_s": 0.0, "v_max_m_s": 10.0, "turn_rate_max_deg_s": 45.0},
+            "sensor": {"fov_deg": 90, "range_min_m": 0, "range_max_m": 40, "shape_alpha": 3, "false_alarm_ratio": 0.1},
+            "target": {"kind": "beta", "center_m": [400, 200], "extent_m": [600, 300], "alpha": 2},
+            "planner": {"grid_points": 41, "pattern": pattern}}
+    result = plan_mission(parse_mission(data))
+    assert result.success and result.plan.feasible, result.message
+    assert result.plan.certificate.in_area is True
+    pos, *_ = _dense_motion(result.plan.trajectory())
+    assert Polygon(NOTCH).buffer(1e-6).contains(MultiPoint(pos))
+    if pattern.get("track_deg") == 0:  # the tracks west of the notch reach up into the area's north-west horn
+        assert pos[:, 1].max() > 600.0
 
 
 def test_fillets_are_c2_and_respect_speed_turn_rate_and_acceleration():
@@ -219,6 +263,15 @@ def test_best_pattern_beats_a_single_sweep_of_the_whole_area():
      "planner.pattern.box_m", "not inside the area"),
     ({"kind": "parallel_track", "box_m": {"x_min_m": 50, "x_max_m": 10, "y_min_m": 0, "y_max_m": 10}},
      "planner.pattern.box_m", "x_max_m must exceed"),
+    ({"kind": "parallel_track", "polygon_m": [[100, 100], [900, 900], [900, 100], [100, 900]]},
+     "planner.pattern.polygon_m", "self-intersection at [500 500]"),
+    ({"kind": "parallel_track", "polygon_m": [[100, 100], [100, 100], [500, 800]]}, "planner.pattern.polygon_m",
+     "too few points"),
+    ({"kind": "creeping_line", "polygon_m": [[100, 100], [900, 100]]}, "planner.pattern.polygon_m", "at least 3"),
+    ({"kind": "parallel_track", "polygon_m": [[100, 100], [1500, 100], [500, 800]]},
+     "planner.pattern.polygon_m[1]", "[1500.0, 100.0] is outside the area"),
+    ({"kind": "parallel_track", "polygon_m": [[100, 100], [900, 100], [500, 800]],
+      "box_m": {"x_min_m": 0, "x_max_m": 200, "y_min_m": 0, "y_max_m": 200}}, "planner.pattern", "not both"),
     ({"kind": "sector", "radius_m": 100, "first_leg_deg": 400}, "planner.pattern.first_leg_deg", "less than"),
     ({"kind": "auto", "accel_max_m_s2": float("nan")}, "planner.pattern.accel_max_m_s2", "finite"),
 ])
