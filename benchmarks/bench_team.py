@@ -21,7 +21,10 @@ each it prints:
 - ``min sep cert`` / ``min sep dense``: the smallest pair distance by the certificate (a proven lower
   bound) and by 10,000 samples per pair; ``feasible``;
 - ``share t_f``: the detection share at t_f of ``--runs`` simulated runs (``planner.compare_team``,
-  the team policy) with its Wilson 95 % interval, and the exact ``1 - J``;
+  the team policy) with its Wilson 95 % interval; ``exact``: the share those runs estimate, without
+  sampling noise (the simulation's camera, ``p_D = r`` per frame, as the live map models it); and
+  ``1 - J``, the planner's detection rate model (``exp(-dt sum r)``), which differs from ``exact`` by the
+  model, not by chance (docs/maths.md, "Which J");
 - ``J res``, ``split res``, ``flown res`` and ``res ratio``: the team plan's, the idealised split's and
   the flown split's J on a grid that resolves the camera (``planner.program.resolved_miss``, nodes and
   samples' travel an eighth of the range apart), where threading samples through the nodes earns nothing;
@@ -93,7 +96,7 @@ def main() -> None:
     sizes = [int(s) for s in args.sizes.split(",")]
     rows = []
     print(f"{'mission':28} {'V':>2} {'plan s':>6} {'J':>7} {'J split':>7} {'ratio':>6} {'J flown':>7} {'bound':>6} "
-          f"{'b/split':>7} {'sep cert':>8} {'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'1 - J':>6} "
+          f"{'b/split':>7} {'sep cert':>8} {'sep dense':>9} {'feasible':>8} {'share t_f [95 %]':>22} {'exact':>6} {'1 - J':>6} "
           f"{'J res':>7} {'split res':>9} {'flown res':>9} {'res ratio':>9} {'reach/split':>11}")
     for name in MISSIONS:
         if args.only not in name:
@@ -134,11 +137,12 @@ def main() -> None:
                    "reach_bound_resolved": reach}
             rows.append(row)
             ci = s["detected_share_ci95"]
+            exact = "-" if s["expected_share"] is None else f"{s['expected_share']:.3f}"
             fl = "-" if flown is None else f"{flown.objective:.4f}"
             print(f"{name[:28]:28} {size:>2} {elapsed:6.1f} {j:7.4f} {ref.objective:7.4f} {j / ref.objective:6.3f} "
                   f"{fl:>7} {bound:6.4f} {bound / ref.objective:7.3f} "
                   f"{cert:8.3f} {dense:9.3f} {str(plan.feasible):>8} "
-                  f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {1 - j:6.3f} "
+                  f"{s['detected_share']:7.1%} [{ci[0]:5.1%}, {ci[1]:5.1%}] {exact:>6} {1 - j:6.3f} "
                   f"{j_res:7.4f} {split_res:9.4f} {flown_res:9.4f} {j_res / split_res:9.3f} {reach / split_res:11.3f}",
                   flush=True)
     if args.json is not None:

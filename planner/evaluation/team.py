@@ -111,7 +111,9 @@ class TeamCompare:
     runs: int
     duration_s: float
     outcomes: dict[str, list[RunOutcome]]
-    expected_shares: dict[str, float | None]  # 1 - J at t_f, exact for a fixed target (None: a moving one)
+    # the share the runs estimate, exact for a fixed target (None: a moving one): 1 - prod(1 - p_D) over the frames,
+    # the simulation's camera, not the planner's rate model 1 - J (docs/maths.md, "Which J")
+    expected_shares: dict[str, float | None]
     labels: dict[str, str]
 
     def summary(self) -> dict[str, Any]:
