@@ -136,7 +136,7 @@ class Flight:
         # is sent LOCAL_NED about its home instead (Flavor.setpoints_about_home)
         self.streamer = SetpointStreamer(
             link, SetpointEncoder(link.mav, plane=self.plane, home=self._home_for_setpoints), rate_hz=options.rate_hz,
-            on_tick=self._on_tick, heartbeat_timeout_s=self.heartbeat_timeout_s,
+            on_tick=self._on_tick, on_overrun=self._on_overrun, heartbeat_timeout_s=self.heartbeat_timeout_s,
             clock=self.clock.now if self.clock is not None else time.monotonic,
         )
         self.recorder = FlightRecorder(plane=self.plane, clock=self.clock)
@@ -958,6 +958,11 @@ class Flight:
         if self._phase == Phase.PLAN and self._plan_source is not None:
             clock = None if self._slowed else round(elapsed_s * self.time_scale, 4)
             self._emit_progress(self._plan_source.plan_time_s(elapsed_s), clock)
+
+    def _on_overrun(self, skipped: int, behind_s: float) -> None:
+        # when and in which phase the stream fell behind: a flight report's overruns then say where they were
+        self._event("stream_overrun", f"{self._phase}: {skipped} tick{'s' if skipped != 1 else ''} skipped, "
+                                      f"the stream {behind_s * 1000:.0f} ms behind its next tick")
 
     def _report(self, outcome: Outcome, message: str) -> FlightReport:
         streamed = self._plan_source is not None and not self.mission_upload

@@ -2,8 +2,8 @@
 
 Scheduling is drift-free: tick ``k`` is due at ``t0 + k / rate_hz`` on
 ``time.monotonic()``, so a late tick never delays the ones after it; ticks
-missed by more than a period are skipped (counted in ``overruns``), never
-sent in a burst. Before every send the streamer reads the latest heartbeat:
+missed by more than a period are skipped (counted in ``overruns``, and told to
+``on_overrun``), never sent in a burst. Before every send the streamer reads the latest heartbeat:
 if the link is lost, or the vehicle's mode is not one of ``expected_modes``
 (the pilot or a failsafe took over), it sends nothing more and stops with a
 :class:`StreamStop` saying why (docs/architecture.md#the-link-to-a-vehicle; PX4 also
@@ -138,6 +138,7 @@ class StreamStop:
 
 
 TickCallback = Callable[[float, Setpoints], None]
+OverrunCallback = Callable[[int, float], None]  # (ticks skipped, seconds the tick ended past its successor's due time)
 
 
 class SetpointStreamer:
@@ -150,6 +151,7 @@ class SetpointStreamer:
         *,
         rate_hz: float = 20.0,
         on_tick: TickCallback | None = None,
+        on_overrun: OverrunCallback | None = None,
         record_send_times: bool = False,
         heartbeat_timeout_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
@@ -160,6 +162,7 @@ class SetpointStreamer:
         self._encoder = encoder
         self.rate_hz = float(rate_hz)
         self._on_tick = on_tick
+        self._on_overrun = on_overrun
         self.clock = clock
         self.heartbeat_timeout_s = link.heartbeat_timeout_s if heartbeat_timeout_s is None else heartbeat_timeout_s
         self._lock = threading.Lock()
@@ -271,6 +274,11 @@ class SetpointStreamer:
                     skipped = int(behind // period)
                     self.overruns += skipped
                     k += skipped
+                    if self._on_overrun is not None:
+                        try:
+                            self._on_overrun(skipped, behind)
+                        except Exception:  # noqa: BLE001 - a log's bug must not stop the vehicle's stream
+                            _log.exception("streamer overrun callback failed")
         except (LinkError, ValueError, ArithmeticError) as exc:
             self._finish("error", f"{type(exc).__name__}: {exc}")
 

@@ -233,3 +233,27 @@ def test_no_vehicle_is_a_link_failure_not_a_hang(make_link, trajectory):
         sock.close()
     assert report.outcome == "link_failed"
     assert "no PX4/ArduPilot heartbeat" in report.message
+
+
+def test_a_stream_held_up_skips_its_late_ticks_counts_them_and_logs_when_and_where(make_fake, make_link, trajectory):
+    """A progress consumer that holds the stream's thread for 0.3 s once, in the plan phase (its
+    callback runs on that thread): the ticks it held up are skipped, counted in ``stream_overruns``,
+    and every overrun is an event naming the phase, so a report says where its stream fell behind."""
+    fake = make_fake("px4")
+    held = threading.Event()
+
+    def progress(p) -> None:
+        if p.phase == "plan" and threading.current_thread().name == "setpoint-streamer" and not held.is_set():
+            held.set()
+            time.sleep(0.3)
+
+    flight = Flight(make_link(fake), trajectory, FlightOptions(altitude_m=ALTITUDE_M, rate_hz=RATE_HZ,
+                                                               time_scale=TIME_SCALE), progress=progress)
+    report = flight.run()
+    assert report.ok, report.message
+    assert held.is_set()
+    logged = [e for e in report.events if e.kind == "stream_overrun"]
+    skipped = [int(e.detail.split(": ")[1].split(" ")[0]) for e in logged]
+    assert sum(skipped) == report.stream_overruns >= int(0.3 * RATE_HZ) - 2  # 18 periods held, less the ticks' slack
+    first = logged[skipped.index(max(skipped))]
+    assert first.detail.startswith("plan: ") and "ms behind its next tick" in first.detail

@@ -152,7 +152,9 @@ def test_adaptive_flight_replans_from_the_scans_and_finds_the_target(tmp_path, d
         # (sitl_fixtures/stalls.py). An overrun is a tick more than a period late; a gap of g
         # stretches one tick interval to a period plus g.
         period_s = 1.0 / RATE_HZ
-        meter.check_timing("stream overruns", report["stream_overruns"], at_most=0, explain_s=period_s, detail=stream)
+        overruns = [e for e in report["events"] if e["kind"] == "stream_overrun"]  # when, in which phase
+        meter.check_timing("stream overruns", report["stream_overruns"], at_most=0, explain_s=period_s,
+                           detail={**stream, "overruns": overruns})
         meter.check_timing("tick interval p99 (s)", stream["interval_p99_s"], below=1.5 * period_s,
                            explain_s=0.5 * period_s, detail=stream)
         meter.check_timing("late ticks during a replan", stream["late_during_replan"], at_most=1,

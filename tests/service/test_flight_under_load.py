@@ -75,5 +75,6 @@ def test_flight_keeps_its_stream_while_the_service_is_hammered(service):
     assert flight["status"] == "succeeded", flight
     assert not [e for e in report["events"] if e["kind"] == "mode_changed"], report["events"]
     # an overrun is a tick more than a period late: only a gap of a period explains one
-    meter.check_timing("stream overruns", report["stream_overruns"], at_most=0, explain_s=1.0 / RATE_HZ)
+    meter.check_timing("stream overruns", report["stream_overruns"], at_most=0, explain_s=1.0 / RATE_HZ,
+                       detail=[e for e in report["events"] if e["kind"] == "stream_overrun"])  # when, in which phase
     assert len(codes) > 200 and all(code == 200 for code in codes), sorted(set(codes))

@@ -120,4 +120,5 @@ def test_a_locked_database_delays_the_rows_not_the_flight(client, tmp_path):
     assert flight["status"] == "succeeded", flight
     assert not [e for e in flight["report"]["events"] if e["kind"] == "mode_changed"]
     # an overrun is a tick more than a period late: only a gap of a period explains one
-    meter.check_timing("stream overruns", flight["report"]["stream_overruns"], at_most=0, explain_s=1.0 / RATE_HZ)
+    meter.check_timing("stream overruns", flight["report"]["stream_overruns"], at_most=0, explain_s=1.0 / RATE_HZ,
+                       detail=[e for e in flight["report"]["events"] if e["kind"] == "stream_overrun"])
