@@ -121,8 +121,11 @@ def test_a_worker_killed_mid_campaign_changes_nothing(settings: Settings, cluste
         while client.get(f"{API}/campaigns/{cid}").json()["stage"] != "planning":
             assert time.monotonic() < deadline, "the campaign did not start planning"
             time.sleep(0.02)
-        busy = [w for w, keys in dask.processing().items() if keys]
-        assert busy, "no worker is running a plan task"
+        # the stage turns "planning" before the plan tasks reach a worker: wait until one holds one
+        while not (busy := [w for w, keys in dask.processing().items() if keys]):
+            stage = client.get(f"{API}/campaigns/{cid}").json()["stage"]
+            assert stage == "planning" and time.monotonic() < deadline, f"no worker ran a plan task (stage {stage})"
+            time.sleep(0.01)
         os.kill(dask.run(os.getpid, workers=busy[:1])[busy[0]], signal.SIGKILL)
         row = wait_campaign(client, cid)
         assert row["status"] == "succeeded", row
