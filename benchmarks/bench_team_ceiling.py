@@ -104,8 +104,8 @@ def serpentine(lanes: list[tuple[float, float, float]], axis: int, start: np.nda
     return np.array(best[1])
 
 
-def level_set_team(mission: Mission, cells: np.ndarray, f: np.ndarray, cell_m: float, fraction: float,
-                   factor: float, axis: int) -> list[np.ndarray]:
+def level_set_team(mission: Mission, starts: list[np.ndarray], cells: np.ndarray, f: np.ndarray, cell_m: float,
+                   fraction: float, factor: float, axis: int) -> list[np.ndarray]:
     """Every vehicle's polyline: lanes along ``axis`` cut to the likeliest ``fraction`` level set, in groups."""
     members = mission.members()
     order = np.argsort(f)[::-1]
@@ -122,7 +122,6 @@ def level_set_team(mission: Mission, cells: np.ndarray, f: np.ndarray, cell_m: f
     size = len(members)
     cum = np.cumsum([u1 - u0 for _, u0, u1 in lanes])
     cuts = [0, *(int(np.searchsorted(cum, cum[-1] * k / size)) for k in range(1, size)), len(lanes)]
-    starts = [build_context(m).start for m in members]
     by_start = np.argsort([s[across] for s in starts], kind="stable")
     paths: list[np.ndarray] = [np.zeros((0, 2))] * size
     for g, v in enumerate(by_start):
@@ -155,6 +154,7 @@ def row(size: int) -> dict[str, Any]:
     mission = parse_mission(team_of(json.loads(MISSION.read_text()), size, 60.0))
     members = mission.members()
     v_max, tf = members[0].limits.v_max_m_s, mission.nominal_duration_s
+    starts = [build_context(m).start for m in members]
     fine = resolved_mission(mission, resolution(mission, per_range=8))
     every = split_lawnmowers(mission)
     split = resolved_miss(mission, [Polyline(p, v_max) for p in every.paths_m], resolved=fine)
@@ -162,7 +162,7 @@ def row(size: int) -> dict[str, Any]:
     f = ctx.target_prior().ravel()
     f = f / f.sum()
     cells, cell_m = ctx.grid.cells_xy, ctx.grid.dx_m
-    level = min(resolved_miss(mission, [Polyline(p, v_max) for p in level_set_team(mission, cells, f, cell_m, q, k, a)],
+    level = min(resolved_miss(mission, [Polyline(p, v_max) for p in level_set_team(mission, starts, cells, f, cell_m, q, k, a)],
                               resolved=fine)
                 for q, k, a in itertools.product(LEVELS, LANE_FACTORS, (0, 1)))
     interp = RegularGridInterpolator((ctx.grid.ys, ctx.grid.xs), ctx.target_prior(), bounds_error=False, fill_value=0.0)
@@ -173,8 +173,8 @@ def row(size: int) -> dict[str, Any]:
         paths = []
         for v, m in enumerate(members):
             lanes = iamsar.parallel_track(iamsar.box_region(*sp.strip_of(v)), spacing_m=factor * half_width_m(m),
-                                          track_deg=track, start=build_context(m).start).reshape(-1, 2)
-            paths.append(np.concatenate([build_context(m).start[None], lanes, lanes[::-1], lanes]))  # room to repeat
+                                          track_deg=track, start=starts[v]).reshape(-1, 2)
+            paths.append(np.concatenate([starts[v][None], lanes, lanes[::-1], lanes]))  # room to repeat
         for beta, q in SLOW_PROFILES:
             f_q = float(np.quantile(f[f > 0], q))
 

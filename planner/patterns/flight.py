@@ -57,7 +57,11 @@ def region_of(ctx: Context, box: tuple[float, float, float, float] | None,
     """The search region as shapely geometry: the mission's area (its polygon and holes, when it is one),
     cut to ``box`` or to ``polygon`` when given (a box across a concave area's notch can leave two pieces)."""
     a = ctx.mission.area
-    cut = Polygon(polygon) if polygon is not None else None if box is None else iamsar.box_region(*box)
+    cut = None
+    if polygon is not None:
+        cut = Polygon(polygon)
+    elif box is not None:
+        cut = iamsar.box_region(*box)
     if not isinstance(a, PolygonArea):
         return cut if cut is not None else iamsar.box_region(*ctx.area)
     area = Polygon(a.vertices_m, a.holes_m)
@@ -207,8 +211,9 @@ def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, r
     goal = ctx.goal
     reserve = 0.0 if goal is None else float(np.hypot(*(goal - ctx.start))) + float(np.hypot(*(ctx.area[1] - ctx.area[0], ctx.area[3] - ctx.area[2])))
     body: paths.Path = ()
+    body_m = 0.0  # the length of body, kept as it grows
     for track in layout.tracks:  # a loop over tracks
-        if paths.length(body) >= speed * tf + reserve:  # the flight ends before the next track
+        if body_m >= speed * tf + reserve:  # the flight ends before the next track
             break
         piece = paths.fillet(track, radius)
         if body:
@@ -218,8 +223,8 @@ def pattern_path(ctx: Context, layout: Layout, *, speed: float, radius: float, r
             if turn is None:
                 raise PatternError(f"{layout.label}: no turn between two tracks stays inside the area and clear "
                                    "of obstacles")
-            body = body + turn
-        body = body + piece
+            body, body_m = body + turn, body_m + paths.length(turn)
+        body, body_m = body + piece, body_m + paths.length(piece)
     turns = [p.radius_m for p in body if isinstance(p, paths.Turn)]
     r_min = min(turns) if turns else radius
     v = _speed_for(r_min, omega, accel, speed) if r_min < radius - 1e-9 else speed
